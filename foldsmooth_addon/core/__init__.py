@@ -1,0 +1,1 @@
+"""FoldSmooth's numeric core: numpy in, numpy out, no ``bpy`` (testable without Blender)."""

@@ -1,0 +1,296 @@
+"""Smoothing methods on a fixed topology, blended per vertex on every iteration.
+
+All methods share one loop: ``P_{k+1} = P_o + w_s (S(P_k) - P_o)``, written as the exact lerp
+``S w_s + P_o (1 - w_s)`` so that ``w_s = 0`` returns the input bit for bit and ``w_s = 1`` the
+unblended result. Positions are kept as a (3, V + 1) float32 array whose last column is zero:
+padding slots of the neighbour table point at it, so a neighbour sum needs no mask.
+"""
+
+from __future__ import annotations
+
+import weakref
+import zlib
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .geometry import normalized, vertex_normals
+from .topology import Topology
+
+METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH")
+INNER_METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN")
+BOUNDARY_MODES = ("FREE", "PINNED", "SLIDE")
+MAX_ITERATIONS = 10_000
+#: Shortest edge length used in Fujiwara's 1/|e| weights, so coincident vertices give no inf.
+FUJIWARA_EPS = 1e-12
+
+
+@dataclass(frozen=True)
+class SmoothSettings:
+    """One smoothing method and its parameters.
+
+    ``TAUBIN``: one iteration is one λ step followed by one μ step (μ < −λ), so N iterations do
+    2N neighbour averages. ``DELTA_MUSH`` smooths the rest and the deformed mesh with ``inner``
+    and adds the rest mesh's details back in the deformed mesh's per-vertex frames.
+    ``boundary``: open-boundary vertices move freely, stay ``PINNED``, or ``SLIDE`` along the
+    boundary (smoothed with their two boundary neighbours only, then projected back onto the
+    input boundary polyline; boundary vertices that are not on a simple chain stay pinned).
+    """
+
+    method: str = "LAPLACIAN"
+    iterations: int = 10
+    lam: float = 0.5
+    mu: float = -0.53
+    boundary: str = "FREE"
+    inner: str = "LAPLACIAN"
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self):
+        if self.method not in METHODS:
+            raise ValueError(f"smoothing method must be one of {METHODS}, not {self.method!r}")
+        if self.inner not in INNER_METHODS:
+            raise ValueError(f"Delta Mush inner method must be one of {INNER_METHODS}, not {self.inner!r}")
+        if self.boundary not in BOUNDARY_MODES:
+            raise ValueError(f"boundary mode must be one of {BOUNDARY_MODES}, not {self.boundary!r}")
+        if isinstance(self.iterations, bool) or int(self.iterations) != self.iterations:
+            raise ValueError(f"iterations must be a whole number, not {self.iterations!r}")
+        if not 1 <= self.iterations <= MAX_ITERATIONS:
+            raise ValueError(f"iterations must be between 1 and {MAX_ITERATIONS}, not {self.iterations}")
+        if not (np.isfinite(self.lam) and 0.0 < self.lam <= 1.0):
+            raise ValueError(f"lam (λ) must be in (0, 1], not {self.lam}")
+        uses_taubin = self.method == "TAUBIN" or (self.method == "DELTA_MUSH" and self.inner == "TAUBIN")
+        if uses_taubin and not (np.isfinite(self.mu) and -1.5 <= self.mu < -self.lam):
+            raise ValueError(f"mu (μ) must satisfy -1.5 <= μ < -λ = {-self.lam}, not {self.mu}")
+
+
+class Smoother:
+    """Per-topology tables and buffers for the smoothing loop; reuse it while the topology holds."""
+
+    def __init__(self, topo: Topology):
+        self.topo = topo
+        v, k = topo.nbr_idx.shape
+        self.n = v
+        pad = np.int64(v)
+        self._slots = [np.ascontiguousarray(np.where(topo.nbr_valid[:, j], topo.nbr_idx[:, j], pad)) for j in range(k)]
+        self._valid = [topo.nbr_valid[:, j].astype(np.float32) for j in range(k)]
+        in_table = topo.nbr_valid.any(axis=1)
+        self._inv_valence = np.where(in_table, 1.0 / np.maximum(topo.valence, 1), 0.0).astype(np.float32)
+        self._moves = in_table.astype(np.float32)  # loose and high-valence vertices: handled apart
+        hv = topo.high_verts
+        self._high = hv
+        self._high_src = np.repeat(hv, np.diff(topo.high_ptr))
+        self._high_starts = topo.high_ptr[:-1]
+        self._high_inv = (1.0 / np.maximum(topo.valence[hv], 1)).astype(np.float32)
+        chain = np.flatnonzero(topo.boundary_chain)
+        self._chain = chain
+        self._chain_a = topo.boundary_nbrs[chain, 0]
+        self._chain_b = topo.boundary_nbrs[chain, 1]
+        self._step_coeffs = {}
+        self._rest_cache = None
+
+    # -- public -------------------------------------------------------------------------------
+
+    def smooth(self, positions, settings: SmoothSettings, weight=None, rest=None) -> np.ndarray:
+        """Smoothed copy of ``positions`` (V, 3) float32; ``weight`` (V,) in [0, 1] blends per vertex."""
+        p_o = self._positions(positions, "positions")
+        w = self._weight(weight, settings.boundary)
+        if settings.method == "DELTA_MUSH":
+            if rest is None:
+                raise ValueError("Delta Mush needs rest positions")
+            return self._delta_mush(p_o, self._positions(rest, "rest"), settings, w)
+        return self._iterate(p_o, settings, w).T.copy()
+
+    # -- the loop -----------------------------------------------------------------------------
+
+    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w) -> np.ndarray:
+        """Run the iterations on (V, 3) input; returns a (3, V) view of the result."""
+        n = self.n
+        orig = np.ascontiguousarray(p_o.T)
+        x = np.zeros((3, n + 1), dtype=np.float32)
+        x[:, :n] = orig
+        y = np.zeros_like(x)
+        keep = None if w is None else orig * (np.float32(1.0) - w)
+        steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
+        fujiwara = settings.method == "FUJIWARA"
+        slide = settings.boundary == "SLIDE" and self._chain.size > 0
+        for _ in range(settings.iterations):
+            for s in steps:
+                if fujiwara:
+                    self._fujiwara_step(x, s, y)
+                else:
+                    self._uniform_step(x, s, y)
+                if slide:
+                    self._boundary_step(x, s, fujiwara, y)
+                x, y = y, x
+            if slide:
+                self._project_to_boundary(orig, x)
+            if w is not None:
+                body = x[:, :n]
+                np.multiply(body, w, out=body)
+                np.add(body, keep, out=body)
+        return x[:, :n]
+
+    def _uniform_step(self, x, s, out):
+        """out = x + s (mean of neighbours - x), for every vertex."""
+        n = self.n
+        acc = out[:, :n]
+        np.take(x, self._slots[0], axis=1, out=acc, mode="clip")
+        tmp = self._tmp(x)
+        for idx in self._slots[1:]:
+            np.take(x, idx, axis=1, out=tmp, mode="clip")
+            np.add(acc, tmp, out=acc)
+        a, b = self._coeffs(s)
+        np.multiply(acc, a, out=acc)
+        np.multiply(x[:, :n], b, out=tmp)
+        np.add(acc, tmp, out=acc)
+        if self._high.size:
+            hv = self._high
+            mean = np.add.reduceat(x[:, self.topo.high_nbrs], self._high_starts, axis=1) * self._high_inv
+            acc[:, hv] = x[:, hv] + np.float32(s) * (mean - x[:, hv])
+
+    def _fujiwara_step(self, x, s, out):
+        """out = x + s (Σ w_j x_j / Σ w_j - x) with w_j = 1 / |x_j - x|, from the current x."""
+        n = self.n
+        cur = x[:, :n]
+        acc = out[:, :n]
+        acc.fill(0.0)
+        wsum = np.zeros(n, dtype=np.float32)
+        d = self._tmp(x)
+        length = np.empty(n, dtype=np.float32)
+        for idx, valid in zip(self._slots, self._valid):
+            np.take(x, idx, axis=1, out=d, mode="clip")
+            np.subtract(d, cur, out=d)
+            np.einsum("ij,ij->j", d, d, out=length)
+            np.sqrt(length, out=length)
+            np.maximum(length, FUJIWARA_EPS, out=length)
+            np.divide(valid, length, out=length)
+            np.add(wsum, length, out=wsum)
+            np.multiply(d, length, out=d)
+            np.add(acc, d, out=acc)
+        np.maximum(wsum, np.float32(1e-30), out=wsum)
+        np.divide(np.float32(s), wsum, out=wsum)
+        np.multiply(acc, wsum, out=acc)
+        np.add(acc, cur, out=acc)
+        if self._high.size:
+            hv = self._high
+            dh = x[:, self.topo.high_nbrs] - x[:, self._high_src]
+            wh = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->j", dh, dh)), FUJIWARA_EPS)
+            num = np.add.reduceat(dh * wh, self._high_starts, axis=1)
+            den = np.add.reduceat(wh, self._high_starts)
+            acc[:, hv] = x[:, hv] + np.float32(s) * num / den
+
+    def _boundary_step(self, x, s, fujiwara, out):
+        """Chain boundary vertices average only their two boundary neighbours."""
+        c, a, b = self._chain, self._chain_a, self._chain_b
+        xc = x[:, c]
+        da = x[:, a] - xc
+        db = x[:, b] - xc
+        if fujiwara:
+            wa = 1.0 / np.maximum(np.linalg.norm(da, axis=0), FUJIWARA_EPS)
+            wb = 1.0 / np.maximum(np.linalg.norm(db, axis=0), FUJIWARA_EPS)
+            delta = (da * wa + db * wb) / (wa + wb)
+        else:
+            delta = (da + db) * np.float32(0.5)
+        out[:, c] = xc + np.float32(s) * delta
+
+    def _project_to_boundary(self, orig, x):
+        """Move chain vertices to the nearest point of their two incident input boundary edges."""
+        c = self._chain
+        p = x[:, c].T
+        v0 = orig[:, c].T
+        best = None
+        best_d = None
+        for nb in (self._chain_a, self._chain_b):
+            e = orig[:, nb].T - v0
+            ee = np.maximum(np.einsum("ij,ij->i", e, e), np.float32(1e-30))
+            t = np.clip(np.einsum("ij,ij->i", p - v0, e) / ee, 0.0, 1.0)
+            q = v0 + e * t[:, None]
+            d = np.einsum("ij,ij->i", p - q, p - q)
+            if best is None:
+                best, best_d = q, d
+            else:
+                nearer = d < best_d
+                best[nearer] = q[nearer]
+        x[:, c] = best.T
+
+    # -- Delta Mush -----------------------------------------------------------------------------
+
+    def _delta_mush(self, p_o, rest, settings, w):
+        inner = replace(settings, method=settings.inner)
+        rest_key = (inner, _crc(rest), None if w is None else _crc(w))
+        if self._rest_cache is None or self._rest_cache[0] != rest_key:
+            rest_s = np.ascontiguousarray(self._iterate(rest, inner, w).T)
+            local = np.einsum("vij,vj->vi", self._frames(rest_s), rest - rest_s)
+            self._rest_cache = (rest_key, local)
+        local = self._rest_cache[1]
+        smooth = np.ascontiguousarray(self._iterate(p_o, inner, w).T)
+        out = smooth + np.einsum("vji,vj->vi", self._frames(smooth), local)
+        return out.astype(np.float32)
+
+    def _frames(self, p):
+        """Per-vertex orthonormal frames (rows: tangent, bitangent, normal) that rotate with the mesh."""
+        n = vertex_normals(self.topo, p)
+        e = p[self.topo.first_nbr] - p
+        t = normalized(e - n * np.einsum("ij,ij->i", e, n)[:, None])
+        b = np.cross(n, t)
+        return np.stack([t, b, n], axis=1)
+
+    # -- helpers --------------------------------------------------------------------------------
+
+    def _coeffs(self, s):
+        if s not in self._step_coeffs:
+            a = (np.float32(s) * self._inv_valence).astype(np.float32)
+            b = (np.float32(1.0) - np.float32(s) * self._moves).astype(np.float32)
+            self._step_coeffs[s] = (a, b)
+        return self._step_coeffs[s]
+
+    def _tmp(self, x):
+        buf = getattr(self, "_tmp_buf", None)
+        if buf is None or buf.shape[1] != self.n:
+            buf = self._tmp_buf = np.empty((3, self.n), dtype=np.float32)
+        return buf
+
+    def _positions(self, positions, name):
+        p = np.ascontiguousarray(positions, dtype=np.float32)
+        if p.shape != (self.n, 3):
+            raise ValueError(f"{name} must have shape ({self.n}, 3), not {p.shape}")
+        if not np.isfinite(p).all():
+            raise ValueError(f"{name} contain NaN or infinite values")
+        return p
+
+    def _weight(self, weight, boundary):
+        held = self.topo.boundary & ~self.topo.boundary_chain if boundary == "SLIDE" else self.topo.boundary
+        pin = boundary in ("PINNED", "SLIDE") and held.any()
+        if weight is None and not pin:
+            return None
+        w = np.ones(self.n, dtype=np.float32) if weight is None else np.asarray(weight, dtype=np.float32).ravel()
+        if w.shape != (self.n,):
+            raise ValueError(f"smoothing weight must have {self.n} values, not {w.shape[0]}")
+        if not np.isfinite(w).all():
+            raise ValueError("smoothing weight contains NaN or infinite values")
+        w = np.clip(w, 0.0, 1.0)
+        if pin:
+            w = np.where(held, np.float32(0.0), w)
+        return w
+
+
+_smoothers: "weakref.WeakKeyDictionary[Topology, Smoother]" = weakref.WeakKeyDictionary()
+
+
+def smoother_for(topo: Topology) -> Smoother:
+    """The cached Smoother of a topology (built on first use)."""
+    s = _smoothers.get(topo)
+    if s is None:
+        s = _smoothers[topo] = Smoother(topo)
+    return s
+
+
+def smooth(topo: Topology, positions, settings: SmoothSettings, weight=None, rest=None) -> np.ndarray:
+    """Smooth ``positions`` on ``topo``; see :class:`SmoothSettings` for the methods."""
+    return smoother_for(topo).smooth(positions, settings, weight=weight, rest=rest)
+
+
+def _crc(a: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(a).tobytes())

@@ -1,0 +1,90 @@
+"""Test meshes built from scratch, as Blender-style polygon data or triangles."""
+
+import numpy as np
+
+
+def grid(nx, ny, size=1.0, z=None):
+    """Quad grid in the XY plane: (positions, face_start, face_size, corner_verts)."""
+    xs = np.linspace(0, size, nx)
+    ys = np.linspace(0, size * (ny - 1) / max(nx - 1, 1), ny)
+    X, Y = np.meshgrid(xs, ys, indexing="xy")
+    Z = np.zeros_like(X) if z is None else z(X, Y)
+    pos = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1).astype(np.float32)
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    quads = np.stack([idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]], axis=-1).reshape(-1, 4)
+    n = quads.shape[0]
+    return pos, np.arange(n) * 4, np.full(n, 4), quads.ravel()
+
+
+def triangulate_quads(face_start, face_size, corner_verts):
+    q = np.asarray(corner_verts).reshape(-1, 4)
+    tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    return tris
+
+
+def polygons_to_lists(face_start, face_size, corner_verts):
+    return [list(corner_verts[s:s + n]) for s, n in zip(face_start, face_size)]
+
+
+def lists_to_polygons(faces):
+    sizes = np.array([len(f) for f in faces])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    return starts, sizes, np.concatenate([np.asarray(f) for f in faces])
+
+
+def ngon_disk(n_outer=8, rings=3, radius=1.0):
+    """A central n-gon surrounded by rings of quads: n-gons and quads mixed."""
+    pos = []
+    for r in range(rings + 1):
+        rad = radius * (r + 1) / (rings + 1)
+        for k in range(n_outer):
+            a = 2 * np.pi * k / n_outer
+            pos.append((rad * np.cos(a), rad * np.sin(a), 0.0))
+    faces = [list(range(n_outer))]
+    for r in range(rings):
+        for k in range(n_outer):
+            a, b = r * n_outer + k, r * n_outer + (k + 1) % n_outer
+            faces.append([a, b, b + n_outer, a + n_outer])
+    return np.array(pos, np.float32), faces
+
+
+def fan(n_segments=64, radius=1.0):
+    """A cone-like fan: one centre vertex of valence n_segments, plus an outer ring of quads."""
+    pos = [(0.0, 0.0, 0.3)]
+    for ring in (1, 2):
+        for k in range(n_segments):
+            a = 2 * np.pi * k / n_segments
+            pos.append((radius * ring * np.cos(a), radius * ring * np.sin(a), 0.0))
+    faces = []
+    for k in range(n_segments):
+        a, b = 1 + k, 1 + (k + 1) % n_segments
+        faces.append([0, a, b])
+        faces.append([a, a + n_segments, b + n_segments, b])
+    return np.array(pos, np.float32), faces
+
+
+def neighbour_sets(n_verts, faces):
+    """Independent neighbour lists from polygon sides (used by the reference smoothers)."""
+    nb = [set() for _ in range(n_verts)]
+    for f in faces:
+        for i in range(len(f)):
+            a, b = int(f[i]), int(f[(i + 1) % len(f)])
+            if a != b:
+                nb[a].add(b)
+                nb[b].add(a)
+    return [sorted(s) for s in nb]
+
+
+def reference_step(p, nb, lam, fujiwara=False, eps=1e-12):
+    """One explicit smoothing step written vertex by vertex, in float64."""
+    out = p.copy()
+    for i, ns in enumerate(nb):
+        if not ns:
+            continue
+        q = p[ns]
+        if fujiwara:
+            w = 1.0 / np.maximum(np.linalg.norm(q - p[i], axis=1), eps)
+        else:
+            w = np.ones(len(ns))
+        out[i] = p[i] + lam * ((w[:, None] * q).sum(0) / w.sum() - p[i])
+    return out

@@ -1,0 +1,246 @@
+import numpy as np
+import pytest
+import trimesh
+
+from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother, smooth
+from foldsmooth_addon.core.topology import Topology
+from meshes import fan, grid, lists_to_polygons, neighbour_sets, ngon_disk, reference_step, triangulate_quads
+
+RNG = np.random.default_rng(7)
+
+
+def noisy_sphere():
+    m = trimesh.creation.icosphere(subdivisions=3)
+    v = (m.vertices * (1 + 0.05 * RNG.standard_normal((len(m.vertices), 1)))).astype(np.float32)
+    return v, m.faces
+
+
+def bumpy_grid(n=30):
+    pos, fs, fz, cv = grid(n, n, z=lambda x, y: 0.02 * np.sin(25 * x) * np.cos(21 * y))
+    return pos, Topology.from_polygons(len(pos), fs, fz, cv), (fs, fz, cv)
+
+
+# trimesh's explicit Laplacian is our uniform Laplacian with volume_constraint off (otherwise it
+# rescales the mesh to its starting volume after every step). Its Taubin counts λ and μ steps as
+# separate iterations and takes ν = -μ: trimesh(iterations=2N, lamb=λ, nu=-μ) == ours(N, λ, μ).
+def test_laplacian_matches_trimesh():
+    v, f = noisy_sphere()
+    topo = Topology.from_triangles(len(v), f)
+    ours = smooth(topo, v, SmoothSettings("LAPLACIAN", iterations=12, lam=0.4))
+    tm = trimesh.Trimesh(v.astype(np.float64), f, process=False)
+    trimesh.smoothing.filter_laplacian(tm, lamb=0.4, iterations=12, volume_constraint=False,
+                                       implicit_time_integration=False)
+    assert np.abs(ours - tm.vertices).max() < 2e-5
+    assert np.abs(ours - v).max() > 1e-2  # it really smoothed
+
+
+def test_taubin_matches_trimesh():
+    v, f = noisy_sphere()
+    topo = Topology.from_triangles(len(v), f)
+    ours = smooth(topo, v, SmoothSettings("TAUBIN", iterations=7, lam=0.5, mu=-0.53))
+    tm = trimesh.Trimesh(v.astype(np.float64), f, process=False)
+    trimesh.smoothing.filter_taubin(tm, lamb=0.5, nu=0.53, iterations=14)
+    assert np.abs(ours - tm.vertices).max() < 2e-5
+
+
+# trimesh builds its equal-weight operator from directed face edges, so on an open mesh the
+# boundary edges count in one direction only: it is a reference on closed meshes alone. Open meshes
+# are checked against the vertex-by-vertex reference in meshes.py below.
+
+
+@pytest.mark.parametrize("kind", ["sphere", "ngon", "fan"])
+def test_fujiwara_matches_direct_reference(kind):
+    if kind == "sphere":
+        v, f = noisy_sphere()
+        faces = [list(t) for t in f]
+    elif kind == "ngon":
+        v, faces = ngon_disk()
+        v = v + RNG.normal(0, 0.03, v.shape).astype(np.float32)
+    else:
+        v, faces = fan(64)
+        v = v + RNG.normal(0, 0.03, v.shape).astype(np.float32)
+    fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(v), fs, fz, cv)
+    ours = smooth(topo, v, SmoothSettings("FUJIWARA", iterations=6, lam=0.6))
+    nb = neighbour_sets(len(v), faces)
+    ref = v.astype(np.float64)
+    for _ in range(6):  # weights recomputed from the current positions every iteration
+        ref = reference_step(ref, nb, 0.6, fujiwara=True)
+    assert np.abs(ours - ref).max() < 5e-5
+    static = v.astype(np.float64)
+    w0 = None
+    # a version with weights frozen at the input differs: the test can tell them apart
+    for _ in range(6):
+        if w0 is None:
+            w0 = [1 / np.linalg.norm(v[n] - v[i], axis=1) if n else None for i, n in enumerate(nb)]
+        nxt = static.copy()
+        for i, n in enumerate(nb):
+            if n:
+                nxt[i] = static[i] + 0.6 * ((w0[i][:, None] * static[n]).sum(0) / w0[i].sum() - static[i])
+        static = nxt
+    assert np.abs(ours - static).max() > 1e-5
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "ngon", "mixed", "fan"])
+@pytest.mark.parametrize("method", ["LAPLACIAN", "TAUBIN"])
+def test_uniform_methods_on_every_polygon_kind(kind, method):
+    if kind in ("tri", "quad", "mixed"):
+        pos, fs, fz, cv = grid(7, 6, z=lambda x, y: 0.1 * np.sin(9 * x + 4 * y))
+        quads = [list(cv[s:s + n]) for s, n in zip(fs, fz)]
+        if kind == "tri":
+            faces = [list(t) for t in triangulate_quads(fs, fz, cv)]
+        elif kind == "quad":
+            faces = quads
+        else:  # quads, triangles and a merged hexagon
+            faces = [q for q in quads[4:]] + [[*quads[0][:3]], [quads[0][0], quads[0][2], quads[0][3]]]
+            a, b = quads[2], quads[3]
+            faces += [[a[0], a[1], b[1], b[2], a[2], a[3]]]
+    elif kind == "ngon":
+        pos, faces = ngon_disk()
+        pos = pos + RNG.normal(0, 0.05, pos.shape).astype(np.float32)
+    else:
+        pos, faces = fan(64)
+    fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    s = SmoothSettings(method, iterations=4, lam=0.5, mu=-0.53)
+    ours = smooth(topo, pos, s)
+    nb = neighbour_sets(len(pos), faces)
+    ref = pos.astype(np.float64)
+    for _ in range(4):
+        ref = reference_step(ref, nb, 0.5)
+        if method == "TAUBIN":
+            ref = reference_step(ref, nb, -0.53)
+    assert np.abs(ours - ref).max() < 2e-5
+    assert ours.dtype == np.float32 and ours.shape == pos.shape
+
+
+@pytest.mark.parametrize("method", ["LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH"])
+def test_loose_vertex_and_zero_area_face_give_no_nan(method):
+    pos, fs, fz, cv = grid(5, 5, z=lambda x, y: 0.1 * np.sin(7 * x))
+    faces = [list(cv[s:s + n]) for s, n in zip(fs, fz)]
+    pos = np.vstack([pos, [[3, 3, 3]], [[0.5, 0.5, 0.5]] * 3]).astype(np.float32)
+    faces.append([26, 27, 28])  # three coincident vertices: zero-area, zero-length edges
+    fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    assert topo.loose[25]
+    out = smooth(topo, pos, SmoothSettings(method, iterations=5, mu=-0.6), rest=pos * 1.01)
+    assert np.isfinite(out).all()
+    assert np.array_equal(out[25], pos[25]) or method == "DELTA_MUSH"
+    np.testing.assert_allclose(out[26:29], pos[26:29], atol=2e-2)
+
+
+@pytest.mark.parametrize("method", ["LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH"])
+def test_blend_weight_zero_is_bit_identical_and_one_is_unblended(method):
+    pos, topo, _ = bumpy_grid()
+    s = SmoothSettings(method, iterations=8, boundary="FREE")
+    rest = pos.copy(); rest[:, 2] *= 0.5
+    full = smooth(topo, pos, s, rest=rest)
+    ones = smooth(topo, pos, s, weight=np.ones(len(pos)), rest=rest)
+    assert np.array_equal(full, ones)
+    w = np.zeros(len(pos)); w[len(pos) // 2:] = 1.0
+    mixed = smooth(topo, pos, s, weight=w, rest=rest)
+    assert np.array_equal(mixed[w == 0], pos[w == 0])
+    assert np.abs(mixed[w == 1] - pos[w == 1]).max() > 1e-3
+
+
+def test_blend_is_applied_on_every_iteration():
+    # With w = 0.5 on every vertex, each iteration is P_o + 0.5 (S(P_k) - P_o), not one final blend.
+    pos, topo, (fs, fz, cv) = bumpy_grid(12)
+    faces = [list(cv[s:s + n]) for s, n in zip(fs, fz)]
+    nb = neighbour_sets(len(pos), faces)
+    out = smooth(topo, pos, SmoothSettings("LAPLACIAN", iterations=6), weight=np.full(len(pos), 0.5))
+    ref = pos.astype(np.float64)
+    for _ in range(6):
+        ref = pos + 0.5 * (reference_step(ref, nb, 0.5) - pos)
+    assert np.abs(out - ref).max() < 1e-5
+    once = pos + 0.5 * (smooth(topo, pos, SmoothSettings("LAPLACIAN", iterations=6)) - pos)
+    assert np.abs(out - once).max() > 1e-4
+
+
+@pytest.mark.parametrize("method", ["LAPLACIAN", "FUJIWARA", "TAUBIN"])
+def test_pinned_boundary_does_not_move(method):
+    pos, topo, _ = bumpy_grid()
+    out = smooth(topo, pos, SmoothSettings(method, iterations=20, boundary="PINNED"))
+    assert np.array_equal(out[topo.boundary], pos[topo.boundary])
+    assert np.abs(out[~topo.boundary] - pos[~topo.boundary]).max() > 1e-3
+
+
+def _distance_to_polyline(points, segs_a, segs_b):
+    best = np.full(len(points), np.inf)
+    for a, b in zip(segs_a, segs_b):
+        e = b - a
+        t = np.clip(((points - a) @ e) / (e @ e), 0, 1)
+        best = np.minimum(best, np.linalg.norm(points - (a + t[:, None] * e), axis=1))
+    return best
+
+
+@pytest.mark.parametrize("method", ["LAPLACIAN", "FUJIWARA", "TAUBIN"])
+def test_sliding_boundary_stays_on_input_polyline(method):
+    pos, faces = ngon_disk(n_outer=24, rings=4)
+    pos = pos + RNG.normal(0, 0.02, pos.shape).astype(np.float32)
+    fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    out = smooth(topo, pos, SmoothSettings(method, iterations=10, boundary="SLIDE"))
+    b = np.flatnonzero(topo.boundary)
+    be = topo.edges[topo.edge_face_count == 1]
+    d = _distance_to_polyline(out[b].astype(np.float64), pos[be[:, 0]].astype(np.float64), pos[be[:, 1]].astype(np.float64))
+    assert d.max() < 1e-5
+    assert np.linalg.norm(out[b] - pos[b], axis=1).max() > 1e-3  # they slid
+    free = smooth(topo, pos, SmoothSettings(method, iterations=10, boundary="FREE"))
+    d_free = _distance_to_polyline(free[b].astype(np.float64), pos[be[:, 0]].astype(np.float64), pos[be[:, 1]].astype(np.float64))
+    assert d_free.max() > 1e-3  # without the constraint the boundary leaves the polyline
+
+
+def _bend(p, radius=1.2):
+    """A smooth deformation: wrap the sheet's x axis around a cylinder."""
+    a = p[:, 0] / radius
+    r = radius + p[:, 2]
+    return np.stack([r * np.sin(a), p[:, 1], r * np.cos(a) - radius], axis=1).astype(np.float32)
+
+
+def test_delta_mush_identity_rigid_and_detail_restore():
+    pos, topo, _ = bumpy_grid(40)
+    s = SmoothSettings("DELTA_MUSH", iterations=10, inner="LAPLACIAN")
+    same = smooth(topo, pos, s, rest=pos)
+    assert np.abs(same - pos).max() < 1e-5
+
+    theta = 0.7
+    rot = np.array([[np.cos(theta), -np.sin(theta), 0], [np.sin(theta), np.cos(theta), 0], [0, 0, 1]])
+    rot = rot @ np.array([[1, 0, 0], [0, np.cos(0.4), -np.sin(0.4)], [0, np.sin(0.4), np.cos(0.4)]])
+    shift = np.array([3.0, -2.0, 0.5])
+    bent = _bend(pos)
+    moved = (bent @ rot.T + shift).astype(np.float32)
+    a = smooth(topo, bent, s, rest=pos)
+    b = smooth(topo, moved, s, rest=pos)
+    assert np.abs(b - (a @ rot.T + shift)).max() < 2e-5
+
+    err_dm = np.linalg.norm(a - bent, axis=1)
+    err_plain = np.linalg.norm(smooth(topo, bent, SmoothSettings("LAPLACIAN", iterations=10)) - bent, axis=1)
+    interior = ~topo.boundary
+    assert err_dm[interior].mean() < 0.2 * err_plain[interior].mean()
+    assert err_dm[interior].mean() < 0.05 * 0.02  # within 5 % of the detail amplitude
+
+
+@pytest.mark.parametrize("inner", ["FUJIWARA", "TAUBIN"])
+def test_delta_mush_inner_methods(inner):
+    pos, topo, _ = bumpy_grid(30)
+    s = SmoothSettings("DELTA_MUSH", iterations=6, inner=inner, mu=-0.53)
+    assert np.abs(smooth(topo, pos, s, rest=pos) - pos).max() < 1e-5
+    bent = _bend(pos)
+    assert np.abs(smooth(topo, bent, s, rest=pos) - bent)[~topo.boundary].mean() < 2e-3
+
+
+def test_smoother_is_reused_and_bad_input_rejected():
+    pos, topo, _ = bumpy_grid(10)
+    sm = Smoother(topo)
+    with pytest.raises(ValueError, match="shape"):
+        sm.smooth(pos[:-1], SmoothSettings())
+    bad = pos.copy(); bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        sm.smooth(bad, SmoothSettings())
+    with pytest.raises(ValueError, match="rest"):
+        sm.smooth(pos, SmoothSettings("DELTA_MUSH"))
+    for kwargs, word in [({"iterations": 0}, "iterations"), ({"lam": -1}, "lam"),
+                         ({"method": "TAUBIN", "mu": -0.2}, "mu"), ({"boundary": "GLUE"}, "boundary")]:
+        with pytest.raises(ValueError, match=word):
+            SmoothSettings(**kwargs)
