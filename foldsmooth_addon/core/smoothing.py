@@ -92,19 +92,23 @@ class Smoother:
 
     # -- public -------------------------------------------------------------------------------
 
-    def smooth(self, positions, settings: SmoothSettings, weight=None, rest=None) -> np.ndarray:
-        """Smoothed copy of ``positions`` (V, 3) float32; ``weight`` (V,) in [0, 1] blends per vertex."""
+    def smooth(self, positions, settings: SmoothSettings, weight=None, rest=None, on_iteration=None) -> np.ndarray:
+        """Smoothed copy of ``positions`` (V, 3) float32; ``weight`` (V,) in [0, 1] blends per vertex.
+
+        ``on_iteration(k, x)`` runs after iteration k (0-based) with the current positions as a
+        (3, V) float32 array that it may change in place (collision resolution hooks in here).
+        """
         p_o = self._positions(positions, "positions")
         w = self._weight(weight, settings.boundary)
         if settings.method == "DELTA_MUSH":
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
-            return self._delta_mush(p_o, self._positions(rest, "rest"), settings, w)
-        return self._iterate(p_o, settings, w).T.copy()
+            return self._delta_mush(p_o, self._positions(rest, "rest"), settings, w, on_iteration)
+        return self._iterate(p_o, settings, w, on_iteration).T.copy()
 
     # -- the loop -----------------------------------------------------------------------------
 
-    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w) -> np.ndarray:
+    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None) -> np.ndarray:
         """Run the iterations on (V, 3) input; returns a (3, V) view of the result."""
         n = self.n
         orig = np.ascontiguousarray(p_o.T)
@@ -115,7 +119,7 @@ class Smoother:
         steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
         fujiwara = settings.method == "FUJIWARA"
         slide = settings.boundary == "SLIDE" and self._chain.size > 0
-        for _ in range(settings.iterations):
+        for k in range(settings.iterations):
             for s in steps:
                 if fujiwara:
                     self._fujiwara_step(x, s, y)
@@ -130,6 +134,8 @@ class Smoother:
                 body = x[:, :n]
                 np.multiply(body, w, out=body)
                 np.add(body, keep, out=body)
+            if on_iteration is not None:
+                on_iteration(k, x[:, :n])
         return x[:, :n]
 
     def _uniform_step(self, x, s, out):
@@ -217,7 +223,7 @@ class Smoother:
 
     # -- Delta Mush -----------------------------------------------------------------------------
 
-    def _delta_mush(self, p_o, rest, settings, w):
+    def _delta_mush(self, p_o, rest, settings, w, on_iteration=None):
         inner = replace(settings, method=settings.inner)
         rest_key = (inner, _crc(rest), None if w is None else _crc(w))
         if self._rest_cache is None or self._rest_cache[0] != rest_key:
@@ -225,7 +231,7 @@ class Smoother:
             local = np.einsum("vij,vj->vi", self._frames(rest_s), rest - rest_s)
             self._rest_cache = (rest_key, local)
         local = self._rest_cache[1]
-        smooth = np.ascontiguousarray(self._iterate(p_o, inner, w).T)
+        smooth = np.ascontiguousarray(self._iterate(p_o, inner, w, on_iteration).T)
         out = smooth + np.einsum("vji,vj->vi", self._frames(smooth), local)
         return out.astype(np.float32)
 
@@ -287,9 +293,9 @@ def smoother_for(topo: Topology) -> Smoother:
     return s
 
 
-def smooth(topo: Topology, positions, settings: SmoothSettings, weight=None, rest=None) -> np.ndarray:
+def smooth(topo: Topology, positions, settings: SmoothSettings, weight=None, rest=None, on_iteration=None) -> np.ndarray:
     """Smooth ``positions`` on ``topo``; see :class:`SmoothSettings` for the methods."""
-    return smoother_for(topo).smooth(positions, settings, weight=weight, rest=rest)
+    return smoother_for(topo).smooth(positions, settings, weight=weight, rest=rest, on_iteration=on_iteration)
 
 
 def _crc(a: np.ndarray) -> int:
