@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -37,6 +38,7 @@ class Topology:
     edge_face_count: np.ndarray  # (E,) int64
     interior_edges: np.ndarray  # (I,) indices of edges with exactly two faces
     interior_edge_faces: np.ndarray  # (I, 2) the two faces of each interior edge
+    interior_edge_forward: np.ndarray  # (I,) bool, face 0 runs along the edge from u to v
     nonmanifold_edges: np.ndarray  # (N,) indices of edges with three or more faces
     valence: np.ndarray  # (V,) int64
     nbr_idx: np.ndarray  # (V, K) int64
@@ -74,6 +76,21 @@ class Topology:
         tris = np.ascontiguousarray(tris, dtype=np.int64).reshape(-1, 3)
         n = tris.shape[0]
         return cls.from_polygons(n_verts, np.arange(n) * 3, np.full(n, 3), tris.ravel())
+
+    def neighbour_mean(self, values: np.ndarray) -> np.ndarray:
+        """Mean of a scalar field over each vertex's neighbours (loose vertices keep their value)."""
+        x = np.asarray(values, dtype=np.float32).ravel()
+        padded = np.concatenate([x, np.zeros(1, np.float32)])
+        total = padded[self.padded_nbrs].sum(axis=1)
+        count = self.nbr_valid.sum(axis=1)
+        if self.high_verts.size:
+            total[self.high_verts] = np.add.reduceat(x[self.high_nbrs], self.high_ptr[:-1])
+            count[self.high_verts] = self.valence[self.high_verts]
+        return np.where(count > 0, total / np.maximum(count, 1), x).astype(np.float32)
+
+    @cached_property
+    def padded_nbrs(self) -> np.ndarray:
+        return np.where(self.nbr_valid, self.nbr_idx, self.n_verts)
 
     def mean_edge_length(self, positions: np.ndarray) -> float:
         """Mean length of the mesh's edges; 0.0 for a mesh without edges."""
@@ -135,8 +152,10 @@ def _build(n_verts, face_start, face_size, corner_verts) -> Topology:
     if interior.size:
         s = group_start[interior]
         interior_faces = np.stack([corner_face[order[s]], corner_face[order[s + 1]]], axis=1)
+        interior_forward = cv[order[s]] == lo[order[s]]
     else:
         interior_faces = np.zeros((0, 2), dtype=np.int64)
+        interior_forward = np.zeros(0, dtype=bool)
     nonmanifold = np.flatnonzero(face_count >= 3)
 
     valence, nbr_idx, nbr_valid, high_verts, high_ptr, high_nbrs, first_nbr = _neighbour_table(n_verts, edges)
@@ -158,6 +177,7 @@ def _build(n_verts, face_start, face_size, corner_verts) -> Topology:
         edge_face_count=face_count,
         interior_edges=interior,
         interior_edge_faces=interior_faces,
+        interior_edge_forward=interior_forward,
         nonmanifold_edges=nonmanifold,
         valence=valence,
         nbr_idx=nbr_idx,

@@ -1,0 +1,272 @@
+"""A FoldSmooth layer (detection → weights → smoothing) and a stack of them, as pure functions.
+
+``run_layer`` and ``run_stack`` take everything they need (positions, topology, rest mesh, painted
+mask, settings, the previous frame's state) and return everything they produce (positions, fold
+and smoothing weights, the new state, per-stage statistics), so the panel's live preview and a
+headless bake compute the same thing when they play frames in the same order.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import detection, weights
+from .smoothing import SmoothSettings, smoother_for
+from .topology import Topology
+from .foldsize import iterations_to_keep
+
+TARGETS = ("SMALL", "BIG", "ALL")
+ANGLE_REFERENCES = ("SMOOTHED", "REST")
+FALLOFFS = ("CONSTANT", "LINEAR")
+#: With ``fold_size`` F, a fold counts as big when its band-pass response exceeds this × F: a
+#: fold of width F about a sixth as tall as wide, or a wider one of the same proportions.
+FOLD_HEIGHT_RATIO = 0.07
+
+
+def _check(condition: bool, setting: str, message: str):
+    if not condition:
+        raise ValueError(f"{setting}: {message}")
+
+
+@dataclass(frozen=True)
+class DetectionSettings:
+    """How folds are found. ``smoothing`` builds the detection mesh (independent of the layer's
+    own smoothing). With ``fold_size`` (scene units) the detection mesh's strength and ``d_max``
+    follow from it and the mesh's edge length: the distance is then measured between the mesh
+    smoothed to remove folds narrower than ``fold_size`` and the detection mesh, so narrow
+    wrinkles score nothing however tall they are (a band-pass on fold width).
+    ``iterations_override`` keeps ``smoothing.iterations`` even when ``fold_size`` is set."""
+
+    position: bool = True
+    angle: bool = False
+    along_normal: bool = True
+    d_max: float = 0.01
+    ang_max: float = float(np.radians(20.0))
+    angle_reference: str = "SMOOTHED"
+    smoothing: SmoothSettings = field(default_factory=lambda: SmoothSettings("LAPLACIAN", 10, 0.5))
+    fold_size: float | None = None
+    iterations_override: bool = False
+
+    def __post_init__(self):
+        _check(self.position or self.angle, "detection", "enable position-based or angle-based detection (or both)")
+        _check(np.isfinite(self.d_max) and self.d_max > 0, "d_max", f"must be a positive distance, not {self.d_max}")
+        _check(np.isfinite(self.ang_max) and 0 < self.ang_max <= np.pi, "ang_max", f"must be in (0, π] radians, not {self.ang_max}")
+        _check(self.angle_reference in ANGLE_REFERENCES, "angle_reference", f"must be one of {ANGLE_REFERENCES}")
+        _check(self.smoothing.method != "DELTA_MUSH", "detection smoothing", "Delta Mush cannot build a detection mesh")
+        _check(self.fold_size is None or (np.isfinite(self.fold_size) and self.fold_size > 0), "fold_size",
+               f"must be a positive length, not {self.fold_size}")
+
+
+@dataclass(frozen=True)
+class WeightSettings:
+    """Seeds → fold weights: spreading, smoothing, and temporal stabilisation.
+    ``leave_ratio`` < 1 turns on hysteresis (a seed stays until its score drops below it);
+    ``temporal_blend`` mixes in the previous frame's ``w_f`` (0 = off)."""
+
+    spread_rings: int = 1
+    spread_distance: float | None = None  # scene units; when set, rings = distance / edge length
+    falloff: str = "LINEAR"
+    smooth_iterations: int = 3
+    hysteresis: bool = False
+    leave_ratio: float = 0.7
+    temporal_blend: float = 0.0
+
+    def __post_init__(self):
+        _check(isinstance(self.spread_rings, int) and 0 <= self.spread_rings <= 100, "spread_rings", f"must be 0..100, not {self.spread_rings}")
+        _check(self.spread_distance is None or (np.isfinite(self.spread_distance) and self.spread_distance >= 0),
+               "spread_distance", f"must be a length >= 0, not {self.spread_distance}")
+        _check(self.falloff in FALLOFFS, "falloff", f"must be one of {FALLOFFS}")
+        _check(isinstance(self.smooth_iterations, int) and 0 <= self.smooth_iterations <= 1000, "smooth_iterations",
+               f"must be 0..1000, not {self.smooth_iterations}")
+        _check(0.0 < self.leave_ratio < 1.0, "leave_ratio", f"must be between 0 and 1, not {self.leave_ratio}")
+        _check(0.0 <= self.temporal_blend < 1.0, "temporal_blend", f"must be in [0, 1), not {self.temporal_blend}")
+
+
+@dataclass(frozen=True)
+class LayerSettings:
+    """One layer of the stack. ``target``: ``SMALL`` smooths the small folds and keeps detected
+    big ones (w_s = 1 - w_f), ``BIG`` smooths the detected folds (w_s = w_f), ``ALL`` smooths
+    everywhere (no detection). ``factor`` scales w_s; the painted mask is passed at run time.
+    ``smooth_width`` (scene units): when set, the smoothing's iteration count is derived per mesh
+    so that folds this wide keep ``smooth_keep`` of their amplitude (see ``foldsize``)."""
+
+    name: str = "Layer"
+    enabled: bool = True
+    target: str = "SMALL"
+    detection: DetectionSettings = field(default_factory=DetectionSettings)
+    weights: WeightSettings = field(default_factory=WeightSettings)
+    smoothing: SmoothSettings = field(default_factory=SmoothSettings)
+    invert_mask: bool = False
+    factor: float = 1.0
+    smooth_width: float | None = None
+    smooth_keep: float = 0.1
+
+    def __post_init__(self):
+        _check(self.smooth_width is None or (np.isfinite(self.smooth_width) and self.smooth_width > 0),
+               "smooth_width", f"must be a positive length, not {self.smooth_width}")
+        _check(0.0 < self.smooth_keep < 1.0, "smooth_keep", f"must be between 0 and 1, not {self.smooth_keep}")
+        _check(self.target in TARGETS, "target", f"must be one of {TARGETS}, not {self.target!r}")
+        _check(np.isfinite(self.factor) and 0.0 <= self.factor <= 1.0, "factor", f"must be in [0, 1], not {self.factor}")
+
+
+@dataclass
+class LayerState:
+    """What a layer carries from one frame to the next (None = no history, stateless)."""
+
+    frame: int | None
+    seeds: np.ndarray
+    w_f: np.ndarray
+    edge_length: float  # fixed on the first frame, so derived iteration counts never flicker
+
+
+@dataclass
+class LayerResult:
+    positions: np.ndarray
+    w_f: np.ndarray
+    w_s: np.ndarray
+    state: LayerState
+    stats: dict
+
+
+def check_inputs(topo: Topology, positions, rest=None, mask=None):
+    """Validated float32 copies of the inputs; a clear ValueError for anything unusable."""
+    if topo.n_verts == 0:
+        raise ValueError("the mesh is empty: it has no vertices")
+    p = np.ascontiguousarray(positions, dtype=np.float32)
+    if p.shape != (topo.n_verts, 3):
+        raise ValueError(f"positions must have shape ({topo.n_verts}, 3), not {p.shape}")
+    if not np.isfinite(p).all():
+        raise ValueError(f"positions contain NaN or infinite values ({int((~np.isfinite(p)).any(axis=1).sum())} vertices)")
+    r = None
+    if rest is not None:
+        r = np.ascontiguousarray(rest, dtype=np.float32)
+        if r.shape != p.shape:
+            raise ValueError(f"rest mesh has {r.shape[0]} vertices, the cloth has {p.shape[0]}")
+        if not np.isfinite(r).all():
+            raise ValueError("rest positions contain NaN or infinite values")
+    m = None
+    if mask is not None:
+        m = np.asarray(mask, dtype=np.float32).ravel()
+        if m.shape != (topo.n_verts,):
+            raise ValueError(f"mask has {m.shape[0]} values, the cloth has {topo.n_verts} vertices")
+        if not np.isfinite(m).all():
+            raise ValueError("mask contains NaN or infinite values")
+    return p, r, m
+
+
+def detection_plan(settings: DetectionSettings, edge_length: float):
+    """(prefilter iterations M, detection iterations N, d_max) for a mesh of this edge length."""
+    s = settings.smoothing
+    if settings.fold_size is None or edge_length <= 0:
+        return 0, s.iterations, settings.d_max
+    f = settings.fold_size
+    m = iterations_to_keep(f, edge_length, 0.5, s.lam)
+    n = s.iterations if settings.iterations_override else max(4 * m, m + 1)
+    return m, n, FOLD_HEIGHT_RATIO * f
+
+
+def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edge_length: float):
+    """Per-vertex detection score (seed where > 1) and the detection mesh."""
+    smoother = smoother_for(topo)
+    m, n, d_max = detection_plan(settings, edge_length)
+    s = settings.smoothing
+    reference = p
+    if m > 0:
+        reference = smoother.smooth(p, replace(s, iterations=m))
+        det = smoother.smooth(reference, replace(s, iterations=max(n - m, 1)))
+    else:
+        det = smoother.smooth(p, replace(s, iterations=n))
+    score = np.zeros(topo.n_verts, dtype=np.float32)
+    if settings.position:
+        score = detection.position_score(topo, reference, det, d_max, settings.along_normal)
+    if settings.angle:
+        if settings.angle_reference == "REST":
+            if rest is None:
+                raise ValueError("angle detection against the rest mesh needs a rest mesh")
+            ang_ref = rest
+        else:
+            ang_ref = det
+        score = np.maximum(score, detection.angle_score(topo, p, ang_ref, settings.ang_max, floor=0.5))
+    return score, det
+
+
+def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mask=None,
+              state: LayerState | None = None, frame: int | None = None, edge_length: float | None = None) -> LayerResult:
+    """One layer on one frame. ``state`` from the previous frame is used only when ``frame`` follows
+    it directly (or either frame is None); otherwise the frame is computed without history."""
+    p, r, m = check_inputs(topo, positions, rest, mask)
+    if state is not None and frame is not None and state.frame is not None and frame != state.frame + 1:
+        state = None
+    if edge_length is None:
+        edge_length = state.edge_length if state is not None else topo.mean_edge_length(r if r is not None else p)
+    stats = {"layer": settings.name}
+    t0 = time.perf_counter()
+    n = topo.n_verts
+    ws = settings.weights
+    if settings.target == "ALL":
+        seeds = np.zeros(n, dtype=bool)
+        w_f = np.zeros(n, dtype=np.float32)
+        stats["detection_ms"] = 0.0
+        stats["weights_ms"] = 0.0
+    else:
+        score, _ = detect(topo, p, settings.detection, r, edge_length)
+        t1 = time.perf_counter()
+        stats["detection_ms"] = (t1 - t0) * 1e3
+        previous = state.seeds if (state is not None and ws.hysteresis) else None
+        seeds = weights.seeds_with_hysteresis(score, previous, ws.leave_ratio)
+        rings = ws.spread_rings
+        if ws.spread_distance is not None and edge_length > 0:
+            rings = int(min(100, round(ws.spread_distance / edge_length)))
+        w_f = weights.spread(topo, seeds, rings, ws.falloff)
+        w_f = weights.smooth_weights(topo, w_f, seeds, ws.smooth_iterations)
+        w_f = weights.blend_previous(w_f, state.w_f if state is not None else None, ws.temporal_blend)
+        t0 = time.perf_counter()
+        stats["weights_ms"] = (t0 - t1) * 1e3
+    w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor)
+    smoothing = settings.smoothing
+    if settings.smooth_width is not None and edge_length > 0:
+        n_it = iterations_to_keep(settings.smooth_width, edge_length, settings.smooth_keep, smoothing.lam)
+        smoothing = replace(smoothing, iterations=min(n_it, 10_000))
+    stats["iterations"] = smoothing.iterations
+    out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r)
+    t1 = time.perf_counter()
+    stats["smoothing_ms"] = (t1 - t0) * 1e3
+    w_s_full = np.ones(n, np.float32) if w_s is None else w_s
+    stats["seeds"] = int(seeds.sum())
+    stats["smoothed"] = int((w_s_full > 0).sum())
+    return LayerResult(out, w_f, w_s_full, LayerState(frame, seeds, w_f, edge_length), stats)
+
+
+@dataclass
+class StackResult:
+    positions: np.ndarray
+    layers: list  # LayerResult of each enabled layer, in order (None for disabled layers)
+    states: list
+
+    @property
+    def stats(self):
+        return [lr.stats for lr in self.layers if lr is not None]
+
+
+def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=None, frame=None) -> StackResult:
+    """Layers top to bottom, each one's output the next one's input. ``masks`` and ``states``
+    are lists parallel to ``layers`` (None entries allowed)."""
+    p, r, _ = check_inputs(topo, positions, rest)
+    masks = masks or [None] * len(layers)
+    states = states or [None] * len(layers)
+    known = [st.edge_length for st in states if st is not None]
+    edge_length = known[0] if known else topo.mean_edge_length(r if r is not None else p)
+    results, new_states = [], []
+    for layer, mask, st in zip(layers, masks, states):
+        if not layer.enabled:
+            results.append(None)
+            new_states.append(st)
+            continue
+        res = run_layer(topo, p, layer, r, mask, st, frame, edge_length)
+        p = res.positions
+        results.append(res)
+        new_states.append(res.state)
+    return StackResult(p, results, new_states)

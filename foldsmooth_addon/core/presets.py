@@ -1,0 +1,69 @@
+"""Named starting points for a layer, defined once and scaled to the mesh.
+
+Every length in a preset is a multiple of the cloth's mean edge length, so a preset behaves the
+same on a 1 m and a 100 m garment and on coarse and fine meshes; iteration counts follow from
+the fold widths through ``foldsize`` on each mesh the layer runs on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .pipeline import DetectionSettings, LayerSettings, WeightSettings
+from .smoothing import SmoothSettings
+
+LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer iterations than 0.5
+
+
+@dataclass(frozen=True)
+class Preset:
+    label: str
+    description: str
+    target: str
+    fold_edges: float  # boundary between small and big folds, in mean edge lengths
+    position: bool = True
+    angle: bool = False
+    ang_max_deg: float = 25.0
+    keep: float = 0.1  # fraction of the smoothed folds' amplitude left by the layer's smoothing
+    smooth_width: float = 1.0  # width (× fold size) of the folds the layer's smoothing removes
+    method: str = "LAPLACIAN"
+    spread: float = 0.5  # rings of spreading, × fold size in edge lengths (folds are that wide)
+    weight_iterations: int = 3
+    falloff: str = "LINEAR"
+
+
+PRESETS = {
+    "smooth-small-folds": Preset(
+        "Smooth Small Folds", "Remove wrinkles narrower than the fold size, keep the big folds (the 2-D animation look)",
+        target="SMALL", fold_edges=6.0, keep=0.1, smooth_width=1.0, spread=0.5, weight_iterations=4),
+    "smooth-big-folds": Preset(
+        "Smooth Big Folds", "Reduce big, distracting folds; small wrinkles stay",
+        target="BIG", fold_edges=6.0, keep=0.15, smooth_width=2.5, spread=1.0, weight_iterations=6, falloff="CONSTANT"),
+    "cleanup-crumpling": Preset(
+        "Clean Up Crumpling", "Find crumpled, stuck cloth by its sharp angle changes and smooth it away",
+        target="BIG", fold_edges=3.0, position=False, angle=True, ang_max_deg=35.0, keep=0.05,
+        smooth_width=1.5, spread=0.7, weight_iterations=3),
+    "smooth-all": Preset(
+        "Smooth All", "Plain smoothing everywhere (or where painted), no detection",
+        target="ALL", fold_edges=4.0, keep=0.2, smooth_width=1.0, spread=0.0, weight_iterations=0),
+}
+
+
+def preset_layer(name: str, edge_length: float) -> LayerSettings:
+    """The preset ``name`` as concrete layer settings for a cloth of this mean edge length."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    if not (np.isfinite(edge_length) and edge_length > 0):
+        raise ValueError(f"edge_length must be a positive length, not {edge_length}")
+    p = PRESETS[name]
+    fold_size = p.fold_edges * edge_length
+    detection = DetectionSettings(
+        position=p.position, angle=p.angle, along_normal=True, ang_max=float(np.radians(p.ang_max_deg)),
+        smoothing=SmoothSettings("LAPLACIAN", 10, LAM), fold_size=fold_size)
+    return LayerSettings(
+        name=p.label, target=p.target, detection=detection,
+        weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations),
+        smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="SLIDE"),
+        smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep)

@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Runs the whole test suite in .venv (Blender as a module, plus the real blender binary where needed).
+# pytest exits 5 when it collected no test: that is a failure here too.
+set -uo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+export BLENDER_USER_RESOURCES="${BLENDER_USER_RESOURCES:-$(mktemp -d)}"
+"$ROOT/.venv/bin/python" -m pytest -q -p no:cacheprovider tests "$@"
+rc=$?
+if [ "$rc" -eq 5 ]; then echo "test.sh: no tests were collected" >&2; exit 1; fi
+exit "$rc"

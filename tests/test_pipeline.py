@@ -1,0 +1,243 @@
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from foldsmooth_addon.core import detection, weights
+from foldsmooth_addon.core.pipeline import (DetectionSettings, LayerSettings, WeightSettings, detect,
+                                            run_layer, run_stack)
+from foldsmooth_addon.core.presets import PRESETS, preset_layer
+from foldsmooth_addon.core.smoothing import SmoothSettings, smooth
+from foldsmooth_addon.core.topology import Topology
+from meshes import grid
+from sheets import amplitude, ridge, sheet, three_region_sheet
+
+
+def _retained(pos, out, region):
+    return amplitude(out[:, 2], region) / amplitude(pos[:, 2], region)
+
+
+def test_smooth_small_folds_preset_keeps_the_big_fold():
+    pos, topo, reg = three_region_sheet()
+    layer = preset_layer("smooth-small-folds", topo.mean_edge_length(pos))
+    res = run_layer(topo, pos, layer)
+    assert _retained(pos, res.positions, reg["wrinkles"]) <= 0.2
+    assert _retained(pos, res.positions, reg["big"]) >= 0.85
+    still = res.w_s == 0
+    assert still.any()
+    assert np.abs(res.positions[still] - pos[still]).max() < 1e-6
+    assert res.stats["seeds"] > 0 and res.stats["smoothed"] < topo.n_verts
+
+
+def test_smooth_big_folds_preset_flattens_the_big_fold_only():
+    pos, topo, reg = three_region_sheet()
+    layer = preset_layer("smooth-big-folds", topo.mean_edge_length(pos))
+    res = run_layer(topo, pos, layer)
+    assert _retained(pos, res.positions, reg["big"]) <= 0.5
+    assert _retained(pos, res.positions, reg["wrinkles"]) >= 0.85
+    still = res.w_s == 0
+    assert np.abs(res.positions[still] - pos[still]).max() < 1e-6
+    assert still[reg["flat"]].all()
+
+
+def test_other_presets_run_and_change_the_cloth():
+    pos, topo, reg = three_region_sheet()
+    for name in ("cleanup-crumpling", "smooth-all"):
+        res = run_layer(topo, pos, preset_layer(name, topo.mean_edge_length(pos)))
+        assert np.isfinite(res.positions).all()
+    res = run_layer(topo, pos, preset_layer("smooth-all", 1.0))
+    assert _retained(pos, res.positions, reg["wrinkles"]) < 0.3
+    assert res.stats["seeds"] == 0
+
+
+def _creased(n=41, h=1.0, creases=()):
+    """A sheet folded sharply (piecewise linear) along lines x = c, by the given angles."""
+    def z(x, y):
+        out = np.zeros_like(x)
+        for c, slope in creases:
+            out += np.maximum(x - c * h, 0) * slope
+        return out
+    return sheet(n, 21, h, z)
+
+
+def test_rest_angle_detection_ignores_modelled_crease_and_finds_new_fold():
+    # a ramp up at x = 10 and back to flat at x = 16 is modelled; the cloth adds the same at 30/36
+    rest, topo = _creased(creases=[(10, 0.8), (16, -0.8)])
+    now, _ = _creased(creases=[(10, 0.8), (16, -0.8), (30, 0.8), (36, -0.8)])
+    det = DetectionSettings(position=False, angle=True, angle_reference="REST", ang_max=np.radians(20))
+    layer = LayerSettings(target="BIG", detection=det, weights=WeightSettings(spread_rings=0, smooth_iterations=0))
+    res = run_layer(topo, now, layer, rest=rest)
+    seeds_x = now[res.state.seeds, 0]
+    assert (np.abs(seeds_x - 30) < 1.01).any() and (np.abs(seeds_x - 36) < 1.01).any()
+    assert np.all((np.abs(seeds_x - 30) < 1.01) | (np.abs(seeds_x - 36) < 1.01))
+    # the crease is as sharp as the fold: against the smoothed mesh both are detected
+    res_s = run_layer(topo, now, replace(layer, detection=replace(det, angle_reference="SMOOTHED")))
+    xs = now[res_s.state.seeds, 0]
+    assert (np.abs(xs - 10) < 1.01).any() and (np.abs(xs - 30) < 1.01).any()
+
+
+def test_dihedral_angles_of_a_known_bend():
+    rest, topo = _creased(creases=[(10, 1.0)])
+    ang = detection.dihedral_angles(topo, rest)
+    e = topo.edges[topo.interior_edges]
+    on_crease = (rest[e[:, 0], 0] == 10) & (rest[e[:, 1], 0] == 10)
+    np.testing.assert_allclose(np.abs(ang[on_crease]), np.pi / 4, atol=1e-5)
+    assert np.abs(ang[~on_crease]).max() < 1e-5
+    flipped = rest.copy(); flipped[:, 2] *= -1
+    ang_f = detection.dihedral_angles(topo, flipped)
+    np.testing.assert_allclose(ang_f[on_crease], -ang[on_crease], atol=1e-5)  # valley vs ridge
+
+
+def test_nonmanifold_edges_are_skipped_without_error():
+    tris = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [2, 1, 5]])
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1], [1.5, 1, 0.3]], np.float32)
+    topo = Topology.from_triangles(6, tris)
+    score = detection.angle_score(topo, pos, pos * 1.1, np.radians(10))
+    assert np.isfinite(score).all() and topo.interior_edges.size == 1
+
+
+def test_spreading_matches_ring_distance_and_seeds_stay_one():
+    pos, fs, fz, cv = grid(9, 9)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    seeds = np.zeros(81, bool); seeds[4 * 9 + 4] = True
+    ix, iy = np.arange(81) % 9, np.arange(81) // 9
+    ring = np.abs(ix - 4) + np.abs(iy - 4)  # graph distance on a quad grid
+    const = weights.spread(topo, seeds, 2, "CONSTANT")
+    np.testing.assert_array_equal(const, (ring <= 2).astype(np.float32))
+    lin = weights.spread(topo, seeds, 2, "LINEAR")
+    np.testing.assert_allclose(lin, np.where(ring <= 2, 1 - ring / 3, 0), atol=1e-6)
+    sm = weights.smooth_weights(topo, lin, seeds, 10)
+    assert sm[seeds].min() == 1.0 and (sm > 0).sum() > (lin > 0).sum()
+    assert sm.max() <= 1.0
+
+
+def test_temporal_hysteresis_reduces_flicker_and_stateless_matches_definition():
+    rng = np.random.default_rng(3)
+    h = 1.0
+    frames = []
+    for t in range(40):
+        height = 4.0 * (1 + 0.08 * rng.standard_normal())  # the fold hovers around the threshold
+        frames.append(sheet(61, 21, h, lambda x, y: ridge(x, 20, 12, height))[0])
+    topo = sheet(61, 21, h, lambda x, y: 0 * x)[1]
+    det = DetectionSettings(d_max=1.0, smoothing=SmoothSettings("LAPLACIAN", 10, 0.5))
+    # calibrate d_max so that the mean fold sits on the threshold
+    mean_score = detection.position_score(topo, frames[0], smooth(topo, frames[0], det.smoothing), 1.0, True)
+    det = replace(det, d_max=float(np.quantile(mean_score, 0.97)))
+
+    def flips(layer):
+        state, prev, count = None, None, 0
+        for f, p in enumerate(frames):
+            res = run_layer(topo, p, layer, state=state, frame=f)
+            if prev is not None:
+                count += int((res.state.seeds != prev).sum())
+            prev, state = res.state.seeds, res.state
+        return count
+
+    plain = LayerSettings(target="BIG", detection=det, weights=WeightSettings(spread_rings=0, smooth_iterations=0))
+    hyst = replace(plain, weights=replace(plain.weights, hysteresis=True, leave_ratio=0.7))
+    f_plain, f_hyst = flips(plain), flips(hyst)
+    assert f_plain > 20
+    assert f_hyst * 5 <= f_plain
+
+    # stateless: seeds are exactly score > 1; in order with a blend: (1 - a) w + a w_prev
+    res0 = run_layer(topo, frames[5], plain)
+    score, _ = detect(topo, frames[5], det, None, 1.0)
+    np.testing.assert_array_equal(res0.state.seeds, score > 1)
+    blend = replace(plain, weights=replace(plain.weights, temporal_blend=0.6))
+    r1 = run_layer(topo, frames[0], blend, frame=0)
+    r2 = run_layer(topo, frames[1], blend, state=r1.state, frame=1)
+    raw2 = run_layer(topo, frames[1], plain).w_f
+    np.testing.assert_allclose(r2.w_f, 0.4 * raw2 + 0.6 * r1.w_f, atol=1e-6)
+    # a jump in frames drops the history: same as stateless
+    r9 = run_layer(topo, frames[1], blend, state=r1.state, frame=9)
+    np.testing.assert_array_equal(r9.w_f, raw2)
+
+
+@pytest.mark.parametrize("subdivide", [1, 2])
+def test_fold_size_separates_fold_widths_at_two_resolutions(subdivide):
+    h = 1.0
+    hs = h / subdivide
+
+    def z(x, y):  # narrow folds 4 h wide and wide ones 16 h wide, each a quarter as tall as wide
+        return ridge(x, 10, 4, 1) + ridge(x, 20, 4, 1) + ridge(x, 40, 16, 4) + ridge(x, 62, 16, 4)
+
+    pos, topo = sheet(90 * subdivide + 1, 20 * subdivide + 1, hs, z)
+    det = DetectionSettings(fold_size=8 * h)
+    layer = LayerSettings(target="BIG", detection=det, weights=WeightSettings(spread_rings=0, smooth_iterations=0))
+    seeds = run_layer(topo, pos, layer).state.seeds
+    x = pos[:, 0]
+    assert seeds[(x > 40) & (x < 56)].sum() > 0 and seeds[(x > 62) & (x < 78)].sum() > 0
+    assert seeds[(x < 26)].sum() == 0
+    assert seeds[x > 82].sum() == 0  # flat
+
+
+def test_presets_are_scale_and_resolution_invariant():
+    pos, topo, reg = three_region_sheet()
+    big = pos * 100
+    fine, topo_f, reg_f = three_region_sheet(subdivide=2)
+    for name in ("smooth-small-folds", "smooth-big-folds"):
+        a = run_layer(topo, pos, preset_layer(name, topo.mean_edge_length(pos))).positions
+        b = run_layer(topo, big, preset_layer(name, topo.mean_edge_length(big))).positions
+        # the same world-space preset on a 2x finer mesh of the same cloth: iterations follow the mesh
+        c = run_layer(topo_f, fine, preset_layer(name, topo.mean_edge_length(pos))).positions
+        for region in ("big", "wrinkles"):
+            ra = _retained(pos, a, reg[region])
+            rb = _retained(big, b, reg[region])
+            rc = _retained(fine, c, reg_f[region])
+            assert abs(ra - rb) < 1e-3
+            assert abs(ra - rc) < 0.1, (name, region, ra, rc)
+
+
+def test_stack_feeds_each_layer_into_the_next_and_skips_disabled():
+    pos, topo, reg = three_region_sheet()
+    h = topo.mean_edge_length(pos)
+    small = preset_layer("smooth-small-folds", h)
+    allx = preset_layer("smooth-all", h)
+    res = run_stack(topo, pos, [small, allx])
+    step = run_layer(topo, run_layer(topo, pos, small).positions, allx, edge_length=h).positions
+    np.testing.assert_allclose(res.positions, step, atol=1e-6)
+    res2 = run_stack(topo, pos, [small, replace(allx, enabled=False)])
+    np.testing.assert_array_equal(res2.positions, run_layer(topo, pos, small).positions)
+    assert res2.layers[1] is None and len(res2.stats) == 1
+
+
+def test_painted_mask_and_invert_restrict_the_effect():
+    pos, topo, reg = three_region_sheet()
+    mask = (pos[:, 0] > 80).astype(np.float32)
+    layer = preset_layer("smooth-all", topo.mean_edge_length(pos))
+    res = run_layer(topo, pos, layer, mask=mask)
+    assert np.array_equal(res.positions[mask == 0], pos[mask == 0])
+    inv = run_layer(topo, pos, replace(layer, invert_mask=True), mask=mask)
+    assert np.array_equal(inv.positions[mask == 1], pos[mask == 1])
+    half = run_layer(topo, pos, replace(layer, factor=0.0), mask=mask)
+    assert np.array_equal(half.positions, pos)
+
+
+def test_bad_input_gives_clear_errors():
+    pos, topo, _ = three_region_sheet()
+    layer = preset_layer("smooth-small-folds", 1.0)
+    bad = pos.copy(); bad[5, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        run_layer(topo, bad, layer)
+    bad[5, 0] = np.inf
+    with pytest.raises(ValueError, match="infinite"):
+        run_layer(topo, bad, layer)
+    with pytest.raises(ValueError, match="rest mesh has 3 vertices"):
+        run_layer(topo, pos, layer, rest=pos[:3])
+    empty = Topology.from_polygons(0, [], [], [])
+    with pytest.raises(ValueError, match="empty"):
+        run_layer(empty, np.zeros((0, 3), np.float32), layer)
+    with pytest.raises(ValueError, match="rest mesh"):
+        run_layer(topo, pos, replace(layer, detection=replace(layer.detection, angle=True, angle_reference="REST")))
+    for make, word in [(lambda: DetectionSettings(d_max=-1), "d_max"),
+                       (lambda: DetectionSettings(position=False, angle=False), "detection"),
+                       (lambda: DetectionSettings(fold_size=0), "fold_size"),
+                       (lambda: WeightSettings(spread_rings=-2), "spread_rings"),
+                       (lambda: WeightSettings(leave_ratio=1.5), "leave_ratio"),
+                       (lambda: LayerSettings(factor=2), "factor"),
+                       (lambda: LayerSettings(target="HUGE"), "target"),
+                       (lambda: preset_layer("nope", 1.0), "preset"),
+                       (lambda: preset_layer("smooth-all", 0.0), "edge_length")]:
+        with pytest.raises(ValueError, match=word):
+            make()
+    assert set(PRESETS) == {"smooth-small-folds", "smooth-big-folds", "cleanup-crumpling", "smooth-all"}
