@@ -1,0 +1,66 @@
+"""The package installs and enables as a Blender 4.2+ extension (bpy wheel) and as a legacy
+add-on in Debian's Blender 3.4, and its core runs on that Blender's Python and numpy."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_extension_builds_installs_and_enables(tmp_path):
+    import bpy
+
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--output-dir", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    zips = list(tmp_path.glob("foldsmooth-*.zip"))
+    assert len(zips) == 1
+    repo_dir = tmp_path / "repo"
+    repo_dir.mkdir()
+    repo = bpy.context.preferences.extensions.repos.new(name="fs_test", module="fs_test", custom_directory=str(repo_dir),
+                                                         source='USER')
+    try:
+        result = bpy.ops.extensions.package_install_files(filepath=str(zips[0]), repo="fs_test", enable_on_install=True)
+        assert result == {"FINISHED"}
+        assert "bl_ext.fs_test.foldsmooth" in bpy.context.preferences.addons
+        assert (repo_dir / "foldsmooth" / "core" / "smoothing.py").exists()
+        import addon_utils
+        addon_utils.disable("bl_ext.fs_test.foldsmooth", default_set=True)
+        assert "bl_ext.fs_test.foldsmooth" not in bpy.context.preferences.addons
+    finally:
+        bpy.context.preferences.extensions.repos.remove(repo)
+
+
+LEGACY_SCRIPT = r"""
+import sys, addon_utils, bpy, numpy as np
+sys.path.insert(0, sys.argv[sys.argv.index("--") + 1])
+mod = addon_utils.enable("foldsmooth_addon", default_set=True)
+assert mod is not None and "foldsmooth_addon" in bpy.context.preferences.addons, "not enabled"
+from foldsmooth_addon.core.topology import Topology
+from foldsmooth_addon.core.presets import preset_layer
+from foldsmooth_addon.core.pipeline import run_layer
+n = 40
+x, y = np.meshgrid(np.arange(n, dtype=np.float32), np.arange(n, dtype=np.float32))
+u = (x - 14) / 12
+z = 0.15 * np.sin(x * 1.6) + np.where((u >= 0) & (u <= 1), 2 * (1 - np.cos(2 * np.pi * u)), 0)
+pos = np.stack([x.ravel(), y.ravel(), z.ravel()], 1).astype(np.float32)
+i = np.arange(n * n).reshape(n, n)
+q = np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
+topo = Topology.from_polygons(n * n, np.arange(len(q)) * 4, np.full(len(q), 4), q.ravel())
+res = run_layer(topo, pos, preset_layer("smooth-small-folds", 1.0))
+assert np.isfinite(res.positions).all() and res.stats["seeds"] > 0
+print("LEGACY-OK", bpy.app.version_string, np.__version__, sys.version.split()[0])
+"""
+
+
+@pytest.mark.skipif(shutil.which("blender") is None, reason="Debian's blender is installed by scripts/setup.sh")
+def test_legacy_addon_and_core_in_debian_blender(tmp_path):
+    script = tmp_path / "legacy.py"
+    script.write_text(LEGACY_SCRIPT)
+    out = subprocess.run(["blender", "-b", "--factory-startup", "--python-exit-code", "1", "-P", str(script), "--", str(ROOT)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "LEGACY-OK" in out.stdout, out.stdout[-3000:] + out.stderr[-3000:]
