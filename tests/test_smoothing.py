@@ -244,3 +244,24 @@ def test_smoother_is_reused_and_bad_input_rejected():
                          ({"method": "TAUBIN", "mu": -0.2}, "mu"), ({"boundary": "GLUE"}, "boundary")]:
         with pytest.raises(ValueError, match=word):
             SmoothSettings(**kwargs)
+
+
+@pytest.mark.parametrize("method", ["LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH"])
+@pytest.mark.parametrize("boundary", ["FREE", "SLIDE"])
+def test_sparse_weights_compute_only_the_weighted_region_with_identical_results(method, boundary, monkeypatch):
+    import foldsmooth_addon.core.smoothing as sm
+    pos, faces = fan(64)
+    pos = pos + RNG.normal(0, 0.03, pos.shape).astype(np.float32)
+    fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    w = np.zeros(len(pos), np.float32)
+    w[[0, 3, 4, 5, 70, 71, 72, 120]] = [1, 0.5, 1, 1, 0.7, 1, 1, 1]  # centre, inner ring, boundary
+    s = SmoothSettings(method, iterations=6, boundary=boundary)
+    region = Smoother(topo)
+    assert region._region(w).rows is not None
+    fast = region.smooth(pos, s, weight=w, rest=pos * 0.9)
+    monkeypatch.setattr(sm, "REGION_FRACTION", -1.0)
+    full = Smoother(topo).smooth(pos, s, weight=w, rest=pos * 0.9)
+    assert Smoother(topo)._region(w).rows is None
+    assert np.array_equal(fast, full)
+    assert np.abs(fast - pos).max() > 1e-3

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import weakref
 import zlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -65,6 +65,35 @@ class SmoothSettings:
             raise ValueError(f"mu (μ) must satisfy -1.5 <= μ < -λ = {-self.lam}, not {self.mu}")
 
 
+@dataclass
+class _Region:
+    """The vertices an iteration computes: all of them, or (when most blend weights are 0) only
+    the weighted ones plus one ring. Every other vertex keeps its input position, so skipping it
+    changes nothing; the one ring keeps Taubin's intermediate λ step exact for the μ step."""
+
+    rows: np.ndarray | None  # None: every vertex, in place without gathers
+    slots: list
+    valid: list
+    inv_valence: np.ndarray
+    moves: np.ndarray
+    chain: np.ndarray
+    chain_a: np.ndarray
+    chain_b: np.ndarray
+    coeffs: dict = field(default_factory=dict)
+
+    def step_coeffs(self, s):
+        """(a, b) with S(x) = a · Σ neighbours + b · x for a uniform step of size s."""
+        if s not in self.coeffs:
+            a = (np.float32(s) * self.inv_valence).astype(np.float32)
+            b = (np.float32(1.0) - np.float32(s) * self.moves).astype(np.float32)
+            self.coeffs[s] = (a, b)
+        return self.coeffs[s]
+
+
+#: Below this fraction of weighted vertices the loop computes only the weighted region.
+REGION_FRACTION = 0.5
+
+
 class Smoother:
     """Per-topology tables and buffers for the smoothing loop; reuse it while the topology holds."""
 
@@ -73,21 +102,20 @@ class Smoother:
         v, k = topo.nbr_idx.shape
         self.n = v
         pad = np.int64(v)
-        self._slots = [np.ascontiguousarray(np.where(topo.nbr_valid[:, j], topo.nbr_idx[:, j], pad)) for j in range(k)]
-        self._valid = [topo.nbr_valid[:, j].astype(np.float32) for j in range(k)]
+        slots = [np.ascontiguousarray(np.where(topo.nbr_valid[:, j], topo.nbr_idx[:, j], pad)) for j in range(k)]
+        valid = [topo.nbr_valid[:, j].astype(np.float32) for j in range(k)]
         in_table = topo.nbr_valid.any(axis=1)
-        self._inv_valence = np.where(in_table, 1.0 / np.maximum(topo.valence, 1), 0.0).astype(np.float32)
-        self._moves = in_table.astype(np.float32)  # loose and high-valence vertices: handled apart
+        inv_valence = np.where(in_table, 1.0 / np.maximum(topo.valence, 1), 0.0).astype(np.float32)
+        moves = in_table.astype(np.float32)  # loose and high-valence vertices: handled apart
+        chain = np.flatnonzero(topo.boundary_chain)
+        self._all = _Region(None, slots, valid, inv_valence, moves, chain,
+                            topo.boundary_nbrs[chain, 0], topo.boundary_nbrs[chain, 1])
         hv = topo.high_verts
         self._high = hv
         self._high_src = np.repeat(hv, np.diff(topo.high_ptr))
         self._high_starts = topo.high_ptr[:-1]
         self._high_inv = (1.0 / np.maximum(topo.valence[hv], 1)).astype(np.float32)
-        chain = np.flatnonzero(topo.boundary_chain)
-        self._chain = chain
-        self._chain_a = topo.boundary_nbrs[chain, 0]
-        self._chain_b = topo.boundary_nbrs[chain, 1]
-        self._step_coeffs = {}
+        self._is_chain = topo.boundary_chain
         self._rest_cache = None
 
     # -- public -------------------------------------------------------------------------------
@@ -114,58 +142,86 @@ class Smoother:
         orig = np.ascontiguousarray(p_o.T)
         x = np.zeros((3, n + 1), dtype=np.float32)
         x[:, :n] = orig
-        y = np.zeros_like(x)
-        keep = None if w is None else orig * (np.float32(1.0) - w)
+        y = x.copy()
+        reg = self._all if (w is None or on_iteration is not None) else self._region(w)
+        if reg.rows is None:
+            w_r = w
+            keep = None if w is None else orig * (np.float32(1.0) - w)
+        else:
+            w_r = w[reg.rows]
+            keep = orig[:, reg.rows] * (np.float32(1.0) - w_r)
         steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
         fujiwara = settings.method == "FUJIWARA"
-        slide = settings.boundary == "SLIDE" and self._chain.size > 0
+        slide = settings.boundary == "SLIDE" and reg.chain.size > 0
         for k in range(settings.iterations):
             for s in steps:
                 if fujiwara:
-                    self._fujiwara_step(x, s, y)
+                    self._fujiwara_step(x, s, y, reg)
                 else:
-                    self._uniform_step(x, s, y)
+                    self._uniform_step(x, s, y, reg)
                 if slide:
-                    self._boundary_step(x, s, fujiwara, y)
+                    self._boundary_step(x, s, fujiwara, y, reg)
                 x, y = y, x
             if slide:
-                self._project_to_boundary(orig, x)
+                self._project_to_boundary(orig, x, reg)
             if w is not None:
-                body = x[:, :n]
-                np.multiply(body, w, out=body)
-                np.add(body, keep, out=body)
+                if reg.rows is None:
+                    body = x[:, :n]
+                    np.multiply(body, w_r, out=body)
+                    np.add(body, keep, out=body)
+                else:
+                    x[:, reg.rows] = x[:, reg.rows] * w_r + keep
             if on_iteration is not None:
                 on_iteration(k, x[:, :n])
         return x[:, :n]
 
-    def _uniform_step(self, x, s, out):
-        """out = x + s (mean of neighbours - x), for every vertex."""
+    def _region(self, w) -> _Region:
+        active = w > 0
+        if active.sum() > REGION_FRACTION * self.n:
+            return self._all
+        grown = np.concatenate([active, [False]])[self.topo.padded_nbrs].any(axis=1) | active
+        grown[self._high] = True  # high-valence vertices are computed apart, always
+        rows = np.flatnonzero(grown)
+        a = self._all
+        chain_rows = np.flatnonzero(self._is_chain[rows])
+        chain = rows[chain_rows]
+        pos_in_chain = np.searchsorted(a.chain, chain)
+        return _Region(rows, [sl[rows] for sl in a.slots], [va[rows] for va in a.valid], a.inv_valence[rows],
+                       a.moves[rows], chain, a.chain_a[pos_in_chain], a.chain_b[pos_in_chain])
+
+    def _uniform_step(self, x, s, out, reg: _Region):
+        """out = x + s (mean of neighbours - x), for the region's vertices."""
         n = self.n
-        acc = out[:, :n]
-        np.take(x, self._slots[0], axis=1, out=acc, mode="clip")
-        tmp = self._tmp(x)
-        for idx in self._slots[1:]:
+        rows = reg.rows
+        acc = out[:, :n] if rows is None else np.empty((3, rows.size), np.float32)
+        tmp = self._tmp(acc.shape[1])
+        np.take(x, reg.slots[0], axis=1, out=acc, mode="clip")
+        for idx in reg.slots[1:]:
             np.take(x, idx, axis=1, out=tmp, mode="clip")
             np.add(acc, tmp, out=acc)
-        a, b = self._coeffs(s)
+        a, b = reg.step_coeffs(s)
         np.multiply(acc, a, out=acc)
-        np.multiply(x[:, :n], b, out=tmp)
+        np.multiply(x[:, :n] if rows is None else x[:, rows], b, out=tmp)
         np.add(acc, tmp, out=acc)
+        if rows is not None:
+            out[:, rows] = acc
         if self._high.size:
             hv = self._high
             mean = np.add.reduceat(x[:, self.topo.high_nbrs], self._high_starts, axis=1) * self._high_inv
-            acc[:, hv] = x[:, hv] + np.float32(s) * (mean - x[:, hv])
+            out[:, hv] = x[:, hv] + np.float32(s) * (mean - x[:, hv])
 
-    def _fujiwara_step(self, x, s, out):
+    def _fujiwara_step(self, x, s, out, reg: _Region):
         """out = x + s (Σ w_j x_j / Σ w_j - x) with w_j = 1 / |x_j - x|, from the current x."""
         n = self.n
-        cur = x[:, :n]
-        acc = out[:, :n]
+        rows = reg.rows
+        cur = x[:, :n] if rows is None else x[:, rows]
+        m = cur.shape[1]
+        acc = out[:, :n] if rows is None else np.empty((3, m), np.float32)
         acc.fill(0.0)
-        wsum = np.zeros(n, dtype=np.float32)
-        d = self._tmp(x)
-        length = np.empty(n, dtype=np.float32)
-        for idx, valid in zip(self._slots, self._valid):
+        wsum = np.zeros(m, dtype=np.float32)
+        d = self._tmp(m)
+        length = np.empty(m, dtype=np.float32)
+        for idx, valid in zip(reg.slots, reg.valid):
             np.take(x, idx, axis=1, out=d, mode="clip")
             np.subtract(d, cur, out=d)
             np.einsum("ij,ij->j", d, d, out=length)
@@ -179,17 +235,19 @@ class Smoother:
         np.divide(np.float32(s), wsum, out=wsum)
         np.multiply(acc, wsum, out=acc)
         np.add(acc, cur, out=acc)
+        if rows is not None:
+            out[:, rows] = acc
         if self._high.size:
             hv = self._high
             dh = x[:, self.topo.high_nbrs] - x[:, self._high_src]
             wh = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->j", dh, dh)), FUJIWARA_EPS)
             num = np.add.reduceat(dh * wh, self._high_starts, axis=1)
             den = np.add.reduceat(wh, self._high_starts)
-            acc[:, hv] = x[:, hv] + np.float32(s) * num / den
+            out[:, hv] = x[:, hv] + np.float32(s) * num / den
 
-    def _boundary_step(self, x, s, fujiwara, out):
+    def _boundary_step(self, x, s, fujiwara, out, reg: _Region):
         """Chain boundary vertices average only their two boundary neighbours."""
-        c, a, b = self._chain, self._chain_a, self._chain_b
+        c, a, b = reg.chain, reg.chain_a, reg.chain_b
         xc = x[:, c]
         da = x[:, a] - xc
         db = x[:, b] - xc
@@ -201,14 +259,14 @@ class Smoother:
             delta = (da + db) * np.float32(0.5)
         out[:, c] = xc + np.float32(s) * delta
 
-    def _project_to_boundary(self, orig, x):
+    def _project_to_boundary(self, orig, x, reg: _Region):
         """Move chain vertices to the nearest point of their two incident input boundary edges."""
-        c = self._chain
+        c = reg.chain
         p = x[:, c].T
         v0 = orig[:, c].T
         best = None
         best_d = None
-        for nb in (self._chain_a, self._chain_b):
+        for nb in (reg.chain_a, reg.chain_b):
             e = orig[:, nb].T - v0
             ee = np.maximum(np.einsum("ij,ij->i", e, e), np.float32(1e-30))
             t = np.clip(np.einsum("ij,ij->i", p - v0, e) / ee, 0.0, 1.0)
@@ -245,17 +303,10 @@ class Smoother:
 
     # -- helpers --------------------------------------------------------------------------------
 
-    def _coeffs(self, s):
-        if s not in self._step_coeffs:
-            a = (np.float32(s) * self._inv_valence).astype(np.float32)
-            b = (np.float32(1.0) - np.float32(s) * self._moves).astype(np.float32)
-            self._step_coeffs[s] = (a, b)
-        return self._step_coeffs[s]
-
-    def _tmp(self, x):
+    def _tmp(self, m):
         buf = getattr(self, "_tmp_buf", None)
-        if buf is None or buf.shape[1] != self.n:
-            buf = self._tmp_buf = np.empty((3, self.n), dtype=np.float32)
+        if buf is None or buf.shape[1] != m:
+            buf = self._tmp_buf = np.empty((3, m), dtype=np.float32)
         return buf
 
     def _positions(self, positions, name):
