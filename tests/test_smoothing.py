@@ -265,3 +265,23 @@ def test_sparse_weights_compute_only_the_weighted_region_with_identical_results(
     assert Smoother(topo)._region(w).rows is None
     assert np.array_equal(fast, full)
     assert np.abs(fast - pos).max() > 1e-3
+
+
+@pytest.mark.parametrize("kind", ["sphere", "fan"])
+def test_vertex_normals_match_a_direct_area_weighted_sum(kind):
+    from foldsmooth_addon.core.geometry import vertex_normals
+    if kind == "sphere":
+        v, f = noisy_sphere()
+    else:  # the centre has 64 triangles: more than the table holds
+        v, faces = fan(64)
+        f = np.array([q for q in faces if len(q) == 3] + [[q[0], q[1], q[2]] for q in faces if len(q) == 4]
+                     + [[q[0], q[2], q[3]] for q in faces if len(q) == 4])
+    topo = Topology.from_triangles(len(v), f)
+    ours = vertex_normals(topo, v)
+    tm = trimesh.Trimesh(v.astype(np.float64), f, process=False)
+    fn = np.cross(tm.vertices[f[:, 1]] - tm.vertices[f[:, 0]], tm.vertices[f[:, 2]] - tm.vertices[f[:, 0]])
+    ref = np.zeros((len(v), 3))
+    for c in range(3):
+        np.add.at(ref, f[:, c], fn)
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    assert np.abs(ours - ref).max() < 1e-5

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
-from .topology import Topology
+from .topology import MAX_TABLE_WIDTH, Topology
 
 
 def face_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
@@ -19,15 +21,58 @@ def face_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
 
 
 def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
-    """Unit area-weighted vertex normals; vertices without faces get (0, 0, 0)."""
-    p = np.asarray(positions, dtype=np.float32)
-    t = topo.tris
-    tri_n = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
-    acc = np.empty((topo.n_verts, 3), dtype=np.float32)
-    flat = t.ravel()
-    for c in range(3):
-        acc[:, c] = np.bincount(flat, weights=np.repeat(tri_n[:, c], 3), minlength=topo.n_verts)
-    return normalized(acc)
+    """Unit area-weighted vertex normals; vertices without faces get (0, 0, 0).
+
+    Summed through a per-topology vertex → triangle table with np.take, which is several times
+    faster than a scatter (bincount / add.at); triangles past the table width go through add.at.
+    """
+    p = np.ascontiguousarray(np.asarray(positions, dtype=np.float32).T)  # (3, V)
+    cols, table, over_vert, over_tri = _vertex_triangles(topo)
+    t = cols[0].size
+    a = np.take(p, cols[0], axis=1, mode="clip")
+    e1 = np.take(p, cols[1], axis=1, mode="clip")
+    e2 = np.take(p, cols[2], axis=1, mode="clip")
+    np.subtract(e1, a, out=e1)
+    np.subtract(e2, a, out=e2)
+    tri_n = np.zeros((3, t + 1), dtype=np.float32)  # last column: the zero triangle of padding slots
+    for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(e1[i], e2[j], out=tri_n[c, :t])
+        np.subtract(tri_n[c, :t], e1[j] * e2[i], out=tri_n[c, :t])
+    acc = np.take(tri_n, table[0], axis=1, mode="clip")
+    tmp = np.empty_like(acc)
+    for slot in table[1:]:
+        np.take(tri_n, slot, axis=1, out=tmp, mode="clip")
+        np.add(acc, tmp, out=acc)
+    if over_vert.size:
+        for c in range(3):
+            np.add.at(acc[c], over_vert, tri_n[c, over_tri])
+    return normalized(np.ascontiguousarray(acc.T))
+
+
+_vertex_tri_cache: "weakref.WeakKeyDictionary[Topology, tuple]" = weakref.WeakKeyDictionary()
+
+
+def _vertex_triangles(topo: Topology):
+    """Per topology: the triangles' corner columns, a (K, V) table of each vertex's triangles
+    (padded with T, the zero triangle), and the (vertex, triangle) pairs that do not fit in it."""
+    cached = _vertex_tri_cache.get(topo)
+    if cached is None:
+        tris = topo.tris
+        t = tris.shape[0]
+        flat = tris.ravel()
+        owner = np.repeat(np.arange(t, dtype=np.int64), 3)
+        order = np.argsort(flat, kind="stable")
+        count = np.bincount(flat, minlength=topo.n_verts)
+        start = np.concatenate([[0], np.cumsum(count)])[:-1]
+        vert = flat[order]
+        slot = np.arange(flat.size, dtype=np.int64) - start[vert]
+        width = max(min(int(count.max(initial=0)), 2 * MAX_TABLE_WIDTH), 1)
+        fits = slot < width
+        table = np.full((width, topo.n_verts), t, dtype=np.int64)
+        table[slot[fits], vert[fits]] = owner[order][fits]
+        cols = tuple(np.ascontiguousarray(tris[:, c]) for c in range(3))
+        cached = _vertex_tri_cache[topo] = (cols, table, vert[~fits], owner[order][~fits])
+    return cached
 
 
 def normalized(v: np.ndarray) -> np.ndarray:

@@ -71,7 +71,7 @@ class _Region:
     the weighted ones plus one ring. Every other vertex keeps its input position, so skipping it
     changes nothing; the one ring keeps Taubin's intermediate λ step exact for the μ step."""
 
-    rows: np.ndarray | None  # None: every vertex, in place without gathers
+    rows: np.ndarray | None  # None: every vertex plus the zero column, as whole contiguous arrays
     slots: list
     valid: list
     inv_valence: np.ndarray
@@ -86,6 +86,8 @@ class _Region:
         if s not in self.coeffs:
             a = (np.float32(s) * self.inv_valence).astype(np.float32)
             b = (np.float32(1.0) - np.float32(s) * self.moves).astype(np.float32)
+            if self.rows is None:
+                b[-1] = 0.0  # the zero column stays zero
             self.coeffs[s] = (a, b)
         return self.coeffs[s]
 
@@ -108,8 +110,15 @@ class Smoother:
         inv_valence = np.where(in_table, 1.0 / np.maximum(topo.valence, 1), 0.0).astype(np.float32)
         moves = in_table.astype(np.float32)  # loose and high-valence vertices: handled apart
         chain = np.flatnonzero(topo.boundary_chain)
-        self._all = _Region(None, slots, valid, inv_valence, moves, chain,
-                            topo.boundary_nbrs[chain, 0], topo.boundary_nbrs[chain, 1])
+        self._chain_a = topo.boundary_nbrs[chain, 0]
+        self._chain_b = topo.boundary_nbrs[chain, 1]
+        self._slots, self._valid = slots, valid
+        self._inv_valence, self._moves = inv_valence, moves
+        # The whole-mesh tables run over V + 1 columns (the zero column gathers itself with weight
+        # 0): whole C-contiguous arrays take half the time of strided [:, :V] views in np.take.
+        self._all = _Region(None, [np.append(sl, pad) for sl in slots], [np.append(va, 0.0).astype(np.float32) for va in valid],
+                            np.append(inv_valence, 0.0).astype(np.float32), np.append(moves, 0.0).astype(np.float32),
+                            chain, self._chain_a, self._chain_b)
         hv = topo.high_verts
         self._high = hv
         self._high_src = np.repeat(hv, np.diff(topo.high_ptr))
@@ -145,8 +154,8 @@ class Smoother:
         y = x.copy()
         reg = self._all if (w is None or on_iteration is not None) else self._region(w)
         if reg.rows is None:
-            w_r = w
-            keep = None if w is None else orig * (np.float32(1.0) - w)
+            w_r = None if w is None else np.append(w, np.float32(0.0))
+            keep = None if w is None else x * (np.float32(1.0) - w_r)
         else:
             w_r = w[reg.rows]
             keep = orig[:, reg.rows] * (np.float32(1.0) - w_r)
@@ -166,9 +175,8 @@ class Smoother:
                 self._project_to_boundary(orig, x, reg)
             if w is not None:
                 if reg.rows is None:
-                    body = x[:, :n]
-                    np.multiply(body, w_r, out=body)
-                    np.add(body, keep, out=body)
+                    np.multiply(x, w_r, out=x)
+                    np.add(x, keep, out=x)
                 else:
                     x[:, reg.rows] = x[:, reg.rows] * w_r + keep
             if on_iteration is not None:
@@ -182,18 +190,15 @@ class Smoother:
         grown = np.concatenate([active, [False]])[self.topo.padded_nbrs].any(axis=1) | active
         grown[self._high] = True  # high-valence vertices are computed apart, always
         rows = np.flatnonzero(grown)
-        a = self._all
-        chain_rows = np.flatnonzero(self._is_chain[rows])
-        chain = rows[chain_rows]
-        pos_in_chain = np.searchsorted(a.chain, chain)
-        return _Region(rows, [sl[rows] for sl in a.slots], [va[rows] for va in a.valid], a.inv_valence[rows],
-                       a.moves[rows], chain, a.chain_a[pos_in_chain], a.chain_b[pos_in_chain])
+        chain = rows[self._is_chain[rows]]
+        pos_in_chain = np.searchsorted(self._all.chain, chain)
+        return _Region(rows, [sl[rows] for sl in self._slots], [va[rows] for va in self._valid], self._inv_valence[rows],
+                       self._moves[rows], chain, self._chain_a[pos_in_chain], self._chain_b[pos_in_chain])
 
     def _uniform_step(self, x, s, out, reg: _Region):
         """out = x + s (mean of neighbours - x), for the region's vertices."""
-        n = self.n
         rows = reg.rows
-        acc = out[:, :n] if rows is None else np.empty((3, rows.size), np.float32)
+        acc = out if rows is None else np.empty((3, rows.size), np.float32)
         tmp = self._tmp(acc.shape[1])
         np.take(x, reg.slots[0], axis=1, out=acc, mode="clip")
         for idx in reg.slots[1:]:
@@ -201,7 +206,7 @@ class Smoother:
             np.add(acc, tmp, out=acc)
         a, b = reg.step_coeffs(s)
         np.multiply(acc, a, out=acc)
-        np.multiply(x[:, :n] if rows is None else x[:, rows], b, out=tmp)
+        np.multiply(x if rows is None else x[:, rows], b, out=tmp)
         np.add(acc, tmp, out=acc)
         if rows is not None:
             out[:, rows] = acc
@@ -212,11 +217,10 @@ class Smoother:
 
     def _fujiwara_step(self, x, s, out, reg: _Region):
         """out = x + s (Σ w_j x_j / Σ w_j - x) with w_j = 1 / |x_j - x|, from the current x."""
-        n = self.n
         rows = reg.rows
-        cur = x[:, :n] if rows is None else x[:, rows]
+        cur = x if rows is None else x[:, rows]
         m = cur.shape[1]
-        acc = out[:, :n] if rows is None else np.empty((3, m), np.float32)
+        acc = out if rows is None else np.empty((3, m), np.float32)
         acc.fill(0.0)
         wsum = np.zeros(m, dtype=np.float32)
         d = self._tmp(m)
