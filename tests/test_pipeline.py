@@ -241,3 +241,22 @@ def test_bad_input_gives_clear_errors():
         with pytest.raises(ValueError, match=word):
             make()
     assert set(PRESETS) == {"smooth-small-folds", "smooth-big-folds", "cleanup-crumpling", "smooth-all"}
+
+
+def test_spreading_and_weight_smoothing_through_a_high_valence_vertex():
+    from meshes import fan, lists_to_polygons, neighbour_sets
+    pos, faces = fan(64)
+    fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    nb = neighbour_sets(len(pos), faces)
+    seeds = np.zeros(len(pos), bool); seeds[5] = True
+    dist = weights.ring_distance(topo, seeds, 2)
+    assert set(np.flatnonzero(dist == 1)) == set(nb[5])
+    assert 0 in nb[5] and set(np.flatnonzero(dist == 2)) == set().union(*[nb[v] for v in nb[5]]) - set(nb[5]) - {5}
+    w0 = weights.spread(topo, seeds, 1, "LINEAR")
+    got = weights.smooth_weights(topo, w0, seeds, 3, lam=0.5)
+    ref = w0.astype(np.float64).copy()
+    for _ in range(3):  # full-mesh reference, vertex by vertex
+        ref = np.array([ref[i] + 0.5 * (np.mean(ref[n]) - ref[i]) if n else ref[i] for i, n in enumerate(nb)])
+        ref[seeds] = 1.0
+    np.testing.assert_allclose(got, ref, atol=1e-6)

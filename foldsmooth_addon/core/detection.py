@@ -12,9 +12,11 @@ hysteresis in ``weights`` use a lower leave threshold.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
-from .geometry import face_normals, normalized, vertex_normals
+from .geometry import face_normals_t, vertex_normals
 from .topology import Topology
 
 
@@ -35,31 +37,46 @@ def dihedral_angles(topo: Topology, positions) -> np.ndarray:
     oriented mesh), so a fold flipped inside out counts as a change. Boundary edges have one
     face and non-manifold edges (3+ faces) have no single dihedral angle: both are left out.
     """
-    p = np.asarray(positions, np.float32)
-    fn = normalized(face_normals(topo, p))
-    f0, f1 = topo.interior_edge_faces[:, 0], topo.interior_edge_faces[:, 1]
-    n0, n1 = fn[f0], fn[f1]
-    e = topo.edges[topo.interior_edges]
-    direction = normalized(p[e[:, 1]] - p[e[:, 0]])
-    direction[~topo.interior_edge_forward] *= -1
-    sin = np.einsum("ij,ij->i", np.cross(n0, n1), direction)
-    cos = np.einsum("ij,ij->i", n0, n1)
+    p_t = np.ascontiguousarray(np.asarray(positions, np.float32).T)
+    fn = face_normals_t(topo, p_t)
+    fn /= np.maximum(np.sqrt(np.einsum("ij,ij->j", fn, fn)), np.float32(1e-30))
+    f0, f1, u, v, sign = _interior_columns(topo)
+    n0 = np.take(fn, f0, axis=1, mode="clip")
+    n1 = np.take(fn, f1, axis=1, mode="clip")
+    d = np.take(p_t, v, axis=1, mode="clip") - np.take(p_t, u, axis=1, mode="clip")
+    d *= sign
+    cross = np.empty_like(n0)
+    for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(n0[i], n1[j], out=cross[c])
+        cross[c] -= n0[j] * n1[i]
+    length = np.maximum(np.sqrt(np.einsum("ij,ij->j", d, d)), np.float32(1e-30))
+    sin = np.einsum("ij,ij->j", cross, d) / length
+    cos = np.einsum("ij,ij->j", n0, n1)
     return np.arctan2(sin, cos).astype(np.float32)
 
 
-def angle_score(topo: Topology, positions, detection_mesh, ang_max: float, floor: float = 0.0) -> np.ndarray:
-    """Per-vertex max over its interior edges of |ang_d - ang_o| / ``ang_max``.
+_columns_cache: "weakref.WeakKeyDictionary[Topology, tuple]" = weakref.WeakKeyDictionary()
 
-    Only edges scoring above ``floor`` are scattered to their vertices (the others cannot change
-    any seed decision), which keeps the scatter small on cloth that is mostly flat.
-    """
+
+def _interior_columns(topo: Topology):
+    """Per topology: faces, edge ends and orientation sign of the interior edges, contiguous."""
+    cols = _columns_cache.get(topo)
+    if cols is None:
+        e = topo.edges[topo.interior_edges]
+        cols = _columns_cache[topo] = (
+            np.ascontiguousarray(topo.interior_edge_faces[:, 0]), np.ascontiguousarray(topo.interior_edge_faces[:, 1]),
+            np.ascontiguousarray(e[:, 0]), np.ascontiguousarray(e[:, 1]),
+            np.where(topo.interior_edge_forward, 1.0, -1.0).astype(np.float32))
+    return cols
+
+
+def angle_score(topo: Topology, positions, detection_mesh, ang_max: float) -> np.ndarray:
+    """Per-vertex max over its interior edges of |ang_d - ang_o| / ``ang_max``."""
     change = np.abs(dihedral_angles(topo, detection_mesh) - dihedral_angles(topo, positions))
     change = np.minimum(change, np.float32(2 * np.pi) - change)  # signed angles wrap at ±π
     diff = change / np.float32(ang_max)
     score = np.zeros(topo.n_verts, dtype=np.float32)
-    keep = np.flatnonzero(diff > floor)
-    if keep.size:
-        ends = topo.edges[topo.interior_edges[keep]]
-        np.maximum.at(score, ends[:, 0], diff[keep])
-        np.maximum.at(score, ends[:, 1], diff[keep])
+    edge, verts, first = topo.interior_incidence
+    if verts.size:
+        score[verts] = np.maximum.reduceat(diff[edge], first)
     return score

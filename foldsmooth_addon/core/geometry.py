@@ -9,15 +9,22 @@ import numpy as np
 from .topology import MAX_TABLE_WIDTH, Topology
 
 
-def face_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
-    """Area-weighted polygon normals (length = polygon area, summed over its fan triangles)."""
-    p = np.asarray(positions, dtype=np.float32)
-    t = topo.tris
-    tri_n = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]) * np.float32(0.5)
-    out = np.empty((topo.n_faces, 3), dtype=np.float32)
-    for c in range(3):
-        out[:, c] = np.bincount(topo.tri_face, weights=tri_n[:, c], minlength=topo.n_faces)
-    return out
+def face_normals_t(topo: Topology, p_t: np.ndarray) -> np.ndarray:
+    """Face normals as a (3, F) array from (3, V) positions (length = twice the polygon area)."""
+    c0, c1, c2 = topo.tri_columns
+    a = np.take(p_t, c0, axis=1, mode="clip")
+    e1 = np.take(p_t, c1, axis=1, mode="clip") - a
+    e2 = np.take(p_t, c2, axis=1, mode="clip") - a
+    n = np.empty_like(a)
+    for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(e1[i], e2[j], out=n[c])
+        n[c] -= e1[j] * e2[i]
+    k = topo.tris_per_face
+    if k == 1:
+        return n
+    if k:
+        return n.reshape(3, topo.n_faces, k).sum(axis=2)
+    return np.add.reduceat(n, topo.tri_face_start, axis=1)
 
 
 def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:

@@ -189,7 +189,7 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
             ang_ref = rest
         else:
             ang_ref = det
-        score = np.maximum(score, detection.angle_score(topo, p, ang_ref, settings.ang_max, floor=0.5))
+        score = np.maximum(score, detection.angle_score(topo, p, ang_ref, settings.ang_max))
     return score, det
 
 

@@ -90,14 +90,67 @@ class Topology:
 
     @cached_property
     def padded_nbrs(self) -> np.ndarray:
+        """``nbr_idx`` with padding slots pointing at index V (append a zero/False to gather)."""
         return np.where(self.nbr_valid, self.nbr_idx, self.n_verts)
+
+    def neighbours_of(self, verts: np.ndarray) -> np.ndarray:
+        """All neighbours of the given vertices (with repeats), in time proportional to their count."""
+        verts = np.asarray(verts, dtype=np.int64)
+        rows = self.padded_nbrs[verts]
+        out = rows[rows < self.n_verts]
+        if self.high_verts.size:
+            pos = np.searchsorted(self.high_verts, verts)
+            pos = np.minimum(pos, self.high_verts.size - 1)
+            hit = pos[self.high_verts[pos] == verts]
+            if hit.size:
+                starts, ends = self.high_ptr[hit], self.high_ptr[hit + 1]
+                lengths = ends - starts
+                offsets = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())
+                out = np.concatenate([out, self.high_nbrs[offsets]])
+        return out
+
+    @cached_property
+    def edge_columns(self):
+        """Contiguous (u, v) vertex columns of ``edges``, for np.take gathers."""
+        return np.ascontiguousarray(self.edges[:, 0]), np.ascontiguousarray(self.edges[:, 1])
+
+    @cached_property
+    def tri_columns(self):
+        """Contiguous corner columns of ``tris``, for np.take gathers."""
+        return tuple(np.ascontiguousarray(self.tris[:, c]) for c in range(3))
+
+    @cached_property
+    def tris_per_face(self) -> int:
+        """k when every polygon has k fan triangles (all triangles, all quads, ...), else 0."""
+        sizes = np.unique(self.face_size)
+        return int(sizes[0]) - 2 if sizes.size == 1 else 0
+
+    @cached_property
+    def tri_face_start(self) -> np.ndarray:
+        """First triangle of each polygon (triangles are grouped by polygon, in order)."""
+        tf = self.tri_face
+        return np.flatnonzero(np.concatenate([[True], tf[1:] != tf[:-1]])) if tf.size else np.zeros(0, np.int64)
+
+    @cached_property
+    def interior_incidence(self):
+        """(edge of each vertex-edge pair, vertices with an interior edge, their first pair):
+        lets a per-edge value be reduced per vertex with ``np.maximum.reduceat``."""
+        ends = self.edges[self.interior_edges]
+        verts = ends.T.ravel()
+        edge = np.tile(np.arange(self.interior_edges.size, dtype=np.int64), 2)
+        order = np.argsort(verts, kind="stable")
+        verts, edge = verts[order], edge[order]
+        first = np.flatnonzero(np.concatenate([[True], verts[1:] != verts[:-1]])) if verts.size else np.zeros(0, np.int64)
+        return edge, verts[first], first
 
     def mean_edge_length(self, positions: np.ndarray) -> float:
         """Mean length of the mesh's edges; 0.0 for a mesh without edges."""
         if self.edges.shape[0] == 0:
             return 0.0
-        p = np.asarray(positions, dtype=np.float64)
-        return float(np.linalg.norm(p[self.edges[:, 0]] - p[self.edges[:, 1]], axis=1).mean())
+        p = np.ascontiguousarray(np.asarray(positions, dtype=np.float32).T)
+        u, v = self.edge_columns
+        d = np.take(p, u, axis=1, mode="clip") - np.take(p, v, axis=1, mode="clip")
+        return float(np.sqrt(np.einsum("ij,ij->j", d, d)).mean(dtype=np.float64))
 
 
 def fingerprint(n_verts, face_start, face_size, corner_verts) -> tuple:

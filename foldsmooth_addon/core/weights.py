@@ -13,22 +13,17 @@ from .topology import Topology
 
 
 def ring_distance(topo: Topology, seeds: np.ndarray, rings: int) -> np.ndarray:
-    """Ring distance (0 at seeds, 1 for their neighbours, ...) up to ``rings``; -1 beyond."""
+    """Ring distance (0 at seeds, 1 for their neighbours, ...) up to ``rings``; -1 beyond.
+    A breadth-first front: the cost follows the grown region, not the mesh."""
     dist = np.full(topo.n_verts, -1, dtype=np.int64)
-    reached = np.asarray(seeds, bool).copy()
-    dist[reached] = 0
-    padded = topo.padded_nbrs
+    front = np.flatnonzero(np.asarray(seeds, bool))
+    dist[front] = 0
     for r in range(1, rings + 1):
-        flag = np.concatenate([reached, [False]])
-        grown = flag[padded].any(axis=1)
-        if topo.high_verts.size:
-            counts = np.add.reduceat(reached[topo.high_nbrs].astype(np.int64), topo.high_ptr[:-1])
-            grown[topo.high_verts] = counts > 0
-        new = grown & ~reached
-        if not new.any():
+        if front.size == 0:
             break
-        dist[new] = r
-        reached |= new
+        nb = topo.neighbours_of(front)
+        front = np.unique(nb[dist[nb] < 0])
+        dist[front] = r
     return dist
 
 
@@ -49,14 +44,38 @@ def spread(topo: Topology, seeds: np.ndarray, rings: int, falloff: str = "CONSTA
 
 
 def smooth_weights(topo: Topology, weights: np.ndarray, seeds: np.ndarray, iterations: int, lam: float = 0.5) -> np.ndarray:
-    """Laplacian-smooth a weight field for ``iterations`` while seeds are held at 1."""
+    """Laplacian-smooth a weight field for ``iterations`` while seeds are held at 1.
+
+    Only vertices within ``iterations`` rings of a non-zero weight can change, so only they are
+    computed."""
     w = np.asarray(weights, np.float32).copy()
     seeds = np.asarray(seeds, bool)
     w[seeds] = 1.0
+    if iterations <= 0 or not w.any():
+        return np.clip(w, 0.0, 1.0)
+    rows = np.flatnonzero(ring_distance(topo, w > 0, iterations) >= 0)
+    table = topo.padded_nbrs[rows]
+    cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
+    count = topo.nbr_valid[rows].sum(axis=1).astype(np.float32)
+    high = np.flatnonzero(np.isin(rows, topo.high_verts))
+    high_pos = np.searchsorted(topo.high_verts, rows[high])
+    count[high] = topo.valence[rows[high]]
+    has = count > 0
+    inv = np.where(has, 1.0 / np.maximum(count, 1), 0.0).astype(np.float32)
+    pinned = seeds[rows]
     lam = np.float32(lam)
+    padded = np.zeros(topo.n_verts + 1, np.float32)
     for _ in range(iterations):
-        w += lam * (topo.neighbour_mean(w) - w)
-        w[seeds] = 1.0
+        padded[:-1] = w
+        total = np.take(padded, cols[0], mode="clip")
+        for col in cols[1:]:
+            total += np.take(padded, col, mode="clip")
+        if high.size:
+            total[high] = np.add.reduceat(w[topo.high_nbrs], topo.high_ptr[:-1])[high_pos]
+        cur = w[rows]
+        new = np.where(has, cur + lam * (total * inv - cur), cur)
+        new[pinned] = 1.0
+        w[rows] = new
     return np.clip(w, 0.0, 1.0)
 
 
@@ -78,7 +97,7 @@ def blend_previous(w_f: np.ndarray, previous_w_f, amount: float) -> np.ndarray:
 def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: bool = False, factor: float = 1.0):
     """``w_s`` from the fold weight: ``BIG`` smooths detected folds (w_f), ``SMALL`` the rest
     (1 - w_f), ``ALL`` ignores detection; times the painted mask and the global factor.
-    Returns None where every vertex would get 1 (the smoother then skips the blend)."""
+    Returns None when every vertex gets 1 (the smoother then skips the blend)."""
     if target == "BIG":
         w = np.asarray(w_f, np.float32)
     elif target == "SMALL":
@@ -91,4 +110,4 @@ def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: boo
             raise ValueError(f"mask must have {n_verts} values, not {m.shape[0]}")
         w = w * (np.float32(1.0) - m if invert_mask else m)
     w = np.clip(w * np.float32(factor), 0.0, 1.0).astype(np.float32)
-    return None if target == "ALL" and mask is None and factor == 1.0 else w
+    return None if w.min(initial=1.0) >= 1.0 else w

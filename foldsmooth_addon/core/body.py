@@ -1,0 +1,710 @@
+"""Collision bodies in world space: triangles, pseudo-normals and a robust inside test.
+
+numpy only. A :class:`Body` is one triangle mesh in world space plus a *query*: an object with a
+small interface that finds the nearest triangle (the Blender side builds it on
+``mathutils.bvhtree.BVHTree``; :class:`BruteForceQuery` is a numpy reference for small meshes)::
+
+    query.nearest_face(points (N, 3) float64, max_dist: float) -> (N,) int64
+        index of the triangle nearest to each point, -1 where none lies within max_dist
+    query.ray_count(points (N, 3) float64, direction (3,) float64) -> (N,) int64    [optional]
+        number of surface crossings on the ray from each point (parity fallback; without it a
+        numpy count over all triangles is used)
+
+Only the triangle index crosses the interface: the nearest point, its distance, its *feature*
+(vertex, edge or face interior, from Ericson's Voronoi regions of that triangle) and the sign are
+computed here in float64, so the query stays thin and its float32 precision does not leak into
+the sign. Several bodies are a list of bodies; a vertex is inside the union.
+
+Inside test (``Body.classify``)
+-------------------------------
+*Closed* bodies (every edge has exactly two triangles, using it in opposite directions):
+
+1. **Far from the surface — column grid.** The body's box is cut into cubic cells of size ``h``;
+   a cell is *marked* if a triangle's bounding box touches it, so an unmarked cell holds no
+   surface. Vertical lines (one per column of cells, at a jittered point of the column) are
+   intersected with every triangle once per body; the signed crossings above a height give the
+   winding number there. A point in an unmarked cell has the winding number of its column at its
+   own height (the horizontal segment between them stays in the empty cell): exact, no query.
+2. **Near the surface — nearest feature.** The query finds the nearest triangle within
+   ``1.25 h``; the sign of ``(p - q) · N`` decides, with ``q`` the nearest point and ``N`` the
+   angle-weighted pseudo-normal of its feature (Bærentzen & Aanæs 2005: exact for the true
+   nearest point of a closed, consistently oriented manifold, unlike the face normal near edges
+   and corners). No triangle within ``1.25 h``: the ball of that radius is empty, so the point
+   has the sign of the column line through its cell, at its height.
+3. **Unsure** — the point lies on the surface (distance below ``eps``), or ``(p - q) / |p - q|``
+   is nearly perpendicular to ``N`` (|cos| < 0.05: thin parts, near-ties of the float32 query):
+   parity of ray crossings, majority of three fixed directions.
+
+A column whose signed crossings do not sum to zero (a line through an edge, a stray hole) is
+not trusted: its points take the nearest-feature path without a distance limit. Bodies with
+negative volume (inward normals) are flipped. Overlapping closed parts inside one body are fine
+for step 1 (winding ≠ 0) but break step 2 in the overlap: split them with
+:func:`split_components` into separate bodies (``body_query`` does).
+
+*Open or non-manifold* bodies (boundary edges, edges with three or more triangles, inconsistent
+orientation) have no inside in the strict sense. Fallback, documented: they are one-sided
+shells — a point is inside when it lies *behind* its nearest feature (against the pseudo-normal,
+boundary edges using their one face normal) and no farther than ``open_depth`` from it. Beyond
+``open_depth`` a point is outside. Bodies without triangles contain nothing. Never NaN: zero
+normals (degenerate triangles) give an unsure sign, decided by ray parity on closed bodies and
+"outside" on open ones.
+
+Certificates. Every exact answer also returns a radius ``r`` such that the answer holds for any
+point within ``r`` of the queried one (the distance to the surface is 1-Lipschitz): the
+collision resolver reuses answers between iterations without weakening its guarantee.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+#: |cos| below which the pseudo-normal sign is not trusted and ray parity decides.
+UNSURE_COS = 0.05
+#: Ray directions of the parity fallback (fixed, far from axes and from each other).
+RAY_DIRECTIONS = np.array(
+    [[0.26726124, 0.53452248, 0.80178373], [-0.70710678, 0.31622777, -0.63245553], [0.57735027, -0.78446454, 0.22645541]]
+)
+RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdims=True)
+#: Grid cells per body diagonal (at most) and the largest grid.
+GRID_CELLS_PER_DIAGONAL = 48
+MAX_GRID_CELLS = 1 << 21
+#: Query limit near the surface, in grid cells (≥ the farthest column point of a cell, 0.96 h).
+NEAR_LIMIT_CELLS = 1.25
+_JITTER = np.array([0.1273, -0.2191])  # column lines sit this far (× h) from cell centres
+_FEATURE_FACE, _FEATURE_EDGE, _FEATURE_VERTEX = 0, 1, 2
+
+
+@runtime_checkable
+class BodyQuery(Protocol):
+    """What the collision code needs from a spatial index over a body's triangles."""
+
+    def nearest_face(self, points: np.ndarray, max_dist: float) -> np.ndarray:
+        """Index of the nearest triangle per point (N,) int64; -1 where none within ``max_dist``."""
+        ...
+
+
+@dataclass
+class Classification:
+    """Exact inside answers for a set of points (see :meth:`Body.classify`)."""
+
+    inside: np.ndarray  # (M,) bool
+    radius: np.ndarray  # (M,) float64, the answer holds within this distance (0: not reusable)
+    face: np.ndarray  # (M,) int64, nearest triangle where known (always for inside points), else -1
+    nearest: np.ndarray  # (M, 3) float64, nearest surface point where face >= 0
+    normal: np.ndarray  # (M, 3) float64, unit outward push direction where face >= 0
+    depth: np.ndarray  # (M,) float64, distance to the surface for inside points, else 0
+    queried: int = 0  # points sent to the query (for statistics)
+
+
+class Body:
+    """One collision body: world-space triangles, pseudo-normals and the inside test.
+
+    ``verts`` (N, 3) and ``tris`` (T, 3) describe the mesh the ``query`` was built from (its face
+    indices refer to ``tris``). ``query=None`` uses :class:`BruteForceQuery` (small meshes only).
+    """
+
+    def __init__(self, verts, tris, query=None, name: str = ""):
+        self.name = name
+        self.verts = np.ascontiguousarray(verts, dtype=np.float64).reshape(-1, 3)
+        self.tris = np.ascontiguousarray(tris, dtype=np.int64).reshape(-1, 3)
+        if self.tris.size and (self.tris.min() < 0 or self.tris.max() >= len(self.verts)):
+            raise ValueError(f"body {name!r}: triangle refers to a vertex outside 0..{len(self.verts) - 1}")
+        if not np.isfinite(self.verts).all():
+            raise ValueError(f"body {name!r}: vertex positions contain NaN or infinite values")
+        self.query = query if query is not None else (BruteForceQuery(self.verts, self.tris) if self.n_tris else None)
+        self._grid = None
+        if self.n_tris == 0:
+            self.closed = False
+            self.lo = self.hi = np.zeros(3)
+            self.diag = 0.0
+            self.eps = 0.0
+            self.mean_edge = 0.0
+            return
+        used = np.zeros(len(self.verts), dtype=bool)
+        used[self.tris.ravel()] = True
+        used = self.verts[used]
+        self.lo, self.hi = used.min(axis=0), used.max(axis=0)
+        self.diag = float(np.linalg.norm(self.hi - self.lo))
+        scale = float(np.abs(np.concatenate([self.lo, self.hi])).max()) + self.diag
+        #: Distances below eps are "on the surface"; certificates are shortened by it (float32 query).
+        self.eps = max(8.0 * float(np.finfo(np.float32).eps) * scale, 1e-12)
+        self._topology()
+        self._normals()
+
+    @property
+    def n_tris(self) -> int:
+        return int(self.tris.shape[0])
+
+    @property
+    def empty(self) -> bool:
+        return self.n_tris == 0
+
+    # -- construction -----------------------------------------------------------------------
+
+    def _topology(self):
+        t, n = self.tris, len(self.verts)
+        src = t.ravel()
+        dst = t[:, [1, 2, 0]].ravel()
+        undirected = np.minimum(src, dst) * n + np.maximum(src, dst)
+        keys, inverse, counts = np.unique(undirected, return_inverse=True, return_counts=True)
+        inverse = inverse.ravel()
+        self.tri_edges = inverse.reshape(-1, 3)  # edge k of a triangle joins its corners k and k+1
+        self.edge_face_count = counts
+        self.n_edges = keys.size
+        # consistently oriented: an edge with two triangles is used once in each direction
+        forward = np.bincount(inverse, weights=(src < dst), minlength=keys.size)
+        consistent = (counts != 2) | (forward == 1)
+        self.closed = bool((counts == 2).all() and consistent.all())
+        self.manifold = bool((counts <= 2).all() and consistent.all())
+        self.mean_edge = float(_norm(self.verts[t[:, 1]] - self.verts[t[:, 0]]).mean())
+
+    def _normals(self):
+        v, t = self.verts, self.tris
+        a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+        e0, e1, e2 = b - a, c - b, a - c
+        raw = _cross(e0, -e2)
+        area2 = _norm(raw)
+        fn = _unit(raw)
+        self.orientation = 1.0
+        if self.closed:
+            volume = _dot(a, raw).sum() / 6.0
+            if volume < 0:
+                self.orientation = -1.0
+        fn = fn * self.orientation
+        self.face_normals = fn
+        self.face_area2 = area2
+        # angle-weighted vertex pseudo-normals (|e_i x e_j| is twice the area at every corner)
+        ang = np.stack([np.arctan2(area2, -_dot(e0, e2)), np.arctan2(area2, -_dot(e1, e0)),
+                        np.arctan2(area2, -_dot(e2, e1))], axis=1)
+        flat = t.ravel()
+        nv = len(v)
+        acc = np.empty((nv, 3))
+        for d in range(3):
+            acc[:, d] = np.bincount(flat, weights=(ang * fn[:, d:d + 1]).ravel(), minlength=nv)
+        self.vertex_normals = _unit(acc)
+        # edge pseudo-normals: the sum of the incident face normals (one face on boundary edges)
+        acc = np.empty((self.n_edges, 3))
+        edges = self.tri_edges.ravel()
+        for d in range(3):
+            acc[:, d] = np.bincount(edges, weights=np.repeat(fn[:, d], 3), minlength=self.n_edges)
+        self.edge_normals = _unit(acc)
+
+    @property
+    def grid(self):
+        """The column grid of a closed body (built on first use)."""
+        if self._grid is None and self.closed:
+            self._grid = _ColumnGrid(self)
+        return self._grid
+
+    @property
+    def near_limit(self) -> float:
+        """Query limit of the near-surface path of a closed body (in scene units)."""
+        return NEAR_LIMIT_CELLS * self.grid.h if self.closed else 0.0
+
+    # -- geometry ---------------------------------------------------------------------------
+
+    def in_box(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Points inside the body's bounding box grown by ``margin`` (nothing can be inside outside it)."""
+        if self.empty:
+            return np.zeros(len(points), dtype=bool)
+        lo, hi = self.lo - margin, self.hi + margin
+        p = points
+        m = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])
+        m &= (p[:, 1] >= lo[1]) & (p[:, 1] <= hi[1])
+        m &= (p[:, 2] >= lo[2]) & (p[:, 2] <= hi[2])
+        return m
+
+    def nearest_on(self, points: np.ndarray, faces: np.ndarray):
+        """Nearest point on the given triangles: (q, distance, feature pseudo-normal) in float64."""
+        p = np.asarray(points, dtype=np.float64)
+        t = self.tris[faces]
+        q, region = closest_point_on_triangles(p, self.verts[t[:, 0]], self.verts[t[:, 1]], self.verts[t[:, 2]])
+        normal = self.face_normals[faces].copy()
+        kind = _REGION_KIND[region]
+        local = _REGION_LOCAL[region]
+        e = kind == _FEATURE_EDGE
+        normal[e] = self.edge_normals[self.tri_edges[faces[e], local[e]]]
+        vtx = kind == _FEATURE_VERTEX
+        normal[vtx] = self.vertex_normals[t[vtx, local[vtx]]]
+        dist = _norm(p - q)
+        return q, dist, normal
+
+    def side(self, points, q, dist, normal):
+        """Pseudo-normal sign: (behind the surface, sure) per point."""
+        d = np.einsum("ij,ij->i", points - q, normal)
+        sure = (dist > self.eps) & (np.abs(d) >= UNSURE_COS * dist)
+        return d < 0, sure
+
+    def ray_parity_inside(self, points: np.ndarray) -> np.ndarray:
+        """Inside by ray parity, majority of three directions (closed bodies)."""
+        if len(points) == 0:
+            return np.zeros(0, dtype=bool)
+        counter = getattr(self.query, "ray_count", None)
+        votes = np.zeros(len(points), dtype=np.int64)
+        for direction in RAY_DIRECTIONS:
+            if counter is not None:
+                n = np.asarray(counter(points, direction), dtype=np.int64)
+            else:
+                n = ray_count_numpy(self.verts, self.tris, points, direction)
+            votes += n % 2
+        return votes >= 2
+
+    # -- the inside test ----------------------------------------------------------------------
+
+    def classify(self, points, open_depth: float = 0.0, need_nearest: bool = True) -> Classification:
+        """Exact inside answers (see the module docstring) for points (M, 3).
+
+        Inside points always get their nearest surface point, push direction and depth when
+        ``need_nearest``. ``open_depth`` is the one-sided depth of open bodies.
+        """
+        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        m = len(p)
+        res = Classification(
+            inside=np.zeros(m, dtype=bool), radius=np.zeros(m), face=np.full(m, -1, dtype=np.int64),
+            nearest=p.copy(), normal=np.zeros((m, 3)), depth=np.zeros(m),
+        )
+        if m == 0 or self.empty:
+            res.radius[:] = np.inf
+            return res
+        if self.closed:
+            self._classify_closed(p, res, need_nearest)
+        else:
+            self._classify_open(p, res, float(open_depth))
+        return res
+
+    def classify_far(self, points):
+        """The grid part of the test alone (no query): (answered (M,) bool, inside, radius).
+
+        Answers the points of a closed body that lie in an empty cell of a trusted column; other
+        points (and every point of an open body) are left unanswered.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        far = np.zeros(len(p), dtype=bool)
+        inside = np.zeros(len(p), dtype=bool)
+        radius = np.zeros(len(p))
+        if not self.closed or len(p) == 0:
+            return far, inside, radius
+        g = self.grid
+        cell, col = g.cell_of(p)
+        far = ~g.marked[cell] & g.col_ok[col]
+        fi = np.flatnonzero(far)
+        if fi.size:
+            inside[fi] = g.winding(p[fi], col[fi]) != 0
+            radius[fi] = g.free_radius(p[fi], cell[fi])
+        return far, inside, radius
+
+    def nearest(self, points, max_dist: float = np.inf):
+        """Nearest surface point by the query: (face (-1: none within max_dist), q, distance, normal)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        face = np.asarray(self.query.nearest_face(p, max_dist), dtype=np.int64)
+        q, dist, normal = p.copy(), np.full(len(p), np.inf), np.zeros((len(p), 3))
+        hit = face >= 0
+        if hit.any():
+            q[hit], dist[hit], normal[hit] = self.nearest_on(p[hit], face[hit])
+        return face, q, dist, normal
+
+    def _classify_closed(self, p, res, need_nearest):
+        g = self.grid
+        far, inside, radius = self.classify_far(p)
+        fi = np.flatnonzero(far)
+        res.inside[fi] = inside[fi]
+        res.radius[fi] = radius[fi]
+        deep = fi[inside[fi]]  # inside, far from the surface: their nearest point comes below
+        near = np.flatnonzero(~far)
+        if near.size:
+            limit = self.near_limit
+            face = np.asarray(self.query.nearest_face(p[near], limit), dtype=np.int64)
+            res.queried += near.size
+            hit = face >= 0
+            self._nearest_and_sign(p, res, near[hit], face[hit])
+            miss = near[~hit]
+            _, col = g.cell_of(p[miss])
+            ok = g.col_ok[col]
+            mi = miss[ok]
+            if mi.size:
+                res.inside[mi] = g.winding(p[mi], col[ok]) != 0
+                res.radius[mi] = limit - self.eps
+                deep = np.concatenate([deep, mi[res.inside[mi]]])
+            unknown = miss[~ok]
+            if unknown.size:
+                face = np.asarray(self.query.nearest_face(p[unknown], np.inf), dtype=np.int64)
+                res.queried += unknown.size
+                self._nearest_and_sign(p, res, unknown, face)
+        if need_nearest and deep.size:
+            face = np.asarray(self.query.nearest_face(p[deep], np.inf), dtype=np.int64)
+            res.queried += deep.size
+            q, dist, normal = self.nearest_on(p[deep], face)
+            self._store_inside(p, res, deep, face, q, dist, normal)
+
+    def _nearest_and_sign(self, p, res, idx, face):
+        if idx.size == 0:
+            return
+        q, dist, normal = self.nearest_on(p[idx], face)
+        behind, sure = self.side(p[idx], q, dist, normal)
+        unsure = ~sure
+        if unsure.any():
+            behind[unsure] = self.ray_parity_inside(p[idx[unsure]])
+        res.inside[idx] = behind
+        res.radius[idx] = np.maximum(dist - self.eps, 0.0)
+        res.face[idx] = face
+        res.nearest[idx] = q
+        out = (p[idx] - q) * np.where(behind, -1.0, 1.0)[:, None]
+        res.normal[idx] = _push_direction(out, dist, normal, self.eps)
+        res.depth[idx] = np.where(behind, dist, 0.0)
+
+    def _store_inside(self, p, res, idx, face, q, dist, normal):
+        res.face[idx] = face
+        res.nearest[idx] = q
+        res.normal[idx] = _push_direction(q - p[idx], dist, normal, self.eps)
+        res.depth[idx] = dist
+
+    def _classify_open(self, p, res, open_depth):
+        # One-sided shell: behind the nearest feature and within open_depth. Answers are only
+        # reusable (radius > 0) where the point is farther than open_depth from the surface.
+        limit = 2.0 * open_depth
+        face = np.asarray(self.query.nearest_face(p, limit), dtype=np.int64) if limit > 0 else np.full(len(p), -1)
+        res.queried += len(p) if limit > 0 else 0
+        hit = face >= 0
+        res.radius[~hit] = max(open_depth - self.eps, 0.0)
+        hi = np.flatnonzero(hit)
+        if hi.size == 0:
+            return
+        q, dist, normal = self.nearest_on(p[hi], face[hit])
+        behind, sure = self.side(p[hi], q, dist, normal)
+        inside = behind & sure & (dist <= open_depth)
+        res.inside[hi] = inside
+        res.radius[hi] = np.where(dist > open_depth, dist - open_depth - self.eps, 0.0).clip(0.0)
+        res.face[hi] = face[hit]
+        res.nearest[hi] = q
+        out = (p[hi] - q) * np.where(inside, -1.0, 1.0)[:, None]
+        res.normal[hi] = _push_direction(out, dist, normal, self.eps)
+        res.depth[hi] = np.where(inside, dist, 0.0)
+
+    def approximate(self, points, faces, open_depth: float = 0.0):
+        """Inside answers against known triangles only (no query): for reuse between iterations.
+
+        Not exact (the nearest triangle may have changed); never used for the final guarantee.
+        Returns (inside, nearest, push direction, depth).
+        """
+        p = np.asarray(points, dtype=np.float64)
+        q, dist, normal = self.nearest_on(p, faces)
+        behind, sure = self.side(p, q, dist, normal)
+        inside = behind & sure
+        if not self.closed:
+            inside &= dist <= open_depth
+        out = (p - q) * np.where(inside, -1.0, 1.0)[:, None]
+        return inside, q, _push_direction(out, dist, normal, self.eps), np.where(inside, dist, 0.0)
+
+
+class _ColumnGrid:
+    """Cells marked where the surface may be, and the winding number along vertical lines."""
+
+    def __init__(self, body: Body):
+        v, t = body.verts, body.tris
+        ext = np.maximum(body.hi - body.lo, 0.0)
+        h = max(body.diag / GRID_CELLS_PER_DIAGONAL, body.mean_edge, 1e-9)
+        while np.prod(np.ceil(ext / h) + 3) > MAX_GRID_CELLS:
+            h *= 1.25
+        self.h = h
+        self.lo = body.lo - h
+        self.dims = (np.ceil(ext / h).astype(np.int64) + 3)
+        nx, ny, nz = (int(d) for d in self.dims)
+        self.marked = np.zeros(nx * ny * nz, dtype=bool)
+        a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+        pad = body.eps
+        mn = np.minimum(np.minimum(a, b), c) - pad
+        mx = np.maximum(np.maximum(a, b), c) + pad
+        i0 = np.clip(np.floor((mn - self.lo) / h).astype(np.int64), 0, self.dims - 1)
+        i1 = np.clip(np.floor((mx - self.lo) / h).astype(np.int64), 0, self.dims - 1)
+        self._mark_boxes(i0, i1)
+        self._columns(a, b, c, body.orientation)
+
+    def _mark_boxes(self, i0, i1):
+        nx, ny, nz = (int(d) for d in self.dims)
+        ext = i1 - i0 + 1
+        small = (ext[:, 0] <= 2) & (ext[:, 1] <= 2) & (ext[:, 2] <= 2)
+        if small.any():  # boxes of at most 2 x 2 x 2 cells: their eight corners cover them
+            a0, a1 = i0[small], i1[small]
+            for dx in (0, 1):
+                ix = np.minimum(a0[:, 0] + dx, a1[:, 0]) * ny
+                for dy in (0, 1):
+                    ixy = (ix + np.minimum(a0[:, 1] + dy, a1[:, 1])) * nz
+                    for dz in (0, 1):
+                        self.marked[ixy + np.minimum(a0[:, 2] + dz, a1[:, 2])] = True
+        rest = np.flatnonzero(~small)
+        if rest.size == 0:
+            return
+        count = ext[rest, 0] * ext[rest, 1] * ext[rest, 2]
+        big = count > 64
+        marked3 = self.marked.reshape(nx, ny, nz)
+        for k in rest[big]:  # few large triangles: slices
+            marked3[i0[k, 0]:i1[k, 0] + 1, i0[k, 1]:i1[k, 1] + 1, i0[k, 2]:i1[k, 2] + 1] = True
+        rest, cs = rest[~big], count[~big]
+        total = int(cs.sum())
+        if total == 0:
+            return
+        rep = np.repeat(rest, cs)
+        off = np.arange(total) - np.repeat(np.cumsum(cs) - cs, cs)
+        ey, ez = ext[rep, 1], ext[rep, 2]
+        dx, dy, dz = off // (ey * ez), (off // ez) % ey, off % ez
+        cells = ((i0[rep, 0] + dx) * ny + (i0[rep, 1] + dy)) * nz + (i0[rep, 2] + dz)
+        self.marked[cells] = True
+
+    def _columns(self, a, b, c, orientation):
+        nx, ny, _ = (int(d) for d in self.dims)
+        h = self.h
+        base = self.lo[:2] + (0.5 + _JITTER) * h  # column (i, j) is at base + (i, j) h
+        mn = np.minimum(np.minimum(a[:, :2], b[:, :2]), c[:, :2])
+        mx = np.maximum(np.maximum(a[:, :2], b[:, :2]), c[:, :2])
+        c0 = np.clip(np.ceil((mn - base) / h).astype(np.int64), 0, [nx, ny])
+        c1 = np.clip(np.floor((mx - base) / h).astype(np.int64), -1, [nx - 1, ny - 1])
+        ext = np.maximum(c1 - c0 + 1, 0)
+        count = ext[:, 0] * ext[:, 1]
+        total = int(count.sum())
+        rep = np.repeat(np.arange(len(a)), count)
+        off = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+        ci = c0[rep, 0] + off // np.maximum(ext[rep, 1], 1)
+        cj = c0[rep, 1] + off % np.maximum(ext[rep, 1], 1)
+        px, py = base[0] + ci * h, base[1] + cj * h
+        A, B, C = a[rep], b[rep], c[rep]
+        area = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])
+        w0 = (C[:, 0] - B[:, 0]) * (py - B[:, 1]) - (C[:, 1] - B[:, 1]) * (px - B[:, 0])  # weight of A
+        w1 = (A[:, 0] - C[:, 0]) * (py - C[:, 1]) - (A[:, 1] - C[:, 1]) * (px - C[:, 0])  # weight of B
+        w2 = (B[:, 0] - A[:, 0]) * (py - A[:, 1]) - (B[:, 1] - A[:, 1]) * (px - A[:, 0])  # weight of C
+        sgn = np.sign(area)
+        hit = (sgn != 0) & (w0 * sgn > 0) & (w1 * sgn > 0) & (w2 * sgn > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = (w0 * A[:, 2] + w1 * B[:, 2] + w2 * C[:, 2]) / area
+        col = (ci * ny + cj)[hit]
+        z = z[hit]
+        s = (sgn[hit] * orientation).astype(np.int64)
+        ncol = nx * ny
+        self.col_ok = np.bincount(col, weights=s, minlength=ncol) == 0
+        self.zlo = self.lo[2] - h
+        self.span = float(self.dims[2] + 4) * h
+        key = col * self.span + np.clip(z - self.zlo, 0.0, self.span * 0.999)
+        order = np.argsort(key, kind="stable")
+        self.keys = key[order]
+        self.csum = np.concatenate([[0], np.cumsum(s[order])])
+        self.col_end = np.cumsum(np.bincount(col, minlength=ncol))
+
+    def cell_of(self, p):
+        ijk = np.clip(np.floor((p - self.lo) / self.h).astype(np.int64), 0, self.dims - 1)
+        ny, nz = int(self.dims[1]), int(self.dims[2])
+        col = ijk[:, 0] * ny + ijk[:, 1]
+        return col * nz + ijk[:, 2], col
+
+    def winding(self, p, col):
+        """Winding number at height p.z on the column line ``col`` (signed crossings above)."""
+        kq = col * self.span + np.clip(p[:, 2] - self.zlo, 0.0, self.span * 0.999)
+        pos = np.searchsorted(self.keys, kq, side="right")
+        return self.csum[self.col_end[col]] - self.csum[pos]
+
+    def free_radius(self, p, cell):
+        """Distance from each point to the faces of its (empty) cell."""
+        nz, ny = int(self.dims[2]), int(self.dims[1])
+        k = cell % nz
+        j = (cell // nz) % ny
+        i = cell // (nz * ny)
+        r = np.full(len(p), np.inf)
+        for axis, ii in enumerate((i, j, k)):
+            lo = self.lo[axis] + ii * self.h
+            x = p[:, axis]
+            r = np.minimum(r, np.minimum(x - lo, lo + self.h - x))
+        return np.maximum(r, 0.0)
+
+
+# -- nearest point on triangles (Ericson, Real-Time Collision Detection 5.1.5), vectorised ------
+
+# region codes: 0 face, 1 vertex A, 2 vertex B, 3 vertex C, 4 edge AB, 5 edge BC, 6 edge CA
+_REGION_KIND = np.array([_FEATURE_FACE, _FEATURE_VERTEX, _FEATURE_VERTEX, _FEATURE_VERTEX,
+                         _FEATURE_EDGE, _FEATURE_EDGE, _FEATURE_EDGE])
+_REGION_LOCAL = np.array([0, 0, 1, 2, 0, 1, 2])  # corner index, or edge index k (corners k, k+1)
+
+
+def closest_point_on_triangles(p, a, b, c):
+    """Nearest point on triangle (a, b, c) to p, row by row: (q (M, 3), region code (M,))."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    bp = p - b
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    cp = p - c
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v = np.where(denom != 0, vb / denom, 0.0)
+        w = np.where(denom != 0, vc / denom, 0.0)
+        q = a + ab * v[:, None] + ac * w[:, None]
+        region = np.zeros(len(p), dtype=np.int64)
+        # later assignments take precedence, in Ericson's order reversed
+        m = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+        t = np.where(m, (d4 - d3) / np.where(m, (d4 - d3) + (d5 - d6), 1.0), 0.0)
+        q = np.where(m[:, None], b + (c - b) * t[:, None], q)
+        region[m] = 5
+        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        t = np.where(m, d2 / np.where(m, d2 - d6, 1.0), 0.0)
+        q = np.where(m[:, None], a + ac * t[:, None], q)
+        region[m] = 6
+        m = (d6 >= 0) & (d5 <= d6)
+        q = np.where(m[:, None], c, q)
+        region[m] = 3
+        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        t = np.where(m, d1 / np.where(m, d1 - d3, 1.0), 0.0)
+        q = np.where(m[:, None], a + ab * t[:, None], q)
+        region[m] = 4
+        m = (d3 >= 0) & (d4 <= d3)
+        q = np.where(m[:, None], b, q)
+        region[m] = 2
+        m = (d1 <= 0) & (d2 <= 0)
+        q = np.where(m[:, None], a, q)
+        region[m] = 1
+    bad = ~np.isfinite(q[:, 0] + q[:, 1] + q[:, 2])  # degenerate triangle: its first corner
+    if bad.any():
+        q[bad] = a[bad]
+        region[bad] = 1
+    return q, region
+
+
+# -- reference queries ---------------------------------------------------------------------------
+
+
+class BruteForceQuery:
+    """numpy nearest-triangle and ray-crossing queries over all triangles (small meshes, tests)."""
+
+    def __init__(self, verts, tris, chunk_pairs: int = 1 << 18):
+        self.verts = np.asarray(verts, dtype=np.float64)
+        self.tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+        self.chunk_pairs = chunk_pairs
+
+    def nearest_face(self, points, max_dist):
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.full(len(p), -1, dtype=np.int64)
+        nt = len(self.tris)
+        if nt == 0 or len(p) == 0:
+            return out
+        a, b, c = (self.verts[self.tris[:, k]] for k in range(3))
+        step = max(1, self.chunk_pairs // nt)
+        for s in range(0, len(p), step):
+            pc = p[s:s + step]
+            n = len(pc)
+            pp = np.repeat(pc, nt, axis=0)
+            q, _ = closest_point_on_triangles(pp, np.tile(a, (n, 1)), np.tile(b, (n, 1)), np.tile(c, (n, 1)))
+            d2 = np.einsum("ij,ij->i", pp - q, pp - q).reshape(n, nt)
+            best = d2.argmin(axis=1)
+            ok = d2[np.arange(n), best] <= float(max_dist) ** 2 if np.isfinite(max_dist) else np.ones(n, bool)
+            out[s:s + n] = np.where(ok, best, -1)
+        return out
+
+    def ray_count(self, points, direction):
+        return ray_count_numpy(self.verts, self.tris, points, direction)
+
+
+def ray_count_numpy(verts, tris, points, direction, chunk_pairs: int = 1 << 18):
+    """Crossings of the rays ``points + t direction`` (t > 0) with the triangles (Möller–Trumbore)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(direction, dtype=np.float64)
+    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    counts = np.zeros(len(p), dtype=np.int64)
+    if len(t) == 0 or len(p) == 0:
+        return counts
+    v0 = verts[t[:, 0]]
+    e1 = verts[t[:, 1]] - v0
+    e2 = verts[t[:, 2]] - v0
+    pv = np.cross(d, e2)
+    det = _dot(e1, pv)
+    ok = np.abs(det) > 1e-300
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    step = max(1, chunk_pairs // len(t))
+    for s in range(0, len(p), step):
+        pc = p[s:s + step]
+        tv = pc[:, None, :] - v0[None]
+        u = np.einsum("ntk,tk->nt", tv, pv) * inv
+        qv = np.cross(tv, e1[None])
+        v = (qv @ d) * inv
+        tt = np.einsum("ntk,tk->nt", qv, e2) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 0)
+        counts[s:s + step] = hit.sum(axis=1)
+    return counts
+
+
+# -- helpers --------------------------------------------------------------------------------------
+
+
+def split_components(verts, tris, max_components: int = 16):
+    """Split a triangle mesh into its edge-connected parts: list of (verts, tris).
+
+    Overlapping closed parts of one object are then separate bodies (their union is handled by
+    the resolver). More than ``max_components`` parts, or one part: the mesh is returned whole.
+    """
+    v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    if len(t) == 0:
+        return [(v, t)]
+    label = _component_labels(len(v), t)
+    tri_label = label[t[:, 0]]
+    roots, tri_comp = np.unique(tri_label, return_inverse=True)
+    if roots.size <= 1 or roots.size > max_components:
+        return [(v, t)]
+    parts = []
+    for k in range(roots.size):
+        sub = t[tri_comp == k]
+        used, local = np.unique(sub, return_inverse=True)
+        parts.append((v[used], local.reshape(-1, 3)))
+    return parts
+
+
+def _component_labels(n, tris):
+    """Connected components of vertices joined by triangle edges (min-label with pointer jumping)."""
+    label = np.arange(n, dtype=np.int64)
+    u = tris.ravel()
+    w = tris[:, [1, 2, 0]].ravel()
+    while True:
+        m = np.minimum(label[u], label[w])
+        new = label.copy()
+        np.minimum.at(new, u, m)
+        np.minimum.at(new, w, m)
+        new = new[new]
+        while True:
+            jumped = new[new]
+            if np.array_equal(jumped, new):
+                break
+            new = jumped
+        if np.array_equal(new, label):
+            return label
+        label = new
+
+
+def _push_direction(out, dist, normal, eps):
+    """Unit vector from the point to the outside: along ``out`` unless the point is on the surface."""
+    use = dist > eps
+    d = np.where(use[:, None], out / np.maximum(dist, eps)[:, None], normal)
+    return _unit(d)
+
+
+def _dot(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _norm(v):
+    """Row lengths of (N, 3) (faster than np.linalg.norm(axis=1) for short rows)."""
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _cross(u, v):
+    out = np.empty_like(u)
+    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    return out
+
+
+def _unit(v):
+    n = _norm(v)
+    ok = n > 0
+    return v * np.where(ok, 1.0 / np.where(ok, n, 1.0), 0.0)[:, None]
