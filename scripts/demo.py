@@ -192,8 +192,13 @@ def main(argv=None):
     after_obj = output_object("Cloth_FoldSmooth", cloth, last.positions)
     weight_obj = output_object("Cloth_FoldWeight", cloth, last.positions, last.w_f)
     cloth.hide_render = False
-    bpy.ops.object.camera_add(location=(1.75, -2.0, 1.55), rotation=(1.02, 0, 0.72))
+    bpy.ops.object.camera_add(location=(2.0, -2.3, 1.8))
     scene.camera = bpy.context.object
+    target = bpy.data.objects.new("CameraTarget", None)
+    target.location = (0.05, 0.0, 0.3)
+    scene.collection.objects.link(target)
+    aim = scene.camera.constraints.new("TRACK_TO")
+    aim.target, aim.track_axis, aim.up_axis = target, "TRACK_NEGATIVE_Z", "UP_Y"
     keep = {"Body_Sphere", "Body_Box", "Floor"}
     render(scene, args.out / "before.png", keep | {"Cloth"})
     render(scene, args.out / "after.png", keep | {after_obj.name})
