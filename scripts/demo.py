@@ -29,7 +29,7 @@ from foldsmooth_addon.body_query import bodies_from  # noqa: E402
 from foldsmooth_addon.core.collision import CollisionSettings  # noqa: E402
 from foldsmooth_addon.core.pipeline import run_layer  # noqa: E402
 from foldsmooth_addon.core.presets import PRESETS, preset_layer  # noqa: E402
-from foldsmooth_addon.core.topology import Topology  # noqa: E402
+from foldsmooth_addon.core.topology import topology_for  # noqa: E402
 
 
 def build_scene(res: int, frames: int):
@@ -83,7 +83,7 @@ def topology_of(mesh):
     mesh.polygons.foreach_get("loop_start", start)
     mesh.polygons.foreach_get("loop_total", total)
     mesh.attributes[".corner_vert"].data.foreach_get("value", corners)
-    return Topology.from_polygons(len(mesh.vertices), start, total, corners)
+    return topology_for(len(mesh.vertices), start, total, corners)
 
 
 def roughness(topo, p):

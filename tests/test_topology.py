@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from foldsmooth_addon.core.topology import MAX_TABLE_WIDTH, Topology
+from foldsmooth_addon.core.topology import MAX_TABLE_WIDTH, Topology, topology_for
 from meshes import fan, grid, lists_to_polygons, neighbour_sets, ngon_disk
 
 
@@ -84,3 +84,13 @@ def test_fingerprint_tracks_topology():
     cv2 = cv.copy(); cv2[[0, 1]] = cv2[[1, 0]]
     c = Topology.from_polygons(len(pos), fs, fz, cv2)
     assert a.fingerprint == b.fingerprint != c.fingerprint
+
+
+def test_topology_for_reuses_until_the_topology_changes():
+    pos, fs, fz, cv = grid(6, 6)
+    a = topology_for(len(pos), fs, fz, cv)
+    assert topology_for(len(pos), fs.astype(np.int32), fz, cv.astype(np.int32)) is a
+    cv2 = cv.copy(); cv2[[0, 1]] = cv2[[1, 0]]
+    b = topology_for(len(pos), fs, fz, cv2)
+    assert b is not a and b.fingerprint != a.fingerprint
+    assert topology_for(len(pos), fs, fz, cv) is a

@@ -9,6 +9,7 @@ handled separately, so one pole does not make the whole table wide.
 from __future__ import annotations
 
 import zlib
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -153,9 +154,29 @@ class Topology:
         return float(np.sqrt(np.einsum("ij,ij->j", d, d)).mean(dtype=np.float64))
 
 
+_CACHE: "OrderedDict[tuple, Topology]" = OrderedDict()
+CACHE_SIZE = 8
+
+
+def topology_for(n_verts, face_start, face_size, corner_verts) -> Topology:
+    """The Topology of this polygon data, built once and reused while the data is unchanged
+    (a small LRU keyed by :func:`fingerprint`, so per-frame callers pay a checksum, not a build)."""
+    key = fingerprint(n_verts, face_start, face_size, corner_verts)
+    topo = _CACHE.get(key)
+    if topo is None:
+        topo = Topology.from_polygons(n_verts, face_start, face_size, corner_verts)
+        _CACHE[key] = topo
+        while len(_CACHE) > CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    else:
+        _CACHE.move_to_end(key)
+    return topo
+
+
 def fingerprint(n_verts, face_start, face_size, corner_verts) -> tuple:
     """Cheap identity of a topology, to decide whether a cached Topology is still valid."""
     crc = zlib.crc32(np.ascontiguousarray(corner_verts, dtype=np.int64).tobytes())
+    crc = zlib.crc32(np.ascontiguousarray(face_start, dtype=np.int64).tobytes(), crc)
     crc = zlib.crc32(np.ascontiguousarray(face_size, dtype=np.int64).tobytes(), crc)
     return (int(n_verts), int(len(face_size)), int(len(corner_verts)), crc)
 
