@@ -60,9 +60,10 @@ def parse_args(argv):
     ap.add_argument("--sizes", default="10k,100k,400k",
                     help="comma-separated vertex counts (k/m suffixes allowed); default 10k,100k,400k")
     ap.add_argument("--iterations", default="1,10,50", help="iteration counts; default 1,10,50")
-    ap.add_argument("--repeats", type=int, default=7, help="timed runs per measurement (median); default 7")
+    ap.add_argument("--repeats", type=int, default=7, help="rounds: timed runs per case, interleaved (median); default 7")
     ap.add_argument("--quick", action="store_true", help="small run: sizes 2.5k,10k and 3 repeats")
-    ap.add_argument("--methods", default="LAPLACIAN,FUJIWARA,TAUBIN,DELTA_MUSH")
+    ap.add_argument("--methods", default="LAPLACIAN,FUJIWARA,TAUBIN,DELTA_MUSH",
+                    help="comma-separated FoldSmooth methods; default all four")
     ap.add_argument("--json", type=Path, help="also write the results to this JSON file")
     args = ap.parse_args(argv)
     if args.quick:

@@ -51,7 +51,13 @@ normals (degenerate triangles) give an unsure sign, decided by ray parity on clo
 
 Certificates. Every exact answer also returns a radius ``r`` such that the answer holds for any
 point within ``r`` of the queried one (the distance to the surface is 1-Lipschitz): the
-collision resolver reuses answers between iterations without weakening its guarantee.
+collision resolver reuses answers between iterations without weakening its guarantee. Empty
+cells count the levels of empty cells around them, so far points get large radii.
+
+API: ``Body(verts, tris, query=None, name="", like=None)``; ``classify(points, open_depth=0,
+need_nearest=True) -> Classification`` (inside, radius, face, nearest, normal, depth, dist,
+margin, queried); ``classify_far(points)`` (the grid part alone); ``nearest(points, max_dist)``;
+``nearest_on(points, faces)``; ``in_box(points)``; ``split_components(verts, tris)``.
 """
 
 from __future__ import annotations
@@ -63,6 +69,8 @@ import numpy as np
 
 #: |cos| below which the pseudo-normal sign is not trusted and ray parity decides.
 UNSURE_COS = 0.05
+#: Edges whose two triangles' normals differ by more than 30 degrees are sharp.
+SHARP_COS = np.cos(np.radians(30.0))
 #: Ray directions of the parity fallback (fixed, far from axes and from each other).
 RAY_DIRECTIONS = np.array(
     [[0.26726124, 0.53452248, 0.80178373], [-0.70710678, 0.31622777, -0.63245553], [0.57735027, -0.78446454, 0.22645541]]
@@ -71,6 +79,8 @@ RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdim
 #: Grid cells per body diagonal (at most) and the largest grid.
 GRID_CELLS_PER_DIAGONAL = 48
 MAX_GRID_CELLS = 1 << 21
+#: Levels of empty cells around the marked ones that the far-field certificates count.
+FREE_LEVELS = 4
 #: Query limit near the surface, in grid cells (≥ the farthest column point of a cell, 0.96 h).
 NEAR_LIMIT_CELLS = 1.25
 _JITTER = np.array([0.1273, -0.2191])  # column lines sit this far (× h) from cell centres
@@ -96,6 +106,8 @@ class Classification:
     nearest: np.ndarray  # (M, 3) float64, nearest surface point where face >= 0
     normal: np.ndarray  # (M, 3) float64, unit outward push direction where face >= 0
     depth: np.ndarray  # (M,) float64, distance to the surface for inside points, else 0
+    dist: np.ndarray  # (M,) float64, distance to ``nearest`` where face >= 0, else inf
+    margin: np.ndarray  # (M,) float64, distance of ``nearest`` from the edges of its triangle (0: on one)
     queried: int = 0  # points sent to the query (for statistics)
 
 
@@ -104,9 +116,11 @@ class Body:
 
     ``verts`` (N, 3) and ``tris`` (T, 3) describe the mesh the ``query`` was built from (its face
     indices refer to ``tris``). ``query=None`` uses :class:`BruteForceQuery` (small meshes only).
+    ``like``: a body with the same triangles (a deforming body on another frame), whose edge
+    tables are reused.
     """
 
-    def __init__(self, verts, tris, query=None, name: str = ""):
+    def __init__(self, verts, tris, query=None, name: str = "", like: "Body | None" = None):
         self.name = name
         self.verts = np.ascontiguousarray(verts, dtype=np.float64).reshape(-1, 3)
         self.tris = np.ascontiguousarray(tris, dtype=np.int64).reshape(-1, 3)
@@ -131,7 +145,12 @@ class Body:
         scale = float(np.abs(np.concatenate([self.lo, self.hi])).max()) + self.diag
         #: Distances below eps are "on the surface"; certificates are shortened by it (float32 query).
         self.eps = max(8.0 * float(np.finfo(np.float32).eps) * scale, 1e-12)
-        self._topology()
+        if like is not None and like.tris.shape == self.tris.shape and np.array_equal(like.tris, self.tris):
+            for key in ("tri_edges", "edge_face_count", "n_edges", "edge_faces", "closed", "manifold"):
+                setattr(self, key, getattr(like, key))
+            self.mean_edge = float(_norm(self.verts[self.tris[:, 1]] - self.verts[self.tris[:, 0]]).mean())
+        else:
+            self._topology()
         self._normals()
 
     @property
@@ -149,13 +168,24 @@ class Body:
         src = t.ravel()
         dst = t[:, [1, 2, 0]].ravel()
         undirected = np.minimum(src, dst) * n + np.maximum(src, dst)
-        keys, inverse, counts = np.unique(undirected, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
+        order = np.argsort(undirected, kind="stable")
+        key = undirected[order]
+        first = np.concatenate([[True], key[1:] != key[:-1]])
+        edge_sorted = np.cumsum(first) - 1
+        inverse = np.empty_like(edge_sorted)
+        inverse[order] = edge_sorted
+        starts = np.flatnonzero(first)
+        counts = np.diff(np.append(starts, key.size))
+        self.n_edges = starts.size
         self.tri_edges = inverse.reshape(-1, 3)  # edge k of a triangle joins its corners k and k+1
         self.edge_face_count = counts
-        self.n_edges = keys.size
+        #: the (first two) triangles of each edge, -1 where it has one
+        self.edge_faces = np.full((self.n_edges, 2), -1, dtype=np.int64)
+        self.edge_faces[:, 0] = order[starts] // 3
+        two = counts >= 2
+        self.edge_faces[two, 1] = order[starts[two] + 1] // 3
         # consistently oriented: an edge with two triangles is used once in each direction
-        forward = np.bincount(inverse, weights=(src < dst), minlength=keys.size)
+        forward = np.bincount(inverse, weights=(src < dst), minlength=self.n_edges)
         consistent = (counts != 2) | (forward == 1)
         self.closed = bool((counts == 2).all() and consistent.all())
         self.manifold = bool((counts <= 2).all() and consistent.all())
@@ -191,6 +221,12 @@ class Body:
         for d in range(3):
             acc[:, d] = np.bincount(edges, weights=np.repeat(fn[:, d], 3), minlength=self.n_edges)
         self.edge_normals = _unit(acc)
+        # sharp edges (and boundary edges) limit the tangent-plane shortcut of the resolver
+        ef = self.edge_faces
+        two = ef[:, 1] >= 0
+        cos = np.ones(self.n_edges)
+        cos[two] = _dot(fn[ef[two, 0]], fn[ef[two, 1]])
+        self.edge_sharp = ~two | (cos < SHARP_COS)
 
     @property
     def grid(self):
@@ -264,7 +300,8 @@ class Body:
         m = len(p)
         res = Classification(
             inside=np.zeros(m, dtype=bool), radius=np.zeros(m), face=np.full(m, -1, dtype=np.int64),
-            nearest=p.copy(), normal=np.zeros((m, 3)), depth=np.zeros(m),
+            nearest=p.copy(), normal=np.zeros((m, 3)), depth=np.zeros(m), dist=np.full(m, np.inf),
+            margin=np.zeros(m),
         )
         if m == 0 or self.empty:
             res.radius[:] = np.inf
@@ -273,7 +310,26 @@ class Body:
             self._classify_closed(p, res, need_nearest)
         else:
             self._classify_open(p, res, float(open_depth))
+        known = np.flatnonzero(res.face >= 0)
+        if known.size:
+            res.margin[known] = self.interior_margin(res.face[known], res.nearest[known])
         return res
+
+    def interior_margin(self, faces, q):
+        """Distance from points q on triangles ``faces`` to the nearest sharp or boundary edge of
+        their triangle (inf where it has none): how far its tangent plane stays a fair model."""
+        t = self.tris[faces]
+        out = np.full(len(q), np.inf)
+        for k in range(3):
+            sharp = self.edge_sharp[self.tri_edges[faces, k]]
+            if not sharp.any():
+                continue
+            a, b = self.verts[t[:, k]], self.verts[t[:, (k + 1) % 3]]
+            e = b - a
+            length = _norm(e)
+            d = _norm(_cross(q - a, e)) / np.where(length > 0, length, 1.0)
+            out = np.where(sharp, np.minimum(out, np.where(length > 0, d, 0.0)), out)
+        return out
 
     def classify_far(self, points):
         """The grid part of the test alone (no query): (answered (M,) bool, inside, radius).
@@ -354,12 +410,14 @@ class Body:
         out = (p[idx] - q) * np.where(behind, -1.0, 1.0)[:, None]
         res.normal[idx] = _push_direction(out, dist, normal, self.eps)
         res.depth[idx] = np.where(behind, dist, 0.0)
+        res.dist[idx] = dist
 
     def _store_inside(self, p, res, idx, face, q, dist, normal):
         res.face[idx] = face
         res.nearest[idx] = q
         res.normal[idx] = _push_direction(q - p[idx], dist, normal, self.eps)
         res.depth[idx] = dist
+        res.dist[idx] = dist
 
     def _classify_open(self, p, res, open_depth):
         # One-sided shell: behind the nearest feature and within open_depth. Answers are only
@@ -382,21 +440,48 @@ class Body:
         out = (p[hi] - q) * np.where(inside, -1.0, 1.0)[:, None]
         res.normal[hi] = _push_direction(out, dist, normal, self.eps)
         res.depth[hi] = np.where(inside, dist, 0.0)
+        res.dist[hi] = dist
 
     def approximate(self, points, faces, open_depth: float = 0.0):
-        """Inside answers against known triangles only (no query): for reuse between iterations.
+        """Inside answers against a known triangle and its neighbours only (no query).
 
-        Not exact (the nearest triangle may have changed); never used for the final guarantee.
-        Returns (inside, nearest, push direction, depth).
+        For reuse between iterations: the nearest point on ``faces`` or, where that point lies on
+        an edge or corner, on the triangles across it (one step of a walk over the surface). Not
+        exact (the nearest triangle may lie elsewhere); never used for the final guarantee.
+        Returns (inside, nearest, outward push direction, distance, face).
         """
         p = np.asarray(points, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64).copy()
+        t = self.tris[faces]
+        q, region = closest_point_on_triangles(p, self.verts[t[:, 0]], self.verts[t[:, 1]], self.verts[t[:, 2]])
+        d2 = _dot(p - q, p - q)
+        on_rim = np.flatnonzero(region > 0)
+        if on_rim.size:
+            local = _REGION_LOCAL[region[on_rim]]  # edge k; or corner k: edges k and k + 2
+            vtx = region[on_rim] < 4
+            for slot in (local, np.where(vtx, (local + 2) % 3, -1)):
+                ok = slot >= 0
+                rows = on_rim[ok]
+                e = self.tri_edges[faces[rows], slot[ok]]
+                ef = self.edge_faces[e]
+                other = np.where(ef[:, 0] == faces[rows], ef[:, 1], ef[:, 0])
+                has = other >= 0
+                rows, other = rows[has], other[has]
+                if rows.size == 0:
+                    continue
+                tt = self.tris[other]
+                q2, _ = closest_point_on_triangles(p[rows], self.verts[tt[:, 0]], self.verts[tt[:, 1]], self.verts[tt[:, 2]])
+                d2b = _dot(p[rows] - q2, p[rows] - q2)
+                better = d2b < d2[rows]
+                rb = rows[better]
+                q[rb], d2[rb], faces[rb] = q2[better], d2b[better], other[better]
         q, dist, normal = self.nearest_on(p, faces)
         behind, sure = self.side(p, q, dist, normal)
         inside = behind & sure
         if not self.closed:
             inside &= dist <= open_depth
         out = (p - q) * np.where(inside, -1.0, 1.0)[:, None]
-        return inside, q, _push_direction(out, dist, normal, self.eps), np.where(inside, dist, 0.0)
+        return inside, q, _push_direction(out, dist, normal, self.eps), dist, faces
 
 
 class _ColumnGrid:
@@ -420,7 +505,27 @@ class _ColumnGrid:
         i0 = np.clip(np.floor((mn - self.lo) / h).astype(np.int64), 0, self.dims - 1)
         i1 = np.clip(np.floor((mx - self.lo) / h).astype(np.int64), 0, self.dims - 1)
         self._mark_boxes(i0, i1)
+        self._levels()
         self._columns(a, b, c, body.orientation)
+
+    def _levels(self):
+        """Per cell, its distance in cells (Chebyshev) to the nearest marked cell, up to FREE_LEVELS."""
+        nx, ny, nz = (int(d) for d in self.dims)
+        near = self.marked.reshape(nx, ny, nz).copy()
+        level = np.where(near, 0, FREE_LEVELS).astype(np.int8)
+        for k in range(1, FREE_LEVELS):
+            grown = near.copy()
+            grown[1:] |= near[:-1]
+            grown[:-1] |= near[1:]
+            g2 = grown.copy()
+            g2[:, 1:] |= grown[:, :-1]
+            g2[:, :-1] |= grown[:, 1:]
+            g3 = g2.copy()
+            g3[:, :, 1:] |= g2[:, :, :-1]
+            g3[:, :, :-1] |= g2[:, :, 1:]
+            level[g3 & ~near] = k
+            near = g3
+        self.level = level.ravel()
 
     def _mark_boxes(self, i0, i1):
         nx, ny, nz = (int(d) for d in self.dims)
@@ -504,7 +609,8 @@ class _ColumnGrid:
         return self.csum[self.col_end[col]] - self.csum[pos]
 
     def free_radius(self, p, cell):
-        """Distance from each point to the faces of its (empty) cell."""
+        """A lower bound of the distance from points in empty cells to the surface: the distance to
+        the faces of their cell, plus a cell per level of empty cells around it."""
         nz, ny = int(self.dims[2]), int(self.dims[1])
         k = cell % nz
         j = (cell // nz) % ny
@@ -514,7 +620,7 @@ class _ColumnGrid:
             lo = self.lo[axis] + ii * self.h
             x = p[:, axis]
             r = np.minimum(r, np.minimum(x - lo, lo + self.h - x))
-        return np.maximum(r, 0.0)
+        return np.maximum(r, 0.0) + (self.level[cell] - 1).clip(0) * self.h
 
 
 # -- nearest point on triangles (Ericson, Real-Time Collision Detection 5.1.5), vectorised ------
@@ -636,26 +742,28 @@ def ray_count_numpy(verts, tris, points, direction, chunk_pairs: int = 1 << 18):
 # -- helpers --------------------------------------------------------------------------------------
 
 
-def split_components(verts, tris, max_components: int = 16):
+def split_components(verts, tris, max_components: int = 16, return_indices: bool = False):
     """Split a triangle mesh into its edge-connected parts: list of (verts, tris).
 
     Overlapping closed parts of one object are then separate bodies (their union is handled by
     the resolver). More than ``max_components`` parts, or one part: the mesh is returned whole.
+    With ``return_indices`` the parts are (vertex indices into ``verts`` or None, tris).
     """
     v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
     t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    whole = [(None, t)] if return_indices else [(v, t)]
     if len(t) == 0:
-        return [(v, t)]
+        return whole
     label = _component_labels(len(v), t)
     tri_label = label[t[:, 0]]
     roots, tri_comp = np.unique(tri_label, return_inverse=True)
     if roots.size <= 1 or roots.size > max_components:
-        return [(v, t)]
+        return whole
     parts = []
     for k in range(roots.size):
-        sub = t[tri_comp == k]
+        sub = t[tri_comp.ravel() == k]
         used, local = np.unique(sub, return_inverse=True)
-        parts.append((v[used], local.reshape(-1, 3)))
+        parts.append((used if return_indices else v[used], local.reshape(-1, 3)))
     return parts
 
 

@@ -1,42 +1,58 @@
 """Collision resolution of smoothed cloth against one or several bodies (numpy only).
 
-Use::
+Use (``bodies``: a :class:`~.body.Body` or a list of them, e.g. from ``body_query.bodies_from``;
+a vertex is inside if it is inside any of them)::
 
     resolver = CollisionResolver(topo, bodies, CollisionSettings(thickness=0.005))
     out = smoother.smooth(p, s, weight=w, on_iteration=resolver.on_iteration)
-    out = resolver.final(out)                # (V, 3) float32, no vertex inside any body
-    resolver.stats                           # CollisionStats; .as_dict() for the panel
-
+    out = resolver.final(out)           # (V, 3) float32, no vertex inside any body
+    resolver.stats                      # CollisionStats (.as_dict()); resolver.pushed,
+                                        # .last_pushed, .final_pushed (V,) bool; .collision_weight
     out, stats = resolve(topo, positions, bodies, settings)   # a layer without smoothing
 
-``bodies`` is a :class:`~.body.Body` or a list of them (the Blender side builds them in
-``body_query.bodies_from``); a vertex is inside if it is inside any of them.
+``CollisionResolver(topo, bodies, settings=None)``; ``on_iteration(k, x)`` takes the smoothing's
+(3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
+returns a new (V, 3) float32 array. One resolver serves one layer on one frame.
 
-On an evaluated iteration (every ``settings.every``-th, counted from 1) the hook
-1. finds the vertices inside a body: the body's box first, then answers reused from earlier
-   iterations where still valid (see *Speed*), the exact inside test of :mod:`.body` otherwise;
-2. moves each one to its nearest surface point ``q`` and gives it the offset vector
-   ``thickness · n`` along its push direction ``n``; every other vertex gets 0;
-3. smooths only the offsets over the cloth, ``offset_iterations`` Laplacian steps of
-   ``offset_lambda`` with the pushed vertices held (so they keep ``thickness``), and displaces the
-   cloth by them: the pushed region blends into its neighbourhood instead of forming a crater.
+Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
-:meth:`CollisionResolver.final` then pushes every vertex still inside to ``q + margin · n``
-(``margin = final_margin``, at least 16 float32 steps of the body's coordinates), without smoothing,
-re-checking the moved vertices until none is inside any body. Several bodies: a vertex inside
-some of them goes to the nearest of the candidate points ``q_b + margin n_b`` that lies outside
-all; when none does, from there again; after three rounds it marches along its summed push
-directions, which ends outside all bodies (at worst just outside their common bounding box).
+1. The offsets added by the previous evaluation are taken off again (they are replaced, not
+   accumulated).
+2. The vertices inside a body are found (see *Speed*) and moved to their nearest surface point
+   ``q``; each gets the offset vector ``thickness · n`` along its outward push direction ``n``,
+   every other vertex 0.
+3. Only the offsets are smoothed over the cloth: ``offset_iterations`` Laplacian steps of
+   ``offset_lambda``, the pushed vertices held (they keep ``thickness``), computed on the rings
+   the steps can reach. The cloth is displaced by them: the pushed region blends into its
+   neighbourhood instead of forming a crater.
 
-Speed: every answer of the exact test carries a radius within which it holds (the distance to
-the surface is 1-Lipschitz), so a vertex found outside stays outside, without a query, until it
-has moved that far. Between evaluations, a vertex whose nearest triangle is known and that has
-moved less than ``reuse_radius`` (the body's mean edge length, at most 5 % of its size) is
-tested against that triangle alone (``reuse``). That shortcut is never used by the final pass,
-which only trusts exact answers.
+The final pass (:meth:`CollisionResolver.final`) tests every vertex exactly and pushes the ones
+still inside to ``q + margin · n`` (``margin = final_margin``, at least 16 float32 steps of the
+body's coordinates) without smoothing, re-testing the moved ones until none is inside any body.
+A vertex inside several bodies goes to the nearest candidate ``q_b + margin · n_b`` that is
+outside all of them; when there is none, it starts again from the nearest one; after three rounds
+it marches along its summed push directions until it is outside all bodies (at worst just outside
+their common box) and bisects back towards the last inside point, keeping the outermost point
+found outside. ``stats.max_depth_after`` is the depth left after that: 0.
+
+Speed. The exact test (:meth:`.body.Body.classify`) is the costly part: one BVH query per vertex
+near the surface. The resolver avoids most of them without weakening the final guarantee:
+
+- only vertices in a body's box are looked at; between full scans (every ``RESCAN_EVERY``
+  evaluations) only those that were near the surface;
+- every exact answer holds within a radius of the point where it was given (the distance to the
+  surface is 1-Lipschitz): a vertex found outside is not tested again until it has moved that
+  far, and a cloth neighbour at distance e of a vertex whose answer holds within r gets the same
+  answer, holding within r - e — so a batch is tested as a spread-out subset first (priority
+  maxima within two rings), the answers spread along the cloth's edges, and only the vertices
+  left are tested;
+- between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
+  its nearest surface point and is tested against it while it stays within the body's mean edge
+  length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle.
 
 Painted weights are not used: a vertex inside the body is pushed whatever its smoothing weight.
 """
+
 
 from __future__ import annotations
 
@@ -45,22 +61,25 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .body import Body, _norm
+from .body import Body, _dot, _norm
 from .topology import Topology
 
 #: Final-pass rounds of "push to the nearest valid candidate" before marching.
 CANDIDATE_ROUNDS = 3
-#: Marching steps of the final fallback before leaving the bodies' common box.
+#: Marching steps of the final fallback before leaving the bodies' common box, and the
+#: bisection steps that bring a marched vertex back towards the surface.
 MARCH_STEPS = 32
+BISECT_STEPS = 12
 #: Reuse of a known nearest triangle: at most this fraction of the body's diagonal.
 REUSE_DIAGONAL_FRACTION = 0.05
-#: Evaluations between full scans of the body's box; in between, only the vertices that were
-#: within ``_active_radius`` of the surface (or unanswered) are looked at.
+#: Evaluations between full scans of the body's box; in between, only the vertices whose answers
+#: were not known to hold ``ACTIVE_FRACTION`` of the near-surface distance further are looked at.
 RESCAN_EVERY = 4
+ACTIVE_FRACTION = 0.1
 #: Rounds of the seeded exact test (the last one tests every vertex left), spreading steps per
 #: round, and the batch size below which every vertex is simply tested.
-COVER_ROUNDS = 3
-SPREAD_STEPS = 4
+COVER_ROUNDS = 2
+SPREAD_STEPS = 3
 COVER_MIN_BATCH = 64
 
 
@@ -72,12 +91,12 @@ class CollisionSettings:
     every n-th smoothing iteration. ``offset_iterations`` / ``offset_lambda``: smoothing of the
     offsets. ``final_margin``: how far outside the final pass puts a vertex. ``open_depth``: how
     far behind an open body's surface a vertex still counts as inside. ``reuse``: allow the
-    single-triangle shortcut between evaluations.
+    tangent-plane shortcut between evaluations (the final pass never uses it).
     """
 
     thickness: float = 0.005
     every: int = 1
-    offset_iterations: int = 5
+    offset_iterations: int = 4
     offset_lambda: float = 0.5
     final_margin: float = 1e-4
     open_depth: float = 0.05
@@ -124,11 +143,18 @@ class _BodyState:
     """Answers kept per cloth vertex for one body between evaluations."""
 
     def __init__(self, n):
-        self.anchor = np.zeros((n, 3), dtype=np.float32)  # where the exact answer was given
-        self.radius = np.full(n, -1.0, dtype=np.float32)  # it holds within this distance
+        # exact answers: inside or not, holding within ``radius`` of ``anchor``
+        self.anchor = np.zeros((n, 3), dtype=np.float32)
+        self.radius = np.full(n, -1.0, dtype=np.float32)
         self.inside = np.zeros(n, dtype=bool)
-        self.ref_face = np.full(n, -1, dtype=np.int64)  # nearest triangle, for the shortcut
-        self.ref_pos = np.zeros((n, 3), dtype=np.float32)
+        # the shortcut between evaluations: the tangent plane (point, outward normal) at the
+        # nearest surface point found at ``plane_at``, and the nearest triangle
+        self.has_plane = np.zeros(n, dtype=bool)
+        self.plane_q = np.zeros((n, 3), dtype=np.float32)
+        self.plane_n = np.zeros((n, 3), dtype=np.float32)
+        self.plane_at = np.zeros((n, 3), dtype=np.float32)
+        self.plane_r = np.zeros(n, dtype=np.float32)  # the plane is used while within this of plane_at
+        self.face = np.full(n, -1, dtype=np.int64)
 
 
 class CollisionResolver:
@@ -136,17 +162,19 @@ class CollisionResolver:
 
     def __init__(self, topo: Topology, bodies, settings: CollisionSettings | None = None):
         self.topo = topo
-        self.settings = settings if settings is not None else CollisionSettings()
+        self.settings = s = settings if settings is not None else CollisionSettings()
         if isinstance(bodies, Body):
             bodies = [bodies]
         self.bodies = [b for b in (bodies or []) if not b.empty]
         n = topo.n_verts
         self._states = [_BodyState(n) for _ in self.bodies]
-        s = self.settings
         self._reuse_radius = [min(b.mean_edge, REUSE_DIAGONAL_FRACTION * b.diag) for b in self.bodies]
-        self._active_radius = [max(3.0 * s.thickness, 0.5 * (b.near_limit if b.closed else s.open_depth))
-                               for b in self.bodies]
+        self._active_radius = [ACTIVE_FRACTION * (b.near_limit if b.closed else s.open_depth) for b in self.bodies]
         self._active = [None] * len(self.bodies)
+        #: How far outside its box a vertex can count as inside: open bodies reach open_depth.
+        self._grow = [0.0 if b.closed else float(s.open_depth) for b in self.bodies]
+        self._offset_idx = np.zeros(0, dtype=np.int64)  # the offsets added by the last evaluation
+        self._offset_val = np.zeros((0, 3), dtype=np.float32)
         self.stats = CollisionStats(bodies=len(self.bodies))
         #: Vertices pushed by any evaluation, by the last evaluation, by the final pass.
         self.pushed = np.zeros(n, dtype=bool)
@@ -155,7 +183,7 @@ class CollisionResolver:
         #: Offset of the last evaluation / thickness, in [0, 1] (1 where pushed): a weight to show.
         self.collision_weight = np.zeros(n, dtype=np.float32)
         self._mark = np.zeros(n, dtype=bool)
-        self._loc = np.full(n, -1, dtype=np.int64)
+        self._loc = np.full(n + 1, -1, dtype=np.int64)  # slot n: the padding of padded_nbrs
         self._high_pos = np.full(n, -1, dtype=np.int64)
         self._high_pos[topo.high_verts] = np.arange(topo.high_verts.size)
         self._priority = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
@@ -193,38 +221,41 @@ class CollisionResolver:
 
     def _evaluate(self, x):
         s = self.settings
-        held_idx, held_dir = [], []
         t0 = time.perf_counter()
+        if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
+            x[:, self._offset_idx] -= self._offset_val.T
         full = self.stats.evaluations % RESCAN_EVERY == 0
+        held_idx, held_dir = [], []
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
-            cand = _in_box(x, body.lo, body.hi) if full or self._active[bi] is None else self._active[bi]
+            cand = self._active[bi]
+            if full or cand is None:
+                cand = _in_box(x, body.lo - self._grow[bi], body.hi + self._grow[bi])
             if cand.size == 0:
                 self._active[bi] = cand
                 continue
-            p = x[:, cand].T.astype(np.float64, order="C")
-            slack = st.radius[cand] - _norm(p - st.anchor[cand])
-            todo = np.flatnonzero(~((slack > 0) & ~st.inside[cand]))
+            p = np.ascontiguousarray(x[:, cand].T)  # float32: this choice need not be exact
+            # an exact answer holds within its radius; the 1e-5 relative slack covers float32
+            slack = st.radius[cand] * np.float32(1 - 1e-5) - _norm(p - st.anchor[cand])
+            todo = np.flatnonzero(~((slack > 0) & ~st.inside[cand]))  # not known to be outside
             ci, pc = cand[todo], p[todo]
-            approx = np.zeros(ci.size, dtype=bool)
-            if s.reuse and ci.size:
-                approx = (st.ref_face[ci] >= 0) & (_norm(pc - st.ref_pos[ci]) < self._reuse_radius[bi])
-                approx &= ~((slack[todo] > 0) & st.inside[ci])  # certified inside: exact push below
+            if s.reuse:
+                plane = st.has_plane[ci] & (_norm(pc - st.plane_at[ci]) < st.plane_r[ci])
+            else:
+                plane = np.zeros(ci.size, dtype=bool)
             parts = []
-            ai = np.flatnonzero(approx)
-            if ai.size:
-                ins, q, n, depth = body.approximate(pc[ai], st.ref_face[ci[ai]], s.open_depth)
-                parts.append((ci[ai[ins]], q[ins], n[ins], depth[ins]))
-            ei = np.flatnonzero(~approx)
+            pi = np.flatnonzero(plane)
+            if pi.size:
+                parts.append(self._plane_test(body, st, ci[pi], pc[pi].astype(np.float64)))
+            ei = np.flatnonzero(~plane)
             if ei.size:
-                parts.append(self._inside_of(body, st, ci[ei], pc[ei], exact_nearest=False))
+                parts.append(self._inside_of(body, st, ci[ei], pc[ei].astype(np.float64), exact_nearest=False))
                 slack[todo[ei]] = st.radius[ci[ei]]
-            if full:  # the next evaluations look only at vertices that may come close
+            if full:  # until the next full scan, look only at vertices that may come close
                 self._active[bi] = cand[slack < self._active_radius[bi]]
+            parts = [a for a in parts if a[0].size]
             if not parts:
                 continue
             idx = np.concatenate([a[0] for a in parts])
-            if idx.size == 0:
-                continue
             q = np.concatenate([a[1] for a in parts])
             n = np.concatenate([a[2] for a in parts])
             depth = np.concatenate([a[3] for a in parts])
@@ -235,6 +266,7 @@ class CollisionResolver:
         self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
         self.last_pushed[:] = False
         self.collision_weight[:] = 0.0
+        self._offset_idx = np.zeros(0, dtype=np.int64)
         if not held_idx:
             return
         idx = np.concatenate(held_idx)
@@ -248,97 +280,134 @@ class CollisionResolver:
         t1 = time.perf_counter()
         region, disp = self._smooth_offsets(idx, vec)
         x[:, region] += disp.T
+        self._offset_idx, self._offset_val = region, disp
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
 
-    def _inside_of(self, body, st, idx, p, exact_nearest):
-        """Exact inside test of cloth vertices ``idx`` at ``p``: (inside idx, q, n, depth).
+    def _plane_test(self, body, st, idx, p):
+        """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
+        n = st.plane_n[idx].astype(np.float64)
+        sd = _dot(p - st.plane_q[idx], n)
+        ins = sd < 0
+        if not body.closed:
+            ins &= sd >= -self.settings.open_depth
+        k = np.flatnonzero(ins)
+        return idx[k], p[k] - sd[k, None] * n[k], n[k], -sd[k]
 
-        The nearest points are exact when ``exact_nearest``; otherwise vertices answered through a
-        neighbour use that neighbour's triangle (the inside answer itself is always exact).
+    def _inside_of(self, body, st, idx, p, exact_nearest):
+        """Exact inside test of vertices ``idx`` at ``p``: the inside ones as (idx, q, n, depth).
+
+        With ``exact_nearest`` their nearest points are exact; otherwise a vertex answered through
+        a neighbour is pushed onto the neighbour's tangent plane.
         """
-        c = self._cover(body, st, idx, p)
+        c = self._cover(body, st, idx, p, self._reuse_radius[self.bodies.index(body)])
         ins = np.flatnonzero(c["inside"])
         if ins.size == 0:
             return idx[:0], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-        q, n, depth = c["nearest"][ins], c["normal"][ins], c["depth"][ins]
+        q, n, depth = c["q"][ins], c["n"][ins], c["dist"][ins]
         lack = ~c["exact"][ins]
         if lack.any() and not exact_nearest:
-            li = np.flatnonzero(lack & (c["face"][ins] >= 0))
-            if li.size:
-                a_in, a_q, a_n, a_d = body.approximate(p[ins[li]], c["face"][ins[li]], self.settings.open_depth)
-                q[li[a_in]], n[li[a_in]], depth[li[a_in]] = a_q[a_in], a_n[a_in], a_d[a_in]
-                lack[li[a_in]] = False
+            li = np.flatnonzero(lack & c["plane"][ins])
+            sd = _dot(p[ins[li]] - q[li], n[li])
+            ok = sd < 0
+            li, sd = li[ok], sd[ok]
+            q[li] = p[ins[li]] - sd[:, None] * n[li]
+            depth[li] = -sd
+            lack[li] = False
         li = np.flatnonzero(lack)
         if li.size:
-            pts = p[ins[li]]
-            face = c["face"][ins[li]]
-            bound = np.full(li.size, np.inf)
-            known = face >= 0
-            if known.any():  # the distance to a known triangle bounds the search
-                _, dk, _ = body.nearest_on(pts[known], face[known])
-                bound[known] = dk * (1 + 1e-6) + 4 * body.eps
-            self.stats.queries += li.size
-            for limit in np.unique(np.isfinite(bound)):
-                sel = np.isfinite(bound) == limit
-                lim = float(bound[sel].max()) if limit else np.inf
-                f, qq, dd, nn = body.nearest(pts[sel], lim)
-                miss = f < 0
-                if miss.any():  # cannot happen with a true bound; be safe
-                    f2, qq[miss], dd[miss], nn[miss] = body.nearest(pts[sel][miss], np.inf)
-                out = qq - pts[sel]
-                n_sel = np.where((dd > body.eps)[:, None], out / np.maximum(dd, body.eps)[:, None], nn)
-                n_sel /= np.maximum(_norm(n_sel), 1e-300)[:, None]
-                k = li[sel]
-                q[k], n[k], depth[k] = qq, n_sel, dd
+            q[li], n[li], depth[li] = self._exact_nearest(body, p[ins[li]], c["face"][ins[li]])
         return idx[ins], q, n, depth
 
-    def _cover(self, body, st, idx, p):
+    def _exact_nearest(self, body, pts, hint):
+        """Nearest surface points of inside points by the query: (q, outward n, distance).
+
+        The distance to a known triangle bounds the search where there is one.
+        """
+        bound = np.full(len(pts), np.inf)
+        known = hint >= 0
+        if known.any():
+            _, dk, _ = body.nearest_on(pts[known], hint[known])
+            bound[known] = dk * (1 + 1e-6) + 4 * body.eps
+        q, n, dist = np.empty_like(pts), np.empty_like(pts), np.empty(len(pts))
+        self.stats.queries += len(pts)
+        for finite in (True, False):
+            sel = np.flatnonzero(np.isfinite(bound) == finite)
+            if sel.size == 0:
+                continue
+            face, qq, dd, nn = body.nearest(pts[sel], float(bound[sel].max()) if finite else np.inf)
+            miss = face < 0
+            if miss.any():  # cannot happen with a true bound; be safe
+                _, qq[miss], dd[miss], nn[miss] = body.nearest(pts[sel][miss], np.inf)
+            q[sel], dist[sel] = qq, dd
+            out = qq - pts[sel]
+            n[sel] = np.where((dd > body.eps)[:, None], out / np.maximum(dd, body.eps)[:, None], nn)
+        n /= np.maximum(_norm(n), 1e-300)[:, None]
+        return q, n, dist
+
+    def _cover(self, body, st, idx, p, reuse_radius):
         """Exact inside answers for a batch, with as few queries as the geometry allows.
 
         The grid answers far points. Near points are answered in rounds: a spread-out subset
         (priority maxima within two rings of the cloth) is tested exactly, then answers spread
         along cloth edges through the empty balls around answered vertices (a neighbour at
         distance e of a vertex whose answer holds within r gets the same answer, holding
-        within r - e); the last round tests every vertex still unanswered.
+        within r - e, and that vertex's tangent plane for the shortcut); the last round tests
+        every vertex still unanswered. Remembers everything in the body state.
         """
         m = idx.size
         far, inside, radius = body.classify_far(p)
         c = {
             "inside": inside, "radius": np.where(far, radius, -np.inf), "face": np.full(m, -1, dtype=np.int64),
-            "nearest": p.copy(), "normal": np.zeros((m, 3)), "depth": np.zeros(m), "exact": np.zeros(m, dtype=bool),
+            "q": p.copy(), "n": np.zeros((m, 3)), "dist": np.full(m, np.inf),
+            "exact": np.zeros(m, dtype=bool), "plane": np.zeros(m, dtype=bool), "plane_r": np.zeros(m),
         }
-        known = far.copy()
-        if not known.all():
-            nbs, length = self._local_table(idx, p)
-            prio = self._priority[idx]
+        near = np.flatnonzero(~far)
+        if near.size:
+            sub = {k: v[near] for k, v in c.items()}
+            known = np.zeros(near.size, dtype=bool)
+            nbs = length = None
+            if near.size > COVER_MIN_BATCH:
+                nbs, length = self._local_table(idx[near], p[near])
+                prio = self._priority[idx[near]]
             for rnd in range(COVER_ROUNDS):
                 unknown = ~known
                 if not unknown.any():
                     break
-                if rnd < COVER_ROUNDS - 1 and m > COVER_MIN_BATCH:
-                    seeds = np.flatnonzero(unknown & _is_local_max(np.where(unknown, prio, -1), nbs, 2))
-                else:
+                last = rnd == COVER_ROUNDS - 1 or nbs is None
+                if last:
                     seeds = np.flatnonzero(unknown)
-                cls = body.classify(p[seeds], open_depth=self.settings.open_depth)
+                else:
+                    seeds = np.flatnonzero(unknown & _is_local_max(np.where(unknown, prio, -1), nbs, 2))
+                cls = body.classify(p[near[seeds]], open_depth=self.settings.open_depth)
                 self.stats.queries += cls.queried
-                c["inside"][seeds] = cls.inside
-                c["radius"][seeds] = cls.radius
-                c["face"][seeds] = cls.face
-                c["nearest"][seeds] = cls.nearest
-                c["normal"][seeds] = cls.normal
-                c["depth"][seeds] = cls.depth
-                c["exact"][seeds] = cls.face >= 0
+                sub["inside"][seeds] = cls.inside
+                sub["radius"][seeds] = cls.radius
+                sub["face"][seeds] = cls.face
+                sub["q"][seeds] = cls.nearest
+                sub["n"][seeds] = cls.normal
+                sub["dist"][seeds] = cls.dist
+                sub["exact"][seeds] = cls.face >= 0
+                # the tangent plane is a fair model only away from the triangle's edges
+                sub["plane_r"][seeds] = np.minimum(cls.margin, reuse_radius)
+                sub["plane"][seeds] = (cls.face >= 0) & (sub["plane_r"][seeds] > 0)
                 known[seeds] = True
-                if rnd < COVER_ROUNDS - 1:
-                    self._spread(c, known, nbs, length)
+                if last:
+                    break
+                self._spread(sub, known, nbs, length)
+            for k, v in sub.items():
+                c[k][near] = v
         r = np.maximum(c["radius"], 0.0)
         st.anchor[idx] = p
         st.radius[idx] = r * np.float32(1 - 1e-6)
         st.inside[idx] = c["inside"]
-        f = c["face"] >= 0
-        st.ref_face[idx[f]] = c["face"][f]
-        st.ref_pos[idx[f]] = p[f]
+        pl = c["plane"]
+        st.has_plane[idx] = pl
+        st.plane_q[idx[pl]] = c["q"][pl]
+        st.plane_n[idx[pl]] = c["n"][pl]
+        st.plane_at[idx[pl]] = p[pl]
+        st.plane_r[idx[pl]] = c["plane_r"][pl]
+        st.face[idx] = c["face"]
         return c
 
     def _local_table(self, idx, p):
@@ -346,9 +415,9 @@ class CollisionResolver:
         m = idx.size
         loc = self._loc
         loc[idx] = np.arange(m)
-        nb = loc[self.topo.nbr_idx[idx]]
+        nb = loc[self.topo.padded_nbrs[idx]]
         loc[idx] = -1
-        nb = np.where(self.topo.nbr_valid[idx] & (nb >= 0), nb, m)
+        nb = np.where(nb >= 0, nb, m)
         pe = np.concatenate([p, np.zeros((1, 3))])
         length = np.empty(nb.shape)
         for j in range(nb.shape[1]):
@@ -359,28 +428,50 @@ class CollisionResolver:
     def _spread(c, known, nbs, length):
         """Answers spread to unanswered neighbours through the empty balls (see _cover)."""
         radius = c["radius"]
+        lender = np.full(radius.size, -1, dtype=np.int64)
+        unk = np.flatnonzero(~known)
+        nb, ln = nbs[unk], length[unk]
         for _ in range(SPREAD_STEPS):
-            r = np.concatenate([np.where(known | (radius > 0), radius, -np.inf), [-np.inf]])
-            val = r[nbs[:, 0]] - length[:, 0]
-            src = nbs[:, 0].copy()
-            for j in range(1, nbs.shape[1]):
-                v = r[nbs[:, j]] - length[:, j]
-                better = v > val
-                val[better] = v[better]
-                src[better] = nbs[better, j]
-            upd = np.flatnonzero(~known & (val > 0) & (val > radius))
-            if upd.size == 0:
+            if unk.size == 0:
                 break
-            s = src[upd]
-            radius[upd] = val[upd]
-            c["inside"][upd] = c["inside"][s]
-            c["face"][upd] = c["face"][s]
-        known |= radius > 0
+            r = np.concatenate([np.where(known, radius, -np.inf), [-np.inf]])
+            cand = r[nb] - ln
+            j = cand.argmax(axis=1)
+            rows = np.arange(unk.size)
+            val = cand[rows, j]
+            ok = val > 0
+            if not ok.any():
+                break
+            upd = unk[ok]
+            radius[upd] = val[ok]
+            lender[upd] = nb[rows[ok], j[ok]]
+            known[upd] = True
+            keep = ~ok
+            unk, nb, ln = unk[keep], nb[keep], ln[keep]
+        got = np.flatnonzero(lender >= 0)
+        if got.size == 0:
+            return
+        root = lender[got]
+        for _ in range(SPREAD_STEPS):  # follow the chains back to a vertex tested exactly
+            up = lender[root]
+            more = up >= 0
+            if not more.any():
+                break
+            root = np.where(more, up, root)
+        for key in ("inside", "face", "q", "n", "plane"):
+            c[key][got] = c[key][root]
+        # the path from the tested vertex is r_root - r long: the plane serves that much less far
+        c["plane_r"][got] = np.maximum(c["plane_r"][root] - (radius[root] - radius[got]), 0.0)
+        c["plane"][got] &= c["plane_r"][got] > 0
 
     # -- offsets --------------------------------------------------------------------------------
 
     def _smooth_offsets(self, held, vec):
-        """Laplacian smoothing of offset vectors, ``vec`` held on ``held``: (region, offsets)."""
+        """Laplacian smoothing of offset vectors, ``vec`` held on ``held``: (region, offsets).
+
+        Only the vertices the smoothing can reach are computed: step k of the smoothing changes
+        rings 1..k around the held vertices, so it updates those rings alone.
+        """
         s = self.settings
         iterations = int(s.offset_iterations)
         if iterations == 0:
@@ -391,28 +482,26 @@ class CollisionResolver:
         rings = []
         frontier = held
         for _ in range(iterations):
-            nb = topo.nbr_idx[frontier][topo.nbr_valid[frontier]]
-            hp = self._high_pos[frontier]
-            if (hp >= 0).any():
-                extra = [topo.high_nbrs[topo.high_ptr[h]:topo.high_ptr[h + 1]] for h in hp[hp >= 0]]
-                nb = np.concatenate([nb] + extra)
-            nb = np.unique(nb[~mark[nb]])
+            nb = topo.neighbours_of(frontier)
+            nb = nb[~mark[nb]]
             if nb.size == 0:
                 break
-            mark[nb] = True
-            rings.append(nb)
-            frontier = nb
+            frontier = np.unique(nb)
+            mark[frontier] = True
+            rings.append(frontier)
         free = np.concatenate(rings) if rings else np.zeros(0, dtype=np.int64)
         mark[held] = False
         mark[free] = False
         if free.size == 0:
             return held, vec
+        ends = np.cumsum([r.size for r in rings])
         region = np.concatenate([held, free])
-        nh, nr = held.size, region.size
+        nh, nr, nf = held.size, region.size, free.size
         loc = self._loc
         loc[region] = np.arange(nr)
-        table = loc[topo.nbr_idx[free]]
-        table = np.where(topo.nbr_valid[free] & (table >= 0), table, nr)  # slot nr holds zero
+        table = loc[topo.padded_nbrs[free]]
+        table = np.where(table >= 0, table, nr)  # slot nr holds zero
+        cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
         high = np.flatnonzero(self._high_pos[free] >= 0)
         high_lists = []
         for j in high:
@@ -420,46 +509,52 @@ class CollisionResolver:
             lst = loc[topo.high_nbrs[topo.high_ptr[h]:topo.high_ptr[h + 1]]]
             high_lists.append(np.where(lst >= 0, lst, nr))
         loc[region] = -1
-        inv_val = (1.0 / np.maximum(topo.valence[free], 1)).astype(np.float32)[:, None]
-        f = np.zeros((nr + 1, 3), dtype=np.float32)
-        f[:nh] = vec
+        inv_val = (1.0 / np.maximum(topo.valence[free], 1)).astype(np.float32)
+        f = np.zeros((3, nr + 1), dtype=np.float32)
+        f[:, :nh] = vec.T
         lam = np.float32(s.offset_lambda)
-        for _ in range(iterations):
-            acc = f[table[:, 0]].copy()
-            for j in range(1, table.shape[1]):
-                acc += f[table[:, j]]
+        acc = np.empty((3, nf), dtype=np.float32)
+        tmp = np.empty((3, nf), dtype=np.float32)
+        for k in range(iterations):
+            u = int(ends[min(k, len(ends) - 1)])  # rings 1..k+1
+            a, t = acc[:, :u], tmp[:, :u]
+            np.take(f, cols[0][:u], axis=1, out=a, mode="clip")
+            for c in cols[1:]:
+                np.take(f, c[:u], axis=1, out=t, mode="clip")
+                a += t
             for j, lst in zip(high, high_lists):
-                acc[j] = f[lst].sum(axis=0)
-            cur = f[nh:nr]
-            f[nh:nr] = cur + lam * (acc * inv_val - cur)
-        return region, f[:nr]
+                if j < u:
+                    a[:, j] = f[:, lst].sum(axis=1)
+            a *= inv_val[:u]
+            cur = f[:, nh:nh + u]
+            a -= cur
+            a *= lam
+            cur += a
+        return region, f[:, :nr].T
 
     # -- final pass -----------------------------------------------------------------------------
 
     def _final(self, out):
         margin = max(self.settings.final_margin, self._margin)
         check = None  # None: every vertex; else the vertices moved in the previous round
-        first_dir = {}
         resolved = False
-        for rnd in range(CANDIDATE_ROUNDS + MARCH_STEPS + 1):
+        for rnd in range(CANDIDATE_ROUNDS + 1):
             found = self._final_inside(out, check)
             if not found:
                 resolved = True
                 break
             idx, per_body = self._group(found)
             self.final_pushed[idx] = True
-            depth = np.max([d for _, _, _, d in per_body], axis=0)
             if rnd == 0:
+                depth = np.max([d for _, _, _, d in per_body], axis=0)
                 self.stats.final_pushed = int(idx.size)
                 self.stats.max_depth_before = max(self.stats.max_depth_before, float(depth.max()))
             p = out[idx].astype(np.float64)
             if rnd < CANDIDATE_ROUNDS:
-                target = self._best_candidate(p, per_body, margin)
-            elif rnd < CANDIDATE_ROUNDS + MARCH_STEPS:
-                target = self._march(idx, p, per_body, depth, margin, first_dir)
+                out[idx] = self._best_candidate(p, per_body, margin).astype(np.float32)
             else:
-                target = self._leave_box(idx, p, per_body, margin, first_dir)
-            out[idx] = target.astype(np.float32)
+                self.stats.marched = int(idx.size)
+                out[idx] = self._march_out(p, per_body, margin)
             check = idx
         if not resolved:
             found = self._final_inside(out, check)
@@ -472,7 +567,7 @@ class CollisionResolver:
         base = np.arange(out.shape[0]) if check is None else check
         pts = out[base]
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
-            inb = np.flatnonzero(body.in_box(pts))
+            inb = np.flatnonzero(body.in_box(pts, self._grow[bi]))
             if inb.size == 0:
                 continue
             idx = base[inb]
@@ -532,46 +627,71 @@ class CollisionResolver:
         target[none] = fallback[none]
         return target
 
-    def _inside_any(self, pts):
+    def _inside_any(self, pts, need_depth=False):
+        """Exact: inside any body (and the largest depth among them when ``need_depth``)."""
         inside = np.zeros(len(pts), dtype=bool)
-        for body in self.bodies:
-            inb = np.flatnonzero(body.in_box(pts))
+        depth = np.zeros(len(pts))
+        for body, grow in zip(self.bodies, self._grow):
+            inb = np.flatnonzero(body.in_box(pts, grow))
             if inb.size:
-                cls = body.classify(pts[inb], open_depth=self.settings.open_depth, need_nearest=False)
+                cls = body.classify(pts[inb], open_depth=self.settings.open_depth, need_nearest=need_depth)
                 self.stats.queries += cls.queried
                 inside[inb[cls.inside]] = True
-        return inside
+                depth[inb] = np.maximum(depth[inb], cls.depth)
+        return (inside, depth) if need_depth else inside
 
-    def _march_direction(self, idx, per_body, first_dir):
-        d = np.zeros((idx.size, 3))
+    def _march_out(self, p, per_body, margin):
+        """Fallback of the final pass: march along the summed push directions until outside every
+        body, then bisect back towards the last inside point. Returns float32 points, each checked
+        outside (at worst just outside the bodies' common box)."""
+        m = len(p)
+        d = np.zeros((m, 3))
         for contains, _, n, _ in per_body:
             d[contains] += n[contains]
         length = _norm(d)
-        d = np.where(length[:, None] > 1e-12, d / np.maximum(length, 1e-12)[:, None], np.array([0.0, 0.0, 1.0]))
-        for j, v in enumerate(idx):
-            v = int(v)
-            if v in first_dir:
-                d[j] = first_dir[v]
-            else:
-                first_dir[v] = d[j].copy()
-        return d
-
-    def _march(self, idx, p, per_body, depth, margin, first_dir):
-        """Step along a fixed direction per vertex by its depth: progress ≥ margin per round."""
-        self.stats.marched = max(self.stats.marched, int(idx.size))
-        d = self._march_direction(idx, per_body, first_dir)
-        return p + d * (depth + margin)[:, None]
-
-    def _leave_box(self, idx, p, per_body, margin, first_dir):
-        """Last resort: the exit of the bodies' common box along the march direction."""
-        d = self._march_direction(idx, per_body, first_dir)
-        lo = np.min([b.lo for b in self.bodies], axis=0) - margin
-        hi = np.max([b.hi for b in self.bodies], axis=0) + margin
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_hi = np.where(d > 0, (hi - p) / d, np.where(d < 0, (lo - p) / d, np.inf))
-        t = np.min(t_hi, axis=1)
-        t = np.where(np.isfinite(t), t, 0.0)
-        return p + d * (t + margin)[:, None]
+        first = np.zeros((m, 3))
+        for contains, _, n, _ in reversed(per_body):
+            first[contains] = n[contains]
+        d = np.where(length[:, None] > 1e-9, d / np.maximum(length, 1e-300)[:, None], first)
+        lo = np.min([b.lo - g for b, g in zip(self.bodies, self._grow)], axis=0)
+        hi = np.max([b.hi + g for b, g in zip(self.bodies, self._grow)], axis=0)
+        span = float(np.linalg.norm(hi - lo)) + margin
+        t_in = np.zeros(m)
+        t_out = np.full(m, np.inf)
+        y_out = np.zeros((m, 3), dtype=np.float32)
+        t = np.max([dd for _, _, _, dd in per_body], axis=0) + margin
+        active = np.arange(m)
+        for _ in range(MARCH_STEPS):
+            y = (p[active] + d[active] * t[active, None]).astype(np.float32)
+            ins, dep = self._inside_any(y.astype(np.float64), need_depth=True)
+            done = active[~ins]
+            t_out[done], y_out[done] = t[done], y[~ins]
+            t_in[active[ins]] = t[active[ins]]
+            t[active[ins]] += np.maximum(dep[ins], margin) + margin
+            active = active[ins & (t[active] < 2 * span)]
+            if active.size == 0:
+                break
+        left = np.flatnonzero(~np.isfinite(t_out))
+        if left.size:  # the exit of the common box: outside every body
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dl = d[left]
+                exit_t = np.where(dl > 0, (hi + margin - p[left]) / dl, np.where(dl < 0, (lo - margin - p[left]) / dl, np.inf))
+            te = np.min(exit_t, axis=1) + margin
+            te = np.where(np.isfinite(te), te, 0.0)
+            y = (p[left] + dl * te[:, None]).astype(np.float32)
+            outside_box = np.ones(left.size, dtype=bool)
+            for b, grow in zip(self.bodies, self._grow):
+                outside_box &= ~b.in_box(y.astype(np.float64), grow)
+            y[~outside_box] = (hi + 2 * margin + 1.0).astype(np.float32)  # cannot happen; be safe
+            t_out[left], y_out[left] = te, y
+        for _ in range(BISECT_STEPS):  # back towards the surface, keeping a checked outside point
+            mid = 0.5 * (t_in + t_out)
+            y = (p + d * mid[:, None]).astype(np.float32)
+            ins = self._inside_any(y.astype(np.float64))
+            t_in = np.where(ins, mid, t_in)
+            t_out = np.where(ins, t_out, mid)
+            y_out[~ins] = y[~ins]
+        return y_out
 
 
 def resolve(topo: Topology, positions, bodies, settings: CollisionSettings | None = None):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import detection, weights
+from .collision import CollisionResolver, CollisionSettings
 from .smoothing import SmoothSettings, smoother_for
 from .topology import Topology
 from .foldsize import iterations_to_keep
@@ -91,7 +92,8 @@ class LayerSettings:
     big ones (w_s = 1 - w_f), ``BIG`` smooths the detected folds (w_s = w_f), ``ALL`` smooths
     everywhere (no detection). ``factor`` scales w_s; the painted mask is passed at run time.
     ``smooth_width`` (scene units): when set, the smoothing's iteration count is derived per mesh
-    so that folds this wide keep ``smooth_keep`` of their amplitude (see ``foldsize``)."""
+    so that folds this wide keep ``smooth_keep`` of their amplitude (see ``foldsize``).
+    ``collision``: resolve collisions with the bodies passed at run time (None = off)."""
 
     name: str = "Layer"
     enabled: bool = True
@@ -103,6 +105,7 @@ class LayerSettings:
     factor: float = 1.0
     smooth_width: float | None = None
     smooth_keep: float = 0.1
+    collision: CollisionSettings | None = None
 
     def __post_init__(self):
         _check(self.smooth_width is None or (np.isfinite(self.smooth_width) and self.smooth_width > 0),
@@ -194,9 +197,12 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
 
 
 def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mask=None,
-              state: LayerState | None = None, frame: int | None = None, edge_length: float | None = None) -> LayerResult:
+              state: LayerState | None = None, frame: int | None = None, edge_length: float | None = None,
+              bodies=None) -> LayerResult:
     """One layer on one frame. ``state`` from the previous frame is used only when ``frame`` follows
-    it directly (or either frame is None); otherwise the frame is computed without history."""
+    it directly (or either frame is None); otherwise the frame is computed without history.
+    ``bodies``: the collision bodies (``core.body.Body`` or a list), used when the layer's
+    ``collision`` is set."""
     p, r, m = check_inputs(topo, positions, rest, mask)
     if state is not None and frame is not None and state.frame is not None and frame != state.frame + 1:
         state = None
@@ -231,7 +237,14 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         n_it = iterations_to_keep(settings.smooth_width, edge_length, settings.smooth_keep, smoothing.lam)
         smoothing = replace(smoothing, iterations=min(n_it, 10_000))
     stats["iterations"] = smoothing.iterations
-    out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r)
+    resolver = None
+    if settings.collision is not None and bodies:
+        resolver = CollisionResolver(topo, bodies, settings.collision)
+    out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r,
+                                    on_iteration=None if resolver is None else resolver.on_iteration)
+    if resolver is not None:
+        out = resolver.final(out)
+        stats["collision"] = resolver.stats.as_dict()
     t1 = time.perf_counter()
     stats["smoothing_ms"] = (t1 - t0) * 1e3
     w_s_full = np.ones(n, np.float32) if w_s is None else w_s
@@ -251,9 +264,11 @@ class StackResult:
         return [lr.stats for lr in self.layers if lr is not None]
 
 
-def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=None, frame=None) -> StackResult:
+def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=None, frame=None,
+              bodies=None) -> StackResult:
     """Layers top to bottom, each one's output the next one's input. ``masks`` and ``states``
-    are lists parallel to ``layers`` (None entries allowed)."""
+    are lists parallel to ``layers`` (None entries allowed); ``bodies`` serve every layer whose
+    collision is on."""
     p, r, _ = check_inputs(topo, positions, rest)
     masks = masks or [None] * len(layers)
     states = states or [None] * len(layers)
@@ -265,7 +280,7 @@ def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=N
             results.append(None)
             new_states.append(st)
             continue
-        res = run_layer(topo, p, layer, r, mask, st, frame, edge_length)
+        res = run_layer(topo, p, layer, r, mask, st, frame, edge_length, bodies)
         p = res.positions
         results.append(res)
         new_states.append(res.state)

@@ -1,0 +1,222 @@
+"""Cost of the collision stage per frame, beside Blender's Shrinkwrap modifier (Outside mode).
+
+    .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--quick]
+
+Scene: a closed, deforming UV-sphere body of about ``body_tris`` triangles and a cloth sheet of about
+``cloth_verts`` vertices draped over it, 1.5 cm off the surface (Blender cloth's default
+collision distance) with 2 cm folds whose troughs dip into it; the sheet is larger than the body, so part of it lies in the body's box and
+part hangs outside. One frame of a collision layer is: build the body (evaluated mesh, world
+space, pseudo-normals, grid, BVH), then a 10-iteration Laplacian smoothing (which sinks the cap
+into the body) with the resolver on every iteration, then the final pass. Reported: body build,
+inside tests (queries included), offset smoothing, final pass, total (build + resolver; the
+smoothing itself is not counted), points sent to the BVH, and the check that no vertex ended
+inside (exact classification of the output).
+
+Comparison: Blender's Shrinkwrap (Nearest Surface Point, wrap mode 'OUTSIDE': moves only the
+vertices inside the target to its surface + offset) on the smoothed cloth, timed through a
+depsgraph update minus the same update without it; both cases re-evaluate the body too, as an
+animated body does every frame. Shrinkwrap does one push, without offset smoothing, blending or
+a final guarantee, on all cores; FoldSmooth runs the push every iteration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_common as bc  # noqa: E402
+
+SMOOTH_ITERATIONS = 10
+THICKNESS = 0.005
+BODY_RADIUS = 0.5
+#: The sheet lies this far off the body (Blender cloth's default collision distance), with folds
+#: of this amplitude: the fold troughs dip up to 5 mm into the body.
+CLOTH_GAP = 0.015
+FOLD_AMPLITUDE = 0.02
+
+
+def uv_sphere(n_tris: int, radius: float = BODY_RADIUS):
+    """Closed UV sphere with about ``n_tris`` triangles: (verts (N, 3), tris (T, 3))."""
+    seg = max(4, int(round(np.sqrt(n_tris / 2.0))))
+    rings = seg + 1  # latitude lines including the poles -> 2 seg (rings - 2) + 2 seg = 2 seg^2
+    theta = np.linspace(0, np.pi, rings)[1:-1]
+    phi = np.arange(seg) * 2 * np.pi / seg
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    ring = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)
+    verts = np.concatenate([[[0, 0, 1]], ring, [[0, 0, -1]]]) * radius
+    nr = rings - 2
+    idx = 1 + np.arange(nr * seg).reshape(nr, seg)
+    nxt = np.roll(idx, -1, axis=1)
+    top = np.stack([np.zeros(seg, int), idx[0], nxt[0]], axis=1)
+    bottom = np.stack([np.full(seg, len(verts) - 1), nxt[-1], idx[-1]], axis=1)
+    a, b, c, d = idx[:-1], nxt[:-1], nxt[1:], idx[1:]
+    quads = np.concatenate([np.stack([a, d, c], -1).reshape(-1, 3), np.stack([a, c, b], -1).reshape(-1, 3)])
+    return verts.astype(np.float64), np.concatenate([top, quads, bottom]).astype(np.int64)
+
+
+def draped_sheet(n_verts: int, radius: float = BODY_RADIUS, seed: int = 0, gap: float = None, folds: float = None):
+    """A square sheet over the sphere: (positions (V, 3) float32, loop_start, corner_verts)."""
+    side = bc.grid_side(n_verts)
+    half = 1.2 * radius
+    u = np.linspace(-half, half, side)
+    x, y = np.meshgrid(u, u, indexing="xy")
+    r = np.hypot(x, y)
+    r0 = 0.9 * radius
+    cap = np.sqrt(np.maximum(radius ** 2 - np.minimum(r, r0) ** 2, 0.0))
+    slope = r0 / np.sqrt(radius ** 2 - r0 ** 2)
+    z = np.where(r <= r0, cap, cap - slope * (r - r0))
+    rng = np.random.default_rng(seed)
+    spacing = 2 * half / (side - 1)
+    gap = CLOTH_GAP if gap is None else gap
+    amplitude = FOLD_AMPLITUDE if folds is None else folds
+    z = z + gap + amplitude * np.sin(60 * x + 3 * np.sin(9 * y)) * np.cos(47 * y)
+    z = z + 0.2 * spacing * rng.standard_normal(z.shape)
+    pos = np.stack([x, y, np.maximum(z, -1.2 * radius)], axis=-1).reshape(-1, 3).astype(np.float32)
+    q = (np.arange(side - 1)[:, None] * side + np.arange(side - 1)[None, :]).ravel()
+    corner_verts = np.stack([q, q + 1, q + side + 1, q + side], axis=1).ravel().astype(np.int32)
+    return pos, (np.arange(q.size) * 4).astype(np.int32), corner_verts
+
+
+def _mesh(name, verts, loop_start, corner_verts):
+    import bpy
+
+    corner_verts = np.asarray(corner_verts, np.int32).ravel()
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(verts))
+    mesh.loops.add(len(corner_verts))
+    mesh.polygons.add(len(loop_start))
+    mesh.attributes["position"].data.foreach_set("vector", np.asarray(verts, np.float32).ravel())
+    mesh.polygons.foreach_set("loop_start", np.asarray(loop_start, np.int32))
+    mesh.attributes[".corner_vert"].data.foreach_set("value", np.asarray(corner_verts, np.int32).ravel())
+    mesh.update(calc_edges=True)
+    return mesh
+
+
+def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats: int = 5,
+                    gap: float = CLOTH_GAP, folds: float = FOLD_AMPLITUDE) -> dict:
+    """Median per-frame milliseconds of the collision stage and of Shrinkwrap (see module docstring).
+
+    ``gap``/``folds``: how far the sheet lies off the body and its fold amplitude; the cost grows
+    with the number of cloth vertices within a few millimetres of the surface.
+    """
+    import bpy
+
+    from foldsmooth_addon.body_query import bodies_from
+    from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings
+    from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother
+    from foldsmooth_addon.core.topology import Topology
+
+    scene = bc.empty_scene()
+    bv, bt = uv_sphere(body_tris)
+    body_obj = bpy.data.objects.new("FS_bench_body", _mesh("FS_bench_body", bv, np.arange(len(bt)) * 3, bt))
+    scene.collection.objects.link(body_obj)
+    pos, loop_start, corner_verts = draped_sheet(cloth_verts, gap=gap, folds=folds)
+    topo = Topology.from_polygons(len(pos), loop_start, np.full(len(loop_start), 4), corner_verts)
+    smoother = Smoother(topo)
+    smooth = SmoothSettings("LAPLACIAN", iterations=SMOOTH_ITERATIONS, lam=0.5)
+    settings = CollisionSettings(thickness=THICKNESS)
+    dg = bpy.context.evaluated_depsgraph_get()
+
+    samples = {k: [] for k in ("build_ms", "inside_ms", "offsets_ms", "final_ms", "resolver_ms", "total_ms",
+                               "build_static_ms")}
+    last = {}
+    body_attr = body_obj.data.attributes["position"].data
+
+    def frame(i):
+        # a deforming body (it breathes by 0.1 %): its bodies are rebuilt on every frame
+        body_attr.foreach_set("vector", (bv * (1.0 + 0.001 * np.sin(i))).astype(np.float32).ravel())
+        body_obj.data.update()
+        dg.update()
+        t0 = time.perf_counter()
+        bodies = bodies_from(body_obj, dg)
+        build = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        bodies_from(body_obj, dg)  # the same geometry again: what a static body costs per frame
+        samples["build_static_ms"].append((time.perf_counter() - t0) * 1e3)
+        resolver = CollisionResolver(topo, bodies, settings)
+        out = smoother.smooth(pos, smooth, on_iteration=resolver.on_iteration)
+        out = resolver.final(out)
+        st = resolver.stats
+        for key, value in (("build_ms", build), ("inside_ms", st.ms_inside), ("offsets_ms", st.ms_offsets),
+                           ("final_ms", st.ms_final), ("resolver_ms", st.ms), ("total_ms", build + st.ms)):
+            samples[key].append(value)
+        last.update(out=out, stats=st, bodies=bodies)
+
+    bc.time_calls(frame, repeats, warmup=1)
+    res = {"cloth_verts": int(topo.n_verts), "body_tris": int(len(bt)), "gap": gap, "folds": folds}
+    res.update({k: statistics.median(v) for k, v in samples.items()})
+    st = last["stats"]
+    body = last["bodies"][0]
+    in_box = int(np.count_nonzero(body.in_box(pos.astype(np.float64))))
+    cls = body.classify(last["out"].astype(np.float64))
+    res.update(candidates=in_box, queries=int(st.queries), pushed=int(st.pushed), final_pushed=int(st.final_pushed),
+               max_depth_before=float(st.max_depth_before), max_depth_after=float(st.max_depth_after),
+               inside_after=int(np.count_nonzero(cls.inside)))
+
+    # Shrinkwrap on the smoothed cloth (without collision), timed as depsgraph update minus baseline.
+    smoothed = smoother.smooth(pos, smooth)
+    cloth_obj = bpy.data.objects.new("FS_bench_cloth", _mesh("FS_bench_cloth", smoothed, loop_start, corner_verts))
+    scene.collection.objects.link(cloth_obj)
+    mod = cloth_obj.modifiers.new("Shrinkwrap", "SHRINKWRAP")
+    mod.target = body_obj
+    mod.wrap_method = "NEAREST_SURFACEPOINT"
+    mod.wrap_mode = "OUTSIDE"
+    mod.offset = THICKNESS
+    buf = np.empty((topo.n_verts, 3), dtype=np.float32)
+
+    def update(_):
+        cloth_obj.data.update()
+        body_obj.data.update()
+        dg.update()
+        bc.read_positions(cloth_obj.evaluated_get(dg).data, buf)
+
+    times = {}
+    for rnd in range(2):  # interleave, so that load drifts hit both
+        for on in (False, True):
+            mod.show_viewport = on
+            times.setdefault(on, []).extend(bc.time_calls(update, repeats, warmup=1))
+    base = bc.median_ms(times[False])
+    shrink = max(bc.median_ms(times[True]) - base, 0.0)
+    res["shrinkwrap_ms"] = shrink
+    res["shrinkwrap_baseline_ms"] = base
+    res["ratio_foldsmooth_to_shrinkwrap"] = res["total_ms"] / shrink if shrink > 0 else float("nan")
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cloth", default="100k", help="cloth vertex count (k/m suffix allowed)")
+    ap.add_argument("--tris", default="20k", help="body triangle count")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--gap", type=float, default=CLOTH_GAP, help="sheet distance off the body (m)")
+    ap.add_argument("--folds", type=float, default=FOLD_AMPLITUDE, help="fold amplitude (m)")
+    ap.add_argument("--quick", action="store_true", help="5k cloth, 2k triangles, 2 repeats")
+    args = ap.parse_args(argv)
+    cloth, tris, repeats = (5000, 2000, 2) if args.quick else (bc.parse_sizes(args.cloth)[0], bc.parse_sizes(args.tris)[0], args.repeats)
+    info = bc.machine_info()
+    print(f"FoldSmooth collision benchmark — {info['cpu']}, {info['cores']} cores; python {info['python']}, "
+          f"numpy {info['numpy']}, bpy {info['bpy']}; median of {repeats} frames")
+    r = bench_collision(cloth, tris, repeats, gap=args.gap, folds=args.folds)
+    rows = [[r["cloth_verts"], r["body_tris"], r["candidates"], r["queries"], r["pushed"],
+             f"{r['build_ms']:.1f}", f"{r['build_static_ms']:.1f}", f"{r['inside_ms']:.1f}", f"{r['offsets_ms']:.1f}",
+             f"{r['final_ms']:.1f}", f"{r['total_ms']:.1f}", f"{r['shrinkwrap_ms']:.1f}",
+             f"{r['ratio_foldsmooth_to_shrinkwrap']:.2f}"]]
+    print(bc.format_table(["cloth verts", "body tris", "in box", "BVH queries", "pushed", "build ms",
+                           "build ms (static body)", "inside ms", "offsets ms", "final ms", "total ms",
+                           "Shrinkwrap ms", "ratio"], rows))
+    print("inside ms = inside tests and BVH queries of the 10 evaluations and the final pass; final ms is "
+          "the final pass alone (included in inside ms); total = build + resolver")
+    print(f"sheet {args.gap * 100:g} cm off the body, folds of {args.folds * 100:g} cm; "
+          f"{SMOOTH_ITERATIONS} smoothing iterations with collision on each; final pass; "
+          f"max depth before {r['max_depth_before']:.4f}, after {r['max_depth_after']:.4f}; "
+          f"vertices inside after (exact check): {r['inside_after']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,361 @@
+"""Collision resolution on real cloth, simulated in the test with Blender's own cloth solver.
+
+One scene, simulated once per session (``scene`` fixture): sheets draped over a sphere, a
+rotated and non-uniformly scaled cube (sharp edges), a torus (concave) and a thin plate; a
+sleeve (an open tube, pinned at the top) hanging around a cylinder; a sheet over an animated
+sphere (keyframed, with a Subdivision modifier). The tests then smooth the cloth hard enough
+to sink it into the body and resolve the collision with the body from ``body_query``. Inside
+and distances are checked with the winding number and brute-force distances of
+``tests/winding.py``, on body triangles read independently (``matrix_world @ co`` per vertex).
+"""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from foldsmooth_addon.body_query import BVHQuery, bodies_from  # noqa: E402
+from foldsmooth_addon.core.body import RAY_DIRECTIONS, BruteForceQuery, ray_count_numpy  # noqa: E402
+from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, resolve  # noqa: E402
+from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother  # noqa: E402
+from foldsmooth_addon.core.topology import Topology  # noqa: E402
+from winding import nearest_points, winding_numbers  # noqa: E402
+
+FRAMES = 24
+SMOOTH = SmoothSettings("LAPLACIAN", iterations=40, lam=0.5)
+THICKNESS = 0.02  # cloth edges are 5-6 cm long
+SPACING = 6.0  # cases side by side along x, far enough apart not to touch
+
+
+# -- scene ---------------------------------------------------------------------------------------
+
+
+def mesh_object(name, verts, faces, location=(0, 0, 0)):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(map(float, v)) for v in verts], [], [tuple(map(int, f)) for f in faces])
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    obj.location = location
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def grid_faces(nu, nv, wrap_u=False):
+    faces = []
+    for j in range(nv - 1):
+        for i in range(nu if wrap_u else nu - 1):
+            a, b = j * nu + i, j * nu + (i + 1) % nu
+            faces.append((a, b, b + nu, a + nu))
+    return faces
+
+
+def sheet(name, size, n, location):
+    u = np.linspace(-size / 2, size / 2, n)
+    x, y = np.meshgrid(u, u)
+    verts = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
+    return mesh_object(name, verts, grid_faces(n, n), location)
+
+
+def tube(name, radius, height, n_around, n_rings, location):
+    a = np.arange(n_around) * 2 * np.pi / n_around
+    z = np.linspace(-height / 2, height / 2, n_rings)
+    verts = [(radius * np.cos(t), radius * np.sin(t), h) for h in z for t in a]
+    obj = mesh_object(name, verts, grid_faces(n_around, n_rings, wrap_u=True), location)
+    pin = obj.vertex_groups.new(name="pin")
+    pin.add(list(range((n_rings - 1) * n_around, n_rings * n_around)), 1.0, "REPLACE")
+    return obj
+
+
+def add_cloth(obj, pin=None):
+    mod = obj.modifiers.new("Cloth", "CLOTH")
+    mod.settings.quality = 3
+    mod.collision_settings.collision_quality = 2
+    mod.collision_settings.use_self_collision = False
+    if pin:
+        mod.settings.vertex_group_mass = pin
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, FRAMES
+    return mod
+
+
+def add_body(op, location, **kw):
+    op(location=location, **kw)
+    body = bpy.context.active_object
+    body.modifiers.new("Collision", "COLLISION")
+    return body
+
+
+@pytest.fixture(scope="session")
+def scene():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    sc = bpy.context.scene
+    sc.frame_start, sc.frame_end = 1, FRAMES
+    mesh = bpy.ops.mesh
+    cases = {}
+    x = iter(range(0, 100))
+
+    def at(z=0.0):
+        return (next(x) * SPACING, 0.0, z)
+
+    loc = at()
+    body = add_body(mesh.primitive_uv_sphere_add, loc, segments=32, ring_count=16, radius=0.5)
+    cases["sphere"] = (body, sheet("cloth_sphere", 1.6, 30, (loc[0], 0, 0.56)))
+    loc = at()
+    body = add_body(mesh.primitive_cube_add, loc, size=1.0)
+    body.rotation_euler = (0.25, -0.15, 0.6)
+    body.scale = (1.2, 0.9, 0.6)
+    cases["cube"] = (body, sheet("cloth_cube", 2.0, 34, (loc[0], 0, 0.75)))
+    loc = at()
+    body = add_body(mesh.primitive_torus_add, loc, major_radius=0.6, minor_radius=0.2, major_segments=32,
+                    minor_segments=12)
+    cases["torus"] = (body, sheet("cloth_torus", 1.8, 32, (loc[0], 0, 0.25)))
+    loc = at()
+    body = add_body(mesh.primitive_cube_add, loc, size=1.0)
+    body.scale = (0.8, 0.8, 0.02)  # a plate 2 cm thick
+    cases["thin"] = (body, sheet("cloth_thin", 1.5, 30, (loc[0], 0, 0.06)))
+    loc = at()
+    body = add_body(mesh.primitive_cylinder_add, loc, vertices=24, radius=0.25, depth=2.0)
+    cloth = tube("cloth_tube", 0.3, 1.4, 32, 24, (loc[0], 0, 0.2))
+    cases["tube"] = (body, cloth)
+    loc = at()
+    body = add_body(mesh.primitive_uv_sphere_add, loc, segments=24, ring_count=12, radius=0.45)
+    body.modifiers.new("Subdivision", "SUBSURF").levels = 1
+    body.modifiers.move(1, 0)  # subdivide first, collide with the subdivided surface
+    for frame, dx, rz in ((1, 0.0, 0.0), (FRAMES, 0.25, 0.5)):
+        body.location.x = loc[0] + dx
+        body.rotation_euler.z = rz
+        body.keyframe_insert("location", frame=frame)
+        body.keyframe_insert("rotation_euler", frame=frame)
+    cases["animated"] = (body, sheet("cloth_animated", 1.6, 30, (loc[0], 0, 0.52)))
+
+    for name, (_, cloth) in cases.items():
+        add_cloth(cloth, pin="pin" if name == "tube" else None)
+    for frame in range(1, FRAMES + 1):
+        sc.frame_set(frame)
+    dg = bpy.context.evaluated_depsgraph_get()
+    out = {name: Case(name, body, cloth, dg) for name, (body, cloth) in cases.items()}
+    # the animated body at frame 1 (the cloth cache is not re-simulated by going back)
+    sc.frame_set(1)
+    dg = bpy.context.evaluated_depsgraph_get()
+    animated = out["animated"]
+    animated.early_bodies = bodies_from(cases["animated"][0], dg)
+    animated.early_verts, animated.early_tris = world_triangles(cases["animated"][0], dg)
+    return out  # numpy arrays and bodies only: later resets of Blender's data do not touch them
+
+
+class Case:
+    """A simulated cloth and its body at the last frame, read independently of the add-on."""
+
+    def __init__(self, name, body, cloth, dg):
+        self.name = name
+        self.local_verts = np.array([tuple(v.co) for v in body.data.vertices])
+        self.location = np.array(body.location)
+        ev = cloth.evaluated_get(dg)
+        mw = ev.matrix_world
+        self.positions = np.array([tuple(mw @ v.co) for v in ev.data.vertices], dtype=np.float32)
+        m = cloth.data
+        self.topo = Topology.from_polygons(
+            len(m.vertices), [p.loop_start for p in m.polygons], [p.loop_total for p in m.polygons],
+            [lp.vertex_index for lp in m.loops])
+        self.verts, self.tris = world_triangles(body, dg)
+        self.bodies = bodies_from(body, dg)
+
+
+def world_triangles(obj, dg):
+    ev = obj.evaluated_get(dg)
+    mesh = ev.to_mesh()
+    mesh.calc_loop_triangles()
+    mw = ev.matrix_world
+    verts = np.array([tuple(mw @ v.co) for v in mesh.vertices])
+    tris = np.array([tuple(t.vertices) for t in mesh.loop_triangles])
+    ev.to_mesh_clear()
+    return verts, tris
+
+
+def smooth_and_resolve(case, settings=CollisionSettings(thickness=THICKNESS), bodies=None):
+    resolver = CollisionResolver(case.topo, case.bodies if bodies is None else bodies, settings)
+    out = Smoother(case.topo).smooth(case.positions, SMOOTH, on_iteration=resolver.on_iteration)
+    return resolver.final(out), resolver
+
+
+def inside(points, verts, tris):
+    return winding_numbers(points, verts, tris) > 0.5
+
+
+# -- tests ---------------------------------------------------------------------------------------
+
+CASES = ["sphere", "cube", "torus", "thin", "tube", "animated"]
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_no_cloth_vertex_inside_after_resolution(scene, name):
+    case = scene[name]
+    smoothed = Smoother(case.topo).smooth(case.positions, SMOOTH)
+    sunk = inside(smoothed, case.verts, case.tris)
+    assert sunk.sum() >= 5  # smoothing alone sinks the cloth into the body
+    out, resolver = smooth_and_resolve(case)
+    assert not inside(out, case.verts, case.tris).any()
+    assert np.isfinite(out).all()
+    st = resolver.stats
+    assert st.max_depth_after == 0.0 and st.max_depth_before > 0 and st.pushed >= 5
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_pushed_vertices_keep_the_thickness(scene, name):
+    case = scene[name]
+    out, resolver = smooth_and_resolve(case)
+    pushed = resolver.last_pushed & ~resolver.final_pushed
+    assert pushed.sum() >= 5
+    _, d = nearest_points(out[pushed], case.verts, case.tris)
+    assert abs(np.median(d) - THICKNESS) <= 0.1 * THICKNESS
+    # every vertex is outside or on the surface: signed distance >= 0
+    assert not inside(out, case.verts, case.tris).any()
+
+
+@pytest.mark.parametrize("name", ["sphere", "cube", "torus", "animated"])
+def test_smoothed_offsets_are_smoother_than_a_naive_push(scene, name):
+    """Naive: the same smoothing without collision, then the vertices inside pushed to their nearest
+    surface point + thickness. Left out: the sleeve (smoothing sinks all of it: no rim to blend)
+    and the thin plate (the smoothed sheet cuts through its middle, and nearest-point pushes send
+    neighbours to opposite faces, 4 cm apart, with or without blending)."""
+    case = scene[name]
+    topo = case.topo
+    smoothed = Smoother(topo).smooth(case.positions, SMOOTH)
+    ins = np.flatnonzero(inside(smoothed, case.verts, case.tris))
+    near, _ = nearest_points(smoothed[ins], case.verts, case.tris)
+    direction = near - smoothed[ins]
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    naive = smoothed.copy()
+    naive[ins] = near + THICKNESS * direction
+    ours, _ = smooth_and_resolve(case)
+    region = np.unique(np.concatenate([ins, topo.neighbours_of(ins)]))
+    assert mean_abs_laplacian(topo, ours, region) <= 0.7 * mean_abs_laplacian(topo, naive, region)
+
+
+def mean_abs_laplacian(topo, p, verts):
+    nb = topo.nbr_idx[verts]
+    valid = topo.nbr_valid[verts]
+    mean = (p[nb] * valid[..., None]).sum(axis=1) / valid.sum(axis=1, keepdims=True)
+    return float(np.linalg.norm(mean - p[verts], axis=1).mean())
+
+
+def test_body_transform_is_honoured(scene):
+    case = scene["cube"]
+    (body,) = case.bodies
+    assert body.closed
+    # the world-space triangles are those read independently, triangle for triangle
+    a = np.sort(np.round(body.verts[body.tris].mean(axis=1), 5), axis=0)
+    b = np.sort(np.round(case.verts[case.tris].mean(axis=1), 5), axis=0)
+    np.testing.assert_allclose(a, b, atol=1e-4)
+    # and the cube as it would be without its rotation and scale is not where the cloth collided
+    local = case.local_verts + case.location
+    assert not np.allclose(np.sort(local, axis=0), np.sort(case.verts, axis=0), atol=1e-3)
+
+
+def test_animated_body_is_evaluated_at_the_current_frame(scene):
+    case = scene["animated"]
+    early, v1, t1 = case.early_bodies, case.early_verts, case.early_tris
+    (late,) = case.bodies
+    assert len(late.tris) == len(case.tris) > 24 * 12 * 2  # the subdivided mesh, not the base mesh
+    assert np.linalg.norm(late.verts.mean(0) - early[0].verts.mean(0)) > 0.2
+    np.testing.assert_allclose(np.sort(early[0].verts, axis=0), np.sort(v1, axis=0), atol=1e-5)
+    # resolved against the frame-1 body, the cloth is outside that body
+    out, resolver = smooth_and_resolve(case, bodies=early)
+    assert not inside(out, v1, t1).any()
+    assert resolver.stats.pushed > 0
+
+
+def test_cloth_trapped_between_two_overlapping_bodies():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    coll = bpy.data.collections.new("Colliders")
+    bpy.context.scene.collection.children.link(coll)
+    bodies = []
+    for dx in (-0.35, 0.35):
+        bpy.ops.mesh.primitive_uv_sphere_add(segments=32, ring_count=16, radius=0.5, location=(dx, 0, 0))
+        obj = bpy.context.active_object
+        for c in obj.users_collection:
+            c.objects.unlink(obj)
+        coll.objects.link(obj)
+        bodies.append(obj)
+    dg = bpy.context.evaluated_depsgraph_get()
+    found = bodies_from(coll, dg)
+    assert len(found) == 2
+    tri_sets = [world_triangles(o, dg) for o in bodies]
+    # a small sheet inside the lens where both spheres overlap
+    n = 12
+    u = np.linspace(-0.12, 0.12, n)
+    x, y = np.meshgrid(u, u)
+    pos = np.stack([x.ravel(), y.ravel(), 0.05 * np.sin(8 * x.ravel())], axis=1).astype(np.float32)
+    fs = grid_faces(n, n)
+    topo = Topology.from_polygons(len(pos), np.arange(len(fs)) * 4, np.full(len(fs), 4), np.ravel(fs))
+    for v, t in tri_sets:
+        assert inside(pos, v, t).all()
+    out, stats = resolve(topo, pos, found, CollisionSettings(thickness=THICKNESS))
+    for v, t in tri_sets:
+        assert not inside(out, v, t).any()
+    assert stats.max_depth_after == 0.0
+    # out of the union, near it: within the thickness (plus a little) of one of the surfaces
+    d = np.minimum(*(nearest_points(out, v, t)[1] for v, t in tri_sets))
+    assert d.max() < 0.1
+
+
+def test_open_faceless_and_far_bodies():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    # an open box (a cube without its top face), a mesh without faces, a sphere far away
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0, 0, 0))
+    box = bpy.context.active_object
+    mesh = box.data
+    top = [p.index for p in mesh.polygons if p.center.z > 0.4]
+    import bmesh
+
+    bm = bmesh.new()
+    bm.from_mesh(mesh)
+    bm.faces.ensure_lookup_table()
+    bmesh.ops.delete(bm, geom=[bm.faces[i] for i in top], context="FACES_ONLY")
+    bm.to_mesh(mesh)
+    bm.free()
+    points = mesh_object("points", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [])
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.5, location=(50, 0, 0))
+    far = bpy.context.active_object
+    dg = bpy.context.evaluated_depsgraph_get()
+
+    (open_body,) = bodies_from(box, dg)
+    assert not open_body.closed
+    assert bodies_from(points, dg) == []  # no faces: no body
+    assert bodies_from(None, dg) == []
+    n = 16
+    u = np.linspace(-0.3, 0.3, n)
+    x, y = np.meshgrid(u, u)
+    pos = np.stack([x.ravel(), y.ravel(), np.full(n * n, -0.48)], axis=1).astype(np.float32)  # 2 cm above the floor
+    fs = grid_faces(n, n)
+    topo = Topology.from_polygons(len(pos), np.arange(len(fs)) * 4, np.full(len(fs), 4), np.ravel(fs))
+    settings = CollisionSettings(thickness=THICKNESS, open_depth=0.05)
+    out, stats = resolve(topo, pos, [open_body], settings)
+    # documented: behind the floor's outward (-z) side within open_depth counts as inside and is
+    # pushed out through the floor, to the thickness below it
+    assert stats.pushed == n * n and np.isfinite(out).all()
+    np.testing.assert_allclose(out[:, 2], -0.5 - THICKNESS, atol=1e-4)
+    for bodies in (bodies_from(points, dg), bodies_from(far, dg), bodies_from([points, far], dg)):
+        res, st = resolve(topo, pos, bodies, settings)
+        np.testing.assert_array_equal(res, pos)
+        assert st.pushed == 0
+
+
+def test_bvh_query_agrees_with_the_numpy_reference(scene):
+    case = scene["torus"]
+    (body,) = case.bodies
+    query = body.query
+    assert isinstance(query, BVHQuery)
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(body.lo - 0.1, body.hi + 0.1, (400, 3))
+    ref = BruteForceQuery(body.verts, body.tris)
+    for limit in (np.inf, 0.05):
+        f_bvh, f_ref = query.nearest_face(pts, limit), ref.nearest_face(pts, limit)
+        hit = f_ref >= 0
+        assert np.array_equal(f_bvh >= 0, hit) or np.mean((f_bvh >= 0) != hit) < 0.01  # ties at the limit
+        both = hit & (f_bvh >= 0)
+        _, d_bvh, _ = body.nearest_on(pts[both], f_bvh[both])
+        _, d_ref, _ = body.nearest_on(pts[both], f_ref[both])
+        np.testing.assert_allclose(d_bvh, d_ref, atol=1e-5)
+    for direction in RAY_DIRECTIONS:
+        np.testing.assert_array_equal(query.ray_count(pts, direction) % 2,
+                                      ray_count_numpy(body.verts, body.tris, pts, direction) % 2)

@@ -1,0 +1,341 @@
+"""Collision core (numpy only): bodies, the robust inside test and the resolver.
+
+Bodies are built with trimesh and queried with the brute-force numpy query of ``core.body``;
+every inside answer is checked against the generalised winding number of ``tests/winding.py``.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import trimesh
+
+from foldsmooth_addon.core.body import Body, BruteForceQuery, closest_point_on_triangles, split_components
+from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, CollisionStats, resolve
+from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother
+from foldsmooth_addon.core.topology import Topology
+from meshes import grid
+from winding import distance_to_mesh, winding_numbers
+
+RNG = np.random.default_rng(11)
+
+
+def make(kind):
+    if kind == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=2)
+    elif kind == "cube":
+        m = trimesh.creation.box((1.0, 1.0, 1.0))
+    elif kind == "torus":
+        m = trimesh.creation.torus(1.0, 0.3, major_sections=24, minor_sections=12)
+    elif kind == "thin":
+        m = trimesh.creation.box((1.0, 1.0, 0.02))
+    elif kind == "tetra":  # dihedral angles of 70.5 degrees, sharp corners
+        v = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=np.float64) * 0.5
+        return v, np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]])
+    else:
+        raise KeyError(kind)
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def probe_points(v, f, n_random=1500, n_surface=600):
+    """Random points in the grown box, near-surface points on both sides, points near edges and corners."""
+    lo, hi = v.min(0) - 0.1, v.max(0) + 0.1
+    pts = [RNG.uniform(lo, hi, (n_random, 3))]
+    tm = trimesh.Trimesh(v, f, process=False)
+    sp, fi = trimesh.sample.sample_surface(tm, n_surface, seed=3)
+    n = tm.face_normals[fi]
+    for scale in (1e-2, 1e-3, 1e-5):
+        pts.append(sp + n * RNG.choice([-1, 1], (n_surface, 1)) * scale)
+    corners = v[RNG.integers(0, len(v), 300)]
+    pts.append(corners + RNG.normal(scale=0.01, size=corners.shape))
+    a, b = v[f[:, 0]], v[f[:, 1]]
+    t = RNG.uniform(0, 1, (len(f), 1))
+    pts.append(a + (b - a) * t + RNG.normal(scale=0.005, size=a.shape))
+    return np.concatenate(pts)
+
+
+# -- bodies -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["sphere", "cube", "torus", "thin", "tetra"])
+def test_inside_test_agrees_with_winding_number(kind):
+    v, f = make(kind)
+    body = Body(v, f)
+    assert body.closed and body.orientation == 1.0
+    pts = probe_points(v, f)
+    w = winding_numbers(pts, v, f)
+    clear = np.abs(w - 0.5) > 0.25  # points on the surface itself have no side
+    cls = body.classify(pts)
+    assert clear.mean() > 0.99
+    assert np.array_equal(cls.inside[clear], w[clear] > 0.5)
+    assert np.isfinite(cls.nearest).all() and np.isfinite(cls.normal).all()
+    # inside points know their nearest surface point: at the exact distance, pushing out outward
+    ins = np.flatnonzero(cls.inside)
+    ref = distance_to_mesh(pts[ins], v, f)
+    np.testing.assert_allclose(cls.depth[ins], ref, atol=1e-9)
+    out = cls.nearest[ins] + 1e-3 * cls.normal[ins]
+    assert (winding_numbers(out, v, f) < 0.5).all()
+
+
+def test_face_normal_of_nearest_triangle_is_not_enough():
+    """The naive test (sign of the nearest triangle's face normal) fails near sharp edges and
+    corners; the pseudo-normal test does not (previous test)."""
+    v, f = make("tetra")
+    pts = probe_points(v, f)
+    w = winding_numbers(pts, v, f)
+    clear = np.abs(w - 0.5) > 0.25
+    face = BruteForceQuery(v, f).nearest_face(pts, np.inf)
+    a, b, c = v[f[face, 0]], v[f[face, 1]], v[f[face, 2]]
+    q, _ = closest_point_on_triangles(pts, a, b, c)
+    n = np.cross(b - a, c - a)
+    naive = np.einsum("ij,ij->i", pts - q, n) < 0
+    assert np.count_nonzero(naive[clear] != (w[clear] > 0.5)) > 0
+
+
+def test_pseudo_normals_of_a_cube():
+    v, f = make("cube")
+    body = Body(v, f)
+    corner = np.argmax(v.sum(1))  # (+, +, +)
+    np.testing.assert_allclose(body.vertex_normals[corner], np.ones(3) / np.sqrt(3), atol=1e-12)
+    found = 0
+    for slot in range(3):  # edge k of a triangle joins its corners k and k + 1
+        mid = (v[body.tris[:, slot]] + v[body.tris[:, (slot + 1) % 3]]) / 2
+        k = np.flatnonzero(np.isclose(mid[:, 0], 0.5) & np.isclose(mid[:, 1], 0.5) & np.isclose(mid[:, 2], 0.0))
+        for t in k:  # the vertical edge at x = y = 0.5
+            np.testing.assert_allclose(body.edge_normals[body.tri_edges[t, slot]], [2 ** -0.5, 2 ** -0.5, 0], atol=1e-12)
+            found += 1
+    assert found == 2
+
+
+def test_inverted_body_is_flipped_and_open_bodies_are_detected():
+    v, f = make("sphere")
+    inv = Body(v, f[:, [0, 2, 1]])
+    assert inv.closed and inv.orientation == -1.0
+    pts = RNG.uniform(-1.2, 1.2, (500, 3))
+    w = winding_numbers(pts, v, f)
+    clear = np.abs(w - 0.5) > 0.25
+    assert np.array_equal(inv.classify(pts).inside[clear], w[clear] > 0.5)
+    assert not Body(v, f[1:]).closed  # a hole
+    assert not Body(v, np.concatenate([f, f[:1]])).closed  # an edge with three triangles
+    mixed = f.copy()
+    mixed[0] = mixed[0, [0, 2, 1]]
+    assert not Body(v, mixed).closed  # inconsistent orientation
+
+
+def test_far_points_need_no_query():
+    v, f = make("sphere")  # radius 1, in the box [-1, 1]^3
+    body = Body(v, f)
+    d = RNG.normal(size=(2000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    corners = RNG.uniform(0.9, 1.0, (2000, 3)) * RNG.choice([-1, 1], (2000, 3))
+    far = np.concatenate([d * RNG.uniform(0, 0.4, (2000, 1)), corners])  # deep inside, box corners
+    cls = body.classify(far, need_nearest=False)
+    assert cls.queried < 0.05 * len(far)
+    np.testing.assert_array_equal(cls.inside, np.linalg.norm(far, axis=1) < 0.9)
+    assert (cls.radius > 0).all()
+
+
+def test_answers_hold_within_their_radius():
+    v, f = make("torus")
+    body = Body(v, f)
+    pts = probe_points(v, f, n_random=600, n_surface=200)
+    cls = body.classify(pts)
+    d = RNG.normal(size=pts.shape)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    moved = pts + d * (cls.radius * 0.999)[:, None]
+    w = winding_numbers(moved, v, f)
+    clear = np.abs(w - 0.5) > 0.25
+    assert np.array_equal((w > 0.5)[clear], cls.inside[clear])
+
+
+def test_open_body_is_one_sided_within_open_depth():
+    v, f = make("cube")
+    top = np.isclose(v[f].mean(axis=1)[:, 2], 0.5)
+    body = Body(v, f[~top])  # a box without its lid
+    assert not body.closed
+    pts = np.array([[0.0, 0.0, -0.48], [0.0, 0.0, -0.3], [0.0, 0.0, -0.6], [0.2, 0.1, 0.45], [0.0, 0.0, 0.7]])
+    cls = body.classify(pts, open_depth=0.05)
+    # 0.02 behind the floor (its outward normal is -z): inside, pushed out through the floor;
+    # 0.2 behind: deeper than open_depth; below the floor and above the open top: in front
+    np.testing.assert_array_equal(cls.inside, [True, False, False, False, False])
+    np.testing.assert_allclose(cls.nearest[0], [0, 0, -0.5], atol=1e-12)
+    np.testing.assert_allclose(cls.normal[0], [0, 0, -1], atol=1e-12)
+    assert np.isfinite(cls.nearest).all() and np.isfinite(cls.radius).all()
+
+
+def test_open_plane_pushes_what_lies_just_behind_it():
+    """A single quad (a floor): flat, so its box has no height; vertices up to open_depth below
+    it are behind it and come out above, those deeper stay."""
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float64)
+    floor = Body(v, np.array([[0, 1, 2], [0, 2, 3]]))
+    pos, topo = sheet_over("floor", n=10, z=-0.01, half=0.5)
+    pos[:5, 2] = -0.2
+    out, stats = resolve(topo, pos, floor, CollisionSettings(thickness=0.0, open_depth=0.05, offset_iterations=0))
+    assert stats.max_depth_after == 0.0
+    assert (out[5:, 2] > 0).all() and (out[5:, 2] < 1e-3).all()
+    np.testing.assert_array_equal(out[:5], pos[:5])
+
+
+def test_degenerate_and_empty_bodies_give_no_nan():
+    v, f = make("cube")
+    vv = np.concatenate([v, v[:1]])
+    ff = np.concatenate([f, [[0, 1, len(v)]]])  # a zero-area triangle (corner 0 twice)
+    body = Body(vv, ff)
+    pts = probe_points(v, f, n_random=300, n_surface=100)
+    cls = body.classify(pts, open_depth=0.1)
+    assert np.isfinite(cls.nearest).all() and np.isfinite(cls.normal).all() and np.isfinite(cls.depth).all()
+    empty = Body(v, np.zeros((0, 3), dtype=np.int64))
+    assert empty.empty
+    assert not empty.classify(pts).inside.any()
+
+
+def test_split_components():
+    v1, f1 = make("sphere")
+    v2, f2 = make("cube")
+    v = np.concatenate([v1, v2 + 0.3])
+    f = np.concatenate([f1, f2 + len(v1)])
+    parts = split_components(v, f)
+    assert sorted(len(t) for _, t in parts) == [len(f2), len(f1)]
+    assert all(Body(pv, pt).closed for pv, pt in parts)
+    assert len(split_components(v1, f1)) == 1
+
+
+# -- resolver -----------------------------------------------------------------------------------------
+
+
+def sheet_over(kind, n=28, z=None, half=0.8):
+    """A quad grid over [-half, half]^2 at height z, and its topology."""
+    pos, fs, fz, cv = grid(n, n, size=2 * half)
+    pos = pos - np.array([half, half, 0], np.float32)
+    pos[:, 2] = z
+    return pos.astype(np.float32), Topology.from_polygons(len(pos), fs, fz, cv)
+
+
+def run_layer(topo, pos, bodies, settings, iterations=20):
+    resolver = CollisionResolver(topo, bodies, settings)
+    out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5),
+                                on_iteration=resolver.on_iteration)
+    return resolver.final(out), resolver
+
+
+def mean_abs_laplacian(topo, p, verts):
+    nb = topo.nbr_idx[verts]
+    valid = topo.nbr_valid[verts]
+    mean = (p[nb] * valid[..., None]).sum(axis=1) / valid.sum(axis=1, keepdims=True)
+    return float(np.linalg.norm(mean - p[verts], axis=1).mean())
+
+
+def test_settings_validation_names_the_setting():
+    for field, bad in (("thickness", -1.0), ("every", 0), ("offset_iterations", -1), ("offset_lambda", 0.0),
+                       ("final_margin", float("nan")), ("open_depth", -0.1), ("every", 1.5)):
+        with pytest.raises(ValueError, match=field):
+            CollisionSettings(**{field: bad})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        CollisionSettings().thickness = 1.0
+
+
+def test_sheet_sunk_into_a_sphere_is_resolved():
+    v, f = make("sphere")  # radius 1
+    body = Body(v, f)
+    pos, topo = sheet_over("sphere", z=0.85)  # the sheet cuts the sphere's cap
+    assert (winding_numbers(pos, v, f) > 0.5).sum() > 50
+    thickness = 0.02
+    out, resolver = run_layer(topo, pos, body, CollisionSettings(thickness=thickness))
+    w = winding_numbers(out, v, f)
+    assert not (w > 0.5).any()
+    st = resolver.stats
+    assert isinstance(st, CollisionStats) and st.max_depth_after == 0.0 and st.max_depth_before > 0.05
+    assert st.pushed > 50 and st.evaluations == 20 and st.ms > 0
+    assert set(st.as_dict()) >= {"pushed", "max_depth_before", "max_depth_after", "ms"}
+    d = distance_to_mesh(out[resolver.last_pushed & ~resolver.final_pushed], v, f)
+    assert abs(np.median(d) - thickness) < 0.1 * thickness
+    assert np.isfinite(out).all()
+
+
+def draped_sheet(n=30, half=1.6, radius=1.0, gap=0.01):
+    """A sheet over the unit sphere: hugging its cap 1 cm off, then falling away along the tangent."""
+    pos, fs, fz, cv = grid(n, n, size=2 * half)
+    pos = pos.astype(np.float64) - [half, half, 0]
+    r = np.hypot(pos[:, 0], pos[:, 1])
+    r0 = 0.8 * radius
+    cap = np.sqrt(np.maximum(radius ** 2 - np.minimum(r, r0) ** 2, 0))
+    z = np.where(r <= r0, cap, cap - r0 / np.sqrt(radius ** 2 - r0 ** 2) * (r - r0))
+    pos[:, 2] = np.maximum(z, -1.2) + gap
+    return pos.astype(np.float32), Topology.from_polygons(len(pos), fs, fz, cv)
+
+
+def test_offset_smoothing_is_smoother_than_a_naive_push():
+    """Smoothing sinks the draped cap into the sphere. Naive: the same smoothing without collision,
+    then the vertices inside pushed to the surface + thickness. Ours is smoother there."""
+    v, f = make("sphere")
+    body = Body(v, f)
+    pos, topo = draped_sheet()
+    thickness, iterations = 0.02, 30
+    smoothed = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5))
+    cls = body.classify(smoothed)
+    ins = np.flatnonzero(cls.inside)
+    assert ins.size > 100
+    naive = smoothed.copy()
+    naive[ins] = cls.nearest[ins] + thickness * cls.normal[ins]
+    ours, resolver = run_layer(topo, pos, body, CollisionSettings(thickness=thickness), iterations=iterations)
+    region = np.unique(np.concatenate([ins, topo.neighbours_of(ins)]))
+    assert mean_abs_laplacian(topo, ours, region) <= 0.7 * mean_abs_laplacian(topo, naive, region)
+    assert not (winding_numbers(ours, v, f) > 0.5).any()
+    d = distance_to_mesh(ours[resolver.last_pushed & ~resolver.final_pushed], v, f)
+    assert abs(np.median(d) - thickness) < 0.1 * thickness
+
+
+def test_every_nth_iteration_and_no_reuse_keep_the_guarantee():
+    v, f = make("torus")
+    body = Body(v, f)
+    pos, topo = sheet_over("torus", n=30, z=0.1, half=1.4)
+    assert (winding_numbers(pos, v, f) > 0.5).sum() > 20
+    for settings in (CollisionSettings(thickness=0.01, every=3), CollisionSettings(thickness=0.01, reuse=False),
+                     CollisionSettings(thickness=0.0, offset_iterations=0)):
+        out, resolver = run_layer(topo, pos, body, settings, iterations=10)
+        assert not (winding_numbers(out, v, f) > 0.5).any()
+        assert resolver.stats.max_depth_after == 0.0
+    assert resolver.stats.evaluations == 10
+
+
+def test_resolve_without_smoothing():
+    v, f = make("cube")
+    body = Body(v, f)
+    pos, topo = sheet_over("cube", n=36, z=0.3, half=1.5)  # a sheet through the cube
+    out, stats = resolve(topo, pos, [body], CollisionSettings(thickness=0.02))
+    assert not (winding_numbers(out, v, f) > 0.5).any()
+    assert stats.pushed > 0 and stats.max_depth_after == 0.0
+    # vertices farther than the offset smoothing reaches (8 rings) did not move
+    spacing = 3.0 / 35
+    reach = 0.5 + 9.5 * spacing
+    far = (np.abs(pos[:, 0]) > reach) | (np.abs(pos[:, 1]) > reach)
+    assert far.any()
+    np.testing.assert_array_equal(out[far], pos[far])
+
+
+def test_two_overlapping_bodies_leave_no_vertex_in_either():
+    v, f = make("sphere")
+    a = Body(v + [-0.6, 0, 0], f)
+    b = Body(v + [0.6, 0, 0], f)
+    # a small sheet trapped in the lens where the two spheres overlap
+    pos, topo = sheet_over("lens", n=12, z=0.0, half=0.3)
+    assert (winding_numbers(pos, a.verts, f) > 0.5).all() and (winding_numbers(pos, b.verts, f) > 0.5).all()
+    out, resolver = run_layer(topo, pos, [a, b], CollisionSettings(thickness=0.01), iterations=5)
+    for body in (a, b):
+        assert not (winding_numbers(out, body.verts, f) > 0.5).any()
+    assert resolver.stats.max_depth_after == 0.0
+    # they went to the outside of the union, not far away
+    r = np.minimum(np.linalg.norm(out - [-0.6, 0, 0], axis=1), np.linalg.norm(out - [0.6, 0, 0], axis=1))
+    assert r.max() < 1.1
+
+
+def test_no_bodies_empty_body_and_far_body_change_nothing():
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    expected = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=20, lam=0.5))
+    empty = Body(v, np.zeros((0, 3), dtype=np.int64))
+    far = Body(v + 100.0, f)
+    for bodies in ([], empty, [empty], far):
+        out, resolver = run_layer(topo, pos, bodies, CollisionSettings())
+        np.testing.assert_array_equal(out, expected)
+        assert resolver.stats.pushed == 0 and resolver.stats.max_depth_after == 0.0
