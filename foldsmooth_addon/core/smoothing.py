@@ -8,8 +8,10 @@ padding slots of the neighbour table point at it, so a neighbour sum needs no ma
 
 from __future__ import annotations
 
+import os
 import weakref
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -66,19 +68,19 @@ class SmoothSettings:
 
 
 @dataclass
-class _Region:
-    """The vertices an iteration computes: all of them, or (when most blend weights are 0) only
-    the weighted ones plus one ring. Every other vertex keeps its input position, so skipping it
-    changes nothing; the one ring keeps Taubin's intermediate λ step exact for the μ step."""
+class _Block:
+    """A piece of one smoothing step: a column range ``lo:hi`` of the full (3, V + 1) arrays, or
+    the gathered ``rows`` of a region; with its own slices of the tables and its own buffers."""
 
-    rows: np.ndarray | None  # None: every vertex plus the zero column, as whole contiguous arrays
+    lo: int
+    hi: int
+    rows: np.ndarray | None
     slots: list
     valid: list
     inv_valence: np.ndarray
     moves: np.ndarray
-    chain: np.ndarray
-    chain_a: np.ndarray
-    chain_b: np.ndarray
+    whole: bool = False  # the only block of the full arrays: compute straight into the output
+    zero_column: bool = False  # its last column is the zero column, which must stay zero
     coeffs: dict = field(default_factory=dict)
 
     def step_coeffs(self, s):
@@ -86,14 +88,70 @@ class _Region:
         if s not in self.coeffs:
             a = (np.float32(s) * self.inv_valence).astype(np.float32)
             b = (np.float32(1.0) - np.float32(s) * self.moves).astype(np.float32)
-            if self.rows is None:
-                b[-1] = 0.0  # the zero column stays zero
+            if self.zero_column:
+                b[-1] = 0.0
             self.coeffs[s] = (a, b)
         return self.coeffs[s]
+
+    @property
+    def size(self) -> int:
+        return self.hi - self.lo if self.rows is None else self.rows.size
+
+    def current(self, x):
+        """This block's columns of x (a view for ranges, a gather for rows)."""
+        if self.whole:
+            return x
+        return x[:, self.lo:self.hi] if self.rows is None else x[:, self.rows]
+
+    def target(self, out):
+        """Where the block computes: the output itself when whole, else its own buffer."""
+        if self.whole:
+            return out
+        buf = getattr(self, "_buf", None)
+        if buf is None:
+            buf = self._buf = np.empty((3, self.size), np.float32)
+        return buf
+
+    def store(self, acc, out):
+        if self.whole:
+            return
+        if self.rows is None:
+            out[:, self.lo:self.hi] = acc
+        else:
+            out[:, self.rows] = acc
+
+
+@dataclass
+class _Region:
+    """The vertices an iteration computes: all of them, or (when most blend weights are 0) only
+    the weighted ones plus one ring. Every other vertex keeps its input position, so skipping it
+    changes nothing; the one ring keeps Taubin's intermediate λ step exact for the μ step."""
+
+    rows: np.ndarray | None  # None: every vertex plus the zero column, as whole contiguous arrays
+    blocks: list
+    chain: np.ndarray
+    chain_a: np.ndarray
+    chain_b: np.ndarray
 
 
 #: Below this fraction of weighted vertices the loop computes only the weighted region.
 REGION_FRACTION = 0.5
+#: Meshes with at least this many vertices split each step over worker threads (numpy releases
+#: the GIL in np.take and the ufuncs, so the blocks run on separate cores).
+THREAD_MIN_VERTICES = 40_000
+THREADS = max(1, min(4, os.cpu_count() or 1))
+_pool: ThreadPoolExecutor | None = None
+
+
+def _run_blocks(fn, blocks):
+    global _pool
+    if len(blocks) == 1:
+        fn(blocks[0])
+        return
+    if _pool is None:
+        _pool = ThreadPoolExecutor(max_workers=THREADS, thread_name_prefix="foldsmooth")
+    for future in [_pool.submit(fn, b) for b in blocks]:
+        future.result()
 
 
 class Smoother:
@@ -116,9 +174,17 @@ class Smoother:
         self._inv_valence, self._moves = inv_valence, moves
         # The whole-mesh tables run over V + 1 columns (the zero column gathers itself with weight
         # 0): whole C-contiguous arrays take half the time of strided [:, :V] views in np.take.
-        self._all = _Region(None, [np.append(sl, pad) for sl in slots], [np.append(va, 0.0).astype(np.float32) for va in valid],
-                            np.append(inv_valence, 0.0).astype(np.float32), np.append(moves, 0.0).astype(np.float32),
-                            chain, self._chain_a, self._chain_b)
+        full_slots = [np.append(sl, pad) for sl in slots]
+        full_valid = [np.append(va, 0.0).astype(np.float32) for va in valid]
+        full_inv = np.append(inv_valence, 0.0).astype(np.float32)
+        full_moves = np.append(moves, 0.0).astype(np.float32)
+        parts = THREADS if v >= THREAD_MIN_VERTICES else 1
+        cuts = np.linspace(0, v + 1, parts + 1).astype(np.int64)
+        blocks = [_Block(int(lo), int(hi), None, [np.ascontiguousarray(sl[lo:hi]) for sl in full_slots],
+                         [np.ascontiguousarray(va[lo:hi]) for va in full_valid], full_inv[lo:hi].copy(),
+                         full_moves[lo:hi].copy(), whole=parts == 1, zero_column=hi == v + 1)
+                  for lo, hi in zip(cuts[:-1], cuts[1:])]
+        self._all = _Region(None, blocks, chain, self._chain_a, self._chain_b)
         hv = topo.high_verts
         self._high = hv
         self._high_src = np.repeat(hv, np.diff(topo.high_ptr))
@@ -192,24 +258,27 @@ class Smoother:
         rows = np.flatnonzero(grown)
         chain = rows[self._is_chain[rows]]
         pos_in_chain = np.searchsorted(self._all.chain, chain)
-        return _Region(rows, [sl[rows] for sl in self._slots], [va[rows] for va in self._valid], self._inv_valence[rows],
-                       self._moves[rows], chain, self._chain_a[pos_in_chain], self._chain_b[pos_in_chain])
+        block = _Block(0, 0, rows, [sl[rows] for sl in self._slots], [va[rows] for va in self._valid],
+                       self._inv_valence[rows], self._moves[rows])
+        return _Region(rows, [block], chain, self._chain_a[pos_in_chain], self._chain_b[pos_in_chain])
 
     def _uniform_step(self, x, s, out, reg: _Region):
         """out = x + s (mean of neighbours - x), for the region's vertices."""
-        rows = reg.rows
-        acc = out if rows is None else np.empty((3, rows.size), np.float32)
-        tmp = self._tmp(acc.shape[1])
-        np.take(x, reg.slots[0], axis=1, out=acc, mode="clip")
-        for idx in reg.slots[1:]:
-            np.take(x, idx, axis=1, out=tmp, mode="clip")
+
+        def block_step(blk: _Block):
+            acc = blk.target(out)
+            tmp = np.empty_like(acc)
+            np.take(x, blk.slots[0], axis=1, out=acc, mode="clip")
+            for idx in blk.slots[1:]:
+                np.take(x, idx, axis=1, out=tmp, mode="clip")
+                np.add(acc, tmp, out=acc)
+            a, b = blk.step_coeffs(s)
+            np.multiply(acc, a, out=acc)
+            np.multiply(blk.current(x), b, out=tmp)
             np.add(acc, tmp, out=acc)
-        a, b = reg.step_coeffs(s)
-        np.multiply(acc, a, out=acc)
-        np.multiply(x if rows is None else x[:, rows], b, out=tmp)
-        np.add(acc, tmp, out=acc)
-        if rows is not None:
-            out[:, rows] = acc
+            blk.store(acc, out)
+
+        _run_blocks(block_step, reg.blocks)
         if self._high.size:
             hv = self._high
             mean = np.add.reduceat(x[:, self.topo.high_nbrs], self._high_starts, axis=1) * self._high_inv
@@ -217,30 +286,32 @@ class Smoother:
 
     def _fujiwara_step(self, x, s, out, reg: _Region):
         """out = x + s (Σ w_j x_j / Σ w_j - x) with w_j = 1 / |x_j - x|, from the current x."""
-        rows = reg.rows
-        cur = x if rows is None else x[:, rows]
-        m = cur.shape[1]
-        acc = out if rows is None else np.empty((3, m), np.float32)
-        acc.fill(0.0)
-        wsum = np.zeros(m, dtype=np.float32)
-        d = self._tmp(m)
-        length = np.empty(m, dtype=np.float32)
-        for idx, valid in zip(reg.slots, reg.valid):
-            np.take(x, idx, axis=1, out=d, mode="clip")
-            np.subtract(d, cur, out=d)
-            np.einsum("ij,ij->j", d, d, out=length)
-            np.sqrt(length, out=length)
-            np.maximum(length, FUJIWARA_EPS, out=length)
-            np.divide(valid, length, out=length)
-            np.add(wsum, length, out=wsum)
-            np.multiply(d, length, out=d)
-            np.add(acc, d, out=acc)
-        np.maximum(wsum, np.float32(1e-30), out=wsum)
-        np.divide(np.float32(s), wsum, out=wsum)
-        np.multiply(acc, wsum, out=acc)
-        np.add(acc, cur, out=acc)
-        if rows is not None:
-            out[:, rows] = acc
+
+        def block_step(blk: _Block):
+            cur = blk.current(x)
+            m = blk.size
+            acc = blk.target(out)
+            acc.fill(0.0)
+            wsum = np.zeros(m, dtype=np.float32)
+            d = np.empty((3, m), np.float32)
+            length = np.empty(m, dtype=np.float32)
+            for idx, valid in zip(blk.slots, blk.valid):
+                np.take(x, idx, axis=1, out=d, mode="clip")
+                np.subtract(d, cur, out=d)
+                np.einsum("ij,ij->j", d, d, out=length)
+                np.sqrt(length, out=length)
+                np.maximum(length, FUJIWARA_EPS, out=length)
+                np.divide(valid, length, out=length)
+                np.add(wsum, length, out=wsum)
+                np.multiply(d, length, out=d)
+                np.add(acc, d, out=acc)
+            np.maximum(wsum, np.float32(1e-30), out=wsum)
+            np.divide(np.float32(s), wsum, out=wsum)
+            np.multiply(acc, wsum, out=acc)
+            np.add(acc, cur, out=acc)
+            blk.store(acc, out)
+
+        _run_blocks(block_step, reg.blocks)
         if self._high.size:
             hv = self._high
             dh = x[:, self.topo.high_nbrs] - x[:, self._high_src]
@@ -306,12 +377,6 @@ class Smoother:
         return np.stack([t, b, n], axis=1)
 
     # -- helpers --------------------------------------------------------------------------------
-
-    def _tmp(self, m):
-        buf = getattr(self, "_tmp_buf", None)
-        if buf is None or buf.shape[1] != m:
-            buf = self._tmp_buf = np.empty((3, m), dtype=np.float32)
-        return buf
 
     def _positions(self, positions, name):
         p = np.ascontiguousarray(positions, dtype=np.float32)
