@@ -107,9 +107,15 @@ class _Block:
         """Where the block computes: the output itself when whole, else its own buffer."""
         if self.whole:
             return out
-        buf = getattr(self, "_buf", None)
-        if buf is None:
-            buf = self._buf = np.empty((3, self.size), np.float32)
+        return self.scratch("acc", (3, self.size))
+
+    def scratch(self, name, shape):
+        """A float32 buffer kept between steps (each block runs in one thread at a time)."""
+        key = "_scratch_" + name
+        buf = getattr(self, key, None)
+        if buf is None or buf.shape != shape:
+            buf = np.empty(shape, np.float32)
+            setattr(self, key, buf)
         return buf
 
     def store(self, acc, out):
@@ -267,7 +273,7 @@ class Smoother:
 
         def block_step(blk: _Block):
             acc = blk.target(out)
-            tmp = np.empty_like(acc)
+            tmp = blk.scratch("tmp", acc.shape)
             np.take(x, blk.slots[0], axis=1, out=acc, mode="clip")
             for idx in blk.slots[1:]:
                 np.take(x, idx, axis=1, out=tmp, mode="clip")
@@ -292,9 +298,10 @@ class Smoother:
             m = blk.size
             acc = blk.target(out)
             acc.fill(0.0)
-            wsum = np.zeros(m, dtype=np.float32)
-            d = np.empty((3, m), np.float32)
-            length = np.empty(m, dtype=np.float32)
+            wsum = blk.scratch("wsum", (m,))
+            wsum.fill(0.0)
+            d = blk.scratch("d", (3, m))
+            length = blk.scratch("length", (m,))
             for idx, valid in zip(blk.slots, blk.valid):
                 np.take(x, idx, axis=1, out=d, mode="clip")
                 np.subtract(d, cur, out=d)
