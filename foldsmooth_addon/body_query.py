@@ -29,6 +29,7 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 from .core import body as core_body
+from .mesh_io import read_positions
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
 #: Most ray crossings counted per ray (a guard against a ray stuck on coplanar triangles).
@@ -83,10 +84,7 @@ def object_triangles(obj, depsgraph):
     eval_obj = obj.evaluated_get(depsgraph)
     mesh = eval_obj.to_mesh()
     try:
-        n = len(mesh.vertices)
-        co = np.empty(n * 3, dtype=np.float32)
-        if n:
-            mesh.attributes["position"].data.foreach_get("vector", co)
+        co = read_positions(mesh)
         mesh.calc_loop_triangles()
         t = len(mesh.loop_triangles)
         tris = np.empty(t * 3, dtype=np.int32)

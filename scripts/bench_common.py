@@ -21,6 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from foldsmooth_addon.mesh_io import read_polygons, read_positions  # noqa: E402,F401  (re-exported)
+
 
 # -- command line --------------------------------------------------------------------------------
 
@@ -81,27 +83,6 @@ def grid_mesh(name: str, n_verts: int, seed: int = 0):
     mesh.attributes[".corner_vert"].data.foreach_set("value", corner_verts)
     mesh.update(calc_edges=True)
     return mesh
-
-
-def read_positions(mesh, out: np.ndarray | None = None) -> np.ndarray:
-    """Vertex positions as a (V, 3) float32 array (reusing ``out`` when given)."""
-    n = len(mesh.vertices)
-    if out is None or out.shape != (n, 3):
-        out = np.empty((n, 3), dtype=np.float32)
-    mesh.attributes["position"].data.foreach_get("vector", out.ravel())
-    return out
-
-
-def read_polygons(mesh):
-    """(n_verts, loop_start, loop_total, corner_verts) of a bpy mesh, as int32 arrays."""
-    nf = len(mesh.polygons)
-    loop_start = np.empty(nf, dtype=np.int32)
-    loop_total = np.empty(nf, dtype=np.int32)
-    corner_verts = np.empty(len(mesh.loops), dtype=np.int32)
-    mesh.polygons.foreach_get("loop_start", loop_start)
-    mesh.polygons.foreach_get("loop_total", loop_total)
-    mesh.attributes[".corner_vert"].data.foreach_get("value", corner_verts)
-    return len(mesh.vertices), loop_start, loop_total, corner_verts
 
 
 def empty_scene():

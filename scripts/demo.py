@@ -30,6 +30,7 @@ from foldsmooth_addon.core.collision import CollisionSettings  # noqa: E402
 from foldsmooth_addon.core.pipeline import run_layer  # noqa: E402
 from foldsmooth_addon.core.presets import PRESETS, preset_layer  # noqa: E402
 from foldsmooth_addon.core.topology import topology_for  # noqa: E402
+from foldsmooth_addon.mesh_io import read_polygons, read_positions, write_positions  # noqa: E402
 
 
 def build_scene(res: int, frames: int):
@@ -68,22 +69,13 @@ def build_scene(res: int, frames: int):
 
 
 def evaluated_world(obj, depsgraph):
-    mesh = obj.evaluated_get(depsgraph).data
-    co = np.empty((len(mesh.vertices), 3), np.float32)
-    mesh.attributes["position"].data.foreach_get("vector", co.ravel())
+    co = read_positions(obj.evaluated_get(depsgraph).data)
     m = np.array(obj.matrix_world, dtype=np.float64)
     return (co @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 
 def topology_of(mesh):
-    n = len(mesh.polygons)
-    start = np.empty(n, np.int32)
-    total = np.empty(n, np.int32)
-    corners = np.empty(len(mesh.loops), np.int32)
-    mesh.polygons.foreach_get("loop_start", start)
-    mesh.polygons.foreach_get("loop_total", total)
-    mesh.attributes[".corner_vert"].data.foreach_get("value", corners)
-    return topology_for(len(mesh.vertices), start, total, corners)
+    return topology_for(*read_polygons(mesh))
 
 
 def roughness(topo, p):
@@ -95,7 +87,7 @@ def roughness(topo, p):
 def output_object(name, source, positions, weights=None):
     mesh = source.data.copy()
     mesh.name = name
-    mesh.attributes["position"].data.foreach_set("vector", positions.ravel())
+    write_positions(mesh, positions)
     if weights is not None:
         color = mesh.color_attributes.new("fold_weight", "FLOAT_COLOR", "POINT")
         rgba = np.stack([weights, 0.25 + 0 * weights, 1 - weights, np.ones_like(weights)], axis=1)

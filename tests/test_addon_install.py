@@ -53,6 +53,24 @@ q = np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4
 topo = Topology.from_polygons(n * n, np.arange(len(q)) * 4, np.full(len(q), 4), q.ravel())
 res = run_layer(topo, pos, preset_layer("smooth-small-folds", 1.0))
 assert np.isfinite(res.positions).all() and res.stats["seeds"] > 0
+# collision against a body read through the Blender side (BVH, evaluated mesh, world space)
+from foldsmooth_addon.body_query import bodies_from
+from foldsmooth_addon.core.collision import CollisionSettings, resolve
+from foldsmooth_addon.mesh_io import read_polygons
+from foldsmooth_addon.core.topology import topology_for
+bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, location=(0.5, 0.2, 0.0), segments=32, ring_count=16)
+sphere = bpy.context.object
+bpy.ops.mesh.primitive_grid_add(x_subdivisions=30, y_subdivisions=30, size=3.0)
+sheet = bpy.context.object
+dg = bpy.context.evaluated_depsgraph_get()
+bodies = bodies_from(sphere, dg)
+t2 = topology_for(*read_polygons(sheet.data))
+co = np.empty(len(sheet.data.vertices) * 3, np.float32)
+sheet.data.vertices.foreach_get("co", co)
+out, st = resolve(t2, co.reshape(-1, 3), bodies, CollisionSettings(thickness=0.02))
+r = np.linalg.norm(out - np.array([0.5, 0.2, 0.0], np.float32), axis=1)
+assert st.pushed > 50 and st.max_depth_after == 0.0, st
+assert r.min() >= 0.97, r.min()
 print("LEGACY-OK", bpy.app.version_string, np.__version__, sys.version.split()[0])
 """
 
