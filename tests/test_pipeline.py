@@ -260,3 +260,26 @@ def test_spreading_and_weight_smoothing_through_a_high_valence_vertex():
         ref = np.array([ref[i] + 0.5 * (np.mean(ref[n]) - ref[i]) if n else ref[i] for i, n in enumerate(nb)])
         ref[seeds] = 1.0
     np.testing.assert_allclose(got, ref, atol=1e-6)
+
+
+def test_layer_with_collision_keeps_the_cloth_out_of_the_body():
+    import trimesh
+    from foldsmooth_addon.core.body import Body
+    from foldsmooth_addon.core.collision import CollisionSettings
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    body = Body(ball.vertices, ball.faces, name="ball")
+    # a cap of cloth lying 2 cm over the ball: smoothing shrinks it into the ball
+    def z(x, y):
+        return np.sqrt(np.maximum(1.0 - (x - 1.0) ** 2 - (y - 1.0) ** 2, 0.0)) * 1.02
+    pos, topo = sheet(41, 41, 0.05, lambda x, y: z(x, y))
+    pos[:, :2] -= 1.0
+    inradius = np.abs(np.einsum("ij,ij->i", ball.triangles_center, ball.face_normals)).min()  # inscribed ball
+    layer = replace(preset_layer("smooth-all", topo.mean_edge_length(pos)), smooth_width=0.8, smooth_keep=0.05)
+    plain = run_layer(topo, pos, layer)
+    cap = np.linalg.norm(pos[:, :2], axis=1) < 0.6
+    assert (np.linalg.norm(plain.positions[cap], axis=1) < inradius).sum() > 20  # smoothing sank it
+    hit = run_stack(topo, pos, [replace(layer, collision=CollisionSettings(thickness=0.01))], bodies=[body])
+    st = hit.stats[0]
+    assert np.linalg.norm(hit.positions, axis=1).min() >= inradius
+    assert st["collision"]["pushed"] > 20 and st["collision"]["max_depth_after"] == 0.0
+    assert st["collision_ms"] > 0 and st["collision"]["max_depth_before"] > 0
