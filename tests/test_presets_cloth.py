@@ -1,0 +1,84 @@
+"""Every preset on a real cloth simulation (Blender's solver, simulated once per session)."""
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import demo  # noqa: E402  (the demo's scene: a sheet dropped on a sphere and a box)
+
+from foldsmooth_addon.body_query import bodies_from  # noqa: E402
+from foldsmooth_addon.core.collision import CollisionSettings  # noqa: E402
+from foldsmooth_addon.core.pipeline import run_layer  # noqa: E402
+from foldsmooth_addon.core.presets import PRESETS, preset_layer  # noqa: E402
+from winding import winding_numbers  # noqa: E402
+
+FRAMES = 24
+
+
+@pytest.fixture(scope="module")
+def cloth():
+    scene, obj, bodies = demo.build_scene(res=40, frames=FRAMES)
+    topo = demo.topology_of(obj.data)
+    frames, body_list = [], []
+    for f in range(1, FRAMES + 1):
+        scene.frame_set(f)
+        dg = bpy.context.evaluated_depsgraph_get()
+        frames.append(demo.evaluated_world(obj, dg))
+        body_list.append(bodies_from(bodies, dg))
+    tris = [(b.verts, b.tris) for b in body_list[-1]]
+    return topo, frames, body_list, tris
+
+
+def _play(topo, frames, layer, bodies=None):
+    state, out = None, []
+    for f, p in enumerate(frames, start=1):
+        res = run_layer(topo, p, layer, state=state, frame=f, bodies=None if bodies is None else bodies[f - 1])
+        state = res.state
+        out.append(res)
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_preset_on_simulated_cloth(cloth, name):
+    topo, frames, bodies, tris = cloth
+    edge = topo.mean_edge_length(frames[0])
+    layer = replace(preset_layer(name, edge), collision=CollisionSettings(thickness=0.25 * edge))
+    results = _play(topo, frames, layer, bodies)
+    last, before = results[-1], frames[-1]
+    assert np.isfinite(last.positions).all()
+    assert 0.0 <= last.w_s.min() and last.w_s.max() <= 1.0
+    moved = np.linalg.norm(last.positions - before, axis=1)
+    assert moved.max() > 1e-3  # the layer does something on real cloth
+    assert moved.max() < 3 * edge * 10  # and nothing flies away
+    rough_before = demo.roughness(topo, before)
+    rough_after = demo.roughness(topo, last.positions)
+    assert rough_after < rough_before
+    if name in ("smooth-small-folds", "smooth-all"):
+        assert rough_after < 0.6 * rough_before
+    if PRESETS[name].target != "ALL":
+        assert last.stats["seeds"] > 0
+        if last.stats["collision"]["pushed"] == 0:  # collision offsets may move any vertex
+            assert moved[last.w_s == 0].max(initial=0.0) < 1e-6
+    for verts, t in tris:  # independent check: no vertex inside a body (winding number)
+        assert (winding_numbers(last.positions.astype(np.float64), verts, t) > 0.5).sum() == 0
+
+
+def test_weights_are_steady_from_frame_to_frame(cloth):
+    topo, frames, _, _ = cloth
+    edge = topo.mean_edge_length(frames[0])
+    base = preset_layer("smooth-small-folds", edge)
+    steady = replace(base, weights=replace(base.weights, hysteresis=True, temporal_blend=0.5))
+
+    def change(layer):
+        res = _play(topo, frames[8:], layer)
+        return np.mean([np.abs(a.w_f - b.w_f).mean() for a, b in zip(res, res[1:])])
+
+    assert change(steady) < change(base)
