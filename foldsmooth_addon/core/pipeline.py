@@ -172,15 +172,16 @@ def detection_plan(settings: DetectionSettings, edge_length: float):
 
 
 def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edge_length: float):
-    """Per-vertex detection score (seed where > 1) and the detection mesh."""
+    """Per-vertex detection score (seed where > 1) and the detection mesh (None when only the
+    rest mesh is compared, which needs no smoothing)."""
     smoother = smoother_for(topo)
     m, n, d_max = detection_plan(settings, edge_length)
     s = settings.smoothing
-    reference = p
-    if m > 0:
+    reference, det = p, None
+    if settings.position and m > 0:  # the band-pass: prefilter, then the rest of the way
         reference = smoother.smooth(p, replace(s, iterations=m))
         det = smoother.smooth(reference, replace(s, iterations=max(n - m, 1)))
-    else:
+    elif settings.position or settings.angle_reference == "SMOOTHED":
         det = smoother.smooth(p, replace(s, iterations=n))
     score = np.zeros(topo.n_verts, dtype=np.float32)
     if settings.position:
