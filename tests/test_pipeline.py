@@ -283,3 +283,19 @@ def test_layer_with_collision_keeps_the_cloth_out_of_the_body():
     assert np.linalg.norm(hit.positions, axis=1).min() >= inradius
     assert st["collision"]["pushed"] > 20 and st["collision"]["max_depth_after"] == 0.0
     assert st["collision_ms"] > 0 and st["collision"]["max_depth_before"] > 0
+
+
+def test_position_score_is_the_distance_over_d_max():
+    import trimesh
+    m = trimesh.creation.icosphere(subdivisions=2)
+    topo = Topology.from_triangles(len(m.vertices), m.faces)
+    rng = np.random.default_rng(1)
+    p = (m.vertices * (1 + 0.05 * rng.standard_normal((len(m.vertices), 1)))).astype(np.float32)
+    det = smooth(topo, p, SmoothSettings("LAPLACIAN", 5))
+    vec = detection.position_score(topo, p, det, 0.02, along_normal=False)
+    np.testing.assert_allclose(vec, np.linalg.norm(p - det, axis=1) / 0.02, rtol=1e-5)
+    ref_normals = trimesh.Trimesh(det.astype(np.float64), m.faces, process=False).vertex_normals
+    nrm = detection.position_score(topo, p, det, 0.02, along_normal=True)
+    # trimesh weights face normals by angle, ours by area: on a near-uniform sphere they agree closely
+    np.testing.assert_allclose(nrm, np.abs(np.einsum("ij,ij->i", p - det, ref_normals)) / 0.02, atol=0.02)
+    assert (nrm <= vec + 1e-5).all()

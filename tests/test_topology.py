@@ -94,3 +94,11 @@ def test_topology_for_reuses_until_the_topology_changes():
     b = topology_for(len(pos), fs, fz, cv2)
     assert b is not a and b.fingerprint != a.fingerprint
     assert topology_for(len(pos), fs, fz, cv) is a
+
+
+def test_mean_edge_length_matches_trimesh():
+    import trimesh
+    m = trimesh.creation.icosphere(subdivisions=2, radius=3.0)
+    topo = Topology.from_triangles(len(m.vertices), m.faces)
+    assert abs(topo.mean_edge_length(m.vertices) - m.edges_unique_length.mean()) < 1e-5
+    assert topo.edges.shape[0] == len(m.edges_unique)
