@@ -20,8 +20,10 @@ without geometry give no body: a collision layer whose source gives none resolve
 
 from __future__ import annotations
 
+import gc
 import zlib
 from collections import OrderedDict
+from contextlib import contextmanager
 
 import bpy
 import numpy as np
@@ -39,23 +41,42 @@ CACHE_SIZE = 16
 _cache: "OrderedDict[str, _Entry]" = OrderedDict()
 
 
+@contextmanager
+def _no_gc():
+    """The cyclic garbage collector paused: the per-point loops and the tree's input lists make
+    tens of thousands of short-lived containers, which would trigger full collections over every
+    object of Blender's Python (spikes of tens of milliseconds); nothing cyclic is made here."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 class BVHQuery:
     """The :class:`~.core.body.BodyQuery` of a body, on Blender's BVH tree (float32 inside)."""
 
     def __init__(self, verts: np.ndarray, tris: np.ndarray, step: float = 1e-6):
-        self.tree = BVHTree.FromPolygons(
-            np.asarray(verts, dtype=np.float64).tolist(), np.asarray(tris, dtype=np.int64).tolist(), all_triangles=True
-        )
+        v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+        t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+        with _no_gc():
+            self.tree = BVHTree.FromPolygons(list(zip(*v.T.tolist())), list(zip(*t.T.tolist())), all_triangles=True)
         self.step = float(step)  # how far a ray restarts past a hit
 
     def nearest_face(self, points: np.ndarray, max_dist: float) -> np.ndarray:
         find = self.tree.find_nearest
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3).tolist()
-        if np.isfinite(max_dist):
-            d = float(max_dist)
-            faces = [find(p, d)[2] for p in pts]
-        else:
-            faces = [find(p)[2] for p in pts]
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) == 0:
+            return np.zeros(0, dtype=np.int64)
+        with _no_gc():
+            pts = zip(*pts.T.tolist())  # tuples made one at a time, not a list per point
+            if np.isfinite(max_dist):
+                d = float(max_dist)
+                faces = [find(p, d)[2] for p in pts]
+            else:
+                faces = [find(p)[2] for p in pts]
         out = np.array(faces, dtype=np.float64)  # None (nothing within max_dist) -> nan
         return np.where(np.isnan(out), -1, out).astype(np.int64)
 

@@ -339,3 +339,72 @@ def test_no_bodies_empty_body_and_far_body_change_nothing():
         out, resolver = run_layer(topo, pos, bodies, CollisionSettings())
         np.testing.assert_array_equal(out, expected)
         assert resolver.stats.pushed == 0 and resolver.stats.max_depth_after == 0.0
+
+
+# -- the resolver's shortcuts give the answers of the plain computation ------------------------------
+
+
+def test_cover_answers_are_exact_and_their_radii_hold():
+    """The seeded test with answers spread along cloth edges: every inside answer is the exact one,
+    and every answer holds within its radius (no surface nearer than it)."""
+    v, f = make("sphere")
+    body = Body(v, f)
+    pos, topo = draped_sheet(n=40, gap=0.004)
+    pos = pos + RNG.normal(scale=0.01, size=pos.shape).astype(np.float32)  # some vertices inside
+    resolver = CollisionResolver(topo, body)
+    idx = np.flatnonzero(body.in_box(pos.astype(np.float64)))
+    p = pos[idx].astype(np.float64)
+    c = resolver._cover(body, resolver._states[0], idx, p, resolver._reuse_radius[0])
+    assert resolver.stats.queries < idx.size  # some answers came through neighbours
+    truth = winding_numbers(p, v, f) > 0.5
+    assert truth.sum() > 20 and (~truth).sum() > 20
+    np.testing.assert_array_equal(c["inside"], truth)
+    d = distance_to_mesh(p, v, f)
+    assert (c["radius"] <= d * (1 + 1e-9) + 1e-12).all()
+    assert (c["radius"] > 0).mean() > 0.5
+
+
+def test_classify_near_flag_changes_nothing():
+    v, f = make("torus")
+    body = Body(v, f)
+    pts = probe_points(v, f)
+    far, _, _ = body.classify_far(pts)
+    near = pts[~far]
+    a, b = body.classify(near), body.classify(near, near=True)
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+
+
+def test_offset_smoothing_reuses_its_region_with_the_same_result():
+    """The offsets smoothed on a region kept from a larger held set equal a fresh computation, and
+    both equal plain Jacobi steps over the whole mesh (held vertices fixed)."""
+    pos, topo = draped_sheet(n=30)
+    settings = CollisionSettings(thickness=0.01, offset_iterations=4, offset_lambda=0.5)
+    rng = np.random.default_rng(5)
+    big = np.unique(rng.integers(0, topo.n_verts, 60))
+    small = big[::3]
+    vec_big = rng.normal(size=(big.size, 3)).astype(np.float32)
+    vec_small = rng.normal(size=(small.size, 3)).astype(np.float32)
+    reused = CollisionResolver(topo, [], settings)
+    reused._smooth_offsets(big, vec_big)
+    plan = reused._plan
+    region_r, disp_r = reused._smooth_offsets(small, vec_small)
+    assert reused._plan is plan  # the region was kept
+    region_f, disp_f = CollisionResolver(topo, [], settings)._smooth_offsets(small, vec_small)
+    full_r = np.zeros((topo.n_verts, 3), np.float32)
+    full_r[region_r] = disp_r
+    full_f = np.zeros((topo.n_verts, 3), np.float32)
+    full_f[region_f] = disp_f
+    np.testing.assert_array_equal(full_r, full_f)
+    ref = np.zeros((topo.n_verts, 3), np.float64)
+    ref[small] = vec_small
+    free = np.ones(topo.n_verts, dtype=bool)
+    free[small] = False
+    for _ in range(settings.offset_iterations):
+        mean = np.stack([topo.neighbour_mean(ref[:, k]) for k in range(3)], axis=1)
+        ref[free] += settings.offset_lambda * (mean[free] - ref[free])
+    np.testing.assert_allclose(full_r, ref, rtol=1e-5, atol=1e-6)
+    # a held vertex outside the kept region: a new region
+    outside = np.setdiff1d(np.arange(topo.n_verts), region_r)[:1]
+    reused._smooth_offsets(np.concatenate([small, outside]), np.ones((small.size + 1, 3), np.float32))
+    assert reused._plan is not plan

@@ -55,7 +55,7 @@ collision resolver reuses answers between iterations without weakening its guara
 cells count the levels of empty cells around them, so far points get large radii.
 
 API: ``Body(verts, tris, query=None, name="", like=None)``; ``classify(points, open_depth=0,
-need_nearest=True) -> Classification`` (inside, radius, face, nearest, normal, depth, dist,
+need_nearest=True, near=False) -> Classification`` (inside, radius, face, nearest, normal, depth, dist,
 margin, queried); ``classify_far(points)`` (the grid part alone); ``nearest(points, max_dist)``;
 ``nearest_on(points, faces)``; ``in_box(points)``; ``split_components(verts, tris)``.
 """
@@ -77,7 +77,7 @@ RAY_DIRECTIONS = np.array(
 )
 RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdims=True)
 #: Grid cells per body diagonal (at most) and the largest grid.
-GRID_CELLS_PER_DIAGONAL = 48
+GRID_CELLS_PER_DIAGONAL = 80
 MAX_GRID_CELLS = 1 << 21
 #: Levels of empty cells around the marked ones that the far-field certificates count.
 FREE_LEVELS = 4
@@ -290,11 +290,13 @@ class Body:
 
     # -- the inside test ----------------------------------------------------------------------
 
-    def classify(self, points, open_depth: float = 0.0, need_nearest: bool = True) -> Classification:
+    def classify(self, points, open_depth: float = 0.0, need_nearest: bool = True,
+                 near: bool = False) -> Classification:
         """Exact inside answers (see the module docstring) for points (M, 3).
 
         Inside points always get their nearest surface point, push direction and depth when
-        ``need_nearest``. ``open_depth`` is the one-sided depth of open bodies.
+        ``need_nearest``. ``open_depth`` is the one-sided depth of open bodies. ``near``: the
+        caller knows that :meth:`classify_far` leaves every point unanswered (skips the grid test).
         """
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         m = len(p)
@@ -307,7 +309,7 @@ class Body:
             res.radius[:] = np.inf
             return res
         if self.closed:
-            self._classify_closed(p, res, need_nearest)
+            self._classify_closed(p, res, need_nearest, near)
         else:
             self._classify_open(p, res, float(open_depth))
         known = np.flatnonzero(res.face >= 0)
@@ -362,14 +364,18 @@ class Body:
             q[hit], dist[hit], normal[hit] = self.nearest_on(p[hit], face[hit])
         return face, q, dist, normal
 
-    def _classify_closed(self, p, res, need_nearest):
+    def _classify_closed(self, p, res, need_nearest, all_near=False):
         g = self.grid
-        far, inside, radius = self.classify_far(p)
-        fi = np.flatnonzero(far)
-        res.inside[fi] = inside[fi]
-        res.radius[fi] = radius[fi]
-        deep = fi[inside[fi]]  # inside, far from the surface: their nearest point comes below
-        near = np.flatnonzero(~far)
+        if all_near:
+            deep = np.zeros(0, dtype=np.int64)
+            near = np.arange(len(p))
+        else:
+            far, inside, radius = self.classify_far(p)
+            fi = np.flatnonzero(far)
+            res.inside[fi] = inside[fi]
+            res.radius[fi] = radius[fi]
+            deep = fi[inside[fi]]  # inside, far from the surface: their nearest point comes below
+            near = np.flatnonzero(~far)
         if near.size:
             limit = self.near_limit
             face = np.asarray(self.query.nearest_face(p[near], limit), dtype=np.int64)
@@ -644,32 +650,40 @@ def closest_point_on_triangles(p, a, b, c):
     vc = d1 * d4 - d3 * d2
     with np.errstate(divide="ignore", invalid="ignore"):
         denom = va + vb + vc
-        v = np.where(denom != 0, vb / denom, 0.0)
-        w = np.where(denom != 0, vc / denom, 0.0)
+        ok = denom != 0
+        safe = np.where(ok, denom, 1.0)
+        v = np.where(ok, vb / safe, 0.0)
+        w = np.where(ok, vc / safe, 0.0)
         q = a + ab * v[:, None] + ac * w[:, None]
         region = np.zeros(len(p), dtype=np.int64)
-        # later assignments take precedence, in Ericson's order reversed
-        m = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
-        t = np.where(m, (d4 - d3) / np.where(m, (d4 - d3) + (d5 - d6), 1.0), 0.0)
-        q = np.where(m[:, None], b + (c - b) * t[:, None], q)
-        region[m] = 5
-        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-        t = np.where(m, d2 / np.where(m, d2 - d6, 1.0), 0.0)
-        q = np.where(m[:, None], a + ac * t[:, None], q)
-        region[m] = 6
-        m = (d6 >= 0) & (d5 <= d6)
-        q = np.where(m[:, None], c, q)
-        region[m] = 3
-        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-        t = np.where(m, d1 / np.where(m, d1 - d3, 1.0), 0.0)
-        q = np.where(m[:, None], a + ab * t[:, None], q)
-        region[m] = 4
-        m = (d3 >= 0) & (d4 <= d3)
-        q = np.where(m[:, None], b, q)
-        region[m] = 2
-        m = (d1 <= 0) & (d2 <= 0)
-        q = np.where(m[:, None], a, q)
-        region[m] = 1
+        # later assignments take precedence, in Ericson's order reversed (each on its rows only)
+        m = np.flatnonzero((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))
+        if m.size:
+            t = (d4[m] - d3[m]) / ((d4[m] - d3[m]) + (d5[m] - d6[m]))
+            q[m] = b[m] + (c[m] - b[m]) * t[:, None]
+            region[m] = 5
+        m = np.flatnonzero((vb <= 0) & (d2 >= 0) & (d6 <= 0))
+        if m.size:
+            t = d2[m] / (d2[m] - d6[m])
+            q[m] = a[m] + ac[m] * t[:, None]
+            region[m] = 6
+        m = np.flatnonzero((d6 >= 0) & (d5 <= d6))
+        if m.size:
+            q[m] = c[m]
+            region[m] = 3
+        m = np.flatnonzero((vc <= 0) & (d1 >= 0) & (d3 <= 0))
+        if m.size:
+            t = d1[m] / (d1[m] - d3[m])
+            q[m] = a[m] + ab[m] * t[:, None]
+            region[m] = 4
+        m = np.flatnonzero((d3 >= 0) & (d4 <= d3))
+        if m.size:
+            q[m] = b[m]
+            region[m] = 2
+        m = np.flatnonzero((d1 <= 0) & (d2 <= 0))
+        if m.size:
+            q[m] = a[m]
+            region[m] = 1
     bad = ~np.isfinite(q[:, 0] + q[:, 1] + q[:, 2])  # degenerate triangle: its first corner
     if bad.any():
         q[bad] = a[bad]

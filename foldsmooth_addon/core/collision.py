@@ -42,10 +42,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   evaluations) only those that were near the surface;
 - every exact answer holds within a radius of the point where it was given (the distance to the
   surface is 1-Lipschitz): a vertex found outside is not tested again until it has moved that
-  far, and a cloth neighbour at distance e of a vertex whose answer holds within r gets the same
-  answer, holding within r - e — so a batch is tested as a spread-out subset first (priority
-  maxima within two rings), the answers spread along the cloth's edges, and only the vertices
-  left are tested;
+  far, and a cloth vertex reached along cloth edges from a vertex whose answer holds within r,
+  at a straight distance e < r from it, gets the same answer, holding within r - e — so a batch
+  is tested as a spread-out subset first (priority maxima within ``SEED_RINGS`` rings), the
+  answers spread along the cloth's edges, and only the vertices left are tested;
 - between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
   its nearest surface point and is tested against it while it stays within the body's mean edge
   length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle.
@@ -81,6 +81,9 @@ ACTIVE_FRACTION = 0.1
 COVER_ROUNDS = 2
 SPREAD_STEPS = 3
 COVER_MIN_BATCH = 64
+#: Seeds of the first round: maxima of a random priority within this many rings (1: about one
+#: vertex in five on a quad grid; measured fewer queries and less time than 2 or 3).
+SEED_RINGS = 1
 
 
 @dataclass(frozen=True)
@@ -183,6 +186,8 @@ class CollisionResolver:
         #: Offset of the last evaluation / thickness, in [0, 1] (1 where pushed): a weight to show.
         self.collision_weight = np.zeros(n, dtype=np.float32)
         self._mark = np.zeros(n, dtype=bool)
+        self._plan = None  # the region of the offset smoothing (see _offset_plan)
+        self._plan_held = None
         self._loc = np.full(n + 1, -1, dtype=np.int64)  # slot n: the padding of padded_nbrs
         self._high_pos = np.full(n, -1, dtype=np.int64)
         self._high_pos[topo.high_verts] = np.arange(topo.high_verts.size)
@@ -304,7 +309,13 @@ class CollisionResolver:
         ins = np.flatnonzero(c["inside"])
         if ins.size == 0:
             return idx[:0], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-        q, n, depth = c["q"][ins], c["n"][ins], c["dist"][ins]
+        # q, n, dist are kept for the near rows only; far inside rows get theirs below (not exact)
+        row = np.full(idx.size, -1, dtype=np.int64)
+        row[c["near"]] = np.arange(c["near"].size)
+        ri = row[ins]
+        has = ri >= 0
+        q, n, depth = p[ins].copy(), np.zeros((ins.size, 3)), np.full(ins.size, np.inf)
+        q[has], n[has], depth[has] = c["q"][ri[has]], c["n"][ri[has]], c["dist"][ri[has]]
         lack = ~c["exact"][ins]
         if lack.any() and not exact_nearest:
             li = np.flatnonzero(lack & c["plane"][ins])
@@ -349,26 +360,35 @@ class CollisionResolver:
         """Exact inside answers for a batch, with as few queries as the geometry allows.
 
         The grid answers far points. Near points are answered in rounds: a spread-out subset
-        (priority maxima within two rings of the cloth) is tested exactly, then answers spread
-        along cloth edges through the empty balls around answered vertices (a neighbour at
-        distance e of a vertex whose answer holds within r gets the same answer, holding
-        within r - e, and that vertex's tangent plane for the shortcut); the last round tests
-        every vertex still unanswered. Remembers everything in the body state.
+        (priority maxima within ``SEED_RINGS`` rings of the cloth) is tested exactly, then answers
+        spread along cloth edges through the empty balls around the tested vertices (a vertex
+        reached from one whose answer holds within r, at a straight distance e < r from it, gets
+        the same answer, holding within r - e, and that vertex's tangent plane for the
+        shortcut); the last round tests every vertex still unanswered. Remembers everything in
+        the body state.
         """
         m = idx.size
         far, inside, radius = body.classify_far(p)
+        near = np.flatnonzero(~far)
+        nn = near.size
+        # 1-D answers for the whole batch; points, normals and distances for the near part only
+        # (far points have no nearest triangle: face -1, not exact, no plane)
         c = {
             "inside": inside, "radius": np.where(far, radius, -np.inf), "face": np.full(m, -1, dtype=np.int64),
-            "q": p.copy(), "n": np.zeros((m, 3)), "dist": np.full(m, np.inf),
             "exact": np.zeros(m, dtype=bool), "plane": np.zeros(m, dtype=bool), "plane_r": np.zeros(m),
+            "near": near,
         }
-        near = np.flatnonzero(~far)
-        if near.size:
-            sub = {k: v[near] for k, v in c.items()}
-            known = np.zeros(near.size, dtype=bool)
-            nbs = length = None
-            if near.size > COVER_MIN_BATCH:
-                nbs, length = self._local_table(idx[near], p[near])
+        sub = {
+            "inside": np.zeros(nn, dtype=bool), "radius": np.full(nn, -np.inf), "face": np.full(nn, -1, dtype=np.int64),
+            "q": np.zeros((nn, 3)), "n": np.zeros((nn, 3)), "dist": np.full(nn, np.inf),
+            "exact": np.zeros(nn, dtype=bool), "plane": np.zeros(nn, dtype=bool), "plane_r": np.zeros(nn),
+        }
+        if nn:
+            known = np.zeros(nn, dtype=bool)
+            nbs = None
+            pn = p[near]
+            if nn > COVER_MIN_BATCH:
+                nbs = self._local_table(idx[near])
                 prio = self._priority[idx[near]]
             for rnd in range(COVER_ROUNDS):
                 unknown = ~known
@@ -378,8 +398,8 @@ class CollisionResolver:
                 if last:
                     seeds = np.flatnonzero(unknown)
                 else:
-                    seeds = np.flatnonzero(unknown & _is_local_max(np.where(unknown, prio, -1), nbs, 2))
-                cls = body.classify(p[near[seeds]], open_depth=self.settings.open_depth)
+                    seeds = np.flatnonzero(unknown & _is_local_max(np.where(unknown, prio, -1), nbs, SEED_RINGS))
+                cls = body.classify(pn[seeds], open_depth=self.settings.open_depth, near=True)
                 self.stats.queries += cls.queried
                 sub["inside"][seeds] = cls.inside
                 sub["radius"][seeds] = cls.radius
@@ -394,74 +414,79 @@ class CollisionResolver:
                 known[seeds] = True
                 if last:
                     break
-                self._spread(sub, known, nbs, length)
-            for k, v in sub.items():
-                c[k][near] = v
+                self._spread(sub, known, nbs, pn)
+            for k in ("inside", "radius", "face", "exact", "plane", "plane_r"):
+                c[k][near] = sub[k]
+        c["q"], c["n"], c["dist"] = sub["q"], sub["n"], sub["dist"]  # near rows only
         r = np.maximum(c["radius"], 0.0)
         st.anchor[idx] = p
         st.radius[idx] = r * np.float32(1 - 1e-6)
         st.inside[idx] = c["inside"]
-        pl = c["plane"]
-        st.has_plane[idx] = pl
-        st.plane_q[idx[pl]] = c["q"][pl]
-        st.plane_n[idx[pl]] = c["n"][pl]
-        st.plane_at[idx[pl]] = p[pl]
-        st.plane_r[idx[pl]] = c["plane_r"][pl]
+        st.has_plane[idx] = c["plane"]
         st.face[idx] = c["face"]
+        pl = np.flatnonzero(sub["plane"])
+        if pl.size:
+            at = idx[near[pl]]
+            st.plane_q[at] = sub["q"][pl]
+            st.plane_n[at] = sub["n"][pl]
+            st.plane_at[at] = pn[pl]
+            st.plane_r[at] = sub["plane_r"][pl]
         return c
 
-    def _local_table(self, idx, p):
-        """Neighbour slots of a batch in batch indices (sentinel ``m``) and the edge lengths."""
+    def _local_table(self, idx):
+        """Neighbour slots of a batch in batch indices (sentinel ``m``: no neighbour in the batch)."""
         m = idx.size
         loc = self._loc
         loc[idx] = np.arange(m)
         nb = loc[self.topo.padded_nbrs[idx]]
         loc[idx] = -1
-        nb = np.where(nb >= 0, nb, m)
-        pe = np.concatenate([p, np.zeros((1, 3))])
-        length = np.empty(nb.shape)
-        for j in range(nb.shape[1]):
-            length[:, j] = np.where(nb[:, j] < m, _norm(pe[nb[:, j]] - p), np.inf)
-        return nb, length
+        return np.where(nb >= 0, nb, m)
 
     @staticmethod
-    def _spread(c, known, nbs, length):
-        """Answers spread to unanswered neighbours through the empty balls (see _cover)."""
+    def _spread(c, known, nbs, p):
+        """Answers spread to unanswered neighbours through the empty balls (see _cover).
+
+        An answer tested exactly at ``s`` holds within ``r_s`` of it: a vertex ``u`` reached
+        along cloth edges from ``s`` gets it with the radius ``r_s - |u - s|`` (the straight
+        distance, not the path) when that is positive, the largest such among the answers that
+        reach it. Each step goes out from the vertices reached in the step before (from the
+        others nothing new can come).
+        """
         radius = c["radius"]
-        lender = np.full(radius.size, -1, dtype=np.int64)
-        unk = np.flatnonzero(~known)
-        nb, ln = nbs[unk], length[unk]
+        m = radius.size
+        root = np.full(m, -1, dtype=np.int64)
+        frontier = np.flatnonzero(known & (radius > 0))
+        root[frontier] = frontier
+        k = nbs.shape[1]
         for _ in range(SPREAD_STEPS):
-            if unk.size == 0:
+            if frontier.size == 0:
                 break
-            r = np.concatenate([np.where(known, radius, -np.inf), [-np.inf]])
-            cand = r[nb] - ln
-            j = cand.argmax(axis=1)
-            rows = np.arange(unk.size)
-            val = cand[rows, j]
-            ok = val > 0
-            if not ok.any():
+            src = np.repeat(root[frontier], k)
+            dst = nbs[frontier].ravel()
+            keep = np.flatnonzero(dst < m)
+            src, dst = src[keep], dst[keep]
+            keep = np.flatnonzero(~known[dst])
+            src, dst = src[keep], dst[keep]
+            cand = radius[src] - _norm(p[src] - p[dst])
+            keep = np.flatnonzero(cand > 0)
+            if keep.size == 0:
                 break
-            upd = unk[ok]
-            radius[upd] = val[ok]
-            lender[upd] = nb[rows[ok], j[ok]]
-            known[upd] = True
-            keep = ~ok
-            unk, nb, ln = unk[keep], nb[keep], ln[keep]
-        got = np.flatnonzero(lender >= 0)
+            src, dst, cand = src[keep], dst[keep], cand[keep]
+            best = np.full(m, -np.inf)
+            np.maximum.at(best, dst, cand)
+            win = cand == best[dst]
+            root[dst[win]] = src[win]
+            frontier = np.flatnonzero(best > 0)
+            radius[frontier] = best[frontier]
+            known[frontier] = True
+        got = np.flatnonzero((root >= 0) & (root != np.arange(m)))
         if got.size == 0:
             return
-        root = lender[got]
-        for _ in range(SPREAD_STEPS):  # follow the chains back to a vertex tested exactly
-            up = lender[root]
-            more = up >= 0
-            if not more.any():
-                break
-            root = np.where(more, up, root)
+        src = root[got]
         for key in ("inside", "face", "q", "n", "plane"):
-            c[key][got] = c[key][root]
-        # the path from the tested vertex is r_root - r long: the plane serves that much less far
-        c["plane_r"][got] = np.maximum(c["plane_r"][root] - (radius[root] - radius[got]), 0.0)
+            c[key][got] = c[key][src]
+        # the answer's plane serves within plane_r of s: from u, |u - s| = r_s - r_u less far
+        c["plane_r"][got] = np.maximum(c["plane_r"][src] - (radius[src] - radius[got]), 0.0)
         c["plane"][got] &= c["plane_r"][got] > 0
 
     # -- offsets --------------------------------------------------------------------------------
@@ -469,14 +494,51 @@ class CollisionResolver:
     def _smooth_offsets(self, held, vec):
         """Laplacian smoothing of offset vectors, ``vec`` held on ``held``: (region, offsets).
 
-        Only the vertices the smoothing can reach are computed: step k of the smoothing changes
-        rings 1..k around the held vertices, so it updates those rings alone.
+        Only the vertices the smoothing can reach are computed: the rings 1..offset_iterations
+        around a set ``S`` of vertices that holds every held vertex (the plan, see
+        :meth:`_offset_plan`, kept between evaluations while the held vertices stay in ``S``).
+        Every other vertex of the region starts at 0; a vertex farther than k rings from the held
+        ones is still exactly 0 after step k, so the region may be larger than the reach.
         """
         s = self.settings
         iterations = int(s.offset_iterations)
         if iterations == 0:
             return held, vec
+        plan = self._offset_plan(held)
+        if plan is None:
+            return held, vec
+        region, slot, cols, high, high_lists, inv_val = plan
+        nr = region.size
+        lh = slot[held]
+        f = np.zeros((3, nr + 1), dtype=np.float32)  # slot nr holds zero
+        vt = np.ascontiguousarray(vec.T, dtype=np.float32)
+        f[:, lh] = vt
+        lam = np.float32(s.offset_lambda)
+        a = np.empty((3, nr), dtype=np.float32)
+        t = np.empty((3, nr), dtype=np.float32)
+        cur = f[:, :nr]
+        for _ in range(iterations):
+            np.take(f, cols[0], axis=1, out=a, mode="clip")
+            for c in cols[1:]:
+                np.take(f, c, axis=1, out=t, mode="clip")
+                a += t
+            for j, lst in zip(high, high_lists):
+                a[:, j] = f[:, lst].sum(axis=1)
+            a *= inv_val
+            a -= cur
+            a *= lam
+            cur += a
+            f[:, lh] = vt  # the held vertices keep their offsets
+        return region, f[:, :nr].T
+
+    def _offset_plan(self, held):
+        """(region, slot of each vertex in it (-1: none), neighbour slot columns, high-valence rows
+        and their slot lists, 1 / valence) for the held vertices; reused while they stay in S."""
+        plan = self._plan
+        if plan is not None and self._plan_held[held].all():
+            return plan
         topo = self.topo
+        iterations = int(self.settings.offset_iterations)
         mark = self._mark
         mark[held] = True
         rings = []
@@ -493,44 +555,26 @@ class CollisionResolver:
         mark[held] = False
         mark[free] = False
         if free.size == 0:
-            return held, vec
-        ends = np.cumsum([r.size for r in rings])
+            self._plan = None
+            return None
         region = np.concatenate([held, free])
-        nh, nr, nf = held.size, region.size, free.size
-        loc = self._loc
-        loc[region] = np.arange(nr)
-        table = loc[topo.padded_nbrs[free]]
+        nr = region.size
+        slot = np.full(topo.n_verts + 1, -1, dtype=np.int64)  # entry n: the padding of padded_nbrs
+        slot[region] = np.arange(nr)
+        table = slot[topo.padded_nbrs[region]]
         table = np.where(table >= 0, table, nr)  # slot nr holds zero
         cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
-        high = np.flatnonzero(self._high_pos[free] >= 0)
+        high = np.flatnonzero(self._high_pos[region] >= 0)
         high_lists = []
         for j in high:
-            h = self._high_pos[free[j]]
-            lst = loc[topo.high_nbrs[topo.high_ptr[h]:topo.high_ptr[h + 1]]]
+            h = self._high_pos[region[j]]
+            lst = slot[topo.high_nbrs[topo.high_ptr[h]:topo.high_ptr[h + 1]]]
             high_lists.append(np.where(lst >= 0, lst, nr))
-        loc[region] = -1
-        inv_val = (1.0 / np.maximum(topo.valence[free], 1)).astype(np.float32)
-        f = np.zeros((3, nr + 1), dtype=np.float32)
-        f[:, :nh] = vec.T
-        lam = np.float32(s.offset_lambda)
-        acc = np.empty((3, nf), dtype=np.float32)
-        tmp = np.empty((3, nf), dtype=np.float32)
-        for k in range(iterations):
-            u = int(ends[min(k, len(ends) - 1)])  # rings 1..k+1
-            a, t = acc[:, :u], tmp[:, :u]
-            np.take(f, cols[0][:u], axis=1, out=a, mode="clip")
-            for c in cols[1:]:
-                np.take(f, c[:u], axis=1, out=t, mode="clip")
-                a += t
-            for j, lst in zip(high, high_lists):
-                if j < u:
-                    a[:, j] = f[:, lst].sum(axis=1)
-            a *= inv_val[:u]
-            cur = f[:, nh:nh + u]
-            a -= cur
-            a *= lam
-            cur += a
-        return region, f[:, :nr].T
+        inv_val = (1.0 / np.maximum(topo.valence[region], 1)).astype(np.float32)
+        self._plan_held = np.zeros(topo.n_verts, dtype=bool)
+        self._plan_held[held] = True
+        self._plan = (region, slot[:topo.n_verts], cols, high, high_lists, inv_val)
+        return self._plan
 
     # -- final pass -----------------------------------------------------------------------------
 
@@ -564,18 +608,22 @@ class CollisionResolver:
         """Exact inside answers for the vertices to check: {body index: (idx, q, n, depth)}."""
         t0 = time.perf_counter()
         found = {}
-        base = np.arange(out.shape[0]) if check is None else check
-        pts = out[base]
+        pts = out if check is None else out[check]  # float32
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
             inb = np.flatnonzero(body.in_box(pts, self._grow[bi]))
             if inb.size == 0:
                 continue
-            idx = base[inb]
-            p = pts[inb].astype(np.float64)
-            cert = (_norm(p - st.anchor[idx]) < st.radius[idx]) & ~st.inside[idx]
-            idx, p = idx[~cert], p[~cert]
-            if idx.size == 0:
+            idx = inb if check is None else check[inb]
+            p32 = pts[inb]
+            # certified outside: within the radius of an exact "outside" answer. The distance is
+            # taken in float32 (each operation rounds by at most 2^-24 relative), so the radius
+            # is shortened by 1e-5 relative, and radii too small for float32 squares are not used.
+            r = st.radius[idx]
+            cert = (_norm(p32 - st.anchor[idx]) < r * np.float32(1 - 1e-5)) & (r > 1e-15) & ~st.inside[idx]
+            keep = np.flatnonzero(~cert)
+            if keep.size == 0:
                 continue
+            idx, p = idx[keep], p32[keep].astype(np.float64)
             vi, q, n, d = self._inside_of(body, st, idx, p, exact_nearest=True)
             if vi.size:
                 found[bi] = (vi, q, n, d)
