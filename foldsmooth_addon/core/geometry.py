@@ -22,8 +22,12 @@ def face_normals_t(topo: Topology, p_t: np.ndarray) -> np.ndarray:
     k = topo.tris_per_face
     if k == 1:
         return n
-    if k:
-        return n.reshape(3, topo.n_faces, k).sum(axis=2)
+    if k:  # k triangles per face, stored together: add the k strided slices (a sum over a
+        r = n.reshape(3, topo.n_faces, k)  # length-k axis is several times slower)
+        out = r[:, :, 0].copy()
+        for j in range(1, k):
+            out += r[:, :, j]
+        return out
     return np.add.reduceat(n, topo.tri_face_start, axis=1)
 
 

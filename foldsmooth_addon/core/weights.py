@@ -18,11 +18,14 @@ def ring_distance(topo: Topology, seeds: np.ndarray, rings: int) -> np.ndarray:
     dist = np.full(topo.n_verts, -1, dtype=np.int64)
     front = np.flatnonzero(np.asarray(seeds, bool))
     dist[front] = 0
+    mark = np.zeros(topo.n_verts, dtype=bool)
     for r in range(1, rings + 1):
         if front.size == 0:
             break
         nb = topo.neighbours_of(front)
-        front = np.unique(nb[dist[nb] < 0])
+        mark[nb[dist[nb] < 0]] = True  # a mask, not np.unique: no sort of the front
+        front = np.flatnonzero(mark)
+        mark[front] = False
         dist[front] = r
     return dist
 
