@@ -299,3 +299,31 @@ def test_position_score_is_the_distance_over_d_max():
     # trimesh weights face normals by angle, ours by area: on a near-uniform sphere they agree closely
     np.testing.assert_allclose(nrm, np.abs(np.einsum("ij,ij->i", p - det, ref_normals)) / 0.02, atol=0.02)
     assert (nrm <= vec + 1e-5).all()
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_presets_survive_a_messy_mesh(name):
+    """Triangles, quads, an n-gon, a non-manifold fin, a zero-area face and a loose vertex."""
+    from meshes import lists_to_polygons
+    pos, fs, fz, cv = grid(20, 20, z=lambda x, y: 0.05 * np.sin(17 * x) * np.cos(13 * y))
+    faces = [list(cv[s:s + n]) for s, n in zip(fs, fz)]
+    quads = faces[:40]
+    faces = faces[40:] + [q[:3] for q in quads[:20]] + [[q[0], q[2], q[3]] for q in quads[:20]]
+    faces += [[quads[20][0], quads[20][1], quads[21][1], quads[21][2], quads[20][2], quads[20][3]]]  # hexagon
+    faces += quads[22:40]
+    n = len(pos)
+    extra = np.array([[0.3, 0.3, 0.4], [0.5, 0.5, 0.5], [0.5, 0.5, 0.5], [0.5, 0.5, 0.5], [2.0, 2.0, 2.0]], np.float32)
+    pos = np.vstack([pos, extra])
+    e = faces[100]
+    faces += [[e[0], e[1], n]]  # a fin: the edge e0-e1 now has three faces
+    faces += [[n + 1, n + 2, n + 3]]  # zero area; vertex n + 4 is loose
+    fs2, fz2, cv2 = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs2, fz2, cv2)
+    assert topo.nonmanifold_edges.size == 1 and topo.loose[n + 4]
+    layer = preset_layer(name, topo.mean_edge_length(pos))
+    state = None
+    for f in range(3):
+        res = run_layer(topo, pos + f * 0.001, layer, state=state, frame=f)
+        state = res.state
+        assert np.isfinite(res.positions).all() and np.isfinite(res.w_f).all()
+    assert np.array_equal(res.positions[n + 4], (pos + 2 * 0.001)[n + 4])  # the loose vertex stays
