@@ -31,6 +31,7 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 from .core import body as core_body
+from .core.triangles import split_components
 from .mesh_io import read_positions
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
@@ -189,7 +190,7 @@ def _split(verts, tris, split):
     """Parts as (vertex indices or None for all, triangles in part indices)."""
     if not split:
         return [(None, tris)]
-    return core_body.split_components(verts, tris, return_indices=True)
+    return split_components(verts, tris, return_indices=True)
 
 
 def _objects(source):

@@ -15,7 +15,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from foldsmooth_addon.body_query import BVHQuery, bodies_from  # noqa: E402
-from foldsmooth_addon.core.body import RAY_DIRECTIONS, BruteForceQuery, ray_count_numpy  # noqa: E402
+from foldsmooth_addon.core.body import RAY_DIRECTIONS  # noqa: E402
+from foldsmooth_addon.core.triangles import BruteForceQuery, ray_count_numpy  # noqa: E402
 from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, resolve  # noqa: E402
 from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother  # noqa: E402
 from foldsmooth_addon.core.topology import Topology  # noqa: E402

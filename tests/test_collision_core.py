@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from foldsmooth_addon.core.body import Body, BruteForceQuery, closest_point_on_triangles, split_components
+from foldsmooth_addon.core.body import Body
+from foldsmooth_addon.core.triangles import BruteForceQuery, closest_point_on_triangles, split_components
 from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, CollisionStats, resolve
 from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother
 from foldsmooth_addon.core.topology import Topology

@@ -39,7 +39,7 @@ A column whose signed crossings do not sum to zero (a line through an edge, a st
 not trusted: its points take the nearest-feature path without a distance limit. Bodies with
 negative volume (inward normals) are flipped. Overlapping closed parts inside one body are fine
 for step 1 (winding ≠ 0) but break step 2 in the overlap: split them with
-:func:`split_components` into separate bodies (``body_query`` does).
+:func:`.triangles.split_components` into separate bodies (``body_query`` does).
 
 *Open or non-manifold* bodies (boundary edges, edges with three or more triangles, inconsistent
 orientation) have no inside in the strict sense. Fallback, documented: they are one-sided
@@ -57,7 +57,9 @@ cells count the levels of empty cells around them, so far points get large radii
 API: ``Body(verts, tris, query=None, name="", like=None)``; ``classify(points, open_depth=0,
 need_nearest=True, near=False) -> Classification`` (inside, radius, face, nearest, normal, depth, dist,
 margin, queried); ``classify_far(points)`` (the grid part alone); ``nearest(points, max_dist)``;
-``nearest_on(points, faces)``; ``in_box(points)``; ``split_components(verts, tris)``.
+``nearest_on(points, faces)``; ``in_box(points)``. Triangle geometry (nearest points, the numpy
+reference query, ray crossings, ``split_components``) is in :mod:`.triangles`, the column grid in
+:mod:`.body_grid`.
 """
 
 from __future__ import annotations
@@ -66,6 +68,10 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+
+from .body_grid import ColumnGrid
+from .triangles import (FEATURE_EDGE, FEATURE_VERTEX, REGION_KIND, REGION_LOCAL, BruteForceQuery, _cross, _dot, _norm,
+                        _unit, closest_point_on_triangles, ray_count_numpy)
 
 #: |cos| below which the pseudo-normal sign is not trusted and ray parity decides.
 UNSURE_COS = 0.05
@@ -76,15 +82,8 @@ RAY_DIRECTIONS = np.array(
     [[0.26726124, 0.53452248, 0.80178373], [-0.70710678, 0.31622777, -0.63245553], [0.57735027, -0.78446454, 0.22645541]]
 )
 RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdims=True)
-#: Grid cells per body diagonal (at most) and the largest grid.
-GRID_CELLS_PER_DIAGONAL = 80
-MAX_GRID_CELLS = 1 << 21
-#: Levels of empty cells around the marked ones that the far-field certificates count.
-FREE_LEVELS = 4
 #: Query limit near the surface, in grid cells (≥ the farthest column point of a cell, 0.96 h).
 NEAR_LIMIT_CELLS = 1.25
-_JITTER = np.array([0.1273, -0.2191])  # column lines sit this far (× h) from cell centres
-_FEATURE_FACE, _FEATURE_EDGE, _FEATURE_VERTEX = 0, 1, 2
 
 
 @runtime_checkable
@@ -232,7 +231,7 @@ class Body:
     def grid(self):
         """The column grid of a closed body (built on first use)."""
         if self._grid is None and self.closed:
-            self._grid = _ColumnGrid(self)
+            self._grid = ColumnGrid(self)
         return self._grid
 
     @property
@@ -259,11 +258,11 @@ class Body:
         t = self.tris[faces]
         q, region = closest_point_on_triangles(p, self.verts[t[:, 0]], self.verts[t[:, 1]], self.verts[t[:, 2]])
         normal = self.face_normals[faces].copy()
-        kind = _REGION_KIND[region]
-        local = _REGION_LOCAL[region]
-        e = kind == _FEATURE_EDGE
+        kind = REGION_KIND[region]
+        local = REGION_LOCAL[region]
+        e = kind == FEATURE_EDGE
         normal[e] = self.edge_normals[self.tri_edges[faces[e], local[e]]]
-        vtx = kind == _FEATURE_VERTEX
+        vtx = kind == FEATURE_VERTEX
         normal[vtx] = self.vertex_normals[t[vtx, local[vtx]]]
         dist = _norm(p - q)
         return q, dist, normal
@@ -463,7 +462,7 @@ class Body:
         d2 = _dot(p - q, p - q)
         on_rim = np.flatnonzero(region > 0)
         if on_rim.size:
-            local = _REGION_LOCAL[region[on_rim]]  # edge k; or corner k: edges k and k + 2
+            local = REGION_LOCAL[region[on_rim]]  # edge k; or corner k: edges k and k + 2
             vtx = region[on_rim] < 4
             for slot in (local, np.where(vtx, (local + 2) % 3, -1)):
                 ok = slot >= 0
@@ -490,343 +489,8 @@ class Body:
         return inside, q, _push_direction(out, dist, normal, self.eps), dist, faces
 
 
-class _ColumnGrid:
-    """Cells marked where the surface may be, and the winding number along vertical lines."""
-
-    def __init__(self, body: Body):
-        v, t = body.verts, body.tris
-        ext = np.maximum(body.hi - body.lo, 0.0)
-        h = max(body.diag / GRID_CELLS_PER_DIAGONAL, body.mean_edge, 1e-9)
-        while np.prod(np.ceil(ext / h) + 3) > MAX_GRID_CELLS:
-            h *= 1.25
-        self.h = h
-        self.lo = body.lo - h
-        self.dims = (np.ceil(ext / h).astype(np.int64) + 3)
-        nx, ny, nz = (int(d) for d in self.dims)
-        self.marked = np.zeros(nx * ny * nz, dtype=bool)
-        a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
-        pad = body.eps
-        mn = np.minimum(np.minimum(a, b), c) - pad
-        mx = np.maximum(np.maximum(a, b), c) + pad
-        i0 = np.clip(np.floor((mn - self.lo) / h).astype(np.int64), 0, self.dims - 1)
-        i1 = np.clip(np.floor((mx - self.lo) / h).astype(np.int64), 0, self.dims - 1)
-        self._mark_boxes(i0, i1)
-        self._levels()
-        self._columns(a, b, c, body.orientation)
-
-    def _levels(self):
-        """Per cell, its distance in cells (Chebyshev) to the nearest marked cell, up to FREE_LEVELS."""
-        nx, ny, nz = (int(d) for d in self.dims)
-        near = self.marked.reshape(nx, ny, nz).copy()
-        level = np.where(near, 0, FREE_LEVELS).astype(np.int8)
-        for k in range(1, FREE_LEVELS):
-            grown = near.copy()
-            grown[1:] |= near[:-1]
-            grown[:-1] |= near[1:]
-            g2 = grown.copy()
-            g2[:, 1:] |= grown[:, :-1]
-            g2[:, :-1] |= grown[:, 1:]
-            g3 = g2.copy()
-            g3[:, :, 1:] |= g2[:, :, :-1]
-            g3[:, :, :-1] |= g2[:, :, 1:]
-            level[g3 & ~near] = k
-            near = g3
-        self.level = level.ravel()
-
-    def _mark_boxes(self, i0, i1):
-        nx, ny, nz = (int(d) for d in self.dims)
-        ext = i1 - i0 + 1
-        small = (ext[:, 0] <= 2) & (ext[:, 1] <= 2) & (ext[:, 2] <= 2)
-        if small.any():  # boxes of at most 2 x 2 x 2 cells: their eight corners cover them
-            a0, a1 = i0[small], i1[small]
-            for dx in (0, 1):
-                ix = np.minimum(a0[:, 0] + dx, a1[:, 0]) * ny
-                for dy in (0, 1):
-                    ixy = (ix + np.minimum(a0[:, 1] + dy, a1[:, 1])) * nz
-                    for dz in (0, 1):
-                        self.marked[ixy + np.minimum(a0[:, 2] + dz, a1[:, 2])] = True
-        rest = np.flatnonzero(~small)
-        if rest.size == 0:
-            return
-        count = ext[rest, 0] * ext[rest, 1] * ext[rest, 2]
-        big = count > 64
-        marked3 = self.marked.reshape(nx, ny, nz)
-        for k in rest[big]:  # few large triangles: slices
-            marked3[i0[k, 0]:i1[k, 0] + 1, i0[k, 1]:i1[k, 1] + 1, i0[k, 2]:i1[k, 2] + 1] = True
-        rest, cs = rest[~big], count[~big]
-        total = int(cs.sum())
-        if total == 0:
-            return
-        rep = np.repeat(rest, cs)
-        off = np.arange(total) - np.repeat(np.cumsum(cs) - cs, cs)
-        ey, ez = ext[rep, 1], ext[rep, 2]
-        dx, dy, dz = off // (ey * ez), (off // ez) % ey, off % ez
-        cells = ((i0[rep, 0] + dx) * ny + (i0[rep, 1] + dy)) * nz + (i0[rep, 2] + dz)
-        self.marked[cells] = True
-
-    def _columns(self, a, b, c, orientation):
-        nx, ny, _ = (int(d) for d in self.dims)
-        h = self.h
-        base = self.lo[:2] + (0.5 + _JITTER) * h  # column (i, j) is at base + (i, j) h
-        mn = np.minimum(np.minimum(a[:, :2], b[:, :2]), c[:, :2])
-        mx = np.maximum(np.maximum(a[:, :2], b[:, :2]), c[:, :2])
-        c0 = np.clip(np.ceil((mn - base) / h).astype(np.int64), 0, [nx, ny])
-        c1 = np.clip(np.floor((mx - base) / h).astype(np.int64), -1, [nx - 1, ny - 1])
-        ext = np.maximum(c1 - c0 + 1, 0)
-        count = ext[:, 0] * ext[:, 1]
-        total = int(count.sum())
-        rep = np.repeat(np.arange(len(a)), count)
-        off = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-        ci = c0[rep, 0] + off // np.maximum(ext[rep, 1], 1)
-        cj = c0[rep, 1] + off % np.maximum(ext[rep, 1], 1)
-        px, py = base[0] + ci * h, base[1] + cj * h
-        A, B, C = a[rep], b[rep], c[rep]
-        area = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])
-        w0 = (C[:, 0] - B[:, 0]) * (py - B[:, 1]) - (C[:, 1] - B[:, 1]) * (px - B[:, 0])  # weight of A
-        w1 = (A[:, 0] - C[:, 0]) * (py - C[:, 1]) - (A[:, 1] - C[:, 1]) * (px - C[:, 0])  # weight of B
-        w2 = (B[:, 0] - A[:, 0]) * (py - A[:, 1]) - (B[:, 1] - A[:, 1]) * (px - A[:, 0])  # weight of C
-        sgn = np.sign(area)
-        hit = (sgn != 0) & (w0 * sgn > 0) & (w1 * sgn > 0) & (w2 * sgn > 0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = (w0 * A[:, 2] + w1 * B[:, 2] + w2 * C[:, 2]) / area
-        col = (ci * ny + cj)[hit]
-        z = z[hit]
-        s = (sgn[hit] * orientation).astype(np.int64)
-        ncol = nx * ny
-        self.col_ok = np.bincount(col, weights=s, minlength=ncol) == 0
-        self.zlo = self.lo[2] - h
-        self.span = float(self.dims[2] + 4) * h
-        key = col * self.span + np.clip(z - self.zlo, 0.0, self.span * 0.999)
-        order = np.argsort(key, kind="stable")
-        self.keys = key[order]
-        self.csum = np.concatenate([[0], np.cumsum(s[order])])
-        self.col_end = np.cumsum(np.bincount(col, minlength=ncol))
-
-    def cell_of(self, p):
-        ijk = np.clip(np.floor((p - self.lo) / self.h).astype(np.int64), 0, self.dims - 1)
-        ny, nz = int(self.dims[1]), int(self.dims[2])
-        col = ijk[:, 0] * ny + ijk[:, 1]
-        return col * nz + ijk[:, 2], col
-
-    def winding(self, p, col):
-        """Winding number at height p.z on the column line ``col`` (signed crossings above)."""
-        kq = col * self.span + np.clip(p[:, 2] - self.zlo, 0.0, self.span * 0.999)
-        pos = np.searchsorted(self.keys, kq, side="right")
-        return self.csum[self.col_end[col]] - self.csum[pos]
-
-    def free_radius(self, p, cell):
-        """A lower bound of the distance from points in empty cells to the surface: the distance to
-        the faces of their cell, plus a cell per level of empty cells around it."""
-        nz, ny = int(self.dims[2]), int(self.dims[1])
-        k = cell % nz
-        j = (cell // nz) % ny
-        i = cell // (nz * ny)
-        r = np.full(len(p), np.inf)
-        for axis, ii in enumerate((i, j, k)):
-            lo = self.lo[axis] + ii * self.h
-            x = p[:, axis]
-            r = np.minimum(r, np.minimum(x - lo, lo + self.h - x))
-        return np.maximum(r, 0.0) + (self.level[cell] - 1).clip(0) * self.h
-
-
-# -- nearest point on triangles (Ericson, Real-Time Collision Detection 5.1.5), vectorised ------
-
-# region codes: 0 face, 1 vertex A, 2 vertex B, 3 vertex C, 4 edge AB, 5 edge BC, 6 edge CA
-_REGION_KIND = np.array([_FEATURE_FACE, _FEATURE_VERTEX, _FEATURE_VERTEX, _FEATURE_VERTEX,
-                         _FEATURE_EDGE, _FEATURE_EDGE, _FEATURE_EDGE])
-_REGION_LOCAL = np.array([0, 0, 1, 2, 0, 1, 2])  # corner index, or edge index k (corners k, k+1)
-
-
-def closest_point_on_triangles(p, a, b, c):
-    """Nearest point on triangle (a, b, c) to p, row by row: (q (M, 3), region code (M,))."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = _dot(ab, ap), _dot(ac, ap)
-    bp = p - b
-    d3, d4 = _dot(ab, bp), _dot(ac, bp)
-    cp = p - c
-    d5, d6 = _dot(ab, cp), _dot(ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        ok = denom != 0
-        safe = np.where(ok, denom, 1.0)
-        v = np.where(ok, vb / safe, 0.0)
-        w = np.where(ok, vc / safe, 0.0)
-        q = a + ab * v[:, None] + ac * w[:, None]
-        region = np.zeros(len(p), dtype=np.int64)
-        # later assignments take precedence, in Ericson's order reversed (each on its rows only)
-        m = np.flatnonzero((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))
-        if m.size:
-            t = (d4[m] - d3[m]) / ((d4[m] - d3[m]) + (d5[m] - d6[m]))
-            q[m] = b[m] + (c[m] - b[m]) * t[:, None]
-            region[m] = 5
-        m = np.flatnonzero((vb <= 0) & (d2 >= 0) & (d6 <= 0))
-        if m.size:
-            t = d2[m] / (d2[m] - d6[m])
-            q[m] = a[m] + ac[m] * t[:, None]
-            region[m] = 6
-        m = np.flatnonzero((d6 >= 0) & (d5 <= d6))
-        if m.size:
-            q[m] = c[m]
-            region[m] = 3
-        m = np.flatnonzero((vc <= 0) & (d1 >= 0) & (d3 <= 0))
-        if m.size:
-            t = d1[m] / (d1[m] - d3[m])
-            q[m] = a[m] + ab[m] * t[:, None]
-            region[m] = 4
-        m = np.flatnonzero((d3 >= 0) & (d4 <= d3))
-        if m.size:
-            q[m] = b[m]
-            region[m] = 2
-        m = np.flatnonzero((d1 <= 0) & (d2 <= 0))
-        if m.size:
-            q[m] = a[m]
-            region[m] = 1
-    bad = ~np.isfinite(q[:, 0] + q[:, 1] + q[:, 2])  # degenerate triangle: its first corner
-    if bad.any():
-        q[bad] = a[bad]
-        region[bad] = 1
-    return q, region
-
-
-# -- reference queries ---------------------------------------------------------------------------
-
-
-class BruteForceQuery:
-    """numpy nearest-triangle and ray-crossing queries over all triangles (small meshes, tests)."""
-
-    def __init__(self, verts, tris, chunk_pairs: int = 1 << 18):
-        self.verts = np.asarray(verts, dtype=np.float64)
-        self.tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-        self.chunk_pairs = chunk_pairs
-
-    def nearest_face(self, points, max_dist):
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        out = np.full(len(p), -1, dtype=np.int64)
-        nt = len(self.tris)
-        if nt == 0 or len(p) == 0:
-            return out
-        a, b, c = (self.verts[self.tris[:, k]] for k in range(3))
-        step = max(1, self.chunk_pairs // nt)
-        for s in range(0, len(p), step):
-            pc = p[s:s + step]
-            n = len(pc)
-            pp = np.repeat(pc, nt, axis=0)
-            q, _ = closest_point_on_triangles(pp, np.tile(a, (n, 1)), np.tile(b, (n, 1)), np.tile(c, (n, 1)))
-            d2 = np.einsum("ij,ij->i", pp - q, pp - q).reshape(n, nt)
-            best = d2.argmin(axis=1)
-            ok = d2[np.arange(n), best] <= float(max_dist) ** 2 if np.isfinite(max_dist) else np.ones(n, bool)
-            out[s:s + n] = np.where(ok, best, -1)
-        return out
-
-    def ray_count(self, points, direction):
-        return ray_count_numpy(self.verts, self.tris, points, direction)
-
-
-def ray_count_numpy(verts, tris, points, direction, chunk_pairs: int = 1 << 18):
-    """Crossings of the rays ``points + t direction`` (t > 0) with the triangles (Möller–Trumbore)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    d = np.asarray(direction, dtype=np.float64)
-    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-    counts = np.zeros(len(p), dtype=np.int64)
-    if len(t) == 0 or len(p) == 0:
-        return counts
-    v0 = verts[t[:, 0]]
-    e1 = verts[t[:, 1]] - v0
-    e2 = verts[t[:, 2]] - v0
-    pv = np.cross(d, e2)
-    det = _dot(e1, pv)
-    ok = np.abs(det) > 1e-300
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    step = max(1, chunk_pairs // len(t))
-    for s in range(0, len(p), step):
-        pc = p[s:s + step]
-        tv = pc[:, None, :] - v0[None]
-        u = np.einsum("ntk,tk->nt", tv, pv) * inv
-        qv = np.cross(tv, e1[None])
-        v = (qv @ d) * inv
-        tt = np.einsum("ntk,tk->nt", qv, e2) * inv
-        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 0)
-        counts[s:s + step] = hit.sum(axis=1)
-    return counts
-
-
-# -- helpers --------------------------------------------------------------------------------------
-
-
-def split_components(verts, tris, max_components: int = 16, return_indices: bool = False):
-    """Split a triangle mesh into its edge-connected parts: list of (verts, tris).
-
-    Overlapping closed parts of one object are then separate bodies (their union is handled by
-    the resolver). More than ``max_components`` parts, or one part: the mesh is returned whole.
-    With ``return_indices`` the parts are (vertex indices into ``verts`` or None, tris).
-    """
-    v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
-    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-    whole = [(None, t)] if return_indices else [(v, t)]
-    if len(t) == 0:
-        return whole
-    label = _component_labels(len(v), t)
-    tri_label = label[t[:, 0]]
-    roots, tri_comp = np.unique(tri_label, return_inverse=True)
-    if roots.size <= 1 or roots.size > max_components:
-        return whole
-    parts = []
-    for k in range(roots.size):
-        sub = t[tri_comp.ravel() == k]
-        used, local = np.unique(sub, return_inverse=True)
-        parts.append((used if return_indices else v[used], local.reshape(-1, 3)))
-    return parts
-
-
-def _component_labels(n, tris):
-    """Connected components of vertices joined by triangle edges (min-label with pointer jumping)."""
-    label = np.arange(n, dtype=np.int64)
-    u = tris.ravel()
-    w = tris[:, [1, 2, 0]].ravel()
-    while True:
-        m = np.minimum(label[u], label[w])
-        new = label.copy()
-        np.minimum.at(new, u, m)
-        np.minimum.at(new, w, m)
-        new = new[new]
-        while True:
-            jumped = new[new]
-            if np.array_equal(jumped, new):
-                break
-            new = jumped
-        if np.array_equal(new, label):
-            return label
-        label = new
-
-
 def _push_direction(out, dist, normal, eps):
     """Unit vector from the point to the outside: along ``out`` unless the point is on the surface."""
     use = dist > eps
     d = np.where(use[:, None], out / np.maximum(dist, eps)[:, None], normal)
     return _unit(d)
-
-
-def _dot(a, b):
-    return np.einsum("ij,ij->i", a, b)
-
-
-def _norm(v):
-    """Row lengths of (N, 3) (faster than np.linalg.norm(axis=1) for short rows)."""
-    return np.sqrt(np.einsum("ij,ij->i", v, v))
-
-
-def _cross(u, v):
-    out = np.empty_like(u)
-    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
-    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
-    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-    return out
-
-
-def _unit(v):
-    n = _norm(v)
-    ok = n > 0
-    return v * np.where(ok, 1.0 / np.where(ok, n, 1.0), 0.0)[:, None]

@@ -61,7 +61,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .body import Body, _dot, _norm
+from .body import Body
+from .triangles import _dot, _norm
 from .topology import Topology
 
 #: Final-pass rounds of "push to the nearest valid candidate" before marching.
