@@ -327,3 +327,23 @@ def test_presets_survive_a_messy_mesh(name):
         state = res.state
         assert np.isfinite(res.positions).all() and np.isfinite(res.w_f).all()
     assert np.array_equal(res.positions[n + 4], (pos + 2 * 0.001)[n + 4])  # the loose vertex stays
+
+
+def test_position_score_with_a_floor_is_exact_above_it():
+    from foldsmooth_addon.core.geometry import vertex_normals, vertex_normals_at
+    from meshes import fan, lists_to_polygons
+    pos, faces = fan(64)  # the centre has more triangles than the vertex table holds
+    rng = np.random.default_rng(5)
+    pos = pos + rng.normal(0, 0.05, pos.shape).astype(np.float32)
+    fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    det = smooth(topo, pos, SmoothSettings("LAPLACIAN", 4))
+    some = np.array([0, 3, 7, 64, 100])
+    assert np.array_equal(vertex_normals_at(topo, det, some), vertex_normals(topo, det)[some])
+    exact = detection.position_score(topo, pos, det, 0.01, True)
+    fast = detection.position_score(topo, pos, det, 0.01, True, floor=0.8)
+    above = fast > 0.8
+    assert above.any() and (~above).any()
+    assert np.array_equal(fast[above], exact[above])
+    assert (fast >= exact - 1e-6).all()  # below the floor: an upper bound
+    np.testing.assert_array_equal(exact > 1, fast > 1)

@@ -16,18 +16,31 @@ import weakref
 
 import numpy as np
 
-from .geometry import face_normals_t, vertex_normals
+from .geometry import face_normals_t, vertex_normals, vertex_normals_at
 from .topology import Topology
 
 
-def position_score(topo: Topology, positions, detection_mesh, d_max: float, along_normal: bool) -> np.ndarray:
-    """|P_o - P_d| (or its component along the detection mesh's normal) divided by ``d_max``."""
+def position_score(topo: Topology, positions, detection_mesh, d_max: float, along_normal: bool,
+                   floor: float | None = None) -> np.ndarray:
+    """|P_o - P_d| (or its component along the detection mesh's normal) divided by ``d_max``.
+
+    With ``floor``, the normal component is computed only where the full distance scores above
+    it (the component is never larger): scores at or below ``floor`` are then the full distance,
+    an upper bound that cannot change a decision taken above ``floor``.
+    """
     delta = np.asarray(positions, np.float32) - np.asarray(detection_mesh, np.float32)
-    if along_normal:
+    full = np.sqrt(np.einsum("ij,ij->i", delta, delta)) / np.float32(d_max)
+    if not along_normal:
+        return full.astype(np.float32)
+    if floor is None:
         d = np.abs(np.einsum("ij,ij->i", delta, vertex_normals(topo, detection_mesh)))
-    else:
-        d = np.sqrt(np.einsum("ij,ij->i", delta, delta))
-    return (d / np.float32(d_max)).astype(np.float32)
+        return (d / np.float32(d_max)).astype(np.float32)
+    score = full.astype(np.float32)
+    cand = np.flatnonzero(score > floor)
+    if cand.size:
+        n = vertex_normals_at(topo, detection_mesh, cand)
+        score[cand] = np.abs(np.einsum("ij,ij->i", delta[cand], n)) / np.float32(d_max)
+    return score
 
 
 def dihedral_angles(topo: Topology, positions) -> np.ndarray:

@@ -60,6 +60,38 @@ def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
     return normalized(np.ascontiguousarray(acc.T))
 
 
+def vertex_normals_at(topo: Topology, positions: np.ndarray, verts: np.ndarray) -> np.ndarray:
+    """The normals of ``vertex_normals`` for the given vertices only, bit for bit (same sums in
+    the same order), at a cost that follows their count."""
+    verts = np.asarray(verts, dtype=np.int64)
+    p = np.asarray(positions, dtype=np.float32)
+    cols, table, over_vert, over_tri = _vertex_triangles(topo)
+    t = cols[0].size
+    ids = table[:, verts]  # (K, R), padding = t
+    real = ids < t
+    safe = np.where(real, ids, 0)
+    a = p[cols[0][safe]]
+    e1 = p[cols[1][safe]] - a
+    e2 = p[cols[2][safe]] - a
+    n = np.empty_like(a)
+    for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        n[..., c] = e1[..., i] * e2[..., j] - e1[..., j] * e2[..., i]
+    n[~real] = 0.0
+    acc = n[0].copy()
+    for k in range(1, n.shape[0]):
+        acc += n[k]
+    if over_vert.size:
+        row = np.full(topo.n_verts, -1, dtype=np.int64)
+        row[verts] = np.arange(verts.size)
+        hit = row[over_vert] >= 0
+        if hit.any():
+            ov, ot = row[over_vert[hit]], over_tri[hit]
+            tn = np.cross(p[topo.tris[ot, 1]] - p[topo.tris[ot, 0]], p[topo.tris[ot, 2]] - p[topo.tris[ot, 0]])
+            for c in range(3):
+                np.add.at(acc[:, c], ov, tn[:, c].astype(np.float32))
+    return normalized(acc)
+
+
 _vertex_tri_cache: "weakref.WeakKeyDictionary[Topology, tuple]" = weakref.WeakKeyDictionary()
 
 

@@ -171,9 +171,11 @@ def detection_plan(settings: DetectionSettings, edge_length: float):
     return m, n, FOLD_HEIGHT_RATIO * f
 
 
-def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edge_length: float):
+def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edge_length: float,
+           floor: float | None = None):
     """Per-vertex detection score (seed where > 1) and the detection mesh (None when only the
-    rest mesh is compared, which needs no smoothing)."""
+    rest mesh is compared, which needs no smoothing). Scores at or below ``floor`` may be upper
+    bounds (see ``detection.position_score``): pass the lowest threshold that will be applied."""
     smoother = smoother_for(topo)
     m, n, d_max = detection_plan(settings, edge_length)
     s = settings.smoothing
@@ -185,7 +187,7 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
         det = smoother.smooth(p, replace(s, iterations=n))
     score = np.zeros(topo.n_verts, dtype=np.float32)
     if settings.position:
-        score = detection.position_score(topo, reference, det, d_max, settings.along_normal)
+        score = detection.position_score(topo, reference, det, d_max, settings.along_normal, floor)
     if settings.angle:
         if settings.angle_reference == "REST":
             if rest is None:
@@ -219,7 +221,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         stats["detection_ms"] = 0.0
         stats["weights_ms"] = 0.0
     else:
-        score, _ = detect(topo, p, settings.detection, r, edge_length)
+        floor = ws.leave_ratio if ws.hysteresis else 1.0
+        score, _ = detect(topo, p, settings.detection, r, edge_length, floor)
         t1 = time.perf_counter()
         stats["detection_ms"] = (t1 - t0) * 1e3
         previous = state.seeds if (state is not None and ws.hysteresis) else None
