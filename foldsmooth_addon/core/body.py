@@ -447,47 +447,6 @@ class Body:
         res.depth[hi] = np.where(inside, dist, 0.0)
         res.dist[hi] = dist
 
-    def approximate(self, points, faces, open_depth: float = 0.0):
-        """Inside answers against a known triangle and its neighbours only (no query).
-
-        For reuse between iterations: the nearest point on ``faces`` or, where that point lies on
-        an edge or corner, on the triangles across it (one step of a walk over the surface). Not
-        exact (the nearest triangle may lie elsewhere); never used for the final guarantee.
-        Returns (inside, nearest, outward push direction, distance, face).
-        """
-        p = np.asarray(points, dtype=np.float64)
-        faces = np.asarray(faces, dtype=np.int64).copy()
-        t = self.tris[faces]
-        q, region = closest_point_on_triangles(p, self.verts[t[:, 0]], self.verts[t[:, 1]], self.verts[t[:, 2]])
-        d2 = _dot(p - q, p - q)
-        on_rim = np.flatnonzero(region > 0)
-        if on_rim.size:
-            local = REGION_LOCAL[region[on_rim]]  # edge k; or corner k: edges k and k + 2
-            vtx = region[on_rim] < 4
-            for slot in (local, np.where(vtx, (local + 2) % 3, -1)):
-                ok = slot >= 0
-                rows = on_rim[ok]
-                e = self.tri_edges[faces[rows], slot[ok]]
-                ef = self.edge_faces[e]
-                other = np.where(ef[:, 0] == faces[rows], ef[:, 1], ef[:, 0])
-                has = other >= 0
-                rows, other = rows[has], other[has]
-                if rows.size == 0:
-                    continue
-                tt = self.tris[other]
-                q2, _ = closest_point_on_triangles(p[rows], self.verts[tt[:, 0]], self.verts[tt[:, 1]], self.verts[tt[:, 2]])
-                d2b = _dot(p[rows] - q2, p[rows] - q2)
-                better = d2b < d2[rows]
-                rb = rows[better]
-                q[rb], d2[rb], faces[rb] = q2[better], d2b[better], other[better]
-        q, dist, normal = self.nearest_on(p, faces)
-        behind, sure = self.side(p, q, dist, normal)
-        inside = behind & sure
-        if not self.closed:
-            inside &= dist <= open_depth
-        out = (p - q) * np.where(inside, -1.0, 1.0)[:, None]
-        return inside, q, _push_direction(out, dist, normal, self.eps), dist, faces
-
 
 def _push_direction(out, dist, normal, eps):
     """Unit vector from the point to the outside: along ``out`` unless the point is on the surface."""
