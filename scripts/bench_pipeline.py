@@ -14,7 +14,6 @@ import argparse
 import statistics
 import sys
 
-import numpy as np
 
 import bench_common as bc
 from bench_smoothing import Bench

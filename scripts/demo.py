@@ -141,7 +141,6 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     scene, cloth, body_collection = build_scene(args.res, args.frames)
-    depsgraph = bpy.context.evaluated_depsgraph_get()
     topo = topology_of(cloth.data)
     frames = []
     for f in range(1, args.frames + 1):
