@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from foldsmooth_addon.core import detection, weights
+from foldsmooth_addon.core.fields import ring_distance
 from foldsmooth_addon.core.pipeline import (DetectionSettings, LayerSettings, WeightSettings, detect,
                                             run_layer, run_stack)
 from foldsmooth_addon.core.presets import PRESETS, preset_layer
@@ -141,7 +142,7 @@ def test_temporal_hysteresis_reduces_flicker_and_stateless_matches_definition():
 
     # stateless: seeds are exactly score > 1; in order with a blend: (1 - a) w + a w_prev
     res0 = run_layer(topo, frames[5], plain)
-    score, _ = detect(topo, frames[5], det, None, 1.0)
+    score = detect(topo, frames[5], det, None, 1.0)
     np.testing.assert_array_equal(res0.state.seeds, score > 1)
     blend = replace(plain, weights=replace(plain.weights, temporal_blend=0.6))
     r1 = run_layer(topo, frames[0], blend, frame=0)
@@ -250,7 +251,7 @@ def test_spreading_and_weight_smoothing_through_a_high_valence_vertex():
     topo = Topology.from_polygons(len(pos), fs, fz, cv)
     nb = neighbour_sets(len(pos), faces)
     seeds = np.zeros(len(pos), bool); seeds[5] = True
-    dist = weights.ring_distance(topo, seeds, 2)
+    dist = ring_distance(topo, seeds, 2)
     assert set(np.flatnonzero(dist == 1)) == set(nb[5])
     assert 0 in nb[5] and set(np.flatnonzero(dist == 2)) == set().union(*[nb[v] for v in nb[5]]) - set(nb[5]) - {5}
     w0 = weights.spread(topo, seeds, 1, "LINEAR")
@@ -347,3 +348,13 @@ def test_position_score_with_a_floor_is_exact_above_it():
     assert np.array_equal(fast[above], exact[above])
     assert (fast >= exact - 1e-6).all()  # below the floor: an upper bound
     np.testing.assert_array_equal(exact > 1, fast > 1)
+
+
+def test_rest_angles_are_computed_once_per_rest_mesh():
+    rest, topo = _creased(creases=[(10, 0.8), (16, -0.8)])
+    a = detection.rest_dihedral_angles(topo, rest)
+    assert detection.rest_dihedral_angles(topo, rest.copy()) is a  # same positions: reused
+    np.testing.assert_array_equal(a, detection.dihedral_angles(topo, rest))
+    moved = rest.copy(); moved[:, 2] *= 2
+    b = detection.rest_dihedral_angles(topo, moved)
+    assert b is not a and not np.allclose(a, b)

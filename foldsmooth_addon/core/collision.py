@@ -62,6 +62,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .body import Body
+from .fields import RegionSmoother, ring_distance
 from .triangles import _dot, _norm
 from .topology import Topology
 
@@ -186,12 +187,9 @@ class CollisionResolver:
         self.final_pushed = np.zeros(n, dtype=bool)
         #: Offset of the last evaluation / thickness, in [0, 1] (1 where pushed): a weight to show.
         self.collision_weight = np.zeros(n, dtype=np.float32)
-        self._mark = np.zeros(n, dtype=bool)
         self._plan = None  # the region of the offset smoothing (see _offset_plan)
         self._plan_held = None
         self._loc = np.full(n + 1, -1, dtype=np.int64)  # slot n: the padding of padded_nbrs
-        self._high_pos = np.full(n, -1, dtype=np.int64)
-        self._high_pos[topo.high_verts] = np.arange(topo.high_verts.size)
         self._priority = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
         #: Smallest distance from the surface a push leaves: twice the bodies' "on the surface"
         #: distance (8 float32 steps of their coordinates), so pushed vertices test as outside.
@@ -496,10 +494,10 @@ class CollisionResolver:
         """Laplacian smoothing of offset vectors, ``vec`` held on ``held``: (region, offsets).
 
         Only the vertices the smoothing can reach are computed: the rings 1..offset_iterations
-        around a set ``S`` of vertices that holds every held vertex (the plan, see
-        :meth:`_offset_plan`, kept between evaluations while the held vertices stay in ``S``).
-        Every other vertex of the region starts at 0; a vertex farther than k rings from the held
-        ones is still exactly 0 after step k, so the region may be larger than the reach.
+        around a set ``S`` of vertices that holds every held vertex (the region is kept between
+        evaluations while the held vertices stay in ``S``). Every other vertex of the region
+        starts at 0; a vertex farther than k rings from the held ones is still exactly 0 after
+        step k, so the region may be larger than the reach.
         """
         s = self.settings
         iterations = int(s.offset_iterations)
@@ -508,73 +506,23 @@ class CollisionResolver:
         plan = self._offset_plan(held)
         if plan is None:
             return held, vec
-        region, slot, cols, high, high_lists, inv_val = plan
-        nr = region.size
-        lh = slot[held]
-        f = np.zeros((3, nr + 1), dtype=np.float32)  # slot nr holds zero
-        vt = np.ascontiguousarray(vec.T, dtype=np.float32)
-        f[:, lh] = vt
-        lam = np.float32(s.offset_lambda)
-        a = np.empty((3, nr), dtype=np.float32)
-        t = np.empty((3, nr), dtype=np.float32)
-        cur = f[:, :nr]
-        for _ in range(iterations):
-            np.take(f, cols[0], axis=1, out=a, mode="clip")
-            for c in cols[1:]:
-                np.take(f, c, axis=1, out=t, mode="clip")
-                a += t
-            for j, lst in zip(high, high_lists):
-                a[:, j] = f[:, lst].sum(axis=1)
-            a *= inv_val
-            a -= cur
-            a *= lam
-            cur += a
-            f[:, lh] = vt  # the held vertices keep their offsets
-        return region, f[:, :nr].T
+        field = np.zeros((3, plan.rows.size), dtype=np.float32)
+        out = plan.smooth(field, plan.slot[held], np.ascontiguousarray(vec.T, dtype=np.float32), iterations,
+                          s.offset_lambda)
+        return plan.rows, out.T
 
     def _offset_plan(self, held):
-        """(region, slot of each vertex in it (-1: none), neighbour slot columns, high-valence rows
-        and their slot lists, 1 / valence) for the held vertices; reused while they stay in S."""
-        plan = self._plan
-        if plan is not None and self._plan_held[held].all():
-            return plan
-        topo = self.topo
-        iterations = int(self.settings.offset_iterations)
-        mark = self._mark
+        """The RegionSmoother for the held vertices, reused while they stay in its set S."""
+        if self._plan is not None and self._plan_held[held].all():
+            return self._plan
+        mark = np.zeros(self.topo.n_verts, dtype=bool)
         mark[held] = True
-        rings = []
-        frontier = held
-        for _ in range(iterations):
-            nb = topo.neighbours_of(frontier)
-            nb = nb[~mark[nb]]
-            if nb.size == 0:
-                break
-            frontier = np.unique(nb)
-            mark[frontier] = True
-            rings.append(frontier)
-        free = np.concatenate(rings) if rings else np.zeros(0, dtype=np.int64)
-        mark[held] = False
-        mark[free] = False
-        if free.size == 0:
+        dist = ring_distance(self.topo, mark, int(self.settings.offset_iterations))
+        if not (dist > 0).any():
             self._plan = None
             return None
-        region = np.concatenate([held, free])
-        nr = region.size
-        slot = np.full(topo.n_verts + 1, -1, dtype=np.int64)  # entry n: the padding of padded_nbrs
-        slot[region] = np.arange(nr)
-        table = slot[topo.padded_nbrs[region]]
-        table = np.where(table >= 0, table, nr)  # slot nr holds zero
-        cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
-        high = np.flatnonzero(self._high_pos[region] >= 0)
-        high_lists = []
-        for j in high:
-            h = self._high_pos[region[j]]
-            lst = slot[topo.high_nbrs[topo.high_ptr[h]:topo.high_ptr[h + 1]]]
-            high_lists.append(np.where(lst >= 0, lst, nr))
-        inv_val = (1.0 / np.maximum(topo.valence[region], 1)).astype(np.float32)
-        self._plan_held = np.zeros(topo.n_verts, dtype=bool)
-        self._plan_held[held] = True
-        self._plan = (region, slot[:topo.n_verts], cols, high, high_lists, inv_val)
+        self._plan_held = mark
+        self._plan = RegionSmoother(self.topo, np.flatnonzero(dist >= 0))
         return self._plan
 
     # -- final pass -----------------------------------------------------------------------------

@@ -13,6 +13,7 @@ hysteresis in ``weights`` use a lower leave threshold.
 from __future__ import annotations
 
 import weakref
+import zlib
 
 import numpy as np
 
@@ -83,9 +84,25 @@ def _interior_columns(topo: Topology):
     return cols
 
 
-def angle_score(topo: Topology, positions, detection_mesh, ang_max: float) -> np.ndarray:
-    """Per-vertex max over its interior edges of |ang_d - ang_o| / ``ang_max``."""
-    change = np.abs(dihedral_angles(topo, detection_mesh) - dihedral_angles(topo, positions))
+_rest_cache: "weakref.WeakKeyDictionary[Topology, tuple]" = weakref.WeakKeyDictionary()
+
+
+def rest_dihedral_angles(topo: Topology, rest) -> np.ndarray:
+    """``dihedral_angles`` of a rest mesh, kept per topology while the rest positions are unchanged
+    (the rest mesh is the same on every frame)."""
+    rest = np.ascontiguousarray(rest, dtype=np.float32)
+    key = zlib.crc32(rest.tobytes())
+    cached = _rest_cache.get(topo)
+    if cached is None or cached[0] != key:
+        cached = _rest_cache[topo] = (key, dihedral_angles(topo, rest))
+    return cached[1]
+
+
+def angle_score(topo: Topology, positions, detection_mesh, ang_max: float, reference_angles=None) -> np.ndarray:
+    """Per-vertex max over its interior edges of |ang_d - ang_o| / ``ang_max``; ``reference_angles``
+    (the detection mesh's dihedral angles, when already known) replaces ``detection_mesh``."""
+    ref = dihedral_angles(topo, detection_mesh) if reference_angles is None else reference_angles
+    change = np.abs(ref - dihedral_angles(topo, positions))
     change = np.minimum(change, np.float32(2 * np.pi) - change)  # signed angles wrap at ±π
     diff = change / np.float32(ang_max)
     score = np.zeros(topo.n_verts, dtype=np.float32)

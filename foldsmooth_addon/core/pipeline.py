@@ -173,9 +173,9 @@ def detection_plan(settings: DetectionSettings, edge_length: float):
 
 def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edge_length: float,
            floor: float | None = None):
-    """Per-vertex detection score (seed where > 1) and the detection mesh (None when only the
-    rest mesh is compared, which needs no smoothing). Scores at or below ``floor`` may be upper
-    bounds (see ``detection.position_score``): pass the lowest threshold that will be applied."""
+    """Per-vertex detection score (seed where > 1). Scores at or below ``floor`` may be upper
+    bounds (see ``detection.position_score``): pass the lowest threshold that will be applied.
+    Angle detection against the rest mesh alone needs no detection mesh, so no smoothing."""
     smoother = smoother_for(topo)
     m, n, d_max = detection_plan(settings, edge_length)
     s = settings.smoothing
@@ -192,11 +192,11 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
         if settings.angle_reference == "REST":
             if rest is None:
                 raise ValueError("angle detection against the rest mesh needs a rest mesh")
-            ang_ref = rest
+            angles = detection.angle_score(topo, p, None, settings.ang_max, detection.rest_dihedral_angles(topo, rest))
         else:
-            ang_ref = det
-        score = np.maximum(score, detection.angle_score(topo, p, ang_ref, settings.ang_max))
-    return score, det
+            angles = detection.angle_score(topo, p, det, settings.ang_max)
+        score = np.maximum(score, angles)
+    return score
 
 
 def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mask=None,
@@ -222,7 +222,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         stats["weights_ms"] = 0.0
     else:
         floor = ws.leave_ratio if ws.hysteresis else 1.0
-        score, _ = detect(topo, p, settings.detection, r, edge_length, floor)
+        score = detect(topo, p, settings.detection, r, edge_length, floor)
         t1 = time.perf_counter()
         stats["detection_ms"] = (t1 - t0) * 1e3
         previous = state.seeds if (state is not None and ws.hysteresis) else None

@@ -104,11 +104,16 @@ class Topology:
             pos = np.minimum(pos, self.high_verts.size - 1)
             hit = pos[self.high_verts[pos] == verts]
             if hit.size:
-                starts, ends = self.high_ptr[hit], self.high_ptr[hit + 1]
-                lengths = ends - starts
-                offsets = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())
-                out = np.concatenate([out, self.high_nbrs[offsets]])
+                out = np.concatenate([out, self.high_lists(hit)[0]])
         return out
+
+    def high_lists(self, which: np.ndarray):
+        """(concatenated neighbour lists, their lengths) of the high-valence vertices
+        ``high_verts[which]``, in that order."""
+        starts = self.high_ptr[which]
+        lengths = self.high_ptr[np.asarray(which) + 1] - starts
+        offsets = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(lengths.sum())
+        return self.high_nbrs[offsets], lengths
 
     @cached_property
     def edge_columns(self):

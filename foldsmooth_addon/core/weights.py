@@ -9,25 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .fields import RegionSmoother, ring_distance
 from .topology import Topology
-
-
-def ring_distance(topo: Topology, seeds: np.ndarray, rings: int) -> np.ndarray:
-    """Ring distance (0 at seeds, 1 for their neighbours, ...) up to ``rings``; -1 beyond.
-    A breadth-first front: the cost follows the grown region, not the mesh."""
-    dist = np.full(topo.n_verts, -1, dtype=np.int64)
-    front = np.flatnonzero(np.asarray(seeds, bool))
-    dist[front] = 0
-    mark = np.zeros(topo.n_verts, dtype=bool)
-    for r in range(1, rings + 1):
-        if front.size == 0:
-            break
-        nb = topo.neighbours_of(front)
-        mark[nb[dist[nb] < 0]] = True  # a mask, not np.unique: no sort of the front
-        front = np.flatnonzero(mark)
-        mark[front] = False
-        dist[front] = r
-    return dist
 
 
 def spread(topo: Topology, seeds: np.ndarray, rings: int, falloff: str = "CONSTANT") -> np.ndarray:
@@ -56,29 +39,9 @@ def smooth_weights(topo: Topology, weights: np.ndarray, seeds: np.ndarray, itera
     w[seeds] = 1.0
     if iterations <= 0 or not w.any():
         return np.clip(w, 0.0, 1.0)
-    rows = np.flatnonzero(ring_distance(topo, w > 0, iterations) >= 0)
-    table = topo.padded_nbrs[rows]
-    cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
-    count = topo.nbr_valid[rows].sum(axis=1).astype(np.float32)
-    high = np.flatnonzero(np.isin(rows, topo.high_verts))
-    high_pos = np.searchsorted(topo.high_verts, rows[high])
-    count[high] = topo.valence[rows[high]]
-    has = count > 0
-    inv = np.where(has, 1.0 / np.maximum(count, 1), 0.0).astype(np.float32)
-    pinned = seeds[rows]
-    lam = np.float32(lam)
-    padded = np.zeros(topo.n_verts + 1, np.float32)
-    for _ in range(iterations):
-        padded[:-1] = w
-        total = np.take(padded, cols[0], mode="clip")
-        for col in cols[1:]:
-            total += np.take(padded, col, mode="clip")
-        if high.size:
-            total[high] = np.add.reduceat(w[topo.high_nbrs], topo.high_ptr[:-1])[high_pos]
-        cur = w[rows]
-        new = np.where(has, cur + lam * (total * inv - cur), cur)
-        new[pinned] = 1.0
-        w[rows] = new
+    region = RegionSmoother(topo, np.flatnonzero(ring_distance(topo, w > 0, iterations) >= 0))
+    held = region.slot[np.flatnonzero(seeds)]
+    w[region.rows] = region.smooth(w[None, region.rows], held, np.float32(1.0), iterations, lam)[0]
     return np.clip(w, 0.0, 1.0)
 
 

@@ -1,0 +1,86 @@
+"""Ring distances, and Laplacian smoothing of a per-vertex field on part of the mesh with some
+vertices held.
+
+Fold weights (held at 1 on the seeds) and collision offsets (held on the pushed vertices) are
+zero away from a set of vertices, so k smoothing steps change only the vertices within k rings of
+it. Computing those alone gives the whole-mesh result, at the cost of the region, not the mesh.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .topology import Topology
+
+
+def ring_distance(topo: Topology, seeds: np.ndarray, rings: int) -> np.ndarray:
+    """Ring distance (0 at seeds, 1 for their neighbours, ...) up to ``rings``; -1 beyond.
+    A breadth-first front: the cost follows the grown region, not the mesh."""
+    dist = np.full(topo.n_verts, -1, dtype=np.int64)
+    front = np.flatnonzero(np.asarray(seeds, bool))
+    dist[front] = 0
+    mark = np.zeros(topo.n_verts, dtype=bool)
+    for r in range(1, rings + 1):
+        if front.size == 0:
+            break
+        nb = topo.neighbours_of(front)
+        mark[nb[dist[nb] < 0]] = True  # a mask, not np.unique: no sort of the front
+        front = np.flatnonzero(mark)
+        mark[front] = False
+        dist[front] = r
+    return dist
+
+
+class RegionSmoother:
+    """Uniform Laplacian steps on the vertices ``rows`` only; every other vertex counts as 0.
+
+    Exact for k steps when the field is 0 outside ``rows`` and ``rows`` holds every vertex within
+    k rings of its non-zero values. Vertices without neighbours keep their values.
+    """
+
+    def __init__(self, topo: Topology, rows: np.ndarray):
+        self.topo = topo
+        self.rows = rows = np.asarray(rows, dtype=np.int64)
+        r = rows.size
+        slot = np.full(topo.n_verts + 1, -1, dtype=np.int64)  # entry V: the padding of padded_nbrs
+        slot[rows] = np.arange(r)
+        self.slot = slot[:topo.n_verts]  # row of each vertex in the region, -1 outside
+        table = slot[topo.padded_nbrs[rows]]
+        table = np.where(table >= 0, table, r)  # column r of the field holds zero
+        self._cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
+        # high-valence rows have no table entries: their full neighbour lists, concatenated
+        high = np.flatnonzero(np.isin(rows, topo.high_verts))
+        nbrs, lengths = topo.high_lists(np.searchsorted(topo.high_verts, rows[high]))
+        lists = slot[nbrs]
+        self._high = high
+        self._high_lists = np.where(lists >= 0, lists, r)
+        self._high_starts = np.cumsum(lengths) - lengths
+        valence = topo.valence[rows]
+        self._inv = np.where(valence > 0, 1.0 / np.maximum(valence, 1), 0.0).astype(np.float32)
+        self._moves = (valence > 0).astype(np.float32)
+
+    def smooth(self, field: np.ndarray, held: np.ndarray, held_values: np.ndarray, iterations: int,
+               lam: float) -> np.ndarray:
+        """``iterations`` steps of ``f += lam (mean of neighbours - f)`` on a (C, R) float32 field
+        of the region's rows, with rows ``held`` (region indices) kept at ``held_values`` (C, H)."""
+        c, r = field.shape
+        f = np.zeros((c, r + 1), dtype=np.float32)
+        cur = f[:, :r]
+        cur[:] = field
+        f[:, held] = held_values
+        step = (np.float32(lam) * self._moves).astype(np.float32)
+        a = np.empty((c, r), dtype=np.float32)
+        t = np.empty((c, r), dtype=np.float32)
+        for _ in range(iterations):
+            np.take(f, self._cols[0], axis=1, out=a, mode="clip")
+            for col in self._cols[1:]:
+                np.take(f, col, axis=1, out=t, mode="clip")
+                a += t
+            if self._high.size:
+                a[:, self._high] = np.add.reduceat(f[:, self._high_lists], self._high_starts, axis=1)
+            a *= self._inv
+            a -= cur
+            a *= step
+            cur += a
+            f[:, held] = held_values
+        return cur.copy()
