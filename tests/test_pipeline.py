@@ -358,3 +358,74 @@ def test_rest_angles_are_computed_once_per_rest_mesh():
     moved = rest.copy(); moved[:, 2] *= 2
     b = detection.rest_dihedral_angles(topo, moved)
     assert b is not a and not np.allclose(a, b)
+
+
+def _reference_signed_angles(topo, pos):
+    """Signed dihedral angles edge by edge from unit face normals, in float64."""
+    p = pos.astype(np.float64)
+    faces = [topo.corner_verts[s:s + n] for s, n in zip(topo.face_start, topo.face_size)]
+    fn = np.array([sum(np.cross(p[f[k]] - p[f[0]], p[f[k + 1]] - p[f[0]]) for k in range(1, len(f) - 1)) for f in faces])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    out = []
+    for e, (f0, f1), fwd in zip(topo.interior_edges, topo.interior_edge_faces, topo.interior_edge_forward):
+        u, v = topo.edges[e]
+        d = (p[v] - p[u]) * (1 if fwd else -1)
+        out.append(np.arctan2(np.dot(np.cross(fn[f0], fn[f1]), d / np.linalg.norm(d)), np.dot(fn[f0], fn[f1])))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("kind", ["quads", "triangles"])
+def test_angle_score_with_a_floor_is_exact_above_it(kind):
+    pos, fs, fz, cv = grid(30, 30, z=lambda x, y: 0.05 * np.sin(20 * x) * np.cos(17 * y))
+    pos[:, 2] += np.random.default_rng(3).normal(0, 0.01, len(pos)).astype(np.float32)
+    if kind == "quads":
+        topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    else:
+        from meshes import triangulate_quads
+        topo = Topology.from_triangles(len(pos), triangulate_quads(fs, fz, cv))
+    det = smooth(topo, pos, SmoothSettings("LAPLACIAN", 4, 0.8))
+    np.testing.assert_allclose(detection.dihedral_angles(topo, pos), _reference_signed_angles(topo, pos), atol=2e-5)
+    ang_max = np.radians(20 if kind == "quads" else 40)
+    full = detection.angle_score(topo, pos, det, ang_max)  # every edge measured
+    change = np.abs(_reference_signed_angles(topo, pos) - _reference_signed_angles(topo, det)) / ang_max
+    e = topo.edges[topo.interior_edges]
+    ref = np.zeros(len(pos))
+    np.maximum.at(ref, e[:, 0], change)
+    np.maximum.at(ref, e[:, 1], change)
+    np.testing.assert_allclose(full, ref, atol=1e-3)
+    for floor in (0.7, 1.0):
+        pruned = detection.angle_score(topo, pos, det, ang_max, floor=floor)
+        above = full > floor
+        assert 0.05 < above.mean() < 0.95
+        assert np.array_equal(pruned > floor, above)
+        assert np.array_equal(pruned[above], full[above])
+
+
+@pytest.mark.parametrize("fraction", [0.02, 0.4])
+def test_ring_distance_matches_breadth_first_search(fraction):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+    from meshes import fan, lists_to_polygons
+    pos, faces = fan(64)  # the centre has more neighbours than the table holds
+    fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    seeds = np.random.default_rng(5).random(len(pos)) < fraction
+    seeds[0] = False
+    e = topo.edges
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(pos),) * 2)
+    ref = dijkstra(graph, directed=False, unweighted=True, indices=np.flatnonzero(seeds), min_only=True)
+    ref = np.where(ref <= 3, ref, -1)
+    np.testing.assert_array_equal(ring_distance(topo, seeds, 3), ref)
+
+
+def test_weight_smoothing_is_the_same_on_the_whole_mesh_and_on_the_region(monkeypatch):
+    import foldsmooth_addon.core.weights as wmod
+    pos, fs, fz, cv = grid(40, 40)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    seeds = np.random.default_rng(9).random(len(pos)) < 0.3
+    w = weights.spread(topo, seeds, 2, "LINEAR")
+    dense = weights.smooth_weights(topo, w, seeds, 3)
+    monkeypatch.setattr(wmod, "DENSE_FRACTION", 1.0)
+    sparse = weights.smooth_weights(topo, w, seeds, 3)
+    np.testing.assert_allclose(dense, sparse, atol=1e-6)
+    assert (dense[seeds] == 1).all() and 0 < dense[~seeds].mean() < 1

@@ -304,3 +304,36 @@ def test_threaded_blocks_give_bit_identical_results(method, monkeypatch):
     assert len(threaded._all.blocks) == 3
     for weight in (None, w):
         assert np.array_equal(threaded.smooth(pos, s, weight=weight), single.smooth(pos, s, weight=weight))
+
+
+def test_blending_only_the_partial_weights_gives_the_same_result(monkeypatch):
+    import foldsmooth_addon.core.smoothing as sm
+    pos, topo, _ = bumpy_grid(40)
+    w = np.ones(len(pos), np.float32)
+    w[RNG.choice(len(pos), 60, replace=False)] = RNG.uniform(0, 1, 60).astype(np.float32)
+    w[:5] = 0.0
+    s = SmoothSettings("LAPLACIAN", iterations=7, boundary="SLIDE")
+    partial = Smoother(topo).smooth(pos, s, weight=w)
+    monkeypatch.setattr(sm, "PARTIAL_FRACTION", 0.0)
+    full = Smoother(topo).smooth(pos, s, weight=w)  # every vertex blended (in the step's coefficients)
+    exact = w == 0  # others differ by rounding, which spreads over the iterations
+    assert np.array_equal(partial[exact], full[exact])
+    np.testing.assert_allclose(partial, full, atol=1e-6)
+    assert np.array_equal(partial[:5], pos[:5]) and np.abs(partial - pos).max() > 1e-3
+
+
+@pytest.mark.parametrize("kind", ["quads", "mixed"])
+def test_face_normals_are_the_sums_of_the_fan_triangle_normals(kind):
+    from foldsmooth_addon.core.geometry import face_normals_t
+    if kind == "quads":
+        pos, fs, fz, cv = grid(9, 7, z=lambda x, y: np.sin(5 * x) * y)
+        faces = [list(cv[s:s + n]) for s, n in zip(fs, fz)]
+    else:
+        pos, faces = ngon_disk()
+        pos[:, 2] = RNG.normal(0, 0.1, len(pos))
+        fs, fz, cv = lists_to_polygons(faces)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    p = pos.astype(np.float64)
+    ref = np.array([sum(np.cross(p[f[k]] - p[f[0]], p[f[k + 1]] - p[f[0]]) for k in range(1, len(f) - 1)) for f in faces])
+    ours = face_normals_t(topo, np.ascontiguousarray(pos.T)).T
+    assert np.abs(ours - ref).max() < 1e-5 * np.abs(ref).max()

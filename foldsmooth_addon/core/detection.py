@@ -17,7 +17,7 @@ import zlib
 
 import numpy as np
 
-from .geometry import face_normals_t, vertex_normals, vertex_normals_at
+from .geometry import cross_t, face_normals_t, vertex_normals, vertex_normals_at
 from .topology import Topology
 
 
@@ -51,22 +51,47 @@ def dihedral_angles(topo: Topology, positions) -> np.ndarray:
     oriented mesh), so a fold flipped inside out counts as a change. Boundary edges have one
     face and non-manifold edges (3+ faces) have no single dihedral angle: both are left out.
     """
-    p_t = np.ascontiguousarray(np.asarray(positions, np.float32).T)
-    fn = face_normals_t(topo, p_t)
-    fn /= np.maximum(np.sqrt(np.einsum("ij,ij->j", fn, fn)), np.float32(1e-30))
-    f0, f1, u, v, sign = _interior_columns(topo)
+    p_t = _columns_of(positions)
+    return _dihedral(topo, p_t, face_normals_t(topo, p_t))
+
+
+def _dihedral(topo: Topology, p_t, fn, edges=None):
+    """dihedral_angles from (3, V) positions and their (3, F) face normals, for the interior
+    edges ``edges`` only (indices in ``interior_edges`` order; None: all)."""
+    cols = _interior_columns(topo)
+    f0, f1, u, v, sign = cols if edges is None else (c[edges] for c in cols)
+    # the face normals are not normalised: atan2(a y, a x) = atan2(y, x) for a > 0
     n0 = np.take(fn, f0, axis=1, mode="clip")
     n1 = np.take(fn, f1, axis=1, mode="clip")
-    d = np.take(p_t, v, axis=1, mode="clip") - np.take(p_t, u, axis=1, mode="clip")
+    d = np.take(p_t, v, axis=1, mode="clip")
+    d -= np.take(p_t, u, axis=1, mode="clip")
     d *= sign
-    cross = np.empty_like(n0)
-    for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-        np.multiply(n0[i], n1[j], out=cross[c])
-        cross[c] -= n0[j] * n1[i]
-    length = np.maximum(np.sqrt(np.einsum("ij,ij->j", d, d)), np.float32(1e-30))
-    sin = np.einsum("ij,ij->j", cross, d) / length
+    # sin and cos of the angle, both times |n0| |n1| |d|
+    sin = np.einsum("ij,ij->j", cross_t(n0, n1), d)
     cos = np.einsum("ij,ij->j", n0, n1)
-    return np.arctan2(sin, cos).astype(np.float32)
+    cos *= np.sqrt(np.einsum("ij,ij->j", d, d))
+    return np.arctan2(sin, cos)
+
+
+def _columns_of(positions) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(positions, np.float32).T)
+
+
+def _turned_edges(topo: Topology, fn_a, fn_b, angle: float) -> np.ndarray:
+    """Interior edges whose dihedral angle may differ by more than ``angle`` between two meshes.
+
+    An edge's dihedral angle changes by at most the sum of the angles its two faces' normals turn
+    through (the triangle inequality on the sphere of directions), so the edges whose two faces
+    turn less than ``angle`` together are left out. Faces without area count as turned by π.
+    """
+    c = cross_t(fn_a, fn_b)
+    sin2 = np.einsum("ij,ij->j", c, c)
+    cos = np.einsum("ij,ij->j", fn_a, fn_b)
+    turn = np.arctan2(np.sqrt(sin2), cos)
+    turn[(sin2 == 0) & (cos == 0)] = np.pi  # |a x b|² + (a · b)² = |a|² |b|²: a face without area
+    f0, f1, _, _, _ = _interior_columns(topo)
+    bound = np.take(turn, f0, mode="clip") + np.take(turn, f1, mode="clip")
+    return np.flatnonzero(bound > np.float32(angle * (1 - 1e-3) - 1e-5))  # slack for float32 rounding
 
 
 _columns_cache: "weakref.WeakKeyDictionary[Topology, tuple]" = weakref.WeakKeyDictionary()
@@ -98,15 +123,35 @@ def rest_dihedral_angles(topo: Topology, rest) -> np.ndarray:
     return cached[1]
 
 
-def angle_score(topo: Topology, positions, detection_mesh, ang_max: float, reference_angles=None) -> np.ndarray:
+def angle_score(topo: Topology, positions, detection_mesh, ang_max: float, reference_angles=None,
+                floor: float = 0.0) -> np.ndarray:
     """Per-vertex max over its interior edges of |ang_d - ang_o| / ``ang_max``; ``reference_angles``
-    (the detection mesh's dihedral angles, when already known) replaces ``detection_mesh``."""
-    ref = dihedral_angles(topo, detection_mesh) if reference_angles is None else reference_angles
-    change = np.abs(ref - dihedral_angles(topo, positions))
+    (the detection mesh's dihedral angles, when already known) replaces ``detection_mesh``.
+
+    Only edges that can score above ``floor`` are measured and reduced per vertex (the others
+    give 0): pass the lowest threshold that will be applied. Against a detection mesh, edges whose
+    faces barely turned between the two meshes are ruled out first (see ``_turned_edges``):
+    on real cloth that is most of them.
+    """
+    p_t = _columns_of(positions)
+    fn = face_normals_t(topo, p_t)
+    if reference_angles is None:
+        d_t = _columns_of(detection_mesh)
+        fn_d = face_normals_t(topo, d_t)
+        edges = _turned_edges(topo, fn, fn_d, floor * ang_max) if floor > 0 else None
+        ref = _dihedral(topo, d_t, fn_d, edges)
+    else:
+        edges = None
+        ref = reference_angles
+    ang = _dihedral(topo, p_t, fn, edges)
+    change = np.abs(ref - ang)
     change = np.minimum(change, np.float32(2 * np.pi) - change)  # signed angles wrap at ±π
     diff = change / np.float32(ang_max)
     score = np.zeros(topo.n_verts, dtype=np.float32)
-    edge, verts, first = topo.interior_incidence
-    if verts.size:
-        score[verts] = np.maximum.reduceat(diff[edge], first)
+    above = np.flatnonzero(diff > floor)
+    if above.size:
+        _, _, u, v, _ = _interior_columns(topo)
+        edge = above if edges is None else edges[above]
+        np.maximum.at(score, u[edge], diff[above])
+        np.maximum.at(score, v[edge], diff[above])
     return score

@@ -8,17 +8,27 @@ it. Computing those alone gives the whole-mesh result, at the cost of the region
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from .topology import Topology
 
+#: Seed sets larger than this fraction of the mesh are grown and smoothed by whole-mesh passes,
+#: which then cost less than working through the region's vertex lists.
+DENSE_FRACTION = 0.2
+
 
 def ring_distance(topo: Topology, seeds: np.ndarray, rings: int) -> np.ndarray:
     """Ring distance (0 at seeds, 1 for their neighbours, ...) up to ``rings``; -1 beyond.
-    A breadth-first front: the cost follows the grown region, not the mesh."""
+    A breadth-first front: the cost follows the grown region, not the mesh (large seed sets
+    take whole-mesh passes instead)."""
+    seeds = np.asarray(seeds, bool)
     dist = np.full(topo.n_verts, -1, dtype=np.int64)
-    front = np.flatnonzero(np.asarray(seeds, bool))
+    front = np.flatnonzero(seeds)
     dist[front] = 0
+    if front.size > DENSE_FRACTION * topo.n_verts:
+        return _ring_distance_dense(topo, seeds, rings, dist)
     mark = np.zeros(topo.n_verts, dtype=bool)
     for r in range(1, rings + 1):
         if front.size == 0:
@@ -29,6 +39,44 @@ def ring_distance(topo: Topology, seeds: np.ndarray, rings: int) -> np.ndarray:
         mark[front] = False
         dist[front] = r
     return dist
+
+
+def _ring_distance_dense(topo: Topology, seeds, rings, dist):
+    """ring_distance by whole-mesh passes: a vertex is reached when one of its neighbours was."""
+    n = topo.n_verts
+    reached = np.zeros(n + 1, dtype=bool)  # entry n: the padding of padded_nbrs
+    reached[:n] = seeds
+    cols = _table_columns(topo)
+    hv = topo.high_verts
+    if hv.size:
+        lists, lengths = topo.high_lists(np.arange(hv.size))
+        starts = np.cumsum(lengths) - lengths
+    for r in range(1, rings + 1):
+        grown = reached[:n].copy()
+        for col in cols:
+            grown |= np.take(reached, col, mode="clip")
+        if hv.size:
+            grown[hv] |= np.logical_or.reduceat(reached[lists], starts)
+        new = grown & (dist < 0)
+        if not new.any():
+            break
+        dist[new] = r
+        reached[:n] = grown
+    return dist
+
+
+_columns: "weakref.WeakKeyDictionary[Topology, list]" = weakref.WeakKeyDictionary()
+
+
+def _table_columns(topo: Topology) -> list:
+    """The columns of ``padded_nbrs``, contiguous (kept per topology)."""
+    cols = _columns.get(topo)
+    if cols is None:
+        cols = _columns[topo] = [np.ascontiguousarray(topo.padded_nbrs[:, j]) for j in range(topo.padded_nbrs.shape[1])]
+    return cols
+
+
+_whole: "weakref.WeakKeyDictionary[Topology, RegionSmoother]" = weakref.WeakKeyDictionary()
 
 
 class RegionSmoother:
@@ -58,6 +106,14 @@ class RegionSmoother:
         valence = topo.valence[rows]
         self._inv = np.where(valence > 0, 1.0 / np.maximum(valence, 1), 0.0).astype(np.float32)
         self._moves = (valence > 0).astype(np.float32)
+
+    @classmethod
+    def whole(cls, topo: Topology) -> "RegionSmoother":
+        """The region of every vertex, kept per topology (for fields non-zero on most of the mesh)."""
+        smoother = _whole.get(topo)
+        if smoother is None:
+            smoother = _whole[topo] = cls(topo, np.arange(topo.n_verts))
+        return smoother
 
     def smooth(self, field: np.ndarray, held: np.ndarray, held_values: np.ndarray, iterations: int,
                lam: float) -> np.ndarray:

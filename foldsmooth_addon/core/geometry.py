@@ -11,14 +11,16 @@ from .topology import MAX_TABLE_WIDTH, Topology
 
 def face_normals_t(topo: Topology, p_t: np.ndarray) -> np.ndarray:
     """Face normals as a (3, F) array from (3, V) positions (length = twice the polygon area)."""
+    if topo.tris_per_face == 2:  # quads: the sum of the two fan triangles' normals is d02 x d13
+        c0, c1, c2, c3 = topo.quad_columns
+        e1 = np.take(p_t, c2, axis=1, mode="clip") - np.take(p_t, c0, axis=1, mode="clip")
+        e2 = np.take(p_t, c3, axis=1, mode="clip") - np.take(p_t, c1, axis=1, mode="clip")
+        return cross_t(e1, e2)
     c0, c1, c2 = topo.tri_columns
     a = np.take(p_t, c0, axis=1, mode="clip")
     e1 = np.take(p_t, c1, axis=1, mode="clip") - a
     e2 = np.take(p_t, c2, axis=1, mode="clip") - a
-    n = np.empty_like(a)
-    for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-        np.multiply(e1[i], e2[j], out=n[c])
-        n[c] -= e1[j] * e2[i]
+    n = cross_t(e1, e2)
     k = topo.tris_per_face
     if k == 1:
         return n
@@ -29,6 +31,15 @@ def face_normals_t(topo: Topology, p_t: np.ndarray) -> np.ndarray:
             out += r[:, :, j]
         return out
     return np.add.reduceat(n, topo.tri_face_start, axis=1)
+
+
+def cross_t(e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """Cross products of the columns of two (3, N) arrays."""
+    n = np.empty_like(e1)
+    for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(e1[i], e2[j], out=n[c])
+        n[c] -= e1[j] * e2[i]
+    return n
 
 
 def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:

@@ -173,8 +173,8 @@ def detection_plan(settings: DetectionSettings, edge_length: float):
 
 def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edge_length: float,
            floor: float | None = None):
-    """Per-vertex detection score (seed where > 1). Scores at or below ``floor`` may be upper
-    bounds (see ``detection.position_score``): pass the lowest threshold that will be applied.
+    """Per-vertex detection score (seed where > 1). Scores at or below ``floor`` are not exact
+    (see ``detection``): pass the lowest threshold that will be applied.
     Angle detection against the rest mesh alone needs no detection mesh, so no smoothing."""
     smoother = smoother_for(topo)
     m, n, d_max = detection_plan(settings, edge_length)
@@ -192,9 +192,10 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
         if settings.angle_reference == "REST":
             if rest is None:
                 raise ValueError("angle detection against the rest mesh needs a rest mesh")
-            angles = detection.angle_score(topo, p, None, settings.ang_max, detection.rest_dihedral_angles(topo, rest))
+            angles = detection.angle_score(topo, p, None, settings.ang_max, detection.rest_dihedral_angles(topo, rest),
+                                           floor=floor or 0.0)
         else:
-            angles = detection.angle_score(topo, p, det, settings.ang_max)
+            angles = detection.angle_score(topo, p, det, settings.ang_max, floor=floor or 0.0)
         score = np.maximum(score, angles)
     return score
 

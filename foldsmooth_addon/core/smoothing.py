@@ -93,6 +93,12 @@ class _Block:
             self.coeffs[s] = (a, b)
         return self.coeffs[s]
 
+    def blend_coeffs(self, s, w, keep):
+        """(a w, b w, keep) for a step of size s blended with this block's weights w and
+        keep = P_o (1 - w)."""
+        a, b = self.step_coeffs(s)
+        return a * w, b * w, np.ascontiguousarray(keep)
+
     @property
     def size(self) -> int:
         return self.hi - self.lo if self.rows is None else self.rows.size
@@ -142,6 +148,8 @@ class _Region:
 
 #: Below this fraction of weighted vertices the loop computes only the weighted region.
 REGION_FRACTION = 0.5
+#: Below this fraction of vertices with a weight under 1, only those are blended.
+PARTIAL_FRACTION = 0.25
 #: Meshes with at least this many vertices split each step over worker threads (numpy releases
 #: the GIL in np.take and the ufuncs, so the blocks run on separate cores).
 THREAD_MIN_VERTICES = 40_000
@@ -149,15 +157,14 @@ THREADS = max(1, min(4, os.cpu_count() or 1))
 _pool: ThreadPoolExecutor | None = None
 
 
-def _run_blocks(fn, blocks):
+def run_parallel(fn, items) -> list:
+    """``[fn(item) for item in items]``, the items on the worker threads when there are several."""
     global _pool
-    if len(blocks) == 1:
-        fn(blocks[0])
-        return
+    if len(items) == 1 or THREADS == 1:
+        return [fn(item) for item in items]
     if _pool is None:
         _pool = ThreadPoolExecutor(max_workers=THREADS, thread_name_prefix="foldsmooth")
-    for future in [_pool.submit(fn, b) for b in blocks]:
-        future.result()
+    return [future.result() for future in [_pool.submit(fn, item) for item in items]]
 
 
 class Smoother:
@@ -225,32 +232,57 @@ class Smoother:
         x[:, :n] = orig
         y = x.copy()
         reg = self._all if (w is None or on_iteration is not None) else self._region(w)
-        if reg.rows is None:
-            w_r = None if w is None else np.append(w, np.float32(0.0))
-            keep = None if w is None else x * (np.float32(1.0) - w_r)
+        blend = None  # the columns that need the lerp (w = 1 gives S exactly: skipped), or all
+        if reg.rows is None and w is not None:
+            partial = np.flatnonzero(w < 1)
+            if partial.size < PARTIAL_FRACTION * n:
+                blend = partial
+        if w is None:
+            w_r = keep = None
+        elif reg.rows is None and blend is None:
+            w_r = np.append(w, np.float32(0.0))
+            keep = x * (np.float32(1.0) - w_r)
         else:
-            w_r = w[reg.rows]
-            keep = orig[:, reg.rows] * (np.float32(1.0) - w_r)
+            rows = reg.rows if blend is None else blend
+            w_r = w[rows]
+            keep = orig[:, rows] * (np.float32(1.0) - w_r)
+            blend = rows
         steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
         fujiwara = settings.method == "FUJIWARA"
         slide = settings.boundary == "SLIDE" and reg.chain.size > 0
+        boundary = self._boundary_segments(orig, reg) if slide else None
+        # A uniform step on every vertex takes the lerp into its coefficients (one pass, not two):
+        # S w + P_o (1 - w) = (a w) Σ neighbours + (b w) x + keep. The vertices computed after the
+        # blocks (high valence, sliding boundary) are blended on their own.
+        fused = None
+        if w is not None and (blend is None or reg.rows is not None) and not fujiwara and len(steps) == 1:
+            if reg.rows is None:
+                fused = [blk.blend_coeffs(settings.lam, w_r[blk.lo:blk.hi], keep[:, blk.lo:blk.hi]) for blk in reg.blocks]
+            else:
+                fused = [reg.blocks[0].blend_coeffs(settings.lam, w_r, keep)]
+            apart = np.union1d(self._high, reg.chain if slide else np.zeros(0, np.int64))
+            w_apart = w[apart]
+            keep_apart = orig[:, apart] * (np.float32(1.0) - w_apart)
         for k in range(settings.iterations):
             for s in steps:
                 if fujiwara:
                     self._fujiwara_step(x, s, y, reg)
                 else:
-                    self._uniform_step(x, s, y, reg)
+                    self._uniform_step(x, s, y, reg, fused)
                 if slide:
                     self._boundary_step(x, s, fujiwara, y, reg)
                 x, y = y, x
             if slide:
-                self._project_to_boundary(orig, x, reg)
+                self._project_to_boundary(x, reg, boundary)
             if w is not None:
-                if reg.rows is None:
+                if fused is not None:
+                    if apart.size:
+                        x[:, apart] = x[:, apart] * w_apart + keep_apart
+                elif blend is None:
                     np.multiply(x, w_r, out=x)
                     np.add(x, keep, out=x)
                 else:
-                    x[:, reg.rows] = x[:, reg.rows] * w_r + keep
+                    x[:, blend] = x[:, blend] * w_r + keep
             if on_iteration is not None:
                 on_iteration(k, x[:, :n])
         return x[:, :n]
@@ -268,23 +300,27 @@ class Smoother:
                        self._inv_valence[rows], self._moves[rows])
         return _Region(rows, [block], chain, self._chain_a[pos_in_chain], self._chain_b[pos_in_chain])
 
-    def _uniform_step(self, x, s, out, reg: _Region):
-        """out = x + s (mean of neighbours - x), for the region's vertices."""
+    def _uniform_step(self, x, s, out, reg: _Region, fused=None):
+        """out = x + s (mean of neighbours - x), for the region's vertices; ``fused``: per block,
+        (a w, b w, keep) of a blended step (see _iterate)."""
 
-        def block_step(blk: _Block):
+        def block_step(item):
+            blk, blended = item
             acc = blk.target(out)
             tmp = blk.scratch("tmp", acc.shape)
             np.take(x, blk.slots[0], axis=1, out=acc, mode="clip")
             for idx in blk.slots[1:]:
                 np.take(x, idx, axis=1, out=tmp, mode="clip")
                 np.add(acc, tmp, out=acc)
-            a, b = blk.step_coeffs(s)
+            a, b, keep = (*blk.step_coeffs(s), None) if blended is None else blended
             np.multiply(acc, a, out=acc)
             np.multiply(blk.current(x), b, out=tmp)
             np.add(acc, tmp, out=acc)
+            if keep is not None:
+                np.add(acc, keep, out=acc)
             blk.store(acc, out)
 
-        _run_blocks(block_step, reg.blocks)
+        run_parallel(block_step, list(zip(reg.blocks, fused or [None] * len(reg.blocks))))
         if self._high.size:
             hv = self._high
             mean = np.add.reduceat(x[:, self.topo.high_nbrs], self._high_starts, axis=1) * self._high_inv
@@ -318,7 +354,7 @@ class Smoother:
             np.add(acc, cur, out=acc)
             blk.store(acc, out)
 
-        _run_blocks(block_step, reg.blocks)
+        run_parallel(block_step, reg.blocks)
         if self._high.size:
             hv = self._high
             dh = x[:, self.topo.high_nbrs] - x[:, self._high_src]
@@ -341,25 +377,35 @@ class Smoother:
             delta = (da + db) * np.float32(0.5)
         out[:, c] = xc + np.float32(s) * delta
 
-    def _project_to_boundary(self, orig, x, reg: _Region):
-        """Move chain vertices to the nearest point of their two incident input boundary edges."""
-        c = reg.chain
-        p = x[:, c].T
-        v0 = orig[:, c].T
-        best = None
-        best_d = None
+    @staticmethod
+    def _boundary_segments(orig, reg: _Region):
+        """Per chain vertex: its input position and its two incident input boundary edges."""
+        v0 = np.ascontiguousarray(orig[:, reg.chain].T)
+        segments = []
         for nb in (reg.chain_a, reg.chain_b):
             e = orig[:, nb].T - v0
-            ee = np.maximum(np.einsum("ij,ij->i", e, e), np.float32(1e-30))
-            t = np.clip(np.einsum("ij,ij->i", p - v0, e) / ee, 0.0, 1.0)
-            q = v0 + e * t[:, None]
-            d = np.einsum("ij,ij->i", p - q, p - q)
+            inv = np.float32(1.0) / np.maximum(np.einsum("ij,ij->i", e, e), np.float32(1e-30))
+            segments.append((e, inv))
+        return v0, segments
+
+    @staticmethod
+    def _project_to_boundary(x, reg: _Region, boundary):
+        """Move chain vertices to the nearest point of their two incident input boundary edges."""
+        v0, segments = boundary
+        p = x[:, reg.chain].T - v0
+        best = None
+        best_d = None
+        for e, inv in segments:
+            t = np.clip(np.einsum("ij,ij->i", p, e) * inv, 0.0, 1.0)
+            off = e * t[:, None]
+            r = p - off
+            d = np.einsum("ij,ij->i", r, r)
             if best is None:
-                best, best_d = q, d
+                best, best_d = off, d
             else:
                 nearer = d < best_d
-                best[nearer] = q[nearer]
-        x[:, c] = best.T
+                best[nearer] = off[nearer]
+        x[:, reg.chain] = (v0 + best).T
 
     # -- Delta Mush -----------------------------------------------------------------------------
 

@@ -126,6 +126,11 @@ class Topology:
         return tuple(np.ascontiguousarray(self.tris[:, c]) for c in range(3))
 
     @cached_property
+    def quad_columns(self):
+        """Contiguous corner columns of the polygons when every polygon is a quad."""
+        return tuple(np.ascontiguousarray(self.corner_verts[self.face_start + c]) for c in range(4))
+
+    @cached_property
     def tris_per_face(self) -> int:
         """k when every polygon has k fan triangles (all triangles, all quads, ...), else 0."""
         sizes = np.unique(self.face_size)
@@ -136,18 +141,6 @@ class Topology:
         """First triangle of each polygon (triangles are grouped by polygon, in order)."""
         tf = self.tri_face
         return np.flatnonzero(np.concatenate([[True], tf[1:] != tf[:-1]])) if tf.size else np.zeros(0, np.int64)
-
-    @cached_property
-    def interior_incidence(self):
-        """(edge of each vertex-edge pair, vertices with an interior edge, their first pair):
-        lets a per-edge value be reduced per vertex with ``np.maximum.reduceat``."""
-        ends = self.edges[self.interior_edges]
-        verts = ends.T.ravel()
-        edge = np.tile(np.arange(self.interior_edges.size, dtype=np.int64), 2)
-        order = np.argsort(verts, kind="stable")
-        verts, edge = verts[order], edge[order]
-        first = np.flatnonzero(np.concatenate([[True], verts[1:] != verts[:-1]])) if verts.size else np.zeros(0, np.int64)
-        return edge, verts[first], first
 
     def mean_edge_length(self, positions: np.ndarray) -> float:
         """Mean length of the mesh's edges; 0.0 for a mesh without edges."""

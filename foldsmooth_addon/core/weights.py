@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fields import RegionSmoother, ring_distance
+from .fields import DENSE_FRACTION, RegionSmoother, ring_distance
 from .topology import Topology
 
 
@@ -39,7 +39,11 @@ def smooth_weights(topo: Topology, weights: np.ndarray, seeds: np.ndarray, itera
     w[seeds] = 1.0
     if iterations <= 0 or not w.any():
         return np.clip(w, 0.0, 1.0)
-    region = RegionSmoother(topo, np.flatnonzero(ring_distance(topo, w > 0, iterations) >= 0))
+    active = w > 0
+    if np.count_nonzero(active) > DENSE_FRACTION * topo.n_verts:
+        region = RegionSmoother.whole(topo)
+    else:
+        region = RegionSmoother(topo, np.flatnonzero(ring_distance(topo, active, iterations) >= 0))
     held = region.slot[np.flatnonzero(seeds)]
     w[region.rows] = region.smooth(w[None, region.rows], held, np.float32(1.0), iterations, lam)[0]
     return np.clip(w, 0.0, 1.0)
