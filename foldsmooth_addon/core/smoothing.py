@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .fields import ring_distance
 from .geometry import normalized, vertex_normals
 from .topology import Topology
 
@@ -69,17 +70,16 @@ class SmoothSettings:
 
 @dataclass
 class _Block:
-    """A piece of one smoothing step: a column range ``lo:hi`` of the full (3, V + 1) arrays, or
-    the gathered ``rows`` of a region; with its own slices of the tables and its own buffers."""
+    """A piece of one smoothing step: the columns ``lo:hi`` of a region's (3, m + 1) arrays, with
+    its own slices of the tables and its own buffers."""
 
     lo: int
     hi: int
-    rows: np.ndarray | None
     slots: list
     valid: list
     inv_valence: np.ndarray
     moves: np.ndarray
-    whole: bool = False  # the only block of the full arrays: compute straight into the output
+    whole: bool = False  # the only block: compute straight into the output
     zero_column: bool = False  # its last column is the zero column, which must stay zero
     coeffs: dict = field(default_factory=dict)
 
@@ -101,13 +101,11 @@ class _Block:
 
     @property
     def size(self) -> int:
-        return self.hi - self.lo if self.rows is None else self.rows.size
+        return self.hi - self.lo
 
     def current(self, x):
-        """This block's columns of x (a view for ranges, a gather for rows)."""
-        if self.whole:
-            return x
-        return x[:, self.lo:self.hi] if self.rows is None else x[:, self.rows]
+        """This block's columns of x (a view)."""
+        return x if self.whole else x[:, self.lo:self.hi]
 
     def target(self, out):
         """Where the block computes: the output itself when whole, else its own buffer."""
@@ -125,33 +123,38 @@ class _Block:
         return buf
 
     def store(self, acc, out):
-        if self.whole:
-            return
-        if self.rows is None:
+        if not self.whole:
             out[:, self.lo:self.hi] = acc
-        else:
-            out[:, self.rows] = acc
 
 
 @dataclass
 class _Region:
-    """The vertices an iteration computes: all of them, or (when most blend weights are 0) only
-    the weighted ones plus one ring. Every other vertex keeps its input position, so skipping it
-    changes nothing; the one ring keeps Taubin's intermediate λ step exact for the μ step."""
+    """The vertices an iteration computes, as the columns of compact (3, m + 1) arrays (column m
+    is zero; padding and neighbours outside the region point at it): every vertex, or (when most
+    blend weights are 0) the weighted ones plus a ring per step of an iteration. Every other
+    vertex keeps its input position, so skipping it changes nothing; the ring vertices have
+    weight 0, so their own steps (which see zeros beyond the region) are blended away, and they
+    hold exact values for the weighted vertices' steps."""
 
-    rows: np.ndarray | None  # None: every vertex plus the zero column, as whole contiguous arrays
+    rows: np.ndarray | None  # the vertex of each column; None: every vertex, in order
+    m: int
     blocks: list
-    chain: np.ndarray
+    chain: np.ndarray  # columns of sliding boundary vertices, and of their two boundary neighbours
     chain_a: np.ndarray
     chain_b: np.ndarray
+    high: np.ndarray  # columns of high-valence vertices, their concatenated neighbour columns
+    high_lists: np.ndarray
+    high_src: np.ndarray  # the owner column of each entry of high_lists
+    high_starts: np.ndarray
+    high_inv: np.ndarray
 
 
 #: Below this fraction of weighted vertices the loop computes only the weighted region.
 REGION_FRACTION = 0.5
 #: Below this fraction of vertices with a weight under 1, only those are blended.
-PARTIAL_FRACTION = 0.25
-#: Meshes with at least this many vertices split each step over worker threads (numpy releases
-#: the GIL in np.take and the ufuncs, so the blocks run on separate cores).
+PARTIAL_FRACTION = 0.05
+#: Regions with at least this many vertices split each step over worker threads (numpy releases
+#: the GIL in np.take, whose gathers then overlap on separate cores).
 THREAD_MIN_VERTICES = 40_000
 THREADS = max(1, min(4, os.cpu_count() or 1))
 _pool: ThreadPoolExecutor | None = None
@@ -175,36 +178,45 @@ class Smoother:
         v, k = topo.nbr_idx.shape
         self.n = v
         pad = np.int64(v)
-        slots = [np.ascontiguousarray(np.where(topo.nbr_valid[:, j], topo.nbr_idx[:, j], pad)) for j in range(k)]
-        valid = [topo.nbr_valid[:, j].astype(np.float32) for j in range(k)]
+        self._slots = [np.ascontiguousarray(np.where(topo.nbr_valid[:, j], topo.nbr_idx[:, j], pad)) for j in range(k)]
+        self._valid = [topo.nbr_valid[:, j].astype(np.float32) for j in range(k)]
         in_table = topo.nbr_valid.any(axis=1)
-        inv_valence = np.where(in_table, 1.0 / np.maximum(topo.valence, 1), 0.0).astype(np.float32)
-        moves = in_table.astype(np.float32)  # loose and high-valence vertices: handled apart
-        chain = np.flatnonzero(topo.boundary_chain)
-        self._chain_a = topo.boundary_nbrs[chain, 0]
-        self._chain_b = topo.boundary_nbrs[chain, 1]
-        self._slots, self._valid = slots, valid
-        self._inv_valence, self._moves = inv_valence, moves
-        # The whole-mesh tables run over V + 1 columns (the zero column gathers itself with weight
-        # 0): whole C-contiguous arrays take half the time of strided [:, :V] views in np.take.
-        full_slots = [np.append(sl, pad) for sl in slots]
-        full_valid = [np.append(va, 0.0).astype(np.float32) for va in valid]
-        full_inv = np.append(inv_valence, 0.0).astype(np.float32)
-        full_moves = np.append(moves, 0.0).astype(np.float32)
-        parts = THREADS if v >= THREAD_MIN_VERTICES else 1
-        cuts = np.linspace(0, v + 1, parts + 1).astype(np.int64)
-        blocks = [_Block(int(lo), int(hi), None, [np.ascontiguousarray(sl[lo:hi]) for sl in full_slots],
-                         [np.ascontiguousarray(va[lo:hi]) for va in full_valid], full_inv[lo:hi].copy(),
-                         full_moves[lo:hi].copy(), whole=parts == 1, zero_column=hi == v + 1)
-                  for lo, hi in zip(cuts[:-1], cuts[1:])]
-        self._all = _Region(None, blocks, chain, self._chain_a, self._chain_b)
-        hv = topo.high_verts
-        self._high = hv
-        self._high_src = np.repeat(hv, np.diff(topo.high_ptr))
-        self._high_starts = topo.high_ptr[:-1]
-        self._high_inv = (1.0 / np.maximum(topo.valence[hv], 1)).astype(np.float32)
-        self._is_chain = topo.boundary_chain
+        self._inv_valence = np.where(in_table, 1.0 / np.maximum(topo.valence, 1), 0.0).astype(np.float32)
+        self._moves = in_table.astype(np.float32)  # loose and high-valence vertices: handled apart
+        self._all = self._make_region(None)
         self._rest_cache = None
+
+    def _make_region(self, rows) -> _Region:
+        """The tables of a region (None: every vertex) in its own column numbering."""
+        topo, n = self.topo, self.n
+        m = n if rows is None else rows.size
+        if rows is None:
+            local = np.arange(n + 1, dtype=np.int64)  # the padding slot n is already the zero column
+            pick = slice(None)
+        else:
+            local = np.full(n + 1, m, dtype=np.int64)
+            local[rows] = np.arange(m)
+            pick = rows
+        zero = np.zeros(1, np.float32)
+        slots = [np.append(local[sl[pick]], m) for sl in self._slots]
+        valid = [np.append(va[pick], zero) for va in self._valid]
+        inv = np.append(self._inv_valence[pick], zero)
+        moves = np.append(self._moves[pick], zero)
+        parts = THREADS if m >= THREAD_MIN_VERTICES else 1
+        cuts = np.linspace(0, m + 1, parts + 1).astype(np.int64)
+        blocks = [_Block(int(lo), int(hi), [np.ascontiguousarray(sl[lo:hi]) for sl in slots],
+                         [np.ascontiguousarray(va[lo:hi]) for va in valid], inv[lo:hi].copy(), moves[lo:hi].copy(),
+                         whole=parts == 1, zero_column=hi == m + 1)
+                  for lo, hi in zip(cuts[:-1], cuts[1:])]
+        verts = np.arange(n) if rows is None else rows
+        chain = verts[topo.boundary_chain[verts]]
+        hv = topo.high_verts
+        which = np.flatnonzero(np.isin(hv, verts, assume_unique=True)) if rows is not None else np.arange(hv.size)
+        lists, lengths = topo.high_lists(which)
+        return _Region(rows, m, blocks, local[chain], local[topo.boundary_nbrs[chain, 0]],
+                       local[topo.boundary_nbrs[chain, 1]], local[hv[which]], local[lists],
+                       np.repeat(local[hv[which]], lengths), np.cumsum(lengths) - lengths,
+                       (1.0 / np.maximum(topo.valence[hv[which]], 1)).astype(np.float32))
 
     # -- public -------------------------------------------------------------------------------
 
@@ -225,84 +237,80 @@ class Smoother:
     # -- the loop -----------------------------------------------------------------------------
 
     def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None) -> np.ndarray:
-        """Run the iterations on (V, 3) input; returns a (3, V) view of the result."""
-        n = self.n
+        """Run the iterations on (V, 3) input; returns the (3, V) result (a view when whole)."""
         orig = np.ascontiguousarray(p_o.T)
-        x = np.zeros((3, n + 1), dtype=np.float32)
-        x[:, :n] = orig
-        y = x.copy()
-        reg = self._all if (w is None or on_iteration is not None) else self._region(w)
-        blend = None  # the columns that need the lerp (w = 1 gives S exactly: skipped), or all
-        if reg.rows is None and w is not None:
-            partial = np.flatnonzero(w < 1)
-            if partial.size < PARTIAL_FRACTION * n:
-                blend = partial
-        if w is None:
-            w_r = keep = None
-        elif reg.rows is None and blend is None:
-            w_r = np.append(w, np.float32(0.0))
-            keep = x * (np.float32(1.0) - w_r)
-        else:
-            rows = reg.rows if blend is None else blend
-            w_r = w[rows]
-            keep = orig[:, rows] * (np.float32(1.0) - w_r)
-            blend = rows
         steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
+        reg = self._all if (w is None or on_iteration is not None) else self._region(w, len(steps))
+        m = reg.m
+        x = np.zeros((3, m + 1), dtype=np.float32)
+        x[:, :m] = orig if reg.rows is None else orig[:, reg.rows]
+        start = x[:, :m].copy() if reg.rows is not None else orig
+        y = x.copy()
         fujiwara = settings.method == "FUJIWARA"
         slide = settings.boundary == "SLIDE" and reg.chain.size > 0
-        boundary = self._boundary_segments(orig, reg) if slide else None
-        # A uniform step on every vertex takes the lerp into its coefficients (one pass, not two):
-        # S w + P_o (1 - w) = (a w) Σ neighbours + (b w) x + keep. The vertices computed after the
-        # blocks (high valence, sliding boundary) are blended on their own.
-        fused = None
-        if w is not None and (blend is None or reg.rows is not None) and not fujiwara and len(steps) == 1:
-            if reg.rows is None:
-                fused = [blk.blend_coeffs(settings.lam, w_r[blk.lo:blk.hi], keep[:, blk.lo:blk.hi]) for blk in reg.blocks]
-            else:
-                fused = [reg.blocks[0].blend_coeffs(settings.lam, w_r, keep)]
-            apart = np.union1d(self._high, reg.chain if slide else np.zeros(0, np.int64))
-            w_apart = w[apart]
-            keep_apart = orig[:, apart] * (np.float32(1.0) - w_apart)
+        boundary = self._boundary_segments(start, reg) if slide else None
+        if w is not None:
+            w = w if reg.rows is None else w[reg.rows]
+            blend, fused, apart = self._blend_plan(w, start, reg, settings, slide)
         for k in range(settings.iterations):
             for s in steps:
                 if fujiwara:
                     self._fujiwara_step(x, s, y, reg)
                 else:
-                    self._uniform_step(x, s, y, reg, fused)
+                    self._uniform_step(x, s, y, reg, fused if w is not None else None)
                 if slide:
                     self._boundary_step(x, s, fujiwara, y, reg)
                 x, y = y, x
             if slide:
                 self._project_to_boundary(x, reg, boundary)
             if w is not None:
-                if fused is not None:
-                    if apart.size:
-                        x[:, apart] = x[:, apart] * w_apart + keep_apart
-                elif blend is None:
-                    np.multiply(x, w_r, out=x)
-                    np.add(x, keep, out=x)
-                else:
-                    x[:, blend] = x[:, blend] * w_r + keep
+                cols, w_c, keep_c = apart if fused is not None else blend
+                if cols is None:
+                    np.multiply(x, w_c, out=x)
+                    np.add(x, keep_c, out=x)
+                elif cols.size:
+                    x[:, cols] = x[:, cols] * w_c + keep_c
             if on_iteration is not None:
-                on_iteration(k, x[:, :n])
-        return x[:, :n]
+                on_iteration(k, x[:, :m])
+        if reg.rows is None:
+            return x[:, :m]
+        out = orig.copy()
+        out[:, reg.rows] = x[:, :m]
+        return out
 
-    def _region(self, w) -> _Region:
+    @staticmethod
+    def _blend_plan(w, start, reg: _Region, settings, slide):
+        """How the loop applies ``S w + P_o (1 - w)`` on the region's columns: (blend, fused, apart).
+
+        ``blend`` is (columns or None for all, w, keep) for a separate pass; w = 1 gives S exactly,
+        so when few weights are under 1 only those columns are blended. A uniform step takes the
+        lerp into its coefficients instead (``fused``, per block; one pass, not two) and only the
+        columns computed after the blocks (high valence, sliding boundary) are blended apart.
+        """
+        m = reg.m
+        partial = np.flatnonzero(w < 1)
+        if partial.size < PARTIAL_FRACTION * m:
+            w_p = w[partial]
+            return (partial, w_p, start[:, partial] * (np.float32(1.0) - w_p)), None, None
+        w_r = np.append(w, np.float32(0.0))
+        keep = np.zeros((3, m + 1), dtype=np.float32)
+        np.multiply(start, np.float32(1.0) - w, out=keep[:, :m])
+        blend = (None, w_r, keep)
+        if settings.method != "LAPLACIAN":  # Fujiwara has its own step; Taubin blends after two
+            return blend, None, None
+        fused = [blk.blend_coeffs(settings.lam, w_r[blk.lo:blk.hi], keep[:, blk.lo:blk.hi]) for blk in reg.blocks]
+        cols = np.union1d(reg.high, reg.chain if slide else np.zeros(0, np.int64))
+        return blend, fused, (cols, w_r[cols], keep[:, cols])
+
+    def _region(self, w, rings: int = 1) -> _Region:
         active = w > 0
         if active.sum() > REGION_FRACTION * self.n:
             return self._all
-        grown = np.concatenate([active, [False]])[self.topo.padded_nbrs].any(axis=1) | active
-        grown[self._high] = True  # high-valence vertices are computed apart, always
-        rows = np.flatnonzero(grown)
-        chain = rows[self._is_chain[rows]]
-        pos_in_chain = np.searchsorted(self._all.chain, chain)
-        block = _Block(0, 0, rows, [sl[rows] for sl in self._slots], [va[rows] for va in self._valid],
-                       self._inv_valence[rows], self._moves[rows])
-        return _Region(rows, [block], chain, self._chain_a[pos_in_chain], self._chain_b[pos_in_chain])
+        return self._make_region(np.flatnonzero(ring_distance(self.topo, active, rings) >= 0))
 
     def _uniform_step(self, x, s, out, reg: _Region, fused=None):
         """out = x + s (mean of neighbours - x), for the region's vertices; ``fused``: per block,
-        (a w, b w, keep) of a blended step (see _iterate)."""
+        (a w, b w, keep) of a blended step (see _blend_plan)."""
 
         def block_step(item):
             blk, blended = item
@@ -321,9 +329,9 @@ class Smoother:
             blk.store(acc, out)
 
         run_parallel(block_step, list(zip(reg.blocks, fused or [None] * len(reg.blocks))))
-        if self._high.size:
-            hv = self._high
-            mean = np.add.reduceat(x[:, self.topo.high_nbrs], self._high_starts, axis=1) * self._high_inv
+        if reg.high.size:
+            hv = reg.high
+            mean = np.add.reduceat(x[:, reg.high_lists], reg.high_starts, axis=1) * reg.high_inv
             out[:, hv] = x[:, hv] + np.float32(s) * (mean - x[:, hv])
 
     def _fujiwara_step(self, x, s, out, reg: _Region):
@@ -355,12 +363,12 @@ class Smoother:
             blk.store(acc, out)
 
         run_parallel(block_step, reg.blocks)
-        if self._high.size:
-            hv = self._high
-            dh = x[:, self.topo.high_nbrs] - x[:, self._high_src]
+        if reg.high.size:
+            hv = reg.high
+            dh = x[:, reg.high_lists] - x[:, reg.high_src]
             wh = 1.0 / np.maximum(np.sqrt(np.einsum("ij,ij->j", dh, dh)), FUJIWARA_EPS)
-            num = np.add.reduceat(dh * wh, self._high_starts, axis=1)
-            den = np.add.reduceat(wh, self._high_starts)
+            num = np.add.reduceat(dh * wh, reg.high_starts, axis=1)
+            den = np.add.reduceat(wh, reg.high_starts)
             out[:, hv] = x[:, hv] + np.float32(s) * num / den
 
     def _boundary_step(self, x, s, fujiwara, out, reg: _Region):
@@ -378,12 +386,14 @@ class Smoother:
         out[:, c] = xc + np.float32(s) * delta
 
     @staticmethod
-    def _boundary_segments(orig, reg: _Region):
-        """Per chain vertex: its input position and its two incident input boundary edges."""
-        v0 = np.ascontiguousarray(orig[:, reg.chain].T)
+    def _boundary_segments(start, reg: _Region):
+        """Per chain vertex: its input position and its two incident input boundary edges (a
+        neighbour outside the region reads as the zero column: only ring vertices, blended away)."""
+        start = np.concatenate([start, np.zeros((3, 1), np.float32)], axis=1)
+        v0 = np.ascontiguousarray(start[:, reg.chain].T)
         segments = []
         for nb in (reg.chain_a, reg.chain_b):
-            e = orig[:, nb].T - v0
+            e = start[:, nb].T - v0
             inv = np.float32(1.0) / np.maximum(np.einsum("ij,ij->i", e, e), np.float32(1e-30))
             segments.append((e, inv))
         return v0, segments
