@@ -32,7 +32,7 @@ from mathutils.bvhtree import BVHTree
 
 from .core import body as core_body
 from .core.triangles import split_components
-from .mesh_io import read_positions
+from .mesh_io import read_polygons, read_positions
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
 #: Most ray crossings counted per ray (a guard against a ray stuck on coplanar triangles).
@@ -107,20 +107,41 @@ def object_triangles(obj, depsgraph):
     mesh = eval_obj.to_mesh()
     try:
         co = read_positions(mesh)
-        mesh.calc_loop_triangles()
-        t = len(mesh.loop_triangles)
-        tris = np.empty(t * 3, dtype=np.int32)
-        if t:
-            mesh.loop_triangles.foreach_get("vertices", tris)
+        tris = _triangles(mesh)
         matrix = np.array(eval_obj.matrix_world, dtype=np.float64)
     finally:
         eval_obj.to_mesh_clear()
     verts = co.reshape(-1, 3).astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
-    tris = tris.reshape(-1, 3).astype(np.int64)
     tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 2] != tris[:, 0])]
     if np.linalg.det(matrix[:3, :3]) < 0:
         tris = tris[:, [0, 2, 1]]
     return verts, tris
+
+
+def _triangles(mesh) -> np.ndarray:
+    """The mesh's triangles (T, 3) int64 as Blender splits its polygons (``loop_triangles``).
+
+    Triangles and quads are split in numpy, as Blender does (a quad 0123 into 012 and 023), which
+    is several times faster than reading ``loop_triangles``; n-gons take Blender's own split.
+    """
+    _, start, size, corners = read_polygons(mesh)
+    if size.size == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    if size.min() >= 3 and size.max() <= 4:
+        corners = corners.astype(np.int64)
+        start = start.astype(np.int64)
+        count = size.astype(np.int64) - 2
+        first = np.cumsum(count) - count
+        tris = np.empty((int(count.sum()), 3), dtype=np.int64)
+        tris[first] = corners[start[:, None] + np.array([0, 1, 2])]
+        quad = np.flatnonzero(size == 4)
+        tris[first[quad] + 1] = corners[start[quad, None] + np.array([0, 2, 3])]
+        return tris
+    mesh.calc_loop_triangles()
+    tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int32)
+    if tris.size:
+        mesh.loop_triangles.foreach_get("vertices", tris)
+    return tris.reshape(-1, 3).astype(np.int64)
 
 
 def body_from_arrays(verts, tris, name: str = "", like=None) -> core_body.Body:

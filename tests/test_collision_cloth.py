@@ -360,3 +360,19 @@ def test_bvh_query_agrees_with_the_numpy_reference(scene):
     for direction in RAY_DIRECTIONS:
         np.testing.assert_array_equal(query.ray_count(pts, direction) % 2,
                                       ray_count_numpy(body.verts, body.tris, pts, direction) % 2)
+
+
+@pytest.mark.parametrize("ngons", [False, True])
+def test_body_triangles_are_blenders_loop_triangles(ngons):
+    from foldsmooth_addon.body_query import _triangles
+    verts = [(0, 0, 0), (1, 0, 0), (1, 1, 0.3), (0, 1, 0), (2, 0, 0.1), (2, 1, 0), (3, 0.5, 0.2), (1.5, 2, 0), (0.5, 2.2, 0.4)]
+    faces = [(0, 1, 2, 3), (1, 4, 5, 2), (4, 6, 5)]
+    if ngons:
+        faces.append((3, 2, 5, 7, 8))
+    obj = mesh_object("FS_tris_" + str(ngons), verts, faces)
+    mesh = obj.data
+    mesh.calc_loop_triangles()
+    ref = np.empty(len(mesh.loop_triangles) * 3, np.int32)
+    mesh.loop_triangles.foreach_get("vertices", ref)
+    np.testing.assert_array_equal(_triangles(mesh), ref.reshape(-1, 3))
+    bpy.data.objects.remove(obj)

@@ -192,7 +192,7 @@ class Body:
 
     def _normals(self):
         v, t = self.verts, self.tris
-        a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+        a, b, c = self.corners = tuple(np.take(v, t[:, k], axis=0) for k in range(3))
         e0, e1, e2 = b - a, c - b, a - c
         raw = _cross(e0, -e2)
         area2 = _norm(raw)
@@ -215,17 +215,21 @@ class Body:
             acc[:, d] = np.bincount(flat, weights=(ang * fn[:, d:d + 1]).ravel(), minlength=nv)
         self.vertex_normals = _unit(acc)
         # edge pseudo-normals: the sum of the incident face normals (one face on boundary edges)
-        acc = np.empty((self.n_edges, 3))
-        edges = self.tri_edges.ravel()
-        for d in range(3):
-            acc[:, d] = np.bincount(edges, weights=np.repeat(fn[:, d], 3), minlength=self.n_edges)
-        self.edge_normals = _unit(acc)
-        # sharp edges (and boundary edges) limit the tangent-plane shortcut of the resolver
         ef = self.edge_faces
         two = ef[:, 1] >= 0
-        cos = np.ones(self.n_edges)
-        cos[two] = _dot(fn[ef[two, 0]], fn[ef[two, 1]])
-        self.edge_sharp = ~two | (cos < SHARP_COS)
+        n0 = np.take(fn, ef[:, 0], axis=0)
+        n1 = np.take(fn, ef[:, 1], axis=0)  # -1 (no second face) reads the last face: masked below
+        n1[~two] = 0.0
+        if self.manifold:
+            acc = n0 + n1
+        else:  # edges with three or more faces: every face counts
+            acc = np.empty((self.n_edges, 3))
+            edges = self.tri_edges.ravel()
+            for d in range(3):
+                acc[:, d] = np.bincount(edges, weights=np.repeat(fn[:, d], 3), minlength=self.n_edges)
+        self.edge_normals = _unit(acc)
+        # sharp edges (and boundary edges) limit the tangent-plane shortcut of the resolver
+        self.edge_sharp = ~two | (_dot(n0, n1) < SHARP_COS)
 
     @property
     def grid(self):

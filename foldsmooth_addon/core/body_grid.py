@@ -17,7 +17,6 @@ class ColumnGrid:
     """Cells marked where the surface may be, and the winding number along vertical lines."""
 
     def __init__(self, body):
-        v, t = body.verts, body.tris
         ext = np.maximum(body.hi - body.lo, 0.0)
         h = max(body.diag / GRID_CELLS_PER_DIAGONAL, body.mean_edge, 1e-9)
         while np.prod(np.ceil(ext / h) + 3) > MAX_GRID_CELLS:
@@ -27,7 +26,7 @@ class ColumnGrid:
         self.dims = (np.ceil(ext / h).astype(np.int64) + 3)
         nx, ny, nz = (int(d) for d in self.dims)
         self.marked = np.zeros(nx * ny * nz, dtype=bool)
-        a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+        a, b, c = body.corners
         pad = body.eps
         mn = np.minimum(np.minimum(a, b), c) - pad
         mx = np.maximum(np.maximum(a, b), c) + pad

@@ -180,9 +180,15 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
     m, n, d_max = detection_plan(settings, edge_length)
     s = settings.smoothing
     reference, det = p, None
-    if settings.position and m > 0:  # the band-pass: prefilter, then the rest of the way
-        reference = smoother.smooth(p, replace(s, iterations=m))
-        det = smoother.smooth(reference, replace(s, iterations=max(n - m, 1)))
+    if settings.position and m > 0:  # the band-pass: the prefilter is the mesh after M of the N iterations
+        kept = {}
+
+        def keep_prefilter(k, x):
+            if k == m - 1:
+                kept["reference"] = x.T.copy()
+
+        det = smoother.smooth(p, replace(s, iterations=max(n, m + 1)), on_iteration=keep_prefilter)
+        reference = kept["reference"]
     elif settings.position or settings.angle_reference == "SMOOTHED":
         det = smoother.smooth(p, replace(s, iterations=n))
     score = np.zeros(topo.n_verts, dtype=np.float32)
