@@ -7,7 +7,9 @@ Scene: a closed, deforming UV-sphere body of about ``body_tris`` triangles and a
 collision distance) with 2 cm folds whose troughs dip into it; the sheet is larger than the body, so part of it lies in the body's box and
 part hangs outside. One frame of a collision layer is: build the body (evaluated mesh, world
 space, pseudo-normals, grid, BVH), then a 10-iteration Laplacian smoothing (which sinks the cap
-into the body) with the resolver on every iteration, then the final pass. Reported: body build,
+into the body) with the resolver on every iteration, then the final pass. The folds travel from
+frame to frame; every frame is resolved twice, from scratch and with the previous frame's
+answers (``CollisionMemory``, as in playback). Reported: body build,
 inside tests (queries included), offset smoothing, final pass, total (build + resolver; the
 smoothing itself is not counted), points sent to the BVH, and the check that no vertex ended
 inside (exact classification of the output).
@@ -39,6 +41,8 @@ BODY_RADIUS = 0.5
 #: of this amplitude: the fold troughs dip up to 5 mm into the body.
 CLOTH_GAP = 0.015
 FOLD_AMPLITUDE = 0.02
+#: Phase step of the folds per frame: their crests travel, moving the cloth up to 5 mm a frame.
+PHASE_STEP = 0.25
 
 
 def uv_sphere(n_tris: int, radius: float = BODY_RADIUS):
@@ -60,8 +64,10 @@ def uv_sphere(n_tris: int, radius: float = BODY_RADIUS):
     return verts.astype(np.float64), np.concatenate([top, quads, bottom]).astype(np.int64)
 
 
-def draped_sheet(n_verts: int, radius: float = BODY_RADIUS, seed: int = 0, gap: float = None, folds: float = None):
-    """A square sheet over the sphere: (positions (V, 3) float32, loop_start, corner_verts)."""
+def draped_sheet(n_verts: int, radius: float = BODY_RADIUS, seed: int = 0, gap: float = None, folds: float = None,
+                 phase: float = 0.0):
+    """A square sheet over the sphere: (positions (V, 3) float32, loop_start, corner_verts);
+    ``phase`` shifts the folds along the sheet (the cloth moving from frame to frame)."""
     side = bc.grid_side(n_verts)
     half = 1.2 * radius
     u = np.linspace(-half, half, side)
@@ -75,7 +81,7 @@ def draped_sheet(n_verts: int, radius: float = BODY_RADIUS, seed: int = 0, gap: 
     spacing = 2 * half / (side - 1)
     gap = CLOTH_GAP if gap is None else gap
     amplitude = FOLD_AMPLITUDE if folds is None else folds
-    z = z + gap + amplitude * np.sin(60 * x + 3 * np.sin(9 * y)) * np.cos(47 * y)
+    z = z + gap + amplitude * np.sin(60 * x + 3 * np.sin(9 * y) + phase) * np.cos(47 * y)
     z = z + 0.2 * spacing * rng.standard_normal(z.shape)
     pos = np.stack([x, y, np.maximum(z, -1.2 * radius)], axis=-1).reshape(-1, 3).astype(np.float32)
     q = (np.arange(side - 1)[:, None] * side + np.arange(side - 1)[None, :]).ravel()
@@ -123,41 +129,55 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
     settings = CollisionSettings(thickness=THICKNESS)
     dg = bpy.context.evaluated_depsgraph_get()
 
-    samples = {k: [] for k in ("build_ms", "inside_ms", "offsets_ms", "final_ms", "resolver_ms", "total_ms",
-                               "build_static_ms")}
+    samples = {}
     last = {}
     body_attr = body_obj.data.attributes["position"].data
+    memory = []
+
+    def record(key, value):
+        samples.setdefault(key, []).append(value)
 
     def frame(i):
-        # a deforming body (it breathes by 0.1 %): its bodies are rebuilt on every frame
+        # a deforming body (it breathes by 0.1 %): its bodies are rebuilt on every frame; the
+        # cloth's folds travel (up to 5 mm per frame)
         body_attr.foreach_set("vector", (bv * (1.0 + 0.001 * np.sin(i))).astype(np.float32).ravel())
         body_obj.data.update()
         dg.update()
+        cloth = draped_sheet(cloth_verts, gap=gap, folds=folds, phase=PHASE_STEP * i)[0]
         t0 = time.perf_counter()
         bodies = bodies_from(body_obj, dg)
         build = (time.perf_counter() - t0) * 1e3
+        record("build_ms", build)
         t0 = time.perf_counter()
         bodies_from(body_obj, dg)  # the same geometry again: what a static body costs per frame
-        samples["build_static_ms"].append((time.perf_counter() - t0) * 1e3)
-        resolver = CollisionResolver(topo, bodies, settings)
-        out = smoother.smooth(pos, smooth, on_iteration=resolver.on_iteration)
-        out = resolver.final(out)
-        st = resolver.stats
-        for key, value in (("build_ms", build), ("inside_ms", st.ms_inside), ("offsets_ms", st.ms_offsets),
-                           ("final_ms", st.ms_final), ("resolver_ms", st.ms), ("total_ms", build + st.ms)):
-            samples[key].append(value)
-        last.update(out=out, stats=st, bodies=bodies)
+        record("build_static_ms", (time.perf_counter() - t0) * 1e3)
+        # from scratch (a first frame, or a fast body) and in playback (last frame's answers)
+        for mode, mem in (("scratch", None), ("playback", memory[-1] if memory else None)):
+            resolver = CollisionResolver(topo, bodies, settings, memory=mem)
+            out = resolver.final(smoother.smooth(cloth, smooth, on_iteration=resolver.on_iteration))
+            st = resolver.stats
+            if mode == "playback":
+                memory[:] = [resolver.memory()]
+                if mem is None:  # the first frame has no history: not a playback sample
+                    continue
+            for key, value in (("inside_ms", st.ms_inside), ("offsets_ms", st.ms_offsets), ("final_ms", st.ms_final),
+                               ("resolver_ms", st.ms), ("total_ms", build + st.ms), ("queries", st.queries),
+                               ("carried", st.carried)):
+                record(f"{mode}_{key}", value)
+            last[mode] = (out, st, bodies)
 
-    bc.time_calls(frame, repeats, warmup=1)
+    bc.time_calls(frame, repeats + 1, warmup=1)
     res = {"cloth_verts": int(topo.n_verts), "body_tris": int(len(bt)), "gap": gap, "folds": folds}
     res.update({k: statistics.median(v) for k, v in samples.items()})
-    st = last["stats"]
-    body = last["bodies"][0]
+    out, st, bodies = last["scratch"]
+    body = bodies[0]
     in_box = int(np.count_nonzero(body.in_box(pos.astype(np.float64))))
-    cls = body.classify(last["out"].astype(np.float64))
-    res.update(candidates=in_box, queries=int(st.queries), pushed=int(st.pushed), final_pushed=int(st.final_pushed),
-               max_depth_before=float(st.max_depth_before), max_depth_after=float(st.max_depth_after),
-               inside_after=int(np.count_nonzero(cls.inside)))
+    res.update(candidates=in_box, pushed=int(st.pushed), final_pushed=int(st.final_pushed),
+               max_depth_before=float(st.max_depth_before), max_depth_after=float(st.max_depth_after))
+    for mode in ("scratch", "playback"):
+        out, st, bodies = last[mode]
+        res[f"{mode}_inside_after"] = int(np.count_nonzero(bodies[0].classify(out.astype(np.float64)).inside))
+    res["total_ms"] = res["scratch_total_ms"]
 
     # Shrinkwrap on the smoothed cloth (without collision), timed as depsgraph update minus baseline.
     smoothed = smoother.smooth(pos, smooth)
@@ -203,19 +223,24 @@ def main(argv=None):
     print(f"FoldSmooth collision benchmark — {info['cpu']}, {info['cores']} cores; python {info['python']}, "
           f"numpy {info['numpy']}, bpy {info['bpy']}; median of {repeats} frames")
     r = bench_collision(cloth, tris, repeats, gap=args.gap, folds=args.folds)
-    rows = [[r["cloth_verts"], r["body_tris"], r["candidates"], r["queries"], r["pushed"],
-             f"{r['build_ms']:.1f}", f"{r['build_static_ms']:.1f}", f"{r['inside_ms']:.1f}", f"{r['offsets_ms']:.1f}",
-             f"{r['final_ms']:.1f}", f"{r['total_ms']:.1f}", f"{r['shrinkwrap_ms']:.1f}",
-             f"{r['ratio_foldsmooth_to_shrinkwrap']:.2f}"]]
-    print(bc.format_table(["cloth verts", "body tris", "in box", "BVH queries", "pushed", "build ms",
-                           "build ms (static body)", "inside ms", "offsets ms", "final ms", "total ms",
-                           "Shrinkwrap ms", "ratio"], rows))
+    rows = []
+    for mode, label in (("scratch", "from scratch"), ("playback", "in playback")):
+        rows.append([label, r["cloth_verts"], r["body_tris"], r["candidates"], int(r[f"{mode}_queries"]),
+                     int(r[f"{mode}_carried"]), r["pushed"], f"{r['build_ms']:.1f}", f"{r[mode + '_inside_ms']:.1f}",
+                     f"{r[mode + '_offsets_ms']:.1f}", f"{r[mode + '_final_ms']:.1f}", f"{r[mode + '_total_ms']:.1f}",
+                     f"{r['shrinkwrap_ms']:.1f}", f"{r[mode + '_total_ms'] / r['shrinkwrap_ms']:.2f}",
+                     r[f"{mode}_inside_after"]])
+    print(bc.format_table(["frame", "cloth verts", "body tris", "in box", "BVH queries", "carried", "pushed",
+                           "build ms", "inside ms", "offsets ms", "final ms", "total ms", "Shrinkwrap ms", "ratio",
+                           "inside after"], rows))
     print("inside ms = inside tests and BVH queries of the 10 evaluations and the final pass; final ms is "
-          "the final pass alone (included in inside ms); total = build + resolver")
-    print(f"sheet {args.gap * 100:g} cm off the body, folds of {args.folds * 100:g} cm; "
-          f"{SMOOTH_ITERATIONS} smoothing iterations with collision on each; final pass; "
-          f"max depth before {r['max_depth_before']:.4f}, after {r['max_depth_after']:.4f}; "
-          f"vertices inside after (exact check): {r['inside_after']}")
+          "the final pass alone (included in inside ms); total = build + resolver. From scratch: no answers "
+          "from the previous frame (a first frame, a cut, or a body that moves fast); in playback: the "
+          "previous frame's answers carried over (the body breathes by under 0.5 mm a frame).")
+    print(f"sheet {args.gap * 100:g} cm off the body, folds of {args.folds * 100:g} cm travelling up to "
+          f"{PHASE_STEP * args.folds * 1000:.0f} mm a frame; {SMOOTH_ITERATIONS} smoothing iterations with collision "
+          f"on each; final pass; max depth before {r['max_depth_before']:.4f}, after {r['max_depth_after']:.4f}; "
+          f"body build for a static body {r['build_static_ms']:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -409,3 +409,68 @@ def test_offset_smoothing_reuses_its_region_with_the_same_result():
     outside = np.setdiff1d(np.arange(topo.n_verts), region_r)[:1]
     reused._smooth_offsets(np.concatenate([small, outside]), np.ones((small.size + 1, 3), np.float32))
     assert reused._plan is not plan
+
+
+def _frame(topo, pos, body, memory=None, iterations=8):
+    resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.02), memory=memory)
+    out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5),
+                                on_iteration=resolver.on_iteration)
+    return resolver.final(out), resolver
+
+
+@pytest.mark.parametrize("move", ["static", "toward", "retriangulated"])
+def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
+    """Frame 2 with frame 1's answers: no vertex inside, the same pushes as without them, and far
+    fewer queries when the body stood still. A body that moved into the cloth shrinks every
+    carried answer by its move (the vertices it reached are tested again); other triangles drop them."""
+    v, f = make("sphere")
+    pos, topo = draped_sheet(n=40, gap=0.004)
+    body1 = Body(v, f)
+    _, first = _frame(topo, pos, body1)
+    memory = first.memory()
+    shift = np.array([0.0, 0.0, 0.03])
+    if move == "static":
+        body2, v2, f2 = body1, v, f
+    elif move == "toward":  # 3 cm up, into the cloth that lay 1.5 cm above it
+        v2, f2 = v + shift, f
+        body2 = Body(v2, f2, like=body1)
+    else:
+        v2, f2 = v, f[:, [0, 2, 1]][::-1][:, [0, 2, 1]]  # the same surface, triangles in another order
+        body2 = Body(v2, f2)
+    moved = pos + RNG.normal(0, 0.002, pos.shape).astype(np.float32)  # the cloth moved a little too
+    with_memory, carried = _frame(topo, moved, body2, memory)
+    fresh, alone = _frame(topo, moved, Body(v2, f2))
+    assert not (winding_numbers(with_memory, v2, f2) > 0.5).any()
+    assert carried.stats.max_depth_after == 0.0
+    # the exact tests agree; pushes onto a neighbour's tangent plane during the iterations differ a
+    # little, and so do the later iterations
+    differ = (carried.pushed | carried.final_pushed) != (alone.pushed | alone.final_pushed)
+    assert alone.stats.pushed > 50 and differ.sum() <= 0.1 * alone.stats.pushed
+    assert np.abs(with_memory - fresh).max() < 0.02
+    offered = int(np.count_nonzero(memory.bodies[body1.name][3] > 0))
+    if move == "static":
+        assert carried.stats.carried == offered > 0.25 * topo.n_verts
+        assert carried.stats.queries < 0.8 * alone.stats.queries, (carried.stats.queries, alone.stats.queries)
+    elif move == "toward":
+        assert 0 < carried.stats.carried < offered
+        assert alone.stats.pushed > first.stats.pushed  # the body really came into the cloth
+    else:
+        assert carried.stats.carried == 0
+
+
+def test_layer_state_carries_the_answers_only_to_the_next_frame():
+    from foldsmooth_addon.core.pipeline import LayerSettings
+    from foldsmooth_addon.core.pipeline import run_layer as layer_run
+    v, f = make("sphere")
+    body = Body(v, f)
+    pos, topo = draped_sheet(n=30, gap=0.004)
+    layer = LayerSettings(target="ALL", smoothing=SmoothSettings("LAPLACIAN", 6, 0.5),
+                          collision=CollisionSettings(thickness=0.02))
+    r1 = layer_run(topo, pos, layer, frame=1, bodies=body)
+    assert r1.state.collision is not None and r1.stats["collision"]["carried"] == 0
+    r2 = layer_run(topo, pos, layer, state=r1.state, frame=2, bodies=body)
+    assert r2.stats["collision"]["carried"] > 0
+    r4 = layer_run(topo, pos, layer, state=r2.state, frame=4, bodies=body)  # a jump: no history
+    assert r4.stats["collision"]["carried"] == 0
+    for r in (r1, r2, r4):
+        assert not (winding_numbers(r.positions, v, f) > 0.5).any()

@@ -9,8 +9,9 @@ a vertex is inside if it is inside any of them)::
     resolver.stats                      # CollisionStats (.as_dict()); resolver.pushed,
                                         # .last_pushed, .final_pushed (V,) bool; .collision_weight
     out, stats = resolve(topo, positions, bodies, settings)   # a layer without smoothing
+    resolver.memory()                   # this frame's answers: CollisionResolver(..., memory=) next frame
 
-``CollisionResolver(topo, bodies, settings=None)``; ``on_iteration(k, x)`` takes the smoothing's
+``CollisionResolver(topo, bodies, settings=None, memory=None)``; ``on_iteration(k, x)`` takes the smoothing's
 (3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
 returns a new (V, 3) float32 array. One resolver serves one layer on one frame.
 
@@ -48,7 +49,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   answers spread along the cloth's edges, and only the vertices left are tested;
 - between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
   its nearest surface point and is tested against it while it stays within the body's mean edge
-  length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle.
+  length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle;
+- from one frame to the next (``memory``, as ``run_layer`` passes it in playback and bakes), the
+  "outside" answers carry over, their radii shrunk by the largest move of the body's vertices
+  (a body with other triangles, or none, starts afresh): a static body keeps them whole.
 
 Painted weights are not used: a vertex inside the body is pushed whatever its smoothing weight.
 """
@@ -135,6 +139,7 @@ class CollisionStats:
     max_depth_after: float = 0.0  # deepest penetration after the final pass (0)
     queries: int = 0  # points sent to a body query
     marched: int = 0  # vertices resolved by the marching fallback
+    carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
     ms: float = 0.0  # total time in the resolver
     ms_inside: float = 0.0  # inside tests (queries included)
     ms_offsets: float = 0.0  # offset smoothing
@@ -162,10 +167,19 @@ class _BodyState:
         self.face = np.full(n, -1, dtype=np.int64)
 
 
+@dataclass
+class CollisionMemory:
+    """A frame's exact "outside" answers, for the next frame (see ``CollisionResolver``): per body
+    name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,) float32, -1: none)."""
+
+    bodies: dict
+
+
 class CollisionResolver:
     """Collision stage of one layer and one frame; see the module docstring."""
 
-    def __init__(self, topo: Topology, bodies, settings: CollisionSettings | None = None):
+    def __init__(self, topo: Topology, bodies, settings: CollisionSettings | None = None,
+                 memory: CollisionMemory | None = None):
         self.topo = topo
         self.settings = s = settings if settings is not None else CollisionSettings()
         if isinstance(bodies, Body):
@@ -194,8 +208,38 @@ class CollisionResolver:
         #: Smallest distance from the surface a push leaves: twice the bodies' "on the surface"
         #: distance (8 float32 steps of their coordinates), so pushed vertices test as outside.
         self._margin = max([2.0 * b.eps for b in self.bodies], default=1e-12)
+        if memory is not None:
+            for body, st in zip(self.bodies, self._states):
+                self._resume(body, st, memory.bodies.get(body.name))
 
     # -- public -------------------------------------------------------------------------------
+
+    def memory(self) -> CollisionMemory:
+        """This frame's exact "outside" answers, to pass to the next frame's resolver."""
+        return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
+                                            np.where(st.inside, np.float32(-1.0), st.radius))
+                                for body, st in zip(self.bodies, self._states)})
+
+    def _resume(self, body, st, entry):
+        """Take over the previous frame's answers for ``body``, shrunk by how far it moved.
+
+        The body has the same triangles and every vertex moved at most ``delta``, so every point
+        of its surface moved at most ``delta`` (a triangle's points move by blends of its corners'
+        moves), continuously: a point farther than r from last frame's surface is farther than
+        r - delta from every surface in between, so its side has not changed and it lies at
+        least r - delta from this one.
+        """
+        if entry is None:
+            return
+        verts, tris, anchor, radius = entry
+        if (anchor.shape[0] != self.topo.n_verts or verts.shape != body.verts.shape
+                or not (tris is body.tris or np.array_equal(tris, body.tris))):
+            return
+        delta = 0.0 if verts is body.verts else float(_norm(verts - body.verts).max(initial=0.0))
+        shrunk = radius - np.float32(delta * (1 + 1e-6) + body.eps)
+        st.anchor[:] = anchor
+        st.radius[:] = np.where((radius > 0) & (shrunk > 0), shrunk, np.float32(-1.0))
+        self.stats.carried += int(np.count_nonzero(st.radius > 0))
 
     def on_iteration(self, k: int, x: np.ndarray) -> None:
         """Smoothing hook: ``x`` is the (3, V) float32 positions after iteration ``k``, changed in place."""

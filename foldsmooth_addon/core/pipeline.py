@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import detection, weights
-from .collision import CollisionResolver, CollisionSettings
+from .collision import CollisionMemory, CollisionResolver, CollisionSettings
 from .smoothing import SmoothSettings, smoother_for
 from .topology import Topology
 from .foldsize import iterations_to_keep
@@ -123,6 +123,7 @@ class LayerState:
     seeds: np.ndarray
     w_f: np.ndarray
     edge_length: float  # fixed on the first frame, so derived iteration counts never flicker
+    collision: CollisionMemory | None = None  # the collision stage's answers, reused on the next frame
 
 
 @dataclass
@@ -250,7 +251,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     stats["iterations"] = smoothing.iterations
     resolver = None
     if settings.collision is not None and bodies:
-        resolver = CollisionResolver(topo, bodies, settings.collision)
+        resolver = CollisionResolver(topo, bodies, settings.collision,
+                                     memory=state.collision if state is not None else None)
     out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r,
                                     on_iteration=None if resolver is None else resolver.on_iteration)
     if resolver is not None:
@@ -263,7 +265,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     w_s_full = np.ones(n, np.float32) if w_s is None else w_s
     stats["seeds"] = int(seeds.sum())
     stats["smoothed"] = int((w_s_full > 0).sum())
-    return LayerResult(out, w_f, w_s_full, LayerState(frame, seeds, w_f, edge_length), stats)
+    memory = resolver.memory() if resolver is not None else None
+    return LayerResult(out, w_f, w_s_full, LayerState(frame, seeds, w_f, edge_length, memory), stats)
 
 
 @dataclass
