@@ -161,13 +161,16 @@ _pool: ThreadPoolExecutor | None = None
 
 
 def run_parallel(fn, items) -> list:
-    """``[fn(item) for item in items]``, the items on the worker threads when there are several."""
+    """``[fn(item) for item in items]``: the first item on this thread, the others on the worker
+    threads at the same time (one wake-up fewer than handing them all over, and no idle wait)."""
     global _pool
     if len(items) == 1 or THREADS == 1:
         return [fn(item) for item in items]
     if _pool is None:
-        _pool = ThreadPoolExecutor(max_workers=THREADS, thread_name_prefix="foldsmooth")
-    return [future.result() for future in [_pool.submit(fn, item) for item in items]]
+        _pool = ThreadPoolExecutor(max_workers=max(THREADS - 1, 1), thread_name_prefix="foldsmooth")
+    futures = [_pool.submit(fn, item) for item in items[1:]]
+    first = fn(items[0])
+    return [first] + [future.result() for future in futures]
 
 
 class Smoother:
