@@ -70,6 +70,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .body_grid import ColumnGrid
+from .geometry import cross_t
 from .triangles import (FEATURE_EDGE, FEATURE_VERTEX, REGION_KIND, REGION_LOCAL, BruteForceQuery, _cross, _dot, _norm,
                         _unit, closest_point_on_triangles, ray_count_numpy)
 
@@ -144,10 +145,10 @@ class Body:
         scale = float(np.abs(np.concatenate([self.lo, self.hi])).max()) + self.diag
         #: Distances below eps are "on the surface"; certificates are shortened by it (float32 query).
         self.eps = max(8.0 * float(np.finfo(np.float32).eps) * scale, 1e-12)
-        if like is not None and like.tris.shape == self.tris.shape and np.array_equal(like.tris, self.tris):
+        if like is not None and (like.tris is self.tris or (like.tris.shape == self.tris.shape
+                                                            and np.array_equal(like.tris, self.tris))):
             for key in ("tri_edges", "edge_face_count", "n_edges", "edge_faces", "closed", "manifold"):
                 setattr(self, key, getattr(like, key))
-            self.mean_edge = float(_norm(self.verts[self.tris[:, 1]] - self.verts[self.tris[:, 0]]).mean())
         else:
             self._topology()
         self._normals()
@@ -188,48 +189,49 @@ class Body:
         consistent = (counts != 2) | (forward == 1)
         self.closed = bool((counts == 2).all() and consistent.all())
         self.manifold = bool((counts <= 2).all() and consistent.all())
-        self.mean_edge = float(_norm(self.verts[t[:, 1]] - self.verts[t[:, 0]]).mean())
 
     def _normals(self):
-        v, t = self.verts, self.tris
-        a, b, c = self.corners = tuple(np.take(v, t[:, k], axis=0) for k in range(3))
+        """Face, angle-weighted vertex and edge pseudo-normals, and sharp edges; computed on
+        (3, T) arrays (each component contiguous), stored as rows."""
+        t = self.tris
+        vt = np.ascontiguousarray(self.verts.T)
+        a, b, c = self.corners = tuple(np.take(vt, t[:, k], axis=1) for k in range(3))
         e0, e1, e2 = b - a, c - b, a - c
-        raw = _cross(e0, -e2)
-        area2 = _norm(raw)
-        fn = _unit(raw)
+        raw = cross_t(e0, c - a)
+        area2 = np.sqrt(np.einsum("ij,ij->j", raw, raw))
+        fn = raw * np.where(area2 > 0, 1.0 / np.where(area2 > 0, area2, 1.0), 0.0)
+        self.mean_edge = float(np.sqrt(np.einsum("ij,ij->j", e0, e0)).mean())
         self.orientation = 1.0
-        if self.closed:
-            volume = _dot(a, raw).sum() / 6.0
-            if volume < 0:
-                self.orientation = -1.0
-        fn = fn * self.orientation
-        self.face_normals = fn
-        self.face_area2 = area2
+        if self.closed and np.einsum("ij,ij->", a, raw) < 0:  # negative volume: inward normals
+            self.orientation = -1.0
+            fn = -fn
+        self.face_normals = np.ascontiguousarray(fn.T)
         # angle-weighted vertex pseudo-normals (|e_i x e_j| is twice the area at every corner)
-        ang = np.stack([np.arctan2(area2, -_dot(e0, e2)), np.arctan2(area2, -_dot(e1, e0)),
-                        np.arctan2(area2, -_dot(e2, e1))], axis=1)
-        flat = t.ravel()
-        nv = len(v)
+        ang = np.stack([np.arctan2(area2, -np.einsum("ij,ij->j", e0, e2)),
+                        np.arctan2(area2, -np.einsum("ij,ij->j", e1, e0)),
+                        np.arctan2(area2, -np.einsum("ij,ij->j", e2, e1))])  # (3 corners, T)
+        corners = t.T.ravel()
+        nv = len(self.verts)
         acc = np.empty((nv, 3))
         for d in range(3):
-            acc[:, d] = np.bincount(flat, weights=(ang * fn[:, d:d + 1]).ravel(), minlength=nv)
+            acc[:, d] = np.bincount(corners, weights=(ang * fn[d]).ravel(), minlength=nv)
         self.vertex_normals = _unit(acc)
         # edge pseudo-normals: the sum of the incident face normals (one face on boundary edges)
         ef = self.edge_faces
         two = ef[:, 1] >= 0
-        n0 = np.take(fn, ef[:, 0], axis=0)
-        n1 = np.take(fn, ef[:, 1], axis=0)  # -1 (no second face) reads the last face: masked below
-        n1[~two] = 0.0
+        n0 = np.take(fn, ef[:, 0], axis=1)
+        n1 = np.take(fn, ef[:, 1], axis=1)  # -1 (no second face) reads the last face: masked below
+        n1[:, ~two] = 0.0
         if self.manifold:
-            acc = n0 + n1
+            acc = (n0 + n1).T
         else:  # edges with three or more faces: every face counts
             acc = np.empty((self.n_edges, 3))
             edges = self.tri_edges.ravel()
             for d in range(3):
-                acc[:, d] = np.bincount(edges, weights=np.repeat(fn[:, d], 3), minlength=self.n_edges)
+                acc[:, d] = np.bincount(edges, weights=np.repeat(fn[d], 3), minlength=self.n_edges)
         self.edge_normals = _unit(acc)
         # sharp edges (and boundary edges) limit the tangent-plane shortcut of the resolver
-        self.edge_sharp = ~two | (_dot(n0, n1) < SHARP_COS)
+        self.edge_sharp = ~two | (np.einsum("ij,ij->j", n0, n1) < SHARP_COS)
 
     @property
     def grid(self):

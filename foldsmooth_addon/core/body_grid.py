@@ -26,12 +26,11 @@ class ColumnGrid:
         self.dims = (np.ceil(ext / h).astype(np.int64) + 3)
         nx, ny, nz = (int(d) for d in self.dims)
         self.marked = np.zeros(nx * ny * nz, dtype=bool)
-        a, b, c = body.corners
+        a, b, c = body.corners  # (3, T) each
         pad = body.eps
-        mn = np.minimum(np.minimum(a, b), c) - pad
-        mx = np.maximum(np.maximum(a, b), c) + pad
-        i0 = np.clip(np.floor((mn - self.lo) / h).astype(np.int64), 0, self.dims - 1)
-        i1 = np.clip(np.floor((mx - self.lo) / h).astype(np.int64), 0, self.dims - 1)
+        lo, top = self.lo[:, None], (self.dims - 1)[:, None]
+        i0 = np.clip(np.floor((np.minimum(np.minimum(a, b), c) - pad - lo) / h).astype(np.int64), 0, top)
+        i1 = np.clip(np.floor((np.maximum(np.maximum(a, b), c) + pad - lo) / h).astype(np.int64), 0, top)
         self._mark_boxes(i0, i1)
         self._levels()
         self._columns(a, b, c, body.orientation)
@@ -56,61 +55,65 @@ class ColumnGrid:
         self.level = level.ravel()
 
     def _mark_boxes(self, i0, i1):
+        """Mark the cells of the triangles' boxes, given as (3, T) first and last cells."""
         nx, ny, nz = (int(d) for d in self.dims)
         ext = i1 - i0 + 1
-        small = (ext[:, 0] <= 2) & (ext[:, 1] <= 2) & (ext[:, 2] <= 2)
-        if small.any():  # boxes of at most 2 x 2 x 2 cells: their eight corners cover them
-            a0, a1 = i0[small], i1[small]
+        one = np.flatnonzero((ext[0] == 1) & (ext[1] == 1) & (ext[2] == 1))  # most triangles of fine meshes
+        self.marked[(i0[0, one] * ny + i0[1, one]) * nz + i0[2, one]] = True
+        small = np.flatnonzero((ext[0] <= 2) & (ext[1] <= 2) & (ext[2] <= 2) & (ext.prod(axis=0) > 1))
+        if small.size:  # boxes of at most 2 x 2 x 2 cells: their eight corners cover them
+            a0, a1 = i0[:, small], i1[:, small]
             for dx in (0, 1):
-                ix = np.minimum(a0[:, 0] + dx, a1[:, 0]) * ny
+                ix = np.minimum(a0[0] + dx, a1[0]) * ny
                 for dy in (0, 1):
-                    ixy = (ix + np.minimum(a0[:, 1] + dy, a1[:, 1])) * nz
+                    ixy = (ix + np.minimum(a0[1] + dy, a1[1])) * nz
                     for dz in (0, 1):
-                        self.marked[ixy + np.minimum(a0[:, 2] + dz, a1[:, 2])] = True
-        rest = np.flatnonzero(~small)
+                        self.marked[ixy + np.minimum(a0[2] + dz, a1[2])] = True
+        rest = np.flatnonzero((ext[0] > 2) | (ext[1] > 2) | (ext[2] > 2))
         if rest.size == 0:
             return
-        count = ext[rest, 0] * ext[rest, 1] * ext[rest, 2]
+        count = ext[0, rest] * ext[1, rest] * ext[2, rest]
         big = count > 64
         marked3 = self.marked.reshape(nx, ny, nz)
         for k in rest[big]:  # few large triangles: slices
-            marked3[i0[k, 0]:i1[k, 0] + 1, i0[k, 1]:i1[k, 1] + 1, i0[k, 2]:i1[k, 2] + 1] = True
+            marked3[i0[0, k]:i1[0, k] + 1, i0[1, k]:i1[1, k] + 1, i0[2, k]:i1[2, k] + 1] = True
         rest, cs = rest[~big], count[~big]
         total = int(cs.sum())
         if total == 0:
             return
         rep = np.repeat(rest, cs)
         off = np.arange(total) - np.repeat(np.cumsum(cs) - cs, cs)
-        ey, ez = ext[rep, 1], ext[rep, 2]
+        ey, ez = ext[1, rep], ext[2, rep]
         dx, dy, dz = off // (ey * ez), (off // ez) % ey, off % ez
-        cells = ((i0[rep, 0] + dx) * ny + (i0[rep, 1] + dy)) * nz + (i0[rep, 2] + dz)
+        cells = ((i0[0, rep] + dx) * ny + (i0[1, rep] + dy)) * nz + (i0[2, rep] + dz)
         self.marked[cells] = True
 
     def _columns(self, a, b, c, orientation):
+        """Signed crossings of the column lines with the triangles (corners (3, T) each)."""
         nx, ny, _ = (int(d) for d in self.dims)
         h = self.h
-        base = self.lo[:2] + (0.5 + _JITTER) * h  # column (i, j) is at base + (i, j) h
-        mn = np.minimum(np.minimum(a[:, :2], b[:, :2]), c[:, :2])
-        mx = np.maximum(np.maximum(a[:, :2], b[:, :2]), c[:, :2])
-        c0 = np.clip(np.ceil((mn - base) / h).astype(np.int64), 0, [nx, ny])
-        c1 = np.clip(np.floor((mx - base) / h).astype(np.int64), -1, [nx - 1, ny - 1])
+        base = (self.lo[:2] + (0.5 + _JITTER) * h)[:, None]  # column (i, j) is at base + (i, j) h
+        mn = np.minimum(np.minimum(a[:2], b[:2]), c[:2])
+        mx = np.maximum(np.maximum(a[:2], b[:2]), c[:2])
+        c0 = np.clip(np.ceil((mn - base) / h).astype(np.int64), 0, np.array([[nx], [ny]]))
+        c1 = np.clip(np.floor((mx - base) / h).astype(np.int64), -1, np.array([[nx - 1], [ny - 1]]))
         ext = np.maximum(c1 - c0 + 1, 0)
-        count = ext[:, 0] * ext[:, 1]
+        count = ext[0] * ext[1]
         total = int(count.sum())
-        rep = np.repeat(np.arange(len(a)), count)
+        rep = np.repeat(np.arange(a.shape[1]), count)
         off = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-        ci = c0[rep, 0] + off // np.maximum(ext[rep, 1], 1)
-        cj = c0[rep, 1] + off % np.maximum(ext[rep, 1], 1)
+        ci = c0[0, rep] + off // np.maximum(ext[1, rep], 1)
+        cj = c0[1, rep] + off % np.maximum(ext[1, rep], 1)
         px, py = base[0] + ci * h, base[1] + cj * h
-        A, B, C = a[rep], b[rep], c[rep]
-        area = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])
-        w0 = (C[:, 0] - B[:, 0]) * (py - B[:, 1]) - (C[:, 1] - B[:, 1]) * (px - B[:, 0])  # weight of A
-        w1 = (A[:, 0] - C[:, 0]) * (py - C[:, 1]) - (A[:, 1] - C[:, 1]) * (px - C[:, 0])  # weight of B
-        w2 = (B[:, 0] - A[:, 0]) * (py - A[:, 1]) - (B[:, 1] - A[:, 1]) * (px - A[:, 0])  # weight of C
+        A, B, C = a[:, rep], b[:, rep], c[:, rep]
+        area = (B[0] - A[0]) * (C[1] - A[1]) - (B[1] - A[1]) * (C[0] - A[0])
+        w0 = (C[0] - B[0]) * (py - B[1]) - (C[1] - B[1]) * (px - B[0])  # weight of A
+        w1 = (A[0] - C[0]) * (py - C[1]) - (A[1] - C[1]) * (px - C[0])  # weight of B
+        w2 = (B[0] - A[0]) * (py - A[1]) - (B[1] - A[1]) * (px - A[0])  # weight of C
         sgn = np.sign(area)
         hit = (sgn != 0) & (w0 * sgn > 0) & (w1 * sgn > 0) & (w2 * sgn > 0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            z = (w0 * A[:, 2] + w1 * B[:, 2] + w2 * C[:, 2]) / area
+            z = (w0 * A[2] + w1 * B[2] + w2 * C[2]) / area
         col = (ci * ny + cj)[hit]
         z = z[hit]
         s = (sgn[hit] * orientation).astype(np.int64)
