@@ -8,7 +8,9 @@ object (overlapping parts of one object are then handled as a union, like separa
   shape keys, armatures; mesh, curve, surface, metaball and text objects), in world space through
   ``matrix_world`` (location, rotation, scale; a mirroring scale flips the triangles back);
 - triangles from ``loop_triangles`` with ``foreach_get``; triangles with a repeated corner dropped;
-- a :class:`BVHQuery` on ``mathutils.bvhtree.BVHTree.FromPolygons``.
+- a :class:`BVHQuery` on ``mathutils.bvhtree.BVHTree``: built by Blender from the object
+  (``FromObject``, several times faster) when the object is one part of triangles and quads with
+  a similarity transform, else from the world-space triangles (``FromPolygons``).
 
 Bodies are cached per object name: the same world-space geometry as last time (a static or
 paused body) reuses its bodies and BVH trees; the same triangles with moved vertices (a
@@ -31,7 +33,7 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 from .core import body as core_body
-from .core.triangles import split_components
+from .core.triangles import closest_point_on_triangles, split_components
 from .mesh_io import read_polygons, read_positions
 
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
@@ -57,36 +59,98 @@ def _no_gc():
 
 
 class BVHQuery:
-    """The :class:`~.core.body.BodyQuery` of a body, on Blender's BVH tree (float32 inside)."""
+    """The :class:`~.core.body.BodyQuery` of a body, on Blender's BVH tree (float32 inside).
 
-    def __init__(self, verts: np.ndarray, tris: np.ndarray, step: float = 1e-6):
-        v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
-        t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-        with _no_gc():
-            self.tree = BVHTree.FromPolygons(list(zip(*v.T.tolist())), list(zip(*t.T.tolist())), all_triangles=True)
-        self.step = float(step)  # how far a ray restarts past a hit
+    Built from the body's world-space arrays, or (``from_object``) by Blender from the object's
+    evaluated mesh in object space, several times faster for large bodies: world points are then
+    mapped into object space first, which keeps the nearest triangle when the object's transform
+    is a similarity (rotation, uniform scale, mirror, translation).
+    """
+
+    def __init__(self, verts: np.ndarray, tris: np.ndarray, step: float = 1e-6, tree=None, matrix=None):
+        if tree is None:
+            v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+            t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+            with _no_gc():
+                tree = BVHTree.FromPolygons(list(zip(*v.T.tolist())), list(zip(*t.T.tolist())), all_triangles=True)
+        self.tree = tree
+        self._polygons = None  # (first triangle of each polygon, is a quad, verts, tris) of an object tree
+        #: world -> tree space (None: the tree is in world space) and its length scale
+        self._to_tree, self._scale = None, 1.0
+        if matrix is not None:
+            self._to_tree = np.linalg.inv(matrix)
+            self._scale = float(np.cbrt(abs(np.linalg.det(matrix[:3, :3]))))
+        self.step = float(step) / self._scale  # how far a ray restarts past a hit, in tree space
+
+    @property
+    def object_tree(self) -> bool:
+        """Whether Blender built the tree from the object (in object space)."""
+        return self._to_tree is not None
+
+    @classmethod
+    def from_object(cls, obj, depsgraph, matrix, first, verts, tris, step: float = 1e-6):
+        """A query on ``BVHTree.FromObject``, or None when it cannot stand for the world-space
+        triangles ``tris`` of ``verts`` (``first``: the first triangle of each polygon): a
+        transform that is not a similarity, or a tree whose faces are not these polygons (checked
+        on the centroids of a few triangles). That tree answers polygons: a quad's nearer triangle
+        is picked here."""
+        m = np.asarray(matrix, dtype=np.float64)
+        gram = m[:3, :3].T @ m[:3, :3]
+        s2 = np.trace(gram) / 3.0
+        if s2 <= 0 or np.abs(gram - s2 * np.eye(3)).max() > 1e-6 * s2:
+            return None
+        query = cls(None, None, step, tree=BVHTree.FromObject(obj, depsgraph), matrix=m)
+        query._polygons = (np.asarray(first, dtype=np.int64), np.diff(np.append(first, len(tris))) == 2, verts, tris)
+        probe = np.unique(np.linspace(0, len(tris) - 1, 16).astype(np.int64))
+        centroid = verts[tris[probe]].mean(axis=1)
+        return query if np.array_equal(query.nearest_face(centroid, np.inf), probe) else None
 
     def nearest_face(self, points: np.ndarray, max_dist: float) -> np.ndarray:
         find = self.tree.find_nearest
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return np.zeros(0, dtype=np.int64)
+        if self._to_tree is not None:
+            pts = pts @ self._to_tree[:3, :3].T + self._to_tree[:3, 3]
         with _no_gc():
             pts = zip(*pts.T.tolist())  # tuples made one at a time, not a list per point
             if np.isfinite(max_dist):
-                d = float(max_dist)
+                d = float(max_dist) / self._scale
                 faces = [find(p, d)[2] for p in pts]
             else:
                 faces = [find(p)[2] for p in pts]
         out = np.array(faces, dtype=np.float64)  # None (nothing within max_dist) -> nan
-        return np.where(np.isnan(out), -1, out).astype(np.int64)
+        out = np.where(np.isnan(out), -1, out).astype(np.int64)
+        return out if self._polygons is None else self._triangle_of(np.asarray(points, np.float64).reshape(-1, 3), out)
+
+    def _triangle_of(self, points, polygons):
+        """The nearer triangle of each polygon the object tree answered (-1 stays -1)."""
+        first, two, verts, tris = self._polygons
+        hit = np.flatnonzero(polygons >= 0)
+        out = np.full(len(polygons), -1, dtype=np.int64)
+        tri = first[polygons[hit]]
+        out[hit] = tri
+        quad = np.flatnonzero(two[polygons[hit]])
+        if quad.size:
+            p = points[hit[quad]]
+            dist = []
+            for t in (tri[quad], tri[quad] + 1):
+                q, _ = closest_point_on_triangles(p, verts[tris[t, 0]], verts[tris[t, 1]], verts[tris[t, 2]])
+                dist.append(np.einsum("ij,ij->i", p - q, p - q))
+            out[hit[quad]] = np.where(dist[1] < dist[0], tri[quad] + 1, tri[quad])
+        return out
 
     def ray_count(self, points: np.ndarray, direction) -> np.ndarray:
         cast = self.tree.ray_cast
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        direction = np.asarray(direction, dtype=np.float64)
+        if self._to_tree is not None:  # crossings are kept by any affine map
+            pts = pts @ self._to_tree[:3, :3].T + self._to_tree[:3, 3]
+            direction = self._to_tree[:3, :3] @ direction
         d = Vector(tuple(float(c) for c in direction)).normalized()
         advance = d * self.step
-        counts = np.zeros(len(points), dtype=np.int64)
-        for i, p in enumerate(np.asarray(points, dtype=np.float64).reshape(-1, 3).tolist()):
+        counts = np.zeros(len(pts), dtype=np.int64)
+        for i, p in enumerate(pts.tolist()):
             origin = Vector(p)
             n = 0
             while n < MAX_RAY_HITS:
@@ -100,33 +164,39 @@ class BVHQuery:
 
 
 def object_triangles(obj, depsgraph):
-    """World-space (verts (N, 3) float64, tris (T, 3) int64) of an object's evaluated geometry."""
+    """World-space (verts (N, 3) float64, tris (T, 3) int64, tree source) of an object's evaluated
+    geometry. The tree source, (matrix_world, first triangle of each polygon), is given when
+    ``tris`` are all of a triangle-and-quad mesh's triangles in Blender's order (no degenerate one
+    dropped), so that a tree Blender builds from the object can stand for them; else None."""
     if obj.type not in GEOMETRY_TYPES:
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), None
     eval_obj = obj.evaluated_get(depsgraph)
     mesh = eval_obj.to_mesh()
     try:
         co = read_positions(mesh)
-        tris = _triangles(mesh)
+        tris, first = _triangles(mesh)
         matrix = np.array(eval_obj.matrix_world, dtype=np.float64)
     finally:
         eval_obj.to_mesh_clear()
     verts = co.reshape(-1, 3).astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
-    tris = tris[(tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 2] != tris[:, 0])]
+    proper = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 2] != tris[:, 0])
+    whole = bool(proper.all()) and obj.type == "MESH" and first is not None
+    tris = tris[proper]
     if np.linalg.det(matrix[:3, :3]) < 0:
-        tris = tris[:, [0, 2, 1]]
-    return verts, tris
+        tris = tris[:, [0, 2, 1]]  # the same triangles in the other winding: indices unchanged
+    return verts, tris, (matrix, first) if whole else None
 
 
-def _triangles(mesh) -> np.ndarray:
-    """The mesh's triangles (T, 3) int64 as Blender splits its polygons (``loop_triangles``).
+def _triangles(mesh):
+    """The mesh's triangles (T, 3) int64 as Blender splits its polygons (``loop_triangles``), and
+    the first triangle of each polygon when all are triangles or quads (else None).
 
     Triangles and quads are split in numpy, as Blender does (a quad 0123 into 012 and 023), which
     is several times faster than reading ``loop_triangles``; n-gons take Blender's own split.
     """
     _, start, size, corners = read_polygons(mesh)
     if size.size == 0:
-        return np.zeros((0, 3), dtype=np.int64)
+        return np.zeros((0, 3), dtype=np.int64), None
     if size.min() >= 3 and size.max() <= 4:
         corners = corners.astype(np.int64)
         start = start.astype(np.int64)
@@ -136,22 +206,26 @@ def _triangles(mesh) -> np.ndarray:
         tris[first] = corners[start[:, None] + np.array([0, 1, 2])]
         quad = np.flatnonzero(size == 4)
         tris[first[quad] + 1] = corners[start[quad, None] + np.array([0, 2, 3])]
-        return tris
+        return tris, first
     mesh.calc_loop_triangles()
     tris = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int32)
     if tris.size:
         mesh.loop_triangles.foreach_get("vertices", tris)
-    return tris.reshape(-1, 3).astype(np.int64)
+    return tris.reshape(-1, 3).astype(np.int64), None
 
 
-def body_from_arrays(verts, tris, name: str = "", like=None) -> core_body.Body:
-    """A Body with a BVH query from world-space arrays (``like``: see :class:`~.core.body.Body`)."""
+def body_from_arrays(verts, tris, name: str = "", like=None, source=None) -> core_body.Body:
+    """A Body with a BVH query from world-space arrays (``like``: see :class:`~.core.body.Body`;
+    ``source``: (object, depsgraph, matrix_world, first triangle of each polygon) of an object
+    whose evaluated mesh has exactly these triangles, to let Blender build the tree from it)."""
     verts = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
     tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
     if len(tris) == 0:
         return core_body.Body(verts, tris, name=name)
     body = core_body.Body(verts, tris, name=name, like=like)
-    body.query = BVHQuery(verts, tris, step=4.0 * body.eps)  # replaces the numpy reference query
+    step = 4.0 * body.eps
+    query = BVHQuery.from_object(*source, verts, tris, step=step) if source is not None else None
+    body.query = query if query is not None else BVHQuery(verts, tris, step=step)  # replaces the numpy reference
     if body.closed:
         body.grid  # built here, with the body, once per frame
     return body
@@ -164,11 +238,11 @@ def bodies_from(source, depsgraph, exclude=(), split: bool = True) -> list:
     for obj in _objects(source):
         if obj.name in skip:
             continue
-        verts, tris = object_triangles(obj, depsgraph)
+        verts, tris, tree = object_triangles(obj, depsgraph)
         if len(tris) == 0:
             _cache.pop(obj.name, None)
             continue
-        bodies.extend(_bodies_of(obj.name, verts, tris, split))
+        bodies.extend(_bodies_of(obj.name, verts, tris, split, None if tree is None else (obj, depsgraph, *tree)))
     return bodies
 
 
@@ -181,7 +255,7 @@ class _Entry:
         self.tri_key, self.vert_key, self.parts, self.bodies = tri_key, vert_key, parts, bodies
 
 
-def _bodies_of(name, verts, tris, split):
+def _bodies_of(name, verts, tris, split, source=None):
     # the vertices are rounded to float32, as the BVH tree holds them: both see the same surface
     verts = verts.astype(np.float32)
     tri_key = (split, tris.shape, zlib.crc32(tris.tobytes()))
@@ -199,7 +273,8 @@ def _bodies_of(name, verts, tris, split):
     for k, (used, local) in enumerate(parts):
         label = name if len(parts) == 1 else f"{name}[{k}]"
         prev = like[k] if k < len(like) else None
-        bodies.append(body_from_arrays(verts if used is None else verts[used], local, name=label, like=prev))
+        bodies.append(body_from_arrays(verts if used is None else verts[used], local, name=label, like=prev,
+                                       source=source if used is None else None))  # the whole object
     _cache[name] = _Entry(tri_key, vert_key, parts, bodies)
     _cache.move_to_end(name)
     while len(_cache) > CACHE_SIZE:

@@ -64,6 +64,7 @@ bpy.ops.mesh.primitive_grid_add(x_subdivisions=30, y_subdivisions=30, size=3.0)
 sheet = bpy.context.object
 dg = bpy.context.evaluated_depsgraph_get()
 bodies = bodies_from(sphere, dg)
+assert bodies[0].query.object_tree  # Blender 3.4 builds the tree from the object too
 t2 = topology_for(*read_polygons(sheet.data))
 co = np.empty(len(sheet.data.vertices) * 3, np.float32)
 sheet.data.vertices.foreach_get("co", co)

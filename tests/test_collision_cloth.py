@@ -374,5 +374,54 @@ def test_body_triangles_are_blenders_loop_triangles(ngons):
     mesh.calc_loop_triangles()
     ref = np.empty(len(mesh.loop_triangles) * 3, np.int32)
     mesh.loop_triangles.foreach_get("vertices", ref)
-    np.testing.assert_array_equal(_triangles(mesh), ref.reshape(-1, 3))
+    tris, first = _triangles(mesh)
+    np.testing.assert_array_equal(tris, ref.reshape(-1, 3))
+    if ngons:
+        assert first is None  # an n-gon: no object tree stands for these triangles
+    else:
+        owner = np.empty(len(mesh.loop_triangles), np.int32)
+        mesh.loop_triangles.foreach_get("polygon_index", owner)
+        np.testing.assert_array_equal(first, np.searchsorted(owner, np.arange(len(faces))))
+    bpy.data.objects.remove(obj)
+
+
+@pytest.mark.parametrize("transform", ["similarity", "mirrored", "non-uniform", "degenerate"])
+def test_object_space_tree_stands_for_the_world_triangles(transform):
+    """Blender builds the tree from the object when its transform keeps distances' ratios and no
+    triangle was dropped; its answers are the world-space tree's. Otherwise the world tree is used."""
+    import mathutils
+    bpy.ops.mesh.primitive_torus_add(major_segments=24, minor_segments=10, location=(40, 0, 0))
+    obj = bpy.context.object
+    obj.name = "FS_tree_" + transform
+    obj.rotation_euler = (0.3, -0.7, 1.1)
+    obj.scale = {"similarity": (1.7,) * 3, "mirrored": (-1.3, 1.3, 1.3), "non-uniform": (1.0, 2.0, 0.5),
+                 "degenerate": (1.2,) * 3}[transform]
+    if transform == "degenerate":  # one triangle collapsed to a line: it is dropped, indices shift
+        mesh = obj.data
+        co = np.empty(len(mesh.vertices) * 3, np.float32)
+        mesh.vertices.foreach_get("co", co)
+        co = co.reshape(-1, 3)
+        loop = mesh.polygons[0].vertices
+        co[loop[1]] = co[loop[0]]
+        co[loop[2]] = co[loop[0]]
+        mesh.vertices.foreach_set("co", co.ravel())
+        mesh.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    (body,) = bodies_from(obj, dg)
+    query = body.query
+    assert query.object_tree == (transform in ("similarity", "mirrored"))
+    world = BVHQuery(body.verts, body.tris, step=4.0 * body.eps)
+    rng = np.random.default_rng(8)
+    pts = rng.uniform(body.lo - 0.2, body.hi + 0.2, (500, 3))
+    for limit in (np.inf, 0.1):
+        a, b = query.nearest_face(pts, limit), world.nearest_face(pts, limit)
+        both = (a >= 0) & (b >= 0)
+        assert np.mean((a >= 0) != (b >= 0)) < 0.01  # ties at the limit
+        _, da, _ = body.nearest_on(pts[both], a[both])
+        _, db, _ = body.nearest_on(pts[both], b[both])
+        np.testing.assert_allclose(da, db, atol=1e-5)
+    for direction in RAY_DIRECTIONS:
+        np.testing.assert_array_equal(query.ray_count(pts, direction) % 2, world.ray_count(pts, direction) % 2)
+    cls = body.classify(pts)
+    assert np.array_equal(cls.inside, winding_numbers(pts, body.verts, body.tris) > 0.5)
     bpy.data.objects.remove(obj)

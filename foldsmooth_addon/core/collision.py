@@ -669,15 +669,18 @@ class CollisionResolver:
         return target
 
     def _inside_any(self, pts, need_depth=False):
-        """Exact: inside any body (and the largest depth among them when ``need_depth``)."""
+        """Exact: inside any body or closer than half the final margin to one (such a point lies
+        on the surface, where the side is a matter of rounding), and the largest depth among them
+        when ``need_depth``."""
         inside = np.zeros(len(pts), dtype=bool)
         depth = np.zeros(len(pts))
+        close = 0.5 * max(self.settings.final_margin, self._margin)
         for body, grow in zip(self.bodies, self._grow):
             inb = np.flatnonzero(body.in_box(pts, grow))
             if inb.size:
                 cls = body.classify(pts[inb], open_depth=self.settings.open_depth, need_nearest=need_depth)
                 self.stats.queries += cls.queried
-                inside[inb[cls.inside]] = True
+                inside[inb[cls.inside | (cls.dist < close)]] = True
                 depth[inb] = np.maximum(depth[inb], cls.depth)
         return (inside, depth) if need_depth else inside
 
