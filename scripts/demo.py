@@ -1,6 +1,7 @@
 """The built-in demo: a real cloth simulation on a body, processed by FoldSmooth.
 
     .venv/bin/python scripts/demo.py [--out out/demo] [--frames 40] [--res 64] [--preset smooth-small-folds]
+                                     [--thickness 0.5]
 
 Blender's own cloth solver drapes a sheet over a sphere and a box; every frame of the cached
 simulation then goes through one FoldSmooth layer (the chosen preset, with collision against
@@ -136,6 +137,9 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--res", type=int, default=64, help="cloth grid subdivisions per side")
     ap.add_argument("--preset", default="smooth-small-folds", choices=sorted(PRESETS))
+    ap.add_argument("--thickness", type=float, default=0.5,
+                    help="collision thickness in cloth edge lengths: under about half an edge, a cloth edge "
+                         "between vertices pushed to two faces of a sharp body edge cuts through it")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -150,7 +154,7 @@ def main(argv=None):
     print(f"demo: simulated {args.frames} frames of a {topo.n_verts}-vertex cloth in {sim_s:.1f} s")
 
     edge = topo.mean_edge_length(frames[0])
-    layer = replace(preset_layer(args.preset, edge), collision=CollisionSettings(thickness=0.25 * edge))
+    layer = replace(preset_layer(args.preset, edge), collision=CollisionSettings(thickness=args.thickness * edge))
     state, results, ms = None, [], []
     for f, positions in enumerate(frames, start=1):
         scene.frame_set(f)
