@@ -104,6 +104,26 @@ def _mesh(name, verts, loop_start, corner_verts):
     return mesh
 
 
+def query_costs(body, cloth, sample: int = 20_000) -> dict:
+    """Microseconds per point of the body query on cloth vertices near its surface (within the
+    resolver's query limit), as the resolver calls it: with that limit and without one; and the
+    bare Python loop over the same points."""
+    p = cloth[body.in_box(cloth.astype(np.float64))].astype(np.float64)
+    _, _, dist, _ = body.nearest(p)
+    p = p[np.flatnonzero(dist < body.near_limit)[:sample]]
+    pts = p.tolist()
+
+    def per_point(fn):
+        fn()
+        t0 = time.perf_counter()
+        fn()
+        return (time.perf_counter() - t0) / len(p) * 1e6
+
+    return {"query_limited_us": per_point(lambda: body.query.nearest_face(p, body.near_limit)),
+            "query_unlimited_us": per_point(lambda: body.query.nearest_face(p, np.inf)),
+            "python_loop_us": per_point(lambda: [q for q in pts])}
+
+
 def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats: int = 5,
                     gap: float = CLOTH_GAP, folds: float = FOLD_AMPLITUDE) -> dict:
     """Median per-frame milliseconds of the collision stage and of Shrinkwrap (see module docstring).
@@ -178,6 +198,7 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
         out, st, bodies = last[mode]
         res[f"{mode}_inside_after"] = int(np.count_nonzero(bodies[0].classify(out.astype(np.float64)).inside))
     res["total_ms"] = res["scratch_total_ms"]
+    res.update(query_costs(body, pos))
 
     # Shrinkwrap on the smoothed cloth (without collision), timed as depsgraph update minus baseline.
     smoothed = smoother.smooth(pos, smooth)
@@ -241,6 +262,9 @@ def main(argv=None):
           f"{PHASE_STEP * args.folds * 1000:.0f} mm a frame; {SMOOTH_ITERATIONS} smoothing iterations with collision "
           f"on each; final pass; max depth before {r['max_depth_before']:.4f}, after {r['max_depth_after']:.4f}; "
           f"body build for a static body {r['build_static_ms']:.1f} ms")
+    print(f"body query (BVHTree.find_nearest per point) on cloth vertices near the surface: "
+          f"{r['query_limited_us']:.2f} µs with the resolver's distance limit, {r['query_unlimited_us']:.2f} µs "
+          f"without; the bare Python loop {r['python_loop_us']:.3f} µs")
 
 
 if __name__ == "__main__":
