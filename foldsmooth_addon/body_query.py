@@ -91,15 +91,19 @@ class BVHQuery:
     def from_object(cls, obj, depsgraph, matrix, first, verts, tris, step: float = 1e-6):
         """A query on ``BVHTree.FromObject``, or None when it cannot stand for the world-space
         triangles ``tris`` of ``verts`` (``first``: the first triangle of each polygon): a
-        transform that is not a similarity, or a tree whose faces are not these polygons (checked
-        on the centroids of a few triangles). That tree answers polygons: a quad's nearer triangle
+        transform that is not a similarity, an object the depsgraph does not hold, or a tree whose
+        faces are not these polygons (checked on the centroids of a few triangles). That tree answers polygons: a quad's nearer triangle
         is picked here."""
         m = np.asarray(matrix, dtype=np.float64)
         gram = m[:3, :3].T @ m[:3, :3]
         s2 = np.trace(gram) / 3.0
         if s2 <= 0 or np.abs(gram - s2 * np.eye(3)).max() > 1e-6 * s2:
             return None
-        query = cls(None, None, step, tree=BVHTree.FromObject(obj, depsgraph), matrix=m)
+        try:
+            tree = BVHTree.FromObject(obj, depsgraph)
+        except (ValueError, RuntimeError):  # an object outside this depsgraph (excluded, not linked)
+            return None
+        query = cls(None, None, step, tree=tree, matrix=m)
         query._polygons = (np.asarray(first, dtype=np.int64), np.diff(np.append(first, len(tris))) == 2, verts, tris)
         probe = np.unique(np.linspace(0, len(tris) - 1, 16).astype(np.int64))
         centroid = verts[tris[probe]].mean(axis=1)

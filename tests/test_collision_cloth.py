@@ -425,3 +425,27 @@ def test_object_space_tree_stands_for_the_world_triangles(transform):
     cls = body.classify(pts)
     assert np.array_equal(cls.inside, winding_numbers(pts, body.verts, body.tris) > 0.5)
     bpy.data.objects.remove(obj)
+
+
+def test_bodies_outside_the_depsgraph_still_collide():
+    """An object of no scene, or in an excluded collection, has no evaluated mesh for Blender's
+    own tree: its world-space triangles are used, as for any other body."""
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, location=(60, 0, 0))
+    shown = bpy.context.object
+    orphan = bpy.data.objects.new("FS_orphan", shown.data.copy())
+    orphan.matrix_world = shown.matrix_world  # no depsgraph updates it
+    coll = bpy.data.collections.new("FS_excluded")
+    bpy.context.scene.collection.children.link(coll)
+    hidden = bpy.data.objects.new("FS_in_excluded", shown.data.copy())
+    hidden.matrix_world = shown.matrix_world
+    coll.objects.link(hidden)
+    bpy.context.view_layer.layer_collection.children[coll.name].exclude = True
+    dg = bpy.context.evaluated_depsgraph_get()
+    pts = np.array([[60.0, 0, 0.5], [60.0, 0, 1.5]])
+    for source in (orphan, coll):
+        (body,) = bodies_from(source, dg)
+        assert not body.query.object_tree
+        np.testing.assert_array_equal(body.classify(pts).inside, [True, False])
+    for obj in (shown, orphan, hidden):
+        bpy.data.objects.remove(obj)
+    bpy.data.collections.remove(coll)
