@@ -51,8 +51,11 @@ pos = np.stack([x.ravel(), y.ravel(), z.ravel()], 1).astype(np.float32)
 i = np.arange(n * n).reshape(n, n)
 q = np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
 topo = Topology.from_polygons(n * n, np.arange(len(q)) * 4, np.full(len(q), 4), q.ravel())
-res = run_layer(topo, pos, preset_layer("smooth-small-folds", 1.0))
-assert np.isfinite(res.positions).all() and res.stats["seeds"] > 0
+from foldsmooth_addon.core.presets import PRESETS
+for name in PRESETS:  # every detector, weight and smoothing path on this numpy
+    res = run_layer(topo, pos, preset_layer(name, 1.0), rest=pos)
+    assert np.isfinite(res.positions).all(), name
+    assert res.stats["seeds"] > 0 or name in ("cleanup-crumpling", "smooth-all"), name  # this cloth has no crumpling
 # collision against a body read through the Blender side (BVH, evaluated mesh, world space)
 from foldsmooth_addon.body_query import bodies_from
 from foldsmooth_addon.core.collision import CollisionSettings, resolve
