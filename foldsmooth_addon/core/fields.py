@@ -42,38 +42,24 @@ def ring_distance(topo: Topology, seeds: np.ndarray, rings: int) -> np.ndarray:
 
 
 def _ring_distance_dense(topo: Topology, seeds, rings, dist):
-    """ring_distance by whole-mesh passes: a vertex is reached when one of its neighbours was."""
+    """ring_distance by whole-mesh passes (on the whole-mesh region's tables): a vertex is reached
+    when one of its neighbours was."""
     n = topo.n_verts
-    reached = np.zeros(n + 1, dtype=bool)  # entry n: the padding of padded_nbrs
+    whole = RegionSmoother.whole(topo)
+    reached = np.zeros(n + 1, dtype=bool)  # entry n: the padding of the neighbour columns
     reached[:n] = seeds
-    cols = _table_columns(topo)
-    hv = topo.high_verts
-    if hv.size:
-        lists, lengths = topo.high_lists(np.arange(hv.size))
-        starts = np.cumsum(lengths) - lengths
     for r in range(1, rings + 1):
         grown = reached[:n].copy()
-        for col in cols:
+        for col in whole._cols:
             grown |= np.take(reached, col, mode="clip")
-        if hv.size:
-            grown[hv] |= np.logical_or.reduceat(reached[lists], starts)
+        if whole._high.size:
+            grown[whole._high] |= np.logical_or.reduceat(reached[whole._high_lists], whole._high_starts)
         new = grown & (dist < 0)
         if not new.any():
             break
         dist[new] = r
         reached[:n] = grown
     return dist
-
-
-_columns: "weakref.WeakKeyDictionary[Topology, list]" = weakref.WeakKeyDictionary()
-
-
-def _table_columns(topo: Topology) -> list:
-    """The columns of ``padded_nbrs``, contiguous (kept per topology)."""
-    cols = _columns.get(topo)
-    if cols is None:
-        cols = _columns[topo] = [np.ascontiguousarray(topo.padded_nbrs[:, j]) for j in range(topo.padded_nbrs.shape[1])]
-    return cols
 
 
 _whole: "weakref.WeakKeyDictionary[Topology, RegionSmoother]" = weakref.WeakKeyDictionary()
