@@ -112,15 +112,29 @@ class ClothInput:
             self.bpy.data.meshes.remove(mesh)
 
 
-def time_presets(source, topo, rest, repeats, label):
-    """Rows of (input, verts, preset, per-stage ms, layer total ms, seeds) for every preset."""
+def plain_steps(layer):
+    """The layer with Chebyshev acceleration off (detection and smoothing): the plain loop."""
+    from dataclasses import replace
+
+    det = layer.detection
+    return replace(layer, smoothing=replace(layer.smoothing, chebyshev=False),
+                   detection=replace(det, smoothing=replace(det.smoothing, chebyshev=False)))
+
+
+def time_presets(source, topo, rest, repeats, label, plain=False):
+    """Rows of (input, verts, preset, per-stage ms, layer total ms, seeds) for every preset;
+    with ``plain``, each preset a second time without Chebyshev acceleration."""
     from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
 
     rows = []
     attr = source.out_mesh.attributes["position"].data
-    for name in PRESETS:
+    cases = [(name, False) for name in PRESETS] + ([(name, True) for name in PRESETS] if plain else [])
+    for name, no_acceleration in cases:
         layer = preset_layer(name, topo.mean_edge_length(rest))
+        if no_acceleration:
+            layer = plain_steps(layer)
+            name = f"{name} (plain)"
         stages = {}
 
         def run(_):
@@ -130,7 +144,7 @@ def time_presets(source, topo, rest, repeats, label):
             source.out_mesh.update()
             source.dg.update()
             for k, v in res.stats.items():
-                if k.endswith("_ms") or k in ("seeds", "smoothed", "iterations"):
+                if k.endswith("_ms") or k in ("seeds", "smoothed", "iterations", "steps"):
                     stages.setdefault(k, []).append(v)
 
         total = bc.median_ms(bc.time_calls(run, repeats, warmup=1, setup=lambda i: source.next_frame()))
@@ -150,22 +164,22 @@ def corrective_smooth_ms(bench):
     return max(total - base, 0.0)
 
 
-def run_size(n_target, repeats, cloth):
+def run_size(n_target, repeats, cloth, plain=False):
     bench = Bench(n_target, repeats)
     bench.topology()
     topo = bench.smoother.topo
     cs = [corrective_smooth_ms(bench)]
-    rows = time_presets(bench, topo, bench.rest, repeats, "grid")
+    rows = time_presets(bench, topo, bench.rest, repeats, "grid", plain)
     if cloth is not None:
         source = ClothInput(*cloth)
-        rows += time_presets(source, source.topo, source.rest, repeats, "cloth")
+        rows += time_presets(source, source.topo, source.rest, repeats, "cloth", plain)
         source.close()
     cs.append(corrective_smooth_ms(bench))
     bench.close()
     cs_ms = statistics.median(cs)
     print(f"  Corrective Smooth {CS_ITERATIONS} it at {bench.n}: {', '.join(f'{c:.1f}' for c in cs)} ms",
           file=sys.stderr, flush=True)
-    return [[label, n, name, med.get("iterations", 0), f"{med.get('detection_ms', 0):.1f}",
+    return [[label, n, name, f"{med.get('iterations', 0):.0f} ({med.get('steps', 0):.0f})", f"{med.get('detection_ms', 0):.1f}",
              f"{med.get('weights_ms', 0):.1f}", f"{med.get('smoothing_ms', 0):.1f}", f"{total:.1f}", f"{cs_ms:.1f}",
              f"{total / cs_ms:.2f}" if cs_ms > 0 else "n/a", int(med.get("seeds", 0)), int(med.get("smoothed", 0))]
             for label, n, name, med, total in rows]
@@ -178,6 +192,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="one small size, few repeats, no cloth")
     ap.add_argument("--no-cloth", action="store_true", help="skip the simulated cloth input")
     ap.add_argument("--no-collision", action="store_true")
+    ap.add_argument("--plain", action="store_true", help="also time every preset without Chebyshev acceleration")
     args = ap.parse_args(argv)
     sizes = [5000] if args.quick else bc.parse_sizes(args.sizes)
     repeats = 2 if args.quick else args.repeats
@@ -188,8 +203,8 @@ def main(argv=None):
           f"numpy {info['numpy']}, bpy {info['bpy']}; median of {repeats} runs")
     rows = []
     for n in sizes:
-        rows += run_size(n, repeats, cloth if n == cloth_size else None)
-    print(bc.format_table(["input", "verts", "preset", "smooth it", "detect ms", "weights ms", "smooth ms",
+        rows += run_size(n, repeats, cloth if n == cloth_size else None, args.plain)
+    print(bc.format_table(["input", "verts", "preset", "smooth it (steps)", "detect ms", "weights ms", "smooth ms",
                            "layer total ms", f"Corrective Smooth {CS_ITERATIONS} it ms", "ratio FS/CS", "seeds",
                            "smoothed"], rows))
     print("layer total = read evaluated mesh + detection + weights + smoothing + write output + depsgraph update")

@@ -181,7 +181,10 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
     m, n, d_max = detection_plan(settings, edge_length)
     s = settings.smoothing
     reference, det = p, None
-    if settings.position and m > 0:  # the band-pass: the prefilter is the mesh after M of the N iterations
+    if settings.position and m > 0 and s.chebyshev:  # the band-pass: M plain steps, then N - M more
+        reference = smoother.smooth(p, replace(s, iterations=m, chebyshev=False))
+        det = smoother.smooth(reference, replace(s, iterations=max(n - m, 1)))
+    elif settings.position and m > 0:  # the band-pass: the prefilter is the mesh after M of the N iterations
         kept = {}
 
         def keep_prefilter(k, x):
@@ -249,6 +252,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         n_it = iterations_to_keep(settings.smooth_width, edge_length, settings.smooth_keep, smoothing.lam)
         smoothing = replace(smoothing, iterations=min(n_it, 10_000))
     stats["iterations"] = smoothing.iterations
+    stats["steps"] = smoothing.steps
     resolver = None
     if settings.collision is not None and bodies:
         resolver = CollisionResolver(topo, bodies, settings.collision,

@@ -61,9 +61,9 @@ def preset_layer(name: str, edge_length: float) -> LayerSettings:
     fold_size = p.fold_edges * edge_length
     detection = DetectionSettings(
         position=p.position, angle=p.angle, along_normal=True, ang_max=float(np.radians(p.ang_max_deg)),
-        smoothing=SmoothSettings("LAPLACIAN", 10, LAM), fold_size=fold_size)
+        smoothing=SmoothSettings("LAPLACIAN", 10, LAM, chebyshev=True), fold_size=fold_size)
     return LayerSettings(
         name=p.label, target=p.target, detection=detection,
         weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations),
-        smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="SLIDE"),
+        smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="SLIDE", chebyshev=p.method == "LAPLACIAN"),
         smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep)

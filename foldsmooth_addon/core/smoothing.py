@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import chebyshev
 from .fields import ring_distance
 from .geometry import normalized, vertex_normals
 from .topology import Topology
@@ -46,9 +47,16 @@ class SmoothSettings:
     mu: float = -0.53
     boundary: str = "FREE"
     inner: str = "LAPLACIAN"
+    chebyshev: bool = False
 
     def __post_init__(self):
         self.validate()
+
+    @property
+    def steps(self) -> int:
+        """Passes of the loop: ``iterations``, or fewer with ``chebyshev``."""
+        plan = chebyshev.plan(self.iterations, self.lam) if self.chebyshev else None
+        return self.iterations if plan is None else len(plan[0])
 
     def validate(self):
         if self.method not in METHODS:
@@ -63,6 +71,9 @@ class SmoothSettings:
             raise ValueError(f"iterations must be between 1 and {MAX_ITERATIONS}, not {self.iterations}")
         if not (np.isfinite(self.lam) and 0.0 < self.lam <= 1.0):
             raise ValueError(f"lam (λ) must be in (0, 1], not {self.lam}")
+        laplacian = self.method == "LAPLACIAN" or (self.method == "DELTA_MUSH" and self.inner == "LAPLACIAN")
+        if self.chebyshev and not laplacian:
+            raise ValueError(f"chebyshev acceleration needs Laplacian steps, not {self.method!r}")
         uses_taubin = self.method == "TAUBIN" or (self.method == "DELTA_MUSH" and self.inner == "TAUBIN")
         if uses_taubin and not (np.isfinite(self.mu) and -1.5 <= self.mu < -self.lam):
             raise ValueError(f"mu (μ) must satisfy -1.5 <= μ < -λ = {-self.lam}, not {self.mu}")
@@ -252,47 +263,85 @@ class Smoother:
         fujiwara = settings.method == "FUJIWARA"
         slide = settings.boundary == "SLIDE" and reg.chain.size > 0
         boundary = self._boundary_segments(start, reg) if slide else None
+        plan = chebyshev.plan(settings.iterations, settings.lam) if settings.chebyshev else None
+        blend = fused = apart = None
         if w is not None:
             w = w if reg.rows is None else w[reg.rows]
-            blend, fused, apart = self._blend_plan(w, start, reg, settings, slide)
-        for k in range(settings.iterations):
-            for s in steps:
-                if fujiwara:
-                    self._fujiwara_step(x, s, y, reg)
-                else:
-                    self._uniform_step(x, s, y, reg, fused if w is not None else None)
+            blend, fused, apart = self._blend_plan(w, start, reg, settings, slide, partial_ok=plan is None)
+        if plan is not None:
+            x = self._chebyshev_loop(x, y, reg, settings.lam, plan[0], fused, apart, boundary, on_iteration)
+            loose = self.topo.loose if reg.rows is None else self.topo.loose[reg.rows]
+            held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
+            x[:, held] = start[:, held]
+        else:
+            for k in range(settings.iterations):
+                for s in steps:
+                    if fujiwara:
+                        self._fujiwara_step(x, s, y, reg)
+                    else:
+                        self._uniform_step(x, s, y, reg, fused)
+                    if slide:
+                        self._boundary_step(x, s, fujiwara, y, reg)
+                    x, y = y, x
                 if slide:
-                    self._boundary_step(x, s, fujiwara, y, reg)
-                x, y = y, x
-            if slide:
-                self._project_to_boundary(x, reg, boundary)
-            if w is not None:
-                cols, w_c, keep_c = apart if fused is not None else blend
-                if cols is None:
-                    np.multiply(x, w_c, out=x)
-                    np.add(x, keep_c, out=x)
-                elif cols.size:
-                    x[:, cols] = x[:, cols] * w_c + keep_c
-            if on_iteration is not None:
-                on_iteration(k, x[:, :m])
+                    self._project_to_boundary(x, reg, boundary)
+                if w is not None:
+                    cols, w_c, keep_c = apart if fused is not None else blend
+                    if cols is None:
+                        np.multiply(x, w_c, out=x)
+                        np.add(x, keep_c, out=x)
+                    elif cols.size:
+                        x[:, cols] = x[:, cols] * w_c + keep_c
+                if on_iteration is not None:
+                    on_iteration(k, x[:, :m])
         if reg.rows is None:
             return x[:, :m]
         out = orig.copy()
         out[:, reg.rows] = x[:, :m]
         return out
 
+    def _chebyshev_loop(self, x, y, reg: _Region, lam, coeffs, fused, apart, boundary, on_iteration):
+        """The steps of ``chebyshev``: x_{k+1} = c_g G(x_k) + c_x x_k + c_o x_{k-1}, with G the
+        blended step. The blocks combine their own columns while they are in cache; the columns
+        computed after them (high valence, sliding boundary) are blended and combined apart.
+        Returns the (3, m + 1) result."""
+        m = reg.m
+        older = np.zeros_like(x)
+        pushed = np.empty_like(x) if on_iteration is not None else None
+        cols = apart[0] if apart is not None else np.union1d(reg.high, reg.chain[:0] if boundary is None else reg.chain)
+        for k, c in enumerate(coeffs):
+            c = tuple(np.float32(v) for v in c)
+            self._uniform_step(x, lam, y, reg, fused, (older, c))
+            if boundary is not None:
+                self._boundary_step(x, lam, False, y, reg)
+            if cols.size:
+                g = y[:, cols]
+                if apart is not None:
+                    g = g * apart[1] + apart[2]
+                y[:, cols] = c[0] * g + c[1] * x[:, cols] + c[2] * older[:, cols]
+            x, y, older = y, older, x
+            if boundary is not None:
+                self._project_to_boundary(x, reg, boundary)
+            if on_iteration is not None:
+                np.copyto(pushed, x)
+                on_iteration(k, x[:, :m])
+                np.subtract(x, pushed, out=pushed)  # what the hook moved, it moved in x_k too:
+                np.add(older, pushed, out=older)    # the recurrence's momentum does not carry it on
+        return x
+
     @staticmethod
-    def _blend_plan(w, start, reg: _Region, settings, slide):
+    def _blend_plan(w, start, reg: _Region, settings, slide, partial_ok=True):
         """How the loop applies ``S w + P_o (1 - w)`` on the region's columns: (blend, fused, apart).
 
         ``blend`` is (columns or None for all, w, keep) for a separate pass; w = 1 gives S exactly,
-        so when few weights are under 1 only those columns are blended. A uniform step takes the
-        lerp into its coefficients instead (``fused``, per block; one pass, not two) and only the
-        columns computed after the blocks (high valence, sliding boundary) are blended apart.
+        so when few weights are under 1 (and ``partial_ok``) only those columns are blended. A
+        uniform step takes the lerp into its coefficients instead (``fused``, per block; one pass,
+        not two) and only the columns computed after the blocks (high valence, sliding boundary)
+        are blended apart.
         """
         m = reg.m
         partial = np.flatnonzero(w < 1)
-        if partial.size < PARTIAL_FRACTION * m:
+        if partial_ok and partial.size < PARTIAL_FRACTION * m:
             w_p = w[partial]
             return (partial, w_p, start[:, partial] * (np.float32(1.0) - w_p)), None, None
         w_r = np.append(w, np.float32(0.0))
@@ -311,9 +360,10 @@ class Smoother:
             return self._all
         return self._make_region(np.flatnonzero(ring_distance(self.topo, active, rings) >= 0))
 
-    def _uniform_step(self, x, s, out, reg: _Region, fused=None):
+    def _uniform_step(self, x, s, out, reg: _Region, fused=None, combine=None):
         """out = x + s (mean of neighbours - x), for the region's vertices; ``fused``: per block,
-        (a w, b w, keep) of a blended step (see _blend_plan)."""
+        (a w, b w, keep) of a blended step (see _blend_plan); ``combine``: (older, (c_g, c_x,
+        c_o)) makes it c_g out + c_x x + c_o older (see _chebyshev_loop)."""
 
         def block_step(item):
             blk, blended = item
@@ -329,6 +379,13 @@ class Smoother:
             np.add(acc, tmp, out=acc)
             if keep is not None:
                 np.add(acc, keep, out=acc)
+            if combine is not None:
+                older, (c_g, c_x, c_o) = combine
+                np.multiply(acc, c_g, out=acc)
+                np.multiply(blk.current(x), c_x, out=tmp)
+                np.add(acc, tmp, out=acc)
+                np.multiply(blk.current(older), c_o, out=tmp)
+                np.add(acc, tmp, out=acc)
             blk.store(acc, out)
 
         run_parallel(block_step, list(zip(reg.blocks, fused or [None] * len(reg.blocks))))
