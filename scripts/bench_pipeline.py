@@ -1,11 +1,13 @@
 """Per-stage cost of a FoldSmooth layer for each preset, beside Blender's Corrective Smooth.
 
     .venv/bin/python scripts/bench_pipeline.py [--sizes 10k,100k,400k] [--repeats 7] [--quick]
-                                               [--no-cloth] [--no-collision]
+                                               [--no-cloth] [--no-collision] [--plain]
+
+``--plain`` also times every preset with Chebyshev acceleration off (the plain loop).
 
 Two inputs, both timed in one process against Corrective Smooth (Simple, 20 iterations, through
-depsgraph evaluation minus a baseline without it, measured before and after the presets of each
-size; the median of both is used):
+depsgraph evaluation minus a baseline without it), which is timed between every two presets: each
+row's ratio uses the mean of the Corrective Smooth runs just before and after it:
 
 - **grid**: at every size, a quad grid moved by a Wave modifier, with waves and edge-scale noise
   (the smoothing benchmark's mesh). Its noise is a worst case for the crumpling preset.
@@ -121,15 +123,18 @@ def plain_steps(layer):
                    detection=replace(det, smoothing=replace(det.smoothing, chebyshev=False)))
 
 
-def time_presets(source, topo, rest, repeats, label, plain=False):
-    """Rows of (input, verts, preset, per-stage ms, layer total ms, seeds) for every preset;
-    with ``plain``, each preset a second time without Chebyshev acceleration."""
+def time_presets(source, topo, rest, repeats, label, cs, plain=False):
+    """Rows of (input, verts, preset, per-stage ms, layer total ms, Corrective Smooth ms) for
+    every preset; with ``plain``, each preset a second time without Chebyshev acceleration.
+    ``cs()`` times Corrective Smooth: it runs between the presets, and each row keeps the mean of
+    the runs just before and after it, so that a row and its reference meet the same machine."""
     from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
 
     rows = []
     attr = source.out_mesh.attributes["position"].data
     cases = [(name, False) for name in PRESETS] + ([(name, True) for name in PRESETS] if plain else [])
+    before = cs()
     for name, no_acceleration in cases:
         layer = preset_layer(name, topo.mean_edge_length(rest))
         if no_acceleration:
@@ -148,9 +153,12 @@ def time_presets(source, topo, rest, repeats, label, plain=False):
                     stages.setdefault(k, []).append(v)
 
         total = bc.median_ms(bc.time_calls(run, repeats, warmup=1, setup=lambda i: source.next_frame()))
+        after = cs()
         med = {k: statistics.median(v) for k, v in stages.items()}
-        rows.append((label, topo.n_verts, name, med, total))
-        print(f"  {label} {topo.n_verts} {name}: {total:.1f} ms", file=sys.stderr, flush=True)
+        rows.append((label, topo.n_verts, name, med, total, 0.5 * (before + after)))
+        print(f"  {label} {topo.n_verts} {name}: {total:.1f} ms (Corrective Smooth {before:.1f}, {after:.1f} ms)",
+              file=sys.stderr, flush=True)
+        before = after
     return rows
 
 
@@ -168,21 +176,18 @@ def run_size(n_target, repeats, cloth, plain=False):
     bench = Bench(n_target, repeats)
     bench.topology()
     topo = bench.smoother.topo
-    cs = [corrective_smooth_ms(bench)]
-    rows = time_presets(bench, topo, bench.rest, repeats, "grid", plain)
+    cs = lambda: corrective_smooth_ms(bench)  # noqa: E731
+    rows = time_presets(bench, topo, bench.rest, repeats, "grid", cs, plain)
     if cloth is not None:
         source = ClothInput(*cloth)
-        rows += time_presets(source, source.topo, source.rest, repeats, "cloth", plain)
+        rows += time_presets(source, source.topo, source.rest, repeats, "cloth", cs, plain)
         source.close()
-    cs.append(corrective_smooth_ms(bench))
     bench.close()
-    cs_ms = statistics.median(cs)
-    print(f"  Corrective Smooth {CS_ITERATIONS} it at {bench.n}: {', '.join(f'{c:.1f}' for c in cs)} ms",
-          file=sys.stderr, flush=True)
-    return [[label, n, name, f"{med.get('iterations', 0):.0f} ({med.get('steps', 0):.0f})", f"{med.get('detection_ms', 0):.1f}",
-             f"{med.get('weights_ms', 0):.1f}", f"{med.get('smoothing_ms', 0):.1f}", f"{total:.1f}", f"{cs_ms:.1f}",
+    return [[label, n, name, f"{med.get('iterations', 0):.0f} ({med.get('steps', 0):.0f})",
+             f"{med.get('detection_ms', 0):.1f}", f"{med.get('weights_ms', 0):.1f}",
+             f"{med.get('smoothing_ms', 0):.1f}", f"{total:.1f}", f"{cs_ms:.1f}",
              f"{total / cs_ms:.2f}" if cs_ms > 0 else "n/a", int(med.get("seeds", 0)), int(med.get("smoothed", 0))]
-            for label, n, name, med, total in rows]
+            for label, n, name, med, total, cs_ms in rows]
 
 
 def main(argv=None):

@@ -4,15 +4,14 @@ One blended step ``G(x) = P_o + w (S_λ(x) - P_o)`` is affine, ``G(x) = M x + c`
 mesh and weights in [0, 1] the eigenvalues of M are real and lie in ``[t_min, 1]`` with
 ``t_min = min(0, 1 - 2λ)`` (M is a diagonal matrix in [0, 1] times a matrix similar to a
 symmetric one with eigenvalues in [1 - 2λ, 1]). N plain steps leave each eigen-component
-multiplied by ``t^N``. K steps of Chebyshev's semi-iteration
+multiplied by ``t^N``. K steps of Chebyshev's semi-iteration, written with the last move d,
 
-    x_1 = γ G(x_0) + (1 - γ) x_0,
-    x_{k+1} = ρ_{k+1} (γ G(x_k) + (1 - γ) x_k) + (1 - ρ_{k+1}) x_{k-1}
+    d_k = ρ_{k+1} γ (G(x_k) - x_k) + (ρ_{k+1} - 1) d_{k-1},    x_{k+1} = x_k + d_k    (ρ_1 = 1),
 
 multiply it by ``q(t) = T_K(z(t)) / T_K(z(1))`` instead, with ``z`` mapping a band
 ``[t_min, β]`` onto [-1, 1]: q is at most ``1 / T_K(z(1))`` in size on the band and rises to
 q(1) = 1 above it (each step is an affine combination, so a vertex with w = 0 keeps P_o and a
-flat mesh stays flat). :func:`plan` picks the smallest K and its band for which q matches t^N
+flat mesh stays flat; a change made to x between steps is kept as it is, not carried on by d). :func:`plan` picks the smallest K and its band for which q matches t^N
 within ``TOLERANCE`` wherever t^N is at least ``RIPPLE`` (the folds that N iterations keep in
 part keep the same fraction) and stays within ±``RIPPLE`` elsewhere (the folds N iterations
 remove keep at most that). The step count grows about as √N: 54 iterations take 15 steps.
@@ -80,7 +79,8 @@ def _feasible(steps: int, n: int, lam: float):
 
 @lru_cache(maxsize=256)
 def plan(iterations: int, lam: float):
-    """Per step, the weights (of G(x_k), of x_k, of x_{k-1}); None when plain steps are as cheap."""
+    """(per step (ρ γ, ρ - 1), β, t_min) for ``iterations`` plain steps of size ``lam``; None when
+    plain steps are as few."""
     n = int(iterations)
     t_min = min(0.0, 1.0 - 2.0 * lam)
     lo, hi, found = 1, n - 1, None
@@ -96,6 +96,5 @@ def plan(iterations: int, lam: float):
     steps, beta = found
     gamma = 2.0 / (2.0 - t_min - beta)
     sigma = (2.0 - t_min - beta) / (beta - t_min)
-    coeffs = [(gamma, 1.0 - gamma, 0.0)]
-    coeffs += [(rho * gamma, rho * (1.0 - gamma), 1.0 - rho) for rho in _ratios(sigma, steps)]
+    coeffs = [(gamma, 0.0)] + [(rho * gamma, rho - 1.0) for rho in _ratios(sigma, steps)]
     return tuple(coeffs), beta, t_min

@@ -181,17 +181,14 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
     m, n, d_max = detection_plan(settings, edge_length)
     s = settings.smoothing
     reference, det = p, None
-    if settings.position and m > 0 and s.chebyshev:  # the band-pass: M plain steps, then N - M more
-        reference = smoother.smooth(p, replace(s, iterations=m, chebyshev=False))
-        det = smoother.smooth(reference, replace(s, iterations=max(n - m, 1)))
-    elif settings.position and m > 0:  # the band-pass: the prefilter is the mesh after M of the N iterations
+    if settings.position and m > 0:  # the band-pass: the prefilter is the mesh after M of the N iterations
         kept = {}
 
         def keep_prefilter(k, x):
             if k == m - 1:
                 kept["reference"] = x.T.copy()
 
-        det = smoother.smooth(p, replace(s, iterations=max(n, m + 1)), on_iteration=keep_prefilter)
+        det = smoother.smooth(p, replace(s, iterations=max(n, m + 1)), on_iteration=keep_prefilter, plain_first=m)
         reference = kept["reference"]
     elif settings.position or settings.angle_reference == "SMOOTHED":
         det = smoother.smooth(p, replace(s, iterations=n))

@@ -200,8 +200,9 @@ class Smoother:
         self._all = self._make_region(None)
         self._rest_cache = None
 
-    def _make_region(self, rows) -> _Region:
-        """The tables of a region (None: every vertex) in its own column numbering."""
+    def _make_region(self, rows, with_valid=True) -> _Region:
+        """The tables of a region (None: every vertex) in its own column numbering; only
+        Fujiwara steps read ``valid``."""
         topo, n = self.topo, self.n
         m = n if rows is None else rows.size
         if rows is None:
@@ -213,13 +214,14 @@ class Smoother:
             pick = rows
         zero = np.zeros(1, np.float32)
         slots = [np.append(local[sl[pick]], m) for sl in self._slots]
-        valid = [np.append(va[pick], zero) for va in self._valid]
+        valid = [np.append(va[pick], zero) for va in self._valid] if with_valid else [None] * len(slots)
         inv = np.append(self._inv_valence[pick], zero)
         moves = np.append(self._moves[pick], zero)
         parts = THREADS if m >= THREAD_MIN_VERTICES else 1
         cuts = np.linspace(0, m + 1, parts + 1).astype(np.int64)
         blocks = [_Block(int(lo), int(hi), [np.ascontiguousarray(sl[lo:hi]) for sl in slots],
-                         [np.ascontiguousarray(va[lo:hi]) for va in valid], inv[lo:hi].copy(), moves[lo:hi].copy(),
+                         [None if va is None else np.ascontiguousarray(va[lo:hi]) for va in valid],
+                         inv[lo:hi].copy(), moves[lo:hi].copy(),
                          whole=parts == 1, zero_column=hi == m + 1)
                   for lo, hi in zip(cuts[:-1], cuts[1:])]
         verts = np.arange(n) if rows is None else rows
@@ -234,8 +236,11 @@ class Smoother:
 
     # -- public -------------------------------------------------------------------------------
 
-    def smooth(self, positions, settings: SmoothSettings, weight=None, rest=None, on_iteration=None) -> np.ndarray:
+    def smooth(self, positions, settings: SmoothSettings, weight=None, rest=None, on_iteration=None,
+               plain_first: int = 0) -> np.ndarray:
         """Smoothed copy of ``positions`` (V, 3) float32; ``weight`` (V,) in [0, 1] blends per vertex.
+        With ``chebyshev``, the first ``plain_first`` iterations are plain steps (``on_iteration``
+        sees their exact results) and only the rest is accelerated.
 
         ``on_iteration(k, x)`` runs after iteration k (0-based) with the current positions as a
         (3, V) float32 array that it may change in place (collision resolution hooks in here).
@@ -246,15 +251,16 @@ class Smoother:
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
             return self._delta_mush(p_o, self._positions(rest, "rest"), settings, w, on_iteration)
-        return self._iterate(p_o, settings, w, on_iteration).T.copy()
+        return self._iterate(p_o, settings, w, on_iteration, plain_first).T.copy()
 
     # -- the loop -----------------------------------------------------------------------------
 
-    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None) -> np.ndarray:
+    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None, plain_first=0) -> np.ndarray:
         """Run the iterations on (V, 3) input; returns the (3, V) result (a view when whole)."""
         orig = np.ascontiguousarray(p_o.T)
         steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
-        reg = self._all if (w is None or on_iteration is not None) else self._region(w, len(steps))
+        reg = (self._all if (w is None or on_iteration is not None)
+               else self._region(w, len(steps), settings.method == "FUJIWARA"))
         m = reg.m
         x = np.zeros((3, m + 1), dtype=np.float32)
         x[:, :m] = orig if reg.rows is None else orig[:, reg.rows]
@@ -263,70 +269,70 @@ class Smoother:
         fujiwara = settings.method == "FUJIWARA"
         slide = settings.boundary == "SLIDE" and reg.chain.size > 0
         boundary = self._boundary_segments(start, reg) if slide else None
-        plan = chebyshev.plan(settings.iterations, settings.lam) if settings.chebyshev else None
+        plan = None
+        if settings.chebyshev and settings.iterations > plain_first:
+            plan = chebyshev.plan(settings.iterations - plain_first, settings.lam)
         blend = fused = apart = None
         if w is not None:
             w = w if reg.rows is None else w[reg.rows]
             blend, fused, apart = self._blend_plan(w, start, reg, settings, slide, partial_ok=plan is None)
+        plain = settings.iterations if plan is None else plain_first
+        for k in range(plain):
+            for s in steps:
+                if fujiwara:
+                    self._fujiwara_step(x, s, y, reg)
+                else:
+                    self._uniform_step(x, s, y, reg, fused)
+                if slide:
+                    self._boundary_step(x, s, fujiwara, y, reg)
+                x, y = y, x
+            if slide:
+                self._project_to_boundary(x, reg, boundary)
+            if w is not None:
+                cols, w_c, keep_c = apart if fused is not None else blend
+                if cols is None:
+                    np.multiply(x, w_c, out=x)
+                    np.add(x, keep_c, out=x)
+                elif cols.size:
+                    x[:, cols] = x[:, cols] * w_c + keep_c
+            if on_iteration is not None:
+                on_iteration(k, x[:, :m])
         if plan is not None:
-            x = self._chebyshev_loop(x, y, reg, settings.lam, plan[0], fused, apart, boundary, on_iteration)
+            x = self._chebyshev_loop(x, y, reg, settings.lam, plan[0], fused, apart, boundary, on_iteration, plain)
             loose = self.topo.loose if reg.rows is None else self.topo.loose[reg.rows]
             held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
             x[:, held] = start[:, held]
-        else:
-            for k in range(settings.iterations):
-                for s in steps:
-                    if fujiwara:
-                        self._fujiwara_step(x, s, y, reg)
-                    else:
-                        self._uniform_step(x, s, y, reg, fused)
-                    if slide:
-                        self._boundary_step(x, s, fujiwara, y, reg)
-                    x, y = y, x
-                if slide:
-                    self._project_to_boundary(x, reg, boundary)
-                if w is not None:
-                    cols, w_c, keep_c = apart if fused is not None else blend
-                    if cols is None:
-                        np.multiply(x, w_c, out=x)
-                        np.add(x, keep_c, out=x)
-                    elif cols.size:
-                        x[:, cols] = x[:, cols] * w_c + keep_c
-                if on_iteration is not None:
-                    on_iteration(k, x[:, :m])
         if reg.rows is None:
             return x[:, :m]
         out = orig.copy()
         out[:, reg.rows] = x[:, :m]
         return out
 
-    def _chebyshev_loop(self, x, y, reg: _Region, lam, coeffs, fused, apart, boundary, on_iteration):
-        """The steps of ``chebyshev``: x_{k+1} = c_g G(x_k) + c_x x_k + c_o x_{k-1}, with G the
-        blended step. The blocks combine their own columns while they are in cache; the columns
-        computed after them (high valence, sliding boundary) are blended and combined apart.
-        Returns the (3, m + 1) result."""
+    def _chebyshev_loop(self, x, y, reg: _Region, lam, coeffs, fused, apart, boundary, on_iteration, k0=0):
+        """The steps of ``chebyshev``: d = c_r (G(x) - x) + c_d d, x += d, with G the blended step.
+        The blocks update their own columns while they are in cache; the columns computed after
+        them (high valence, sliding boundary) are blended and updated apart. ``on_iteration``
+        sees the steps as iterations k0, k0 + 1, ... Returns the (3, m + 1) result."""
         m = reg.m
-        older = np.zeros_like(x)
-        pushed = np.empty_like(x) if on_iteration is not None else None
+        d = np.zeros_like(x)
         cols = apart[0] if apart is not None else np.union1d(reg.high, reg.chain[:0] if boundary is None else reg.chain)
-        for k, c in enumerate(coeffs):
-            c = tuple(np.float32(v) for v in c)
-            self._uniform_step(x, lam, y, reg, fused, (older, c))
+        for k, (c_r, c_d) in enumerate(coeffs):
+            c_r, c_d = np.float32(c_r), np.float32(c_d)
+            d_cols = d[:, cols]  # a copy: the blocks update d for these columns with a wrong G
+            self._uniform_step(x, lam, y, reg, fused, (d, c_r, c_d))
             if boundary is not None:
                 self._boundary_step(x, lam, False, y, reg)
             if cols.size:
                 g = y[:, cols]
                 if apart is not None:
                     g = g * apart[1] + apart[2]
-                y[:, cols] = c[0] * g + c[1] * x[:, cols] + c[2] * older[:, cols]
-            x, y, older = y, older, x
+                d[:, cols] = c_r * (g - x[:, cols]) + c_d * d_cols
+                y[:, cols] = x[:, cols] + d[:, cols]
+            x, y = y, x
             if boundary is not None:
                 self._project_to_boundary(x, reg, boundary)
             if on_iteration is not None:
-                np.copyto(pushed, x)
-                on_iteration(k, x[:, :m])
-                np.subtract(x, pushed, out=pushed)  # what the hook moved, it moved in x_k too:
-                np.add(older, pushed, out=older)    # the recurrence's momentum does not carry it on
+                on_iteration(k0 + k, x[:, :m])
         return x
 
     @staticmethod
@@ -354,16 +360,16 @@ class Smoother:
         cols = np.union1d(reg.high, reg.chain if slide else np.zeros(0, np.int64))
         return blend, fused, (cols, w_r[cols], keep[:, cols])
 
-    def _region(self, w, rings: int = 1) -> _Region:
+    def _region(self, w, rings: int = 1, with_valid: bool = True) -> _Region:
         active = w > 0
         if active.sum() > REGION_FRACTION * self.n:
             return self._all
-        return self._make_region(np.flatnonzero(ring_distance(self.topo, active, rings) >= 0))
+        return self._make_region(np.flatnonzero(ring_distance(self.topo, active, rings) >= 0), with_valid)
 
     def _uniform_step(self, x, s, out, reg: _Region, fused=None, combine=None):
         """out = x + s (mean of neighbours - x), for the region's vertices; ``fused``: per block,
-        (a w, b w, keep) of a blended step (see _blend_plan); ``combine``: (older, (c_g, c_x,
-        c_o)) makes it c_g out + c_x x + c_o older (see _chebyshev_loop)."""
+        (a w, b w, keep) of a blended step (see _blend_plan); ``combine``: (d, c_r, c_d) makes it
+        a Chebyshev step, d = c_r (out - x) + c_d d, out = x + d (see _chebyshev_loop)."""
 
         def block_step(item):
             blk, blended = item
@@ -380,12 +386,13 @@ class Smoother:
             if keep is not None:
                 np.add(acc, keep, out=acc)
             if combine is not None:
-                older, (c_g, c_x, c_o) = combine
-                np.multiply(acc, c_g, out=acc)
-                np.multiply(blk.current(x), c_x, out=tmp)
-                np.add(acc, tmp, out=acc)
-                np.multiply(blk.current(older), c_o, out=tmp)
-                np.add(acc, tmp, out=acc)
+                d, c_r, c_d = combine
+                cur, dv = blk.current(x), blk.current(d)
+                np.subtract(acc, cur, out=acc)
+                np.multiply(acc, c_r, out=acc)
+                np.multiply(dv, c_d, out=dv)
+                np.add(dv, acc, out=dv)
+                np.add(cur, dv, out=acc)
             blk.store(acc, out)
 
         run_parallel(block_step, list(zip(reg.blocks, fused or [None] * len(reg.blocks))))

@@ -57,7 +57,7 @@ class Topology:
     def n_faces(self) -> int:
         return int(self.face_start.shape[0])
 
-    @property
+    @cached_property
     def boundary_chain(self) -> np.ndarray:
         """Boundary vertices with exactly two boundary neighbours (they can slide)."""
         return self.boundary & (self.boundary_nbrs[:, 0] >= 0)
