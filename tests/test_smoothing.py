@@ -287,21 +287,22 @@ def test_vertex_normals_match_a_direct_area_weighted_sum(kind):
     assert np.abs(ours - ref).max() < 1e-5
 
 
-@pytest.mark.parametrize("method", ["LAPLACIAN", "FUJIWARA", "TAUBIN"])
-def test_threaded_blocks_give_bit_identical_results(method, monkeypatch):
+@pytest.mark.parametrize("method,chebyshev", [("LAPLACIAN", False), ("LAPLACIAN", True), ("FUJIWARA", False), ("TAUBIN", False)])
+def test_blocks_and_threads_give_bit_identical_results(method, chebyshev, monkeypatch):
     import foldsmooth_addon.core.smoothing as sm
     pos, faces = fan(64)
     pos = pos + RNG.normal(0, 0.03, pos.shape).astype(np.float32)
     fs, fz, cv = lists_to_polygons(faces)
     topo = Topology.from_polygons(len(pos), fs, fz, cv)
-    s = SmoothSettings(method, iterations=5, boundary="SLIDE")
+    s = SmoothSettings(method, iterations=12, boundary="SLIDE", chebyshev=chebyshev)
     w = np.linspace(0, 1, len(pos)).astype(np.float32)
     single = Smoother(topo)
     assert len(single._all.blocks) == 1
     monkeypatch.setattr(sm, "THREAD_MIN_VERTICES", 0)
     monkeypatch.setattr(sm, "THREADS", 3)
+    monkeypatch.setattr(sm, "BLOCK_COLUMNS", 20)
     threaded = Smoother(topo)
-    assert len(threaded._all.blocks) == 3
+    assert len(threaded._all.blocks) == 7 and len(threaded._all.groups) == 3
     for weight in (None, w):
         assert np.array_equal(threaded.smooth(pos, s, weight=weight), single.smooth(pos, s, weight=weight))
 

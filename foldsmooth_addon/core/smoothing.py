@@ -150,6 +150,7 @@ class _Region:
     rows: np.ndarray | None  # the vertex of each column; None: every vertex, in order
     m: int
     blocks: list
+    groups: list  # the blocks (indices) each thread computes, in order
     chain: np.ndarray  # columns of sliding boundary vertices, and of their two boundary neighbours
     chain_a: np.ndarray
     chain_b: np.ndarray
@@ -167,6 +168,10 @@ PARTIAL_FRACTION = 0.05
 #: Regions with at least this many vertices split each step over worker threads (numpy releases
 #: the GIL in np.take, whose gathers then overlap on separate cores).
 THREAD_MIN_VERTICES = 40_000
+#: A step works through a region in blocks of at most this many columns, so that all of one
+#: block's operations stay in the core's cache (measured: 13-16 % less time per step at 100k
+#: vertices than one block, on one thread; much smaller blocks cost more in Python).
+BLOCK_COLUMNS = 16_384
 THREADS = max(1, min(4, os.cpu_count() or 1))
 _pool: ThreadPoolExecutor | None = None
 
@@ -182,6 +187,12 @@ def run_parallel(fn, items) -> list:
     futures = [_pool.submit(fn, item) for item in items[1:]]
     first = fn(items[0])
     return [first] + [future.result() for future in futures]
+
+
+def _run_blocks(fn, reg: _Region, extra=None):
+    """``fn(block, extra[i])`` for every block of the region, each thread through its group."""
+    extra = extra or [None] * len(reg.blocks)
+    run_parallel(lambda group: [fn(reg.blocks[i], extra[i]) for i in group], reg.groups)
 
 
 class Smoother:
@@ -217,7 +228,8 @@ class Smoother:
         valid = [np.append(va[pick], zero) for va in self._valid] if with_valid else [None] * len(slots)
         inv = np.append(self._inv_valence[pick], zero)
         moves = np.append(self._moves[pick], zero)
-        parts = THREADS if m >= THREAD_MIN_VERTICES else 1
+        parts = max(1, -(-(m + 1) // BLOCK_COLUMNS))
+        threads = min(THREADS if m >= THREAD_MIN_VERTICES else 1, parts)
         cuts = np.linspace(0, m + 1, parts + 1).astype(np.int64)
         blocks = [_Block(int(lo), int(hi), [np.ascontiguousarray(sl[lo:hi]) for sl in slots],
                          [None if va is None else np.ascontiguousarray(va[lo:hi]) for va in valid],
@@ -229,7 +241,8 @@ class Smoother:
         hv = topo.high_verts
         which = np.flatnonzero(np.isin(hv, verts, assume_unique=True)) if rows is not None else np.arange(hv.size)
         lists, lengths = topo.high_lists(which)
-        return _Region(rows, m, blocks, local[chain], local[topo.boundary_nbrs[chain, 0]],
+        groups = [list(g) for g in np.array_split(np.arange(parts), threads)]
+        return _Region(rows, m, blocks, groups, local[chain], local[topo.boundary_nbrs[chain, 0]],
                        local[topo.boundary_nbrs[chain, 1]], local[hv[which]], local[lists],
                        np.repeat(local[hv[which]], lengths), np.cumsum(lengths) - lengths,
                        (1.0 / np.maximum(topo.valence[hv[which]], 1)).astype(np.float32))
@@ -371,8 +384,7 @@ class Smoother:
         (a w, b w, keep) of a blended step (see _blend_plan); ``combine``: (d, c_r, c_d) makes it
         a Chebyshev step, d = c_r (out - x) + c_d d, out = x + d (see _chebyshev_loop)."""
 
-        def block_step(item):
-            blk, blended = item
+        def block_step(blk: _Block, blended):
             acc = blk.target(out)
             tmp = blk.scratch("tmp", acc.shape)
             np.take(x, blk.slots[0], axis=1, out=acc, mode="clip")
@@ -395,7 +407,7 @@ class Smoother:
                 np.add(cur, dv, out=acc)
             blk.store(acc, out)
 
-        run_parallel(block_step, list(zip(reg.blocks, fused or [None] * len(reg.blocks))))
+        _run_blocks(block_step, reg, fused)
         if reg.high.size:
             hv = reg.high
             mean = np.add.reduceat(x[:, reg.high_lists], reg.high_starts, axis=1) * reg.high_inv
@@ -404,7 +416,7 @@ class Smoother:
     def _fujiwara_step(self, x, s, out, reg: _Region):
         """out = x + s (Σ w_j x_j / Σ w_j - x) with w_j = 1 / |x_j - x|, from the current x."""
 
-        def block_step(blk: _Block):
+        def block_step(blk: _Block, _):
             cur = blk.current(x)
             m = blk.size
             acc = blk.target(out)
@@ -429,7 +441,7 @@ class Smoother:
             np.add(acc, cur, out=acc)
             blk.store(acc, out)
 
-        run_parallel(block_step, reg.blocks)
+        _run_blocks(block_step, reg)
         if reg.high.size:
             hv = reg.high
             dh = x[:, reg.high_lists] - x[:, reg.high_src]
