@@ -46,12 +46,13 @@ import bench_common as bc
 #: FoldSmooth method -> Corrective Smooth smooth_type it is compared with.
 CS_PARTNER = {
     "LAPLACIAN": "SIMPLE",
+    "LAPLACIAN_CHEBYSHEV": "SIMPLE",  # Laplacian with chebyshev=True: N iterations' effect in fewer steps
     "FUJIWARA": "LENGTH_WEIGHTED",
     "TAUBIN": "SIMPLE",
     "DELTA_MUSH": "SIMPLE",
 }
 #: Which Corrective Smooth mode is like-for-like: plain smoothing, or its delta mush.
-LIKE_FOR_LIKE = {"LAPLACIAN": "only", "FUJIWARA": "only", "TAUBIN": "only", "DELTA_MUSH": "full"}
+LIKE_FOR_LIKE = {"LAPLACIAN": "only", "LAPLACIAN_CHEBYSHEV": "only", "FUJIWARA": "only", "TAUBIN": "only", "DELTA_MUSH": "full"}
 N_FRAMES = 20
 
 
@@ -62,8 +63,9 @@ def parse_args(argv):
     ap.add_argument("--iterations", default="1,10,50", help="iteration counts; default 1,10,50")
     ap.add_argument("--repeats", type=int, default=7, help="rounds: timed runs per case, interleaved (median); default 7")
     ap.add_argument("--quick", action="store_true", help="small run: sizes 2.5k,10k and 3 repeats")
-    ap.add_argument("--methods", default="LAPLACIAN,FUJIWARA,TAUBIN,DELTA_MUSH",
-                    help="comma-separated FoldSmooth methods; default all four")
+    ap.add_argument("--methods", default="LAPLACIAN,LAPLACIAN_CHEBYSHEV,FUJIWARA,TAUBIN,DELTA_MUSH",
+                    help="comma-separated FoldSmooth methods (LAPLACIAN_CHEBYSHEV: Laplacian with chebyshev=True); "
+                         "default all five")
     ap.add_argument("--json", type=Path, help="also write the results to this JSON file")
     args = ap.parse_args(argv)
     if args.quick:
@@ -181,7 +183,9 @@ class Bench:
         """Read the evaluated mesh, smooth, write the output mesh, update it, re-evaluate."""
         from foldsmooth_addon.core.smoothing import SmoothSettings
 
-        settings = SmoothSettings(method=method, iterations=iterations)
+        accelerated = method == "LAPLACIAN_CHEBYSHEV"
+        settings = SmoothSettings(method="LAPLACIAN" if accelerated else method, iterations=iterations,
+                                  chebyshev=accelerated)
         rest = self.rest if method == "DELTA_MUSH" else None
         attr = self.out_mesh.attributes["position"].data
         last = {}

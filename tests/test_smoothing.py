@@ -338,3 +338,25 @@ def test_face_normals_are_the_sums_of_the_fan_triangle_normals(kind):
     ref = np.array([sum(np.cross(p[f[k]] - p[f[0]], p[f[k + 1]] - p[f[0]]) for k in range(1, len(f) - 1)) for f in faces])
     ours = face_normals_t(topo, np.ascontiguousarray(pos.T)).T
     assert np.abs(ours - ref).max() < 1e-5 * np.abs(ref).max()
+
+
+def test_thread_choice_keeps_the_faster_way_and_looks_again():
+    from foldsmooth_addon.core.smoothing import _ThreadChoice
+
+    choice = _ThreadChoice()
+    kind = ("LAPLACIAN", False)
+    cost = {True: 2.0, False: 1.0}  # threads lose here (busy cores)
+    picks = []
+    for _ in range(64):
+        way = choice.use_threads(kind)
+        picks.append(way)
+        choice.record(kind, way, cost[way])
+    assert picks[:4].count(True) == 2 and picks[:4].count(False) == 2  # both ways timed first
+    later = picks[4:]
+    assert later.count(True) == len([r for r in range(5, 65) if r % _ThreadChoice.TRY_EVERY == 0])
+    cost = {True: 0.5, False: 1.0}  # the cores free up: threads win from the next looks on
+    for _ in range(64):
+        way = choice.use_threads(kind)
+        choice.record(kind, way, cost[way])
+    assert sum(choice.use_threads(kind) for _ in range(15)) >= 14
+    assert choice.use_threads(("FUJIWARA", False)) is True  # another kind of step is timed afresh

@@ -9,6 +9,7 @@ padding slots of the neighbour table point at it, so a neighbour sum needs no ma
 from __future__ import annotations
 
 import os
+import time
 import weakref
 import zlib
 from concurrent.futures import ThreadPoolExecutor
@@ -189,10 +190,43 @@ def run_parallel(fn, items) -> list:
     return [first] + [future.result() for future in futures]
 
 
-def _run_blocks(fn, reg: _Region, extra=None):
-    """``fn(block, extra[i])`` for every block of the region, each thread through its group."""
+def _run_blocks(fn, reg: _Region, extra=None, threaded=True):
+    """``fn(block, extra[i])`` for every block of the region, each thread through its group (or
+    all of them on this thread)."""
     extra = extra or [None] * len(reg.blocks)
-    run_parallel(lambda group: [fn(reg.blocks[i], extra[i]) for i in group], reg.groups)
+    groups = reg.groups if threaded else [[i for g in reg.groups for i in g]]
+    run_parallel(lambda group: [fn(reg.blocks[i], extra[i]) for i in group], groups)
+
+
+class _ThreadChoice:
+    """Whether the worker threads pay off now. Where the other cores are busy (a shared machine,
+    a farm node running other jobs) handing half of each step to another thread costs more than
+    it saves, so the loop times its threaded runs both ways now and then, per kind of step, and
+    keeps the faster way. The results are the same bit for bit either way."""
+
+    TRY_EVERY = 16  # every this many runs, the other way once more
+    KEEP = 5  # the costs remembered per way
+
+    def __init__(self):
+        self.cost: dict = {}
+        self.runs = 0
+
+    def use_threads(self, kind) -> bool:
+        self.runs += 1
+        ways = {way: self.cost.get((kind, way), []) for way in (True, False)}
+        untried = [way for way, seen in ways.items() if len(seen) < 2]
+        if untried:
+            return untried[0]
+        best = min(ways, key=lambda way: float(np.median(ways[way])))
+        return (not best) if self.runs % self.TRY_EVERY == 0 else best
+
+    def record(self, kind, threaded: bool, seconds_per_column_step: float):
+        seen = self.cost.setdefault((kind, threaded), [])
+        seen.append(seconds_per_column_step)
+        del seen[:-self.KEEP]
+
+
+_threads = _ThreadChoice()
 
 
 class Smoother:
@@ -210,6 +244,7 @@ class Smoother:
         self._moves = in_table.astype(np.float32)  # loose and high-valence vertices: handled apart
         self._all = self._make_region(None)
         self._rest_cache = None
+        self._threaded = False  # this run's choice (see _ThreadChoice)
 
     def _make_region(self, rows, with_valid=True) -> _Region:
         """The tables of a region (None: every vertex) in its own column numbering; only
@@ -290,6 +325,18 @@ class Smoother:
             w = w if reg.rows is None else w[reg.rows]
             blend, fused, apart = self._blend_plan(w, start, reg, settings, slide, partial_ok=plan is None)
         plain = settings.iterations if plan is None else plain_first
+        kind = (settings.method, plan is not None)
+        self._threaded = len(reg.groups) > 1 and _threads.use_threads(kind)
+        hook_seconds = [0.0]
+        if on_iteration is not None and len(reg.groups) > 1:  # the hook's time is not the loop's
+            hook = on_iteration
+
+            def on_iteration(k, xv):
+                t = time.perf_counter()
+                hook(k, xv)
+                hook_seconds[0] += time.perf_counter() - t
+
+        t0 = time.perf_counter()
         for k in range(plain):
             for s in steps:
                 if fujiwara:
@@ -312,6 +359,11 @@ class Smoother:
                 on_iteration(k, x[:, :m])
         if plan is not None:
             x = self._chebyshev_loop(x, y, reg, settings.lam, plan[0], fused, apart, boundary, on_iteration, plain)
+        if len(reg.groups) > 1:
+            steps_run = plain + (len(plan[0]) if plan is not None else 0)
+            loop_seconds = time.perf_counter() - t0 - hook_seconds[0]
+            _threads.record(kind, self._threaded, loop_seconds / max(steps_run * m, 1))
+        if plan is not None:
             loose = self.topo.loose if reg.rows is None else self.topo.loose[reg.rows]
             held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
             x[:, held] = start[:, held]
@@ -407,7 +459,7 @@ class Smoother:
                 np.add(cur, dv, out=acc)
             blk.store(acc, out)
 
-        _run_blocks(block_step, reg, fused)
+        _run_blocks(block_step, reg, fused, self._threaded)
         if reg.high.size:
             hv = reg.high
             mean = np.add.reduceat(x[:, reg.high_lists], reg.high_starts, axis=1) * reg.high_inv
@@ -441,7 +493,7 @@ class Smoother:
             np.add(acc, cur, out=acc)
             blk.store(acc, out)
 
-        _run_blocks(block_step, reg)
+        _run_blocks(block_step, reg, None, self._threaded)
         if reg.high.size:
             hv = reg.high
             dh = x[:, reg.high_lists] - x[:, reg.high_src]
