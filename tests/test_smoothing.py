@@ -360,3 +360,26 @@ def test_thread_choice_keeps_the_faster_way_and_looks_again():
         choice.record(kind, way, cost[way])
     assert sum(choice.use_threads(kind) for _ in range(15)) >= 14
     assert choice.use_threads(("FUJIWARA", False)) is True  # another kind of step is timed afresh
+
+
+@pytest.mark.parametrize("chebyshev", [False, True])
+def test_shifted_slices_give_the_gathers_results_bit_for_bit(chebyshev, monkeypatch):
+    """A grid-ordered mesh reads most neighbours as shifted slices; the results are the gathers'."""
+    import foldsmooth_addon.core.smoothing as sm
+    pos, fs, fz, cv = grid(47, 31, z=lambda x, y: 0.03 * np.sin(40 * x) * np.cos(33 * y))
+    pos = pos + RNG.normal(0, 0.002, pos.shape).astype(np.float32)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    w = np.clip(RNG.uniform(-0.5, 1.5, len(pos)), 0, 1).astype(np.float32)
+    blob = np.clip(1.5 - 12 * np.linalg.norm(pos[:, :2] - [0.4, 0.3], axis=1), 0, 1).astype(np.float32)
+    assert 0.05 < (blob > 0).mean() < 0.3  # smoothed as a compact region of its own
+    monkeypatch.setattr(sm, "BLOCK_COLUMNS", 300)  # several blocks, with offsets across their edges
+    shifted = Smoother(topo)
+    planned = [sh for blk in shifted._all.blocks for sh in blk.shifts]
+    assert sum(sh is not None for sh in planned) == len(planned)  # every slot of this grid shifts
+    monkeypatch.setattr(sm, "SHIFT_FRACTION", 2.0)
+    gathered = Smoother(topo)
+    assert all(sh is None for blk in gathered._all.blocks for sh in blk.shifts)
+    for boundary in ("FREE", "SLIDE"):
+        s = SmoothSettings("LAPLACIAN", iterations=20, boundary=boundary, chebyshev=chebyshev)
+        for weight in (None, w, blob):
+            assert np.array_equal(shifted.smooth(pos, s, weight=weight), gathered.smooth(pos, s, weight=weight))
