@@ -24,8 +24,9 @@ modifier really recomputes. Both sides are timed in the same process:
 All cases of a size are timed in ``--repeats`` rounds, each round in a shuffled order, and every
 timed run follows one untimed run of the same case on another frame; the tables give medians.
 Checks (printed last; exit status 1 if one fails): every timed run produced a different output
-from the run before it, the modifier changes the mesh, its cost grows with iterations, and the
-output object's evaluated positions are FoldSmooth's result. Nothing here is a test: the numbers
+from the run before it, the modifier changes the mesh, and the output object's evaluated
+positions are FoldSmooth's result; that the modifier's cost grows with iterations is printed too,
+as a warning only (it is a timing). Nothing here is a test: the numbers
 are reported, not judged.
 """
 
@@ -454,8 +455,9 @@ def report(results, args):
     scales = all(res["cs_scales"] for res in results)
     lines.append(f"checks: FoldSmooth output written and evaluated: {fs_ok}; Corrective Smooth output changed "
                  f"on every timed frame and differs from the unsmoothed mesh: {cs_ok}; "
-                 f"its cost grows with iterations: {scales}")
-    return "\n".join(lines), info, fs_ok and cs_ok and scales
+                 f"its cost grows with iterations: {scales}"
+                 + ("" if scales else " (a timing, so only a warning: small meshes and few rounds are noisy)"))
+    return "\n".join(lines), info, fs_ok and cs_ok
 
 
 def main(argv=None):

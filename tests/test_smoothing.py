@@ -366,6 +366,7 @@ def test_thread_choice_keeps_the_faster_way_and_looks_again():
 def test_shifted_slices_give_the_gathers_results_bit_for_bit(chebyshev, monkeypatch):
     """A grid-ordered mesh reads most neighbours as shifted slices; the results are the gathers'."""
     import foldsmooth_addon.core.smoothing as sm
+    import foldsmooth_addon.core.stencil as st
     pos, fs, fz, cv = grid(47, 31, z=lambda x, y: 0.03 * np.sin(40 * x) * np.cos(33 * y))
     pos = pos + RNG.normal(0, 0.002, pos.shape).astype(np.float32)
     topo = Topology.from_polygons(len(pos), fs, fz, cv)
@@ -374,11 +375,11 @@ def test_shifted_slices_give_the_gathers_results_bit_for_bit(chebyshev, monkeypa
     assert 0.05 < (blob > 0).mean() < 0.3  # smoothed as a compact region of its own
     monkeypatch.setattr(sm, "BLOCK_COLUMNS", 300)  # several blocks, with offsets across their edges
     shifted = Smoother(topo)
-    planned = [sh for blk in shifted._all.blocks for sh in blk.shifts]
-    assert sum(sh is not None for sh in planned) == len(planned)  # every slot of this grid shifts
-    monkeypatch.setattr(sm, "SHIFT_FRACTION", 2.0)
+    planned = [plan for blk in shifted._all.blocks for plan in blk.stencil.plans]
+    assert all(plan is not None for plan in planned)  # every slot of this grid shifts
+    monkeypatch.setattr(st, "SHIFT_FRACTION", 2.0)
     gathered = Smoother(topo)
-    assert all(sh is None for blk in gathered._all.blocks for sh in blk.shifts)
+    assert all(plan is None for blk in gathered._all.blocks for plan in blk.stencil.plans)
     for boundary in ("FREE", "SLIDE"):
         s = SmoothSettings("LAPLACIAN", iterations=20, boundary=boundary, chebyshev=chebyshev)
         for weight in (None, w, blob):

@@ -12,6 +12,7 @@ import weakref
 
 import numpy as np
 
+from .stencil import Stencil
 from .topology import Topology
 
 #: Seed sets larger than this fraction of the mesh are grown and smoothed by whole-mesh passes,
@@ -49,9 +50,7 @@ def _ring_distance_dense(topo: Topology, seeds, rings, dist):
     reached = np.zeros(n + 1, dtype=bool)  # entry n: the padding of the neighbour columns
     reached[:n] = seeds
     for r in range(1, rings + 1):
-        grown = reached[:n].copy()
-        for col in whole._cols:
-            grown |= np.take(reached, col, mode="clip")
+        grown = whole.stencil.any(reached, reached[:n].copy())
         if whole._high.size:
             grown[whole._high] |= np.logical_or.reduceat(reached[whole._high_lists], whole._high_starts)
         new = grown & (dist < 0)
@@ -82,6 +81,7 @@ class RegionSmoother:
         table = slot[topo.padded_nbrs[rows]]
         table = np.where(table >= 0, table, r)  # column r of the field holds zero
         self._cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
+        self.stencil = Stencil(self._cols, 0, r + 1)
         # high-valence rows have no table entries: their full neighbour lists, concatenated
         high = np.flatnonzero(np.isin(rows, topo.high_verts))
         nbrs, lengths = topo.high_lists(np.searchsorted(topo.high_verts, rows[high]))
@@ -114,10 +114,7 @@ class RegionSmoother:
         a = np.empty((c, r), dtype=np.float32)
         t = np.empty((c, r), dtype=np.float32)
         for _ in range(iterations):
-            np.take(f, self._cols[0], axis=1, out=a, mode="clip")
-            for col in self._cols[1:]:
-                np.take(f, col, axis=1, out=t, mode="clip")
-                a += t
+            self.stencil.sum(f, a, t)
             if self._high.size:
                 a[:, self._high] = np.add.reduceat(f[:, self._high_lists], self._high_starts, axis=1)
             a *= self._inv

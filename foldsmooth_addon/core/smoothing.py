@@ -20,6 +20,7 @@ import numpy as np
 from . import chebyshev
 from .fields import ring_distance
 from .geometry import normalized, vertex_normals
+from .stencil import Stencil
 from .topology import Topology
 
 METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH")
@@ -94,27 +95,7 @@ class _Block:
     whole: bool = False  # the only block: compute straight into the output
     zero_column: bool = False  # its last column is the zero column, which must stay zero
     coeffs: dict = field(default_factory=dict)
-    shifts: list = field(default_factory=list)  # per slot: None (gather) or a shift (see _shift)
-
-    def neighbour_sum(self, x, acc, tmp):
-        """acc = Σ over the slots of x[:, slot]: a gather per slot, or for a slot whose neighbours
-        sit at a fixed column offset (grid-ordered meshes) a shifted slice of x, with its other
-        columns gathered. The same sums in the same order either way, so bit for bit the same."""
-        for k, (idx, shift) in enumerate(zip(self.slots, self.shifts or [None] * len(self.slots))):
-            if shift is None:
-                np.take(x, idx, axis=1, out=acc if k == 0 else tmp, mode="clip")
-                if k:
-                    np.add(acc, tmp, out=acc)
-                continue
-            off, a, b, exc = shift
-            src = x[:, self.lo + a + off:self.lo + b + off]
-            saved = acc[:, exc] if k else None
-            if k:
-                np.add(acc[:, a:b], src, out=acc[:, a:b])
-            else:
-                acc[:, a:b] = src
-            if exc.size:
-                acc[:, exc] = x[:, idx[exc]] if k == 0 else saved + x[:, idx[exc]]
+    stencil: Stencil | None = None  # the slots' neighbour sums (set by _make_region)
 
     def step_coeffs(self, s):
         """(a, b) with S(x) = a · Σ neighbours + b · x for a uniform step of size s."""
@@ -155,24 +136,6 @@ class _Block:
             setattr(self, key, buf)
         return buf
 
-    def plan_shifts(self, m: int):
-        """Which slots are shifted slices of x (see neighbour_sum): the ones whose neighbour
-        column is the own column plus a fixed offset for at least SHIFT_FRACTION of the block."""
-        cols = np.arange(self.lo, self.hi)
-        self.shifts = []
-        for idx in self.slots:
-            off = idx - cols
-            guess = int(np.median(off))
-            a = max(0, -guess - self.lo)
-            b = min(self.size, m + 1 - guess - self.lo)
-            match = off == guess
-            if a >= b or np.count_nonzero(match) < SHIFT_FRACTION * self.size:
-                self.shifts.append(None)
-                continue
-            match[:a] = False
-            match[b:] = False
-            self.shifts.append((guess, a, b, np.flatnonzero(~match)))
-
     def store(self, acc, out):
         if not self.whole:
             out[:, self.lo:self.hi] = acc
@@ -208,9 +171,6 @@ PARTIAL_FRACTION = 0.05
 #: Regions with at least this many vertices split each step over worker threads (numpy releases
 #: the GIL in np.take, whose gathers then overlap on separate cores).
 THREAD_MIN_VERTICES = 40_000
-#: A slot whose neighbours sit at one fixed column offset for at least this fraction of a block
-#: is read as a shifted slice, not gathered (see _Block.neighbour_sum).
-SHIFT_FRACTION = 0.75
 #: A step works through a region in blocks of at most this many columns, so that all of one
 #: block's operations stay in the core's cache (measured: 13-16 % less time per step at 100k
 #: vertices than one block, on one thread; much smaller blocks cost more in Python).
@@ -314,7 +274,7 @@ class Smoother:
                          whole=parts == 1, zero_column=hi == m + 1)
                   for lo, hi in zip(cuts[:-1], cuts[1:])]
         for blk in blocks:
-            blk.plan_shifts(m)
+            blk.stencil = Stencil(blk.slots, blk.lo, m + 1)
         verts = np.arange(n) if rows is None else rows
         chain = verts[topo.boundary_chain[verts]]
         hv = topo.high_verts
@@ -483,7 +443,7 @@ class Smoother:
         def block_step(blk: _Block, blended):
             acc = blk.target(out)
             tmp = blk.scratch("tmp", acc.shape)
-            blk.neighbour_sum(x, acc, tmp)
+            blk.stencil.sum(x, acc, tmp)
             a, b, keep = (*blk.step_coeffs(s), None) if blended is None else blended
             np.multiply(acc, a, out=acc)
             np.multiply(blk.current(x), b, out=tmp)
