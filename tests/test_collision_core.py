@@ -212,9 +212,9 @@ def sheet_over(kind, n=28, z=None, half=0.8):
     return pos.astype(np.float32), Topology.from_polygons(len(pos), fs, fz, cv)
 
 
-def run_layer(topo, pos, bodies, settings, iterations=20):
+def run_layer(topo, pos, bodies, settings, iterations=20, chebyshev=False):
     resolver = CollisionResolver(topo, bodies, settings)
-    out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5),
+    out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5, chebyshev=chebyshev),
                                 on_iteration=resolver.on_iteration)
     return resolver.final(out), resolver
 
@@ -265,20 +265,25 @@ def draped_sheet(n=30, half=1.6, radius=1.0, gap=0.01):
     return pos.astype(np.float32), Topology.from_polygons(len(pos), fs, fz, cv)
 
 
-def test_offset_smoothing_is_smoother_than_a_naive_push():
+@pytest.mark.parametrize("chebyshev", [False, True])
+def test_offset_smoothing_is_smoother_than_a_naive_push(chebyshev):
     """Smoothing sinks the draped cap into the sphere. Naive: the same smoothing without collision,
-    then the vertices inside pushed to the surface + thickness. Ours is smoother there."""
+    then the vertices inside pushed to the surface + thickness. Ours is smoother there, with plain
+    or with Chebyshev steps (the resolver runs on each of their fewer steps)."""
     v, f = make("sphere")
     body = Body(v, f)
     pos, topo = draped_sheet()
     thickness, iterations = 0.02, 30
-    smoothed = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5))
+    smoothed = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5,
+                                                         chebyshev=chebyshev))
     cls = body.classify(smoothed)
     ins = np.flatnonzero(cls.inside)
     assert ins.size > 100
     naive = smoothed.copy()
     naive[ins] = cls.nearest[ins] + thickness * cls.normal[ins]
-    ours, resolver = run_layer(topo, pos, body, CollisionSettings(thickness=thickness), iterations=iterations)
+    ours, resolver = run_layer(topo, pos, body, CollisionSettings(thickness=thickness), iterations=iterations,
+                               chebyshev=chebyshev)
+    assert resolver.stats.evaluations == SmoothSettings(iterations=iterations, chebyshev=chebyshev).steps
     region = np.unique(np.concatenate([ins, topo.neighbours_of(ins)]))
     assert mean_abs_laplacian(topo, ours, region) <= 0.7 * mean_abs_laplacian(topo, naive, region)
     assert not (winding_numbers(ours, v, f) > 0.5).any()
