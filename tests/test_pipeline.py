@@ -425,18 +425,7 @@ def test_weight_smoothing_is_the_same_on_the_whole_mesh_and_on_the_region(monkey
     seeds = np.random.default_rng(9).random(len(pos)) < 0.3
     w = weights.spread(topo, seeds, 2, "LINEAR")
     dense = weights.smooth_weights(topo, w, seeds, 3)
-    monkeypatch.setattr(wmod, "DENSE_FRACTION", 1.0)
+    monkeypatch.setattr(wmod, "WHOLE_FRACTION", 1.0)
     sparse = weights.smooth_weights(topo, w, seeds, 3)
     np.testing.assert_allclose(dense, sparse, atol=1e-6)
     assert (dense[seeds] == 1).all() and 0 < dense[~seeds].mean() < 1
-
-
-@pytest.mark.parametrize("falloff,rings,iterations", [("CONSTANT", 3, 4), ("LINEAR", 2, 3), ("LINEAR", 0, 2), ("CONSTANT", 4, 0)])
-def test_fold_weights_are_spreading_then_weight_smoothing(falloff, rings, iterations):
-    pos, fs, fz, cv = grid(40, 40)
-    topo = Topology.from_polygons(len(pos), fs, fz, cv)
-    seeds = np.random.default_rng(3).random(len(pos)) < 0.01
-    expected = weights.smooth_weights(topo, weights.spread(topo, seeds, rings, falloff), seeds, iterations)
-    got = weights.fold_weights(topo, seeds, rings, falloff, iterations)
-    np.testing.assert_array_equal(got, expected)
-    assert (got[seeds] == 1).all() and (got > 0).sum() > seeds.sum()

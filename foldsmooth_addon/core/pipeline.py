@@ -238,7 +238,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         rings = ws.spread_rings
         if ws.spread_distance is not None and edge_length > 0:
             rings = int(min(100, round(ws.spread_distance / edge_length)))
-        w_f = weights.fold_weights(topo, seeds, rings, ws.falloff, ws.smooth_iterations)
+        w_f = weights.spread(topo, seeds, rings, ws.falloff)
+        w_f = weights.smooth_weights(topo, w_f, seeds, ws.smooth_iterations)
         w_f = weights.blend_previous(w_f, state.w_f if state is not None else None, ws.temporal_blend)
         t0 = time.perf_counter()
         stats["weights_ms"] = (t0 - t1) * 1e3

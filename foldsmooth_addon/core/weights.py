@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .fields import DENSE_FRACTION, RegionSmoother, ring_distance
+from .fields import RegionSmoother, ring_distance
 from .topology import Topology
+
+#: Weights non-zero on more than this fraction of the mesh are smoothed by whole-mesh passes
+#: (measured on a 100k grid cloth: the region's own tables cost more above about 3 %).
+WHOLE_FRACTION = 0.03
 
 
 def spread(topo: Topology, seeds: np.ndarray, rings: int, falloff: str = "CONSTANT") -> np.ndarray:
@@ -19,12 +23,9 @@ def spread(topo: Topology, seeds: np.ndarray, rings: int, falloff: str = "CONSTA
     seeds = np.asarray(seeds, bool)
     if rings <= 0:
         return seeds.astype(np.float32)
-    return _spread_from(ring_distance(topo, seeds, rings), rings, falloff)
-
-
-def _spread_from(dist: np.ndarray, rings: int, falloff: str) -> np.ndarray:
-    w = np.zeros(dist.shape[0], dtype=np.float32)
-    inside = (dist >= 0) & (dist <= rings)
+    dist = ring_distance(topo, seeds, rings)
+    w = np.zeros(topo.n_verts, dtype=np.float32)
+    inside = dist >= 0
     if falloff == "LINEAR":
         w[inside] = 1.0 - dist[inside] / np.float32(rings + 1)
     else:
@@ -36,38 +37,20 @@ def smooth_weights(topo: Topology, weights: np.ndarray, seeds: np.ndarray, itera
     """Laplacian-smooth a weight field for ``iterations`` while seeds are held at 1.
 
     Only vertices within ``iterations`` rings of a non-zero weight can change, so only they are
-    computed."""
+    computed, unless the weights cover more than WHOLE_FRACTION of the mesh: then whole-mesh
+    passes cost less than building the region's tables."""
     w = np.asarray(weights, np.float32).copy()
     seeds = np.asarray(seeds, bool)
     w[seeds] = 1.0
     if iterations <= 0 or not w.any():
         return np.clip(w, 0.0, 1.0)
-    return _smooth_held(topo, w, seeds, iterations, lam, lambda: ring_distance(topo, w > 0, iterations) >= 0)
-
-
-def _smooth_held(topo, w, seeds, iterations, lam, reach):
-    """``w`` (seeds at 1) smoothed; ``reach()``: the vertices within ``iterations`` rings of its
-    non-zero weights (asked for only when they are few enough to work on alone)."""
-    if np.count_nonzero(w) > DENSE_FRACTION * topo.n_verts:
+    if np.count_nonzero(w) > WHOLE_FRACTION * topo.n_verts:
         region = RegionSmoother.whole(topo)
     else:
-        region = RegionSmoother(topo, np.flatnonzero(reach()))
+        region = RegionSmoother(topo, np.flatnonzero(ring_distance(topo, w > 0, iterations) >= 0))
     held = region.slot[np.flatnonzero(seeds)]
     w[region.rows] = region.smooth(w[None, region.rows], held, np.float32(1.0), iterations, lam)[0]
     return np.clip(w, 0.0, 1.0)
-
-
-def fold_weights(topo: Topology, seeds: np.ndarray, rings: int, falloff: str, iterations: int,
-                 lam: float = 0.5) -> np.ndarray:
-    """``smooth_weights(spread(seeds, rings, falloff), seeds, iterations)``, with one ring
-    distance from the seeds for both (the smoothing reaches ``iterations`` rings beyond the spread)."""
-    seeds = np.asarray(seeds, bool)
-    rings = max(int(rings), 0)
-    if iterations <= 0 or not seeds.any():
-        return spread(topo, seeds, rings, falloff)
-    dist = ring_distance(topo, seeds, rings + iterations)
-    w = _spread_from(dist, rings, falloff) if rings > 0 else seeds.astype(np.float32)
-    return _smooth_held(topo, w, seeds, iterations, lam, lambda: dist >= 0)
 
 
 def seeds_with_hysteresis(score: np.ndarray, previous_seeds, leave: float) -> np.ndarray:
