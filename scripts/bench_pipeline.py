@@ -152,24 +152,27 @@ def time_presets(source, topo, rest, repeats, label, cs, plain=False):
                 if k.endswith("_ms") or k in ("seeds", "smoothed", "iterations", "steps"):
                     stages.setdefault(k, []).append(v)
 
-        total = bc.median_ms(bc.time_calls(run, repeats, warmup=1, setup=lambda i: source.next_frame()))
+        samples = bc.time_calls(run, repeats, warmup=1, setup=lambda i: source.next_frame())
+        total, best = bc.median_ms(samples), min(samples) * 1e3
         after = cs()
         med = {k: statistics.median(v) for k, v in stages.items()}
-        rows.append((label, topo.n_verts, name, med, total, 0.5 * (before + after)))
-        print(f"  {label} {topo.n_verts} {name}: {total:.1f} ms (Corrective Smooth {before:.1f}, {after:.1f} ms)",
+        rows.append((label, topo.n_verts, name, med, (total, best), tuple(0.5 * (b + a) for b, a in zip(before, after))))
+        print(f"  {label} {topo.n_verts} {name}: {total:.1f} ms (Corrective Smooth {before[0]:.1f}, {after[0]:.1f} ms)",
               file=sys.stderr, flush=True)
         before = after
     return rows
 
 
 def corrective_smooth_ms(bench):
+    """(median, best) ms of Corrective Smooth's share of a frame evaluation: the runs with it
+    minus the runs without it (timed before and after)."""
     base = bench.baseline()
     ref = (7, bench.reference_frame(7))
-    total, ok, _ = bench.corrective_smooth("SIMPLE", CS_ITERATIONS, False, ref)
-    base = statistics.median([base, bench.baseline()])
+    samples, ok, _ = bench.corrective_smooth("SIMPLE", CS_ITERATIONS, False, ref)
+    base += bench.baseline()
     if not ok:
         print("  warning: Corrective Smooth did not recompute or change the mesh", file=sys.stderr)
-    return max(total - base, 0.0)
+    return (max(bc.median_ms(samples) - bc.median_ms(base), 0.0), max((min(samples) - min(base)) * 1e3, 0.0))
 
 
 def run_size(n_target, repeats, cloth, plain=False):
@@ -186,8 +189,9 @@ def run_size(n_target, repeats, cloth, plain=False):
     return [[label, n, name, f"{med.get('iterations', 0):.0f} ({med.get('steps', 0):.0f})",
              f"{med.get('detection_ms', 0):.1f}", f"{med.get('weights_ms', 0):.1f}",
              f"{med.get('smoothing_ms', 0):.1f}", f"{total:.1f}", f"{cs_ms:.1f}",
-             f"{total / cs_ms:.2f}" if cs_ms > 0 else "n/a", int(med.get("seeds", 0)), int(med.get("smoothed", 0))]
-            for label, n, name, med, total, cs_ms in rows]
+             f"{total / cs_ms:.2f}" if cs_ms > 0 else "n/a", f"{best / cs_best:.2f}" if cs_best > 0 else "n/a",
+             int(med.get("seeds", 0)), int(med.get("smoothed", 0))]
+            for label, n, name, med, (total, best), (cs_ms, cs_best) in rows]
 
 
 def main(argv=None):
@@ -210,9 +214,11 @@ def main(argv=None):
     for n in sizes:
         rows += run_size(n, repeats, cloth if n == cloth_size else None, args.plain)
     print(bc.format_table(["input", "verts", "preset", "smooth it (steps)", "detect ms", "weights ms", "smooth ms",
-                           "layer total ms", f"Corrective Smooth {CS_ITERATIONS} it ms", "ratio FS/CS", "seeds",
-                           "smoothed"], rows))
-    print("layer total = read evaluated mesh + detection + weights + smoothing + write output + depsgraph update")
+                           "layer total ms", f"Corrective Smooth {CS_ITERATIONS} it ms", "ratio FS/CS",
+                           "ratio of bests", "seeds", "smoothed"], rows))
+    print("layer total = read evaluated mesh + detection + weights + smoothing + write output + depsgraph update;\n"
+          "ms and 'ratio FS/CS' are medians; 'ratio of bests' divides the fastest runs of each (less exposed to a\n"
+          "busy machine)")
     if not args.no_collision:
         try:
             from bench_collision import bench_collision

@@ -262,8 +262,8 @@ class Bench:
                              setup=None if case.setup is None else (lambda i: case.setup()))
 
     def baseline(self):
-        """Median ms of a frame change + reading the evaluated mesh, without Corrective Smooth."""
-        return bc.median_ms(self._time_case(self.baseline_case()))
+        """Seconds of frame changes + reading the evaluated mesh, without Corrective Smooth."""
+        return self._time_case(self.baseline_case())
 
     def reference_frame(self, frame):
         self.scene.frame_set(frame)
@@ -275,7 +275,7 @@ class Bench:
         return float(np.abs(self.reference_frame(base_ref[0]) - base_ref[1]).max())
 
     def corrective_smooth(self, smooth_type, iterations, only_smooth, base_ref):
-        """(median ms of frame evaluation with the modifier on, recomputed and applied, max move)."""
+        """(seconds of frame evaluations with the modifier on, recomputed and applied, max move)."""
         case = self.cs_case(smooth_type, iterations, only_smooth)
         sums = []
         case.apply()
@@ -284,7 +284,7 @@ class Bench:
         changed = all(a != b for a, b in zip(sums, sums[1:]))
         applied = self.cs_applied(base_ref)
         self.cs.show_viewport = False
-        return bc.median_ms(samples), changed and applied > 0.0, applied
+        return samples, changed and applied > 0.0, applied
 
     def foldsmooth(self, method, iterations):
         """(median ms of read evaluated -> smooth -> write output -> update, output verified)."""

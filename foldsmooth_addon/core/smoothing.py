@@ -171,10 +171,10 @@ PARTIAL_FRACTION = 0.05
 #: Regions with at least this many vertices split each step over worker threads (numpy releases
 #: the GIL in np.take, whose gathers then overlap on separate cores).
 THREAD_MIN_VERTICES = 40_000
-#: A step works through a region in blocks of at most this many columns, so that all of one
-#: block's operations stay in the core's cache (measured: 13-16 % less time per step at 100k
-#: vertices than one block, on one thread; much smaller blocks cost more in Python).
-BLOCK_COLUMNS = 16_384
+#: A step works through a region in blocks of at most this many columns, so that one block's
+#: operations stay in cache. Measured on a 100k grid cloth, one thread, with shifted-slice sums:
+#: 8k columns 1.5x the time of 64k, 16k 1.1x, 128k (one block) 1.03x.
+BLOCK_COLUMNS = 65_536
 THREADS = max(1, min(4, os.cpu_count() or 1))
 _pool: ThreadPoolExecutor | None = None
 
