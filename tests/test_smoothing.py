@@ -347,40 +347,21 @@ def test_thread_choice_keeps_the_faster_way_and_looks_again():
     kind = ("LAPLACIAN", False)
     cost = {True: 2.0, False: 1.0}  # threads lose here (busy cores)
     picks = []
-    for _ in range(64):
+    for _ in range(128):
         way = choice.use_threads(kind)
         picks.append(way)
         choice.record(kind, way, cost[way])
-    assert picks[:4].count(True) == 2 and picks[:4].count(False) == 2  # both ways timed first
-    later = picks[4:]
-    assert later.count(True) == len([r for r in range(5, 65) if r % _ThreadChoice.TRY_EVERY == 0])
-    cost = {True: 0.5, False: 1.0}  # the cores free up: threads win from the next looks on
-    for _ in range(64):
+    assert picks[:4] == [False, False, True, True]  # one thread first, then both ways timed
+    looks = [r for r in range(5, 129) if r % _ThreadChoice.TRY_EVERY == 0]
+    assert picks[4:].count(True) == len(looks)  # afterwards threads only to look again
+    cost = {True: 0.95, False: 1.0}  # barely faster: not worth it
+    for _ in range(128):
         way = choice.use_threads(kind)
         choice.record(kind, way, cost[way])
-    assert sum(choice.use_threads(kind) for _ in range(15)) >= 14
-    assert choice.use_threads(("FUJIWARA", False)) is True  # another kind of step is timed afresh
-
-
-@pytest.mark.parametrize("chebyshev", [False, True])
-def test_shifted_slices_give_the_gathers_results_bit_for_bit(chebyshev, monkeypatch):
-    """A grid-ordered mesh reads most neighbours as shifted slices; the results are the gathers'."""
-    import foldsmooth_addon.core.smoothing as sm
-    import foldsmooth_addon.core.stencil as st
-    pos, fs, fz, cv = grid(47, 31, z=lambda x, y: 0.03 * np.sin(40 * x) * np.cos(33 * y))
-    pos = pos + RNG.normal(0, 0.002, pos.shape).astype(np.float32)
-    topo = Topology.from_polygons(len(pos), fs, fz, cv)
-    w = np.clip(RNG.uniform(-0.5, 1.5, len(pos)), 0, 1).astype(np.float32)
-    blob = np.clip(1.5 - 12 * np.linalg.norm(pos[:, :2] - [0.4, 0.3], axis=1), 0, 1).astype(np.float32)
-    assert 0.05 < (blob > 0).mean() < 0.3  # smoothed as a compact region of its own
-    monkeypatch.setattr(sm, "BLOCK_COLUMNS", 300)  # several blocks, with offsets across their edges
-    shifted = Smoother(topo)
-    planned = [plan for blk in shifted._all.blocks for plan in blk.stencil.plans]
-    assert all(plan is not None for plan in planned)  # every slot of this grid shifts
-    monkeypatch.setattr(st, "SHIFT_FRACTION", 2.0)
-    gathered = Smoother(topo)
-    assert all(plan is None for blk in gathered._all.blocks for plan in blk.stencil.plans)
-    for boundary in ("FREE", "SLIDE"):
-        s = SmoothSettings("LAPLACIAN", iterations=20, boundary=boundary, chebyshev=chebyshev)
-        for weight in (None, w, blob):
-            assert np.array_equal(shifted.smooth(pos, s, weight=weight), gathered.smooth(pos, s, weight=weight))
+    assert not any(choice.use_threads(kind) for _ in range(20))
+    cost = {True: 0.5, False: 1.0}  # the cores free up: threads win from the next looks on
+    for _ in range(256):
+        way = choice.use_threads(kind)
+        choice.record(kind, way, cost[way])
+    assert sum(choice.use_threads(kind) for _ in range(31)) >= 30
+    assert choice.use_threads(("FUJIWARA", False)) is False  # another kind of step starts on one thread

@@ -201,13 +201,16 @@ def _run_blocks(fn, reg: _Region, extra=None, threaded=True):
 
 
 class _ThreadChoice:
-    """Whether the worker threads pay off now. Where the other cores are busy (a shared machine,
-    a farm node running other jobs) handing half of each step to another thread costs more than
-    it saves, so the loop times its threaded runs both ways now and then, per kind of step, and
-    keeps the faster way. The results are the same bit for bit either way."""
+    """Whether the worker threads pay off now. They overlap gathers (np.take releases the GIL);
+    element-wise work runs at memory speed and gains nothing, and where the other cores are busy
+    (a shared machine, a farm node running other jobs) handing half of each step to another
+    thread costs more than it saves. So the loop runs on one thread, times a threaded run now
+    and then, per kind of step, and keeps threads while they are clearly faster. The results are
+    the same bit for bit either way."""
 
-    TRY_EVERY = 16  # every this many runs, the other way once more
+    TRY_EVERY = 32  # every this many runs, the other way once more
     KEEP = 5  # the costs remembered per way
+    MARGIN = 0.9  # threads must take at most this fraction of the single thread's time
 
     def __init__(self):
         self.cost: dict = {}
@@ -215,11 +218,10 @@ class _ThreadChoice:
 
     def use_threads(self, kind) -> bool:
         self.runs += 1
-        ways = {way: self.cost.get((kind, way), []) for way in (True, False)}
-        untried = [way for way, seen in ways.items() if len(seen) < 2]
-        if untried:
-            return untried[0]
-        best = min(ways, key=lambda way: float(np.median(ways[way])))
+        single, threaded = self.cost.get((kind, False), []), self.cost.get((kind, True), [])
+        if len(single) < 2 or len(threaded) < 2:  # one thread first, then threads, twice each
+            return len(single) >= 2
+        best = float(np.median(threaded)) < self.MARGIN * float(np.median(single))
         return (not best) if self.runs % self.TRY_EVERY == 0 else best
 
     def record(self, kind, threaded: bool, seconds_per_column_step: float):
