@@ -305,20 +305,20 @@ class Smoother:
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
             return self._delta_mush(p_o, self._positions(rest, "rest"), settings, w, on_iteration)
-        return self._iterate(p_o, settings, w, on_iteration, plain_first).T.copy()
+        return self._iterate(p_o, settings, w, on_iteration, plain_first)
 
     # -- the loop -----------------------------------------------------------------------------
 
     def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None, plain_first=0) -> np.ndarray:
-        """Run the iterations on (V, 3) input; returns the (3, V) result (a view when whole)."""
-        orig = np.ascontiguousarray(p_o.T)
+        """Run the iterations on (V, 3) input; returns a new (V, 3) array."""
         steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
         reg = (self._all if (w is None or on_iteration is not None)
                else self._region(w, len(steps), settings.method == "FUJIWARA"))
         m = reg.m
-        x = np.zeros((3, m + 1), dtype=np.float32)
-        x[:, :m] = orig if reg.rows is None else orig[:, reg.rows]
-        start = x[:, :m].copy() if reg.rows is not None else orig
+        x = np.empty((3, m + 1), dtype=np.float32)
+        x[:, :m] = (p_o if reg.rows is None else p_o[reg.rows]).T  # rows of (V, 3) gather fast
+        x[:, m] = 0.0
+        start = x[:, :m].copy()
         y = x.copy()
         fujiwara = settings.method == "FUJIWARA"
         slide = settings.boundary == "SLIDE" and reg.chain.size > 0
@@ -374,9 +374,9 @@ class Smoother:
             held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
             x[:, held] = start[:, held]
         if reg.rows is None:
-            return x[:, :m]
-        out = orig.copy()
-        out[:, reg.rows] = x[:, :m]
+            return np.ascontiguousarray(x[:, :m].T)
+        out = p_o.copy()
+        out[reg.rows] = x[:, :m].T
         return out
 
     def _chebyshev_loop(self, x, y, reg: _Region, lam, coeffs, fused, apart, boundary, on_iteration, k0=0):
@@ -557,11 +557,11 @@ class Smoother:
         inner = replace(settings, method=settings.inner)
         rest_key = (inner, _crc(rest), None if w is None else _crc(w))
         if self._rest_cache is None or self._rest_cache[0] != rest_key:
-            rest_s = np.ascontiguousarray(self._iterate(rest, inner, w).T)
+            rest_s = self._iterate(rest, inner, w)
             local = np.einsum("vij,vj->vi", self._frames(rest_s), rest - rest_s)
             self._rest_cache = (rest_key, local)
         local = self._rest_cache[1]
-        smooth = np.ascontiguousarray(self._iterate(p_o, inner, w, on_iteration).T)
+        smooth = self._iterate(p_o, inner, w, on_iteration)
         out = smooth + np.einsum("vji,vj->vi", self._frames(smooth), local)
         return out.astype(np.float32)
 

@@ -24,7 +24,7 @@ def _plan(idx: np.ndarray, lo: int, sources: int):
     if size == 0:
         return None
     off = idx - np.arange(lo, lo + size)
-    guess = int(np.median(off))
+    guess = int(np.median(off[::max(1, size // 255)]))  # a sample's median: the offset most take
     a, b = max(0, -guess - lo), min(size, sources - guess - lo)
     match = off == guess
     if a >= b or np.count_nonzero(match) < SHIFT_FRACTION * size:
