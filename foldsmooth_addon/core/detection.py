@@ -55,11 +55,10 @@ def dihedral_angles(topo: Topology, positions) -> np.ndarray:
     return _dihedral(topo, p_t, face_normals_t(topo, p_t))
 
 
-def _dihedral(topo: Topology, p_t, fn, edges=None):
+def _dihedral(topo: Topology, p_t, fn, cols=None):
     """dihedral_angles from (3, V) positions and their (3, F) face normals, for the interior
-    edges ``edges`` only (indices in ``interior_edges`` order; None: all)."""
-    cols = _interior_columns(topo)
-    f0, f1, u, v, sign = cols if edges is None else (c[edges] for c in cols)
+    edges of ``cols`` (``_edge_columns``; None: all)."""
+    f0, f1, u, v, sign = _interior_columns(topo) if cols is None else cols
     # the face normals are not normalised: atan2(a y, a x) = atan2(y, x) for a > 0
     n0 = np.take(fn, f0, axis=1, mode="clip")
     n1 = np.take(fn, f1, axis=1, mode="clip")
@@ -71,6 +70,11 @@ def _dihedral(topo: Topology, p_t, fn, edges=None):
     cos = np.einsum("ij,ij->j", n0, n1)
     cos *= np.sqrt(np.einsum("ij,ij->j", d, d))
     return np.arctan2(sin, cos)
+
+
+def _edge_columns(topo: Topology, edges):
+    """The ``_interior_columns`` of the interior edges ``edges`` (indices in their order)."""
+    return tuple(c[edges] for c in _interior_columns(topo))
 
 
 def _columns_of(positions) -> np.ndarray:
@@ -139,11 +143,12 @@ def angle_score(topo: Topology, positions, detection_mesh, ang_max: float, refer
         d_t = _columns_of(detection_mesh)
         fn_d = face_normals_t(topo, d_t)
         edges = _turned_edges(topo, fn, fn_d, floor * ang_max) if floor > 0 else None
-        ref = _dihedral(topo, d_t, fn_d, edges)
+        cols = None if edges is None else _edge_columns(topo, edges)
+        ref = _dihedral(topo, d_t, fn_d, cols)
     else:
-        edges = None
+        edges = cols = None
         ref = reference_angles
-    ang = _dihedral(topo, p_t, fn, edges)
+    ang = _dihedral(topo, p_t, fn, cols)
     change = np.abs(ref - ang)
     change = np.minimum(change, np.float32(2 * np.pi) - change)  # signed angles wrap at ±π
     diff = change / np.float32(ang_max)

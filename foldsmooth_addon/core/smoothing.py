@@ -111,7 +111,7 @@ class _Block:
         """(a w, b w, keep) for a step of size s blended with this block's weights w and
         keep = P_o (1 - w)."""
         a, b = self.step_coeffs(s)
-        return a * w, b * w, np.ascontiguousarray(keep)
+        return a * w, b * w, keep
 
     @property
     def size(self) -> int:
