@@ -11,7 +11,7 @@ from meshes import fan, grid, lists_to_polygons, ngon_disk
 from sheets import amplitude, three_region_sheet
 
 RNG = np.random.default_rng(11)
-CASES = [(5, 0.8), (10, 0.8), (20, 0.5), (54, 0.8), (300, 0.8), (1000, 0.5), (10_000, 0.8)]
+CASES = [(10, 0.8), (20, 0.5), (54, 0.8), (300, 0.8), (1000, 0.5), (10_000, 0.8)]
 
 
 def _closed_form(t, steps, beta, t_min):
@@ -39,13 +39,17 @@ def test_plan_meets_its_bounds_with_far_fewer_steps(n, lam):
     assert np.abs(q - plain)[kept].max() <= chebyshev.TOLERANCE + 1e-6
     assert np.abs(q[~kept]).max() <= chebyshev.RIPPLE + 1e-6  # removed components stay removed
     assert q[-1] == pytest.approx(1.0)  # a flat mesh stays flat
-    assert len(coeffs) < n
+    assert len(coeffs) * chebyshev.STEP_COST < n
     if n >= 54:
         assert len(coeffs) <= 3 * np.sqrt(n)
 
 
-def test_no_plan_when_plain_steps_are_as_few():
-    assert chebyshev.plan(2, 0.8) is None and chebyshev.plan(3, 0.5) is None
+def test_no_plan_when_plain_steps_cost_no_more():
+    for n, lam in ((2, 0.8), (3, 0.5), (5, 0.8), (8, 0.8)):
+        assert chebyshev.plan(n, lam) is None
+        assert SmoothSettings("LAPLACIAN", n, lam, chebyshev=True).steps == n
+    for n in (9, 10, 54):
+        assert len(chebyshev.plan(n, 0.8)[0]) * chebyshev.STEP_COST < n
 
 
 @pytest.mark.parametrize("mesh", ["fan", "ngon", "jittered-triangles"])

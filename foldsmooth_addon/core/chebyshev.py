@@ -27,6 +27,9 @@ import numpy as np
 RIPPLE = 0.05
 #: Largest |q(t) - t^N| where N plain iterations keep at least RIPPLE.
 TOLERANCE = 0.03
+#: A Chebyshev step costs about this many plain steps (its two extra vector updates; measured
+#: 1.2-1.4 on 100k-vertex cloth): fewer steps than N / STEP_COST are needed for a gain.
+STEP_COST = 1.4
 _SAMPLES = 512
 _BANDS = 256
 
@@ -80,10 +83,10 @@ def _feasible(steps: int, n: int, lam: float):
 @lru_cache(maxsize=256)
 def plan(iterations: int, lam: float):
     """(per step (ρ γ, ρ - 1), β, t_min) for ``iterations`` plain steps of size ``lam``; None when
-    plain steps are as few."""
+    the plain steps cost no more."""
     n = int(iterations)
     t_min = min(0.0, 1.0 - 2.0 * lam)
-    lo, hi, found = 1, n - 1, None
+    lo, hi, found = 1, int(np.ceil(n / STEP_COST)) - 1, None
     while lo <= hi:  # the fewest steps that meet the bounds (more steps only do better)
         mid = (lo + hi) // 2
         beta = _feasible(mid, n, lam)

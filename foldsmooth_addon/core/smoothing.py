@@ -211,6 +211,7 @@ class _ThreadChoice:
     TRY_EVERY = 32  # every this many runs, the other way once more
     KEEP = 5  # the costs remembered per way
     MARGIN = 0.9  # threads must take at most this fraction of the single thread's time
+    MIN_STEPS = 4  # shorter runs are not timed: their fixed costs would blur the cost of a step
 
     def __init__(self):
         self.cost: dict = {}
@@ -365,10 +366,10 @@ class Smoother:
                 on_iteration(k, x[:, :m])
         if plan is not None:
             x = self._chebyshev_loop(x, y, reg, settings.lam, plan[0], fused, apart, boundary, on_iteration, plain)
-        if len(reg.groups) > 1:
-            steps_run = plain + (len(plan[0]) if plan is not None else 0)
+        steps_run = plain + (len(plan[0]) if plan is not None else 0)
+        if len(reg.groups) > 1 and steps_run >= _ThreadChoice.MIN_STEPS:
             loop_seconds = time.perf_counter() - t0 - hook_seconds[0]
-            _threads.record(kind, self._threaded, loop_seconds / max(steps_run * m, 1))
+            _threads.record(kind, self._threaded, loop_seconds / (steps_run * m))
         if plan is not None:
             loose = self.topo.loose if reg.rows is None else self.topo.loose[reg.rows]
             held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
