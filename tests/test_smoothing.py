@@ -323,12 +323,15 @@ def test_blending_only_the_partial_weights_gives_the_same_result(monkeypatch):
     assert np.array_equal(partial[:5], pos[:5]) and np.abs(partial - pos).max() > 1e-3
 
 
-@pytest.mark.parametrize("kind", ["quads", "mixed"])
+@pytest.mark.parametrize("kind", ["grid", "quads", "mixed"])
 def test_face_normals_are_the_sums_of_the_fan_triangle_normals(kind):
     from foldsmooth_addon.core.geometry import face_normals_t
-    if kind == "quads":
+    if kind in ("grid", "quads"):
         pos, fs, fz, cv = grid(9, 7, z=lambda x, y: np.sin(5 * x) * y)
         faces = [list(cv[s:s + n]) for s, n in zip(fs, fz)]
+        if kind == "quads":  # the same quads, not in grid order: corner gathers
+            faces = [f[1:] + f[:1] for f in faces[::-1]]
+            fs, fz, cv = lists_to_polygons(faces)
     else:
         pos, faces = ngon_disk()
         pos[:, 2] = RNG.normal(0, 0.1, len(pos))
@@ -338,6 +341,13 @@ def test_face_normals_are_the_sums_of_the_fan_triangle_normals(kind):
     ref = np.array([sum(np.cross(p[f[k]] - p[f[0]], p[f[k + 1]] - p[f[0]]) for k in range(1, len(f) - 1)) for f in faces])
     ours = face_normals_t(topo, np.ascontiguousarray(pos.T)).T
     assert np.abs(ours - ref).max() < 1e-5 * np.abs(ref).max()
+    assert (topo.quad_grid == (7, 9)) if kind == "grid" else topo.quad_grid is None
+    if kind == "grid":  # the strided views give the gathers' numbers bit for bit
+        c0, c1, c2, c3 = topo.quad_columns
+        p_t = np.ascontiguousarray(pos.T)
+        from foldsmooth_addon.core.geometry import cross_t
+        gathered = cross_t(p_t[:, c2] - p_t[:, c0], p_t[:, c3] - p_t[:, c1])
+        assert np.array_equal(face_normals_t(topo, p_t), gathered)
 
 
 def test_thread_choice_keeps_the_faster_way_and_looks_again():

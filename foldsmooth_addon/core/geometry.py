@@ -11,6 +11,12 @@ from .topology import MAX_TABLE_WIDTH, Topology
 
 def face_normals_t(topo: Topology, p_t: np.ndarray) -> np.ndarray:
     """Face normals as a (3, F) array from (3, V) positions (length = twice the polygon area)."""
+    grid = topo.quad_grid
+    if grid is not None:  # the same differences, read as strided views instead of gathers
+        g = np.ascontiguousarray(p_t).reshape(3, *grid)
+        e1 = (g[:, 1:, 1:] - g[:, :-1, :-1]).reshape(3, -1)
+        e2 = (g[:, 1:, :-1] - g[:, :-1, 1:]).reshape(3, -1)
+        return cross_t(e1, e2)
     if topo.tris_per_face == 2:  # quads: the sum of the two fan triangles' normals is d02 x d13
         c0, c1, c2, c3 = topo.quad_columns
         e1 = np.take(p_t, c2, axis=1, mode="clip") - np.take(p_t, c0, axis=1, mode="clip")

@@ -131,6 +131,24 @@ class Topology:
         return tuple(np.ascontiguousarray(self.corner_verts[self.face_start + c]) for c in range(4))
 
     @cached_property
+    def quad_grid(self) -> tuple[int, int] | None:
+        """(rows, columns) of vertices when the mesh is a row-major grid of quads whose corners
+        run (v, v + 1, v + columns + 1, v + columns), as Blender's grid and plane primitives are
+        numbered; else None. Such a mesh's face corners are strided views of its positions."""
+        if self.tris_per_face != 2 or self.n_faces == 0:
+            return None
+        c0, c1, c2, c3 = self.quad_columns
+        nx = int(c3[0] - c0[0])
+        if nx < 2 or self.n_verts % nx or self.n_faces != (nx - 1) * (self.n_verts // nx - 1):
+            return None
+        ny = self.n_verts // nx
+        v = (np.arange(ny - 1)[:, None] * nx + np.arange(nx - 1)[None, :]).ravel()
+        if not (np.array_equal(c0, v) and np.array_equal(c1, v + 1) and np.array_equal(c2, v + nx + 1)
+                and np.array_equal(c3, v + nx)):
+            return None
+        return ny, nx
+
+    @cached_property
     def tris_per_face(self) -> int:
         """k when every polygon has k fan triangles (all triangles, all quads, ...), else 0."""
         sizes = np.unique(self.face_size)
