@@ -375,3 +375,21 @@ def test_thread_choice_keeps_the_faster_way_and_looks_again():
         choice.record(kind, way, cost[way])
     assert sum(choice.use_threads(kind) for _ in range(31)) >= 30
     assert choice.use_threads(("FUJIWARA", False)) is False  # another kind of step starts on one thread
+
+
+@pytest.mark.parametrize("chebyshev", [False, True])
+def test_sliding_keeps_the_corners_of_a_sheet(chebyshev):
+    """A sheet's corners stay (a slide along one edge would cut the corner off); the rest of the
+    boundary slides along it; a gentle bend of the boundary is no corner."""
+    pos, fs, fz, cv = grid(25, 19, z=lambda x, y: 0.04 * np.sin(40 * x) * np.cos(37 * y))
+    pos = pos + RNG.normal(0, 0.004, pos.shape).astype(np.float32)
+    pos[:25, 1] += 0.05 * np.sin(np.linspace(0, np.pi, 25))  # the first row's edge bows gently
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    corners = [0, 24, 25 * 18, 25 * 19 - 1]
+    s = SmoothSettings("LAPLACIAN", iterations=30, boundary="SLIDE", chebyshev=chebyshev)
+    out = smooth(topo, pos, s)
+    assert np.array_equal(out[corners], pos[corners])
+    edge = np.setdiff1d(np.flatnonzero(topo.boundary), corners)
+    assert np.linalg.norm(out[edge] - pos[edge], axis=1).max() > 0.01  # the other boundary vertices slid
+    weighted = smooth(topo, pos, s, weight=np.full(len(pos), 0.7, np.float32))
+    assert np.array_equal(weighted[corners], pos[corners])

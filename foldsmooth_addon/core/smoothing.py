@@ -27,6 +27,9 @@ METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH")
 INNER_METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN")
 BOUNDARY_MODES = ("FREE", "PINNED", "SLIDE")
 MAX_ITERATIONS = 10_000
+#: A sliding boundary vertex whose two boundary edges turn by more than this (radians) is a
+#: corner and stays: sliding it along one edge would cut the corner off.
+CORNER_ANGLE = float(np.radians(45.0))
 #: Shortest edge length used in Fujiwara's 1/|e| weights, so coincident vertices give no inf.
 FUJIWARA_EPS = 1e-12
 
@@ -40,7 +43,8 @@ class SmoothSettings:
     and adds the rest mesh's details back in the deformed mesh's per-vertex frames.
     ``boundary``: open-boundary vertices move freely, stay ``PINNED``, or ``SLIDE`` along the
     boundary (smoothed with their two boundary neighbours only, then projected back onto the
-    input boundary polyline; boundary vertices that are not on a simple chain stay pinned).
+    input boundary polyline; boundary vertices that are not on a simple chain, and corners
+    where the boundary turns by more than CORNER_ANGLE, stay pinned).
     """
 
     method: str = "LAPLACIAN"
@@ -301,7 +305,7 @@ class Smoother:
         (3, V) float32 array that it may change in place (collision resolution hooks in here).
         """
         p_o = self._positions(positions, "positions")
-        w = self._weight(weight, settings.boundary)
+        w = self._weight(weight, settings.boundary, p_o)
         if settings.method == "DELTA_MUSH":
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
@@ -584,8 +588,25 @@ class Smoother:
             raise ValueError(f"{name} contain NaN or infinite values")
         return p
 
-    def _weight(self, weight, boundary):
-        held = self.topo.boundary & ~self.topo.boundary_chain if boundary == "SLIDE" else self.topo.boundary
+    def _corners(self, p):
+        """Sliding boundary vertices where the boundary turns by more than CORNER_ANGLE here."""
+        topo = self.topo
+        c = np.flatnonzero(topo.boundary_chain)
+        a, b = topo.boundary_nbrs[c, 0], topo.boundary_nbrs[c, 1]
+        e1, e2 = p[c] - p[a], p[b] - p[c]
+        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), np.float32(1e-30))
+        corner = np.zeros(self.n, dtype=bool)
+        corner[c[cos < np.cos(CORNER_ANGLE)]] = True
+        return corner
+
+    def _weight(self, weight, boundary, p=None):
+        if boundary == "SLIDE":
+            held = self.topo.boundary & ~self.topo.boundary_chain
+            if p is not None:
+                held = held | self._corners(p)
+        else:
+            held = self.topo.boundary
         pin = boundary in ("PINNED", "SLIDE") and held.any()
         if weight is None and not pin:
             return None
