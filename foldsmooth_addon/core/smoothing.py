@@ -526,35 +526,25 @@ class Smoother:
 
     @staticmethod
     def _boundary_segments(start, reg: _Region):
-        """Per chain vertex: its input position and its two incident input boundary edges (a
-        neighbour outside the region reads as the zero column: only ring vertices, blended away)."""
+        """Per chain vertex, as (3, n) columns: its input position, its two incident input
+        boundary edges (2, 3, n) and their inverse squared lengths (2, n) (a neighbour outside the
+        region reads as the zero column: only ring vertices, blended away)."""
         start = np.concatenate([start, np.zeros((3, 1), np.float32)], axis=1)
-        v0 = np.ascontiguousarray(start[:, reg.chain].T)
-        segments = []
-        for nb in (reg.chain_a, reg.chain_b):
-            e = start[:, nb].T - v0
-            inv = np.float32(1.0) / np.maximum(np.einsum("ij,ij->i", e, e), np.float32(1e-30))
-            segments.append((e, inv))
-        return v0, segments
+        v0 = start[:, reg.chain]
+        e = np.stack([start[:, reg.chain_a] - v0, start[:, reg.chain_b] - v0])
+        inv = np.float32(1.0) / np.maximum(np.einsum("kjn,kjn->kn", e, e), np.float32(1e-30))
+        return v0, e, inv
 
     @staticmethod
     def _project_to_boundary(x, reg: _Region, boundary):
         """Move chain vertices to the nearest point of their two incident input boundary edges."""
-        v0, segments = boundary
-        p = x[:, reg.chain].T - v0
-        best = None
-        best_d = None
-        for e, inv in segments:
-            t = np.clip(np.einsum("ij,ij->i", p, e) * inv, 0.0, 1.0)
-            off = e * t[:, None]
-            r = p - off
-            d = np.einsum("ij,ij->i", r, r)
-            if best is None:
-                best, best_d = off, d
-            else:
-                nearer = d < best_d
-                best[nearer] = off[nearer]
-        x[:, reg.chain] = (v0 + best).T
+        v0, e, inv = boundary
+        p = x[:, reg.chain] - v0
+        t = np.clip(np.einsum("kjn,jn->kn", e, p) * inv, 0.0, 1.0)
+        off = e * t[:, None, :]
+        r = p[None] - off
+        d = np.einsum("kjn,kjn->kn", r, r)
+        x[:, reg.chain] = v0 + np.where(d[1] < d[0], off[1], off[0])
 
     # -- Delta Mush -----------------------------------------------------------------------------
 
