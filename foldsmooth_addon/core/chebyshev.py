@@ -10,11 +10,16 @@ multiplied by ``t^N``. K steps of Chebyshev's semi-iteration, written with the l
 
 multiply it by ``q(t) = T_K(z(t)) / T_K(z(1))`` instead, with ``z`` mapping a band
 ``[t_min, β]`` onto [-1, 1]: q is at most ``1 / T_K(z(1))`` in size on the band and rises to
-q(1) = 1 above it (each step is an affine combination, so a vertex with w = 0 keeps P_o and a
-flat mesh stays flat; a change made to x between steps is kept as it is, not carried on by d). :func:`plan` picks the smallest K and its band for which q matches t^N
-within ``TOLERANCE`` wherever t^N is at least ``RIPPLE`` (the folds that N iterations keep in
-part keep the same fraction) and stays within ±``RIPPLE`` elsewhere (the folds N iterations
-remove keep at most that). The step count grows about as √N: 54 iterations take 15 steps.
+q(1) = 1 above it. Each step is an affine combination, so a vertex with w = 0 keeps P_o and a
+flat mesh stays flat; a change made to x between steps (a collision push) is kept as it is, not
+carried on by d. A sliding boundary's rows read only boundary neighbours, which keeps M
+block-triangular with real eigenvalues; its projection back onto the input boundary follows
+every step.
+
+:func:`plan` picks the smallest K and its band for which q matches t^N within ``TOLERANCE``
+wherever t^N is at least ``RIPPLE`` (the folds that N iterations keep in part keep the same
+fraction) and stays within ±``RIPPLE`` elsewhere (the folds N iterations remove keep at most
+that). The step count grows about as √N: 54 iterations take 15 steps.
 """
 
 from __future__ import annotations
