@@ -298,7 +298,6 @@ def test_blocks_and_threads_give_bit_identical_results(method, chebyshev, monkey
     w = np.linspace(0, 1, len(pos)).astype(np.float32)
     single = Smoother(topo)
     assert len(single._all.blocks) == 1
-    monkeypatch.setattr(sm, "THREAD_MIN_VERTICES", 0)
     monkeypatch.setattr(sm, "THREADS", 3)
     monkeypatch.setattr(sm, "BLOCK_COLUMNS", 20)
     threaded = Smoother(topo)

@@ -172,13 +172,11 @@ class _Region:
 REGION_FRACTION = 0.5
 #: Below this fraction of vertices with a weight under 1, only those are blended.
 PARTIAL_FRACTION = 0.05
-#: Regions with at least this many vertices split each step over worker threads (numpy releases
-#: the GIL in np.take, whose gathers then overlap on separate cores).
-THREAD_MIN_VERTICES = 40_000
 #: A step works through a region in blocks of at most this many columns, so that one block's
 #: operations stay in cache. Measured on a 100k grid cloth, one thread, with shifted-slice sums:
 #: 8k columns 1.5x the time of 64k, 16k 1.1x, 128k (one block) 1.03x.
 BLOCK_COLUMNS = 65_536
+#: Worker threads share a step's blocks (see _ThreadChoice: only while that is faster).
 THREADS = max(1, min(4, os.cpu_count() or 1))
 _pool: ThreadPoolExecutor | None = None
 
@@ -200,7 +198,7 @@ def _run_blocks(fn, reg: _Region, extra=None, threaded=True):
     """``fn(block, extra[i])`` for every block of the region, each thread through its group (or
     all of them on this thread)."""
     extra = extra or [None] * len(reg.blocks)
-    groups = reg.groups if threaded else [[i for g in reg.groups for i in g]]
+    groups = reg.groups if threaded else [range(len(reg.blocks))]
     run_parallel(lambda group: [fn(reg.blocks[i], extra[i]) for i in group], groups)
 
 
@@ -273,7 +271,7 @@ class Smoother:
         inv = np.append(self._inv_valence[pick], zero)
         moves = np.append(self._moves[pick], zero)
         parts = max(1, -(-(m + 1) // BLOCK_COLUMNS))
-        threads = min(THREADS if m >= THREAD_MIN_VERTICES else 1, parts)
+        threads = min(THREADS, parts)
         cuts = np.linspace(0, m + 1, parts + 1).astype(np.int64)
         blocks = [_Block(int(lo), int(hi), [np.ascontiguousarray(sl[lo:hi]) for sl in slots],
                          [None if va is None else np.ascontiguousarray(va[lo:hi]) for va in valid],
