@@ -22,8 +22,9 @@ from .foldsize import iterations_to_keep
 TARGETS = ("SMALL", "BIG", "ALL")
 ANGLE_REFERENCES = ("SMOOTHED", "REST")
 FALLOFFS = ("CONSTANT", "LINEAR")
-#: With ``fold_size`` F, a fold counts as big when its band-pass response exceeds this × F: a
-#: fold of width F about a sixth as tall as wide, or a wider one of the same proportions.
+#: With ``fold_size`` F and no ``fold_height``, a fold counts as big when its band-pass response
+#: exceeds this × F: a fold of width F about a sixth as tall as wide, or a wider one of the same
+#: proportions (the band-pass answers about a third of a fold's height at width F).
 FOLD_HEIGHT_RATIO = 0.07
 
 
@@ -39,6 +40,9 @@ class DetectionSettings:
     follow from it and the mesh's edge length: the distance is then measured between the mesh
     smoothed to remove folds narrower than ``fold_size`` and the detection mesh, so narrow
     wrinkles score nothing however tall they are (a band-pass on fold width).
+    ``fold_height`` (scene units, with ``fold_size``): the sensitivity, the band-pass response a
+    seed exceeds in place of ``d_max`` (a fold of width ``fold_size`` answers about a third of its
+    peak-to-trough height); None: ``FOLD_HEIGHT_RATIO`` × ``fold_size``.
     ``iterations_override`` keeps ``smoothing.iterations`` even when ``fold_size`` is set."""
 
     position: bool = True
@@ -49,6 +53,7 @@ class DetectionSettings:
     angle_reference: str = "SMOOTHED"
     smoothing: SmoothSettings = field(default_factory=lambda: SmoothSettings("LAPLACIAN", 10, 0.5))
     fold_size: float | None = None
+    fold_height: float | None = None
     iterations_override: bool = False
 
     def __post_init__(self):
@@ -59,6 +64,9 @@ class DetectionSettings:
         _check(self.smoothing.method != "DELTA_MUSH", "detection smoothing", "Delta Mush cannot build a detection mesh")
         _check(self.fold_size is None or (np.isfinite(self.fold_size) and self.fold_size > 0), "fold_size",
                f"must be a positive length, not {self.fold_size}")
+        _check(self.fold_height is None or (not isinstance(self.fold_height, bool) and np.isfinite(self.fold_height)
+                                            and self.fold_height > 0), "fold_height",
+               f"must be a positive length, not {self.fold_height}")
 
 
 @dataclass(frozen=True)
@@ -169,7 +177,7 @@ def detection_plan(settings: DetectionSettings, edge_length: float):
     f = settings.fold_size
     m = iterations_to_keep(f, edge_length, 0.5, s.lam)
     n = s.iterations if settings.iterations_override else max(4 * m, m + 1)
-    return m, n, FOLD_HEIGHT_RATIO * f
+    return m, n, FOLD_HEIGHT_RATIO * f if settings.fold_height is None else settings.fold_height
 
 
 def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edge_length: float,

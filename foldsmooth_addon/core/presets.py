@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .pipeline import DetectionSettings, LayerSettings, WeightSettings
+from .pipeline import FOLD_HEIGHT_RATIO, DetectionSettings, LayerSettings, WeightSettings
 from .smoothing import SmoothSettings
 
 LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer iterations than 0.5
@@ -32,6 +32,7 @@ class Preset:
     spread: float = 0.5  # rings of spreading, × fold size in edge lengths (folds are that wide)
     weight_iterations: int = 3
     falloff: str = "LINEAR"
+    fold_height: float = FOLD_HEIGHT_RATIO  # detection sensitivity, × fold size (see DetectionSettings)
 
 
 PRESETS = {
@@ -40,7 +41,8 @@ PRESETS = {
         target="SMALL", fold_edges=6.0, keep=0.1, smooth_width=1.0, spread=0.5, weight_iterations=4),
     "smooth-big-folds": Preset(
         "Smooth Big Folds", "Reduce big, distracting folds; small wrinkles stay",
-        target="BIG", fold_edges=6.0, keep=0.15, smooth_width=2.5, spread=1.0, weight_iterations=6, falloff="CONSTANT"),
+        target="BIG", fold_edges=6.0, keep=0.15, smooth_width=2.5, spread=1.0, weight_iterations=6, falloff="CONSTANT",
+        fold_height=0.02),  # finds a fold of width F from a tenth of F tall (smooth-small-folds: a sixth)
     "cleanup-crumpling": Preset(
         "Clean Up Crumpling", "Find crumpled, stuck cloth by its sharp angle changes and smooth it away",
         target="BIG", fold_edges=3.0, position=False, angle=True, ang_max_deg=35.0, keep=0.05,
@@ -51,17 +53,21 @@ PRESETS = {
 }
 
 
-def preset_layer(name: str, edge_length: float) -> LayerSettings:
-    """The preset ``name`` as concrete layer settings for a cloth of this mean edge length."""
+def preset_layer(name: str, edge_length: float, fold_size: float | None = None) -> LayerSettings:
+    """The preset ``name`` as concrete layer settings for a cloth of this mean edge length, scaled
+    to folds of ``fold_size`` (scene units; None: the preset's size in edge lengths)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     if not (np.isfinite(edge_length) and edge_length > 0):
         raise ValueError(f"edge_length must be a positive length, not {edge_length}")
+    if fold_size is not None and not (np.isfinite(fold_size) and fold_size > 0):
+        raise ValueError(f"fold_size must be a positive length, not {fold_size}")
     p = PRESETS[name]
-    fold_size = p.fold_edges * edge_length
+    fold_size = p.fold_edges * edge_length if fold_size is None else float(fold_size)
     detection = DetectionSettings(
         position=p.position, angle=p.angle, along_normal=True, ang_max=float(np.radians(p.ang_max_deg)),
-        smoothing=SmoothSettings("LAPLACIAN", 10, LAM, chebyshev=True), fold_size=fold_size)
+        smoothing=SmoothSettings("LAPLACIAN", 10, LAM, chebyshev=True), fold_size=fold_size,
+        fold_height=p.fold_height * fold_size)
     return LayerSettings(
         name=p.label, target=p.target, detection=detection,
         weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations),
