@@ -14,8 +14,10 @@ bl_info = {
     "category": "Physics",
 }
 
+from . import handlers, ops_layers, props, ui
+
 #: Blender-side modules, registered in this order and unregistered in reverse.
-_MODULES: tuple = ()
+_MODULES = (props, ops_layers, ui, handlers)
 
 
 def register():

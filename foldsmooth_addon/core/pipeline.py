@@ -136,11 +136,16 @@ class LayerState:
 
 @dataclass
 class LayerResult:
+    """A layer's output: positions, fold weight w_f, smoothing weight w_s, collision weight w_c
+    (1 where pushed, fading with the push-out offset; None without collision), the state for the
+    next frame and per-stage statistics."""
+
     positions: np.ndarray
     w_f: np.ndarray
     w_s: np.ndarray
     state: LayerState
     stats: dict
+    w_c: np.ndarray | None = None
 
 
 def check_inputs(topo: Topology, positions, rest=None, mask=None):
@@ -274,12 +279,17 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     w_s_full = np.ones(n, np.float32) if w_s is None else w_s
     stats["seeds"] = int(seeds.sum())
     stats["smoothed"] = int((w_s_full > 0).sum())
-    memory = resolver.memory() if resolver is not None else None
-    return LayerResult(out, w_f, w_s_full, LayerState(frame, seeds, w_f, edge_length, memory), stats)
+    memory, w_c = None, None
+    if resolver is not None:
+        memory = resolver.memory()
+        w_c = np.maximum(resolver.collision_weight, (resolver.pushed | resolver.final_pushed).astype(np.float32))
+    return LayerResult(out, w_f, w_s_full, LayerState(frame, seeds, w_f, edge_length, memory), stats, w_c)
 
 
 @dataclass
 class StackResult:
+    """The stack's output positions, each layer's result and the states for the next frame."""
+
     positions: np.ndarray
     layers: list  # LayerResult of each enabled layer, in order (None for disabled layers)
     states: list

@@ -1,0 +1,275 @@
+"""One frame of one stack: read the evaluated source, run the core's stack, write the output.
+
+The frame handler, the operators (recompute, recompute from start, freeze) and the bake all call
+:func:`evaluate_frame`, so what the artist sees live is what a bake writes. Problems with the
+stack as a whole (no output, a topology change, NaN in the cloth, an unusable body) raise
+:class:`StackError` before anything is written; a layer whose settings the core rejects, or
+whose mask group is missing, is skipped like a modifier in error and shows its message.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+
+import bpy
+import numpy as np
+
+from . import body_query, runtime, settings
+from .core.pipeline import run_stack
+from .core.topology import topology_for
+from .mesh_io import read_polygons, read_positions, read_vertex_group, write_point_attribute, \
+    write_positions, write_vertex_group
+
+COLLISION_GROUP = "FoldSmooth Collision"
+
+
+class StackError(Exception):
+    """A stack cannot run on this frame; the message says why, in the artist's terms."""
+
+
+def group_names(layer_name: str) -> tuple[str, str]:
+    """Vertex groups of a layer's fold weight (w_f) and smoothing weight (w_s) on the output."""
+    return f"{layer_name} Fold", f"{layer_name} Smooth"
+
+
+def attribute_name(group: str) -> str:
+    """The float point attribute beside a vertex group (Blender refuses an attribute named like
+    a vertex group): ``"Smooth Small Folds Fold"`` → ``"fs_smooth_small_folds_fold"``."""
+    slug = re.sub(r"[^0-9a-z]+", "_", group.lower()).strip("_")
+    return "fs_" + (slug[len("foldsmooth_"):] if slug.startswith("foldsmooth_") else slug)
+
+
+def source_of(obj):
+    """The source object whose stack ``obj`` belongs to (itself, or the source of an output)."""
+    if obj is None:
+        return None
+    if obj.foldsmooth.uid:
+        return obj
+    for other in bpy.data.objects:
+        if other.foldsmooth.uid and other.foldsmooth.output == obj:
+            return other
+    return None
+
+
+def check_source(obj) -> str:
+    """Why ``obj`` cannot carry a stack ('' when it can)."""
+    if obj is None:
+        return "select the simulated cloth object"
+    if obj.type != "MESH":
+        return f"'{obj.name}' is a {obj.type.lower()}, not a mesh: FoldSmooth works on mesh cloth"
+    if obj.library is not None or obj.override_library is not None and obj.override_library.reference is None:
+        return f"'{obj.name}' is linked from {obj.library.filepath}: make it local or a library override first"
+    if len(obj.data.polygons) == 0:
+        return f"'{obj.name}' has no faces: FoldSmooth needs a surface (cloth with faces)"
+    return ""
+
+
+def _world(p: np.ndarray, matrix) -> np.ndarray:
+    m = np.asarray(matrix, dtype=np.float32)
+    return p @ m[:3, :3].T + m[:3, 3]
+
+
+def _local(p: np.ndarray, matrix) -> np.ndarray:
+    m = np.linalg.inv(np.asarray(matrix, dtype=np.float64))
+    return (p.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
+
+
+def _reading_depsgraph(depsgraph, objects):
+    """The depsgraph to read the cloth and bodies from. A render depsgraph holds only what renders:
+    a source or body hidden from renders (as artists do, to render the output instead) is not
+    evaluated there, so the view layer's depsgraph, evaluated for this frame, stands in."""
+    if depsgraph.mode != "RENDER":
+        return depsgraph
+    if all(obj.evaluated_get(depsgraph).is_evaluated for obj in objects if obj is not None):
+        return depsgraph
+    return bpy.context.evaluated_depsgraph_get()
+
+
+def _topology(rt, mesh):
+    key = (len(mesh.vertices), len(mesh.polygons), len(mesh.loops))
+    if rt.topo is None or rt.topo_key != key:
+        rt.topo = topology_for(*read_polygons(mesh))
+        rt.topo_key = key
+        rt.rest = None
+    return rt.topo
+
+
+def _rest(rt, stack, source, n: int):
+    """The rest shape in world space (the source's mesh data, or the rest object's)."""
+    obj = source if stack.rest_source == "MESH" else stack.rest_object
+    if obj is None:
+        raise StackError("Rest is 'Object' but no rest object is chosen")
+    key = (obj.name, len(obj.data.vertices), tuple(map(tuple, obj.matrix_world)))
+    if rt.rest is None or rt.rest_key != key:
+        if len(obj.data.vertices) != n:
+            raise StackError(f"the rest object '{obj.name}' has {len(obj.data.vertices)} vertices, the cloth has {n}")
+        rt.rest = _world(read_positions(obj.data), obj.matrix_world)
+        rt.rest_key = key
+    return rt.rest
+
+
+def _mask(rt, layer, source, output, n: int):
+    """A layer's painted mask (None: none chosen), cached until the group's weights change
+    (see ``handlers``: a finished paint stroke forgets the cache)."""
+    if not layer.mask_group:
+        return None
+    obj = source if layer.mask_on_source else output
+    key = (obj.name, layer.mask_group)
+    cached = rt.masks.get(key)
+    if cached is None:
+        weights = read_vertex_group(obj, layer.mask_group)
+        if weights is None:
+            raise ValueError(f"mask group '{layer.mask_group}' is not on '{obj.name}'")
+        if weights.shape[0] != n:
+            raise ValueError(f"mask group '{layer.mask_group}' is on '{obj.name}', which has another vertex count")
+        cached = rt.masks[key] = weights
+    return cached
+
+
+def _bodies(rt, stack, source, output, depsgraph):
+    picked = [o for o in (stack.body, stack.body_collection) if o is not None]
+    for o in picked:
+        if o == source:
+            raise StackError(f"the body '{o.name}' is the cloth itself: pick the character or collider")
+        if o == output:
+            raise StackError(f"the body '{o.name}' is the stack's output: pick the character or collider")
+    if stack.body is None and rt.status.body_name and rt.status.body_name not in bpy.data.objects:
+        raise StackError(f"the body '{rt.status.body_name}' was deleted: pick another body or clear collision")
+    rt.status.body_name = stack.body.name if stack.body is not None else ""
+    if not picked:
+        return []
+    bodies = body_query.bodies_from(picked, depsgraph, exclude=(source, output))
+    if not bodies:
+        names = " / ".join(f"'{o.name}'" for o in picked)
+        raise StackError(f"the body {names} has no faces: collision needs a surface")
+    return bodies
+
+
+def _layer_inputs(rt, stack, source, output, n):
+    """(layer properties, core settings, masks, states) of the layers that can run this frame."""
+    rows = []
+    for layer in stack.layers:
+        if not layer.uid:
+            raise StackError(f"layer '{layer.name}' has no ID (add layers with the operators)")
+        try:
+            s = settings.layer_settings(layer)
+            mask = _mask(rt, layer, source, output, n) if layer.enabled else None
+        except ValueError as exc:
+            runtime.set_layer_error(layer.uid, str(exc))
+            continue
+        runtime.set_layer_error(layer.uid, "")
+        rows.append((layer, s, mask))
+    return rows
+
+
+def evaluate_frame(scene, depsgraph, source, frame: int | None = None, write: bool = True):
+    """Compute ``source``'s stack for the depsgraph's frame and write it to the output.
+
+    Returns the core's StackResult (None when no layer could run). Raises StackError for a
+    stack-level problem; nothing is written then."""
+    stack = source.foldsmooth
+    rt = runtime.get(stack.uid)
+    frame = scene.frame_current if frame is None else frame
+    status = rt.status
+    t0 = time.perf_counter()
+    problem = check_source(source)
+    if problem:
+        raise StackError(problem)
+    output = stack.output
+    if output is None or output.name not in scene.objects:
+        raise StackError("the output object is missing: remove the stack and add it again")
+    if output.type != "MESH":
+        raise StackError(f"the output '{output.name}' is not a mesh")
+    depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
+        stack.body_collection.all_objects if stack.body_collection is not None else ())))
+    evaluated = source.evaluated_get(depsgraph)
+    mesh = evaluated.data
+    n = len(mesh.vertices)
+    if n != len(output.data.vertices):
+        raise StackError(f"topology changed: '{source.name}' has {n} vertices on frame {frame}, its output "
+                         f"{len(output.data.vertices)}; nothing was written (a modifier after the cloth that adds "
+                         "vertices? remove and re-add the stack to start over)")
+    topo = _topology(rt, mesh)
+    p = _world(read_positions(mesh, rt.buffers.get("p")), evaluated.matrix_world)
+    rt.buffers["p"] = p
+    if not np.isfinite(p).all():
+        bad = int((~np.isfinite(p)).any(axis=1).sum())
+        raise StackError(f"the cloth has NaN or infinite positions on frame {frame} ({bad} vertices): "
+                         "the simulation blew up; nothing was written")
+    rest = _rest(rt, stack, source, n)
+    rows = _layer_inputs(rt, stack, source, output, n)
+    t1 = time.perf_counter()
+    bodies = _bodies(rt, stack, source, output, depsgraph) if any(s.collision for _, s, _ in rows) else []
+    t2 = time.perf_counter()
+
+    if frame == rt.last_frame:  # the same frame again (recompute, a paint stroke): its own inputs
+        states, history, note = rt.prev_states, status.history, "recomputed"
+    elif rt.last_frame is not None and frame == rt.last_frame + 1:
+        states, history, note = rt.states, True, ""
+    elif rt.last_frame is None:
+        states, history, note = {}, False, "first frame: computed without history"
+    else:
+        states, history = {}, False
+        note = f"jumped from frame {rt.last_frame} to {frame}: computed without history (Recompute from Start replays it)"
+    layers = [s for _, s, _ in rows]
+    result = run_stack(topo, p, layers, rest, [m for _, _, m in rows],
+                       [states.get(layer.uid) for layer, _, _ in rows], frame, bodies)
+    t3 = time.perf_counter()
+    io = {"read_ms": (t1 - t0) * 1e3, "bodies_ms": (t2 - t1) * 1e3, "core_ms": (t3 - t2) * 1e3}
+    if write:
+        _write(stack, output, rows, result, io)
+    if frame != rt.last_frame:
+        rt.prev_states = states
+    rt.states = {layer.uid: st for (layer, _, _), st in zip(rows, result.states) if st is not None}
+    rt.last_frame = frame
+    status.frame, status.error, status.history, status.note = frame, "", history, note
+    status.layers = _layer_stats(rows, result)
+    io["total_ms"] = (time.perf_counter() - t0) * 1e3
+    status.io_ms = io
+    return result
+
+
+def _write(stack, output, rows, result, io):
+    t = time.perf_counter()
+    out = _local(result.positions, output.matrix_world)
+    write_positions(output.data, out)
+    keys = output.data.shape_keys
+    if keys is not None:  # the evaluated mesh comes from the reference key then
+        keys.reference_key.points.foreach_set("co", out.ravel())
+    t1 = time.perf_counter()
+    weights = []
+    collision = None
+    for (layer, s, _), res in zip(rows, result.layers):
+        if res is None:
+            continue
+        fold, smooth = group_names(layer.name)
+        weights += [(fold, res.w_f), (smooth, res.w_s)]
+        if res.w_c is not None:
+            collision = res.w_c if collision is None else np.maximum(collision, res.w_c)
+    if collision is not None:
+        weights.append((COLLISION_GROUP, collision))
+    for name, w in weights:
+        write_point_attribute(output.data, attribute_name(name), w)
+    t2 = time.perf_counter()
+    if stack.write_vertex_groups:
+        for name, w in weights:
+            write_vertex_group(output, name, w)
+    t3 = time.perf_counter()
+    io.update(write_ms=(t1 - t) * 1e3, attributes_ms=(t2 - t1) * 1e3, groups_ms=(t3 - t2) * 1e3)
+
+
+def _layer_stats(rows, result) -> list:
+    out = []
+    for (layer, _, _), res in zip(rows, result.layers):
+        if res is None:
+            continue
+        st = dict(res.stats)
+        st["layer"] = layer.name
+        col = st.get("collision")
+        if col is not None:
+            st["pushed"] = col["pushed"]
+            st["inside_after"] = col.get("inside_after", 0)
+            st["max_depth_after"] = col["max_depth_after"]
+        out.append(st)
+    return out

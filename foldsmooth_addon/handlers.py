@@ -1,0 +1,159 @@
+"""Blender's handlers: recompute the live stacks on every frame change, forget runtime state on
+file load, and recompute the frame when a weight-paint stroke on a mask ends.
+
+Each handler is ``@persistent``, appended once (``register`` is idempotent, so re-enabling or
+reloading never doubles it) and removed in ``unregister``. A stack's error is kept on the stack
+and printed once, never raised: playback and renders go on.
+"""
+
+from __future__ import annotations
+
+import traceback
+
+import bpy
+from bpy.app.handlers import persistent
+
+from . import evaluate, runtime
+
+_busy = False  # re-entry guard: writing the output can make Blender call handlers again
+
+
+def live_stacks(scene):
+    """Source objects of the scene whose stack recomputes on frame changes."""
+    return [obj for obj in scene.objects
+            if obj.type == "MESH" and obj.foldsmooth.uid and obj.foldsmooth.live and obj.foldsmooth.layers]
+
+
+def run_stack_safely(scene, depsgraph, source, frame=None) -> bool:
+    """Evaluate one stack; an error goes on the stack (and once to the console), never out."""
+    rt = runtime.get(source.foldsmooth.uid)
+    try:
+        evaluate.evaluate_frame(scene, depsgraph, source, frame)
+    except evaluate.StackError as exc:
+        message = str(exc)
+    except Exception as exc:  # a bug must not stop playback or a render: show it on the stack
+        message = f"internal error: {type(exc).__name__}: {exc}"
+        if rt.reported != message:
+            traceback.print_exc()
+    else:
+        rt.reported = ""
+        return True
+    rt.status.error = message
+    rt.status.frame = scene.frame_current if frame is None else frame
+    rt.states, rt.prev_states, rt.last_frame = {}, {}, None
+    if rt.reported != message:
+        print(f"FoldSmooth: {source.name}: {message}")
+        rt.reported = message
+    return False
+
+
+@persistent
+def on_frame_change(scene, depsgraph=None):
+    global _busy
+    if _busy:
+        return
+    _busy = True
+    try:
+        if depsgraph is None:  # Blender before 2.9x passed only the scene
+            depsgraph = bpy.context.evaluated_depsgraph_get()
+        stacks = live_stacks(scene)
+        for source in stacks:
+            run_stack_safely(scene, depsgraph, source)
+        if stacks and depsgraph.mode == "RENDER":
+            depsgraph.update()  # the render depsgraph takes the outputs' new positions
+    finally:
+        _busy = False
+
+
+@persistent
+def on_load(*_args):
+    runtime.reset()
+    from . import body_query
+    body_query.clear_cache()
+
+
+@persistent
+def on_render_init(scene, *_args):
+    """Frame handlers write meshes while a render runs: lock the interface as Blender advises."""
+    if live_stacks(scene):
+        scene.render.use_lock_interface = True
+
+
+@persistent
+def on_depsgraph_update(scene, depsgraph):
+    """A finished weight-paint stroke on an output: re-read its masks and recompute the frame."""
+    if _busy or bpy.context.mode != "PAINT_WEIGHT":
+        return
+    painted = {u.id.original.name for u in depsgraph.updates
+               if isinstance(u.id, bpy.types.Object) and u.is_updated_geometry}
+    if not painted:
+        return
+    for source in live_stacks(scene):
+        stack = source.foldsmooth
+        if stack.output is None or stack.output.name not in painted:
+            continue
+        if not any(layer.mask_group and not layer.mask_on_source for layer in stack.layers):
+            continue
+        rt = runtime.get(stack.uid)
+        before = {k: v.copy() for k, v in rt.masks.items()}
+        rt.masks.clear()
+        _schedule(scene.name, source.name, before)
+
+
+def _schedule(scene_name, source_name, before):
+    def recompute():
+        scene, source = bpy.data.scenes.get(scene_name), bpy.data.objects.get(source_name)
+        if scene is None or source is None:
+            return None
+        rt = runtime.get(source.foldsmooth.uid)
+        output = source.foldsmooth.output
+        changed = False
+        for layer in source.foldsmooth.layers:  # our own writes also update the output: compare
+            key = (output.name, layer.mask_group)
+            if layer.mask_group and key in before:
+                try:
+                    new = evaluate._mask(rt, layer, source, output, len(output.data.vertices))
+                except ValueError:
+                    changed = True
+                    continue
+                changed |= new is None or not (new == before[key]).all()
+            elif layer.mask_group:
+                changed = True
+        if changed:
+            global _busy
+            _busy = True
+            try:
+                run_stack_safely(scene, bpy.context.evaluated_depsgraph_get(), source)
+            finally:
+                _busy = False
+        return None
+
+    bpy.app.timers.register(recompute, first_interval=0.05)
+
+
+_HANDLERS = (
+    ("frame_change_post", on_frame_change),
+    ("load_post", on_load),
+    ("render_init", on_render_init),
+    ("depsgraph_update_post", on_depsgraph_update),
+)
+
+
+def _remove(name):
+    """Remove ours from a handler list, also copies left by an earlier load of this module."""
+    handlers = getattr(bpy.app.handlers, name)
+    for fn in list(handlers):
+        if getattr(fn, "__module__", "") == __name__ and fn.__name__ in {f.__name__ for _, f in _HANDLERS}:
+            handlers.remove(fn)
+
+
+def register():
+    for name, fn in _HANDLERS:
+        _remove(name)
+        getattr(bpy.app.handlers, name).append(fn)
+
+
+def unregister():
+    for name, _ in _HANDLERS:
+        _remove(name)
+    runtime.reset()

@@ -1,0 +1,460 @@
+"""Operators on a stack and its layers: add/remove, presets, recompute, paint the mask, freeze.
+
+Every operator acts on the active object: the source itself, or an output, which finds its
+source. Poll messages say why an operator is greyed out.
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, EnumProperty
+
+from . import evaluate, handlers, props, runtime, settings
+from .core import presets
+from .core.topology import topology_for
+from .mesh_io import read_polygons, read_positions, write_positions, write_vertex_group
+
+
+def preset_items(self, context):
+    return [(key, p.label, p.description) for key, p in presets.PRESETS.items()]
+
+
+def active_source(context):
+    return evaluate.source_of(getattr(context, "object", None))
+
+
+def _poll_stack(cls, context, need_layer=False):
+    source = active_source(context)
+    if source is None:
+        cls.poll_message_set("The active object has no FoldSmooth stack (select the cloth and add one)")
+        return False
+    if need_layer and not source.foldsmooth.layers:
+        cls.poll_message_set("The stack has no layers yet")
+        return False
+    return True
+
+
+def _active_layer(source):
+    stack = source.foldsmooth
+    i = stack.active_layer_index
+    return stack.layers[i] if 0 <= i < len(stack.layers) else None
+
+
+def cloth_edge_length(source) -> float:
+    """Mean edge length of the rest cloth in world units (what presets scale with)."""
+    mesh = source.data
+    topo = topology_for(*read_polygons(mesh))
+    m = np.asarray(source.matrix_world, dtype=np.float32)
+    return topo.mean_edge_length(read_positions(mesh) @ m[:3, :3].T)
+
+
+def _unique_name(stack, base, skip=None):
+    names = {layer.name for layer in stack.layers if layer != skip}
+    name, k = base, 1
+    while name in names:
+        name, k = f"{base}.{k:03d}", k + 1
+    return name
+
+
+def new_layer(source, preset: str):
+    """Append a layer filled with ``preset`` (ValueError for an unknown one) and make it active."""
+    stack = source.foldsmooth
+    layer = stack.layers.add()
+    layer.uid = props.new_uid()
+    try:
+        settings.apply_preset(layer, preset, cloth_edge_length(source))
+    except ValueError:
+        stack.layers.remove(len(stack.layers) - 1)
+        raise
+    layer.name = _unique_name(stack, layer.name, skip=layer)
+    stack.active_layer_index = len(stack.layers) - 1
+    return layer
+
+
+def refresh(context, source):
+    """Recompute the current frame of ``source``'s stack (its message goes on the stack)."""
+    return handlers.run_stack_safely(context.scene, context.evaluated_depsgraph_get(), source)
+
+
+def create_output(source):
+    """The output object: a copy of the source's mesh in the source's collections."""
+    mesh = source.data.copy()
+    mesh.name = f"{source.data.name} FoldSmooth"
+    output = bpy.data.objects.new(f"{source.name} FoldSmooth", mesh)
+    output.matrix_world = source.matrix_world.copy()
+    for collection in source.users_collection:
+        collection.objects.link(output)
+    if mesh.shape_keys is not None:  # the result is written to the mesh, not through keys
+        output.shape_key_clear()
+    for slot, src in zip(output.material_slots, source.material_slots):
+        if src.link == "OBJECT":
+            slot.link, slot.material = "OBJECT", src.material
+    return output
+
+
+class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
+    """Add a FoldSmooth stack to the simulated cloth: results go to a new output object"""
+
+    bl_idname = "foldsmooth.stack_add"
+    bl_label = "Add FoldSmooth"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: EnumProperty(name="First Layer", items=[("NONE", "None", "No layer yet")] + [
+        (k, p.label, p.description) for k, p in presets.PRESETS.items()], default="NONE")
+
+    @classmethod
+    def poll(cls, context):
+        obj = getattr(context, "object", None)
+        problem = evaluate.check_source(obj)
+        if not problem and evaluate.source_of(obj) is not None:
+            problem = f"'{obj.name}' already has a stack or is a stack's output"
+        if problem:
+            cls.poll_message_set(problem)
+        return not problem
+
+    def execute(self, context):
+        source = context.object
+        stack = source.foldsmooth
+        stack.uid = props.new_uid()
+        stack.output = create_output(source)
+        context.scene.render.use_lock_interface = True  # frame handlers write meshes during renders
+        if self.preset != "NONE":
+            new_layer(source, self.preset)
+        refresh(context, source)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_stack_remove(bpy.types.Operator):
+    """Remove the FoldSmooth stack from the cloth (the output object stays unless asked)"""
+
+    bl_idname = "foldsmooth.stack_remove"
+    bl_label = "Remove FoldSmooth"
+    bl_options = {"REGISTER", "UNDO"}
+
+    delete_output: BoolProperty(name="Delete Output", default=False, description="Delete the output object too")
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context)
+
+    def execute(self, context):
+        source = active_source(context)
+        stack = source.foldsmooth
+        runtime.forget(stack.uid)
+        output = stack.output
+        stack.layers.clear()
+        stack.output = None
+        stack.uid = ""
+        if self.delete_output and output is not None:
+            mesh = output.data
+            bpy.data.objects.remove(output)
+            if mesh.users == 0:
+                bpy.data.meshes.remove(mesh)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_layer_add(bpy.types.Operator):
+    """Add a layer filled from a preset, scaled to this cloth's edge length"""
+
+    bl_idname = "foldsmooth.layer_add"
+    bl_label = "Add Layer"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: EnumProperty(name="Preset", items=preset_items)
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context)
+
+    def execute(self, context):
+        source = active_source(context)
+        new_layer(source, self.preset)
+        refresh(context, source)
+        return {"FINISHED"}
+
+
+def _remove_layer_data(output, name):
+    """The vertex groups and attributes a layer wrote on the output."""
+    if output is None:
+        return
+    for group in evaluate.group_names(name):
+        vg = output.vertex_groups.get(group)
+        if vg is not None:
+            output.vertex_groups.remove(vg)
+        attr = output.data.attributes.get(evaluate.attribute_name(group))
+        if attr is not None:
+            output.data.attributes.remove(attr)
+
+
+class FOLDSMOOTH_OT_layer_remove(bpy.types.Operator):
+    """Remove the active layer (and the weights it wrote on the output)"""
+
+    bl_idname = "foldsmooth.layer_remove"
+    bl_label = "Remove Layer"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context, need_layer=True)
+
+    def execute(self, context):
+        source = active_source(context)
+        stack = source.foldsmooth
+        i = min(stack.active_layer_index, len(stack.layers) - 1)
+        _remove_layer_data(stack.output, stack.layers[i].name)
+        runtime.set_layer_error(stack.layers[i].uid, "")
+        stack.layers.remove(i)
+        stack.active_layer_index = max(0, i - 1)
+        refresh(context, source)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_layer_duplicate(bpy.types.Operator):
+    """Duplicate the active layer below itself"""
+
+    bl_idname = "foldsmooth.layer_duplicate"
+    bl_label = "Duplicate Layer"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context, need_layer=True)
+
+    def execute(self, context):
+        source = active_source(context)
+        stack = source.foldsmooth
+        i = stack.active_layer_index
+        src = stack.layers[i]
+        copy = stack.layers.add()
+        preset = src.preset
+        for prop in src.bl_rna.properties:
+            key = prop.identifier
+            if key not in {"rna_type", "uid", "preset", "error"} and not prop.is_readonly:
+                setattr(copy, key, getattr(src, key))
+        copy.preset = preset
+        copy.uid = props.new_uid()
+        copy.name = _unique_name(stack, src.name, skip=copy)
+        stack.layers.move(len(stack.layers) - 1, i + 1)
+        stack.active_layer_index = i + 1
+        refresh(context, source)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_layer_move(bpy.types.Operator):
+    """Move the active layer up or down the stack (layers run top to bottom)"""
+
+    bl_idname = "foldsmooth.layer_move"
+    bl_label = "Move Layer"
+    bl_options = {"REGISTER", "UNDO"}
+
+    direction: EnumProperty(items=(("UP", "Up", "Earlier in the stack"), ("DOWN", "Down", "Later in the stack")))
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context, need_layer=True)
+
+    def execute(self, context):
+        source = active_source(context)
+        stack = source.foldsmooth
+        i = stack.active_layer_index
+        j = i - 1 if self.direction == "UP" else i + 1
+        if not 0 <= j < len(stack.layers):
+            return {"CANCELLED"}
+        stack.layers.move(i, j)
+        stack.active_layer_index = j
+        refresh(context, source)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_preset_apply(bpy.types.Operator):
+    """Fill the active layer from a preset, scaled to this cloth (mask and collision switch kept)"""
+
+    bl_idname = "foldsmooth.preset_apply"
+    bl_label = "Apply Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    preset: EnumProperty(name="Preset", items=preset_items)
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context, need_layer=True)
+
+    def execute(self, context):
+        source = active_source(context)
+        settings.apply_preset(_active_layer(source), self.preset, cloth_edge_length(source), rename=False)
+        refresh(context, source)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_recompute(bpy.types.Operator):
+    """Recompute this frame of the stack (with the history of the previous frame, if any)"""
+
+    bl_idname = "foldsmooth.recompute"
+    bl_label = "Recompute Frame"
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context)
+
+    def execute(self, context):
+        source = active_source(context)
+        runtime.get(source.foldsmooth.uid).masks.clear()
+        if not refresh(context, source):
+            self.report({"WARNING"}, runtime.status(source.foldsmooth.uid).error)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_recompute_from_start(bpy.types.Operator):
+    """Replay the frames from the scene's start to this one, so temporal stabilisation has its history"""
+
+    bl_idname = "foldsmooth.recompute_from_start"
+    bl_label = "Recompute from Start"
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context)
+
+    def execute(self, context):
+        scene = context.scene
+        source = active_source(context)
+        stack = source.foldsmooth
+        runtime.forget_history(stack.uid)
+        current = scene.frame_current
+        frames = range(min(scene.frame_start, current), current + 1)
+        wm = context.window_manager
+        wm.progress_begin(0, len(frames))
+        try:
+            for k, frame in enumerate(frames):
+                scene.frame_set(frame)  # the handler computes live stacks
+                if not stack.live:
+                    refresh(context, source)
+                wm.progress_update(k + 1)
+        finally:
+            wm.progress_end()
+        error = runtime.status(stack.uid).error
+        if error:
+            self.report({"WARNING"}, error)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_paint_mask(bpy.types.Operator):
+    """Paint where the active layer applies: Weight Paint on the output with the layer's mask group"""
+
+    bl_idname = "foldsmooth.paint_mask"
+    bl_label = "Paint Mask"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if not _poll_stack(cls, context, need_layer=True):
+            return False
+        source = active_source(context)
+        if source.foldsmooth.output is None:
+            cls.poll_message_set("The stack has no output object")
+            return False
+        if _active_layer(source).mask_on_source:
+            cls.poll_message_set("The mask is read from the source: painting there would reset its cloth cache")
+            return False
+        return True
+
+    def execute(self, context):
+        source = active_source(context)
+        layer = _active_layer(source)
+        output = source.foldsmooth.output
+        if not layer.mask_group:
+            layer.mask_group = f"{layer.name} Mask"
+        group = output.vertex_groups.get(layer.mask_group)
+        if group is None:
+            write_vertex_group(output, layer.mask_group, np.ones(len(output.data.vertices), np.float32))
+            group = output.vertex_groups[layer.mask_group]
+        output.vertex_groups.active_index = group.index
+        if context.object is not None and context.object.mode != "OBJECT":
+            bpy.ops.object.mode_set(mode="OBJECT")
+        for obj in context.view_layer.objects.selected:
+            obj.select_set(False)
+        output.hide_set(False)
+        output.select_set(True)
+        context.view_layer.objects.active = output
+        bpy.ops.object.mode_set(mode="WEIGHT_PAINT")
+        runtime.get(source.foldsmooth.uid).masks.clear()
+        refresh(context, source)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_live_toggle(bpy.types.Operator):
+    """Turn live recomputation on frame changes on or off for this stack"""
+
+    bl_idname = "foldsmooth.live_toggle"
+    bl_label = "Toggle Live"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _poll_stack(cls, context)
+
+    def execute(self, context):
+        source = active_source(context)
+        stack = source.foldsmooth
+        stack.live = not stack.live
+        if stack.live:
+            context.scene.render.use_lock_interface = True
+            refresh(context, source)
+        return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_freeze(bpy.types.Operator):
+    """Keep the current result: as a new object, or as a shape key on the output"""
+
+    bl_idname = "foldsmooth.freeze"
+    bl_label = "Freeze Result"
+    bl_options = {"REGISTER", "UNDO"}
+
+    target: EnumProperty(items=(("OBJECT", "New Object", "A new object with this frame's result"),
+                                ("SHAPE_KEY", "Shape Key", "A shape key on the output holding this frame's result")))
+
+    @classmethod
+    def poll(cls, context):
+        if not _poll_stack(cls, context):
+            return False
+        if active_source(context).foldsmooth.output is None:
+            cls.poll_message_set("The stack has no output object")
+            return False
+        return True
+
+    def execute(self, context):
+        source = active_source(context)
+        output = source.foldsmooth.output
+        frame = context.scene.frame_current
+        positions = read_positions(output.data)
+        if self.target == "OBJECT":
+            frozen = bpy.data.objects.new(f"{output.name} Frame {frame}", output.data.copy())
+            frozen.data.name = frozen.name
+            frozen.matrix_world = output.matrix_world.copy()
+            for collection in output.users_collection:
+                collection.objects.link(frozen)
+            if frozen.data.shape_keys is not None:
+                frozen.shape_key_clear()
+            write_positions(frozen.data, positions)
+        else:
+            if output.data.shape_keys is None:
+                output.shape_key_add(name="Basis", from_mix=False)
+            key = output.shape_key_add(name=f"FoldSmooth Frame {frame}", from_mix=False)
+            key.points.foreach_set("co", positions.ravel())
+        return {"FINISHED"}
+
+
+classes = (FOLDSMOOTH_OT_stack_add, FOLDSMOOTH_OT_stack_remove, FOLDSMOOTH_OT_layer_add, FOLDSMOOTH_OT_layer_remove,
+           FOLDSMOOTH_OT_layer_duplicate, FOLDSMOOTH_OT_layer_move, FOLDSMOOTH_OT_preset_apply, FOLDSMOOTH_OT_recompute,
+           FOLDSMOOTH_OT_recompute_from_start, FOLDSMOOTH_OT_paint_mask, FOLDSMOOTH_OT_live_toggle,
+           FOLDSMOOTH_OT_freeze)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

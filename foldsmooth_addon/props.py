@@ -1,0 +1,243 @@
+"""The stack of FoldSmooth layers on a source (simulated) object, as Blender properties.
+
+Property names are the documented setting names (the panel's Python API and ``--set`` in the
+headless bake). Defaults are the core's; hard limits are the closure of the core's valid ranges,
+so an open bound (``leave_ratio = 1``) or a cross-field rule (μ < −λ) typed in Python reaches the
+core's validation and shows as the layer's message. ``settings.py`` turns a layer into the core's
+dataclasses; the read-only status comes from ``runtime`` (not saved in the .blend).
+"""
+
+import math
+import uuid
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
+
+from . import runtime
+from .core import pipeline
+from .core.collision import CollisionSettings
+from .core.smoothing import MAX_ITERATIONS, SmoothSettings
+
+_LAYER = pipeline.LayerSettings()
+_DET = pipeline.DetectionSettings()
+_WEI = pipeline.WeightSettings()
+_SMO = SmoothSettings()
+_COL = CollisionSettings()
+
+TARGET_ITEMS = (
+    ("SMALL", "Small Folds", "Smooth the small wrinkles away, keep the detected big folds (w_s = 1 - w_f)"),
+    ("BIG", "Big Folds", "Smooth the detected folds away, keep the small wrinkles (w_s = w_f)"),
+    ("ALL", "Everything", "Smooth everywhere (or where painted): no detection"),
+)
+SMOOTH_ITEMS = (
+    ("LAPLACIAN", "Laplacian", "Each vertex moves toward the mean of its neighbours"),
+    ("FUJIWARA", "Fujiwara", "Neighbours weighted by inverse edge length: keeps uneven spacing better"),
+    ("TAUBIN", "Taubin", "Alternating λ and μ steps: smooths without shrinking the cloth"),
+    ("DELTA_MUSH", "Delta Mush", "Smooths the deformation, keeps the rest mesh's details"),
+)
+INNER_ITEMS = SMOOTH_ITEMS[:3]
+BOUNDARY_ITEMS = (
+    ("FREE", "Free", "Open borders (hems, cuffs) are smoothed like the rest and may shrink in"),
+    ("PINNED", "Pinned", "Open borders stay where the simulation put them"),
+    ("SLIDE", "Slide", "Open borders are smoothed along themselves only and stay on their outline"),
+)
+FALLOFF_ITEMS = (
+    ("CONSTANT", "Constant", "Grown vertices get the full weight of the fold crest"),
+    ("LINEAR", "Linear", "The weight fades with the ring distance from the fold crest"),
+)
+REFERENCE_ITEMS = (
+    ("SMOOTHED", "Smoothed", "Compare face angles with the cloth smoothed on this frame"),
+    ("REST", "Rest Mesh", "Compare face angles with the rest mesh (the stack's rest source)"),
+)
+REST_ITEMS = (
+    ("MESH", "Source Mesh", "The source object's own mesh data, before its modifiers (the cloth's rest shape)"),
+    ("OBJECT", "Object", "Another mesh object with the same vertex count (e.g. a T-pose garment)"),
+)
+
+
+def _length(name, description, default, minimum=0.0, **kw):
+    return FloatProperty(name=name, description=description, default=default, min=minimum, subtype="DISTANCE",
+                         unit="LENGTH", precision=4, **kw)
+
+
+def _factor(name, description, default, minimum=0.0, maximum=1.0):
+    return FloatProperty(name=name, description=description, default=default, min=minimum, max=maximum,
+                         subtype="FACTOR")
+
+
+def _iterations(name, description, default, minimum=1, maximum=MAX_ITERATIONS):
+    return IntProperty(name=name, description=description, default=default, min=minimum, max=maximum,
+                       soft_max=min(maximum, 200))
+
+
+def _fold_size_update(self, context):
+    from . import settings  # settings imports this module
+    settings.derive_from_fold_size(self)
+
+
+class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
+    """One layer: detection, weights, smoothing, mask and collision settings."""
+
+    uid: StringProperty(name="ID", description="Identifies the layer's per-frame state (not its name)")
+    # name (the PropertyGroup's own) is the layer's label and prefixes its vertex groups
+    enabled: BoolProperty(name="Enabled", description="Evaluate this layer; a disabled layer passes the cloth on unchanged",
+                          default=_LAYER.enabled)
+    preset: StringProperty(name="Preset", description="The preset this layer was filled from: changing the fold "
+                           "size re-derives its dependent lengths")
+    target: EnumProperty(name="Smooth", description="Which folds the layer smooths away", items=TARGET_ITEMS,
+                         default=_LAYER.target)
+    factor: _factor("Factor", "Strength of the whole layer: 0 leaves the cloth as it came, 1 applies it fully",
+                    _LAYER.factor)
+
+    # -- detection --------------------------------------------------------------------------
+    detect_position: BoolProperty(name="Position", default=_DET.position,
+                                  description="Find folds by how far the cloth moves when it is smoothed")
+    detect_angle: BoolProperty(name="Angle", default=_DET.angle,
+                               description="Find folds and crumpling by how the angle between neighbouring faces changes")
+    along_normal: BoolProperty(name="Along Normal", default=_DET.along_normal,
+                               description="Measure the move along the smoothed normal only (ignores sliding in the surface)")
+    d_max: _length("Threshold", "Without a fold size: a vertex that moves more than this when the cloth is "
+                   "smoothed is a fold crest", _DET.d_max)
+    ang_max: FloatProperty(name="Angle Threshold", subtype="ANGLE", default=_DET.ang_max, min=0.0, max=math.pi,
+                           description="An edge whose face angle differs from the reference by more than this marks a fold")
+    angle_reference: EnumProperty(name="Reference", items=REFERENCE_ITEMS, default=_DET.angle_reference,
+                                  description="What the face angles are compared with")
+    use_fold_size: BoolProperty(name="Use Fold Size", default=_DET.fold_size is not None,
+                                description="Detect by fold width: folds wider than the fold size are big, narrower ones small")
+    fold_size: _length("Fold Size", "Width (trough to trough) that separates small folds from big ones; changing "
+                       "it rescales the preset's other lengths", 0.1, minimum=1e-6, update=_fold_size_update)
+    use_fold_height: BoolProperty(name="Use Fold Height", default=_DET.fold_height is not None,
+                                  description="Set the sensitivity as a length (off: 0.07 × the fold size)")
+    fold_height: _length("Fold Height", "Sensitivity: a fold of the fold size's width counts as big from about "
+                         "3 × this tall (peak to trough); lower finds lower folds", 0.01, minimum=1e-6)
+    iterations_override: BoolProperty(name="Keep Iterations", default=_DET.iterations_override,
+                                      description="Use the detection iterations below even when a fold size is set")
+    detection_method: EnumProperty(name="Detection Smoothing", items=INNER_ITEMS, default=_DET.smoothing.method,
+                                   description="How the detection mesh is smoothed")
+    detection_iterations: _iterations("Detection Iterations", "Smoothing iterations of the detection mesh "
+                                      "(without a fold size)", _DET.smoothing.iterations)
+    detection_lambda: _factor("Detection λ", "Step of each detection smoothing iteration", _DET.smoothing.lam)
+    detection_mu: FloatProperty(name="Detection μ", default=_DET.smoothing.mu, min=-1.5, max=0.0,
+                                description="Taubin's shrink-compensating step (must be below −λ)")
+    detection_boundary: EnumProperty(name="Detection Borders", items=BOUNDARY_ITEMS, default=_DET.smoothing.boundary,
+                                     description="How open borders move while the detection mesh is smoothed")
+    detection_chebyshev: BoolProperty(name="Fast Detection Steps", default=_DET.smoothing.chebyshev,
+                                      description="Same Laplacian result in about √N steps (Chebyshev acceleration)")
+
+    # -- weights & temporal -------------------------------------------------------------------
+    spread_rings: IntProperty(name="Spread Rings", default=_WEI.spread_rings, min=0, max=100,
+                              description="Grow each fold crest by this many rings of neighbours")
+    use_spread_distance: BoolProperty(name="Spread by Distance", default=_WEI.spread_distance is not None,
+                                      description="Grow the crests by a length instead of a ring count")
+    spread_distance: _length("Spread Distance", "Grow each fold crest by this distance over the cloth", 0.05)
+    falloff: EnumProperty(name="Falloff", items=FALLOFF_ITEMS, default=_WEI.falloff,
+                          description="Weight of the grown vertices")
+    weight_iterations: IntProperty(name="Weight Smoothing", default=_WEI.smooth_iterations, min=0, max=1000,
+                                   description="Soften the fold weights' edges over the cloth (crests keep 1)")
+    hysteresis: BoolProperty(name="Hysteresis", default=_WEI.hysteresis,
+                             description="A fold crest stays until its score drops below the leave ratio: no flicker")
+    leave_ratio: _factor("Leave Ratio", "With hysteresis: a crest leaves when its score falls below this "
+                         "fraction of the threshold", _WEI.leave_ratio)
+    temporal_blend: _factor("Temporal Blend", "Mix in the previous frame's fold weights (0 = off): steadier, "
+                            "with a lag", _WEI.temporal_blend)
+
+    # -- smoothing ----------------------------------------------------------------------------
+    smooth_method: EnumProperty(name="Method", items=SMOOTH_ITEMS, default=_SMO.method,
+                                description="How the cloth is smoothed where the smoothing weight allows")
+    smooth_iterations: _iterations("Iterations", "Smoothing iterations (without a smoothing width)", _SMO.iterations)
+    smooth_lambda: _factor("λ", "Step of each smoothing iteration", _SMO.lam)
+    smooth_mu: FloatProperty(name="μ", default=_SMO.mu, min=-1.5, max=0.0,
+                             description="Taubin's shrink-compensating step (must be below −λ)")
+    boundary: EnumProperty(name="Borders", items=BOUNDARY_ITEMS, default=_SMO.boundary,
+                           description="How open borders (hems, cuffs) move while smoothing")
+    delta_inner: EnumProperty(name="Delta Mush Smoothing", items=INNER_ITEMS, default=_SMO.inner,
+                              description="The smoothing Delta Mush applies to the rest and the deformed mesh")
+    smooth_chebyshev: BoolProperty(name="Fast Steps", default=_SMO.chebyshev,
+                                   description="Same Laplacian result in about √N steps (Chebyshev acceleration)")
+    use_smooth_width: BoolProperty(name="Use Smoothing Width", default=_LAYER.smooth_width is not None,
+                                   description="Derive the iterations from the width of the folds to remove")
+    smooth_width: _length("Smoothing Width", "Folds this wide are smoothed down to the kept fraction", 0.1,
+                          minimum=1e-6)
+    smooth_keep: _factor("Keep", "Fraction of their height the smoothing-width folds keep", _LAYER.smooth_keep)
+
+    # -- mask -----------------------------------------------------------------------------------
+    mask_group: StringProperty(name="Mask", description="Vertex group that limits the layer (empty: everywhere); "
+                               "painted on the output object unless 'On Source'")
+    mask_on_source: BoolProperty(name="On Source", default=False,
+                                 description="Read the mask from the source object's vertex groups instead of the output's")
+    invert_mask: BoolProperty(name="Invert", default=_LAYER.invert_mask, description="Apply where the mask is 0")
+
+    # -- collision ------------------------------------------------------------------------------
+    use_collision: BoolProperty(name="Collision", default=True,
+                                description="Push the smoothed cloth out of the stack's body")
+    thickness: _length("Thickness", "Distance the pushed cloth keeps from the body's surface", _COL.thickness)
+    collision_every: IntProperty(name="Every", default=_COL.every, min=1, max=MAX_ITERATIONS,
+                                 description="Resolve collisions every n-th smoothing iteration")
+    offset_iterations: IntProperty(name="Offset Smoothing", default=_COL.offset_iterations, min=0, max=1000,
+                                   description="Blend the push-outs into the neighbourhood over this many iterations")
+    offset_lambda: _factor("Offset λ", "Step of the push-out blending", _COL.offset_lambda)
+    final_margin: _length("Final Margin", "How far outside the surface the final pass puts a vertex", _COL.final_margin)
+    open_depth: _length("Open Depth", "Behind an open body's surface (no volume), how deep a vertex still counts "
+                        "as inside", _COL.open_depth)
+    collision_reuse: BoolProperty(name="Reuse Answers", default=_COL.reuse,
+                                  description="Between iterations, test vertices against the last tangent plane "
+                                  "(the final pass always tests exactly)")
+
+    # -- status (read-only, not saved) ------------------------------------------------------------
+    error: StringProperty(name="Error", get=lambda self: runtime.layer_error(self.uid),
+                          description="Why the layer did not run on the last frame")
+
+
+class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
+    """The FoldSmooth stack of a source object: layers evaluated top to bottom into the output."""
+
+    uid: StringProperty(name="ID", description="Identifies the stack's runtime state (survives renames)")
+    output: PointerProperty(name="Output", type=bpy.types.Object,
+                            description="The object that shows the result (same topology as the source)")
+    layers: CollectionProperty(type=FOLDSMOOTH_PG_layer)
+    active_layer_index: IntProperty(name="Active Layer", min=0)
+    live: BoolProperty(name="Live", default=True, update=lambda self, context: runtime.forget(self.uid),
+                       description="Recompute the stack on every frame change")
+    write_vertex_groups: BoolProperty(name="Write Vertex Groups", default=True,
+                                      description="Write the fold, smoothing and collision weights into vertex groups "
+                                      "of the output every frame (attributes are written either way)")
+    body: PointerProperty(name="Body", type=bpy.types.Object,
+                          description="The body the cloth is pushed out of (its evaluated mesh of each frame)")
+    body_collection: PointerProperty(name="Body Collection", type=bpy.types.Collection,
+                                     description="Every object of this collection is a body too")
+    rest_source: EnumProperty(name="Rest", items=REST_ITEMS, default="MESH",
+                              description="The undeformed cloth: for Delta Mush, rest-angle detection and edge lengths")
+    rest_object: PointerProperty(name="Rest Object", type=bpy.types.Object,
+                                 poll=lambda self, obj: obj.type == "MESH",
+                                 description="The rest shape when Rest is 'Object'")
+
+    # -- status (read-only, not saved) ------------------------------------------------------------
+    last_frame: IntProperty(name="Last Frame", get=lambda self: runtime.status(self.uid).frame,
+                            description="The frame the stack last computed")
+    last_error: StringProperty(name="Error", get=lambda self: runtime.status(self.uid).error,
+                               description="Why the stack did not run on the last frame")
+    last_stats: StringProperty(name="Statistics", get=lambda self: runtime.status(self.uid).stats_json(),
+                               description="The last frame's statistics as JSON (per layer: ms per stage, seeds, "
+                               "smoothed, pushed, penetration left)")
+    history: BoolProperty(name="History", get=lambda self: runtime.status(self.uid).history,
+                          description="Whether the last frame followed the previous one (temporal state carried)")
+
+
+def new_uid() -> str:
+    return uuid.uuid4().hex
+
+
+classes = (FOLDSMOOTH_PG_layer, FOLDSMOOTH_PG_stack)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.foldsmooth = PointerProperty(type=FOLDSMOOTH_PG_stack)
+
+
+def unregister():
+    del bpy.types.Object.foldsmooth
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,148 @@
+"""A layer's Blender properties ↔ the core's frozen settings dataclasses, in one table.
+
+``FIELDS`` maps every setting of ``LayerSettings`` (nested paths such as ``detection.smoothing.lam``)
+to the layer property that holds it; an optional setting (None in the core) has a ``use_…``
+toggle. ``layer_settings`` builds the dataclasses (the core validates them: its ``ValueError``
+becomes the layer's message), ``fill_layer`` writes dataclasses back (presets), and
+``derive_from_fold_size`` rescales a preset's dependent lengths when the artist changes the
+fold size, as the panel and ``--set fold_size=…`` both do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from .core import presets
+from .core.collision import CollisionSettings
+from .core.pipeline import DetectionSettings, LayerSettings, WeightSettings
+from .core.smoothing import SmoothSettings
+
+#: (core path, layer property, toggle property for optional values or None)
+FIELDS = (
+    ("enabled", "enabled", None),
+    ("target", "target", None),
+    ("factor", "factor", None),
+    ("invert_mask", "invert_mask", None),
+    ("smooth_width", "smooth_width", "use_smooth_width"),
+    ("smooth_keep", "smooth_keep", None),
+    ("detection.position", "detect_position", None),
+    ("detection.angle", "detect_angle", None),
+    ("detection.along_normal", "along_normal", None),
+    ("detection.d_max", "d_max", None),
+    ("detection.ang_max", "ang_max", None),
+    ("detection.angle_reference", "angle_reference", None),
+    ("detection.fold_size", "fold_size", "use_fold_size"),
+    ("detection.fold_height", "fold_height", "use_fold_height"),
+    ("detection.iterations_override", "iterations_override", None),
+    ("detection.smoothing.method", "detection_method", None),
+    ("detection.smoothing.iterations", "detection_iterations", None),
+    ("detection.smoothing.lam", "detection_lambda", None),
+    ("detection.smoothing.mu", "detection_mu", None),
+    ("detection.smoothing.boundary", "detection_boundary", None),
+    ("detection.smoothing.chebyshev", "detection_chebyshev", None),
+    ("weights.spread_rings", "spread_rings", None),
+    ("weights.spread_distance", "spread_distance", "use_spread_distance"),
+    ("weights.falloff", "falloff", None),
+    ("weights.smooth_iterations", "weight_iterations", None),
+    ("weights.hysteresis", "hysteresis", None),
+    ("weights.leave_ratio", "leave_ratio", None),
+    ("weights.temporal_blend", "temporal_blend", None),
+    ("smoothing.method", "smooth_method", None),
+    ("smoothing.iterations", "smooth_iterations", None),
+    ("smoothing.lam", "smooth_lambda", None),
+    ("smoothing.mu", "smooth_mu", None),
+    ("smoothing.boundary", "boundary", None),
+    ("smoothing.inner", "delta_inner", None),
+    ("smoothing.chebyshev", "smooth_chebyshev", None),
+    ("collision.thickness", "thickness", None),
+    ("collision.every", "collision_every", None),
+    ("collision.offset_iterations", "offset_iterations", None),
+    ("collision.offset_lambda", "offset_lambda", None),
+    ("collision.final_margin", "final_margin", None),
+    ("collision.open_depth", "open_depth", None),
+    ("collision.reuse", "collision_reuse", None),
+)
+#: Core settings with no property, and why: detection never uses Delta Mush, so no inner method.
+UNEXPOSED = ("detection.smoothing.inner",)
+#: Properties a preset fills from the fold size (re-derived when the fold size changes).
+FOLD_LENGTHS = ("spread_distance", "smooth_width", "fold_height")
+#: Every settable property name (``--set`` and the README's reference), in panel order.
+NAMES = ("name",) + tuple(prop for _, prop, _ in FIELDS) + tuple(
+    t for _, _, t in FIELDS if t) + ("use_collision", "mask_group", "mask_on_source")
+_CLASSES = {"detection": DetectionSettings, "weights": WeightSettings, "smoothing": SmoothSettings,
+            "detection.smoothing": SmoothSettings, "collision": CollisionSettings}
+
+
+def layer_settings(layer) -> LayerSettings:
+    """The core settings of a layer's properties (raises the core's ValueError when invalid)."""
+    values: dict = {}
+    for path, prop, toggle in FIELDS:
+        value = getattr(layer, prop)
+        if toggle is not None and not getattr(layer, toggle):
+            value = None
+        values[path] = value
+    if not layer.use_collision:
+        values = {k: v for k, v in values.items() if not k.startswith("collision.")}
+    return _build(LayerSettings, "", values, name=layer.name)
+
+
+def _build(cls, prefix, values, **extra):
+    kwargs = dict(extra)
+    for f in dataclasses.fields(cls):
+        path = prefix + f.name
+        if path in _CLASSES:
+            sub = {k: v for k, v in values.items() if k.startswith(path + ".")}
+            if sub:
+                kwargs[f.name] = _build(_CLASSES[path], path + ".", sub)
+            elif f.name == "collision":
+                kwargs[f.name] = None
+        elif path in values:
+            kwargs[f.name] = values[path]
+    return cls(**kwargs)
+
+
+def _get(settings, path):
+    for part in path.split("."):
+        settings = getattr(settings, part)
+    return settings
+
+
+def fill_layer(layer, settings: LayerSettings) -> None:
+    """Write core settings into a layer's properties. Settings without collision (presets)
+    leave the layer's collision settings as they are."""
+    for path, prop, toggle in FIELDS:
+        if path.startswith("collision.") and settings.collision is None:
+            continue
+        value = _get(settings, path)
+        if toggle is not None:
+            setattr(layer, toggle, value is not None)
+        if value is not None:
+            setattr(layer, prop, value)
+    if settings.collision is not None:
+        layer.use_collision = True
+
+
+def apply_preset(layer, name: str, edge_length: float, rename: bool = True) -> None:
+    """Fill ``layer`` with preset ``name`` scaled to a cloth of this mean edge length; the
+    collision thickness becomes half an edge length (cloth edges then stay clear of a body's
+    sharp edges); the mask and the collision switch stay as they were."""
+    settings = presets.preset_layer(name, edge_length)  # ValueError for an unknown name
+    layer.preset = ""  # no re-derivation while the fold size is written
+    fill_layer(layer, settings)
+    layer.thickness = 0.5 * edge_length
+    if rename:
+        layer.name = settings.name
+    layer.preset = name
+
+
+def derive_from_fold_size(layer) -> None:
+    """The preset's fold-size-dependent lengths for the layer's new fold size."""
+    preset = presets.PRESETS.get(layer.preset)
+    if preset is None or not layer.use_fold_size:
+        return
+    scaled = presets.preset_layer(layer.preset, layer.fold_size / preset.fold_edges, layer.fold_size)
+    for path, prop, _ in FIELDS:
+        if prop in FOLD_LENGTHS:
+            value = _get(scaled, path)
+            if value is not None:
+                setattr(layer, prop, value)

@@ -1,0 +1,298 @@
+"""The FoldSmooth panel: in the Properties editor's Physics tab (beside Cloth) and in the 3D View's
+sidebar tab "FoldSmooth". A layer list like the modifier stack, the active layer's settings in
+collapsible sub-panels, and the last frame's status. ``draw()`` only reads."""
+
+from __future__ import annotations
+
+import bpy
+
+from . import evaluate, runtime
+
+
+def _source(context):
+    return evaluate.source_of(getattr(context, "object", None))
+
+
+def _active_layer(stack):
+    i = stack.active_layer_index
+    return stack.layers[i] if 0 <= i < len(stack.layers) else None
+
+
+class FOLDSMOOTH_UL_layers(bpy.types.UIList):
+    """The stack's layers, top to bottom, each with its enable toggle (like modifiers)."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        row = layout.row(align=True)
+        row.prop(item, "name", text="", emboss=False, icon="ERROR" if item.error else "MOD_SMOOTH")
+        row.label(text=item.bl_rna.properties["target"].enum_items[item.target].name)
+        row.prop(item, "enabled", text="", emboss=False, icon="HIDE_OFF" if item.enabled else "HIDE_ON")
+
+
+class FOLDSMOOTH_MT_layer_add(bpy.types.Menu):
+    bl_label = "Add Layer"
+    bl_idname = "FOLDSMOOTH_MT_layer_add"
+
+    def draw(self, context):
+        from .core import presets
+        for key, p in presets.PRESETS.items():
+            self.layout.operator("foldsmooth.layer_add", text=p.label).preset = key
+
+
+class _Base:
+    bl_options = set()
+
+    @classmethod
+    def poll(cls, context):
+        obj = getattr(context, "object", None)
+        return obj is not None and obj.type == "MESH"
+
+
+class _Layer(_Base):
+    """A sub-panel of the active layer."""
+
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        source = _source(context)
+        return source is not None and _active_layer(source.foldsmooth) is not None
+
+    def draw(self, context):
+        self.layout.use_property_split = True
+        self.layout.use_property_decorate = False
+        self.draw_layer(self.layout, source := _source(context), _active_layer(source.foldsmooth))
+
+
+def _stack_panel_draw(self, context):
+    layout = self.layout
+    obj = context.object
+    source = _source(context)
+    if source is None:
+        problem = evaluate.check_source(obj)
+        if problem:
+            layout.label(text=problem, icon="INFO")
+        else:
+            layout.operator("foldsmooth.stack_add", icon="ADD")
+        return
+    stack = source.foldsmooth
+    col = layout.column()
+    col.use_property_split = True
+    col.use_property_decorate = False
+    if source != obj:
+        col.label(text=f"Output of '{source.name}'", icon="LINKED")
+    col.prop(stack, "output")
+    col.prop(stack, "body")
+    col.prop(stack, "body_collection", text="Bodies")
+    col.prop(stack, "rest_source")
+    if stack.rest_source == "OBJECT":
+        col.prop(stack, "rest_object")
+    row = col.row(heading="Live")
+    row.prop(stack, "live", text="Recompute on Frame Change")
+    col.prop(stack, "write_vertex_groups")
+
+    row = layout.row()
+    row.template_list("FOLDSMOOTH_UL_layers", "", stack, "layers", stack, "active_layer_index", rows=3)
+    side = row.column(align=True)
+    side.menu("FOLDSMOOTH_MT_layer_add", icon="ADD", text="")
+    side.operator("foldsmooth.layer_remove", icon="REMOVE", text="")
+    side.separator()
+    side.operator("foldsmooth.layer_duplicate", icon="DUPLICATE", text="")
+    side.operator("foldsmooth.layer_move", icon="TRIA_UP", text="").direction = "UP"
+    side.operator("foldsmooth.layer_move", icon="TRIA_DOWN", text="").direction = "DOWN"
+
+    layer = _active_layer(stack)
+    if layer is not None:
+        row = layout.row(align=True)
+        row.operator_menu_enum("foldsmooth.preset_apply", "preset", text="Apply Preset", icon="PRESET")
+        row.operator("foldsmooth.paint_mask", icon="BRUSH_DATA")
+        if layer.error:
+            box = layout.box()
+            box.alert = True
+            box.label(text=f"{layer.name}: {layer.error}", icon="ERROR")
+    row = layout.row(align=True)
+    row.operator("foldsmooth.recompute", icon="FILE_REFRESH")
+    row.operator("foldsmooth.recompute_from_start", icon="PREV_KEYFRAME")
+    row = layout.row(align=True)
+    row.operator("foldsmooth.freeze", text="Freeze as Object").target = "OBJECT"
+    row.operator("foldsmooth.freeze", text="Freeze as Shape Key").target = "SHAPE_KEY"
+    layout.operator("foldsmooth.stack_remove", icon="X")
+
+    status = runtime.status(stack.uid)
+    if status.error:
+        box = layout.box()
+        box.alert = True
+        box.label(text=f"Frame {status.frame}: {status.error}", icon="ERROR")
+
+
+def _draw_status(self, context):
+    layout = self.layout
+    stack = _source(context).foldsmooth
+    status = runtime.status(stack.uid)
+    if not status.layers:
+        layout.label(text="Not computed yet (change frame or Recompute)")
+        return
+    layout.label(text=f"Frame {status.frame}" + (f" — {status.note}" if status.note else ""),
+                 icon="TIME" if status.history else "INFO")
+    io = status.io_ms
+    layout.label(text=f"Total {io.get('total_ms', 0):.1f} ms: read {io.get('read_ms', 0):.1f}, bodies "
+                 f"{io.get('bodies_ms', 0):.1f}, core {io.get('core_ms', 0):.1f}, write "
+                 f"{io.get('write_ms', 0) + io.get('attributes_ms', 0) + io.get('groups_ms', 0):.1f}")
+    for st in status.layers:
+        box = layout.box()
+        box.label(text=st["layer"], icon="MOD_SMOOTH")
+        box.label(text=f"detect {st['detection_ms']:.1f} ms, weights {st['weights_ms']:.1f} ms, "
+                  f"smooth {st['smoothing_ms']:.1f} ms, collide {st['collision_ms']:.1f} ms")
+        box.label(text=f"seeds {st['seeds']}, smoothed {st['smoothed']}")
+        if "pushed" in st:
+            box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
+                      f"depth left {st['max_depth_after']:.2g}")
+
+
+def _draw_detection(self, layout, source, layer):
+    disabled = layer.target == "ALL"
+    col = layout.column()
+    col.active = not disabled
+    if disabled:
+        col.label(text="The layer smooths everything: no detection", icon="INFO")
+    col.prop(layer, "target")
+    col.prop(layer, "detect_position")
+    col.prop(layer, "detect_angle")
+    row = col.row(heading="Fold Size")
+    row.prop(layer, "use_fold_size", text="")
+    row.prop(layer, "fold_size", text="")
+    row = col.row(heading="Fold Height")
+    row.active = layer.use_fold_size
+    row.prop(layer, "use_fold_height", text="")
+    row.prop(layer, "fold_height", text="")
+    sub = col.column()
+    sub.active = not layer.use_fold_size
+    sub.prop(layer, "d_max")
+    col.prop(layer, "along_normal")
+    sub = col.column()
+    sub.active = layer.detect_angle
+    sub.prop(layer, "ang_max")
+    sub.prop(layer, "angle_reference")
+    col.separator()
+    col.prop(layer, "detection_method")
+    sub = col.column()
+    sub.active = not layer.use_fold_size or layer.iterations_override
+    sub.prop(layer, "detection_iterations")
+    col.prop(layer, "iterations_override")
+    col.prop(layer, "detection_lambda")
+    sub = col.column()
+    sub.active = layer.detection_method == "TAUBIN"
+    sub.prop(layer, "detection_mu")
+    col.prop(layer, "detection_boundary")
+    col.prop(layer, "detection_chebyshev")
+
+
+def _draw_weights(self, layout, source, layer):
+    col = layout.column()
+    col.active = layer.target != "ALL"
+    row = col.row(heading="Spread Distance")
+    row.prop(layer, "use_spread_distance", text="")
+    row.prop(layer, "spread_distance", text="")
+    sub = col.column()
+    sub.active = not layer.use_spread_distance
+    sub.prop(layer, "spread_rings")
+    col.prop(layer, "falloff")
+    col.prop(layer, "weight_iterations")
+    col.separator()
+    col.prop(layer, "hysteresis")
+    sub = col.column()
+    sub.active = layer.hysteresis
+    sub.prop(layer, "leave_ratio")
+    col.prop(layer, "temporal_blend")
+
+
+def _draw_smoothing(self, layout, source, layer):
+    col = layout.column()
+    col.prop(layer, "smooth_method")
+    if layer.smooth_method == "DELTA_MUSH":
+        col.prop(layer, "delta_inner")
+    row = col.row(heading="Smoothing Width")
+    row.prop(layer, "use_smooth_width", text="")
+    row.prop(layer, "smooth_width", text="")
+    sub = col.column()
+    sub.active = layer.use_smooth_width
+    sub.prop(layer, "smooth_keep")
+    sub = col.column()
+    sub.active = not layer.use_smooth_width
+    sub.prop(layer, "smooth_iterations")
+    col.prop(layer, "smooth_lambda")
+    sub = col.column()
+    sub.active = "TAUBIN" in (layer.smooth_method, layer.delta_inner)
+    sub.prop(layer, "smooth_mu")
+    col.prop(layer, "boundary")
+    col.prop(layer, "smooth_chebyshev")
+    col.prop(layer, "factor", slider=True)
+
+
+def _draw_mask(self, layout, source, layer):
+    col = layout.column()
+    obj = source if layer.mask_on_source else source.foldsmooth.output
+    if obj is not None:
+        col.prop_search(layer, "mask_group", obj, "vertex_groups", text="Mask Group")
+    else:
+        col.prop(layer, "mask_group")
+    col.prop(layer, "mask_on_source")
+    col.prop(layer, "invert_mask")
+    col.operator("foldsmooth.paint_mask", icon="BRUSH_DATA")
+
+
+def _draw_collision(self, layout, source, layer):
+    stack = source.foldsmooth
+    col = layout.column()
+    col.prop(layer, "use_collision")
+    if layer.use_collision and stack.body is None and stack.body_collection is None:
+        col.label(text="Pick a body on the stack above", icon="INFO")
+    sub = col.column()
+    sub.active = layer.use_collision
+    for name in ("thickness", "offset_iterations", "offset_lambda", "collision_every", "final_margin", "open_depth",
+                 "collision_reuse"):
+        sub.prop(layer, name)
+
+
+SUBPANELS = (
+    ("detection", "Detection", _draw_detection),
+    ("weights", "Weights & Temporal", _draw_weights),
+    ("smoothing", "Smoothing", _draw_smoothing),
+    ("mask", "Mask", _draw_mask),
+    ("collision", "Collision", _draw_collision),
+)
+SPACES = (
+    ("", {"bl_space_type": "PROPERTIES", "bl_region_type": "WINDOW", "bl_context": "physics"}),
+    ("_view3d", {"bl_space_type": "VIEW_3D", "bl_region_type": "UI", "bl_category": "FoldSmooth"}),
+)
+
+
+def _panels():
+    """The panel and its sub-panels for each place they appear (one class per space)."""
+    out = []
+    for suffix, space in SPACES:
+        parent = f"FOLDSMOOTH_PT_stack{suffix}"
+        out.append(type(parent, (_Base, bpy.types.Panel), {
+            **space, "bl_idname": parent, "bl_label": "FoldSmooth", "draw": _stack_panel_draw,
+            "__doc__": "The FoldSmooth stack of the active cloth"}))
+        for key, label, fn in SUBPANELS:
+            name = f"FOLDSMOOTH_PT_{key}{suffix}"
+            out.append(type(name, (_Layer, bpy.types.Panel), {
+                **space, "bl_idname": name, "bl_label": label, "bl_parent_id": parent, "draw_layer": fn}))
+        name = f"FOLDSMOOTH_PT_status{suffix}"
+        out.append(type(name, (_Base, bpy.types.Panel), {
+            **space, "bl_idname": name, "bl_label": "Last Frame", "bl_parent_id": parent, "draw": _draw_status,
+            "poll": classmethod(lambda cls, context: _source(context) is not None)}))
+    return tuple(out)
+
+
+classes = (FOLDSMOOTH_UL_layers, FOLDSMOOTH_MT_layer_add) + _panels()
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,115 @@
+"""Session fixtures for the Blender-side tests: the add-on installed from its extension zip, and
+a small cloth simulation (Blender's solver, baked into a .blend once per session)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+REPO = "fs_session"
+MODULE = f"bl_ext.{REPO}.foldsmooth"
+FRAMES = (1, 30)
+
+
+@pytest.fixture(scope="session")
+def addon(tmp_path_factory):
+    """The add-on module, installed and enabled from the built extension zip."""
+    import bpy
+
+    tmp = tmp_path_factory.mktemp("extension")
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--output-dir", str(tmp)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    (zip_path,) = tmp.glob("foldsmooth-*.zip")
+    repo_dir = tmp / "repo"
+    repo_dir.mkdir()
+    repo = bpy.context.preferences.extensions.repos.new(name=REPO, module=REPO, custom_directory=str(repo_dir),
+                                                         source="USER")
+    assert bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo=REPO,
+                                                    enable_on_install=True) == {"FINISHED"}
+    assert MODULE in bpy.context.preferences.addons
+    yield sys.modules[MODULE]
+    import addon_utils
+    addon_utils.disable(MODULE, default_set=True)
+    repo = bpy.context.preferences.extensions.repos.get(REPO)  # a factory reset makes a new one
+    if repo is not None:
+        bpy.context.preferences.extensions.repos.remove(repo)
+
+
+def build_cloth_scene(res: int = 48, frames=FRAMES, body_location=(0.0, 0.0, 0.0)):
+    """A square of cloth (res × res vertices, 2 m) falling onto a sphere; not yet simulated."""
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = frames
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.55, location=body_location, segments=32, ring_count=16)
+    body = bpy.context.object
+    body.name = "Body"
+    bpy.ops.object.modifier_add(type="COLLISION")
+    body.collision.thickness_outer = 0.01
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=res - 1, y_subdivisions=res - 1, size=2.0, location=(0, 0, 0.75))
+    cloth = bpy.context.object
+    cloth.name = "Cloth"
+    bpy.ops.object.modifier_add(type="CLOTH")
+    mod = cloth.modifiers["Cloth"]
+    mod.settings.quality = 4
+    mod.collision_settings.distance_min = 0.005
+    mod.point_cache.frame_start, mod.point_cache.frame_end = frames
+    return scene, cloth, body
+
+
+@pytest.fixture(scope="session")
+def cloth_blend(tmp_path_factory):
+    """Path of a .blend with a 2304-vertex cloth draped over a sphere, its cache baked (30 frames)."""
+    import bpy
+
+    path = tmp_path_factory.mktemp("scenes") / "cloth.blend"
+    scene, cloth, _ = build_cloth_scene()
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    for frame in range(FRAMES[0], FRAMES[1] + 1):  # playing in order fills the cache
+        scene.frame_set(frame)
+    with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
+        bpy.ops.ptcache.bake_from_cache()
+    assert cloth.modifiers["Cloth"].point_cache.is_baked
+    bpy.ops.wm.save_mainfile()
+    return path
+
+
+def evaluated_positions(obj, frame):
+    """World-space evaluated positions (V, 3) float32 of ``obj`` at ``frame``."""
+    import bpy
+
+    bpy.context.scene.frame_set(frame)
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = obj.evaluated_get(dg)
+    co = np.empty(len(ev.data.vertices) * 3, np.float32)
+    ev.data.vertices.foreach_get("co", co)
+    m = np.array(ev.matrix_world, np.float32)
+    return co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
+
+
+def local_positions(mesh):
+    co = np.empty(len(mesh.vertices) * 3, np.float32)
+    mesh.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3)
+
+
+def vertex_group_weights(obj, name):
+    group = obj.vertex_groups[name]
+    out = np.zeros(len(obj.data.vertices), np.float32)
+    for v in obj.data.vertices:
+        for g in v.groups:
+            if g.group == group.index:
+                out[v.index] = g.weight
+    return out
+
+
+def attribute_values(mesh, name):
+    attr = mesh.attributes[name]
+    out = np.empty(len(attr.data), np.float32)
+    attr.data.foreach_get("value", out)
+    return out

@@ -1,0 +1,252 @@
+"""The Blender side through the installed extension: a stack on a simulated cloth, played frame
+by frame through the handler, against the core run directly on the same frames."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from addon_fixtures import (FRAMES, attribute_values, evaluated_positions, local_positions,
+                            vertex_group_weights)
+from winding import winding_numbers
+
+bpy = pytest.importorskip("bpy")
+
+from foldsmooth_addon.core.pipeline import run_stack  # noqa: E402  (the core, not through the add-on)
+from foldsmooth_addon.core.topology import Topology  # noqa: E402
+
+LEVEL = 1.0 / 255
+
+
+def _open(path):
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return bpy.context.scene, bpy.data.objects["Cloth"], bpy.data.objects["Body"]
+
+
+def _activate(obj):
+    bpy.context.view_layer.objects.active = obj
+
+
+def _cache(obj):
+    return [evaluated_positions(obj, f) for f in range(FRAMES[0], FRAMES[1] + 1)]
+
+
+def _topology(mesh):
+    n = len(mesh.polygons)
+    start, size = np.empty(n, np.int64), np.empty(n, np.int64)
+    mesh.polygons.foreach_get("loop_start", start)
+    mesh.polygons.foreach_get("loop_total", size)
+    corners = np.empty(len(mesh.loops), np.int64)
+    mesh.loops.foreach_get("vertex_index", corners)
+    return Topology.from_polygons(len(mesh.vertices), start, size, corners)
+
+
+def _body_arrays(body):
+    mesh = body.data
+    mesh.calc_loop_triangles()
+    tris = np.empty(len(mesh.loop_triangles) * 3, np.int64)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    m = np.array(body.matrix_world)
+    return local_positions(mesh) @ m[:3, :3].T + m[:3, 3], tris.reshape(-1, 3)
+
+
+def _reference(addon, source, frames, layers):
+    """The core's run_stack on the evaluated source, frame by frame with the states carried."""
+    from foldsmooth_addon.body_query import bodies_from  # the repository's copy, not the add-on's
+
+    topo = _topology(source.data)
+    rest = local_positions(source.data) @ np.array(source.matrix_world)[:3, :3].T + np.array(source.matrix_world)[:3, 3]
+    states, result = None, None
+    for f in frames:
+        p = evaluated_positions(source, f)
+        dg = bpy.context.evaluated_depsgraph_get()
+        bodies = bodies_from(source.foldsmooth.body, dg) if source.foldsmooth.body else None
+        result = run_stack(topo, p, layers, rest.astype(np.float32), None, states, f, bodies)
+        states = result.states
+    return result
+
+
+def test_stack_follows_the_simulation_and_writes_weights(addon, cloth_blend):
+    scene, cloth, body = _open(cloth_blend)
+    before = _cache(cloth)
+    mesh_before = local_positions(cloth.data).copy()
+    scene.frame_set(FRAMES[0])
+    _activate(cloth)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    out = stack.output
+    assert out is not None and out.name == "Cloth FoldSmooth" and out.users_collection == cloth.users_collection
+    assert len(out.data.vertices) == len(cloth.data.vertices) and not out.hide_get() and not cloth.hide_get()
+    stack.body = body
+    frames = range(FRAMES[0], FRAMES[1] + 1)
+    for f in frames:
+        scene.frame_set(f)
+    assert stack.last_error == "" and stack.last_frame == FRAMES[1] and stack.history
+    stats = json.loads(stack.last_stats)["layers"][0]
+    assert stats["seeds"] > 0 and stats["smoothed"] > 0
+
+    layer = stack.layers[0]
+    core_layer = addon.settings.layer_settings(layer)
+    ref = _reference(addon, cloth, frames, [core_layer])
+    m = np.array(out.matrix_world)
+    got = local_positions(out.data) @ m[:3, :3].T + m[:3, 3]
+    np.testing.assert_allclose(got, ref.positions, atol=2e-5)
+    src = evaluated_positions(cloth, FRAMES[1])
+    moved = np.linalg.norm(got - src, axis=1)
+    res = ref.layers[0]
+    assert moved.max() > 1e-3  # the output is not the simulation
+    assert moved[res.w_s == 0].max(initial=0) < moved.max() * 0.05  # nothing moves where w_s = 0 (up to pushes)
+
+    fold, smooth = addon.evaluate.group_names(layer.name)
+    for name, w in ((fold, res.w_f), (smooth, res.w_s)):
+        np.testing.assert_allclose(vertex_group_weights(out, name), w, atol=LEVEL / 2 + 1e-6)
+        np.testing.assert_allclose(attribute_values(out.data, addon.evaluate.attribute_name(name)), w, atol=1e-6)
+    assert vertex_group_weights(out, fold)[res.state.seeds].min() == pytest.approx(1.0)
+
+    verts, tris = _body_arrays(body)
+    assert (winding_numbers(got, verts, tris) < 0.5).all()  # no output vertex inside the body
+    assert stats["inside_after"] == 0
+
+    np.testing.assert_array_equal(local_positions(cloth.data), mesh_before)
+    after = _cache(cloth)
+    for a, b in zip(before, after):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_two_layers_equal_run_stack_and_reorder(addon, cloth_blend):
+    scene, cloth, body = _open(cloth_blend)
+    _activate(cloth)
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
+    bpy.ops.foldsmooth.layer_add(preset="cleanup-crumpling")
+    stack = cloth.foldsmooth
+    assert [layer.name for layer in stack.layers] == ["Smooth Small Folds", "Clean Up Crumpling"]
+    frame = 20
+    out = stack.output
+
+    def result():
+        scene.frame_set(frame)
+        m = np.array(out.matrix_world)
+        return local_positions(out.data) @ m[:3, :3].T + m[:3, 3]
+
+    both = result()
+    layers = [addon.settings.layer_settings(layer) for layer in stack.layers]
+    ref = _reference(addon, cloth, [frame], layers)
+    np.testing.assert_allclose(both, ref.positions, atol=2e-5)
+
+    stack.active_layer_index = 1
+    assert bpy.ops.foldsmooth.layer_move(direction="UP") == {"FINISHED"}
+    assert [layer.name for layer in stack.layers] == ["Clean Up Crumpling", "Smooth Small Folds"]
+    scene.frame_set(frame - 1)  # a jump: the frame is computed without history, as the reference
+    swapped = result()
+    ref_swapped = _reference(addon, cloth, [frame], layers[::-1])
+    np.testing.assert_allclose(swapped, ref_swapped.positions, atol=2e-5)
+    assert np.abs(swapped - both).max() > 1e-6  # the order matters
+
+    stack.layers[0].enabled = False
+    scene.frame_set(frame - 1)
+    single = result()
+    np.testing.assert_allclose(single, _reference(addon, cloth, [frame], layers[:1]).positions, atol=2e-5)
+    assert "Clean Up Crumpling Fold" in out.vertex_groups  # groups of a disabled layer stay (last written)
+
+
+def _count_ours(name):
+    return sum(1 for fn in getattr(bpy.app.handlers, name) if "foldsmooth" in getattr(fn, "__module__", ""))
+
+
+def test_save_reload_plays_again_and_handlers_are_counted(addon, cloth_blend, tmp_path):
+    scene, cloth, body = _open(cloth_blend)
+    _activate(cloth)
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset="smooth-big-folds")
+    stack = cloth.foldsmooth
+    stack.body = body
+    stack.layers[0].factor = 0.8
+    for f in range(1, 11):
+        scene.frame_set(f)
+    expected = local_positions(stack.output.data).copy()
+    path = tmp_path / "saved.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    assert _count_ours("frame_change_post") == 1
+
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    assert _count_ours("frame_change_post") == 1 and _count_ours("load_post") == 1
+    cloth = bpy.data.objects["Cloth"]
+    stack = cloth.foldsmooth
+    assert stack.layers[0].factor == pytest.approx(0.8) and stack.body.name == "Body"
+    assert stack.layers[0].preset == "smooth-big-folds"
+    assert stack.last_frame == 0  # runtime state is not saved
+    for f in range(1, 11):
+        bpy.context.scene.frame_set(f)
+    np.testing.assert_allclose(local_positions(stack.output.data), expected, atol=1e-6)
+
+    import addon_utils
+    addon_utils.disable(addon.__name__, default_set=True)
+    assert _count_ours("frame_change_post") == 0 and _count_ours("load_post") == 0
+    addon_utils.enable(addon.__name__, default_set=True)
+    addon_utils.enable(addon.__name__, default_set=True)  # twice: still one handler
+    assert _count_ours("frame_change_post") == 1
+
+
+def test_factory_settings_leave_no_handler(addon):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    try:
+        assert _count_ours("frame_change_post") == 0 and _count_ours("depsgraph_update_post") == 0
+    finally:  # the extension repository is gone with the preferences: install it again
+        import addon_utils
+        repo = bpy.context.preferences.extensions.repos.get("fs_session")
+        if repo is None:
+            repo = bpy.context.preferences.extensions.repos.new(
+                name="fs_session", module="fs_session", custom_directory=str(Path(addon.__file__).parents[1]),
+                source="USER")
+        addon_utils.enable(addon.__name__, default_set=True)
+        assert _count_ours("frame_change_post") == 1
+
+
+def test_render_animation_shows_the_smoothed_cloth(addon, cloth_blend, tmp_path):
+    scene, cloth, body = _open(cloth_blend)
+    _activate(cloth)
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset="smooth-all")
+    stack = cloth.foldsmooth
+    stack.layers[0].use_smooth_width = False
+    stack.layers[0].smooth_iterations = 60
+    out = stack.output
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x = scene.render.resolution_y = 96
+    scene.render.resolution_percentage = 100
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    cam.location = (0.0, -3.2, 2.4)
+    cam.rotation_euler = (np.radians(58), 0.0, 0.0)
+    scene.camera = cam
+    body.hide_render = True
+
+    def still(path):
+        scene.render.filepath = str(path)
+        bpy.ops.render.render(write_still=True)
+        return _pixels(path)
+
+    scene.frame_set(30)
+    out.hide_render = True
+    source_img = still(tmp_path / "source.png")
+    out.hide_render, cloth.hide_render = False, True
+    scene.frame_set(1)  # the output now holds frame 1: the animation render must update it
+    stale = still(tmp_path / "stale.png")
+    scene.frame_start, scene.frame_end = 29, 30
+    scene.render.filepath = str(tmp_path / "anim_")
+    bpy.ops.render.render(animation=True)
+    anim = _pixels(tmp_path / "anim_0030.png")
+    assert scene.render.use_lock_interface
+    assert np.abs(anim - source_img).mean() > 1e-3  # the smoothed cloth, not the simulation
+    assert np.abs(anim - source_img).mean() < 0.5 * np.abs(stale - source_img).mean()  # frame 30, not stale 1
+
+
+def _pixels(path):
+    img = bpy.data.images.load(str(path))
+    px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    return px.reshape(-1, 4)[:, :3]
