@@ -267,6 +267,7 @@ def test_layer_with_collision_keeps_the_cloth_out_of_the_body():
     import trimesh
     from foldsmooth_addon.core.body import Body
     from foldsmooth_addon.core.collision import CollisionSettings
+    from winding import inside_mask
     ball = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     body = Body(ball.vertices, ball.faces, name="ball")
     # a cap of cloth lying 2 cm over the ball: smoothing shrinks it into the ball
@@ -274,16 +275,21 @@ def test_layer_with_collision_keeps_the_cloth_out_of_the_body():
         return np.sqrt(np.maximum(1.0 - (x - 1.0) ** 2 - (y - 1.0) ** 2, 0.0)) * 1.02
     pos, topo = sheet(41, 41, 0.05, lambda x, y: z(x, y))
     pos[:, :2] -= 1.0
-    inradius = np.abs(np.einsum("ij,ij->i", ball.triangles_center, ball.face_normals)).min()  # inscribed ball
     layer = replace(preset_layer("smooth-all", topo.mean_edge_length(pos)), smooth_width=0.8, smooth_keep=0.05)
     plain = run_layer(topo, pos, layer)
-    cap = np.linalg.norm(pos[:, :2], axis=1) < 0.6
-    assert (np.linalg.norm(plain.positions[cap], axis=1) < inradius).sum() > 20  # smoothing sank it
-    hit = run_stack(topo, pos, [replace(layer, collision=CollisionSettings(thickness=0.01))], bodies=[body])
+    assert inside_mask(plain.positions, ball.vertices, ball.faces).sum() > 20  # smoothing sank it
+    # evaluated every 4th iteration: the iterations after the last evaluation sink the cap again,
+    # so the final pass has work, and the figures after it are measured on the output
+    settings = CollisionSettings(thickness=0.01, every=4)
+    assert plain.stats["iterations"] % settings.every
+    hit = run_stack(topo, pos, [replace(layer, collision=settings)], bodies=[body])
     st = hit.stats[0]
-    assert np.linalg.norm(hit.positions, axis=1).min() >= inradius
-    assert st["collision"]["pushed"] > 20 and st["collision"]["max_depth_after"] == 0.0
-    assert st["collision_ms"] > 0 and st["collision"]["max_depth_before"] > 0
+    col = st["collision"]
+    assert col["inside_after"] == 0 and col["max_depth_after"] == 0.0
+    assert inside_mask(hit.positions, ball.vertices, ball.faces).sum() == 0  # winding number: outside
+    assert col["pushed"] > 20 and col["final_pushed"] > 0 and col["max_depth_before"] > 0
+    assert col["in_box_after"] == np.count_nonzero(body.in_box(hit.positions.astype(np.float64)))
+    assert st["collision_ms"] > 0 and col["ms_check"] > 0
 
 
 def test_position_score_is_the_distance_over_d_max():

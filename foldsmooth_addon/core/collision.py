@@ -34,7 +34,9 @@ A vertex inside several bodies goes to the nearest candidate ``q_b + margin · n
 outside all of them; when there is none, it starts again from the nearest one; after three rounds
 it marches along its summed push directions until it is outside all bodies (at worst just outside
 their common box) and bisects back towards the last inside point, keeping the outermost point
-found outside. ``stats.max_depth_after`` is the depth left after that: 0.
+found outside. Then :func:`.penetration.measure` classifies every output vertex in a body's box
+again, exactly and without the resolver's shortcuts: ``stats.inside_after`` and
+``stats.max_depth_after`` are what it finds (0 and 0 when the guarantee holds).
 
 Speed. The exact test (:meth:`.body.Body.classify`) is the costly part: one BVH query per vertex
 near the surface. The resolver avoids most of them without weakening the final guarantee:
@@ -67,6 +69,7 @@ import numpy as np
 
 from .body import Body
 from .fields import RegionSmoother, ring_distance
+from .penetration import measure
 from .triangles import _dot, _norm
 from .topology import Topology
 
@@ -136,7 +139,9 @@ class CollisionStats:
     pushed: int = 0  # distinct vertices pushed (iterations and final pass)
     final_pushed: int = 0  # vertices the final pass moved
     max_depth_before: float = 0.0  # deepest penetration found before a push
-    max_depth_after: float = 0.0  # deepest penetration after the final pass (0)
+    in_box_after: int = 0  # output vertices in a body's box, classified again after the final pass
+    inside_after: int = 0  # of them, inside a body (measured on the output: 0)
+    max_depth_after: float = 0.0  # deepest penetration of the output (measured: 0)
     queries: int = 0  # points sent to a body query
     marched: int = 0  # vertices resolved by the marching fallback
     carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
@@ -144,6 +149,7 @@ class CollisionStats:
     ms_inside: float = 0.0  # inside tests (queries included)
     ms_offsets: float = 0.0  # offset smoothing
     ms_final: float = 0.0  # final pass
+    ms_check: float = 0.0  # the classification of the output (inside_after, max_depth_after)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -259,9 +265,14 @@ class CollisionResolver:
             return out
         t0 = time.perf_counter()
         self._final(out)
-        dt = (time.perf_counter() - t0) * 1e3
-        self.stats.ms_final += dt
-        self.stats.ms += dt
+        t1 = time.perf_counter()
+        after = measure(out, self.bodies, self.settings.open_depth)
+        t2 = time.perf_counter()
+        st = self.stats
+        st.in_box_after, st.inside_after, st.max_depth_after = after.checked, after.inside, after.max_depth
+        st.ms_final += (t1 - t0) * 1e3
+        st.ms_check += (t2 - t1) * 1e3
+        st.ms += (t2 - t0) * 1e3
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
         return out
 
@@ -574,11 +585,9 @@ class CollisionResolver:
     def _final(self, out):
         margin = max(self.settings.final_margin, self._margin)
         check = None  # None: every vertex; else the vertices moved in the previous round
-        resolved = False
         for rnd in range(CANDIDATE_ROUNDS + 1):
             found = self._final_inside(out, check)
             if not found:
-                resolved = True
                 break
             idx, per_body = self._group(found)
             self.final_pushed[idx] = True
@@ -593,9 +602,6 @@ class CollisionResolver:
                 self.stats.marched = int(idx.size)
                 out[idx] = self._march_out(p, per_body, margin)
             check = idx
-        if not resolved:
-            found = self._final_inside(out, check)
-            self.stats.max_depth_after = max((float(v[3].max()) for v in found.values()), default=0.0)
 
     def _final_inside(self, out, check):
         """Exact inside answers for the vertices to check: {body index: (idx, q, n, depth)}."""

@@ -1,0 +1,50 @@
+"""What is left inside the bodies: an exact classification of finished positions (numpy only).
+
+The collision resolver's own tests take shortcuts (answers carried between iterations and frames,
+answers spread from neighbours), so its statistics cannot vouch for its result. :func:`measure`
+classifies every given vertex that lies in a body's box again with :meth:`.body.Body.classify`
+alone, and reports how many are inside a body and how deep the deepest one is: the figures
+``CollisionStats.inside_after`` and ``max_depth_after`` show, measured on the output.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .body import Body
+
+
+@dataclass(frozen=True)
+class Penetration:
+    """Exact inside answers for a set of positions against a set of bodies."""
+
+    checked: int  # vertices in some body's box (grown by open_depth for open bodies): classified
+    inside: int  # vertices inside at least one body
+    max_depth: float  # largest distance to the surface among them (0 when none is inside)
+    queried: int  # points sent to a body query
+
+
+def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
+    """Classify ``positions`` (V, 3) against ``bodies`` (a Body or a list): see the module docstring."""
+    if isinstance(bodies, Body):
+        bodies = [bodies]
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    checked = np.zeros(len(p), dtype=bool)
+    inside = np.zeros(len(p), dtype=bool)
+    depth = 0.0
+    queried = 0
+    for body in bodies or []:
+        if body.empty:
+            continue
+        idx = np.flatnonzero(body.in_box(p, 0.0 if body.closed else float(open_depth)))
+        if idx.size == 0:
+            continue
+        checked[idx] = True
+        cls = body.classify(p[idx], open_depth=open_depth, need_nearest=True)
+        queried += cls.queried
+        inside[idx[cls.inside]] = True
+        if cls.inside.any():
+            depth = max(depth, float(cls.depth[cls.inside].max()))
+    return Penetration(int(checked.sum()), int(inside.sum()), depth, queried)
