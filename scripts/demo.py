@@ -1,7 +1,7 @@
 """The built-in demo: a real cloth simulation on a body, processed by FoldSmooth.
 
     .venv/bin/python scripts/demo.py [--out out/demo] [--frames 40] [--res 64] [--preset smooth-small-folds]
-                                     [--thickness 0.5]
+                                     [--thickness 0.5] [--collide-every 1]
 
 Blender's own cloth solver drapes a sheet over a sphere and a box; every frame of the cached
 simulation then goes through one FoldSmooth layer (the chosen preset, with collision against
@@ -140,6 +140,7 @@ def main(argv=None):
     ap.add_argument("--thickness", type=float, default=0.5,
                     help="collision thickness in cloth edge lengths: under about half an edge, a cloth edge "
                          "between vertices pushed to two faces of a sharp body edge cuts through it")
+    ap.add_argument("--collide-every", type=int, default=1, help="run the collision step every n-th smoothing iteration")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
@@ -154,7 +155,8 @@ def main(argv=None):
     print(f"demo: simulated {args.frames} frames of a {topo.n_verts}-vertex cloth in {sim_s:.1f} s")
 
     edge = topo.mean_edge_length(frames[0])
-    layer = replace(preset_layer(args.preset, edge), collision=CollisionSettings(thickness=args.thickness * edge))
+    layer = replace(preset_layer(args.preset, edge), collision=CollisionSettings(thickness=args.thickness * edge,
+                                                                                      every=args.collide_every))
     state, results, ms = None, [], []
     for f, positions in enumerate(frames, start=1):
         scene.frame_set(f)
@@ -181,6 +183,8 @@ def main(argv=None):
         "collision_pushed_last_frame": col.get("pushed"),
         "collision_pushed_all_frames": int(sum(r.stats.get("collision", {}).get("pushed", 0) for r in results)),
         "max_penetration_before_m": round(max(r.stats.get("collision", {}).get("max_depth_before", 0.0) for r in results), 5),
+        "collision_final_pushed_all_frames": int(sum(r.stats.get("collision", {}).get("final_pushed", 0) for r in results)),
+        "collision_inside_after_max": max(r.stats.get("collision", {}).get("inside_after", 0) for r in results),
         "max_penetration_after_m": round(max(r.stats.get("collision", {}).get("max_depth_after", 0.0) for r in results), 5),
     }
     scene.frame_set(args.frames)

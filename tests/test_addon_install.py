@@ -37,6 +37,7 @@ def test_extension_builds_installs_and_enables(tmp_path):
 
 LEGACY_SCRIPT = r"""
 import sys, addon_utils, bpy, numpy as np
+from dataclasses import replace
 sys.path.insert(0, sys.argv[sys.argv.index("--") + 1])
 mod = addon_utils.enable("foldsmooth_addon", default_set=True)
 assert mod is not None and "foldsmooth_addon" in bpy.context.preferences.addons, "not enabled"
@@ -63,7 +64,7 @@ from foldsmooth_addon.mesh_io import read_polygons
 from foldsmooth_addon.core.topology import topology_for
 bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, location=(0.5, 0.2, 0.0), segments=32, ring_count=16)
 sphere = bpy.context.object
-bpy.ops.mesh.primitive_grid_add(x_subdivisions=30, y_subdivisions=30, size=3.0)
+bpy.ops.mesh.primitive_grid_add(x_subdivisions=30, y_subdivisions=30, size=3.0, location=(0.0, 0.0, 0.5))
 sheet = bpy.context.object
 dg = bpy.context.evaluated_depsgraph_get()
 bodies = bodies_from(sphere, dg)
@@ -71,10 +72,25 @@ assert bodies[0].query.object_tree  # Blender 3.4 builds the tree from the objec
 t2 = topology_for(*read_polygons(sheet.data))
 co = np.empty(len(sheet.data.vertices) * 3, np.float32)
 sheet.data.vertices.foreach_get("co", co)
-out, st = resolve(t2, co.reshape(-1, 3), bodies, CollisionSettings(thickness=0.02))
-r = np.linalg.norm(out - np.array([0.5, 0.2, 0.0], np.float32), axis=1)
-assert st.pushed > 50 and st.max_depth_after == 0.0, st
-assert r.min() >= 0.97, r.min()
+co = co.reshape(-1, 3) + np.array(sheet.location, np.float32)  # the sheet cuts a cap off the sphere
+sphere.data.calc_loop_triangles()
+tris = np.array([t.vertices[:] for t in sphere.data.loop_triangles])
+verts = np.array([sphere.matrix_world @ v.co for v in sphere.data.vertices])
+sys.path.insert(0, sys.argv[sys.argv.index("--") + 1] + "/tests")
+from winding import inside_mask  # independent of the add-on
+assert inside_mask(co, verts, tris).sum() > 50
+out, st = resolve(t2, co, bodies, CollisionSettings(thickness=0.02))
+assert st.pushed > 50 and st.in_box_after > st.pushed, st
+assert st.inside_after == 0 and st.max_depth_after == 0.0, st
+assert not inside_mask(out, verts, tris).any()
+# a smoothing layer evaluated every other iteration: its last iteration sinks the cap again and
+# the final pass pushes it out
+layer = replace(preset_layer("smooth-all", t2.mean_edge_length(co)), collision=CollisionSettings(thickness=0.02, every=2))
+res = run_layer(t2, co, layer, bodies=bodies)
+col = res.stats["collision"]
+assert col["inside_after"] == 0 and col["max_depth_after"] == 0.0, col
+assert not inside_mask(res.positions, verts, tris).any()
+assert col["final_pushed"] > 0 and res.stats["iterations"] % 2 == 1, col
 print("LEGACY-OK", bpy.app.version_string, np.__version__, sys.version.split()[0])
 """
 

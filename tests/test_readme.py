@@ -8,7 +8,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 SCENE = r'''
 import sys
-sys.path.insert(0, sys.argv[1])
+sys.path[:0] = [sys.argv[1], sys.argv[1] + "/tests"]
 import bpy
 bpy.ops.wm.read_factory_settings(use_empty=True)
 bpy.ops.mesh.primitive_uv_sphere_add(radius=0.5, location=(0, 0, 0))
@@ -18,7 +18,17 @@ bpy.context.object.name = "Cloth"
 code = open(sys.argv[1] + "/README.md").read().split("```python\n")[1].split("```")[0]
 exec(code)
 assert result.positions.shape == (1681, 3)
-assert result.stats["collision"]["pushed"] > 0 and result.stats["collision"]["max_depth_after"] == 0.0
+col = result.stats["collision"]
+# measured on the output: the sheet crosses the sphere, so its box holds cloth vertices
+assert col["pushed"] > 0 and col["in_box_after"] > col["pushed"], col
+assert col["inside_after"] == 0 and col["max_depth_after"] == 0.0, col
+import numpy as np
+from winding import inside_mask
+sphere = bpy.data.objects["Body"].data
+sphere.calc_loop_triangles()
+tris = np.array([t.vertices[:] for t in sphere.loop_triangles])
+verts = np.array([v.co[:] for v in sphere.vertices])
+assert not inside_mask(result.positions, verts, tris).any()  # independent: winding numbers
 print("README-OK")
 '''
 
