@@ -123,7 +123,10 @@ class Writer:
         self.samples = 0
         folder, base = os.path.split(os.path.abspath(self.path))
         self.temp_path = os.path.join(folder, f".{base}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-        self._file = open(self.temp_path, "xb")  # honours the umask, unlike mkstemp's 0600
+        try:
+            self._file = open(self.temp_path, "xb")  # honours the umask, unlike mkstemp's 0600
+        except OSError as exc:  # name the target, not the temporary file
+            raise type(exc)(exc.errno, exc.strerror, self.path) from None
         self._file.write(_pack(self.points, self.start, self.rate, 0))
 
     def add(self, positions: np.ndarray):

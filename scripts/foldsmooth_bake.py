@@ -1,0 +1,275 @@
+"""Bake FoldSmooth stacks to PC2 point caches without the interface; plan and merge farm chunks.
+
+    blender -b shot.blend -P scripts/foldsmooth_bake.py -- [OPTIONS]
+    python scripts/foldsmooth_bake.py --blend shot.blend [OPTIONS]          (the bpy module)
+
+    python scripts/foldsmooth_bake.py --plan 1-240 --chunk 40 --blend shot.blend --output DIR [OPTIONS]
+    python scripts/foldsmooth_bake.py --merge a.pc2 b.pc2 ... --output full.pc2
+    python scripts/foldsmooth_bake.py --merge DIR/chunks/1-40 DIR/chunks/41-80 ... --output DIR
+
+A bake writes ``<output object>.pc2`` per stack into ``--output``. ``--plan`` prints one shell
+command per chunk (a bake of those frames into ``DIR/chunks/<a>-<b>``) and then the merge
+command, for any farm manager that runs shell commands. ``--merge`` and ``--plan`` need only
+numpy: they never import ``bpy`` (a farm's plain Python runs them). Every error is one line on
+stderr, ``foldsmooth_bake: error: ...``, and exit status 2; nothing is half-written under a
+final name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import re
+import shlex
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PROG = "foldsmooth_bake"
+#: Inside ``blender -b ... -P`` Blender has imported bpy before running this file.
+INSIDE_BLENDER = "bpy" in sys.modules
+_RANGE = re.compile(r"^\s*(-?\d+)\s*-\s*(-?\d+)\s*$")
+_SETTING = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
+#: Options that only a bake uses (so --merge refuses them rather than ignoring them).
+_BAKE_ONLY = ("blend", "objects", "frames", "report", "save", "setup", "preset", "body", "settings", "preroll")
+
+
+class UsageError(ValueError):
+    """Bad options: reported as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(f"{message} (see --help)")
+
+
+def frame_range(text: str) -> tuple[int, int]:
+    match = _RANGE.match(text)
+    if not match:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a frame range START-END (e.g. 1-240)")
+    start, end = int(match[1]), int(match[2])
+    if start > end:
+        raise argparse.ArgumentTypeError(f"inverted frame range {text!r}: START must not be after END")
+    return start, end
+
+
+def name_list(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",")]
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"empty name in {text!r} (names are separated by commas)")
+    return names
+
+
+def setting(text: str) -> tuple[str, str]:
+    match = _SETTING.match(text)
+    if not match:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE (e.g. fold_size=0.3)")
+    return match[1], match[2]
+
+
+def count(low: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < low:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= {low}")
+        return value
+    return parse
+
+
+def parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description=__doc__.split("\n\n")[0],
+                formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
+    bake = p.add_argument_group("bake")
+    bake.add_argument("--blend", metavar="FILE", help="the .blend to open (needed with the bpy module; "
+                      "inside `blender -b FILE -P` the open file is used)")
+    bake.add_argument("--objects", metavar="A,B", type=name_list,
+                      help="stacks to bake, by source object name (default: every stack in the file)")
+    bake.add_argument("--frames", metavar="START-END", type=frame_range, help="frames to bake (default: the scene's)")
+    bake.add_argument("--output", metavar="PATH", help="bake/plan: folder for one <output object>.pc2 per "
+                      "stack; merge: the merged file (chunk files) or folder (chunk folders)")
+    bake.add_argument("--report", metavar="FILE.json", help="write per-frame, per-layer figures to this file")
+    bake.add_argument("--save", action="store_true", help="save the .blend after baking (Mesh Cache set up)")
+    bake.add_argument("--setup", metavar="SOURCE", help="create a stack on this object first (file without one)")
+    bake.add_argument("--preset", metavar="NAME", help="with --setup: the preset of the new stack's layer")
+    bake.add_argument("--body", metavar="OBJECT|COLLECTION[,...]", type=name_list,
+                      help="with --setup: collision bodies")
+    bake.add_argument("--set", dest="settings", metavar="NAME=VALUE", type=setting, action="append", default=[],
+                      help="set a layer property by its documented name, in scene units / degrees (repeatable)")
+    bake.add_argument("--preroll", metavar="N", type=count(0),
+                      help="evaluate N frames before the first (not written) so temporal state settles")
+    farm = p.add_argument_group("farm")
+    farm.add_argument("--plan", metavar="START-END", type=frame_range,
+                      help="print the shell commands of a chunked bake of these frames, then the merge")
+    farm.add_argument("--chunk", metavar="N", type=count(1), help="with --plan: frames per chunk")
+    farm.add_argument("--blender", metavar="EXE", default="blender", help="with --plan: Blender command (blender)")
+    farm.add_argument("--python", metavar="EXE", default="python3",
+                      help="with --plan: Python with numpy for the merge (python3)")
+    farm.add_argument("--merge", metavar="CHUNK", nargs="+",
+                      help="merge chunk caches (files, or folders of <name>.pc2) in frame order into --output")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
+    return p
+
+
+def cli_arguments(argv: list[str]) -> list[str]:
+    """The script's own options: after ``--`` inside Blender, everything after the script name otherwise."""
+    if INSIDE_BLENDER:
+        return argv[argv.index("--") + 1:] if "--" in argv else []
+    return argv[1:]
+
+
+def parse(arguments: list[str]) -> argparse.Namespace:
+    args = parser().parse_args(arguments)
+    given = [name for name in _BAKE_ONLY if getattr(args, name) not in (None, False, [])]
+    if args.merge is not None:
+        if args.plan is not None or given:
+            extra = ["--plan"] if args.plan is not None else []
+            extra += ["--set" if n == "settings" else f"--{n}" for n in given]
+            raise UsageError(f"--merge takes only chunks and --output, not {' '.join(extra)}")
+        if not args.output:
+            raise UsageError("--merge needs --output (the merged .pc2, or a folder for chunk folders)")
+    if (args.plan is None) != (args.chunk is None):
+        raise UsageError("--plan START-END and --chunk N go together")
+    if args.plan is not None:
+        if args.frames is not None:
+            raise UsageError("--plan gives the frame range; leave out --frames")
+        if args.save:
+            raise UsageError("--save cannot be used with --plan (every chunk would save the same .blend)")
+        if not args.blend and not INSIDE_BLENDER:
+            raise UsageError("--plan needs --blend FILE (the shot the chunks bake)")
+    if args.setup is None and (args.preset is not None or args.body is not None):
+        raise UsageError("--preset and --body only go with --setup SOURCE")
+    if args.setup is not None and args.preset is None:
+        raise UsageError("--setup SOURCE needs --preset NAME")
+    if args.merge is None and args.plan is None and not INSIDE_BLENDER:
+        if not args.blend:
+            raise UsageError("--blend FILE is needed to bake with the bpy module "
+                             "(or run: blender -b FILE -P foldsmooth_bake.py -- OPTIONS)")
+        if not os.path.isfile(args.blend):
+            raise UsageError(f"--blend: no such file: {args.blend}")
+    return args
+
+
+def _pointcache():
+    """core/pointcache.py on its own (numpy only), without the add-on package or bpy."""
+    path = ROOT / "foldsmooth_addon" / "core" / "pointcache.py"
+    if not path.is_file():
+        raise UsageError(f"{path} not found: run this script from its FoldSmooth checkout")
+    spec = importlib.util.spec_from_file_location("foldsmooth_pointcache", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def merge(args):
+    """Chunk files into one file, or chunk folders (one <name>.pc2 per stack) into a folder."""
+    pc = _pointcache()
+    chunks = [Path(c) for c in args.merge]
+    folders = [c.is_dir() for c in chunks]
+    if any(folders) and not all(folders):
+        raise UsageError("--merge takes chunk files or chunk folders, not both")
+    for c in chunks:
+        if not c.exists():
+            raise UsageError(f"--merge: no such chunk: {c}")
+    if not all(folders):
+        header = pc.merge(chunks, args.output)
+        print(f"merged {len(chunks)} chunks into {args.output}: frames {header.start:g}-{header.end:g}, "
+              f"{header.points} points")
+        return
+    names = [sorted(p.name for p in c.glob("*.pc2")) for c in chunks]
+    if not names[0]:
+        raise UsageError(f"--merge: no .pc2 in {chunks[0]}")
+    for c, n in zip(chunks[1:], names[1:]):
+        if n != names[0]:
+            raise UsageError(f"--merge: {c} has {', '.join(n) or 'no .pc2'} but {chunks[0]} has {', '.join(names[0])}")
+    for name in names[0]:  # every stack is checked before any file is written
+        pc.check_chunks([c / name for c in chunks])
+    os.makedirs(args.output, exist_ok=True)
+    for name in names[0]:
+        header = pc.merge([c / name for c in chunks], Path(args.output) / name)
+        print(f"merged {len(chunks)} chunks into {Path(args.output) / name}: frames {header.start:g}-"
+              f"{header.end:g}, {header.points} points")
+
+
+def _passed_on(args) -> list[str]:
+    """The bake options every chunk repeats."""
+    out = []
+    if args.objects:
+        out += ["--objects", ",".join(args.objects)]
+    if args.setup is not None:
+        out += ["--setup", args.setup, "--preset", args.preset]
+        if args.body:
+            out += ["--body", ",".join(args.body)]
+    for name, value in args.settings:
+        out += ["--set", f"{name}={value}"]
+    if args.preroll is not None:
+        out += ["--preroll", str(args.preroll)]
+    return out
+
+
+def plan(args) -> list[list[str]]:
+    """One bake command per chunk of ``--chunk`` frames, then the merge of their folders."""
+    blend = args.blend or sys.modules["bpy"].data.filepath
+    if not blend:
+        raise UsageError("--plan needs --blend FILE (no .blend is open)")
+    output = args.output or os.path.join(os.path.dirname(blend), "foldsmooth")
+    script = str(Path(__file__).resolve())
+    start, end = args.plan
+    commands, folders = [], []
+    for a in range(start, end + 1, args.chunk):
+        b = min(a + args.chunk - 1, end)
+        folder = os.path.join(output, "chunks", f"{a}-{b}")
+        folders.append(folder)
+        command = [args.blender, "-b", blend, "-P", script, "--", "--frames", f"{a}-{b}", "--output", folder]
+        command += _passed_on(args)
+        if args.report:
+            stem, ext = os.path.splitext(args.report)
+            command += ["--report", f"{stem}.{a}-{b}{ext or '.json'}"]
+        commands.append(command)
+    commands.append([args.python, script, "--merge", *folders, "--output", output])
+    return commands
+
+
+def bake(args):
+    """Open the file (unless already open), set up a stack if asked, apply --set, bake each stack's
+    frames in order to <output>/<output object>.pc2, report, save. Filled in with the add-on's API."""
+    raise UsageError("baking is not available yet: this FoldSmooth build has no Blender-side bake "
+                     "(--plan and --merge work)")
+
+
+def main(argv: list[str]) -> int:
+    arguments = cli_arguments(argv)
+    debug = "--debug" in arguments
+    try:
+        args = parse(arguments)
+        if args.merge is not None:
+            merge(args)
+        elif args.plan is not None:
+            for command in plan(args):
+                print(shlex.join(command))
+        else:
+            bake(args)
+    except (ValueError, OSError) as exc:  # UsageError is a ValueError
+        message = str(exc) if isinstance(exc, ValueError) else f"{exc.strerror or exc}: {exc.filename or ''}".rstrip(": ")
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: error: interrupted; no cache was written under its final name", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"{PROG}: error: unexpected {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    code = main(sys.argv)
+    sys.stdout.flush()
+    sys.exit(code)

@@ -1,0 +1,255 @@
+"""scripts/foldsmooth_bake.py as people run it: --merge and --plan without bpy (a farm's plain
+Python), both invocation styles (``blender -b -P script -- OPTIONS`` and ``python script``),
+and one clear error line with exit status 2 for every bad option."""
+
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foldsmooth_addon.core import pointcache as pc
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "foldsmooth_bake.py"
+#: Runs the script with ``import bpy`` made impossible, so any use of bpy fails the run.
+NO_BPY = r"""
+import runpy, sys
+class NoBpy:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("bpy", "mathutils", "bmesh"):
+            raise ImportError(f"{name} is blocked in this test")
+sys.meta_path.insert(0, NoBpy())
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+def run(*args, python=sys.executable):
+    return subprocess.run([python, "-c", NO_BPY, str(SCRIPT), *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+def run_in_blender(*args):
+    return subprocess.run(["blender", "-b", "--factory-startup", "-P", str(SCRIPT), "--", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+def one_error_line(out, *fragments):
+    """Exit status 2 and exactly one line on stderr, ``foldsmooth_bake: error: ...``."""
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and len(lines) == 1, (out.returncode, out.stdout[-2000:], out.stderr[-2000:])
+    assert lines[0].startswith("foldsmooth_bake: error: "), lines
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+def _frames(samples, points, seed=0):
+    return np.random.default_rng(seed).normal(size=(samples, points, 3)).astype(np.float32)
+
+
+def _write_chunks(folder_of, frames, bounds, name=None):
+    """Chunk files for frames 1.. cut at ``bounds``; into ``folder_of(a, b)/name`` when ``name``."""
+    paths = []
+    for a, b in bounds:
+        path = folder_of(a, b) if name is None else folder_of(a, b) / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pc.write(path, frames[a - 1:b], start=a)
+        paths.append(path)
+    return paths
+
+
+# --- merge ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("python", [sys.executable, "/usr/bin/python3"], ids=["venv", "debian-python"])
+def test_merge_of_chunk_files_equals_a_single_write(tmp_path, python):
+    frames = _frames(30, 40)
+    pc.write(tmp_path / "single.pc2", frames, start=1)
+    chunks = _write_chunks(lambda a, b: tmp_path / f"{a}-{b}.pc2", frames, [(1, 10), (11, 25), (26, 30)])
+    out = run("--merge", chunks[1], chunks[0], chunks[2], "--output", tmp_path / "full.pc2", python=python)
+    assert out.returncode == 0, out.stderr
+    assert "frames 1-30, 40 points" in out.stdout
+    assert (tmp_path / "full.pc2").read_bytes() == (tmp_path / "single.pc2").read_bytes()
+
+
+def test_merge_of_chunk_folders_merges_every_stack(tmp_path):
+    cloth, skirt = _frames(12, 20, seed=1), _frames(12, 9, seed=2)
+    bounds = [(1, 5), (6, 12)]
+    folder = lambda a, b: tmp_path / "chunks" / f"{a}-{b}"  # noqa: E731
+    _write_chunks(folder, cloth, bounds, "Cloth_out.pc2")
+    _write_chunks(folder, skirt, bounds, "Skirt_out.pc2")
+    out = run("--merge", folder(1, 5), folder(6, 12), "--output", tmp_path / "baked")
+    assert out.returncode == 0, out.stderr
+    np.testing.assert_array_equal(pc.read(tmp_path / "baked" / "Cloth_out.pc2")[1], cloth)
+    np.testing.assert_array_equal(pc.read(tmp_path / "baked" / "Skirt_out.pc2")[1], skirt)
+
+
+def test_merge_errors_are_one_line_and_overwrite_nothing(tmp_path):
+    frames = _frames(20, 8, seed=3)
+    target = tmp_path / "full.pc2"
+    target.write_bytes(b"the previous bake")
+    gap = _write_chunks(lambda a, b: tmp_path / f"{a}-{b}.pc2", frames, [(1, 5), (7, 20)])
+    one_error_line(run("--merge", *gap, "--output", target), "chunks leave a gap", "no chunk has frames 6-6")
+    overlap = _write_chunks(lambda a, b: tmp_path / f"o{a}-{b}.pc2", frames, [(1, 6), (6, 20)])
+    one_error_line(run("--merge", *overlap, "--output", target), "chunks overlap")
+    pc.write(tmp_path / "other.pc2", _frames(14, 9), start=7)
+    one_error_line(run("--merge", gap[0], tmp_path / "other.pc2", "--output", target), "has 9 points but")
+    one_error_line(run("--merge", gap[0], tmp_path / "missing.pc2", "--output", target), "no such chunk")
+    (tmp_path / "junk.pc2").write_bytes(b"not a cache at all, but long enough for a header")
+    one_error_line(run("--merge", gap[0], tmp_path / "junk.pc2", "--output", target), "not a PC2 point cache")
+    assert target.read_bytes() == b"the previous bake"
+
+    # chunk folders: a gap in one stack stops the merge before any stack is written
+    folder = lambda a, b: tmp_path / "chunks" / f"{a}-{b}"  # noqa: E731
+    _write_chunks(folder, frames, [(1, 5), (6, 20)], "A.pc2")
+    _write_chunks(folder, frames, [(1, 5), (6, 20)], "B.pc2")
+    (folder(6, 20) / "B.pc2").unlink()
+    pc.write(folder(6, 20) / "B.pc2", frames[6:], start=7)
+    one_error_line(run("--merge", folder(1, 5), folder(6, 20), "--output", tmp_path / "baked"), "gap")
+    assert not (tmp_path / "baked").exists()
+    (folder(6, 20) / "B.pc2").unlink()
+    one_error_line(run("--merge", folder(1, 5), folder(6, 20), "--output", tmp_path / "baked"),
+                   "has A.pc2 but", "has A.pc2, B.pc2")
+    one_error_line(run("--merge", folder(1, 5), gap[0], "--output", tmp_path / "baked"), "not both")
+
+
+def test_merge_into_a_missing_folder_is_one_line_naming_the_target(tmp_path):
+    chunks = _write_chunks(lambda a, b: tmp_path / f"{a}-{b}.pc2", _frames(4, 3), [(1, 2), (3, 4)])
+    target = tmp_path / "no" / "full.pc2"
+    assert one_error_line(run("--merge", *chunks, "--output", target)).endswith(
+        f"error: No such file or directory: {target}")
+    (tmp_path / "file").write_text("")
+    one_error_line(run("--merge", *chunks, "--output", tmp_path / "file" / "full.pc2"), "Not a directory")
+
+
+def test_merge_into_an_unwritable_folder_is_one_line(tmp_path):
+    chunks = _write_chunks(lambda a, b: tmp_path / f"{a}-{b}.pc2", _frames(4, 3), [(1, 2), (3, 4)])
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        if subprocess.run(["touch", str(locked / "probe")], capture_output=True).returncode == 0:
+            pytest.skip("running as a user who can write anywhere (root)")
+        one_error_line(run("--merge", *chunks, "--output", locked / "full.pc2"), "Permission denied")
+    finally:
+        locked.chmod(0o755)
+
+
+# --- plan ----------------------------------------------------------------------------------------
+
+def _plan(run_script, *extra):
+    out = run_script("--plan", "1-100", "--chunk", "40", "--blend", "shots/sq010 sh020.blend",
+                     "--output", "/farm/out", "--blender", "/opt/blender/blender", *extra)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    return [shlex.split(line) for line in out.stdout.splitlines() if line.startswith(("/opt/blender", "python3"))]
+
+
+def _options(command):
+    """The bake options of a planned command, as the script's own parser reads them."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("foldsmooth_bake_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.parser().parse_args(command[command.index("--") + 1:])
+
+
+def test_plan_prints_a_bake_per_chunk_then_the_merge(tmp_path):
+    commands = _plan(run, "--objects", "Cloth,Skirt", "--preroll", "8", "--set", "fold_size=0.3",
+                     "--set", "smooth_iterations=20", "--setup", "Cloth", "--preset", "smooth-small-folds",
+                     "--body", "Body,Props")
+    assert len(commands) == 4
+    bakes, merge = commands[:-1], commands[-1]
+    covered = []
+    for command in bakes:
+        assert command[:6] == ["/opt/blender/blender", "-b", "shots/sq010 sh020.blend", "-P", str(SCRIPT), "--"]
+        opts = _options(command)
+        a, b = opts.frames
+        covered += range(a, b + 1)
+        assert opts.output == f"/farm/out/chunks/{a}-{b}"
+        assert opts.objects == ["Cloth", "Skirt"] and opts.preroll == 8
+        assert opts.settings == [("fold_size", "0.3"), ("smooth_iterations", "20")]
+        assert (opts.setup, opts.preset, opts.body) == ("Cloth", "smooth-small-folds", ["Body", "Props"])
+        assert not opts.save and opts.plan is None
+    assert covered == list(range(1, 101))  # every frame once, in order
+    assert [_options(c).frames for c in bakes] == [(1, 40), (41, 80), (81, 100)]
+    assert merge == ["python3", str(SCRIPT), "--merge", "/farm/out/chunks/1-40", "/farm/out/chunks/41-80",
+                     "/farm/out/chunks/81-100", "--output", "/farm/out"]
+
+
+def test_plan_gives_each_chunk_its_own_report():
+    commands = _plan(run, "--report", "/farm/reports/sh020.json")
+    assert [_options(c).report for c in commands[:-1]] == [
+        "/farm/reports/sh020.1-40.json", "/farm/reports/sh020.41-80.json", "/farm/reports/sh020.81-100.json"]
+
+
+def test_planned_merge_runs_on_the_planned_chunk_folders(tmp_path):
+    out = run("--plan", "3-12", "--chunk", "4", "--blend", tmp_path / "shot.blend", "--output", tmp_path / "out",
+              "--python", sys.executable)
+    commands = [shlex.split(line) for line in out.stdout.splitlines()]
+    frames = _frames(10, 6, seed=4)
+    for command in commands[:-1]:  # stand in for the farm's bakes: write what each chunk covers
+        opts = _options(command)
+        a, b = opts.frames
+        Path(opts.output).mkdir(parents=True)
+        pc.write(Path(opts.output) / "Cloth_out.pc2", frames[a - 3:b - 3 + 1], start=a)
+    merged = subprocess.run(commands[-1], capture_output=True, text=True, timeout=300)
+    assert merged.returncode == 0, merged.stderr
+    pc.write(tmp_path / "single.pc2", frames, start=3)
+    assert (tmp_path / "out" / "Cloth_out.pc2").read_bytes() == (tmp_path / "single.pc2").read_bytes()
+
+
+def test_plan_reads_its_options_after_the_double_dash_inside_blender():
+    assert _plan(run_in_blender, "--objects", "Cloth") == _plan(run, "--objects", "Cloth")
+
+
+def test_plan_in_debian_python_without_bpy():
+    assert _plan(lambda *a: run(*a, python="/usr/bin/python3")) == _plan(run)
+
+
+# --- errors --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--frames", "10-5", "--blend", "x.blend"], "inverted frame range '10-5'"),
+    (["--frames", "1:5"], "'1:5' is not a frame range START-END"),
+    (["--plan", "1-10"], "--plan START-END and --chunk N go together"),
+    (["--chunk", "10"], "--plan START-END and --chunk N go together"),
+    (["--plan", "1-10", "--chunk", "0"], "'0' is not a whole number >= 1"),
+    (["--plan", "1-10", "--chunk", "5"], "--plan needs --blend FILE"),
+    (["--plan", "1-10", "--chunk", "5", "--blend", "a.blend", "--frames", "1-5"], "leave out --frames"),
+    (["--plan", "1-10", "--chunk", "5", "--blend", "a.blend", "--save"], "--save cannot be used with --plan"),
+    (["--preroll", "-1"], "'-1' is not a whole number >= 0"),
+    (["--setup", "Cloth"], "--setup SOURCE needs --preset NAME"),
+    (["--preset", "smooth-all"], "--preset and --body only go with --setup"),
+    (["--body", "Body"], "--preset and --body only go with --setup"),
+    (["--set", "fold_size"], "'fold_size' is not NAME=VALUE"),
+    (["--set", "=3"], "'=3' is not NAME=VALUE"),
+    (["--objects", "Cloth,,Skirt"], "empty name in 'Cloth,,Skirt'"),
+    (["--frames", "1-5"], "--blend FILE is needed to bake with the bpy module"),
+    (["--blend", "/no/such/shot.blend"], "--blend: no such file: /no/such/shot.blend"),
+    (["--merge", "a.pc2"], "--merge needs --output"),
+    (["--merge", "a.pc2", "--output", "b.pc2", "--frames", "1-3", "--save"], "not --frames --save"),
+    (["--merge", "a.pc2", "--output", "b.pc2", "--plan", "1-3", "--chunk", "2"], "not --plan"),
+    (["--frame", "1-3"], "unrecognized arguments: --frame 1-3"),
+])
+def test_bad_options_are_one_error_line_with_status_2(args, fragment):
+    one_error_line(run(*args), fragment)
+
+
+def test_errors_inside_blender_are_one_line_with_status_2():
+    out = run_in_blender("--frames", "9-3")
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert [s for s in out.stderr.splitlines() if s.startswith("foldsmooth_bake: error: ")] == [
+        "foldsmooth_bake: error: argument --frames: inverted frame range '9-3': START must not be after END "
+        "(see --help)"]
+
+
+def test_bake_is_not_available_yet_in_either_style(tmp_path):
+    """The skeleton's bake(args) refuses clearly until the add-on's bake is wired in (then this
+    test becomes the real bake's)."""
+    (tmp_path / "shot.blend").write_bytes(b"")
+    one_error_line(run("--blend", tmp_path / "shot.blend", "--frames", "1-3"), "baking is not available")
+    inside = run_in_blender("--frames", "1-3")
+    assert inside.returncode == 2 and "baking is not available" in inside.stderr
