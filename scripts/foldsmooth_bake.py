@@ -224,7 +224,8 @@ def plan(args) -> list[list[str]]:
         b = min(a + args.chunk - 1, end)
         folder = os.path.join(output, "chunks", f"{a}-{b}")
         folders.append(folder)
-        command = [args.blender, "-b", blend, "-P", script, "--", "--frames", f"{a}-{b}", "--output", folder]
+        frames = ["--frames", f"{a}-{b}"] if a >= 0 else [f"--frames={a}-{b}"]  # "-5-1" alone reads as an option
+        command = [args.blender, "-b", blend, "-P", script, "--", *frames, "--output", folder]
         command += _passed_on(args)
         if args.report:
             stem, ext = os.path.splitext(args.report)

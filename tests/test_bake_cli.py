@@ -179,6 +179,17 @@ def test_plan_prints_a_bake_per_chunk_then_the_merge(tmp_path):
                      "/farm/out/chunks/81-100", "--output", "/farm/out"]
 
 
+@pytest.mark.parametrize("frames, chunk", [("1-9", 4), ("-5-7", 3), ("10-10", 5), ("1-3", 10), ("0-4", 1)])
+def test_plan_chunks_cover_the_range_exactly(frames, chunk):
+    out = run(f"--plan={frames}", "--chunk", chunk, "--blend", "shot.blend")
+    assert out.returncode == 0, out.stderr
+    bakes = [shlex.split(line) for line in out.stdout.splitlines()][:-1]
+    first, last = (int(x) for x in frames.rsplit("-", 1))
+    ranges = [_options(c).frames for c in bakes]
+    assert [f for a, b in ranges for f in range(a, b + 1)] == list(range(first, last + 1))
+    assert all(b - a + 1 == chunk for a, b in ranges[:-1]) and 1 <= ranges[-1][1] - ranges[-1][0] + 1 <= chunk
+
+
 def test_plan_gives_each_chunk_its_own_report():
     commands = _plan(run, "--report", "/farm/reports/sh020.json")
     assert [_options(c).report for c in commands[:-1]] == [
