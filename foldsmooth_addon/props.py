@@ -123,7 +123,7 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     detection_boundary: EnumProperty(name="Detection Borders", items=BOUNDARY_ITEMS, default=_DET.smoothing.boundary,
                                      description="How open borders move while the detection mesh is smoothed")
     detection_chebyshev: BoolProperty(name="Fast Detection Steps", default=_DET.smoothing.chebyshev,
-                                      description="Same Laplacian result in about √N steps (Chebyshev acceleration)")
+                                      description="Same Laplacian result in about √N steps (Chebyshev acceleration; Laplacian only)")
 
     # -- weights & temporal -------------------------------------------------------------------
     spread_rings: IntProperty(name="Spread Rings", default=_WEI.spread_rings, min=0, max=100,
@@ -154,7 +154,7 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     delta_inner: EnumProperty(name="Delta Mush Smoothing", items=INNER_ITEMS, default=_SMO.inner,
                               description="The smoothing Delta Mush applies to the rest and the deformed mesh")
     smooth_chebyshev: BoolProperty(name="Fast Steps", default=_SMO.chebyshev,
-                                   description="Same Laplacian result in about √N steps (Chebyshev acceleration)")
+                                   description="Same Laplacian result in about √N steps (Chebyshev acceleration; Laplacian only)")
     use_smooth_width: BoolProperty(name="Use Smoothing Width", default=_LAYER.smooth_width is not None,
                                    description="Derive the iterations from the width of the folds to remove")
     smooth_width: _length("Smoothing Width", "Folds this wide are smoothed down to the kept fraction", 0.1,

@@ -81,6 +81,10 @@ def layer_settings(layer) -> LayerSettings:
         if toggle is not None and not getattr(layer, toggle):
             value = None
         values[path] = value
+    for prefix in ("smoothing.", "detection.smoothing."):  # fast steps apply to Laplacian steps only,
+        inner = values.get(prefix + "inner", "LAPLACIAN")  # so switching the method needs no second click
+        if values[prefix + "method"] not in ("LAPLACIAN", "DELTA_MUSH") or inner != "LAPLACIAN":
+            values[prefix + "chebyshev"] = False
     if not layer.use_collision:
         values = {k: v for k, v in values.items() if not k.startswith("collision.")}
     return _build(LayerSettings, "", values, name=layer.name)

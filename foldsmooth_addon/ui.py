@@ -50,8 +50,6 @@ class _Base:
 class _Layer(_Base):
     """A sub-panel of the active layer."""
 
-    bl_options = {"DEFAULT_CLOSED"}
-
     @classmethod
     def poll(cls, context):
         source = _source(context)
@@ -183,7 +181,9 @@ def _draw_detection(self, layout, source, layer):
     sub.active = layer.detection_method == "TAUBIN"
     sub.prop(layer, "detection_mu")
     col.prop(layer, "detection_boundary")
-    col.prop(layer, "detection_chebyshev")
+    sub = col.column()
+    sub.active = layer.detection_method == "LAPLACIAN"
+    sub.prop(layer, "detection_chebyshev")
 
 
 def _draw_weights(self, layout, source, layer):
@@ -224,7 +224,9 @@ def _draw_smoothing(self, layout, source, layer):
     sub.active = "TAUBIN" in (layer.smooth_method, layer.delta_inner)
     sub.prop(layer, "smooth_mu")
     col.prop(layer, "boundary")
-    col.prop(layer, "smooth_chebyshev")
+    sub = col.column()
+    sub.active = layer.smooth_method in ("LAPLACIAN", "DELTA_MUSH") and layer.delta_inner == "LAPLACIAN"
+    sub.prop(layer, "smooth_chebyshev")
     col.prop(layer, "factor", slider=True)
 
 
@@ -260,6 +262,7 @@ SUBPANELS = (
     ("mask", "Mask", _draw_mask),
     ("collision", "Collision", _draw_collision),
 )
+OPEN = ("detection", "smoothing")  # the sub-panels open in a new file; the others start closed
 SPACES = (
     ("", {"bl_space_type": "PROPERTIES", "bl_region_type": "WINDOW", "bl_context": "physics"}),
     ("_view3d", {"bl_space_type": "VIEW_3D", "bl_region_type": "UI", "bl_category": "FoldSmooth"}),
@@ -277,7 +280,8 @@ def _panels():
         for key, label, fn in SUBPANELS:
             name = f"FOLDSMOOTH_PT_{key}{suffix}"
             out.append(type(name, (_Layer, bpy.types.Panel), {
-                **space, "bl_idname": name, "bl_label": label, "bl_parent_id": parent, "draw_layer": fn}))
+                **space, "bl_idname": name, "bl_label": label, "bl_parent_id": parent, "draw_layer": fn,
+                "bl_options": set() if key in OPEN else {"DEFAULT_CLOSED"}}))
         name = f"FOLDSMOOTH_PT_status{suffix}"
         out.append(type(name, (_Base, bpy.types.Panel), {
             **space, "bl_idname": name, "bl_label": "Last Frame", "bl_parent_id": parent, "draw": _draw_status,

@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cloth_scene import FRAMES, build_cloth_scene
+
 ROOT = Path(__file__).resolve().parents[1]
 REPO = "fs_session"
 MODULE = f"bl_ext.{REPO}.foldsmooth"
-FRAMES = (1, 30)
 
 
 @pytest.fixture(scope="session")
@@ -37,29 +38,6 @@ def addon(tmp_path_factory):
     repo = bpy.context.preferences.extensions.repos.get(REPO)  # a factory reset makes a new one
     if repo is not None:
         bpy.context.preferences.extensions.repos.remove(repo)
-
-
-def build_cloth_scene(res: int = 48, frames=FRAMES, body_location=(0.0, 0.0, 0.0)):
-    """A square of cloth (res × res vertices, 2 m) falling onto a sphere; not yet simulated."""
-    import bpy
-
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = frames
-    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.55, location=body_location, segments=32, ring_count=16)
-    body = bpy.context.object
-    body.name = "Body"
-    bpy.ops.object.modifier_add(type="COLLISION")
-    body.collision.thickness_outer = 0.01
-    bpy.ops.mesh.primitive_grid_add(x_subdivisions=res - 1, y_subdivisions=res - 1, size=2.0, location=(0, 0, 0.75))
-    cloth = bpy.context.object
-    cloth.name = "Cloth"
-    bpy.ops.object.modifier_add(type="CLOTH")
-    mod = cloth.modifiers["Cloth"]
-    mod.settings.quality = 4
-    mod.collision_settings.distance_min = 0.005
-    mod.point_cache.frame_start, mod.point_cache.frame_end = frames
-    return scene, cloth, body
 
 
 @pytest.fixture(scope="session")

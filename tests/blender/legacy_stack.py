@@ -1,0 +1,37 @@
+"""Run by Debian's real ``blender -b`` (3.4): the legacy add-on on a simulated cloth, frames
+stepped through the handler, weights written to vertex groups. Prints LEGACY-STACK-OK."""
+
+import sys
+
+import addon_utils
+import bpy
+import numpy as np
+
+root = sys.argv[sys.argv.index("--") + 1]
+sys.path[:0] = [root, root + "/tests"]
+from cloth_scene import build_cloth_scene  # noqa: E402
+
+assert addon_utils.enable("foldsmooth_addon", default_set=True) is not None
+scene, cloth, body = build_cloth_scene(res=32, frames=(1, 20))
+bpy.context.view_layer.objects.active = cloth
+assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+stack = cloth.foldsmooth
+stack.body = body
+for frame in range(1, 21):
+    scene.frame_set(frame)
+assert stack.last_error == "", stack.last_error
+assert stack.last_frame == 20 and stack.history
+out = stack.output
+names = {g.name for g in out.vertex_groups}
+assert {"Smooth Small Folds Fold", "Smooth Small Folds Smooth", "FoldSmooth Collision"} <= names, names
+fold = out.vertex_groups["Smooth Small Folds Fold"]
+weights = [g.weight for v in out.data.vertices for g in v.groups if g.group == fold.index]
+assert max(weights) == 1.0, max(weights)
+co = np.empty(len(out.data.vertices) * 3, np.float32)
+out.data.vertices.foreach_get("co", co)
+dg = bpy.context.evaluated_depsgraph_get()
+src = np.empty_like(co)
+cloth.evaluated_get(dg).data.vertices.foreach_get("co", src)
+assert np.abs(co - src).max() > 1e-3  # the output is the smoothed cloth, not a copy
+print("LEGACY-STACK-OK", bpy.app.version_string, len(out.data.vertices), "vertices", len(weights), "in the fold group")

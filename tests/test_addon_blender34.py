@@ -1,0 +1,47 @@
+"""The add-on in Debian's real Blender 3.4 binary: headless (legacy add-on, a stack on a simulated
+cloth) and with its window under Xvfb (the panel drawn, undo, a mask edit, a screenshot)."""
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "out" / "test-artifacts"
+
+
+def _blender():
+    exe = shutil.which("blender")
+    if exe is None:
+        pytest.skip("Debian's blender is installed by scripts/setup.sh")
+    return exe
+
+
+def test_legacy_stack_headless():
+    out = subprocess.run([_blender(), "-b", "--factory-startup", "--python-exit-code", "1",
+                          "-P", str(ROOT / "tests" / "blender" / "legacy_stack.py"), "--", str(ROOT)],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and "LEGACY-STACK-OK" in out.stdout, out.stdout[-3000:] + out.stderr[-3000:]
+
+
+def test_panel_in_the_real_ui(tmp_path):
+    exe = _blender()
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        pytest.skip("xvfb is installed by scripts/setup.sh")
+    shot = tmp_path / "panel.png"
+    empty = tmp_path / "start.blend"  # opening a file skips the splash screen
+    made = subprocess.run([exe, "-b", "--factory-startup", "--python-expr",
+                           f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
+                          capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0 and empty.exists(), made.stdout[-2000:] + made.stderr[-2000:]
+    out = subprocess.run([xvfb, "-a", "-s", "-screen 0 1600x1000x24", exe, "--factory-startup", str(empty),
+                          "--python-exit-code", "1", "-P", str(ROOT / "tests" / "blender" / "ui_panel.py"), "--", str(ROOT), str(shot)],
+                         capture_output=True, text=True, timeout=600)
+    log = out.stdout[-4000:] + out.stderr[-4000:]
+    assert out.returncode == 0 and "UI-OK" in out.stdout, log
+    assert "Traceback" not in out.stderr and "Traceback" not in out.stdout, log  # nothing raised in draw()
+    assert shot.stat().st_size > 10_000
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shutil.copy(shot, ARTIFACTS / "ui_panel.png")

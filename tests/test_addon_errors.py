@@ -1,0 +1,145 @@
+"""Bad input on the Blender side: each gets a clear message on the stack or layer (or the
+operator's poll), nothing is written to the output, and the source is never touched."""
+
+import numpy as np
+import pytest
+
+from addon_fixtures import evaluated_positions, local_positions
+
+bpy = pytest.importorskip("bpy")
+
+
+@pytest.fixture
+def stack(addon, cloth_blend):
+    """The cloth scene with a one-layer stack, computed on frame 10."""
+    bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+    cloth = bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
+    cloth.foldsmooth.body = bpy.data.objects["Body"]
+    bpy.context.scene.frame_set(10)
+    assert cloth.foldsmooth.last_error == ""
+    return cloth
+
+
+def _unchanged_after(cloth, frame, change=None):
+    """Output and source positions before and after stepping to ``frame``."""
+    out = cloth.foldsmooth.output
+    before_out = local_positions(out.data).copy()
+    before_src = local_positions(cloth.data).copy()
+    bpy.context.scene.frame_set(frame)
+    np.testing.assert_array_equal(local_positions(out.data), before_out)
+    np.testing.assert_array_equal(local_positions(cloth.data), before_src)
+
+
+def _poll_message(op):
+    with pytest.raises(RuntimeError) as info:
+        op()
+    return str(info.value)
+
+
+def test_source_must_be_a_mesh_with_faces(addon):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.curve.primitive_bezier_curve_add()
+    assert "is a curve, not a mesh" in _poll_message(bpy.ops.foldsmooth.stack_add)
+    mesh = bpy.data.meshes.new("Edges")
+    mesh.from_pydata([(0, 0, 0), (1, 0, 0)], [(0, 1)], [])
+    obj = bpy.data.objects.new("Edges", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    assert "has no faces" in _poll_message(bpy.ops.foldsmooth.stack_add)
+    assert not obj.foldsmooth.uid and len(bpy.data.objects) == 2  # no output was made
+
+
+def test_linked_source_is_refused(addon, cloth_blend, tmp_path):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(str(cloth_blend), link=True) as (src, dst):
+        dst.objects = ["Cloth"]
+    cloth = dst.objects[0]
+    bpy.context.scene.collection.objects.link(cloth)
+    bpy.context.view_layer.objects.active = cloth
+    assert "is linked from" in _poll_message(bpy.ops.foldsmooth.stack_add)
+
+
+def test_body_problems(stack):
+    body = bpy.data.objects["Body"]
+    stack.foldsmooth.body = stack
+    _unchanged_after(stack, 11)
+    assert "is the cloth itself" in stack.foldsmooth.last_error
+
+    stack.foldsmooth.body = stack.foldsmooth.output
+    _unchanged_after(stack, 12)
+    assert "is the stack's output" in stack.foldsmooth.last_error
+
+    stack.foldsmooth.body = body
+    bpy.context.scene.frame_set(13)
+    assert stack.foldsmooth.last_error == ""
+    bpy.data.objects.remove(body)
+    _unchanged_after(stack, 14)
+    assert "was deleted" in stack.foldsmooth.last_error
+
+    mesh = bpy.data.meshes.new("Flat")
+    mesh.from_pydata([(0, 0, 0), (1, 0, 0), (0, 1, 0)], [(0, 1), (1, 2)], [])
+    flat = bpy.data.objects.new("Flat", mesh)
+    bpy.context.scene.collection.objects.link(flat)
+    stack.foldsmooth.body = flat
+    _unchanged_after(stack, 15)
+    assert "has no faces" in stack.foldsmooth.last_error
+
+
+def test_missing_mask_group_is_the_layer_message(stack):
+    layer = stack.foldsmooth.layers[0]
+    layer.mask_group = "Nowhere"
+    bpy.context.scene.frame_set(11)
+    assert "mask group 'Nowhere' is not on" in layer.error
+    assert stack.foldsmooth.last_error == ""  # the stack runs on, without that layer (like a modifier in error)
+    layer.mask_group = ""
+    bpy.context.scene.frame_set(12)
+    assert layer.error == ""
+
+
+def test_rest_object_with_another_vertex_count(stack):
+    bpy.ops.mesh.primitive_plane_add()
+    stack.foldsmooth.rest_source = "OBJECT"
+    stack.foldsmooth.rest_object = bpy.context.object
+    _unchanged_after(stack, 11)
+    assert "has 4 vertices, the cloth has 2304" in stack.foldsmooth.last_error
+
+
+def test_topology_change_mid_animation(stack):
+    stack.modifiers.new("Subdivision", "SUBSURF")
+    _unchanged_after(stack, 11)
+    assert "topology changed" in stack.foldsmooth.last_error
+
+
+def test_nan_in_the_evaluated_cloth(stack):
+    wave = stack.modifiers.new("Wave", "DISPLACE")
+    wave.strength = float("nan")
+    _unchanged_after(stack, 11)
+    assert "NaN or infinite positions" in stack.foldsmooth.last_error
+
+
+def test_out_of_range_settings_from_python(stack):
+    layer = stack.foldsmooth.layers[0]
+    layer.hysteresis = True
+    layer.leave_ratio = 1.0  # the property's bound is the closure of the core's (0, 1)
+    bpy.context.scene.frame_set(11)
+    assert layer.error.startswith("leave_ratio: must be between 0 and 1")
+    layer.leave_ratio = 0.7
+    layer.smooth_method = "TAUBIN"
+    layer.smooth_lambda, layer.smooth_mu = 0.8, -0.5
+    bpy.context.scene.frame_set(12)
+    assert "mu (μ) must satisfy" in layer.error
+    layer.factor = 7.0
+    assert layer.factor == 1.0  # Blender clamps to the core's closed range
+
+
+def test_source_and_cache_untouched_by_errors(stack):
+    before = [evaluated_positions(stack, f) for f in (5, 20)]
+    stack.foldsmooth.body = stack
+    for f in range(1, 25):
+        bpy.context.scene.frame_set(f)
+    after = [evaluated_positions(stack, f) for f in (5, 20)]
+    for a, b in zip(before, after):
+        np.testing.assert_array_equal(a, b)
