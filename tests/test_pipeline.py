@@ -41,14 +41,35 @@ def test_smooth_big_folds_preset_flattens_the_big_fold_only():
     assert still[reg["flat"]].all()
 
 
-def test_other_presets_run_and_change_the_cloth():
+def test_smooth_all_smooths_everything():
     pos, topo, reg = three_region_sheet()
-    for name in ("cleanup-crumpling", "smooth-all"):
-        res = run_layer(topo, pos, preset_layer(name, topo.mean_edge_length(pos)))
-        assert np.isfinite(res.positions).all()
     res = run_layer(topo, pos, preset_layer("smooth-all", 1.0))
     assert _retained(pos, res.positions, reg["wrinkles"]) < 0.3
-    assert res.stats["seeds"] == 0
+    assert res.stats["seeds"] == 0 and res.stats["smoothed"] == topo.n_verts
+
+
+def test_cleanup_crumpling_finds_and_smooths_crumpled_cloth_only():
+    rng = np.random.default_rng(7)
+    crumple = rng.normal(0.0, 0.4, (41, 81))  # sharp, edge-scale crumples in 20 <= x <= 35
+
+    def z(x, y):
+        patch = (x >= 20) & (x <= 35) & (y >= 10) & (y <= 30)
+        return np.where(patch, crumple[np.rint(y).astype(int), np.rint(x).astype(int)], 0.0) + ridge(x, 50, 12, 4)
+
+    pos, topo = sheet(81, 41, 1.0, z)
+    x, y = pos[:, 0], pos[:, 1]
+    patch = (x >= 20) & (x <= 35) & (y >= 10) & (y <= 30)
+    res = run_layer(topo, pos, preset_layer("cleanup-crumpling", topo.mean_edge_length(pos)))
+    seeds = res.state.seeds
+    assert seeds[patch].mean() > 0.3
+    near = (x >= 18) & (x <= 37) & (y >= 8) & (y <= 32)
+    assert not seeds[~near].any()  # the big smooth fold is no crumple
+    inner = (x >= 22) & (x <= 33) & (y >= 12) & (y <= 28)
+    assert np.std(res.positions[inner, 2]) < 0.3 * np.std(pos[inner, 2])
+    big = (x >= 48) & (x <= 64)
+    assert amplitude(res.positions[:, 2], big) == amplitude(pos[:, 2], big)  # untouched
+    still = res.w_s == 0
+    assert still.sum() > topo.n_verts // 2 and np.array_equal(res.positions[still], pos[still])
 
 
 def _creased(n=41, h=1.0, creases=()):

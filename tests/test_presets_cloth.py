@@ -21,6 +21,10 @@ from foldsmooth_addon.core.presets import PRESETS, preset_layer  # noqa: E402
 from winding import winding_numbers  # noqa: E402
 
 FRAMES = 24
+#: Width of the folds each preset removes, in mean edge lengths (its fold size x smooth width, as
+#: documented in core/presets.py): flattening them moves no vertex more than 0.28 x this (the
+#: small-folds preset given the big folds' width moves the cloth 1.8 edges; as it is, 1.1).
+REMOVED_WIDTH_EDGES = {"smooth-small-folds": 6.0, "smooth-big-folds": 15.0, "cleanup-crumpling": 4.5, "smooth-all": 4.0}
 
 
 @pytest.fixture(scope="module")
@@ -50,25 +54,36 @@ def _play(topo, frames, layer, bodies=None):
 def test_preset_on_simulated_cloth(cloth, name):
     topo, frames, bodies, tris = cloth
     edge = topo.mean_edge_length(frames[0])
+    preset = PRESETS[name]
     layer = replace(preset_layer(name, edge), collision=CollisionSettings(thickness=0.25 * edge))
     results = _play(topo, frames, layer, bodies)
+    free = _play(topo, frames, replace(layer, collision=None))[-1]  # the same layer without collision
     last, before = results[-1], frames[-1]
     assert np.isfinite(last.positions).all()
     assert 0.0 <= last.w_s.min() and last.w_s.max() <= 1.0
     moved = np.linalg.norm(last.positions - before, axis=1)
     assert moved.max() > 1e-3  # the layer does something on real cloth
-    assert moved.max() < 3 * edge * 10  # and nothing flies away
+    # and no more than flattening the folds it removes: a vertex moves less than 0.28 x their width
+    assert moved.max() < 0.28 * REMOVED_WIDTH_EDGES[name] * edge, moved.max() / edge
     rough_before = demo.roughness(topo, before)
     rough_after = demo.roughness(topo, last.positions)
     assert rough_after < rough_before
     if name in ("smooth-small-folds", "smooth-all"):
         assert rough_after < 0.6 * rough_before
-    if PRESETS[name].target != "ALL":
+    # selectivity, from the fold weight alone: SMALL smooths 1 - w_f, BIG w_f, ALL everything
+    expected = {"SMALL": 1.0 - last.w_f, "BIG": last.w_f, "ALL": np.ones_like(last.w_f)}[preset.target]
+    np.testing.assert_allclose(last.w_s, expected, atol=1e-6)
+    if preset.target != "ALL":
         assert last.stats["seeds"] > 0
-        if last.stats["collision"]["pushed"] == 0:  # collision offsets may move any vertex
-            assert moved[last.w_s == 0].max(initial=0.0) < 1e-6
+        # vertices collision did not touch (the same output as without collision) and weight 0 stay
+        untouched = np.all(last.positions == free.positions, axis=1)
+        held = untouched & (expected == 0)
+        assert held.sum() >= 0.5 * (expected == 0).sum() > 50
+        assert moved[held].max() == 0.0
+        assert moved[expected > 0.5].max() > 0.1 * edge  # while the weighted part moves
     for verts, t in tris:  # independent check: no vertex inside a body (winding number)
         assert (winding_numbers(last.positions.astype(np.float64), verts, t) > 0.5).sum() == 0
+    assert last.stats["collision"]["inside_after"] == 0 and last.stats["collision"]["max_depth_after"] == 0.0
 
 
 def test_weights_are_steady_from_frame_to_frame(cloth):
