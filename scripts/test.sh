@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Runs the whole test suite in .venv (Blender as a module, plus the real blender binary where needed).
-# pytest exits 5 when it collected no test: that is a failure here too.
+# pytest exits 5 when it collected no test: that is a failure here too. A skipped test is one too
+# (tests/conftest.py): bpy and the blender binary are part of the set-up.
 set -uo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
+export FOLDSMOOTH_REQUIRE_ALL=1
 export BLENDER_USER_RESOURCES="${BLENDER_USER_RESOURCES:-$(mktemp -d)}"
 "$ROOT/.venv/bin/python" -m pytest -q -p no:cacheprovider tests "$@"
 rc=$?
