@@ -71,9 +71,17 @@ class DetectionSettings:
 
 @dataclass(frozen=True)
 class WeightSettings:
-    """Seeds → fold weights: spreading, smoothing, and temporal stabilisation.
-    ``leave_ratio`` < 1 turns on hysteresis (a seed stays until its score drops below it);
-    ``temporal_blend`` mixes in the previous frame's ``w_f`` (0 = off)."""
+    """Seeds → fold weights: spreading, smoothing, and temporal stabilisation (in playback, with
+    the previous frame's state; a frame without history gets its own weights unchanged).
+    ``hysteresis``: a seed stays until its score drops below ``leave_ratio`` (< 1);
+    ``score_blend``: the detection score becomes ``(1 - a) s + a s_prev`` with the previous
+    frame's filtered score (0 = off), a low-pass that keeps a score hovering at the threshold
+    from flickering: a fold scoring s (from 0) becomes a seed after k frames where
+    ``1 - a^k > 1 / s``, so one frame for s > 1 / (1 - a);
+    ``temporal_blend`` mixes in the previous frame's ``w_f`` (0 = off);
+    ``weight_step``: the most a fold weight changes from one frame to the next (1 = off), so a
+    fold that appears is fully weighted ``ceil(1 / weight_step)`` frames later and one that goes
+    is let go as gradually: the smoothing's displacement ramps instead of popping."""
 
     spread_rings: int = 1
     spread_distance: float | None = None  # scene units; when set, rings = distance / edge length
@@ -81,7 +89,9 @@ class WeightSettings:
     smooth_iterations: int = 3
     hysteresis: bool = False
     leave_ratio: float = 0.7
+    score_blend: float = 0.0
     temporal_blend: float = 0.0
+    weight_step: float = 1.0
 
     def __post_init__(self):
         _check(isinstance(self.spread_rings, int) and 0 <= self.spread_rings <= 100, "spread_rings", f"must be 0..100, not {self.spread_rings}")
@@ -91,7 +101,11 @@ class WeightSettings:
         _check(isinstance(self.smooth_iterations, int) and 0 <= self.smooth_iterations <= 1000, "smooth_iterations",
                f"must be 0..1000, not {self.smooth_iterations}")
         _check(0.0 < self.leave_ratio < 1.0, "leave_ratio", f"must be between 0 and 1, not {self.leave_ratio}")
+        _check(not isinstance(self.score_blend, bool) and 0.0 <= self.score_blend < 1.0, "score_blend",
+               f"must be in [0, 1), not {self.score_blend}")
         _check(0.0 <= self.temporal_blend < 1.0, "temporal_blend", f"must be in [0, 1), not {self.temporal_blend}")
+        _check(not isinstance(self.weight_step, bool) and 0.0 < self.weight_step <= 1.0, "weight_step",
+               f"must be in (0, 1], not {self.weight_step}")
 
 
 @dataclass(frozen=True)
@@ -131,6 +145,7 @@ class LayerState:
     seeds: np.ndarray
     w_f: np.ndarray
     edge_length: float  # fixed on the first frame, so derived iteration counts never flicker
+    score: np.ndarray | None = None  # the filtered detection score (``WeightSettings.score_blend``)
     collision: CollisionMemory | None = None  # the collision stage's answers, reused on the next frame
 
 
@@ -231,6 +246,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     t0 = time.perf_counter()
     n = topo.n_verts
     ws = settings.weights
+    score = None
     if settings.target == "ALL":
         seeds = np.zeros(n, dtype=bool)
         w_f = np.zeros(n, dtype=np.float32)
@@ -238,7 +254,11 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         stats["weights_ms"] = 0.0
     else:
         floor = ws.leave_ratio if ws.hysteresis else 1.0
-        score = detect(topo, p, settings.detection, r, edge_length, floor)
+        history = state.score if (state is not None and ws.score_blend > 0) else None
+        # a filtered score is carried to the next frame, whose history can lift any score: exact everywhere
+        score = detect(topo, p, settings.detection, r, edge_length, None if ws.score_blend > 0 else floor)
+        if history is not None:
+            score = weights.blend_previous(score, history, ws.score_blend)
         t1 = time.perf_counter()
         stats["detection_ms"] = (t1 - t0) * 1e3
         previous = state.seeds if (state is not None and ws.hysteresis) else None
@@ -249,6 +269,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         w_f = weights.spread(topo, seeds, rings, ws.falloff)
         w_f = weights.smooth_weights(topo, w_f, seeds, ws.smooth_iterations)
         w_f = weights.blend_previous(w_f, state.w_f if state is not None else None, ws.temporal_blend)
+        w_f = weights.limit_step(w_f, state.w_f if state is not None else None, ws.weight_step)
         t0 = time.perf_counter()
         stats["weights_ms"] = (t0 - t1) * 1e3
     w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor)
@@ -275,7 +296,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     stats["seeds"] = int(seeds.sum())
     stats["smoothed"] = int((w_s_full > 0).sum())
     memory = resolver.memory() if resolver is not None else None
-    return LayerResult(out, w_f, w_s_full, LayerState(frame, seeds, w_f, edge_length, memory), stats)
+    return LayerResult(out, w_f, w_s_full, LayerState(frame, seeds, w_f, edge_length, collision=memory,
+                                                            score=score if ws.score_blend > 0 else None), stats)
 
 
 @dataclass

@@ -15,6 +15,14 @@ from .pipeline import FOLD_HEIGHT_RATIO, DetectionSettings, LayerSettings, Weigh
 from .smoothing import SmoothSettings
 
 LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer iterations than 0.5
+#: Temporal stabilisation of every preset with detection (see ``WeightSettings``), measured on a
+#: simulated swinging skirt (tests/test_motion.py): about 6-15× fewer seeds entering or leaving per
+#: frame than without, output jitter below the input's. The lag: a fold that appears scoring
+#: twice the threshold is a seed 5 frames later (1 - 0.85^k > 1/2), three times: 3 frames; its
+#: weight then ramps to 1 over 4 frames. A seed leaves once its filtered score is under 0.25.
+SCORE_BLEND = 0.85
+LEAVE_RATIO = 0.25
+WEIGHT_STEP = 0.25
 
 
 @dataclass(frozen=True)
@@ -70,6 +78,7 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
         fold_height=p.fold_height * fold_size)
     return LayerSettings(
         name=p.label, target=p.target, detection=detection,
-        weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations),
+        weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations,
+                               hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, weight_step=WEIGHT_STEP),
         smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="SLIDE", chebyshev=p.method == "LAPLACIAN"),
         smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep)

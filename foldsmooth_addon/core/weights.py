@@ -2,7 +2,8 @@
 
 Seeds are often only a fold's crest: spreading grows them by rings of neighbours, and weight
 smoothing gives the weighted regions soft edges while the seeds stay at 1. The temporal part
-(hysteresis and a blend with the previous frame) keeps weights from popping between frames.
+(hysteresis, a blend with the previous frame, a limit on each frame's change) keeps weights
+from popping between frames.
 """
 
 from __future__ import annotations
@@ -66,6 +67,14 @@ def blend_previous(w_f: np.ndarray, previous_w_f, amount: float) -> np.ndarray:
     if previous_w_f is None or amount <= 0:
         return w_f
     return ((1.0 - amount) * w_f + amount * np.asarray(previous_w_f, np.float32)).astype(np.float32)
+
+
+def limit_step(w_f: np.ndarray, previous_w_f, step: float) -> np.ndarray:
+    """``w_f`` moved at most ``step`` from the previous frame's weights (a slew-rate limit)."""
+    if previous_w_f is None or step >= 1.0:
+        return w_f
+    prev = np.asarray(previous_w_f, np.float32)
+    return np.clip(w_f, prev - np.float32(step), prev + np.float32(step)).astype(np.float32)
 
 
 def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: bool = False, factor: float = 1.0):

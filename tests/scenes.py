@@ -1,0 +1,263 @@
+"""Cloth in motion, simulated by Blender's cloth solver once per test session (issue 12).
+
+- ``skirt()``: a flared tube pinned at the waist of a hip capsule that swings and twists
+  (about 3k cloth vertices, 32 frames): cloth in motion with little left inside the body.
+- ``sleeve()``: a sleeve (a tube around an arm capsule, pinned at the shoulder) on an arm that
+  lowers into a torso capsule: arm and torso overlap at the armpit and the solver leaves cloth
+  trapped inside them (about 4.3k cloth vertices, bodies of about 3k and 4k triangles).
+
+Each returns a :class:`Scene`: the topology, the cloth's world positions per frame, and the
+bodies' world triangles per frame (plain arrays, so Blender's scene can be reset by other tests;
+``bodies(f)`` makes ``core.body.Body`` objects with Blender's BVH query from them).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+FRAMES = 32
+
+
+@dataclass
+class Scene:
+    topo: object
+    frames: list  # (V, 3) float32 world positions, frame 1 first
+    body_arrays: list  # per frame: [(name, verts (N, 3) float64, tris (M, 3) int64), ...]
+    edge: float  # mean edge length of the first frame
+
+    def bodies(self, f: int, like=None):
+        """The bodies of frame ``f`` (1-based); ``like``: the previous frame's, to share tables."""
+        from foldsmooth_addon.body_query import body_from_arrays
+        like = like or [None] * len(self.body_arrays[f - 1])
+        return [body_from_arrays(v, t, name=n, like=lk) for (n, v, t), lk in zip(self.body_arrays[f - 1], like)]
+
+    def all_bodies(self):
+        out, prev = [], None
+        for f in range(1, len(self.frames) + 1):
+            prev = self.bodies(f, prev)
+            out.append(prev)
+        return out
+
+
+def capsule(radius, length, segments, rings):
+    """Closed capsule along +x from 0 to ``length`` (hemispherical caps of ``radius`` beyond
+    both ends): (verts, faces). ``rings``: latitude rings per cap, poles excluded."""
+    verts, faces = [(-radius, 0.0, 0.0)], []
+    theta = 2 * np.pi * np.arange(segments) / segments
+    lats = np.linspace(-np.pi / 2, 0, rings + 1)[1:]
+    for x0, phis in ((0.0, lats), (length, -lats[::-1])):
+        for phi in phis:
+            for t in theta:
+                verts.append((x0 + radius * np.sin(phi), radius * np.cos(phi) * np.cos(t), radius * np.cos(phi) * np.sin(t)))
+    verts.append((length + radius, 0.0, 0.0))
+    n_rings = 2 * rings
+    last = len(verts) - 1
+    for k in range(segments):
+        k1 = (k + 1) % segments
+        faces.append((0, 1 + k1, 1 + k))
+        for r in range(n_rings - 1):
+            a, b = 1 + r * segments, 1 + (r + 1) * segments
+            faces.append((a + k, a + k1, b + k1, b + k))
+        a = 1 + (n_rings - 1) * segments
+        faces.append((a + k, a + k1, last))
+    return np.array(verts), faces
+
+
+def tube(r0, r1, length, segments, rows):
+    """Open tube along +x from radius ``r0`` at 0 to ``r1`` at ``length``: (verts, faces)."""
+    verts = []
+    theta = 2 * np.pi * np.arange(segments) / segments
+    for i in range(rows):
+        s = i / (rows - 1)
+        r = r0 + (r1 - r0) * s
+        for t in theta:
+            verts.append((length * s, r * np.cos(t), r * np.sin(t)))
+    faces = []
+    for i in range(rows - 1):
+        for k in range(segments):
+            k1 = (k + 1) % segments
+            a, b = i * segments, (i + 1) * segments
+            faces.append((a + k, a + k1, b + k1, b + k))
+    return np.array(verts), faces
+
+
+def _object(bpy, name, verts, faces):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(v) for v in verts], [], [tuple(f) for f in faces])
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def _cloth(obj, pin_count, frames, quality=5):
+    group = obj.vertex_groups.new(name="pin")
+    group.add(list(range(pin_count)), 1.0, "REPLACE")
+    mod = obj.modifiers.new("Cloth", "CLOTH")
+    mod.settings.quality = quality
+    mod.settings.mass = 0.2
+    mod.settings.bending_stiffness = 0.02
+    mod.settings.vertex_group_mass = "pin"
+    mod.collision_settings.distance_min = 0.004
+    mod.collision_settings.use_self_collision = False
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, frames
+
+
+def _collider(obj):
+    obj.modifiers.new("Collision", "COLLISION").settings.thickness_outer = 0.003
+
+
+def _key(obj, frames, location=None, rotation=None):
+    for f in range(1, frames + 1):
+        if location is not None:
+            obj.location = location(f)
+            obj.keyframe_insert("location", frame=f)
+        if rotation is not None:
+            obj.rotation_euler = rotation(f)
+            obj.keyframe_insert("rotation_euler", frame=f)
+
+
+def _simulate(bpy, cloth, bodies, frames, first=1):
+    from foldsmooth_addon.body_query import object_triangles
+    from foldsmooth_addon.core.topology import topology_for
+    from foldsmooth_addon.mesh_io import read_polygons, read_positions
+    scene = bpy.context.scene
+    topo = topology_for(*read_polygons(cloth.data))
+    positions, body_arrays = [], []
+    for f in range(1, frames + 1):
+        scene.frame_set(f)
+        if f < first:
+            continue
+        dg = bpy.context.evaluated_depsgraph_get()
+        co = read_positions(cloth.evaluated_get(dg).data).astype(np.float64)
+        m = np.array(cloth.matrix_world, dtype=np.float64)
+        positions.append((co @ m[:3, :3].T + m[:3, 3]).astype(np.float32))
+        row = []
+        for b in bodies:
+            verts, tris, _ = object_triangles(b, dg)
+            row.append((b.name, np.asarray(verts, np.float64), np.asarray(tris, np.int64)))
+        body_arrays.append(row)
+    return Scene(topo, positions, body_arrays, topo.mean_edge_length(positions[0]))
+
+
+def _reset(bpy, frames):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, frames
+    return scene
+
+
+@functools.lru_cache(maxsize=None)
+def skirt(frames: int = FRAMES, preroll: int = 16) -> Scene:
+    """A flared skirt pinned at the waist of a hip capsule that swings sideways and twists; the
+    first ``preroll`` frames (the skirt falling into its folds) are simulated, not returned."""
+    import bpy
+    frames += preroll
+    _reset(bpy, frames)
+    hips = _object(bpy, "Hips", *capsule(0.15, 0.4, 48, 12))
+    hips.rotation_mode = "XYZ"
+    hips.data.transform(_matrix_y(-np.pi / 2))  # the capsule along +z, from z = 0 to 0.4
+    _collider(hips)
+    verts, faces = tube(0.158, 0.30, 0.45, 64, 48)
+    verts = verts @ np.array(_matrix_y(np.pi / 2))[:3, :3].T  # +x -> -z: the waist at the top
+    verts[:, 2] += 0.4
+    skirt_obj = _object(bpy, "Skirt", verts, faces)
+    skirt_obj.parent = hips
+    _cloth(skirt_obj, 64, frames)
+
+    def loc(f):
+        return (0.05 * np.sin(2 * np.pi * f / 32), 0.0, 0.6)
+
+    def rot(f):
+        return (0.0, 0.1 * np.sin(2 * np.pi * f / 24), 0.5 * np.sin(2 * np.pi * f / 32))
+
+    _key(hips, frames, loc, rot)
+    return _simulate(bpy, skirt_obj, [hips], frames, first=preroll + 1)
+
+
+@functools.lru_cache(maxsize=None)
+def sleeve(frames: int = FRAMES) -> Scene:
+    """A sleeve on an arm that lowers from 10° to 75° below horizontal into the torso: the
+    underside of the sleeve ends up pinched in the armpit, inside both capsules."""
+    import bpy
+    _reset(bpy, frames)
+    torso = _object(bpy, "Torso", *capsule(0.16, 0.45, 56, 18))
+    torso.data.transform(_matrix_y(-np.pi / 2))
+    torso.location = (0.0, 0.0, 0.8)
+    _collider(torso)
+    arm = _object(bpy, "Arm", *capsule(0.05, 0.55, 40, 18))
+    arm.location = (0.17, 0.0, 1.28)
+    arm.rotation_mode = "XYZ"
+    _collider(arm)
+    verts, faces = tube(0.07, 0.068, 0.40, 72, 62)
+    verts[:, 0] += 0.07
+    cloth = _object(bpy, "Sleeve", verts, faces)
+    cloth.parent = arm
+    _cloth(cloth, 72, frames)
+
+    def rot(f):
+        s = min(1.0, (f - 1) / (frames - 6))
+        return (0.0, np.radians(10 + 65 * (3 * s * s - 2 * s ** 3)), 0.0)
+
+    _key(arm, frames, rotation=rot)
+    return _simulate(bpy, cloth, [torso, arm], frames)
+
+
+def _matrix_y(angle):
+    from mathutils import Matrix
+    return Matrix.Rotation(angle, 4, "Y")
+
+
+def jitter(frames) -> float:
+    """Mean over vertices and frames of |x(t+1) - 2 x(t) + x(t-1)|."""
+    x = np.asarray(frames, np.float64)
+    return float(np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2).mean())
+
+
+def jitter_per_vertex(frames) -> np.ndarray:
+    x = np.asarray(frames, np.float64)
+    return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2).mean(axis=0)
+
+
+def play(scene: Scene, layer, bodies=None):
+    """Run one layer over the scene's frames in order, carrying its state: the LayerResults."""
+    from foldsmooth_addon.core.pipeline import run_layer
+    state, out = None, []
+    for f, p in enumerate(scene.frames, start=1):
+        res = run_layer(scene.topo, p, layer, state=state, frame=f, bodies=None if bodies is None else bodies[f - 1])
+        state = res.state
+        out.append(res)
+    return out
+
+
+def seed_flips(results) -> float:
+    """Seeds entering or leaving per frame, over the seeds (summed over the frames)."""
+    s = np.array([r.state.seeds for r in results])
+    return float((s[1:] ^ s[:-1]).sum() / max(1, s[1:].sum()))
+
+
+def unstabilised(layer):
+    """The layer with every temporal stabilisation switched off."""
+    from dataclasses import replace
+    return replace(layer, weights=replace(layer.weights, hysteresis=False, score_blend=0.0, temporal_blend=0.0,
+                                          weight_step=1.0))
+
+
+def roughness(topo, p, where=None) -> float:
+    """Mean |uniform Laplacian| over interior vertices (``where``: of these only), from the edge
+    list (independent of the smoother's tables)."""
+    p = np.asarray(p, np.float64)
+    e = np.asarray(topo.edges)
+    n = len(p)
+    deg = np.bincount(e.ravel(), minlength=n).astype(np.float64)
+    acc = np.zeros((n, 3))
+    for c in range(3):
+        acc[:, c] = np.bincount(e[:, 0], p[e[:, 1], c], n) + np.bincount(e[:, 1], p[e[:, 0], c], n)
+    lap = acc / np.maximum(deg, 1)[:, None] - p
+    keep = ~np.asarray(topo.boundary) & (deg > 0)
+    if where is not None:
+        keep &= where
+    return float(np.linalg.norm(lap[keep], axis=1).mean())
