@@ -9,6 +9,7 @@ REQS="$ROOT/scripts/requirements-dev.txt"
 need_apt=()
 command -v blender >/dev/null 2>&1 || need_apt+=(blender)
 command -v Xvfb >/dev/null 2>&1 || need_apt+=(xvfb)
+command -v node >/dev/null 2>&1 || need_apt+=(nodejs)
 dpkg -s python3-numpy >/dev/null 2>&1 || need_apt+=(python3-numpy)
 if [ ${#need_apt[@]} -gt 0 ]; then
     echo "setup: installing Debian packages: ${need_apt[*]}"
