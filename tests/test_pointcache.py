@@ -237,6 +237,9 @@ def test_mesh_cache_modifier_reads_every_frame_exactly(tmp_path):
         np.testing.assert_array_equal(_evaluated_local(bpy, obj, frame), frames[frame - START])
     np.testing.assert_array_equal(_evaluated_local(bpy, obj, START - 4), frames[0])  # holds the ends
     np.testing.assert_array_equal(_evaluated_local(bpy, obj, START + 20), frames[-1])
+    obj.modifiers[0].time_mode = "TIME"  # docs/farm.md: the seconds mode does not play a PC2 back
+    for frame in (START + 3, START + 7):
+        np.testing.assert_array_equal(_evaluated_local(bpy, obj, frame), frames[0])
 
 
 def test_mesh_cache_reads_a_merged_cache_exactly(tmp_path):
