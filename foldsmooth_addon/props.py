@@ -139,6 +139,12 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
                              description="A fold crest stays until its score drops below the leave ratio: no flicker")
     leave_ratio: _factor("Leave Ratio", "With hysteresis: a crest leaves when its score falls below this "
                          "fraction of the threshold", _WEI.leave_ratio)
+    score_blend: FloatProperty(name="Score Filter", default=_WEI.score_blend, min=0.0, max=1.0, subtype="FACTOR",
+                               description="Low-pass the detection score over frames: a fold at the threshold "
+                               "stops flickering (0 = off; higher is steadier, with a longer lag)")
+    weight_step: FloatProperty(name="Weight Step", default=_WEI.weight_step, min=0.0, max=1.0, subtype="FACTOR",
+                               description="The most a fold weight changes per frame (1 = off): folds fade in "
+                               "and out over 1 / step frames instead of popping")
     temporal_blend: _factor("Temporal Blend", "Mix in the previous frame's fold weights (0 = off): steadier, "
                             "with a lag", _WEI.temporal_blend)
 

@@ -202,6 +202,8 @@ def _draw_weights(self, layout, source, layer):
     sub = col.column()
     sub.active = layer.hysteresis
     sub.prop(layer, "leave_ratio")
+    col.prop(layer, "score_blend")
+    col.prop(layer, "weight_step")
     col.prop(layer, "temporal_blend")
 
 

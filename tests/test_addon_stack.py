@@ -103,7 +103,7 @@ def test_stack_follows_the_simulation_and_writes_weights(addon, cloth_blend):
     for name, w in ((fold, res.w_f), (smooth, res.w_s)):
         np.testing.assert_allclose(vertex_group_weights(out, name), w, atol=LEVEL / 2 + 1e-6)
         np.testing.assert_allclose(attribute_values(out.data, addon.evaluate.attribute_name(name)), w, atol=1e-6)
-    assert vertex_group_weights(out, fold)[res.state.seeds].min() == pytest.approx(1.0)
+    assert vertex_group_weights(out, fold).max() == pytest.approx(1.0)
 
     verts, tris = _body_arrays(body)
     assert (winding_numbers(got, verts, tris) < 0.5).all()  # no output vertex inside the body
@@ -139,14 +139,14 @@ def test_two_layers_equal_run_stack_and_reorder(addon, cloth_blend):
     stack.active_layer_index = 1
     assert bpy.ops.foldsmooth.layer_move(direction="UP") == {"FINISHED"}
     assert [layer.name for layer in stack.layers] == ["Clean Up Crumpling", "Smooth Small Folds"]
-    scene.frame_set(frame - 1)  # a jump: the frame is computed without history, as the reference
+    scene.frame_set(frame + 5)  # then a jump back: the frame is computed without history, as the reference
     swapped = result()
     ref_swapped = _reference(addon, cloth, [frame], layers[::-1])
     np.testing.assert_allclose(swapped, ref_swapped.positions, atol=2e-5)
     assert np.abs(swapped - both).max() > 1e-6  # the order matters
 
     stack.layers[0].enabled = False
-    scene.frame_set(frame - 1)
+    scene.frame_set(frame + 5)
     single = result()
     np.testing.assert_allclose(single, _reference(addon, cloth, [frame], layers[:1]).positions, atol=2e-5)
     assert "Clean Up Crumpling Fold" in out.vertex_groups  # groups of a disabled layer stay (last written)

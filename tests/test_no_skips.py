@@ -1,4 +1,4 @@
-"""Under scripts/test.sh a skipped test or module is a failure (conftest.py)."""
+"""Under scripts/test.sh a skipped test or module is a failure (require_all.py)."""
 
 import os
 import shutil
@@ -24,7 +24,8 @@ def test_runs():
 
 @pytest.mark.parametrize("source", [SKIPPING, SKIP_MARK], ids=["importorskip", "skipif"])
 def test_skips_fail_when_everything_is_required(tmp_path, source):
-    shutil.copy(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    shutil.copy(Path(__file__).with_name("require_all.py"), tmp_path / "require_all.py")
+    (tmp_path / "conftest.py").write_text('pytest_plugins = ["require_all"]\n')
     (tmp_path / "test_it.py").write_text(source)
     (tmp_path / "test_other.py").write_text("def test_other():\n    pass\n")
 

@@ -304,8 +304,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if resolver is not None:
         memory = resolver.memory()
         w_c = np.maximum(resolver.collision_weight, (resolver.pushed | resolver.final_pushed).astype(np.float32))
-    state = LayerState(frame, seeds, w_f, edge_length, collision=memory, score=score if ws.score_blend > 0 else None)
-    return LayerResult(out, w_f, w_s_full, state, stats, w_c)
+    new_state = LayerState(frame, seeds, w_f, edge_length, collision=memory, score=score if ws.score_blend > 0 else None)
+    return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
 
 @dataclass

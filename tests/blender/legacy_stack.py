@@ -12,16 +12,16 @@ sys.path[:0] = [root, root + "/tests"]
 from cloth_scene import build_cloth_scene  # noqa: E402
 
 assert addon_utils.enable("foldsmooth_addon", default_set=True) is not None
-scene, cloth, body = build_cloth_scene(res=32, frames=(1, 20))
+scene, cloth, body = build_cloth_scene(res=40, frames=(1, 30))
 bpy.context.view_layer.objects.active = cloth
 assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
 assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
 stack = cloth.foldsmooth
 stack.body = body
-for frame in range(1, 21):
+for frame in range(1, 31):
     scene.frame_set(frame)
 assert stack.last_error == "", stack.last_error
-assert stack.last_frame == 20 and stack.history
+assert stack.last_frame == 30 and stack.history
 out = stack.output
 names = {g.name for g in out.vertex_groups}
 assert {"Smooth Small Folds Fold", "Smooth Small Folds Smooth", "FoldSmooth Collision"} <= names, names
