@@ -236,7 +236,7 @@ def _write(stack, output, rows, result, io):
     write_positions(output.data, out)
     keys = output.data.shape_keys
     if keys is not None:  # the evaluated mesh comes from the reference key then
-        keys.reference_key.points.foreach_set("co", out.ravel())
+        keys.reference_key.data.foreach_set("co", out.ravel())
     t1 = time.perf_counter()
     weights = []
     collision = None

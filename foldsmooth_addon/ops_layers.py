@@ -440,7 +440,8 @@ class FOLDSMOOTH_OT_freeze(bpy.types.Operator):
             if output.data.shape_keys is None:
                 output.shape_key_add(name="Basis", from_mix=False)
             key = output.shape_key_add(name=f"FoldSmooth Frame {frame}", from_mix=False)
-            key.points.foreach_set("co", positions.ravel())
+            key.data.foreach_set("co", positions.ravel())
+            key.value = 0.0  # kept, not shown: playback goes on showing the live result
         return {"FINISHED"}
 
 

@@ -1,0 +1,148 @@
+"""Every core setting has a layer property (default, limits, units), presets round-trip through
+the properties, the fold size re-derives a preset's lengths, and the stack's other operators."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from addon_fixtures import local_positions
+
+bpy = pytest.importorskip("bpy")
+
+from foldsmooth_addon.core import presets  # noqa: E402
+from foldsmooth_addon.core.collision import CollisionSettings  # noqa: E402
+from foldsmooth_addon.core.pipeline import LayerSettings  # noqa: E402
+
+
+def _leaves(cls, prefix=""):
+    """Dotted paths of every leaf setting of a settings dataclass (nested ones expanded)."""
+    nested = {"detection": "DetectionSettings", "weights": "WeightSettings", "smoothing": "SmoothSettings",
+              "collision": "CollisionSettings"}
+    out = []
+    hints = {f.name: f for f in dataclasses.fields(cls)}
+    for name, f in hints.items():
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if name == "collision":
+            out += _leaves(CollisionSettings, prefix + "collision.")
+        elif dataclasses.is_dataclass(default):
+            out += _leaves(type(default), prefix + name + ".")
+        elif name in nested:
+            raise AssertionError(name)
+        else:
+            out.append(prefix + name)
+    return out
+
+
+def _core_value(path, root):
+    for part in path.split("."):
+        root = getattr(root, part)
+    return root
+
+
+@pytest.fixture
+def layer(addon):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=20, y_subdivisions=20, size=2.0)
+    bpy.ops.foldsmooth.stack_add()
+    stack = bpy.context.object.foldsmooth
+    stack.layers.add().uid = "t"
+    return stack.layers[0]
+
+
+def test_every_core_setting_is_a_property_with_the_core_default(addon, layer):
+    table = {path: (prop, toggle) for path, prop, toggle in addon.settings.FIELDS}
+    leaves = set(_leaves(LayerSettings)) - {"name"}
+    assert leaves - set(table) == set(addon.settings.UNEXPOSED)  # nothing forgotten
+    assert set(table) <= leaves  # nothing stale
+    core = LayerSettings(collision=CollisionSettings())
+    rna = layer.bl_rna.properties
+    for path, (prop, toggle) in table.items():
+        value = _core_value(path, core)
+        assert rna[prop].description, prop
+        if value is None:
+            assert toggle is not None and rna[toggle].default is False, path
+            continue
+        default = rna[prop].default if rna[prop].type != "ENUM" else rna[prop].default
+        if isinstance(value, float):
+            assert default == pytest.approx(value, rel=1e-6), path
+        else:
+            assert default == value, path
+    assert layer.bl_rna.properties["ang_max"].subtype == "ANGLE"
+    for prop in ("thickness", "fold_size", "fold_height", "smooth_width", "spread_distance", "d_max"):
+        assert rna[prop].unit == "LENGTH", prop
+
+
+def test_limits_match_the_core_validation(addon, layer):
+    rna = layer.bl_rna.properties
+    for prop, low, high in (("factor", 0, 1), ("leave_ratio", 0, 1), ("temporal_blend", 0, 1), ("smooth_keep", 0, 1),
+                            ("spread_rings", 0, 100), ("weight_iterations", 0, 1000), ("detection_mu", -1.5, 0),
+                            ("ang_max", 0, math.pi), ("collision_every", 1, 10_000), ("offset_lambda", 0, 1)):
+        assert (rna[prop].hard_min, rna[prop].hard_max) == pytest.approx((low, high)), prop
+
+
+def test_presets_round_trip_through_the_properties(addon, layer):
+    for name in presets.PRESETS:
+        addon.settings.apply_preset(layer, name, 0.02)
+        expected = presets.preset_layer(name, 0.02)
+        got = addon.settings.layer_settings(layer)
+        assert got.collision is not None and got.collision.thickness == pytest.approx(0.01)
+        for path in set(_leaves(LayerSettings)) - {"name"} - set(addon.settings.UNEXPOSED):
+            if path.startswith("collision."):
+                continue
+            a, b = _core_value(path, got), _core_value(path, expected)
+            assert (a == pytest.approx(b, rel=1e-6)) if isinstance(b, float) else a == b, (name, path)
+        assert layer.preset == name and layer.name == expected.name
+
+
+def test_fold_size_rederives_the_preset_lengths(addon, layer):
+    addon.settings.apply_preset(layer, "smooth-big-folds", 0.02)
+    layer.fold_size = 0.5  # as the artist types it in the panel
+    expected = presets.preset_layer("smooth-big-folds", 1.0, fold_size=0.5)
+    assert layer.spread_distance == pytest.approx(expected.weights.spread_distance, rel=1e-6)
+    assert layer.smooth_width == pytest.approx(expected.smooth_width, rel=1e-6)
+    assert layer.fold_height == pytest.approx(expected.detection.fold_height, rel=1e-6)
+    layer.preset = ""  # a hand-made layer: nothing else changes
+    layer.fold_size = 0.1
+    assert layer.smooth_width == pytest.approx(expected.smooth_width, rel=1e-6)
+
+
+def test_freeze_remove_and_recompute_from_start(addon, cloth_blend):
+    bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+    scene = bpy.context.scene
+    cloth = bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    bpy.ops.foldsmooth.stack_add(preset="smooth-all")
+    stack = cloth.foldsmooth
+    out = stack.output
+    scene.frame_set(12)
+    assert not stack.history and "jumped" in json_note(stack) or "first" in json_note(stack)
+    assert bpy.ops.foldsmooth.recompute_from_start() == {"FINISHED"}
+    assert stack.history and stack.last_frame == 12
+    now = local_positions(out.data).copy()
+
+    assert bpy.ops.foldsmooth.freeze(target="OBJECT") == {"FINISHED"}
+    frozen = bpy.data.objects["Cloth FoldSmooth Frame 12"]
+    np.testing.assert_array_equal(local_positions(frozen.data), now)
+    assert bpy.ops.foldsmooth.freeze(target="SHAPE_KEY") == {"FINISHED"}
+    key = out.data.shape_keys.key_blocks["FoldSmooth Frame 12"]
+    co = np.empty(len(key.data) * 3, np.float32)
+    key.data.foreach_get("co", co)
+    np.testing.assert_array_equal(co.reshape(-1, 3), now)
+    scene.frame_set(13)  # with shape keys on the output, playback still shows the live result
+    assert stack.last_error == "", stack.last_error
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = np.empty(len(out.data.vertices) * 3, np.float32)
+    out.evaluated_get(dg).data.vertices.foreach_get("co", ev)
+    assert np.abs(ev.reshape(-1, 3) - now).max() > 1e-5
+    np.testing.assert_allclose(ev.reshape(-1, 3), local_positions(out.data), atol=1e-6)
+
+    bpy.context.view_layer.objects.active = out  # an output finds its source
+    assert bpy.ops.foldsmooth.stack_remove(delete_output=True) == {"FINISHED"}
+    assert "Cloth FoldSmooth" not in bpy.data.objects and not cloth.foldsmooth.uid
+
+
+def json_note(stack):
+    import json
+    return json.loads(stack.last_stats)["note"]
