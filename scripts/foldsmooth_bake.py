@@ -41,6 +41,8 @@ class UsageError(ValueError):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
+        if re.match(r"argument --(frames|plan): expected one argument", message):
+            message += " (a range starting below 0 is written with '=': --frames=-10-50)"
         raise UsageError(f"{message} (see --help)")
 
 

@@ -225,6 +225,7 @@ def test_plan_in_debian_python_without_bpy():
 @pytest.mark.parametrize("args, fragment", [
     (["--frames", "10-5", "--blend", "x.blend"], "inverted frame range '10-5'"),
     (["--frames", "1:5"], "'1:5' is not a frame range START-END"),
+    (["--frames", "-10-5"], "written with '=': --frames=-10-50"),
     (["--plan", "1-10"], "--plan START-END and --chunk N go together"),
     (["--chunk", "10"], "--plan START-END and --chunk N go together"),
     (["--plan", "1-10", "--chunk", "0"], "'0' is not a whole number >= 1"),

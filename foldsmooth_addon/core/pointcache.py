@@ -140,13 +140,15 @@ class Writer:
             raise ValueError(f"point cache {self.path}: a frame must have shape ({self.points}, 3), not {np.shape(positions)}")
         block = np.ascontiguousarray(block, dtype=_FLOAT)
         if not np.isfinite(block).all():
-            raise ValueError(f"point cache {self.path}: frame {self.frame_of_next():g} has NaN or infinite positions")
+            raise ValueError(f"point cache {self.path}: a frame from {self.next_frame:g} on has NaN or infinite positions")
         if self.samples + len(block) > _INT32_MAX:
             raise ValueError(f"point cache {self.path}: more than {_INT32_MAX} samples")
         self._file.write(block.tobytes())
         self.samples += len(block)
 
-    def frame_of_next(self) -> float:
+    @property
+    def next_frame(self) -> float:
+        """The scene frame the next added sample will have."""
         return self.start + self.samples * self.rate
 
     def close(self):
