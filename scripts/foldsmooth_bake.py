@@ -83,7 +83,7 @@ def count(low: int):
 
 
 def parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=__doc__.split("\n\n")[0],
+    p = _Parser(prog=PROG, description=__doc__,
                 formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
     bake = p.add_argument_group("bake")
     bake.add_argument("--blend", metavar="FILE", help="the .blend to open (needed with the bpy module; "
