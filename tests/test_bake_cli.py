@@ -265,3 +265,11 @@ def test_bake_is_not_available_yet_in_either_style(tmp_path):
     one_error_line(run("--blend", tmp_path / "shot.blend", "--frames", "1-3"), "baking is not available")
     inside = run_in_blender("--frames", "1-3")
     assert inside.returncode == 2 and "baking is not available" in inside.stderr
+
+
+def test_the_plan_example_in_the_docs_is_what_the_script_prints():
+    text = (ROOT / "docs" / "farm.md").read_text()
+    block = text.split("$ python3 scripts/foldsmooth_bake.py ")[1].split("```")[0].strip().splitlines()
+    out = run(*shlex.split(block[0]))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.replace(str(SCRIPT), "/repo/scripts/foldsmooth_bake.py").splitlines() == block[1:]

@@ -170,3 +170,12 @@ def test_worker_runs_the_merge_task_in_debian_blender(tmp_path):
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     pc.write(tmp_path / "single.pc2", frames, start=3)
     assert (out / "Cloth_out.pc2").read_bytes() == (tmp_path / "single.pc2").read_bytes()
+
+
+def test_the_api_submission_in_the_docs_compiles():
+    text = (ROOT / "docs" / "farm.md").read_text()
+    body = json.loads(text.split("api/v3/jobs -H 'Content-Type: application/json' -d '")[1].split("'")[0])
+    assert body["type"] == JOB_TYPE.stem.replace("_", "-")  # the Manager names a job type after its file
+    code, result = node(JOB_TYPE, json.dumps(body["settings"]))
+    assert code == 0, result
+    assert [t["name"] for t in result["tasks"]] == [f"bake-{a}-{a + 39}" for a in range(1001, 1241, 40)] + ["merge"]
