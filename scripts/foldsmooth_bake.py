@@ -27,8 +27,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PROG = "foldsmooth_bake"
-#: Inside ``blender -b ... -P`` Blender has imported bpy before running this file.
-INSIDE_BLENDER = "bpy" in sys.modules
+#: Inside ``blender -b ... -P`` Blender has imported bpy before running this file, and it knows
+#: its executable; a Python that imported the bpy module first has an empty ``binary_path``.
+INSIDE_BLENDER = bool(getattr(getattr(sys.modules.get("bpy"), "app", None), "binary_path", ""))
 _RANGE = re.compile(r"^\s*(-?\d+)\s*-\s*(-?\d+)\s*$")
 _SETTING = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
 #: Options that only a bake uses (so --merge refuses them rather than ignoring them).

@@ -216,6 +216,15 @@ def test_plan_reads_its_options_after_the_double_dash_inside_blender():
     assert _plan(run_in_blender, "--objects", "Cloth") == _plan(run, "--objects", "Cloth")
 
 
+def test_a_python_that_imported_the_bpy_module_first_reads_its_own_arguments(tmp_path):
+    """Pipeline wrappers often import bpy before handing over to the script: that is still the
+    `python script OPTIONS` style, not options after `--`."""
+    wrapper = "import bpy, runpy, sys; sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"
+    out = subprocess.run([sys.executable, "-c", wrapper, str(SCRIPT), "--frames", "1-3"], capture_output=True,
+                         text=True, timeout=300)
+    one_error_line(out, "--blend FILE is needed to bake with the bpy module")
+
+
 def test_plan_in_debian_python_without_bpy():
     assert _plan(lambda *a: run(*a, python="/usr/bin/python3")) == _plan(run)
 
