@@ -147,11 +147,11 @@ def parse(arguments: list[str]) -> argparse.Namespace:
         raise UsageError("--preset and --body only go with --setup SOURCE")
     if args.setup is not None and args.preset is None:
         raise UsageError("--setup SOURCE needs --preset NAME")
-    if args.merge is None and args.plan is None and not INSIDE_BLENDER:
-        if not args.blend:
+    if args.merge is None and args.plan is None:
+        if not args.blend and not INSIDE_BLENDER:
             raise UsageError("--blend FILE is needed to bake with the bpy module "
                              "(or run: blender -b FILE -P foldsmooth_bake.py -- OPTIONS)")
-        if not os.path.isfile(args.blend):
+        if args.blend and not os.path.isfile(args.blend):
             raise UsageError(f"--blend: no such file: {args.blend}")
     return args
 

@@ -267,6 +267,11 @@ def test_errors_inside_blender_are_one_line_with_status_2():
         "(see --help)"]
 
 
+def test_a_missing_blend_is_one_line_inside_blender_too():
+    out = run_in_blender("--blend", "/no/such/shot.blend")
+    assert out.returncode == 2 and "foldsmooth_bake: error: --blend: no such file: /no/such/shot.blend" in out.stderr
+
+
 def test_bake_is_not_available_yet_in_either_style(tmp_path):
     """The skeleton's bake(args) refuses clearly until the add-on's bake is wired in (then this
     test becomes the real bake's)."""
