@@ -27,8 +27,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PROG = "foldsmooth_bake"
-#: Inside ``blender -b ... -P`` Blender has imported bpy before running this file.
-INSIDE_BLENDER = "bpy" in sys.modules
+#: Inside ``blender -b ... -P`` Blender has imported bpy before running this file, and it knows
+#: its executable; a Python that imported the bpy module first has an empty ``binary_path``.
+INSIDE_BLENDER = bool(getattr(getattr(sys.modules.get("bpy"), "app", None), "binary_path", ""))
 _RANGE = re.compile(r"^\s*(-?\d+)\s*-\s*(-?\d+)\s*$")
 _SETTING = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
 #: Options that only a bake uses (so --merge refuses them rather than ignoring them).
@@ -41,6 +42,8 @@ class UsageError(ValueError):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
+        if re.match(r"argument --(frames|plan): expected one argument", message):
+            message += " (a range starting below 0 is written with '=': --frames=-10-50)"
         raise UsageError(f"{message} (see --help)")
 
 
@@ -81,7 +84,7 @@ def count(low: int):
 
 
 def parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=__doc__.split("\n\n")[0],
+    p = _Parser(prog=PROG, description=__doc__,
                 formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)
     bake = p.add_argument_group("bake")
     bake.add_argument("--blend", metavar="FILE", help="the .blend to open (needed with the bpy module; "
@@ -144,11 +147,11 @@ def parse(arguments: list[str]) -> argparse.Namespace:
         raise UsageError("--preset and --body only go with --setup SOURCE")
     if args.setup is not None and args.preset is None:
         raise UsageError("--setup SOURCE needs --preset NAME")
-    if args.merge is None and args.plan is None and not INSIDE_BLENDER:
-        if not args.blend:
+    if args.merge is None and args.plan is None:
+        if not args.blend and not INSIDE_BLENDER:
             raise UsageError("--blend FILE is needed to bake with the bpy module "
                              "(or run: blender -b FILE -P foldsmooth_bake.py -- OPTIONS)")
-        if not os.path.isfile(args.blend):
+        if args.blend and not os.path.isfile(args.blend):
             raise UsageError(f"--blend: no such file: {args.blend}")
     return args
 

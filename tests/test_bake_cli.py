@@ -216,6 +216,15 @@ def test_plan_reads_its_options_after_the_double_dash_inside_blender():
     assert _plan(run_in_blender, "--objects", "Cloth") == _plan(run, "--objects", "Cloth")
 
 
+def test_a_python_that_imported_the_bpy_module_first_reads_its_own_arguments(tmp_path):
+    """Pipeline wrappers often import bpy before handing over to the script: that is still the
+    `python script OPTIONS` style, not options after `--`."""
+    wrapper = "import bpy, runpy, sys; sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')"
+    out = subprocess.run([sys.executable, "-c", wrapper, str(SCRIPT), "--frames", "1-3"], capture_output=True,
+                         text=True, timeout=300)
+    one_error_line(out, "--blend FILE is needed to bake with the bpy module")
+
+
 def test_plan_in_debian_python_without_bpy():
     assert _plan(lambda *a: run(*a, python="/usr/bin/python3")) == _plan(run)
 
@@ -225,6 +234,7 @@ def test_plan_in_debian_python_without_bpy():
 @pytest.mark.parametrize("args, fragment", [
     (["--frames", "10-5", "--blend", "x.blend"], "inverted frame range '10-5'"),
     (["--frames", "1:5"], "'1:5' is not a frame range START-END"),
+    (["--frames", "-10-5"], "written with '=': --frames=-10-50"),
     (["--plan", "1-10"], "--plan START-END and --chunk N go together"),
     (["--chunk", "10"], "--plan START-END and --chunk N go together"),
     (["--plan", "1-10", "--chunk", "0"], "'0' is not a whole number >= 1"),
@@ -257,6 +267,11 @@ def test_errors_inside_blender_are_one_line_with_status_2():
         "(see --help)"]
 
 
+def test_a_missing_blend_is_one_line_inside_blender_too():
+    out = run_in_blender("--blend", "/no/such/shot.blend")
+    assert out.returncode == 2 and "foldsmooth_bake: error: --blend: no such file: /no/such/shot.blend" in out.stderr
+
+
 def test_bake_is_not_available_yet_in_either_style(tmp_path):
     """The skeleton's bake(args) refuses clearly until the add-on's bake is wired in (then this
     test becomes the real bake's)."""
@@ -264,3 +279,11 @@ def test_bake_is_not_available_yet_in_either_style(tmp_path):
     one_error_line(run("--blend", tmp_path / "shot.blend", "--frames", "1-3"), "baking is not available")
     inside = run_in_blender("--frames", "1-3")
     assert inside.returncode == 2 and "baking is not available" in inside.stderr
+
+
+def test_the_plan_example_in_the_docs_is_what_the_script_prints():
+    text = (ROOT / "docs" / "farm.md").read_text()
+    block = text.split("$ python3 scripts/foldsmooth_bake.py ")[1].split("```")[0].strip().splitlines()
+    out = run(*shlex.split(block[0]))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.replace(str(SCRIPT), "/repo/scripts/foldsmooth_bake.py").splitlines() == block[1:]
