@@ -16,8 +16,8 @@ MODULE = f"bl_ext.{REPO}.foldsmooth"
 
 
 @pytest.fixture(scope="session")
-def addon(tmp_path_factory):
-    """The add-on module, installed and enabled from the built extension zip."""
+def installed_addon(tmp_path_factory):
+    """The extension repository folder, with the add-on installed from the built zip."""
     import bpy
 
     tmp = tmp_path_factory.mktemp("extension")
@@ -27,17 +27,36 @@ def addon(tmp_path_factory):
     (zip_path,) = tmp.glob("foldsmooth-*.zip")
     repo_dir = tmp / "repo"
     repo_dir.mkdir()
-    repo = bpy.context.preferences.extensions.repos.new(name=REPO, module=REPO, custom_directory=str(repo_dir),
-                                                         source="USER")
+    _repo(repo_dir)
     assert bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo=REPO,
                                                     enable_on_install=True) == {"FINISHED"}
     assert MODULE in bpy.context.preferences.addons
-    yield sys.modules[MODULE]
+    yield repo_dir
     import addon_utils
     addon_utils.disable(MODULE, default_set=True)
-    repo = bpy.context.preferences.extensions.repos.get(REPO)  # a factory reset makes a new one
+    repo = bpy.context.preferences.extensions.repos.get(REPO)
     if repo is not None:
         bpy.context.preferences.extensions.repos.remove(repo)
+
+
+def _repo(repo_dir):
+    import bpy
+
+    repos = bpy.context.preferences.extensions.repos
+    return repos.get(REPO) or repos.new(name=REPO, module=REPO, custom_directory=str(repo_dir), source="USER")
+
+
+@pytest.fixture
+def addon(installed_addon):
+    """The installed add-on's module, enabled (other tests' factory resets unload extensions)."""
+    import addon_utils
+    import bpy
+
+    if MODULE not in bpy.context.preferences.addons:
+        _repo(installed_addon)
+        addon_utils.enable(MODULE, default_set=True)
+    assert MODULE in bpy.context.preferences.addons
+    return sys.modules[MODULE]
 
 
 @pytest.fixture(scope="session")

@@ -11,28 +11,20 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_extension_builds_installs_and_enables(tmp_path):
+def test_extension_builds_installs_and_enables(addon, installed_addon):
+    """The session's add-on (tests/addon_fixtures.py) is the built zip, installed in a local
+    repository and enabled; a second copy in the same Blender would unregister the first's classes."""
+    import addon_utils
     import bpy
 
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--output-dir", str(tmp_path)],
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stdout + out.stderr
-    zips = list(tmp_path.glob("foldsmooth-*.zip"))
-    assert len(zips) == 1
-    repo_dir = tmp_path / "repo"
-    repo_dir.mkdir()
-    repo = bpy.context.preferences.extensions.repos.new(name="fs_test", module="fs_test", custom_directory=str(repo_dir),
-                                                         source='USER')
-    try:
-        result = bpy.ops.extensions.package_install_files(filepath=str(zips[0]), repo="fs_test", enable_on_install=True)
-        assert result == {"FINISHED"}
-        assert "bl_ext.fs_test.foldsmooth" in bpy.context.preferences.addons
-        assert (repo_dir / "foldsmooth" / "core" / "smoothing.py").exists()
-        import addon_utils
-        addon_utils.disable("bl_ext.fs_test.foldsmooth", default_set=True)
-        assert "bl_ext.fs_test.foldsmooth" not in bpy.context.preferences.addons
-    finally:
-        bpy.context.preferences.extensions.repos.remove(repo)
+    assert addon.__name__ == "bl_ext.fs_session.foldsmooth" and addon.__name__ in bpy.context.preferences.addons
+    assert (installed_addon / "foldsmooth" / "core" / "smoothing.py").exists()
+    assert (installed_addon / "foldsmooth" / "blender_manifest.toml").exists()
+    assert hasattr(bpy.types.Object, "foldsmooth") and hasattr(bpy.ops.foldsmooth, "stack_add")
+    addon_utils.disable(addon.__name__, default_set=True)
+    assert addon.__name__ not in bpy.context.preferences.addons and not hasattr(bpy.types.Object, "foldsmooth")
+    addon_utils.enable(addon.__name__, default_set=True)
+    assert hasattr(bpy.types.Object, "foldsmooth")
 
 
 LEGACY_SCRIPT = r"""

@@ -2,8 +2,6 @@
 by frame through the handler, against the core run directly on the same frames."""
 
 import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -191,18 +189,8 @@ def test_save_reload_plays_again_and_handlers_are_counted(addon, cloth_blend, tm
 
 
 def test_factory_settings_leave_no_handler(addon):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    try:
-        assert _count_ours("frame_change_post") == 0 and _count_ours("depsgraph_update_post") == 0
-    finally:  # the extension repository is gone with the preferences: install it again
-        import addon_utils
-        repo = bpy.context.preferences.extensions.repos.get("fs_session")
-        if repo is None:
-            repo = bpy.context.preferences.extensions.repos.new(
-                name="fs_session", module="fs_session", custom_directory=str(Path(addon.__file__).parents[1]),
-                source="USER")
-        addon_utils.enable(addon.__name__, default_set=True)
-        assert _count_ours("frame_change_post") == 1
+    bpy.ops.wm.read_factory_settings(use_empty=True)  # unloads extensions (the fixture enables it again)
+    assert _count_ours("frame_change_post") == 0 and _count_ours("depsgraph_update_post") == 0
 
 
 def test_render_animation_shows_the_smoothed_cloth(addon, cloth_blend, tmp_path):
