@@ -186,6 +186,8 @@ def test_save_reload_plays_again_and_handlers_are_counted(addon, cloth_blend, tm
     addon_utils.enable(addon.__name__, default_set=True)
     addon_utils.enable(addon.__name__, default_set=True)  # twice: still one handler
     assert _count_ours("frame_change_post") == 1
+    addon.handlers.register()  # registering again (a reload of the module) replaces, never doubles
+    assert _count_ours("frame_change_post") == 1 and _count_ours("depsgraph_update_post") == 1
 
 
 def test_factory_settings_leave_no_handler(addon):
