@@ -58,7 +58,7 @@ def check_source(obj) -> str:
         return "select the simulated cloth object"
     if obj.type != "MESH":
         return f"'{obj.name}' is a {obj.type.lower()}, not a mesh: FoldSmooth works on mesh cloth"
-    if obj.library is not None or obj.override_library is not None and obj.override_library.reference is None:
+    if obj.library is not None:
         return f"'{obj.name}' is linked from {obj.library.filepath}: make it local or a library override first"
     if len(obj.data.polygons) == 0:
         return f"'{obj.name}' has no faces: FoldSmooth needs a surface (cloth with faces)"
@@ -109,7 +109,7 @@ def _rest(rt, stack, source, n: int):
     return rt.rest
 
 
-def _mask(rt, layer, source, output, n: int):
+def layer_mask(rt, layer, source, output, n: int):
     """A layer's painted mask (None: none chosen), cached until the group's weights change
     (see ``handlers``: a finished paint stroke forgets the cache)."""
     if not layer.mask_group:
@@ -154,7 +154,7 @@ def _layer_inputs(rt, stack, source, output, n):
             raise StackError(f"layer '{layer.name}' has no ID (add layers with the operators)")
         try:
             s = settings.layer_settings(layer)
-            mask = _mask(rt, layer, source, output, n) if layer.enabled else None
+            mask = layer_mask(rt, layer, source, output, n) if layer.enabled else None
         except ValueError as exc:
             runtime.set_layer_error(layer.uid, str(exc))
             continue

@@ -8,9 +8,11 @@ and printed once, never raised: playback and renders go on.
 
 from __future__ import annotations
 
+import time
 import traceback
 
 import bpy
+import numpy as np
 from bpy.app.handlers import persistent
 
 from . import evaluate, runtime
@@ -79,10 +81,16 @@ def on_render_init(scene, *_args):
         scene.render.use_lock_interface = True
 
 
+#: Stacks whose output is being painted: source name -> (scene name, time of the last update,
+#: the masks before the stroke). One timer per stroke, fired once the updates stop.
+_painting: dict = {}
+STROKE_PAUSE = 0.25  # seconds without geometry updates that end a stroke
+
+
 @persistent
 def on_depsgraph_update(scene, depsgraph):
-    """A finished weight-paint stroke on an output: re-read its masks and recompute the frame."""
-    if _busy or bpy.context.mode != "PAINT_WEIGHT":
+    """Weight painting on an output: once the stroke ends, re-read its masks and recompute."""
+    if _busy or getattr(bpy.context, "mode", "") != "PAINT_WEIGHT":
         return
     painted = {u.id.original.name for u in depsgraph.updates
                if isinstance(u.id, bpy.types.Object) and u.is_updated_geometry}
@@ -94,41 +102,48 @@ def on_depsgraph_update(scene, depsgraph):
             continue
         if not any(layer.mask_group and not layer.mask_on_source for layer in stack.layers):
             continue
-        rt = runtime.get(stack.uid)
-        before = {k: v.copy() for k, v in rt.masks.items()}
-        rt.masks.clear()
-        _schedule(scene.name, source.name, before)
+        pending = _painting.get(source.name)
+        before = pending[2] if pending else {k: v.copy() for k, v in runtime.get(stack.uid).masks.items()}
+        _painting[source.name] = (scene.name, time.monotonic(), before)
+        if pending is None:
+            bpy.app.timers.register(lambda name=source.name: _stroke_ended(name), first_interval=STROKE_PAUSE)
 
 
-def _schedule(scene_name, source_name, before):
-    def recompute():
-        scene, source = bpy.data.scenes.get(scene_name), bpy.data.objects.get(source_name)
-        if scene is None or source is None:
-            return None
-        rt = runtime.get(source.foldsmooth.uid)
-        output = source.foldsmooth.output
-        changed = False
-        for layer in source.foldsmooth.layers:  # our own writes also update the output: compare
-            key = (output.name, layer.mask_group)
-            if layer.mask_group and key in before:
-                try:
-                    new = evaluate._mask(rt, layer, source, output, len(output.data.vertices))
-                except ValueError:
-                    changed = True
-                    continue
-                changed |= new is None or not (new == before[key]).all()
-            elif layer.mask_group:
-                changed = True
-        if changed:
-            global _busy
-            _busy = True
-            try:
-                run_stack_safely(scene, bpy.context.evaluated_depsgraph_get(), source)
-            finally:
-                _busy = False
+def _stroke_ended(source_name):
+    """Timer: recompute the painted stack once its updates stopped, if a mask really changed
+    (the stack's own writes update the output too, so an unchanged mask is no stroke)."""
+    if source_name not in _painting:  # the add-on was disabled meanwhile
         return None
-
-    bpy.app.timers.register(recompute, first_interval=0.05)
+    scene_name, last, before = _painting[source_name]
+    wait = STROKE_PAUSE - (time.monotonic() - last)
+    if wait > 0:
+        return wait
+    del _painting[source_name]
+    scene, source = bpy.data.scenes.get(scene_name), bpy.data.objects.get(source_name)
+    if scene is None or source is None or source.foldsmooth.output is None:
+        return None
+    rt = runtime.get(source.foldsmooth.uid)
+    output = source.foldsmooth.output
+    rt.masks.clear()
+    changed = False
+    for layer in source.foldsmooth.layers:
+        if not layer.mask_group or layer.mask_on_source:
+            continue
+        try:
+            new = evaluate.layer_mask(rt, layer, source, output, len(output.data.vertices))
+        except ValueError:
+            changed = True
+            continue
+        old = before.get((output.name, layer.mask_group))
+        changed |= old is None or not np.array_equal(new, old)
+    if changed:
+        global _busy
+        _busy = True
+        try:
+            run_stack_safely(scene, bpy.context.evaluated_depsgraph_get(), source)
+        finally:
+            _busy = False
+    return None
 
 
 _HANDLERS = (
@@ -156,4 +171,5 @@ def register():
 def unregister():
     for name, _ in _HANDLERS:
         _remove(name)
+    _painting.clear()
     runtime.reset()
