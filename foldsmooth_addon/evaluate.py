@@ -218,7 +218,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, write: bo
     t3 = time.perf_counter()
     io = {"read_ms": (t1 - t0) * 1e3, "bodies_ms": (t2 - t1) * 1e3, "core_ms": (t3 - t2) * 1e3}
     if write:
-        _write(stack, output, rows, result, io)
+        _write(stack, output, rows, result, io, rt.group_levels)
     if frame != rt.last_frame:
         rt.prev_states = states
     rt.states = {layer.uid: st for (layer, _, _), st in zip(rows, result.states) if st is not None}
@@ -230,7 +230,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, write: bo
     return result
 
 
-def _write(stack, output, rows, result, io):
+def _write(stack, output, rows, result, io, levels):
     t = time.perf_counter()
     out = _local(result.positions, output.matrix_world)
     write_positions(output.data, out)
@@ -254,7 +254,9 @@ def _write(stack, output, rows, result, io):
     t2 = time.perf_counter()
     if stack.write_vertex_groups:
         for name, w in weights:
-            write_vertex_group(output, name, w)
+            levels[name] = write_vertex_group(output, name, w, levels.get(name))
+    else:
+        levels.clear()
     t3 = time.perf_counter()
     io.update(write_ms=(t1 - t) * 1e3, attributes_ms=(t2 - t1) * 1e3, groups_ms=(t3 - t2) * 1e3)
 

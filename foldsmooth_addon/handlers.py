@@ -75,6 +75,11 @@ def on_load(*_args):
 
 
 @persistent
+def on_undo(*_args):
+    runtime.forget_written_groups()
+
+
+@persistent
 def on_render_init(scene, *_args):
     """Frame handlers write meshes while a render runs: lock the interface as Blender advises."""
     if live_stacks(scene):
@@ -149,6 +154,8 @@ def _stroke_ended(source_name):
 _HANDLERS = (
     ("frame_change_post", on_frame_change),
     ("load_post", on_load),
+    ("undo_post", on_undo),
+    ("redo_post", on_undo),
     ("render_init", on_render_init),
     ("depsgraph_update_post", on_depsgraph_update),
 )

@@ -61,12 +61,18 @@ def quantised(weights: np.ndarray) -> np.ndarray:
     return np.round(np.clip(weights, 0.0, 1.0) * WEIGHT_LEVELS) / WEIGHT_LEVELS
 
 
-def write_vertex_group(obj, name: str, weights: np.ndarray) -> None:
+def write_vertex_group(obj, name: str, weights: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
     """Set vertex group ``name`` of ``obj`` (created when missing) to ``weights`` (V,); vertices
-    of weight 0 leave the group."""
-    group = obj.vertex_groups.get(name) or obj.vertex_groups.new(name=name)
-    level = np.round(np.clip(weights, 0.0, 1.0) * WEIGHT_LEVELS).astype(np.int32)
-    order = np.argsort(level, kind="stable")
+    of weight 0 leave the group. ``previous``: the levels this call returned last time for this
+    group, when nothing else has changed it since: only the vertices whose level changed are
+    written (cloth weights change little from frame to frame). Returns the levels written."""
+    group = obj.vertex_groups.get(name)
+    if group is None:
+        group, previous = obj.vertex_groups.new(name=name), None
+    level = np.round(np.clip(weights, 0.0, 1.0) * WEIGHT_LEVELS).astype(np.int16)
+    todo = np.flatnonzero(level != previous) if previous is not None and previous.shape == level.shape \
+        else np.arange(level.size)
+    order = todo[np.argsort(level[todo], kind="stable")]
     sorted_levels = level[order]
     cuts = np.flatnonzero(np.diff(sorted_levels)) + 1
     for idx, lvl in zip(np.split(order, cuts), sorted_levels[np.r_[0, cuts]] if order.size else []):
@@ -74,6 +80,7 @@ def write_vertex_group(obj, name: str, weights: np.ndarray) -> None:
             group.remove(idx.tolist())
         else:
             group.add(idx.tolist(), float(lvl) / WEIGHT_LEVELS, "REPLACE")
+    return level
 
 
 def read_vertex_group(obj, name: str) -> np.ndarray | None:

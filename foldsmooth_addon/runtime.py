@@ -41,6 +41,9 @@ class StackRuntime:
     status: Status = field(default_factory=Status)
     reported: str = ""  # the last error printed to the console (printed once, not every frame)
     buffers: dict = field(default_factory=dict)
+    #: vertex group name -> the weight levels last written to it (see mesh_io.write_vertex_group);
+    #: forgotten on undo, which can bring back other weights
+    group_levels: dict = field(default_factory=dict)
 
 
 _stacks: dict[str, StackRuntime] = {}
@@ -81,6 +84,12 @@ def forget_history(uid: str) -> None:
 def forget(uid: str) -> None:
     """Drop everything cached for a stack (topology, rest, masks, history)."""
     _stacks.pop(uid, None)
+
+
+def forget_written_groups() -> None:
+    """After an undo or redo the output's groups may hold other weights: write them whole."""
+    for rt in _stacks.values():
+        rt.group_levels.clear()
 
 
 def reset() -> None:
