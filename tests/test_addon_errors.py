@@ -143,3 +143,16 @@ def test_source_and_cache_untouched_by_errors(stack):
     after = [evaluated_positions(stack, f) for f in (5, 20)]
     for a, b in zip(before, after):
         np.testing.assert_array_equal(a, b)
+
+
+def test_an_error_is_printed_once_and_other_stacks_go_on(stack, capfd):
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=10, y_subdivisions=10, location=(3, 0, 0))
+    other = bpy.context.object
+    bpy.ops.foldsmooth.stack_add(preset="smooth-all")
+    stack.foldsmooth.body = stack  # an error on the cloth's stack
+    capfd.readouterr()
+    for f in range(11, 16):
+        bpy.context.scene.frame_set(f)
+    printed = capfd.readouterr().out
+    assert printed.count("FoldSmooth: Cloth: the body 'Cloth' is the cloth itself") == 1, printed
+    assert other.foldsmooth.last_error == "" and other.foldsmooth.last_frame == 15
