@@ -24,15 +24,21 @@ def active_source(context):
     return evaluate.source_of(getattr(context, "object", None))
 
 
-def _poll_stack(cls, context, need_layer=False):
-    source = active_source(context)
-    if source is None:
-        cls.poll_message_set("The active object has no FoldSmooth stack (select the cloth and add one)")
-        return False
-    if need_layer and not source.foldsmooth.layers:
-        cls.poll_message_set("The stack has no layers yet")
-        return False
-    return True
+class _OnStack:
+    """An operator on the active object's stack (``need_layer``: and its active layer)."""
+
+    need_layer = False
+
+    @classmethod
+    def poll(cls, context):
+        source = active_source(context)
+        if source is None:
+            cls.poll_message_set("The active object has no FoldSmooth stack (select the cloth and add one)")
+            return False
+        if cls.need_layer and not source.foldsmooth.layers:
+            cls.poll_message_set("The stack has no layers yet")
+            return False
+        return True
 
 
 def _active_layer(source):
@@ -125,7 +131,7 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_stack_remove(bpy.types.Operator):
+class FOLDSMOOTH_OT_stack_remove(_OnStack, bpy.types.Operator):
     """Remove the FoldSmooth stack from the cloth (the output object stays unless asked)"""
 
     bl_idname = "foldsmooth.stack_remove"
@@ -133,10 +139,6 @@ class FOLDSMOOTH_OT_stack_remove(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     delete_output: BoolProperty(name="Delete Output", default=False, description="Delete the output object too")
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context)
 
     def execute(self, context):
         source = active_source(context)
@@ -154,7 +156,7 @@ class FOLDSMOOTH_OT_stack_remove(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_layer_add(bpy.types.Operator):
+class FOLDSMOOTH_OT_layer_add(_OnStack, bpy.types.Operator):
     """Add a layer filled from a preset, scaled to this cloth's edge length"""
 
     bl_idname = "foldsmooth.layer_add"
@@ -162,10 +164,6 @@ class FOLDSMOOTH_OT_layer_add(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     preset: EnumProperty(name="Preset", items=preset_items)
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context)
 
     def execute(self, context):
         source = active_source(context)
@@ -187,16 +185,13 @@ def _remove_layer_data(output, name):
             output.data.attributes.remove(attr)
 
 
-class FOLDSMOOTH_OT_layer_remove(bpy.types.Operator):
+class FOLDSMOOTH_OT_layer_remove(_OnStack, bpy.types.Operator):
     """Remove the active layer (and the weights it wrote on the output)"""
 
     bl_idname = "foldsmooth.layer_remove"
     bl_label = "Remove Layer"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context, need_layer=True)
+    need_layer = True
 
     def execute(self, context):
         source = active_source(context)
@@ -210,16 +205,13 @@ class FOLDSMOOTH_OT_layer_remove(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_layer_duplicate(bpy.types.Operator):
+class FOLDSMOOTH_OT_layer_duplicate(_OnStack, bpy.types.Operator):
     """Duplicate the active layer below itself"""
 
     bl_idname = "foldsmooth.layer_duplicate"
     bl_label = "Duplicate Layer"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context, need_layer=True)
+    need_layer = True
 
     def execute(self, context):
         source = active_source(context)
@@ -241,18 +233,15 @@ class FOLDSMOOTH_OT_layer_duplicate(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_layer_move(bpy.types.Operator):
+class FOLDSMOOTH_OT_layer_move(_OnStack, bpy.types.Operator):
     """Move the active layer up or down the stack (layers run top to bottom)"""
 
     bl_idname = "foldsmooth.layer_move"
     bl_label = "Move Layer"
     bl_options = {"REGISTER", "UNDO"}
+    need_layer = True
 
     direction: EnumProperty(items=(("UP", "Up", "Earlier in the stack"), ("DOWN", "Down", "Later in the stack")))
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context, need_layer=True)
 
     def execute(self, context):
         source = active_source(context)
@@ -267,18 +256,15 @@ class FOLDSMOOTH_OT_layer_move(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_preset_apply(bpy.types.Operator):
+class FOLDSMOOTH_OT_preset_apply(_OnStack, bpy.types.Operator):
     """Fill the active layer from a preset, scaled to this cloth (mask and collision switch kept)"""
 
     bl_idname = "foldsmooth.preset_apply"
     bl_label = "Apply Preset"
     bl_options = {"REGISTER", "UNDO"}
+    need_layer = True
 
     preset: EnumProperty(name="Preset", items=preset_items)
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context, need_layer=True)
 
     def execute(self, context):
         source = active_source(context)
@@ -287,15 +273,11 @@ class FOLDSMOOTH_OT_preset_apply(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_recompute(bpy.types.Operator):
+class FOLDSMOOTH_OT_recompute(_OnStack, bpy.types.Operator):
     """Recompute this frame of the stack (with the history of the previous frame, if any)"""
 
     bl_idname = "foldsmooth.recompute"
     bl_label = "Recompute Frame"
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context)
 
     def execute(self, context):
         source = active_source(context)
@@ -305,15 +287,11 @@ class FOLDSMOOTH_OT_recompute(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_recompute_from_start(bpy.types.Operator):
+class FOLDSMOOTH_OT_recompute_from_start(_OnStack, bpy.types.Operator):
     """Replay the frames from the scene's start to this one, so temporal stabilisation has its history"""
 
     bl_idname = "foldsmooth.recompute_from_start"
     bl_label = "Recompute from Start"
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context)
 
     def execute(self, context):
         scene = context.scene
@@ -338,16 +316,17 @@ class FOLDSMOOTH_OT_recompute_from_start(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_paint_mask(bpy.types.Operator):
+class FOLDSMOOTH_OT_paint_mask(_OnStack, bpy.types.Operator):
     """Paint where the active layer applies: Weight Paint on the output with the layer's mask group"""
 
     bl_idname = "foldsmooth.paint_mask"
     bl_label = "Paint Mask"
     bl_options = {"REGISTER", "UNDO"}
+    need_layer = True
 
     @classmethod
     def poll(cls, context):
-        if not _poll_stack(cls, context, need_layer=True):
+        if not super().poll(context):
             return False
         source = active_source(context)
         if source.foldsmooth.output is None:
@@ -382,16 +361,12 @@ class FOLDSMOOTH_OT_paint_mask(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_live_toggle(bpy.types.Operator):
+class FOLDSMOOTH_OT_live_toggle(_OnStack, bpy.types.Operator):
     """Turn live recomputation on frame changes on or off for this stack"""
 
     bl_idname = "foldsmooth.live_toggle"
     bl_label = "Toggle Live"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        return _poll_stack(cls, context)
 
     def execute(self, context):
         source = active_source(context)
@@ -403,7 +378,7 @@ class FOLDSMOOTH_OT_live_toggle(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_freeze(bpy.types.Operator):
+class FOLDSMOOTH_OT_freeze(_OnStack, bpy.types.Operator):
     """Keep the current result: as a new object, or as a shape key on the output"""
 
     bl_idname = "foldsmooth.freeze"
@@ -415,7 +390,7 @@ class FOLDSMOOTH_OT_freeze(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if not _poll_stack(cls, context):
+        if not super().poll(context):
             return False
         if active_source(context).foldsmooth.output is None:
             cls.poll_message_set("The stack has no output object")
@@ -450,12 +425,4 @@ classes = (FOLDSMOOTH_OT_stack_add, FOLDSMOOTH_OT_stack_remove, FOLDSMOOTH_OT_la
            FOLDSMOOTH_OT_recompute_from_start, FOLDSMOOTH_OT_paint_mask, FOLDSMOOTH_OT_live_toggle,
            FOLDSMOOTH_OT_freeze)
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -293,12 +293,4 @@ def _panels():
 
 classes = (FOLDSMOOTH_UL_layers, FOLDSMOOTH_MT_layer_add) + _panels()
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -3,7 +3,6 @@ add-on in Debian's Blender 3.4, and its core runs on that Blender's Python and n
 
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
