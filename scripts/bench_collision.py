@@ -1,6 +1,6 @@
 """Cost of the collision stage per frame, beside Blender's Shrinkwrap modifier (Outside mode).
 
-    .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--quick]
+    .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--every 1] [--quick]
 
 Scene: a closed, deforming UV-sphere body of about ``body_tris`` triangles and a cloth sheet of about
 ``cloth_verts`` vertices draped over it, 1.5 cm off the surface (Blender cloth's default
@@ -10,9 +10,11 @@ space, pseudo-normals, grid, BVH), then a 10-iteration Laplacian smoothing (whic
 into the body) with the resolver on every iteration, then the final pass. The folds travel from
 frame to frame; every frame is resolved twice, from scratch and with the previous frame's
 answers (``CollisionMemory``, as in playback). Reported: body build,
-inside tests (queries included), offset smoothing, final pass, total (build + resolver; the
-smoothing itself is not counted), points sent to the BVH, and the check that no vertex ended
-inside (exact classification of the output).
+inside tests (queries included), offset smoothing, final pass, the resolver's classification of
+its output (``CollisionStats.inside_after``), total (build + resolver; the smoothing itself is not
+counted), points sent to the BVH; every figure is the median over the timed frames of that row's
+own mode (the warm-up frame excluded). "inside after" comes from an independent test written
+here: the body is convex, so a point is inside exactly when it lies behind every face plane.
 
 Comparison: Blender's Shrinkwrap (Nearest Surface Point, wrap mode 'OUTSIDE': moves only the
 vertices inside the target to its surface + offset) on the smoothed cloth, timed through a
@@ -62,6 +64,31 @@ def uv_sphere(n_tris: int, radius: float = BODY_RADIUS):
     a, b, c, d = idx[:-1], nxt[:-1], nxt[1:], idx[1:]
     quads = np.concatenate([np.stack([a, d, c], -1).reshape(-1, 3), np.stack([a, c, b], -1).reshape(-1, 3)])
     return verts.astype(np.float64), np.concatenate([top, quads, bottom]).astype(np.int64)
+
+
+def convex_inside(points, verts, tris, chunk: int = 512):
+    """Independent inside test for a convex closed mesh: (inside count, max depth). A point is
+    inside when it lies behind every face plane by more than 1e-7 (float rounding); its depth
+    is its distance to the nearest plane. Checks the convexity first (ValueError if not)."""
+    v = np.asarray(verts, dtype=np.float64)
+    a, b, c = (v[tris[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    d = np.einsum("ij,ij->i", n, a)
+    if np.einsum("ij,ij->i", n, a - v.mean(axis=0)).min() <= 0:
+        raise ValueError("convex_inside: faces must point away from the centre")
+    for s in range(0, len(v), chunk):
+        if (v[s:s + chunk] @ n.T - d).max() > 1e-7:  # coplanar triangles of a quad, rounded to float32
+            raise ValueError("convex_inside: the mesh is not convex")
+    p = np.asarray(points, dtype=np.float64)
+    p = p[np.all((p >= v.min(axis=0)) & (p <= v.max(axis=0)), axis=1)]
+    count, depth = 0, 0.0
+    for s in range(0, len(p), chunk):
+        far = (p[s:s + chunk] @ n.T - d).max(axis=1)  # signed distance to the farthest-out plane
+        inside = far < -1e-7
+        count += int(inside.sum())
+        depth = max(depth, float(-far[inside].min(initial=0.0)) if inside.any() else 0.0)
+    return count, depth
 
 
 def draped_sheet(n_verts: int, radius: float = BODY_RADIUS, seed: int = 0, gap: float = None, folds: float = None,
@@ -125,11 +152,16 @@ def query_costs(body, cloth, sample: int = 20_000) -> dict:
 
 
 def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats: int = 5,
-                    gap: float = CLOTH_GAP, folds: float = FOLD_AMPLITUDE) -> dict:
-    """Median per-frame milliseconds of the collision stage and of Shrinkwrap (see module docstring).
+                    gap: float = CLOTH_GAP, folds: float = FOLD_AMPLITUDE, every: int = 1,
+                    thickness: float = THICKNESS) -> dict:
+    """Median per-frame figures of the collision stage, per mode, and of Shrinkwrap (see module
+    docstring).
 
     ``gap``/``folds``: how far the sheet lies off the body and its fold amplitude; the cost grows
-    with the number of cloth vertices within a few millimetres of the surface.
+    with the number of cloth vertices within a few millimetres of the surface. ``every``: the
+    collision step on every n-th smoothing iteration; ``thickness``: the collision thickness (with
+    0 and ``every`` > 1 the iterations after the last evaluation sink pushed cloth again, and the
+    final pass has work).
     """
     import bpy
 
@@ -146,11 +178,10 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
     topo = Topology.from_polygons(len(pos), loop_start, np.full(len(loop_start), 4), corner_verts)
     smoother = Smoother(topo)
     smooth = SmoothSettings("LAPLACIAN", iterations=SMOOTH_ITERATIONS, lam=0.5)
-    settings = CollisionSettings(thickness=THICKNESS)
+    settings = CollisionSettings(thickness=thickness, every=every)
     dg = bpy.context.evaluated_depsgraph_get()
 
     samples = {}
-    last = {}
     body_attr = body_obj.data.attributes["position"].data
     memory = []
 
@@ -159,18 +190,21 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
 
     def frame(i):
         # a deforming body (it breathes by 0.1 %): its bodies are rebuilt on every frame; the
-        # cloth's folds travel (up to 5 mm per frame)
-        body_attr.foreach_set("vector", (bv * (1.0 + 0.001 * np.sin(i))).astype(np.float32).ravel())
+        # cloth's folds travel (up to 5 mm per frame). Frame -1 is the warm-up: not recorded.
+        scaled = (bv * (1.0 + 0.001 * np.sin(i))).astype(np.float32)
+        body_attr.foreach_set("vector", scaled.ravel())
         body_obj.data.update()
         dg.update()
         cloth = draped_sheet(cloth_verts, gap=gap, folds=folds, phase=PHASE_STEP * i)[0]
         t0 = time.perf_counter()
         bodies = bodies_from(body_obj, dg)
         build = (time.perf_counter() - t0) * 1e3
-        record("build_ms", build)
         t0 = time.perf_counter()
         bodies_from(body_obj, dg)  # the same geometry again: what a static body costs per frame
-        record("build_static_ms", (time.perf_counter() - t0) * 1e3)
+        static = (time.perf_counter() - t0) * 1e3
+        if i >= 0:
+            record("build_ms", build)
+            record("build_static_ms", static)
         # from scratch (a first frame, or a fast body) and in playback (last frame's answers)
         for mode, mem in (("scratch", None), ("playback", memory[-1] if memory else None)):
             resolver = CollisionResolver(topo, bodies, settings, memory=mem)
@@ -178,26 +212,26 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
             st = resolver.stats
             if mode == "playback":
                 memory[:] = [resolver.memory()]
-                if mem is None:  # the first frame has no history: not a playback sample
-                    continue
+            if i < 0:
+                continue
+            inside, depth = convex_inside(out, scaled, bt)  # untimed, independent of the add-on
             for key, value in (("inside_ms", st.ms_inside), ("offsets_ms", st.ms_offsets), ("final_ms", st.ms_final),
-                               ("resolver_ms", st.ms), ("total_ms", build + st.ms), ("queries", st.queries),
-                               ("carried", st.carried)):
+                               ("check_ms", st.ms_check), ("resolver_ms", st.ms), ("total_ms", build + st.ms),
+                               ("queries", st.queries), ("carried", st.carried), ("pushed", st.pushed),
+                               ("final_pushed", st.final_pushed), ("in_box", st.in_box_after),
+                               ("max_depth_before", st.max_depth_before)):
                 record(f"{mode}_{key}", value)
-            last[mode] = (out, st, bodies)
+            for key, value in (("inside_after", st.inside_after), ("max_depth_after", st.max_depth_after),
+                               ("independent_inside_after", inside), ("independent_max_depth_after", depth)):
+                record(f"{mode}_{key}", value)
 
-    bc.time_calls(frame, repeats + 1, warmup=1)
-    res = {"cloth_verts": int(topo.n_verts), "body_tris": int(len(bt)), "gap": gap, "folds": folds}
-    res.update({k: statistics.median(v) for k, v in samples.items()})
-    out, st, bodies = last["scratch"]
-    body = bodies[0]
-    in_box = int(np.count_nonzero(body.in_box(pos.astype(np.float64))))
-    res.update(candidates=in_box, pushed=int(st.pushed), final_pushed=int(st.final_pushed),
-               max_depth_before=float(st.max_depth_before), max_depth_after=float(st.max_depth_after))
-    for mode in ("scratch", "playback"):
-        out, st, bodies = last[mode]
-        res[f"{mode}_inside_after"] = int(np.count_nonzero(bodies[0].classify(out.astype(np.float64)).inside))
+    bc.time_calls(frame, repeats, warmup=1)
+    res = {"cloth_verts": int(topo.n_verts), "body_tris": int(len(bt)), "gap": gap, "folds": folds, "every": every,
+           "frames": repeats, "samples_ok": all(len(v) == repeats for v in samples.values())}
+    for key, values in samples.items():  # the worst frame for what is left inside, medians otherwise
+        res[key] = max(values) if key.endswith("_after") else statistics.median(values)
     res["total_ms"] = res["scratch_total_ms"]
+    body = bodies_from(body_obj, dg)[0]
     res.update(query_costs(body, pos))
 
     # Shrinkwrap on the smoothed cloth (without collision), timed as depsgraph update minus baseline.
@@ -208,7 +242,7 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
     mod.target = body_obj
     mod.wrap_method = "NEAREST_SURFACEPOINT"
     mod.wrap_mode = "OUTSIDE"
-    mod.offset = THICKNESS
+    mod.offset = thickness
     buf = np.empty((topo.n_verts, 3), dtype=np.float32)
 
     def update(_):
@@ -237,35 +271,49 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--gap", type=float, default=CLOTH_GAP, help="sheet distance off the body (m)")
     ap.add_argument("--folds", type=float, default=FOLD_AMPLITUDE, help="fold amplitude (m)")
+    ap.add_argument("--every", type=int, default=1, help="collision step on every n-th smoothing iteration")
+    ap.add_argument("--thickness", type=float, default=THICKNESS, help="collision thickness (m)")
     ap.add_argument("--quick", action="store_true", help="5k cloth, 2k triangles, 2 repeats")
     args = ap.parse_args(argv)
     cloth, tris, repeats = (5000, 2000, 2) if args.quick else (bc.parse_sizes(args.cloth)[0], bc.parse_sizes(args.tris)[0], args.repeats)
     info = bc.machine_info()
-    print(f"FoldSmooth collision benchmark — {info['cpu']}, {info['cores']} cores; python {info['python']}, "
-          f"numpy {info['numpy']}, bpy {info['bpy']}; median of {repeats} frames")
-    r = bench_collision(cloth, tris, repeats, gap=args.gap, folds=args.folds)
+    print(bc.command_line())
+    print(f"\n{info['cpu']}, {info['cores']} cores; python {info['python']}, numpy {info['numpy']}, bpy {info['bpy']}; "
+          f"medians of {repeats} frames after one warm-up frame\n")
+    r = bench_collision(cloth, tris, repeats, gap=args.gap, folds=args.folds, every=args.every,
+                        thickness=args.thickness)
     rows = []
     for mode, label in (("scratch", "from scratch"), ("playback", "in playback")):
-        rows.append([label, r["cloth_verts"], r["body_tris"], r["candidates"], int(r[f"{mode}_queries"]),
-                     int(r[f"{mode}_carried"]), r["pushed"], f"{r['build_ms']:.1f}", f"{r[mode + '_inside_ms']:.1f}",
-                     f"{r[mode + '_offsets_ms']:.1f}", f"{r[mode + '_final_ms']:.1f}", f"{r[mode + '_total_ms']:.1f}",
-                     f"{r['shrinkwrap_ms']:.1f}", f"{r[mode + '_total_ms'] / r['shrinkwrap_ms']:.2f}",
-                     r[f"{mode}_inside_after"]])
+        m = lambda key: r[f"{mode}_{key}"]  # noqa: E731
+        rows.append([label, r["cloth_verts"], r["body_tris"], int(m("in_box")), int(m("queries")), int(m("carried")),
+                     int(m("pushed")), int(m("final_pushed")), f"{r['build_ms']:.1f}", f"{m('inside_ms'):.1f}",
+                     f"{m('offsets_ms'):.1f}", f"{m('final_ms'):.1f}", f"{m('check_ms'):.1f}", f"{m('total_ms'):.1f}",
+                     f"{r['shrinkwrap_ms']:.1f}", f"{m('total_ms') / r['shrinkwrap_ms']:.2f}" if r["shrinkwrap_ms"] > 0 else "n/a",
+                     int(m("inside_after")), int(m("independent_inside_after"))])
     print(bc.format_table(["frame", "cloth verts", "body tris", "in box", "BVH queries", "carried", "pushed",
-                           "build ms", "inside ms", "offsets ms", "final ms", "total ms", "Shrinkwrap ms", "ratio",
-                           "inside after"], rows))
-    print("inside ms = inside tests and BVH queries of the 10 evaluations and the final pass; final ms is "
-          "the final pass alone (included in inside ms); total = build + resolver. From scratch: no answers "
-          "from the previous frame (a first frame, a cut, or a body that moves fast); in playback: the "
-          "previous frame's answers carried over (the body breathes by under 0.5 mm a frame).")
-    print(f"sheet {args.gap * 100:g} cm off the body, folds of {args.folds * 100:g} cm travelling up to "
-          f"{PHASE_STEP * args.folds * 1000:.0f} mm a frame; {SMOOTH_ITERATIONS} smoothing iterations with collision "
-          f"on each; final pass; max depth before {r['max_depth_before']:.4f}, after {r['max_depth_after']:.4f}; "
-          f"body build for a static body {r['build_static_ms']:.1f} ms")
-    print(f"body query (BVHTree.find_nearest per point) on cloth vertices near the surface: "
-          f"{r['query_limited_us']:.2f} µs with the resolver's distance limit, {r['query_unlimited_us']:.2f} µs "
-          f"without; the bare Python loop {r['python_loop_us']:.3f} µs")
+                           "final pushed", "build ms", "inside ms", "offsets ms", "final ms", "check ms", "total ms",
+                           "Shrinkwrap ms", "ratio", "inside after (resolver)", "inside after (convex test)"], rows))
+    print(f"""
+- in box: output vertices in the body's box; pushed: distinct vertices pushed (iterations and final pass);
+  final pushed: by the final pass alone.
+- inside ms: inside tests and BVH queries of the {SMOOTH_ITERATIONS // args.every} evaluations and the final pass; final ms: the
+  final pass alone (included in inside ms); check ms: the resolver's exact classification of its output
+  (inside after (resolver)); total = build + resolver (check included).
+- inside after (convex test): the worst frame, by the independent test (behind every face plane of the
+  convex body); max depth after {r['scratch_independent_max_depth_after']:.2g} m from scratch, \
+{r['playback_independent_max_depth_after']:.2g} m in playback (resolver: {r['scratch_max_depth_after']:.2g}, \
+{r['playback_max_depth_after']:.2g}); max depth before {r['scratch_max_depth_before']:.4f} m.
+- from scratch: no answers from the previous frame (a first frame, a cut, or a fast body); in playback: the
+  previous frame's answers carried over (the body breathes by under 0.5 mm a frame).
+- sheet {args.gap * 100:g} cm off the body, folds of {args.folds * 100:g} cm travelling up to \
+{PHASE_STEP * args.folds * 1000:.0f} mm a frame; {SMOOTH_ITERATIONS} Laplacian iterations, collision on every \
+{'' if args.every == 1 else str(args.every) + '-th '}iteration, thickness {args.thickness * 1000:g} mm; body build for a static body {r['build_static_ms']:.1f} ms.
+- body query (BVHTree.find_nearest per point) on cloth vertices near the surface: {r['query_limited_us']:.2f} µs \
+with the resolver's distance limit, {r['query_unlimited_us']:.2f} µs without; the bare Python loop \
+{r['python_loop_us']:.3f} µs.""")
+    print(f"\nchecks: every median over {repeats} timed frames, warm-up excluded: {r['samples_ok']}")
+    return 0 if r["samples_ok"] else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

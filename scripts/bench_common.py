@@ -43,6 +43,16 @@ def parse_sizes(text: str) -> list[int]:
     return sizes
 
 
+def command_line() -> str:
+    """The command that is running, as BENCHMARKS.md shows it above each table (indented code)."""
+    script = Path(sys.argv[0]).resolve()
+    try:
+        script = script.relative_to(ROOT)
+    except ValueError:
+        pass
+    return "    " + " ".join([".venv/bin/python", str(script), *sys.argv[1:]])
+
+
 # -- meshes --------------------------------------------------------------------------------------
 
 def grid_side(n_verts: int) -> int:

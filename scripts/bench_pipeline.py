@@ -1,23 +1,26 @@
 """Per-stage cost of a FoldSmooth layer for each preset, beside Blender's Corrective Smooth.
 
     .venv/bin/python scripts/bench_pipeline.py [--sizes 10k,100k,400k] [--repeats 7] [--quick]
-                                               [--no-cloth] [--no-collision] [--plain]
+                                               [--no-cloth] [--cloth-res 316] [--no-collision] [--plain]
 
 ``--plain`` also times every preset with Chebyshev acceleration off (the plain loop).
 
-Two inputs, both timed in one process against Corrective Smooth (Simple, 20 iterations, through
-depsgraph evaluation minus a baseline without it), which is timed between every two presets: each
-row's ratio uses the mean of the Corrective Smooth runs just before and after it:
+Two inputs, each timed in one process against Corrective Smooth (Simple, 20 iterations, default
+mode, rest ORCO) on the same mesh, through a depsgraph evaluation minus the same without it.
+Corrective Smooth is timed between every two presets: each row's ratio uses the mean of the runs
+just before and after it:
 
 - **grid**: at every size, a quad grid moved by a Wave modifier, with waves and edge-scale noise
   (the smoothing benchmark's mesh). Its noise is a worst case for the crumpling preset.
-- **cloth**: at 100k vertices, a real Blender cloth simulation: the demo's scene (a sheet dropped
-  on a sphere and a box) at 317 x 317 vertices, 40 frames; its last frames are the input, one per
-  run. Simulated once (about a minute) and kept in ``out/bench_cache``.
+- **cloth**: a real Blender cloth simulation: the demo's scene (a sheet dropped on a sphere and a
+  box) at ``--cloth-res`` subdivisions (316: 317 x 317 = 100,489 vertices), 40 frames; its last
+  frames are the input, one per run, through a shape key (so the modifier's rest stays the
+  undeformed sheet). Simulated once and kept in ``out/bench_cache``.
 
 Every preset runs as a whole layer: read the evaluated mesh, detect, weights, smooth, write the
-output mesh, depsgraph update; with its per-stage milliseconds. Then the collision stage
-(scripts/bench_collision.py).
+output mesh, depsgraph update; with its per-stage milliseconds, all medians over the timed runs
+(the warm-up run excluded). Then the collision stage (scripts/bench_collision.py). The last line
+says whether the script's own checks held (exit status 1 if not).
 """
 
 from __future__ import annotations
@@ -39,19 +42,19 @@ CLOTH_KEPT = 8  # the last frames, used as input in turn
 CACHE = bc.ROOT / "out" / "bench_cache"
 
 
-def simulated_cloth():
+def simulated_cloth(res=CLOTH_RES):
     """(positions (CLOTH_KEPT, V, 3) float32, rest (V, 3), polygons) of the demo's simulation at
-    CLOTH_RES, from the cache or simulated now (this resets the Blender session)."""
-    path = CACHE / f"cloth_{CLOTH_RES}_{CLOTH_FRAMES}_{CLOTH_QUALITY}.npz"
+    ``res``, from the cache or simulated now (this resets the Blender session)."""
+    path = CACHE / f"cloth_{res}_{CLOTH_FRAMES}_{CLOTH_QUALITY}.npz"
     if path.exists():
         data = np.load(path)
         return data["frames"], data["rest"], (int(data["n"]), data["start"], data["size"], data["corners"])
     import bpy
     import demo
 
-    scene, cloth, _ = demo.build_scene(CLOTH_RES, CLOTH_FRAMES)
+    scene, cloth, _ = demo.build_scene(res, CLOTH_FRAMES)
     cloth.modifiers["Cloth"].settings.quality = CLOTH_QUALITY
-    print(f"  simulating the {CLOTH_RES + 1}² cloth ({CLOTH_FRAMES} frames, cached in {CACHE}) ...",
+    print(f"  simulating the {res + 1}² cloth ({CLOTH_FRAMES} frames, cached in {CACHE}) ...",
           file=sys.stderr, flush=True)
     frames = []
     for f in range(1, CLOTH_FRAMES + 1):
@@ -64,28 +67,37 @@ def simulated_cloth():
     return np.stack(frames[1:]), frames[0], (n, start, size, corners)
 
 
-class ClothInput:
-    """The simulated frames as the evaluated source mesh of the layer: a mesh object whose
-    positions are set to the next frame before each run (untimed), read back in the run."""
+class ClothInput(Bench):
+    """The simulated frames as the evaluated source mesh of the layer: the undeformed sheet with a
+    shape key set to the next frame before each run (untimed), read back in the run; Corrective
+    Smooth sits on the same object (its ORCO rest is the undeformed sheet, as under a cloth cache)."""
 
-    def __init__(self, frames, rest, polygons):
+    def __init__(self, frames, rest, polygons, repeats):
         import bpy
         from foldsmooth_addon.core.topology import Topology
 
-        self.bpy = bpy
+        self.bpy, self.repeats = bpy, repeats
         self.frames, self.rest = frames, rest
         n, start, size, corners = polygons
         self.topo = Topology.from_polygons(n, start, size, corners)
         self.src_mesh = self._mesh("FS_bench_cloth", rest, start, corners)
-        self.src = bpy.data.objects.new("FS_bench_cloth", self.src_mesh)
         self.out_mesh = self.src_mesh.copy()
+        self.src = bpy.data.objects.new("FS_bench_cloth", self.src_mesh)
         self.out = bpy.data.objects.new("FS_bench_cloth_out", self.out_mesh)
         for obj in (self.src, self.out):
             bpy.context.scene.collection.objects.link(obj)
+        self.src.shape_key_add(name="Basis")
+        self.key = self.src.shape_key_add(name="Simulated", from_mix=False)
+        self.key.value = 1.0
+        self.cs = self.src.modifiers.new("CorrectiveSmooth", "CORRECTIVE_SMOOTH")
+        self.cs.factor, self.cs.rest_source, self.cs.show_viewport = 0.5, "ORCO", False
         self.dg = bpy.context.evaluated_depsgraph_get()
         self.buf = np.empty((n, 3), dtype=np.float32)
         self._frame = 0
         self.n = n
+        self.next_frame()
+        # the shape key's mix rounds (basis + (key - basis) x 1) in float32
+        self.input_ok = bool(np.allclose(self.evaluated_positions(self.src), self.frames[self._frame], rtol=0, atol=1e-6))
 
     def _mesh(self, name, verts, start, corners):
         mesh = self.bpy.data.meshes.new(name)
@@ -98,20 +110,20 @@ class ClothInput:
         mesh.update(calc_edges=True)
         return mesh
 
-    def next_frame(self):
-        self._frame = (self._frame + 1) % len(self.frames)
-        self.src_mesh.attributes["position"].data.foreach_set("vector", self.frames[self._frame].ravel())
+    def _show(self, index):
+        self._frame = index % len(self.frames)
+        points = self.key.points if hasattr(self.key, "points") else self.key.data
+        points.foreach_set("co", self.frames[self._frame].ravel())
+        self.key.id_data.update_tag()
         self.src_mesh.update()
         self.dg.update()
 
-    def evaluated_positions(self, obj, out=None):
-        return bc.read_positions(obj.evaluated_get(self.dg).data, out)
+    def next_frame(self):
+        self._show(self._frame + 1)
 
-    def close(self):
-        for obj in (self.src, self.out):
-            self.bpy.data.objects.remove(obj)
-        for mesh in (self.src_mesh, self.out_mesh):
-            self.bpy.data.meshes.remove(mesh)
+    def reference_frame(self, frame):
+        self._show(frame)
+        return self.evaluated_positions(self.src).copy()
 
 
 def plain_steps(layer):
@@ -142,12 +154,14 @@ def time_presets(source, topo, rest, repeats, label, cs, plain=False):
             name = f"{name} (plain)"
         stages = {}
 
-        def run(_):
+        def run(i):
             source.evaluated_positions(source.src, source.buf)
             res = run_layer(topo, source.buf, layer, rest=rest)
             attr.foreach_set("vector", res.positions.ravel())
             source.out_mesh.update()
             source.dg.update()
+            if i < 0:  # the warm-up run
+                return
             for k, v in res.stats.items():
                 if k.endswith("_ms") or k in ("seeds", "smoothed", "iterations", "steps"):
                     stages.setdefault(k, []).append(v)
@@ -156,7 +170,9 @@ def time_presets(source, topo, rest, repeats, label, cs, plain=False):
         total, best = bc.median_ms(samples), min(samples) * 1e3
         after = cs()
         med = {k: statistics.median(v) for k, v in stages.items()}
-        rows.append((label, topo.n_verts, name, med, (total, best), tuple(0.5 * (b + a) for b, a in zip(before, after))))
+        counted = all(len(v) == repeats for v in stages.values()) and len(samples) == repeats
+        rows.append((label, topo.n_verts, name, med, (total, best), tuple(0.5 * (b + a) for b, a in zip(before[:2], after[:2])),
+                     counted and before[2] and after[2]))
         print(f"  {label} {topo.n_verts} {name}: {total:.1f} ms (Corrective Smooth {before[0]:.1f}, {after[0]:.1f} ms)",
               file=sys.stderr, flush=True)
         before = after
@@ -164,70 +180,84 @@ def time_presets(source, topo, rest, repeats, label, cs, plain=False):
 
 
 def corrective_smooth_ms(bench):
-    """(median, best) ms of Corrective Smooth's share of a frame evaluation: the runs with it
-    minus the runs without it (timed before and after)."""
+    """(median ms, best ms, recomputed and changed the mesh) of Corrective Smooth's share of a
+    frame evaluation of ``bench``'s source object: the runs with it minus the runs without it
+    (timed before and after)."""
     base = bench.baseline()
     ref = (7, bench.reference_frame(7))
     samples, ok, _ = bench.corrective_smooth("SIMPLE", CS_ITERATIONS, False, ref)
     base += bench.baseline()
     if not ok:
         print("  warning: Corrective Smooth did not recompute or change the mesh", file=sys.stderr)
-    return (max(bc.median_ms(samples) - bc.median_ms(base), 0.0), max((min(samples) - min(base)) * 1e3, 0.0))
+    return (max(bc.median_ms(samples) - bc.median_ms(base), 0.0), max((min(samples) - min(base)) * 1e3, 0.0), ok)
 
 
-def run_size(n_target, repeats, cloth, plain=False):
-    bench = Bench(n_target, repeats)
-    bench.topology()
-    topo = bench.smoother.topo
-    cs = lambda: corrective_smooth_ms(bench)  # noqa: E731
-    rows = time_presets(bench, topo, bench.rest, repeats, "grid", cs, plain)
-    if cloth is not None:
-        source = ClothInput(*cloth)
-        rows += time_presets(source, source.topo, source.rest, repeats, "cloth", cs, plain)
-        source.close()
-    bench.close()
+def format_rows(rows):
     return [[label, n, name, f"{med.get('iterations', 0):.0f} ({med.get('steps', 0):.0f})",
              f"{med.get('detection_ms', 0):.1f}", f"{med.get('weights_ms', 0):.1f}",
              f"{med.get('smoothing_ms', 0):.1f}", f"{total:.1f}", f"{cs_ms:.1f}",
              f"{total / cs_ms:.2f}" if cs_ms > 0 else "n/a", f"{best / cs_best:.2f}" if cs_best > 0 else "n/a",
              int(med.get("seeds", 0)), int(med.get("smoothed", 0))]
-            for label, n, name, med, (total, best), (cs_ms, cs_best) in rows]
+            for label, n, name, med, (total, best), (cs_ms, cs_best), _ in rows]
+
+
+def grid_rows(n_target, repeats, plain=False):
+    bench = Bench(n_target, repeats)
+    bench.topology()
+    rows = time_presets(bench, bench.smoother.topo, bench.rest, repeats, "grid", lambda: corrective_smooth_ms(bench), plain)
+    bench.close()
+    return rows
+
+
+def cloth_rows(cloth, repeats, plain=False):
+    """The presets on the simulated cloth, Corrective Smooth on the same cloth object."""
+    source = ClothInput(*cloth, repeats)
+    rows = time_presets(source, source.topo, source.rest, repeats, "cloth", lambda: corrective_smooth_ms(source), plain)
+    ok = source.input_ok
+    source.close()
+    return [r[:-1] + (r[-1] and ok,) for r in rows]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="10k,100k,400k")
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--quick", action="store_true", help="one small size, few repeats, no cloth")
+    ap.add_argument("--quick", action="store_true", help="a 5k grid and a 41 x 41 cloth, 2 repeats, small collision scene")
     ap.add_argument("--no-cloth", action="store_true", help="skip the simulated cloth input")
+    ap.add_argument("--cloth-res", type=int, default=CLOTH_RES, help="cloth subdivisions per side (316: 100k vertices)")
     ap.add_argument("--no-collision", action="store_true")
     ap.add_argument("--plain", action="store_true", help="also time every preset without Chebyshev acceleration")
     args = ap.parse_args(argv)
     sizes = [5000] if args.quick else bc.parse_sizes(args.sizes)
     repeats = 2 if args.quick else args.repeats
-    cloth_size = min(sizes, key=lambda n: abs(n - 100_000))
-    cloth = None if (args.quick or args.no_cloth or abs(cloth_size - 100_000) > 20_000) else simulated_cloth()
+    cloth = None if args.no_cloth else simulated_cloth(40 if args.quick else args.cloth_res)
     info = bc.machine_info()
-    print(f"FoldSmooth pipeline benchmark — {info['cpu']}, {info['cores']} cores; python {info['python']}, "
-          f"numpy {info['numpy']}, bpy {info['bpy']}; median of {repeats} runs")
+    print(bc.command_line())
+    print(f"\n{info['cpu']}, {info['cores']} cores; python {info['python']}, numpy {info['numpy']}, bpy {info['bpy']}; "
+          f"medians of {repeats} runs after one warm-up run\n")
     rows = []
     for n in sizes:
-        rows += run_size(n, repeats, cloth if n == cloth_size else None, args.plain)
+        rows += grid_rows(n, repeats, args.plain)
+    if cloth is not None:
+        rows += cloth_rows(cloth, repeats, args.plain)
     print(bc.format_table(["input", "verts", "preset", "smooth it (steps)", "detect ms", "weights ms", "smooth ms",
                            "layer total ms", f"Corrective Smooth {CS_ITERATIONS} it ms", "ratio FS/CS",
-                           "ratio of bests", "seeds", "smoothed"], rows))
-    print("layer total = read evaluated mesh + detection + weights + smoothing + write output + depsgraph update;\n"
-          "ms and 'ratio FS/CS' are medians; 'ratio of bests' divides the fastest runs of each (less exposed to a\n"
-          "busy machine)")
+                           "ratio of bests", "seeds", "smoothed"], format_rows(rows)))
+    print("\nlayer total = read evaluated mesh + detection + weights + smoothing + write output + depsgraph update;\n"
+          "Corrective Smooth (Simple, default mode) runs on the row's own input object; ms and 'ratio FS/CS' are\n"
+          "medians; 'ratio of bests' divides the fastest runs of each (less exposed to a busy machine)")
+    ok = all(r[-1] for r in rows)
+    print(f"\nchecks: every median over {repeats} timed runs, warm-up excluded; Corrective Smooth recomputed and "
+          f"changed each row's own input; the cloth input is the simulated frames: {ok}")
     if not args.no_collision:
-        try:
-            from bench_collision import bench_collision
-        except ImportError:
-            print("collision: scripts/bench_collision.py not found")
-        else:
-            res = bench_collision(cloth_verts=5000 if args.quick else 100_000, body_tris=2000 if args.quick else 20_000)
-            print("collision stage:", ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in res.items()))
+        from bench_collision import bench_collision
+
+        res = bench_collision(cloth_verts=5000 if args.quick else 100_000, body_tris=2000 if args.quick else 20_000,
+                              repeats=repeats)
+        print("\ncollision stage (bench_collision.py, medians):", ", ".join(
+            f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in res.items()))
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

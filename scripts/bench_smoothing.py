@@ -149,7 +149,7 @@ class Bench:
             result.setdefault("smoother", []).append(t3 - t2)
             self.smoother = smoother
 
-        bc.time_calls(build, repeats=max(1, min(3, self.repeats)), warmup=0)
+        bc.time_calls(build, repeats=max(1, min(3, self.repeats)), warmup=1)
         return {k: bc.median_ms(v) for k, v in result.items()}
 
     # -- measured cases ---------------------------------------------------------------------------
@@ -409,49 +409,74 @@ def ratio(a, b):
     return f"{a / b:.2f}" if b > 0 else "n/a"
 
 
+#: What each method is compared with, in the second table.
+COUNTERPART = {
+    "LAPLACIAN_CHEBYSHEV": ("Simple, Only Smooth", "the same attenuation as N plain iterations, in fewer steps"),
+    "FUJIWARA": ("Length Weight, Only Smooth", "weights |e| against Fujiwara's 1/|e|: same cost class, another result"),
+    "TAUBIN": ("Simple, Only Smooth", "a Taubin iteration is a λ and a μ step: twice the neighbour averages"),
+    "DELTA_MUSH": ("Simple, default mode", "its delta mush: the same operation"),
+}
+
+
 def report(results, args):
     info = bc.machine_info()
+    rows = [r for res in results for r in res["rows"]]
+    plain = [r for r in rows if r["method"] == "LAPLACIAN"]
+    other = [r for r in rows if r["method"] != "LAPLACIAN"]
+    cs_of = lambda r: r["cs_full_ms"] if r["like_for_like"] == "full" else r["cs_only_ms"]  # noqa: E731
     lines = [
-        "FoldSmooth smoothing benchmark",
-        f"machine: {info['cpu']}, {info['cores']} cores; {info['os']}",
-        f"python {info['python']}, numpy {info['numpy']}, bpy {info['bpy']}; median of {args.repeats} runs",
+        bc.command_line(),
         "",
-        "Topology (built once per mesh; cached by the add-on), ms:",
-        bc.format_table(
-            ["verts", "read polygons", "Topology.from_polygons", "Smoother()"],
-            [[r["verts"], f"{r['topology_ms']['read']:.1f}", f"{r['topology_ms']['topology']:.1f}",
-              f"{r['topology_ms']['smoother']:.1f}"] for r in results]),
+        f"{info['cpu']}, {info['cores']} cores; {info['os']}; python {info['python']}, numpy {info['numpy']}, "
+        f"bpy {info['bpy']}; medians of {args.repeats} interleaved rounds",
         "",
-        "Fixed costs per frame, ms (included in the timings below / subtracted from them):",
-        bc.format_table(
-            ["verts", "FoldSmooth read+write+update (included)", "frame eval without CS (subtracted)"],
-            [[r["verts"], f"{r['fs_io_ms']:.2f}", f"{r['cs_baseline_ms']:.2f}"] for r in results]),
+        "Like for like, ms per frame: FoldSmooth's uniform Laplacian against Corrective Smooth's Simple smoothing",
+        "with Only Smooth on (plain smoothing, no deltas), the same iterations, factor / λ 0.5:",
         "",
-        "Smoothing, ms per frame. CS = Corrective Smooth (factor 0.5, rest ORCO); 'only' = Only Smooth",
-        "on (plain smoothing), 'default' = Only Smooth off (its delta mush). Like-for-like ratio (*):",
-        "Laplacian/Fujiwara/Taubin vs 'only', Delta Mush vs 'default'. Taubin (one λ and one μ step",
-        "per iteration) and Delta Mush are compared with SIMPLE at the same iteration count.",
-        bc.format_table(
-            ["verts", "method", "iters", "FoldSmooth ms", "CS type", "CS only ms", "CS default ms",
-             "FS / CS only", "FS / CS default"],
-            [[r["verts"], r["method"], r["iterations"], f"{r['fs_ms']:.2f}", r["cs_type"],
-              f"{r['cs_only_ms']:.2f}", f"{r['cs_full_ms']:.2f}",
-              ratio(r["fs_ms"], r["cs_only_ms"]) + ("*" if r["like_for_like"] == "only" else ""),
-              ratio(r["fs_ms"], r["cs_full_ms"]) + ("*" if r["like_for_like"] == "full" else "")]
-             for res in results for r in res["rows"]],
-            align="rlrrlrrrr"),
+        bc.format_table(["verts", "iters", "FoldSmooth Laplacian ms", "Corrective Smooth Simple, Only Smooth ms",
+                         "FS / CS"],
+                        [[r["verts"], r["iterations"], f"{r['fs_ms']:.2f}", f"{r['cs_only_ms']:.2f}",
+                          ratio(r["fs_ms"], r["cs_only_ms"])] for r in plain]) if plain else "(no LAPLACIAN rows)",
         "",
-        "Per iteration (slope between the two largest iteration counts), ms:",
+        "The other methods against their nearest Corrective Smooth counterpart, ms per frame:",
+        "",
+        bc.format_table(["verts", "method", "iters", "FoldSmooth ms", "Corrective Smooth ms", "FS / CS", "counterpart"],
+                        [[r["verts"], r["method"], r["iterations"], f"{r['fs_ms']:.2f}", f"{cs_of(r):.2f}",
+                          ratio(r["fs_ms"], cs_of(r)), COUNTERPART[r["method"]][0]] for r in other],
+                        align="rlrrrrl") if other else "(no other methods)",
+        "",
+        *[f"- {m}: {COUNTERPART[m][1]}" for m in args.methods if m in COUNTERPART],
+        "",
+        "Not like for like: the plain methods against Corrective Smooth as users run it, in its default mode",
+        "(its delta mush: it smooths the rest and the deformed mesh and adds the rest's details back, more work",
+        "than plain smoothing, so these ratios flatter FoldSmooth), ms per frame:",
+        "",
+        bc.format_table(["verts", "method", "iters", "FoldSmooth ms", "CS type", "CS default mode ms", "FS / CS default"],
+                        [[r["verts"], r["method"], r["iterations"], f"{r['fs_ms']:.2f}", r["cs_type"],
+                          f"{r['cs_full_ms']:.2f}", ratio(r["fs_ms"], r["cs_full_ms"])]
+                         for r in rows if r["like_for_like"] == "only"], align="rlrrlrr"),
+        "",
+        "Per iteration (slope between the two largest iteration counts) against the counterpart above, ms:",
+        "",
         bc.format_table(
-            ["verts", "method", "FoldSmooth", "CS type", "CS only", "CS default", "FS / CS only"],
-            [[p["verts"], p["method"], f"{p['fs_ms']:.3f}", p["cs_type"], f"{p['cs_only_ms']:.3f}",
-              f"{p['cs_full_ms']:.3f}", ratio(p["fs_ms"], p["cs_only_ms"])]
+            ["verts", "method", "FoldSmooth", "Corrective Smooth", "FS / CS"],
+            [[p["verts"], p["method"], f"{p['fs_ms']:.3f}",
+              f"{p['cs_full_ms'] if LIKE_FOR_LIKE[p['method']] == 'full' else p['cs_only_ms']:.3f}",
+              ratio(p["fs_ms"], p["cs_full_ms"] if LIKE_FOR_LIKE[p["method"]] == "full" else p["cs_only_ms"])]
              for res in results for p in res["per_iteration"]],
-            align="rlrlrrr"),
+            align="rlrrr"),
+        "",
+        "Fixed costs, ms: topology built once per mesh (cached by the add-on), FoldSmooth's read + write + update",
+        "per frame (included above), the frame evaluation without Corrective Smooth (subtracted from its times):",
+        "",
+        bc.format_table(
+            ["verts", "read polygons", "Topology.from_polygons", "Smoother()", "FS read+write+update", "frame eval without CS"],
+            [[r["verts"], f"{r['topology_ms']['read']:.1f}", f"{r['topology_ms']['topology']:.1f}",
+              f"{r['topology_ms']['smoother']:.1f}", f"{r['fs_io_ms']:.2f}", f"{r['cs_baseline_ms']:.2f}"] for r in results]),
         "",
     ]
-    fs_ok = all(r["fs_verified"] for res in results for r in res["rows"])
-    cs_ok = all(r["cs_recomputed"] for res in results for r in res["rows"])
+    fs_ok = all(r["fs_verified"] for r in rows)
+    cs_ok = all(r["cs_recomputed"] for r in rows)
     scales = all(res["cs_scales"] for res in results)
     lines.append(f"checks: FoldSmooth output written and evaluated: {fs_ok}; Corrective Smooth output changed "
                  f"on every timed frame and differs from the unsmoothed mesh: {cs_ok}; "

@@ -13,6 +13,7 @@ def run(script, *args):
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], capture_output=True, text=True,
                          timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert out.stdout.startswith(f"    .venv/bin/python scripts/{script} {' '.join(args)}\n")  # the command, as pasted
     return out.stdout
 
 
@@ -21,30 +22,46 @@ def rows(text, first_cell):
             if line.startswith("|") and line.strip("|").split("|")[0].strip() == first_cell]
 
 
-def test_smoothing_benchmark_checks_pass():
+def test_smoothing_benchmark_checks_pass_and_lead_with_the_like_for_like_table():
     text = run("bench_smoothing.py", "--quick", "--iterations", "1,10", "--repeats", "1")
     assert "checks: FoldSmooth output written and evaluated: True" in text
     assert "differs from the unsmoothed mesh: True" in text
+    first = next(line for line in text.splitlines() if line.startswith("|"))
+    assert "FoldSmooth Laplacian ms" in first and "Corrective Smooth Simple, Only Smooth ms" in first
+    assert text.index("Only Smooth ms") < text.index("Not like for like") < text.index("CS default mode ms")
 
 
-def test_pipeline_benchmark_times_every_preset():
+def test_pipeline_benchmark_times_every_preset_on_both_inputs():
     from foldsmooth_addon.core.presets import PRESETS
     text = run("bench_pipeline.py", "--quick", "--no-collision")
-    presets = [r[2] for r in rows(text, "grid")]
-    assert sorted(presets) == sorted(PRESETS)
-    for r in rows(text, "grid"):
-        assert float(r[7]) > 0 and float(r[8]) > 0  # layer total and Corrective Smooth ms
+    for label, verts in (("grid", 5041), ("cloth", 41 * 41)):
+        assert sorted(r[2] for r in rows(text, label)) == sorted(PRESETS)
+        for r in rows(text, label):
+            assert int(r[1]) == verts and float(r[7]) > 0 and float(r[8]) > 0  # layer total and Corrective Smooth ms
+    # medians without the warm-up run, Corrective Smooth on each row's own input
+    assert "checks: every median over 2 timed runs, warm-up excluded;" in text and text.rstrip().endswith(": True")
+
+
+#: A scene where the final pass has work: the sheet on the body, no thickness, collision on every
+#: third iteration (the last iteration sinks pushed cloth again).
+FINAL_PASS_WORK = ("--every", "3", "--gap", "0", "--thickness", "0")
 
 
 @pytest.fixture(scope="module")
 def collision_output():
-    return run("bench_collision.py", "--quick")
+    return {args: run("bench_collision.py", "--quick", *args) for args in ((), FINAL_PASS_WORK)}
 
 
 @pytest.mark.parametrize("mode", ["from scratch", "in playback"])
 def test_collision_benchmark_leaves_nothing_inside(collision_output, mode):
-    (row,) = rows(collision_output, mode)
-    assert int(row[-1]) == 0  # vertices inside after, by an exact classification
+    for args, text in collision_output.items():
+        (row,) = rows(text, mode)
+        assert int(row[-2]) == 0  # inside after, the resolver's own classification of its output
+        assert int(row[-1]) == 0  # inside after, the benchmark's independent test (convex body)
+        assert "checks: every median over 2 timed frames, warm-up excluded: True" in text
+    (row,) = rows(collision_output[()], mode)
     assert int(row[6]) > 0  # the smoothing sank the cloth: vertices were pushed
     if mode == "in playback":
         assert int(row[5]) > 0  # answers carried from the previous frame
+    (row,) = rows(collision_output[FINAL_PASS_WORK], mode)
+    assert int(row[7]) > 0  # the final pass pushed vertices out
