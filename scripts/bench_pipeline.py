@@ -14,8 +14,9 @@ just before and after it:
   (the smoothing benchmark's mesh). Its noise is a worst case for the crumpling preset.
 - **cloth**: a real Blender cloth simulation: the demo's scene (a sheet dropped on a sphere and a
   box) at ``--cloth-res`` subdivisions (316: 317 x 317 = 100,489 vertices), 40 frames; its last
-  frames are the input, one per run, through a shape key (so the modifier's rest stays the
-  undeformed sheet). Simulated once and kept in ``out/bench_cache``.
+  frames are the input, one per run, played from a PC2 cache by a Mesh Cache modifier (as a baked
+  cloth cache is), so the modifier's rest stays the undeformed sheet. Simulated once and kept in
+  ``out/bench_cache``.
 
 Every preset runs as a whole layer: read the evaluated mesh, detect, weights, smooth, write the
 output mesh, depsgraph update; with its per-stage milliseconds, all medians over the timed runs
@@ -67,10 +68,18 @@ def simulated_cloth(res=CLOTH_RES):
     return np.stack(frames[1:]), frames[0], (n, start, size, corners)
 
 
+def write_pc2(path, frames):
+    """The frames (F, V, 3) as a PC2 point cache (what a baked cloth cache is to Mesh Cache)."""
+    frames = np.ascontiguousarray(frames, dtype="<f4")
+    header = b"POINTCACHE2\0" + np.array([1, frames.shape[1]], "<i4").tobytes() + np.array([0.0, 1.0], "<f4").tobytes()
+    path.write_bytes(header + np.array([frames.shape[0]], "<i4").tobytes() + frames.tobytes())
+
+
 class ClothInput(Bench):
-    """The simulated frames as the evaluated source mesh of the layer: the undeformed sheet with a
-    shape key set to the next frame before each run (untimed), read back in the run; Corrective
-    Smooth sits on the same object (its ORCO rest is the undeformed sheet, as under a cloth cache)."""
+    """The simulated frames as the evaluated source mesh of the layer: the undeformed sheet read
+    through a Mesh Cache modifier (PC2 file, frame k of the scene = cached frame k), as a baked
+    cloth cache is played; Corrective Smooth sits after it on the same object, its ORCO rest the
+    undeformed sheet. The next frame is set before each run (untimed) and read back in the run."""
 
     def __init__(self, frames, rest, polygons, repeats):
         import bpy
@@ -78,6 +87,7 @@ class ClothInput(Bench):
 
         self.bpy, self.repeats = bpy, repeats
         self.frames, self.rest = frames, rest
+        self.scene = bpy.context.scene
         n, start, size, corners = polygons
         self.topo = Topology.from_polygons(n, start, size, corners)
         self.src_mesh = self._mesh("FS_bench_cloth", rest, start, corners)
@@ -85,19 +95,22 @@ class ClothInput(Bench):
         self.src = bpy.data.objects.new("FS_bench_cloth", self.src_mesh)
         self.out = bpy.data.objects.new("FS_bench_cloth_out", self.out_mesh)
         for obj in (self.src, self.out):
-            bpy.context.scene.collection.objects.link(obj)
-        self.src.shape_key_add(name="Basis")
-        self.key = self.src.shape_key_add(name="Simulated", from_mix=False)
-        self.key.value = 1.0
+            self.scene.collection.objects.link(obj)
+        CACHE.mkdir(parents=True, exist_ok=True)
+        pc2 = CACHE / f"cloth_{n}.pc2"
+        write_pc2(pc2, np.concatenate([rest[None], frames]))  # sample 0: the rest, then the frames
+        cache = self.src.modifiers.new("MeshCache", "MESH_CACHE")
+        cache.cache_format, cache.filepath, cache.interpolation, cache.frame_start = "PC2", str(pc2), "NONE", 0.0
         self.cs = self.src.modifiers.new("CorrectiveSmooth", "CORRECTIVE_SMOOTH")
         self.cs.factor, self.cs.rest_source, self.cs.show_viewport = 0.5, "ORCO", False
         self.dg = bpy.context.evaluated_depsgraph_get()
         self.buf = np.empty((n, 3), dtype=np.float32)
-        self._frame = 0
         self.n = n
-        self.next_frame()
-        # the shape key's mix rounds (basis + (key - basis) x 1) in float32
-        self.input_ok = bool(np.allclose(self.evaluated_positions(self.src), self.frames[self._frame], rtol=0, atol=1e-6))
+        self._frame = 0
+        self.input_ok = True
+        for k in range(len(frames)):
+            self._show(k)
+            self.input_ok &= bool(np.array_equal(self.evaluated_positions(self.src), frames[k]))
 
     def _mesh(self, name, verts, start, corners):
         mesh = self.bpy.data.meshes.new(name)
@@ -112,11 +125,7 @@ class ClothInput(Bench):
 
     def _show(self, index):
         self._frame = index % len(self.frames)
-        points = self.key.points if hasattr(self.key, "points") else self.key.data
-        points.foreach_set("co", self.frames[self._frame].ravel())
-        self.key.id_data.update_tag()
-        self.src_mesh.update()
-        self.dg.update()
+        self.scene.frame_set(self._frame + 1)
 
     def next_frame(self):
         self._show(self._frame + 1)
