@@ -279,7 +279,7 @@ def main(argv=None):
     info = bc.machine_info()
     print(bc.command_line())
     print(f"\n{info['cpu']}, {info['cores']} cores; python {info['python']}, numpy {info['numpy']}, bpy {info['bpy']}; "
-          f"medians of {repeats} frames after one warm-up frame\n")
+          f"medians of {repeats} frames after one warm-up frame; load average {bc.load_average()} at the start\n")
     r = bench_collision(cloth, tris, repeats, gap=args.gap, folds=args.folds, every=args.every,
                         thickness=args.thickness)
     rows = []
@@ -311,6 +311,7 @@ def main(argv=None):
 - body query (BVHTree.find_nearest per point) on cloth vertices near the surface: {r['query_limited_us']:.2f} µs \
 with the resolver's distance limit, {r['query_unlimited_us']:.2f} µs without; the bare Python loop \
 {r['python_loop_us']:.3f} µs.""")
+    print(f"\nload average {bc.load_average()} at the end")
     print(f"\nchecks: every median over {repeats} timed frames, warm-up excluded: {r['samples_ok']}")
     return 0 if r["samples_ok"] else 1
 

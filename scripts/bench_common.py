@@ -168,6 +168,15 @@ def machine_info() -> dict:
     return info
 
 
+def load_average() -> str:
+    """The machine's 1-minute load average, printed at the start and the end of each benchmark (the
+    machine is shared: with 2 cores, a load above 2 means other work competed for them)."""
+    try:
+        return f"{os.getloadavg()[0]:.2f}"
+    except OSError:
+        return "n/a"
+
+
 def format_table(headers, rows, align=None) -> str:
     """A Markdown table; ``align`` is a string of 'l'/'r' per column (numbers right by default)."""
     rows = [[str(c) for c in r] for r in rows]

@@ -243,7 +243,7 @@ def main(argv=None):
     info = bc.machine_info()
     print(bc.command_line())
     print(f"\n{info['cpu']}, {info['cores']} cores; python {info['python']}, numpy {info['numpy']}, bpy {info['bpy']}; "
-          f"medians of {repeats} runs after one warm-up run\n")
+          f"medians of {repeats} runs after one warm-up run; load average {bc.load_average()} at the start\n")
     rows = []
     for n in sizes:
         rows += grid_rows(n, repeats, args.plain)
@@ -256,6 +256,7 @@ def main(argv=None):
           "Corrective Smooth (Simple, default mode) runs on the row's own input object; ms and 'ratio FS/CS' are\n"
           "medians; 'ratio of bests' divides the fastest runs of each (less exposed to a busy machine)")
     ok = all(r[-1] for r in rows)
+    print(f"\nload average {bc.load_average()} at the end")
     print(f"\nchecks: every median over {repeats} timed runs, warm-up excluded; Corrective Smooth recomputed and "
           f"changed each row's own input; the cloth input is the simulated frames: {ok}")
     if not args.no_collision:

@@ -428,7 +428,8 @@ def report(results, args):
         bc.command_line(),
         "",
         f"{info['cpu']}, {info['cores']} cores; {info['os']}; python {info['python']}, numpy {info['numpy']}, "
-        f"bpy {info['bpy']}; medians of {args.repeats} interleaved rounds",
+        f"bpy {info['bpy']}; medians of {args.repeats} interleaved rounds; load average {args.load_start} at the start, "
+        f"{bc.load_average()} at the end",
         "",
         "Like for like, ms per frame: FoldSmooth's uniform Laplacian against Corrective Smooth's Simple smoothing",
         "with Only Smooth on (plain smoothing, no deltas), the same iterations, factor / λ 0.5:",
@@ -487,6 +488,7 @@ def report(results, args):
 
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
+    args.load_start = bc.load_average()
     results = [run_size(n, args) for n in args.sizes]
     text, info, ok = report(results, args)
     print(text)
