@@ -43,6 +43,16 @@ def parse_sizes(text: str) -> list[int]:
     return sizes
 
 
+def command_line() -> str:
+    """The command that is running, as BENCHMARKS.md shows it above each table (indented code)."""
+    script = Path(sys.argv[0]).resolve()
+    try:
+        script = script.relative_to(ROOT)
+    except ValueError:
+        pass
+    return "    " + " ".join([".venv/bin/python", str(script), *sys.argv[1:]])
+
+
 # -- meshes --------------------------------------------------------------------------------------
 
 def grid_side(n_verts: int) -> int:
@@ -156,6 +166,15 @@ def machine_info() -> dict:
     except ImportError:
         info["bpy"] = "not available"
     return info
+
+
+def load_average() -> str:
+    """The machine's 1-minute load average, printed at the start and the end of each benchmark (the
+    machine is shared: with 2 cores, a load above 2 means other work competed for them)."""
+    try:
+        return f"{os.getloadavg()[0]:.2f}"
+    except OSError:
+        return "n/a"
 
 
 def format_table(headers, rows, align=None) -> str:
