@@ -14,10 +14,10 @@ bl_info = {
     "category": "Physics",
 }
 
-from . import handlers, ops_layers, props, ui
+from . import handlers, ops_bake, ops_layers, props, ui
 
 #: Blender-side modules, registered in this order and unregistered in reverse.
-_MODULES = (props, ops_layers, ui, handlers)
+_MODULES = (props, ops_layers, ops_bake, ui, handlers)
 
 
 def register():

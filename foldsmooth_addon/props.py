@@ -195,6 +195,28 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
                           description="Why the layer did not run on the last frame")
 
 
+class FOLDSMOOTH_PG_bake(bpy.types.PropertyGroup):
+    """Where and which frames the Bake operator writes (see ``bake.py``)."""
+
+    filepath: StringProperty(name="Cache File", subtype="FILE_PATH",
+                             description="The PC2 file the bake writes (empty: //foldsmooth/<output object>.pc2, "
+                             "next to the .blend)")
+    use_scene_range: BoolProperty(name="Scene Range", default=True,
+                                  description="Bake the scene's frame range (off: the range below)")
+    frame_start: IntProperty(name="Start", default=1, description="First frame to bake")
+    frame_end: IntProperty(name="End", default=250, description="Last frame to bake")
+    weights: BoolProperty(name="Bake Weights", default=False,
+                          description="Also write <file>.weights.pc2: per vertex x = fold weight, y = smoothing "
+                          "weight, z = collision weight")
+    is_baked: BoolProperty(name="Baked", get=lambda self: _is_baked(self),
+                           description="The output plays a bake through its Mesh Cache modifier")
+
+
+def _is_baked(bake_settings):
+    from . import bake  # imported when first read: bake.py pulls in the evaluation modules
+    return bake.is_baked(bake_settings.id_data.foldsmooth)
+
+
 class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
     """The FoldSmooth stack of a source object: layers evaluated top to bottom into the output."""
 
@@ -217,6 +239,7 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
     rest_object: PointerProperty(name="Rest Object", type=bpy.types.Object,
                                  poll=lambda self, obj: obj.type == "MESH",
                                  description="The rest shape when Rest is 'Object'")
+    bake: PointerProperty(type=FOLDSMOOTH_PG_bake)
 
     # -- status (read-only, not saved) ------------------------------------------------------------
     last_frame: IntProperty(name="Last Frame", get=lambda self: runtime.status(self.uid).frame,
@@ -234,7 +257,7 @@ def new_uid() -> str:
     return uuid.uuid4().hex
 
 
-classes = (FOLDSMOOTH_PG_layer, FOLDSMOOTH_PG_stack)
+classes = (FOLDSMOOTH_PG_layer, FOLDSMOOTH_PG_bake, FOLDSMOOTH_PG_stack)
 
 
 def register():

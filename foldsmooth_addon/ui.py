@@ -257,6 +257,30 @@ def _draw_collision(self, layout, source, layer):
         sub.prop(layer, name)
 
 
+def _draw_bake(self, context):
+    layout = self.layout
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    stack = _source(context).foldsmooth
+    settings = stack.bake
+    col = layout.column()
+    col.prop(settings, "filepath")
+    if not settings.filepath:
+        from .bake import default_path
+        col.label(text=f"Writes {default_path(stack)}", icon="FILE")
+    col.prop(settings, "use_scene_range")
+    sub = col.column(align=True)
+    sub.active = not settings.use_scene_range
+    sub.prop(settings, "frame_start")
+    sub.prop(settings, "frame_end")
+    col.prop(settings, "weights")
+    row = layout.row(align=True)
+    row.operator("foldsmooth.bake", icon="RENDER_ANIMATION", text="Bake Again" if settings.is_baked else "Bake")
+    row.operator("foldsmooth.bake_free", icon="TRASH")
+    if settings.is_baked:
+        layout.label(text="Baked: the output plays its cache (live is off)", icon="CHECKMARK")
+
+
 SUBPANELS = (
     ("detection", "Detection", _draw_detection),
     ("weights", "Weights & Temporal", _draw_weights),
@@ -287,6 +311,11 @@ def _panels():
         name = f"FOLDSMOOTH_PT_status{suffix}"
         out.append(type(name, (_Base, bpy.types.Panel), {
             **space, "bl_idname": name, "bl_label": "Last Frame", "bl_parent_id": parent, "draw": _draw_status,
+            "poll": classmethod(lambda cls, context: _source(context) is not None)}))
+        name = f"FOLDSMOOTH_PT_bake{suffix}"
+        out.append(type(name, (_Base, bpy.types.Panel), {
+            **space, "bl_idname": name, "bl_label": "Bake", "bl_parent_id": parent, "draw": _draw_bake,
+            "bl_options": {"DEFAULT_CLOSED"},
             "poll": classmethod(lambda cls, context: _source(context) is not None)}))
     return tuple(out)
 

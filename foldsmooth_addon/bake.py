@@ -1,0 +1,351 @@
+"""Baking stacks to PC2 point caches: the frames in order, the cache, then Mesh Cache playback.
+
+The Bake operator (modal, with progress and Esc) and the headless script both drive a
+:class:`Bake`: one ``step()`` per frame, evaluated through ``evaluate.evaluate_frame`` exactly as
+live playback does (so the bake holds what the artist saw, temporal state carried), the output's
+local positions streamed to a ``pointcache.Writer`` (a temporary file until the end: a cancelled
+or failed bake leaves the previous cache as it was). ``finish()`` moves the caches into place,
+gives each output a Mesh Cache modifier on its file and switches live off for those stacks.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import time
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from . import evaluate, runtime, settings
+from .core import pointcache
+from .mesh_io import read_positions
+
+MODIFIER = "FoldSmooth Bake"
+#: What a difference in the stabiliser's history may still be worth when a pre-roll ends (the
+#: score filter's memory a^k falls below it); see ``default_preroll``.
+FORGET = 0.01
+
+
+class BakeError(Exception):
+    """A bake cannot go on; the message says why (source, frame) in the artist's terms."""
+
+
+def file_name(output) -> str:
+    """``<output object>.pc2``, with the characters no file system takes in a name replaced."""
+    return re.sub(r'[/\\:*?"<>|\x00-\x1f]', "_", output.name) + ".pc2"
+
+
+def default_path(stack) -> str:
+    """The stack's cache file as the user set it (``//`` is the .blend's folder)."""
+    return stack.bake.filepath or "//foldsmooth/" + file_name(stack.output)
+
+
+def weights_path(path: str) -> str:
+    """The weights cache beside a positions cache: ``X.pc2`` -> ``X.weights.pc2``."""
+    root, ext = os.path.splitext(path)
+    return f"{root}.weights{ext or '.pc2'}"
+
+
+def absolute(path: str) -> str:
+    if path.startswith("//") and not bpy.data.filepath:
+        raise BakeError(f"the bake path {path} is relative to the .blend, which is not saved yet: "
+                        "save the file or set an absolute bake path")
+    return os.path.abspath(bpy.path.abspath(path))
+
+
+def frame_range(scene, stack) -> tuple[int, int]:
+    b = stack.bake
+    return (scene.frame_start, scene.frame_end) if b.use_scene_range else (b.frame_start, b.frame_end)
+
+
+def default_preroll(sources) -> int:
+    """Frames to evaluate before a chunk's first so the temporal stabiliser forgets where it began:
+    the score filter's memory a^k falls below ``FORGET`` (k = ln FORGET / ln a), the previous
+    weights' (temporal blend b) likewise, then the weight step s needs ceil(1 / s) frames to follow.
+    The presets (a = 0.85, s = 0.25): 29 + 4 = 33 frames. 0 when nothing is carried."""
+    frames = 0
+    for source in sources:
+        for layer in source.foldsmooth.layers:
+            if not layer.enabled or layer.target == "ALL":
+                continue
+            k = 0
+            for a in (layer.score_blend, layer.temporal_blend):
+                if a > 0:
+                    k = max(k, math.ceil(math.log(FORGET) / math.log(a)))
+            if layer.weight_step < 1:
+                k += math.ceil(1 / layer.weight_step - 1e-9)
+            frames = max(frames, k)
+    return frames
+
+
+def _coverage(w_f) -> float:
+    return float(np.mean(w_f)) if w_f is not None and len(w_f) else 0.0
+
+
+def layer_figures(stats: dict, result) -> dict:
+    """One layer's figures for the report (ms per stage, counts, penetration, fold coverage)."""
+    col = stats.get("collision")
+    return {
+        "layer": stats["layer"],
+        "ms": {k[:-3]: round(stats[k], 3) for k in ("detection_ms", "weights_ms", "smoothing_ms", "collision_ms")},
+        "seeds": stats["seeds"], "smoothed": stats["smoothed"],
+        "pushed": col["pushed"] if col else 0,
+        "max_penetration_before": col["max_depth_before"] if col else None,
+        "max_penetration_after": col["max_depth_after"] if col else None,
+        "inside_after": col.get("inside_after", 0) if col else None,
+        "fold_coverage": round(_coverage(result.w_f), 6),
+    }
+
+
+@dataclass
+class _Job:
+    source_name: str
+    output_name: str
+    path: str
+    writer: pointcache.Writer
+    weights: pointcache.Writer | None = None
+    frames: list = field(default_factory=list)  # per written frame: the report's record
+
+
+class Bake:
+    """A bake of ``sources`` over frames ``start..end`` into ``paths`` (absolute, one per source),
+    stepped one frame at a time. ``preroll`` frames before ``start`` (not before the scene's first
+    frame) are evaluated, not written."""
+
+    def __init__(self, scene, sources, start: int, end: int, paths, preroll: int | None = None,
+                 bake_weights: bool = False):
+        if start > end:
+            raise BakeError(f"inverted frame range {start}-{end}: the start must not be after the end")
+        if not sources:
+            raise BakeError("no stack to bake")
+        self.scene = scene
+        self.start, self.end = int(start), int(end)
+        self.preroll = default_preroll(sources) if preroll is None else int(preroll)
+        first = max(self.start - self.preroll, min(scene.frame_start, self.start))
+        self.frames = list(range(first, self.end + 1))
+        self.index = 0
+        self.jobs: list[_Job] = []
+        self._live = {}
+        for source in sources:
+            self._check(source)
+        try:
+            for source, path in zip(sources, paths):
+                stack = source.foldsmooth
+                n = len(stack.output.data.vertices)
+                folder = os.path.dirname(path)
+                try:
+                    os.makedirs(folder, exist_ok=True)
+                except OSError as exc:
+                    raise BakeError(f"cannot create the bake folder {folder}: {exc.strerror or exc}") from None
+                try:
+                    writer = pointcache.Writer(path, n, start=self.start)
+                    job = _Job(source.name, stack.output.name, path, writer)
+                    self.jobs.append(job)
+                    if bake_weights:
+                        job.weights = pointcache.Writer(weights_path(path), n, start=self.start)
+                except OSError as exc:
+                    raise BakeError(f"cannot write {path}: {exc.strerror or exc}") from None
+        except BaseException:
+            self.abort()
+            raise
+        for source in sources:  # the bake evaluates them itself: the handler must not as well
+            stack = source.foldsmooth
+            self._live[source.name] = stack.live
+            stack.live = False  # (its update forgets the runtime state: the bake starts afresh)
+            runtime.forget(stack.uid)
+
+    @staticmethod
+    def _check(source):
+        stack = source.foldsmooth
+        if not stack.uid:
+            raise BakeError(f"'{source.name}' has no FoldSmooth stack")
+        if stack.output is None:
+            raise BakeError(f"'{source.name}': the stack has no output object")
+        if not any(layer.enabled for layer in stack.layers):
+            raise BakeError(f"'{source.name}': the stack has no enabled layer")
+
+    @property
+    def total(self) -> int:
+        return len(self.frames)
+
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.frames)
+
+    @property
+    def frame(self) -> int:
+        return self.frames[min(self.index, len(self.frames) - 1)]
+
+    def step(self) -> dict:
+        """Evaluate the next frame of every stack; written frames go to the caches. Returns the
+        frame's record: frame, written, ms, and per stack its layers' figures."""
+        frame = self.frames[self.index]
+        t0 = time.perf_counter()
+        self.scene.frame_set(frame)
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        written = frame >= self.start
+        record = {"frame": frame, "written": written, "stacks": []}
+        for job in self.jobs:
+            source = bpy.data.objects.get(job.source_name)
+            if source is None:
+                raise BakeError(f"'{job.source_name}' was deleted during the bake")
+            t = time.perf_counter()
+            try:
+                result = evaluate.evaluate_frame(self.scene, depsgraph, source, frame)
+            except evaluate.StackError as exc:
+                raise BakeError(f"'{source.name}' frame {frame}: {exc}") from None
+            if result is None:
+                raise BakeError(f"'{source.name}' frame {frame}: no layer could run "
+                                f"({'; '.join(l.error for l in source.foldsmooth.layers if l.error)})")
+            output = source.foldsmooth.output
+            positions = read_positions(output.data)  # what evaluate_frame wrote: the live result
+            figures = [layer_figures(res.stats, res) for res in result.layers if res is not None]
+            stack_record = {"source": source.name, "ms": round((time.perf_counter() - t) * 1e3, 3),
+                            "io_ms": {k: round(v, 3) for k, v in runtime.status(source.foldsmooth.uid).io_ms.items()},
+                            "layers": figures}
+            if written:
+                job.writer.add(positions)
+                if job.weights is not None:
+                    job.weights.add(_weights(result, len(positions)))
+                job.frames.append(stack_record)
+            record["stacks"].append(stack_record)
+        record["ms"] = round((time.perf_counter() - t0) * 1e3, 3)
+        self.index += 1
+        return record
+
+    def finish(self) -> None:
+        """Move the caches into place, play them back with Mesh Cache, leave live off."""
+        try:
+            for job in self.jobs:
+                job.writer.close()
+                if job.weights is not None:
+                    job.weights.close()
+        except BaseException:
+            self.abort()
+            raise
+        for job in self.jobs:
+            source = bpy.data.objects[job.source_name]
+            use_cache(source.foldsmooth.output, job.path, self.start)
+            self._live.pop(job.source_name, None)
+        self._live.clear()
+
+    def abort(self) -> None:
+        """Drop every temporary cache (previous caches stay) and give the stacks live back."""
+        for job in self.jobs:
+            job.writer.abort()
+            if job.weights is not None:
+                job.weights.abort()
+        for name, live in self._live.items():
+            source = bpy.data.objects.get(name)
+            if source is not None:
+                source.foldsmooth.live = live
+        self._live.clear()
+
+
+def _weights(result, n: int) -> np.ndarray:
+    """x = fold weight w_f, y = smoothing weight w_s, z = collision weight (over the layers: the
+    largest of each, as the collision group)."""
+    out = np.zeros((n, 3), np.float32)
+    for res in result.layers:
+        if res is None:
+            continue
+        np.maximum(out[:, 0], res.w_f, out=out[:, 0])
+        np.maximum(out[:, 1], res.w_s, out=out[:, 1])
+        if res.w_c is not None:
+            np.maximum(out[:, 2], res.w_c, out=out[:, 2])
+    return out
+
+
+def use_cache(output, path: str, start: int) -> None:
+    """Give ``output`` (or update) the Mesh Cache modifier that plays ``path`` from ``start``:
+    scene frame F reads sample F - start; relative to the .blend when it is saved."""
+    mod = output.modifiers.get(MODIFIER)
+    if mod is None or mod.type != "MESH_CACHE":
+        mod = output.modifiers.new(MODIFIER, "MESH_CACHE")
+        if hasattr(output.modifiers, "move"):  # first, under any modifier the artist added (4.x)
+            output.modifiers.move(len(output.modifiers) - 1, 0)
+    mod.cache_format = "PC2"
+    mod.filepath = bpy.path.relpath(path) if bpy.data.filepath else path
+    mod.play_mode = "SCENE"
+    mod.time_mode = "FRAME"
+    mod.frame_start = start
+    mod.frame_scale = 1.0
+
+
+def free(source) -> bool:
+    """Remove the bake's Mesh Cache modifier and turn live back on (the file stays on disk)."""
+    stack = source.foldsmooth
+    output = stack.output
+    mod = output.modifiers.get(MODIFIER) if output is not None else None
+    if mod is not None:
+        output.modifiers.remove(mod)
+    stack.live = True
+    return mod is not None
+
+
+def is_baked(stack) -> bool:
+    return stack.output is not None and stack.output.modifiers.get(MODIFIER) is not None
+
+
+def bake_stacks(scene, sources, start: int, end: int, paths, progress=None, preroll: int | None = None,
+                bake_weights: bool = False) -> Bake:
+    """Bake every frame at once (no interface: scripts, the operator's EXEC). ``progress(bake,
+    record)`` after each frame. Restores the scene's frame; aborts cleanly on any exception."""
+    current = scene.frame_current
+    bake = Bake(scene, sources, start, end, paths, preroll, bake_weights)
+    try:
+        while not bake.done:
+            record = bake.step()
+            if progress is not None:
+                progress(bake, record)
+        bake.finish()
+    except BaseException:
+        bake.abort()
+        raise
+    finally:
+        scene.frame_set(current)
+    return bake
+
+
+def set_layer_value(scene, layer, name: str, text: str) -> None:
+    """Set one layer property from text as ``--set`` takes it: lengths in scene units, angles in
+    degrees (the scene's rotation unit), enums by identifier, booleans true/false/1/0. A value
+    outside the property's hard limits raises (Blender would clamp it silently)."""
+    if name not in settings.NAMES:
+        raise ValueError(f"unknown setting {name!r}; valid names: {', '.join(settings.NAMES)}")
+    prop = layer.bl_rna.properties[name]
+    text = text.strip()
+    if prop.type == "BOOLEAN":
+        value = {"true": True, "1": True, "yes": True, "on": True,
+                 "false": False, "0": False, "no": False, "off": False}.get(text.lower())
+        if value is None:
+            raise ValueError(f"{name}: {text!r} is not a boolean (true/false/1/0)")
+    elif prop.type == "ENUM":
+        items = [item.identifier for item in prop.enum_items]
+        if text not in items:
+            raise ValueError(f"{name}: {text!r} is not one of {', '.join(items)}")
+        value = text
+    elif prop.type == "STRING":
+        value = text
+    else:
+        try:
+            number = int(text) if prop.type == "INT" else float(text)
+        except ValueError:
+            raise ValueError(f"{name}: {text!r} is not {'a whole number' if prop.type == 'INT' else 'a number'}") from None
+        if not math.isfinite(number):
+            raise ValueError(f"{name}: {text!r} is not a finite number")
+        scale = 1.0  # shown value per stored value
+        if prop.type == "FLOAT" and prop.subtype == "ANGLE" and scene.unit_settings.system_rotation == "DEGREES":
+            scale = math.degrees(1.0)
+        elif prop.type == "FLOAT" and prop.unit == "LENGTH" and scene.unit_settings.system != "NONE":
+            scale = scene.unit_settings.scale_length
+        if scale != 1.0:
+            number = number / scale
+        low, high = prop.hard_min, prop.hard_max
+        if not low <= number <= high:
+            raise ValueError(f"{name}: {text} is out of range ({low * scale:g} to {high * scale:g})")
+        value = number
+    setattr(layer, name, value)
