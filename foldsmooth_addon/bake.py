@@ -126,6 +126,7 @@ class Bake:
         self.preroll = default_preroll(sources) if preroll is None else int(preroll)
         first = max(self.start - self.preroll, min(scene.frame_start, self.start))
         self.frames = list(range(first, self.end + 1))
+        self.prerolled = self.start - first  # frames evaluated before the first written one
         self.index = 0
         self.jobs: list[_Job] = []
         self._live = {}

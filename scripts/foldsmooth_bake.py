@@ -33,7 +33,8 @@ INSIDE_BLENDER = bool(getattr(getattr(sys.modules.get("bpy"), "app", None), "bin
 _RANGE = re.compile(r"^\s*(-?\d+)\s*-\s*(-?\d+)\s*$")
 _SETTING = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
 #: Options that only a bake uses (so --merge refuses them rather than ignoring them).
-_BAKE_ONLY = ("blend", "objects", "frames", "report", "save", "setup", "preset", "body", "settings", "preroll")
+_BAKE_ONLY = ("blend", "objects", "frames", "report", "save", "setup", "preset", "body", "settings", "preroll",
+              "weights")
 
 
 class UsageError(ValueError):
@@ -103,7 +104,10 @@ def parser() -> argparse.ArgumentParser:
     bake.add_argument("--set", dest="settings", metavar="NAME=VALUE", type=setting, action="append", default=[],
                       help="set a layer property by its documented name, in scene units / degrees (repeatable)")
     bake.add_argument("--preroll", metavar="N", type=count(0),
-                      help="evaluate N frames before the first (not written) so temporal state settles")
+                      help="evaluate N frames before the first (not written) so temporal state settles "
+                      "(default: enough for the layers' temporal settings to forget, 33 for the presets)")
+    bake.add_argument("--weights", action="store_true",
+                      help="also write <output object>.weights.pc2 (x = fold, y = smoothing, z = collision weight)")
     farm = p.add_argument_group("farm")
     farm.add_argument("--plan", metavar="START-END", type=frame_range,
                       help="print the shell commands of a chunked bake of these frames, then the merge")
@@ -211,6 +215,8 @@ def _passed_on(args) -> list[str]:
         out += ["--set", f"{name}={value}"]
     if args.preroll is not None:
         out += ["--preroll", str(args.preroll)]
+    if args.weights:
+        out.append("--weights")
     return out
 
 
@@ -238,11 +244,183 @@ def plan(args) -> list[list[str]]:
     return commands
 
 
+def _addon():
+    """The add-on's bake module: the enabled add-on (installed extension or legacy), else the
+    checkout this script belongs to, enabled for this run."""
+    import bpy
+    op = getattr(bpy.types, "FOLDSMOOTH_OT_bake", None)
+    if op is None:
+        import addon_utils
+        if str(ROOT) not in sys.path:
+            sys.path.insert(0, str(ROOT))
+        if addon_utils.enable("foldsmooth_addon", default_set=False) is None:
+            raise UsageError(f"the FoldSmooth add-on could not be enabled from {ROOT / 'foldsmooth_addon'}")
+        op = bpy.types.FOLDSMOOTH_OT_bake
+    package = sys.modules[op.__module__].__name__.rsplit(".", 1)[0]
+    return importlib.import_module(package + ".bake"), sys.modules[package]
+
+
+def _setup(bpy, args, fsbake):
+    """A new stack on --setup SOURCE with the --preset layer and the --body bodies."""
+    source = bpy.data.objects.get(args.setup)
+    if source is None:
+        raise UsageError(f"--setup: no object named {args.setup!r} in {bpy.data.filepath or 'the file'}")
+    if source.foldsmooth.uid:
+        raise UsageError(f"--setup: {args.setup!r} already has a FoldSmooth stack (bake it without --setup)")
+    presets = importlib.import_module(fsbake.__name__.rsplit(".", 1)[0] + ".core.presets").PRESETS
+    if args.preset not in presets:
+        raise UsageError(f"--preset: unknown preset {args.preset!r}; choose one of {', '.join(presets)}")
+    bodies = []
+    for name in args.body or []:
+        found = bpy.data.objects.get(name) or bpy.data.collections.get(name)
+        if found is None:
+            raise UsageError(f"--body: no object or collection named {name!r}")
+        bodies.append(found)
+    bpy.context.view_layer.objects.active = source
+    if bpy.ops.foldsmooth.stack_add.poll() is False:
+        raise UsageError(f"--setup: {args.setup!r} cannot carry a stack (not a mesh with faces?)")
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset=args.preset)
+    stack = source.foldsmooth
+    if len(bodies) == 1 and isinstance(bodies[0], bpy.types.Object):
+        stack.body = bodies[0]
+    elif len(bodies) == 1:
+        stack.body_collection = bodies[0]
+    elif bodies:
+        group = bpy.data.collections.new("FoldSmooth Bodies")
+        for b in bodies:
+            (group.objects if isinstance(b, bpy.types.Object) else group.children).link(b)
+        stack.body_collection = group
+    return source
+
+
+def _stacks(bpy, args):
+    """The source objects to bake: --objects, or every stack in the file."""
+    if args.objects:
+        sources = []
+        for name in args.objects:
+            obj = bpy.data.objects.get(name)
+            if obj is None:
+                raise UsageError(f"--objects: no object named {name!r} in {bpy.data.filepath or 'the file'}")
+            if not obj.foldsmooth.uid:
+                raise UsageError(f"--objects: {name!r} has no FoldSmooth stack (add one, or use --setup)")
+            sources.append(obj)
+        return sources
+    sources = [obj for obj in bpy.data.objects if obj.foldsmooth.uid]
+    if not sources:
+        raise UsageError(f"no FoldSmooth stack in {bpy.data.filepath or 'the file'} (use --setup SOURCE --preset NAME)")
+    return sources
+
+
+def _apply_settings(bpy, args, fsbake, sources):
+    """--set NAME=VALUE on every layer of the stacks baked, in the order given."""
+    for name, value in args.settings:
+        for source in sources:
+            for layer in source.foldsmooth.layers:
+                try:
+                    fsbake.set_layer_value(bpy.context.scene, layer, name, value)
+                except ValueError as exc:
+                    raise UsageError(f"--set {name}={value}: {exc}") from None
+
+
+def _print_frame(bake_job, record):
+    if not record["written"]:
+        return
+    for stack in record["stacks"]:
+        layers = stack["layers"]
+        print(f"frame {record['frame']} {stack['source']}: {stack['ms']:.1f} ms, seeds "
+              f"{sum(l['seeds'] for l in layers)}, pushed {sum(l['pushed'] for l in layers)}", flush=True)
+
+
+def _totals(frames) -> dict:
+    ms = [f["ms"] for f in frames]
+    layers = [l for f in frames for l in f["layers"]]
+    after = [l["max_penetration_after"] for l in layers if l["max_penetration_after"] is not None]
+    return {"frames": len(frames), "ms": round(sum(ms), 3), "ms_per_frame": round(sum(ms) / max(1, len(ms)), 3),
+            "seeds": sum(l["seeds"] for l in layers), "smoothed": sum(l["smoothed"] for l in layers),
+            "pushed": sum(l["pushed"] for l in layers),
+            "inside_after": sum(l["inside_after"] or 0 for l in layers),
+            "max_penetration_after": max(after) if after else None}
+
+
+def _report(bpy, fsbake, package, job, path):
+    import json
+
+    import numpy as np
+    stacks = [{"source": j.source_name, "output": j.output_name, "file": j.path,
+               "weights_file": j.weights.path if j.weights is not None else None,
+               "frames": [dict(f, frame=job.start + k) for k, f in enumerate(j.frames)],
+               "totals": _totals(j.frames)} for j in job.jobs]
+    report = {"foldsmooth": _version(package), "blender": bpy.app.version_string, "numpy": np.__version__,
+              "blend": bpy.data.filepath, "frames": [job.start, job.end], "preroll": job.preroll,
+              "prerolled_frames": job.prerolled,
+              "stacks": stacks, "totals": _totals([f for s in stacks for f in s["frames"]])}
+    tmp = f"{path}.{os.getpid()}.tmp"
+    try:
+        with open(tmp, "w") as f:
+            json.dump(report, f, indent=1)
+        os.replace(tmp, path)
+    except OSError as exc:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise UsageError(f"--report: cannot write {path}: {exc.strerror or exc}") from None
+
+
+def _version(package) -> str:
+    """The manifest's version (an extension), else bl_info's (legacy add-on)."""
+    import tomllib
+    for manifest in (Path(package.__file__).parent / "blender_manifest.toml", ROOT / "blender_manifest.toml"):
+        if manifest.is_file():
+            return tomllib.loads(manifest.read_text())["version"]
+    return ".".join(map(str, package.bl_info["version"]))
+
+
 def bake(args):
     """Open the file (unless already open), set up a stack if asked, apply --set, bake each stack's
-    frames in order to <output>/<output object>.pc2, report, save. Filled in with the add-on's API."""
-    raise UsageError("baking is not available yet: this FoldSmooth build has no Blender-side bake "
-                     "(--plan and --merge work)")
+    frames in order to <output>/<output object>.pc2, report, save."""
+    import bpy
+    if args.blend:
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
+    fsbake, package = _addon()
+    scene = bpy.context.scene
+    sources = [_setup(bpy, args, fsbake)] if args.setup else []
+    if args.objects or not sources:
+        sources += [s for s in _stacks(bpy, args) if s not in sources]
+    _apply_settings(bpy, args, fsbake, sources)
+    start, end = args.frames or (scene.frame_start, scene.frame_end)
+    if start > end:
+        raise UsageError(f"the scene's frame range {start}-{end} is inverted: give --frames START-END")
+    if args.output:
+        folder = os.path.abspath(args.output)
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"--output: cannot create the folder {folder}: {exc.strerror or exc}") from None
+        paths = [os.path.join(folder, fsbake.file_name(s.foldsmooth.output)) for s in sources]
+    else:
+        paths = [fsbake.absolute(fsbake.default_path(s.foldsmooth)) for s in sources]
+    if len(set(paths)) != len(paths):
+        raise UsageError("two stacks would write the same cache file: rename an output object")
+    if args.report:  # unwritable: say so before baking, not after
+        probe = f"{os.path.abspath(args.report)}.{os.getpid()}.tmp"
+        try:
+            open(probe, "x").close()
+            os.unlink(probe)
+        except OSError as exc:
+            raise UsageError(f"--report: cannot write {args.report}: {exc.strerror or exc}") from None
+    names = ", ".join(s.name for s in sources)
+    print(f"baking {names}: frames {start}-{end} into {', '.join(paths)}", flush=True)
+    try:
+        job = fsbake.bake_stacks(scene, sources, start, end, paths, progress=_print_frame, preroll=args.preroll,
+                                 bake_weights=args.weights)
+    except fsbake.BakeError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"baked {len(job.jobs)} stack(s), frames {start}-{end} (pre-rolled {job.prerolled} of {job.preroll})", flush=True)
+    if args.report:
+        _report(bpy, fsbake, package, job, args.report)
+    if args.save:
+        bpy.ops.wm.save_mainfile()
+        print(f"saved {bpy.data.filepath}", flush=True)
 
 
 def main(argv: list[str]) -> int:

@@ -1,0 +1,358 @@
+"""Baking a stack on a real cloth simulation: the operator and the headless script (bpy module)
+write PC2 caches whose frames equal the live results, Mesh Cache plays them back exactly, a
+cancelled bake leaves the previous cache alone, and farm chunks merge into the single bake."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from addon_fixtures import FRAMES, attribute_values, local_positions
+
+bpy = pytest.importorskip("bpy")
+
+from foldsmooth_addon.core import pointcache as pc  # noqa: E402
+from foldsmooth_addon import settings  # noqa: E402  (the table only; values go through the add-on)
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "foldsmooth_bake.py"
+OUTPUT = "Cloth FoldSmooth"
+WEIGHT_ATTRIBUTES = ("fs_smooth_small_folds_fold", "fs_smooth_small_folds_smooth", "fs_collision")
+
+
+def _open(path):
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return bpy.context.scene, bpy.data.objects["Cloth"], bpy.data.objects["Body"]
+
+
+@pytest.fixture(scope="module")
+def live(addon, cloth_blend, tmp_path_factory):
+    """A stack (smooth-small-folds, the sphere as body) played live over the whole range: the
+    output's local positions and fold weights of every frame, and the .blend saved with it."""
+    scene, cloth, body = _open(cloth_blend)
+    scene.frame_set(FRAMES[0])
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    cloth.foldsmooth.body = body
+    body.scale = (1.05, 1.05, 1.05)  # the cached cloth now dips into it: collision pushes
+    out = cloth.foldsmooth.output
+    positions, weights = [], []
+    for frame in range(FRAMES[0], FRAMES[1] + 1):
+        scene.frame_set(frame)
+        assert cloth.foldsmooth.last_error == ""
+        positions.append(local_positions(out.data).copy())
+        weights.append([attribute_values(out.data, name) for name in WEIGHT_ATTRIBUTES])
+    path = tmp_path_factory.mktemp("bake") / "stack.blend"
+    scene.frame_set(FRAMES[0])
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    weights = np.array(weights).transpose(0, 2, 1)  # (frames, vertices, fold / smooth / collision)
+    return {"blend": path, "positions": np.array(positions), "weights": weights, "folds": weights[:, :, 0]}
+
+
+def _evaluated_local(obj, frame):
+    bpy.context.scene.frame_set(frame)
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    return local_positions(ev.data)
+
+
+def run(*args):
+    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True,
+                          timeout=600)
+
+
+def one_error_line(out, *fragments):
+    lines = out.stderr.strip().splitlines()
+    errors = [line for line in lines if line.startswith("foldsmooth_bake: error: ")]
+    assert out.returncode == 2 and len(errors) == 1 and "Traceback" not in out.stderr, (
+        out.returncode, out.stdout[-2000:], out.stderr[-2000:])
+    for fragment in fragments:
+        assert fragment in errors[0], errors[0]
+    return errors[0]
+
+
+def test_operator_bake_equals_live_and_mesh_cache_plays_it(live, tmp_path):
+    scene, cloth, _ = _open(live["blend"])
+    stack = cloth.foldsmooth
+    assert stack.live and not stack.bake.is_baked
+    stack.bake.filepath = str(tmp_path / "cloth.pc2")
+    stack.bake.weights = True
+    bpy.context.view_layer.objects.active = cloth
+    scene.frame_set(7)
+    assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
+    assert scene.frame_current == 7
+    header, data = pc.read(tmp_path / "cloth.pc2")
+    assert (header.start, header.samples, header.points) == (FRAMES[0], FRAMES[1] - FRAMES[0] + 1, 2304)
+    np.testing.assert_array_equal(data, live["positions"])  # frame by frame, bit for bit
+    _, weights = pc.read(tmp_path / "cloth.weights.pc2")
+    np.testing.assert_array_equal(weights, live["weights"])  # x, y, z: the fold, smoothing, collision weights
+    assert weights[:, :, 0].max() == 1.0 and weights[:, :, 1].min() == 0.0 and weights[:, :, 2].max() == 1.0
+    assert not stack.live and stack.bake.is_baked
+    out = stack.output
+    mod = out.modifiers["FoldSmooth Bake"]
+    assert (mod.type, mod.cache_format, mod.play_mode, mod.time_mode, mod.frame_start, mod.frame_scale) == (
+        "MESH_CACHE", "PC2", "SCENE", "FRAME", FRAMES[0], 1.0)
+    for k, frame in enumerate(range(FRAMES[0], FRAMES[1] + 1)):
+        np.testing.assert_array_equal(_evaluated_local(out, frame), live["positions"][k])
+    before = local_positions(out.data).copy()
+    scene.frame_set(3)  # live is off: the handler no longer writes the output
+    np.testing.assert_array_equal(local_positions(out.data), before)
+
+    assert bpy.ops.foldsmooth.bake_free() == {"FINISHED"}
+    assert stack.live and not stack.bake.is_baked and "FoldSmooth Bake" not in out.modifiers
+    scene.frame_set(4)
+    assert stack.last_frame == 4 and stack.last_error == ""
+    assert (tmp_path / "cloth.pc2").exists()  # freeing keeps the file
+
+
+def test_default_path_is_next_to_the_blend_and_a_rebake_updates_the_modifier(live, tmp_path):
+    blend = tmp_path / "shot.blend"
+    _open(live["blend"])
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    scene.frame_end = 6
+    assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
+    path = tmp_path / "foldsmooth" / f"{OUTPUT}.pc2"
+    assert pc.read_header(path).samples == 6
+    out = cloth.foldsmooth.output
+    assert out.modifiers["FoldSmooth Bake"].filepath == f"//foldsmooth/{OUTPUT}.pc2"
+    stack = cloth.foldsmooth
+    stack.bake.use_scene_range = False
+    stack.bake.frame_start, stack.bake.frame_end = 4, 9
+    assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
+    header = pc.read_header(path)
+    assert (header.start, header.samples) == (4, 6)
+    assert [m.name for m in out.modifiers] == ["FoldSmooth Bake"] and out.modifiers[0].frame_start == 4
+    np.testing.assert_array_equal(_evaluated_local(out, 9), pc.read_frame(path, 9))
+
+
+def test_unsaved_file_asks_for_a_path(live):
+    _open(live["blend"])
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=5, y_subdivisions=5)
+    assert bpy.ops.foldsmooth.stack_add(preset="smooth-all") == {"FINISHED"}
+    with pytest.raises(RuntimeError, match="not saved yet: save the file or set an absolute bake path"):
+        bpy.ops.foldsmooth.bake()
+
+
+def test_cancelled_bake_leaves_the_previous_cache_and_live(live, tmp_path):
+    """What Esc does in the modal bake: ``Bake.abort()`` after some frames."""
+    scene, cloth, _ = _open(live["blend"])
+    fsbake = sys.modules[type(cloth.foldsmooth).__module__.rsplit(".", 1)[0] + ".bake"]
+    target = tmp_path / "cloth.pc2"
+    target.write_bytes(b"the previous bake")
+    job = fsbake.Bake(scene, [cloth], 1, 30, [str(target)])
+    assert not cloth.foldsmooth.live  # the bake evaluates the stack itself meanwhile
+    for _ in range(5):
+        job.step()
+    assert len(os.listdir(tmp_path)) == 2  # the cache and its hidden temporary file
+    job.abort()
+    assert target.read_bytes() == b"the previous bake" and os.listdir(tmp_path) == ["cloth.pc2"]
+    assert cloth.foldsmooth.live and "FoldSmooth Bake" not in cloth.foldsmooth.output.modifiers
+
+
+def test_script_with_the_bpy_module_equals_live(live, tmp_path):
+    out = run("--blend", live["blend"], "--output", tmp_path / "caches", "--report", tmp_path / "report.json")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    _, data = pc.read(tmp_path / "caches" / f"{OUTPUT}.pc2")
+    np.testing.assert_array_equal(data, live["positions"])
+    progress = [line for line in out.stdout.splitlines() if line.startswith("frame ")]
+    assert len(progress) == 30 and progress[-1].startswith("frame 30 Cloth: ") and ", pushed " in progress[-1]
+
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["foldsmooth"] == "0.1.0" and report["blender"] == bpy.app.version_string
+    assert report["numpy"] == np.__version__ and report["frames"] == [1, 30]
+    (stack,) = report["stacks"]
+    assert stack["source"] == "Cloth" and stack["output"] == OUTPUT and len(stack["frames"]) == 30
+    frames = stack["frames"]
+    assert [f["frame"] for f in frames] == list(range(1, 31))
+    layer = frames[-1]["layers"][0]
+    assert set(layer["ms"]) == {"detection", "weights", "smoothing", "collision"}
+    assert layer["max_penetration_after"] == 0.0 and layer["inside_after"] == 0
+    assert max(f["layers"][0]["max_penetration_before"] for f in frames) > 0
+    assert sum(f["layers"][0]["pushed"] for f in frames) == stack["totals"]["pushed"] > 0
+    for k, f in enumerate(frames):  # fold coverage is the mean fold weight of the frame
+        assert f["layers"][0]["fold_coverage"] == pytest.approx(live["folds"][k].mean(), abs=1e-6)
+        assert f["layers"][0]["seeds"] >= 0 and f["layers"][0]["smoothed"] > 0
+    assert report["totals"]["frames"] == 30
+
+
+def test_setup_set_and_save_through_the_script(cloth_blend, tmp_path):
+    blend = tmp_path / "shot.blend"
+    blend.write_bytes(cloth_blend.read_bytes())
+    out = run("--blend", blend, "--setup", "Cloth", "--preset", "smooth-big-folds", "--body", "Body",
+              "--set", "fold_size=0.3", "--set", "smooth_iterations=20", "--set", "ang_max=30",
+              "--set", "boundary=PINNED", "--set", "hysteresis=false", "--frames", "3-6",
+              "--output", tmp_path / "out", "--save")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert pc.read_header(tmp_path / "out" / f"{OUTPUT}.pc2").samples == 4
+    _, cloth, body = _open(blend)
+    layer = cloth.foldsmooth.layers[0]
+    assert layer.preset == "smooth-big-folds" and cloth.foldsmooth.body == body
+    assert layer.fold_size == pytest.approx(0.3) and layer.smooth_iterations == 20
+    assert layer.ang_max == pytest.approx(np.radians(30)) and layer.boundary == "PINNED" and not layer.hysteresis
+    assert layer.smooth_width == pytest.approx(2.5 * 0.3)  # re-derived from the fold size, as the panel does
+    assert not cloth.foldsmooth.live and cloth.foldsmooth.output.modifiers["FoldSmooth Bake"].frame_start == 3
+
+
+def test_several_bodies_go_into_one_collection(cloth_blend, tmp_path):
+    blend = tmp_path / "shot.blend"
+    _open(cloth_blend)
+    bpy.ops.mesh.primitive_cube_add(size=0.2, location=(0, 0, -2))
+    bpy.context.object.name = "Prop"
+    props = bpy.data.collections.new("Props")
+    bpy.context.scene.collection.children.link(props)
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    out = run("--blend", blend, "--setup", "Cloth", "--preset", "smooth-all", "--body", "Body,Props,Prop",
+              "--frames", "1-2", "--output", tmp_path / "out", "--save")
+    assert out.returncode == 0, out.stderr[-3000:]
+    _, cloth, _ = _open(blend)
+    group = cloth.foldsmooth.body_collection
+    assert group.name == "FoldSmooth Bodies" and cloth.foldsmooth.body is None
+    assert {o.name for o in group.objects} == {"Body", "Prop"} and [c.name for c in group.children] == ["Props"]
+
+
+def _other_value(layer, name, scene):
+    """A valid value for ``name`` other than the layer's, as --set text and as the stored value."""
+    prop = layer.bl_rna.properties[name]
+    current = getattr(layer, name)
+    if prop.type == "BOOLEAN":
+        return ("false", False) if current else ("true", True)
+    if prop.type == "ENUM":
+        other = next(i.identifier for i in prop.enum_items if i.identifier != current)
+        return other, other
+    if prop.type == "STRING":
+        return "Renamed Layer" if name == "name" else "Some Group", "Renamed Layer" if name == "name" else "Some Group"
+    if prop.type == "INT":
+        value = current + 1 if current + 1 <= prop.hard_max else current - 1
+        return str(value), value
+    low, high = prop.hard_min, min(prop.hard_max, 10.0)
+    value = low + 0.37 * (high - low)
+    if prop.subtype == "ANGLE":
+        return repr(np.degrees(value)), value
+    return repr(value), value
+
+
+def test_set_round_trips_every_documented_name(live):
+    scene, cloth, _ = _open(live["blend"])
+    fsbake = sys.modules[type(cloth.foldsmooth).__module__.rsplit(".", 1)[0] + ".bake"]
+    layer = cloth.foldsmooth.layers[0]
+    layer.preset = ""  # no re-derivation: every name is checked on its own
+    for name in settings.NAMES:
+        text, value = _other_value(layer, name, scene)
+        fsbake.set_layer_value(scene, layer, name, text)
+        got = getattr(layer, name)
+        assert got == pytest.approx(value, rel=1e-6) if isinstance(value, float) else got == value, name
+    scene.unit_settings.scale_length = 0.01  # a scene in centimetres: lengths are given in its units
+    fsbake.set_layer_value(scene, layer, "thickness", "0.4")
+    assert layer.thickness == pytest.approx(40.0)
+
+
+@pytest.mark.parametrize("setting, fragments", [
+    ("fold_sise=0.3", ["unknown setting 'fold_sise'; valid names: name, enabled, target,", "fold_size"]),
+    ("smooth_iterations=0", ["smooth_iterations: 0 is out of range (1 to 10000)"]),
+    ("ang_max=200", ["ang_max: 200 is out of range (0 to 180)"]),
+    ("factor=1.5", ["factor: 1.5 is out of range (0 to 1)"]),
+    ("thickness=-1", ["thickness: -1 is out of range (0 to"]),
+    ("smooth_method=GAUSS", ["'GAUSS' is not one of LAPLACIAN, FUJIWARA, TAUBIN, DELTA_MUSH"]),
+    ("hysteresis=maybe", ["'maybe' is not a boolean"]),
+    ("smooth_iterations=2.5", ["'2.5' is not a whole number"]),
+    ("fold_size=nan", ["'nan' is not a finite number"]),
+])
+def test_bad_settings_are_one_line(live, tmp_path, setting, fragments):
+    target = tmp_path / "out" / f"{OUTPUT}.pc2"
+    target.parent.mkdir()
+    target.write_bytes(b"previous")
+    one_error_line(run("--blend", live["blend"], "--set", setting, "--output", target.parent), *fragments)
+    assert target.read_bytes() == b"previous"
+
+
+def test_errors_are_one_line_and_overwrite_nothing(live, cloth_blend, tmp_path):
+    folder = tmp_path / "out"
+    folder.mkdir()
+    target = folder / f"{OUTPUT}.pc2"
+    target.write_bytes(b"previous")
+    blend = live["blend"]
+    one_error_line(run("--blend", blend, "--objects", "Shirt", "--output", folder), "no object named 'Shirt'")
+    one_error_line(run("--blend", blend, "--objects", "Body", "--output", folder), "'Body' has no FoldSmooth stack")
+    one_error_line(run("--blend", blend, "--frames", "9-3", "--output", folder), "inverted frame range '9-3'")
+    one_error_line(run("--blend", cloth_blend, "--output", folder), "no FoldSmooth stack in")
+    one_error_line(run("--blend", cloth_blend, "--setup", "Nobody", "--preset", "smooth-all"), "no object named 'Nobody'")
+    one_error_line(run("--blend", cloth_blend, "--setup", "Cloth", "--preset", "smooth-most"), "unknown preset 'smooth-most'")
+    one_error_line(run("--blend", cloth_blend, "--setup", "Cloth", "--preset", "smooth-all", "--body", "Ghost"),
+                   "no object or collection named 'Ghost'")
+    # unwritable folders, also for root: /proc takes no new files, and nothing goes under a regular file
+    one_error_line(run("--blend", blend, "--output", "/proc/foldsmooth-caches"), "--output: cannot create the folder")
+    one_error_line(run("--blend", blend, "--output", target / "sub"), "cannot create the folder", "Not a directory")
+    one_error_line(run("--blend", blend, "--output", folder, "--report", "/proc/report.json"), "--report: cannot write")
+    assert target.read_bytes() == b"previous" and os.listdir(folder) == [target.name]
+
+    # the source gains vertices on frame 11: the bake stops there, nothing under the final name
+    _open(blend)
+    mod = bpy.data.objects["Cloth"].modifiers.new("Subdivision", "SUBSURF")
+    for frame, levels in ((10, 0), (11, 1)):
+        mod.levels = levels
+        mod.keyframe_insert("levels", frame=frame)
+    changing = tmp_path / "changing.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(changing), copy=True)
+    out = run("--blend", changing, "--output", folder)
+    one_error_line(out, "'Cloth' frame 11: topology changed", "nothing was written")
+    assert "frame 10 Cloth:" in out.stdout
+    assert target.read_bytes() == b"previous" and os.listdir(folder) == [target.name]
+
+
+def _temporal_off():
+    """No state from frame to frame: the stabiliser off, and collision answers not reused (the
+    previous frame's answers change which planes a frame reuses, and so its result: see farm.md)."""
+    return [a for name, value in (("hysteresis", "false"), ("score_blend", "0"), ("weight_step", "1"),
+                                  ("temporal_blend", "0"), ("collision_reuse", "false"))
+            for a in ("--set", f"{name}={value}")]
+
+
+def _bake(blend, folder, *extra):
+    out = run("--blend", blend, "--output", folder, *extra)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    return folder / f"{OUTPUT}.pc2"
+
+
+def _chunks(blend, tmp_path, bounds, *extra):
+    folders = []
+    for a, b in bounds:
+        _bake(blend, tmp_path / "chunks" / f"{a}-{b}", "--frames", f"{a}-{b}", *extra)
+        folders.append(tmp_path / "chunks" / f"{a}-{b}")
+    return folders
+
+
+def test_chunks_merge_into_the_single_bake_byte_for_byte_without_temporal_state(live, tmp_path):
+    single = _bake(live["blend"], tmp_path / "single", *_temporal_off())
+    folders = _chunks(live["blend"], tmp_path, [(1, 9), (10, 21), (22, 30)], "--preroll", "0", *_temporal_off())
+    merged = run("--merge", *folders, "--output", tmp_path / "merged")
+    assert merged.returncode == 0, merged.stderr
+    assert (tmp_path / "merged" / single.name).read_bytes() == single.read_bytes()
+    gap = run("--merge", folders[0], folders[2], "--output", tmp_path / "gap")  # the middle chunk is missing
+    one_error_line(gap, "chunks leave a gap", "no chunk has frames 10-21")
+    assert not (tmp_path / "gap").exists()
+
+
+#: With temporal stabilisation on (the presets'), a chunk pre-rolled by ``PREROLL`` frames
+#: matches the single bake within this, in scene units (the cloth is 2 m wide, edges 4 cm).
+#: Measured on this drape, chunk 20-30: pre-roll 0: 5.3 cm off, 4: 2.0 cm, 8: 8 mm, 10 and more: 0.
+TOLERANCE = 1e-3
+PREROLL = 12
+
+
+def test_chunks_with_temporal_state_match_within_the_tolerance(live, tmp_path):
+    single = pc.read(_bake(live["blend"], tmp_path / "single"))[1]
+    np.testing.assert_array_equal(single, live["positions"])
+    cold = pc.read(_bake(live["blend"], tmp_path / "cold", "--frames", "20-30", "--preroll", "0"))[1]
+    warm = pc.read(_bake(live["blend"], tmp_path / "warm", "--frames", "20-30", "--preroll", str(PREROLL)))[1]
+    full = pc.read(_bake(live["blend"], tmp_path / "full", "--frames", "20-30"))[1]  # default: back to frame 1
+    np.testing.assert_array_equal(full, single[19:])
+    cold_error = np.abs(cold - single[19:]).max()
+    warm_error = np.abs(warm - single[19:]).max()
+    assert warm_error <= TOLERANCE < cold_error, (warm_error, cold_error)
