@@ -126,16 +126,10 @@ def test_merge_into_a_missing_folder_is_one_line_naming_the_target(tmp_path):
 
 
 def test_merge_into_an_unwritable_folder_is_one_line(tmp_path):
+    """/proc takes no new files, even from root (chmod does not stop root)."""
     chunks = _write_chunks(lambda a, b: tmp_path / f"{a}-{b}.pc2", _frames(4, 3), [(1, 2), (3, 4)])
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o555)
-    try:
-        if subprocess.run(["touch", str(locked / "probe")], capture_output=True).returncode == 0:
-            pytest.skip("running as a user who can write anywhere (root)")
-        one_error_line(run("--merge", *chunks, "--output", locked / "full.pc2"), "Permission denied")
-    finally:
-        locked.chmod(0o755)
+    assert one_error_line(run("--merge", *chunks, "--output", "/proc/full.pc2")).endswith(
+        "error: No such file or directory: /proc/full.pc2")
 
 
 # --- plan ----------------------------------------------------------------------------------------
@@ -272,13 +266,19 @@ def test_a_missing_blend_is_one_line_inside_blender_too():
     assert out.returncode == 2 and "foldsmooth_bake: error: --blend: no such file: /no/such/shot.blend" in out.stderr
 
 
-def test_bake_is_not_available_yet_in_either_style(tmp_path):
-    """The skeleton's bake(args) refuses clearly until the add-on's bake is wired in (then this
-    test becomes the real bake's)."""
-    (tmp_path / "shot.blend").write_bytes(b"")
-    one_error_line(run("--blend", tmp_path / "shot.blend", "--frames", "1-3"), "baking is not available")
-    inside = run_in_blender("--frames", "1-3")
-    assert inside.returncode == 2 and "baking is not available" in inside.stderr
+def test_a_file_without_stacks_is_one_line_in_either_style(tmp_path):
+    """The real bake in both styles: an empty .blend has no stack to bake (tests/test_bake.py bakes)."""
+    empty = tmp_path / "empty.blend"
+    made = subprocess.run(["blender", "-b", "--factory-startup", "--python-expr",
+                           f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
+                          capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr[-2000:]
+    module = subprocess.run([sys.executable, str(SCRIPT), "--blend", str(empty), "--frames", "1-3"],
+                            capture_output=True, text=True, timeout=300)
+    one_error_line(module, f"no FoldSmooth stack in {empty}")
+    inside = subprocess.run(["blender", "-b", "--factory-startup", str(empty), "-P", str(SCRIPT), "--",
+                             "--frames", "1-3"], capture_output=True, text=True, timeout=300)
+    assert inside.returncode == 2 and f"foldsmooth_bake: error: no FoldSmooth stack in {empty}" in inside.stderr
 
 
 def test_the_plan_example_in_the_docs_is_what_the_script_prints():
