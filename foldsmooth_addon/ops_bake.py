@@ -31,17 +31,18 @@ def _start(op, context):
         return None
 
 
-class FOLDSMOOTH_OT_bake(bpy.types.Operator):
+class FOLDSMOOTH_OT_bake(ops_layers.OnStack, bpy.types.Operator):
     """Bake the stack over the frame range to a PC2 point cache, played back by a Mesh Cache modifier
     on the output (renders then need no Python); live recomputation turns off"""
 
     bl_idname = "foldsmooth.bake"
     bl_label = "Bake"
     bl_options = {"REGISTER"}
+    need_layer = True
 
     @classmethod
     def poll(cls, context):
-        if not ops_layers._poll_stack(cls, context, need_layer=True):
+        if not super().poll(context):
             return False
         if ops_layers.active_source(context).foldsmooth.output is None:
             cls.poll_message_set("The stack has no output object")
@@ -121,7 +122,7 @@ class FOLDSMOOTH_OT_bake(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_bake_free(bpy.types.Operator):
+class FOLDSMOOTH_OT_bake_free(ops_layers.OnStack, bpy.types.Operator):
     """Remove the bake's Mesh Cache modifier from the output and turn live recomputation back on
     (the cache file stays on disk)"""
 
@@ -131,7 +132,7 @@ class FOLDSMOOTH_OT_bake_free(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if not ops_layers._poll_stack(cls, context):
+        if not super().poll(context):
             return False
         if not bake.is_baked(ops_layers.active_source(context).foldsmooth):
             cls.poll_message_set("The stack is not baked")

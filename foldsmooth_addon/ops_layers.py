@@ -24,7 +24,7 @@ def active_source(context):
     return evaluate.source_of(getattr(context, "object", None))
 
 
-class _OnStack:
+class OnStack:
     """An operator on the active object's stack (``need_layer``: and its active layer)."""
 
     need_layer = False
@@ -131,7 +131,7 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_stack_remove(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_stack_remove(OnStack, bpy.types.Operator):
     """Remove the FoldSmooth stack from the cloth (the output object stays unless asked)"""
 
     bl_idname = "foldsmooth.stack_remove"
@@ -156,7 +156,7 @@ class FOLDSMOOTH_OT_stack_remove(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_layer_add(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_layer_add(OnStack, bpy.types.Operator):
     """Add a layer filled from a preset, scaled to this cloth's edge length"""
 
     bl_idname = "foldsmooth.layer_add"
@@ -185,7 +185,7 @@ def _remove_layer_data(output, name):
             output.data.attributes.remove(attr)
 
 
-class FOLDSMOOTH_OT_layer_remove(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_layer_remove(OnStack, bpy.types.Operator):
     """Remove the active layer (and the weights it wrote on the output)"""
 
     bl_idname = "foldsmooth.layer_remove"
@@ -205,7 +205,7 @@ class FOLDSMOOTH_OT_layer_remove(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_layer_duplicate(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_layer_duplicate(OnStack, bpy.types.Operator):
     """Duplicate the active layer below itself"""
 
     bl_idname = "foldsmooth.layer_duplicate"
@@ -233,7 +233,7 @@ class FOLDSMOOTH_OT_layer_duplicate(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_layer_move(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_layer_move(OnStack, bpy.types.Operator):
     """Move the active layer up or down the stack (layers run top to bottom)"""
 
     bl_idname = "foldsmooth.layer_move"
@@ -256,7 +256,7 @@ class FOLDSMOOTH_OT_layer_move(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_preset_apply(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_preset_apply(OnStack, bpy.types.Operator):
     """Fill the active layer from a preset, scaled to this cloth (mask and collision switch kept)"""
 
     bl_idname = "foldsmooth.preset_apply"
@@ -273,7 +273,7 @@ class FOLDSMOOTH_OT_preset_apply(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_recompute(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_recompute(OnStack, bpy.types.Operator):
     """Recompute this frame of the stack (with the history of the previous frame, if any)"""
 
     bl_idname = "foldsmooth.recompute"
@@ -287,7 +287,7 @@ class FOLDSMOOTH_OT_recompute(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_recompute_from_start(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_recompute_from_start(OnStack, bpy.types.Operator):
     """Replay the frames from the scene's start to this one, so temporal stabilisation has its history"""
 
     bl_idname = "foldsmooth.recompute_from_start"
@@ -316,7 +316,7 @@ class FOLDSMOOTH_OT_recompute_from_start(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_paint_mask(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_paint_mask(OnStack, bpy.types.Operator):
     """Paint where the active layer applies: Weight Paint on the output with the layer's mask group"""
 
     bl_idname = "foldsmooth.paint_mask"
@@ -361,7 +361,7 @@ class FOLDSMOOTH_OT_paint_mask(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_live_toggle(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_live_toggle(OnStack, bpy.types.Operator):
     """Turn live recomputation on frame changes on or off for this stack"""
 
     bl_idname = "foldsmooth.live_toggle"
@@ -378,7 +378,7 @@ class FOLDSMOOTH_OT_live_toggle(_OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_freeze(_OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_freeze(OnStack, bpy.types.Operator):
     """Keep the current result: as a new object, or as a shape key on the output"""
 
     bl_idname = "foldsmooth.freeze"

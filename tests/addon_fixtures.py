@@ -46,17 +46,22 @@ def _repo(repo_dir):
     return repos.get(REPO) or repos.new(name=REPO, module=REPO, custom_directory=str(repo_dir), source="USER")
 
 
-@pytest.fixture
-def addon(installed_addon):
-    """The installed add-on's module, enabled (other tests' factory resets unload extensions)."""
+def enabled(repo_dir):
+    """The installed add-on's module, enabled again if another test's factory reset unloaded it."""
     import addon_utils
     import bpy
 
     if MODULE not in bpy.context.preferences.addons:
-        _repo(installed_addon)
+        _repo(repo_dir)
         addon_utils.enable(MODULE, default_set=True)
     assert MODULE in bpy.context.preferences.addons
     return sys.modules[MODULE]
+
+
+@pytest.fixture
+def addon(installed_addon):
+    """The installed add-on's module, enabled (other tests' factory resets unload extensions)."""
+    return enabled(installed_addon)
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon_fixtures import FRAMES, attribute_values, local_positions
+from addon_fixtures import FRAMES, attribute_values, enabled, local_positions
 
 bpy = pytest.importorskip("bpy")
 
@@ -30,9 +30,10 @@ def _open(path):
 
 
 @pytest.fixture(scope="module")
-def live(addon, cloth_blend, tmp_path_factory):
+def live(installed_addon, cloth_blend, tmp_path_factory):
     """A stack (smooth-small-folds, the sphere as body) played live over the whole range: the
     output's local positions and fold weights of every frame, and the .blend saved with it."""
+    enabled(installed_addon)
     scene, cloth, body = _open(cloth_blend)
     scene.frame_set(FRAMES[0])
     bpy.context.view_layer.objects.active = cloth
