@@ -1,6 +1,6 @@
 """Build the FoldSmooth Blender extension zip with Blender's own extension tool.
 
-    .venv/bin/python scripts/build_extension.py [--output-dir build]
+    .venv/bin/python scripts/build_extension.py [--output-dir build] [--legacy]
 
 The repository keeps ``blender_manifest.toml`` at its root and the add-on package in
 ``foldsmooth_addon/``; Blender's tool wants ``__init__.py`` beside the manifest. So this stages a
@@ -66,13 +66,30 @@ def stage(staging: Path, manifest: dict, manifest_path: Path) -> Path:
     return source
 
 
+def build_legacy(output_dir: Path) -> int:
+    """``foldsmooth_addon-<version>-legacy.zip``: the package folder, as Blender's add-on installer
+    wants it (the version from ``bl_info`` is the manifest's)."""
+    manifest = tomllib.loads(MANIFEST.read_text(encoding="utf-8"))
+    output_dir.mkdir(parents=True, exist_ok=True)
+    zip_path = output_dir / f"{PACKAGE.name}-{manifest['version']}-legacy.zip"
+    with tempfile.TemporaryDirectory(prefix="foldsmooth_legacy_") as tmp:
+        shutil.copytree(PACKAGE, Path(tmp) / PACKAGE.name, ignore=STAGING_IGNORE)
+        made = shutil.make_archive(str(zip_path.with_suffix("")), "zip", tmp, PACKAGE.name)
+    print(made)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--output-dir", type=Path, default=ROOT / "build",
                     help="where the zip is written (default: build/ in the repository)")
     ap.add_argument("--manifest", type=Path, default=MANIFEST,
                     help="manifest to package (default: blender_manifest.toml at the repository root)")
+    ap.add_argument("--legacy", action="store_true",
+                    help="build the legacy add-on zip for Blender 3.4-4.1 instead (Preferences > Add-ons > Install)")
     args = ap.parse_args(argv)
+    if args.legacy:
+        return build_legacy(args.output_dir.resolve())
 
     manifest_path = args.manifest.resolve()
     if not manifest_path.is_file():

@@ -1,8 +1,10 @@
 """The add-on in Debian's real Blender 3.4 binary: headless (legacy add-on, a stack on a simulated
 cloth) and with its window under Xvfb (the panel drawn, undo, a mask edit, a screenshot)."""
 
+import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -18,10 +20,15 @@ def _blender():
     return exe
 
 
-def test_legacy_stack_headless():
+def test_legacy_zip_installs_and_runs_a_stack_headless(tmp_path):
+    built = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_extension.py"), "--legacy", "--output-dir",
+                            str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, built.stdout + built.stderr
+    legacy_zip = built.stdout.strip().splitlines()[-1]
+    env = {**os.environ, "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts")}  # no real user configuration touched
     out = subprocess.run([_blender(), "-b", "--factory-startup", "--python-exit-code", "1",
-                          "-P", str(ROOT / "tests" / "blender" / "legacy_stack.py"), "--", str(ROOT)],
-                         capture_output=True, text=True, timeout=600)
+                          "-P", str(ROOT / "tests" / "blender" / "legacy_stack.py"), "--", str(ROOT), legacy_zip],
+                         capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == 0 and "LEGACY-STACK-OK" in out.stdout, out.stdout[-3000:] + out.stderr[-3000:]
 
 

@@ -56,3 +56,12 @@ def test_readme_scripting_example_runs(addon, cloth_blend):
     assert stack.layers[1].preset == "smooth-big-folds" and stack.layers[0].fold_size == pytest.approx(0.3)
     assert scope["w_f"].max() > 0  # the first layer found folds on the simulated cloth
     assert json.loads(stack.last_stats)["frame"] == bpy.context.scene.frame_end
+
+
+def test_readme_settings_reference_is_the_generated_one():
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "settings_reference.py")], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    table = out.stdout.strip()
+    assert table.count("\n") > 40 and "`fold_height`" in table
+    assert table in (ROOT / "README.md").read_text()

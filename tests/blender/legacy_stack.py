@@ -1,5 +1,6 @@
-"""Run by Debian's real ``blender -b`` (3.4): the legacy add-on on a simulated cloth, frames
-stepped through the handler, weights written to vertex groups. Prints LEGACY-STACK-OK."""
+"""Run by Debian's real ``blender -b`` (3.4): the legacy add-on installed from its zip, on a
+simulated cloth, frames stepped through the handler, weights written to vertex groups.
+Prints LEGACY-STACK-OK."""
 
 import sys
 
@@ -7,11 +8,13 @@ import addon_utils
 import bpy
 import numpy as np
 
-root = sys.argv[sys.argv.index("--") + 1]
-sys.path[:0] = [root, root + "/tests"]
+root, legacy_zip = sys.argv[sys.argv.index("--") + 1:][:2]
+sys.path.insert(0, root + "/tests")
 from cloth_scene import build_cloth_scene  # noqa: E402
 
-assert addon_utils.enable("foldsmooth_addon", default_set=True) is not None
+assert bpy.ops.preferences.addon_install(filepath=legacy_zip) == {"FINISHED"}  # as Preferences > Install does
+module = addon_utils.enable("foldsmooth_addon", default_set=True)
+assert module is not None and not module.__file__.startswith(root), module
 scene, cloth, body = build_cloth_scene(res=40, frames=(1, 30))
 bpy.context.view_layer.objects.active = cloth
 assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
