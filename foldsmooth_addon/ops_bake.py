@@ -18,6 +18,23 @@ from . import bake, ops_layers
 _TICK = 0.1
 
 
+def _poll(cls, context, baked=None):
+    """Whether the active object's stack can be baked (``baked``: or freed); says why not."""
+    source = ops_layers.active_source(context)
+    if source is None:
+        problem = "The active object has no FoldSmooth stack (select the cloth and add one)"
+    elif source.foldsmooth.output is None:
+        problem = "The stack has no output object"
+    elif baked is None and not any(layer.enabled for layer in source.foldsmooth.layers):
+        problem = "The stack has no enabled layer"
+    elif baked and not bake.is_baked(source.foldsmooth):
+        problem = "The stack is not baked"
+    else:
+        return True
+    cls.poll_message_set(problem)
+    return False
+
+
 def _start(op, context):
     """The Bake of the active stack (its path and range), or None after reporting why not."""
     source = ops_layers.active_source(context)
@@ -41,12 +58,7 @@ class FOLDSMOOTH_OT_bake(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if not ops_layers._poll_stack(cls, context, need_layer=True):
-            return False
-        if ops_layers.active_source(context).foldsmooth.output is None:
-            cls.poll_message_set("The stack has no output object")
-            return False
-        return True
+        return _poll(cls, context)
 
     def execute(self, context):
         job = _start(self, context)
@@ -131,12 +143,7 @@ class FOLDSMOOTH_OT_bake_free(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if not ops_layers._poll_stack(cls, context):
-            return False
-        if not bake.is_baked(ops_layers.active_source(context).foldsmooth):
-            cls.poll_message_set("The stack is not baked")
-            return False
-        return True
+        return _poll(cls, context, baked=True)
 
     def execute(self, context):
         source = ops_layers.active_source(context)
@@ -148,12 +155,4 @@ class FOLDSMOOTH_OT_bake_free(bpy.types.Operator):
 
 classes = (FOLDSMOOTH_OT_bake, FOLDSMOOTH_OT_bake_free)
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)
