@@ -341,10 +341,12 @@ def run_size(n_target, args):
     log(f"   timing {len(cases)} cases x {args.repeats} rounds, interleaved")
     ms, changed = bench.interleaved(cases, args.repeats)
 
-    applied = {}
+    applied, state = {}, {}
     for case in cs_cases:
         case.apply()
         applied[case.key] = bench.cs_applied(base_ref)
+        m = bench.cs  # what the modifier itself says it ran with, for the tables
+        state[case.key] = f"{m.smooth_type}, Only Smooth {'on' if m.use_only_smooth else 'off'}, {m.iterations} it"
     bench.cs.show_viewport = False
     fs_ok = {}
     for case in fs_cases:
@@ -363,6 +365,7 @@ def run_size(n_target, args):
             "total_ms": ms[case.key],
             "ms": max(ms[case.key] - res["cs_baseline_ms"], 0.0),
             "recomputed": changed[case.key] and applied[case.key] > 0.0,
+            "state": state[case.key],
         }
     fs = {}
     for case in fs_cases:
@@ -383,6 +386,7 @@ def run_size(n_target, args):
             rows.append({
                 "verts": bench.n, "method": method, "iterations": it, "fs_ms": fs[(method, it)]["ms"],
                 "cs_type": partner, "cs_only_ms": only["ms"], "cs_full_ms": full["ms"],
+                "cs_only_state": only["state"], "cs_full_state": full["state"],
                 "like_for_like": LIKE_FOR_LIKE[method],
                 "fs_verified": fs[(method, it)]["verified"],
                 "cs_recomputed": only["recomputed"] and full["recomputed"],
@@ -435,9 +439,10 @@ def report(results, args):
         "with Only Smooth on (plain smoothing, no deltas), the same iterations, factor / λ 0.5:",
         "",
         bc.format_table(["verts", "iters", "FoldSmooth Laplacian ms", "Corrective Smooth Simple, Only Smooth ms",
-                         "FS / CS"],
+                         "FS / CS", "the modifier's settings"],
                         [[r["verts"], r["iterations"], f"{r['fs_ms']:.2f}", f"{r['cs_only_ms']:.2f}",
-                          ratio(r["fs_ms"], r["cs_only_ms"])] for r in plain]) if plain else "(no LAPLACIAN rows)",
+                          ratio(r["fs_ms"], r["cs_only_ms"]), r["cs_only_state"]] for r in plain],
+                        align="rrrrrl") if plain else "(no LAPLACIAN rows)",
         "",
         "The other methods against their nearest Corrective Smooth counterpart, ms per frame:",
         "",
@@ -452,10 +457,11 @@ def report(results, args):
         "(its delta mush: it smooths the rest and the deformed mesh and adds the rest's details back, more work",
         "than plain smoothing, so these ratios flatter FoldSmooth), ms per frame:",
         "",
-        bc.format_table(["verts", "method", "iters", "FoldSmooth ms", "CS type", "CS default mode ms", "FS / CS default"],
-                        [[r["verts"], r["method"], r["iterations"], f"{r['fs_ms']:.2f}", r["cs_type"],
-                          f"{r['cs_full_ms']:.2f}", ratio(r["fs_ms"], r["cs_full_ms"])]
-                         for r in rows if r["like_for_like"] == "only"], align="rlrrlrr"),
+        bc.format_table(["verts", "method", "iters", "FoldSmooth ms", "CS default mode ms", "FS / CS default",
+                         "the modifier's settings"],
+                        [[r["verts"], r["method"], r["iterations"], f"{r['fs_ms']:.2f}", f"{r['cs_full_ms']:.2f}",
+                          ratio(r["fs_ms"], r["cs_full_ms"]), r["cs_full_state"]]
+                         for r in rows if r["like_for_like"] == "only"], align="rlrrrrl"),
         "",
         "Per iteration (slope between the two largest iteration counts) against the counterpart above, ms:",
         "",

@@ -28,6 +28,9 @@ def test_smoothing_benchmark_checks_pass_and_lead_with_the_like_for_like_table()
     assert "differs from the unsmoothed mesh: True" in text
     first = next(line for line in text.splitlines() if line.startswith("|"))
     assert "FoldSmooth Laplacian ms" in first and "Corrective Smooth Simple, Only Smooth ms" in first
+    table = rows(text, "2500")[:2] + rows(text, "10000")[:2]  # the first table's rows of each size
+    for r in table:  # as the modifier itself reports its settings
+        assert r[-1] == f"SIMPLE, Only Smooth on, {r[1]} it", r
     assert text.index("Only Smooth ms") < text.index("Not like for like") < text.index("CS default mode ms")
 
 
