@@ -51,6 +51,10 @@ STAGES = ("detection_ms", "weights_ms", "smoothing_ms", "collision_ms")
 IO = ("read_ms", "bodies_ms", "write_ms", "attributes_ms", "groups_ms", "total_ms")
 
 
+#: Seconds each task took (by its progress label), for figures.json.
+PHASES: dict = {}
+
+
 class Progress:
     """One line per task: a bar redrawn in place on a terminal, else a line every quarter."""
 
@@ -63,6 +67,7 @@ class Progress:
         elapsed = time.perf_counter() - self.t0
         bar = "#" * round(24 * k / self.total)
         line = f"  {self.label:<30} [{bar:<24}] {k:>3}/{self.total} {elapsed:5.1f} s"
+        PHASES[self.label] = round(elapsed, 1)
         if self.tty:
             print("\r" + line, end="\n" if k == self.total else "", flush=True)
         elif k == self.total or 4 * k // self.total > self.shown:
@@ -248,6 +253,7 @@ def main(argv=None):
 
     stack.live = False  # the pictures show recorded frames; no recomputation on frame changes
     make_pictures(args, scene, stack, body, runs, cloth, bodies, inside, figures)
+    figures["phase_s"] = PHASES
     figures["total_s"] = round(time.perf_counter() - t_start, 1)
     (args.out / "figures.json").write_text(json.dumps(figures, indent=2))
     print_summary(figures)

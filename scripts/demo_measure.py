@@ -34,14 +34,31 @@ def winding_numbers(points, verts, tris, chunk_pairs=1 << 20):
 
 
 def inside_body(points, parts) -> np.ndarray:
-    """Boolean (N,): points inside any of the closed ``parts`` [(verts (M, 3), tris (T, 3)), ...]."""
+    """Boolean (N,): points inside any of the closed ``parts`` [(verts (M, 3), tris (T, 3)), ...].
+
+    The winding number decides for every point in a part's bounding box; on a convex part only
+    points behind (or within 0.1 mm of) every triangle's plane can be inside, so only those
+    are tested there (the demo's capsules are convex: the same answer, many times faster)."""
     p = np.asarray(points, np.float64)
     inside = np.zeros(len(p), bool)
     for verts, tris in parts:
         lo, hi = verts.min(axis=0), verts.max(axis=0)
         near = np.flatnonzero(((p >= lo) & (p <= hi)).all(axis=1) & ~inside)
+        normal, offset = _planes(verts, tris)
+        if (verts @ normal.T - offset).max() < 1e-9:  # convex: every vertex behind every plane
+            near = near[(p[near] @ normal.T - offset).max(axis=1, initial=-np.inf) < 1e-4]
         inside[near] = winding_numbers(p[near], verts, tris) > 0.5
     return inside
+
+
+def _planes(verts, tris):
+    """Unit normals (T, 3) and offsets (T,) of the non-degenerate triangles' planes."""
+    a, b, c = (verts[tris[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    length = np.linalg.norm(n, axis=1)
+    keep = length > 1e-12 * max(1.0, float(np.abs(verts).max()) ** 2)
+    n = n[keep] / length[keep, None]
+    return n, np.einsum("tk,tk->t", n, a[keep])
 
 
 def jitter(frames) -> float:

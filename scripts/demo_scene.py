@@ -68,7 +68,7 @@ def _mesh_object(name, verts, faces, collection, parent=None, matrix=None):
 
 
 def _collider(obj):
-    obj.modifiers.new("Collision", "COLLISION").settings.thickness_outer = 0.004
+    obj.modifiers.new("Collision", "COLLISION").settings.thickness_outer = 0.0015
 
 
 def settle_frames(frames: int) -> int:
@@ -99,7 +99,7 @@ def build(segments: int = 64, frames: int = 40):
         _collider(part)
 
     rows = max(8, round(segments * 0.8))
-    verts, faces = flared_tube(0.14, 0.36, 0.31, -0.36, segments, rows)  # in the hips' space
+    verts, faces = flared_tube(0.134, 0.36, 0.31, -0.36, segments, rows)  # in the hips' space
     skirt = _mesh_object("Skirt", verts, faces, scene.collection, hips, Matrix.Identity(4))
     pin = skirt.vertex_groups.new(name="Waist")
     pin.add(list(range(segments)), 1.0, "REPLACE")
@@ -108,7 +108,7 @@ def build(segments: int = 64, frames: int = 40):
     cloth.settings.mass = 0.15
     cloth.settings.bending_stiffness = 0.01
     cloth.settings.vertex_group_mass = "Waist"
-    cloth.collision_settings.distance_min = 0.004
+    cloth.collision_settings.distance_min = 0.0015
     cloth.collision_settings.use_self_collision = False
     cloth.point_cache.frame_start, cloth.point_cache.frame_end = 1, frames
 

@@ -1,24 +1,175 @@
-"""The README's first command: the demo simulates cloth, processes it and writes its pictures."""
+"""The README's first command: the demo simulates a skirt on a body, works through the add-on's
+operators and frame handler, and writes its pictures, video, .blend and figures.
+
+Run once at a reduced size (fewer frames, a coarser skirt, small pictures) per session. The
+saved demo.blend is then reopened in a fresh Blender (bpy) process and played again, and the
+output's vertices are tested against the body with the tests' own winding numbers."""
 
 import json
+import struct
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
+FRAMES, SEGMENTS, PANEL, STRIP, STRIP_FRAMES = 14, 32, (240, 280), (160, 192), 4
 
 
-def test_demo_runs_end_to_end(tmp_path):
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "demo.py"), "--out", str(tmp_path),
-                          "--frames", "14", "--res", "28",
-                          "--collide-every", "3"], capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    fig = json.loads((tmp_path / "figures.json").read_text())
-    assert fig["cloth_vertices"] == 29 * 29 and fig["frames"] == 14
-    assert fig["roughness_after"] < fig["roughness_before"]
-    # measured on the output of every frame; collision on every third iteration leaves the final
-    # pass work (the iterations after the last evaluation sink the cloth again)
-    assert fig["collision_inside_after_max"] == 0 and fig["max_penetration_after_m"] == 0.0
-    assert fig["collision_final_pushed_all_frames"] > 0
-    for name in ("before.png", "after.png", "fold_weight.png", "before_after.png"):
-        assert (tmp_path / name).stat().st_size > 10_000
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    run = subprocess.run([sys.executable, str(ROOT / "scripts" / "demo.py"), "--out", str(out),
+                          "--frames", str(FRAMES), "--segments", str(SEGMENTS), "--panel", "%dx%d" % PANEL,
+                          "--strip-size", "%dx%d" % STRIP, "--strip-frames", str(STRIP_FRAMES)],
+                         capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    return out, run.stdout, json.loads((out / "figures.json").read_text())
+
+
+def png_size(path):
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n", path
+    return struct.unpack(">II", head[16:24])
+
+
+def load_pixels(path):
+    """(H, W, 4) pixels, top row first, read by Blender."""
+    import bpy
+    img = bpy.data.images.load(str(path), check_existing=False)
+    w, h = img.size
+    px = np.empty(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    return px.reshape(h, w, 4)[::-1]
+
+
+def red_pixels(block):
+    """Pixels of the marks' red (85 %, 5 %, 5 %), not the heat map's or the labels' shades."""
+    r, g, b = block[..., 0], block[..., 1], block[..., 2]
+    return int(((np.abs(r - 0.85) < 0.02) & (g < 0.08) & (b < 0.08)).sum())
+
+
+def test_every_file_is_written(demo):
+    out, stdout, fig = demo
+    names = {p.name for p in out.iterdir()}
+    assert names == {"sheet.png", "strip.png", "before_after.mp4", "demo.blend", "figures.json"}, names
+    gap, label = 6, 34
+    assert png_size(out / "sheet.png") == (3 * (PANEL[0] + gap) + gap, 2 * (PANEL[1] + label + gap) + gap)
+    assert png_size(out / "strip.png") == (STRIP_FRAMES * (STRIP[0] + gap) + gap, 2 * (STRIP[1] + 26 + gap) + gap)
+    video = (out / "before_after.mp4").read_bytes()
+    assert video[4:8] == b"ftyp" and b"avc1" in video and len(video) > 5_000
+    for key in ("cloth simulation (Blender)", "small folds, collision", "pictures: sheet"):
+        assert f"  {key}" in stdout, stdout[-2000:]
+    assert fig["cloth_vertices"] == SEGMENTS * round(SEGMENTS * 0.8) and fig["frames"] == FRAMES
+    for key in ("no_collision", "collision", "big_folds"):
+        ms = fig["ms_per_frame"][key]
+        assert ms["total_ms"] > 0 and ms["smoothing_ms"] > 0 and ms["detection_ms"] > 0, ms
+    assert fig["ms_per_frame"]["collision"]["collision_ms"] > 0 == fig["ms_per_frame"]["no_collision"]["collision_ms"]
+
+
+def test_sheet_marks_the_vertices_inside(demo):
+    """Red marks in the no-collision panel (the scene gives collision work), none where the
+    collision resolved every vertex."""
+    out, _, fig = demo
+    assert fig["inside_body"]["no_collision"]["last_frame"] > 0
+    assert fig["inside_body"]["collision"]["last_frame"] == 0
+    px = load_pixels(out / "sheet.png")
+    gap, label = 6, 34
+
+    def panel(k):
+        r, c = divmod(k, 3)
+        x, y = gap + c * (PANEL[0] + gap), gap + r * (PANEL[1] + label + gap) + label + 40  # below the sub-label
+        return px[y:y + PANEL[1] - 40, x:x + PANEL[0]]
+
+    assert red_pixels(panel(2)) > 20
+    assert red_pixels(panel(3)) == 0
+    assert panel(1)[..., 2].max() > 0.3 and panel(1)[..., 0].max() > 0.7  # the heat map's blue and red
+
+
+def test_foldsmooth_smooths_and_resolves(demo):
+    """Figures that fail if FoldSmooth did nothing: the skirt is smoother (mean |Laplacian|)
+    and moved, its jitter over frames is not raised, and nothing is left inside the body in
+    any frame (the demo's own winding-number test) while the simulation and the smoothing
+    without collision left vertices inside."""
+    _, _, fig = demo
+    rough, jitter, inside = fig["roughness_m"], fig["jitter_m"], fig["inside_body"]
+    assert rough["collision"] < 0.8 * rough["simulation"], rough
+    assert rough["big_folds"] < rough["simulation"], rough
+    assert fig["mean_move_m"]["collision"] > 1e-3, fig["mean_move_m"]
+    assert jitter["collision"] < jitter["simulation"], jitter
+    assert inside["no_collision"]["max_per_frame"] > 0, inside
+    assert inside["collision"]["max_per_frame"] == 0 and inside["big_folds"]["max_per_frame"] == 0, inside
+    assert fig["fold_seeds_mean"] > 0
+
+
+REOPEN = r'''
+import json, sys
+root = sys.argv[1]
+sys.path[:0] = [root, root + "/tests"]
+import bpy, addon_utils, numpy as np
+from winding import inside_mask
+bpy.ops.wm.open_mainfile(filepath=sys.argv[2])
+skirt = bpy.data.objects["Skirt"]
+assert skirt.modifiers["Cloth"].point_cache.is_baked
+plain = dict(skirt.get("foldsmooth", {}))  # the stack as saved, read without the add-on
+report = {"saved_layers": len(plain.get("layers", []))}
+addon_utils.enable("foldsmooth_addon", default_set=True)
+bpy.ops.wm.open_mainfile(filepath=sys.argv[2])  # again, now with the add-on's properties
+skirt = bpy.data.objects["Skirt"]
+stack = skirt.foldsmooth
+scene = bpy.context.scene
+report.update(uid=bool(stack.uid), output=stack.output.name, body=stack.body_collection.name,
+              layers=[(l.name, l.preset, l.enabled, l.use_collision) for l in stack.layers],
+              has_bake="bake" in dir(bpy.ops.foldsmooth),
+              modifiers=[m.type for m in stack.output.modifiers])
+inside, moved = [], []
+for f in range(scene.frame_start, scene.frame_end + 1):
+    scene.frame_set(f)
+    assert not stack.last_error, stack.last_error
+    dg = bpy.context.evaluated_depsgraph_get()
+    out = stack.output.evaluated_get(dg)
+    m = np.array(out.matrix_world)
+    p = np.array([v.co[:] for v in out.data.vertices]) @ m[:3, :3].T + m[:3, 3]
+    src = skirt.evaluated_get(dg)
+    ms = np.array(src.matrix_world)
+    q = np.array([v.co[:] for v in src.data.vertices]) @ ms[:3, :3].T + ms[:3, 3]
+    moved.append(float(np.linalg.norm(p - q, axis=1).mean()))
+    count = 0
+    for obj in stack.body_collection.all_objects:
+        ev = obj.evaluated_get(dg)
+        ev.data.calc_loop_triangles()
+        mb = np.array(ev.matrix_world)
+        verts = np.array([v.co[:] for v in ev.data.vertices]) @ mb[:3, :3].T + mb[:3, 3]
+        tris = np.array([t.vertices[:] for t in ev.data.loop_triangles])
+        box = ((p >= verts.min(0)) & (p <= verts.max(0))).all(axis=1)
+        count += int(inside_mask(p[box], verts, tris).sum())
+    inside.append(count)
+report.update(inside=inside, moved=moved)
+print("REPORT" + json.dumps(report))
+'''
+
+
+def test_demo_blend_reopens_with_the_stack(demo):
+    """demo.blend holds the baked simulation and the stack (also read without the add-on); with
+    the add-on it plays again from frame 1 and no output vertex is inside the body (the tests'
+    winding numbers, not the demo's), and, once the bake operator exists, the baked output."""
+    out, stdout, fig = demo
+    run = subprocess.run([sys.executable, "-c", REOPEN, str(ROOT), str(out / "demo.blend")],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    report = json.loads(run.stdout.split("REPORT", 1)[1].splitlines()[0])
+    assert report["saved_layers"] == 2 and report["uid"] and report["body"] == "Body"
+    assert report["output"] == "Skirt FoldSmooth"
+    assert report["layers"] == [["Smooth Small Folds", "smooth-small-folds", True, True],
+                                ["Smooth Big Folds", "smooth-big-folds", False, True]]
+    assert len(report["inside"]) == FRAMES and max(report["inside"]) == 0, report["inside"]
+    assert min(report["moved"]) > 0, report["moved"]
+    assert fig["baked"] == report["has_bake"]
+    if report["has_bake"]:
+        assert "MESH_CACHE" in report["modifiers"], report
+        assert list((out / "foldsmooth").glob("*.pc2")), sorted(p.name for p in out.iterdir())
+    else:
+        assert "demo: bake skipped" in stdout
