@@ -304,7 +304,7 @@ def make_pictures(args, scene, stack, body, runs, cloth, bodies, inside, figures
     output = stack.output
     output.hide_render = True
     stage = pictures.Stage(scene, output.data, list(body.all_objects), args.panel)
-    n = args.frames - 1
+    n = sheet_frame(args.frames, inside["no_collision"])
     f_sheet = scene.frame_start + n
     heat = pictures.heat_colours(runs["collision"]["w_f"][n])
 
@@ -340,6 +340,14 @@ def make_pictures(args, scene, stack, body, runs, cloth, bodies, inside, figures
     for k in range(1, len(panels) + 1):
         (args.out / f"panel_{k}.png").unlink()
     timeline(args, scene, stage, runs, cloth)
+
+
+def sheet_frame(frames, inside_without_collision) -> int:
+    """The sheet shows the moving frame where smoothing without collision left the most
+    vertices inside the body (the last frame if none): what collision resolution is for."""
+    settle = demo_scene.settle_frames(frames)
+    counts = np.asarray(inside_without_collision[settle:])
+    return settle + int(len(counts) - 1 - np.argmax(counts[::-1]))
 
 
 def timeline(args, scene, stage, runs, cloth):

@@ -45,7 +45,7 @@ def inside_body(points, parts) -> np.ndarray:
         lo, hi = verts.min(axis=0), verts.max(axis=0)
         near = np.flatnonzero(((p >= lo) & (p <= hi)).all(axis=1) & ~inside)
         normal, offset = _planes(verts, tris)
-        if (verts @ normal.T - offset).max() < 1e-9:  # convex: every vertex behind every plane
+        if (verts @ normal.T - offset).max() < 1e-6:  # convex: every vertex behind every plane (float32 data)
             near = near[(p[near] @ normal.T - offset).max(axis=1, initial=-np.inf) < 1e-4]
         inside[near] = winding_numbers(p[near], verts, tris) > 0.5
     return inside
