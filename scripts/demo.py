@@ -81,7 +81,6 @@ def enable_addon():
     addon_utils.enable("foldsmooth_addon", default_set=True, handle_error=None)
     if "stack_add" not in dir(bpy.ops.foldsmooth):
         raise RuntimeError("the FoldSmooth add-on did not register its operators")
-    return sys.modules["foldsmooth_addon"]
 
 
 def op(result):
@@ -130,8 +129,8 @@ def play(scene, stack, label, record_input=False):
     the output's world positions, the fold weights of the first layer and the stack's statistics
     per frame (and the simulated cloth and the body, with ``record_input``)."""
     output, source = stack.output, bpy.data.objects["Skirt"]
-    fold_attr = sys.modules["foldsmooth_addon.evaluate"].attribute_name(
-        sys.modules["foldsmooth_addon.evaluate"].group_names(stack.layers[0].name)[0])
+    evaluate = sys.modules["foldsmooth_addon.evaluate"]  # the add-on's documented names
+    fold_attr = evaluate.attribute_name(evaluate.group_names(stack.layers[0].name)[0])
     frames = range(scene.frame_start, scene.frame_end + 1)
     rec = {"positions": [], "w_f": [], "stats": [], "frame_ms": [], "cloth": [], "body": []}
     progress = Progress(label, len(frames))
@@ -232,7 +231,7 @@ def main(argv=None):
     runs = {}
     for key, label, small_on, collide, big_on in PASSES:
         small.enabled, small.use_collision, big.enabled = small_on, collide, big_on
-        runs[key] = play(scene, stack, label, record_input=not runs)
+        runs[key] = play(scene, stack, label, record_input=key == PASSES[0][0])
     first = runs[PASSES[0][0]]
     cloth, bodies = np.array(first["cloth"]), first["body"]
 

@@ -55,7 +55,8 @@ def red_pixels(block):
 def test_every_file_is_written(demo):
     out, stdout, fig = demo
     names = {p.name for p in out.iterdir()}
-    assert names == {"sheet.png", "strip.png", "before_after.mp4", "demo.blend", "figures.json"}, names
+    baked = {"foldsmooth"} if fig["baked"] else set()  # the bake's //foldsmooth/ folder of PC2 files
+    assert names == {"sheet.png", "strip.png", "before_after.mp4", "demo.blend", "figures.json"} | baked, names
     gap, label = 6, 34
     assert png_size(out / "sheet.png") == (3 * (PANEL[0] + gap) + gap, 2 * (PANEL[1] + label + gap) + gap)
     assert png_size(out / "strip.png") == (STRIP_FRAMES * (STRIP[0] + gap) + gap, 2 * (STRIP[1] + 26 + gap) + gap)
