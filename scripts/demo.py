@@ -322,12 +322,18 @@ def make_pictures(args, scene, stack, body, runs, cloth, bodies, inside, figures
     for k, (title, p, colours, count) in enumerate(panels, start=1):
         img = stage.render(args.out / f"panel_{k}.png", f_sheet, p, colours,
                            marks(p, bodies[n]) if count is not None else None)
+        if colours is not None:
+            pictures.colour_bar(img)
         cells.append(img)
         texts.append((title, None if count is None else f"{count} vertices inside the body (red)"))
         progress(k)
     cells.append(np.ones_like(cells[0]))
     sheet, spots = pictures.grid(cells, 3)
     labels = []
+    bx, by = spots[1]
+    h = cells[1].shape[0]
+    labels += [(bx + 8, by + pictures.LABEL_HEIGHT + h - 52, "w_f = 0", 13, (0.1, 0.1, 0.1)),
+               (bx + 8 + pictures.BAR[0] - 14, by + pictures.LABEL_HEIGHT + h - 52, "1", 13, (0.1, 0.1, 0.1))]
     for (x, y), (title, sub) in zip(spots, texts):
         labels.append((x + 6, y + 6, title, 17, (0.05, 0.05, 0.05)))
         if sub is not None:

@@ -144,6 +144,18 @@ class Stage:
         return out
 
 
+#: Size of the heat map's colour bar (pixels), drawn at the panel's lower left.
+BAR = (150, 10)
+
+
+def colour_bar(img) -> None:
+    """The heat ramp from 0 to 1 as a bar 22 px above the panel's lower left (labels beside)."""
+    h = img.shape[0]
+    ramp = heat_colours(np.linspace(0, 1, BAR[0]))
+    y0 = h - 22 - BAR[1]
+    img[y0:y0 + BAR[1], 8:8 + BAR[0]] = ramp[None]
+
+
 def _make_default(mesh, attr):
     """The colour attribute Workbench shows (the rendered one) and the one shown in the viewport."""
     mesh.color_attributes.active_color = attr

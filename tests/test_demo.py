@@ -83,11 +83,13 @@ def test_sheet_marks_the_vertices_inside(demo):
     def panel(k):
         r, c = divmod(k, 3)
         x, y = gap + c * (PANEL[0] + gap), gap + r * (PANEL[1] + label + gap) + label + 40  # below the sub-label
-        return px[y:y + PANEL[1] - 40, x:x + PANEL[0]]
+        return px[y:y + PANEL[1] - 90, x:x + PANEL[0]]  # above the heat map's colour bar
 
     assert red_pixels(panel(2)) > 20
     assert red_pixels(panel(3)) == 0
-    assert panel(1)[..., 2].max() > 0.3 and panel(1)[..., 0].max() > 0.7  # the heat map's blue and red
+    heat = panel(1)
+    r, g, b = heat[..., 0], heat[..., 1], heat[..., 2]
+    assert ((b > 0.45) & (r < 0.2)).sum() > 200 and ((r > 0.5) & (g < 0.2) & (b < 0.2)).sum() > 200  # w_f 0 and 1
 
 
 def test_foldsmooth_smooths_and_resolves(demo):
