@@ -200,7 +200,8 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, write: bo
     rest = _rest(rt, stack, source, n)
     rows = _layer_inputs(rt, stack, source, output, n)
     t1 = time.perf_counter()
-    bodies = _bodies(rt, stack, source, output, depsgraph) if any(s.collision for _, s, _ in rows) else []
+    colliding = any(s.collision is not None and s.enabled for _, s, _ in rows)
+    bodies = _bodies(rt, stack, source, output, depsgraph) if colliding else []
     t2 = time.perf_counter()
 
     if frame == rt.last_frame:  # the same frame again (recompute, a paint stroke): its own inputs

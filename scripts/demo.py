@@ -156,14 +156,12 @@ def play(scene, stack, label, record_input=False):
     return rec
 
 
-def bake() -> dict:
-    """The bake: one call of the add-on's bake operator (a PC2 under //foldsmooth/ and a Mesh
-    Cache modifier on the output). Skipped, and said so, while the operator does not exist."""
-    if "bake" not in dir(bpy.ops.foldsmooth):
-        print("demo: bake skipped: this add-on has no bpy.ops.foldsmooth.bake operator yet")
-        return {"baked": False}
+def bake(stack) -> dict:
+    """The bake: one call of the add-on's bake operator, as the Bake button does (a PC2 under
+    //foldsmooth/ and a Mesh Cache modifier on the output, which then plays it)."""
     op(bpy.ops.foldsmooth.bake())
-    return {"baked": True}
+    cache = next(m for m in stack.output.modifiers if m.type == "MESH_CACHE")
+    return {"baked": True, "cache": bpy.path.relpath(cache.filepath), "live_after_bake": stack.live}
 
 
 def stage_ms(rec) -> dict:
@@ -240,7 +238,7 @@ def main(argv=None):
     blend = args.out / "demo.blend"
     with pictures.quiet():
         bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    baked = bake()
+    baked = bake(stack)
     with pictures.quiet():
         bpy.ops.wm.save_mainfile()
     blend.with_suffix(".blend1").unlink(missing_ok=True)  # Blender's backup of the first save

@@ -156,3 +156,16 @@ def test_an_error_is_printed_once_and_other_stacks_go_on(stack, capfd):
     printed = capfd.readouterr().out
     assert printed.count("FoldSmooth: Cloth: the body 'Cloth' is the cloth itself") == 1, printed
     assert other.foldsmooth.last_error == "" and other.foldsmooth.last_frame == 15
+
+
+def test_bodies_are_read_only_for_enabled_colliding_layers(stack, addon):
+    """A disabled layer with collision on, beside one with collision off, builds no body."""
+    bpy.ops.foldsmooth.layer_add(preset="smooth-big-folds")
+    first, second = stack.foldsmooth.layers
+    first.use_collision, second.enabled = False, False
+    addon.body_query.clear_cache()
+    bpy.context.scene.frame_set(11)
+    assert stack.foldsmooth.last_error == "" and "Body" not in addon.body_query._cache
+    second.enabled = True
+    bpy.context.scene.frame_set(12)
+    assert "Body" in addon.body_query._cache

@@ -55,8 +55,8 @@ def red_pixels(block):
 def test_every_file_is_written(demo):
     out, stdout, fig = demo
     names = {p.name for p in out.iterdir()}
-    baked = {"foldsmooth"} if fig["baked"] else set()  # the bake's //foldsmooth/ folder of PC2 files
-    assert names == {"sheet.png", "strip.png", "before_after.mp4", "demo.blend", "figures.json"} | baked, names
+    assert names == {"sheet.png", "strip.png", "before_after.mp4", "demo.blend", "figures.json", "foldsmooth"}, names
+    assert [p.name for p in (out / "foldsmooth").iterdir()] == ["Skirt FoldSmooth.pc2"]  # the bake
     gap, label = 6, 34
     assert png_size(out / "sheet.png") == (3 * (PANEL[0] + gap) + gap, 2 * (PANEL[1] + label + gap) + gap)
     assert png_size(out / "strip.png") == (STRIP_FRAMES * (STRIP[0] + gap) + gap, 2 * (STRIP[1] + 26 + gap) + gap)
@@ -113,34 +113,32 @@ root = sys.argv[1]
 sys.path[:0] = [root, root + "/tests"]
 import bpy, addon_utils, numpy as np
 from winding import inside_mask
-bpy.ops.wm.open_mainfile(filepath=sys.argv[2])
+from foldsmooth_addon.core import pointcache  # numpy only: reads the bake, registers nothing
+bpy.ops.wm.open_mainfile(filepath=sys.argv[2])  # the add-on is not enabled: the bake plays alone
+assert "foldsmooth" not in dir(bpy.ops) or "stack_add" not in dir(bpy.ops.foldsmooth)
 skirt = bpy.data.objects["Skirt"]
 assert skirt.modifiers["Cloth"].point_cache.is_baked
 saved = (skirt.bl_system_properties_get() if hasattr(skirt, "bl_system_properties_get") else skirt).get("foldsmooth")
-report = {"saved_layers": len(saved.get("layers", [])) if saved else 0}  # read without the add-on
-addon_utils.enable("foldsmooth_addon", default_set=True)
-bpy.ops.wm.open_mainfile(filepath=sys.argv[2])  # again, now with the add-on's properties
-skirt = bpy.data.objects["Skirt"]
-stack = skirt.foldsmooth
+output = bpy.data.objects["Skirt FoldSmooth"]
+cache = next(m for m in output.modifiers if m.type == "MESH_CACHE")
+_, baked = pointcache.read(bpy.path.abspath(cache.filepath))
 scene = bpy.context.scene
-report.update(uid=bool(stack.uid), output=stack.output.name, body=stack.body_collection.name,
-              layers=[(l.name, l.preset, l.enabled, l.use_collision) for l in stack.layers],
-              has_bake="bake" in dir(bpy.ops.foldsmooth),
-              modifiers=[m.type for m in stack.output.modifiers])
-inside, moved = [], []
-for f in range(scene.frame_start, scene.frame_end + 1):
+report = {"saved_layers": len(saved.get("layers", [])) if saved else 0, "modifiers": [m.type for m in output.modifiers]}
+inside, moved, off_cache = [], [], []
+for k, f in enumerate(range(scene.frame_start, scene.frame_end + 1)):
     scene.frame_set(f)
-    assert not stack.last_error, stack.last_error
     dg = bpy.context.evaluated_depsgraph_get()
-    out = stack.output.evaluated_get(dg)
+    out = output.evaluated_get(dg)
+    local = np.array([v.co[:] for v in out.data.vertices])
+    off_cache.append(float(np.abs(local - baked[k]).max()))
     m = np.array(out.matrix_world)
-    p = np.array([v.co[:] for v in out.data.vertices]) @ m[:3, :3].T + m[:3, 3]
+    p = local @ m[:3, :3].T + m[:3, 3]
     src = skirt.evaluated_get(dg)
     ms = np.array(src.matrix_world)
     q = np.array([v.co[:] for v in src.data.vertices]) @ ms[:3, :3].T + ms[:3, 3]
     moved.append(float(np.linalg.norm(p - q, axis=1).mean()))
     count = 0
-    for obj in stack.body_collection.all_objects:
+    for obj in bpy.data.collections["Body"].all_objects:
         ev = obj.evaluated_get(dg)
         ev.data.calc_loop_triangles()
         mb = np.array(ev.matrix_world)
@@ -149,15 +147,21 @@ for f in range(scene.frame_start, scene.frame_end + 1):
         box = ((p >= verts.min(0)) & (p <= verts.max(0))).all(axis=1)
         count += int(inside_mask(p[box], verts, tris).sum())
     inside.append(count)
-report.update(inside=inside, moved=moved)
+report.update(inside=inside, moved=moved, off_cache=max(off_cache), cache_frames=len(baked))
+addon_utils.enable("foldsmooth_addon", default_set=True)
+bpy.ops.wm.open_mainfile(filepath=sys.argv[2])  # again, now with the add-on's properties
+stack = bpy.data.objects["Skirt"].foldsmooth
+report.update(uid=bool(stack.uid), output=stack.output.name, body=stack.body_collection.name, live=stack.live,
+              is_baked=stack.bake.is_baked,
+              layers=[(l.name, l.preset, l.enabled, l.use_collision) for l in stack.layers])
 print("REPORT" + json.dumps(report))
 '''
 
 
 def test_demo_blend_reopens_with_the_stack(demo):
-    """demo.blend holds the baked simulation and the stack (also read without the add-on); with
-    the add-on it plays again from frame 1 and no output vertex is inside the body (the tests'
-    winding numbers, not the demo's), and, once the bake operator exists, the baked output."""
+    """demo.blend holds the baked simulation, the stack and its bake: with the add-on disabled the
+    output plays the PC2 through Mesh Cache, frame for frame, with no vertex inside the body (the
+    tests' winding numbers, not the demo's); with the add-on the stack is there, baked, live off."""
     out, stdout, fig = demo
     run = subprocess.run([sys.executable, "-c", REOPEN, str(ROOT), str(out / "demo.blend")],
                          capture_output=True, text=True, timeout=600)
@@ -169,9 +173,5 @@ def test_demo_blend_reopens_with_the_stack(demo):
                                 ["Smooth Big Folds", "smooth-big-folds", False, True]]
     assert len(report["inside"]) == FRAMES and max(report["inside"]) == 0, report["inside"]
     assert min(report["moved"]) > 0, report["moved"]
-    assert fig["baked"] == report["has_bake"]
-    if report["has_bake"]:
-        assert "MESH_CACHE" in report["modifiers"], report
-        assert list((out / "foldsmooth").glob("*.pc2")), sorted(p.name for p in out.iterdir())
-    else:
-        assert "demo: bake skipped" in stdout
+    assert fig["baked"] and report["is_baked"] and not report["live"] and "MESH_CACHE" in report["modifiers"], report
+    assert report["cache_frames"] == FRAMES and report["off_cache"] < 1e-6, report
