@@ -12,7 +12,7 @@ just before and after it:
 
 - **grid**: at every size, a quad grid moved by a Wave modifier, with waves and edge-scale noise
   (the smoothing benchmark's mesh). Its noise is a worst case for the crumpling preset.
-- **cloth**: a real Blender cloth simulation: the demo's scene (a sheet dropped on a sphere and a
+- **cloth**: a real Blender cloth simulation: the drape (scripts/drape_scene.py: a sheet dropped on a sphere and a
   box) at ``--cloth-res`` subdivisions (316: 317 x 317 = 100,489 vertices), 40 frames; its last
   frames are the input, one per run, played from a PC2 cache by a Mesh Cache modifier (as a baked
   cloth cache is), so the modifier's rest stays the undeformed sheet. Simulated once and kept in
@@ -51,9 +51,9 @@ def simulated_cloth(res=CLOTH_RES):
         data = np.load(path)
         return data["frames"], data["rest"], (int(data["n"]), data["start"], data["size"], data["corners"])
     import bpy
-    import demo
+    import drape_scene
 
-    scene, cloth, _ = demo.build_scene(res, CLOTH_FRAMES)
+    scene, cloth, _ = drape_scene.build_scene(res, CLOTH_FRAMES)
     cloth.modifiers["Cloth"].settings.quality = CLOTH_QUALITY
     print(f"  simulating the {res + 1}² cloth ({CLOTH_FRAMES} frames, cached in {CACHE}) ...",
           file=sys.stderr, flush=True)
