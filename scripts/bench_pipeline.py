@@ -61,7 +61,7 @@ def simulated_cloth(res=CLOTH_RES):
     for f in range(1, CLOTH_FRAMES + 1):
         scene.frame_set(f)
         if f == 1 or f > CLOTH_FRAMES - CLOTH_KEPT:
-            frames.append(demo.evaluated_world(cloth, bpy.context.evaluated_depsgraph_get()))
+            frames.append(drape_scene.evaluated_world(cloth, bpy.context.evaluated_depsgraph_get()))
     n, start, size, corners = bc.read_polygons(cloth.data)
     CACHE.mkdir(parents=True, exist_ok=True)
     np.savez(path, frames=np.stack(frames[1:]), rest=frames[0], n=n, start=start, size=size, corners=corners)
