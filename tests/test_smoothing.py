@@ -392,3 +392,24 @@ def test_sliding_keeps_the_corners_of_a_sheet(chebyshev):
     assert np.linalg.norm(out[edge] - pos[edge], axis=1).max() > 0.01  # the other boundary vertices slid
     weighted = smooth(topo, pos, s, weight=np.full(len(pos), 0.7, np.float32))
     assert np.array_equal(weighted[corners], pos[corners])
+
+
+def test_sliding_corners_come_from_the_rest_shape():
+    """A tube's hem is a smooth circle at rest; on a frame of the simulation it zigzags. With the
+    rest shape the zigzags are no corners (the hem slides as a whole, no pinned spikes); without
+    it, they are pinned where they turn."""
+    around, rows = 32, 12
+    t = np.linspace(0, 2 * np.pi, around, endpoint=False)
+    rest = np.array([(np.cos(a), np.sin(a), -0.2 * r) for r in range(rows) for a in t], np.float32)
+    faces = [(r * around + i, r * around + (i + 1) % around, (r + 1) * around + (i + 1) % around, (r + 1) * around + i)
+             for r in range(rows - 1) for i in range(around)]
+    topo = Topology.from_polygons(len(rest), *lists_to_polygons(faces))
+    pos = rest.copy()
+    hem = np.arange((rows - 1) * around, rows * around)
+    pos[hem[::2], 2] += 0.25  # a zigzag: every other hem vertex lifted by more than an edge's length
+    s = SmoothSettings("LAPLACIAN", iterations=20, boundary="SLIDE")
+    with_rest = smooth(topo, pos, s, rest=rest)
+    without = smooth(topo, pos, s)
+    moved = lambda out: np.linalg.norm(out[hem] - pos[hem], axis=1)  # noqa: E731
+    assert moved(with_rest).min() > 1e-3  # every hem vertex slid
+    assert (moved(without) == 0).sum() >= around // 2  # the zigzag's corners stayed

@@ -44,7 +44,8 @@ class SmoothSettings:
     ``boundary``: open-boundary vertices move freely, stay ``PINNED``, or ``SLIDE`` along the
     boundary (smoothed with their two boundary neighbours only, then projected back onto the
     input boundary polyline; boundary vertices that are not on a simple chain, and corners
-    where the boundary turns by more than CORNER_ANGLE, stay pinned).
+    where the boundary turns by more than CORNER_ANGLE, in the rest shape when one is given, else
+    in the input, stay pinned).
     """
 
     method: str = "LAPLACIAN"
@@ -303,11 +304,14 @@ class Smoother:
         (3, V) float32 array that it may change in place (collision resolution hooks in here).
         """
         p_o = self._positions(positions, "positions")
-        w = self._weight(weight, settings.boundary, p_o)
+        r = None if rest is None else self._positions(rest, "rest")
+        # corners are the rest shape's when there is one: a simulated hem zigzags on a frame, and
+        # pinning those zigzags while their neighbours slide would leave spikes
+        w = self._weight(weight, settings.boundary, p_o if r is None else r)
         if settings.method == "DELTA_MUSH":
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
-            return self._delta_mush(p_o, self._positions(rest, "rest"), settings, w, on_iteration)
+            return self._delta_mush(p_o, r, settings, w, on_iteration)
         return self._iterate(p_o, settings, w, on_iteration, plain_first)
 
     # -- the loop -----------------------------------------------------------------------------
@@ -577,7 +581,7 @@ class Smoother:
         return p
 
     def _corners(self, p):
-        """Sliding boundary vertices where the boundary turns by more than CORNER_ANGLE here."""
+        """Sliding boundary vertices where the boundary turns by more than CORNER_ANGLE in ``p``."""
         topo = self.topo
         c = np.flatnonzero(topo.boundary_chain)
         a, b = topo.boundary_nbrs[c, 0], topo.boundary_nbrs[c, 1]
