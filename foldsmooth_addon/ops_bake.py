@@ -95,7 +95,7 @@ class FOLDSMOOTH_OT_bake(bpy.types.Operator):
     def modal(self, context, event):
         if event.type == "ESC":
             return self._end(context, cancelled=True)
-        if event.type != "TIMER" or event.timer != self._timer:
+        if event.type != "TIMER":
             return {"PASS_THROUGH"}
         job = self._job
         t0 = time.perf_counter()

@@ -29,10 +29,19 @@ def _open(path):
     return bpy.context.scene, bpy.data.objects["Cloth"], bpy.data.objects["Body"]
 
 
-@pytest.fixture(scope="module")
+_LIVE = {}  # built once: ``live`` is function-scoped only so that it can take ``addon``
+
+
+@pytest.fixture
 def live(addon, cloth_blend, tmp_path_factory):
     """A stack (smooth-small-folds, the sphere as body) played live over the whole range: the
     output's local positions and fold weights of every frame, and the .blend saved with it."""
+    if not _LIVE:
+        _LIVE.update(_play_live(cloth_blend, tmp_path_factory))
+    return _LIVE
+
+
+def _play_live(cloth_blend, tmp_path_factory):
     scene, cloth, body = _open(cloth_blend)
     scene.frame_set(FRAMES[0])
     bpy.context.view_layer.objects.active = cloth

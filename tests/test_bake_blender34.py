@@ -91,3 +91,22 @@ def test_render_of_the_baked_file_needs_no_addon(baked34):
     assert changed(baked12, source12) > 0.01  # the smoothed cloth, not the simulated one
     assert changed(baked6, baked12) > 0.05  # the cache plays: the cloth drapes from frame 6 to 12
     assert changed(baked6, nocache6) > 0.05  # and Mesh Cache moves it (the mesh holds the last baked frame)
+
+
+def test_modal_bake_in_the_real_interface_cancels_with_esc(tmp_path):
+    """The Bake button's modal bake under Xvfb: Esc midway keeps the previous cache and live mode,
+    a bake left to finish equals the live results (tests/blender/bake_modal.py)."""
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        pytest.skip("xvfb is installed by scripts/setup.sh")
+    start = tmp_path / "start.blend"  # opening a file skips the splash screen
+    _run("-b", "--factory-startup", "--python-expr", f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(start)!r})")
+    caches = tmp_path / "caches"
+    caches.mkdir()
+    out = subprocess.run([xvfb, "-a", "-s", "-screen 0 1280x800x24", _blender(), "--factory-startup",
+                          "--enable-event-simulate", str(start), "--python-exit-code", "1",
+                          "-P", str(ROOT / "tests" / "blender" / "bake_modal.py"), "--", str(ROOT), str(caches)],
+                         capture_output=True, text=True, timeout=600)
+    log = out.stdout[-4000:] + out.stderr[-4000:]
+    assert out.returncode == 0 and "BAKE-MODAL-OK 3.4" in out.stdout, log
+    assert "Traceback" not in out.stderr and "Traceback" not in out.stdout, log
