@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -102,12 +103,14 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3, help="runs of each start-up command (median)")
     ap.add_argument("--markdown", action="store_true", help="print only the tables, as BENCHMARKS.md has them")
     args = ap.parse_args(argv)
+    load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         bakes = [r for n in parse_sizes(args.sizes) for r in throughput(n, args.frames, tmp)]
         starts = startup(tmp, args.repeats)
     if not args.markdown:
         print(json.dumps(machine_info()))
-        print(f"{args.frames} frames baked per row (no pre-roll); start-up: median of {args.repeats} runs")
+        print(f"{args.frames} frames baked per row (no pre-roll); start-up: median of {args.repeats} runs; "
+              f"load average {load_start:.2f} at the start, {os.getloadavg()[0]:.2f} at the end")
     print(format_table(["vertices", "collision", "bake fps", "native fps", "bake / native", "pushed (max)"],
                        [[f"{r['vertices']:,}", "on" if r["collision"] else "off", f"{r['fps']:.2f}",
                          f"{r['native_fps']:.2f}", f"{r['fps'] / r['native_fps']:.2f}", r["pushed"]] for r in bakes]))
