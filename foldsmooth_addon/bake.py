@@ -228,10 +228,8 @@ class Bake:
             self.abort()
             raise
         for job in self.jobs:
-            source = bpy.data.objects[job.source_name]
-            use_cache(source.foldsmooth.output, job.path, self.start)
-            self._live.pop(job.source_name, None)
-        self._live.clear()
+            use_cache(bpy.data.objects[job.source_name].foldsmooth.output, job.path, self.start)
+        self._live.clear()  # live stays off: the outputs play their caches
 
     def abort(self) -> None:
         """Drop every temporary cache (previous caches stay) and give the stacks live back."""
