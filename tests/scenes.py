@@ -27,12 +27,31 @@ class Scene:
     frames: list  # (V, 3) float32 world positions, frame 1 first
     body_arrays: list  # per frame: [(name, verts (N, 3) float64, tris (M, 3) int64), ...]
     edge: float  # mean edge length of the first frame
+    radii: dict  # body name -> capsule radius (every body here is a capsule() mesh)
 
     def bodies(self, f: int, like=None):
         """The bodies of frame ``f`` (1-based); ``like``: the previous frame's, to share tables."""
         from foldsmooth_addon.body_query import body_from_arrays
         like = like or [None] * len(self.body_arrays[f - 1])
         return [body_from_arrays(v, t, name=n, like=lk) for (n, v, t), lk in zip(self.body_arrays[f - 1], like)]
+
+    def capsules(self, f: int):
+        """(a, b, radius) of each body's capsule on frame ``f``, from its two pole vertices."""
+        out = []
+        for name, v, _ in self.body_arrays[f - 1]:
+            r = self.radii[name]
+            d = (v[-1] - v[0]) / np.linalg.norm(v[-1] - v[0])
+            out.append((v[0] + r * d, v[-1] - r * d, r))
+        return out
+
+    def outside_capsules(self, f: int, points, margin=0.0):
+        """Points farther than ``margin`` outside every (exact, round) capsule of frame ``f``: the
+        polygonal bodies lie within their capsules, so these are outside the bodies too."""
+        p = np.asarray(points, np.float64)
+        out = np.ones(len(p), dtype=bool)
+        for a, b, r in self.capsules(f):
+            out &= capsule_distance(p, a, b, r) > margin
+        return out
 
     def all_bodies(self):
         out, prev = [], None
@@ -64,6 +83,13 @@ def capsule(radius, length, segments, rings):
         a = 1 + (n_rings - 1) * segments
         faces.append((a + k, a + k1, last))
     return np.array(verts), faces
+
+
+def capsule_distance(p, a, b, r):
+    """Signed distance from points to the round capsule of axis a-b and radius r."""
+    ab = b - a
+    t = np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1) - r
 
 
 def tube(r0, r1, length, segments, rows):
@@ -120,7 +146,7 @@ def _key(obj, frames, location=None, rotation=None):
             obj.keyframe_insert("rotation_euler", frame=f)
 
 
-def _simulate(bpy, cloth, bodies, frames, first=1):
+def _simulate(bpy, cloth, bodies, frames, radii, first=1):
     from foldsmooth_addon.body_query import object_triangles
     from foldsmooth_addon.core.topology import topology_for
     from foldsmooth_addon.mesh_io import read_polygons, read_positions
@@ -140,7 +166,7 @@ def _simulate(bpy, cloth, bodies, frames, first=1):
             verts, tris, _ = object_triangles(b, dg)
             row.append((b.name, np.asarray(verts, np.float64), np.asarray(tris, np.int64)))
         body_arrays.append(row)
-    return Scene(topo, positions, body_arrays, topo.mean_edge_length(positions[0]))
+    return Scene(topo, positions, body_arrays, topo.mean_edge_length(positions[0]), radii)
 
 
 def _reset(bpy, frames):
@@ -175,7 +201,7 @@ def skirt(frames: int = FRAMES, preroll: int = 16) -> Scene:
         return (0.0, 0.1 * np.sin(2 * np.pi * f / 24), 0.5 * np.sin(2 * np.pi * f / 32))
 
     _key(hips, frames, loc, rot)
-    return _simulate(bpy, skirt_obj, [hips], frames, first=preroll + 1)
+    return _simulate(bpy, skirt_obj, [hips], frames, {"Hips": 0.15}, first=preroll + 1)
 
 
 @functools.lru_cache(maxsize=None)
@@ -203,7 +229,7 @@ def sleeve(frames: int = FRAMES) -> Scene:
         return (0.0, np.radians(10 + 65 * (3 * s * s - 2 * s ** 3)), 0.0)
 
     _key(arm, frames, rotation=rot)
-    return _simulate(bpy, cloth, [torso, arm], frames)
+    return _simulate(bpy, cloth, [torso, arm], frames, {"Torso": 0.16, "Arm": 0.05})
 
 
 def _matrix_y(angle):
@@ -261,3 +287,47 @@ def roughness(topo, p, where=None) -> float:
     if where is not None:
         keep &= where
     return float(np.linalg.norm(lap[keep], axis=1).mean())
+
+
+def union_depth(scene: Scene, f: int, points, spacing=0.0015):
+    """Distance from points to the surface of the union of frame ``f``'s round capsules (0 for
+    points outside it): the nearest of dense samples of each capsule's surface that lie outside
+    the other capsules (error below ``spacing``; the polygonal bodies are within 0.3 mm of
+    their capsules)."""
+    from scipy.spatial import cKDTree
+    p = np.asarray(points, np.float64)
+    caps = scene.capsules(f)
+    dist = np.stack([capsule_distance(p, a, b, r) for a, b, r in caps])
+    inside = (dist < 0).any(axis=0)
+    out = np.zeros(len(p))
+    if not inside.any():
+        return out
+    samples = []
+    for k, (a, b, r) in enumerate(caps):
+        s = _capsule_samples(a, b, r, spacing)
+        keep = np.ones(len(s), dtype=bool)
+        for j, (a2, b2, r2) in enumerate(caps):
+            if j != k:
+                keep &= capsule_distance(s, a2, b2, r2) > 0
+        samples.append(s[keep])
+    out[inside] = cKDTree(np.concatenate(samples)).query(p[inside])[0]
+    return out
+
+
+def _capsule_samples(a, b, r, spacing):
+    axis = b - a
+    length = np.linalg.norm(axis)
+    d = axis / length
+    u = np.cross(d, [1.0, 0, 0] if abs(d[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    n_theta = int(np.ceil(2 * np.pi * r / spacing))
+    theta = 2 * np.pi * np.arange(n_theta) / n_theta
+    ring = np.cos(theta)[:, None] * u + np.sin(theta)[:, None] * v
+    ts = np.linspace(0, length, int(np.ceil(length / spacing)) + 1)
+    pts = [a + t * d + r * ring for t in ts]
+    n_phi = int(np.ceil(np.pi / 2 * r / spacing))
+    for phi in np.linspace(0, np.pi / 2, n_phi + 1)[1:]:
+        for end, sign in ((a, -1.0), (b, 1.0)):
+            pts.append(end + sign * r * np.sin(phi) * d + r * np.cos(phi) * ring)
+    return np.concatenate(pts)

@@ -19,9 +19,10 @@ Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
 1. The offsets added by the previous evaluation are taken off again (they are replaced, not
    accumulated).
-2. The vertices inside a body are found (see *Speed*) and moved to their nearest surface point
-   ``q``; each gets the offset vector ``thickness · n`` along its outward push direction ``n``,
-   every other vertex 0.
+2. The vertices inside a body are found (see *Speed*) and moved out of the union of the bodies
+   (``_exit``, below: the nearest surface point ``q`` found outside every body, never through a
+   body to its far side); each gets the offset vector ``thickness · n`` along its outward push
+   direction ``n``, every other vertex 0.
 3. Only the offsets are smoothed over the cloth: ``offset_iterations`` Laplacian steps of
    ``offset_lambda``, the pushed vertices held (they keep ``thickness``), computed on the rings
    the steps can reach. The cloth is displaced by them: the pushed region blends into its
@@ -30,9 +31,9 @@ Each evaluated iteration (every ``settings.every``-th, counted from 1):
 The final pass (:meth:`CollisionResolver.final`) tests every vertex exactly and pushes the ones
 still inside to ``q + margin · n`` (``margin = final_margin``, at least 16 float32 steps of the
 body's coordinates) without smoothing, re-testing the moved ones until none is inside any body.
-A vertex inside several bodies goes to the nearest candidate ``q_b + margin · n_b`` that is
-outside all of them; when there is none, it starts again from the nearest one; after three rounds
-it marches along its summed push directions until it is outside all bodies (at worst just outside
+A vertex inside several bodies (or pushed out of one into another) walks out of their union
+(``_exit``: projections onto the bodies and crease steps where two surfaces meet, the nearest
+point found outside all of them); after ``FINAL_ROUNDS`` such walks it marches along its summed push directions until it is outside all bodies (at worst just outside
 their common box) and bisects back towards the last inside point, keeping the outermost point
 found outside. ``stats.max_depth_after`` is the depth left after that: 0.
 
@@ -70,8 +71,29 @@ from .fields import RegionSmoother, ring_distance
 from .triangles import _dot, _norm
 from .topology import Topology
 
-#: Final-pass rounds of "push to the nearest valid candidate" before marching.
-CANDIDATE_ROUNDS = 3
+#: Final-pass rounds of "push to the nearest valid candidate" before marching, and the rounds of
+#: the same walk out of the union during the iterations (see ``CollisionResolver._exit``).
+CANDIDATE_ROUNDS = 6
+EXIT_ROUNDS = 4
+#: Tracing of cloth edges for ``edges_cutting`` (see ``CollisionResolver.cutting_edges``) and the
+#: rounds of lifting cut edges out of the bodies after the final pass.
+CUT_TRACE_STEPS = 48
+CUT_MIN_STEP = 1.0 / 64
+CUT_DEPTH_SAMPLES = 9
+CUT_ROUNDS = 8
+#: Only cuts at most this deep (× the edge's length) are lifted: an edge across a body's corner.
+CUT_LIFT_DEPTH = 0.5
+#: Final-pass rounds of that walk (each re-tested exactly) before the marching fallback.
+FINAL_ROUNDS = 2
+#: Directions and steps of the ray search for a way out of the union (``_ray_exit``): the 26
+#: directions of a 3 × 3 × 3 block, at most 27° from any direction.
+RAY_EXIT_DIRECTIONS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                                if (i, j, k) != (0, 0, 0)], dtype=np.float64)
+RAY_EXIT_DIRECTIONS /= np.linalg.norm(RAY_EXIT_DIRECTIONS, axis=1, keepdims=True)
+RAY_EXIT_STEPS = 24
+#: The crease step (see ``CollisionResolver._exit``) needs the two surfaces to meet at more than
+#: this sine of an angle (else the step is too long to trust).
+CREASE_MIN_SIN = 0.1
 #: Marching steps of the final fallback before leaving the bodies' common box, and the
 #: bisection steps that bring a marched vertex back towards the surface.
 MARCH_STEPS = 32
@@ -140,6 +162,7 @@ class CollisionStats:
     queries: int = 0  # points sent to a body query
     marched: int = 0  # vertices resolved by the marching fallback
     carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
+    edges_cutting: int = 0  # cloth edges (at moved vertices) through a body after the final pass (cutting_edges)
     ms: float = 0.0  # total time in the resolver
     ms_inside: float = 0.0  # inside tests (queries included)
     ms_offsets: float = 0.0  # offset smoothing
@@ -259,11 +282,136 @@ class CollisionResolver:
             return out
         t0 = time.perf_counter()
         self._final(out)
+        if self._lift_cutting_edges(out):
+            self._final(out)  # a lifted vertex may have gone into another body: the guarantee again
+        self.stats.edges_cutting = int(self.cutting_edges(out, self._moved_edges()).size)
         dt = (time.perf_counter() - t0) * 1e3
         self.stats.ms_final += dt
         self.stats.ms += dt
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
         return out
+
+    def _lift_cutting_edges(self, out) -> bool:
+        """Cloth edges through a body (over a sharp body edge: a segment across the corner, both
+        ends outside) are lifted: both ends move out along the push direction of the deepest
+        inside point found on the edge, by its depth + the thickness, so the segment clears the
+        surface there; ``CUT_ROUNDS`` rounds, no vertex lifted further in all than the thickness +
+        ``CUT_LIFT_DEPTH`` × the edge's length. Cuts deeper than that (an edge through a body,
+        e.g. cloth trapped between two; lengths count at most twice the median edge) are left:
+        they are counted, not lifted. Returns whether anything moved."""
+        clearance = max(self.settings.thickness, self.settings.final_margin, self._margin)
+        moved = False
+        total = np.zeros(self.topo.n_verts)  # how far each vertex has been lifted
+        e = self.topo.edges
+        typical = float(np.median(_norm(out[e[:, 1]] - out[e[:, 0]]))) if len(e) else 0.0
+        for _ in range(CUT_ROUNDS):
+            cut, q, n, depth = self._cuts(out, self._moved_edges(), need_nearest=True)
+            # an edge much longer than usual was stretched across a body (its ends pushed out on two
+            # sides): lifting cannot mend it
+            length = np.minimum(_norm(out[e[cut, 1]] - out[e[cut, 0]]), 2.0 * typical)
+            corner = depth <= CUT_LIFT_DEPTH * length  # deeper: an edge through a body, not across its corner
+            cut, n, depth = cut[corner], n[corner], depth[corner]
+            if cut.size == 0:
+                break
+            # only where both lifted ends land outside every body, and no vertex is lifted further
+            # in all than the thickness + CUT_LIFT_DEPTH of the edge
+            lift = (depth + clearance)[:, None] * n
+            ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
+            cap = clearance + CUT_LIFT_DEPTH * length[corner]
+            ok = (total[e[cut, 0]] + depth + clearance <= cap) & (total[e[cut, 1]] + depth + clearance <= cap)
+            ok &= ~self._inside_any(ends[0].astype(np.float64)) & ~self._inside_any(ends[1].astype(np.float64))
+            if not ok.any():
+                break
+            v = np.concatenate([e[cut[ok], 0], e[cut[ok], 1]])
+            y = np.concatenate([ends[0][ok], ends[1][ok]])
+            order = np.argsort(np.concatenate([depth[ok], depth[ok]]))  # a vertex of several cut edges: the largest lift
+            out[v[order]] = y[order]
+            this_round = np.zeros_like(total)
+            np.maximum.at(this_round, v, np.concatenate([depth[ok], depth[ok]]) + clearance)
+            total += this_round
+            self.final_pushed[v] = True
+            moved = True
+        return moved
+
+    def _moved_edges(self):
+        """The cloth edges at a vertex the collision stage moved (the others are the input's, or
+        the smoothing's away from any push)."""
+        moved = self.pushed | self.final_pushed
+        e = self.topo.edges
+        return np.flatnonzero(moved[e[:, 0]] | moved[e[:, 1]])
+
+    def cutting_edges(self, positions, edges=None) -> np.ndarray:
+        """Cloth edges (indices into ``topo.edges``) that pass through a closed body at ``positions``:
+        each edge near a body is traced from both ends towards the other, stepping by the
+        certified distance to the surface (``Body.classify``'s radius: no step skips the inside),
+        until an inside point is met (a cut) or the two traces meet; ``CUT_TRACE_STEPS`` steps at
+        most, each at least ``CUT_MIN_STEP`` of the edge (a cut thinner than that can be missed).
+        Edges whose length fits in the ball of an exact "outside" answer at one of their ends are
+        skipped. ``edges``: the edges to look at (None: all); the stats count the edges at a vertex
+        the collision stage moved."""
+        return self._cuts(positions, edges)[0]
+
+    def _cuts(self, positions, edges=None, need_nearest=False):
+        """(cut edges among ``edges`` (None: all), the deepest inside point's nearest surface point,
+        push direction and depth) per cut edge."""
+        p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
+        ids = np.arange(len(self.topo.edges)) if edges is None else np.asarray(edges, dtype=np.int64)
+        e = self.topo.edges[ids]
+        a, b = p[e[:, 0]].astype(np.float64), p[e[:, 1]].astype(np.float64)
+        length = _norm(b - a)
+        hit_q, hit_n, hit_d = np.zeros((len(e), 3)), np.zeros((len(e), 3)), np.full(len(e), -1.0)
+        for body, st, grow in zip(self.bodies, self._states, self._grow):
+            if not body.closed:  # an open shell has no inside for an edge to pass through
+                continue
+            lo, hi = np.minimum(a, b), np.maximum(a, b)
+            near = np.flatnonzero(np.all((hi >= body.lo - grow) & (lo <= body.hi + grow), axis=1) & (hit_d < 0))
+            if near.size == 0:
+                continue
+            clear = np.zeros(near.size, dtype=bool)
+            for end in (0, 1):
+                v = e[near, end]
+                slack = st.radius[v] * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])
+                clear |= ~st.inside[v] & (st.radius[v] > 1e-15) & (slack > length[near])
+            near = near[~clear]
+            if near.size == 0:
+                continue
+            ln = length[near]
+            d = (b[near] - a[near]) / np.maximum(ln, 1e-300)[:, None]
+            # traced from a forwards (t_a) and from b backwards (t_b), each until it meets the inside
+            t = np.zeros((2, near.size))
+            stopped = np.zeros((2, near.size), dtype=bool)
+            for _ in range(CUT_TRACE_STEPS):
+                open_ = ~stopped & (t[0] + t[1] < ln)
+                side, k = np.nonzero(open_)
+                if k.size == 0:
+                    break
+                pts = np.where((side == 0)[:, None], a[near[k]] + d[k] * t[0, k, None], b[near[k]] - d[k] * t[1, k, None])
+                cls = body.classify(pts, open_depth=self.settings.open_depth, need_nearest=False)
+                stopped[side[cls.inside], k[cls.inside]] = True
+                out_ = ~cls.inside
+                t[side[out_], k[out_]] += np.maximum(cls.radius[out_], CUT_MIN_STEP * ln[k[out_]])
+            hit = stopped.any(axis=0)
+            if not hit.any():
+                continue
+            k = np.flatnonzero(hit)
+            rows = near[k]
+            hit_d[rows] = 0.0
+            if not need_nearest:
+                continue
+            # the deepest of a few points between the two entries (the inside part of the edge)
+            lo_t = t[0, k]
+            hi_t = np.where(stopped[1, k], ln[k] - t[1, k], np.minimum(ln[k], lo_t + CUT_MIN_STEP * ln[k]))
+            f = np.linspace(0.0, 1.0, CUT_DEPTH_SAMPLES)
+            tt = lo_t[:, None] + (np.maximum(hi_t, lo_t) - lo_t)[:, None] * f[None, :]
+            pts = (a[rows][:, None, :] + d[k][:, None, :] * tt[..., None]).reshape(-1, 3)
+            cls = body.classify(pts, open_depth=self.settings.open_depth)
+            depth = np.where(cls.inside, cls.depth, -1.0).reshape(-1, CUT_DEPTH_SAMPLES)
+            best = np.argmax(depth, axis=1)
+            src = np.arange(k.size) * CUT_DEPTH_SAMPLES + best
+            hit_q[rows], hit_n[rows] = cls.nearest[src], cls.normal[src]
+            hit_d[rows] = np.maximum(depth[np.arange(k.size), best], 0.0)
+        cut = np.flatnonzero(hit_d >= 0)
+        return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
 
     # -- evaluation during the iterations -----------------------------------------------------
 
@@ -273,7 +421,7 @@ class CollisionResolver:
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
             x[:, self._offset_idx] -= self._offset_val.T
         full = self.stats.evaluations % RESCAN_EVERY == 0
-        held_idx, held_dir = [], []
+        found = {}
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
             cand = self._active[bi]
             if full or cand is None:
@@ -308,29 +456,143 @@ class CollisionResolver:
             n = np.concatenate([a[2] for a in parts])
             depth = np.concatenate([a[3] for a in parts])
             self.stats.max_depth_before = max(self.stats.max_depth_before, float(depth.max()))
-            x[:, idx] = (q + self._margin * n).T.astype(np.float32)
-            held_idx.append(idx)
-            held_dir.append(n)
-        self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
+            found[bi] = (idx, q, n, depth)
         self.last_pushed[:] = False
         self.collision_weight[:] = 0.0
         self._offset_idx = np.zeros(0, dtype=np.int64)
-        if not held_idx:
+        if not found:
+            self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
             return
-        idx = np.concatenate(held_idx)
-        vec = np.concatenate(held_dir) * s.thickness
-        idx, first = np.unique(idx[::-1], return_index=True)  # a vertex pushed by two bodies: the last
-        vec = vec[::-1][first].astype(np.float32)
+        idx, per_body = self._group(found)
+        p = x[:, idx].T.astype(np.float64)
+        target, normal = self._exit(p, per_body, max(s.final_margin, self._margin), EXIT_ROUNDS)
+        self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
+        x[:, idx] = target.T.astype(np.float32)
         self.last_pushed[idx] = True
         self.pushed[idx] = True
         if s.thickness <= 0:
             return
+        vec = (s.thickness * normal).astype(np.float32)
         t1 = time.perf_counter()
         region, disp = self._smooth_offsets(idx, vec)
         x[:, region] += disp.T
         self._offset_idx, self._offset_val = region, disp
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
+
+    def _exit(self, p, per_body, margin, rounds):
+        """Where vertices inside the union of the bodies leave it: (targets, outward directions).
+
+        The first round takes, per vertex, the nearest of the points ``q_b + margin n_b`` (b: a
+        body that holds it) that lies outside every body, else the nearest one. A point left
+        inside a body c then lies on the surface of the body a it was pushed out of: the next
+        round also tries the *crease step*, along a's tangent plane to where it meets c's
+        (y + t d_c / |t|², t = n_c - (n_c · n_a) n_a: Newton's step to the crease of the two
+        planes), and again the projections; the nearest candidate (from the vertex) outside every
+        body wins, else the crease step goes on. So a vertex trapped where two bodies overlap
+        leaves by the nearer crease of the union, never through a body to its far side.
+        Vertices left inside after ``rounds`` keep their last point (the final pass finishes them).
+        """
+        target, normal, ok = self._best_candidate(p, per_body, margin)
+        todo = np.flatnonzero(~ok)
+        via_crease = np.zeros(len(p), dtype=bool)
+        for _ in range(rounds - 1):
+            if todo.size == 0:
+                break
+            found = self._inside_points(target[todo])
+            if not found:
+                break
+            sub, sub_per_body = self._group(found)
+            rows = todo[sub]
+            y, n_a = target[rows], normal[rows]
+            cand_y, cand_n, cand_ok = self._best_candidate(y, sub_per_body, margin)
+            dist = np.where(cand_ok, _norm(cand_y - p[rows]), np.inf)
+            # the crease step against the deepest body holding y
+            depth = np.stack([np.where(c, d, -1.0) for c, _, _, d in sub_per_body])
+            deepest = np.argmax(depth, axis=0)
+            r = np.arange(rows.size)
+            n_c = np.stack([nn for _, _, nn, _ in sub_per_body])[deepest, r]
+            d_c = depth[deepest, r]
+            t = n_c - _dot(n_c, n_a)[:, None] * n_a
+            s2 = _dot(t, t)
+            step = s2 > CREASE_MIN_SIN ** 2
+            out_dir = n_a + n_c
+            out_dir /= np.maximum(_norm(out_dir), 1e-300)[:, None]
+            crease = y + t * (d_c / np.maximum(s2, 1e-300))[:, None] + margin * out_dir
+            crease_ok = step & ~self._inside_any(crease.astype(np.float32).astype(np.float64))
+            crease_dist = np.where(crease_ok, _norm(crease - p[rows]), np.inf)
+            use_crease = crease_dist < dist
+            ok = cand_ok | crease_ok
+            # no candidate outside: keep walking by the crease step where there is one
+            use_crease |= ~ok & step
+            target[rows] = np.where(use_crease[:, None], crease, cand_y)
+            normal[rows] = np.where(use_crease[:, None], out_dir, cand_n)
+            via_crease[rows] = use_crease
+            todo = rows[~ok]
+        done = np.flatnonzero(via_crease)
+        done = done[~np.isin(done, todo)]
+        if done.size:  # a crease step on curved surfaces overshoots: back along the way to the surface
+            target[done] = self._bisect(p[done], target[done])
+        if todo.size:
+            left = self._inside_points(target[todo])
+            if left:
+                rows = todo[np.unique(np.concatenate([v[0] for v in left.values()]))]
+                target[rows], normal[rows] = self._ray_exit(p[rows], margin)
+        return target, normal
+
+    def _bisect(self, inner, outer):
+        """Points on the segments inner -> outer (outer outside every body) as near to the first
+        crossing found by bisection as ``BISECT_STEPS`` allow, each checked outside."""
+        t_in, t_out = np.zeros(len(inner)), np.ones(len(inner))
+        best = outer.copy()
+        for _ in range(BISECT_STEPS):
+            mid = 0.5 * (t_in + t_out)
+            y = inner + (outer - inner) * mid[:, None]
+            ins = self._inside_any(y.astype(np.float32).astype(np.float64))
+            t_in = np.where(ins, mid, t_in)
+            t_out = np.where(ins, t_out, mid)
+            best[~ins] = y[~ins]
+        return best
+
+    def _ray_exit(self, p, margin):
+        """The nearest exit from the union along ``RAY_EXIT_DIRECTIONS`` from each point (where
+        the walk of ``_exit`` found none, e.g. midway between two opposite surfaces): (exit
+        points, ray directions). Each ray steps by the largest depth among the bodies holding its
+        point (a ball that large lies inside the union, so no exit is skipped) plus ``margin``;
+        rays still inside after ``RAY_EXIT_STEPS`` steps do not count (the point stays)."""
+        dirs = RAY_EXIT_DIRECTIONS
+        m, k = len(p), len(dirs)
+        y = np.repeat(p, k, axis=0)
+        d = np.tile(dirs, (m, 1))
+        travelled = np.zeros(m * k)
+        active = np.arange(m * k)
+        for _ in range(RAY_EXIT_STEPS):
+            ins, depth = self._inside_any(y[active], need_depth=True)
+            active = active[ins]
+            if active.size == 0:
+                break
+            step = np.maximum(depth[ins], 0.0) + margin
+            y[active] += d[active] * step[:, None]
+            travelled[active] += step
+        travelled[active] = np.inf
+        best = np.argmin(travelled.reshape(m, k), axis=1)
+        rows = np.arange(m) * k + best
+        found = np.isfinite(travelled[rows])
+        return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
+
+    def _inside_points(self, pts):
+        """Exact inside answers for free points: {body index: (row, q, n, depth)} of the inside rows."""
+        found = {}
+        for bi, (body, grow) in enumerate(zip(self.bodies, self._grow)):
+            inb = np.flatnonzero(body.in_box(pts, grow))
+            if inb.size == 0:
+                continue
+            cls = body.classify(pts[inb], open_depth=self.settings.open_depth)
+            self.stats.queries += cls.queried
+            k = np.flatnonzero(cls.inside)
+            if k.size:
+                found[bi] = (inb[k], cls.nearest[k], cls.normal[k], cls.depth[k])
+        return found
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
@@ -575,7 +837,7 @@ class CollisionResolver:
         margin = max(self.settings.final_margin, self._margin)
         check = None  # None: every vertex; else the vertices moved in the previous round
         resolved = False
-        for rnd in range(CANDIDATE_ROUNDS + 1):
+        for rnd in range(FINAL_ROUNDS + 1):
             found = self._final_inside(out, check)
             if not found:
                 resolved = True
@@ -587,8 +849,8 @@ class CollisionResolver:
                 self.stats.final_pushed = int(idx.size)
                 self.stats.max_depth_before = max(self.stats.max_depth_before, float(depth.max()))
             p = out[idx].astype(np.float64)
-            if rnd < CANDIDATE_ROUNDS:
-                out[idx] = self._best_candidate(p, per_body, margin).astype(np.float32)
+            if rnd < FINAL_ROUNDS:
+                out[idx] = self._exit(p, per_body, margin, CANDIDATE_ROUNDS)[0].astype(np.float32)
             else:
                 self.stats.marched = int(idx.size)
                 out[idx] = self._march_out(p, per_body, margin)
@@ -640,18 +902,19 @@ class CollisionResolver:
         return idx, per_body
 
     def _best_candidate(self, p, per_body, margin):
-        """Nearest of the points q_b + margin n_b that lies outside every body (else the nearest).
+        """Nearest of the points q_b + margin n_b that lies outside every body (else the nearest):
+        (targets, their push directions n_b, whether outside every body).
 
-        With one body the candidate is taken as it is: the next round checks it anyway.
+        With one body the candidate is taken as it is (outside): the next round checks it anyway.
         """
         if len(self.bodies) == 1:
             _, q, n, _ = per_body[0]
-            return q + margin * n
+            return q + margin * n, n.copy(), np.ones(len(p), dtype=bool)
         m = len(p)
         best = np.full(m, np.inf)
         best_any = np.full(m, np.inf)
-        target = p.copy()
-        fallback = p.copy()
+        target, normal = p.copy(), np.zeros((m, 3))
+        fallback, fallback_n = p.copy(), np.zeros((m, 3))
         for contains, q, n, _ in per_body:
             ci = np.flatnonzero(contains)
             y = q[ci] + margin * n[ci]
@@ -659,14 +922,14 @@ class CollisionResolver:
             dist = _norm(y - p[ci])
             valid = ~self._inside_any(y32)
             nearer = dist < best_any[ci]
-            fallback[ci[nearer]] = y[nearer]
+            fallback[ci[nearer]], fallback_n[ci[nearer]] = y[nearer], n[ci[nearer]]
             best_any[ci[nearer]] = dist[nearer]
             good = valid & (dist < best[ci])
-            target[ci[good]] = y[good]
+            target[ci[good]], normal[ci[good]] = y[good], n[ci[good]]
             best[ci[good]] = dist[good]
-        none = ~np.isfinite(best)
-        target[none] = fallback[none]
-        return target
+        ok = np.isfinite(best)
+        target[~ok], normal[~ok] = fallback[~ok], fallback_n[~ok]
+        return target, normal, ok
 
     def _inside_any(self, pts, need_depth=False):
         """Exact: inside any body or closer than half the final margin to one (such a point lies
