@@ -2,6 +2,7 @@
 
     .venv/bin/python scripts/bench_pipeline.py [--sizes 10k,100k,400k] [--repeats 7] [--quick]
                                                [--no-cloth] [--no-collision] [--plain]
+    .venv/bin/python scripts/bench_pipeline.py --motion     (jitter ratios beside the times, below)
 
 ``--plain`` also times every preset with Chebyshev acceleration off (the plain loop).
 
@@ -229,5 +230,43 @@ def main(argv=None):
             print("collision stage:", ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in res.items()))
 
 
+# -- cloth in motion: jitter beside the times (issue 12) --------------------------------------------
+
+def motion_rows():
+    """Every preset over the skirt of ``tests/scenes.py`` (Blender's cloth solver, 32 frames in
+    order, as in playback), without and with collision (thickness half an edge): median ms per
+    frame and output jitter over the input's (mean |x(t+1) - 2 x(t) + x(t-1)|), with the presets'
+    stabilisation and with it switched off."""
+    import time
+    from dataclasses import replace
+    sys.path.insert(0, str(bc.ROOT / "tests"))
+    import scenes
+    from foldsmooth_addon.core.collision import CollisionSettings
+    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    scene = scenes.skirt()
+    bodies = scene.all_bodies()
+    j_in = scenes.jitter(scene.frames)
+    rows = []
+    for name in sorted(PRESETS):
+        for collision in (False, True):
+            layer = preset_layer(name, scene.edge)
+            if collision:
+                layer = replace(layer, collision=CollisionSettings(thickness=0.5 * scene.edge))
+            t0 = time.perf_counter()
+            res = scenes.play(scene, layer, bodies if collision else None)
+            ms = (time.perf_counter() - t0) * 1e3 / len(scene.frames)
+            off = scenes.play(scene, scenes.unstabilised(layer), bodies if collision else None)
+            rows.append((name, "on" if collision else "off", ms, scenes.jitter([r.positions for r in res]) / j_in,
+                         scenes.jitter([r.positions for r in off]) / j_in, scenes.seed_flips(res), scenes.seed_flips(off)))
+    print(f"\ncloth in motion: skirt {scene.topo.n_verts} vertices, {len(scene.frames)} frames (tests/scenes.py)")
+    print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} |")
+
+
 if __name__ == "__main__":
-    main()
+    if "--motion" in sys.argv:
+        motion_rows()
+    else:
+        main()
