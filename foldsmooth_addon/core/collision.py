@@ -94,6 +94,8 @@ RAY_EXIT_STEPS = 24
 #: The crease step (see ``CollisionResolver._exit``) needs the two surfaces to meet at more than
 #: this sine of an angle (else the step is too long to trust).
 CREASE_MIN_SIN = 0.1
+#: Halvings that bring a crease step back to the surface (to 1/64 of the step).
+EXIT_BISECT_STEPS = 6
 #: Marching steps of the final fallback before leaving the bodies' common box, and the
 #: bisection steps that bring a marched vertex back towards the surface.
 MARCH_STEPS = 32
@@ -282,42 +284,47 @@ class CollisionResolver:
             return out
         t0 = time.perf_counter()
         self._final(out)
-        if self._lift_cutting_edges(out):
-            self._final(out)  # a lifted vertex may have gone into another body: the guarantee again
-        self.stats.edges_cutting = int(self.cutting_edges(out, self._moved_edges()).size)
+        lifted, cut = self._lift_cutting_edges(out)
+        if lifted.size and self._final(out, lifted):  # the guarantee again, on the lifted vertices
+            cut = self.cutting_edges(out, self._moved_edges())
+        self.stats.edges_cutting = int(cut.size)
         dt = (time.perf_counter() - t0) * 1e3
         self.stats.ms_final += dt
         self.stats.ms += dt
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
         return out
 
-    def _lift_cutting_edges(self, out) -> bool:
+    def _lift_cutting_edges(self, out):
         """Cloth edges through a body (over a sharp body edge: a segment across the corner, both
         ends outside) are lifted: both ends move out along the push direction of the deepest
         inside point found on the edge, by its depth + the thickness, so the segment clears the
-        surface there; ``CUT_ROUNDS`` rounds, no vertex lifted further in all than the thickness +
+        surface there; ``CUT_ROUNDS`` rounds (each traces again only the edges at vertices the
+        round before lifted), no vertex lifted further in all than the thickness +
         ``CUT_LIFT_DEPTH`` × the edge's length. Cuts deeper than that (an edge through a body,
         e.g. cloth trapped between two; lengths count at most twice the median edge) are left:
-        they are counted, not lifted. Returns whether anything moved."""
+        they are counted, not lifted. Returns (the lifted vertices, the edges still cutting)."""
         clearance = max(self.settings.thickness, self.settings.final_margin, self._margin)
-        moved = False
         total = np.zeros(self.topo.n_verts)  # how far each vertex has been lifted
         e = self.topo.edges
         typical = float(np.median(_norm(out[e[:, 1]] - out[e[:, 0]]))) if len(e) else 0.0
-        for _ in range(CUT_ROUNDS):
-            cut, q, n, depth = self._cuts(out, self._moved_edges(), need_nearest=True)
+        edges = self._moved_edges()
+        cutting = np.zeros(len(e), dtype=bool)
+        for rnd in range(CUT_ROUNDS + 1):
+            last = rnd == CUT_ROUNDS
+            cut, q, n, depth = self._cuts(out, edges, need_nearest=not last)
+            cutting[edges] = False
+            cutting[cut] = True
+            if last or cut.size == 0:
+                break
             # an edge much longer than usual was stretched across a body (its ends pushed out on two
             # sides): lifting cannot mend it
             length = np.minimum(_norm(out[e[cut, 1]] - out[e[cut, 0]]), 2.0 * typical)
             corner = depth <= CUT_LIFT_DEPTH * length  # deeper: an edge through a body, not across its corner
-            cut, n, depth = cut[corner], n[corner], depth[corner]
-            if cut.size == 0:
-                break
-            # only where both lifted ends land outside every body, and no vertex is lifted further
-            # in all than the thickness + CUT_LIFT_DEPTH of the edge
+            cut, n, depth, length = cut[corner], n[corner], depth[corner], length[corner]
+            # only where both lifted ends land outside every body, within each vertex's allowance
             lift = (depth + clearance)[:, None] * n
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
-            cap = clearance + CUT_LIFT_DEPTH * length[corner]
+            cap = clearance + CUT_LIFT_DEPTH * length
             ok = (total[e[cut, 0]] + depth + clearance <= cap) & (total[e[cut, 1]] + depth + clearance <= cap)
             ok &= ~self._inside_any(ends[0].astype(np.float64)) & ~self._inside_any(ends[1].astype(np.float64))
             if not ok.any():
@@ -330,8 +337,9 @@ class CollisionResolver:
             np.maximum.at(this_round, v, np.concatenate([depth[ok], depth[ok]]) + clearance)
             total += this_round
             self.final_pushed[v] = True
-            moved = True
-        return moved
+            mark = this_round > 0
+            edges = np.flatnonzero(mark[e[:, 0]] | mark[e[:, 1]])
+        return np.flatnonzero(total > 0), np.flatnonzero(cutting)
 
     def _moved_edges(self):
         """The cloth edges at a vertex the collision stage moved (the others are the input's, or
@@ -532,7 +540,7 @@ class CollisionResolver:
         done = np.flatnonzero(via_crease)
         done = done[~np.isin(done, todo)]
         if done.size:  # a crease step on curved surfaces overshoots: back along the way to the surface
-            target[done] = self._bisect(p[done], target[done])
+            target[done] = self._bisect(p[done], target[done], EXIT_BISECT_STEPS)
         if todo.size:
             left = self._inside_points(target[todo])
             if left:
@@ -540,12 +548,12 @@ class CollisionResolver:
                 target[rows], normal[rows] = self._ray_exit(p[rows], margin)
         return target, normal
 
-    def _bisect(self, inner, outer):
+    def _bisect(self, inner, outer, steps):
         """Points on the segments inner -> outer (outer outside every body) as near to the first
-        crossing found by bisection as ``BISECT_STEPS`` allow, each checked outside."""
+        crossing found by bisection as ``steps`` halvings allow, each checked outside."""
         t_in, t_out = np.zeros(len(inner)), np.ones(len(inner))
         best = outer.copy()
-        for _ in range(BISECT_STEPS):
+        for _ in range(steps):
             mid = 0.5 * (t_in + t_out)
             y = inner + (outer - inner) * mid[:, None]
             ins = self._inside_any(y.astype(np.float32).astype(np.float64))
@@ -833,10 +841,12 @@ class CollisionResolver:
 
     # -- final pass -----------------------------------------------------------------------------
 
-    def _final(self, out):
+    def _final(self, out, check=None):
+        """The final pass on ``check`` (None: every vertex); returns whether it moved any."""
         margin = max(self.settings.final_margin, self._margin)
-        check = None  # None: every vertex; else the vertices moved in the previous round
+        first = check is None  # check: None, every vertex; else the vertices moved in the previous round
         resolved = False
+        moved = False
         for rnd in range(FINAL_ROUNDS + 1):
             found = self._final_inside(out, check)
             if not found:
@@ -844,7 +854,8 @@ class CollisionResolver:
                 break
             idx, per_body = self._group(found)
             self.final_pushed[idx] = True
-            if rnd == 0:
+            moved = True
+            if rnd == 0 and first:
                 depth = np.max([d for _, _, _, d in per_body], axis=0)
                 self.stats.final_pushed = int(idx.size)
                 self.stats.max_depth_before = max(self.stats.max_depth_before, float(depth.max()))
@@ -858,6 +869,7 @@ class CollisionResolver:
         if not resolved:
             found = self._final_inside(out, check)
             self.stats.max_depth_after = max((float(v[3].max()) for v in found.values()), default=0.0)
+        return moved
 
     def _final_inside(self, out, check):
         """Exact inside answers for the vertices to check: {body index: (idx, q, n, depth)}."""
