@@ -114,15 +114,15 @@ def segments_cross(a, b, tri, chunk=1 << 18):
 @pytest.fixture(scope="module")
 def box_cloth():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    import demo
+    import drape_scene
     from foldsmooth_addon.body_query import bodies_from
-    scene, obj, body_collection = demo.build_scene(res=40, frames=20)
-    topo = demo.topology_of(obj.data)
+    scene, obj, body_collection = drape_scene.build_scene(res=40, frames=20)
+    topo = drape_scene.topology_of(obj.data)
     frames, bodies = [], []
     for f in range(1, 21):
         scene.frame_set(f)
         dg = bpy.context.evaluated_depsgraph_get()
-        frames.append(demo.evaluated_world(obj, dg))
+        frames.append(drape_scene.evaluated_world(obj, dg))
         bodies.append(bodies_from(body_collection, dg))
     return topo, frames, bodies
 
