@@ -11,7 +11,7 @@ Every preset with collision (thickness half an edge length) runs over the 32 fra
 - jitter and roughness in the resolved region (vertices ever inside, plus two rings) against
   the input's.
 
-And over the sharp edges of the demo's box, the cloth edges that cut through a body
+And over the sharp edges of a sharp-edged box (the drape's), the cloth edges that cut through a body
 (``CollisionStats.edges_cutting``, against segment-triangle intersections).
 """
 
@@ -34,7 +34,7 @@ bpy = pytest.importorskip("bpy")
 #: of the union (projections, crease steps, rays) still ends up to about 2.9 edges (1.8 cm)
 #: beyond it on this scene.
 EXTRA_EDGES = 5.0
-#: Cloth edges through the demo's box after smooth-big-folds with the default thickness: the
+#: Cloth edges through the drape's box after smooth-big-folds with the default thickness: the
 #: target is 0; lifting them (capped so that a vertex moves at most the thickness + half an edge)
 #: leaves about 24 of the 92 there are without it.
 MAX_CUTTING_EDGES = 40
