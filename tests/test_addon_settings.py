@@ -146,3 +146,20 @@ def test_freeze_remove_and_recompute_from_start(addon, cloth_blend):
 def json_note(stack):
     import json
     return json.loads(stack.last_stats)["note"]
+
+
+def test_write_vertex_groups_off_keeps_the_attributes(addon, cloth_blend):
+    bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+    cloth = bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    bpy.ops.foldsmooth.stack_add()
+    stack = cloth.foldsmooth
+    stack.write_vertex_groups = False
+    bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
+    bpy.context.scene.frame_set(20)
+    out = stack.output
+    assert "Smooth Small Folds Fold" not in out.vertex_groups
+    assert {"fs_smooth_small_folds_fold", "fs_smooth_small_folds_smooth"} <= set(out.data.attributes.keys())
+    stack.write_vertex_groups = True
+    bpy.context.scene.frame_set(21)
+    assert "Smooth Small Folds Fold" in out.vertex_groups
