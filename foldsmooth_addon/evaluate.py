@@ -163,10 +163,10 @@ def _layer_inputs(rt, stack, source, output, n):
     return rows
 
 
-def evaluate_frame(scene, depsgraph, source, frame: int | None = None, write: bool = True):
+def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     """Compute ``source``'s stack for the depsgraph's frame and write it to the output.
 
-    Returns the core's StackResult (None when no layer could run). Raises StackError for a
+    Returns the core's StackResult (its layers None where disabled). Raises StackError for a
     stack-level problem; nothing is written then."""
     stack = source.foldsmooth
     rt = runtime.get(stack.uid)
@@ -218,8 +218,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, write: bo
                        [states.get(layer.uid) for layer, _, _ in rows], frame, bodies)
     t3 = time.perf_counter()
     io = {"read_ms": (t1 - t0) * 1e3, "bodies_ms": (t2 - t1) * 1e3, "core_ms": (t3 - t2) * 1e3}
-    if write:
-        _write(stack, output, rows, result, io, rt.group_levels)
+    _write(stack, output, rows, result, io, rt.group_levels)
     if frame != rt.last_frame:
         rt.prev_states = states
     rt.states = {layer.uid: st for (layer, _, _), st in zip(rows, result.states) if st is not None}

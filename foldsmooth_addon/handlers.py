@@ -26,11 +26,11 @@ def live_stacks(scene):
             if obj.type == "MESH" and obj.foldsmooth.uid and obj.foldsmooth.live and obj.foldsmooth.layers]
 
 
-def run_stack_safely(scene, depsgraph, source, frame=None) -> bool:
+def run_stack_safely(scene, depsgraph, source) -> bool:
     """Evaluate one stack; an error goes on the stack (and once to the console), never out."""
     rt = runtime.get(source.foldsmooth.uid)
     try:
-        evaluate.evaluate_frame(scene, depsgraph, source, frame)
+        evaluate.evaluate_frame(scene, depsgraph, source)
     except evaluate.StackError as exc:
         message = str(exc)
     except Exception as exc:  # a bug must not stop playback or a render: show it on the stack
@@ -40,9 +40,8 @@ def run_stack_safely(scene, depsgraph, source, frame=None) -> bool:
     else:
         rt.reported = ""
         return True
-    rt.status.error = message
-    rt.status.frame = scene.frame_current if frame is None else frame
-    rt.states, rt.prev_states, rt.last_frame = {}, {}, None
+    rt.status.error, rt.status.frame = message, scene.frame_current
+    runtime.forget_history(source.foldsmooth.uid)
     if rt.reported != message:
         print(f"FoldSmooth: {source.name}: {message}")
         rt.reported = message
@@ -50,14 +49,12 @@ def run_stack_safely(scene, depsgraph, source, frame=None) -> bool:
 
 
 @persistent
-def on_frame_change(scene, depsgraph=None):
+def on_frame_change(scene, depsgraph):
     global _busy
     if _busy:
         return
     _busy = True
     try:
-        if depsgraph is None:  # Blender before 2.9x passed only the scene
-            depsgraph = bpy.context.evaluated_depsgraph_get()
         stacks = live_stacks(scene)
         for source in stacks:
             run_stack_safely(scene, depsgraph, source)

@@ -146,6 +146,14 @@ def _draw_status(self, context):
                       f"depth left {st['max_depth_after']:.2g}")
 
 
+def _optional(col, layer, heading, toggle, prop, active=True):
+    """An optional setting: its use_… checkbox and its value on one row."""
+    row = col.row(heading=heading)
+    row.active = active
+    row.prop(layer, toggle, text="")
+    row.prop(layer, prop, text="")
+
+
 def _draw_detection(self, layout, source, layer):
     disabled = layer.target == "ALL"
     col = layout.column()
@@ -155,13 +163,8 @@ def _draw_detection(self, layout, source, layer):
     col.prop(layer, "target")
     col.prop(layer, "detect_position")
     col.prop(layer, "detect_angle")
-    row = col.row(heading="Fold Size")
-    row.prop(layer, "use_fold_size", text="")
-    row.prop(layer, "fold_size", text="")
-    row = col.row(heading="Fold Height")
-    row.active = layer.use_fold_size
-    row.prop(layer, "use_fold_height", text="")
-    row.prop(layer, "fold_height", text="")
+    _optional(col, layer, "Fold Size", "use_fold_size", "fold_size")
+    _optional(col, layer, "Fold Height", "use_fold_height", "fold_height", active=layer.use_fold_size)
     sub = col.column()
     sub.active = not layer.use_fold_size
     sub.prop(layer, "d_max")
@@ -189,9 +192,7 @@ def _draw_detection(self, layout, source, layer):
 def _draw_weights(self, layout, source, layer):
     col = layout.column()
     col.active = layer.target != "ALL"
-    row = col.row(heading="Spread Distance")
-    row.prop(layer, "use_spread_distance", text="")
-    row.prop(layer, "spread_distance", text="")
+    _optional(col, layer, "Spread Distance", "use_spread_distance", "spread_distance")
     sub = col.column()
     sub.active = not layer.use_spread_distance
     sub.prop(layer, "spread_rings")
@@ -212,9 +213,7 @@ def _draw_smoothing(self, layout, source, layer):
     col.prop(layer, "smooth_method")
     if layer.smooth_method == "DELTA_MUSH":
         col.prop(layer, "delta_inner")
-    row = col.row(heading="Smoothing Width")
-    row.prop(layer, "use_smooth_width", text="")
-    row.prop(layer, "smooth_width", text="")
+    _optional(col, layer, "Smoothing Width", "use_smooth_width", "smooth_width")
     sub = col.column()
     sub.active = layer.use_smooth_width
     sub.prop(layer, "smooth_keep")
