@@ -32,7 +32,7 @@ def positions(obj):
 
 def step_setup():
     assert addon_utils.enable("foldsmooth_addon", default_set=True) is not None
-    scene, cloth, body = build_cloth_scene(res=32, frames=(1, 15), reset=False)
+    scene, cloth, body = build_cloth_scene(res=40, frames=(1, 30), reset=False)
     bpy.context.view_layer.objects.active = cloth
     cloth.select_set(True)
     with bpy.context.temp_override(**window_context()):
@@ -40,7 +40,7 @@ def step_setup():
         bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
         bpy.ops.foldsmooth.layer_add(preset="cleanup-crumpling")
     cloth.foldsmooth.body = body
-    for frame in range(1, 16):
+    for frame in range(1, 31):
         scene.frame_set(frame)
     stack = cloth.foldsmooth
     assert stack.last_error == "" and len(stack.layers) == 2
