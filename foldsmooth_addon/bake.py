@@ -72,7 +72,7 @@ def default_preroll(sources) -> int:
             if not layer.enabled or layer.target == "ALL":
                 continue
             k = 0
-            for a in (layer.score_blend, layer.temporal_blend):
+            for a in (layer.score_blend, layer.score_rise, layer.temporal_blend):
                 if a > 0:
                     k = max(k, math.ceil(math.log(FORGET) / math.log(a)))
             if layer.weight_step < 1:

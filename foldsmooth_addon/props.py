@@ -140,11 +140,20 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     leave_ratio: _factor("Leave Ratio", "With hysteresis: a crest leaves when its score falls below this "
                          "fraction of the threshold", _WEI.leave_ratio)
     score_blend: FloatProperty(name="Score Filter", default=_WEI.score_blend, min=0.0, max=1.0, subtype="FACTOR",
-                               description="Low-pass the detection score over frames: a fold at the threshold "
-                               "stops flickering (0 = off; higher is steadier, with a longer lag)")
+                               description="Low-pass the detection score over frames where it falls: a fold at the "
+                               "threshold stops flickering and a fold that goes is let go slowly (0 = off)")
+    score_rise: FloatProperty(name="Score Filter Rising", default=_WEI.score_rise, min=0.0, max=1.0, subtype="FACTOR",
+                              description="The same low-pass where the score rises: keep it low so that a fold that "
+                              "forms is smoothed as it grows, not after it has formed (0 = off)")
+    seed_softness: FloatProperty(name="Seed Softness", default=_WEI.seed_softness, min=0.0, max=1.0, subtype="FACTOR",
+                                 description="The fold weight rises with the score from (1 - softness) × the "
+                                 "threshold up to it, instead of jumping at it: growing folds are smoothed "
+                                 "progressively, without a pop (0 = off)")
     weight_step: FloatProperty(name="Weight Step", default=_WEI.weight_step, min=0.0, max=1.0, subtype="FACTOR",
-                               description="The most a fold weight changes per frame (1 = off): folds fade in "
-                               "and out over 1 / step frames instead of popping")
+                               description="The most a fold weight falls per frame (1 = off): folds that go fade "
+                               "out over 1 / step frames instead of popping")
+    weight_rise: FloatProperty(name="Weight Rise", default=_WEI.weight_rise, min=0.0, max=1.0, subtype="FACTOR",
+                               description="The most a fold weight rises per frame (1 = off: follow the score)")
     temporal_blend: _factor("Temporal Blend", "Mix in the previous frame's fold weights (0 = off): steadier, "
                             "with a lag", _WEI.temporal_blend)
 

@@ -204,7 +204,10 @@ def _draw_weights(self, layout, source, layer):
     sub.active = layer.hysteresis
     sub.prop(layer, "leave_ratio")
     col.prop(layer, "score_blend")
+    col.prop(layer, "score_rise")
+    col.prop(layer, "seed_softness")
     col.prop(layer, "weight_step")
+    col.prop(layer, "weight_rise")
     col.prop(layer, "temporal_blend")
 
 

@@ -2,6 +2,8 @@
 
 - ``skirt()``: a flared tube pinned at the waist of a hip capsule that swings and twists
   (about 3k cloth vertices, 32 frames): cloth in motion with little left inside the body.
+- ``box_drape()``: a sheet dropped on a cube, its sides folding down and settling (2.5k
+  vertices): folds that form once and stay.
 - ``sleeve()``: a sleeve (a tube around an arm capsule, pinned at the shoulder) on an arm that
   lowers into a torso capsule: arm and torso overlap at the armpit and the solver leaves cloth
   trapped inside them (about 4.3k cloth vertices, bodies of about 3k and 4k triangles).
@@ -19,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 FRAMES = 32
+BOX_SETTLE = 10  # box_drape(): the first frame after the sheet hit the cube
 
 
 @dataclass
@@ -232,6 +235,40 @@ def sleeve(frames: int = FRAMES) -> Scene:
     return _simulate(bpy, cloth, [torso, arm], frames, {"Torso": 0.16, "Arm": 0.05})
 
 
+@functools.lru_cache(maxsize=None)
+def box_drape(frames: int = 30) -> Scene:
+    """A 2 m square sheet (50 × 50 vertices) dropped on a 1 m cube: it hits the top on frame 9,
+    then its sides fold down and come to rest (folds that form once and stay, unlike the
+    skirt's, which travel; measure from ``BOX_SETTLE`` on)."""
+    import bpy
+    _reset(bpy, frames)
+    verts, faces = _grid(50, 2.0)
+    cube = _object(bpy, "Cube", *_cube(1.0))
+    _collider(cube)
+    sheet = _object(bpy, "Sheet", verts + np.array([0.0, 0.0, 0.8]), faces)
+    mod = sheet.modifiers.new("Cloth", "CLOTH")
+    mod.settings.quality = 5
+    mod.collision_settings.distance_min = 0.005
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, frames
+    return _simulate(bpy, sheet, [cube], frames, {})
+
+
+def _grid(n, size):
+    u = np.linspace(-size / 2, size / 2, n)
+    x, y = np.meshgrid(u, u, indexing="ij")
+    verts = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    return verts, np.stack([a, a + n, a + n + 1, a + 1], axis=1)
+
+
+def _cube(size):
+    h = size / 2
+    verts = np.array([(x, y, z) for x in (-h, h) for y in (-h, h) for z in (-h, h)])
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    return verts, np.array(faces)
+
+
 def _matrix_y(angle):
     from mathutils import Matrix
     return Matrix.Rotation(angle, 4, "Y")
@@ -268,8 +305,9 @@ def seed_flips(results) -> float:
 def unstabilised(layer):
     """The layer with every temporal stabilisation switched off."""
     from dataclasses import replace
-    return replace(layer, weights=replace(layer.weights, hysteresis=False, score_blend=0.0, temporal_blend=0.0,
-                                          weight_step=1.0))
+    return replace(layer, weights=replace(layer.weights, hysteresis=False, score_blend=0.0, score_rise=0.0,
+                                          seed_softness=0.0, temporal_blend=0.0, weight_step=1.0,
+                                          weight_rise=1.0))
 
 
 def roughness(topo, p, where=None) -> float:

@@ -310,8 +310,9 @@ def test_errors_are_one_line_and_overwrite_nothing(live, cloth_blend, tmp_path):
 def _temporal_off():
     """No state from frame to frame: the stabiliser off, and collision answers not reused (the
     previous frame's answers change which planes a frame reuses, and so its result: see farm.md)."""
-    return [a for name, value in (("hysteresis", "false"), ("score_blend", "0"), ("weight_step", "1"),
-                                  ("temporal_blend", "0"), ("collision_reuse", "false"))
+    return [a for name, value in (("hysteresis", "false"), ("score_blend", "0"), ("score_rise", "0"),
+                                  ("weight_step", "1"), ("weight_rise", "1"), ("temporal_blend", "0"),
+                                  ("collision_reuse", "false"))
             for a in ("--set", f"{name}={value}")]
 
 

@@ -133,6 +133,32 @@ def test_spreading_matches_ring_distance_and_seeds_stay_one():
     assert sm.max() <= 1.0
 
 
+def test_graded_weights_spread_like_seeds_and_rise_smoothly_with_the_score():
+    pos, fs, fz, cv = grid(9, 9)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    ix, iy = np.arange(81) % 9, np.arange(81) // 9
+    ring = np.abs(ix - 4) + np.abs(iy - 4)  # graph distance on a quad grid
+    seeds = ring == 0
+    for falloff in ("CONSTANT", "LINEAR"):  # binary weights: the seeds' spreading
+        np.testing.assert_allclose(weights.dilate(topo, seeds.astype(np.float32), 2, falloff),
+                                   weights.spread(topo, seeds, 2, falloff), atol=1e-6)
+    # a graded peak: each vertex takes the largest weight within 2 rings, less 1/3 a ring
+    w = np.where(ring <= 1, 0.6 - 0.2 * ring, 0.0).astype(np.float32)
+    expect = np.max([np.where(np.abs(ix - i) + np.abs(iy - j) <= 2, w[j * 9 + i] - (np.abs(ix - i) + np.abs(iy - j)) / 3, 0)
+                     for i in range(9) for j in range(9)], axis=0)
+    np.testing.assert_allclose(weights.dilate(topo, w, 2, "LINEAR"), np.maximum(expect, 0), atol=1e-6)
+    # soft seeds: smoothstep from 1 - softness to 1, seeds at 1 whatever their score
+    score = np.array([0.2, 0.5, 0.625, 0.75, 0.875, 1.0, 1.5, 0.3], np.float32)
+    held = np.zeros(8, bool); held[-1] = True
+    t = np.clip((score - 0.5) / 0.5, 0, 1)
+    np.testing.assert_allclose(weights.soft_seeds(score, held, 0.5), np.where(held, 1.0, 3 * t ** 2 - 2 * t ** 3), atol=1e-6)
+    # the score filter: a rise blends with score_rise, a fall with score_blend
+    np.testing.assert_allclose(weights.filter_score(np.array([1.0, 0.0], np.float32), np.array([0.0, 1.0], np.float32),
+                                                    0.8, 0.25), [0.75, 0.8], atol=1e-6)
+    np.testing.assert_allclose(weights.limit_step(np.array([1.0, 0.0], np.float32), np.array([0.0, 1.0], np.float32),
+                                                  0.25, 1.0), [1.0, 0.75], atol=1e-6)
+
+
 def test_temporal_hysteresis_reduces_flicker_and_stateless_matches_definition():
     rng = np.random.default_rng(3)
     h = 1.0

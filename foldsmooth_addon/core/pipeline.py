@@ -74,14 +74,20 @@ class WeightSettings:
     """Seeds → fold weights: spreading, smoothing, and temporal stabilisation (in playback, with
     the previous frame's state; a frame without history gets its own weights unchanged).
     ``hysteresis``: a seed stays until its score drops below ``leave_ratio`` (< 1);
-    ``score_blend``: the detection score becomes ``(1 - a) s + a s_prev`` with the previous
-    frame's filtered score (0 = off), a low-pass that keeps a score hovering at the threshold
-    from flickering: a fold scoring s (from 0) becomes a seed after k frames where
-    ``1 - a^k > 1 / s``, so one frame for s > 1 / (1 - a);
+    ``score_blend`` / ``score_rise``: the detection score becomes ``(1 - a) s + a s_prev`` with
+    the previous frame's filtered score, ``a = score_blend`` where the score falls and
+    ``score_rise`` where it rises (0 = off): a low-pass that keeps a score hovering at the
+    threshold from flickering. A fold scoring s (from 0) becomes a seed after k frames where
+    ``1 - score_rise^k > 1 / s``; a fast rise and a slow fall follow a fold that forms without
+    lagging behind it (a lagging weight makes the cloth form the fold, then smooth it away: two
+    motions where the input had one);
+    ``seed_softness`` (0 = off, < 1): the fold weight rises with the filtered score from
+    ``1 - seed_softness`` to the threshold (smoothstep) instead of jumping at it, so a growing
+    fold is smoothed progressively; seeds (held by hysteresis) stay at 1;
     ``temporal_blend`` mixes in the previous frame's ``w_f`` (0 = off);
-    ``weight_step``: the most a fold weight changes from one frame to the next (1 = off), so a
-    fold that appears is fully weighted ``ceil(1 / weight_step)`` frames later and one that goes
-    is let go as gradually: the smoothing's displacement ramps instead of popping."""
+    ``weight_step`` / ``weight_rise``: the most a fold weight falls / rises from one frame to the
+    next (1 = off): a fold that goes is let go over ``ceil(1 / weight_step)`` frames, and its
+    smoothing's displacement ramps instead of popping."""
 
     spread_rings: int = 1
     spread_distance: float | None = None  # scene units; when set, rings = distance / edge length
@@ -90,8 +96,11 @@ class WeightSettings:
     hysteresis: bool = False
     leave_ratio: float = 0.7
     score_blend: float = 0.0
+    score_rise: float = 0.0
+    seed_softness: float = 0.0
     temporal_blend: float = 0.0
     weight_step: float = 1.0
+    weight_rise: float = 1.0
 
     def __post_init__(self):
         _check(isinstance(self.spread_rings, int) and 0 <= self.spread_rings <= 100, "spread_rings", f"must be 0..100, not {self.spread_rings}")
@@ -101,11 +110,13 @@ class WeightSettings:
         _check(isinstance(self.smooth_iterations, int) and 0 <= self.smooth_iterations <= 1000, "smooth_iterations",
                f"must be 0..1000, not {self.smooth_iterations}")
         _check(0.0 < self.leave_ratio < 1.0, "leave_ratio", f"must be between 0 and 1, not {self.leave_ratio}")
-        _check(not isinstance(self.score_blend, bool) and 0.0 <= self.score_blend < 1.0, "score_blend",
-               f"must be in [0, 1), not {self.score_blend}")
+        for name in ("score_blend", "score_rise", "seed_softness"):
+            value = getattr(self, name)
+            _check(not isinstance(value, bool) and 0.0 <= value < 1.0, name, f"must be in [0, 1), not {value}")
         _check(0.0 <= self.temporal_blend < 1.0, "temporal_blend", f"must be in [0, 1), not {self.temporal_blend}")
-        _check(not isinstance(self.weight_step, bool) and 0.0 < self.weight_step <= 1.0, "weight_step",
-               f"must be in (0, 1], not {self.weight_step}")
+        for name in ("weight_step", "weight_rise"):
+            value = getattr(self, name)
+            _check(not isinstance(value, bool) and 0.0 < value <= 1.0, name, f"must be in (0, 1], not {value}")
 
 
 @dataclass(frozen=True)
@@ -259,11 +270,14 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         stats["weights_ms"] = 0.0
     else:
         floor = ws.leave_ratio if ws.hysteresis else 1.0
-        history = state.score if (state is not None and ws.score_blend > 0) else None
+        filtered = ws.score_blend > 0 or ws.score_rise > 0
+        if ws.seed_softness > 0:
+            floor = min(floor, 1.0 - ws.seed_softness)
+        history = state.score if (state is not None and filtered) else None
         # a filtered score is carried to the next frame, whose history can lift any score: exact everywhere
-        score = detect(topo, p, settings.detection, r, edge_length, None if ws.score_blend > 0 else floor)
+        score = detect(topo, p, settings.detection, r, edge_length, None if filtered else floor)
         if history is not None:
-            score = weights.blend_previous(score, history, ws.score_blend)
+            score = weights.filter_score(score, history, ws.score_blend, ws.score_rise)
         t1 = time.perf_counter()
         stats["detection_ms"] = (t1 - t0) * 1e3
         previous = state.seeds if (state is not None and ws.hysteresis) else None
@@ -271,10 +285,15 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         rings = ws.spread_rings
         if ws.spread_distance is not None and edge_length > 0:
             rings = int(min(100, round(ws.spread_distance / edge_length)))
-        w_f = weights.spread(topo, seeds, rings, ws.falloff)
-        w_f = weights.smooth_weights(topo, w_f, seeds, ws.smooth_iterations)
+        if ws.seed_softness > 0:
+            w_f = weights.soft_seeds(score, seeds, ws.seed_softness)
+            w_f = weights.dilate(topo, w_f, rings, ws.falloff)
+            w_f = np.maximum(w_f, weights.smooth_weights(topo, w_f, np.zeros(n, bool), ws.smooth_iterations))
+        else:
+            w_f = weights.spread(topo, seeds, rings, ws.falloff)
+            w_f = weights.smooth_weights(topo, w_f, seeds, ws.smooth_iterations)
         w_f = weights.blend_previous(w_f, state.w_f if state is not None else None, ws.temporal_blend)
-        w_f = weights.limit_step(w_f, state.w_f if state is not None else None, ws.weight_step)
+        w_f = weights.limit_step(w_f, state.w_f if state is not None else None, ws.weight_step, ws.weight_rise)
         t0 = time.perf_counter()
         stats["weights_ms"] = (t0 - t1) * 1e3
     w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor)
@@ -304,7 +323,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if resolver is not None:
         memory = resolver.memory()
         w_c = np.maximum(resolver.collision_weight, (resolver.pushed | resolver.final_pushed).astype(np.float32))
-    new_state = LayerState(frame, seeds, w_f, edge_length, collision=memory, score=score if ws.score_blend > 0 else None)
+    new_state = LayerState(frame, seeds, w_f, edge_length, collision=memory,
+                           score=score if ws.score_blend > 0 or ws.score_rise > 0 else None)
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
 

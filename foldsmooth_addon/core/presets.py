@@ -15,12 +15,19 @@ from .pipeline import FOLD_HEIGHT_RATIO, DetectionSettings, LayerSettings, Weigh
 from .smoothing import SmoothSettings
 
 LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer iterations than 0.5
-#: Temporal stabilisation of every preset with detection (see ``WeightSettings``), measured on a
-#: simulated swinging skirt (tests/test_motion.py): about 6-15× fewer seeds entering or leaving per
-#: frame than without, output jitter below the input's. The lag: a fold that appears scoring
-#: twice the threshold is a seed 5 frames later (1 - 0.85^k > 1/2), three times: 3 frames; its
-#: weight then ramps to 1 over 4 frames. A seed leaves once its filtered score is under 0.25.
+#: Temporal stabilisation of every preset with detection (see ``WeightSettings``), measured on
+#: simulated cloth (tests/test_motion.py: a swinging skirt, and a sheet settling on a box):
+#: 5× fewer seeds entering or leaving per frame than without, output jitter below the input's.
+#: Fast in, slow out. A fold's filtered score rises with a blend of 0.3 (a fold that appears
+#: scoring s × the threshold is a seed after k frames, 1 - 0.3^k > 1/s: on its first frame from
+#: 1.43×, its second from 1.1×) and its weight follows the score from half the threshold up,
+#: with no step limit: a fold that forms is smoothed as it
+#: grows, not after (smoothing it late makes the cloth form the fold, then flatten it: two
+#: motions). A fold that goes: its score decays by 0.85 a frame, its seed stays until the score
+#: is under 0.25 of the threshold, and its weight falls by at most 0.25 a frame.
 SCORE_BLEND = 0.85
+SCORE_RISE = 0.3
+SEED_SOFTNESS = 0.5
 LEAVE_RATIO = 0.25
 WEIGHT_STEP = 0.25
 
@@ -79,6 +86,7 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
     return LayerSettings(
         name=p.label, target=p.target, detection=detection,
         weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations,
-                               hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, weight_step=WEIGHT_STEP),
+                               hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, score_rise=SCORE_RISE,
+                               seed_softness=SEED_SOFTNESS, weight_step=WEIGHT_STEP),
         smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="SLIDE", chebyshev=p.method == "LAPLACIAN"),
         smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep)

@@ -62,6 +62,38 @@ def seeds_with_hysteresis(score: np.ndarray, previous_seeds, leave: float) -> np
     return seeds
 
 
+def soft_seeds(score: np.ndarray, seeds: np.ndarray, softness: float) -> np.ndarray:
+    """Weights rising with the score from ``1 - softness`` to the threshold 1 (smoothstep), 1 at
+    seeds: a fold that grows is weighted progressively, with no jump when it crosses the threshold."""
+    t = np.clip((np.asarray(score, np.float32) - np.float32(1.0 - softness)) / np.float32(softness), 0.0, 1.0)
+    return np.maximum(t * t * (np.float32(3.0) - np.float32(2.0) * t), np.asarray(seeds, np.float32)).astype(np.float32)
+
+
+def dilate(topo: Topology, w: np.ndarray, rings: int, falloff: str = "CONSTANT") -> np.ndarray:
+    """``spread`` for graded weights: each vertex takes the largest weight within ``rings`` rings,
+    less ``1 / (rings + 1)`` a ring (``LINEAR``); binary weights give ``spread``'s result. It is
+    continuous in the weights, so weights that change smoothly from frame to frame spread smoothly."""
+    w = np.asarray(w, np.float32)
+    if rings <= 0 or not w.any():
+        return w.copy()
+    rows = np.flatnonzero(ring_distance(topo, w > 0, rings) >= 0)
+    nbrs = topo.padded_nbrs[rows]
+    ext = np.concatenate([w, np.zeros(1, np.float32)])  # slot n: the padding of padded_nbrs
+    drop = np.float32(1.0 / (rings + 1) if falloff == "LINEAR" else 0.0)
+    for _ in range(rings):
+        ext[rows] = np.maximum(ext[rows], ext[nbrs].max(axis=1) - drop)
+    return ext[:-1].copy()
+
+
+def filter_score(score: np.ndarray, previous, fall: float, rise: float) -> np.ndarray:
+    """``(1 - a) s + a s_prev`` with ``a = rise`` where the score rises, ``fall`` where it falls."""
+    if previous is None:
+        return score
+    prev = np.asarray(previous, np.float32)
+    a = np.where(score > prev, np.float32(rise), np.float32(fall))
+    return ((1.0 - a) * score + a * prev).astype(np.float32)
+
+
 def blend_previous(w_f: np.ndarray, previous_w_f, amount: float) -> np.ndarray:
     """``(1 - amount) w_f + amount w_prev``: weights follow the folds with a short lag."""
     if previous_w_f is None or amount <= 0:
@@ -69,12 +101,14 @@ def blend_previous(w_f: np.ndarray, previous_w_f, amount: float) -> np.ndarray:
     return ((1.0 - amount) * w_f + amount * np.asarray(previous_w_f, np.float32)).astype(np.float32)
 
 
-def limit_step(w_f: np.ndarray, previous_w_f, step: float) -> np.ndarray:
-    """``w_f`` moved at most ``step`` from the previous frame's weights (a slew-rate limit)."""
-    if previous_w_f is None or step >= 1.0:
+def limit_step(w_f: np.ndarray, previous_w_f, step: float, rise: float | None = None) -> np.ndarray:
+    """``w_f`` fallen at most ``step`` and risen at most ``rise`` (None: ``step``) from the previous
+    frame's weights (a slew-rate limit)."""
+    rise = step if rise is None else rise
+    if previous_w_f is None or min(step, rise) >= 1.0:
         return w_f
     prev = np.asarray(previous_w_f, np.float32)
-    return np.clip(w_f, prev - np.float32(step), prev + np.float32(step)).astype(np.float32)
+    return np.clip(w_f, prev - np.float32(step), prev + np.float32(rise)).astype(np.float32)
 
 
 def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: bool = False, factor: float = 1.0):
