@@ -66,26 +66,11 @@ class Scene:
 
 def capsule(radius, length, segments, rings):
     """Closed capsule along +x from 0 to ``length`` (hemispherical caps of ``radius`` beyond
-    both ends): (verts, faces). ``rings``: latitude rings per cap, poles excluded."""
-    verts, faces = [(-radius, 0.0, 0.0)], []
-    theta = 2 * np.pi * np.arange(segments) / segments
-    lats = np.linspace(-np.pi / 2, 0, rings + 1)[1:]
-    for x0, phis in ((0.0, lats), (length, -lats[::-1])):
-        for phi in phis:
-            for t in theta:
-                verts.append((x0 + radius * np.sin(phi), radius * np.cos(phi) * np.cos(t), radius * np.cos(phi) * np.sin(t)))
-    verts.append((length + radius, 0.0, 0.0))
-    n_rings = 2 * rings
-    last = len(verts) - 1
-    for k in range(segments):
-        k1 = (k + 1) % segments
-        faces.append((0, 1 + k1, 1 + k))
-        for r in range(n_rings - 1):
-            a, b = 1 + r * segments, 1 + (r + 1) * segments
-            faces.append((a + k, a + k1, b + k1, b + k))
-        a = 1 + (n_rings - 1) * segments
-        faces.append((a + k, a + k1, last))
-    return np.array(verts), faces
+    both ends): (verts, faces). ``rings``: latitude rings per cap, poles excluded. The demo's
+    capsule (along +z), turned."""
+    from scripts.demo_scene import capsule as upright
+    verts, faces = upright(radius, length, segments, rings)
+    return np.array(verts)[:, [2, 0, 1]], faces
 
 
 def capsule_distance(p, a, b, r):

@@ -3,31 +3,12 @@
 w(p) = (1 / 4π) Σ_t Ω_t(p), the solid angle of every triangle seen from p (Van Oosterom & Strackee),
 summed over the body's triangles. For a closed, outward-oriented mesh w is 1 inside and 0 outside
 (2 where two parts overlap); open meshes give fractional values. Vectorised numpy, float64, written
-without any code of the add-on.
+without any code of the add-on (the demo's measurements, ``scripts/demo_measure.py``, share it).
 """
 
 import numpy as np
 
-
-def winding_numbers(points, verts, tris, chunk_pairs=1 << 21):
-    """Generalised winding number of each point (N,) with respect to the triangles (T, 3)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    v = np.asarray(verts, dtype=np.float64)
-    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-    out = np.zeros(len(p))
-    if len(t) == 0 or len(p) == 0:
-        return out
-    a0, b0, c0 = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
-    step = max(1, chunk_pairs // len(t))
-    for s in range(0, len(p), step):
-        pc = p[s:s + step, None, :]
-        a, b, c = a0[None] - pc, b0[None] - pc, c0[None] - pc
-        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
-        det = np.einsum("ntk,ntk->nt", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("ntk,ntk->nt", a, b) * lc
-               + np.einsum("ntk,ntk->nt", b, c) * la + np.einsum("ntk,ntk->nt", c, a) * lb)
-        out[s:s + step] = 2.0 * np.arctan2(det, den).sum(axis=1) / (4.0 * np.pi)
-    return out
+from scripts.demo_measure import winding_numbers
 
 
 def inside_mask(points, verts, tris, threshold=0.5):
