@@ -65,6 +65,17 @@ def check_source(obj) -> str:
     return ""
 
 
+def unbaked_cache(source) -> str:
+    """Why editing the stack re-simulates the cloth ('' when it does not). Blender resets an
+    unbaked cloth cache on every edit of its object, of any property (its own modifiers' too),
+    and the stack's settings live on the cloth object: with the cache baked, nothing is lost."""
+    for mod in source.modifiers:
+        if mod.type == "CLOTH" and not mod.point_cache.is_baked:
+            return (f"Cloth cache not baked: every edit of '{source.name}' (these settings too) "
+                    "re-simulates it, so bake the cloth first")
+    return ""
+
+
 def _world(p: np.ndarray, matrix) -> np.ndarray:
     m = np.asarray(matrix, dtype=np.float32)
     return p @ m[:3, :3].T + m[:3, 3]

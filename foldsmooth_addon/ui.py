@@ -9,6 +9,12 @@ import bpy
 from . import evaluate, runtime
 
 
+def _wrapped(text: str, width: int) -> list:
+    """The text in lines of at most ``width`` characters (labels do not wrap)."""
+    import textwrap
+    return textwrap.wrap(text, width)
+
+
 def _source(context):
     return evaluate.source_of(getattr(context, "object", None))
 
@@ -78,6 +84,11 @@ def _stack_panel_draw(self, context):
     col.use_property_decorate = False
     if source != obj:
         col.label(text=f"Output of '{source.name}'", icon="LINKED")
+    hint = evaluate.unbaked_cache(source)
+    if hint:
+        box = col.box()
+        for i, line in enumerate(_wrapped(hint, 40)):
+            box.label(text=line, icon="INFO" if i == 0 else "BLANK1")
     col.prop(stack, "output")
     col.prop(stack, "body")
     col.prop(stack, "body_collection", text="Bodies")

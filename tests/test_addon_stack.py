@@ -240,3 +240,16 @@ def _pixels(path):
     img.pixels.foreach_get(px)
     bpy.data.images.remove(img)
     return px.reshape(-1, 4)[:, :3]
+
+
+def test_the_panel_says_when_an_edit_would_re_simulate_the_cloth(addon, cloth_blend):
+    """Blender resets an unbaked cloth cache on any edit of the cloth object: the stack's
+    settings live there, so the panel asks for a baked cache; a baked one gives no hint."""
+    from cloth_scene import build_cloth_scene
+    _, cloth, _ = _open(cloth_blend)
+    assert cloth.modifiers["Cloth"].point_cache.is_baked and addon.evaluate.unbaked_cache(cloth) == ""
+    _, cloth, _ = build_cloth_scene(res=8)
+    hint = addon.evaluate.unbaked_cache(cloth)
+    assert "'Cloth'" in hint and "not baked" in hint and "bake the cloth first" in hint
+    cloth.modifiers.remove(cloth.modifiers["Cloth"])
+    assert addon.evaluate.unbaked_cache(cloth) == ""  # no cloth, no cache to lose
