@@ -31,7 +31,8 @@ PROG = "foldsmooth_bake"
 #: its executable; a Python that imported the bpy module first has an empty ``binary_path``.
 INSIDE_BLENDER = bool(getattr(getattr(sys.modules.get("bpy"), "app", None), "binary_path", ""))
 _RANGE = re.compile(r"^\s*(-?\d+)\s*-\s*(-?\d+)\s*$")
-_SETTING = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
+#: --set [LAYER:]NAME=VALUE (a layer name may hold anything but the colon before NAME)
+_SETTING = re.compile(r"^(?:(.+):)?([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
 #: Options that only a bake uses (so --merge refuses them rather than ignoring them).
 _BAKE_ONLY = ("blend", "objects", "frames", "report", "save", "setup", "preset", "body", "settings", "preroll",
               "weights")
@@ -65,11 +66,13 @@ def name_list(text: str) -> list[str]:
     return names
 
 
-def setting(text: str) -> tuple[str, str]:
+def setting(text: str) -> tuple[str | None, str, str]:
+    """(layer name or None for every layer, property name, value)."""
     match = _SETTING.match(text)
     if not match:
-        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE (e.g. fold_size=0.3)")
-    return match[1], match[2]
+        raise argparse.ArgumentTypeError(f"{text!r} is not [LAYER:]NAME=VALUE (e.g. fold_size=0.3 or "
+                                         "'Smooth Small Folds:fold_size=0.3')")
+    return match[1], match[2], match[3]
 
 
 def count(low: int):
@@ -101,7 +104,7 @@ def parser() -> argparse.ArgumentParser:
     bake.add_argument("--preset", metavar="NAME", help="with --setup: the preset of the new stack's layer")
     bake.add_argument("--body", metavar="OBJECT|COLLECTION[,...]", type=name_list,
                       help="with --setup: collision bodies")
-    bake.add_argument("--set", dest="settings", metavar="NAME=VALUE", type=setting, action="append", default=[],
+    bake.add_argument("--set", dest="settings", metavar="[LAYER:]NAME=VALUE", type=setting, action="append", default=[],
                       help="set a layer property by its documented name, in scene units / degrees (repeatable)")
     bake.add_argument("--preroll", metavar="N", type=count(0),
                       help="evaluate N frames before the first (not written) so temporal state settles "
@@ -211,8 +214,8 @@ def _passed_on(args) -> list[str]:
         out += ["--setup", args.setup, "--preset", args.preset]
         if args.body:
             out += ["--body", ",".join(args.body)]
-    for name, value in args.settings:
-        out += ["--set", f"{name}={value}"]
+    for layer, name, value in args.settings:
+        out += ["--set", f"{layer}:{name}={value}" if layer is not None else f"{name}={value}"]
     if args.preroll is not None:
         out += ["--preroll", str(args.preroll)]
     if args.weights:
@@ -313,14 +316,20 @@ def _stacks(bpy, args):
 
 
 def _apply_settings(bpy, args, fsbake, sources):
-    """--set NAME=VALUE on every layer of the stacks baked, in the order given."""
-    for name, value in args.settings:
-        for source in sources:
-            for layer in source.foldsmooth.layers:
-                try:
-                    fsbake.set_layer_value(bpy.context.scene, layer, name, value)
-                except ValueError as exc:
-                    raise UsageError(f"--set {name}={value}: {exc}") from None
+    """--set [LAYER:]NAME=VALUE on every layer (or every layer named LAYER) of the stacks baked,
+    in the order given; a LAYER that no baked stack has is an error."""
+    for target, name, value in args.settings:
+        given = f"{target}:{name}={value}" if target is not None else f"{name}={value}"
+        layers = [layer for source in sources for layer in source.foldsmooth.layers
+                  if target is None or layer.name == target]
+        if target is not None and not layers:
+            names = sorted({layer.name for source in sources for layer in source.foldsmooth.layers})
+            raise UsageError(f"--set {given}: no layer named {target!r} (the layers: {', '.join(names) or 'none'})")
+        for layer in layers:
+            try:
+                fsbake.set_layer_value(bpy.context.scene, layer, name, value)
+            except ValueError as exc:
+                raise UsageError(f"--set {given}: {exc}") from None
 
 
 def _print_frame(bake_job, record):

@@ -201,6 +201,25 @@ def test_setup_set_and_save_through_the_script(cloth_blend, tmp_path):
     assert not cloth.foldsmooth.live and cloth.foldsmooth.output.modifiers["FoldSmooth Bake"].frame_start == 3
 
 
+def test_set_targets_one_layer_by_name(live, tmp_path):
+    scene, cloth, _ = _open(live["blend"])
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.layer_add(preset="cleanup-crumpling") == {"FINISHED"}
+    first, second = (layer.fold_size for layer in cloth.foldsmooth.layers)
+    blend = tmp_path / "two.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    out = run("--blend", blend, "--set", "Clean Up Crumpling:fold_size=0.2", "--set", "thickness=0.003",
+              "--frames", "1-2", "--output", tmp_path / "out", "--save")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    _, cloth, _ = _open(blend)
+    small, crumpling = cloth.foldsmooth.layers
+    assert small.fold_size == pytest.approx(first) and crumpling.fold_size == pytest.approx(0.2) != second
+    assert small.thickness == pytest.approx(0.003) and crumpling.thickness == pytest.approx(0.003)
+    one_error_line(run("--blend", blend, "--set", "Crumpling:fold_size=0.2", "--output", tmp_path / "bad"),
+                   "--set Crumpling:fold_size=0.2: no layer named 'Crumpling'",
+                   "(the layers: Clean Up Crumpling, Smooth Small Folds)")
+
+
 def test_several_bodies_go_into_one_collection(cloth_blend, tmp_path):
     blend = tmp_path / "shot.blend"
     _open(cloth_blend)

@@ -152,7 +152,7 @@ def _options(command):
 
 def test_plan_prints_a_bake_per_chunk_then_the_merge(tmp_path):
     commands = _plan(run, "--objects", "Cloth,Skirt", "--preroll", "8", "--set", "fold_size=0.3",
-                     "--set", "smooth_iterations=20", "--setup", "Cloth", "--preset", "smooth-small-folds",
+                     "--set", "Clean Up: Crumpling:smooth_iterations=20", "--setup", "Cloth", "--preset", "smooth-small-folds",
                      "--body", "Body,Props")
     assert len(commands) == 4
     bakes, merge = commands[:-1], commands[-1]
@@ -164,7 +164,7 @@ def test_plan_prints_a_bake_per_chunk_then_the_merge(tmp_path):
         covered += range(a, b + 1)
         assert opts.output == f"/farm/out/chunks/{a}-{b}"
         assert opts.objects == ["Cloth", "Skirt"] and opts.preroll == 8
-        assert opts.settings == [("fold_size", "0.3"), ("smooth_iterations", "20")]
+        assert opts.settings == [(None, "fold_size", "0.3"), ("Clean Up: Crumpling", "smooth_iterations", "20")]
         assert (opts.setup, opts.preset, opts.body) == ("Cloth", "smooth-small-folds", ["Body", "Props"])
         assert not opts.save and opts.plan is None
     assert covered == list(range(1, 101))  # every frame once, in order
@@ -239,8 +239,8 @@ def test_plan_in_debian_python_without_bpy():
     (["--setup", "Cloth"], "--setup SOURCE needs --preset NAME"),
     (["--preset", "smooth-all"], "--preset and --body only go with --setup"),
     (["--body", "Body"], "--preset and --body only go with --setup"),
-    (["--set", "fold_size"], "'fold_size' is not NAME=VALUE"),
-    (["--set", "=3"], "'=3' is not NAME=VALUE"),
+    (["--set", "fold_size"], "'fold_size' is not [LAYER:]NAME=VALUE"),
+    (["--set", "=3"], "'=3' is not [LAYER:]NAME=VALUE"),
     (["--objects", "Cloth,,Skirt"], "empty name in 'Cloth,,Skirt'"),
     (["--frames", "1-5"], "--blend FILE is needed to bake with the bpy module"),
     (["--blend", "/no/such/shot.blend"], "--blend: no such file: /no/such/shot.blend"),
