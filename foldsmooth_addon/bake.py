@@ -81,6 +81,16 @@ def default_preroll(sources) -> int:
     return frames
 
 
+def simulation_start(source) -> int | None:
+    """The first frame of the source's unbaked cloth cache (None: baked, or no cloth). An unbaked
+    simulation exists only once played in order from there (a saved file keeps no memory cache),
+    so a bake, or a farm chunk, that starts later plays those frames first."""
+    for mod in source.modifiers:
+        if mod.type == "CLOTH" and mod.show_render and not mod.point_cache.is_baked:
+            return int(mod.point_cache.frame_start)
+    return None
+
+
 def _coverage(w_f) -> float:
     return float(np.mean(w_f)) if w_f is not None and len(w_f) else 0.0
 
@@ -125,6 +135,10 @@ class Bake:
         self.start, self.end = int(start), int(end)
         self.preroll = default_preroll(sources) if preroll is None else int(preroll)
         first = max(self.start - self.preroll, min(scene.frame_start, self.start))
+        #: Sources whose cloth must be simulated from its cache's first frame: (name, that frame).
+        self.simulated = [(s.name, f) for s, f in ((s, simulation_start(s)) for s in sources)
+                          if f is not None and f < first]
+        first = min([first] + [f for _, f in self.simulated])
         self.frames = list(range(first, self.end + 1))
         self.prerolled = self.start - first  # frames evaluated before the first written one
         self.index = 0

@@ -419,6 +419,11 @@ def bake(args):
             raise UsageError(f"--report: cannot write {args.report}: {exc.strerror or exc}") from None
     names = ", ".join(s.name for s in sources)
     print(f"baking {names}: frames {start}-{end} into {', '.join(paths)}", flush=True)
+    for source in sources:
+        first = fsbake.simulation_start(source)
+        if first is not None and first < start:
+            print(f"note: '{source.name}': its cloth cache is not baked, so its simulation is played from frame "
+                  f"{first} first (bake the cloth to skip this)", flush=True)
     try:
         job = fsbake.bake_stacks(scene, sources, start, end, paths, progress=_print_frame, preroll=args.preroll,
                                  bake_weights=args.weights)

@@ -377,3 +377,25 @@ def test_chunks_with_temporal_state_match_within_the_tolerance(live, tmp_path):
     cold_error = np.abs(cold - single[19:]).max()
     warm_error = np.abs(warm - single[19:]).max()
     assert warm_error <= TOLERANCE < cold_error, (warm_error, cold_error)
+
+
+def test_a_chunk_of_an_unbaked_cloth_plays_the_simulation_from_its_start(installed_addon, tmp_path):
+    """A saved file keeps no memory cache: a chunk that starts mid-shot must simulate the cloth
+    from its cache's first frame, or it would smooth the cloth's rest shape."""
+    from cloth_scene import build_cloth_scene
+    enabled(installed_addon)
+    scene, cloth, body = build_cloth_scene(res=24)
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    cloth.foldsmooth.body = body
+    blend = tmp_path / "unbaked.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    single = _bake(blend, tmp_path / "single", *_temporal_off())
+    out = run("--blend", blend, "--frames", "20-22", "--preroll", "0", "--output", tmp_path / "chunk", *_temporal_off())
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "note: 'Cloth': its cloth cache is not baked, so its simulation is played from frame 1" in out.stdout
+    assert "pre-rolled 19 of 0" in out.stdout
+    (_, whole), (header, chunk) = pc.read(single), pc.read(tmp_path / "chunk" / f"{OUTPUT}.pc2")
+    assert header.start == 20 and len(chunk) == 3
+    np.testing.assert_array_equal(chunk, whole[19:22])
