@@ -6,9 +6,10 @@ in playback, with and without collision (thickness half an edge length):
 
 - output jitter (mean over vertices and frames of |x(t+1) - 2 x(t) + x(t-1)|) at most the input's;
 - seeds entering or leaving per frame at least 5× fewer than with stabilisation switched off;
-- the documented lag (``presets``: a fold that appears scoring twice the threshold is a seed at
-  once, 1.2×: one frame later, weighted progressively before) and release (held while its score
-  decays, then let go by at most ``WEIGHT_STEP`` a frame) on a sheet where a fold comes and goes;
+- the documented lag (``presets``: a fold that appears scoring s × the threshold is a seed after
+  k frames, 1 - rise^k > 1 / s, its weight rising from half the threshold) and release (held
+  while its score decays, then let go by at most ``WEIGHT_STEP`` a frame) on a sheet where a fold
+  comes and goes; the presets that smooth what they find rise fast, the one that keeps it slowly;
 - a frame without history (scrubbing) is the layer's stateless result.
 """
 
@@ -20,8 +21,8 @@ import pytest
 import scenes
 from foldsmooth_addon.core.collision import CollisionSettings
 from foldsmooth_addon.core.pipeline import run_layer
-from foldsmooth_addon.core.presets import (LEAVE_RATIO, PRESETS, SCORE_BLEND, SCORE_RISE, SEED_SOFTNESS, WEIGHT_STEP,
-                                           preset_layer)
+from foldsmooth_addon.core.presets import (FAST_IN, LEAVE_RATIO, PRESETS, SCORE_BLEND, SEED_SOFTNESS, SETTLED_IN,
+                                           WEIGHT_STEP, preset_layer)
 from sheets import sheet
 
 pytest.importorskip("bpy")
@@ -66,16 +67,25 @@ def test_presets_do_not_add_jitter_on_cloth_in_motion(skirt, unstabilised_flips,
 def test_every_detecting_preset_stabilises():
     for name in DETECTING:
         w = preset_layer(name, 0.01).weights
-        assert (w.hysteresis, w.leave_ratio, w.score_blend, w.score_rise, w.seed_softness, w.weight_step) == (
-            True, LEAVE_RATIO, SCORE_BLEND, SCORE_RISE, SEED_SOFTNESS, WEIGHT_STEP)
+        assert (w.hysteresis, w.leave_ratio, w.score_blend, w.seed_softness, w.weight_step) == (
+            True, LEAVE_RATIO, SCORE_BLEND, SEED_SOFTNESS, WEIGHT_STEP)
 
 
-def test_a_fold_that_appears_is_followed_within_the_documented_lag():
-    """Flat for 3 frames, then a fold whose score is twice (or 1.2 times) the threshold for 10
-    frames, then flat again."""
+def _frames_to(level, times, rise):
+    """Frames until a score of ``times`` × the threshold, filtered from 0 with blend ``rise``,
+    exceeds ``level`` × the threshold: the smallest k with (1 - rise^k) times > level."""
+    return next(k for k in range(1, 100) if (1 - rise ** k) * times > level)
+
+
+@pytest.mark.parametrize("name", ["smooth-small-folds", "smooth-big-folds"])
+@pytest.mark.parametrize("times", [2.0, 1.2])
+def test_a_fold_that_appears_is_followed_within_the_documented_lag(name, times):
+    """Flat for 3 frames, then a fold whose score is ``times`` the threshold for 20 frames, then
+    flat again: the seed comes, the weight rises and falls as ``presets`` documents."""
     h = 0.01
     pos0, topo = sheet(121, 41, h, lambda x, y: 0.0 * x)
-    layer = preset_layer("smooth-small-folds", h)
+    layer = preset_layer(name, h)
+    w = layer.weights
     fold_size = layer.detection.fold_size
 
     def fold(x, height):
@@ -89,33 +99,42 @@ def test_a_fold_that_appears_is_followed_within_the_documented_lag():
         p[:, 2] = fold(pos0[:, 0].astype(np.float64), height)
         return p, float(detect(topo, p, layer.detection, None, h).max())
 
-    for times, lag in ((2.0, 0), (1.2, 1)):
-        height = 0.01
-        for _ in range(6):  # the peak score is nearly linear in the height: a few rescalings
-            moved, peak = folded(height)
-            height *= times * 1.001 / peak
+    height = 0.01
+    for _ in range(6):  # the peak score is nearly linear in the height: a few rescalings
         moved, peak = folded(height)
-        assert times < peak < times * 1.01
-        frames = [pos0] * 3 + [moved] * 10 + [pos0] * 40
-        state, first_seed, w_max = None, None, []
-        for f, p in enumerate(frames, start=1):
-            res = run_layer(topo, p, layer, state=state, frame=f)
-            state = res.state
-            if first_seed is None and res.stats["seeds"] > 0:
-                first_seed = f
-            w_max.append(float(res.w_f.max()))
-        # the fold is in from frame 4: a seed on frame 4 + lag, fully weighted then; before, the
-        # weight has already risen with the score (no jump at the threshold)
-        assert first_seed == 4 + lag
-        assert w_max[first_seed - 1] == 1.0
-        if lag:
-            assert 0.3 < w_max[first_seed - 2] < 1.0
-        # it goes on frame 14: held while the filtered score decays, then let go gradually
-        assert w_max[13] == 1.0
-        falls = -np.diff(w_max[13:])
-        assert falls.max() == pytest.approx(WEIGHT_STEP, abs=1e-6) and w_max[-1] == 0.0
-        stateless = run_layer(topo, moved, layer)
-        assert stateless.stats["seeds"] > 0 and stateless.w_f.max() == 1.0  # without history: at once
+        height *= times * 1.001 / peak
+    moved, peak = folded(height)
+    assert times < peak < times * 1.01
+    frames = [pos0] * 3 + [moved] * 20 + [pos0] * 40
+    state, first_seed, w_max = None, None, []
+    for f, p in enumerate(frames, start=1):
+        res = run_layer(topo, p, layer, state=state, frame=f)
+        state = res.state
+        if first_seed is None and res.stats["seeds"] > 0:
+            first_seed = f
+        w_max.append(float(res.w_f.max()))
+    w_max = np.array(w_max)
+    # the fold is in from frame 4: a seed k frames later, the weight rising before it (from half
+    # the threshold, no jump at it) by at most weight_rise a frame, and at 1 soon after
+    k = _frames_to(1.0, peak, w.score_rise)
+    assert first_seed == 3 + k
+    assert np.flatnonzero(w_max > 0)[0] + 1 == 3 + _frames_to(1.0 - w.seed_softness, peak, w.score_rise)
+    assert np.diff(w_max[:23]).max() <= w.weight_rise + 1e-6
+    full = 3 + k + int(np.ceil(1 / w.weight_rise)) - 1
+    assert (w_max[full - 1:23] == 1.0).all()
+    # it goes on frame 24: held while the filtered score decays, then let go gradually
+    falls = -np.diff(w_max[22:])
+    assert falls.max() == pytest.approx(WEIGHT_STEP, abs=1e-6) and w_max[-1] == 0.0
+    stateless = run_layer(topo, moved, layer)
+    assert stateless.stats["seeds"] > 0 and stateless.w_f.max() == 1.0  # without history: at once
+
+
+def test_presets_that_smooth_the_folds_they_find_follow_them_fast():
+    for name in DETECTING:
+        w = preset_layer(name, 0.01).weights
+        fast = PRESETS[name].target != "SMALL"
+        assert (w.score_rise, w.weight_rise) == (FAST_IN if fast else SETTLED_IN)
+    assert FAST_IN[0] < SETTLED_IN[0] and FAST_IN[1] > SETTLED_IN[1]
 
 
 def test_scrubbing_gives_the_stateless_result(skirt):
@@ -157,11 +176,15 @@ def test_folds_that_form_are_smoothed_as_they_grow(box, name):
     """A sheet falling on a cube: its folds form once and stay. A weight that lags behind a
     forming fold makes the output form it, then flatten it; fast in (``score_rise``, soft seeds,
     no rise limit) follows it: jitter at most the input's, and below what the symmetric
-    filter with hard seeds gives (smooth-big-folds: ×1.22 with it)."""
+    filter with hard seeds gives (smooth-big-folds: ×1.22 with it). The small-fold preset keeps
+    what it finds and protects it once settled: following the raw score there adds jitter."""
     layer = preset_layer(name, box.edge)
     ratio = _settling_jitter(box, layer)
     assert ratio <= BOX_JITTER_LIMIT.get(name, 1.0), f"jitter x{ratio:.3f}"
+    w = layer.weights
     if name == "smooth-big-folds":
-        w = layer.weights
         lagging = replace(layer, weights=replace(w, score_rise=w.score_blend, seed_softness=0.0, weight_rise=w.weight_step))
         assert _settling_jitter(box, lagging) > 1.1 * ratio
+    if name == "smooth-small-folds":  # the folds it keeps are protected once settled: less jitter than fast
+        fast = replace(layer, weights=replace(w, score_rise=FAST_IN[0], weight_rise=FAST_IN[1]))
+        assert _settling_jitter(box, fast) > ratio

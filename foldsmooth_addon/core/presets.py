@@ -18,18 +18,27 @@ LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer ite
 #: Temporal stabilisation of every preset with detection (see ``WeightSettings``), measured on
 #: simulated cloth (tests/test_motion.py: a swinging skirt, and a sheet settling on a box):
 #: 5× fewer seeds entering or leaving per frame than without, output jitter below the input's.
-#: Fast in, slow out. A fold's filtered score rises with a blend of 0.3 (a fold that appears
-#: scoring s × the threshold is a seed after k frames, 1 - 0.3^k > 1/s: on its first frame from
-#: 1.43×, its second from 1.1×) and its weight follows the score from half the threshold up,
-#: with no step limit: a fold that forms is smoothed as it
-#: grows, not after (smoothing it late makes the cloth form the fold, then flatten it: two
-#: motions). A fold that goes: its score decays by 0.85 a frame, its seed stays until the score
-#: is under 0.25 of the threshold, and its weight falls by at most 0.25 a frame.
+#: Every detecting preset: the fold weight rises with the filtered score from half the
+#: threshold up (``SEED_SOFTNESS``), no jump at it; a seed stays until its score is under 0.25 of
+#: the threshold; a fold that goes has its score decay by 0.85 a frame and its weight fall by at
+#: most 0.25 a frame. A fold that appears scoring s × the threshold is a seed after k frames,
+#: ``1 - rise^k > 1 / s``, with ``rise`` the preset's ``score_rise``:
+#:
+#: - presets that smooth the folds they find (``BIG``) follow them *fast in*: rise 0.3 (a seed on
+#:   its first frame from 1.43×, its second from 1.1×), weight rise unlimited. Smoothing a fold
+#:   late makes the cloth form it, then flatten it: two motions where the input had one
+#:   (smooth-big-folds on a sheet settling on a cube: jitter ×1.22 late, ×1.006 fast);
+#: - the preset that keeps the folds it finds (``SMALL``) protects them once their score has
+#:   settled: rise 0.85 (a fold scoring 2× is a seed after 5 frames, 3×: 3), weight rise 0.25 a
+#:   frame. Protecting on the raw score follows its flicker (measured there: more jitter, and
+#:   more of the wrinkles beside the folds kept).
 SCORE_BLEND = 0.85
-SCORE_RISE = 0.3
 SEED_SOFTNESS = 0.5
 LEAVE_RATIO = 0.25
 WEIGHT_STEP = 0.25
+#: (score_rise, weight_rise) of presets that smooth the folds they find, and of those that keep them
+FAST_IN = (0.3, 1.0)
+SETTLED_IN = (SCORE_BLEND, WEIGHT_STEP)
 
 
 @dataclass(frozen=True)
@@ -79,6 +88,7 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
         raise ValueError(f"fold_size must be a positive length, not {fold_size}")
     p = PRESETS[name]
     fold_size = p.fold_edges * edge_length if fold_size is None else float(fold_size)
+    rise, weight_rise = SETTLED_IN if p.target == "SMALL" else FAST_IN
     detection = DetectionSettings(
         position=p.position, angle=p.angle, along_normal=True, ang_max=float(np.radians(p.ang_max_deg)),
         smoothing=SmoothSettings("LAPLACIAN", 10, LAM, chebyshev=True), fold_size=fold_size,
@@ -86,7 +96,7 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
     return LayerSettings(
         name=p.label, target=p.target, detection=detection,
         weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations,
-                               hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, score_rise=SCORE_RISE,
-                               seed_softness=SEED_SOFTNESS, weight_step=WEIGHT_STEP),
+                               hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, score_rise=rise,
+                               seed_softness=SEED_SOFTNESS, weight_step=WEIGHT_STEP, weight_rise=weight_rise),
         smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="SLIDE", chebyshev=p.method == "LAPLACIAN"),
         smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep)
