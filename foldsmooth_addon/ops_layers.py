@@ -99,6 +99,22 @@ def create_output(source):
     return output
 
 
+def default_body(source, scene):
+    """What the cloth collides with, as (object, collection, message): the cloth's own collision
+    collection, else the scene's one collision object; several or none: nothing, and why."""
+    for mod in source.modifiers:
+        if mod.type == "CLOTH" and mod.collision_settings.collection is not None:
+            coll = mod.collision_settings.collection
+            return None, coll, f"Bodies: '{coll.name}', the cloth's collision collection"
+    colliders = [o for o in scene.objects if o != source and o.type == "MESH"
+                 and any(m.type == "COLLISION" for m in o.modifiers)]
+    if len(colliders) == 1:
+        return colliders[0], None, f"Body: '{colliders[0].name}', the scene's collision object"
+    if colliders:
+        return None, None, f"{len(colliders)} collision objects in the scene: pick the body (or a collection)"
+    return None, None, "No collision object in the scene: pick a body for the collision layers"
+
+
 class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
     """Add a FoldSmooth stack to the simulated cloth: results go to a new output object"""
 
@@ -124,6 +140,8 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
         stack = source.foldsmooth
         stack.uid = props.new_uid()
         stack.output = create_output(source)
+        stack.body, stack.body_collection, message = default_body(source, context.scene)
+        self.report({"INFO"}, message)
         context.scene.render.use_lock_interface = True  # frame handlers write meshes during renders
         if self.preset != "NONE":
             new_layer(source, self.preset)

@@ -285,6 +285,8 @@ def _setup(bpy, args, fsbake):
     bpy.ops.foldsmooth.stack_add()
     bpy.ops.foldsmooth.layer_add(preset=args.preset)
     stack = source.foldsmooth
+    if bodies:  # given: they replace what stack_add took from the scene's colliders
+        stack.body, stack.body_collection = None, None
     if len(bodies) == 1 and isinstance(bodies[0], bpy.types.Object):
         stack.body = bodies[0]
     elif len(bodies) == 1:

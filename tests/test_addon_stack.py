@@ -253,3 +253,22 @@ def test_the_panel_says_when_an_edit_would_re_simulate_the_cloth(addon, cloth_bl
     assert "'Cloth'" in hint and "not baked" in hint and "bake the cloth first" in hint
     cloth.modifiers.remove(cloth.modifiers["Cloth"])
     assert addon.evaluate.unbaked_cache(cloth) == ""  # no cloth, no cache to lose
+
+
+def test_add_picks_what_the_cloth_collides_with(addon, cloth_blend):
+    scene, cloth, body = _open(cloth_blend)
+    _activate(cloth)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert cloth.foldsmooth.body == body and cloth.foldsmooth.body_collection is None  # the one collider
+    bpy.ops.foldsmooth.stack_remove(delete_output=True)
+    other = body.copy()  # a second collider: ambiguous, nothing is picked
+    scene.collection.objects.link(other)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert cloth.foldsmooth.body is None and cloth.foldsmooth.body_collection is None
+    assert "2 collision objects in the scene: pick the body" in addon.ops_layers.default_body(cloth, scene)[2]
+    bpy.ops.foldsmooth.stack_remove(delete_output=True)
+    colliders = bpy.data.collections.new("Colliders")
+    colliders.objects.link(body)
+    cloth.modifiers["Cloth"].collision_settings.collection = colliders  # the cloth's own choice wins
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert cloth.foldsmooth.body is None and cloth.foldsmooth.body_collection == colliders

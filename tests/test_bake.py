@@ -362,9 +362,10 @@ def test_chunks_merge_into_the_single_bake_byte_for_byte_without_temporal_state(
 
 #: With temporal stabilisation on (the presets'), a chunk pre-rolled by ``PREROLL`` frames
 #: matches the single bake within this, in scene units (the cloth is 2 m wide, edges 4 cm).
-#: Measured on this drape, chunk 20-30: pre-roll 0: 5.3 cm off, 4: 2.0 cm, 8: 8 mm, 10 and more: 0.
+#: Measured on this drape, chunk 20-30: pre-roll 0: 4.9 cm off, 4: 3.8 cm, 8: 11 mm, 12: 1.5 mm,
+#: 14: 0.2 µm, 20: 0 (the soft seeds follow the filtered score itself, whose memory is 0.85^k).
 TOLERANCE = 1e-3
-PREROLL = 12
+PREROLL = 14
 
 
 def test_chunks_with_temporal_state_match_within_the_tolerance(live, tmp_path):
