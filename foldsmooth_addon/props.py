@@ -149,7 +149,7 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
                                  description="The fold weight rises with the score from (1 - softness) × the "
                                  "threshold up to it, instead of jumping at it: growing folds are smoothed "
                                  "progressively, without a pop (0 = off)")
-    weight_step: FloatProperty(name="Weight Step", default=_WEI.weight_step, min=0.0, max=1.0, subtype="FACTOR",
+    weight_step: FloatProperty(name="Weight Fall", default=_WEI.weight_step, min=0.0, max=1.0, subtype="FACTOR",
                                description="The most a fold weight falls per frame (1 = off): folds that go fade "
                                "out over 1 / step frames instead of popping")
     weight_rise: FloatProperty(name="Weight Rise", default=_WEI.weight_rise, min=0.0, max=1.0, subtype="FACTOR",

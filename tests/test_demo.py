@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FRAMES, SEGMENTS, PANEL, STRIP, STRIP_FRAMES = 14, 32, (240, 280), (160, 192), 4
+FRAMES, SEGMENTS, PANEL, STRIP, STRIP_FRAMES = 14, 48, (240, 280), (160, 192), 4
 
 
 @pytest.fixture(scope="module")
@@ -75,8 +75,8 @@ def test_sheet_marks_the_vertices_inside(demo):
     """Red marks in the no-collision panel (the scene gives collision work), none where the
     collision resolved every vertex."""
     out, _, fig = demo
-    assert fig["inside_body"]["no_collision"]["last_frame"] > 0
-    assert fig["inside_body"]["collision"]["last_frame"] == 0
+    assert fig["inside_body"]["no_collision"]["max_per_frame"] > 0  # the sheet shows that frame
+    assert fig["inside_body"]["collision"]["max_per_frame"] == 0
     px = load_pixels(out / "sheet.png")
     gap, label = 6, 34
 
@@ -89,7 +89,7 @@ def test_sheet_marks_the_vertices_inside(demo):
     assert red_pixels(panel(3)) == 0
     heat = panel(1)
     r, g, b = heat[..., 0], heat[..., 1], heat[..., 2]
-    assert ((b > 0.45) & (r < 0.2)).sum() > 200 and ((r > 0.5) & (g < 0.2) & (b < 0.2)).sum() > 200  # w_f 0 and 1
+    assert ((b > 0.45) & (r < 0.2)).sum() > 200 and ((r > 0.5) & (b < 0.3)).sum() > 200  # w_f 0 and high (yellow to red)
 
 
 def test_foldsmooth_smooths_and_resolves(demo):
