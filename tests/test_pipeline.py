@@ -142,8 +142,10 @@ def test_graded_weights_spread_like_seeds_and_rise_smoothly_with_the_score():
     for falloff in ("CONSTANT", "LINEAR"):  # binary weights: the seeds' spreading
         np.testing.assert_allclose(weights.dilate(topo, seeds.astype(np.float32), 2, falloff),
                                    weights.spread(topo, seeds, 2, falloff), atol=1e-6)
-    # a graded peak: each vertex takes the largest weight within 2 rings, less 1/3 a ring
+    # graded peaks (one on the border, where the grid's rows wrap): each vertex takes the largest
+    # weight within 2 rings, less 1/3 a ring
     w = np.where(ring <= 1, 0.6 - 0.2 * ring, 0.0).astype(np.float32)
+    w[4 * 9 + 0], w[4 * 9 + 8], w[8 * 9 + 8] = 0.9, 0.7, 0.8
     expect = np.max([np.where(np.abs(ix - i) + np.abs(iy - j) <= 2, w[j * 9 + i] - (np.abs(ix - i) + np.abs(iy - j)) / 3, 0)
                      for i in range(9) for j in range(9)], axis=0)
     np.testing.assert_allclose(weights.dilate(topo, w, 2, "LINEAR"), np.maximum(expect, 0), atol=1e-6)
@@ -302,6 +304,11 @@ def test_spreading_and_weight_smoothing_through_a_high_valence_vertex():
     assert set(np.flatnonzero(dist == 1)) == set(nb[5])
     assert 0 in nb[5] and set(np.flatnonzero(dist == 2)) == set().union(*[nb[v] for v in nb[5]]) - set(nb[5]) - {5}
     w0 = weights.spread(topo, seeds, 1, "LINEAR")
+    for falloff in ("LINEAR", "CONSTANT"):  # graded spreading reaches the high-valence vertex's neighbours too
+        np.testing.assert_allclose(weights.dilate(topo, seeds.astype(np.float32), 2, falloff),
+                                   weights.spread(topo, seeds, 2, falloff), atol=1e-6)
+        np.testing.assert_allclose(weights.dilate(topo, (dist == 2).astype(np.float32), 1, falloff),
+                                   weights.spread(topo, dist == 2, 1, falloff), atol=1e-6)
     got = weights.smooth_weights(topo, w0, seeds, 3, lam=0.5)
     ref = w0.astype(np.float64).copy()
     for _ in range(3):  # full-mesh reference, vertex by vertex

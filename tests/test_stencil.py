@@ -1,4 +1,4 @@
-"""Shifted-slice neighbour sums: the gathers' results, bit for bit, whatever the offsets."""
+"""Shifted-slice neighbour sums (ORs, maxima): the gathers' results, bit for bit, whatever the offsets."""
 
 import numpy as np
 import pytest
@@ -23,7 +23,7 @@ def _slots(lo, size, sources, offsets, noise):
 
 
 @pytest.mark.parametrize("lo,noise", [(0, 0.0), (0, 0.1), (37, 0.2), (120, 0.6)])
-def test_sum_and_any_are_the_gathers(lo, noise):
+def test_sum_any_and_max_are_the_gathers(lo, noise):
     sources, size = 400, 250
     slots = _slots(lo, size, sources, (-31, -1, 1, 31, 0), noise)
     st = Stencil(slots, lo, sources)
@@ -43,6 +43,12 @@ def test_sum_and_any_are_the_gathers(lo, noise):
     for idx in slots:
         want |= mask[idx]
     assert np.array_equal(st.any(mask, start.copy()), want)
+    y = RNG.random(sources).astype(np.float32)
+    base = RNG.random(size).astype(np.float32)
+    want = base.copy()
+    for idx in slots:
+        want = np.maximum(want, y[idx])
+    assert np.array_equal(st.max(y, base.copy()), want)
 
 
 def test_one_dimensional_fields_and_no_shift_below_the_fraction(monkeypatch):

@@ -1,4 +1,4 @@
-"""Sums (and ORs) over neighbour columns, read as shifted slices where the vertex order is grid-like.
+"""Sums (and ORs and maxima) over neighbour columns, read as shifted slices where the vertex order is grid-like.
 
 A neighbour table slot ``idx`` says, for each column j of a range, which column of ``x`` to read.
 On meshes made from grids (Blender's grid and plane primitives, their subdivisions) most entries
@@ -63,6 +63,18 @@ class Stencil:
             if other.size:
                 acc[..., other] = saved + np.take(x, idx[other], axis=-1, mode="clip")
         return acc
+
+    def max(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """out = max(out, x[slot]) for every slot."""
+        for idx, plan in zip(self.slots, self.plans):
+            if plan is None:
+                np.maximum(out, np.take(x, idx, mode="clip"), out=out)
+                continue
+            off, a, b, other = plan
+            saved = out[other]  # the slice brings a wrong neighbour into these
+            np.maximum(out[a:b], x[self.lo + a + off:self.lo + b + off], out=out[a:b])
+            out[other] = np.maximum(saved, np.take(x, idx[other], mode="clip"))
+        return out
 
     def any(self, mask: np.ndarray, out: np.ndarray) -> np.ndarray:
         """out |= mask[slot] for every slot (boolean)."""

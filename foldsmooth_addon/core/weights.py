@@ -65,8 +65,12 @@ def seeds_with_hysteresis(score: np.ndarray, previous_seeds, leave: float) -> np
 def soft_seeds(score: np.ndarray, seeds: np.ndarray, softness: float) -> np.ndarray:
     """Weights rising with the score from ``1 - softness`` to the threshold 1 (smoothstep), 1 at
     seeds: a fold that grows is weighted progressively, with no jump when it crosses the threshold."""
-    t = np.clip((np.asarray(score, np.float32) - np.float32(1.0 - softness)) / np.float32(softness), 0.0, 1.0)
-    return np.maximum(t * t * (np.float32(3.0) - np.float32(2.0) * t), np.asarray(seeds, np.float32)).astype(np.float32)
+    w = np.zeros(len(score), dtype=np.float32)
+    rising = np.flatnonzero(score > np.float32(1.0 - softness))
+    t = np.minimum((score[rising] - np.float32(1.0 - softness)) / np.float32(softness), np.float32(1.0))
+    w[rising] = t * t * (np.float32(3.0) - np.float32(2.0) * t)
+    w[np.asarray(seeds, bool)] = 1.0
+    return w
 
 
 def dilate(topo: Topology, w: np.ndarray, rings: int, falloff: str = "CONSTANT") -> np.ndarray:
@@ -76,13 +80,24 @@ def dilate(topo: Topology, w: np.ndarray, rings: int, falloff: str = "CONSTANT")
     w = np.asarray(w, np.float32)
     if rings <= 0 or not w.any():
         return w.copy()
-    rows = np.flatnonzero(ring_distance(topo, w > 0, rings) >= 0)
-    nbrs = topo.padded_nbrs[rows]
-    ext = np.concatenate([w, np.zeros(1, np.float32)])  # slot n: the padding of padded_nbrs
+    weighted = w > 0
+    if np.count_nonzero(weighted) > WHOLE_FRACTION * topo.n_verts:
+        region = RegionSmoother.whole(topo)
+    else:
+        region = RegionSmoother(topo, np.flatnonzero(ring_distance(topo, weighted, rings) >= 0))
+    r = region.rows.size
+    f = np.zeros(r + 1, dtype=np.float32)  # entry r: the padding of the neighbour columns (0)
+    f[:r] = w[region.rows]
     drop = np.float32(1.0 / (rings + 1) if falloff == "LINEAR" else 0.0)
     for _ in range(rings):
-        ext[rows] = np.maximum(ext[rows], ext[nbrs].max(axis=1) - drop)
-    return ext[:-1].copy()
+        best = region.stencil.max(f, f[:r].copy())
+        if region._high.size:
+            best[region._high] = np.maximum(best[region._high],
+                                            np.maximum.reduceat(f[region._high_lists], region._high_starts))
+        np.maximum(f[:r], best - drop, out=f[:r])
+    out = w.copy()
+    out[region.rows] = f[:r]
+    return out
 
 
 def filter_score(score: np.ndarray, previous, fall: float, rise: float) -> np.ndarray:
