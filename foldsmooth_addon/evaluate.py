@@ -65,6 +65,16 @@ def check_source(obj) -> str:
     return ""
 
 
+def modifiers_after_cloth(source) -> list:
+    """The enabled modifiers after the source's Cloth modifier: FoldSmooth reads the cloth after
+    every modifier, so these shape what it smooths (and may change the vertex count)."""
+    mods = list(source.modifiers)
+    cloth = next((i for i, m in enumerate(mods) if m.type == "CLOTH"), None)
+    if cloth is None:
+        return []
+    return [m for m in mods[cloth + 1:] if m.show_viewport or m.show_render]
+
+
 def unbaked_cache(source) -> str:
     """Why editing the stack re-simulates the cloth ('' when it does not). Blender resets an
     unbaked cloth cache on every edit of its object, of any property (its own modifiers' too),
@@ -198,9 +208,12 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     mesh = evaluated.data
     n = len(mesh.vertices)
     if n != len(output.data.vertices):
+        after = [m.name for m in modifiers_after_cloth(source)]
+        hint = (f"the modifiers after its cloth ({', '.join(after)}) change it: Move Modifiers to Output "
+                "(they then apply to the smoothed cloth)" if after and len(source.data.vertices) != n else
+                "remove and re-add the stack to start over")
         raise StackError(f"topology changed: '{source.name}' has {n} vertices on frame {frame}, its output "
-                         f"{len(output.data.vertices)}; nothing was written (a modifier after the cloth that adds "
-                         "vertices? remove and re-add the stack to start over)")
+                         f"{len(output.data.vertices)}; nothing was written ({hint})")
     topo = _topology(rt, mesh)
     p = _world(read_positions(mesh, rt.buffers.get("p")), evaluated.matrix_world)
     rt.buffers["p"] = p

@@ -438,9 +438,46 @@ class FOLDSMOOTH_OT_freeze(OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class FOLDSMOOTH_OT_move_modifiers(OnStack, bpy.types.Operator):
+    """Move the modifiers after the cloth (a Subdivision Surface, say) to the output: FoldSmooth then
+    smooths the cloth as simulated and they apply to the smoothed cloth. On the cloth they are
+    switched off, not deleted"""
+
+    bl_idname = "foldsmooth.move_modifiers"
+    bl_label = "Move Modifiers to Output"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if not super().poll(context):
+            return False
+        source = active_source(context)
+        if source.foldsmooth.output is None:
+            cls.poll_message_set("The stack has no output object")
+            return False
+        if not evaluate.modifiers_after_cloth(source):
+            cls.poll_message_set("No enabled modifier after the cloth")
+            return False
+        return True
+
+    def execute(self, context):
+        source = active_source(context)
+        output = source.foldsmooth.output
+        moved = evaluate.modifiers_after_cloth(source)
+        for mod in moved:
+            with context.temp_override(object=source, active_object=source, selected_objects=[output],
+                                       selected_editable_objects=[output]):
+                bpy.ops.object.modifier_copy_to_selected(modifier=mod.name)
+            mod.show_viewport = mod.show_render = False
+        runtime.forget(source.foldsmooth.uid)
+        refresh(context, source)
+        self.report({"INFO"}, f"Moved to '{output.name}': {', '.join(m.name for m in moved)} (off on '{source.name}')")
+        return {"FINISHED"}
+
+
 classes = (FOLDSMOOTH_OT_stack_add, FOLDSMOOTH_OT_stack_remove, FOLDSMOOTH_OT_layer_add, FOLDSMOOTH_OT_layer_remove,
            FOLDSMOOTH_OT_layer_duplicate, FOLDSMOOTH_OT_layer_move, FOLDSMOOTH_OT_preset_apply, FOLDSMOOTH_OT_recompute,
            FOLDSMOOTH_OT_recompute_from_start, FOLDSMOOTH_OT_paint_mask, FOLDSMOOTH_OT_live_toggle,
-           FOLDSMOOTH_OT_freeze)
+           FOLDSMOOTH_OT_freeze, FOLDSMOOTH_OT_move_modifiers)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -84,6 +84,12 @@ def _stack_panel_draw(self, context):
     col.use_property_decorate = False
     if source != obj:
         col.label(text=f"Output of '{source.name}'", icon="LINKED")
+    after = evaluate.modifiers_after_cloth(source)
+    if after:
+        box = col.box()
+        box.label(text="After the cloth: " + ", ".join(m.name for m in after), icon="MODIFIER")
+        box.label(text="FoldSmooth smooths the cloth after them", icon="BLANK1")
+        box.operator("foldsmooth.move_modifiers", icon="FORWARD")
     hint = evaluate.unbaked_cache(source)
     if hint:
         box = col.box()

@@ -1,10 +1,12 @@
 """Bad input on the Blender side: each gets a clear message on the stack or layer (or the
 operator's poll), nothing is written to the output, and the source is never touched."""
 
+import json
+
 import numpy as np
 import pytest
 
-from addon_fixtures import evaluated_positions, local_positions
+from addon_fixtures import FRAMES, evaluated_positions, local_positions
 
 bpy = pytest.importorskip("bpy")
 
@@ -169,3 +171,30 @@ def test_bodies_are_read_only_for_enabled_colliding_layers(stack, addon):
     second.enabled = True
     bpy.context.scene.frame_set(12)
     assert "Body" in addon.body_query._cache
+
+
+def test_modifiers_after_the_cloth_move_to_the_output(addon, cloth_blend):
+    """Cloth then Subdivision Surface, the usual set-up: the stack reads a subdivided cloth that
+    its output cannot hold, says which modifiers and what to do; moving them to the output makes
+    the stack smooth the cloth as simulated, the subdivision then applying to the result."""
+    bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    scene.frame_set(FRAMES[0])
+    subsurf = cloth.modifiers.new("Subdivision", "SUBSURF")
+    subsurf.levels = 1
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    scene.frame_set(FRAMES[0] + 5)
+    assert "the modifiers after its cloth (Subdivision) change it: Move Modifiers to Output" in stack.last_error
+    assert bpy.ops.foldsmooth.move_modifiers() == {"FINISHED"}
+    assert not (subsurf.show_viewport or subsurf.show_render) and "Subdivision" in cloth.modifiers
+    out = stack.output
+    assert [m.type for m in out.modifiers] == ["SUBSURF"] and out.modifiers[0].levels == 1
+    scene.frame_set(FRAMES[0] + 6)
+    assert stack.last_error == "" and json.loads(stack.last_stats)["layers"][0]["smoothed"] > 0
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert len(out.evaluated_get(dg).data.vertices) > len(out.data.vertices)  # subdivided output
+    assert not addon.evaluate.modifiers_after_cloth(cloth)
+    assert bpy.ops.foldsmooth.move_modifiers.poll() is False  # nothing left to move
