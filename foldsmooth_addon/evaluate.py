@@ -117,10 +117,14 @@ def _topology(rt, mesh):
 
 
 def _rest(rt, stack, source, n: int):
-    """The rest shape in world space (the source's mesh data, or the rest object's)."""
+    """The rest shape in world space (the source's mesh data, or the rest object's). None when the
+    source's mesh is not what its cloth simulates (modifiers before the cloth change the vertex
+    count): layers that need a rest shape then say so, the others run without one."""
     obj = source if stack.rest_source == "MESH" else stack.rest_object
     if obj is None:
         raise StackError("Rest is 'Object' but no rest object is chosen")
+    if obj == source and len(obj.data.vertices) != n:
+        return None
     key = (obj.name, len(obj.data.vertices), tuple(map(tuple, obj.matrix_world)))
     if rt.rest is None or rt.rest_key != key:
         if len(obj.data.vertices) != n:

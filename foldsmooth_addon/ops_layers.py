@@ -83,9 +83,15 @@ def refresh(context, source):
     return handlers.run_stack_safely(context.scene, context.evaluated_depsgraph_get(), source)
 
 
-def create_output(source):
-    """The output object: a copy of the source's mesh in the source's collections."""
-    mesh = source.data.copy()
+def create_output(source, depsgraph):
+    """The output object, in the source's collections: a copy of the source's mesh, or of what
+    its cloth simulates when modifiers before the cloth change the vertex count (the cloth then
+    is that mesh; modifiers after it are the user's, see ``move_modifiers``)."""
+    evaluated = source.evaluated_get(depsgraph)
+    if len(evaluated.data.vertices) != len(source.data.vertices) and not evaluate.modifiers_after_cloth(source):
+        mesh = bpy.data.meshes.new_from_object(evaluated, preserve_all_data_layers=True, depsgraph=depsgraph)
+    else:
+        mesh = source.data.copy()
     mesh.name = f"{source.data.name} FoldSmooth"
     output = bpy.data.objects.new(f"{source.name} FoldSmooth", mesh)
     output.matrix_world = source.matrix_world.copy()
@@ -139,7 +145,7 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
         source = context.object
         stack = source.foldsmooth
         stack.uid = props.new_uid()
-        stack.output = create_output(source)
+        stack.output = create_output(source, context.evaluated_depsgraph_get())
         stack.body, stack.body_collection, message = default_body(source, context.scene)
         self.report({"INFO"}, message)
         context.scene.render.use_lock_interface = True  # frame handlers write meshes during renders

@@ -198,3 +198,29 @@ def test_modifiers_after_the_cloth_move_to_the_output(addon, cloth_blend):
     assert len(out.evaluated_get(dg).data.vertices) > len(out.data.vertices)  # subdivided output
     assert not addon.evaluate.modifiers_after_cloth(cloth)
     assert bpy.ops.foldsmooth.move_modifiers.poll() is False  # nothing left to move
+
+
+def test_a_modifier_before_the_cloth_that_adds_vertices(addon):
+    """The cloth simulates the subdivided mesh: the output takes that mesh, the stack runs on it
+    (without a rest shape: the source's mesh is not what is simulated)."""
+    from cloth_scene import build_cloth_scene
+    scene, cloth, body = build_cloth_scene(res=12)
+    subsurf = cloth.modifiers.new("Subdivision", "SUBSURF")
+    subsurf.levels = 1
+    with bpy.context.temp_override(object=cloth):
+        bpy.ops.object.modifier_move_to_index(modifier="Subdivision", index=0)
+    for f in range(1, 8):
+        scene.frame_set(f)
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    scene.frame_set(8)
+    dg = bpy.context.evaluated_depsgraph_get()
+    simulated = len(cloth.evaluated_get(dg).data.vertices)
+    assert simulated > len(cloth.data.vertices) and len(stack.output.data.vertices) == simulated
+    assert stack.last_error == "" and json.loads(stack.last_stats)["layers"][0]["smoothed"] > 0
+    m = np.array(stack.output.matrix_world, np.float32)
+    smoothed = local_positions(stack.output.data) @ m[:3, :3].T + m[:3, 3]
+    moved = np.linalg.norm(smoothed - evaluated_positions(cloth, 8), axis=1)
+    assert 1e-4 < moved.max() < 0.2  # smoothed, in place
