@@ -209,6 +209,9 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))
     evaluated = source.evaluated_get(depsgraph)
+    if not evaluated.is_evaluated:
+        raise StackError(f"'{source.name}' is disabled in viewports (the monitor icon), so Blender does not evaluate "
+                         "it nor its simulation: hide it with the eye instead; nothing was written")
     mesh = evaluated.data
     n = len(mesh.vertices)
     if n != len(output.data.vertices):

@@ -224,3 +224,22 @@ def test_a_modifier_before_the_cloth_that_adds_vertices(addon):
     smoothed = local_positions(stack.output.data) @ m[:3, :3].T + m[:3, 3]
     moved = np.linalg.norm(smoothed - evaluated_positions(cloth, 8), axis=1)
     assert 1e-4 < moved.max() < 0.2  # smoothed, in place
+
+
+def test_a_source_disabled_in_viewports(stack):
+    """Blender does not evaluate an object disabled in viewports (the monitor icon): its cloth
+    would not simulate and FoldSmooth would smooth its rest shape. The eye keeps it evaluated;
+    bodies are evaluated either way (the stack's body property brings them into the depsgraph)."""
+    stack.hide_set(True)
+    bpy.context.scene.frame_set(11)
+    assert stack.foldsmooth.last_error == "" and stack.foldsmooth.last_frame == 11
+    stack.hide_set(False)
+    stack.hide_viewport = True
+    _unchanged_after(stack, 12)
+    assert "'Cloth' is disabled in viewports (the monitor icon)" in stack.foldsmooth.last_error
+    assert "hide it with the eye instead" in stack.foldsmooth.last_error
+    stack.hide_viewport = False
+    body = stack.foldsmooth.body
+    body.hide_viewport = True
+    bpy.context.scene.frame_set(13)
+    assert stack.foldsmooth.last_error == "" and body.evaluated_get(bpy.context.evaluated_depsgraph_get()).is_evaluated
