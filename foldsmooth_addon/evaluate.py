@@ -152,6 +152,24 @@ def layer_mask(rt, layer, source, output, n: int):
     return cached
 
 
+def pin_weights(rt, stack, source, n: int):
+    """The cloth's pin weights (its Cloth modifier's pin group on the source), None without one,
+    with Keep Pins off, or when the source's mesh is not what its cloth simulates."""
+    if not stack.keep_pins:
+        return None
+    group = next((m.settings.vertex_group_mass for m in source.modifiers if m.type == "CLOTH"), "")
+    if not group or len(source.data.vertices) != n:
+        return None
+    key = (source.name, group)
+    cached = rt.masks.get(key)
+    if cached is None:
+        cached = read_vertex_group(source, group)
+        if cached is None:
+            return None
+        rt.masks[key] = cached
+    return cached
+
+
 def _bodies(rt, stack, source, output, depsgraph):
     picked = [o for o in (stack.body, stack.body_collection) if o is not None]
     for o in picked:
@@ -246,7 +264,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         note = f"jumped from frame {rt.last_frame} to {frame}: computed without history (Recompute from Start replays it)"
     layers = [s for _, s, _ in rows]
     result = run_stack(topo, p, layers, rest, [m for _, _, m in rows],
-                       [states.get(layer.uid) for layer, _, _ in rows], frame, bodies)
+                       [states.get(layer.uid) for layer, _, _ in rows], frame, bodies, pin_weights(rt, stack, source, n))
     t3 = time.perf_counter()
     io = {"read_ms": (t1 - t0) * 1e3, "bodies_ms": (t2 - t1) * 1e3, "core_ms": (t3 - t2) * 1e3}
     _write(stack, output, rows, result, io, rt.group_levels)

@@ -236,6 +236,10 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
     active_layer_index: IntProperty(name="Active Layer", min=0)
     live: BoolProperty(name="Live", default=True, update=lambda self, context: runtime.forget(self.uid),
                        description="Recompute the stack on every frame change")
+    keep_pins: BoolProperty(name="Keep Pins", default=True,
+                            description="Vertices of the cloth's pin group keep the simulation's positions: "
+                            "smoothing leaves them where the cloth is attached (collision still pushes any "
+                            "found inside a body)")
     write_vertex_groups: BoolProperty(name="Write Vertex Groups", default=True,
                                       description="Write the fold, smoothing and collision weights into vertex groups "
                                       "of the output every frame (attributes are written either way)")

@@ -103,6 +103,7 @@ def _stack_panel_draw(self, context):
         col.prop(stack, "rest_object")
     row = col.row(heading="Live")
     row.prop(stack, "live", text="Recompute on Frame Change")
+    col.prop(stack, "keep_pins")
     col.prop(stack, "write_vertex_groups")
 
     row = layout.row()

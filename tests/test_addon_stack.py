@@ -272,3 +272,34 @@ def test_add_picks_what_the_cloth_collides_with(addon, cloth_blend):
     cloth.modifiers["Cloth"].collision_settings.collection = colliders  # the cloth's own choice wins
     assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
     assert cloth.foldsmooth.body is None and cloth.foldsmooth.body_collection == colliders
+
+
+def test_pinned_vertices_keep_the_simulation(addon):
+    """The cloth's pin group attaches it to the character: smoothing leaves fully pinned vertices
+    where the simulation put them (partly pinned ones move less), unless Keep Pins is off."""
+    from cloth_scene import build_cloth_scene
+    scene, cloth, _ = build_cloth_scene(res=20)
+    pin = cloth.vertex_groups.new(name="Pin")
+    pin.add(list(range(105, 115)), 1.0, "REPLACE")  # part of a row inside the cloth
+    pin.add(list(range(245, 255)), 0.5, "REPLACE")  # part of another, half pinned
+    cloth.modifiers["Cloth"].settings.vertex_group_mass = "Pin"
+    for f in range(1, 13):
+        scene.frame_set(f)
+    _activate(cloth)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    m = np.array(stack.output.matrix_world, np.float32)
+
+    def moved(frame):
+        scene.frame_set(frame)
+        out = local_positions(stack.output.data) @ m[:3, :3].T + m[:3, 3]
+        return np.linalg.norm(out - evaluated_positions(cloth, frame), axis=1)
+
+    kept = moved(12)
+    assert stack.last_error == "" and kept[105:115].max() < 1e-5 and kept[:100].max() > 1e-3
+    half = kept[245:255].mean()
+    assert half > 1e-4  # half pinned: still smoothed, less
+    stack.keep_pins = False
+    free = moved(12)
+    assert free[105:115].max() > 1e-3 and free[245:255].mean() > half

@@ -263,6 +263,25 @@ def test_painted_mask_and_invert_restrict_the_effect():
     assert np.array_equal(half.positions, pos)
 
 
+def test_pinned_vertices_stay_whatever_the_mask():
+    pos, topo, reg = three_region_sheet()
+    pinned = np.zeros(len(pos), np.float32)
+    pinned[::7] = 1.0
+    pinned[3::7] = 0.5
+    layer = preset_layer("smooth-all", topo.mean_edge_length(pos))
+    free = run_layer(topo, pos, layer)
+    for inverted in (False, True):  # the pins are not the mask: inverting the mask keeps them
+        res = run_layer(topo, pos, replace(layer, invert_mask=inverted), mask=np.ones(len(pos), np.float32) * (1 - inverted),
+                        pinned=pinned)
+        assert np.array_equal(res.positions[pinned == 1], pos[pinned == 1])
+    res = run_layer(topo, pos, layer, pinned=pinned)
+    assert np.array_equal(res.positions[pinned == 1], pos[pinned == 1])
+    half = np.linalg.norm(res.positions - pos, axis=1)[pinned == 0.5]
+    assert (half > 0).any() and half.mean() < np.linalg.norm(free.positions - pos, axis=1)[pinned == 0.5].mean()
+    with pytest.raises(ValueError, match="pin weights must be"):
+        run_layer(topo, pos, layer, pinned=pinned[:-1])
+
+
 def test_bad_input_gives_clear_errors():
     pos, topo, _ = three_region_sheet()
     layer = preset_layer("smooth-small-folds", 1.0)

@@ -248,12 +248,18 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
 
 def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mask=None,
               state: LayerState | None = None, frame: int | None = None, edge_length: float | None = None,
-              bodies=None) -> LayerResult:
+              bodies=None, pinned=None) -> LayerResult:
     """One layer on one frame. ``state`` from the previous frame is used only when ``frame`` follows
     it directly (or either frame is None); otherwise the frame is computed without history.
     ``bodies``: the collision bodies (``core.body.Body`` or a list), used when the layer's
-    ``collision`` is set."""
+    ``collision`` is set. ``pinned`` (V,) in [0, 1]: the cloth's pin weights, 1 where the
+    simulation pins a vertex (it keeps its position through the smoothing)."""
     p, r, m = check_inputs(topo, positions, rest, mask)
+    if pinned is not None:
+        pinned = np.asarray(pinned, dtype=np.float32).ravel()
+        if pinned.shape != (topo.n_verts,) or not np.isfinite(pinned).all():
+            raise ValueError(f"pin weights must be {topo.n_verts} finite values, not {pinned.shape[0]} "
+                             f"({int((~np.isfinite(pinned)).sum())} not finite)")
     if state is not None and frame is not None and state.frame is not None and frame != state.frame + 1:
         state = None
     if edge_length is None:
@@ -296,7 +302,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         w_f = weights.limit_step(w_f, state.w_f if state is not None else None, ws.weight_step, ws.weight_rise)
         t0 = time.perf_counter()
         stats["weights_ms"] = (t0 - t1) * 1e3
-    w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor)
+    w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor, pinned)
     smoothing = settings.smoothing
     if settings.smooth_width is not None and edge_length > 0:
         n_it = iterations_to_keep(settings.smooth_width, edge_length, settings.smooth_keep, smoothing.lam)
@@ -342,10 +348,10 @@ class StackResult:
 
 
 def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=None, frame=None,
-              bodies=None) -> StackResult:
+              bodies=None, pinned=None) -> StackResult:
     """Layers top to bottom, each one's output the next one's input. ``masks`` and ``states``
     are lists parallel to ``layers`` (None entries allowed); ``bodies`` serve every layer whose
-    collision is on."""
+    collision is on; ``pinned`` (see ``run_layer``) holds in every layer."""
     p, r, _ = check_inputs(topo, positions, rest)
     masks = masks or [None] * len(layers)
     states = states or [None] * len(layers)
@@ -357,7 +363,7 @@ def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=N
             results.append(None)
             new_states.append(st)
             continue
-        res = run_layer(topo, p, layer, r, mask, st, frame, edge_length, bodies)
+        res = run_layer(topo, p, layer, r, mask, st, frame, edge_length, bodies, pinned)
         p = res.positions
         results.append(res)
         new_states.append(res.state)

@@ -126,10 +126,12 @@ def limit_step(w_f: np.ndarray, previous_w_f, step: float, rise: float | None = 
     return np.clip(w_f, prev - np.float32(step), prev + np.float32(rise)).astype(np.float32)
 
 
-def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: bool = False, factor: float = 1.0):
+def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: bool = False, factor: float = 1.0,
+                     pinned=None):
     """``w_s`` from the fold weight: ``BIG`` smooths detected folds (w_f), ``SMALL`` the rest
-    (1 - w_f), ``ALL`` ignores detection; times the painted mask and the global factor.
-    Returns None when every vertex gets 1 (the smoother then skips the blend)."""
+    (1 - w_f), ``ALL`` ignores detection; times the painted mask, the global factor and
+    ``1 - pinned`` (pinned vertices keep their positions). Returns None when every vertex gets
+    1 (the smoother then skips the blend)."""
     if target == "BIG":
         w = np.asarray(w_f, np.float32)
     elif target == "SMALL":
@@ -141,5 +143,7 @@ def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: boo
         if m.shape != (n_verts,):
             raise ValueError(f"mask must have {n_verts} values, not {m.shape[0]}")
         w = w * (np.float32(1.0) - m if invert_mask else m)
+    if pinned is not None:
+        w = w * (np.float32(1.0) - np.clip(np.asarray(pinned, np.float32).ravel(), 0.0, 1.0))
     w = np.clip(w * np.float32(factor), 0.0, 1.0).astype(np.float32)
     return None if w.min(initial=1.0) >= 1.0 else w
