@@ -9,8 +9,12 @@ object (overlapping parts of one object are then handled as a union, like separa
   ``matrix_world`` (location, rotation, scale; a mirroring scale flips the triangles back);
 - triangles from ``loop_triangles`` with ``foreach_get``; triangles with a repeated corner dropped;
 - a :class:`BVHQuery` on ``mathutils.bvhtree.BVHTree``: built by Blender from the object
-  (``FromObject``, several times faster) when the object is one part of triangles and quads with
-  a similarity transform, else from the world-space triangles (``FromPolygons``).
+  (``FromObject``, about 2.3 times faster to build) when the object is one part of triangles and
+  quads with a similarity transform, else from the world-space triangles (``FromPolygons``). An
+  object tree answers polygons, and a quad's nearer triangle costs two closest points more per
+  query (its queries take twice as long): after ``WORLD_TREE_AFTER`` queries per triangle the
+  query switches to a world tree of the triangles, and the next frame's body of that object
+  starts with one.
 
 Bodies are cached per object name: the same world-space geometry as last time (a static or
 paused body) reuses its bodies and BVH trees; the same triangles with moved vertices (a
@@ -39,6 +43,10 @@ from .mesh_io import read_polygons, read_positions
 GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
 #: Most ray crossings counted per ray (a guard against a ray stuck on coplanar triangles).
 MAX_RAY_HITS = 4096
+#: Queries per triangle after which an object tree is replaced by a world tree of the triangles:
+#: the world tree costs a fraction of a µs a triangle more to build and saves about 1 µs a query
+#: near a quad mesh (``scripts/bench_addon.py`` prints both on its body).
+WORLD_TREE_AFTER = 0.5
 #: Objects whose bodies are kept between frames.
 CACHE_SIZE = 16
 _cache: "OrderedDict[str, _Entry]" = OrderedDict()
@@ -68,11 +76,9 @@ class BVHQuery:
     """
 
     def __init__(self, verts: np.ndarray, tris: np.ndarray, step: float = 1e-6, tree=None, matrix=None):
+        self._world_step = float(step)
         if tree is None:
-            v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
-            t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-            with _no_gc():
-                tree = BVHTree.FromPolygons(list(zip(*v.T.tolist())), list(zip(*t.T.tolist())), all_triangles=True)
+            tree = _world_tree(verts, tris)
         self.tree = tree
         self._polygons = None  # (first triangle of each polygon, is a quad, verts, tris) of an object tree
         #: world -> tree space (None: the tree is in world space) and its length scale
@@ -81,6 +87,8 @@ class BVHQuery:
             self._to_tree = np.linalg.inv(matrix)
             self._scale = float(np.cbrt(abs(np.linalg.det(matrix[:3, :3]))))
         self.step = float(step) / self._scale  # how far a ray restarts past a hit, in tree space
+        self.queried = 0  # points sent to nearest_face
+        self.switched = False  # an object tree replaced by the world tree (see WORLD_TREE_AFTER)
 
     @property
     def object_tree(self) -> bool:
@@ -109,11 +117,22 @@ class BVHQuery:
         centroid = verts[tris[probe]].mean(axis=1)
         return query if np.array_equal(query.nearest_face(centroid, np.inf), probe) else None
 
+    def _to_world_tree(self):
+        """Replace the object tree by a world tree of the body's triangles (see WORLD_TREE_AFTER)."""
+        _, _, verts, tris = self._polygons
+        self.tree = _world_tree(verts, tris)
+        self._polygons, self._to_tree, self._scale = None, None, 1.0
+        self.step = self._world_step
+        self.switched = True
+
     def nearest_face(self, points: np.ndarray, max_dist: float) -> np.ndarray:
-        find = self.tree.find_nearest
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return np.zeros(0, dtype=np.int64)
+        self.queried += len(pts)
+        if self._polygons is not None and self.queried > WORLD_TREE_AFTER * len(self._polygons[3]):
+            self._to_world_tree()
+        find = self.tree.find_nearest
         if self._to_tree is not None:
             pts = pts @ self._to_tree[:3, :3].T + self._to_tree[:3, 3]
         with _no_gc():
@@ -165,6 +184,13 @@ class BVHQuery:
                 origin = loc + advance
             counts[i] = n
         return counts
+
+
+def _world_tree(verts, tris):
+    v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    with _no_gc():
+        return BVHTree.FromPolygons(list(zip(*v.T.tolist())), list(zip(*t.T.tolist())), all_triangles=True)
 
 
 def object_triangles(obj, depsgraph):
@@ -221,13 +247,16 @@ def _triangles(mesh):
 def body_from_arrays(verts, tris, name: str = "", like=None, source=None) -> core_body.Body:
     """A Body with a BVH query from world-space arrays (``like``: see :class:`~.core.body.Body`;
     ``source``: (object, depsgraph, matrix_world, first triangle of each polygon) of an object
-    whose evaluated mesh has exactly these triangles, to let Blender build the tree from it)."""
+    whose evaluated mesh has exactly these triangles, to let Blender build the tree from it; not
+    taken when ``like``'s query switched to a world tree: that frame asked enough to need one)."""
     verts = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
     tris = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
     if len(tris) == 0:
         return core_body.Body(verts, tris, name=name)
     body = core_body.Body(verts, tris, name=name, like=like)
     step = 4.0 * body.eps
+    if like is not None and getattr(like.query, "switched", False):
+        source = None
     query = BVHQuery.from_object(*source, verts, tris, step=step) if source is not None else None
     body.query = query if query is not None else BVHQuery(verts, tris, step=step)  # replaces the numpy reference
     if body.closed:

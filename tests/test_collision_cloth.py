@@ -427,6 +427,48 @@ def test_object_space_tree_stands_for_the_world_triangles(transform):
     bpy.data.objects.remove(obj)
 
 
+def test_object_tree_switches_to_the_world_tree_after_many_queries():
+    """An object tree (quads answered as polygons) is replaced by a world tree of the triangles once
+    the body was asked WORLD_TREE_AFTER queries per triangle; its answers, and the inside test,
+    stay those of the world triangles; the object's next body (moved vertices) starts with one."""
+    from foldsmooth_addon import body_query
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=16, ring_count=8, location=(70, 0, 0))
+    obj = bpy.context.object
+    obj.name = "FS_switch"
+    obj.rotation_euler = (0.4, 0.2, -0.9)
+    obj.scale = (1.3,) * 3
+    dg = bpy.context.evaluated_depsgraph_get()
+    (body,) = bodies_from(obj, dg)
+    query = body.query
+    assert query.object_tree and not query.switched
+    world = BVHQuery(body.verts, body.tris, step=4.0 * body.eps)
+    rng = np.random.default_rng(11)
+    # near the surface (across quads' diagonals) and far from it
+    d = rng.normal(size=(400, 3))
+    pts = np.array(obj.location) + 1.3 * d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(0.9, 1.1, (400, 1))
+    pts = np.concatenate([pts, rng.uniform(body.lo - 0.5, body.hi + 0.5, (100, 3))])
+    before = query.nearest_face(pts, np.inf)
+    assert len(pts) > body_query.WORLD_TREE_AFTER * body.n_tris  # the next call switches
+    for limit in (np.inf, 0.05):
+        after, ref = query.nearest_face(pts, limit), world.nearest_face(pts, limit)
+        assert query.switched and not query.object_tree
+        np.testing.assert_array_equal(after, ref)
+    _, d0, _ = body.nearest_on(pts, before)
+    _, d1, _ = body.nearest_on(pts, world.nearest_face(pts, np.inf))
+    np.testing.assert_allclose(d0, d1, atol=1e-5)  # the object tree told the same nearest triangles
+    for direction in RAY_DIRECTIONS:
+        np.testing.assert_array_equal(query.ray_count(pts, direction), world.ray_count(pts, direction))
+    ref_inside = winding_numbers(pts, body.verts, body.tris) > 0.5
+    assert ref_inside.sum() > 100 and (~ref_inside).sum() > 100
+    np.testing.assert_array_equal(body.classify(pts).inside, ref_inside)
+    obj.location.x += 0.25  # moved: a new body with the same triangles
+    dg = bpy.context.evaluated_depsgraph_get()
+    (moved,) = bodies_from(obj, dg)
+    assert moved is not body and not moved.query.object_tree
+    np.testing.assert_array_equal(moved.classify(pts).inside, winding_numbers(pts, moved.verts, moved.tris) > 0.5)
+    bpy.data.objects.remove(obj)
+
+
 def test_bodies_outside_the_depsgraph_still_collide():
     """An object of no scene, or in an excluded collection, has no evaluated mesh for Blender's
     own tree: its world-space triangles are used, as for any other body."""
