@@ -479,3 +479,48 @@ def test_layer_state_carries_the_answers_only_to_the_next_frame():
     assert r4.stats["collision"]["carried"] == 0
     for r in (r1, r2, r4):
         assert not (winding_numbers(r.positions, v, f) > 0.5).any()
+
+
+def test_repeated_points_are_asked_once_with_the_same_answers():
+    """A point given several times (cloth edges traced from a shared end) is sent to the query
+    once; every copy gets its answer. Points that only share a hash of their bits stay apart."""
+    from foldsmooth_addon.core.body import _distinct
+    v, f = make("torus")
+    body = Body(v, f)
+    pts = probe_points(v, f, n_random=300, n_surface=200)
+    near = pts[~body.classify_far(pts)[0]]
+    order = RNG.permutation(np.concatenate([np.arange(len(near))] * 3 + [np.arange(0, len(near), 7)]))
+    rep = near[order]
+    a, b = body.classify(near), body.classify(rep)
+    assert b.queried == a.queried == len(near)
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
+        np.testing.assert_array_equal(getattr(b, field), getattr(a, field)[order])
+    w = winding_numbers(rep, v, f)
+    clear = np.abs(w - 0.5) > 0.25
+    np.testing.assert_array_equal(b.inside[clear], w[clear] > 0.5)
+    # two different points whose bits hash alike (z chosen to cancel the hash of x and y)
+    k1, k2, mask = 0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, (1 << 64) - 1
+
+    def bits(x):
+        return int(np.array([x], dtype=np.float64).view(np.uint64)[0])
+
+    def key(x, y, z):
+        return ((bits(x) * k1) & mask) ^ ((bits(y) * k2) & mask) ^ bits(z)
+
+    for step in range(1, 200):
+        y2 = 0.2 + step * 1e-3
+        z2 = key(0.3, 0.2, 0.25) ^ ((bits(0.3) * k1) & mask) ^ ((bits(y2) * k2) & mask)
+        z2 = float(np.array([z2], dtype=np.uint64).view(np.float64)[0])
+        if np.isfinite(z2) and abs(z2) < 2.0:
+            break
+    else:
+        pytest.fail("no colliding point found")
+    assert key(0.3, y2, z2) == key(0.3, 0.2, 0.25)
+    p1 = np.array([[0.3, 0.2, 0.25]])
+    p2 = np.array([[0.3, y2, z2]])
+    both = np.concatenate([p1, p2, p1])
+    kept, repeat, src = _distinct(both, np.arange(3))
+    np.testing.assert_array_equal(kept, [0, 1])
+    np.testing.assert_array_equal(repeat, [2])
+    np.testing.assert_array_equal(src, [0])
+    np.testing.assert_array_equal(body.classify(both).inside, winding_numbers(both, v, f) > 0.5)

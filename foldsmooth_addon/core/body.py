@@ -35,7 +35,8 @@ Inside test (``Body.classify``)
    is nearly perpendicular to ``N`` (|cos| < 0.05: thin parts, near-ties of the float32 query):
    parity of ray crossings, majority of three fixed directions.
 
-A column whose signed crossings do not sum to zero (a line through an edge, a stray hole) is
+A point given more than once (bit for bit) is answered once for all its copies. A column whose
+signed crossings do not sum to zero (a line through an edge, a stray hole) is
 not trusted: its points take the nearest-feature path without a distance limit. Bodies with
 negative volume (inward normals) are flipped. Overlapping closed parts inside one body are fine
 for step 1 (winding ≠ 0) but break step 2 in the overlap: split them with
@@ -381,6 +382,7 @@ class Body:
             res.radius[fi] = radius[fi]
             deep = fi[inside[fi]]  # inside, far from the surface: their nearest point comes below
             near = np.flatnonzero(~far)
+        near, dup, src = _distinct(p, near)  # a point given twice (an edge traced from a shared end) is asked once
         if near.size:
             limit = self.near_limit
             face = np.asarray(self.query.nearest_face(p[near], limit), dtype=np.int64)
@@ -405,6 +407,9 @@ class Body:
             res.queried += deep.size
             q, dist, normal = self.nearest_on(p[deep], face)
             self._store_inside(p, res, deep, face, q, dist, normal)
+        if dup.size:
+            for key in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
+                getattr(res, key)[dup] = getattr(res, key)[src]
 
     def _nearest_and_sign(self, p, res, idx, face):
         if idx.size == 0:
@@ -452,6 +457,26 @@ class Body:
         res.normal[hi] = _push_direction(out, dist, normal, self.eps)
         res.depth[hi] = np.where(inside, dist, 0.0)
         res.dist[hi] = dist
+
+
+def _distinct(p, idx):
+    """Rows ``idx`` of ``p`` split into (distinct points, repeats, the row each repeat equals).
+
+    Rows are grouped by a hash of their float64 bits and a repeat is one whose coordinates equal
+    its group's first row exactly; rows that only share a hash stay distinct.
+    """
+    none = np.zeros(0, dtype=np.int64)
+    if idx.size < 2:
+        return idx, none, none
+    pts = p[idx]
+    bits = pts.view(np.uint64)
+    key = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ bits[:, 2]
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    if first.size == idx.size:
+        return idx, none, none
+    src = first[inverse.ravel()]
+    repeat = (src != np.arange(idx.size)) & (pts == pts[src]).all(axis=1)
+    return idx[~repeat], idx[repeat], idx[src[repeat]]
 
 
 def _push_direction(out, dist, normal, eps):
