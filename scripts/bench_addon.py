@@ -1,20 +1,29 @@
 """Whole frames through the add-on's handler against Blender's own Corrective Smooth + Shrinkwrap.
 
-    .venv/bin/python scripts/bench_addon.py [--sizes 10k,100k] [--frames 12] [--warmup 2]
+    .venv/bin/python scripts/bench_addon.py [--sizes 10k,100k] [--frames 12] [--warmup 2] [--rounds 3]
                                             [--preset smooth-small-folds] [--markdown]
 
 An animated grid (a Wave modifier on a quad grid, so every frame is a new cloth shape) lies on a
 9k-triangle sphere. Each frame is timed around ``scene.frame_set``, in playback order:
 
 - native: a copy of the grid with Corrective Smooth (20 iterations) and Shrinkwrap (outside, on
-  the sphere) after the wave, the FoldSmooth objects disabled;
+  the sphere) after the wave, the FoldSmooth objects disabled (the stack not live);
 - FoldSmooth: the stack on the grid (the preset, collision with the sphere at half an edge
   length), the native copy disabled; once with vertex groups written and once without.
+
+The machine is shared, and other work slows the two sides differently, so they take turns: each
+of ``--rounds`` rounds plays the frames natively, then with FoldSmooth (groups on, then off).
+Every time is the median over all rounds' frames after warm-up; "ratio" is the median over the
+rounds of that round's FoldSmooth median / native median, with the lowest and highest beside it.
 
 The handler's own costs come from the stack's status of each frame (``last_stats``): reading
 the evaluated cloth (and converting to world space), building the body, the core, and writing
 positions, attributes and vertex groups. "overhead" is read + write + attributes (+ groups),
-against the core's time. Warm-up frames are left out of every median.
+against the core's time.
+
+Below the table: the body's BVH trees (built by Blender from the object, or from the world-space
+triangles) and the time of a nearest-triangle query on points near the sphere on each
+(``body_query.WORLD_TREE_AFTER``).
 """
 
 from __future__ import annotations
@@ -31,7 +40,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import bpy  # noqa: E402
 
-from bench_common import empty_scene, format_table, grid_mesh, machine_info, parse_sizes  # noqa: E402
+import numpy as np  # noqa: E402
+from bench_common import empty_scene, format_table, grid_mesh, load_average, machine_info, parse_sizes  # noqa: E402
 
 
 def build(n_verts: int):
@@ -84,33 +94,79 @@ def med(values):
     return statistics.median(values) * 1e3 if values else float("nan")
 
 
-def run_size(n_verts, frames, warmup, preset):
+def run_size(n_verts, frames, warmup, preset, rounds):
     scene, cloth, native, sphere = build(n_verts)
     seq = list(range(1, frames + 1))
-    for obj in (cloth,):
-        obj.hide_viewport = True
-    native_ms = med(play(scene, seq)[warmup:])
-    native.hide_viewport, cloth.hide_viewport = True, False
     import addon_utils  # enabled here: the factory reset of build() unloads add-ons
     addon_utils.enable("foldsmooth_addon", default_set=True)
     bpy.ops.foldsmooth.stack_add()
     bpy.ops.foldsmooth.layer_add(preset=preset)
     stack = cloth.foldsmooth
     stack.body = sphere
+    native_t, fs_t, fs_stats, ratios = [], {True: [], False: []}, {True: [], False: []}, {True: [], False: []}
+    for _ in range(rounds):
+        stack.live = False
+        cloth.hide_viewport, native.hide_viewport = True, False
+        nat = play(scene, seq)[warmup:]
+        native_t += nat
+        stack.live = True
+        native.hide_viewport, cloth.hide_viewport = True, False
+        for groups in (True, False):
+            stack.write_vertex_groups = groups
+            scene.frame_set(frames + 5)  # start without history, like the native run
+            times, stats = fs_frames(scene, cloth, seq, warmup)
+            fs_t[groups] += times
+            fs_stats[groups] += stats
+            ratios[groups].append(med(times) / med(nat))
     rows = {}
     for groups in (True, False):
-        stack.write_vertex_groups = groups
-        scene.frame_set(frames + 5)  # start without history, like the native run
-        times, stats = fs_frames(scene, cloth, seq, warmup)
+        stats = fs_stats[groups]
         io = {k: statistics.median(s["io_ms"].get(k, 0.0) for s in stats)
               for k in ("read_ms", "bodies_ms", "core_ms", "write_ms", "attributes_ms", "groups_ms", "total_ms")}
-        layer = stats[-1]["layers"][0]
+        layers = [s["layers"][0] for s in stats]
         overhead = io["read_ms"] + io["write_ms"] + io["attributes_ms"] + io["groups_ms"]
-        rows[groups] = dict(frame_ms=med(times), io=io, overhead=overhead, overhead_ratio=overhead / io["core_ms"],
-                            pushed=layer.get("pushed", 0), inside_after=layer.get("inside_after", 0),
-                            seeds=layer["seeds"])
+        rows[groups] = dict(frame_ms=med(fs_t[groups]), io=io, overhead=overhead, overhead_ratio=overhead / io["core_ms"],
+                            ratio=statistics.median(ratios[groups]), ratio_lo=min(ratios[groups]),
+                            ratio_hi=max(ratios[groups]), pushed=layers[-1].get("pushed", 0),
+                            inside_after=max(x.get("inside_after", 0) for x in layers), seeds=layers[-1]["seeds"])
     return dict(vertices=len(cloth.data.vertices), body_triangles=sum(len(p.vertices) - 2 for p in sphere.data.polygons),
-                native_ms=native_ms, groups=rows[True], no_groups=rows[False])
+                native_ms=med(native_t), groups=rows[True], no_groups=rows[False], trees=tree_times(sphere))
+
+
+def tree_times(sphere, n_points=20000, repeats=5):
+    """Build ms of the sphere's object tree and world tree, and µs per nearest-triangle query
+    (the resolver's near-surface limit) on points within 5 mm of its surface, on each."""
+    from foldsmooth_addon import body_query
+    from foldsmooth_addon.core.body import NEAR_LIMIT_CELLS
+
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    verts, tris, source = body_query.object_triangles(sphere, depsgraph)
+    body = body_query.body_from_arrays(verts.astype(np.float32).astype(np.float64), tris)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(n_points, 3))
+    centre, radius = np.array(sphere.location), 0.5
+    pts = centre + d / np.linalg.norm(d, axis=1)[:, None] * (radius + rng.uniform(-0.005, 0.005, (n_points, 1)))
+    limit = NEAR_LIMIT_CELLS * body.grid.h
+
+    def best(fn):
+        out = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+        return min(out)
+
+    out = {}
+    for label, make in (("object", lambda: body_query.BVHQuery.from_object(sphere, depsgraph, *source, body.verts,
+                                                                            body.tris)),
+                        ("world", lambda: body_query.BVHQuery(body.verts, body.tris))):
+        query = make()
+        assert query is not None
+        build_s = best(make)
+        query.queried = -(1 << 62)  # timed as built: no switch to the world tree
+        query_s = best(lambda: query.nearest_face(pts, limit))
+        out[label] = (build_s * 1e3, query_s / n_points * 1e6)
+    return out
 
 
 def main(argv=None):
@@ -118,30 +174,41 @@ def main(argv=None):
     ap.add_argument("--sizes", default="10k,100k")
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3, help="native and FoldSmooth take turns this many times")
     ap.add_argument("--preset", default="smooth-small-folds")
     ap.add_argument("--markdown", action="store_true", help="print only the tables, as BENCHMARKS.md has them")
     args = ap.parse_args(argv)
     if args.frames <= args.warmup:
         ap.error("--frames must exceed --warmup")
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     sys.path.insert(0, str(ROOT))
-    results = [run_size(n, args.frames, args.warmup, args.preset) for n in parse_sizes(args.sizes)]
+    load = load_average()
+    results = [run_size(n, args.frames, args.warmup, args.preset, args.rounds) for n in parse_sizes(args.sizes)]
     rows = []
     for r in results:
         for label, key in (("groups on", "groups"), ("groups off", "no_groups")):
             x = r[key]
             io = x["io"]
             rows.append([f"{r['vertices']:,}", label, f"{r['native_ms']:.1f}", f"{x['frame_ms']:.1f}",
-                         f"{x['frame_ms'] / r['native_ms']:.2f}", f"{io['core_ms']:.1f}", f"{io['bodies_ms']:.1f}",
+                         f"{x['ratio']:.2f} ({x['ratio_lo']:.2f}–{x['ratio_hi']:.2f})", f"{io['core_ms']:.1f}",
+                         f"{io['bodies_ms']:.1f}",
                          f"{io['read_ms']:.1f}", f"{io['write_ms'] + io['attributes_ms']:.1f}", f"{io['groups_ms']:.1f}",
                          f"{100 * x['overhead_ratio']:.0f} %", x["seeds"], x["pushed"], x["inside_after"]])
-    table = format_table(["vertices", "vertex groups", "native ms", "FoldSmooth ms", "ratio", "core ms", "body ms",
+    table = format_table(["vertices", "vertex groups", "native ms", "FoldSmooth ms", "ratio (rounds)", "core ms", "body ms",
                           "read ms", "write ms", "groups ms", "overhead / core", "seeds", "pushed", "inside after"],
                          rows)
     if not args.markdown:
         print(json.dumps(machine_info()))
-        print(f"preset {args.preset}, {args.frames} frames, the first {args.warmup} left out; "
-              f"body {results[0]['body_triangles']} triangles")
+        print(f"preset {args.preset}, {args.frames} frames, the first {args.warmup} left out, {args.rounds} rounds; "
+              f"body {results[0]['body_triangles']} triangles; load average {load} at the start")
     print(table)
+    trees = results[-1]["trees"]
+    print()
+    print("body trees: " + "; ".join(f"{label} tree built in {b:.1f} ms, {q:.2f} µs a query near the surface"
+                                     for label, (b, q) in trees.items()))
+    if not args.markdown:
+        print(f"load average {load_average()} at the end")
     return 0
 
 
