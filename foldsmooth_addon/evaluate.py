@@ -67,11 +67,16 @@ def check_source(obj) -> str:
 
 def _world(p: np.ndarray, matrix) -> np.ndarray:
     m = np.asarray(matrix, dtype=np.float32)
+    if np.array_equal(m, np.eye(4, dtype=np.float32)):  # an object at the origin: the positions as read
+        return p
     return p @ m[:3, :3].T + m[:3, 3]
 
 
 def _local(p: np.ndarray, matrix) -> np.ndarray:
-    m = np.linalg.inv(np.asarray(matrix, dtype=np.float64))
+    m = np.asarray(matrix, dtype=np.float64)
+    if np.array_equal(m, np.eye(4)):  # no float64 round trip of every position for the identity
+        return np.ascontiguousarray(p, dtype=np.float32)
+    m = np.linalg.inv(m)
     return (p.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 

@@ -240,3 +240,34 @@ def _pixels(path):
     img.pixels.foreach_get(px)
     bpy.data.images.remove(img)
     return px.reshape(-1, 4)[:, :3]
+
+
+@pytest.mark.parametrize("placed", [False, True])
+def test_output_is_the_core_result_in_the_objects_space(addon, placed):
+    """Read in world space, written in the output's space: at the origin the positions go through
+    unchanged (no conversion), a placed object's through its matrix; both are the core's result."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=24, y_subdivisions=24, size=2.0)
+    source = bpy.context.object
+    wave = source.modifiers.new("Wave", "WAVE")
+    wave.height, wave.width, wave.narrowness = 0.05, 0.3, 1.0
+    if placed:
+        source.location, source.rotation_euler, source.scale = (1.0, -2.0, 0.5), (0.3, 0.2, 1.1), (1.5, 1.5, 1.5)
+    _activate(source)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    stack = source.foldsmooth
+    bpy.context.scene.frame_set(7)
+    assert stack.last_error == ""
+    layers = [addon.settings.layer_settings(layer) for layer in stack.layers]
+    m = np.array(source.matrix_world)
+    rest = (local_positions(source.data) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
+    ref = run_stack(_topology(source.data), evaluated_positions(source, 7), layers, rest, [None], [None], 7, None)
+    out = stack.output
+    got = local_positions(out.data)
+    assert np.linalg.norm(ref.positions - evaluated_positions(source, 7), axis=1).max() > 1e-3  # smoothed
+    if placed:
+        mo = np.array(out.matrix_world)
+        np.testing.assert_allclose(got @ mo[:3, :3].T + mo[:3, 3], ref.positions, atol=2e-5)
+    else:
+        np.testing.assert_array_equal(got, ref.positions)
