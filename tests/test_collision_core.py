@@ -491,7 +491,7 @@ def test_repeated_points_are_asked_once_with_the_same_answers():
     near = pts[~body.classify_far(pts)[0]]
     order = RNG.permutation(np.concatenate([np.arange(len(near))] * 3 + [np.arange(0, len(near), 7)]))
     rep = near[order]
-    a, b = body.classify(near), body.classify(rep)
+    a, b = body.classify(near), Body(v, f).classify(rep)  # a body of its own: nothing asked before
     assert b.queried == a.queried == len(near)
     for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
         np.testing.assert_array_equal(getattr(b, field), getattr(a, field)[order])
@@ -499,28 +499,81 @@ def test_repeated_points_are_asked_once_with_the_same_answers():
     clear = np.abs(w - 0.5) > 0.25
     np.testing.assert_array_equal(b.inside[clear], w[clear] > 0.5)
     # two different points whose bits hash alike (z chosen to cancel the hash of x and y)
-    k1, k2, mask = 0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, (1 << 64) - 1
-
-    def bits(x):
-        return int(np.array([x], dtype=np.float64).view(np.uint64)[0])
-
-    def key(x, y, z):
-        return ((bits(x) * k1) & mask) ^ ((bits(y) * k2) & mask) ^ bits(z)
-
-    for step in range(1, 200):
-        y2 = 0.2 + step * 1e-3
-        z2 = key(0.3, 0.2, 0.25) ^ ((bits(0.3) * k1) & mask) ^ ((bits(y2) * k2) & mask)
-        z2 = float(np.array([z2], dtype=np.uint64).view(np.float64)[0])
-        if np.isfinite(z2) and abs(z2) < 2.0:
-            break
-    else:
-        pytest.fail("no colliding point found")
-    assert key(0.3, y2, z2) == key(0.3, 0.2, 0.25)
-    p1 = np.array([[0.3, 0.2, 0.25]])
-    p2 = np.array([[0.3, y2, z2]])
+    p1, p2 = colliding_points(0.3, 0.2, 0.25)
     both = np.concatenate([p1, p2, p1])
-    kept, repeat, src = _distinct(both, np.arange(3))
+    kept, repeat, src, _ = _distinct(both, np.arange(3))
     np.testing.assert_array_equal(kept, [0, 1])
     np.testing.assert_array_equal(repeat, [2])
     np.testing.assert_array_equal(src, [0])
     np.testing.assert_array_equal(body.classify(both).inside, winding_numbers(both, v, f) > 0.5)
+
+
+def colliding_points(x, y, z, accept=lambda p: True):
+    """Two different points (1, 3) whose float64 bits have the same key in ``body._point_keys``:
+    the second's z cancels the key of its x and y (``accept`` picks among the candidates)."""
+    k1, k2, mask = 0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, (1 << 64) - 1
+
+    def bits(v):
+        return int(np.array([v], dtype=np.float64).view(np.uint64)[0])
+
+    def key(a, b, c):
+        return ((bits(a) * k1) & mask) ^ ((bits(b) * k2) & mask) ^ bits(c)
+
+    for step in range(1, 2000):
+        y2 = y + step * 1e-3
+        z2 = key(x, y, z) ^ ((bits(x) * k1) & mask) ^ ((bits(y2) * k2) & mask)
+        z2 = float(np.array([z2], dtype=np.uint64).view(np.float64)[0])
+        p2 = np.array([[x, y2, z2]])
+        if np.isfinite(z2) and abs(z2) < 2.0 and accept(p2):
+            assert key(x, y2, z2) == key(x, y, z)
+            return np.array([[x, y, z]]), p2
+    pytest.fail("no colliding point found")
+
+
+def test_answers_asked_again_bit_for_bit_are_the_bodys_own():
+    """A body keeps its query answers by exact point: the same points asked again (in another
+    order, among new ones) are not queried again and get the answers a fresh body gives; a point
+    one float step away, or one that only shares the key, is queried; past MEMO_SIZE the older
+    half is dropped and the answers stay exact."""
+    import foldsmooth_addon.core.body as body_module
+    v, f = make("torus")
+    pts = probe_points(v, f, n_random=400, n_surface=300)
+    body = Body(v, f)
+    near = pts[~body.classify_far(pts)[0]]
+    first = body.classify(near)
+    assert first.queried == len(near)
+    nudged = near[:50].copy()
+    nudged[:, 0] = np.nextafter(nudged[:, 0], np.inf)
+    again = np.concatenate([near[::-1], nudged])
+    got, ref = body.classify(again), Body(v, f).classify(again)
+    assert got.queried == 50 and ref.queried == len(again)
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(ref, field))
+    w = winding_numbers(again, v, f)
+    clear = np.abs(w - 0.5) > 0.25
+    np.testing.assert_array_equal(got.inside[clear], w[clear] > 0.5)
+    # a point inside the tube, then an outside point of the same key: both asked, both right
+    p1, p2 = colliding_points(1.0, 0.0, 0.05, accept=lambda p: winding_numbers(p, v, f)[0] < 0.5)
+    assert winding_numbers(p1, v, f)[0] > 0.5
+    fresh = Body(v, f)
+    fresh.classify(np.concatenate([p1, near[:3]]))
+    cls = fresh.classify(p2)
+    assert not cls.inside[0] and fresh.classify(p1).inside[0]
+    # overflow: the newest half stays
+    small = 256
+    old_size, body_module.MEMO_SIZE = body_module.MEMO_SIZE, small
+    try:
+        b = Body(v, f)
+        batches = [near[i:i + 100] for i in range(0, 500, 100)]
+        assert len(near) >= 500
+        for batch in batches:
+            b.classify(batch)
+        assert b._memo.n <= small
+        assert b.classify(batches[-1]).queried == 0  # the newest batch is kept
+        assert b.classify(batches[0]).queried == 100  # the oldest was dropped
+        mixed = np.concatenate(batches)
+        got, ref = b.classify(mixed), Body(v, f).classify(mixed)
+        for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(ref, field))
+    finally:
+        body_module.MEMO_SIZE = old_size

@@ -31,3 +31,38 @@ def test_measure_counts_and_depth_match_winding_numbers_and_exact_distance():
     outside = measure(pts[~inside], bodies)
     assert outside.inside == 0 and outside.max_depth == 0.0
     assert measure(pts, []) == measure(pts[:0], bodies) == type(got)(0, 0, 0.0, 0)
+
+
+def test_measure_after_the_resolver_is_the_exact_classification_of_its_output():
+    """The resolver's final pass asks the body about the very positions ``measure`` classifies
+    again; the body's answers kept for them (bit for bit) make measure no less exact: the same
+    count and depth as on fresh bodies (nothing asked before) and as the winding numbers, and
+    measure queries fewer points than on fresh bodies."""
+    import trimesh
+    from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings
+    from foldsmooth_addon.core.topology import Topology
+    from meshes import grid
+
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    body = Body(ball.vertices, ball.faces)
+    pos, fs, fz, cv = grid(48, 48, size=2.4)
+    pos = pos.astype(np.float64) - [1.2, 1.2, 0]
+    pos[:, 2] = 0.97 - 0.3 * (pos[:, 0] ** 2 + pos[:, 1] ** 2) + 0.03 * np.sin(40 * pos[:, 0])  # dips into the ball
+    pos = pos.astype(np.float32)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    assert inside_mask(pos, ball.vertices, ball.faces).sum() > 100
+    resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.01))
+    out = resolver.final(pos)
+    fresh = measure(out, Body(ball.vertices, ball.faces))
+    again = measure(out, body)
+    assert again.inside == fresh.inside == int(inside_mask(out, ball.vertices, ball.faces).sum()) == 0
+    assert (again.checked, again.max_depth) == (fresh.checked, fresh.max_depth)
+    assert again.queried < fresh.queried
+    # and on positions the resolver did not settle (some inside): the same answers again
+    moved = out - np.float32(0.03) * np.array([0, 0, 1], np.float32)
+    first, second = measure(moved, body), measure(moved, body)
+    ref = inside_mask(moved, ball.vertices, ball.faces)
+    assert ref.sum() > 50 and first.inside == second.inside == int(ref.sum())
+    assert first.max_depth == second.max_depth and second.queried < first.queried
+    np.testing.assert_allclose(second.max_depth, distance_to_mesh(moved[ref], ball.vertices, ball.faces).max(),
+                               rtol=1e-6)

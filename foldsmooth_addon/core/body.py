@@ -86,6 +86,9 @@ RAY_DIRECTIONS = np.array(
 RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdims=True)
 #: Query limit near the surface, in grid cells (≥ the farthest column point of a cell, 0.96 h).
 NEAR_LIMIT_CELLS = 1.25
+#: Query answers a body keeps for points given again bit for bit (see ``_Memo``); past this many,
+#: the older half is dropped.
+MEMO_SIZE = 1 << 17
 
 
 @runtime_checkable
@@ -131,6 +134,7 @@ class Body:
             raise ValueError(f"body {name!r}: vertex positions contain NaN or infinite values")
         self.query = query if query is not None else (BruteForceQuery(self.verts, self.tris) if self.n_tris else None)
         self._grid = None
+        self._memo = _Memo()
         if self.n_tris == 0:
             self.closed = False
             self.lo = self.hi = np.zeros(3)
@@ -382,7 +386,11 @@ class Body:
             res.radius[fi] = radius[fi]
             deep = fi[inside[fi]]  # inside, far from the surface: their nearest point comes below
             near = np.flatnonzero(~far)
-        near, dup, src = _distinct(p, near)  # a point given twice (an edge traced from a shared end) is asked once
+        near, dup, src, keys = _distinct(p, near)  # a point given twice (an edge traced from a shared end) is asked once
+        known, rows = self._memo.find(p[near], keys)
+        if known.any():  # asked before bit for bit (a vertex the final pass tested, measured again)
+            self._memo.fill(res, near[known], rows[known])
+            near, keys = near[~known], keys[~known]
         if near.size:
             limit = self.near_limit
             face = np.asarray(self.query.nearest_face(p[near], limit), dtype=np.int64)
@@ -402,6 +410,8 @@ class Body:
                 face = np.asarray(self.query.nearest_face(p[unknown], np.inf), dtype=np.int64)
                 res.queried += unknown.size
                 self._nearest_and_sign(p, res, unknown, face)
+            answered = res.face[near] >= 0  # a nearest triangle: the whole answer is known
+            self._memo.add(p[near[answered]], keys[answered], res, near[answered])
         if need_nearest and deep.size:
             face = np.asarray(self.query.nearest_face(p[deep], np.inf), dtype=np.int64)
             res.queried += deep.size
@@ -459,24 +469,88 @@ class Body:
         res.dist[hi] = dist
 
 
-def _distinct(p, idx):
-    """Rows ``idx`` of ``p`` split into (distinct points, repeats, the row each repeat equals).
+def _point_keys(pts):
+    """A 64-bit hash of each point's float64 bits (equal points, equal keys)."""
+    bits = np.ascontiguousarray(pts, dtype=np.float64).view(np.uint64).reshape(-1, 3)
+    return (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ bits[:, 2]
 
-    Rows are grouped by a hash of their float64 bits and a repeat is one whose coordinates equal
-    its group's first row exactly; rows that only share a hash stay distinct.
+
+def _distinct(p, idx):
+    """Rows ``idx`` of ``p`` split into (distinct points, repeats, the row each repeat equals,
+    the distinct points' keys).
+
+    Rows are grouped by :func:`_point_keys` and a repeat is one whose coordinates equal its
+    group's first row exactly; rows that only share a key stay distinct.
     """
     none = np.zeros(0, dtype=np.int64)
-    if idx.size < 2:
-        return idx, none, none
     pts = p[idx]
-    bits = pts.view(np.uint64)
-    key = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ bits[:, 2]
+    key = _point_keys(pts)
+    if idx.size < 2:
+        return idx, none, none, key
     _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     if first.size == idx.size:
-        return idx, none, none
+        return idx, none, none, key
     src = first[inverse.ravel()]
     repeat = (src != np.arange(idx.size)) & (pts == pts[src]).all(axis=1)
-    return idx[~repeat], idx[repeat], idx[src[repeat]]
+    return idx[~repeat], idx[repeat], idx[src[repeat]], key[~repeat]
+
+
+class _Memo:
+    """A body's query answers by exact point: a point asked again bit for bit (the final pass's
+    vertices, traced again from their ends, then classified again by ``penetration.measure``)
+    gets the answer the body's test gave it, instead of the same test again. Only answers with a
+    nearest triangle are kept (inside, radius, face, nearest point, push direction, depth,
+    distance: the whole answer). A lookup matches keys and then all three coordinates exactly."""
+
+    # columns of the table: point (3), nearest (3), normal (3), radius, depth, dist, face, inside
+    def __init__(self):
+        self.table = np.zeros((0, 14))
+        self.n = 0
+        self.keys = np.zeros(0, dtype=np.uint64)  # sorted
+        self.rows = np.zeros(0, dtype=np.int64)  # table row of each sorted key
+
+    def find(self, pts, keys):
+        """(found (K,) bool, table row where found) for points with their keys."""
+        if self.n == 0 or len(keys) == 0:
+            return np.zeros(len(keys), dtype=bool), np.zeros(len(keys), dtype=np.int64)
+        pos = np.minimum(np.searchsorted(self.keys, keys), self.keys.size - 1)
+        rows = self.rows[pos]
+        found = (self.keys[pos] == keys) & (self.table[rows, :3] == pts).all(axis=1)
+        return found, rows
+
+    def fill(self, res, idx, rows):
+        t = self.table[rows]
+        res.nearest[idx], res.normal[idx] = t[:, 3:6], t[:, 6:9]
+        res.radius[idx], res.depth[idx], res.dist[idx] = t[:, 9], t[:, 10], t[:, 11]
+        res.face[idx] = t[:, 12].astype(np.int64)
+        res.inside[idx] = t[:, 13] > 0
+
+    def add(self, pts, keys, res, idx):
+        """Keep the answers ``res[idx]`` of points ``pts`` (a batch over half the memo is not kept)."""
+        k = len(keys)
+        if k == 0 or k > MEMO_SIZE // 2:
+            return
+        if self.n + k > MEMO_SIZE:  # keep the newer half
+            keep = MEMO_SIZE // 2
+            self.table[:keep] = self.table[self.n - keep:self.n]
+            self.n = keep
+            old = _point_keys(self.table[:keep, :3])
+            order = np.argsort(old, kind="stable")
+            self.keys, self.rows = old[order], order
+        if self.n + k > len(self.table):
+            grown = np.zeros((min(max(2 * len(self.table), self.n + k, 1024), MEMO_SIZE), 14))
+            grown[:self.n] = self.table[:self.n]
+            self.table = grown
+        rows = np.arange(self.n, self.n + k)
+        t = self.table
+        t[rows, :3], t[rows, 3:6], t[rows, 6:9] = pts, res.nearest[idx], res.normal[idx]
+        t[rows, 9], t[rows, 10], t[rows, 11] = res.radius[idx], res.depth[idx], res.dist[idx]
+        t[rows, 12], t[rows, 13] = res.face[idx], res.inside[idx]
+        self.n += k
+        order = np.argsort(keys, kind="stable")
+        at = np.searchsorted(self.keys, keys[order])
+        self.keys = np.insert(self.keys, at, keys[order])
+        self.rows = np.insert(self.rows, at, rows[order])
 
 
 def _push_direction(out, dist, normal, eps):
