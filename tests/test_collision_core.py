@@ -531,34 +531,32 @@ def colliding_points(x, y, z, accept=lambda p: True):
 
 
 def test_answers_asked_again_bit_for_bit_are_the_bodys_own():
-    """A body keeps its query answers by exact point: the same points asked again (in another
-    order, among new ones) are not queried again and get the answers a fresh body gives; a point
-    one float step away, or one that only shares the key, is queried; past MEMO_SIZE the older
-    half is dropped and the answers stay exact."""
+    """A body keeps its query answers for cloth vertices (float32 coordinates) by exact point: the
+    same points asked again (in another order, among new ones) are not queried again and get the
+    answers a fresh body gives; a vertex one float32 step away, and points between vertices
+    (float64 coordinates), are queried; past MEMO_SIZE the older half is dropped and the answers
+    stay exact."""
     import foldsmooth_addon.core.body as body_module
     v, f = make("torus")
-    pts = probe_points(v, f, n_random=400, n_surface=300)
+    pts = probe_points(v, f, n_random=400, n_surface=300).astype(np.float32).astype(np.float64)
     body = Body(v, f)
     near = pts[~body.classify_far(pts)[0]]
     first = body.classify(near)
     assert first.queried == len(near)
+    missed = int(np.count_nonzero(first.face < 0))  # no triangle within the limit: not kept
+    assert missed < 0.05 * len(near)
     nudged = near[:50].copy()
-    nudged[:, 0] = np.nextafter(nudged[:, 0], np.inf)
-    again = np.concatenate([near[::-1], nudged])
+    nudged[:, 0] = np.nextafter(nudged[:, 0].astype(np.float32), np.float32(np.inf))
+    between = near[50:80] + 1e-9  # not float32: never kept
+    again = np.concatenate([near[::-1], nudged, between])
     got, ref = body.classify(again), Body(v, f).classify(again)
-    assert got.queried == 50 and ref.queried == len(again)
+    assert got.queried == 80 + missed and ref.queried == len(again)
+    assert body.classify(between).queried == 30
     for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
         np.testing.assert_array_equal(getattr(got, field), getattr(ref, field))
     w = winding_numbers(again, v, f)
     clear = np.abs(w - 0.5) > 0.25
     np.testing.assert_array_equal(got.inside[clear], w[clear] > 0.5)
-    # a point inside the tube, then an outside point of the same key: both asked, both right
-    p1, p2 = colliding_points(1.0, 0.0, 0.05, accept=lambda p: winding_numbers(p, v, f)[0] < 0.5)
-    assert winding_numbers(p1, v, f)[0] > 0.5
-    fresh = Body(v, f)
-    fresh.classify(np.concatenate([p1, near[:3]]))
-    cls = fresh.classify(p2)
-    assert not cls.inside[0] and fresh.classify(p1).inside[0]
     # overflow: the newest half stays
     small = 256
     old_size, body_module.MEMO_SIZE = body_module.MEMO_SIZE, small
@@ -569,7 +567,8 @@ def test_answers_asked_again_bit_for_bit_are_the_bodys_own():
         for batch in batches:
             b.classify(batch)
         assert b._memo.n <= small
-        assert b.classify(batches[-1]).queried == 0  # the newest batch is kept
+        last = b.classify(batches[-1])
+        assert last.queried == np.count_nonzero(last.face < 0)  # the newest batch is kept (but its misses)
         assert b.classify(batches[0]).queried == 100  # the oldest was dropped
         mixed = np.concatenate(batches)
         got, ref = b.classify(mixed), Body(v, f).classify(mixed)
@@ -577,3 +576,22 @@ def test_answers_asked_again_bit_for_bit_are_the_bodys_own():
             np.testing.assert_array_equal(getattr(got, field), getattr(ref, field))
     finally:
         body_module.MEMO_SIZE = old_size
+
+
+def test_memo_tells_points_of_the_same_key_apart():
+    """Two different points with the same key: the kept answer of one is not the other's."""
+    from foldsmooth_addon.core.body import Classification, _Memo, _point_keys
+    p1, p2 = colliding_points(0.3, 0.2, 0.25)
+    assert _point_keys(p1)[0] == _point_keys(p2)[0]
+    res = Classification(inside=np.ones(1, bool), radius=np.full(1, 0.5), face=np.full(1, 7), nearest=p1 + 0.1,
+                         normal=np.array([[0.0, 0.0, 1.0]]), depth=np.full(1, 0.2), dist=np.full(1, 0.2),
+                         margin=np.zeros(1))
+    memo = _Memo()
+    memo.add(p1, _point_keys(p1), res, np.arange(1))
+    found, rows = memo.find(np.concatenate([p2, p1]), _point_keys(np.concatenate([p2, p1])))
+    np.testing.assert_array_equal(found, [False, True])
+    out = Classification(inside=np.zeros(1, bool), radius=np.zeros(1), face=np.full(1, -1), nearest=np.zeros((1, 3)),
+                         normal=np.zeros((1, 3)), depth=np.zeros(1), dist=np.zeros(1), margin=np.zeros(1))
+    memo.fill(out, np.arange(1), rows[1:])
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
+        np.testing.assert_array_equal(getattr(out, field), getattr(res, field))

@@ -387,10 +387,15 @@ class Body:
             deep = fi[inside[fi]]  # inside, far from the surface: their nearest point comes below
             near = np.flatnonzero(~far)
         near, dup, src, keys = _distinct(p, near)  # a point given twice (an edge traced from a shared end) is asked once
-        known, rows = self._memo.find(p[near], keys)
+        # only cloth vertices (float32 coordinates) are asked again: points between them never are
+        vertex = (p[near].astype(np.float32) == p[near]).all(axis=1)
+        known, rows = self._memo.find(p[near[vertex]], keys[vertex])
         if known.any():  # asked before bit for bit (a vertex the final pass tested, measured again)
-            self._memo.fill(res, near[known], rows[known])
-            near, keys = near[~known], keys[~known]
+            hit = np.flatnonzero(vertex)[known]
+            self._memo.fill(res, near[hit], rows[known])
+            keep = np.ones(near.size, dtype=bool)
+            keep[hit] = False
+            near, keys, vertex = near[keep], keys[keep], vertex[keep]
         if near.size:
             limit = self.near_limit
             face = np.asarray(self.query.nearest_face(p[near], limit), dtype=np.int64)
@@ -410,8 +415,8 @@ class Body:
                 face = np.asarray(self.query.nearest_face(p[unknown], np.inf), dtype=np.int64)
                 res.queried += unknown.size
                 self._nearest_and_sign(p, res, unknown, face)
-            answered = res.face[near] >= 0  # a nearest triangle: the whole answer is known
-            self._memo.add(p[near[answered]], keys[answered], res, near[answered])
+            keep = vertex & (res.face[near] >= 0)  # a nearest triangle: the whole answer is known
+            self._memo.add(p[near[keep]], keys[keep], res, near[keep])
         if need_nearest and deep.size:
             face = np.asarray(self.query.nearest_face(p[deep], np.inf), dtype=np.int64)
             res.queried += deep.size
@@ -500,7 +505,8 @@ class _Memo:
     vertices, traced again from their ends, then classified again by ``penetration.measure``)
     gets the answer the body's test gave it, instead of the same test again. Only answers with a
     nearest triangle are kept (inside, radius, face, nearest point, push direction, depth,
-    distance: the whole answer). A lookup matches keys and then all three coordinates exactly."""
+    distance: the whole answer), and only for points with float32 coordinates (the classifier
+    keeps and looks up cloth vertices only). A lookup matches keys, then all three coordinates."""
 
     # columns of the table: point (3), nearest (3), normal (3), radius, depth, dist, face, inside
     def __init__(self):
@@ -541,11 +547,11 @@ class _Memo:
             grown = np.zeros((min(max(2 * len(self.table), self.n + k, 1024), MEMO_SIZE), 14))
             grown[:self.n] = self.table[:self.n]
             self.table = grown
+        t = self.table[self.n:self.n + k]
+        t[:, :3], t[:, 3:6], t[:, 6:9] = pts, res.nearest[idx], res.normal[idx]
+        t[:, 9], t[:, 10], t[:, 11] = res.radius[idx], res.depth[idx], res.dist[idx]
+        t[:, 12], t[:, 13] = res.face[idx], res.inside[idx]
         rows = np.arange(self.n, self.n + k)
-        t = self.table
-        t[rows, :3], t[rows, 3:6], t[rows, 6:9] = pts, res.nearest[idx], res.normal[idx]
-        t[rows, 9], t[rows, 10], t[rows, 11] = res.radius[idx], res.depth[idx], res.dist[idx]
-        t[rows, 12], t[rows, 13] = res.face[idx], res.inside[idx]
         self.n += k
         order = np.argsort(keys, kind="stable")
         at = np.searchsorted(self.keys, keys[order])
