@@ -1,10 +1,11 @@
 """Whole frames through the add-on's handler against Blender's own Corrective Smooth + Shrinkwrap.
 
     .venv/bin/python scripts/bench_addon.py [--sizes 10k,100k] [--frames 12] [--warmup 2] [--rounds 3]
-                                            [--preset smooth-small-folds] [--markdown]
+                                            [--wave-offset -20] [--preset smooth-small-folds] [--markdown]
 
-An animated grid (a Wave modifier on a quad grid, so every frame is a new cloth shape) lies on a
-9k-triangle sphere. Each frame is timed around ``scene.frame_set``, in playback order:
+An animated grid (a Wave modifier on a quad grid, so every frame is a new cloth shape; with the
+default wave offset every vertex moves on every frame) lies on a 9k-triangle sphere. Each frame
+is timed around ``scene.frame_set``, in playback order:
 
 - native: a copy of the grid with Corrective Smooth (20 iterations) and Shrinkwrap (outside, on
   the sphere) after the wave, the FoldSmooth objects disabled (the stack not live);
@@ -44,7 +45,10 @@ import numpy as np  # noqa: E402
 from bench_common import empty_scene, format_table, grid_mesh, load_average, machine_info, parse_sizes  # noqa: E402
 
 
-def build(n_verts: int):
+def build(n_verts: int, wave_offset: float = 0.0):
+    """The scene: (scene, cloth, native copy, sphere); ``wave_offset``: the Wave's time offset (at
+    0 the wave starts at frame 0 from the middle, and the cloth over the sphere still rests for
+    the first frames; at -20 every vertex moves on every frame)."""
     scene = empty_scene()
     bpy.ops.mesh.primitive_uv_sphere_add(radius=0.5, location=(0.0, 0.0, -0.46), segments=96, ring_count=48)
     sphere = bpy.context.object
@@ -55,6 +59,7 @@ def build(n_verts: int):
         scene.collection.objects.link(obj)
         wave = obj.modifiers.new("Wave", "WAVE")
         wave.height, wave.width, wave.speed, wave.narrowness = 0.04, 0.35, 0.05, 1.0
+        wave.time_offset = wave_offset
         return obj
 
     native = grid("Native")
@@ -94,8 +99,8 @@ def med(values):
     return statistics.median(values) * 1e3 if values else float("nan")
 
 
-def run_size(n_verts, frames, warmup, preset, rounds):
-    scene, cloth, native, sphere = build(n_verts)
+def run_size(n_verts, frames, warmup, preset, rounds, wave_offset):
+    scene, cloth, native, sphere = build(n_verts, wave_offset)
     seq = list(range(1, frames + 1))
     import addon_utils  # enabled here: the factory reset of build() unloads add-ons
     addon_utils.enable("foldsmooth_addon", default_set=True)
@@ -176,6 +181,9 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3, help="native and FoldSmooth take turns this many times")
     ap.add_argument("--preset", default="smooth-small-folds")
+    ap.add_argument("--wave-offset", type=float, default=-20.0,
+                    help="the Wave's time offset: -20, every vertex moves on every frame; 0, the wave starts "
+                         "from the middle at frame 0 and the cloth over the sphere rests for the first frames")
     ap.add_argument("--markdown", action="store_true", help="print only the tables, as BENCHMARKS.md has them")
     args = ap.parse_args(argv)
     if args.frames <= args.warmup:
@@ -184,7 +192,8 @@ def main(argv=None):
         ap.error("--rounds must be at least 1")
     sys.path.insert(0, str(ROOT))
     load = load_average()
-    results = [run_size(n, args.frames, args.warmup, args.preset, args.rounds) for n in parse_sizes(args.sizes)]
+    results = [run_size(n, args.frames, args.warmup, args.preset, args.rounds, args.wave_offset)
+               for n in parse_sizes(args.sizes)]
     rows = []
     for r in results:
         for label, key in (("groups on", "groups"), ("groups off", "no_groups")):
@@ -200,7 +209,8 @@ def main(argv=None):
                          rows)
     if not args.markdown:
         print(json.dumps(machine_info()))
-        print(f"preset {args.preset}, {args.frames} frames, the first {args.warmup} left out, {args.rounds} rounds; "
+        print(f"preset {args.preset}, {args.frames} frames, the first {args.warmup} left out, {args.rounds} rounds, "
+              f"wave offset {args.wave_offset:g}; "
               f"body {results[0]['body_triangles']} triangles; load average {load} at the start")
     print(table)
     trees = results[-1]["trees"]
