@@ -35,9 +35,14 @@ Inside test (``Body.classify``)
    is nearly perpendicular to ``N`` (|cos| < 0.05: thin parts, near-ties of the float32 query):
    parity of ray crossings, majority of three fixed directions.
 
-A point given more than once (bit for bit) is answered once for all its copies. A column whose
-signed crossings do not sum to zero (a line through an edge, a stray hole) is
-not trusted: its points take the nearest-feature path without a distance limit. Bodies with
+A point given more than once (bit for bit) is answered once for all its copies, and a body keeps
+the answers it found by query for cloth vertices (points with float32 coordinates; up to
+``MEMO_SIZE``): the final pass, its edge traces and :func:`.penetration.measure` ask about the
+same output positions, and a static body is asked about vertices that have not moved since the
+last frame. A kept answer is given only to the same coordinates, bit for bit: it is the answer
+this test gives there. A column whose signed crossings do not sum to zero (a line through an
+edge, a stray hole) is not trusted: its points take the nearest-feature path without a distance
+limit. Bodies with
 negative volume (inward normals) are flipped. Overlapping closed parts inside one body are fine
 for step 1 (winding ≠ 0) but break step 2 in the overlap: split them with
 :func:`.triangles.split_components` into separate bodies (``body_query`` does).
@@ -86,9 +91,9 @@ RAY_DIRECTIONS = np.array(
 RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdims=True)
 #: Query limit near the surface, in grid cells (≥ the farthest column point of a cell, 0.96 h).
 NEAR_LIMIT_CELLS = 1.25
-#: Query answers a body keeps for points given again bit for bit (see ``_Memo``); past this many,
-#: the older half is dropped.
-MEMO_SIZE = 1 << 17
+#: Query answers a body keeps for points given again bit for bit (see ``_Memo``; 112 bytes each);
+#: past this many, the older half is dropped.
+MEMO_SIZE = 1 << 16
 
 
 @runtime_checkable

@@ -4,7 +4,10 @@ The collision resolver's own tests take shortcuts (answers carried between itera
 answers spread from neighbours), so its statistics cannot vouch for its result. :func:`measure`
 classifies every given vertex that lies in a body's box again with :meth:`.body.Body.classify`
 alone, and reports how many are inside a body and how deep the deepest one is: the figures
-``CollisionStats.inside_after`` and ``max_depth_after`` show, measured on the output.
+``CollisionStats.inside_after`` and ``max_depth_after`` show, measured on the output. (A body
+answers a position it was asked about before, bit for bit, from the answer its own test gave
+there, without querying again: still that test's exact answer for that position, none of the
+resolver's shortcuts.)
 """
 
 from __future__ import annotations
