@@ -12,9 +12,9 @@ object (overlapping parts of one object are then handled as a union, like separa
   (``FromObject``, about 2.3 times faster to build) when the object is one part of triangles and
   quads with a similarity transform, else from the world-space triangles (``FromPolygons``). An
   object tree answers polygons, and a quad's nearer triangle costs two closest points more per
-  query (its queries take twice as long): after ``WORLD_TREE_AFTER`` queries per triangle the
-  query switches to a world tree of the triangles, and the next frame's body of that object
-  starts with one.
+  query (its queries near the surface take 1.4 to 2 times as long): after ``WORLD_TREE_AFTER``
+  queries per triangle the query switches to a world tree of the triangles, and the next frame's
+  body of that object starts with one.
 
 Bodies are cached per object name: the same world-space geometry as last time (a static or
 paused body) reuses its bodies and BVH trees; the same triangles with moved vertices (a
@@ -44,8 +44,8 @@ GEOMETRY_TYPES = {"MESH", "CURVE", "SURFACE", "META", "FONT"}
 #: Most ray crossings counted per ray (a guard against a ray stuck on coplanar triangles).
 MAX_RAY_HITS = 4096
 #: Queries per triangle after which an object tree is replaced by a world tree of the triangles:
-#: the world tree costs a fraction of a µs a triangle more to build and saves about 1 µs a query
-#: near a quad mesh (``scripts/bench_addon.py`` prints both on its body).
+#: the world tree costs a fraction of a µs a triangle more to build and saves about half a µs a
+#: query near a quad mesh (``scripts/bench_addon.py`` prints both on its body).
 WORLD_TREE_AFTER = 0.5
 #: Objects whose bodies are kept between frames.
 CACHE_SIZE = 16
