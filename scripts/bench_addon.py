@@ -13,7 +13,9 @@ is timed around ``scene.frame_set``, in playback order:
   length), the native copy disabled; once with vertex groups written and once without.
 
 The machine is shared, and other work slows the two sides differently, so they take turns: each
-of ``--rounds`` rounds plays the frames natively, then with FoldSmooth (groups on, then off).
+of ``--rounds`` rounds plays the frames natively, then with FoldSmooth (groups on, then off),
+each FoldSmooth pass from an empty body cache (a body keeps answers for vertex positions it was
+asked about, and the passes replay the same frames).
 Every time is the median over all rounds' frames after warm-up; "ratio" is the median over the
 rounds of that round's FoldSmooth median / native median, with the lowest and highest beside it.
 
@@ -104,6 +106,7 @@ def run_size(n_verts, frames, warmup, preset, rounds, wave_offset):
     seq = list(range(1, frames + 1))
     import addon_utils  # enabled here: the factory reset of build() unloads add-ons
     addon_utils.enable("foldsmooth_addon", default_set=True)
+    from foldsmooth_addon import body_query
     bpy.ops.foldsmooth.stack_add()
     bpy.ops.foldsmooth.layer_add(preset=preset)
     stack = cloth.foldsmooth
@@ -118,6 +121,7 @@ def run_size(n_verts, frames, warmup, preset, rounds, wave_offset):
         native.hide_viewport, cloth.hide_viewport = True, False
         for groups in (True, False):
             stack.write_vertex_groups = groups
+            body_query.clear_cache()  # fresh bodies: nothing kept from the same frames' last pass
             scene.frame_set(frames + 5)  # start without history, like the native run
             times, stats = fs_frames(scene, cloth, seq, warmup)
             fs_t[groups] += times
