@@ -1,7 +1,8 @@
 """Whole frames through the add-on's handler against Blender's own Corrective Smooth + Shrinkwrap.
 
     .venv/bin/python scripts/bench_addon.py [--sizes 10k,100k] [--frames 12] [--warmup 2] [--rounds 3]
-                                            [--wave-offset -20] [--preset smooth-small-folds] [--markdown]
+                                            [--wave-offset -20] [--preset smooth-small-folds] [--fs-only]
+                                            [--markdown]
 
 An animated grid (a Wave modifier on a quad grid, so every frame is a new cloth shape; with the
 default wave offset every vertex moves on every frame) lies on a 9k-triangle sphere. Each frame
@@ -23,6 +24,10 @@ The handler's own costs come from the stack's status of each frame (``last_stats
 the evaluated cloth (and converting to world space), building the body, the core, and writing
 positions, attributes and vertex groups. "overhead" is read + write + attributes (+ groups),
 against the core's time.
+
+``--fs-only``: FoldSmooth alone (groups off), ``--rounds`` passes, each pass's medians of the frame,
+the core and the points sent to the body's BVH tree per frame: run it on two versions of the code
+one after the other to compare them without the native pair's noise.
 
 Below the table: the body's BVH trees (built by Blender from the object, or from the world-space
 triangles) and the time of a nearest-triangle query on points near the sphere on each
@@ -142,6 +147,43 @@ def run_size(n_verts, frames, warmup, preset, rounds, wave_offset):
                 native_ms=med(native_t), groups=rows[True], no_groups=rows[False], trees=tree_times(sphere))
 
 
+def fs_passes(n_verts, frames, warmup, preset, passes, wave_offset):
+    """FoldSmooth alone (groups off), ``passes`` times over the frames, each pass from an empty body
+    cache and without history: per pass the medians of the frame, the core and the BVH queries."""
+    scene, cloth, native, sphere = build(n_verts, wave_offset)
+    native.hide_viewport = True
+    import addon_utils
+    addon_utils.enable("foldsmooth_addon", default_set=True)
+    from foldsmooth_addon import body_query
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset=preset)
+    stack = cloth.foldsmooth
+    stack.body, stack.write_vertex_groups = sphere, False
+
+    def queried():  # points sent to the bodies' trees so far (None: a query without a count)
+        counts = {id(b.query): getattr(b.query, "queried", None) for e in body_query._cache.values() for b in e.bodies}
+        return None if None in counts.values() else counts
+
+    out = []
+    for _ in range(passes):
+        body_query.clear_cache()
+        scene.frame_set(frames + 5)
+        times, cores, asked = [], [], []
+        for f in range(1, frames + 1):
+            before = queried() or {}
+            t0 = time.perf_counter()
+            scene.frame_set(f)
+            times.append(time.perf_counter() - t0)
+            assert stack.last_error == "", stack.last_error
+            cores.append(json.loads(stack.last_stats)["io_ms"]["core_ms"])
+            after = queried()
+            asked.append(None if after is None else sum(v - before.get(k, 0) for k, v in after.items()))
+        asked = asked[warmup:]
+        out.append((med(times[warmup:]), statistics.median(cores[warmup:]),
+                    None if None in asked else statistics.median(asked)))
+    return len(cloth.data.vertices), out
+
+
 def tree_times(sphere, n_points=20000, repeats=5):
     """Build ms of the sphere's object tree and world tree, and µs per nearest-triangle query
     (the resolver's near-surface limit) on points within 5 mm of its surface, on each."""
@@ -188,6 +230,9 @@ def main(argv=None):
     ap.add_argument("--wave-offset", type=float, default=-20.0,
                     help="the Wave's time offset: -20, every vertex moves on every frame; 0, the wave starts "
                          "from the middle at frame 0 and the cloth over the sphere rests for the first frames")
+    ap.add_argument("--fs-only", action="store_true",
+                    help="FoldSmooth alone (groups off), --rounds passes: to compare two versions of the code "
+                         "run one after the other")
     ap.add_argument("--markdown", action="store_true", help="print only the tables, as BENCHMARKS.md has them")
     args = ap.parse_args(argv)
     if args.frames <= args.warmup:
@@ -196,6 +241,19 @@ def main(argv=None):
         ap.error("--rounds must be at least 1")
     sys.path.insert(0, str(ROOT))
     load = load_average()
+    if args.fs_only:
+        rows = []
+        for n in parse_sizes(args.sizes):
+            verts, passes = fs_passes(n, args.frames, args.warmup, args.preset, args.rounds, args.wave_offset)
+            rows.append([f"{verts:,}", " / ".join(f"{p[0]:.1f}" for p in passes), " / ".join(f"{p[1]:.1f}" for p in passes),
+                         f"{min(p[1] for p in passes):.1f}",
+                         " / ".join("n/a" if p[2] is None else f"{p[2]:.0f}" for p in passes)])
+        print(f"FoldSmooth alone, groups off, {args.rounds} passes of {args.frames} frames (the first {args.warmup} "
+              f"left out), wave offset {args.wave_offset:g}; load average {load} at the start")
+        print(format_table(["vertices", "frame ms (passes)", "core ms (passes)", "best core ms", "BVH queries / frame"],
+                           rows))
+        print(f"load average {load_average()} at the end")
+        return 0
     results = [run_size(n, args.frames, args.warmup, args.preset, args.rounds, args.wave_offset)
                for n in parse_sizes(args.sizes)]
     rows = []
