@@ -479,3 +479,119 @@ def test_layer_state_carries_the_answers_only_to_the_next_frame():
     assert r4.stats["collision"]["carried"] == 0
     for r in (r1, r2, r4):
         assert not (winding_numbers(r.positions, v, f) > 0.5).any()
+
+
+def test_repeated_points_are_asked_once_with_the_same_answers():
+    """A point given several times (cloth edges traced from a shared end) is sent to the query
+    once; every copy gets its answer. Points that only share a hash of their bits stay apart."""
+    from foldsmooth_addon.core.body import _distinct
+    v, f = make("torus")
+    body = Body(v, f)
+    pts = probe_points(v, f, n_random=300, n_surface=200)
+    near = pts[~body.classify_far(pts)[0]]
+    order = RNG.permutation(np.concatenate([np.arange(len(near))] * 3 + [np.arange(0, len(near), 7)]))
+    rep = near[order]
+    a, b = body.classify(near), Body(v, f).classify(rep)  # a body of its own: nothing asked before
+    assert b.queried == a.queried == len(near)
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
+        np.testing.assert_array_equal(getattr(b, field), getattr(a, field)[order])
+    w = winding_numbers(rep, v, f)
+    clear = np.abs(w - 0.5) > 0.25
+    np.testing.assert_array_equal(b.inside[clear], w[clear] > 0.5)
+    # two different points whose bits hash alike (z chosen to cancel the hash of x and y)
+    p1, p2 = colliding_points(0.3, 0.2, 0.25)
+    both = np.concatenate([p1, p2, p1])
+    kept, repeat, src, _ = _distinct(both, np.arange(3))
+    np.testing.assert_array_equal(kept, [0, 1])
+    np.testing.assert_array_equal(repeat, [2])
+    np.testing.assert_array_equal(src, [0])
+    np.testing.assert_array_equal(body.classify(both).inside, winding_numbers(both, v, f) > 0.5)
+
+
+def colliding_points(x, y, z, accept=lambda p: True):
+    """Two different points (1, 3) whose float64 bits have the same key in ``body._point_keys``:
+    the second's z cancels the key of its x and y (``accept`` picks among the candidates)."""
+    k1, k2, mask = 0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, (1 << 64) - 1
+
+    def bits(v):
+        return int(np.array([v], dtype=np.float64).view(np.uint64)[0])
+
+    def key(a, b, c):
+        return ((bits(a) * k1) & mask) ^ ((bits(b) * k2) & mask) ^ bits(c)
+
+    for step in range(1, 2000):
+        y2 = y + step * 1e-3
+        z2 = key(x, y, z) ^ ((bits(x) * k1) & mask) ^ ((bits(y2) * k2) & mask)
+        z2 = float(np.array([z2], dtype=np.uint64).view(np.float64)[0])
+        p2 = np.array([[x, y2, z2]])
+        if np.isfinite(z2) and abs(z2) < 2.0 and accept(p2):
+            assert key(x, y2, z2) == key(x, y, z)
+            return np.array([[x, y, z]]), p2
+    pytest.fail("no colliding point found")
+
+
+def test_answers_asked_again_bit_for_bit_are_the_bodys_own():
+    """A body keeps its query answers for cloth vertices (float32 coordinates) by exact point: the
+    same points asked again (in another order, among new ones) are not queried again and get the
+    answers a fresh body gives; a vertex one float32 step away, and points between vertices
+    (float64 coordinates), are queried; past MEMO_SIZE the older half is dropped and the answers
+    stay exact."""
+    import foldsmooth_addon.core.body as body_module
+    v, f = make("torus")
+    pts = probe_points(v, f, n_random=400, n_surface=300).astype(np.float32).astype(np.float64)
+    body = Body(v, f)
+    near = pts[~body.classify_far(pts)[0]]
+    first = body.classify(near)
+    assert first.queried == len(near)
+    missed = int(np.count_nonzero(first.face < 0))  # no triangle within the limit: not kept
+    assert missed < 0.05 * len(near)
+    nudged = near[:50].copy()
+    nudged[:, 0] = np.nextafter(nudged[:, 0].astype(np.float32), np.float32(np.inf))
+    between = near[50:80] + 1e-9  # not float32: never kept
+    again = np.concatenate([near[::-1], nudged, between])
+    got, ref = body.classify(again), Body(v, f).classify(again)
+    assert got.queried == 80 + missed and ref.queried == len(again)
+    assert body.classify(between).queried == 30
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(ref, field))
+    w = winding_numbers(again, v, f)
+    clear = np.abs(w - 0.5) > 0.25
+    np.testing.assert_array_equal(got.inside[clear], w[clear] > 0.5)
+    # overflow: the newest half stays
+    small = 256
+    old_size, body_module.MEMO_SIZE = body_module.MEMO_SIZE, small
+    try:
+        b = Body(v, f)
+        batches = [near[i:i + 100] for i in range(0, 500, 100)]
+        assert len(near) >= 500
+        for batch in batches:
+            b.classify(batch)
+        assert b._memo.n <= small
+        last = b.classify(batches[-1])
+        assert last.queried == np.count_nonzero(last.face < 0)  # the newest batch is kept (but its misses)
+        assert b.classify(batches[0]).queried == 100  # the oldest was dropped
+        mixed = np.concatenate(batches)
+        got, ref = b.classify(mixed), Body(v, f).classify(mixed)
+        for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(ref, field))
+    finally:
+        body_module.MEMO_SIZE = old_size
+
+
+def test_memo_tells_points_of_the_same_key_apart():
+    """Two different points with the same key: the kept answer of one is not the other's."""
+    from foldsmooth_addon.core.body import Classification, _Memo, _point_keys
+    p1, p2 = colliding_points(0.3, 0.2, 0.25)
+    assert _point_keys(p1)[0] == _point_keys(p2)[0]
+    res = Classification(inside=np.ones(1, bool), radius=np.full(1, 0.5), face=np.full(1, 7), nearest=p1 + 0.1,
+                         normal=np.array([[0.0, 0.0, 1.0]]), depth=np.full(1, 0.2), dist=np.full(1, 0.2),
+                         margin=np.zeros(1))
+    memo = _Memo()
+    memo.add(p1, _point_keys(p1), res, np.arange(1))
+    found, rows = memo.find(np.concatenate([p2, p1]), _point_keys(np.concatenate([p2, p1])))
+    np.testing.assert_array_equal(found, [False, True])
+    out = Classification(inside=np.zeros(1, bool), radius=np.zeros(1), face=np.full(1, -1), nearest=np.zeros((1, 3)),
+                         normal=np.zeros((1, 3)), depth=np.zeros(1), dist=np.zeros(1), margin=np.zeros(1))
+    memo.fill(out, np.arange(1), rows[1:])
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
+        np.testing.assert_array_equal(getattr(out, field), getattr(res, field))

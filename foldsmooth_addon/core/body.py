@@ -35,8 +35,14 @@ Inside test (``Body.classify``)
    is nearly perpendicular to ``N`` (|cos| < 0.05: thin parts, near-ties of the float32 query):
    parity of ray crossings, majority of three fixed directions.
 
-A column whose signed crossings do not sum to zero (a line through an edge, a stray hole) is
-not trusted: its points take the nearest-feature path without a distance limit. Bodies with
+A point given more than once (bit for bit) is answered once for all its copies, and a body keeps
+the answers it found by query for cloth vertices (points with float32 coordinates; up to
+``MEMO_SIZE``): the final pass, its edge traces and :func:`.penetration.measure` ask about the
+same output positions, and a static body is asked about vertices that have not moved since the
+last frame. A kept answer is given only to the same coordinates, bit for bit: it is the answer
+this test gives there. A column whose signed crossings do not sum to zero (a line through an
+edge, a stray hole) is not trusted: its points take the nearest-feature path without a distance
+limit. Bodies with
 negative volume (inward normals) are flipped. Overlapping closed parts inside one body are fine
 for step 1 (winding ≠ 0) but break step 2 in the overlap: split them with
 :func:`.triangles.split_components` into separate bodies (``body_query`` does).
@@ -85,6 +91,9 @@ RAY_DIRECTIONS = np.array(
 RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdims=True)
 #: Query limit near the surface, in grid cells (≥ the farthest column point of a cell, 0.96 h).
 NEAR_LIMIT_CELLS = 1.25
+#: Query answers a body keeps for points given again bit for bit (see ``_Memo``; 112 bytes each);
+#: past this many, the older half is dropped.
+MEMO_SIZE = 1 << 16
 
 
 @runtime_checkable
@@ -130,6 +139,7 @@ class Body:
             raise ValueError(f"body {name!r}: vertex positions contain NaN or infinite values")
         self.query = query if query is not None else (BruteForceQuery(self.verts, self.tris) if self.n_tris else None)
         self._grid = None
+        self._memo = _Memo()
         if self.n_tris == 0:
             self.closed = False
             self.lo = self.hi = np.zeros(3)
@@ -381,6 +391,16 @@ class Body:
             res.radius[fi] = radius[fi]
             deep = fi[inside[fi]]  # inside, far from the surface: their nearest point comes below
             near = np.flatnonzero(~far)
+        near, dup, src, keys = _distinct(p, near)  # a point given twice (an edge traced from a shared end) is asked once
+        # only cloth vertices (float32 coordinates) are asked again: points between them never are
+        vertex = (p[near].astype(np.float32) == p[near]).all(axis=1)
+        known, rows = self._memo.find(p[near[vertex]], keys[vertex])
+        if known.any():  # asked before bit for bit (a vertex the final pass tested, measured again)
+            hit = np.flatnonzero(vertex)[known]
+            self._memo.fill(res, near[hit], rows[known])
+            keep = np.ones(near.size, dtype=bool)
+            keep[hit] = False
+            near, keys, vertex = near[keep], keys[keep], vertex[keep]
         if near.size:
             limit = self.near_limit
             face = np.asarray(self.query.nearest_face(p[near], limit), dtype=np.int64)
@@ -400,11 +420,16 @@ class Body:
                 face = np.asarray(self.query.nearest_face(p[unknown], np.inf), dtype=np.int64)
                 res.queried += unknown.size
                 self._nearest_and_sign(p, res, unknown, face)
+            keep = vertex & (res.face[near] >= 0)  # a nearest triangle: the whole answer is known
+            self._memo.add(p[near[keep]], keys[keep], res, near[keep])
         if need_nearest and deep.size:
             face = np.asarray(self.query.nearest_face(p[deep], np.inf), dtype=np.int64)
             res.queried += deep.size
             q, dist, normal = self.nearest_on(p[deep], face)
             self._store_inside(p, res, deep, face, q, dist, normal)
+        if dup.size:
+            for key in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
+                getattr(res, key)[dup] = getattr(res, key)[src]
 
     def _nearest_and_sign(self, p, res, idx, face):
         if idx.size == 0:
@@ -452,6 +477,91 @@ class Body:
         res.normal[hi] = _push_direction(out, dist, normal, self.eps)
         res.depth[hi] = np.where(inside, dist, 0.0)
         res.dist[hi] = dist
+
+
+def _point_keys(pts):
+    """A 64-bit hash of each point's float64 bits (equal points, equal keys)."""
+    bits = np.ascontiguousarray(pts, dtype=np.float64).view(np.uint64).reshape(-1, 3)
+    return (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ bits[:, 2]
+
+
+def _distinct(p, idx):
+    """Rows ``idx`` of ``p`` split into (distinct points, repeats, the row each repeat equals,
+    the distinct points' keys).
+
+    Rows are grouped by :func:`_point_keys` and a repeat is one whose coordinates equal its
+    group's first row exactly; rows that only share a key stay distinct.
+    """
+    none = np.zeros(0, dtype=np.int64)
+    pts = p[idx]
+    key = _point_keys(pts)
+    if idx.size < 2:
+        return idx, none, none, key
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    if first.size == idx.size:
+        return idx, none, none, key
+    src = first[inverse.ravel()]
+    repeat = (src != np.arange(idx.size)) & (pts == pts[src]).all(axis=1)
+    return idx[~repeat], idx[repeat], idx[src[repeat]], key[~repeat]
+
+
+class _Memo:
+    """A body's query answers by exact point: a point asked again bit for bit (the final pass's
+    vertices, traced again from their ends, then classified again by ``penetration.measure``)
+    gets the answer the body's test gave it, instead of the same test again. Only answers with a
+    nearest triangle are kept (inside, radius, face, nearest point, push direction, depth,
+    distance: the whole answer), and only for points with float32 coordinates (the classifier
+    keeps and looks up cloth vertices only). A lookup matches keys, then all three coordinates."""
+
+    # columns of the table: point (3), nearest (3), normal (3), radius, depth, dist, face, inside
+    def __init__(self):
+        self.table = np.zeros((0, 14))
+        self.n = 0
+        self.keys = np.zeros(0, dtype=np.uint64)  # sorted
+        self.rows = np.zeros(0, dtype=np.int64)  # table row of each sorted key
+
+    def find(self, pts, keys):
+        """(found (K,) bool, table row where found) for points with their keys."""
+        if self.n == 0 or len(keys) == 0:
+            return np.zeros(len(keys), dtype=bool), np.zeros(len(keys), dtype=np.int64)
+        pos = np.minimum(np.searchsorted(self.keys, keys), self.keys.size - 1)
+        rows = self.rows[pos]
+        found = (self.keys[pos] == keys) & (self.table[rows, :3] == pts).all(axis=1)
+        return found, rows
+
+    def fill(self, res, idx, rows):
+        t = self.table[rows]
+        res.nearest[idx], res.normal[idx] = t[:, 3:6], t[:, 6:9]
+        res.radius[idx], res.depth[idx], res.dist[idx] = t[:, 9], t[:, 10], t[:, 11]
+        res.face[idx] = t[:, 12].astype(np.int64)
+        res.inside[idx] = t[:, 13] > 0
+
+    def add(self, pts, keys, res, idx):
+        """Keep the answers ``res[idx]`` of points ``pts`` (a batch over half the memo is not kept)."""
+        k = len(keys)
+        if k == 0 or k > MEMO_SIZE // 2:
+            return
+        if self.n + k > MEMO_SIZE:  # keep the newer half
+            keep = MEMO_SIZE // 2
+            self.table[:keep] = self.table[self.n - keep:self.n]
+            self.n = keep
+            old = _point_keys(self.table[:keep, :3])
+            order = np.argsort(old, kind="stable")
+            self.keys, self.rows = old[order], order
+        if self.n + k > len(self.table):
+            grown = np.zeros((min(max(2 * len(self.table), self.n + k, 1024), MEMO_SIZE), 14))
+            grown[:self.n] = self.table[:self.n]
+            self.table = grown
+        t = self.table[self.n:self.n + k]
+        t[:, :3], t[:, 3:6], t[:, 6:9] = pts, res.nearest[idx], res.normal[idx]
+        t[:, 9], t[:, 10], t[:, 11] = res.radius[idx], res.depth[idx], res.dist[idx]
+        t[:, 12], t[:, 13] = res.face[idx], res.inside[idx]
+        rows = np.arange(self.n, self.n + k)
+        self.n += k
+        order = np.argsort(keys, kind="stable")
+        at = np.searchsorted(self.keys, keys[order])
+        self.keys = np.insert(self.keys, at, keys[order])
+        self.rows = np.insert(self.rows, at, rows[order])
 
 
 def _push_direction(out, dist, normal, eps):
