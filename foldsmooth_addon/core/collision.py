@@ -20,9 +20,13 @@ Each evaluated iteration (every ``settings.every``-th, counted from 1):
 1. The offsets added by the previous evaluation are taken off again (they are replaced, not
    accumulated).
 2. The vertices inside a body are found (see *Speed*) and moved out of the union of the bodies
-   (``_exit``, below: the nearest surface point ``q`` found outside every body, never through a
-   body to its far side); each gets the offset vector ``thickness · n`` along its outward push
-   direction ``n``, every other vertex 0.
+   by :class:`.exits.UnionExit` (projections onto the bodies, the nearest point of the crease
+   where two surfaces meet, never through a body to its far side; within ``EXIT_HYSTERESIS``
+   cloth edge lengths of the nearest exit, the side the vertex left by before and its trapped
+   neighbours leave by). A vertex that already left by an exit this frame and is within an edge
+   length of where that was chosen goes onto that exit's plane instead (no query; the final pass
+   is exact). Each gets the offset vector ``thickness · n`` along its outward push direction
+   ``n``, every other vertex 0.
 3. Only the offsets are smoothed over the cloth: ``offset_iterations`` Laplacian steps of
    ``offset_lambda``, the pushed vertices held (they keep ``thickness``), computed on the rings
    the steps can reach. The cloth is displaced by them: the pushed region blends into its
@@ -31,11 +35,11 @@ Each evaluated iteration (every ``settings.every``-th, counted from 1):
 The final pass (:meth:`CollisionResolver.final`) tests every vertex exactly and pushes the ones
 still inside to ``q + margin · n`` (``margin = final_margin``, at least 16 float32 steps of the
 body's coordinates) without smoothing, re-testing the moved ones until none is inside any body.
-A vertex inside several bodies (or pushed out of one into another) walks out of their union
-(``_exit``: projections onto the bodies and crease steps where two surfaces meet, the nearest
-point found outside all of them); after ``FINAL_ROUNDS`` such walks it marches along its summed push directions until it is outside all bodies (at worst just outside
-their common box) and bisects back towards the last inside point, keeping the outermost point
-found outside. Then :func:`.penetration.measure` classifies every output vertex in a body's box
+Its exits are chosen the same way (each candidate checked outside every body exactly), preferring
+the side the vertex left by during the iterations; after ``FINAL_ROUNDS`` rounds a vertex still
+inside marches along its summed push directions until it is outside all bodies (at worst just
+outside their common box) and bisects back towards the last inside point, keeping the outermost
+point found outside. Then :func:`.penetration.measure` classifies every output vertex in a body's box
 again, exactly and without the resolver's shortcuts: ``stats.inside_after`` and
 ``stats.max_depth_after`` are what it finds (0 and 0 when the guarantee holds).
 
@@ -55,7 +59,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle;
 - from one frame to the next (``memory``, as ``run_layer`` passes it in playback and bakes), the
   "outside" answers carry over, their radii shrunk by the largest move of the body's vertices
-  (a body with other triangles, or none, starts afresh): a static body keeps them whole.
+  (a body with other triangles, or none, starts afresh): a static body keeps them whole. The
+  memory also carries each pushed vertex's exit (point and direction): the next frame prefers
+  that side while the vertex stays trapped, so it does not flip between two exits of about
+  the same length.
 
 Painted weights are not used: a vertex inside the body is pushed whatever its smoothing weight.
 """
@@ -69,15 +76,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .body import Body
+from .exits import UnionExit
 from .fields import RegionSmoother, ring_distance
 from .penetration import measure
 from .triangles import _dot, _norm
 from .topology import Topology
 
-#: Final-pass rounds of "push to the nearest valid candidate" before marching, and the rounds of
-#: the same walk out of the union during the iterations (see ``CollisionResolver._exit``).
-CANDIDATE_ROUNDS = 6
-EXIT_ROUNDS = 4
 #: Tracing of cloth edges for ``edges_cutting`` (see ``CollisionResolver.cutting_edges``) and the
 #: rounds of lifting cut edges out of the bodies after the final pass.
 CUT_TRACE_STEPS = 48
@@ -86,19 +90,14 @@ CUT_DEPTH_SAMPLES = 9
 CUT_ROUNDS = 8
 #: Only cuts at most this deep (× the edge's length) are lifted: an edge across a body's corner.
 CUT_LIFT_DEPTH = 0.5
-#: Final-pass rounds of that walk (each re-tested exactly) before the marching fallback.
+#: Final-pass rounds of the exit (each re-tested exactly) before the marching fallback.
 FINAL_ROUNDS = 2
-#: Directions and steps of the ray search for a way out of the union (``_ray_exit``): the 26
-#: directions of a 3 × 3 × 3 block, at most 27° from any direction.
-RAY_EXIT_DIRECTIONS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
-                                if (i, j, k) != (0, 0, 0)], dtype=np.float64)
-RAY_EXIT_DIRECTIONS /= np.linalg.norm(RAY_EXIT_DIRECTIONS, axis=1, keepdims=True)
-RAY_EXIT_STEPS = 24
-#: The crease step (see ``CollisionResolver._exit``) needs the two surfaces to meet at more than
-#: this sine of an angle (else the step is too long to trust).
-CREASE_MIN_SIN = 0.1
-#: Halvings that bring a crease step back to the surface (to 1/64 of the step).
-EXIT_BISECT_STEPS = 6
+#: How much farther than the nearest exit a vertex may leave the union to keep the side it left
+#: by before (this frame or the last) and its neighbours leave by, in cloth edge lengths.
+EXIT_HYSTERESIS = 1.5
+#: The same within a frame, for a vertex that has left by a side in an earlier evaluation (the
+#: smoothing moves it between evaluations; the final pass keeps the bound).
+FRAME_HYSTERESIS = 3.0
 #: Marching steps of the final fallback before leaving the bodies' common box, and the
 #: bisection steps that bring a marched vertex back towards the surface.
 MARCH_STEPS = 32
@@ -200,10 +199,13 @@ class _BodyState:
 
 @dataclass
 class CollisionMemory:
-    """A frame's exact "outside" answers, for the next frame (see ``CollisionResolver``): per body
-    name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,) float32, -1: none)."""
+    """A frame's answers for the next frame (see ``CollisionResolver``): the exact "outside"
+    answers per body name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,)
+    float32, -1: none), and ``exits``, the side each vertex pushed this frame left by: (pushed
+    (V,) bool, exit points (V, 3), outward directions (V, 3)), None: none."""
 
     bodies: dict
+    exits: tuple | None = None
 
 
 class CollisionResolver:
@@ -239,9 +241,23 @@ class CollisionResolver:
         #: Smallest distance from the surface a push leaves: twice the bodies' "on the surface"
         #: distance (8 float32 steps of their coordinates), so pushed vertices test as outside.
         self._margin = max([2.0 * b.eps for b in self.bodies], default=1e-12)
+        self._exits = UnionExit(self.bodies, self._grow, s.open_depth, 0.5 * max(s.final_margin, self._margin),
+                                self.stats, topo.padded_nbrs)
+        self._edge = None  # the cloth's median edge length (see _measure_edge)
+        #: Each vertex's exit this frame (point, outward direction, where the vertex was), and
+        #: last frame's (from the memory): the side it keeps while it stays trapped.
+        self._exit_has = np.zeros(n, dtype=bool)
+        self._exit_y = np.zeros((n, 3))
+        self._exit_n = np.zeros((n, 3))
+        self._exit_at = np.zeros((n, 3))
+        self._mem_has = np.zeros(n, dtype=bool)
+        self._mem_y = np.zeros((n, 3))
+        self._mem_n = np.zeros((n, 3))
         if memory is not None:
             for body, st in zip(self.bodies, self._states):
                 self._resume(body, st, memory.bodies.get(body.name))
+            if memory.exits is not None and len(memory.exits[0]) == n:
+                self._mem_has[:], self._mem_y[:], self._mem_n[:] = memory.exits
 
     # -- public -------------------------------------------------------------------------------
 
@@ -249,7 +265,8 @@ class CollisionResolver:
         """This frame's exact "outside" answers, to pass to the next frame's resolver."""
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
                                             np.where(st.inside, np.float32(-1.0), st.radius))
-                                for body, st in zip(self.bodies, self._states)})
+                                for body, st in zip(self.bodies, self._states)},
+                               (self._exit_has.copy(), self._exit_y.copy(), self._exit_n.copy()))
 
     def _resume(self, body, st, entry):
         """Take over the previous frame's answers for ``body``, shrunk by how far it moved.
@@ -277,6 +294,7 @@ class CollisionResolver:
         if not self.bodies or (int(k) + 1) % self.settings.every:
             return
         t0 = time.perf_counter()
+        self._measure_edge(x.T)
         self._evaluate(x)
         self.stats.evaluations += 1
         self.stats.ms += (time.perf_counter() - t0) * 1e3
@@ -289,6 +307,7 @@ class CollisionResolver:
         if not self.bodies:
             return out
         t0 = time.perf_counter()
+        self._measure_edge(out)
         self._final(out)
         lifted, cut = self._lift_cutting_edges(out)
         if lifted.size and self._final(out, lifted):  # the guarantee again, on the lifted vertices
@@ -337,7 +356,7 @@ class CollisionResolver:
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
             cap = clearance + CUT_LIFT_DEPTH * length
             ok = (total[e[cut, 0]] + depth + clearance <= cap) & (total[e[cut, 1]] + depth + clearance <= cap)
-            ok &= ~self._inside_any(ends[0].astype(np.float64)) & ~self._inside_any(ends[1].astype(np.float64))
+            ok &= ~self._exits.inside_any(ends[0].astype(np.float64)) & ~self._exits.inside_any(ends[1].astype(np.float64))
             if not ok.any():
                 break
             v = np.concatenate([e[cut[ok], 0], e[cut[ok], 1]])
@@ -484,7 +503,7 @@ class CollisionResolver:
             return
         idx, per_body = self._group(found)
         p = x[:, idx].T.astype(np.float64)
-        target, normal = self._exit(p, per_body, max(s.final_margin, self._margin), EXIT_ROUNDS)
+        target, normal = self._pushes(idx, p, per_body, max(s.final_margin, self._margin))
         self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
         x[:, idx] = target.T.astype(np.float32)
         self.last_pushed[idx] = True
@@ -499,119 +518,44 @@ class CollisionResolver:
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
 
-    def _exit(self, p, per_body, margin, rounds):
-        """Where vertices inside the union of the bodies leave it: (targets, outward directions).
-
-        The first round takes, per vertex, the nearest of the points ``q_b + margin n_b`` (b: a
-        body that holds it) that lies outside every body, else the nearest one. A point left
-        inside a body c then lies on the surface of the body a it was pushed out of: the next
-        round also tries the *crease step*, along a's tangent plane to where it meets c's
-        (y + t d_c / |t|², t = n_c - (n_c · n_a) n_a: Newton's step to the crease of the two
-        planes), and again the projections; the nearest candidate (from the vertex) outside every
-        body wins, else the crease step goes on. So a vertex trapped where two bodies overlap
-        leaves by the nearer crease of the union, never through a body to its far side.
-        Vertices left inside after ``rounds`` keep their last point (the final pass finishes them).
-        """
-        target, normal, ok = self._best_candidate(p, per_body, margin)
-        todo = np.flatnonzero(~ok)
-        via_crease = np.zeros(len(p), dtype=bool)
-        for _ in range(rounds - 1):
-            if todo.size == 0:
-                break
-            found = self._inside_points(target[todo])
-            if not found:
-                break
-            sub, sub_per_body = self._group(found)
-            rows = todo[sub]
-            y, n_a = target[rows], normal[rows]
-            cand_y, cand_n, cand_ok = self._best_candidate(y, sub_per_body, margin)
-            dist = np.where(cand_ok, _norm(cand_y - p[rows]), np.inf)
-            # the crease step against the deepest body holding y
-            depth = np.stack([np.where(c, d, -1.0) for c, _, _, d in sub_per_body])
-            deepest = np.argmax(depth, axis=0)
-            r = np.arange(rows.size)
-            n_c = np.stack([nn for _, _, nn, _ in sub_per_body])[deepest, r]
-            d_c = depth[deepest, r]
-            t = n_c - _dot(n_c, n_a)[:, None] * n_a
-            s2 = _dot(t, t)
-            step = s2 > CREASE_MIN_SIN ** 2
-            out_dir = n_a + n_c
-            out_dir /= np.maximum(_norm(out_dir), 1e-300)[:, None]
-            crease = y + t * (d_c / np.maximum(s2, 1e-300))[:, None] + margin * out_dir
-            crease_ok = step & ~self._inside_any(crease.astype(np.float32).astype(np.float64))
-            crease_dist = np.where(crease_ok, _norm(crease - p[rows]), np.inf)
-            use_crease = crease_dist < dist
-            ok = cand_ok | crease_ok
-            # no candidate outside: keep walking by the crease step where there is one
-            use_crease |= ~ok & step
-            target[rows] = np.where(use_crease[:, None], crease, cand_y)
-            normal[rows] = np.where(use_crease[:, None], out_dir, cand_n)
-            via_crease[rows] = use_crease
-            todo = rows[~ok]
-        done = np.flatnonzero(via_crease)
-        done = done[~np.isin(done, todo)]
-        if done.size:  # a crease step on curved surfaces overshoots: back along the way to the surface
-            target[done] = self._bisect(p[done], target[done], EXIT_BISECT_STEPS)
-        if todo.size:
-            left = self._inside_points(target[todo])
-            if left:
-                rows = todo[np.unique(np.concatenate([v[0] for v in left.values()]))]
-                target[rows], normal[rows] = self._ray_exit(p[rows], margin)
+    def _exit(self, idx, p, per_body, margin, loose=False):
+        """Exits of the vertices ``idx`` at ``p`` (see :mod:`.exits`), preferring the side each
+        left by earlier this frame, else last frame; remembered for the rest of the frame and the
+        next: (targets, outward directions)."""
+        now = self._exit_has[idx]
+        has = now | self._mem_has[idx]
+        py = np.where(now[:, None], self._exit_y[idx], self._mem_y[idx])
+        pn = np.where(now[:, None], self._exit_n[idx], self._mem_n[idx])
+        hysteresis = np.where(now, FRAME_HYSTERESIS, EXIT_HYSTERESIS) * self._edge
+        target, normal, found = self._exits.choose(idx, p, per_body, margin, hysteresis, (has, py, pn), loose)
+        keep = idx[found]
+        self._exit_has[keep] = True
+        self._exit_y[keep], self._exit_n[keep] = target[found], normal[found]
+        self._exit_at[keep] = p[found]
         return target, normal
 
-    def _bisect(self, inner, outer, steps):
-        """Points on the segments inner -> outer (outer outside every body) as near to the first
-        crossing found by bisection as ``steps`` halvings allow, each checked outside."""
-        t_in, t_out = np.zeros(len(inner)), np.ones(len(inner))
-        best = outer.copy()
-        for _ in range(steps):
-            mid = 0.5 * (t_in + t_out)
-            y = inner + (outer - inner) * mid[:, None]
-            ins = self._inside_any(y.astype(np.float32).astype(np.float64))
-            t_in = np.where(ins, mid, t_in)
-            t_out = np.where(ins, t_out, mid)
-            best[~ins] = y[~ins]
-        return best
+    def _pushes(self, idx, p, per_body, margin):
+        """Targets and directions of the vertices found inside during the iterations: onto the
+        plane of the exit chosen for it earlier this frame while it stays within an edge length
+        of where that was chosen (not re-tested: the final pass is exact), else a new exit."""
+        known = self._exit_has[idx] & (_norm(p - self._exit_at[idx]) < self._edge)
+        k = np.flatnonzero(known)
+        n = self._exit_n[idx[k]]
+        target, normal = p.copy(), np.zeros_like(p)
+        target[k] = p[k] + np.maximum(_dot(self._exit_y[idx[k]] - p[k], n), margin)[:, None] * n
+        normal[k] = n
+        new = np.flatnonzero(~known)
+        if new.size:
+            sub = [(bi, c[new], q[new], nn[new], d[new]) for bi, c, q, nn, d in per_body]
+            sub = [t for t in sub if t[1].any()]
+            target[new], normal[new] = self._exit(idx[new], p[new], sub, margin, loose=True)
+        return target, normal
 
-    def _ray_exit(self, p, margin):
-        """The nearest exit from the union along ``RAY_EXIT_DIRECTIONS`` from each point (where
-        the walk of ``_exit`` found none, e.g. midway between two opposite surfaces): (exit
-        points, ray directions). Each ray steps by the largest depth among the bodies holding its
-        point (a ball that large lies inside the union, so no exit is skipped) plus ``margin``;
-        rays still inside after ``RAY_EXIT_STEPS`` steps do not count (the point stays)."""
-        dirs = RAY_EXIT_DIRECTIONS
-        m, k = len(p), len(dirs)
-        y = np.repeat(p, k, axis=0)
-        d = np.tile(dirs, (m, 1))
-        travelled = np.zeros(m * k)
-        active = np.arange(m * k)
-        for _ in range(RAY_EXIT_STEPS):
-            ins, depth = self._inside_any(y[active], need_depth=True)
-            active = active[ins]
-            if active.size == 0:
-                break
-            step = np.maximum(depth[ins], 0.0) + margin
-            y[active] += d[active] * step[:, None]
-            travelled[active] += step
-        travelled[active] = np.inf
-        best = np.argmin(travelled.reshape(m, k), axis=1)
-        rows = np.arange(m) * k + best
-        found = np.isfinite(travelled[rows])
-        return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
-
-    def _inside_points(self, pts):
-        """Exact inside answers for free points: {body index: (row, q, n, depth)} of the inside rows."""
-        found = {}
-        for bi, (body, grow) in enumerate(zip(self.bodies, self._grow)):
-            inb = np.flatnonzero(body.in_box(pts, grow))
-            if inb.size == 0:
-                continue
-            cls = body.classify(pts[inb], open_depth=self.settings.open_depth)
-            self.stats.queries += cls.queried
-            k = np.flatnonzero(cls.inside)
-            if k.size:
-                found[bi] = (inb[k], cls.nearest[k], cls.normal[k], cls.depth[k])
-        return found
+    def _measure_edge(self, pts):
+        """The cloth's median edge length at ``pts`` (V, 3), once per resolver (the exits' scale)."""
+        if self._edge is None:
+            e = self.topo.edges
+            self._edge = float(np.median(_norm(pts[e[:, 1]] - pts[e[:, 0]]))) if len(e) else 0.0
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
@@ -865,12 +809,12 @@ class CollisionResolver:
             self.final_pushed[idx] = True
             moved = True
             if rnd == 0 and first:
-                depth = np.max([d for _, _, _, d in per_body], axis=0)
+                depth = np.max([d for *_, d in per_body], axis=0)
                 self.stats.final_pushed = int(idx.size)
                 self.stats.max_depth_before = max(self.stats.max_depth_before, float(depth.max()))
             p = out[idx].astype(np.float64)
             if rnd < FINAL_ROUNDS:
-                out[idx] = self._exit(p, per_body, margin, CANDIDATE_ROUNDS)[0].astype(np.float32)
+                out[idx] = self._exit(idx, p, per_body, margin)[0].astype(np.float32)
             else:
                 self.stats.marched = int(idx.size)
                 out[idx] = self._march_out(p, per_body, margin)
@@ -904,7 +848,7 @@ class CollisionResolver:
         return found
 
     def _group(self, found):
-        """Inside vertices and, per body, (contains, q, n, depth) aligned with them."""
+        """Inside vertices and, per body holding some, (body index, contains, q, n, depth) aligned with them."""
         idx = np.unique(np.concatenate([v[0] for v in found.values()]))
         per_body = []
         for bi in found:
@@ -916,54 +860,8 @@ class CollisionResolver:
             nn = np.zeros((idx.size, 3))
             dd = np.zeros(idx.size)
             qq[pos], nn[pos], dd[pos] = q, n, d
-            per_body.append((contains, qq, nn, dd))
+            per_body.append((bi, contains, qq, nn, dd))
         return idx, per_body
-
-    def _best_candidate(self, p, per_body, margin):
-        """Nearest of the points q_b + margin n_b that lies outside every body (else the nearest):
-        (targets, their push directions n_b, whether outside every body).
-
-        With one body the candidate is taken as it is (outside): the next round checks it anyway.
-        """
-        if len(self.bodies) == 1:
-            _, q, n, _ = per_body[0]
-            return q + margin * n, n.copy(), np.ones(len(p), dtype=bool)
-        m = len(p)
-        best = np.full(m, np.inf)
-        best_any = np.full(m, np.inf)
-        target, normal = p.copy(), np.zeros((m, 3))
-        fallback, fallback_n = p.copy(), np.zeros((m, 3))
-        for contains, q, n, _ in per_body:
-            ci = np.flatnonzero(contains)
-            y = q[ci] + margin * n[ci]
-            y32 = y.astype(np.float32).astype(np.float64)
-            dist = _norm(y - p[ci])
-            valid = ~self._inside_any(y32)
-            nearer = dist < best_any[ci]
-            fallback[ci[nearer]], fallback_n[ci[nearer]] = y[nearer], n[ci[nearer]]
-            best_any[ci[nearer]] = dist[nearer]
-            good = valid & (dist < best[ci])
-            target[ci[good]], normal[ci[good]] = y[good], n[ci[good]]
-            best[ci[good]] = dist[good]
-        ok = np.isfinite(best)
-        target[~ok], normal[~ok] = fallback[~ok], fallback_n[~ok]
-        return target, normal, ok
-
-    def _inside_any(self, pts, need_depth=False):
-        """Exact: inside any body or closer than half the final margin to one (such a point lies
-        on the surface, where the side is a matter of rounding), and the largest depth among them
-        when ``need_depth``."""
-        inside = np.zeros(len(pts), dtype=bool)
-        depth = np.zeros(len(pts))
-        close = 0.5 * max(self.settings.final_margin, self._margin)
-        for body, grow in zip(self.bodies, self._grow):
-            inb = np.flatnonzero(body.in_box(pts, grow))
-            if inb.size:
-                cls = body.classify(pts[inb], open_depth=self.settings.open_depth, need_nearest=need_depth)
-                self.stats.queries += cls.queried
-                inside[inb[cls.inside | (cls.dist < close)]] = True
-                depth[inb] = np.maximum(depth[inb], cls.depth)
-        return (inside, depth) if need_depth else inside
 
     def _march_out(self, p, per_body, margin):
         """Fallback of the final pass: march along the summed push directions until outside every
@@ -971,11 +869,11 @@ class CollisionResolver:
         outside (at worst just outside the bodies' common box)."""
         m = len(p)
         d = np.zeros((m, 3))
-        for contains, _, n, _ in per_body:
+        for _, contains, _, n, _ in per_body:
             d[contains] += n[contains]
         length = _norm(d)
         first = np.zeros((m, 3))
-        for contains, _, n, _ in reversed(per_body):
+        for _, contains, _, n, _ in reversed(per_body):
             first[contains] = n[contains]
         d = np.where(length[:, None] > 1e-9, d / np.maximum(length, 1e-300)[:, None], first)
         lo = np.min([b.lo - g for b, g in zip(self.bodies, self._grow)], axis=0)
@@ -984,11 +882,11 @@ class CollisionResolver:
         t_in = np.zeros(m)
         t_out = np.full(m, np.inf)
         y_out = np.zeros((m, 3), dtype=np.float32)
-        t = np.max([dd for _, _, _, dd in per_body], axis=0) + margin
+        t = np.max([dd for *_, dd in per_body], axis=0) + margin
         active = np.arange(m)
         for _ in range(MARCH_STEPS):
             y = (p[active] + d[active] * t[active, None]).astype(np.float32)
-            ins, dep = self._inside_any(y.astype(np.float64), need_depth=True)
+            ins, dep = self._exits.inside_any(y.astype(np.float64), need_depth=True)
             done = active[~ins]
             t_out[done], y_out[done] = t[done], y[~ins]
             t_in[active[ins]] = t[active[ins]]
@@ -1012,7 +910,7 @@ class CollisionResolver:
         for _ in range(BISECT_STEPS):  # back towards the surface, keeping a checked outside point
             mid = 0.5 * (t_in + t_out)
             y = (p + d * mid[:, None]).astype(np.float32)
-            ins = self._inside_any(y.astype(np.float64))
+            ins = self._exits.inside_any(y.astype(np.float64))
             t_in = np.where(ins, mid, t_in)
             t_out = np.where(ins, t_out, mid)
             y_out[~ins] = y[~ins]
