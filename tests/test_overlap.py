@@ -31,17 +31,13 @@ from winding import winding_numbers
 bpy = pytest.importorskip("bpy")
 
 #: Move allowed beyond depth + thickness, in edge lengths: the issue's target, 2 (measured up
-#: to 1.8: exits within 1.5 edges of the nearest, to keep a side). smooth-big-folds' own
-#: smoothing moves these vertices by up to about 2 edges before any push (measured up to 4.8).
-EXTRA_EDGES = {"smooth-big-folds": 5.0}
+#: to 1.1: exits within 1.5 edges of the nearest, to keep a side). smooth-big-folds' own
+#: smoothing moves these vertices by up to about 2 edges before any push (measured up to 3.4).
+EXTRA_EDGES = {"smooth-big-folds": 4.0}
 #: Cloth edges through the drape's box after smooth-big-folds with the default thickness: the
 #: target is 0; measured 3, none of them at a vertex the collision stage moved (the smoothing's
 #: own cuts, where nothing was inside; about 24 before the crease exits, 92 without lifting).
 MAX_CUTTING_EDGES = 5
-#: Jitter in the resolved region over the input's: the target is 1.2; smooth-big-folds gives
-#: about 1.28 (vertices on the watershed between the two ends of the crease around the arm
-#: change sides while the fold's smoothing moves them; 1.06 before the exits kept the bound).
-JITTER_RATIO = {"smooth-big-folds": 1.3}
 
 
 def _inside_union(scene, f, p):
@@ -86,7 +82,7 @@ def test_push_outs_where_bodies_overlap(sleeve, name):
         assert (move[ins] <= d[ins] + th + EXTRA_EDGES.get(name, 2.0) * scene.edge).all()
     j_in = scenes.jitter_per_vertex(scene.frames)[region].mean()
     j_out = scenes.jitter_per_vertex(outs)[region].mean()
-    assert j_out <= JITTER_RATIO.get(name, 1.2) * j_in, f"jitter x{j_out / j_in:.2f} in the resolved region"
+    assert j_out <= 1.2 * j_in, f"jitter x{j_out / j_in:.2f} in the resolved region"
     r_in = np.mean([scenes.roughness(scene.topo, p, region) for p in scene.frames])
     r_out = np.mean([scenes.roughness(scene.topo, o, region) for o in outs])
     assert r_out <= r_in, f"roughness x{r_out / r_in:.2f}"

@@ -76,10 +76,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .body import Body
-from .exits import UnionExit
+from .exits import UnionExit, wedge
 from .fields import RegionSmoother, ring_distance
 from .penetration import measure
-from .triangles import _dot, _norm
+from .triangles import _dot, _norm, _unit
 from .topology import Topology
 
 #: Tracing of cloth edges for ``edges_cutting`` (see ``CollisionResolver.cutting_edges``) and the
@@ -98,6 +98,9 @@ EXIT_HYSTERESIS = 1.5
 #: The same within a frame, for a vertex that has left by a side in an earlier evaluation (the
 #: smoothing moves it between evaluations; the final pass keeps the bound).
 FRAME_HYSTERESIS = 3.0
+#: During the iterations, a vertex within this many cloth edge lengths of where its exit was
+#: chosen this frame is pushed into that exit's wedge without a query.
+REUSE_EDGES = 2.0
 #: Marching steps of the final fallback before leaving the bodies' common box, and the
 #: bisection steps that bring a marched vertex back towards the surface.
 MARCH_STEPS = 32
@@ -202,7 +205,8 @@ class CollisionMemory:
     """A frame's answers for the next frame (see ``CollisionResolver``): the exact "outside"
     answers per body name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,)
     float32, -1: none), and ``exits``, the side each vertex pushed this frame left by: (pushed
-    (V,) bool, exit points (V, 3), outward directions (V, 3)), None: none."""
+    (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there),
+    None: none."""
 
     bodies: dict
     exits: tuple | None = None
@@ -246,18 +250,15 @@ class CollisionResolver:
         self._edge = None  # the cloth's median edge length (see _measure_edge)
         #: Each vertex's exit this frame (point, outward direction, where the vertex was), and
         #: last frame's (from the memory): the side it keeps while it stays trapped.
-        self._exit_has = np.zeros(n, dtype=bool)
-        self._exit_y = np.zeros((n, 3))
-        self._exit_n = np.zeros((n, 3))
+        self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         self._exit_at = np.zeros((n, 3))
-        self._mem_has = np.zeros(n, dtype=bool)
-        self._mem_y = np.zeros((n, 3))
-        self._mem_n = np.zeros((n, 3))
+        self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         if memory is not None:
             for body, st in zip(self.bodies, self._states):
                 self._resume(body, st, memory.bodies.get(body.name))
             if memory.exits is not None and len(memory.exits[0]) == n:
-                self._mem_has[:], self._mem_y[:], self._mem_n[:] = memory.exits
+                for mine, theirs in zip(self._side_mem, memory.exits):
+                    mine[:] = theirs
 
     # -- public -------------------------------------------------------------------------------
 
@@ -266,7 +267,7 @@ class CollisionResolver:
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
-                               (self._exit_has.copy(), self._exit_y.copy(), self._exit_n.copy()))
+                               tuple(a.copy() for a in self._side))
 
     def _resume(self, body, st, entry):
         """Take over the previous frame's answers for ``body``, shrunk by how far it moved.
@@ -519,31 +520,34 @@ class CollisionResolver:
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
 
     def _exit(self, idx, p, per_body, margin, loose=False):
-        """Exits of the vertices ``idx`` at ``p`` (see :mod:`.exits`), preferring the side each
-        left by earlier this frame, else last frame; remembered for the rest of the frame and the
-        next: (targets, outward directions)."""
-        now = self._exit_has[idx]
-        has = now | self._mem_has[idx]
-        py = np.where(now[:, None], self._exit_y[idx], self._mem_y[idx])
-        pn = np.where(now[:, None], self._exit_n[idx], self._mem_n[idx])
+        """Exits of the vertices ``idx`` at ``p`` (see :mod:`.exits`): the side chosen earlier this
+        frame where it still leads outside (checked), else a choice preferring last frame's side;
+        remembered for the rest of the frame and the next: (targets, outward directions)."""
+        now = self._side[0][idx]
+        prefer = tuple(np.where(now.reshape(-1, *[1] * (a.ndim - 1)), a[idx], b[idx])
+                       for a, b in zip(self._side, self._side_mem))
+        prefer = (now | self._side_mem[0][idx],) + prefer[1:]
         hysteresis = np.where(now, FRAME_HYSTERESIS, EXIT_HYSTERESIS) * self._edge
-        target, normal, found = self._exits.choose(idx, p, per_body, margin, hysteresis, (has, py, pn), loose)
-        keep = idx[found]
-        self._exit_has[keep] = True
-        self._exit_y[keep], self._exit_n[keep] = target[found], normal[found]
-        self._exit_at[keep] = p[found]
-        return target, normal
+        ex = self._exits.choose(idx, p, per_body, margin, hysteresis, prefer, decided=now, loose=loose)
+        keep = idx[ex.found]
+        f = ex.found
+        self._side[0][keep] = True
+        self._side[1][keep], self._side[2][keep], self._side[3][keep] = ex.target[f], ex.g1[f], ex.g2[f]
+        self._exit_at[keep] = p[f]
+        return ex.target, ex.normal
 
     def _pushes(self, idx, p, per_body, margin):
-        """Targets and directions of the vertices found inside during the iterations: onto the
-        plane of the exit chosen for it earlier this frame while it stays within an edge length
-        of where that was chosen (not re-tested: the final pass is exact), else a new exit."""
-        known = self._exit_has[idx] & (_norm(p - self._exit_at[idx]) < self._edge)
+        """Targets and directions of the vertices found inside during the iterations: into the
+        wedge of the exit chosen for it earlier this frame while it stays within
+        ``REUSE_EDGES`` edge lengths of where that was chosen (no query: the final pass is exact),
+        else an exit (see ``_exit``)."""
+        has, y, g1, g2 = self._side
+        known = has[idx] & (_norm(p - self._exit_at[idx]) < REUSE_EDGES * self._edge)
         k = np.flatnonzero(known)
-        n = self._exit_n[idx[k]]
         target, normal = p.copy(), np.zeros_like(p)
-        target[k] = p[k] + np.maximum(_dot(self._exit_y[idx[k]] - p[k], n), margin)[:, None] * n
-        normal[k] = n
+        v = idx[k]
+        target[k] = wedge(p[k], y[v], g1[v], g2[v], margin)
+        normal[k] = _unit(g1[v] + g2[v])
         new = np.flatnonzero(~known)
         if new.size:
             sub = [(bi, c[new], q[new], nn[new], d[new]) for bi, c, q, nn, d in per_body]

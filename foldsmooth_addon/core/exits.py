@@ -36,6 +36,9 @@ CREASE_STEPS = 12
 CREASE_MIN_SIN = 0.1
 #: Rounds of choice with the neighbours' directions after the first.
 COHERENCE_ROUNDS = 2
+#: Exits whose directions are within about 25° are on the same side (another one's plane need
+#: not be tried).
+SAME_SIDE_COS = 0.9
 #: Directions and steps of the ray search (``ray_exit``): the 26 directions of a 3 × 3 × 3
 #: block, at most 27° from any direction.
 RAY_EXIT_DIRECTIONS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
@@ -124,16 +127,53 @@ class UnionExit:
 
     # -- exits ----------------------------------------------------------------------------------
 
-    def choose(self, idx, p, per_body, margin, hysteresis, prefer=None, loose=False):
+    def choose(self, idx, p, per_body, margin, hysteresis, prefer=None, decided=None, loose=False):
         """Exits of the cloth vertices ``idx`` at ``p`` (M, 3) float64, inside the union:
-        (targets (M, 3), outward directions (M, 3), found (M,) bool: outside every body).
+        an :class:`Exit` (targets, directions, the two surface normals there, found).
 
         ``per_body``: [(body index, contains (M,) bool, q, n, depth)] for the bodies holding them;
-        ``prefer``: None or (has (M,) bool, plane points (M, 3), plane normals (M, 3));
-        ``hysteresis``: a length, or one per vertex.
-        ``loose`` (during the iterations): a vertex without a valid candidate that has a preferred
-        plane goes onto it unchecked, instead of searching along rays.
+        ``prefer``: None or (has (M,) bool, exit points (M, 3), normals g1, g2 (M, 3) of the
+        surfaces there: the side kept); ``decided`` (M,) bool: rows whose preferred exit was chosen
+        this frame, taken as it is when its wedge (``wedge``) gives a point outside every body;
+        ``hysteresis``: a length, or one per vertex. ``loose`` (during the iterations): a vertex
+        without a valid candidate that has a preferred exit goes onto its wedge unchecked,
+        instead of searching along rays.
         """
+        m = len(p)
+        hyst = np.broadcast_to(np.asarray(hysteresis, dtype=np.float64), (m,))
+        has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
+        out = Exit.empty(p)
+        todo = np.arange(m)
+        if decided is not None and (decided & has).any():
+            di = np.flatnonzero(decided & has)
+            c = self._wedge_candidates(p, di, prefer, margin, None)
+            ok = c[3]
+            out.put(c, ok)
+            todo = np.setdiff1d(todo, di[ok])
+        if todo.size == 0:
+            return out
+        sub = [(bi, cc[todo], q[todo], n[todo], d[todo]) for bi, cc, q, n, d in per_body]
+        sub = [t for t in sub if t[1].any()]
+        sp = None if prefer is None else tuple(a[todo] for a in prefer)
+        res = self._choose_all(idx[todo], p[todo], sub, margin, hyst[todo], sp)
+        out.take(todo, res)
+        left = np.flatnonzero(~out.found)
+        if left.size and loose and has.any():
+            lp = left[has[left]]
+            out.target[lp] = wedge(p[lp], prefer[1][lp], prefer[2][lp], prefer[3][lp], margin)
+            out.g1[lp], out.g2[lp] = prefer[2][lp], prefer[3][lp]
+            out.normal[lp] = _unit(prefer[2][lp] + prefer[3][lp])
+            left = left[~has[left]]
+        if left.size:
+            ty, tn = self.ray_exit(p[left], margin)
+            ok = _norm(tn) > 0
+            lo = left[ok]
+            out.target[lo], out.normal[lo], out.g1[lo], out.g2[lo] = ty[ok], tn[ok], tn[ok], tn[ok]
+            out.found[lo] = True
+        return out
+
+    def _choose_all(self, idx, p, per_body, margin, hyst, prefer):
+        """The full choice (see the module docstring) for vertices without a decided exit."""
         m = len(p)
         rows, ys, ns = [], [], []
         for _, contains, q, n, _ in per_body:
@@ -145,62 +185,68 @@ class UnionExit:
         y0 = np.concatenate(ys)
         n0 = np.concatenate(ns)
         src = np.concatenate([np.full(len(ci), bi) for (bi, *_), ci in zip(per_body, rows)])
-        has = prefer is not None and prefer[0].any()
-        if len(self.bodies) == 1 and not has:  # the projection is outside: the caller checks it anyway
-            target, normal = p.copy(), np.zeros((m, 3))
-            target[r0], normal[r0] = y0, n0
-            return target, normal, np.ones(m, dtype=bool)
-        blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64))
-        cand = [(r0, y0, n0, ~blocked)]
-        # creases: a projection onto b inside another body c
-        go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
-        if go.size:
-            cand.append(self._creases(p[r0[go]], r0[go], y0[go], src[go], holder[go], margin))
         depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
         deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
-        if has:
-            hi = np.flatnonzero(prefer[0])
-            cand += self._plane_candidates(p, hi, prefer[1][hi], prefer[2][hi], margin, deep)
+        if len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
+            cand = [(r0, y0, n0, np.ones(len(r0), dtype=bool), n0, n0)]
+        else:
+            blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64))
+            cand = [(r0, y0, n0, ~blocked, n0, n0)]
+            # creases: a projection onto b inside another body c
+            go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
+            if go.size:
+                cand.append(self._creases(p[r0[go]], r0[go], y0[go], src[go], holder[go], margin))
+        has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         pref_n = np.zeros((m, 3))
-        if has:
-            pref_n[prefer[0]] = 2.0 * prefer[2][prefer[0]]
-        target, normal, found = self._pick(p, cand, pref_n, hysteresis)
-        if m > 1 and np.any(hysteresis > 0):
+        pref_n[has] = 2.0 * _unit(prefer[2][has] + prefer[3][has])
+        res = self._pick(p, cand, pref_n, hyst)
+        if has.any():
+            hi = np.flatnonzero(has)
+            cand += self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst)
+            res = self._pick(p, cand, pref_n, hyst)
+        if m > 1 and hyst.any():
             nb = self._batch_nbrs(idx)
             for _ in range(COHERENCE_ROUNDS):
-                ext = np.concatenate([np.where(found[:, None], normal, 0.0), np.zeros((1, 3))])
+                ext = np.concatenate([np.where(res.found[:, None], res.normal, 0.0), np.zeros((1, 3))])
                 mean = pref_n + ext[nb].sum(axis=1)
-                # the neighbour whose direction is nearest the mean offers its plane
+                # the neighbour whose direction is nearest the mean offers its exit
                 dots = np.einsum("mkj,mj->mk", ext[nb], mean)
                 dots[nb == m] = -np.inf
                 best = nb[np.arange(m), np.argmax(dots, axis=1)]
-                give = np.flatnonzero((best < m) & found[np.minimum(best, m - 1)])
-                give = give[_dot(normal[best[give]], normal[give]) < 0.99]  # a plane it does not have
-                if give.size:
-                    cand += self._plane_candidates(p, give, target[best[give]], normal[best[give]], margin, deep)
-                target, normal, found = self._pick(p, cand, mean, hysteresis)
-        left = np.flatnonzero(~found)
-        if left.size and loose and has:
-            lp = left[prefer[0][left]]
-            n = _unit(prefer[2][lp])
-            target[lp] = p[lp] + np.maximum(_dot(prefer[1][lp] - p[lp], n), margin)[:, None] * n
-            normal[lp] = n
-            left = left[~prefer[0][left]]
-        if left.size:
-            ty, tn = self.ray_exit(p[left], margin)
-            ok = _norm(tn) > 0
-            target[left[ok]], normal[left[ok]] = ty[ok], tn[ok]
-            found[left[ok]] = True
-        return target, normal, found
+                give = np.flatnonzero((best < m) & res.found[np.minimum(best, m - 1)])
+                b = best[give]
+                extra = self._more(p, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst)
+                if not extra:
+                    break
+                cand += extra
+                res = self._pick(p, cand, mean, hyst)
+        return res
 
-    def _plane_candidates(self, p, rows, q, n, margin, deep):
-        """The points ``p[rows]`` moved onto the planes (q, n) (at least ``margin`` along n),
-        checked; where one lands inside a body, also the crease from there between that body and
-        the deepest one holding the vertex (``deep``): a list of candidate entries."""
-        n = _unit(np.asarray(n, dtype=np.float64))
-        y = p[rows] + np.maximum(_dot(q - p[rows], n), margin)[:, None] * n
+    def _wedge_candidates(self, p, rows, prefer, margin, deep):
+        """Candidate entry: ``p[rows]`` moved into the wedges of the preferred exits, checked."""
+        y = wedge(p[rows], prefer[1][rows], prefer[2][rows], prefer[3][rows], margin)
+        blocked = self.inside_any(y.astype(np.float32).astype(np.float64))
+        g1, g2 = prefer[2][rows], prefer[3][rows]
+        return rows, y, _unit(g1 + g2), ~blocked, g1, g2
+
+    def _more(self, p, rows, exits, margin, deep, current, hyst):
+        """Candidates from other exits (points, g1, g2 per row): ``p[rows]`` moved into their
+        wedges, checked; where one lands inside a body, also the crease from there between that
+        body and the deepest one holding the vertex (``deep``). Only exits that could change the
+        ``current`` choice are tried: for a vertex without an exit, or on another side than its
+        exit and less than the hysteresis farther."""
+        q, g1, g2 = exits
+        y = wedge(p[rows], q, g1, g2, margin)
+        n = _unit(g1 + g2)
+        r = rows
+        useful = ~current.found[r] | ((_dot(n, current.normal[r]) < SAME_SIDE_COS)
+                                      & (_norm(y - p[r]) < _norm(current.target[r] - p[r]) + hyst[r]))
+        keep = np.flatnonzero(useful)
+        if keep.size == 0:
+            return []
+        rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64))
-        out = [(rows, y, n, ~blocked)]
+        out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
         if go.size:
             out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], margin))
@@ -209,21 +255,18 @@ class UnionExit:
     @staticmethod
     def _pick(p, cand, mean, hysteresis):
         """Per row, the valid candidate of least cost (distance + hysteresis × disagreement with
-        the unit of ``mean``): (targets, normals, found)."""
+        the unit of ``mean``)."""
         m = len(p)
-        r = np.concatenate([c[0] for c in cand])
-        y = np.concatenate([c[1] for c in cand])
-        n = np.concatenate([c[2] for c in cand])
-        ok = np.concatenate([c[3] for c in cand])
+        r, y, n, ok, g1, g2 = (np.concatenate([c[k] for c in cand]) for k in range(6))
         mu = _unit(mean)
-        cost = _norm(y - p[r]) + np.broadcast_to(hysteresis, (m,))[r] * 0.5 * (1.0 - _dot(n, mu[r]))
+        cost = _norm(y - p[r]) + hysteresis[r] * 0.5 * (1.0 - _dot(n, mu[r]))
         cost[~ok] = np.inf
         best = np.full(m, np.inf)
         np.minimum.at(best, r, cost)
         win = np.flatnonzero(np.isfinite(cost) & (cost == best[r]))
-        target, normal = p.copy(), np.zeros((m, 3))
-        target[r[win]], normal[r[win]] = y[win], n[win]
-        return target, normal, np.isfinite(best)
+        out = Exit.empty(p)
+        out.put((r[win], y[win], n[win], None, g1[win], g2[win]), None)
+        return out
 
     def _batch_nbrs(self, idx):
         """Neighbour rows of a batch in batch indices (sentinel ``len(idx)``: none in the batch)."""
@@ -236,41 +279,44 @@ class UnionExit:
 
     def _creases(self, p, rows, y, b, c, margin):
         """The nearest points to ``p`` where the surfaces of bodies ``b`` and ``c`` meet, from
-        starts ``y`` (a candidate list entry: rows, points, directions, valid)."""
+        starts ``y``: a candidate entry (rows, points, directions, valid, the two normals)."""
         y = y.copy()
-        ok = np.array([self.bodies[i].closed for i in b]) & np.array([self.bodies[i].closed for i in c])
-        gb, gc = np.zeros_like(y), np.zeros_like(y)
+        lo, hi = np.minimum(b, c), np.maximum(b, c)  # one query per body and step
+        ok = np.array([self.bodies[i].closed for i in lo]) & np.array([self.bodies[i].closed for i in hi])
+        g1, g2 = np.zeros_like(y), np.zeros_like(y)
         reach = _norm(y - p) + margin
         active = np.flatnonzero(ok)
         for _ in range(CREASE_STEPS):
             if active.size == 0:
                 break
-            sb, sc = np.zeros(active.size), np.zeros(active.size)
-            ya, ba, ca = y[active], b[active], c[active]
-            for pair in set(zip(ba.tolist(), ca.tolist())):
-                sel = np.flatnonzero((ba == pair[0]) & (ca == pair[1]))
-                sb[sel], gb[active[sel]] = self.signed(pair[0], ya[sel])
-                sc[sel], gc[active[sel]] = self.signed(pair[1], ya[sel])
-            ga, gca = gb[active], gc[active]
-            k = _dot(ga, gca)
+            s1, s2 = np.zeros(active.size), np.zeros(active.size)
+            ya = y[active]
+            for bi in np.union1d(lo[active], hi[active]):
+                a1 = np.flatnonzero(lo[active] == bi)
+                a2 = np.flatnonzero(hi[active] == bi)
+                both = np.concatenate([a1, a2])
+                sd, g = self.signed(int(bi), ya[both])
+                s1[a1], g1[active[a1]] = sd[:a1.size], g[:a1.size]
+                s2[a2], g2[active[a2]] = sd[a1.size:], g[a1.size:]
+            ga, gb = g1[active], g2[active]
+            k = _dot(ga, gb)
             det = 1.0 - k * k
             fine = det > CREASE_MIN_SIN ** 2
             det = np.where(fine, det, 1.0)
             v = p[active] - ya
-            rb = _dot(ga, v) + sb - 4.0 * margin
-            rc = _dot(gca, v) + sc - 4.0 * margin
-            lb, lc = (rb - k * rc) / det, (rc - k * rb) / det
-            step = v - lb[:, None] * ga - lc[:, None] * gca
+            r1 = _dot(ga, v) + s1 - 4.0 * margin
+            r2 = _dot(gb, v) + s2 - 4.0 * margin
+            l1, l2 = (r1 - k * r2) / det, (r2 - k * r1) / det
+            step = v - l1[:, None] * ga - l2[:, None] * gb
             length = _norm(step)
             scale = np.minimum(1.0, 2.0 * reach[active] / np.maximum(length, 1e-300))  # a step far off: cut short
             y[active] = ya + step * scale[:, None]
             ok[active[~fine]] = False
             # converged: both surfaces left behind and the step down to a thousandth of the way
-            done = (sb >= margin) & (sc >= margin) & (length < 1e-3 * reach[active])
+            done = (s1 >= margin) & (s2 >= margin) & (length < 1e-3 * reach[active])
             active = active[fine & ~done]
-        n = _unit(gb + gc)
         blocked = self.inside_any(y.astype(np.float32).astype(np.float64))
-        return rows, y, n, ok & ~blocked
+        return rows, y, _unit(g1 + g2), ok & ~blocked, g1, g2
 
     def ray_exit(self, p, margin):
         """The nearest exit from the union along ``RAY_EXIT_DIRECTIONS`` from each point: (exit
@@ -296,3 +342,51 @@ class UnionExit:
         rows = np.arange(m) * k + best
         found = np.isfinite(travelled[rows])
         return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
+
+
+class Exit:
+    """Chosen exits of a batch: targets, outward directions, the normals g1, g2 of the one or
+    two surfaces there (equal for a single surface), and whether each was found."""
+
+    def __init__(self, target, normal, g1, g2, found):
+        self.target, self.normal, self.g1, self.g2, self.found = target, normal, g1, g2, found
+
+    @classmethod
+    def empty(cls, p):
+        m = len(p)
+        return cls(p.copy(), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m, dtype=bool))
+
+    def put(self, cand, ok):
+        """Take the rows of a candidate entry (all, or where ``ok``)."""
+        r, y, n, _, g1, g2 = cand
+        if ok is not None:
+            r, y, n, g1, g2 = r[ok], y[ok], n[ok], g1[ok], g2[ok]
+        self.target[r], self.normal[r], self.g1[r], self.g2[r] = y, n, g1, g2
+        self.found[r] = True
+
+    def take(self, rows, other):
+        """Take another batch's exits for ``rows``."""
+        self.target[rows], self.normal[rows] = other.target, other.normal
+        self.g1[rows], self.g2[rows], self.found[rows] = other.g1, other.g2, other.found
+
+
+def wedge(p, y, g1, g2, margin):
+    """The nearest points to ``p`` on the outside of the two planes through ``y`` with normals g1,
+    g2 (``margin`` beyond them): the union's outside near an exit at ``y``, without a query."""
+    p = np.asarray(p, dtype=np.float64)
+    d1 = _dot(p - y, g1) - margin
+    d2 = _dot(p - y, g2) - margin
+    x1 = p - np.minimum(d1, 0.0)[:, None] * g1  # onto plane 1 where behind it
+    x2 = p - np.minimum(d2, 0.0)[:, None] * g2
+    ok1 = _dot(x1 - y, g2) - margin >= -1e-12
+    ok2 = _dot(x2 - y, g1) - margin >= -1e-12
+    # both planes: the nearest point on their line of intersection
+    k = _dot(g1, g2)
+    det = np.maximum(1.0 - k * k, 1e-12)
+    l1, l2 = (d1 - k * d2) / det, (d2 - k * d1) / det
+    x12 = p - l1[:, None] * g1 - l2[:, None] * g2
+    out = np.where(ok1[:, None], x1, x12)
+    better = ok2 & (~ok1 | (_norm(x2 - p) < _norm(x1 - p)))
+    out = np.where(better[:, None], x2, out)
+    same = k > 1.0 - 1e-9  # one plane
+    return np.where(same[:, None], x1, out)
