@@ -84,7 +84,7 @@ from .topology import Topology
 
 #: Tracing of cloth edges for ``edges_cutting`` (see ``CollisionResolver.cutting_edges``) and the
 #: rounds of lifting cut edges out of the bodies after the final pass.
-CUT_TRACE_STEPS = 48
+CUT_TRACE_STEPS = 6
 CUT_MIN_STEP = 1.0 / 64
 CUT_DEPTH_SAMPLES = 9
 CUT_ROUNDS = 8
@@ -168,7 +168,7 @@ class CollisionStats:
     in_box_after: int = 0  # output vertices in a body's box, classified again after the final pass
     inside_after: int = 0  # of them, inside a body (measured on the output: 0)
     max_depth_after: float = 0.0  # deepest penetration of the output (measured: 0)
-    queries: int = 0  # points sent to a body query
+    queries: int = 0  # points sent to a body query by the inside tests and exits (not the edge tracing)
     marched: int = 0  # vertices resolved by the marching fallback
     carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
     edges_cutting: int = 0  # cloth edges (at moved vertices) through a body after the final pass (cutting_edges)
@@ -381,13 +381,14 @@ class CollisionResolver:
 
     def cutting_edges(self, positions, edges=None) -> np.ndarray:
         """Cloth edges (indices into ``topo.edges``) that pass through a closed body at ``positions``:
-        each edge near a body is traced from both ends towards the other, stepping by the
-        certified distance to the surface (``Body.classify``'s radius: no step skips the inside),
-        until an inside point is met (a cut) or the two traces meet; ``CUT_TRACE_STEPS`` steps at
-        most, each at least ``CUT_MIN_STEP`` of the edge (a cut thinner than that can be missed).
-        Edges whose length fits in the ball of an exact "outside" answer at one of their ends are
-        skipped. ``edges``: the edges to look at (None: all); the stats count the edges at a vertex
-        the collision stage moved."""
+        each edge near a body is traced from both ends towards the other, starting from the balls
+        of the exact "outside" answers kept at its ends (an edge the two balls cover is clear) and
+        stepping by the certified distance to the surface (``Body.classify``'s radius: no step
+        skips the inside), each step at least ``CUT_MIN_STEP`` of the edge, until an inside
+        point is met (a cut) or the two traces meet; after ``CUT_TRACE_STEPS`` steps the part
+        left is sampled ``CUT_MIN_STEP`` of the edge apart in one query (a cut thinner than that
+        can be missed). ``edges``: the edges to look at (None: all); the stats count the edges at
+        a vertex the collision stage moved."""
         return self._cuts(positions, edges)[0]
 
     def _cuts(self, positions, edges=None, need_nearest=False):
@@ -406,18 +407,21 @@ class CollisionResolver:
             near = np.flatnonzero(np.all((hi >= body.lo - grow) & (lo <= body.hi + grow), axis=1) & (hit_d < 0))
             if near.size == 0:
                 continue
-            clear = np.zeros(near.size, dtype=bool)
+            # the balls of exact "outside" answers at the two ends: an edge they cover is clear
+            slack = np.zeros((2, near.size))
             for end in (0, 1):
                 v = e[near, end]
-                slack = st.radius[v] * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])
-                clear |= ~st.inside[v] & (st.radius[v] > 1e-15) & (slack > length[near])
-            near = near[~clear]
+                r = st.radius[v]
+                sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
+                slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
+            keep = np.flatnonzero(slack.sum(axis=0) <= length[near])
+            near, slack = near[keep], slack[:, keep]
             if near.size == 0:
                 continue
             ln = length[near]
             d = (b[near] - a[near]) / np.maximum(ln, 1e-300)[:, None]
             # traced from a forwards (t_a) and from b backwards (t_b), each until it meets the inside
-            t = np.zeros((2, near.size))
+            t = slack.copy()
             stopped = np.zeros((2, near.size), dtype=bool)
             for _ in range(CUT_TRACE_STEPS):
                 open_ = ~stopped & (t[0] + t[1] < ln)
@@ -429,6 +433,7 @@ class CollisionResolver:
                 stopped[side[cls.inside], k[cls.inside]] = True
                 out_ = ~cls.inside
                 t[side[out_], k[out_]] += np.maximum(cls.radius[out_], CUT_MIN_STEP * ln[k[out_]])
+            self._sample_gaps(body, a[near], d, ln, t, stopped)
             hit = stopped.any(axis=0)
             if not hit.any():
                 continue
@@ -451,6 +456,32 @@ class CollisionResolver:
             hit_d[rows] = np.maximum(depth[np.arange(k.size), best], 0.0)
         cut = np.flatnonzero(hit_d >= 0)
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
+
+    def _sample_gaps(self, body, a, d, ln, t, stopped):
+        """After the traces' steps, the part of each edge neither trace covered is sampled in one
+        query, ``CUT_MIN_STEP`` of the edge apart; an edge with an inside sample is cut (its
+        traces are set to the first and last inside samples)."""
+        k = np.flatnonzero(~stopped.any(axis=0) & (t[0] + t[1] < ln))
+        if k.size == 0:
+            return
+        gap = ln[k] - t[0, k] - t[1, k]
+        count = np.clip(np.ceil(gap / (CUT_MIN_STEP * ln[k])), 1, np.ceil(1 / CUT_MIN_STEP)).astype(np.int64)
+        owner = np.repeat(np.arange(k.size), count)
+        j = np.arange(owner.size) - np.repeat(np.cumsum(count) - count, count)
+        ts = t[0, k][owner] + (j + 0.5) * (gap / count)[owner]
+        cls = body.classify(a[k][owner] + d[k][owner] * ts[:, None], open_depth=self.settings.open_depth,
+                            need_nearest=False)
+        ins = np.flatnonzero(cls.inside)
+        if ins.size == 0:
+            return
+        first = np.full(k.size, np.inf)
+        last = np.full(k.size, -np.inf)
+        np.minimum.at(first, owner[ins], ts[ins])
+        np.maximum.at(last, owner[ins], ts[ins])
+        cut = np.flatnonzero(np.isfinite(first))
+        kk = k[cut]
+        t[0, kk], t[1, kk] = first[cut], ln[kk] - last[cut]
+        stopped[:, kk] = True
 
     # -- evaluation during the iterations -----------------------------------------------------
 

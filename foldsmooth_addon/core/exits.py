@@ -34,6 +34,9 @@ from .triangles import _dot, _norm, _unit
 #: the step is too long to trust).
 CREASE_STEPS = 12
 CREASE_MIN_SIN = 0.1
+#: The search stops once both surfaces are behind and a step is shorter than this fraction of
+#: the way from the vertex.
+CREASE_TOLERANCE = 1e-2
 #: Rounds of choice with the neighbours' directions after the first.
 COHERENCE_ROUNDS = 2
 #: Exits whose directions are within about 25° are on the same side (another one's plane need
@@ -144,12 +147,21 @@ class UnionExit:
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         out = Exit.empty(p)
         todo = np.arange(m)
-        if decided is not None and (decided & has).any():
-            di = np.flatnonzero(decided & has)
-            c = self._wedge_candidates(p, di, prefer, margin, None)
-            ok = c[3]
-            out.put(c, ok)
-            todo = np.setdiff1d(todo, di[ok])
+        if has.any():
+            # the preferred side, where it leads outside: taken if decided this frame, or if no
+            # exit can be more than the hysteresis nearer (every exit is at least as far as the
+            # deepest body holding the vertex is deep)
+            depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
+            deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
+            hi = np.flatnonzero(has)
+            cand = self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
+            res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
+            near_enough = _norm(res.target - p) <= depth.max(axis=0) + hyst
+            if decided is not None:
+                near_enough |= decided
+            take = res.found & near_enough
+            out.take(np.flatnonzero(take), res.subset(take))
+            todo = np.flatnonzero(~take)
         if todo.size == 0:
             return out
         sub = [(bi, cc[todo], q[todo], n[todo], d[todo]) for bi, cc, q, n, d in per_body]
@@ -222,29 +234,23 @@ class UnionExit:
                 res = self._pick(p, cand, mean, hyst)
         return res
 
-    def _wedge_candidates(self, p, rows, prefer, margin, deep):
-        """Candidate entry: ``p[rows]`` moved into the wedges of the preferred exits, checked."""
-        y = wedge(p[rows], prefer[1][rows], prefer[2][rows], prefer[3][rows], margin)
-        blocked = self.inside_any(y.astype(np.float32).astype(np.float64))
-        g1, g2 = prefer[2][rows], prefer[3][rows]
-        return rows, y, _unit(g1 + g2), ~blocked, g1, g2
-
     def _more(self, p, rows, exits, margin, deep, current, hyst):
         """Candidates from other exits (points, g1, g2 per row): ``p[rows]`` moved into their
         wedges, checked; where one lands inside a body, also the crease from there between that
         body and the deepest one holding the vertex (``deep``). Only exits that could change the
-        ``current`` choice are tried: for a vertex without an exit, or on another side than its
-        exit and less than the hysteresis farther."""
+        ``current`` choice (None: no choice yet) are tried: for a vertex without an exit, or on
+        another side than its exit and less than the hysteresis farther."""
         q, g1, g2 = exits
         y = wedge(p[rows], q, g1, g2, margin)
         n = _unit(g1 + g2)
-        r = rows
-        useful = ~current.found[r] | ((_dot(n, current.normal[r]) < SAME_SIDE_COS)
-                                      & (_norm(y - p[r]) < _norm(current.target[r] - p[r]) + hyst[r]))
-        keep = np.flatnonzero(useful)
-        if keep.size == 0:
-            return []
-        rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
+        if current is not None:
+            r = rows
+            useful = ~current.found[r] | ((_dot(n, current.normal[r]) < SAME_SIDE_COS)
+                                          & (_norm(y - p[r]) < _norm(current.target[r] - p[r]) + hyst[r]))
+            keep = np.flatnonzero(useful)
+            if keep.size == 0:
+                return []
+            rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64))
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
@@ -309,11 +315,13 @@ class UnionExit:
             l1, l2 = (r1 - k * r2) / det, (r2 - k * r1) / det
             step = v - l1[:, None] * ga - l2[:, None] * gb
             length = _norm(step)
-            scale = np.minimum(1.0, 2.0 * reach[active] / np.maximum(length, 1e-300))  # a step far off: cut short
+            # a step far off is cut short: to twice the way so far plus how deep it still is
+            room = 2.0 * (reach[active] + np.maximum(-np.minimum(s1, s2), 0.0))
+            scale = np.minimum(1.0, room / np.maximum(length, 1e-300))
             y[active] = ya + step * scale[:, None]
             ok[active[~fine]] = False
             # converged: both surfaces left behind and the step down to a thousandth of the way
-            done = (s1 >= margin) & (s2 >= margin) & (length < 1e-3 * reach[active])
+            done = (s1 >= margin) & (s2 >= margin) & (length < CREASE_TOLERANCE * reach[active])
             active = active[fine & ~done]
         blocked = self.inside_any(y.astype(np.float32).astype(np.float64))
         return rows, y, _unit(g1 + g2), ok & ~blocked, g1, g2
@@ -363,6 +371,10 @@ class Exit:
             r, y, n, g1, g2 = r[ok], y[ok], n[ok], g1[ok], g2[ok]
         self.target[r], self.normal[r], self.g1[r], self.g2[r] = y, n, g1, g2
         self.found[r] = True
+
+    def subset(self, rows):
+        """The exits of some rows (indices or a mask), as a batch."""
+        return Exit(self.target[rows], self.normal[rows], self.g1[rows], self.g2[rows], self.found[rows])
 
     def take(self, rows, other):
         """Take another batch's exits for ``rows``."""
