@@ -98,9 +98,6 @@ EXIT_HYSTERESIS = 1.5
 #: The same within a frame, for a vertex that has left by a side in an earlier evaluation (the
 #: smoothing moves it between evaluations; the final pass keeps the bound).
 FRAME_HYSTERESIS = 3.0
-#: During the iterations, a vertex within this many cloth edge lengths of where its exit was
-#: chosen this frame is pushed into that exit's wedge without a query.
-REUSE_EDGES = 2.0
 #: Marching steps of the final fallback before leaving the bodies' common box, and the
 #: bisection steps that bring a marched vertex back towards the surface.
 MARCH_STEPS = 32
@@ -225,6 +222,8 @@ class CollisionResolver:
         n = topo.n_verts
         self._states = [_BodyState(n) for _ in self.bodies]
         self._reuse_radius = [min(b.mean_edge, REUSE_DIAGONAL_FRACTION * b.diag) for b in self.bodies]
+        #: How far from where its exit was chosen a vertex is pushed into its wedge without a query.
+        self._wedge_radius = min(self._reuse_radius, default=0.0)
         self._active_radius = [ACTIVE_FRACTION * (b.near_limit if b.closed else s.open_depth) for b in self.bodies]
         self._active = [None] * len(self.bodies)
         #: How far outside its box a vertex can count as inside: open bodies reach open_depth.
@@ -251,7 +250,7 @@ class CollisionResolver:
         #: Each vertex's exit this frame (point, outward direction, where the vertex was), and
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
-        self._exit_at = np.zeros((n, 3))
+        self._side_at = np.zeros((n, 3))
         self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         if memory is not None:
             for body, st in zip(self.bodies, self._states):
@@ -491,11 +490,16 @@ class CollisionResolver:
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
             x[:, self._offset_idx] -= self._offset_val.T
         full = self.stats.evaluations % RESCAN_EVERY == 0
+        margin = max(s.final_margin, self._margin)
+        wi, wy, wn = self._wedge_pushes(x, margin)
+        skip = np.zeros(self.topo.n_verts, dtype=bool)
+        skip[wi] = True
         found = {}
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
             cand = self._active[bi]
             if full or cand is None:
                 cand = _in_box(x, body.lo - self._grow[bi], body.hi + self._grow[bi])
+            cand = cand[~skip[cand]]
             if cand.size == 0:
                 self._active[bi] = cand
                 continue
@@ -517,7 +521,7 @@ class CollisionResolver:
                 parts.append(self._inside_of(body, st, ci[ei], pc[ei].astype(np.float64), exact_nearest=False))
                 slack[todo[ei]] = st.radius[ci[ei]]
             if full:  # until the next full scan, look only at vertices that may come close
-                self._active[bi] = cand[slack < self._active_radius[bi]]
+                self._active[bi] = np.concatenate([cand[slack < self._active_radius[bi]], wi])
             parts = [a for a in parts if a[0].size]
             if not parts:
                 continue
@@ -530,13 +534,16 @@ class CollisionResolver:
         self.last_pushed[:] = False
         self.collision_weight[:] = 0.0
         self._offset_idx = np.zeros(0, dtype=np.int64)
-        if not found:
-            self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
-            return
-        idx, per_body = self._group(found)
-        p = x[:, idx].T.astype(np.float64)
-        target, normal = self._pushes(idx, p, per_body, max(s.final_margin, self._margin))
+        if found:
+            idx, per_body = self._group(found)
+            p = x[:, idx].T.astype(np.float64)
+            target, normal = self._exit(idx, p, per_body, margin, loose=True)
+            idx, target, normal = np.concatenate([idx, wi]), np.concatenate([target, wy]), np.concatenate([normal, wn])
+        else:
+            idx, target, normal = wi, wy, wn
         self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
+        if idx.size == 0:
+            return
         x[:, idx] = target.T.astype(np.float32)
         self.last_pushed[idx] = True
         self.pushed[idx] = True
@@ -564,27 +571,24 @@ class CollisionResolver:
         f = ex.found
         self._side[0][keep] = True
         self._side[1][keep], self._side[2][keep], self._side[3][keep] = ex.target[f], ex.g1[f], ex.g2[f]
-        self._exit_at[keep] = p[f]
+        self._side_at[keep] = p[f]
         return ex.target, ex.normal
 
-    def _pushes(self, idx, p, per_body, margin):
-        """Targets and directions of the vertices found inside during the iterations: into the
-        wedge of the exit chosen for it earlier this frame while it stays within
-        ``REUSE_EDGES`` edge lengths of where that was chosen (no query: the final pass is exact),
-        else an exit (see ``_exit``)."""
+    def _wedge_pushes(self, x, margin):
+        """During the iterations, a vertex within the bodies' reuse radius (their mean edge, at most
+        5 % of their size) of where its exit was chosen this frame is tested against that exit's wedge (the one or two tangent planes
+        there) instead of the bodies, and pushed into it when behind one of them (no query: the
+        final pass is exact): (its vertices, the targets, the outward directions) of those pushed."""
         has, y, g1, g2 = self._side
-        known = has[idx] & (_norm(p - self._exit_at[idx]) < REUSE_EDGES * self._edge)
-        k = np.flatnonzero(known)
-        target, normal = p.copy(), np.zeros_like(p)
-        v = idx[k]
-        target[k] = wedge(p[k], y[v], g1[v], g2[v], margin)
-        normal[k] = _unit(g1[v] + g2[v])
-        new = np.flatnonzero(~known)
-        if new.size:
-            sub = [(bi, c[new], q[new], nn[new], d[new]) for bi, c, q, nn, d in per_body]
-            sub = [t for t in sub if t[1].any()]
-            target[new], normal[new] = self._exit(idx[new], p[new], sub, margin, loose=True)
-        return target, normal
+        v = np.flatnonzero(has)
+        if v.size == 0:
+            return v, np.zeros((0, 3)), np.zeros((0, 3))
+        p = x[:, v].T.astype(np.float64)
+        near = _norm(p - self._side_at[v]) < self._wedge_radius
+        v, p = v[near], p[near]
+        behind = np.minimum(_dot(p - y[v], g1[v]), _dot(p - y[v], g2[v])) < margin
+        v, p = v[behind], p[behind]
+        return v, wedge(p, y[v], g1[v], g2[v], margin), _unit(g1[v] + g2[v])
 
     def _measure_edge(self, pts):
         """The cloth's median edge length at ``pts`` (V, 3), once per resolver (the exits' scale)."""
