@@ -22,11 +22,11 @@ Each evaluated iteration (every ``settings.every``-th, counted from 1):
 2. The vertices inside a body are found (see *Speed*) and moved out of the union of the bodies
    by :class:`.exits.UnionExit` (projections onto the bodies, the nearest point of the crease
    where two surfaces meet, never through a body to its far side; within ``EXIT_HYSTERESIS``
-   cloth edge lengths of the nearest exit, the side the vertex left by before and its trapped
-   neighbours leave by). A vertex that already left by an exit this frame and is within an edge
-   length of where that was chosen goes onto that exit's plane instead (no query; the final pass
-   is exact). Each gets the offset vector ``thickness · n`` along its outward push direction
-   ``n``, every other vertex 0.
+   cloth edge lengths of the nearest exit, the side the vertex left by last frame and its
+   trapped neighbours leave by). An exit is chosen once per frame: later in the frame the vertex
+   keeps it (its *wedge*, the tangent planes of the one or two surfaces there) while that leads
+   outside (``FRAME_HYSTERESIS`` when it must be chosen again). Each gets the offset vector
+   ``thickness · n`` along its outward push direction ``n``, every other vertex 0.
 3. Only the offsets are smoothed over the cloth: ``offset_iterations`` Laplacian steps of
    ``offset_lambda``, the pushed vertices held (they keep ``thickness``), computed on the rings
    the steps can reach. The cloth is displaced by them: the pushed region blends into its
@@ -56,13 +56,20 @@ near the surface. The resolver avoids most of them without weakening the final g
   answers spread along the cloth's edges, and only the vertices left are tested;
 - between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
   its nearest surface point and is tested against it while it stays within the body's mean edge
-  length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle;
+  length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle; a
+  vertex with an exit this frame is tested against that exit's wedge instead of the bodies
+  while it stays that near to where the exit was chosen (no query);
 - from one frame to the next (``memory``, as ``run_layer`` passes it in playback and bakes), the
   "outside" answers carry over, their radii shrunk by the largest move of the body's vertices
   (a body with other triangles, or none, starts afresh): a static body keeps them whole. The
-  memory also carries each pushed vertex's exit (point and direction): the next frame prefers
-  that side while the vertex stays trapped, so it does not flip between two exits of about
-  the same length.
+  memory also carries each pushed vertex's exit (point and wedge): the next frame takes that
+  side again, without looking for others, where it leads outside and no exit can be more than
+  the hysteresis nearer (none is nearer than the deepest body holding the vertex is deep), so a
+  vertex trapped between two exits of about the same length does not flip between them.
+
+The cloth edges that cut a closed body after the final pass (``cutting_edges``, at vertices the
+stage moved) are lifted where they only cross a body's corner (``_lift_cutting_edges``) and
+counted in ``stats.edges_cutting``.
 
 Painted weights are not used: a vertex inside the body is pushed whatever its smoothing weight.
 """

@@ -1,27 +1,31 @@
 """Where cloth vertices inside the union of several bodies leave it (numpy only).
 
-Used by :class:`.collision.CollisionResolver`. For a batch of cloth vertices inside the union,
-:meth:`UnionExit.choose` lists candidate exit points, each a point outside every body (checked
-exactly) with its outward direction:
+Used by :class:`.collision.CollisionResolver`. An exit is a point outside every body (checked
+exactly) with its *wedge*: the normals g1, g2 of the one or two surfaces it lies on (equal for
+one surface; two at a crease). :func:`wedge` moves a point to the nearest point outside those
+tangent planes, without a query: how a vertex keeps its exit while it moves a little.
 
-- the *projections* ``q_b + margin n_b`` onto each body b that holds the vertex;
-- the *creases*: where a projection onto b lands inside another body c, the nearest point to
-  the vertex on the curve where the two surfaces meet, by a few steps of sequential quadratic
-  programming (each step: the nearest point to the vertex on the two tangent planes, moved to
-  ``2 margin`` outside both; exact on planes, quadratic near the crease on curved bodies);
-- the *planes* of a preferred exit (this frame's earlier exit of the vertex, or last frame's):
-  the vertex moved onto that plane;
-- in rounds of coherence, the plane of a neighbour's chosen exit.
+:meth:`UnionExit.choose`, for a batch of vertices inside the union:
 
-Each candidate costs its distance from the vertex plus ``hysteresis × (1 - n · m) / 2``, where
-``m`` is the unit sum of the vertex's preferred direction (twice) and of the directions its
-trapped neighbours chose: an exit on the side the vertex left by last time and its neighbours
-leave by costs its distance, one on the other side up to ``hysteresis`` more. So the chosen exit
-is never more than ``hysteresis`` farther than the nearest candidate, a vertex keeps its side
-from frame to frame while it stays trapped, and a patch goes out together instead of in a
-sawtooth. Vertices without any valid candidate take the nearest exit along the 26 directions of
-a 3 × 3 × 3 block (``ray_exit``); the few left after that keep their point (the caller's final
-pass finishes them).
+1. A vertex with a preferred exit (chosen earlier this frame, or last frame's) is moved into its
+   wedge; where that lands inside a body, the crease search below starts from there. The result
+   is taken, without looking for other exits, when it lies outside every body and either the
+   exit was chosen this frame or it is no farther than the depth of the deepest body holding
+   the vertex (no exit can be nearer than that) plus the hysteresis.
+2. The others get candidates: the *projections* ``q_b + margin n_b`` onto each body b that holds
+   the vertex; the *creases*: where a projection onto b lands inside another body c, the nearest
+   point to the vertex on the curve where the two surfaces meet, by at most ``CREASE_STEPS``
+   steps of sequential quadratic programming (each step: the nearest point to the vertex on the
+   two tangent planes, moved to ``4 margin`` outside both; exact on planes, quadratic near the
+   crease on curved bodies); the wedge of the preferred exit; in ``COHERENCE_ROUNDS`` rounds,
+   the wedge of a trapped neighbour's chosen exit. Each candidate costs its distance from the
+   vertex plus ``hysteresis × (1 - n · m) / 2``, where ``m`` is the unit sum of the preferred
+   direction (twice) and of the directions the trapped neighbours chose: the chosen exit is
+   never more than the hysteresis farther than the nearest candidate, and a patch goes out
+   together instead of in a sawtooth.
+3. Vertices without any valid candidate take the nearest exit along the 26 directions of a
+   3 × 3 × 3 block (``ray_exit``); the few left after that keep their point (the caller's final
+   pass finishes them).
 """
 
 from __future__ import annotations
