@@ -158,31 +158,54 @@ def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     assert resolver.cutting_edges(far_in).size > 50
 
 
-def test_a_trapped_sheet_keeps_the_side_it_left_by():
-    """A sheet trapped in the middle of a slab leaves by the nearer face; moved to just past the
-    middle on the next frame it keeps that face (the memory of the exit side) instead of
-    flipping to the other one, all its vertices together. Without the memory it flips."""
+def _slab_and_sheet(n=12):
+    """A 2 x 2 x 0.2 box (numpy query) and an n x n quad sheet of side 1 in its middle plane."""
     import trimesh
     from foldsmooth_addon.core.body import Body
-    from foldsmooth_addon.core.collision import CollisionResolver
     from foldsmooth_addon.core.topology import Topology
     from foldsmooth_addon.core.triangles import BruteForceQuery
     from meshes import grid
     m = trimesh.creation.box((2.0, 2.0, 0.2))
     v, t = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
     body = Body(v, t, BruteForceQuery(v, t), name="slab")
-    pos, fs, fz, cv = grid(12, 12, size=1.0)
-    pos = pos - np.array([0.5, 0.5, 0.0], np.float32)  # edges of 1/11
-    topo = Topology.from_polygons(len(pos), fs, fz, cv)
-    settings = CollisionSettings(thickness=0.02)
+    pos, fs, fz, cv = grid(n, n, size=1.0)
+    pos = pos - np.array([0.5, 0.5, 0.0], np.float32)
+    return body, pos, Topology.from_polygons(len(pos), fs, fz, cv)
+
+
+def _resolve_frame(topo, body, p, memory=None, thickness=0.02):
+    from foldsmooth_addon.core.collision import CollisionResolver
+    resolver = CollisionResolver(topo, [body], CollisionSettings(thickness=thickness), memory=memory)
+    x = np.ascontiguousarray(p.T)
+    resolver.on_iteration(0, x)
+    return resolver.final(x.T), resolver
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_trapped_sheet_goes_out_together(seed):
+    """A sheet trapped in the middle of a slab, each vertex up to 1 cm above or below the middle
+    at random (the nearer face differs from neighbour to neighbour, by at most 2 cm of the 14 cm
+    hysteresis): all of it leaves by one face, no edge across the slab (nearest faces alone split
+    about 30 % of the edges)."""
+    body, pos, topo = _slab_and_sheet(16)
+    p = pos.copy()
+    p[:, 2] = np.random.default_rng(seed).uniform(-0.01, 0.01, len(p))
+    out, _ = _resolve_frame(topo, body, p)
+    up = out[:, 2] > 0
+    assert (np.abs(out[:, 2]) >= 0.1 + 0.02 - 1e-4).all()
+    assert up.all() or not up.any()
+
+
+def test_a_trapped_sheet_keeps_the_side_it_left_by():
+    """A sheet trapped in the middle of a slab leaves by the nearer face; moved to just past the
+    middle on the next frame it keeps that face (the memory of the exit side) instead of
+    flipping to the other one, all its vertices together. Without the memory it flips."""
+    body, pos, topo = _slab_and_sheet()
 
     def frame(z, memory):
         p = pos.copy()
         p[:, 2] = z
-        resolver = CollisionResolver(topo, [body], settings, memory=memory)
-        x = np.ascontiguousarray(p.T)
-        resolver.on_iteration(0, x)
-        return resolver.final(x.T), resolver
+        return _resolve_frame(topo, body, p, memory)
 
     first, resolver = frame(0.01, None)  # above the middle: out of the top face
     assert (first[:, 2] >= 0.1 + 0.02 - 1e-4).all()

@@ -20,9 +20,10 @@ tangent planes, without a query: how a vertex keeps its exit while it moves a li
    crease on curved bodies); the wedge of the preferred exit; in ``COHERENCE_ROUNDS`` rounds,
    the wedge of a trapped neighbour's chosen exit. Each candidate costs its distance from the
    vertex plus ``hysteresis × (1 - n · m) / 2``, where ``m`` is the unit sum of the preferred
-   direction (twice) and of the directions the trapped neighbours chose: the chosen exit is
-   never more than the hysteresis farther than the nearest candidate, and a patch goes out
-   together instead of in a sawtooth.
+   direction (twice), the direction of the vertex's connected trapped patch (twice: the unit
+   sum of its chosen directions) and the directions its trapped neighbours chose: the chosen
+   exit is never more than the hysteresis farther than the nearest candidate, and a patch goes
+   out together instead of in a sawtooth.
 3. Vertices without any valid candidate take the nearest exit along the 26 directions of a
    3 × 3 × 3 block (``ray_exit``); the few left after that keep their point (the caller's final
    pass finishes them).
@@ -41,8 +42,9 @@ CREASE_MIN_SIN = 0.1
 #: The search stops once both surfaces are behind and a step is shorter than this fraction of
 #: the way from the vertex.
 CREASE_TOLERANCE = 1e-2
-#: Rounds of choice with the neighbours' directions after the first.
-COHERENCE_ROUNDS = 2
+#: Rounds of choice with the patch's and the neighbours' directions after the first (a sheet with
+#: random sides settles on one in about 6; rounds stop early when no candidate is left to try).
+COHERENCE_ROUNDS = 8
 #: Exits whose directions are within about 25° are on the same side (another one's plane need
 #: not be tried).
 SAME_SIDE_COS = 0.9
@@ -222,9 +224,13 @@ class UnionExit:
             res = self._pick(p, cand, pref_n, hyst)
         if m > 1 and hyst.any():
             nb = self._batch_nbrs(idx)
+            patch = _patches(nb, m)
             for _ in range(COHERENCE_ROUNDS):
                 ext = np.concatenate([np.where(res.found[:, None], res.normal, 0.0), np.zeros((1, 3))])
-                mean = pref_n + ext[nb].sum(axis=1)
+                # the direction of the whole trapped patch, and of the neighbours
+                consensus = np.zeros((m, 3))
+                np.add.at(consensus, patch, ext[:m])
+                mean = pref_n + 2.0 * _unit(consensus[patch]) + ext[nb].sum(axis=1)
                 # the neighbour whose direction is nearest the mean offers its exit
                 dots = np.einsum("mkj,mj->mk", ext[nb], mean)
                 dots[nb == m] = -np.inf
@@ -354,6 +360,23 @@ class UnionExit:
         rows = np.arange(m) * k + best
         found = np.isfinite(travelled[rows])
         return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
+
+
+def _patches(nb, m):
+    """Connected patches of a batch (``nb``: its neighbour rows, sentinel ``m``): a label per row
+    (min-label propagation with pointer jumping)."""
+    rows = np.repeat(np.arange(m), nb.shape[1])
+    cols = nb.ravel()
+    keep = cols < m
+    u, w = rows[keep], cols[keep]
+    label = np.arange(m)
+    while True:
+        new = label.copy()
+        np.minimum.at(new, u, label[w])
+        new = new[new]
+        if np.array_equal(new, label):
+            return label
+        label = new
 
 
 class Exit:
