@@ -35,9 +35,9 @@ import numpy as np
 
 from .triangles import _dot, _norm, _unit
 
-#: Steps (at most) of the crease search, and the sine of the angle the two surfaces must meet at (else
-#: the step is too long to trust).
-CREASE_STEPS = 12
+#: Steps (at most) of the crease search (more changed no figure on the sleeve), and the sine of
+#: the angle the two surfaces must meet at (else the step is too long to trust).
+CREASE_STEPS = 5
 CREASE_MIN_SIN = 0.1
 #: The search stops once both surfaces are behind and a step is shorter than this fraction of
 #: the way from the vertex.
