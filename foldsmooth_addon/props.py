@@ -187,8 +187,8 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     open_depth: _length("Open Depth", "Behind an open body's surface (no volume), how deep a vertex still counts "
                         "as inside", _COL.open_depth)
     collision_reuse: BoolProperty(name="Reuse Answers", default=_COL.reuse,
-                                  description="Between iterations, test vertices against the last tangent plane "
-                                  "(the final pass always tests exactly)")
+                                  description="Between iterations, test vertices against the last tangent plane or "
+                                  "exit, and keep last frame's exit sides (the final pass always tests exactly)")
 
     # -- status (read-only, not saved) ------------------------------------------------------------
     error: StringProperty(name="Error", get=lambda self: runtime.layer_error(self.uid),

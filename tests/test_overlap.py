@@ -215,3 +215,23 @@ def test_a_trapped_sheet_keeps_the_side_it_left_by():
     # the case is real: without the memory the sheet leaves by the bottom face
     fresh, _ = frame(-0.01, None)
     assert (fresh[:, 2] <= -0.1 - 0.02 + 1e-4).all()
+
+
+def test_without_reuse_a_frame_does_not_depend_on_the_one_before(sleeve):
+    """``reuse=False`` (as farm chunks bake, the weights' stabilisers off too): a frame with the
+    previous frame's state gives the same output as without it; with reuse on, last frame's exit
+    sides (and reused planes) change some."""
+    from foldsmooth_addon.core.pipeline import run_layer
+    scene, bodies, inside, _, _ = sleeve
+    f = max(range(2, len(scene.frames) + 1), key=lambda k: inside[k - 1].sum())  # the most trapped frame
+    for reuse in (False, True):
+        layer = replace(scenes.unstabilised(preset_layer("smooth-small-folds", scene.edge)),  # no weights' history
+                        collision=CollisionSettings(thickness=0.5 * scene.edge, reuse=reuse))
+        before = run_layer(scene.topo, scene.frames[f - 2], layer, frame=f - 1, bodies=bodies[f - 2])
+        carried = run_layer(scene.topo, scene.frames[f - 1], layer, state=before.state, frame=f, bodies=bodies[f - 1])
+        fresh = run_layer(scene.topo, scene.frames[f - 1], layer, frame=f, bodies=bodies[f - 1])
+        assert carried.stats["collision"]["inside_after"] == fresh.stats["collision"]["inside_after"] == 0
+        if not reuse:
+            assert np.array_equal(carried.positions, fresh.positions)
+        else:
+            assert not np.array_equal(carried.positions, fresh.positions)

@@ -91,7 +91,7 @@ from .topology import Topology
 
 #: Tracing of cloth edges for ``edges_cutting`` (see ``CollisionResolver.cutting_edges``) and the
 #: rounds of lifting cut edges out of the bodies after the final pass.
-CUT_TRACE_STEPS = 6
+CUT_TRACE_STEPS = 2
 CUT_MIN_STEP = 1.0 / 64
 CUT_DEPTH_SAMPLES = 9
 CUT_ROUNDS = 8
@@ -133,7 +133,9 @@ class CollisionSettings:
     every n-th smoothing iteration. ``offset_iterations`` / ``offset_lambda``: smoothing of the
     offsets. ``final_margin``: how far outside the final pass puts a vertex. ``open_depth``: how
     far behind an open body's surface a vertex still counts as inside. ``reuse``: allow the
-    tangent-plane shortcut between evaluations (the final pass never uses it).
+    tangent-plane and exit-wedge shortcuts between evaluations (the final pass never uses them)
+    and the previous frame's exit sides; off, a frame's result does not depend on the frames
+    before it.
     """
 
     thickness: float = 0.005
@@ -262,7 +264,7 @@ class CollisionResolver:
         if memory is not None:
             for body, st in zip(self.bodies, self._states):
                 self._resume(body, st, memory.bodies.get(body.name))
-            if memory.exits is not None and len(memory.exits[0]) == n:
+            if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
                 for mine, theirs in zip(self._side_mem, memory.exits):
                     mine[:] = theirs
 
@@ -588,8 +590,8 @@ class CollisionResolver:
         final pass is exact): (its vertices, the targets, the outward directions) of those pushed."""
         has, y, g1, g2 = self._side
         v = np.flatnonzero(has)
-        if v.size == 0:
-            return v, np.zeros((0, 3)), np.zeros((0, 3))
+        if v.size == 0 or not self.settings.reuse:
+            return v[:0], np.zeros((0, 3)), np.zeros((0, 3))
         p = x[:, v].T.astype(np.float64)
         near = _norm(p - self._side_at[v]) < self._wedge_radius
         v, p = v[near], p[near]
