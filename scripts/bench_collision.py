@@ -318,12 +318,14 @@ with the resolver's distance limit, {r['query_unlimited_us']:.2f} µs without; t
 
 # -- overlapping bodies: a sleeve in an armpit (issue 12) ------------------------------------------
 
-def bench_overlap(preset: str = "smooth-small-folds"):
+def bench_overlap(presets=("smooth-small-folds",)):
     """The sleeve of ``tests/scenes.py`` (Blender's cloth solver, 4.5k vertices, on an arm capsule
     lowering into a torso capsule, 2.9k and 4k triangles, both moving): per frame, the bodies'
-    build, then one layer of ``preset`` with collision (thickness half an edge), from scratch
+    build, then one layer of each preset with collision (thickness half an edge), from scratch
     (no state) and in playback (the state carried). Medians over the frames that hold cloth inside
-    the bodies, in ms; jitter of the resolved region (ever inside + 2 rings) over the input's."""
+    the bodies, in ms; the largest move of a vertex the input had inside beyond its depth in the
+    union (``scenes.union_depth``) + the thickness, in edge lengths; jitter and roughness of the
+    resolved region (ever inside + 2 rings) over the input's."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from dataclasses import replace
     import scenes
@@ -332,46 +334,54 @@ def bench_overlap(preset: str = "smooth-small-folds"):
     from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.presets import preset_layer
     scene = scenes.sleeve()
-    layer = replace(preset_layer(preset, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    th = 0.5 * scene.edge
+    depth = [scenes.union_depth(scene, f, p) for f, p in enumerate(scene.frames, start=1)]
+    region = ring_distance(scene.topo, np.any([d > 0 for d in depth], axis=0), 2) >= 0
+    j_in = scenes.jitter_per_vertex(scene.frames)[region].mean()
+    r_in = np.mean([scenes.roughness(scene.topo, p, region) for p in scene.frames])
     rows = {}
-    for mode in ("from scratch", "in playback"):
-        state, like, outs, fig = None, None, [], []
-        for f, p in enumerate(scene.frames, start=1):
-            t0 = time.perf_counter()
-            bodies = scene.bodies(f, like)
-            t1 = time.perf_counter()
-            res = run_layer(scene.topo, p, layer, state=state if mode == "in playback" else None, frame=f, bodies=bodies)
-            t2 = time.perf_counter()
-            like, state = bodies, res.state
-            c = res.stats["collision"]
-            outs.append(res.positions)
-            if c["max_depth_before"] > 0:
-                fig.append(((t1 - t0) * 1e3, c["ms_inside"], c["ms_offsets"], c["ms_final"], (t2 - t0) * 1e3,
-                            c["pushed"], c["edges_cutting"]))
-        ever = np.zeros(scene.topo.n_verts, dtype=bool)
-        for f, p in enumerate(scene.frames, start=1):
-            ever |= ~scene.outside_capsules(f, p)
-        region = ring_distance(scene.topo, ever, 2) >= 0
-        j = scenes.jitter_per_vertex(outs)[region].mean() / scenes.jitter_per_vertex(scene.frames)[region].mean()
-        med = [statistics.median(col) for col in zip(*fig)]
-        rows[mode] = med + [j, len(fig)]
+    for preset in presets:
+        layer = replace(preset_layer(preset, scene.edge), collision=CollisionSettings(thickness=th))
+        for mode in ("from scratch", "in playback"):
+            state, like, outs, fig, extra = None, None, [], [], 0.0
+            for f, p in enumerate(scene.frames, start=1):
+                t0 = time.perf_counter()
+                bodies = scene.bodies(f, like)
+                t1 = time.perf_counter()
+                res = run_layer(scene.topo, p, layer, state=state if mode == "in playback" else None, frame=f,
+                                bodies=bodies)
+                t2 = time.perf_counter()
+                like, state = bodies, res.state
+                c = res.stats["collision"]
+                outs.append(res.positions)
+                ins = depth[f - 1] > 0
+                if ins.any():
+                    move = np.linalg.norm(res.positions[ins] - p[ins], axis=1)
+                    extra = max(extra, float(((move - depth[f - 1][ins] - th) / scene.edge).max()))
+                if c["max_depth_before"] > 0:
+                    fig.append(((t1 - t0) * 1e3, c["ms_inside"], c["ms_offsets"], c["ms_final"], (t2 - t0) * 1e3,
+                                c["pushed"], c["edges_cutting"], c["inside_after"]))
+            j = scenes.jitter_per_vertex(outs)[region].mean() / j_in
+            r = np.mean([scenes.roughness(scene.topo, o, region) for o in outs]) / r_in
+            med = [statistics.median(col) for col in zip(*fig)]
+            rows[preset, mode] = med + [extra, j, r, len(fig)]
     return scene, rows
 
 
-def print_overlap(preset: str):
-    scene, rows = bench_overlap(preset)
+def print_overlap(presets):
+    scene, rows = bench_overlap(presets)
     print(f"\noverlapping bodies: sleeve {scene.topo.n_verts} vertices, bodies "
-          + ", ".join(f"{n} {len(t)} tris" for n, _, t in scene.body_arrays[0]) + f", preset {preset}")
-    print("| mode | body build ms | inside ms | offsets ms | final ms | frame ms | pushed | edges cutting | region jitter × | frames |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for mode, r in rows.items():
-        print(f"| {mode} | {r[0]:.1f} | {r[1]:.1f} | {r[2]:.1f} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.0f} | {r[6]:.0f} | "
-              f"{r[7]:.2f} | {r[8]} |")
+          + ", ".join(f"{n} {len(t)} tris" for n, _, t in scene.body_arrays[0]))
+    print("| preset | mode | body build ms | inside ms | offsets ms | final ms | frame ms | pushed | edges cutting "
+          "| inside after | move beyond depth + thickness (edges) | region jitter × | region roughness × | frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for (preset, mode), r in rows.items():
+        print(f"| {preset} | {mode} | {r[0]:.1f} | {r[1]:.1f} | {r[2]:.1f} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.0f} | "
+              f"{r[6]:.0f} | {r[7]:.0f} | {r[8]:.2f} | {r[9]:.2f} | {r[10]:.2f} | {r[11]} |")
 
 
 if __name__ == "__main__":
     if "--overlap" in sys.argv:
-        print_overlap(sys.argv[sys.argv.index("--overlap") + 1] if len(sys.argv) > sys.argv.index("--overlap") + 1
-                      else "smooth-small-folds")
+        print_overlap(sys.argv[sys.argv.index("--overlap") + 1:] or ["smooth-small-folds", "smooth-big-folds"])
     else:
         sys.exit(main())
