@@ -11,7 +11,8 @@ tangent planes, without a query: how a vertex keeps its exit while it moves a li
    wedge; where that lands inside a body, the crease search below starts from there. The result
    is taken, without looking for other exits, when it lies outside every body and either the
    exit was chosen this frame or it is no farther than the depth of the deepest body holding
-   the vertex (no exit can be nearer than that) plus the hysteresis.
+   the vertex (no exit can be nearer than that) plus the hysteresis. During the iterations
+   (``loose``) an exit chosen this frame is taken unchecked.
 2. The others get candidates: the *projections* ``q_b + margin n_b`` onto each body b that holds
    the vertex; the *creases*: where a projection onto b lands inside another body c, the nearest
    point to the vertex on the curve where the two surfaces meet, by at most ``CREASE_STEPS``
@@ -153,6 +154,13 @@ class UnionExit:
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         out = Exit.empty(p)
         todo = np.arange(m)
+        if loose and decided is not None and (decided & has).any():
+            # during the iterations, this frame's exit is kept unchecked (the final pass checks)
+            di = np.flatnonzero(decided & has)
+            g1, g2 = prefer[2][di], prefer[3][di]
+            out.put((di, wedge(p[di], prefer[1][di], g1, g2, margin), _unit(g1 + g2), None, g1, g2), None)
+            has = has & ~decided
+            todo = np.flatnonzero(~(decided & prefer[0]))
         if has.any():
             # the preferred side, where it leads outside: taken if decided this frame, or if no
             # exit can be more than the hysteresis nearer (every exit is at least as far as the
@@ -167,7 +175,7 @@ class UnionExit:
                 near_enough |= decided
             take = res.found & near_enough
             out.take(np.flatnonzero(take), res.subset(take))
-            todo = np.flatnonzero(~take)
+            todo = np.setdiff1d(todo, np.flatnonzero(take))
         if todo.size == 0:
             return out
         sub = [(bi, cc[todo], q[todo], n[todo], d[todo]) for bi, cc, q, n, d in per_body]
@@ -330,7 +338,7 @@ class UnionExit:
             scale = np.minimum(1.0, room / np.maximum(length, 1e-300))
             y[active] = ya + step * scale[:, None]
             ok[active[~fine]] = False
-            # converged: both surfaces left behind and the step down to a thousandth of the way
+            # converged: both surfaces left behind and the step down to CREASE_TOLERANCE of the way
             done = (s1 >= margin) & (s2 >= margin) & (length < CREASE_TOLERANCE * reach[active])
             active = active[fine & ~done]
         blocked = self.inside_any(y.astype(np.float32).astype(np.float64))
