@@ -181,7 +181,7 @@ class UnionExit:
         sub = [(bi, cc[todo], q[todo], n[todo], d[todo]) for bi, cc, q, n, d in per_body]
         sub = [t for t in sub if t[1].any()]
         sp = None if prefer is None else tuple(a[todo] for a in prefer)
-        res = self._choose_all(idx[todo], p[todo], sub, margin, hyst[todo], sp)
+        res = self._choose_all(idx[todo], p[todo], sub, margin, hyst[todo], sp, loose)
         out.take(todo, res)
         left = np.flatnonzero(~out.found)
         if left.size and loose and has.any():
@@ -198,8 +198,9 @@ class UnionExit:
             out.found[lo] = True
         return out
 
-    def _choose_all(self, idx, p, per_body, margin, hyst, prefer):
-        """The full choice (see the module docstring) for vertices without a decided exit."""
+    def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose):
+        """The full choice (see the module docstring) for vertices without a decided exit
+        (``loose``: the coherence rounds try the neighbours' wedges only, no crease from there)."""
         m = len(p)
         rows, ys, ns = [], [], []
         for _, contains, q, n, _ in per_body:
@@ -245,14 +246,15 @@ class UnionExit:
                 best = nb[np.arange(m), np.argmax(dots, axis=1)]
                 give = np.flatnonzero((best < m) & res.found[np.minimum(best, m - 1)])
                 b = best[give]
-                extra = self._more(p, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst)
+                extra = self._more(p, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst,
+                                   creases=not loose)
                 if not extra:
                     break
                 cand += extra
                 res = self._pick(p, cand, mean, hyst)
         return res
 
-    def _more(self, p, rows, exits, margin, deep, current, hyst):
+    def _more(self, p, rows, exits, margin, deep, current, hyst, creases=True):
         """Candidates from other exits (points, g1, g2 per row): ``p[rows]`` moved into their
         wedges, checked; where one lands inside a body, also the crease from there between that
         body and the deepest one holding the vertex (``deep``). Only exits that could change the
@@ -272,7 +274,7 @@ class UnionExit:
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64))
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
-        if go.size:
+        if go.size and creases:
             out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], margin))
         return out
 
