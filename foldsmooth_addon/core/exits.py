@@ -200,7 +200,7 @@ class UnionExit:
 
     def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose):
         """The full choice (see the module docstring) for vertices without a decided exit
-        (``loose``: the coherence rounds take the neighbours' wedges unchecked, no crease from there)."""
+        (``loose``: the coherence rounds try the neighbours' wedges only, no crease from there)."""
         m = len(p)
         rows, ys, ns = [], [], []
         for _, contains, q, n, _ in per_body:
@@ -247,14 +247,14 @@ class UnionExit:
                 give = np.flatnonzero((best < m) & res.found[np.minimum(best, m - 1)])
                 b = best[give]
                 extra = self._more(p, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst,
-                                   check=not loose)
+                                   creases=not loose)
                 if not extra:
                     break
                 cand += extra
                 res = self._pick(p, cand, mean, hyst)
         return res
 
-    def _more(self, p, rows, exits, margin, deep, current, hyst, check=True):
+    def _more(self, p, rows, exits, margin, deep, current, hyst, creases=True):
         """Candidates from other exits (points, g1, g2 per row): ``p[rows]`` moved into their
         wedges, checked; where one lands inside a body, also the crease from there between that
         body and the deepest one holding the vertex (``deep``). Only exits that could change the
@@ -271,12 +271,10 @@ class UnionExit:
             if keep.size == 0:
                 return []
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
-        if not check:
-            return [(rows, y, n, np.ones(len(rows), dtype=bool), g1, g2)]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64))
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
-        if go.size:
+        if go.size and creases:
             out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], margin))
         return out
 
