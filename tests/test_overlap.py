@@ -135,7 +135,6 @@ def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     last = results[-1].positions.astype(np.float64)
     e = np.asarray(topo.edges)
     a, b = last[e[:, 0]], last[e[:, 1]]
-    length = np.linalg.norm(b - a, axis=1)
     moved = results[-1].w_c >= 1.0  # the vertices the collision stage moved
     at_moved = moved[e[:, 0]] | moved[e[:, 1]]
     crossing = crossing_moved = 0
