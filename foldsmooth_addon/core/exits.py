@@ -1,0 +1,441 @@
+"""Where cloth vertices inside the union of several bodies leave it (numpy only).
+
+Used by :class:`.collision.CollisionResolver`. An exit is a point outside every body (checked
+exactly) with its *wedge*: the normals g1, g2 of the one or two surfaces it lies on (equal for
+one surface; two at a crease). :func:`wedge` moves a point to the nearest point outside those
+tangent planes, without a query: how a vertex keeps its exit while it moves a little.
+
+:meth:`UnionExit.choose`, for a batch of vertices inside the union:
+
+1. A vertex with a preferred exit (chosen earlier this frame, or last frame's) is moved into its
+   wedge; where that lands inside a body, the crease search below starts from there. The result
+   is taken, without looking for other exits, when it lies outside every body and either the
+   exit was chosen this frame or it is no farther than the depth of the deepest body holding
+   the vertex (no exit can be nearer than that) plus the hysteresis. During the iterations
+   (``loose``) an exit chosen this frame is taken unchecked.
+2. The others get candidates: the *projections* ``q_b + margin n_b`` onto each body b that holds
+   the vertex; the *creases*: where a projection onto b lands inside another body c, the nearest
+   point to the vertex on the curve where the two surfaces meet, by at most ``CREASE_STEPS``
+   steps of sequential quadratic programming (each step: the nearest point to the vertex on the
+   two tangent planes, moved to ``4 margin`` outside both; exact on planes, quadratic near the
+   crease on curved bodies); the wedge of the preferred exit; in ``COHERENCE_ROUNDS`` rounds,
+   the wedge of a trapped neighbour's chosen exit. Each candidate costs its distance from the
+   vertex plus ``hysteresis × (1 - n · m) / 2``, where ``m`` is the unit sum of the preferred
+   direction (twice), the direction of the vertex's connected trapped patch (twice: the unit
+   sum of its chosen directions) and the directions its trapped neighbours chose: the chosen
+   exit is never more than the hysteresis farther than the nearest candidate, and a patch goes
+   out together instead of in a sawtooth.
+3. Vertices without any valid candidate take the nearest exit along the 26 directions of a
+   3 × 3 × 3 block (``ray_exit``); the few left after that keep their point (the caller's final
+   pass finishes them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .triangles import _dot, _norm, _unit
+
+#: Steps (at most) of the crease search (more changed no figure on the sleeve), and the sine of
+#: the angle the two surfaces must meet at (else the step is too long to trust).
+CREASE_STEPS = 5
+CREASE_MIN_SIN = 0.1
+#: The search stops once both surfaces are behind and a step is shorter than this fraction of
+#: the way from the vertex.
+CREASE_TOLERANCE = 1e-2
+#: Rounds of choice with the patch's and the neighbours' directions after the first (a sheet with
+#: random sides settles on one in about 6; rounds stop early when no candidate is left to try).
+COHERENCE_ROUNDS = 8
+#: Exits whose directions are within about 25° are on the same side (another one's plane need
+#: not be tried).
+SAME_SIDE_COS = 0.9
+#: Directions and steps of the ray search (``ray_exit``): the 26 directions of a 3 × 3 × 3
+#: block, at most 27° from any direction.
+RAY_EXIT_DIRECTIONS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                                if (i, j, k) != (0, 0, 0)], dtype=np.float64)
+RAY_EXIT_DIRECTIONS /= np.linalg.norm(RAY_EXIT_DIRECTIONS, axis=1, keepdims=True)
+RAY_EXIT_STEPS = 24
+
+
+class UnionExit:
+    """Exact inside tests of free points against a list of bodies, and the choice of exits.
+
+    ``grow``: per body, how far outside its box a point can count as inside (open bodies);
+    ``close``: points closer than this to a surface count as inside (their side is rounding);
+    ``stats``: an object whose ``queries`` counts the points sent to a body query; ``nbrs``:
+    the cloth's padded neighbour table (``Topology.padded_nbrs``)."""
+
+    def __init__(self, bodies, grow, open_depth, close, stats, nbrs):
+        self.bodies = bodies
+        self.grow = grow
+        self.open_depth = open_depth
+        self.close = close
+        self.stats = stats
+        self.nbrs = nbrs
+        self._loc = np.full(nbrs.shape[0] + 1, -1, dtype=np.int64)
+
+    # -- inside tests of free points ------------------------------------------------------------
+
+    def inside_points(self, pts):
+        """Exact inside answers: {body index: (rows, q, n, depth)} of the inside rows."""
+        found = {}
+        for bi, (body, grow) in enumerate(zip(self.bodies, self.grow)):
+            inb = np.flatnonzero(body.in_box(pts, grow))
+            if inb.size == 0:
+                continue
+            cls = body.classify(pts[inb], open_depth=self.open_depth)
+            self.stats.queries += cls.queried
+            k = np.flatnonzero(cls.inside)
+            if k.size:
+                found[bi] = (inb[k], cls.nearest[k], cls.normal[k], cls.depth[k])
+        return found
+
+    def inside_any(self, pts, need_depth=False):
+        """Exact: inside any body or closer than ``close`` to one, and the largest depth among them
+        when ``need_depth``."""
+        inside = np.zeros(len(pts), dtype=bool)
+        depth = np.zeros(len(pts))
+        for body, grow in zip(self.bodies, self.grow):
+            inb = np.flatnonzero(body.in_box(pts, grow))
+            if inb.size:
+                cls = body.classify(pts[inb], open_depth=self.open_depth, need_nearest=need_depth)
+                self.stats.queries += cls.queried
+                inside[inb[cls.inside | (cls.dist < self.close)]] = True
+                depth[inb] = np.maximum(depth[inb], cls.depth)
+        return (inside, depth) if need_depth else inside
+
+    def holders(self, pts):
+        """Exact: (blocked: inside a body or closer than ``close`` to one, the first body that holds
+        each point, -1: none)."""
+        blocked = np.zeros(len(pts), dtype=bool)
+        holder = np.full(len(pts), -1, dtype=np.int64)
+        for bi, (body, grow) in enumerate(zip(self.bodies, self.grow)):
+            inb = np.flatnonzero(body.in_box(pts, grow))
+            if inb.size:
+                cls = body.classify(pts[inb], open_depth=self.open_depth, need_nearest=False)
+                self.stats.queries += cls.queried
+                blocked[inb[cls.inside | (cls.dist < self.close)]] = True
+                new = inb[cls.inside & (holder[inb] < 0)]
+                holder[new] = bi
+        return blocked, holder
+
+    def signed(self, bi, pts):
+        """Signed distance to body ``bi`` (positive outside) and its gradient (the outward push
+        direction) at points near it."""
+        body = self.bodies[bi]
+        cls = body.classify(pts, open_depth=self.open_depth)
+        self.stats.queries += cls.queried
+        sd = np.where(cls.inside, -cls.depth, cls.dist)
+        g = cls.normal.copy()
+        miss = np.flatnonzero(cls.face < 0)  # far outside: no nearest point yet
+        if miss.size:
+            _, q, d, _ = body.nearest(pts[miss])
+            self.stats.queries += miss.size
+            sd[miss] = d
+            g[miss] = _unit(pts[miss] - q)
+        return sd, g
+
+    # -- exits ----------------------------------------------------------------------------------
+
+    def choose(self, idx, p, per_body, margin, hysteresis, prefer=None, decided=None, loose=False):
+        """Exits of the cloth vertices ``idx`` at ``p`` (M, 3) float64, inside the union:
+        an :class:`Exit` (targets, directions, the two surface normals there, found).
+
+        ``per_body``: [(body index, contains (M,) bool, q, n, depth)] for the bodies holding them;
+        ``prefer``: None or (has (M,) bool, exit points (M, 3), normals g1, g2 (M, 3) of the
+        surfaces there: the side kept); ``decided`` (M,) bool: rows whose preferred exit was chosen
+        this frame, taken as it is when its wedge (``wedge``) gives a point outside every body;
+        ``hysteresis``: a length, or one per vertex. ``loose`` (during the iterations): a vertex
+        without a valid candidate that has a preferred exit goes onto its wedge unchecked,
+        instead of searching along rays.
+        """
+        m = len(p)
+        hyst = np.broadcast_to(np.asarray(hysteresis, dtype=np.float64), (m,))
+        has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
+        out = Exit.empty(p)
+        todo = np.arange(m)
+        if loose and decided is not None and (decided & has).any():
+            # during the iterations, this frame's exit is kept unchecked (the final pass checks)
+            di = np.flatnonzero(decided & has)
+            g1, g2 = prefer[2][di], prefer[3][di]
+            out.put((di, wedge(p[di], prefer[1][di], g1, g2, margin), _unit(g1 + g2), None, g1, g2), None)
+            has = has & ~decided
+            todo = np.flatnonzero(~(decided & prefer[0]))
+        if has.any():
+            # the preferred side, where it leads outside: taken if decided this frame, or if no
+            # exit can be more than the hysteresis nearer (every exit is at least as far as the
+            # deepest body holding the vertex is deep)
+            depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
+            deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
+            hi = np.flatnonzero(has)
+            cand = self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
+            res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
+            near_enough = _norm(res.target - p) <= depth.max(axis=0) + hyst
+            if decided is not None:
+                near_enough |= decided
+            take = res.found & near_enough
+            out.take(np.flatnonzero(take), res.subset(take))
+            todo = np.setdiff1d(todo, np.flatnonzero(take))
+        if todo.size == 0:
+            return out
+        sub = [(bi, cc[todo], q[todo], n[todo], d[todo]) for bi, cc, q, n, d in per_body]
+        sub = [t for t in sub if t[1].any()]
+        sp = None if prefer is None else tuple(a[todo] for a in prefer)
+        res = self._choose_all(idx[todo], p[todo], sub, margin, hyst[todo], sp, loose)
+        out.take(todo, res)
+        left = np.flatnonzero(~out.found)
+        if left.size and loose and has.any():
+            lp = left[has[left]]
+            out.target[lp] = wedge(p[lp], prefer[1][lp], prefer[2][lp], prefer[3][lp], margin)
+            out.g1[lp], out.g2[lp] = prefer[2][lp], prefer[3][lp]
+            out.normal[lp] = _unit(prefer[2][lp] + prefer[3][lp])
+            left = left[~has[left]]
+        if left.size:
+            ty, tn = self.ray_exit(p[left], margin)
+            ok = _norm(tn) > 0
+            lo = left[ok]
+            out.target[lo], out.normal[lo], out.g1[lo], out.g2[lo] = ty[ok], tn[ok], tn[ok], tn[ok]
+            out.found[lo] = True
+        return out
+
+    def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose):
+        """The full choice (see the module docstring) for vertices without a decided exit
+        (``loose``: the coherence rounds try the neighbours' wedges only, no crease from there)."""
+        m = len(p)
+        rows, ys, ns = [], [], []
+        for _, contains, q, n, _ in per_body:
+            ci = np.flatnonzero(contains)
+            rows.append(ci)
+            ys.append(q[ci] + margin * n[ci])
+            ns.append(n[ci])
+        r0 = np.concatenate(rows)
+        y0 = np.concatenate(ys)
+        n0 = np.concatenate(ns)
+        src = np.concatenate([np.full(len(ci), bi) for (bi, *_), ci in zip(per_body, rows)])
+        depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
+        deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
+        if len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
+            cand = [(r0, y0, n0, np.ones(len(r0), dtype=bool), n0, n0)]
+        else:
+            blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64))
+            cand = [(r0, y0, n0, ~blocked, n0, n0)]
+            # creases: a projection onto b inside another body c
+            go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
+            if go.size:
+                cand.append(self._creases(p[r0[go]], r0[go], y0[go], src[go], holder[go], margin))
+        has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
+        pref_n = np.zeros((m, 3))
+        pref_n[has] = 2.0 * _unit(prefer[2][has] + prefer[3][has])
+        res = self._pick(p, cand, pref_n, hyst)
+        if has.any():
+            hi = np.flatnonzero(has)
+            cand += self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst)
+            res = self._pick(p, cand, pref_n, hyst)
+        if m > 1 and hyst.any():
+            nb = self._batch_nbrs(idx)
+            patch = _patches(nb, m)
+            for _ in range(COHERENCE_ROUNDS):
+                ext = np.concatenate([np.where(res.found[:, None], res.normal, 0.0), np.zeros((1, 3))])
+                # the direction of the whole trapped patch, and of the neighbours
+                consensus = np.zeros((m, 3))
+                np.add.at(consensus, patch, ext[:m])
+                mean = pref_n + 2.0 * _unit(consensus[patch]) + ext[nb].sum(axis=1)
+                # the neighbour whose direction is nearest the mean offers its exit
+                dots = np.einsum("mkj,mj->mk", ext[nb], mean)
+                dots[nb == m] = -np.inf
+                best = nb[np.arange(m), np.argmax(dots, axis=1)]
+                give = np.flatnonzero((best < m) & res.found[np.minimum(best, m - 1)])
+                b = best[give]
+                extra = self._more(p, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst,
+                                   creases=not loose)
+                if not extra:
+                    break
+                cand += extra
+                res = self._pick(p, cand, mean, hyst)
+        return res
+
+    def _more(self, p, rows, exits, margin, deep, current, hyst, creases=True):
+        """Candidates from other exits (points, g1, g2 per row): ``p[rows]`` moved into their
+        wedges, checked; where one lands inside a body, also the crease from there between that
+        body and the deepest one holding the vertex (``deep``). Only exits that could change the
+        ``current`` choice (None: no choice yet) are tried: for a vertex without an exit, or on
+        another side than its exit and less than the hysteresis farther."""
+        q, g1, g2 = exits
+        y = wedge(p[rows], q, g1, g2, margin)
+        n = _unit(g1 + g2)
+        if current is not None:
+            r = rows
+            useful = ~current.found[r] | ((_dot(n, current.normal[r]) < SAME_SIDE_COS)
+                                          & (_norm(y - p[r]) < _norm(current.target[r] - p[r]) + hyst[r]))
+            keep = np.flatnonzero(useful)
+            if keep.size == 0:
+                return []
+            rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
+        blocked, holder = self.holders(y.astype(np.float32).astype(np.float64))
+        out = [(rows, y, n, ~blocked, g1, g2)]
+        go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
+        if go.size and creases:
+            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], margin))
+        return out
+
+    @staticmethod
+    def _pick(p, cand, mean, hysteresis):
+        """Per row, the valid candidate of least cost (distance + hysteresis × disagreement with
+        the unit of ``mean``)."""
+        m = len(p)
+        r, y, n, ok, g1, g2 = (np.concatenate([c[k] for c in cand]) for k in range(6))
+        mu = _unit(mean)
+        cost = _norm(y - p[r]) + hysteresis[r] * 0.5 * (1.0 - _dot(n, mu[r]))
+        cost[~ok] = np.inf
+        best = np.full(m, np.inf)
+        np.minimum.at(best, r, cost)
+        win = np.flatnonzero(np.isfinite(cost) & (cost == best[r]))
+        out = Exit.empty(p)
+        out.put((r[win], y[win], n[win], None, g1[win], g2[win]), None)
+        return out
+
+    def _batch_nbrs(self, idx):
+        """Neighbour rows of a batch in batch indices (sentinel ``len(idx)``: none in the batch)."""
+        m = idx.size
+        loc = self._loc
+        loc[idx] = np.arange(m)
+        nb = loc[self.nbrs[idx]]
+        loc[idx] = -1
+        return np.where(nb >= 0, nb, m)
+
+    def _creases(self, p, rows, y, b, c, margin):
+        """The nearest points to ``p`` where the surfaces of bodies ``b`` and ``c`` meet, from
+        starts ``y``: a candidate entry (rows, points, directions, valid, the two normals)."""
+        y = y.copy()
+        lo, hi = np.minimum(b, c), np.maximum(b, c)  # one query per body and step
+        ok = np.array([self.bodies[i].closed for i in lo]) & np.array([self.bodies[i].closed for i in hi])
+        g1, g2 = np.zeros_like(y), np.zeros_like(y)
+        reach = _norm(y - p) + margin
+        active = np.flatnonzero(ok)
+        for _ in range(CREASE_STEPS):
+            if active.size == 0:
+                break
+            s1, s2 = np.zeros(active.size), np.zeros(active.size)
+            ya = y[active]
+            for bi in np.union1d(lo[active], hi[active]):
+                a1 = np.flatnonzero(lo[active] == bi)
+                a2 = np.flatnonzero(hi[active] == bi)
+                both = np.concatenate([a1, a2])
+                sd, g = self.signed(int(bi), ya[both])
+                s1[a1], g1[active[a1]] = sd[:a1.size], g[:a1.size]
+                s2[a2], g2[active[a2]] = sd[a1.size:], g[a1.size:]
+            ga, gb = g1[active], g2[active]
+            k = _dot(ga, gb)
+            det = 1.0 - k * k
+            fine = det > CREASE_MIN_SIN ** 2
+            det = np.where(fine, det, 1.0)
+            v = p[active] - ya
+            r1 = _dot(ga, v) + s1 - 4.0 * margin
+            r2 = _dot(gb, v) + s2 - 4.0 * margin
+            l1, l2 = (r1 - k * r2) / det, (r2 - k * r1) / det
+            step = v - l1[:, None] * ga - l2[:, None] * gb
+            length = _norm(step)
+            # a step far off is cut short: to twice the way so far plus how deep it still is
+            room = 2.0 * (reach[active] + np.maximum(-np.minimum(s1, s2), 0.0))
+            scale = np.minimum(1.0, room / np.maximum(length, 1e-300))
+            y[active] = ya + step * scale[:, None]
+            ok[active[~fine]] = False
+            # converged: both surfaces left behind and the step down to CREASE_TOLERANCE of the way
+            done = (s1 >= margin) & (s2 >= margin) & (length < CREASE_TOLERANCE * reach[active])
+            active = active[fine & ~done]
+        blocked = self.inside_any(y.astype(np.float32).astype(np.float64))
+        return rows, y, _unit(g1 + g2), ok & ~blocked, g1, g2
+
+    def ray_exit(self, p, margin):
+        """The nearest exit from the union along ``RAY_EXIT_DIRECTIONS`` from each point: (exit
+        points, ray directions; 0 where none was found). Each ray steps by the largest depth among
+        the bodies holding its point (a ball that large lies inside the union, so no exit is
+        skipped) plus ``margin``; rays still inside after ``RAY_EXIT_STEPS`` steps do not count."""
+        dirs = RAY_EXIT_DIRECTIONS
+        m, k = len(p), len(dirs)
+        y = np.repeat(p, k, axis=0)
+        d = np.tile(dirs, (m, 1))
+        travelled = np.zeros(m * k)
+        active = np.arange(m * k)
+        for _ in range(RAY_EXIT_STEPS):
+            ins, depth = self.inside_any(y[active], need_depth=True)
+            active = active[ins]
+            if active.size == 0:
+                break
+            step = np.maximum(depth[ins], 0.0) + margin
+            y[active] += d[active] * step[:, None]
+            travelled[active] += step
+        travelled[active] = np.inf
+        best = np.argmin(travelled.reshape(m, k), axis=1)
+        rows = np.arange(m) * k + best
+        found = np.isfinite(travelled[rows])
+        return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
+
+
+def _patches(nb, m):
+    """Connected patches of a batch (``nb``: its neighbour rows, sentinel ``m``): a label per row
+    (min-label propagation with pointer jumping)."""
+    rows = np.repeat(np.arange(m), nb.shape[1])
+    cols = nb.ravel()
+    keep = cols < m
+    u, w = rows[keep], cols[keep]
+    label = np.arange(m)
+    while True:
+        new = label.copy()
+        np.minimum.at(new, u, label[w])
+        new = new[new]
+        if np.array_equal(new, label):
+            return label
+        label = new
+
+
+class Exit:
+    """Chosen exits of a batch: targets, outward directions, the normals g1, g2 of the one or
+    two surfaces there (equal for a single surface), and whether each was found."""
+
+    def __init__(self, target, normal, g1, g2, found):
+        self.target, self.normal, self.g1, self.g2, self.found = target, normal, g1, g2, found
+
+    @classmethod
+    def empty(cls, p):
+        m = len(p)
+        return cls(p.copy(), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m, dtype=bool))
+
+    def put(self, cand, ok):
+        """Take the rows of a candidate entry (all, or where ``ok``)."""
+        r, y, n, _, g1, g2 = cand
+        if ok is not None:
+            r, y, n, g1, g2 = r[ok], y[ok], n[ok], g1[ok], g2[ok]
+        self.target[r], self.normal[r], self.g1[r], self.g2[r] = y, n, g1, g2
+        self.found[r] = True
+
+    def subset(self, rows):
+        """The exits of some rows (indices or a mask), as a batch."""
+        return Exit(self.target[rows], self.normal[rows], self.g1[rows], self.g2[rows], self.found[rows])
+
+    def take(self, rows, other):
+        """Take another batch's exits for ``rows``."""
+        self.target[rows], self.normal[rows] = other.target, other.normal
+        self.g1[rows], self.g2[rows], self.found[rows] = other.g1, other.g2, other.found
+
+
+def wedge(p, y, g1, g2, margin):
+    """The nearest points to ``p`` on the outside of the two planes through ``y`` with normals g1,
+    g2 (``margin`` beyond them): the union's outside near an exit at ``y``, without a query."""
+    p = np.asarray(p, dtype=np.float64)
+    d1 = _dot(p - y, g1) - margin
+    d2 = _dot(p - y, g2) - margin
+    x1 = p - np.minimum(d1, 0.0)[:, None] * g1  # onto plane 1 where behind it
+    x2 = p - np.minimum(d2, 0.0)[:, None] * g2
+    ok1 = _dot(x1 - y, g2) - margin >= -1e-12
+    ok2 = _dot(x2 - y, g1) - margin >= -1e-12
+    # both planes: the nearest point on their line of intersection
+    k = _dot(g1, g2)
+    det = np.maximum(1.0 - k * k, 1e-12)
+    l1, l2 = (d1 - k * d2) / det, (d2 - k * d1) / det
+    x12 = p - l1[:, None] * g1 - l2[:, None] * g2
+    out = np.where(ok1[:, None], x1, x12)
+    better = ok2 & (~ok1 | (_norm(x2 - p) < _norm(x1 - p)))
+    out = np.where(better[:, None], x2, out)
+    same = k > 1.0 - 1e-9  # one plane
+    return np.where(same[:, None], x1, out)
