@@ -35,10 +35,10 @@ bpy = pytest.importorskip("bpy")
 #: smoothing moves these vertices by up to about 2 edges before any push (measured up to 3.4).
 EXTRA_EDGES = {"smooth-big-folds": 4.0}
 #: Cloth edges through the drape's box after smooth-big-folds with the default thickness: the
-#: target is 0; measured 2 or 3, none of them at a vertex the collision stage moved (the
-#: smoothing's own cuts, where nothing was inside; about 24 before the crease exits, 92 without
-#: lifting).
-MAX_CUTTING_EDGES = 5
+#: target is 0; measured 1, not at a vertex the collision stage moved (the smoothing's own cut,
+#: where nothing was inside; 2 or 3 before the lift's clearance followed the cut's depth, about
+#: 24 before the crease exits, 92 without lifting).
+MAX_CUTTING_EDGES = 2
 
 
 def _inside_union(scene, f, p):

@@ -97,6 +97,11 @@ CUT_DEPTH_SAMPLES = 9
 CUT_ROUNDS = 8
 #: Only cuts at most this deep (× the edge's length) are lifted: an edge across a body's corner.
 CUT_LIFT_DEPTH = 0.5
+#: A cut this deep (× the thickness) is lifted clear by the whole thickness, a shallower one by
+#: its share: the lift shrinks to nothing with its cut, so an edge grazing a corner from frame to
+#: frame does not pop by the thickness (measured on a sheet settling on a cube: jitter ×1.08 →
+#: ×0.98 for smooth-all, and fewer cuts, a full lift of a graze making new ones beside it).
+CUT_CLEARANCE_DEPTH = 2.0
 #: Final-pass rounds of the exit (each re-tested exactly) before the marching fallback.
 FINAL_ROUNDS = 2
 #: How much farther than the nearest exit a vertex may leave the union to keep the side it left
@@ -336,13 +341,16 @@ class CollisionResolver:
     def _lift_cutting_edges(self, out):
         """Cloth edges through a body (over a sharp body edge: a segment across the corner, both
         ends outside) are lifted: both ends move out along the push direction of the deepest
-        inside point found on the edge, by its depth + the thickness, so the segment clears the
+        inside point found on the edge, by its depth + a clearance, the thickness × depth /
+        (``CUT_CLEARANCE_DEPTH`` × thickness) up to the thickness, so the segment clears the
         surface there; ``CUT_ROUNDS`` rounds (each traces again only the edges at vertices the
         round before lifted), no vertex lifted further in all than the thickness +
         ``CUT_LIFT_DEPTH`` × the edge's length. Cuts deeper than that (an edge through a body,
         e.g. cloth trapped between two; lengths count at most twice the median edge) are left:
         they are counted, not lifted. Returns (the lifted vertices, the edges still cutting)."""
-        clearance = max(self.settings.thickness, self.settings.final_margin, self._margin)
+        margin = max(self.settings.final_margin, self._margin)
+        clearance = max(self.settings.thickness, margin)
+        full_at = max(CUT_CLEARANCE_DEPTH * self.settings.thickness, 1e-12)
         total = np.zeros(self.topo.n_verts)  # how far each vertex has been lifted
         e = self.topo.edges
         typical = float(np.median(_norm(out[e[:, 1]] - out[e[:, 0]]))) if len(e) else 0.0
@@ -361,10 +369,11 @@ class CollisionResolver:
             corner = depth <= CUT_LIFT_DEPTH * length  # deeper: an edge through a body, not across its corner
             cut, n, depth, length = cut[corner], n[corner], depth[corner], length[corner]
             # only where both lifted ends land outside every body, within each vertex's allowance
-            lift = (depth + clearance)[:, None] * n
+            clear = np.maximum(clearance * np.minimum(1.0, depth / full_at), margin)
+            lift = (depth + clear)[:, None] * n
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
             cap = clearance + CUT_LIFT_DEPTH * length
-            ok = (total[e[cut, 0]] + depth + clearance <= cap) & (total[e[cut, 1]] + depth + clearance <= cap)
+            ok = (total[e[cut, 0]] + depth + clear <= cap) & (total[e[cut, 1]] + depth + clear <= cap)
             ok &= ~self._exits.inside_any(ends[0].astype(np.float64)) & ~self._exits.inside_any(ends[1].astype(np.float64))
             if not ok.any():
                 break
@@ -373,7 +382,7 @@ class CollisionResolver:
             order = np.argsort(np.concatenate([depth[ok], depth[ok]]))  # a vertex of several cut edges: the largest lift
             out[v[order]] = y[order]
             this_round = np.zeros_like(total)
-            np.maximum.at(this_round, v, np.concatenate([depth[ok], depth[ok]]) + clearance)
+            np.maximum.at(this_round, v, np.concatenate([depth[ok] + clear[ok]] * 2))
             total += this_round
             self.final_pushed[v] = True
             mark = this_round > 0
