@@ -25,9 +25,11 @@ def active_source(context):
 
 
 class OnStack:
-    """An operator on the active object's stack (``need_layer``: and its active layer)."""
+    """An operator on the active object's stack (``need_layer``: and its active layer;
+    ``need_output``: and its output object)."""
 
     need_layer = False
+    need_output = False
 
     @classmethod
     def poll(cls, context):
@@ -37,6 +39,9 @@ class OnStack:
             return False
         if cls.need_layer and not source.foldsmooth.layers:
             cls.poll_message_set("The stack has no layers yet")
+            return False
+        if cls.need_output and source.foldsmooth.output is None:
+            cls.poll_message_set("The stack has no output object")
             return False
         return True
 
@@ -346,6 +351,7 @@ class FOLDSMOOTH_OT_paint_mask(OnStack, bpy.types.Operator):
     bl_idname = "foldsmooth.paint_mask"
     bl_label = "Paint Mask"
     bl_options = {"REGISTER", "UNDO"}
+    need_output = True
     need_layer = True
 
     @classmethod
@@ -353,9 +359,6 @@ class FOLDSMOOTH_OT_paint_mask(OnStack, bpy.types.Operator):
         if not super().poll(context):
             return False
         source = active_source(context)
-        if source.foldsmooth.output is None:
-            cls.poll_message_set("The stack has no output object")
-            return False
         if _active_layer(source).mask_on_source:
             cls.poll_message_set("The mask is read from the source: painting there would reset its cloth cache")
             return False
@@ -408,18 +411,10 @@ class FOLDSMOOTH_OT_freeze(OnStack, bpy.types.Operator):
     bl_idname = "foldsmooth.freeze"
     bl_label = "Freeze Result"
     bl_options = {"REGISTER", "UNDO"}
+    need_output = True
 
     target: EnumProperty(items=(("OBJECT", "New Object", "A new object with this frame's result"),
                                 ("SHAPE_KEY", "Shape Key", "A shape key on the output holding this frame's result")))
-
-    @classmethod
-    def poll(cls, context):
-        if not super().poll(context):
-            return False
-        if active_source(context).foldsmooth.output is None:
-            cls.poll_message_set("The stack has no output object")
-            return False
-        return True
 
     def execute(self, context):
         source = active_source(context)
@@ -452,15 +447,13 @@ class FOLDSMOOTH_OT_move_modifiers(OnStack, bpy.types.Operator):
     bl_idname = "foldsmooth.move_modifiers"
     bl_label = "Move Modifiers to Output"
     bl_options = {"REGISTER", "UNDO"}
+    need_output = True
 
     @classmethod
     def poll(cls, context):
         if not super().poll(context):
             return False
         source = active_source(context)
-        if source.foldsmooth.output is None:
-            cls.poll_message_set("The stack has no output object")
-            return False
         if not evaluate.modifiers_after_cloth(source):
             cls.poll_message_set("No enabled modifier after the cloth")
             return False

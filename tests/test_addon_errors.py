@@ -243,3 +243,12 @@ def test_a_source_disabled_in_viewports(stack):
     body.hide_viewport = True
     bpy.context.scene.frame_set(13)
     assert stack.foldsmooth.last_error == "" and body.evaluated_get(bpy.context.evaluated_depsgraph_get()).is_evaluated
+
+
+def test_operators_on_the_output_say_when_it_is_gone(stack):
+    bpy.data.objects.remove(stack.foldsmooth.output)
+    bpy.context.view_layer.objects.active = stack
+    for op in (bpy.ops.foldsmooth.freeze, bpy.ops.foldsmooth.paint_mask, bpy.ops.foldsmooth.move_modifiers):
+        assert "The stack has no output object" in _poll_message(op)
+    bpy.context.scene.frame_set(11)
+    assert "the output object is missing" in stack.foldsmooth.last_error
