@@ -273,19 +273,31 @@ def main(argv=None):
 # -- cloth in motion: jitter beside the times (issue 12) --------------------------------------------
 
 def motion_rows():
-    """Every preset over the skirt of ``tests/scenes.py`` (Blender's cloth solver, 32 frames in
-    order, as in playback), without and with collision (thickness half an edge): median ms per
-    frame and output jitter over the input's (mean |x(t+1) - 2 x(t) + x(t-1)|), with the presets'
-    stabilisation and with it switched off."""
-    import time
-    from dataclasses import replace
+    """Every preset over the scenes of ``tests/scenes.py`` (Blender's cloth solver, frames in
+    order, as in playback): the swinging skirt, and the sheet settling on a cube (measured from
+    ``scenes.BOX_SETTLE``, after it hit the cube), without and with collision (thickness half an
+    edge): median ms per frame and output jitter over the input's (mean |x(t+1) - 2 x(t) +
+    x(t-1)|), with the presets' stabilisation and with it switched off, and the seed flips."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import scenes
+    for label, scene, first in (("skirt", scenes.skirt(), 0), ("sheet settling on a cube", scenes.box_drape(),
+                                                                   scenes.BOX_SETTLE - 1)):
+        rows = _motion_scene(scenes, scene, first)
+        print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
+              f"frame {first + 1} (tests/scenes.py)")
+        print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised |")
+        print("|---|---|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} |")
+
+
+def _motion_scene(scenes, scene, first):
+    import time
+    from dataclasses import replace
     from foldsmooth_addon.core.collision import CollisionSettings
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
-    scene = scenes.skirt()
     bodies = scene.all_bodies()
-    j_in = scenes.jitter(scene.frames)
+    j_in = scenes.jitter(scene.frames[first:])
     rows = []
     for name in sorted(PRESETS):
         for collision in (False, True):
@@ -296,13 +308,11 @@ def motion_rows():
             res = scenes.play(scene, layer, bodies if collision else None)
             ms = (time.perf_counter() - t0) * 1e3 / len(scene.frames)
             off = scenes.play(scene, scenes.unstabilised(layer), bodies if collision else None)
-            rows.append((name, "on" if collision else "off", ms, scenes.jitter([r.positions for r in res]) / j_in,
-                         scenes.jitter([r.positions for r in off]) / j_in, scenes.seed_flips(res), scenes.seed_flips(off)))
-    print(f"\ncloth in motion: skirt {scene.topo.n_verts} vertices, {len(scene.frames)} frames (tests/scenes.py)")
-    print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised |")
-    print("|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} |")
+            rows.append((name, "on" if collision else "off", ms,
+                         scenes.jitter([r.positions for r in res][first:]) / j_in,
+                         scenes.jitter([r.positions for r in off][first:]) / j_in,
+                         scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:])))
+    return rows
 
 
 if __name__ == "__main__":
