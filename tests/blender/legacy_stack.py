@@ -1,6 +1,6 @@
 """Run by Debian's real ``blender -b`` (3.4): the legacy add-on installed from its zip, on a
-simulated cloth, frames stepped through the handler, weights written to vertex groups.
-Prints LEGACY-STACK-OK."""
+simulated cloth, frames stepped through the handler, weights written to vertex groups, and a
+Subdivision Surface after the cloth moved to the output. Prints LEGACY-STACK-OK."""
 
 import sys
 
@@ -37,4 +37,12 @@ dg = bpy.context.evaluated_depsgraph_get()
 src = np.empty_like(co)
 cloth.evaluated_get(dg).data.vertices.foreach_get("co", src)
 assert np.abs(co - src).max() > 1e-3  # the output is the smoothed cloth, not a copy
+# Cloth then Subdivision Surface: the stack says so, and Move Modifiers to Output mends it
+subsurf = cloth.modifiers.new("Subdivision", "SUBSURF")
+scene.frame_set(29)
+assert "Move Modifiers to Output" in stack.last_error, stack.last_error
+assert bpy.ops.foldsmooth.move_modifiers() == {"FINISHED"}
+scene.frame_set(30)
+assert stack.last_error == "" and [m.type for m in out.modifiers] == ["SUBSURF"], stack.last_error
+assert not subsurf.show_viewport and not subsurf.show_render
 print("LEGACY-STACK-OK", bpy.app.version_string, len(out.data.vertices), "vertices", len(weights), "in the fold group")
