@@ -85,10 +85,10 @@ def simulation_start(source) -> int | None:
     """The first frame of the source's unbaked cloth cache (None: baked, or no cloth). An unbaked
     simulation exists only once played in order from there (a saved file keeps no memory cache),
     so a bake, or a farm chunk, that starts later plays those frames first."""
-    for mod in source.modifiers:
-        if mod.type == "CLOTH" and mod.show_render and not mod.point_cache.is_baked:
-            return int(mod.point_cache.frame_start)
-    return None
+    cloth = evaluate.cloth_modifier(source)
+    if cloth is None or not cloth.show_render or cloth.point_cache.is_baked:
+        return None
+    return int(cloth.point_cache.frame_start)
 
 
 def _coverage(w_f) -> float:

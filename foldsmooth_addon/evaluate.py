@@ -65,25 +65,30 @@ def check_source(obj) -> str:
     return ""
 
 
+def cloth_modifier(source):
+    """The source's (first) Cloth modifier, or None: its pin group, cache and collision collection."""
+    return next((m for m in source.modifiers if m.type == "CLOTH"), None)
+
+
 def modifiers_after_cloth(source) -> list:
     """The enabled modifiers after the source's Cloth modifier: FoldSmooth reads the cloth after
     every modifier, so these shape what it smooths (and may change the vertex count)."""
-    mods = list(source.modifiers)
-    cloth = next((i for i, m in enumerate(mods) if m.type == "CLOTH"), None)
+    cloth = cloth_modifier(source)
     if cloth is None:
         return []
-    return [m for m in mods[cloth + 1:] if m.show_viewport or m.show_render]
+    mods = list(source.modifiers)
+    return [m for m in mods[mods.index(cloth) + 1:] if m.show_viewport or m.show_render]
 
 
 def unbaked_cache(source) -> str:
     """Why editing the stack re-simulates the cloth ('' when it does not). Blender resets an
     unbaked cloth cache on every edit of its object, of any property (its own modifiers' too),
     and the stack's settings live on the cloth object: with the cache baked, nothing is lost."""
-    for mod in source.modifiers:
-        if mod.type == "CLOTH" and not mod.point_cache.is_baked:
-            return (f"Cloth cache not baked: every edit of '{source.name}' (these settings too) "
-                    "re-simulates it, so bake the cloth first")
-    return ""
+    cloth = cloth_modifier(source)
+    if cloth is None or cloth.point_cache.is_baked:
+        return ""
+    return (f"Cloth cache not baked: every edit of '{source.name}' (these settings too) "
+            "re-simulates it, so bake the cloth first")
 
 
 def _world(p: np.ndarray, matrix) -> np.ndarray:
@@ -162,7 +167,8 @@ def pin_weights(rt, stack, source, n: int):
     with Keep Pins off, or when the source's mesh is not what its cloth simulates."""
     if not stack.keep_pins:
         return None
-    group = next((m.settings.vertex_group_mass for m in source.modifiers if m.type == "CLOTH"), "")
+    cloth = cloth_modifier(source)
+    group = cloth.settings.vertex_group_mass if cloth is not None else ""
     if not group or len(source.data.vertices) != n:
         return None
     key = (source.name, group)

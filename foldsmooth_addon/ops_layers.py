@@ -113,10 +113,10 @@ def create_output(source, depsgraph):
 def default_body(source, scene):
     """What the cloth collides with, as (object, collection, message): the cloth's own collision
     collection, else the scene's one collision object; several or none: nothing, and why."""
-    for mod in source.modifiers:
-        if mod.type == "CLOTH" and mod.collision_settings.collection is not None:
-            coll = mod.collision_settings.collection
-            return None, coll, f"Bodies: '{coll.name}', the cloth's collision collection"
+    cloth = evaluate.cloth_modifier(source)
+    if cloth is not None and cloth.collision_settings.collection is not None:
+        coll = cloth.collision_settings.collection
+        return None, coll, f"Bodies: '{coll.name}', the cloth's collision collection"
     colliders = [o for o in scene.objects if o != source and o.type == "MESH"
                  and any(m.type == "COLLISION" for m in o.modifiers)]
     if len(colliders) == 1:

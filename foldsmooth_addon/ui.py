@@ -4,15 +4,11 @@ collapsible sub-panels, and the last frame's status. ``draw()`` only reads."""
 
 from __future__ import annotations
 
+import textwrap
+
 import bpy
 
 from . import evaluate, runtime
-
-
-def _wrapped(text: str, width: int) -> list:
-    """The text in lines of at most ``width`` characters (labels do not wrap)."""
-    import textwrap
-    return textwrap.wrap(text, width)
 
 
 def _source(context):
@@ -93,7 +89,7 @@ def _stack_panel_draw(self, context):
     hint = evaluate.unbaked_cache(source)
     if hint:
         box = col.box()
-        for i, line in enumerate(_wrapped(hint, 40)):
+        for i, line in enumerate(textwrap.wrap(hint, 40)):  # labels do not wrap
             box.label(text=line, icon="INFO" if i == 0 else "BLANK1")
     col.prop(stack, "output")
     col.prop(stack, "body")

@@ -101,6 +101,15 @@ class RegionSmoother:
             smoother = _whole[topo] = cls(topo, np.arange(topo.n_verts))
         return smoother
 
+    def neighbour_max(self, f: np.ndarray) -> np.ndarray:
+        """Per row, the largest of its own value and its neighbours' in ``f`` (R + 1,): the region's
+        rows, then the padding value read for missing neighbours."""
+        r = self.rows.size
+        best = self.stencil.max(f, f[:r].copy())
+        if self._high.size:
+            best[self._high] = np.maximum(best[self._high], np.maximum.reduceat(f[self._high_lists], self._high_starts))
+        return best
+
     def smooth(self, field: np.ndarray, held: np.ndarray, held_values: np.ndarray, iterations: int,
                lam: float) -> np.ndarray:
         """``iterations`` steps of ``f += lam (mean of neighbours - f)`` on a (C, R) float32 field

@@ -156,7 +156,7 @@ class LayerState:
     seeds: np.ndarray
     w_f: np.ndarray
     edge_length: float  # fixed on the first frame, so derived iteration counts never flicker
-    score: np.ndarray | None = None  # the filtered detection score (``WeightSettings.score_blend``)
+    score: np.ndarray | None = None  # the filtered detection score (``score_blend`` / ``score_rise``)
     collision: CollisionMemory | None = None  # the collision stage's answers, reused on the next frame
 
 
@@ -269,6 +269,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     n = topo.n_verts
     ws = settings.weights
     score = None
+    filtered = ws.score_blend > 0 or ws.score_rise > 0  # the score carries history
     if settings.target == "ALL":
         seeds = np.zeros(n, dtype=bool)
         w_f = np.zeros(n, dtype=np.float32)
@@ -276,7 +277,6 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         stats["weights_ms"] = 0.0
     else:
         floor = ws.leave_ratio if ws.hysteresis else 1.0
-        filtered = ws.score_blend > 0 or ws.score_rise > 0
         if ws.seed_softness > 0:
             floor = min(floor, 1.0 - ws.seed_softness)
         history = state.score if (state is not None and filtered) else None
@@ -329,8 +329,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if resolver is not None:
         memory = resolver.memory()
         w_c = np.maximum(resolver.collision_weight, (resolver.pushed | resolver.final_pushed).astype(np.float32))
-    new_state = LayerState(frame, seeds, w_f, edge_length, collision=memory,
-                           score=score if ws.score_blend > 0 or ws.score_rise > 0 else None)
+    new_state = LayerState(frame, seeds, w_f, edge_length, collision=memory, score=score if filtered else None)
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
 

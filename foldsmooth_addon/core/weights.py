@@ -90,11 +90,7 @@ def dilate(topo: Topology, w: np.ndarray, rings: int, falloff: str = "CONSTANT")
     f[:r] = w[region.rows]
     drop = np.float32(1.0 / (rings + 1) if falloff == "LINEAR" else 0.0)
     for _ in range(rings):
-        best = region.stencil.max(f, f[:r].copy())
-        if region._high.size:
-            best[region._high] = np.maximum(best[region._high],
-                                            np.maximum.reduceat(f[region._high_lists], region._high_starts))
-        np.maximum(f[:r], best - drop, out=f[:r])
+        np.maximum(f[:r], region.neighbour_max(f) - drop, out=f[:r])
     out = w.copy()
     out[region.rows] = f[:r]
     return out
