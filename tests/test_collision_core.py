@@ -443,7 +443,8 @@ def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
         v2, f2 = v, f[:, [0, 2, 1]][::-1][:, [0, 2, 1]]  # the same surface, triangles in another order
         body2 = Body(v2, f2)
     moved = pos + RNG.normal(0, 0.002, pos.shape).astype(np.float32)  # the cloth moved a little too
-    with_memory, carried = _frame(topo, moved, body2, memory)
+    # the answers alone (the offsets carried over are test_offsets_come_down_gradually_in_playback's)
+    with_memory, carried = _frame(topo, moved, body2, dataclasses.replace(memory, offsets=None))
     fresh, alone = _frame(topo, moved, Body(v2, f2))
     assert not (winding_numbers(with_memory, v2, f2) > 0.5).any()
     assert carried.stats.max_depth_after == 0.0
@@ -461,6 +462,56 @@ def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
         assert alone.stats.pushed > first.stats.pushed  # the body really came into the cloth
     else:
         assert carried.stats.carried == 0
+
+
+def test_offsets_come_down_gradually_in_playback():
+    """Frame 1 pushes the sunk cap out by the thickness; on frames 2 and 3 the sphere has dropped
+    away: the offsets come down by ``OFFSET_STEP`` × the thickness a frame (no pop), and a
+    resolver without reuse carries nothing (the frame alone)."""
+    from foldsmooth_addon.core.collision import OFFSET_STEP
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    thickness = 0.02
+    _, first = _frame(topo, pos, Body(v, f))
+    held = np.linalg.norm(first.memory().offsets, axis=1)
+    full = held >= thickness * (1 - 1e-4)
+    assert full.sum() > 50
+    away = Body(v - [0.0, 0.0, 1.0], f)  # far below the sheet: nothing inside
+    fresh, alone = _frame(topo, pos, away)
+    assert alone.stats.pushed == 0 and alone.memory().offsets is None
+    memory = first.memory()
+    for k in (1, 2):
+        out, res = _frame(topo, pos, away, memory)
+        memory = res.memory()
+        left = np.linalg.norm(memory.offsets, axis=1)
+        assert np.allclose(left[full], thickness * (1 - k * OFFSET_STEP), rtol=1e-3)
+        assert (left <= np.maximum(held - k * OFFSET_STEP * thickness, 0) + 1e-6).all()
+        lift = np.einsum("ij,ij->i", out - fresh, first.memory().offsets / np.maximum(held, 1e-12)[:, None])
+        assert np.median(lift[full]) > 0.5 * thickness * (1 - k * OFFSET_STEP)  # the cloth is still up there
+    plain = CollisionResolver(topo, away, CollisionSettings(thickness=thickness, reuse=False), memory=first.memory())
+    out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=8, lam=0.5), on_iteration=plain.on_iteration)
+    assert np.array_equal(plain.final(out), fresh)
+
+
+def test_last_frames_exits_follow_a_moving_body():
+    """The sheet sunk into the sphere's cap, then the sphere 2 cm lower: the vertices still inside
+    leave by last frame's side but onto the surface where it is now, not onto the tangent planes
+    where it was (which would hold the cloth up in the air)."""
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    thickness = 0.02
+    _, first = _frame(topo, pos, Body(v, f))
+    moved = v - [0.0, 0.0, 0.02]
+    body2 = Body(moved, f, like=Body(v, f))
+    out, res = _frame(topo, pos, body2, first.memory())
+    pushed = res.last_pushed & ~res.final_pushed
+    assert pushed.sum() > 50
+    assert not (winding_numbers(out, moved, f) > 0.5).any()
+    d = distance_to_mesh(out[pushed], moved, f)
+    fresh, alone = _frame(topo, pos, Body(moved, f))
+    d_fresh = distance_to_mesh(fresh[alone.last_pushed & ~alone.final_pushed], moved, f)
+    assert abs(np.median(d) - thickness) < 0.1 * thickness
+    assert np.percentile(d, 95) < np.percentile(d_fresh, 95) + 0.25 * thickness
 
 
 def test_layer_state_carries_the_answers_only_to_the_next_frame():

@@ -27,10 +27,6 @@ from sheets import sheet
 
 pytest.importorskip("bpy")
 DETECTING = sorted(n for n, p in PRESETS.items() if p.target != "ALL")
-#: Output over input jitter allowed (target 1.0 everywhere): smooth-big-folds with collision
-#: gives 1.005 on the skirt: a vertex that enters the body is pushed out by the thickness at once
-#: (the push-out's own pop, not the weights').
-JITTER_LIMIT = {("smooth-big-folds", True): 1.01}
 
 
 @pytest.fixture(scope="session")
@@ -57,7 +53,7 @@ def test_presets_do_not_add_jitter_on_cloth_in_motion(skirt, unstabilised_flips,
     results = scenes.play(scene, _layer(scene, name, collision), bodies if collision else None)
     j_in = scenes.jitter(scene.frames)
     j_out = scenes.jitter([r.positions for r in results])
-    assert j_out <= JITTER_LIMIT.get((name, collision), 1.0) * j_in, f"jitter x{j_out / j_in:.3f}"
+    assert j_out <= j_in, f"jitter x{j_out / j_in:.3f}"
     if name in DETECTING:
         flips = scenes.seed_flips(results)
         assert np.mean([r.stats["seeds"] for r in results]) > 50  # the skirt has folds to follow

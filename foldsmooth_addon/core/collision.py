@@ -65,7 +65,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   memory also carries each pushed vertex's exit (point and wedge): the next frame takes that
   side again, without looking for others, where it leads outside and no exit can be more than
   the hysteresis nearer (none is nearer than the deepest body holding the vertex is deep), so a
-  vertex trapped between two exits of about the same length does not flip between them.
+  vertex trapped between two exits of about the same length does not flip between them. Where
+  a body moved, those exits are first moved onto its surface as it is now (``_follow_bodies``).
+  It carries the thickness offsets too: an offset falls by at most ``OFFSET_STEP`` × the
+  thickness a frame (``_follow_carried``), so cloth leaving a body comes down without a pop.
 
 The cloth edges that cut a closed body after the final pass (``cutting_edges``, at vertices the
 stage moved) are lifted where they only cross a body's corner (``_lift_cutting_edges``) and
@@ -102,6 +105,9 @@ CUT_LIFT_DEPTH = 0.5
 #: frame does not pop by the thickness (measured on a sheet settling on a cube: jitter ×1.08 →
 #: ×0.98 for smooth-all, and fewer cuts, a full lift of a graze making new ones beside it).
 CUT_CLEARANCE_DEPTH = 2.0
+#: How much of the thickness a vertex's offset may lose from one frame to the next in playback
+#: (see ``_follow_carried``; measured on the skirt with smooth-big-folds: jitter ×1.009 → ×0.998).
+OFFSET_STEP = 0.25
 #: Final-pass rounds of the exit (each re-tested exactly) before the marching fallback.
 FINAL_ROUNDS = 2
 #: How much farther than the nearest exit a vertex may leave the union to keep the side it left
@@ -215,12 +221,13 @@ class _BodyState:
 class CollisionMemory:
     """A frame's answers for the next frame (see ``CollisionResolver``): the exact "outside"
     answers per body name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,)
-    float32, -1: none), and ``exits``, the side each vertex pushed this frame left by: (pushed
+    float32, -1: none), ``exits``, the side each vertex pushed this frame left by: (pushed
     (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there),
-    None: none."""
+    and ``offsets`` (V, 3) float32, the thickness offsets the frame ended with (None: none)."""
 
     bodies: dict
     exits: tuple | None = None
+    offsets: np.ndarray | None = None
 
 
 class CollisionResolver:
@@ -244,6 +251,7 @@ class CollisionResolver:
         self._grow = [0.0 if b.closed else float(s.open_depth) for b in self.bodies]
         self._offset_idx = np.zeros(0, dtype=np.int64)  # the offsets added by the last evaluation
         self._offset_val = np.zeros((0, 3), dtype=np.float32)
+        self._carried = None  # last frame's offsets (V, 3) and the vertices that have one
         self.stats = CollisionStats(bodies=len(self.bodies))
         #: Vertices pushed by any evaluation, by the last evaluation, by the final pass.
         self.pushed = np.zeros(n, dtype=bool)
@@ -267,11 +275,16 @@ class CollisionResolver:
         self._side_at = np.zeros((n, 3))
         self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         if memory is not None:
-            for body, st in zip(self.bodies, self._states):
-                self._resume(body, st, memory.bodies.get(body.name))
+            still = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
                 for mine, theirs in zip(self._side_mem, memory.exits):
                     mine[:] = theirs
+                if not all(still) or len(memory.bodies) != len(self.bodies):
+                    self._follow_bodies(self._side_mem)
+            if s.reuse and memory.offsets is not None and memory.offsets.shape == (n, 3):
+                rows = np.flatnonzero(np.any(memory.offsets != 0, axis=1))
+                if rows.size:
+                    self._carried = (memory.offsets, rows)
 
     # -- public -------------------------------------------------------------------------------
 
@@ -280,7 +293,14 @@ class CollisionResolver:
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
-                               tuple(a.copy() for a in self._side))
+                               tuple(a.copy() for a in self._side), self._offset_field())
+
+    def _offset_field(self):
+        if self._offset_idx.size == 0:
+            return None
+        field = np.zeros((self.topo.n_verts, 3), dtype=np.float32)
+        field[self._offset_idx] = self._offset_val
+        return field
 
     def _resume(self, body, st, entry):
         """Take over the previous frame's answers for ``body``, shrunk by how far it moved.
@@ -292,16 +312,35 @@ class CollisionResolver:
         least r - delta from this one.
         """
         if entry is None:
-            return
+            return False
         verts, tris, anchor, radius = entry
         if (anchor.shape[0] != self.topo.n_verts or verts.shape != body.verts.shape
                 or not (tris is body.tris or np.array_equal(tris, body.tris))):
-            return
+            return False
         delta = 0.0 if verts is body.verts else float(_norm(verts - body.verts).max(initial=0.0))
         shrunk = radius - np.float32(delta * (1 + 1e-6) + body.eps)
         st.anchor[:] = anchor
         st.radius[:] = np.where((radius > 0) & (shrunk > 0), shrunk, np.float32(-1.0))
         self.stats.carried += int(np.count_nonzero(st.radius > 0))
+        return delta == 0.0
+
+    def _follow_bodies(self, side):
+        """Last frame's exits where the bodies have moved since: each point onto the nearest surface
+        now, its wedge that surface's tangent plane (the side is kept; a point and planes left
+        where the body was would hold the cloth in the air there)."""
+        has, y, g1, g2 = side
+        v = np.flatnonzero(has)
+        if v.size == 0:
+            return
+        best = np.full(v.size, np.inf)
+        for body in self.bodies:
+            face, q, d, normal = body.nearest(y[v])
+            self.stats.queries += v.size
+            closer = (face >= 0) & (d < best)
+            best[closer] = d[closer]
+            y[v[closer]] = q[closer] + self._margin * normal[closer]
+            g1[v[closer]] = g2[v[closer]] = normal[closer]
+        has[v[~np.isfinite(best)]] = False
 
     def on_iteration(self, k: int, x: np.ndarray) -> None:
         """Smoothing hook: ``x`` is the (3, V) float32 positions after iteration ``k``, changed in place."""
@@ -515,8 +554,9 @@ class CollisionResolver:
         found = {}
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
             cand = self._active[bi]
-            if full or cand is None:
-                cand = _in_box(x, body.lo - self._grow[bi], body.hi + self._grow[bi])
+            if full or cand is None:  # and the vertices that can come into the box before the next scan
+                reach = self._grow[bi] + RESCAN_EVERY * s.every * self._edge
+                cand = _in_box(x, body.lo - reach, body.hi + reach)
             cand = cand[~skip[cand]]
             if cand.size == 0:
                 self._active[bi] = cand
@@ -560,16 +600,18 @@ class CollisionResolver:
         else:
             idx, target, normal = wi, wy, wn
         self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
-        if idx.size == 0:
+        if idx.size:
+            x[:, idx] = target.T.astype(np.float32)
+            self.last_pushed[idx] = True
+            self.pushed[idx] = True
+        if s.thickness <= 0 or (idx.size == 0 and self._carried is None):
             return
-        x[:, idx] = target.T.astype(np.float32)
-        self.last_pushed[idx] = True
-        self.pushed[idx] = True
-        if s.thickness <= 0:
-            return
-        vec = (s.thickness * normal).astype(np.float32)
         t1 = time.perf_counter()
-        region, disp = self._smooth_offsets(idx, vec)
+        if idx.size:
+            region, disp = self._smooth_offsets(idx, (s.thickness * normal).astype(np.float32))
+        else:
+            region, disp = idx, np.zeros((0, 3), dtype=np.float32)
+        region, disp = self._follow_carried(region, disp)
         x[:, region] += disp.T
         self._offset_idx, self._offset_val = region, disp
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
@@ -836,6 +878,27 @@ class CollisionResolver:
         out = plan.smooth(field, plan.slot[held], np.ascontiguousarray(vec.T, dtype=np.float32), iterations,
                           s.offset_lambda)
         return plan.rows, out.T
+
+    def _follow_carried(self, region, disp):
+        """In playback, an offset falls from last frame's by at most ``OFFSET_STEP`` × the thickness
+        a frame, so a vertex that leaves the body, or flickers in and out of it, comes down over a
+        few frames instead of dropping by the thickness at once (a rise is taken at once: a late
+        lift lets cloth edges cut a body's corner, measured on the box drape)."""
+        if self._carried is None:
+            return region, disp
+        field, had = self._carried
+        rows = np.union1d(region, had)
+        new = np.zeros((rows.size, 3), dtype=np.float32)
+        new[np.searchsorted(rows, region)] = disp
+        old = field[rows]
+        delta = new - old
+        step = _norm(delta)
+        cap = np.float32(OFFSET_STEP * self.settings.thickness)
+        scale = np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))
+        scale[_norm(new) >= _norm(old)] = 1.0
+        out = old + delta * scale[:, None]
+        keep = np.any(out != 0, axis=1)
+        return rows[keep], out[keep]
 
     def _offset_plan(self, held):
         """The RegionSmoother for the held vertices, reused while they stay in its set S."""
