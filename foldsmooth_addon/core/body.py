@@ -306,12 +306,14 @@ class Body:
     # -- the inside test ----------------------------------------------------------------------
 
     def classify(self, points, open_depth: float = 0.0, need_nearest: bool = True,
-                 near: bool = False) -> Classification:
+                 near: bool = False, remember: bool = True) -> Classification:
         """Exact inside answers (see the module docstring) for points (M, 3).
 
         Inside points always get their nearest surface point, push direction and depth when
         ``need_nearest``. ``open_depth`` is the one-sided depth of open bodies. ``near``: the
         caller knows that :meth:`classify_far` leaves every point unanswered (skips the grid test).
+        ``remember``: keep the query answers for the points given again (see ``_Memo``); off for
+        points no later test will ask about (the answers given are the same either way).
         """
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         m = len(p)
@@ -324,7 +326,7 @@ class Body:
             res.radius[:] = np.inf
             return res
         if self.closed:
-            self._classify_closed(p, res, need_nearest, near)
+            self._classify_closed(p, res, need_nearest, near, remember)
         else:
             self._classify_open(p, res, float(open_depth))
         known = np.flatnonzero(res.face >= 0)
@@ -379,7 +381,7 @@ class Body:
             q[hit], dist[hit], normal[hit] = self.nearest_on(p[hit], face[hit])
         return face, q, dist, normal
 
-    def _classify_closed(self, p, res, need_nearest, all_near=False):
+    def _classify_closed(self, p, res, need_nearest, all_near=False, remember=True):
         g = self.grid
         if all_near:
             deep = np.zeros(0, dtype=np.int64)
@@ -420,8 +422,9 @@ class Body:
                 face = np.asarray(self.query.nearest_face(p[unknown], np.inf), dtype=np.int64)
                 res.queried += unknown.size
                 self._nearest_and_sign(p, res, unknown, face)
-            keep = vertex & (res.face[near] >= 0)  # a nearest triangle: the whole answer is known
-            self._memo.add(p[near[keep]], keys[keep], res, near[keep])
+            if remember:
+                keep = vertex & (res.face[near] >= 0)  # a nearest triangle: the whole answer is known
+                self._memo.add(p[near[keep]], keys[keep], res, near[keep])
         if need_nearest and deep.size:
             face = np.asarray(self.query.nearest_face(p[deep], np.inf), dtype=np.int64)
             res.queried += deep.size

@@ -11,9 +11,10 @@ a vertex is inside if it is inside any of them)::
     out, stats = resolve(topo, positions, bodies, settings)   # a layer without smoothing
     resolver.memory()                   # this frame's answers: CollisionResolver(..., memory=) next frame
 
-``CollisionResolver(topo, bodies, settings=None, memory=None)``; ``on_iteration(k, x)`` takes the smoothing's
-(3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
-returns a new (V, 3) float32 array. One resolver serves one layer on one frame.
+``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None)``; ``on_iteration(k, x)`` takes the
+smoothing's (3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
+returns a new (V, 3) float32 array. One resolver serves one layer on one frame. ``steps``: how many
+iterations the smoothing will report (the bodies keep only the last evaluation's query answers).
 
 Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
@@ -79,6 +80,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -227,8 +229,11 @@ class CollisionResolver:
     """Collision stage of one layer and one frame; see the module docstring."""
 
     def __init__(self, topo: Topology, bodies, settings: CollisionSettings | None = None,
-                 memory: CollisionMemory | None = None):
+                 memory: CollisionMemory | None = None, steps: int | None = None):
         self.topo = topo
+        #: The smoothing steps that will call on_iteration (None: unknown): only the last
+        #: evaluation's query answers are kept for the final pass (see _keep_answers).
+        self._steps = steps
         self.settings = s = settings if settings is not None else CollisionSettings()
         if isinstance(bodies, Body):
             bodies = [bodies]
@@ -243,6 +248,7 @@ class CollisionResolver:
         #: How far outside its box a vertex can count as inside: open bodies reach open_depth.
         self._grow = [0.0 if b.closed else float(s.open_depth) for b in self.bodies]
         self._offset_idx = np.zeros(0, dtype=np.int64)  # the offsets added by the last evaluation
+        self._last_idx = np.zeros(0, dtype=np.int64)  # the vertices it pushed
         self._offset_val = np.zeros((0, 3), dtype=np.float32)
         self.stats = CollisionStats(bodies=len(self.bodies))
         #: Vertices pushed by any evaluation, by the last evaluation, by the final pass.
@@ -254,7 +260,7 @@ class CollisionResolver:
         self._plan = None  # the region of the offset smoothing (see _offset_plan)
         self._plan_held = None
         self._loc = np.full(n + 1, -1, dtype=np.int64)  # slot n: the padding of padded_nbrs
-        self._priority = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
+        self._priority = _priority(n)
         #: Smallest distance from the surface a push leaves: twice the bodies' "on the surface"
         #: distance (8 float32 steps of their coordinates), so pushed vertices test as outside.
         self._margin = max([2.0 * b.eps for b in self.bodies], default=1e-12)
@@ -270,8 +276,7 @@ class CollisionResolver:
             for body, st in zip(self.bodies, self._states):
                 self._resume(body, st, memory.bodies.get(body.name))
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
-                for mine, theirs in zip(self._side_mem, memory.exits):
-                    mine[:] = theirs
+                self._side_mem = memory.exits  # only read: shared with the memory, not copied
 
     # -- public -------------------------------------------------------------------------------
 
@@ -309,7 +314,7 @@ class CollisionResolver:
             return
         t0 = time.perf_counter()
         self._measure_edge(x.T)
-        self._evaluate(x)
+        self._evaluate(x, self._steps is None or int(k) + self.settings.every >= self._steps)
         self.stats.evaluations += 1
         self.stats.ms += (time.perf_counter() - t0) * 1e3
 
@@ -502,7 +507,10 @@ class CollisionResolver:
 
     # -- evaluation during the iterations -----------------------------------------------------
 
-    def _evaluate(self, x):
+    def _evaluate(self, x, remember=True):
+        """One evaluation (see the module docstring) on x (3, V), in place. ``remember``: the
+        bodies keep its query answers for points asked again (only the last evaluation's are: the
+        final pass asks about the positions it leaves; the smoothing moves on from the others)."""
         s = self.settings
         t0 = time.perf_counter()
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
@@ -536,7 +544,8 @@ class CollisionResolver:
                 parts.append(self._plane_test(body, st, ci[pi], pc[pi].astype(np.float64)))
             ei = np.flatnonzero(~plane)
             if ei.size:
-                parts.append(self._inside_of(body, st, ci[ei], pc[ei].astype(np.float64), exact_nearest=False))
+                parts.append(self._inside_of(body, st, ci[ei], pc[ei].astype(np.float64), exact_nearest=False,
+                                             remember=remember))
                 slack[todo[ei]] = st.radius[ci[ei]]
             if full:  # until the next full scan, look only at vertices that may come close
                 self._active[bi] = np.concatenate([cand[slack < self._active_radius[bi]], wi])
@@ -549,9 +558,9 @@ class CollisionResolver:
             depth = np.concatenate([a[3] for a in parts])
             self.stats.max_depth_before = max(self.stats.max_depth_before, float(depth.max()))
             found[bi] = (idx, q, n, depth)
-        self.last_pushed[:] = False
-        self.collision_weight[:] = 0.0
-        self._offset_idx = np.zeros(0, dtype=np.int64)
+        self.last_pushed[self._last_idx] = False  # the last evaluation's (cleared where it set them)
+        self.collision_weight[self._offset_idx] = 0.0
+        self._last_idx = self._offset_idx = np.zeros(0, dtype=np.int64)
         if found:
             idx, per_body = self._group(found)
             p = x[:, idx].T.astype(np.float64)
@@ -564,6 +573,7 @@ class CollisionResolver:
             return
         x[:, idx] = target.T.astype(np.float32)
         self.last_pushed[idx] = True
+        self._last_idx = idx
         self.pushed[idx] = True
         if s.thickness <= 0:
             return
@@ -611,8 +621,10 @@ class CollisionResolver:
     def _measure_edge(self, pts):
         """The cloth's median edge length at ``pts`` (V, 3), once per resolver (the exits' scale)."""
         if self._edge is None:
-            e = self.topo.edges
-            self._edge = float(np.median(_norm(pts[e[:, 1]] - pts[e[:, 0]]))) if len(e) else 0.0
+            u, v = self.topo.edge_columns
+            cols = pts.T  # (3, V): the iterations' positions are contiguous this way
+            d = np.take(cols, v, axis=1) - np.take(cols, u, axis=1)
+            self._edge = float(np.median(np.sqrt(np.einsum("ij,ij->j", d, d)))) if len(u) else 0.0
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
@@ -624,13 +636,13 @@ class CollisionResolver:
         k = np.flatnonzero(ins)
         return idx[k], p[k] - sd[k, None] * n[k], n[k], -sd[k]
 
-    def _inside_of(self, body, st, idx, p, exact_nearest):
+    def _inside_of(self, body, st, idx, p, exact_nearest, remember=True):
         """Exact inside test of vertices ``idx`` at ``p``: the inside ones as (idx, q, n, depth).
 
         With ``exact_nearest`` their nearest points are exact; otherwise a vertex answered through
         a neighbour is pushed onto the neighbour's tangent plane.
         """
-        c = self._cover(body, st, idx, p, self._reuse_radius[self.bodies.index(body)])
+        c = self._cover(body, st, idx, p, self._reuse_radius[self.bodies.index(body)], remember)
         ins = np.flatnonzero(c["inside"])
         if ins.size == 0:
             return idx[:0], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
@@ -681,7 +693,7 @@ class CollisionResolver:
         n /= np.maximum(_norm(n), 1e-300)[:, None]
         return q, n, dist
 
-    def _cover(self, body, st, idx, p, reuse_radius):
+    def _cover(self, body, st, idx, p, reuse_radius, remember=True):
         """Exact inside answers for a batch, with as few queries as the geometry allows.
 
         The grid answers far points. Near points are answered in rounds: a spread-out subset
@@ -724,7 +736,7 @@ class CollisionResolver:
                     seeds = np.flatnonzero(unknown)
                 else:
                     seeds = np.flatnonzero(unknown & _is_local_max(np.where(unknown, prio, -1), nbs, SEED_RINGS))
-                cls = body.classify(pn[seeds], open_depth=self.settings.open_depth, near=True)
+                cls = body.classify(pn[seeds], open_depth=self.settings.open_depth, near=True, remember=remember)
                 self.stats.queries += cls.queried
                 sub["inside"][seeds] = cls.inside
                 sub["radius"][seeds] = cls.radius
@@ -984,6 +996,15 @@ def resolve(topo: Topology, positions, bodies, settings: CollisionSettings | Non
     resolver.on_iteration(resolver.settings.every - 1, x)
     out = resolver.final(x.T)
     return out, resolver.stats
+
+
+@lru_cache(maxsize=4)
+def _priority(n):
+    """The seeds' random priority of ``n`` vertices (a fixed permutation; read-only, shared by
+    the resolvers of every frame)."""
+    out = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
+    out.flags.writeable = False
+    return out
 
 
 def _is_local_max(values, nbs, rings):
