@@ -267,17 +267,27 @@ def test_sparse_weights_compute_only_the_weighted_region_with_identical_results(
     assert np.abs(fast - pos).max() > 1e-3
 
 
-@pytest.mark.parametrize("kind", ["sphere", "fan"])
+@pytest.mark.parametrize("kind", ["sphere", "fan", "grid"])
 def test_vertex_normals_match_a_direct_area_weighted_sum(kind):
-    from foldsmooth_addon.core.geometry import vertex_normals
+    from foldsmooth_addon.core.geometry import vertex_normals, vertex_normals_at
     if kind == "sphere":
         v, f = noisy_sphere()
-    else:  # the centre has 64 triangles: more than the table holds
+    elif kind == "fan":  # the centre has 64 triangles: more than the table holds
         v, faces = fan(64)
         f = np.array([q for q in faces if len(q) == 3] + [[q[0], q[1], q[2]] for q in faces if len(q) == 4]
                      + [[q[0], q[2], q[3]] for q in faces if len(q) == 4])
+    else:  # a quad grid: the sums are read as strided views (as the fold detection of a grid cloth does)
+        v, fs, fz, cv = grid(9, 7, z=lambda x, y: 0.2 * np.sin(5 * x) * np.cos(4 * y))
+        v = v + RNG.normal(0, 0.02, v.shape).astype(np.float32)
+        grid_topo = Topology.from_polygons(len(v), fs, fz, cv)
+        assert grid_topo.quad_grid == (7, 9)
+        f = triangulate_quads(fs, fz, cv)
+        ours = vertex_normals(grid_topo, v)
+        # the per-vertex table's sums (vertex_normals_at), the same triangles in the same order: bit for bit
+        assert np.array_equal(ours, vertex_normals_at(grid_topo, v, np.arange(len(v))))
     topo = Topology.from_triangles(len(v), f)
-    ours = vertex_normals(topo, v)
+    if kind != "grid":
+        ours = vertex_normals(topo, v)
     tm = trimesh.Trimesh(v.astype(np.float64), f, process=False)
     fn = np.cross(tm.vertices[f[:, 1]] - tm.vertices[f[:, 0]], tm.vertices[f[:, 2]] - tm.vertices[f[:, 0]])
     ref = np.zeros((len(v), 3))

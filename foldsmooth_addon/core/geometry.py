@@ -55,6 +55,8 @@ def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
     faster than a scatter (bincount / add.at); triangles past the table width go through add.at.
     """
     p = np.ascontiguousarray(np.asarray(positions, dtype=np.float32).T)  # (3, V)
+    if topo.quad_grid is not None:
+        return normalized(np.ascontiguousarray(_grid_normal_sums(p, topo.quad_grid).T))
     cols, table, over_vert, over_tri = _vertex_triangles(topo)
     t = cols[0].size
     a = np.take(p, cols[0], axis=1, mode="clip")
@@ -75,6 +77,30 @@ def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
         for c in range(3):
             np.add.at(acc[c], over_vert, tri_n[c, over_tri])
     return normalized(np.ascontiguousarray(acc.T))
+
+
+def _grid_normal_sums(p, grid):
+    """The triangle normal sums of ``vertex_normals`` on a ``quad_grid`` mesh, read as strided views
+    instead of gathers: the same triangles in the same order (by triangle index: of the quads
+    up-left, up, left and at a vertex, each quad's two fan triangles 012 and 023), so the same sums
+    bit for bit (missing quads at the border add zeros). (3, V)."""
+    ny, nx = grid
+    g = p.reshape(3, ny, nx)
+    a = g[:, :-1, :-1]
+    d1, d2, d3 = g[:, :-1, 1:] - a, g[:, 1:, 1:] - a, g[:, 1:, :-1] - a  # corners 1, 2, 3 of each quad
+    tri = np.zeros((2, 3, ny + 1, nx + 1), dtype=np.float32)  # quad (i, j) at [i + 1, j + 1]
+    for t, (e1, e2) in enumerate(((d1, d2), (d2, d3))):
+        for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+            out = tri[t, c, 1:ny, 1:nx]
+            np.multiply(e1[i], e2[j], out=out)
+            np.subtract(out, e1[j] * e2[i], out=out)
+    t0, t1 = tri
+    acc = t0[:, :ny, :nx] + t1[:, :ny, :nx]  # the quad up-left: the vertex is its corner 2
+    acc += t1[:, :ny, 1:]  # up: corner 3
+    acc += t0[:, 1:, :nx]  # left: corner 1
+    acc += t0[:, 1:, 1:]  # at the vertex: corner 0
+    acc += t1[:, 1:, 1:]
+    return acc.reshape(3, -1)
 
 
 def vertex_normals_at(topo: Topology, positions: np.ndarray, verts: np.ndarray) -> np.ndarray:
