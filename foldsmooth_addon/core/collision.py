@@ -282,10 +282,17 @@ class CollisionResolver:
 
     def memory(self) -> CollisionMemory:
         """This frame's exact "outside" answers, to pass to the next frame's resolver."""
+        has = self._side[0]
+        rows = np.flatnonzero(has)
+        exits = [has.copy()]
+        for a in self._side[1:]:  # only the rows of pushed vertices are ever read: copied, the rest 0
+            b = np.zeros_like(a)
+            b[rows] = a[rows]
+            exits.append(b)
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
-                               tuple(a.copy() for a in self._side))
+                               tuple(exits))
 
     def _resume(self, body, st, entry):
         """Take over the previous frame's answers for ``body``, shrunk by how far it moved.
