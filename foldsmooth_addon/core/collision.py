@@ -619,11 +619,13 @@ class CollisionResolver:
         if v.size == 0 or not self.settings.reuse:
             return v[:0], np.zeros((0, 3)), np.zeros((0, 3))
         p = x[:, v].T.astype(np.float64)
-        near = _norm(p - self._side_at[v]) < self._wedge_radius
+        near = np.flatnonzero(_norm(p - self._side_at[v]) < self._wedge_radius)
         v, p = v[near], p[near]
-        behind = np.minimum(_dot(p - y[v], g1[v]), _dot(p - y[v], g2[v])) < margin
-        v, p = v[behind], p[behind]
-        return v, wedge(p, y[v], g1[v], g2[v], margin), _unit(g1[v] + g2[v])
+        yv, g1v, g2v = y[v], g1[v], g2[v]
+        r = p - yv
+        behind = np.flatnonzero(np.minimum(_dot(r, g1v), _dot(r, g2v)) < margin)
+        v, p, yv, g1v, g2v = v[behind], p[behind], yv[behind], g1v[behind], g2v[behind]
+        return v, wedge(p, yv, g1v, g2v, margin), _unit(g1v + g2v)
 
     def _measure_edge(self, pts):
         """The cloth's median edge length at ``pts`` (V, 3), once per resolver (the exits' scale)."""

@@ -30,12 +30,12 @@ def position_score(topo: Topology, positions, detection_mesh, d_max: float, alon
     an upper bound that cannot change a decision taken above ``floor``.
     """
     delta = np.asarray(positions, np.float32) - np.asarray(detection_mesh, np.float32)
+    if along_normal and floor is None:
+        d = np.abs(np.einsum("ij,ij->i", delta, vertex_normals(topo, detection_mesh)))
+        return (d / np.float32(d_max)).astype(np.float32)
     full = np.sqrt(np.einsum("ij,ij->i", delta, delta)) / np.float32(d_max)
     if not along_normal:
         return full.astype(np.float32)
-    if floor is None:
-        d = np.abs(np.einsum("ij,ij->i", delta, vertex_normals(topo, detection_mesh)))
-        return (d / np.float32(d_max)).astype(np.float32)
     score = full.astype(np.float32)
     cand = np.flatnonzero(score > floor)
     if cand.size:
