@@ -578,6 +578,34 @@ def test_answers_asked_again_bit_for_bit_are_the_bodys_own():
         body_module.MEMO_SIZE = old_size
 
 
+@pytest.mark.parametrize("bucket", [1, 2, 8])
+def test_memo_finds_every_kept_point_and_no_other(bucket, monkeypatch):
+    """The memo's hash table, with buckets small enough to overflow into the next ones (and
+    through a drop of the older half): each kept point is found at its own row (its coordinates
+    in the table are its own), points never kept are not found, compared with a plain set."""
+    import foldsmooth_addon.core.body as body_module
+    from foldsmooth_addon.core.body import Classification, _Memo, _point_keys
+    monkeypatch.setattr(body_module, "MEMO_BUCKET", bucket)
+    monkeypatch.setattr(body_module, "MEMO_SIZE", 512)
+    rng = np.random.default_rng(3)
+    grid_pts = (np.stack(np.meshgrid(np.arange(20), np.arange(20), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
+                * 0.01).astype(np.float32).astype(np.float64)  # nearby points: related keys
+    memo, kept = _Memo(), []
+    for start in range(0, len(grid_pts), 150):
+        batch = grid_pts[start:start + 150]
+        m = len(batch)
+        res = Classification(inside=np.zeros(m, bool), radius=np.full(m, 0.5), face=np.arange(m), nearest=batch,
+                             normal=batch, depth=np.zeros(m), dist=np.ones(m), margin=np.zeros(m))
+        memo.add(batch, _point_keys(batch), res, np.arange(m))
+        kept = (kept + [tuple(q) for q in batch])[-memo.n:]
+        asked = np.concatenate([grid_pts, rng.normal(0, 1, (200, 3)).astype(np.float32)])
+        found, rows = memo.find(asked, _point_keys(asked))
+        expect = np.array([tuple(q) in set(kept) for q in asked])
+        np.testing.assert_array_equal(found, expect)
+        np.testing.assert_array_equal(memo.table[rows[found], :3], asked[found])
+    assert memo.n < len(grid_pts)  # the older half was dropped on the way
+
+
 def test_memo_tells_points_of_the_same_key_apart():
     """Two different points with the same key: the kept answer of one is not the other's."""
     from foldsmooth_addon.core.body import Classification, _Memo, _point_keys

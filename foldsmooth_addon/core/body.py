@@ -94,6 +94,8 @@ NEAR_LIMIT_CELLS = 1.25
 #: Query answers a body keeps for points given again bit for bit (see ``_Memo``; 112 bytes each);
 #: past this many, the older half is dropped.
 MEMO_SIZE = 1 << 16
+#: Rows per bucket of the memo's hash table.
+MEMO_BUCKET = 8
 
 
 @runtime_checkable
@@ -514,22 +516,53 @@ class _Memo:
     gets the answer the body's test gave it, instead of the same test again. Only answers with a
     nearest triangle are kept (inside, radius, face, nearest point, push direction, depth,
     distance: the whole answer), and only for points with float32 coordinates (the classifier
-    keeps and looks up cloth vertices only). A lookup matches keys, then all three coordinates."""
+    keeps and looks up cloth vertices only). A lookup matches keys, then all three coordinates.
+
+    The rows are found through a hash table of their keys: buckets of ``MEMO_BUCKET`` rows, at
+    most half full on average, a full bucket's overflow in the next ones (rows are only added, or
+    all dropped but the newer half, which rebuilds it): a batch costs what its own size does, not
+    the memo's, and nearly every key is settled by its first bucket."""
 
     # columns of the table: point (3), nearest (3), normal (3), radius, depth, dist, face, inside
     def __init__(self):
         self.table = np.zeros((0, 14))
         self.n = 0
-        self.keys = np.zeros(0, dtype=np.uint64)  # sorted
-        self.rows = np.zeros(0, dtype=np.int64)  # table row of each sorted key
+        self.row_keys = np.zeros(0, dtype=np.uint64)  # the key of each row
+        self.buckets = np.zeros((0, MEMO_BUCKET), dtype=np.int64)  # rows, -1: empty (filled from the left)
+        self.bucket_keys = np.zeros((0, MEMO_BUCKET), dtype=np.uint64)  # their keys, side by side
+        self.used = np.zeros(0, dtype=np.int64)  # rows in each bucket
+
+    def _home(self, keys):
+        """Each key's first bucket: the top bits of the keys mixed again (splitmix64's finaliser;
+        the keys' low bits are 0 for float32 points, and nearby points have related keys)."""
+        bits = int(len(self.buckets)).bit_length() - 1
+        z = keys ^ (keys >> np.uint64(30))
+        z *= np.uint64(0xBF58476D1CE4E5B9)
+        z ^= z >> np.uint64(27)
+        z *= np.uint64(0x94D049BB133111EB)
+        z ^= z >> np.uint64(31)
+        return (z >> np.uint64(64 - bits)).astype(np.int64) if bits else np.zeros(len(keys), dtype=np.int64)
 
     def find(self, pts, keys):
         """(found (K,) bool, table row where found) for points with their keys."""
+        found = np.zeros(len(keys), dtype=bool)
+        rows = np.zeros(len(keys), dtype=np.int64)
         if self.n == 0 or len(keys) == 0:
-            return np.zeros(len(keys), dtype=bool), np.zeros(len(keys), dtype=np.int64)
-        pos = np.minimum(np.searchsorted(self.keys, keys), self.keys.size - 1)
-        rows = self.rows[pos]
-        found = (self.keys[pos] == keys) & (self.table[rows, :3] == pts).all(axis=1)
+            return found, rows
+        mask = len(self.buckets) - 1
+        pending = np.arange(len(keys))
+        at = self._home(keys)
+        while pending.size:  # a key's bucket, and the next ones while they are full
+            i, j = np.nonzero(self.bucket_keys[at] == keys[pending, None])
+            rr = self.buckets[at[i], j]
+            i, j, rr = i[rr >= 0], j[rr >= 0], rr[rr >= 0]  # an empty place's key reads 0
+            ok = (self.table[rr, :3] == pts[pending[i]]).all(axis=1)
+            hit = np.zeros(pending.size, dtype=bool)
+            hit[i[ok]] = True
+            found[pending[i[ok]]] = True
+            rows[pending[i[ok]]] = rr[ok]
+            go = ~hit & (self.used[at] == MEMO_BUCKET)
+            pending, at = pending[go], (at[go] + 1) & mask
         return found, rows
 
     def fill(self, res, idx, rows):
@@ -539,32 +572,59 @@ class _Memo:
         res.face[idx] = t[:, 12].astype(np.int64)
         res.inside[idx] = t[:, 13] > 0
 
+    def _index(self, rows):
+        """Enter the rows into their buckets (the next free place from the left; a full bucket's
+        rows go on to the next)."""
+        mask = len(self.buckets) - 1
+        pending = np.asarray(rows, dtype=np.int64)
+        at = self._home(self.row_keys[pending])
+        while pending.size:
+            order = np.argsort(at, kind="stable")
+            pending, at = pending[order], at[order]
+            first = np.flatnonzero(np.concatenate([[True], at[1:] != at[:-1]]))
+            count = np.diff(np.append(first, at.size))
+            rank = np.arange(at.size) - np.repeat(first, count)  # place among this batch's rows of the bucket
+            pos = self.used[at] + rank
+            ok = pos < MEMO_BUCKET
+            self.buckets[at[ok], pos[ok]] = pending[ok]
+            self.bucket_keys[at[ok], pos[ok]] = self.row_keys[pending[ok]]
+            self.used[at[first]] = np.minimum(self.used[at[first]] + count, MEMO_BUCKET)
+            pending, at = pending[~ok], (at[~ok] + 1) & mask
+
     def add(self, pts, keys, res, idx):
         """Keep the answers ``res[idx]`` of points ``pts`` (a batch over half the memo is not kept)."""
         k = len(keys)
         if k == 0 or k > MEMO_SIZE // 2:
             return
+        n_buckets = 1 << max(int(-(-2 * MEMO_SIZE // MEMO_BUCKET) - 1).bit_length(), 0)  # twice the rows' places
+        rebuild = len(self.buckets) != n_buckets
         if self.n + k > MEMO_SIZE:  # keep the newer half
             keep = MEMO_SIZE // 2
             self.table[:keep] = self.table[self.n - keep:self.n]
+            self.row_keys[:keep] = self.row_keys[self.n - keep:self.n]
             self.n = keep
-            old = _point_keys(self.table[:keep, :3])
-            order = np.argsort(old, kind="stable")
-            self.keys, self.rows = old[order], order
+            rebuild = True
         if self.n + k > len(self.table):
-            grown = np.zeros((min(max(2 * len(self.table), self.n + k, 1024), MEMO_SIZE), 14))
+            cap = min(max(2 * len(self.table), self.n + k, 1024), MEMO_SIZE)
+            grown = np.zeros((cap, 14))
             grown[:self.n] = self.table[:self.n]
             self.table = grown
+            grown_keys = np.zeros(cap, dtype=np.uint64)
+            grown_keys[:self.n] = self.row_keys[:self.n]
+            self.row_keys = grown_keys
+        if rebuild:
+            self.buckets = np.full((n_buckets, MEMO_BUCKET), -1, dtype=np.int64)
+            self.bucket_keys = np.zeros((n_buckets, MEMO_BUCKET), dtype=np.uint64)
+            self.used = np.zeros(n_buckets, dtype=np.int64)
+            self._index(np.arange(self.n))
         t = self.table[self.n:self.n + k]
         t[:, :3], t[:, 3:6], t[:, 6:9] = pts, res.nearest[idx], res.normal[idx]
         t[:, 9], t[:, 10], t[:, 11] = res.radius[idx], res.depth[idx], res.dist[idx]
         t[:, 12], t[:, 13] = res.face[idx], res.inside[idx]
+        self.row_keys[self.n:self.n + k] = keys
         rows = np.arange(self.n, self.n + k)
         self.n += k
-        order = np.argsort(keys, kind="stable")
-        at = np.searchsorted(self.keys, keys[order])
-        self.keys = np.insert(self.keys, at, keys[order])
-        self.rows = np.insert(self.rows, at, rows[order])
+        self._index(rows)
 
 
 def _push_direction(out, dist, normal, eps):
