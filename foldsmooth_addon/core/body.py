@@ -502,6 +502,9 @@ def _distinct(p, idx):
     key = _point_keys(pts)
     if idx.size < 2:
         return idx, none, none, key
+    ordered = np.sort(key)  # a quick check first: most batches repeat no point (nor a key)
+    if (ordered[1:] != ordered[:-1]).all():
+        return idx, none, none, key
     _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     if first.size == idx.size:
         return idx, none, none, key
