@@ -244,6 +244,7 @@ class Body:
         self.edge_normals = _unit(acc)
         # sharp edges (and boundary edges) limit the tangent-plane shortcut of the resolver
         self.edge_sharp = ~two | (np.einsum("ij,ij->j", n0, n1) < SHARP_COS)
+        self.any_sharp = bool(self.edge_sharp.any())
 
     @property
     def grid(self):
@@ -339,8 +340,10 @@ class Body:
     def interior_margin(self, faces, q):
         """Distance from points q on triangles ``faces`` to the nearest sharp or boundary edge of
         their triangle (inf where it has none): how far its tangent plane stays a fair model."""
-        t = self.tris[faces]
         out = np.full(len(q), np.inf)
+        if not self.any_sharp:
+            return out
+        t = self.tris[faces]
         for k in range(3):
             sharp = self.edge_sharp[self.tri_edges[faces, k]]
             if not sharp.any():
