@@ -606,6 +606,29 @@ def test_memo_finds_every_kept_point_and_no_other(bucket, monkeypatch):
     assert memo.n < len(grid_pts)  # the older half was dropped on the way
 
 
+@pytest.mark.parametrize("shape", [(7, 5), (4, 3)])  # 58 and 17 grid edges
+def test_the_exits_edge_scale_is_the_median_edge_length(shape):
+    """The resolver's cloth edge length (the exits' hysteresis scale) is the median of the edge
+    lengths at the positions it is given, on a grid (read as strided views) and on the same cloth
+    as triangles (gathered), for an odd and an even number of edges."""
+    nx, ny = shape
+    pos, fs, fz, cv = grid(nx, ny)
+    pos = pos + RNG.normal(0, 0.05, pos.shape).astype(np.float32)
+    body = Body(*make("sphere"))
+    quads = Topology.from_polygons(len(pos), fs, fz, cv)
+    assert quads.quad_grid == (ny, nx)
+    tris = Topology.from_triangles(len(pos), np.asarray(cv).reshape(-1, 4)[:, [0, 1, 2, 0, 2, 3]].reshape(-1, 3))
+    for topo in (quads, tris):
+        e = topo.edges
+        expect = float(np.median(np.linalg.norm(pos[e[:, 1]] - pos[e[:, 0]], axis=1)))
+        resolver = CollisionResolver(topo, body)
+        resolver._measure_edge(np.ascontiguousarray(pos.T).T)  # as the iterations give it
+        assert resolver._edge == expect
+        resolver = CollisionResolver(topo, body)
+        resolver._measure_edge(pos)  # as the final pass gives it
+        assert resolver._edge == expect
+
+
 def test_memo_tells_points_of_the_same_key_apart():
     """Two different points with the same key: the kept answer of one is not the other's."""
     from foldsmooth_addon.core.body import Classification, _Memo, _point_keys

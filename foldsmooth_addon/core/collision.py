@@ -286,7 +286,7 @@ class CollisionResolver:
         rows = np.flatnonzero(has)
         exits = [has.copy()]
         for a in self._side[1:]:  # only the rows of pushed vertices are ever read: copied, the rest 0
-            b = np.zeros_like(a)
+            b = np.zeros(a.shape, a.dtype)  # untouched pages stay unwritten (zeros_like writes them)
             b[rows] = a[rows]
             exits.append(b)
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
@@ -629,11 +629,25 @@ class CollisionResolver:
 
     def _measure_edge(self, pts):
         """The cloth's median edge length at ``pts`` (V, 3), once per resolver (the exits' scale)."""
-        if self._edge is None:
-            u, v = self.topo.edge_columns
-            cols = pts.T  # (3, V): the iterations' positions are contiguous this way
+        if self._edge is not None:
+            return
+        u, v = self.topo.edge_columns
+        if len(u) == 0:
+            self._edge = 0.0
+            return
+        cols = pts.T  # (3, V): the iterations' positions are contiguous this way
+        grid = self.topo.quad_grid
+        if grid is not None:  # a grid's edges are its rows' and columns' differences: strided views
+            g = cols.reshape(3, *grid)
+            sq = [np.einsum("ijk,ijk->jk", d, d).ravel() for d in (g[:, :, 1:] - g[:, :, :-1], g[:, 1:] - g[:, :-1])]
+            sq = np.concatenate(sq)
+        else:
             d = np.take(cols, v, axis=1) - np.take(cols, u, axis=1)
-            self._edge = float(np.median(np.sqrt(np.einsum("ij,ij->j", d, d)))) if len(u) else 0.0
+            sq = np.einsum("ij,ij->j", d, d)
+        # the median of the lengths: the middle squares' roots (the same values as sorting the roots)
+        h = sq.size // 2
+        mid = np.partition(sq, [h - 1, h] if sq.size % 2 == 0 else h)
+        self._edge = float(np.mean(np.sqrt(mid[h - 1:h + 1] if sq.size % 2 == 0 else mid[h:h + 1])))
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
