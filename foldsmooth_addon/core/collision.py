@@ -271,12 +271,14 @@ class CollisionResolver:
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         self._side_at = np.zeros((n, 3))
-        self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
+        self._side_mem = None
         if memory is not None:
             for body, st in zip(self.bodies, self._states):
                 self._resume(body, st, memory.bodies.get(body.name))
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
                 self._side_mem = memory.exits  # only read: shared with the memory, not copied
+        if self._side_mem is None:
+            self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
 
     # -- public -------------------------------------------------------------------------------
 
