@@ -423,6 +423,41 @@ def _frame(topo, pos, body, memory=None, iterations=8):
     return resolver.final(out), resolver
 
 
+def test_only_the_last_evaluation_keeps_its_answers_for_the_final_pass():
+    """Told how many iterations the smoothing reports (``steps``), the resolver lets the bodies keep
+    the query answers of its last evaluation only: the same output bit for bit as keeping every
+    evaluation's answers, or none (a kept answer is the one the test gives), and no more points
+    sent to the body's query in all (the final pass and the classification of the output ask
+    about the last evaluation's positions, never the earlier ones')."""
+    import foldsmooth_addon.core.body as body_module
+    v, f = make("sphere")
+    pos, topo = draped_sheet(n=40, gap=0.004)
+    pos = pos - np.array([0.0, 0.0, 0.03], np.float32)  # into the body: pushes on every evaluation
+    classify = body_module.Body.classify
+
+    def run(steps, keep_evaluations=True):
+        body = Body(v, f)
+        asked = [0]
+        nearest_face = body.query.nearest_face
+        body.query.nearest_face = lambda p, d: (asked.__setitem__(0, asked[0] + len(p)), nearest_face(p, d))[1]
+        resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.02), steps=steps)
+        hook = resolver.on_iteration
+        if not keep_evaluations:  # as if no evaluation kept its answers
+            def hook(k, x):
+                body_module.Body.classify = lambda self, *a, **kw: classify(self, *a, **{**kw, "remember": False})
+                try:
+                    resolver.on_iteration(k, x)
+                finally:
+                    body_module.Body.classify = classify
+        out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=8, lam=0.5), on_iteration=hook)
+        return resolver.final(out), resolver.stats, asked[0]
+
+    every, last, none = run(None), run(8), run(8, keep_evaluations=False)
+    assert np.array_equal(every[0], last[0]) and np.array_equal(every[0], none[0])
+    assert last[1].pushed > 100 and last[1].inside_after == 0
+    assert none[2] >= last[2] <= every[2]
+
+
 @pytest.mark.parametrize("move", ["static", "toward", "retriangulated"])
 def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
     """Frame 2 with frame 1's answers: no vertex inside, the same pushes as without them, and far

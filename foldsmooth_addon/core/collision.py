@@ -232,7 +232,7 @@ class CollisionResolver:
                  memory: CollisionMemory | None = None, steps: int | None = None):
         self.topo = topo
         #: The smoothing steps that will call on_iteration (None: unknown): only the last
-        #: evaluation's query answers are kept for the final pass (see _keep_answers).
+        #: evaluation's query answers are kept for the final pass (see _evaluate).
         self._steps = steps
         self.settings = s = settings if settings is not None else CollisionSettings()
         if isinstance(bodies, Body):
