@@ -91,7 +91,7 @@ RAY_DIRECTIONS = np.array(
 RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdims=True)
 #: Query limit near the surface, in grid cells (≥ the farthest column point of a cell, 0.96 h).
 NEAR_LIMIT_CELLS = 1.25
-#: Query answers a body keeps for points given again bit for bit (see ``_Memo``; 112 bytes each);
+#: Query answers a body keeps for points given again bit for bit (see ``_Memo``; 152 bytes each with their index);
 #: past this many, the older half is dropped.
 MEMO_SIZE = 1 << 16
 #: Rows per bucket of the memo's hash table.
