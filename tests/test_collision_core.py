@@ -423,6 +423,41 @@ def _frame(topo, pos, body, memory=None, iterations=8):
     return resolver.final(out), resolver
 
 
+def test_only_the_last_evaluation_keeps_its_answers_for_the_final_pass():
+    """Told how many iterations the smoothing reports (``steps``), the resolver lets the bodies keep
+    the query answers of its last evaluation only: the same output bit for bit as keeping every
+    evaluation's answers, or none (a kept answer is the one the test gives), and no more points
+    sent to the body's query in all (the final pass and the classification of the output ask
+    about the last evaluation's positions, never the earlier ones')."""
+    import foldsmooth_addon.core.body as body_module
+    v, f = make("sphere")
+    pos, topo = draped_sheet(n=40, gap=0.004)
+    pos = pos - np.array([0.0, 0.0, 0.03], np.float32)  # into the body: pushes on every evaluation
+    classify = body_module.Body.classify
+
+    def run(steps, keep_evaluations=True):
+        body = Body(v, f)
+        asked = [0]
+        nearest_face = body.query.nearest_face
+        body.query.nearest_face = lambda p, d: (asked.__setitem__(0, asked[0] + len(p)), nearest_face(p, d))[1]
+        resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.02), steps=steps)
+        hook = resolver.on_iteration
+        if not keep_evaluations:  # as if no evaluation kept its answers
+            def hook(k, x):
+                body_module.Body.classify = lambda self, *a, **kw: classify(self, *a, **{**kw, "remember": False})
+                try:
+                    resolver.on_iteration(k, x)
+                finally:
+                    body_module.Body.classify = classify
+        out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=8, lam=0.5), on_iteration=hook)
+        return resolver.final(out), resolver.stats, asked[0]
+
+    every, last, none = run(None), run(8), run(8, keep_evaluations=False)
+    assert np.array_equal(every[0], last[0]) and np.array_equal(every[0], none[0])
+    assert last[1].pushed > 100 and last[1].inside_after == 0
+    assert none[2] >= last[2] <= every[2]
+
+
 @pytest.mark.parametrize("move", ["static", "toward", "retriangulated"])
 def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
     """Frame 2 with frame 1's answers: no vertex inside, the same pushes as without them, and far
@@ -627,6 +662,57 @@ def test_answers_asked_again_bit_for_bit_are_the_bodys_own():
             np.testing.assert_array_equal(getattr(got, field), getattr(ref, field))
     finally:
         body_module.MEMO_SIZE = old_size
+
+
+@pytest.mark.parametrize("bucket", [1, 2, 8])
+def test_memo_finds_every_kept_point_and_no_other(bucket, monkeypatch):
+    """The memo's hash table, with buckets small enough to overflow into the next ones (and
+    through a drop of the older half): each kept point is found at its own row (its coordinates
+    in the table are its own), points never kept are not found, compared with a plain set."""
+    import foldsmooth_addon.core.body as body_module
+    from foldsmooth_addon.core.body import Classification, _Memo, _point_keys
+    monkeypatch.setattr(body_module, "MEMO_BUCKET", bucket)
+    monkeypatch.setattr(body_module, "MEMO_SIZE", 512)
+    rng = np.random.default_rng(3)
+    grid_pts = (np.stack(np.meshgrid(np.arange(20), np.arange(20), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
+                * 0.01).astype(np.float32).astype(np.float64)  # nearby points: related keys
+    memo, kept = _Memo(), []
+    for start in range(0, len(grid_pts), 150):
+        batch = grid_pts[start:start + 150]
+        m = len(batch)
+        res = Classification(inside=np.zeros(m, bool), radius=np.full(m, 0.5), face=np.arange(m), nearest=batch,
+                             normal=batch, depth=np.zeros(m), dist=np.ones(m), margin=np.zeros(m))
+        memo.add(batch, _point_keys(batch), res, np.arange(m))
+        kept = (kept + [tuple(q) for q in batch])[-memo.n:]
+        asked = np.concatenate([grid_pts, rng.normal(0, 1, (200, 3)).astype(np.float32)])
+        found, rows = memo.find(asked, _point_keys(asked))
+        expect = np.array([tuple(q) in set(kept) for q in asked])
+        np.testing.assert_array_equal(found, expect)
+        np.testing.assert_array_equal(memo.table[rows[found], :3], asked[found])
+    assert memo.n < len(grid_pts)  # the older half was dropped on the way
+
+
+@pytest.mark.parametrize("shape", [(7, 5), (4, 3)])  # 58 and 17 grid edges
+def test_the_exits_edge_scale_is_the_median_edge_length(shape):
+    """The resolver's cloth edge length (the exits' hysteresis scale) is the median of the edge
+    lengths at the positions it is given, on a grid (read as strided views) and on the same cloth
+    as triangles (gathered), for an odd and an even number of edges."""
+    nx, ny = shape
+    pos, fs, fz, cv = grid(nx, ny)
+    pos = pos + RNG.normal(0, 0.05, pos.shape).astype(np.float32)
+    body = Body(*make("sphere"))
+    quads = Topology.from_polygons(len(pos), fs, fz, cv)
+    assert quads.quad_grid == (ny, nx)
+    tris = Topology.from_triangles(len(pos), np.asarray(cv).reshape(-1, 4)[:, [0, 1, 2, 0, 2, 3]].reshape(-1, 3))
+    for topo in (quads, tris):
+        e = topo.edges
+        expect = float(np.median(np.linalg.norm(pos[e[:, 1]] - pos[e[:, 0]], axis=1)))
+        resolver = CollisionResolver(topo, body)
+        resolver._measure_edge(np.ascontiguousarray(pos.T).T)  # as the iterations give it
+        assert resolver._edge == expect
+        resolver = CollisionResolver(topo, body)
+        resolver._measure_edge(pos)  # as the final pass gives it
+        assert resolver._edge == expect
 
 
 def test_memo_tells_points_of_the_same_key_apart():

@@ -11,9 +11,10 @@ a vertex is inside if it is inside any of them)::
     out, stats = resolve(topo, positions, bodies, settings)   # a layer without smoothing
     resolver.memory()                   # this frame's answers: CollisionResolver(..., memory=) next frame
 
-``CollisionResolver(topo, bodies, settings=None, memory=None)``; ``on_iteration(k, x)`` takes the smoothing's
-(3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
-returns a new (V, 3) float32 array. One resolver serves one layer on one frame.
+``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None)``; ``on_iteration(k, x)`` takes the
+smoothing's (3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
+returns a new (V, 3) float32 array. One resolver serves one layer on one frame. ``steps``: how many
+iterations the smoothing will report (the bodies keep only the last evaluation's query answers).
 
 Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
@@ -82,6 +83,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -234,8 +236,11 @@ class CollisionResolver:
     """Collision stage of one layer and one frame; see the module docstring."""
 
     def __init__(self, topo: Topology, bodies, settings: CollisionSettings | None = None,
-                 memory: CollisionMemory | None = None):
+                 memory: CollisionMemory | None = None, steps: int | None = None):
         self.topo = topo
+        #: The smoothing steps that will call on_iteration (None: unknown): only the last
+        #: evaluation's query answers are kept for the final pass (see _evaluate).
+        self._steps = steps
         self.settings = s = settings if settings is not None else CollisionSettings()
         if isinstance(bodies, Body):
             bodies = [bodies]
@@ -250,6 +255,7 @@ class CollisionResolver:
         #: How far outside its box a vertex can count as inside: open bodies reach open_depth.
         self._grow = [0.0 if b.closed else float(s.open_depth) for b in self.bodies]
         self._offset_idx = np.zeros(0, dtype=np.int64)  # the offsets added by the last evaluation
+        self._last_idx = np.zeros(0, dtype=np.int64)  # the vertices it pushed
         self._offset_val = np.zeros((0, 3), dtype=np.float32)
         self._carried = None  # last frame's offsets (V, 3) and the vertices that have one
         self.stats = CollisionStats(bodies=len(self.bodies))
@@ -262,7 +268,7 @@ class CollisionResolver:
         self._plan = None  # the region of the offset smoothing (see _offset_plan)
         self._plan_held = None
         self._loc = np.full(n + 1, -1, dtype=np.int64)  # slot n: the padding of padded_nbrs
-        self._priority = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
+        self._priority = _priority(n)
         #: Smallest distance from the surface a push leaves: twice the bodies' "on the surface"
         #: distance (8 float32 steps of their coordinates), so pushed vertices test as outside.
         self._margin = max([2.0 * b.eps for b in self.bodies], default=1e-12)
@@ -273,27 +279,35 @@ class CollisionResolver:
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         self._side_at = np.zeros((n, 3))
-        self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
+        self._side_mem = None
         if memory is not None:
             still = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
-                for mine, theirs in zip(self._side_mem, memory.exits):
-                    mine[:] = theirs
+                self._side_mem = memory.exits  # only read: shared with the memory, not copied
                 if not all(still) or len(memory.bodies) != len(self.bodies):
-                    self._follow_bodies(self._side_mem)
+                    self._side_mem = self._follow_bodies(memory.exits)
             if s.reuse and memory.offsets is not None and memory.offsets.shape == (n, 3):
                 rows = np.flatnonzero(np.any(memory.offsets != 0, axis=1))
                 if rows.size:
                     self._carried = (memory.offsets, rows)
+        if self._side_mem is None:
+            self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
 
     # -- public -------------------------------------------------------------------------------
 
     def memory(self) -> CollisionMemory:
         """This frame's exact "outside" answers, to pass to the next frame's resolver."""
+        has = self._side[0]
+        rows = np.flatnonzero(has)
+        exits = [has.copy()]
+        for a in self._side[1:]:  # only the rows of pushed vertices are ever read: copied, the rest 0
+            b = np.zeros(a.shape, a.dtype)  # untouched pages stay unwritten (zeros_like writes them)
+            b[rows] = a[rows]
+            exits.append(b)
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
-                               tuple(a.copy() for a in self._side), self._offset_field())
+                               tuple(exits), self._offset_field())
 
     def _offset_field(self):
         if self._offset_idx.size == 0:
@@ -325,13 +339,13 @@ class CollisionResolver:
         return delta == 0.0
 
     def _follow_bodies(self, side):
-        """Last frame's exits where the bodies have moved since: each point onto the nearest surface
-        now, its wedge that surface's tangent plane (the side is kept; a point and planes left
-        where the body was would hold the cloth in the air there)."""
-        has, y, g1, g2 = side
+        """Last frame's exits where the bodies have moved since (new arrays): each point onto the
+        nearest surface now, its wedge that surface's tangent plane (the side is kept; a point and
+        planes left where the body was would hold the cloth in the air there)."""
+        has, y, g1, g2 = (a.copy() for a in side)
         v = np.flatnonzero(has)
         if v.size == 0:
-            return
+            return has, y, g1, g2
         best = np.full(v.size, np.inf)
         for body in self.bodies:
             face, q, d, normal = body.nearest(y[v])
@@ -341,6 +355,7 @@ class CollisionResolver:
             y[v[closer]] = q[closer] + self._margin * normal[closer]
             g1[v[closer]] = g2[v[closer]] = normal[closer]
         has[v[~np.isfinite(best)]] = False
+        return has, y, g1, g2
 
     def on_iteration(self, k: int, x: np.ndarray) -> None:
         """Smoothing hook: ``x`` is the (3, V) float32 positions after iteration ``k``, changed in place."""
@@ -348,7 +363,7 @@ class CollisionResolver:
             return
         t0 = time.perf_counter()
         self._measure_edge(x.T)
-        self._evaluate(x)
+        self._evaluate(x, self._steps is None or int(k) + self.settings.every >= self._steps)
         self.stats.evaluations += 1
         self.stats.ms += (time.perf_counter() - t0) * 1e3
 
@@ -541,7 +556,10 @@ class CollisionResolver:
 
     # -- evaluation during the iterations -----------------------------------------------------
 
-    def _evaluate(self, x):
+    def _evaluate(self, x, remember=True):
+        """One evaluation (see the module docstring) on x (3, V), in place. ``remember``: the
+        bodies keep its query answers for points asked again (only the last evaluation's are: the
+        final pass asks about the positions it leaves; the smoothing moves on from the others)."""
         s = self.settings
         t0 = time.perf_counter()
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
@@ -576,7 +594,8 @@ class CollisionResolver:
                 parts.append(self._plane_test(body, st, ci[pi], pc[pi].astype(np.float64)))
             ei = np.flatnonzero(~plane)
             if ei.size:
-                parts.append(self._inside_of(body, st, ci[ei], pc[ei].astype(np.float64), exact_nearest=False))
+                parts.append(self._inside_of(body, st, ci[ei], pc[ei].astype(np.float64), exact_nearest=False,
+                                             remember=remember))
                 slack[todo[ei]] = st.radius[ci[ei]]
             if full:  # until the next full scan, look only at vertices that may come close
                 self._active[bi] = np.concatenate([cand[slack < self._active_radius[bi]], wi])
@@ -589,9 +608,9 @@ class CollisionResolver:
             depth = np.concatenate([a[3] for a in parts])
             self.stats.max_depth_before = max(self.stats.max_depth_before, float(depth.max()))
             found[bi] = (idx, q, n, depth)
-        self.last_pushed[:] = False
-        self.collision_weight[:] = 0.0
-        self._offset_idx = np.zeros(0, dtype=np.int64)
+        self.last_pushed[self._last_idx] = False  # the last evaluation's (cleared where it set them)
+        self.collision_weight[self._offset_idx] = 0.0
+        self._last_idx = self._offset_idx = np.zeros(0, dtype=np.int64)
         if found:
             idx, per_body = self._group(found)
             p = x[:, idx].T.astype(np.float64)
@@ -603,6 +622,7 @@ class CollisionResolver:
         if idx.size:
             x[:, idx] = target.T.astype(np.float32)
             self.last_pushed[idx] = True
+            self._last_idx = idx
             self.pushed[idx] = True
         if s.thickness <= 0 or (idx.size == 0 and self._carried is None):
             return
@@ -644,17 +664,35 @@ class CollisionResolver:
         if v.size == 0 or not self.settings.reuse:
             return v[:0], np.zeros((0, 3)), np.zeros((0, 3))
         p = x[:, v].T.astype(np.float64)
-        near = _norm(p - self._side_at[v]) < self._wedge_radius
+        near = np.flatnonzero(_norm(p - self._side_at[v]) < self._wedge_radius)
         v, p = v[near], p[near]
-        behind = np.minimum(_dot(p - y[v], g1[v]), _dot(p - y[v], g2[v])) < margin
-        v, p = v[behind], p[behind]
-        return v, wedge(p, y[v], g1[v], g2[v], margin), _unit(g1[v] + g2[v])
+        yv, g1v, g2v = y[v], g1[v], g2[v]
+        r = p - yv
+        behind = np.flatnonzero(np.minimum(_dot(r, g1v), _dot(r, g2v)) < margin)
+        v, p, yv, g1v, g2v = v[behind], p[behind], yv[behind], g1v[behind], g2v[behind]
+        return v, wedge(p, yv, g1v, g2v, margin), _unit(g1v + g2v)
 
     def _measure_edge(self, pts):
         """The cloth's median edge length at ``pts`` (V, 3), once per resolver (the exits' scale)."""
-        if self._edge is None:
-            e = self.topo.edges
-            self._edge = float(np.median(_norm(pts[e[:, 1]] - pts[e[:, 0]]))) if len(e) else 0.0
+        if self._edge is not None:
+            return
+        u, v = self.topo.edge_columns
+        if len(u) == 0:
+            self._edge = 0.0
+            return
+        cols = pts.T  # (3, V): the iterations' positions are contiguous this way
+        grid = self.topo.quad_grid
+        if grid is not None:  # a grid's edges are its rows' and columns' differences: strided views
+            g = cols.reshape(3, *grid)
+            sq = [np.einsum("ijk,ijk->jk", d, d).ravel() for d in (g[:, :, 1:] - g[:, :, :-1], g[:, 1:] - g[:, :-1])]
+            sq = np.concatenate(sq)
+        else:
+            d = np.take(cols, v, axis=1) - np.take(cols, u, axis=1)
+            sq = np.einsum("ij,ij->j", d, d)
+        # the median of the lengths: the middle squares' roots (the same values as sorting the roots)
+        h = sq.size // 2
+        mid = np.partition(sq, [h - 1, h] if sq.size % 2 == 0 else h)
+        self._edge = float(np.mean(np.sqrt(mid[h - 1:h + 1] if sq.size % 2 == 0 else mid[h:h + 1])))
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
@@ -666,13 +704,13 @@ class CollisionResolver:
         k = np.flatnonzero(ins)
         return idx[k], p[k] - sd[k, None] * n[k], n[k], -sd[k]
 
-    def _inside_of(self, body, st, idx, p, exact_nearest):
+    def _inside_of(self, body, st, idx, p, exact_nearest, remember=True):
         """Exact inside test of vertices ``idx`` at ``p``: the inside ones as (idx, q, n, depth).
 
         With ``exact_nearest`` their nearest points are exact; otherwise a vertex answered through
         a neighbour is pushed onto the neighbour's tangent plane.
         """
-        c = self._cover(body, st, idx, p, self._reuse_radius[self.bodies.index(body)])
+        c = self._cover(body, st, idx, p, self._reuse_radius[self.bodies.index(body)], remember)
         ins = np.flatnonzero(c["inside"])
         if ins.size == 0:
             return idx[:0], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
@@ -723,7 +761,7 @@ class CollisionResolver:
         n /= np.maximum(_norm(n), 1e-300)[:, None]
         return q, n, dist
 
-    def _cover(self, body, st, idx, p, reuse_radius):
+    def _cover(self, body, st, idx, p, reuse_radius, remember=True):
         """Exact inside answers for a batch, with as few queries as the geometry allows.
 
         The grid answers far points. Near points are answered in rounds: a spread-out subset
@@ -766,7 +804,7 @@ class CollisionResolver:
                     seeds = np.flatnonzero(unknown)
                 else:
                     seeds = np.flatnonzero(unknown & _is_local_max(np.where(unknown, prio, -1), nbs, SEED_RINGS))
-                cls = body.classify(pn[seeds], open_depth=self.settings.open_depth, near=True)
+                cls = body.classify(pn[seeds], open_depth=self.settings.open_depth, near=True, remember=remember)
                 self.stats.queries += cls.queried
                 sub["inside"][seeds] = cls.inside
                 sub["radius"][seeds] = cls.radius
@@ -1047,6 +1085,15 @@ def resolve(topo: Topology, positions, bodies, settings: CollisionSettings | Non
     resolver.on_iteration(resolver.settings.every - 1, x)
     out = resolver.final(x.T)
     return out, resolver.stats
+
+
+@lru_cache(maxsize=4)
+def _priority(n):
+    """The seeds' random priority of ``n`` vertices (a fixed permutation; read-only, shared by
+    the resolvers of every frame)."""
+    out = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
+    out.flags.writeable = False
+    return out
 
 
 def _is_local_max(values, nbs, rings):
