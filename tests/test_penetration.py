@@ -66,3 +66,26 @@ def test_measure_after_the_resolver_is_the_exact_classification_of_its_output():
     assert first.max_depth == second.max_depth and second.queried < first.queried
     np.testing.assert_allclose(second.max_depth, distance_to_mesh(moved[ref], ball.vertices, ball.faces).max(),
                                rtol=1e-6)
+
+
+def test_measure_spreads_outside_answers_only_within_their_balls():
+    """Points in mesh-like order (lines through a ball's surface, neighbours 2 mm apart, one just
+    outside and the next just inside on many of them): the answers measure spreads from its
+    seeds to the points next to them (``SEED_STRIDE``) give exactly the winding numbers' count and
+    the exact deepest distance, with fewer queries than points."""
+    import trimesh
+    from foldsmooth_addon.core import penetration
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    rng = np.random.default_rng(11)
+    dirs = rng.normal(size=(300, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    side = np.cross(dirs, rng.normal(size=(300, 3)))
+    side /= np.linalg.norm(side, axis=1, keepdims=True)
+    t = np.arange(-20, 20) * 0.002 + rng.uniform(0, 0.002, (300, 1))  # through the surface
+    pts = (dirs[:, None, :] * (1.0 + t[..., None]) + 0.1 * side[:, None, :] * t[..., None]).reshape(-1, 3)
+    pts = pts.astype(np.float32)
+    ref = inside_mask(pts, ball.vertices, ball.faces)
+    got = measure(pts, Body(ball.vertices, ball.faces))
+    assert 0.4 * len(pts) < ref.sum() < 0.6 * len(pts) and got.inside == int(ref.sum())
+    np.testing.assert_allclose(got.max_depth, distance_to_mesh(pts[ref], ball.vertices, ball.faces).max(), rtol=1e-6)
+    assert got.queried < len(pts) - len(pts) // (2 * penetration.SEED_STRIDE)
