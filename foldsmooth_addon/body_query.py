@@ -185,6 +185,23 @@ class BVHQuery:
             counts[i] = n
         return counts
 
+    def first_hit(self, origins: np.ndarray, directions: np.ndarray, max_dist) -> np.ndarray:
+        """Distance along each ray (unit ``directions``, at most its ``max_dist``) to the first
+        triangle it meets, inf where none (the collision resolver's cut edges)."""
+        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        limit = np.broadcast_to(np.asarray(max_dist, dtype=np.float64), (len(o),)) / self._scale
+        if len(o) == 0:
+            return np.zeros(0)
+        if self._to_tree is not None:  # a similarity: distances scale by 1 / _scale
+            o = o @ self._to_tree[:3, :3].T + self._to_tree[:3, 3]
+            d = d @ self._to_tree[:3, :3].T * self._scale
+        cast = self.tree.ray_cast
+        with _no_gc():
+            hits = [cast(a, b, t)[3] for a, b, t in zip(o.tolist(), d.tolist(), limit.tolist())]
+        out = np.array(hits, dtype=np.float64)  # None (no hit) -> nan
+        return np.where(np.isnan(out), np.inf, out * self._scale)
+
 
 def _world_tree(verts, tris):
     v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)

@@ -16,7 +16,7 @@ bpy = pytest.importorskip("bpy")
 
 from foldsmooth_addon.body_query import BVHQuery, bodies_from  # noqa: E402
 from foldsmooth_addon.core.body import RAY_DIRECTIONS  # noqa: E402
-from foldsmooth_addon.core.triangles import BruteForceQuery, ray_count_numpy  # noqa: E402
+from foldsmooth_addon.core.triangles import BruteForceQuery, first_hit_numpy, ray_count_numpy  # noqa: E402
 from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, resolve  # noqa: E402
 from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother  # noqa: E402
 from foldsmooth_addon.core.topology import Topology  # noqa: E402
@@ -362,6 +362,43 @@ def test_bvh_query_agrees_with_the_numpy_reference(scene):
                                       ray_count_numpy(body.verts, body.tris, pts, direction) % 2)
 
 
+def _first_hits(verts, tris, origins, directions, limit):
+    """Reference for ``first_hit``: each ray meets each triangle's plane, kept where trimesh's
+    barycentric coordinates of that point are all >= 0; the nearest within the limit."""
+    from trimesh.triangles import normals, points_to_barycentric
+    tri = np.asarray(verts, np.float64)[tris]
+    n, _ = normals(tri)
+    m, k = len(origins), len(tri)
+    denom = directions @ n.T  # (rays, triangles)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.einsum("tj,tj->t", n, tri[:, 0])[None, :] - origins @ n.T
+        t = t / denom
+    ok = np.isfinite(t) & (t >= 0) & (t <= limit[:, None])
+    r, c = np.nonzero(ok)
+    bary = points_to_barycentric(tri[c], origins[r] + directions[r] * t[r, c, None])
+    hit = (bary >= 0).all(axis=1)
+    out = np.full(m, np.inf)
+    np.minimum.at(out, r[hit], t[r[hit], c[hit]])
+    return out
+
+
+def test_first_hit_agrees_with_plane_and_barycentric_hits(scene):
+    """The cut edges' ray casts (the BVH's and the numpy reference's) against an independent test."""
+    (body,) = scene["torus"].bodies
+    assert isinstance(body.query, BVHQuery)
+    rng = np.random.default_rng(6)
+    o = rng.uniform(body.lo - 0.1, body.hi + 0.1, (400, 3))
+    d = rng.normal(size=(400, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    limit = rng.uniform(0.0, 0.5 * body.diag, 400)
+    ref = _first_hits(body.verts, body.tris, o, d, limit)
+    assert 100 < np.isfinite(ref).sum() < 350
+    for got in (body.query.first_hit(o, d, limit), first_hit_numpy(body.verts, body.tris, o, d, limit)):
+        assert np.mean(np.isfinite(got) != np.isfinite(ref)) < 0.01  # ties at the limit or on an edge
+        both = np.isfinite(got) & np.isfinite(ref)
+        np.testing.assert_allclose(got[both], ref[both], atol=1e-5)
+
+
 @pytest.mark.parametrize("ngons", [False, True])
 def test_body_triangles_are_blenders_loop_triangles(ngons):
     from foldsmooth_addon.body_query import _triangles
@@ -413,6 +450,12 @@ def test_object_space_tree_stands_for_the_world_triangles(transform):
     world = BVHQuery(body.verts, body.tris, step=4.0 * body.eps)
     rng = np.random.default_rng(8)
     pts = rng.uniform(body.lo - 0.2, body.hi + 0.2, (500, 3))
+    dirs = rng.normal(size=pts.shape)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    a, b = query.first_hit(pts, dirs, body.diag), world.first_hit(pts, dirs, body.diag)  # before any switch
+    assert np.isfinite(b).sum() > 40 and np.mean(np.isfinite(a) != np.isfinite(b)) < 0.01
+    both = np.isfinite(a) & np.isfinite(b)
+    np.testing.assert_allclose(a[both], b[both], atol=1e-4)  # float32 trees 40 m from the origin
     for limit in (np.inf, 0.1):
         a, b = query.nearest_face(pts, limit), world.nearest_face(pts, limit)
         both = (a >= 0) & (b >= 0)

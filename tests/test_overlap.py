@@ -12,7 +12,8 @@ Every preset with collision (thickness half an edge length) runs over the 32 fra
   the input's.
 
 And over the sharp edges of a sharp-edged box (the drape's), the cloth edges that cut through a body
-(``CollisionStats.edges_cutting``, against segment-triangle intersections).
+(``CollisionStats.edges_cutting``, exactly the segment-triangle intersections): none once the
+sheet has settled.
 """
 
 import sys
@@ -34,13 +35,6 @@ bpy = pytest.importorskip("bpy")
 #: to 1.1: exits within 1.5 edges of the nearest, to keep a side). smooth-big-folds' own
 #: smoothing moves these vertices by up to about 2 edges before any push (measured up to 3.4).
 EXTRA_EDGES = {"smooth-big-folds": 4.0}
-#: Cloth edges through the drape's box after smooth-big-folds with the default thickness: the
-#: target is 0; measured 1, not at a vertex the collision stage moved (the smoothing's own cut,
-#: where nothing was inside; 2 or 3 before the lift's clearance followed the cut's depth, about
-#: 24 before the crease exits, 92 without lifting).
-MAX_CUTTING_EDGES = 2
-
-
 def _inside_union(scene, f, p):
     """Winding-number inside test, on the points inside a round capsule only (the polygonal
     bodies lie within their capsules)."""
@@ -127,29 +121,42 @@ def box_cloth():
 
 
 def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
+    """smooth-big-folds with the default thickness over the drape: after the sheet has settled no
+    cloth edge cuts the box (the smoothing's own cuts included: lifted, as the count is exact);
+    in playback a vertex's lift moves at most ``LIFT_RATE`` × the thickness a frame, and a frame
+    without history lifts at once."""
+    from foldsmooth_addon.core import collision
+    from foldsmooth_addon.core.pipeline import run_layer
     topo, frames, bodies = box_cloth
     edge = topo.mean_edge_length(frames[0])
-    layer = replace(preset_layer("smooth-big-folds", edge), collision=CollisionSettings(thickness=0.5 * edge))
+    th = 0.5 * edge
+    layer = replace(preset_layer("smooth-big-folds", edge), collision=CollisionSettings(thickness=th))
     scene = scenes.Scene(topo, frames, [[(b.name, b.verts, b.tris) for b in bb] for bb in bodies], edge, {})
     results = scenes.play(scene, layer, bodies)
-    last = results[-1].positions.astype(np.float64)
     e = np.asarray(topo.edges)
-    a, b = last[e[:, 0]], last[e[:, 1]]
-    moved = results[-1].w_c >= 1.0  # the vertices the collision stage moved
-    at_moved = moved[e[:, 0]] | moved[e[:, 1]]
-    crossing = crossing_moved = 0
-    for body in bodies[-1]:
-        near = np.flatnonzero(np.all((np.maximum(a, b) >= body.lo) & (np.minimum(a, b) <= body.hi), axis=1))
-        assert near.size > 20  # the cloth lies on both bodies
-        hit = segments_cross(a[near], b[near], body.verts[body.tris])
-        crossing += int(hit.sum())
-        crossing_moved += int((hit & at_moved[near]).sum())
-    counted = results[-1].stats["collision"]["edges_cutting"]
-    # the count (of edges at moved vertices) finds no edge that does not cut (the trace may miss a
-    # cut thinner than its smallest step: 0 of the 1 at a moved vertex here)
-    assert counted <= crossing_moved
-    # lifting the edges across the box's corner leaves fewer than without it (target: none)
-    assert crossing <= MAX_CUTTING_EDGES
+
+    def crossing(positions, f):
+        p = positions.astype(np.float64)
+        a, b = p[e[:, 0]], p[e[:, 1]]
+        hit = np.zeros(len(e), dtype=bool)
+        for body in bodies[f]:
+            near = np.flatnonzero(np.all((np.maximum(a, b) >= body.lo) & (np.minimum(a, b) <= body.hi), axis=1))
+            assert near.size > 20 or f < len(frames) - 1  # in the end the cloth lies on both bodies
+            hit[near] |= segments_cross(a[near], b[near], body.verts[body.tris])
+        return int(hit.sum())
+
+    # the count is exact: every edge through a body, as the segment-triangle intersections find
+    counts = [(crossing(r.positions, f), r.stats["collision"]["edges_cutting"]) for f, r in enumerate(results)]
+    assert all(got == ref for ref, got in counts), counts
+    assert sum(ref for ref, _ in counts) > 0  # the lifts follow their last frame's: some cuts last a few frames
+    assert counts[-1] == (0, 0)
+    lifts = [r.state.collision.lifts for r in results]
+    assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 1.5 * collision.LIFT_RATE * th, [float(np.linalg.norm(x, axis=1).max()) for x in lifts]
+    for before, after in zip(lifts, lifts[1:]):
+        assert np.linalg.norm(after - before, axis=1).max() <= collision.LIFT_RATE * th * (1 + 1e-4)
+    # scrubbing: the last frame without history
+    alone = run_layer(topo, frames[-1], layer, frame=len(frames), bodies=bodies[-1])
+    assert crossing(alone.positions, len(frames) - 1) == alone.stats["collision"]["edges_cutting"] == 0
     # the count is real: the input (the solver's cloth, before collision) is counted the same way
     from foldsmooth_addon.core.collision import CollisionResolver
     resolver = CollisionResolver(topo, bodies[-1], layer.collision)

@@ -67,8 +67,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   the hysteresis nearer (none is nearer than the deepest body holding the vertex is deep), so a
   vertex trapped between two exits of about the same length does not flip between them.
 
-The cloth edges that cut a closed body after the final pass (``cutting_edges``, at vertices the
-stage moved) are lifted where they only cross a body's corner (``_lift_cutting_edges``) and
+The cloth edges that cut a closed body after the final pass (``cutting_edges``: every edge near
+a body, the smoothing's own cuts too) are lifted where they only cross a body's corner
+(``_lift_cutting_edges``; in playback a vertex's lift changes by at most ``LIFT_RATE`` × the
+thickness a frame, through the memory, so cloth sliding over a corner does not pop) and
 counted in ``stats.edges_cutting``.
 
 Painted weights are not used: a vertex inside the body is pushed whatever its smoothing weight.
@@ -86,15 +88,19 @@ from .body import Body
 from .exits import UnionExit, wedge
 from .fields import RegionSmoother, ring_distance
 from .penetration import measure
-from .triangles import _dot, _norm, _unit
+from .triangles import _dot, _norm, _unit, first_hit_numpy
 from .topology import Topology
 
-#: Tracing of cloth edges for ``edges_cutting`` (see ``CollisionResolver.cutting_edges``) and the
-#: rounds of lifting cut edges out of the bodies after the final pass.
-CUT_TRACE_STEPS = 2
-CUT_MIN_STEP = 1.0 / 64
+#: Points sampled on a cut edge for its deepest point (``CollisionResolver.cutting_edges``), and
+#: the rounds of lifting cut edges out of the bodies after the final pass.
 CUT_DEPTH_SAMPLES = 9
 CUT_ROUNDS = 8
+#: In playback, how far (× the thickness) a vertex's lift may change from last frame's. Measured on
+#: the sheet settling on a cube (``bench_pipeline.py --motion``, thickness half an edge), jitter
+#: with collision: ×1.008 cleanup-crumpling, ×0.974 smooth-all, ×1.093 smooth-big-folds, ×0.999
+#: smooth-small-folds; lifting at once ×1.071, ×1.063, ×1.097, ×1.009; 0.25: ×1.002 for
+#: smooth-small-folds. The cuts a lift still has to clear last a few frames (counted).
+LIFT_RATE = 0.15
 #: Only cuts at most this deep (× the edge's length) are lifted: an edge across a body's corner.
 CUT_LIFT_DEPTH = 0.5
 #: A cut this deep (× the thickness) is lifted clear by the whole thickness, a shallower one by
@@ -179,10 +185,10 @@ class CollisionStats:
     in_box_after: int = 0  # output vertices in a body's box, classified again after the final pass
     inside_after: int = 0  # of them, inside a body (measured on the output: 0)
     max_depth_after: float = 0.0  # deepest penetration of the output (measured: 0)
-    queries: int = 0  # points sent to a body query by the inside tests and exits (not the edge tracing)
+    queries: int = 0  # points sent to a body query by the inside tests and exits (not the cut edges' rays)
     marched: int = 0  # vertices resolved by the marching fallback
     carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
-    edges_cutting: int = 0  # cloth edges (at moved vertices) through a body after the final pass (cutting_edges)
+    edges_cutting: int = 0  # cloth edges through a body after the final pass (cutting_edges)
     ms: float = 0.0  # total time in the resolver
     ms_inside: float = 0.0  # inside tests (queries included)
     ms_offsets: float = 0.0  # offset smoothing
@@ -215,12 +221,14 @@ class _BodyState:
 class CollisionMemory:
     """A frame's answers for the next frame (see ``CollisionResolver``): the exact "outside"
     answers per body name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,)
-    float32, -1: none), and ``exits``, the side each vertex pushed this frame left by: (pushed
+    float32, -1: none), ``exits``, the side each vertex pushed this frame left by: (pushed
     (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there),
-    None: none."""
+    None: none, and ``lifts``, how far the final pass's lifting of cut edges moved each vertex
+    (V, 3) float32, None: not run."""
 
     bodies: dict
     exits: tuple | None = None
+    lifts: np.ndarray | None = None
 
 
 class CollisionResolver:
@@ -261,6 +269,9 @@ class CollisionResolver:
         self._exits = UnionExit(self.bodies, self._grow, s.open_depth, 0.5 * max(s.final_margin, self._margin),
                                 self.stats, topo.padded_nbrs)
         self._edge = None  # the cloth's median edge length (see _measure_edge)
+        #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
+        self._lifts = None
+        self._lifts_mem = None
         #: Each vertex's exit this frame (point, outward direction, where the vertex was), and
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
@@ -272,6 +283,8 @@ class CollisionResolver:
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
                 for mine, theirs in zip(self._side_mem, memory.exits):
                     mine[:] = theirs
+            if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
+                self._lifts_mem = memory.lifts
 
     # -- public -------------------------------------------------------------------------------
 
@@ -280,7 +293,7 @@ class CollisionResolver:
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
-                               tuple(a.copy() for a in self._side))
+                               tuple(a.copy() for a in self._side), self._lifts)
 
     def _resume(self, body, st, entry):
         """Take over the previous frame's answers for ``body``, shrunk by how far it moved.
@@ -323,9 +336,13 @@ class CollisionResolver:
         t0 = time.perf_counter()
         self._measure_edge(out)
         self._final(out)
+        before = out.copy()
         lifted, cut = self._lift_cutting_edges(out)
+        if self._lifts_mem is not None:
+            lifted, cut = self._follow_lifts(out, before, cut)
+        self._lifts = out - before
         if lifted.size and self._final(out, lifted):  # the guarantee again, on the lifted vertices
-            cut = self.cutting_edges(out, self._moved_edges())
+            cut = self.cutting_edges(out)
         self.stats.edges_cutting = int(cut.size)
         t1 = time.perf_counter()
         after = measure(out, self.bodies, self.settings.open_depth)
@@ -337,6 +354,27 @@ class CollisionResolver:
         st.ms += (t2 - t0) * 1e3
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
         return out
+
+    def _follow_lifts(self, out, before, cut):
+        """In playback, each vertex's lift (``out - before``) moves at most ``LIFT_RATE`` × the
+        thickness away from last frame's, so an edge that starts or stops cutting a corner does
+        not pop the cloth by the whole lift in one frame; its cut is counted meanwhile. Returns
+        (the lifted vertices, the edges still cutting)."""
+        prev = self._lifts_mem.astype(np.float64)
+        step = (out.astype(np.float64) - before) - prev
+        rate = LIFT_RATE * max(self.settings.thickness, self._margin)
+        step *= np.minimum(1.0, rate / np.maximum(_norm(step), 1e-300))[:, None]
+        limited = (before + prev + step).astype(np.float32)
+        changed = np.flatnonzero((limited != out).any(axis=1))
+        out[changed] = limited[changed]
+        lifted = np.flatnonzero((out != before).any(axis=1))
+        self.final_pushed[lifted] = True
+        mark = np.zeros(self.topo.n_verts, dtype=bool)
+        mark[changed] = True
+        e = self.topo.edges
+        again = np.flatnonzero(mark[e[:, 0]] | mark[e[:, 1]])  # the other edges kept their ends
+        cut = np.union1d(cut[~(mark[e[cut, 0]] | mark[e[cut, 1]])], self.cutting_edges(out, again))
+        return lifted, cut
 
     def _lift_cutting_edges(self, out):
         """Cloth edges through a body (over a sharp body edge: a segment across the corner, both
@@ -354,12 +392,12 @@ class CollisionResolver:
         total = np.zeros(self.topo.n_verts)  # how far each vertex has been lifted
         e = self.topo.edges
         typical = float(np.median(_norm(out[e[:, 1]] - out[e[:, 0]]))) if len(e) else 0.0
-        edges = self._moved_edges()
+        edges = None  # the first round looks at every edge near a body
         cutting = np.zeros(len(e), dtype=bool)
         for rnd in range(CUT_ROUNDS + 1):
             last = rnd == CUT_ROUNDS
             cut, q, n, depth = self._cuts(out, edges, need_nearest=not last)
-            cutting[edges] = False
+            cutting[slice(None) if edges is None else edges] = False
             cutting[cut] = True
             if last or cut.size == 0:
                 break
@@ -374,7 +412,8 @@ class CollisionResolver:
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
             cap = clearance + CUT_LIFT_DEPTH * length
             ok = (total[e[cut, 0]] + depth + clear <= cap) & (total[e[cut, 1]] + depth + clear <= cap)
-            ok &= ~self._exits.inside_any(ends[0].astype(np.float64)) & ~self._exits.inside_any(ends[1].astype(np.float64))
+            blocked = self._exits.inside_any(np.concatenate(ends).astype(np.float64))
+            ok &= ~blocked[:cut.size] & ~blocked[cut.size:]
             if not ok.any():
                 break
             v = np.concatenate([e[cut[ok], 0], e[cut[ok], 1]])
@@ -389,116 +428,98 @@ class CollisionResolver:
             edges = np.flatnonzero(mark[e[:, 0]] | mark[e[:, 1]])
         return np.flatnonzero(total > 0), np.flatnonzero(cutting)
 
-    def _moved_edges(self):
-        """The cloth edges at a vertex the collision stage moved (the others are the input's, or
-        the smoothing's away from any push)."""
-        moved = self.pushed | self.final_pushed
-        e = self.topo.edges
-        return np.flatnonzero(moved[e[:, 0]] | moved[e[:, 1]])
-
     def cutting_edges(self, positions, edges=None) -> np.ndarray:
-        """Cloth edges (indices into ``topo.edges``) that pass through a closed body at ``positions``:
-        each edge near a body is traced from both ends towards the other, starting from the balls
-        of the exact "outside" answers kept at its ends (an edge the two balls cover is clear) and
-        stepping by the certified distance to the surface (``Body.classify``'s radius: no step
-        skips the inside), each step at least ``CUT_MIN_STEP`` of the edge, until an inside
-        point is met (a cut) or the two traces meet; after ``CUT_TRACE_STEPS`` steps the part
-        left is sampled ``CUT_MIN_STEP`` of the edge apart in one query (a cut thinner than that
-        can be missed). ``edges``: the edges to look at (None: all); the stats count the edges at
-        a vertex the collision stage moved."""
+        """Cloth edges (indices into ``topo.edges``, among ``edges``; None: all) that pass through a
+        closed body at ``positions``: an end inside, or the segment crossing the surface (both ends
+        outside: it goes in, so it comes out again). Each end is outside within the ball of an exact
+        "outside" answer (kept from the inside tests, else tested); an edge two balls cover is clear,
+        the part of the others between the balls is cast as a ray against the body's triangles
+        (the query's ``first_hit``)."""
         return self._cuts(positions, edges)[0]
 
     def _cuts(self, positions, edges=None, need_nearest=False):
         """(cut edges among ``edges`` (None: all), the deepest inside point's nearest surface point,
-        push direction and depth) per cut edge."""
+        push direction and depth) per cut edge (see ``cutting_edges``)."""
         p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
         ids = np.arange(len(self.topo.edges)) if edges is None else np.asarray(edges, dtype=np.int64)
         e = self.topo.edges[ids]
         a, b = p[e[:, 0]].astype(np.float64), p[e[:, 1]].astype(np.float64)
         length = _norm(b - a)
         hit_q, hit_n, hit_d = np.zeros((len(e), 3)), np.zeros((len(e), 3)), np.full(len(e), -1.0)
-        for body, st, grow in zip(self.bodies, self._states, self._grow):
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        for body, st in zip(self.bodies, self._states):
             if not body.closed:  # an open shell has no inside for an edge to pass through
                 continue
-            lo, hi = np.minimum(a, b), np.maximum(a, b)
-            near = np.flatnonzero(np.all((hi >= body.lo - grow) & (lo <= body.hi + grow), axis=1) & (hit_d < 0))
+            near = np.flatnonzero(np.all((hi >= body.lo) & (lo <= body.hi), axis=1) & (hit_d < 0))
             if near.size == 0:
                 continue
-            # the balls of exact "outside" answers at the two ends: an edge they cover is clear
-            slack = np.zeros((2, near.size))
-            for end in (0, 1):
-                v = e[near, end]
-                r = st.radius[v]
-                sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
-                slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
-            keep = np.flatnonzero(slack.sum(axis=0) <= length[near])
-            near, slack = near[keep], slack[:, keep]
-            if near.size == 0:
+            slack, inside = self._end_balls(body, st, p, e[near])
+            keep = np.flatnonzero((slack.sum(axis=0) < length[near]) | inside.any(axis=0))
+            if keep.size == 0:
                 continue
+            near, slack, inside = near[keep], slack[:, keep], inside[:, keep]
             ln = length[near]
             d = (b[near] - a[near]) / np.maximum(ln, 1e-300)[:, None]
-            # traced from a forwards (t_a) and from b backwards (t_b), each until it meets the inside
-            t = slack.copy()
-            stopped = np.zeros((2, near.size), dtype=bool)
-            for _ in range(CUT_TRACE_STEPS):
-                open_ = ~stopped & (t[0] + t[1] < ln)
-                side, k = np.nonzero(open_)
-                if k.size == 0:
-                    break
-                pts = np.where((side == 0)[:, None], a[near[k]] + d[k] * t[0, k, None], b[near[k]] - d[k] * t[1, k, None])
-                cls = body.classify(pts, open_depth=self.settings.open_depth, need_nearest=False)
-                stopped[side[cls.inside], k[cls.inside]] = True
-                out_ = ~cls.inside
-                t[side[out_], k[out_]] += np.maximum(cls.radius[out_], CUT_MIN_STEP * ln[k[out_]])
-            self._sample_gaps(body, a[near], d, ln, t, stopped)
-            hit = stopped.any(axis=0)
-            if not hit.any():
+            span = np.maximum(ln - slack[0] - slack[1], 0.0)  # the part of the edge the balls leave
+            # both ends outside: a cut crosses the surface on the way in
+            fwd = np.flatnonzero(~inside[0] & ~inside[1])
+            t_in = np.zeros(near.size)
+            t_in[fwd] = slack[0, fwd] + _first_hit(body, a[near[fwd]] + d[fwd] * slack[0, fwd, None], d[fwd],
+                                                   span[fwd])
+            k = np.flatnonzero(inside[0] | inside[1] | np.isfinite(t_in))
+            if k.size == 0:
                 continue
-            k = np.flatnonzero(hit)
             rows = near[k]
             hit_d[rows] = 0.0
             if not need_nearest:
                 continue
-            # the deepest of a few points between the two entries (the inside part of the edge)
-            lo_t = t[0, k]
-            hi_t = np.where(stopped[1, k], ln[k] - t[1, k], np.minimum(ln[k], lo_t + CUT_MIN_STEP * ln[k]))
+            # the deepest of a few points between where the edge enters and leaves the body
+            back = np.flatnonzero(~inside[1, k])
+            t_out = ln[k].copy()
+            kb = k[back]
+            t_out[back] = ln[kb] - slack[1, kb] - _first_hit(body, b[near[kb]] - d[kb] * slack[1, kb, None], -d[kb],
+                                                             span[kb])
+            lo_t = t_in[k]
+            hi_t = np.maximum(np.where(np.isfinite(t_out), t_out, lo_t), lo_t)
             f = np.linspace(0.0, 1.0, CUT_DEPTH_SAMPLES)
-            tt = lo_t[:, None] + (np.maximum(hi_t, lo_t) - lo_t)[:, None] * f[None, :]
+            tt = lo_t[:, None] + (hi_t - lo_t)[:, None] * f[None, :]
             pts = (a[rows][:, None, :] + d[k][:, None, :] * tt[..., None]).reshape(-1, 3)
             cls = body.classify(pts, open_depth=self.settings.open_depth)
-            depth = np.where(cls.inside, cls.depth, -1.0).reshape(-1, CUT_DEPTH_SAMPLES)
-            best = np.argmax(depth, axis=1)
+            # the deepest inside sample, or (a cut thinner than the samples' spacing) the one
+            # nearest the surface, depth 0
+            score = np.where(cls.inside, cls.depth, -cls.dist).reshape(-1, CUT_DEPTH_SAMPLES)
+            best = np.argmax(score, axis=1)
             src = np.arange(k.size) * CUT_DEPTH_SAMPLES + best
             hit_q[rows], hit_n[rows] = cls.nearest[src], cls.normal[src]
-            hit_d[rows] = np.maximum(depth[np.arange(k.size), best], 0.0)
+            hit_d[rows] = np.maximum(score[np.arange(k.size), best], 0.0)
         cut = np.flatnonzero(hit_d >= 0)
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
 
-    def _sample_gaps(self, body, a, d, ln, t, stopped):
-        """After the traces' steps, the part of each edge neither trace covered is sampled in one
-        query, ``CUT_MIN_STEP`` of the edge apart; an edge with an inside sample is cut (its
-        traces are set to the first and last inside samples)."""
-        k = np.flatnonzero(~stopped.any(axis=0) & (t[0] + t[1] < ln))
-        if k.size == 0:
-            return
-        gap = ln[k] - t[0, k] - t[1, k]
-        count = np.clip(np.ceil(gap / (CUT_MIN_STEP * ln[k])), 1, np.ceil(1 / CUT_MIN_STEP)).astype(np.int64)
-        owner = np.repeat(np.arange(k.size), count)
-        j = np.arange(owner.size) - np.repeat(np.cumsum(count) - count, count)
-        ts = t[0, k][owner] + (j + 0.5) * (gap / count)[owner]
-        cls = body.classify(a[k][owner] + d[k][owner] * ts[:, None], open_depth=self.settings.open_depth,
-                            need_nearest=False)
-        ins = np.flatnonzero(cls.inside)
-        if ins.size == 0:
-            return
-        first = np.full(k.size, np.inf)
-        last = np.full(k.size, -np.inf)
-        np.minimum.at(first, owner[ins], ts[ins])
-        np.maximum.at(last, owner[ins], ts[ins])
-        cut = np.flatnonzero(np.isfinite(first))
-        kk = k[cut]
-        t[0, kk], t[1, kk] = first[cut], ln[kk] - last[cut]
-        stopped[:, kk] = True
+    def _end_balls(self, body, st, p, ends):
+        """For edges (E, 2) near a closed body: per end, how far along the edge it is certainly
+        outside (the ball of an exact "outside" answer around it, from the state or tested now),
+        and whether it is inside: (slack (2, E), inside (2, E))."""
+        slack = np.zeros((2, len(ends)))
+        for end in (0, 1):
+            v = ends[:, end]
+            r = st.radius[v]
+            sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
+            slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
+        inside = np.zeros((2, len(ends)), dtype=bool)
+        # ends without such a ball (inside the box; outside it a closed body holds nothing): tested
+        vs = np.unique(ends[(slack == 0).T])
+        vs = vs[body.in_box(p[vs].astype(np.float64))]
+        if vs.size:
+            cls = body.classify(p[vs].astype(np.float64), open_depth=self.settings.open_depth, need_nearest=False)
+            self.stats.queries += cls.queried
+            loc = np.full(self.topo.n_verts, -1, dtype=np.int64)
+            loc[vs] = np.arange(vs.size)
+            for end in (0, 1):
+                at = loc[ends[:, end]]
+                got = np.flatnonzero((at >= 0) & (slack[end] == 0))
+                inside[end, got] = cls.inside[at[got]]
+                slack[end, got] = np.where(cls.inside[at[got]], 0.0, cls.radius[at[got]])
+        return slack, inside
 
     # -- evaluation during the iterations -----------------------------------------------------
 
@@ -984,6 +1005,17 @@ def resolve(topo: Topology, positions, bodies, settings: CollisionSettings | Non
     resolver.on_iteration(resolver.settings.every - 1, x)
     out = resolver.final(x.T)
     return out, resolver.stats
+
+
+def _first_hit(body, origins, directions, max_dist):
+    """Distance along each ray to the first triangle of ``body`` within ``max_dist``, inf where
+    none: the query's ``first_hit`` (``body_query.BVHQuery``), else the numpy reference."""
+    if len(origins) == 0:
+        return np.zeros(0)
+    hit = getattr(body.query, "first_hit", None)
+    if hit is not None:
+        return np.asarray(hit(origins, directions, max_dist), dtype=np.float64)
+    return first_hit_numpy(body.verts, body.tris, origins, directions, max_dist)
 
 
 def _is_local_max(values, nbs, rings):

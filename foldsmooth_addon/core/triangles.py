@@ -104,6 +104,9 @@ class BruteForceQuery:
     def ray_count(self, points, direction):
         return ray_count_numpy(self.verts, self.tris, points, direction)
 
+    def first_hit(self, origins, directions, max_dist):
+        return first_hit_numpy(self.verts, self.tris, origins, directions, max_dist)
+
 
 def ray_count_numpy(verts, tris, points, direction, chunk_pairs: int = 1 << 18):
     """Crossings of the rays ``points + t direction`` (t > 0) with the triangles (Möller–Trumbore)."""
@@ -131,6 +134,36 @@ def ray_count_numpy(verts, tris, points, direction, chunk_pairs: int = 1 << 18):
         hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 0)
         counts[s:s + step] = hit.sum(axis=1)
     return counts
+
+
+def first_hit_numpy(verts, tris, origins, directions, max_dist, chunk_pairs: int = 1 << 18):
+    """Distance along each ray ``origins + t directions`` (unit directions, 0 <= t <= its
+    ``max_dist``) to the first triangle it meets (Möller–Trumbore), inf where none."""
+    o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    limit = np.broadcast_to(np.asarray(max_dist, dtype=np.float64), (len(o),))
+    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    out = np.full(len(o), np.inf)
+    if len(t) == 0 or len(o) == 0:
+        return out
+    v0 = verts[t[:, 0]]
+    e1 = verts[t[:, 1]] - v0
+    e2 = verts[t[:, 2]] - v0
+    step = max(1, chunk_pairs // len(t))
+    for s in range(0, len(o), step):
+        oc, dc = o[s:s + step, None, :], d[s:s + step, None, :]
+        pv = np.cross(dc, e2[None])
+        det = np.einsum("ntk,tk->nt", pv, e1)
+        ok = np.abs(det) > 1e-300
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        tv = oc - v0[None]
+        u = np.einsum("ntk,ntk->nt", tv, pv) * inv
+        qv = np.cross(tv, e1[None])
+        v = np.einsum("ntk,ntk->nt", dc, qv) * inv
+        tt = np.einsum("tk,ntk->nt", e2, qv) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt >= 0) & (tt <= limit[s:s + step, None])
+        out[s:s + step] = np.where(hit, tt, np.inf).min(axis=1)
+    return out
 
 
 # -- helpers --------------------------------------------------------------------------------------
