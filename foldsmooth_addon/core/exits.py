@@ -123,17 +123,17 @@ class UnionExit:
         """Signed distance to body ``bi`` (positive outside) and its gradient (the outward push
         direction) at points near it."""
         body = self.bodies[bi]
-        cls = body.classify(pts, open_depth=self.open_depth)
-        self.stats.queries += cls.queried
-        sd = np.where(cls.inside, -cls.depth, cls.dist)
-        g = cls.normal.copy()
-        miss = np.flatnonzero(cls.face < 0)  # far outside: no nearest point yet
-        if miss.size:
-            _, q, d, _ = body.nearest(pts[miss])
-            self.stats.queries += miss.size
-            sd[miss] = d
-            g[miss] = _unit(pts[miss] - q)
-        return sd, g
+        # the inside test's near path (closed bodies only here): the sign of the nearest feature's
+        # pseudo-normal, ray parity where unsure; without the limit, so every point has its nearest
+        _, q, dist, normal = body.nearest(pts)
+        self.stats.queries += len(pts)
+        behind, sure = body.side(pts, q, dist, normal)
+        unsure = np.flatnonzero(~sure)
+        if unsure.size:
+            behind[unsure] = body.ray_parity_inside(pts[unsure])
+        out = (pts - q) * np.where(behind, -1.0, 1.0)[:, None]
+        g = _unit(np.where((dist > body.eps)[:, None], out, normal))
+        return np.where(behind, -dist, dist), g
 
     # -- exits ----------------------------------------------------------------------------------
 
