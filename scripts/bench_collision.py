@@ -323,7 +323,7 @@ def bench_overlap(presets=("smooth-small-folds",)):
     lowering into a torso capsule, 2.9k and 4k triangles, both moving): per frame, the bodies'
     build, then one layer of each preset with collision (thickness half an edge), from scratch
     (no state) and in playback (the state carried). Medians over the frames that hold cloth inside
-    the bodies, in ms; the largest move of a vertex the input had inside beyond its depth in the
+    the bodies, in ms (see ``print_overlap`` for what each column holds); the largest move of a vertex the input had inside beyond its depth in the
     union (``scenes.union_depth``) + the thickness, in edge lengths; jitter and roughness of the
     resolved region (ever inside + 2 rings) over the input's."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -359,7 +359,8 @@ def bench_overlap(presets=("smooth-small-folds",)):
                     move = np.linalg.norm(res.positions[ins] - p[ins], axis=1)
                     extra = max(extra, float(((move - depth[f - 1][ins] - th) / scene.edge).max()))
                 if c["max_depth_before"] > 0:
-                    fig.append(((t1 - t0) * 1e3, c["ms_inside"], c["ms_offsets"], c["ms_final"], (t2 - t0) * 1e3,
+                    fig.append(((t1 - t0) * 1e3, c["ms_inside"], c["ms_offsets"], c["ms_final"], c["ms_check"],
+                                c["ms"], (t2 - t1) * 1e3 - c["ms"], (t2 - t0) * 1e3,
                                 c["pushed"], c["edges_cutting"], c["inside_after"]))
             j = scenes.jitter_per_vertex(outs)[region].mean() / j_in
             r = np.mean([scenes.roughness(scene.topo, o, region) for o in outs]) / r_in
@@ -372,12 +373,18 @@ def print_overlap(presets):
     scene, rows = bench_overlap(presets)
     print(f"\noverlapping bodies: sleeve {scene.topo.n_verts} vertices, bodies "
           + ", ".join(f"{n} {len(t)} tris" for n, _, t in scene.body_arrays[0]))
-    print("| preset | mode | body build ms | inside ms | offsets ms | final ms | frame ms | pushed | edges cutting "
-          "| inside after | move beyond depth + thickness (edges) | region jitter × | region roughness × | frames |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| preset | mode | body build ms | inside ms | offsets ms | final ms | check ms | collision ms | rest ms "
+          "| frame ms | pushed | edges cutting | inside after | move beyond depth + thickness (edges) | region jitter × "
+          "| region roughness × | frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (preset, mode), r in rows.items():
-        print(f"| {preset} | {mode} | {r[0]:.1f} | {r[1]:.1f} | {r[2]:.1f} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.0f} | "
-              f"{r[6]:.0f} | {r[7]:.0f} | {r[8]:.2f} | {r[9]:.2f} | {r[10]:.2f} | {r[11]} |")
+        print(f"| {preset} | {mode} | " + " | ".join(f"{v:.1f}" for v in r[:8]) + f" | {r[8]:.0f} | "
+              f"{r[9]:.0f} | {r[10]:.0f} | {r[11]:.2f} | {r[12]:.2f} | {r[13]:.2f} | {r[14]} |")
+    print("\nframe = body build + run_layer; collision = the resolver's whole time (inside tests of the iterations and\n"
+          "the final pass, offsets, the final pass's lifts, check); inside includes the final pass's inside tests;\n"
+          "final = the final pass without check; check = the exact classification of the output (inside after);\n"
+          "rest = run_layer without the resolver (detection, weights, smoothing); each column its own median.")
+    print(f"load average {bc.load_average()} at the end")
 
 
 if __name__ == "__main__":

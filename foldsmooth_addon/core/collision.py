@@ -453,7 +453,7 @@ class CollisionResolver:
             near = np.flatnonzero(np.all((hi >= body.lo) & (lo <= body.hi), axis=1) & (hit_d < 0))
             if near.size == 0:
                 continue
-            slack, inside = self._end_balls(body, st, p, e[near])
+            slack, inside = self._end_balls(body, st, p, e[near], length[near])
             keep = np.flatnonzero((slack.sum(axis=0) < length[near]) | inside.any(axis=0))
             if keep.size == 0:
                 continue
@@ -495,10 +495,11 @@ class CollisionResolver:
         cut = np.flatnonzero(hit_d >= 0)
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
 
-    def _end_balls(self, body, st, p, ends):
+    def _end_balls(self, body, st, p, ends, length):
         """For edges (E, 2) near a closed body: per end, how far along the edge it is certainly
-        outside (the ball of an exact "outside" answer around it, from the state or tested now),
-        and whether it is inside: (slack (2, E), inside (2, E))."""
+        outside (the ball of an exact "outside" answer around it: the state's, or where that
+        covers less than half the edge, tested now), and whether it is inside: (slack (2, E),
+        inside (2, E))."""
         slack = np.zeros((2, len(ends)))
         for end in (0, 1):
             v = ends[:, end]
@@ -506,8 +507,8 @@ class CollisionResolver:
             sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
             slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
         inside = np.zeros((2, len(ends)), dtype=bool)
-        # ends without such a ball (inside the box; outside it a closed body holds nothing): tested
-        vs = np.unique(ends[(slack == 0).T])
+        # ends whose ball is short (inside the box; outside it a closed body holds nothing): tested
+        vs = np.unique(ends[(slack < 0.5 * length).T])
         vs = vs[body.in_box(p[vs].astype(np.float64))]
         if vs.size:
             cls = body.classify(p[vs].astype(np.float64), open_depth=self.settings.open_depth, need_nearest=False)
@@ -516,9 +517,9 @@ class CollisionResolver:
             loc[vs] = np.arange(vs.size)
             for end in (0, 1):
                 at = loc[ends[:, end]]
-                got = np.flatnonzero((at >= 0) & (slack[end] == 0))
+                got = np.flatnonzero(at >= 0)
                 inside[end, got] = cls.inside[at[got]]
-                slack[end, got] = np.where(cls.inside[at[got]], 0.0, cls.radius[at[got]])
+                slack[end, got] = np.where(cls.inside[at[got]], 0.0, np.maximum(slack[end, got], cls.radius[at[got]]))
         return slack, inside
 
     # -- evaluation during the iterations -----------------------------------------------------
