@@ -534,3 +534,25 @@ def test_bodies_outside_the_depsgraph_still_collide():
     for obj in (shown, orphan, hidden):
         bpy.data.objects.remove(obj)
     bpy.data.collections.remove(coll)
+
+
+@pytest.mark.parametrize("name", ["torus", "cube", "sphere"])
+def test_cutting_edges_are_the_segments_through_the_body(scene, name):
+    """``cutting_edges`` (the balls at the ends, the body's extent along a nearby triangle's normal,
+    rays) finds exactly the cloth edges that an independent segment-triangle test finds, on the
+    solver's cloth lowered into the body by 0 to 8 cm, from a fresh resolver and after a final pass
+    (its answers kept); the torus is not convex."""
+    from test_overlap import segments_cross
+    case = scene[name]
+    e = np.asarray(case.topo.edges)
+    for dz in (0.0, 0.03, 0.08):
+        pos = case.positions - np.float32([0, 0, dz])
+        for settled in (False, True):
+            resolver = CollisionResolver(case.topo, case.bodies, CollisionSettings(thickness=0.01))
+            p = resolver.final(pos) if settled else pos
+            a, b = p[e[:, 0]].astype(np.float64), p[e[:, 1]].astype(np.float64)
+            inside_end = (winding_numbers(a, case.verts, case.tris) > 0.5) | (winding_numbers(b, case.verts, case.tris) > 0.5)
+            ref = np.flatnonzero(segments_cross(a, b, case.verts[case.tris]) | inside_end)
+            got = resolver.cutting_edges(p)
+            assert np.array_equal(got, ref), (dz, settled, np.setdiff1d(ref, got), np.setdiff1d(got, ref))
+            assert ref.size > 20 or settled or dz < 0.05

@@ -95,6 +95,8 @@ from .topology import Topology
 #: the rounds of lifting cut edges out of the bodies after the final pass.
 CUT_DEPTH_SAMPLES = 9
 CUT_ROUNDS = 8
+#: Triangles whose support (``CollisionResolver._support``) is computed in one product.
+SUPPORT_CHUNK = 256
 #: In playback, how far (× the thickness) a vertex's lift may change from last frame's. Measured on
 #: the sheet settling on a cube (``bench_pipeline.py --motion``, thickness half an edge), jitter
 #: with collision: ×1.008 cleanup-crumpling, ×0.974 smooth-all, ×1.093 smooth-big-folds, ×0.999
@@ -269,6 +271,7 @@ class CollisionResolver:
         self._exits = UnionExit(self.bodies, self._grow, s.open_depth, 0.5 * max(s.final_margin, self._margin),
                                 self.stats, topo.padded_nbrs)
         self._edge = None  # the cloth's median edge length (see _measure_edge)
+        self._supports = [np.full(b.n_tris, np.nan) for b in self.bodies]  # see _support
         #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
         self._lifts = None
         self._lifts_mem = None
@@ -428,6 +431,33 @@ class CollisionResolver:
             edges = np.flatnonzero(mark[e[:, 0]] | mark[e[:, 1]])
         return np.flatnonzero(total > 0), np.flatnonzero(cutting)
 
+    def _beyond(self, bi, a, b, face):
+        """Whether both ends of each segment a-b (E, 3) lie farther than the body's ``eps`` beyond
+        its extent (``_support``) along the normal of triangle ``face[0]`` or ``face[1]`` (2, E)
+        (-1: none): then the segment is clear of the body (nearly always, near a convex part of
+        the surface, where that extent is the triangle's own plane)."""
+        body = self.bodies[bi]
+        out = np.zeros(len(a), dtype=bool)
+        for f in face:
+            k = np.flatnonzero((f >= 0) & ~out)
+            if k.size == 0:
+                continue
+            n = body.face_normals[f[k]]
+            top = self._support(bi, f[k]) + body.eps
+            out[k] = (_dot(a[k], n) > top) & (_dot(b[k], n) > top)
+        return out
+
+    def _support(self, bi, faces):
+        """The largest ``n · v`` over body ``bi``'s vertices for the normals ``n`` of ``faces``: the
+        body lies within the convex hull of its vertices, so on the inner side of the plane
+        ``n · x = support`` (kept per face for the resolver)."""
+        body, known = self.bodies[bi], self._supports[bi]
+        todo = np.unique(faces[np.isnan(known[faces])])
+        for s in range(0, todo.size, SUPPORT_CHUNK):
+            f = todo[s:s + SUPPORT_CHUNK]
+            known[f] = (body.face_normals[f] @ body.verts.T).max(axis=1)
+        return known[faces]
+
     def cutting_edges(self, positions, edges=None) -> np.ndarray:
         """Cloth edges (indices into ``topo.edges``, among ``edges``; None: all) that pass through a
         closed body at ``positions``: an end inside, or the segment crossing the surface (both ends
@@ -447,14 +477,17 @@ class CollisionResolver:
         length = _norm(b - a)
         hit_q, hit_n, hit_d = np.zeros((len(e), 3)), np.zeros((len(e), 3)), np.full(len(e), -1.0)
         lo, hi = np.minimum(a, b), np.maximum(a, b)
-        for body, st in zip(self.bodies, self._states):
+        for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
             if not body.closed:  # an open shell has no inside for an edge to pass through
                 continue
             near = np.flatnonzero(np.all((hi >= body.lo) & (lo <= body.hi), axis=1) & (hit_d < 0))
             if near.size == 0:
                 continue
-            slack, inside = self._end_balls(body, st, p, e[near], length[near])
-            keep = np.flatnonzero((slack.sum(axis=0) < length[near]) | inside.any(axis=0))
+            slack, inside, face = self._end_balls(body, st, p, e[near], length[near])
+            keep = (slack.sum(axis=0) < length[near]) | inside.any(axis=0)
+            # both ends beyond the body's extent along the normal of a triangle at one of them
+            keep &= inside.any(axis=0) | ~self._beyond(bi, a[near], b[near], face)
+            keep = np.flatnonzero(keep)
             if keep.size == 0:
                 continue
             near, slack, inside = near[keep], slack[:, keep], inside[:, keep]
@@ -498,8 +531,8 @@ class CollisionResolver:
     def _end_balls(self, body, st, p, ends, length):
         """For edges (E, 2) near a closed body: per end, how far along the edge it is certainly
         outside (the ball of an exact "outside" answer around it: the state's, or where that
-        covers less than half the edge, tested now), and whether it is inside: (slack (2, E),
-        inside (2, E))."""
+        covers less than half the edge, tested now), whether it is inside, and a triangle near it
+        (-1: none known): (slack (2, E), inside (2, E), face (2, E))."""
         slack = np.zeros((2, len(ends)))
         for end in (0, 1):
             v = ends[:, end]
@@ -507,6 +540,7 @@ class CollisionResolver:
             sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
             slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
         inside = np.zeros((2, len(ends)), dtype=bool)
+        face = st.face[ends.T]
         # ends whose ball is short (inside the box; outside it a closed body holds nothing): tested
         vs = np.unique(ends[(slack < 0.5 * length).T])
         vs = vs[body.in_box(p[vs].astype(np.float64))]
@@ -520,7 +554,8 @@ class CollisionResolver:
                 got = np.flatnonzero(at >= 0)
                 inside[end, got] = cls.inside[at[got]]
                 slack[end, got] = np.where(cls.inside[at[got]], 0.0, np.maximum(slack[end, got], cls.radius[at[got]]))
-        return slack, inside
+                face[end, got] = np.where(cls.face[at[got]] >= 0, cls.face[at[got]], face[end, got])
+        return slack, inside, face
 
     # -- evaluation during the iterations -----------------------------------------------------
 
