@@ -187,7 +187,7 @@ class CollisionStats:
     in_box_after: int = 0  # output vertices in a body's box, classified again after the final pass
     inside_after: int = 0  # of them, inside a body (measured on the output: 0)
     max_depth_after: float = 0.0  # deepest penetration of the output (measured: 0)
-    queries: int = 0  # points sent to a body query by the inside tests and exits (not the cut edges' rays)
+    queries: int = 0  # points sent to a body query by the inside tests and exits (not the cut edges' tests)
     marched: int = 0  # vertices resolved by the marching fallback
     carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
     edges_cutting: int = 0  # cloth edges through a body after the final pass (cutting_edges)
@@ -477,17 +477,14 @@ class CollisionResolver:
         length = _norm(b - a)
         hit_q, hit_n, hit_d = np.zeros((len(e), 3)), np.zeros((len(e), 3)), np.full(len(e), -1.0)
         lo, hi = np.minimum(a, b), np.maximum(a, b)
-        for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
+        for bi, body in enumerate(self.bodies):
             if not body.closed:  # an open shell has no inside for an edge to pass through
                 continue
             near = np.flatnonzero(np.all((hi >= body.lo) & (lo <= body.hi), axis=1) & (hit_d < 0))
             if near.size == 0:
                 continue
-            slack, inside, face = self._end_balls(body, st, p, e[near], length[near])
-            keep = (slack.sum(axis=0) < length[near]) | inside.any(axis=0)
-            # both ends beyond the body's extent along the normal of a triangle at one of them
-            keep &= inside.any(axis=0) | ~self._beyond(bi, a[near], b[near], face)
-            keep = np.flatnonzero(keep)
+            slack, inside, clear = self._end_balls(bi, p, e[near], a[near], b[near], length[near])
+            keep = np.flatnonzero(~clear)
             if keep.size == 0:
                 continue
             near, slack, inside = near[keep], slack[:, keep], inside[:, keep]
@@ -528,11 +525,14 @@ class CollisionResolver:
         cut = np.flatnonzero(hit_d >= 0)
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
 
-    def _end_balls(self, body, st, p, ends, length):
-        """For edges (E, 2) near a closed body: per end, how far along the edge it is certainly
-        outside (the ball of an exact "outside" answer around it: the state's, or where that
-        covers less than half the edge, tested now), whether it is inside, and a triangle near it
-        (-1: none known): (slack (2, E), inside (2, E), face (2, E))."""
+    def _end_balls(self, bi, p, ends, a, b, length):
+        """For edges (E, 2) near closed body ``bi`` (ends at a, b): per end, how far along the edge
+        it is certainly outside (the ball of an exact "outside" answer around it) and whether it
+        is inside, and whether the edge is clear: two balls cover it, or both ends lie beyond the
+        body's extent along the normal of a triangle at one of them (``_beyond``). The state's
+        answers first; the ends of the edges they leave undecided (in the box: outside it a
+        closed body holds nothing) are tested: (slack (2, E), inside (2, E), clear (E,))."""
+        body, st = self.bodies[bi], self._states[bi]
         slack = np.zeros((2, len(ends)))
         for end in (0, 1):
             v = ends[:, end]
@@ -541,12 +541,11 @@ class CollisionResolver:
             slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
         inside = np.zeros((2, len(ends)), dtype=bool)
         face = st.face[ends.T]
-        # ends whose ball is short (inside the box; outside it a closed body holds nothing): tested
-        vs = np.unique(ends[(slack < 0.5 * length).T])
+        clear = (slack.sum(axis=0) >= length) | self._beyond(bi, a, b, face)
+        vs = np.unique(ends[~clear])
         vs = vs[body.in_box(p[vs].astype(np.float64))]
         if vs.size:
             cls = body.classify(p[vs].astype(np.float64), open_depth=self.settings.open_depth, need_nearest=False)
-            self.stats.queries += cls.queried
             loc = np.full(self.topo.n_verts, -1, dtype=np.int64)
             loc[vs] = np.arange(vs.size)
             for end in (0, 1):
@@ -555,7 +554,10 @@ class CollisionResolver:
                 inside[end, got] = cls.inside[at[got]]
                 slack[end, got] = np.where(cls.inside[at[got]], 0.0, np.maximum(slack[end, got], cls.radius[at[got]]))
                 face[end, got] = np.where(cls.face[at[got]] >= 0, cls.face[at[got]], face[end, got])
-        return slack, inside, face
+            k = np.flatnonzero(~clear)
+            clear[k] = ~inside[:, k].any(axis=0) & ((slack[:, k].sum(axis=0) >= length[k])
+                                                    | self._beyond(bi, a[k], b[k], face[:, k]))
+        return slack, inside, clear
 
     # -- evaluation during the iterations -----------------------------------------------------
 
