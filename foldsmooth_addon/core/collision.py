@@ -225,12 +225,14 @@ class CollisionMemory:
     answers per body name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,)
     float32, -1: none), ``exits``, the side each vertex pushed this frame left by: (pushed
     (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there),
-    None: none, and ``lifts``, how far the final pass's lifting of cut edges moved each vertex
-    (V, 3) float32, None: not run."""
+    None: none, ``lifts``, how far the final pass's lifting of cut edges moved each vertex
+    (V, 3) float32, None: not run, and ``faces``, per body name the triangle found nearest each
+    vertex (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``)."""
 
     bodies: dict
     exits: tuple | None = None
     lifts: np.ndarray | None = None
+    faces: dict | None = None
 
 
 class CollisionResolver:
@@ -288,6 +290,10 @@ class CollisionResolver:
                     mine[:] = theirs
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
+            for body, st in zip(self.bodies, self._states):
+                face = (memory.faces or {}).get(body.name)
+                if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
+                    st.face[:] = face  # any triangle's normal serves (_beyond); the inside tests renew them
 
     # -- public -------------------------------------------------------------------------------
 
@@ -296,7 +302,8 @@ class CollisionResolver:
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
-                               tuple(a.copy() for a in self._side), self._lifts)
+                               tuple(a.copy() for a in self._side), self._lifts,
+                               {body.name: st.face.copy() for body, st in zip(self.bodies, self._states)})
 
     def _resume(self, body, st, entry):
         """Take over the previous frame's answers for ``body``, shrunk by how far it moved.
@@ -394,7 +401,7 @@ class CollisionResolver:
         full_at = max(CUT_CLEARANCE_DEPTH * self.settings.thickness, 1e-12)
         total = np.zeros(self.topo.n_verts)  # how far each vertex has been lifted
         e = self.topo.edges
-        typical = float(np.median(_norm(out[e[:, 1]] - out[e[:, 0]]))) if len(e) else 0.0
+        typical = self._edge  # the cloth's median edge length
         edges = None  # the first round looks at every edge near a body
         cutting = np.zeros(len(e), dtype=bool)
         for rnd in range(CUT_ROUNDS + 1):
@@ -541,7 +548,9 @@ class CollisionResolver:
             slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
         inside = np.zeros((2, len(ends)), dtype=bool)
         face = st.face[ends.T]
-        clear = (slack.sum(axis=0) >= length) | self._beyond(bi, a, b, face)
+        clear = slack.sum(axis=0) >= length
+        k = np.flatnonzero(~clear)
+        clear[k] = self._beyond(bi, a[k], b[k], face[:, k])
         vs = np.unique(ends[~clear])
         vs = vs[body.in_box(p[vs].astype(np.float64))]
         if vs.size:
