@@ -549,35 +549,6 @@ def test_last_frames_exits_follow_a_moving_body():
     assert np.percentile(d, 95) < np.percentile(d_fresh, 95) + 0.25 * thickness
 
 
-def test_cloth_that_comes_into_the_box_between_scans_is_pushed_in_the_iterations():
-    """A sheet 0.3 edge lengths above a cube's top at a full scan, then moved 0.2 of an edge into
-    the cube before the next (smoothing can move it that far): the iterations push it out, with
-    the thickness, not the final pass (which would leave it on the surface, without it)."""
-    v, f = make("cube")  # the top face at z = 0.5
-    pos, topo = sheet_over("cube", n=20, z=0.5, half=0.3)
-    edge = topo.mean_edge_length(pos)
-    pos[:, 2] = 0.5 + 0.3 * edge
-    for inside in (False, True):  # at the full scan: nothing in the cube's box, or one vertex
-        resolver = CollisionResolver(topo, Body(v, f), CollisionSettings(thickness=0.5 * edge))
-        x = np.ascontiguousarray(pos.T)
-        if inside:
-            x[2, 0] = 0.5 - 0.2 * edge
-        resolver.on_iteration(0, x)
-        assert resolver.last_pushed.sum() == int(inside)
-        _comes_in(resolver, x, edge)
-
-
-def _comes_in(resolver, x, edge):
-    from foldsmooth_addon.core.collision import RESCAN_EVERY
-    x[2] = 0.5 - 0.2 * edge
-    for k in range(1, RESCAN_EVERY):  # evaluations before the next full scan
-        resolver.on_iteration(k, x)
-        assert resolver.last_pushed.all()
-    out = resolver.final(x.T)
-    assert not resolver.final_pushed.any()
-    assert np.allclose(out[:, 2], 0.5 + 0.5 * edge, atol=0.02 * edge)
-
-
 def test_layer_state_carries_the_answers_only_to_the_next_frame():
     from foldsmooth_addon.core.pipeline import LayerSettings
     from foldsmooth_addon.core.pipeline import run_layer as layer_run

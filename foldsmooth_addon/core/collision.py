@@ -48,9 +48,7 @@ Speed. The exact test (:meth:`.body.Body.classify`) is the costly part: one BVH 
 near the surface. The resolver avoids most of them without weakening the final guarantee:
 
 - only vertices in a body's box are looked at; between full scans (every ``RESCAN_EVERY``
-  evaluations) only those that were near the surface, and those around the box that could come
-  into it before the next scan (``RESCAN_EVERY`` × ``every`` cloth edges; watched, not tested,
-  while outside it);
+  evaluations) only those that were near the surface;
 - every exact answer holds within a radius of the point where it was given (the distance to the
   surface is 1-Lipschitz): a vertex found outside is not tested again until it has moved that
   far, and a cloth vertex reached along cloth edges from a vertex whose answer holds within r,
@@ -642,20 +640,12 @@ class CollisionResolver:
         skip[wi] = True
         found = {}
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
-            lo, hi = body.lo - self._grow[bi], body.hi + self._grow[bi]
             cand = self._active[bi]
             if full or cand is None:
-                # the box, and around it the vertices that can come into it before the next scan:
-                # watched, not tested while outside the box (nothing outside it is inside)
-                reach = RESCAN_EVERY * s.every * self._edge
-                cand = _in_box(x, lo - reach, hi + reach)
-            inb = _in_box(x[:, cand], lo, hi)
-            watch = np.delete(cand, inb) if full or self._active[bi] is None else None
-            cand = cand[inb]
+                cand = _in_box(x, body.lo - self._grow[bi], body.hi + self._grow[bi])
             cand = cand[~skip[cand]]
             if cand.size == 0:
-                if watch is not None:
-                    self._active[bi] = np.concatenate([cand, watch])
+                self._active[bi] = cand
                 continue
             p = np.ascontiguousarray(x[:, cand].T)  # float32: this choice need not be exact
             # an exact answer holds within its radius; the 1e-5 relative slack covers float32
@@ -675,8 +665,8 @@ class CollisionResolver:
                 parts.append(self._inside_of(body, st, ci[ei], pc[ei].astype(np.float64), exact_nearest=False,
                                              remember=remember))
                 slack[todo[ei]] = st.radius[ci[ei]]
-            if watch is not None:  # until the next full scan, look only at vertices that may come close
-                self._active[bi] = np.concatenate([cand[slack < self._active_radius[bi]], wi, watch])
+            if full:  # until the next full scan, look only at vertices that may come close
+                self._active[bi] = np.concatenate([cand[slack < self._active_radius[bi]], wi])
             parts = [a for a in parts if a[0].size]
             if not parts:
                 continue
