@@ -533,7 +533,7 @@ class CollisionResolver:
         """(cut edges among ``edges`` (None: all), the deepest inside point's nearest surface point,
         push direction and depth) per cut edge (see ``cutting_edges``)."""
         p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
-        ids = np.arange(len(self.topo.edges)) if edges is None else np.asarray(edges, dtype=np.int64)
+        ids = self._edges_near_bodies(p) if edges is None else np.asarray(edges, dtype=np.int64)
         e = self.topo.edges[ids]
         a, b = p[e[:, 0]].astype(np.float64), p[e[:, 1]].astype(np.float64)
         length = _norm(b - a)
@@ -586,6 +586,23 @@ class CollisionResolver:
             hit_d[rows] = np.maximum(score[np.arange(k.size), best], 0.0)
         cut = np.flatnonzero(hit_d >= 0)
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
+
+    def _edges_near_bodies(self, p):
+        """The edges whose bounding boxes can meet a closed body's box: both ends within the
+        longest edge of it (an end of an edge that meets the box is no farther from it than the
+        edge is long), found per vertex instead of per edge."""
+        e = self.topo.edges
+        closed = [b for b in self.bodies if b.closed]
+        if not closed or len(e) == 0:
+            return np.zeros(0, dtype=np.int64)
+        longest = float(_norm(p[e[:, 1]] - p[e[:, 0]]).max()) * (1 + 1e-5) + max(b.eps for b in closed)
+        mark = np.zeros(len(e), dtype=bool)
+        near = np.zeros(len(p), dtype=bool)
+        for body in closed:
+            near[:] = False
+            near[_in_box(p.T, body.lo - longest, body.hi + longest)] = True
+            mark |= near[e[:, 0]] & near[e[:, 1]]
+        return np.flatnonzero(mark)
 
     def _end_balls(self, bi, p, ends, a, b, length):
         """For edges (E, 2) near closed body ``bi`` (ends at a, b): per end, how far along the edge
@@ -993,18 +1010,24 @@ class CollisionResolver:
         if self._carried is None:
             return region, disp
         field, had = self._carried
-        rows = np.union1d(region, had)
-        new = np.zeros((rows.size, 3), dtype=np.float32)
-        new[np.searchsorted(rows, region)] = disp
-        old = field[rows]
-        delta = new - old
-        step = _norm(delta)
         cap = np.float32(OFFSET_STEP * self.settings.thickness)
-        scale = np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))
-        scale[_norm(new) >= _norm(old)] = 1.0
-        out = old + delta * scale[:, None]
-        keep = np.any(out != 0, axis=1)
-        return rows[keep], out[keep]
+        old = field[region]
+        delta = disp - old
+        fall = np.flatnonzero(_norm(disp) < _norm(old))  # a rise is taken as it is
+        if fall.size:
+            step = _norm(delta[fall])
+            disp = disp.copy()
+            disp[fall] = old[fall] + delta[fall] * np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))[:, None]
+        in_region = np.zeros(self.topo.n_verts, dtype=bool)
+        in_region[region] = True
+        gone = had[~in_region[had]]  # last frame's offsets outside this evaluation's region: they fall
+        old = field[gone]
+        length = _norm(old)
+        left = np.flatnonzero(length > cap)
+        if left.size == 0:
+            return region, disp
+        kept = old[left] * (np.float32(1.0) - cap / length[left])[:, None]
+        return np.concatenate([region, gone[left]]), np.concatenate([disp, kept])
 
     def _offset_plan(self, held):
         """The RegionSmoother for the held vertices, reused while they stay in its set S."""
