@@ -602,8 +602,7 @@ class _Memo:
         k = len(keys)
         if k == 0 or k > MEMO_SIZE // 2:
             return
-        n_buckets = 1 << max(int(-(-2 * MEMO_SIZE // MEMO_BUCKET) - 1).bit_length(), 0)  # twice the rows' places
-        rebuild = len(self.buckets) != n_buckets
+        rebuild = False
         if self.n + k > MEMO_SIZE:  # keep the newer half
             keep = MEMO_SIZE // 2
             self.table[:keep] = self.table[self.n - keep:self.n]
@@ -618,7 +617,10 @@ class _Memo:
             grown_keys = np.zeros(cap, dtype=np.uint64)
             grown_keys[:self.n] = self.row_keys[:self.n]
             self.row_keys = grown_keys
-        if rebuild:
+        # twice as many places as the table has rows (a body asked about a few thousand points
+        # allocates for those, not for MEMO_SIZE); the table doubles, so re-entering rows is rare
+        n_buckets = 1 << max(int(-(-2 * len(self.table) // MEMO_BUCKET) - 1).bit_length(), 0)
+        if rebuild or len(self.buckets) != n_buckets:
             self.buckets = np.full((n_buckets, MEMO_BUCKET), -1, dtype=np.int64)
             self.bucket_keys = np.zeros((n_buckets, MEMO_BUCKET), dtype=np.uint64)
             self.used = np.zeros(n_buckets, dtype=np.int64)

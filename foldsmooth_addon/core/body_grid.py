@@ -128,14 +128,15 @@ class ColumnGrid:
         self.col_end = np.cumsum(np.bincount(col, minlength=ncol))
 
     def cell_of(self, p):
-        ijk = np.clip(np.floor((p - self.lo) / self.h).astype(np.int64), 0, self.dims - 1)
+        # minimum/maximum, not np.clip: the same cells without clip's per-call overhead (asked per batch)
+        ijk = np.minimum(np.maximum(np.floor((p - self.lo) / self.h).astype(np.int64), 0), self.dims - 1)
         ny, nz = int(self.dims[1]), int(self.dims[2])
         col = ijk[:, 0] * ny + ijk[:, 1]
         return col * nz + ijk[:, 2], col
 
     def winding(self, p, col):
         """Winding number at height p.z on the column line ``col`` (signed crossings above)."""
-        kq = col * self.span + np.clip(p[:, 2] - self.zlo, 0.0, self.span * 0.999)
+        kq = col * self.span + np.minimum(np.maximum(p[:, 2] - self.zlo, 0.0), self.span * 0.999)
         pos = np.searchsorted(self.keys, kq, side="right")
         return self.csum[self.col_end[col]] - self.csum[pos]
 
@@ -151,4 +152,4 @@ class ColumnGrid:
             lo = self.lo[axis] + ii * self.h
             x = p[:, axis]
             r = np.minimum(r, np.minimum(x - lo, lo + self.h - x))
-        return np.maximum(r, 0.0) + (self.level[cell] - 1).clip(0) * self.h
+        return np.maximum(r, 0.0) + np.maximum(self.level[cell] - 1, 0) * self.h

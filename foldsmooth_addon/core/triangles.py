@@ -28,42 +28,42 @@ def closest_point_on_triangles(p, a, b, c):
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        ok = denom != 0
-        safe = np.where(ok, denom, 1.0)
-        v = np.where(ok, vb / safe, 0.0)
-        w = np.where(ok, vc / safe, 0.0)
-        q = a + ab * v[:, None] + ac * w[:, None]
-        region = np.zeros(len(p), dtype=np.int64)
-        # later assignments take precedence, in Ericson's order reversed (each on its rows only)
-        m = np.flatnonzero((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))
-        if m.size:
-            t = (d4[m] - d3[m]) / ((d4[m] - d3[m]) + (d5[m] - d6[m]))
-            q[m] = b[m] + (c[m] - b[m]) * t[:, None]
-            region[m] = 5
-        m = np.flatnonzero((vb <= 0) & (d2 >= 0) & (d6 <= 0))
-        if m.size:
-            t = d2[m] / (d2[m] - d6[m])
-            q[m] = a[m] + ac[m] * t[:, None]
-            region[m] = 6
-        m = np.flatnonzero((d6 >= 0) & (d5 <= d6))
-        if m.size:
-            q[m] = c[m]
-            region[m] = 3
-        m = np.flatnonzero((vc <= 0) & (d1 >= 0) & (d3 <= 0))
-        if m.size:
-            t = d1[m] / (d1[m] - d3[m])
-            q[m] = a[m] + ab[m] * t[:, None]
-            region[m] = 4
-        m = np.flatnonzero((d3 >= 0) & (d4 <= d3))
-        if m.size:
-            q[m] = b[m]
-            region[m] = 2
-        m = np.flatnonzero((d1 <= 0) & (d2 <= 0))
-        if m.size:
-            q[m] = a[m]
-            region[m] = 1
+    denom = va + vb + vc
+    ok = denom != 0
+    safe = np.where(ok, denom, 1.0)
+    v = np.where(ok, vb / safe, 0.0)
+    w = np.where(ok, vc / safe, 0.0)
+    q = a + ab * v[:, None] + ac * w[:, None]
+    region = np.zeros(len(p), dtype=np.int64)
+    # later assignments take precedence, in Ericson's order reversed (each on its rows only); a
+    # zero denominator (a degenerate triangle) gives NaN, caught below, without a warning context
+    m = np.flatnonzero((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))
+    if m.size:
+        t = (d4[m] - d3[m]) / _nonzero((d4[m] - d3[m]) + (d5[m] - d6[m]))
+        q[m] = b[m] + (c[m] - b[m]) * t[:, None]
+        region[m] = 5
+    m = np.flatnonzero((vb <= 0) & (d2 >= 0) & (d6 <= 0))
+    if m.size:
+        t = d2[m] / _nonzero(d2[m] - d6[m])
+        q[m] = a[m] + ac[m] * t[:, None]
+        region[m] = 6
+    m = np.flatnonzero((d6 >= 0) & (d5 <= d6))
+    if m.size:
+        q[m] = c[m]
+        region[m] = 3
+    m = np.flatnonzero((vc <= 0) & (d1 >= 0) & (d3 <= 0))
+    if m.size:
+        t = d1[m] / _nonzero(d1[m] - d3[m])
+        q[m] = a[m] + ab[m] * t[:, None]
+        region[m] = 4
+    m = np.flatnonzero((d3 >= 0) & (d4 <= d3))
+    if m.size:
+        q[m] = b[m]
+        region[m] = 2
+    m = np.flatnonzero((d1 <= 0) & (d2 <= 0))
+    if m.size:
+        q[m] = a[m]
+        region[m] = 1
     bad = ~np.isfinite(q[:, 0] + q[:, 1] + q[:, 2])  # degenerate triangle: its first corner
     if bad.any():
         q[bad] = a[bad]
@@ -213,6 +213,11 @@ def _component_labels(n, tris):
         if np.array_equal(new, label):
             return label
         label = new
+
+
+def _nonzero(d):
+    """Denominators with zeros as NaN (the quotient is NaN, without a division warning)."""
+    return np.where(d != 0, d, np.nan)
 
 
 def _dot(a, b):
