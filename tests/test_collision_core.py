@@ -190,6 +190,40 @@ def test_degenerate_and_empty_bodies_give_no_nan():
     assert not empty.classify(pts).inside.any()
 
 
+def test_nearest_points_on_degenerate_triangles_are_finite_and_warn_nothing():
+    """Triangles with a repeated corner, three equal corners or collinear corners (zero
+    denominators in the Voronoi-region formulas) give a finite point of the triangle and no
+    floating-point warning (errors here), beside proper triangles whose nearest points match a
+    dense barycentric sampling."""
+    import warnings
+    rng = np.random.default_rng(5)
+    n = 400
+    p = rng.normal(0, 1, (n, 3))
+    a, b, c = (rng.normal(0, 1, (n, 3)) for _ in range(3))
+    kind = np.arange(n) % 4  # 0 proper, 1 b = a, 2 a = b = c, 3 collinear
+    b[kind == 1] = a[kind == 1]
+    b[kind == 2] = c[kind == 2] = a[kind == 2]
+    c[kind == 3] = a[kind == 3] + 2.5 * (b[kind == 3] - a[kind == 3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        q, region = closest_point_on_triangles(p, a, b, c)
+    assert np.isfinite(q).all()
+    # every answer lies on its (possibly flat) triangle: within the segment hull of its corners
+    s = np.linspace(0, 1, 41)
+    u, v = np.meshgrid(s, s, indexing="ij")
+    keep = u + v <= 1
+    u, v = u[keep], v[keep]
+    samples = a[:, None] + u[None, :, None] * (b - a)[:, None] + v[None, :, None] * (c - a)[:, None]
+    gap = np.linalg.norm(samples - q[:, None], axis=2).min(axis=1)
+    span = np.linalg.norm(np.stack([b - a, c - a, c - b]), axis=2).max(axis=0)
+    assert (gap <= span / 40 + 1e-12).all()
+    proper = kind == 0
+    sampled = np.linalg.norm(samples - p[:, None], axis=2).min(axis=1)
+    exact = np.linalg.norm(p - q, axis=1)
+    assert (exact[proper] <= sampled[proper] + 1e-12).all()
+    assert (sampled[proper] - exact[proper] <= span[proper] / 20).all()
+
+
 def test_split_components():
     v1, f1 = make("sphere")
     v2, f2 = make("cube")
