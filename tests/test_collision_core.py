@@ -12,6 +12,7 @@ import trimesh
 
 from foldsmooth_addon.core.body import Body
 from foldsmooth_addon.core.triangles import BruteForceQuery, closest_point_on_triangles, split_components
+from foldsmooth_addon.core import collision
 from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, CollisionStats, resolve
 from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother
 from foldsmooth_addon.core.topology import Topology
@@ -285,6 +286,29 @@ def test_sheet_sunk_into_a_sphere_is_resolved():
     d = distance_to_mesh(out[resolver.last_pushed & ~resolver.final_pushed], v, f)
     assert abs(np.median(d) - thickness) < 0.1 * thickness
     assert np.isfinite(out).all()
+
+
+def test_pushed_cloth_stays_near_its_first_exit_of_the_frame():
+    """Smoothing that drags pushed cloth along the surface between evaluations (here: the pushed
+    vertices moved 3 edges sideways, back into the sphere) does not carry it along: each stays
+    within the tether of its first exit (+ the thickness offset and a push), not 3 edges off."""
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    thickness = 0.02
+    resolver = CollisionResolver(topo, Body(v, f), CollisionSettings(thickness=thickness))
+    x = np.ascontiguousarray(pos.T)
+    resolver.on_iteration(0, x)
+    pushed = np.flatnonzero(resolver.last_pushed)
+    assert pushed.size > 50
+    first = x[:, pushed].T.copy()  # the first exits, plus the offsets
+    edge = resolver._edge
+    x[0, pushed] += 3 * edge
+    x[:, pushed] *= 0.97  # back in
+    resolver.on_iteration(1, x)
+    drift = np.linalg.norm(x[:, pushed].T - first, axis=1)
+    assert drift.max() < collision.TETHER_EDGES * edge + 2 * thickness + 0.25 * edge
+    assert np.median(drift) > 0.5 * edge  # they did follow the drag, up to the tether
+    assert not (winding_numbers(resolver.final(x.T), v, f) > 0.5).any()
 
 
 def draped_sheet(n=30, half=1.6, radius=1.0, gap=0.01):

@@ -31,10 +31,11 @@ from winding import winding_numbers
 
 bpy = pytest.importorskip("bpy")
 
-#: Move allowed beyond depth + thickness, in edge lengths: the issue's target, 2 (measured up
-#: to 1.1: exits within 1.5 edges of the nearest, to keep a side). smooth-big-folds' own
-#: smoothing moves these vertices by up to about 2 edges before any push (measured up to 3.4).
-EXTRA_EDGES = {"smooth-big-folds": 4.0}
+#: Move allowed beyond depth + thickness, in edge lengths: the issue's target (measured up to
+#: 1.4, smooth-big-folds: the collision's tether holds pushed cloth near its first exit).
+EXTRA_EDGES = 2.0
+
+
 def _inside_union(scene, f, p):
     """Winding-number inside test, on the points inside a round capsule only (the polygonal
     bodies lie within their capsules)."""
@@ -74,7 +75,7 @@ def test_push_outs_where_bodies_overlap(sleeve, name):
         assert results[f - 1].stats["collision"]["max_depth_after"] == 0.0
     for p, out, ins, d in zip(scene.frames, outs, inside, depth):
         move = np.linalg.norm(out - p, axis=1)
-        assert (move[ins] <= d[ins] + th + EXTRA_EDGES.get(name, 2.0) * scene.edge).all()
+        assert (move[ins] <= d[ins] + th + EXTRA_EDGES * scene.edge).all()
     j_in = scenes.jitter_per_vertex(scene.frames)[region].mean()
     j_out = scenes.jitter_per_vertex(outs)[region].mean()
     assert j_out <= 1.2 * j_in, f"jitter x{j_out / j_in:.2f} in the resolved region"
