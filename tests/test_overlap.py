@@ -79,6 +79,8 @@ def test_push_outs_where_bodies_overlap(sleeve, name):
     j_in = scenes.jitter_per_vertex(scene.frames)[region].mean()
     j_out = scenes.jitter_per_vertex(outs)[region].mean()
     assert j_out <= 1.2 * j_in, f"jitter x{j_out / j_in:.2f} in the resolved region"
+    whole = scenes.jitter(outs) / scenes.jitter(scene.frames)  # a sleeve on a bending arm: no added jitter
+    assert whole <= 1.0, f"jitter x{whole:.3f} over the sleeve"
     r_in = np.mean([scenes.roughness(scene.topo, p, region) for p in scene.frames])
     r_out = np.mean([scenes.roughness(scene.topo, o, region) for o in outs])
     assert r_out <= r_in, f"roughness x{r_out / r_in:.2f}"
