@@ -291,7 +291,8 @@ def test_sheet_sunk_into_a_sphere_is_resolved():
 def test_pushed_cloth_stays_near_its_first_exit_of_the_frame():
     """Smoothing that drags pushed cloth along the surface between evaluations (here: the pushed
     vertices moved 3 edges sideways, back into the sphere) does not carry it along: each stays
-    within the tether of its first exit (+ the thickness offset and a push), not 3 edges off."""
+    within the tether of its first exit along the surface (+ the thickness offset and a push),
+    not 3 edges off; dragged off the surface, it goes."""
     v, f = make("sphere")
     pos, topo = sheet_over("sphere", z=0.85)
     thickness = 0.02
@@ -309,6 +310,10 @@ def test_pushed_cloth_stays_near_its_first_exit_of_the_frame():
     assert drift.max() < collision.TETHER_EDGES * edge + 2 * thickness + 0.25 * edge
     assert np.median(drift) > 0.5 * edge  # they did follow the drag, up to the tether
     assert not (winding_numbers(resolver.final(x.T), v, f) > 0.5).any()
+    lifted = x[:, pushed] + 0.3 * resolver._first[2][pushed].T  # straight off the sphere: free to go
+    x[:, pushed] = lifted
+    resolver.on_iteration(2, x)
+    assert np.linalg.norm(x[:, pushed] - lifted, axis=0).max() <= 1.001 * thickness  # the offsets' change only
 
 
 def draped_sheet(n=30, half=1.6, radius=1.0, gap=0.01):

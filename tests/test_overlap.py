@@ -32,7 +32,7 @@ from winding import winding_numbers
 bpy = pytest.importorskip("bpy")
 
 #: Move allowed beyond depth + thickness, in edge lengths: the issue's target (measured up to
-#: 1.4, smooth-big-folds: the collision's tether holds pushed cloth near its first exit).
+#: 1.5, smooth-big-folds: the collision's tether holds pushed cloth near its first exit).
 EXTRA_EDGES = 2.0
 
 

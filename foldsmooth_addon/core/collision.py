@@ -27,8 +27,8 @@ Each evaluated iteration (every ``settings.every``-th, counted from 1):
    trapped neighbours leave by). An exit is chosen once per frame: later in the frame the vertex
    keeps it (its *wedge*, the tangent planes of the one or two surfaces there) while that leads
    outside (``FRAME_HYSTERESIS`` when it must be chosen again), and it stays within
-   ``TETHER_EDGES`` cloth edges of that first exit for the rest of the frame, wherever the
-   smoothing drags it (``_tether``: pushed no further than needed). Each gets the offset vector
+   ``TETHER_EDGES`` cloth edges of that first exit along the surface for the rest of the frame,
+   wherever the smoothing drags it (``_tether``: pushed no further than needed). Each gets the offset vector
    ``thickness · n`` along its outward push direction ``n``, every other vertex 0.
 3. Only the offsets are smoothed over the cloth: ``offset_iterations`` Laplacian steps of
    ``offset_lambda``, the pushed vertices held (they keep ``thickness``), computed on the rings
@@ -301,8 +301,8 @@ class CollisionResolver:
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         self._side_at = np.zeros((n, 3))
-        #: Each vertex's first exit point this frame (see _tether).
-        self._first = (np.zeros(n, dtype=bool), np.zeros((n, 3)))
+        #: Each vertex's first exit this frame: point and outward direction (see _tether).
+        self._first = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)))
         self._side_mem = None
         if memory is not None:
             still = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
@@ -745,27 +745,33 @@ class CollisionResolver:
         self._side[0][keep] = True
         self._side[1][keep], self._side[2][keep], self._side[3][keep] = ex.target[f], ex.g1[f], ex.g2[f]
         self._side_at[keep] = p[f]
-        new = keep[~self._first[0][keep]]
+        fresh = ~self._first[0][keep]  # this frame's first exit of these
+        new = keep[fresh]
         self._first[0][new] = True
-        self._first[1][new] = self._side[1][new]
+        self._first[1][new], self._first[2][new] = ex.target[f][fresh], ex.normal[f][fresh]
         return ex.target, ex.normal
 
     def _tether(self, x):
         """Keeps each vertex pushed earlier this frame within ``TETHER_EDGES`` cloth edges of its
-        first exit: between pushes the smoothing pulls trapped cloth back in and each push keeps
-        the pull's part along the surface, so without the tether a vertex in an overlap's crease
-        slides along it, iteration after iteration, far beyond where it needed to go (up to 3.6
-        edges beyond its depth + thickness with smooth-big-folds on the sleeve; 1.4 with it).
-        The held positions are tested next, as every position is."""
-        has, first = self._first
+        first exit along the surface there (off the surface it is free): between pushes the
+        smoothing pulls trapped cloth back in and each push keeps the pull's part along the
+        surface, so without the tether a vertex in an overlap's crease slides along it, iteration
+        after iteration, far beyond where it needed to go (smooth-big-folds on the sleeve: up to
+        3.6 edges beyond its depth + thickness; 1.5 with it). The held positions are tested next,
+        as every position is."""
+        has, first, normal = self._first
         v = np.flatnonzero(has)
         if v.size == 0:
             return
         d = x[:, v].T.astype(np.float64) - first[v]
-        dist = _norm(d)
+        nv = normal[v]
+        up = _dot(d, nv)
+        t = d - up[:, None] * nv
+        dist = _norm(t)
         reach = TETHER_EDGES * self._edge
         far = np.flatnonzero(dist > reach)
-        x[:, v[far]] = (first[v[far]] + d[far] * (reach / dist[far])[:, None]).T.astype(np.float32)
+        held = first[v[far]] + up[far, None] * nv[far] + t[far] * (reach / dist[far])[:, None]
+        x[:, v[far]] = held.T.astype(np.float32)
 
     def _wedge_pushes(self, x, margin):
         """During the iterations, a vertex within the bodies' reuse radius (their mean edge, at most
