@@ -310,7 +310,10 @@ def test_pushed_cloth_stays_near_its_first_exit_of_the_frame():
     assert drift.max() < collision.TETHER_EDGES * edge + 2 * thickness + 0.25 * edge
     assert np.median(drift) > 0.5 * edge  # they did follow the drag, up to the tether
     assert not (winding_numbers(resolver.final(x.T), v, f) > 0.5).any()
-    lifted = x[:, pushed] + 0.3 * resolver._first[2][pushed].T  # straight off the sphere: free to go
+    rows, _, normal = resolver._first
+    order = np.argsort(rows)
+    assert np.array_equal(rows[order], pushed)
+    lifted = x[:, pushed] + 0.3 * normal[order].T  # straight off the sphere: free to go
     x[:, pushed] = lifted
     resolver.on_iteration(2, x)
     assert np.linalg.norm(x[:, pushed] - lifted, axis=0).max() <= 1.001 * thickness  # the offsets' change only

@@ -301,8 +301,10 @@ class CollisionResolver:
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         self._side_at = np.zeros((n, 3))
-        #: Each vertex's first exit this frame: point and outward direction (see _tether).
-        self._first = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)))
+        #: The vertices with an exit this frame, and their first exit's point and outward
+        #: direction, in the order they got it (see _tether).
+        self._first_has = np.zeros(n, dtype=bool)
+        self._first = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         self._side_mem = None
         if memory is not None:
             still = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
@@ -745,10 +747,11 @@ class CollisionResolver:
         self._side[0][keep] = True
         self._side[1][keep], self._side[2][keep], self._side[3][keep] = ex.target[f], ex.g1[f], ex.g2[f]
         self._side_at[keep] = p[f]
-        fresh = ~self._first[0][keep]  # this frame's first exit of these
-        new = keep[fresh]
-        self._first[0][new] = True
-        self._first[1][new], self._first[2][new] = ex.target[f][fresh], ex.normal[f][fresh]
+        fresh = ~self._first_has[keep]  # this frame's first exit of these
+        if fresh.any():
+            self._first_has[keep[fresh]] = True
+            self._first = tuple(np.concatenate([a, b]) for a, b in
+                                zip(self._first, (keep[fresh], ex.target[f][fresh], ex.normal[f][fresh])))
         return ex.target, ex.normal
 
     def _tether(self, x):
@@ -759,18 +762,16 @@ class CollisionResolver:
         after iteration, far beyond where it needed to go (smooth-big-folds on the sleeve: up to
         3.6 edges beyond its depth + thickness; 1.5 with it). The held positions are tested next,
         as every position is."""
-        has, first, normal = self._first
-        v = np.flatnonzero(has)
+        v, first, nv = self._first
         if v.size == 0:
             return
-        d = x[:, v].T.astype(np.float64) - first[v]
-        nv = normal[v]
+        d = x[:, v].T.astype(np.float64) - first
         up = _dot(d, nv)
         t = d - up[:, None] * nv
         dist = _norm(t)
         reach = TETHER_EDGES * self._edge
         far = np.flatnonzero(dist > reach)
-        held = first[v[far]] + up[far, None] * nv[far] + t[far] * (reach / dist[far])[:, None]
+        held = first[far] + up[far, None] * nv[far] + t[far] * (reach / dist[far])[:, None]
         x[:, v[far]] = held.T.astype(np.float32)
 
     def _wedge_pushes(self, x, margin):
