@@ -15,7 +15,7 @@ from foldsmooth_addon.core.triangles import BruteForceQuery, closest_point_on_tr
 from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, CollisionStats, resolve
 from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother
 from foldsmooth_addon.core.topology import Topology
-from meshes import grid
+from meshes import grid, triangulate_quads
 from winding import distance_to_mesh, winding_numbers
 
 RNG = np.random.default_rng(11)
@@ -766,3 +766,58 @@ def test_memo_tells_points_of_the_same_key_apart():
     memo.fill(out, np.arange(1), rows[1:])
     for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
         np.testing.assert_array_equal(getattr(out, field), getattr(res, field))
+
+
+@pytest.mark.parametrize("layout", ["grid", "triangles"])
+def test_the_cut_edges_search_looks_at_every_edge_whose_box_meets_a_body_box(layout):
+    """The cut edges' first round looks at every cloth edge whose bounding box meets a closed
+    body's box (checked against every edge's box in float64), the long ones too: a row of the sheet
+    moved far along y (long edges between it and the next row, none within it) and a column far
+    along x, both across the sphere's box; and not at the edges of a corner that ramps up out of the
+    box. On a grid (its rows' and columns' differences read as strided views) and on the same cloth
+    as triangles (gathered)."""
+    pos, fs, fz, cv = grid(30, 30, size=3.0)
+    pos = pos - np.float32([1.5, 1.5, -0.5])  # through the unit sphere's box at z = 0.5
+    pos[:, 2] += 2.0 * np.maximum(pos[:, 0] + pos[:, 1] - 1.0, 0.0)  # one corner ramps up, out of the box
+    rows = pos.reshape(30, 30, 3)
+    rows[0, :, 1] = 1.2  # the first row (y = -1.5) beyond the far side: its edges to row 1 cross the box
+    rows[:, 0, 0] = 1.2  # the first column likewise along x
+    body = Body(*make("sphere"))
+    quads = Topology.from_polygons(len(pos), fs, fz, cv)
+    assert quads.quad_grid == (30, 30)
+    topo = quads if layout == "grid" else Topology.from_triangles(len(pos), triangulate_quads(fs, fz, cv))
+    e = np.asarray(topo.edges)
+    a, b = pos[e[:, 0]].astype(np.float64), pos[e[:, 1]].astype(np.float64)
+    meets = np.all((np.maximum(a, b) >= body.lo) & (np.minimum(a, b) <= body.hi), axis=1)
+    long_y = np.flatnonzero(meets & (np.abs(b - a)[:, 1] > 2.0) & (np.abs(b - a)[:, 0] < 0.2))
+    long_x = np.flatnonzero(meets & (np.abs(b - a)[:, 0] > 2.0) & (np.abs(b - a)[:, 1] < 0.2))
+    assert long_y.size > 10 and long_x.size > 10
+    got = CollisionResolver(topo, body)._edges_near_bodies(pos)
+    missed = np.setdiff1d(np.flatnonzero(meets), got)
+    assert missed.size == 0, missed
+    assert got.size < 0.9 * len(e)
+
+
+def test_body_extents_carry_over_to_a_frame_with_the_same_body_only():
+    """The cut edges' certificate uses each body triangle's extent along its normal (the largest
+    n · v over the body's vertices, ``_support``), kept per triangle asked about: the next frame's
+    resolver takes them over with the memory where its body has the same vertices and triangles;
+    a body that moved gets its own. Each is checked against every vertex of its body."""
+    v, f = make("cube")
+    pos, topo = draped_sheet(n=12)
+    body1 = Body(v, f, name="box")
+    faces = np.arange(body1.n_tris)
+
+    def extents(body):
+        return np.array([max(float(np.dot(body.face_normals[t], x)) for x in body.verts) for t in faces])
+
+    first = CollisionResolver(topo, body1)
+    np.testing.assert_allclose(first._support(0, faces[:5]), extents(body1)[:5], rtol=0, atol=1e-12)
+    memory = first.memory()
+    same = CollisionResolver(topo, Body(v.copy(), f.copy(), name="box"), memory=memory)
+    assert same._supports[0] is first._supports[0]
+    moved = Body(v + [0.1, 0.2, 0.3], f, name="box")
+    other = CollisionResolver(topo, moved, memory=memory)
+    assert np.isnan(other._supports[0]).all()
+    for resolver, body in ((same, body1), (other, moved)):
+        np.testing.assert_allclose(resolver._support(0, faces), extents(body), rtol=0, atol=1e-12)

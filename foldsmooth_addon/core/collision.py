@@ -235,14 +235,17 @@ class CollisionMemory:
     (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there),
     None: none, ``offsets`` (V, 3) float32, the thickness offsets the frame ended with (None:
     none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
-    float32, None: not run, and ``faces``, per body name the triangle found nearest each vertex
-    (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``)."""
+    float32, None: not run, ``faces``, per body name the triangle found nearest each vertex
+    (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``), and ``supports``, per
+    body name (its vertices, its triangles, the extents ``_support`` found per triangle, NaN: not
+    asked), taken over by a frame whose body has the same vertices and triangles."""
 
     bodies: dict
     exits: tuple | None = None
     offsets: np.ndarray | None = None
     lifts: np.ndarray | None = None
     faces: dict | None = None
+    supports: dict | None = None
 
 
 class CollisionResolver:
@@ -313,6 +316,10 @@ class CollisionResolver:
                 face = (memory.faces or {}).get(body.name)
                 if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
                     st.face[:] = face  # any triangle's normal serves (_beyond); the inside tests renew them
+            for bi, body in enumerate(self.bodies):
+                entry = (memory.supports or {}).get(body.name)
+                if entry is not None and _same_mesh(entry[0], entry[1], body):
+                    self._supports[bi] = entry[2]  # the same body: its extents hold (filled further, shared)
         if self._side_mem is None:
             self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
 
@@ -331,7 +338,9 @@ class CollisionResolver:
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
                                tuple(exits), offsets=self._offset_field(), lifts=self._lifts,
-                               faces={body.name: st.face.copy() for body, st in zip(self.bodies, self._states)})
+                               faces={body.name: st.face.copy() for body, st in zip(self.bodies, self._states)},
+                               supports={body.name: (body.verts, body.tris, sup)
+                                         for body, sup in zip(self.bodies, self._supports)})
 
     def _offset_field(self):
         if self._offset_idx.size == 0:
@@ -588,21 +597,40 @@ class CollisionResolver:
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
 
     def _edges_near_bodies(self, p):
-        """The edges whose bounding boxes can meet a closed body's box: both ends within the
-        longest edge of it (an end of an edge that meets the box is no farther from it than the
-        edge is long), found per vertex instead of per edge."""
+        """The edges whose bounding boxes can meet a closed body's box: both ends within the box
+        grown along each axis by the largest extent of any edge along it (an end of an edge whose
+        box meets the body's box is no farther from it along an axis than the edge's extent
+        there), found per vertex instead of per edge."""
         e = self.topo.edges
         closed = [b for b in self.bodies if b.closed]
         if not closed or len(e) == 0:
             return np.zeros(0, dtype=np.int64)
-        longest = float(_norm(p[e[:, 1]] - p[e[:, 0]]).max()) * (1 + 1e-5) + max(b.eps for b in closed)
+        cols = np.ascontiguousarray(p.T)
+        grow = self._edge_reach(cols) * (1 + 1e-5) + max(b.eps for b in closed)
+        u, v = self.topo.edge_columns
         mark = np.zeros(len(e), dtype=bool)
         near = np.zeros(len(p), dtype=bool)
         for body in closed:
             near[:] = False
-            near[_in_box(p.T, body.lo - longest, body.hi + longest)] = True
-            mark |= near[e[:, 0]] & near[e[:, 1]]
+            near[_in_box(cols, body.lo - grow, body.hi + grow)] = True
+            mark |= near.take(u) & near.take(v)
         return np.flatnonzero(mark)
+
+    def _edge_reach(self, cols):
+        """Per axis, the largest difference of an edge's two ends along it at ``cols`` (3, V)
+        float32: (3,) float64, one coordinate column at a time (a grid's edges are its rows' and columns'
+        differences, strided views; other meshes' ends are gathered)."""
+        grid = self.topo.quad_grid
+        u, v = self.topo.edge_columns
+        out = np.zeros(3)
+        for k, c in enumerate(cols):
+            if grid is not None:
+                g = c.reshape(grid)
+                parts = (g[:, 1:] - g[:, :-1], g[1:] - g[:-1])
+            else:
+                parts = (c.take(v) - c.take(u),)
+            out[k] = max(max(d.max(), -d.min()) for d in parts)
+        return out
 
     def _end_balls(self, bi, p, ends, a, b, length):
         """For edges (E, 2) near closed body ``bi`` (ends at a, b): per end, how far along the edge
@@ -612,12 +640,14 @@ class CollisionResolver:
         answers first; the ends of the edges they leave undecided (in the box: outside it a
         closed body holds nothing) are tested: (slack (2, E), inside (2, E), clear (E,))."""
         body, st = self.bodies[bi], self._states[bi]
-        slack = np.zeros((2, len(ends)))
-        for end in (0, 1):
-            v = ends[:, end]
-            r = st.radius[v]
-            sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
-            slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
+        seen = np.zeros(self.topo.n_verts, dtype=bool)
+        seen[ends.ravel()] = True
+        v = np.flatnonzero(seen)  # each vertex once, however many edges it ends
+        r = st.radius[v]
+        sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
+        ball = np.zeros(self.topo.n_verts)
+        ball[v] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
+        slack = ball[ends.T]
         inside = np.zeros((2, len(ends)), dtype=bool)
         face = st.face[ends.T]
         clear = slack.sum(axis=0) >= length
@@ -1185,6 +1215,12 @@ def _priority(n):
     out = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
     out.flags.writeable = False
     return out
+
+
+def _same_mesh(verts, tris, body):
+    """Whether ``body`` has exactly these vertices and triangles (the same arrays, or equal ones)."""
+    return ((verts is body.verts or (verts.shape == body.verts.shape and np.array_equal(verts, body.verts)))
+            and (tris is body.tris or (tris.shape == body.tris.shape and np.array_equal(tris, body.tris))))
 
 
 def _first_hit(body, origins, directions, max_dist):
