@@ -821,3 +821,54 @@ def test_body_extents_carry_over_to_a_frame_with_the_same_body_only():
     assert np.isnan(other._supports[0]).all()
     for resolver, body in ((same, body1), (other, moved)):
         np.testing.assert_allclose(resolver._support(0, faces), extents(body), rtol=0, atol=1e-12)
+
+
+def _sheet_over_cube_edge(n=8, spacing=0.05, gap=0.005):
+    """A strip bent over the unit cube's top edge at x = z = 0.5: rows on the top 5 mm up and down
+    the side 5 mm out, the two rows nearest the edge joined by edges that cut across its corner."""
+    s = (np.arange(n) - (n - 1) / 2) * spacing  # half a spacing either side of the edge
+    y = (np.arange(n) - (n - 1) / 2) * spacing
+    S, Y = np.meshgrid(s, y, indexing="xy")
+    x = np.where(S < 0, 0.5 + S, 0.5 + gap)
+    z = np.where(S < 0, 0.5 + gap, 0.5 - S)
+    pos = np.stack([x.ravel(), Y.ravel(), z.ravel()], axis=1).astype(np.float32)
+    _, fs, fz, cv = grid(n, n)
+    return pos, Topology.from_polygons(len(pos), fs, fz, cv)
+
+
+def test_a_lift_that_is_no_longer_needed_comes_down_gradually():
+    """Frame 1 lifts the strip's edges off the cube's corner; on frame 2 the strip has moved clear
+    of the cube: with frame 1's memory each vertex's lift comes down by ``LIFT_RATE`` × the
+    thickness (no pop), without it there is none; nothing is inside either frame."""
+    from foldsmooth_addon.core.collision import LIFT_RATE
+    body = Body(*make("cube"))
+    pos, topo = _sheet_over_cube_edge()
+    settings = CollisionSettings(thickness=0.01)
+    first = CollisionResolver(topo, body, settings)
+    out1 = first.final(pos)
+    lift1 = (out1 - pos).astype(np.float64)
+    lifted = np.flatnonzero(np.linalg.norm(lift1, axis=1) > 2 * LIFT_RATE * settings.thickness)
+    assert lifted.size >= 8 and first.stats.edges_cutting == 0
+    moved = pos + np.float32([0.1, 0.0, 0.1])  # up and out: clear of the cube
+    later = CollisionResolver(topo, body, settings, memory=first.memory())
+    out2 = later.final(moved)
+    lift2 = (out2 - moved).astype(np.float64)
+    rate = LIFT_RATE * settings.thickness
+    step = np.linalg.norm(lift2 - lift1, axis=1)
+    assert step.max() <= rate * (1 + 1e-4)
+    np.testing.assert_allclose(step[lifted], rate, rtol=1e-3)  # each comes down by the rate
+    assert np.array_equal(CollisionResolver(topo, body, settings).final(moved), moved)
+    for resolver, out in ((first, out1), (later, out2)):
+        assert resolver.stats.inside_after == 0 and not (winding_numbers(out, *make("cube")) > 0.5).any()
+
+
+def test_nonzero_rows_are_the_rows_with_any_nonzero_entry():
+    """The memory's offsets and lifts are read back by their nonzero rows: a nonzero in any one
+    column counts (the tiniest too), -0.0 does not; as ``np.any(a != 0, axis=1)`` finds them."""
+    from foldsmooth_addon.core.collision import _nonzero_rows
+    a = np.zeros((7, 3), np.float32)
+    a[1, 0], a[3, 1], a[4, 2], a[5] = 1.0, -2.0, 1e-45, -0.0
+    a[6] = [0.5, 0.0, -0.5]
+    np.testing.assert_array_equal(_nonzero_rows(a), [1, 3, 4, 6])
+    b = RNG.normal(size=(500, 3)).astype(np.float32) * (RNG.random((500, 3)) < 0.3)
+    np.testing.assert_array_equal(_nonzero_rows(b), np.flatnonzero(np.any(b != 0, axis=1)))

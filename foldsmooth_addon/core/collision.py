@@ -295,6 +295,7 @@ class CollisionResolver:
         #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
         self._lifts = None
         self._lifts_mem = None
+        self._lifted_mem = None  # the vertices last frame's lifts moved
         #: Each vertex's exit this frame (point, outward direction, where the vertex was), and
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
@@ -307,11 +308,12 @@ class CollisionResolver:
                 if not all(still) or len(memory.bodies) != len(self.bodies):
                     self._side_mem = self._follow_bodies(memory.exits)
             if s.reuse and memory.offsets is not None and memory.offsets.shape == (n, 3):
-                rows = np.flatnonzero(np.any(memory.offsets != 0, axis=1))
+                rows = _nonzero_rows(memory.offsets)
                 if rows.size:
                     self._carried = (memory.offsets, rows)
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
+                self._lifted_mem = _nonzero_rows(memory.lifts)
             for body, st in zip(self.bodies, self._states):
                 face = (memory.faces or {}).get(body.name)
                 if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
@@ -413,7 +415,7 @@ class CollisionResolver:
         before = out.copy()
         lifted, cut = self._lift_cutting_edges(out)
         if self._lifts_mem is not None:
-            lifted, cut = self._follow_lifts(out, before, cut)
+            lifted, cut = self._follow_lifts(out, before, cut, lifted)
         self._lifts = out - before
         if lifted.size and self._final(out, lifted):  # the guarantee again, on the lifted vertices
             cut = self.cutting_edges(out)
@@ -429,24 +431,34 @@ class CollisionResolver:
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
         return out
 
-    def _follow_lifts(self, out, before, cut):
+    def _follow_lifts(self, out, before, cut, lifted):
         """In playback, each vertex's lift (``out - before``) moves at most ``LIFT_RATE`` × the
         thickness away from last frame's, so an edge that starts or stops cutting a corner does
-        not pop the cloth by the whole lift in one frame; its cut is counted meanwhile. Returns
-        (the lifted vertices, the edges still cutting)."""
-        prev = self._lifts_mem.astype(np.float64)
-        step = (out.astype(np.float64) - before) - prev
+        not pop the cloth by the whole lift in one frame; its cut is counted meanwhile. Only the
+        vertices lifted on this frame (``lifted``) or the last can move. Returns (the lifted
+        vertices, the edges still cutting)."""
+        rows = np.zeros(self.topo.n_verts, dtype=bool)
+        rows[lifted] = True
+        rows[self._lifted_mem] = True
+        rows = np.flatnonzero(rows)  # every other vertex has no lift now and had none: it stays
+        o, b = out[rows], before[rows]
+        prev = self._lifts_mem[rows].astype(np.float64)
+        step = (o.astype(np.float64) - b) - prev
         rate = LIFT_RATE * max(self.settings.thickness, self._margin)
         step *= np.minimum(1.0, rate / np.maximum(_norm(step), 1e-300))[:, None]
-        limited = (before + prev + step).astype(np.float32)
-        changed = np.flatnonzero((limited != out).any(axis=1))
-        out[changed] = limited[changed]
-        lifted = np.flatnonzero((out != before).any(axis=1))
+        limited = (b + prev + step).astype(np.float32)
+        changed = np.flatnonzero((limited != o).any(axis=1))
+        o[changed] = limited[changed]
+        out[rows[changed]] = limited[changed]
+        lifted = rows[(o != b).any(axis=1)]
         self.final_pushed[lifted] = True
+        if changed.size == 0:
+            return lifted, cut
         mark = np.zeros(self.topo.n_verts, dtype=bool)
-        mark[changed] = True
+        mark[rows[changed]] = True
+        u, v = self.topo.edge_columns
+        again = np.flatnonzero(mark.take(u) | mark.take(v))  # the other edges kept their ends
         e = self.topo.edges
-        again = np.flatnonzero(mark[e[:, 0]] | mark[e[:, 1]])  # the other edges kept their ends
         cut = np.union1d(cut[~(mark[e[cut, 0]] | mark[e[cut, 1]])], self.cutting_edges(out, again))
         return lifted, cut
 
@@ -1215,6 +1227,13 @@ def _priority(n):
     out = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
     out.flags.writeable = False
     return out
+
+
+def _nonzero_rows(a):
+    """Indices of the rows of ``a`` (V, 3) with a nonzero entry (column by column: ``any(axis=1)``
+    over three columns is several times slower)."""
+    m = a != 0
+    return np.flatnonzero(m[:, 0] | m[:, 1] | m[:, 2])
 
 
 def _same_mesh(verts, tris, body):
