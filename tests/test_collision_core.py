@@ -768,14 +768,13 @@ def test_memo_tells_points_of_the_same_key_apart():
         np.testing.assert_array_equal(getattr(out, field), getattr(res, field))
 
 
-@pytest.mark.parametrize("layout", ["grid", "triangles"])
-def test_the_cut_edges_search_looks_at_every_edge_whose_box_meets_a_body_box(layout):
-    """The cut edges' first round looks at every cloth edge whose bounding box meets a closed
-    body's box (checked against every edge's box in float64), the long ones too: a row of the sheet
-    moved far along y (long edges between it and the next row, none within it) and a column far
-    along x, both across the sphere's box; and not at the edges of a corner that ramps up out of the
-    box. On a grid (its rows' and columns' differences read as strided views) and on the same cloth
-    as triangles (gathered)."""
+@pytest.mark.parametrize("layout", ["quads", "triangles"])
+def test_the_cut_edges_search_looks_at_the_edges_whose_box_meets_a_body_box(layout):
+    """The cut edges' first round looks at exactly the cloth edges whose bounding box meets a
+    closed body's box (checked against every edge's box in float64; ends on the box's faces too),
+    the long ones among them: a row of the sheet moved across the sphere's box along y (long edges
+    between it and the next row) and a column along x; none of a corner that ramps up out of the
+    box. On quads and on the same cloth as triangles (their diagonals too)."""
     pos, fs, fz, cv = grid(30, 30, size=3.0)
     pos = pos - np.float32([1.5, 1.5, -0.5])  # through the unit sphere's box at z = 0.5
     pos[:, 2] += 2.0 * np.maximum(pos[:, 0] + pos[:, 1] - 1.0, 0.0)  # one corner ramps up, out of the box
@@ -783,19 +782,19 @@ def test_the_cut_edges_search_looks_at_every_edge_whose_box_meets_a_body_box(lay
     rows[0, :, 1] = 1.2  # the first row (y = -1.5) beyond the far side: its edges to row 1 cross the box
     rows[:, 0, 0] = 1.2  # the first column likewise along x
     body = Body(*make("sphere"))
-    quads = Topology.from_polygons(len(pos), fs, fz, cv)
-    assert quads.quad_grid == (30, 30)
-    topo = quads if layout == "grid" else Topology.from_triangles(len(pos), triangulate_quads(fs, fz, cv))
+    rows[5, 5:20, 0] = np.float32(body.hi[0])  # ends exactly on the box's faces
+    rows[6, 5:20, 2] = np.float32(body.lo[2])
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    if layout == "triangles":
+        topo = Topology.from_triangles(len(pos), triangulate_quads(fs, fz, cv))
     e = np.asarray(topo.edges)
     a, b = pos[e[:, 0]].astype(np.float64), pos[e[:, 1]].astype(np.float64)
     meets = np.all((np.maximum(a, b) >= body.lo) & (np.minimum(a, b) <= body.hi), axis=1)
     long_y = np.flatnonzero(meets & (np.abs(b - a)[:, 1] > 2.0) & (np.abs(b - a)[:, 0] < 0.2))
     long_x = np.flatnonzero(meets & (np.abs(b - a)[:, 0] > 2.0) & (np.abs(b - a)[:, 1] < 0.2))
-    assert long_y.size > 10 and long_x.size > 10
-    got = CollisionResolver(topo, body)._edges_near_bodies(pos)
-    missed = np.setdiff1d(np.flatnonzero(meets), got)
-    assert missed.size == 0, missed
-    assert got.size < 0.9 * len(e)
+    assert long_y.size > 10 and long_x.size > 10 and 0.3 * len(e) < meets.sum() < 0.9 * len(e)
+    got, _ = CollisionResolver(topo, body)._edges_near_bodies(pos)
+    np.testing.assert_array_equal(got, np.flatnonzero(meets))
 
 
 def test_body_extents_carry_over_to_a_frame_with_the_same_body_only():
@@ -872,3 +871,39 @@ def test_nonzero_rows_are_the_rows_with_any_nonzero_entry():
     np.testing.assert_array_equal(_nonzero_rows(a), [1, 3, 4, 6])
     b = RNG.normal(size=(500, 3)).astype(np.float32) * (RNG.random((500, 3)) < 0.3)
     np.testing.assert_array_equal(_nonzero_rows(b), np.flatnonzero(np.any(b != 0, axis=1)))
+
+
+@pytest.mark.parametrize("kind", ["torus", "cube"])
+def test_segments_in_empty_grid_cells_meet_no_triangle(kind):
+    """The cut edges' grid certificate: a segment it clears lies in cells of the body's grid that
+    no triangle reaches, so no triangle's bounding box meets the segment's (checked against every
+    triangle); it clears most short segments away from the surface and none longer than two cells
+    along an axis."""
+    from foldsmooth_addon.core.collision import _in_empty_cells
+    m = (trimesh.creation.torus(1.0, 0.3, major_sections=64, minor_sections=24) if kind == "torus"
+         else trimesh.creation.box((1.0, 1.0, 1.0)).subdivide().subdivide().subdivide())  # fine enough for a grid
+    v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    body = Body(v, f)
+    g = body.grid
+    h = g.h
+    a = RNG.uniform(body.lo - 2 * h, body.hi + 2 * h, (4000, 3))
+    b = a + RNG.normal(size=a.shape) * RNG.uniform(0.0, 1.5 * h, (len(a), 1))
+    a[:500] = RNG.uniform(g.lo + 2.5 * h, g.lo + (g.dims - 2.5) * h, (500, 3))  # in the grid, and
+    b[:500] = a[:500] + RNG.choice([-1, 1], (500, 3)) * 2.5 * h  # three cells along every axis
+    got = _in_empty_cells(body.grid, a, b)
+    assert not got[:500].any()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    tri = v[f]
+    tlo, thi = tri.min(axis=1), tri.max(axis=1)
+    meets = np.zeros(len(a), dtype=bool)
+    for s in range(0, len(a), 500):
+        sl = slice(s, s + 500)
+        meets[sl] = np.all((hi[sl, None] >= tlo[None]) & (lo[sl, None] <= thi[None]), axis=2).any(axis=1)
+    assert not (got & meets).any()
+    # most short segments whose box is a cell away from every triangle's are cleared
+    far = np.zeros(len(a), dtype=bool)
+    for s in range(0, len(a), 500):
+        sl = slice(s, s + 500)
+        far[sl] = ~np.all((hi[sl, None] + h >= tlo[None]) & (lo[sl, None] - h <= thi[None]), axis=2).any(axis=1)
+    far[:500] = False
+    assert far.sum() > 500 and got[far].mean() > 0.5, (far.sum(), got[far].mean())

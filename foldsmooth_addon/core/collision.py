@@ -554,16 +554,22 @@ class CollisionResolver:
         """(cut edges among ``edges`` (None: all), the deepest inside point's nearest surface point,
         push direction and depth) per cut edge (see ``cutting_edges``)."""
         p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
-        ids = self._edges_near_bodies(p) if edges is None else np.asarray(edges, dtype=np.int64)
+        if edges is None:
+            ids, codes = self._edges_near_bodies(p)
+        else:
+            ids, codes = np.asarray(edges, dtype=np.int64), None
         e = self.topo.edges[ids]
         a, b = p[e[:, 0]].astype(np.float64), p[e[:, 1]].astype(np.float64)
         length = _norm(b - a)
         hit_q, hit_n, hit_d = np.zeros((len(e), 3)), np.zeros((len(e), 3)), np.full(len(e), -1.0)
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
         for bi, body in enumerate(self.bodies):
             if not body.closed:  # an open shell has no inside for an edge to pass through
                 continue
-            near = np.flatnonzero(np.all((hi >= body.lo) & (lo <= body.hi), axis=1) & (hit_d < 0))
+            if codes is None:
+                meets = (_box_codes(a.T, body) & _box_codes(b.T, body)) == 0
+            else:
+                meets = (codes[bi][e[:, 0]] & codes[bi][e[:, 1]]) == 0
+            near = np.flatnonzero(meets & (hit_d < 0))
             if near.size == 0:
                 continue
             slack, inside, clear = self._end_balls(bi, p, e[near], a[near], b[near], length[near])
@@ -609,46 +615,22 @@ class CollisionResolver:
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
 
     def _edges_near_bodies(self, p):
-        """The edges whose bounding boxes can meet a closed body's box: both ends within the box
-        grown along each axis by the largest extent of any edge along it (an end of an edge whose
-        box meets the body's box is no farther from it along an axis than the edge's extent
-        there), found per vertex instead of per edge."""
-        e = self.topo.edges
-        closed = [b for b in self.bodies if b.closed]
-        if not closed or len(e) == 0:
-            return np.zeros(0, dtype=np.int64)
-        cols = np.ascontiguousarray(p.T)
-        grow = self._edge_reach(cols) * (1 + 1e-5) + max(b.eps for b in closed)
+        """The edges whose bounding boxes meet a closed body's box, found from their ends' box codes
+        (``_box_codes``, computed once per vertex), and those codes per closed body's index."""
         u, v = self.topo.edge_columns
-        mark = np.zeros(len(e), dtype=bool)
-        near = np.zeros(len(p), dtype=bool)
-        for body in closed:
-            near[:] = False
-            near[_in_box(cols, body.lo - grow, body.hi + grow)] = True
-            mark |= near.take(u) & near.take(v)
-        return np.flatnonzero(mark)
-
-    def _edge_reach(self, cols):
-        """Per axis, the largest difference of an edge's two ends along it at ``cols`` (3, V)
-        float32: (3,) float64, one coordinate column at a time (a grid's edges are its rows' and columns'
-        differences, strided views; other meshes' ends are gathered)."""
-        grid = self.topo.quad_grid
-        u, v = self.topo.edge_columns
-        out = np.zeros(3)
-        for k, c in enumerate(cols):
-            if grid is not None:
-                g = c.reshape(grid)
-                parts = (g[:, 1:] - g[:, :-1], g[1:] - g[:-1])
-            else:
-                parts = (c.take(v) - c.take(u),)
-            out[k] = max(max(d.max(), -d.min()) for d in parts)
-        return out
+        cols = np.ascontiguousarray(p.T, dtype=np.float64)
+        codes = {bi: _box_codes(cols, body) for bi, body in enumerate(self.bodies) if body.closed}
+        mark = np.zeros(len(u), dtype=bool)
+        for code in codes.values():
+            mark |= (code.take(u) & code.take(v)) == 0
+        return np.flatnonzero(mark), codes
 
     def _end_balls(self, bi, p, ends, a, b, length):
         """For edges (E, 2) near closed body ``bi`` (ends at a, b): per end, how far along the edge
         it is certainly outside (the ball of an exact "outside" answer around it) and whether it
         is inside, and whether the edge is clear: two balls cover it, or both ends lie beyond the
-        body's extent along the normal of a triangle at one of them (``_beyond``). The state's
+        body's extent along the normal of a triangle at one of them (``_beyond``), or the edge lies
+        in grid cells no triangle reaches (``_in_empty_cells``) with an end outside. The state's
         answers first; the ends of the edges they leave undecided (in the box: outside it a
         closed body holds nothing) are tested: (slack (2, E), inside (2, E), clear (E,))."""
         body, st = self.bodies[bi], self._states[bi]
@@ -662,10 +644,16 @@ class CollisionResolver:
         slack = ball[ends.T]
         inside = np.zeros((2, len(ends)), dtype=bool)
         face = st.face[ends.T]
-        clear = slack.sum(axis=0) >= length
+        clear = slack[0] + slack[1] >= length
         k = np.flatnonzero(~clear)
         clear[k] = self._beyond(bi, a[k], b[k], face[:, k])
-        vs = np.unique(ends[~clear])
+        k = k[~clear[k]]
+        empty = np.zeros(len(ends), dtype=bool)  # the segment meets no triangle: both ends on one side
+        empty[k] = _in_empty_cells(body.grid, a[k], b[k])
+        clear[k] = empty[k] & ((slack[0, k] > 0) | (slack[1, k] > 0))
+        seen[:] = False
+        seen[ends[~clear].ravel()] = True
+        vs = np.flatnonzero(seen)
         vs = vs[body.in_box(p[vs].astype(np.float64))]
         if vs.size:
             cls = body.classify(p[vs].astype(np.float64), open_depth=self.settings.open_depth, need_nearest=False)
@@ -678,7 +666,7 @@ class CollisionResolver:
                 slack[end, got] = np.where(cls.inside[at[got]], 0.0, np.maximum(slack[end, got], cls.radius[at[got]]))
                 face[end, got] = np.where(cls.face[at[got]] >= 0, cls.face[at[got]], face[end, got])
             k = np.flatnonzero(~clear)
-            clear[k] = ~inside[:, k].any(axis=0) & ((slack[:, k].sum(axis=0) >= length[k])
+            clear[k] = ~inside[:, k].any(axis=0) & ((slack[0, k] + slack[1, k] >= length[k]) | empty[k]
                                                     | self._beyond(bi, a[k], b[k], face[:, k]))
         return slack, inside, clear
 
@@ -1227,6 +1215,38 @@ def _priority(n):
     out = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
     out.flags.writeable = False
     return out
+
+
+def _box_codes(cols, body):
+    """Per point of ``cols`` (3, N) float64, six bits: below and above ``body``'s box along each
+    axis. A segment's bounding box meets the body's box exactly when its ends share no bit."""
+    code = np.zeros(cols.shape[1], dtype=np.uint8)
+    for k in range(3):
+        code |= (cols[k] < body.lo[k]).view(np.uint8) << np.uint8(2 * k)
+        code |= (cols[k] > body.hi[k]).view(np.uint8) << np.uint8(2 * k + 1)
+    return code
+
+
+def _in_empty_cells(grid, a, b):
+    """Whether each segment a-b (E, 3) float64 lies within cells of a body's ``ColumnGrid`` that
+    are all unmarked: then it meets no triangle of the body (every triangle's box, padded, is
+    marked, and both boxes' cells come from the same monotone rounding, so boxes that meet share
+    a cell). Segments reaching more than two cells along an axis are not looked at (False)."""
+    top = grid.dims - 1
+
+    def cell(x):
+        return np.minimum(np.maximum(np.floor((x - grid.lo) / grid.h).astype(np.int64), 0), top)
+
+    i0, i1 = cell(np.minimum(a, b)), cell(np.maximum(a, b))
+    ny, nz = int(grid.dims[1]), int(grid.dims[2])
+    hit = np.any(i1 - i0 > 1, axis=1)
+    for dx in (0, 1):  # the eight corners of at most 2 x 2 x 2 cells cover them
+        ix = np.minimum(i0[:, 0] + dx, i1[:, 0]) * ny
+        for dy in (0, 1):
+            ixy = (ix + np.minimum(i0[:, 1] + dy, i1[:, 1])) * nz
+            for dz in (0, 1):
+                hit |= grid.marked[ixy + np.minimum(i0[:, 2] + dz, i1[:, 2])]
+    return ~hit
 
 
 def _nonzero_rows(a):

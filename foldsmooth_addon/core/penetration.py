@@ -42,6 +42,7 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
     if isinstance(bodies, Body):
         bodies = [bodies]
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    cols = np.ascontiguousarray(p.T).T  # the same points, each coordinate contiguous: quicker box tests
     checked = np.zeros(len(p), dtype=bool)
     inside = np.zeros(len(p), dtype=bool)
     depth = 0.0
@@ -49,19 +50,22 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
     for body in bodies or []:
         if body.empty:
             continue
-        idx = np.flatnonzero(body.in_box(p, 0.0 if body.closed else float(open_depth)))
+        idx = np.flatnonzero(body.in_box(cols, 0.0 if body.closed else float(open_depth)))
         if idx.size == 0:
             continue
         checked[idx] = True
+        pts = p[idx]
         seed = np.arange(0, idx.size, SEED_STRIDE)
-        first = body.classify(p[idx[seed]], open_depth=open_depth, need_nearest=True)
+        first = body.classify(pts[seed], open_depth=open_depth, need_nearest=True)
         covered = np.zeros(idx.size, dtype=bool)
         covered[seed] = True
+        at = np.arange(idx.size) // SEED_STRIDE
         for up in (0, 1):  # the seed before each point and the one after
-            own = np.minimum(np.arange(idx.size) // SEED_STRIDE + up, seed.size - 1)
-            covered |= ~first.inside[own] & (_norm(p[idx] - p[idx[seed]][own]) < first.radius[own] * (1 - 1e-9))
+            k = np.flatnonzero(~covered)
+            own = np.minimum(at[k] + up, seed.size - 1)
+            covered[k] = ~first.inside[own] & (_norm(pts[k] - pts[seed[own]]) < first.radius[own] * (1 - 1e-9))
         rest = np.flatnonzero(~covered)
-        second = body.classify(p[idx[rest]], open_depth=open_depth, need_nearest=True)
+        second = body.classify(pts[rest], open_depth=open_depth, need_nearest=True)
         for rows, cls in ((seed, first), (rest, second)):
             queried += cls.queried
             inside[idx[rows[cls.inside]]] = True
