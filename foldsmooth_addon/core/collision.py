@@ -558,21 +558,23 @@ class CollisionResolver:
             ids, codes = self._edges_near_bodies(p)
         else:
             ids, codes = np.asarray(edges, dtype=np.int64), None
-        e = self.topo.edges[ids]
-        a, b = p[e[:, 0]].astype(np.float64), p[e[:, 1]].astype(np.float64)
+        eu, ev = (c.take(ids) for c in self.topo.edge_columns)
+        # np.take, not fancy indexing: several times quicker for rows
+        a, b = np.take(p, eu, axis=0).astype(np.float64), np.take(p, ev, axis=0).astype(np.float64)
         length = _norm(b - a)
-        hit_q, hit_n, hit_d = np.zeros((len(e), 3)), np.zeros((len(e), 3)), np.full(len(e), -1.0)
+        hit_q, hit_n, hit_d = np.zeros((len(ids), 3)), np.zeros((len(ids), 3)), np.full(len(ids), -1.0)
         for bi, body in enumerate(self.bodies):
             if not body.closed:  # an open shell has no inside for an edge to pass through
                 continue
             if codes is None:
                 meets = (_box_codes(a.T, body) & _box_codes(b.T, body)) == 0
             else:
-                meets = (codes[bi][e[:, 0]] & codes[bi][e[:, 1]]) == 0
+                meets = (codes[bi].take(eu) & codes[bi].take(ev)) == 0
             near = np.flatnonzero(meets & (hit_d < 0))
             if near.size == 0:
                 continue
-            slack, inside, clear = self._end_balls(bi, p, e[near], a[near], b[near], length[near])
+            slack, inside, clear = self._end_balls(bi, p, np.stack([eu[near], ev[near]]), a[near], b[near],
+                                                   length[near])
             keep = np.flatnonzero(~clear)
             if keep.size == 0:
                 continue
@@ -626,45 +628,49 @@ class CollisionResolver:
         return np.flatnonzero(mark), codes
 
     def _end_balls(self, bi, p, ends, a, b, length):
-        """For edges (E, 2) near closed body ``bi`` (ends at a, b): per end, how far along the edge
-        it is certainly outside (the ball of an exact "outside" answer around it) and whether it
-        is inside, and whether the edge is clear: two balls cover it, or both ends lie beyond the
-        body's extent along the normal of a triangle at one of them (``_beyond``), or the edge lies
-        in grid cells no triangle reaches (``_in_empty_cells``) with an end outside. The state's
-        answers first; the ends of the edges they leave undecided (in the box: outside it a
-        closed body holds nothing) are tested: (slack (2, E), inside (2, E), clear (E,))."""
+        """For edges near closed body ``bi`` (their ends (2, E), at a, b (E, 3)): per end, how far
+        along the edge it is certainly outside (the ball of an exact "outside" answer around it)
+        and whether it is inside, and whether the edge is clear: two balls cover it, or both ends
+        lie beyond the body's extent along the normal of a triangle at one of them (``_beyond``),
+        or the edge lies in grid cells no triangle reaches (``_in_empty_cells``) with an end
+        outside. The state's answers first; the ends of the edges they leave undecided (in the
+        box: outside it a closed body holds nothing) are tested: (slack (2, E), inside (2, E),
+        clear (E,))."""
         body, st = self.bodies[bi], self._states[bi]
         seen = np.zeros(self.topo.n_verts, dtype=bool)
         seen[ends.ravel()] = True
         v = np.flatnonzero(seen)  # each vertex once, however many edges it ends
         r = st.radius[v]
-        sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
+        sl = (r * np.float32(1 - 1e-5) - _norm(np.take(p, v, axis=0) - np.take(st.anchor, v, axis=0))).astype(np.float64)
         ball = np.zeros(self.topo.n_verts)
         ball[v] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
-        slack = ball[ends.T]
-        inside = np.zeros((2, len(ends)), dtype=bool)
-        face = st.face[ends.T]
+        slack = ball[ends]
+        inside = np.zeros(ends.shape, dtype=bool)
+        face = st.face[ends]
         clear = slack[0] + slack[1] >= length
         k = np.flatnonzero(~clear)
         clear[k] = self._beyond(bi, a[k], b[k], face[:, k])
         k = k[~clear[k]]
-        empty = np.zeros(len(ends), dtype=bool)  # the segment meets no triangle: both ends on one side
+        empty = np.zeros(len(length), dtype=bool)  # the segment meets no triangle: both ends on one side
         empty[k] = _in_empty_cells(body.grid, a[k], b[k])
         clear[k] = empty[k] & ((slack[0, k] > 0) | (slack[1, k] > 0))
         seen[:] = False
-        seen[ends[~clear].ravel()] = True
+        seen[ends[:, ~clear].ravel()] = True
         vs = np.flatnonzero(seen)
-        vs = vs[body.in_box(p[vs].astype(np.float64))]
+        pv = np.take(p, vs, axis=0).astype(np.float64)
+        inb = body.in_box(pv)
+        vs, pv = vs[inb], pv[inb]
         if vs.size:
-            cls = body.classify(p[vs].astype(np.float64), open_depth=self.settings.open_depth, need_nearest=False)
-            loc = np.full(self.topo.n_verts, -1, dtype=np.int64)
+            cls = body.classify(pv, open_depth=self.settings.open_depth, need_nearest=False)
+            loc = self._loc  # -1 but at vs
             loc[vs] = np.arange(vs.size)
             for end in (0, 1):
-                at = loc[ends[:, end]]
+                at = loc[ends[end]]
                 got = np.flatnonzero(at >= 0)
                 inside[end, got] = cls.inside[at[got]]
                 slack[end, got] = np.where(cls.inside[at[got]], 0.0, np.maximum(slack[end, got], cls.radius[at[got]]))
                 face[end, got] = np.where(cls.face[at[got]] >= 0, cls.face[at[got]], face[end, got])
+            loc[vs] = -1
             k = np.flatnonzero(~clear)
             clear[k] = ~inside[:, k].any(axis=0) & ((slack[0, k] + slack[1, k] >= length[k]) | empty[k]
                                                     | self._beyond(bi, a[k], b[k], face[:, k]))
@@ -1110,12 +1116,12 @@ class CollisionResolver:
             if inb.size == 0:
                 continue
             idx = inb if check is None else check[inb]
-            p32 = pts[inb]
+            p32 = np.take(pts, inb, axis=0)  # np.take: quicker than fancy indexing for rows
             # certified outside: within the radius of an exact "outside" answer. The distance is
             # taken in float32 (each operation rounds by at most 2^-24 relative), so the radius
             # is shortened by 1e-5 relative, and radii too small for float32 squares are not used.
             r = st.radius[idx]
-            cert = (_norm(p32 - st.anchor[idx]) < r * np.float32(1 - 1e-5)) & (r > 1e-15) & ~st.inside[idx]
+            cert = (_norm(p32 - np.take(st.anchor, idx, axis=0)) < r * np.float32(1 - 1e-5)) & (r > 1e-15) & ~st.inside[idx]
             keep = np.flatnonzero(~cert)
             if keep.size == 0:
                 continue

@@ -54,18 +54,19 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
         if idx.size == 0:
             continue
         checked[idx] = True
-        pts = p[idx]
+        pts = np.take(p, idx, axis=0)  # quicker than fancy indexing for rows
         seed = np.arange(0, idx.size, SEED_STRIDE)
-        first = body.classify(pts[seed], open_depth=open_depth, need_nearest=True)
+        first = body.classify(np.take(pts, seed, axis=0), open_depth=open_depth, need_nearest=True)
         covered = np.zeros(idx.size, dtype=bool)
         covered[seed] = True
         at = np.arange(idx.size) // SEED_STRIDE
         for up in (0, 1):  # the seed before each point and the one after
             k = np.flatnonzero(~covered)
             own = np.minimum(at[k] + up, seed.size - 1)
-            covered[k] = ~first.inside[own] & (_norm(pts[k] - pts[seed[own]]) < first.radius[own] * (1 - 1e-9))
+            near = np.take(pts, k, axis=0) - np.take(pts, seed[own], axis=0)
+            covered[k] = ~first.inside[own] & (_norm(near) < first.radius[own] * (1 - 1e-9))
         rest = np.flatnonzero(~covered)
-        second = body.classify(pts[rest], open_depth=open_depth, need_nearest=True)
+        second = body.classify(np.take(pts, rest, axis=0), open_depth=open_depth, need_nearest=True)
         for rows, cls in ((seed, first), (rest, second)):
             queried += cls.queried
             inside[idx[rows[cls.inside]]] = True
