@@ -41,8 +41,12 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
     """Classify ``positions`` (V, 3) against ``bodies`` (a Body or a list): see the module docstring."""
     if isinstance(bodies, Body):
         bodies = [bodies]
-    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-    cols = np.ascontiguousarray(p.T).T  # the same points, each coordinate contiguous: quicker box tests
+    p = np.asarray(positions).reshape(-1, 3)
+    if p.dtype != np.float32:
+        p = np.asarray(p, dtype=np.float64)
+    # the box tests on contiguous coordinates in float64 (exact for float32 positions), the points
+    # in a box gathered with np.take (both several times quicker than on (V, 3) rows)
+    cols = np.ascontiguousarray(p.T).astype(np.float64, copy=False).T
     checked = np.zeros(len(p), dtype=bool)
     inside = np.zeros(len(p), dtype=bool)
     depth = 0.0
@@ -54,7 +58,7 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
         if idx.size == 0:
             continue
         checked[idx] = True
-        pts = np.take(p, idx, axis=0)  # quicker than fancy indexing for rows
+        pts = np.take(p, idx, axis=0).astype(np.float64, copy=False)
         seed = np.arange(0, idx.size, SEED_STRIDE)
         first = body.classify(np.take(pts, seed, axis=0), open_depth=open_depth, need_nearest=True)
         covered = np.zeros(idx.size, dtype=bool)
