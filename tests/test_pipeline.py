@@ -429,6 +429,33 @@ def test_position_score_with_a_floor_is_exact_above_it():
     np.testing.assert_array_equal(exact > 1, fast > 1)
 
 
+@pytest.mark.parametrize("mesh", ["grid", "fan", "messy"])
+def test_normal_scores_in_columns_are_the_row_formula_bit_for_bit(mesh):
+    """The position score along the normal is computed on (3, V) columns: bit for bit
+    |(P_o - P_d) · n| / d_max with the (V, 3) ``vertex_normals`` (as an einsum over rows), on a
+    grid (its strided path), a fan whose centre overflows the triangle table, and triangles with
+    a loose vertex (a zero normal); ``vertex_normals_t`` is ``vertex_normals`` transposed."""
+    from foldsmooth_addon.core.geometry import vertex_normals, vertex_normals_t
+    from meshes import fan, lists_to_polygons, polygons_to_lists
+    rng = np.random.default_rng(7)
+    if mesh == "grid":
+        pos, fs, fz, cv = grid(40, 30, z=lambda x, y: 0.05 * np.sin(9 * x) * np.cos(7 * y))
+    else:
+        pos, faces = fan(64) if mesh == "fan" else (grid(12, 12)[0], polygons_to_lists(*grid(12, 12)[1:]))
+        if mesh == "messy":
+            faces = [f[:3] for f in faces] + [[f[0], f[2], f[3]] for f in faces]
+            pos = np.vstack([pos, np.float32([[5.0, 5.0, 5.0]])])  # a loose vertex
+        fs, fz, cv = lists_to_polygons(faces)
+    pos = (pos + rng.normal(0, 0.01, pos.shape)).astype(np.float32)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    assert (topo.quad_grid is not None) == (mesh == "grid") and topo.loose.any() == (mesh == "messy")
+    det = smooth(topo, pos, SmoothSettings("LAPLACIAN", 4))
+    rows = vertex_normals(topo, det)
+    assert np.array_equal(vertex_normals_t(topo, np.ascontiguousarray(det.T)), rows.T)
+    ref = (np.abs(np.einsum("ij,ij->i", pos - det, rows)) / np.float32(0.01)).astype(np.float32)
+    assert np.array_equal(detection.position_score(topo, pos, det, 0.01, True), ref)
+
+
 def test_rest_angles_are_computed_once_per_rest_mesh():
     rest, topo = _creased(creases=[(10, 0.8), (16, -0.8)])
     a = detection.rest_dihedral_angles(topo, rest)

@@ -17,7 +17,7 @@ import zlib
 
 import numpy as np
 
-from .geometry import cross_t, face_normals_t, vertex_normals, vertex_normals_at
+from .geometry import cross_t, face_normals_t, vertex_normals_at, vertex_normals_t
 from .topology import Topology
 
 
@@ -29,10 +29,12 @@ def position_score(topo: Topology, positions, detection_mesh, d_max: float, alon
     it (the component is never larger): scores at or below ``floor`` are then the full distance,
     an upper bound that cannot change a decision taken above ``floor``.
     """
-    delta = np.asarray(positions, np.float32) - np.asarray(detection_mesh, np.float32)
-    if along_normal and floor is None:
-        d = np.abs(np.einsum("ij,ij->i", delta, vertex_normals(topo, detection_mesh)))
+    if along_normal and floor is None:  # in columns: the same products summed in the same order as by rows
+        d_t = _columns_of(detection_mesh)
+        n, delta = vertex_normals_t(topo, d_t), _columns_of(positions) - d_t
+        d = np.abs(delta[0] * n[0] + delta[1] * n[1] + delta[2] * n[2])
         return (d / np.float32(d_max)).astype(np.float32)
+    delta = np.asarray(positions, np.float32) - np.asarray(detection_mesh, np.float32)
     full = np.sqrt(np.einsum("ij,ij->i", delta, delta)) / np.float32(d_max)
     if not along_normal:
         return full.astype(np.float32)

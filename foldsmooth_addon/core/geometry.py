@@ -55,8 +55,22 @@ def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
     faster than a scatter (bincount / add.at); triangles past the table width go through add.at.
     """
     p = np.ascontiguousarray(np.asarray(positions, dtype=np.float32).T)  # (3, V)
+    return normalized(np.ascontiguousarray(_normal_sums_t(topo, p).T))
+
+
+def vertex_normals_t(topo: Topology, p_t: np.ndarray) -> np.ndarray:
+    """``vertex_normals`` from (3, V) float32 positions as a (3, V) array, bit for bit (the same
+    sums, the lengths summed in the same order), without the two transposes."""
+    s = _normal_sums_t(topo, p_t)
+    length = np.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+    scale = np.where(length > 0, 1.0 / np.maximum(length, np.finfo(s.dtype).tiny), 0.0).astype(s.dtype)
+    return s * scale
+
+
+def _normal_sums_t(topo: Topology, p):
+    """Each vertex's sum of its triangles' normals (twice their areas), (3, V) from (3, V) positions."""
     if topo.quad_grid is not None:
-        return normalized(np.ascontiguousarray(_grid_normal_sums(p, topo.quad_grid).T))
+        return _grid_normal_sums(p, topo.quad_grid)
     cols, table, over_vert, over_tri = _vertex_triangles(topo)
     t = cols[0].size
     a = np.take(p, cols[0], axis=1, mode="clip")
@@ -76,7 +90,7 @@ def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
     if over_vert.size:
         for c in range(3):
             np.add.at(acc[c], over_vert, tri_n[c, over_tri])
-    return normalized(np.ascontiguousarray(acc.T))
+    return acc
 
 
 def _grid_normal_sums(p, grid):
