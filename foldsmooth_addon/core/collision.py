@@ -641,7 +641,8 @@ class CollisionResolver:
         seen[ends.ravel()] = True
         v = np.flatnonzero(seen)  # each vertex once, however many edges it ends
         r = st.radius[v]
-        sl = (r * np.float32(1 - 1e-5) - _norm(np.take(p, v, axis=0) - np.take(st.anchor, v, axis=0))).astype(np.float64)
+        gap = _norm(np.take(p, v, axis=0) - np.take(st.anchor, v, axis=0))
+        sl = (r * np.float32(1 - 1e-5) - gap).astype(np.float64)
         ball = np.zeros(self.topo.n_verts)
         ball[v] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
         slack = ball[ends]
@@ -1121,7 +1122,8 @@ class CollisionResolver:
             # taken in float32 (each operation rounds by at most 2^-24 relative), so the radius
             # is shortened by 1e-5 relative, and radii too small for float32 squares are not used.
             r = st.radius[idx]
-            cert = (_norm(p32 - np.take(st.anchor, idx, axis=0)) < r * np.float32(1 - 1e-5)) & (r > 1e-15) & ~st.inside[idx]
+            gap = _norm(p32 - np.take(st.anchor, idx, axis=0))
+            cert = (gap < r * np.float32(1 - 1e-5)) & (r > 1e-15) & ~st.inside[idx]
             keep = np.flatnonzero(~cert)
             if keep.size == 0:
                 continue
