@@ -16,7 +16,7 @@ from foldsmooth_addon.core import collision
 from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, CollisionStats, resolve
 from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother
 from foldsmooth_addon.core.topology import Topology
-from meshes import grid
+from meshes import grid, triangulate_quads
 from winding import distance_to_mesh, winding_numbers
 
 RNG = np.random.default_rng(11)
@@ -798,3 +798,144 @@ def test_memo_tells_points_of_the_same_key_apart():
     memo.fill(out, np.arange(1), rows[1:])
     for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
         np.testing.assert_array_equal(getattr(out, field), getattr(res, field))
+
+
+@pytest.mark.parametrize("layout", ["quads", "triangles"])
+def test_the_cut_edges_search_looks_at_the_edges_whose_box_meets_a_body_box(layout):
+    """The cut edges' first round looks at exactly the cloth edges whose bounding box meets a
+    closed body's box (checked against every edge's box in float64; ends on the box's faces too),
+    the long ones among them: a row of the sheet moved across the sphere's box along y (long edges
+    between it and the next row) and a column along x; none of a corner that ramps up out of the
+    box. On quads and on the same cloth as triangles (their diagonals too)."""
+    pos, fs, fz, cv = grid(30, 30, size=3.0)
+    pos = pos - np.float32([1.5, 1.5, -0.5])  # through the unit sphere's box at z = 0.5
+    pos[:, 2] += 2.0 * np.maximum(pos[:, 0] + pos[:, 1] - 1.0, 0.0)  # one corner ramps up, out of the box
+    rows = pos.reshape(30, 30, 3)
+    rows[0, :, 1] = 1.2  # the first row (y = -1.5) beyond the far side: its edges to row 1 cross the box
+    rows[:, 0, 0] = 1.2  # the first column likewise along x
+    body = Body(*make("sphere"))
+    rows[5, 5:20, 0] = np.float32(body.hi[0])  # ends exactly on the box's faces
+    rows[6, 5:20, 2] = np.float32(body.lo[2])
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    if layout == "triangles":
+        topo = Topology.from_triangles(len(pos), triangulate_quads(fs, fz, cv))
+    e = np.asarray(topo.edges)
+    a, b = pos[e[:, 0]].astype(np.float64), pos[e[:, 1]].astype(np.float64)
+    meets = np.all((np.maximum(a, b) >= body.lo) & (np.minimum(a, b) <= body.hi), axis=1)
+    long_y = np.flatnonzero(meets & (np.abs(b - a)[:, 1] > 2.0) & (np.abs(b - a)[:, 0] < 0.2))
+    long_x = np.flatnonzero(meets & (np.abs(b - a)[:, 0] > 2.0) & (np.abs(b - a)[:, 1] < 0.2))
+    assert long_y.size > 10 and long_x.size > 10 and 0.3 * len(e) < meets.sum() < 0.9 * len(e)
+    got, _ = CollisionResolver(topo, body)._edges_near_bodies(pos)
+    np.testing.assert_array_equal(got, np.flatnonzero(meets))
+
+
+def test_body_extents_carry_over_to_a_frame_with_the_same_body_only():
+    """The cut edges' certificate uses each body triangle's extent along its normal (the largest
+    n · v over the body's vertices, ``_support``), kept per triangle asked about: the next frame's
+    resolver takes them over with the memory where its body has the same vertices and triangles;
+    a body that moved gets its own. Each is checked against every vertex of its body."""
+    v, f = make("cube")
+    pos, topo = draped_sheet(n=12)
+    body1 = Body(v, f, name="box")
+    faces = np.arange(body1.n_tris)
+
+    def extents(body):
+        return np.array([max(float(np.dot(body.face_normals[t], x)) for x in body.verts) for t in faces])
+
+    first = CollisionResolver(topo, body1)
+    np.testing.assert_allclose(first._support(0, faces[:5]), extents(body1)[:5], rtol=0, atol=1e-12)
+    memory = first.memory()
+    same = CollisionResolver(topo, Body(v.copy(), f.copy(), name="box"), memory=memory)
+    assert same._supports[0] is first._supports[0]
+    moved = Body(v + [0.1, 0.2, 0.3], f, name="box")
+    other = CollisionResolver(topo, moved, memory=memory)
+    assert np.isnan(other._supports[0]).all()
+    for resolver, body in ((same, body1), (other, moved)):
+        np.testing.assert_allclose(resolver._support(0, faces), extents(body), rtol=0, atol=1e-12)
+
+
+def _sheet_over_cube_edge(n=8, spacing=0.05, gap=0.005):
+    """A strip bent over the unit cube's top edge at x = z = 0.5: rows on the top 5 mm up and down
+    the side 5 mm out, the two rows nearest the edge joined by edges that cut across its corner."""
+    s = (np.arange(n) - (n - 1) / 2) * spacing  # half a spacing either side of the edge
+    y = (np.arange(n) - (n - 1) / 2) * spacing
+    S, Y = np.meshgrid(s, y, indexing="xy")
+    x = np.where(S < 0, 0.5 + S, 0.5 + gap)
+    z = np.where(S < 0, 0.5 + gap, 0.5 - S)
+    pos = np.stack([x.ravel(), Y.ravel(), z.ravel()], axis=1).astype(np.float32)
+    _, fs, fz, cv = grid(n, n)
+    return pos, Topology.from_polygons(len(pos), fs, fz, cv)
+
+
+def test_a_lift_that_is_no_longer_needed_comes_down_gradually():
+    """Frame 1 lifts the strip's edges off the cube's corner; on frame 2 the strip has moved clear
+    of the cube: with frame 1's memory each vertex's lift comes down by ``LIFT_RATE`` × the
+    thickness (no pop), without it there is none; nothing is inside either frame."""
+    from foldsmooth_addon.core.collision import LIFT_RATE
+    body = Body(*make("cube"))
+    pos, topo = _sheet_over_cube_edge()
+    settings = CollisionSettings(thickness=0.01)
+    first = CollisionResolver(topo, body, settings)
+    out1 = first.final(pos)
+    lift1 = (out1 - pos).astype(np.float64)
+    lifted = np.flatnonzero(np.linalg.norm(lift1, axis=1) > 2 * LIFT_RATE * settings.thickness)
+    assert lifted.size >= 8 and first.stats.edges_cutting == 0
+    moved = pos + np.float32([0.1, 0.0, 0.1])  # up and out: clear of the cube
+    later = CollisionResolver(topo, body, settings, memory=first.memory())
+    out2 = later.final(moved)
+    lift2 = (out2 - moved).astype(np.float64)
+    rate = LIFT_RATE * settings.thickness
+    step = np.linalg.norm(lift2 - lift1, axis=1)
+    assert step.max() <= rate * (1 + 1e-4)
+    np.testing.assert_allclose(step[lifted], rate, rtol=1e-3)  # each comes down by the rate
+    assert np.array_equal(CollisionResolver(topo, body, settings).final(moved), moved)
+    for resolver, out in ((first, out1), (later, out2)):
+        assert resolver.stats.inside_after == 0 and not (winding_numbers(out, *make("cube")) > 0.5).any()
+
+
+def test_nonzero_rows_are_the_rows_with_any_nonzero_entry():
+    """The memory's offsets and lifts are read back by their nonzero rows: a nonzero in any one
+    column counts (the tiniest too), -0.0 does not; as ``np.any(a != 0, axis=1)`` finds them."""
+    from foldsmooth_addon.core.collision import _nonzero_rows
+    a = np.zeros((7, 3), np.float32)
+    a[1, 0], a[3, 1], a[4, 2], a[5] = 1.0, -2.0, 1e-45, -0.0
+    a[6] = [0.5, 0.0, -0.5]
+    np.testing.assert_array_equal(_nonzero_rows(a), [1, 3, 4, 6])
+    b = RNG.normal(size=(500, 3)).astype(np.float32) * (RNG.random((500, 3)) < 0.3)
+    np.testing.assert_array_equal(_nonzero_rows(b), np.flatnonzero(np.any(b != 0, axis=1)))
+
+
+@pytest.mark.parametrize("kind", ["torus", "cube"])
+def test_segments_in_empty_grid_cells_meet_no_triangle(kind):
+    """The cut edges' grid certificate: a segment it clears lies in cells of the body's grid that
+    no triangle reaches, so no triangle's bounding box meets the segment's (checked against every
+    triangle); it clears most short segments away from the surface and none longer than two cells
+    along an axis."""
+    from foldsmooth_addon.core.collision import _in_empty_cells
+    m = (trimesh.creation.torus(1.0, 0.3, major_sections=64, minor_sections=24) if kind == "torus"
+         else trimesh.creation.box((1.0, 1.0, 1.0)).subdivide().subdivide().subdivide())  # fine enough for a grid
+    v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    body = Body(v, f)
+    g = body.grid
+    h = g.h
+    a = RNG.uniform(body.lo - 2 * h, body.hi + 2 * h, (4000, 3))
+    b = a + RNG.normal(size=a.shape) * RNG.uniform(0.0, 1.5 * h, (len(a), 1))
+    a[:500] = RNG.uniform(g.lo + 2.5 * h, g.lo + (g.dims - 2.5) * h, (500, 3))  # in the grid, and
+    b[:500] = a[:500] + RNG.choice([-1, 1], (500, 3)) * 2.5 * h  # three cells along every axis
+    got = _in_empty_cells(body.grid, a, b)
+    assert not got[:500].any()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    tri = v[f]
+    tlo, thi = tri.min(axis=1), tri.max(axis=1)
+    meets = np.zeros(len(a), dtype=bool)
+    for s in range(0, len(a), 500):
+        sl = slice(s, s + 500)
+        meets[sl] = np.all((hi[sl, None] >= tlo[None]) & (lo[sl, None] <= thi[None]), axis=2).any(axis=1)
+    assert not (got & meets).any()
+    # most short segments whose box is a cell away from every triangle's are cleared
+    far = np.zeros(len(a), dtype=bool)
+    for s in range(0, len(a), 500):
+        sl = slice(s, s + 500)
+        far[sl] = ~np.all((hi[sl, None] + h >= tlo[None]) & (lo[sl, None] - h <= thi[None]), axis=2).any(axis=1)
+    far[:500] = False
+    assert far.sum() > 500 and got[far].mean() > 0.5, (far.sum(), got[far].mean())

@@ -240,14 +240,17 @@ class CollisionMemory:
     (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there),
     None: none, ``offsets`` (V, 3) float32, the thickness offsets the frame ended with (None:
     none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
-    float32, None: not run, and ``faces``, per body name the triangle found nearest each vertex
-    (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``)."""
+    float32, None: not run, ``faces``, per body name the triangle found nearest each vertex
+    (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``), and ``supports``, per
+    body name (its vertices, its triangles, the extents ``_support`` found per triangle, NaN: not
+    asked), taken over by a frame whose body has the same vertices and triangles."""
 
     bodies: dict
     exits: tuple | None = None
     offsets: np.ndarray | None = None
     lifts: np.ndarray | None = None
     faces: dict | None = None
+    supports: dict | None = None
 
 
 class CollisionResolver:
@@ -297,6 +300,7 @@ class CollisionResolver:
         #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
         self._lifts = None
         self._lifts_mem = None
+        self._lifted_mem = None  # the vertices last frame's lifts moved
         #: Each vertex's exit this frame (point, outward direction, where the vertex was), and
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
@@ -313,15 +317,20 @@ class CollisionResolver:
                 if not all(still) or len(memory.bodies) != len(self.bodies):
                     self._side_mem = self._follow_bodies(memory.exits)
             if s.reuse and memory.offsets is not None and memory.offsets.shape == (n, 3):
-                rows = np.flatnonzero(np.any(memory.offsets != 0, axis=1))
+                rows = _nonzero_rows(memory.offsets)
                 if rows.size:
                     self._carried = (memory.offsets, rows)
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
+                self._lifted_mem = _nonzero_rows(memory.lifts)
             for body, st in zip(self.bodies, self._states):
                 face = (memory.faces or {}).get(body.name)
                 if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
                     st.face[:] = face  # any triangle's normal serves (_beyond); the inside tests renew them
+            for bi, body in enumerate(self.bodies):
+                entry = (memory.supports or {}).get(body.name)
+                if entry is not None and _same_mesh(entry[0], entry[1], body):
+                    self._supports[bi] = entry[2]  # the same body: its extents hold (filled further, shared)
         if self._side_mem is None:
             self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
 
@@ -340,7 +349,9 @@ class CollisionResolver:
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
                                tuple(exits), offsets=self._offset_field(), lifts=self._lifts,
-                               faces={body.name: st.face.copy() for body, st in zip(self.bodies, self._states)})
+                               faces={body.name: st.face.copy() for body, st in zip(self.bodies, self._states)},
+                               supports={body.name: (body.verts, body.tris, sup)
+                                         for body, sup in zip(self.bodies, self._supports)})
 
     def _offset_field(self):
         if self._offset_idx.size == 0:
@@ -413,7 +424,7 @@ class CollisionResolver:
         before = out.copy()
         lifted, cut = self._lift_cutting_edges(out)
         if self._lifts_mem is not None:
-            lifted, cut = self._follow_lifts(out, before, cut)
+            lifted, cut = self._follow_lifts(out, before, cut, lifted)
         self._lifts = out - before
         if lifted.size and self._final(out, lifted):  # the guarantee again, on the lifted vertices
             cut = self.cutting_edges(out)
@@ -429,24 +440,34 @@ class CollisionResolver:
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
         return out
 
-    def _follow_lifts(self, out, before, cut):
+    def _follow_lifts(self, out, before, cut, lifted):
         """In playback, each vertex's lift (``out - before``) moves at most ``LIFT_RATE`` × the
         thickness away from last frame's, so an edge that starts or stops cutting a corner does
-        not pop the cloth by the whole lift in one frame; its cut is counted meanwhile. Returns
-        (the lifted vertices, the edges still cutting)."""
-        prev = self._lifts_mem.astype(np.float64)
-        step = (out.astype(np.float64) - before) - prev
+        not pop the cloth by the whole lift in one frame; its cut is counted meanwhile. Only the
+        vertices lifted on this frame (``lifted``) or the last can move. Returns (the lifted
+        vertices, the edges still cutting)."""
+        rows = np.zeros(self.topo.n_verts, dtype=bool)
+        rows[lifted] = True
+        rows[self._lifted_mem] = True
+        rows = np.flatnonzero(rows)  # every other vertex has no lift now and had none: it stays
+        o, b = out[rows], before[rows]
+        prev = self._lifts_mem[rows].astype(np.float64)
+        step = (o.astype(np.float64) - b) - prev
         rate = LIFT_RATE * max(self.settings.thickness, self._margin)
         step *= np.minimum(1.0, rate / np.maximum(_norm(step), 1e-300))[:, None]
-        limited = (before + prev + step).astype(np.float32)
-        changed = np.flatnonzero((limited != out).any(axis=1))
-        out[changed] = limited[changed]
-        lifted = np.flatnonzero((out != before).any(axis=1))
+        limited = (b + prev + step).astype(np.float32)
+        changed = np.flatnonzero((limited != o).any(axis=1))
+        o[changed] = limited[changed]
+        out[rows[changed]] = limited[changed]
+        lifted = rows[(o != b).any(axis=1)]
         self.final_pushed[lifted] = True
+        if changed.size == 0:
+            return lifted, cut
         mark = np.zeros(self.topo.n_verts, dtype=bool)
-        mark[changed] = True
+        mark[rows[changed]] = True
+        u, v = self.topo.edge_columns
+        again = np.flatnonzero(mark.take(u) | mark.take(v))  # the other edges kept their ends
         e = self.topo.edges
-        again = np.flatnonzero(mark[e[:, 0]] | mark[e[:, 1]])  # the other edges kept their ends
         cut = np.union1d(cut[~(mark[e[cut, 0]] | mark[e[cut, 1]])], self.cutting_edges(out, again))
         return lifted, cut
 
@@ -542,19 +563,27 @@ class CollisionResolver:
         """(cut edges among ``edges`` (None: all), the deepest inside point's nearest surface point,
         push direction and depth) per cut edge (see ``cutting_edges``)."""
         p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
-        ids = self._edges_near_bodies(p) if edges is None else np.asarray(edges, dtype=np.int64)
-        e = self.topo.edges[ids]
-        a, b = p[e[:, 0]].astype(np.float64), p[e[:, 1]].astype(np.float64)
+        if edges is None:
+            ids, codes = self._edges_near_bodies(p)
+        else:
+            ids, codes = np.asarray(edges, dtype=np.int64), None
+        eu, ev = (c.take(ids) for c in self.topo.edge_columns)
+        # np.take, not fancy indexing: several times quicker for rows
+        a, b = np.take(p, eu, axis=0).astype(np.float64), np.take(p, ev, axis=0).astype(np.float64)
         length = _norm(b - a)
-        hit_q, hit_n, hit_d = np.zeros((len(e), 3)), np.zeros((len(e), 3)), np.full(len(e), -1.0)
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        hit_q, hit_n, hit_d = np.zeros((len(ids), 3)), np.zeros((len(ids), 3)), np.full(len(ids), -1.0)
         for bi, body in enumerate(self.bodies):
             if not body.closed:  # an open shell has no inside for an edge to pass through
                 continue
-            near = np.flatnonzero(np.all((hi >= body.lo) & (lo <= body.hi), axis=1) & (hit_d < 0))
+            if codes is None:
+                meets = (_box_codes(a.T, body) & _box_codes(b.T, body)) == 0
+            else:
+                meets = (codes[bi].take(eu) & codes[bi].take(ev)) == 0
+            near = np.flatnonzero(meets & (hit_d < 0))
             if near.size == 0:
                 continue
-            slack, inside, clear = self._end_balls(bi, p, e[near], a[near], b[near], length[near])
+            slack, inside, clear = self._end_balls(bi, p, np.stack([eu[near], ev[near]]), a[near], b[near],
+                                                   length[near])
             keep = np.flatnonzero(~clear)
             if keep.size == 0:
                 continue
@@ -597,55 +626,63 @@ class CollisionResolver:
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
 
     def _edges_near_bodies(self, p):
-        """The edges whose bounding boxes can meet a closed body's box: both ends within the
-        longest edge of it (an end of an edge that meets the box is no farther from it than the
-        edge is long), found per vertex instead of per edge."""
-        e = self.topo.edges
-        closed = [b for b in self.bodies if b.closed]
-        if not closed or len(e) == 0:
-            return np.zeros(0, dtype=np.int64)
-        longest = float(_norm(p[e[:, 1]] - p[e[:, 0]]).max()) * (1 + 1e-5) + max(b.eps for b in closed)
-        mark = np.zeros(len(e), dtype=bool)
-        near = np.zeros(len(p), dtype=bool)
-        for body in closed:
-            near[:] = False
-            near[_in_box(p.T, body.lo - longest, body.hi + longest)] = True
-            mark |= near[e[:, 0]] & near[e[:, 1]]
-        return np.flatnonzero(mark)
+        """The edges whose bounding boxes meet a closed body's box, found from their ends' box codes
+        (``_box_codes``, computed once per vertex), and those codes per closed body's index."""
+        u, v = self.topo.edge_columns
+        cols = np.ascontiguousarray(p.T, dtype=np.float64)
+        codes = {bi: _box_codes(cols, body) for bi, body in enumerate(self.bodies) if body.closed}
+        mark = np.zeros(len(u), dtype=bool)
+        for code in codes.values():
+            mark |= (code.take(u) & code.take(v)) == 0
+        return np.flatnonzero(mark), codes
 
     def _end_balls(self, bi, p, ends, a, b, length):
-        """For edges (E, 2) near closed body ``bi`` (ends at a, b): per end, how far along the edge
-        it is certainly outside (the ball of an exact "outside" answer around it) and whether it
-        is inside, and whether the edge is clear: two balls cover it, or both ends lie beyond the
-        body's extent along the normal of a triangle at one of them (``_beyond``). The state's
-        answers first; the ends of the edges they leave undecided (in the box: outside it a
-        closed body holds nothing) are tested: (slack (2, E), inside (2, E), clear (E,))."""
+        """For edges near closed body ``bi`` (their ends (2, E), at a, b (E, 3)): per end, how far
+        along the edge it is certainly outside (the ball of an exact "outside" answer around it)
+        and whether it is inside, and whether the edge is clear: two balls cover it, or both ends
+        lie beyond the body's extent along the normal of a triangle at one of them (``_beyond``),
+        or the edge lies in grid cells no triangle reaches (``_in_empty_cells``) with an end
+        outside. The state's answers first; the ends of the edges they leave undecided (in the
+        box: outside it a closed body holds nothing) are tested: (slack (2, E), inside (2, E),
+        clear (E,))."""
         body, st = self.bodies[bi], self._states[bi]
-        slack = np.zeros((2, len(ends)))
-        for end in (0, 1):
-            v = ends[:, end]
-            r = st.radius[v]
-            sl = (r * np.float32(1 - 1e-5) - _norm(p[v] - st.anchor[v])).astype(np.float64)
-            slack[end] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
-        inside = np.zeros((2, len(ends)), dtype=bool)
-        face = st.face[ends.T]
-        clear = slack.sum(axis=0) >= length
+        seen = np.zeros(self.topo.n_verts, dtype=bool)
+        seen[ends.ravel()] = True
+        v = np.flatnonzero(seen)  # each vertex once, however many edges it ends
+        r = st.radius[v]
+        gap = _norm(np.take(p, v, axis=0) - np.take(st.anchor, v, axis=0))
+        sl = (r * np.float32(1 - 1e-5) - gap).astype(np.float64)
+        ball = np.zeros(self.topo.n_verts)
+        ball[v] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
+        slack = ball[ends]
+        inside = np.zeros(ends.shape, dtype=bool)
+        face = st.face[ends]
+        clear = slack[0] + slack[1] >= length
         k = np.flatnonzero(~clear)
         clear[k] = self._beyond(bi, a[k], b[k], face[:, k])
-        vs = np.unique(ends[~clear])
-        vs = vs[body.in_box(p[vs].astype(np.float64))]
+        k = k[~clear[k]]
+        empty = np.zeros(len(length), dtype=bool)  # the segment meets no triangle: both ends on one side
+        empty[k] = _in_empty_cells(body.grid, a[k], b[k])
+        clear[k] = empty[k] & ((slack[0, k] > 0) | (slack[1, k] > 0))
+        seen[:] = False
+        seen[ends[:, ~clear].ravel()] = True
+        vs = np.flatnonzero(seen)
+        pv = np.take(p, vs, axis=0).astype(np.float64)
+        inb = body.in_box(pv)
+        vs, pv = vs[inb], pv[inb]
         if vs.size:
-            cls = body.classify(p[vs].astype(np.float64), open_depth=self.settings.open_depth, need_nearest=False)
-            loc = np.full(self.topo.n_verts, -1, dtype=np.int64)
+            cls = body.classify(pv, open_depth=self.settings.open_depth, need_nearest=False)
+            loc = self._loc  # -1 but at vs
             loc[vs] = np.arange(vs.size)
             for end in (0, 1):
-                at = loc[ends[:, end]]
+                at = loc[ends[end]]
                 got = np.flatnonzero(at >= 0)
                 inside[end, got] = cls.inside[at[got]]
                 slack[end, got] = np.where(cls.inside[at[got]], 0.0, np.maximum(slack[end, got], cls.radius[at[got]]))
                 face[end, got] = np.where(cls.face[at[got]] >= 0, cls.face[at[got]], face[end, got])
+            loc[vs] = -1
             k = np.flatnonzero(~clear)
-            clear[k] = ~inside[:, k].any(axis=0) & ((slack[:, k].sum(axis=0) >= length[k])
+            clear[k] = ~inside[:, k].any(axis=0) & ((slack[0, k] + slack[1, k] >= length[k]) | empty[k]
                                                     | self._beyond(bi, a[k], b[k], face[:, k]))
         return slack, inside, clear
 
@@ -1115,12 +1152,13 @@ class CollisionResolver:
             if inb.size == 0:
                 continue
             idx = inb if check is None else check[inb]
-            p32 = pts[inb]
+            p32 = np.take(pts, inb, axis=0)  # np.take: quicker than fancy indexing for rows
             # certified outside: within the radius of an exact "outside" answer. The distance is
             # taken in float32 (each operation rounds by at most 2^-24 relative), so the radius
             # is shortened by 1e-5 relative, and radii too small for float32 squares are not used.
             r = st.radius[idx]
-            cert = (_norm(p32 - st.anchor[idx]) < r * np.float32(1 - 1e-5)) & (r > 1e-15) & ~st.inside[idx]
+            gap = _norm(p32 - np.take(st.anchor, idx, axis=0))
+            cert = (gap < r * np.float32(1 - 1e-5)) & (r > 1e-15) & ~st.inside[idx]
             keep = np.flatnonzero(~cert)
             if keep.size == 0:
                 continue
@@ -1220,6 +1258,51 @@ def _priority(n):
     out = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
     out.flags.writeable = False
     return out
+
+
+def _box_codes(cols, body):
+    """Per point of ``cols`` (3, N) float64, six bits: below and above ``body``'s box along each
+    axis. A segment's bounding box meets the body's box exactly when its ends share no bit."""
+    code = np.zeros(cols.shape[1], dtype=np.uint8)
+    for k in range(3):
+        code |= (cols[k] < body.lo[k]).view(np.uint8) << np.uint8(2 * k)
+        code |= (cols[k] > body.hi[k]).view(np.uint8) << np.uint8(2 * k + 1)
+    return code
+
+
+def _in_empty_cells(grid, a, b):
+    """Whether each segment a-b (E, 3) float64 lies within cells of a body's ``ColumnGrid`` that
+    are all unmarked: then it meets no triangle of the body (every triangle's box, padded, is
+    marked, and both boxes' cells come from the same monotone rounding, so boxes that meet share
+    a cell). Segments reaching more than two cells along an axis are not looked at (False)."""
+    top = grid.dims - 1
+
+    def cell(x):
+        return np.minimum(np.maximum(np.floor((x - grid.lo) / grid.h).astype(np.int64), 0), top)
+
+    i0, i1 = cell(np.minimum(a, b)), cell(np.maximum(a, b))
+    ny, nz = int(grid.dims[1]), int(grid.dims[2])
+    hit = np.any(i1 - i0 > 1, axis=1)
+    for dx in (0, 1):  # the eight corners of at most 2 x 2 x 2 cells cover them
+        ix = np.minimum(i0[:, 0] + dx, i1[:, 0]) * ny
+        for dy in (0, 1):
+            ixy = (ix + np.minimum(i0[:, 1] + dy, i1[:, 1])) * nz
+            for dz in (0, 1):
+                hit |= grid.marked[ixy + np.minimum(i0[:, 2] + dz, i1[:, 2])]
+    return ~hit
+
+
+def _nonzero_rows(a):
+    """Indices of the rows of ``a`` (V, 3) with a nonzero entry (column by column: ``any(axis=1)``
+    over three columns is several times slower)."""
+    m = a != 0
+    return np.flatnonzero(m[:, 0] | m[:, 1] | m[:, 2])
+
+
+def _same_mesh(verts, tris, body):
+    """Whether ``body`` has exactly these vertices and triangles (the same arrays, or equal ones)."""
+    return ((verts is body.verts or (verts.shape == body.verts.shape and np.array_equal(verts, body.verts)))
+            and (tris is body.tris or (tris.shape == body.tris.shape and np.array_equal(tris, body.tris))))
 
 
 def _first_hit(body, origins, directions, max_dist):

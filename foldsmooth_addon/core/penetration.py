@@ -41,7 +41,12 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
     """Classify ``positions`` (V, 3) against ``bodies`` (a Body or a list): see the module docstring."""
     if isinstance(bodies, Body):
         bodies = [bodies]
-    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    p = np.asarray(positions).reshape(-1, 3)
+    if p.dtype != np.float32:
+        p = np.asarray(p, dtype=np.float64)
+    # the box tests on contiguous coordinates in float64 (exact for float32 positions), the points
+    # in a box gathered with np.take (both several times quicker than on (V, 3) rows)
+    cols = np.ascontiguousarray(p.T).astype(np.float64, copy=False).T
     checked = np.zeros(len(p), dtype=bool)
     inside = np.zeros(len(p), dtype=bool)
     depth = 0.0
@@ -49,19 +54,23 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
     for body in bodies or []:
         if body.empty:
             continue
-        idx = np.flatnonzero(body.in_box(p, 0.0 if body.closed else float(open_depth)))
+        idx = np.flatnonzero(body.in_box(cols, 0.0 if body.closed else float(open_depth)))
         if idx.size == 0:
             continue
         checked[idx] = True
+        pts = np.take(p, idx, axis=0).astype(np.float64, copy=False)
         seed = np.arange(0, idx.size, SEED_STRIDE)
-        first = body.classify(p[idx[seed]], open_depth=open_depth, need_nearest=True)
+        first = body.classify(np.take(pts, seed, axis=0), open_depth=open_depth, need_nearest=True)
         covered = np.zeros(idx.size, dtype=bool)
         covered[seed] = True
+        at = np.arange(idx.size) // SEED_STRIDE
         for up in (0, 1):  # the seed before each point and the one after
-            own = np.minimum(np.arange(idx.size) // SEED_STRIDE + up, seed.size - 1)
-            covered |= ~first.inside[own] & (_norm(p[idx] - p[idx[seed]][own]) < first.radius[own] * (1 - 1e-9))
+            k = np.flatnonzero(~covered)
+            own = np.minimum(at[k] + up, seed.size - 1)
+            near = np.take(pts, k, axis=0) - np.take(pts, seed[own], axis=0)
+            covered[k] = ~first.inside[own] & (_norm(near) < first.radius[own] * (1 - 1e-9))
         rest = np.flatnonzero(~covered)
-        second = body.classify(p[idx[rest]], open_depth=open_depth, need_nearest=True)
+        second = body.classify(np.take(pts, rest, axis=0), open_depth=open_depth, need_nearest=True)
         for rows, cls in ((seed, first), (rest, second)):
             queried += cls.queried
             inside[idx[rows[cls.inside]]] = True
