@@ -241,3 +241,28 @@ def test_without_reuse_a_frame_does_not_depend_on_the_one_before(sleeve):
             assert np.array_equal(carried.positions, fresh.positions)
         else:
             assert not np.array_equal(carried.positions, fresh.positions)
+
+
+@pytest.mark.parametrize("name", ["smooth-small-folds", "smooth-big-folds"])
+def test_the_exits_shortcuts_choose_the_same_exits(sleeve, monkeypatch, name):
+    """The exits' shortcuts change no output on the sleeve in playback: the full choice takes
+    over the candidates ``choose`` checked for the preferred exits (instead of checking them
+    again), and the coherence rounds stop at a fixed point (a round that changes no exit). The
+    reference checks again and runs every round; the shortcuts are real: far fewer checks of
+    candidates and steps of crease searches (calls: the memo answers repeated points without a query)."""
+    from foldsmooth_addon.core import exits
+    scene, bodies, *_ = sleeve
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    calls = []
+    for method in ("holders", "signed"):  # every check of a candidate; each step of a crease's search
+        monkeypatch.setattr(exits.UnionExit, method,
+                            lambda self, *a, f=getattr(exits.UnionExit, method): calls.append(1) or f(self, *a))
+    fast = scenes.play(scene, layer, bodies)
+    n_fast = len(calls)
+    full_choice = exits.UnionExit._choose_all
+    monkeypatch.setattr(exits.UnionExit, "_choose_all", lambda self, *a: full_choice(self, *a[:7], None))
+    monkeypatch.setattr(exits.Exit, "same", lambda self, other: False)
+    slow = scenes.play(scene, layer, bodies)
+    for f, (a, b) in enumerate(zip(fast, slow), start=1):
+        assert np.array_equal(a.positions, b.positions), f"frame {f}"
+    assert n_fast < 0.9 * (len(calls) - n_fast), (n_fast, len(calls) - n_fast)

@@ -18,10 +18,10 @@ tangent planes, without a query: how a vertex keeps its exit while it moves a li
    point to the vertex on the curve where the two surfaces meet, by at most ``CREASE_STEPS``
    steps of sequential quadratic programming (each step: the nearest point to the vertex on the
    two tangent planes, moved to ``4 margin`` outside both; exact on planes, quadratic near the
-   crease on curved bodies); the wedge of the preferred exit; in ``COHERENCE_ROUNDS`` rounds,
-   the wedge of a trapped neighbour's chosen exit. Each candidate costs its distance from the
-   vertex plus ``hysteresis × (1 - n · m) / 2``, where ``m`` is the unit sum of the preferred
-   direction (twice), the direction of the vertex's connected trapped patch (twice: the unit
+   crease on curved bodies); the wedge of the preferred exit; in up to ``COHERENCE_ROUNDS``
+   rounds (until one changes no exit), the wedge of a trapped neighbour's chosen exit. Each
+   candidate costs its distance from the vertex plus ``hysteresis × (1 - n · m) / 2``, where
+   ``m`` is the unit sum of the preferred direction (twice), the direction of the vertex's connected trapped patch (twice: the unit
    sum of its chosen directions) and the directions its trapped neighbours chose: the chosen
    exit is never more than the hysteresis farther than the nearest candidate, and a patch goes
    out together instead of in a sawtooth.
@@ -44,7 +44,8 @@ CREASE_MIN_SIN = 0.1
 #: the way from the vertex.
 CREASE_TOLERANCE = 1e-2
 #: Rounds of choice with the patch's and the neighbours' directions after the first (a sheet with
-#: random sides settles on one in about 6; rounds stop early when no candidate is left to try).
+#: random sides settles on one in about 6; rounds stop early when no candidate is left to try, or
+#: at a fixed point: a round that changes no exit, after which every round would offer the same).
 COHERENCE_ROUNDS = 8
 #: Exits whose directions are within about 25° are on the same side (another one's plane need
 #: not be tried).
@@ -154,6 +155,7 @@ class UnionExit:
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         out = Exit.empty(p)
         todo = np.arange(m)
+        tried = None  # the preferred exits' candidates, checked (the full choice takes them over)
         if loose and decided is not None and (decided & has).any():
             # during the iterations, this frame's exit is kept unchecked (the final pass checks)
             di = np.flatnonzero(decided & has)
@@ -169,6 +171,7 @@ class UnionExit:
             deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
             hi = np.flatnonzero(has)
             cand = self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
+            tried = cand
             res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
             near_enough = _norm(res.target - p) <= depth.max(axis=0) + hyst
             if decided is not None:
@@ -181,7 +184,8 @@ class UnionExit:
         sub = [(bi, cc[todo], q[todo], n[todo], d[todo]) for bi, cc, q, n, d in per_body]
         sub = [t for t in sub if t[1].any()]
         sp = None if prefer is None else tuple(a[todo] for a in prefer)
-        res = self._choose_all(idx[todo], p[todo], sub, margin, hyst[todo], sp, loose)
+        res = self._choose_all(idx[todo], p[todo], sub, margin, hyst[todo], sp, loose,
+                               None if tried is None else _restrict(tried, todo, m))
         out.take(todo, res)
         left = np.flatnonzero(~out.found)
         if left.size and loose and has.any():
@@ -198,9 +202,10 @@ class UnionExit:
             out.found[lo] = True
         return out
 
-    def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose):
+    def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose, tried=None):
         """The full choice (see the module docstring) for vertices without a decided exit
-        (``loose``: the coherence rounds try the neighbours' wedges only, no crease from there)."""
+        (``loose``: the coherence rounds try the neighbours' wedges only, no crease from there;
+        ``tried``: the candidates of the preferred exits, already checked by ``choose``)."""
         m = len(p)
         rows, ys, ns = [], [], []
         for _, contains, q, n, _ in per_body:
@@ -228,8 +233,11 @@ class UnionExit:
         pref_n[has] = 2.0 * _unit(prefer[2][has] + prefer[3][has])
         res = self._pick(p, cand, pref_n, hyst)
         if has.any():
-            hi = np.flatnonzero(has)
-            cand += self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst)
+            if tried is None:
+                hi = np.flatnonzero(has)
+                cand += self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst)
+            else:  # the same candidates as _more's, without checking them again
+                cand += _only_useful(p, tried, res, hyst)
             res = self._pick(p, cand, pref_n, hyst)
         if m > 1 and hyst.any():
             nb = self._batch_nbrs(idx)
@@ -251,7 +259,9 @@ class UnionExit:
                 if not extra:
                     break
                 cand += extra
-                res = self._pick(p, cand, mean, hyst)
+                prev, res = res, self._pick(p, cand, mean, hyst)
+                if res.same(prev):  # a fixed point: every further round offers the same exits again
+                    break
         return res
 
     def _more(self, p, rows, exits, margin, deep, current, hyst, creases=True):
@@ -264,10 +274,7 @@ class UnionExit:
         y = wedge(p[rows], q, g1, g2, margin)
         n = _unit(g1 + g2)
         if current is not None:
-            r = rows
-            useful = ~current.found[r] | ((_dot(n, current.normal[r]) < SAME_SIDE_COS)
-                                          & (_norm(y - p[r]) < _norm(current.target[r] - p[r]) + hyst[r]))
-            keep = np.flatnonzero(useful)
+            keep = np.flatnonzero(_useful(p, rows, y, n, current, hyst))
             if keep.size == 0:
                 return []
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
@@ -372,6 +379,39 @@ class UnionExit:
         return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
 
 
+def _useful(p, rows, y, n, current, hyst):
+    """Which candidates (rows, points y, directions n) could change the ``current`` choice: for a
+    vertex without an exit, or on another side than its exit and less than the hysteresis farther."""
+    return ~current.found[rows] | ((_dot(n, current.normal[rows]) < SAME_SIDE_COS)
+                                   & (_norm(y - p[rows]) < _norm(current.target[rows] - p[rows]) + hyst[rows]))
+
+
+def _only_useful(p, entries, current, hyst):
+    """The candidate entries of ``UnionExit._more`` (a wedge entry, then its creases, whose rows
+    are some of the wedge's) cut to the rows whose wedge is ``_useful``: what ``_more`` with
+    ``current`` gives, each crease being computed row by row."""
+    rows, y, n = entries[0][:3]
+    ok = np.zeros(len(p), dtype=bool)
+    ok[rows[_useful(p, rows, y, n, current, hyst)]] = True
+    out = []
+    for e in entries:
+        k = np.flatnonzero(ok[e[0]])
+        if k.size:
+            out.append(tuple(a[k] for a in e))
+    return out
+
+
+def _restrict(entries, rows, m):
+    """Candidate entries cut to the batch rows ``rows`` (sorted, of ``m``), renumbered in them."""
+    loc = np.full(m, -1, dtype=np.int64)
+    loc[rows] = np.arange(rows.size)
+    out = []
+    for e in entries:
+        k = np.flatnonzero(loc[e[0]] >= 0)
+        out.append((loc[e[0][k]],) + tuple(a[k] for a in e[1:]))
+    return out
+
+
 def _patches(nb, m):
     """Connected patches of a batch (``nb``: its neighbour rows, sentinel ``m``): a label per row
     (min-label propagation with pointer jumping)."""
@@ -412,6 +452,11 @@ class Exit:
     def subset(self, rows):
         """The exits of some rows (indices or a mask), as a batch."""
         return Exit(self.target[rows], self.normal[rows], self.g1[rows], self.g2[rows], self.found[rows])
+
+    def same(self, other):
+        """Whether another batch holds exactly these exits."""
+        return all(np.array_equal(a, b) for a, b in ((self.found, other.found), (self.target, other.target),
+                                                    (self.normal, other.normal), (self.g1, other.g1), (self.g2, other.g2)))
 
     def take(self, rows, other):
         """Take another batch's exits for ``rows``."""
