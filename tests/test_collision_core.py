@@ -369,6 +369,27 @@ def test_two_overlapping_bodies_leave_no_vertex_in_either():
     assert r.max() < 1.1
 
 
+def test_exits_chosen_during_the_iterations_keep_no_answers():
+    """The exits' inside tests while choosing during the iterations (``loose``: the smoothing moves
+    on from their targets) keep nothing in the bodies' memos; the final pass's do (its targets
+    are the output, asked again when it is measured)."""
+    v, f = make("sphere")
+    bodies = [Body(v + [-0.6, 0, 0], f), Body(v + [0.6, 0, 0], f)]
+    pos, topo = sheet_over("lens", n=12, z=0.0, half=0.3)
+    resolver = CollisionResolver(topo, bodies, CollisionSettings(thickness=0.01))
+    exits = resolver._exits
+    p = pos.astype(np.float64)
+    idx, per_body = resolver._group(exits.inside_points(p))
+    kept = [b._memo.n for b in bodies]
+    assert idx.size == len(p) and min(kept) > 0
+    none = (np.zeros(idx.size, dtype=bool),) + (np.zeros((idx.size, 3)),) * 3  # no preferred side
+    loose = exits.choose(idx, p[idx], per_body, 1e-4, 0.05, none, loose=True)
+    assert [b._memo.n for b in bodies] == kept and exits.remember
+    strict = exits.choose(idx, p[idx], per_body, 1e-4, 0.05, none)
+    assert all(b._memo.n > n for b, n in zip(bodies, kept))
+    assert loose.found.all() and strict.found.all()
+
+
 def test_no_bodies_empty_body_and_far_body_change_nothing():
     v, f = make("sphere")
     pos, topo = sheet_over("sphere", z=0.85)

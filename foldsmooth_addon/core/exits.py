@@ -74,6 +74,10 @@ class UnionExit:
         self.stats = stats
         self.nbrs = nbrs
         self._loc = np.full(nbrs.shape[0] + 1, -1, dtype=np.int64)
+        #: Whether the bodies keep the answers of these tests for points asked again (see
+        #: ``body._Memo``): not while choosing during the iterations, whose targets the smoothing
+        #: moves on from (the answers are the same either way).
+        self.remember = True
 
     # -- inside tests of free points ------------------------------------------------------------
 
@@ -84,7 +88,7 @@ class UnionExit:
             inb = np.flatnonzero(body.in_box(pts, grow))
             if inb.size == 0:
                 continue
-            cls = body.classify(pts[inb], open_depth=self.open_depth)
+            cls = body.classify(pts[inb], open_depth=self.open_depth, remember=self.remember)
             self.stats.queries += cls.queried
             k = np.flatnonzero(cls.inside)
             if k.size:
@@ -99,7 +103,8 @@ class UnionExit:
         for body, grow in zip(self.bodies, self.grow):
             inb = np.flatnonzero(body.in_box(pts, grow))
             if inb.size:
-                cls = body.classify(pts[inb], open_depth=self.open_depth, need_nearest=need_depth)
+                cls = body.classify(pts[inb], open_depth=self.open_depth, need_nearest=need_depth,
+                                    remember=self.remember)
                 self.stats.queries += cls.queried
                 inside[inb[cls.inside | (cls.dist < self.close)]] = True
                 depth[inb] = np.maximum(depth[inb], cls.depth)
@@ -113,7 +118,7 @@ class UnionExit:
         for bi, (body, grow) in enumerate(zip(self.bodies, self.grow)):
             inb = np.flatnonzero(body.in_box(pts, grow))
             if inb.size:
-                cls = body.classify(pts[inb], open_depth=self.open_depth, need_nearest=False)
+                cls = body.classify(pts[inb], open_depth=self.open_depth, need_nearest=False, remember=self.remember)
                 self.stats.queries += cls.queried
                 blocked[inb[cls.inside | (cls.dist < self.close)]] = True
                 new = inb[cls.inside & (holder[inb] < 0)]
@@ -150,6 +155,13 @@ class UnionExit:
         without a valid candidate that has a preferred exit goes onto its wedge unchecked,
         instead of searching along rays.
         """
+        self.remember = not loose
+        try:
+            return self._choose(idx, p, per_body, margin, hysteresis, prefer, decided, loose)
+        finally:
+            self.remember = True
+
+    def _choose(self, idx, p, per_body, margin, hysteresis, prefer, decided, loose):
         m = len(p)
         hyst = np.broadcast_to(np.asarray(hysteresis, dtype=np.float64), (m,))
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
