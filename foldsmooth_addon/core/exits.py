@@ -21,10 +21,10 @@ tangent planes, without a query: how a vertex keeps its exit while it moves a li
    crease on curved bodies); the wedge of the preferred exit; in up to ``COHERENCE_ROUNDS``
    rounds (until one changes no exit), the wedge of a trapped neighbour's chosen exit. Each
    candidate costs its distance from the vertex plus ``hysteresis × (1 - n · m) / 2``, where
-   ``m`` is the unit sum of the preferred direction (twice), the direction of the vertex's connected trapped patch (twice: the unit
-   sum of its chosen directions) and the directions its trapped neighbours chose: the chosen
-   exit is never more than the hysteresis farther than the nearest candidate, and a patch goes
-   out together instead of in a sawtooth.
+   ``m`` is the unit sum of the preferred direction (twice), the direction of the vertex's
+   connected trapped patch (twice: the unit sum of its chosen directions) and the directions its
+   trapped neighbours chose: the chosen exit is never more than the hysteresis farther than the
+   nearest candidate, and a patch goes out together instead of in a sawtooth.
 3. Vertices without any valid candidate take the nearest exit along the 26 directions of a
    3 × 3 × 3 block (``ray_exit``); the few left after that keep their point (the caller's final
    pass finishes them).
@@ -467,8 +467,9 @@ class Exit:
 
     def same(self, other):
         """Whether another batch holds exactly these exits."""
-        return all(np.array_equal(a, b) for a, b in ((self.found, other.found), (self.target, other.target),
-                                                    (self.normal, other.normal), (self.g1, other.g1), (self.g2, other.g2)))
+        pairs = ((self.found, other.found), (self.target, other.target), (self.normal, other.normal),
+                 (self.g1, other.g1), (self.g2, other.g2))
+        return all(np.array_equal(a, b) for a, b in pairs)
 
     def take(self, rows, other):
         """Take another batch's exits for ``rows``."""
