@@ -136,6 +136,22 @@ def test_far_points_need_no_query():
     assert (cls.radius > 0).all()
 
 
+@pytest.mark.parametrize("kind", ["sphere", "torus"])
+def test_far_answers_hold_within_their_radius(kind):
+    """The grid's answers (points in empty cells, no query) are the winding number's, and their
+    radius (the distance to the cell's faces plus a cell per level of empty cells around it) is
+    never more than the distance to the surface, and above 0 nearly everywhere."""
+    v, f = make(kind)
+    body = Body(v, f)
+    pts = RNG.uniform(v.min(0) - 0.05, v.max(0) + 0.05, (4000, 3))
+    far, inside, radius = body.classify_far(pts)
+    assert far.mean() > 0.2
+    d = distance_to_mesh(pts[far], v, f)
+    assert (radius[far] <= d * (1 + 1e-9)).all()
+    assert (radius[far] > 0).mean() > 0.9
+    np.testing.assert_array_equal(inside[far], winding_numbers(pts[far], v, f) > 0.5)
+
+
 def test_answers_hold_within_their_radius():
     v, f = make("torus")
     body = Body(v, f)

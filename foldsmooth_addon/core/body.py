@@ -333,8 +333,10 @@ class Body:
         else:
             self._classify_open(p, res, float(open_depth))
         known = np.flatnonzero(res.face >= 0)
-        if known.size:
+        if known.size and self.any_sharp:
             res.margin[known] = self.interior_margin(res.face[known], res.nearest[known])
+        elif known.size:  # no sharp edge: a tangent plane holds everywhere (interior_margin's inf)
+            res.margin[known] = np.inf
         return res
 
     def interior_margin(self, faces, q):
@@ -415,18 +417,19 @@ class Body:
             hit = face >= 0
             self._nearest_and_sign(p, res, near[hit], face[hit])
             miss = near[~hit]
-            _, col = g.cell_of(p[miss])
-            ok = g.col_ok[col]
-            mi = miss[ok]
-            if mi.size:
-                res.inside[mi] = g.winding(p[mi], col[ok]) != 0
-                res.radius[mi] = limit - self.eps
-                deep = np.concatenate([deep, mi[res.inside[mi]]])
-            unknown = miss[~ok]
-            if unknown.size:
-                face = np.asarray(self.query.nearest_face(p[unknown], np.inf), dtype=np.int64)
-                res.queried += unknown.size
-                self._nearest_and_sign(p, res, unknown, face)
+            if miss.size:  # no triangle within the limit: the ball is empty, the column line decides
+                _, col = g.cell_of(p[miss])
+                ok = g.col_ok[col]
+                mi = miss[ok]
+                if mi.size:
+                    res.inside[mi] = g.winding(p[mi], col[ok]) != 0
+                    res.radius[mi] = limit - self.eps
+                    deep = np.concatenate([deep, mi[res.inside[mi]]])
+                unknown = miss[~ok]
+                if unknown.size:
+                    face = np.asarray(self.query.nearest_face(p[unknown], np.inf), dtype=np.int64)
+                    res.queried += unknown.size
+                    self._nearest_and_sign(p, res, unknown, face)
             if remember:
                 keep = vertex & (res.face[near] >= 0)  # a nearest triangle: the whole answer is known
                 self._memo.add(p[near[keep]], keys[keep], res, near[keep])
@@ -442,16 +445,17 @@ class Body:
     def _nearest_and_sign(self, p, res, idx, face):
         if idx.size == 0:
             return
-        q, dist, normal = self.nearest_on(p[idx], face)
-        behind, sure = self.side(p[idx], q, dist, normal)
+        pi = p[idx]
+        q, dist, normal = self.nearest_on(pi, face)
+        behind, sure = self.side(pi, q, dist, normal)
         unsure = ~sure
         if unsure.any():
-            behind[unsure] = self.ray_parity_inside(p[idx[unsure]])
+            behind[unsure] = self.ray_parity_inside(pi[unsure])
         res.inside[idx] = behind
         res.radius[idx] = np.maximum(dist - self.eps, 0.0)
         res.face[idx] = face
         res.nearest[idx] = q
-        out = (p[idx] - q) * np.where(behind, -1.0, 1.0)[:, None]
+        out = (pi - q) * np.where(behind, -1.0, 1.0)[:, None]
         res.normal[idx] = _push_direction(out, dist, normal, self.eps)
         res.depth[idx] = np.where(behind, dist, 0.0)
         res.dist[idx] = dist

@@ -144,12 +144,7 @@ class ColumnGrid:
         """A lower bound of the distance from points in empty cells to the surface: the distance to
         the faces of their cell, plus a cell per level of empty cells around it."""
         nz, ny = int(self.dims[2]), int(self.dims[1])
-        k = cell % nz
-        j = (cell // nz) % ny
-        i = cell // (nz * ny)
-        r = np.full(len(p), np.inf)
-        for axis, ii in enumerate((i, j, k)):
-            lo = self.lo[axis] + ii * self.h
-            x = p[:, axis]
-            r = np.minimum(r, np.minimum(x - lo, lo + self.h - x))
+        ijk = (cell[:, None] // np.array([ny * nz, nz, 1])) % self.dims  # the cell's (i, j, k)
+        lo = self.lo + ijk * self.h  # its lower corner
+        r = np.minimum(p - lo, lo + self.h - p).min(axis=1)  # all axes at once (asked per small batch)
         return np.maximum(r, 0.0) + np.maximum(self.level[cell] - 1, 0) * self.h
