@@ -108,6 +108,19 @@ def test_pseudo_normals_of_a_cube():
     assert found == 2
 
 
+def test_nearest_points_take_their_features_pseudo_normals():
+    """Beyond a cube's corner, edge and face, the nearest point's normal is the corner's, the
+    edge's and the face's pseudo-normal, asked one point at a time and all together."""
+    v, f = make("cube")
+    body = Body(v, f)
+    pts = np.array([[0.7, 0.7, 0.7], [0.7, 0.7, 0.1], [0.1, 0.2, 0.8]])
+    expect = np.array([np.ones(3) / np.sqrt(3), [2 ** -0.5, 2 ** -0.5, 0], [0, 0, 1]])
+    faces = body.query.nearest_face(pts, np.inf)
+    for rows in ([0], [1], [2], [0, 1, 2]):
+        _, _, normal = body.nearest_on(pts[rows], faces[rows])
+        np.testing.assert_allclose(normal, expect[rows], atol=1e-12)
+
+
 def test_inverted_body_is_flipped_and_open_bodies_are_detected():
     v, f = make("sphere")
     inv = Body(v, f[:, [0, 2, 1]])

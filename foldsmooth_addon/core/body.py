@@ -276,13 +276,15 @@ class Body:
         p = np.asarray(points, dtype=np.float64)
         t = self.tris[faces]
         q, region = closest_point_on_triangles(p, self.verts[t[:, 0]], self.verts[t[:, 1]], self.verts[t[:, 2]])
-        normal = self.face_normals[faces].copy()
-        kind = REGION_KIND[region]
-        local = REGION_LOCAL[region]
-        e = kind == FEATURE_EDGE
-        normal[e] = self.edge_normals[self.tri_edges[faces[e], local[e]]]
-        vtx = kind == FEATURE_VERTEX
-        normal[vtx] = self.vertex_normals[t[vtx, local[vtx]]]
+        normal = np.take(self.face_normals, faces, axis=0)  # a new array
+        if region.any():  # nearest points on edges or corners take their pseudo-normals
+            kind = REGION_KIND[region]
+            local = REGION_LOCAL[region]
+            e = kind == FEATURE_EDGE
+            normal[e] = self.edge_normals[self.tri_edges[faces[e], local[e]]]
+            vtx = np.flatnonzero(kind == FEATURE_VERTEX)
+            if vtx.size:
+                normal[vtx] = self.vertex_normals[t[vtx, local[vtx]]]
         dist = _norm(p - q)
         return q, dist, normal
 
