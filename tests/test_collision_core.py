@@ -109,6 +109,19 @@ def test_pseudo_normals_of_a_cube():
     assert found == 2
 
 
+def test_nearest_points_take_their_features_pseudo_normals():
+    """Beyond a cube's corner, edge and face, the nearest point's normal is the corner's, the
+    edge's and the face's pseudo-normal, asked one point at a time and all together."""
+    v, f = make("cube")
+    body = Body(v, f)
+    pts = np.array([[0.7, 0.7, 0.7], [0.7, 0.7, 0.1], [0.1, 0.2, 0.8]])
+    expect = np.array([np.ones(3) / np.sqrt(3), [2 ** -0.5, 2 ** -0.5, 0], [0, 0, 1]])
+    faces = body.query.nearest_face(pts, np.inf)
+    for rows in ([0], [1], [2], [0, 1, 2]):
+        _, _, normal = body.nearest_on(pts[rows], faces[rows])
+        np.testing.assert_allclose(normal, expect[rows], atol=1e-12)
+
+
 def test_inverted_body_is_flipped_and_open_bodies_are_detected():
     v, f = make("sphere")
     inv = Body(v, f[:, [0, 2, 1]])
@@ -135,6 +148,22 @@ def test_far_points_need_no_query():
     assert cls.queried < 0.05 * len(far)
     np.testing.assert_array_equal(cls.inside, np.linalg.norm(far, axis=1) < 0.9)
     assert (cls.radius > 0).all()
+
+
+@pytest.mark.parametrize("kind", ["sphere", "torus"])
+def test_far_answers_hold_within_their_radius(kind):
+    """The grid's answers (points in empty cells, no query) are the winding number's, and their
+    radius (the distance to the cell's faces plus a cell per level of empty cells around it) is
+    never more than the distance to the surface, and above 0 nearly everywhere."""
+    v, f = make(kind)
+    body = Body(v, f)
+    pts = RNG.uniform(v.min(0) - 0.05, v.max(0) + 0.05, (4000, 3))
+    far, inside, radius = body.classify_far(pts)
+    assert far.mean() > 0.2
+    d = distance_to_mesh(pts[far], v, f)
+    assert (radius[far] <= d * (1 + 1e-9)).all()
+    assert (radius[far] > 0).mean() > 0.9
+    np.testing.assert_array_equal(inside[far], winding_numbers(pts[far], v, f) > 0.5)
 
 
 def test_answers_hold_within_their_radius():
@@ -399,6 +428,27 @@ def test_two_overlapping_bodies_leave_no_vertex_in_either():
     # they went to the outside of the union, not far away
     r = np.minimum(np.linalg.norm(out - [-0.6, 0, 0], axis=1), np.linalg.norm(out - [0.6, 0, 0], axis=1))
     assert r.max() < 1.1
+
+
+def test_exits_chosen_during_the_iterations_keep_no_answers():
+    """The exits' inside tests while choosing during the iterations (``loose``: the smoothing moves
+    on from their targets) keep nothing in the bodies' memos; the final pass's do (its targets
+    are the output, asked again when it is measured)."""
+    v, f = make("sphere")
+    bodies = [Body(v + [-0.6, 0, 0], f), Body(v + [0.6, 0, 0], f)]
+    pos, topo = sheet_over("lens", n=12, z=0.0, half=0.3)
+    resolver = CollisionResolver(topo, bodies, CollisionSettings(thickness=0.01))
+    exits = resolver._exits
+    p = pos.astype(np.float64)
+    idx, per_body = resolver._group(exits.inside_points(p))
+    kept = [b._memo.n for b in bodies]
+    assert idx.size == len(p) and min(kept) > 0
+    none = (np.zeros(idx.size, dtype=bool),) + (np.zeros((idx.size, 3)),) * 3  # no preferred side
+    loose = exits.choose(idx, p[idx], per_body, 1e-4, 0.05, none, loose=True)
+    assert [b._memo.n for b in bodies] == kept and exits.remember
+    strict = exits.choose(idx, p[idx], per_body, 1e-4, 0.05, none)
+    assert all(b._memo.n > n for b, n in zip(bodies, kept))
+    assert loose.found.all() and strict.found.all()
 
 
 def test_no_bodies_empty_body_and_far_body_change_nothing():
