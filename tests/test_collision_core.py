@@ -532,6 +532,36 @@ def test_offset_smoothing_reuses_its_region_with_the_same_result():
     assert reused._plan is not plan
 
 
+def test_carried_offsets_fall_alike_in_and_out_of_the_region():
+    """Last frame's offsets fall by ``OFFSET_STEP`` × the thickness bit for bit the same whether
+    this evaluation's region holds their vertices with offset 0 or leaves them out (so a larger
+    region, kept from other evaluations or frames, changes no result), and by that step exactly."""
+    from foldsmooth_addon.core.collision import OFFSET_STEP, CollisionMemory
+    pos, topo = draped_sheet(n=30)
+    thickness = 0.01
+    settings = CollisionSettings(thickness=thickness)
+    rng = np.random.default_rng(11)
+    rows = rng.choice(topo.n_verts, 200, replace=False)
+    field = np.zeros((topo.n_verts, 3), np.float32)
+    field[rows] = (rng.normal(size=(rows.size, 3)) * thickness).astype(np.float32)
+    pushed, zero = rows[:40], rows[40:]  # a region: the pushed ones (a new offset) and more with 0
+    disp = rng.normal(size=(pushed.size, 3)).astype(np.float32) * np.float32(thickness)
+
+    def follow(region_rows, region_disp):
+        resolver = CollisionResolver(topo, [], settings, memory=CollisionMemory({}, offsets=field))
+        region, out = resolver._follow_carried(region_rows, region_disp)
+        full = np.zeros((topo.n_verts, 3), np.float32)
+        full[region] = out
+        return full
+
+    held = follow(np.concatenate([pushed, zero]), np.concatenate([disp, np.zeros((zero.size, 3), np.float32)]))
+    left = follow(pushed, disp)
+    np.testing.assert_array_equal(held, left)
+    old = np.linalg.norm(field[zero].astype(np.float64), axis=1)
+    np.testing.assert_allclose(np.linalg.norm(left[zero].astype(np.float64), axis=1),
+                               np.maximum(old - OFFSET_STEP * thickness, 0.0), rtol=1e-5, atol=1e-9)
+
+
 def _frame(topo, pos, body, memory=None, iterations=8):
     resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.02), memory=memory)
     out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5),

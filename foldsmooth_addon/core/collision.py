@@ -1098,7 +1098,9 @@ class CollisionResolver:
         left = np.flatnonzero(length > cap)
         if left.size == 0:
             return region, disp
-        kept = old[left] * (np.float32(1.0) - cap / length[left])[:, None]
+        # the fall above with disp 0 (the same roundings), so a vertex's offset does not depend
+        # on whether the region holds it with 0 (see _offset_plan)
+        kept = old[left] - old[left] * (cap / length[left])[:, None]
         return np.concatenate([region, gone[left]]), np.concatenate([disp, kept])
 
     def _offset_plan(self, held):
