@@ -532,6 +532,50 @@ def test_offset_smoothing_reuses_its_region_with_the_same_result():
     assert reused._plan is not plan
 
 
+def test_offset_region_is_kept_within_its_rings_and_across_frames():
+    """The offsets' region is kept while the held vertices stay within ``PLAN_RINGS`` rings of
+    those it was built for and are not far fewer (``PLAN_SHRINK``); the next frame on the same
+    topology takes it over from the memory, with the same output bit for bit as without it."""
+    from foldsmooth_addon.core.collision import PLAN_RINGS, PLAN_SHRINK
+    from foldsmooth_addon.core.fields import ring_distance
+    pos, topo = draped_sheet(n=30)
+    settings = CollisionSettings(thickness=0.01)
+    rng = np.random.default_rng(6)
+    held = np.unique(rng.integers(0, topo.n_verts, 40))
+    mark = np.zeros(topo.n_verts, dtype=bool)
+    mark[held] = True
+    dist = ring_distance(topo, mark, PLAN_RINGS + 1)
+    resolver = CollisionResolver(topo, [], settings)
+    resolver._smooth_offsets(held, np.ones((held.size, 3), np.float32))
+    plan = resolver._plan
+    for ring, kept in ((PLAN_RINGS, True), (PLAN_RINGS + 1, False)):
+        moved = np.concatenate([held[3:], np.flatnonzero(dist == ring)[:3]])
+        vec = rng.normal(size=(moved.size, 3)).astype(np.float32)
+        region, disp = resolver._smooth_offsets(moved, vec)
+        assert (resolver._plan is plan) == kept
+        fresh = CollisionResolver(topo, [], settings)._smooth_offsets(moved, vec)
+        full = [np.zeros((topo.n_verts, 3), np.float32) for _ in range(2)]
+        full[0][region], full[1][fresh[0]] = disp, fresh[1]
+        np.testing.assert_array_equal(full[0], full[1])
+        resolver._plan, resolver._plan_held, resolver._plan_built = plan, dist <= PLAN_RINGS, held.size
+    resolver._smooth_offsets(held[:held.size // PLAN_SHRINK - 1], np.ones((held.size // PLAN_SHRINK - 1, 3), np.float32))
+    assert resolver._plan is not plan  # far fewer held: built again
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    body = Body(v, f)
+    _, first = _frame(topo, pos, body)
+    memory = first.memory()
+    assert memory.plan is not None and memory.plan[-1] is first._plan
+    moved = pos + np.float32(0.004)
+    out, second = _frame(topo, moved, body, memory)
+    assert second._plan is first._plan
+    alone, third = _frame(topo, moved, body, dataclasses.replace(memory, plan=None))
+    assert third._plan is not first._plan
+    np.testing.assert_array_equal(out, alone)
+    other = CollisionResolver(topo, body, CollisionSettings(thickness=0.02, offset_iterations=2), memory=memory)
+    assert other._plan is None  # another reach: not taken over
+
+
 def test_carried_offsets_fall_alike_in_and_out_of_the_region():
     """Last frame's offsets fall by ``OFFSET_STEP`` × the thickness bit for bit the same whether
     this evaluation's region holds their vertices with offset 0 or leaves them out (so a larger

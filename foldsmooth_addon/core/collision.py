@@ -131,6 +131,12 @@ FRAME_HYSTERESIS = 3.0
 #: How far (in cloth edge lengths) from its first exit of the frame a pushed vertex may go
 #: during the rest of the frame's iterations (see ``_tether``).
 TETHER_EDGES = 1.0
+#: Rings around the held vertices that the offset smoothing's region may take in before it is
+#: built again (``_offset_plan``; measured at 100k vertices: with 1 ring 30 builds in 48
+#: evaluations, with 2 one in 8 frames), and the fall in held vertices from its building after
+#: which it is built again (smaller: its region would cost more than the reach).
+PLAN_RINGS = 2
+PLAN_SHRINK = 4
 #: Marching steps of the final fallback before leaving the bodies' common box, and the
 #: bisection steps that bring a marched vertex back towards the surface.
 MARCH_STEPS = 32
@@ -243,7 +249,10 @@ class CollisionMemory:
     float32, None: not run, ``faces``, per body name the triangle found nearest each vertex
     (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``), and ``supports``, per
     body name (its vertices, its triangles, the extents ``_support`` found per triangle, NaN: not
-    asked), taken over by a frame whose body has the same vertices and triangles."""
+    asked), taken over by a frame whose body has the same vertices and triangles, and ``plan``,
+    the offset smoothing's region (topology, offset iterations, its set S (V,) bool, the held
+    vertices it was built for, its ``RegionSmoother``; None: none), taken over by a frame on the
+    same topology."""
 
     bodies: dict
     exits: tuple | None = None
@@ -251,6 +260,7 @@ class CollisionMemory:
     lifts: np.ndarray | None = None
     faces: dict | None = None
     supports: dict | None = None
+    plan: tuple | None = None
 
 
 class CollisionResolver:
@@ -288,6 +298,7 @@ class CollisionResolver:
         self.collision_weight = np.zeros(n, dtype=np.float32)
         self._plan = None  # the region of the offset smoothing (see _offset_plan)
         self._plan_held = None
+        self._plan_built = 0  # how many held vertices it was built for
         self._loc = np.full(n + 1, -1, dtype=np.int64)  # slot n: the padding of padded_nbrs
         self._priority = _priority(n)
         #: Smallest distance from the surface a push leaves: twice the bodies' "on the surface"
@@ -331,6 +342,9 @@ class CollisionResolver:
                 entry = (memory.supports or {}).get(body.name)
                 if entry is not None and _same_mesh(entry[0], entry[1], body):
                     self._supports[bi] = entry[2]  # the same body: its extents hold (filled further, shared)
+            plan = memory.plan
+            if plan is not None and plan[0] is topo and plan[1] == int(s.offset_iterations):
+                self._plan_held, self._plan_built, self._plan = plan[2:]  # only read: a new plan replaces them
         if self._side_mem is None:
             self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
 
@@ -351,7 +365,9 @@ class CollisionResolver:
                                tuple(exits), offsets=self._offset_field(), lifts=self._lifts,
                                faces={body.name: st.face.copy() for body, st in zip(self.bodies, self._states)},
                                supports={body.name: (body.verts, body.tris, sup)
-                                         for body, sup in zip(self.bodies, self._supports)})
+                                         for body, sup in zip(self.bodies, self._supports)},
+                               plan=None if self._plan is None else (self.topo, int(self.settings.offset_iterations),
+                                                                     self._plan_held, self._plan_built, self._plan))
 
     def _offset_field(self):
         if self._offset_idx.size == 0:
@@ -1104,16 +1120,21 @@ class CollisionResolver:
         return np.concatenate([region, gone[left]]), np.concatenate([disp, kept])
 
     def _offset_plan(self, held):
-        """The RegionSmoother for the held vertices, reused while they stay in its set S."""
-        if self._plan is not None and self._plan_held[held].all():
+        """The RegionSmoother for the held vertices, reused while they stay in its set S (the held
+        vertices it was built for and ``PLAN_RINGS`` rings around them, so pushes that move by a
+        ring or two keep it, this frame and the next through the memory) and number at least
+        1 / ``PLAN_SHRINK`` of those: a larger region gives the same offsets (0 beyond the reach)."""
+        if (self._plan is not None and held.size * PLAN_SHRINK >= self._plan_built
+                and self._plan_held[held].all()):
             return self._plan
         mark = np.zeros(self.topo.n_verts, dtype=bool)
         mark[held] = True
-        dist = ring_distance(self.topo, mark, int(self.settings.offset_iterations))
+        dist = ring_distance(self.topo, mark, int(self.settings.offset_iterations) + PLAN_RINGS)
         if not (dist > 0).any():
             self._plan = None
             return None
-        self._plan_held = mark
+        self._plan_held = (dist >= 0) & (dist <= PLAN_RINGS)
+        self._plan_built = held.size
         self._plan = RegionSmoother(self.topo, np.flatnonzero(dist >= 0))
         return self._plan
 
