@@ -784,6 +784,24 @@ def test_repeated_points_are_asked_once_with_the_same_answers():
     np.testing.assert_array_equal(body.classify(both).inside, winding_numbers(both, v, f) > 0.5)
 
 
+def test_points_not_remembered_are_not_looked_up_and_get_the_same_answers():
+    """``remember=False`` (the iterations' points): nothing is kept and nothing looked up, every
+    point goes to the query, with the answers of a lookup bit for bit."""
+    v, f = make("torus")
+    body = Body(v, f)
+    pts = probe_points(v, f, n_random=300, n_surface=200).astype(np.float32).astype(np.float64)
+    near = pts[~body.classify_far(pts)[0]]
+    first = body.classify(near)  # kept
+    looked_up = body.classify(near)
+    asked = body.classify(near, remember=False)
+    assert first.queried == len(near) and looked_up.queried == 0 and asked.queried == len(near)
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
+        np.testing.assert_array_equal(getattr(asked, field), getattr(looked_up, field))
+    fresh = Body(v, f)
+    fresh.classify(near, remember=False)
+    assert fresh.classify(near).queried == len(near)  # nothing was kept
+
+
 def colliding_points(x, y, z, accept=lambda p: True):
     """Two different points (1, 3) whose float64 bits have the same key in ``body._point_keys``:
     the second's z cancels the key of its x and y (``accept`` picks among the candidates)."""

@@ -317,8 +317,9 @@ class Body:
         Inside points always get their nearest surface point, push direction and depth when
         ``need_nearest``. ``open_depth`` is the one-sided depth of open bodies. ``near``: the
         caller knows that :meth:`classify_far` leaves every point unanswered (skips the grid test).
-        ``remember``: keep the query answers for the points given again (see ``_Memo``); off for
-        points no later test will ask about (the answers given are the same either way).
+        ``remember``: keep the query answers for the points given again and look the points up
+        among those kept (see ``_Memo``); off for points no later test will ask about and no earlier
+        one kept (the iterations' moving cloth: the answers given are the same either way).
         """
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         m = len(p)
@@ -405,7 +406,10 @@ class Body:
         near, dup, src, keys = _distinct(p, near)  # a point given twice (an edge traced from a shared end) is asked once
         # only cloth vertices (float32 coordinates) are asked again: points between them never are
         vertex = (p[near].astype(np.float32) == p[near]).all(axis=1)
-        known, rows = self._memo.find(p[near[vertex]], keys[vertex])
+        if remember:
+            known, rows = self._memo.find(p[near[vertex]], keys[vertex])
+        else:
+            known = np.zeros(0, dtype=bool)
         if known.any():  # asked before bit for bit (a vertex the final pass tested, measured again)
             hit = np.flatnonzero(vertex)[known]
             self._memo.fill(res, near[hit], rows[known])
