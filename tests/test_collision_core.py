@@ -576,6 +576,32 @@ def test_offset_region_is_kept_within_its_rings_and_across_frames():
     assert other._plan is None  # another reach: not taken over
 
 
+def test_a_memory_is_only_read_by_the_next_frame():
+    """The memory shares the finished resolver's arrays; a next frame computed from it changes
+    none of them, so the same frame computed again from it (a frame evaluated twice) gives the
+    same output bit for bit."""
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    body = Body(v, f)
+    _, first = _frame(topo, pos, body)
+    memory = first.memory()
+    assert memory.exits[0].any() and memory.offsets is not None
+
+    def arrays(m):
+        out = [a.copy() for a in m.exits] + [m.offsets.copy()]
+        for entry in m.bodies.values():
+            out += [entry[2].copy(), entry[3].copy()]
+        return out + [a.copy() for a in m.faces.values()]
+
+    before = arrays(memory)
+    moved = pos + np.float32(0.004)
+    out, _ = _frame(topo, moved, body, memory)
+    for a, b in zip(before, arrays(memory)):
+        np.testing.assert_array_equal(a, b)
+    again, _ = _frame(topo, moved, body, memory)
+    np.testing.assert_array_equal(out, again)
+
+
 def test_carried_offsets_fall_alike_in_and_out_of_the_region():
     """Last frame's offsets fall by ``OFFSET_STEP`` × the thickness bit for bit the same whether
     this evaluation's region holds their vertices with offset 0 or leaves them out (so a larger

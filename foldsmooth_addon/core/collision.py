@@ -351,19 +351,14 @@ class CollisionResolver:
     # -- public -------------------------------------------------------------------------------
 
     def memory(self) -> CollisionMemory:
-        """This frame's exact "outside" answers, to pass to the next frame's resolver."""
-        has = self._side[0]
-        rows = np.flatnonzero(has)
-        exits = [has.copy()]
-        for a in self._side[1:]:  # only the rows of pushed vertices are ever read: copied, the rest 0
-            b = np.zeros(a.shape, a.dtype)  # untouched pages stay unwritten (zeros_like writes them)
-            b[rows] = a[rows]
-            exits.append(b)
-        return CollisionMemory({body.name: (body.verts, body.tris, st.anchor.copy(),
+        """This frame's exact "outside" answers, to pass to the next frame's resolver (after
+        :meth:`final`: the memory shares the resolver's arrays, which it no longer changes, and
+        the next frame's resolver only reads them)."""
+        return CollisionMemory({body.name: (body.verts, body.tris, st.anchor,
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
-                               tuple(exits), offsets=self._offset_field(), lifts=self._lifts,
-                               faces={body.name: st.face.copy() for body, st in zip(self.bodies, self._states)},
+                               self._side, offsets=self._offset_field(), lifts=self._lifts,
+                               faces={body.name: st.face for body, st in zip(self.bodies, self._states)},
                                supports={body.name: (body.verts, body.tris, sup)
                                          for body, sup in zip(self.bodies, self._supports)},
                                plan=None if self._plan is None else (self.topo, int(self.settings.offset_iterations),
