@@ -602,6 +602,35 @@ def test_a_memory_is_only_read_by_the_next_frame():
     np.testing.assert_array_equal(out, again)
 
 
+def test_wedge_is_the_nearest_point_outside_its_planes():
+    """``exits.wedge`` on a batch mixing one-plane rows (g1 = g2) and two-plane rows: each row's
+    point is the nearest to p outside both planes (margin beyond them), checked against scipy's
+    constrained minimiser, the one-plane rows exactly p moved onto the plane where behind it; a
+    batch of one kind gives the same rows."""
+    from scipy.optimize import minimize
+    from foldsmooth_addon.core.exits import wedge
+    rng = np.random.default_rng(8)
+    m, margin = 60, 0.01
+    p = rng.normal(size=(m, 3))
+    y = rng.normal(size=(m, 3)) * 0.3
+    g1 = rng.normal(size=(m, 3))
+    g1 /= np.linalg.norm(g1, axis=1, keepdims=True)
+    g2 = rng.normal(size=(m, 3))
+    g2 /= np.linalg.norm(g2, axis=1, keepdims=True)
+    one = np.arange(m) % 3 == 0
+    g2[one] = g1[one]
+    out = wedge(p, y, g1, g2, margin)
+    d1 = np.einsum("ij,ij->i", p - y, g1) - margin
+    np.testing.assert_array_equal(out[one], p[one] - np.minimum(d1[one], 0.0)[:, None] * g1[one])
+    for i in np.flatnonzero(~one):
+        cons = [{"type": "ineq", "fun": lambda x, g=g: (x - y[i]) @ g - margin} for g in (g1[i], g2[i])]
+        ref = minimize(lambda x: np.sum((x - p[i]) ** 2), p[i], constraints=cons, method="SLSQP",
+                       options={"ftol": 1e-14, "maxiter": 200}).x
+        np.testing.assert_allclose(out[i], ref, atol=1e-6)
+    for rows in (np.flatnonzero(one), np.flatnonzero(~one)):
+        np.testing.assert_array_equal(wedge(p[rows], y[rows], g1[rows], g2[rows], margin), out[rows])
+
+
 def test_carried_offsets_fall_alike_in_and_out_of_the_region():
     """Last frame's offsets fall by ``OFFSET_STEP`` × the thickness bit for bit the same whether
     this evaluation's region holds their vertices with offset 0 or leaves them out (so a larger

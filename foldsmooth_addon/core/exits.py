@@ -482,18 +482,30 @@ def wedge(p, y, g1, g2, margin):
     g2 (``margin`` beyond them): the union's outside near an exit at ``y``, without a query."""
     p = np.asarray(p, dtype=np.float64)
     d1 = _dot(p - y, g1) - margin
-    d2 = _dot(p - y, g2) - margin
     x1 = p - np.minimum(d1, 0.0)[:, None] * g1  # onto plane 1 where behind it
+    k = _dot(g1, g2)
+    two = np.flatnonzero(~(k > 1.0 - 1e-9))  # the others have one plane: x1 (one body: every row)
+    if two.size == 0:
+        return x1
+    if two.size < len(p):
+        p, y, g1, g2, d1, k = p[two], y[two], g1[two], g2[two], d1[two], k[two]
+        out = x1.copy()
+        out[two] = _two_planes(p, y, g1, g2, margin, d1, x1[two], k)
+        return out
+    return _two_planes(p, y, g1, g2, margin, d1, x1, k)
+
+
+def _two_planes(p, y, g1, g2, margin, d1, x1, k):
+    """``wedge`` of rows with two planes (``d1``, ``x1``: p's offset from plane 1 and its point
+    there, ``k``: g1 · g2)."""
+    d2 = _dot(p - y, g2) - margin
     x2 = p - np.minimum(d2, 0.0)[:, None] * g2
     ok1 = _dot(x1 - y, g2) - margin >= -1e-12
     ok2 = _dot(x2 - y, g1) - margin >= -1e-12
     # both planes: the nearest point on their line of intersection
-    k = _dot(g1, g2)
     det = np.maximum(1.0 - k * k, 1e-12)
     l1, l2 = (d1 - k * d2) / det, (d2 - k * d1) / det
     x12 = p - l1[:, None] * g1 - l2[:, None] * g2
     out = np.where(ok1[:, None], x1, x12)
     better = ok2 & (~ok1 | (_norm(x2 - p) < _norm(x1 - p)))
-    out = np.where(better[:, None], x2, out)
-    same = k > 1.0 - 1e-9  # one plane
-    return np.where(same[:, None], x1, out)
+    return np.where(better[:, None], x2, out)
