@@ -532,6 +532,135 @@ def test_offset_smoothing_reuses_its_region_with_the_same_result():
     assert reused._plan is not plan
 
 
+def test_offset_region_is_kept_within_its_rings_and_across_frames():
+    """The offsets' region is kept while the held vertices stay within ``PLAN_RINGS`` rings of
+    those it was built for and are not far fewer (``PLAN_SHRINK``); the next frame on the same
+    topology takes it over from the memory, with the same output bit for bit as without it."""
+    from foldsmooth_addon.core.collision import PLAN_RINGS, PLAN_SHRINK
+    from foldsmooth_addon.core.fields import ring_distance
+    pos, topo = draped_sheet(n=30)
+    settings = CollisionSettings(thickness=0.01)
+    rng = np.random.default_rng(6)
+    held = np.unique(rng.integers(0, topo.n_verts, 40))
+    mark = np.zeros(topo.n_verts, dtype=bool)
+    mark[held] = True
+    dist = ring_distance(topo, mark, PLAN_RINGS + 1)
+    resolver = CollisionResolver(topo, [], settings)
+    resolver._smooth_offsets(held, np.ones((held.size, 3), np.float32))
+    plan = resolver._plan
+    for ring, kept in ((PLAN_RINGS, True), (PLAN_RINGS + 1, False)):
+        moved = np.concatenate([held[3:], np.flatnonzero(dist == ring)[:3]])
+        vec = rng.normal(size=(moved.size, 3)).astype(np.float32)
+        region, disp = resolver._smooth_offsets(moved, vec)
+        assert (resolver._plan is plan) == kept
+        fresh = CollisionResolver(topo, [], settings)._smooth_offsets(moved, vec)
+        full = [np.zeros((topo.n_verts, 3), np.float32) for _ in range(2)]
+        full[0][region], full[1][fresh[0]] = disp, fresh[1]
+        np.testing.assert_array_equal(full[0], full[1])
+        resolver._plan, resolver._plan_held, resolver._plan_built = plan, dist <= PLAN_RINGS, held.size
+    resolver._smooth_offsets(held[:held.size // PLAN_SHRINK - 1], np.ones((held.size // PLAN_SHRINK - 1, 3), np.float32))
+    assert resolver._plan is not plan  # far fewer held: built again
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    body = Body(v, f)
+    _, first = _frame(topo, pos, body)
+    memory = first.memory()
+    assert memory.plan is not None and memory.plan[-1] is first._plan
+    moved = pos + np.float32(0.004)
+    out, second = _frame(topo, moved, body, memory)
+    assert second._plan is first._plan
+    alone, third = _frame(topo, moved, body, dataclasses.replace(memory, plan=None))
+    assert third._plan is not first._plan
+    np.testing.assert_array_equal(out, alone)
+    other = CollisionResolver(topo, body, CollisionSettings(thickness=0.02, offset_iterations=2), memory=memory)
+    assert other._plan is None  # another reach: not taken over
+
+
+def test_a_memory_is_only_read_by_the_next_frame():
+    """The memory shares the finished resolver's arrays; a next frame computed from it changes
+    none of them, so the same frame computed again from it (a frame evaluated twice) gives the
+    same output bit for bit."""
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    body = Body(v, f)
+    _, first = _frame(topo, pos, body)
+    memory = first.memory()
+    assert memory.exits[0].any() and memory.offsets is not None
+
+    def arrays(m):
+        out = [a.copy() for a in m.exits] + [m.offsets.copy()]
+        for entry in m.bodies.values():
+            out += [entry[2].copy(), entry[3].copy()]
+        return out + [a.copy() for a in m.faces.values()]
+
+    before = arrays(memory)
+    moved = pos + np.float32(0.004)
+    out, _ = _frame(topo, moved, body, memory)
+    for a, b in zip(before, arrays(memory)):
+        np.testing.assert_array_equal(a, b)
+    again, _ = _frame(topo, moved, body, memory)
+    np.testing.assert_array_equal(out, again)
+
+
+def test_wedge_is_the_nearest_point_outside_its_planes():
+    """``exits.wedge`` on a batch mixing one-plane rows (g1 = g2) and two-plane rows: each row's
+    point is the nearest to p outside both planes (margin beyond them), checked against scipy's
+    constrained minimiser, the one-plane rows exactly p moved onto the plane where behind it; a
+    batch of one kind gives the same rows."""
+    from scipy.optimize import minimize
+    from foldsmooth_addon.core.exits import wedge
+    rng = np.random.default_rng(8)
+    m, margin = 60, 0.01
+    p = rng.normal(size=(m, 3))
+    y = rng.normal(size=(m, 3)) * 0.3
+    g1 = rng.normal(size=(m, 3))
+    g1 /= np.linalg.norm(g1, axis=1, keepdims=True)
+    g2 = rng.normal(size=(m, 3))
+    g2 /= np.linalg.norm(g2, axis=1, keepdims=True)
+    one = np.arange(m) % 3 == 0
+    g2[one] = g1[one]
+    out = wedge(p, y, g1, g2, margin)
+    d1 = np.einsum("ij,ij->i", p - y, g1) - margin
+    np.testing.assert_array_equal(out[one], p[one] - np.minimum(d1[one], 0.0)[:, None] * g1[one])
+    for i in np.flatnonzero(~one):
+        cons = [{"type": "ineq", "fun": lambda x, g=g: (x - y[i]) @ g - margin} for g in (g1[i], g2[i])]
+        ref = minimize(lambda x: np.sum((x - p[i]) ** 2), p[i], constraints=cons, method="SLSQP",
+                       options={"ftol": 1e-14, "maxiter": 200}).x
+        np.testing.assert_allclose(out[i], ref, atol=1e-6)
+    for rows in (np.flatnonzero(one), np.flatnonzero(~one)):
+        np.testing.assert_array_equal(wedge(p[rows], y[rows], g1[rows], g2[rows], margin), out[rows])
+
+
+def test_carried_offsets_fall_alike_in_and_out_of_the_region():
+    """Last frame's offsets fall by ``OFFSET_STEP`` × the thickness bit for bit the same whether
+    this evaluation's region holds their vertices with offset 0 or leaves them out (so a larger
+    region, kept from other evaluations or frames, changes no result), and by that step exactly."""
+    from foldsmooth_addon.core.collision import OFFSET_STEP, CollisionMemory
+    pos, topo = draped_sheet(n=30)
+    thickness = 0.01
+    settings = CollisionSettings(thickness=thickness)
+    rng = np.random.default_rng(11)
+    rows = rng.choice(topo.n_verts, 200, replace=False)
+    field = np.zeros((topo.n_verts, 3), np.float32)
+    field[rows] = (rng.normal(size=(rows.size, 3)) * thickness).astype(np.float32)
+    pushed, zero = rows[:40], rows[40:]  # a region: the pushed ones (a new offset) and more with 0
+    disp = rng.normal(size=(pushed.size, 3)).astype(np.float32) * np.float32(thickness)
+
+    def follow(region_rows, region_disp):
+        resolver = CollisionResolver(topo, [], settings, memory=CollisionMemory({}, offsets=field))
+        region, out = resolver._follow_carried(region_rows, region_disp)
+        full = np.zeros((topo.n_verts, 3), np.float32)
+        full[region] = out
+        return full
+
+    held = follow(np.concatenate([pushed, zero]), np.concatenate([disp, np.zeros((zero.size, 3), np.float32)]))
+    left = follow(pushed, disp)
+    np.testing.assert_array_equal(held, left)
+    old = np.linalg.norm(field[zero].astype(np.float64), axis=1)
+    np.testing.assert_allclose(np.linalg.norm(left[zero].astype(np.float64), axis=1),
+                               np.maximum(old - OFFSET_STEP * thickness, 0.0), rtol=1e-5, atol=1e-9)
+
+
 def _frame(topo, pos, body, memory=None, iterations=8):
     resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.02), memory=memory)
     out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=iterations, lam=0.5),
@@ -708,6 +837,24 @@ def test_repeated_points_are_asked_once_with_the_same_answers():
     np.testing.assert_array_equal(repeat, [2])
     np.testing.assert_array_equal(src, [0])
     np.testing.assert_array_equal(body.classify(both).inside, winding_numbers(both, v, f) > 0.5)
+
+
+def test_points_not_remembered_are_not_looked_up_and_get_the_same_answers():
+    """``remember=False`` (the iterations' points): nothing is kept and nothing looked up, every
+    point goes to the query, with the answers of a lookup bit for bit."""
+    v, f = make("torus")
+    body = Body(v, f)
+    pts = probe_points(v, f, n_random=300, n_surface=200).astype(np.float32).astype(np.float64)
+    near = pts[~body.classify_far(pts)[0]]
+    first = body.classify(near)  # kept
+    looked_up = body.classify(near)
+    asked = body.classify(near, remember=False)
+    assert first.queried == len(near) and looked_up.queried == 0 and asked.queried == len(near)
+    for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
+        np.testing.assert_array_equal(getattr(asked, field), getattr(looked_up, field))
+    fresh = Body(v, f)
+    fresh.classify(near, remember=False)
+    assert fresh.classify(near).queried == len(near)  # nothing was kept
 
 
 def colliding_points(x, y, z, accept=lambda p: True):
