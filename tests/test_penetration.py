@@ -37,7 +37,7 @@ def test_measure_after_the_resolver_is_the_exact_classification_of_its_output():
     """The resolver's final pass asks the body about the very positions ``measure`` classifies
     again; the body's answers kept for them (bit for bit) make measure no less exact: the same
     count and depth as on fresh bodies (nothing asked before) and as the winding numbers, and
-    measure queries fewer points than on fresh bodies; it keeps no answers of its own."""
+    measure queries fewer points than on fresh bodies."""
     import trimesh
     from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings
     from foldsmooth_addon.core.topology import Topology
@@ -58,15 +58,12 @@ def test_measure_after_the_resolver_is_the_exact_classification_of_its_output():
     assert again.inside == fresh.inside == int(inside_mask(out, ball.vertices, ball.faces).sum()) == 0
     assert (again.checked, again.max_depth) == (fresh.checked, fresh.max_depth)
     assert again.queried < fresh.queried
-    # and on positions the resolver did not settle (some inside): the same answers again, and
-    # measure keeps none of its own (nothing asks about them again)
+    # and on positions the resolver did not settle (some inside): the same answers again
     moved = out - np.float32(0.03) * np.array([0, 0, 1], np.float32)
-    kept = body._memo.n
     first, second = measure(moved, body), measure(moved, body)
-    assert body._memo.n == kept and first.queried == second.queried > 0
     ref = inside_mask(moved, ball.vertices, ball.faces)
     assert ref.sum() > 50 and first.inside == second.inside == int(ref.sum())
-    assert first.max_depth == second.max_depth
+    assert first.max_depth == second.max_depth and second.queried < first.queried
     np.testing.assert_allclose(second.max_depth, distance_to_mesh(moved[ref], ball.vertices, ball.faces).max(),
                                rtol=1e-6)
 

@@ -7,9 +7,7 @@ alone, and reports how many are inside a body and how deep the deepest one is: t
 ``CollisionStats.inside_after`` and ``max_depth_after`` show, measured on the output. (A body
 answers a position it was asked about before, bit for bit, from the answer its own test gave
 there, without querying again: still that test's exact answer for that position, none of the
-resolver's shortcuts.) Its own answers are not kept: nothing asks about the output again before
-the next frame moves it (a deforming body is new each frame; on the sleeve this kept 22k memo
-rows a run that were never read). Only one certificate of its own saves queries: every ``SEED_STRIDE``-th
+resolver's shortcuts.) Only one certificate of its own saves queries: every ``SEED_STRIDE``-th
 point in a body's box (in the given order: a mesh's neighbours lie near each other) is
 classified first, and a point within the ball of the "outside" answer of the seed before it or
 after it (``radius``: the distance to the surface is 1-Lipschitz) is outside; every other point
@@ -62,7 +60,7 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
         checked[idx] = True
         pts = np.take(p, idx, axis=0).astype(np.float64, copy=False)
         seed = np.arange(0, idx.size, SEED_STRIDE)
-        first = body.classify(np.take(pts, seed, axis=0), open_depth=open_depth, need_nearest=True, remember=False)
+        first = body.classify(np.take(pts, seed, axis=0), open_depth=open_depth, need_nearest=True)
         covered = np.zeros(idx.size, dtype=bool)
         covered[seed] = True
         at = np.arange(idx.size) // SEED_STRIDE
@@ -72,8 +70,7 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
             near = np.take(pts, k, axis=0) - np.take(pts, seed[own], axis=0)
             covered[k] = ~first.inside[own] & (_norm(near) < first.radius[own] * (1 - 1e-9))
         rest = np.flatnonzero(~covered)
-        second = body.classify(np.take(pts, rest, axis=0), open_depth=open_depth, need_nearest=True,
-                               remember=False)
+        second = body.classify(np.take(pts, rest, axis=0), open_depth=open_depth, need_nearest=True)
         for rows, cls in ((seed, first), (rest, second)):
             queried += cls.queried
             inside[idx[rows[cls.inside]]] = True
