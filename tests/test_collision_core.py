@@ -449,6 +449,8 @@ def test_exits_chosen_during_the_iterations_keep_no_answers():
     strict = exits.choose(idx, p[idx], per_body, 1e-4, 0.05, none)
     assert all(b._memo.n > n for b, n in zip(bodies, kept))
     assert loose.found.all() and strict.found.all()
+    plain = exits.choose(idx, p[idx], per_body, 1e-4, 0.05)  # no preferred sides given at all: the same
+    assert np.array_equal(plain.target, strict.target) and np.array_equal(plain.found, strict.found)
 
 
 def test_no_bodies_empty_body_and_far_body_change_nothing():

@@ -242,7 +242,8 @@ class UnionExit:
                 cand.append(self._creases(p[r0[go]], r0[go], y0[go], src[go], holder[go], margin))
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         pref_n = np.zeros((m, 3))
-        pref_n[has] = 2.0 * _unit(prefer[2][has] + prefer[3][has])
+        if has.any():
+            pref_n[has] = 2.0 * _unit(prefer[2][has] + prefer[3][has])
         res = self._pick(p, cand, pref_n, hyst)
         if has.any():
             if tried is None:
