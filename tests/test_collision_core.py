@@ -928,10 +928,12 @@ def test_answers_asked_again_bit_for_bit_are_the_bodys_own():
 
 
 @pytest.mark.parametrize("bucket", [1, 2, 8])
-def test_memo_finds_every_kept_point_and_no_other(bucket, monkeypatch):
+@pytest.mark.parametrize("batch", [150, 3])
+def test_memo_finds_every_kept_point_and_no_other(bucket, batch, monkeypatch):
     """The memo's hash table, with buckets small enough to overflow into the next ones (and
     through a drop of the older half): each kept point is found at its own row (its coordinates
-    in the table are its own), points never kept are not found, compared with a plain set."""
+    in the table are its own), points never kept are not found, compared with a plain set.
+    Batches of 3 points mostly take ``_index``'s path for rows of different free buckets."""
     import foldsmooth_addon.core.body as body_module
     from foldsmooth_addon.core.body import Classification, _Memo, _point_keys
     monkeypatch.setattr(body_module, "MEMO_BUCKET", bucket)
@@ -939,20 +941,23 @@ def test_memo_finds_every_kept_point_and_no_other(bucket, monkeypatch):
     rng = np.random.default_rng(3)
     grid_pts = (np.stack(np.meshgrid(np.arange(20), np.arange(20), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
                 * 0.01).astype(np.float32).astype(np.float64)  # nearby points: related keys
+    if batch < 150:
+        grid_pts = grid_pts[:240]
     memo, kept = _Memo(), []
-    for start in range(0, len(grid_pts), 150):
-        batch = grid_pts[start:start + 150]
-        m = len(batch)
-        res = Classification(inside=np.zeros(m, bool), radius=np.full(m, 0.5), face=np.arange(m), nearest=batch,
-                             normal=batch, depth=np.zeros(m), dist=np.ones(m), margin=np.zeros(m))
-        memo.add(batch, _point_keys(batch), res, np.arange(m))
-        kept = (kept + [tuple(q) for q in batch])[-memo.n:]
+    for start in range(0, len(grid_pts), batch):
+        pts = grid_pts[start:start + batch]
+        m = len(pts)
+        res = Classification(inside=np.zeros(m, bool), radius=np.full(m, 0.5), face=np.arange(m), nearest=pts,
+                             normal=pts, depth=np.zeros(m), dist=np.ones(m), margin=np.zeros(m))
+        memo.add(pts, _point_keys(pts), res, np.arange(m))
+        kept = (kept + [tuple(q) for q in pts])[-memo.n:]
         asked = np.concatenate([grid_pts, rng.normal(0, 1, (200, 3)).astype(np.float32)])
         found, rows = memo.find(asked, _point_keys(asked))
-        expect = np.array([tuple(q) in set(kept) for q in asked])
+        kept_set = set(kept)
+        expect = np.array([tuple(q) in kept_set for q in asked])
         np.testing.assert_array_equal(found, expect)
         np.testing.assert_array_equal(memo.table[rows[found], :3], asked[found])
-    assert memo.n < len(grid_pts)  # the older half was dropped on the way
+    assert batch < 150 or memo.n < len(grid_pts)  # the older half was dropped on the way
 
 
 @pytest.mark.parametrize("shape", [(7, 5), (4, 3)])  # 58 and 17 grid edges

@@ -275,7 +275,8 @@ class Body:
         """Nearest point on the given triangles: (q, distance, feature pseudo-normal) in float64."""
         p = np.asarray(points, dtype=np.float64)
         t = self.tris[faces]
-        q, region = closest_point_on_triangles(p, self.verts[t[:, 0]], self.verts[t[:, 1]], self.verts[t[:, 2]])
+        corners = self.verts[t]  # one gather for the three corners
+        q, region = closest_point_on_triangles(p, corners[:, 0], corners[:, 1], corners[:, 2])
         normal = np.take(self.face_normals, faces, axis=0)  # a new array
         if region.any():  # nearest points on edges or corners take their pseudo-normals
             kind = REGION_KIND[region]
@@ -594,6 +595,14 @@ class _Memo:
         mask = len(self.buckets) - 1
         pending = np.asarray(rows, dtype=np.int64)
         at = self._home(self.row_keys[pending])
+        if 0 < at.size <= MEMO_BUCKET * 4:  # a small batch: its rows' buckets are nearly always all different
+            home = np.sort(at)
+            pos = self.used[at]
+            if (home[1:] != home[:-1]).all() and (pos < MEMO_BUCKET).all():  # one free place each: take it
+                self.buckets[at, pos] = pending
+                self.bucket_keys[at, pos] = self.row_keys[pending]
+                self.used[at] = pos + 1
+                return
         while pending.size:
             order = np.argsort(at, kind="stable")
             pending, at = pending[order], at[order]
