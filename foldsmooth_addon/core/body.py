@@ -406,9 +406,10 @@ class Body:
             near = np.flatnonzero(~far)
         near, dup, src, keys = _distinct(p, near)  # a point given twice (an edge traced from a shared end) is asked once
         # only cloth vertices (float32 coordinates) are asked again: points between them never are
-        vertex = (p[near].astype(np.float32) == p[near]).all(axis=1)
-        if remember:
-            known, rows = self._memo.find(p[near[vertex]], keys[vertex])
+        pn = p[near]
+        vertex = (pn.astype(np.float32) == pn).all(axis=1)
+        if remember and vertex.any():
+            known, rows = self._memo.find(pn[vertex], keys[vertex])
         else:
             known = np.zeros(0, dtype=bool)
         if known.any():  # asked before bit for bit (a vertex the final pass tested, measured again)
@@ -416,14 +417,18 @@ class Body:
             self._memo.fill(res, near[hit], rows[known])
             keep = np.ones(near.size, dtype=bool)
             keep[hit] = False
-            near, keys, vertex = near[keep], keys[keep], vertex[keep]
+            near, keys, vertex, pn = near[keep], keys[keep], vertex[keep], pn[keep]
         if near.size:
             limit = self.near_limit
-            face = np.asarray(self.query.nearest_face(p[near], limit), dtype=np.int64)
+            face = np.asarray(self.query.nearest_face(pn, limit), dtype=np.int64)
             res.queried += near.size
             hit = face >= 0
-            self._nearest_and_sign(p, res, near[hit], face[hit])
-            miss = near[~hit]
+            if hit.all():  # the usual case: no subsets to take
+                self._nearest_and_sign(p, res, near, face, pn)
+                miss = near[:0]
+            else:
+                self._nearest_and_sign(p, res, near[hit], face[hit], pn[hit])
+                miss = near[~hit]
             if miss.size:  # no triangle within the limit: the ball is empty, the column line decides
                 _, col = g.cell_of(p[miss])
                 ok = g.col_ok[col]
@@ -439,7 +444,10 @@ class Body:
                     self._nearest_and_sign(p, res, unknown, face)
             if remember:
                 keep = vertex & (res.face[near] >= 0)  # a nearest triangle: the whole answer is known
-                self._memo.add(p[near[keep]], keys[keep], res, near[keep])
+                if keep.all():
+                    self._memo.add(pn, keys, res, near)
+                else:
+                    self._memo.add(pn[keep], keys[keep], res, near[keep])
         if need_nearest and deep.size:
             face = np.asarray(self.query.nearest_face(p[deep], np.inf), dtype=np.int64)
             res.queried += deep.size
@@ -449,10 +457,11 @@ class Body:
             for key in ("inside", "radius", "face", "nearest", "normal", "depth", "dist"):
                 getattr(res, key)[dup] = getattr(res, key)[src]
 
-    def _nearest_and_sign(self, p, res, idx, face):
+    def _nearest_and_sign(self, p, res, idx, face, pi=None):
+        """Answer rows ``idx`` of ``p`` (``pi``: those rows, when the caller has them) by their nearest triangles."""
         if idx.size == 0:
             return
-        pi = p[idx]
+        pi = p[idx] if pi is None else pi
         q, dist, normal = self.nearest_on(pi, face)
         behind, sure = self.side(pi, q, dist, normal)
         unsure = ~sure
