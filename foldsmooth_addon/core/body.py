@@ -666,5 +666,5 @@ class _Memo:
 def _push_direction(out, dist, normal, eps):
     """Unit vector from the point to the outside: along ``out`` unless the point is on the surface."""
     use = dist > eps
-    d = np.where(use[:, None], out / np.maximum(dist, eps)[:, None], normal)
-    return _unit(d)
+    d = out / np.maximum(dist, eps)[:, None]
+    return _unit(d if use.all() else np.where(use[:, None], d, normal))

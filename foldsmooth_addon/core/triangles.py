@@ -240,4 +240,6 @@ def _cross(u, v):
 def _unit(v):
     n = _norm(v)
     ok = n > 0
+    if ok.all():  # no zero (or NaN) row: nothing to mask
+        return v * (1.0 / n)[:, None]
     return v * np.where(ok, 1.0 / np.where(ok, n, 1.0), 0.0)[:, None]
