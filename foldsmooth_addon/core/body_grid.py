@@ -127,9 +127,13 @@ class ColumnGrid:
         self.csum = np.concatenate([[0], np.cumsum(s[order])])
         self.col_end = np.cumsum(np.bincount(col, minlength=ncol))
 
-    def cell_of(self, p):
+    def ijk(self, p):
+        """Each point's cell (N, 3) along the three axes, clamped to the grid."""
         # minimum/maximum, not np.clip: the same cells without clip's per-call overhead (asked per batch)
-        ijk = np.minimum(np.maximum(np.floor((p - self.lo) / self.h).astype(np.int64), 0), self.dims - 1)
+        return np.minimum(np.maximum(np.floor((p - self.lo) / self.h).astype(np.int64), 0), self.dims - 1)
+
+    def cell_of(self, p):
+        ijk = self.ijk(p)
         ny, nz = int(self.dims[1]), int(self.dims[2])
         col = ijk[:, 0] * ny + ijk[:, 1]
         return col * nz + ijk[:, 2], col

@@ -316,9 +316,8 @@ class CollisionResolver:
         #: last frame's (from the memory): the side it keeps while it stays trapped.
         self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
         self._side_at = np.zeros((n, 3))
-        #: The vertices with an exit this frame, and their first exit's point and outward
-        #: direction, in the order they got it (see _tether).
-        self._first_has = np.zeros(n, dtype=bool)
+        #: The vertices with an exit this frame (those of _side[0]), their first exit's point and
+        #: outward direction, in the order they got it (see _tether).
         self._first = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         self._side_mem = None
         if memory is not None:
@@ -795,9 +794,8 @@ class CollisionResolver:
         self._side[0][keep] = True
         self._side[1][keep], self._side[2][keep], self._side[3][keep] = ex.target[f], ex.g1[f], ex.g2[f]
         self._side_at[keep] = p[f]
-        fresh = ~self._first_has[keep]  # this frame's first exit of these
+        fresh = ~now[f]  # this frame's first exit of these
         if fresh.any():
-            self._first_has[keep[fresh]] = True
             self._first = tuple(np.concatenate([a, b]) for a, b in
                                 zip(self._first, (keep[fresh], ex.target[f][fresh], ex.normal[f][fresh])))
         return ex.target, ex.normal
@@ -1293,12 +1291,7 @@ def _in_empty_cells(grid, a, b):
     are all unmarked: then it meets no triangle of the body (every triangle's box, padded, is
     marked, and both boxes' cells come from the same monotone rounding, so boxes that meet share
     a cell). Segments reaching more than two cells along an axis are not looked at (False)."""
-    top = grid.dims - 1
-
-    def cell(x):
-        return np.minimum(np.maximum(np.floor((x - grid.lo) / grid.h).astype(np.int64), 0), top)
-
-    i0, i1 = cell(np.minimum(a, b)), cell(np.maximum(a, b))
+    i0, i1 = grid.ijk(np.minimum(a, b)), grid.ijk(np.maximum(a, b))
     ny, nz = int(grid.dims[1]), int(grid.dims[2])
     hit = np.any(i1 - i0 > 1, axis=1)
     for dx in (0, 1):  # the eight corners of at most 2 x 2 x 2 cells cover them
