@@ -705,26 +705,44 @@ def test_only_the_last_evaluation_keeps_its_answers_for_the_final_pass():
     assert none[2] >= last[2] <= every[2]
 
 
-@pytest.mark.parametrize("move", ["static", "toward", "retriangulated"])
+def _turn(angle, axis=0):
+    c, s = np.cos(angle), np.sin(angle)
+    m = np.eye(3)
+    i, j = [k for k in range(3) if k != axis]
+    m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
+    return m
+
+
+@pytest.mark.parametrize("move", ["static", "toward", "swell", "turn", "retriangulated"])
 def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
     """Frame 2 with frame 1's answers: no vertex inside, the same pushes as without them, and far
-    fewer queries when the body stood still. A body that moved into the cloth shrinks every
-    carried answer by its move (the vertices it reached are tested again); other triangles drop them."""
+    fewer queries when the body stood still. A body that moved as a whole (3 cm into the cloth,
+    or turned with the cloth on it) carries every answer moved with it; one that changed shape
+    (3 % larger) shrinks every carried answer by its largest move (the vertices it reached are
+    tested again); other triangles drop them."""
     v, f = make("sphere")
     pos, topo = draped_sheet(n=40, gap=0.004)
     body1 = Body(v, f)
     _, first = _frame(topo, pos, body1)
     memory = first.memory()
-    shift = np.array([0.0, 0.0, 0.03])
+    moved = pos + RNG.normal(0, 0.002, pos.shape).astype(np.float32)  # the cloth moved a little too
     if move == "static":
         body2, v2, f2 = body1, v, f
-    elif move == "toward":  # 3 cm up, into the cloth that lay 1.5 cm above it
-        v2, f2 = v + shift, f
-        body2 = Body(v2, f2, like=body1)
-    else:
+    elif move == "retriangulated":
         v2, f2 = v, f[:, [0, 2, 1]][::-1][:, [0, 2, 1]]  # the same surface, triangles in another order
         body2 = Body(v2, f2)
-    moved = pos + RNG.normal(0, 0.002, pos.shape).astype(np.float32)  # the cloth moved a little too
+    else:
+        if move == "toward":  # 3 cm up, into the cloth that lay 1.5 cm above it
+            rot, shift = np.eye(3), np.array([0.0, 0.0, 0.03])
+        elif move == "swell":
+            rot, shift = 1.03 * np.eye(3), np.zeros(3)
+        else:  # 12 degrees about a line 0.4 off the centre, the cloth turning with it (as a sleeve on an arm)
+            pivot = np.array([0.0, 0.4, 0.0])
+            rot = _turn(np.radians(12.0))
+            shift = pivot - rot @ pivot
+            moved = (moved.astype(np.float64) @ rot.T + shift).astype(np.float32)
+        v2, f2 = v @ rot.T + shift, f
+        body2 = Body(v2, f2, like=body1)
     # the answers alone (the offsets carried over are test_offsets_come_down_gradually_in_playback's)
     with_memory, carried = _frame(topo, moved, body2, dataclasses.replace(memory, offsets=None))
     fresh, alone = _frame(topo, moved, Body(v2, f2))
@@ -736,14 +754,46 @@ def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
     assert alone.stats.pushed > 50 and differ.sum() <= 0.1 * alone.stats.pushed
     assert np.abs(with_memory - fresh).max() < 0.02
     offered = int(np.count_nonzero(memory.bodies[body1.name][3] > 0))
-    if move == "static":
+    if move in ("static", "turn"):
         assert carried.stats.carried == offered > 0.25 * topo.n_verts
         assert carried.stats.queries < 0.8 * alone.stats.queries, (carried.stats.queries, alone.stats.queries)
     elif move == "toward":
-        assert 0 < carried.stats.carried < offered
+        assert carried.stats.carried == offered  # moved up with the body: they hold where it is now
         assert alone.stats.pushed > first.stats.pushed  # the body really came into the cloth
+    elif move == "swell":
+        assert 0 < carried.stats.carried < offered
     else:
         assert carried.stats.carried == 0
+
+
+@pytest.mark.parametrize("kind", ["sphere", "torus"])
+def test_exits_beyond_a_triangles_support_need_no_query(kind):
+    """The resolver certifies a point offered as a vertex's exit outside a body, without a query,
+    when it lies beyond the body's extent along the normal of the triangle last found nearest the
+    vertex (or a neighbour of it) by more than the exits' "close" distance: every certified point
+    is outside (winding number) and at least that far (exact distance), on a torus (concave)
+    too; just outside a convex body nearly every point is certified."""
+    v, f = make(kind)
+    pos, topo = draped_sheet(n=20)
+    resolver = CollisionResolver(topo, Body(v, f), CollisionSettings(thickness=0.02))
+    close = resolver._exits.close
+    tm = trimesh.Trimesh(v, f, process=False)
+    sp, fi = trimesh.sample.sample_surface(tm, topo.n_verts, seed=5)
+    n = tm.face_normals[fi]
+    off = RNG.choice([-1.0, 1.0], (len(sp), 1)) * RNG.choice([0.2, 1.0, 3.0, 50.0], (len(sp), 1)) * close
+    pts = sp + n * off + RNG.normal(0, 0.02, sp.shape) * (RNG.uniform(size=(len(sp), 1)) < 0.3)
+    resolver._states[0].face[:] = fi  # the vertices' nearest triangles, as an inside test leaves them
+    vertices = np.arange(topo.n_verts)
+    ok = resolver._beyond_support(0, vertices, pts)
+    assert ok.any()
+    assert not (winding_numbers(pts[ok], v, f) > 0.5).any()
+    assert (distance_to_mesh(pts[ok], v, f) > close).all()
+    if kind == "sphere":
+        clear = (off[:, 0] >= 3.0 * close) & (np.linalg.norm(pts - sp, axis=1) <= np.abs(off[:, 0]) + 1e-12)
+        assert ok[clear].mean() > 0.9
+    # and the exits' inside tests take the certified points' answers from it, the others' from queries
+    blocked = resolver._exits.inside_any(pts, vertices=vertices)
+    np.testing.assert_array_equal(blocked, resolver._exits.inside_any(pts))
 
 
 def test_offsets_come_down_gradually_in_playback():

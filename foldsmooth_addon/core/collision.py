@@ -64,12 +64,19 @@ near the surface. The resolver avoids most of them without weakening the final g
   while it stays that near to where the exit was chosen (no query);
 - from one frame to the next (``memory``, as ``run_layer`` passes it in playback and bakes), the
   "outside" answers carry over, their radii shrunk by the largest move of the body's vertices
-  (a body with other triangles, or none, starts afresh): a static body keeps them whole. The
-  memory also carries each pushed vertex's exit (point and wedge): the next frame takes that
-  side again, without looking for others, where it leads outside and no exit can be more than
-  the hysteresis nearer (none is nearer than the deepest body holding the vertex is deep), so a
-  vertex trapped between two exits of about the same length does not flip between them. Where
-  a body moved, those exits are first moved onto its surface as it is now (``_follow_bodies``).
+  (a body with other triangles, or none, starts afresh): a static body keeps them whole, and a
+  body that moved as a whole (a rotation and a shift, found by a least-squares fit of its
+  vertices: a collision proxy on an arm) carries them moved with it, shrunk by what the motion
+  leaves unexplained. The memory also carries each pushed vertex's exit (point and wedge): the
+  next frame takes that side again, without looking for others, where it leads outside and no
+  exit can be more than the hysteresis nearer (none is nearer than the deepest body holding the
+  vertex is deep), so a vertex trapped between two exits of about the same length does not flip
+  between them. Where a body moved, those exits first move with it (moved as a whole: the exit
+  and its planes with it, a crease of two such bodies where their moved planes meet), or else
+  onto its surface as it is now (``_follow_bodies``);
+- an exit offered to a vertex is certified outside a body without a query when it lies beyond
+  the body's extent along the normal of the triangle last found nearest the vertex or of a
+  neighbour of it (``_beyond_support``; most exits on a convex part of a body).
   It carries the thickness offsets too: an offset falls by at most ``OFFSET_STEP`` × the
   thickness a frame (``_follow_carried``), so cloth leaving a body comes down without a pop.
 
@@ -305,7 +312,7 @@ class CollisionResolver:
         #: distance (8 float32 steps of their coordinates), so pushed vertices test as outside.
         self._margin = max([2.0 * b.eps for b in self.bodies], default=1e-12)
         self._exits = UnionExit(self.bodies, self._grow, s.open_depth, 0.5 * max(s.final_margin, self._margin),
-                                self.stats, topo.padded_nbrs)
+                                self.stats, topo.padded_nbrs, beyond=self._beyond_support)
         self._edge = None  # the cloth's median edge length (see _measure_edge)
         self._supports = [np.full(b.n_tris, np.nan) for b in self.bodies]  # see _support
         #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
@@ -321,11 +328,11 @@ class CollisionResolver:
         self._first = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         self._side_mem = None
         if memory is not None:
-            still = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
+            motions = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
                 self._side_mem = memory.exits  # only read: shared with the memory, not copied
-                if not all(still) or len(memory.bodies) != len(self.bodies):
-                    self._side_mem = self._follow_bodies(memory.exits)
+                if any(m is not _STILL for m in motions) or len(memory.bodies) != len(self.bodies):
+                    self._side_mem = self._follow_bodies(memory.exits, motions)
             if s.reuse and memory.offsets is not None and memory.offsets.shape == (n, 3):
                 rows = _nonzero_rows(memory.offsets)
                 if rows.size:
@@ -371,33 +378,76 @@ class CollisionResolver:
         return field
 
     def _resume(self, body, st, entry):
-        """Take over the previous frame's answers for ``body``, shrunk by how far it moved.
+        """Take over the previous frame's answers for ``body``, moved with it where it moved as a
+        whole and shrunk by how far it moved otherwise. Returns the body's motion since: (R, t,
+        tau), the rotation and shift that map last frame's body onto this one's within tau
+        (``_STILL``: it did not move), or None (another body, or none last frame).
 
         The body has the same triangles and every vertex moved at most ``delta``, so every point
         of its surface moved at most ``delta`` (a triangle's points move by blends of its corners'
         moves), continuously: a point farther than r from last frame's surface is farther than
         r - delta from every surface in between, so its side has not changed and it lies at
-        least r - delta from this one.
+        least r - delta from this one. Where a rigid motion T (``_rigid_motion``) leaves every
+        vertex within tau < delta of where it is now, the surface is within tau of T(last
+        frame's), and T keeps distances and sides: an answer at anchor a holds within r - tau of
+        T(a) (a collision proxy turning with an arm keeps its answers about the sleeve on it).
         """
         if entry is None:
-            return False
+            return None
         verts, tris, anchor, radius = entry
         if (anchor.shape[0] != self.topo.n_verts or verts.shape != body.verts.shape
                 or not (tris is body.tris or np.array_equal(tris, body.tris))):
-            return False
+            return None
         delta = 0.0 if verts is body.verts else float(_norm(verts - body.verts).max(initial=0.0))
+        motion = _STILL if delta == 0.0 else _rigid_motion(verts, body.verts)
+        if motion is not None and 0.0 < motion[2] < delta:
+            rot, shift, tau = motion
+            anchor = (anchor.astype(np.float64) @ rot.T + shift).astype(np.float32)
+            delta = tau + float(np.finfo(np.float32).eps) * float(np.abs(anchor).max(initial=0.0))  # its rounding
+        elif delta > 0.0:
+            motion = (np.eye(3), np.zeros(3), delta)  # not rigid: every point of it moved at most delta
         shrunk = radius - np.float32(delta * (1 + 1e-6) + body.eps)
         st.anchor[:] = anchor
         st.radius[:] = np.where((radius > 0) & (shrunk > 0), shrunk, np.float32(-1.0))
         self.stats.carried += int(np.count_nonzero(st.radius > 0))
-        return delta == 0.0
+        return motion
 
-    def _follow_bodies(self, side):
-        """Last frame's exits where the bodies have moved since (new arrays): each point onto the
-        nearest surface now, its wedge that surface's tangent plane (the side is kept; a point and
+    def _follow_bodies(self, side, motions):
+        """Last frame's exits where the bodies have moved since (new arrays). An exit on the
+        surface of a body that stood still or moved as a whole (``motions``, see ``_resume``; on
+        it: within a few margins of it, moved with it) moves with it, its planes turned with it;
+        an exit on two such bodies (a crease) goes to where its two moved planes meet, each
+        plane turned with the body its normal matches. Any other exit goes onto the nearest
+        surface now, its wedge that surface's tangent plane (the side is kept; a point and
         planes left where the body was would hold the cloth in the air there)."""
         has, y, g1, g2 = (a.copy() for a in side)
         v = np.flatnonzero(has)
+        if v.size == 0:
+            return has, y, g1, g2
+        y0, h1, h2 = y[v], g1[v], g2[v]
+        near = 8.0 * max(self.settings.final_margin, self._margin)
+        on = []  # per body kept whole: (moved exits, on it, its rotation, its normal there)
+        for body, motion in zip(self.bodies, motions):
+            if motion is None or motion[2] > 0.25 * near:  # another body, or it changed shape
+                continue
+            rot, shift, tau = motion
+            yb = y0 @ rot.T + shift
+            face, _, d, normal = body.nearest(yb, near + tau)
+            self.stats.queries += v.size
+            on.append((yb, face >= 0, rot, normal))
+        count = np.sum([o[1] for o in on], axis=0) if on else np.zeros(v.size, dtype=np.int64)
+        done = count == 1
+        for yb, at, rot, _ in on:
+            one = np.flatnonzero(at & (count == 1))
+            y[v[one]], g1[v[one]], g2[v[one]] = yb[one], h1[one] @ rot.T, h2[one] @ rot.T
+        for a in range(len(on)):
+            for b in range(a + 1, len(on)):
+                two = np.flatnonzero(on[a][1] & on[b][1] & ~done)
+                if two.size:
+                    done[two] = True
+                    self._follow_crease(v[two], (y, g1, g2), h1[two], h2[two],
+                                        [(o[0][two], o[2], o[3][two]) for o in (on[a], on[b])])
+        v = v[~done]
         if v.size == 0:
             return has, y, g1, g2
         best = np.full(v.size, np.inf)
@@ -410,6 +460,30 @@ class CollisionResolver:
             g1[v[closer]] = g2[v[closer]] = normal[closer]
         has[v[~np.isfinite(best)]] = False
         return has, y, g1, g2
+
+    @staticmethod
+    def _follow_crease(rows, side, h1, h2, moved):
+        """Crease exits of ``rows`` on two bodies, ``moved``: per body (the exit moved with it, its
+        rotation, its normal there): each of the planes h1, h2 turns with the body whose normal it
+        matches, and the exit goes to the nearest point of the line where they meet (planes too
+        near parallel: the first body's plane alone)."""
+        y, g1, g2 = side
+        (pa, ra, na), (pb, rb, nb) = moved
+        a1, b1, a2, b2 = h1 @ ra.T, h1 @ rb.T, h2 @ ra.T, h2 @ rb.T
+        swap = (_dot(b1, nb) + _dot(a2, na) > _dot(a1, na) + _dot(b2, nb))[:, None]
+        n1, q1 = np.where(swap, b1, a1), np.where(swap, pb, pa)
+        n2, q2 = np.where(swap, a2, b2), np.where(swap, pa, pb)
+        k = _dot(n1, n2)
+        det = 1.0 - k * k
+        ok = det > 1e-6
+        m = 0.5 * (q1 + q2)
+        d1, d2 = _dot(m - q1, n1), _dot(m - q2, n2)
+        det = np.where(ok, det, 1.0)
+        l1, l2 = (d1 - k * d2) / det, (d2 - k * d1) / det
+        meet = m - l1[:, None] * n1 - l2[:, None] * n2
+        y[rows] = np.where(ok[:, None], meet, pa)
+        g1[rows] = np.where(ok[:, None], n1, a1)
+        g2[rows] = np.where(ok[:, None], n2, a1)
 
     def on_iteration(self, k: int, x: np.ndarray) -> None:
         """Smoothing hook: ``x`` is the (3, V) float32 positions after iteration ``k``, changed in place."""
@@ -517,7 +591,8 @@ class CollisionResolver:
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
             cap = clearance + CUT_LIFT_DEPTH * length
             ok = (total[e[cut, 0]] + depth + clear <= cap) & (total[e[cut, 1]] + depth + clear <= cap)
-            blocked = self._exits.inside_any(np.concatenate(ends).astype(np.float64))
+            blocked = self._exits.inside_any(np.concatenate(ends).astype(np.float64),
+                                             vertices=np.concatenate([e[cut, 0], e[cut, 1]]))
             ok &= ~blocked[:cut.size] & ~blocked[cut.size:]
             if not ok.any():
                 break
@@ -547,6 +622,27 @@ class CollisionResolver:
             n = body.face_normals[f[k]]
             top = self._support(bi, f[k]) + body.eps
             out[k] = (_dot(a[k], n) > top) & (_dot(b[k], n) > top)
+        return out
+
+    def _beyond_support(self, bi, vertices, pts):
+        """Points (N, 3) that lie beyond closed body ``bi``'s extent (``_support``) along the normal
+        of the triangle last found nearest their cloth ``vertices`` or of one of its three
+        neighbours, by more than the exits' ``close`` distance: outside the body's convex hull, so
+        outside it and that far from it (an exit on a convex part of the surface nearly always
+        is), without a query."""
+        body = self.bodies[bi]
+        out = np.zeros(len(pts), dtype=bool)
+        if not body.closed:
+            return out
+        f = self._states[bi].face[vertices]
+        k = np.flatnonzero(f >= 0)
+        if k.size == 0:
+            return out
+        f, pk = f[k], pts[k]
+        ef = body.edge_faces[body.tri_edges[f]]  # (K, 3, 2): the faces of its edges, itself among them
+        faces = np.concatenate([f[:, None], np.where(ef[:, :, 0] == f[:, None], ef[:, :, 1], ef[:, :, 0])], axis=1)
+        lift = np.einsum("kj,kfj->kf", pk, body.face_normals[faces]) - self._support(bi, faces.ravel()).reshape(faces.shape)
+        out[k] = lift.max(axis=1) > body.eps + self._exits.close
         return out
 
     def _support(self, bi, faces):
@@ -1308,6 +1404,22 @@ def _nonzero_rows(a):
     over three columns is several times slower)."""
     m = a != 0
     return np.flatnonzero(m[:, 0] | m[:, 1] | m[:, 2])
+
+
+_STILL = (np.eye(3), np.zeros(3), 0.0)
+
+
+def _rigid_motion(before, after):
+    """The rotation R and shift t that best map the vertices ``before`` onto ``after`` (Kabsch),
+    and the largest distance left between ``R before + t`` and ``after``, or None."""
+    if len(before) < 3:
+        return None
+    ca, cb = before.mean(axis=0), after.mean(axis=0)
+    u, _, vt = np.linalg.svd((before - ca).T @ (after - cb))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    shift = cb - rot @ ca
+    return rot, shift, float(_norm(before @ rot.T + shift - after).max())
 
 
 def _same_mesh(verts, tris, body):

@@ -64,15 +64,19 @@ class UnionExit:
     ``grow``: per body, how far outside its box a point can count as inside (open bodies);
     ``close``: points closer than this to a surface count as inside (their side is rounding);
     ``stats``: an object whose ``queries`` counts the points sent to a body query; ``nbrs``:
-    the cloth's padded neighbour table (``Topology.padded_nbrs``)."""
+    the cloth's padded neighbour table (``Topology.padded_nbrs``); ``beyond``: None, or a
+    function (body index, cloth vertices, points) -> (N,) bool that certifies, without a query,
+    points that lie outside that body and farther than ``close`` from it (for a point offered
+    as an exit of a vertex: the resolver's support planes, see ``CollisionResolver._beyond_support``)."""
 
-    def __init__(self, bodies, grow, open_depth, close, stats, nbrs):
+    def __init__(self, bodies, grow, open_depth, close, stats, nbrs, beyond=None):
         self.bodies = bodies
         self.grow = grow
         self.open_depth = open_depth
         self.close = close
         self.stats = stats
         self.nbrs = nbrs
+        self.beyond = beyond
         self._loc = np.full(nbrs.shape[0] + 1, -1, dtype=np.int64)
         #: Whether the bodies keep the answers of these tests for points asked again (see
         #: ``body._Memo``): not while choosing during the iterations, whose targets the smoothing
@@ -95,13 +99,22 @@ class UnionExit:
                 found[bi] = (inb[k], cls.nearest[k], cls.normal[k], cls.depth[k])
         return found
 
-    def inside_any(self, pts, need_depth=False):
+    def _asked(self, bi, pts, vertices):
+        """The points of ``pts`` to test against body ``bi``: in its box and not certified
+        outside it by ``beyond`` (``vertices``: the cloth vertex each point is an exit of, or None)."""
+        body = self.bodies[bi]
+        inb = np.flatnonzero(body.in_box(pts, self.grow[bi]))
+        if inb.size and vertices is not None and self.beyond is not None:
+            inb = inb[~self.beyond(bi, vertices[inb], pts[inb])]
+        return inb
+
+    def inside_any(self, pts, need_depth=False, vertices=None):
         """Exact: inside any body or closer than ``close`` to one, and the largest depth among them
-        when ``need_depth``."""
+        when ``need_depth`` (``vertices``: see ``_asked``)."""
         inside = np.zeros(len(pts), dtype=bool)
         depth = np.zeros(len(pts))
-        for body, grow in zip(self.bodies, self.grow):
-            inb = np.flatnonzero(body.in_box(pts, grow))
+        for bi, body in enumerate(self.bodies):
+            inb = self._asked(bi, pts, vertices)
             if inb.size:
                 cls = body.classify(pts[inb], open_depth=self.open_depth, need_nearest=need_depth,
                                     remember=self.remember)
@@ -110,13 +123,13 @@ class UnionExit:
                 depth[inb] = np.maximum(depth[inb], cls.depth)
         return (inside, depth) if need_depth else inside
 
-    def holders(self, pts):
+    def holders(self, pts, vertices=None):
         """Exact: (blocked: inside a body or closer than ``close`` to one, the first body that holds
-        each point, -1: none)."""
+        each point, -1: none; ``vertices``: see ``_asked``)."""
         blocked = np.zeros(len(pts), dtype=bool)
         holder = np.full(len(pts), -1, dtype=np.int64)
-        for bi, (body, grow) in enumerate(zip(self.bodies, self.grow)):
-            inb = np.flatnonzero(body.in_box(pts, grow))
+        for bi, body in enumerate(self.bodies):
+            inb = self._asked(bi, pts, vertices)
             if inb.size:
                 cls = body.classify(pts[inb], open_depth=self.open_depth, need_nearest=False, remember=self.remember)
                 self.stats.queries += cls.queried
@@ -182,7 +195,7 @@ class UnionExit:
             depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
             deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
             hi = np.flatnonzero(has)
-            cand = self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
+            cand = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
             tried = cand
             res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
             near_enough = _norm(res.target - p) <= depth.max(axis=0) + hyst
@@ -234,12 +247,12 @@ class UnionExit:
         if len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
             cand = [(r0, y0, n0, np.ones(len(r0), dtype=bool), n0, n0)]
         else:
-            blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64))
+            blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64), idx[r0])
             cand = [(r0, y0, n0, ~blocked, n0, n0)]
             # creases: a projection onto b inside another body c
             go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
             if go.size:
-                cand.append(self._creases(p[r0[go]], r0[go], y0[go], src[go], holder[go], margin))
+                cand.append(self._creases(p[r0[go]], r0[go], y0[go], src[go], holder[go], margin, idx[r0[go]]))
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         pref_n = np.zeros((m, 3))
         if has.any():
@@ -248,7 +261,7 @@ class UnionExit:
         if has.any():
             if tried is None:
                 hi = np.flatnonzero(has)
-                cand += self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst)
+                cand += self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst)
             else:  # the same candidates as _more's, without checking them again
                 cand += _only_useful(p, tried, res, hyst)
             res = self._pick(p, cand, pref_n, hyst)
@@ -267,7 +280,7 @@ class UnionExit:
                 best = nb[np.arange(m), np.argmax(dots, axis=1)]
                 give = np.flatnonzero((best < m) & res.found[np.minimum(best, m - 1)])
                 b = best[give]
-                extra = self._more(p, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst,
+                extra = self._more(p, idx, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst,
                                    creases=not loose)
                 if not extra:
                     break
@@ -277,8 +290,8 @@ class UnionExit:
                     break
         return res
 
-    def _more(self, p, rows, exits, margin, deep, current, hyst, creases=True):
-        """Candidates from other exits (points, g1, g2 per row): ``p[rows]`` moved into their
+    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, creases=True):
+        """Candidates from other exits (points, g1, g2 per row; ``idx``: the batch's cloth vertices): ``p[rows]`` moved into their
         wedges, checked; where one lands inside a body, also the crease from there between that
         body and the deepest one holding the vertex (``deep``). Only exits that could change the
         ``current`` choice (None: no choice yet) are tried: for a vertex without an exit, or on
@@ -291,11 +304,11 @@ class UnionExit:
             if keep.size == 0:
                 return []
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
-        blocked, holder = self.holders(y.astype(np.float32).astype(np.float64))
+        blocked, holder = self.holders(y.astype(np.float32).astype(np.float64), idx[rows])
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
         if go.size and creases:
-            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], margin))
+            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], margin, idx[rows[go]]))
         return out
 
     @staticmethod
@@ -323,9 +336,9 @@ class UnionExit:
         loc[idx] = -1
         return np.where(nb >= 0, nb, m)
 
-    def _creases(self, p, rows, y, b, c, margin):
-        """The nearest points to ``p`` where the surfaces of bodies ``b`` and ``c`` meet, from
-        starts ``y``: a candidate entry (rows, points, directions, valid, the two normals)."""
+    def _creases(self, p, rows, y, b, c, margin, vertices):
+        """The nearest points to ``p`` (of cloth ``vertices``) where the surfaces of bodies ``b`` and
+        ``c`` meet, from starts ``y``: a candidate entry (rows, points, directions, valid, the two normals)."""
         y = y.copy()
         lo, hi = np.minimum(b, c), np.maximum(b, c)  # one query per body and step
         ok = np.array([self.bodies[i].closed for i in lo]) & np.array([self.bodies[i].closed for i in hi])
@@ -363,7 +376,7 @@ class UnionExit:
             # converged: both surfaces left behind and the step down to CREASE_TOLERANCE of the way
             done = (s1 >= margin) & (s2 >= margin) & (length < CREASE_TOLERANCE * reach[active])
             active = active[fine & ~done]
-        blocked = self.inside_any(y.astype(np.float32).astype(np.float64))
+        blocked = self.inside_any(y.astype(np.float32).astype(np.float64), vertices=vertices)
         return rows, y, _unit(g1 + g2), ok & ~blocked, g1, g2
 
     def ray_exit(self, p, margin):
