@@ -68,6 +68,37 @@ def test_measure_after_the_resolver_is_the_exact_classification_of_its_output():
                                rtol=1e-6)
 
 
+def test_measure_takes_the_resolvers_support_planes_and_stays_exact():
+    """With the resolver's certificate (a point beyond the body's extent along the normal of the
+    triangle found nearest its vertex, or a neighbour's: outside the convex hull), ``measure``
+    counts exactly what the winding numbers count, on the resolver's output and on positions
+    dropped 3 cm into the ball, with far fewer queries on the output (pushed cloth lies beyond
+    those planes)."""
+    import trimesh
+    from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings
+    from foldsmooth_addon.core.topology import Topology
+    from meshes import grid
+
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    pos, fs, fz, cv = grid(48, 48, size=2.4)
+    pos = pos.astype(np.float64) - [1.2, 1.2, 0]
+    pos[:, 2] = 0.97 - 0.3 * (pos[:, 0] ** 2 + pos[:, 1] ** 2) + 0.03 * np.sin(40 * pos[:, 0])  # dips into the ball
+    pos = pos.astype(np.float32)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    resolver = CollisionResolver(topo, Body(ball.vertices, ball.faces), CollisionSettings(thickness=0.01))
+    out = resolver.final(pos)
+    beyond = lambda bi, idx, pts: resolver._beyond_support(bi, idx, pts, 0.0)  # noqa: E731
+    for points in (out, out - np.float32(0.03) * np.array([0, 0, 1], np.float32)):
+        ref = inside_mask(points, ball.vertices, ball.faces)
+        plain = measure(points, Body(ball.vertices, ball.faces))
+        got = measure(points, Body(ball.vertices, ball.faces), beyond=beyond)
+        assert got.inside == plain.inside == int(ref.sum())
+        assert (got.checked, got.max_depth) == (plain.checked, plain.max_depth)
+    assert ref.sum() > 50
+    fast = measure(out, Body(ball.vertices, ball.faces), beyond=beyond)
+    assert fast.queried < 0.5 * measure(out, Body(ball.vertices, ball.faces)).queried
+
+
 def test_measure_spreads_outside_answers_only_within_their_balls():
     """Points in mesh-like order (lines through a ball's surface, neighbours 2 mm apart, one just
     outside and the next just inside on many of them): the answers measure spreads from its

@@ -43,8 +43,9 @@ the side the vertex left by during the iterations; after ``FINAL_ROUNDS`` rounds
 inside marches along its summed push directions until it is outside all bodies (at worst just
 outside their common box) and bisects back towards the last inside point, keeping the outermost
 point found outside. Then :func:`.penetration.measure` classifies every output vertex in a body's box
-again, exactly and without the resolver's shortcuts: ``stats.inside_after`` and
-``stats.max_depth_after`` are what it finds (0 and 0 when the guarantee holds).
+again, exactly and without the resolver's shortcuts (but for the support planes below, which are
+exact too): ``stats.inside_after`` and ``stats.max_depth_after`` are what it finds (0 and 0 when
+the guarantee holds).
 
 Speed. The exact test (:meth:`.body.Body.classify`) is the costly part: one BVH query per vertex
 near the surface. The resolver avoids most of them without weakening the final guarantee:
@@ -74,9 +75,11 @@ near the surface. The resolver avoids most of them without weakening the final g
   between them. Where a body moved, those exits first move with it (moved as a whole: the exit
   and its planes with it, a crease of two such bodies where their moved planes meet), or else
   onto its surface as it is now (``_follow_bodies``);
-- an exit offered to a vertex is certified outside a body without a query when it lies beyond
-  the body's extent along the normal of the triangle last found nearest the vertex or of a
-  neighbour of it (``_beyond_support``; most exits on a convex part of a body).
+- a point is certified outside a body without a query when it lies beyond the body's extent
+  along the normal of the triangle last found nearest its vertex or of a neighbour of it
+  (``_beyond_support``: outside the body's convex hull): most exits offered on a convex part of
+  a body, and in the final pass and its check most of the vertices pushed out there (at 100k
+  vertices on a sphere, 2.5k queries of the final pass and 1.1k of the check a frame fewer).
   It carries the thickness offsets too: an offset falls by at most ``OFFSET_STEP`` × the
   thickness a frame (``_follow_carried``), so cloth leaving a body comes down without a pop.
 
@@ -514,7 +517,8 @@ class CollisionResolver:
             cut = self.cutting_edges(out)
         self.stats.edges_cutting = int(cut.size)
         t1 = time.perf_counter()
-        after = measure(out, self.bodies, self.settings.open_depth)
+        after = measure(out, self.bodies, self.settings.open_depth,
+                        beyond=lambda bi, idx, pts: self._beyond_support(bi, idx, pts, 0.0))
         t2 = time.perf_counter()
         st = self.stats
         st.in_box_after, st.inside_after, st.max_depth_after = after.checked, after.inside, after.max_depth
@@ -624,12 +628,12 @@ class CollisionResolver:
             out[k] = (_dot(a[k], n) > top) & (_dot(b[k], n) > top)
         return out
 
-    def _beyond_support(self, bi, vertices, pts):
+    def _beyond_support(self, bi, vertices, pts, clearance=None):
         """Points (N, 3) that lie beyond closed body ``bi``'s extent (``_support``) along the normal
         of the triangle last found nearest their cloth ``vertices`` or of one of its three
-        neighbours, by more than the exits' ``close`` distance: outside the body's convex hull, so
-        outside it and that far from it (an exit on a convex part of the surface nearly always
-        is), without a query."""
+        neighbours, by more than ``clearance`` (None: the exits' ``close`` distance): outside the
+        body's convex hull, so outside it and that far from it (an exit on a convex part of the
+        surface nearly always is, and so is a vertex pushed out there), without a query."""
         body = self.bodies[bi]
         out = np.zeros(len(pts), dtype=bool)
         if not body.closed:
@@ -642,7 +646,7 @@ class CollisionResolver:
         ef = body.edge_faces[body.tri_edges[f]]  # (K, 3, 2): the faces of its edges, itself among them
         faces = np.concatenate([f[:, None], np.where(ef[:, :, 0] == f[:, None], ef[:, :, 1], ef[:, :, 0])], axis=1)
         lift = np.einsum("kj,kfj->kf", pk, body.face_normals[faces]) - self._support(bi, faces.ravel()).reshape(faces.shape)
-        out[k] = lift.max(axis=1) > body.eps + self._exits.close
+        out[k] = lift.max(axis=1) > body.eps + (self._exits.close if clearance is None else clearance)
         return out
 
     def _support(self, bi, faces):
@@ -1275,6 +1279,11 @@ class CollisionResolver:
             if keep.size == 0:
                 continue
             idx, p = idx[keep], p32[keep].astype(np.float64)
+            clear = self._beyond_support(bi, idx, p, 0.0)  # pushed out over a convex part, mostly
+            if clear.any():
+                idx, p = idx[~clear], p[~clear]
+                if idx.size == 0:
+                    continue
             vi, q, n, d = self._inside_of(body, st, idx, p, exact_nearest=True)
             if vi.size:
                 found[bi] = (vi, q, n, d)

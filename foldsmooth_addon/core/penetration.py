@@ -7,11 +7,13 @@ alone, and reports how many are inside a body and how deep the deepest one is: t
 ``CollisionStats.inside_after`` and ``max_depth_after`` show, measured on the output. (A body
 answers a position it was asked about before, bit for bit, from the answer its own test gave
 there, without querying again: still that test's exact answer for that position, none of the
-resolver's shortcuts.) Only one certificate of its own saves queries: every ``SEED_STRIDE``-th
-point in a body's box (in the given order: a mesh's neighbours lie near each other) is
-classified first, and a point within the ball of the "outside" answer of the seed before it or
-after it (``radius``: the distance to the surface is 1-Lipschitz) is outside; every other point
-is classified (on the sleeve of ``tests/scenes.py``: 60 % fewer queries).
+resolver's shortcuts.) Two certificates save queries, both exact: ``beyond`` (given by the
+resolver) may vouch for points beyond a body's extent along a triangle's normal (outside its
+convex hull: cloth pushed out over a convex part of a body); of the others, every
+``SEED_STRIDE``-th point in a body's box (in the given order: a mesh's neighbours lie near each
+other) is classified first, and a point within the ball of the "outside" answer of the seed
+before it or after it (``radius``: the distance to the surface is 1-Lipschitz) is outside; every
+other point is classified (on the sleeve of ``tests/scenes.py``: 60 % fewer queries).
 """
 
 from __future__ import annotations
@@ -37,8 +39,10 @@ class Penetration:
     queried: int  # points sent to a body query
 
 
-def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
-    """Classify ``positions`` (V, 3) against ``bodies`` (a Body or a list): see the module docstring."""
+def measure(positions, bodies, open_depth: float = 0.0, beyond=None) -> Penetration:
+    """Classify ``positions`` (V, 3) against ``bodies`` (a Body or a list): see the module docstring.
+    ``beyond``: None, or a function (body index, vertex indices, their points (N, 3) float64) ->
+    (N,) bool, True only where a point is certainly outside that body."""
     if isinstance(bodies, Body):
         bodies = [bodies]
     p = np.asarray(positions).reshape(-1, 3)
@@ -51,7 +55,7 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
     inside = np.zeros(len(p), dtype=bool)
     depth = 0.0
     queried = 0
-    for body in bodies or []:
+    for bi, body in enumerate(bodies or []):
         if body.empty:
             continue
         idx = np.flatnonzero(body.in_box(cols, 0.0 if body.closed else float(open_depth)))
@@ -59,6 +63,11 @@ def measure(positions, bodies, open_depth: float = 0.0) -> Penetration:
             continue
         checked[idx] = True
         pts = np.take(p, idx, axis=0).astype(np.float64, copy=False)
+        if beyond is not None:
+            keep = np.flatnonzero(~beyond(bi, idx, pts))
+            if keep.size == 0:
+                continue
+            idx, pts = idx[keep], pts[keep]
         seed = np.arange(0, idx.size, SEED_STRIDE)
         first = body.classify(np.take(pts, seed, axis=0), open_depth=open_depth, need_nearest=True)
         covered = np.zeros(idx.size, dtype=bool)
