@@ -257,7 +257,8 @@ class CollisionMemory:
     None: none, ``offsets`` (V, 3) float32, the thickness offsets the frame ended with (None:
     none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
     float32, None: not run, ``faces``, per body name the triangle found nearest each vertex
-    (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``), and ``supports``, per
+    (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``, and the support planes',
+    ``_beyond_support``; taken over with ``reuse`` only), and ``supports``, per
     body name (its vertices, its triangles, the extents ``_support`` found per triangle, NaN: not
     asked), taken over by a frame whose body has the same vertices and triangles, and ``plan``,
     the offset smoothing's region (topology, offset iterations, its set S (V,) bool, the held
@@ -344,9 +345,12 @@ class CollisionResolver:
                 self._lifts_mem = memory.lifts
                 self._lifted_mem = _nonzero_rows(memory.lifts)
             for body, st in zip(self.bodies, self._states):
-                face = (memory.faces or {}).get(body.name)
+                face = (memory.faces or {}).get(body.name) if s.reuse else None
                 if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
-                    st.face[:] = face  # any triangle's normal serves (_beyond); the inside tests renew them
+                    # any triangle's normal serves (_beyond, _beyond_support); the inside tests renew
+                    # them. Not without reuse: which vertices the support planes certify would
+                    # depend on the frame before (the answers would not, the order of the tests would)
+                    st.face[:] = face
             for bi, body in enumerate(self.bodies):
                 entry = (memory.supports or {}).get(body.name)
                 if entry is not None and _same_mesh(entry[0], entry[1], body):
@@ -836,8 +840,12 @@ class CollisionResolver:
                 parts.append(self._plane_test(body, st, ci[pi], pc[pi].astype(np.float64)))
             ei = np.flatnonzero(~plane)
             if ei.size:
-                parts.append(self._inside_of(body, st, ci[ei], pc[ei].astype(np.float64), exact_nearest=False,
-                                             remember=remember))
+                pe = pc[ei].astype(np.float64)
+                clear = self._beyond_support(bi, ci[ei], pe, 0.0)  # pushed out by the last evaluation, mostly
+                if clear.any():
+                    ei, pe = ei[~clear], pe[~clear]
+            if ei.size:
+                parts.append(self._inside_of(body, st, ci[ei], pe, exact_nearest=False, remember=remember))
                 slack[todo[ei]] = st.radius[ci[ei]]
             if full:  # until the next full scan, look only at vertices that may come close
                 self._active[bi] = np.concatenate([cand[slack < self._active_radius[bi]], wi])
