@@ -61,3 +61,35 @@ def test_one_dimensional_fields_and_no_shift_below_the_fraction(monkeypatch):
     gathered = Stencil(slots, 0, sources)
     assert all(plan is None for plan in gathered.plans)
     assert np.array_equal(gathered.sum(x, acc, tmp), shifted)
+
+
+@pytest.mark.parametrize("ny,nx", [(3, 3), (4, 7), (9, 5)])
+def test_grid_stencil_is_the_table_bit_for_bit(ny, nx):
+    """Whole rows of a quad grid's neighbour table (and the padding column) as 2-D views: the
+    gathers' sums, ORs and maxima, signed zeros included, with any padding value."""
+    from foldsmooth_addon.core.stencil import GridStencil, stencil_for
+    from foldsmooth_addon.core.topology import Topology
+    v = ny * nx
+    q = (np.arange(ny - 1)[:, None] * nx + np.arange(nx - 1)[None, :]).ravel()
+    topo = Topology.from_polygons(v, np.arange(q.size) * 4, np.full(q.size, 4),
+                                  np.stack([q, q + 1, q + nx + 1, q + nx], 1).ravel())
+    assert topo.quad_grid == (ny, nx)
+    slots = [np.append(s, v) for s in topo.padded_nbrs.T]  # the padding column's slots are padding
+    for lo, hi in [(0, v + 1), (0, v), (nx, v + 1), ((ny - 1) * nx, v + 1), (nx, (ny - 1) * nx), (0, nx)]:
+        part = [s[lo:hi] for s in slots]
+        grid, gathered = stencil_for(part, lo, v + 1, topo.quad_grid), Stencil(part, lo, v + 1)
+        assert isinstance(grid, GridStencil)
+        for pad in (0.0, -0.0, 0.5):
+            x = RNG.normal(size=(3, v + 1)).astype(np.float32)
+            x[:, RNG.random(v + 1) < 0.2] = -0.0
+            x[:, v] = pad
+            want = gathered.sum(x, np.empty((3, hi - lo), np.float32), np.empty((3, hi - lo), np.float32)).copy()
+            got = grid.sum(x, np.full((3, hi - lo), np.nan, np.float32), None)
+            assert np.array_equal(got.view(np.int32), want.view(np.int32))
+            y, base = x[0].copy(), RNG.normal(size=hi - lo).astype(np.float32)
+            assert np.array_equal(grid.max(y, base.copy()), gathered.max(y, base.copy()))
+            mask, start = RNG.random(v + 1) < 0.2, RNG.random(hi - lo) < 0.1
+            mask[v] = pad != 0.0
+            assert np.array_equal(grid.any(mask, start.copy()), gathered.any(mask, start.copy()))
+    assert isinstance(stencil_for(slots, 0, v + 1, None), Stencil)
+    assert isinstance(stencil_for([s[1:] for s in slots], 1, v + 1, topo.quad_grid), Stencil)  # not whole rows

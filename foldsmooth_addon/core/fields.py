@@ -12,7 +12,7 @@ import weakref
 
 import numpy as np
 
-from .stencil import Stencil
+from .stencil import stencil_for
 from .topology import Topology
 
 #: Seed sets larger than this fraction of the mesh are grown and smoothed by whole-mesh passes,
@@ -81,7 +81,8 @@ class RegionSmoother:
         table = slot[topo.padded_nbrs[rows]]
         table = np.where(table >= 0, table, r)  # column r of the field holds zero
         self._cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
-        self.stencil = Stencil(self._cols, 0, r + 1)
+        whole = r == topo.n_verts and np.array_equal(rows, np.arange(r))
+        self.stencil = stencil_for(self._cols, 0, r + 1, topo.quad_grid if whole else None)
         # high-valence rows have no table entries: their full neighbour lists, concatenated
         high = np.flatnonzero(np.isin(rows, topo.high_verts))
         nbrs, lengths = topo.high_lists(np.searchsorted(topo.high_verts, rows[high]))

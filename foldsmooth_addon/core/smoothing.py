@@ -20,7 +20,7 @@ import numpy as np
 from . import chebyshev
 from .fields import ring_distance
 from .geometry import normalized, vertex_normals
-from .stencil import Stencil
+from .stencil import GridStencil, Stencil, stencil_for
 from .topology import Topology
 
 METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH")
@@ -100,7 +100,7 @@ class _Block:
     whole: bool = False  # the only block: compute straight into the output
     zero_column: bool = False  # its last column is the zero column, which must stay zero
     coeffs: dict = field(default_factory=dict)
-    stencil: Stencil | None = None  # the slots' neighbour sums (set by _make_region)
+    stencil: Stencil | GridStencil | None = None  # the slots' neighbour sums (set by _make_region)
 
     def step_coeffs(self, s):
         """(a, b) with S(x) = a · Σ neighbours + b · x for a uniform step of size s."""
@@ -273,14 +273,19 @@ class Smoother:
         moves = np.append(self._moves[pick], zero)
         parts = max(1, -(-(m + 1) // BLOCK_COLUMNS))
         threads = min(THREADS, parts)
-        cuts = np.linspace(0, m + 1, parts + 1).astype(np.int64)
+        grid = topo.quad_grid if rows is None else None
+        if grid is not None:  # whole rows, so that each block's sums are 2-D views (see GridStencil)
+            cuts = np.linspace(0, grid[0], parts + 1).astype(np.int64) * grid[1]
+            cuts[-1] = m + 1
+        else:
+            cuts = np.linspace(0, m + 1, parts + 1).astype(np.int64)
         blocks = [_Block(int(lo), int(hi), [np.ascontiguousarray(sl[lo:hi]) for sl in slots],
                          [None if va is None else np.ascontiguousarray(va[lo:hi]) for va in valid],
                          inv[lo:hi].copy(), moves[lo:hi].copy(),
                          whole=parts == 1, zero_column=hi == m + 1)
                   for lo, hi in zip(cuts[:-1], cuts[1:])]
         for blk in blocks:
-            blk.stencil = Stencil(blk.slots, blk.lo, m + 1)
+            blk.stencil = stencil_for(blk.slots, blk.lo, m + 1, grid)
         verts = np.arange(n) if rows is None else rows
         chain = verts[topo.boundary_chain[verts]]
         hv = topo.high_verts
