@@ -127,10 +127,8 @@ class _Block:
         return x if self.whole else x[:, self.lo:self.hi]
 
     def target(self, out):
-        """Where the block computes: the output itself when whole, else its own buffer."""
-        if self.whole:
-            return out
-        return self.scratch("acc", (3, self.size))
+        """Where the block computes: its columns of the output (a view)."""
+        return out if self.whole else out[:, self.lo:self.hi]
 
     def scratch(self, name, shape):
         """A float32 buffer kept between steps (each block runs in one thread at a time)."""
@@ -140,10 +138,6 @@ class _Block:
             buf = np.empty(shape, np.float32)
             setattr(self, key, buf)
         return buf
-
-    def store(self, acc, out):
-        if not self.whole:
-            out[:, self.lo:self.hi] = acc
 
 
 @dataclass
@@ -334,7 +328,7 @@ class Smoother:
         y = x.copy()
         fujiwara = settings.method == "FUJIWARA"
         slide = settings.boundary == "SLIDE" and reg.chain.size > 0
-        boundary = self._boundary_segments(start, reg) if slide else None
+        boundary = self._boundary_segments(x, reg) if slide else None
         plan = None
         if settings.chebyshev and settings.iterations > plain_first:
             plan = chebyshev.plan(settings.iterations - plain_first, settings.lam)
@@ -399,24 +393,44 @@ class Smoother:
         m = reg.m
         d = np.zeros_like(x)
         cols = apart[0] if apart is not None else np.union1d(reg.high, reg.chain[:0] if boundary is None else reg.chain)
+        chain_only = boundary is not None and reg.high.size == 0  # cols is the chain
         for k, (c_r, c_d) in enumerate(coeffs):
             c_r, c_d = np.float32(c_r), np.float32(c_d)
-            d_cols = d[:, cols]  # a copy: the blocks update d for these columns with a wrong G
+            d_cols = np.take(d, cols, axis=1)  # a copy: the blocks update d for these columns with a wrong G
             self._uniform_step(x, lam, y, reg, fused, (d, c_r, c_d))
-            if boundary is not None:
-                self._boundary_step(x, lam, False, y, reg)
-            if cols.size:
-                g = y[:, cols]
-                if apart is not None:
-                    g = g * apart[1] + apart[2]
-                d[:, cols] = c_r * (g - x[:, cols]) + c_d * d_cols
-                y[:, cols] = x[:, cols] + d[:, cols]
-            x, y = y, x
-            if boundary is not None:
-                self._project_to_boundary(x, reg, boundary)
+            if chain_only:
+                self._chain_update(x, y, d, reg, lam, c_r, c_d, d_cols, apart, boundary)
+                x, y = y, x
+            else:
+                if boundary is not None:
+                    self._boundary_step(x, lam, False, y, reg)
+                if cols.size:
+                    g = y[:, cols]
+                    if apart is not None:
+                        g = g * apart[1] + apart[2]
+                    d[:, cols] = c_r * (g - x[:, cols]) + c_d * d_cols
+                    y[:, cols] = x[:, cols] + d[:, cols]
+                x, y = y, x
+                if boundary is not None:
+                    self._project_to_boundary(x, reg, boundary)
             if on_iteration is not None:
                 on_iteration(k0 + k, x[:, :m])
         return x
+
+    def _chain_update(self, x, y, d, reg: _Region, lam, c_r, c_d, d_cols, apart, boundary):
+        """A Chebyshev step's sliding boundary columns (the blocks gave them a wrong G), when
+        they are the only columns computed apart: their boundary step, blend, update and
+        projection on the gathered columns, with the operations of ``_boundary_step``, the loop
+        and ``_project_to_boundary``, so the same values; y gets only the projected ones."""
+        c = reg.chain
+        xc = np.take(x, c, axis=1)
+        delta = (np.take(x, reg.chain_a, axis=1) - xc + (np.take(x, reg.chain_b, axis=1) - xc)) * np.float32(0.5)
+        g = xc + np.float32(lam) * delta
+        if apart is not None:
+            g = g * apart[1] + apart[2]
+        dn = c_r * (g - xc) + c_d * d_cols
+        d[:, c] = dn
+        y[:, c] = self._projected(xc + dn, boundary)
 
     @staticmethod
     def _blend_plan(w, start, reg: _Region, settings, slide, partial_ok=True):
@@ -472,7 +486,6 @@ class Smoother:
                 np.multiply(dv, c_d, out=dv)
                 np.add(dv, acc, out=dv)
                 np.add(cur, dv, out=acc)
-            blk.store(acc, out)
 
         _run_blocks(block_step, reg, fused, self._threaded)
         if reg.high.size:
@@ -506,7 +519,6 @@ class Smoother:
             np.divide(np.float32(s), wsum, out=wsum)
             np.multiply(acc, wsum, out=acc)
             np.add(acc, cur, out=acc)
-            blk.store(acc, out)
 
         _run_blocks(block_step, reg, None, self._threaded)
         if reg.high.size:
@@ -534,9 +546,9 @@ class Smoother:
     @staticmethod
     def _boundary_segments(start, reg: _Region):
         """Per chain vertex, as (3, n) columns: its input position, its two incident input
-        boundary edges (2, 3, n) and their inverse squared lengths (2, n) (a neighbour outside the
-        region reads as the zero column: only ring vertices, blended away)."""
-        start = np.concatenate([start, np.zeros((3, 1), np.float32)], axis=1)
+        boundary edges (2, 3, n) and their inverse squared lengths (2, n), from the (3, m + 1)
+        input with its zero column (a neighbour outside the region reads it: only ring vertices,
+        blended away)."""
         v0 = start[:, reg.chain]
         e = np.stack([start[:, reg.chain_a] - v0, start[:, reg.chain_b] - v0])
         inv = np.float32(1.0) / np.maximum(np.einsum("kjn,kjn->kn", e, e), np.float32(1e-30))
@@ -545,13 +557,18 @@ class Smoother:
     @staticmethod
     def _project_to_boundary(x, reg: _Region, boundary):
         """Move chain vertices to the nearest point of their two incident input boundary edges."""
+        x[:, reg.chain] = Smoother._projected(np.take(x, reg.chain, axis=1), boundary)
+
+    @staticmethod
+    def _projected(p, boundary):
+        """The chain vertices at (3, n) ``p`` moved to the nearest point of their two edges."""
         v0, e, inv = boundary
-        p = x[:, reg.chain] - v0
+        p = p - v0
         t = np.clip(np.einsum("kjn,jn->kn", e, p) * inv, 0.0, 1.0)
         off = e * t[:, None, :]
         r = p[None] - off
         d = np.einsum("kjn,kjn->kn", r, r)
-        x[:, reg.chain] = v0 + np.where(d[1] < d[0], off[1], off[0])
+        return v0 + np.where(d[1] < d[0], off[1], off[0])
 
     # -- Delta Mush -----------------------------------------------------------------------------
 
