@@ -423,3 +423,47 @@ def test_sliding_corners_come_from_the_rest_shape():
     moved = lambda out: np.linalg.norm(out[hem] - pos[hem], axis=1)  # noqa: E731
     assert moved(with_rest).min() > 1e-3  # every hem vertex slid
     assert (moved(without) == 0).sum() >= around // 2  # the zigzag's corners stayed
+
+
+def test_chebyshev_blended_sliding_steps_match_the_recurrence_written_out():
+    """Chebyshev steps of the blended step on a sheet with a sliding boundary, against the
+    recurrence in float64 with independent neighbour lists: an interior vertex averages its
+    neighbours, a boundary vertex its two boundary neighbours and then goes back to the nearest
+    point of its two input boundary edges; the corners and weight-0 vertices stay."""
+    from foldsmooth_addon.core import chebyshev
+    nx, ny, lam = 14, 11, 0.8
+    pos, fs, fz, cv = grid(nx, ny, z=lambda x, y: 0.05 * np.sin(11 * x) * np.cos(9 * y))
+    pos = pos + RNG.normal(0, 0.004, pos.shape).astype(np.float32)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    w = RNG.uniform(0.3, 1.0, len(pos)).astype(np.float32)
+    w[RNG.choice(len(pos), 8, replace=False)] = 0.0
+    ours = smooth(topo, pos, SmoothSettings("LAPLACIAN", iterations=20, lam=lam, boundary="SLIDE", chebyshev=True),
+                  weight=w)
+    nb = neighbour_sets(len(pos), [list(cv[s:s + 4]) for s in fs])
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    corners = [idx[0, 0], idx[0, -1], idx[-1, 0], idx[-1, -1]]
+    border = set(np.concatenate([idx[0], idx[-1], idx[:, 0], idx[:, -1]]).tolist())
+    # a border vertex's boundary neighbours: along its side (an edge between two border vertices
+    # that is not a corner's shortcut: on a grid, every border-border edge is a boundary edge)
+    chain = {i: [j for j in nb[i] if j in border] for i in sorted(border - set(corners))}
+    p0 = pos.astype(np.float64)
+    keep = w.astype(np.float64)
+    keep[corners] = 0.0
+    x, d = p0.copy(), np.zeros_like(p0)
+    for c_r, c_d in chebyshev.plan(20, lam)[0]:
+        s = np.array([x[i] + lam * (x[nb[i]].mean(axis=0) - x[i]) for i in range(len(x))])
+        for i, (a, b) in chain.items():
+            s[i] = x[i] + lam * ((x[a] + x[b]) / 2 - x[i])
+        d = c_r * (p0 + keep[:, None] * (s - p0) - x) + c_d * d
+        x = x + d
+        for i, ends in chain.items():
+            best = None
+            for j in ends:  # the nearest point of the edge (p0[i], p0[j]); the first one on a tie
+                e = p0[j] - p0[i]
+                q = p0[i] + np.clip((x[i] - p0[i]) @ e / (e @ e), 0.0, 1.0) * e
+                if best is None or np.sum((x[i] - q) ** 2) < np.sum((x[i] - best) ** 2):
+                    best = q
+            x[i] = best
+    x[keep == 0] = p0[keep == 0]
+    assert np.abs(ours - x).max() < 2e-5
+    assert np.abs(x - p0).max() > 1e-2 and np.abs(x[list(chain)] - p0[list(chain)]).max() > 1e-3
