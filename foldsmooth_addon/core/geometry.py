@@ -94,27 +94,39 @@ def _normal_sums_t(topo: Topology, p):
 
 
 def _grid_normal_sums(p, grid):
-    """The triangle normal sums of ``vertex_normals`` on a ``quad_grid`` mesh, read as strided views
-    instead of gathers: the same triangles in the same order (by triangle index: of the quads
-    up-left, up, left and at a vertex, each quad's two fan triangles 012 and 023), so the same sums
-    bit for bit (missing quads at the border add zeros). (3, V)."""
+    """The triangle normal sums of ``vertex_normals`` on a ``quad_grid`` mesh, from flat shifted
+    slices instead of gathers: the same triangles in the same order (by triangle index: of the
+    quads up-left, up, left and at a vertex, each quad's two fan triangles 012 and 023), so the
+    same sums bit for bit (missing quads at the border add zeros). (3, V).
+
+    Quad q (its corner 0 at vertex q) sits at column q + nx + 1 of a zero-padded row of quads, so
+    a vertex's four quads are at columns v, v + 1, v + nx and v + nx + 1; the slices also compute
+    a quad for the last vertex of each row, where there is none: it is set to zero (it then
+    stands for the missing quads left of column 0 and right of column nx - 1)."""
     ny, nx = grid
-    g = p.reshape(3, ny, nx)
-    a = g[:, :-1, :-1]
-    d1, d2, d3 = g[:, :-1, 1:] - a, g[:, 1:, 1:] - a, g[:, 1:, :-1] - a  # corners 1, 2, 3 of each quad
-    tri = np.zeros((2, 3, ny + 1, nx + 1), dtype=np.float32)  # quad (i, j) at [i + 1, j + 1]
+    v = ny * nx
+    n = (ny - 1) * nx - 1  # quads 0 .. n - 1, those at the end of a row included
+    p = p[:, :v]
+    a = p[:, :n]
+    d1, d2, d3 = p[:, 1:n + 1] - a, p[:, nx + 1:n + nx + 1] - a, p[:, nx:n + nx] - a  # corners 1, 2, 3
+    tri = np.empty((2, 3, v + nx + 1), dtype=np.float32)
+    tri[:, :, :nx + 1] = 0.0
+    tri[:, :, nx + 1 + n:] = 0.0
+    tmp = np.empty(n, dtype=np.float32)
     for t, (e1, e2) in enumerate(((d1, d2), (d2, d3))):
         for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
-            out = tri[t, c, 1:ny, 1:nx]
+            out = tri[t, c, nx + 1:nx + 1 + n]
             np.multiply(e1[i], e2[j], out=out)
-            np.subtract(out, e1[j] * e2[i], out=out)
+            np.multiply(e1[j], e2[i], out=tmp)
+            np.subtract(out, tmp, out=out)
+    tri[:, :, 2 * nx::nx] = 0.0  # the quads at the ends of the rows (column nx - 1: none there)
     t0, t1 = tri
-    acc = t0[:, :ny, :nx] + t1[:, :ny, :nx]  # the quad up-left: the vertex is its corner 2
-    acc += t1[:, :ny, 1:]  # up: corner 3
-    acc += t0[:, 1:, :nx]  # left: corner 1
-    acc += t0[:, 1:, 1:]  # at the vertex: corner 0
-    acc += t1[:, 1:, 1:]
-    return acc.reshape(3, -1)
+    acc = t0[:, :v] + t1[:, :v]  # the quad up-left: the vertex is its corner 2
+    acc += t1[:, 1:v + 1]  # up: corner 3
+    acc += t0[:, nx:v + nx]  # left: corner 1
+    acc += t0[:, nx + 1:]  # at the vertex: corner 0
+    acc += t1[:, nx + 1:]
+    return acc
 
 
 def vertex_normals_at(topo: Topology, positions: np.ndarray, verts: np.ndarray) -> np.ndarray:
