@@ -22,18 +22,21 @@ from .topology import Topology
 
 
 def position_score(topo: Topology, positions, detection_mesh, d_max: float, along_normal: bool,
-                   floor: float | None = None) -> np.ndarray:
-    """|P_o - P_d| (or its component along the detection mesh's normal) divided by ``d_max``.
+                   floor: float | None = None, columns: bool = False) -> np.ndarray:
+    """|P_o - P_d| (or its component along the detection mesh's normal) divided by ``d_max``;
+    ``columns``: both meshes are given as (3, V) float32 columns, not (V, 3) rows.
 
     With ``floor``, the normal component is computed only where the full distance scores above
     it (the component is never larger): scores at or below ``floor`` are then the full distance,
     an upper bound that cannot change a decision taken above ``floor``.
     """
     if along_normal and floor is None:  # in columns: the same products summed in the same order as by rows
-        d_t = _columns_of(detection_mesh)
-        n, delta = vertex_normals_t(topo, d_t), _columns_of(positions) - d_t
+        d_t = detection_mesh if columns else _columns_of(detection_mesh)
+        n, delta = vertex_normals_t(topo, d_t), (positions if columns else _columns_of(positions)) - d_t
         d = np.abs(delta[0] * n[0] + delta[1] * n[1] + delta[2] * n[2])
         return (d / np.float32(d_max)).astype(np.float32)
+    if columns:  # rows, laid out as the row sums below expect
+        positions, detection_mesh = np.ascontiguousarray(positions.T), np.ascontiguousarray(detection_mesh.T)
     delta = np.asarray(positions, np.float32) - np.asarray(detection_mesh, np.float32)
     full = np.sqrt(np.einsum("ij,ij->i", delta, delta)) / np.float32(d_max)
     if not along_normal:

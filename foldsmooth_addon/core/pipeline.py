@@ -219,21 +219,24 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
     smoother = smoother_for(topo)
     m, n, d_max = detection_plan(settings, edge_length)
     s = settings.smoothing
-    reference, det = p, None
+    reference, det = None, None  # (3, V) columns, the smoother's layout
     if settings.position and m > 0:  # the band-pass: the prefilter is the mesh after M of the N iterations
         kept = {}
 
         def keep_prefilter(k, x):
             if k == m - 1:
-                kept["reference"] = x.T.copy()
+                kept["reference"] = x.copy()
 
-        det = smoother.smooth(p, replace(s, iterations=max(n, m + 1)), on_iteration=keep_prefilter, plain_first=m)
+        det = smoother.smooth(p, replace(s, iterations=max(n, m + 1)), on_iteration=keep_prefilter, plain_first=m,
+                              columns=True)
         reference = kept["reference"]
     elif settings.position or settings.angle_reference == "SMOOTHED":
-        det = smoother.smooth(p, replace(s, iterations=n))
+        det = smoother.smooth(p, replace(s, iterations=n), columns=True)
     score = np.zeros(topo.n_verts, dtype=np.float32)
     if settings.position:
-        score = detection.position_score(topo, reference, det, d_max, settings.along_normal, floor)
+        reference = np.ascontiguousarray(p.T) if reference is None else reference
+        score = detection.position_score(topo, reference, det, d_max, settings.along_normal, floor, columns=True)
+    det = None if det is None else det.T
     if settings.angle:
         if settings.angle_reference == "REST":
             if rest is None:

@@ -294,10 +294,11 @@ class Smoother:
     # -- public -------------------------------------------------------------------------------
 
     def smooth(self, positions, settings: SmoothSettings, weight=None, rest=None, on_iteration=None,
-               plain_first: int = 0) -> np.ndarray:
+               plain_first: int = 0, columns: bool = False) -> np.ndarray:
         """Smoothed copy of ``positions`` (V, 3) float32; ``weight`` (V,) in [0, 1] blends per vertex.
         With ``chebyshev``, the first ``plain_first`` iterations are plain steps (``on_iteration``
-        sees their exact results) and only the rest is accelerated.
+        sees their exact results) and only the rest is accelerated. ``columns``: the result as
+        (3, V) columns (the loop's own layout: no transpose), not (V, 3) rows.
 
         ``on_iteration(k, x)`` runs after iteration k (0-based) with the current positions as a
         (3, V) float32 array that it may change in place (collision resolution hooks in here).
@@ -310,13 +311,15 @@ class Smoother:
         if settings.method == "DELTA_MUSH":
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
-            return self._delta_mush(p_o, r, settings, w, on_iteration)
-        return self._iterate(p_o, settings, w, on_iteration, plain_first)
+            out = self._delta_mush(p_o, r, settings, w, on_iteration)
+            return out.T if columns else out
+        return self._iterate(p_o, settings, w, on_iteration, plain_first, columns)
 
     # -- the loop -----------------------------------------------------------------------------
 
-    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None, plain_first=0) -> np.ndarray:
-        """Run the iterations on (V, 3) input; returns a new (V, 3) array."""
+    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None, plain_first=0,
+                 columns=False) -> np.ndarray:
+        """Run the iterations on (V, 3) input; returns a new (V, 3) array (``columns``: (3, V))."""
         steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
         reg = (self._all if (w is None or on_iteration is not None)
                else self._region(w, len(steps), settings.method == "FUJIWARA"))
@@ -380,10 +383,10 @@ class Smoother:
             held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
             x[:, held] = start[:, held]
         if reg.rows is None:
-            return np.ascontiguousarray(x[:, :m].T)
+            return x[:, :m] if columns else np.ascontiguousarray(x[:, :m].T)
         out = p_o.copy()
         out[reg.rows] = x[:, :m].T
-        return out
+        return out.T if columns else out
 
     def _chebyshev_loop(self, x, y, reg: _Region, lam, coeffs, fused, apart, boundary, on_iteration, k0=0):
         """The steps of ``chebyshev``: d = c_r (G(x) - x) + c_d d, x += d, with G the blended step.
