@@ -82,6 +82,7 @@ class RegionSmoother:
         table = np.where(table >= 0, table, r)  # column r of the field holds zero
         self._cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
         whole = r == topo.n_verts and np.array_equal(rows, np.arange(r))
+        self.index = slice(None) if whole else rows  # ``rows`` as an index: no gather for the whole mesh
         self.stencil = stencil_for(self._cols, 0, r + 1, topo.quad_grid if whole else None)
         # high-valence rows have no table entries: their full neighbour lists, concatenated
         high = np.flatnonzero(np.isin(rows, topo.high_verts))

@@ -446,8 +446,8 @@ class Smoother:
         are blended apart.
         """
         m = reg.m
-        partial = np.flatnonzero(w < 1)
-        if partial_ok and partial.size < PARTIAL_FRACTION * m:
+        partial = np.flatnonzero(w < 1) if partial_ok else None
+        if partial is not None and partial.size < PARTIAL_FRACTION * m:
             w_p = w[partial]
             return (partial, w_p, start[:, partial] * (np.float32(1.0) - w_p)), None, None
         w_r = np.append(w, np.float32(0.0))

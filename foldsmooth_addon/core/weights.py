@@ -50,7 +50,7 @@ def smooth_weights(topo: Topology, weights: np.ndarray, seeds: np.ndarray, itera
     else:
         region = RegionSmoother(topo, np.flatnonzero(ring_distance(topo, w > 0, iterations) >= 0))
     held = region.slot[np.flatnonzero(seeds)]
-    w[region.rows] = region.smooth(w[None, region.rows], held, np.float32(1.0), iterations, lam)[0]
+    w[region.index] = region.smooth(w[None, region.index], held, np.float32(1.0), iterations, lam)[0]
     return np.clip(w, 0.0, 1.0)
 
 
@@ -87,12 +87,12 @@ def dilate(topo: Topology, w: np.ndarray, rings: int, falloff: str = "CONSTANT")
         region = RegionSmoother(topo, np.flatnonzero(ring_distance(topo, weighted, rings) >= 0))
     r = region.rows.size
     f = np.zeros(r + 1, dtype=np.float32)  # entry r: the padding of the neighbour columns (0)
-    f[:r] = w[region.rows]
+    f[:r] = w[region.index]
     drop = np.float32(1.0 / (rings + 1) if falloff == "LINEAR" else 0.0)
     for _ in range(rings):
         np.maximum(f[:r], region.neighbour_max(f) - drop, out=f[:r])
     out = w.copy()
-    out[region.rows] = f[:r]
+    out[region.index] = f[:r]
     return out
 
 
