@@ -8,7 +8,7 @@ from foldsmooth_addon.core.fields import ring_distance
 from foldsmooth_addon.core.pipeline import (DetectionSettings, LayerSettings, WeightSettings, detect,
                                             run_layer, run_stack)
 from foldsmooth_addon.core.presets import PRESETS, preset_layer
-from foldsmooth_addon.core.smoothing import SmoothSettings, smooth
+from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother, smooth
 from foldsmooth_addon.core.topology import Topology
 from meshes import grid
 from sheets import amplitude, ridge, sheet, three_region_sheet
@@ -427,6 +427,12 @@ def test_position_score_with_a_floor_is_exact_above_it():
     assert np.array_equal(fast[above], exact[above])
     assert (fast >= exact - 1e-6).all()  # below the floor: an upper bound
     np.testing.assert_array_equal(exact > 1, fast > 1)
+    # the smoother's (3, V) columns, as the detection passes them: the same scores bit for bit
+    det_t = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", 4), columns=True)
+    assert det_t.shape == (3, len(pos)) and np.array_equal(det_t.T, det)
+    for floor, want in ((None, exact), (0.8, fast)):
+        got = detection.position_score(topo, np.ascontiguousarray(pos.T), det_t, 0.01, True, floor, columns=True)
+        assert np.array_equal(got, want)
 
 
 @pytest.mark.parametrize("mesh", ["grid", "fan", "messy"])
