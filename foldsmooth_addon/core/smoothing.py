@@ -8,6 +8,7 @@ padding slots of the neighbour table point at it, so a neighbour sum needs no ma
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 import weakref
@@ -606,25 +607,31 @@ class Smoother:
         return p
 
     def _corners(self, p):
-        """Sliding boundary vertices where the boundary turns by more than CORNER_ANGLE in ``p``."""
+        """Sliding boundary vertices where the boundary turns by more than CORNER_ANGLE in ``p`` (indices)."""
         topo = self.topo
-        c = np.flatnonzero(topo.boundary_chain)
+        c = self._held["chain"]
         a, b = topo.boundary_nbrs[c, 0], topo.boundary_nbrs[c, 1]
         e1, e2 = p[c] - p[a], p[b] - p[c]
         cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
             np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), np.float32(1e-30))
-        corner = np.zeros(self.n, dtype=bool)
-        corner[c[cos < np.cos(CORNER_ANGLE)]] = True
-        return corner
+        return c[cos < np.cos(CORNER_ANGLE)]
+
+    @functools.cached_property
+    def _held(self):
+        """Per topology, as indices: the sliding chain, the boundary vertices a slide holds (not on
+        a simple chain) and those a pinned boundary holds."""
+        topo = self.topo
+        return {"chain": np.flatnonzero(topo.boundary_chain), "SLIDE": np.flatnonzero(topo.boundary & ~topo.boundary_chain),
+                "PINNED": np.flatnonzero(topo.boundary)}
 
     def _weight(self, weight, boundary, p=None):
         if boundary == "SLIDE":
-            held = self.topo.boundary & ~self.topo.boundary_chain
+            held = self._held["SLIDE"]
             if p is not None:
-                held = held | self._corners(p)
+                held = np.union1d(held, self._corners(p))
         else:
-            held = self.topo.boundary
-        pin = boundary in ("PINNED", "SLIDE") and held.any()
+            held = self._held["PINNED"]
+        pin = boundary in ("PINNED", "SLIDE") and held.size > 0
         if weight is None and not pin:
             return None
         w = np.ones(self.n, dtype=np.float32) if weight is None else np.asarray(weight, dtype=np.float32).ravel()
@@ -634,7 +641,7 @@ class Smoother:
             raise ValueError("smoothing weight contains NaN or infinite values")
         w = np.clip(w, 0.0, 1.0)
         if pin:
-            w = np.where(held, np.float32(0.0), w)
+            w[held] = 0.0
         return w
 
 
