@@ -316,6 +316,30 @@ def test_blocks_and_threads_give_bit_identical_results(method, chebyshev, monkey
         assert np.array_equal(threaded.smooth(pos, s, weight=weight), single.smooth(pos, s, weight=weight))
 
 
+@pytest.mark.parametrize("chebyshev", [False, True])
+def test_grid_blocks_of_whole_rows_give_bit_identical_results(chebyshev, monkeypatch):
+    """A quad grid's blocks are cut at whole rows and sum their neighbours as shifted slices
+    (GridStencil): the one-block (gathered, when the sums are forced to) results bit for bit."""
+    import foldsmooth_addon.core.smoothing as sm
+    from foldsmooth_addon.core import stencil
+    pos, topo, _ = bumpy_grid(13)
+    pos = pos + RNG.normal(0, 0.003, pos.shape).astype(np.float32)
+    s = SmoothSettings("LAPLACIAN", iterations=9, boundary="SLIDE", chebyshev=chebyshev)
+    w = np.linspace(0.2, 1, len(pos)).astype(np.float32)
+    monkeypatch.setattr(stencil, "SHIFT_FRACTION", 1.01)  # Stencil gathers every slot
+    gathered = Smoother(topo)
+    gathered._all = gathered._make_region(None)
+    for blk in gathered._all.blocks:  # the plain table's sums, no grid
+        blk.stencil = stencil.Stencil(blk.slots, blk.lo, gathered.n + 1)
+    monkeypatch.setattr(sm, "THREADS", 3)
+    monkeypatch.setattr(sm, "BLOCK_COLUMNS", 20)
+    rows = Smoother(topo)
+    blocks = rows._all.blocks
+    assert len(blocks) == 9 and all(b.lo % 13 == 0 and isinstance(b.stencil, stencil.GridStencil) for b in blocks)
+    for weight in (None, w):
+        assert np.array_equal(rows.smooth(pos, s, weight=weight), gathered.smooth(pos, s, weight=weight))
+
+
 def test_blending_only_the_partial_weights_gives_the_same_result(monkeypatch):
     import foldsmooth_addon.core.smoothing as sm
     pos, topo, _ = bumpy_grid(40)

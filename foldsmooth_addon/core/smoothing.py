@@ -267,9 +267,9 @@ class Smoother:
         inv = np.append(self._inv_valence[pick], zero)
         moves = np.append(self._moves[pick], zero)
         parts = max(1, -(-(m + 1) // BLOCK_COLUMNS))
-        threads = min(THREADS, parts)
         grid = topo.quad_grid if rows is None else None
-        if grid is not None:  # whole rows, so that each block's sums are 2-D views (see GridStencil)
+        if grid is not None:  # whole rows, so that each block's sums are shifted slices (see GridStencil)
+            parts = min(parts, grid[0])
             cuts = np.linspace(0, grid[0], parts + 1).astype(np.int64) * grid[1]
             cuts[-1] = m + 1
         else:
@@ -279,6 +279,7 @@ class Smoother:
                          inv[lo:hi].copy(), moves[lo:hi].copy(),
                          whole=parts == 1, zero_column=hi == m + 1)
                   for lo, hi in zip(cuts[:-1], cuts[1:])]
+        threads = min(THREADS, parts)
         for blk in blocks:
             blk.stencil = stencil_for(blk.slots, blk.lo, m + 1, grid)
         verts = np.arange(n) if rows is None else rows
