@@ -317,14 +317,16 @@ def test_blocks_and_threads_give_bit_identical_results(method, chebyshev, monkey
 
 
 @pytest.mark.parametrize("chebyshev", [False, True])
-def test_grid_blocks_of_whole_rows_give_bit_identical_results(chebyshev, monkeypatch):
+@pytest.mark.parametrize("boundary", ["FREE", "SLIDE"])
+def test_grid_blocks_of_whole_rows_give_bit_identical_results(chebyshev, boundary, monkeypatch):
     """A quad grid's blocks are cut at whole rows and sum their neighbours as shifted slices
-    (GridStencil): the one-block (gathered, when the sums are forced to) results bit for bit."""
+    (GridStencil): the one-block gathered sums' results bit for bit (a free boundary too: a
+    sliding one recomputes the border vertices apart)."""
     import foldsmooth_addon.core.smoothing as sm
     from foldsmooth_addon.core import stencil
     pos, topo, _ = bumpy_grid(13)
     pos = pos + RNG.normal(0, 0.003, pos.shape).astype(np.float32)
-    s = SmoothSettings("LAPLACIAN", iterations=9, boundary="SLIDE", chebyshev=chebyshev)
+    s = SmoothSettings("LAPLACIAN", iterations=9, boundary=boundary, chebyshev=chebyshev)
     w = np.linspace(0.2, 1, len(pos)).astype(np.float32)
     monkeypatch.setattr(stencil, "SHIFT_FRACTION", 1.01)  # Stencil gathers every slot
     gathered = Smoother(topo)
