@@ -326,8 +326,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     stats["smoothing_ms"] = (t1 - t0) * 1e3 - collision_ms
     stats["collision_ms"] = collision_ms
     w_s_full = np.ones(n, np.float32) if w_s is None else w_s
-    stats["seeds"] = int(seeds.sum())
-    stats["smoothed"] = int((w_s_full > 0).sum())
+    stats["seeds"] = int(np.count_nonzero(seeds))
+    stats["smoothed"] = int(np.count_nonzero(w_s_full > 0))
     memory, w_c = None, None
     if resolver is not None:
         memory = resolver.memory()
