@@ -90,7 +90,8 @@ class SmoothSettings:
 @dataclass
 class _Block:
     """A piece of one smoothing step: the columns ``lo:hi`` of a region's (3, m + 1) arrays, with
-    its own slices of the tables and its own buffers."""
+    its own slices of the tables and its own scratch buffers; it computes straight into its
+    columns of the output."""
 
     lo: int
     hi: int
@@ -98,7 +99,7 @@ class _Block:
     valid: list
     inv_valence: np.ndarray
     moves: np.ndarray
-    whole: bool = False  # the only block: compute straight into the output
+    whole: bool = False  # the only block: its columns are the whole arrays
     zero_column: bool = False  # its last column is the zero column, which must stay zero
     coeffs: dict = field(default_factory=dict)
     stencil: Stencil | GridStencil | None = None  # the slots' neighbour sums (set by _make_region)
@@ -126,10 +127,6 @@ class _Block:
     def current(self, x):
         """This block's columns of x (a view)."""
         return x if self.whole else x[:, self.lo:self.hi]
-
-    def target(self, out):
-        """Where the block computes: its columns of the output (a view)."""
-        return out if self.whole else out[:, self.lo:self.hi]
 
     def scratch(self, name, shape):
         """A float32 buffer kept between steps (each block runs in one thread at a time)."""
@@ -474,7 +471,7 @@ class Smoother:
         a Chebyshev step, d = c_r (out - x) + c_d d, out = x + d (see _chebyshev_loop)."""
 
         def block_step(blk: _Block, blended):
-            acc = blk.target(out)
+            acc = blk.current(out)
             tmp = blk.scratch("tmp", acc.shape)
             blk.stencil.sum(x, acc, tmp)
             a, b, keep = (*blk.step_coeffs(s), None) if blended is None else blended
@@ -504,7 +501,7 @@ class Smoother:
         def block_step(blk: _Block, _):
             cur = blk.current(x)
             m = blk.size
-            acc = blk.target(out)
+            acc = blk.current(out)
             acc.fill(0.0)
             wsum = blk.scratch("wsum", (m,))
             wsum.fill(0.0)
