@@ -12,7 +12,7 @@ import weakref
 
 import numpy as np
 
-from .stencil import Stencil
+from .stencil import stencil_for
 from .topology import Topology
 
 #: Seed sets larger than this fraction of the mesh are grown and smoothed by whole-mesh passes,
@@ -81,7 +81,9 @@ class RegionSmoother:
         table = slot[topo.padded_nbrs[rows]]
         table = np.where(table >= 0, table, r)  # column r of the field holds zero
         self._cols = [np.ascontiguousarray(table[:, j]) for j in range(table.shape[1])]
-        self.stencil = Stencil(self._cols, 0, r + 1)
+        whole = r == topo.n_verts and np.array_equal(rows, np.arange(r))
+        self.index = slice(None) if whole else rows  # ``rows`` as an index: no gather for the whole mesh
+        self.stencil = stencil_for(self._cols, 0, r + 1, topo.quad_grid if whole else None)
         # high-valence rows have no table entries: their full neighbour lists, concatenated
         high = np.flatnonzero(np.isin(rows, topo.high_verts))
         nbrs, lengths = topo.high_lists(np.searchsorted(topo.high_verts, rows[high]))
@@ -118,7 +120,12 @@ class RegionSmoother:
         f = np.zeros((c, r + 1), dtype=np.float32)
         cur = f[:, :r]
         cur[:] = field
-        f[:, held] = held_values
+        # the held entries as indices of f's flat view: that scatter is about 3x faster than f[:, held]
+        held = np.asarray(held, dtype=np.int64)
+        flat = (np.where(held < 0, held + r + 1, held) + (np.arange(c) * (r + 1))[:, None]).ravel()
+        values = np.broadcast_to(np.asarray(held_values, dtype=np.float32), (c, held.size)).ravel()
+        f_flat = f.reshape(-1)
+        f_flat[flat] = values
         step = (np.float32(lam) * self._moves).astype(np.float32)
         a = np.empty((c, r), dtype=np.float32)
         t = np.empty((c, r), dtype=np.float32)
@@ -130,5 +137,5 @@ class RegionSmoother:
             a -= cur
             a *= step
             cur += a
-            f[:, held] = held_values
+            f_flat[flat] = values
         return cur.copy()

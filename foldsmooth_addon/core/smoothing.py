@@ -8,6 +8,7 @@ padding slots of the neighbour table point at it, so a neighbour sum needs no ma
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 import weakref
@@ -20,7 +21,7 @@ import numpy as np
 from . import chebyshev
 from .fields import ring_distance
 from .geometry import normalized, vertex_normals
-from .stencil import Stencil
+from .stencil import GridStencil, Stencil, stencil_for
 from .topology import Topology
 
 METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH")
@@ -89,7 +90,8 @@ class SmoothSettings:
 @dataclass
 class _Block:
     """A piece of one smoothing step: the columns ``lo:hi`` of a region's (3, m + 1) arrays, with
-    its own slices of the tables and its own buffers."""
+    its own slices of the tables and its own scratch buffers; it computes straight into its
+    columns of the output."""
 
     lo: int
     hi: int
@@ -97,10 +99,10 @@ class _Block:
     valid: list
     inv_valence: np.ndarray
     moves: np.ndarray
-    whole: bool = False  # the only block: compute straight into the output
+    whole: bool = False  # the only block: its columns are the whole arrays
     zero_column: bool = False  # its last column is the zero column, which must stay zero
     coeffs: dict = field(default_factory=dict)
-    stencil: Stencil | None = None  # the slots' neighbour sums (set by _make_region)
+    stencil: Stencil | GridStencil | None = None  # the slots' neighbour sums (set by _make_region)
 
     def step_coeffs(self, s):
         """(a, b) with S(x) = a · Σ neighbours + b · x for a uniform step of size s."""
@@ -126,12 +128,6 @@ class _Block:
         """This block's columns of x (a view)."""
         return x if self.whole else x[:, self.lo:self.hi]
 
-    def target(self, out):
-        """Where the block computes: the output itself when whole, else its own buffer."""
-        if self.whole:
-            return out
-        return self.scratch("acc", (3, self.size))
-
     def scratch(self, name, shape):
         """A float32 buffer kept between steps (each block runs in one thread at a time)."""
         key = "_scratch_" + name
@@ -140,10 +136,6 @@ class _Block:
             buf = np.empty(shape, np.float32)
             setattr(self, key, buf)
         return buf
-
-    def store(self, acc, out):
-        if not self.whole:
-            out[:, self.lo:self.hi] = acc
 
 
 @dataclass
@@ -272,15 +264,21 @@ class Smoother:
         inv = np.append(self._inv_valence[pick], zero)
         moves = np.append(self._moves[pick], zero)
         parts = max(1, -(-(m + 1) // BLOCK_COLUMNS))
-        threads = min(THREADS, parts)
-        cuts = np.linspace(0, m + 1, parts + 1).astype(np.int64)
+        grid = topo.quad_grid if rows is None else None
+        if grid is not None:  # whole rows, so that each block's sums are shifted slices (see GridStencil)
+            parts = min(parts, grid[0])
+            cuts = np.linspace(0, grid[0], parts + 1).astype(np.int64) * grid[1]
+            cuts[-1] = m + 1
+        else:
+            cuts = np.linspace(0, m + 1, parts + 1).astype(np.int64)
         blocks = [_Block(int(lo), int(hi), [np.ascontiguousarray(sl[lo:hi]) for sl in slots],
                          [None if va is None else np.ascontiguousarray(va[lo:hi]) for va in valid],
                          inv[lo:hi].copy(), moves[lo:hi].copy(),
                          whole=parts == 1, zero_column=hi == m + 1)
                   for lo, hi in zip(cuts[:-1], cuts[1:])]
+        threads = min(THREADS, parts)
         for blk in blocks:
-            blk.stencil = Stencil(blk.slots, blk.lo, m + 1)
+            blk.stencil = stencil_for(blk.slots, blk.lo, m + 1, grid)
         verts = np.arange(n) if rows is None else rows
         chain = verts[topo.boundary_chain[verts]]
         hv = topo.high_verts
@@ -295,10 +293,11 @@ class Smoother:
     # -- public -------------------------------------------------------------------------------
 
     def smooth(self, positions, settings: SmoothSettings, weight=None, rest=None, on_iteration=None,
-               plain_first: int = 0) -> np.ndarray:
+               plain_first: int = 0, columns: bool = False) -> np.ndarray:
         """Smoothed copy of ``positions`` (V, 3) float32; ``weight`` (V,) in [0, 1] blends per vertex.
         With ``chebyshev``, the first ``plain_first`` iterations are plain steps (``on_iteration``
-        sees their exact results) and only the rest is accelerated.
+        sees their exact results) and only the rest is accelerated. ``columns``: the result as
+        (3, V) columns (the loop's own layout: no transpose), not (V, 3) rows.
 
         ``on_iteration(k, x)`` runs after iteration k (0-based) with the current positions as a
         (3, V) float32 array that it may change in place (collision resolution hooks in here).
@@ -311,13 +310,15 @@ class Smoother:
         if settings.method == "DELTA_MUSH":
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
-            return self._delta_mush(p_o, r, settings, w, on_iteration)
-        return self._iterate(p_o, settings, w, on_iteration, plain_first)
+            out = self._delta_mush(p_o, r, settings, w, on_iteration)
+            return out.T if columns else out
+        return self._iterate(p_o, settings, w, on_iteration, plain_first, columns)
 
     # -- the loop -----------------------------------------------------------------------------
 
-    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None, plain_first=0) -> np.ndarray:
-        """Run the iterations on (V, 3) input; returns a new (V, 3) array."""
+    def _iterate(self, p_o: np.ndarray, settings: SmoothSettings, w, on_iteration=None, plain_first=0,
+                 columns=False) -> np.ndarray:
+        """Run the iterations on (V, 3) input; returns a new (V, 3) array (``columns``: (3, V))."""
         steps = (settings.lam, settings.mu) if settings.method == "TAUBIN" else (settings.lam,)
         reg = (self._all if (w is None or on_iteration is not None)
                else self._region(w, len(steps), settings.method == "FUJIWARA"))
@@ -329,7 +330,7 @@ class Smoother:
         y = x.copy()
         fujiwara = settings.method == "FUJIWARA"
         slide = settings.boundary == "SLIDE" and reg.chain.size > 0
-        boundary = self._boundary_segments(start, reg) if slide else None
+        boundary = self._boundary_segments(x, reg) if slide else None
         plan = None
         if settings.chebyshev and settings.iterations > plain_first:
             plan = chebyshev.plan(settings.iterations - plain_first, settings.lam)
@@ -381,10 +382,10 @@ class Smoother:
             held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
             x[:, held] = start[:, held]
         if reg.rows is None:
-            return np.ascontiguousarray(x[:, :m].T)
+            return x[:, :m] if columns else np.ascontiguousarray(x[:, :m].T)
         out = p_o.copy()
         out[reg.rows] = x[:, :m].T
-        return out
+        return out.T if columns else out
 
     def _chebyshev_loop(self, x, y, reg: _Region, lam, coeffs, fused, apart, boundary, on_iteration, k0=0):
         """The steps of ``chebyshev``: d = c_r (G(x) - x) + c_d d, x += d, with G the blended step.
@@ -394,24 +395,44 @@ class Smoother:
         m = reg.m
         d = np.zeros_like(x)
         cols = apart[0] if apart is not None else np.union1d(reg.high, reg.chain[:0] if boundary is None else reg.chain)
+        chain_only = boundary is not None and reg.high.size == 0  # cols is the chain
         for k, (c_r, c_d) in enumerate(coeffs):
             c_r, c_d = np.float32(c_r), np.float32(c_d)
-            d_cols = d[:, cols]  # a copy: the blocks update d for these columns with a wrong G
+            d_cols = np.take(d, cols, axis=1)  # a copy: the blocks update d for these columns with a wrong G
             self._uniform_step(x, lam, y, reg, fused, (d, c_r, c_d))
-            if boundary is not None:
-                self._boundary_step(x, lam, False, y, reg)
-            if cols.size:
-                g = y[:, cols]
-                if apart is not None:
-                    g = g * apart[1] + apart[2]
-                d[:, cols] = c_r * (g - x[:, cols]) + c_d * d_cols
-                y[:, cols] = x[:, cols] + d[:, cols]
-            x, y = y, x
-            if boundary is not None:
-                self._project_to_boundary(x, reg, boundary)
+            if chain_only:
+                self._chain_update(x, y, d, reg, lam, c_r, c_d, d_cols, apart, boundary)
+                x, y = y, x
+            else:
+                if boundary is not None:
+                    self._boundary_step(x, lam, False, y, reg)
+                if cols.size:
+                    g = y[:, cols]
+                    if apart is not None:
+                        g = g * apart[1] + apart[2]
+                    d[:, cols] = c_r * (g - x[:, cols]) + c_d * d_cols
+                    y[:, cols] = x[:, cols] + d[:, cols]
+                x, y = y, x
+                if boundary is not None:
+                    self._project_to_boundary(x, reg, boundary)
             if on_iteration is not None:
                 on_iteration(k0 + k, x[:, :m])
         return x
+
+    def _chain_update(self, x, y, d, reg: _Region, lam, c_r, c_d, d_cols, apart, boundary):
+        """A Chebyshev step's sliding boundary columns (the blocks gave them a wrong G), when
+        they are the only columns computed apart: their boundary step, blend, update and
+        projection on the gathered columns, with the operations of ``_boundary_step``, the loop
+        and ``_project_to_boundary``, so the same values; y gets only the projected ones."""
+        c = reg.chain
+        xc = np.take(x, c, axis=1)
+        delta = (np.take(x, reg.chain_a, axis=1) - xc + (np.take(x, reg.chain_b, axis=1) - xc)) * np.float32(0.5)
+        g = xc + np.float32(lam) * delta
+        if apart is not None:
+            g = g * apart[1] + apart[2]
+        dn = c_r * (g - xc) + c_d * d_cols
+        d[:, c] = dn
+        y[:, c] = self._projected(xc + dn, boundary)
 
     @staticmethod
     def _blend_plan(w, start, reg: _Region, settings, slide, partial_ok=True):
@@ -424,8 +445,8 @@ class Smoother:
         are blended apart.
         """
         m = reg.m
-        partial = np.flatnonzero(w < 1)
-        if partial_ok and partial.size < PARTIAL_FRACTION * m:
+        partial = np.flatnonzero(w < 1) if partial_ok else None
+        if partial is not None and partial.size < PARTIAL_FRACTION * m:
             w_p = w[partial]
             return (partial, w_p, start[:, partial] * (np.float32(1.0) - w_p)), None, None
         w_r = np.append(w, np.float32(0.0))
@@ -450,7 +471,7 @@ class Smoother:
         a Chebyshev step, d = c_r (out - x) + c_d d, out = x + d (see _chebyshev_loop)."""
 
         def block_step(blk: _Block, blended):
-            acc = blk.target(out)
+            acc = blk.current(out)
             tmp = blk.scratch("tmp", acc.shape)
             blk.stencil.sum(x, acc, tmp)
             a, b, keep = (*blk.step_coeffs(s), None) if blended is None else blended
@@ -467,7 +488,6 @@ class Smoother:
                 np.multiply(dv, c_d, out=dv)
                 np.add(dv, acc, out=dv)
                 np.add(cur, dv, out=acc)
-            blk.store(acc, out)
 
         _run_blocks(block_step, reg, fused, self._threaded)
         if reg.high.size:
@@ -481,7 +501,7 @@ class Smoother:
         def block_step(blk: _Block, _):
             cur = blk.current(x)
             m = blk.size
-            acc = blk.target(out)
+            acc = blk.current(out)
             acc.fill(0.0)
             wsum = blk.scratch("wsum", (m,))
             wsum.fill(0.0)
@@ -501,7 +521,6 @@ class Smoother:
             np.divide(np.float32(s), wsum, out=wsum)
             np.multiply(acc, wsum, out=acc)
             np.add(acc, cur, out=acc)
-            blk.store(acc, out)
 
         _run_blocks(block_step, reg, None, self._threaded)
         if reg.high.size:
@@ -529,9 +548,9 @@ class Smoother:
     @staticmethod
     def _boundary_segments(start, reg: _Region):
         """Per chain vertex, as (3, n) columns: its input position, its two incident input
-        boundary edges (2, 3, n) and their inverse squared lengths (2, n) (a neighbour outside the
-        region reads as the zero column: only ring vertices, blended away)."""
-        start = np.concatenate([start, np.zeros((3, 1), np.float32)], axis=1)
+        boundary edges (2, 3, n) and their inverse squared lengths (2, n), from the (3, m + 1)
+        input with its zero column (a neighbour outside the region reads it: only ring vertices,
+        blended away)."""
         v0 = start[:, reg.chain]
         e = np.stack([start[:, reg.chain_a] - v0, start[:, reg.chain_b] - v0])
         inv = np.float32(1.0) / np.maximum(np.einsum("kjn,kjn->kn", e, e), np.float32(1e-30))
@@ -540,13 +559,18 @@ class Smoother:
     @staticmethod
     def _project_to_boundary(x, reg: _Region, boundary):
         """Move chain vertices to the nearest point of their two incident input boundary edges."""
+        x[:, reg.chain] = Smoother._projected(np.take(x, reg.chain, axis=1), boundary)
+
+    @staticmethod
+    def _projected(p, boundary):
+        """The chain vertices at (3, n) ``p`` moved to the nearest point of their two edges."""
         v0, e, inv = boundary
-        p = x[:, reg.chain] - v0
+        p = p - v0
         t = np.clip(np.einsum("kjn,jn->kn", e, p) * inv, 0.0, 1.0)
         off = e * t[:, None, :]
         r = p[None] - off
         d = np.einsum("kjn,kjn->kn", r, r)
-        x[:, reg.chain] = v0 + np.where(d[1] < d[0], off[1], off[0])
+        return v0 + np.where(d[1] < d[0], off[1], off[0])
 
     # -- Delta Mush -----------------------------------------------------------------------------
 
@@ -581,25 +605,31 @@ class Smoother:
         return p
 
     def _corners(self, p):
-        """Sliding boundary vertices where the boundary turns by more than CORNER_ANGLE in ``p``."""
+        """Sliding boundary vertices where the boundary turns by more than CORNER_ANGLE in ``p`` (indices)."""
         topo = self.topo
-        c = np.flatnonzero(topo.boundary_chain)
+        c = self._held["chain"]
         a, b = topo.boundary_nbrs[c, 0], topo.boundary_nbrs[c, 1]
         e1, e2 = p[c] - p[a], p[b] - p[c]
         cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
             np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), np.float32(1e-30))
-        corner = np.zeros(self.n, dtype=bool)
-        corner[c[cos < np.cos(CORNER_ANGLE)]] = True
-        return corner
+        return c[cos < np.cos(CORNER_ANGLE)]
+
+    @functools.cached_property
+    def _held(self):
+        """Per topology, as indices: the sliding chain, the boundary vertices a slide holds (not on
+        a simple chain) and those a pinned boundary holds."""
+        topo = self.topo
+        return {"chain": np.flatnonzero(topo.boundary_chain), "SLIDE": np.flatnonzero(topo.boundary & ~topo.boundary_chain),
+                "PINNED": np.flatnonzero(topo.boundary)}
 
     def _weight(self, weight, boundary, p=None):
         if boundary == "SLIDE":
-            held = self.topo.boundary & ~self.topo.boundary_chain
+            held = self._held["SLIDE"]
             if p is not None:
-                held = held | self._corners(p)
+                held = np.union1d(held, self._corners(p))
         else:
-            held = self.topo.boundary
-        pin = boundary in ("PINNED", "SLIDE") and held.any()
+            held = self._held["PINNED"]
+        pin = boundary in ("PINNED", "SLIDE") and held.size > 0
         if weight is None and not pin:
             return None
         w = np.ones(self.n, dtype=np.float32) if weight is None else np.asarray(weight, dtype=np.float32).ravel()
@@ -609,7 +639,7 @@ class Smoother:
             raise ValueError("smoothing weight contains NaN or infinite values")
         w = np.clip(w, 0.0, 1.0)
         if pin:
-            w = np.where(held, np.float32(0.0), w)
+            w[held] = 0.0
         return w
 
 
