@@ -316,6 +316,32 @@ def test_blocks_and_threads_give_bit_identical_results(method, chebyshev, monkey
         assert np.array_equal(threaded.smooth(pos, s, weight=weight), single.smooth(pos, s, weight=weight))
 
 
+@pytest.mark.parametrize("chebyshev", [False, True])
+@pytest.mark.parametrize("boundary", ["FREE", "SLIDE"])
+def test_grid_blocks_of_whole_rows_give_bit_identical_results(chebyshev, boundary, monkeypatch):
+    """A quad grid's blocks are cut at whole rows and sum their neighbours as shifted slices
+    (GridStencil): the one-block gathered sums' results bit for bit (a free boundary too: a
+    sliding one recomputes the border vertices apart)."""
+    import foldsmooth_addon.core.smoothing as sm
+    from foldsmooth_addon.core import stencil
+    pos, topo, _ = bumpy_grid(13)
+    pos = pos + RNG.normal(0, 0.003, pos.shape).astype(np.float32)
+    s = SmoothSettings("LAPLACIAN", iterations=9, boundary=boundary, chebyshev=chebyshev)
+    w = np.linspace(0.2, 1, len(pos)).astype(np.float32)
+    monkeypatch.setattr(stencil, "SHIFT_FRACTION", 1.01)  # Stencil gathers every slot
+    gathered = Smoother(topo)
+    gathered._all = gathered._make_region(None)
+    for blk in gathered._all.blocks:  # the plain table's sums, no grid
+        blk.stencil = stencil.Stencil(blk.slots, blk.lo, gathered.n + 1)
+    monkeypatch.setattr(sm, "THREADS", 3)
+    monkeypatch.setattr(sm, "BLOCK_COLUMNS", 20)
+    rows = Smoother(topo)
+    blocks = rows._all.blocks
+    assert len(blocks) == 9 and all(b.lo % 13 == 0 and isinstance(b.stencil, stencil.GridStencil) for b in blocks)
+    for weight in (None, w):
+        assert np.array_equal(rows.smooth(pos, s, weight=weight), gathered.smooth(pos, s, weight=weight))
+
+
 def test_blending_only_the_partial_weights_gives_the_same_result(monkeypatch):
     import foldsmooth_addon.core.smoothing as sm
     pos, topo, _ = bumpy_grid(40)
@@ -423,3 +449,47 @@ def test_sliding_corners_come_from_the_rest_shape():
     moved = lambda out: np.linalg.norm(out[hem] - pos[hem], axis=1)  # noqa: E731
     assert moved(with_rest).min() > 1e-3  # every hem vertex slid
     assert (moved(without) == 0).sum() >= around // 2  # the zigzag's corners stayed
+
+
+def test_chebyshev_blended_sliding_steps_match_the_recurrence_written_out():
+    """Chebyshev steps of the blended step on a sheet with a sliding boundary, against the
+    recurrence in float64 with independent neighbour lists: an interior vertex averages its
+    neighbours, a boundary vertex its two boundary neighbours and then goes back to the nearest
+    point of its two input boundary edges; the corners and weight-0 vertices stay."""
+    from foldsmooth_addon.core import chebyshev
+    nx, ny, lam = 14, 11, 0.8
+    pos, fs, fz, cv = grid(nx, ny, z=lambda x, y: 0.05 * np.sin(11 * x) * np.cos(9 * y))
+    pos = pos + RNG.normal(0, 0.004, pos.shape).astype(np.float32)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    w = RNG.uniform(0.3, 1.0, len(pos)).astype(np.float32)
+    w[RNG.choice(len(pos), 8, replace=False)] = 0.0
+    ours = smooth(topo, pos, SmoothSettings("LAPLACIAN", iterations=20, lam=lam, boundary="SLIDE", chebyshev=True),
+                  weight=w)
+    nb = neighbour_sets(len(pos), [list(cv[s:s + 4]) for s in fs])
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    corners = [idx[0, 0], idx[0, -1], idx[-1, 0], idx[-1, -1]]
+    border = set(np.concatenate([idx[0], idx[-1], idx[:, 0], idx[:, -1]]).tolist())
+    # a border vertex's boundary neighbours: along its side (an edge between two border vertices
+    # that is not a corner's shortcut: on a grid, every border-border edge is a boundary edge)
+    chain = {i: [j for j in nb[i] if j in border] for i in sorted(border - set(corners))}
+    p0 = pos.astype(np.float64)
+    keep = w.astype(np.float64)
+    keep[corners] = 0.0
+    x, d = p0.copy(), np.zeros_like(p0)
+    for c_r, c_d in chebyshev.plan(20, lam)[0]:
+        s = np.array([x[i] + lam * (x[nb[i]].mean(axis=0) - x[i]) for i in range(len(x))])
+        for i, (a, b) in chain.items():
+            s[i] = x[i] + lam * ((x[a] + x[b]) / 2 - x[i])
+        d = c_r * (p0 + keep[:, None] * (s - p0) - x) + c_d * d
+        x = x + d
+        for i, ends in chain.items():
+            best = None
+            for j in ends:  # the nearest point of the edge (p0[i], p0[j]); the first one on a tie
+                e = p0[j] - p0[i]
+                q = p0[i] + np.clip((x[i] - p0[i]) @ e / (e @ e), 0.0, 1.0) * e
+                if best is None or np.sum((x[i] - q) ** 2) < np.sum((x[i] - best) ** 2):
+                    best = q
+            x[i] = best
+    x[keep == 0] = p0[keep == 0]
+    assert np.abs(ours - x).max() < 2e-5
+    assert np.abs(x - p0).max() > 1e-2 and np.abs(x[list(chain)] - p0[list(chain)]).max() > 1e-3
