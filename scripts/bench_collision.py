@@ -1,6 +1,9 @@
 """Cost of the collision stage per frame, beside Blender's Shrinkwrap modifier (Outside mode).
 
     .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--every 1] [--quick]
+    .venv/bin/python scripts/bench_collision.py --overlap [preset ...] [--deforming]
+
+(``--overlap``: the sleeve in an armpit instead, see ``bench_overlap``.)
 
 Scene: a closed, deforming UV-sphere body of about ``body_tris`` triangles and a cloth sheet of about
 ``cloth_verts`` vertices draped over it, 1.5 cm off the surface (Blender cloth's default
@@ -318,23 +321,45 @@ with the resolver's distance limit, {r['query_unlimited_us']:.2f} µs without; t
 
 # -- overlapping bodies: a sleeve in an armpit (issue 12) ------------------------------------------
 
-def bench_overlap(presets=("smooth-small-folds",)):
+#: How much the bodies breathe in ``--overlap --deforming`` (a scale about each body's centre).
+DEFORM_SCALE = 0.003
+
+
+def bench_overlap(presets=("smooth-small-folds",), deforming=False):
     """The sleeve of ``tests/scenes.py`` (Blender's cloth solver, 4.5k vertices, on an arm capsule
-    lowering into a torso capsule, 2.9k and 4k triangles, both moving): per frame, the bodies'
-    build, then one layer of each preset with collision (thickness half an edge), from scratch
-    (no state) and in playback (the state carried). Medians over the frames that hold cloth inside
-    the bodies, in ms (see ``print_overlap`` for what each column holds); the largest move of a vertex the input had inside beyond its depth in the
-    union (``scenes.union_depth``) + the thickness, in edge lengths; jitter and roughness of the
-    resolved region (ever inside + 2 rings) over the input's."""
+    lowering into a torso capsule, 2.9k and 4k triangles; the arm turns as a whole, the torso
+    stands): per frame, the bodies' build (both built anew every frame, as deforming bodies are),
+    then one layer of each preset with collision (thickness half an edge), from scratch (no
+    state) and in playback (the state carried). Medians over the frames that hold cloth inside
+    the bodies, in ms (see ``print_overlap`` for what each column holds); the largest move of a
+    vertex the input had inside beyond its depth in the union (``scenes.union_depth``) + the
+    thickness, in edge lengths; jitter and roughness of the resolved region (ever inside + 2
+    rings) over the input's. ``deforming``: each body also breathes, scaled about its centre by
+    ``1 + DEFORM_SCALE sin(...)`` (its own phase), so that neither stands still nor moves as a
+    whole (no answer is carried moved with a body); the move and quality columns are then
+    measured against the bodies as simulated, 0.3 % from these."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from dataclasses import replace
     import scenes
+    from foldsmooth_addon.body_query import body_from_arrays
     from foldsmooth_addon.core.collision import CollisionSettings
     from foldsmooth_addon.core.fields import ring_distance
     from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.presets import preset_layer
     scene = scenes.sleeve()
     th = 0.5 * scene.edge
+
+    def bodies_of(f, like):
+        if not deforming:
+            return scene.bodies(f, like)
+        like = like or [None] * len(scene.body_arrays[f - 1])
+        out = []
+        for k, ((name, v, t), lk) in enumerate(zip(scene.body_arrays[f - 1], like)):
+            c = v.mean(axis=0)
+            out.append(body_from_arrays(c + (v - c) * (1.0 + DEFORM_SCALE * np.sin(0.7 * f + 2.0 * k)), t,
+                                        name=name, like=lk))
+        return out
+
     depth = [scenes.union_depth(scene, f, p) for f, p in enumerate(scene.frames, start=1)]
     region = ring_distance(scene.topo, np.any([d > 0 for d in depth], axis=0), 2) >= 0
     j_in = scenes.jitter_per_vertex(scene.frames)[region].mean()
@@ -346,7 +371,7 @@ def bench_overlap(presets=("smooth-small-folds",)):
             state, like, outs, fig, extra = None, None, [], [], 0.0
             for f, p in enumerate(scene.frames, start=1):
                 t0 = time.perf_counter()
-                bodies = scene.bodies(f, like)
+                bodies = bodies_of(f, like)
                 t1 = time.perf_counter()
                 res = run_layer(scene.topo, p, layer, state=state if mode == "in playback" else None, frame=f,
                                 bodies=bodies)
@@ -369,10 +394,12 @@ def bench_overlap(presets=("smooth-small-folds",)):
     return scene, rows
 
 
-def print_overlap(presets):
-    scene, rows = bench_overlap(presets)
+def print_overlap(presets, deforming=False):
+    print(bc.command_line())
+    scene, rows = bench_overlap(presets, deforming)
     print(f"\noverlapping bodies: sleeve {scene.topo.n_verts} vertices, bodies "
-          + ", ".join(f"{n} {len(t)} tris" for n, _, t in scene.body_arrays[0]))
+          + ", ".join(f"{n} {len(t)} tris" for n, _, t in scene.body_arrays[0])
+          + (f", both breathing by {DEFORM_SCALE:.1%}" if deforming else ""))
     print("| preset | mode | body build ms | inside ms | offsets ms | final ms | check ms | collision ms | rest ms "
           "| frame ms | pushed | edges cutting | inside after | move beyond depth + thickness (edges) | region jitter × "
           "| region roughness × | frames |")
@@ -389,6 +416,7 @@ def print_overlap(presets):
 
 if __name__ == "__main__":
     if "--overlap" in sys.argv:
-        print_overlap(sys.argv[sys.argv.index("--overlap") + 1:] or ["smooth-small-folds", "smooth-big-folds"])
+        args = [a for a in sys.argv[sys.argv.index("--overlap") + 1:] if a != "--deforming"]
+        print_overlap(args or ["smooth-small-folds", "smooth-big-folds"], "--deforming" in sys.argv)
     else:
         sys.exit(main())

@@ -68,3 +68,14 @@ def test_collision_benchmark_leaves_nothing_inside(collision_output, mode):
         assert int(row[5]) > 0  # answers carried from the previous frame
     (row,) = rows(collision_output[FINAL_PASS_WORK], mode)
     assert int(row[7]) > 0  # the final pass pushed vertices out
+
+
+def test_overlap_benchmark_resolves_the_sleeve_with_deforming_bodies():
+    """``--overlap --deforming``: the sleeve with both bodies breathing (nothing carried moved
+    with a body), both modes timed, nothing left inside, the push bound kept."""
+    text = run("bench_collision.py", "--overlap", "smooth-small-folds", "--deforming")
+    assert "both breathing by 0.3%" in text
+    got = {r[1]: r for r in rows(text, "smooth-small-folds")}
+    assert sorted(got) == ["from scratch", "in playback"]
+    for r in got.values():
+        assert float(r[9]) > 0 and int(r[12]) == 0 and float(r[13]) <= 2.0 and int(r[16]) > 0, r
