@@ -717,15 +717,16 @@ def _turn(angle, axis=0):
 def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
     """Frame 2 with frame 1's answers: no vertex inside, the same pushes as without them, and far
     fewer queries when the body stood still. A body that moved as a whole (3 cm into the cloth,
-    or turned with the cloth on it) carries every answer moved with it; one that changed shape
-    (3 % larger) shrinks every carried answer by its largest move (the vertices it reached are
-    tested again); other triangles drop them."""
+    or turned with the cloth on it) carries every answer, its tangent planes and last frame's
+    exits moved with it; one that changed shape (3 % larger) shrinks every carried answer by its
+    largest move (the vertices it reached are tested again) and carries no plane; other
+    triangles drop them."""
     v, f = make("sphere")
     pos, topo = draped_sheet(n=40, gap=0.004)
     body1 = Body(v, f)
     _, first = _frame(topo, pos, body1)
     memory = first.memory()
-    moved = pos + RNG.normal(0, 0.002, pos.shape).astype(np.float32)  # the cloth moved a little too
+    moved = pos + np.random.default_rng(3).normal(0, 0.002, pos.shape).astype(np.float32)  # the cloth moved a little too
     if move == "static":
         body2, v2, f2 = body1, v, f
     elif move == "retriangulated":
@@ -754,6 +755,14 @@ def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
     assert alone.stats.pushed > 50 and differ.sum() <= 0.1 * alone.stats.pushed
     assert np.abs(with_memory - fresh).max() < 0.02
     offered = int(np.count_nonzero(memory.bodies[body1.name][3] > 0))
+    # the tangent planes the iterations test against come along where the body kept its shape
+    st = CollisionResolver(topo, body2, CollisionSettings(thickness=0.02), memory=memory)._states[0]
+    planes = np.flatnonzero(st.has_plane)
+    if move in ("static", "toward", "turn"):
+        assert planes.size == np.count_nonzero(memory.planes[body1.name][0]) > 50
+        assert distance_to_mesh(st.plane_q[planes].astype(np.float64), v2, f2).max() < 1e-6
+    else:
+        assert planes.size == 0
     if move in ("static", "turn"):
         assert carried.stats.carried == offered > 0.25 * topo.n_verts
         assert carried.stats.queries < 0.8 * alone.stats.queries, (carried.stats.queries, alone.stats.queries)
@@ -901,7 +910,9 @@ def test_points_not_remembered_are_not_looked_up_and_get_the_same_answers():
     first = body.classify(near)  # kept
     looked_up = body.classify(near)
     asked = body.classify(near, remember=False)
-    assert first.queried == len(near) and looked_up.queried == 0 and asked.queried == len(near)
+    # only answers with a nearest triangle are kept (none within the query's limit: asked again)
+    assert first.queried == len(near) and asked.queried == len(near)
+    assert looked_up.queried == np.count_nonzero(first.face < 0) < 0.01 * len(near)
     for field in ("inside", "radius", "face", "nearest", "normal", "depth", "dist", "margin"):
         np.testing.assert_array_equal(getattr(asked, field), getattr(looked_up, field))
     fresh = Body(v, f)

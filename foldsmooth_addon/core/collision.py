@@ -68,7 +68,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   (a body with other triangles, or none, starts afresh): a static body keeps them whole, and a
   body that moved as a whole (a rotation and a shift, found by a least-squares fit of its
   vertices: a collision proxy on an arm) carries them moved with it, shrunk by what the motion
-  leaves unexplained. The memory also carries each pushed vertex's exit (point and wedge): the
+  leaves unexplained. Such a body (or a static one) also carries the tangent planes of the
+  shortcut between evaluations, moved with it: the frame's first evaluation tests a vertex that
+  stayed near its plane against it, as the later ones do (with ``reuse``; at 100k vertices on a
+  sphere it tests 1.3k vertices exactly instead of 3.6k). The memory also carries each pushed vertex's exit (point and wedge): the
   next frame takes that side again, without looking for others, where it leads outside and no
   exit can be more than the hysteresis nearer (none is nearer than the deepest body holding the
   vertex is deep), so a vertex trapped between two exits of about the same length does not flip
@@ -263,10 +266,13 @@ class CollisionMemory:
     asked), taken over by a frame whose body has the same vertices and triangles, and ``plan``,
     the offset smoothing's region (topology, offset iterations, its set S (V,) bool, the held
     vertices it was built for, its ``RegionSmoother``; None: none), taken over by a frame on the
-    same topology."""
+    same topology, and ``planes``, per body name the tangent planes of the shortcut between
+    evaluations (has (V,) bool, points, normals, where found (V, 3) float32, radii (V,)
+    float32), taken over by a frame whose body kept its shape (see ``_resume``)."""
 
     bodies: dict
     exits: tuple | None = None
+    planes: dict | None = None
     offsets: np.ndarray | None = None
     lifts: np.ndarray | None = None
     faces: dict | None = None
@@ -333,6 +339,20 @@ class CollisionResolver:
         self._side_mem = None
         if memory is not None:
             motions = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
+            if s.reuse and memory.planes is not None:
+                for body, st, motion in zip(self.bodies, self._states, motions):
+                    entry = memory.planes.get(body.name)
+                    if entry is None or motion is None or len(entry[0]) != n or motion[2] > self._margin:
+                        continue
+                    rot, shift, _ = motion
+                    st.has_plane[:] = entry[0]
+                    if motion is _STILL:
+                        st.plane_q[:], st.plane_n[:], st.plane_at[:] = entry[1], entry[2], entry[3]
+                    else:
+                        st.plane_q[:] = entry[1] @ rot.T.astype(np.float32) + shift.astype(np.float32)
+                        st.plane_n[:] = entry[2] @ rot.T.astype(np.float32)
+                        st.plane_at[:] = entry[3] @ rot.T.astype(np.float32) + shift.astype(np.float32)
+                    st.plane_r[:] = entry[4]
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
                 self._side_mem = memory.exits  # only read: shared with the memory, not copied
                 if any(m is not _STILL for m in motions) or len(memory.bodies) != len(self.bodies):
@@ -375,7 +395,9 @@ class CollisionResolver:
                                supports={body.name: (body.verts, body.tris, sup)
                                          for body, sup in zip(self.bodies, self._supports)},
                                plan=None if self._plan is None else (self.topo, int(self.settings.offset_iterations),
-                                                                     self._plan_held, self._plan_built, self._plan))
+                                                                     self._plan_held, self._plan_built, self._plan),
+                               planes={body.name: (st.has_plane, st.plane_q, st.plane_n, st.plane_at, st.plane_r)
+                                       for body, st in zip(self.bodies, self._states)})
 
     def _offset_field(self):
         if self._offset_idx.size == 0:
@@ -425,47 +447,45 @@ class CollisionResolver:
         it: within a few margins of it, moved with it) moves with it, its planes turned with it;
         an exit on two such bodies (a crease) goes to where its two moved planes meet, each
         plane turned with the body its normal matches. Any other exit goes onto the nearest
-        surface now, its wedge that surface's tangent plane (the side is kept; a point and
-        planes left where the body was would hold the cloth in the air there)."""
+        surface now (of the point moved with each body that moved as a whole), its wedge that
+        surface's tangent plane (the side is kept; a point and planes left where the body was
+        would hold the cloth in the air there)."""
         has, y, g1, g2 = (a.copy() for a in side)
         v = np.flatnonzero(has)
-        if v.size == 0:
+        if v.size == 0 or not self.bodies:
+            has[:] = False
             return has, y, g1, g2
         y0, h1, h2 = y[v], g1[v], g2[v]
         near = 8.0 * max(self.settings.final_margin, self._margin)
-        on = []  # per body kept whole: (moved exits, on it, its rotation, its normal there)
+        per_body = []  # (the exits moved with the body, on it, its rotation, nearest point, distance, normal)
         for body, motion in zip(self.bodies, motions):
-            if motion is None or motion[2] > 0.25 * near:  # another body, or it changed shape
-                continue
-            rot, shift, tau = motion
-            yb = y0 @ rot.T + shift
-            face, _, d, normal = body.nearest(yb, near + tau)
+            whole = motion is not None and motion[2] <= 0.25 * near  # not: another body, or it changed shape
+            rot = motion[0] if whole else np.eye(3)
+            z = y0 @ rot.T + motion[1] if whole else y0
+            face, q, d, normal = body.nearest(z)
             self.stats.queries += v.size
-            on.append((yb, face >= 0, rot, normal))
-        count = np.sum([o[1] for o in on], axis=0) if on else np.zeros(v.size, dtype=np.int64)
+            d = np.where(face >= 0, d, np.inf)
+            per_body.append((z, whole & (d <= near + (motion[2] if whole else 0.0)), rot, q, d, normal))
+        count = np.sum([b[1] for b in per_body], axis=0)
         done = count == 1
-        for yb, at, rot, _ in on:
-            one = np.flatnonzero(at & (count == 1))
-            y[v[one]], g1[v[one]], g2[v[one]] = yb[one], h1[one] @ rot.T, h2[one] @ rot.T
-        for a in range(len(on)):
-            for b in range(a + 1, len(on)):
-                two = np.flatnonzero(on[a][1] & on[b][1] & ~done)
+        for z, at, rot, *_ in per_body:
+            one = np.flatnonzero(at & done)
+            y[v[one]], g1[v[one]], g2[v[one]] = z[one], h1[one] @ rot.T, h2[one] @ rot.T
+        for a in range(len(per_body)):
+            for b in range(a + 1, len(per_body)):
+                two = np.flatnonzero(per_body[a][1] & per_body[b][1] & ~done)
                 if two.size:
                     done[two] = True
                     self._follow_crease(v[two], (y, g1, g2), h1[two], h2[two],
-                                        [(o[0][two], o[2], o[3][two]) for o in (on[a], on[b])])
-        v = v[~done]
-        if v.size == 0:
-            return has, y, g1, g2
-        best = np.full(v.size, np.inf)
-        for body in self.bodies:
-            face, q, d, normal = body.nearest(y[v])
-            self.stats.queries += v.size
-            closer = (face >= 0) & (d < best)
-            best[closer] = d[closer]
-            y[v[closer]] = q[closer] + self._margin * normal[closer]
-            g1[v[closer]] = g2[v[closer]] = normal[closer]
-        has[v[~np.isfinite(best)]] = False
+                                        [(o[0][two], o[2], o[5][two]) for o in (per_body[a], per_body[b])])
+        rest = np.flatnonzero(~done)
+        dist = np.stack([b[4][rest] for b in per_body])
+        best = np.argmin(dist, axis=0)
+        for k, (_, _, _, q, _, normal) in enumerate(per_body):
+            rows = rest[best == k]
+            y[v[rows]] = q[rows] + self._margin * normal[rows]
+            g1[v[rows]] = g2[v[rows]] = normal[rows]
+        has[v[rest[~np.isfinite(dist.min(axis=0, initial=np.inf))]]] = False
         return has, y, g1, g2
 
     @staticmethod
