@@ -294,7 +294,7 @@ def bodies_from(source, depsgraph, exclude=(), split: bool = True) -> list:
         if len(tris) == 0:
             _cache.pop(obj.name, None)
             continue
-        bodies.extend(_bodies_of(obj.name, verts, tris, split, None if tree is None else (obj, depsgraph, *tree)))
+        bodies.extend(bodies_from_arrays(obj.name, verts, tris, split, None if tree is None else (obj, depsgraph, *tree)))
     return bodies
 
 
@@ -307,7 +307,11 @@ class _Entry:
         self.tri_key, self.vert_key, self.parts, self.bodies = tri_key, vert_key, parts, bodies
 
 
-def _bodies_of(name, verts, tris, split, source=None):
+def bodies_from_arrays(name, verts, tris, split: bool = True, source=None) -> list:
+    """The bodies of one object's world-space triangles (verts (N, 3), tris (M, 3)) as
+    ``bodies_from`` makes them: split into parts and cached under ``name`` (the same geometry as
+    last time gives the same bodies; the same triangles reuse the edge tables and the split);
+    ``source``: see ``body_from_arrays``."""
     # the vertices are rounded to float32, as the BVH tree holds them: both see the same surface
     verts = verts.astype(np.float32)
     tri_key = (split, tris.shape, zlib.crc32(tris.tobytes()))

@@ -328,20 +328,22 @@ DEFORM_SCALE = 0.003
 def bench_overlap(presets=("smooth-small-folds",), deforming=False):
     """The sleeve of ``tests/scenes.py`` (Blender's cloth solver, 4.5k vertices, on an arm capsule
     lowering into a torso capsule, 2.9k and 4k triangles; the arm turns as a whole, the torso
-    stands): per frame, the bodies' build (both built anew every frame, as deforming bodies are),
-    then one layer of each preset with collision (thickness half an edge), from scratch (no
+    stands): per frame, the bodies' build (as the add-on builds them: the torso, the same every
+    frame, is the same body; the arm's is built anew, sharing its edge tables), then one layer of each preset with collision (thickness half an edge), from scratch (no
     state) and in playback (the state carried). Medians over the frames that hold cloth inside
     the bodies, in ms (see ``print_overlap`` for what each column holds); the largest move of a
     vertex the input had inside beyond its depth in the union (``scenes.union_depth``) + the
     thickness, in edge lengths; jitter and roughness of the resolved region (ever inside + 2
     rings) over the input's. ``deforming``: each body also breathes, scaled about its centre by
     ``1 + DEFORM_SCALE sin(...)`` (its own phase), so that neither stands still nor moves as a
-    whole (no answer is carried moved with a body); the move and quality columns are then
-    measured against the bodies as simulated, 0.3 % from these."""
+    whole (both built anew every frame, no answer carried moved with a body); the move and
+    quality columns are then measured against the bodies as simulated, 0.3 % from these. Each
+    pass starts with no body kept (``body_query.clear_cache``): none answers from an earlier
+    pass's cloth."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from dataclasses import replace
     import scenes
-    from foldsmooth_addon.body_query import body_from_arrays
+    from foldsmooth_addon.body_query import body_from_arrays, clear_cache
     from foldsmooth_addon.core.collision import CollisionSettings
     from foldsmooth_addon.core.fields import ring_distance
     from foldsmooth_addon.core.pipeline import run_layer
@@ -351,7 +353,7 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False):
 
     def bodies_of(f, like):
         if not deforming:
-            return scene.bodies(f, like)
+            return scene.bodies(f)
         like = like or [None] * len(scene.body_arrays[f - 1])
         out = []
         for k, ((name, v, t), lk) in enumerate(zip(scene.body_arrays[f - 1], like)):
@@ -368,6 +370,7 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False):
     for preset in presets:
         layer = replace(preset_layer(preset, scene.edge), collision=CollisionSettings(thickness=th))
         for mode in ("from scratch", "in playback"):
+            clear_cache()
             state, like, outs, fig, extra = None, None, [], [], 0.0
             for f, p in enumerate(scene.frames, start=1):
                 t0 = time.perf_counter()

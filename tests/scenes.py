@@ -32,11 +32,12 @@ class Scene:
     edge: float  # mean edge length of the first frame
     radii: dict  # body name -> capsule radius (every body here is a capsule() mesh)
 
-    def bodies(self, f: int, like=None):
-        """The bodies of frame ``f`` (1-based); ``like``: the previous frame's, to share tables."""
-        from foldsmooth_addon.body_query import body_from_arrays
-        like = like or [None] * len(self.body_arrays[f - 1])
-        return [body_from_arrays(v, t, name=n, like=lk) for (n, v, t), lk in zip(self.body_arrays[f - 1], like)]
+    def bodies(self, f: int):
+        """The bodies of frame ``f`` (1-based) as the add-on makes them from each object's
+        triangles (``body_query.bodies_from_arrays``: a body that did not move since it was last
+        made is the same body, one that moved shares its tables)."""
+        from foldsmooth_addon.body_query import bodies_from_arrays
+        return [b for n, v, t in self.body_arrays[f - 1] for b in bodies_from_arrays(n, v, t)]
 
     def capsules(self, f: int):
         """(a, b, radius) of each body's capsule on frame ``f``, from its two pole vertices."""
@@ -57,11 +58,7 @@ class Scene:
         return out
 
     def all_bodies(self):
-        out, prev = [], None
-        for f in range(1, len(self.frames) + 1):
-            prev = self.bodies(f, prev)
-            out.append(prev)
-        return out
+        return [self.bodies(f) for f in range(1, len(self.frames) + 1)]
 
 
 def capsule(radius, length, segments, rings):
