@@ -18,7 +18,9 @@ object (overlapping parts of one object are then handled as a union, like separa
 
 Bodies are cached per object name: the same world-space geometry as last time (a static or
 paused body) reuses its bodies and BVH trees; the same triangles with moved vertices (a
-deforming body) reuse the edge tables and the split into parts. ``clear_cache()`` empties it.
+deforming body) reuse the edge tables and the split into parts, and where they moved as a whole
+(a rotation and a shift, ``geometry.rigid_motion``: a proxy on a bone) the tree of triangles too,
+points mapped back into it. ``clear_cache()`` empties it.
 
 Objects without faces (vertices or edges only), instancers, cameras, lights and other objects
 without geometry give no body: a collision layer whose source gives none resolves nothing.
@@ -39,6 +41,7 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 from .core import body as core_body
+from .core.geometry import rigid_motion
 from .core.triangles import closest_point_on_triangles, split_components
 from .mesh_io import read_polygons, read_positions
 
@@ -79,8 +82,11 @@ class BVHQuery:
 
     def __init__(self, verts: np.ndarray, tris: np.ndarray, step: float = 1e-6, tree=None, matrix=None):
         self._world_step = float(step)
+        #: the world vertices a tree of triangles was built on (None: an object's tree)
+        self._built = None
         if tree is None:
             tree = _world_tree(verts, tris)
+            self._built = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
         self.tree = tree
         self._polygons = None  # (first triangle of each polygon, is a quad, verts, tris) of an object tree
         #: world -> tree space (None: the tree is in world space) and its length scale
@@ -92,10 +98,26 @@ class BVHQuery:
         self.queried = 0  # points sent to nearest_face
         self.switched = False  # an object tree replaced by the world tree (see WORLD_TREE_AFTER)
 
+    def moved(self, verts, step: float, tolerance: float) -> "BVHQuery | None":
+        """This query's tree for its body now at ``verts``, when the body has moved as a whole
+        since the tree was built on it (``geometry.rigid_motion`` maps those vertices within
+        ``tolerance`` of these): the same tree, the points mapped back into it first; else None
+        (and for an object's tree, which answers polygons)."""
+        if self._built is None or self._built.shape != verts.shape:
+            return None
+        motion = rigid_motion(self._built, verts)
+        if motion is None or motion[2] > tolerance:
+            return None
+        matrix = np.eye(4)
+        matrix[:3, :3], matrix[:3, 3] = motion[0], motion[1]
+        query = BVHQuery(None, None, step, tree=self.tree, matrix=matrix)
+        query._built = self._built
+        return query
+
     @property
     def object_tree(self) -> bool:
         """Whether Blender built the tree from the object (in object space)."""
-        return self._to_tree is not None
+        return self._polygons is not None
 
     @classmethod
     def from_object(cls, obj, depsgraph, matrix, first, verts, tris, step: float = 1e-6):
@@ -123,6 +145,7 @@ class BVHQuery:
         """Replace the object tree by a world tree of the body's triangles (see WORLD_TREE_AFTER)."""
         _, _, verts, tris = self._polygons
         self.tree = _world_tree(verts, tris)
+        self._built = verts
         self._polygons, self._to_tree, self._scale = None, None, 1.0
         self.step = self._world_step
         self.switched = True
@@ -276,7 +299,14 @@ def body_from_arrays(verts, tris, name: str = "", like=None, source=None) -> cor
     step = 4.0 * body.eps
     if like is not None and getattr(like.query, "switched", False):
         source = None
-    query = BVHQuery.from_object(*source, verts, tris, step=step) if source is not None else None
+    query = None
+    if (like is not None and isinstance(like.query, BVHQuery)
+            and (like.tris is body.tris or np.array_equal(like.tris, body.tris))):
+        # moved as a whole (a proxy on a bone): the tree it had, within a quarter of its "on the
+        # surface" distance of it (the tree's float32 already costs more)
+        query = like.query.moved(verts, step, 0.25 * body.eps)
+    if query is None and source is not None:
+        query = BVHQuery.from_object(*source, verts, tris, step=step)
     body.query = query if query is not None else BVHQuery(verts, tris, step=step)  # replaces the numpy reference
     if body.closed:
         body.grid  # built here, with the body, once per frame

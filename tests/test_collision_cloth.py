@@ -512,6 +512,46 @@ def test_object_tree_switches_to_the_world_tree_after_many_queries():
     bpy.data.objects.remove(obj)
 
 
+def test_a_body_moved_as_a_whole_keeps_its_tree():
+    """An object turned and moved (its mesh unchanged: a collision proxy on a bone) gives a body
+    on the tree it had, the points mapped back into it: the nearest triangles' distances, the
+    ray parities and the inside test are the world triangles' own; a deformed mesh gets a new tree."""
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=24, ring_count=12, location=(0, 50, 0))
+    obj = bpy.context.object
+    obj.name = "FS_proxy"
+    frames = []
+    for step in range(3):
+        obj.rotation_euler = (0.3 * step, 0.1, -0.2 * step)
+        obj.location.z = 0.2 * step
+        dg = bpy.context.evaluated_depsgraph_get()
+        (body,) = bodies_from(obj, dg, split=False)
+        frames.append(body)
+        if step == 0:  # an object tree answers polygons: asked enough, it becomes a tree of triangles
+            rng = np.random.default_rng(2)
+            body.query.nearest_face(body.verts[rng.integers(0, len(body.verts), 2 * body.n_tris)], np.inf)
+            assert body.query.switched
+    first, second, third = frames
+    assert second.query.tree is first.query.tree and third.query.tree is first.query.tree
+    rng = np.random.default_rng(9)
+    pts = third.verts[rng.integers(0, len(third.verts), 600)] + rng.normal(0, 0.05, (600, 3))
+    world = BVHQuery(third.verts, third.tris, step=4.0 * third.eps)
+    for limit in (np.inf, 0.04):
+        a, b = third.query.nearest_face(pts, limit), world.nearest_face(pts, limit)
+        assert np.mean((a >= 0) != (b >= 0)) < 0.01  # ties at the limit
+        both = (a >= 0) & (b >= 0)
+        np.testing.assert_allclose(third.nearest_on(pts[both], a[both])[1], third.nearest_on(pts[both], b[both])[1],
+                                   atol=1e-6)
+    for direction in RAY_DIRECTIONS:
+        np.testing.assert_array_equal(third.query.ray_count(pts, direction) % 2, world.ray_count(pts, direction) % 2)
+    np.testing.assert_array_equal(third.classify(pts).inside, winding_numbers(pts, third.verts, third.tris) > 0.5)
+    obj.data.vertices[0].co.z += 0.1  # deformed: another shape, another tree
+    obj.data.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    (bent,) = bodies_from(obj, dg, split=False)
+    assert bent.query.tree is not first.query.tree
+    bpy.data.objects.remove(obj)
+
+
 def test_bodies_outside_the_depsgraph_still_collide():
     """An object of no scene, or in an excluded collection, has no evaluated mesh for Blender's
     own tree: its world-space triangles are used, as for any other body."""

@@ -67,8 +67,8 @@ near the surface. The resolver avoids most of them without weakening the final g
   "outside" answers carry over, their radii shrunk by the largest move of the body's vertices
   (a body with other triangles, or none, starts afresh): a static body keeps them whole, and a
   body that moved as a whole (a rotation and a shift, found by a least-squares fit of its
-  vertices: a collision proxy on an arm) carries them moved with it, shrunk by what the motion
-  leaves unexplained. Such a body (or a static one) also carries the tangent planes of the
+  vertices, ``geometry.rigid_motion``: a collision proxy on an arm) carries them moved with it,
+  shrunk by what the motion leaves unexplained. Such a body (or a static one) also carries the tangent planes of the
   shortcut between evaluations, moved with it: the frame's first evaluation tests a vertex that
   stayed near its plane against it, as the later ones do (with ``reuse``; at 100k vertices on a
   sphere it tests 1.3k vertices exactly instead of 3.6k). The memory also carries each pushed vertex's exit (point and wedge): the
@@ -107,6 +107,7 @@ import numpy as np
 from .body import Body
 from .exits import UnionExit, wedge
 from .fields import RegionSmoother, ring_distance
+from .geometry import rigid_motion
 from .penetration import measure
 from .triangles import _dot, _norm, _unit, first_hit_numpy
 from .topology import Topology
@@ -168,6 +169,8 @@ COVER_MIN_BATCH = 64
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
 #: vertex in five on a quad grid; measured fewer queries and less time than 2 or 3).
 SEED_RINGS = 1
+#: The motion of a body that stood still since the last frame (see ``CollisionResolver._resume``).
+_STILL = (np.eye(3), np.zeros(3), 0.0)
 
 
 @dataclass(frozen=True)
@@ -416,7 +419,7 @@ class CollisionResolver:
         of its surface moved at most ``delta`` (a triangle's points move by blends of its corners'
         moves), continuously: a point farther than r from last frame's surface is farther than
         r - delta from every surface in between, so its side has not changed and it lies at
-        least r - delta from this one. Where a rigid motion T (``_rigid_motion``) leaves every
+        least r - delta from this one. Where a rigid motion T (``geometry.rigid_motion``) leaves every
         vertex within tau < delta of where it is now, the surface is within tau of T(last
         frame's), and T keeps distances and sides: an answer at anchor a holds within r - tau of
         T(a) (a collision proxy turning with an arm keeps its answers about the sleeve on it).
@@ -428,7 +431,7 @@ class CollisionResolver:
                 or not (tris is body.tris or np.array_equal(tris, body.tris))):
             return None
         delta = 0.0 if verts is body.verts else float(_norm(verts - body.verts).max(initial=0.0))
-        motion = _STILL if delta == 0.0 else _rigid_motion(verts, body.verts)
+        motion = _STILL if delta == 0.0 else rigid_motion(verts, body.verts)
         if motion is not None and 0.0 < motion[2] < delta:
             rot, shift, tau = motion
             anchor = (anchor.astype(np.float64) @ rot.T + shift).astype(np.float32)
@@ -1441,22 +1444,6 @@ def _nonzero_rows(a):
     over three columns is several times slower)."""
     m = a != 0
     return np.flatnonzero(m[:, 0] | m[:, 1] | m[:, 2])
-
-
-_STILL = (np.eye(3), np.zeros(3), 0.0)
-
-
-def _rigid_motion(before, after):
-    """The rotation R and shift t that best map the vertices ``before`` onto ``after`` (Kabsch),
-    and the largest distance left between ``R before + t`` and ``after``, or None."""
-    if len(before) < 3:
-        return None
-    ca, cb = before.mean(axis=0), after.mean(axis=0)
-    u, _, vt = np.linalg.svd((before - ca).T @ (after - cb))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    shift = cb - rot @ ca
-    return rot, shift, float(_norm(before @ rot.T + shift - after).max())
 
 
 def _same_mesh(verts, tris, body):

@@ -192,3 +192,17 @@ def normalized(v: np.ndarray) -> np.ndarray:
     length = np.sqrt(np.einsum("ij,ij->i", v, v))
     scale = np.where(length > 0, 1.0 / np.maximum(length, np.finfo(v.dtype).tiny), 0.0)
     return (v * scale[:, None].astype(v.dtype)).astype(v.dtype, copy=False)
+
+
+def rigid_motion(before, after):
+    """The rotation R and shift t that best map the vertices ``before`` onto ``after`` (Kabsch),
+    and the largest distance left between ``R before + t`` and ``after``, or None."""
+    if len(before) < 3:
+        return None
+    ca, cb = before.mean(axis=0), after.mean(axis=0)
+    u, _, vt = np.linalg.svd((before - ca).T @ (after - cb))
+    sign = np.sign(np.linalg.det(vt.T @ u.T))  # a rotation, not a mirror
+    rot = vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
+    shift = cb - rot @ ca
+    d = before @ rot.T + shift - after
+    return rot, shift, float(np.sqrt(np.einsum("ij,ij->i", d, d)).max())
