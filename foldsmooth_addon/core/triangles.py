@@ -30,45 +30,54 @@ def closest_point_on_triangles(p, a, b, c):
     vc = d1 * d4 - d3 * d2
     denom = va + vb + vc
     ok = denom != 0
-    safe = np.where(ok, denom, 1.0)
-    v = np.where(ok, vb / safe, 0.0)
-    w = np.where(ok, vc / safe, 0.0)
+    if ok.all():  # no degenerate triangle: the quotients as they are (the same values)
+        v, w = vb / denom, vc / denom
+    else:
+        safe = np.where(ok, denom, 1.0)
+        v = np.where(ok, vb / safe, 0.0)
+        w = np.where(ok, vc / safe, 0.0)
     q = a + ab * v[:, None] + ac * w[:, None]
     region = np.zeros(len(p), dtype=np.int64)
+    # each region below needs va, vb or vc <= 0, d3 or d6 >= 0, or d1 <= 0 (fmin, fmax: NaN left
+    # out): without any, every row is the face's, and the six tests are skipped
+    if not ((np.fmin(np.fmin(va, vb), vc) <= 0) | (np.fmax(d3, d6) >= 0) | (d1 <= 0)).any():
+        region_rows = ()
+    else:
+        region_rows = _regions(d1, d2, d3, d4, d5, d6, va, vb, vc)
     # later assignments take precedence, in Ericson's order reversed (each on its rows only); a
     # zero denominator (a degenerate triangle) gives NaN, caught below, without a warning context
-    m = np.flatnonzero((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))
-    if m.size:
-        t = (d4[m] - d3[m]) / _nonzero((d4[m] - d3[m]) + (d5[m] - d6[m]))
-        q[m] = b[m] + (c[m] - b[m]) * t[:, None]
-        region[m] = 5
-    m = np.flatnonzero((vb <= 0) & (d2 >= 0) & (d6 <= 0))
-    if m.size:
-        t = d2[m] / _nonzero(d2[m] - d6[m])
-        q[m] = a[m] + ac[m] * t[:, None]
-        region[m] = 6
-    m = np.flatnonzero((d6 >= 0) & (d5 <= d6))
-    if m.size:
-        q[m] = c[m]
-        region[m] = 3
-    m = np.flatnonzero((vc <= 0) & (d1 >= 0) & (d3 <= 0))
-    if m.size:
-        t = d1[m] / _nonzero(d1[m] - d3[m])
-        q[m] = a[m] + ab[m] * t[:, None]
-        region[m] = 4
-    m = np.flatnonzero((d3 >= 0) & (d4 <= d3))
-    if m.size:
-        q[m] = b[m]
-        region[m] = 2
-    m = np.flatnonzero((d1 <= 0) & (d2 <= 0))
-    if m.size:
-        q[m] = a[m]
-        region[m] = 1
+    for code, m in region_rows:
+        if code == 5:
+            t = (d4[m] - d3[m]) / _nonzero((d4[m] - d3[m]) + (d5[m] - d6[m]))
+            q[m] = b[m] + (c[m] - b[m]) * t[:, None]
+        elif code == 6:
+            t = d2[m] / _nonzero(d2[m] - d6[m])
+            q[m] = a[m] + ac[m] * t[:, None]
+        elif code == 4:
+            t = d1[m] / _nonzero(d1[m] - d3[m])
+            q[m] = a[m] + ab[m] * t[:, None]
+        else:
+            q[m] = (a, b, c)[code - 1][m]
+        region[m] = code
     bad = ~np.isfinite(q[:, 0] + q[:, 1] + q[:, 2])  # degenerate triangle: its first corner
     if bad.any():
         q[bad] = a[bad]
         region[bad] = 1
     return q, region
+
+
+def _regions(d1, d2, d3, d4, d5, d6, va, vb, vc):
+    """The rows of each of Ericson's edge and corner regions, in the order they are assigned:
+    [(region code, rows)] for the non-empty ones."""
+    tests = ((5, (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)), (6, (vb <= 0) & (d2 >= 0) & (d6 <= 0)),
+             (3, (d6 >= 0) & (d5 <= d6)), (4, (vc <= 0) & (d1 >= 0) & (d3 <= 0)), (2, (d3 >= 0) & (d4 <= d3)),
+             (1, (d1 <= 0) & (d2 <= 0)))
+    out = []
+    for code, mask in tests:
+        m = mask.nonzero()[0]
+        if m.size:
+            out.append((code, m))
+    return out
 
 
 # -- reference queries ---------------------------------------------------------------------------
