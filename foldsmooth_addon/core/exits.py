@@ -125,14 +125,21 @@ class UnionExit:
                 holder[new] = bi
         return blocked, holder
 
-    def signed(self, bi, pts):
+    def signed(self, bi, pts, bound=np.inf):
         """Signed distance to body ``bi`` (positive outside) and its gradient (the outward push
-        direction) at points near it."""
+        direction) at points near it; ``bound``: a length no point's distance to the body exceeds
+        (the query searches no farther: the same nearest triangles, sooner)."""
         body = self.bodies[bi]
         # the inside test's near path (closed bodies only here): the sign of the nearest feature's
-        # pseudo-normal, ray parity where unsure; without the limit, so every point has its nearest
-        _, q, dist, normal = body.nearest(pts)
+        # pseudo-normal, ray parity where unsure; within the bound (padded for the query's float32),
+        # so every point has its nearest
+        limit = (bound + 16.0 * body.eps) * (1.0 + 1e-6)
+        face, q, dist, normal = body.nearest(pts, limit)
         self.stats.queries += len(pts)
+        miss = np.flatnonzero(face < 0)
+        if miss.size:  # none within the bound (cannot happen with a true one): the whole search
+            _, q[miss], dist[miss], normal[miss] = body.nearest(pts[miss])
+            self.stats.queries += miss.size
         behind, sure = body.side(pts, q, dist, normal)
         unsure = np.flatnonzero(~sure)
         if unsure.size:
@@ -331,6 +338,9 @@ class UnionExit:
         ok = np.array([self.bodies[i].closed for i in lo]) & np.array([self.bodies[i].closed for i in hi])
         g1, g2 = np.zeros_like(y), np.zeros_like(y)
         reach = _norm(y - p) + margin
+        # how far each start may be from the nearest point of body lo / hi: unknown at first, then
+        # the distance found a step before plus the step (the distance is 1-Lipschitz)
+        bound = np.full((2, len(y)), np.inf)
         active = np.flatnonzero(ok)
         for _ in range(CREASE_STEPS):
             if active.size == 0:
@@ -341,7 +351,8 @@ class UnionExit:
                 a1 = np.flatnonzero(lo[active] == bi)
                 a2 = np.flatnonzero(hi[active] == bi)
                 both = np.concatenate([a1, a2])
-                sd, g = self.signed(int(bi), ya[both])
+                sd, g = self.signed(int(bi), ya[both], max(bound[0, active[a1]].max(initial=0.0),
+                                                          bound[1, active[a2]].max(initial=0.0)))
                 s1[a1], g1[active[a1]] = sd[:a1.size], g[:a1.size]
                 s2[a2], g2[active[a2]] = sd[a1.size:], g[a1.size:]
             ga, gb = g1[active], g2[active]
@@ -359,6 +370,8 @@ class UnionExit:
             room = 2.0 * (reach[active] + np.maximum(-np.minimum(s1, s2), 0.0))
             scale = np.minimum(1.0, room / np.maximum(length, 1e-300))
             y[active] = ya + step * scale[:, None]
+            moved = _norm(y[active] - ya)
+            bound[0, active], bound[1, active] = np.abs(s1) + moved, np.abs(s2) + moved
             ok[active[~fine]] = False
             # converged: both surfaces left behind and the step down to CREASE_TOLERANCE of the way
             done = (s1 >= margin) & (s2 >= margin) & (length < CREASE_TOLERANCE * reach[active])
