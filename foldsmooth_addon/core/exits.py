@@ -175,6 +175,7 @@ class UnionExit:
         out = Exit.empty(p)
         todo = np.arange(m)
         tried = None  # the preferred exits' candidates, checked (the full choice takes them over)
+        first = None  # the full choice's first candidates, when found beforehand
         if loose and decided is not None and (decided & has).any():
             # during the iterations, this frame's exit is kept unchecked (the final pass checks)
             di = np.flatnonzero(decided & has)
@@ -189,10 +190,24 @@ class UnionExit:
             depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
             deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
             hi = np.flatnonzero(has)
-            cand = self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
+            cand, job = self._more(p, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst, defer=True)
+            reach = depth.max(axis=0) + hyst
+            if job is not None and len(self.bodies) > 1:
+                # which vertices a crease from the preferred side takes is not known yet: the full
+                # choice's first candidates are found now for them too (those a wedge point takes
+                # need none), so that both crease searches run as one
+                res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))  # the wedge points alone
+                sure = res.found & ((_norm(res.target - p) <= reach) | (False if decided is None else decided))
+                first, more = self._first_candidates(p, np.setdiff1d(todo, np.flatnonzero(sure)), per_body,
+                                                     margin)
+                found = self._crease_jobs([job] + more, margin)
+                cand.append(found[0])
+                first += found[1:]
+            elif job is not None:
+                cand.append(self._creases(*job, margin))
             tried = cand
             res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
-            near_enough = _norm(res.target - p) <= depth.max(axis=0) + hyst
+            near_enough = _norm(res.target - p) <= reach
             if decided is not None:
                 near_enough |= decided
             take = res.found & near_enough
@@ -204,7 +219,8 @@ class UnionExit:
         sub = [t for t in sub if t[1].any()]
         sp = None if prefer is None else tuple(a[todo] for a in prefer)
         res = self._choose_all(idx[todo], p[todo], sub, margin, hyst[todo], sp, loose,
-                               None if tried is None else _restrict(tried, todo, m))
+                               None if tried is None else _restrict(tried, todo, m),
+                               None if first is None else _restrict(first, todo, m))
         out.take(todo, res)
         left = np.flatnonzero(~out.found)
         if left.size and loose and has.any():
@@ -221,32 +237,22 @@ class UnionExit:
             out.found[lo] = True
         return out
 
-    def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose, tried=None):
+    def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose, tried=None, first=None):
         """The full choice (see the module docstring) for vertices without a decided exit
         (``loose``: the coherence rounds try the neighbours' wedges only, no crease from there;
-        ``tried``: the candidates of the preferred exits, already checked by ``choose``)."""
+        ``tried``: the candidates of the preferred exits, already checked by ``choose``;
+        ``first``: the projections and their creases (``_first_candidates``), when found already)."""
         m = len(p)
-        rows, ys, ns = [], [], []
-        for _, contains, q, n, _ in per_body:
-            ci = np.flatnonzero(contains)
-            rows.append(ci)
-            ys.append(q[ci] + margin * n[ci])
-            ns.append(n[ci])
-        r0 = np.concatenate(rows)
-        y0 = np.concatenate(ys)
-        n0 = np.concatenate(ns)
-        src = np.concatenate([np.full(len(ci), bi) for (bi, *_), ci in zip(per_body, rows)])
         depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
         deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
-        if len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
+        if first is not None:
+            cand = first
+        elif len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
+            r0, y0, n0, _ = _projections(np.arange(m), per_body, margin)
             cand = [(r0, y0, n0, np.ones(len(r0), dtype=bool), n0, n0)]
         else:
-            blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64))
-            cand = [(r0, y0, n0, ~blocked, n0, n0)]
-            # creases: a projection onto b inside another body c
-            go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
-            if go.size:
-                cand.append(self._creases(p[r0[go]], r0[go], y0[go], src[go], holder[go], margin))
+            cand, job = self._first_candidates(p, np.arange(m), per_body, margin)
+            cand += [self._creases(*j, margin) for j in job]
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         pref_n = np.zeros((m, 3))
         if has.any():
@@ -284,25 +290,54 @@ class UnionExit:
                     break
         return res
 
-    def _more(self, p, rows, exits, margin, deep, current, hyst, creases=True):
+    def _first_candidates(self, p, rows, per_body, margin):
+        """The full choice's first candidates for the batch rows ``rows`` (sorted): the projections
+        onto the bodies holding them, checked, as a candidate entry in a list, and the crease
+        searches still to run from those inside another body (a list of ``_creases`` arguments)."""
+        r0, y0, n0, src = _projections(rows, per_body, margin)
+        blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64))
+        # creases: a projection onto b inside another body c
+        go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
+        job = [(p[r0[go]], r0[go], y0[go], src[go], holder[go])] if go.size else []
+        return [(r0, y0, n0, ~blocked, n0, n0)], job
+
+    def _crease_jobs(self, jobs, margin):
+        """Several sets of ``_creases`` arguments searched as one batch (each row's search is its
+        own): their candidate entries."""
+        if len(jobs) == 1:
+            return [self._creases(*jobs[0], margin)]
+        p, rows, y, b, c = (np.concatenate(parts) for parts in zip(*jobs))
+        _, y, n, ok, g1, g2 = self._creases(p, rows, y, b, c, margin)
+        out, at = [], 0
+        for job in jobs:
+            k = slice(at, at + len(job[1]))
+            out.append((job[1], y[k], n[k], ok[k], g1[k], g2[k]))
+            at = k.stop
+        return out
+
+    def _more(self, p, rows, exits, margin, deep, current, hyst, creases=True, defer=False):
         """Candidates from other exits (points, g1, g2 per row): ``p[rows]`` moved into their
         wedges, checked; where one lands inside a body, also the crease from there between that
         body and the deepest one holding the vertex (``deep``). Only exits that could change the
         ``current`` choice (None: no choice yet) are tried: for a vertex without an exit, or on
-        another side than its exit and less than the hysteresis farther."""
+        another side than its exit and less than the hysteresis farther. ``defer``: the crease
+        search is returned to run, not run: (candidates, its ``_creases`` arguments or None)."""
         q, g1, g2 = exits
         y = wedge(p[rows], q, g1, g2, margin)
         n = _unit(g1 + g2)
         if current is not None:
             keep = np.flatnonzero(_useful(p, rows, y, n, current, hyst))
             if keep.size == 0:
-                return []
+                return ([], None) if defer else []
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64))
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
-        if go.size and creases:
-            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], margin))
+        job = (p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go]) if go.size and creases else None
+        if defer:
+            return out, job
+        if job is not None:
+            out.append(self._creases(*job, margin))
         return out
 
     @staticmethod
@@ -403,6 +438,19 @@ class UnionExit:
         rows = np.arange(m) * k + best
         found = np.isfinite(travelled[rows])
         return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
+
+
+def _projections(rows, per_body, margin):
+    """The projections ``q_b + margin n_b`` of the batch rows ``rows`` onto each body b holding them,
+    body by body: (rows, points, directions, the body of each)."""
+    r, y, n, b = [], [], [], []
+    for bi, contains, q, nb, _ in per_body:
+        ci = rows[contains[rows]]
+        r.append(ci)
+        y.append(q[ci] + margin * nb[ci])
+        n.append(nb[ci])
+        b.append(np.full(len(ci), bi))
+    return np.concatenate(r), np.concatenate(y), np.concatenate(n), np.concatenate(b)
 
 
 def _useful(p, rows, y, n, current, hyst):
