@@ -402,7 +402,9 @@ class CollisionResolver:
             return has, y, g1, g2
         best = np.full(v.size, np.inf)
         for body in self.bodies:
-            face, q, d, normal = body.nearest(y[v])
+            # only a body nearer than those before can take a point: no farther search (the same
+            # nearest triangles within that, padded for the query's float32)
+            face, q, d, normal = body.nearest(y[v], (best.max() + 16.0 * body.eps) * (1.0 + 1e-6))
             self.stats.queries += v.size
             closer = (face >= 0) & (d < best)
             best[closer] = d[closer]
