@@ -519,8 +519,9 @@ class CollisionResolver:
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
             cap = clearance + CUT_LIFT_DEPTH * length
             ok = (total[e[cut, 0]] + depth + clear <= cap) & (total[e[cut, 1]] + depth + clear <= cap)
-            blocked = self._exits.inside_any(np.concatenate(ends).astype(np.float64))
-            ok &= ~blocked[:cut.size] & ~blocked[cut.size:]
+            within = np.flatnonzero(ok)  # only these ends are tested
+            blocked = self._exits.inside_any(np.concatenate([ends[0][within], ends[1][within]]).astype(np.float64))
+            ok[within] = ~blocked[:within.size] & ~blocked[within.size:]
             if not ok.any():
                 break
             v = np.concatenate([e[cut[ok], 0], e[cut[ok], 1]])
