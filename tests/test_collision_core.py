@@ -705,6 +705,40 @@ def test_only_the_last_evaluation_keeps_its_answers_for_the_final_pass():
     assert none[2] >= last[2] <= every[2]
 
 
+def test_last_frames_exits_follow_the_nearest_moved_body():
+    """Two overlapping spheres that moved since last frame: each exit carried in the memory goes
+    onto the surface, as it is now, of the body nearest it (the margin off it, along its
+    normal), whichever body's surface that is and however far both are (brute-force distances;
+    some exits lie far above the gap between them, nearly as far from both)."""
+    from winding import nearest_points
+    v, f = make("sphere")
+    shift = np.array([0.004, -0.003, 0.002])
+    olds = [Body(v + [-0.8, 0, 0], f, name="a"), Body(v + [0.8, 0, 0], f, name="b")]
+    bodies = [Body(b.verts + shift, f, name=b.name, like=b) for b in olds]
+    _, topo = draped_sheet(n=12)
+    n = topo.n_verts
+    # exit points around both spheres, from on a surface to half a radius off, near one or the other
+    d = RNG.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    y = np.where((np.arange(n) % 2 == 0)[:, None], [-0.8, 0, 0], [0.8, 0, 0]) + d * RNG.uniform(1.0, 1.5, (n, 1))
+    # and some far above the gap between them, a little nearer one than the other
+    far = np.arange(n) % 5 == 0
+    y[far] = np.stack([RNG.uniform(-0.1, 0.1, far.sum()), RNG.uniform(-0.2, 0.2, far.sum()),
+                       RNG.uniform(1.5, 2.5, far.sum())], axis=1)
+    has = np.ones(n, dtype=bool)
+    memory = collision.CollisionMemory(bodies={}, exits=(has, y, d, d))
+    resolver = CollisionResolver(topo, bodies, CollisionSettings(thickness=0.02), memory=memory)
+    got, moved, g1, g2 = resolver._side_mem
+    near = [nearest_points(y, b.verts, b.tris) for b in bodies]
+    which = np.argmin([dist for _, dist in near], axis=0)
+    assert 0.3 < which.mean() < 0.7 and got.all()
+    q = np.where((which == 0)[:, None], near[0][0], near[1][0])
+    margin = resolver._margin
+    np.testing.assert_allclose(moved, q + margin * g1, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(moved - q, axis=1), margin, rtol=1e-6)
+    np.testing.assert_array_equal(g1, g2)
+
+
 @pytest.mark.parametrize("move", ["static", "toward", "retriangulated"])
 def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
     """Frame 2 with frame 1's answers: no vertex inside, the same pushes as without them, and far

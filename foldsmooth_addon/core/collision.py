@@ -401,10 +401,11 @@ class CollisionResolver:
         if v.size == 0:
             return has, y, g1, g2
         best = np.full(v.size, np.inf)
+        at = y[v]  # last frame's points (y takes each body's nearer points in turn)
         for body in self.bodies:
             # only a body nearer than those before can take a point: no farther search (the same
             # nearest triangles within that, padded for the query's float32)
-            face, q, d, normal = body.nearest(y[v], (best.max() + 16.0 * body.eps) * (1.0 + 1e-6))
+            face, q, d, normal = body.nearest(at, (best.max() + 16.0 * body.eps) * (1.0 + 1e-6))
             self.stats.queries += v.size
             closer = (face >= 0) & (d < best)
             best[closer] = d[closer]
