@@ -138,14 +138,21 @@ class UnionExit:
                 holder[new] = bi
         return blocked, holder
 
-    def signed(self, bi, pts):
+    def signed(self, bi, pts, bound=np.inf):
         """Signed distance to body ``bi`` (positive outside) and its gradient (the outward push
-        direction) at points near it."""
+        direction) at points near it; ``bound``: a length no point's distance to the body exceeds
+        (the query searches no farther: the same nearest triangles, sooner)."""
         body = self.bodies[bi]
         # the inside test's near path (closed bodies only here): the sign of the nearest feature's
-        # pseudo-normal, ray parity where unsure; without the limit, so every point has its nearest
-        _, q, dist, normal = body.nearest(pts)
+        # pseudo-normal, ray parity where unsure; within the bound (padded for the query's float32),
+        # so every point has its nearest
+        limit = (bound + 16.0 * body.eps) * (1.0 + 1e-6)
+        face, q, dist, normal = body.nearest(pts, limit)
         self.stats.queries += len(pts)
+        miss = np.flatnonzero(face < 0)
+        if miss.size:  # none within the bound (cannot happen with a true one): the whole search
+            _, q[miss], dist[miss], normal[miss] = body.nearest(pts[miss])
+            self.stats.queries += miss.size
         behind, sure = body.side(pts, q, dist, normal)
         unsure = np.flatnonzero(~sure)
         if unsure.size:
@@ -181,6 +188,7 @@ class UnionExit:
         out = Exit.empty(p)
         todo = np.arange(m)
         tried = None  # the preferred exits' candidates, checked (the full choice takes them over)
+        first = None  # the full choice's first candidates, when found beforehand
         if loose and decided is not None and (decided & has).any():
             # during the iterations, this frame's exit is kept unchecked (the final pass checks)
             di = np.flatnonzero(decided & has)
@@ -195,10 +203,24 @@ class UnionExit:
             depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
             deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
             hi = np.flatnonzero(has)
-            cand = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
+            cand, job = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst, defer=True)
+            reach = depth.max(axis=0) + hyst
+            if job is not None and len(self.bodies) > 1:
+                # which vertices a crease from the preferred side takes is not known yet: the full
+                # choice's first candidates are found now for them too (those a wedge point takes
+                # need none), so that both crease searches run as one
+                res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))  # the wedge points alone
+                sure = res.found & ((_norm(res.target - p) <= reach) | (False if decided is None else decided))
+                first, more = self._first_candidates(p, idx, np.setdiff1d(todo, np.flatnonzero(sure)), per_body,
+                                                     margin)
+                found = self._crease_jobs([job] + more, margin)
+                cand.append(found[0])
+                first += found[1:]
+            elif job is not None:
+                cand.append(self._creases(*job, margin))
             tried = cand
             res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
-            near_enough = _norm(res.target - p) <= depth.max(axis=0) + hyst
+            near_enough = _norm(res.target - p) <= reach
             if decided is not None:
                 near_enough |= decided
             take = res.found & near_enough
@@ -210,7 +232,8 @@ class UnionExit:
         sub = [t for t in sub if t[1].any()]
         sp = None if prefer is None else tuple(a[todo] for a in prefer)
         res = self._choose_all(idx[todo], p[todo], sub, margin, hyst[todo], sp, loose,
-                               None if tried is None else _restrict(tried, todo, m))
+                               None if tried is None else _restrict(tried, todo, m),
+                               None if first is None else _restrict(first, todo, m))
         out.take(todo, res)
         left = np.flatnonzero(~out.found)
         if left.size and loose and has.any():
@@ -227,32 +250,22 @@ class UnionExit:
             out.found[lo] = True
         return out
 
-    def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose, tried=None):
+    def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose, tried=None, first=None):
         """The full choice (see the module docstring) for vertices without a decided exit
         (``loose``: the coherence rounds try the neighbours' wedges only, no crease from there;
-        ``tried``: the candidates of the preferred exits, already checked by ``choose``)."""
+        ``tried``: the candidates of the preferred exits, already checked by ``choose``;
+        ``first``: the projections and their creases (``_first_candidates``), when found already)."""
         m = len(p)
-        rows, ys, ns = [], [], []
-        for _, contains, q, n, _ in per_body:
-            ci = np.flatnonzero(contains)
-            rows.append(ci)
-            ys.append(q[ci] + margin * n[ci])
-            ns.append(n[ci])
-        r0 = np.concatenate(rows)
-        y0 = np.concatenate(ys)
-        n0 = np.concatenate(ns)
-        src = np.concatenate([np.full(len(ci), bi) for (bi, *_), ci in zip(per_body, rows)])
         depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
         deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
-        if len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
+        if first is not None:
+            cand = first
+        elif len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
+            r0, y0, n0, _ = _projections(np.arange(m), per_body, margin)
             cand = [(r0, y0, n0, np.ones(len(r0), dtype=bool), n0, n0)]
         else:
-            blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64), idx[r0])
-            cand = [(r0, y0, n0, ~blocked, n0, n0)]
-            # creases: a projection onto b inside another body c
-            go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
-            if go.size:
-                cand.append(self._creases(p[r0[go]], r0[go], y0[go], src[go], holder[go], margin, idx[r0[go]]))
+            cand, job = self._first_candidates(p, idx, np.arange(m), per_body, margin)
+            cand += [self._creases(*j, margin) for j in job]
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         pref_n = np.zeros((m, 3))
         if has.any():
@@ -290,25 +303,55 @@ class UnionExit:
                     break
         return res
 
-    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, creases=True):
-        """Candidates from other exits (points, g1, g2 per row; ``idx``: the batch's cloth vertices): ``p[rows]`` moved into their
+    def _first_candidates(self, p, idx, rows, per_body, margin):
+        """The full choice's first candidates for the batch rows ``rows`` (sorted): the projections
+        onto the bodies holding them, checked, as a candidate entry in a list, and the crease
+        searches still to run from those inside another body (a list of ``_creases`` arguments)."""
+        r0, y0, n0, src = _projections(rows, per_body, margin)
+        blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64), idx[r0])
+        # creases: a projection onto b inside another body c
+        go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
+        job = [(p[r0[go]], r0[go], y0[go], src[go], holder[go], idx[r0[go]])] if go.size else []
+        return [(r0, y0, n0, ~blocked, n0, n0)], job
+
+    def _crease_jobs(self, jobs, margin):
+        """Several sets of ``_creases`` arguments searched as one batch (each row's search is its
+        own): their candidate entries."""
+        if len(jobs) == 1:
+            return [self._creases(*jobs[0], margin)]
+        p, rows, y, b, c, vertices = (np.concatenate(parts) for parts in zip(*jobs))
+        _, y, n, ok, g1, g2 = self._creases(p, rows, y, b, c, vertices, margin)
+        out, at = [], 0
+        for job in jobs:
+            k = slice(at, at + len(job[1]))
+            out.append((job[1], y[k], n[k], ok[k], g1[k], g2[k]))
+            at = k.stop
+        return out
+
+    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, creases=True, defer=False):
+        """Candidates from other exits (points, g1, g2 per row; ``idx``: the batch's cloth
+        vertices): ``p[rows]`` moved into their
         wedges, checked; where one lands inside a body, also the crease from there between that
         body and the deepest one holding the vertex (``deep``). Only exits that could change the
         ``current`` choice (None: no choice yet) are tried: for a vertex without an exit, or on
-        another side than its exit and less than the hysteresis farther."""
+        another side than its exit and less than the hysteresis farther. ``defer``: the crease
+        search is returned to run, not run: (candidates, its ``_creases`` arguments or None)."""
         q, g1, g2 = exits
         y = wedge(p[rows], q, g1, g2, margin)
         n = _unit(g1 + g2)
         if current is not None:
             keep = np.flatnonzero(_useful(p, rows, y, n, current, hyst))
             if keep.size == 0:
-                return []
+                return ([], None) if defer else []
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64), idx[rows])
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
-        if go.size and creases:
-            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], margin, idx[rows[go]]))
+        job = (p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]]) if go.size and creases else None
+        if defer:
+            return out, job
+        if job is not None:
+            out.append(self._creases(*job, margin))
         return out
 
     @staticmethod
@@ -336,14 +379,18 @@ class UnionExit:
         loc[idx] = -1
         return np.where(nb >= 0, nb, m)
 
-    def _creases(self, p, rows, y, b, c, margin, vertices):
-        """The nearest points to ``p`` (of cloth ``vertices``) where the surfaces of bodies ``b`` and
-        ``c`` meet, from starts ``y``: a candidate entry (rows, points, directions, valid, the two normals)."""
+    def _creases(self, p, rows, y, b, c, vertices, margin):
+        """The nearest points to ``p`` (of cloth ``vertices``) where the surfaces of bodies ``b``
+        and ``c`` meet, from starts ``y``: a candidate entry (rows, points, directions, valid, the
+        two normals)."""
         y = y.copy()
         lo, hi = np.minimum(b, c), np.maximum(b, c)  # one query per body and step
         ok = np.array([self.bodies[i].closed for i in lo]) & np.array([self.bodies[i].closed for i in hi])
         g1, g2 = np.zeros_like(y), np.zeros_like(y)
         reach = _norm(y - p) + margin
+        # how far each start may be from the nearest point of body lo / hi: unknown at first, then
+        # the distance found a step before plus the step (the distance is 1-Lipschitz)
+        bound = np.full((2, len(y)), np.inf)
         active = np.flatnonzero(ok)
         for _ in range(CREASE_STEPS):
             if active.size == 0:
@@ -354,7 +401,8 @@ class UnionExit:
                 a1 = np.flatnonzero(lo[active] == bi)
                 a2 = np.flatnonzero(hi[active] == bi)
                 both = np.concatenate([a1, a2])
-                sd, g = self.signed(int(bi), ya[both])
+                sd, g = self.signed(int(bi), ya[both], max(bound[0, active[a1]].max(initial=0.0),
+                                                          bound[1, active[a2]].max(initial=0.0)))
                 s1[a1], g1[active[a1]] = sd[:a1.size], g[:a1.size]
                 s2[a2], g2[active[a2]] = sd[a1.size:], g[a1.size:]
             ga, gb = g1[active], g2[active]
@@ -372,6 +420,8 @@ class UnionExit:
             room = 2.0 * (reach[active] + np.maximum(-np.minimum(s1, s2), 0.0))
             scale = np.minimum(1.0, room / np.maximum(length, 1e-300))
             y[active] = ya + step * scale[:, None]
+            moved = _norm(y[active] - ya)
+            bound[0, active], bound[1, active] = np.abs(s1) + moved, np.abs(s2) + moved
             ok[active[~fine]] = False
             # converged: both surfaces left behind and the step down to CREASE_TOLERANCE of the way
             done = (s1 >= margin) & (s2 >= margin) & (length < CREASE_TOLERANCE * reach[active])
@@ -403,6 +453,19 @@ class UnionExit:
         rows = np.arange(m) * k + best
         found = np.isfinite(travelled[rows])
         return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
+
+
+def _projections(rows, per_body, margin):
+    """The projections ``q_b + margin n_b`` of the batch rows ``rows`` onto each body b holding them,
+    body by body: (rows, points, directions, the body of each)."""
+    r, y, n, b = [], [], [], []
+    for bi, contains, q, nb, _ in per_body:
+        ci = rows[contains[rows]]
+        r.append(ci)
+        y.append(q[ci] + margin * nb[ci])
+        n.append(nb[ci])
+        b.append(np.full(len(ci), bi))
+    return np.concatenate(r), np.concatenate(y), np.concatenate(n), np.concatenate(b)
 
 
 def _useful(p, rows, y, n, current, hyst):
