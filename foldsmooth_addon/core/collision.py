@@ -231,21 +231,23 @@ class CollisionStats:
 
 
 class _BodyState:
-    """Answers kept per cloth vertex for one body between evaluations."""
+    """Answers kept per cloth vertex for one body between evaluations (``anchor``, ``radius``,
+    ``face``: last frame's, taken over as the state's own arrays; None: none yet)."""
 
-    def __init__(self, n):
+    def __init__(self, n, anchor=None, radius=None, face=None):
         # exact answers: inside or not, holding within ``radius`` of ``anchor``
-        self.anchor = np.zeros((n, 3), dtype=np.float32)
-        self.radius = np.full(n, -1.0, dtype=np.float32)
+        self.anchor = np.zeros((n, 3), dtype=np.float32) if anchor is None else anchor
+        self.radius = np.full(n, -1.0, dtype=np.float32) if radius is None else radius
         self.inside = np.zeros(n, dtype=bool)
         # the shortcut between evaluations: the tangent plane (point, outward normal) at the
-        # nearest surface point found at ``plane_at``, and the nearest triangle
+        # nearest surface point found at ``plane_at``, and the nearest triangle. The plane's rows
+        # are read only where ``has_plane`` (written with it): no need to clear them
         self.has_plane = np.zeros(n, dtype=bool)
-        self.plane_q = np.zeros((n, 3), dtype=np.float32)
-        self.plane_n = np.zeros((n, 3), dtype=np.float32)
-        self.plane_at = np.zeros((n, 3), dtype=np.float32)
-        self.plane_r = np.zeros(n, dtype=np.float32)  # the plane is used while within this of plane_at
-        self.face = np.full(n, -1, dtype=np.int64)
+        self.plane_q = np.empty((n, 3), dtype=np.float32)
+        self.plane_n = np.empty((n, 3), dtype=np.float32)
+        self.plane_at = np.empty((n, 3), dtype=np.float32)
+        self.plane_r = np.empty(n, dtype=np.float32)  # the plane is used while within this of plane_at
+        self.face = np.full(n, -1, dtype=np.int64) if face is None else face
 
 
 @dataclass
@@ -253,9 +255,9 @@ class CollisionMemory:
     """A frame's answers for the next frame (see ``CollisionResolver``): the exact "outside"
     answers per body name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,)
     float32, -1: none), ``exits``, the side each vertex pushed this frame left by: (pushed
-    (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there),
-    None: none, ``offsets`` (V, 3) float32, the thickness offsets the frame ended with (None:
-    none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
+    (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there;
+    the rows of vertices not pushed are undefined), None: none, ``offsets`` (V, 3) float32, the
+    thickness offsets the frame ended with (None: none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
     float32, None: not run, ``faces``, per body name the triangle found nearest each vertex
     (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``, and the support planes',
     ``_beyond_support``; taken over with ``reuse`` only), and ``supports``, per
@@ -288,7 +290,21 @@ class CollisionResolver:
             bodies = [bodies]
         self.bodies = [b for b in (bodies or []) if not b.empty]
         n = topo.n_verts
-        self._states = [_BodyState(n) for _ in self.bodies]
+        self.stats = CollisionStats(bodies=len(self.bodies))
+        #: Per body: its motion since last frame (see _resume; None: not known) and its state.
+        motions, self._states = [], []
+        for body in self.bodies:
+            motion, anchor, radius = self._resume(body, memory.bodies.get(body.name)) if memory is not None else (None,) * 3
+            face = (memory.faces or {}).get(body.name) if memory is not None and s.reuse else None
+            if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
+                # any triangle's normal serves (_beyond, _beyond_support); the inside tests renew
+                # them. Not without reuse: which vertices the support planes certify would
+                # depend on the frame before (the answers would not, the order of the tests would)
+                face = np.array(face, dtype=np.int64)  # the memory's is only read
+            else:
+                face = None
+            motions.append(motion)
+            self._states.append(_BodyState(n, anchor, radius, face))
         self._reuse_radius = [min(b.mean_edge, REUSE_DIAGONAL_FRACTION * b.diag) for b in self.bodies]
         #: How far from where its exit was chosen a vertex is pushed into its wedge without a query.
         self._wedge_radius = min(self._reuse_radius, default=0.0)
@@ -300,7 +316,6 @@ class CollisionResolver:
         self._last_idx = np.zeros(0, dtype=np.int64)  # the vertices it pushed
         self._offset_val = np.zeros((0, 3), dtype=np.float32)
         self._carried = None  # last frame's offsets (V, 3) and the vertices that have one
-        self.stats = CollisionStats(bodies=len(self.bodies))
         #: Vertices pushed by any evaluation, by the last evaluation, by the final pass.
         self.pushed = np.zeros(n, dtype=bool)
         self.last_pushed = np.zeros(n, dtype=bool)
@@ -323,16 +338,16 @@ class CollisionResolver:
         self._lifts = None
         self._lifts_mem = None
         self._lifted_mem = None  # the vertices last frame's lifts moved
-        #: Each vertex's exit this frame (point, outward direction, where the vertex was), and
-        #: last frame's (from the memory): the side it keeps while it stays trapped.
-        self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
-        self._side_at = np.zeros((n, 3))
+        #: Each vertex's exit this frame (has one, point, normals g1, g2; where the vertex was), and
+        #: last frame's (from the memory; None: none): the side it keeps while it stays trapped.
+        #: Only the rows of vertices with an exit are read (written with it): not cleared.
+        self._side = (np.zeros(n, dtype=bool), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)))
+        self._side_at = np.empty((n, 3))
         #: The vertices with an exit this frame (those of _side[0]), their first exit's point and
         #: outward direction, in the order they got it (see _tether).
         self._first = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         self._side_mem = None
         if memory is not None:
-            motions = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
                 self._side_mem = memory.exits  # only read: shared with the memory, not copied
                 if any(m is not _STILL for m in motions) or len(memory.bodies) != len(self.bodies):
@@ -344,13 +359,6 @@ class CollisionResolver:
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
                 self._lifted_mem = _nonzero_rows(memory.lifts)
-            for body, st in zip(self.bodies, self._states):
-                face = (memory.faces or {}).get(body.name) if s.reuse else None
-                if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
-                    # any triangle's normal serves (_beyond, _beyond_support); the inside tests renew
-                    # them. Not without reuse: which vertices the support planes certify would
-                    # depend on the frame before (the answers would not, the order of the tests would)
-                    st.face[:] = face
             for bi, body in enumerate(self.bodies):
                 entry = (memory.supports or {}).get(body.name)
                 if entry is not None and _same_mesh(entry[0], entry[1], body):
@@ -358,8 +366,6 @@ class CollisionResolver:
             plan = memory.plan
             if plan is not None and plan[0] is topo and plan[1] == int(s.offset_iterations):
                 self._plan_held, self._plan_built, self._plan = plan[2:]  # only read: a new plan replaces them
-        if self._side_mem is None:
-            self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
 
     # -- public -------------------------------------------------------------------------------
 
@@ -384,11 +390,12 @@ class CollisionResolver:
         field[self._offset_idx] = self._offset_val
         return field
 
-    def _resume(self, body, st, entry):
+    def _resume(self, body, entry):
         """Take over the previous frame's answers for ``body``, moved with it where it moved as a
         whole and shrunk by how far it moved otherwise. Returns the body's motion since: (R, t,
         tau), the rotation and shift that map last frame's body onto this one's within tau
-        (``_STILL``: it did not move), or None (another body, or none last frame).
+        (``_STILL``: it did not move), or None (another body, or none last frame), and the
+        answers' anchors and radii (new arrays; None, None: none).
 
         The body has the same triangles and every vertex moved at most ``delta``, so every point
         of its surface moved at most ``delta`` (a triangle's points move by blends of its corners'
@@ -400,24 +407,25 @@ class CollisionResolver:
         T(a) (a collision proxy turning with an arm keeps its answers about the sleeve on it).
         """
         if entry is None:
-            return None
+            return None, None, None
         verts, tris, anchor, radius = entry
         if (anchor.shape[0] != self.topo.n_verts or verts.shape != body.verts.shape
                 or not (tris is body.tris or np.array_equal(tris, body.tris))):
-            return None
+            return None, None, None
         delta = 0.0 if verts is body.verts else float(_norm(verts - body.verts).max(initial=0.0))
         motion = _STILL if delta == 0.0 else _rigid_motion(verts, body.verts)
         if motion is not None and 0.0 < motion[2] < delta:
             rot, shift, tau = motion
             anchor = (anchor.astype(np.float64) @ rot.T + shift).astype(np.float32)
             delta = tau + float(np.finfo(np.float32).eps) * float(np.abs(anchor).max(initial=0.0))  # its rounding
-        elif delta > 0.0:
-            motion = (np.eye(3), np.zeros(3), delta)  # not rigid: every point of it moved at most delta
+        else:
+            anchor = np.array(anchor, dtype=np.float32)  # the memory's is only read
+            if delta > 0.0:
+                motion = (np.eye(3), np.zeros(3), delta)  # not rigid: every point of it moved at most delta
         shrunk = radius - np.float32(delta * (1 + 1e-6) + body.eps)
-        st.anchor[:] = anchor
-        st.radius[:] = np.where((radius > 0) & (shrunk > 0), shrunk, np.float32(-1.0))
-        self.stats.carried += int(np.count_nonzero(st.radius > 0))
-        return motion
+        radius = np.where((radius > 0) & (shrunk > 0), shrunk, np.float32(-1.0)).astype(np.float32, copy=False)
+        self.stats.carried += int(np.count_nonzero(radius > 0))
+        return motion, anchor, radius
 
     def _follow_bodies(self, side, motions):
         """Last frame's exits where the bodies have moved since (new arrays). An exit on the
@@ -830,10 +838,10 @@ class CollisionResolver:
             slack = st.radius[cand] * np.float32(1 - 1e-5) - _norm(p - st.anchor[cand])
             todo = np.flatnonzero(~((slack > 0) & ~st.inside[cand]))  # not known to be outside
             ci, pc = cand[todo], p[todo]
+            plane = np.zeros(ci.size, dtype=bool)
             if s.reuse:
-                plane = st.has_plane[ci] & (_norm(pc - st.plane_at[ci]) < st.plane_r[ci])
-            else:
-                plane = np.zeros(ci.size, dtype=bool)
+                k = np.flatnonzero(st.has_plane[ci])
+                plane[k] = _norm(pc[k] - st.plane_at[ci[k]]) < st.plane_r[ci[k]]
             parts = []
             pi = np.flatnonzero(plane)
             if pi.size:
@@ -892,9 +900,16 @@ class CollisionResolver:
         frame where it still leads outside (checked), else a choice preferring last frame's side;
         remembered for the rest of the frame and the next: (targets, outward directions)."""
         now = self._side[0][idx]
-        prefer = tuple(np.where(now.reshape(-1, *[1] * (a.ndim - 1)), a[idx], b[idx])
-                       for a, b in zip(self._side, self._side_mem))
-        prefer = (now | self._side_mem[0][idx],) + prefer[1:]
+        # this frame's exit, else last frame's, else none (0: rows without an exit are not cleared)
+        mem = self._side_mem
+        last = np.zeros(idx.size, dtype=bool) if mem is None else mem[0][idx] & ~now
+        prefer = [now | last]
+        for k in (1, 2, 3):
+            rows = np.where(now[:, None], self._side[k][idx], 0.0)
+            if last.any():
+                rows[last] = mem[k][idx[last]]
+            prefer.append(rows)
+        prefer = tuple(prefer)
         hysteresis = np.where(now, FRAME_HYSTERESIS, EXIT_HYSTERESIS) * self._edge
         ex = self._exits.choose(idx, p, per_body, margin, hysteresis, prefer, decided=now, loose=loose)
         keep = idx[ex.found]
