@@ -1035,6 +1035,26 @@ def test_the_exits_edge_scale_is_the_median_edge_length(shape):
         assert resolver._edge == expect
 
 
+@pytest.mark.parametrize("n", [1, 2, 5, 16383, 16384, 50001, 199080])
+def test_the_middle_values_are_the_sorted_middle(n):
+    """``_middle`` (the median edge's sampled bounds) gives the middle one or two values of the
+    sorted values bit for bit: uniform, sorted, heavy-tailed, with many ties, with NaN (sorted
+    last), and with a sample that misses the middle (every sampled value the smallest: the bounds
+    hold too few values, the whole array is partitioned)."""
+    values = RNG.random(n).astype(np.float32)
+    ties = np.round(values * 3)
+    nan, few_nan = values.copy(), values.copy()
+    nan[::3] = np.nan
+    few_nan[::10007] = np.nan
+    missed = values + np.float32(1.0)
+    missed[::max(1, n // collision.MEDIAN_SAMPLE)] = 0.0
+    for v in (values, np.sort(values), values ** 8, ties, nan, few_nan, missed):
+        expect = np.sort(v)[(n - 1) // 2:n // 2 + 1]
+        got = collision._middle(v)
+        assert got.dtype == v.dtype
+        np.testing.assert_array_equal(got, expect)
+
+
 def test_memo_tells_points_of_the_same_key_apart():
     """Two different points with the same key: the kept answer of one is not the other's."""
     from foldsmooth_addon.core.body import Classification, _Memo, _point_keys

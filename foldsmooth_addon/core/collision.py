@@ -162,6 +162,8 @@ ACTIVE_FRACTION = 0.1
 COVER_ROUNDS = 2
 SPREAD_STEPS = 3
 COVER_MIN_BATCH = 64
+#: About how many values ``_middle`` samples for its bounds (the cloth's median edge length).
+MEDIAN_SAMPLE = 4096
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
 #: vertex in five on a quad grid; measured fewer queries and less time than 2 or 3).
 SEED_RINGS = 1
@@ -979,9 +981,7 @@ class CollisionResolver:
             d = np.take(cols, v, axis=1) - np.take(cols, u, axis=1)
             sq = np.einsum("ij,ij->j", d, d)
         # the median of the lengths: the middle squares' roots (the same values as sorting the roots)
-        h = sq.size // 2
-        mid = np.partition(sq, [h - 1, h] if sq.size % 2 == 0 else h)
-        self._edge = float(np.mean(np.sqrt(mid[h - 1:h + 1] if sq.size % 2 == 0 else mid[h:h + 1])))
+        self._edge = float(np.mean(np.sqrt(_middle(sq))))
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
@@ -1402,6 +1402,27 @@ def _priority(n):
     out = np.random.default_rng(0x5EED).permutation(n).astype(np.int64)
     out.flags.writeable = False
     return out
+
+
+def _middle(values):
+    """The middle value of ``values`` (N,) in sorted order, or the middle two for even N, as
+    ``np.partition`` puts them: partitioned among the values between two bounds from a sample
+    (``MEDIAN_SAMPLE``) when the ranks fall between them, as they nearly always do (every value
+    is compared with the bounds: exact; at 200k values, a quarter of partitioning them all)."""
+    n = values.size
+    ranks = [n // 2 - 1, n // 2] if n % 2 == 0 else [n // 2]
+    step = n // MEDIAN_SAMPLE
+    if step >= 4:
+        sample = np.sort(values[::step])
+        mid, width = sample.size // 2, 3 * int(np.sqrt(sample.size))  # ~6 deviations of the sample median's rank
+        lo, hi = sample[max(mid - width, 0)], sample[min(mid + width, sample.size - 1)]
+        below = int(np.count_nonzero(values < lo))
+        inner = values >= lo
+        inner &= values <= hi
+        between = values[inner]  # ranks below .. below + size - 1 (NaN, after every number, not among them)
+        if below <= ranks[0] and below + between.size > ranks[-1]:
+            return np.partition(between, [r - below for r in ranks])[ranks[0] - below:ranks[-1] + 1 - below]
+    return np.partition(values, ranks)[ranks[0]:ranks[-1] + 1]
 
 
 def _box_codes(cols, body):
