@@ -656,10 +656,10 @@ class CollisionResolver:
         k = np.flatnonzero(f >= 0)
         if k.size == 0:
             return out
-        f, pk = f[k], pts[k]
-        ef = body.edge_faces[body.tri_edges[f]]  # (K, 3, 2): the faces of its edges, itself among them
+        f, pk = f[k], np.take(pts, k, axis=0)
+        ef = np.take(body.edge_faces, np.take(body.tri_edges, f, axis=0), axis=0)  # (K, 3, 2): the faces of its edges, itself among them
         faces = np.concatenate([f[:, None], np.where(ef[:, :, 0] == f[:, None], ef[:, :, 1], ef[:, :, 0])], axis=1)
-        lift = np.einsum("kj,kfj->kf", pk, body.face_normals[faces]) - self._support(bi, faces.ravel()).reshape(faces.shape)
+        lift = np.einsum("kj,kfj->kf", pk, np.take(body.face_normals, faces, axis=0)) - self._support(bi, faces.ravel()).reshape(faces.shape)
         out[k] = lift.max(axis=1) > body.eps + (self._exits.close if clearance is None else clearance)
         return out
 
@@ -819,7 +819,7 @@ class CollisionResolver:
         s = self.settings
         t0 = time.perf_counter()
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
-            x[:, self._offset_idx] -= self._offset_val.T
+            _scatter(x, self._offset_idx, self._offset_val, np.subtract)
         full = self.stats.evaluations % RESCAN_EVERY == 0
         margin = max(s.final_margin, self._margin)
         self._tether(x)
@@ -835,22 +835,23 @@ class CollisionResolver:
             if cand.size == 0:
                 self._active[bi] = cand
                 continue
-            p = np.ascontiguousarray(x[:, cand].T)  # float32: this choice need not be exact
+            p = _gather(x, cand)  # float32: this choice need not be exact
             # an exact answer holds within its radius; the 1e-5 relative slack covers float32
-            slack = st.radius[cand] * np.float32(1 - 1e-5) - _norm(p - st.anchor[cand])
+            slack = st.radius[cand] * np.float32(1 - 1e-5) - _norm(p - np.take(st.anchor, cand, axis=0))
             todo = np.flatnonzero(~((slack > 0) & ~st.inside[cand]))  # not known to be outside
-            ci, pc = cand[todo], p[todo]
+            ci, pc = cand[todo], np.take(p, todo, axis=0)  # np.take: several times quicker for rows
             plane = np.zeros(ci.size, dtype=bool)
             if s.reuse:
                 k = np.flatnonzero(st.has_plane[ci])
-                plane[k] = _norm(pc[k] - st.plane_at[ci[k]]) < st.plane_r[ci[k]]
+                ck = ci[k]
+                plane[k] = _norm(np.take(pc, k, axis=0) - np.take(st.plane_at, ck, axis=0)) < st.plane_r[ck]
             parts = []
             pi = np.flatnonzero(plane)
             if pi.size:
-                parts.append(self._plane_test(body, st, ci[pi], pc[pi].astype(np.float64)))
+                parts.append(self._plane_test(body, st, ci[pi], np.take(pc, pi, axis=0).astype(np.float64)))
             ei = np.flatnonzero(~plane)
             if ei.size:
-                pe = pc[ei].astype(np.float64)
+                pe = np.take(pc, ei, axis=0).astype(np.float64)
                 clear = self._beyond_support(bi, ci[ei], pe, 0.0)  # pushed out by the last evaluation, mostly
                 if clear.any():
                     ei, pe = ei[~clear], pe[~clear]
@@ -873,14 +874,14 @@ class CollisionResolver:
         self._last_idx = self._offset_idx = np.zeros(0, dtype=np.int64)
         if found:
             idx, per_body = self._group(found)
-            p = x[:, idx].T.astype(np.float64)
+            p = _gather(x, idx, np.float64)
             target, normal = self._exit(idx, p, per_body, margin, loose=True)
             idx, target, normal = np.concatenate([idx, wi]), np.concatenate([target, wy]), np.concatenate([normal, wn])
         else:
             idx, target, normal = wi, wy, wn
         self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
         if idx.size:
-            x[:, idx] = target.T.astype(np.float32)
+            _scatter(x, idx, target)
             self.last_pushed[idx] = True
             self._last_idx = idx
             self.pushed[idx] = True
@@ -892,7 +893,7 @@ class CollisionResolver:
         else:
             region, disp = idx, np.zeros((0, 3), dtype=np.float32)
         region, disp = self._follow_carried(region, disp)
-        x[:, region] += disp.T
+        _scatter(x, region, disp, np.add)
         self._offset_idx, self._offset_val = region, disp
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
@@ -907,9 +908,9 @@ class CollisionResolver:
         last = np.zeros(idx.size, dtype=bool) if mem is None else mem[0][idx] & ~now
         prefer = [now | last]
         for k in (1, 2, 3):
-            rows = np.where(now[:, None], self._side[k][idx], 0.0)
+            rows = np.where(now[:, None], np.take(self._side[k], idx, axis=0), 0.0)
             if last.any():
-                rows[last] = mem[k][idx[last]]
+                rows[last] = np.take(mem[k], idx[last], axis=0)
             prefer.append(rows)
         prefer = tuple(prefer)
         hysteresis = np.where(now, FRAME_HYSTERESIS, EXIT_HYSTERESIS) * self._edge
@@ -936,14 +937,14 @@ class CollisionResolver:
         v, first, nv = self._first
         if v.size == 0:
             return
-        d = x[:, v].T.astype(np.float64) - first
+        d = _gather(x, v, np.float64) - first
         up = _dot(d, nv)
         t = d - up[:, None] * nv
         dist = _norm(t)
         reach = TETHER_EDGES * self._edge
         far = np.flatnonzero(dist > reach)
-        held = first[far] + up[far, None] * nv[far] + t[far] * (reach / dist[far])[:, None]
-        x[:, v[far]] = held.T.astype(np.float32)
+        held = np.take(first, far, axis=0) + up[far, None] * np.take(nv, far, axis=0) + np.take(t, far, axis=0) * (reach / dist[far])[:, None]
+        _scatter(x, v[far], held)
 
     def _wedge_pushes(self, x, margin):
         """During the iterations, a vertex within the bodies' reuse radius (their mean edge, at most
@@ -954,13 +955,13 @@ class CollisionResolver:
         v = np.flatnonzero(has)
         if v.size == 0 or not self.settings.reuse:
             return v[:0], np.zeros((0, 3)), np.zeros((0, 3))
-        p = x[:, v].T.astype(np.float64)
-        near = np.flatnonzero(_norm(p - self._side_at[v]) < self._wedge_radius)
-        v, p = v[near], p[near]
-        yv, g1v, g2v = y[v], g1[v], g2[v]
+        p = _gather(x, v, np.float64)
+        near = np.flatnonzero(_norm(p - np.take(self._side_at, v, axis=0)) < self._wedge_radius)
+        v, p = v[near], np.take(p, near, axis=0)
+        yv, g1v, g2v = (np.take(a, v, axis=0) for a in (y, g1, g2))
         r = p - yv
         behind = np.flatnonzero(np.minimum(_dot(r, g1v), _dot(r, g2v)) < margin)
-        v, p, yv, g1v, g2v = v[behind], p[behind], yv[behind], g1v[behind], g2v[behind]
+        v, p, yv, g1v, g2v = v[behind], *(np.take(a, behind, axis=0) for a in (p, yv, g1v, g2v))
         return v, wedge(p, yv, g1v, g2v, margin), _unit(g1v + g2v)
 
     def _measure_edge(self, pts):
@@ -985,13 +986,14 @@ class CollisionResolver:
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
-        n = st.plane_n[idx].astype(np.float64)
-        sd = _dot(p - st.plane_q[idx], n)
+        n = np.take(st.plane_n, idx, axis=0).astype(np.float64)
+        sd = _dot(p - np.take(st.plane_q, idx, axis=0), n)
         ins = sd < 0
         if not body.closed:
             ins &= sd >= -self.settings.open_depth
         k = np.flatnonzero(ins)
-        return idx[k], p[k] - sd[k, None] * n[k], n[k], -sd[k]
+        nk = np.take(n, k, axis=0)
+        return idx[k], np.take(p, k, axis=0) - sd[k, None] * nk, nk, -sd[k]
 
     def _inside_of(self, body, st, idx, p, exact_nearest, remember=True):
         """Exact inside test of vertices ``idx`` at ``p``: the inside ones as (idx, q, n, depth).
@@ -1080,7 +1082,7 @@ class CollisionResolver:
         if nn:
             known = np.zeros(nn, dtype=bool)
             nbs = None
-            pn = p[near]
+            pn = np.take(p, near, axis=0)
             if nn > COVER_MIN_BATCH:
                 nbs = self._local_table(idx[near])
                 prio = self._priority[idx[near]]
@@ -1161,7 +1163,7 @@ class CollisionResolver:
             src, dst = src[keep], dst[keep]
             keep = np.flatnonzero(~known[dst])
             src, dst = src[keep], dst[keep]
-            cand = radius[src] - _norm(p[src] - p[dst])
+            cand = radius[src] - _norm(np.take(p, src, axis=0) - np.take(p, dst, axis=0))
             keep = np.flatnonzero(cand > 0)
             if keep.size == 0:
                 break
@@ -1178,7 +1180,7 @@ class CollisionResolver:
             return
         src = root[got]
         for key in ("inside", "face", "q", "n", "plane"):
-            c[key][got] = c[key][src]
+            c[key][got] = np.take(c[key], src, axis=0)
         # the answer's plane serves within plane_r of s: from u, |u - s| = r_s - r_u less far
         c["plane_r"][got] = np.maximum(c["plane_r"][src] - (radius[src] - radius[got]), 0.0)
         c["plane"][got] &= c["plane_r"][got] > 0
@@ -1215,24 +1217,26 @@ class CollisionResolver:
             return region, disp
         field, had = self._carried
         cap = np.float32(OFFSET_STEP * self.settings.thickness)
-        old = field[region]
+        old = np.take(field, region, axis=0)
         delta = disp - old
         fall = np.flatnonzero(_norm(disp) < _norm(old))  # a rise is taken as it is
         if fall.size:
-            step = _norm(delta[fall])
+            df, of = np.take(delta, fall, axis=0), np.take(old, fall, axis=0)
+            step = _norm(df)
             disp = disp.copy()
-            disp[fall] = old[fall] + delta[fall] * np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))[:, None]
+            disp[fall] = of + df * np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))[:, None]
         in_region = np.zeros(self.topo.n_verts, dtype=bool)
         in_region[region] = True
         gone = had[~in_region[had]]  # last frame's offsets outside this evaluation's region: they fall
-        old = field[gone]
+        old = np.take(field, gone, axis=0)
         length = _norm(old)
         left = np.flatnonzero(length > cap)
         if left.size == 0:
             return region, disp
         # the fall above with disp 0 (the same roundings), so a vertex's offset does not depend
         # on whether the region holds it with 0 (see _offset_plan)
-        kept = old[left] - old[left] * (cap / length[left])[:, None]
+        ol = np.take(old, left, axis=0)
+        kept = ol - ol * (cap / length[left])[:, None]
         return np.concatenate([region, gone[left]]), np.concatenate([disp, kept])
 
     def _offset_plan(self, held):
@@ -1499,6 +1503,24 @@ def _is_local_max(values, nbs, rings):
         ext = np.concatenate([cur, [np.iinfo(np.int64).min]])
         cur = np.maximum(cur, ext[nbs].max(axis=1))
     return (values == cur) & (values >= 0)
+
+
+def _gather(x, idx, dtype=np.float32):
+    """``x[:, idx].T`` of the iterations' positions x (3, V) as a new (M, 3) array of ``dtype``: a
+    take per coordinate (about 3x quicker than indexing both axes, the same values)."""
+    out = np.empty((len(idx), 3), dtype=dtype)
+    for k in range(3):
+        out[:, k] = x[k].take(idx)
+    return out
+
+
+def _scatter(x, idx, rows, op=None):
+    """``x[:, idx] = rows.T`` (rows (M, 3), cast to x's type), or with ``op`` (np.add, np.subtract)
+    ``x[:, idx] op= rows.T``: per coordinate, about twice as quick, the same values (the same
+    last-written-wins for repeated indices)."""
+    for k in range(3):
+        xk = x[k]
+        xk[idx] = rows[:, k] if op is None else op(xk.take(idx), rows[:, k])
 
 
 def _in_box(x, lo, hi):
