@@ -660,7 +660,8 @@ class CollisionResolver:
         ef = np.take(body.edge_faces, np.take(body.tri_edges, f, axis=0), axis=0)  # (K, 3, 2): the faces of its edges, itself among them
         faces = np.concatenate([f[:, None], np.where(ef[:, :, 0] == f[:, None], ef[:, :, 1], ef[:, :, 0])], axis=1)
         lift = np.einsum("kj,kfj->kf", pk, np.take(body.face_normals, faces, axis=0)) - self._support(bi, faces.ravel()).reshape(faces.shape)
-        out[k] = lift.max(axis=1) > body.eps + (self._exits.close if clearance is None else clearance)
+        highest = np.maximum(np.maximum(lift[:, 0], lift[:, 1]), np.maximum(lift[:, 2], lift[:, 3]))  # 20x max(axis=1)
+        out[k] = highest > body.eps + (self._exits.close if clearance is None else clearance)
         return out
 
     def _support(self, bi, faces):
@@ -668,11 +669,15 @@ class CollisionResolver:
         body lies within the convex hull of its vertices, so on the inner side of the plane
         ``n · x = support`` (kept per face for the resolver)."""
         body, known = self.bodies[bi], self._supports[bi]
-        todo = np.unique(faces[np.isnan(known[faces])])
+        got = known.take(faces)
+        miss = np.isnan(got)
+        if not miss.any():
+            return got
+        todo = np.unique(faces[miss])
         for s in range(0, todo.size, SUPPORT_CHUNK):
             f = todo[s:s + SUPPORT_CHUNK]
             known[f] = (body.face_normals[f] @ body.verts.T).max(axis=1)
-        return known[faces]
+        return known.take(faces)
 
     def cutting_edges(self, positions, edges=None) -> np.ndarray:
         """Cloth edges (indices into ``topo.edges``, among ``edges``; None: all) that pass through a
@@ -1501,7 +1506,8 @@ def _is_local_max(values, nbs, rings):
     cur = values
     for _ in range(rings):
         ext = np.concatenate([cur, [np.iinfo(np.int64).min]])
-        cur = np.maximum(cur, ext[nbs].max(axis=1))
+        for j in range(nbs.shape[1]):  # column by column: max(axis=1) over a few slots is much slower
+            cur = np.maximum(cur, ext.take(nbs[:, j]))
     return (values == cur) & (values >= 0)
 
 
