@@ -791,9 +791,52 @@ def test_exits_beyond_a_triangles_support_need_no_query(kind):
     if kind == "sphere":
         clear = (off[:, 0] >= 3.0 * close) & (np.linalg.norm(pts - sp, axis=1) <= np.abs(off[:, 0]) + 1e-12)
         assert ok[clear].mean() > 0.9
+    # exactly the points beyond one of the four planes (the triangle's and its three edge
+    # neighbours', found here from the triangle list), each plane at the body's farthest vertex
+    by_edge = {}
+    for t, tri in enumerate(f):
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            by_edge.setdefault(tuple(sorted((tri[a], tri[b]))), []).append(t)
+    normals = resolver.bodies[0].face_normals
+    lift = np.full(len(pts), -np.inf)
+    for i, t in enumerate(fi):
+        tri = f[t]
+        faces = {t} | {u for a, b in ((0, 1), (1, 2), (2, 0)) for u in by_edge[tuple(sorted((tri[a], tri[b])))]}
+        for u in faces:
+            lift[i] = max(lift[i], pts[i] @ normals[u] - (v @ normals[u]).max())
+    limit = resolver.bodies[0].eps + close
+    sure = np.abs(lift - limit) > 1e-9
+    np.testing.assert_array_equal(ok[sure], (lift > limit)[sure])
     # and the exits' inside tests take the certified points' answers from it, the others' from queries
     blocked = resolver._exits.inside_any(pts, vertices=vertices)
     np.testing.assert_array_equal(blocked, resolver._exits.inside_any(pts))
+
+
+@pytest.mark.parametrize("rings", [1, 2])
+def test_seeds_are_the_largest_within_their_rings(rings):
+    """The inside tests' seeds (``_is_local_max`` on the batch's neighbour table): exactly the
+    vertices with a value >= 0 that no vertex within ``rings`` rings of the batch (walked here
+    along the cloth's edges) exceeds, on a triangulated cloth (up to 6 neighbours) and a
+    shuffled batch without some of its vertices."""
+    pos, fs, fz, cv = grid(9, 7)
+    topo = Topology.from_triangles(len(pos), np.asarray(cv).reshape(-1, 4)[:, [0, 1, 2, 0, 2, 3]].reshape(-1, 3))
+    resolver = CollisionResolver(topo, Body(*make("sphere")))
+    idx = RNG.permutation(topo.n_verts)[:50]
+    values = RNG.permutation(idx.size) - 8  # a few -1 and below: not candidates
+    got = collision._is_local_max(values, resolver._local_table(idx), rings)
+    slot = {int(v): i for i, v in enumerate(idx)}
+    nbrs = {i: set() for i in range(topo.n_verts)}
+    for a, b in topo.edges:
+        nbrs[int(a)].add(int(b))
+        nbrs[int(b)].add(int(a))
+    for i, v in enumerate(idx):
+        seen, ring = {int(v)}, {int(v)}
+        for _ in range(rings):  # within the batch: the walk goes through batch vertices only
+            ring = {u for w in ring for u in nbrs[w] if u in slot} - seen
+            seen |= ring
+        expect = values[i] >= 0 and all(values[slot[u]] <= values[i] for u in seen)
+        assert got[i] == expect, (i, v)
+    assert got.any() and not got.all()
 
 
 def test_offsets_come_down_gradually_in_playback():
