@@ -166,6 +166,8 @@ ACTIVE_FRACTION = 0.1
 COVER_ROUNDS = 2
 SPREAD_STEPS = 3
 COVER_MIN_BATCH = 64
+#: About how many values ``_middle`` samples for its bounds (the cloth's median edge length).
+MEDIAN_SAMPLE = 4096
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
 #: vertex in five on a quad grid; measured fewer queries and less time than 2 or 3).
 SEED_RINGS = 1
@@ -237,21 +239,23 @@ class CollisionStats:
 
 
 class _BodyState:
-    """Answers kept per cloth vertex for one body between evaluations."""
+    """Answers kept per cloth vertex for one body between evaluations (``anchor``, ``radius``,
+    ``face``: last frame's, taken over as the state's own arrays; None: none yet)."""
 
-    def __init__(self, n):
+    def __init__(self, n, anchor=None, radius=None, face=None):
         # exact answers: inside or not, holding within ``radius`` of ``anchor``
-        self.anchor = np.zeros((n, 3), dtype=np.float32)
-        self.radius = np.full(n, -1.0, dtype=np.float32)
+        self.anchor = np.zeros((n, 3), dtype=np.float32) if anchor is None else anchor
+        self.radius = np.full(n, -1.0, dtype=np.float32) if radius is None else radius
         self.inside = np.zeros(n, dtype=bool)
         # the shortcut between evaluations: the tangent plane (point, outward normal) at the
-        # nearest surface point found at ``plane_at``, and the nearest triangle
+        # nearest surface point found at ``plane_at``, and the nearest triangle. The plane's rows
+        # are read only where ``has_plane`` (written with it): no need to clear them
         self.has_plane = np.zeros(n, dtype=bool)
-        self.plane_q = np.zeros((n, 3), dtype=np.float32)
-        self.plane_n = np.zeros((n, 3), dtype=np.float32)
-        self.plane_at = np.zeros((n, 3), dtype=np.float32)
-        self.plane_r = np.zeros(n, dtype=np.float32)  # the plane is used while within this of plane_at
-        self.face = np.full(n, -1, dtype=np.int64)
+        self.plane_q = np.empty((n, 3), dtype=np.float32)
+        self.plane_n = np.empty((n, 3), dtype=np.float32)
+        self.plane_at = np.empty((n, 3), dtype=np.float32)
+        self.plane_r = np.empty(n, dtype=np.float32)  # the plane is used while within this of plane_at
+        self.face = np.full(n, -1, dtype=np.int64) if face is None else face
 
 
 @dataclass
@@ -259,9 +263,9 @@ class CollisionMemory:
     """A frame's answers for the next frame (see ``CollisionResolver``): the exact "outside"
     answers per body name, (its vertices, its triangles, anchors (V, 3) float32, radii (V,)
     float32, -1: none), ``exits``, the side each vertex pushed this frame left by: (pushed
-    (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there),
-    None: none, ``offsets`` (V, 3) float32, the thickness offsets the frame ended with (None:
-    none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
+    (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there;
+    the rows of vertices not pushed are undefined), None: none, ``offsets`` (V, 3) float32, the
+    thickness offsets the frame ended with (None: none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
     float32, None: not run, ``faces``, per body name the triangle found nearest each vertex
     (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``, and the support planes',
     ``_beyond_support``; taken over with ``reuse`` only), and ``supports``, per
@@ -297,7 +301,21 @@ class CollisionResolver:
             bodies = [bodies]
         self.bodies = [b for b in (bodies or []) if not b.empty]
         n = topo.n_verts
-        self._states = [_BodyState(n) for _ in self.bodies]
+        self.stats = CollisionStats(bodies=len(self.bodies))
+        #: Per body: its motion since last frame (see _resume; None: not known) and its state.
+        motions, self._states = [], []
+        for body in self.bodies:
+            motion, anchor, radius = self._resume(body, memory.bodies.get(body.name)) if memory is not None else (None,) * 3
+            face = (memory.faces or {}).get(body.name) if memory is not None and s.reuse else None
+            if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
+                # any triangle's normal serves (_beyond, _beyond_support); the inside tests renew
+                # them. Not without reuse: which vertices the support planes certify would
+                # depend on the frame before (the answers would not, the order of the tests would)
+                face = np.array(face, dtype=np.int64)  # the memory's is only read
+            else:
+                face = None
+            motions.append(motion)
+            self._states.append(_BodyState(n, anchor, radius, face))
         self._reuse_radius = [min(b.mean_edge, REUSE_DIAGONAL_FRACTION * b.diag) for b in self.bodies]
         #: How far from where its exit was chosen a vertex is pushed into its wedge without a query.
         self._wedge_radius = min(self._reuse_radius, default=0.0)
@@ -309,7 +327,6 @@ class CollisionResolver:
         self._last_idx = np.zeros(0, dtype=np.int64)  # the vertices it pushed
         self._offset_val = np.zeros((0, 3), dtype=np.float32)
         self._carried = None  # last frame's offsets (V, 3) and the vertices that have one
-        self.stats = CollisionStats(bodies=len(self.bodies))
         #: Vertices pushed by any evaluation, by the last evaluation, by the final pass.
         self.pushed = np.zeros(n, dtype=bool)
         self.last_pushed = np.zeros(n, dtype=bool)
@@ -332,30 +349,29 @@ class CollisionResolver:
         self._lifts = None
         self._lifts_mem = None
         self._lifted_mem = None  # the vertices last frame's lifts moved
-        #: Each vertex's exit this frame (point, outward direction, where the vertex was), and
-        #: last frame's (from the memory): the side it keeps while it stays trapped.
-        self._side = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
-        self._side_at = np.zeros((n, 3))
+        #: Each vertex's exit this frame (has one, point, normals g1, g2; where the vertex was), and
+        #: last frame's (from the memory; None: none): the side it keeps while it stays trapped.
+        #: Only the rows of vertices with an exit are read (written with it): not cleared.
+        self._side = (np.zeros(n, dtype=bool), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)))
+        self._side_at = np.empty((n, 3))
         #: The vertices with an exit this frame (those of _side[0]), their first exit's point and
         #: outward direction, in the order they got it (see _tether).
         self._first = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         self._side_mem = None
         if memory is not None:
-            motions = [self._resume(body, st, memory.bodies.get(body.name)) for body, st in zip(self.bodies, self._states)]
             if s.reuse and memory.planes is not None:
                 for body, st, motion in zip(self.bodies, self._states, motions):
                     entry = memory.planes.get(body.name)
                     if entry is None or motion is None or len(entry[0]) != n or motion[2] > self._margin:
                         continue
-                    rot, shift, _ = motion
-                    st.has_plane[:] = entry[0]
-                    if motion is _STILL:
-                        st.plane_q[:], st.plane_n[:], st.plane_at[:] = entry[1], entry[2], entry[3]
-                    else:
-                        st.plane_q[:] = entry[1] @ rot.T.astype(np.float32) + shift.astype(np.float32)
-                        st.plane_n[:] = entry[2] @ rot.T.astype(np.float32)
-                        st.plane_at[:] = entry[3] @ rot.T.astype(np.float32) + shift.astype(np.float32)
-                    st.plane_r[:] = entry[4]
+                    rows = np.flatnonzero(entry[0])  # only rows with a plane are written (and read)
+                    rot, shift = motion[0].T.astype(np.float32), motion[1].astype(np.float32)
+                    st.has_plane[rows] = True
+                    q, nrm, at = (np.take(a, rows, axis=0) for a in entry[1:4])
+                    if motion is not _STILL:
+                        q, nrm, at = q @ rot + shift, nrm @ rot, at @ rot + shift
+                    st.plane_q[rows], st.plane_n[rows], st.plane_at[rows] = q, nrm, at
+                    st.plane_r[rows] = entry[4][rows]
             if s.reuse and memory.exits is not None and len(memory.exits[0]) == n:
                 self._side_mem = memory.exits  # only read: shared with the memory, not copied
                 if any(m is not _STILL for m in motions) or len(memory.bodies) != len(self.bodies):
@@ -367,13 +383,6 @@ class CollisionResolver:
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
                 self._lifted_mem = _nonzero_rows(memory.lifts)
-            for body, st in zip(self.bodies, self._states):
-                face = (memory.faces or {}).get(body.name) if s.reuse else None
-                if face is not None and len(face) == n and face.max(initial=-1) < body.n_tris:
-                    # any triangle's normal serves (_beyond, _beyond_support); the inside tests renew
-                    # them. Not without reuse: which vertices the support planes certify would
-                    # depend on the frame before (the answers would not, the order of the tests would)
-                    st.face[:] = face
             for bi, body in enumerate(self.bodies):
                 entry = (memory.supports or {}).get(body.name)
                 if entry is not None and _same_mesh(entry[0], entry[1], body):
@@ -381,8 +390,6 @@ class CollisionResolver:
             plan = memory.plan
             if plan is not None and plan[0] is topo and plan[1] == int(s.offset_iterations):
                 self._plan_held, self._plan_built, self._plan = plan[2:]  # only read: a new plan replaces them
-        if self._side_mem is None:
-            self._side_mem = (np.zeros(n, dtype=bool), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
 
     # -- public -------------------------------------------------------------------------------
 
@@ -409,11 +416,12 @@ class CollisionResolver:
         field[self._offset_idx] = self._offset_val
         return field
 
-    def _resume(self, body, st, entry):
+    def _resume(self, body, entry):
         """Take over the previous frame's answers for ``body``, moved with it where it moved as a
         whole and shrunk by how far it moved otherwise. Returns the body's motion since: (R, t,
         tau), the rotation and shift that map last frame's body onto this one's within tau
-        (``_STILL``: it did not move), or None (another body, or none last frame).
+        (``_STILL``: it did not move), or None (another body, or none last frame), and the
+        answers' anchors and radii (new arrays; None, None: none).
 
         The body has the same triangles and every vertex moved at most ``delta``, so every point
         of its surface moved at most ``delta`` (a triangle's points move by blends of its corners'
@@ -425,24 +433,25 @@ class CollisionResolver:
         T(a) (a collision proxy turning with an arm keeps its answers about the sleeve on it).
         """
         if entry is None:
-            return None
+            return None, None, None
         verts, tris, anchor, radius = entry
         if (anchor.shape[0] != self.topo.n_verts or verts.shape != body.verts.shape
                 or not (tris is body.tris or np.array_equal(tris, body.tris))):
-            return None
+            return None, None, None
         delta = 0.0 if verts is body.verts else float(_norm(verts - body.verts).max(initial=0.0))
         motion = _STILL if delta == 0.0 else rigid_motion(verts, body.verts)
         if motion is not None and 0.0 < motion[2] < delta:
             rot, shift, tau = motion
             anchor = (anchor.astype(np.float64) @ rot.T + shift).astype(np.float32)
             delta = tau + float(np.finfo(np.float32).eps) * float(np.abs(anchor).max(initial=0.0))  # its rounding
-        elif delta > 0.0:
-            motion = (np.eye(3), np.zeros(3), delta)  # not rigid: every point of it moved at most delta
+        else:
+            anchor = np.array(anchor, dtype=np.float32)  # the memory's is only read
+            if delta > 0.0:
+                motion = (np.eye(3), np.zeros(3), delta)  # not rigid: every point of it moved at most delta
         shrunk = radius - np.float32(delta * (1 + 1e-6) + body.eps)
-        st.anchor[:] = anchor
-        st.radius[:] = np.where((radius > 0) & (shrunk > 0), shrunk, np.float32(-1.0))
-        self.stats.carried += int(np.count_nonzero(st.radius > 0))
-        return motion
+        radius = np.where((radius > 0) & (shrunk > 0), shrunk, np.float32(-1.0)).astype(np.float32, copy=False)
+        self.stats.carried += int(np.count_nonzero(radius > 0))
+        return motion, anchor, radius
 
     def _follow_bodies(self, side, motions):
         """Last frame's exits where the bodies have moved since (new arrays). An exit on the
@@ -670,11 +679,12 @@ class CollisionResolver:
         k = np.flatnonzero(f >= 0)
         if k.size == 0:
             return out
-        f, pk = f[k], pts[k]
-        ef = body.edge_faces[body.tri_edges[f]]  # (K, 3, 2): the faces of its edges, itself among them
+        f, pk = f[k], np.take(pts, k, axis=0)
+        ef = np.take(body.edge_faces, np.take(body.tri_edges, f, axis=0), axis=0)  # (K, 3, 2): the faces of its edges, itself among them
         faces = np.concatenate([f[:, None], np.where(ef[:, :, 0] == f[:, None], ef[:, :, 1], ef[:, :, 0])], axis=1)
-        lift = np.einsum("kj,kfj->kf", pk, body.face_normals[faces]) - self._support(bi, faces.ravel()).reshape(faces.shape)
-        out[k] = lift.max(axis=1) > body.eps + (self._exits.close if clearance is None else clearance)
+        lift = np.einsum("kj,kfj->kf", pk, np.take(body.face_normals, faces, axis=0)) - self._support(bi, faces.ravel()).reshape(faces.shape)
+        highest = np.maximum(np.maximum(lift[:, 0], lift[:, 1]), np.maximum(lift[:, 2], lift[:, 3]))  # 20x max(axis=1)
+        out[k] = highest > body.eps + (self._exits.close if clearance is None else clearance)
         return out
 
     def _support(self, bi, faces):
@@ -682,11 +692,15 @@ class CollisionResolver:
         body lies within the convex hull of its vertices, so on the inner side of the plane
         ``n · x = support`` (kept per face for the resolver)."""
         body, known = self.bodies[bi], self._supports[bi]
-        todo = np.unique(faces[np.isnan(known[faces])])
+        got = known.take(faces)
+        miss = np.isnan(got)
+        if not miss.any():
+            return got
+        todo = np.unique(faces[miss])
         for s in range(0, todo.size, SUPPORT_CHUNK):
             f = todo[s:s + SUPPORT_CHUNK]
             known[f] = (body.face_normals[f] @ body.verts.T).max(axis=1)
-        return known[faces]
+        return known.take(faces)
 
     def cutting_edges(self, positions, edges=None) -> np.ndarray:
         """Cloth edges (indices into ``topo.edges``, among ``edges``; None: all) that pass through a
@@ -833,7 +847,7 @@ class CollisionResolver:
         s = self.settings
         t0 = time.perf_counter()
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
-            x[:, self._offset_idx] -= self._offset_val.T
+            _scatter(x, self._offset_idx, self._offset_val, np.subtract)
         full = self.stats.evaluations % RESCAN_EVERY == 0
         margin = max(s.final_margin, self._margin)
         self._tether(x)
@@ -849,22 +863,23 @@ class CollisionResolver:
             if cand.size == 0:
                 self._active[bi] = cand
                 continue
-            p = np.ascontiguousarray(x[:, cand].T)  # float32: this choice need not be exact
+            p = _gather(x, cand)  # float32: this choice need not be exact
             # an exact answer holds within its radius; the 1e-5 relative slack covers float32
-            slack = st.radius[cand] * np.float32(1 - 1e-5) - _norm(p - st.anchor[cand])
+            slack = st.radius[cand] * np.float32(1 - 1e-5) - _norm(p - np.take(st.anchor, cand, axis=0))
             todo = np.flatnonzero(~((slack > 0) & ~st.inside[cand]))  # not known to be outside
-            ci, pc = cand[todo], p[todo]
+            ci, pc = cand[todo], np.take(p, todo, axis=0)  # np.take: several times quicker for rows
+            plane = np.zeros(ci.size, dtype=bool)
             if s.reuse:
-                plane = st.has_plane[ci] & (_norm(pc - st.plane_at[ci]) < st.plane_r[ci])
-            else:
-                plane = np.zeros(ci.size, dtype=bool)
+                k = np.flatnonzero(st.has_plane[ci])
+                ck = ci[k]
+                plane[k] = _norm(np.take(pc, k, axis=0) - np.take(st.plane_at, ck, axis=0)) < st.plane_r[ck]
             parts = []
             pi = np.flatnonzero(plane)
             if pi.size:
-                parts.append(self._plane_test(body, st, ci[pi], pc[pi].astype(np.float64)))
+                parts.append(self._plane_test(body, st, ci[pi], np.take(pc, pi, axis=0).astype(np.float64)))
             ei = np.flatnonzero(~plane)
             if ei.size:
-                pe = pc[ei].astype(np.float64)
+                pe = np.take(pc, ei, axis=0).astype(np.float64)
                 clear = self._beyond_support(bi, ci[ei], pe, 0.0)  # pushed out by the last evaluation, mostly
                 if clear.any():
                     ei, pe = ei[~clear], pe[~clear]
@@ -887,14 +902,14 @@ class CollisionResolver:
         self._last_idx = self._offset_idx = np.zeros(0, dtype=np.int64)
         if found:
             idx, per_body = self._group(found)
-            p = x[:, idx].T.astype(np.float64)
+            p = _gather(x, idx, np.float64)
             target, normal = self._exit(idx, p, per_body, margin, loose=True)
             idx, target, normal = np.concatenate([idx, wi]), np.concatenate([target, wy]), np.concatenate([normal, wn])
         else:
             idx, target, normal = wi, wy, wn
         self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
         if idx.size:
-            x[:, idx] = target.T.astype(np.float32)
+            _scatter(x, idx, target)
             self.last_pushed[idx] = True
             self._last_idx = idx
             self.pushed[idx] = True
@@ -906,7 +921,7 @@ class CollisionResolver:
         else:
             region, disp = idx, np.zeros((0, 3), dtype=np.float32)
         region, disp = self._follow_carried(region, disp)
-        x[:, region] += disp.T
+        _scatter(x, region, disp, np.add)
         self._offset_idx, self._offset_val = region, disp
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
@@ -916,9 +931,16 @@ class CollisionResolver:
         frame where it still leads outside (checked), else a choice preferring last frame's side;
         remembered for the rest of the frame and the next: (targets, outward directions)."""
         now = self._side[0][idx]
-        prefer = tuple(np.where(now.reshape(-1, *[1] * (a.ndim - 1)), a[idx], b[idx])
-                       for a, b in zip(self._side, self._side_mem))
-        prefer = (now | self._side_mem[0][idx],) + prefer[1:]
+        # this frame's exit, else last frame's, else none (0: rows without an exit are not cleared)
+        mem = self._side_mem
+        last = np.zeros(idx.size, dtype=bool) if mem is None else mem[0][idx] & ~now
+        prefer = [now | last]
+        for k in (1, 2, 3):
+            rows = np.where(now[:, None], np.take(self._side[k], idx, axis=0), 0.0)
+            if last.any():
+                rows[last] = np.take(mem[k], idx[last], axis=0)
+            prefer.append(rows)
+        prefer = tuple(prefer)
         hysteresis = np.where(now, FRAME_HYSTERESIS, EXIT_HYSTERESIS) * self._edge
         ex = self._exits.choose(idx, p, per_body, margin, hysteresis, prefer, decided=now, loose=loose)
         keep = idx[ex.found]
@@ -943,14 +965,14 @@ class CollisionResolver:
         v, first, nv = self._first
         if v.size == 0:
             return
-        d = x[:, v].T.astype(np.float64) - first
+        d = _gather(x, v, np.float64) - first
         up = _dot(d, nv)
         t = d - up[:, None] * nv
         dist = _norm(t)
         reach = TETHER_EDGES * self._edge
         far = np.flatnonzero(dist > reach)
-        held = first[far] + up[far, None] * nv[far] + t[far] * (reach / dist[far])[:, None]
-        x[:, v[far]] = held.T.astype(np.float32)
+        held = np.take(first, far, axis=0) + up[far, None] * np.take(nv, far, axis=0) + np.take(t, far, axis=0) * (reach / dist[far])[:, None]
+        _scatter(x, v[far], held)
 
     def _wedge_pushes(self, x, margin):
         """During the iterations, a vertex within the bodies' reuse radius (their mean edge, at most
@@ -961,13 +983,13 @@ class CollisionResolver:
         v = np.flatnonzero(has)
         if v.size == 0 or not self.settings.reuse:
             return v[:0], np.zeros((0, 3)), np.zeros((0, 3))
-        p = x[:, v].T.astype(np.float64)
-        near = np.flatnonzero(_norm(p - self._side_at[v]) < self._wedge_radius)
-        v, p = v[near], p[near]
-        yv, g1v, g2v = y[v], g1[v], g2[v]
+        p = _gather(x, v, np.float64)
+        near = np.flatnonzero(_norm(p - np.take(self._side_at, v, axis=0)) < self._wedge_radius)
+        v, p = v[near], np.take(p, near, axis=0)
+        yv, g1v, g2v = (np.take(a, v, axis=0) for a in (y, g1, g2))
         r = p - yv
         behind = np.flatnonzero(np.minimum(_dot(r, g1v), _dot(r, g2v)) < margin)
-        v, p, yv, g1v, g2v = v[behind], p[behind], yv[behind], g1v[behind], g2v[behind]
+        v, p, yv, g1v, g2v = v[behind], *(np.take(a, behind, axis=0) for a in (p, yv, g1v, g2v))
         return v, wedge(p, yv, g1v, g2v, margin), _unit(g1v + g2v)
 
     def _measure_edge(self, pts):
@@ -988,19 +1010,18 @@ class CollisionResolver:
             d = np.take(cols, v, axis=1) - np.take(cols, u, axis=1)
             sq = np.einsum("ij,ij->j", d, d)
         # the median of the lengths: the middle squares' roots (the same values as sorting the roots)
-        h = sq.size // 2
-        mid = np.partition(sq, [h - 1, h] if sq.size % 2 == 0 else h)
-        self._edge = float(np.mean(np.sqrt(mid[h - 1:h + 1] if sq.size % 2 == 0 else mid[h:h + 1])))
+        self._edge = float(np.mean(np.sqrt(_middle(sq))))
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
-        n = st.plane_n[idx].astype(np.float64)
-        sd = _dot(p - st.plane_q[idx], n)
+        n = np.take(st.plane_n, idx, axis=0).astype(np.float64)
+        sd = _dot(p - np.take(st.plane_q, idx, axis=0), n)
         ins = sd < 0
         if not body.closed:
             ins &= sd >= -self.settings.open_depth
         k = np.flatnonzero(ins)
-        return idx[k], p[k] - sd[k, None] * n[k], n[k], -sd[k]
+        nk = np.take(n, k, axis=0)
+        return idx[k], np.take(p, k, axis=0) - sd[k, None] * nk, nk, -sd[k]
 
     def _inside_of(self, body, st, idx, p, exact_nearest, remember=True):
         """Exact inside test of vertices ``idx`` at ``p``: the inside ones as (idx, q, n, depth).
@@ -1089,7 +1110,7 @@ class CollisionResolver:
         if nn:
             known = np.zeros(nn, dtype=bool)
             nbs = None
-            pn = p[near]
+            pn = np.take(p, near, axis=0)
             if nn > COVER_MIN_BATCH:
                 nbs = self._local_table(idx[near])
                 prio = self._priority[idx[near]]
@@ -1170,7 +1191,7 @@ class CollisionResolver:
             src, dst = src[keep], dst[keep]
             keep = np.flatnonzero(~known[dst])
             src, dst = src[keep], dst[keep]
-            cand = radius[src] - _norm(p[src] - p[dst])
+            cand = radius[src] - _norm(np.take(p, src, axis=0) - np.take(p, dst, axis=0))
             keep = np.flatnonzero(cand > 0)
             if keep.size == 0:
                 break
@@ -1187,7 +1208,7 @@ class CollisionResolver:
             return
         src = root[got]
         for key in ("inside", "face", "q", "n", "plane"):
-            c[key][got] = c[key][src]
+            c[key][got] = np.take(c[key], src, axis=0)
         # the answer's plane serves within plane_r of s: from u, |u - s| = r_s - r_u less far
         c["plane_r"][got] = np.maximum(c["plane_r"][src] - (radius[src] - radius[got]), 0.0)
         c["plane"][got] &= c["plane_r"][got] > 0
@@ -1224,24 +1245,26 @@ class CollisionResolver:
             return region, disp
         field, had = self._carried
         cap = np.float32(OFFSET_STEP * self.settings.thickness)
-        old = field[region]
+        old = np.take(field, region, axis=0)
         delta = disp - old
         fall = np.flatnonzero(_norm(disp) < _norm(old))  # a rise is taken as it is
         if fall.size:
-            step = _norm(delta[fall])
+            df, of = np.take(delta, fall, axis=0), np.take(old, fall, axis=0)
+            step = _norm(df)
             disp = disp.copy()
-            disp[fall] = old[fall] + delta[fall] * np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))[:, None]
+            disp[fall] = of + df * np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))[:, None]
         in_region = np.zeros(self.topo.n_verts, dtype=bool)
         in_region[region] = True
         gone = had[~in_region[had]]  # last frame's offsets outside this evaluation's region: they fall
-        old = field[gone]
+        old = np.take(field, gone, axis=0)
         length = _norm(old)
         left = np.flatnonzero(length > cap)
         if left.size == 0:
             return region, disp
         # the fall above with disp 0 (the same roundings), so a vertex's offset does not depend
         # on whether the region holds it with 0 (see _offset_plan)
-        kept = old[left] - old[left] * (cap / length[left])[:, None]
+        ol = np.take(old, left, axis=0)
+        kept = ol - ol * (cap / length[left])[:, None]
         return np.concatenate([region, gone[left]]), np.concatenate([disp, kept])
 
     def _offset_plan(self, held):
@@ -1413,6 +1436,27 @@ def _priority(n):
     return out
 
 
+def _middle(values):
+    """The middle value of ``values`` (N,) in sorted order, or the middle two for even N, as
+    ``np.partition`` puts them: partitioned among the values between two bounds from a sample
+    (``MEDIAN_SAMPLE``) when the ranks fall between them, as they nearly always do (every value
+    is compared with the bounds: exact; at 200k values, a quarter of partitioning them all)."""
+    n = values.size
+    ranks = [n // 2 - 1, n // 2] if n % 2 == 0 else [n // 2]
+    step = n // MEDIAN_SAMPLE
+    if step >= 4:
+        sample = np.sort(values[::step])
+        mid, width = sample.size // 2, 3 * int(np.sqrt(sample.size))  # ~6 deviations of the sample median's rank
+        lo, hi = sample[max(mid - width, 0)], sample[min(mid + width, sample.size - 1)]
+        below = int(np.count_nonzero(values < lo))
+        inner = values >= lo
+        inner &= values <= hi
+        between = values[inner]  # ranks below .. below + size - 1 (NaN, after every number, not among them)
+        if below <= ranks[0] and below + between.size > ranks[-1]:
+            return np.partition(between, [r - below for r in ranks])[ranks[0] - below:ranks[-1] + 1 - below]
+    return np.partition(values, ranks)[ranks[0]:ranks[-1] + 1]
+
+
 def _box_codes(cols, body):
     """Per point of ``cols`` (3, N) float64, six bits: below and above ``body``'s box along each
     axis. A segment's bounding box meets the body's box exactly when its ends share no bit."""
@@ -1469,8 +1513,27 @@ def _is_local_max(values, nbs, rings):
     cur = values
     for _ in range(rings):
         ext = np.concatenate([cur, [np.iinfo(np.int64).min]])
-        cur = np.maximum(cur, ext[nbs].max(axis=1))
+        for j in range(nbs.shape[1]):  # column by column: max(axis=1) over a few slots is much slower
+            cur = np.maximum(cur, ext.take(nbs[:, j]))
     return (values == cur) & (values >= 0)
+
+
+def _gather(x, idx, dtype=np.float32):
+    """``x[:, idx].T`` of the iterations' positions x (3, V) as a new (M, 3) array of ``dtype``: a
+    take per coordinate (about 3x quicker than indexing both axes, the same values)."""
+    out = np.empty((len(idx), 3), dtype=dtype)
+    for k in range(3):
+        out[:, k] = x[k].take(idx)
+    return out
+
+
+def _scatter(x, idx, rows, op=None):
+    """``x[:, idx] = rows.T`` (rows (M, 3), cast to x's type), or with ``op`` (np.add, np.subtract)
+    ``x[:, idx] op= rows.T``: per coordinate, about twice as quick, the same values (the same
+    last-written-wins for repeated indices)."""
+    for k in range(3):
+        xk = x[k]
+        xk[idx] = rows[:, k] if op is None else op(xk.take(idx), rows[:, k])
 
 
 def _in_box(x, lo, hi):
