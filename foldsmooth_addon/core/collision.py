@@ -734,7 +734,7 @@ class CollisionResolver:
             near = np.flatnonzero(meets & (hit_d < 0))
             if near.size == 0:
                 continue
-            slack, inside, clear = self._end_balls(bi, p, np.stack([eu[near], ev[near]]), a[near], b[near],
+            slack, inside, clear = self._end_balls(bi, p, np.stack([eu[near], ev[near]]), a, b, near,
                                                    length[near])
             keep = np.flatnonzero(~clear)
             if keep.size == 0:
@@ -788,8 +788,9 @@ class CollisionResolver:
             mark |= (code.take(u) & code.take(v)) == 0
         return np.flatnonzero(mark), codes
 
-    def _end_balls(self, bi, p, ends, a, b, length):
-        """For edges near closed body ``bi`` (their ends (2, E), at a, b (E, 3)): per end, how far
+    def _end_balls(self, bi, p, ends, a, b, rows, length):
+        """For edges near closed body ``bi`` (their ends (2, E), at rows ``rows`` of a, b (, 3):
+        gathered only for the edges the balls leave undecided): per end, how far
         along the edge it is certainly outside (the ball of an exact "outside" answer around it)
         and whether it is inside, and whether the edge is clear: two balls cover it, or both ends
         lie beyond the body's extent along the normal of a triangle at one of them (``_beyond``),
@@ -811,10 +812,12 @@ class CollisionResolver:
         face = st.face[ends]
         clear = slack[0] + slack[1] >= length
         k = np.flatnonzero(~clear)
-        clear[k] = self._beyond(bi, a[k], b[k], face[:, k])
-        k = k[~clear[k]]
+        ak, bk = np.take(a, rows[k], axis=0), np.take(b, rows[k], axis=0)
+        clear[k] = self._beyond(bi, ak, bk, face[:, k])
+        left = ~clear[k]
+        k, ak, bk = k[left], ak[left], bk[left]
         empty = np.zeros(len(length), dtype=bool)  # the segment meets no triangle: both ends on one side
-        empty[k] = _in_empty_cells(body.grid, a[k], b[k])
+        empty[k] = _in_empty_cells(body.grid, ak, bk)
         clear[k] = empty[k] & ((slack[0, k] > 0) | (slack[1, k] > 0))
         seen[:] = False
         seen[ends[:, ~clear].ravel()] = True
@@ -835,7 +838,8 @@ class CollisionResolver:
             loc[vs] = -1
             k = np.flatnonzero(~clear)
             clear[k] = ~inside[:, k].any(axis=0) & ((slack[0, k] + slack[1, k] >= length[k]) | empty[k]
-                                                    | self._beyond(bi, a[k], b[k], face[:, k]))
+                                                    | self._beyond(bi, np.take(a, rows[k], axis=0),
+                                                                   np.take(b, rows[k], axis=0), face[:, k]))
         return slack, inside, clear
 
     # -- evaluation during the iterations -----------------------------------------------------
