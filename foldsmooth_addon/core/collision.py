@@ -68,23 +68,24 @@ near the surface. The resolver avoids most of them without weakening the final g
   (a body with other triangles, or none, starts afresh): a static body keeps them whole, and a
   body that moved as a whole (a rotation and a shift, found by a least-squares fit of its
   vertices, ``geometry.rigid_motion``: a collision proxy on an arm) carries them moved with it,
-  shrunk by what the motion leaves unexplained. Such a body (or a static one) also carries the tangent planes of the
-  shortcut between evaluations, moved with it: the frame's first evaluation tests a vertex that
-  stayed near its plane against it, as the later ones do (with ``reuse``; at 100k vertices on a
-  sphere it tests 1.3k vertices exactly instead of 3.6k). The memory also carries each pushed vertex's exit (point and wedge): the
-  next frame takes that side again, without looking for others, where it leads outside and no
-  exit can be more than the hysteresis nearer (none is nearer than the deepest body holding the
-  vertex is deep), so a vertex trapped between two exits of about the same length does not flip
-  between them. Where a body moved, those exits first move with it (moved as a whole: the exit
-  and its planes with it, a crease of two such bodies where their moved planes meet), or else
-  onto its surface as it is now (``_follow_bodies``);
+  shrunk by what the motion leaves unexplained. Such a body (or a static one) also carries the
+  tangent planes of the shortcut between evaluations, moved with it: the frame's first
+  evaluation tests a vertex that stayed near its plane against it, as the later ones do (with
+  ``reuse``; at 100k vertices on a sphere it tests 1.3k vertices exactly instead of 3.6k). The
+  memory also carries each pushed vertex's exit (point and wedge): the next frame takes that
+  side again, without looking for others, where it leads outside and no exit can be more than
+  the hysteresis nearer (none is nearer than the deepest body holding the vertex is deep), so a
+  vertex trapped between two exits of about the same length does not flip between them. Where
+  a body moved, those exits first move with it (moved as a whole: the exit and its planes with
+  it, a crease of two such bodies where their moved planes meet), or else onto its surface as it
+  is now (``_follow_bodies``). It carries the thickness offsets too: an offset falls by at most
+  ``OFFSET_STEP`` × the thickness a frame (``_follow_carried``), so cloth leaving a body comes
+  down without a pop;
 - a point is certified outside a body without a query when it lies beyond the body's extent
   along the normal of the triangle last found nearest its vertex or of a neighbour of it
   (``_beyond_support``: outside the body's convex hull): most exits offered on a convex part of
   a body, and in the final pass and its check most of the vertices pushed out there (at 100k
   vertices on a sphere, 2.5k queries of the final pass and 1.1k of the check a frame fewer).
-  It carries the thickness offsets too: an offset falls by at most ``OFFSET_STEP`` × the
-  thickness a frame (``_follow_carried``), so cloth leaving a body comes down without a pop.
 
 The cloth edges that cut a closed body after the final pass (``cutting_edges``: every edge near
 a body, the smoothing's own cuts too) are lifted where they only cross a body's corner
