@@ -329,7 +329,8 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False):
     """The sleeve of ``tests/scenes.py`` (Blender's cloth solver, 4.5k vertices, on an arm capsule
     lowering into a torso capsule, 2.9k and 4k triangles; the arm turns as a whole, the torso
     stands): per frame, the bodies' build (as the add-on builds them: the torso, the same every
-    frame, is the same body; the arm's is built anew, sharing its edge tables), then one layer of each preset with collision (thickness half an edge), from scratch (no
+    frame, is the same body; the arm's is built anew, sharing its edge tables and BVH tree),
+    then one layer of each preset with collision (thickness half an edge), from scratch (no
     state) and in playback (the state carried). Medians over the frames that hold cloth inside
     the bodies, in ms (see ``print_overlap`` for what each column holds); the largest move of a
     vertex the input had inside beyond its depth in the union (``scenes.union_depth``) + the

@@ -363,7 +363,7 @@ class CollisionResolver:
             if s.reuse and memory.planes is not None:
                 for body, st, motion in zip(self.bodies, self._states, motions):
                     entry = memory.planes.get(body.name)
-                    if entry is None or motion is None or len(entry[0]) != n or motion[2] > self._margin:
+                    if entry is None or len(entry[0]) != n or not self._kept_shape(motion):
                         continue
                     rows = np.flatnonzero(entry[0])  # only rows with a plane are written (and read)
                     rot, shift = motion[0].T.astype(np.float32), motion[1].astype(np.float32)
@@ -454,6 +454,11 @@ class CollisionResolver:
         self.stats.carried += int(np.count_nonzero(radius > 0))
         return motion, anchor, radius
 
+    def _kept_shape(self, motion):
+        """Whether a body's motion since last frame (``_resume``) kept its shape: it stood still or
+        moved as a whole, within the margin pushes leave (not: another body, or it deformed)."""
+        return motion is not None and motion[2] <= self._margin
+
     def _follow_bodies(self, side, motions):
         """Last frame's exits where the bodies have moved since (new arrays). An exit on the
         surface of a body that stood still or moved as a whole (``motions``, see ``_resume``; on
@@ -472,7 +477,7 @@ class CollisionResolver:
         near = 8.0 * max(self.settings.final_margin, self._margin)
         per_body = []  # (the exits moved with the body, on it, its rotation, nearest point, distance, normal)
         for body, motion in zip(self.bodies, motions):
-            whole = motion is not None and motion[2] <= 0.25 * near  # not: another body, or it changed shape
+            whole = self._kept_shape(motion)
             rot = motion[0] if whole else np.eye(3)
             z = y0 @ rot.T + motion[1] if whole else y0
             face, q, d, normal = body.nearest(z)
