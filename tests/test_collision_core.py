@@ -1175,9 +1175,13 @@ def test_the_cut_edges_search_looks_at_the_edges_whose_box_meets_a_body_box(layo
     rows = pos.reshape(30, 30, 3)
     rows[0, :, 1] = 1.2  # the first row (y = -1.5) beyond the far side: its edges to row 1 cross the box
     rows[:, 0, 0] = 1.2  # the first column likewise along x
-    body = Body(*make("sphere"))
-    rows[5, 5:20, 0] = np.float32(body.hi[0])  # ends exactly on the box's faces
+    v, f = make("sphere")
+    body = Body(v + 0.011, f)  # box faces between float32 values: hi[0] rounds up, lo[2] down
+    assert np.float32(body.hi[0]) > body.hi[0] and np.float32(body.lo[2]) < body.lo[2]
+    rows[5, 5:20, 0] = np.float32(body.hi[0])  # ends on the box's faces, as near as float32 goes
     rows[6, 5:20, 2] = np.float32(body.lo[2])
+    rows[7, 5:20, 0] = np.nextafter(np.float32(body.hi[0]), np.float32(np.inf))  # and one float32 step off them
+    rows[8, 5:20, 2] = np.nextafter(np.float32(body.lo[2]), np.float32(-np.inf))
     topo = Topology.from_polygons(len(pos), fs, fz, cv)
     if layout == "triangles":
         topo = Topology.from_triangles(len(pos), triangulate_quads(fs, fz, cv))
@@ -1187,7 +1191,7 @@ def test_the_cut_edges_search_looks_at_the_edges_whose_box_meets_a_body_box(layo
     long_y = np.flatnonzero(meets & (np.abs(b - a)[:, 1] > 2.0) & (np.abs(b - a)[:, 0] < 0.2))
     long_x = np.flatnonzero(meets & (np.abs(b - a)[:, 0] > 2.0) & (np.abs(b - a)[:, 1] < 0.2))
     assert long_y.size > 10 and long_x.size > 10 and 0.3 * len(e) < meets.sum() < 0.9 * len(e)
-    got, _ = CollisionResolver(topo, body)._edges_near_bodies(pos)
+    got, _ = CollisionResolver(topo, body)._edges_near_bodies(np.ascontiguousarray(pos.T))
     np.testing.assert_array_equal(got, np.flatnonzero(meets))
 
 

@@ -374,12 +374,13 @@ class Body:
         if not self.closed or len(p) == 0:
             return far, inside, radius
         g = self.grid
-        cell, col = g.cell_of(p)
+        cell, col, ijk = g.cell_of(p)
         far = ~g.marked[cell] & g.col_ok[col]
         fi = np.flatnonzero(far)
         if fi.size:
-            inside[fi] = g.winding(p[fi], col[fi]) != 0
-            radius[fi] = g.free_radius(p[fi], cell[fi])
+            pf = p[fi]
+            inside[fi] = g.winding(pf, col[fi]) != 0
+            radius[fi] = g.free_radius(pf, cell[fi], ijk[fi])
         return far, inside, radius
 
     def nearest(self, points, max_dist: float = np.inf):
@@ -430,7 +431,7 @@ class Body:
                 self._nearest_and_sign(p, res, near[hit], face[hit], pn[hit])
                 miss = near[~hit]
             if miss.size:  # no triangle within the limit: the ball is empty, the column line decides
-                _, col = g.cell_of(p[miss])
+                _, col, _ = g.cell_of(p[miss])
                 ok = g.col_ok[col]
                 mi = miss[ok]
                 if mi.size:

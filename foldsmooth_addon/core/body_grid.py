@@ -133,10 +133,11 @@ class ColumnGrid:
         return np.minimum(np.maximum(np.floor((p - self.lo) / self.h).astype(np.int64), 0), self.dims - 1)
 
     def cell_of(self, p):
+        """Each point's (cell, column, (i, j, k) of the cell)."""
         ijk = self.ijk(p)
         ny, nz = int(self.dims[1]), int(self.dims[2])
         col = ijk[:, 0] * ny + ijk[:, 1]
-        return col * nz + ijk[:, 2], col
+        return col * nz + ijk[:, 2], col, ijk
 
     def winding(self, p, col):
         """Winding number at height p.z on the column line ``col`` (signed crossings above)."""
@@ -144,11 +145,11 @@ class ColumnGrid:
         pos = np.searchsorted(self.keys, kq, side="right")
         return self.csum[self.col_end[col]] - self.csum[pos]
 
-    def free_radius(self, p, cell):
-        """A lower bound of the distance from points in empty cells to the surface: the distance to
-        the faces of their cell, plus a cell per level of empty cells around it."""
-        nz, ny = int(self.dims[2]), int(self.dims[1])
-        ijk = (cell[:, None] // np.array([ny * nz, nz, 1])) % self.dims  # the cell's (i, j, k)
-        lo = self.lo + ijk * self.h  # its lower corner
-        r = np.minimum(p - lo, lo + self.h - p).min(axis=1)  # all axes at once (asked per small batch)
+    def free_radius(self, p, cell, ijk):
+        """A lower bound of the distance from points in empty cells (``cell``, ``ijk``: see
+        ``cell_of``) to the surface: the distance to the faces of their cell, plus a cell per level
+        of empty cells around it."""
+        lo = self.lo + ijk * self.h  # the cell's lower corner
+        r = np.minimum(p - lo, lo + self.h - p)
+        r = np.minimum(np.minimum(r[:, 0], r[:, 1]), r[:, 2])  # pairwise: min(axis=1) is slower
         return np.maximum(r, 0.0) + np.maximum(self.level[cell] - 1, 0) * self.h

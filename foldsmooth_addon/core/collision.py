@@ -722,38 +722,34 @@ class CollisionResolver:
         push direction and depth) per cut edge (see ``cutting_edges``)."""
         p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
         if edges is None:
-            ids, codes = self._edges_near_bodies(p)
+            ids, codes = self._edges_near_bodies(np.ascontiguousarray(p.T))
         else:
             ids, codes = np.asarray(edges, dtype=np.int64), None
         eu, ev = (c.take(ids) for c in self.topo.edge_columns)
-        # np.take, not fancy indexing: several times quicker for rows
-        a, b = np.take(p, eu, axis=0).astype(np.float64), np.take(p, ev, axis=0).astype(np.float64)
-        length = _norm(b - a)
-        hit_q, hit_n, hit_d = np.zeros((len(ids), 3)), np.zeros((len(ids), 3)), np.full(len(ids), -1.0)
+        if codes is None:  # a few edges: the codes of their ends only
+            pu, pv = np.take(p, eu, axis=0).T, np.take(p, ev, axis=0).T
+        hit_d = np.full(len(ids), -1.0)
+        found = []  # (rows, nearest point, push direction) per body's cuts
         for bi, body in enumerate(self.bodies):
             if not body.closed:  # an open shell has no inside for an edge to pass through
                 continue
             if codes is None:
-                meets = (_box_codes(a.T, body) & _box_codes(b.T, body)) == 0
+                meets = (_box_codes(pu, body) & _box_codes(pv, body)) == 0
             else:
                 meets = (codes[bi].take(eu) & codes[bi].take(ev)) == 0
             near = np.flatnonzero(meets & (hit_d < 0))
             if near.size == 0:
                 continue
-            slack, inside, clear = self._end_balls(bi, p, np.stack([eu[near], ev[near]]), a, b, near,
-                                                   length[near])
-            keep = np.flatnonzero(~clear)
-            if keep.size == 0:
+            near, a, b, slack, inside = self._end_balls(bi, p, np.stack([eu.take(near), ev.take(near)]), near)
+            if near.size == 0:
                 continue
-            near, slack, inside = near[keep], slack[:, keep], inside[:, keep]
-            ln = length[near]
-            d = (b[near] - a[near]) / np.maximum(ln, 1e-300)[:, None]
+            ln = _norm(b - a)
+            d = (b - a) / np.maximum(ln, 1e-300)[:, None]
             span = np.maximum(ln - slack[0] - slack[1], 0.0)  # the part of the edge the balls leave
             # both ends outside: a cut crosses the surface on the way in
             fwd = np.flatnonzero(~inside[0] & ~inside[1])
             t_in = np.zeros(near.size)
-            t_in[fwd] = slack[0, fwd] + _first_hit(body, a[near[fwd]] + d[fwd] * slack[0, fwd, None], d[fwd],
-                                                   span[fwd])
+            t_in[fwd] = slack[0, fwd] + _first_hit(body, a[fwd] + d[fwd] * slack[0, fwd, None], d[fwd], span[fwd])
             k = np.flatnonzero(inside[0] | inside[1] | np.isfinite(t_in))
             if k.size == 0:
                 continue
@@ -765,65 +761,74 @@ class CollisionResolver:
             back = np.flatnonzero(~inside[1, k])
             t_out = ln[k].copy()
             kb = k[back]
-            t_out[back] = ln[kb] - slack[1, kb] - _first_hit(body, b[near[kb]] - d[kb] * slack[1, kb, None], -d[kb],
-                                                             span[kb])
+            t_out[back] = ln[kb] - slack[1, kb] - _first_hit(body, b[kb] - d[kb] * slack[1, kb, None], -d[kb], span[kb])
             lo_t = t_in[k]
             hi_t = np.maximum(np.where(np.isfinite(t_out), t_out, lo_t), lo_t)
             f = np.linspace(0.0, 1.0, CUT_DEPTH_SAMPLES)
             tt = lo_t[:, None] + (hi_t - lo_t)[:, None] * f[None, :]
-            pts = (a[rows][:, None, :] + d[k][:, None, :] * tt[..., None]).reshape(-1, 3)
+            pts = (a[k][:, None, :] + d[k][:, None, :] * tt[..., None]).reshape(-1, 3)
             cls = body.classify(pts, open_depth=self.settings.open_depth)
             # the deepest inside sample, or (a cut thinner than the samples' spacing) the one
             # nearest the surface, depth 0
             score = np.where(cls.inside, cls.depth, -cls.dist).reshape(-1, CUT_DEPTH_SAMPLES)
             best = np.argmax(score, axis=1)
             src = np.arange(k.size) * CUT_DEPTH_SAMPLES + best
-            hit_q[rows], hit_n[rows] = cls.nearest[src], cls.normal[src]
+            found.append((rows, cls.nearest[src], cls.normal[src]))
             hit_d[rows] = np.maximum(score[np.arange(k.size), best], 0.0)
         cut = np.flatnonzero(hit_d >= 0)
+        hit_q, hit_n = np.zeros((len(ids), 3)), np.zeros((len(ids), 3))
+        for rows, q, n in found:
+            hit_q[rows], hit_n[rows] = q, n
         return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
 
-    def _edges_near_bodies(self, p):
+    def _edges_near_bodies(self, cols):
         """The edges whose bounding boxes meet a closed body's box, found from their ends' box codes
-        (``_box_codes``, computed once per vertex), and those codes per closed body's index."""
+        (``_box_codes`` of the positions' columns ``cols``, computed once per vertex), and those
+        codes per closed body's index."""
         u, v = self.topo.edge_columns
-        cols = np.ascontiguousarray(p.T, dtype=np.float64)
         codes = {bi: _box_codes(cols, body) for bi, body in enumerate(self.bodies) if body.closed}
-        mark = np.zeros(len(u), dtype=bool)
+        mark = None
         for code in codes.values():
-            mark |= (code.take(u) & code.take(v)) == 0
-        return np.flatnonzero(mark), codes
+            meets = (code.take(u) & code.take(v)) == 0
+            mark = meets if mark is None else mark | meets
+        return (np.flatnonzero(mark) if mark is not None else np.zeros(0, dtype=np.int64)), codes
 
-    def _end_balls(self, bi, p, ends, a, b, rows, length):
-        """For edges near closed body ``bi`` (their ends (2, E), at rows ``rows`` of a, b (, 3):
-        gathered only for the edges the balls leave undecided): per end, how far
-        along the edge it is certainly outside (the ball of an exact "outside" answer around it)
-        and whether it is inside, and whether the edge is clear: two balls cover it, or both ends
-        lie beyond the body's extent along the normal of a triangle at one of them (``_beyond``),
-        or the edge lies in grid cells no triangle reaches (``_in_empty_cells``) with an end
-        outside. The state's answers first; the ends of the edges they leave undecided (in the
-        box: outside it a closed body holds nothing) are tested: (slack (2, E), inside (2, E),
-        clear (E,))."""
+    def _end_balls(self, bi, p, ends, rows):
+        """For edges ``rows`` near closed body ``bi`` with ends (2, E) at positions ``p`` (float32),
+        those the tests below leave undecided, with their ends' coordinates (float64), per end how
+        far along the edge it is certainly outside (the ball of an exact "outside" answer around
+        it) and whether it is inside: (rows, a, b, slack (2, K), inside (2, K)). An edge is
+        clear when two balls cover it, or both ends lie beyond the body's extent along the normal
+        of a triangle at one of them (``_beyond``), or the edge lies in grid cells no triangle
+        reaches (``_in_empty_cells``) with an end outside. The state's answers first (the balls'
+        cover in float32 first, with a margin, so only the edges it leaves are gathered in
+        float64); the ends of the edges they leave undecided (in the box: outside it a closed body
+        holds nothing) are tested."""
         body, st = self.bodies[bi], self._states[bi]
         seen = np.zeros(self.topo.n_verts, dtype=bool)
         seen[ends.ravel()] = True
         v = np.flatnonzero(seen)  # each vertex once, however many edges it ends
         r = st.radius[v]
         gap = _norm(np.take(p, v, axis=0) - np.take(st.anchor, v, axis=0))
-        sl = (r * np.float32(1 - 1e-5) - gap).astype(np.float64)
-        ball = np.zeros(self.topo.n_verts)
-        ball[v] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, 0.0)
-        slack = ball[ends]
+        sl = r * np.float32(1 - 1e-5) - gap
+        ball = np.zeros(self.topo.n_verts, dtype=np.float32)
+        ball[v] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, np.float32(0.0))
+        slack = ball.take(ends)
+        # float32 lengths round by a few 2^-24: a cover short of the length by 1e-6 of it is
+        # looked at again in float64 below (the same answers as testing every edge in float64)
+        seg = np.take(p, ends[0], axis=0) - np.take(p, ends[1], axis=0)
+        k = np.flatnonzero((slack[0] + slack[1]) * np.float32(1 - 1e-6) < _norm(seg))
+        rows, ends, slack = rows[k], ends[:, k], slack[:, k].astype(np.float64)
+        a, b = np.take(p, ends[0], axis=0).astype(np.float64), np.take(p, ends[1], axis=0).astype(np.float64)
+        length = _norm(b - a)
         inside = np.zeros(ends.shape, dtype=bool)
-        face = st.face[ends]
+        face = st.face.take(ends)
         clear = slack[0] + slack[1] >= length
         k = np.flatnonzero(~clear)
-        ak, bk = np.take(a, rows[k], axis=0), np.take(b, rows[k], axis=0)
-        clear[k] = self._beyond(bi, ak, bk, face[:, k])
-        left = ~clear[k]
-        k, ak, bk = k[left], ak[left], bk[left]
+        clear[k] = self._beyond(bi, np.take(a, k, axis=0), np.take(b, k, axis=0), face[:, k])
+        k = k[~clear[k]]
         empty = np.zeros(len(length), dtype=bool)  # the segment meets no triangle: both ends on one side
-        empty[k] = _in_empty_cells(body.grid, ak, bk)
+        empty[k] = _in_empty_cells(body.grid, np.take(a, k, axis=0), np.take(b, k, axis=0))
         clear[k] = empty[k] & ((slack[0, k] > 0) | (slack[1, k] > 0))
         seen[:] = False
         seen[ends[:, ~clear].ravel()] = True
@@ -844,9 +849,10 @@ class CollisionResolver:
             loc[vs] = -1
             k = np.flatnonzero(~clear)
             clear[k] = ~inside[:, k].any(axis=0) & ((slack[0, k] + slack[1, k] >= length[k]) | empty[k]
-                                                    | self._beyond(bi, np.take(a, rows[k], axis=0),
-                                                                   np.take(b, rows[k], axis=0), face[:, k]))
-        return slack, inside, clear
+                                                    | self._beyond(bi, np.take(a, k, axis=0),
+                                                                   np.take(b, k, axis=0), face[:, k]))
+        k = np.flatnonzero(~clear)
+        return rows[k], np.take(a, k, axis=0), np.take(b, k, axis=0), slack[:, k], inside[:, k]
 
     # -- evaluation during the iterations -----------------------------------------------------
 
@@ -1468,12 +1474,17 @@ def _middle(values):
 
 
 def _box_codes(cols, body):
-    """Per point of ``cols`` (3, N) float64, six bits: below and above ``body``'s box along each
-    axis. A segment's bounding box meets the body's box exactly when its ends share no bit."""
+    """Per point of ``cols`` (3, N) float32, six bits: below and above ``body``'s box along each
+    axis. A segment's bounding box meets the body's box exactly when its ends share no bit. (The
+    bounds are rounded outwards to float32 first: a float32 x is below lo exactly when it is below
+    the least float32 >= lo, the same answers as in float64, in half the memory.)"""
+    lo, hi = body.lo.astype(np.float32), body.hi.astype(np.float32)
+    lo = np.where(lo < body.lo, np.nextafter(lo, np.float32(np.inf)), lo)
+    hi = np.where(hi > body.hi, np.nextafter(hi, np.float32(-np.inf)), hi)
     code = np.zeros(cols.shape[1], dtype=np.uint8)
     for k in range(3):
-        code |= (cols[k] < body.lo[k]).view(np.uint8) << np.uint8(2 * k)
-        code |= (cols[k] > body.hi[k]).view(np.uint8) << np.uint8(2 * k + 1)
+        code |= (cols[k] < lo[k]).view(np.uint8) << np.uint8(2 * k)
+        code |= (cols[k] > hi[k]).view(np.uint8) << np.uint8(2 * k + 1)
     return code
 
 
