@@ -1195,6 +1195,31 @@ def test_the_cut_edges_search_looks_at_the_edges_whose_box_meets_a_body_box(layo
     np.testing.assert_array_equal(got, np.flatnonzero(meets))
 
 
+def test_float32_box_tests_answer_as_float64_ones():
+    """``Body.in_box`` compares float32 points in float32 with bounds rounded by
+    ``float32_bounds``: the same answers as the float64 comparison, for points on every float32
+    step around the box's faces (bounds between float32 values, rounded up and down), with and
+    without a margin, on rows and on a (3, N) array's transposed view."""
+    v, f = make("sphere")
+    body = Body(v + 0.011, f)
+    steps = np.arange(-3, 4)
+    pts = []
+    for bound in (body.lo, body.hi, body.lo - 0.0123, body.hi + 0.0123):
+        for axis in range(3):
+            x = np.float32(bound[axis])
+            col = x + steps * np.spacing(x)  # float32 steps around the bound
+            p = np.zeros((col.size, 3), dtype=np.float32)
+            p[:, axis] = col
+            pts.append(p)
+    pts = np.concatenate(pts)
+    assert pts.dtype == np.float32
+    for margin in (0.0, 0.0123):
+        want = body.in_box(pts.astype(np.float64), margin)
+        assert 0 < want.sum() < len(want)
+        np.testing.assert_array_equal(body.in_box(pts, margin), want)
+        np.testing.assert_array_equal(body.in_box(np.ascontiguousarray(pts.T).T, margin), want)
+
+
 def test_body_extents_carry_over_to_a_frame_with_the_same_body_only():
     """The cut edges' certificate uses each body triangle's extent along its normal (the largest
     n · v over the body's vertices, ``_support``), kept per triangle asked about: the next frame's

@@ -261,11 +261,15 @@ class Body:
     # -- geometry ---------------------------------------------------------------------------
 
     def in_box(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
-        """Points inside the body's bounding box grown by ``margin`` (nothing can be inside outside it)."""
+        """Points inside the body's bounding box grown by ``margin`` (nothing can be inside outside it).
+        Float32 points are compared in float32 with the bounds rounded inwards (``float32_bounds``):
+        the same answers as in float64, quicker (best on a (3, N) array's transposed view)."""
         if self.empty:
             return np.zeros(len(points), dtype=bool)
         lo, hi = self.lo - margin, self.hi + margin
         p = points
+        if p.dtype == np.float32:
+            lo, hi = float32_bounds(lo, hi)
         m = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])
         m &= (p[:, 1] >= lo[1]) & (p[:, 1] <= hi[1])
         m &= (p[:, 2] >= lo[2]) & (p[:, 2] <= hi[2])
@@ -506,6 +510,16 @@ class Body:
         res.normal[hi] = _push_direction(out, dist, normal, self.eps)
         res.depth[hi] = np.where(inside, dist, 0.0)
         res.dist[hi] = dist
+
+
+def float32_bounds(lo, hi):
+    """Float32 bounds (lo32, hi32) with the same comparisons for every float32 x as the float64
+    ``lo``, ``hi``: x >= lo exactly when x >= lo32 (the least float32 >= lo), x <= hi exactly
+    when x <= hi32 (the greatest float32 <= hi); so also x < lo when x < lo32, x > hi when x > hi32."""
+    lo32, hi32 = np.asarray(lo, dtype=np.float32), np.asarray(hi, dtype=np.float32)
+    lo32 = np.where(lo32 < lo, np.nextafter(lo32, np.float32(np.inf)), lo32)
+    hi32 = np.where(hi32 > hi, np.nextafter(hi32, np.float32(-np.inf)), hi32)
+    return lo32, hi32
 
 
 def _point_keys(pts):

@@ -105,7 +105,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .body import Body
+from .body import Body, float32_bounds
 from .exits import UnionExit, wedge
 from .fields import RegionSmoother, ring_distance
 from .geometry import rigid_motion
@@ -1334,8 +1334,9 @@ class CollisionResolver:
         t0 = time.perf_counter()
         found = {}
         pts = out if check is None else out[check]  # float32
+        cols = np.ascontiguousarray(pts.T).T  # (N, 3), its columns contiguous: quicker box tests
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
-            inb = np.flatnonzero(body.in_box(pts, self._grow[bi]))
+            inb = np.flatnonzero(body.in_box(cols, self._grow[bi]))
             if inb.size == 0:
                 continue
             idx = inb if check is None else check[inb]
@@ -1476,11 +1477,8 @@ def _middle(values):
 def _box_codes(cols, body):
     """Per point of ``cols`` (3, N) float32, six bits: below and above ``body``'s box along each
     axis. A segment's bounding box meets the body's box exactly when its ends share no bit. (The
-    bounds are rounded outwards to float32 first: a float32 x is below lo exactly when it is below
-    the least float32 >= lo, the same answers as in float64, in half the memory.)"""
-    lo, hi = body.lo.astype(np.float32), body.hi.astype(np.float32)
-    lo = np.where(lo < body.lo, np.nextafter(lo, np.float32(np.inf)), lo)
-    hi = np.where(hi > body.hi, np.nextafter(hi, np.float32(-np.inf)), hi)
+    bounds rounded to float32 by ``float32_bounds``: the same answers as in float64.)"""
+    lo, hi = float32_bounds(body.lo, body.hi)
     code = np.zeros(cols.shape[1], dtype=np.uint8)
     for k in range(3):
         code |= (cols[k] < lo[k]).view(np.uint8) << np.uint8(2 * k)

@@ -48,9 +48,9 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None) -> Penetrat
     p = np.asarray(positions).reshape(-1, 3)
     if p.dtype != np.float32:
         p = np.asarray(p, dtype=np.float64)
-    # the box tests on contiguous coordinates in float64 (exact for float32 positions), the points
+    # the box tests on contiguous coordinates (float32 ones in float32: ``Body.in_box``), the points
     # in a box gathered with np.take (both several times quicker than on (V, 3) rows)
-    cols = np.ascontiguousarray(p.T).astype(np.float64, copy=False).T
+    cols = np.ascontiguousarray(p.T).T
     checked = np.zeros(len(p), dtype=bool)
     inside = np.zeros(len(p), dtype=bool)
     depth = 0.0
