@@ -317,6 +317,31 @@ def test_sheet_sunk_into_a_sphere_is_resolved():
     assert np.isfinite(out).all()
 
 
+def test_deep_inside_vertices_keep_their_nearest_triangle_for_the_exits_certificate():
+    """A vertex deep inside (the grid answers it, with no triangle) gets its nearest triangle from
+    the exact search for its push, kept for it: the support-plane certificate then vouches for
+    an exit by its nearest surface point (outside, farther than the exits' ``close``) without a
+    query (as every frame after the first, with last frame's exits)."""
+    v, f = make("sphere")
+    body = Body(v, f)
+    pos, topo = sheet_over("sphere", z=0.0)  # through the centre
+    resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.02))
+    p = pos.astype(np.float64)
+    far, inside, _ = body.classify_far(p)
+    deep = np.flatnonzero(far & inside)
+    assert deep.size > 20
+    resolver.on_iteration(0, np.ascontiguousarray(pos.T))
+    face = resolver._states[0].face[deep]
+    assert (face >= 0).all()
+    q, dist, _ = body.nearest_on(p[deep], face)
+    np.testing.assert_allclose(dist, distance_to_mesh(p[deep], v, f), rtol=1e-9, atol=1e-12)
+    assert resolver._side[0][deep].all()
+    exits = resolver._side[1][deep].astype(np.float64)
+    own = np.linalg.norm(exits - q, axis=1) < 0.1 * resolver._edge  # by the vertex's nearest point
+    assert own.mean() > 0.5
+    assert resolver._beyond_support(0, deep[own], exits[own]).all()
+
+
 def test_pushed_cloth_stays_near_its_first_exit_of_the_frame():
     """Smoothing that drags pushed cloth along the surface between evaluations (here: the pushed
     vertices moved 3 edges sideways, back into the sphere) does not carry it along: each stays

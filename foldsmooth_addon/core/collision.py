@@ -1067,11 +1067,12 @@ class CollisionResolver:
             lack[li] = False
         li = np.flatnonzero(lack)
         if li.size:
-            q[li], n[li], depth[li] = self._exact_nearest(body, p[ins[li]], c["face"][ins[li]])
+            q[li], n[li], depth[li], face = self._exact_nearest(body, p[ins[li]], c["face"][ins[li]])
+            st.face[idx[ins[li]]] = face  # deep inside, the grid's answer has none: the exits' certificate needs one
         return idx[ins], q, n, depth
 
     def _exact_nearest(self, body, pts, hint):
-        """Nearest surface points of inside points by the query: (q, outward n, distance).
+        """Nearest surface points of inside points by the query: (q, outward n, distance, triangle).
 
         The distance to a known triangle bounds the search where there is one.
         """
@@ -1081,6 +1082,7 @@ class CollisionResolver:
             _, dk, _ = body.nearest_on(pts[known], hint[known])
             bound[known] = dk * (1 + 1e-6) + 4 * body.eps
         q, n, dist = np.empty_like(pts), np.empty_like(pts), np.empty(len(pts))
+        tri = np.empty(len(pts), dtype=np.int64)
         self.stats.queries += len(pts)
         for finite in (True, False):
             sel = np.flatnonzero(np.isfinite(bound) == finite)
@@ -1089,12 +1091,12 @@ class CollisionResolver:
             face, qq, dd, nn = body.nearest(pts[sel], float(bound[sel].max()) if finite else np.inf)
             miss = face < 0
             if miss.any():  # cannot happen with a true bound; be safe
-                _, qq[miss], dd[miss], nn[miss] = body.nearest(pts[sel][miss], np.inf)
-            q[sel], dist[sel] = qq, dd
+                face[miss], qq[miss], dd[miss], nn[miss] = body.nearest(pts[sel][miss], np.inf)
+            q[sel], dist[sel], tri[sel] = qq, dd, face
             out = qq - pts[sel]
             n[sel] = np.where((dd > body.eps)[:, None], out / np.maximum(dd, body.eps)[:, None], nn)
         n /= np.maximum(_norm(n), 1e-300)[:, None]
-        return q, n, dist
+        return q, n, dist, tri
 
     def _cover(self, body, st, idx, p, reuse_radius, remember=True):
         """Exact inside answers for a batch, with as few queries as the geometry allows.
