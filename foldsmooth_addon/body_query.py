@@ -150,7 +150,7 @@ class BVHQuery:
         self.step = self._world_step
         self.switched = True
 
-    def nearest_face(self, points: np.ndarray, max_dist: float) -> np.ndarray:
+    def nearest_face(self, points: np.ndarray, max_dist) -> np.ndarray:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return np.zeros(0, dtype=np.int64)
@@ -163,7 +163,10 @@ class BVHQuery:
         with _no_gc():
             pts = zip(*pts.T.tolist())  # tuples made one at a time, not a list per point
             # map, not a list comprehension: no Python frame per point (about 10 % of a query)
-            if np.isfinite(max_dist):
+            if np.ndim(max_dist):  # a limit per point
+                limits = (np.asarray(max_dist, dtype=np.float64) / self._scale).tolist()
+                faces = list(map(itemgetter(2), map(find, pts, limits)))
+            elif np.isfinite(max_dist):
                 faces = list(map(itemgetter(2), map(find, pts, repeat(float(max_dist) / self._scale))))
             else:
                 faces = list(map(itemgetter(2), map(find, pts)))

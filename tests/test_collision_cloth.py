@@ -349,9 +349,11 @@ def test_bvh_query_agrees_with_the_numpy_reference(scene):
     rng = np.random.default_rng(5)
     pts = rng.uniform(body.lo - 0.1, body.hi + 0.1, (400, 3))
     ref = BruteForceQuery(body.verts, body.tris)
-    for limit in (np.inf, 0.05):
+    _, dist, _ = body.nearest_on(pts, ref.nearest_face(pts, np.inf))
+    for limit in (np.inf, 0.05, rng.uniform(0.0, 0.1, len(pts))):  # one limit, and one per point
         f_bvh, f_ref = query.nearest_face(pts, limit), ref.nearest_face(pts, limit)
         hit = f_ref >= 0
+        assert np.array_equal(hit, dist <= limit) and 0 < hit.sum()
         assert np.array_equal(f_bvh >= 0, hit) or np.mean((f_bvh >= 0) != hit) < 0.01  # ties at the limit
         both = hit & (f_bvh >= 0)
         _, d_bvh, _ = body.nearest_on(pts[both], f_bvh[both])
@@ -456,7 +458,7 @@ def test_object_space_tree_stands_for_the_world_triangles(transform):
     assert np.isfinite(b).sum() > 40 and np.mean(np.isfinite(a) != np.isfinite(b)) < 0.01
     both = np.isfinite(a) & np.isfinite(b)
     np.testing.assert_allclose(a[both], b[both], atol=1e-4)  # float32 trees 40 m from the origin
-    for limit in (np.inf, 0.1):
+    for limit in (np.inf, 0.1, rng.uniform(0.0, 0.2, len(pts))):  # one limit, and one per point
         a, b = query.nearest_face(pts, limit), world.nearest_face(pts, limit)
         both = (a >= 0) & (b >= 0)
         assert np.mean((a >= 0) != (b >= 0)) < 0.01  # ties at the limit

@@ -102,8 +102,9 @@ MEMO_BUCKET = 8
 class BodyQuery(Protocol):
     """What the collision code needs from a spatial index over a body's triangles."""
 
-    def nearest_face(self, points: np.ndarray, max_dist: float) -> np.ndarray:
-        """Index of the nearest triangle per point (N,) int64; -1 where none within ``max_dist``."""
+    def nearest_face(self, points: np.ndarray, max_dist) -> np.ndarray:
+        """Index of the nearest triangle per point (N,) int64; -1 where none within ``max_dist``
+        (one limit, or one per point (N,): a tight limit makes a tree's search quicker)."""
         ...
 
 
@@ -387,8 +388,9 @@ class Body:
             radius[fi] = g.free_radius(pf, cell[fi], ijk[fi])
         return far, inside, radius
 
-    def nearest(self, points, max_dist: float = np.inf):
-        """Nearest surface point by the query: (face (-1: none within max_dist), q, distance, normal)."""
+    def nearest(self, points, max_dist=np.inf):
+        """Nearest surface point by the query: (face (-1: none within max_dist, one or one per
+        point), q, distance, normal)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         face = np.asarray(self.query.nearest_face(p, max_dist), dtype=np.int64)
         q, dist, normal = p.copy(), np.full(len(p), np.inf), np.zeros((len(p), 3))

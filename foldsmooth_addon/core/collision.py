@@ -1045,6 +1045,7 @@ class CollisionResolver:
         With ``exact_nearest`` their nearest points are exact; otherwise a vertex answered through
         a neighbour is pushed onto the neighbour's tangent plane.
         """
+        before = st.face[idx]  # the triangles last found nearest (the cover renews them): bounds below
         c = self._cover(body, st, idx, p, self._reuse_radius[self.bodies.index(body)], remember)
         ins = np.flatnonzero(c["inside"])
         if ins.size == 0:
@@ -1067,14 +1068,16 @@ class CollisionResolver:
             lack[li] = False
         li = np.flatnonzero(lack)
         if li.size:
-            q[li], n[li], depth[li], face = self._exact_nearest(body, p[ins[li]], c["face"][ins[li]])
+            hint = c["face"][ins[li]]
+            hint = np.where(hint >= 0, hint, before[ins[li]])
+            q[li], n[li], depth[li], face = self._exact_nearest(body, p[ins[li]], hint)
             st.face[idx[ins[li]]] = face  # deep inside, the grid's answer has none: the exits' certificate needs one
         return idx[ins], q, n, depth
 
     def _exact_nearest(self, body, pts, hint):
         """Nearest surface points of inside points by the query: (q, outward n, distance, triangle).
 
-        The distance to a known triangle bounds the search where there is one.
+        The distance to a known triangle bounds each point's search where there is one.
         """
         bound = np.full(len(pts), np.inf)
         known = hint >= 0
@@ -1088,7 +1091,7 @@ class CollisionResolver:
             sel = np.flatnonzero(np.isfinite(bound) == finite)
             if sel.size == 0:
                 continue
-            face, qq, dd, nn = body.nearest(pts[sel], float(bound[sel].max()) if finite else np.inf)
+            face, qq, dd, nn = body.nearest(pts[sel], bound[sel] if finite else np.inf)
             miss = face < 0
             if miss.any():  # cannot happen with a true bound; be safe
                 face[miss], qq[miss], dd[miss], nn[miss] = body.nearest(pts[sel][miss], np.inf)

@@ -106,7 +106,8 @@ class BruteForceQuery:
             q, _ = closest_point_on_triangles(pp, np.tile(a, (n, 1)), np.tile(b, (n, 1)), np.tile(c, (n, 1)))
             d2 = np.einsum("ij,ij->i", pp - q, pp - q).reshape(n, nt)
             best = d2.argmin(axis=1)
-            ok = d2[np.arange(n), best] <= float(max_dist) ** 2 if np.isfinite(max_dist) else np.ones(n, bool)
+            limit = np.asarray(max_dist[s:s + n] if np.ndim(max_dist) else max_dist, dtype=np.float64)
+            ok = np.isinf(limit) | (d2[np.arange(n), best] <= np.square(limit))
             out[s:s + n] = np.where(ok, best, -1)
         return out
 
