@@ -187,7 +187,7 @@ class Body:
         edge_sorted = np.cumsum(first) - 1
         inverse = np.empty_like(edge_sorted)
         inverse[order] = edge_sorted
-        starts = np.flatnonzero(first)
+        starts = first.nonzero()[0]
         counts = np.diff(np.append(starts, key.size))
         self.n_edges = starts.size
         self.tri_edges = inverse.reshape(-1, 3)  # edge k of a triangle joins its corners k and k+1
@@ -208,7 +208,7 @@ class Body:
         (3, T) arrays (each component contiguous), stored as rows."""
         t = self.tris
         vt = np.ascontiguousarray(self.verts.T)
-        a, b, c = self.corners = tuple(np.take(vt, t[:, k], axis=1) for k in range(3))
+        a, b, c = self.corners = tuple(vt.take(t[:, k], axis=1) for k in range(3))
         e0, e1, e2 = b - a, c - b, a - c
         raw = cross_t(e0, c - a)
         area2 = np.sqrt(np.einsum("ij,ij->j", raw, raw))
@@ -232,8 +232,8 @@ class Body:
         # edge pseudo-normals: the sum of the incident face normals (one face on boundary edges)
         ef = self.edge_faces
         two = ef[:, 1] >= 0
-        n0 = np.take(fn, ef[:, 0], axis=1)
-        n1 = np.take(fn, ef[:, 1], axis=1)  # -1 (no second face) reads the last face: masked below
+        n0 = fn.take(ef[:, 0], axis=1)
+        n1 = fn.take(ef[:, 1], axis=1)  # -1 (no second face) reads the last face: masked below
         n1[:, ~two] = 0.0
         if self.manifold:
             acc = (n0 + n1).T
@@ -282,13 +282,13 @@ class Body:
         t = self.tris[faces]
         corners = self.verts[t]  # one gather for the three corners
         q, region = closest_point_on_triangles(p, corners[:, 0], corners[:, 1], corners[:, 2])
-        normal = np.take(self.face_normals, faces, axis=0)  # a new array
+        normal = self.face_normals.take(faces, axis=0)  # a new array
         if region.any():  # nearest points on edges or corners take their pseudo-normals
             kind = REGION_KIND[region]
             local = REGION_LOCAL[region]
             e = kind == FEATURE_EDGE
             normal[e] = self.edge_normals[self.tri_edges[faces[e], local[e]]]
-            vtx = np.flatnonzero(kind == FEATURE_VERTEX)
+            vtx = (kind == FEATURE_VERTEX).nonzero()[0]
             if vtx.size:
                 normal[vtx] = self.vertex_normals[t[vtx, local[vtx]]]
         dist = _norm(p - q)
@@ -341,7 +341,7 @@ class Body:
             self._classify_closed(p, res, need_nearest, near, remember)
         else:
             self._classify_open(p, res, float(open_depth))
-        known = np.flatnonzero(res.face >= 0)
+        known = (res.face >= 0).nonzero()[0]
         if known.size and self.any_sharp:
             res.margin[known] = self.interior_margin(res.face[known], res.nearest[known])
         elif known.size:  # no sharp edge: a tangent plane holds everywhere (interior_margin's inf)
@@ -381,7 +381,7 @@ class Body:
         g = self.grid
         cell, col, ijk = g.cell_of(p)
         far = ~g.marked[cell] & g.col_ok[col]
-        fi = np.flatnonzero(far)
+        fi = far.nonzero()[0]
         if fi.size:
             pf = p[fi]
             inside[fi] = g.winding(pf, col[fi]) != 0
@@ -406,11 +406,11 @@ class Body:
             near = np.arange(len(p))
         else:
             far, inside, radius = self.classify_far(p)
-            fi = np.flatnonzero(far)
+            fi = far.nonzero()[0]
             res.inside[fi] = inside[fi]
             res.radius[fi] = radius[fi]
             deep = fi[inside[fi]]  # inside, far from the surface: their nearest point comes below
-            near = np.flatnonzero(~far)
+            near = (~far).nonzero()[0]
         near, dup, src, keys = _distinct(p, near)  # a point given twice (an edge traced from a shared end) is asked once
         # only cloth vertices (float32 coordinates) are asked again: points between them never are
         pn = p[near]
@@ -420,7 +420,7 @@ class Body:
         else:
             known = np.zeros(0, dtype=bool)
         if known.any():  # asked before bit for bit (a vertex the final pass tested, measured again)
-            hit = np.flatnonzero(vertex)[known]
+            hit = vertex.nonzero()[0][known]
             self._memo.fill(res, near[hit], rows[known])
             keep = np.ones(near.size, dtype=bool)
             keep[hit] = False
@@ -498,7 +498,7 @@ class Body:
         res.queried += len(p) if limit > 0 else 0
         hit = face >= 0
         res.radius[~hit] = max(open_depth - self.eps, 0.0)
-        hi = np.flatnonzero(hit)
+        hi = hit.nonzero()[0]
         if hi.size == 0:
             return
         q, dist, normal = self.nearest_on(p[hi], face[hit])
@@ -632,7 +632,7 @@ class _Memo:
         while pending.size:
             order = np.argsort(at, kind="stable")
             pending, at = pending[order], at[order]
-            first = np.flatnonzero(np.concatenate([[True], at[1:] != at[:-1]]))
+            first = np.concatenate([[True], at[1:] != at[:-1]]).nonzero()[0]
             count = np.diff(np.append(first, at.size))
             rank = np.arange(at.size) - np.repeat(first, count)  # place among this batch's rows of the bucket
             pos = self.used[at] + rank

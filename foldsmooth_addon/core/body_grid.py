@@ -58,9 +58,9 @@ class ColumnGrid:
         """Mark the cells of the triangles' boxes, given as (3, T) first and last cells."""
         nx, ny, nz = (int(d) for d in self.dims)
         ext = i1 - i0 + 1
-        one = np.flatnonzero((ext[0] == 1) & (ext[1] == 1) & (ext[2] == 1))  # most triangles of fine meshes
+        one = ((ext[0] == 1) & (ext[1] == 1) & (ext[2] == 1)).nonzero()[0]  # most triangles of fine meshes
         self.marked[(i0[0, one] * ny + i0[1, one]) * nz + i0[2, one]] = True
-        small = np.flatnonzero((ext[0] <= 2) & (ext[1] <= 2) & (ext[2] <= 2) & (ext.prod(axis=0) > 1))
+        small = ((ext[0] <= 2) & (ext[1] <= 2) & (ext[2] <= 2) & (ext.prod(axis=0) > 1)).nonzero()[0]
         if small.size:  # boxes of at most 2 x 2 x 2 cells: their eight corners cover them
             a0, a1 = i0[:, small], i1[:, small]
             for dx in (0, 1):
@@ -69,7 +69,7 @@ class ColumnGrid:
                     ixy = (ix + np.minimum(a0[1] + dy, a1[1])) * nz
                     for dz in (0, 1):
                         self.marked[ixy + np.minimum(a0[2] + dz, a1[2])] = True
-        rest = np.flatnonzero((ext[0] > 2) | (ext[1] > 2) | (ext[2] > 2))
+        rest = ((ext[0] > 2) | (ext[1] > 2) | (ext[2] > 2)).nonzero()[0]
         if rest.size == 0:
             return
         count = ext[0, rest] * ext[1, rest] * ext[2, rest]

@@ -365,10 +365,10 @@ class CollisionResolver:
                     entry = memory.planes.get(body.name)
                     if entry is None or len(entry[0]) != n or not self._kept_shape(motion):
                         continue
-                    rows = np.flatnonzero(entry[0])  # only rows with a plane are written (and read)
+                    rows = entry[0].nonzero()[0]  # only rows with a plane are written (and read)
                     rot, shift = motion[0].T.astype(np.float32), motion[1].astype(np.float32)
                     st.has_plane[rows] = True
-                    q, nrm, at = (np.take(a, rows, axis=0) for a in entry[1:4])
+                    q, nrm, at = (a.take(rows, axis=0) for a in entry[1:4])
                     if motion is not _STILL:
                         q, nrm, at = q @ rot + shift, nrm @ rot, at @ rot + shift
                     st.plane_q[rows], st.plane_n[rows], st.plane_at[rows] = q, nrm, at
@@ -469,7 +469,7 @@ class CollisionResolver:
         surface's tangent plane (the side is kept; a point and planes left where the body was
         would hold the cloth in the air there)."""
         has, y, g1, g2 = (a.copy() for a in side)
-        v = np.flatnonzero(has)
+        v = has.nonzero()[0]
         if v.size == 0 or not self.bodies:
             has[:] = False
             return has, y, g1, g2
@@ -487,16 +487,16 @@ class CollisionResolver:
         count = np.sum([b[1] for b in per_body], axis=0)
         done = count == 1
         for z, at, rot, *_ in per_body:
-            one = np.flatnonzero(at & done)
+            one = (at & done).nonzero()[0]
             y[v[one]], g1[v[one]], g2[v[one]] = z[one], h1[one] @ rot.T, h2[one] @ rot.T
         for a in range(len(per_body)):
             for b in range(a + 1, len(per_body)):
-                two = np.flatnonzero(per_body[a][1] & per_body[b][1] & ~done)
+                two = (per_body[a][1] & per_body[b][1] & ~done).nonzero()[0]
                 if two.size:
                     done[two] = True
                     self._follow_crease(v[two], (y, g1, g2), h1[two], h2[two],
                                         [(o[0][two], o[2], o[5][two]) for o in (per_body[a], per_body[b])])
-        rest = np.flatnonzero(~done)
+        rest = (~done).nonzero()[0]
         dist = np.stack([b[4][rest] for b in per_body])
         best = np.argmin(dist, axis=0)
         for k, (_, _, _, q, _, normal) in enumerate(per_body):
@@ -579,14 +579,14 @@ class CollisionResolver:
         rows = np.zeros(self.topo.n_verts, dtype=bool)
         rows[lifted] = True
         rows[self._lifted_mem] = True
-        rows = np.flatnonzero(rows)  # every other vertex has no lift now and had none: it stays
+        rows = rows.nonzero()[0]  # every other vertex has no lift now and had none: it stays
         o, b = out[rows], before[rows]
         prev = self._lifts_mem[rows].astype(np.float64)
         step = (o.astype(np.float64) - b) - prev
         rate = LIFT_RATE * max(self.settings.thickness, self._margin)
         step *= np.minimum(1.0, rate / np.maximum(_norm(step), 1e-300))[:, None]
         limited = (b + prev + step).astype(np.float32)
-        changed = np.flatnonzero((limited != o).any(axis=1))
+        changed = (limited != o).any(axis=1).nonzero()[0]
         o[changed] = limited[changed]
         out[rows[changed]] = limited[changed]
         lifted = rows[(o != b).any(axis=1)]
@@ -596,7 +596,7 @@ class CollisionResolver:
         mark = np.zeros(self.topo.n_verts, dtype=bool)
         mark[rows[changed]] = True
         u, v = self.topo.edge_columns
-        again = np.flatnonzero(mark.take(u) | mark.take(v))  # the other edges kept their ends
+        again = (mark.take(u) | mark.take(v)).nonzero()[0]  # the other edges kept their ends
         e = self.topo.edges
         cut = np.union1d(cut[~(mark[e[cut, 0]] | mark[e[cut, 1]])], self.cutting_edges(out, again))
         return lifted, cut
@@ -637,7 +637,7 @@ class CollisionResolver:
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
             cap = clearance + CUT_LIFT_DEPTH * length
             ok = (total[e[cut, 0]] + depth + clear <= cap) & (total[e[cut, 1]] + depth + clear <= cap)
-            within = np.flatnonzero(ok)  # only these ends are tested
+            within = ok.nonzero()[0]  # only these ends are tested
             blocked = self._exits.inside_any(np.concatenate([ends[0][within], ends[1][within]]).astype(np.float64),
                                              vertices=np.concatenate([e[cut[within], 0], e[cut[within], 1]]))
             ok[within] = ~blocked[:within.size] & ~blocked[within.size:]
@@ -652,8 +652,8 @@ class CollisionResolver:
             total += this_round
             self.final_pushed[v] = True
             mark = this_round > 0
-            edges = np.flatnonzero(mark[e[:, 0]] | mark[e[:, 1]])
-        return np.flatnonzero(total > 0), np.flatnonzero(cutting)
+            edges = (mark[e[:, 0]] | mark[e[:, 1]]).nonzero()[0]
+        return (total > 0).nonzero()[0], cutting.nonzero()[0]
 
     def _beyond(self, bi, a, b, face):
         """Whether both ends of each segment a-b (E, 3) lie farther than the body's ``eps`` beyond
@@ -663,7 +663,7 @@ class CollisionResolver:
         body = self.bodies[bi]
         out = np.zeros(len(a), dtype=bool)
         for f in face:
-            k = np.flatnonzero((f >= 0) & ~out)
+            k = ((f >= 0) & ~out).nonzero()[0]
             if k.size == 0:
                 continue
             n = body.face_normals[f[k]]
@@ -682,13 +682,13 @@ class CollisionResolver:
         if not body.closed:
             return out
         f = self._states[bi].face[vertices]
-        k = np.flatnonzero(f >= 0)
+        k = (f >= 0).nonzero()[0]
         if k.size == 0:
             return out
-        f, pk = f[k], np.take(pts, k, axis=0)
-        ef = np.take(body.edge_faces, np.take(body.tri_edges, f, axis=0), axis=0)  # (K, 3, 2): the faces of its edges, itself among them
+        f, pk = f[k], pts.take(k, axis=0)
+        ef = body.edge_faces.take(body.tri_edges.take(f, axis=0), axis=0)  # (K, 3, 2): the faces of its edges, itself among them
         faces = np.concatenate([f[:, None], np.where(ef[:, :, 0] == f[:, None], ef[:, :, 1], ef[:, :, 0])], axis=1)
-        lift = np.einsum("kj,kfj->kf", pk, np.take(body.face_normals, faces, axis=0)) - self._support(bi, faces.ravel()).reshape(faces.shape)
+        lift = np.einsum("kj,kfj->kf", pk, body.face_normals.take(faces, axis=0)) - self._support(bi, faces.ravel()).reshape(faces.shape)
         highest = np.maximum(np.maximum(lift[:, 0], lift[:, 1]), np.maximum(lift[:, 2], lift[:, 3]))  # 20x max(axis=1)
         out[k] = highest > body.eps + (self._exits.close if clearance is None else clearance)
         return out
@@ -727,7 +727,7 @@ class CollisionResolver:
             ids, codes = np.asarray(edges, dtype=np.int64), None
         eu, ev = (c.take(ids) for c in self.topo.edge_columns)
         if codes is None:  # a few edges: the codes of their ends only
-            pu, pv = np.take(p, eu, axis=0).T, np.take(p, ev, axis=0).T
+            pu, pv = p.take(eu, axis=0).T, p.take(ev, axis=0).T
         hit_d = np.full(len(ids), -1.0)
         found = []  # (rows, nearest point, push direction) per body's cuts
         for bi, body in enumerate(self.bodies):
@@ -737,7 +737,7 @@ class CollisionResolver:
                 meets = (_box_codes(pu, body) & _box_codes(pv, body)) == 0
             else:
                 meets = (codes[bi].take(eu) & codes[bi].take(ev)) == 0
-            near = np.flatnonzero(meets & (hit_d < 0))
+            near = (meets & (hit_d < 0)).nonzero()[0]
             if near.size == 0:
                 continue
             near, a, b, slack, inside = self._end_balls(bi, p, np.stack([eu.take(near), ev.take(near)]), near)
@@ -747,10 +747,10 @@ class CollisionResolver:
             d = (b - a) / np.maximum(ln, 1e-300)[:, None]
             span = np.maximum(ln - slack[0] - slack[1], 0.0)  # the part of the edge the balls leave
             # both ends outside: a cut crosses the surface on the way in
-            fwd = np.flatnonzero(~inside[0] & ~inside[1])
+            fwd = (~inside[0] & ~inside[1]).nonzero()[0]
             t_in = np.zeros(near.size)
             t_in[fwd] = slack[0, fwd] + _first_hit(body, a[fwd] + d[fwd] * slack[0, fwd, None], d[fwd], span[fwd])
-            k = np.flatnonzero(inside[0] | inside[1] | np.isfinite(t_in))
+            k = (inside[0] | inside[1] | np.isfinite(t_in)).nonzero()[0]
             if k.size == 0:
                 continue
             rows = near[k]
@@ -758,7 +758,7 @@ class CollisionResolver:
             if not need_nearest:
                 continue
             # the deepest of a few points between where the edge enters and leaves the body
-            back = np.flatnonzero(~inside[1, k])
+            back = (~inside[1, k]).nonzero()[0]
             t_out = ln[k].copy()
             kb = k[back]
             t_out[back] = ln[kb] - slack[1, kb] - _first_hit(body, b[kb] - d[kb] * slack[1, kb, None], -d[kb], span[kb])
@@ -775,7 +775,7 @@ class CollisionResolver:
             src = np.arange(k.size) * CUT_DEPTH_SAMPLES + best
             found.append((rows, cls.nearest[src], cls.normal[src]))
             hit_d[rows] = np.maximum(score[np.arange(k.size), best], 0.0)
-        cut = np.flatnonzero(hit_d >= 0)
+        cut = (hit_d >= 0).nonzero()[0]
         hit_q, hit_n = np.zeros((len(ids), 3)), np.zeros((len(ids), 3))
         for rows, q, n in found:
             hit_q[rows], hit_n[rows] = q, n
@@ -791,7 +791,7 @@ class CollisionResolver:
         for code in codes.values():
             meets = (code.take(u) & code.take(v)) == 0
             mark = meets if mark is None else mark | meets
-        return (np.flatnonzero(mark) if mark is not None else np.zeros(0, dtype=np.int64)), codes
+        return (mark.nonzero()[0] if mark is not None else np.zeros(0, dtype=np.int64)), codes
 
     def _end_balls(self, bi, p, ends, rows):
         """For edges ``rows`` near closed body ``bi`` with ends (2, E) at positions ``p`` (float32),
@@ -807,33 +807,33 @@ class CollisionResolver:
         body, st = self.bodies[bi], self._states[bi]
         seen = np.zeros(self.topo.n_verts, dtype=bool)
         seen[ends.ravel()] = True
-        v = np.flatnonzero(seen)  # each vertex once, however many edges it ends
+        v = seen.nonzero()[0]  # each vertex once, however many edges it ends
         r = st.radius[v]
-        gap = _norm(np.take(p, v, axis=0) - np.take(st.anchor, v, axis=0))
+        gap = _norm(p.take(v, axis=0) - st.anchor.take(v, axis=0))
         sl = r * np.float32(1 - 1e-5) - gap
         ball = np.zeros(self.topo.n_verts, dtype=np.float32)
         ball[v] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, np.float32(0.0))
         slack = ball.take(ends)
         # float32 lengths round by a few 2^-24: a cover short of the length by 1e-6 of it is
         # looked at again in float64 below (the same answers as testing every edge in float64)
-        seg = np.take(p, ends[0], axis=0) - np.take(p, ends[1], axis=0)
-        k = np.flatnonzero((slack[0] + slack[1]) * np.float32(1 - 1e-6) < _norm(seg))
+        seg = p.take(ends[0], axis=0) - p.take(ends[1], axis=0)
+        k = ((slack[0] + slack[1]) * np.float32(1 - 1e-6) < _norm(seg)).nonzero()[0]
         rows, ends, slack = rows[k], ends[:, k], slack[:, k].astype(np.float64)
-        a, b = np.take(p, ends[0], axis=0).astype(np.float64), np.take(p, ends[1], axis=0).astype(np.float64)
+        a, b = p.take(ends[0], axis=0).astype(np.float64), p.take(ends[1], axis=0).astype(np.float64)
         length = _norm(b - a)
         inside = np.zeros(ends.shape, dtype=bool)
         face = st.face.take(ends)
         clear = slack[0] + slack[1] >= length
-        k = np.flatnonzero(~clear)
-        clear[k] = self._beyond(bi, np.take(a, k, axis=0), np.take(b, k, axis=0), face[:, k])
+        k = (~clear).nonzero()[0]
+        clear[k] = self._beyond(bi, a.take(k, axis=0), b.take(k, axis=0), face[:, k])
         k = k[~clear[k]]
         empty = np.zeros(len(length), dtype=bool)  # the segment meets no triangle: both ends on one side
-        empty[k] = _in_empty_cells(body.grid, np.take(a, k, axis=0), np.take(b, k, axis=0))
+        empty[k] = _in_empty_cells(body.grid, a.take(k, axis=0), b.take(k, axis=0))
         clear[k] = empty[k] & ((slack[0, k] > 0) | (slack[1, k] > 0))
         seen[:] = False
         seen[ends[:, ~clear].ravel()] = True
-        vs = np.flatnonzero(seen)
-        pv = np.take(p, vs, axis=0).astype(np.float64)
+        vs = seen.nonzero()[0]
+        pv = p.take(vs, axis=0).astype(np.float64)
         inb = body.in_box(pv)
         vs, pv = vs[inb], pv[inb]
         if vs.size:
@@ -842,17 +842,17 @@ class CollisionResolver:
             loc[vs] = np.arange(vs.size)
             for end in (0, 1):
                 at = loc[ends[end]]
-                got = np.flatnonzero(at >= 0)
+                got = (at >= 0).nonzero()[0]
                 inside[end, got] = cls.inside[at[got]]
                 slack[end, got] = np.where(cls.inside[at[got]], 0.0, np.maximum(slack[end, got], cls.radius[at[got]]))
                 face[end, got] = np.where(cls.face[at[got]] >= 0, cls.face[at[got]], face[end, got])
             loc[vs] = -1
-            k = np.flatnonzero(~clear)
+            k = (~clear).nonzero()[0]
             clear[k] = ~inside[:, k].any(axis=0) & ((slack[0, k] + slack[1, k] >= length[k]) | empty[k]
-                                                    | self._beyond(bi, np.take(a, k, axis=0),
-                                                                   np.take(b, k, axis=0), face[:, k]))
-        k = np.flatnonzero(~clear)
-        return rows[k], np.take(a, k, axis=0), np.take(b, k, axis=0), slack[:, k], inside[:, k]
+                                                    | self._beyond(bi, a.take(k, axis=0),
+                                                                   b.take(k, axis=0), face[:, k]))
+        k = (~clear).nonzero()[0]
+        return rows[k], a.take(k, axis=0), b.take(k, axis=0), slack[:, k], inside[:, k]
 
     # -- evaluation during the iterations -----------------------------------------------------
 
@@ -881,21 +881,21 @@ class CollisionResolver:
                 continue
             p = _gather(x, cand)  # float32: this choice need not be exact
             # an exact answer holds within its radius; the 1e-5 relative slack covers float32
-            slack = st.radius[cand] * np.float32(1 - 1e-5) - _norm(p - np.take(st.anchor, cand, axis=0))
-            todo = np.flatnonzero(~((slack > 0) & ~st.inside[cand]))  # not known to be outside
-            ci, pc = cand[todo], np.take(p, todo, axis=0)  # np.take: several times quicker for rows
+            slack = st.radius[cand] * np.float32(1 - 1e-5) - _norm(p - st.anchor.take(cand, axis=0))
+            todo = (~((slack > 0) & ~st.inside[cand])).nonzero()[0]  # not known to be outside
+            ci, pc = cand[todo], p.take(todo, axis=0)  # take: several times quicker than fancy indexing for rows
             plane = np.zeros(ci.size, dtype=bool)
             if s.reuse:
-                k = np.flatnonzero(st.has_plane[ci])
+                k = st.has_plane[ci].nonzero()[0]
                 ck = ci[k]
-                plane[k] = _norm(np.take(pc, k, axis=0) - np.take(st.plane_at, ck, axis=0)) < st.plane_r[ck]
+                plane[k] = _norm(pc.take(k, axis=0) - st.plane_at.take(ck, axis=0)) < st.plane_r[ck]
             parts = []
-            pi = np.flatnonzero(plane)
+            pi = plane.nonzero()[0]
             if pi.size:
-                parts.append(self._plane_test(body, st, ci[pi], np.take(pc, pi, axis=0).astype(np.float64)))
-            ei = np.flatnonzero(~plane)
+                parts.append(self._plane_test(body, st, ci[pi], pc.take(pi, axis=0).astype(np.float64)))
+            ei = (~plane).nonzero()[0]
             if ei.size:
-                pe = np.take(pc, ei, axis=0).astype(np.float64)
+                pe = pc.take(ei, axis=0).astype(np.float64)
                 clear = self._beyond_support(bi, ci[ei], pe, 0.0)  # pushed out by the last evaluation, mostly
                 if clear.any():
                     ei, pe = ei[~clear], pe[~clear]
@@ -986,8 +986,8 @@ class CollisionResolver:
         t = d - up[:, None] * nv
         dist = _norm(t)
         reach = TETHER_EDGES * self._edge
-        far = np.flatnonzero(dist > reach)
-        held = np.take(first, far, axis=0) + up[far, None] * np.take(nv, far, axis=0) + np.take(t, far, axis=0) * (reach / dist[far])[:, None]
+        far = (dist > reach).nonzero()[0]
+        held = first.take(far, axis=0) + up[far, None] * nv.take(far, axis=0) + t.take(far, axis=0) * (reach / dist[far])[:, None]
         _scatter(x, v[far], held)
 
     def _wedge_pushes(self, x, margin):
@@ -996,16 +996,16 @@ class CollisionResolver:
         there) instead of the bodies, and pushed into it when behind one of them (no query: the
         final pass is exact): (its vertices, the targets, the outward directions) of those pushed."""
         has, y, g1, g2 = self._side
-        v = np.flatnonzero(has)
+        v = has.nonzero()[0]
         if v.size == 0 or not self.settings.reuse:
             return v[:0], np.zeros((0, 3)), np.zeros((0, 3))
         p = _gather(x, v, np.float64)
-        near = np.flatnonzero(_norm(p - np.take(self._side_at, v, axis=0)) < self._wedge_radius)
-        v, p = v[near], np.take(p, near, axis=0)
-        yv, g1v, g2v = (np.take(a, v, axis=0) for a in (y, g1, g2))
+        near = (_norm(p - self._side_at.take(v, axis=0)) < self._wedge_radius).nonzero()[0]
+        v, p = v[near], p.take(near, axis=0)
+        yv, g1v, g2v = (a.take(v, axis=0) for a in (y, g1, g2))
         r = p - yv
-        behind = np.flatnonzero(np.minimum(_dot(r, g1v), _dot(r, g2v)) < margin)
-        v, p, yv, g1v, g2v = v[behind], *(np.take(a, behind, axis=0) for a in (p, yv, g1v, g2v))
+        behind = (np.minimum(_dot(r, g1v), _dot(r, g2v)) < margin).nonzero()[0]
+        v, p, yv, g1v, g2v = v[behind], *(a.take(behind, axis=0) for a in (p, yv, g1v, g2v))
         return v, wedge(p, yv, g1v, g2v, margin), _unit(g1v + g2v)
 
     def _measure_edge(self, pts):
@@ -1023,21 +1023,21 @@ class CollisionResolver:
             sq = [np.einsum("ijk,ijk->jk", d, d).ravel() for d in (g[:, :, 1:] - g[:, :, :-1], g[:, 1:] - g[:, :-1])]
             sq = np.concatenate(sq)
         else:
-            d = np.take(cols, v, axis=1) - np.take(cols, u, axis=1)
+            d = cols.take(v, axis=1) - cols.take(u, axis=1)
             sq = np.einsum("ij,ij->j", d, d)
         # the median of the lengths: the middle squares' roots (the same values as sorting the roots)
         self._edge = float(np.mean(np.sqrt(_middle(sq))))
 
     def _plane_test(self, body, st, idx, p):
         """The shortcut: inside the tangent plane kept for each vertex -> (idx, q, n, depth)."""
-        n = np.take(st.plane_n, idx, axis=0).astype(np.float64)
-        sd = _dot(p - np.take(st.plane_q, idx, axis=0), n)
+        n = st.plane_n.take(idx, axis=0).astype(np.float64)
+        sd = _dot(p - st.plane_q.take(idx, axis=0), n)
         ins = sd < 0
         if not body.closed:
             ins &= sd >= -self.settings.open_depth
-        k = np.flatnonzero(ins)
-        nk = np.take(n, k, axis=0)
-        return idx[k], np.take(p, k, axis=0) - sd[k, None] * nk, nk, -sd[k]
+        k = ins.nonzero()[0]
+        nk = n.take(k, axis=0)
+        return idx[k], p.take(k, axis=0) - sd[k, None] * nk, nk, -sd[k]
 
     def _inside_of(self, body, st, idx, p, exact_nearest, remember=True):
         """Exact inside test of vertices ``idx`` at ``p``: the inside ones as (idx, q, n, depth).
@@ -1047,7 +1047,7 @@ class CollisionResolver:
         """
         before = st.face[idx]  # the triangles last found nearest (the cover renews them): bounds below
         c = self._cover(body, st, idx, p, self._reuse_radius[self.bodies.index(body)], remember)
-        ins = np.flatnonzero(c["inside"])
+        ins = c["inside"].nonzero()[0]
         if ins.size == 0:
             return idx[:0], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
         # q, n, dist are kept for the near rows only; far inside rows get theirs below (not exact)
@@ -1059,14 +1059,14 @@ class CollisionResolver:
         q[has], n[has], depth[has] = c["q"][ri[has]], c["n"][ri[has]], c["dist"][ri[has]]
         lack = ~c["exact"][ins]
         if lack.any() and not exact_nearest:
-            li = np.flatnonzero(lack & c["plane"][ins])
+            li = (lack & c["plane"][ins]).nonzero()[0]
             sd = _dot(p[ins[li]] - q[li], n[li])
             ok = sd < 0
             li, sd = li[ok], sd[ok]
             q[li] = p[ins[li]] - sd[:, None] * n[li]
             depth[li] = -sd
             lack[li] = False
-        li = np.flatnonzero(lack)
+        li = lack.nonzero()[0]
         if li.size:
             hint = c["face"][ins[li]]
             hint = np.where(hint >= 0, hint, before[ins[li]])
@@ -1088,7 +1088,7 @@ class CollisionResolver:
         tri = np.empty(len(pts), dtype=np.int64)
         self.stats.queries += len(pts)
         for finite in (True, False):
-            sel = np.flatnonzero(np.isfinite(bound) == finite)
+            sel = (np.isfinite(bound) == finite).nonzero()[0]
             if sel.size == 0:
                 continue
             face, qq, dd, nn = body.nearest(pts[sel], bound[sel] if finite else np.inf)
@@ -1114,7 +1114,7 @@ class CollisionResolver:
         """
         m = idx.size
         far, inside, radius = body.classify_far(p)
-        near = np.flatnonzero(~far)
+        near = (~far).nonzero()[0]
         nn = near.size
         # 1-D answers for the whole batch; points, normals and distances for the near part only
         # (far points have no nearest triangle: face -1, not exact, no plane)
@@ -1131,7 +1131,7 @@ class CollisionResolver:
         if nn:
             known = np.zeros(nn, dtype=bool)
             nbs = None
-            pn = np.take(p, near, axis=0)
+            pn = p.take(near, axis=0)
             if nn > COVER_MIN_BATCH:
                 nbs = self._local_table(idx[near])
                 prio = self._priority[idx[near]]
@@ -1141,9 +1141,9 @@ class CollisionResolver:
                     break
                 last = rnd == COVER_ROUNDS - 1 or nbs is None
                 if last:
-                    seeds = np.flatnonzero(unknown)
+                    seeds = unknown.nonzero()[0]
                 else:
-                    seeds = np.flatnonzero(unknown & _is_local_max(np.where(unknown, prio, -1), nbs, SEED_RINGS))
+                    seeds = (unknown & _is_local_max(np.where(unknown, prio, -1), nbs, SEED_RINGS)).nonzero()[0]
                 cls = body.classify(pn[seeds], open_depth=self.settings.open_depth, near=True, remember=remember)
                 self.stats.queries += cls.queried
                 sub["inside"][seeds] = cls.inside
@@ -1169,7 +1169,7 @@ class CollisionResolver:
         st.inside[idx] = c["inside"]
         st.has_plane[idx] = c["plane"]
         st.face[idx] = c["face"]
-        pl = np.flatnonzero(sub["plane"])
+        pl = sub["plane"].nonzero()[0]
         if pl.size:
             at = idx[near[pl]]
             st.plane_q[at] = sub["q"][pl]
@@ -1200,7 +1200,7 @@ class CollisionResolver:
         radius = c["radius"]
         m = radius.size
         root = np.full(m, -1, dtype=np.int64)
-        frontier = np.flatnonzero(known & (radius > 0))
+        frontier = (known & (radius > 0)).nonzero()[0]
         root[frontier] = frontier
         k = nbs.shape[1]
         for _ in range(SPREAD_STEPS):
@@ -1208,12 +1208,12 @@ class CollisionResolver:
                 break
             src = np.repeat(root[frontier], k)
             dst = nbs[frontier].ravel()
-            keep = np.flatnonzero(dst < m)
+            keep = (dst < m).nonzero()[0]
             src, dst = src[keep], dst[keep]
-            keep = np.flatnonzero(~known[dst])
+            keep = (~known[dst]).nonzero()[0]
             src, dst = src[keep], dst[keep]
-            cand = radius[src] - _norm(np.take(p, src, axis=0) - np.take(p, dst, axis=0))
-            keep = np.flatnonzero(cand > 0)
+            cand = radius[src] - _norm(p.take(src, axis=0) - p.take(dst, axis=0))
+            keep = (cand > 0).nonzero()[0]
             if keep.size == 0:
                 break
             src, dst, cand = src[keep], dst[keep], cand[keep]
@@ -1221,10 +1221,10 @@ class CollisionResolver:
             np.maximum.at(best, dst, cand)
             win = cand == best[dst]
             root[dst[win]] = src[win]
-            frontier = np.flatnonzero(best > 0)
+            frontier = (best > 0).nonzero()[0]
             radius[frontier] = best[frontier]
             known[frontier] = True
-        got = np.flatnonzero((root >= 0) & (root != np.arange(m)))
+        got = ((root >= 0) & (root != np.arange(m))).nonzero()[0]
         if got.size == 0:
             return
         src = root[got]
@@ -1266,25 +1266,25 @@ class CollisionResolver:
             return region, disp
         field, had = self._carried
         cap = np.float32(OFFSET_STEP * self.settings.thickness)
-        old = np.take(field, region, axis=0)
+        old = field.take(region, axis=0)
         delta = disp - old
-        fall = np.flatnonzero(_norm(disp) < _norm(old))  # a rise is taken as it is
+        fall = (_norm(disp) < _norm(old)).nonzero()[0]  # a rise is taken as it is
         if fall.size:
-            df, of = np.take(delta, fall, axis=0), np.take(old, fall, axis=0)
+            df, of = delta.take(fall, axis=0), old.take(fall, axis=0)
             step = _norm(df)
             disp = disp.copy()
             disp[fall] = of + df * np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))[:, None]
         in_region = np.zeros(self.topo.n_verts, dtype=bool)
         in_region[region] = True
         gone = had[~in_region[had]]  # last frame's offsets outside this evaluation's region: they fall
-        old = np.take(field, gone, axis=0)
+        old = field.take(gone, axis=0)
         length = _norm(old)
-        left = np.flatnonzero(length > cap)
+        left = (length > cap).nonzero()[0]
         if left.size == 0:
             return region, disp
         # the fall above with disp 0 (the same roundings), so a vertex's offset does not depend
         # on whether the region holds it with 0 (see _offset_plan)
-        ol = np.take(old, left, axis=0)
+        ol = old.take(left, axis=0)
         kept = ol - ol * (cap / length[left])[:, None]
         return np.concatenate([region, gone[left]]), np.concatenate([disp, kept])
 
@@ -1304,7 +1304,7 @@ class CollisionResolver:
             return None
         self._plan_held = (dist >= 0) & (dist <= PLAN_RINGS)
         self._plan_built = held.size
-        self._plan = RegionSmoother(self.topo, np.flatnonzero(dist >= 0))
+        self._plan = RegionSmoother(self.topo, (dist >= 0).nonzero()[0])
         return self._plan
 
     # -- final pass -----------------------------------------------------------------------------
@@ -1341,18 +1341,18 @@ class CollisionResolver:
         pts = out if check is None else out[check]  # float32
         cols = np.ascontiguousarray(pts.T).T  # (N, 3), its columns contiguous: quicker box tests
         for bi, (body, st) in enumerate(zip(self.bodies, self._states)):
-            inb = np.flatnonzero(body.in_box(cols, self._grow[bi]))
+            inb = body.in_box(cols, self._grow[bi]).nonzero()[0]
             if inb.size == 0:
                 continue
             idx = inb if check is None else check[inb]
-            p32 = np.take(pts, inb, axis=0)  # np.take: quicker than fancy indexing for rows
+            p32 = pts.take(inb, axis=0)  # take: quicker than fancy indexing for rows
             # certified outside: within the radius of an exact "outside" answer. The distance is
             # taken in float32 (each operation rounds by at most 2^-24 relative), so the radius
             # is shortened by 1e-5 relative, and radii too small for float32 squares are not used.
             r = st.radius[idx]
-            gap = _norm(p32 - np.take(st.anchor, idx, axis=0))
+            gap = _norm(p32 - st.anchor.take(idx, axis=0))
             cert = (gap < r * np.float32(1 - 1e-5)) & (r > 1e-15) & ~st.inside[idx]
-            keep = np.flatnonzero(~cert)
+            keep = (~cert).nonzero()[0]
             if keep.size == 0:
                 continue
             idx, p = idx[keep], p32[keep].astype(np.float64)
@@ -1414,7 +1414,7 @@ class CollisionResolver:
             active = active[ins & (t[active] < 2 * span)]
             if active.size == 0:
                 break
-        left = np.flatnonzero(~np.isfinite(t_out))
+        left = (~np.isfinite(t_out)).nonzero()[0]
         if left.size:  # the exit of the common box: outside every body
             with np.errstate(divide="ignore", invalid="ignore"):
                 dl = d[left]
@@ -1512,7 +1512,7 @@ def _nonzero_rows(a):
     """Indices of the rows of ``a`` (V, 3) with a nonzero entry (column by column: ``any(axis=1)``
     over three columns is several times slower)."""
     m = a != 0
-    return np.flatnonzero(m[:, 0] | m[:, 1] | m[:, 2])
+    return (m[:, 0] | m[:, 1] | m[:, 2]).nonzero()[0]
 
 
 def _same_mesh(verts, tris, body):
@@ -1565,4 +1565,4 @@ def _in_box(x, lo, hi):
     m = (x[0] >= lo[0]) & (x[0] <= hi[0])
     m &= (x[1] >= lo[1]) & (x[1] <= hi[1])
     m &= (x[2] >= lo[2]) & (x[2] <= hi[2])
-    return np.flatnonzero(m)
+    return m.nonzero()[0]

@@ -58,28 +58,28 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None) -> Penetrat
     for bi, body in enumerate(bodies or []):
         if body.empty:
             continue
-        idx = np.flatnonzero(body.in_box(cols, 0.0 if body.closed else float(open_depth)))
+        idx = body.in_box(cols, 0.0 if body.closed else float(open_depth)).nonzero()[0]
         if idx.size == 0:
             continue
         checked[idx] = True
-        pts = np.take(p, idx, axis=0).astype(np.float64, copy=False)
+        pts = p.take(idx, axis=0).astype(np.float64, copy=False)
         if beyond is not None:
-            keep = np.flatnonzero(~beyond(bi, idx, pts))
+            keep = (~beyond(bi, idx, pts)).nonzero()[0]
             if keep.size == 0:
                 continue
             idx, pts = idx[keep], pts[keep]
         seed = np.arange(0, idx.size, SEED_STRIDE)
-        first = body.classify(np.take(pts, seed, axis=0), open_depth=open_depth, need_nearest=True)
+        first = body.classify(pts.take(seed, axis=0), open_depth=open_depth, need_nearest=True)
         covered = np.zeros(idx.size, dtype=bool)
         covered[seed] = True
         at = np.arange(idx.size) // SEED_STRIDE
         for up in (0, 1):  # the seed before each point and the one after
-            k = np.flatnonzero(~covered)
+            k = (~covered).nonzero()[0]
             own = np.minimum(at[k] + up, seed.size - 1)
-            near = np.take(pts, k, axis=0) - np.take(pts, seed[own], axis=0)
+            near = pts.take(k, axis=0) - pts.take(seed[own], axis=0)
             covered[k] = ~first.inside[own] & (_norm(near) < first.radius[own] * (1 - 1e-9))
-        rest = np.flatnonzero(~covered)
-        second = body.classify(np.take(pts, rest, axis=0), open_depth=open_depth, need_nearest=True)
+        rest = (~covered).nonzero()[0]
+        second = body.classify(pts.take(rest, axis=0), open_depth=open_depth, need_nearest=True)
         for rows, cls in ((seed, first), (rest, second)):
             queried += cls.queried
             inside[idx[rows[cls.inside]]] = True
