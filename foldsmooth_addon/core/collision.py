@@ -811,7 +811,7 @@ class CollisionResolver:
         r = st.radius[v]
         gap = _norm(p.take(v, axis=0) - st.anchor.take(v, axis=0))
         sl = r * np.float32(1 - 1e-5) - gap
-        ball = np.zeros(self.topo.n_verts, dtype=np.float32)
+        ball = np.zeros(self.topo.n_verts, dtype=sl.dtype)  # float32, as the state keeps them
         ball[v] = np.where(~st.inside[v] & (r > 1e-15) & (sl > 0), sl, np.float32(0.0))
         slack = ball.take(ends)
         # float32 lengths round by a few 2^-24: a cover short of the length by 1e-6 of it is
