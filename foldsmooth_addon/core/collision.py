@@ -85,7 +85,9 @@ near the surface. The resolver avoids most of them without weakening the final g
   along the normal of the triangle last found nearest its vertex or of a neighbour of it
   (``_beyond_support``: outside the body's convex hull): most exits offered on a convex part of
   a body, and in the final pass and its check most of the vertices pushed out there (at 100k
-  vertices on a sphere, 2.5k queries of the final pass and 1.1k of the check a frame fewer).
+  vertices on a sphere, 2.5k queries of the final pass and 1.1k of the check a frame fewer). A
+  vertex deep inside, which the grid answers without a triangle, keeps the one its push's exact
+  search found, so that its exits are certified too (at 100k, 870 queries a frame fewer).
 
 The cloth edges that cut a closed body after the final pass (``cutting_edges``: every edge near
 a body, the smoothing's own cuts too) are lifted where they only cross a body's corner
