@@ -109,6 +109,22 @@ def test_pseudo_normals_of_a_cube():
     assert found == 2
 
 
+@pytest.mark.parametrize("kind", ["sphere", "torus", "cube"])
+def test_face_ring_is_each_triangle_and_those_across_its_edges(kind):
+    """``Body.face_ring`` (the support certificate's triangles): each triangle, then for its edges
+    k = 0, 1, 2 (corners k, k + 1) the other triangle holding both corners; also on a body built
+    ``like`` another."""
+    v, f = make(kind)
+    body = Body(v, f)
+    for t in range(len(f)):
+        assert body.face_ring[t, 0] == t
+        for k in range(3):
+            pair = {f[t, k], f[t, (k + 1) % 3]}
+            other = [u for u in range(len(f)) if u != t and pair <= set(f[u])]
+            assert [body.face_ring[t, k + 1]] == other
+    assert Body(v * 1.1, f, like=body).face_ring is body.face_ring
+
+
 def test_nearest_points_take_their_features_pseudo_normals():
     """Beyond a cube's corner, edge and face, the nearest point's normal is the corner's, the
     edge's and the face's pseudo-normal, asked one point at a time and all together."""

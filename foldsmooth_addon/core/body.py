@@ -160,7 +160,7 @@ class Body:
         self.eps = max(8.0 * float(np.finfo(np.float32).eps) * scale, 1e-12)
         if like is not None and (like.tris is self.tris or (like.tris.shape == self.tris.shape
                                                             and np.array_equal(like.tris, self.tris))):
-            for key in ("tri_edges", "edge_face_count", "n_edges", "edge_faces", "closed", "manifold"):
+            for key in ("tri_edges", "edge_face_count", "n_edges", "edge_faces", "face_ring", "closed", "manifold"):
                 setattr(self, key, getattr(like, key))
         else:
             self._topology()
@@ -197,6 +197,10 @@ class Body:
         self.edge_faces[:, 0] = order[starts] // 3
         two = counts >= 2
         self.edge_faces[two, 1] = order[starts[two] + 1] // 3
+        ef = self.edge_faces[self.tri_edges]  # (T, 3, 2): the triangles of each triangle's edges
+        own = np.arange(len(t))[:, None]
+        #: each triangle and the three across its edges (-1 where an edge has no other: open bodies)
+        self.face_ring = np.concatenate([own, np.where(ef[:, :, 0] == own, ef[:, :, 1], ef[:, :, 0])], axis=1)
         # consistently oriented: an edge with two triangles is used once in each direction
         forward = np.bincount(inverse, weights=(src < dst), minlength=self.n_edges)
         consistent = (counts != 2) | (forward == 1)

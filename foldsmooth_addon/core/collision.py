@@ -687,9 +687,7 @@ class CollisionResolver:
         k = (f >= 0).nonzero()[0]
         if k.size == 0:
             return out
-        f, pk = f[k], pts.take(k, axis=0)
-        ef = body.edge_faces.take(body.tri_edges.take(f, axis=0), axis=0)  # (K, 3, 2): the faces of its edges, itself among them
-        faces = np.concatenate([f[:, None], np.where(ef[:, :, 0] == f[:, None], ef[:, :, 1], ef[:, :, 0])], axis=1)
+        faces, pk = body.face_ring.take(f[k], axis=0), pts.take(k, axis=0)  # (K, 4): its own and its neighbours
         lift = np.einsum("kj,kfj->kf", pk, body.face_normals.take(faces, axis=0)) - self._support(bi, faces.ravel()).reshape(faces.shape)
         highest = np.maximum(np.maximum(lift[:, 0], lift[:, 1]), np.maximum(lift[:, 2], lift[:, 3]))  # 20x max(axis=1)
         out[k] = highest > body.eps + (self._exits.close if clearance is None else clearance)
