@@ -269,3 +269,36 @@ def test_the_exits_shortcuts_choose_the_same_exits(sleeve, monkeypatch, name):
     for f, (a, b) in enumerate(zip(fast, slow), start=1):
         assert np.array_equal(a.positions, b.positions), f"frame {f}"
     assert n_fast < 0.9 * (len(calls) - n_fast), (n_fast, len(calls) - n_fast)
+
+
+def test_an_edge_caught_between_the_bodies_is_not_lifted_back_and_forth(sleeve, monkeypatch):
+    """A stretched sleeve edge in the crease: each lift out of one body pushes it into the other,
+    whose cut then points back. After ``CUT_FLIPS`` such turns in a row it is left (counted, not
+    lifted): no frame runs every round of lifting (each round traces the edges again); with the
+    rule off, some frames ran all ``CUT_ROUNDS``."""
+    from foldsmooth_addon.core import collision
+    scene, bodies, *_ = sleeve
+    layer = replace(preset_layer("smooth-small-folds", scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    rounds, lifting = [], [False]  # per frame, the searches for cuts of the lifting
+    lift, cuts = collision.CollisionResolver._lift_cutting_edges, collision.CollisionResolver._cuts
+
+    def counted_lift(self, out):
+        rounds.append(0)
+        lifting[0] = True
+        try:
+            return lift(self, out)
+        finally:
+            lifting[0] = False
+
+    def counted_cuts(self, *a, **k):
+        rounds[-1] += lifting[0]
+        return cuts(self, *a, **k)
+
+    monkeypatch.setattr(collision.CollisionResolver, "_lift_cutting_edges", counted_lift)
+    monkeypatch.setattr(collision.CollisionResolver, "_cuts", counted_cuts)
+    results = scenes.play(scene, layer, bodies)
+    assert max(rounds) < collision.CUT_ROUNDS and sum(r.stats["collision"]["edges_cutting"] for r in results) > 0
+    monkeypatch.setattr(collision, "CUT_FLIPS", collision.CUT_ROUNDS + 1)
+    rounds.clear()
+    scenes.play(scene, layer, bodies)
+    assert max(rounds) == collision.CUT_ROUNDS + 1  # the first search and every round

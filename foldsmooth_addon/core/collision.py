@@ -129,6 +129,8 @@ SUPPORT_CHUNK = 256
 LIFT_RATE = 0.15
 #: Only cuts at most this deep (× the edge's length) are lifted: an edge across a body's corner.
 CUT_LIFT_DEPTH = 0.5
+#: An edge whose push turns against its last lift in this many rounds in a row is left (counted).
+CUT_FLIPS = 2
 #: A cut this deep (× the thickness) is lifted clear by the whole thickness, a shallower one by
 #: its share: the lift shrinks to nothing with its cut, so an edge grazing a corner from frame to
 #: frame does not pop by the thickness (measured on a sheet settling on a cube: jitter ×1.08 →
@@ -612,7 +614,10 @@ class CollisionResolver:
         round before lifted), no vertex lifted further in all than the thickness +
         ``CUT_LIFT_DEPTH`` × the edge's length. Cuts deeper than that (an edge through a body,
         e.g. cloth trapped between two; lengths count at most twice the median edge) are left:
-        they are counted, not lifted. Returns (the lifted vertices, the edges still cutting)."""
+        they are counted, not lifted; so is an edge whose push turned against its lift of the round
+        before in ``CUT_FLIPS`` rounds in a row (caught between two surfaces, it went back and forth
+        in every round: a stretched edge in the sleeve's crease).
+        Returns (the lifted vertices, the edges still cutting)."""
         margin = max(self.settings.final_margin, self._margin)
         clearance = max(self.settings.thickness, margin)
         full_at = max(CUT_CLEARANCE_DEPTH * self.settings.thickness, 1e-12)
@@ -621,6 +626,7 @@ class CollisionResolver:
         typical = self._edge  # the cloth's median edge length
         edges = None  # the first round looks at every edge near a body
         cutting = np.zeros(len(e), dtype=bool)
+        last_ids, last_dir, last_flips = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
         for rnd in range(CUT_ROUNDS + 1):
             last = rnd == CUT_ROUNDS
             cut, q, n, depth = self._cuts(out, edges, need_nearest=not last)
@@ -632,7 +638,13 @@ class CollisionResolver:
             # sides): lifting cannot mend it
             length = np.minimum(_norm(out[e[cut, 1]] - out[e[cut, 0]]), 2.0 * typical)
             corner = depth <= CUT_LIFT_DEPTH * length  # deeper: an edge through a body, not across its corner
-            cut, n, depth, length = cut[corner], n[corner], depth[corner], length[corner]
+            flips = np.zeros(cut.size, dtype=np.int64)  # rounds in a row its push turned against its last lift
+            if last_ids.size:
+                at = np.minimum(np.searchsorted(last_ids, cut), last_ids.size - 1)
+                back = (last_ids[at] == cut) & (_dot(n, last_dir[at]) < 0)
+                flips[back] = last_flips[at[back]] + 1
+                corner &= flips < CUT_FLIPS  # back and forth: caught between two surfaces
+            cut, n, depth, length, flips = cut[corner], n[corner], depth[corner], length[corner], flips[corner]
             # only where both lifted ends land outside every body, within each vertex's allowance
             clear = np.maximum(clearance * np.minimum(1.0, depth / full_at), margin)
             lift = (depth + clear)[:, None] * n
@@ -645,6 +657,7 @@ class CollisionResolver:
             ok[within] = ~blocked[:within.size] & ~blocked[within.size:]
             if not ok.any():
                 break
+            last_ids, last_dir, last_flips = cut[ok], n[ok], flips[ok]  # the lifted edges, sorted as cut is
             v = np.concatenate([e[cut[ok], 0], e[cut[ok], 1]])
             y = np.concatenate([ends[0][ok], ends[1][ok]])
             order = np.argsort(np.concatenate([depth[ok], depth[ok]]))  # a vertex of several cut edges: the largest lift
