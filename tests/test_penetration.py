@@ -73,7 +73,7 @@ def test_measure_takes_the_resolvers_support_planes_and_stays_exact():
     triangle found nearest its vertex, or a neighbour's: outside the convex hull), ``measure``
     counts exactly what the winding numbers count, on the resolver's output and on positions
     dropped 3 cm into the ball, with far fewer queries on the output (pushed cloth lies beyond
-    those planes)."""
+    those planes); so it does with the certificate given only the triangles its seeds found."""
     import trimesh
     from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings
     from foldsmooth_addon.core.topology import Topology
@@ -87,16 +87,21 @@ def test_measure_takes_the_resolvers_support_planes_and_stays_exact():
     topo = Topology.from_polygons(len(pos), fs, fz, cv)
     resolver = CollisionResolver(topo, Body(ball.vertices, ball.faces), CollisionSettings(thickness=0.01))
     out = resolver.final(pos)
-    beyond = lambda bi, idx, pts: resolver._beyond_support(bi, idx, pts, 0.0)  # noqa: E731
+    beyond = lambda bi, idx, pts, faces: resolver._beyond_support(bi, idx, pts, 0.0, faces)  # noqa: E731
+    fresh = CollisionResolver(topo, Body(ball.vertices, ball.faces))  # no triangle known for any vertex
+    seeds_only = lambda bi, idx, pts, faces: fresh._beyond_support(bi, idx, pts, 0.0, faces)  # noqa: E731
     for points in (out, out - np.float32(0.03) * np.array([0, 0, 1], np.float32)):
         ref = inside_mask(points, ball.vertices, ball.faces)
         plain = measure(points, Body(ball.vertices, ball.faces))
-        got = measure(points, Body(ball.vertices, ball.faces), beyond=beyond)
-        assert got.inside == plain.inside == int(ref.sum())
-        assert (got.checked, got.max_depth) == (plain.checked, plain.max_depth)
+        for certificate in (beyond, seeds_only):
+            got = measure(points, Body(ball.vertices, ball.faces), beyond=certificate)
+            assert got.inside == plain.inside == int(ref.sum())
+            assert (got.checked, got.max_depth) == (plain.checked, plain.max_depth)
     assert ref.sum() > 50
-    fast = measure(out, Body(ball.vertices, ball.faces), beyond=beyond)
-    assert fast.queried < 0.5 * measure(out, Body(ball.vertices, ball.faces)).queried
+    plain = measure(out, Body(ball.vertices, ball.faces)).queried
+    assert measure(out, Body(ball.vertices, ball.faces), beyond=beyond).queried < 0.5 * plain
+    # the seeds' own triangles vouch for most points between them: about the seeds alone are asked
+    assert measure(out, Body(ball.vertices, ball.faces), beyond=seeds_only).queried < 0.6 * plain
 
 
 def test_measure_spreads_outside_answers_only_within_their_balls():

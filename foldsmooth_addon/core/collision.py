@@ -564,7 +564,7 @@ class CollisionResolver:
         self.stats.edges_cutting = int(cut.size)
         t1 = time.perf_counter()
         after = measure(out, self.bodies, self.settings.open_depth,
-                        beyond=lambda bi, idx, pts: self._beyond_support(bi, idx, pts, 0.0))
+                        beyond=lambda bi, idx, pts, faces: self._beyond_support(bi, idx, pts, 0.0, faces))
         t2 = time.perf_counter()
         st = self.stats
         st.in_box_after, st.inside_after, st.max_depth_after = after.checked, after.inside, after.max_depth
@@ -686,17 +686,18 @@ class CollisionResolver:
             out[k] = (_dot(a[k], n) > top) & (_dot(b[k], n) > top)
         return out
 
-    def _beyond_support(self, bi, vertices, pts, clearance=None):
+    def _beyond_support(self, bi, vertices, pts, clearance=None, faces=None):
         """Points (N, 3) that lie beyond closed body ``bi``'s extent (``_support``) along the normal
-        of the triangle last found nearest their cloth ``vertices`` or of one of its three
-        neighbours, by more than ``clearance`` (None: the exits' ``close`` distance): outside the
-        body's convex hull, so outside it and that far from it (an exit on a convex part of the
-        surface nearly always is, and so is a vertex pushed out there), without a query."""
+        of the triangle last found nearest their cloth ``vertices`` (or of ``faces`` (N,), -1:
+        none) or of one of its three neighbours, by more than ``clearance`` (None: the exits'
+        ``close`` distance): outside the body's convex hull, so outside it and that far from it
+        (an exit on a convex part of the surface nearly always is, and so is a vertex pushed out
+        there), without a query."""
         body = self.bodies[bi]
         out = np.zeros(len(pts), dtype=bool)
         if not body.closed:
             return out
-        f = self._states[bi].face[vertices]
+        f = self._states[bi].face[vertices] if faces is None else faces
         k = (f >= 0).nonzero()[0]
         if k.size == 0:
             return out

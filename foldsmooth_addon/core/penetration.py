@@ -12,8 +12,9 @@ resolver) may vouch for points beyond a body's extent along a triangle's normal 
 convex hull: cloth pushed out over a convex part of a body); of the others, every
 ``SEED_STRIDE``-th point in a body's box (in the given order: a mesh's neighbours lie near each
 other) is classified first, and a point within the ball of the "outside" answer of the seed
-before it or after it (``radius``: the distance to the surface is 1-Lipschitz) is outside; every
-other point is classified (on the sleeve of ``tests/scenes.py``: 60 % fewer queries).
+before it or after it (``radius``: the distance to the surface is 1-Lipschitz), or for which
+``beyond`` vouches with the nearest triangle of one of them, is outside; every other point is
+classified (on the sleeve of ``tests/scenes.py``: 60 % fewer queries).
 """
 
 from __future__ import annotations
@@ -41,8 +42,9 @@ class Penetration:
 
 def measure(positions, bodies, open_depth: float = 0.0, beyond=None) -> Penetration:
     """Classify ``positions`` (V, 3) against ``bodies`` (a Body or a list): see the module docstring.
-    ``beyond``: None, or a function (body index, vertex indices, their points (N, 3) float64) ->
-    (N,) bool, True only where a point is certainly outside that body."""
+    ``beyond``: None, or a function (body index, vertex indices, their points (N, 3) float64,
+    triangles (N,) to use (-1: none) or None: the resolver's own) -> (N,) bool, True only where
+    a point is certainly outside that body."""
     if isinstance(bodies, Body):
         bodies = [bodies]
     p = np.asarray(positions).reshape(-1, 3)
@@ -64,7 +66,7 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None) -> Penetrat
         checked[idx] = True
         pts = p.take(idx, axis=0).astype(np.float64, copy=False)
         if beyond is not None:
-            keep = (~beyond(bi, idx, pts)).nonzero()[0]
+            keep = (~beyond(bi, idx, pts, None)).nonzero()[0]
             if keep.size == 0:
                 continue
             idx, pts = idx[keep], pts[keep]
@@ -78,9 +80,15 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None) -> Penetrat
             own = np.minimum(at[k] + up, seed.size - 1)
             near = pts.take(k, axis=0) - pts.take(seed[own], axis=0)
             covered[k] = ~first.inside[own] & (_norm(near) < first.radius[own] * (1 - 1e-9))
+        for up in (0, 1) if beyond is not None else ():  # the support planes of the seeds' triangles
+            k = (~covered).nonzero()[0]
+            own = np.minimum(at[k] + up, seed.size - 1)
+            covered[k] = beyond(bi, idx[k], pts.take(k, axis=0), first.face[own])
         rest = (~covered).nonzero()[0]
-        second = body.classify(pts.take(rest, axis=0), open_depth=open_depth, need_nearest=True)
-        for rows, cls in ((seed, first), (rest, second)):
+        done = [(seed, first)]
+        if rest.size:
+            done.append((rest, body.classify(pts.take(rest, axis=0), open_depth=open_depth, need_nearest=True)))
+        for rows, cls in done:
             queried += cls.queried
             inside[idx[rows[cls.inside]]] = True
             if cls.inside.any():
