@@ -203,21 +203,12 @@ class UnionExit:
             depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
             deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
             hi = np.flatnonzero(has)
-            cand, job = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst, defer=True)
             reach = depth.max(axis=0) + hyst
-            if job is not None and len(self.bodies) > 1:
-                # which vertices a crease from the preferred side takes is not known yet: the full
-                # choice's first candidates are found now for them too (those a wedge point takes
-                # need none), so that both crease searches run as one
-                res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))  # the wedge points alone
-                sure = res.found & ((_norm(res.target - p) <= reach) | (False if decided is None else decided))
-                first, more = self._first_candidates(p, idx, np.setdiff1d(todo, np.flatnonzero(sure)), per_body,
-                                                     margin)
-                found = self._crease_jobs([job] + more, margin)
-                cand.append(found[0])
-                first += found[1:]
-            elif job is not None:
-                cand.append(self._creases(*job, margin))
+            if len(self.bodies) > 1:
+                cand, first = self._preferred_and_first(p, idx, hi, prefer, todo, per_body, margin, deep, reach,
+                                                             decided)
+            else:  # one body: no crease, and the full choice needs no checked projections
+                cand = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
             tried = cand
             res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
             near_enough = _norm(res.target - p) <= reach
@@ -314,6 +305,45 @@ class UnionExit:
         job = [(p[r0[go]], r0[go], y0[go], src[go], holder[go], idx[r0[go]])] if go.size else []
         return [(r0, y0, n0, ~blocked, n0, n0)], job
 
+    def _preferred_and_first(self, p, idx, hi, prefer, todo, per_body, margin, deep, reach, decided):
+        """For ``choose`` with several bodies: the candidates of the preferred exits of rows ``hi``
+        (their wedge points, checked, and the creases from those inside a body) and the full
+        choice's first candidates (``_first_candidates``) for the rows of ``todo`` no wedge point
+        takes (outside every body and within ``reach``, or ``decided``), with every crease search as
+        one batch. A row without a preferred exit, or whose wedge point is beyond ``reach`` and not
+        decided, needs its first candidates whatever the check says: their projections are checked
+        with the wedge points, in one query per body."""
+        y = wedge(p[hi], prefer[1][hi], prefer[2][hi], prefer[3][hi], margin)
+        maybe = _norm(y - p[hi]) <= reach[hi]  # a wedge point that may take its row
+        if decided is not None:
+            maybe |= decided[hi]
+        need = np.ones(len(p), dtype=bool)
+        need[hi[maybe]] = False
+        rows = todo[need[todo]]
+        r0, y0, n0, src = _projections(rows, per_body, margin)
+        pts = np.concatenate([y, y0]).astype(np.float32).astype(np.float64)
+        blocked, holder = self.holders(pts, idx[np.concatenate([hi, r0])])
+        wb, wh, pb, ph = blocked[:hi.size], holder[:hi.size], blocked[hi.size:], holder[hi.size:]
+        g1, g2 = prefer[2][hi], prefer[3][hi]
+        cand = [(hi, y, _unit(g1 + g2), ~wb, g1, g2)]
+        go = np.flatnonzero(wb & (wh >= 0) & (wh != deep[hi]))
+        jobs = [(p[hi[go]], hi[go], y[go], deep[hi[go]], wh[go], idx[hi[go]])] if go.size else []
+        late = hi[maybe & wb]  # a wedge point that could have taken its row, inside a body
+        if late.size:  # their projections, checked now (the same answers as with the others)
+            rows = np.union1d(rows, late)
+            r0, y0, n0, src = _projections(rows, per_body, margin)
+            now = np.isin(r0, late)
+            lb, lh = self.holders(y0[now].astype(np.float32).astype(np.float64), idx[r0[now]])
+            blocked, holder = np.empty(r0.size, dtype=bool), np.empty(r0.size, dtype=np.int64)
+            blocked[now], holder[now], blocked[~now], holder[~now] = lb, lh, pb, ph
+            pb, ph = blocked, holder
+        first = [(r0, y0, n0, ~pb, n0, n0)]
+        go = np.flatnonzero(pb & (ph >= 0) & (ph != src))
+        more = [(p[r0[go]], r0[go], y0[go], src[go], ph[go], idx[r0[go]])] if go.size else []
+        found = self._crease_jobs(jobs + more, margin) if jobs or more else []
+        cand += found[:len(jobs)]
+        return cand, first + found[len(jobs):]
+
     def _crease_jobs(self, jobs, margin):
         """Several sets of ``_creases`` arguments searched as one batch (each row's search is its
         own): their candidate entries."""
@@ -328,30 +358,26 @@ class UnionExit:
             at = k.stop
         return out
 
-    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, creases=True, defer=False):
+    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, creases=True):
         """Candidates from other exits (points, g1, g2 per row; ``idx``: the batch's cloth
-        vertices): ``p[rows]`` moved into their
-        wedges, checked; where one lands inside a body, also the crease from there between that
-        body and the deepest one holding the vertex (``deep``). Only exits that could change the
-        ``current`` choice (None: no choice yet) are tried: for a vertex without an exit, or on
-        another side than its exit and less than the hysteresis farther. ``defer``: the crease
-        search is returned to run, not run: (candidates, its ``_creases`` arguments or None)."""
+        vertices): ``p[rows]`` moved into their wedges, checked; where one lands inside a body,
+        also the crease from there between that body and the deepest one holding the vertex
+        (``deep``). Only exits that could change the ``current`` choice (None: no choice yet) are
+        tried: for a vertex without an exit, or on another side than its exit and less than the
+        hysteresis farther."""
         q, g1, g2 = exits
         y = wedge(p[rows], q, g1, g2, margin)
         n = _unit(g1 + g2)
         if current is not None:
             keep = np.flatnonzero(_useful(p, rows, y, n, current, hyst))
             if keep.size == 0:
-                return ([], None) if defer else []
+                return []
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64), idx[rows])
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
-        job = (p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]]) if go.size and creases else None
-        if defer:
-            return out, job
-        if job is not None:
-            out.append(self._creases(*job, margin))
+        if go.size and creases:
+            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]], margin))
         return out
 
     @staticmethod
