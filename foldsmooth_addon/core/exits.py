@@ -459,24 +459,29 @@ class UnionExit:
         """The nearest exit from the union along ``RAY_EXIT_DIRECTIONS`` from each point: (exit
         points, ray directions; 0 where none was found). Each ray steps by the largest depth among
         the bodies holding its point (a ball that large lies inside the union, so no exit is
-        skipped) plus ``margin``; rays still inside after ``RAY_EXIT_STEPS`` steps do not count."""
+        skipped) plus ``margin``; rays still inside after ``RAY_EXIT_STEPS`` steps do not count,
+        and a ray stops once it has gone farther than the nearest exit found from its point (it
+        leaves farther still, if at all)."""
         dirs = RAY_EXIT_DIRECTIONS
         m, k = len(p), len(dirs)
         y = np.repeat(p, k, axis=0)
         d = np.tile(dirs, (m, 1))
         travelled = np.zeros(m * k)
+        best = np.full(m, np.inf)  # the nearest exit found from each point so far
         active = np.arange(m * k)
         for _ in range(RAY_EXIT_STEPS):
             ins, depth = self.inside_any(y[active], need_depth=True)
+            left = active[~ins]
+            np.minimum.at(best, left // k, travelled[left])
             active = active[ins]
-            if active.size == 0:
-                break
             step = np.maximum(depth[ins], 0.0) + margin
             y[active] += d[active] * step[:, None]
             travelled[active] += step
+            active = active[travelled[active] <= best[active // k]]
+            if active.size == 0:
+                break
         travelled[active] = np.inf
-        best = np.argmin(travelled.reshape(m, k), axis=1)
-        rows = np.arange(m) * k + best
+        rows = np.arange(m) * k + np.argmin(travelled.reshape(m, k), axis=1)
         found = np.isfinite(travelled[rows])
         return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
 
