@@ -6,6 +6,7 @@ generalised winding number of ``tests/winding.py``.
 """
 
 import numpy as np
+import pytest
 import trimesh
 
 from foldsmooth_addon.core import exits
@@ -16,15 +17,17 @@ from meshes import grid
 from winding import winding_numbers
 
 
-def _lens(n=6):
-    """Two unit spheres overlapping by 0.8 along x, and a small sheet (only its topology is used)."""
+def _lens(n=12, size=0.6):
+    """Two unit spheres overlapping by 0.8 along x, a square sheet across their lens (z = 0) and
+    the exits of a resolver of the two for it: (exits, sphere vertices, faces, sheet positions)."""
     m = trimesh.creation.icosphere(subdivisions=2)
     v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
     verts = [v + [-0.6, 0.0, 0.0], v + [0.6, 0.0, 0.0]]
-    pos, fs, fz, cv = grid(n, n, size=0.2)
+    pos, fs, fz, cv = grid(n, n, size=size)
     resolver = CollisionResolver(Topology.from_polygons(len(pos), fs, fz, cv), [Body(w, f) for w in verts],
                                  CollisionSettings(thickness=0.01))
-    return resolver._exits, verts, f
+    pos = (pos - np.array([0.5 * size, 0.5 * size, 0.0], np.float32)).astype(np.float64)
+    return resolver._exits, verts, f, pos
 
 
 def _inside_union(pts, verts, f):
@@ -80,7 +83,7 @@ def test_ray_exit_stops_beaten_rays_and_finds_the_same_exits():
     and no farther than it plus the margin and twice the exits' "close" distance, and
     exactly what the search finds without stopping the rays that an exit of their point has
     beaten, with far fewer points tested."""
-    ex, verts, f = _lens()
+    ex, verts, f, _ = _lens()
     rng = np.random.default_rng(4)
     pts = rng.uniform([-1.4, -0.9, -0.9], [1.4, 0.9, 0.9], (400, 3))
     p = pts[_inside_union(pts, verts, f)][:40]
@@ -104,3 +107,41 @@ def test_ray_exit_stops_beaten_rays_and_finds_the_same_exits():
     first = np.min([_first_exit(p, d, verts, f) for d in exits.RAY_EXIT_DIRECTIONS], axis=0)
     assert (t >= first - 1e-9).all()
     assert (t <= first + margin + 2.0 * ex.close + 1e-9).all()
+
+
+def test_crease_searches_start_with_a_bounded_query():
+    """A sheet across the lens of two overlapping spheres: each vertex's projections land inside
+    the other sphere, so its exits are creases. Every query of the crease searches is bounded (the
+    first by the way from the vertex plus its depth, a true bound: no query finds nothing within
+    it), and the exits are exactly those of the same searches with unbounded first queries."""
+    ex, verts, f, p = _lens()
+    found = ex.inside_points(p)
+    rows = np.unique(np.concatenate([found[b][0] for b in found]))
+    per_body = []
+    for bi in range(2):
+        contains, q, n, d = np.zeros(len(rows), bool), np.zeros((len(rows), 3)), np.zeros((len(rows), 3)), np.zeros(len(rows))
+        r, qb, nb, db = found[bi]
+        k = np.searchsorted(rows, r)
+        contains[k], q[k], n[k], d[k] = True, qb, nb, db
+        per_body.append((bi, contains, q, n, d))
+    assert len(rows) == len(p)
+    limits = []
+    nearest = Body.nearest
+
+    def recorded(self, pts, max_dist=np.inf):
+        out = nearest(self, pts, max_dist)
+        limits.append((max_dist, int((out[0] < 0).sum())))
+        return out
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Body, "nearest", recorded)
+        bounded = ex.choose(rows, p[rows], per_body, 1e-4, 0.05)
+        assert limits and all(np.isfinite(lim) and miss == 0 for lim, miss in limits)
+        mp.setattr(exits, "_held", lambda per_body, n_bodies, m: np.full((n_bodies, m), np.inf))
+        limits.clear()
+        free = ex.choose(rows, p[rows], per_body, 1e-4, 0.05)
+        assert any(np.isinf(lim) for lim, _ in limits)
+    assert bounded.found.all() and not np.array_equal(bounded.g1, bounded.g2)
+    assert not _inside_union(bounded.target, verts, f).any()
+    for a, b in ((bounded.target, free.target), (bounded.g1, free.g1), (bounded.g2, free.g2), (bounded.found, free.found)):
+        np.testing.assert_array_equal(a, b)

@@ -206,9 +206,9 @@ class UnionExit:
             reach = depth.max(axis=0) + hyst
             if len(self.bodies) > 1:
                 cand, first = self._preferred_and_first(p, idx, hi, prefer, todo, per_body, margin, deep, reach,
-                                                             decided)
+                                                        decided)
             else:  # one body: no crease, and the full choice needs no checked projections
-                cand = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst)
+                cand = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst, None)
             tried = cand
             res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
             near_enough = _norm(res.target - p) <= reach
@@ -249,6 +249,7 @@ class UnionExit:
         m = len(p)
         depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
         deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
+        held = _held(per_body, len(self.bodies), m)
         if first is not None:
             cand = first
         elif len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
@@ -256,7 +257,7 @@ class UnionExit:
             cand = [(r0, y0, n0, np.ones(len(r0), dtype=bool), n0, n0)]
         else:
             cand, job = self._first_candidates(p, idx, np.arange(m), per_body, margin)
-            cand += [self._creases(*j, margin) for j in job]
+            cand += [self._creases(*j, margin, held) for j in job]
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         pref_n = np.zeros((m, 3))
         if has.any():
@@ -265,7 +266,7 @@ class UnionExit:
         if has.any():
             if tried is None:
                 hi = np.flatnonzero(has)
-                cand += self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst)
+                cand += self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst, held)
             else:  # the same candidates as _more's, without checking them again
                 cand += _only_useful(p, tried, res, hyst)
             res = self._pick(p, cand, pref_n, hyst)
@@ -285,7 +286,7 @@ class UnionExit:
                 give = np.flatnonzero((best < m) & res.found[np.minimum(best, m - 1)])
                 b = best[give]
                 extra = self._more(p, idx, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst,
-                                   creases=not loose)
+                                   held, creases=not loose)
                 if not extra:
                     break
                 cand += extra
@@ -340,17 +341,17 @@ class UnionExit:
         first = [(r0, y0, n0, ~pb, n0, n0)]
         go = np.flatnonzero(pb & (ph >= 0) & (ph != src))
         more = [(p[r0[go]], r0[go], y0[go], src[go], ph[go], idx[r0[go]])] if go.size else []
-        found = self._crease_jobs(jobs + more, margin) if jobs or more else []
+        found = self._crease_jobs(jobs + more, margin, _held(per_body, len(self.bodies), len(p))) if jobs or more else []
         cand += found[:len(jobs)]
         return cand, first + found[len(jobs):]
 
-    def _crease_jobs(self, jobs, margin):
+    def _crease_jobs(self, jobs, margin, held):
         """Several sets of ``_creases`` arguments searched as one batch (each row's search is its
         own): their candidate entries."""
         if len(jobs) == 1:
-            return [self._creases(*jobs[0], margin)]
+            return [self._creases(*jobs[0], margin, held)]
         p, rows, y, b, c, vertices = (np.concatenate(parts) for parts in zip(*jobs))
-        _, y, n, ok, g1, g2 = self._creases(p, rows, y, b, c, vertices, margin)
+        _, y, n, ok, g1, g2 = self._creases(p, rows, y, b, c, vertices, margin, held)
         out, at = [], 0
         for job in jobs:
             k = slice(at, at + len(job[1]))
@@ -358,11 +359,11 @@ class UnionExit:
             at = k.stop
         return out
 
-    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, creases=True):
+    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, held, creases=True):
         """Candidates from other exits (points, g1, g2 per row; ``idx``: the batch's cloth
         vertices): ``p[rows]`` moved into their wedges, checked; where one lands inside a body,
         also the crease from there between that body and the deepest one holding the vertex
-        (``deep``). Only exits that could change the ``current`` choice (None: no choice yet) are
+        (``deep``; ``held``: see ``_creases``). Only exits that could change the ``current`` choice (None: no choice yet) are
         tried: for a vertex without an exit, or on another side than its exit and less than the
         hysteresis farther."""
         q, g1, g2 = exits
@@ -377,7 +378,8 @@ class UnionExit:
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
         if go.size and creases:
-            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]], margin))
+            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]], margin,
+                                     held))
         return out
 
     @staticmethod
@@ -405,18 +407,22 @@ class UnionExit:
         loc[idx] = -1
         return np.where(nb >= 0, nb, m)
 
-    def _creases(self, p, rows, y, b, c, vertices, margin):
+    def _creases(self, p, rows, y, b, c, vertices, margin, held):
         """The nearest points to ``p`` (of cloth ``vertices``) where the surfaces of bodies ``b``
         and ``c`` meet, from starts ``y``: a candidate entry (rows, points, directions, valid, the
-        two normals)."""
+        two normals). ``held`` (bodies, batch rows): each row's depth in each body (0: outside);
+        every start lies inside ``c`` and every vertex inside ``b``."""
         y = y.copy()
         lo, hi = np.minimum(b, c), np.maximum(b, c)  # one query per body and step
         ok = np.array([self.bodies[i].closed for i in lo]) & np.array([self.bodies[i].closed for i in hi])
         g1, g2 = np.zeros_like(y), np.zeros_like(y)
         reach = _norm(y - p) + margin
-        # how far each start may be from the nearest point of body lo / hi: unknown at first, then
-        # the distance found a step before plus the step (the distance is 1-Lipschitz)
-        bound = np.full((2, len(y)), np.inf)
+        # how far each start may be from the nearest point of body lo / hi (the distance is
+        # 1-Lipschitz): at first the way from the vertex plus the vertex's depth in that body (a
+        # vertex outside c has its start inside c: the way crosses c's surface), then the distance
+        # found a step before plus the step
+        way = reach - margin
+        bound = np.stack([way + held[lo, rows], way + held[hi, rows]])
         active = np.flatnonzero(ok)
         for _ in range(CREASE_STEPS):
             if active.size == 0:
@@ -497,6 +503,14 @@ def _projections(rows, per_body, margin):
         n.append(nb[ci])
         b.append(np.full(len(ci), bi))
     return np.concatenate(r), np.concatenate(y), np.concatenate(n), np.concatenate(b)
+
+
+def _held(per_body, n_bodies, m):
+    """Each batch row's depth in each body (0: not held): (n_bodies, m)."""
+    out = np.zeros((n_bodies, m))
+    for bi, contains, _, _, depth in per_body:
+        out[bi] = np.where(contains, depth, 0.0)
+    return out
 
 
 def _useful(p, rows, y, n, current, hyst):
