@@ -119,7 +119,8 @@ def test_crease_searches_start_with_a_bounded_query():
     rows = np.unique(np.concatenate([found[b][0] for b in found]))
     per_body = []
     for bi in range(2):
-        contains, q, n, d = np.zeros(len(rows), bool), np.zeros((len(rows), 3)), np.zeros((len(rows), 3)), np.zeros(len(rows))
+        contains, d = np.zeros(len(rows), bool), np.zeros(len(rows))
+        q, n = np.zeros((len(rows), 3)), np.zeros((len(rows), 3))
         r, qb, nb, db = found[bi]
         k = np.searchsorted(rows, r)
         contains[k], q[k], n[k], d[k] = True, qb, nb, db
@@ -143,5 +144,5 @@ def test_crease_searches_start_with_a_bounded_query():
         assert any(np.isinf(lim) for lim, _ in limits)
     assert bounded.found.all() and not np.array_equal(bounded.g1, bounded.g2)
     assert not _inside_union(bounded.target, verts, f).any()
-    for a, b in ((bounded.target, free.target), (bounded.g1, free.g1), (bounded.g2, free.g2), (bounded.found, free.found)):
-        np.testing.assert_array_equal(a, b)
+    for key in ("target", "normal", "g1", "g2", "found"):
+        np.testing.assert_array_equal(getattr(bounded, key), getattr(free, key))

@@ -341,7 +341,8 @@ class UnionExit:
         first = [(r0, y0, n0, ~pb, n0, n0)]
         go = np.flatnonzero(pb & (ph >= 0) & (ph != src))
         more = [(p[r0[go]], r0[go], y0[go], src[go], ph[go], idx[r0[go]])] if go.size else []
-        found = self._crease_jobs(jobs + more, margin, _held(per_body, len(self.bodies), len(p))) if jobs or more else []
+        held = _held(per_body, len(self.bodies), len(p))
+        found = self._crease_jobs(jobs + more, margin, held) if jobs or more else []
         cand += found[:len(jobs)]
         return cand, first + found[len(jobs):]
 
@@ -363,9 +364,9 @@ class UnionExit:
         """Candidates from other exits (points, g1, g2 per row; ``idx``: the batch's cloth
         vertices): ``p[rows]`` moved into their wedges, checked; where one lands inside a body,
         also the crease from there between that body and the deepest one holding the vertex
-        (``deep``; ``held``: see ``_creases``). Only exits that could change the ``current`` choice (None: no choice yet) are
-        tried: for a vertex without an exit, or on another side than its exit and less than the
-        hysteresis farther."""
+        (``deep``; ``held``: see ``_creases``). Only exits that could change the ``current`` choice
+        (None: no choice yet) are tried: for a vertex without an exit, or on another side than its
+        exit and less than the hysteresis farther."""
         q, g1, g2 = exits
         y = wedge(p[rows], q, g1, g2, margin)
         n = _unit(g1 + g2)
