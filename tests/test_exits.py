@@ -112,8 +112,9 @@ def test_ray_exit_stops_beaten_rays_and_finds_the_same_exits():
 def test_crease_searches_start_with_a_bounded_query():
     """A sheet across the lens of two overlapping spheres: each vertex's projections land inside
     the other sphere, so its exits are creases. Every query of the crease searches is bounded (the
-    first by the way from the vertex plus its depth, a true bound: no query finds nothing within
-    it), and the exits are exactly those of the same searches with unbounded first queries."""
+    first by the way from the vertex plus its depth, a true bound with the exact depths given
+    here: no query finds nothing within it), and the exits are exactly those of the same searches
+    with unbounded first queries."""
     ex, verts, f, p = _lens()
     found = ex.inside_points(p)
     rows = np.unique(np.concatenate([found[b][0] for b in found]))

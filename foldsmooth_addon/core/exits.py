@@ -420,8 +420,10 @@ class UnionExit:
         reach = _norm(y - p) + margin
         # how far each start may be from the nearest point of body lo / hi (the distance is
         # 1-Lipschitz): at first the way from the vertex plus the vertex's depth in that body (a
-        # vertex outside c has its start inside c: the way crosses c's surface), then the distance
-        # found a step before plus the step
+        # vertex outside c has its start inside c: the way crosses c's surface; a true bound with
+        # exact depths, and the few starts that an approximate depth, a tangent plane's during the
+        # iterations, leaves without a triangle get the whole search in ``signed``), then the
+        # distance found a step before plus the step
         way = reach - margin
         bound = np.stack([way + held[lo, rows], way + held[hi, rows]])
         active = np.flatnonzero(ok)
