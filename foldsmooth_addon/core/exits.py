@@ -203,21 +203,12 @@ class UnionExit:
             depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
             deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
             hi = np.flatnonzero(has)
-            cand, job = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst, defer=True)
             reach = depth.max(axis=0) + hyst
-            if job is not None and len(self.bodies) > 1:
-                # which vertices a crease from the preferred side takes is not known yet: the full
-                # choice's first candidates are found now for them too (those a wedge point takes
-                # need none), so that both crease searches run as one
-                res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))  # the wedge points alone
-                sure = res.found & ((_norm(res.target - p) <= reach) | (False if decided is None else decided))
-                first, more = self._first_candidates(p, idx, np.setdiff1d(todo, np.flatnonzero(sure)), per_body,
-                                                     margin)
-                found = self._crease_jobs([job] + more, margin)
-                cand.append(found[0])
-                first += found[1:]
-            elif job is not None:
-                cand.append(self._creases(*job, margin))
+            if len(self.bodies) > 1:
+                cand, first = self._preferred_and_first(p, idx, hi, prefer, todo, per_body, margin, deep, reach,
+                                                        decided)
+            else:  # one body: no crease, and the full choice needs no checked projections
+                cand = self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, None, hyst, None)
             tried = cand
             res = self._pick(p, cand, np.zeros((m, 3)), np.zeros(m))
             near_enough = _norm(res.target - p) <= reach
@@ -258,6 +249,7 @@ class UnionExit:
         m = len(p)
         depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
         deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
+        held = _held(per_body, len(self.bodies), m)
         if first is not None:
             cand = first
         elif len(self.bodies) == 1:  # the projection is outside (the caller checks it anyway)
@@ -265,7 +257,7 @@ class UnionExit:
             cand = [(r0, y0, n0, np.ones(len(r0), dtype=bool), n0, n0)]
         else:
             cand, job = self._first_candidates(p, idx, np.arange(m), per_body, margin)
-            cand += [self._creases(*j, margin) for j in job]
+            cand += [self._creases(*j, margin, held) for j in job]
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         pref_n = np.zeros((m, 3))
         if has.any():
@@ -274,7 +266,7 @@ class UnionExit:
         if has.any():
             if tried is None:
                 hi = np.flatnonzero(has)
-                cand += self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst)
+                cand += self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst, held)
             else:  # the same candidates as _more's, without checking them again
                 cand += _only_useful(p, tried, res, hyst)
             res = self._pick(p, cand, pref_n, hyst)
@@ -294,7 +286,7 @@ class UnionExit:
                 give = np.flatnonzero((best < m) & res.found[np.minimum(best, m - 1)])
                 b = best[give]
                 extra = self._more(p, idx, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst,
-                                   creases=not loose)
+                                   held, creases=not loose)
                 if not extra:
                     break
                 cand += extra
@@ -314,13 +306,53 @@ class UnionExit:
         job = [(p[r0[go]], r0[go], y0[go], src[go], holder[go], idx[r0[go]])] if go.size else []
         return [(r0, y0, n0, ~blocked, n0, n0)], job
 
-    def _crease_jobs(self, jobs, margin):
+    def _preferred_and_first(self, p, idx, hi, prefer, todo, per_body, margin, deep, reach, decided):
+        """For ``choose`` with several bodies: the candidates of the preferred exits of rows ``hi``
+        (their wedge points, checked, and the creases from those inside a body) and the full
+        choice's first candidates (``_first_candidates``) for the rows of ``todo`` no wedge point
+        takes (outside every body and within ``reach``, or ``decided``), with every crease search as
+        one batch. A row without a preferred exit, or whose wedge point is beyond ``reach`` and not
+        decided, needs its first candidates whatever the check says: their projections are checked
+        with the wedge points, in one query per body."""
+        y = wedge(p[hi], prefer[1][hi], prefer[2][hi], prefer[3][hi], margin)
+        maybe = _norm(y - p[hi]) <= reach[hi]  # a wedge point that may take its row
+        if decided is not None:
+            maybe |= decided[hi]
+        need = np.ones(len(p), dtype=bool)
+        need[hi[maybe]] = False
+        rows = todo[need[todo]]
+        r0, y0, n0, src = _projections(rows, per_body, margin)
+        pts = np.concatenate([y, y0]).astype(np.float32).astype(np.float64)
+        blocked, holder = self.holders(pts, idx[np.concatenate([hi, r0])])
+        wb, wh, pb, ph = blocked[:hi.size], holder[:hi.size], blocked[hi.size:], holder[hi.size:]
+        g1, g2 = prefer[2][hi], prefer[3][hi]
+        cand = [(hi, y, _unit(g1 + g2), ~wb, g1, g2)]
+        go = np.flatnonzero(wb & (wh >= 0) & (wh != deep[hi]))
+        jobs = [(p[hi[go]], hi[go], y[go], deep[hi[go]], wh[go], idx[hi[go]])] if go.size else []
+        late = hi[maybe & wb]  # a wedge point that could have taken its row, inside a body
+        if late.size:  # their projections, checked now (the same answers as with the others)
+            rows = np.union1d(rows, late)
+            r0, y0, n0, src = _projections(rows, per_body, margin)
+            now = np.isin(r0, late)
+            lb, lh = self.holders(y0[now].astype(np.float32).astype(np.float64), idx[r0[now]])
+            blocked, holder = np.empty(r0.size, dtype=bool), np.empty(r0.size, dtype=np.int64)
+            blocked[now], holder[now], blocked[~now], holder[~now] = lb, lh, pb, ph
+            pb, ph = blocked, holder
+        first = [(r0, y0, n0, ~pb, n0, n0)]
+        go = np.flatnonzero(pb & (ph >= 0) & (ph != src))
+        more = [(p[r0[go]], r0[go], y0[go], src[go], ph[go], idx[r0[go]])] if go.size else []
+        held = _held(per_body, len(self.bodies), len(p))
+        found = self._crease_jobs(jobs + more, margin, held) if jobs or more else []
+        cand += found[:len(jobs)]
+        return cand, first + found[len(jobs):]
+
+    def _crease_jobs(self, jobs, margin, held):
         """Several sets of ``_creases`` arguments searched as one batch (each row's search is its
         own): their candidate entries."""
         if len(jobs) == 1:
-            return [self._creases(*jobs[0], margin)]
+            return [self._creases(*jobs[0], margin, held)]
         p, rows, y, b, c, vertices = (np.concatenate(parts) for parts in zip(*jobs))
-        _, y, n, ok, g1, g2 = self._creases(p, rows, y, b, c, vertices, margin)
+        _, y, n, ok, g1, g2 = self._creases(p, rows, y, b, c, vertices, margin, held)
         out, at = [], 0
         for job in jobs:
             k = slice(at, at + len(job[1]))
@@ -328,30 +360,27 @@ class UnionExit:
             at = k.stop
         return out
 
-    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, creases=True, defer=False):
+    def _more(self, p, idx, rows, exits, margin, deep, current, hyst, held, creases=True):
         """Candidates from other exits (points, g1, g2 per row; ``idx``: the batch's cloth
-        vertices): ``p[rows]`` moved into their
-        wedges, checked; where one lands inside a body, also the crease from there between that
-        body and the deepest one holding the vertex (``deep``). Only exits that could change the
-        ``current`` choice (None: no choice yet) are tried: for a vertex without an exit, or on
-        another side than its exit and less than the hysteresis farther. ``defer``: the crease
-        search is returned to run, not run: (candidates, its ``_creases`` arguments or None)."""
+        vertices): ``p[rows]`` moved into their wedges, checked; where one lands inside a body,
+        also the crease from there between that body and the deepest one holding the vertex
+        (``deep``; ``held``: see ``_creases``). Only exits that could change the ``current`` choice
+        (None: no choice yet) are tried: for a vertex without an exit, or on another side than its
+        exit and less than the hysteresis farther."""
         q, g1, g2 = exits
         y = wedge(p[rows], q, g1, g2, margin)
         n = _unit(g1 + g2)
         if current is not None:
             keep = np.flatnonzero(_useful(p, rows, y, n, current, hyst))
             if keep.size == 0:
-                return ([], None) if defer else []
+                return []
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64), idx[rows])
         out = [(rows, y, n, ~blocked, g1, g2)]
         go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
-        job = (p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]]) if go.size and creases else None
-        if defer:
-            return out, job
-        if job is not None:
-            out.append(self._creases(*job, margin))
+        if go.size and creases:
+            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]], margin,
+                                     held))
         return out
 
     @staticmethod
@@ -379,18 +408,24 @@ class UnionExit:
         loc[idx] = -1
         return np.where(nb >= 0, nb, m)
 
-    def _creases(self, p, rows, y, b, c, vertices, margin):
+    def _creases(self, p, rows, y, b, c, vertices, margin, held):
         """The nearest points to ``p`` (of cloth ``vertices``) where the surfaces of bodies ``b``
         and ``c`` meet, from starts ``y``: a candidate entry (rows, points, directions, valid, the
-        two normals)."""
+        two normals). ``held`` (bodies, batch rows): each row's depth in each body (0: outside);
+        every start lies inside ``c`` and every vertex inside ``b``."""
         y = y.copy()
         lo, hi = np.minimum(b, c), np.maximum(b, c)  # one query per body and step
         ok = np.array([self.bodies[i].closed for i in lo]) & np.array([self.bodies[i].closed for i in hi])
         g1, g2 = np.zeros_like(y), np.zeros_like(y)
         reach = _norm(y - p) + margin
-        # how far each start may be from the nearest point of body lo / hi: unknown at first, then
-        # the distance found a step before plus the step (the distance is 1-Lipschitz)
-        bound = np.full((2, len(y)), np.inf)
+        # how far each start may be from the nearest point of body lo / hi (the distance is
+        # 1-Lipschitz): at first the way from the vertex plus the vertex's depth in that body (a
+        # vertex outside c has its start inside c: the way crosses c's surface; a true bound with
+        # exact depths, and the few starts that an approximate depth, a tangent plane's during the
+        # iterations, leaves without a triangle get the whole search in ``signed``), then the
+        # distance found a step before plus the step
+        way = reach - margin
+        bound = np.stack([way + held[lo, rows], way + held[hi, rows]])
         active = np.flatnonzero(ok)
         for _ in range(CREASE_STEPS):
             if active.size == 0:
@@ -433,24 +468,29 @@ class UnionExit:
         """The nearest exit from the union along ``RAY_EXIT_DIRECTIONS`` from each point: (exit
         points, ray directions; 0 where none was found). Each ray steps by the largest depth among
         the bodies holding its point (a ball that large lies inside the union, so no exit is
-        skipped) plus ``margin``; rays still inside after ``RAY_EXIT_STEPS`` steps do not count."""
+        skipped) plus ``margin``; rays still inside after ``RAY_EXIT_STEPS`` steps do not count,
+        and a ray stops once it has gone farther than the nearest exit found from its point (it
+        leaves farther still, if at all)."""
         dirs = RAY_EXIT_DIRECTIONS
         m, k = len(p), len(dirs)
         y = np.repeat(p, k, axis=0)
         d = np.tile(dirs, (m, 1))
         travelled = np.zeros(m * k)
+        best = np.full(m, np.inf)  # the nearest exit found from each point so far
         active = np.arange(m * k)
         for _ in range(RAY_EXIT_STEPS):
             ins, depth = self.inside_any(y[active], need_depth=True)
+            left = active[~ins]
+            np.minimum.at(best, left // k, travelled[left])
             active = active[ins]
-            if active.size == 0:
-                break
             step = np.maximum(depth[ins], 0.0) + margin
             y[active] += d[active] * step[:, None]
             travelled[active] += step
+            active = active[travelled[active] <= best[active // k]]
+            if active.size == 0:
+                break
         travelled[active] = np.inf
-        best = np.argmin(travelled.reshape(m, k), axis=1)
-        rows = np.arange(m) * k + best
+        rows = np.arange(m) * k + np.argmin(travelled.reshape(m, k), axis=1)
         found = np.isfinite(travelled[rows])
         return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
 
@@ -466,6 +506,14 @@ def _projections(rows, per_body, margin):
         n.append(nb[ci])
         b.append(np.full(len(ci), bi))
     return np.concatenate(r), np.concatenate(y), np.concatenate(n), np.concatenate(b)
+
+
+def _held(per_body, n_bodies, m):
+    """Each batch row's depth in each body (0: not held): (n_bodies, m)."""
+    out = np.zeros((n_bodies, m))
+    for bi, contains, _, _, depth in per_body:
+        out[bi] = np.where(contains, depth, 0.0)
+    return out
 
 
 def _useful(p, rows, y, n, current, hyst):
