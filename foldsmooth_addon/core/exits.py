@@ -89,12 +89,12 @@ class UnionExit:
         """Exact inside answers: {body index: (rows, q, n, depth)} of the inside rows."""
         found = {}
         for bi, (body, grow) in enumerate(zip(self.bodies, self.grow)):
-            inb = np.flatnonzero(body.in_box(pts, grow))
+            inb = body.in_box(pts, grow).nonzero()[0]
             if inb.size == 0:
                 continue
             cls = body.classify(pts[inb], open_depth=self.open_depth, remember=self.remember)
             self.stats.queries += cls.queried
-            k = np.flatnonzero(cls.inside)
+            k = cls.inside.nonzero()[0]
             if k.size:
                 found[bi] = (inb[k], cls.nearest[k], cls.normal[k], cls.depth[k])
         return found
@@ -103,7 +103,7 @@ class UnionExit:
         """The points of ``pts`` to test against body ``bi``: in its box and not certified
         outside it by ``beyond`` (``vertices``: the cloth vertex each point is an exit of, or None)."""
         body = self.bodies[bi]
-        inb = np.flatnonzero(body.in_box(pts, self.grow[bi]))
+        inb = body.in_box(pts, self.grow[bi]).nonzero()[0]
         if inb.size and vertices is not None and self.beyond is not None:
             inb = inb[~self.beyond(bi, vertices[inb], pts[inb])]
         return inb
@@ -149,12 +149,12 @@ class UnionExit:
         limit = (bound + 16.0 * body.eps) * (1.0 + 1e-6)
         face, q, dist, normal = body.nearest(pts, limit)
         self.stats.queries += len(pts)
-        miss = np.flatnonzero(face < 0)
+        miss = (face < 0).nonzero()[0]
         if miss.size:  # none within the bound (cannot happen with a true one): the whole search
             _, q[miss], dist[miss], normal[miss] = body.nearest(pts[miss])
             self.stats.queries += miss.size
         behind, sure = body.side(pts, q, dist, normal)
-        unsure = np.flatnonzero(~sure)
+        unsure = (~sure).nonzero()[0]
         if unsure.size:
             behind[unsure] = body.ray_parity_inside(pts[unsure])
         out = (pts - q) * np.where(behind, -1.0, 1.0)[:, None]
@@ -191,18 +191,18 @@ class UnionExit:
         first = None  # the full choice's first candidates, when found beforehand
         if loose and decided is not None and (decided & has).any():
             # during the iterations, this frame's exit is kept unchecked (the final pass checks)
-            di = np.flatnonzero(decided & has)
+            di = (decided & has).nonzero()[0]
             g1, g2 = prefer[2][di], prefer[3][di]
             out.put((di, wedge(p[di], prefer[1][di], g1, g2, margin), _unit(g1 + g2), None, g1, g2), None)
             has = has & ~decided
-            todo = np.flatnonzero(~(decided & prefer[0]))
+            todo = (~(decided & prefer[0])).nonzero()[0]
         if has.any():
             # the preferred side, where it leads outside: taken if decided this frame, or if no
             # exit can be more than the hysteresis nearer (every exit is at least as far as the
             # deepest body holding the vertex is deep)
             depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
             deep = np.array([bi for bi, *_ in per_body])[np.argmax(depth, axis=0)]
-            hi = np.flatnonzero(has)
+            hi = has.nonzero()[0]
             reach = depth.max(axis=0) + hyst
             if len(self.bodies) > 1:
                 cand, first = self._preferred_and_first(p, idx, hi, prefer, todo, per_body, margin, deep, reach,
@@ -215,8 +215,8 @@ class UnionExit:
             if decided is not None:
                 near_enough |= decided
             take = res.found & near_enough
-            out.take(np.flatnonzero(take), res.subset(take))
-            todo = np.setdiff1d(todo, np.flatnonzero(take))
+            out.take(take.nonzero()[0], res.subset(take))
+            todo = np.setdiff1d(todo, take.nonzero()[0])
         if todo.size == 0:
             return out
         sub = [(bi, cc[todo], q[todo], n[todo], d[todo]) for bi, cc, q, n, d in per_body]
@@ -226,7 +226,7 @@ class UnionExit:
                                None if tried is None else _restrict(tried, todo, m),
                                None if first is None else _restrict(first, todo, m))
         out.take(todo, res)
-        left = np.flatnonzero(~out.found)
+        left = (~out.found).nonzero()[0]
         if left.size and loose and has.any():
             lp = left[has[left]]
             out.target[lp] = wedge(p[lp], prefer[1][lp], prefer[2][lp], prefer[3][lp], margin)
@@ -265,7 +265,7 @@ class UnionExit:
         res = self._pick(p, cand, pref_n, hyst)
         if has.any():
             if tried is None:
-                hi = np.flatnonzero(has)
+                hi = has.nonzero()[0]
                 cand += self._more(p, idx, hi, tuple(a[hi] for a in prefer[1:]), margin, deep, res, hyst, held)
             else:  # the same candidates as _more's, without checking them again
                 cand += _only_useful(p, tried, res, hyst)
@@ -283,7 +283,7 @@ class UnionExit:
                 dots = np.einsum("mkj,mj->mk", ext[nb], mean)
                 dots[nb == m] = -np.inf
                 best = nb[np.arange(m), np.argmax(dots, axis=1)]
-                give = np.flatnonzero((best < m) & res.found[np.minimum(best, m - 1)])
+                give = ((best < m) & res.found[np.minimum(best, m - 1)]).nonzero()[0]
                 b = best[give]
                 extra = self._more(p, idx, give, (res.target[b], res.g1[b], res.g2[b]), margin, deep, res, hyst,
                                    held, creases=not loose)
@@ -302,7 +302,7 @@ class UnionExit:
         r0, y0, n0, src = _projections(rows, per_body, margin)
         blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64), idx[r0])
         # creases: a projection onto b inside another body c
-        go = np.flatnonzero(blocked & (holder >= 0) & (holder != src))
+        go = (blocked & (holder >= 0) & (holder != src)).nonzero()[0]
         job = [(p[r0[go]], r0[go], y0[go], src[go], holder[go], idx[r0[go]])] if go.size else []
         return [(r0, y0, n0, ~blocked, n0, n0)], job
 
@@ -327,7 +327,7 @@ class UnionExit:
         wb, wh, pb, ph = blocked[:hi.size], holder[:hi.size], blocked[hi.size:], holder[hi.size:]
         g1, g2 = prefer[2][hi], prefer[3][hi]
         cand = [(hi, y, _unit(g1 + g2), ~wb, g1, g2)]
-        go = np.flatnonzero(wb & (wh >= 0) & (wh != deep[hi]))
+        go = (wb & (wh >= 0) & (wh != deep[hi])).nonzero()[0]
         jobs = [(p[hi[go]], hi[go], y[go], deep[hi[go]], wh[go], idx[hi[go]])] if go.size else []
         late = hi[maybe & wb]  # a wedge point that could have taken its row, inside a body
         if late.size:  # their projections, checked now (the same answers as with the others)
@@ -339,7 +339,7 @@ class UnionExit:
             blocked[now], holder[now], blocked[~now], holder[~now] = lb, lh, pb, ph
             pb, ph = blocked, holder
         first = [(r0, y0, n0, ~pb, n0, n0)]
-        go = np.flatnonzero(pb & (ph >= 0) & (ph != src))
+        go = (pb & (ph >= 0) & (ph != src)).nonzero()[0]
         more = [(p[r0[go]], r0[go], y0[go], src[go], ph[go], idx[r0[go]])] if go.size else []
         held = _held(per_body, len(self.bodies), len(p))
         found = self._crease_jobs(jobs + more, margin, held) if jobs or more else []
@@ -371,13 +371,13 @@ class UnionExit:
         y = wedge(p[rows], q, g1, g2, margin)
         n = _unit(g1 + g2)
         if current is not None:
-            keep = np.flatnonzero(_useful(p, rows, y, n, current, hyst))
+            keep = _useful(p, rows, y, n, current, hyst).nonzero()[0]
             if keep.size == 0:
                 return []
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64), idx[rows])
         out = [(rows, y, n, ~blocked, g1, g2)]
-        go = np.flatnonzero(blocked & (holder >= 0) & (holder != deep[rows]))
+        go = (blocked & (holder >= 0) & (holder != deep[rows])).nonzero()[0]
         if go.size and creases:
             out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]], margin,
                                      held))
@@ -394,7 +394,7 @@ class UnionExit:
         cost[~ok] = np.inf
         best = np.full(m, np.inf)
         np.minimum.at(best, r, cost)
-        win = np.flatnonzero(np.isfinite(cost) & (cost == best[r]))
+        win = (np.isfinite(cost) & (cost == best[r])).nonzero()[0]
         out = Exit.empty(p)
         out.put((r[win], y[win], n[win], None, g1[win], g2[win]), None)
         return out
@@ -426,15 +426,15 @@ class UnionExit:
         # distance found a step before plus the step
         way = reach - margin
         bound = np.stack([way + held[lo, rows], way + held[hi, rows]])
-        active = np.flatnonzero(ok)
+        active = ok.nonzero()[0]
         for _ in range(CREASE_STEPS):
             if active.size == 0:
                 break
             s1, s2 = np.zeros(active.size), np.zeros(active.size)
             ya = y[active]
             for bi in np.union1d(lo[active], hi[active]):
-                a1 = np.flatnonzero(lo[active] == bi)
-                a2 = np.flatnonzero(hi[active] == bi)
+                a1 = (lo[active] == bi).nonzero()[0]
+                a2 = (hi[active] == bi).nonzero()[0]
                 both = np.concatenate([a1, a2])
                 sd, g = self.signed(int(bi), ya[both], max(bound[0, active[a1]].max(initial=0.0),
                                                           bound[1, active[a2]].max(initial=0.0)))
@@ -532,7 +532,7 @@ def _only_useful(p, entries, current, hyst):
     ok[rows[_useful(p, rows, y, n, current, hyst)]] = True
     out = []
     for e in entries:
-        k = np.flatnonzero(ok[e[0]])
+        k = ok[e[0]].nonzero()[0]
         if k.size:
             out.append(tuple(a[k] for a in e))
     return out
@@ -544,7 +544,7 @@ def _restrict(entries, rows, m):
     loc[rows] = np.arange(rows.size)
     out = []
     for e in entries:
-        k = np.flatnonzero(loc[e[0]] >= 0)
+        k = (loc[e[0]] >= 0).nonzero()[0]
         out.append((loc[e[0][k]],) + tuple(a[k] for a in e[1:]))
     return out
 
@@ -609,7 +609,7 @@ def wedge(p, y, g1, g2, margin):
     d1 = _dot(p - y, g1) - margin
     x1 = p - np.minimum(d1, 0.0)[:, None] * g1  # onto plane 1 where behind it
     k = _dot(g1, g2)
-    two = np.flatnonzero(~(k > 1.0 - 1e-9))  # the others have one plane: x1 (one body: every row)
+    two = (~(k > 1.0 - 1e-9)).nonzero()[0]  # the others have one plane: x1 (one body: every row)
     if two.size == 0:
         return x1
     if two.size < len(p):
