@@ -754,10 +754,9 @@ class CollisionResolver:
             near = (meets & (hit_d < 0)).nonzero()[0]
             if near.size == 0:
                 continue
-            near, a, b, slack, inside = self._end_balls(bi, p, np.stack([eu.take(near), ev.take(near)]), near)
+            near, a, b, ln, slack, inside = self._end_balls(bi, p, np.stack([eu.take(near), ev.take(near)]), near)
             if near.size == 0:
                 continue
-            ln = _norm(b - a)
             d = (b - a) / np.maximum(ln, 1e-300)[:, None]
             span = np.maximum(ln - slack[0] - slack[1], 0.0)  # the part of the edge the balls leave
             # both ends outside: a cut crosses the surface on the way in
@@ -801,17 +800,17 @@ class CollisionResolver:
         codes per closed body's index."""
         u, v = self.topo.edge_columns
         codes = {bi: _box_codes(cols, body) for bi, body in enumerate(self.bodies) if body.closed}
-        mark = None
+        mark = np.zeros(len(u), dtype=bool)
         for code in codes.values():
-            meets = (code.take(u) & code.take(v)) == 0
-            mark = meets if mark is None else mark | meets
-        return (mark.nonzero()[0] if mark is not None else np.zeros(0, dtype=np.int64)), codes
+            mark |= (code.take(u) & code.take(v)) == 0
+        return mark.nonzero()[0], codes
 
     def _end_balls(self, bi, p, ends, rows):
         """For edges ``rows`` near closed body ``bi`` with ends (2, E) at positions ``p`` (float32),
-        those the tests below leave undecided, with their ends' coordinates (float64), per end how
-        far along the edge it is certainly outside (the ball of an exact "outside" answer around
-        it) and whether it is inside: (rows, a, b, slack (2, K), inside (2, K)). An edge is
+        those the tests below leave undecided, with their ends' coordinates (float64) and lengths,
+        per end how far along the edge it is certainly outside (the ball of an exact "outside"
+        answer around it) and whether it is inside: (rows, a, b, length, slack (2, K), inside
+        (2, K)). An edge is
         clear when two balls cover it, or both ends lie beyond the body's extent along the normal
         of a triangle at one of them (``_beyond``), or the edge lies in grid cells no triangle
         reaches (``_in_empty_cells``) with an end outside. The state's answers first (the balls'
@@ -866,7 +865,7 @@ class CollisionResolver:
                                                     | self._beyond(bi, a.take(k, axis=0),
                                                                    b.take(k, axis=0), face[:, k]))
         k = (~clear).nonzero()[0]
-        return rows[k], a.take(k, axis=0), b.take(k, axis=0), slack[:, k], inside[:, k]
+        return rows[k], a.take(k, axis=0), b.take(k, axis=0), length[k], slack[:, k], inside[:, k]
 
     # -- evaluation during the iterations -----------------------------------------------------
 
@@ -966,9 +965,9 @@ class CollisionResolver:
         last = np.zeros(idx.size, dtype=bool) if mem is None else mem[0][idx] & ~now
         prefer = [now | last]
         for k in (1, 2, 3):
-            rows = np.where(now[:, None], np.take(self._side[k], idx, axis=0), 0.0)
+            rows = np.where(now[:, None], self._side[k].take(idx, axis=0), 0.0)
             if last.any():
-                rows[last] = np.take(mem[k], idx[last], axis=0)
+                rows[last] = mem[k].take(idx[last], axis=0)
             prefer.append(rows)
         prefer = tuple(prefer)
         hysteresis = np.where(now, FRAME_HYSTERESIS, EXIT_HYSTERESIS) * self._edge
@@ -1243,7 +1242,7 @@ class CollisionResolver:
             return
         src = root[got]
         for key in ("inside", "face", "q", "n", "plane"):
-            c[key][got] = np.take(c[key], src, axis=0)
+            c[key][got] = c[key].take(src, axis=0)
         # the answer's plane serves within plane_r of s: from u, |u - s| = r_s - r_u less far
         c["plane_r"][got] = np.maximum(c["plane_r"][src] - (radius[src] - radius[got]), 0.0)
         c["plane"][got] &= c["plane_r"][got] > 0

@@ -79,11 +79,11 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None) -> Penetrat
             k = (~covered).nonzero()[0]
             own = np.minimum(at[k] + up, seed.size - 1)
             near = pts.take(k, axis=0) - pts.take(seed[own], axis=0)
-            covered[k] = ~first.inside[own] & (_norm(near) < first.radius[own] * (1 - 1e-9))
-        for up in (0, 1) if beyond is not None else ():  # the support planes of the seeds' triangles
-            k = (~covered).nonzero()[0]
-            own = np.minimum(at[k] + up, seed.size - 1)
-            covered[k] = beyond(bi, idx[k], pts.take(k, axis=0), first.face[own])
+            ok = ~first.inside[own] & (_norm(near) < first.radius[own] * (1 - 1e-9))
+            if beyond is not None:  # or the support planes of the seed's nearest triangle
+                no = (~ok).nonzero()[0]
+                ok[no] = beyond(bi, idx[k[no]], pts.take(k[no], axis=0), first.face[own[no]])
+            covered[k] = ok
         rest = (~covered).nonzero()[0]
         done = [(seed, first)]
         if rest.size:
