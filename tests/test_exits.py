@@ -113,7 +113,7 @@ def test_crease_searches_start_with_a_bounded_query():
     """A sheet across the lens of two overlapping spheres: each vertex's projections land inside
     the other sphere, so its exits are creases. Every query of the crease searches is bounded (the
     first by the way from the vertex plus its depth, a true bound with the exact depths given
-    here: no query finds nothing within it), and the exits are exactly those of the same searches
+    here: no query finds nothing within it; each point by its own), and the exits are exactly those of the same searches
     with unbounded first queries."""
     ex, verts, f, p = _lens()
     found = ex.inside_points(p)
@@ -138,11 +138,12 @@ def test_crease_searches_start_with_a_bounded_query():
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(Body, "nearest", recorded)
         bounded = ex.choose(rows, p[rows], per_body, 1e-4, 0.05)
-        assert limits and all(np.isfinite(lim) and miss == 0 for lim, miss in limits)
+        assert limits and all(np.isfinite(lim).all() and miss == 0 for lim, miss in limits)
+        assert any(np.ndim(lim) and np.ptp(lim) > 0 for lim, _ in limits)  # a bound of its own per point
         mp.setattr(exits, "_held", lambda per_body, n_bodies, m: np.full((n_bodies, m), np.inf))
         limits.clear()
         free = ex.choose(rows, p[rows], per_body, 1e-4, 0.05)
-        assert any(np.isinf(lim) for lim, _ in limits)
+        assert any(np.isinf(lim).any() for lim, _ in limits)
     assert bounded.found.all() and not np.array_equal(bounded.g1, bounded.g2)
     assert not _inside_union(bounded.target, verts, f).any()
     for key in ("target", "normal", "g1", "g2", "found"):

@@ -141,7 +141,7 @@ class UnionExit:
     def signed(self, bi, pts, bound=np.inf):
         """Signed distance to body ``bi`` (positive outside) and its gradient (the outward push
         direction) at points near it; ``bound``: a length no point's distance to the body exceeds
-        (the query searches no farther: the same nearest triangles, sooner)."""
+        (the query searches no farther: the same nearest triangles, sooner), or one per point."""
         body = self.bodies[bi]
         # the inside test's near path (closed bodies only here): the sign of the nearest feature's
         # pseudo-normal, ray parity where unsure; within the bound (padded for the query's float32),
@@ -436,8 +436,7 @@ class UnionExit:
                 a1 = (lo[active] == bi).nonzero()[0]
                 a2 = (hi[active] == bi).nonzero()[0]
                 both = np.concatenate([a1, a2])
-                sd, g = self.signed(int(bi), ya[both], max(bound[0, active[a1]].max(initial=0.0),
-                                                          bound[1, active[a2]].max(initial=0.0)))
+                sd, g = self.signed(int(bi), ya[both], np.concatenate([bound[0, active[a1]], bound[1, active[a2]]]))
                 s1[a1], g1[active[a1]] = sd[:a1.size], g[:a1.size]
                 s2[a2], g2[active[a2]] = sd[a1.size:], g[a1.size:]
             ga, gb = g1[active], g2[active]
