@@ -1371,3 +1371,33 @@ def test_segments_in_empty_grid_cells_meet_no_triangle(kind):
         far[sl] = ~np.all((hi[sl, None] + h >= tlo[None]) & (lo[sl, None] - h <= thi[None]), axis=2).any(axis=1)
     far[:500] = False
     assert far.sum() > 500 and got[far].mean() > 0.5, (far.sum(), got[far].mean())
+
+
+@pytest.mark.parametrize("moved", [3, collision.DEFER_BATCH])
+def test_a_few_vertices_wait_for_their_exact_test_until_the_last_evaluation(moved):
+    """Between the first and the last evaluation of a frame, a body's few vertices that need an
+    exact test (fewer than ``DEFER_BATCH``) wait for the next evaluation, at most ``DEFER_EVALS``
+    in a row, and the last evaluation tests every one; a larger batch is tested at once. Here
+    vertices of a sheet resting on a sphere are moved into it, far from where they were tested."""
+    v, f = make("sphere")
+    body = Body(v, f)
+    pos, topo = draped_sheet(n=20, gap=0.002)  # near enough to be looked at on every evaluation
+    steps = 2 + collision.DEFER_EVALS + 2
+    resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.0, reuse=False), steps=steps)
+    x = np.ascontiguousarray(pos.T)
+    resolver.on_iteration(0, x)  # the first evaluation: nothing inside
+    assert not resolver.pushed.any()
+    top = np.argsort(-pos[:, 2])[:moved]  # the cap's vertices, moved 10 cm into the sphere
+    sunk = (pos[top] * np.float32(0.9 / np.linalg.norm(pos[top], axis=1))[:, None]).T
+    waits = collision.DEFER_EVALS if moved < collision.DEFER_BATCH else 0
+    for k in range(1, steps):
+        if k in (1, steps - 1):  # sunk after the first evaluation, and again before the last
+            x[:, top] = sunk
+        resolver.on_iteration(k, x)
+        if k in (1 + waits, steps - 1):
+            assert resolver.last_pushed[top].all(), k
+            assert not body.classify(x[:, top].T.astype(np.float64)).inside.any()  # out again
+        else:  # waiting (left where they are), or out already
+            assert not resolver.last_pushed[top].any(), k
+            assert k > waits or np.array_equal(x[:, top], sunk)
+    assert resolver.stats.evaluations == steps

@@ -58,6 +58,12 @@ near the surface. The resolver avoids most of them without weakening the final g
   at a straight distance e < r from it, gets the same answer, holding within r - e — so a batch
   is tested as a spread-out subset first (priority maxima within ``SEED_RINGS`` rings), the
   answers spread along the cloth's edges, and only the vertices left are tested;
+- between the first and the last evaluation of a frame, a body's few vertices left for an exact
+  test (fewer than ``DEFER_BATCH``: a query batch costs nearly as much for one vertex as for
+  sixteen) wait for the next evaluation, at most ``DEFER_EVALS`` in a row: a vertex the
+  smoothing drags into a body there is pushed an iteration or two later (the first evaluation
+  and the last test every one; on the sleeve with smooth-big-folds, 15 evaluations a frame, a
+  frame in playback 29 → 25 ms, the same quality figures);
 - between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
   its nearest surface point and is tested against it while it stays within the body's mean edge
   length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle; a
@@ -171,6 +177,10 @@ ACTIVE_FRACTION = 0.1
 COVER_ROUNDS = 2
 SPREAD_STEPS = 3
 COVER_MIN_BATCH = 64
+#: Between the first and the last evaluation of a frame, fewer vertices than this left for a body's
+#: exact test wait for the next evaluation, at most this many in a row (see ``_defer``).
+DEFER_BATCH = 16
+DEFER_EVALS = 2
 #: About how many values ``_middle`` samples for its bounds (the cloth's median edge length).
 MEDIAN_SAMPLE = 4096
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
@@ -326,6 +336,7 @@ class CollisionResolver:
         self._wedge_radius = min(self._reuse_radius, default=0.0)
         self._active_radius = [ACTIVE_FRACTION * (b.near_limit if b.closed else s.open_depth) for b in self.bodies]
         self._active = [None] * len(self.bodies)
+        self._deferred = [0] * len(self.bodies)  # evaluations in a row that left the exact tests (_defer)
         #: How far outside its box a vertex can count as inside: open bodies reach open_depth.
         self._grow = [0.0 if b.closed else float(s.open_depth) for b in self.bodies]
         self._offset_idx = np.zeros(0, dtype=np.int64)  # the offsets added by the last evaluation
@@ -912,6 +923,8 @@ class CollisionResolver:
                 clear = self._beyond_support(bi, ci[ei], pe, 0.0)  # pushed out by the last evaluation, mostly
                 if clear.any():
                     ei, pe = ei[~clear], pe[~clear]
+            if ei.size and self._defer(bi, ei.size, remember):
+                ei = ei[:0]
             if ei.size:
                 parts.append(self._inside_of(body, st, ci[ei], pe, exact_nearest=False, remember=remember))
                 slack[todo[ei]] = st.radius[ci[ei]]
@@ -954,6 +967,17 @@ class CollisionResolver:
         self._offset_idx, self._offset_val = region, disp
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
+
+    def _defer(self, bi, n, last):
+        """Whether body ``bi``'s ``n`` vertices left for an exact test wait for the next
+        evaluation: a batch of fewer than ``DEFER_BATCH``, between the first and the ``last``
+        evaluation of the frame, at most ``DEFER_EVALS`` evaluations in a row (each query batch
+        costs about as much for 1 vertex as for 16; they stay untested, so they come again)."""
+        if last or self.stats.evaluations == 0 or n >= DEFER_BATCH or self._deferred[bi] >= DEFER_EVALS:
+            self._deferred[bi] = 0
+            return False
+        self._deferred[bi] += 1
+        return True
 
     def _exit(self, idx, p, per_body, margin, loose=False):
         """Exits of the vertices ``idx`` at ``p`` (see :mod:`.exits`): the side chosen earlier this
