@@ -61,9 +61,10 @@ near the surface. The resolver avoids most of them without weakening the final g
 - between the first and the last evaluation of a frame, a body's few vertices left for an exact
   test (fewer than ``DEFER_BATCH``: a query batch costs nearly as much for one vertex as for
   sixteen) wait for the next evaluation, at most ``DEFER_EVALS`` in a row: a vertex the
-  smoothing drags into a body there is pushed an iteration or two later (the first evaluation
-  and the last test every one; on the sleeve with smooth-big-folds, 15 evaluations a frame, a
-  frame in playback 29 → 25 ms, the same quality figures);
+  smoothing drags into a body there is pushed an iteration later (the first evaluation and the
+  last test every one; on the sleeve with smooth-big-folds, 15 evaluations a frame, it saves
+  about a millisecond a frame with the same quality figures; two in a row saved a little more
+  but let a vertex of the breathing bodies go 1.98 edges beyond its depth + thickness, 1.79 with one);
 - between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
   its nearest surface point and is tested against it while it stays within the body's mean edge
   length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle; a
@@ -180,7 +181,7 @@ COVER_MIN_BATCH = 64
 #: Between the first and the last evaluation of a frame, fewer vertices than this left for a body's
 #: exact test wait for the next evaluation, at most this many in a row (see ``_defer``).
 DEFER_BATCH = 16
-DEFER_EVALS = 2
+DEFER_EVALS = 1
 #: About how many values ``_middle`` samples for its bounds (the cloth's median edge length).
 MEDIAN_SAMPLE = 4096
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
