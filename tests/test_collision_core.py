@@ -1393,7 +1393,10 @@ def test_a_few_vertices_wait_for_their_exact_test_until_the_last_evaluation(move
     for k in range(1, steps):
         if k in (1, steps - 1):  # sunk after the first evaluation, and again before the last
             x[:, top] = sunk
+        queries = resolver.stats.queries
         resolver.on_iteration(k, x)
+        if k <= waits:  # not even tested
+            assert resolver.stats.queries == queries, k
         if k in (1 + waits, steps - 1):
             assert resolver.last_pushed[top].all(), k
             assert not body.classify(x[:, top].T.astype(np.float64)).inside.any()  # out again
@@ -1401,3 +1404,29 @@ def test_a_few_vertices_wait_for_their_exact_test_until_the_last_evaluation(move
             assert not resolver.last_pushed[top].any(), k
             assert k > waits or np.array_equal(x[:, top], sunk)
     assert resolver.stats.evaluations == steps
+
+
+def test_a_few_vertices_found_inside_wait_for_their_exits():
+    """The same for exits: a few vertices that the tangent-plane shortcut finds inside (no exact
+    test left to wait for) are pushed an evaluation later; the evaluation after one that left some
+    leaves none."""
+    v, f = make("sphere")
+    body = Body(v, f)
+    pos, topo = draped_sheet(n=20, gap=0.002)
+    resolver = CollisionResolver(topo, body, CollisionSettings(thickness=0.0), steps=6)
+    x = np.ascontiguousarray(pos.T)
+    resolver.on_iteration(0, x)
+    st = resolver._states[0]
+    top = np.argsort(-pos[:, 2])[:3]
+    assert st.has_plane[top].all()  # tested exactly, near the surface: each keeps its tangent plane
+    n, q = st.plane_n[top].astype(np.float64), st.plane_q[top].astype(np.float64)
+    p = pos[top].astype(np.float64)
+    sunk = (p - (np.einsum("ij,ij->i", p - q, n) + 0.003)[:, None] * n).astype(np.float32).T  # 3 mm behind it
+    x[:, top] = sunk
+    queries = resolver.stats.queries
+    resolver.on_iteration(1, x)
+    assert not resolver.last_pushed[top].any() and np.array_equal(x[:, top], sunk)
+    assert resolver.stats.queries == queries  # found by the planes, no exit looked for
+    resolver.on_iteration(2, x)
+    assert resolver.last_pushed[top].all()
+    assert not body.classify(x[:, top].T.astype(np.float64)).inside.any()

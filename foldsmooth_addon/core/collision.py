@@ -59,12 +59,13 @@ near the surface. The resolver avoids most of them without weakening the final g
   is tested as a spread-out subset first (priority maxima within ``SEED_RINGS`` rings), the
   answers spread along the cloth's edges, and only the vertices left are tested;
 - between the first and the last evaluation of a frame, a body's few vertices left for an exact
-  test (fewer than ``DEFER_BATCH``: a query batch costs nearly as much for one vertex as for
-  sixteen) wait for the next evaluation, at most ``DEFER_EVALS`` in a row: a vertex the
-  smoothing drags into a body there is pushed an iteration later (the first evaluation and the
-  last test every one; on the sleeve with smooth-big-folds, 15 evaluations a frame, it saves
-  about a millisecond a frame with the same quality figures; two in a row saved a little more
-  but let a vertex of the breathing bodies go 1.98 edges beyond its depth + thickness, 1.79 with one);
+  test, or the few found inside that need an exit (fewer than ``DEFER_BATCH``: a query batch
+  costs nearly as much for one vertex as for sixteen), wait for the next evaluation, unless the
+  evaluation before left some (``DEFER_EVALS``): a vertex the smoothing drags into a body there
+  is pushed an iteration later (the first evaluation and the last take every one). On the sleeve
+  with smooth-big-folds, 15 evaluations a frame, a playback frame takes about 6 % less, with the
+  same quality figures; leaving some two evaluations in a row saved a little more but let a vertex
+  of the breathing bodies go 1.98 edges beyond its depth + thickness (1.79 with one);
 - between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
   its nearest surface point and is tested against it while it stays within the body's mean edge
   length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle; a
@@ -179,7 +180,8 @@ COVER_ROUNDS = 2
 SPREAD_STEPS = 3
 COVER_MIN_BATCH = 64
 #: Between the first and the last evaluation of a frame, fewer vertices than this left for a body's
-#: exact test wait for the next evaluation, at most this many in a row (see ``_defer``).
+#: exact test, or for exits, wait for the next evaluation, after at most this many evaluations in a
+#: row that left some (see ``_defer``).
 DEFER_BATCH = 16
 DEFER_EVALS = 1
 #: About how many values ``_middle`` samples for its bounds (the cloth's median edge length).
@@ -337,7 +339,8 @@ class CollisionResolver:
         self._wedge_radius = min(self._reuse_radius, default=0.0)
         self._active_radius = [ACTIVE_FRACTION * (b.near_limit if b.closed else s.open_depth) for b in self.bodies]
         self._active = [None] * len(self.bodies)
-        self._deferred = [0] * len(self.bodies)  # evaluations in a row that left the exact tests (_defer)
+        self._waited = 0  # evaluations in a row that left work for the next (_defer)
+        self._deferring = False  # whether this evaluation left some
         #: How far outside its box a vertex can count as inside: open bodies reach open_depth.
         self._grow = [0.0 if b.closed else float(s.open_depth) for b in self.bodies]
         self._offset_idx = np.zeros(0, dtype=np.int64)  # the offsets added by the last evaluation
@@ -887,6 +890,7 @@ class CollisionResolver:
         final pass asks about the positions it leaves; the smoothing moves on from the others)."""
         s = self.settings
         t0 = time.perf_counter()
+        self._deferring = False
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
             _scatter(x, self._offset_idx, self._offset_val, np.subtract)
         full = self.stats.evaluations % RESCAN_EVERY == 0
@@ -924,7 +928,7 @@ class CollisionResolver:
                 clear = self._beyond_support(bi, ci[ei], pe, 0.0)  # pushed out by the last evaluation, mostly
                 if clear.any():
                     ei, pe = ei[~clear], pe[~clear]
-            if ei.size and self._defer(bi, ei.size, remember):
+            if ei.size and self._defer(ei.size, remember):
                 ei = ei[:0]
             if ei.size:
                 parts.append(self._inside_of(body, st, ci[ei], pe, exact_nearest=False, remember=remember))
@@ -945,11 +949,13 @@ class CollisionResolver:
         self._last_idx = self._offset_idx = np.zeros(0, dtype=np.int64)
         if found:
             idx, per_body = self._group(found)
+        if found and not self._defer(idx.size, remember):
             p = _gather(x, idx, np.float64)
             target, normal = self._exit(idx, p, per_body, margin, loose=True)
             idx, target, normal = np.concatenate([idx, wi]), np.concatenate([target, wy]), np.concatenate([normal, wn])
         else:
             idx, target, normal = wi, wy, wn
+        self._waited = self._waited + 1 if self._deferring else 0
         self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
         if idx.size:
             _scatter(x, idx, target)
@@ -969,15 +975,15 @@ class CollisionResolver:
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
 
-    def _defer(self, bi, n, last):
-        """Whether body ``bi``'s ``n`` vertices left for an exact test wait for the next
-        evaluation: a batch of fewer than ``DEFER_BATCH``, between the first and the ``last``
-        evaluation of the frame, at most ``DEFER_EVALS`` evaluations in a row (each query batch
-        costs about as much for 1 vertex as for 16; they stay untested, so they come again)."""
-        if last or self.stats.evaluations == 0 or n >= DEFER_BATCH or self._deferred[bi] >= DEFER_EVALS:
-            self._deferred[bi] = 0
+    def _defer(self, n, last):
+        """Whether ``n`` vertices left for a body's exact test, or for exits, wait for the next
+        evaluation: fewer than ``DEFER_BATCH``, between the first and the ``last`` evaluation of
+        the frame, and not after ``DEFER_EVALS`` evaluations in a row that left some (each query
+        batch costs about as much for one vertex as for sixteen; the vertices stay as they are,
+        untested or unpushed, so they come again)."""
+        if last or self.stats.evaluations == 0 or n >= DEFER_BATCH or self._waited >= DEFER_EVALS:
             return False
-        self._deferred[bi] += 1
+        self._deferring = True
         return True
 
     def _exit(self, idx, p, per_body, margin, loose=False):
