@@ -79,3 +79,20 @@ def test_overlap_benchmark_resolves_the_sleeve_with_deforming_bodies():
     assert sorted(got) == ["from scratch", "in playback"]
     for r in got.values():
         assert float(r[9]) > 0 and int(r[12]) == 0 and float(r[13]) <= 2.0 and int(r[16]) > 0, r
+
+
+def test_ab_benchmark_tells_two_checkouts_apart(tmp_path):
+    """``bench_ab.py``: each checkout runs as its own package. The same checkout twice gives the
+    same positions; a copy with another ``DEFER_BATCH`` (no vertex waits) gives others, and both
+    are timed."""
+    import shutil
+    other = tmp_path / "other"
+    shutil.copytree(ROOT / "foldsmooth_addon", other / "foldsmooth_addon")
+    collision = other / "foldsmooth_addon" / "core" / "collision.py"
+    source = collision.read_text()
+    assert "\nDEFER_BATCH = 16\n" in source
+    collision.write_text(source.replace("\nDEFER_BATCH = 16\n", "\nDEFER_BATCH = 0\n"))
+    for b, same in ((str(ROOT), "True"), (str(other), "False")):
+        text = run("bench_ab.py", str(ROOT), b, "--presets", "smooth-small-folds", "--repeats", "1", "--first", "30")
+        (row,) = rows(text, "smooth-small-folds")
+        assert float(row[1]) > 0 and float(row[3]) > 0 and float(row[5]) > 0 and row[6] == same, row
