@@ -63,9 +63,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   costs nearly as much for one vertex as for sixteen), wait for the next evaluation, unless the
   evaluation before left some (``DEFER_EVALS``): a vertex the smoothing drags into a body there
   is pushed an iteration later (the first evaluation and the last take every one). On the sleeve
-  with smooth-big-folds, 15 evaluations a frame, a playback frame takes about 6 % less, with the
-  same quality figures; leaving some two evaluations in a row saved a little more but let a vertex
-  of the breathing bodies go 1.98 edges beyond its depth + thickness (1.79 with one);
+  with smooth-big-folds, 15 evaluations a frame, a playback frame takes about 7 % less
+  (``scripts/bench_ab.py``), with the same quality figures; leaving some two evaluations in a row
+  saved a little more but let a vertex of the breathing bodies go 1.98 edges beyond its depth +
+  thickness (1.79 with one);
 - between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
   its nearest surface point and is tested against it while it stays within the body's mean edge
   length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle; a
