@@ -182,7 +182,7 @@ SPREAD_STEPS = 3
 COVER_MIN_BATCH = 64
 #: Between the first and the last evaluation of a frame, fewer vertices than this left for a body's
 #: exact test, or for exits, wait for the next evaluation, after at most this many evaluations in a
-#: row that left some (see ``_defer``).
+#: row that left some (see ``CollisionResolver._evaluate``).
 DEFER_BATCH = 16
 DEFER_EVALS = 1
 #: About how many values ``_middle`` samples for its bounds (the cloth's median edge length).
@@ -340,8 +340,7 @@ class CollisionResolver:
         self._wedge_radius = min(self._reuse_radius, default=0.0)
         self._active_radius = [ACTIVE_FRACTION * (b.near_limit if b.closed else s.open_depth) for b in self.bodies]
         self._active = [None] * len(self.bodies)
-        self._waited = 0  # evaluations in a row that left work for the next (_defer)
-        self._deferring = False  # whether this evaluation left some
+        self._waited = 0  # evaluations in a row that left some vertices for the next (see DEFER_BATCH)
         #: How far outside its box a vertex can count as inside: open bodies reach open_depth.
         self._grow = [0.0 if b.closed else float(s.open_depth) for b in self.bodies]
         self._offset_idx = np.zeros(0, dtype=np.int64)  # the offsets added by the last evaluation
@@ -891,7 +890,11 @@ class CollisionResolver:
         final pass asks about the positions it leaves; the smoothing moves on from the others)."""
         s = self.settings
         t0 = time.perf_counter()
-        self._deferring = False
+        # between the first and the last evaluation, and not after one that left some: a few
+        # vertices left for an exact test, or for exits, wait for the next (a query batch costs
+        # about as much for one vertex as for sixteen; they stay as they are, so they come again)
+        may_wait = not remember and self.stats.evaluations > 0 and self._waited < DEFER_EVALS
+        waited = False
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
             _scatter(x, self._offset_idx, self._offset_val, np.subtract)
         full = self.stats.evaluations % RESCAN_EVERY == 0
@@ -929,8 +932,8 @@ class CollisionResolver:
                 clear = self._beyond_support(bi, ci[ei], pe, 0.0)  # pushed out by the last evaluation, mostly
                 if clear.any():
                     ei, pe = ei[~clear], pe[~clear]
-            if ei.size and self._defer(ei.size, remember):
-                ei = ei[:0]
+            if may_wait and 0 < ei.size < DEFER_BATCH:
+                ei, waited = ei[:0], True
             if ei.size:
                 parts.append(self._inside_of(body, st, ci[ei], pe, exact_nearest=False, remember=remember))
                 slack[todo[ei]] = st.radius[ci[ei]]
@@ -950,13 +953,15 @@ class CollisionResolver:
         self._last_idx = self._offset_idx = np.zeros(0, dtype=np.int64)
         if found:
             idx, per_body = self._group(found)
-        if found and not self._defer(idx.size, remember):
+            if may_wait and idx.size < DEFER_BATCH:  # found inside, pushed at the next evaluation
+                found, waited = {}, True
+        if found:
             p = _gather(x, idx, np.float64)
             target, normal = self._exit(idx, p, per_body, margin, loose=True)
             idx, target, normal = np.concatenate([idx, wi]), np.concatenate([target, wy]), np.concatenate([normal, wn])
         else:
             idx, target, normal = wi, wy, wn
-        self._waited = self._waited + 1 if self._deferring else 0
+        self._waited = self._waited + 1 if waited else 0
         self.stats.ms_inside += (time.perf_counter() - t0) * 1e3
         if idx.size:
             _scatter(x, idx, target)
@@ -975,17 +980,6 @@ class CollisionResolver:
         self._offset_idx, self._offset_val = region, disp
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
-
-    def _defer(self, n, last):
-        """Whether ``n`` vertices left for a body's exact test, or for exits, wait for the next
-        evaluation: fewer than ``DEFER_BATCH``, between the first and the ``last`` evaluation of
-        the frame, and not after ``DEFER_EVALS`` evaluations in a row that left some (each query
-        batch costs about as much for one vertex as for sixteen; the vertices stay as they are,
-        untested or unpushed, so they come again)."""
-        if last or self.stats.evaluations == 0 or n >= DEFER_BATCH or self._waited >= DEFER_EVALS:
-            return False
-        self._deferring = True
-        return True
 
     def _exit(self, idx, p, per_body, margin, loose=False):
         """Exits of the vertices ``idx`` at ``p`` (see :mod:`.exits`): the side chosen earlier this

@@ -301,10 +301,7 @@ class UnionExit:
         searches still to run from those inside another body (a list of ``_creases`` arguments)."""
         r0, y0, n0, src = _projections(rows, per_body, margin)
         blocked, holder = self.holders(y0.astype(np.float32).astype(np.float64), idx[r0])
-        # creases: a projection onto b inside another body c
-        go = (blocked & (holder >= 0) & (holder != src)).nonzero()[0]
-        job = [(p[r0[go]], r0[go], y0[go], src[go], holder[go], idx[r0[go]])] if go.size else []
-        return [(r0, y0, n0, ~blocked, n0, n0)], job
+        return [(r0, y0, n0, ~blocked, n0, n0)], _crease_job(p, idx, r0, y0, src, blocked, holder)
 
     def _preferred_and_first(self, p, idx, hi, prefer, todo, per_body, margin, deep, reach, decided):
         """For ``choose`` with several bodies: the candidates of the preferred exits of rows ``hi``
@@ -327,8 +324,7 @@ class UnionExit:
         wb, wh, pb, ph = blocked[:hi.size], holder[:hi.size], blocked[hi.size:], holder[hi.size:]
         g1, g2 = prefer[2][hi], prefer[3][hi]
         cand = [(hi, y, _unit(g1 + g2), ~wb, g1, g2)]
-        go = (wb & (wh >= 0) & (wh != deep[hi])).nonzero()[0]
-        jobs = [(p[hi[go]], hi[go], y[go], deep[hi[go]], wh[go], idx[hi[go]])] if go.size else []
+        jobs = _crease_job(p, idx, hi, y, deep[hi], wb, wh)
         late = hi[maybe & wb]  # a wedge point that could have taken its row, inside a body
         if late.size:  # their projections, checked now (the same answers as with the others)
             rows = np.union1d(rows, late)
@@ -339,8 +335,7 @@ class UnionExit:
             blocked[now], holder[now], blocked[~now], holder[~now] = lb, lh, pb, ph
             pb, ph = blocked, holder
         first = [(r0, y0, n0, ~pb, n0, n0)]
-        go = (pb & (ph >= 0) & (ph != src)).nonzero()[0]
-        more = [(p[r0[go]], r0[go], y0[go], src[go], ph[go], idx[r0[go]])] if go.size else []
+        more = _crease_job(p, idx, r0, y0, src, pb, ph)
         held = _held(per_body, len(self.bodies), len(p))
         found = self._crease_jobs(jobs + more, margin, held) if jobs or more else []
         cand += found[:len(jobs)]
@@ -377,10 +372,9 @@ class UnionExit:
             rows, y, n, g1, g2 = rows[keep], y[keep], n[keep], g1[keep], g2[keep]
         blocked, holder = self.holders(y.astype(np.float32).astype(np.float64), idx[rows])
         out = [(rows, y, n, ~blocked, g1, g2)]
-        go = (blocked & (holder >= 0) & (holder != deep[rows])).nonzero()[0]
-        if go.size and creases:
-            out.append(self._creases(p[rows[go]], rows[go], y[go], deep[rows[go]], holder[go], idx[rows[go]], margin,
-                                     held))
+        job = _crease_job(p, idx, rows, y, deep[rows], blocked, holder) if creases else []
+        if job:
+            out.append(self._creases(*job[0], margin, held))
         return out
 
     @staticmethod
@@ -505,6 +499,14 @@ def _projections(rows, per_body, margin):
         n.append(nb[ci])
         b.append(np.full(len(ci), bi))
     return np.concatenate(r), np.concatenate(y), np.concatenate(n), np.concatenate(b)
+
+
+def _crease_job(p, idx, rows, y, b, blocked, holder):
+    """The crease search to run from the candidates (batch rows ``rows``, points ``y``, onto or
+    into body ``b`` each) that the check (``holders``: ``blocked``, ``holder``) found inside another
+    body: [] or one set of ``_creases`` arguments (up to margin and held)."""
+    go = (blocked & (holder >= 0) & (holder != b)).nonzero()[0]
+    return [(p[rows[go]], rows[go], y[go], b[go], holder[go], idx[rows[go]])] if go.size else []
 
 
 def _held(per_body, n_bodies, m):
