@@ -80,12 +80,17 @@ class BVHQuery:
     is a similarity (rotation, uniform scale, mirror, translation).
     """
 
-    def __init__(self, verts: np.ndarray, tris: np.ndarray, step: float = 1e-6, tree=None, matrix=None):
+    def __init__(self, verts: np.ndarray, tris: np.ndarray, step: float = 1e-6, tree=None, matrix=None,
+                 like: "BVHQuery | None" = None):
         self._world_step = float(step)
         #: the world vertices a tree of triangles was built on (None: an object's tree)
         self._built = None
+        #: the triangles as the tree's input takes them: a deforming body's next tree reuses them
+        # (``like``: a query on the same triangles), half the conversion of a tree's input
+        self._tri_list = None
         if tree is None:
-            tree = _world_tree(verts, tris)
+            self._tri_list = like._tri_list if like is not None and like._tri_list is not None else _tri_list(tris)
+            tree = _world_tree(verts, self._tri_list)
             self._built = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
         self.tree = tree
         self._polygons = None  # (first triangle of each polygon, is a quad, verts, tris) of an object tree
@@ -111,7 +116,7 @@ class BVHQuery:
         matrix = np.eye(4)
         matrix[:3, :3], matrix[:3, 3] = motion[0], motion[1]
         query = BVHQuery(None, None, step, tree=self.tree, matrix=matrix)
-        query._built = self._built
+        query._built, query._tri_list = self._built, self._tri_list
         return query
 
     @property
@@ -144,7 +149,8 @@ class BVHQuery:
     def _to_world_tree(self):
         """Replace the object tree by a world tree of the body's triangles (see WORLD_TREE_AFTER)."""
         _, _, verts, tris = self._polygons
-        self.tree = _world_tree(verts, tris)
+        self._tri_list = _tri_list(tris)
+        self.tree = _world_tree(verts, self._tri_list)
         self._built = verts
         self._polygons, self._to_tree, self._scale = None, None, 1.0
         self.step = self._world_step
@@ -231,11 +237,16 @@ class BVHQuery:
         return np.where(np.isnan(out), np.inf, out * self._scale)
 
 
-def _world_tree(verts, tris):
-    v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+def _tri_list(tris):
     t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
     with _no_gc():
-        return BVHTree.FromPolygons(list(zip(*v.T.tolist())), list(zip(*t.T.tolist())), all_triangles=True)
+        return list(zip(*t.T.tolist()))
+
+
+def _world_tree(verts, tri_list):
+    v = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
+    with _no_gc():
+        return BVHTree.FromPolygons(list(zip(*v.T.tolist())), tri_list, all_triangles=True)
 
 
 def object_triangles(obj, depsgraph):
@@ -302,15 +313,18 @@ def body_from_arrays(verts, tris, name: str = "", like=None, source=None) -> cor
     step = 4.0 * body.eps
     if like is not None and getattr(like.query, "switched", False):
         source = None
-    query = None
+    query = same = None
     if (like is not None and isinstance(like.query, BVHQuery)
             and (like.tris is body.tris or np.array_equal(like.tris, body.tris))):
+        same = like.query
         # moved as a whole (a proxy on a bone): the tree it had, within a quarter of its "on the
         # surface" distance of it (the tree's float32 already costs more)
-        query = like.query.moved(verts, step, 0.25 * body.eps)
+        query = same.moved(verts, step, 0.25 * body.eps)
     if query is None and source is not None:
         query = BVHQuery.from_object(*source, verts, tris, step=step)
-    body.query = query if query is not None else BVHQuery(verts, tris, step=step)  # replaces the numpy reference
+    if query is None:  # replaces the numpy reference
+        query = BVHQuery(verts, tris, step=step, like=same)
+    body.query = query
     if body.closed:
         body.grid  # built here, with the body, once per frame
     return body

@@ -14,7 +14,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from foldsmooth_addon.body_query import BVHQuery, bodies_from  # noqa: E402
+from foldsmooth_addon.body_query import BVHQuery, bodies_from, body_from_arrays  # noqa: E402
 from foldsmooth_addon.core.body import RAY_DIRECTIONS  # noqa: E402
 from foldsmooth_addon.core.triangles import BruteForceQuery, first_hit_numpy, ray_count_numpy  # noqa: E402
 from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, resolve  # noqa: E402
@@ -552,6 +552,32 @@ def test_a_body_moved_as_a_whole_keeps_its_tree():
     (bent,) = bodies_from(obj, dg, split=False)
     assert bent.query.tree is not first.query.tree
     bpy.data.objects.remove(obj)
+
+
+def test_a_deforming_body_gets_a_tree_of_its_new_shape():
+    """A body on another frame with the same triangles and moved vertices (not as a whole) gets a
+    new tree, built on the triangles' input it kept: the nearest triangles are those of its new
+    shape; a body with other triangles builds its own."""
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=24, ring_count=12)
+    obj = bpy.context.object
+    v = np.array([tuple(x.co) for x in obj.data.vertices])
+    obj.data.calc_loop_triangles()
+    t = np.array([tuple(x.vertices) for x in obj.data.loop_triangles], dtype=np.int64)
+    bpy.data.objects.remove(obj)
+    rng = np.random.default_rng(4)
+    first = body_from_arrays(v, t)
+    bent = v * np.array([1.3, 0.8, 1.0]) + 0.05 * np.sin(3.0 * v[:, [1, 2, 0]])
+    other = t[:, [0, 2, 1]][rng.permutation(len(t))]  # the same sphere's triangles, turned and shuffled
+    for verts, tris in ((bent, t), (bent, other)):
+        body = body_from_arrays(verts, tris, like=first)
+        assert body.query.tree is not first.query.tree
+        assert (body.query._tri_list is first.query._tri_list) == (tris is t)
+        pts = verts[rng.integers(0, len(verts), 400)] + rng.normal(0, 0.1, (400, 3))
+        fresh = BVHQuery(verts, tris, step=4.0 * body.eps)
+        for limit in (np.inf, 0.1):
+            a, b = body.query.nearest_face(pts, limit), fresh.nearest_face(pts, limit)
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(body.classify(pts).inside, np.abs(winding_numbers(pts, verts, tris)) > 0.5)
 
 
 def test_bodies_outside_the_depsgraph_still_collide():
