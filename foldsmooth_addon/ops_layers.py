@@ -135,6 +135,10 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
 
     preset: EnumProperty(name="First Layer", items=[("NONE", "None", "No layer yet")] + [
         (k, p.label, p.description) for k, p in presets.PRESETS.items()], default="NONE")
+    #: off when the caller sets the bodies itself (the bake script's --body): no body is taken from
+    #: the scene and no message about the scene's colliders is given
+    find_body: BoolProperty(name="Find Body", default=True, options={"HIDDEN", "SKIP_SAVE"},
+                            description="Take the body from the cloth's collision collection or the scene's one collision object")
 
     @classmethod
     def poll(cls, context):
@@ -151,8 +155,9 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
         stack = source.foldsmooth
         stack.uid = props.new_uid()
         stack.output = create_output(source, context.evaluated_depsgraph_get())
-        stack.body, stack.body_collection, message = default_body(source, context.scene)
-        self.report({"INFO"}, message)
+        if self.find_body:
+            stack.body, stack.body_collection, message = default_body(source, context.scene)
+            self.report({"INFO"}, message)
         context.scene.render.use_lock_interface = True  # frame handlers write meshes during renders
         if self.preset != "NONE":
             new_layer(source, self.preset)

@@ -282,11 +282,9 @@ def _setup(bpy, args, fsbake):
     bpy.context.view_layer.objects.active = source
     if bpy.ops.foldsmooth.stack_add.poll() is False:
         raise UsageError(f"--setup: {args.setup!r} cannot carry a stack (not a mesh with faces?)")
-    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.stack_add(find_body=not bodies)  # given bodies replace the scene's colliders
     bpy.ops.foldsmooth.layer_add(preset=args.preset)
     stack = source.foldsmooth
-    if bodies:  # given: they replace what stack_add took from the scene's colliders
-        stack.body, stack.body_collection = None, None
     if len(bodies) == 1 and isinstance(bodies[0], bpy.types.Object):
         stack.body = bodies[0]
     elif len(bodies) == 1:
@@ -422,10 +420,16 @@ def bake(args):
     names = ", ".join(s.name for s in sources)
     print(f"baking {names}: frames {start}-{end} into {', '.join(paths)}", flush=True)
     for source in sources:
+        stack = source.foldsmooth
+        if any(layer.enabled and layer.use_collision for layer in stack.layers):
+            body = stack.body or stack.body_collection
+            print(f"'{source.name}': collision bodies " + (f"'{body.name}'" if body else
+                  "none (its collision layers resolve nothing: set a body or a collection)"), flush=True)
         first = fsbake.simulation_start(source)
         if first is not None and first < start:
             print(f"note: '{source.name}': its cloth cache is not baked, so its simulation is played from frame "
-                  f"{first} first (bake the cloth to skip this)", flush=True)
+                  f"{first} first, FoldSmooth too: frame {start} carries the history of those frames "
+                  "(bake the cloth to skip this)", flush=True)
     try:
         job = fsbake.bake_stacks(scene, sources, start, end, paths, progress=_print_frame, preroll=args.preroll,
                                  bake_weights=args.weights)

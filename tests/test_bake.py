@@ -225,12 +225,16 @@ def test_several_bodies_go_into_one_collection(cloth_blend, tmp_path):
     _open(cloth_blend)
     bpy.ops.mesh.primitive_cube_add(size=0.2, location=(0, 0, -2))
     bpy.context.object.name = "Prop"
+    bpy.context.object.modifiers.new("Collision", "COLLISION")  # the scene's second collider
     props = bpy.data.collections.new("Props")
     bpy.context.scene.collection.children.link(props)
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     out = run("--blend", blend, "--setup", "Cloth", "--preset", "smooth-all", "--body", "Body,Props,Prop",
               "--frames", "1-2", "--output", tmp_path / "out", "--save")
     assert out.returncode == 0, out.stderr[-3000:]
+    # the log names the bodies given, not the scene's colliders the stack would otherwise pick from
+    assert "'Cloth': collision bodies 'FoldSmooth Bodies'" in out.stdout
+    assert "collision objects in the scene" not in out.stdout + out.stderr
     _, cloth, _ = _open(blend)
     group = cloth.foldsmooth.body_collection
     assert group.name == "FoldSmooth Bodies" and cloth.foldsmooth.body is None
