@@ -274,21 +274,25 @@ def main(argv=None):
 
 def motion_rows():
     """Every preset over the scenes of ``tests/scenes.py`` (Blender's cloth solver, frames in
-    order, as in playback): the swinging skirt, and the sheet settling on a cube (measured from
-    ``scenes.BOX_SETTLE``, after it hit the cube), without and with collision (thickness half an
-    edge): median ms per frame and output jitter over the input's (mean |x(t+1) - 2 x(t) +
-    x(t-1)|), with the presets' stabilisation and with it switched off, and the seed flips."""
+    order, as in playback): the swinging skirt, the sheet settling on a cube (measured from
+    ``scenes.BOX_SETTLE``, after it hit the cube) and the tablecloth on a cube that slides and
+    turns, without and with collision (thickness half an edge): median ms per frame and output
+    jitter over the input's (mean |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation
+    and with it switched off, the seed flips, and with collision the cloth edges cutting a body
+    (``stats["collision"]["edges_cutting"]``) summed over the last 10 frames."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import scenes
-    for label, scene, first in (("skirt", scenes.skirt(), 0), ("sheet settling on a cube", scenes.box_drape(),
-                                                                   scenes.BOX_SETTLE - 1)):
+    for label, scene, first in (("skirt", scenes.skirt(), 0),
+                                ("sheet settling on a cube", scenes.box_drape(), scenes.BOX_SETTLE - 1),
+                                ("tablecloth on a sliding cube", scenes.sliding_box(), 0)):
         rows = _motion_scene(scenes, scene, first)
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
               f"frame {first + 1} (tests/scenes.py)")
-        print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised |")
-        print("|---|---|---|---|---|---|---|")
+        print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
+              "| edges cutting, last 10 frames |")
+        print("|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} |")
+            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]} |")
 
 
 def _motion_scene(scenes, scene, first):
@@ -311,7 +315,8 @@ def _motion_scene(scenes, scene, first):
             rows.append((name, "on" if collision else "off", ms,
                          scenes.jitter([r.positions for r in res][first:]) / j_in,
                          scenes.jitter([r.positions for r in off][first:]) / j_in,
-                         scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:])))
+                         scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:]),
+                         sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-"))
     return rows
 
 

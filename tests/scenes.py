@@ -4,6 +4,8 @@
   (about 3k cloth vertices, 32 frames): cloth in motion with little left inside the body.
 - ``box_drape()``: a sheet dropped on a cube, its sides folding down and settling (2.5k
   vertices): folds that form once and stay.
+- ``sliding_box()``: a tablecloth on a sharp cube that starts to slide and turn under it (3.6k
+  vertices): cloth sliding over a body's sharp edges.
 - ``sleeve()``: a sleeve (a tube around an arm capsule, pinned at the shoulder) on an arm that
   lowers into a torso capsule: arm and torso overlap at the armpit and the solver leaves cloth
   trapped inside them (about 4.3k cloth vertices, bodies of about 3k and 4k triangles).
@@ -233,6 +235,36 @@ def box_drape(frames: int = 30) -> Scene:
     mod.collision_settings.distance_min = 0.005
     mod.point_cache.frame_start, mod.point_cache.frame_end = 1, frames
     return _simulate(bpy, sheet, [cube], frames, {})
+
+
+@functools.lru_cache(maxsize=None)
+def sliding_box(frames: int = 36, preroll: int = 4) -> Scene:
+    """A 0.6 m tablecloth (60 × 60 vertices, 1 cm edges) dropped on a sharp 0.3 m cube that stands
+    for 10 frames, then accelerates sideways and turns: the cloth slides over the cube's edges
+    and corners (a body's sharp edges in motion). The first ``preroll`` frames are not returned."""
+    import bpy
+    total = frames + preroll
+    _reset(bpy, total)
+    cube = _object(bpy, "Table", *_cube(0.3))
+    cube.rotation_mode = "XYZ"
+    _collider(cube)
+    cube.modifiers["Collision"].settings.thickness_outer = 0.002
+    verts, faces = _grid(60, 0.6)
+    sheet = _object(bpy, "Cloth", verts + np.array([0.03, 0.0, 0.17]), faces)
+    mod = sheet.modifiers.new("Cloth", "CLOTH")
+    mod.settings.quality = 5
+    mod.settings.mass = 0.1
+    mod.collision_settings.distance_min = 0.002
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, total
+
+    def loc(f):
+        return (0.0006 * max(0, f - 14) ** 2, 0.0, 0.0)
+
+    def rot(f):
+        return (0.0, 0.0, 0.012 * max(0, f - 14))
+
+    _key(cube, total, loc, rot)
+    return _simulate(bpy, sheet, [cube], total, {}, first=preroll + 1)
 
 
 def _grid(n, size):

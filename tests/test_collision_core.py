@@ -1300,11 +1300,14 @@ def _sheet_over_cube_edge(n=8, spacing=0.05, gap=0.005):
 
 
 def test_a_lift_that_is_no_longer_needed_comes_down_gradually():
-    """Frame 1 lifts the strip's edges off the cube's corner; on frame 2 the strip has moved clear
-    of the cube: with frame 1's memory each vertex's lift comes down by ``LIFT_RATE`` × the
-    thickness (no pop), without it there is none; nothing is inside either frame."""
-    from foldsmooth_addon.core.collision import LIFT_RATE
-    body = Body(*make("cube"))
+    """Frame 1 lifts the strip's edges off the cube's corner; on frame 2 the cube has moved away
+    from the still strip: with frame 1's memory each vertex's lift comes down by ``LIFT_RATE`` ×
+    the thickness (no pop), without it there is none. Had the strip itself moved that far, its
+    lifts would come down at once (``LIFT_FOLLOW``: its motion hides the change). Nothing is
+    inside on any frame."""
+    from foldsmooth_addon.core.collision import LIFT_FOLLOW, LIFT_RATE
+    v, f = make("cube")
+    body = Body(v, f)
     pos, topo = _sheet_over_cube_edge()
     settings = CollisionSettings(thickness=0.01)
     first = CollisionResolver(topo, body, settings)
@@ -1312,17 +1315,23 @@ def test_a_lift_that_is_no_longer_needed_comes_down_gradually():
     lift1 = (out1 - pos).astype(np.float64)
     lifted = np.flatnonzero(np.linalg.norm(lift1, axis=1) > 2 * LIFT_RATE * settings.thickness)
     assert lifted.size >= 8 and first.stats.edges_cutting == 0
-    moved = pos + np.float32([0.1, 0.0, 0.1])  # up and out: clear of the cube
-    later = CollisionResolver(topo, body, settings, memory=first.memory())
-    out2 = later.final(moved)
-    lift2 = (out2 - moved).astype(np.float64)
+    shift = np.float32([0.1, 0.0, 0.1])  # up and out: the strip clear of the cube
+    away = Body(v - shift, f)
+    later = CollisionResolver(topo, away, settings, memory=first.memory())
+    out2 = later.final(pos)
+    lift2 = (out2 - pos).astype(np.float64)
     rate = LIFT_RATE * settings.thickness
     step = np.linalg.norm(lift2 - lift1, axis=1)
     assert step.max() <= rate * (1 + 1e-4)
     np.testing.assert_allclose(step[lifted], rate, rtol=1e-3)  # each comes down by the rate
-    assert np.array_equal(CollisionResolver(topo, body, settings).final(moved), moved)
-    for resolver, out in ((first, out1), (later, out2)):
-        assert resolver.stats.inside_after == 0 and not (winding_numbers(out, *make("cube")) > 0.5).any()
+    assert np.array_equal(CollisionResolver(topo, away, settings).final(pos), pos)
+    moved = pos + shift  # the strip moved instead, as far as its lifts: they come down at once
+    assert LIFT_FOLLOW * np.linalg.norm(shift) > np.linalg.norm(lift1, axis=1).max()
+    fast = CollisionResolver(topo, body, settings, memory=first.memory())
+    out3 = fast.final(moved)
+    assert np.array_equal(out3, moved)
+    for resolver, out, cube in ((first, out1, v), (later, out2, v - shift), (fast, out3, v)):
+        assert resolver.stats.inside_after == 0 and not (winding_numbers(out, cube, f) > 0.5).any()
 
 
 def test_nonzero_rows_are_the_rows_with_any_nonzero_entry():

@@ -126,8 +126,8 @@ def box_cloth():
 def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     """smooth-big-folds with the default thickness over the drape: after the sheet has settled no
     cloth edge cuts the box (the smoothing's own cuts included: lifted, as the count is exact);
-    in playback a vertex's lift moves at most ``LIFT_RATE`` × the thickness a frame, and a frame
-    without history lifts at once."""
+    in playback a vertex's lift moves at most ``LIFT_RATE`` × the thickness a frame, or as far as
+    the cloth under it moved if more (``LIFT_FOLLOW``), and a frame without history lifts at once."""
     from foldsmooth_addon.core import collision
     from foldsmooth_addon.core.pipeline import run_layer
     topo, frames, bodies = box_cloth
@@ -155,8 +155,15 @@ def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     assert counts[-1] == (0, 0), str([c[0] for c in counts])
     lifts = [r.state.collision.lifts for r in results]
     assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 1.5 * collision.LIFT_RATE * th, [float(np.linalg.norm(x, axis=1).max()) for x in lifts]
-    for before, after in zip(lifts, lifts[1:]):
-        assert np.linalg.norm(after - before, axis=1).max() <= collision.LIFT_RATE * th * (1 + 1e-4)
+    # a lift changes by LIFT_RATE x the thickness a frame, or as fast as the cloth under it moves
+    unlifted = [r.positions.astype(np.float64) - x for r, x in zip(results, lifts)]
+    followed = 0
+    for k in range(1, len(lifts)):
+        change = np.linalg.norm(lifts[k] - lifts[k - 1], axis=1)
+        moved = np.linalg.norm(unlifted[k] - unlifted[k - 1], axis=1)
+        assert (change <= np.maximum(collision.LIFT_RATE * th, collision.LIFT_FOLLOW * moved) * (1 + 1e-4) + 1e-7).all()
+        followed += int((change > collision.LIFT_RATE * th * (1 + 1e-4)).sum())
+    assert followed > 0  # the drape's sliding cloth: some lifts followed it faster than LIFT_RATE
     # scrubbing: the last frame without history
     alone = run_layer(topo, frames[-1], layer, frame=len(frames), bodies=bodies[-1])
     assert crossing(alone.positions, len(frames) - 1) == alone.stats["collision"]["edges_cutting"] == 0
@@ -166,6 +173,39 @@ def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     far_in = frames[-1].copy()
     far_in[:, 2] -= 0.05  # the cloth sunk 5 cm into the sphere and the box
     assert resolver.cutting_edges(far_in).size > 50
+
+
+@pytest.fixture(scope="module")
+def sliding():
+    scene = scenes.sliding_box()
+    return scene, scene.all_bodies()
+
+
+def _exact_cuts(topo, positions, bodies):
+    """Cloth edges crossing a body's triangles (every body here is closed and the final pass
+    leaves both ends outside, so such an edge goes in and out: a cut)."""
+    e = np.asarray(topo.edges)
+    p = positions.astype(np.float64)
+    a, b = p[e[:, 0]], p[e[:, 1]]
+    hit = np.zeros(len(e), dtype=bool)
+    for body in bodies:
+        near = np.flatnonzero(np.all((np.maximum(a, b) >= body.lo) & (np.minimum(a, b) <= body.hi), axis=1))
+        hit[near] |= segments_cross(a[near], b[near], body.verts[body.tris])
+    return int(hit.sum())
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_cloth_sliding_over_a_moving_box_edge_is_lifted_clear(sliding, name):
+    """The cube slides and turns under the tablecloth: where the cloth slides over its edges the
+    lifts follow it as fast as it moves (``LIFT_FOLLOW``; ``LIFT_RATE`` alone left 43 to 219 cuts
+    in the last 10 frames), so that hardly a cloth edge cuts the cube then (the exact count)."""
+    scene, bodies = sliding
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    results = scenes.play(scene, layer, bodies)
+    counts = [r.stats["collision"]["edges_cutting"] for r in results]
+    assert counts == [_exact_cuts(scene.topo, r.positions, bb) for r, bb in zip(results, bodies)]
+    assert sum(counts[-10:]) <= 5, counts
+    assert all(r.stats["collision"]["inside_after"] == 0 for r in results)
 
 
 def _slab_and_sheet(n=12):

@@ -136,6 +136,14 @@ SUPPORT_CHUNK = 256
 #: smooth-small-folds; lifting at once ×1.071, ×1.063, ×1.097, ×1.009; 0.25: ×1.002 for
 #: smooth-small-folds. The cuts a lift still has to clear last a few frames (counted).
 LIFT_RATE = 0.15
+#: ... or by up to this fraction of how far the cloth moved there since last frame (before the
+#: lifts), if more: cloth sliding over a moving body's edge needs a lift that changes as fast as
+#: it slides, and moving that fast hides the change. Measured on the tablecloth on a sharp cube
+#: that slides and turns (``bench_pipeline.py --motion``, thickness half an edge), cuts in the last
+#: 10 frames and jitter with collision, without this (0) and with 1.0: cleanup-crumpling 219 ×0.988
+#: / 4 ×0.996, smooth-all 177 ×0.960 / 3 ×0.971, smooth-big-folds 43 ×1.015 / 0 ×1.016,
+#: smooth-small-folds 1 / 0 ×0.973; the sheet settling on a cube and the skirt: jitter within 0.004.
+LIFT_FOLLOW = 1.0
 #: Only cuts at most this deep (× the edge's length) are lifted: an edge across a body's corner.
 CUT_LIFT_DEPTH = 0.5
 #: An edge whose push turns against its last lift in this many rounds in a row is left (counted).
@@ -285,7 +293,7 @@ class CollisionMemory:
     (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there;
     the rows of vertices not pushed are undefined), None: none, ``offsets`` (V, 3) float32, the
     thickness offsets the frame ended with (None: none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
-    float32, None: not run, ``faces``, per body name the triangle found nearest each vertex
+    float32, None: not run, ``unlifted``, the positions they were added to (V, 3) float32, ``faces``, per body name the triangle found nearest each vertex
     (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``, and the support planes',
     ``_beyond_support``; taken over with ``reuse`` only), and ``supports``, per
     body name (its vertices, its triangles, the extents ``_support`` found per triangle, NaN: not
@@ -301,6 +309,7 @@ class CollisionMemory:
     planes: dict | None = None
     offsets: np.ndarray | None = None
     lifts: np.ndarray | None = None
+    unlifted: np.ndarray | None = None
     faces: dict | None = None
     supports: dict | None = None
     plan: tuple | None = None
@@ -366,8 +375,8 @@ class CollisionResolver:
         self._edge = None  # the cloth's median edge length (see _measure_edge)
         self._supports = [np.full(b.n_tris, np.nan) for b in self.bodies]  # see _support
         #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
-        self._lifts = None
-        self._lifts_mem = None
+        self._lifts = self._unlifted = None  # and the positions they were added to
+        self._lifts_mem = self._unlifted_mem = None
         self._lifted_mem = None  # the vertices last frame's lifts moved
         #: Each vertex's exit this frame (has one, point, normals g1, g2; where the vertex was), and
         #: last frame's (from the memory; None: none): the side it keeps while it stays trapped.
@@ -403,6 +412,8 @@ class CollisionResolver:
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
                 self._lifted_mem = _nonzero_rows(memory.lifts)
+                if memory.unlifted is not None and memory.unlifted.shape == (n, 3):
+                    self._unlifted_mem = memory.unlifted
             for bi, body in enumerate(self.bodies):
                 entry = (memory.supports or {}).get(body.name)
                 if entry is not None and _same_mesh(entry[0], entry[1], body):
@@ -420,7 +431,7 @@ class CollisionResolver:
         return CollisionMemory({body.name: (body.verts, body.tris, st.anchor,
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
-                               self._side, offsets=self._offset_field(), lifts=self._lifts,
+                               self._side, offsets=self._offset_field(), lifts=self._lifts, unlifted=self._unlifted,
                                faces={body.name: st.face for body, st in zip(self.bodies, self._states)},
                                supports={body.name: (body.verts, body.tris, sup)
                                          for body, sup in zip(self.bodies, self._supports)},
@@ -573,7 +584,7 @@ class CollisionResolver:
         lifted, cut = self._lift_cutting_edges(out)
         if self._lifts_mem is not None:
             lifted, cut = self._follow_lifts(out, before, cut, lifted)
-        self._lifts = out - before
+        self._lifts, self._unlifted = out - before, before
         if lifted.size and self._final(out, lifted):  # the guarantee again, on the lifted vertices
             cut = self.cutting_edges(out)
         self.stats.edges_cutting = int(cut.size)
@@ -591,8 +602,9 @@ class CollisionResolver:
 
     def _follow_lifts(self, out, before, cut, lifted):
         """In playback, each vertex's lift (``out - before``) moves at most ``LIFT_RATE`` × the
-        thickness away from last frame's, so an edge that starts or stops cutting a corner does
-        not pop the cloth by the whole lift in one frame; its cut is counted meanwhile. Only the
+        thickness away from last frame's, or ``LIFT_FOLLOW`` × how far ``before`` moved there
+        since last frame if more, so an edge that starts or stops cutting a corner does not pop
+        still cloth by the whole lift in one frame; its cut is counted meanwhile. Only the
         vertices lifted on this frame (``lifted``) or the last can move. Returns (the lifted
         vertices, the edges still cutting)."""
         rows = np.zeros(self.topo.n_verts, dtype=bool)
@@ -603,6 +615,8 @@ class CollisionResolver:
         prev = self._lifts_mem[rows].astype(np.float64)
         step = (o.astype(np.float64) - b) - prev
         rate = LIFT_RATE * max(self.settings.thickness, self._margin)
+        if self._unlifted_mem is not None:
+            rate = np.maximum(rate, LIFT_FOLLOW * _norm(b - self._unlifted_mem[rows].astype(np.float64)))
         step *= np.minimum(1.0, rate / np.maximum(_norm(step), 1e-300))[:, None]
         limited = (b + prev + step).astype(np.float32)
         changed = (limited != o).any(axis=1).nonzero()[0]
