@@ -13,7 +13,7 @@ import trimesh
 from foldsmooth_addon.core.body import Body
 from foldsmooth_addon.core.triangles import BruteForceQuery, closest_point_on_triangles, split_components
 from foldsmooth_addon.core import collision
-from foldsmooth_addon.core.collision import CollisionResolver, CollisionSettings, CollisionStats, resolve
+from foldsmooth_addon.core.collision import CollisionMemory, CollisionResolver, CollisionSettings, CollisionStats, resolve
 from foldsmooth_addon.core.smoothing import SmoothSettings, Smoother
 from foldsmooth_addon.core.topology import Topology
 from meshes import grid, triangulate_quads
@@ -678,7 +678,7 @@ def test_carried_offsets_fall_alike_in_and_out_of_the_region():
     """Last frame's offsets fall by ``OFFSET_STEP`` × the thickness bit for bit the same whether
     this evaluation's region holds their vertices with offset 0 or leaves them out (so a larger
     region, kept from other evaluations or frames, changes no result), and by that step exactly."""
-    from foldsmooth_addon.core.collision import OFFSET_STEP, CollisionMemory
+    from foldsmooth_addon.core.collision import OFFSET_STEP
     pos, topo = draped_sheet(n=30)
     thickness = 0.01
     settings = CollisionSettings(thickness=thickness)
@@ -819,9 +819,10 @@ def test_answers_carried_to_the_next_frame_keep_the_guarantee(move):
             moved = (moved.astype(np.float64) @ rot.T + shift).astype(np.float32)
         v2, f2 = v @ rot.T + shift, f
         body2 = Body(v2, f2, like=body1)
-    # the answers alone (the offsets carried over are test_offsets_come_down_gradually_in_playback's)
+    # the answers alone: both frames in playback after a frame without offsets (the offsets
+    # carried over are test_offsets_come_down_gradually_in_playback's)
     with_memory, carried = _frame(topo, moved, body2, dataclasses.replace(memory, offsets=None))
-    fresh, alone = _frame(topo, moved, Body(v2, f2))
+    fresh, alone = _frame(topo, moved, Body(v2, f2), CollisionMemory({}))
     assert not (winding_numbers(with_memory, v2, f2) > 0.5).any()
     assert carried.stats.max_depth_after == 0.0
     # the exact tests agree; pushes onto a neighbour's tangent plane during the iterations differ a
@@ -950,6 +951,30 @@ def test_offsets_come_down_gradually_in_playback():
     plain = CollisionResolver(topo, away, CollisionSettings(thickness=thickness, reuse=False), memory=first.memory())
     out = Smoother(topo).smooth(pos, SmoothSettings("LAPLACIAN", iterations=8, lam=0.5), on_iteration=plain.on_iteration)
     assert np.array_equal(plain.final(out), fresh)
+
+
+def test_offsets_go_up_gradually_in_playback():
+    """Frame 1 the sphere lies far below the sheet (nothing pushed); on frames 2 and 3 it has risen
+    into it: the sunk cap goes out of the sphere at once (nothing inside), and out to the thickness
+    by ``OFFSET_STEP`` × the thickness a frame (no pop); a frame alone pushes it out to the whole
+    thickness."""
+    from foldsmooth_addon.core.collision import OFFSET_STEP
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    thickness = 0.02
+    _, before = _frame(topo, pos, Body(v - [0.0, 0.0, 1.0], f))
+    memory = before.memory()
+    assert before.stats.pushed == 0 and memory.offsets is None
+    _, alone = _frame(topo, pos, Body(v, f))
+    full = np.linalg.norm(alone.memory().offsets, axis=1)
+    assert (full >= thickness * (1 - 1e-4)).sum() > 50
+    for k in (1, 2):
+        out, res = _frame(topo, pos, Body(v, f), memory)
+        memory = res.memory()
+        got = np.linalg.norm(memory.offsets, axis=1)
+        assert got.max() <= k * OFFSET_STEP * thickness * (1 + 1e-4)
+        assert np.isclose(got, k * OFFSET_STEP * thickness, rtol=1e-3).sum() > 50
+        assert res.stats.inside_after == 0 and not (winding_numbers(out, v, f) > 0.5).any()
 
 
 def test_last_frames_exits_follow_a_moving_body():

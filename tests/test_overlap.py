@@ -151,7 +151,6 @@ def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     # the count is exact: every edge through a body, as the segment-triangle intersections find
     counts = [(crossing(r.positions, f), r.stats["collision"]["edges_cutting"]) for f, r in enumerate(results)]
     assert all(got == ref for ref, got in counts), counts
-    assert sum(ref for ref, _ in counts) > 0  # the lifts follow their last frame's: some cuts last a few frames
     assert counts[-1] == (0, 0), str([c[0] for c in counts])
     lifts = [r.state.collision.lifts for r in results]
     assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 1.5 * collision.LIFT_RATE * th, [float(np.linalg.norm(x, axis=1).max()) for x in lifts]
@@ -206,6 +205,21 @@ def test_cloth_sliding_over_a_moving_box_edge_is_lifted_clear(sliding, name):
     assert counts == [_exact_cuts(scene.topo, r.positions, bb) for r, bb in zip(results, bodies)]
     assert sum(counts[-10:]) <= 5, counts
     assert all(r.stats["collision"]["inside_after"] == 0 for r in results)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_sheet_settled_on_a_cube_grazes_its_edges_rarely(name):
+    """The sheet settling on the cube (``scenes.box_drape``): once it has settled (the last 10
+    frames) at most 3 cloth edges a frame cut the cube (the exact count). Edges that only graze a
+    corner are lifted by ``CUT_MIN_CLEARANCE`` of the thickness at least (lifted by the margin
+    alone, 8 to 104 were left in those frames)."""
+    scene = scenes.box_drape()
+    bodies = scene.all_bodies()
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    results = scenes.play(scene, layer, bodies)
+    counts = [r.stats["collision"]["edges_cutting"] for r in results]
+    assert counts == [_exact_cuts(scene.topo, r.positions, bb) for r, bb in zip(results, bodies)]
+    assert sum(counts[-10:]) <= 30, counts
 
 
 def _slab_and_sheet(n=12):

@@ -87,9 +87,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   vertex trapped between two exits of about the same length does not flip between them. Where
   a body moved, those exits first move with it (moved as a whole: the exit and its planes with
   it, a crease of two such bodies where their moved planes meet), or else onto its surface as it
-  is now (``_follow_bodies``). It carries the thickness offsets too: an offset falls by at most
-  ``OFFSET_STEP`` × the thickness a frame (``_follow_carried``), so cloth leaving a body comes
-  down without a pop;
+  is now (``_follow_bodies``). It carries the thickness offsets too: an offset rises or falls
+  by at most ``OFFSET_STEP`` × the thickness a frame (``_follow_carried``), so cloth that
+  touches or leaves a body goes out to its thickness or comes down without a pop (the push out
+  of the body is never limited);
 - a point is certified outside a body without a query when it lies beyond the body's extent
   along the normal of the triangle last found nearest its vertex or of a neighbour of it
   (``_beyond_support``: outside the body's convex hull): most exits offered on a convex part of
@@ -151,10 +152,20 @@ CUT_FLIPS = 2
 #: A cut this deep (× the thickness) is lifted clear by the whole thickness, a shallower one by
 #: its share: the lift shrinks to nothing with its cut, so an edge grazing a corner from frame to
 #: frame does not pop by the thickness (measured on a sheet settling on a cube: jitter ×1.08 →
-#: ×0.98 for smooth-all, and fewer cuts, a full lift of a graze making new ones beside it).
+#: ×0.98 for smooth-all, and fewer cuts, a full lift of a graze making new ones beside it) ...
 CUT_CLEARANCE_DEPTH = 2.0
-#: How much of the thickness a vertex's offset may lose from one frame to the next in playback
-#: (see ``_follow_carried``; measured on the skirt with smooth-big-folds: jitter ×1.009 → ×0.998).
+#: ... but by at least this share of the thickness: a graze thinner than the samples' spacing
+#: (``CUT_DEPTH_SAMPLES``: depth 0) lifted by the margin alone stays cut round after round. On the
+#: sheet settling on a cube (``bench_pipeline.py --motion``), cuts in the last 10 frames, without
+#: it and with 0.1: cleanup-crumpling 77 / 7, smooth-all 91 / 34, smooth-big-folds 7 / 1,
+#: smooth-small-folds 13 / 4, the jitter the same within 0.002.
+CUT_MIN_CLEARANCE = 0.1
+#: How much of the thickness a vertex's offset may gain or lose from one frame to the next in
+#: playback (see ``_follow_carried``; on the skirt with smooth-big-folds, losing: jitter ×1.009 →
+#: ×0.998; gaining too, with jitter with collision on the sheet settling on a cube and the
+#: tablecloth on a sliding cube (``bench_pipeline.py --motion``): cleanup-crumpling 1.003 → 0.996
+#: and 0.998 → 0.994, smooth-big-folds 1.065 → 1.048 and 1.016 → 1.004, smooth-small-folds
+#: 0.988 → 0.974 on the cube; cuts in its last 10 frames 7 → 14, 34 → 21, 1 → 2 and 4 → 5).
 OFFSET_STEP = 0.25
 #: Final-pass rounds of the exit (each re-tested exactly) before the marching fallback.
 FINAL_ROUNDS = 2
@@ -355,7 +366,8 @@ class CollisionResolver:
         self._offset_idx = np.zeros(0, dtype=np.int64)  # the offsets added by the last evaluation
         self._last_idx = np.zeros(0, dtype=np.int64)  # the vertices it pushed
         self._offset_val = np.zeros((0, 3), dtype=np.float32)
-        self._carried = None  # last frame's offsets (V, 3) and the vertices that have one
+        #: in playback, last frame's offsets (V, 3; None: none) and the vertices that have one
+        self._carried = None
         #: Vertices pushed by any evaluation, by the last evaluation, by the final pass.
         self.pushed = np.zeros(n, dtype=bool)
         self.last_pushed = np.zeros(n, dtype=bool)
@@ -405,10 +417,10 @@ class CollisionResolver:
                 self._side_mem = memory.exits  # only read: shared with the memory, not copied
                 if any(m is not _STILL for m in motions) or len(memory.bodies) != len(self.bodies):
                     self._side_mem = self._follow_bodies(memory.exits, motions)
-            if s.reuse and memory.offsets is not None and memory.offsets.shape == (n, 3):
-                rows = _nonzero_rows(memory.offsets)
-                if rows.size:
-                    self._carried = (memory.offsets, rows)
+            if s.reuse:  # playback: the offsets move from last frame's (none: 0, see _follow_carried)
+                field = memory.offsets if memory.offsets is not None and memory.offsets.shape == (n, 3) else None
+                rows = _nonzero_rows(field) if field is not None else np.zeros(0, dtype=np.int64)
+                self._carried = (field if rows.size else None, rows)
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
                 self._lifted_mem = _nonzero_rows(memory.lifts)
@@ -638,7 +650,8 @@ class CollisionResolver:
         """Cloth edges through a body (over a sharp body edge: a segment across the corner, both
         ends outside) are lifted: both ends move out along the push direction of the deepest
         inside point found on the edge, by its depth + a clearance, the thickness × depth /
-        (``CUT_CLEARANCE_DEPTH`` × thickness) up to the thickness, so the segment clears the
+        (``CUT_CLEARANCE_DEPTH`` × thickness) up to the thickness, at least ``CUT_MIN_CLEARANCE`` ×
+        the thickness, so the segment clears the
         surface there; ``CUT_ROUNDS`` rounds (each traces again only the edges at vertices the
         round before lifted), no vertex lifted further in all than the thickness +
         ``CUT_LIFT_DEPTH`` × the edge's length. Cuts deeper than that (an edge through a body,
@@ -675,7 +688,7 @@ class CollisionResolver:
                 corner &= flips < CUT_FLIPS  # back and forth: caught between two surfaces
             cut, n, depth, length, flips = cut[corner], n[corner], depth[corner], length[corner], flips[corner]
             # only where both lifted ends land outside every body, within each vertex's allowance
-            clear = np.maximum(clearance * np.minimum(1.0, depth / full_at), margin)
+            clear = np.maximum(clearance * np.minimum(1.0, depth / full_at), max(margin, CUT_MIN_CLEARANCE * clearance))
             lift = (depth + clear)[:, None] * n
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
             cap = clearance + CUT_LIFT_DEPTH * length
@@ -982,7 +995,7 @@ class CollisionResolver:
             self.last_pushed[idx] = True
             self._last_idx = idx
             self.pushed[idx] = True
-        if s.thickness <= 0 or (idx.size == 0 and self._carried is None):
+        if s.thickness <= 0 or (idx.size == 0 and (self._carried is None or self._carried[1].size == 0)):
             return
         t1 = time.perf_counter()
         if idx.size:
@@ -1311,22 +1324,20 @@ class CollisionResolver:
         return plan.rows, out.T
 
     def _follow_carried(self, region, disp):
-        """In playback, an offset falls from last frame's by at most ``OFFSET_STEP`` × the thickness
-        a frame, so a vertex that leaves the body, or flickers in and out of it, comes down over a
-        few frames instead of dropping by the thickness at once (a rise is taken at once: a late
-        lift lets cloth edges cut a body's corner, measured on the box drape)."""
+        """In playback, an offset moves from last frame's (0 where there was none) by at most
+        ``OFFSET_STEP`` × the thickness a frame, so a vertex that enters or leaves the body, or
+        flickers in and out of it, is pushed to its thickness or comes down over a few frames
+        instead of by the thickness at once (it is outside the body either way: the push itself
+        is not limited)."""
         if self._carried is None:
             return region, disp
         field, had = self._carried
         cap = np.float32(OFFSET_STEP * self.settings.thickness)
-        old = field.take(region, axis=0)
+        old = field.take(region, axis=0) if field is not None else np.zeros_like(disp)
         delta = disp - old
-        fall = (_norm(disp) < _norm(old)).nonzero()[0]  # a rise is taken as it is
-        if fall.size:
-            df, of = delta.take(fall, axis=0), old.take(fall, axis=0)
-            step = _norm(df)
-            disp = disp.copy()
-            disp[fall] = of + df * np.minimum(np.float32(1.0), cap / np.maximum(step, np.float32(1e-30)))[:, None]
+        disp = old + delta * np.minimum(np.float32(1.0), cap / np.maximum(_norm(delta), np.float32(1e-30)))[:, None]
+        if had.size == 0:
+            return region, disp
         in_region = np.zeros(self.topo.n_verts, dtype=bool)
         in_region[region] = True
         gone = had[~in_region[had]]  # last frame's offsets outside this evaluation's region: they fall
