@@ -325,6 +325,22 @@ def test_the_exits_shortcuts_choose_the_same_exits(sleeve, monkeypatch, name):
     assert n_fast < 0.9 * (len(calls) - n_fast), (n_fast, len(calls) - n_fast)
 
 
+@pytest.mark.parametrize("name", ["smooth-all", "smooth-small-folds"])
+def test_lifts_over_round_bodies_change_at_the_lift_rate(sleeve, name):
+    """The sleeve's capsules have no sharp edge: its cuts are cloth caught in the crease between
+    the bodies, whose lifts change by at most ``LIFT_RATE`` × the thickness a frame however fast
+    the arm moves the cloth (following it, ``LIFT_FOLLOW``, is for cloth sliding over a body's
+    sharp edge; on an elbow it took trapped vertices 2.3 edges beyond their depth + thickness)."""
+    from foldsmooth_addon.core import collision
+    scene, bodies, *_ = sleeve
+    th = 0.5 * scene.edge
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=th))
+    lifts = [r.state.collision.lifts for r in scenes.play(scene, layer, bodies)]
+    assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 2 * collision.LIFT_RATE * th
+    for before, after in zip(lifts, lifts[1:]):
+        assert np.linalg.norm(after - before, axis=1).max() <= collision.LIFT_RATE * th * (1 + 1e-4)
+
+
 def test_an_edge_caught_between_the_bodies_is_not_lifted_back_and_forth(sleeve, monkeypatch):
     """A stretched sleeve edge in the crease: each lift out of one body pushes it into the other,
     whose cut then points back. After ``CUT_FLIPS`` such turns in a row it is left (counted, not

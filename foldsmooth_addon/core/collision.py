@@ -102,8 +102,9 @@ near the surface. The resolver avoids most of them without weakening the final g
 The cloth edges that cut a closed body after the final pass (``cutting_edges``: every edge near
 a body, the smoothing's own cuts too) are lifted where they only cross a body's corner
 (``_lift_cutting_edges``; in playback a vertex's lift changes by at most ``LIFT_RATE`` × the
-thickness a frame, through the memory, so cloth sliding over a corner does not pop) and
-counted in ``stats.edges_cutting``.
+thickness a frame, through the memory, so cloth sliding over a corner does not pop, or as fast
+as the cloth moves over a body's sharp edge, ``LIFT_FOLLOW``) and counted in
+``stats.edges_cutting``.
 
 Painted weights are not used: a vertex inside the body is pushed whatever its smoothing weight.
 """
@@ -137,10 +138,15 @@ SUPPORT_CHUNK = 256
 #: smooth-small-folds; lifting at once ×1.071, ×1.063, ×1.097, ×1.009; 0.25: ×1.002 for
 #: smooth-small-folds. The cuts a lift still has to clear last a few frames (counted).
 LIFT_RATE = 0.15
-#: ... or by up to this fraction of how far the cloth moved there since last frame (before the
-#: lifts), if more: cloth sliding over a moving body's edge needs a lift that changes as fast as
-#: it slides, and moving that fast hides the change. Measured on the tablecloth on a sharp cube
-#: that slides and turns (``bench_pipeline.py --motion``, thickness half an edge), cuts in the last
+#: ... or, where the cut is at a sharp edge of its body, by up to this fraction of how far the
+#: cloth moved there since last frame (before the lifts), if more: cloth sliding over a moving
+#: body's edge needs a lift that changes as fast as it slides, and moving that fast hides the
+#: change. Not at a round body's cuts: those are cloth caught in a crease between two bodies, and
+#: following the arm there took a trapped vertex of a sleeve on a bending elbow (two capsules; a
+#: scene outside the repository, measured once) 2.3 edges beyond its depth + thickness with
+#: smooth-all, 1.98 at ``LIFT_RATE`` (``tests/test_overlap.py`` holds the sleeve's lifts to it).
+#: Measured on the tablecloth on a sharp cube that slides and turns (``bench_pipeline.py
+#: --motion``, thickness half an edge), cuts in the last
 #: 10 frames and jitter with collision, without this (0) and with 1.0: cleanup-crumpling 219 ×0.988
 #: / 4 ×0.996, smooth-all 177 ×0.960 / 3 ×0.971, smooth-big-folds 43 ×1.015 / 0 ×1.016,
 #: smooth-small-folds 1 / 0 ×0.973; the sheet settling on a cube and the skirt: jitter within 0.004.
@@ -303,9 +309,11 @@ class CollisionMemory:
     float32, -1: none), ``exits``, the side each vertex pushed this frame left by: (pushed
     (V,) bool, exit points (V, 3), the normals g1, g2 (V, 3) of the one or two surfaces there;
     the rows of vertices not pushed are undefined), None: none, ``offsets`` (V, 3) float32, the
-    thickness offsets the frame ended with (None: none), ``lifts``, how far the final pass's lifting of cut edges moved each vertex (V, 3)
-    float32, None: not run, ``unlifted``, the positions they were added to (V, 3) float32, ``faces``, per body name the triangle found nearest each vertex
-    (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``, and the support planes',
+    thickness offsets the frame ended with (None: none), ``lifts``, how far the final pass's
+    lifting of cut edges moved each vertex (V, 3) float32, None: not run, ``unlifted``, the
+    positions they were added to (V, 3) float32, ``lifted_at_corner``, the vertices lifted for a
+    cut at a body's sharp edge (V,) bool, ``faces``, per body name the triangle found nearest each
+    vertex (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``, and the support planes',
     ``_beyond_support``; taken over with ``reuse`` only), and ``supports``, per
     body name (its vertices, its triangles, the extents ``_support`` found per triangle, NaN: not
     asked), taken over by a frame whose body has the same vertices and triangles, and ``plan``,
@@ -321,6 +329,7 @@ class CollisionMemory:
     offsets: np.ndarray | None = None
     lifts: np.ndarray | None = None
     unlifted: np.ndarray | None = None
+    lifted_at_corner: np.ndarray | None = None
     faces: dict | None = None
     supports: dict | None = None
     plan: tuple | None = None
@@ -388,7 +397,9 @@ class CollisionResolver:
         self._supports = [np.full(b.n_tris, np.nan) for b in self.bodies]  # see _support
         #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
         self._lifts = self._unlifted = None  # and the positions they were added to
-        self._lifts_mem = self._unlifted_mem = None
+        #: the vertices this frame's lifts moved for a cut at a sharp edge of its body
+        self._lifted_at_corner = np.zeros(n, dtype=bool)
+        self._lifts_mem = self._unlifted_mem = self._corner_mem = None
         self._lifted_mem = None  # the vertices last frame's lifts moved
         #: Each vertex's exit this frame (has one, point, normals g1, g2; where the vertex was), and
         #: last frame's (from the memory; None: none): the side it keeps while it stays trapped.
@@ -424,8 +435,9 @@ class CollisionResolver:
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
                 self._lifted_mem = _nonzero_rows(memory.lifts)
-                if memory.unlifted is not None and memory.unlifted.shape == (n, 3):
-                    self._unlifted_mem = memory.unlifted
+                if (memory.unlifted is not None and memory.unlifted.shape == (n, 3)
+                        and memory.lifted_at_corner is not None and memory.lifted_at_corner.shape == (n,)):
+                    self._unlifted_mem, self._corner_mem = memory.unlifted, memory.lifted_at_corner
             for bi, body in enumerate(self.bodies):
                 entry = (memory.supports or {}).get(body.name)
                 if entry is not None and _same_mesh(entry[0], entry[1], body):
@@ -444,6 +456,7 @@ class CollisionResolver:
                                             np.where(st.inside, np.float32(-1.0), st.radius))
                                 for body, st in zip(self.bodies, self._states)},
                                self._side, offsets=self._offset_field(), lifts=self._lifts, unlifted=self._unlifted,
+                               lifted_at_corner=self._lifted_at_corner,
                                faces={body.name: st.face for body, st in zip(self.bodies, self._states)},
                                supports={body.name: (body.verts, body.tris, sup)
                                          for body, sup in zip(self.bodies, self._supports)},
@@ -615,7 +628,7 @@ class CollisionResolver:
     def _follow_lifts(self, out, before, cut, lifted):
         """In playback, each vertex's lift (``out - before``) moves at most ``LIFT_RATE`` × the
         thickness away from last frame's, or ``LIFT_FOLLOW`` × how far ``before`` moved there
-        since last frame if more, so an edge that starts or stops cutting a corner does not pop
+        since last frame if more where this frame or the last lifted it for a cut at a sharp edge, so an edge that starts or stops cutting a corner does not pop
         still cloth by the whole lift in one frame; its cut is counted meanwhile. Only the
         vertices lifted on this frame (``lifted``) or the last can move. Returns (the lifted
         vertices, the edges still cutting)."""
@@ -627,8 +640,10 @@ class CollisionResolver:
         prev = self._lifts_mem[rows].astype(np.float64)
         step = (o.astype(np.float64) - b) - prev
         rate = LIFT_RATE * max(self.settings.thickness, self._margin)
-        if self._unlifted_mem is not None:
-            rate = np.maximum(rate, LIFT_FOLLOW * _norm(b - self._unlifted_mem[rows].astype(np.float64)))
+        if self._unlifted_mem is not None:  # following the cloth over a sharp edge only (see _lift_cutting_edges)
+            follow = LIFT_FOLLOW * _norm(b - self._unlifted_mem[rows].astype(np.float64))
+            corner = self._lifted_at_corner[rows] | self._corner_mem[rows]  # now or last frame
+            rate = np.maximum(rate, np.where(corner, follow, 0.0))
         step *= np.minimum(1.0, rate / np.maximum(_norm(step), 1e-300))[:, None]
         limited = (b + prev + step).astype(np.float32)
         changed = (limited != o).any(axis=1).nonzero()[0]
@@ -671,7 +686,7 @@ class CollisionResolver:
         last_ids, last_dir, last_flips = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
         for rnd in range(CUT_ROUNDS + 1):
             last = rnd == CUT_ROUNDS
-            cut, q, n, depth = self._cuts(out, edges, need_nearest=not last)
+            cut, q, n, depth, sharp = self._cuts(out, edges, need_nearest=not last)
             cutting[slice(None) if edges is None else edges] = False
             cutting[cut] = True
             if last or cut.size == 0:
@@ -686,7 +701,7 @@ class CollisionResolver:
                 back = (last_ids[at] == cut) & (_dot(n, last_dir[at]) < 0)
                 flips[back] = last_flips[at[back]] + 1
                 corner &= flips < CUT_FLIPS  # back and forth: caught between two surfaces
-            cut, n, depth, length, flips = cut[corner], n[corner], depth[corner], length[corner], flips[corner]
+            cut, n, depth, length, flips, sharp = (a[corner] for a in (cut, n, depth, length, flips, sharp))
             # only where both lifted ends land outside every body, within each vertex's allowance
             clear = np.maximum(clearance * np.minimum(1.0, depth / full_at), max(margin, CUT_MIN_CLEARANCE * clearance))
             lift = (depth + clear)[:, None] * n
@@ -708,6 +723,7 @@ class CollisionResolver:
             np.maximum.at(this_round, v, np.concatenate([depth[ok] + clear[ok]] * 2))
             total += this_round
             self.final_pushed[v] = True
+            self._lifted_at_corner[v] |= np.concatenate([sharp[ok], sharp[ok]])
             mark = this_round > 0
             edges = (mark[e[:, 0]] | mark[e[:, 1]]).nonzero()[0]
         return (total > 0).nonzero()[0], cutting.nonzero()[0]
@@ -775,7 +791,8 @@ class CollisionResolver:
 
     def _cuts(self, positions, edges=None, need_nearest=False):
         """(cut edges among ``edges`` (None: all), the deepest inside point's nearest surface point,
-        push direction and depth) per cut edge (see ``cutting_edges``)."""
+        push direction and depth, and whether that point's nearest triangle has a sharp edge) per
+        cut edge (see ``cutting_edges``)."""
         p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
         if edges is None:
             ids, codes = self._edges_near_bodies(np.ascontiguousarray(p.T))
@@ -828,13 +845,14 @@ class CollisionResolver:
             score = np.where(cls.inside, cls.depth, -cls.dist).reshape(-1, CUT_DEPTH_SAMPLES)
             best = np.argmax(score, axis=1)
             src = np.arange(k.size) * CUT_DEPTH_SAMPLES + best
-            found.append((rows, cls.nearest[src], cls.normal[src]))
+            found.append((rows, cls.nearest[src], cls.normal[src],
+                          body.edge_sharp[body.tri_edges[np.maximum(cls.face[src], 0)]].any(axis=1) & (cls.face[src] >= 0)))
             hit_d[rows] = np.maximum(score[np.arange(k.size), best], 0.0)
         cut = (hit_d >= 0).nonzero()[0]
-        hit_q, hit_n = np.zeros((len(ids), 3)), np.zeros((len(ids), 3))
-        for rows, q, n in found:
-            hit_q[rows], hit_n[rows] = q, n
-        return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut]
+        hit_q, hit_n, hit_s = np.zeros((len(ids), 3)), np.zeros((len(ids), 3)), np.zeros(len(ids), dtype=bool)
+        for rows, q, n, sharp in found:
+            hit_q[rows], hit_n[rows], hit_s[rows] = q, n, sharp
+        return ids[cut], hit_q[cut], hit_n[cut], hit_d[cut], hit_s[cut]
 
     def _edges_near_bodies(self, cols):
         """The edges whose bounding boxes meet a closed body's box, found from their ends' box codes
