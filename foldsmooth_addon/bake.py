@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import evaluate, runtime, settings
+from . import body_query, evaluate, runtime, settings
 from .core import pointcache
 from .mesh_io import read_positions
 
@@ -171,6 +171,10 @@ class Bake:
             self._live[source.name] = stack.live
             stack.live = False  # (its update forgets the runtime state: the bake starts afresh)
             runtime.forget(stack.uid)
+        # nor does it take over the bodies (and their trees) the frames before it left: a body's
+        # query switches to a tree of its triangles after enough queries, whose float32 answers
+        # can differ in the last bit, so a bake depends on nothing evaluated before it
+        body_query.clear_cache()
 
     @staticmethod
     def _check(source):

@@ -147,8 +147,12 @@ def test_cancelled_bake_leaves_the_previous_cache_and_live(live, tmp_path):
     fsbake = sys.modules[type(cloth.foldsmooth).__module__.rsplit(".", 1)[0] + ".bake"]
     target = tmp_path / "cloth.pc2"
     target.write_bytes(b"the previous bake")
+    body_query = sys.modules[fsbake.__name__.rsplit(".", 1)[0] + ".body_query"]
+    scene.frame_set(2)  # a live frame: its bodies are kept
+    assert body_query._cache
     job = fsbake.Bake(scene, [cloth], 1, 30, [str(target)])
     assert not cloth.foldsmooth.live  # the bake evaluates the stack itself meanwhile
+    assert not body_query._cache  # nor takes over the live frames' bodies and trees
     for _ in range(5):
         job.step()
     assert len(os.listdir(tmp_path)) == 2  # the cache and its hidden temporary file

@@ -107,7 +107,7 @@ def step_finished():
     from foldsmooth_addon.core import pointcache  # the enabled add-on's package
     header, data = pointcache.read(target)
     assert (header.start, header.samples) == (FRAMES[0], FRAMES[1] - FRAMES[0] + 1), header
-    assert np.array_equal(data, state["live"]), np.abs(data - state["live"]).max()
+    assert np.array_equal(data, state["live"]), (np.abs(data - state["live"]).max(), [(k, float(np.abs(data[k] - state["live"][k]).max()), int((data[k] != state["live"][k]).any(axis=1).sum())) for k in range(len(data)) if not np.array_equal(data[k], state["live"][k])])
     assert bpy.context.scene.frame_current == 5
     return NEXT, 0.0
 
