@@ -146,10 +146,10 @@ LIFT_RATE = 0.15
 #: scene outside the repository, measured once) 2.3 edges beyond its depth + thickness with
 #: smooth-all, 1.98 at ``LIFT_RATE`` (``tests/test_overlap.py`` holds the sleeve's lifts to it).
 #: Measured on the tablecloth on a sharp cube that slides and turns (``bench_pipeline.py
-#: --motion``, thickness half an edge), cuts in the last
-#: 10 frames and jitter with collision, without this (0) and with 1.0: cleanup-crumpling 219 ×0.988
-#: / 4 ×0.996, smooth-all 177 ×0.960 / 3 ×0.971, smooth-big-folds 43 ×1.015 / 0 ×1.016,
-#: smooth-small-folds 1 / 0 ×0.973; the sheet settling on a cube and the skirt: jitter within 0.004.
+#: --motion``, thickness half an edge), cuts in the last 10 frames and jitter with collision,
+#: without this (0) and with 1.0: cleanup-crumpling 219 ×0.988 / 4 ×0.996, smooth-all 177 ×0.960
+#: / 3 ×0.971, smooth-big-folds 43 ×1.015 / 0 ×1.016, smooth-small-folds 1 / 0 ×0.973; the sheet
+#: settling on a cube and the skirt: jitter within 0.004.
 LIFT_FOLLOW = 1.0
 #: Only cuts at most this deep (× the edge's length) are lifted: an edge across a body's corner.
 CUT_LIFT_DEPTH = 0.5
@@ -313,8 +313,8 @@ class CollisionMemory:
     lifting of cut edges moved each vertex (V, 3) float32, None: not run, ``unlifted``, the
     positions they were added to (V, 3) float32, ``lifted_at_corner``, the vertices lifted for a
     cut at a body's sharp edge (V,) bool, ``faces``, per body name the triangle found nearest each
-    vertex (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``, and the support planes',
-    ``_beyond_support``; taken over with ``reuse`` only), and ``supports``, per
+    vertex (V,) int64, -1: none (the cut edges' certificates, see ``_end_balls``, and the support
+    planes', ``_beyond_support``; taken over with ``reuse`` only), and ``supports``, per
     body name (its vertices, its triangles, the extents ``_support`` found per triangle, NaN: not
     asked), taken over by a frame whose body has the same vertices and triangles, and ``plan``,
     the offset smoothing's region (topology, offset iterations, its set S (V,) bool, the held
@@ -627,11 +627,11 @@ class CollisionResolver:
 
     def _follow_lifts(self, out, before, cut, lifted):
         """In playback, each vertex's lift (``out - before``) moves at most ``LIFT_RATE`` × the
-        thickness away from last frame's, or ``LIFT_FOLLOW`` × how far ``before`` moved there
-        since last frame if more where this frame or the last lifted it for a cut at a sharp edge, so an edge that starts or stops cutting a corner does not pop
-        still cloth by the whole lift in one frame; its cut is counted meanwhile. Only the
-        vertices lifted on this frame (``lifted``) or the last can move. Returns (the lifted
-        vertices, the edges still cutting)."""
+        thickness away from last frame's (or, where this frame or the last lifted it for a cut at a
+        sharp edge, ``LIFT_FOLLOW`` × how far ``before`` moved there since last frame, if more), so
+        an edge that starts or stops cutting a corner does not pop still cloth by the whole lift in
+        one frame; its cut is counted meanwhile. Only the vertices lifted on this frame (``lifted``)
+        or the last can move. Returns (the lifted vertices, the edges still cutting)."""
         rows = np.zeros(self.topo.n_verts, dtype=bool)
         rows[lifted] = True
         rows[self._lifted_mem] = True
@@ -666,8 +666,7 @@ class CollisionResolver:
         ends outside) are lifted: both ends move out along the push direction of the deepest
         inside point found on the edge, by its depth + a clearance, the thickness × depth /
         (``CUT_CLEARANCE_DEPTH`` × thickness) up to the thickness, at least ``CUT_MIN_CLEARANCE`` ×
-        the thickness, so the segment clears the
-        surface there; ``CUT_ROUNDS`` rounds (each traces again only the edges at vertices the
+        the thickness, so the segment clears the surface there; ``CUT_ROUNDS`` rounds (each traces again only the edges at vertices the
         round before lifted), no vertex lifted further in all than the thickness +
         ``CUT_LIFT_DEPTH`` × the edge's length. Cuts deeper than that (an edge through a body,
         e.g. cloth trapped between two; lengths count at most twice the median edge) are left:
@@ -845,8 +844,8 @@ class CollisionResolver:
             score = np.where(cls.inside, cls.depth, -cls.dist).reshape(-1, CUT_DEPTH_SAMPLES)
             best = np.argmax(score, axis=1)
             src = np.arange(k.size) * CUT_DEPTH_SAMPLES + best
-            found.append((rows, cls.nearest[src], cls.normal[src],
-                          body.edge_sharp[body.tri_edges[np.maximum(cls.face[src], 0)]].any(axis=1) & (cls.face[src] >= 0)))
+            # a sharp edge on its nearest triangle: classify's margin to it is finite
+            found.append((rows, cls.nearest[src], cls.normal[src], (cls.face[src] >= 0) & np.isfinite(cls.margin[src])))
             hit_d[rows] = np.maximum(score[np.arange(k.size), best], 0.0)
         cut = (hit_d >= 0).nonzero()[0]
         hit_q, hit_n, hit_s = np.zeros((len(ids), 3)), np.zeros((len(ids), 3)), np.zeros(len(ids), dtype=bool)
