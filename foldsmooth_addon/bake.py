@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import body_query, evaluate, runtime, settings
+from . import body_query, copies, evaluate, runtime, settings
 from .core import pointcache
 from .mesh_io import read_positions
 
@@ -181,6 +181,9 @@ class Bake:
         stack = source.foldsmooth
         if not stack.uid:
             raise BakeError(f"'{source.name}' has no FoldSmooth stack")
+        first = copies.original_of(source)
+        if first is not None:
+            raise BakeError(copies.message(source, first))
         if stack.output is None:
             raise BakeError(f"'{source.name}': the stack has no output object")
         if not any(layer.enabled for layer in stack.layers):

@@ -15,7 +15,7 @@ import time
 import bpy
 import numpy as np
 
-from . import body_query, runtime, settings
+from . import body_query, copies, runtime, settings
 from .core.pipeline import run_stack
 from .core.topology import topology_for
 from .mesh_io import read_polygons, read_positions, read_vertex_group, write_point_attribute, \
@@ -112,9 +112,15 @@ def _reading_depsgraph(depsgraph, objects):
     evaluated there, so the view layer's depsgraph, evaluated for this frame, stands in."""
     if depsgraph.mode != "RENDER":
         return depsgraph
-    if all(obj.evaluated_get(depsgraph).is_evaluated for obj in objects if obj is not None):
+    missing = [obj for obj in objects if obj is not None and not obj.evaluated_get(depsgraph).is_evaluated]
+    if not missing:
         return depsgraph
-    return bpy.context.evaluated_depsgraph_get()
+    view = bpy.context.evaluated_depsgraph_get()
+    if view.scene != depsgraph.scene:  # the window shows another scene: its objects, another frame
+        raise StackError(f"'{missing[0].name}' is disabled in renders and this render of scene '{depsgraph.scene.name}' "
+                         f"is not the window's scene ('{view.scene.name}'), so Blender evaluates it nowhere: bake the "
+                         "stack (a baked output renders without it), or render from a window showing that scene")
+    return view
 
 
 def _topology(rt, mesh):
@@ -181,16 +187,18 @@ def pin_weights(rt, stack, source, n: int):
     return cached
 
 
-def _bodies(rt, stack, source, output, depsgraph):
+def _bodies(stack, source, output, depsgraph):
     picked = [o for o in (stack.body, stack.body_collection) if o is not None]
     for o in picked:
         if o == source:
             raise StackError(f"the body '{o.name}' is the cloth itself: pick the character or collider")
         if o == output:
             raise StackError(f"the body '{o.name}' is the stack's output: pick the character or collider")
-    if stack.body is None and rt.status.body_name and rt.status.body_name not in bpy.data.objects:
-        raise StackError(f"the body '{rt.status.body_name}' was deleted: pick another body or clear collision")
-    rt.status.body_name = stack.body.name if stack.body is not None else ""
+    for now, name, data, what in ((stack.body, stack.body_picked, bpy.data.objects, "body"),
+                                  (stack.body_collection, stack.body_collection_picked, bpy.data.collections,
+                                   "body collection")):
+        if now is None and name and name not in data:
+            raise StackError(f"the {what} '{name}' was deleted: pick another or turn the layers' collision off")
     if not picked:
         return []
     bodies = body_query.bodies_from(picked, depsgraph, exclude=(source, output))
@@ -223,7 +231,11 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     Returns the core's StackResult (its layers None where disabled). Raises StackError for a
     stack-level problem; nothing is written then."""
     stack = source.foldsmooth
+    first = copies.original_of(source)
+    if first is not None:  # before the runtime state: it is the original's
+        raise StackError(copies.message(source, first))
     rt = runtime.get(stack.uid)
+    sub = 0.0 if frame is not None else float(scene.frame_subframe)  # a motion-blur step between frames
     frame = scene.frame_current if frame is None else frame
     status = rt.status
     t0 = time.perf_counter()
@@ -261,10 +273,12 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     rows = _layer_inputs(rt, stack, source, output, n)
     t1 = time.perf_counter()
     colliding = any(s.collision is not None and s.enabled for _, s, _ in rows)
-    bodies = _bodies(rt, stack, source, output, depsgraph) if colliding else []
+    bodies = _bodies(stack, source, output, depsgraph) if colliding else []
     t2 = time.perf_counter()
 
-    if frame == rt.last_frame:  # the same frame again (recompute, a paint stroke): its own inputs
+    if sub:  # from the last whole frame's history when it is the one before (see _subframe)
+        frame, states, history, note = _subframe(rt, frame + sub)
+    elif frame == rt.last_frame:  # the same frame again (recompute, a paint stroke): its own inputs
         states, history, note = rt.prev_states, status.history, "recomputed"
     elif rt.last_frame is not None and frame == rt.last_frame + 1:
         states, history, note = rt.states, True, ""
@@ -279,15 +293,32 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     t3 = time.perf_counter()
     io = {"read_ms": (t1 - t0) * 1e3, "bodies_ms": (t2 - t1) * 1e3, "core_ms": (t3 - t2) * 1e3}
     _write(stack, output, rows, result, io, rt.group_levels)
+    if sub:  # shown (rendered) but not kept: the whole frames' history stays what playback gives
+        status.note, status.io_ms = note, io
+        return result
     if frame != rt.last_frame:
         rt.prev_states = states
     rt.states = {layer.uid: st for (layer, _, _), st in zip(rows, result.states) if st is not None}
-    rt.last_frame = frame
+    rt.last_frame, rt.owner = frame, source.name
     status.frame, status.error, status.history, status.note = frame, "", history, note
     status.layers = _layer_stats(rows, result)
     io["total_ms"] = (time.perf_counter() - t0) * 1e3
     status.io_ms = io
     return result
+
+
+def _subframe(rt, t: float):
+    """(core frame, states, history, note) for the sub-frame ``t`` a motion-blurred render asks
+    for (frame 10 blurred: 10, 9.75, 10.25, then 10 again): computed as the whole frame after the
+    state it follows, the last whole frame's (``t`` within two frames after it) or the one that
+    frame followed (``t`` within one frame before it), else without history; not kept, so each
+    whole frame is what playback gives it."""
+    last = rt.last_frame
+    if last is not None and 0.0 < t - last < 2.0:
+        return last + 1, rt.states, True, f"sub-frame {t:g} (motion blur): from frame {last}'s history, not kept"
+    if last is not None and -1.0 < t - last < 0.0 and rt.prev_states:
+        return last, rt.prev_states, True, f"sub-frame {t:g} (motion blur): from frame {last - 1}'s history, not kept"
+    return None, {}, False, f"sub-frame {t:g} (motion blur): without history, not kept"
 
 
 def _write(stack, output, rows, result, io, levels):

@@ -8,6 +8,7 @@ and printed once, never raised: playback and renders go on.
 
 from __future__ import annotations
 
+import re
 import time
 import traceback
 
@@ -15,9 +16,11 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
-from . import evaluate, runtime
+from . import copies, evaluate, runtime
 
 _busy = False  # re-entry guard: writing the output can make Blender call handlers again
+_copies_reported: dict = {}  # copy's name -> the message printed for it
+_mode = ""  # the interface's mode at the last depsgraph update
 
 
 def live_stacks(scene):
@@ -28,6 +31,13 @@ def live_stacks(scene):
 
 def run_stack_safely(scene, depsgraph, source) -> bool:
     """Evaluate one stack; an error goes on the stack (and once to the console), never out."""
+    first = copies.original_of(source)
+    if first is not None:  # the state under its ID is the original's: left alone
+        message = copies.message(source, first)
+        if _copies_reported.get(source.name) != message:
+            print(f"FoldSmooth: {message}")
+            _copies_reported[source.name] = message
+        return False
     rt = runtime.get(source.foldsmooth.uid)
     try:
         evaluate.evaluate_frame(scene, depsgraph, source)
@@ -35,16 +45,17 @@ def run_stack_safely(scene, depsgraph, source) -> bool:
         message = str(exc)
     except Exception as exc:  # a bug must not stop playback or a render: show it on the stack
         message = f"internal error: {type(exc).__name__}: {exc}"
-        if rt.reported != message:
+        if rt.reported != re.sub(r"frame -?\d+", "frame", message):
             traceback.print_exc()
     else:
         rt.reported = ""
         return True
     rt.status.error, rt.status.frame = message, scene.frame_current
     runtime.forget_history(source.foldsmooth.uid)
-    if rt.reported != message:
+    once = re.sub(r"frame -?\d+", "frame", message)  # the same problem on every frame: printed once
+    if rt.reported != once:
         print(f"FoldSmooth: {source.name}: {message}")
-        rt.reported = message
+        rt.reported = once
     return False
 
 
@@ -64,9 +75,23 @@ def on_frame_change(scene, depsgraph):
         _busy = False
 
 
+def _fix_copies():
+    """Copied stacks made their own (not while a render runs: it would add their outputs to it)."""
+    if not copies.shared() or bpy.app.is_job_running("RENDER"):
+        return
+    for copy, first in copies.fix_all():
+        print(f"FoldSmooth: '{copy.name}' (a copy of '{first.name}') now has a stack of its own, output "
+              f"'{copy.foldsmooth.output.name if copy.foldsmooth.output else '-'}'")
+
+
 @persistent
 def on_load(*_args):
     runtime.reset()
+    copies.forget()
+    _copies_reported.clear()
+    _edited.clear()
+    _painting.clear()
+    _fix_copies()
     from . import body_query
     body_query.clear_cache()
 
@@ -89,10 +114,40 @@ _painting: dict = {}
 STROKE_PAUSE = 0.25  # seconds without geometry updates that end a stroke
 
 
+#: Live stacks whose source was edited (a layer's setting, the body, the cloth itself) on a still
+#: frame: source name -> (scene name, time of the last update). One timer per burst of edits (a
+#: dragged slider updates many times) recomputes the frame once they pause.
+_edited: dict = {}
+EDIT_PAUSE = 0.15
+
+
+def _playing() -> bool:
+    wm = getattr(bpy.context, "window_manager", None)
+    return wm is not None and any(w.screen is not None and w.screen.is_animation_playing for w in wm.windows)
+
+
 @persistent
 def on_depsgraph_update(scene, depsgraph):
-    """Weight painting on an output: once the stroke ends, re-read its masks and recompute."""
-    if _busy or getattr(bpy.context, "mode", "") != "PAINT_WEIGHT":
+    """A copied stack (Shift+D on the cloth) is made its own (``copies``); a source edited on a
+    still frame is recomputed once the edits pause, as a modifier would be; weight painting on an
+    output: once the stroke ends, re-read its masks and recompute."""
+    if _busy:
+        return
+    _fix_copies()
+    global _mode
+    mode = getattr(bpy.context, "mode", "")
+    if mode != _mode:  # leaving Edit Mode, say, where mask weights can change: read them again
+        runtime.forget_masks()
+        _mode = mode
+    if not bpy.app.is_job_running("RENDER") and not _playing():  # (playback recomputes every frame)
+        edited = {u.id.original.name for u in depsgraph.updates if isinstance(u.id, bpy.types.Object)}
+        for source in live_stacks(scene):
+            if source.name in edited:
+                pending = source.name in _edited
+                _edited[source.name] = (scene.name, time.monotonic())
+                if not pending:
+                    bpy.app.timers.register(lambda name=source.name: _edits_paused(name), first_interval=EDIT_PAUSE)
+    if mode != "PAINT_WEIGHT":
         return
     painted = {u.id.original.name for u in depsgraph.updates
                if isinstance(u.id, bpy.types.Object) and u.is_updated_geometry}
@@ -111,16 +166,49 @@ def on_depsgraph_update(scene, depsgraph):
             bpy.app.timers.register(lambda name=source.name: _stroke_ended(name), first_interval=STROKE_PAUSE)
 
 
+def _after_pause(pending: dict, name: str, pause: float):
+    """For a timer on ``pending[name]`` = (scene name, time of its last update, ...): (seconds
+    still to wait, None) while its updates go on, else (None, the entry, taken out); (None, None)
+    when it is gone (the add-on was disabled meanwhile)."""
+    entry = pending.get(name)
+    if entry is None:
+        return None, None
+    wait = pause - (time.monotonic() - entry[1])
+    if wait > 0:
+        return wait, None
+    del pending[name]
+    return None, entry
+
+
+def _recompute(scene, source):
+    global _busy
+    _busy = True
+    try:
+        run_stack_safely(scene, bpy.context.evaluated_depsgraph_get(), source)
+    finally:
+        _busy = False
+
+
+def _edits_paused(source_name):
+    """Timer: recompute an edited stack's frame once its edits paused (not while a render runs or
+    playback goes on: those compute every frame themselves)."""
+    wait, entry = _after_pause(_edited, source_name, EDIT_PAUSE)
+    if entry is None:
+        return wait
+    scene, source = bpy.data.scenes.get(entry[0]), bpy.data.objects.get(source_name)
+    if (scene is not None and source is not None and not _busy and not bpy.app.is_job_running("RENDER")
+            and not _playing() and source in live_stacks(scene)):
+        _recompute(scene, source)
+    return None
+
+
 def _stroke_ended(source_name):
     """Timer: recompute the painted stack once its updates stopped, if a mask really changed
     (the stack's own writes update the output too, so an unchanged mask is no stroke)."""
-    if source_name not in _painting:  # the add-on was disabled meanwhile
-        return None
-    scene_name, last, before = _painting[source_name]
-    wait = STROKE_PAUSE - (time.monotonic() - last)
-    if wait > 0:
+    wait, entry = _after_pause(_painting, source_name, STROKE_PAUSE)
+    if entry is None:
         return wait
-    del _painting[source_name]
+    scene_name, _, before = entry
     scene, source = bpy.data.scenes.get(scene_name), bpy.data.objects.get(source_name)
     if scene is None or source is None or source.foldsmooth.output is None:
         return None
@@ -139,12 +227,7 @@ def _stroke_ended(source_name):
         old = before.get((output.name, layer.mask_group))
         changed |= old is None or not np.array_equal(new, old)
     if changed:
-        global _busy
-        _busy = True
-        try:
-            run_stack_safely(scene, bpy.context.evaluated_depsgraph_get(), source)
-        finally:
-            _busy = False
+        _recompute(scene, source)
     return None
 
 
@@ -176,4 +259,5 @@ def unregister():
     for name, _ in _HANDLERS:
         _remove(name)
     _painting.clear()
+    _edited.clear()
     runtime.reset()

@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty
 
-from . import evaluate, handlers, props, runtime, settings
+from . import copies, evaluate, handlers, props, runtime, settings
 from .core import presets
 from .core.topology import topology_for
 from .mesh_io import read_polygons, read_positions, write_positions, write_vertex_group
@@ -40,6 +40,9 @@ class OnStack:
         if cls.need_layer and not source.foldsmooth.layers:
             cls.poll_message_set("The stack has no layers yet")
             return False
+        if cls.need_layer and _active_layer(source) is None:
+            cls.poll_message_set("No layer is active: select one in the list")
+            return False
         if cls.need_output and source.foldsmooth.output is None:
             cls.poll_message_set("The stack has no output object")
             return False
@@ -60,14 +63,6 @@ def cloth_edge_length(source) -> float:
     return topo.mean_edge_length(read_positions(mesh) @ m[:3, :3].T)
 
 
-def _unique_name(stack, base, skip=None):
-    names = {layer.name for layer in stack.layers if layer != skip}
-    name, k = base, 1
-    while name in names:
-        name, k = f"{base}.{k:03d}", k + 1
-    return name
-
-
 def new_layer(source, preset: str):
     """Append a layer filled with ``preset`` (ValueError for an unknown one) and make it active."""
     stack = source.foldsmooth
@@ -78,7 +73,6 @@ def new_layer(source, preset: str):
     except ValueError:
         stack.layers.remove(len(stack.layers) - 1)
         raise
-    layer.name = _unique_name(stack, layer.name, skip=layer)
     stack.active_layer_index = len(stack.layers) - 1
     return layer
 
@@ -154,6 +148,7 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
         source = context.object
         stack = source.foldsmooth
         stack.uid = props.new_uid()
+        copies.forget()
         stack.output = create_output(source, context.evaluated_depsgraph_get())
         if self.find_body:
             stack.body, stack.body_collection, message = default_body(source, context.scene)
@@ -177,11 +172,16 @@ class FOLDSMOOTH_OT_stack_remove(OnStack, bpy.types.Operator):
     def execute(self, context):
         source = active_source(context)
         stack = source.foldsmooth
-        runtime.forget(stack.uid)
+        first = copies.original_of(source)
+        if first is None:  # a copy's ID and output are its original's: they stay
+            runtime.forget(stack.uid)
         output = stack.output
         stack.layers.clear()
         stack.output = None
         stack.uid = ""
+        copies.forget()
+        if first is not None and output == first.foldsmooth.output:
+            output = None
         if self.delete_output and output is not None:
             mesh = output.data
             bpy.data.objects.remove(output)
@@ -256,11 +256,11 @@ class FOLDSMOOTH_OT_layer_duplicate(OnStack, bpy.types.Operator):
         preset = src.preset
         for prop in src.bl_rna.properties:
             key = prop.identifier
-            if key not in {"rna_type", "uid", "preset", "error"} and not prop.is_readonly:
+            if key not in {"rna_type", "uid", "preset", "error", "name", "written_name"} and not prop.is_readonly:
                 setattr(copy, key, getattr(src, key))
         copy.preset = preset
         copy.uid = props.new_uid()
-        copy.name = _unique_name(stack, src.name, skip=copy)
+        copy.name = src.name  # made unique: "<name>.001"
         stack.layers.move(len(stack.layers) - 1, i + 1)
         stack.active_layer_index = i + 1
         refresh(context, source)

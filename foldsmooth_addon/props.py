@@ -8,6 +8,7 @@ dataclasses; the read-only status comes from ``runtime`` (not saved in the .blen
 """
 
 import math
+import re
 import uuid
 
 import bpy
@@ -76,11 +77,56 @@ def _fold_size_update(self, context):
     settings.derive_from_fold_size(self)
 
 
+def unique_layer_name(stack, base: str, skip=None) -> str:
+    """``base``, or ``base.001``, ``base.002``, ... when another layer of the stack has it: a
+    layer's name prefixes the vertex groups it writes, which two layers must not share."""
+    names = {layer.name for layer in stack.layers if layer != skip}
+    if base not in names:
+        return base
+    stem = re.sub(r"\.\d{3}$", "", base)  # as Blender names copies: "Skirt.001" gives "Skirt.002"
+    k = 1
+    while f"{stem}.{k:03d}" in names:
+        k += 1
+    return f"{stem}.{k:03d}"
+
+
+_renaming = False
+
+
+def _layer_renamed(self, context):
+    """A renamed layer stays unique, and its vertex groups and attributes on the output are
+    renamed with it (else they would stay behind, frozen, beside the new ones)."""
+    global _renaming
+    if _renaming:
+        return
+    stack = self.id_data.foldsmooth
+    old = self.written_name
+    _renaming = True
+    try:
+        self.name = unique_layer_name(stack, self.name, skip=self)
+        self.written_name = self.name
+    finally:
+        _renaming = False
+    if old and old != self.name and stack.output is not None:
+        from .evaluate import attribute_name, group_names  # evaluate imports this module
+        out = stack.output
+        for a, b in zip(group_names(old), group_names(self.name)):
+            group = out.vertex_groups.get(a)
+            if group is not None and out.vertex_groups.get(b) is None:
+                group.name = b
+            attr = out.data.attributes.get(attribute_name(a))
+            if attr is not None and out.data.attributes.get(attribute_name(b)) is None:
+                attr.name = attribute_name(b)
+        runtime.forget_written_groups()
+
+
 class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     """One layer: detection, weights, smoothing, mask and collision settings."""
 
     uid: StringProperty(name="ID", description="Identifies the layer's per-frame state (not its name)")
-    # name (the PropertyGroup's own) is the layer's label and prefixes its vertex groups
+    name: StringProperty(name="Name", default="Layer", update=_layer_renamed,
+                         description="The layer's label; its vertex groups on the output are named after it")
+    written_name: StringProperty(options={"HIDDEN"}, description="The name its vertex groups were given")
     enabled: BoolProperty(name="Enabled", description="Evaluate this layer; a disabled layer passes the cloth on unchanged",
                           default=_LAYER.enabled)
     preset: StringProperty(name="Preset", description="The preset this layer was filled from: changing the fold "
@@ -226,6 +272,13 @@ def _is_baked(bake_settings):
     return bake.is_baked(bake_settings.id_data.foldsmooth)
 
 
+def _picked(name):
+    def update(self, context):
+        picked = getattr(self, name)
+        setattr(self, f"{name}_picked", picked.name if picked is not None else "")
+    return update
+
+
 class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
     """The FoldSmooth stack of a source object: layers evaluated top to bottom into the output."""
 
@@ -243,10 +296,14 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
     write_vertex_groups: BoolProperty(name="Write Vertex Groups", default=True,
                                       description="Write the fold, smoothing and collision weights into vertex groups "
                                       "of the output every frame (attributes are written either way)")
-    body: PointerProperty(name="Body", type=bpy.types.Object,
+    body: PointerProperty(name="Body", type=bpy.types.Object, update=_picked("body"),
                           description="The body the cloth is pushed out of (its evaluated mesh of each frame)")
-    body_collection: PointerProperty(name="Body Collection", type=bpy.types.Collection,
+    body_collection: PointerProperty(name="Body Collection", type=bpy.types.Collection, update=_picked("body_collection"),
                                      description="Every object of this collection is a body too")
+    #: the names picked above: a body deleted is None once the file is opened again, and the
+    #: stack says so instead of resolving nothing
+    body_picked: StringProperty(options={"HIDDEN"})
+    body_collection_picked: StringProperty(options={"HIDDEN"})
     rest_source: EnumProperty(name="Rest", items=REST_ITEMS, default="MESH",
                               description="The undeformed cloth: for Delta Mush, rest-angle detection and edge lengths")
     rest_object: PointerProperty(name="Rest Object", type=bpy.types.Object,

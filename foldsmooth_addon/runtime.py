@@ -19,7 +19,6 @@ class Status:
     error: str = ""
     history: bool = False
     note: str = ""  # e.g. why a frame was computed without history
-    body_name: str = ""  # the body last used (to say so when it is deleted)
     layers: list = field(default_factory=list)  # per enabled layer: the core's stats dict
     io_ms: dict = field(default_factory=dict)  # read / bodies / write / vertex groups
 
@@ -44,6 +43,7 @@ class StackRuntime:
     #: vertex group name -> the weight levels last written to it (see mesh_io.write_vertex_group);
     #: forgotten on undo, which can bring back other weights
     group_levels: dict = field(default_factory=dict)
+    owner: str = ""  # the name of the object last computed with this state (see ``copies``)
 
 
 _stacks: dict[str, StackRuntime] = {}
@@ -61,6 +61,11 @@ def get(uid: str) -> StackRuntime:
 def status(uid: str) -> Status:
     rt = _stacks.get(uid)
     return rt.status if rt is not None else _EMPTY
+
+
+def owner(uid: str) -> str:
+    rt = _stacks.get(uid)
+    return rt.owner if rt is not None else ""
 
 
 def layer_error(uid: str) -> str:
@@ -84,6 +89,12 @@ def forget_history(uid: str) -> None:
 def forget(uid: str) -> None:
     """Drop everything cached for a stack (topology, rest, masks, history)."""
     _stacks.pop(uid, None)
+
+
+def forget_masks() -> None:
+    """Read every mask (and pin group) again on the next frame: their weights may have changed."""
+    for rt in _stacks.values():
+        rt.masks.clear()
 
 
 def forget_written_groups() -> None:

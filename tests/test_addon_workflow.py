@@ -1,0 +1,270 @@
+"""An artist's everyday edits around a live stack, through the installed extension: the cloth
+duplicated with its stack, a motion-blurred render's sub-frames, a body deleted and the file
+opened again, mask weights edited in Edit Mode, layers renamed, a script that leaves no layer
+active, the same error on every frame."""
+
+import json
+
+import numpy as np
+import pytest
+
+from addon_fixtures import evaluated_positions, local_positions
+
+bpy = pytest.importorskip("bpy")
+
+
+def _open(path):
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return bpy.context.scene, bpy.data.objects["Cloth"]
+
+
+def _stack(cloth, preset="smooth-small-folds"):
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset=preset) == {"FINISHED"}
+    assert cloth.foldsmooth.body is not None  # the scene's one collision object
+    return cloth.foldsmooth
+
+
+def _world(obj):
+    m = np.array(obj.matrix_world)
+    return local_positions(obj.data) @ m[:3, :3].T + m[:3, 3]
+
+
+def _play(scene, stack, frames):
+    out = {}
+    for f in frames:
+        scene.frame_set(f)
+        assert stack.last_error == "", stack.last_error
+        out[f] = _world(stack.output)
+    return out
+
+
+@pytest.fixture
+def played(addon, cloth_blend):
+    """Frames 1-14 of a one-layer stack played from frame 1 in a freshly opened file."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    return _play(scene, stack, range(1, 15))
+
+
+def test_a_duplicated_cloth_gets_a_stack_and_output_of_its_own(addon, cloth_blend, played):
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    _play(scene, stack, range(1, 8))
+    stack.output.vertex_groups.new(name="Painted")  # a mask painted on the output
+    uids = (stack.uid, stack.layers[0].uid)
+    for obj in bpy.context.view_layer.objects.selected:
+        obj.select_set(False)
+    cloth.select_set(True)
+    bpy.context.view_layer.objects.active = cloth
+    bpy.ops.object.duplicate()  # Shift+D on the cloth alone: the copy points at the same output
+    copy = bpy.context.object
+    assert copy != cloth and copy.name == "Cloth.001"
+    own = copy.foldsmooth
+    assert own.uid not in uids and own.layers[0].uid not in uids and len(own.layers) == 1
+    assert own.output is not None and own.output != stack.output and own.output.name == "Cloth.001 FoldSmooth"
+    assert own.output.vertex_groups.get("Painted") is not None  # the shared output's masks, copied
+    assert (stack.uid, stack.layers[0].uid) == uids
+    got = _play(scene, stack, range(8, 15))
+    for f in range(8, 15):  # the original's output is its own (the copy's are written after it), with its history
+        np.testing.assert_allclose(got[f], played[f], atol=1e-6)
+    assert stack.history and own.history and own.last_error == "" and own.last_frame == 14
+    bpy.context.view_layer.objects.active = copy
+    assert bpy.ops.foldsmooth.stack_remove(delete_output=True) == {"FINISHED"}
+    assert "Cloth.001 FoldSmooth" not in bpy.data.objects and stack.output.name == "Cloth FoldSmooth"
+
+
+def test_a_copy_still_sharing_its_stack_stops_and_leaves_the_original_alone(addon, cloth_blend, played, capfd,
+                                                                           tmp_path):
+    """A copy holding its original's stack ID that no scene update has mended yet (a script's
+    copy, played at once): its frames stop with a message (printed once), the original's play on
+    with their own history, a bake of the copy is refused; saved so and opened again, the copy
+    has a stack of its own."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    copy = cloth.copy()
+    scene.collection.objects.link(copy)
+    copy.foldsmooth.uid = stack.uid  # what a copy carries: the ID and the output
+    addon.copies.forget()  # as a file load does
+    capfd.readouterr()
+    got = _play(scene, stack, range(1, 15))
+    for f in range(1, 15):
+        np.testing.assert_allclose(got[f], played[f], atol=1e-6)
+    printed = capfd.readouterr().out
+    assert printed.count(f"'{copy.name}' is a copy of 'Cloth' and shares its FoldSmooth stack") == 1, printed
+    with pytest.raises(addon.bake.BakeError, match="is a copy of 'Cloth'"):
+        addon.bake.Bake(scene, [copy], 1, 3, [str(bpy.path.abspath("//copy.pc2"))])
+    assert copy.foldsmooth.uid == stack.uid
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "copied.blend"))
+    scene, cloth = _open(tmp_path / "copied.blend")
+    copy, stack = bpy.data.objects["Cloth.001"], cloth.foldsmooth
+    assert copy.foldsmooth.uid != stack.uid and copy.foldsmooth.output not in (None, stack.output)
+    assert f"'Cloth.001' (a copy of 'Cloth') now has a stack of its own" in capfd.readouterr().out
+    scene.frame_set(15)
+    assert copy.foldsmooth.last_error == "" and stack.last_error == ""
+
+
+def test_motion_blur_sub_frames_leave_each_frame_as_playback_gives_it(addon, cloth_blend, played):
+    """A motion-blurred render evaluates frame 10, then 9.75 and 10.25, then 10 again: the
+    sub-frames are computed from the neighbouring whole frames' history and not kept, so frame 10
+    and the frames after it are playback's (as ``frame_set`` would have them)."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    _play(scene, stack, range(1, 10))
+    scene.frame_set(10)
+    first = _world(stack.output)
+    notes = []
+    for frame, sub in ((9, 0.75), (10, 0.25)):
+        scene.frame_set(frame, subframe=sub)
+        assert stack.last_error == ""
+        notes.append(json.loads(stack.last_stats)["note"])
+        assert not np.array_equal(_world(stack.output), first) and np.isfinite(_world(stack.output)).all()
+    assert notes == ["sub-frame 9.75 (motion blur): from frame 9's history, not kept",
+                     "sub-frame 10.25 (motion blur): from frame 10's history, not kept"]
+    scene.frame_set(10)
+    np.testing.assert_array_equal(_world(stack.output), first)
+    got = _play(scene, stack, range(11, 15))
+    for f in range(11, 15):
+        np.testing.assert_allclose(got[f], played[f], atol=1e-6)
+    assert stack.history
+
+
+def test_rendering_another_scene_with_the_source_hidden_says_why_it_cannot(addon, cloth_blend):
+    """The source hidden from renders is read from the window's depsgraph, which evaluates the
+    window's scene: rendering another scene cannot read it there, and says so."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    scene.frame_set(5)
+    cloth.hide_render = True
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x, scene.render.resolution_y = 32, 24
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    other = bpy.data.scenes.new("Other")
+    bpy.context.window.scene = other
+    before = _world(stack.output)
+    scene.render.filepath = bpy.path.abspath("//other_")
+    bpy.ops.render.render(write_still=False, scene=scene.name)
+    assert "is disabled in renders and this render of scene 'Scene' is not the window's scene ('Other')" \
+        in stack.last_error
+    np.testing.assert_array_equal(_world(stack.output), before)  # nothing written
+    bpy.context.window.scene = scene
+    bpy.ops.render.render(write_still=False)
+    assert stack.last_error == ""
+
+
+def test_a_deleted_body_is_named_after_the_file_is_opened_again(addon, cloth_blend, tmp_path):
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    scene.frame_set(3)
+    bpy.data.objects.remove(bpy.data.objects["Body"])
+    scene.frame_set(4)
+    assert stack.last_error.startswith("the body 'Body' was deleted")
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "deleted.blend"))
+    scene, cloth = _open(tmp_path / "deleted.blend")
+    scene.frame_set(5)
+    assert cloth.foldsmooth.body is None
+    assert cloth.foldsmooth.last_error.startswith("the body 'Body' was deleted")  # not collision silently off
+    cloth.foldsmooth.layers[0].use_collision = False
+    scene.frame_set(6)
+    assert cloth.foldsmooth.last_error == ""
+
+
+def test_a_body_cleared_on_purpose_is_no_error(addon, cloth_blend):
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    scene.frame_set(3)
+    stack.body = None
+    scene.frame_set(4)
+    assert stack.last_error == "" and stack.body_picked == ""
+
+
+def test_mask_weights_edited_in_edit_mode_are_read_again(addon, cloth_blend):
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth, "smooth-big-folds")
+    bpy.ops.foldsmooth.paint_mask()  # the mask group on the output, all 1, in Weight Paint
+    bpy.ops.object.mode_set(mode="OBJECT")
+    _play(scene, stack, range(1, 21))
+    raw = evaluated_positions(cloth, 20)
+    scene.frame_set(20)
+    assert np.abs(_world(stack.output) - raw).max() > 1e-3  # the layer smooths
+    out = stack.output
+    out.vertex_groups.active_index = out.vertex_groups[stack.layers[0].mask_group].index
+    bpy.ops.object.mode_set(mode="EDIT")
+    bpy.ops.mesh.select_all(action="SELECT")
+    bpy.ops.object.vertex_group_remove_from()  # mask 0 everywhere: the layer leaves the cloth as it is
+    bpy.ops.object.mode_set(mode="OBJECT")
+    raw = evaluated_positions(cloth, 21)
+    scene.frame_set(21)
+    np.testing.assert_allclose(_world(stack.output), raw, atol=1e-6)
+
+
+def test_a_renamed_layer_takes_its_vertex_groups_along_and_names_stay_unique(addon, cloth_blend):
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    bpy.ops.foldsmooth.layer_add(preset="smooth-big-folds")
+    scene.frame_set(2)
+    out = stack.output
+    weights = addon.mesh_io.read_vertex_group(out, "Smooth Small Folds Fold")
+    stack.layers[0].name = "Skirt"
+    groups = {g.name for g in out.vertex_groups}
+    assert {"Skirt Fold", "Skirt Smooth"} <= groups and not {"Smooth Small Folds Fold", "Smooth Small Folds Smooth"} & groups
+    np.testing.assert_array_equal(addon.mesh_io.read_vertex_group(out, "Skirt Fold"), weights)
+    assert out.data.attributes.get("fs_skirt_fold") is not None
+    assert out.data.attributes.get("fs_smooth_small_folds_fold") is None
+    stack.layers[1].name = "Skirt"
+    assert [layer.name for layer in stack.layers] == ["Skirt", "Skirt.001"]
+    scene.frame_set(3)
+    assert {"Skirt.001 Fold", "Skirt.001 Smooth"} <= {g.name for g in out.vertex_groups}
+    assert bpy.ops.foldsmooth.layer_duplicate() == {"FINISHED"}
+    assert [layer.name for layer in stack.layers] == ["Skirt", "Skirt.001", "Skirt.002"]
+    assert {"Skirt Fold", "Skirt.001 Fold"} <= {g.name for g in out.vertex_groups}  # the original's stay
+
+
+def test_operators_say_so_when_no_layer_is_active(addon, cloth_blend):
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    stack.active_layer_index = 1  # past the last layer, as a script removing layers leaves it
+    for op in (bpy.ops.foldsmooth.paint_mask, bpy.ops.foldsmooth.preset_apply, bpy.ops.foldsmooth.layer_duplicate,
+               bpy.ops.foldsmooth.layer_move, bpy.ops.foldsmooth.layer_remove):
+        with pytest.raises(RuntimeError, match="No layer is active: select one in the list"):
+            op()
+
+
+def test_an_error_naming_its_frame_is_printed_once(addon, cloth_blend, capfd):
+    scene, cloth = _open(cloth_blend)
+    _stack(cloth)
+    scene.frame_set(2)
+    cloth.modifiers.new("Subdivision", "SUBSURF")  # after the cloth: the vertex count changes
+    capfd.readouterr()
+    for f in range(3, 9):
+        scene.frame_set(f)
+    printed = capfd.readouterr().out
+    assert printed.count("topology changed") == 1, printed
+    assert "on frame 8" in cloth.foldsmooth.last_error
+
+
+def test_a_setting_changed_on_a_still_frame_recomputes_it_once_the_edits_pause(addon, cloth_blend):
+    """As a modifier would: the source's update (the layer's Fold Size dragged) queues one
+    recompute of the frame (the interface's timer runs it once the updates pause; here it is
+    called as the timer would)."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    _play(scene, stack, range(1, 13))
+    before = _world(stack.output)
+    handlers = addon.handlers
+    for size in (0.25, 0.3, 0.35):  # a drag: three updates, one recompute
+        stack.layers[0].fold_size = size
+        bpy.context.view_layer.update()
+    assert set(handlers._edited) == {"Cloth"}
+    scene_name, last = handlers._edited["Cloth"]
+    assert handlers._edits_paused("Cloth") == pytest.approx(handlers.EDIT_PAUSE - (__import__("time").monotonic() - last), abs=0.05)
+    handlers._edited["Cloth"] = (scene_name, last - handlers.EDIT_PAUSE)  # the pause has passed
+    assert handlers._edits_paused("Cloth") is None and not handlers._edited
+    after = _world(stack.output)
+    assert np.abs(after - before).max() > 1e-4 and stack.last_error == ""
+    assert json.loads(stack.last_stats)["note"] == "recomputed" and stack.history
+    bpy.ops.foldsmooth.recompute()  # the same frame, the same inputs and history
+    np.testing.assert_array_equal(_world(stack.output), after)
