@@ -276,7 +276,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     bodies = _bodies(stack, source, output, depsgraph) if colliding else []
     t2 = time.perf_counter()
 
-    if sub:  # from the last whole frame's history when it is the one before (see _subframe)
+    if sub:  # a sub-frame: from a neighbouring whole frame's history (see _subframe)
         frame, states, history, note = _subframe(rt, frame + sub)
     elif frame == rt.last_frame:  # the same frame again (recompute, a paint stroke): its own inputs
         states, history, note = rt.prev_states, status.history, "recomputed"
