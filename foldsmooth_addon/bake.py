@@ -86,7 +86,7 @@ def simulation_start(source) -> int | None:
     simulation exists only once played in order from there (a saved file keeps no memory cache),
     so a bake, or a farm chunk, that starts later plays those frames first."""
     cloth = evaluate.cloth_modifier(source)
-    if cloth is None or not cloth.show_render or cloth.point_cache.is_baked:
+    if cloth is None or not cloth.show_viewport or cloth.point_cache.is_baked:  # (the bake reads the viewport's)
         return None
     return int(cloth.point_cache.frame_start)
 

@@ -23,7 +23,10 @@ deforming body) reuse the edge tables and the split into parts, and where they m
 points mapped back into it. ``clear_cache()`` empties it.
 
 Objects without faces (vertices or edges only), instancers, cameras, lights and other objects
-without geometry give no body: a collision layer whose source gives none resolves nothing.
+without geometry give no body: a collision layer whose source gives none resolves nothing. An
+object the depsgraph leaves out (disabled in viewports, in an excluded collection, of no scene)
+is its mesh data where it stands, unless its geometry needs evaluation (``unevaluated``: its
+modifiers, armature or animation would be missing), which raises ``NotEvaluated``.
 """
 
 from __future__ import annotations
@@ -337,12 +340,59 @@ def bodies_from(source, depsgraph, exclude=(), split: bool = True) -> list:
     for obj in _objects(source):
         if obj.name in skip:
             continue
+        if unevaluated(obj, depsgraph):
+            raise NotEvaluated(obj.name)
         verts, tris, tree = object_triangles(obj, depsgraph)
         if len(tris) == 0:
             _cache.pop(obj.name, None)
             continue
         bodies.extend(bodies_from_arrays(obj.name, verts, tris, split, None if tree is None else (obj, depsgraph, *tree)))
     return bodies
+
+
+class NotEvaluated(ValueError):
+    """A body whose geometry needs evaluation that the depsgraph leaves out (its name)."""
+
+
+#: Modifiers that leave an object's geometry as it is (a collider's Collision modifier).
+KEEPING_MODIFIERS = {"COLLISION"}
+
+
+def unevaluated(obj, depsgraph) -> bool:
+    """Whether ``depsgraph`` leaves out ``obj``'s geometry (``evaluates_geometry``) while it needs
+    evaluation: enabled modifiers (but Collision), shape keys, animation, drivers, a parent or
+    constraints, or geometry that is no mesh. A still mesh out of the depsgraph (an object of no
+    scene, a proxy kept in an excluded collection) is its mesh data where it stands."""
+    if evaluates_geometry(obj, depsgraph):
+        return False
+    render = depsgraph.mode == "RENDER"
+    if obj.type != "MESH" or obj.data.shape_keys is not None or obj.parent is not None:
+        return True
+    if any((m.show_render if render else m.show_viewport) and m.type not in KEEPING_MODIFIERS for m in obj.modifiers):
+        return True
+    if any(not c.mute for c in obj.constraints):
+        return True
+    ad = obj.animation_data
+    return ad is not None and (ad.action is not None or len(ad.drivers) > 0 or len(ad.nla_tracks) > 0)
+
+
+def evaluates_geometry(obj, depsgraph) -> bool:
+    """Whether ``depsgraph`` evaluates ``obj``'s geometry: the object not disabled in its mode
+    (viewports or renders), in a collection of its view layer that is neither excluded nor
+    disabled there (the eye does not count: hidden objects are evaluated). ``is_evaluated`` does
+    not tell: an object a stack points at (its body) is in the depsgraph all the same, but
+    without its modifiers, armature or animation."""
+    render = depsgraph.mode == "RENDER"
+    if obj.hide_render if render else obj.hide_viewport:
+        return False
+
+    def holds(lc):
+        c = lc.collection
+        if lc.exclude or (c.hide_render if render else c.hide_viewport):
+            return False
+        return obj.name in c.objects or any(holds(child) for child in lc.children)
+
+    return holds(depsgraph.view_layer.layer_collection)
 
 
 def clear_cache():

@@ -18,8 +18,8 @@ import numpy as np
 from . import body_query, copies, runtime, settings
 from .core.pipeline import run_stack
 from .core.topology import topology_for
-from .mesh_io import read_polygons, read_positions, read_vertex_group, write_point_attribute, \
-    write_positions, write_vertex_group
+from .mesh_io import loose_edge_vertices, read_mesh_group, read_polygons, read_positions, read_vertex_group, \
+    write_point_attribute, write_positions, write_vertex_group
 
 COLLISION_GROUP = "FoldSmooth Collision"
 
@@ -107,12 +107,13 @@ def _local(p: np.ndarray, matrix) -> np.ndarray:
 
 
 def _reading_depsgraph(depsgraph, objects):
-    """The depsgraph to read the cloth and bodies from. A render depsgraph holds only what renders:
-    a source or body hidden from renders (as artists do, to render the output instead) is not
-    evaluated there, so the view layer's depsgraph, evaluated for this frame, stands in."""
+    """The depsgraph to read the cloth and bodies from. A render depsgraph evaluates only what
+    renders: a source or body hidden from renders (as artists do, to render the output instead, or
+    a collision proxy) is not evaluated there (a body it holds without its modifiers), so the view
+    layer's depsgraph, evaluated for this frame, stands in."""
     if depsgraph.mode != "RENDER":
         return depsgraph
-    missing = [obj for obj in objects if obj is not None and not obj.evaluated_get(depsgraph).is_evaluated]
+    missing = [obj for obj in objects if obj is not None and body_query.unevaluated(obj, depsgraph)]
     if not missing:
         return depsgraph
     view = bpy.context.evaluated_depsgraph_get()
@@ -168,23 +169,30 @@ def layer_mask(rt, layer, source, output, n: int):
     return cached
 
 
-def pin_weights(rt, stack, source, n: int):
-    """The cloth's pin weights (its Cloth modifier's pin group on the source), None without one,
-    with Keep Pins off, or when the source's mesh is not what its cloth simulates."""
-    if not stack.keep_pins:
-        return None
+def pin_weights(rt, stack, source, mesh, topo):
+    """Weights of the vertices that keep the simulation's positions, None for none: the cloth's pin
+    group (its Cloth modifier's, on the source; on the mesh it simulates, ``mesh``, where
+    modifiers before the cloth make another one) with Keep Pins on, and the ends of its sewing
+    edges (edges without faces, which sewing springs pull together: smoothing the two panels
+    apart would open the seam)."""
     cloth = cloth_modifier(source)
-    group = cloth.settings.vertex_group_mass if cloth is not None else ""
-    if not group or len(source.data.vertices) != n:
+    if cloth is None:
         return None
-    key = (source.name, group)
-    cached = rt.masks.get(key)
-    if cached is None:
-        cached = read_vertex_group(source, group)
-        if cached is None:
-            return None
-        rt.masks[key] = cached
-    return cached
+    n = len(mesh.vertices)
+    group = cloth.settings.vertex_group_mass if stack.keep_pins else ""
+    key = (source.name, group, n, cloth.settings.use_sewing_springs)
+    if key not in rt.pins:
+        w = None
+        vg = source.vertex_groups.get(group) if group else None
+        if vg is not None:
+            w = read_vertex_group(source, group) if len(source.data.vertices) == n else read_mesh_group(mesh, vg.index)
+        if cloth.settings.use_sewing_springs:
+            sewn = loose_edge_vertices(mesh, topo)
+            if sewn.size:
+                w = np.zeros(n, np.float32) if w is None else w.copy()
+                w[sewn] = 1.0
+        rt.pins[key] = w
+    return rt.pins[key]
 
 
 def _bodies(stack, source, output, depsgraph):
@@ -201,10 +209,16 @@ def _bodies(stack, source, output, depsgraph):
             raise StackError(f"the {what} '{name}' was deleted: pick another or turn the layers' collision off")
     if not picked:
         return []
-    bodies = body_query.bodies_from(picked, depsgraph, exclude=(source, output))
+    try:
+        bodies = body_query.bodies_from(picked, depsgraph, exclude=(source, output))
+    except body_query.NotEvaluated as exc:
+        raise StackError(f"the body '{exc}' is disabled in viewports (the monitor icon) or its collection is "
+                         "excluded, so Blender does not evaluate its modifiers, armature or animation: hide it with "
+                         "the eye instead") from None
     if not bodies:
         names = " / ".join(f"'{o.name}'" for o in picked)
-        raise StackError(f"the body {names} has no faces: collision needs a surface")
+        raise StackError(f"the body {names} has no faces: collision needs a surface (Geometry Nodes instances "
+                         "count once realized: a Realize Instances node)")
     return bodies
 
 
@@ -250,6 +264,11 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))
     evaluated = source.evaluated_get(depsgraph)
+    cloth = cloth_modifier(source)
+    if cloth is not None and not (cloth.show_render if depsgraph.mode == "RENDER" else cloth.show_viewport):
+        where = "renders" if depsgraph.mode == "RENDER" else "viewports"
+        raise StackError(f"the Cloth modifier of '{source.name}' is off in {where}, so what Blender evaluates is the "
+                         f"unsimulated mesh: switch it on in {where}; nothing was written")
     if not evaluated.is_evaluated:
         raise StackError(f"'{source.name}' is disabled in viewports (the monitor icon), so Blender does not evaluate "
                          "it nor its simulation: hide it with the eye instead; nothing was written")
@@ -289,7 +308,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         note = f"jumped from frame {rt.last_frame} to {frame}: computed without history (Recompute from Start replays it)"
     layers = [s for _, s, _ in rows]
     result = run_stack(topo, p, layers, rest, [m for _, _, m in rows],
-                       [states.get(layer.uid) for layer, _, _ in rows], frame, bodies, pin_weights(rt, stack, source, n))
+                       [states.get(layer.uid) for layer, _, _ in rows], frame, bodies, pin_weights(rt, stack, source, mesh, topo))
     t3 = time.perf_counter()
     io = {"read_ms": (t1 - t0) * 1e3, "bodies_ms": (t2 - t1) * 1e3, "core_ms": (t3 - t2) * 1e3}
     _write(stack, output, rows, result, io, rt.group_levels)

@@ -99,6 +99,28 @@ def read_vertex_group(obj, name: str) -> np.ndarray | None:
     return out
 
 
+def read_mesh_group(mesh, index: int) -> np.ndarray:
+    """Weights (V,) float32 of the vertex group ``index`` on a mesh's own vertices (an evaluated
+    mesh's: modifiers carry the weights along), 0 where a vertex is not in it."""
+    out = np.zeros(len(mesh.vertices), dtype=np.float32)
+    for v in mesh.vertices:  # no foreach access to deform weights exists
+        for g in v.groups:
+            if g.group == index:
+                out[v.index] = g.weight
+    return out
+
+
+def loose_edge_vertices(mesh, topo) -> np.ndarray:
+    """The vertices of a mesh's edges that no face uses (``topo``: its faces' topology), sorted."""
+    e = np.empty(len(mesh.edges) * 2, dtype=np.int64)
+    mesh.edges.foreach_get("vertices", e)
+    e = np.sort(e.reshape(-1, 2), axis=1)
+    n = max(len(mesh.vertices), 1)
+    faced = np.asarray(topo.edges, dtype=np.int64)
+    loose = ~np.isin(e[:, 0] * n + e[:, 1], np.sort(faced, axis=1) @ np.array([n, 1]))
+    return np.unique(e[loose])
+
+
 def write_point_attribute(mesh, name: str, values: np.ndarray) -> None:
     """A float point attribute ``name`` on ``mesh`` (created when missing) set to ``values``."""
     attr = mesh.attributes.get(name)

@@ -55,9 +55,14 @@ def _active_layer(source):
     return stack.layers[i] if 0 <= i < len(stack.layers) else None
 
 
-def cloth_edge_length(source) -> float:
-    """Mean edge length of the rest cloth in world units (what presets scale with)."""
+def cloth_edge_length(source, depsgraph) -> float:
+    """Mean edge length of the cloth in world units (what presets scale with): of its rest mesh,
+    or, where modifiers before the cloth change the vertex count (a Subdivision Surface), of the
+    mesh the cloth simulates (this frame's: a cloth's edges stretch little)."""
     mesh = source.data
+    evaluated = source.evaluated_get(depsgraph)
+    if len(evaluated.data.vertices) != len(mesh.vertices) and not evaluate.modifiers_after_cloth(source):
+        mesh = evaluated.data
     topo = topology_for(*read_polygons(mesh))
     m = np.asarray(source.matrix_world, dtype=np.float32)
     return topo.mean_edge_length(read_positions(mesh) @ m[:3, :3].T)
@@ -69,7 +74,7 @@ def new_layer(source, preset: str):
     layer = stack.layers.add()
     layer.uid = props.new_uid()
     try:
-        settings.apply_preset(layer, preset, cloth_edge_length(source))
+        settings.apply_preset(layer, preset, cloth_edge_length(source, bpy.context.evaluated_depsgraph_get()))
     except ValueError:
         stack.layers.remove(len(stack.layers) - 1)
         raise
@@ -302,7 +307,8 @@ class FOLDSMOOTH_OT_preset_apply(OnStack, bpy.types.Operator):
 
     def execute(self, context):
         source = active_source(context)
-        settings.apply_preset(_active_layer(source), self.preset, cloth_edge_length(source), rename=False)
+        settings.apply_preset(_active_layer(source), self.preset,
+                              cloth_edge_length(source, context.evaluated_depsgraph_get()), rename=False)
         refresh(context, source)
         return {"FINISHED"}
 
@@ -315,7 +321,9 @@ class FOLDSMOOTH_OT_recompute(OnStack, bpy.types.Operator):
 
     def execute(self, context):
         source = active_source(context)
-        runtime.get(source.foldsmooth.uid).masks.clear()
+        rt = runtime.get(source.foldsmooth.uid)
+        rt.masks.clear()
+        rt.pins.clear()
         if not refresh(context, source):
             self.report({"WARNING"}, runtime.status(source.foldsmooth.uid).error)
         return {"FINISHED"}

@@ -35,7 +35,8 @@ class StackRuntime:
     rest_key: tuple | None = None
     states: dict = field(default_factory=dict)  # layer uid -> core LayerState after last_frame
     prev_states: dict = field(default_factory=dict)  # the states last_frame was computed from
-    masks: dict = field(default_factory=dict)  # (object name, group name) -> (signature, weights)
+    masks: dict = field(default_factory=dict)  # (object name, group name) -> weights
+    pins: dict = field(default_factory=dict)  # (source, pin group, vertices, sewing) -> weights or None
     last_frame: int | None = None
     status: Status = field(default_factory=Status)
     reported: str = ""  # the last error printed to the console (printed once, not every frame)
@@ -95,6 +96,7 @@ def forget_masks() -> None:
     """Read every mask (and pin group) again on the next frame: their weights may have changed."""
     for rt in _stacks.values():
         rt.masks.clear()
+        rt.pins.clear()
 
 
 def forget_written_groups() -> None:

@@ -276,23 +276,27 @@ def motion_rows():
     """Every preset over the scenes of ``tests/scenes.py`` (Blender's cloth solver, frames in
     order, as in playback): the swinging skirt, the sheet settling on a cube (measured from
     ``scenes.BOX_SETTLE``, after it hit the cube) and the tablecloth on a cube that slides and
-    turns, without and with collision (thickness half an edge): median ms per frame and output
-    jitter over the input's (mean |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation
-    and with it switched off, the seed flips, and with collision the cloth edges cutting a body
-    (``stats["collision"]["edges_cutting"]``) summed over the last 10 frames."""
+    turns, and the sheet sliding over a proxy sphere it sinks into, without and with collision
+    (thickness half an edge): median ms per frame and output jitter over the input's (mean
+    |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation and with it switched off, the
+    seed flips, and with collision the cloth edges cutting a body
+    (``stats["collision"]["edges_cutting"]``) summed over the last 10 frames and how much farther
+    the farthest-moved vertex went than on the same frame computed without history (the largest
+    over the frames, × the thickness: what the carried state adds)."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import scenes
     for label, scene, first in (("skirt", scenes.skirt(), 0),
                                 ("sheet settling on a cube", scenes.box_drape(), scenes.BOX_SETTLE - 1),
-                                ("tablecloth on a sliding cube", scenes.sliding_box(), 0)):
+                                ("tablecloth on a sliding cube", scenes.sliding_box(), 0),
+                                ("sheet sliding over a proxy sphere", scenes.sliding_sphere(), 0)):
         rows = _motion_scene(scenes, scene, first)
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
               f"frame {first + 1} (tests/scenes.py)")
         print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
-              "| edges cutting, last 10 frames |")
-        print("|---|---|---|---|---|---|---|---|")
+              "| edges cutting, last 10 frames | move over the frame alone (× thickness) |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]} |")
+            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]} | {r[8]} |")
 
 
 def _motion_scene(scenes, scene, first):
@@ -316,8 +320,21 @@ def _motion_scene(scenes, scene, first):
                          scenes.jitter([r.positions for r in res][first:]) / j_in,
                          scenes.jitter([r.positions for r in off][first:]) / j_in,
                          scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:]),
-                         sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-"))
+                         sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-",
+                         f"{_over_alone(scene, layer, bodies, res) / layer.collision.thickness:.2f}" if collision else "-"))
     return rows
+
+
+def _over_alone(scene, layer, bodies, results):
+    """The largest, over the frames, of how much farther the farthest-moved vertex of the played
+    frame went than on the same frame computed without history."""
+    from foldsmooth_addon.core.pipeline import run_layer
+    worst = 0.0
+    for f, (p, res) in enumerate(zip(scene.frames, results), start=1):
+        alone = run_layer(scene.topo, p, layer, frame=f, bodies=bodies[f - 1])
+        moved, moved_alone = (np.linalg.norm(q.astype(np.float64) - p, axis=1).max() for q in (res.positions, alone.positions))
+        worst = max(worst, moved - moved_alone)
+    return worst
 
 
 if __name__ == "__main__":

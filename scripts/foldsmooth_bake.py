@@ -462,6 +462,12 @@ def main(argv: list[str]) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: error: interrupted; no cache was written under its final name", file=sys.stderr)
         return 2
+    except ModuleNotFoundError as exc:
+        if debug or exc.name != "numpy":
+            raise
+        print(f"{PROG}: error: this needs numpy, which {sys.executable} does not have: run it with a Python that "
+              "has it (Blender's own, or give --plan --python EXE for the merge step)", file=sys.stderr)
+        return 2
     except Exception as exc:
         if debug:
             raise

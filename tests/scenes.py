@@ -6,6 +6,8 @@
   vertices): folds that form once and stay.
 - ``sliding_box()``: a tablecloth on a sharp cube that starts to slide and turn under it (3.6k
   vertices): cloth sliding over a body's sharp edges.
+- ``sliding_sphere()``: a sheet sliding over a sphere and off it, the body a proxy larger than
+  the sphere the solver collided with (800 vertices): cloth sliding over a round body, inside it.
 - ``sleeve()``: a sleeve (a tube around an arm capsule, pinned at the shoulder) on an arm that
   lowers into a torso capsule: arm and torso overlap at the armpit and the solver leaves cloth
   trapped inside them (about 4.3k cloth vertices, bodies of about 3k and 4k triangles).
@@ -265,6 +267,36 @@ def sliding_box(frames: int = 36, preroll: int = 4) -> Scene:
 
     _key(cube, total, loc, rot)
     return _simulate(bpy, sheet, [cube], total, {}, first=preroll + 1)
+
+
+#: sliding_sphere(): the collider's radius and the body's (a proxy 4 cm larger: the cloth sinks into it)
+SLIDE_COLLIDER, SLIDE_BODY = 0.55, 0.59
+
+
+@functools.lru_cache(maxsize=None)
+def sliding_sphere(frames: int = 30) -> Scene:
+    """A 2 × 1 m sheet (40 × 20 vertices, 5 cm edges) dropped with one long edge over the top of a
+    sphere, so that it slides over the sphere and off it; the body given is a sphere 4 cm larger
+    than the one the solver collided with (a proxy body a little larger than the collider, as
+    artists make them), so cloth that slides over it is inside it by up to 4 cm, frame after frame."""
+    import bpy
+    _reset(bpy, frames)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=SLIDE_COLLIDER, segments=32, ring_count=16)
+    collider = bpy.context.object
+    collider.modifiers.new("Collision", "COLLISION").settings.thickness_outer = 0.01
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=SLIDE_BODY, segments=32, ring_count=16)
+    proxy = bpy.context.object
+    proxy.name = "Proxy"
+    u, v = np.meshgrid(np.linspace(-1.0, 1.0, 40), np.linspace(0.05, 1.05, 20), indexing="ij")
+    verts = np.stack([u.ravel(), v.ravel(), np.full(u.size, 0.75)], axis=1)
+    i, j = np.meshgrid(np.arange(39), np.arange(19), indexing="ij")
+    a = (i * 20 + j).ravel()
+    sheet = _object(bpy, "Cloth", verts, np.stack([a, a + 20, a + 21, a + 1], axis=1))
+    mod = sheet.modifiers.new("Cloth", "CLOTH")
+    mod.settings.quality = 4
+    mod.collision_settings.distance_min = 0.005
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, frames
+    return _simulate(bpy, sheet, [proxy], frames, {})
 
 
 def _grid(n, size):

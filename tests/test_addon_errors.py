@@ -252,3 +252,49 @@ def test_operators_on_the_output_say_when_it_is_gone(stack):
         assert "The stack has no output object" in _poll_message(op)
     bpy.context.scene.frame_set(11)
     assert "the output object is missing" in stack.foldsmooth.last_error
+
+
+def test_a_body_blender_does_not_evaluate(stack, addon, tmp_path):
+    """A body disabled in viewports (and no cloth's collider, which Blender evaluates for the
+    cloth) is in the depsgraph only because the stack points at it, without its modifiers,
+    armature or animation: with a modifier, the stack says so, as the body or in its collection;
+    a still mesh is used as it stands."""
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.4)
+    proxy = bpy.context.object
+    proxy.modifiers.new("Subdivision", "SUBSURF")
+    proxy.hide_viewport = True
+    stack.foldsmooth.body = proxy
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "hidden.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "hidden.blend"))
+    cloth, proxy = bpy.data.objects["Cloth"], bpy.data.objects["Sphere"]
+    _unchanged_after(cloth, 11)
+    assert "the body 'Sphere' is disabled in viewports" in cloth.foldsmooth.last_error
+    coll = bpy.data.collections.new("Bodies")
+    bpy.context.scene.collection.children.link(coll)
+    coll.objects.link(proxy)
+    cloth.foldsmooth.body, cloth.foldsmooth.body_collection = None, coll
+    bpy.context.scene.frame_set(12)
+    assert "the body 'Sphere' is disabled in viewports" in cloth.foldsmooth.last_error  # as a collection's too
+    proxy.modifiers.remove(proxy.modifiers["Subdivision"])  # a still mesh: its mesh data is what it is
+    bpy.context.scene.frame_set(13)
+    assert cloth.foldsmooth.last_error == ""
+    proxy.hide_viewport = False
+    bpy.context.scene.frame_set(14)
+    assert cloth.foldsmooth.last_error == ""
+
+
+def test_a_cloth_modifier_off_in_viewports(stack, addon):
+    """Off in viewports (on for renders, its cache baked), the cloth Blender evaluates is the
+    unsimulated mesh: said, nothing written; an unbaked cloth on in viewports alone is still
+    simulated from its first frame by a bake that starts later (the bake reads the viewport's)."""
+    cloth = stack.modifiers["Cloth"]
+    cloth.show_viewport = False
+    _unchanged_after(stack, 11)
+    assert "the Cloth modifier of 'Cloth' is off in viewports" in stack.foldsmooth.last_error
+    cloth.show_viewport, cloth.show_render = True, False
+    bpy.context.scene.frame_set(12)
+    assert stack.foldsmooth.last_error == ""
+    assert addon.bake.simulation_start(stack) is None  # baked
+    with bpy.context.temp_override(scene=bpy.context.scene, point_cache=cloth.point_cache):
+        bpy.ops.ptcache.free_bake()
+    assert addon.bake.simulation_start(stack) == cloth.point_cache.frame_start

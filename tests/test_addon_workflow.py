@@ -268,3 +268,140 @@ def test_a_setting_changed_on_a_still_frame_recomputes_it_once_the_edits_pause(a
     assert json.loads(stack.last_stats)["note"] == "recomputed" and stack.history
     bpy.ops.foldsmooth.recompute()  # the same frame, the same inputs and history
     np.testing.assert_array_equal(_world(stack.output), after)
+
+
+def test_a_render_reads_a_body_hidden_from_renders_with_its_modifiers(addon, cloth_blend):
+    """A collision proxy hidden from renders (the camera icon) is in the render's depsgraph only
+    because the stack points at it, without its modifiers: the render reads it from the view
+    layer's evaluation instead, so each rendered frame is what playback gives."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.55, location=(0, 0, 0))
+    proxy = bpy.context.object
+    grow = proxy.modifiers.new("Grow", "DISPLACE")
+    grow.mid_level, grow.strength = 0.0, 0.04  # 0.59 > the 0.55 collider: the cloth sinks into it
+    proxy.hide_render = True
+    stack.body = proxy
+    _play(scene, stack, range(1, 11))
+    assert json.loads(stack.last_stats)["layers"][0]["pushed"] > 0
+    scene.frame_set(9)  # a jump: the render below starts from this frame without history too
+    scene.frame_set(10)
+    live = _world(stack.output)
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x, scene.render.resolution_y = 32, 24
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    scene.frame_start = scene.frame_end = 10
+    scene.frame_set(9)
+    scene.render.filepath = bpy.path.abspath("//proxy_")
+    rendered = {}
+    grab = lambda sc, *_: rendered.setdefault(sc.frame_current, _world(stack.output))  # noqa: E731
+    bpy.app.handlers.render_write.append(grab)
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.render_write.remove(grab)
+    assert stack.last_error == ""
+    np.testing.assert_allclose(rendered[10], live, atol=1e-6)
+
+
+def _subdivided_cloth(res=12, pin=None):
+    """The cloth scene with a Subdivision Surface (level 1) before its Cloth modifier (and a pin
+    group of the coarse vertices ``pin``, weight 1), played to frame 8."""
+    from cloth_scene import build_cloth_scene
+    scene, cloth, _ = build_cloth_scene(res=res)
+    if pin is not None:
+        group = cloth.vertex_groups.new(name="Pin")
+        group.add(list(pin), 1.0, "REPLACE")
+        cloth.modifiers["Cloth"].settings.vertex_group_mass = "Pin"
+    cloth.modifiers.new("Subdivision", "SUBSURF").levels = 1
+    with bpy.context.temp_override(object=cloth):
+        bpy.ops.object.modifier_move_to_index(modifier="Subdivision", index=0)
+    for f in range(1, 9):
+        scene.frame_set(f)
+    bpy.context.view_layer.objects.active = cloth
+    return scene, cloth
+
+
+def test_presets_scale_with_the_mesh_the_cloth_simulates(addon):
+    """A Subdivision Surface before the cloth: the presets' lengths follow the subdivided mesh's
+    edges (half the coarse mesh's), the ones the cloth simulates."""
+    scene, cloth = _subdivided_cloth()
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    layer = cloth.foldsmooth.layers[0]
+    dg = bpy.context.evaluated_depsgraph_get()
+    topo = addon.core.topology.topology_for(*addon.mesh_io.read_polygons(cloth.evaluated_get(dg).data))
+    simulated = topo.mean_edge_length(evaluated_positions(cloth, 8))
+    coarse = addon.core.topology.topology_for(*addon.mesh_io.read_polygons(cloth.data)).mean_edge_length(
+        local_positions(cloth.data))
+    assert simulated < 0.6 * coarse
+    assert layer.fold_size == pytest.approx(6.0 * simulated, rel=0.02)
+    assert layer.thickness == pytest.approx(0.5 * simulated, rel=0.02)
+
+
+def test_pins_hold_on_the_mesh_the_cloth_simulates(addon):
+    """The pin group of a cloth with a Subdivision Surface before it is read from the subdivided
+    mesh (the modifier carries the weights): its fully pinned vertices keep the simulation's."""
+    scene, cloth = _subdivided_cloth(res=20, pin=range(105, 115))
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    scene.frame_set(9)
+    dg = bpy.context.evaluated_depsgraph_get()
+    pinned = addon.mesh_io.read_mesh_group(cloth.evaluated_get(dg).data, cloth.vertex_groups["Pin"].index) >= 1.0
+    assert pinned.sum() >= 10
+    moved = np.linalg.norm(_world(stack.output) - evaluated_positions(cloth, 9), axis=1)
+    assert stack.last_error == "" and moved[pinned].max() < 1e-5 and moved.max() > 1e-3
+    stack.keep_pins = False
+    scene.frame_set(9)
+    moved = np.linalg.norm(_world(stack.output) - evaluated_positions(cloth, 9), axis=1)
+    assert moved[pinned].max() > 1e-4
+
+
+def test_sewn_seams_stay_closed(addon):
+    """Two panels joined by sewing edges (edges without faces; Cloth → Shape → Sewing): the ends
+    of the sewing edges keep the simulation's positions, so smoothing each panel does not open the
+    seam between them; the panels' other vertices are smoothed."""
+    import bmesh
+    from mathutils import Matrix
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    bm = bmesh.new()
+    for x0 in (-1.05, 0.05):  # two 1 x 2 m panels, 10 cm apart, their facing sides sewn
+        bmesh.ops.create_grid(bm, x_segments=10, y_segments=20, size=0.5,
+                              matrix=Matrix.Translation((x0 + 0.5, 0, 0.8)) @ Matrix.Diagonal((1.0, 2.0, 1.0, 1.0)))
+    bm.verts.ensure_lookup_table()
+    for v in bm.verts:  # wrinkles to smooth
+        v.co.z += 0.02 * np.sin(9.0 * v.co.x) * np.cos(7.0 * v.co.y)
+    left = sorted((v for v in bm.verts if abs(v.co.x + 0.05) < 1e-4), key=lambda v: v.co.y)
+    right = sorted((v for v in bm.verts if abs(v.co.x - 0.05) < 1e-4), key=lambda v: v.co.y)
+    for a, b in zip(left, right):
+        bm.edges.new((a, b))
+    left, right = [v.index for v in left], [v.index for v in right]
+    mesh = bpy.data.meshes.new("Cloth")
+    bm.to_mesh(mesh)
+    bm.free()
+    cloth = bpy.data.objects.new("Cloth", mesh)
+    scene.collection.objects.link(cloth)
+    mod = cloth.modifiers.new("Cloth", "CLOTH")
+    mod.settings.use_sewing_springs = True
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, 12
+    for f in range(1, 13):
+        scene.frame_set(f)
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    scene.frame_set(12)
+    sewn = np.array(left + right)
+    src = evaluated_positions(cloth, 12)
+    out = _world(stack.output)
+    moved = np.linalg.norm(out - src, axis=1)
+    assert stack.last_error == "" and moved[sewn].max() < 1e-6 and moved.max() > 1e-3
+    np.testing.assert_allclose(np.linalg.norm(out[left] - out[right], axis=1),
+                               np.linalg.norm(src[left] - src[right], axis=1), atol=1e-6)  # the seam as simulated
+    mod.settings.use_sewing_springs = False  # no sewing: those are plain boundary vertices, smoothed
+    scene.frame_set(12)
+    assert np.linalg.norm(_world(stack.output) - evaluated_positions(cloth, 12), axis=1)[sewn].max() > 1e-4

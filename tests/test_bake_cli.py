@@ -287,3 +287,14 @@ def test_the_plan_example_in_the_docs_is_what_the_script_prints():
     out = run(*shlex.split(block[0]))
     assert out.returncode == 0, out.stderr
     assert out.stdout.replace(str(SCRIPT), "/repo/scripts/foldsmooth_bake.py").splitlines() == block[1:]
+
+
+def test_a_merge_on_a_python_without_numpy_says_what_it_needs(tmp_path):
+    """The planned merge runs on the farm's ``python3`` (``--plan --python``): one without numpy
+    gets one line saying so, not an unexpected error."""
+    chunks = _write_chunks(lambda a, b: tmp_path / f"{a}-{b}.pc2", _frames(4, 3), [(1, 2), (3, 4)])
+    no_numpy = "import sys; sys.modules['numpy'] = None\n" + NO_BPY
+    out = subprocess.run([sys.executable, "-c", no_numpy, str(SCRIPT), "--merge", *map(str, chunks), "--output",
+                          str(tmp_path / "full.pc2")], capture_output=True, text=True, timeout=300)
+    one_error_line(out, "this needs numpy", "--python EXE")
+    assert out.returncode == 2 and not (tmp_path / "full.pc2").exists()

@@ -222,6 +222,40 @@ def test_a_sheet_settled_on_a_cube_grazes_its_edges_rarely(name):
     assert sum(counts[-10:]) <= 30, counts
 
 
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_cloth_sliding_over_a_body_goes_out_no_farther_than_without_history(name):
+    """The sheet slides over a proxy sphere 4 cm larger than its collider, so cloth is inside it on
+    frame after frame while it moves along it (``scenes.sliding_sphere``). Last frame's exit kept
+    as it was (its tangent plane) lay ever farther above the sphere as the cloth slid: pushed
+    vertices rose to 2.5 × the thickness above where the same frame without history puts them,
+    then snapped back (by 4 × the thickness in one frame). Taken again where the vertex slid off it:
+    within the thickness of the frame computed alone, on every frame, and no snap larger than a
+    vertex's own push. Every vertex the input had inside is outside (winding numbers)."""
+    from foldsmooth_addon.core.pipeline import run_layer
+    scene = scenes.sliding_sphere()
+    bodies = scene.all_bodies()
+    r = scenes.SLIDE_BODY
+    th = 0.5 * scene.edge
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=th))
+    results = scenes.play(scene, layer, bodies)
+    frames = 0
+    for f, (p, res) in enumerate(zip(scene.frames, results), start=1):
+        inside = np.linalg.norm(p, axis=1) < r
+        if not inside.any():
+            continue
+        frames += 1
+        alone = run_layer(scene.topo, p, layer, frame=f, bodies=bodies[f - 1])
+        height, height_alone = ((np.linalg.norm(q, axis=1) - r)[inside].max() for q in (res.positions, alone.positions))
+        assert height <= height_alone + th, (f, height / th, height_alone / th)
+        _, verts, tris = scene.body_arrays[f - 1][0]
+        assert (winding_numbers(res.positions[inside].astype(np.float64), verts, tris) < 0.5).all()
+    assert frames >= 10
+    out, src = np.array([r.positions for r in results], np.float64), np.array(scene.frames, np.float64)
+    push = out - src
+    snap = np.linalg.norm(push[1:] - push[:-1], axis=2)
+    assert snap.max() <= 3.0 * th, snap.max() / th  # a vertex entering is pushed by its depth (4 cm) + th
+
+
 def _slab_and_sheet(n=12):
     """A 2 x 2 x 0.2 box (numpy query) and an n x n quad sheet of side 1 in its middle plane."""
     import trimesh

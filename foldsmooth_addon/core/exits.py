@@ -11,7 +11,10 @@ tangent planes, without a query: how a vertex keeps its exit while it moves a li
    wedge; where that lands inside a body, the crease search below starts from there. The result
    is taken, without looking for other exits, when it lies outside every body and either the
    exit was chosen this frame or it is no farther than the depth of the deepest body holding
-   the vertex (no exit can be nearer than that) plus the hysteresis. During the iterations
+   the vertex (no exit can be nearer than that) plus the hysteresis. Last frame's exit is
+   dropped where its wedge point lies farther than the projection onto that body on its side by
+   ``DRIFT`` × the hysteresis: cloth sliding along a body leaves its old tangent planes, which lie
+   above the surface. During the iterations
    (``loose``) an exit chosen this frame is taken unchecked.
 2. The others get candidates: the *projections* ``q_b + margin n_b`` onto each body b that holds
    the vertex; the *creases*: where a projection onto b lands inside another body c, the nearest
@@ -50,6 +53,13 @@ COHERENCE_ROUNDS = 8
 #: Exits whose directions are within about 25° are on the same side (another one's plane need
 #: not be tried).
 SAME_SIDE_COS = 0.9
+#: Last frame's exit is chosen again when it lies farther from the vertex than the projection onto
+#: the deepest body on its side by more than this fraction of the hysteresis (the vertex slid).
+#: On a sheet sliding over a sphere it is inside (``tests/scenes.py``: ``sliding_sphere``), the
+#: highest pushed vertex over the frame computed without history, × the thickness: 2.5 when kept
+#: (and a snap back of 4.1), 0.62-0.68 with this (1.0: 2.5 still); on the skirt, the cubes and the
+#: sleeve every figure of ``bench_pipeline.py --motion`` and ``bench_collision.py --overlap`` the same.
+DRIFT = 0.1
 #: Directions and steps of the ray search (``ray_exit``): the 26 directions of a 3 × 3 × 3
 #: block, at most 27° from any direction.
 RAY_EXIT_DIRECTIONS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
@@ -184,6 +194,8 @@ class UnionExit:
     def _choose(self, idx, p, per_body, margin, hysteresis, prefer, decided, loose):
         m = len(p)
         hyst = np.broadcast_to(np.asarray(hysteresis, dtype=np.float64), (m,))
+        if prefer is not None:
+            prefer = self._drop_drifted(p, prefer, decided, per_body, margin, hyst)
         has = np.zeros(m, dtype=bool) if prefer is None else prefer[0]
         out = Exit.empty(p)
         todo = np.arange(m)
@@ -240,6 +252,28 @@ class UnionExit:
             out.target[lo], out.normal[lo], out.g1[lo], out.g2[lo] = ty[ok], tn[ok], tn[ok], tn[ok]
             out.found[lo] = True
         return out
+
+    @staticmethod
+    def _drop_drifted(p, prefer, decided, per_body, margin, hyst):
+        """``prefer`` without last frame's exits the vertex has slid along the body away from: their
+        tangent planes lie ever farther above the surface (a sheet sliding over a sphere went out
+        to 2.5 × the thickness above where the frame alone puts it, then snapped back). Such an exit's
+        wedge point lies farther from the vertex than the projection onto the deepest body holding
+        it, on its side, by more than ``DRIFT`` × the hysteresis; the vertex then chooses afresh
+        (that projection, or a neighbour's side)."""
+        last = prefer[0] if decided is None else prefer[0] & ~decided
+        rows = last.nonzero()[0]
+        if rows.size == 0:
+            return prefer
+        y = wedge(p[rows], prefer[1][rows], prefer[2][rows], prefer[3][rows], margin)
+        q, n = _deepest_projection([(b, c[rows], qq[rows], nn[rows], d[rows]) for b, c, qq, nn, d in per_body], margin)
+        drifted = ((_norm(y - p[rows]) > _norm(q - p[rows]) + DRIFT * hyst[rows])
+                   & (_dot(n, _unit(prefer[2][rows] + prefer[3][rows])) >= SAME_SIDE_COS))
+        if not drifted.any():
+            return prefer
+        has = prefer[0].copy()
+        has[rows[drifted]] = False
+        return (has, *prefer[1:])
 
     def _choose_all(self, idx, p, per_body, margin, hyst, prefer, loose, tried=None, first=None):
         """The full choice (see the module docstring) for vertices without a decided exit
@@ -486,6 +520,16 @@ class UnionExit:
         rows = np.arange(m) * k + np.argmin(travelled.reshape(m, k), axis=1)
         found = np.isfinite(travelled[rows])
         return np.where(found[:, None], y[rows], p), np.where(found[:, None], d[rows], 0.0)
+
+
+def _deepest_projection(per_body, margin):
+    """Each batch row's projection ``q + margin n`` onto the deepest body holding it, and ``n``."""
+    depth = np.stack([np.where(c, d, -1.0) for _, c, _, _, d in per_body])
+    k = np.argmax(depth, axis=0)
+    m = depth.shape[1]
+    q = np.stack([e[2] for e in per_body])[k, np.arange(m)]
+    n = np.stack([e[3] for e in per_body])[k, np.arange(m)]
+    return q + margin * n, n
 
 
 def _projections(rows, per_body, margin):
