@@ -263,6 +263,11 @@ class UnionExit:
         (that projection, or a neighbour's side)."""
         last = prefer[0] if decided is None else prefer[0] & ~decided
         rows = last.nonzero()[0]
+        # not in an overlap (held by two bodies) nor at a crease exit (two planes): there the side
+        # kept is what keeps trapped cloth going out together (on a bending elbow, dropping those
+        # took vertices 2.2 edges beyond their depth + thickness, 1.98 kept)
+        one = np.sum([c[rows] for _, c, _, _, _ in per_body], axis=0) == 1
+        rows = rows[one & (_dot(prefer[2][rows], prefer[3][rows]) >= SAME_SIDE_COS)]
         if rows.size == 0:
             return prefer
         y = wedge(p[rows], prefer[1][rows], prefer[2][rows], prefer[3][rows], margin)
