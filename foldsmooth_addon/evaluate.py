@@ -277,7 +277,8 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     if n != len(output.data.vertices):
         after = [m.name for m in modifiers_after_cloth(source)]
         hint = (f"the modifiers after its cloth ({', '.join(after)}) change it: Move Modifiers to Output "
-                "(they then apply to the smoothed cloth)" if after and len(source.data.vertices) != n else
+                "(they then apply to the smoothed cloth; headless: the bake's --move-modifiers)"
+                if after and len(source.data.vertices) != n else
                 "remove and re-add the stack to start over")
         raise StackError(f"topology changed: '{source.name}' has {n} vertices on frame {frame}, its output "
                          f"{len(output.data.vertices)}; nothing was written ({hint})")

@@ -35,7 +35,7 @@ _RANGE = re.compile(r"^\s*(-?\d+)\s*-\s*(-?\d+)\s*$")
 _SETTING = re.compile(r"^(?:(.+):)?([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
 #: Options that only a bake uses (so --merge refuses them rather than ignoring them).
 _BAKE_ONLY = ("blend", "objects", "frames", "report", "save", "setup", "preset", "body", "settings", "preroll",
-              "weights")
+              "weights", "move_modifiers")
 
 
 class UsageError(ValueError):
@@ -111,6 +111,9 @@ def parser() -> argparse.ArgumentParser:
                       "(default: enough for the layers' temporal settings to forget, 33 for the presets)")
     bake.add_argument("--weights", action="store_true",
                       help="also write <output object>.weights.pc2 (x = fold, y = smoothing, z = collision weight)")
+    bake.add_argument("--move-modifiers", action="store_true",
+                      help="first move the modifiers after each stack's cloth to its output, as the panel's Move "
+                      "Modifiers to Output (they then apply to the smoothed cloth; on the cloth they are switched off)")
     farm = p.add_argument_group("farm")
     farm.add_argument("--plan", metavar="START-END", type=frame_range,
                       help="print the shell commands of a chunked bake of these frames, then the merge")
@@ -220,6 +223,8 @@ def _passed_on(args) -> list[str]:
         out += ["--preroll", str(args.preroll)]
     if args.weights:
         out.append("--weights")
+    if args.move_modifiers:
+        out.append("--move-modifiers")
     return out
 
 
@@ -332,6 +337,15 @@ def _apply_settings(bpy, args, fsbake, sources):
                 raise UsageError(f"--set {given}: {exc}") from None
 
 
+def _move_modifiers(bpy, sources):
+    """--move-modifiers: the panel's Move Modifiers to Output on every stack that has some."""
+    for source in sources:
+        bpy.context.view_layer.objects.active = source
+        if bpy.ops.foldsmooth.move_modifiers.poll():
+            bpy.ops.foldsmooth.move_modifiers()
+            print(f"'{source.name}': modifiers after the cloth moved to '{source.foldsmooth.output.name}'", flush=True)
+
+
 def _print_frame(bake_job, record):
     if not record["written"]:
         return
@@ -396,6 +410,8 @@ def bake(args):
     if args.objects or not sources:
         sources += [s for s in _stacks(bpy, args) if s not in sources]
     _apply_settings(bpy, args, fsbake, sources)
+    if args.move_modifiers:
+        _move_modifiers(bpy, sources)
     start, end = args.frames or (scene.frame_start, scene.frame_end)
     if start > end:
         raise UsageError(f"the scene's frame range {start}-{end} is inverted: give --frames START-END")

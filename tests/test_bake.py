@@ -408,3 +408,25 @@ def test_a_chunk_of_an_unbaked_cloth_plays_the_simulation_from_its_start(install
     (_, whole), (header, chunk) = pc.read(single), pc.read(tmp_path / "chunk" / f"{OUTPUT}.pc2")
     assert header.start == 20 and len(chunk) == 3
     np.testing.assert_array_equal(chunk, whole[19:22])
+
+
+def test_modifiers_after_the_cloth_move_to_the_output_headless(installed_addon, cloth_blend, tmp_path):
+    """A Subdivision Surface after the cloth stops a bake with a message naming --move-modifiers;
+    with it the bake moves it to the output (as the panel's Move Modifiers to Output): the cache
+    holds the cloth's own vertices, the saved output subdivides them, the cloth's is switched off."""
+    enabled(installed_addon)
+    blend = tmp_path / "shot.blend"
+    _, cloth, _ = _open(cloth_blend)
+    cloth.modifiers.new("Subdivision", "SUBSURF")
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    n = len(cloth.data.vertices)
+    args = ("--blend", blend, "--setup", "Cloth", "--preset", "smooth-all", "--body", "Body", "--frames", "1-2")
+    one_error_line(run(*args, "--output", tmp_path / "stopped"), "topology changed", "--move-modifiers")
+    out = run(*args, "--move-modifiers", "--output", tmp_path / "out", "--save")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert f"'Cloth': modifiers after the cloth moved to '{OUTPUT}'" in out.stdout
+    assert pc.read_header(tmp_path / "out" / f"{OUTPUT}.pc2").points == n
+    _, cloth, _ = _open(blend)
+    sub = cloth.modifiers["Subdivision"]
+    assert not sub.show_viewport and not sub.show_render
+    assert [m.type for m in cloth.foldsmooth.output.modifiers] == ["MESH_CACHE", "SUBSURF"]  # the bake, then them
