@@ -363,17 +363,14 @@ def unevaluated(obj, depsgraph) -> bool:
     evaluation: enabled modifiers (but Collision), shape keys, animation, drivers, a parent or
     constraints, or geometry that is no mesh. A still mesh out of the depsgraph (an object of no
     scene, a proxy kept in an excluded collection) is its mesh data where it stands."""
-    if evaluates_geometry(obj, depsgraph):
-        return False
     render = depsgraph.mode == "RENDER"
-    if obj.type != "MESH" or obj.data.shape_keys is not None or obj.parent is not None:
-        return True
-    if any((m.show_render if render else m.show_viewport) and m.type not in KEEPING_MODIFIERS for m in obj.modifiers):
-        return True
-    if any(not c.mute for c in obj.constraints):
-        return True
     ad = obj.animation_data
-    return ad is not None and (ad.action is not None or len(ad.drivers) > 0 or len(ad.nla_tracks) > 0)
+    needs = (obj.type != "MESH" or obj.data.shape_keys is not None or obj.parent is not None
+             or any((m.show_render if render else m.show_viewport) and m.type not in KEEPING_MODIFIERS
+                    for m in obj.modifiers)
+             or any(not c.mute for c in obj.constraints)
+             or (ad is not None and (ad.action is not None or len(ad.drivers) > 0 or len(ad.nla_tracks) > 0)))
+    return needs and not evaluates_geometry(obj, depsgraph)  # (the cheap test first: it runs every frame)
 
 
 def evaluates_geometry(obj, depsgraph) -> bool:
@@ -385,6 +382,8 @@ def evaluates_geometry(obj, depsgraph) -> bool:
     render = depsgraph.mode == "RENDER"
     if obj.hide_render if render else obj.hide_viewport:
         return False
+    if not render and obj.visible_get(view_layer=depsgraph.view_layer):  # shown: evaluated
+        return True
 
     def holds(lc):
         c = lc.collection

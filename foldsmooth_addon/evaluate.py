@@ -18,8 +18,8 @@ import numpy as np
 from . import body_query, copies, runtime, settings
 from .core.pipeline import run_stack
 from .core.topology import topology_for
-from .mesh_io import loose_edge_vertices, read_mesh_group, read_polygons, read_positions, read_vertex_group, \
-    write_point_attribute, write_positions, write_vertex_group
+from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, write_point_attribute, \
+    write_positions, write_vertex_group
 
 COLLISION_GROUP = "FoldSmooth Collision"
 
@@ -182,10 +182,7 @@ def pin_weights(rt, stack, source, mesh, topo):
     group = cloth.settings.vertex_group_mass if stack.keep_pins else ""
     key = (source.name, group, n, cloth.settings.use_sewing_springs)
     if key not in rt.pins:
-        w = None
-        vg = source.vertex_groups.get(group) if group else None
-        if vg is not None:
-            w = read_vertex_group(source, group) if len(source.data.vertices) == n else read_mesh_group(mesh, vg.index)
+        w = read_vertex_group(source, group, None if len(source.data.vertices) == n else mesh) if group else None
         if cloth.settings.use_sewing_springs:
             sewn = loose_edge_vertices(mesh, topo)
             if sewn.size:

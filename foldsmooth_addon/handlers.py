@@ -29,6 +29,12 @@ def live_stacks(scene):
             if obj.type == "MESH" and obj.foldsmooth.uid and obj.foldsmooth.live and obj.foldsmooth.layers]
 
 
+def _once(message: str) -> str:
+    """What is compared to print a problem once: its text without frame numbers (the same problem
+    on every frame)."""
+    return re.sub(r"frame -?\d+", "frame", message)
+
+
 def run_stack_safely(scene, depsgraph, source) -> bool:
     """Evaluate one stack; an error goes on the stack (and once to the console), never out."""
     first = copies.original_of(source)
@@ -45,14 +51,14 @@ def run_stack_safely(scene, depsgraph, source) -> bool:
         message = str(exc)
     except Exception as exc:  # a bug must not stop playback or a render: show it on the stack
         message = f"internal error: {type(exc).__name__}: {exc}"
-        if rt.reported != re.sub(r"frame -?\d+", "frame", message):
+        if rt.reported != _once(message):
             traceback.print_exc()
     else:
         rt.reported = ""
         return True
     rt.status.error, rt.status.frame = message, scene.frame_current
     runtime.forget_history(source.foldsmooth.uid)
-    once = re.sub(r"frame -?\d+", "frame", message)  # the same problem on every frame: printed once
+    once = _once(message)
     if rt.reported != once:
         print(f"FoldSmooth: {source.name}: {message}")
         rt.reported = once
@@ -141,7 +147,7 @@ def on_depsgraph_update(scene, depsgraph):
         _mode = mode
     if not bpy.app.is_job_running("RENDER") and not _playing():  # (playback recomputes every frame)
         edited = {u.id.original.name for u in depsgraph.updates if isinstance(u.id, bpy.types.Object)}
-        for source in live_stacks(scene):
+        for source in live_stacks(scene) if edited else ():
             if source.name in edited:
                 pending = source.name in _edited
                 _edited[source.name] = (scene.name, time.monotonic())

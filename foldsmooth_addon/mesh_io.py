@@ -83,25 +83,14 @@ def write_vertex_group(obj, name: str, weights: np.ndarray, previous: np.ndarray
     return level
 
 
-def read_vertex_group(obj, name: str) -> np.ndarray | None:
-    """Weights (V,) float32 of vertex group ``name`` (0 where a vertex is not in it), or None."""
+def read_vertex_group(obj, name: str, mesh=None) -> np.ndarray | None:
+    """Weights (V,) float32 of ``obj``'s vertex group ``name`` (0 where a vertex is not in it), or
+    None; on ``mesh`` when given (the object's evaluated mesh: modifiers carry the weights along)."""
     group = obj.vertex_groups.get(name)
     if group is None:
         return None
-    n = len(obj.data.vertices)
-    out = np.zeros(n, dtype=np.float32)
-    weight = group.weight
-    for i in range(n):  # no foreach access to deform weights exists
-        try:
-            out[i] = weight(i)
-        except RuntimeError:  # not in the group
-            pass
-    return out
-
-
-def read_mesh_group(mesh, index: int) -> np.ndarray:
-    """Weights (V,) float32 of the vertex group ``index`` on a mesh's own vertices (an evaluated
-    mesh's: modifiers carry the weights along), 0 where a vertex is not in it."""
+    mesh = obj.data if mesh is None else mesh
+    index = group.index
     out = np.zeros(len(mesh.vertices), dtype=np.float32)
     for v in mesh.vertices:  # no foreach access to deform weights exists
         for g in v.groups:

@@ -321,9 +321,7 @@ class FOLDSMOOTH_OT_recompute(OnStack, bpy.types.Operator):
 
     def execute(self, context):
         source = active_source(context)
-        rt = runtime.get(source.foldsmooth.uid)
-        rt.masks.clear()
-        rt.pins.clear()
+        runtime.get(source.foldsmooth.uid).forget_weights()
         if not refresh(context, source):
             self.report({"WARNING"}, runtime.status(source.foldsmooth.uid).error)
         return {"FINISHED"}

@@ -46,6 +46,11 @@ class StackRuntime:
     group_levels: dict = field(default_factory=dict)
     owner: str = ""  # the name of the object last computed with this state (see ``copies``)
 
+    def forget_weights(self) -> None:
+        """Read the masks and pin weights again on the next frame."""
+        self.masks.clear()
+        self.pins.clear()
+
 
 _stacks: dict[str, StackRuntime] = {}
 _layer_errors: dict[str, str] = {}
@@ -95,8 +100,7 @@ def forget(uid: str) -> None:
 def forget_masks() -> None:
     """Read every mask (and pin group) again on the next frame: their weights may have changed."""
     for rt in _stacks.values():
-        rt.masks.clear()
-        rt.pins.clear()
+        rt.forget_weights()
 
 
 def forget_written_groups() -> None:

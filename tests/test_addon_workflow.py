@@ -350,7 +350,7 @@ def test_pins_hold_on_the_mesh_the_cloth_simulates(addon):
     stack = cloth.foldsmooth
     scene.frame_set(9)
     dg = bpy.context.evaluated_depsgraph_get()
-    pinned = addon.mesh_io.read_mesh_group(cloth.evaluated_get(dg).data, cloth.vertex_groups["Pin"].index) >= 1.0
+    pinned = addon.mesh_io.read_vertex_group(cloth, "Pin", cloth.evaluated_get(dg).data) >= 1.0
     assert pinned.sum() >= 10
     moved = np.linalg.norm(_world(stack.output) - evaluated_positions(cloth, 9), axis=1)
     assert stack.last_error == "" and moved[pinned].max() < 1e-5 and moved.max() > 1e-3
