@@ -16,11 +16,14 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
-from . import copies, evaluate, runtime
+from . import bake, copies, evaluate, runtime
 
 _busy = False  # re-entry guard: writing the output can make Blender call handlers again
 _copies_reported: dict = {}  # copy's name -> the message printed for it
 _mode = ""  # the interface's mode at the last depsgraph update
+#: scene name -> its start frame as the file was opened (before ``-s`` / a script changed it):
+#: where playback, and so a render's pre-roll, begins
+_opened_start: dict = {}
 
 
 def live_stacks(scene):
@@ -90,9 +93,16 @@ def _fix_copies():
               f"'{copy.foldsmooth.output.name if copy.foldsmooth.output else '-'}'")
 
 
+def _remember_starts():
+    for scene in getattr(bpy.data, "scenes", ()):  # (no data while add-ons register at start-up)
+        _opened_start.setdefault(scene.name, scene.frame_start)
+
+
 @persistent
 def on_load(*_args):
     runtime.reset()
+    _opened_start.clear()
+    _remember_starts()
     copies.forget()
     _copies_reported.clear()
     _edited.clear()
@@ -112,6 +122,32 @@ def on_render_init(scene, *_args):
     """Frame handlers write meshes while a render runs: lock the interface as Blender advises."""
     if live_stacks(scene):
         scene.render.use_lock_interface = True
+
+
+@persistent
+def on_render_pre(scene, *_args):
+    """A render frame that does not follow the last one computed (a farm chunk's first, ``-s 11``,
+    a single ``-f``) would be computed without history, unlike playback: the frames before it are
+    played first (from the last computed or the start frame, at most the bake's pre-roll), so it
+    renders as playback gives it. Only headless: a window renders in a thread, where frames cannot
+    be set."""
+    if not bpy.app.background or _busy:
+        return
+    stacks = live_stacks(scene)
+    frame = scene.frame_current
+    start = min(_opened_start.get(scene.name, scene.frame_start), scene.frame_start, frame)
+    lasts = {runtime.get(s.foldsmooth.uid).last_frame for s in stacks}
+    if not stacks or lasts == {frame - 1} or frame <= start:
+        return
+    first = max(start, frame - bake.default_preroll(stacks))
+    known = [f for f in lasts if f is not None and first <= f < frame]
+    if len(known) == len(lasts) == 1:  # e.g. a frame step: carry on from the last computed frame
+        first = known[0] + 1
+    if first == frame:
+        return
+    for f in range(first, frame):
+        scene.frame_set(f)
+    scene.frame_set(frame)
 
 
 #: Stacks whose output is being painted: source name -> (scene name, time of the last update,
@@ -243,6 +279,7 @@ _HANDLERS = (
     ("undo_post", on_undo),
     ("redo_post", on_undo),
     ("render_init", on_render_init),
+    ("render_pre", on_render_pre),
     ("depsgraph_update_post", on_depsgraph_update),
 )
 
@@ -256,6 +293,7 @@ def _remove(name):
 
 
 def register():
+    _remember_starts()
     for name, fn in _HANDLERS:
         _remove(name)
         getattr(bpy.app.handlers, name).append(fn)
