@@ -93,16 +93,11 @@ def _fix_copies():
               f"'{copy.foldsmooth.output.name if copy.foldsmooth.output else '-'}'")
 
 
-def _remember_starts():
-    for scene in getattr(bpy.data, "scenes", ()):  # (no data while add-ons register at start-up)
-        _opened_start.setdefault(scene.name, scene.frame_start)
-
-
 @persistent
 def on_load(*_args):
     runtime.reset()
     _opened_start.clear()
-    _remember_starts()
+    _opened_start.update((scene.name, scene.frame_start) for scene in bpy.data.scenes)
     copies.forget()
     _copies_reported.clear()
     _edited.clear()
@@ -124,30 +119,32 @@ def on_render_init(scene, *_args):
         scene.render.use_lock_interface = True
 
 
+def _has_history(rt, frame: int) -> bool:
+    return rt.last_frame == frame - 1 or (rt.last_frame == frame and rt.status.history)
+
+
 @persistent
 def on_render_pre(scene, *_args):
-    """A render frame that does not follow the last one computed (a farm chunk's first, ``-s 11``,
-    a single ``-f``) would be computed without history, unlike playback: the frames before it are
-    played first (from the last computed or the start frame, at most the bake's pre-roll), so it
-    renders as playback gives it. Only headless: a window renders in a thread, where frames cannot
-    be set."""
+    """A render frame without history (a farm chunk's first, ``-s 11``, ``-f N``, a range a script
+    set) would be computed from scratch, unlike playback: the frames before it are played first
+    (from the last frame computed, else from the start frame the file was opened with, at most the
+    bake's pre-roll), so it renders as playback gives it. Only headless: a window renders in a
+    thread, where frames cannot be set."""
     if not bpy.app.background or _busy:
         return
-    stacks = live_stacks(scene)
     frame = scene.frame_current
-    start = min(_opened_start.get(scene.name, scene.frame_start), scene.frame_start, frame)
-    lasts = {runtime.get(s.foldsmooth.uid).last_frame for s in stacks}
-    if not stacks or lasts == {frame - 1} or frame <= start:
+    runtimes = [runtime.get(s.foldsmooth.uid) for s in live_stacks(scene)]
+    if all(_has_history(rt, frame) for rt in runtimes):
         return
-    first = max(start, frame - bake.default_preroll(stacks))
-    known = [f for f in lasts if f is not None and first <= f < frame]
-    if len(known) == len(lasts) == 1:  # e.g. a frame step: carry on from the last computed frame
-        first = known[0] + 1
-    if first == frame:
+    start = min(_opened_start.get(scene.name, scene.frame_start), scene.frame_start)
+    first = max(start, frame - bake.default_preroll(live_stacks(scene)))
+    last = runtimes[0].last_frame if len({rt.last_frame for rt in runtimes}) == 1 else None
+    if last is not None and first <= last < frame:  # a frame step: carry on from the last frame computed
+        first = last + 1
+    if first >= frame:
         return
-    for f in range(first, frame):
+    for f in range(first, frame + 1):  # ending on the frame the render loop is at
         scene.frame_set(f)
-    scene.frame_set(frame)
 
 
 #: Stacks whose output is being painted: source name -> (scene name, time of the last update,
@@ -293,7 +290,6 @@ def _remove(name):
 
 
 def register():
-    _remember_starts()
     for name, fn in _HANDLERS:
         _remove(name)
         getattr(bpy.app.handlers, name).append(fn)
@@ -304,4 +300,5 @@ def unregister():
         _remove(name)
     _painting.clear()
     _edited.clear()
+    _opened_start.clear()
     runtime.reset()

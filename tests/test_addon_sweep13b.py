@@ -1,0 +1,133 @@
+"""Playback and farm paths (sweep 13b): a headless render of frames that do not start where
+playback does (a farm chunk ``-s 11 -e 20``, a frame range set by a script) renders every frame as
+playback gives it."""
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from addon_fixtures import local_positions
+
+ROOT = Path(__file__).resolve().parents[1]
+
+bpy = pytest.importorskip("bpy")
+
+
+def _open(path):
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    assert cloth.foldsmooth.body is not None
+    return scene, cloth.foldsmooth
+
+
+def _camera(scene, tmp_path):
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x, scene.render.resolution_y = 16, 12
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    scene.render.filepath = str(tmp_path / "f_")
+
+
+def test_a_render_chunk_renders_its_frames_as_playback_gives_them(addon, cloth_blend, tmp_path):
+    """Frames 11-13 rendered alone (the file starts at 1): the frames before 11 are played first,
+    so frame 11 has playback's history and every rendered frame is playback's."""
+    scene, stack = _open(cloth_blend)
+    _camera(scene, tmp_path)
+    rendered = {}
+
+    def record(scn, depsgraph):
+        if depsgraph.mode == "RENDER" and scn.frame_subframe == 0.0:
+            rendered[scn.frame_current] = local_positions(stack.output.evaluated_get(depsgraph).data)
+
+    scene.frame_start, scene.frame_end = 11, 13  # as `blender -b -s 11 -e 13 -a` or a script sets them
+    bpy.app.handlers.frame_change_post.append(record)
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.frame_change_post.remove(record)
+    assert stack.last_error == "" and sorted(rendered) == [11, 12, 13]
+    scene, stack = _open(cloth_blend)
+    for frame in range(1, 14):
+        scene.frame_set(frame)
+        if frame in rendered:
+            np.testing.assert_allclose(rendered[frame], local_positions(stack.output.data), atol=1e-6,
+                                       err_msg=f"frame {frame}")
+
+
+_SHOT34 = '''
+import sys, addon_utils, bpy, numpy as np
+root, out = sys.argv[sys.argv.index("--") + 1:]
+sys.path.insert(0, root + "/tests")
+from cloth_scene import build_cloth_scene
+assert addon_utils.enable("foldsmooth_addon", default_set=False) is not None
+scene, cloth, body = build_cloth_scene(res=24, frames=(1, 13))
+for f in range(1, 14):
+    scene.frame_set(f)
+with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
+    bpy.ops.ptcache.bake_from_cache()
+bpy.context.view_layer.objects.active = cloth
+bpy.ops.foldsmooth.stack_add()
+bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
+scene.render.engine = "CYCLES"
+scene.cycles.samples, scene.cycles.use_denoising = 1, False
+scene.render.resolution_x = scene.render.resolution_y = 8
+scene.camera = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+scene.collection.objects.link(scene.camera)
+scene.render.filepath = "//f_"
+scene.frame_set(1)
+bpy.ops.wm.save_as_mainfile(filepath=out + "/shot.blend")
+ref = []
+for f in range(1, 14):
+    scene.frame_set(f)
+    co = np.empty(len(cloth.foldsmooth.output.data.vertices) * 3, np.float32)
+    cloth.foldsmooth.output.data.vertices.foreach_get("co", co)
+    ref.append(co)
+np.save(out + "/ref.npy", np.array(ref))
+'''
+
+_DUMP34 = '''
+import sys, bpy, numpy as np
+out = sys.argv[sys.argv.index("--") + 1]
+rendered = {}
+def record(scene, depsgraph):
+    if depsgraph.mode == "RENDER" and scene.frame_subframe == 0.0:
+        mesh = bpy.data.objects["Cloth FoldSmooth"].evaluated_get(depsgraph).data
+        co = np.empty(len(mesh.vertices) * 3, np.float32)
+        mesh.vertices.foreach_get("co", co)
+        rendered[scene.frame_current] = co
+        np.save(out + "/rendered.npy", np.array([[k, *v] for k, v in sorted(rendered.items())]))
+bpy.app.handlers.frame_change_post.append(record)
+'''
+
+
+def test_blender34_farm_chunk_with_the_addon_enabled_at_startup(tmp_path):
+    """Debian's Blender 3.4 as a farm node runs it: the add-on enabled at start-up (it registers
+    before any file is open), `blender -b shot.blend -s 11 -e 13 -a`: frames 11-13 as playback."""
+    exe = shutil.which("blender")
+    if exe is None:
+        pytest.skip("Debian's blender is installed by scripts/setup.sh")
+    (tmp_path / "scripts" / "addons").mkdir(parents=True)
+    (tmp_path / "scripts" / "addons" / "foldsmooth_addon").symlink_to(ROOT / "foldsmooth_addon")
+    env = {**os.environ, "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts")}
+    for name, text in (("shot.py", _SHOT34), ("dump.py", _DUMP34)):
+        (tmp_path / name).write_text(text)
+    made = subprocess.run([exe, "-b", "--factory-startup", "--python-exit-code", "1", "-P", str(tmp_path / "shot.py"),
+                           "--", str(ROOT), str(tmp_path)], capture_output=True, text=True, timeout=300, env=env)
+    assert made.returncode == 0, made.stdout[-3000:] + made.stderr[-3000:]
+    run = subprocess.run([exe, "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp_path / "shot.blend"),
+                          "--python-exit-code", "1", "-s", "11", "-e", "13", "-P", str(tmp_path / "dump.py"), "-a",
+                          "--", str(tmp_path)], capture_output=True, text=True, timeout=300, env=env)
+    log = run.stdout[-3000:] + run.stderr[-3000:]
+    assert run.returncode == 0 and "Traceback" not in log, log
+    rendered, ref = np.load(tmp_path / "rendered.npy"), np.load(tmp_path / "ref.npy")
+    assert rendered[:, 0].tolist() == [11, 12, 13], log
+    for row in rendered:
+        np.testing.assert_allclose(row[1:], ref[int(row[0]) - 1], atol=1e-6, err_msg=f"frame {row[0]:g}")
