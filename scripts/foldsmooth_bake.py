@@ -18,10 +18,12 @@ final name.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import os
 import re
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -398,10 +400,34 @@ def _version(package) -> str:
     return ".".join(map(str, package.bl_info["version"]))
 
 
+def _interrupt(signum, _frame):
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+@contextlib.contextmanager
+def _interruptible():
+    """Ctrl-C (SIGINT) and a farm's cancel (SIGTERM) stop the bake as a KeyboardInterrupt, which
+    deletes its temporary caches: Blender's own SIGINT handler (``blender -b``, also the bpy
+    module's) only flags a break no script reads, so the bake went on, and a second Ctrl-C killed
+    Blender with the temporary cache left behind."""
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            if handler is not None:  # (None: Blender's handler, set from C, which Python cannot set back)
+                signal.signal(sig, handler)
+
+
 def bake(args):
     """Open the file (unless already open), set up a stack if asked, apply --set, bake each stack's
     frames in order to <output>/<output object>.pc2, report, save."""
     import bpy
+    with _interruptible():  # (after importing bpy, which sets its own SIGINT handler)
+        _bake(bpy, args)
+
+
+def _bake(bpy, args):
     if args.blend:
         bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
     fsbake, package = _addon()

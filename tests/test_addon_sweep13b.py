@@ -4,7 +4,9 @@ playback gives it."""
 
 import os
 import shutil
+import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -108,26 +110,89 @@ bpy.app.handlers.frame_change_post.append(record)
 '''
 
 
-def test_blender34_farm_chunk_with_the_addon_enabled_at_startup(tmp_path):
-    """Debian's Blender 3.4 as a farm node runs it: the add-on enabled at start-up (it registers
-    before any file is open), `blender -b shot.blend -s 11 -e 13 -a`: frames 11-13 as playback."""
+def _blender():
     exe = shutil.which("blender")
     if exe is None:
         pytest.skip("Debian's blender is installed by scripts/setup.sh")
-    (tmp_path / "scripts" / "addons").mkdir(parents=True)
-    (tmp_path / "scripts" / "addons" / "foldsmooth_addon").symlink_to(ROOT / "foldsmooth_addon")
-    env = {**os.environ, "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts")}
+    return exe
+
+
+@pytest.fixture(scope="module")
+def shot34(tmp_path_factory):
+    """A 576-vertex cloth with a stack, saved by Debian's Blender 3.4 (frames 1-13, the cloth
+    baked), its playback's output positions in ref.npy, and a user scripts folder holding the
+    legacy add-on; -> (folder, environment)."""
+    tmp = tmp_path_factory.mktemp("shot34")
+    (tmp / "scripts" / "addons").mkdir(parents=True)
+    (tmp / "scripts" / "addons" / "foldsmooth_addon").symlink_to(ROOT / "foldsmooth_addon")
+    env = {**os.environ, "BLENDER_USER_SCRIPTS": str(tmp / "scripts")}
     for name, text in (("shot.py", _SHOT34), ("dump.py", _DUMP34)):
-        (tmp_path / name).write_text(text)
-    made = subprocess.run([exe, "-b", "--factory-startup", "--python-exit-code", "1", "-P", str(tmp_path / "shot.py"),
-                           "--", str(ROOT), str(tmp_path)], capture_output=True, text=True, timeout=300, env=env)
+        (tmp / name).write_text(text)
+    made = subprocess.run([_blender(), "-b", "--factory-startup", "--python-exit-code", "1", "-P", str(tmp / "shot.py"),
+                           "--", str(ROOT), str(tmp)], capture_output=True, text=True, timeout=300, env=env)
     assert made.returncode == 0, made.stdout[-3000:] + made.stderr[-3000:]
-    run = subprocess.run([exe, "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp_path / "shot.blend"),
-                          "--python-exit-code", "1", "-s", "11", "-e", "13", "-P", str(tmp_path / "dump.py"), "-a",
-                          "--", str(tmp_path)], capture_output=True, text=True, timeout=300, env=env)
+    return tmp, env
+
+
+def test_blender34_farm_chunk_with_the_addon_enabled_at_startup(shot34):
+    """Debian's Blender 3.4 as a farm node runs it: the add-on enabled at start-up (it registers
+    before any file is open), `blender -b shot.blend -s 11 -e 13 -a`: frames 11-13 as playback."""
+    tmp, env = shot34
+    run = subprocess.run([_blender(), "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp / "shot.blend"),
+                          "--python-exit-code", "1", "-s", "11", "-e", "13", "-P", str(tmp / "dump.py"), "-a",
+                          "--", str(tmp)], capture_output=True, text=True, timeout=300, env=env)
     log = run.stdout[-3000:] + run.stderr[-3000:]
     assert run.returncode == 0 and "Traceback" not in log, log
-    rendered, ref = np.load(tmp_path / "rendered.npy"), np.load(tmp_path / "ref.npy")
+    rendered, ref = np.load(tmp / "rendered.npy"), np.load(tmp / "ref.npy")
     assert rendered[:, 0].tolist() == [11, 12, 13], log
     for row in rendered:
         np.testing.assert_allclose(row[1:], ref[int(row[0]) - 1], atol=1e-6, err_msg=f"frame {row[0]:g}")
+
+
+def _interrupted(command, folder, sig=signal.SIGINT):
+    """Run a bake of many frames into ``folder`` (which holds a previous cache), send ``sig`` once
+    its first frames are written; -> (exit status, stderr). The previous cache and no temporary
+    file are left."""
+    folder.mkdir()
+    previous = folder / "Cloth FoldSmooth.pc2"
+    previous.write_bytes(b"the previous bake")
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stdout:
+            if line.startswith("frame 3 "):
+                proc.send_signal(sig)
+                break
+        else:
+            pytest.fail(f"the bake ended before its third frame: {proc.stderr.read()[-2000:]}")
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert previous.read_bytes() == b"the previous bake"
+    assert sorted(p.name for p in folder.iterdir()) == [previous.name], err
+    assert "baked " not in out
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_stops_a_bake_with_the_bpy_module(cloth_blend, tmp_path, sig):
+    """Ctrl-C or a farm's cancel stops the bake at once (the bpy module swallowed SIGINT: the bake
+    went on), with the one error line, exit status 2, the previous cache kept and no temporary
+    file; the .blend is not saved."""
+    before = cloth_blend.read_bytes()
+    code, err = _interrupted([sys.executable, str(ROOT / "scripts" / "foldsmooth_bake.py"), "--blend", str(cloth_blend),
+                              "--setup", "Cloth", "--preset", "smooth-small-folds", "--frames", "1-5000",
+                              "--output", str(tmp_path / "out"), "--save"], tmp_path / "out", sig)
+    assert code == 2 and err.strip().splitlines()[-1] == \
+        "foldsmooth_bake: error: interrupted; no cache was written under its final name", err
+    assert cloth_blend.read_bytes() == before
+
+
+def test_ctrl_c_stops_a_bake_in_blender34(shot34, tmp_path):
+    """In `blender -b -P` Blender's SIGINT handler only flagged a break: the first Ctrl-C was
+    ignored, the second killed Blender and left the temporary cache behind."""
+    tmp, env = shot34
+    code, err = _interrupted([_blender(), "-b", "--factory-startup", str(tmp / "shot.blend"), "-P",
+                              str(ROOT / "scripts" / "foldsmooth_bake.py"), "--", "--frames", "1-5000",
+                              "--output", str(tmp_path / "out")], tmp_path / "out")
+    assert code == 2 and "foldsmooth_bake: error: interrupted; no cache was written under its final name" in err, err
