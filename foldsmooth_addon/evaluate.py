@@ -9,6 +9,7 @@ whose mask group is missing, is skipped like a modifier in error and shows its m
 
 from __future__ import annotations
 
+import os
 import re
 import time
 
@@ -89,6 +90,31 @@ def unbaked_cache(source) -> str:
         return ""
     return (f"Cloth cache not baked: every edit of '{source.name}' (these settings too) "
             "re-simulates it, so bake the cloth first")
+
+
+def missing_disk_cache(source) -> str:
+    """The folder where the cloth's cache is baked to disk but holds none of its files ('' when
+    they are there, or the cache is not on disk): Blender then evaluates the unsimulated mesh
+    without a word (a .blend moved or copied without its ``blendcache_`` folder, say)."""
+    cloth = cloth_modifier(source)
+    cache = cloth.point_cache if cloth is not None else None
+    if cache is None or not (cache.is_baked and cache.use_disk_cache):
+        return ""
+    if cache.use_external:
+        folder, prefix = bpy.path.abspath(cache.filepath), cache.name
+    elif bpy.data.filepath:  # //blendcache_<file name without .blend>/, files named by the object (hex)
+        name = bpy.path.basename(bpy.data.filepath)
+        folder = os.path.join(os.path.dirname(bpy.data.filepath), "blendcache_" + (name[:-6] if len(name) > 6 else name))
+        raw = source.name.encode()
+        prefix = cache.name or ("".join(f"{b:02X}" for b in raw) if raw.isascii() else "")
+    else:  # an unsaved file's cache lives in Blender's temporary folder
+        return ""
+    try:
+        if any(e.name.startswith(prefix) and e.name.endswith(".bphys") for e in os.scandir(folder)):
+            return ""
+    except OSError:
+        pass
+    return os.path.normpath(folder)
 
 
 def _world(p: np.ndarray, matrix) -> np.ndarray:
@@ -266,6 +292,11 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         where = "renders" if depsgraph.mode == "RENDER" else "viewports"
         raise StackError(f"the Cloth modifier of '{source.name}' is off in {where}, so what Blender evaluates is the "
                          f"unsimulated mesh: switch it on in {where}; nothing was written")
+    missing = missing_disk_cache(source)
+    if missing:
+        raise StackError(f"the cloth cache of '{source.name}' is baked to disk but its files are not in {missing} "
+                         "(the .blend moved without that folder?), so what Blender evaluates is the unsimulated "
+                         "mesh: put the folder back beside the .blend or bake the cloth again; nothing was written")
     if not evaluated.is_evaluated:
         raise StackError(f"'{source.name}' is disabled in viewports (the monitor icon), so Blender does not evaluate "
                          "it nor its simulation: hide it with the eye instead; nothing was written")

@@ -1,6 +1,7 @@
 """Playback and farm paths (sweep 13b): a headless render of frames that do not start where
 playback does (a farm chunk ``-s 11 -e 20``, a frame range set by a script) renders every frame as
-playback gives it."""
+playback gives it; Ctrl-C and SIGTERM stop a headless bake cleanly; a cloth cache baked to disk
+but missing (the .blend moved without it) stops the stack instead of smoothing the flat cloth."""
 
 import os
 import shutil
@@ -12,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon_fixtures import local_positions
+from addon_fixtures import enabled, local_positions
+from foldsmooth_addon.core import pointcache
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -196,3 +198,45 @@ def test_ctrl_c_stops_a_bake_in_blender34(shot34, tmp_path):
                               str(ROOT / "scripts" / "foldsmooth_bake.py"), "--", "--frames", "1-5000",
                               "--output", str(tmp_path / "out")], tmp_path / "out")
     assert code == 2 and "foldsmooth_bake: error: interrupted; no cache was written under its final name" in err, err
+
+
+def test_a_disk_cache_left_behind_stops_the_stack_and_the_bake(installed_addon, tmp_path):
+    """A cloth baked to disk whose .blend is copied elsewhere without its blendcache_ folder: Blender
+    evaluates the flat, unsimulated cloth without a word. Live and in a bake the stack stops with a
+    message naming the folder, writes nothing; beside its folder (or with it copied) it bakes."""
+    from cloth_scene import build_cloth_scene
+    enabled(installed_addon)
+    scene, cloth, body = build_cloth_scene(res=16, frames=(1, 6))
+    (tmp_path / "a").mkdir()
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "a" / "shot.blend"))
+    cache = cloth.modifiers["Cloth"].point_cache
+    cache.use_disk_cache = True
+    with bpy.context.temp_override(scene=scene, point_cache=cache):
+        bpy.ops.ptcache.bake(bake=True)
+    assert cache.is_baked and any((tmp_path / "a" / "blendcache_shot").iterdir())
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    bpy.ops.wm.save_mainfile()
+    (tmp_path / "b").mkdir()
+    shutil.copy(tmp_path / "a" / "shot.blend", tmp_path / "b" / "shot.blend")
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "b" / "shot.blend"))
+    scene, stack = bpy.context.scene, bpy.data.objects["Cloth"].foldsmooth
+    before = local_positions(stack.output.data)
+    scene.frame_set(4)
+    folder = tmp_path / "b" / "blendcache_shot"
+    assert f"the cloth cache of 'Cloth' is baked to disk but its files are not in {folder}" in stack.last_error
+    np.testing.assert_array_equal(local_positions(stack.output.data), before)  # nothing written
+    bake = [sys.executable, str(ROOT / "scripts" / "foldsmooth_bake.py"), "--frames", "1-6", "--preroll", "0"]
+    stopped = subprocess.run([*bake, "--blend", str(tmp_path / "b" / "shot.blend"), "--output", str(tmp_path / "none")],
+                             capture_output=True, text=True, timeout=300)
+    assert stopped.returncode == 2 and f"its files are not in {folder}" in stopped.stderr, stopped.stderr[-2000:]
+    assert not list((tmp_path / "none").iterdir())
+    shutil.copytree(tmp_path / "a" / "blendcache_shot", folder)  # the folder moved with it: as in a
+    for name in ("a", "b"):
+        done = subprocess.run([*bake, "--blend", str(tmp_path / name / "shot.blend"), "--output", str(tmp_path / name)],
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    (_, a), (_, b) = (pointcache.read(tmp_path / name / "Cloth FoldSmooth.pc2") for name in ("a", "b"))
+    np.testing.assert_array_equal(a, b)
+    assert a[-1][:, 2].max() < -0.05  # the simulated sheet fell (the unsimulated one stays at 0)
