@@ -128,20 +128,25 @@ def on_render_pre(scene, *_args):
     """A render frame without history (a farm chunk's first, ``-s 11``, ``-f N``, a range a script
     set) would be computed from scratch, unlike playback: the frames before it are played first
     (from the last frame computed, else from the start frame the file was opened with, at most the
-    bake's pre-roll), so it renders as playback gives it. Only headless: a window renders in a
-    thread, where frames cannot be set."""
+    bake's pre-roll), so it renders as playback gives it. An unbaked cloth exists only as played
+    in order (the render reads the frames the view layer simulated into its cache): it is played
+    from its cache's first frame, then every rendered frame too. Only headless: a window renders
+    in a thread, where frames cannot be set."""
     if not bpy.app.background or _busy:
         return
     frame = scene.frame_current
-    runtimes = [runtime.get(s.foldsmooth.uid) for s in live_stacks(scene)]
-    if all(_has_history(rt, frame) for rt in runtimes):
+    stacks = live_stacks(scene)
+    runtimes = [runtime.get(s.foldsmooth.uid) for s in stacks]
+    lasts = {rt.last_frame for rt in runtimes}
+    last = lasts.pop() if len(lasts) == 1 else None
+    simulated = [f for f in map(bake.simulation_start, stacks) if f is not None and f < frame]
+    if all(_has_history(rt, frame) for rt in runtimes) and not (simulated and last != frame):
         return
     start = min(_opened_start.get(scene.name, scene.frame_start), scene.frame_start)
-    first = max(start, frame - bake.default_preroll(live_stacks(scene)))
-    last = runtimes[0].last_frame if len({rt.last_frame for rt in runtimes}) == 1 else None
-    if last is not None and first <= last < frame:  # a frame step: carry on from the last frame computed
+    first = min([max(start, frame - bake.default_preroll(stacks))] + simulated)
+    if last is not None and first <= last < frame:  # the next frame, or a frame step: carry on from the last
         first = last + 1
-    if first >= frame:
+    if first >= frame and not simulated:
         return
     for f in range(first, frame + 1):  # ending on the frame the render loop is at
         scene.frame_set(f)

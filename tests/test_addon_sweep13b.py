@@ -40,10 +40,10 @@ def _camera(scene, tmp_path):
     scene.render.filepath = str(tmp_path / "f_")
 
 
-def test_a_render_chunk_renders_its_frames_as_playback_gives_them(addon, cloth_blend, tmp_path):
-    """Frames 11-13 rendered alone (the file starts at 1): the frames before 11 are played first,
-    so frame 11 has playback's history and every rendered frame is playback's."""
-    scene, stack = _open(cloth_blend)
+def _render_chunk(path, frames, tmp_path):
+    """Open ``path``, add a stack, render ``frames`` (set as `-s A -e B` or a script sets them);
+    -> the output's rendered positions per frame."""
+    scene, stack = _open(path)
     _camera(scene, tmp_path)
     rendered = {}
 
@@ -51,19 +51,41 @@ def test_a_render_chunk_renders_its_frames_as_playback_gives_them(addon, cloth_b
         if depsgraph.mode == "RENDER" and scn.frame_subframe == 0.0:
             rendered[scn.frame_current] = local_positions(stack.output.evaluated_get(depsgraph).data)
 
-    scene.frame_start, scene.frame_end = 11, 13  # as `blender -b -s 11 -e 13 -a` or a script sets them
+    scene.frame_start, scene.frame_end = frames[0], frames[-1]
     bpy.app.handlers.frame_change_post.append(record)
     try:
         bpy.ops.render.render(animation=True)
     finally:
         bpy.app.handlers.frame_change_post.remove(record)
-    assert stack.last_error == "" and sorted(rendered) == [11, 12, 13]
-    scene, stack = _open(cloth_blend)
-    for frame in range(1, 14):
+    assert stack.last_error == "" and sorted(rendered) == list(frames)
+    return rendered
+
+
+def _as_played(path, rendered):
+    scene, stack = _open(path)
+    for frame in range(1, max(rendered) + 1):
         scene.frame_set(frame)
         if frame in rendered:
             np.testing.assert_allclose(rendered[frame], local_positions(stack.output.data), atol=1e-6,
                                        err_msg=f"frame {frame}")
+
+
+def test_a_render_chunk_renders_its_frames_as_playback_gives_them(addon, cloth_blend, tmp_path):
+    """Frames 11-13 rendered alone (the file starts at 1): the frames before 11 are played first,
+    so frame 11 has playback's history and every rendered frame is playback's."""
+    _as_played(cloth_blend, _render_chunk(cloth_blend, range(11, 14), tmp_path))
+
+
+def test_a_render_of_an_unbaked_cloth_renders_playback(installed_addon, tmp_path):
+    """An unbaked cloth exists only as played in order: a render from its first frame (frames 3-4
+    were 2 and 5 cm off) or of a chunk (7-8) gets the frames playback simulates."""
+    from cloth_scene import build_cloth_scene
+    enabled(installed_addon)
+    build_cloth_scene(res=24, frames=(1, 8))
+    path = tmp_path / "unbaked.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    for frames in (range(1, 5), range(7, 9)):
+        _as_played(path, _render_chunk(path, frames, tmp_path))
 
 
 _SHOT34 = '''
@@ -73,10 +95,6 @@ sys.path.insert(0, root + "/tests")
 from cloth_scene import build_cloth_scene
 assert addon_utils.enable("foldsmooth_addon", default_set=False) is not None
 scene, cloth, body = build_cloth_scene(res=24, frames=(1, 13))
-for f in range(1, 14):
-    scene.frame_set(f)
-with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
-    bpy.ops.ptcache.bake_from_cache()
 bpy.context.view_layer.objects.active = cloth
 bpy.ops.foldsmooth.stack_add()
 bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
@@ -86,8 +104,7 @@ scene.render.resolution_x = scene.render.resolution_y = 8
 scene.camera = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
 scene.collection.objects.link(scene.camera)
 scene.render.filepath = "//f_"
-scene.frame_set(1)
-bpy.ops.wm.save_as_mainfile(filepath=out + "/shot.blend")
+bpy.ops.wm.save_as_mainfile(filepath=out + "/unbaked.blend")
 ref = []
 for f in range(1, 14):
     scene.frame_set(f)
@@ -95,6 +112,10 @@ for f in range(1, 14):
     cloth.foldsmooth.output.data.vertices.foreach_get("co", co)
     ref.append(co)
 np.save(out + "/ref.npy", np.array(ref))
+with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
+    bpy.ops.ptcache.bake_from_cache()
+scene.frame_set(1)
+bpy.ops.wm.save_as_mainfile(filepath=out + "/shot.blend")
 '''
 
 _DUMP34 = '''
@@ -136,19 +157,28 @@ def shot34(tmp_path_factory):
     return tmp, env
 
 
-def test_blender34_farm_chunk_with_the_addon_enabled_at_startup(shot34):
-    """Debian's Blender 3.4 as a farm node runs it: the add-on enabled at start-up (it registers
-    before any file is open), `blender -b shot.blend -s 11 -e 13 -a`: frames 11-13 as playback."""
+def _render34(shot34, blend, first, last):
+    """`blender -b BLEND -s FIRST -e LAST -a` with the add-on enabled at start-up (as a farm node
+    has it: it registers before any file is open); -> the output's rendered positions per frame."""
     tmp, env = shot34
-    run = subprocess.run([_blender(), "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp / "shot.blend"),
-                          "--python-exit-code", "1", "-s", "11", "-e", "13", "-P", str(tmp / "dump.py"), "-a",
-                          "--", str(tmp)], capture_output=True, text=True, timeout=300, env=env)
+    run = subprocess.run([_blender(), "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp / blend),
+                          "--python-exit-code", "1", "-s", str(first), "-e", str(last), "-P", str(tmp / "dump.py"),
+                          "-a", "--", str(tmp)], capture_output=True, text=True, timeout=300, env=env)
     log = run.stdout[-3000:] + run.stderr[-3000:]
     assert run.returncode == 0 and "Traceback" not in log, log
-    rendered, ref = np.load(tmp / "rendered.npy"), np.load(tmp / "ref.npy")
-    assert rendered[:, 0].tolist() == [11, 12, 13], log
-    for row in rendered:
-        np.testing.assert_allclose(row[1:], ref[int(row[0]) - 1], atol=1e-6, err_msg=f"frame {row[0]:g}")
+    rendered = np.load(tmp / "rendered.npy")
+    assert rendered[:, 0].tolist() == list(range(first, last + 1)), log
+    return {int(row[0]): row[1:] for row in rendered}
+
+
+def test_blender34_farm_chunks_render_playback(shot34):
+    """Debian's Blender 3.4 as a farm node: a chunk of the baked cloth (11-13: frame 11 had no
+    history) and of the unbaked one, from its start (1-4: its render simulated frames 3-4 apart
+    from playback, 1.5 and 4 cm) and mid-shot (8-9): every frame as playback."""
+    ref = np.load(shot34[0] / "ref.npy")
+    for blend, first, last in (("shot.blend", 11, 13), ("unbaked.blend", 1, 4), ("unbaked.blend", 8, 9)):
+        for frame, positions in _render34(shot34, blend, first, last).items():
+            np.testing.assert_allclose(positions, ref[frame - 1], atol=1e-6, err_msg=f"{blend} frame {frame}")
 
 
 def _interrupted(command, folder, sig=signal.SIGINT):
@@ -162,7 +192,8 @@ def _interrupted(command, folder, sig=signal.SIGINT):
     try:
         for line in proc.stdout:
             if line.startswith("frame 3 "):
-                proc.send_signal(sig)
+                if sig is not None:  # (None: the bake signals itself)
+                    proc.send_signal(sig)
                 break
         else:
             pytest.fail(f"the bake ended before its third frame: {proc.stderr.read()[-2000:]}")
@@ -193,10 +224,27 @@ def test_ctrl_c_stops_a_bake_with_the_bpy_module(cloth_blend, tmp_path, sig):
 def test_ctrl_c_stops_a_bake_in_blender34(shot34, tmp_path):
     """In `blender -b -P` Blender's SIGINT handler only flagged a break: the first Ctrl-C was
     ignored, the second killed Blender and left the temporary cache behind."""
-    tmp, env = shot34
+    tmp, _ = shot34
     code, err = _interrupted([_blender(), "-b", "--factory-startup", str(tmp / "shot.blend"), "-P",
-                              str(ROOT / "scripts" / "foldsmooth_bake.py"), "--", "--frames", "1-5000",
+                              str(ROOT / "scripts" / "foldsmooth_bake.py"), "--", "--frames", "1-3000",
                               "--output", str(tmp_path / "out")], tmp_path / "out")
+    assert code == 2 and "foldsmooth_bake: error: interrupted; no cache was written under its final name" in err, err
+
+
+def test_ctrl_c_inside_a_frame_handler_stops_a_bake_in_blender34(shot34, tmp_path):
+    """Ctrl-C while a frame handler runs (a studio's own, or the bake's frame change): the
+    KeyboardInterrupt goes off inside it, where Blender prints and drops it; the bake still stops
+    after that frame."""
+    tmp, _ = shot34
+    ctrl_c = ("import bpy, os, signal\n"
+              "def handler(scene, *_):\n"
+              "    if scene.frame_current == 5:\n"
+              "        os.kill(os.getpid(), signal.SIGINT)\n"
+              "bpy.app.handlers.frame_change_pre.append(handler)")
+    code, err = _interrupted([_blender(), "-b", "--factory-startup", str(tmp / "shot.blend"), "--python-expr", ctrl_c,
+                              "-P", str(ROOT / "scripts" / "foldsmooth_bake.py"), "--", "--frames", "1-40",
+                              "--output", str(tmp_path / "out")], tmp_path / "out", None)
+    assert "KeyboardInterrupt" in err  # where it went off: in the handler, dropped there
     assert code == 2 and "foldsmooth_bake: error: interrupted; no cache was written under its final name" in err, err
 
 
