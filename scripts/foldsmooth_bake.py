@@ -349,6 +349,8 @@ def _move_modifiers(bpy, sources):
 
 
 def _print_frame(bake_job, record):
+    if _signalled:  # the KeyboardInterrupt went off in a frame handler, where Blender prints and drops it
+        raise KeyboardInterrupt(_signalled)
     if not record["written"]:
         return
     for stack in record["stacks"]:
@@ -400,8 +402,13 @@ def _version(package) -> str:
     return ".".join(map(str, package.bl_info["version"]))
 
 
+_signalled = ""  # the signal that asked the bake to stop
+
+
 def _interrupt(signum, _frame):
-    raise KeyboardInterrupt(signal.Signals(signum).name)
+    global _signalled
+    _signalled = signal.Signals(signum).name
+    raise KeyboardInterrupt(_signalled)
 
 
 @contextlib.contextmanager
