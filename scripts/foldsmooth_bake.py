@@ -459,13 +459,16 @@ def _bake(bpy, args):
         paths = [fsbake.absolute(fsbake.default_path(s.foldsmooth)) for s in sources]
     if len(set(paths)) != len(paths):
         raise UsageError("two stacks would write the same cache file: rename an output object")
-    if args.report:  # unwritable: say so before baking, not after
-        probe = f"{os.path.abspath(args.report)}.{os.getpid()}.tmp"
+    # unwritable: say so before baking, not after (Blender saves through a temporary file beside the .blend)
+    for option, target in (("--report", args.report), ("--save", args.save and bpy.data.filepath)):
+        if not target:
+            continue
+        probe = f"{os.path.abspath(target)}.{os.getpid()}.tmp"
         try:
             open(probe, "x").close()
             os.unlink(probe)
         except OSError as exc:
-            raise UsageError(f"--report: cannot write {args.report}: {exc.strerror or exc}") from None
+            raise UsageError(f"{option}: cannot write {target}: {exc.strerror or exc}") from None
     names = ", ".join(s.name for s in sources)
     print(f"baking {names}: frames {start}-{end} into {', '.join(paths)}", flush=True)
     for source in sources:
@@ -488,7 +491,11 @@ def _bake(bpy, args):
     if args.report:
         _report(bpy, fsbake, package, job, args.report)
     if args.save:
-        bpy.ops.wm.save_mainfile()
+        try:
+            bpy.ops.wm.save_mainfile()
+        except RuntimeError as exc:
+            raise UsageError(f"--save: the caches are written, but {bpy.data.filepath} was not saved: "
+                             f"{str(exc).strip()}") from None
         print(f"saved {bpy.data.filepath}", flush=True)
 
 

@@ -288,3 +288,22 @@ def test_a_disk_cache_left_behind_stops_the_stack_and_the_bake(installed_addon, 
     (_, a), (_, b) = (pointcache.read(tmp_path / name / "Cloth FoldSmooth.pc2") for name in ("a", "b"))
     np.testing.assert_array_equal(a, b)
     assert a[-1][:, 2].max() < -0.05  # the simulated sheet fell (the unsimulated one stays at 0)
+
+
+def test_save_into_an_unwritable_folder_stops_before_baking(cloth_blend, tmp_path):
+    """--save of a .blend whose folder takes no file (here /proc/self/fd, unwritable even for root)
+    is the one error line before any frame is baked: it was a whole bake, then 'unexpected
+    RuntimeError' with status 1."""
+    fd = os.open(cloth_blend, os.O_RDONLY)
+    try:
+        out = subprocess.run([sys.executable, str(ROOT / "scripts" / "foldsmooth_bake.py"), "--blend", f"/proc/self/fd/{fd}",
+                              "--setup", "Cloth", "--preset", "smooth-small-folds", "--frames", "1-3",
+                              "--output", str(tmp_path / "out"), "--save"], pass_fds=[fd], capture_output=True,
+                             text=True, timeout=300)
+    finally:
+        os.close(fd)
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2 and len(lines) == 1, out.stdout[-2000:] + out.stderr[-2000:]
+    assert lines[0].startswith(f"foldsmooth_bake: error: --save: cannot write /proc/self/fd/{fd}: "), lines
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    assert "frame 1 " not in out.stdout
