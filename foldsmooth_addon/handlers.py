@@ -136,7 +136,8 @@ def on_render_pre(scene, *_args):
         return
     frame = scene.frame_current
     stacks = live_stacks(scene)
-    runtimes = [runtime.get(s.foldsmooth.uid) for s in stacks]
+    # (a stack in error keeps no history: replaying for it would repeat before every frame)
+    runtimes = [rt for rt in (runtime.get(s.foldsmooth.uid) for s in stacks) if not rt.status.error]
     lasts = {rt.last_frame for rt in runtimes}
     last = lasts.pop() if len(lasts) == 1 else None
     simulated = [f for f in map(bake.simulation_start, stacks) if f is not None and f < frame]

@@ -307,3 +307,34 @@ def test_save_into_an_unwritable_folder_stops_before_baking(cloth_blend, tmp_pat
     assert lines[0].startswith(f"foldsmooth_bake: error: --save: cannot write /proc/self/fd/{fd}: "), lines
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
     assert "frame 1 " not in out.stdout
+
+
+def test_a_stack_in_error_does_not_replay_every_rendered_frame(addon, cloth_blend, tmp_path):
+    """A second stack that fails on every frame (no rest object) has no history on any frame: the
+    render must not play the pre-roll again before each frame for it (34 evaluations a frame, and
+    the healthy stack's history restarted each time), only once before the chunk's first frame."""
+    scene, stack = _open(cloth_blend)
+    body = bpy.data.objects["Body"]
+    bpy.context.view_layer.objects.active = body
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    body.foldsmooth.rest_source = "OBJECT"
+    _camera(scene, tmp_path)
+    viewport, history = [], []
+
+    def record(scn, depsgraph):
+        if depsgraph.mode != "RENDER":
+            viewport.append(scn.frame_current)
+        else:
+            history.append(stack.history)
+
+    scene.frame_start, scene.frame_end = 11, 13
+    bpy.app.handlers.frame_change_post.append(record)
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.frame_change_post.remove(record)
+    assert "no rest object is chosen" in body.foldsmooth.last_error and stack.last_error == ""
+    # frames 1-11 once, before the first rendered frame (then only Blender's own, back to the file's frame)
+    assert viewport[:11] == list(range(1, 12)) and not set(viewport[11:]) & set(range(1, 14)), str(viewport)
+    assert history == [True] * 3
