@@ -414,10 +414,12 @@ def _interrupt(signum, _frame):
 @contextlib.contextmanager
 def _interruptible():
     """Ctrl-C (SIGINT) and a farm's cancel (SIGTERM) stop the bake as a KeyboardInterrupt, which
-    deletes its temporary caches: Blender's own SIGINT handler (``blender -b``, also the bpy
-    module's) only flags a break no script reads, so the bake went on, and a second Ctrl-C killed
-    Blender with the temporary cache left behind."""
-    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    deletes its temporary caches: in ``blender -b`` Blender's own SIGINT handler only flags a break
+    no script reads, so the bake went on (a second Ctrl-C killed Blender, the temporary cache left
+    behind), and SIGTERM ended any Python at once. A signal ignored when the bake starts (a
+    background job of a shell script) stays ignored."""
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)
+                if signal.getsignal(sig) != signal.SIG_IGN}
     try:
         yield
     finally:

@@ -209,9 +209,9 @@ def _interrupted(command, folder, sig=signal.SIGINT):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_stops_a_bake_with_the_bpy_module(cloth_blend, tmp_path, sig):
-    """Ctrl-C or a farm's cancel stops the bake at once (the bpy module swallowed SIGINT: the bake
-    went on), with the one error line, exit status 2, the previous cache kept and no temporary
-    file; the .blend is not saved."""
+    """Ctrl-C or a farm's cancel (SIGTERM ended the process at once, its temporary cache left
+    behind) stops the bake, with the one error line, exit status 2, the previous cache kept and no
+    temporary file; the .blend is not saved."""
     before = cloth_blend.read_bytes()
     code, err = _interrupted([sys.executable, str(ROOT / "scripts" / "foldsmooth_bake.py"), "--blend", str(cloth_blend),
                               "--setup", "Cloth", "--preset", "smooth-small-folds", "--frames", "1-5000",
