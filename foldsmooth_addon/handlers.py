@@ -16,11 +16,14 @@ import bpy
 import numpy as np
 from bpy.app.handlers import persistent
 
-from . import copies, evaluate, runtime
+from . import bake, copies, evaluate, runtime
 
 _busy = False  # re-entry guard: writing the output can make Blender call handlers again
 _copies_reported: dict = {}  # copy's name -> the message printed for it
 _mode = ""  # the interface's mode at the last depsgraph update
+#: scene name -> its start frame as the file was opened (before ``-s`` / a script changed it):
+#: where playback, and so a render's pre-roll, begins
+_opened_start: dict = {}
 
 
 def live_stacks(scene):
@@ -93,6 +96,8 @@ def _fix_copies():
 @persistent
 def on_load(*_args):
     runtime.reset()
+    _opened_start.clear()
+    _opened_start.update((scene.name, scene.frame_start) for scene in bpy.data.scenes)
     copies.forget()
     _copies_reported.clear()
     _edited.clear()
@@ -112,6 +117,40 @@ def on_render_init(scene, *_args):
     """Frame handlers write meshes while a render runs: lock the interface as Blender advises."""
     if live_stacks(scene):
         scene.render.use_lock_interface = True
+
+
+def _has_history(rt, frame: int) -> bool:
+    return rt.last_frame == frame - 1 or (rt.last_frame == frame and rt.status.history)
+
+
+@persistent
+def on_render_pre(scene, *_args):
+    """A render frame without history (a farm chunk's first, ``-s 11``, ``-f N``, a range a script
+    set) would be computed from scratch, unlike playback: the frames before it are played first
+    (from the last frame computed, else from the start frame the file was opened with, at most the
+    bake's pre-roll), so it renders as playback gives it. An unbaked cloth exists only as played
+    in order (the render reads the frames the view layer simulated into its cache): it is played
+    from its cache's first frame, then every rendered frame too. Only headless: a window renders
+    in a thread, where frames cannot be set."""
+    if not bpy.app.background or _busy:
+        return
+    frame = scene.frame_current
+    stacks = live_stacks(scene)
+    # (a stack in error keeps no history: replaying for it would repeat before every frame)
+    runtimes = [rt for rt in (runtime.get(s.foldsmooth.uid) for s in stacks) if not rt.status.error]
+    lasts = {rt.last_frame for rt in runtimes}
+    last = lasts.pop() if len(lasts) == 1 else None
+    simulated = [f for f in map(bake.simulation_start, stacks) if f is not None and f < frame]
+    if all(_has_history(rt, frame) for rt in runtimes) and not (simulated and last != frame):
+        return
+    start = min(_opened_start.get(scene.name, scene.frame_start), scene.frame_start)
+    first = min([max(start, frame - bake.default_preroll(stacks))] + simulated)
+    if last is not None and first <= last < frame:  # the next frame, or a frame step: carry on from the last
+        first = last + 1
+    if first >= frame and not simulated:
+        return
+    for f in range(first, frame + 1):  # ending on the frame the render loop is at
+        scene.frame_set(f)
 
 
 #: Stacks whose output is being painted: source name -> (scene name, time of the last update,
@@ -243,6 +282,7 @@ _HANDLERS = (
     ("undo_post", on_undo),
     ("redo_post", on_undo),
     ("render_init", on_render_init),
+    ("render_pre", on_render_pre),
     ("depsgraph_update_post", on_depsgraph_update),
 )
 
@@ -266,4 +306,5 @@ def unregister():
         _remove(name)
     _painting.clear()
     _edited.clear()
+    _opened_start.clear()
     runtime.reset()

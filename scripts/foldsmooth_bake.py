@@ -18,10 +18,12 @@ final name.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import os
 import re
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -347,6 +349,8 @@ def _move_modifiers(bpy, sources):
 
 
 def _print_frame(bake_job, record):
+    if _signalled:  # the KeyboardInterrupt went off in a frame handler, where Blender prints and drops it
+        raise KeyboardInterrupt(_signalled)
     if not record["written"]:
         return
     for stack in record["stacks"]:
@@ -398,10 +402,41 @@ def _version(package) -> str:
     return ".".join(map(str, package.bl_info["version"]))
 
 
+_signalled = ""  # the signal that asked the bake to stop
+
+
+def _interrupt(signum, _frame):
+    global _signalled
+    _signalled = signal.Signals(signum).name
+    raise KeyboardInterrupt(_signalled)
+
+
+@contextlib.contextmanager
+def _interruptible():
+    """Ctrl-C (SIGINT) and a farm's cancel (SIGTERM) stop the bake as a KeyboardInterrupt, which
+    deletes its temporary caches: in ``blender -b`` Blender's own SIGINT handler only flags a break
+    no script reads, so the bake went on (a second Ctrl-C killed Blender, the temporary cache left
+    behind), and SIGTERM ended any Python at once. A signal ignored when the bake starts (a
+    background job of a shell script) stays ignored."""
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)
+                if signal.getsignal(sig) != signal.SIG_IGN}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            if handler is not None:  # (None: Blender's handler, set from C, which Python cannot set back)
+                signal.signal(sig, handler)
+
+
 def bake(args):
     """Open the file (unless already open), set up a stack if asked, apply --set, bake each stack's
     frames in order to <output>/<output object>.pc2, report, save."""
     import bpy
+    with _interruptible():  # (after importing bpy, which sets its own SIGINT handler)
+        _bake(bpy, args)
+
+
+def _bake(bpy, args):
     if args.blend:
         bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
     fsbake, package = _addon()
@@ -426,13 +461,16 @@ def bake(args):
         paths = [fsbake.absolute(fsbake.default_path(s.foldsmooth)) for s in sources]
     if len(set(paths)) != len(paths):
         raise UsageError("two stacks would write the same cache file: rename an output object")
-    if args.report:  # unwritable: say so before baking, not after
-        probe = f"{os.path.abspath(args.report)}.{os.getpid()}.tmp"
+    # unwritable: say so before baking, not after (Blender saves through a temporary file beside the .blend)
+    for option, target in (("--report", args.report), ("--save", args.save and bpy.data.filepath)):
+        if not target:
+            continue
+        probe = f"{os.path.abspath(target)}.{os.getpid()}.tmp"
         try:
             open(probe, "x").close()
             os.unlink(probe)
         except OSError as exc:
-            raise UsageError(f"--report: cannot write {args.report}: {exc.strerror or exc}") from None
+            raise UsageError(f"{option}: cannot write {target}: {exc.strerror or exc}") from None
     names = ", ".join(s.name for s in sources)
     print(f"baking {names}: frames {start}-{end} into {', '.join(paths)}", flush=True)
     for source in sources:
@@ -455,7 +493,11 @@ def bake(args):
     if args.report:
         _report(bpy, fsbake, package, job, args.report)
     if args.save:
-        bpy.ops.wm.save_mainfile()
+        try:
+            bpy.ops.wm.save_mainfile()
+        except RuntimeError as exc:
+            raise UsageError(f"--save: the caches are written, but {bpy.data.filepath} was not saved: "
+                             f"{str(exc).strip()}") from None
         print(f"saved {bpy.data.filepath}", flush=True)
 
 
