@@ -211,7 +211,7 @@ class Bake:
         written = frame >= self.start
         record = {"frame": frame, "written": written, "stacks": []}
         for job in self.jobs:
-            source = bpy.data.objects.get(job.source_name)
+            source = bpy.data.objects.get((job.source_name, None))
             if source is None:
                 raise BakeError(f"'{job.source_name}' was deleted during the bake")
             t = time.perf_counter()
@@ -249,7 +249,7 @@ class Bake:
             self.abort()
             raise
         for job in self.jobs:
-            use_cache(bpy.data.objects[job.source_name].foldsmooth.output, job.path, self.start)
+            use_cache(bpy.data.objects[(job.source_name, None)].foldsmooth.output, job.path, self.start)
         self._live.clear()  # live stays off: the outputs play their caches
 
     def abort(self) -> None:
@@ -259,7 +259,7 @@ class Bake:
             if job.weights is not None:
                 job.weights.abort()
         for name, live in self._live.items():
-            source = bpy.data.objects.get(name)
+            source = bpy.data.objects.get((name, None))
             if source is not None:
                 source.foldsmooth.live = live
         self._live.clear()

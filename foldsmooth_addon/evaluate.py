@@ -106,6 +106,17 @@ def _local(p: np.ndarray, matrix) -> np.ndarray:
     return (p.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 
+def _own_mesh(output) -> None:
+    """An output whose mesh is linked from a library takes no writes (Blender drops them without a
+    word): a library override of the output gets a local copy of it, saved in this file (the
+    library's stays as it is); a linked output itself cannot be written."""
+    if output.library is not None:
+        raise StackError(f"the output '{output.name}' is linked from {output.library.filepath}, so it cannot be "
+                         "written: make a library override of it (with the cloth); nothing was written")
+    if output.data.library is not None:
+        output.data = output.data.copy()
+
+
 def _reading_depsgraph(depsgraph, objects):
     """The depsgraph to read the cloth and bodies from. A render depsgraph evaluates only what
     renders: a source or body hidden from renders (as artists do, to render the output instead, or
@@ -258,6 +269,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError("the output object is missing: remove the stack and add it again")
     if output.type != "MESH":
         raise StackError(f"the output '{output.name}' is not a mesh")
+    _own_mesh(output)
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))
     evaluated = source.evaluated_get(depsgraph)

@@ -201,7 +201,7 @@ def _edits_paused(source_name):
     wait, entry = _after_pause(_edited, source_name, EDIT_PAUSE)
     if entry is None:
         return wait
-    scene, source = bpy.data.scenes.get(entry[0]), bpy.data.objects.get(source_name)
+    scene, source = bpy.data.scenes.get(entry[0]), bpy.data.objects.get((source_name, None))
     if (scene is not None and source is not None and not _busy and not bpy.app.is_job_running("RENDER")
             and not _playing() and source in live_stacks(scene)):
         _recompute(scene, source)
@@ -215,7 +215,7 @@ def _stroke_ended(source_name):
     if entry is None:
         return wait
     scene_name, _, before = entry
-    scene, source = bpy.data.scenes.get(scene_name), bpy.data.objects.get(source_name)
+    scene, source = bpy.data.scenes.get(scene_name), bpy.data.objects.get((source_name, None))
     if scene is None or source is None or source.foldsmooth.output is None:
         return None
     rt = runtime.get(source.foldsmooth.uid)

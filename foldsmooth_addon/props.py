@@ -330,10 +330,23 @@ def new_uid() -> str:
 classes = (FOLDSMOOTH_PG_layer, FOLDSMOOTH_PG_bake, FOLDSMOOTH_PG_stack)
 
 
+#: Saved properties are library-overridable: on an override of a linked cloth (an editable one),
+#: the stack's edits and its pointers to overridden objects (the output) are kept in the shot
+#: file; without it Blender resets them to the library's on every reload.
+OVERRIDABLE = {"LIBRARY_OVERRIDABLE"}
+
+
+def _overridable(cls):
+    for name, prop in cls.__annotations__.items():
+        if "get" not in prop.keywords:  # the read-only status is not saved
+            cls.__annotations__[name] = prop.function(**{**prop.keywords, "override": OVERRIDABLE})
+
+
 def register():
     for cls in classes:
+        _overridable(cls)
         bpy.utils.register_class(cls)
-    bpy.types.Object.foldsmooth = PointerProperty(type=FOLDSMOOTH_PG_stack)
+    bpy.types.Object.foldsmooth = PointerProperty(type=FOLDSMOOTH_PG_stack, override=OVERRIDABLE)
 
 
 def unregister():

@@ -270,9 +270,11 @@ def _addon():
 
 def _setup(bpy, args, fsbake):
     """A new stack on --setup SOURCE with the --preset layer and the --body bodies."""
-    source = bpy.data.objects.get(args.setup)
+    source = _object(bpy, args.setup)
     if source is None:
         raise UsageError(f"--setup: no object named {args.setup!r} in {bpy.data.filepath or 'the file'}")
+    if source.library is not None:
+        raise UsageError(f"--setup: {_linked(source)}")
     if source.foldsmooth.uid:
         raise UsageError(f"--setup: {args.setup!r} already has a FoldSmooth stack (bake it without --setup)")
     presets = importlib.import_module(fsbake.__name__.rsplit(".", 1)[0] + ".core.presets").PRESETS
@@ -302,21 +304,37 @@ def _setup(bpy, args, fsbake):
     return source
 
 
+def _object(bpy, name):
+    """The object named ``name``: this file's own (a library override) before a linked one of
+    that name, which it overrides."""
+    return next((o for o in bpy.data.objects if o.name == name and o.library is None), bpy.data.objects.get(name))
+
+
+def _linked(obj) -> str:
+    return (f"{obj.name!r} is linked from {obj.library.filepath}, so its stack cannot be baked here: make a "
+            "library override of it (or bake it in its own file)")
+
+
 def _stacks(bpy, args):
-    """The source objects to bake: --objects, or every stack in the file."""
+    """The source objects to bake: --objects, or every stack of the file's own objects (a linked
+    cloth's stack is its library's: its library override is baked)."""
     if args.objects:
         sources = []
         for name in args.objects:
-            obj = bpy.data.objects.get(name)
+            obj = _object(bpy, name)
             if obj is None:
                 raise UsageError(f"--objects: no object named {name!r} in {bpy.data.filepath or 'the file'}")
             if not obj.foldsmooth.uid:
                 raise UsageError(f"--objects: {name!r} has no FoldSmooth stack (add one, or use --setup)")
+            if obj.library is not None:
+                raise UsageError(f"--objects: {_linked(obj)}")
             sources.append(obj)
         return sources
-    sources = [obj for obj in bpy.data.objects if obj.foldsmooth.uid]
+    stacks = [obj for obj in bpy.data.objects if obj.foldsmooth.uid]
+    sources = [obj for obj in stacks if obj.library is None]
     if not sources:
-        raise UsageError(f"no FoldSmooth stack in {bpy.data.filepath or 'the file'} (use --setup SOURCE --preset NAME)")
+        raise UsageError(f"no FoldSmooth stack in {bpy.data.filepath or 'the file'} " + (
+            f"of its own: {_linked(stacks[0])}" if stacks else "(use --setup SOURCE --preset NAME)"))
     return sources
 
 
@@ -402,9 +420,15 @@ def bake(args):
     """Open the file (unless already open), set up a stack if asked, apply --set, bake each stack's
     frames in order to <output>/<output object>.pc2, report, save."""
     import bpy
+    enabled = getattr(bpy.types, "FOLDSMOOTH_OT_bake", None) is None
+    fsbake, package = _addon()  # before the file is read: see below
     if args.blend:
         bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
-    fsbake, package = _addon()
+    elif enabled and any(o.override_library for o in bpy.data.objects):
+        # Blender applies a library override's edits (a stack's settings, its output) when it reads
+        # the file, through the add-on's properties: read before they existed, they are the
+        # library's, so the file is read again
+        bpy.ops.wm.open_mainfile(filepath=bpy.data.filepath)
     scene = bpy.context.scene
     sources = [_setup(bpy, args, fsbake)] if args.setup else []
     if args.objects or not sources:
