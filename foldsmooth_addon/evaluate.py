@@ -145,19 +145,27 @@ def _topology(rt, mesh):
 
 
 def _rest(rt, stack, source, n: int):
-    """The rest shape in world space (the source's mesh data, or the rest object's). None when the
-    source's mesh is not what its cloth simulates (modifiers before the cloth change the vertex
-    count): layers that need a rest shape then say so, the others run without one."""
+    """The rest shape in world space (the source's mesh data, or the shape key its cloth takes its
+    rest from, Cloth > Shape > Rest Shape Key; or the rest object's). None when the source's mesh
+    is not what its cloth simulates (modifiers before the cloth change the vertex count): layers
+    that need a rest shape then say so, the others run without one."""
     obj = source if stack.rest_source == "MESH" else stack.rest_object
     if obj is None:
         raise StackError("Rest is 'Object' but no rest object is chosen")
     if obj == source and len(obj.data.vertices) != n:
         return None
-    key = (obj.name, len(obj.data.vertices), tuple(map(tuple, obj.matrix_world)))
+    cloth = cloth_modifier(source) if obj == source else None
+    shape = cloth.settings.rest_shape_key if cloth is not None else None  # the cloth's rest (Cloth > Shape)
+    key = (obj.name, len(obj.data.vertices), tuple(map(tuple, obj.matrix_world)), shape.name if shape else "")
     if rt.rest is None or rt.rest_key != key:
         if len(obj.data.vertices) != n:
             raise StackError(f"the rest object '{obj.name}' has {len(obj.data.vertices)} vertices, the cloth has {n}")
-        rt.rest = _world(read_positions(obj.data), obj.matrix_world)
+        if shape is not None:
+            p = np.empty((n, 3), np.float32)
+            shape.data.foreach_get("co", p.ravel())
+        else:
+            p = read_positions(obj.data)
+        rt.rest = _world(p, obj.matrix_world)
         rt.rest_key = key
     return rt.rest
 
