@@ -330,9 +330,15 @@ def bake_stacks(scene, sources, start: int, end: int, paths, progress=None, prer
     return bake
 
 
+#: Metres per unit of the scene's Length unit (Scene > Units > Length; Adaptive: metres).
+LENGTH_UNITS = {"KILOMETERS": 1e3, "METERS": 1.0, "CENTIMETERS": 1e-2, "MILLIMETERS": 1e-3, "MICROMETERS": 1e-6,
+                "MILES": 1609.344, "FEET": 0.3048, "INCHES": 0.0254, "THOU": 2.54e-5}
+
+
 def set_layer_value(scene, layer, name: str, text: str) -> None:
-    """Set one layer property from text as ``--set`` takes it: lengths in scene units, angles in
-    degrees (the scene's rotation unit), enums by identifier, booleans true/false/1/0. A value
+    """Set one layer property from text as ``--set`` takes it: lengths in scene units (the
+    scene's Length unit and Unit Scale, as the panel reads a number), angles in degrees (the
+    scene's rotation unit), enums by identifier, booleans true/false/1/0. A value
     outside the property's hard limits raises (Blender would clamp it silently)."""
     if name not in settings.NAMES:
         raise ValueError(f"unknown setting {name!r}; valid names: {', '.join(settings.NAMES)}")
@@ -361,7 +367,9 @@ def set_layer_value(scene, layer, name: str, text: str) -> None:
         if prop.type == "FLOAT" and prop.subtype == "ANGLE" and scene.unit_settings.system_rotation == "DEGREES":
             scale = math.degrees(1.0)
         elif prop.type == "FLOAT" and prop.unit == "LENGTH" and scene.unit_settings.system != "NONE":
-            scale = scene.unit_settings.scale_length
+            # as the panel reads a number typed without a unit: in the scene's Length unit
+            units = scene.unit_settings
+            scale = units.scale_length / LENGTH_UNITS.get(units.length_unit, 1.0)
         if scale != 1.0:
             number = number / scale
         low, high = prop.hard_min, prop.hard_max
