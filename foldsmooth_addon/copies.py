@@ -25,8 +25,8 @@ def shared() -> dict:
     n = len(bpy.data.objects)
     if n != _counted:
         by_uid: dict = {}
-        for obj in bpy.data.objects:  # (a library override holds its linked original's ID: no copy)
-            uid = obj.foldsmooth.uid if obj.type == "MESH" and obj.library is None else ""
+        for obj in bpy.data.objects:
+            uid = obj.foldsmooth.uid if obj.type == "MESH" else ""
             if uid:
                 by_uid.setdefault(uid, []).append(obj)
         _shared = {uid: objs for uid, objs in by_uid.items() if len(objs) > 1}
@@ -96,7 +96,7 @@ def fix_all() -> list:
     for objs in list(shared().values()):
         first = original(objs)
         for obj in objs:
-            if obj != first:
+            if obj != first and obj.library is None:
                 make_unique(obj, first)
                 fixed.append((obj, first))
     return fixed

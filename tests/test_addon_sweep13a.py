@@ -1,0 +1,191 @@
+"""Cloth set-ups nobody had tried (sweep 13a): a cloth with its stack in a library, linked into a
+shot and overridden there; a cloth resting on a shape key; lengths given to ``--set`` in a
+centimetre scene. Each test fails without the fix it guards (see the commit messages)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from addon_fixtures import local_positions
+from cloth_scene import build_cloth_scene
+
+bpy = pytest.importorskip("bpy")
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "foldsmooth_bake.py"
+FRAMES = (1, 12)
+
+
+def _bake_cloth(scene, cloth):
+    for frame in range(FRAMES[0], FRAMES[1] + 1):
+        scene.frame_set(frame)
+    with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
+        bpy.ops.ptcache.bake_from_cache()
+
+
+def _world(obj):
+    m = np.array(obj.matrix_world)
+    return local_positions(obj.data) @ m[:3, :3].T + m[:3, 3]
+
+
+@pytest.fixture(scope="module")
+def linked(installed_addon, tmp_path_factory):
+    """lib.blend: collection 'Rig' holding a baked 1024-vertex cloth with a stack, its body and
+    output; shot.blend: 'Rig' linked and instanced by an empty."""
+    from addon_fixtures import enabled
+    enabled(installed_addon)
+    tmp = tmp_path_factory.mktemp("linked")
+    scene, cloth, body = build_cloth_scene(res=32, frames=FRAMES)
+    rig = bpy.data.collections.new("Rig")
+    scene.collection.children.link(rig)
+    for obj in (cloth, body):
+        scene.collection.objects.unlink(obj)
+        rig.objects.link(obj)
+    _bake_cloth(scene, cloth)
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    lib = tmp / "lib.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(lib))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(str(lib), link=True) as (_, dst):
+        dst.collections = ["Rig"]
+    empty = bpy.data.objects.new("Rig", None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", dst.collections[0]
+    bpy.context.scene.collection.objects.link(empty)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = FRAMES
+    shot = tmp / "shot.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(shot))
+    return {"lib": lib, "shot": shot, "tmp": tmp}
+
+
+def _bake(tmp, *args):
+    """The bake script in a fresh Python with user resources of its own: the add-on not enabled
+    (as on a farm node), so the script enables it from this checkout."""
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp / "user")}
+    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True, timeout=300,
+                          env=env)
+
+
+def test_an_override_keeps_its_stack_edits_writes_its_own_output_and_bakes_with_them(addon, linked):
+    bpy.ops.wm.open_mainfile(filepath=str(linked["shot"]))
+    scene = bpy.context.scene
+    rig = bpy.data.collections["Rig"]
+    rig.override_hierarchy_create(scene, bpy.context.view_layer, reference=bpy.data.objects["Rig"],
+                                  do_fully_editable=True)
+    source = bpy.data.objects[("Cloth", None)]
+    library_mesh = next(m for m in bpy.data.meshes if m.library is not None and m.name.endswith("FoldSmooth"))
+    library_positions = local_positions(library_mesh).copy()
+    stack = source.foldsmooth
+    stack.layers[0].fold_size = 0.3
+    stack.layers[0].factor = 0.25  # (what the output shows depends on it at once)
+    for frame in range(FRAMES[0], FRAMES[1] + 1):  # draped over the body by the end: folds to smooth
+        scene.frame_set(frame)
+        assert stack.last_error == "", stack.last_error
+    out = stack.output
+    assert out.library is None and out.data.library is None  # the override writes a mesh of this file
+    assert np.abs(local_positions(out.data) - library_positions).max() > 1e-3  # it was written (not dropped)
+    assert np.array_equal(local_positions(library_mesh), library_positions)  # the library's is untouched
+    live = _world(out)
+    edited = linked["tmp"] / "shot_edited.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(edited))
+
+    bpy.ops.wm.open_mainfile(filepath=str(edited))
+    source = bpy.data.objects[("Cloth", None)]
+    layer = source.foldsmooth.layers[0]
+    assert (layer.fold_size, layer.factor) == pytest.approx((0.3, 0.25))  # were the library's 0.387 and 1 again
+    assert source.foldsmooth.output.library is None  # the override's output, not the library's
+    for frame in range(FRAMES[0], FRAMES[1] + 1):
+        bpy.context.scene.frame_set(frame)
+        assert source.foldsmooth.last_error == "", source.foldsmooth.last_error
+    np.testing.assert_allclose(_world(source.foldsmooth.output), live, atol=1e-5)
+
+    # headless: the add-on is enabled before the file is read, so the override's edits hold
+    done = _bake(linked["tmp"], "--blend", edited, "--frames", f"{FRAMES[1] - 2}-{FRAMES[1]}", "--output", linked["tmp"] / "bake")
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    from foldsmooth_addon.core import pointcache
+    _, frames = pointcache.read(linked["tmp"] / "bake" / "Cloth FoldSmooth.pc2")
+    m = np.array(source.foldsmooth.output.matrix_world)
+    np.testing.assert_allclose(frames[-1] @ m[:3, :3].T + m[:3, 3], live, atol=1e-5)
+
+
+def test_a_linked_cloth_says_why_it_cannot_run_and_the_bake_says_so_in_one_line(addon, linked):
+    bpy.ops.wm.open_mainfile(filepath=str(linked["shot"]))
+    scene = bpy.context.scene
+    cloth = bpy.data.objects["Cloth"]
+    assert cloth.library is not None
+    scene.collection.objects.link(cloth)  # linked straight into the scene, not overridden
+    scene.frame_set(2)
+    assert "linked from" in cloth.foldsmooth.last_error and "library override" in cloth.foldsmooth.last_error
+    bpy.context.view_layer.objects.active = cloth
+    assert not bpy.ops.foldsmooth.stack_add.poll()
+    done = _bake(linked["tmp"], "--blend", linked["shot"], "--frames", "1-3", "--output", linked["tmp"] / "no-bake")
+    assert done.returncode == 2, done.stdout[-2000:] + done.stderr[-2000:]
+    errors = [line for line in done.stderr.splitlines() if line.startswith("foldsmooth_bake: error:")]
+    assert len(errors) == 1 and "'Cloth' is linked from" in errors[0] and "library override" in errors[0], done.stderr
+    assert not (linked["tmp"] / "no-bake").exists() or not any((linked["tmp"] / "no-bake").iterdir())
+
+
+def test_a_cloth_resting_on_a_shape_key_has_it_as_the_stacks_rest(addon):
+    from foldsmooth_addon.core.pipeline import run_stack
+    from foldsmooth_addon.core.topology import topology_for
+    from foldsmooth_addon.mesh_io import read_polygons
+
+    scene, cloth, _ = build_cloth_scene(res=24, frames=(1, 6))
+    cloth.shape_key_add(name="Basis", from_mix=False)
+    key = cloth.shape_key_add(name="Bulge", from_mix=False)
+    co = local_positions(cloth.data)
+    bulge = co.copy()
+    bulge[:, 2] += 0.2 * np.exp(-(co[:, 0] ** 2 + co[:, 1] ** 2) / 0.1)
+    key.data.foreach_set("co", bulge.ravel())
+    cloth.modifiers["Cloth"].settings.rest_shape_key = key  # the cloth's springs rest on the bulge
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    layer = stack.layers[0]
+    layer.smooth_method, layer.use_collision = "DELTA_MUSH", False  # Delta Mush keeps the rest's details
+    for frame in range(1, 5):
+        scene.frame_set(frame)
+    scene.frame_set(2)  # a jump: computed without history, as the core alone computes it
+    assert stack.last_error == "" and not stack.history, stack.last_error
+    from foldsmooth_addon import settings
+    from addon_fixtures import evaluated_positions
+    p = evaluated_positions(cloth, 2)
+    m = np.array(cloth.matrix_world, np.float32)
+    expected = run_stack(topology_for(*read_polygons(cloth.data)), p, [settings.layer_settings(layer)],
+                         rest=bulge @ m[:3, :3].T + m[:3, 3], frame=2)
+    got = _world(stack.output)
+    np.testing.assert_allclose(got, expected.positions, atol=2e-5)
+    basis_rest = run_stack(topology_for(*read_polygons(cloth.data)), p, [settings.layer_settings(layer)],
+                           rest=co @ m[:3, :3].T + m[:3, 3], frame=2)
+    assert np.abs(basis_rest.positions - got).max() > 1e-3  # (the Basis as rest would differ: the test bites)
+    keys = cloth.data.shape_keys.key_blocks
+    assert np.array_equal(np.array([v.co[:] for v in keys["Bulge"].data], np.float32), bulge)  # never written
+    assert np.array_equal(np.array([v.co[:] for v in keys["Basis"].data], np.float32), co)
+
+
+def test_set_reads_lengths_in_the_scenes_length_unit_as_the_panel(addon, cloth_blend):
+    bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    layer = cloth.foldsmooth.layers[0]
+    fsbake = sys.modules[type(cloth.foldsmooth).__module__.rsplit(".", 1)[0] + ".bake"]
+    units = scene.unit_settings
+    units.scale_length, units.length_unit = 0.01, "CENTIMETERS"  # 1 Blender unit = 1 cm, shown in cm
+    fsbake.set_layer_value(scene, layer, "thickness", "0.4")  # the panel reads a typed 0.4 as 0.4 cm
+    assert layer.thickness == pytest.approx(0.4)
+    fsbake.set_layer_value(scene, layer, "fold_size", "30")
+    assert layer.fold_size == pytest.approx(30.0)
+    units.length_unit = "MILLIMETERS"
+    fsbake.set_layer_value(scene, layer, "thickness", "4")
+    assert layer.thickness == pytest.approx(0.4)
+    units.length_unit = "METERS"
+    fsbake.set_layer_value(scene, layer, "thickness", "0.004")
+    assert layer.thickness == pytest.approx(0.4)
