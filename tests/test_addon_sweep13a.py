@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon_fixtures import local_positions
+from addon_fixtures import evaluated_positions, local_positions
 from cloth_scene import build_cloth_scene
 
 bpy = pytest.importorskip("bpy")
@@ -154,7 +154,6 @@ def test_a_cloth_resting_on_a_shape_key_has_it_as_the_stacks_rest(addon):
     scene.frame_set(2)  # a jump: computed without history, as the core alone computes it
     assert stack.last_error == "" and not stack.history, stack.last_error
     from foldsmooth_addon import settings
-    from addon_fixtures import evaluated_positions
     p = evaluated_positions(cloth, 2)
     m = np.array(cloth.matrix_world, np.float32)
     expected = run_stack(topology_for(*read_polygons(cloth.data)), p, [settings.layer_settings(layer)],
@@ -189,3 +188,60 @@ def test_set_reads_lengths_in_the_scenes_length_unit_as_the_panel(addon, cloth_b
     units.length_unit = "METERS"
     fsbake.set_layer_value(scene, layer, "thickness", "0.004")
     assert layer.thickness == pytest.approx(0.4)
+
+
+def test_one_cloth_in_metres_and_in_centimetres_gives_one_result_on_an_open_body(addon, cloth_blend, tmp_path):
+    """The session's draped cloth played by Mesh Cache as it is and 100× larger in a scene whose
+    unit scale is 0.01 (the same cloth modelled in centimetres), pushed out of the sphere with its
+    lower half removed (an open body: open depth and final margin count): a preset scaled to the
+    cloth's edge length gives the same result at either scale."""
+    import bmesh
+    from mathutils import Matrix
+
+    from foldsmooth_addon.core import pointcache
+
+    bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+    scene, cloth, body = bpy.context.scene, bpy.data.objects["Cloth"], bpy.data.objects["Body"]
+    bm = bmesh.new()
+    bm.from_mesh(body.data)
+    bmesh.ops.delete(bm, geom=[v for v in bm.verts if v.co.z < -0.05], context="VERTS")
+    bm.to_mesh(body.data)
+    bm.free()
+    frames = range(1, 31)
+    played = np.array([evaluated_positions(cloth, f) for f in frames])
+    outputs = {}
+    for scale in (1.0, 100.0):
+        path = tmp_path / f"cloth{scale:g}.pc2"
+        pointcache.write(path, played * scale, start=1)
+        mesh = cloth.data.copy()
+        mesh.transform(Matrix.Scale(scale, 4) @ Matrix.Translation(cloth.location))  # the object at the origin
+        sheet = bpy.data.objects.new(f"Sheet{scale:g}", mesh)
+        scene.collection.objects.link(sheet)
+        cache = sheet.modifiers.new("Played", "MESH_CACHE")
+        cache.cache_format, cache.filepath, cache.frame_start = "PC2", str(path), 1
+        collider = body.copy()
+        collider.data = body.data.copy()
+        collider.data.transform(Matrix.Scale(scale, 4))
+        scene.collection.objects.link(collider)
+        bpy.context.view_layer.objects.active = sheet
+        assert bpy.ops.foldsmooth.stack_add(find_body=False) == {"FINISHED"}
+        assert bpy.ops.foldsmooth.layer_add(preset="smooth-big-folds") == {"FINISHED"}
+        sheet.foldsmooth.body = collider
+        outputs[scale] = sheet.foldsmooth
+    cloth.hide_viewport = body.hide_viewport = True
+    scene.unit_settings.scale_length = 0.01
+    pushed = {}
+    for frame in (10, 20, 30):  # jumps: each computed without history (no float32 drift carried)
+        scene.frame_set(frame)
+        for scale, stack in outputs.items():
+            assert stack.last_error == "", stack.last_error
+            pushed.setdefault(scale, []).append(runtime_pushed(stack))
+    apart = np.linalg.norm(_world(outputs[100.0].output) / 100.0 - _world(outputs[1.0].output), axis=1)
+    assert sum(pushed[1.0]) > 500  # the open body is touched
+    assert pushed[100.0] == pushed[1.0]
+    assert apart.max() < 1e-4  # a tenth of a millimetre on a 2 m cloth (float32 at 100× the coordinates)
+
+
+def runtime_pushed(stack) -> int:
+    import json
+    return sum(layer["pushed"] for layer in json.loads(stack.last_stats)["layers"])
