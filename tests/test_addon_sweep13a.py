@@ -245,3 +245,20 @@ def test_one_cloth_in_metres_and_in_centimetres_gives_one_result_on_an_open_body
 def runtime_pushed(stack) -> int:
     import json
     return sum(layer["pushed"] for layer in json.loads(stack.last_stats)["layers"])
+
+
+def test_a_farm_bake_of_an_overridden_cloth_bakes_the_overrides_edits(tmp_path):
+    """``blender -b shot.blend -P foldsmooth_bake.py`` reads the file before the script enables the
+    add-on: the override's edits (and its output) are read again once the add-on's properties
+    exist (without: the library's output, so 'cannot be written', or the library's settings)."""
+    made = subprocess.run(["blender", "-b", "--factory-startup", "--python-exit-code", "1", "-P",
+                           str(ROOT / "tests" / "blender" / "override_scene34.py"), "--", str(ROOT), str(tmp_path)],
+                          capture_output=True, text=True, timeout=600)
+    assert made.returncode == 0 and "OVERRIDE34-OK" in made.stdout, made.stdout[-3000:] + made.stderr[-3000:]
+    done = subprocess.run(["blender", "-b", "--factory-startup", str(tmp_path / "shot.blend"), "-P", str(SCRIPT), "--",
+                           "--frames", "10-12", "--output", str(tmp_path / "bake")],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    from foldsmooth_addon.core import pointcache
+    _, frames = pointcache.read(tmp_path / "bake" / "Cloth FoldSmooth.pc2")
+    np.testing.assert_allclose(frames[-1], np.load(tmp_path / "live.npy"), atol=1e-6)
