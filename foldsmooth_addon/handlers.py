@@ -90,11 +90,40 @@ def _fix_copies():
               f"'{copy.foldsmooth.output.name if copy.foldsmooth.output else '-'}'")
 
 
+#: Linked cloth whose live stack was said not to run here: (name, library path), and the object
+#: count when last looked (linking adds objects).
+_linked_reported: set = set()
+_linked_counted = -1
+
+
+def _report_linked(again: bool = False) -> None:
+    """A linked cloth's live stack (its collection instanced from a library) runs nowhere in this
+    file: say so once, with the two ways that work (a stack baked in its library plays here).
+    Looked for when objects were added (``again``: a file was opened)."""
+    global _linked_counted
+    if again:
+        _linked_reported.clear()
+    elif len(bpy.data.objects) == _linked_counted:
+        return
+    _linked_counted = len(bpy.data.objects)
+    overridden = {o.override_library.reference for o in bpy.data.objects
+                  if o.override_library is not None and o.override_library.reference is not None}
+    for obj in bpy.data.objects:
+        key = (obj.name, obj.library.filepath if obj.library is not None else "")
+        if (obj.library is None or obj.type != "MESH" or not obj.foldsmooth.uid or not obj.foldsmooth.live
+                or obj in overridden or key in _linked_reported):
+            continue
+        _linked_reported.add(key)
+        print(f"FoldSmooth: '{obj.name}' is linked from {obj.library.filepath} with a live stack, which does not "
+              "run in this file: bake the stack in its library (the bake plays here), or make a library override")
+
+
 @persistent
 def on_load(*_args):
     runtime.reset()
     copies.forget()
     _copies_reported.clear()
+    _report_linked(again=True)
     _edited.clear()
     _painting.clear()
     _fix_copies()
@@ -140,6 +169,7 @@ def on_depsgraph_update(scene, depsgraph):
     if _busy:
         return
     _fix_copies()
+    _report_linked()
     global _mode
     mode = getattr(bpy.context, "mode", "")
     if mode != _mode:  # leaving Edit Mode, say, where mask weights can change: read them again

@@ -262,3 +262,30 @@ def test_a_farm_bake_of_an_overridden_cloth_bakes_the_overrides_edits(tmp_path):
     from foldsmooth_addon.core import pointcache
     _, frames = pointcache.read(tmp_path / "bake" / "Cloth FoldSmooth.pc2")
     np.testing.assert_allclose(frames[-1], np.load(tmp_path / "live.npy"), atol=1e-6)
+
+
+def test_a_linked_live_stack_says_once_that_it_does_not_run_here(addon, linked, capfd):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(str(linked["lib"]), link=True) as (_, dst):  # as File > Link does
+        dst.collections = ["Rig"]
+    empty = bpy.data.objects.new("Rig", None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", dst.collections[0]
+    bpy.context.scene.collection.objects.link(empty)
+    bpy.context.view_layer.update()
+    assert capfd.readouterr().out.count("'Cloth' is linked from") == 1
+
+    bpy.ops.wm.open_mainfile(filepath=str(linked["shot"]))  # 'Rig' instanced: its cloth's stack is live
+    for frame in (1, 2, 3):
+        bpy.context.scene.frame_set(frame)
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Added", None))  # looked for again
+    bpy.context.view_layer.update()
+    bpy.context.scene.frame_set(4)
+    printed = capfd.readouterr().out
+    assert printed.count("'Cloth' is linked from") == 1 and "bake the stack in its library" in printed, printed
+    rig = bpy.data.collections["Rig"]
+    rig.override_hierarchy_create(bpy.context.scene, bpy.context.view_layer, reference=bpy.data.objects["Rig"],
+                                  do_fully_editable=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(linked["tmp"] / "shot_overridden.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(linked["tmp"] / "shot_overridden.blend"))
+    bpy.context.scene.frame_set(2)
+    assert "is linked from" not in capfd.readouterr().out  # overridden: it runs, nothing to say
