@@ -181,6 +181,8 @@ class Bake:
         stack = source.foldsmooth
         if not stack.uid:
             raise BakeError(f"'{source.name}' has no FoldSmooth stack")
+        if evaluate.check_source(source):  # linked, or no longer a mesh with faces
+            raise BakeError(evaluate.check_source(source))
         first = copies.original_of(source)
         if first is not None:
             raise BakeError(copies.message(source, first))

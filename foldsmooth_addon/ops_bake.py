@@ -25,6 +25,8 @@ def _poll(cls, context, baked=None):
         problem = "The active object has no FoldSmooth stack (select the cloth and add one)"
     elif source.foldsmooth.output is None:
         problem = "The stack has no output object"
+    elif ops_layers.linked_problem(source):
+        problem = ops_layers.linked_problem(source)
     elif baked is None and not any(layer.enabled for layer in source.foldsmooth.layers):
         problem = "The stack has no enabled layer"
     elif baked and not bake.is_baked(source.foldsmooth):

@@ -37,6 +37,9 @@ class OnStack:
         if source is None:
             cls.poll_message_set("The active object has no FoldSmooth stack (select the cloth and add one)")
             return False
+        if linked_problem(source):
+            cls.poll_message_set(linked_problem(source))
+            return False
         if cls.need_layer and not source.foldsmooth.layers:
             cls.poll_message_set("The stack has no layers yet")
             return False
@@ -47,6 +50,15 @@ class OnStack:
             cls.poll_message_set("The stack has no output object")
             return False
         return True
+
+
+def linked_problem(source) -> str:
+    """Why the stack of ``source`` cannot be edited or baked here ('' when it can): it, or its
+    output, is linked from a library (the stack is the library's: edits would be lost or refused)."""
+    linked = next((o for o in (source, source.foldsmooth.output) if o is not None and o.library is not None), None)
+    if linked is None:
+        return ""
+    return f"'{linked.name}' is linked from {linked.library.filepath}: make a library override of it to edit its stack"
 
 
 def _active_layer(source):
