@@ -106,7 +106,7 @@ def _local(p: np.ndarray, matrix) -> np.ndarray:
     return (p.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 
-def _own_mesh(output) -> None:
+def own_mesh(output) -> None:
     """An output whose mesh is linked from a library takes no writes (Blender drops them without a
     word): a library override of the output gets a local copy of it, saved in this file (the
     library's stays as it is); a linked output itself cannot be written."""
@@ -277,7 +277,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError("the output object is missing: remove the stack and add it again")
     if output.type != "MESH":
         raise StackError(f"the output '{output.name}' is not a mesh")
-    _own_mesh(output)
+    own_mesh(output)
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))
     evaluated = source.evaluated_get(depsgraph)

@@ -30,6 +30,8 @@ class OnStack:
 
     need_layer = False
     need_output = False
+    #: the active layer is removed or moved: not one an override has from its library
+    own_layer = False
 
     @classmethod
     def poll(cls, context):
@@ -49,6 +51,10 @@ class OnStack:
         if cls.need_output and source.foldsmooth.output is None:
             cls.poll_message_set("The stack has no output object")
             return False
+        if cls.own_layer and from_library(source, _active_layer(source)):
+            cls.poll_message_set(f"'{_active_layer(source).name}' comes from the library of this override: switch it "
+                                 "off here (its eye), or remove or move it in the library")
+            return False
         return True
 
 
@@ -59,6 +65,21 @@ def linked_problem(source) -> str:
     if linked is None:
         return ""
     return f"'{linked.name}' is linked from {linked.library.filepath}: make a library override of it to edit its stack"
+
+
+def from_library(source, layer) -> bool:
+    """Whether ``layer`` of an overridden cloth's stack is its library's (an override can change its
+    settings, not remove or move it; it can add layers of its own)."""
+    over = source.override_library
+    reference = over.reference if over is not None else None
+    return reference is not None and any(other.uid == layer.uid for other in reference.foldsmooth.layers)
+
+
+def editable_collections(collections, scene) -> list:
+    """The collections of ``collections`` an object can be linked into: Blender refuses a linked or
+    overridden one (a character's collection from a library), so the scene's then."""
+    own = [c for c in collections if c.library is None and c.override_library is None]
+    return own or [scene.collection]
 
 
 def _active_layer(source):
@@ -111,7 +132,7 @@ def create_output(source, depsgraph):
     mesh.name = f"{source.data.name} FoldSmooth"
     output = bpy.data.objects.new(f"{source.name} FoldSmooth", mesh)
     output.matrix_world = source.matrix_world.copy()
-    for collection in source.users_collection:
+    for collection in editable_collections(source.users_collection, bpy.context.scene):
         collection.objects.link(output)
     if mesh.shape_keys is not None:  # the result is written to the mesh, not through keys
         output.shape_key_clear()
@@ -186,6 +207,18 @@ class FOLDSMOOTH_OT_stack_remove(OnStack, bpy.types.Operator):
 
     delete_output: BoolProperty(name="Delete Output", default=False, description="Delete the output object too")
 
+    @classmethod
+    def poll(cls, context):
+        if not super().poll(context):
+            return False
+        source = active_source(context)
+        reference = source.override_library.reference if source.override_library is not None else None
+        if reference is not None and reference.foldsmooth.uid:
+            cls.poll_message_set(f"The stack of '{source.name}' comes from its library: turn Live off here, or "
+                                 "remove it in the library")
+            return False
+        return True
+
     def execute(self, context):
         source = active_source(context)
         stack = source.foldsmooth
@@ -243,6 +276,7 @@ class FOLDSMOOTH_OT_layer_remove(OnStack, bpy.types.Operator):
     bl_label = "Remove Layer"
     bl_options = {"REGISTER", "UNDO"}
     need_layer = True
+    own_layer = True
 
     def execute(self, context):
         source = active_source(context)
@@ -291,6 +325,7 @@ class FOLDSMOOTH_OT_layer_move(OnStack, bpy.types.Operator):
     bl_label = "Move Layer"
     bl_options = {"REGISTER", "UNDO"}
     need_layer = True
+    own_layer = True
 
     direction: EnumProperty(items=(("UP", "Up", "Earlier in the stack"), ("DOWN", "Down", "Later in the stack")))
 
@@ -391,6 +426,7 @@ class FOLDSMOOTH_OT_paint_mask(OnStack, bpy.types.Operator):
         source = active_source(context)
         layer = _active_layer(source)
         output = source.foldsmooth.output
+        evaluate.own_mesh(output)  # (an override's output, before its first frame)
         if not layer.mask_group:
             layer.mask_group = f"{layer.name} Mask"
         group = output.vertex_groups.get(layer.mask_group)
@@ -442,13 +478,14 @@ class FOLDSMOOTH_OT_freeze(OnStack, bpy.types.Operator):
     def execute(self, context):
         source = active_source(context)
         output = source.foldsmooth.output
+        evaluate.own_mesh(output)  # (an override's output, before its first frame)
         frame = context.scene.frame_current
         positions = read_positions(output.data)
         if self.target == "OBJECT":
             frozen = bpy.data.objects.new(f"{output.name} Frame {frame}", output.data.copy())
             frozen.data.name = frozen.name
             frozen.matrix_world = output.matrix_world.copy()
-            for collection in output.users_collection:
+            for collection in editable_collections(output.users_collection, context.scene):
                 collection.objects.link(frozen)
             if frozen.data.shape_keys is not None:
                 frozen.shape_key_clear()

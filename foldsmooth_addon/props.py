@@ -285,7 +285,8 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
     uid: StringProperty(name="ID", description="Identifies the stack's runtime state (survives renames)")
     output: PointerProperty(name="Output", type=bpy.types.Object,
                             description="The object that shows the result (same topology as the source)")
-    layers: CollectionProperty(type=FOLDSMOOTH_PG_layer)
+    #: an override may add layers of its own (the library's it can switch off, not remove or move)
+    layers: CollectionProperty(type=FOLDSMOOTH_PG_layer, override={"LIBRARY_OVERRIDABLE", "USE_INSERTION"})
     active_layer_index: IntProperty(name="Active Layer", min=0)
     live: BoolProperty(name="Live", default=True, update=lambda self, context: runtime.forget(self.uid),
                        description="Recompute the stack on every frame change")
@@ -338,7 +339,7 @@ OVERRIDABLE = {"LIBRARY_OVERRIDABLE"}
 
 def _overridable(cls):
     for name, prop in cls.__annotations__.items():
-        if "get" not in prop.keywords:  # the read-only status is not saved
+        if "get" not in prop.keywords and "override" not in prop.keywords:  # the read-only status is not saved
             cls.__annotations__[name] = prop.function(**{**prop.keywords, "override": OVERRIDABLE})
 
 

@@ -2,6 +2,7 @@
 shot and overridden there; a cloth resting on a shape key; lengths given to ``--set`` in a
 centimetre scene. Each test fails without the fix it guards (see the commit messages)."""
 
+import json
 import os
 import subprocess
 import sys
@@ -304,3 +305,77 @@ def test_a_linked_live_stack_says_once_that_it_does_not_run_here(addon, linked, 
     bpy.ops.wm.open_mainfile(filepath=str(linked["tmp"] / "shot_overridden.blend"))
     bpy.context.scene.frame_set(2)
     assert "is linked from" not in capfd.readouterr().out  # overridden: it runs, nothing to say
+
+
+def _override(shot):
+    bpy.ops.wm.open_mainfile(filepath=str(shot))
+    rig = bpy.data.collections["Rig"]
+    rig.override_hierarchy_create(bpy.context.scene, bpy.context.view_layer, reference=bpy.data.objects["Rig"],
+                                  do_fully_editable=True)
+    source = bpy.data.objects[("Cloth", None)]
+    bpy.context.view_layer.objects.active = source
+    return source
+
+
+def test_an_override_adds_layers_of_its_own_and_keeps_the_librarys(addon, linked):
+    source = _override(linked["shot"])  # no frame computed yet: the output has the library's mesh
+    assert bpy.ops.foldsmooth.freeze(target="SHAPE_KEY") == {"FINISHED"}
+    library_mesh = next(m for m in bpy.data.meshes if m.library is not None and m.name.endswith("FoldSmooth"))
+    assert library_mesh.shape_keys is None  # was written there
+    assert len(source.foldsmooth.output.data.shape_keys.key_blocks) == 2
+
+    source = _override(linked["shot"])
+    stack = source.foldsmooth
+    out = stack.output
+    assert out.data.library is not None
+    stack.active_layer_index = 0
+    assert bpy.ops.foldsmooth.paint_mask() == {"FINISHED"}  # raised: the library's mesh is not editable
+    assert out.data.library is None and stack.layers[0].mask_group in out.vertex_groups
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.context.view_layer.objects.active = source
+    assert bpy.ops.foldsmooth.freeze(target="OBJECT") == {"FINISHED"}  # raised: 'Rig' is overridden
+    assert bpy.data.objects[("Cloth FoldSmooth Frame 1", None)].name in bpy.context.scene.collection.objects
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}  # raised: no insertion
+    stack.layers[1].factor = 0.5
+    stack.active_layer_index = 0  # the library's layer: switched off here, not removed, moved
+    assert not bpy.ops.foldsmooth.layer_remove.poll() and not bpy.ops.foldsmooth.layer_move.poll()
+    assert not bpy.ops.foldsmooth.stack_remove.poll()
+    stack.active_layer_index = 1  # its own
+    assert bpy.ops.foldsmooth.layer_move.poll() and bpy.ops.foldsmooth.layer_remove.poll()
+    path = linked["tmp"] / "shot_layers.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    stack = bpy.data.objects[("Cloth", None)].foldsmooth
+    assert [(layer.name, layer.factor) for layer in stack.layers] == [("Smooth Small Folds", 1.0), ("Smooth All", 0.5)]
+    assert stack.layers[0].mask_group in stack.output.vertex_groups
+    bpy.context.scene.frame_set(2)
+    assert stack.last_error == "" and len(json.loads(stack.last_stats)["layers"]) == 2
+
+
+def test_a_stack_added_on_an_override_of_a_cloth_without_one(addon, tmp_path):
+    scene, cloth, body = build_cloth_scene(res=16, frames=(1, 4))
+    rig = bpy.data.collections.new("Rig")
+    scene.collection.children.link(rig)
+    for obj in (cloth, body):
+        scene.collection.objects.unlink(obj)
+        rig.objects.link(obj)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "lib.blend"))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(str(tmp_path / "lib.blend"), link=True) as (_, dst):
+        dst.collections = ["Rig"]
+    empty = bpy.data.objects.new("Rig", None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", dst.collections[0]
+    bpy.context.scene.collection.objects.link(empty)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shot.blend"))
+    source = _override(tmp_path / "shot.blend")
+    assert bpy.ops.foldsmooth.stack_add(preset="smooth-small-folds") == {"FINISHED"}  # raised, half made
+    stack = source.foldsmooth
+    assert stack.output.name in bpy.context.scene.collection.objects  # 'Rig' takes no object
+    for frame in (1, 2):
+        bpy.context.scene.frame_set(frame)
+    assert stack.last_error == "", stack.last_error
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shot.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "shot.blend"))
+    stack = bpy.data.objects[("Cloth", None)].foldsmooth
+    assert stack.uid and len(stack.layers) == 1 and stack.output is not None
+    assert bpy.ops.foldsmooth.stack_remove.poll()  # its own stack
