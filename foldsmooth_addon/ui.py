@@ -157,7 +157,15 @@ def _draw_status(self, context):
         box.label(text=f"seeds {st['seeds']}, smoothed {st['smoothed']}")
         if "pushed" in st:
             box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
-                      f"depth left {st['max_depth_after']:.2g}")
+                      f"depth left {length_text(context.scene, st['max_depth_after'])}")
+
+
+def length_text(scene, value: float) -> str:
+    """A length (Blender units) as the panel's fields show lengths: in the scene's units."""
+    units = scene.unit_settings
+    if units.system == "NONE":
+        return f"{value:.2g}"
+    return bpy.utils.units.to_string(units.system, "LENGTH", value * units.scale_length, precision=2)
 
 
 def _optional(col, layer, heading, toggle, prop, active=True):

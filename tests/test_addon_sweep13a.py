@@ -203,6 +203,11 @@ def test_set_reads_lengths_in_the_scenes_length_unit_as_the_panel(addon, cloth_b
     units.length_unit = "METERS"
     fsbake.set_layer_value(scene, layer, "thickness", "0.004")
     assert layer.thickness == pytest.approx(0.4)
+    # the panel's depth left, in Blender units in the status, is shown in the scene's units
+    ui = sys.modules[type(cloth.foldsmooth).__module__.rsplit(".", 1)[0] + ".ui"]
+    assert ui.length_text(scene, 1.2) == "1.2 cm"  # 1.2 Blender units at 0.01 m each
+    units.scale_length = 1.0
+    assert ui.length_text(scene, 0.0012) == "1.2 mm"
 
 
 def test_one_cloth_in_metres_and_in_centimetres_gives_one_result_on_an_open_body(addon, cloth_blend, tmp_path):
