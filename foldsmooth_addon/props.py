@@ -101,9 +101,14 @@ def _layer_renamed(self, context):
         return
     stack = self.id_data.foldsmooth
     old = self.written_name
+    over = self.id_data.override_library
+    library = next((other for other in (over.reference.foldsmooth.layers if over and over.reference else ())
+                    if other.uid == self.uid), None)
     _renaming = True
     try:
-        self.name = unique_layer_name(stack, self.name, skip=self)
+        # a library layer of an override keeps its name: Blender matches the layers by name when it
+        # reads the override, and would take a renamed one for a layer of the shot's own, beside it
+        self.name = library.name if library is not None else unique_layer_name(stack, self.name, skip=self)
         self.written_name = self.name
     finally:
         _renaming = False

@@ -347,11 +347,14 @@ def test_an_override_adds_layers_of_its_own_and_keeps_the_librarys(addon, linked
     assert not bpy.ops.foldsmooth.stack_remove.poll()
     stack.active_layer_index = 1  # its own
     assert bpy.ops.foldsmooth.layer_move.poll() and bpy.ops.foldsmooth.layer_remove.poll()
+    stack.layers[0].name = "Skirt"  # the library's keeps its name (renamed, it came back beside itself)
+    stack.layers[1].name = "Mine"
+    assert [layer.name for layer in stack.layers] == ["Smooth Small Folds", "Mine"]
     path = linked["tmp"] / "shot_layers.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
     bpy.ops.wm.open_mainfile(filepath=str(path))
     stack = bpy.data.objects[("Cloth", None)].foldsmooth
-    assert [(layer.name, layer.factor) for layer in stack.layers] == [("Smooth Small Folds", 1.0), ("Smooth All", 0.5)]
+    assert [(layer.name, layer.factor) for layer in stack.layers] == [("Smooth Small Folds", 1.0), ("Mine", 0.5)]
     assert stack.layers[0].mask_group in stack.output.vertex_groups
     bpy.context.scene.frame_set(2)
     assert stack.last_error == "" and len(json.loads(stack.last_stats)["layers"]) == 2
