@@ -132,6 +132,17 @@ def _local(p: np.ndarray, matrix) -> np.ndarray:
     return (p.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 
+def own_mesh(output) -> None:
+    """An output whose mesh is linked from a library takes no writes (Blender drops them without a
+    word): a library override of the output gets a local copy of it, saved in this file (the
+    library's stays as it is); a linked output itself cannot be written."""
+    if output.library is not None:
+        raise StackError(f"the output '{output.name}' is linked from {output.library.filepath}, so it cannot be "
+                         "written: make a library override of it (with the cloth); nothing was written")
+    if output.data.library is not None:
+        output.data = output.data.copy()
+
+
 def _reading_depsgraph(depsgraph, objects):
     """The depsgraph to read the cloth and bodies from. A render depsgraph evaluates only what
     renders: a source or body hidden from renders (as artists do, to render the output instead, or
@@ -160,19 +171,27 @@ def _topology(rt, mesh):
 
 
 def _rest(rt, stack, source, n: int):
-    """The rest shape in world space (the source's mesh data, or the rest object's). None when the
-    source's mesh is not what its cloth simulates (modifiers before the cloth change the vertex
-    count): layers that need a rest shape then say so, the others run without one."""
+    """The rest shape in world space (the source's mesh data, or the shape key its cloth takes its
+    rest from, Cloth > Shape > Rest Shape Key; or the rest object's). None when the source's mesh
+    is not what its cloth simulates (modifiers before the cloth change the vertex count): layers
+    that need a rest shape then say so, the others run without one."""
     obj = source if stack.rest_source == "MESH" else stack.rest_object
     if obj is None:
         raise StackError("Rest is 'Object' but no rest object is chosen")
     if obj == source and len(obj.data.vertices) != n:
         return None
-    key = (obj.name, len(obj.data.vertices), tuple(map(tuple, obj.matrix_world)))
+    cloth = cloth_modifier(source) if obj == source else None
+    shape = cloth.settings.rest_shape_key if cloth is not None else None  # the cloth's rest (Cloth > Shape)
+    key = (obj.name, len(obj.data.vertices), tuple(map(tuple, obj.matrix_world)), shape.name if shape else "")
     if rt.rest is None or rt.rest_key != key:
         if len(obj.data.vertices) != n:
             raise StackError(f"the rest object '{obj.name}' has {len(obj.data.vertices)} vertices, the cloth has {n}")
-        rt.rest = _world(read_positions(obj.data), obj.matrix_world)
+        if shape is not None:
+            p = np.empty((n, 3), np.float32)
+            shape.data.foreach_get("co", p.ravel())
+        else:
+            p = read_positions(obj.data)
+        rt.rest = _world(p, obj.matrix_world)
         rt.rest_key = key
     return rt.rest
 
@@ -284,6 +303,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError("the output object is missing: remove the stack and add it again")
     if output.type != "MESH":
         raise StackError(f"the output '{output.name}' is not a mesh")
+    own_mesh(output)
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))
     evaluated = source.evaluated_get(depsgraph)

@@ -101,9 +101,14 @@ def _layer_renamed(self, context):
         return
     stack = self.id_data.foldsmooth
     old = self.written_name
+    over = self.id_data.override_library
+    library = next((other for other in (over.reference.foldsmooth.layers if over and over.reference else ())
+                    if other.uid == self.uid), None)
     _renaming = True
     try:
-        self.name = unique_layer_name(stack, self.name, skip=self)
+        # a library layer of an override keeps its name: Blender matches the layers by name when it
+        # reads the override, and would take a renamed one for a layer of the shot's own, beside it
+        self.name = library.name if library is not None else unique_layer_name(stack, self.name, skip=self)
         self.written_name = self.name
     finally:
         _renaming = False
@@ -285,7 +290,8 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
     uid: StringProperty(name="ID", description="Identifies the stack's runtime state (survives renames)")
     output: PointerProperty(name="Output", type=bpy.types.Object,
                             description="The object that shows the result (same topology as the source)")
-    layers: CollectionProperty(type=FOLDSMOOTH_PG_layer)
+    #: an override may add layers of its own (the library's it can switch off, not remove or move)
+    layers: CollectionProperty(type=FOLDSMOOTH_PG_layer, override={"LIBRARY_OVERRIDABLE", "USE_INSERTION"})
     active_layer_index: IntProperty(name="Active Layer", min=0)
     live: BoolProperty(name="Live", default=True, update=lambda self, context: runtime.forget(self.uid),
                        description="Recompute the stack on every frame change")
@@ -330,10 +336,23 @@ def new_uid() -> str:
 classes = (FOLDSMOOTH_PG_layer, FOLDSMOOTH_PG_bake, FOLDSMOOTH_PG_stack)
 
 
+#: Saved properties are library-overridable: on an override of a linked cloth (an editable one),
+#: the stack's edits and its pointers to overridden objects (the output) are kept in the shot
+#: file; without it Blender resets them to the library's on every reload.
+OVERRIDABLE = {"LIBRARY_OVERRIDABLE"}
+
+
+def _overridable(cls):
+    for name, prop in cls.__annotations__.items():
+        if "get" not in prop.keywords and "override" not in prop.keywords:  # the read-only status is not saved
+            cls.__annotations__[name] = prop.function(**{**prop.keywords, "override": OVERRIDABLE})
+
+
 def register():
     for cls in classes:
+        _overridable(cls)
         bpy.utils.register_class(cls)
-    bpy.types.Object.foldsmooth = PointerProperty(type=FOLDSMOOTH_PG_stack)
+    bpy.types.Object.foldsmooth = PointerProperty(type=FOLDSMOOTH_PG_stack, override=OVERRIDABLE)
 
 
 def unregister():
