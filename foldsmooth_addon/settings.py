@@ -73,6 +73,10 @@ UNEXPOSED = ("detection.smoothing.inner",)
 FOLD_LENGTHS = ("spread_distance", "smooth_width", "fold_height")
 #: A preset's final margin in edge lengths: the core's default 0.1 mm on a cloth of 4 cm edges.
 FINAL_MARGIN_EDGES = 0.0025
+#: A preset's open depth in edge lengths: cloth the simulation or the smoothing left deeper in an
+#: open body than this is taken to be behind it (tests/test_addon_settings.py: a sleeve dented two
+#: edges into an open arm comes out with three, not with one).
+OPEN_DEPTH_EDGES = 3.0
 #: Every settable property name (``--set`` and the README's reference), in panel order.
 NAMES = ("name",) + tuple(prop for _, prop, _ in FIELDS) + tuple(
     t for _, _, t in FIELDS if t) + ("use_collision", "mask_group", "mask_on_source")
@@ -136,14 +140,14 @@ def fill_layer(layer, settings: LayerSettings) -> None:
 def apply_preset(layer, name: str, edge_length: float, rename: bool = True) -> None:
     """Fill ``layer`` with preset ``name`` scaled to a cloth of this mean edge length; the
     collision thickness becomes half an edge length (cloth edges then stay clear of a body's
-    sharp edges), the open depth one, the final margin ``FINAL_MARGIN_EDGES`` of one (fixed
+    sharp edges), the open depth ``OPEN_DEPTH_EDGES`` of one, the final margin ``FINAL_MARGIN_EDGES`` of one (fixed
     lengths would make one cloth collide otherwise modelled in centimetres than in metres); the
     mask and the collision switch stay as they were."""
     settings = presets.preset_layer(name, edge_length)  # ValueError for an unknown name
     layer.preset = ""  # no re-derivation while the fold size is written
     fill_layer(layer, settings)
     layer.thickness = 0.5 * edge_length
-    layer.open_depth = edge_length
+    layer.open_depth = OPEN_DEPTH_EDGES * edge_length
     layer.final_margin = FINAL_MARGIN_EDGES * edge_length
     if rename:
         layer.name = settings.name

@@ -163,3 +163,39 @@ def test_write_vertex_groups_off_keeps_the_attributes(addon, cloth_blend):
     stack.write_vertex_groups = True
     bpy.context.scene.frame_set(21)
     assert "Smooth Small Folds Fold" in out.vertex_groups
+
+
+def test_a_presets_open_depth_takes_out_cloth_left_deep_in_an_open_body(addon, layer):
+    """A sleeve of 8 mm edges that the simulation left dented 17 mm (two edges) into an open arm
+    (a tube without caps, as a character's arm often is): with every preset's open depth (three
+    edges) no vertex stays inside; with one edge, 4-15 stayed up to 17 mm deep (the core's fixed
+    5 cm took them out on this garment and would take a cloth 100× larger otherwise)."""
+    import scenes
+    from foldsmooth_addon.body_query import body_from_arrays
+    from foldsmooth_addon.core.pipeline import run_layer
+    from foldsmooth_addon.core.topology import Topology
+
+    arm_r, segments, length = 0.05, 48, 0.6
+    av, af = scenes.tube(arm_r, arm_r, length + 0.2, segments, 40)
+    av[:, 0] -= 0.1
+    tris = np.array([t for f in af for t in ((f[0], f[1], f[2]), (f[0], f[2], f[3]))])  # facing out
+    arm = body_from_arrays(av, tris, name="arm")
+    assert not arm.closed
+    sv, sf = scenes.tube(0.056, 0.056, length, 64, 60)
+    theta, x = np.arctan2(sv[:, 2], sv[:, 1]), sv[:, 0]
+    r = (0.056 + 0.002 * np.sin(23 * theta) + 0.0015 * np.sin(2 * np.pi * x / 0.03)
+         - 0.021 * np.exp(-((x - length / 2) / 0.05) ** 2 - ((theta - 1.0) / 0.5) ** 2))
+    sv[:, 1], sv[:, 2] = r * np.cos(theta), r * np.sin(theta)
+    faces = np.array(sf)
+    topo = Topology.from_polygons(len(sv), np.arange(len(faces)) * 4, np.full(len(faces), 4), faces.ravel())
+    edge = topo.mean_edge_length(sv)
+    inner = arm_r * np.cos(np.pi / segments)  # the polygonal arm's faces: inside within this radius, surely
+    depth = inner - np.hypot(sv[:, 1], sv[:, 2])  # in the input
+    assert depth.max() > 2 * edge and (depth > edge).sum() > 20
+    for name in presets.PRESETS:
+        addon.settings.apply_preset(layer, name, edge)
+        settings = addon.settings.layer_settings(layer)
+        assert settings.collision.open_depth == pytest.approx(3 * edge)
+        out = run_layer(topo, sv, settings, bodies=[arm]).positions
+        inside = np.hypot(out[:, 1], out[:, 2]) < inner
+        assert not inside.any(), (name, int(inside.sum()))
