@@ -312,6 +312,26 @@ def is_baked(stack) -> bool:
     return stack.output is not None and stack.output.modifiers.get(MODIFIER) is not None
 
 
+def missing_cache(stack) -> str:
+    """The file the bake's Mesh Cache plays, when it is not there ('' when it is, or the stack is not
+    baked): the output then plays nothing (it shows its mesh as last written) and Blender says so
+    only in its console (a .blend moved or copied without its cache, say)."""
+    mod = stack.output.modifiers.get(MODIFIER) if stack.output is not None else None
+    if mod is None or mod.type != "MESH_CACHE":
+        return ""
+    path = bpy.path.abspath(mod.filepath, library=stack.output.library)
+    return "" if os.path.isfile(path) else os.path.normpath(path)
+
+
+def missing_cache_message(source) -> str:
+    """What to tell about a baked stack whose cache file is missing ('' when it is there)."""
+    path = missing_cache(source.foldsmooth)
+    if not path:
+        return ""
+    return (f"the bake of '{source.name}' plays {path}, which is missing, so its output "
+            f"'{source.foldsmooth.output.name}' shows no bake: put the file back or bake again")
+
+
 def bake_stacks(scene, sources, start: int, end: int, paths, progress=None, preroll: int | None = None,
                 bake_weights: bool = False) -> Bake:
     """Bake every frame at once (no interface: scripts, the operator's EXEC). ``progress(bake,

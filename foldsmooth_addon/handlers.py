@@ -143,9 +143,15 @@ def on_undo(*_args):
 
 @persistent
 def on_render_init(scene, *_args):
-    """Frame handlers write meshes while a render runs: lock the interface as Blender advises."""
+    """Frame handlers write meshes while a render runs: lock the interface as Blender advises. A
+    baked output whose cache file is missing renders no bake: said in the render's log."""
     if live_stacks(scene):
         scene.render.use_lock_interface = True
+    for obj in scene.objects:
+        if obj.type == "MESH" and obj.foldsmooth.uid:
+            missing = bake.missing_cache_message(obj)
+            if missing:
+                print(f"FoldSmooth: {missing}")
 
 
 def _has_history(rt, frame: int) -> bool:

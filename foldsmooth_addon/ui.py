@@ -8,7 +8,7 @@ import textwrap
 
 import bpy
 
-from . import evaluate, runtime
+from . import bake, evaluate, runtime
 
 
 def _source(context):
@@ -86,11 +86,11 @@ def _stack_panel_draw(self, context):
         box.label(text="After the cloth: " + ", ".join(m.name for m in after), icon="MODIFIER")
         box.label(text="FoldSmooth smooths the cloth after them", icon="BLANK1")
         box.operator("foldsmooth.move_modifiers", icon="FORWARD")
-    hint = evaluate.unbaked_cache(source)
-    if hint:
-        box = col.box()
-        for i, line in enumerate(textwrap.wrap(hint, 40)):  # labels do not wrap
-            box.label(text=line, icon="INFO" if i == 0 else "BLANK1")
+    for hint, icon in ((evaluate.unbaked_cache(source), "INFO"), (bake.missing_cache_message(source), "ERROR")):
+        if hint:
+            box = col.box()
+            for i, line in enumerate(textwrap.wrap(hint[0].upper() + hint[1:], 40)):  # labels do not wrap
+                box.label(text=line, icon=icon if i == 0 else "BLANK1")
     col.prop(stack, "output")
     col.prop(stack, "body")
     col.prop(stack, "body_collection", text="Bodies")
@@ -290,8 +290,7 @@ def _draw_bake(self, context):
     col = layout.column()
     col.prop(settings, "filepath")
     if not settings.filepath:
-        from .bake import default_path
-        col.label(text=f"Writes {default_path(stack)}", icon="FILE")
+        col.label(text=f"Writes {bake.default_path(stack)}", icon="FILE")
     col.prop(settings, "use_scene_range")
     sub = col.column(align=True)
     sub.active = not settings.use_scene_range

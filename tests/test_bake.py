@@ -132,6 +132,47 @@ def test_default_path_is_next_to_the_blend_and_a_rebake_updates_the_modifier(liv
     np.testing.assert_array_equal(_evaluated_local(out, 9), pc.read_frame(path, 9))
 
 
+def test_a_bake_whose_file_is_missing_is_named_in_the_panel_and_the_render_log(live, tmp_path, capsys):
+    """A .blend copied without the folder its bake plays from: Blender only warns in its console
+    while the output shows no bake; the stack names the missing file (the panel shows it) and a
+    render says so in its log; with the folder copied along, neither does."""
+    import shutil
+
+    from foldsmooth_addon import bake
+
+    shot = tmp_path / "shot"
+    shot.mkdir()
+    _open(live["blend"])
+    bpy.ops.wm.save_as_mainfile(filepath=str(shot / "shot.blend"))
+    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    scene.frame_end = 4
+    assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
+    bpy.ops.wm.save_mainfile()
+    for name, with_cache in (("moved", False), ("copied", True)):
+        folder = tmp_path / name
+        folder.mkdir()
+        shutil.copy(shot / "shot.blend", folder)
+        if with_cache:
+            shutil.copytree(shot / "foldsmooth", folder / "foldsmooth")
+        bpy.ops.wm.open_mainfile(filepath=str(folder / "shot.blend"))
+        scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+        message = bake.missing_cache_message(cloth)
+        scene.render.engine = "BLENDER_WORKBENCH"
+        scene.render.resolution_x = scene.render.resolution_y = 32
+        scene.camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+        scene.collection.objects.link(scene.camera)
+        capsys.readouterr()
+        bpy.ops.render.render()
+        log = capsys.readouterr().out
+        if with_cache:
+            assert message == "" and "FoldSmooth" not in log
+        else:
+            missing = str(folder / "foldsmooth" / f"{OUTPUT}.pc2")
+            assert missing in message and "is missing" in message, message
+            assert f"FoldSmooth: {message}" in log
+
+
 def test_unsaved_file_asks_for_a_path(live):
     _open(live["blend"])
     bpy.ops.wm.read_homefile(use_empty=True)
