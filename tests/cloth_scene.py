@@ -30,3 +30,25 @@ def build_cloth_scene(res: int = 48, frames=FRAMES, body_location=(0.0, 0.0, 0.0
     mod.collision_settings.distance_min = 0.005
     mod.point_cache.frame_start, mod.point_cache.frame_end = frames
     return scene, cloth, body
+
+
+def save_rig_library(path, frames, res: int = 32):
+    """A library file for linking: the cloth and its body in a collection 'Rig', the cloth's cache
+    baked, a stack (smooth-small-folds) on it; saved to ``path``. Returns (scene, cloth, body)."""
+    import bpy
+
+    scene, cloth, body = build_cloth_scene(res=res, frames=frames)
+    rig = bpy.data.collections.new("Rig")
+    scene.collection.children.link(rig)
+    for obj in (cloth, body):
+        scene.collection.objects.unlink(obj)
+        rig.objects.link(obj)
+    for frame in range(frames[0], frames[1] + 1):
+        scene.frame_set(frame)
+    with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
+        bpy.ops.ptcache.bake_from_cache()
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return scene, cloth, body

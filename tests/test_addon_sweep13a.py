@@ -12,20 +12,13 @@ import numpy as np
 import pytest
 
 from addon_fixtures import evaluated_positions, local_positions
-from cloth_scene import build_cloth_scene
+from cloth_scene import build_cloth_scene, save_rig_library
 
 bpy = pytest.importorskip("bpy")
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "foldsmooth_bake.py"
 FRAMES = (1, 12)
-
-
-def _bake_cloth(scene, cloth):
-    for frame in range(FRAMES[0], FRAMES[1] + 1):
-        scene.frame_set(frame)
-    with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
-        bpy.ops.ptcache.bake_from_cache()
 
 
 def _world(obj):
@@ -40,18 +33,8 @@ def linked(installed_addon, tmp_path_factory):
     from addon_fixtures import enabled
     enabled(installed_addon)
     tmp = tmp_path_factory.mktemp("linked")
-    scene, cloth, body = build_cloth_scene(res=32, frames=FRAMES)
-    rig = bpy.data.collections.new("Rig")
-    scene.collection.children.link(rig)
-    for obj in (cloth, body):
-        scene.collection.objects.unlink(obj)
-        rig.objects.link(obj)
-    _bake_cloth(scene, cloth)
-    bpy.context.view_layer.objects.active = cloth
-    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
-    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
     lib = tmp / "lib.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(lib))
+    save_rig_library(lib, FRAMES)
     bpy.ops.wm.read_homefile(use_empty=True)
     with bpy.data.libraries.load(str(lib), link=True) as (_, dst):
         dst.collections = ["Rig"]

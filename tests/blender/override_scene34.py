@@ -11,24 +11,11 @@ import numpy as np
 
 root, out = sys.argv[sys.argv.index("--") + 1:][:2]
 sys.path[:0] = [root, root + "/tests"]
-from cloth_scene import build_cloth_scene  # noqa: E402
+from cloth_scene import save_rig_library  # noqa: E402
 
 FRAMES = (1, 12)
 assert addon_utils.enable("foldsmooth_addon", default_set=False) is not None
-scene, cloth, body = build_cloth_scene(res=32, frames=FRAMES)
-rig = bpy.data.collections.new("Rig")
-scene.collection.children.link(rig)
-for obj in (cloth, body):
-    scene.collection.objects.unlink(obj)
-    rig.objects.link(obj)
-for frame in range(FRAMES[0], FRAMES[1] + 1):
-    scene.frame_set(frame)
-with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
-    bpy.ops.ptcache.bake_from_cache()
-bpy.context.view_layer.objects.active = cloth
-assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
-assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
-bpy.ops.wm.save_as_mainfile(filepath=out + "/lib.blend")
+save_rig_library(out + "/lib.blend", FRAMES)
 
 bpy.ops.wm.read_homefile(use_empty=True)
 with bpy.data.libraries.load(out + "/lib.blend", link=True) as (_, linked):
