@@ -22,8 +22,9 @@ deforming body) reuse the edge tables and the split into parts, and where they m
 (a rotation and a shift, ``geometry.rigid_motion``: a proxy on a bone) the tree of triangles too,
 points mapped back into it. ``clear_cache()`` empties it.
 
-Objects without faces (vertices or edges only), instancers, cameras, lights and other objects
-without geometry give no body: a collision layer whose source gives none resolves nothing. An
+An empty instancing a collection (a linked character) gives the bodies of the objects it
+places, where it places them. Objects without faces (vertices or edges only), other instancers,
+cameras, lights and other objects without geometry give no body: a collision layer whose source gives none resolves nothing. An
 object the depsgraph leaves out (disabled in viewports, in an excluded collection, of no scene)
 is its mesh data where it stands, unless its geometry needs evaluation (``unevaluated``: its
 modifiers, armature or animation would be missing), which raises ``NotEvaluated``.
@@ -252,11 +253,12 @@ def _world_tree(verts, tri_list):
         return BVHTree.FromPolygons(list(zip(*v.T.tolist())), tri_list, all_triangles=True)
 
 
-def object_triangles(obj, depsgraph):
+def object_triangles(obj, depsgraph, matrix=None):
     """World-space (verts (N, 3) float64, tris (T, 3) int64, tree source) of an object's evaluated
     geometry. The tree source, (matrix_world, first triangle of each polygon), is given when
     ``tris`` are all of a triangle-and-quad mesh's triangles in Blender's order (no degenerate one
-    dropped), so that a tree Blender builds from the object can stand for them; else None."""
+    dropped), so that a tree Blender builds from the object can stand for them; else None.
+    ``matrix``: an instance's world matrix (the object placed by an instancer), no tree source."""
     if obj.type not in GEOMETRY_TYPES:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), None
     eval_obj = obj.evaluated_get(depsgraph)
@@ -264,7 +266,10 @@ def object_triangles(obj, depsgraph):
     try:
         co = read_positions(mesh)
         tris, first = _triangles(mesh)
-        matrix = np.array(eval_obj.matrix_world, dtype=np.float64)
+        if matrix is None:
+            matrix = np.array(eval_obj.matrix_world, dtype=np.float64)
+        else:
+            first = None
     finally:
         eval_obj.to_mesh_clear()
     verts = co.reshape(-1, 3).astype(np.float64) @ matrix[:3, :3].T + matrix[:3, 3]
@@ -342,12 +347,33 @@ def bodies_from(source, depsgraph, exclude=(), split: bool = True) -> list:
             continue
         if unevaluated(obj, depsgraph):
             raise NotEvaluated(obj.name)
+        if obj.instance_type == "COLLECTION" and obj.instance_collection is not None:
+            for name, inst, matrix in _instances(obj, depsgraph, skip):
+                verts, tris, _ = object_triangles(inst, depsgraph, matrix)
+                if len(tris):
+                    bodies.extend(bodies_from_arrays(name, verts, tris, split))
+            continue
         verts, tris, tree = object_triangles(obj, depsgraph)
         if len(tris) == 0:
             _cache.pop(obj.name, None)
             continue
         bodies.extend(bodies_from_arrays(obj.name, verts, tris, split, None if tree is None else (obj, depsgraph, *tree)))
     return bodies
+
+
+def _instances(obj, depsgraph, skip) -> list:
+    """(cache name, evaluated object, world matrix) of the objects a collection instance (an
+    empty instancing a collection: a character linked into a shot) places, where it places them:
+    its collection's objects stand elsewhere (the library's place)."""
+    out = []
+    for inst in depsgraph.object_instances:
+        parent = inst.parent if inst.is_instance else None
+        if parent is None or parent.original != obj or inst.object.original.name in skip:
+            continue
+        if inst.object.type in GEOMETRY_TYPES:
+            out.append((f"{obj.name}/{inst.object.name}/{inst.persistent_id[0]}", inst.object.original,
+                        np.array(inst.matrix_world, dtype=np.float64)))
+    return out
 
 
 class NotEvaluated(ValueError):
