@@ -19,8 +19,8 @@ import numpy as np
 from . import body_query, copies, runtime, settings
 from .core.pipeline import run_stack
 from .core.topology import topology_for
-from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, write_point_attribute, \
-    write_positions, write_vertex_group
+from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, seam_vertices, \
+    write_point_attribute, write_positions, write_vertex_group
 
 COLLISION_GROUP = "FoldSmooth Collision"
 
@@ -217,22 +217,24 @@ def layer_mask(rt, layer, source, output, n: int):
 def pin_weights(rt, stack, source, mesh, topo):
     """Weights of the vertices that keep the simulation's positions, None for none: the cloth's pin
     group (its Cloth modifier's, on the source; on the mesh it simulates, ``mesh``, where
-    modifiers before the cloth make another one) with Keep Pins on, and the ends of its sewing
+    modifiers before the cloth make another one) with Keep Pins on, the ends of its sewing
     edges (edges without faces, which sewing springs pull together: smoothing the two panels
-    apart would open the seam)."""
+    apart would open the seam), and the two sides of an unwelded seam (``seam_vertices``)."""
     cloth = cloth_modifier(source)
-    if cloth is None:
-        return None
     n = len(mesh.vertices)
-    group = cloth.settings.vertex_group_mass if stack.keep_pins else ""
-    key = (source.name, group, n, cloth.settings.use_sewing_springs)
+    group = cloth.settings.vertex_group_mass if cloth is not None and stack.keep_pins else ""
+    sewing = cloth is not None and cloth.settings.use_sewing_springs
+    key = (source.name, group, n, sewing)
     if key not in rt.pins:
         w = read_vertex_group(source, group, None if len(source.data.vertices) == n else mesh) if group else None
-        if cloth.settings.use_sewing_springs:
-            sewn = loose_edge_vertices(mesh, topo)
-            if sewn.size:
+        rest = source.data if len(source.data.vertices) == n else mesh
+        held = [seam_vertices(read_positions(rest), topo)]
+        if sewing:
+            held.append(loose_edge_vertices(mesh, topo))
+        for idx in held:
+            if idx.size:
                 w = np.zeros(n, np.float32) if w is None else w.copy()
-                w[sewn] = 1.0
+                w[idx] = 1.0
         rt.pins[key] = w
     return rt.pins[key]
 

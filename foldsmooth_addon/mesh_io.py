@@ -110,6 +110,19 @@ def loose_edge_vertices(mesh, topo) -> np.ndarray:
     return np.unique(e[loose])
 
 
+def seam_vertices(rest: np.ndarray, topo) -> np.ndarray:
+    """Boundary vertices at the same rest position as another boundary vertex (within 1e-5 of
+    the mean edge length), sorted: the two sides of an unwelded seam (an imported garment's
+    panels, or its UV splits). A simulation that kept them together gives them one position, and
+    smoothing each panel's boundary on its own would open the seam."""
+    b = np.flatnonzero(topo.boundary)
+    if b.size < 2:
+        return b[:0]
+    cell = max(1e-5 * topo.mean_edge_length(rest), 1e-12)
+    _, inverse, counts = np.unique(np.round(rest[b] / cell), axis=0, return_inverse=True, return_counts=True)
+    return b[counts[inverse.ravel()] > 1]
+
+
 def write_point_attribute(mesh, name: str, values: np.ndarray) -> None:
     """A float point attribute ``name`` on ``mesh`` (created when missing) set to ``values``."""
     attr = mesh.attributes.get(name)

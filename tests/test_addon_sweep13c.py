@@ -1,17 +1,19 @@
 """Cloth meshes and object set-ups nobody had tried (sweep 13c): a body that is a collection
-instance (an empty instancing the character's collection, as a linked character sits in a shot).
+instance (an empty instancing the character's collection, as a linked character sits in a shot);
+a garment with an unwelded seam whose simulation kept it closed (an imported cache).
 Each test fails without the fix it guards (see the commit messages)."""
 
 import numpy as np
 import pytest
 
 from addon_fixtures import enabled, local_positions
+from foldsmooth_addon.core import pointcache
 from cloth_scene import build_cloth_scene
 from scripts.demo_measure import winding_numbers
 
 bpy = pytest.importorskip("bpy")
 
-FRAMES = (1, 12)
+FRAMES = (1, 24)
 
 
 def _world(obj):
@@ -73,3 +75,63 @@ def test_a_collection_instance_body_collides_where_it_is_instanced(addon, scene)
         inside_in.append(int((winding_numbers(p_in, verts, tris) > 0.5).sum()))
         assert int((winding_numbers(_world(stack.output), verts, tris) > 0.5).sum()) == 0, frame
     assert max(inside_in) > 100  # the instance is where the cloth was not simulated: much to push out
+
+
+@pytest.fixture(scope="module")
+def seam(scene, tmp_path_factory):
+    """The baked cloth's frames as a PC2 for a copy of it split along its middle column (24
+    coincident pairs, no sewing edges), played on that copy, 'Split', by a Mesh Cache modifier: an
+    imported garment whose solver kept its unwelded seam closed. -> (.blend, pairs)."""
+    bpy.ops.wm.open_mainfile(filepath=str(scene))
+    scn, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    frames = []
+    for frame in range(FRAMES[0], FRAMES[1] + 1):
+        scn.frame_set(frame)
+        ev = cloth.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        frames.append(local_positions(ev.data))
+    n, side, c = len(frames[0]), 24, 12
+    column = np.arange(side) * side + c
+    pairs = np.c_[column, n + np.arange(side)]
+    remap = dict(pairs.tolist())
+    faces = [[remap.get(i, i) if min(i % side for i in p.vertices) >= c else i for i in p.vertices]
+             for p in cloth.data.polygons]
+    order = np.r_[np.arange(n), column]
+    tmp = tmp_path_factory.mktemp("seam")
+    pointcache.write(tmp / "split.pc2", np.array([f[order] for f in frames]), start=float(FRAMES[0]))
+    mesh = bpy.data.meshes.new("Split")
+    mesh.from_pydata(local_positions(cloth.data)[order].tolist(), [], faces)
+    split = bpy.data.objects.new("Split", mesh)
+    split.matrix_world = cloth.matrix_world
+    scn.collection.objects.link(split)
+    mod = split.modifiers.new("Cache", "MESH_CACHE")
+    mod.cache_format, mod.filepath, mod.frame_start = "PC2", str(tmp / "split.pc2"), float(FRAMES[0])
+    bpy.data.objects.remove(cloth)
+    path = tmp / "seam.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    return path, pairs
+
+
+@pytest.mark.parametrize("preset", ["cleanup-crumpling", "smooth-big-folds"])
+def test_an_unwelded_seam_the_simulation_kept_closed_stays_closed(addon, seam, preset):
+    """Both sides of the seam keep the input's positions, as sewing ends do, so it stays closed
+    (each panel's boundary slid on its own: 6 mm apart on frame 8 here with Smooth Big Folds;
+    21 mm, half an edge, with Clean Up Crumpling on a 36 × 36 sheet); the panels are
+    smoothed all the same and the cloth is out of the body."""
+    path, pairs = seam
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    scn, split = bpy.context.scene, bpy.data.objects["Split"]
+    bpy.context.view_layer.objects.active = split
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset=preset) == {"FINISHED"}
+    stack = split.foldsmooth
+    moved = 0.0
+    for frame in range(FRAMES[0], FRAMES[1] + 1):
+        scn.frame_set(frame)
+        assert stack.last_error == "", stack.last_error
+        ev = split.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        p_in, p_out = local_positions(ev.data), local_positions(stack.output.data)
+        assert np.abs(p_in[pairs[:, 0]] - p_in[pairs[:, 1]]).max() == 0.0  # closed in the input
+        gap = np.linalg.norm(p_out[pairs[:, 0]] - p_out[pairs[:, 1]], axis=1).max()
+        assert gap < 1e-6, (frame, gap)
+        moved = max(moved, float(np.abs(p_out - p_in).max()))
+    assert moved > 0.01  # the panels were smoothed
