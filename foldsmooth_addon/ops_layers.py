@@ -98,7 +98,11 @@ def cloth_edge_length(source, depsgraph) -> float:
         mesh = evaluated.data
     topo = topology_for(*read_polygons(mesh))
     m = np.asarray(source.matrix_world, dtype=np.float32)
-    return topo.mean_edge_length(read_positions(mesh) @ m[:3, :3].T)
+    length = topo.mean_edge_length(read_positions(mesh) @ m[:3, :3].T)
+    if not length > 0.0 or not np.isfinite(length):  # (the core's message names no object)
+        raise ValueError(f"'{source.name}' has no edge length to scale a preset to ({length:g}: its vertices all "
+                         "at one place, or the object scaled to 0 on this frame)")
+    return length
 
 
 def new_layer(source, preset: str):
@@ -193,7 +197,10 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
             self.report({"INFO"}, message)
         context.scene.render.use_lock_interface = True  # frame handlers write meshes during renders
         if self.preset != "NONE":
-            new_layer(source, self.preset)
+            try:
+                new_layer(source, self.preset)
+            except ValueError as exc:  # the stack stays, without the layer
+                self.report({"WARNING"}, str(exc))
         refresh(context, source)
         return {"FINISHED"}
 
@@ -251,7 +258,11 @@ class FOLDSMOOTH_OT_layer_add(OnStack, bpy.types.Operator):
 
     def execute(self, context):
         source = active_source(context)
-        new_layer(source, self.preset)
+        try:
+            new_layer(source, self.preset)
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
         refresh(context, source)
         return {"FINISHED"}
 
@@ -354,8 +365,12 @@ class FOLDSMOOTH_OT_preset_apply(OnStack, bpy.types.Operator):
 
     def execute(self, context):
         source = active_source(context)
-        settings.apply_preset(_active_layer(source), self.preset,
-                              cloth_edge_length(source, context.evaluated_depsgraph_get()), rename=False)
+        try:
+            settings.apply_preset(_active_layer(source), self.preset,
+                                  cloth_edge_length(source, context.evaluated_depsgraph_get()), rename=False)
+        except ValueError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
         refresh(context, source)
         return {"FINISHED"}
 

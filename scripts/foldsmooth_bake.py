@@ -292,7 +292,10 @@ def _setup(bpy, args, fsbake):
     if bpy.ops.foldsmooth.stack_add.poll() is False:
         raise UsageError(f"--setup: {args.setup!r} cannot carry a stack (not a mesh with faces?)")
     bpy.ops.foldsmooth.stack_add(find_body=not bodies)  # given bodies replace the scene's colliders
-    bpy.ops.foldsmooth.layer_add(preset=args.preset)
+    try:
+        bpy.ops.foldsmooth.layer_add(preset=args.preset)
+    except RuntimeError as exc:  # the operator's report: a cloth without edge length
+        raise UsageError(f"--setup: {str(exc).removeprefix('Error: ').strip()}") from None
     stack = source.foldsmooth
     if len(bodies) == 1 and isinstance(bodies[0], bpy.types.Object):
         stack.body = bodies[0]

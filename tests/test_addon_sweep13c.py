@@ -1,7 +1,12 @@
 """Cloth meshes and object set-ups nobody had tried (sweep 13c): a body that is a collection
 instance (an empty instancing the character's collection, as a linked character sits in a shot);
-a garment with an unwelded seam whose simulation kept it closed (an imported cache).
+a garment with an unwelded seam whose simulation kept it closed (an imported cache); a cloth with
+no edge length (scaled to 0) given a preset.
 Each test fails without the fix it guards (see the commit messages)."""
+
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +19,7 @@ from scripts.demo_measure import winding_numbers
 bpy = pytest.importorskip("bpy")
 
 FRAMES = (1, 24)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _world(obj):
@@ -135,3 +141,65 @@ def test_an_unwelded_seam_the_simulation_kept_closed_stays_closed(addon, seam, p
         assert gap < 1e-6, (frame, gap)
         moved = max(moved, float(np.abs(p_out - p_in).max()))
     assert moved > 0.01  # the panels were smoothed
+
+
+def _refused(op):
+    with pytest.raises(RuntimeError) as raised:
+        op(preset="smooth-small-folds")
+    assert "'Cloth' has no edge length" in str(raised.value) and "Traceback" not in str(raised.value), raised.value
+
+
+def test_a_preset_on_a_cloth_without_edge_length_says_why(addon, scene, tmp_path):
+    """A cloth scaled to 0 (keyed away on this frame, say): Add Layer and Apply Preset report why
+    and change nothing, Add FoldSmooth with a first layer keeps the stack, the bake's --setup is
+    one error line (each raised the core's traceback, 'edge_length must be a positive length')."""
+    bpy.ops.wm.open_mainfile(filepath=str(scene))
+    cloth = bpy.data.objects["Cloth"]
+    cloth.scale = (0.0, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add(preset="smooth-small-folds") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    assert stack.uid and stack.output is not None and len(stack.layers) == 0
+    _refused(bpy.ops.foldsmooth.layer_add)
+    cloth.scale = (1.0, 1.0, 1.0)
+    bpy.context.view_layer.update()
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    thickness = stack.layers[0].thickness
+    cloth.scale = (0.0, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    _refused(bpy.ops.foldsmooth.preset_apply)
+    assert len(stack.layers) == 1 and stack.layers[0].preset == "smooth-all"
+    assert stack.layers[0].thickness == thickness
+    bpy.ops.foldsmooth.stack_remove(delete_output=True)
+    path = tmp_path / "zero.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "foldsmooth_bake.py"), "--blend", str(path),
+                          "--setup", "Cloth", "--preset", "smooth-small-folds", "--output", str(tmp_path / "out")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2, out.stderr
+    errors = [line for line in out.stderr.splitlines() if "foldsmooth_bake: error:" in line]
+    assert len(errors) == 1 and "'Cloth' has no edge length" in errors[0], out.stderr
+
+
+def test_an_output_scaled_to_0_says_why(addon, scene):
+    """An output keyed to scale 0 (hidden the animator's way) stops the stack on those frames with
+    why, and plays again after (it was 'internal error: LinAlgError: Singular matrix', with a
+    traceback in the console)."""
+    bpy.ops.wm.open_mainfile(filepath=str(scene))
+    scn, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add(preset="smooth-small-folds") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    output = stack.output
+    for frame, scale in ((4, 1.0), (5, 0.0), (6, 1.0)):
+        output.scale = (scale,) * 3
+        output.keyframe_insert("scale", frame=frame)
+    for frame in range(3, 9):
+        scn.frame_set(frame)
+        assert ("is scaled to 0 on frame" in stack.last_error) == (frame == 5), (frame, stack.last_error)
+        assert "internal error" not in stack.last_error
+    ev = cloth.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    m = np.array(ev.matrix_world)
+    p_in = local_positions(ev.data) @ m[:3, :3].T + m[:3, 3]
+    assert 0 < np.abs(_world(output) - p_in).max() < 0.05  # smoothed again
