@@ -305,9 +305,6 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError("the output object is missing: remove the stack and add it again")
     if output.type != "MESH":
         raise StackError(f"the output '{output.name}' is not a mesh")
-    if not abs(np.linalg.det(np.asarray(output.matrix_world, dtype=np.float64)[:3, :3])) > 1e-18:
-        raise StackError(f"the output '{output.name}' is scaled to 0 on frame {frame}, so its space cannot hold the "
-                         "cloth's positions: hide it with the eye or the render toggle instead; nothing was written")
     own_mesh(output)
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))
@@ -335,6 +332,9 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
                 "remove and re-add the stack to start over")
         raise StackError(f"topology changed: '{source.name}' has {n} vertices on frame {frame}, its output "
                          f"{len(output.data.vertices)}; nothing was written ({hint})")
+    if not abs(np.linalg.det(np.asarray(output.matrix_world, dtype=np.float64)[:3, :3])) > 1e-18:
+        raise StackError(f"the output '{output.name}' is scaled to 0 on frame {frame}, so its space cannot hold the "
+                         "cloth's positions: hide it with the eye or the render toggle instead; nothing was written")
     topo = _topology(rt, mesh)
     p = _world(read_positions(mesh, rt.buffers.get("p")), evaluated.matrix_world)
     rt.buffers["p"] = p
