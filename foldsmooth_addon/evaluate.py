@@ -264,10 +264,10 @@ def _bodies(stack, source, output, depsgraph):
     return bodies
 
 
-def _layer_inputs(rt, stack, source, output, n):
+def _layer_inputs(rt, layers, source, output, n):
     """(layer properties, core settings, masks, states) of the layers that can run this frame."""
     rows = []
-    for layer in stack.layers:
+    for layer in layers:
         if not layer.uid:
             raise StackError(f"layer '{layer.name}' has no ID (add layers with the operators)")
         try:
@@ -338,7 +338,11 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError(f"the cloth has NaN or infinite positions on frame {frame} ({bad} vertices): "
                          "the simulation blew up; nothing was written")
     rest = _rest(rt, stack, source, n)
-    rows = _layer_inputs(rt, stack, source, output, n)
+    # a render depsgraph is not the active one: Blender evaluates keyframes and drivers on its
+    # copies only (the original keeps the value of the frame last played), so the layers are read
+    # from the copy it evaluated for this frame
+    layers = evaluated.foldsmooth.layers if depsgraph.mode == "RENDER" else stack.layers
+    rows = _layer_inputs(rt, layers, source, output, n)
     t1 = time.perf_counter()
     colliding = any(s.collision is not None and s.enabled for _, s, _ in rows)
     bodies = _bodies(stack, source, output, depsgraph) if colliding else []
