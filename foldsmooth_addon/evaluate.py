@@ -303,6 +303,12 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError("the output object is missing: remove the stack and add it again")
     if output.type != "MESH":
         raise StackError(f"the output '{output.name}' is not a mesh")
+    if output.mode == "EDIT":  # its edit mesh is written back on leaving: our writes would be lost
+        raise StackError(f"the output '{output.name}' is in Edit Mode, which keeps its own copy of the mesh: leave "
+                         "Edit Mode to see the stack's result; nothing was written")
+    if source.mode == "EDIT" and depsgraph.mode != "RENDER":  # (its evaluated mesh then has no vertices)
+        raise StackError(f"'{source.name}' is in Edit Mode, where Blender does not simulate its cloth: leave Edit "
+                         "Mode and the stack runs again; nothing was written")
     own_mesh(output)
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))

@@ -93,8 +93,9 @@ def cloth_edge_length(source, depsgraph) -> float:
     or, where modifiers before the cloth change the vertex count (a Subdivision Surface), of the
     mesh the cloth simulates (this frame's: a cloth's edges stretch little)."""
     mesh = source.data
-    evaluated = source.evaluated_get(depsgraph)
-    if len(evaluated.data.vertices) != len(mesh.vertices) and not evaluate.modifiers_after_cloth(source):
+    evaluated = source.evaluated_get(depsgraph)  # (in Edit Mode a mesh without vertices: the rest mesh then)
+    if (source.mode != "EDIT" and len(evaluated.data.vertices) != len(mesh.vertices)
+            and not evaluate.modifiers_after_cloth(source)):
         mesh = evaluated.data
     topo = topology_for(*read_polygons(mesh))
     m = np.asarray(source.matrix_world, dtype=np.float32)
@@ -427,6 +428,8 @@ class FOLDSMOOTH_OT_paint_mask(OnStack, bpy.types.Operator):
         layer = _active_layer(source)
         output = source.foldsmooth.output
         evaluate.own_mesh(output)  # (an override's output, before its first frame)
+        if context.object is not None and context.object.mode != "OBJECT":  # (no weights written in Edit Mode)
+            bpy.ops.object.mode_set(mode="OBJECT")
         if not layer.mask_group:
             layer.mask_group = f"{layer.name} Mask"
         group = output.vertex_groups.get(layer.mask_group)
@@ -434,8 +437,6 @@ class FOLDSMOOTH_OT_paint_mask(OnStack, bpy.types.Operator):
             write_vertex_group(output, layer.mask_group, np.ones(len(output.data.vertices), np.float32))
             group = output.vertex_groups[layer.mask_group]
         output.vertex_groups.active_index = group.index
-        if context.object is not None and context.object.mode != "OBJECT":
-            bpy.ops.object.mode_set(mode="OBJECT")
         for obj in context.view_layer.objects.selected:
             obj.select_set(False)
         output.hide_set(False)

@@ -62,3 +62,50 @@ def test_keyframed_and_driven_settings_render_as_they_play(addon, cloth_blend, t
     assert moved, "the cloth must move for the test to mean anything"
     for frame in FRAMES:
         np.testing.assert_allclose(rendered[frame], played[frame], atol=1e-6, err_msg=f"frame {frame}")
+
+
+def _stack_in_edit_mode(path, obj_name):
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    for f in range(1, 6):
+        scene.frame_set(f)
+    stack = cloth.foldsmooth
+    played = local_positions(stack.output.data)
+    obj = bpy.data.objects[obj_name] if obj_name == "Cloth" else stack.output
+    for o in scene.objects:
+        o.select_set(o == obj)
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.object.mode_set(mode="EDIT") == {"FINISHED"}
+    return scene, stack, played
+
+
+def test_the_cloth_in_edit_mode_takes_layers_and_says_why_it_stops(addon, cloth_blend):
+    """In Edit Mode Blender's evaluated cloth has no vertices: Add Layer and Apply Preset raised a
+    ValueError (an edge length of 0), and every frame said 'topology changed: 0 vertices ... remove
+    and re-add the stack', which would lose it."""
+    scene, stack, played = _stack_in_edit_mode(cloth_blend, "Cloth")
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-big-folds") == {"FINISHED"}
+    assert bpy.ops.foldsmooth.preset_apply(preset="smooth-all") == {"FINISHED"}
+    assert len(stack.layers) == 2 and stack.layers[1].thickness > 0
+    scene.frame_set(6)
+    assert "'Cloth' is in Edit Mode" in stack.last_error and "topology" not in stack.last_error
+    np.testing.assert_array_equal(local_positions(stack.output.data), played)  # nothing written
+    bpy.ops.object.mode_set(mode="OBJECT")
+    scene.frame_set(7)
+    assert stack.last_error == "" and stack.last_frame == 7
+
+
+def test_paint_mask_and_frames_with_the_output_in_edit_mode(addon, cloth_blend):
+    """Paint Mask raised 'VertexGroup.add(): cannot be called while object is in edit mode' (it left
+    Edit Mode only after writing the new mask group); a frame wrote into a mesh Edit Mode
+    overwrites on leaving, and failed writing the weights: it now says why."""
+    scene, stack, _ = _stack_in_edit_mode(cloth_blend, "Output")
+    scene.frame_set(6)
+    assert "is in Edit Mode" in stack.last_error and "internal error" not in stack.last_error
+    bpy.context.view_layer.objects.active = stack.output
+    assert bpy.ops.foldsmooth.paint_mask() == {"FINISHED"}
+    assert stack.output.mode == "WEIGHT_PAINT" and stack.layers[0].mask_group in stack.output.vertex_groups
+    assert stack.last_error == ""
