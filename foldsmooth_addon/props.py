@@ -77,6 +77,11 @@ def _fold_size_update(self, context):
     settings.derive_from_fold_size(self)
 
 
+def _own_length(self, context):
+    """A fold-size length set by hand is the artist's: an animated fold size no longer derives it."""
+    self.derived_fold_size = 0.0
+
+
 def unique_layer_name(stack, base: str, skip=None) -> str:
     """``base``, or ``base.001``, ``base.002``, ... when another layer of the stack has it: a
     layer's name prefixes the vertex groups it writes, which two layers must not share."""
@@ -132,6 +137,8 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     name: StringProperty(name="Name", default="Layer", update=_layer_renamed,
                          description="The layer's label; its vertex groups on the output are named after it")
     written_name: StringProperty(options={"HIDDEN"}, description="The name its vertex groups were given")
+    derived_fold_size: FloatProperty(options={"HIDDEN"}, description="The fold size the preset's lengths were last "
+                                     "derived for: an animated fold size gets its frame's (0: never, or set by hand)")
     enabled: BoolProperty(name="Enabled", description="Evaluate this layer; a disabled layer passes the cloth on unchanged",
                           default=_LAYER.enabled)
     preset: StringProperty(name="Preset", description="The preset this layer was filled from: changing the fold "
@@ -161,7 +168,8 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     use_fold_height: BoolProperty(name="Use Fold Height", default=_DET.fold_height is not None,
                                   description="Set the sensitivity as a length (off: 0.07 × the fold size)")
     fold_height: _length("Fold Height", "Sensitivity: a fold of the fold size's width counts as big from about "
-                         "3 × this tall (peak to trough); lower finds lower folds", 0.01, minimum=1e-6)
+                         "3 × this tall (peak to trough); lower finds lower folds", 0.01, minimum=1e-6,
+                         update=_own_length)
     iterations_override: BoolProperty(name="Keep Iterations", default=_DET.iterations_override,
                                       description="Use the detection iterations below even when a fold size is set")
     detection_method: EnumProperty(name="Detection Smoothing", items=INNER_ITEMS, default=_DET.smoothing.method,
@@ -181,7 +189,8 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
                               description="Grow each fold crest by this many rings of neighbours")
     use_spread_distance: BoolProperty(name="Spread by Distance", default=_WEI.spread_distance is not None,
                                       description="Grow the crests by a length instead of a ring count")
-    spread_distance: _length("Spread Distance", "Grow each fold crest by this distance over the cloth", 0.05)
+    spread_distance: _length("Spread Distance", "Grow each fold crest by this distance over the cloth", 0.05,
+                             update=_own_length)
     falloff: EnumProperty(name="Falloff", items=FALLOFF_ITEMS, default=_WEI.falloff,
                           description="Weight of the grown vertices")
     weight_iterations: IntProperty(name="Weight Smoothing", default=_WEI.smooth_iterations, min=0, max=1000,
@@ -224,7 +233,7 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     use_smooth_width: BoolProperty(name="Use Smoothing Width", default=_LAYER.smooth_width is not None,
                                    description="Derive the iterations from the width of the folds to remove")
     smooth_width: _length("Smoothing Width", "Folds this wide are smoothed down to the kept fraction", 0.1,
-                          minimum=1e-6)
+                          minimum=1e-6, update=_own_length)
     smooth_keep: _factor("Keep", "Fraction of their height the smoothing-width folds keep", _LAYER.smooth_keep)
 
     # -- mask -----------------------------------------------------------------------------------

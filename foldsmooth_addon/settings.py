@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from .core import presets
 from .core.collision import CollisionSettings
 from .core.pipeline import DetectionSettings, LayerSettings, WeightSettings
@@ -83,8 +85,10 @@ _CLASSES = {"detection": DetectionSettings, "weights": WeightSettings, "smoothin
 def layer_settings(layer) -> LayerSettings:
     """The core settings of a layer's properties (raises the core's ValueError when invalid)."""
     values: dict = {}
+    # keyframes and drivers call no update: an animated fold size rescales the preset's lengths here
+    derived = fold_lengths(layer) if layer.derived_fold_size not in (0.0, layer.fold_size) else {}
     for path, prop, toggle in FIELDS:
-        value = getattr(layer, prop)
+        value = derived.get(prop, getattr(layer, prop))
         if toggle is not None and not getattr(layer, toggle):
             value = None
         values[path] = value
@@ -148,16 +152,25 @@ def apply_preset(layer, name: str, edge_length: float, rename: bool = True) -> N
     if rename:
         layer.name = settings.name
     layer.preset = name
+    layer.derived_fold_size = layer.fold_size
+
+
+def fold_lengths(layer) -> dict:
+    """{property: value} of the preset's fold-size-dependent lengths for the layer's fold size
+    ({} for a layer without a preset or a fold size)."""
+    preset = presets.PRESETS.get(layer.preset)
+    if preset is None or not layer.use_fold_size:
+        return {}
+    scaled = presets.preset_layer(layer.preset, layer.fold_size / preset.fold_edges, layer.fold_size)
+    values = {prop: _get(scaled, path) for path, prop, _ in FIELDS if prop in FOLD_LENGTHS}
+    # as the float properties hold them: the same fold size typed or keyed gives the same lengths
+    return {prop: float(np.float32(value)) for prop, value in values.items() if value is not None}
 
 
 def derive_from_fold_size(layer) -> None:
     """The preset's fold-size-dependent lengths for the layer's new fold size."""
-    preset = presets.PRESETS.get(layer.preset)
-    if preset is None or not layer.use_fold_size:
-        return
-    scaled = presets.preset_layer(layer.preset, layer.fold_size / preset.fold_edges, layer.fold_size)
-    for path, prop, _ in FIELDS:
-        if prop in FOLD_LENGTHS:
-            value = _get(scaled, path)
-            if value is not None:
-                setattr(layer, prop, value)
+    lengths = fold_lengths(layer)
+    for prop, value in lengths.items():
+        setattr(layer, prop, value)
+    if lengths:
+        layer.derived_fold_size = layer.fold_size

@@ -191,3 +191,34 @@ def test_blender34_renders_keyframed_and_driven_settings_as_they_play(tmp_path):
     assert np.abs(ref[8] - ref[0]).max() > 0.01  # the cloth moved: the frames are not all alike
     for row in rendered:
         np.testing.assert_allclose(row[1:], ref[int(row[0]) - 1], atol=1e-6, err_msg=f"frame {int(row[0])}")
+
+
+def test_a_keyframed_fold_size_rescales_the_presets_lengths_on_its_frames(addon, cloth_blend):
+    """Keyframes call no update: a fold size keyed 0.2 on frame 10 (then 0.6) smoothed frame 10
+    with the spread, width and height derived for the 0.6 typed last (3 times too wide), unlike
+    the fold size 0.2 typed. A length then set by hand is the artist's again."""
+    def opened():
+        bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+        cloth = bpy.data.objects["Cloth"]
+        bpy.context.view_layer.objects.active = cloth
+        assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+        assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+        return bpy.context.scene, cloth, cloth.foldsmooth.layers[0]
+
+    scene, cloth, layer = opened()
+    layer.fold_size = 0.2
+    typed = {p: getattr(layer, p) for p in ("spread_distance", "smooth_width", "fold_height")}
+    scene.frame_set(10)
+    typed_out = local_positions(cloth.foldsmooth.output.data)
+    scene, cloth, layer = opened()
+    for frame, size in ((1, 0.2), (10, 0.2), (20, 0.6)):
+        layer.fold_size = size
+        cloth.keyframe_insert("foldsmooth.layers[0].fold_size", frame=frame)
+    assert layer.spread_distance == pytest.approx(3 * typed["spread_distance"])  # derived for 0.6
+    scene.frame_set(10)
+    s = addon.settings.layer_settings(layer)
+    assert (s.weights.spread_distance, s.smooth_width, s.detection.fold_height) == (
+        typed["spread_distance"], typed["smooth_width"], typed["fold_height"])
+    np.testing.assert_array_equal(local_positions(cloth.foldsmooth.output.data), typed_out)
+    layer.spread_distance = 0.15  # by hand: used as set
+    assert addon.settings.layer_settings(layer).weights.spread_distance == pytest.approx(0.15)
