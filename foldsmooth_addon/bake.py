@@ -61,6 +61,31 @@ def frame_range(scene, stack) -> tuple[int, int]:
     return (scene.frame_start, scene.frame_end) if b.use_scene_range else (b.frame_start, b.frame_end)
 
 
+def animated(layer, prop: str) -> bool:
+    """Whether a keyframe, a driver or an NLA strip may set ``prop`` of ``layer`` (its value then
+    depends on the frame: the original holds the frame last evaluated)."""
+    anim = layer.id_data.animation_data
+    if anim is None:
+        return False
+    path = f"{layer.path_from_id()}.{prop}"
+    if anim.drivers.find(path) is not None or len(anim.nla_tracks):
+        return True
+    action = anim.action
+    if action is None:
+        return False
+    curves = getattr(action, "fcurves", None)  # Blender before 5.0; from 4.4 on, the slot's channel bag
+    if curves is None:
+        from bpy_extras import anim_utils
+        bag = anim_utils.action_get_channelbag_for_slot(action, anim.action_slot)
+        curves = bag.fcurves if bag is not None else None
+    return curves is not None and curves.find(path) is not None
+
+
+def may_run(layer) -> bool:
+    """Whether the layer is enabled on some frame: now, or by its animation."""
+    return layer.enabled or animated(layer, "enabled")
+
+
 def default_preroll(sources) -> int:
     """Frames to evaluate before a chunk's first so the temporal stabiliser forgets where it began:
     the score filter's memory a^k falls below ``FORGET`` (k = ln FORGET / ln a), the previous
@@ -69,7 +94,7 @@ def default_preroll(sources) -> int:
     frames = 0
     for source in sources:
         for layer in source.foldsmooth.layers:
-            if not layer.enabled or layer.target == "ALL":
+            if not may_run(layer) or layer.target == "ALL":
                 continue
             k = 0
             for a in (layer.score_blend, layer.score_rise, layer.temporal_blend):
@@ -188,7 +213,7 @@ class Bake:
             raise BakeError(copies.message(source, first))
         if stack.output is None:
             raise BakeError(f"'{source.name}': the stack has no output object")
-        if not any(layer.enabled for layer in stack.layers):
+        if not any(map(may_run, stack.layers)):
             raise BakeError(f"'{source.name}': the stack has no enabled layer")
 
     @property

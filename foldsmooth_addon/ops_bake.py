@@ -27,7 +27,7 @@ def _poll(cls, context, baked=None):
         problem = "The stack has no output object"
     elif ops_layers.linked_problem(source):
         problem = ops_layers.linked_problem(source)
-    elif baked is None and not any(layer.enabled for layer in source.foldsmooth.layers):
+    elif baked is None and not any(map(bake.may_run, source.foldsmooth.layers)):
         problem = "The stack has no enabled layer"
     elif baked and not bake.is_baked(source.foldsmooth):
         problem = "The stack is not baked"

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from addon_fixtures import local_positions
+from foldsmooth_addon.core import pointcache
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -191,6 +192,15 @@ def test_blender34_renders_keyframed_and_driven_settings_as_they_play(tmp_path):
     assert np.abs(ref[8] - ref[0]).max() > 0.01  # the cloth moved: the frames are not all alike
     for row in rendered:
         np.testing.assert_allclose(row[1:], ref[int(row[0]) - 1], atol=1e-6, err_msg=f"frame {int(row[0])}")
+    # the headless bake of the file saved where its layer is keyed off: it refused ("the stack has
+    # no enabled layer")
+    baked = subprocess.run([exe, "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp_path / "shot.blend"),
+                            "-P", str(ROOT / "scripts" / "foldsmooth_bake.py"), "--", "--frames", "1-13", "--output",
+                            str(tmp_path / "bake")], capture_output=True, text=True, timeout=300, env=env)
+    assert baked.returncode == 0, baked.stdout[-3000:] + baked.stderr[-3000:]
+    header, frames = pointcache.read(tmp_path / "bake" / "Cloth FoldSmooth.pc2")
+    assert header.start == 1
+    np.testing.assert_allclose(frames.reshape(len(frames), -1), ref, atol=1e-6)
 
 
 def test_a_keyframed_fold_size_rescales_the_presets_lengths_on_its_frames(addon, cloth_blend):
@@ -222,3 +232,31 @@ def test_a_keyframed_fold_size_rescales_the_presets_lengths_on_its_frames(addon,
     np.testing.assert_array_equal(local_positions(cloth.foldsmooth.output.data), typed_out)
     layer.spread_distance = 0.15  # by hand: used as set
     assert addon.settings.layer_settings(layer).weights.spread_distance == pytest.approx(0.15)
+
+
+def test_a_layer_keyed_off_on_the_current_frame_still_bakes(addon, cloth_blend, tmp_path):
+    """Bake's poll and the bake read the layer's Enabled as it is now: a layer keyed off from
+    frame 11, the file on frame 12, could not be baked ("the stack has no enabled layer") though it
+    runs on frames 1-10."""
+    bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    scene.frame_start, scene.frame_end = 1, 12
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    for frame, on in ((1, True), (11, False)):
+        stack.layers[0].enabled = on
+        cloth.keyframe_insert("foldsmooth.layers[0].enabled", frame=frame)
+    played = {}
+    for frame in range(1, 13):
+        scene.frame_set(frame)
+        played[frame] = local_positions(stack.output.data)
+    assert not stack.layers[0].enabled and addon.bake.default_preroll([cloth]) > 0
+    stack.bake.filepath = str(tmp_path / "keyed.pc2")
+    assert bpy.ops.foldsmooth.bake.poll() and bpy.ops.foldsmooth.bake() == {"FINISHED"}
+    _, frames = pointcache.read(tmp_path / "keyed.pc2")
+    np.testing.assert_allclose(frames, np.array([played[f] for f in range(1, 13)]), atol=1e-6)
+    scene.frame_set(10)
+    cloth10 = local_positions(cloth.evaluated_get(bpy.context.evaluated_depsgraph_get()).data)
+    assert np.abs(played[10] - cloth10).max() > 1e-4  # frame 10 was smoothed
