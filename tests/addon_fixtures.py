@@ -1,6 +1,8 @@
 """Session fixtures for the Blender-side tests: the add-on installed from its extension zip, and
 a small cloth simulation (Blender's solver, baked into a .blend once per session)."""
 
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -115,3 +117,28 @@ def attribute_values(mesh, name):
     out = np.empty(len(attr.data), np.float32)
     attr.data.foreach_get("value", out)
     return out
+
+
+def blender34() -> str:
+    """Debian's real ``blender`` executable (3.4), for the tests whose behaviour depends on it."""
+    exe = shutil.which("blender")
+    if exe is None:
+        pytest.skip("Debian's blender is installed by scripts/setup.sh")
+    return exe
+
+
+def legacy_addon_env(folder) -> dict:
+    """An environment whose user scripts folder (under ``folder``) holds this checkout's add-on as
+    a legacy add-on, for ``blender --addons foldsmooth_addon`` (no real user configuration touched)."""
+    addons = Path(folder) / "scripts" / "addons"
+    addons.mkdir(parents=True)
+    (addons / "foldsmooth_addon").symlink_to(ROOT / "foldsmooth_addon")
+    return {**os.environ, "BLENDER_USER_SCRIPTS": str(Path(folder) / "scripts")}
+
+
+def make_shot34(folder, env, keyed: bool = False) -> None:
+    """``tests/blender/render_shot34.py`` run by Blender 3.4 into ``folder`` (see there)."""
+    made = subprocess.run([blender34(), "-b", "--factory-startup", "--python-exit-code", "1", "-P",
+                           str(ROOT / "tests" / "blender" / "render_shot34.py"), "--", str(ROOT), str(folder),
+                           *(["keyed"] if keyed else [])], capture_output=True, text=True, timeout=300, env=env)
+    assert made.returncode == 0, made.stdout[-3000:] + made.stderr[-3000:]

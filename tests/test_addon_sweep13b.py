@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon_fixtures import enabled, local_positions
+from addon_fixtures import blender34, legacy_addon_env, make_shot34, enabled, local_positions
 from foldsmooth_addon.core import pointcache
 
 ROOT = Path(__file__).resolve().parents[1]
+DUMP34 = ROOT / "tests" / "blender" / "render_dump34.py"
 
 bpy = pytest.importorskip("bpy")
 
@@ -88,72 +89,14 @@ def test_a_render_of_an_unbaked_cloth_renders_playback(installed_addon, tmp_path
         _as_played(path, _render_chunk(path, frames, tmp_path))
 
 
-_SHOT34 = '''
-import sys, addon_utils, bpy, numpy as np
-root, out = sys.argv[sys.argv.index("--") + 1:]
-sys.path.insert(0, root + "/tests")
-from cloth_scene import build_cloth_scene
-assert addon_utils.enable("foldsmooth_addon", default_set=False) is not None
-scene, cloth, body = build_cloth_scene(res=24, frames=(1, 13))
-bpy.context.view_layer.objects.active = cloth
-bpy.ops.foldsmooth.stack_add()
-bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
-scene.render.engine = "CYCLES"
-scene.cycles.samples, scene.cycles.use_denoising = 1, False
-scene.render.resolution_x = scene.render.resolution_y = 8
-scene.camera = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
-scene.collection.objects.link(scene.camera)
-scene.render.filepath = "//f_"
-bpy.ops.wm.save_as_mainfile(filepath=out + "/unbaked.blend")
-ref = []
-for f in range(1, 14):
-    scene.frame_set(f)
-    co = np.empty(len(cloth.foldsmooth.output.data.vertices) * 3, np.float32)
-    cloth.foldsmooth.output.data.vertices.foreach_get("co", co)
-    ref.append(co)
-np.save(out + "/ref.npy", np.array(ref))
-with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
-    bpy.ops.ptcache.bake_from_cache()
-scene.frame_set(1)
-bpy.ops.wm.save_as_mainfile(filepath=out + "/shot.blend")
-'''
-
-_DUMP34 = '''
-import sys, bpy, numpy as np
-out = sys.argv[sys.argv.index("--") + 1]
-rendered = {}
-def record(scene, depsgraph):
-    if depsgraph.mode == "RENDER" and scene.frame_subframe == 0.0:
-        mesh = bpy.data.objects["Cloth FoldSmooth"].evaluated_get(depsgraph).data
-        co = np.empty(len(mesh.vertices) * 3, np.float32)
-        mesh.vertices.foreach_get("co", co)
-        rendered[scene.frame_current] = co
-        np.save(out + "/rendered.npy", np.array([[k, *v] for k, v in sorted(rendered.items())]))
-bpy.app.handlers.frame_change_post.append(record)
-'''
-
-
-def _blender():
-    exe = shutil.which("blender")
-    if exe is None:
-        pytest.skip("Debian's blender is installed by scripts/setup.sh")
-    return exe
-
-
 @pytest.fixture(scope="module")
 def shot34(tmp_path_factory):
     """A 576-vertex cloth with a stack, saved by Debian's Blender 3.4 (frames 1-13, the cloth
     baked), its playback's output positions in ref.npy, and a user scripts folder holding the
     legacy add-on; -> (folder, environment)."""
     tmp = tmp_path_factory.mktemp("shot34")
-    (tmp / "scripts" / "addons").mkdir(parents=True)
-    (tmp / "scripts" / "addons" / "foldsmooth_addon").symlink_to(ROOT / "foldsmooth_addon")
-    env = {**os.environ, "BLENDER_USER_SCRIPTS": str(tmp / "scripts")}
-    for name, text in (("shot.py", _SHOT34), ("dump.py", _DUMP34)):
-        (tmp / name).write_text(text)
-    made = subprocess.run([_blender(), "-b", "--factory-startup", "--python-exit-code", "1", "-P", str(tmp / "shot.py"),
-                           "--", str(ROOT), str(tmp)], capture_output=True, text=True, timeout=300, env=env)
-    assert made.returncode == 0, made.stdout[-3000:] + made.stderr[-3000:]
+    env = legacy_addon_env(tmp)
+    make_shot34(tmp, env)
     return tmp, env
 
 
@@ -161,8 +104,8 @@ def _render34(shot34, blend, first, last):
     """`blender -b BLEND -s FIRST -e LAST -a` with the add-on enabled at start-up (as a farm node
     has it: it registers before any file is open); -> the output's rendered positions per frame."""
     tmp, env = shot34
-    run = subprocess.run([_blender(), "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp / blend),
-                          "--python-exit-code", "1", "-s", str(first), "-e", str(last), "-P", str(tmp / "dump.py"),
+    run = subprocess.run([blender34(), "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp / blend),
+                          "--python-exit-code", "1", "-s", str(first), "-e", str(last), "-P", str(DUMP34),
                           "-a", "--", str(tmp)], capture_output=True, text=True, timeout=300, env=env)
     log = run.stdout[-3000:] + run.stderr[-3000:]
     assert run.returncode == 0 and "Traceback" not in log, log
@@ -225,7 +168,7 @@ def test_ctrl_c_stops_a_bake_in_blender34(shot34, tmp_path):
     """In `blender -b -P` Blender's SIGINT handler only flagged a break: the first Ctrl-C was
     ignored, the second killed Blender and left the temporary cache behind."""
     tmp, _ = shot34
-    code, err = _interrupted([_blender(), "-b", "--factory-startup", str(tmp / "shot.blend"), "-P",
+    code, err = _interrupted([blender34(), "-b", "--factory-startup", str(tmp / "shot.blend"), "-P",
                               str(ROOT / "scripts" / "foldsmooth_bake.py"), "--", "--frames", "1-3000",
                               "--output", str(tmp_path / "out")], tmp_path / "out")
     assert code == 2 and "foldsmooth_bake: error: interrupted; no cache was written under its final name" in err, err
@@ -241,7 +184,7 @@ def test_ctrl_c_inside_a_frame_handler_stops_a_bake_in_blender34(shot34, tmp_pat
               "    if scene.frame_current == 5:\n"
               "        os.kill(os.getpid(), signal.SIGINT)\n"
               "bpy.app.handlers.frame_change_pre.append(handler)")
-    code, err = _interrupted([_blender(), "-b", "--factory-startup", str(tmp / "shot.blend"), "--python-expr", ctrl_c,
+    code, err = _interrupted([blender34(), "-b", "--factory-startup", str(tmp / "shot.blend"), "--python-expr", ctrl_c,
                               "-P", str(ROOT / "scripts" / "foldsmooth_bake.py"), "--", "--frames", "1-40",
                               "--output", str(tmp_path / "out")], tmp_path / "out", None)
     assert "KeyboardInterrupt" in err  # where it went off: in the handler, dropped there

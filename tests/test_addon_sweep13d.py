@@ -2,18 +2,17 @@
 play, in the bpy module and in `blender -b -a`; the operators and frames with the cloth or its
 output in Edit Mode."""
 
-import os
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from addon_fixtures import local_positions
+from addon_fixtures import blender34, legacy_addon_env, make_shot34, local_positions
 from foldsmooth_addon.core import pointcache
 
 ROOT = Path(__file__).resolve().parents[1]
+DUMP34 = ROOT / "tests" / "blender" / "render_dump34.py"
 
 bpy = pytest.importorskip("bpy")
 
@@ -120,70 +119,14 @@ def test_paint_mask_and_frames_with_the_output_in_edit_mode(addon, cloth_blend):
     assert stack.last_error == ""
 
 
-_KEYED34 = '''import sys, addon_utils, bpy, numpy as np
-root, out = sys.argv[sys.argv.index("--") + 1:]
-sys.path.insert(0, root + "/tests")
-from cloth_scene import build_cloth_scene
-assert addon_utils.enable("foldsmooth_addon", default_set=False) is not None
-scene, cloth, body = build_cloth_scene(res=24, frames=(1, 13))
-bpy.context.view_layer.objects.active = cloth
-bpy.ops.foldsmooth.stack_add()
-bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
-L = cloth.foldsmooth.layers[0]
-for prop, a, b in (("factor", 1.0, 0.1), ("smooth_iterations", 40, 1), ("enabled", True, False)):
-    setattr(L, prop, a); cloth.keyframe_insert(f"foldsmooth.layers[0].{prop}", frame=1)
-    setattr(L, prop, b); cloth.keyframe_insert(f"foldsmooth.layers[0].{prop}", frame=12)
-cloth.driver_add("foldsmooth.layers[0].thickness").driver.expression = "0.002 * frame"
-scene.render.engine = "CYCLES"
-scene.cycles.samples, scene.cycles.use_denoising = 1, False
-scene.render.resolution_x = scene.render.resolution_y = 8
-scene.camera = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
-scene.collection.objects.link(scene.camera)
-scene.render.filepath = "//f_"
-ref = []
-for f in range(1, 14):
-    scene.frame_set(f)
-    co = np.empty(len(cloth.foldsmooth.output.data.vertices) * 3, np.float32)
-    cloth.foldsmooth.output.data.vertices.foreach_get("co", co)
-    ref.append(co)
-np.save(out + "/ref.npy", np.array(ref))
-with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
-    bpy.ops.ptcache.bake_from_cache()
-scene.frame_set(12)  # saved with the last keys' values on the originals
-bpy.ops.wm.save_as_mainfile(filepath=out + "/shot.blend")
-'''
-
-_DUMP34 = '''
-import sys, bpy, numpy as np
-out = sys.argv[sys.argv.index("--") + 1]
-rendered = {}
-def record(scene, depsgraph):
-    if depsgraph.mode == "RENDER" and scene.frame_subframe == 0.0:
-        mesh = bpy.data.objects["Cloth FoldSmooth"].evaluated_get(depsgraph).data
-        co = np.empty(len(mesh.vertices) * 3, np.float32)
-        mesh.vertices.foreach_get("co", co)
-        rendered[scene.frame_current] = co
-        np.save(out + "/rendered.npy", np.array([[k, *v] for k, v in sorted(rendered.items())]))
-bpy.app.handlers.frame_change_post.append(record)
-'''
-
-
 def test_blender34_renders_keyframed_and_driven_settings_as_they_play(tmp_path):
     """`blender -b shot.blend -a` in Debian's Blender 3.4, the file saved on frame 12 (the
     originals hold its keys' values): frames 8-11 rendered 1.3 to 3 mm off playback."""
-    exe = shutil.which("blender")
-    if exe is None:
-        pytest.skip("Debian's blender is installed by scripts/setup.sh")
-    (tmp_path / "scripts" / "addons").mkdir(parents=True)
-    (tmp_path / "scripts" / "addons" / "foldsmooth_addon").symlink_to(ROOT / "foldsmooth_addon")
-    env = {**os.environ, "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts")}
-    for name, text in (("shot.py", _KEYED34), ("dump.py", _DUMP34)):
-        (tmp_path / name).write_text(text)
-    made = subprocess.run([exe, "-b", "--factory-startup", "--python-exit-code", "1", "-P", str(tmp_path / "shot.py"),
-                           "--", str(ROOT), str(tmp_path)], capture_output=True, text=True, timeout=300, env=env)
-    assert made.returncode == 0, made.stdout[-3000:] + made.stderr[-3000:]
+    exe = blender34()
+    env = legacy_addon_env(tmp_path)
+    make_shot34(tmp_path, env, keyed=True)
     run = subprocess.run([exe, "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp_path / "shot.blend"),
-                          "--python-exit-code", "1", "-s", "1", "-e", "13", "-P", str(tmp_path / "dump.py"), "-a", "--",
+                          "--python-exit-code", "1", "-s", "1", "-e", "13", "-P", str(DUMP34), "-a", "--",
                           str(tmp_path)], capture_output=True, text=True, timeout=300, env=env)
     log = run.stdout[-3000:] + run.stderr[-3000:]
     assert run.returncode == 0 and "Traceback" not in log, log
