@@ -396,27 +396,81 @@ class FOLDSMOOTH_OT_recompute_from_start(OnStack, bpy.types.Operator):
     bl_idname = "foldsmooth.recompute_from_start"
     bl_label = "Recompute from Start"
 
-    def execute(self, context):
+    def _begin(self, context):
         scene = context.scene
         source = active_source(context)
-        stack = source.foldsmooth
-        runtime.forget_history(stack.uid)
+        self._name, self._uid = source.name, source.foldsmooth.uid
+        runtime.forget_history(self._uid)
         current = scene.frame_current
-        frames = range(min(scene.frame_start, current), current + 1)
-        wm = context.window_manager
-        wm.progress_begin(0, len(frames))
-        try:
-            for k, frame in enumerate(frames):
-                scene.frame_set(frame)  # the handler computes live stacks
-                if not stack.live:
-                    refresh(context, source)
-                wm.progress_update(k + 1)
-        finally:
-            wm.progress_end()
-        error = runtime.status(stack.uid).error
+        self._frames = range(min(scene.frame_start, current), current + 1)
+        self._done = 0
+        context.window_manager.progress_begin(0, len(self._frames))
+
+    def _step(self, context):
+        """Play the next frame (the handler computes live stacks); False: the cloth is gone."""
+        source = bpy.data.objects.get((self._name, None))
+        if source is None or source.foldsmooth.uid != self._uid:
+            return False
+        context.scene.frame_set(self._frames[self._done])
+        if not source.foldsmooth.live:
+            refresh(context, source)
+        self._done += 1
+        context.window_manager.progress_update(self._done)
+        return True
+
+    def _finish(self, context, cancelled=False):
+        context.window_manager.progress_end()
+        if cancelled:
+            self.report({"WARNING"}, f"Recompute from Start cancelled at frame {context.scene.frame_current} "
+                                     "(the frames up to it have their history)")
+            return {"CANCELLED"}
+        error = runtime.status(self._uid).error
         if error:
             self.report({"WARNING"}, error)
         return {"FINISHED"}
+
+    def execute(self, context):
+        self._begin(context)
+        try:
+            while self._done < len(self._frames) and self._step(context):
+                pass
+        except BaseException:
+            context.window_manager.progress_end()
+            raise
+        return self._finish(context)
+
+    def invoke(self, context, event):
+        """From the interface, a frame per timer tick, so Esc cancels a long replay."""
+        self._begin(context)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.001, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            return self._end(context, cancelled=True)
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        try:
+            going = self._step(context)
+        except BaseException:
+            self._end(context, cancelled=True)
+            raise
+        if not going:
+            return self._end(context, cancelled=True)
+        if self._done == len(self._frames):
+            return self._end(context)
+        if context.workspace is not None:
+            context.workspace.status_text_set(f"FoldSmooth: frame {self._frames[self._done]} "
+                                              f"({self._done}/{len(self._frames)}), Esc to cancel")
+        return {"RUNNING_MODAL"}
+
+    def _end(self, context, cancelled=False):
+        context.window_manager.event_timer_remove(self._timer)
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+        return self._finish(context, cancelled)
 
 
 class FOLDSMOOTH_OT_paint_mask(OnStack, bpy.types.Operator):

@@ -1,5 +1,6 @@
 """The add-on in Debian's real Blender 3.4 binary: headless (legacy add-on, a stack on a simulated
-cloth) and with its window under Xvfb (the panel drawn, undo, a mask edit, a screenshot)."""
+cloth) and with its window under Xvfb (the panel drawn, undo, a mask edit, a screenshot, Recompute
+from Start cancelled with Esc)."""
 
 import os
 import shutil
@@ -52,3 +53,25 @@ def test_panel_in_the_real_ui(tmp_path):
     assert shot.stat().st_size > 10_000
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     shutil.copy(shot, ARTIFACTS / "ui_panel.png")
+
+
+def test_recompute_from_start_in_the_real_interface_cancels_with_esc(tmp_path):
+    """The panel's Recompute from Start under Xvfb: Esc midway stops it on the frame it reached
+    (with that frame's history), left to finish it equals the replay a script runs
+    (tests/blender/recompute_modal.py)."""
+    exe = _blender()
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        pytest.skip("xvfb is installed by scripts/setup.sh")
+    start = tmp_path / "start.blend"  # opening a file skips the splash screen
+    made = subprocess.run([exe, "-b", "--factory-startup", "--python-expr",
+                           f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(start)!r})"],
+                          capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0 and start.exists(), made.stdout[-2000:] + made.stderr[-2000:]
+    out = subprocess.run([xvfb, "-a", "-s", "-screen 0 1280x800x24", exe, "--factory-startup", "--enable-event-simulate",
+                          str(start), "--python-exit-code", "1",
+                          "-P", str(ROOT / "tests" / "blender" / "recompute_modal.py"), "--", str(ROOT)],
+                         capture_output=True, text=True, timeout=600)
+    log = out.stdout[-4000:] + out.stderr[-4000:]
+    assert out.returncode == 0 and "RECOMPUTE-MODAL-OK 3.4" in out.stdout, log
+    assert "Traceback" not in out.stderr and "Traceback" not in out.stdout, log
