@@ -22,12 +22,13 @@ deforming body) reuse the edge tables and the split into parts, and where they m
 (a rotation and a shift, ``geometry.rigid_motion``: a proxy on a bone) the tree of triangles too,
 points mapped back into it. ``clear_cache()`` empties it.
 
-An empty instancing a collection (a linked character) gives the bodies of the objects it
-places, where it places them. Objects without faces (vertices or edges only), other instancers,
-cameras, lights and other objects without geometry give no body: a collision layer whose source gives none resolves nothing. An
-object the depsgraph leaves out (disabled in viewports, in an excluded collection, of no scene)
-is its mesh data where it stands, unless its geometry needs evaluation (``unevaluated``: its
-modifiers, armature or animation would be missing), which raises ``NotEvaluated``.
+An empty instancing a collection (a linked character) gives the bodies of the objects it places,
+where it places them. Objects without faces (vertices or edges only), other instancers, cameras,
+lights and other objects without geometry give no body: a collision layer whose source gives
+none resolves nothing. An object the depsgraph leaves out (disabled in viewports, in an excluded
+collection, of no scene) is its mesh data where it stands, unless its geometry needs evaluation
+(``unevaluated``: its modifiers, armature or animation would be missing), which raises
+``NotEvaluated``.
 """
 
 from __future__ import annotations
