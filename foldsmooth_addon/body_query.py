@@ -57,9 +57,11 @@ MAX_RAY_HITS = 4096
 #: the world tree costs a fraction of a µs a triangle more to build and saves about half a µs a
 #: query near a quad mesh (``scripts/bench_addon.py`` prints both on its body).
 WORLD_TREE_AFTER = 0.5
-#: Objects whose bodies are kept between frames.
+#: Objects whose bodies are kept between frames (more when one call of ``bodies_from`` uses more:
+#: a body collection of 40 objects keeps all 40, instead of rebuilding every tree every frame).
 CACHE_SIZE = 16
 _cache: "OrderedDict[str, _Entry]" = OrderedDict()
+_in_use: set | None = None  # the names ``bodies_from`` has used so far in its call (None: outside one)
 
 
 @contextmanager
@@ -341,6 +343,16 @@ def body_from_arrays(verts, tris, name: str = "", like=None, source=None) -> cor
 
 def bodies_from(source, depsgraph, exclude=(), split: bool = True) -> list:
     """Bodies of an object, a collection or an iterable of them (see the module docstring)."""
+    global _in_use
+    _in_use = set()
+    try:
+        return _bodies_from(source, depsgraph, exclude, split)
+    finally:
+        _trim(_in_use)
+        _in_use = None
+
+
+def _bodies_from(source, depsgraph, exclude, split):
     bodies = []
     skip = {o.name for o in exclude if o is not None}
     for obj in _objects(source):
@@ -442,6 +454,8 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None) -> li
     entry = _cache.get(name)
     if entry is not None and entry.tri_key == tri_key and entry.vert_key == vert_key:
         _cache.move_to_end(name)
+        if _in_use is not None:
+            _in_use.add(name)
         return entry.bodies
     verts = verts.astype(np.float64)
     if entry is not None and entry.tri_key == tri_key:
@@ -456,9 +470,20 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None) -> li
                                        source=source if used is None else None))  # the whole object
     _cache[name] = _Entry(tri_key, vert_key, parts, bodies)
     _cache.move_to_end(name)
-    while len(_cache) > CACHE_SIZE:
-        _cache.popitem(last=False)
+    if _in_use is None:
+        _trim(())
+    else:
+        _in_use.add(name)
     return bodies
+
+
+def _trim(keep) -> None:
+    """Drop the least recently used entries beyond ``CACHE_SIZE``, but none of ``keep``."""
+    for name in list(_cache):
+        if len(_cache) <= CACHE_SIZE:
+            return
+        if name not in keep:
+            del _cache[name]
 
 
 def _split(verts, tris, split):

@@ -265,6 +265,34 @@ def test_animated_body_is_evaluated_at_the_current_frame(scene):
     assert resolver.stats.pushed > 0
 
 
+def test_a_body_collection_larger_than_the_cache_keeps_its_bodies_from_frame_to_frame():
+    """A body collection of more objects than ``CACHE_SIZE`` (a character's parts): every body is
+    kept for the next frame (it was the least recently used one each time, so every object's
+    tables and tree were built again every frame); calls outside ``bodies_from`` still trim."""
+    from foldsmooth_addon import body_query
+
+    body_query.clear_cache()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    coll = bpy.data.collections.new("Parts")
+    bpy.context.scene.collection.children.link(coll)
+    n = body_query.CACHE_SIZE + 8
+    for k in range(n):
+        bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=1, radius=0.1, location=(0.3 * k, 0, 0))
+        obj = bpy.context.active_object
+        for c in obj.users_collection:
+            c.objects.unlink(obj)
+        coll.objects.link(obj)
+    dg = bpy.context.evaluated_depsgraph_get()
+    first = bodies_from(coll, dg)
+    again = bodies_from(coll, dg)
+    assert len(first) == n and all(a is b for a, b in zip(first, again))
+    verts, tris = np.eye(3), np.array([[0, 1, 2]])
+    for k in range(body_query.CACHE_SIZE + 4):  # direct calls (scripts, the core API's users)
+        body_query.bodies_from_arrays(f"tri{k}", verts + k, tris)
+    assert len(body_query._cache) == body_query.CACHE_SIZE
+    body_query.clear_cache()
+
+
 def test_cloth_trapped_between_two_overlapping_bodies():
     bpy.ops.wm.read_homefile(use_empty=True)
     coll = bpy.data.collections.new("Colliders")
