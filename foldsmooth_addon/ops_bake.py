@@ -1,21 +1,17 @@
 """Bake and Free Bake: the active stack to its PC2 cache, played back by Mesh Cache.
 
-From the interface the bake is modal: a timer steps the frames, the progress shows on the
-cursor and the frame in the status bar, Esc cancels (the previous cache stays). Called from
+From the interface the bake is modal (``ops_modal.FrameLoop``): Esc cancels, the previous cache
+stays. Called from
 Python without a window (``bpy.ops.foldsmooth.bake()`` in a script or ``blender -b``) it runs
 to the end at once. Both drive ``bake.Bake``, as the headless script does.
 """
 
 from __future__ import annotations
 
-import time
-
 import bpy
 
 from . import bake, ops_layers
-
-#: Seconds of frames one timer tick may evaluate before the interface gets its turn again.
-_TICK = 0.1
+from .ops_modal import FrameLoop
 
 
 def _poll(cls, context, baked=None):
@@ -50,7 +46,7 @@ def _start(op, context):
         return None
 
 
-class FOLDSMOOTH_OT_bake(bpy.types.Operator):
+class FOLDSMOOTH_OT_bake(FrameLoop, bpy.types.Operator):
     """Bake the stack over the frame range to a PC2 point cache, played back by a Mesh Cache modifier
     on the output (renders then need no Python); live recomputation turns off"""
 
@@ -88,50 +84,39 @@ class FOLDSMOOTH_OT_bake(bpy.types.Operator):
         if self._job is None:
             return {"CANCELLED"}
         self._frame = context.scene.frame_current
-        wm = context.window_manager
-        wm.progress_begin(0, self._job.total)
-        self._timer = wm.event_timer_add(0.01, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return self._run_modal(context, self._job.total)
 
-    def modal(self, context, event):
-        if event.type == "ESC":
-            return self._end(context, cancelled=True)
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        job = self._job
-        t0 = time.perf_counter()
+    def _finished(self):
+        return self._job.done
+
+    def _step(self, context):
         try:
-            while not job.done and time.perf_counter() - t0 < _TICK:
-                job.step()
-            if job.done:
-                job.finish()
-                return self._end(context)
+            self._job.step()
         except bake.BakeError as exc:
             self.report({"ERROR"}, str(exc))
-            return self._end(context, cancelled=True)
-        except BaseException:
-            self._end(context, cancelled=True)
-            raise
-        context.window_manager.progress_update(job.index)
-        if context.workspace is not None:
-            context.workspace.status_text_set(f"FoldSmooth: baking frame {job.frame} ({job.index}/{job.total}), "
-                                              "Esc to cancel")
-        return {"RUNNING_MODAL"}
+            return False
+        return True
 
-    def _end(self, context, cancelled=False):
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-        if cancelled:
-            self._job.abort()  # the temporary cache goes, any previous one stays
-        context.scene.frame_set(self._frame)
+    def _progress(self):
+        job = self._job
+        return job.index, f"baking frame {job.frame} ({job.index}/{job.total})"
+
+    def _stop(self, context, cancelled):
+        job = self._job
+        try:
+            if cancelled:
+                job.abort()  # the temporary cache goes, any previous one stays
+            else:
+                job.finish()
+        except bake.BakeError as exc:
+            self.report({"ERROR"}, str(exc))
+            cancelled = True
+        finally:
+            context.scene.frame_set(self._frame)
         if cancelled:
             self.report({"WARNING"}, "Bake cancelled: the previous cache (if any) is unchanged")
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Baked frames {self._job.start}-{self._job.end} to {self._job.jobs[0].path}")
+        self.report({"INFO"}, f"Baked frames {job.start}-{job.end} to {job.jobs[0].path}")
         return {"FINISHED"}
 
 

@@ -14,6 +14,7 @@ from . import copies, evaluate, handlers, props, runtime, settings
 from .core import presets
 from .core.topology import topology_for
 from .mesh_io import read_polygons, read_positions, write_positions, write_vertex_group
+from .ops_modal import FrameLoop
 
 
 def preset_items(self, context):
@@ -390,7 +391,7 @@ class FOLDSMOOTH_OT_recompute(OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FOLDSMOOTH_OT_recompute_from_start(OnStack, bpy.types.Operator):
+class FOLDSMOOTH_OT_recompute_from_start(OnStack, FrameLoop, bpy.types.Operator):
     """Replay the frames from the scene's start to this one, so temporal stabilisation has its history"""
 
     bl_idname = "foldsmooth.recompute_from_start"
@@ -404,22 +405,26 @@ class FOLDSMOOTH_OT_recompute_from_start(OnStack, bpy.types.Operator):
         current = scene.frame_current
         self._frames = range(min(scene.frame_start, current), current + 1)
         self._done = 0
-        context.window_manager.progress_begin(0, len(self._frames))
+
+    def _finished(self):
+        return self._done == len(self._frames)
 
     def _step(self, context):
         """Play the next frame (the handler computes live stacks); False: the cloth is gone."""
         source = bpy.data.objects.get((self._name, None))
         if source is None or source.foldsmooth.uid != self._uid:
+            self.report({"WARNING"}, f"'{self._name}' is gone: Recompute from Start stopped")
             return False
         context.scene.frame_set(self._frames[self._done])
         if not source.foldsmooth.live:
             refresh(context, source)
         self._done += 1
-        context.window_manager.progress_update(self._done)
         return True
 
-    def _finish(self, context, cancelled=False):
-        context.window_manager.progress_end()
+    def _progress(self):
+        return self._done, f"replaying frame {self._frames[self._done - 1]} ({self._done}/{len(self._frames)})"
+
+    def _stop(self, context, cancelled):
         if cancelled:
             self.report({"WARNING"}, f"Recompute from Start cancelled at frame {context.scene.frame_current} "
                                      "(the frames up to it have their history)")
@@ -431,46 +436,19 @@ class FOLDSMOOTH_OT_recompute_from_start(OnStack, bpy.types.Operator):
 
     def execute(self, context):
         self._begin(context)
+        wm = context.window_manager
+        wm.progress_begin(0, len(self._frames))
         try:
-            while self._done < len(self._frames) and self._step(context):
-                pass
-        except BaseException:
-            context.window_manager.progress_end()
-            raise
-        return self._finish(context)
+            while not self._finished() and self._step(context):
+                wm.progress_update(self._done)
+        finally:
+            wm.progress_end()
+        return self._stop(context, not self._finished())
 
     def invoke(self, context, event):
-        """From the interface, a frame per timer tick, so Esc cancels a long replay."""
+        """From the interface, modal (``FrameLoop``), so Esc cancels a long replay."""
         self._begin(context)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.001, window=context.window)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def modal(self, context, event):
-        if event.type == "ESC":
-            return self._end(context, cancelled=True)
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        try:
-            going = self._step(context)
-        except BaseException:
-            self._end(context, cancelled=True)
-            raise
-        if not going:
-            return self._end(context, cancelled=True)
-        if self._done == len(self._frames):
-            return self._end(context)
-        if context.workspace is not None:
-            context.workspace.status_text_set(f"FoldSmooth: frame {self._frames[self._done]} "
-                                              f"({self._done}/{len(self._frames)}), Esc to cancel")
-        return {"RUNNING_MODAL"}
-
-    def _end(self, context, cancelled=False):
-        context.window_manager.event_timer_remove(self._timer)
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-        return self._finish(context, cancelled)
+        return self._run_modal(context, len(self._frames))
 
 
 class FOLDSMOOTH_OT_paint_mask(OnStack, bpy.types.Operator):

@@ -5,7 +5,6 @@ Prints BAKE-MODAL-OK; any failure prints BAKE-MODAL-FAIL and a traceback, and qu
 
 import os
 import sys
-import traceback
 
 import addon_utils
 import bpy
@@ -15,17 +14,12 @@ args = sys.argv[sys.argv.index("--") + 1:]
 root, folder = args[0], args[1]
 sys.path[:0] = [root, root + "/tests"]
 from cloth_scene import build_cloth_scene  # noqa: E402
+from window_steps import NEXT, run_steps, window_context  # noqa: E402
 
 FRAMES = (1, 30)
 PREVIOUS = b"the previous bake"
 target = os.path.join(folder, "cloth.pc2")
 state = {"polls": 0}
-
-
-def window_context():
-    win = bpy.context.window_manager.windows[0]
-    area = max(win.screen.areas, key=lambda a: a.width * a.height if a.type == "VIEW_3D" else 0)
-    return {"window": win, "screen": win.screen, "area": area, "region": area.regions[-1]}
 
 
 def local(obj):
@@ -112,28 +106,4 @@ def step_finished():
     return NEXT, 0.0
 
 
-NEXT = "next"
-STEPS = [step_setup, step_cancel, step_after_cancel, step_finished]
-
-
-def run():
-    """Each step returns seconds to run again, or (NEXT, seconds) to go on to the next."""
-    try:
-        delay = STEPS[0]()
-        if isinstance(delay, tuple):
-            STEPS.pop(0)
-            delay = delay[1]
-        if not STEPS:
-            print("BAKE-MODAL-OK", bpy.app.version_string)
-            sys.stdout.flush()
-            bpy.ops.wm.quit_blender()
-            return None
-        return delay
-    except Exception:
-        traceback.print_exc()
-        print("BAKE-MODAL-FAIL")
-        sys.stdout.flush()
-        os._exit(1)
-
-
-bpy.app.timers.register(run, first_interval=1.0)
+run_steps([step_setup, step_cancel, step_after_cancel, step_finished], "BAKE-MODAL")

@@ -4,9 +4,7 @@ history; left to finish, it ends on the frame it started from, as the replay a s
 Prints RECOMPUTE-MODAL-OK; any failure prints RECOMPUTE-MODAL-FAIL and a traceback, and quits
 with status 1."""
 
-import os
 import sys
-import traceback
 
 import addon_utils
 import bpy
@@ -16,15 +14,10 @@ args = sys.argv[sys.argv.index("--") + 1:]
 root = args[0]
 sys.path[:0] = [root, root + "/tests"]
 from cloth_scene import build_cloth_scene  # noqa: E402
+from window_steps import NEXT, run_steps, window_context  # noqa: E402
 
 FRAMES = (1, 40)
 state = {"polls": 0}
-
-
-def window_context():
-    win = bpy.context.window_manager.windows[0]
-    area = max(win.screen.areas, key=lambda a: a.width * a.height if a.type == "VIEW_3D" else 0)
-    return {"window": win, "screen": win.screen, "area": area, "region": area.regions[-1]}
 
 
 def local(obj):
@@ -107,28 +100,4 @@ def step_finished():
     return NEXT, 0.0
 
 
-NEXT = "next"
-STEPS = [step_setup, step_cancel, step_after_cancel, step_still_stopped, step_finished]
-
-
-def run():
-    """Each step returns seconds to run again, or (NEXT, seconds) to go on to the next."""
-    try:
-        delay = STEPS[0]()
-        if isinstance(delay, tuple):
-            STEPS.pop(0)
-            delay = delay[1]
-        if not STEPS:
-            print("RECOMPUTE-MODAL-OK", bpy.app.version_string)
-            sys.stdout.flush()
-            bpy.ops.wm.quit_blender()
-            return None
-        return delay
-    except Exception:
-        traceback.print_exc()
-        print("RECOMPUTE-MODAL-FAIL")
-        sys.stdout.flush()
-        os._exit(1)
-
-
-bpy.app.timers.register(run, first_interval=1.0)
+run_steps([step_setup, step_cancel, step_after_cancel, step_still_stopped, step_finished], "RECOMPUTE-MODAL")

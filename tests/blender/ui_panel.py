@@ -14,14 +14,9 @@ args = sys.argv[sys.argv.index("--") + 1:]
 root, shot = args[0], args[1]
 sys.path[:0] = [root, root + "/tests"]
 from cloth_scene import build_cloth_scene  # noqa: E402
+from window_steps import window_context  # noqa: E402
 
 state = {}
-
-
-def window_context():
-    win = bpy.context.window_manager.windows[0]
-    area = max(win.screen.areas, key=lambda a: a.width * a.height if a.type == "VIEW_3D" else 0)
-    return {"window": win, "screen": win.screen, "area": area, "region": area.regions[-1]}
 
 
 def positions(obj):
