@@ -279,7 +279,9 @@ def motion_rows():
     turns, and the sheet sliding over a proxy sphere it sinks into, without and with collision
     (thickness half an edge): median ms per frame and output jitter over the input's (mean
     |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation and with it switched off, the
-    seed flips, and with collision the cloth edges cutting a body
+    seed flips (and those of the unstabilised seeds, each kept from the frame it is first found:
+    ``scenes.kept_seed_flips``: no stabilisation that admits every seed the frames find, however
+    late, flips less), and with collision the cloth edges cutting a body
     (``stats["collision"]["edges_cutting"]``) summed over the last 10 frames and how much farther
     the farthest-moved vertex went than on the same frame computed without history (the largest
     over the frames, × the thickness: what the carried state adds)."""
@@ -293,10 +295,11 @@ def motion_rows():
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
               f"frame {first + 1} (tests/scenes.py)")
         print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
-              "| edges cutting, last 10 frames | move over the frame alone (× thickness) |")
-        print("|---|---|---|---|---|---|---|---|---|")
+              "| seed flips unstabilised, kept from first | edges cutting, last 10 frames "
+              "| move over the frame alone (× thickness) |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]} | {r[8]} |")
+            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} | {r[8]} | {r[9]} |")
 
 
 def _motion_scene(scenes, scene, first):
@@ -320,6 +323,7 @@ def _motion_scene(scenes, scene, first):
                          scenes.jitter([r.positions for r in res][first:]) / j_in,
                          scenes.jitter([r.positions for r in off][first:]) / j_in,
                          scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:]),
+                         scenes.kept_seed_flips(off[first:]),
                          sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-",
                          f"{_over_alone(scene, layer, bodies, res) / layer.collision.thickness:.2f}" if collision else "-"))
     return rows

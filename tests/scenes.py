@@ -344,7 +344,18 @@ def play(scene: Scene, layer, bodies=None):
 
 def seed_flips(results) -> float:
     """Seeds entering or leaving per frame, over the seeds (summed over the frames)."""
-    s = np.array([r.state.seeds for r in results])
+    return _flips(np.array([r.state.seeds for r in results]))
+
+
+def kept_seed_flips(results) -> float:
+    """``seed_flips`` of the seeds each kept from the frame it is first found to the end. A
+    stabilisation whose seeds are seeds found on that frame or before, and that admits each seed
+    the frames find by the last frame, flips at least once per seed and holds each for no more
+    frames: it cannot flip less than this (``test_motion``)."""
+    return _flips(np.logical_or.accumulate(np.array([r.state.seeds for r in results]), axis=0))
+
+
+def _flips(s) -> float:
     return float((s[1:] ^ s[:-1]).sum() / max(1, s[1:].sum()))
 
 

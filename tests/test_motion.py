@@ -67,6 +67,27 @@ def test_every_detecting_preset_stabilises():
             True, LEAVE_RATIO, SCORE_BLEND, SEED_SOFTNESS, WEIGHT_STEP)
 
 
+def test_no_stabilisation_that_admits_every_seed_flips_less_than_keeping_them():
+    """``scenes.kept_seed_flips``'s bound, on random seed sets: delaying each seed's admission,
+    holding it or dropping it again never gives fewer flips; keeping from the first frame gives it."""
+    from types import SimpleNamespace
+    rng = np.random.default_rng(4)
+
+    def results(seeds):
+        return [SimpleNamespace(state=SimpleNamespace(seeds=s)) for s in seeds]
+
+    for _ in range(200):
+        found = rng.random((rng.integers(3, 12), 40)) < rng.uniform(0.05, 0.6)
+        kept = scenes.kept_seed_flips(results(found))
+        first = np.where(found.any(0), found.argmax(0), found.shape[0])
+        admit = np.minimum(first + rng.integers(0, 4, found.shape[1]), found.shape[0] - 1)
+        t = np.arange(found.shape[0])[:, None]
+        held = (t >= admit) & (first < found.shape[0]) & ~((t > admit + 2) & (rng.random(found.shape) < 0.3))
+        assert scenes.seed_flips(results(held)) >= kept - 1e-12
+        assert scenes.seed_flips(results(np.logical_or.accumulate(found, axis=0))) == kept
+    assert scenes.kept_seed_flips(results(np.array([[1, 0, 0], [0, 1, 0], [1, 1, 1]], bool))) == 2 / 5
+
+
 def _frames_to(level, times, rise):
     """Frames until a score of ``times`` × the threshold, filtered from 0 with blend ``rise``,
     exceeds ``level`` × the threshold: the smallest k with (1 - rise^k) times > level."""
