@@ -155,6 +155,9 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
                                description="Find folds and crumpling by how the angle between neighbouring faces changes")
     along_normal: BoolProperty(name="Along Normal", default=_DET.along_normal,
                                description="Measure the move along the smoothed normal only (ignores sliding in the surface)")
+    curvature_relief: BoolProperty(name="Curvature Relief", default=_DET.curvature_relief,
+                                   description="Measure the move against its average around each vertex, so that the "
+                                   "garment's own curvature (a sleeve, a skirt over the hips) is not taken for a fold")
     d_max: _length("Threshold", "Without a fold size: a vertex that moves more than this when the cloth is "
                    "smoothed is a fold crest", _DET.d_max)
     ang_max: FloatProperty(name="Angle Threshold", subtype="ANGLE", default=_DET.ang_max, min=0.0, max=math.pi,

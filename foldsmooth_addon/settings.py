@@ -30,6 +30,7 @@ FIELDS = (
     ("detection.position", "detect_position", None),
     ("detection.angle", "detect_angle", None),
     ("detection.along_normal", "along_normal", None),
+    ("detection.curvature_relief", "curvature_relief", None),
     ("detection.d_max", "d_max", None),
     ("detection.ang_max", "ang_max", None),
     ("detection.angle_reference", "angle_reference", None),

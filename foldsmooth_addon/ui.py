@@ -192,6 +192,9 @@ def _draw_detection(self, layout, source, layer):
     sub.prop(layer, "d_max")
     col.prop(layer, "along_normal")
     sub = col.column()
+    sub.active = layer.detect_position and layer.along_normal
+    sub.prop(layer, "curvature_relief")
+    sub = col.column()
     sub.active = layer.detect_angle
     sub.prop(layer, "ang_max")
     sub.prop(layer, "angle_reference")

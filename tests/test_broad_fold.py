@@ -70,3 +70,33 @@ def test_fold_height_is_the_detection_threshold():
 def test_fold_height_must_be_a_positive_length(bad):
     with pytest.raises(ValueError, match="fold_height"):
         DetectionSettings(fold_size=0.1, fold_height=bad)
+
+
+@pytest.mark.parametrize("radius_edges", [8, 12, 20])
+def test_big_folds_take_no_garment_curvature_for_a_fold(radius_edges):
+    """A plain tube (a sleeve without folds): its curvature answers the band-pass at every vertex
+    alike (the smoothed tube is thinner). smooth-big-folds' sensitivity is low enough to see a
+    fold a tenth as tall as wide; measured against its own mean (``curvature_relief``) the
+    response leaves no seed and no weight, and the tube keeps its radius. Without the relief
+    every vertex is a seed up to 12 edges and the whole tube is smoothed thinner."""
+    from dataclasses import replace
+
+    from foldsmooth_addon.core.topology import topology_for
+    from scenes import tube
+
+    r = radius_edges * H
+    verts, faces = tube(r, r, 0.6, int(round(2 * np.pi * r / H)), 61)
+    topo = topology_for(len(verts), np.arange(len(faces)) * 4, np.full(len(faces), 4), np.ravel(faces))
+    p = np.asarray(verts, np.float32)
+    layer = preset_layer("smooth-big-folds", topo.mean_edge_length(p))
+    assert layer.detection.curvature_relief
+    res = run_layer(topo, p, layer)
+    radius = np.linalg.norm(res.positions[:, 1:].astype(np.float64), axis=1)
+    middle = (p[:, 0] > 0.1) & (p[:, 0] < 0.5)  # beyond the fold size's reach from the open ends
+    assert res.stats["seeds"] == 0 and res.w_f[middle].max() < 0.05
+    assert np.abs(radius - r)[middle].max() < 1e-5
+    assert np.abs(radius - r).max() < 0.05 * H  # near the open ends the response changes: a little weight
+    if radius_edges <= 12:
+        plain = run_layer(topo, p, replace(layer, detection=replace(layer.detection, curvature_relief=False)))
+        assert plain.state.seeds[middle].all()
+        assert (np.linalg.norm(plain.positions[middle, 1:], axis=1) < r - 1e-3).all()

@@ -49,6 +49,18 @@ def position_score(topo: Topology, positions, detection_mesh, d_max: float, alon
     return score
 
 
+def relief_score(topo: Topology, positions, detection_mesh, d_max: float, smooth) -> np.ndarray:
+    """min(|d - smooth(d)|, |d|) / ``d_max``, ``d`` the signed component of P_o - P_d along the
+    detection mesh's normal (both (3, V) float32 columns), ``smooth`` a low-pass of a (V,) field.
+    On a curved garment without folds ``d`` is about the same everywhere (its curvature times the
+    smoothing's reach squared), so only its changes score; never more than ``d`` itself, so flat
+    cloth beside a tall fold (``d`` 0, its mean not) scores nothing."""
+    n = vertex_normals_t(topo, detection_mesh)
+    delta = positions - detection_mesh
+    d = (delta[0] * n[0] + delta[1] * n[1] + delta[2] * n[2]).astype(np.float32)
+    return (np.minimum(np.abs(d - np.asarray(smooth(d), np.float32)), np.abs(d)) / np.float32(d_max)).astype(np.float32)
+
+
 def dihedral_angles(topo: Topology, positions) -> np.ndarray:
     """Signed dihedral angle (radians, 0 = flat) of each interior edge, in ``topo.interior_edges`` order.
 

@@ -26,6 +26,11 @@ FALLOFFS = ("CONSTANT", "LINEAR")
 #: exceeds this × F: a fold of width F about a sixth as tall as wide, or a wider one of the same
 #: proportions (the band-pass answers about a third of a fold's height at width F).
 FOLD_HEIGHT_RATIO = 0.07
+#: ``curvature_relief`` averages the response with this many times the detection's iterations:
+#: with as many, a sheet settling on a cube (tests/test_motion.py) had its big folds' weights
+#: follow the folds forming on its sides too closely (jitter ×1.060; ×1.009 with twice as many).
+#: The sleeve of tests/scenes.py: mean fold weight 0.66 with smooth-big-folds, 1.0 without relief.
+RELIEF_ITERATIONS = 2
 
 
 def _check(condition: bool, setting: str, message: str):
@@ -43,6 +48,11 @@ class DetectionSettings:
     ``fold_height`` (scene units, with ``fold_size``): the sensitivity, the band-pass response a
     seed exceeds in place of ``d_max`` (a fold of width ``fold_size`` answers about a third of its
     peak-to-trough height); None: ``FOLD_HEIGHT_RATIO`` × ``fold_size``.
+    ``curvature_relief`` (position, along the normal): the response is measured against its own
+    mean over the detection smoothing's reach (``RELIEF_ITERATIONS``), so the garment's own
+    curvature (a sleeve's, a skirt's over the hips), which every vertex there answers alike, is
+    no fold; a fold's crest and trough answer with opposite signs and stay
+    (``detection.relief_score``).
     ``iterations_override`` keeps ``smoothing.iterations`` even when ``fold_size`` is set."""
 
     position: bool = True
@@ -55,6 +65,7 @@ class DetectionSettings:
     fold_size: float | None = None
     fold_height: float | None = None
     iterations_override: bool = False
+    curvature_relief: bool = False
 
     def __post_init__(self):
         _check(self.position or self.angle, "detection", "enable position-based or angle-based detection (or both)")
@@ -235,7 +246,12 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
     score = np.zeros(topo.n_verts, dtype=np.float32)
     if settings.position:
         reference = np.ascontiguousarray(p.T) if reference is None else reference
-        score = detection.position_score(topo, reference, det, d_max, settings.along_normal, floor, columns=True)
+        if settings.curvature_relief and settings.along_normal:
+            plain = replace(s, iterations=RELIEF_ITERATIONS * n)
+            score = detection.relief_score(topo, reference, det, d_max,
+                                           lambda d: smoother.smooth(np.stack([d, 0 * d, 0 * d], axis=1), plain, columns=True)[0])
+        else:
+            score = detection.position_score(topo, reference, det, d_max, settings.along_normal, floor, columns=True)
     det = None if det is None else det.T
     if settings.angle:
         if settings.angle_reference == "REST":

@@ -57,6 +57,7 @@ class Preset:
     weight_iterations: int = 3
     falloff: str = "LINEAR"
     fold_height: float = FOLD_HEIGHT_RATIO  # detection sensitivity, × fold size (see DetectionSettings)
+    relief: bool = False  # DetectionSettings.curvature_relief
 
 
 PRESETS = {
@@ -66,7 +67,9 @@ PRESETS = {
     "smooth-big-folds": Preset(
         "Smooth Big Folds", "Reduce big, distracting folds; small wrinkles stay",
         target="BIG", fold_edges=6.0, keep=0.15, smooth_width=2.5, spread=1.0, weight_iterations=6, falloff="CONSTANT",
-        fold_height=0.02),  # finds a fold of width F from a tenth of F tall (smooth-small-folds: a sixth)
+        fold_height=0.015, relief=True),  # a fold of width F from a tenth of F tall (smooth-small-folds: a sixth);
+    # so sensitive that without the relief a garment's own curvature scores: every vertex of a
+    # plain tube of radius 12 edges or less was a seed, and the whole tube was smoothed 8 mm thinner
     "cleanup-crumpling": Preset(
         "Clean Up Crumpling", "Find crumpled, stuck cloth by its sharp angle changes and smooth it away",
         target="BIG", fold_edges=3.0, position=False, angle=True, ang_max_deg=35.0, keep=0.05,
@@ -92,7 +95,7 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
     detection = DetectionSettings(
         position=p.position, angle=p.angle, along_normal=True, ang_max=float(np.radians(p.ang_max_deg)),
         smoothing=SmoothSettings("LAPLACIAN", 10, LAM, chebyshev=True), fold_size=fold_size,
-        fold_height=p.fold_height * fold_size)
+        fold_height=p.fold_height * fold_size, curvature_relief=p.relief)
     return LayerSettings(
         name=p.label, target=p.target, detection=detection,
         weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations,
