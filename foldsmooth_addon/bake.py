@@ -382,11 +382,27 @@ LENGTH_UNITS = {"KILOMETERS": 1e3, "METERS": 1.0, "CENTIMETERS": 1e-2, "MILLIMET
                 "MILES": 1609.344, "FEET": 0.3048, "INCHES": 0.0254, "THOU": 2.54e-5}
 
 
+_LENGTH_WITH_UNIT = re.compile(r"^([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*[A-Za-zµ]+$")
+
+
+def _with_unit(scene, text: str) -> float | None:
+    """A length typed as a number and its unit (``12cm``, ``0.5 m``, ``3 ft``), in Blender units, as
+    the panel reads it (None: not that form, or a unit Blender does not know). Only that form is
+    handed to Blender's parser, which evaluates whatever it is given as a Python expression."""
+    if not _LENGTH_WITH_UNIT.match(text) or not math.isfinite(float(_LENGTH_WITH_UNIT.match(text).group(1))):
+        return None
+    try:
+        metres = bpy.utils.units.to_value(scene.unit_settings.system, "LENGTH", text)
+    except ValueError:
+        return None
+    return metres / scene.unit_settings.scale_length
+
+
 def set_layer_value(scene, layer, name: str, text: str) -> None:
     """Set one layer property from text as ``--set`` takes it: lengths in scene units (the
-    scene's Length unit and Unit Scale, as the panel reads a number), angles in degrees (the
-    scene's rotation unit), enums by identifier, booleans true/false/1/0. A value
-    outside the property's hard limits raises (Blender would clamp it silently)."""
+    scene's Length unit and Unit Scale, as the panel reads a number) or with their unit (12cm),
+    angles in degrees (the scene's rotation unit), enums by identifier, booleans true/false/1/0.
+    A value outside the property's hard limits raises (Blender would clamp it silently)."""
     if name not in settings.NAMES:
         raise ValueError(f"unknown setting {name!r}; valid names: {', '.join(settings.NAMES)}")
     prop = layer.bl_rna.properties[name]
@@ -404,17 +420,21 @@ def set_layer_value(scene, layer, name: str, text: str) -> None:
     elif prop.type == "STRING":
         value = text
     else:
+        length = prop.type == "FLOAT" and prop.unit == "LENGTH" and scene.unit_settings.system != "NONE"
         try:
             number = int(text) if prop.type == "INT" else float(text)
         except ValueError:
-            raise ValueError(f"{name}: {text!r} is not {'a whole number' if prop.type == 'INT' else 'a number'}") from None
+            number = _with_unit(scene, text) if length else None
+            if number is None:
+                raise ValueError(f"{name}: {text!r} is not {'a whole number' if prop.type == 'INT' else 'a number'}"
+                                 + (" or a length with a unit (12cm, 0.5 m)" if length else "")) from None
+            length = False  # in Blender units already
         if not math.isfinite(number):
             raise ValueError(f"{name}: {text!r} is not a finite number")
         scale = 1.0  # shown value per stored value
         if prop.type == "FLOAT" and prop.subtype == "ANGLE" and scene.unit_settings.system_rotation == "DEGREES":
             scale = math.degrees(1.0)
-        elif prop.type == "FLOAT" and prop.unit == "LENGTH" and scene.unit_settings.system != "NONE":
-            # as the panel reads a number typed without a unit: in the scene's Length unit
+        elif length:  # as the panel reads a number typed without a unit: in the scene's Length unit
             units = scene.unit_settings
             scale = units.scale_length / LENGTH_UNITS.get(units.length_unit, 1.0)
         if scale != 1.0:

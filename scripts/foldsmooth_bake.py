@@ -107,7 +107,8 @@ def parser() -> argparse.ArgumentParser:
     bake.add_argument("--body", metavar="OBJECT|COLLECTION[,...]", type=name_list,
                       help="with --setup: collision bodies")
     bake.add_argument("--set", dest="settings", metavar="[LAYER:]NAME=VALUE", type=setting, action="append", default=[],
-                      help="set a layer property by its documented name, in scene units / degrees (repeatable)")
+                      help="set a layer property by its documented name, in scene units (or with a unit: 12cm) "
+                      "/ degrees (repeatable)")
     bake.add_argument("--preroll", metavar="N", type=count(0),
                       help="evaluate N frames before the first (not written) so temporal state settles "
                       "(default: enough for the layers' temporal settings to forget, 33 for the presets)")

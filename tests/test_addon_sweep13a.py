@@ -186,6 +186,17 @@ def test_set_reads_lengths_in_the_scenes_length_unit_as_the_panel(addon, cloth_b
     units.length_unit = "METERS"
     fsbake.set_layer_value(scene, layer, "thickness", "0.004")
     assert layer.thickness == pytest.approx(0.4)
+    # with a unit, as typed in the panel: whatever the Length unit shown
+    fsbake.set_layer_value(scene, layer, "fold_size", "12cm")
+    assert layer.fold_size == pytest.approx(12.0)
+    fsbake.set_layer_value(scene, layer, "thickness", "5 mm")
+    assert layer.thickness == pytest.approx(0.5)
+    for bad in ("12 parsecs", "abs(3)", "1e400cm", "cm"):
+        with pytest.raises(ValueError, match="a length with a unit"):
+            fsbake.set_layer_value(scene, layer, "thickness", bad)
+    assert layer.thickness == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="is not a whole number$"):  # counts take no unit
+        fsbake.set_layer_value(scene, layer, "offset_iterations", "4cm")
     # the panel's depth left, in Blender units in the status, is shown in the scene's units
     ui = sys.modules[type(cloth.foldsmooth).__module__.rsplit(".", 1)[0] + ".ui"]
     assert ui.length_text(scene, 1.2) == "1.2 cm"  # 1.2 Blender units at 0.01 m each
