@@ -46,7 +46,7 @@ from mathutils import Vector
 from mathutils.bvhtree import BVHTree
 
 from .core import body as core_body
-from .core.geometry import rigid_motion
+from .core.geometry import affine_inverse, rigid_motion
 from .core.triangles import closest_point_on_triangles, split_components
 from .mesh_io import read_polygons, read_positions
 
@@ -104,7 +104,7 @@ class BVHQuery:
         #: world -> tree space (None: the tree is in world space) and its length scale
         self._to_tree, self._scale = None, 1.0
         if matrix is not None:
-            self._to_tree = np.linalg.inv(matrix)
+            self._to_tree = affine_inverse(matrix)
             self._scale = float(np.cbrt(abs(np.linalg.det(matrix[:3, :3]))))
         self.step = float(step) / self._scale  # how far a ray restarts past a hit, in tree space
         self.queried = 0  # points sent to nearest_face

@@ -17,6 +17,7 @@ import bpy
 import numpy as np
 
 from . import body_query, copies, runtime, settings
+from .core.geometry import affine_inverse
 from .core.pipeline import run_stack
 from .core.topology import topology_for
 from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, seam_vertices, \
@@ -128,7 +129,7 @@ def _local(p: np.ndarray, matrix) -> np.ndarray:
     m = np.asarray(matrix, dtype=np.float64)
     if np.array_equal(m, np.eye(4)):  # no float64 round trip of every position for the identity
         return np.ascontiguousarray(p, dtype=np.float32)
-    m = np.linalg.inv(m)
+    m = affine_inverse(m)
     return (p.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 

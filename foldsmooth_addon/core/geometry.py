@@ -194,6 +194,23 @@ def normalized(v: np.ndarray) -> np.ndarray:
     return (v * scale[:, None].astype(v.dtype)).astype(v.dtype, copy=False)
 
 
+def affine_inverse(matrix) -> np.ndarray:
+    """The inverse of a 4 × 4 affine matrix (last row 0 0 0 1) in float64, from the adjugate of
+    its 3 × 3 part. Not ``np.linalg.inv``: a LAPACK solve with a matrix right-hand side, which an
+    OpenBLAS numpy runs on its thread pool; on a busy machine its threads' start-up made each call
+    of a 4 × 4 take 1.5-2.8 ms instead of 9 µs, and the add-on inverts a matrix or two a frame."""
+    m = np.asarray(matrix, dtype=np.float64)
+    a0, a1, a2 = m[:3, 0], m[:3, 1], m[:3, 2]
+    rows = np.array([np.cross(a1, a2), np.cross(a2, a0), np.cross(a0, a1)])
+    det = float(a0 @ rows[0])
+    if not (np.isfinite(det) and det != 0.0):
+        raise ValueError(f"the matrix is singular (its 3 × 3 part has determinant {det})")
+    out = np.eye(4)
+    out[:3, :3] = rows / det
+    out[:3, 3] = -out[:3, :3] @ m[:3, 3]
+    return out
+
+
 def rigid_motion(before, after):
     """The rotation R and shift t that best map the vertices ``before`` onto ``after`` (Kabsch),
     and the largest distance left between ``R before + t`` and ``after``, or None."""
