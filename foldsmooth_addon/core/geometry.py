@@ -197,17 +197,18 @@ def normalized(v: np.ndarray) -> np.ndarray:
 def affine_inverse(matrix) -> np.ndarray:
     """The inverse of a 4 × 4 affine matrix (last row 0 0 0 1) in float64, from the adjugate of
     its 3 × 3 part. Not ``np.linalg.inv``: a LAPACK solve with a matrix right-hand side, which an
-    OpenBLAS numpy runs on its thread pool; on a busy machine its threads' start-up made each call
-    of a 4 × 4 take 1.5-2.8 ms instead of 9 µs, and the add-on inverts a matrix or two a frame."""
-    m = np.asarray(matrix, dtype=np.float64)
-    a0, a1, a2 = m[:3, 0], m[:3, 1], m[:3, 2]
-    rows = np.array([np.cross(a1, a2), np.cross(a2, a0), np.cross(a0, a1)])
-    det = float(a0 @ rows[0])
+    OpenBLAS numpy runs on its thread pool; on a busy machine (more threads than free cores) a
+    4 × 4 took 1.5-2.8 ms a call instead of 4 µs, and the add-on inverts a matrix or two a frame."""
+    (a, b, c, x), (d, e, f, y), (g, h, i, z) = np.asarray(matrix, dtype=np.float64)[:3].tolist()
+    co = (e * i - f * h, f * g - d * i, d * h - e * g)  # cofactors of the first row
+    det = a * co[0] + b * co[1] + c * co[2]
     if not (np.isfinite(det) and det != 0.0):
         raise ValueError(f"the matrix is singular (its 3 × 3 part has determinant {det})")
-    out = np.eye(4)
-    out[:3, :3] = rows / det
-    out[:3, 3] = -out[:3, :3] @ m[:3, 3]
+    out = np.array([[co[0], c * h - b * i, b * f - c * e, 0.0],
+                    [co[1], a * i - c * g, c * d - a * f, 0.0],
+                    [co[2], b * g - a * h, a * e - b * d, 0.0],
+                    [0.0, 0.0, 0.0, det]]) / det
+    out[:3, 3] = -out[:3, :3] @ (x, y, z)
     return out
 
 
