@@ -131,6 +131,7 @@ def layer_figures(stats: dict, result) -> dict:
         "max_penetration_before": col["max_depth_before"] if col else None,
         "max_penetration_after": col["max_depth_after"] if col else None,
         "inside_after": col.get("inside_after", 0) if col else None,
+        "edges_cutting": col.get("edges_cutting", 0) if col else None,
         "fold_coverage": round(_coverage(result.w_f), 6),
     }
 

@@ -447,6 +447,7 @@ def _layer_stats(rows, result) -> list:
         if col is not None:
             st["pushed"] = col["pushed"]
             st["inside_after"] = col.get("inside_after", 0)
+            st["edges_cutting"] = col.get("edges_cutting", 0)
             st["max_depth_after"] = col["max_depth_after"]
         out.append(st)
     return out

@@ -158,6 +158,7 @@ def _draw_status(self, context):
         if "pushed" in st:
             box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
                       f"depth left {length_text(context.scene, st['max_depth_after'])}")
+            box.label(text=f"cloth edges through the body {st['edges_cutting']}")
 
 
 def length_text(scene, value: float) -> str:

@@ -388,6 +388,7 @@ def _totals(frames) -> dict:
             "seeds": sum(l["seeds"] for l in layers), "smoothed": sum(l["smoothed"] for l in layers),
             "pushed": sum(l["pushed"] for l in layers),
             "inside_after": sum(l["inside_after"] or 0 for l in layers),
+            "edges_cutting": sum(l["edges_cutting"] or 0 for l in layers),
             "max_penetration_after": max(after) if after else None}
 
 

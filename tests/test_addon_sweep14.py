@@ -3,6 +3,8 @@
 guards (see the commit messages)."""
 
 import importlib
+from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -86,3 +88,30 @@ def test_a_body_moved_as_a_whole_maps_points_without_a_lapack_inverse(addon, no_
     t = tris[face]
     near = _point_triangle_nearest(pts, moved_verts[t[:, 0]], moved_verts[t[:, 1]], moved_verts[t[:, 2]])
     np.testing.assert_allclose(np.linalg.norm(near - pts, axis=1), distance_to_mesh(pts, moved_verts, tris), atol=1e-6)
+
+
+def test_the_bake_report_and_the_panel_count_cloth_edges_through_the_body(addon):
+    """Issue 12 asks for the cloth edges that cut a body in the stats: the core counted them
+    (``edges_cutting``), the bake's report and the panel's status did not show them. A tablecloth
+    sliding over a sharp cube (``scenes.sliding_box``) has some; the count is the segments that
+    cross the cube's triangles."""
+    import scenes
+    from test_overlap import segments_cross
+    from foldsmooth_addon.core.pipeline import CollisionSettings
+    from foldsmooth_addon.core.presets import preset_layer
+    bake = importlib.import_module(addon.__name__ + ".bake")  # (before the scene's factory reset unloads it)
+    evaluate = importlib.import_module(addon.__name__ + ".evaluate")
+    scene = scenes.sliding_box()
+    bodies = scene.all_bodies()
+    layer = replace(preset_layer("smooth-big-folds", scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    results = scenes.play(scene, layer, bodies)
+    e = np.asarray(scene.topo.edges)
+    exact = []
+    for r, (cube,) in zip(results, bodies):
+        p = r.positions.astype(np.float64)
+        exact.append(int(segments_cross(p[e[:, 0]], p[e[:, 1]], cube.verts[cube.tris]).sum()))
+    assert sum(exact) > 0
+    assert [bake.layer_figures(r.stats, r)["edges_cutting"] for r in results] == exact
+    row = [(SimpleNamespace(name="Smooth Big Folds"), None, None)]
+    panel = [evaluate._layer_stats(row, SimpleNamespace(layers=[r]))[0]["edges_cutting"] for r in results]
+    assert panel == exact
