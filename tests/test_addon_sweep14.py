@@ -48,7 +48,7 @@ def no_lapack_inverse(monkeypatch):
 
 def test_a_frame_of_a_moved_unevenly_scaled_cloth_inverts_no_matrix_with_lapack(addon, cloth_blend, no_lapack_inverse):
     """The output of a cloth moved, turned and scaled (1, 0.9, 1.05) gets its positions in its own
-    space (evaluate._local): by np.linalg.inv every frame (3 ms of a 10 ms frame under load)."""
+    space (evaluate._local): by np.linalg.inv every frame (1.5-2.8 ms a call on an oversubscribed machine)."""
     bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
     cloth = bpy.data.objects["Cloth"]
     cloth.location, cloth.rotation_euler, cloth.scale = (0.3, -0.2, 0.1), (0.2, 0.0, 0.5), (1.0, 0.9, 1.05)
