@@ -11,6 +11,9 @@
 - ``sleeve()``: a sleeve (a tube around an arm capsule, pinned at the shoulder) on an arm that
   lowers into a torso capsule: arm and torso overlap at the armpit and the solver leaves cloth
   trapped inside them (about 4.3k cloth vertices, bodies of about 3k and 4k triangles).
+- ``two_bodies_sheet()``: a sheet draped over a ball and a bar (a capsule) through it that slides
+  and turns, dragging the sheet; the bodies given are proxies 2 cm larger than the colliders, and
+  the solver also lets cloth through the moving bar (4.6k vertices, 30 frames; up to 11 cm deep).
 
 Each returns a :class:`Scene`: the topology, the cloth's world positions per frame, and the
 bodies' world triangles per frame (plain arrays, so Blender's scene can be reset by other tests;
@@ -77,7 +80,7 @@ def capsule(radius, length, segments, rings):
 def capsule_distance(p, a, b, r):
     """Signed distance from points to the round capsule of axis a-b and radius r."""
     ab = b - a
-    t = np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0)
+    t = np.clip((p - a) @ ab / max(ab @ ab, 1e-30), 0.0, 1.0)  # a sphere: a = b
     return np.linalg.norm(p - (a + t[:, None] * ab), axis=1) - r
 
 
@@ -299,6 +302,75 @@ def sliding_sphere(frames: int = 30) -> Scene:
     return _simulate(bpy, sheet, [proxy], frames, {})
 
 
+
+#: two_bodies_sheet(): the ball's and the bar's radii (the bodies given to the add-on); the
+#: solver collides with both ``TWO_BODIES_SHRINK`` smaller (proxies a little larger than their
+#: colliders, as in ``sliding_sphere``: the cloth lying on them is inside them)
+TWO_BODIES_BALL, TWO_BODIES_BAR, TWO_BODIES_SHRINK = 0.3, 0.11, 0.02
+
+
+@functools.lru_cache(maxsize=None)
+def two_bodies_sheet(frames: int = 30, preroll: int = 6, n: int = 68, slide: float = 0.6, turn: float = 1.2,
+                     shrink: float = TWO_BODIES_SHRINK) -> Scene:
+    """A 1.5 m square sheet (``n`` × ``n`` vertices, 2.2 cm edges) dropped on a ball with a bar
+    (a capsule) through its upper half, sticking out on one side; the bar slides sideways by
+    ``slide`` (m) through the ball and turns by ``turn`` (radians) about the vertical, dragging
+    the sheet over the ball and pulling it through itself (the solver lets some cloth through
+    the bar: up to 11 cm deep in its 11 cm radius). The bodies (``Ball``, ``Bar``) are
+    ``shrink`` larger than the colliders, so the cloth lying on them is inside them, and on
+    some frames inside both at once. The first ``preroll`` frames are not returned."""
+    import bpy
+    total = frames + preroll
+    _reset(bpy, total)
+    _collider(_object(bpy, "Ball Collider", *uv_sphere(TWO_BODIES_BALL - shrink, 48, 24)))
+    ball = _object(bpy, "Ball", *uv_sphere(TWO_BODIES_BALL, 48, 24))
+    bar = _object(bpy, "Bar Collider", *capsule(TWO_BODIES_BAR - shrink, 0.7, 32, 10))
+    bar.rotation_mode = "XYZ"
+    _collider(bar)
+    proxy = _object(bpy, "Bar", *capsule(TWO_BODIES_BAR, 0.7, 32, 10))
+    proxy.parent = bar
+    verts, faces = _grid(n, 1.5)
+    sheet = _object(bpy, "Sheet", verts + np.array([0.05, 0.0, 0.36]), faces)
+    mod = sheet.modifiers.new("Cloth", "CLOTH")
+    mod.settings.quality = 5
+    mod.settings.mass = 0.2
+    mod.collision_settings.distance_min = 0.004
+    mod.collision_settings.use_self_collision = False
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, total
+
+    def loc(f):
+        t = max(0, f - preroll) / frames
+        return (-0.35, -0.12 + slide * t, 0.1)
+
+    def rot(f):
+        t = max(0, f - preroll) / frames
+        return (0.0, 0.0, turn * t)
+
+    _key(bar, total, loc, rot)
+    return _simulate(bpy, sheet, [ball, proxy], total, {"Ball": TWO_BODIES_BALL, "Bar": TWO_BODIES_BAR},
+                     first=preroll + 1)
+
+
+def uv_sphere(radius, segments, rings):
+    """Closed UV sphere about the origin of ``rings`` latitude bands, its poles the first and
+    last vertices (as a capsule's: ``Scene.capsules`` reads it as a capsule of length 0)."""
+    theta = 2 * np.pi * np.arange(segments) / segments
+    verts = [(0.0, 0.0, -radius)]
+    for phi in np.linspace(-np.pi / 2, np.pi / 2, rings + 1)[1:-1]:
+        verts += [(radius * np.cos(phi) * np.cos(t), radius * np.cos(phi) * np.sin(t), radius * np.sin(phi)) for t in theta]
+    verts.append((0.0, 0.0, radius))
+    last, faces = len(verts) - 1, []
+    for k in range(segments):
+        k1 = (k + 1) % segments
+        faces.append((0, 1 + k1, 1 + k))
+        for r in range(rings - 2):
+            a, b = 1 + r * segments, 1 + (r + 1) * segments
+            faces.append((a + k, a + k1, b + k1, b + k))
+        a = 1 + (rings - 2) * segments
+        faces.append((a + k, a + k1, last))
+    return np.array(verts), faces
+
+
 def _grid(n, size):
     u = np.linspace(-size / 2, size / 2, n)
     x, y = np.meshgrid(u, u, indexing="ij")
@@ -401,7 +473,7 @@ def union_depth(scene: Scene, f: int, points, spacing=0.0015):
 def _capsule_samples(a, b, r, spacing):
     axis = b - a
     length = np.linalg.norm(axis)
-    d = axis / length
+    d = axis / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])  # a sphere: any axis
     u = np.cross(d, [1.0, 0, 0] if abs(d[0]) < 0.9 else [0, 1.0, 0])
     u /= np.linalg.norm(u)
     v = np.cross(d, u)
