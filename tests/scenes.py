@@ -47,11 +47,16 @@ class Scene:
         return [b for n, v, t in self.body_arrays[f - 1] for b in bodies_from_arrays(n, v, t)]
 
     def capsules(self, f: int):
-        """(a, b, radius) of each body's capsule on frame ``f``, from its two pole vertices."""
+        """(a, b, radius) of each body's capsule on frame ``f``, from its two pole vertices
+        (a = b, the centre, for a sphere)."""
         out = []
         for name, v, _ in self.body_arrays[f - 1]:
             r = self.radii[name]
-            d = (v[-1] - v[0]) / np.linalg.norm(v[-1] - v[0])
+            length = np.linalg.norm(v[-1] - v[0])
+            if length < 2 * r + 1e-6:  # a sphere (``uv_sphere``): a capsule of length 0
+                out.append(((v[0] + v[-1]) / 2, (v[0] + v[-1]) / 2, r))
+                continue
+            d = (v[-1] - v[0]) / length
             out.append((v[0] + r * d, v[-1] - r * d, r))
         return out
 
