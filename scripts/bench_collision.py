@@ -1,9 +1,10 @@
 """Cost of the collision stage per frame, beside Blender's Shrinkwrap modifier (Outside mode).
 
     .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--every 1] [--quick]
-    .venv/bin/python scripts/bench_collision.py --overlap [preset ...] [--deforming]
+    .venv/bin/python scripts/bench_collision.py --overlap [preset ...] [--deforming] [--two-bodies]
 
-(``--overlap``: the sleeve in an armpit instead, see ``bench_overlap``.)
+(``--overlap``: the sleeve in an armpit instead, see ``bench_overlap``; with ``--two-bodies`` the
+sheet on a ball and a bar through it, ``scenes.two_bodies_sheet``.)
 
 Scene: a closed, deforming UV-sphere body of about ``body_tris`` triangles and a cloth sheet of about
 ``cloth_verts`` vertices draped over it, 1.5 cm off the surface (Blender cloth's default
@@ -325,7 +326,7 @@ with the resolver's distance limit, {r['query_unlimited_us']:.2f} µs without; t
 DEFORM_SCALE = 0.003
 
 
-def bench_overlap(presets=("smooth-small-folds",), deforming=False):
+def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="sleeve"):
     """The sleeve of ``tests/scenes.py`` (Blender's cloth solver, 4.5k vertices, on an arm capsule
     lowering into a torso capsule, 2.9k and 4k triangles; the arm turns as a whole, the torso
     stands): per frame, the bodies' build (as the add-on builds them: the torso, the same every
@@ -340,7 +341,8 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False):
     whole (both built anew every frame, no answer carried moved with a body); the move and
     quality columns are then measured against the bodies as simulated, 0.3 % from these. Each
     pass starts with no body kept (``body_query.clear_cache``): none answers from an earlier
-    pass's cloth."""
+    pass's cloth. ``scene_name``: the scene of ``tests/scenes.py`` instead (``two_bodies_sheet``: a
+    sheet, 4.6k vertices, on a ball and a bar, 2.2k and 1.3k triangles, the bar sliding and turning)."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from dataclasses import replace
     import scenes
@@ -349,7 +351,7 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False):
     from foldsmooth_addon.core.fields import ring_distance
     from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.presets import preset_layer
-    scene = scenes.sleeve()
+    scene = getattr(scenes, scene_name)()
     th = 0.5 * scene.edge
 
     def bodies_of(f, like):
@@ -398,10 +400,11 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False):
     return scene, rows
 
 
-def print_overlap(presets, deforming=False):
+def print_overlap(presets, deforming=False, scene_name="sleeve"):
     print(bc.command_line())
-    scene, rows = bench_overlap(presets, deforming)
-    print(f"\noverlapping bodies: sleeve {scene.topo.n_verts} vertices, bodies "
+    scene, rows = bench_overlap(presets, deforming, scene_name)
+    cloth = "sleeve" if scene_name == "sleeve" else "sheet"
+    print(f"\noverlapping bodies: {cloth} {scene.topo.n_verts} vertices, bodies "
           + ", ".join(f"{n} {len(t)} tris" for n, _, t in scene.body_arrays[0])
           + (f", both breathing by {DEFORM_SCALE:.1%}" if deforming else ""))
     print("| preset | mode | body build ms | inside ms | offsets ms | final ms | check ms | collision ms | rest ms "
@@ -420,7 +423,8 @@ def print_overlap(presets, deforming=False):
 
 if __name__ == "__main__":
     if "--overlap" in sys.argv:
-        args = [a for a in sys.argv[sys.argv.index("--overlap") + 1:] if a != "--deforming"]
-        print_overlap(args or ["smooth-small-folds", "smooth-big-folds"], "--deforming" in sys.argv)
+        args = [a for a in sys.argv[sys.argv.index("--overlap") + 1:] if a not in ("--deforming", "--two-bodies")]
+        print_overlap(args or ["smooth-small-folds", "smooth-big-folds"], "--deforming" in sys.argv,
+                      "two_bodies_sheet" if "--two-bodies" in sys.argv else "sleeve")
     else:
         sys.exit(main())
