@@ -403,6 +403,7 @@ def test_an_edge_caught_between_the_bodies_is_not_lifted_back_and_forth(sleeve, 
     results = scenes.play(scene, layer, bodies)
     assert max(rounds) < collision.CUT_ROUNDS and sum(r.stats["collision"]["edges_cutting"] for r in results) > 0
     monkeypatch.setattr(collision, "CUT_FLIPS", collision.CUT_ROUNDS + 1)
+    monkeypatch.setattr(collision, "LIFT_REACH", np.inf)  # (which also stops the turns, a few rounds later)
     rounds.clear()
     scenes.play(scene, layer, bodies)
     assert max(rounds) == collision.CUT_ROUNDS + 1  # the first search and every round

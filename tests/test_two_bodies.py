@@ -10,11 +10,12 @@ over the frames in order (the state carried), collision thickness half an edge l
 - jitter over the sheet at most the input's, and at most 1.2 × the input's in the resolved
   region (vertices ever inside + 2 rings); roughness there at most the input's; without
   collision too;
-- smooth-big-folds and smooth-small-folds: a vertex the input had inside moves at most its depth
-  in the union (``scenes.union_depth``) + the thickness + 2 edge lengths, and seeds flip at
-  least 5 × less than without stabilisation (smooth-big-folds). The other presets miss these
-  targets here (see the report of branch s14-h1: one or two vertex-frames of 33k at 2.1 to 2.3
-  edges; flips 3.0 × and 4.4 × fewer), so they are not asserted for them.
+- a vertex the input had inside moves at most its depth in the union (``scenes.union_depth``) +
+  the thickness + 2 edge lengths (the final pass's lifts of cut edges took one or two
+  vertex-frames of 33k to 2.1-2.3 edges before ``collision.LIFT_REACH``);
+- smooth-big-folds: seeds flip at least 5 × less than without stabilisation. The other
+  detecting presets miss that target here (3.0 × and 4.4 ×: the sheet's folds form as it falls
+  and is dragged, seeds that enter and do not leave), so it is not asserted for them.
 """
 
 from dataclasses import replace
@@ -30,11 +31,8 @@ from winding import winding_numbers
 
 pytest.importorskip("bpy")
 
-#: Move allowed beyond depth + thickness, in edge lengths (the issue's target).
+#: Move allowed beyond depth + thickness, in edge lengths (the issue's target; measured 1.58-1.84).
 EXTRA_EDGES = 2.0
-#: The presets that keep every pushed vertex within that bound on this scene (measured in playback:
-#: smooth-big-folds 1.81, smooth-small-folds 1.63 edges; cleanup-crumpling 2.26, smooth-all 2.11).
-WITHIN_BOUND = ("smooth-big-folds", "smooth-small-folds")
 #: Spacing of the samples of the bodies' surfaces for the depth in the union (its error is below it).
 DEPTH_SPACING = 0.003
 
@@ -106,9 +104,8 @@ def test_push_outs_from_two_overlapping_bodies(two_bodies, name):
     assert j <= 1.0, f"jitter x{j:.3f} over the sheet"
     assert jr <= 1.2, f"jitter x{jr:.3f} in the resolved region"
     assert r <= 1.0, f"roughness x{r:.3f} in the resolved region"
-    if name in WITHIN_BOUND:
-        extra = max(float(((np.linalg.norm(o - p, axis=1) - d - th)[d > 0]).max()) for p, o, d in zip(scene.frames, outs, depth))
-        assert extra <= EXTRA_EDGES * scene.edge, f"{extra / scene.edge:.2f} edges beyond depth + thickness"
+    extra = max(float(((np.linalg.norm(o - p, axis=1) - d - th)[d > 0]).max()) for p, o, d in zip(scene.frames, outs, depth))
+    assert extra <= EXTRA_EDGES * scene.edge, f"{extra / scene.edge:.2f} edges beyond depth + thickness"
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))

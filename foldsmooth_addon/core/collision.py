@@ -153,6 +153,16 @@ LIFT_RATE = 0.15
 LIFT_FOLLOW = 1.0
 #: Only cuts at most this deep (× the edge's length) are lifted: an edge across a body's corner.
 CUT_LIFT_DEPTH = 0.5
+#: At a round body's cut, a vertex pushed out during this frame's iterations is lifted no farther
+#: than the thickness + this many cloth edges from its first exit: its exit lies within
+#: ``EXIT_HYSTERESIS`` (1.5) edges of the nearest, so it ends within its depth + the thickness + 2
+#: edges (issue 12's bound). On a sheet pulled through a bar (``scenes.two_bodies_sheet``, every
+#: preset, from scratch and in playback) the lifts took such vertices 2.1-2.3 edges beyond; with
+#: this 1.42-1.84, with 1 to 4 more edges cutting a frame (medians of 3-6); every figure of
+#: ``bench_pipeline.py --motion`` and ``bench_collision.py --overlap`` the same. A sharp edge's
+#: cuts are lifted as before (held to this too, the sheet settling on a cube kept 83 cuts in its
+#: last 10 frames with smooth-big-folds instead of 2).
+LIFT_REACH = 0.5
 #: An edge whose push turns against its last lift in this many rounds in a row is left (counted).
 CUT_FLIPS = 2
 #: A cut this deep (× the thickness) is lifted clear by the whole thickness, a shallower one by
@@ -668,8 +678,9 @@ class CollisionResolver:
         (``CUT_CLEARANCE_DEPTH`` × thickness) up to the thickness, at least ``CUT_MIN_CLEARANCE`` ×
         the thickness, so the segment clears the surface there; ``CUT_ROUNDS`` rounds (each traces again only the edges at vertices the
         round before lifted), no vertex lifted further in all than the thickness +
-        ``CUT_LIFT_DEPTH`` × the edge's length. Cuts deeper than that (an edge through a body,
-        e.g. cloth trapped between two; lengths count at most twice the median edge) are left:
+        ``CUT_LIFT_DEPTH`` × the edge's length, nor, at a round body, farther than the thickness +
+        ``LIFT_REACH`` edges from its first exit of the frame (a pushed vertex). Cuts deeper than
+        that (an edge through a body, e.g. cloth trapped between two; lengths count at most twice the median edge) are left:
         they are counted, not lifted; so is an edge whose push turned against its lift of the round
         before in ``CUT_FLIPS`` rounds in a row (caught between two surfaces, it went back and forth
         in every round: a stretched edge in the sleeve's crease).
@@ -682,6 +693,9 @@ class CollisionResolver:
         typical = self._edge  # the cloth's median edge length
         edges = None  # the first round looks at every edge near a body
         cutting = np.zeros(len(e), dtype=bool)
+        anchor = np.full((self.topo.n_verts, 3), np.nan)  # each pushed vertex's first exit (NaN: none)
+        anchor[self._first[0]] = self._first[1]
+        reach = clearance + LIFT_REACH * typical
         last_ids, last_dir, last_flips = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
         for rnd in range(CUT_ROUNDS + 1):
             last = rnd == CUT_ROUNDS
@@ -707,6 +721,8 @@ class CollisionResolver:
             ends = [(out[e[cut, k]].astype(np.float64) + lift).astype(np.float32) for k in (0, 1)]
             cap = clearance + CUT_LIFT_DEPTH * length
             ok = (total[e[cut, 0]] + depth + clear <= cap) & (total[e[cut, 1]] + depth + clear <= cap)
+            for k in (0, 1):  # at a round body, a vertex pushed this frame stays near its first exit
+                ok &= sharp | ~(_norm(ends[k] - anchor[e[cut, k]]) > reach)
             within = ok.nonzero()[0]  # only these ends are tested
             blocked = self._exits.inside_any(np.concatenate([ends[0][within], ends[1][within]]).astype(np.float64),
                                              vertices=np.concatenate([e[cut[within], 0], e[cut[within], 1]]))
