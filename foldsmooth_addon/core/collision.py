@@ -676,15 +676,16 @@ class CollisionResolver:
         ends outside) are lifted: both ends move out along the push direction of the deepest
         inside point found on the edge, by its depth + a clearance, the thickness × depth /
         (``CUT_CLEARANCE_DEPTH`` × thickness) up to the thickness, at least ``CUT_MIN_CLEARANCE`` ×
-        the thickness, so the segment clears the surface there; ``CUT_ROUNDS`` rounds (each traces again only the edges at vertices the
-        round before lifted), no vertex lifted further in all than the thickness +
-        ``CUT_LIFT_DEPTH`` × the edge's length, nor, at a round body, farther than the thickness +
-        ``LIFT_REACH`` edges from its first exit of the frame (a pushed vertex). Cuts deeper than
-        that (an edge through a body, e.g. cloth trapped between two; lengths count at most twice the median edge) are left:
-        they are counted, not lifted; so is an edge whose push turned against its lift of the round
-        before in ``CUT_FLIPS`` rounds in a row (caught between two surfaces, it went back and forth
-        in every round: a stretched edge in the sleeve's crease).
-        Returns (the lifted vertices, the edges still cutting)."""
+        the thickness, so the segment clears the surface there; ``CUT_ROUNDS`` rounds (each traces
+        again only the edges at vertices the round before lifted), no vertex lifted further in all
+        than the thickness + ``CUT_LIFT_DEPTH`` × the edge's length, nor, at a round body, farther
+        than the thickness + ``LIFT_REACH`` edges from its first exit of the frame (a pushed
+        vertex). Cuts deeper than that (an edge through a body, e.g. cloth trapped between two;
+        lengths count at most twice the median edge) are left: they are counted, not lifted; so
+        is an edge whose push turned against its lift of the round before in ``CUT_FLIPS`` rounds
+        in a row (caught between two surfaces, it went back and forth in every round: a
+        stretched edge in the sleeve's crease). Returns (the lifted vertices, the edges still
+        cutting)."""
         margin = max(self.settings.final_margin, self._margin)
         clearance = max(self.settings.thickness, margin)
         full_at = max(CUT_CLEARANCE_DEPTH * self.settings.thickness, 1e-12)
