@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from winding import winding_numbers
+
 FRAMES = 32
 BOX_SETTLE = 10  # box_drape(): the first frame after the sheet hit the cube
 
@@ -68,6 +70,16 @@ class Scene:
         for a, b, r in self.capsules(f):
             out &= capsule_distance(p, a, b, r) > margin
         return out
+
+    def inside_union(self, f: int, points):
+        """Winding-number inside test of the bodies of frame ``f``, on the points inside a round
+        capsule only (the polygonal bodies lie within their round shapes)."""
+        p = np.asarray(points, np.float64)
+        ins = np.zeros(len(p), dtype=bool)
+        cand = np.flatnonzero(~self.outside_capsules(f, p))
+        for _, v, t in self.body_arrays[f - 1]:
+            ins[cand] |= winding_numbers(p[cand], v, t) > 0.5
+        return ins
 
     def all_bodies(self):
         return [self.bodies(f) for f in range(1, len(self.frames) + 1)]

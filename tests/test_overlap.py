@@ -36,21 +36,10 @@ bpy = pytest.importorskip("bpy")
 EXTRA_EDGES = 2.0
 
 
-def _inside_union(scene, f, p):
-    """Winding-number inside test, on the points inside a round capsule only (the polygonal
-    bodies lie within their capsules)."""
-    p = np.asarray(p, np.float64)
-    ins = np.zeros(len(p), dtype=bool)
-    cand = np.flatnonzero(~scene.outside_capsules(f, p))
-    for _, v, t in scene.body_arrays[f - 1]:
-        ins[cand] |= winding_numbers(p[cand], v, t) > 0.5
-    return ins
-
-
 @pytest.fixture(scope="session")
 def sleeve():
     scene = scenes.sleeve()
-    inside = [_inside_union(scene, f, p) for f, p in enumerate(scene.frames, start=1)]
+    inside = [scene.inside_union(f, p) for f, p in enumerate(scene.frames, start=1)]
     depth = [scenes.union_depth(scene, f, p) for f, p in enumerate(scene.frames, start=1)]
     region = ring_distance(scene.topo, np.any(inside, axis=0), 2) >= 0
     return scene, scene.all_bodies(), inside, depth, region
@@ -71,7 +60,7 @@ def test_push_outs_where_bodies_overlap(sleeve, name):
     results = scenes.play(scene, layer, bodies)
     outs = [r.positions for r in results]
     for f, out in enumerate(outs, start=1):
-        assert not _inside_union(scene, f, out).any()
+        assert not scene.inside_union(f, out).any()
         assert results[f - 1].stats["collision"]["max_depth_after"] == 0.0
     for p, out, ins, d in zip(scene.frames, outs, inside, depth):
         move = np.linalg.norm(out - p, axis=1)

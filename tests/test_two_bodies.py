@@ -27,7 +27,6 @@ import scenes
 from foldsmooth_addon.core.collision import CollisionSettings
 from foldsmooth_addon.core.fields import ring_distance
 from foldsmooth_addon.core.presets import PRESETS, preset_layer
-from winding import winding_numbers
 
 pytest.importorskip("bpy")
 
@@ -35,17 +34,6 @@ pytest.importorskip("bpy")
 EXTRA_EDGES = 2.0
 #: Spacing of the samples of the bodies' surfaces for the depth in the union (its error is below it).
 DEPTH_SPACING = 0.003
-
-
-def _inside_union(scene, f, p):
-    """Winding-number inside test, on the points inside a round capsule only (the polygonal
-    bodies lie within their round shapes)."""
-    p = np.asarray(p, np.float64)
-    ins = np.zeros(len(p), dtype=bool)
-    cand = np.flatnonzero(~scene.outside_capsules(f, p))
-    for _, v, t in scene.body_arrays[f - 1]:
-        ins[cand] |= winding_numbers(p[cand], v, t) > 0.5
-    return ins
 
 
 @pytest.fixture(scope="session")
@@ -98,7 +86,7 @@ def test_push_outs_from_two_overlapping_bodies(two_bodies, name):
     results = scenes.play(scene, _layer(scene, name), bodies)
     outs = [r.positions for r in results]
     for f, out in enumerate(outs, start=1):
-        assert not _inside_union(scene, f, out).any(), f"frame {f}"
+        assert not scene.inside_union(f, out).any(), f"frame {f}"
         assert results[f - 1].stats["collision"]["max_depth_after"] == 0.0
     j, jr, r = _quality(scene, region, outs)
     assert j <= 1.0, f"jitter x{j:.3f} over the sheet"
