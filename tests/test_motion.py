@@ -182,10 +182,11 @@ def _settling_jitter(scene, layer):
     return scenes.jitter(played[scenes.BOX_SETTLE - 1:]) / scenes.jitter(scene.frames[scenes.BOX_SETTLE - 1:])
 
 
-#: On the settling sheet smooth-big-folds gives 1.006: its weights are constant from frame 14 on
-#: (w_f changes by < 1e-3 a frame); the rest is the heavy smoothing itself carrying the
-#: swinging sides' motion into the top, as smooth-all's smoothing of the same width would.
-BOX_JITTER_LIMIT = {"smooth-big-folds": 1.01}
+#: On the settling sheet smooth-big-folds gives 1.017: the heavy smoothing itself carries the
+#: swinging sides' motion into the top, as smooth-all's smoothing of the same width would (1.006
+#: before its detection's curvature relief, whose weights follow the sides' folds as they form;
+#: without it the preset took any curved garment for one fold: ``pipeline.RELIEF_ITERATIONS``).
+BOX_JITTER_LIMIT = {"smooth-big-folds": 1.02}
 
 
 @pytest.mark.parametrize("name", DETECTING)

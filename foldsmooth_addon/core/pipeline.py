@@ -26,11 +26,12 @@ FALLOFFS = ("CONSTANT", "LINEAR")
 #: exceeds this × F: a fold of width F about a sixth as tall as wide, or a wider one of the same
 #: proportions (the band-pass answers about a third of a fold's height at width F).
 FOLD_HEIGHT_RATIO = 0.07
-#: ``curvature_relief`` averages the response with this many times the detection's iterations:
-#: with as many, a sheet settling on a cube (tests/test_motion.py) had its big folds' weights
-#: follow the folds forming on its sides too closely (jitter ×1.060; ×1.009 with twice as many).
-#: The sleeve of tests/scenes.py: mean fold weight 0.66 with smooth-big-folds, 1.0 without relief.
-RELIEF_ITERATIONS = 2
+#: ``curvature_relief`` averages the response with this many times the detection's iterations.
+#: smooth-big-folds (fold height 0.02 × the fold size), jitter on the sheet settling on a cube
+#: (tests/test_motion.py) with 1, 2, 4, 8: ×1.060 (0.015), ×1.069, ×1.017, ×1.013 (×1.006 without
+#: the relief). A fold height below 0.02 weighted the wrinkles beside a 15 % fold (0.83 of them
+#: kept at 0.0175, 0.80 at 0.015; a 22k-vertex sheet of 6 mm edges). The sleeve of tests/scenes.py: mean fold weight 0.59 with 4, 1.0 without.
+RELIEF_ITERATIONS = 4
 
 
 def _check(condition: bool, setting: str, message: str):

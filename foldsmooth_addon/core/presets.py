@@ -67,7 +67,7 @@ PRESETS = {
     "smooth-big-folds": Preset(
         "Smooth Big Folds", "Reduce big, distracting folds; small wrinkles stay",
         target="BIG", fold_edges=6.0, keep=0.15, smooth_width=2.5, spread=1.0, weight_iterations=6, falloff="CONSTANT",
-        fold_height=0.015, relief=True),  # a fold of width F from a tenth of F tall (smooth-small-folds: a sixth);
+        fold_height=0.02, relief=True),  # a fold of width F from a tenth of F tall (smooth-small-folds: a sixth);
     # so sensitive that without the relief a garment's own curvature scores: every vertex of a
     # plain tube of radius 12 edges or less was a seed, and the whole tube was smoothed 8 mm thinner
     "cleanup-crumpling": Preset(
