@@ -100,3 +100,22 @@ def test_big_folds_take_no_garment_curvature_for_a_fold(radius_edges):
         plain = run_layer(topo, p, replace(layer, detection=replace(layer.detection, curvature_relief=False)))
         assert plain.state.seeds[middle].all()
         assert (np.linalg.norm(plain.positions[middle, 1:], axis=1) < r - 1e-3).all()
+
+
+def test_curvature_relief_never_scores_above_the_plain_response():
+    """The relief takes the response's local mean off, but never scores a vertex above its own
+    response: flat cloth beside a tall fold (response 0, its mean not) stays at 0 instead of
+    scoring the fold's halo."""
+    from dataclasses import replace
+
+    from foldsmooth_addon.core.pipeline import detect
+    from sheets import three_region_sheet
+
+    pos, topo, _ = three_region_sheet()
+    edge = topo.mean_edge_length(pos)
+    det = preset_layer("smooth-big-folds", edge).detection
+    relief = detect(topo, pos, det, None, edge)
+    plain = detect(topo, pos, replace(det, curvature_relief=False), None, edge)
+    assert (relief <= plain * (1 + 1e-5) + 1e-6).all()
+    beside = (pos[:, 0] >= 35) & (pos[:, 0] < 44)  # flat, up to 9 edges from the fold's foot
+    assert relief[beside].max() < 0.01 and relief[pos[:, 0] >= 44].max() > 1.0
