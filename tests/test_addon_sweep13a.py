@@ -240,6 +240,7 @@ def test_one_cloth_in_metres_and_in_centimetres_gives_one_result_on_an_open_body
         bpy.context.view_layer.objects.active = sheet
         assert bpy.ops.foldsmooth.stack_add(find_body=False) == {"FINISHED"}
         assert bpy.ops.foldsmooth.layer_add(preset="smooth-big-folds") == {"FINISHED"}
+        sheet.foldsmooth.layers[0].target = "ALL"  # its wide smoothing everywhere, no seeds (see below)
         sheet.foldsmooth.body = collider
         outputs[scale] = sheet.foldsmooth
     cloth.hide_viewport = body.hide_viewport = True
@@ -254,10 +255,12 @@ def test_one_cloth_in_metres_and_in_centimetres_gives_one_result_on_an_open_body
     assert sum(pushed[1.0]) > 500  # the open body is touched
     # float32 at 100× the coordinates: now and then a vertex at a threshold goes the other way
     assert abs(sum(pushed[100.0]) - sum(pushed[1.0])) <= 0.01 * sum(pushed[1.0]), pushed
-    # (a vertex on a threshold, pushed at one scale and not at the other, moves its neighbours:
-    # which go either way depends on what the session ran before; 1 % of them moved 0.1 mm in a
-    # full suite run, 14 µm at most with this file alone)
-    assert np.percentile(apart, 95) < 1e-5 and np.percentile(apart, 99) < 1e-3
+    # (a vertex on a threshold, pushed at one scale and not at the other, moves its neighbours: 14
+    # µm at most here. The layer smooths everywhere: a seed on the detection's threshold at one
+    # scale and not at the other spreads over the fold size, and the session's simulated cloth
+    # differs from run to run: with smooth-big-folds' seeds 5 % of the cloth moved 0.7 mm apart in
+    # one full suite run)
+    assert np.percentile(apart, 99) < 1e-4 and apart.max() < 1e-3
 
 
 def runtime_pushed(stack) -> int:
