@@ -390,7 +390,8 @@ def _with_unit(scene, text: str) -> float | None:
     """A length typed as a number and its unit (``12cm``, ``0.5 m``, ``3 ft``), in Blender units, as
     the panel reads it (None: not that form, or a unit Blender does not know). Only that form is
     handed to Blender's parser, which evaluates whatever it is given as a Python expression."""
-    if not _LENGTH_WITH_UNIT.match(text) or not math.isfinite(float(_LENGTH_WITH_UNIT.match(text).group(1))):
+    form = _LENGTH_WITH_UNIT.match(text)
+    if form is None or not math.isfinite(float(form.group(1))):
         return None
     try:
         metres = bpy.utils.units.to_value(scene.unit_settings.system, "LENGTH", text)

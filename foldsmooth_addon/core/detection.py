@@ -31,10 +31,9 @@ def position_score(topo: Topology, positions, detection_mesh, d_max: float, alon
     an upper bound that cannot change a decision taken above ``floor``.
     """
     if along_normal and floor is None:  # in columns: the same products summed in the same order as by rows
-        d_t = detection_mesh if columns else _columns_of(detection_mesh)
-        n, delta = vertex_normals_t(topo, d_t), (positions if columns else _columns_of(positions)) - d_t
-        d = np.abs(delta[0] * n[0] + delta[1] * n[1] + delta[2] * n[2])
-        return (d / np.float32(d_max)).astype(np.float32)
+        d = _normal_component(topo, positions if columns else _columns_of(positions),
+                              detection_mesh if columns else _columns_of(detection_mesh))
+        return (np.abs(d) / np.float32(d_max)).astype(np.float32)
     if columns:  # rows, laid out as the row sums below expect
         positions, detection_mesh = np.ascontiguousarray(positions.T), np.ascontiguousarray(detection_mesh.T)
     delta = np.asarray(positions, np.float32) - np.asarray(detection_mesh, np.float32)
@@ -55,10 +54,15 @@ def relief_score(topo: Topology, positions, detection_mesh, d_max: float, smooth
     On a curved garment without folds ``d`` is about the same everywhere (its curvature times the
     smoothing's reach squared), so only its changes score; never more than ``d`` itself, so flat
     cloth beside a tall fold (``d`` 0, its mean not) scores nothing."""
-    n = vertex_normals_t(topo, detection_mesh)
-    delta = positions - detection_mesh
-    d = (delta[0] * n[0] + delta[1] * n[1] + delta[2] * n[2]).astype(np.float32)
+    d = _normal_component(topo, positions, detection_mesh)
     return (np.minimum(np.abs(d - np.asarray(smooth(d), np.float32)), np.abs(d)) / np.float32(d_max)).astype(np.float32)
+
+
+def _normal_component(topo: Topology, p_t, d_t) -> np.ndarray:
+    """The signed component of P_o - P_d along the detection mesh's vertex normals, from (3, V)
+    float32 columns."""
+    n, delta = vertex_normals_t(topo, d_t), p_t - d_t
+    return (delta[0] * n[0] + delta[1] * n[1] + delta[2] * n[2]).astype(np.float32)
 
 
 def dihedral_angles(topo: Topology, positions) -> np.ndarray:

@@ -30,7 +30,8 @@ FOLD_HEIGHT_RATIO = 0.07
 #: smooth-big-folds (fold height 0.02 × the fold size), jitter on the sheet settling on a cube
 #: (tests/test_motion.py) with 1, 2, 4, 8: ×1.060 (0.015), ×1.069, ×1.017, ×1.013 (×1.006 without
 #: the relief). A fold height below 0.02 weighted the wrinkles beside a 15 % fold (0.83 of them
-#: kept at 0.0175, 0.80 at 0.015; a 22k-vertex sheet of 6 mm edges). The sleeve of tests/scenes.py: mean fold weight 0.59 with 4, 1.0 without.
+#: kept at 0.0175, 0.80 at 0.015; a 22k-vertex sheet of 6 mm edges). The sleeve of
+#: tests/scenes.py: mean fold weight 0.59 with 4, 1.0 without.
 RELIEF_ITERATIONS = 4
 
 
@@ -248,9 +249,12 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
     if settings.position:
         reference = np.ascontiguousarray(p.T) if reference is None else reference
         if settings.curvature_relief and settings.along_normal:
-            plain = replace(s, iterations=RELIEF_ITERATIONS * n)
-            score = detection.relief_score(topo, reference, det, d_max,
-                                           lambda d: smoother.smooth(np.stack([d, 0 * d, 0 * d], axis=1), plain, columns=True)[0])
+            wide = replace(s, iterations=RELIEF_ITERATIONS * n)
+
+            def mean(d):  # the smoother takes positions: the field as their x, the rest 0
+                return smoother.smooth(np.stack([d, 0 * d, 0 * d], axis=1), wide, columns=True)[0]
+
+            score = detection.relief_score(topo, reference, det, d_max, mean)
         else:
             score = detection.position_score(topo, reference, det, d_max, settings.along_normal, floor, columns=True)
     det = None if det is None else det.T
