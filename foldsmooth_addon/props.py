@@ -238,6 +238,9 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     smooth_width: _length("Smoothing Width", "Folds this wide are smoothed down to the kept fraction", 0.1,
                           minimum=1e-6, update=_own_length)
     smooth_keep: _factor("Keep", "Fraction of their height the smoothing-width folds keep", _LAYER.smooth_keep)
+    keep_shape: BoolProperty(name="Keep Shape", default=_LAYER.keep_shape,
+                             description="Smooth only the wrinkles: what is wider than the smoothing's reach (a "
+                             "sleeve's roundness, cloth over a shoulder) keeps its shape instead of shrinking")
 
     # -- mask -----------------------------------------------------------------------------------
     mask_group: StringProperty(name="Mask", description="Vertex group that limits the layer (empty: everywhere); "

@@ -27,6 +27,7 @@ FIELDS = (
     ("invert_mask", "invert_mask", None),
     ("smooth_width", "smooth_width", "use_smooth_width"),
     ("smooth_keep", "smooth_keep", None),
+    ("keep_shape", "keep_shape", None),
     ("detection.position", "detect_position", None),
     ("detection.angle", "detect_angle", None),
     ("detection.along_normal", "along_normal", None),

@@ -249,6 +249,7 @@ def _draw_smoothing(self, layout, source, layer):
     sub = col.column()
     sub.active = not layer.use_smooth_width
     sub.prop(layer, "smooth_iterations")
+    col.prop(layer, "keep_shape")
     col.prop(layer, "smooth_lambda")
     sub = col.column()
     sub.active = "TAUBIN" in (layer.smooth_method, layer.delta_inner)

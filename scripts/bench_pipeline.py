@@ -3,6 +3,7 @@
     .venv/bin/python scripts/bench_pipeline.py [--sizes 10k,100k,400k] [--repeats 7] [--quick]
                                                [--no-cloth] [--cloth-res 316] [--no-collision] [--plain]
     .venv/bin/python scripts/bench_pipeline.py --motion     (jitter ratios beside the times, below)
+    .venv/bin/python scripts/bench_pipeline.py --shape      (plain tubes thinned, with and without Keep Shape)
 
 ``--plain`` also times every preset with Chebyshev acceleration off (the plain loop).
 
@@ -341,8 +342,49 @@ def _over_alone(scene, layer, bodies, results):
     return worst
 
 
+# -- a garment's own shape: plain tubes (Keep Shape) ------------------------------------------
+
+def shape_rows(radii=(6, 8, 12, 20)):
+    """Every preset with Keep Shape on a plain tube (a sleeve without folds, 1 cm edges, 0.6 m
+    long) of each radius in edge lengths: how much thinner its middle comes out, in mm, as the
+    preset has it and with Keep Shape off, and the layer's ms (median of 5)."""
+    import time
+    from dataclasses import replace
+    sys.path.insert(0, str(bc.ROOT / "tests"))
+    from scenes import tube
+    from foldsmooth_addon.core.pipeline import run_layer
+    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    from foldsmooth_addon.core.topology import topology_for
+    h = 0.01
+    print("\nplain tubes, 1 cm edges, 0.6 m long: thinning of the middle in mm (Keep Shape on / off), ms per frame")
+    print("| preset | radius (edges) | vertices | thinning mm, Keep Shape | thinning mm, off | ms, Keep Shape | ms, off |")
+    print("|---|---|---|---|---|---|---|")
+    for name in sorted(n for n, preset in PRESETS.items() if preset.keep_shape):
+        for re in radii:
+            r = re * h
+            verts, faces = tube(r, r, 0.6, int(round(2 * np.pi * r / h)), 61)
+            topo = topology_for(len(verts), np.arange(len(faces)) * 4, np.full(len(faces), 4), np.ravel(faces))
+            p = np.asarray(verts, np.float32)
+            middle = (p[:, 0] > 0.15) & (p[:, 0] < 0.45)
+            on = preset_layer(name, topo.mean_edge_length(p))
+            figures = []
+            for layer in (on, replace(on, keep_shape=False)):
+                times = []
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    out = run_layer(topo, p, layer).positions
+                    times.append((time.perf_counter() - t0) * 1e3)
+                thin = r - np.linalg.norm(out[middle, 1:].astype(np.float64), axis=1).mean()
+                figures.append((thin * 1e3, statistics.median(times)))
+            print(f"| {name} | {re} | {topo.n_verts} | {figures[0][0]:.3f} | {figures[1][0]:.3f} | "
+                  f"{figures[0][1]:.1f} | {figures[1][1]:.1f} |")
+
+
 if __name__ == "__main__":
-    if "--motion" in sys.argv:
+    if "--shape" in sys.argv:
+        print(bc.command_line())
+        shape_rows()
+    elif "--motion" in sys.argv:
         motion_rows()
     else:
         sys.exit(main())

@@ -76,12 +76,16 @@ assert st.inside_after == 0 and st.max_depth_after == 0.0, st
 assert not inside_mask(out, verts, tris).any()
 # a smoothing layer evaluated every other iteration: its last iteration sinks the cap again and
 # the final pass pushes it out
-layer = replace(preset_layer("smooth-all", t2.mean_edge_length(co)), collision=CollisionSettings(thickness=0.02, every=2))
+# (5 plain steps: an odd count; the preset's Keep Shape then sinks it too)
+layer = preset_layer("smooth-all", t2.mean_edge_length(co))
+layer = replace(layer, smooth_width=None, smoothing=replace(layer.smoothing, iterations=5),
+                collision=CollisionSettings(thickness=0.02, every=2))
+assert layer.keep_shape and layer.smoothing.steps == 5
 res = run_layer(t2, co, layer, bodies=bodies)
 col = res.stats["collision"]
 assert col["inside_after"] == 0 and col["max_depth_after"] == 0.0, col
 assert not inside_mask(res.positions, verts, tris).any()
-assert col["final_pushed"] > 0 and res.stats["iterations"] % 2 == 1, col
+assert col["final_pushed"] > 0 and res.stats["steps"] == 5, col
 print("LEGACY-OK", bpy.app.version_string, np.__version__, sys.version.split()[0])
 """
 

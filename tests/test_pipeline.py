@@ -348,7 +348,9 @@ def test_layer_with_collision_keeps_the_cloth_out_of_the_body():
         return np.sqrt(np.maximum(1.0 - (x - 1.0) ** 2 - (y - 1.0) ** 2, 0.0)) * 1.02
     pos, topo = sheet(41, 41, 0.05, lambda x, y: z(x, y))
     pos[:, :2] -= 1.0
-    layer = replace(preset_layer("smooth-all", topo.mean_edge_length(pos)), smooth_width=0.8, smooth_keep=0.05)
+    # (Keep Shape off: it lifts the cap back off the ball after the last iterations)
+    layer = replace(preset_layer("smooth-all", topo.mean_edge_length(pos)), smooth_width=0.8, smooth_keep=0.05,
+                    keep_shape=False)
     plain = run_layer(topo, pos, layer)
     assert inside_mask(plain.positions, ball.vertices, ball.faces).sum() > 20  # smoothing sank it
     # evaluated every 4th iteration: the iterations after the last evaluation sink the cap again,

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import detection, weights
 from .collision import CollisionMemory, CollisionResolver, CollisionSettings
-from .smoothing import SmoothSettings, smoother_for
+from .smoothing import MAX_ITERATIONS, SmoothSettings, smoother_for
 from .topology import Topology
 from .foldsize import iterations_to_keep
 
@@ -33,6 +33,11 @@ FOLD_HEIGHT_RATIO = 0.07
 #: kept at 0.0175, 0.80 at 0.015; a 22k-vertex sheet of 6 mm edges). The sleeve of
 #: tests/scenes.py: mean fold weight 0.59 with 4, 1.0 without.
 RELIEF_ITERATIONS = 4
+#: ``keep_shape`` smooths the displacement with this many times the layer's iterations. The second
+#: pass then needs no more of the first's iterations (their collision evaluations cost the most):
+#: 2 × keeps a fold of the smoothing width at the kept fraction with 4 % more; Guskov's ``2 S - S²``
+#: (1 ×) needs 29 % more, and on the sleeve of tests/scenes.py its frame took 13 % longer.
+SHAPE_ITERATIONS = 2
 
 
 def _check(condition: bool, setting: str, message: str):
@@ -139,6 +144,15 @@ class LayerSettings:
     everywhere (no detection). ``factor`` scales w_s; the painted mask is passed at run time.
     ``smooth_width`` (scene units): when set, the smoothing's iteration count is derived per mesh
     so that folds this wide keep ``smooth_keep`` of their amplitude (see ``foldsize``).
+    ``keep_shape``: the smoothing's displacement d is smoothed again, ``SHAPE_ITERATIONS`` times as
+    far, and that part taken back: what is wider than the smoothing's reach stays (Guskov et al.'s
+    ``2 S - S²`` with a wider second pass; a component the smoothing keeps q of keeps
+    ``q + q^m (1 - q)``). Plain smoothing shrinks a garment's own shape (a sleeve of 8 edges' radius
+    2.8 % thinner with smooth-small-folds, a dome sagging onto its body); so only the wrinkles go.
+    The derived iteration count solves ``q + q^m (1 - q) = smooth_keep``, so a fold of
+    ``smooth_width`` keeps what it kept, a wider one more. Not taken back: vertices the collision
+    moved (their push is the body's answer) and a sliding or pinned boundary (it stays on the
+    input's boundary).
     ``collision``: resolve collisions with the bodies passed at run time (None = off)."""
 
     name: str = "Layer"
@@ -151,6 +165,7 @@ class LayerSettings:
     factor: float = 1.0
     smooth_width: float | None = None
     smooth_keep: float = 0.1
+    keep_shape: bool = False
     collision: CollisionSettings | None = None
 
     def __post_init__(self):
@@ -329,7 +344,10 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor, pinned)
     smoothing = settings.smoothing
     if settings.smooth_width is not None and edge_length > 0:
-        n_it = iterations_to_keep(settings.smooth_width, edge_length, settings.smooth_keep, smoothing.lam)
+        keep = settings.smooth_keep
+        if settings.keep_shape:
+            keep = _shape_kept(keep)
+        n_it = iterations_to_keep(settings.smooth_width, edge_length, keep, smoothing.lam)
         smoothing = replace(smoothing, iterations=min(n_it, 10_000))
     stats["iterations"] = smoothing.iterations
     stats["steps"] = smoothing.steps
@@ -339,6 +357,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                                      memory=state.collision if state is not None else None, steps=smoothing.steps)
     out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r,
                                     on_iteration=None if resolver is None else resolver.on_iteration)
+    if settings.keep_shape:
+        out = _keep_shape(topo, p, out, smoothing, w_s, resolver)
     if resolver is not None:
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
@@ -355,6 +375,33 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         w_c = np.maximum(resolver.collision_weight, (resolver.pushed | resolver.final_pushed).astype(np.float32))
     new_state = LayerState(frame, seeds, w_f, edge_length, collision=memory, score=score if filtered else None)
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
+
+
+def _shape_kept(keep: float) -> float:
+    """The q with ``q + q^m (1 - q) = keep`` (m = ``SHAPE_ITERATIONS``; increasing on [0, 1])."""
+    lo, hi = 0.0, keep
+    for _ in range(60):
+        q = 0.5 * (lo + hi)
+        lo, hi = (q, hi) if q + q ** SHAPE_ITERATIONS * (1.0 - q) < keep else (lo, q)
+    return 0.5 * (lo + hi)
+
+
+def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver):
+    """``out - S'(out - p)`` (see ``LayerSettings.keep_shape``), weighted by ``w_s`` so that a
+    vertex the layer leaves keeps its input bit for bit."""
+    take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
+    if resolver is not None:
+        take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
+    if smoothing.boundary != "FREE":
+        take[topo.boundary] = 0.0
+    if not take.any():
+        return out
+    moved = (out - p) * take[:, None]  # the collision's pushes are not the smoothing's
+    method = smoothing.inner if smoothing.method == "DELTA_MUSH" else smoothing.method
+    wide = smoother_for(topo).smooth(moved, replace(
+        smoothing, method=method, boundary="FREE", chebyshev=smoothing.chebyshev and method == "LAPLACIAN",
+        iterations=min(SHAPE_ITERATIONS * smoothing.iterations, MAX_ITERATIONS)))
+    return out - take[:, None] * wide
 
 
 @dataclass
