@@ -292,11 +292,20 @@ def _setup(bpy, args, fsbake):
     bpy.context.view_layer.objects.active = source
     if bpy.ops.foldsmooth.stack_add.poll() is False:
         raise UsageError(f"--setup: {args.setup!r} cannot carry a stack (not a mesh with faces?)")
-    bpy.ops.foldsmooth.stack_add(find_body=not bodies)  # given bodies replace the scene's colliders
+    # with --move-modifiers, the stack is made as if they had moved (they move next): its first
+    # frames would otherwise be evaluated through them and report a change of topology
+    evaluate = importlib.import_module(fsbake.__name__.rsplit(".", 1)[0] + ".evaluate")
+    after = [(m, m.show_viewport, m.show_render) for m in evaluate.modifiers_after_cloth(source)] if args.move_modifiers else []
+    for mod, _, _ in after:
+        mod.show_viewport = mod.show_render = False
     try:
+        bpy.ops.foldsmooth.stack_add(find_body=not bodies)  # given bodies replace the scene's colliders
         bpy.ops.foldsmooth.layer_add(preset=args.preset)
     except RuntimeError as exc:  # the operator's report: a cloth without edge length
         raise UsageError(f"--setup: {str(exc).removeprefix('Error: ').strip()}") from None
+    finally:
+        for mod, viewport, render in after:
+            mod.show_viewport, mod.show_render = viewport, render
     stack = source.foldsmooth
     if len(bodies) == 1 and isinstance(bodies[0], bpy.types.Object):
         stack.body = bodies[0]
@@ -473,9 +482,9 @@ def _bake(bpy, args):
     sources = [_setup(bpy, args, fsbake)] if args.setup else []
     if args.objects or not sources:
         sources += [s for s in _stacks(bpy, args) if s not in sources]
-    _apply_settings(bpy, args, fsbake, sources)
-    if args.move_modifiers:
+    if args.move_modifiers:  # before --set, whose changes recompute the frame
         _move_modifiers(bpy, sources)
+    _apply_settings(bpy, args, fsbake, sources)
     start, end = args.frames or (scene.frame_start, scene.frame_end)
     if start > end:
         raise UsageError(f"the scene's frame range {start}-{end} is inverted: give --frames START-END")

@@ -463,9 +463,10 @@ def test_modifiers_after_the_cloth_move_to_the_output_headless(installed_addon, 
     n = len(cloth.data.vertices)
     args = ("--blend", blend, "--setup", "Cloth", "--preset", "smooth-all", "--body", "Body", "--frames", "1-2")
     one_error_line(run(*args, "--output", tmp_path / "stopped"), "topology changed", "--move-modifiers")
-    out = run(*args, "--move-modifiers", "--output", tmp_path / "out", "--save")
+    out = run(*args, "--move-modifiers", "--set", "fold_size=0.3", "--output", tmp_path / "out", "--save")
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert f"'Cloth': modifiers after the cloth moved to '{OUTPUT}'" in out.stdout
+    assert "topology changed" not in out.stdout + out.stderr  # no frame was evaluated before they moved
     assert pc.read_header(tmp_path / "out" / f"{OUTPUT}.pc2").points == n
     _, cloth, _ = _open(blend)
     sub = cloth.modifiers["Subdivision"]
