@@ -96,3 +96,13 @@ def test_ab_benchmark_tells_two_checkouts_apart(tmp_path):
         text = run("bench_ab.py", str(ROOT), b, "--presets", "smooth-small-folds", "--repeats", "1", "--first", "30")
         (row,) = rows(text, "smooth-small-folds")
         assert float(row[1]) > 0 and float(row[3]) > 0 and float(row[5]) > 0 and row[6] == same, row
+
+
+def test_shape_benchmark_shows_keep_shape_keeping_tubes_round():
+    """``--shape``: a row per preset with Keep Shape and radius; the tube thins less with it."""
+    text = run("bench_pipeline.py", "--shape")
+    for preset in ("smooth-small-folds", "smooth-all"):
+        got = rows(text, preset)
+        assert [int(r[1]) for r in got] == [6, 8, 12, 20], got
+        for r in got:
+            assert abs(float(r[3])) < float(r[4]) and float(r[5]) > 0 and float(r[6]) > 0, r
