@@ -42,6 +42,8 @@ BOUNDARY_ITEMS = (
     ("FREE", "Free", "Open borders (hems, cuffs) are smoothed like the rest and may shrink in"),
     ("PINNED", "Pinned", "Open borders stay where the simulation put them"),
     ("SLIDE", "Slide", "Open borders are smoothed along themselves only and stay on their outline"),
+    ("ALONG", "Along", "Open borders are smoothed along themselves as the cloth beside them is, and may leave "
+     "their outline: a hem loses its folds with the cloth above it"),
 )
 FALLOFF_ITEMS = (
     ("CONSTANT", "Constant", "Grown vertices get the full weight of the fold crest"),

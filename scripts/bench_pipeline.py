@@ -3,7 +3,8 @@
     .venv/bin/python scripts/bench_pipeline.py [--sizes 10k,100k,400k] [--repeats 7] [--quick]
                                                [--no-cloth] [--cloth-res 316] [--no-collision] [--plain]
     .venv/bin/python scripts/bench_pipeline.py --motion     (jitter ratios beside the times, below)
-    .venv/bin/python scripts/bench_pipeline.py --shape      (plain tubes thinned, with and without Keep Shape)
+    .venv/bin/python scripts/bench_pipeline.py --shape      (plain tubes thinned, with and without Keep Shape;
+                                                             a skirt's hem with the presets' border and with SLIDE)
 
 ``--plain`` also times every preset with Chebyshev acceleration off (the plain loop).
 
@@ -378,6 +379,33 @@ def shape_rows(radii=(6, 8, 12, 20)):
                 figures.append((thin * 1e3, statistics.median(times)))
             print(f"| {name} | {re} | {topo.n_verts} | {figures[0][0]:.3f} | {figures[1][0]:.3f} | "
                   f"{figures[0][1]:.1f} | {figures[1][1]:.1f} |")
+    hem_rows()
+
+
+def hem_rows():
+    """The skirt of ``tests/scenes.py`` (64 × 48 vertices, the hem its last row), every preset over
+    its frames in order, with the presets' border (ALONG) and with SLIDE: how much more the hem's
+    radius changed than the row two above's (a lip, mm), its height change (mm), the sawtooth
+    along it (mean |second difference| along the ring, output over input) and the radial spread of
+    the hem and of the row above (their folds, output over input); means over the frames."""
+    from dataclasses import replace
+    import scenes
+    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    scene, around, rows = scenes.skirt(), 64, 48
+
+    print(f"\nskirt hem, {scene.topo.n_verts} vertices, {len(scene.frames)} frames (tests/scenes.py), edge "
+          f"{scene.edge * 1000:.1f} mm: means over the frames")
+    print("| preset | border | lip mm | hem height mm | hem sawtooth × | hem folds × | folds two rows above × |")
+    print("|---|---|---|---|---|---|---|")
+    for name in sorted(PRESETS):
+        for border in ("ALONG", "SLIDE"):
+            layer = preset_layer(name, scene.edge)
+            results = scenes.play(scene, replace(layer, smoothing=replace(layer.smoothing, boundary=border)))
+            hem, above = (scenes.ring_figures(scene, results, k, around) for k in (rows - 1, rows - 3))
+            lip = (hem[:, 1, 0] - hem[:, 0, 0]).mean() - (above[:, 1, 0] - above[:, 0, 0]).mean()
+            print(f"| {name} | {border} | {lip * 1e3:+.1f} | {(hem[:, 1, 1] - hem[:, 0, 1]).mean() * 1e3:+.1f} | "
+                  f"{hem[:, 1, 2].mean() / hem[:, 0, 2].mean():.2f} | {hem[:, 1, 3].mean() / hem[:, 0, 3].mean():.2f} | "
+                  f"{above[:, 1, 3].mean() / above[:, 0, 3].mean():.2f} |")
 
 
 if __name__ == "__main__":

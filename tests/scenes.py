@@ -456,6 +456,24 @@ def unstabilised(layer):
                                           weight_rise=1.0))
 
 
+def ring_figures(scene: Scene, results, row: int, around: int) -> np.ndarray:
+    """Per frame, for the ring of vertices ``row * around ...`` of a tube (the skirt's rows), the
+    input's and the output's: mean radius about the ring's centre (in xy), the centre's height,
+    the sawtooth along the ring (mean |second difference|) and the radius's spread (its folds):
+    (frames, input/output, 4)."""
+    at = np.arange(row * around, (row + 1) * around)
+    out = []
+    for p, r in zip(scene.frames, results):
+        per = []
+        for q in (np.asarray(p, np.float64)[at], r.positions[at].astype(np.float64)):
+            c = q.mean(axis=0)
+            radius = np.linalg.norm((q - c)[:, :2], axis=1)
+            saw = np.linalg.norm(np.roll(q, 1, axis=0) - 2 * q + np.roll(q, -1, axis=0), axis=1).mean()
+            per.append((radius.mean(), c[2], saw, radius.std()))
+        out.append(per)
+    return np.array(out)
+
+
 def roughness(topo, p, where=None) -> float:
     """Mean |uniform Laplacian| over interior vertices (``where``: of these only), from the edge
     list (independent of the smoother's tables)."""

@@ -99,10 +99,14 @@ def test_ab_benchmark_tells_two_checkouts_apart(tmp_path):
 
 
 def test_shape_benchmark_shows_keep_shape_keeping_tubes_round():
-    """``--shape``: a row per preset with Keep Shape and radius; the tube thins less with it."""
+    """``--shape``: a row per preset with Keep Shape and radius, the tube thinning less with it;
+    the skirt's hem with the presets' border, less of a lip and of a sawtooth than with SLIDE."""
     text = run("bench_pipeline.py", "--shape")
     for preset in ("smooth-small-folds", "smooth-all"):
-        got = rows(text, preset)
+        got = [r for r in rows(text, preset) if r[1].isdigit()]  # the tubes' table
         assert [int(r[1]) for r in got] == [6, 8, 12, 20], got
         for r in got:
             assert abs(float(r[3])) < float(r[4]) and float(r[5]) > 0 and float(r[6]) > 0, r
+    hem = {r[1]: r for r in rows(text, "smooth-big-folds") if r[1] in ("ALONG", "SLIDE")}
+    assert sorted(hem) == ["ALONG", "SLIDE"]
+    assert abs(float(hem["ALONG"][2])) < float(hem["SLIDE"][2]) and float(hem["ALONG"][4]) < float(hem["SLIDE"][4])

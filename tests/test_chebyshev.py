@@ -109,7 +109,7 @@ def test_close_to_the_plain_steps_on_folds():
     pos, topo, regions = three_region_sheet()
     sm = Smoother(topo)
     for n in (10, 54):
-        for boundary in ("FREE", "PINNED", "SLIDE"):
+        for boundary in ("FREE", "PINNED", "SLIDE", "ALONG"):
             plain = sm.smooth(pos, SmoothSettings("LAPLACIAN", n, 0.8, boundary=boundary))
             fast = sm.smooth(pos, SmoothSettings("LAPLACIAN", n, 0.8, boundary=boundary, chebyshev=True))
             for name in ("big", "wrinkles"):
@@ -130,7 +130,7 @@ def test_weights_loose_vertices_and_sliding_boundaries():
     fs, fz, cv = lists_to_polygons(faces)
     topo = Topology.from_polygons(n + 1, fs, fz, cv)
     w = np.clip(np.linalg.norm(pos[:, :2], axis=1) * 1.5 - 0.2, 0, 1).astype(np.float32)
-    for boundary in ("FREE", "PINNED", "SLIDE"):
+    for boundary in ("FREE", "PINNED", "SLIDE", "ALONG"):
         s = SmoothSettings("LAPLACIAN", 60, 0.8, boundary=boundary, chebyshev=True)
         out = Smoother(topo).smooth(pos, s, weight=w)
         assert np.isfinite(out).all()

@@ -412,8 +412,9 @@ def test_thread_choice_keeps_the_faster_way_and_looks_again():
     assert choice.use_threads(("FUJIWARA", False)) is False  # another kind of step starts on one thread
 
 
+@pytest.mark.parametrize("border", ["SLIDE", "ALONG"])
 @pytest.mark.parametrize("chebyshev", [False, True])
-def test_sliding_keeps_the_corners_of_a_sheet(chebyshev):
+def test_sliding_keeps_the_corners_of_a_sheet(chebyshev, border):
     """A sheet's corners stay (a slide along one edge would cut the corner off); the rest of the
     boundary slides along it; a gentle bend of the boundary is no corner."""
     pos, fs, fz, cv = grid(25, 19, z=lambda x, y: 0.04 * np.sin(40 * x) * np.cos(37 * y))
@@ -421,7 +422,7 @@ def test_sliding_keeps_the_corners_of_a_sheet(chebyshev):
     pos[:25, 1] += 0.05 * np.sin(np.linspace(0, np.pi, 25))  # the first row's edge bows gently
     topo = Topology.from_polygons(len(pos), fs, fz, cv)
     corners = [0, 24, 25 * 18, 25 * 19 - 1]
-    s = SmoothSettings("LAPLACIAN", iterations=30, boundary="SLIDE", chebyshev=chebyshev)
+    s = SmoothSettings("LAPLACIAN", iterations=30, boundary=border, chebyshev=chebyshev)
     out = smooth(topo, pos, s)
     assert np.array_equal(out[corners], pos[corners])
     edge = np.setdiff1d(np.flatnonzero(topo.boundary), corners)
@@ -451,11 +452,13 @@ def test_sliding_corners_come_from_the_rest_shape():
     assert (moved(without) == 0).sum() >= around // 2  # the zigzag's corners stayed
 
 
-def test_chebyshev_blended_sliding_steps_match_the_recurrence_written_out():
+@pytest.mark.parametrize("mode", ["SLIDE", "ALONG"])
+def test_chebyshev_blended_sliding_steps_match_the_recurrence_written_out(mode):
     """Chebyshev steps of the blended step on a sheet with a sliding boundary, against the
     recurrence in float64 with independent neighbour lists: an interior vertex averages its
-    neighbours, a boundary vertex its two boundary neighbours and then goes back to the nearest
-    point of its two input boundary edges; the corners and weight-0 vertices stay."""
+    neighbours, a boundary vertex its two boundary neighbours and then (SLIDE) goes back to the
+    nearest point of its two input boundary edges, or (ALONG) moves half as far, as if the sheet
+    went on mirrored beyond it, and stays there; the corners and weight-0 vertices stay."""
     from foldsmooth_addon.core import chebyshev
     nx, ny, lam = 14, 11, 0.8
     pos, fs, fz, cv = grid(nx, ny, z=lambda x, y: 0.05 * np.sin(11 * x) * np.cos(9 * y))
@@ -463,7 +466,7 @@ def test_chebyshev_blended_sliding_steps_match_the_recurrence_written_out():
     topo = Topology.from_polygons(len(pos), fs, fz, cv)
     w = RNG.uniform(0.3, 1.0, len(pos)).astype(np.float32)
     w[RNG.choice(len(pos), 8, replace=False)] = 0.0
-    ours = smooth(topo, pos, SmoothSettings("LAPLACIAN", iterations=20, lam=lam, boundary="SLIDE", chebyshev=True),
+    ours = smooth(topo, pos, SmoothSettings("LAPLACIAN", iterations=20, lam=lam, boundary=mode, chebyshev=True),
                   weight=w)
     nb = neighbour_sets(len(pos), [list(cv[s:s + 4]) for s in fs])
     idx = np.arange(nx * ny).reshape(ny, nx)
@@ -479,10 +482,12 @@ def test_chebyshev_blended_sliding_steps_match_the_recurrence_written_out():
     for c_r, c_d in chebyshev.plan(20, lam)[0]:
         s = np.array([x[i] + lam * (x[nb[i]].mean(axis=0) - x[i]) for i in range(len(x))])
         for i, (a, b) in chain.items():
-            s[i] = x[i] + lam * ((x[a] + x[b]) / 2 - x[i])
+            s[i] = x[i] + lam * ((x[a] + x[b]) / 2 - x[i]) * (1.0 if mode == "SLIDE" else 0.5)
         d = c_r * (p0 + keep[:, None] * (s - p0) - x) + c_d * d
         x = x + d
         for i, ends in chain.items():
+            if mode == "ALONG":
+                break
             best = None
             for j in ends:  # the nearest point of the edge (p0[i], p0[j]); the first one on a tie
                 e = p0[j] - p0[i]
@@ -493,3 +498,29 @@ def test_chebyshev_blended_sliding_steps_match_the_recurrence_written_out():
     x[keep == 0] = p0[keep == 0]
     assert np.abs(ours - x).max() < 2e-5
     assert np.abs(x - p0).max() > 1e-2 and np.abs(x[list(chain)] - p0[list(chain)]).max() > 1e-3
+
+
+@pytest.mark.parametrize("chebyshev", [False, True])
+def test_along_smooths_a_wave_at_the_border_as_beside_it(chebyshev):
+    """Waves running along a sheet's straight border: ALONG smooths the border row as the rows
+    beside it and inside are (0.40 of the wave each), and keeps it on the border's line (a flat
+    border is not pulled into the sheet, as FREE pulls it, 2.4 cm); SLIDE keeps 0.94 of the
+    border's wave (its outline) and 0.61 of the row beside it: the lip."""
+    nx, ny = 61, 21
+    pos, fs, fz, cv = grid(nx, ny, z=lambda x, y: 0.02 * np.sin(2 * np.pi * x * 6))
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    row0, row1 = idx[0, 10:-10], idx[1, 10:-10]  # the border and the row beside it, away from the corners
+
+    def kept(out, row):
+        return float(np.dot(out[row, 2], pos[row, 2]) / np.dot(pos[row, 2], pos[row, 2]))
+
+    runs = {b: smooth(topo, pos, SmoothSettings("LAPLACIAN", iterations=12, lam=0.8, boundary=b, chebyshev=chebyshev))
+            for b in ("ALONG", "SLIDE", "FREE")}
+    along, slide, free = runs["ALONG"], runs["SLIDE"], runs["FREE"]
+    inside = kept(along, idx[5, 10:-10])
+    assert inside < 0.8
+    assert abs(kept(along, row0) - inside) < 0.02 and abs(kept(along, row1) - inside) < 0.02
+    assert np.abs(along[idx[0], 1] - pos[idx[0], 1]).max() < 1e-6  # on the border's line
+    assert np.abs(free[row0, 1] - pos[row0, 1]).max() > 1e-3  # FREE pulls it in
+    assert kept(slide, row0) > 0.9 and kept(slide, row1) > inside + 0.1

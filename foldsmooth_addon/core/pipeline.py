@@ -392,7 +392,7 @@ def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver
     take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
     if resolver is not None:
         take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
-    if smoothing.boundary != "FREE":
+    if smoothing.boundary in ("SLIDE", "PINNED"):
         take[topo.boundary] = 0.0
     if not take.any():
         return out

@@ -104,5 +104,5 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
         weights=WeightSettings(spread_distance=p.spread * fold_size, falloff=p.falloff, smooth_iterations=p.weight_iterations,
                                hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, score_rise=rise,
                                seed_softness=SEED_SOFTNESS, weight_step=WEIGHT_STEP, weight_rise=weight_rise),
-        smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="SLIDE", chebyshev=p.method == "LAPLACIAN"),
+        smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="ALONG", chebyshev=p.method == "LAPLACIAN"),
         smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep, keep_shape=p.keep_shape)

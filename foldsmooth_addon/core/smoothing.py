@@ -26,7 +26,7 @@ from .topology import Topology
 
 METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH")
 INNER_METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN")
-BOUNDARY_MODES = ("FREE", "PINNED", "SLIDE")
+BOUNDARY_MODES = ("FREE", "PINNED", "SLIDE", "ALONG")
 MAX_ITERATIONS = 10_000
 #: A sliding boundary vertex whose two boundary edges turn by more than this (radians) is a
 #: corner and stays: sliding it along one edge would cut the corner off.
@@ -46,7 +46,11 @@ class SmoothSettings:
     boundary (smoothed with their two boundary neighbours only, then projected back onto the
     input boundary polyline; boundary vertices that are not on a simple chain, and corners
     where the boundary turns by more than CORNER_ANGLE, in the rest shape when one is given, else
-    in the input, stay pinned).
+    in the input, stay pinned), or are smoothed ``ALONG`` the boundary and may leave it: each
+    moves by a quarter of λ times the sum of its two boundary neighbours' offsets, as if the
+    cloth went on beyond it mirrored (a wave along the border is smoothed as the cloth beside it
+    is, and the border is not pulled into the cloth as ``FREE`` pulls it), holding the same
+    vertices as a slide: a hem loses its folds with the cloth above it.
     """
 
     method: str = "LAPLACIAN"
@@ -85,6 +89,20 @@ class SmoothSettings:
         uses_taubin = self.method == "TAUBIN" or (self.method == "DELTA_MUSH" and self.inner == "TAUBIN")
         if uses_taubin and not (np.isfinite(self.mu) and -1.5 <= self.mu < -self.lam):
             raise ValueError(f"mu (μ) must satisfy -1.5 <= μ < -λ = {-self.lam}, not {self.mu}")
+
+
+@dataclass(frozen=True)
+class _Border:
+    """How a boundary chain is smoothed along itself: its step is ``rate`` × λ × (the two
+    boundary neighbours' offsets summed), then (``segments``: not None) it is projected back onto
+    the input's boundary (see ``Smoother._boundary_segments``)."""
+
+    rate: float
+    segments: tuple | None
+
+
+#: The chain's step factor: SLIDE averages the two boundary neighbours, ALONG mirrors the cloth
+BORDER_RATES = {"SLIDE": 0.5, "ALONG": 0.25}
 
 
 @dataclass
@@ -329,8 +347,11 @@ class Smoother:
         start = x[:, :m].copy()
         y = x.copy()
         fujiwara = settings.method == "FUJIWARA"
-        slide = settings.boundary == "SLIDE" and reg.chain.size > 0
-        boundary = self._boundary_segments(x, reg) if slide else None
+        slide = settings.boundary in BORDER_RATES and reg.chain.size > 0
+        boundary = None
+        if slide:
+            boundary = _Border(BORDER_RATES[settings.boundary],
+                               self._boundary_segments(x, reg) if settings.boundary == "SLIDE" else None)
         plan = None
         if settings.chebyshev and settings.iterations > plain_first:
             plan = chebyshev.plan(settings.iterations - plain_first, settings.lam)
@@ -358,7 +379,7 @@ class Smoother:
                 else:
                     self._uniform_step(x, s, y, reg, fused)
                 if slide:
-                    self._boundary_step(x, s, fujiwara, y, reg)
+                    self._boundary_step(x, s, fujiwara, y, reg, boundary.rate)
                 x, y = y, x
             if slide:
                 self._project_to_boundary(x, reg, boundary)
@@ -405,7 +426,7 @@ class Smoother:
                 x, y = y, x
             else:
                 if boundary is not None:
-                    self._boundary_step(x, lam, False, y, reg)
+                    self._boundary_step(x, lam, False, y, reg, boundary.rate)
                 if cols.size:
                     g = y[:, cols]
                     if apart is not None:
@@ -426,7 +447,7 @@ class Smoother:
         and ``_project_to_boundary``, so the same values; y gets only the projected ones."""
         c = reg.chain
         xc = np.take(x, c, axis=1)
-        delta = (np.take(x, reg.chain_a, axis=1) - xc + (np.take(x, reg.chain_b, axis=1) - xc)) * np.float32(0.5)
+        delta = (np.take(x, reg.chain_a, axis=1) - xc + (np.take(x, reg.chain_b, axis=1) - xc)) * np.float32(boundary.rate)
         g = xc + np.float32(lam) * delta
         if apart is not None:
             g = g * apart[1] + apart[2]
@@ -531,8 +552,9 @@ class Smoother:
             den = np.add.reduceat(wh, reg.high_starts)
             out[:, hv] = x[:, hv] + np.float32(s) * num / den
 
-    def _boundary_step(self, x, s, fujiwara, out, reg: _Region):
-        """Chain boundary vertices average only their two boundary neighbours."""
+    def _boundary_step(self, x, s, fujiwara, out, reg: _Region, rate=0.5):
+        """Chain boundary vertices move by ``rate`` × s × their two boundary neighbours' offsets
+        (Fujiwara's weighted mean × 2 ``rate``)."""
         c, a, b = reg.chain, reg.chain_a, reg.chain_b
         xc = x[:, c]
         da = x[:, a] - xc
@@ -540,9 +562,9 @@ class Smoother:
         if fujiwara:
             wa = 1.0 / np.maximum(np.linalg.norm(da, axis=0), FUJIWARA_EPS)
             wb = 1.0 / np.maximum(np.linalg.norm(db, axis=0), FUJIWARA_EPS)
-            delta = (da * wa + db * wb) / (wa + wb)
+            delta = (da * wa + db * wb) / (wa + wb) * np.float32(2.0 * rate)
         else:
-            delta = (da + db) * np.float32(0.5)
+            delta = (da + db) * np.float32(rate)
         out[:, c] = xc + np.float32(s) * delta
 
     @staticmethod
@@ -557,14 +579,18 @@ class Smoother:
         return v0, e, inv
 
     @staticmethod
-    def _project_to_boundary(x, reg: _Region, boundary):
+    def _project_to_boundary(x, reg: _Region, boundary: _Border):
         """Move chain vertices to the nearest point of their two incident input boundary edges."""
-        x[:, reg.chain] = Smoother._projected(np.take(x, reg.chain, axis=1), boundary)
+        if boundary.segments is not None:
+            x[:, reg.chain] = Smoother._projected(np.take(x, reg.chain, axis=1), boundary)
 
     @staticmethod
-    def _projected(p, boundary):
-        """The chain vertices at (3, n) ``p`` moved to the nearest point of their two edges."""
-        v0, e, inv = boundary
+    def _projected(p, boundary: _Border):
+        """The chain vertices at (3, n) ``p`` moved to the nearest point of their two edges (as
+        they are, along a border that is not projected)."""
+        if boundary.segments is None:
+            return p
+        v0, e, inv = boundary.segments
         p = p - v0
         t = np.clip(np.einsum("kjn,jn->kn", e, p) * inv, 0.0, 1.0)
         off = e * t[:, None, :]
@@ -623,13 +649,13 @@ class Smoother:
                 "PINNED": np.flatnonzero(topo.boundary)}
 
     def _weight(self, weight, boundary, p=None):
-        if boundary == "SLIDE":
+        if boundary in BORDER_RATES:
             held = self._held["SLIDE"]
             if p is not None:
                 held = np.union1d(held, self._corners(p))
         else:
             held = self._held["PINNED"]
-        pin = boundary in ("PINNED", "SLIDE") and held.size > 0
+        pin = boundary in ("PINNED", *BORDER_RATES) and held.size > 0
         if weight is None and not pin:
             return None
         w = np.ones(self.n, dtype=np.float32) if weight is None else np.asarray(weight, dtype=np.float32).ravel()

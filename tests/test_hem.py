@@ -1,0 +1,45 @@
+"""A skirt's hem under the presets' borders (``ALONG``): it loses its folds with the cloth above it.
+
+The skirt of ``scenes.skirt`` (a tube of 64 × 48 vertices, row 0 pinned at the waist, row 47 the
+hem), every frame in order. Its borders sliding on their outline (``SLIDE``, the presets' border
+before), smooth-big-folds left the hem where the simulation had it while the cloth above shrank
+by 2 cm of radius: a lip 12 mm out from the row two above, and the hem's vertices, pulled along
+an outline they could not leave, in a sawtooth 2.9 × the input's.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import scenes
+from foldsmooth_addon.core.presets import PRESETS, preset_layer
+
+pytest.importorskip("bpy")
+AROUND, ROWS = 64, 48
+
+
+def ring_figures(scene, results, row):
+    return scenes.ring_figures(scene, results, row, AROUND)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_the_hem_follows_the_cloth_above_it(name):
+    scene = scenes.skirt()
+    hem = np.flatnonzero(scene.topo.boundary)
+    assert set(hem // AROUND) == {0, ROWS - 1}
+    layer = preset_layer(name, scene.edge)
+    assert layer.smoothing.boundary == "ALONG"
+    results = scenes.play(scene, layer)
+    last, above = ring_figures(scene, results, ROWS - 1), ring_figures(scene, results, ROWS - 3)
+    shrink_hem = (last[:, 1, 0] - last[:, 0, 0]).mean()
+    shrink_above = (above[:, 1, 0] - above[:, 0, 0]).mean()
+    assert abs(shrink_hem - shrink_above) < 0.5 * scene.edge, (shrink_hem, shrink_above)  # no lip
+    assert abs((last[:, 1, 1] - last[:, 0, 1]).mean()) < 0.1 * scene.edge  # not pulled up into the skirt
+    assert last[:, 1, 2].mean() <= last[:, 0, 2].mean() * 1.001  # no sawtooth
+    if name == "smooth-big-folds":  # the preset that moves the hem most: what the border did before
+        slide = scenes.play(scene, replace(layer, smoothing=replace(layer.smoothing, boundary="SLIDE")))
+        last, above = ring_figures(scene, slide, ROWS - 1), ring_figures(scene, slide, ROWS - 3)
+        lip = (last[:, 1, 0] - last[:, 0, 0]).mean() - (above[:, 1, 0] - above[:, 0, 0]).mean()
+        assert lip > 0.5 * scene.edge and abs(shrink_hem - shrink_above) < 0.6 * lip
+        assert last[:, 1, 2].mean() > 2 * last[:, 0, 2].mean()
