@@ -543,3 +543,39 @@ def test_weight_smoothing_is_the_same_on_the_whole_mesh_and_on_the_region(monkey
     sparse = weights.smooth_weights(topo, w, seeds, 3)
     np.testing.assert_allclose(dense, sparse, atol=1e-6)
     assert (dense[seeds] == 1).all() and 0 < dense[~seeds].mean() < 1
+
+
+def test_pins_near_a_pushed_region_stay_put():
+    """A wrinkled sheet lying 2 cm into the top of a ball, then lifted off it, played in order, with a
+    pinned ring just outside the ball around the part inside: the collision pushes the middle out
+    and spreads its thickness offset over the rings around it, and in playback lets it down over
+    a few frames; pins outside it take none of it (bit for bit the input), half-pinned vertices
+    half. (A pin took the change of the offsets between two evaluations: the smoothing's blend
+    puts it back on its input, the next evaluation takes the last offset off and adds its own.)"""
+    import trimesh
+    from foldsmooth_addon.core.body import Body
+    from foldsmooth_addon.core.collision import CollisionSettings
+
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    body = Body(ball.vertices, ball.faces, name="ball")
+    pos, topo = sheet(41, 41, 0.025, lambda x, y: 0.98 + 0.01 * np.sin(25 * x) * np.sin(23 * y))  # wrinkled
+    pos[:, :2] -= 0.5
+    r = np.linalg.norm(pos[:, :2], axis=1)
+    out = pos[:, 2] > np.sqrt(np.maximum(1.0 - r ** 2, 0.0)) + 0.003  # outside the ball (the icosphere is within it)
+    pinned = np.where(out & (r < 0.3), 1.0, 0.0).astype(np.float32)  # the wrinkles' crests among the pushed troughs
+    pinned[out & (r >= 0.3) & (r < 0.35)] = 0.5
+    layer = replace(preset_layer("smooth-all", topo.mean_edge_length(pos)), collision=CollisionSettings(thickness=0.02))
+    frames = [pos, pos, pos + np.float32([0, 0, 0.03]), pos + np.float32([0, 0, 0.03])]
+    moved = {}
+    for pins in (None, pinned):
+        state, worst = None, np.zeros(len(pos))
+        for f, p in enumerate(frames, start=1):
+            res = run_layer(topo, p, layer, bodies=[body], pinned=pins, state=state, frame=f)
+            state = res.state
+            assert res.stats["collision"]["inside_after"] == 0
+            worst = np.maximum(worst, np.linalg.norm(res.positions - p, axis=1))
+            if pins is not None:
+                assert np.array_equal(res.positions[pinned == 1], p[pinned == 1]), f"frame {f}"
+        moved[pins is None] = worst
+    assert moved[True][pinned == 1].max() > 1e-3  # unpinned, the ring moves
+    assert 0 < moved[False][pinned == 0.5].mean() < moved[True][pinned == 0.5].mean()

@@ -11,10 +11,13 @@ a vertex is inside if it is inside any of them)::
     out, stats = resolve(topo, positions, bodies, settings)   # a layer without smoothing
     resolver.memory()                   # this frame's answers: CollisionResolver(..., memory=) next frame
 
-``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None)``; ``on_iteration(k, x)`` takes the
+``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None, pinned=None)``; ``on_iteration(k, x)`` takes the
 smoothing's (3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
 returns a new (V, 3) float32 array. One resolver serves one layer on one frame. ``steps``: how many
 iterations the smoothing will report (the bodies keep only the last evaluation's query answers).
+``pinned`` (V,) in [0, 1]: the cloth's pin weights; a pinned vertex takes (1 - pin) of the
+thickness offsets spread to it (one the evaluation pushes takes them whole): pins stay put unless
+they are inside a body.
 
 Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
@@ -349,8 +352,9 @@ class CollisionResolver:
     """Collision stage of one layer and one frame; see the module docstring."""
 
     def __init__(self, topo: Topology, bodies, settings: CollisionSettings | None = None,
-                 memory: CollisionMemory | None = None, steps: int | None = None):
+                 memory: CollisionMemory | None = None, steps: int | None = None, pinned=None):
         self.topo = topo
+        self._free = None if pinned is None else np.float32(1.0) - np.clip(np.asarray(pinned, np.float32), 0.0, 1.0)
         #: The smoothing steps that will call on_iteration (None: unknown): only the last
         #: evaluation's query answers are kept for the final pass (see _evaluate).
         self._steps = steps
@@ -1036,6 +1040,9 @@ class CollisionResolver:
             region, disp = self._smooth_offsets(idx, (s.thickness * normal).astype(np.float32))
         else:
             region, disp = idx, np.zeros((0, 3), dtype=np.float32)
+        if self._free is not None and region.size:
+            share = np.where(self.last_pushed.take(region), np.float32(1.0), self._free.take(region))
+            disp = disp * share[:, None]
         region, disp = self._follow_carried(region, disp)
         _scatter(x, region, disp, np.add)
         self._offset_idx, self._offset_val = region, disp
