@@ -346,21 +346,22 @@ def _over_alone(scene, layer, bodies, results):
 # -- a garment's own shape: plain tubes (Keep Shape) ------------------------------------------
 
 def shape_rows(radii=(6, 8, 12, 20)):
-    """Every preset with Keep Shape on a plain tube (a sleeve without folds, 1 cm edges, 0.6 m
-    long) of each radius in edge lengths: how much thinner its middle comes out, in mm, as the
-    preset has it and with Keep Shape off, and the layer's ms (median of 5)."""
+    """The presets that smooth a plain tube (a sleeve without folds, 1 cm edges, 0.6 m long; the
+    others find no fold on it) at each radius in edge lengths: how much thinner its middle comes
+    out, in mm, as the preset has it (Keep Shape) and with Keep Shape off, and the layer's ms
+    (median of 5). Then the skirt (``hem_rows``)."""
     import time
     from dataclasses import replace
     sys.path.insert(0, str(bc.ROOT / "tests"))
     from scenes import tube
     from foldsmooth_addon.core.pipeline import run_layer
-    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    from foldsmooth_addon.core.presets import preset_layer
     from foldsmooth_addon.core.topology import topology_for
     h = 0.01
     print("\nplain tubes, 1 cm edges, 0.6 m long: thinning of the middle in mm (Keep Shape on / off), ms per frame")
     print("| preset | radius (edges) | vertices | thinning mm, Keep Shape | thinning mm, off | ms, Keep Shape | ms, off |")
     print("|---|---|---|---|---|---|---|")
-    for name in sorted(n for n, preset in PRESETS.items() if preset.keep_shape):
+    for name in ("smooth-all", "smooth-small-folds"):
         for re in radii:
             r = re * h
             verts, faces = tube(r, r, 0.6, int(round(2 * np.pi * r / h)), 61)
@@ -384,10 +385,12 @@ def shape_rows(radii=(6, 8, 12, 20)):
 
 def hem_rows():
     """The skirt of ``tests/scenes.py`` (64 × 48 vertices, the hem its last row), every preset over
-    its frames in order, with the presets' border (ALONG) and with SLIDE: how much more the hem's
-    radius changed than the row two above's (a lip, mm), its height change (mm), the sawtooth
-    along it (mean |second difference| along the ring, output over input) and the radial spread of
-    the hem and of the row above (their folds, output over input); means over the frames."""
+    its frames in order, as it is (border ALONG, Keep Shape), with SLIDE, and with SLIDE and no
+    Keep Shape (the presets before session 15): how much the skirt's radius changed half-way down
+    (row 30, mm), how much more the hem's did than the row two above's (a lip, mm), the hem's
+    height change (mm), the sawtooth along it (mean |second difference| along the ring, output
+    over input) and the radial spread of the hem and of the row above (their folds, output over
+    input); means over the frames."""
     from dataclasses import replace
     import scenes
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
@@ -395,15 +398,18 @@ def hem_rows():
 
     print(f"\nskirt hem, {scene.topo.n_verts} vertices, {len(scene.frames)} frames (tests/scenes.py), edge "
           f"{scene.edge * 1000:.1f} mm: means over the frames")
-    print("| preset | border | lip mm | hem height mm | hem sawtooth × | hem folds × | folds two rows above × |")
-    print("|---|---|---|---|---|---|---|")
+    print("| preset | border | Keep Shape | radius mm, row 30 | lip mm | hem height mm | hem sawtooth × | hem folds × "
+          "| folds two rows above × |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name in sorted(PRESETS):
-        for border in ("ALONG", "SLIDE"):
+        for border, keep in (("ALONG", True), ("SLIDE", True), ("SLIDE", False)):
             layer = preset_layer(name, scene.edge)
-            results = scenes.play(scene, replace(layer, smoothing=replace(layer.smoothing, boundary=border)))
-            hem, above = (scenes.ring_figures(scene, results, k, around) for k in (rows - 1, rows - 3))
+            layer = replace(layer, smoothing=replace(layer.smoothing, boundary=border), keep_shape=keep)
+            results = scenes.play(scene, layer)
+            hem, above, half = (scenes.ring_figures(scene, results, k, around) for k in (rows - 1, rows - 3, 30))
             lip = (hem[:, 1, 0] - hem[:, 0, 0]).mean() - (above[:, 1, 0] - above[:, 0, 0]).mean()
-            print(f"| {name} | {border} | {lip * 1e3:+.1f} | {(hem[:, 1, 1] - hem[:, 0, 1]).mean() * 1e3:+.1f} | "
+            print(f"| {name} | {border} | {'on' if keep else 'off'} | {(half[:, 1, 0] - half[:, 0, 0]).mean() * 1e3:+.1f} "
+                  f"| {lip * 1e3:+.1f} | {(hem[:, 1, 1] - hem[:, 0, 1]).mean() * 1e3:+.1f} | "
                   f"{hem[:, 1, 2].mean() / hem[:, 0, 2].mean():.2f} | {hem[:, 1, 3].mean() / hem[:, 0, 3].mean():.2f} | "
                   f"{above[:, 1, 3].mean() / above[:, 0, 3].mean():.2f} |")
 

@@ -107,6 +107,8 @@ def test_shape_benchmark_shows_keep_shape_keeping_tubes_round():
         assert [int(r[1]) for r in got] == [6, 8, 12, 20], got
         for r in got:
             assert abs(float(r[3])) < float(r[4]) and float(r[5]) > 0 and float(r[6]) > 0, r
-    hem = {r[1]: r for r in rows(text, "smooth-big-folds") if r[1] in ("ALONG", "SLIDE")}
-    assert sorted(hem) == ["ALONG", "SLIDE"]
-    assert abs(float(hem["ALONG"][2])) < float(hem["SLIDE"][2]) and float(hem["ALONG"][4]) < float(hem["SLIDE"][4])
+    hem = {(r[1], r[2]): r for r in rows(text, "smooth-big-folds") if r[1] in ("ALONG", "SLIDE")}
+    assert sorted(hem) == [("ALONG", "on"), ("SLIDE", "off"), ("SLIDE", "on")]
+    now, before = hem["ALONG", "on"], hem["SLIDE", "off"]
+    assert abs(float(now[4])) < float(before[4]) and float(now[6]) < float(before[6])  # lip, sawtooth
+    assert abs(float(now[3])) < abs(float(before[3]))  # the skirt's shrinking

@@ -1,10 +1,11 @@
 """A skirt's hem under the presets' borders (``ALONG``): it loses its folds with the cloth above it.
 
 The skirt of ``scenes.skirt`` (a tube of 64 × 48 vertices, row 0 pinned at the waist, row 47 the
-hem), every frame in order. Its borders sliding on their outline (``SLIDE``, the presets' border
-before), smooth-big-folds left the hem where the simulation had it while the cloth above shrank
-by 2 cm of radius: a lip 12 mm out from the row two above, and the hem's vertices, pulled along
-an outline they could not leave, in a sawtooth 2.9 × the input's.
+hem), every frame in order. Its borders sliding on their outline (``SLIDE``) and without Keep
+Shape (the presets before), smooth-big-folds left the hem where the simulation had it while the
+cloth above shrank by 19 mm of radius: a lip 12 mm out from the row two above, and the hem's
+vertices, pulled along an outline they could not leave, in a sawtooth 3 × the input's (still
+there with Keep Shape, which keeps the skirt's radius).
 """
 
 from dataclasses import replace
@@ -37,9 +38,14 @@ def test_the_hem_follows_the_cloth_above_it(name):
     assert abs(shrink_hem - shrink_above) < 0.5 * scene.edge, (shrink_hem, shrink_above)  # no lip
     assert abs((last[:, 1, 1] - last[:, 0, 1]).mean()) < 0.1 * scene.edge  # not pulled up into the skirt
     assert last[:, 1, 2].mean() <= last[:, 0, 2].mean() * 1.001  # no sawtooth
-    if name == "smooth-big-folds":  # the preset that moves the hem most: what the border did before
-        slide = scenes.play(scene, replace(layer, smoothing=replace(layer.smoothing, boundary="SLIDE")))
-        last, above = ring_figures(scene, slide, ROWS - 1), ring_figures(scene, slide, ROWS - 3)
+    if name == "smooth-big-folds":  # the preset that moves the hem most: what the presets did before
+        slide = replace(layer, smoothing=replace(layer.smoothing, boundary="SLIDE"))
+        last = ring_figures(scene, scenes.play(scene, slide), ROWS - 1)
+        assert last[:, 1, 2].mean() > 2 * last[:, 0, 2].mean()  # the outline's sawtooth
+        before = scenes.play(scene, replace(slide, keep_shape=False))
+        last, above = ring_figures(scene, before, ROWS - 1), ring_figures(scene, before, ROWS - 3)
         lip = (last[:, 1, 0] - last[:, 0, 0]).mean() - (above[:, 1, 0] - above[:, 0, 0]).mean()
         assert lip > 0.5 * scene.edge and abs(shrink_hem - shrink_above) < 0.6 * lip
-        assert last[:, 1, 2].mean() > 2 * last[:, 0, 2].mean()
+        half, half_before = ring_figures(scene, results, 30), ring_figures(scene, before, 30)
+        shrink, shrink_before = ((h[:, 1, 0] - h[:, 0, 0]).mean() for h in (half, half_before))
+        assert shrink_before < -0.5 * scene.edge and abs(shrink) < 0.3 * abs(shrink_before)  # Keep Shape

@@ -148,7 +148,8 @@ class LayerSettings:
     far, and that part taken back: what is wider than the smoothing's reach stays (Guskov et al.'s
     ``2 S - S²`` with a wider second pass; a component the smoothing keeps q of keeps
     ``q + q^m (1 - q)``). Plain smoothing shrinks a garment's own shape (a sleeve of 8 edges' radius
-    2.8 % thinner with smooth-small-folds, a dome sagging onto its body); so only the wrinkles go.
+    2.8 % thinner with smooth-small-folds, a skirt 19 mm of radius with smooth-big-folds, a dome
+    sagging onto its body); so only the folds go.
     The derived iteration count solves ``q + q^m (1 - q) = smooth_keep``, so a fold of
     ``smooth_width`` keeps what it kept, a wider one more. Not taken back: vertices the collision
     moved (their push is the body's answer) and a sliding or pinned boundary (it stays on the

@@ -58,15 +58,12 @@ class Preset:
     falloff: str = "LINEAR"
     fold_height: float = FOLD_HEIGHT_RATIO  # detection sensitivity, × fold size (see DetectionSettings)
     relief: bool = False  # DetectionSettings.curvature_relief
-    # LayerSettings.keep_shape: presets that smooth the cloth at large; not those that smooth the
-    # folds they find (its second pass would take back the fold, as wide as their smoothing)
-    keep_shape: bool = False
 
 
 PRESETS = {
     "smooth-small-folds": Preset(
         "Smooth Small Folds", "Remove wrinkles narrower than the fold size, keep the big folds (the 2-D animation look)",
-        target="SMALL", fold_edges=6.0, keep=0.1, smooth_width=1.0, spread=0.5, weight_iterations=4, keep_shape=True),
+        target="SMALL", fold_edges=6.0, keep=0.1, smooth_width=1.0, spread=0.5, weight_iterations=4),
     "smooth-big-folds": Preset(
         "Smooth Big Folds", "Reduce big, distracting folds; small wrinkles stay",
         target="BIG", fold_edges=6.0, keep=0.15, smooth_width=2.5, spread=1.0, weight_iterations=6, falloff="CONSTANT",
@@ -79,7 +76,7 @@ PRESETS = {
         smooth_width=1.5, spread=0.7, weight_iterations=3),
     "smooth-all": Preset(
         "Smooth All", "Plain smoothing everywhere (or where painted), no detection",
-        target="ALL", fold_edges=4.0, keep=0.2, smooth_width=1.0, spread=0.0, weight_iterations=0, keep_shape=True),
+        target="ALL", fold_edges=4.0, keep=0.2, smooth_width=1.0, spread=0.0, weight_iterations=0),
 }
 
 
@@ -105,4 +102,4 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
                                hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, score_rise=rise,
                                seed_softness=SEED_SOFTNESS, weight_step=WEIGHT_STEP, weight_rise=weight_rise),
         smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="ALONG", chebyshev=p.method == "LAPLACIAN"),
-        smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep, keep_shape=p.keep_shape)
+        smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep, keep_shape=True)
