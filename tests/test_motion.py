@@ -182,23 +182,18 @@ def _settling_jitter(scene, layer):
     return scenes.jitter(played[scenes.BOX_SETTLE - 1:]) / scenes.jitter(scene.frames[scenes.BOX_SETTLE - 1:])
 
 
-#: On the settling sheet smooth-big-folds gives 1.017: the heavy smoothing itself carries the
-#: swinging sides' motion into the top, as smooth-all's smoothing of the same width would (1.006
-#: before its detection's curvature relief, whose weights follow the sides' folds as they form;
-#: without it the preset took any curved garment for one fold: ``pipeline.RELIEF_ITERATIONS``).
-BOX_JITTER_LIMIT = {"smooth-big-folds": 1.02}
-
-
 @pytest.mark.parametrize("name", DETECTING)
 def test_folds_that_form_are_smoothed_as_they_grow(box, name):
     """A sheet falling on a cube: its folds form once and stay. A weight that lags behind a
     forming fold makes the output form it, then flatten it; fast in (``score_rise``, soft seeds,
     no rise limit) follows it: jitter at most the input's, and below what the symmetric
     filter with hard seeds gives (smooth-big-folds: ×1.22 with it). The small-fold preset keeps
-    what it finds and protects it once settled: following the raw score there adds jitter."""
+    what it finds and protects it once settled: following the raw score there adds jitter.
+    (smooth-big-folds gave 1.017 with its borders sliding on their outline and without Keep
+    Shape, its heavy smoothing carrying the swinging sides' motion into the top; 0.974 now.)"""
     layer = preset_layer(name, box.edge)
     ratio = _settling_jitter(box, layer)
-    assert ratio <= BOX_JITTER_LIMIT.get(name, 1.0), f"jitter x{ratio:.3f}"
+    assert ratio <= 1.0, f"jitter x{ratio:.3f}"
     w = layer.weights
     if name == "smooth-big-folds":
         lagging = replace(layer, weights=replace(w, score_rise=w.score_blend, seed_softness=0.0, weight_rise=w.weight_step))
