@@ -208,7 +208,9 @@ def test_one_cloth_in_metres_and_in_centimetres_gives_one_result_on_an_open_body
     """The session's draped cloth played by Mesh Cache as it is and 100× larger in a scene whose
     unit scale is 0.01 (the same cloth modelled in centimetres), pushed out of the sphere with its
     lower half removed (an open body: open depth and final margin count): a preset scaled to the
-    cloth's edge length gives the same result at either scale."""
+    cloth's edge length gives the same result at either scale, and whatever the order of the
+    body's faces (a bmesh edit reorders them: the sim's cloth hanging below the open rim, in the
+    wedge behind its boundary edges, was pushed or not by a tie of float rounding, 17 cm apart)."""
     import bmesh
     from mathutils import Matrix
 
@@ -236,6 +238,12 @@ def test_one_cloth_in_metres_and_in_centimetres_gives_one_result_on_an_open_body
         collider = body.copy()
         collider.data = body.data.copy()
         collider.data.transform(Matrix.Scale(scale, 4))
+        if scale != 1.0:  # its faces in the other order too: the result must not depend on it
+            bm = bmesh.new()
+            bm.from_mesh(collider.data)
+            bm.faces.sort(key=lambda face: -face.index)
+            bm.to_mesh(collider.data)
+            bm.free()
         scene.collection.objects.link(collider)
         bpy.context.view_layer.objects.active = sheet
         assert bpy.ops.foldsmooth.stack_add(find_body=False) == {"FINISHED"}

@@ -210,6 +210,28 @@ def test_open_body_is_one_sided_within_open_depth():
     assert np.isfinite(cls.nearest).all() and np.isfinite(cls.radius).all()
 
 
+def test_open_body_holds_nothing_beside_its_boundary():
+    """A box without its floor (an open hem): the slab behind each wall ends at the wall's lower
+    edge. Points below that edge, whose nearest feature is the boundary edge or corner, are
+    outside however they lean behind the wall's normal; points above it within open_depth of a
+    wall are inside. Expected by hand: inside iff z > -0.5 and within 0.05 of a wall inside the box."""
+    v, f = make("cube")
+    bottom = np.isclose(v[f].mean(axis=1)[:, 2], -0.5)
+    body = Body(v, f[~bottom])
+    assert not body.closed
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(0.41, 0.499, 4000), rng.uniform(-0.4, 0.4, 4000), rng.uniform(-0.6, -0.4, 4000)])
+    pts = pts[np.abs(pts[:, 2] + 0.5) > 1e-3]
+    cls = body.classify(pts, open_depth=0.05)
+    expected = (pts[:, 2] > -0.5) & (pts[:, 0] > 0.45)
+    np.testing.assert_array_equal(cls.inside, expected)
+    # the wedge below the lower edge that leans behind the wall (surely, by the pseudo-normal's
+    # sign test) within open_depth of the edge: it counted as inside before
+    dist = np.hypot(0.5 - pts[:, 0], pts[:, 2] + 0.5)
+    wedge = (pts[:, 2] < -0.5) & (dist < 0.05) & (0.5 - pts[:, 0] >= 0.05 * dist)
+    assert wedge.sum() > 100 and not cls.inside[wedge].any()
+
+
 def test_open_plane_pushes_what_lies_just_behind_it():
     """A single quad (a floor): flat, so its box has no height; vertices up to open_depth below
     it are behind it and come out above, those deeper stay."""

@@ -49,9 +49,12 @@ for step 1 (winding ≠ 0) but break step 2 in the overlap: split them with
 
 *Open or non-manifold* bodies (boundary edges, edges with three or more triangles, inconsistent
 orientation) have no inside in the strict sense. Fallback, documented: they are one-sided
-shells — a point is inside when it lies *behind* its nearest feature (against the pseudo-normal,
-boundary edges using their one face normal) and no farther than ``open_depth`` from it. Beyond
-``open_depth`` a point is outside. Bodies without triangles contain nothing. Never NaN: zero
+shells — a point is inside when it lies *behind* its nearest feature (against the pseudo-normal)
+and no farther than ``open_depth`` from it: the slab of that depth behind the surface. Beyond
+``open_depth`` a point is outside, and so is a point whose nearest feature is a boundary edge
+or corner (beside the slab, e.g. below an open hem or off a floor's edge: the wedge behind a
+boundary edge's one face held cloth hanging straight down from an open rim, and what a
+rounding put on either side of that face's plane popped by up to ``open_depth``). Bodies without triangles contain nothing. Never NaN: zero
 normals (degenerate triangles) give an unsure sign, decided by ray parity on closed bodies and
 "outside" on open ones.
 
@@ -250,6 +253,11 @@ class Body:
         # sharp edges (and boundary edges) limit the tangent-plane shortcut of the resolver
         self.edge_sharp = ~two | (np.einsum("ij,ij->j", n0, n1) < SHARP_COS)
         self.any_sharp = bool(self.edge_sharp.any())
+        self.border_edge = self.edge_face_count == 1
+        self.border_vertex = np.zeros(nv, dtype=bool)
+        ends = self.border_edge[self.tri_edges]  # (T, 3): edge k joins corners k and k + 1
+        self.border_vertex[t[ends]] = True
+        self.border_vertex[t[:, [1, 2, 0]][ends]] = True
 
     @property
     def grid(self):
@@ -280,23 +288,29 @@ class Body:
         m &= (p[:, 2] >= lo[2]) & (p[:, 2] <= hi[2])
         return m
 
-    def nearest_on(self, points: np.ndarray, faces: np.ndarray):
-        """Nearest point on the given triangles: (q, distance, feature pseudo-normal) in float64."""
+    def nearest_on(self, points: np.ndarray, faces: np.ndarray, border: bool = False):
+        """Nearest point on the given triangles: (q, distance, feature pseudo-normal) in float64;
+        with ``border`` also whether that feature is a boundary edge or corner."""
         p = np.asarray(points, dtype=np.float64)
         t = self.tris[faces]
         corners = self.verts[t]  # one gather for the three corners
         q, region = closest_point_on_triangles(p, corners[:, 0], corners[:, 1], corners[:, 2])
         normal = self.face_normals.take(faces, axis=0)  # a new array
+        on_border = np.zeros(len(p), dtype=bool)
         if region.any():  # nearest points on edges or corners take their pseudo-normals
             kind = REGION_KIND[region]
             local = REGION_LOCAL[region]
-            e = kind == FEATURE_EDGE
-            normal[e] = self.edge_normals[self.tri_edges[faces[e], local[e]]]
+            e = (kind == FEATURE_EDGE).nonzero()[0]
+            edge = self.tri_edges[faces[e], local[e]]
+            normal[e] = self.edge_normals[edge]
+            on_border[e] = self.border_edge[edge]
             vtx = (kind == FEATURE_VERTEX).nonzero()[0]
             if vtx.size:
-                normal[vtx] = self.vertex_normals[t[vtx, local[vtx]]]
+                corner = t[vtx, local[vtx]]
+                normal[vtx] = self.vertex_normals[corner]
+                on_border[vtx] = self.border_vertex[corner]
         dist = _norm(p - q)
-        return q, dist, normal
+        return (q, dist, normal, on_border) if border else (q, dist, normal)
 
     def side(self, points, q, dist, normal):
         """Pseudo-normal sign: (behind the surface, sure) per point."""
@@ -505,9 +519,9 @@ class Body:
         hi = hit.nonzero()[0]
         if hi.size == 0:
             return
-        q, dist, normal = self.nearest_on(p[hi], face[hit])
+        q, dist, normal, beside = self.nearest_on(p[hi], face[hit], border=True)
         behind, sure = self.side(p[hi], q, dist, normal)
-        inside = behind & sure & (dist <= open_depth)
+        inside = behind & sure & (dist <= open_depth) & ~beside
         res.inside[hi] = inside
         res.radius[hi] = np.where(dist > open_depth, dist - open_depth - self.eps, 0.0).clip(0.0)
         res.face[hi] = face[hit]
