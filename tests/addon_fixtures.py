@@ -142,3 +142,13 @@ def make_shot34(folder, env, keyed: bool = False) -> None:
                            str(ROOT / "tests" / "blender" / "render_shot34.py"), "--", str(ROOT), str(folder),
                            *(["keyed"] if keyed else [])], capture_output=True, text=True, timeout=300, env=env)
     assert made.returncode == 0, made.stdout[-3000:] + made.stderr[-3000:]
+
+
+def xvfb_run(screen: str) -> list:
+    """``xvfb-run`` with a window of ``screen`` ("WxHxD") on a display number of its own per
+    pytest-xdist worker: two ``-a`` started at once can both take the first free number."""
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        pytest.skip("xvfb is installed by scripts/setup.sh")
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    return [xvfb, "-a", "-n", str(99 + 20 * int(worker.removeprefix("gw") or 0)), "-s", f"-screen 0 {screen}"]

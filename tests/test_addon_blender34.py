@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from addon_fixtures import xvfb_run
+
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "out" / "test-artifacts"
 
@@ -35,16 +37,13 @@ def test_legacy_zip_installs_and_runs_a_stack_headless(tmp_path):
 
 def test_panel_in_the_real_ui(tmp_path):
     exe = _blender()
-    xvfb = shutil.which("xvfb-run")
-    if xvfb is None:
-        pytest.skip("xvfb is installed by scripts/setup.sh")
     shot = tmp_path / "panel.png"
     empty = tmp_path / "start.blend"  # opening a file skips the splash screen
     made = subprocess.run([exe, "-b", "--factory-startup", "--python-expr",
                            f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(empty)!r})"],
                           capture_output=True, text=True, timeout=300)
     assert made.returncode == 0 and empty.exists(), made.stdout[-2000:] + made.stderr[-2000:]
-    out = subprocess.run([xvfb, "-a", "-s", "-screen 0 1600x1000x24", exe, "--factory-startup", str(empty),
+    out = subprocess.run([*xvfb_run("1600x1000x24"), exe, "--factory-startup", str(empty),
                           "--python-exit-code", "1", "-P", str(ROOT / "tests" / "blender" / "ui_panel.py"), "--", str(ROOT), str(shot)],
                          capture_output=True, text=True, timeout=600)
     log = out.stdout[-4000:] + out.stderr[-4000:]
@@ -60,15 +59,12 @@ def test_recompute_from_start_in_the_real_interface_cancels_with_esc(tmp_path):
     (with that frame's history), left to finish it equals the replay a script runs
     (tests/blender/recompute_modal.py)."""
     exe = _blender()
-    xvfb = shutil.which("xvfb-run")
-    if xvfb is None:
-        pytest.skip("xvfb is installed by scripts/setup.sh")
     start = tmp_path / "start.blend"  # opening a file skips the splash screen
     made = subprocess.run([exe, "-b", "--factory-startup", "--python-expr",
                            f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(start)!r})"],
                           capture_output=True, text=True, timeout=300)
     assert made.returncode == 0 and start.exists(), made.stdout[-2000:] + made.stderr[-2000:]
-    out = subprocess.run([xvfb, "-a", "-s", "-screen 0 1280x800x24", exe, "--factory-startup", "--enable-event-simulate",
+    out = subprocess.run([*xvfb_run("1280x800x24"), exe, "--factory-startup", "--enable-event-simulate",
                           str(start), "--python-exit-code", "1",
                           "-P", str(ROOT / "tests" / "blender" / "recompute_modal.py"), "--", str(ROOT)],
                          capture_output=True, text=True, timeout=600)

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from addon_fixtures import xvfb_run
+
 from foldsmooth_addon.core import pointcache as pc
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,14 +98,11 @@ def test_render_of_the_baked_file_needs_no_addon(baked34):
 def test_modal_bake_in_the_real_interface_cancels_with_esc(tmp_path):
     """The Bake button's modal bake under Xvfb: Esc midway keeps the previous cache and live mode,
     a bake left to finish equals the live results (tests/blender/bake_modal.py)."""
-    xvfb = shutil.which("xvfb-run")
-    if xvfb is None:
-        pytest.skip("xvfb is installed by scripts/setup.sh")
     start = tmp_path / "start.blend"  # opening a file skips the splash screen
     _run("-b", "--factory-startup", "--python-expr", f"import bpy; bpy.ops.wm.save_as_mainfile(filepath={str(start)!r})")
     caches = tmp_path / "caches"
     caches.mkdir()
-    out = subprocess.run([xvfb, "-a", "-s", "-screen 0 1280x800x24", _blender(), "--factory-startup",
+    out = subprocess.run([*xvfb_run("1280x800x24"), _blender(), "--factory-startup",
                           "--enable-event-simulate", str(start), "--python-exit-code", "1",
                           "-P", str(ROOT / "tests" / "blender" / "bake_modal.py"), "--", str(ROOT), str(caches)],
                          capture_output=True, text=True, timeout=600)
