@@ -232,6 +232,36 @@ def test_open_body_holds_nothing_beside_its_boundary():
     assert wedge.sum() > 100 and not cls.inside[wedge].any()
 
 
+def test_open_body_lets_out_past_its_rim_where_that_is_nearer():
+    """The bottomless box again: a point behind a wall just above its lower edge leaves the slab
+    downwards across the rim's plane (z = -0.5) when that is nearer than out through the wall, so
+    the way out shrinks to 0 at the rim instead of jumping from the wall depth to 0 there. By
+    hand: depth = min(0.5 - x, z + 0.5), direction +x through the wall, -z past the rim."""
+    v, f = make("cube")
+    bottom = np.isclose(v[f].mean(axis=1)[:, 2], -0.5)
+    body = Body(v, f[~bottom])
+    rng = np.random.default_rng(5)
+    pts = np.column_stack([rng.uniform(0.451, 0.499, 3000), rng.uniform(-0.4, 0.4, 3000), rng.uniform(-0.499, -0.45, 3000)])
+    cls = body.classify(pts, open_depth=0.05)
+    assert cls.inside.all()
+    wall, rim = 0.5 - pts[:, 0], pts[:, 2] + 0.5
+    np.testing.assert_allclose(cls.depth, np.minimum(wall, rim), atol=1e-12)
+    down = rim < wall
+    assert 0.2 < down.mean() < 0.8
+    np.testing.assert_allclose(cls.normal[down], np.tile([0.0, 0.0, -1.0], (down.sum(), 1)), atol=1e-12)
+    np.testing.assert_allclose(cls.normal[~down], np.tile([1.0, 0.0, 0.0], ((~down).sum(), 1)), atol=1e-12)
+    np.testing.assert_allclose(cls.nearest, pts + cls.depth[:, None] * cls.normal, atol=1e-12)
+    assert not body.classify(cls.nearest + 1e-6 * cls.normal, open_depth=0.05).inside.any()
+    # resolved: out, and moved by that way out (plus the final margin), 1 mm above the rim by ~1 mm
+    _, topo = sheet_over("box", n=2, z=0.0, half=0.1)  # one quad: the probed point, the others far off
+    for p in ([0.46, 0.0, -0.499], [0.48, 0.0, -0.46]):
+        pos = np.array([p, [3, 0, 0], [3, 1, 0], [3, 1, 1]], dtype=np.float32)
+        out, stats = resolve(topo, pos, body, CollisionSettings(thickness=0.0, open_depth=0.05, offset_iterations=0))
+        assert stats.inside_after == 0
+        expected = min(0.5 - p[0], p[2] + 0.5)
+        assert expected <= np.linalg.norm(out[0] - pos[0]) < expected + 1e-3, (p, out[0])
+
+
 def test_open_plane_pushes_what_lies_just_behind_it():
     """A single quad (a floor): flat, so its box has no height; vertices up to open_depth below
     it are behind it and come out above, those deeper stay."""

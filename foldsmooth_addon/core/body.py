@@ -54,7 +54,9 @@ and no farther than ``open_depth`` from it: the slab of that depth behind the su
 ``open_depth`` a point is outside, and so is a point whose nearest feature is a boundary edge
 or corner (beside the slab, e.g. below an open hem or off a floor's edge: the wedge behind a
 boundary edge's one face held cloth hanging straight down from an open rim, and what a
-rounding put on either side of that face's plane popped by up to ``open_depth``). Bodies without triangles contain nothing. Never NaN: zero
+rounding put on either side of that face's plane popped by up to ``open_depth``). An inside
+point near a boundary edge goes out past it where that is nearer than through the surface
+(``rim_exits``: across the slab's side wall), so no push jumps from 0 to ``open_depth`` there. Bodies without triangles contain nothing. Never NaN: zero
 normals (degenerate triangles) give an unsure sign, decided by ray parity on closed bodies and
 "outside" on open ones.
 
@@ -94,6 +96,8 @@ RAY_DIRECTIONS = np.array(
 RAY_DIRECTIONS = RAY_DIRECTIONS / np.linalg.norm(RAY_DIRECTIONS, axis=1, keepdims=True)
 #: Query limit near the surface, in grid cells (≥ the farthest column point of a cell, 0.96 h).
 NEAR_LIMIT_CELLS = 1.25
+#: Points per numpy step of ``Body.rim_exits`` (each against the boundary walls near the batch).
+RIM_BATCH = 256
 #: Query answers a body keeps for points given again bit for bit (see ``_Memo``; 152 bytes each with their index);
 #: past this many, the older half is dropped.
 MEMO_SIZE = 1 << 16
@@ -258,6 +262,63 @@ class Body:
         ends = self.border_edge[self.tri_edges]  # (T, 3): edge k joins corners k and k + 1
         self.border_vertex[t[ends]] = True
         self.border_vertex[t[:, [1, 2, 0]][ends]] = True
+        self._walls = self._side_walls(ends) if ends.any() else None
+
+    def _side_walls(self, ends):
+        """The slab's side walls, one per boundary edge (see ``rim_exits``): (corner a, edge b - a,
+        its squared length, the face's normal, the unit in-plane direction from the edge into the face)."""
+        f, k = ends.nonzero()
+        t = self.tris[f]
+        rows = np.arange(f.size)
+        a, b, c = (self.verts[t[rows, (k + j) % 3]] for j in range(3))
+        d = b - a
+        n = self.face_normals[f]
+        u = _unit(_cross(n, d))
+        u *= np.where(_dot(c - a, u) < 0, -1.0, 1.0)[:, None]
+        len2 = _dot(d, d)
+        ok = (len2 > 0) & (_norm(u) > 0) & (_norm(n) > 0)
+        return a[ok], d[ok], len2[ok], n[ok], u[ok]
+
+    def rim_exits(self, points, depth, open_depth):
+        """Ways out of an open body past its boundary, for points inside its slab: (distance,
+        outward unit direction) of the nearest one shorter than ``depth`` (inf where none).
+
+        A point behind a face near a boundary edge, within open_depth of that face and beside the
+        edge along it, leaves the slab across the wall standing on the edge (the plane through the
+        edge along the face's normal), where its nearest feature becomes the edge: a point under an
+        open rim goes out past the rim, not up through the surface, so the way out shortens to 0 at
+        the wall, as through the surface at the surface (no pop between a point just inside the
+        wall, pushed by its depth, and one just outside it, not pushed)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        best = np.full(len(p), np.inf)
+        way = np.zeros((len(p), 3))
+        if self._walls is None or len(self._walls[0]) == 0 or len(p) == 0:
+            return best, way
+        a, d, len2, n, u = self._walls
+        e_lo, e_hi = np.minimum(a, a + d) - open_depth, np.maximum(a, a + d) + open_depth
+        # points in spatial order, a batch at a time against the walls near the batch's box (a
+        # wall farther than open_depth from a point is no way out of it: w < depth <= open_depth)
+        cell = max(4.0 * open_depth, 1e-12)
+        key = np.floor((p - p.min(axis=0)) / cell).astype(np.int64)
+        order = np.lexsort((key[:, 2], key[:, 1], key[:, 0]))
+        for lo in range(0, len(p), RIM_BATCH):
+            rows = order[lo:lo + RIM_BATCH]
+            q = p[rows]
+            near = ((e_lo <= q.max(axis=0)) & (e_hi >= q.min(axis=0))).all(axis=1).nonzero()[0]
+            if near.size == 0:
+                continue
+            rel = q[:, None, :] - a[near][None]  # (k, B, 3)
+            along = np.einsum("kbj,bj->kb", rel, d[near]) / len2[near]
+            w = np.einsum("kbj,bj->kb", rel, u[near])
+            h = np.einsum("kbj,bj->kb", rel, n[near])
+            ok = (along >= 0) & (along <= 1) & (w >= 0) & (h < 0) & (h >= -open_depth)
+            w = np.where(ok, w, np.inf)
+            j = w.argmin(axis=1)
+            wk = w[np.arange(len(j)), j]
+            take = wk < depth[rows]
+            best[rows[take]] = wk[take]
+            way[rows[take]] = -u[near[j[take]]]
+        return best, way
 
     @property
     def grid(self):
@@ -355,15 +416,18 @@ class Body:
         if m == 0 or self.empty:
             res.radius[:] = np.inf
             return res
+        rim = None
         if self.closed:
             self._classify_closed(p, res, need_nearest, near, remember)
         else:
-            self._classify_open(p, res, float(open_depth))
+            rim = self._classify_open(p, res, float(open_depth))
         known = (res.face >= 0).nonzero()[0]
         if known.size and self.any_sharp:
             res.margin[known] = self.interior_margin(res.face[known], res.nearest[known])
         elif known.size:  # no sharp edge: a tangent plane holds everywhere (interior_margin's inf)
             res.margin[known] = np.inf
+        if rim is not None:
+            res.margin[rim] = 0.0  # a way out past the rim is no tangent plane
         return res
 
     def interior_margin(self, faces, q):
@@ -530,6 +594,16 @@ class Body:
         res.normal[hi] = _push_direction(out, dist, normal, self.eps)
         res.depth[hi] = np.where(inside, dist, 0.0)
         res.dist[hi] = dist
+        rows = hi[inside]
+        w, way = self.rim_exits(p[rows], dist[inside], open_depth)
+        rim = np.isfinite(w)
+        if rim.any():  # nearer past the rim than through the surface
+            r = rows[rim]
+            res.nearest[r] = p[r] + w[rim, None] * way[rim]
+            res.normal[r] = way[rim]
+            res.depth[r] = res.dist[r] = w[rim]
+            return r
+        return None
 
 
 def float32_bounds(lo, hi):
