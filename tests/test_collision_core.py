@@ -262,6 +262,29 @@ def test_open_body_lets_out_past_its_rim_where_that_is_nearer():
         assert expected <= np.linalg.norm(out[0] - pos[0]) < expected + 1e-3, (p, out[0])
 
 
+def test_a_point_over_a_shared_edge_has_the_same_margin_in_either_triangle_order():
+    """Points right over the diagonal of the cube's faces are as near to either triangle of the
+    face: the query returns one or the other by their order, and the tangent-plane margin (the
+    distance to the triangle's sharp edges) differed with it, and so did the resolver's shortcuts
+    (a helper's sleeve: 7.5 mm apart with the body's triangles reversed). On an edge it is 0."""
+    v, f = make("cube")
+    t = np.linspace(-0.4, 0.4, 9)
+    diag = []
+    for tri in f:  # the diagonal of each square face: the edge shared by its two triangles
+        c = v[tri]
+        for k in range(3):
+            a, b = c[k], c[(k + 1) % 3]
+            if np.count_nonzero(np.abs(a - b) > 1e-9) == 2:
+                n = np.cross(c[1] - c[0], c[2] - c[0])
+                n /= np.linalg.norm(n)
+                diag.append((a + b) / 2 + np.outer(t, b - a) * 0.5 + 0.01 * n)
+    pts = np.concatenate(diag)
+    answers = [Body(v, tris).classify(pts) for tris in (f, np.roll(f[::-1], 1, axis=1))]
+    assert not answers[0].inside.any()
+    np.testing.assert_array_equal(answers[0].margin, 0.0)
+    np.testing.assert_array_equal(answers[1].margin, 0.0)
+
+
 def test_open_plane_pushes_what_lies_just_behind_it():
     """A single quad (a floor): flat, so its box has no height; vertices up to open_depth below
     it are behind it and come out above, those deeper stay."""

@@ -432,20 +432,23 @@ class Body:
 
     def interior_margin(self, faces, q):
         """Distance from points q on triangles ``faces`` to the nearest sharp or boundary edge of
-        their triangle (inf where it has none): how far its tangent plane stays a fair model."""
+        their triangle (inf where it has none): how far its tangent plane stays a fair model. 0
+        where q lies on an edge of its triangle: the triangles on either side of it are equally
+        near, and which one a query returns depends on the order of the triangles."""
         out = np.full(len(q), np.inf)
         if not self.any_sharp:
             return out
         t = self.tris[faces]
+        on_edge = np.zeros(len(q), dtype=bool)
         for k in range(3):
             sharp = self.edge_sharp[self.tri_edges[faces, k]]
-            if not sharp.any():
-                continue
             a, b = self.verts[t[:, k]], self.verts[t[:, (k + 1) % 3]]
             e = b - a
             length = _norm(e)
-            d = _norm(_cross(q - a, e)) / np.where(length > 0, length, 1.0)
-            out = np.where(sharp, np.minimum(out, np.where(length > 0, d, 0.0)), out)
+            d = np.where(length > 0, _norm(_cross(q - a, e)) / np.where(length > 0, length, 1.0), 0.0)
+            on_edge |= d <= self.eps
+            out = np.where(sharp, np.minimum(out, d), out)
+        out[on_edge] = 0.0
         return out
 
     def classify_far(self, points):
