@@ -159,6 +159,9 @@ def _draw_status(self, context):
             box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
                       f"depth left {length_text(context.scene, st['max_depth_after'])}")
             box.label(text=f"cloth edges through the body {st['edges_cutting']}")
+            for name in st.get("bodies_turned", ()):
+                box.label(text=f"'{name}' faces away from the cloth: taken the other way (flip its normals)",
+                          icon="ERROR")
 
 
 def length_text(scene, value: float) -> str:

@@ -386,8 +386,11 @@ def _print_frame(bake_job, record):
         return
     for stack in record["stacks"]:
         layers = stack["layers"]
+        turned = sorted({name for l in layers for name in l.get("bodies_turned") or ()})
+        note = (f"; warning: the open body {', '.join(repr(n) for n in turned)} faces away from the cloth (its "
+                "normals), taken the other way round" if turned else "")
         print(f"frame {record['frame']} {stack['source']}: {stack['ms']:.1f} ms, seeds "
-              f"{sum(l['seeds'] for l in layers)}, pushed {sum(l['pushed'] for l in layers)}", flush=True)
+              f"{sum(l['seeds'] for l in layers)}, pushed {sum(l['pushed'] for l in layers)}{note}", flush=True)
 
 
 def _totals(frames) -> dict:

@@ -1539,3 +1539,29 @@ def test_a_few_vertices_found_inside_wait_for_their_exits():
     resolver.on_iteration(2, x)
     assert resolver.last_pushed[top].all()
     assert not body.classify(x[:, top].T.astype(np.float64)).inside.any()
+
+
+def test_an_open_floor_with_its_normals_down_is_taken_the_way_the_cloth_lies():
+    """A wrinkled sheet resting 5-25 mm above a floor (one quad, open) whose normals point down:
+    one-sided, the floor had the sheet behind it and every vertex was pushed through it. The
+    pipeline turns an open body the simulated cloth lies behind (``face_the_cloth``): the same
+    output as with the normals up, and the stats name the floor."""
+    from dataclasses import replace
+    from foldsmooth_addon.core.pipeline import run_layer as pipeline_layer
+    from foldsmooth_addon.core.presets import preset_layer
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float64)
+    pos, topo = sheet_over("floor", n=30, z=0.0, half=0.5)
+    pos[:, 2] = 0.015 + 0.01 * np.sin(40 * pos[:, 0]) * np.cos(30 * pos[:, 1])
+    edge = topo.mean_edge_length(pos)
+    layer = replace(preset_layer("smooth-small-folds", edge),
+                    collision=CollisionSettings(thickness=0.5 * edge, open_depth=3 * edge))
+    up = pipeline_layer(topo, pos, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
+    down = pipeline_layer(topo, pos, layer, bodies=[Body(v, np.array([[0, 2, 1], [0, 3, 2]]), name="Floor")])
+    assert up.stats["collision"]["flipped"] == [] and down.stats["collision"]["flipped"] == ["Floor"]
+    assert down.positions[:, 2].min() > 0.0
+    np.testing.assert_array_equal(down.positions, up.positions)
+    # the same floor under a sheet that lies behind only in part (a fifth of it sank 1 cm in): kept
+    sunk = pos.copy()
+    sunk[: len(pos) // 5, 2] = -0.01
+    part = pipeline_layer(topo, sunk, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
+    assert part.stats["collision"]["flipped"] == [] and part.positions[:, 2].min() > 0.0

@@ -173,6 +173,11 @@ class Body:
             self._topology()
         self._normals()
 
+    def flipped(self) -> "Body":
+        """The same triangles wound the other way (normals reversed), on the same query (it
+        answers triangle indices, which do not change)."""
+        return Body(self.verts, self.tris[:, [0, 2, 1]], query=self.query, name=self.name)
+
     @property
     def n_tris(self) -> int:
         return int(self.tris.shape[0])

@@ -10,6 +10,7 @@ a vertex is inside if it is inside any of them)::
                                         # .last_pushed, .final_pushed (V,) bool; .collision_weight
     out, stats = resolve(topo, positions, bodies, settings)   # a layer without smoothing
     resolver.memory()                   # this frame's answers: CollisionResolver(..., memory=) next frame
+    bodies, turned = face_the_cloth(bodies, simulated, open_depth)  # open bodies facing the cloth (run_layer)
 
 ``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None, pinned=None)``; ``on_iteration(k, x)`` takes the
 smoothing's (3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
@@ -116,7 +117,7 @@ Painted weights are not used: a vertex inside the body is pushed whatever its sm
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -225,6 +226,8 @@ DEFER_BATCH = 16
 DEFER_EVALS = 1
 #: About how many values ``_middle`` samples for its bounds (the cloth's median edge length).
 MEDIAN_SAMPLE = 4096
+#: Vertices near an open body that vote on which side of it the cloth is (``face_the_cloth``).
+FACING_SAMPLE = 512
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
 #: vertex in five on a quad grid; measured fewer queries and less time than 2 or 3).
 SEED_RINGS = 1
@@ -290,6 +293,7 @@ class CollisionStats:
     ms_offsets: float = 0.0  # offset smoothing
     ms_final: float = 0.0  # final pass
     ms_check: float = 0.0  # the classification of the output (inside_after, max_depth_after)
+    flipped: list = field(default_factory=list)  # open bodies taken the other way round (face_the_cloth)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -1552,6 +1556,35 @@ def resolve(topo: Topology, positions, bodies, settings: CollisionSettings | Non
     resolver.on_iteration(resolver.settings.every - 1, x)
     out = resolver.final(x.T)
     return out, resolver.stats
+
+
+def face_the_cloth(bodies, positions, open_depth: float):
+    """The bodies, each open one turned to face the cloth where ``positions`` (the simulated
+    cloth) lies mostly behind it: (bodies, names of those turned).
+
+    An open body is one-sided, and its side is its normals'. A ground plane or a table top whose
+    normals point down (common, and Blender's own cloth collides with either side) had the cloth
+    resting on it behind it, within open_depth: every vertex was pushed through it. The
+    simulation keeps cloth out of its colliders, so of the cloth within open_depth of an open
+    body, the larger part is on its front; where it is behind, the normals are the wrong way.
+    Voted on at most ``FACING_SAMPLE`` of the vertices near the body, spread over the cloth."""
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    out, turned = [], []
+    for body in bodies:
+        if body.closed or body.empty or open_depth <= 0:
+            out.append(body)
+            continue
+        near = body.in_box(p, open_depth).nonzero()[0]
+        if near.size > FACING_SAMPLE:
+            near = near[np.linspace(0, near.size - 1, FACING_SAMPLE).astype(np.int64)]
+        cls = body.classify(p[near], open_depth=open_depth, need_nearest=False)
+        behind = int(np.count_nonzero(cls.inside))
+        front = int(np.count_nonzero(~cls.inside & (cls.dist <= open_depth)))
+        if behind > front:
+            body = body.flipped()
+            turned.append(body.name)
+        out.append(body)
+    return out, turned
 
 
 @lru_cache(maxsize=4)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import detection, weights
-from .collision import CollisionMemory, CollisionResolver, CollisionSettings
+from .collision import CollisionMemory, CollisionResolver, CollisionSettings, face_the_cloth
 from .smoothing import MAX_ITERATIONS, SmoothSettings, smoother_for
 from .topology import Topology
 from .foldsize import iterations_to_keep
@@ -354,9 +354,12 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     stats["steps"] = smoothing.steps
     resolver = None
     if settings.collision is not None and bodies:
+        bodies, turned = face_the_cloth(bodies if isinstance(bodies, (list, tuple)) else [bodies], p,
+                                        settings.collision.open_depth)
         resolver = CollisionResolver(topo, bodies, settings.collision,
                                      memory=state.collision if state is not None else None, steps=smoothing.steps,
                                      pinned=pinned)
+        resolver.stats.flipped = turned
     out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r,
                                     on_iteration=None if resolver is None else resolver.on_iteration)
     if settings.keep_shape:
