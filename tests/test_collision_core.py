@@ -1565,3 +1565,8 @@ def test_an_open_floor_with_its_normals_down_is_taken_the_way_the_cloth_lies():
     sunk[: len(pos) // 5, 2] = -0.01
     part = pipeline_layer(topo, sunk, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
     assert part.stats["collision"]["flipped"] == [] and part.positions[:, 2].min() > 0.0
+    # three fifths sunk: about as much on either side, not twice as much behind (FACING_MAJORITY):
+    # kept as it is, so that the vote does not turn it back and forth
+    sunk[: 3 * len(pos) // 5, 2] = -0.01
+    part = pipeline_layer(topo, sunk, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
+    assert part.stats["collision"]["flipped"] == [] and part.positions[:, 2].min() > 0.0

@@ -226,8 +226,12 @@ DEFER_BATCH = 16
 DEFER_EVALS = 1
 #: About how many values ``_middle`` samples for its bounds (the cloth's median edge length).
 MEDIAN_SAMPLE = 4096
-#: Vertices near an open body that vote on which side of it the cloth is (``face_the_cloth``).
+#: Vertices near an open body that vote on which side of it the cloth is (``face_the_cloth``),
+#: and how many times more of them must lie behind it than in front to turn it: cloth about as
+#: much on either side (a tablecloth hanging in under a table top) keeps the body as it is, so
+#: the vote does not turn it back and forth from frame to frame.
 FACING_SAMPLE = 512
+FACING_MAJORITY = 2
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
 #: vertex in five on a quad grid; measured fewer queries and less time than 2 or 3).
 SEED_RINGS = 1
@@ -1566,7 +1570,8 @@ def face_the_cloth(bodies, positions, open_depth: float):
     normals point down (common, and Blender's own cloth collides with either side) had the cloth
     resting on it behind it, within open_depth: every vertex was pushed through it. The
     simulation keeps cloth out of its colliders, so of the cloth within open_depth of an open
-    body, the larger part is on its front; where it is behind, the normals are the wrong way.
+    body, the larger part is on its front; where most of it is behind (``FACING_MAJORITY``),
+    the normals are the wrong way.
     Voted on at most ``FACING_SAMPLE`` of the vertices near the body, spread over the cloth."""
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     out, turned = [], []
@@ -1580,7 +1585,7 @@ def face_the_cloth(bodies, positions, open_depth: float):
         cls = body.classify(p[near], open_depth=open_depth, need_nearest=False)
         behind = int(np.count_nonzero(cls.inside))
         front = int(np.count_nonzero(~cls.inside & (cls.dist <= open_depth)))
-        if behind > front:
+        if behind > FACING_MAJORITY * front:
             body = body.flipped()
             turned.append(body.name)
         out.append(body)
