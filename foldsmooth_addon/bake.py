@@ -132,7 +132,7 @@ def layer_figures(stats: dict, result) -> dict:
         "max_penetration_after": col["max_depth_after"] if col else None,
         "inside_after": col.get("inside_after", 0) if col else None,
         "edges_cutting": col.get("edges_cutting", 0) if col else None,
-        "bodies_turned": list(col.get("flipped", [])) if col else [],
+        "bodies_turned": list(col.get("bodies_turned", [])) if col else [],
         "fold_coverage": round(_coverage(result.w_f), 6),
     }
 

@@ -448,7 +448,7 @@ def _layer_stats(rows, result) -> list:
             st["pushed"] = col["pushed"]
             st["inside_after"] = col.get("inside_after", 0)
             st["edges_cutting"] = col.get("edges_cutting", 0)
-            st["bodies_turned"] = list(col.get("flipped", []))
+            st["bodies_turned"] = list(col.get("bodies_turned", []))
             st["max_depth_after"] = col["max_depth_after"]
         out.append(st)
     return out

@@ -1556,17 +1556,20 @@ def test_an_open_floor_with_its_normals_down_is_taken_the_way_the_cloth_lies():
     layer = replace(preset_layer("smooth-small-folds", edge),
                     collision=CollisionSettings(thickness=0.5 * edge, open_depth=3 * edge))
     up = pipeline_layer(topo, pos, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
-    down = pipeline_layer(topo, pos, layer, bodies=[Body(v, np.array([[0, 2, 1], [0, 3, 2]]), name="Floor")])
-    assert up.stats["collision"]["flipped"] == [] and down.stats["collision"]["flipped"] == ["Floor"]
+    floor = Body(v, np.array([[0, 2, 1], [0, 3, 2]]), name="Floor")
+    down = pipeline_layer(topo, pos, layer, bodies=[floor])
+    assert floor.flipped() is floor.flipped()  # a static floor is turned once, not on every frame
+    np.testing.assert_array_equal(floor.flipped().face_normals, -floor.face_normals)
+    assert up.stats["collision"]["bodies_turned"] == [] and down.stats["collision"]["bodies_turned"] == ["Floor"]
     assert down.positions[:, 2].min() > 0.0
     np.testing.assert_array_equal(down.positions, up.positions)
     # the same floor under a sheet that lies behind only in part (a fifth of it sank 1 cm in): kept
     sunk = pos.copy()
     sunk[: len(pos) // 5, 2] = -0.01
     part = pipeline_layer(topo, sunk, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
-    assert part.stats["collision"]["flipped"] == [] and part.positions[:, 2].min() > 0.0
+    assert part.stats["collision"]["bodies_turned"] == [] and part.positions[:, 2].min() > 0.0
     # three fifths sunk: about as much on either side, not twice as much behind (FACING_MAJORITY):
     # kept as it is, so that the vote does not turn it back and forth
     sunk[: 3 * len(pos) // 5, 2] = -0.01
     part = pipeline_layer(topo, sunk, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
-    assert part.stats["collision"]["flipped"] == [] and part.positions[:, 2].min() > 0.0
+    assert part.stats["collision"]["bodies_turned"] == [] and part.positions[:, 2].min() > 0.0

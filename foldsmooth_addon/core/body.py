@@ -56,9 +56,9 @@ or corner (beside the slab, e.g. below an open hem or off a floor's edge: the we
 boundary edge's one face held cloth hanging straight down from an open rim, and what a
 rounding put on either side of that face's plane popped by up to ``open_depth``). An inside
 point near a boundary edge goes out past it where that is nearer than through the surface
-(``rim_exits``: across the slab's side wall), so no push jumps from 0 to ``open_depth`` there. Bodies without triangles contain nothing. Never NaN: zero
-normals (degenerate triangles) give an unsure sign, decided by ray parity on closed bodies and
-"outside" on open ones.
+(``rim_exits``: across the slab's side wall), so no push jumps from 0 to ``open_depth`` there.
+Bodies without triangles contain nothing. Never NaN: zero normals (degenerate triangles) give
+an unsure sign, decided by ray parity on closed bodies and "outside" on open ones.
 
 Certificates. Every exact answer also returns a radius ``r`` such that the answer holds for any
 point within ``r`` of the queried one (the distance to the surface is 1-Lipschitz): the
@@ -149,6 +149,7 @@ class Body:
             raise ValueError(f"body {name!r}: vertex positions contain NaN or infinite values")
         self.query = query if query is not None else (BruteForceQuery(self.verts, self.tris) if self.n_tris else None)
         self._grid = None
+        self._flipped = None
         self._memo = _Memo()
         if self.n_tris == 0:
             self.closed = False
@@ -175,8 +176,11 @@ class Body:
 
     def flipped(self) -> "Body":
         """The same triangles wound the other way (normals reversed), on the same query (it
-        answers triangle indices, which do not change)."""
-        return Body(self.verts, self.tris[:, [0, 2, 1]], query=self.query, name=self.name)
+        answers triangle indices, which do not change); made once per body (a static body is
+        the same object from frame to frame)."""
+        if self._flipped is None:
+            self._flipped = Body(self.verts, self.tris[:, [0, 2, 1]], query=self.query, name=self.name)
+        return self._flipped
 
     @property
     def n_tris(self) -> int:

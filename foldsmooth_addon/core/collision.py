@@ -297,7 +297,7 @@ class CollisionStats:
     ms_offsets: float = 0.0  # offset smoothing
     ms_final: float = 0.0  # final pass
     ms_check: float = 0.0  # the classification of the output (inside_after, max_depth_after)
-    flipped: list = field(default_factory=list)  # open bodies taken the other way round (face_the_cloth)
+    bodies_turned: list = field(default_factory=list)  # open bodies taken the other way round (face_the_cloth)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -1567,12 +1567,12 @@ def face_the_cloth(bodies, positions, open_depth: float):
     cloth) lies mostly behind it: (bodies, names of those turned).
 
     An open body is one-sided, and its side is its normals'. A ground plane or a table top whose
-    normals point down (common, and Blender's own cloth collides with either side) had the cloth
-    resting on it behind it, within open_depth: every vertex was pushed through it. The
-    simulation keeps cloth out of its colliders, so of the cloth within open_depth of an open
-    body, the larger part is on its front; where most of it is behind (``FACING_MAJORITY``),
-    the normals are the wrong way.
-    Voted on at most ``FACING_SAMPLE`` of the vertices near the body, spread over the cloth."""
+    normals point down (a render mesh or an imported floor beside the simulation's collider) had
+    the cloth resting on it behind it, within open_depth: every vertex was pushed through it.
+    The simulation keeps cloth out of its colliders, so of the cloth within open_depth of an open
+    body, the larger part is on its front; where most of it is behind (``FACING_MAJORITY``), the
+    normals are the wrong way. Voted on at most ``FACING_SAMPLE`` of the vertices near the body,
+    spread over the cloth."""
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     out, turned = [], []
     for body in bodies:

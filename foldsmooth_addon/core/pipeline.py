@@ -359,7 +359,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         resolver = CollisionResolver(topo, bodies, settings.collision,
                                      memory=state.collision if state is not None else None, steps=smoothing.steps,
                                      pinned=pinned)
-        resolver.stats.flipped = turned
+        resolver.stats.bodies_turned = turned
     out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r,
                                     on_iteration=None if resolver is None else resolver.on_iteration)
     if settings.keep_shape:
