@@ -1,6 +1,6 @@
 """Two checkouts of FoldSmooth against each other on the sleeve of ``tests/scenes.py``, in one process.
 
-    .venv/bin/python scripts/bench_ab.py ROOT_A ROOT_B [--presets smooth-small-folds,smooth-big-folds] [--repeats 5] [--first 4]
+    .venv/bin/python scripts/bench_ab.py ROOT_A ROOT_B [--presets smooth-small-folds,smooth-big-folds] [--repeats 5] [--first 4] [--two-bodies]
 
 The shared 2-core machine's speed drifts by several per cent over minutes, more than most changes
 of the core make, so two runs of ``bench_collision.py --overlap`` cannot tell them apart. Here
@@ -11,7 +11,8 @@ plays the sleeve's frames in order once to record every frame's state, then each
 with its bodies built anew each time (no answer kept from an earlier run), A and B alternately;
 each frame counts the least of its runs. Printed per preset: the sums and medians over the
 frames of those least ``run_layer`` times in ms (the bodies' build not counted), B / A, and
-whether the two gave the same positions on every frame. Two runs of the same checkout give
+whether the two gave the same positions on every frame. ``--two-bodies``: the sheet on a ball
+and a bar through it (``scenes.two_bodies_sheet``) instead of the sleeve. Two runs of the same checkout give
 B / A within about 1 % of 1 here.
 """
 
@@ -86,14 +87,15 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", default="smooth-small-folds,smooth-big-folds")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--first", type=int, default=4, help="first timed frame (it runs from the state of the one before)")
+    ap.add_argument("--two-bodies", action="store_true", help="the sheet on a ball and a bar instead of the sleeve")
     args = ap.parse_args(argv)
     print(bc.command_line())
-    scene = scenes.sleeve()
+    scene, label = (scenes.two_bodies_sheet(), "two bodies, sheet") if args.two_bodies else (scenes.sleeve(), "sleeve")
     first = min(max(2, args.first), len(scene.frames))
     with tempfile.TemporaryDirectory() as links:
         sys.path.insert(0, links)
         mods = [load(args.root_a, "foldsmooth_a", Path(links)), load(args.root_b, "foldsmooth_b", Path(links))]
-        print(f"\nsleeve {scene.topo.n_verts} vertices, frames {first}-{len(scene.frames)} in playback, the least of "
+        print(f"\n{label} {scene.topo.n_verts} vertices, frames {first}-{len(scene.frames)} in playback, the least of "
               f"{args.repeats} runs a frame, A and B in turn; load average {bc.load_average()} at the start")
         print("| preset | A sum ms | A median ms | B sum ms | B median ms | B / A | same positions |")
         print("|---|---|---|---|---|---|---|")

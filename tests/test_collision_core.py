@@ -1573,3 +1573,58 @@ def test_an_open_floor_with_its_normals_down_is_taken_the_way_the_cloth_lies():
     sunk[: 3 * len(pos) // 5, 2] = -0.01
     part = pipeline_layer(topo, sunk, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
     assert part.stats["collision"]["bodies_turned"] == [] and part.positions[:, 2].min() > 0.0
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_plane_reach_is_each_bent_edges_distance_plus_the_tolerance_over_its_sine(reverse):
+    """``Body.plane_reach`` against a direct computation: per edge of the point's triangle, the
+    distance to the edge's line plus the tolerance over the sine of the angle to the triangle
+    across it (trimesh's face adjacency angles), the least of the three; an icosphere, wound
+    either way (a body wound inside out is turned round). A cube's faces have only sharp edges
+    (and a flat diagonal): no reach limit from them (the sharp ones are ``interior_margin``'s)."""
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    tris = np.asarray(mesh.faces)[:, [0, 2, 1]] if reverse else np.asarray(mesh.faces)
+    body = Body(np.asarray(mesh.vertices), tris)
+    faces = RNG.integers(0, len(tris), 400)
+    q = np.einsum("ik,ikj->ij", RNG.dirichlet([1, 1, 1], 400), body.verts[body.tris[faces]])
+    sine = {tuple(sorted(e)): np.sin(a) for e, a in zip(mesh.face_adjacency_edges, mesh.face_adjacency_angles)}
+    want = np.full(400, np.inf)
+    for k in range(3):
+        a, b = body.verts[body.tris[faces, k]], body.verts[body.tris[faces, (k + 1) % 3]]
+        d = np.linalg.norm(np.cross(q - a, b - a), axis=1) / np.linalg.norm(b - a, axis=1)
+        s = np.array([sine[tuple(sorted(e))] for e in body.tris[faces][:, [k, (k + 1) % 3]]])
+        want = np.minimum(want, d + 0.01 / s)
+    np.testing.assert_allclose(body.plane_reach(faces, q, 0.01), want, rtol=1e-9)
+    v, f = make("cube")
+    cube = Body(v, f)
+    assert np.isinf(cube.plane_reach(np.arange(len(f)), v[f].mean(axis=1), 0.01)).all()
+
+
+def test_a_kept_tangent_plane_is_not_used_where_the_facets_beyond_it_leave_it():
+    """In playback, a vertex tested against the tangent plane kept from last frame is pushed onto
+    that plane when behind it. On a coarse body (an icosphere of 320 facets, 12 degrees between
+    neighbours) the plane of one facet lies above the next: cloth that slid over the facets into
+    the body was pushed up to 19 mm too far out (a fifth of its edge). The plane is used only as
+    far as the surface stays within ``PLANE_TOLERANCE`` of it: each vertex the cloth has inside
+    ends within that of the surface (exact distance, brute force), 8 mm at most here."""
+    v, f = make("sphere")
+    body = Body(v, f)
+    above, topo = draped_sheet(n=40, gap=0.02)  # last frame: 2 cm over the cap, tested exactly
+    settings = CollisionSettings(thickness=0.0)
+    first = CollisionResolver(topo, body, settings, steps=1)
+    first.on_iteration(0, np.ascontiguousarray(above.T))
+    first.final(above)
+    assert not first.pushed.any() and first._states[0].has_plane.sum() > 300
+    below, _ = draped_sheet(n=40, gap=-0.03)  # now 3 cm inside, turned: slid up to 7 cm
+    turn = 0.1
+    c, s = np.cos(turn), np.sin(turn)
+    moved = (below.astype(np.float64) @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])).astype(np.float32)
+    second = CollisionResolver(topo, body, settings, memory=first.memory(), steps=1)
+    x = np.ascontiguousarray(moved.T)
+    second.on_iteration(0, x)
+    out = second.final(x.T)
+    sunk = winding_numbers(moved.astype(np.float64), v, f) > 0.5
+    assert sunk.sum() > 300
+    gap = distance_to_mesh(out[sunk], v, f)
+    tolerance = collision.PLANE_TOLERANCE * second._edge
+    assert gap.max() <= tolerance and gap.max() < 0.0096, (gap.max(), tolerance)  # 19.2 mm without the limit

@@ -266,6 +266,12 @@ class Body:
         # sharp edges (and boundary edges) limit the tangent-plane shortcut of the resolver
         self.edge_sharp = ~two | (np.einsum("ij,ij->j", n0, n1) < SHARP_COS)
         self.any_sharp = bool(self.edge_sharp.any())
+        bend = np.sqrt(np.maximum(np.einsum("ij,ij->j", *(cross_t(n0, n1),) * 2), 0.0))
+        bend[self.edge_sharp] = 0.0  # sharp and boundary edges: interior_margin
+        #: per triangle and edge (k: corners k, k + 1), the sine of the angle to the triangle across
+        #: it (0 at sharp and boundary edges): how fast the surface leaves the triangle's plane there
+        self.edge_bend = bend[self.tri_edges]
+        self.face_bend = self.edge_bend.max(axis=1)  # the most over its edges: plane_reach >= tolerance / it
         self.border_edge = self.edge_face_count == 1
         self.border_vertex = np.zeros(nv, dtype=bool)
         ends = self.border_edge[self.tri_edges]  # (T, 3): edge k joins corners k and k + 1
@@ -459,6 +465,22 @@ class Body:
             out = np.where(sharp, np.minimum(out, d), out)
         out[on_edge] = 0.0
         return out
+
+    def plane_reach(self, faces, q, tolerance: float):
+        """How far from points q on triangles ``faces`` the surface stays within ``tolerance`` of
+        their triangle's plane, as far as the triangles across its edges tell: beyond an edge at
+        distance d with the angle a there, it departs by (s - d) sin a at distance s. At least
+        ``tolerance / face_bend``."""
+        a = self.verts[self.tris[faces]]  # (M, 3 corners, 3); edge k joins corners k and k + 1
+        e = a[:, [1, 2, 0]] - a
+        r = q[:, None, :] - a
+        c0 = r[..., 1] * e[..., 2] - r[..., 2] * e[..., 1]  # r x e, by components: np.cross is slower
+        c1 = r[..., 2] * e[..., 0] - r[..., 0] * e[..., 2]
+        c2 = r[..., 0] * e[..., 1] - r[..., 1] * e[..., 0]
+        d = np.sqrt((c0 * c0 + c1 * c1 + c2 * c2) / np.maximum(np.einsum("ikj,ikj->ik", e, e), 1e-300))
+        bend = self.edge_bend[faces]
+        slack = np.divide(tolerance, bend, out=np.full(bend.shape, np.inf), where=bend > 0)
+        return (d + slack).min(axis=1)
 
     def classify_far(self, points):
         """The grid part of the test alone (no query): (answered (M,) bool, inside, radius).

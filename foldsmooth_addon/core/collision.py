@@ -73,8 +73,9 @@ near the surface. The resolver avoids most of them without weakening the final g
   thickness (1.79 with one);
 - between evaluations (``reuse``, never in the final pass) a vertex keeps the tangent plane at
   its nearest surface point and is tested against it while it stays within the body's mean edge
-  length (at most 5 % of the body's size) and away from sharp edges of the nearest triangle; a
-  vertex with an exit this frame is tested against that exit's wedge instead of the bodies
+  length (at most 5 % of the body's size), away from sharp edges of the nearest triangle, and
+  no farther than the triangles beyond its other edges stay within ``PLANE_TOLERANCE`` of the
+  plane; a vertex with an exit this frame is tested against that exit's wedge instead of the bodies
   while it stays that near to where the exit was chosen (no query);
 - from one frame to the next (``memory``, as ``run_layer`` passes it in playback and bakes), the
   "outside" answers carry over, their radii shrunk by the largest move of the body's vertices
@@ -210,6 +211,13 @@ MARCH_STEPS = 32
 BISECT_STEPS = 12
 #: Reuse of a known nearest triangle: at most this fraction of the body's diagonal.
 REUSE_DIAGONAL_FRACTION = 0.05
+#: How far the surface may depart from a vertex's kept tangent plane where the shortcut uses it,
+#: × the thickness (or the cloth's edge, if longer): the plane is used only as far as the
+#: triangles across its triangle's edges stay that near it (``Body.plane_reach``). On a coarse
+#: body the plane of one facet lies above the next: a vertex pushed onto it went up to half the
+#: thickness too far out, a little more or less from frame to frame as the cloth slid over the
+#: facets (the proxy sphere of ``bench_pipeline.py --motion``, a 32 × 16 UV sphere).
+PLANE_TOLERANCE = 0.1
 #: Evaluations between full scans of the body's box; in between, only the vertices whose answers
 #: were not known to hold ``ACTIVE_FRACTION`` of the near-surface distance further are looked at.
 RESCAN_EVERY = 4
@@ -1268,8 +1276,15 @@ class CollisionResolver:
                 sub["n"][seeds] = cls.normal
                 sub["dist"][seeds] = cls.dist
                 sub["exact"][seeds] = cls.face >= 0
-                # the tangent plane is a fair model only away from the triangle's edges
-                sub["plane_r"][seeds] = np.minimum(cls.margin, reuse_radius)
+                # the tangent plane is a fair model only away from the triangle's sharp edges, and
+                # only as far as the triangles beyond its other edges stay near it
+                reach = np.minimum(cls.margin, reuse_radius)
+                tol = self._plane_tolerance
+                k = (cls.face >= 0).nonzero()[0]
+                k = k[tol < reach[k] * body.face_bend.take(cls.face[k])]  # elsewhere the reach is longer
+                if k.size:
+                    reach[k] = np.minimum(reach[k], body.plane_reach(cls.face[k], cls.nearest[k], tol))
+                sub["plane_r"][seeds] = reach
                 sub["plane"][seeds] = (cls.face >= 0) & (sub["plane_r"][seeds] > 0)
                 known[seeds] = True
                 if last:
@@ -1292,6 +1307,10 @@ class CollisionResolver:
             st.plane_at[at] = pn[pl]
             st.plane_r[at] = sub["plane_r"][pl]
         return c
+
+    @property
+    def _plane_tolerance(self):
+        return PLANE_TOLERANCE * max(self.settings.thickness, self._edge or 0.0)
 
     def _local_table(self, idx):
         """Neighbour slots of a batch in batch indices (sentinel ``m``: no neighbour in the batch)."""
