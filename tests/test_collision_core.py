@@ -590,7 +590,8 @@ def test_cover_answers_are_exact_and_their_radii_hold():
     v, f = make("sphere")
     body = Body(v, f)
     pos, topo = draped_sheet(n=40, gap=0.004)
-    pos = pos + RNG.normal(scale=0.01, size=pos.shape).astype(np.float32)  # some vertices inside
+    # some vertices inside (a generator of its own: the answers do not depend on the tests before)
+    pos = pos + np.random.default_rng(3).normal(scale=0.01, size=pos.shape).astype(np.float32)
     resolver = CollisionResolver(topo, body)
     idx = np.flatnonzero(body.in_box(pos.astype(np.float64)))
     p = pos[idx].astype(np.float64)

@@ -59,12 +59,11 @@ SAME_SIDE_COS = 0.9
 #: highest pushed vertex over the frame computed without history, × the thickness: 2.5 when kept
 #: (and a snap back of 4.1), 0.62-0.68 with this (1.0: 2.5 still); on the skirt, the cubes and the
 #: sleeve every figure of ``bench_pipeline.py --motion`` and ``bench_collision.py --overlap`` the same.
-#: 0.1 → 0.03 (session 17, with the plane shortcut's reach bounded, ``collision.PLANE_TOLERANCE``):
-#: the proxy sphere's jitter with collision (``bench_pipeline.py --motion``), × the input's,
-#: 1.015 → 1.007 smooth-all, 1.000 → 0.993 smooth-small-folds, 1.067 → 1.058 cleanup-crumpling,
-#: 1.058 → 1.050 smooth-big-folds; a few per cent more time on the two-bodies sheet
-#: (``bench_ab.py --two-bodies``), none on the sleeve.
-DRIFT = 0.03
+#: 0.03 (tried in session 17, beside ``collision.PLANE_TOLERANCE``): the proxy sphere's jitter with
+#: collision 0.008 lower for every preset (smooth-all 1.015 → 1.007), but the sheet settling on
+#: a cube 1.012 → 1.017 with smooth-big-folds, and on the sliding cube cleanup-crumpling cut it
+#: with 2 edges (0) and moved cloth 2.54 × the thickness from where the frame alone puts it (1.57).
+DRIFT = 0.1
 #: Directions and steps of the ray search (``ray_exit``): the 26 directions of a 3 × 3 × 3
 #: block, at most 27° from any direction.
 RAY_EXIT_DIRECTIONS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
