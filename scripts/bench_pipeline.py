@@ -419,6 +419,7 @@ if __name__ == "__main__":
         print(bc.command_line())
         shape_rows()
     elif "--motion" in sys.argv:
+        print(bc.command_line())
         motion_rows()
     else:
         sys.exit(main())
