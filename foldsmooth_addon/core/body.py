@@ -450,20 +450,12 @@ class Body:
         their triangle (inf where it has none): how far its tangent plane stays a fair model. 0
         where q lies on an edge of its triangle: the triangles on either side of it are equally
         near, and which one a query returns depends on the order of the triangles."""
-        out = np.full(len(q), np.inf)
         if not self.any_sharp:
-            return out
-        t = self.tris[faces]
-        on_edge = np.zeros(len(q), dtype=bool)
-        for k in range(3):
-            sharp = self.edge_sharp[self.tri_edges[faces, k]]
-            a, b = self.verts[t[:, k]], self.verts[t[:, (k + 1) % 3]]
-            e = b - a
-            length = _norm(e)
-            d = np.where(length > 0, _norm(_cross(q - a, e)) / np.where(length > 0, length, 1.0), 0.0)
-            on_edge |= d <= self.eps
-            out = np.where(sharp, np.minimum(out, d), out)
-        out[on_edge] = 0.0
+            return np.full(len(q), np.inf)
+        d = self._edge_distances(faces, q)
+        sharp = self.edge_sharp[self.tri_edges[faces]]
+        out = np.where(sharp, d, np.inf).min(axis=1)
+        out[(d <= self.eps).any(axis=1)] = 0.0
         return out
 
     def plane_reach(self, faces, q, tolerance: float):
@@ -471,16 +463,20 @@ class Body:
         their triangle's plane, as far as the triangles across its edges tell: beyond an edge at
         distance d with the angle a there, it departs by (s - d) sin a at distance s. At least
         ``tolerance / face_bend``."""
-        a = self.verts[self.tris[faces]]  # (M, 3 corners, 3); edge k joins corners k and k + 1
+        bend = self.edge_bend[faces]
+        slack = np.divide(tolerance, bend, out=np.full(bend.shape, np.inf), where=bend > 0)
+        return (self._edge_distances(faces, q) + slack).min(axis=1)
+
+    def _edge_distances(self, faces, q):
+        """(M, 3): the distance from each point q to the line of each edge k (corners k, k + 1) of
+        its triangle; 0 for an edge of no length."""
+        a = self.verts[self.tris[faces]]  # (M, 3 corners, 3)
         e = a[:, [1, 2, 0]] - a
         r = q[:, None, :] - a
         c0 = r[..., 1] * e[..., 2] - r[..., 2] * e[..., 1]  # r x e, by components: np.cross is slower
         c1 = r[..., 2] * e[..., 0] - r[..., 0] * e[..., 2]
         c2 = r[..., 0] * e[..., 1] - r[..., 1] * e[..., 0]
-        d = np.sqrt((c0 * c0 + c1 * c1 + c2 * c2) / np.maximum(np.einsum("ikj,ikj->ik", e, e), 1e-300))
-        bend = self.edge_bend[faces]
-        slack = np.divide(tolerance, bend, out=np.full(bend.shape, np.inf), where=bend > 0)
-        return (d + slack).min(axis=1)
+        return np.sqrt((c0 * c0 + c1 * c1 + c2 * c2) / np.maximum(np.einsum("ikj,ikj->ik", e, e), 1e-300))
 
     def classify_far(self, points):
         """The grid part of the test alone (no query): (answered (M,) bool, inside, radius).
