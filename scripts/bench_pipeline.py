@@ -278,7 +278,9 @@ def motion_rows():
     """Every preset over the scenes of ``tests/scenes.py`` (Blender's cloth solver, frames in
     order, as in playback): the swinging skirt, the sheet settling on a cube (measured from
     ``scenes.BOX_SETTLE``, after it hit the cube) and the tablecloth on a cube that slides and
-    turns, and the sheet sliding over a proxy sphere it sinks into, without and with collision
+    turns, the sheet sliding over a proxy sphere it sinks into, and the sliding cube's tablecloth
+    again with the body a one-sided table top overhanging the cube (``scenes.overhanging_top``:
+    the cloth hangs under it), without and with collision
     (thickness half an edge): median ms per frame and output jitter over the input's (mean
     |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation and with it switched off, the
     seed flips (and those of the unstabilised seeds, each kept from the frame it is first found:
@@ -292,8 +294,11 @@ def motion_rows():
     for label, scene, first in (("skirt", scenes.skirt(), 0),
                                 ("sheet settling on a cube", scenes.box_drape(), scenes.BOX_SETTLE - 1),
                                 ("tablecloth on a sliding cube", scenes.sliding_box(), 0),
-                                ("sheet sliding over a proxy sphere", scenes.sliding_sphere(), 0)):
-        rows = _motion_scene(scenes, scene, first)
+                                ("sheet sliding over a proxy sphere", scenes.sliding_sphere(), 0),
+                                ("tablecloth on a sliding cube, the body its overhanging top (one-sided)",
+                                 scenes.sliding_box(), 0)):
+        bodies = scenes.overhanging_top(scene)[1] if "overhanging" in label else scene.all_bodies()
+        rows = _motion_scene(scenes, scene, first, bodies)
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
               f"frame {first + 1} (tests/scenes.py)")
         print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
@@ -304,12 +309,11 @@ def motion_rows():
             print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} | {r[8]} | {r[9]} |")
 
 
-def _motion_scene(scenes, scene, first):
+def _motion_scene(scenes, scene, first, bodies):
     import time
     from dataclasses import replace
     from foldsmooth_addon.core.collision import CollisionSettings
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
-    bodies = scene.all_bodies()
     j_in = scenes.jitter(scene.frames[first:])
     rows = []
     for name in sorted(PRESETS):

@@ -5,7 +5,8 @@
 - ``box_drape()``: a sheet dropped on a cube, its sides folding down and settling (2.5k
   vertices): folds that form once and stay.
 - ``sliding_box()``: a tablecloth on a sharp cube that starts to slide and turn under it (3.6k
-  vertices): cloth sliding over a body's sharp edges.
+  vertices): cloth sliding over a body's sharp edges; ``overhanging_top()``: the body its table
+  top instead, a one-sided quad larger than the cube (the cloth hangs under it).
 - ``sliding_sphere()``: a sheet sliding over a sphere and off it, the body a proxy larger than
   the sphere the solver collided with (800 vertices): cloth sliding over a round body, inside it.
 - ``sleeve()``: a sleeve (a tube around an arm capsule, pinned at the shoulder) on an arm that
@@ -287,6 +288,27 @@ def sliding_box(frames: int = 36, preroll: int = 4) -> Scene:
 
     _key(cube, total, loc, rot)
     return _simulate(bpy, sheet, [cube], total, {}, first=preroll + 1)
+
+
+#: overhanging_top(): the top's size over the cube's top face
+OVERHANG = 1.15
+
+
+def overhanging_top(scene: Scene):
+    """Per frame of ``sliding_box()``, its cube's top face grown by ``OVERHANG`` about its centre
+    (a one-sided quad, normal up, counter-clockwise from above): a render mesh's table top beside the
+    simulation's collider, the tablecloth hanging down the cube's sides under its overhang.
+    Returns (the quads (4, 3) per frame, the bodies per frame, as the add-on makes them)."""
+    from foldsmooth_addon.body_query import bodies_from_arrays
+    quads, bodies = [], []
+    for row in scene.body_arrays:
+        v = row[0][1]
+        t = v[v[:, 2] > v[:, 2].max() - 1e-6]
+        c = t.mean(axis=0)
+        t = t[np.argsort(np.arctan2(t[:, 1] - c[1], t[:, 0] - c[0]))]
+        quads.append(c + (t - c) * OVERHANG)
+        bodies.append(bodies_from_arrays("Top", quads[-1], np.array([[0, 1, 2], [0, 2, 3]])))
+    return quads, bodies
 
 
 #: sliding_sphere(): the collider's radius and the body's (a proxy 4 cm larger: the cloth sinks into it)

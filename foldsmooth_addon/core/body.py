@@ -68,7 +68,8 @@ cells count the levels of empty cells around them, so far points get large radii
 API: ``Body(verts, tris, query=None, name="", like=None)``; ``classify(points, open_depth=0,
 need_nearest=True, near=False) -> Classification`` (inside, radius, face, nearest, normal, depth, dist,
 margin, queried); ``classify_far(points)`` (the grid part alone); ``nearest(points, max_dist)``;
-``nearest_on(points, faces)``; ``in_box(points)``. Triangle geometry (nearest points, the numpy
+``nearest_on(points, faces)``; ``in_box(points)``; of open bodies ``open_sides(points, open_depth)``
+(behind, in front or neither); ``flipped()`` and ``from_behind()`` (the same, named apart). Triangle geometry (nearest points, the numpy
 reference query, ray crossings, ``split_components``) is in :mod:`.triangles`, the column grid in
 :mod:`.body_grid`.
 """
@@ -103,6 +104,8 @@ RIM_BATCH = 256
 MEMO_SIZE = 1 << 16
 #: Rows per bucket of the memo's hash table.
 MEMO_BUCKET = 8
+#: The name of ``Body.from_behind``: the body's own, and this.
+BEHIND_SUFFIX = " (from behind)"
 
 
 @runtime_checkable
@@ -149,7 +152,7 @@ class Body:
             raise ValueError(f"body {name!r}: vertex positions contain NaN or infinite values")
         self.query = query if query is not None else (BruteForceQuery(self.verts, self.tris) if self.n_tris else None)
         self._grid = None
-        self._flipped = None
+        self._flipped = self._behind = None
         self._memo = _Memo()
         if self.n_tris == 0:
             self.closed = False
@@ -181,6 +184,14 @@ class Body:
         if self._flipped is None:
             self._flipped = Body(self.verts, self.tris[:, [0, 2, 1]], query=self.query, name=self.name)
         return self._flipped
+
+    def from_behind(self) -> "Body":
+        """``flipped`` under a name of its own (``BEHIND_SUFFIX``): the body as the cloth behind it
+        meets it (``collision.kept_behind``), beside the body itself."""
+        if self._behind is None:
+            turned = self.flipped()
+            self._behind = Body(self.verts, turned.tris, query=self.query, name=self.name + BEHIND_SUFFIX, like=turned)
+        return self._behind
 
     @property
     def n_tris(self) -> int:
@@ -634,6 +645,26 @@ class Body:
             res.depth[r] = res.dist[r] = w[rim]
             return r
         return None
+
+    def open_sides(self, points, open_depth):
+        """Of an open body, for points (M, 3): -1 inside its slab (see the module docstring), 1 in
+        front of its surface within ``2 * open_depth`` of a nearest feature that is no boundary
+        edge or corner, 0 elsewhere (beside the slab past the rim, behind it deeper than
+        ``open_depth``, far, or of an unsure sign)."""
+        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(len(p), dtype=np.int8)
+        limit = 2.0 * float(open_depth)
+        if len(p) == 0 or self.empty or limit <= 0:
+            return out
+        face = np.asarray(self.query.nearest_face(p, limit), dtype=np.int64)
+        hi = (face >= 0).nonzero()[0]
+        if hi.size:
+            q, dist, normal, beside = self.nearest_on(p[hi], face[hi], border=True)
+            behind, sure = self.side(p[hi], q, dist, normal)
+            ok = sure & ~beside
+            out[hi[ok & behind & (dist <= open_depth)]] = -1
+            out[hi[ok & ~behind]] = 1
+        return out
 
 
 def float32_bounds(lo, hi):

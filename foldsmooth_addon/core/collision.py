@@ -11,14 +11,17 @@ a vertex is inside if it is inside any of them)::
     out, stats = resolve(topo, positions, bodies, settings)   # a layer without smoothing
     resolver.memory()                   # this frame's answers: CollisionResolver(..., memory=) next frame
     bodies, turned = face_the_cloth(bodies, simulated, open_depth)  # open bodies facing the cloth (run_layer)
+    CollisionResolver(topo, bodies, settings, simulated=simulated)  # cloth behind open bodies left there (kept_behind)
 
-``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None, pinned=None)``; ``on_iteration(k, x)`` takes the
+``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None, pinned=None, simulated=None)``; ``on_iteration(k, x)`` takes the
 smoothing's (3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
 returns a new (V, 3) float32 array. One resolver serves one layer on one frame. ``steps``: how many
 iterations the smoothing will report (the bodies keep only the last evaluation's query answers).
 ``pinned`` (V,) in [0, 1]: the cloth's pin weights; a pinned vertex takes (1 - pin) of the
 thickness offsets spread to it (one the evaluation pushes takes them whole): pins stay put unless
-they are inside a body.
+they are inside a body. ``simulated`` (V, 3): the cloth as simulated; where it lies behind an open
+body having come round its rim, it is not tested against that body but against the body from
+behind (``kept_behind``, ``Body.from_behind``).
 
 Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
@@ -296,6 +299,7 @@ class CollisionStats:
     in_box_after: int = 0  # output vertices in a body's box, classified again after the final pass
     inside_after: int = 0  # of them, inside a body (measured on the output: 0)
     max_depth_after: float = 0.0  # deepest penetration of the output (measured: 0)
+    kept_behind: int = 0  # vertices left behind an open body as simulated (see kept_behind), not counted inside
     queries: int = 0  # points sent to a body query by the inside tests and exits (not the cut edges' tests)
     marched: int = 0  # vertices resolved by the marching fallback
     carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
@@ -368,7 +372,7 @@ class CollisionResolver:
     """Collision stage of one layer and one frame; see the module docstring."""
 
     def __init__(self, topo: Topology, bodies, settings: CollisionSettings | None = None,
-                 memory: CollisionMemory | None = None, steps: int | None = None, pinned=None):
+                 memory: CollisionMemory | None = None, steps: int | None = None, pinned=None, simulated=None):
         self.topo = topo
         self._free = None if pinned is None else np.float32(1.0) - np.clip(np.asarray(pinned, np.float32), 0.0, 1.0)
         #: The smoothing steps that will call on_iteration (None: unknown): only the last
@@ -379,7 +383,16 @@ class CollisionResolver:
             bodies = [bodies]
         self.bodies = [b for b in (bodies or []) if not b.empty]
         n = topo.n_verts
-        self.stats = CollisionStats(bodies=len(self.bodies))
+        kept = ([None] * len(self.bodies) if simulated is None else
+                kept_behind(topo, self.bodies, simulated, s.open_depth))
+        behind = [(b.from_behind(), k) for b, k in zip(self.bodies, kept) if k is not None]
+        self.stats = CollisionStats(bodies=len(self.bodies), kept_behind=int(np.logical_or.reduce(
+            [k for _, k in behind]).sum()) if behind else 0)
+        #: Per body, the vertices not tested against it (None: none): an open body leaves the
+        #: cloth the simulation has behind it (kept_behind) to its ``from_behind`` body, which
+        #: tests those alone, so that the smoothing does not take them through it either.
+        self.bodies += [b for b, _ in behind]
+        self._kept = kept + [~k for _, k in behind]
         #: Per body: its motion since last frame (see _resume; None: not known) and its state.
         motions, self._states = [], []
         for body in self.bodies:
@@ -422,7 +435,7 @@ class CollisionResolver:
         #: distance (8 float32 steps of their coordinates), so pushed vertices test as outside.
         self._margin = max([2.0 * b.eps for b in self.bodies], default=1e-12)
         self._exits = UnionExit(self.bodies, self._grow, s.open_depth, 0.5 * max(s.final_margin, self._margin),
-                                self.stats, topo.padded_nbrs, beyond=self._beyond_support)
+                                self.stats, topo.padded_nbrs, beyond=self._beyond_support, kept=self._kept)
         self._edge = None  # the cloth's median edge length (see _measure_edge)
         self._supports = [np.full(b.n_tris, np.nan) for b in self.bodies]  # see _support
         #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
@@ -644,7 +657,7 @@ class CollisionResolver:
             cut = self.cutting_edges(out)
         self.stats.edges_cutting = int(cut.size)
         t1 = time.perf_counter()
-        after = measure(out, self.bodies, self.settings.open_depth,
+        after = measure(out, self.bodies, self.settings.open_depth, kept=self._kept,
                         beyond=lambda bi, idx, pts, faces: self._beyond_support(bi, idx, pts, 0.0, faces))
         t2 = time.perf_counter()
         st = self.stats
@@ -990,6 +1003,8 @@ class CollisionResolver:
             if full or cand is None:
                 cand = _in_box(x, body.lo - self._grow[bi], body.hi + self._grow[bi])
             cand = cand[~skip[cand]]
+            if self._kept[bi] is not None:
+                cand = cand[~self._kept[bi][cand]]
             if cand.size == 0:
                 self._active[bi] = cand
                 continue
@@ -1476,6 +1491,8 @@ class CollisionResolver:
             inb = body.in_box(cols, self._grow[bi]).nonzero()[0]
             if inb.size == 0:
                 continue
+            if self._kept[bi] is not None:
+                inb = inb[~self._kept[bi][inb if check is None else check[inb]]]
             idx = inb if check is None else check[inb]
             p32 = pts.take(inb, axis=0)  # take: quicker than fancy indexing for rows
             # certified outside: within the radius of an exact "outside" answer. The distance is
@@ -1609,6 +1626,62 @@ def face_the_cloth(bodies, positions, open_depth: float):
             turned.append(body.name)
         out.append(body)
     return out, turned
+
+
+def kept_behind(topo: Topology, bodies, positions, open_depth: float):
+    """Per body, the vertices that the simulated cloth ``positions`` has behind an open body having
+    come round its rim (a (V,) bool mask; None where there are none, and for closed bodies).
+
+    Blender's cloth collides with both sides of a plane: a tablecloth swings in under a one-sided
+    table top, into the slab an open body counts as inside. Pushed out through the top or past
+    the rim (up to 13 cm, every frame anew), it popped (jitter 1.8-2.2 × the input's). Cloth
+    that sank into a body from the front is still pushed out: of the cloth behind the surface
+    (each connected patch of it), a patch is kept where more of the cloth edges leaving it go
+    round the surface (to cloth past the rim or deeper than the slab) than through it (to cloth
+    in front of the surface)."""
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    n = topo.n_verts
+    out = []
+    for body in bodies:
+        if body.closed or body.empty or open_depth <= 0:
+            out.append(None)
+            continue
+        near = body.in_box(p, 2.0 * open_depth).nonzero()[0]
+        side = np.zeros(n, dtype=np.int8)
+        side[near] = body.open_sides(p[near], open_depth)
+        behind = side < 0
+        if not behind.any():
+            out.append(None)
+            continue
+        e = topo.edges
+        bu, bv = behind[e[:, 0]], behind[e[:, 1]]
+        label = _components(n, e[bu & bv])
+        one = bu ^ bv
+        first = bu[one]
+        inner = np.where(first, e[one, 0], e[one, 1])
+        through = side[np.where(first, e[one, 1], e[one, 0])] > 0
+        patch = label[inner]
+        kept = np.bincount(patch, weights=~through, minlength=n) > np.bincount(patch, weights=through, minlength=n)
+        kept = behind & kept[label]
+        out.append(kept if kept.any() else None)
+    return out
+
+
+def _components(n, edges):
+    """A label per vertex (the least vertex of its connected component over ``edges``)."""
+    label = np.arange(n)
+    if len(edges) == 0:
+        return label
+    u, v = edges[:, 0], edges[:, 1]
+    while True:
+        low = np.minimum(label[u], label[v])
+        new = label.copy()
+        np.minimum.at(new, u, low)
+        np.minimum.at(new, v, low)
+        new = new[new]  # each label is a vertex of the component with a label no larger: jump
+        if np.array_equal(new, label):
+            return label
+        label = new
 
 
 @lru_cache(maxsize=4)

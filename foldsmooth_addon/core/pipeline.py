@@ -358,7 +358,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                                         settings.collision.open_depth)
         resolver = CollisionResolver(topo, bodies, settings.collision,
                                      memory=state.collision if state is not None else None, steps=smoothing.steps,
-                                     pinned=pinned)
+                                     pinned=pinned, simulated=p)
         resolver.stats.bodies_turned = turned
     out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r,
                                     on_iteration=None if resolver is None else resolver.on_iteration)

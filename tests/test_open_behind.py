@@ -1,0 +1,126 @@
+"""Cloth the simulation has behind an open body, having come round its rim, stays there
+(``collision.kept_behind``); cloth that sank into it from the front is still pushed out.
+
+Blender's cloth collides with both sides of a plane, and a render mesh's table top overhangs the
+simulation's collider: the tablecloth hanging down the sides of the table is under the top,
+inside the slab FoldSmooth's one-sided open bodies count as inside. Pushed out through the top or
+past its rim, anew every frame, it popped.
+"""
+
+import numpy as np
+import pytest
+from dataclasses import replace
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+import scenes
+from foldsmooth_addon.core.body import Body
+from foldsmooth_addon.core.collision import CollisionSettings, _components, kept_behind
+from foldsmooth_addon.core.pipeline import run_layer
+from foldsmooth_addon.core.presets import PRESETS, preset_layer
+from foldsmooth_addon.core.topology import Topology
+
+bpy = pytest.importorskip("bpy")
+
+OPEN_DEPTH = CollisionSettings().open_depth
+
+
+def _under(quad, p):
+    """Independent of ``Body``: points behind the quad (below its plane, at most OPEN_DEPTH) whose
+    projection falls inside it (their nearest feature is its face), and points above it."""
+    n = np.cross(quad[1] - quad[0], quad[2] - quad[0])
+    n /= np.linalg.norm(n)
+    h = (p - quad[0]) @ n
+    inside = np.ones(len(p), dtype=bool)
+    for i in range(4):
+        a, b = quad[i], quad[(i + 1) % 4]
+        inside &= np.cross(b - a, p - a) @ n >= 0
+    return inside & (h < 0) & (h >= -OPEN_DEPTH), inside & (h > 0)
+
+
+@pytest.fixture(scope="module")
+def overhang():
+    scene = scenes.sliding_box()
+    return (scene, *scenes.overhanging_top(scene))
+
+
+def test_the_simulated_tablecloth_hangs_under_the_overhang(overhang):
+    """The scene is the case: on every frame after the drop, hundreds of vertices under the top."""
+    scene, quads, _ = overhang
+    under = [int(_under(q, p.astype(np.float64))[0].sum()) for q, p in zip(quads, scene.frames)]
+    assert min(under[4:]) > 300, under
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_cloth_under_an_overhanging_top_stays_there_and_does_not_pop(overhang, name):
+    scene, quads, bodies = overhang
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    results = scenes.play(scene, layer, bodies)
+    stayed = went_up = total = kept = 0
+    for q, p, r in zip(quads, scene.frames, results):
+        was_under, was_above = _under(q, p.astype(np.float64))
+        now_under, now_above = _under(q, r.positions.astype(np.float64))
+        stayed += int((was_under & now_under).sum())
+        went_up += int((was_under & now_above).sum())
+        total += int(was_under.sum())
+        assert not (was_above & now_under).any()  # the smoothing's crossings are undone
+        assert r.stats["collision"]["inside_after"] == 0
+        kept += r.stats["collision"]["kept_behind"]
+    assert 0.99 * total <= kept <= total  # a vertex on the rim may count as beside it
+    # the rest went below the slab or out past the rim with the smoothing (pushed out: none stayed)
+    assert stayed > (0.9 if name == "smooth-big-folds" else 0.97) * total, (stayed, total)
+    # through the top (the cloth behind is tested against the top from behind): measured 0.05 %,
+    # 0.07-0.35 % without that test, 52 % when pushed out (the rest past the rim)
+    assert went_up < 0.002 * total, (went_up, total)
+    jitter = scenes.jitter([r.positions for r in results]) / scenes.jitter(scene.frames)
+    # measured 1.000, 0.998, 1.016 (smooth-big-folds 1.172); 1.15-1.19 when pushed out
+    assert jitter < (1.2 if name == "smooth-big-folds" else 1.03), jitter
+
+
+def _sheet(n=21, size=1.0):
+    """A flat n × n grid sheet at z = 0 from 0 to ``size``, its triangulated topology."""
+    x, y = np.meshgrid(np.linspace(0, size, n), np.linspace(0, size, n), indexing="ij")
+    p = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
+    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+    i = i.ravel()
+    tris = np.concatenate([np.stack([i, i + n, i + n + 1], 1), np.stack([i, i + n + 1, i + 1], 1)])
+    return p, Topology.from_triangles(n * n, tris)
+
+
+def test_a_patch_sunk_from_the_front_is_pushed_and_cloth_round_the_rim_is_kept():
+    """A plane top (x, y in [0, 0.6], z = 0, normal up) with a sheet on it: a patch in the middle
+    pressed 1 cm into it has front cloth all round (pushed out, as before); the sheet's part
+    past x = 0.6 turned down and back in under the top, 2 cm below it, came round the rim (kept)."""
+    top = Body(np.array([[0, 0, 0], [0.6, 0, 0], [0.6, 0.6, 0], [0, 0.6, 0.0]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    p, topo = _sheet()
+    p[:, 2] = 0.01
+    sunk = (np.abs(p[:, 0] - 0.3) < 0.12) & (np.abs(p[:, 1] - 0.3) < 0.12)
+    p[sunk, 2] = -0.01
+    fold = p[:, 0] > 0.62  # past the rim: down at x = 0.63, then back in under the top
+    d = p[fold, 0] - 0.62
+    down = np.minimum(d, 0.1)
+    p[fold, 0] = np.where(d <= 0.1, 0.63, 0.63 - (d - 0.1) * 2.0)
+    p[fold, 2] = np.where(d <= 0.1, 0.01 - down * 0.3, -0.02)
+    under = fold & (p[:, 0] < 0.6) & (p[:, 1] > 0) & (p[:, 1] < 0.6)  # at y = 0 or beyond 0.6: beside the top
+    assert under.sum() > 10 and sunk.sum() > 10
+    kept = kept_behind(topo, [top], p, OPEN_DEPTH)[0]
+    assert kept is not None
+    np.testing.assert_array_equal(kept, under)
+    layer = replace(preset_layer("smooth-all", 0.05), collision=CollisionSettings(thickness=0.005))
+    out = run_layer(topo, p.astype(np.float32), layer, bodies=[top]).positions.astype(np.float64)
+    assert (out[sunk, 2] > 0).all()  # out through the top
+    assert (out[under, 2] < 0).all() and (out[under, 0] < 0.6).sum() > 0.9 * under.sum()
+
+
+def test_components_are_the_graphs_connected_components():
+    rng = np.random.default_rng(7)
+    n = 400
+    edges = rng.integers(0, n, size=(300, 2))
+    label = _components(n, edges)
+    count, ref = connected_components(coo_matrix((np.ones(len(edges)), edges.T), shape=(n, n)), directed=False)
+    assert len(np.unique(label)) == count
+    for c in range(count):  # one label per reference component, and a different one per component
+        assert len(np.unique(label[ref == c])) == 1
+    first = {c: label[ref == c][0] for c in range(count)}
+    assert len(set(first.values())) == count
+    assert all(label[v] <= v for v in range(n))
