@@ -185,6 +185,19 @@ class Body:
             self._flipped = Body(self.verts, self.tris[:, [0, 2, 1]], query=self.query, name=self.name)
         return self._flipped
 
+    @property
+    def plane(self):
+        """(a point, the unit normal) of a body whose triangles all lie in one plane, facing one way
+        (a floor, a table top); None otherwise."""
+        if not hasattr(self, "_plane"):
+            self._plane = None
+            if self.n_tris and not self.closed:
+                n = self.face_normals[0]
+                o = self.verts[self.tris[0, 0]]
+                if (self.face_normals @ n > 1.0 - 1e-9).all() and (np.abs((self.verts - o) @ n) <= self.eps).all():
+                    self._plane = (o, n)
+        return self._plane
+
     def from_behind(self) -> "Body":
         """``flipped`` under a name of its own (``BEHIND_SUFFIX``): the body as the cloth behind it
         meets it (``collision.kept_behind``), beside the body itself."""

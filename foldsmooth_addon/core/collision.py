@@ -1647,6 +1647,16 @@ def kept_behind(topo: Topology, bodies, positions, open_depth: float):
             out.append(None)
             continue
         near = body.in_box(p, 2.0 * open_depth).nonzero()[0]
+        if body.plane is not None:  # a floor or a table top: only cloth under its plane, and its neighbours
+            h = (p[near] - body.plane[0]) @ body.plane[1]
+            under = near[(h < 0) & (h >= -open_depth)]
+            if under.size == 0:
+                out.append(None)
+                continue
+            mark = np.zeros(n, dtype=bool)
+            mark[under] = True
+            mark[topo.neighbours_of(under)] = True
+            near = mark.nonzero()[0]
         side = np.zeros(n, dtype=np.int8)
         side[near] = body.open_sides(p[near], open_depth)
         behind = side < 0
