@@ -1,5 +1,6 @@
-"""Cloth the simulation has behind an open body, having come round its rim, stays there
-(``collision.kept_behind``); cloth that sank into it from the front is still pushed out.
+"""Cloth the simulation has behind an open body, having come round its rim, stays there and meets
+the body from behind (``collision.kept_behind``); cloth that sank into it from the front is still
+pushed out.
 
 Blender's cloth collides with both sides of a plane, and a render mesh's table top overhangs the
 simulation's collider: the tablecloth hanging down the sides of the table is under the top,
@@ -67,14 +68,17 @@ def test_cloth_under_an_overhanging_top_stays_there_and_does_not_pop(overhang, n
         assert r.stats["collision"]["inside_after"] == 0
         kept += r.stats["collision"]["kept_behind"]
     assert 0.99 * total <= kept <= total  # a vertex on the rim may count as beside it
-    # the rest went below the slab or out past the rim with the smoothing (pushed out: none stayed)
-    assert stayed > (0.9 if name == "smooth-big-folds" else 0.97) * total, (stayed, total)
-    # through the top (the cloth behind is tested against the top from behind): measured 0.05 %,
-    # 0.07-0.35 % without that test, 52 % when pushed out (the rest past the rim)
+    # the rest went below the slab or out past the rim with the smoothing (pushed out: none
+    # stayed); measured 0.99, smooth-big-folds 0.95
+    assert stayed > (0.93 if name == "smooth-big-folds" else 0.97) * total, (stayed, total)
+    # through the top (the cloth behind meets the top from behind): measured 0.05 %, 0.07-0.35 %
+    # with that cloth not tested at all, 52 % when pushed out (the rest past the rim)
     assert went_up < 0.002 * total, (went_up, total)
     jitter = scenes.jitter([r.positions for r in results]) / scenes.jitter(scene.frames)
-    # measured 1.000, 0.998, 1.016 (smooth-big-folds 1.172); 1.15-1.19 when pushed out
-    assert jitter < (1.2 if name == "smooth-big-folds" else 1.03), jitter
+    # measured 0.989, 0.976, 1.020, 0.978 (crumpling, all, big, small folds); 1.15-1.19 when
+    # pushed out; 1.016 and 1.172 (crumpling, big folds) with the cloth past the rim below the
+    # top still meeting it from the front (pushed where the smoothing took it under the top)
+    assert jitter < (1.05 if name == "smooth-big-folds" else 1.01), jitter
 
 
 def _sheet(n=21, size=1.0):
@@ -87,10 +91,12 @@ def _sheet(n=21, size=1.0):
     return p, Topology.from_triangles(n * n, tris)
 
 
-def test_a_patch_sunk_from_the_front_is_pushed_and_cloth_round_the_rim_is_kept():
-    """A plane top (x, y in [0, 0.6], z = 0, normal up) with a sheet on it: a patch in the middle
-    pressed 1 cm into it has front cloth all round (pushed out, as before); the sheet's part
-    past x = 0.6 turned down and back in under the top, 2 cm below it, came round the rim (kept)."""
+def test_a_patch_sunk_from_the_front_is_pushed_and_cloth_round_the_rim_meets_the_top_from_behind():
+    """A plane top (x, y in [0, 0.6], z = 0, normal up) with a sheet 1 cm over it: a patch in the
+    middle pressed 1 cm into it has front cloth all round (pushed out, as before); the sheet's
+    part past x = 0.6 turned down and back in under the top, 2 cm below it, came round the rim.
+    That part, and all the cloth past the rim below the top's plane, meets the top from behind;
+    only what is inside the slab counts as kept."""
     top = Body(np.array([[0, 0, 0], [0.6, 0, 0], [0.6, 0.6, 0], [0, 0.6, 0.0]]), np.array([[0, 1, 2], [0, 2, 3]]))
     p, topo = _sheet()
     p[:, 2] = 0.01
@@ -101,11 +107,19 @@ def test_a_patch_sunk_from_the_front_is_pushed_and_cloth_round_the_rim_is_kept()
     down = np.minimum(d, 0.1)
     p[fold, 0] = np.where(d <= 0.1, 0.63, 0.63 - (d - 0.1) * 2.0)
     p[fold, 2] = np.where(d <= 0.1, 0.01 - down * 0.3, -0.02)
-    under = fold & (p[:, 0] < 0.6) & (p[:, 1] > 0) & (p[:, 1] < 0.6)  # at y = 0 or beyond 0.6: beside the top
+    under = fold & (p[:, 0] < 0.6) & (p[:, 1] > 0) & (p[:, 1] < 0.6)  # at y = 0 or beyond 0.6: past the rim
     assert under.sum() > 10 and sunk.sum() > 10
-    kept = kept_behind(topo, [top], p, OPEN_DEPTH)[0]
-    assert kept is not None
-    np.testing.assert_array_equal(kept, under)
+    gap = np.maximum(np.maximum(p[:, :2] - 0.6, -p[:, :2]), 0.0)
+    near = np.sqrt((gap ** 2).sum(axis=1) + p[:, 2] ** 2) <= 2 * OPEN_DEPTH  # farther: taken as in front
+    bent = Body(top.verts + [0, 0, 1e-3] * (np.arange(4) == 3)[:, None], top.tris)  # not a plane: no shortcut
+    assert top.plane is not None and bent.plane is None
+    back, kept = kept_behind(topo, [top], p, OPEN_DEPTH)[0]
+    np.testing.assert_array_equal(back, fold & (p[:, 2] < 0) & near)
+    assert kept == under.sum()
+    back, kept = kept_behind(topo, [bent], p, OPEN_DEPTH)[0]
+    away = p[:, 1] < 0.55  # from the raised corner's edges (y = 0.6 is the bent top's face there)
+    np.testing.assert_array_equal(back[away], (fold & (p[:, 2] < 0) & near)[away])
+    assert under.sum() <= kept <= under.sum() + np.count_nonzero(fold & np.isclose(p[:, 1], 0.6))
     layer = replace(preset_layer("smooth-all", 0.05), collision=CollisionSettings(thickness=0.005))
     out = run_layer(topo, p.astype(np.float32), layer, bodies=[top]).positions.astype(np.float64)
     assert (out[sunk, 2] > 0).all()  # out through the top

@@ -660,12 +660,13 @@ class Body:
         return None
 
     def open_sides(self, points, open_depth):
-        """Of an open body, for points (M, 3): -1 inside its slab (see the module docstring), 1 in
-        front of its surface within ``2 * open_depth`` of a nearest feature that is no boundary
-        edge or corner, 0 elsewhere (beside the slab past the rim, behind it deeper than
-        ``open_depth``, far, or of an unsure sign)."""
+        """Of an open body, for points (M, 3): -1 inside its slab (see the module docstring); 0 round
+        the surface from its front: behind it deeper than ``open_depth``, or past its rim (the
+        nearest feature a boundary edge or corner) below the plane of the nearest triangle; 1
+        elsewhere (in front, past the rim above that plane, of an unsure sign, or farther than
+        ``2 * open_depth``)."""
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        out = np.zeros(len(p), dtype=np.int8)
+        out = np.ones(len(p), dtype=np.int8)
         limit = 2.0 * float(open_depth)
         if len(p) == 0 or self.empty or limit <= 0:
             return out
@@ -674,9 +675,9 @@ class Body:
         if hi.size:
             q, dist, normal, beside = self.nearest_on(p[hi], face[hi], border=True)
             behind, sure = self.side(p[hi], q, dist, normal)
-            ok = sure & ~beside
-            out[hi[ok & behind & (dist <= open_depth)]] = -1
-            out[hi[ok & ~behind]] = 1
+            under = _dot(p[hi] - q, self.face_normals.take(face[hi], axis=0)) < 0
+            out[hi[sure & ~beside & behind]] = np.where(dist[sure & ~beside & behind] <= open_depth, -1, 0)
+            out[hi[beside & under]] = 0
         return out
 
 

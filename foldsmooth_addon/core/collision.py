@@ -11,7 +11,7 @@ a vertex is inside if it is inside any of them)::
     out, stats = resolve(topo, positions, bodies, settings)   # a layer without smoothing
     resolver.memory()                   # this frame's answers: CollisionResolver(..., memory=) next frame
     bodies, turned = face_the_cloth(bodies, simulated, open_depth)  # open bodies facing the cloth (run_layer)
-    CollisionResolver(topo, bodies, settings, simulated=simulated)  # cloth behind open bodies left there (kept_behind)
+    CollisionResolver(topo, bodies, settings, simulated=simulated)  # open bodies met from the cloth's side (kept_behind)
 
 ``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None, pinned=None, simulated=None)``; ``on_iteration(k, x)`` takes the
 smoothing's (3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
@@ -19,9 +19,9 @@ returns a new (V, 3) float32 array. One resolver serves one layer on one frame. 
 iterations the smoothing will report (the bodies keep only the last evaluation's query answers).
 ``pinned`` (V,) in [0, 1]: the cloth's pin weights; a pinned vertex takes (1 - pin) of the
 thickness offsets spread to it (one the evaluation pushes takes them whole): pins stay put unless
-they are inside a body. ``simulated`` (V, 3): the cloth as simulated; where it lies behind an open
-body having come round its rim, it is not tested against that body but against the body from
-behind (``kept_behind``, ``Body.from_behind``).
+they are inside a body. ``simulated`` (V, 3): the cloth as simulated; the cloth it has behind an
+open body having come round its rim, or round the surface from its front (past the rim, below
+it), is tested against the body from behind instead (``kept_behind``, ``Body.from_behind``).
 
 Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
@@ -299,7 +299,7 @@ class CollisionStats:
     in_box_after: int = 0  # output vertices in a body's box, classified again after the final pass
     inside_after: int = 0  # of them, inside a body (measured on the output: 0)
     max_depth_after: float = 0.0  # deepest penetration of the output (measured: 0)
-    kept_behind: int = 0  # vertices left behind an open body as simulated (see kept_behind), not counted inside
+    kept_behind: int = 0  # vertices inside an open body's slab as simulated, come round its rim: left there (kept_behind)
     queries: int = 0  # points sent to a body query by the inside tests and exits (not the cut edges' tests)
     marched: int = 0  # vertices resolved by the marching fallback
     carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
@@ -385,14 +385,13 @@ class CollisionResolver:
         n = topo.n_verts
         kept = ([None] * len(self.bodies) if simulated is None else
                 kept_behind(topo, self.bodies, simulated, s.open_depth))
-        behind = [(b.from_behind(), k) for b, k in zip(self.bodies, kept) if k is not None]
-        self.stats = CollisionStats(bodies=len(self.bodies), kept_behind=int(np.logical_or.reduce(
-            [k for _, k in behind]).sum()) if behind else 0)
+        behind = [(b.from_behind(), k[0]) for b, k in zip(self.bodies, kept) if k is not None and k[0] is not None]
+        self.stats = CollisionStats(bodies=len(self.bodies), kept_behind=sum(k[1] for k in kept if k is not None))
         #: Per body, the vertices not tested against it (None: none): an open body leaves the
-        #: cloth the simulation has behind it (kept_behind) to its ``from_behind`` body, which
-        #: tests those alone, so that the smoothing does not take them through it either.
+        #: cloth that meets it from behind (kept_behind) to its ``from_behind`` body, which tests
+        #: those alone, so that the smoothing takes no cloth through it either way.
         self.bodies += [b for b, _ in behind]
-        self._kept = kept + [~k for _, k in behind]
+        self._kept = [None if k is None else k[0] for k in kept] + [~k for _, k in behind]
         #: Per body: its motion since last frame (see _resume; None: not known) and its state.
         motions, self._states = [], []
         for body in self.bodies:
@@ -1629,16 +1628,18 @@ def face_the_cloth(bodies, positions, open_depth: float):
 
 
 def kept_behind(topo: Topology, bodies, positions, open_depth: float):
-    """Per body, the vertices that the simulated cloth ``positions`` has behind an open body having
-    come round its rim (a (V,) bool mask; None where there are none, and for closed bodies).
+    """Per body, (the vertices that meet an open body from behind (V,) bool, None: none, and for
+    closed bodies; how many of them the simulated cloth ``positions`` has inside its slab).
 
-    Blender's cloth collides with both sides of a plane: a tablecloth swings in under a one-sided
-    table top, into the slab an open body counts as inside. Pushed out through the top or past
-    the rim (up to 13 cm, every frame anew), it popped (jitter 1.8-2.2 × the input's). Cloth
-    that sank into a body from the front is still pushed out: of the cloth behind the surface
-    (each connected patch of it), a patch is kept where more of the cloth edges leaving it go
-    round the surface (to cloth past the rim or deeper than the slab) than through it (to cloth
-    in front of the surface)."""
+    Blender's cloth collides with both sides of a plane, and a render mesh's table top overhangs
+    the simulation's collider: a tablecloth hangs under the top, into the slab a one-sided open
+    body counts as inside. Pushed out through the top or past the rim every frame, it popped. So
+    cloth meets an open body from the side the simulation has it on (``Body.open_sides``): cloth
+    round the surface (past its rim below it, or deeper behind it than the slab) and cloth
+    inside the slab that came round the rim meet it from behind, the rest from the front. Of the
+    cloth inside the slab, each connected patch came round the rim where more of the cloth edges
+    leaving it go to cloth round the surface than to cloth in front of it (through it): a patch
+    that sank in from the front is pushed out as before."""
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     n = topo.n_verts
     out = []
@@ -1647,33 +1648,24 @@ def kept_behind(topo: Topology, bodies, positions, open_depth: float):
             out.append(None)
             continue
         near = body.in_box(p, 2.0 * open_depth).nonzero()[0]
-        if body.plane is not None:  # a floor or a table top: only cloth under its plane, and its neighbours
-            h = (p[near] - body.plane[0]) @ body.plane[1]
-            under = near[(h < 0) & (h >= -open_depth)]
-            if under.size == 0:
-                out.append(None)
-                continue
-            mark = np.zeros(n, dtype=bool)
-            mark[under] = True
-            mark[topo.neighbours_of(under)] = True
-            near = mark.nonzero()[0]
-        side = np.zeros(n, dtype=np.int8)
+        if body.plane is not None:  # a floor or a table top: cloth on its front side is in front
+            near = near[(p[near] - body.plane[0]) @ body.plane[1] < 0]
+        side = np.ones(n, dtype=np.int8)
         side[near] = body.open_sides(p[near], open_depth)
         behind = side < 0
-        if not behind.any():
-            out.append(None)
-            continue
-        e = topo.edges
-        bu, bv = behind[e[:, 0]], behind[e[:, 1]]
-        label = _components(n, e[bu & bv])
-        one = bu ^ bv
-        first = bu[one]
-        inner = np.where(first, e[one, 0], e[one, 1])
-        through = side[np.where(first, e[one, 1], e[one, 0])] > 0
-        patch = label[inner]
-        kept = np.bincount(patch, weights=~through, minlength=n) > np.bincount(patch, weights=through, minlength=n)
-        kept = behind & kept[label]
-        out.append(kept if kept.any() else None)
+        if behind.any():
+            e = topo.edges
+            bu, bv = behind[e[:, 0]], behind[e[:, 1]]
+            label = _components(n, e[bu & bv])
+            one = bu ^ bv
+            first = bu[one]
+            inner = np.where(first, e[one, 0], e[one, 1])
+            through = side[np.where(first, e[one, 1], e[one, 0])] > 0
+            patch = label[inner]
+            came = np.bincount(patch, weights=~through, minlength=n) > np.bincount(patch, weights=through, minlength=n)
+            behind &= came[label]
+        back = behind | (side == 0)
+        out.append((back if back.any() else None, int(np.count_nonzero(behind))))
     return out
 
 
