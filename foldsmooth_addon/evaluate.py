@@ -449,6 +449,7 @@ def _layer_stats(rows, result) -> list:
             st["inside_after"] = col.get("inside_after", 0)
             st["edges_cutting"] = col.get("edges_cutting", 0)
             st["bodies_turned"] = list(col.get("bodies_turned", []))
+            st["kept_behind"] = col.get("kept_behind", 0)
             st["max_depth_after"] = col["max_depth_after"]
         out.append(st)
     return out

@@ -159,6 +159,8 @@ def _draw_status(self, context):
             box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
                       f"depth left {length_text(context.scene, st['max_depth_after'])}")
             box.label(text=f"cloth edges through the body {st['edges_cutting']}")
+            if st.get("kept_behind"):
+                box.label(text=f"left behind open bodies as simulated {st['kept_behind']}")
             for name in st.get("bodies_turned", ()):
                 box.label(text=f"'{name}' faces away from the cloth: taken the other way (flip its normals)",
                           icon="ERROR")

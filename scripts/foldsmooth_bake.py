@@ -402,6 +402,7 @@ def _totals(frames) -> dict:
             "pushed": sum(l["pushed"] for l in layers),
             "inside_after": sum(l["inside_after"] or 0 for l in layers),
             "edges_cutting": sum(l["edges_cutting"] or 0 for l in layers),
+            "kept_behind": sum(l.get("kept_behind") or 0 for l in layers),
             "max_penetration_after": max(after) if after else None}
 
 

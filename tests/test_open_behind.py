@@ -8,9 +8,12 @@ inside the slab FoldSmooth's one-sided open bodies count as inside. Pushed out t
 past its rim, anew every frame, it popped.
 """
 
+import importlib
+from dataclasses import replace
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
-from dataclasses import replace
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -138,3 +141,20 @@ def test_components_are_the_graphs_connected_components():
     first = {c: label[ref == c][0] for c in range(count)}
     assert len(set(first.values())) == count
     assert all(label[v] <= v for v in range(n))
+
+
+def test_the_bake_report_and_the_panel_count_the_cloth_left_under_the_top(addon, overhang):
+    """``kept_behind`` reaches the bake's report (per layer) and the panel's status, and counts the
+    cloth the simulation has under the top (the independent quad test: the same but for a vertex
+    on the rim now and then)."""
+    bake = importlib.import_module(addon.__name__ + ".bake")
+    evaluate = importlib.import_module(addon.__name__ + ".evaluate")
+    scene, quads, bodies = overhang
+    layer = replace(preset_layer("smooth-small-folds", scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    results = scenes.play(scene, layer, bodies)
+    under = [int(_under(q, p.astype(np.float64))[0].sum()) for q, p in zip(quads, scene.frames)]
+    report = [bake.layer_figures(r.stats, r)["kept_behind"] for r in results]
+    row = [(SimpleNamespace(name=layer.name), None, None)]
+    panel = [evaluate._layer_stats(row, SimpleNamespace(layers=[r]))[0]["kept_behind"] for r in results]
+    assert report == panel
+    assert all(u - 2 <= k <= u for k, u in zip(report, under)) and sum(report) > 0.99 * sum(under), (report, under)
