@@ -129,6 +129,54 @@ def test_a_patch_sunk_from_the_front_is_pushed_and_cloth_round_the_rim_meets_the
     assert (out[under, 2] < 0).all() and (out[under, 0] < 0.6).sum() > 0.9 * under.sum()
 
 
+def test_cloth_far_from_the_rim_of_a_curved_top_is_found_from_the_rim():
+    """On a body that is not one plane, only the cloth near its rim is classified, and the cloth
+    inside its slab connected to it ring by ring (``_sides_from_the_rim``): a 2 m sheet 2 cm under
+    a 3 m top bent by a raised corner, hanging from its rim along x = 0, is found behind as a
+    whole (its middle 1 m from the rim), as ``Body.open_sides`` answers for every vertex; a second
+    sheet, 2 cm over the top, is in front and not behind."""
+    top = Body(np.array([[0, -0.5, 0], [3, -0.5, 0], [3, 2.5, 0], [0, 2.5, 0.03]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    assert top.plane is None
+    under, topo = _sheet(41, 2.0)
+    under[:, 2] = -0.02
+    rim = under[:, 0] == 0  # the edge at x = 0: past the top's rim, below it (round)
+    under[rim, 0] = -0.01
+    full = top.open_sides(under, OPEN_DEPTH)
+    back, kept = kept_behind(topo, [top], under, OPEN_DEPTH)[0]
+    assert (full[~rim] == -1).all() and (full[rim] == 0).all()
+    np.testing.assert_array_equal(back, full <= 0)
+    assert kept == np.count_nonzero(~rim)
+    over = under.copy()
+    over[:, 2] = 0.04
+    over[rim, 0] = 0.0
+    assert kept_behind(topo, [top], over, OPEN_DEPTH)[0] == (None, 0)
+    assert top.near_rim(under, 2 * OPEN_DEPTH).sum() < 0.5 * len(under)  # the rest was found ring by ring
+
+
+def test_near_rim_flags_every_point_within_reach_of_a_boundary_edge():
+    """Against the exact distances to the boundary edges (trimesh's outline of an open mesh): every
+    point within ``reach`` is flagged, none beyond 5.5 × reach."""
+    import trimesh
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    mesh.update_faces(mesh.triangles_center[:, 2] < 0.2)  # a bowl: open at the top
+    body = Body(mesh.vertices, mesh.faces)
+    outline = mesh.outline()
+    seg = np.concatenate([outline.vertices[e.points[[0, -1]] if len(e.points) == 2 else
+                                            np.stack([e.points[:-1], e.points[1:]], 1)].reshape(-1, 2, 3)
+                          for e in outline.entities])
+    rng = np.random.default_rng(3)
+    a, d = seg[:, 0], seg[:, 1] - seg[:, 0]
+    k = rng.integers(0, len(seg), 20000)
+    along = a[k] + rng.uniform(0, 1, (20000, 1)) * d[k]
+    pts = np.concatenate([rng.uniform(-0.8, 0.8, size=(20000, 3)), along + rng.normal(0, 0.1, (20000, 3))])
+    t = np.clip(((pts[:, None, :] - a[None]) * d[None]).sum(-1) / (d * d).sum(-1)[None], 0, 1)
+    dist = np.linalg.norm(pts[:, None, :] - (a[None] + t[..., None] * d[None]), axis=-1).min(axis=1)
+    for reach in (0.02, 0.1):
+        got = body.near_rim(pts, reach)
+        assert got[dist <= reach].all() and (dist <= reach).sum() > 50
+        assert not got[dist > 5.5 * reach].any()
+
+
 def test_components_are_the_graphs_connected_components():
     rng = np.random.default_rng(7)
     n = 400

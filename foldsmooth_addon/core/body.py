@@ -153,6 +153,10 @@ class Body:
         self.query = query if query is not None else (BruteForceQuery(self.verts, self.tris) if self.n_tris else None)
         self._grid = None
         self._flipped = self._behind = None
+        self._rim_cells = None  # see near_rim
+        #: (a point, the unit normal) of an open body whose triangles all lie in one plane, facing
+        #: one way (a floor, a table top); None otherwise
+        self.plane = None
         self._memo = _Memo()
         if self.n_tris == 0:
             self.closed = False
@@ -176,6 +180,10 @@ class Body:
         else:
             self._topology()
         self._normals()
+        if not self.closed:
+            n, o = self.face_normals[0], self.verts[self.tris[0, 0]]
+            if (self.face_normals @ n > 1.0 - 1e-9).all() and (np.abs((self.verts - o) @ n) <= self.eps).all():
+                self.plane = (o, n)
 
     def flipped(self) -> "Body":
         """The same triangles wound the other way (normals reversed), on the same query (it
@@ -185,18 +193,26 @@ class Body:
             self._flipped = Body(self.verts, self.tris[:, [0, 2, 1]], query=self.query, name=self.name)
         return self._flipped
 
-    @property
-    def plane(self):
-        """(a point, the unit normal) of a body whose triangles all lie in one plane, facing one way
-        (a floor, a table top); None otherwise."""
-        if not hasattr(self, "_plane"):
-            self._plane = None
-            if self.n_tris and not self.closed:
-                n = self.face_normals[0]
-                o = self.verts[self.tris[0, 0]]
-                if (self.face_normals @ n > 1.0 - 1e-9).all() and (np.abs((self.verts - o) @ n) <= self.eps).all():
-                    self._plane = (o, n)
-        return self._plane
+    def near_rim(self, points, reach: float) -> np.ndarray:
+        """Of an open body, a mask of the points (M, 3) that may lie within ``reach`` of a boundary
+        edge: every such point, and some up to ``5.5 * reach`` away (a hash of points along
+        the edges, in cells of 1.5 × reach, grown by a cell; made once per body and reach)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self._walls is None or len(p) == 0 or reach <= 0:
+            return np.zeros(len(p), dtype=bool)
+        if self._rim_cells is None or self._rim_cells[0] != reach:
+            a, d = self._walls[0], self._walls[1]
+            step = 0.5 * reach  # every point of an edge is within reach / 4 of a sample
+            count = np.maximum(np.ceil(np.sqrt(self._walls[2]) / step).astype(np.int64), 1) + 1
+            t = np.concatenate([np.linspace(0.0, 1.0, c) for c in count])
+            at = np.repeat(np.arange(len(a)), count)
+            cell = 1.5 * reach  # a point within reach of an edge: within 1.25 reach of a sample, in a neighbouring cell
+            c = np.unique(np.floor((a[at] + t[:, None] * d[at]) / cell).astype(np.int64), axis=0)
+            keys = np.unique(_cell_keys((c[:, None, :] + _NEIGHBOUR_CELLS[None]).reshape(-1, 3)))
+            self._rim_cells = (reach, cell, keys)
+        _, cell, keys = self._rim_cells
+        k = _cell_keys(np.floor(p / cell).astype(np.int64))
+        return keys[np.minimum(np.searchsorted(keys, k), keys.size - 1)] == k
 
     def from_behind(self) -> "Body":
         """``flipped`` under a name of its own (``BEHIND_SUFFIX``): the body as the cloth behind it
@@ -679,6 +695,15 @@ class Body:
             out[hi[sure & ~beside & behind]] = np.where(dist[sure & ~beside & behind] <= open_depth, -1, 0)
             out[hi[beside & under]] = 0
         return out
+
+
+_NEIGHBOUR_CELLS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
+
+
+def _cell_keys(c):
+    """One int64 per integer cell (N, 3) (coordinates within ±2^20 cells)."""
+    c = c + (1 << 20)
+    return (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
 
 
 def float32_bounds(lo, hi):

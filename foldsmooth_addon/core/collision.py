@@ -1648,10 +1648,12 @@ def kept_behind(topo: Topology, bodies, positions, open_depth: float):
             out.append(None)
             continue
         near = body.in_box(p, 2.0 * open_depth).nonzero()[0]
+        side = np.ones(n, dtype=np.int8)
         if body.plane is not None:  # a floor or a table top: cloth on its front side is in front
             near = near[(p[near] - body.plane[0]) @ body.plane[1] < 0]
-        side = np.ones(n, dtype=np.int8)
-        side[near] = body.open_sides(p[near], open_depth)
+            side[near] = body.open_sides(p[near], open_depth)
+        else:
+            _sides_from_the_rim(topo, body, p, near, open_depth, side)
         behind = side < 0
         if behind.any():
             e = topo.edges
@@ -1667,6 +1669,27 @@ def kept_behind(topo: Topology, bodies, positions, open_depth: float):
         back = behind | (side == 0)
         out.append((back if back.any() else None, int(np.count_nonzero(behind))))
     return out
+
+
+def _sides_from_the_rim(topo, body, p, near, open_depth, side):
+    """``Body.open_sides`` into ``side`` for the cloth ``near`` (in the body's box) that lies near
+    its rim, and for the cloth inside its slab connected to that (grown ring by ring): the cloth
+    inside the slab that came round the rim, and the cloth around it (the rest is taken as in
+    front). Classifying all the cloth in the box took 130 ms a frame at 100k vertices."""
+    rim = near[body.near_rim(p[near], 2.0 * open_depth)]
+    side[rim] = body.open_sides(p[rim], open_depth)
+    known = np.zeros(topo.n_verts, dtype=bool)
+    known[rim] = True
+    boxed = np.zeros(topo.n_verts, dtype=bool)
+    boxed[near] = True
+    grow = rim[side[rim] < 0]
+    while grow.size:
+        mark = np.zeros(topo.n_verts, dtype=bool)
+        mark[topo.neighbours_of(grow)] = True
+        ring = (mark & ~known & boxed).nonzero()[0]  # outside the box: farther than 2 open_depth, in front
+        side[ring] = body.open_sides(p[ring], open_depth)
+        known[ring] = True
+        grow = ring[side[ring] < 0]
 
 
 def _components(n, edges):
