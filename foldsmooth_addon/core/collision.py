@@ -1639,7 +1639,8 @@ def kept_behind(topo: Topology, bodies, positions, open_depth: float):
     inside the slab that came round the rim meet it from behind, the rest from the front. Of the
     cloth inside the slab, each connected patch came round the rim where more of the cloth edges
     leaving it go to cloth round the surface than to cloth in front of it (through it): a patch
-    that sank in from the front is pushed out as before."""
+    that sank in from the front is pushed out as before. On a body that is not one plane, cloth
+    deeper than the slab counts where it borders such a patch (``_sides_from_the_rim``)."""
     p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     n = topo.n_verts
     out = []
