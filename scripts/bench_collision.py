@@ -1,6 +1,6 @@
 """Cost of the collision stage per frame, beside Blender's Shrinkwrap modifier (Outside mode).
 
-    .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--every 1] [--quick]
+    .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--every 1] [--quick] [--floor]
     .venv/bin/python scripts/bench_collision.py --overlap [preset ...] [--deforming] [--two-bodies]
 
 (``--overlap``: the sleeve in an armpit instead, see ``bench_overlap``; with ``--two-bodies`` the
@@ -25,6 +25,11 @@ vertices inside the target to its surface + offset) on the smoothed cloth, timed
 depsgraph update minus the same update without it; both cases re-evaluate the body too, as an
 animated body does every frame. Shrinkwrap does one push, without offset smoothing, blending or
 a final guarantee, on all cores; FoldSmooth runs the push every iteration.
+
+``--floor``: the body is a ground plane instead (two triangles, normals up: an open body, whose
+slab ``open_depth`` deep under it counts as inside), the sheet lying flat on it with the same gap
+and folds; "inside after (convex test)" is then the independent count of points under the plane,
+within the slab and over the plane's square.
 """
 
 from __future__ import annotations
@@ -96,9 +101,10 @@ def convex_inside(points, verts, tris, chunk: int = 512):
 
 
 def draped_sheet(n_verts: int, radius: float = BODY_RADIUS, seed: int = 0, gap: float = None, folds: float = None,
-                 phase: float = 0.0):
-    """A square sheet over the sphere: (positions (V, 3) float32, loop_start, corner_verts);
-    ``phase`` shifts the folds along the sheet (the cloth moving from frame to frame)."""
+                 phase: float = 0.0, flat: bool = False):
+    """A square sheet over the sphere (``flat``: on the plane z = 0): (positions (V, 3) float32,
+    loop_start, corner_verts); ``phase`` shifts the folds along the sheet (the cloth moving from
+    frame to frame)."""
     side = bc.grid_side(n_verts)
     half = 1.2 * radius
     u = np.linspace(-half, half, side)
@@ -107,7 +113,7 @@ def draped_sheet(n_verts: int, radius: float = BODY_RADIUS, seed: int = 0, gap: 
     r0 = 0.9 * radius
     cap = np.sqrt(np.maximum(radius ** 2 - np.minimum(r, r0) ** 2, 0.0))
     slope = r0 / np.sqrt(radius ** 2 - r0 ** 2)
-    z = np.where(r <= r0, cap, cap - slope * (r - r0))
+    z = np.zeros_like(r) if flat else np.where(r <= r0, cap, cap - slope * (r - r0))
     rng = np.random.default_rng(seed)
     spacing = 2 * half / (side - 1)
     gap = CLOTH_GAP if gap is None else gap
@@ -118,6 +124,20 @@ def draped_sheet(n_verts: int, radius: float = BODY_RADIUS, seed: int = 0, gap: 
     q = (np.arange(side - 1)[:, None] * side + np.arange(side - 1)[None, :]).ravel()
     corner_verts = np.stack([q, q + 1, q + side + 1, q + side], axis=1).ravel().astype(np.int32)
     return pos, (np.arange(q.size) * 4).astype(np.int32), corner_verts
+
+
+def floor_plane(half: float = 1.5 * BODY_RADIUS):
+    """A square ground plane at z = 0, normals up: (verts (4, 3), tris (2, 3))."""
+    v = np.array([[-half, -half, 0.0], [half, -half, 0.0], [half, half, 0.0], [-half, half, 0.0]])
+    return v, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def floor_inside(points, half: float, open_depth: float):
+    """Independent inside test for ``floor_plane``: (count, max depth) of the points under it,
+    within ``open_depth``, over its square."""
+    p = np.asarray(points, dtype=np.float64)
+    ins = (p[:, 2] < 0) & (p[:, 2] >= -open_depth) & (np.abs(p[:, 0]) < half) & (np.abs(p[:, 1]) < half)
+    return int(ins.sum()), float(-p[ins, 2].min(initial=0.0)) if ins.any() else 0.0
 
 
 def _mesh(name, verts, loop_start, corner_verts):
@@ -139,9 +159,11 @@ def query_costs(body, cloth, sample: int = 20_000) -> dict:
     """Microseconds per point of the body query on cloth vertices near its surface (within the
     resolver's query limit), as the resolver calls it: with that limit and without one; and the
     bare Python loop over the same points."""
-    p = cloth[body.in_box(cloth.astype(np.float64))].astype(np.float64)
+    from foldsmooth_addon.core.collision import CollisionSettings
+    limit = body.near_limit if body.closed else 2.0 * CollisionSettings().open_depth  # an open body's query limit
+    p = cloth[body.in_box(cloth.astype(np.float64), 0.0 if body.closed else limit)].astype(np.float64)
     _, _, dist, _ = body.nearest(p)
-    p = p[np.flatnonzero(dist < body.near_limit)[:sample]]
+    p = p[np.flatnonzero(dist < limit)[:sample]]
     pts = p.tolist()
 
     def per_point(fn):
@@ -150,14 +172,14 @@ def query_costs(body, cloth, sample: int = 20_000) -> dict:
         fn()
         return (time.perf_counter() - t0) / len(p) * 1e6
 
-    return {"query_limited_us": per_point(lambda: body.query.nearest_face(p, body.near_limit)),
+    return {"query_limited_us": per_point(lambda: body.query.nearest_face(p, limit)),
             "query_unlimited_us": per_point(lambda: body.query.nearest_face(p, np.inf)),
             "python_loop_us": per_point(lambda: [q for q in pts])}
 
 
 def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats: int = 5,
                     gap: float = CLOTH_GAP, folds: float = FOLD_AMPLITUDE, every: int = 1,
-                    thickness: float = THICKNESS) -> dict:
+                    thickness: float = THICKNESS, floor: bool = False) -> dict:
     """Median per-frame figures of the collision stage, per mode, and of Shrinkwrap (see module
     docstring).
 
@@ -165,7 +187,7 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
     with the number of cloth vertices within a few millimetres of the surface. ``every``: the
     collision step on every n-th smoothing iteration; ``thickness``: the collision thickness (with
     0 and ``every`` > 1 the iterations after the last evaluation sink pushed cloth again, and the
-    final pass has work).
+    final pass has work). ``floor``: a ground plane instead of the sphere (see the module docstring).
     """
     import bpy
 
@@ -175,10 +197,10 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
     from foldsmooth_addon.core.topology import Topology
 
     scene = bc.empty_scene()
-    bv, bt = uv_sphere(body_tris)
+    bv, bt = floor_plane() if floor else uv_sphere(body_tris)
     body_obj = bpy.data.objects.new("FS_bench_body", _mesh("FS_bench_body", bv, np.arange(len(bt)) * 3, bt))
     scene.collection.objects.link(body_obj)
-    pos, loop_start, corner_verts = draped_sheet(cloth_verts, gap=gap, folds=folds)
+    pos, loop_start, corner_verts = draped_sheet(cloth_verts, gap=gap, folds=folds, flat=floor)
     topo = Topology.from_polygons(len(pos), loop_start, np.full(len(loop_start), 4), corner_verts)
     smoother = Smoother(topo)
     smooth = SmoothSettings("LAPLACIAN", iterations=SMOOTH_ITERATIONS, lam=0.5)
@@ -199,7 +221,7 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
         body_attr.foreach_set("vector", scaled.ravel())
         body_obj.data.update()
         dg.update()
-        cloth = draped_sheet(cloth_verts, gap=gap, folds=folds, phase=PHASE_STEP * i)[0]
+        cloth = draped_sheet(cloth_verts, gap=gap, folds=folds, phase=PHASE_STEP * i, flat=floor)[0]
         t0 = time.perf_counter()
         bodies = bodies_from(body_obj, dg)
         build = (time.perf_counter() - t0) * 1e3
@@ -218,7 +240,9 @@ def bench_collision(cloth_verts: int = 100_000, body_tris: int = 20_000, repeats
                 memory[:] = [resolver.memory()]
             if i < 0:
                 continue
-            inside, depth = convex_inside(out, scaled, bt)  # untimed, independent of the add-on
+            # untimed, independent of the add-on
+            inside, depth = (floor_inside(out, scaled[:, 0].max(), settings.open_depth) if floor
+                             else convex_inside(out, scaled, bt))
             for key, value in (("inside_ms", st.ms_inside), ("offsets_ms", st.ms_offsets), ("final_ms", st.ms_final),
                                ("check_ms", st.ms_check), ("resolver_ms", st.ms), ("total_ms", build + st.ms),
                                ("queries", st.queries), ("carried", st.carried), ("pushed", st.pushed),
@@ -278,6 +302,7 @@ def main(argv=None):
     ap.add_argument("--every", type=int, default=1, help="collision step on every n-th smoothing iteration")
     ap.add_argument("--thickness", type=float, default=THICKNESS, help="collision thickness (m)")
     ap.add_argument("--quick", action="store_true", help="5k cloth, 2k triangles, 2 repeats")
+    ap.add_argument("--floor", action="store_true", help="the sheet on a ground plane (an open body) instead of the sphere")
     args = ap.parse_args(argv)
     cloth, tris, repeats = (5000, 2000, 2) if args.quick else (bc.parse_sizes(args.cloth)[0], bc.parse_sizes(args.tris)[0], args.repeats)
     info = bc.machine_info()
@@ -285,7 +310,7 @@ def main(argv=None):
     print(f"\n{info['cpu']}, {info['cores']} cores; python {info['python']}, numpy {info['numpy']}, bpy {info['bpy']}; "
           f"medians of {repeats} frames after one warm-up frame; load average {bc.load_average()} at the start\n")
     r = bench_collision(cloth, tris, repeats, gap=args.gap, folds=args.folds, every=args.every,
-                        thickness=args.thickness)
+                        thickness=args.thickness, floor=args.floor)
     rows = []
     for mode, label in (("scratch", "from scratch"), ("playback", "in playback")):
         m = lambda key: r[f"{mode}_{key}"]  # noqa: E731
@@ -303,8 +328,8 @@ def main(argv=None):
 - inside ms: inside tests and BVH queries of the {SMOOTH_ITERATIONS // args.every} evaluations and the final pass; final ms: the
   final pass alone (included in inside ms); check ms: the resolver's exact classification of its output
   (inside after (resolver)); total = build + resolver (check included).
-- inside after (convex test): the worst frame, by the independent test (behind every face plane of the
-  convex body); max depth after {r['scratch_independent_max_depth_after']:.2g} m from scratch, \
+- inside after (convex test): the worst frame, by the independent test ({'under the floor, within open_depth, over its square' if args.floor else 'behind every face plane of the convex body'});
+  max depth after {r['scratch_independent_max_depth_after']:.2g} m from scratch, \
 {r['playback_independent_max_depth_after']:.2g} m in playback (resolver: {r['scratch_max_depth_after']:.2g}, \
 {r['playback_max_depth_after']:.2g}); max depth before {r['scratch_max_depth_before']:.4f} m.
 - from scratch: no answers from the previous frame (a first frame, a cut, or a fast body); in playback: the

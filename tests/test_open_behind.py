@@ -177,6 +177,32 @@ def test_near_rim_flags_every_point_within_reach_of_a_boundary_edge():
         assert not got[dist > 5.5 * reach].any()
 
 
+def test_a_plane_answers_as_the_query_does_and_its_certificates_hold():
+    """A planar open body (a tilted 5 × 5 grid of triangles) answers points in front of its plane
+    or beyond its slab from the plane alone: the same inside answers as the nearest-triangle
+    path (the body with ``plane`` switched off), no query for them, and each "outside" holds
+    within its radius (tested at points on the radius's sphere)."""
+    g, _ = _sheet(6, 0.5)
+    tris = _sheet(6, 0.5)[1].tris
+    turn = np.array([[1, 0, 0], [0, np.cos(0.4), -np.sin(0.4)], [0, np.sin(0.4), np.cos(0.4)]])
+    verts = g @ turn.T + [0.1, 0.2, 0.3]
+    body, plain = Body(verts, tris), Body(verts, tris)
+    plain.plane = None
+    assert body.plane is not None
+    rng = np.random.default_rng(5)
+    pts = verts.mean(axis=0) + rng.uniform(-0.45, 0.45, size=(4000, 3))
+    a = body.classify(pts, open_depth=OPEN_DEPTH)
+    b = plain.classify(pts, open_depth=OPEN_DEPTH)
+    np.testing.assert_array_equal(a.inside, b.inside)
+    assert a.inside.sum() > 50 and a.queried < 0.5 * b.queried
+    assert (a.dist <= b.dist + 1e-12).all()  # a lower bound where the plane answered
+    big = (~a.inside & (a.radius > 1e-3)).nonzero()[0]
+    assert big.size > 1000
+    d = rng.normal(size=(big.size, 3))
+    probe = pts[big] + 0.999 * a.radius[big, None] * d / np.linalg.norm(d, axis=1)[:, None]
+    assert not plain.classify(probe, open_depth=OPEN_DEPTH).inside.any()
+
+
 def test_components_are_the_graphs_connected_components():
     rng = np.random.default_rng(7)
     n = 400

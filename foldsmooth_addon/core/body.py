@@ -644,12 +644,25 @@ class Body:
 
     def _classify_open(self, p, res, open_depth):
         # One-sided shell: behind the nearest feature and within open_depth. Answers are only
-        # reusable (radius > 0) where the point is farther than open_depth from the surface.
+        # reusable (radius > 0) where the point is farther than open_depth from the surface, or,
+        # on a plane, from the plane on its front or beyond the slab behind it: those answers need
+        # no query (a 100k cloth resting on a floor: every vertex queried in every evaluation).
+        ask = np.arange(len(p))
+        if self.plane is not None:
+            h = (p - self.plane[0]) @ self.plane[1]
+            tau = 4.0 * self.eps
+            front, deep = h >= tau, h < -open_depth - tau
+            sure = (front | deep).nonzero()[0]
+            res.radius[sure] = np.maximum(np.where(front[sure], h[sure], -h[sure] - open_depth) - self.eps, 0.0)
+            res.dist[sure] = np.abs(h[sure])  # no more than the distance to the surface
+            ask = (~(front | deep)).nonzero()[0]
         limit = 2.0 * open_depth
-        face = np.asarray(self.query.nearest_face(p, limit), dtype=np.int64) if limit > 0 else np.full(len(p), -1)
-        res.queried += len(p) if limit > 0 else 0
+        face = np.full(len(p), -1, dtype=np.int64)
+        if limit > 0 and ask.size:
+            face[ask] = self.query.nearest_face(p[ask], limit)
+            res.queried += ask.size
         hit = face >= 0
-        res.radius[~hit] = max(open_depth - self.eps, 0.0)
+        res.radius[ask[~hit[ask]]] = max(open_depth - self.eps, 0.0)
         hi = hit.nonzero()[0]
         if hi.size == 0:
             return

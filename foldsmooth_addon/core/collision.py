@@ -1269,7 +1269,7 @@ class CollisionResolver:
             known = np.zeros(nn, dtype=bool)
             nbs = None
             pn = p.take(near, axis=0)
-            if nn > COVER_MIN_BATCH:
+            if nn > COVER_MIN_BATCH and body.plane is None:  # a plane answers most points without a query
                 nbs = self._local_table(idx[near])
                 prio = self._priority[idx[near]]
             for rnd in range(COVER_ROUNDS):
