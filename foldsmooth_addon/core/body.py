@@ -63,7 +63,10 @@ an unsure sign, decided by ray parity on closed bodies and "outside" on open one
 Certificates. Every exact answer also returns a radius ``r`` such that the answer holds for any
 point within ``r`` of the queried one (the distance to the surface is 1-Lipschitz): the
 collision resolver reuses answers between iterations without weakening its guarantee. Empty
-cells count the levels of empty cells around them, so far points get large radii.
+cells count the levels of empty cells around them, so far points get large radii. An open body
+certifies only points farther than ``open_depth`` from it, but a planar one (a floor, a table
+top: ``plane``) answers every point in front of its plane, or deeper than its slab, from the
+plane alone, within its distance to the plane (or to the slab's floor), without a query.
 
 API: ``Body(verts, tris, query=None, name="", like=None)``; ``classify(points, open_depth=0,
 need_nearest=True, near=False) -> Classification`` (inside, radius, face, nearest, normal, depth, dist,
