@@ -1476,7 +1476,7 @@ class CollisionResolver:
                 out[idx] = self._exit(idx, p, per_body, margin)[0].astype(np.float32)
             else:
                 self.stats.marched = int(idx.size)
-                out[idx] = self._march_out(p, per_body, margin)
+                out[idx] = self._march_out(p, per_body, margin, idx)
             check = idx
         return moved
 
@@ -1531,10 +1531,10 @@ class CollisionResolver:
             per_body.append((bi, contains, qq, nn, dd))
         return idx, per_body
 
-    def _march_out(self, p, per_body, margin):
-        """Fallback of the final pass: march along the summed push directions until outside every
-        body, then bisect back towards the last inside point. Returns float32 points, each checked
-        outside (at worst just outside the bodies' common box)."""
+    def _march_out(self, p, per_body, margin, idx):
+        """Fallback of the final pass for vertices ``idx`` at ``p``: march along the summed push
+        directions until outside every body, then bisect back towards the last inside point.
+        Returns float32 points, each checked outside (at worst just outside the bodies' common box)."""
         m = len(p)
         d = np.zeros((m, 3))
         for _, contains, _, n, _ in per_body:
@@ -1554,7 +1554,7 @@ class CollisionResolver:
         active = np.arange(m)
         for _ in range(MARCH_STEPS):
             y = (p[active] + d[active] * t[active, None]).astype(np.float32)
-            ins, dep = self._exits.inside_any(y.astype(np.float64), need_depth=True)
+            ins, dep = self._exits.inside_any(y.astype(np.float64), need_depth=True, vertices=idx[active])
             done = active[~ins]
             t_out[done], y_out[done] = t[done], y[~ins]
             t_in[active[ins]] = t[active[ins]]
@@ -1578,7 +1578,7 @@ class CollisionResolver:
         for _ in range(BISECT_STEPS):  # back towards the surface, keeping a checked outside point
             mid = 0.5 * (t_in + t_out)
             y = (p + d * mid[:, None]).astype(np.float32)
-            ins = self._exits.inside_any(y.astype(np.float64))
+            ins = self._exits.inside_any(y.astype(np.float64), vertices=idx)
             t_in = np.where(ins, mid, t_in)
             t_out = np.where(ins, t_out, mid)
             y_out[~ins] = y[~ins]

@@ -253,7 +253,7 @@ class UnionExit:
             out.normal[lp] = _unit(prefer[2][lp] + prefer[3][lp])
             left = left[~has[left]]
         if left.size:
-            ty, tn = self.ray_exit(p[left], margin)
+            ty, tn = self.ray_exit(p[left], margin, idx[left])
             ok = _norm(tn) > 0
             lo = left[ok]
             out.target[lo], out.normal[lo], out.g1[lo], out.g2[lo] = ty[ok], tn[ok], tn[ok], tn[ok]
@@ -503,22 +503,23 @@ class UnionExit:
         blocked = self.inside_any(y.astype(np.float32).astype(np.float64), vertices=vertices)
         return rows, y, _unit(g1 + g2), ok & ~blocked, g1, g2
 
-    def ray_exit(self, p, margin):
+    def ray_exit(self, p, margin, vertices=None):
         """The nearest exit from the union along ``RAY_EXIT_DIRECTIONS`` from each point: (exit
         points, ray directions; 0 where none was found). Each ray steps by the largest depth among
         the bodies holding its point (a ball that large lies inside the union, so no exit is
         skipped) plus ``margin``; rays still inside after ``RAY_EXIT_STEPS`` steps do not count,
         and a ray stops once it has gone farther than the nearest exit found from its point (it
-        leaves farther still, if at all)."""
+        leaves farther still, if at all). ``vertices``: see ``_asked``."""
         dirs = RAY_EXIT_DIRECTIONS
         m, k = len(p), len(dirs)
         y = np.repeat(p, k, axis=0)
+        of = None if vertices is None else np.repeat(vertices, k)
         d = np.tile(dirs, (m, 1))
         travelled = np.zeros(m * k)
         best = np.full(m, np.inf)  # the nearest exit found from each point so far
         active = np.arange(m * k)
         for _ in range(RAY_EXIT_STEPS):
-            ins, depth = self.inside_any(y[active], need_depth=True)
+            ins, depth = self.inside_any(y[active], need_depth=True, vertices=None if of is None else of[active])
             left = active[~ins]
             np.minimum.at(best, left // k, travelled[left])
             active = active[ins]
