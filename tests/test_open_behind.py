@@ -18,11 +18,12 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 import scenes
+from meshes import grid
 from foldsmooth_addon.core.body import Body
 from foldsmooth_addon.core.collision import CollisionSettings, _components, kept_behind
 from foldsmooth_addon.core.pipeline import run_layer
 from foldsmooth_addon.core.presets import PRESETS, preset_layer
-from foldsmooth_addon.core.topology import Topology
+from foldsmooth_addon.core.topology import topology_for
 
 bpy = pytest.importorskip("bpy")
 
@@ -85,13 +86,9 @@ def test_cloth_under_an_overhanging_top_stays_there_and_does_not_pop(overhang, n
 
 
 def _sheet(n=21, size=1.0):
-    """A flat n × n grid sheet at z = 0 from 0 to ``size``, its triangulated topology."""
-    x, y = np.meshgrid(np.linspace(0, size, n), np.linspace(0, size, n), indexing="ij")
-    p = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
-    i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
-    i = i.ravel()
-    tris = np.concatenate([np.stack([i, i + n, i + n + 1], 1), np.stack([i, i + n + 1, i + 1], 1)])
-    return p, Topology.from_triangles(n * n, tris)
+    """A flat n × n quad grid at z = 0 from 0 to ``size`` (float64 positions) and its topology."""
+    pos, *polygons = grid(n, n, size)
+    return pos.astype(np.float64), topology_for(n * n, *polygons)
 
 
 def test_a_patch_sunk_from_the_front_is_pushed_and_cloth_round_the_rim_meets_the_top_from_behind():
@@ -182,8 +179,8 @@ def test_a_plane_answers_as_the_query_does_and_its_certificates_hold():
     or beyond its slab from the plane alone: the same inside answers as the nearest-triangle
     path (the body with ``plane`` switched off), no query for them, and each "outside" holds
     within its radius (tested at points on the radius's sphere)."""
-    g, _ = _sheet(6, 0.5)
-    tris = _sheet(6, 0.5)[1].tris
+    g, topo = _sheet(6, 0.5)
+    tris = topo.tris
     turn = np.array([[1, 0, 0], [0, np.cos(0.4), -np.sin(0.4)], [0, np.sin(0.4), np.cos(0.4)]])
     verts = g @ turn.T + [0.1, 0.2, 0.3]
     body, plain = Body(verts, tris), Body(verts, tris)

@@ -221,8 +221,8 @@ class Body:
         """``flipped`` under a name of its own (``BEHIND_SUFFIX``): the body as the cloth behind it
         meets it (``collision.kept_behind``), beside the body itself."""
         if self._behind is None:
-            turned = self.flipped()
-            self._behind = Body(self.verts, turned.tris, query=self.query, name=self.name + BEHIND_SUFFIX, like=turned)
+            self._behind = Body(self.verts, self.tris[:, [0, 2, 1]], query=self.query, name=self.name + BEHIND_SUFFIX,
+                                like=self._flipped)  # its tables, where face_the_cloth made it
         return self._behind
 
     @property
@@ -702,7 +702,12 @@ class Body:
         limit = 2.0 * float(open_depth)
         if len(p) == 0 or self.empty or limit <= 0:
             return out
-        face = np.asarray(self.query.nearest_face(p, limit), dtype=np.int64)
+        ask = np.arange(len(p))
+        if self.plane is not None:  # in front of its plane (or on it): 1 without a query
+            ask = ((p - self.plane[0]) @ self.plane[1] < 0).nonzero()[0]
+        face = np.full(len(p), -1, dtype=np.int64)
+        if ask.size:
+            face[ask] = self.query.nearest_face(p[ask], limit)
         hi = (face >= 0).nonzero()[0]
         if hi.size:
             q, dist, normal, beside = self.nearest_on(p[hi], face[hi], border=True)

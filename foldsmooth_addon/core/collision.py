@@ -383,15 +383,15 @@ class CollisionResolver:
             bodies = [bodies]
         self.bodies = [b for b in (bodies or []) if not b.empty]
         n = topo.n_verts
-        kept = ([None] * len(self.bodies) if simulated is None else
+        kept = ([(None, 0)] * len(self.bodies) if simulated is None else
                 kept_behind(topo, self.bodies, simulated, s.open_depth))
-        behind = [(b.from_behind(), k[0]) for b, k in zip(self.bodies, kept) if k is not None and k[0] is not None]
-        self.stats = CollisionStats(bodies=len(self.bodies), kept_behind=sum(k[1] for k in kept if k is not None))
+        behind = [(b.from_behind(), back) for b, (back, _) in zip(self.bodies, kept) if back is not None]
+        self.stats = CollisionStats(bodies=len(self.bodies), kept_behind=sum(count for _, count in kept))
         #: Per body, the vertices not tested against it (None: none): an open body leaves the
         #: cloth that meets it from behind (kept_behind) to its ``from_behind`` body, which tests
         #: those alone, so that the smoothing takes no cloth through it either way.
         self.bodies += [b for b, _ in behind]
-        self._kept = [None if k is None else k[0] for k in kept] + [~k for _, k in behind]
+        self._exempt = [back for back, _ in kept] + [~back for _, back in behind]
         #: Per body: its motion since last frame (see _resume; None: not known) and its state.
         motions, self._states = [], []
         for body in self.bodies:
@@ -434,7 +434,7 @@ class CollisionResolver:
         #: distance (8 float32 steps of their coordinates), so pushed vertices test as outside.
         self._margin = max([2.0 * b.eps for b in self.bodies], default=1e-12)
         self._exits = UnionExit(self.bodies, self._grow, s.open_depth, 0.5 * max(s.final_margin, self._margin),
-                                self.stats, topo.padded_nbrs, beyond=self._beyond_support, kept=self._kept)
+                                self.stats, topo.padded_nbrs, beyond=self._beyond_support, exempt=self._exempt)
         self._edge = None  # the cloth's median edge length (see _measure_edge)
         self._supports = [np.full(b.n_tris, np.nan) for b in self.bodies]  # see _support
         #: How far the final pass's lifts moved each vertex (V, 3), this frame's and last frame's.
@@ -656,7 +656,7 @@ class CollisionResolver:
             cut = self.cutting_edges(out)
         self.stats.edges_cutting = int(cut.size)
         t1 = time.perf_counter()
-        after = measure(out, self.bodies, self.settings.open_depth, kept=self._kept,
+        after = measure(out, self.bodies, self.settings.open_depth, exempt=self._exempt,
                         beyond=lambda bi, idx, pts, faces: self._beyond_support(bi, idx, pts, 0.0, faces))
         t2 = time.perf_counter()
         st = self.stats
@@ -1002,8 +1002,8 @@ class CollisionResolver:
             if full or cand is None:
                 cand = _in_box(x, body.lo - self._grow[bi], body.hi + self._grow[bi])
             cand = cand[~skip[cand]]
-            if self._kept[bi] is not None:
-                cand = cand[~self._kept[bi][cand]]
+            if self._exempt[bi] is not None:
+                cand = cand[~self._exempt[bi][cand]]
             if cand.size == 0:
                 self._active[bi] = cand
                 continue
@@ -1490,8 +1490,8 @@ class CollisionResolver:
             inb = body.in_box(cols, self._grow[bi]).nonzero()[0]
             if inb.size == 0:
                 continue
-            if self._kept[bi] is not None:
-                inb = inb[~self._kept[bi][inb if check is None else check[inb]]]
+            if self._exempt[bi] is not None:
+                inb = inb[~self._exempt[bi][inb if check is None else check[inb]]]
             idx = inb if check is None else check[inb]
             p32 = pts.take(inb, axis=0)  # take: quicker than fancy indexing for rows
             # certified outside: within the radius of an exact "outside" answer. The distance is
@@ -1646,12 +1646,11 @@ def kept_behind(topo: Topology, bodies, positions, open_depth: float):
     out = []
     for body in bodies:
         if body.closed or body.empty or open_depth <= 0:
-            out.append(None)
+            out.append((None, 0))
             continue
         near = body.in_box(p, 2.0 * open_depth).nonzero()[0]
         side = np.ones(n, dtype=np.int8)
-        if body.plane is not None:  # a floor or a table top: cloth on its front side is in front
-            near = near[(p[near] - body.plane[0]) @ body.plane[1] < 0]
+        if body.plane is not None:  # a floor or a table top answers most points without a query
             side[near] = body.open_sides(p[near], open_depth)
         else:
             _sides_from_the_rim(topo, body, p, near, open_depth, side)
@@ -1679,15 +1678,13 @@ def _sides_from_the_rim(topo, body, p, near, open_depth, side):
     front). Classifying all the cloth in the box took 130 ms a frame at 100k vertices."""
     rim = near[body.near_rim(p[near], 2.0 * open_depth)]
     side[rim] = body.open_sides(p[rim], open_depth)
-    known = np.zeros(topo.n_verts, dtype=bool)
+    known = np.ones(topo.n_verts, dtype=bool)  # outside the box: farther than 2 open_depth, in front
+    known[near] = False
     known[rim] = True
-    boxed = np.zeros(topo.n_verts, dtype=bool)
-    boxed[near] = True
     grow = rim[side[rim] < 0]
     while grow.size:
-        mark = np.zeros(topo.n_verts, dtype=bool)
-        mark[topo.neighbours_of(grow)] = True
-        ring = (mark & ~known & boxed).nonzero()[0]  # outside the box: farther than 2 open_depth, in front
+        nb = topo.neighbours_of(grow)
+        ring = np.unique(nb[~known[nb]])
         side[ring] = body.open_sides(p[ring], open_depth)
         known[ring] = True
         grow = ring[side[ring] < 0]

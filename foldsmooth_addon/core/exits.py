@@ -83,9 +83,9 @@ class UnionExit:
     points that lie outside that body and farther than ``close`` from it (for a point offered
     as an exit of a vertex: the resolver's support planes, see ``CollisionResolver._beyond_support``)."""
 
-    def __init__(self, bodies, grow, open_depth, close, stats, nbrs, beyond=None, kept=None):
+    def __init__(self, bodies, grow, open_depth, close, stats, nbrs, beyond=None, exempt=None):
         self.bodies = bodies
-        self.kept = kept  # per body, None or the vertices not tested against it (collision.kept_behind)
+        self.exempt = exempt  # per body, None or the vertices not tested against it (collision.kept_behind)
         self.grow = grow
         self.open_depth = open_depth
         self.close = close
@@ -119,8 +119,8 @@ class UnionExit:
         outside it by ``beyond`` (``vertices``: the cloth vertex each point is an exit of, or None)."""
         body = self.bodies[bi]
         inb = body.in_box(pts, self.grow[bi]).nonzero()[0]
-        if inb.size and vertices is not None and self.kept is not None and self.kept[bi] is not None:
-            inb = inb[~self.kept[bi][vertices[inb]]]
+        if inb.size and vertices is not None and self.exempt is not None and self.exempt[bi] is not None:
+            inb = inb[~self.exempt[bi][vertices[inb]]]
         if inb.size and vertices is not None and self.beyond is not None:
             inb = inb[~self.beyond(bi, vertices[inb], pts[inb])]
         return inb

@@ -40,11 +40,11 @@ class Penetration:
     queried: int  # points sent to a body query
 
 
-def measure(positions, bodies, open_depth: float = 0.0, beyond=None, kept=None) -> Penetration:
+def measure(positions, bodies, open_depth: float = 0.0, beyond=None, exempt=None) -> Penetration:
     """Classify ``positions`` (V, 3) against ``bodies`` (a Body or a list): see the module docstring.
     ``beyond``: None, or a function (body index, vertex indices, their points (N, 3) float64,
     triangles (N,) to use (-1: none) or None: the resolver's own) -> (N,) bool, True only where
-    a point is certainly outside that body. ``kept``: None, or per body None or a (V,) bool mask
+    a point is certainly outside that body. ``exempt``: None, or per body None or a (V,) bool mask
     of the vertices not classified against it (``collision.kept_behind``: cloth the simulation
     has behind an open body, left there)."""
     if isinstance(bodies, Body):
@@ -63,8 +63,8 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None, kept=None) 
         if body.empty:
             continue
         idx = body.in_box(cols, 0.0 if body.closed else float(open_depth)).nonzero()[0]
-        if kept is not None and kept[bi] is not None:
-            idx = idx[~kept[bi][idx]]
+        if exempt is not None and exempt[bi] is not None:
+            idx = idx[~exempt[bi][idx]]
         if idx.size == 0:
             continue
         checked[idx] = True
