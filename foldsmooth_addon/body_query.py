@@ -8,6 +8,8 @@ object (overlapping parts of one object are then handled as a union, like separa
   shape keys, armatures; mesh, curve, surface, metaball and text objects), in world space through
   ``matrix_world`` (location, rotation, scale; a mirroring scale flips the triangles back);
 - triangles from ``loop_triangles`` with ``foreach_get``; triangles with a repeated corner dropped;
+- a part's small holes (an arm without its hand, a neck) closed by fans of triangles
+  (``core.holes``): decided on the first frame of its triangles, kept while they stay;
 - a :class:`BVHQuery` on ``mathutils.bvhtree.BVHTree``: built by Blender from the object
   (``FromObject``, about 2.3 times faster to build) when the object is one part of triangles and
   quads with a similarity transform, else from the world-space triangles (``FromPolygons``). An
@@ -47,6 +49,7 @@ from mathutils.bvhtree import BVHTree
 
 from .core import body as core_body
 from .core.geometry import affine_inverse, rigid_motion
+from .core.holes import close_small_holes
 from .core.triangles import closest_point_on_triangles, split_components
 from .mesh_io import read_polygons, read_positions
 
@@ -463,11 +466,16 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None) -> li
     else:
         parts, like = _split(verts, tris, split), []
     bodies = []
-    for k, (used, local) in enumerate(parts):
+    for k, (used, local, caps) in enumerate(parts):
         label = name if len(parts) == 1 else f"{name}[{k}]"
         prev = like[k] if k < len(like) else None
-        bodies.append(body_from_arrays(verts if used is None else verts[used], local, name=label, like=prev,
-                                       source=source if used is None else None))  # the whole object
+        part = verts if used is None else verts[used]
+        if caps is not None:
+            part, local = caps.verts(part), caps.tris
+        body = body_from_arrays(part, local, name=label, like=prev,
+                                source=source if used is None and caps is None else None)  # the object's triangles
+        body.holes_closed = 0 if caps is None else caps.holes
+        bodies.append(body)
     _cache[name] = _Entry(tri_key, vert_key, parts, bodies)
     _cache.move_to_end(name)
     if _in_use is None:
@@ -487,10 +495,11 @@ def _trim(keep) -> None:
 
 
 def _split(verts, tris, split):
-    """Parts as (vertex indices or None for all, triangles in part indices)."""
-    if not split:
-        return [(None, tris)]
-    return split_components(verts, tris, return_indices=True)
+    """Parts as (vertex indices or None for all, triangles in part indices, the caps of its small
+    holes or None): decided on the first frame of these triangles, kept while they stay."""
+    parts = split_components(verts, tris, return_indices=True) if split else [(None, tris)]
+    return [(used, local, close_small_holes(verts if used is None else verts[used], local))
+            for used, local in parts]
 
 
 def _objects(source):

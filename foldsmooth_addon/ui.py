@@ -161,6 +161,9 @@ def _draw_status(self, context):
             box.label(text=f"cloth edges through the body {st['edges_cutting']}")
             if st.get("kept_behind"):
                 box.label(text=f"left behind open bodies as simulated {st['kept_behind']}")
+            for name, count in st.get("holes_closed", {}).items():
+                box.label(text=f"'{name}': {count} small hole{'s' if count > 1 else ''} closed (a cap across each rim)",
+                          icon="INFO")
             for name in st.get("bodies_turned", ()):
                 box.label(text=f"'{name}' faces away from the cloth: taken the other way (flip its normals)",
                           icon="ERROR")

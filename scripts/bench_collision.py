@@ -1,7 +1,7 @@
 """Cost of the collision stage per frame, beside Blender's Shrinkwrap modifier (Outside mode).
 
     .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--every 1] [--quick] [--floor]
-    .venv/bin/python scripts/bench_collision.py --overlap [preset ...] [--deforming] [--two-bodies]
+    .venv/bin/python scripts/bench_collision.py --overlap [preset ...] [--deforming] [--two-bodies] [--open-arm]
 
 (``--overlap``: the sleeve in an armpit instead, see ``bench_overlap``; with ``--two-bodies`` the
 sheet on a ball and a bar through it, ``scenes.two_bodies_sheet``.)
@@ -351,7 +351,7 @@ with the resolver's distance limit, {r['query_unlimited_us']:.2f} µs without; t
 DEFORM_SCALE = 0.003
 
 
-def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="sleeve"):
+def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="sleeve", open_arm=False):
     """The sleeve of ``tests/scenes.py`` (Blender's cloth solver, 4.5k vertices, on an arm capsule
     lowering into a torso capsule, 2.9k and 4k triangles; the arm turns as a whole, the torso
     stands): per frame, the bodies' build (as the add-on builds them: the torso, the same every
@@ -367,7 +367,10 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
     quality columns are then measured against the bodies as simulated, 0.3 % from these. Each
     pass starts with no body kept (``body_query.clear_cache``): none answers from an earlier
     pass's cloth. ``scene_name``: the scene of ``tests/scenes.py`` instead (``two_bodies_sheet``: a
-    sheet, 4.6k vertices, on a ball and a bar, 2.2k and 1.3k triangles, the bar sliding and turning)."""
+    sheet, 4.6k vertices, on a ball and a bar, 2.2k and 1.3k triangles, the bar sliding and turning).
+    ``open_arm``: the sleeve's arm without its hand (``scenes.without_hand``: its far cap deleted,
+    an open body the add-on closes, ``core.holes``); the move and quality columns as before, against
+    the closed capsules (the same where the sleeve is)."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from dataclasses import replace
     import scenes
@@ -377,6 +380,8 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
     from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.presets import preset_layer
     scene = getattr(scenes, scene_name)()
+    if open_arm:
+        scene = scenes.without_hand(scene)
     th = 0.5 * scene.edge
 
     def bodies_of(f, like):
@@ -425,9 +430,9 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
     return scene, rows
 
 
-def print_overlap(presets, deforming=False, scene_name="sleeve"):
+def print_overlap(presets, deforming=False, scene_name="sleeve", open_arm=False):
     print(bc.command_line())
-    scene, rows = bench_overlap(presets, deforming, scene_name)
+    scene, rows = bench_overlap(presets, deforming, scene_name, open_arm)
     cloth = "sleeve" if scene_name == "sleeve" else "sheet"
     print(f"\noverlapping bodies: {cloth} {scene.topo.n_verts} vertices, bodies "
           + ", ".join(f"{n} {len(t)} tris" for n, _, t in scene.body_arrays[0])
@@ -448,8 +453,8 @@ def print_overlap(presets, deforming=False, scene_name="sleeve"):
 
 if __name__ == "__main__":
     if "--overlap" in sys.argv:
-        args = [a for a in sys.argv[sys.argv.index("--overlap") + 1:] if a not in ("--deforming", "--two-bodies")]
+        args = [a for a in sys.argv[sys.argv.index("--overlap") + 1:] if a not in ("--deforming", "--two-bodies", "--open-arm")]
         print_overlap(args or ["smooth-small-folds", "smooth-big-folds"], "--deforming" in sys.argv,
-                      "two_bodies_sheet" if "--two-bodies" in sys.argv else "sleeve")
+                      "two_bodies_sheet" if "--two-bodies" in sys.argv else "sleeve", "--open-arm" in sys.argv)
     else:
         sys.exit(main())

@@ -280,7 +280,8 @@ def motion_rows():
     ``scenes.BOX_SETTLE``, after it hit the cube) and the tablecloth on a cube that slides and
     turns, the sheet sliding over a proxy sphere it sinks into, and the sliding cube's tablecloth
     again with the body a one-sided table top overhanging the cube (``scenes.overhanging_top``:
-    the cloth hangs under it), without and with collision
+    the cloth hangs under it), the sleeve on an arm bending into the torso, and that sleeve
+    again with the arm without its hand (``scenes.without_hand``), without and with collision
     (thickness half an edge): median ms per frame and output jitter over the input's (mean
     |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation and with it switched off, the
     seed flips (and those of the unstabilised seeds, each kept from the frame it is first found:
@@ -296,7 +297,10 @@ def motion_rows():
                                 ("tablecloth on a sliding cube", scenes.sliding_box(), 0),
                                 ("sheet sliding over a proxy sphere", scenes.sliding_sphere(), 0),
                                 ("tablecloth on a sliding cube, the body its overhanging top (one-sided)",
-                                 scenes.sliding_box(), 0)):
+                                 scenes.sliding_box(), 0),
+                                ("sleeve on an arm bending into the torso", scenes.sleeve(), 0),
+                                ("sleeve on an arm bending into the torso, the arm without its hand (open)",
+                                 scenes.without_hand(scenes.sleeve()), 0)):
         bodies = scenes.overhanging_top(scene)[1] if "overhanging" in label else scene.all_bodies()
         rows = _motion_scene(scenes, scene, first, bodies)
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "

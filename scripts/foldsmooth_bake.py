@@ -379,6 +379,10 @@ def _move_modifiers(bpy, sources):
             print(f"'{source.name}': modifiers after the cloth moved to '{source.foldsmooth.output.name}'", flush=True)
 
 
+#: (body, holes) the log has told of: once each, not every frame
+_holes_told: set = set()
+
+
 def _print_frame(bake_job, record):
     if _signalled:  # the KeyboardInterrupt went off in a frame handler, where Blender prints and drops it
         raise KeyboardInterrupt(_signalled)
@@ -391,6 +395,11 @@ def _print_frame(bake_job, record):
                 "normals), taken the other way round" if turned else "")
         print(f"frame {record['frame']} {stack['source']}: {stack['ms']:.1f} ms, seeds "
               f"{sum(l['seeds'] for l in layers)}, pushed {sum(l['pushed'] for l in layers)}{note}", flush=True)
+        for name, count in sorted({h for l in layers for h in (l.get("holes_closed") or {}).items()} - _holes_told):
+            _holes_told.add((name, count))
+            print(f"note: the body '{name}' is open: {count} small hole{'s' if count > 1 else ''} closed by a cap "
+                  "across each rim, a closed body from here on (holes_closed in the report)", flush=True)
+
 
 
 def _totals(frames) -> dict:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cloth_scene import FRAMES, build_cloth_scene
+from cloth_scene import FRAMES, bake_cache, build_cloth_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 REPO = "fs_session"
@@ -74,10 +74,7 @@ def cloth_blend(tmp_path_factory):
     path = tmp_path_factory.mktemp("scenes") / "cloth.blend"
     scene, cloth, _ = build_cloth_scene()
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    for frame in range(FRAMES[0], FRAMES[1] + 1):  # playing in order fills the cache
-        scene.frame_set(frame)
-    with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
-        bpy.ops.ptcache.bake_from_cache()
+    bake_cache(scene, cloth, *FRAMES)
     assert cloth.modifiers["Cloth"].point_cache.is_baked
     bpy.ops.wm.save_mainfile()
     return path

@@ -32,6 +32,17 @@ def build_cloth_scene(res: int = 48, frames=FRAMES, body_location=(0.0, 0.0, 0.0
     return scene, cloth, body
 
 
+def bake_cache(scene, cloth, first: int, last: int):
+    """Bake the cloth's cache: played in order from ``first`` to ``last`` (which fills the memory
+    cache), then baked from it."""
+    import bpy
+
+    for frame in range(first, last + 1):
+        scene.frame_set(frame)
+    with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
+        bpy.ops.ptcache.bake_from_cache()
+
+
 def save_rig_library(path, frames, res: int = 32):
     """A library file for linking: the cloth and its body in a collection 'Rig', the cloth's cache
     baked, a stack (smooth-small-folds) on it; saved to ``path``. Returns (scene, cloth, body)."""
@@ -43,10 +54,7 @@ def save_rig_library(path, frames, res: int = 32):
     for obj in (cloth, body):
         scene.collection.objects.unlink(obj)
         rig.objects.link(obj)
-    for frame in range(frames[0], frames[1] + 1):
-        scene.frame_set(frame)
-    with bpy.context.temp_override(scene=scene, point_cache=cloth.modifiers["Cloth"].point_cache):
-        bpy.ops.ptcache.bake_from_cache()
+    bake_cache(scene, cloth, *frames)
     bpy.context.view_layer.objects.active = cloth
     assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
     assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}

@@ -242,6 +242,26 @@ def sleeve(frames: int = FRAMES) -> Scene:
     return _simulate(bpy, cloth, [torso, arm], frames, {"Torso": 0.16, "Arm": 0.05})
 
 
+def without_hand(scene: Scene, name: str = "Arm") -> Scene:
+    """The scene with its arm given without a hand: the far cap of the capsule deleted (the
+    triangles within a radius of its far pole; a character's arm proxy often ends open), named
+    apart ("Arm without its hand"); the other bodies and the cloth as they are."""
+    from dataclasses import replace
+    label = f"{name} without its hand"
+    r = scene.radii[name]
+    arrays = []
+    for frame in scene.body_arrays:
+        out = []
+        for n, v, t in frame:
+            if n == name:
+                axis = (v[-1] - v[0]) / np.linalg.norm(v[-1] - v[0])
+                along = (v[t].mean(axis=1) - v[0]) @ axis
+                n, t = label, t[along < along.max() - r]
+            out.append((n, v, t))
+        arrays.append(out)
+    return replace(scene, body_arrays=arrays, radii={**scene.radii, label: r})
+
+
 @functools.lru_cache(maxsize=None)
 def box_drape(frames: int = 30) -> Scene:
     """A 2 m square sheet (50 × 50 vertices) dropped on a 1 m cube: it hits the top on frame 9,

@@ -13,7 +13,7 @@ import pytest
 
 from addon_fixtures import enabled, local_positions
 from foldsmooth_addon.core import pointcache
-from cloth_scene import build_cloth_scene
+from cloth_scene import bake_cache, build_cloth_scene
 from scripts.demo_measure import winding_numbers
 
 bpy = pytest.importorskip("bpy")
@@ -41,10 +41,7 @@ def scene(installed_addon, tmp_path_factory):
     against the sphere, then sits partly inside the instance)."""
     enabled(installed_addon)
     scn, cloth, body = build_cloth_scene(res=24, frames=FRAMES)
-    for frame in range(FRAMES[0], FRAMES[1] + 1):
-        scn.frame_set(frame)
-    with bpy.context.temp_override(scene=scn, point_cache=cloth.modifiers["Cloth"].point_cache):
-        bpy.ops.ptcache.bake_from_cache()
+    bake_cache(scn, cloth, *FRAMES)
     char = bpy.data.collections.new("Char")
     char.objects.link(body)
     inst = bpy.data.objects.new("Char", None)

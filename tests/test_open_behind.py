@@ -20,7 +20,8 @@ from scipy.sparse.csgraph import connected_components
 import scenes
 from meshes import grid
 from foldsmooth_addon.core.body import Body
-from foldsmooth_addon.core.collision import CollisionSettings, _components, kept_behind
+from foldsmooth_addon.core.collision import CollisionSettings, kept_behind
+from foldsmooth_addon.core.triangles import component_labels
 from foldsmooth_addon.core.pipeline import run_layer
 from foldsmooth_addon.core.presets import PRESETS, preset_layer
 from foldsmooth_addon.core.topology import topology_for
@@ -204,7 +205,7 @@ def test_components_are_the_graphs_connected_components():
     rng = np.random.default_rng(7)
     n = 400
     edges = rng.integers(0, n, size=(300, 2))
-    label = _components(n, edges)
+    label = component_labels(n, edges)
     count, ref = connected_components(coo_matrix((np.ones(len(edges)), edges.T), shape=(n, n)), directed=False)
     assert len(np.unique(label)) == count
     for c in range(count):  # one label per reference component, and a different one per component

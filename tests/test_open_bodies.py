@@ -11,6 +11,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from cloth_scene import bake_cache  # noqa: E402
 from foldsmooth_addon.core import pointcache as pc  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,10 +54,7 @@ def floor_blend(tmp_path_factory):
     mod.settings.quality = 4
     mod.point_cache.frame_start, mod.point_cache.frame_end = 1, FRAMES
     bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    for frame in range(1, FRAMES + 1):
-        scene.frame_set(frame)
-    with bpy.context.temp_override(scene=scene, point_cache=mod.point_cache):
-        bpy.ops.ptcache.bake_from_cache()
+    bake_cache(scene, cloth, 1, FRAMES)
     bpy.ops.wm.save_mainfile()
     return path
 

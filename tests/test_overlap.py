@@ -75,6 +75,41 @@ def test_push_outs_where_bodies_overlap(sleeve, name):
     assert r_out <= r_in, f"roughness x{r_out / r_in:.2f}"
 
 
+@pytest.fixture(scope="module")
+def open_arm(sleeve):
+    scene = scenes.without_hand(sleeve[0])
+    return scene, scene.all_bodies()
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_an_open_arm_is_closed_and_pushes_out_as_a_closed_one(sleeve, open_arm, name):
+    """Its hole closed (``core.holes``), the open arm pushes the cloth left in the armpit out as
+    the closed arm does: inside 0 (winding numbers of the closed capsules, the same inside where
+    the sleeve is), the push bound, no jitter added. With the hole left open (``close_small_holes``
+    answering None) the jitter was 1.04-1.14 and vertices moved up to 11 cm."""
+    closed, _, inside, depth, _ = sleeve
+    scene, open_arm_bodies = open_arm
+    assert all(b.closed for bb in open_arm_bodies for b in bb)
+    assert [b.holes_closed for b in open_arm_bodies[0]] == [0, 1]
+    th = 0.5 * scene.edge
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=th))
+    results = scenes.play(scene, layer, open_arm_bodies)
+    outs = [r.positions for r in results]
+    for f, (p, out, ins, d) in enumerate(zip(scene.frames, outs, inside, depth), start=1):
+        assert not closed.inside_union(f, out).any()
+        move = np.linalg.norm(out - p, axis=1)
+        assert (move[ins] <= d[ins] + th + EXTRA_EDGES * scene.edge).all()
+    whole = scenes.jitter(outs) / scenes.jitter(scene.frames)
+    assert whole <= 1.0, f"jitter x{whole:.3f} over the sleeve"
+    # the bake's report and the panel's status name the body and its holes closed
+    from types import SimpleNamespace
+    from foldsmooth_addon import bake, evaluate
+    row = [(SimpleNamespace(name=layer.name), None, None)]
+    for r in results[::8]:
+        assert bake.layer_figures(r.stats, r)["holes_closed"] == {"Arm without its hand": 1}
+        assert evaluate._layer_stats(row, SimpleNamespace(layers=[r]))[0]["holes_closed"] == {"Arm without its hand": 1}
+
+
 def segments_cross(a, b, tri, chunk=1 << 18):
     """Whether each segment a-b crosses one of the triangles (M, 3, 3) (Möller-Trumbore)."""
     out = np.zeros(len(a), dtype=bool)

@@ -160,6 +160,8 @@ class Body:
         #: (a point, the unit normal) of an open body whose triangles all lie in one plane, facing
         #: one way (a floor, a table top); None otherwise
         self.plane = None
+        #: holes of the mesh the body was made from that caps close (``holes.close_small_holes``)
+        self.holes_closed = 0
         self._memo = _Memo()
         if self.n_tris == 0:
             self.closed = False

@@ -131,7 +131,7 @@ from .exits import UnionExit, wedge
 from .fields import RegionSmoother, ring_distance
 from .geometry import rigid_motion
 from .penetration import measure
-from .triangles import _dot, _norm, _unit, first_hit_numpy
+from .triangles import _dot, _norm, _unit, component_labels, first_hit_numpy
 from .topology import Topology
 
 #: Points sampled on a cut edge for its deepest point (``CollisionResolver.cutting_edges``), and
@@ -310,6 +310,7 @@ class CollisionStats:
     ms_final: float = 0.0  # final pass
     ms_check: float = 0.0  # the classification of the output (inside_after, max_depth_after)
     bodies_turned: list = field(default_factory=list)  # open bodies taken the other way round (face_the_cloth)
+    holes_closed: dict = field(default_factory=dict)  # body name -> its small holes closed by caps (Body.holes_closed)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -1658,7 +1659,7 @@ def kept_behind(topo: Topology, bodies, positions, open_depth: float):
         if behind.any():
             e = topo.edges
             bu, bv = behind[e[:, 0]], behind[e[:, 1]]
-            label = _components(n, e[bu & bv])
+            label = component_labels(n, e[bu & bv])
             one = bu ^ bv
             first = bu[one]
             inner = np.where(first, e[one, 0], e[one, 1])
@@ -1688,23 +1689,6 @@ def _sides_from_the_rim(topo, body, p, near, open_depth, side):
         side[ring] = body.open_sides(p[ring], open_depth)
         known[ring] = True
         grow = ring[side[ring] < 0]
-
-
-def _components(n, edges):
-    """A label per vertex (the least vertex of its connected component over ``edges``)."""
-    label = np.arange(n)
-    if len(edges) == 0:
-        return label
-    u, v = edges[:, 0], edges[:, 1]
-    while True:
-        low = np.minimum(label[u], label[v])
-        new = label.copy()
-        np.minimum.at(new, u, low)
-        np.minimum.at(new, v, low)
-        new = new[new]  # each label is a vertex of the component with a label no larger: jump
-        if np.array_equal(new, label):
-            return label
-        label = new
 
 
 @lru_cache(maxsize=4)

@@ -191,7 +191,7 @@ def split_components(verts, tris, max_components: int = 16, return_indices: bool
     whole = [(None, t)] if return_indices else [(v, t)]
     if len(t) == 0:
         return whole
-    label = _component_labels(len(v), t)
+    label = component_labels(len(v), t[:, [0, 1, 1, 2]].reshape(-1, 2))
     tri_label = label[t[:, 0]]
     roots, tri_comp = np.unique(tri_label, return_inverse=True)
     if roots.size <= 1 or roots.size > max_components:
@@ -204,11 +204,13 @@ def split_components(verts, tris, max_components: int = 16, return_indices: bool
     return parts
 
 
-def _component_labels(n, tris):
-    """Connected components of vertices joined by triangle edges (min-label with pointer jumping)."""
+def component_labels(n, edges):
+    """A label per vertex of ``n``: the least vertex of its connected component over ``edges``
+    (E, 2) (min-label propagation with pointer jumping)."""
     label = np.arange(n, dtype=np.int64)
-    u = tris.ravel()
-    w = tris[:, [1, 2, 0]].ravel()
+    if len(edges) == 0:
+        return label
+    u, w = edges[:, 0], edges[:, 1]
     while True:
         m = np.minimum(label[u], label[w])
         new = label.copy()

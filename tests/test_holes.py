@@ -1,0 +1,234 @@
+"""Small holes of open bodies closed by caps (``core.holes``), and the bodies ``body_query``
+makes with them from Blender objects. Checked against trimesh (watertight, winding, volume) and
+against the exact volumes and areas of the meshes' polygons."""
+
+import numpy as np
+import pytest
+import trimesh
+
+import scenes
+from cloth_scene import bake_cache
+from foldsmooth_addon.core.body import Body
+from foldsmooth_addon.core.holes import HOLE_AREA, close_small_holes
+from winding import winding_numbers
+
+bpy = pytest.importorskip("bpy")
+
+
+def quads_to_tris(faces):
+    f = np.asarray(faces)
+    return np.concatenate([f[:, [0, 1, 2]], f[:, [0, 2, 3]]])
+
+
+def open_tube(r=0.05, length=0.8, segments=24, rows=20):
+    """A tube open at both ends (facing out), and the area of the regular polygon of each end."""
+    v, f = scenes.tube(r, r, length, segments, rows)
+    polygon = 0.5 * segments * r * r * np.sin(2 * np.pi / segments)
+    return v, quads_to_tris(f), polygon
+
+
+def cube_faces():
+    """A unit cube about the origin as 12 outward triangles, and the normal axis of each."""
+    mesh = trimesh.creation.box()
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), mesh.face_normals
+
+
+def test_a_tube_is_closed_by_its_two_end_polygons():
+    v, t, polygon = open_tube()
+    assert not Body(v, t).closed
+    caps = close_small_holes(v, t)
+    assert caps is not None and caps.holes == 2
+    cv = caps.verts(v)
+    assert len(cv) == len(v) + 2 and np.array_equal(caps.tris[:len(t)], t)
+    np.testing.assert_allclose(np.sort(cv[len(v):, 0]), [0.0, 0.8], atol=1e-12)  # the ends' centres
+    np.testing.assert_allclose(cv[len(v):, 1:], 0.0, atol=1e-12)
+    mesh = trimesh.Trimesh(cv, caps.tris, process=False)
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert mesh.volume == pytest.approx(polygon * 0.8, rel=1e-9)  # the prism: outward, positive
+    assert Body(cv, caps.tris).closed
+    # the centres follow the vertices: the tube moved and bent
+    moved = v + np.column_stack([np.zeros(len(v)), 0.3 * v[:, 0] ** 2, np.full(len(v), 2.0)])
+    mc = caps.verts(moved)
+    ends = [np.isclose(v[:, 0], x) for x in (0.0, 0.8)]
+    expect = np.array([moved[e].mean(axis=0) for e in ends])
+    got = mc[len(v):][np.argsort(mc[len(v):, 0])]
+    np.testing.assert_allclose(got, expect, atol=1e-12)
+
+
+def test_a_hole_closes_up_to_its_share_of_the_closed_surface():
+    v, t, polygon = open_tube(length=0.2)
+    side = trimesh.Trimesh(v, t, process=False).area
+    share = polygon / (side + 2 * polygon)
+    assert 0.05 < share < 0.5
+    assert close_small_holes(v, t, hole_area=share * 1.0001) is not None
+    assert close_small_holes(v, t, hole_area=share * 0.9999) is None
+    assert (close_small_holes(v, t) is None) == (share > HOLE_AREA)
+
+
+def test_large_holes_stay_open():
+    v, t, normals = cube_faces()
+    lid = normals[:, 2] > 0.5
+    assert close_small_holes(v, t[~lid]) is None  # a box without its lid: a sixth
+    assert close_small_holes(v, t[~lid], hole_area=0.17) is not None
+    assert close_small_holes(v, t) is None  # closed already
+    floor = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float64)
+    assert close_small_holes(floor, np.array([[0, 1, 2], [0, 2, 3]])) is None
+    bowl = trimesh.creation.icosphere(3)
+    keep = bowl.triangles_center[:, 2] < 0.0
+    assert close_small_holes(bowl.vertices, bowl.faces[keep]) is None
+    assert close_small_holes(bowl.vertices, bowl.faces[keep], hole_area=1.0) is not None  # by its size alone
+    # a sphere open at a small cap (a neck) closes; at a large one (a bowl) not
+    small = bowl.triangles_center[:, 2] < 0.9
+    assert close_small_holes(bowl.vertices, bowl.faces[small]) is not None
+
+
+def test_holes_that_do_not_close_the_body_stay_open():
+    v, t, _ = open_tube()
+    flipped = t.copy()
+    flipped[5] = flipped[5, [0, 2, 1]]  # one triangle wound the other way
+    assert close_small_holes(v, flipped) is None
+    # two holes of a sphere that meet at a vertex (each closes alone): that vertex is on two rims
+    ico = trimesh.creation.icosphere(2)
+    faces = np.asarray(ico.faces)
+    around = np.flatnonzero((faces == 0).any(axis=1))
+    pick = next([a, b] for a in around for b in around if a < b and len(set(faces[a]) & set(faces[b])) == 1)
+    assert close_small_holes(ico.vertices, np.delete(faces, pick[:1], axis=0)) is not None
+    assert close_small_holes(ico.vertices, np.delete(faces, pick, axis=0)) is None
+    # a rim folded over itself: a tube of a C-shaped section, whose fan from its centre turns back
+    theta = np.linspace(0.3, 2 * np.pi - 0.3, 24)
+    outer = np.column_stack([np.cos(theta), np.sin(theta)])
+    section = np.concatenate([outer, 0.6 * outer[::-1]]) * 0.05
+    rows = 20
+    cv = np.array([(0.8 * i / (rows - 1), y, z) for i in range(rows) for y, z in section])
+    m = len(section)
+    quads = [(i * m + k, i * m + (k + 1) % m, (i + 1) * m + (k + 1) % m, (i + 1) * m + k)
+             for i in range(rows - 1) for k in range(m)]
+    ct = quads_to_tris(quads)
+    if trimesh.Trimesh(cv, ct, process=False).volume < 0:
+        ct = ct[:, [0, 2, 1]]
+    assert trimesh.Trimesh(cv, ct, process=False).is_winding_consistent
+    assert close_small_holes(cv, ct, hole_area=1.0) is None
+    # a round tube squashed to an ellipse (still a disc from its centre): closed
+    assert close_small_holes(v * [1, 1, 0.4], t) is not None
+
+
+def test_bodies_from_a_blender_object_close_its_small_holes():
+    """A cylinder without its end caps (bpy's primitive, in object space, rotated and moved):
+    closed by two caps, its inside the cylinder's (winding numbers of the polygonal prism); a box
+    without its lid stays open, and a deforming tube keeps its caps from frame to frame."""
+    from foldsmooth_addon.body_query import bodies_from, bodies_from_arrays, clear_cache
+    bpy.ops.wm.read_homefile(use_empty=True)
+    clear_cache()
+    bpy.ops.mesh.primitive_cylinder_add(vertices=32, radius=0.1, depth=1.0, end_fill_type="NOTHING",
+                                        location=(0.3, -0.2, 1.0), rotation=(0.4, 0.2, 0.0))
+    tube = bpy.context.active_object
+    dg = bpy.context.evaluated_depsgraph_get()
+    (body,) = bodies_from(tube, dg)
+    assert body.closed and body.holes_closed == 2
+    assert not body.query.object_tree  # the tree has the caps: built from the world triangles
+    n = len(tube.data.vertices)
+    m = np.array(tube.matrix_world)
+    world = np.array([m[:3, :3] @ v.co + m[:3, 3] for v in tube.data.vertices])
+    np.testing.assert_allclose(body.verts[:n], world, atol=1e-6)
+    solid = quads_to_tris([tuple(p.vertices) for p in tube.data.polygons])
+    rng = np.random.default_rng(2)
+    local = np.column_stack([rng.uniform(-0.12, 0.12, 3000), rng.uniform(-0.12, 0.12, 3000),
+                             rng.uniform(-0.55, 0.55, 3000)])
+    pts = local @ m[:3, :3].T + m[:3, 3]
+    # the prism with its end polygons (the fans' plane), independent of the caps' triangles
+    ends = [np.flatnonzero(np.isclose(np.array([v.co.z for v in tube.data.vertices]), z)) for z in (-0.5, 0.5)]
+    bottom, top = (np.array([[e[k], e[(k + 1) % len(e)], c] for k in range(len(e))]) for e, c in zip(ends, (n, n + 1)))
+    centres = np.array([[0, 0, -0.5], [0, 0, 0.5]]) @ m[:3, :3].T + m[:3, 3]
+    prism = trimesh.Trimesh(np.concatenate([world, centres]), np.concatenate([solid, bottom, top[:, ::-1]]), process=False)
+    assert prism.is_watertight and prism.is_winding_consistent and prism.volume > 0
+    wind = winding_numbers(pts, prism.vertices, prism.faces) > 0.5
+    cls = body.classify(pts)
+    np.testing.assert_array_equal(cls.inside, wind)
+    assert 500 < wind.sum() < 2900
+
+    v, t, _ = open_tube()
+    first = bodies_from_arrays("bending tube", v, t)[0]
+    bent = v + np.column_stack([np.zeros(len(v)), 0.2 * v[:, 0] ** 2, np.zeros(len(v))])
+    second = bodies_from_arrays("bending tube", bent, t)[0]
+    assert first.closed and second.closed and second is not first
+    assert second.tri_edges is first.tri_edges  # the same caps' triangles: the tables are shared
+    np.testing.assert_allclose(second.verts[len(v):], close_small_holes(v, t).verts(bent)[len(v):], atol=1e-6)
+
+
+BAKE_FRAMES = 20
+
+
+@pytest.fixture(scope="module")
+def pipe_blend(tmp_path_factory):
+    """A 0.8 m cloth (24 × 24 vertices) dropped from 25 cm onto a horizontal pole (a closed
+    cylinder, the simulation's collider), simulated and baked; "Pipe", the body given to
+    FoldSmooth, is the same cylinder without its end caps (open: two small holes)."""
+    from mathutils import Matrix
+    path = tmp_path_factory.mktemp("pipe") / "pipe.blend"
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, BAKE_FRAMES
+    bpy.ops.mesh.primitive_cylinder_add(vertices=32, radius=0.1, depth=1.2, rotation=(0.0, 1.5707963, 0.0))
+    pole = bpy.context.object
+    pole.name = "Pole"
+    pole.modifiers.new("Collision", "COLLISION")
+    bpy.ops.mesh.primitive_cylinder_add(vertices=32, radius=0.1, depth=1.2, end_fill_type="NOTHING",
+                                        rotation=(0.0, 1.5707963, 0.0))
+    bpy.context.object.name = "Pipe"
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=23, y_subdivisions=23, size=0.8)
+    cloth = bpy.context.object
+    cloth.data.transform(Matrix.Translation((0.0, 0.0, 0.25)))  # at the origin: its pc2 is in world space
+    cloth.name = "Cloth"
+    mod = cloth.modifiers.new("Cloth", "CLOTH")
+    mod.settings.quality = 4
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, BAKE_FRAMES
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bake_cache(scene, cloth, 1, BAKE_FRAMES)
+    bpy.ops.wm.save_mainfile()
+    return path
+
+
+def outside_pipe(points):
+    """Points outside the pipe's polygonal prism (its faces' inner radius, along x within its length)."""
+    inner = 0.1 * np.cos(np.pi / 32)
+    return (np.hypot(points[..., 1], points[..., 2]) >= inner - 1e-6) | (np.abs(points[..., 0]) >= 0.6)
+
+
+def test_the_bake_closes_an_open_pipe_and_says_so(pipe_blend, tmp_path):
+    """Through the headless bake: the report's layers name the pipe's two holes closed on every
+    frame, the log tells it once, and no baked vertex is inside the pipe."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+    from foldsmooth_addon.core import pointcache as pc
+    script = Path(__file__).resolve().parents[1] / "scripts" / "foldsmooth_bake.py"
+    out = subprocess.run([sys.executable, str(script), "--blend", str(pipe_blend), "--setup", "Cloth",
+                          "--preset", "smooth-big-folds", "--body", "Pipe", "--output", str(tmp_path / "out"),
+                          "--report", str(tmp_path / "r.json")], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    told = [line for line in out.stdout.splitlines() if "small holes closed" in line]
+    assert len(told) == 1 and "'Pipe'" in told[0] and " 2 small holes" in told[0], out.stdout[-3000:]
+    report = json.loads((tmp_path / "r.json").read_text())
+    frames = report["stacks"][0]["frames"]
+    assert len(frames) == BAKE_FRAMES
+    assert all(f["layers"][0]["holes_closed"] == {"Pipe": 2} for f in frames)
+    _, baked = pc.read(tmp_path / "out" / "Cloth FoldSmooth.pc2")
+    assert (baked[:, :, 2].min(axis=1) < 0.12).sum() > BAKE_FRAMES // 3  # the cloth lies on the pipe
+    assert outside_pipe(baked).all()
+
+
+def test_the_panel_counts_the_pipes_holes_closed(addon, pipe_blend):
+    """Played in the panel (the stack's Python API): the layer's statistics name the pipe's two
+    holes closed on every frame."""
+    import json
+    bpy.ops.wm.open_mainfile(filepath=str(pipe_blend))
+    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add(find_body=False) == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    cloth.foldsmooth.body = bpy.data.objects["Pipe"]
+    for frame in range(1, BAKE_FRAMES + 1):
+        scene.frame_set(frame)
+        assert cloth.foldsmooth.last_error == "", cloth.foldsmooth.last_error
+        assert json.loads(cloth.foldsmooth.last_stats)["layers"][0]["holes_closed"] == {"Pipe": 2}
