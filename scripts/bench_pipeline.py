@@ -311,6 +311,25 @@ def motion_rows():
         print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} | {r[8]} | {r[9]} |")
+        if "proxy sphere" in label:
+            _projected_floor(scenes, scene, first)
+
+
+def _projected_floor(scenes, scene, first):
+    """What a push that holds the thickness exactly adds on the proxy sphere: each preset's output
+    without collision, every vertex closer than the thickness to the round proxy (or inside it)
+    moved radially out to it: the jitter of the least push (none further than needed, no smoothing
+    of it, no lag), against the input's."""
+    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    radius = scenes.SLIDE_BODY + 0.5 * scene.edge  # the proxy is centred on the origin
+    j_in = scenes.jitter(scene.frames[first:])
+    cells = []
+    for name in sorted(PRESETS):
+        out = np.array([r.positions for r in scenes.play(scene, preset_layer(name, scene.edge))], np.float64)
+        r = np.linalg.norm(out, axis=2, keepdims=True)
+        cells.append(f"{name} {scenes.jitter(np.where(r < radius, out * radius / r, out)[first:]) / j_in:.3f}")
+    print("jitter × of the output without collision pushed radially onto the round proxy + thickness "
+          "(the least push): " + ", ".join(cells))
 
 
 def _motion_scene(scenes, scene, first, bodies):
