@@ -344,18 +344,19 @@ def body_from_arrays(verts, tris, name: str = "", like=None, source=None) -> cor
     return body
 
 
-def bodies_from(source, depsgraph, exclude=(), split: bool = True) -> list:
-    """Bodies of an object, a collection or an iterable of them (see the module docstring)."""
+def bodies_from(source, depsgraph, exclude=(), split: bool = True, close_holes: bool = True) -> list:
+    """Bodies of an object, a collection or an iterable of them (see the module docstring;
+    ``close_holes``: close a part's small holes)."""
     global _in_use
     _in_use = set()
     try:
-        return _bodies_from(source, depsgraph, exclude, split)
+        return _bodies_from(source, depsgraph, exclude, split, close_holes)
     finally:
         _trim(_in_use)
         _in_use = None
 
 
-def _bodies_from(source, depsgraph, exclude, split):
+def _bodies_from(source, depsgraph, exclude, split, close_holes):
     bodies = []
     skip = {o.name for o in exclude if o is not None}
     for obj in _objects(source):
@@ -367,13 +368,14 @@ def _bodies_from(source, depsgraph, exclude, split):
             for name, inst, matrix in _instances(obj, depsgraph, skip):
                 verts, tris, _ = object_triangles(inst, depsgraph, matrix)
                 if len(tris):
-                    bodies.extend(bodies_from_arrays(name, verts, tris, split))
+                    bodies.extend(bodies_from_arrays(name, verts, tris, split, close_holes=close_holes))
             continue
         verts, tris, tree = object_triangles(obj, depsgraph)
         if len(tris) == 0:
             _cache.pop(obj.name, None)
             continue
-        bodies.extend(bodies_from_arrays(obj.name, verts, tris, split, None if tree is None else (obj, depsgraph, *tree)))
+        bodies.extend(bodies_from_arrays(obj.name, verts, tris, split, None if tree is None else (obj, depsgraph, *tree),
+                                         close_holes))
     return bodies
 
 
@@ -445,14 +447,14 @@ class _Entry:
         self.tri_key, self.vert_key, self.parts, self.bodies = tri_key, vert_key, parts, bodies
 
 
-def bodies_from_arrays(name, verts, tris, split: bool = True, source=None) -> list:
+def bodies_from_arrays(name, verts, tris, split: bool = True, source=None, close_holes: bool = True) -> list:
     """The bodies of one object's world-space triangles (verts (N, 3), tris (M, 3)) as
     ``bodies_from`` makes them: split into parts and cached under ``name`` (the same geometry as
     last time gives the same bodies; the same triangles reuse the edge tables and the split);
-    ``source``: see ``body_from_arrays``."""
+    ``source``: see ``body_from_arrays``; ``close_holes``: close each part's small holes (``core.holes``)."""
     # the vertices are rounded to float32, as the BVH tree holds them: both see the same surface
     verts = verts.astype(np.float32)
-    tri_key = (split, tris.shape, zlib.crc32(tris.tobytes()))
+    tri_key = (split, close_holes, tris.shape, zlib.crc32(tris.tobytes()))
     vert_key = (verts.shape, zlib.crc32(verts.tobytes()))
     entry = _cache.get(name)
     if entry is not None and entry.tri_key == tri_key and entry.vert_key == vert_key:
@@ -464,7 +466,7 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None) -> li
     if entry is not None and entry.tri_key == tri_key:
         parts, like = entry.parts, entry.bodies
     else:
-        parts, like = _split(verts, tris, split), []
+        parts, like = _split(verts, tris, split, close_holes), []
     bodies = []
     for k, (used, local, caps) in enumerate(parts):
         label = name if len(parts) == 1 else f"{name}[{k}]"
@@ -494,11 +496,11 @@ def _trim(keep) -> None:
             del _cache[name]
 
 
-def _split(verts, tris, split):
+def _split(verts, tris, split, close_holes):
     """Parts as (vertex indices or None for all, triangles in part indices, the caps of its small
     holes or None): decided on the first frame of these triangles, kept while they stay."""
     parts = split_components(verts, tris, return_indices=True) if split else [(None, tris)]
-    return [(used, local, close_small_holes(verts if used is None else verts[used], local))
+    return [(used, local, close_small_holes(verts if used is None else verts[used], local) if close_holes else None)
             for used, local in parts]
 
 

@@ -255,7 +255,7 @@ def _bodies(stack, source, output, depsgraph):
     if not picked:
         return []
     try:
-        bodies = body_query.bodies_from(picked, depsgraph, exclude=(source, output))
+        bodies = body_query.bodies_from(picked, depsgraph, exclude=(source, output), close_holes=stack.close_holes)
     except body_query.NotEvaluated as exc:
         raise StackError(f"the body '{exc}' is disabled in viewports (the monitor icon) or its collection is "
                          "excluded, so Blender does not evaluate its modifiers, armature or animation: hide it with "

@@ -94,6 +94,7 @@ def _stack_panel_draw(self, context):
     col.prop(stack, "output")
     col.prop(stack, "body")
     col.prop(stack, "body_collection", text="Bodies")
+    col.prop(stack, "close_holes")
     col.prop(stack, "rest_source")
     if stack.rest_source == "OBJECT":
         col.prop(stack, "rest_object")

@@ -36,8 +36,8 @@ _RANGE = re.compile(r"^\s*(-?\d+)\s*-\s*(-?\d+)\s*$")
 #: --set [LAYER:]NAME=VALUE (a layer name may hold anything but the colon before NAME)
 _SETTING = re.compile(r"^(?:(.+):)?([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
 #: Options that only a bake uses (so --merge refuses them rather than ignoring them).
-_BAKE_ONLY = ("blend", "objects", "frames", "report", "save", "setup", "preset", "body", "settings", "preroll",
-              "weights", "move_modifiers")
+_BAKE_ONLY = ("blend", "objects", "frames", "report", "save", "setup", "preset", "body", "keep_holes", "settings",
+              "preroll", "weights", "move_modifiers")
 
 
 class UsageError(ValueError):
@@ -106,6 +106,9 @@ def parser() -> argparse.ArgumentParser:
     bake.add_argument("--preset", metavar="NAME", help="with --setup: the preset of the new stack's layer")
     bake.add_argument("--body", metavar="OBJECT|COLLECTION[,...]", type=name_list,
                       help="with --setup: collision bodies")
+    bake.add_argument("--keep-holes", action="store_true",
+                      help="with --setup: leave the bodies' small holes open (the panel's Close Small Holes off: "
+                      "every open body a one-sided shell)")
     bake.add_argument("--set", dest="settings", metavar="[LAYER:]NAME=VALUE", type=setting, action="append", default=[],
                       help="set a layer property by its documented name, in scene units (or with a unit: 12cm) "
                       "/ degrees (repeatable)")
@@ -156,8 +159,8 @@ def parse(arguments: list[str]) -> argparse.Namespace:
             raise UsageError("--save cannot be used with --plan (every chunk would save the same .blend)")
         if not args.blend and not INSIDE_BLENDER:
             raise UsageError("--plan needs --blend FILE (the shot the chunks bake)")
-    if args.setup is None and (args.preset is not None or args.body is not None):
-        raise UsageError("--preset and --body only go with --setup SOURCE")
+    if args.setup is None and (args.preset is not None or args.body is not None or args.keep_holes):
+        raise UsageError("--preset, --body and --keep-holes only go with --setup SOURCE")
     if args.setup is not None and args.preset is None:
         raise UsageError("--setup SOURCE needs --preset NAME")
     if args.merge is None and args.plan is None:
@@ -220,6 +223,8 @@ def _passed_on(args) -> list[str]:
         out += ["--setup", args.setup, "--preset", args.preset]
         if args.body:
             out += ["--body", ",".join(args.body)]
+        if args.keep_holes:
+            out += ["--keep-holes"]
     for layer, name, value in args.settings:
         out += ["--set", f"{layer}:{name}={value}" if layer is not None else f"{name}={value}"]
     if args.preroll is not None:
@@ -307,6 +312,7 @@ def _setup(bpy, args, fsbake):
         for mod, viewport, render in after:
             mod.show_viewport, mod.show_render = viewport, render
     stack = source.foldsmooth
+    stack.close_holes = not args.keep_holes
     if len(bodies) == 1 and isinstance(bodies[0], bpy.types.Object):
         stack.body = bodies[0]
     elif len(bodies) == 1:

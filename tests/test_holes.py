@@ -194,9 +194,11 @@ def outside_pipe(points):
     return (np.hypot(points[..., 1], points[..., 2]) >= inner - 1e-6) | (np.abs(points[..., 0]) >= 0.6)
 
 
-def test_the_bake_closes_an_open_pipe_and_says_so(pipe_blend, tmp_path):
+@pytest.mark.parametrize("keep", [False, True])
+def test_the_bake_closes_an_open_pipe_and_says_so(pipe_blend, tmp_path, keep):
     """Through the headless bake: the report's layers name the pipe's two holes closed on every
-    frame, the log tells it once, and no baked vertex is inside the pipe."""
+    frame, the log tells it once, and no baked vertex is inside the pipe; with --keep-holes none
+    is closed (the stack's Close Small Holes off) and the log says nothing of it."""
     import json
     import subprocess
     import sys
@@ -205,13 +207,17 @@ def test_the_bake_closes_an_open_pipe_and_says_so(pipe_blend, tmp_path):
     script = Path(__file__).resolve().parents[1] / "scripts" / "foldsmooth_bake.py"
     out = subprocess.run([sys.executable, str(script), "--blend", str(pipe_blend), "--setup", "Cloth",
                           "--preset", "smooth-big-folds", "--body", "Pipe", "--output", str(tmp_path / "out"),
-                          "--report", str(tmp_path / "r.json")], capture_output=True, text=True, timeout=600)
+                          "--report", str(tmp_path / "r.json")] + (["--keep-holes"] if keep else []),
+                         capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     told = [line for line in out.stdout.splitlines() if "small holes closed" in line]
-    assert len(told) == 1 and "'Pipe'" in told[0] and " 2 small holes" in told[0], out.stdout[-3000:]
     report = json.loads((tmp_path / "r.json").read_text())
     frames = report["stacks"][0]["frames"]
     assert len(frames) == BAKE_FRAMES
+    if keep:
+        assert told == [] and all(f["layers"][0]["holes_closed"] == {} for f in frames)
+        return
+    assert len(told) == 1 and "'Pipe'" in told[0] and " 2 small holes" in told[0], out.stdout[-3000:]
     assert all(f["layers"][0]["holes_closed"] == {"Pipe": 2} for f in frames)
     _, baked = pc.read(tmp_path / "out" / "Cloth FoldSmooth.pc2")
     assert (baked[:, :, 2].min(axis=1) < 0.12).sum() > BAKE_FRAMES // 3  # the cloth lies on the pipe
@@ -220,7 +226,7 @@ def test_the_bake_closes_an_open_pipe_and_says_so(pipe_blend, tmp_path):
 
 def test_the_panel_counts_the_pipes_holes_closed(addon, pipe_blend):
     """Played in the panel (the stack's Python API): the layer's statistics name the pipe's two
-    holes closed on every frame."""
+    holes closed on every frame, and none once Close Small Holes is off."""
     import json
     bpy.ops.wm.open_mainfile(filepath=str(pipe_blend))
     scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
@@ -232,3 +238,8 @@ def test_the_panel_counts_the_pipes_holes_closed(addon, pipe_blend):
         scene.frame_set(frame)
         assert cloth.foldsmooth.last_error == "", cloth.foldsmooth.last_error
         assert json.loads(cloth.foldsmooth.last_stats)["layers"][0]["holes_closed"] == {"Pipe": 2}
+    cloth.foldsmooth.close_holes = False  # Close Small Holes off: the pipe is an open body again
+    for frame in (BAKE_FRAMES - 1, BAKE_FRAMES):
+        scene.frame_set(frame)
+        assert cloth.foldsmooth.last_error == "", cloth.foldsmooth.last_error
+        assert json.loads(cloth.foldsmooth.last_stats)["layers"][0]["holes_closed"] == {}
