@@ -289,7 +289,9 @@ def motion_rows():
     late, flips less), and with collision the cloth edges cutting a body
     (``stats["collision"]["edges_cutting"]``) summed over the last 10 frames and how much farther
     the farthest-moved vertex went than on the same frame computed without history (the largest
-    over the frames, × the thickness: what the carried state adds)."""
+    over the frames, × the thickness: what the carried state adds). Beside the settling cube and
+    the proxy sphere, whose bodies have exact shapes, the jitter of the least push out of them
+    (``_least_push``)."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import scenes
     for label, scene, first in (("skirt", scenes.skirt(), 0),
@@ -311,25 +313,8 @@ def motion_rows():
         print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} | {r[8]} | {r[9]} |")
-        if "proxy sphere" in label:
-            _projected_floor(scenes, scene, first)
-
-
-def _projected_floor(scenes, scene, first):
-    """What a push that holds the thickness exactly adds on the proxy sphere: each preset's output
-    without collision, every vertex closer than the thickness to the round proxy (or inside it)
-    moved radially out to it: the jitter of the least push (none further than needed, no smoothing
-    of it, no lag), against the input's."""
-    from foldsmooth_addon.core.presets import PRESETS, preset_layer
-    radius = scenes.SLIDE_BODY + 0.5 * scene.edge  # the proxy is centred on the origin
-    j_in = scenes.jitter(scene.frames[first:])
-    cells = []
-    for name in sorted(PRESETS):
-        out = np.array([r.positions for r in scenes.play(scene, preset_layer(name, scene.edge))], np.float64)
-        r = np.linalg.norm(out, axis=2, keepdims=True)
-        cells.append(f"{name} {scenes.jitter(np.where(r < radius, out * radius / r, out)[first:]) / j_in:.3f}")
-    print("jitter × of the output without collision pushed radially onto the round proxy + thickness "
-          "(the least push): " + ", ".join(cells))
+        if label in LEAST_PUSH:
+            _least_push(scenes, scene, first, LEAST_PUSH[label])
 
 
 def _motion_scene(scenes, scene, first, bodies):
@@ -368,6 +353,51 @@ def _over_alone(scene, layer, bodies, results):
         moved, moved_alone = (np.linalg.norm(q.astype(np.float64) - p, axis=1).max() for q in (res.positions, alone.positions))
         worst = max(worst, moved - moved_alone)
     return worst
+
+
+def _onto_sphere(scenes, scene, out, th):
+    """The proxy sphere (round, on the origin): every point closer than ``th`` to it, or inside,
+    moved radially out to ``th`` from it."""
+    radius = scenes.SLIDE_BODY + th
+    r = np.linalg.norm(out, axis=-1, keepdims=True)
+    return np.where(r < radius, out * radius / r, out)
+
+
+def _onto_box(scenes, scene, out, th):
+    """The cube (axis-aligned, its box the body's): every point closer than ``th`` to it moved out
+    to ``th`` from its nearest point, every point inside out of its nearest face to ``th``."""
+    lo, hi = scene.body_arrays[0][0][1].min(axis=0), scene.body_arrays[0][0][1].max(axis=0)
+    out = out.copy()
+    q = np.clip(out, lo, hi)
+    d = np.linalg.norm(out - q, axis=-1)
+    near = (d > 0) & (d < th)
+    out[near] = q[near] + th * (out[near] - q[near]) / d[near, None]
+    inside = d == 0
+    p = out[inside]
+    gap = np.concatenate([p - lo, hi - p], axis=-1)  # to the six faces
+    k = gap.argmin(axis=-1)
+    p[np.arange(len(p)), k % 3] = np.where(k >= 3, hi[k % 3] + th, lo[k % 3] - th)
+    out[inside] = p
+    return out
+
+
+#: The motion scenes whose body has a shape known exactly, and the least push out of it
+LEAST_PUSH = {"sheet settling on a cube": _onto_box, "sheet sliding over a proxy sphere": _onto_sphere}
+
+
+def _least_push(scenes, scene, first, push):
+    """What a push that holds the thickness exactly adds: each preset's output without collision,
+    every vertex closer than the thickness to the exact body (or inside it) moved straight out
+    to the thickness (``push``): the jitter of the least push (none further than needed, no
+    smoothing of it, no lag), against the input's."""
+    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    j_in = scenes.jitter(scene.frames[first:])
+    cells = []
+    for name in sorted(PRESETS):
+        out = np.array([r.positions for r in scenes.play(scene, preset_layer(name, scene.edge))], np.float64)
+        cells.append(f"{name} {scenes.jitter(push(scenes, scene, out, 0.5 * scene.edge)[first:]) / j_in:.3f}")
+    print("jitter × of the output without collision pushed straight out to the thickness from the exact body "
+          "(the least push): " + ", ".join(cells))
 
 
 # -- a garment's own shape: plain tubes (Keep Shape) ------------------------------------------
