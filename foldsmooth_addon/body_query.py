@@ -9,7 +9,9 @@ object (overlapping parts of one object are then handled as a union, like separa
   ``matrix_world`` (location, rotation, scale; a mirroring scale flips the triangles back);
 - triangles from ``loop_triangles`` with ``foreach_get``; triangles with a repeated corner dropped;
 - a part's small holes (an arm without its hand, a neck) closed by fans of triangles
-  (``core.holes``): decided on the first frame of its triangles, kept while they stay;
+  (``core.holes``): which ones decided on the mesh as modelled (``_rest``: before modifiers,
+  shape keys and armature, where it has the same triangles; else on the first frame of them), so
+  every frame and every farm chunk closes the same;
 - a :class:`BVHQuery` on ``mathutils.bvhtree.BVHTree``: built by Blender from the object
   (``FromObject``, about 2.3 times faster to build) when the object is one part of triangles and
   quads with a similarity transform, else from the world-space triangles (``FromPolygons``). An
@@ -368,15 +370,32 @@ def _bodies_from(source, depsgraph, exclude, split, close_holes):
             for name, inst, matrix in _instances(obj, depsgraph, skip):
                 verts, tris, _ = object_triangles(inst, depsgraph, matrix)
                 if len(tris):
-                    bodies.extend(bodies_from_arrays(name, verts, tris, split, close_holes=close_holes))
+                    bodies.extend(bodies_from_arrays(name, verts, tris, split, close_holes=close_holes,
+                                                     rest=_rest(inst, verts, tris)))
             continue
         verts, tris, tree = object_triangles(obj, depsgraph)
         if len(tris) == 0:
             _cache.pop(obj.name, None)
             continue
         bodies.extend(bodies_from_arrays(obj.name, verts, tris, split, None if tree is None else (obj, depsgraph, *tree),
-                                         close_holes))
+                                         close_holes, _rest(obj, verts, tris)))
     return bodies
+
+
+def _rest(obj, verts, tris):
+    """A function giving the object's mesh as modelled (object space, before modifiers, shape
+    keys and armature) when it has these triangles, else None: the holes a deforming body's caps
+    close are decided on it, the same whichever frame a bake or a farm chunk starts on."""
+    def rest():
+        mesh = obj.data
+        if obj.type != "MESH" or len(mesh.vertices) != len(verts):
+            return None
+        own, _ = _triangles(mesh)
+        own = own[(own[:, 0] != own[:, 1]) & (own[:, 1] != own[:, 2]) & (own[:, 2] != own[:, 0])]
+        if own.shape != tris.shape or not (np.array_equal(own, tris) or np.array_equal(own[:, [0, 2, 1]], tris)):
+            return None
+        return read_positions(mesh).astype(np.float64)
+    return rest
 
 
 def _instances(obj, depsgraph, skip) -> list:
@@ -447,11 +466,13 @@ class _Entry:
         self.tri_key, self.vert_key, self.parts, self.bodies = tri_key, vert_key, parts, bodies
 
 
-def bodies_from_arrays(name, verts, tris, split: bool = True, source=None, close_holes: bool = True) -> list:
+def bodies_from_arrays(name, verts, tris, split: bool = True, source=None, close_holes: bool = True,
+                       rest=None) -> list:
     """The bodies of one object's world-space triangles (verts (N, 3), tris (M, 3)) as
     ``bodies_from`` makes them: split into parts and cached under ``name`` (the same geometry as
     last time gives the same bodies; the same triangles reuse the edge tables and the split);
-    ``source``: see ``body_from_arrays``; ``close_holes``: close each part's small holes (``core.holes``)."""
+    ``source``: see ``body_from_arrays``; ``close_holes``: close each part's small holes (``core.holes``),
+    decided on the vertices ``rest()`` gives (None: on these)."""
     # the vertices are rounded to float32, as the BVH tree holds them: both see the same surface
     verts = verts.astype(np.float32)
     tri_key = (split, close_holes, tris.shape, zlib.crc32(tris.tobytes()))
@@ -466,7 +487,8 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None, close
     if entry is not None and entry.tri_key == tri_key:
         parts, like = entry.parts, entry.bodies
     else:
-        parts, like = _split(verts, tris, split, close_holes), []
+        shape = (rest() if rest is not None else None) if close_holes else None
+        parts, like = _split(verts, tris, split, close_holes, verts if shape is None else shape), []
     bodies = []
     for k, (used, local, caps) in enumerate(parts):
         label = name if len(parts) == 1 else f"{name}[{k}]"
@@ -496,11 +518,12 @@ def _trim(keep) -> None:
             del _cache[name]
 
 
-def _split(verts, tris, split, close_holes):
+def _split(verts, tris, split, close_holes, shape):
     """Parts as (vertex indices or None for all, triangles in part indices, the caps of its small
-    holes or None): decided on the first frame of these triangles, kept while they stay."""
+    holes or None, decided on the vertices ``shape``): made once for these triangles, kept while
+    they stay."""
     parts = split_components(verts, tris, return_indices=True) if split else [(None, tris)]
-    return [(used, local, close_small_holes(verts if used is None else verts[used], local) if close_holes else None)
+    return [(used, local, close_small_holes(shape if used is None else shape[used], local) if close_holes else None)
             for used, local in parts]
 
 

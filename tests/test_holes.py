@@ -243,3 +243,31 @@ def test_the_panel_counts_the_pipes_holes_closed(addon, pipe_blend):
         scene.frame_set(frame)
         assert cloth.foldsmooth.last_error == "", cloth.foldsmooth.last_error
         assert json.loads(cloth.foldsmooth.last_stats)["layers"][0]["holes_closed"] == {}
+
+
+def test_a_deforming_body_closes_the_same_holes_whichever_frame_it_starts_on():
+    """A tube (0.3 m across, 2 m long, its ends open) that a shape key shortens to 0.3 m by frame
+    10: its holes are small for the modelled tube (each end 6 % of the closed surface), large for
+    the short one (25 %). Decided on the mesh as modelled, they are closed whichever frame the
+    bodies are first made on (a bake, a farm chunk, a scrub), the caps on the rims as they are."""
+    from foldsmooth_addon.body_query import bodies_from, clear_cache
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.mesh.primitive_cylinder_add(vertices=32, radius=0.3, depth=2.0, end_fill_type="NOTHING")
+    tube = bpy.context.active_object
+    tube.shape_key_add(name="Basis")
+    short = tube.shape_key_add(name="Short")
+    for point in short.data:
+        point.co.z *= 0.15
+    for frame, value in ((1, 0.0), (10, 1.0)):
+        short.value = value
+        short.keyframe_insert("value", frame=frame)
+    n = len(tube.data.vertices)
+    for start in (10, 1):
+        clear_cache()
+        for frame in (start, 10):
+            bpy.context.scene.frame_set(frame)
+            (body,) = bodies_from(tube, bpy.context.evaluated_depsgraph_get())
+            assert body.closed and body.holes_closed == 2, (start, frame)
+        np.testing.assert_allclose(np.sort(body.verts[n:, 2]), [-0.15, 0.15], atol=1e-5)  # the short tube's ends
+    v, t = body.verts[:n], body.tris[:-64]
+    assert close_small_holes(v, t) is None  # on the short tube alone: left open
