@@ -8,8 +8,9 @@ object (overlapping parts of one object are then handled as a union, like separa
   shape keys, armatures; mesh, curve, surface, metaball and text objects), in world space through
   ``matrix_world`` (location, rotation, scale; a mirroring scale flips the triangles back);
 - triangles from ``loop_triangles`` with ``foreach_get``; triangles with a repeated corner dropped;
-- a part's small holes (an arm without its hand, a neck) closed by fans of triangles
-  (``core.holes``): which ones decided on the mesh as modelled (``_rest``: before modifiers,
+- open seams welded (vertices at the same place made one: an Edge Split modifier, a mesh split at
+  its hard edges) and a part's small holes (an arm without its hand, a neck) closed by fans of
+  triangles (``core.holes``); which holes decided on the mesh as modelled (``_rest``: before modifiers,
   shape keys and armature, where it has the same triangles; else on the first frame of them), so
   every frame and every farm chunk closes the same;
 - a :class:`BVHQuery` on ``mathutils.bvhtree.BVHTree``: built by Blender from the object
@@ -51,7 +52,7 @@ from mathutils.bvhtree import BVHTree
 
 from .core import body as core_body
 from .core.geometry import affine_inverse, rigid_motion
-from .core.holes import close_small_holes
+from .core.holes import close_small_holes, weld_seams
 from .core.triangles import closest_point_on_triangles, split_components
 from .mesh_io import read_polygons, read_positions
 
@@ -488,7 +489,9 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None, close
         parts, like = entry.parts, entry.bodies
     else:
         shape = (rest() if rest is not None else None) if close_holes else None
-        parts, like = _split(verts, tris, split, close_holes, verts if shape is None else shape), []
+        welded = weld_seams(verts, tris) if close_holes else None
+        parts, like = _split(verts, tris if welded is None else welded, split, close_holes,
+                             verts if shape is None else shape), []
     bodies = []
     for k, (used, local, caps) in enumerate(parts):
         label = name if len(parts) == 1 else f"{name}[{k}]"

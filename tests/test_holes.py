@@ -271,3 +271,49 @@ def test_a_deforming_body_closes_the_same_holes_whichever_frame_it_starts_on():
         np.testing.assert_allclose(np.sort(body.verts[n:, 2]), [-0.15, 0.15], atol=1e-5)  # the short tube's ends
     v, t = body.verts[:n], body.tris[:-64]
     assert close_small_holes(v, t) is None  # on the short tube alone: left open
+
+
+def split_cube(offset=(0.0, 0.0, 0.0)):
+    """trimesh's unit cube with every face's vertices its own (a flat-shaded, edge-split cube)."""
+    v, t, _ = cube_faces()
+    return v[t].reshape(-1, 3) + offset, np.arange(3 * len(t)).reshape(-1, 3)
+
+
+def test_open_seams_are_welded_where_that_closes_the_surface():
+    from foldsmooth_addon.core.holes import weld_seams
+    v, t = split_cube()
+    assert not Body(v, t).closed
+    w = weld_seams(v, t)
+    mesh = trimesh.Trimesh(v, w, process=False)
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume == pytest.approx(1.0)
+    assert Body(v, w).closed
+    assert weld_seams(*cube_faces()[:2]) is None  # nothing repeats
+    # two closed cubes stacked on a shared face: welded, its edges would have four triangles
+    v2, t2 = split_cube((0.0, 0.0, 1.0))
+    base, top = (trimesh.Trimesh(*m) for m in ((v, t), (v2, t2)))  # trimesh merges: closed cubes
+    both_v = np.concatenate([base.vertices, top.vertices])
+    both_t = np.concatenate([base.faces, top.faces + len(base.vertices)])
+    assert weld_seams(both_v, both_t) is None
+    # a triangle two of whose corners are at one place: it would lose a corner
+    tiny = v.copy()
+    tiny[1] = tiny[0]
+    assert weld_seams(tiny, t) is None
+    assert weld_seams(np.array([[0.0, 0, 0], [0, 0, 0], [1, 0, 0]]), np.array([[0, 1, 2]])) is None  # a line
+
+
+def test_an_edge_split_cube_is_one_closed_body():
+    """A cube with an Edge Split modifier (flat shading: every face its own vertices) was six
+    open quads, one-sided; welded, it is one closed body with the cube's inside."""
+    from foldsmooth_addon.body_query import bodies_from, clear_cache
+    bpy.ops.wm.read_homefile(use_empty=True)
+    clear_cache()
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.2, 0.0, 0.5), rotation=(0.3, 0.0, 0.5))
+    cube = bpy.context.active_object
+    cube.modifiers.new("EdgeSplit", "EDGE_SPLIT")
+    dg = bpy.context.evaluated_depsgraph_get()
+    (body,) = bodies_from(cube, dg)
+    assert body.closed and body.holes_closed == 0 and len(body.verts) == 24
+    m = np.array(cube.matrix_world)
+    local = np.random.default_rng(4).uniform(-0.7, 0.7, (2000, 3))
+    expect = (np.abs(local) < 0.5).all(axis=1)
+    np.testing.assert_array_equal(body.classify(local @ m[:3, :3].T + m[:3, 3]).inside, expect)

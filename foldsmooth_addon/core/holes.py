@@ -1,4 +1,9 @@
-"""Small holes of an open body closed by a fan of triangles from each rim to its centre.
+"""Holes of an open body closed: its open seams welded, its small holes capped by a fan of
+triangles from each rim to its centre.
+
+A seam split open (an Edge Split modifier's flat shading, a game mesh split at its hard edges or
+UV seams) is two rows of vertices at the same places: ``weld_seams`` makes them one where that
+joins the surface without making an edge of three triangles or turning a triangle into a line.
 
 An arm proxy with its end cap deleted, a character open at the neck or wrists, a tube: an open
 body is a one-sided shell whose inside is only a slab of ``open_depth`` behind its surface (see
@@ -78,3 +83,26 @@ def close_small_holes(verts, tris, hole_area: float = HOLE_AREA) -> Caps | None:
     if (cap_area > hole_area * (body_area + cap_area.sum())).any():
         return None
     return caps
+
+
+def weld_seams(verts, tris) -> np.ndarray | None:
+    """The triangles with each vertex at the same position as an earlier one (bit for bit in
+    float32, as the BVH tree holds them) replaced by that one, or None where no vertex repeats one,
+    a triangle would lose a corner, or an edge would then be used twice one way (two closed parts
+    touching, or faces wound against each other)."""
+    v = np.ascontiguousarray(np.asarray(verts, dtype=np.float32).reshape(-1, 3))
+    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    n = len(v)
+    if len(t) == 0 or n < 2:
+        return None
+    _, first, inverse = np.unique(v.view(np.dtype((np.void, 12))).ravel(), return_index=True, return_inverse=True)
+    same = first[inverse.ravel()]  # each vertex's first at its position
+    if np.array_equal(same, np.arange(n)):
+        return None
+    w = same[t]
+    if ((w[:, 0] == w[:, 1]) | (w[:, 1] == w[:, 2]) | (w[:, 2] == w[:, 0])).any():
+        return None
+    key = np.sort(w.ravel() * n + w[:, [1, 2, 0]].ravel())
+    if (key[1:] == key[:-1]).any():
+        return None
+    return w
