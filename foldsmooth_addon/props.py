@@ -325,8 +325,9 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
                                      description="Every object of this collection is a body too")
     close_holes: BoolProperty(name="Close Small Holes", default=True,
                               description="Close an open body's small holes (an arm without its hand, a neck: each "
-                              "at most a tenth of the closed surface) by a cap across each rim, so that it has an "
-                              "inside; off, an open body is a one-sided shell (cloth going through a hole)")
+                              "at most a tenth of the closed surface) by a cap across each rim, and weld its split "
+                              "seams, so that it has an inside; off, an open body is a one-sided shell (cloth going "
+                              "through a hole)")
     #: the names picked above: a body deleted is None once the file is opened again, and the
     #: stack says so instead of resolving nothing
     body_picked: StringProperty(options={"HIDDEN"})
