@@ -287,6 +287,8 @@ def test_open_seams_are_welded_where_that_closes_the_surface():
     mesh = trimesh.Trimesh(v, w, process=False)
     assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume == pytest.approx(1.0)
     assert Body(v, w).closed
+    flat = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [-0.0, 0, 0], [0, -1, 0], [1, 0, 0]])  # -0 and +0 one place
+    assert np.array_equal(weld_seams(flat, np.array([[0, 1, 2], [3, 4, 5]])), [[0, 1, 2], [0, 4, 1]])
     assert weld_seams(*cube_faces()[:2]) is None  # nothing repeats
     # two closed cubes stacked on a shared face: welded, its edges would have four triangles
     v2, t2 = split_cube((0.0, 0.0, 1.0))

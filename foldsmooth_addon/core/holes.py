@@ -90,7 +90,7 @@ def weld_seams(verts, tris) -> np.ndarray | None:
     float32, as the BVH tree holds them) replaced by that one, or None where no vertex repeats one,
     a triangle would lose a corner, or an edge would then be used twice one way (two closed parts
     touching, or faces wound against each other)."""
-    v = np.ascontiguousarray(np.asarray(verts, dtype=np.float32).reshape(-1, 3))
+    v = np.ascontiguousarray(np.asarray(verts, dtype=np.float32).reshape(-1, 3)) + np.float32(0.0)  # -0 is +0
     t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
     n = len(v)
     if len(t) == 0 or n < 2:
