@@ -290,6 +290,16 @@ def test_open_seams_are_welded_where_that_closes_the_surface():
     flat = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [-0.0, 0, 0], [0, -1, 0], [1, 0, 0]])  # -0 and +0 one place
     assert np.array_equal(weld_seams(flat, np.array([[0, 1, 2], [3, 4, 5]])), [[0, 1, 2], [0, 4, 1]])
     assert weld_seams(*cube_faces()[:2]) is None  # nothing repeats
+    # two open boxes (a face off each) touching at a corner only: nothing to weld
+    cv, ct, normals = cube_faces()
+    lid = ct[normals[:, 2] < 0.5]
+    corner = np.concatenate([cv, cv + 1.0])
+    assert weld_seams(corner, np.concatenate([lid, lid + len(cv)])) is None
+    # the split cube and that open box touching it at its corner: the seams welded, the box apart
+    sv = np.concatenate([v, cv + 1.0])
+    st = np.concatenate([t, lid + len(v)])
+    ws = weld_seams(sv, st)
+    assert Body(sv, ws[:len(t)]).closed and np.array_equal(ws[len(t):], lid + len(v))
     # two closed cubes stacked on a shared face: welded, its edges would have four triangles
     v2, t2 = split_cube((0.0, 0.0, 1.0))
     base, top = (trimesh.Trimesh(*m) for m in ((v, t), (v2, t2)))  # trimesh merges: closed cubes
@@ -319,3 +329,16 @@ def test_an_edge_split_cube_is_one_closed_body():
     local = np.random.default_rng(4).uniform(-0.7, 0.7, (2000, 3))
     expect = (np.abs(local) < 0.5).all(axis=1)
     np.testing.assert_array_equal(body.classify(local @ m[:3, :3].T + m[:3, 3]).inside, expect)
+
+
+def test_suzannes_head_is_closed_and_her_eyes_stay_apart():
+    """Blender's monkey: the head (856 triangles, open at its eye sockets) and two eyes (open
+    shells) that touch the head at a vertex each. The head is closed by two caps; the eyes are not
+    welded to it (they only touch), and stay open shells of their own."""
+    from foldsmooth_addon.body_query import bodies_from, clear_cache
+    bpy.ops.wm.read_homefile(use_empty=True)
+    clear_cache()
+    bpy.ops.mesh.primitive_monkey_add()
+    bodies = bodies_from(bpy.context.active_object, bpy.context.evaluated_depsgraph_get())
+    assert sorted((len(b.tris), b.closed, b.holes_closed) for b in bodies) == [(56, False, 0), (56, False, 0),
+                                                                               (856 + 2 * 13, True, 2)]

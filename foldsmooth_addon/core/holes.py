@@ -86,19 +86,33 @@ def close_small_holes(verts, tris, hole_area: float = HOLE_AREA) -> Caps | None:
 
 
 def weld_seams(verts, tris) -> np.ndarray | None:
-    """The triangles with each vertex at the same position as an earlier one (bit for bit in
-    float32, as the BVH tree holds them) replaced by that one, or None where no vertex repeats one,
-    a triangle would lose a corner, or an edge would then be used twice one way (two closed parts
-    touching, or faces wound against each other)."""
+    """The triangles with the two sides of each open seam made one: open edges (in one triangle)
+    whose ends are at the same positions (bit for bit in float32, as the BVH tree holds them) as
+    an open edge's the other way round are one edge, their ends one vertex. None where there is
+    no such edge, or a triangle would lose a corner, or an edge would then be used twice one way
+    (two closed parts touching, faces wound against each other). Vertices that only touch (two
+    parts meeting at a point, as Suzanne's eyes meet her head) stay apart."""
     v = np.ascontiguousarray(np.asarray(verts, dtype=np.float32).reshape(-1, 3)) + np.float32(0.0)  # -0 is +0
     t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
     n = len(v)
     if len(t) == 0 or n < 2:
         return None
-    _, first, inverse = np.unique(v.view(np.dtype((np.void, 12))).ravel(), return_index=True, return_inverse=True)
-    same = first[inverse.ravel()]  # each vertex's first at its position
-    if np.array_equal(same, np.arange(n)):
+    _, place = np.unique(v.view(np.dtype((np.void, 12))).ravel(), return_inverse=True)
+    place = place.ravel()  # one number per position
+    a, b = t.ravel(), t[:, [1, 2, 0]].ravel()
+    order = np.sort(a * n + b)
+    border = ~np.isin(b * n + a, order)
+    ra, rb = a[border], b[border]
+    m = int(place.max()) + 1
+    key = place[ra] * m + place[rb]
+    joined = np.isin(key, place[rb] * m + place[ra]) & (place[ra] != place[rb])
+    if not joined.any():
         return None
+    seam = np.zeros(n, dtype=bool)
+    seam[ra[joined]] = seam[rb[joined]] = True
+    first = np.full(m, n, dtype=np.int64)
+    np.minimum.at(first, place[seam], np.flatnonzero(seam))
+    same = np.where(seam, first[place], np.arange(n))  # a seam's vertices: the first of theirs at that place
     w = same[t]
     if ((w[:, 0] == w[:, 1]) | (w[:, 1] == w[:, 2]) | (w[:, 2] == w[:, 0])).any():
         return None
