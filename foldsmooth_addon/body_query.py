@@ -391,6 +391,8 @@ def _rest(obj, verts, tris):
         mesh = obj.data
         if obj.type != "MESH" or len(mesh.vertices) != len(verts):
             return None
+        if read_polygons(mesh)[2].max(initial=0) > 4:  # n-gons: their split would be computed on the data
+            return None
         own, _ = _triangles(mesh)
         own = own[(own[:, 0] != own[:, 1]) & (own[:, 1] != own[:, 2]) & (own[:, 2] != own[:, 0])]
         if own.shape != tris.shape or not (np.array_equal(own, tris) or np.array_equal(own[:, [0, 2, 1]], tris)):

@@ -342,3 +342,22 @@ def test_suzannes_head_is_closed_and_her_eyes_stay_apart():
     bodies = bodies_from(bpy.context.active_object, bpy.context.evaluated_depsgraph_get())
     assert sorted((len(b.tris), b.closed, b.holes_closed) for b in bodies) == [(56, False, 0), (56, False, 0),
                                                                                (856 + 2 * 13, True, 2)]
+
+
+def test_a_body_with_ngons_closes_its_hole():
+    """A cylinder with an n-gon end and its other end open (the n-gon's split is Blender's): one
+    hole, closed; its triangles are the object's, its shape the frame's."""
+    import bmesh
+    from foldsmooth_addon.body_query import bodies_from, clear_cache
+    bpy.ops.wm.read_homefile(use_empty=True)
+    clear_cache()
+    bpy.ops.mesh.primitive_cylinder_add(vertices=24, radius=0.1, depth=1.0, end_fill_type="NGON")
+    obj = bpy.context.active_object
+    bm = bmesh.new()
+    bm.from_mesh(obj.data)
+    bmesh.ops.delete(bm, geom=[f for f in bm.faces if len(f.verts) > 4 and f.calc_center_median().z > 0], context="FACES_ONLY")
+    bm.to_mesh(obj.data)
+    bm.free()
+    (body,) = bodies_from(obj, bpy.context.evaluated_depsgraph_get())
+    assert body.closed and body.holes_closed == 1
+    np.testing.assert_allclose(body.verts[-1], [0.0, 0.0, 0.5], atol=1e-6)  # the open end's centre
