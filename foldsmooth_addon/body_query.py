@@ -490,10 +490,11 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None, close
     if entry is not None and entry.tri_key == tri_key:
         parts, like = entry.parts, entry.bodies
     else:
-        shape = (rest() if rest is not None else None) if close_holes else None
-        welded = weld_seams(verts, tris) if close_holes else None
-        parts, like = _split(verts, tris if welded is None else welded, split, close_holes,
-                             verts if shape is None else shape), []
+        welded = shape = None
+        if close_holes:
+            welded, shape = weld_seams(verts, tris), rest() if rest is not None else None
+            shape = verts if shape is None else shape
+        parts, like = _split(verts, tris if welded is None else welded, split, shape), []
     bodies = []
     for k, (used, local, caps) in enumerate(parts):
         label = name if len(parts) == 1 else f"{name}[{k}]"
@@ -523,12 +524,12 @@ def _trim(keep) -> None:
             del _cache[name]
 
 
-def _split(verts, tris, split, close_holes, shape):
+def _split(verts, tris, split, shape):
     """Parts as (vertex indices or None for all, triangles in part indices, the caps of its small
-    holes or None, decided on the vertices ``shape``): made once for these triangles, kept while
-    they stay."""
+    holes or None, decided on the vertices ``shape``; None: no caps): made once for these
+    triangles, kept while they stay."""
     parts = split_components(verts, tris, return_indices=True) if split else [(None, tris)]
-    return [(used, local, close_small_holes(shape if used is None else shape[used], local) if close_holes else None)
+    return [(used, local, None if shape is None else close_small_holes(shape if used is None else shape[used], local))
             for used, local in parts]
 
 

@@ -43,6 +43,26 @@ def bake_cache(scene, cloth, first: int, last: int):
         bpy.ops.ptcache.bake_from_cache()
 
 
+def save_dropped_cloth(path, scene, cuts: int, size: float, height: float, frames: int):
+    """Add a square cloth "Cloth" (a grid of ``cuts`` subdivisions, ``size`` across, quality 4)
+    ``height`` above the origin (in its mesh: the object stays at the origin, so its baked pc2 is
+    in world space) to ``scene``; save the file to ``path``, bake the cloth's cache over frames 1
+    to ``frames`` and save it again."""
+    import bpy
+    from mathutils import Matrix
+
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=cuts, y_subdivisions=cuts, size=size)
+    cloth = bpy.context.object
+    cloth.name = "Cloth"
+    cloth.data.transform(Matrix.Translation((0.0, 0.0, height)))
+    mod = cloth.modifiers.new("Cloth", "CLOTH")
+    mod.settings.quality = 4
+    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, frames
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bake_cache(scene, cloth, 1, frames)
+    bpy.ops.wm.save_mainfile()
+
+
 def save_rig_library(path, frames, res: int = 32):
     """A library file for linking: the cloth and its body in a collection 'Rig', the cloth's cache
     baked, a stack (smooth-small-folds) on it; saved to ``path``. Returns (scene, cloth, body)."""

@@ -7,7 +7,8 @@ import pytest
 import trimesh
 
 import scenes
-from cloth_scene import bake_cache
+from cloth_scene import save_dropped_cloth
+from meshes import lists_to_polygons, triangulate_quads
 from foldsmooth_addon.core.body import Body
 from foldsmooth_addon.core.holes import HOLE_AREA, close_small_holes
 from winding import winding_numbers
@@ -16,8 +17,7 @@ bpy = pytest.importorskip("bpy")
 
 
 def quads_to_tris(faces):
-    f = np.asarray(faces)
-    return np.concatenate([f[:, [0, 1, 2]], f[:, [0, 2, 3]]])
+    return triangulate_quads(*lists_to_polygons(faces))
 
 
 def open_tube(r=0.05, length=0.8, segments=24, rows=20):
@@ -163,7 +163,6 @@ def pipe_blend(tmp_path_factory):
     """A 0.8 m cloth (24 × 24 vertices) dropped from 25 cm onto a horizontal pole (a closed
     cylinder, the simulation's collider), simulated and baked; "Pipe", the body given to
     FoldSmooth, is the same cylinder without its end caps (open: two small holes)."""
-    from mathutils import Matrix
     path = tmp_path_factory.mktemp("pipe") / "pipe.blend"
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
@@ -175,16 +174,7 @@ def pipe_blend(tmp_path_factory):
     bpy.ops.mesh.primitive_cylinder_add(vertices=32, radius=0.1, depth=1.2, end_fill_type="NOTHING",
                                         rotation=(0.0, 1.5707963, 0.0))
     bpy.context.object.name = "Pipe"
-    bpy.ops.mesh.primitive_grid_add(x_subdivisions=23, y_subdivisions=23, size=0.8)
-    cloth = bpy.context.object
-    cloth.data.transform(Matrix.Translation((0.0, 0.0, 0.25)))  # at the origin: its pc2 is in world space
-    cloth.name = "Cloth"
-    mod = cloth.modifiers.new("Cloth", "CLOTH")
-    mod.settings.quality = 4
-    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, BAKE_FRAMES
-    bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    bake_cache(scene, cloth, 1, BAKE_FRAMES)
-    bpy.ops.wm.save_mainfile()
+    save_dropped_cloth(path, scene, 23, 0.8, 0.25, BAKE_FRAMES)
     return path
 
 

@@ -11,7 +11,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from cloth_scene import bake_cache  # noqa: E402
+from cloth_scene import save_dropped_cloth  # noqa: E402
 from foldsmooth_addon.core import pointcache as pc  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,7 +26,6 @@ def floor_blend(tmp_path_factory):
     is the same plane with its normals down (Blender's collision takes a plane's normal side as
     its outside too: with them down, the cloth falls through it). All at the origin, untransformed."""
     import bmesh
-    from mathutils import Matrix
     path = tmp_path_factory.mktemp("floor") / "floor.blend"
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
@@ -46,16 +45,7 @@ def floor_blend(tmp_path_factory):
     bm.to_mesh(floor.data)
     bm.free()
     assert floor.data.polygons[0].normal.z < 0 < ground.data.polygons[0].normal.z
-    bpy.ops.mesh.primitive_grid_add(x_subdivisions=31, y_subdivisions=31, size=1.0)
-    cloth = bpy.context.object
-    cloth.name = "Cloth"
-    cloth.data.transform(Matrix.Translation((0.0, 0.0, 0.2)))
-    mod = cloth.modifiers.new("Cloth", "CLOTH")
-    mod.settings.quality = 4
-    mod.point_cache.frame_start, mod.point_cache.frame_end = 1, FRAMES
-    bpy.ops.wm.save_as_mainfile(filepath=str(path))
-    bake_cache(scene, cloth, 1, FRAMES)
-    bpy.ops.wm.save_mainfile()
+    save_dropped_cloth(path, scene, 31, 1.0, 0.2, FRAMES)
     return path
 
 
