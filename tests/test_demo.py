@@ -1,7 +1,9 @@
 """The README's first command: the demo simulates a skirt on a body, works through the add-on's
 operators and frame handler, and writes its pictures, video, .blend and figures.
 
-Run once at a reduced size (fewer frames, a coarser skirt, small pictures) per session. The
+Run once at a reduced size (fewer frames, small pictures) per session: the demo's own skirt,
+as coarser ones (48 around) smoothed without collision may leave no vertex inside the body for
+the sheet to mark. The
 saved demo.blend is then reopened in a fresh Blender (bpy) process and played again, and the
 output's vertices are tested against the body with the tests' own winding numbers."""
 
@@ -15,7 +17,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FRAMES, SEGMENTS, PANEL, STRIP, STRIP_FRAMES = 14, 48, (240, 280), (160, 192), 4
+FRAMES, SEGMENTS, PANEL, STRIP, STRIP_FRAMES = 24, 64, (240, 280), (160, 192), 4
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ import pytest
 import scenes
 from foldsmooth_addon.core.collision import CollisionSettings
 from foldsmooth_addon.core.pipeline import run_layer
-from foldsmooth_addon.core.presets import (FAST_IN, LEAVE_RATIO, PRESETS, SCORE_BLEND, SEED_SOFTNESS, SETTLED_IN,
+from foldsmooth_addon.core.presets import (FAST_IN, KEPT_IN, LEAVE_RATIO, PRESETS, SCORE_BLEND, SEED_SOFTNESS,
                                            WEIGHT_STEP, preset_layer)
 from sheets import sheet
 
@@ -58,6 +58,31 @@ def test_presets_do_not_add_jitter_on_cloth_in_motion(skirt, unstabilised_flips,
         flips = scenes.seed_flips(results)
         assert np.mean([r.stats["seeds"] for r in results]) > 50  # the skirt has folds to follow
         assert flips * 5 <= unstabilised_flips[name], f"{unstabilised_flips[name] / max(flips, 1e-9):.1f}x fewer flips"
+
+
+@pytest.fixture(scope="session")
+def sleeve():
+    return scenes.sleeve()
+
+
+@pytest.mark.parametrize("name", DETECTING)
+def test_seeds_on_a_bending_sleeve_flip_least_and_folds_are_followed(sleeve, name):
+    """The sleeve on an arm bending into the torso: its folds form and move during the shot, so
+    no stabilisation that admits the seeds the frames find flips less than keeping each from the
+    frame it is first found (``scenes.kept_seed_flips``). Every preset is within 10 % of that
+    bound, 5× fewer flips than without stabilisation where the bound allows it, and follows the
+    folds the frames find: its fold weight at them is on average 0.8 or more (smooth-small-folds
+    had 0.54 when it waited for a score to settle before protecting its fold)."""
+    layer = preset_layer(name, sleeve.edge)
+    played = scenes.play(sleeve, layer)
+    bare = scenes.play(sleeve, scenes.unstabilised(layer))
+    flips, flips_bare, bound = scenes.seed_flips(played), scenes.seed_flips(bare), scenes.kept_seed_flips(bare)
+    assert flips <= 1.1 * bound, f"{flips:.3f} flips, {bound:.3f} kept from first"
+    if 5 * bound <= flips_bare:
+        assert 5 * flips <= flips_bare, f"{flips_bare / flips:.1f}x fewer flips"
+    found = np.array([r.state.seeds for r in bare])
+    assert found.sum() > 500
+    assert np.array([r.w_f for r in played])[found].mean() >= 0.8
 
 
 def test_every_detecting_preset_stabilises():
@@ -150,8 +175,8 @@ def test_presets_that_smooth_the_folds_they_find_follow_them_fast():
     for name in DETECTING:
         w = preset_layer(name, 0.01).weights
         fast = PRESETS[name].target != "SMALL"
-        assert (w.score_rise, w.weight_rise) == (FAST_IN if fast else SETTLED_IN)
-    assert FAST_IN[0] < SETTLED_IN[0] and FAST_IN[1] > SETTLED_IN[1]
+        assert (w.score_rise, w.weight_rise) == (FAST_IN if fast else KEPT_IN)
+    assert FAST_IN[0] < KEPT_IN[0] and FAST_IN[1] > KEPT_IN[1]
 
 
 def test_scrubbing_gives_the_stateless_result(skirt):

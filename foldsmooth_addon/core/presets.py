@@ -24,21 +24,24 @@ LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer ite
 #: most 0.25 a frame. A fold that appears scoring s × the threshold is a seed after k frames,
 #: ``1 - rise^k > 1 / s``, with ``rise`` the preset's ``score_rise``:
 #:
-#: - presets that smooth the folds they find (``BIG``) follow them *fast in*: rise 0.3 (a seed on
-#:   its first frame from 1.43×, its second from 1.1×), weight rise unlimited. Smoothing a fold
-#:   late makes the cloth form it, then flatten it: two motions where the input had one
-#:   (smooth-big-folds on a sheet settling on a cube: jitter ×1.22 late, ×1.006 fast);
-#: - the preset that keeps the folds it finds (``SMALL``) protects them once their score has
-#:   settled: rise 0.85 (a fold scoring 2× is a seed after 5 frames, 3×: 3), weight rise 0.25 a
-#:   frame. Protecting on the raw score follows its flicker (measured there: more jitter, and
-#:   more of the wrinkles beside the folds kept).
+#: - presets that smooth the folds they find (``BIG``) follow them *fast in*: no rise filter (a seed
+#:   on the frame its score crosses the threshold; hysteresis holds it after), weight rise
+#:   unlimited. Smoothing a fold late makes the cloth form it, then flatten it: two motions where
+#:   the input had one (smooth-big-folds on a sheet settling on a cube: jitter ×1.22 late, ×1.006
+#:   fast; with collision ×1.012 with a rise of 0.3, ×1.000 without);
+#: - the preset that keeps the folds it finds (``SMALL``) protects them a little later: rise 0.6 (a
+#:   fold scoring 2× is a seed after 2 frames, 1.5×: 3), weight rise 0.25 a frame. Protecting on
+#:   the raw score follows its flicker (more jitter, more of the wrinkles beside the folds kept);
+#:   waiting for the score to settle (rise 0.85) let most folds of moving cloth go unprotected,
+#:   since a fold moves on before its score at one vertex settles: on a sleeve on a bending arm
+#:   the weight at the seeds the frames find was 0.54 (0.85 with 0.6), 1.3× the seed flips.
 SCORE_BLEND = 0.85
 SEED_SOFTNESS = 0.5
 LEAVE_RATIO = 0.25
 WEIGHT_STEP = 0.25
 #: (score_rise, weight_rise) of presets that smooth the folds they find, and of those that keep them
-FAST_IN = (0.3, 1.0)
-SETTLED_IN = (SCORE_BLEND, WEIGHT_STEP)
+FAST_IN = (0.0, 1.0)
+KEPT_IN = (0.6, WEIGHT_STEP)
 
 
 @dataclass(frozen=True)
@@ -91,7 +94,7 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
         raise ValueError(f"fold_size must be a positive length, not {fold_size}")
     p = PRESETS[name]
     fold_size = p.fold_edges * edge_length if fold_size is None else float(fold_size)
-    rise, weight_rise = SETTLED_IN if p.target == "SMALL" else FAST_IN
+    rise, weight_rise = KEPT_IN if p.target == "SMALL" else FAST_IN
     detection = DetectionSettings(
         position=p.position, angle=p.angle, along_normal=True, ang_max=float(np.radians(p.ang_max_deg)),
         smoothing=SmoothSettings("LAPLACIAN", 10, LAM, chebyshev=True), fold_size=fold_size,
