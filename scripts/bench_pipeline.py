@@ -286,7 +286,8 @@ def motion_rows():
     |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation and with it switched off, the
     seed flips (and those of the unstabilised seeds, each kept from the frame it is first found:
     ``scenes.kept_seed_flips``: no stabilisation that admits every seed the frames find, however
-    late, flips less), and with collision the cloth edges cutting a body
+    late, flips less), the mean fold weight at the unstabilised seeds (``_followed``: how closely the
+    stabilised weights follow the folds the frames find), and with collision the cloth edges cutting a body
     (``stats["collision"]["edges_cutting"]``) summed over the last 10 frames and how much farther
     the farthest-moved vertex went than on the same frame computed without history (the largest
     over the frames, × the thickness: what the carried state adds). Beside the settling cube and
@@ -308,11 +309,12 @@ def motion_rows():
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
               f"frame {first + 1} (tests/scenes.py)")
         print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
-              "| seed flips unstabilised, kept from first | edges cutting, last 10 frames "
-              "| move over the frame alone (× thickness) |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+              "| seed flips unstabilised, kept from first | fold weight at the unstabilised seeds "
+              "| edges cutting, last 10 frames | move over the frame alone (× thickness) |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} | {r[8]} | {r[9]} |")
+            print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} "
+                  f"| {r[8]} | {r[9]} | {r[10]} |")
         if label in LEAST_PUSH:
             _least_push(scenes, scene, first, LEAST_PUSH[label])
 
@@ -337,10 +339,17 @@ def _motion_scene(scenes, scene, first, bodies):
                          scenes.jitter([r.positions for r in res][first:]) / j_in,
                          scenes.jitter([r.positions for r in off][first:]) / j_in,
                          scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:]),
-                         scenes.kept_seed_flips(off[first:]),
+                         scenes.kept_seed_flips(off[first:]), _followed(res[first:], off[first:]),
                          sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-",
                          f"{_over_alone(scene, layer, bodies, res) / layer.collision.thickness:.2f}" if collision else "-"))
     return rows
+
+
+def _followed(results, unstabilised):
+    """The mean fold weight of the stabilised results at the seeds the unstabilised ones find,
+    vertex by vertex and frame by frame (how closely the stabiliser follows the folds; '-': none)."""
+    found = np.array([r.state.seeds for r in unstabilised])
+    return f"{np.array([r.w_f for r in results])[found].mean():.2f}" if found.any() else "-"
 
 
 def _over_alone(scene, layer, bodies, results):
