@@ -361,7 +361,8 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
     the bodies, in ms (see ``print_overlap`` for what each column holds); the largest move of a
     vertex the input had inside beyond its depth in the union (``scenes.union_depth``) + the
     thickness, in edge lengths; jitter and roughness of the resolved region (ever inside + 2
-    rings) over the input's. ``deforming``: each body also breathes, scaled about its centre by
+    rings) over the input's, and the largest pop: the largest second difference of a vertex over
+    the input's there, in edge lengths (``_second``). ``deforming``: each body also breathes, scaled about its centre by
     ``1 + DEFORM_SCALE sin(...)`` (its own phase), so that neither stands still nor moves as a
     whole (both built anew every frame, no answer carried moved with a body); the move and
     quality columns are then measured against the bodies as simulated, 0.3 % from these. Each
@@ -398,6 +399,7 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
     depth = [scenes.union_depth(scene, f, p) for f, p in enumerate(scene.frames, start=1)]
     region = ring_distance(scene.topo, np.any([d > 0 for d in depth], axis=0), 2) >= 0
     j_in = scenes.jitter_per_vertex(scene.frames)[region].mean()
+    second_in = _second(scene.frames)
     r_in = np.mean([scenes.roughness(scene.topo, p, region) for p in scene.frames])
     rows = {}
     for preset in presets:
@@ -425,9 +427,16 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
                                 c["pushed"], c["edges_cutting"], c["inside_after"]))
             j = scenes.jitter_per_vertex(outs)[region].mean() / j_in
             r = np.mean([scenes.roughness(scene.topo, o, region) for o in outs]) / r_in
+            pop = float((_second(outs) - second_in).max()) / scene.edge
             med = [statistics.median(col) for col in zip(*fig)]
-            rows[preset, mode] = med + [extra, j, r, len(fig)]
+            rows[preset, mode] = med + [extra, j, r, pop, len(fig)]
     return scene, rows
+
+
+def _second(frames):
+    """|x(t+1) - 2 x(t) + x(t-1)| per frame and vertex (F - 2, V)."""
+    x = np.asarray(frames, np.float64)
+    return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
 
 
 def print_overlap(presets, deforming=False, scene_name="sleeve", open_arm=False):
@@ -439,15 +448,16 @@ def print_overlap(presets, deforming=False, scene_name="sleeve", open_arm=False)
           + (f", both breathing by {DEFORM_SCALE:.1%}" if deforming else ""))
     print("| preset | mode | body build ms | inside ms | offsets ms | final ms | check ms | collision ms | rest ms "
           "| frame ms | pushed | edges cutting | inside after | move beyond depth + thickness (edges) | region jitter × "
-          "| region roughness × | frames |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| region roughness × | largest pop (edges) | frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for (preset, mode), r in rows.items():
         print(f"| {preset} | {mode} | " + " | ".join(f"{v:.1f}" for v in r[:8]) + f" | {r[8]:.0f} | "
-              f"{r[9]:.0f} | {r[10]:.0f} | {r[11]:.2f} | {r[12]:.2f} | {r[13]:.2f} | {r[14]} |")
+              f"{r[9]:.0f} | {r[10]:.0f} | {r[11]:.2f} | {r[12]:.2f} | {r[13]:.2f} | {r[14]:.2f} | {r[15]} |")
     print("\nframe = body build + run_layer; collision = the resolver's whole time (inside tests of the iterations and\n"
           "the final pass, offsets, the final pass's lifts, check); inside includes the final pass's inside tests;\n"
           "final = the final pass without check; check = the exact classification of the output (inside after);\n"
-          "rest = run_layer without the resolver (detection, weights, smoothing); each column its own median.")
+          "rest = run_layer without the resolver (detection, weights, smoothing); each column its own median;\n"
+          "largest pop = the largest |x(t+1) - 2 x(t) + x(t-1)| of a vertex beyond the input's there (a mean hides it).")
     print(f"load average {bc.load_average()} at the end")
 
 
