@@ -316,14 +316,28 @@ def use_cache(output, path: str, start: int) -> None:
     mod = output.modifiers.get(MODIFIER)
     if mod is None or mod.type != "MESH_CACHE":
         mod = output.modifiers.new(MODIFIER, "MESH_CACHE")
-        if hasattr(output.modifiers, "move"):  # first, under any modifier the artist added (4.x)
-            output.modifiers.move(len(output.modifiers) - 1, 0)
+    if output.modifiers[0] != mod:
+        _move_first(output, mod)
     mod.cache_format = "PC2"
     mod.filepath = bpy.path.relpath(path) if bpy.data.filepath else path
     mod.play_mode = "SCENE"
     mod.time_mode = "FRAME"
     mod.frame_start = start
     mod.frame_scale = 1.0
+
+
+def _move_first(output, mod) -> None:
+    """``mod`` first in ``output``'s stack, under the modifiers moved there from the source (a
+    Subdivision Surface): after them it gets more vertices than its cache holds, and Blender
+    then plays nothing (it says "Vertex count mismatch" in its console only)."""
+    if hasattr(output.modifiers, "move"):  # Blender 4.0 and newer
+        output.modifiers.move(list(output.modifiers).index(mod), 0)
+    else:
+        with bpy.context.temp_override(object=output, active_object=output):
+            bpy.ops.object.modifier_move_to_index(modifier=mod.name, index=0)
+    if output.modifiers[0] != mod:
+        raise BakeError(f"could not put the bake's Mesh Cache first on {output.name!r}, under its other "
+                           f"modifiers: it would play nothing; move '{mod.name}' to the top of its stack")
 
 
 def free(source) -> bool:

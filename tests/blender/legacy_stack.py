@@ -1,8 +1,10 @@
 """Run by Debian's real ``blender -b`` (3.4): the legacy add-on installed from its zip, on a
 simulated cloth, frames stepped through the handler, weights written to vertex groups, and a
-Subdivision Surface after the cloth moved to the output. Prints LEGACY-STACK-OK."""
+Subdivision Surface after the cloth moved to the output, and the stack baked under it. Prints
+LEGACY-STACK-OK."""
 
 import sys
+import tempfile
 
 import addon_utils
 import bpy
@@ -45,4 +47,17 @@ assert bpy.ops.foldsmooth.move_modifiers() == {"FINISHED"}
 scene.frame_set(30)
 assert stack.last_error == "" and [m.type for m in out.modifiers] == ["SUBSURF"], stack.last_error
 assert not subsurf.show_viewport and not subsurf.show_render
+# baked: the Mesh Cache goes under the moved Subdivision Surface (3.4 has no modifiers.move),
+# else it gets the subdivided vertices and Blender plays nothing ("Vertex count mismatch")
+stack.bake.filepath = tempfile.mkdtemp() + "/legacy.pc2"
+assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
+assert [m.type for m in out.modifiers] == ["MESH_CACHE", "SUBSURF"], [m.type for m in out.modifiers]
+played = []
+for frame in (10, 30):
+    scene.frame_set(frame)
+    ev = out.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    co = np.empty(len(ev.data.vertices) * 3, np.float32)
+    ev.data.vertices.foreach_get("co", co)
+    played.append(co)
+assert len(played[0]) > 3 * len(out.data.vertices) and np.abs(played[1] - played[0]).max() > 1e-2  # it plays
 print("LEGACY-STACK-OK", bpy.app.version_string, len(out.data.vertices), "vertices", len(weights), "in the fold group")
