@@ -408,6 +408,13 @@ def _print_frame(bake_job, record):
 
 
 
+def _measured_sum(values):
+    """The sum of the values measured; None when none was (no layer resolved collisions: 0 would
+    read as checked)."""
+    values = [v for v in values if v is not None]
+    return sum(values) if values else None
+
+
 def _totals(frames) -> dict:
     ms = [f["ms"] for f in frames]
     layers = [l for f in frames for l in f["layers"]]
@@ -415,8 +422,8 @@ def _totals(frames) -> dict:
     return {"frames": len(frames), "ms": round(sum(ms), 3), "ms_per_frame": round(sum(ms) / max(1, len(ms)), 3),
             "seeds": sum(l["seeds"] for l in layers), "smoothed": sum(l["smoothed"] for l in layers),
             "pushed": sum(l["pushed"] for l in layers),
-            "inside_after": sum(l["inside_after"] or 0 for l in layers),
-            "edges_cutting": sum(l["edges_cutting"] or 0 for l in layers),
+            "inside_after": _measured_sum(l["inside_after"] for l in layers),
+            "edges_cutting": _measured_sum(l["edges_cutting"] for l in layers),
             "kept_behind": sum(l.get("kept_behind") or 0 for l in layers),
             "max_penetration_after": max(after) if after else None}
 

@@ -225,7 +225,20 @@ def test_script_with_the_bpy_module_equals_live(live, tmp_path):
     for k, f in enumerate(frames):  # fold coverage is the mean fold weight of the frame
         assert f["layers"][0]["fold_coverage"] == pytest.approx(live["folds"][k].mean(), abs=1e-6)
         assert f["layers"][0]["seeds"] >= 0 and f["layers"][0]["smoothed"] > 0
-    assert report["totals"]["frames"] == 30
+    assert report["totals"]["frames"] == 30 and report["totals"]["inside_after"] == 0 == stack["totals"]["edges_cutting"]
+
+
+def test_the_report_says_nothing_was_checked_without_collision(live, tmp_path):
+    """A total of 0 would read as checked: without collision the counts of the output's
+    collisions are null in the totals as in each frame."""
+    out = run("--blend", live["blend"], "--set", "use_collision=false", "--frames", "1-3",
+              "--output", tmp_path / "caches", "--report", tmp_path / "report.json")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    report = json.loads((tmp_path / "report.json").read_text())
+    (stack,) = report["stacks"]
+    assert all(f["layers"][0]["inside_after"] is None for f in stack["frames"])
+    for totals in (stack["totals"], report["totals"]):
+        assert totals["inside_after"] is None and totals["edges_cutting"] is None and totals["frames"] == 3
 
 
 def test_setup_set_and_save_through_the_script(cloth_blend, tmp_path):
