@@ -366,6 +366,25 @@ def missing_cache(stack) -> str:
     return "" if os.path.isfile(path) else os.path.normpath(path)
 
 
+def after_collision(source) -> str:
+    """What to know when the output's own modifiers (Move Modifiers to Output's) shape the cloth
+    after the collision ('' when none does, or no layer collides): the guarantee is for the cloth
+    before them, and a Subdivision Surface rounds cloth over a body's edge into it (measured on a
+    tablecloth on a round table: up to 5.8 mm inside, 0 before it)."""
+    stack = source.foldsmooth
+    output = stack.output
+    if output is None or not (stack.body or stack.body_collection) or not any(
+            layer.enabled and layer.use_collision for layer in stack.layers):
+        return ""
+    after = [m.name for m in output.modifiers if m.name != MODIFIER and (m.show_viewport or m.show_render)]
+    if not after:
+        return ""
+    one = len(after) == 1
+    return (f"'{output.name}' applies {', '.join(after)} after FoldSmooth: the collision holds for the cloth "
+            f"before {'it' if one else 'them'}, and the surface {'it makes' if one else 'they make'} can dip into "
+            "the body where the cloth wraps an edge (raise the thickness there)")
+
+
 def missing_cache_message(source) -> str:
     """What to tell about a baked stack whose cache file is missing ('' when it is there)."""
     path = missing_cache(source.foldsmooth)

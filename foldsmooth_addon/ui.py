@@ -86,7 +86,8 @@ def _stack_panel_draw(self, context):
         box.label(text="After the cloth: " + ", ".join(m.name for m in after), icon="MODIFIER")
         box.label(text="FoldSmooth smooths the cloth after them", icon="BLANK1")
         box.operator("foldsmooth.move_modifiers", icon="FORWARD")
-    for hint, icon in ((evaluate.unbaked_cache(source), "INFO"), (bake.missing_cache_message(source), "ERROR")):
+    for hint, icon in ((evaluate.unbaked_cache(source), "INFO"), (bake.missing_cache_message(source), "ERROR"),
+                       (bake.after_collision(source), "INFO")):
         if hint:
             box = col.box()
             for i, line in enumerate(textwrap.wrap(hint[0].upper() + hint[1:], 40)):  # labels do not wrap

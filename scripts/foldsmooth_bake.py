@@ -543,6 +543,9 @@ def _bake(bpy, args):
             body = stack.body or stack.body_collection
             print(f"'{source.name}': collision bodies " + (f"'{body.name}'" if body else
                   "none (its collision layers resolve nothing: set a body or a collection)"), flush=True)
+        after = fsbake.after_collision(source)
+        if after:
+            print(f"note: {after}", flush=True)
         first = fsbake.simulation_start(source)
         if first is not None and first < start:
             print(f"note: '{source.name}': its cloth cache is not baked, so its simulation is played from frame "

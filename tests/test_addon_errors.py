@@ -198,6 +198,14 @@ def test_modifiers_after_the_cloth_move_to_the_output(addon, cloth_blend):
     assert len(out.evaluated_get(dg).data.vertices) > len(out.data.vertices)  # subdivided output
     assert not addon.evaluate.modifiers_after_cloth(cloth)
     assert bpy.ops.foldsmooth.move_modifiers.poll() is False  # nothing left to move
+    # the panel says the collision holds for the cloth before the moved Subdivision, with a body only
+    stack.body, stack.body_collection = None, None
+    assert addon.bake.after_collision(cloth) == ""
+    stack.body = bpy.data.objects["Body"]
+    assert addon.bake.after_collision(cloth).startswith(f"'{out.name}' applies Subdivision after FoldSmooth")
+    subsurf_out = out.modifiers[0]
+    subsurf_out.show_viewport = subsurf_out.show_render = False
+    assert addon.bake.after_collision(cloth) == ""
 
 
 def test_a_modifier_before_the_cloth_that_adds_vertices(addon):

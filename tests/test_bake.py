@@ -480,6 +480,8 @@ def test_modifiers_after_the_cloth_move_to_the_output_headless(installed_addon, 
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert f"'Cloth': modifiers after the cloth moved to '{OUTPUT}'" in out.stdout
     assert "topology changed" not in out.stdout + out.stderr  # no frame was evaluated before they moved
+    # the collision holds for the cloth before the moved Subdivision: the log says so, once
+    assert out.stdout.count(f"note: '{OUTPUT}' applies Subdivision after FoldSmooth: the collision holds") == 1
     assert pc.read_header(tmp_path / "out" / f"{OUTPUT}.pc2").points == n
     _, cloth, _ = _open(blend)
     sub = cloth.modifiers["Subdivision"]
