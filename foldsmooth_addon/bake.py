@@ -369,8 +369,8 @@ def missing_cache(stack) -> str:
 def after_collision(source) -> str:
     """What to know when the output's own modifiers (Move Modifiers to Output's) shape the cloth
     after the collision ('' when none does, or no layer collides): the guarantee is for the cloth
-    before them, and a Subdivision Surface rounds cloth over a body's edge into it (measured on a
-    tablecloth on a round table: up to 5.8 mm inside, 0 before it)."""
+    before them, and a Subdivision Surface rounds cloth over a body's edge into it (a tablecloth
+    on a round table dipped into it at the rim, none of the cloth before it inside)."""
     stack = source.foldsmooth
     output = stack.output
     if output is None or not (stack.body or stack.body_collection) or not any(
