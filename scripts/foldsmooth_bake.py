@@ -267,6 +267,7 @@ def _addon():
     op = getattr(bpy.types, "FOLDSMOOTH_OT_bake", None)
     if op is None:
         import addon_utils
+        import numpy  # noqa: F401  (enabling turns a missing numpy into a traceback and None)
         if str(ROOT) not in sys.path:
             sys.path.insert(0, str(ROOT))
         if addon_utils.enable("foldsmooth_addon", default_set=False) is None:

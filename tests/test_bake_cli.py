@@ -290,6 +290,18 @@ def test_the_plan_example_in_the_docs_is_what_the_script_prints():
     assert out.stdout.replace(str(SCRIPT), "/repo/scripts/foldsmooth_bake.py").splitlines() == block[1:]
 
 
+def test_a_bake_in_a_blender_without_numpy_says_what_it_needs(tmp_path):
+    """A Blender whose Python cannot import numpy (a distribution's Blender run from another
+    Python's environment): one line saying so, not the add-on's traceback and a vague error."""
+    blend = tmp_path / "empty.blend"
+    out = subprocess.run([sys.executable, "-c", "import bpy, sys; bpy.ops.wm.save_as_mainfile(filepath=sys.argv[3]); "
+                          "sys.modules['numpy'] = None; sys.argv = sys.argv[1:]; import runpy; "
+                          "runpy.run_path(sys.argv[0], run_name='__main__')",
+                          str(SCRIPT), "--blend", str(blend), "--output", str(tmp_path / "out")],
+                         capture_output=True, text=True, timeout=300)
+    one_error_line(out, "this needs numpy", sys.executable)
+
+
 def test_a_merge_on_a_python_without_numpy_says_what_it_needs(tmp_path):
     """The planned merge runs on the farm's ``python3`` (``--plan --python``): one without numpy
     gets one line saying so, not an unexpected error."""
