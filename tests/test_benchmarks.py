@@ -72,13 +72,14 @@ def test_collision_benchmark_leaves_nothing_inside(collision_output, mode):
 
 def test_overlap_benchmark_resolves_the_sleeve_with_deforming_bodies():
     """``--overlap --deforming``: the sleeve with both bodies breathing (nothing carried moved
-    with a body), both modes timed, nothing left inside, the push bound kept."""
+    with a body), both modes timed, nothing left inside, the push bound kept, the largest pop
+    measured (a vertex's second difference beyond the input's: the sleeve's creases give some)."""
     text = run("bench_collision.py", "--overlap", "smooth-small-folds", "--deforming")
     assert "both breathing by 0.3%" in text
     got = {r[1]: r for r in rows(text, "smooth-small-folds")}
     assert sorted(got) == ["from scratch", "in playback"]
     for r in got.values():
-        assert float(r[9]) > 0 and int(r[12]) == 0 and float(r[13]) <= 2.0 and int(r[16]) > 0, r
+        assert float(r[9]) > 0 and int(r[12]) == 0 and float(r[13]) <= 2.0 and float(r[16]) > 0 and int(r[17]) > 0, r
 
 
 def test_ab_benchmark_tells_two_checkouts_apart(tmp_path):
