@@ -107,8 +107,8 @@ class BVHQuery:
             self._built = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
         self.tree = tree
         self._polygons = None  # (first triangle of each polygon, is a quad, verts, tris) of an object tree
-        #: world -> tree space (None: the tree is in world space) and its length scale
-        self._to_tree, self._scale = None, 1.0
+        #: tree -> world (None: the tree is in world space), its inverse and its length scale
+        self._matrix, self._to_tree, self._scale = matrix, None, 1.0
         if matrix is not None:
             self._to_tree = affine_inverse(matrix)
             self._scale = float(np.cbrt(abs(np.linalg.det(matrix[:3, :3]))))
@@ -119,15 +119,22 @@ class BVHQuery:
     def moved(self, verts, step: float, tolerance: float) -> "BVHQuery | None":
         """This query's tree for its body now at ``verts``, when the body has moved as a whole
         since the tree was built on it (``geometry.rigid_motion`` maps those vertices within
-        ``tolerance`` of these): the same tree, the points mapped back into it first; else None
-        (and for an object's tree, which answers polygons)."""
-        if self._built is None or self._built.shape != verts.shape:
+        ``tolerance`` of these): the same tree, the points mapped back into it first; else None.
+        An object's tree (in object space) takes the object's new place: a proxy on a bone, a
+        character's parts, otherwise built by Blender anew every frame."""
+        built = self._built if self._polygons is None else self._polygons[2]
+        if built is None or built.shape != verts.shape:
             return None
-        motion = rigid_motion(self._built, verts)
+        motion = rigid_motion(built, verts)
         if motion is None or motion[2] > tolerance:
             return None
         matrix = np.eye(4)
         matrix[:3, :3], matrix[:3, 3] = motion[0], motion[1]
+        if self._polygons is not None:
+            query = BVHQuery(None, None, step, tree=self.tree, matrix=matrix @ self._matrix)
+            first, quads, _, tris = self._polygons
+            query._polygons = (first, quads, np.asarray(verts, dtype=np.float64).reshape(-1, 3), tris)
+            return query
         query = BVHQuery(None, None, step, tree=self.tree, matrix=matrix)
         query._built, query._tri_list = self._built, self._tri_list
         return query
@@ -165,7 +172,7 @@ class BVHQuery:
         self._tri_list = _tri_list(tris)
         self.tree = _world_tree(verts, self._tri_list)
         self._built = verts
-        self._polygons, self._to_tree, self._scale = None, None, 1.0
+        self._polygons, self._matrix, self._to_tree, self._scale = None, None, None, 1.0
         self.step = self._world_step
         self.switched = True
 

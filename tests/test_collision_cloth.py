@@ -542,13 +542,18 @@ def test_object_tree_switches_to_the_world_tree_after_many_queries():
     bpy.data.objects.remove(obj)
 
 
-def test_a_body_moved_as_a_whole_keeps_its_tree():
+@pytest.mark.parametrize("switched", [False, True], ids=["object-tree", "world-tree"])
+def test_a_body_moved_as_a_whole_keeps_its_tree(switched):
     """An object turned and moved (its mesh unchanged: a collision proxy on a bone) gives a body
     on the tree it had, the points mapped back into it: the nearest triangles' distances, the
-    ray parities and the inside test are the world triangles' own; a deformed mesh gets a new tree."""
+    ray parities and the inside test are the world triangles' own; a deformed mesh gets a new tree.
+    So does the object's own tree (Blender's, in object space, its quads answered as polygons)
+    when it was not asked enough to become a tree of triangles: it was built anew every frame."""
     bpy.ops.mesh.primitive_uv_sphere_add(radius=1.0, segments=24, ring_count=12, location=(0, 50, 0))
     obj = bpy.context.object
     obj.name = "FS_proxy"
+    if not switched:
+        obj.scale = (1.2,) * 3  # a similarity: the tree's new matrix keeps the scale
     frames = []
     for step in range(3):
         obj.rotation_euler = (0.3 * step, 0.1, -0.2 * step)
@@ -556,17 +561,21 @@ def test_a_body_moved_as_a_whole_keeps_its_tree():
         dg = bpy.context.evaluated_depsgraph_get()
         (body,) = bodies_from(obj, dg, split=False)
         frames.append(body)
-        if step == 0:  # an object tree answers polygons: asked enough, it becomes a tree of triangles
+        if step == 0 and switched:  # an object tree answers polygons: asked enough, it becomes a tree of triangles
             rng = np.random.default_rng(2)
             body.query.nearest_face(body.verts[rng.integers(0, len(body.verts), 2 * body.n_tris)], np.inf)
             assert body.query.switched
     first, second, third = frames
     assert second.query.tree is first.query.tree and third.query.tree is first.query.tree
+    assert third.query.object_tree != switched
     rng = np.random.default_rng(9)
-    pts = third.verts[rng.integers(0, len(third.verts), 600)] + rng.normal(0, 0.05, (600, 3))
+    # (an object tree is asked fewer points than make it a tree of triangles: its own answers)
+    n = 100 if not switched else 600
+    pts = third.verts[rng.integers(0, len(third.verts), n)] + rng.normal(0, 0.05, (n, 3))
     world = BVHQuery(third.verts, third.tris, step=4.0 * third.eps)
     for limit in (np.inf, 0.04):
         a, b = third.query.nearest_face(pts, limit), world.nearest_face(pts, limit)
+        assert third.query.object_tree != switched
         assert np.mean((a >= 0) != (b >= 0)) < 0.01  # ties at the limit
         both = (a >= 0) & (b >= 0)
         np.testing.assert_allclose(third.nearest_on(pts[both], a[both])[1], third.nearest_on(pts[both], b[both])[1],
