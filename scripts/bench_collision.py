@@ -2,9 +2,11 @@
 
     .venv/bin/python scripts/bench_collision.py [--cloth 100k] [--tris 20k] [--repeats 5] [--every 1] [--quick] [--floor]
     .venv/bin/python scripts/bench_collision.py --overlap [preset ...] [--deforming] [--two-bodies] [--open-arm]
+    .venv/bin/python scripts/bench_collision.py --rigid-parts
 
 (``--overlap``: the sleeve in an armpit instead, see ``bench_overlap``; with ``--two-bodies`` the
-sheet on a ball and a bar through it, ``scenes.two_bodies_sheet``.)
+sheet on a ball and a bar through it, ``scenes.two_bodies_sheet``; ``--rigid-parts``: the demo's
+character, its bodies built per frame, see ``bench_rigid_parts``.)
 
 Scene: a closed, deforming UV-sphere body of about ``body_tris`` triangles and a cloth sheet of about
 ``cloth_verts`` vertices draped over it, 1.5 cm off the surface (Blender cloth's default
@@ -461,8 +463,54 @@ def print_overlap(presets, deforming=False, scene_name="sleeve", open_arm=False)
     print(f"load average {bc.load_average()} at the end")
 
 
+# -- a character of rigid parts: the body build per frame --------------------------------------
+
+def bench_rigid_parts(frames: int = 40) -> dict:
+    """The demo's character (``demo_scene.build``: six capsules parented to the hips, 7360
+    triangles, swaying and twisting after the settling frames: every part moves as a whole), its
+    bodies built as the add-on builds them each frame (``body_query.bodies_from`` on the
+    collection, in playback order), beside Blender's ``BVHTree.FromObject`` of every part on the
+    same frame (what a tree per part per frame costs Blender alone). Medians over the moving
+    frames in ms, and how many bodies kept last frame's tree."""
+    import bpy
+    from mathutils.bvhtree import BVHTree
+    import demo_scene
+    from foldsmooth_addon import body_query
+    scene, skirt, body = demo_scene.build(64, frames)
+    body_query.clear_cache()
+    ours, native, kept, last = [], [], [], None
+    for f in range(1, frames + 1):
+        scene.frame_set(f)
+        dg = bpy.context.evaluated_depsgraph_get()
+        t0 = time.perf_counter()
+        bodies = body_query.bodies_from(body, dg, exclude=(skirt,))
+        t1 = time.perf_counter()
+        for part in body.all_objects:
+            BVHTree.FromObject(part, dg)
+        t2 = time.perf_counter()
+        if f > demo_scene.settle_frames(frames) + 1:
+            ours.append((t1 - t0) * 1e3)
+            native.append((t2 - t1) * 1e3)
+            kept.append(sum(b.query.tree is a.query.tree for b, a in zip(bodies, last)))
+        last = bodies
+    return {"bodies": len(last), "triangles": sum(b.n_tris for b in last), "frames": len(ours),
+            "ms": statistics.median(ours), "native_ms": statistics.median(native),
+            "kept": statistics.median(kept)}
+
+
+def print_rigid_parts():
+    print(bc.command_line())
+    r = bench_rigid_parts()
+    print(f"\nthe demo's character, {r['bodies']} rigid parts, {r['triangles']} triangles, {r['frames']} moving frames "
+          f"(medians): body build {r['ms']:.1f} ms a frame, BVHTree.FromObject of every part {r['native_ms']:.1f} ms, "
+          f"ratio {r['ms'] / r['native_ms']:.2f}; trees kept from the last frame {r['kept']:.0f} of {r['bodies']}")
+    print(f"load average {bc.load_average()} at the end")
+
+
 if __name__ == "__main__":
-    if "--overlap" in sys.argv:
+    if "--rigid-parts" in sys.argv:
+        print_rigid_parts()
+    elif "--overlap" in sys.argv:
         args = [a for a in sys.argv[sys.argv.index("--overlap") + 1:] if a not in ("--deforming", "--two-bodies", "--open-arm")]
         print_overlap(args or ["smooth-small-folds", "smooth-big-folds"], "--deforming" in sys.argv,
                       "two_bodies_sheet" if "--two-bodies" in sys.argv else "sleeve", "--open-arm" in sys.argv)

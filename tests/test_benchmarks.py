@@ -113,3 +113,14 @@ def test_shape_benchmark_shows_keep_shape_keeping_tubes_round():
     now, before = hem["ALONG", "on"], hem["SLIDE", "off"]
     assert abs(float(now[4])) < float(before[4]) and float(now[6]) < float(before[6])  # lip, sawtooth
     assert abs(float(now[3])) < abs(float(before[3]))  # the skirt's shrinking
+
+
+def test_rigid_parts_benchmark_keeps_every_part_s_tree():
+    """``--rigid-parts``: the demo's character, every part moving as a whole, keeps each body's
+    BVH tree from frame to frame (Blender's own, in object space), with Blender's per-part
+    FromObject timed beside it."""
+    import re
+    text = run("bench_collision.py", "--rigid-parts")
+    m = re.search(r"6 rigid parts, (\d+) triangles, (\d+) moving frames .*body build ([\d.]+) ms a frame, "
+                  r"BVHTree.FromObject of every part ([\d.]+) ms, ratio ([\d.]+); trees kept from the last frame 6 of 6", text)
+    assert m and int(m[1]) > 5000 and int(m[2]) > 20 and float(m[3]) > 0 and float(m[4]) > 0, text
