@@ -337,7 +337,7 @@ def _move_first(output, mod) -> None:
             bpy.ops.object.modifier_move_to_index(modifier=mod.name, index=0)
     if output.modifiers[0] != mod:
         raise BakeError(f"could not put the bake's Mesh Cache first on {output.name!r}, under its other "
-                           f"modifiers: it would play nothing; move '{mod.name}' to the top of its stack")
+                        f"modifiers: it would play nothing; move '{mod.name}' to the top of its stack")
 
 
 def free(source) -> bool:

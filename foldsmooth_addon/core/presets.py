@@ -34,7 +34,7 @@ LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer ite
 #:   the raw score follows its flicker (more jitter, more of the wrinkles beside the folds kept);
 #:   waiting for the score to settle (rise 0.85) let most folds of moving cloth go unprotected,
 #:   since a fold moves on before its score at one vertex settles: on a sleeve on a bending arm
-#:   the weight at the seeds the frames find was 0.54 (0.85 with 0.6), 1.3× the seed flips.
+#:   the weight at the seeds the frames find was 0.54 (0.85 with 0.6), with 1.46× the seed flips.
 SCORE_BLEND = 0.85
 SEED_SOFTNESS = 0.5
 LEAVE_RATIO = 0.25
