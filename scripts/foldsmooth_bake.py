@@ -409,6 +409,30 @@ def _print_frame(bake_job, record):
 
 
 
+def _make_folder(folder):
+    """Create the --output ``folder`` and its missing parents: the topmost one created (None: it
+    was there), so that a bake that fails leaves none of them behind."""
+    top, path = None, folder
+    while not os.path.isdir(path) and os.path.dirname(path) != path:
+        top, path = path, os.path.dirname(path)
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--output: cannot create the folder {folder}: {exc.strerror or exc}") from None
+    return top
+
+
+def _drop_made(folder, top):
+    """Remove the folders ``_make_folder`` created, up to ``top``, where they are empty."""
+    path = folder if top is not None else None
+    while path is not None:
+        try:
+            os.rmdir(path)
+        except OSError:
+            return
+        path = None if path == top else os.path.dirname(path)
+
+
 def _measured_sum(values):
     """The sum of the values measured; None when none was (no layer resolved collisions: 0 would
     read as checked)."""
@@ -515,12 +539,9 @@ def _bake(bpy, args):
     start, end = args.frames or (scene.frame_start, scene.frame_end)
     if start > end:
         raise UsageError(f"the scene's frame range {start}-{end} is inverted: give --frames START-END")
+    folder = made = None
     if args.output:
         folder = os.path.abspath(args.output)
-        try:
-            os.makedirs(folder, exist_ok=True)
-        except OSError as exc:
-            raise UsageError(f"--output: cannot create the folder {folder}: {exc.strerror or exc}") from None
         paths = [os.path.join(folder, fsbake.file_name(s.foldsmooth.output)) for s in sources]
     else:
         paths = [fsbake.absolute(fsbake.default_path(s.foldsmooth)) for s in sources]
@@ -536,6 +557,8 @@ def _bake(bpy, args):
             os.unlink(probe)
         except OSError as exc:
             raise UsageError(f"{option}: cannot write {target}: {exc.strerror or exc}") from None
+    if folder is not None:
+        made = _make_folder(folder)
     names = ", ".join(s.name for s in sources)
     print(f"baking {names}: frames {start}-{end} into {', '.join(paths)}", flush=True)
     for source in sources:
@@ -555,8 +578,11 @@ def _bake(bpy, args):
     try:
         job = fsbake.bake_stacks(scene, sources, start, end, paths, progress=_print_frame, preroll=args.preroll,
                                  bake_weights=args.weights)
-    except fsbake.BakeError as exc:
-        raise UsageError(str(exc)) from None
+    except BaseException as exc:
+        _drop_made(folder, made)
+        if isinstance(exc, fsbake.BakeError):
+            raise UsageError(str(exc)) from None
+        raise
     print(f"baked {len(job.jobs)} stack(s), frames {start}-{end} (pre-rolled {job.prerolled} of {job.preroll})", flush=True)
     if args.report:
         _report(bpy, fsbake, package, job, args.report)

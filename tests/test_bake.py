@@ -386,6 +386,12 @@ def test_errors_are_one_line_and_overwrite_nothing(live, cloth_blend, tmp_path):
     one_error_line(out, "'Cloth' frame 11: topology changed", "nothing was written")
     assert "frame 10 Cloth:" in out.stdout
     assert target.read_bytes() == b"previous" and os.listdir(folder) == [target.name]
+    # into folders it made: none is left behind (the one that was there stays)
+    new = tmp_path / "made" / "caches"
+    one_error_line(run("--blend", changing, "--output", new), "'Cloth' frame 11: topology changed")
+    assert not (tmp_path / "made").exists()
+    one_error_line(run("--blend", changing, "--output", folder / "sub"), "'Cloth' frame 11: topology changed")
+    assert os.listdir(folder) == [target.name]
 
 
 def _temporal_off():
