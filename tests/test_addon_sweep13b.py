@@ -222,7 +222,7 @@ def test_a_disk_cache_left_behind_stops_the_stack_and_the_bake(installed_addon, 
     stopped = subprocess.run([*bake, "--blend", str(tmp_path / "b" / "shot.blend"), "--output", str(tmp_path / "none")],
                              capture_output=True, text=True, timeout=300)
     assert stopped.returncode == 2 and f"its files are not in {folder}" in stopped.stderr, stopped.stderr[-2000:]
-    assert not list((tmp_path / "none").iterdir())
+    assert not (tmp_path / "none").exists()  # nothing written: the folder it made is gone too
     shutil.copytree(tmp_path / "a" / "blendcache_shot", folder)  # the folder moved with it: as in a
     for name in ("a", "b"):
         done = subprocess.run([*bake, "--blend", str(tmp_path / name / "shot.blend"), "--output", str(tmp_path / name)],
