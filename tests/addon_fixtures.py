@@ -93,6 +93,17 @@ def evaluated_positions(obj, frame):
     return co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]
 
 
+def stack_on(cloth, body, preset="smooth-small-folds"):
+    """A stack on ``cloth`` as the panel makes one, with a ``preset`` layer and ``body`` given
+    (none looked for): the stack."""
+    import bpy
+    bpy.context.view_layer.objects.active = cloth
+    assert bpy.ops.foldsmooth.stack_add(find_body=False) == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset=preset) == {"FINISHED"}
+    cloth.foldsmooth.body = body
+    return cloth.foldsmooth
+
+
 def local_positions(mesh):
     co = np.empty(len(mesh.vertices) * 3, np.float32)
     mesh.vertices.foreach_get("co", co)

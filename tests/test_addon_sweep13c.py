@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon_fixtures import enabled, local_positions
+from addon_fixtures import enabled, local_positions, stack_on
 from foldsmooth_addon.core import pointcache
 from cloth_scene import bake_cache, build_cloth_scene
 from scripts.demo_measure import winding_numbers
@@ -59,11 +59,7 @@ def test_a_collection_instance_body_collides_where_it_is_instanced(addon, scene)
     the library's place, the sphere the cloth was simulated against, and pushes nothing out)."""
     bpy.ops.wm.open_mainfile(filepath=str(scene))
     scn, cloth, inst = bpy.context.scene, bpy.data.objects["Cloth"], bpy.data.objects["Char"]
-    bpy.context.view_layer.objects.active = cloth
-    assert bpy.ops.foldsmooth.stack_add(find_body=False) == {"FINISHED"}
-    stack = cloth.foldsmooth
-    stack.body = inst
-    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    stack = stack_on(cloth, inst)
     stack.layers[0].use_collision = True
     sphere = bpy.data.objects["Body"]
     verts, tris = _triangles(sphere, np.array(inst.matrix_world) @ np.array(sphere.matrix_world))

@@ -7,6 +7,7 @@ import pytest
 import trimesh
 
 import scenes
+from addon_fixtures import stack_on
 from cloth_scene import save_dropped_cloth
 from meshes import lists_to_polygons, triangulate_quads
 from foldsmooth_addon.core.body import Body
@@ -220,10 +221,7 @@ def test_the_panel_counts_the_pipes_holes_closed(addon, pipe_blend):
     import json
     bpy.ops.wm.open_mainfile(filepath=str(pipe_blend))
     scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
-    bpy.context.view_layer.objects.active = cloth
-    assert bpy.ops.foldsmooth.stack_add(find_body=False) == {"FINISHED"}
-    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
-    cloth.foldsmooth.body = bpy.data.objects["Pipe"]
+    stack_on(cloth, bpy.data.objects["Pipe"])
     for frame in range(1, BAKE_FRAMES + 1):
         scene.frame_set(frame)
         assert cloth.foldsmooth.last_error == "", cloth.foldsmooth.last_error

@@ -11,6 +11,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from addon_fixtures import stack_on  # noqa: E402
 from cloth_scene import save_dropped_cloth  # noqa: E402
 from foldsmooth_addon.core import pointcache as pc  # noqa: E402
 
@@ -74,10 +75,7 @@ def test_the_panel_names_the_floor_taken_the_other_way(addon, floor_blend):
     import json
     bpy.ops.wm.open_mainfile(filepath=str(floor_blend))
     scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
-    bpy.context.view_layer.objects.active = cloth
-    assert bpy.ops.foldsmooth.stack_add(find_body=False) == {"FINISHED"}
-    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
-    cloth.foldsmooth.body = bpy.data.objects["Floor"]
+    stack_on(cloth, bpy.data.objects["Floor"])
     turned = []
     for frame in range(1, FRAMES + 1):
         scene.frame_set(frame)
