@@ -21,6 +21,7 @@ import numpy as np
 
 from . import body_query, copies, evaluate, runtime, settings
 from .core import pointcache
+from .core.penetration import measure
 from .mesh_io import read_positions
 
 MODIFIER = "FoldSmooth Bake"
@@ -147,6 +148,7 @@ class _Job:
     writer: pointcache.Writer
     weights: pointcache.Writer | None = None
     frames: list = field(default_factory=list)  # per written frame: the report's record
+    surface: bool = False  # the output's own modifiers shape the cloth after a collision (after_collision)
 
 
 class Bake:
@@ -173,6 +175,7 @@ class Bake:
         self.index = 0
         self.jobs: list[_Job] = []
         self._live = {}
+        self._hidden = []  # outputs whose bake modifier is off while their surface is measured (surface_inside)
         for source in sources:
             self._check(source)
         try:
@@ -186,7 +189,7 @@ class Bake:
                     raise BakeError(f"cannot create the bake folder {folder}: {exc.strerror or exc}") from None
                 try:
                     writer = pointcache.Writer(path, n, start=self.start)
-                    job = _Job(source.name, stack.output.name, path, writer)
+                    job = _Job(source.name, stack.output.name, path, writer, surface=bool(after_collision(source)))
                     self.jobs.append(job)
                     if bake_weights:
                         job.weights = pointcache.Writer(weights_path(path), n, start=self.start)
@@ -200,6 +203,11 @@ class Bake:
             self._live[source.name] = stack.live
             stack.live = False  # (its update forgets the runtime state: the bake starts afresh)
             runtime.forget(stack.uid)
+        for source, job in zip(sources, self.jobs):
+            mod = source.foldsmooth.output.modifiers.get(MODIFIER)
+            if job.surface and mod is not None and mod.show_viewport:
+                mod.show_viewport = False  # an earlier bake's cache would be measured instead
+                self._hidden.append(job.output_name)
         # nor does it take over the bodies (and their trees) the frames before it left: a body's
         # query switches to a tree of its triangles after enough queries, whose float32 answers
         # can differ in the last bit, so a bake depends on nothing evaluated before it
@@ -259,6 +267,8 @@ class Bake:
             stack_record = {"source": source.name, "ms": round((time.perf_counter() - t) * 1e3, 3),
                             "io_ms": {k: round(v, 3) for k, v in runtime.status(source.foldsmooth.uid).io_ms.items()},
                             "layers": figures}
+            if job.surface:
+                stack_record["after_modifiers"] = surface_inside(depsgraph, source)
             if written:
                 job.writer.add(positions)
                 if job.weights is not None:
@@ -281,6 +291,7 @@ class Bake:
             raise
         for job in self.jobs:
             use_cache(bpy.data.objects[(job.source_name, None)].foldsmooth.output, job.path, self.start)
+        self._show_hidden()
         self._live.clear()  # live stays off: the outputs play their caches
 
     def abort(self) -> None:
@@ -294,6 +305,15 @@ class Bake:
             if source is not None:
                 source.foldsmooth.live = live
         self._live.clear()
+        self._show_hidden()
+
+    def _show_hidden(self):
+        for name in self._hidden:
+            output = bpy.data.objects.get((name, None))
+            mod = output.modifiers.get(MODIFIER) if output is not None else None
+            if mod is not None:
+                mod.show_viewport = True
+        self._hidden.clear()
 
 
 def _weights(result, n: int) -> np.ndarray:
@@ -383,6 +403,23 @@ def after_collision(source) -> str:
     return (f"'{output.name}' applies {', '.join(after)} after FoldSmooth: the collision holds for the cloth "
             f"before {'it' if one else 'them'}, and the surface {'it makes' if one else 'they make'} can dip into "
             "the body where the cloth wraps an edge (raise the thickness there)")
+
+
+def surface_inside(depsgraph, source) -> dict:
+    """The surface the output's own modifiers make of this frame's cloth (``after_collision``),
+    classified against the stack's closed bodies: its vertices, how many are inside one, the
+    deepest. The collision holds for the cloth before those modifiers; this says what the render
+    gets (cloth met from behind an open body cannot be told apart there: open bodies are left out)."""
+    stack = source.foldsmooth
+    output = stack.output
+    depsgraph.update()  # the output evaluated again on the positions just written
+    evaluated = output.evaluated_get(depsgraph)
+    p = read_positions(evaluated.data).astype(np.float64)
+    m = np.asarray(evaluated.matrix_world, dtype=np.float64)
+    p = p @ m[:3, :3].T + m[:3, 3]
+    bodies = [b for b in evaluate.stack_bodies(stack, source, output, depsgraph) if b.closed]
+    found = measure(p, bodies)
+    return {"vertices": len(p), "inside": found.inside, "max_depth": found.max_depth}
 
 
 def missing_cache_message(source) -> str:

@@ -240,7 +240,8 @@ def pin_weights(rt, stack, source, mesh, topo):
     return rt.pins[key]
 
 
-def _bodies(stack, source, output, depsgraph):
+def stack_bodies(stack, source, output, depsgraph):
+    """The stack's collision bodies on this frame (``body_query.bodies_from``; [] when none is picked)."""
     picked = [o for o in (stack.body, stack.body_collection) if o is not None]
     for o in picked:
         if o == source:
@@ -357,7 +358,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     rows = _layer_inputs(rt, layers, source, output, n)
     t1 = time.perf_counter()
     colliding = any(s.collision is not None and s.enabled for _, s, _ in rows)
-    bodies = _bodies(stack, source, output, depsgraph) if colliding else []
+    bodies = stack_bodies(stack, source, output, depsgraph) if colliding else []
     t2 = time.perf_counter()
 
     if sub:  # a sub-frame: from a neighbouring whole frame's history (see _subframe)

@@ -400,6 +400,10 @@ def _print_frame(bake_job, record):
         turned = sorted({name for l in layers for name in l.get("bodies_turned") or ()})
         note = (f"; warning: the open body {', '.join(repr(n) for n in turned)} faces away from the cloth (its "
                 "normals), taken the other way round" if turned else "")
+        surface = stack.get("after_modifiers")
+        if surface and surface["inside"]:
+            note += (f"; warning: {surface['inside']} of the {surface['vertices']} vertices its output's modifiers make "
+                     f"are inside a body, {surface['max_depth']:.4g} deep at most (raise the thickness)")
         print(f"frame {record['frame']} {stack['source']}: {stack['ms']:.1f} ms, seeds "
               f"{sum(l['seeds'] for l in layers)}, pushed {sum(l['pushed'] for l in layers)}{note}", flush=True)
         for name, count in sorted({h for l in layers for h in (l.get("holes_closed") or {}).items()} - _holes_told):
@@ -444,13 +448,16 @@ def _totals(frames) -> dict:
     ms = [f["ms"] for f in frames]
     layers = [l for f in frames for l in f["layers"]]
     after = [l["max_penetration_after"] for l in layers if l["max_penetration_after"] is not None]
+    surface = [f["after_modifiers"] for f in frames if f.get("after_modifiers")]
     return {"frames": len(frames), "ms": round(sum(ms), 3), "ms_per_frame": round(sum(ms) / max(1, len(ms)), 3),
             "seeds": sum(l["seeds"] for l in layers), "smoothed": sum(l["smoothed"] for l in layers),
             "pushed": sum(l["pushed"] for l in layers),
             "inside_after": _measured_sum(l["inside_after"] for l in layers),
             "edges_cutting": _measured_sum(l["edges_cutting"] for l in layers),
             "kept_behind": sum(l.get("kept_behind") or 0 for l in layers),
-            "max_penetration_after": max(after) if after else None}
+            "max_penetration_after": max(after) if after else None,
+            "inside_after_modifiers": sum(f["inside"] for f in surface) if surface else None,
+            "max_penetration_after_modifiers": max(f["max_depth"] for f in surface) if surface else None}
 
 
 def _report(bpy, fsbake, package, job, path):

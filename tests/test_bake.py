@@ -493,3 +493,54 @@ def test_modifiers_after_the_cloth_move_to_the_output_headless(installed_addon, 
     sub = cloth.modifiers["Subdivision"]
     assert not sub.show_viewport and not sub.show_render
     assert [m.type for m in cloth.foldsmooth.output.modifiers] == ["MESH_CACHE", "SUBSURF"]  # the bake, then them
+
+
+def _surface_inside(blend, frames):
+    """Per frame, the output's evaluated vertices (Mesh Cache, then its own modifiers) inside the
+    body by the winding number (tests/winding.py), with the saved file played."""
+    from addon_fixtures import evaluated_positions
+    from winding import inside_mask
+    _, cloth, body = _open(blend)
+    out = cloth.foldsmooth.output
+    counts = []
+    for frame in frames:
+        p = evaluated_positions(out, frame).astype(np.float64)
+        verts = evaluated_positions(body, frame).astype(np.float64)
+        mesh = body.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+        mesh.calc_loop_triangles()
+        tris = np.array([t.vertices[:] for t in mesh.loop_triangles])
+        counts.append((len(p), int(inside_mask(p, verts, tris).sum())))
+    return counts
+
+
+def test_the_report_measures_the_surface_the_outputs_own_modifiers_make(installed_addon, cloth_blend, tmp_path):
+    """The collision holds for the cloth before the output's own modifiers (a Subdivision moved
+    there), not for the surface they make, which is what renders: the report measures that
+    surface per frame (its vertices inside a body), and the log warns where some are. A rebake
+    measures its own cloth, not the earlier bake's cache the output plays."""
+    enabled(installed_addon)
+    blend = tmp_path / "shot.blend"
+    _, cloth, body = _open(cloth_blend)
+    cloth.modifiers.new("Subdivision", "SUBSURF")
+    body.scale = (1.05, 1.05, 1.05)  # the cached cloth dips into it: collision pushes
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    frames = list(range(8, 12))
+    reports = []
+    for k, extra in enumerate((("--setup", "Cloth", "--preset", "smooth-small-folds", "--body", "Body",
+                                "--move-modifiers"), ("--set", "thickness=0"))):
+        report = tmp_path / f"r{k}.json"
+        out = run("--blend", blend, *extra, "--frames", f"{frames[0]}-{frames[-1]}", "--output", tmp_path / "out",
+                  "--report", report, "--save")
+        assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+        stack = json.loads(report.read_text())["stacks"][0]
+        got = [(f["after_modifiers"]["vertices"], f["after_modifiers"]["inside"]) for f in stack["frames"]]
+        assert got == _surface_inside(blend, frames)
+        warned = [f["frame"] for f in stack["frames"] if f["after_modifiers"]["inside"]]
+        assert [int(line.split()[1]) for line in out.stdout.splitlines()
+                if line.startswith("frame ") and "modifiers make are inside a body" in line] == warned
+        assert stack["totals"]["inside_after_modifiers"] == sum(i for _, i in got)
+        assert stack["totals"]["inside_after"] == 0  # the cloth before them
+        reports.append(stack["totals"])
+    # without the thickness the subdivided cloth dips into the sphere (with it: none here; measured
+    # 189, 441, 734, 761 on these frames)
+    assert reports[0]["inside_after_modifiers"] == 0 < reports[1]["inside_after_modifiers"], reports
