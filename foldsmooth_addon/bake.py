@@ -261,6 +261,10 @@ class Bake:
             if result is None:
                 raise BakeError(f"'{source.name}' frame {frame}: no layer could run "
                                 f"({'; '.join(l.error for l in source.foldsmooth.layers if l.error)})")
+            skipped = [f"'{l.name}': {l.error}" for l in source.foldsmooth.layers if l.enabled and l.error]
+            if skipped:  # the panel skips such a layer and shows why; a bake would hold a stack never asked for
+                raise BakeError(f"'{source.name}' frame {frame}: layer {'; layer '.join(skipped)} (the layer was "
+                                "skipped: fix it or switch it off); nothing was written")
             output = source.foldsmooth.output
             positions = read_positions(output.data)  # what evaluate_frame wrote: the live result
             figures = [layer_figures(res.stats, res) for res in result.layers if res is not None]

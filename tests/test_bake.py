@@ -354,6 +354,23 @@ def test_bad_settings_are_one_line(live, tmp_path, setting, fragments):
     assert target.read_bytes() == b"previous"
 
 
+@pytest.mark.parametrize("settings, fragments", [
+    (["mask_group=Missing"], [f"layer 'Smooth Small Folds': mask group 'Missing' is not on '{OUTPUT}'"]),
+    (["smooth_method=TAUBIN", "smooth_mu=-0.1"], ["layer 'Smooth Small Folds': ", "mu"]),
+])
+def test_a_layer_the_stack_would_skip_stops_the_bake(live, tmp_path, settings, fragments):
+    """The panel skips a layer it cannot run (its message in red, the stack goes on); a bake of
+    the stack without it would exit 0 with the cloth unsmoothed in the cache, so it stops."""
+    target = tmp_path / "out" / f"{OUTPUT}.pc2"
+    target.parent.mkdir()
+    target.write_bytes(b"previous")
+    args = [a for setting in settings for a in ("--set", setting)]
+    line = one_error_line(run("--blend", live["blend"], *args, "--output", target.parent),
+                          "frame 1: ", *fragments, "the layer was skipped", "nothing was written")
+    assert "no layer could run" not in line
+    assert target.read_bytes() == b"previous"
+
+
 def test_errors_are_one_line_and_overwrite_nothing(live, cloth_blend, tmp_path):
     folder = tmp_path / "out"
     folder.mkdir()
