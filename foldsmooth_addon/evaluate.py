@@ -18,7 +18,7 @@ import numpy as np
 
 from . import body_query, copies, runtime, settings
 from .core.geometry import affine_inverse
-from .core.pipeline import run_stack
+from .core.pipeline import check_layer, run_stack, stack_edge_length
 from .core.topology import topology_for
 from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, seam_vertices, \
     write_point_attribute, write_positions, write_vertex_group
@@ -268,14 +268,17 @@ def stack_bodies(stack, source, output, depsgraph):
     return bodies
 
 
-def _layer_inputs(rt, layers, source, output, n):
-    """(layer properties, core settings, masks, states) of the layers that can run this frame."""
+def _layer_inputs(rt, layers, source, output, n, edge_length):
+    """(layer properties, core settings, masks, states) of the layers that can run this frame
+    (``edge_length``: the cloth's, as the core takes it: a fold size too wide for it is the layer's error)."""
     rows = []
     for layer in layers:
         if not layer.uid:
             raise StackError(f"layer '{layer.name}' has no ID (add layers with the operators)")
         try:
             s = settings.layer_settings(layer)
+            if layer.enabled:
+                check_layer(s, edge_length)
             mask = layer_mask(rt, layer, source, output, n) if layer.enabled else None
         except ValueError as exc:
             runtime.set_layer_error(layer.uid, str(exc))
@@ -355,12 +358,6 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     # copies only (the original keeps the value of the frame last played), so the layers are read
     # from the copy it evaluated for this frame
     layers = evaluated.foldsmooth.layers if depsgraph.mode == "RENDER" else stack.layers
-    rows = _layer_inputs(rt, layers, source, output, n)
-    t1 = time.perf_counter()
-    colliding = any(s.collision is not None and s.enabled for _, s, _ in rows)
-    bodies = stack_bodies(stack, source, output, depsgraph) if colliding else []
-    t2 = time.perf_counter()
-
     if sub:  # a sub-frame: from a neighbouring whole frame's history (see _subframe)
         frame, states, history, note = _subframe(rt, frame + sub)
     elif frame == rt.last_frame:  # the same frame again (recompute, a paint stroke): its own inputs
@@ -372,6 +369,12 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     else:
         states, history = {}, False
         note = f"jumped from frame {rt.last_frame} to {frame}: computed without history (Recompute from Start replays it)"
+    rows = _layer_inputs(rt, layers, source, output, n, stack_edge_length(topo, p, rest, list(states.values())))
+    t1 = time.perf_counter()
+    colliding = any(s.collision is not None and s.enabled for _, s, _ in rows)
+    bodies = stack_bodies(stack, source, output, depsgraph) if colliding else []
+    t2 = time.perf_counter()
+
     layers = [s for _, s, _ in rows]
     result = run_stack(topo, p, layers, rest, [m for _, _, m in rows],
                        [states.get(layer.uid) for layer, _, _ in rows], frame, bodies, pin_weights(rt, stack, source, mesh, topo))

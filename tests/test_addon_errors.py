@@ -101,6 +101,19 @@ def test_missing_mask_group_is_the_layer_message(stack):
     assert layer.error == ""
 
 
+def test_a_fold_size_too_wide_for_the_cloth_is_the_layer_message(stack):
+    """Detection that would take more smoothing iterations than the limit is the layer's message
+    (it said 'internal error' with a traceback and stopped the stack)."""
+    layer = stack.foldsmooth.layers[0]
+    layer.fold_size = 12.0
+    bpy.context.scene.frame_set(11)
+    assert layer.error.startswith("fold size 12 is ") and "lower the fold size" in layer.error, layer.error
+    assert stack.foldsmooth.last_error == ""  # the stack runs on, without that layer
+    layer.fold_size = 0.3
+    bpy.context.scene.frame_set(12)
+    assert layer.error == ""
+
+
 def test_rest_object_with_another_vertex_count(stack):
     bpy.ops.mesh.primitive_plane_add()
     stack.foldsmooth.rest_source = "OBJECT"

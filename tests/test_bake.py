@@ -357,6 +357,7 @@ def test_bad_settings_are_one_line(live, tmp_path, setting, fragments):
 @pytest.mark.parametrize("settings, fragments", [
     (["mask_group=Missing"], [f"layer 'Smooth Small Folds': mask group 'Missing' is not on '{OUTPUT}'"]),
     (["smooth_method=TAUBIN", "smooth_mu=-0.1"], ["layer 'Smooth Small Folds': ", "mu"]),
+    (["fold_size=12"], ["layer 'Smooth Small Folds': fold size 12 is ", "at most", "lower the fold size"]),
 ])
 def test_a_layer_the_stack_would_skip_stops_the_bake(live, tmp_path, settings, fragments):
     """The panel skips a layer it cannot run (its message in red, the stack goes on); a bake of

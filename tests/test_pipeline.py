@@ -312,6 +312,27 @@ def test_bad_input_gives_clear_errors():
     assert set(PRESETS) == {"smooth-small-folds", "smooth-big-folds", "cleanup-crumpling", "smooth-all"}
 
 
+@pytest.mark.parametrize("name", ["smooth-small-folds", "smooth-big-folds", "cleanup-crumpling"])
+def test_a_fold_size_too_wide_for_the_mesh_names_the_largest_one(name):
+    """A fold size hundreds of edges wide needs more detection iterations than the smoother runs:
+    the message says so and gives the largest that fits this edge length, which runs."""
+    from foldsmooth_addon.core.pipeline import check_layer, detection_plan
+    from foldsmooth_addon.core.smoothing import MAX_ITERATIONS
+    edge = 0.05
+    layer = preset_layer(name, edge)
+    with pytest.raises(ValueError, match="lower the fold size") as err:
+        check_layer(replace(layer, detection=replace(layer.detection, fold_size=12.0)), edge)
+    text = str(err.value)
+    assert text.startswith("fold size 12 is 240 edge lengths of this cloth (0.05)"), text
+    most = float(text.split("at most ")[1].split()[0])
+    m, n, _ = detection_plan(replace(layer.detection, fold_size=0.99 * most), edge)
+    relief = 4 if layer.detection.curvature_relief else 1
+    assert 0.9 * MAX_ITERATIONS < n * relief <= MAX_ITERATIONS  # the largest, nearly
+    with pytest.raises(ValueError, match="lower the fold size"):
+        check_layer(replace(layer, detection=replace(layer.detection, fold_size=1.02 * most)), edge)
+    check_layer(preset_layer("smooth-all", edge), edge)  # no detection: any fold size
+
+
 def test_spreading_and_weight_smoothing_through_a_high_valence_vertex():
     from meshes import fan, lists_to_polygons, neighbour_sets
     pos, faces = fan(64)

@@ -8,6 +8,7 @@ headless bake compute the same thing when they play frames in the same order.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -237,6 +238,14 @@ def detection_plan(settings: DetectionSettings, edge_length: float):
     f = settings.fold_size
     m = iterations_to_keep(f, edge_length, 0.5, s.lam)
     n = s.iterations if settings.iterations_override else max(4 * m, m + 1)
+    # the curvature relief's mean smooths RELIEF_ITERATIONS times as long (see detect)
+    wide = RELIEF_ITERATIONS if settings.position and settings.curvature_relief and settings.along_normal else 1
+    if max(n, m + 1) * wide > MAX_ITERATIONS:
+        # the largest fold size within the limit (N = 4 M, M = ln 2 (f / (pi h))^2 / lam)
+        most = math.pi * edge_length * math.sqrt(MAX_ITERATIONS // (4 * wide) * s.lam / math.log(2.0))
+        raise ValueError(f"fold size {f:.4g} is {f / edge_length:.0f} edge lengths of this cloth ({edge_length:.3g}): "
+                         f"detecting folds that wide takes {max(n, m + 1) * wide} smoothing iterations a frame, more "
+                         f"than {MAX_ITERATIONS}; at most {most:.3g} here (lower the fold size)")
     return m, n, FOLD_HEIGHT_RATIO * f if settings.fold_height is None else settings.fold_height
 
 
@@ -423,6 +432,20 @@ class StackResult:
         return [lr.stats for lr in self.layers if lr is not None]
 
 
+def stack_edge_length(topo: Topology, positions, rest, states) -> float:
+    """The edge length a stack's layers scale by: the one their history was computed with (the
+    first frame's: a fold size holds the same all shot), else the rest mesh's, else the cloth's."""
+    known = [st.edge_length for st in states if st is not None]
+    return known[0] if known else topo.mean_edge_length(rest if rest is not None else positions)
+
+
+def check_layer(settings: LayerSettings, edge_length: float) -> None:
+    """Raise ValueError (its message for the artist) where ``settings`` cannot run on a cloth of
+    this edge length: a fold size too wide for its detection's smoothing."""
+    if settings.target != "ALL":
+        detection_plan(settings.detection, edge_length)
+
+
 def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=None, frame=None,
               bodies=None, pinned=None) -> StackResult:
     """Layers top to bottom, each one's output the next one's input. ``masks`` and ``states``
@@ -431,8 +454,7 @@ def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=N
     p, r, _ = check_inputs(topo, positions, rest)
     masks = masks or [None] * len(layers)
     states = states or [None] * len(layers)
-    known = [st.edge_length for st in states if st is not None]
-    edge_length = known[0] if known else topo.mean_edge_length(r if r is not None else p)
+    edge_length = stack_edge_length(topo, p, r, states)
     results, new_states = [], []
     for layer, mask, st in zip(layers, masks, states):
         if not layer.enabled:
