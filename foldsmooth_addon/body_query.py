@@ -53,6 +53,7 @@ from mathutils.bvhtree import BVHTree
 from .core import body as core_body
 from .core.geometry import affine_inverse, rigid_motion
 from .core.holes import close_small_holes, weld_seams
+from .core.orient import consistent_winding
 from .core.triangles import closest_point_on_triangles, split_components
 from .mesh_io import read_polygons, read_positions
 
@@ -497,13 +498,16 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None, close
     if entry is not None and entry.tri_key == tri_key:
         parts, like = entry.parts, entry.bodies
     else:
+        wound = consistent_winding(tris)  # faces flipped against the rest turned back (core.orient)
+        turned = None if wound is None else (wound != tris).any(axis=1)
+        tris = tris if wound is None else wound
         welded = shape = None
         if close_holes:
             welded, shape = weld_seams(verts, tris), rest() if rest is not None else None
             shape = verts if shape is None else shape
-        parts, like = _split(verts, tris if welded is None else welded, split, shape), []
+        parts, like = _split(verts, tris if welded is None else welded, split, shape, turned), []
     bodies = []
-    for k, (used, local, caps) in enumerate(parts):
+    for k, (used, local, caps, faces_turned) in enumerate(parts):
         label = name if len(parts) == 1 else f"{name}[{k}]"
         prev = like[k] if k < len(like) else None
         part = verts if used is None else verts[used]
@@ -512,6 +516,7 @@ def bodies_from_arrays(name, verts, tris, split: bool = True, source=None, close
         body = body_from_arrays(part, local, name=label, like=prev,
                                 source=source if used is None and caps is None else None)  # the object's triangles
         body.holes_closed = 0 if caps is None else caps.holes
+        body.faces_turned = faces_turned
         bodies.append(body)
     _cache[name] = _Entry(tri_key, vert_key, parts, bodies)
     _cache.move_to_end(name)
@@ -531,13 +536,19 @@ def _trim(keep) -> None:
             del _cache[name]
 
 
-def _split(verts, tris, split, shape):
+def _split(verts, tris, split, shape, turned=None):
     """Parts as (vertex indices or None for all, triangles in part indices, the caps of its small
-    holes or None, decided on the vertices ``shape``; None: no caps): made once for these
-    triangles, kept while they stay."""
+    holes or None, decided on the vertices ``shape``; None: no caps, how many of its triangles
+    ``turned`` (T,) bool marks): made once for these triangles, kept while they stay."""
     parts = split_components(verts, tris, return_indices=True) if split else [(None, tris)]
-    return [(used, local, None if shape is None else close_small_holes(shape if used is None else shape[used], local))
-            for used, local in parts]
+    part_of = np.zeros(len(verts), dtype=np.int64)
+    for k, (used, _) in enumerate(parts):
+        if used is not None:
+            part_of[used] = k
+    count = (np.zeros(len(parts), dtype=np.int64) if turned is None else
+             np.bincount(part_of[tris[turned, 0]], minlength=len(parts)))
+    return [(used, local, None if shape is None else close_small_holes(shape if used is None else shape[used], local),
+             int(c)) for (used, local), c in zip(parts, count)]
 
 
 def _objects(source):

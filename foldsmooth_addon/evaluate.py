@@ -455,6 +455,7 @@ def _layer_stats(rows, result) -> list:
             st["bodies_turned"] = list(col.get("bodies_turned", []))
             st["kept_behind"] = col.get("kept_behind", 0)
             st["holes_closed"] = dict(col.get("holes_closed", {}))
+            st["faces_turned"] = dict(col.get("faces_turned", {}))
             st["max_depth_after"] = col["max_depth_after"]
         out.append(st)
     return out

@@ -166,6 +166,9 @@ def _draw_status(self, context):
             for name, count in st.get("holes_closed", {}).items():
                 box.label(text=f"'{name}': {count} small hole{'s' if count > 1 else ''} closed (a cap across each rim)",
                           icon="INFO")
+            for name, count in st.get("faces_turned", {}).items():
+                box.label(text=f"'{name}': {count} triangle{'s' if count > 1 else ''} wound against the rest, turned "
+                          "(Recalculate Normals fixes the mesh)", icon="INFO")
             for name in st.get("bodies_turned", ()):
                 box.label(text=f"'{name}' faces away from the cloth: taken the other way (flip its normals)",
                           icon="ERROR")

@@ -388,6 +388,7 @@ def _move_modifiers(bpy, sources):
 
 #: (body, holes) the log has told of: once each, not every frame
 _holes_told: set = set()
+_turned_told: set = set()  # (body, faces turned) told once, as the holes
 
 
 def _print_frame(bake_job, record):
@@ -410,6 +411,10 @@ def _print_frame(bake_job, record):
             _holes_told.add((name, count))
             print(f"note: the body '{name}' is open: {count} small hole{'s' if count > 1 else ''} closed by a cap "
                   "across each rim, a closed body from here on (holes_closed in the report)", flush=True)
+        for name, count in sorted({h for l in layers for h in (l.get("faces_turned") or {}).items()} - _turned_told):
+            _turned_told.add((name, count))
+            print(f"note: the body '{name}' has {count} triangle{'s' if count > 1 else ''} wound against the rest, turned "
+                  "to agree with it (faces_turned in the report; Recalculate Normals fixes the mesh)", flush=True)
 
 
 

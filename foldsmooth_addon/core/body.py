@@ -162,6 +162,8 @@ class Body:
         self.plane = None
         #: holes of the mesh the body was made from that caps close (``holes.close_small_holes``)
         self.holes_closed = 0
+        #: triangles of the mesh the body was made from wound against the rest, turned (``orient``)
+        self.faces_turned = 0
         self._memo = _Memo()
         if self.n_tris == 0:
             self.closed = False

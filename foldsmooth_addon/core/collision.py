@@ -311,6 +311,7 @@ class CollisionStats:
     ms_check: float = 0.0  # the classification of the output (inside_after, max_depth_after)
     bodies_turned: list = field(default_factory=list)  # open bodies taken the other way round (face_the_cloth)
     holes_closed: dict = field(default_factory=dict)  # body name -> its small holes closed by caps (Body.holes_closed)
+    faces_turned: dict = field(default_factory=dict)  # body name -> its triangles wound against the rest, turned (Body.faces_turned)
 
     def as_dict(self) -> dict:
         return asdict(self)

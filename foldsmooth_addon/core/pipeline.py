@@ -370,6 +370,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                                      pinned=pinned, simulated=p)
         resolver.stats.bodies_turned = turned
         resolver.stats.holes_closed = {b.name: b.holes_closed for b in bodies if b.holes_closed}
+        resolver.stats.faces_turned = {b.name: b.faces_turned for b in bodies if b.faces_turned}
     out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r,
                                     on_iteration=None if resolver is None else resolver.on_iteration)
     if settings.keep_shape:
