@@ -237,11 +237,13 @@ def _passed_on(args) -> list[str]:
 
 
 def plan(args) -> list[list[str]]:
-    """One bake command per chunk of ``--chunk`` frames, then the merge of their folders."""
+    """One bake command per chunk of ``--chunk`` frames, then the merge of their folders; the
+    paths absolute, since a farm runs the commands from its own working folder."""
     blend = args.blend or sys.modules["bpy"].data.filepath
     if not blend:
         raise UsageError("--plan needs --blend FILE (no .blend is open)")
-    output = args.output or os.path.join(os.path.dirname(blend), "foldsmooth")
+    blend = os.path.abspath(blend)
+    output = os.path.abspath(args.output) if args.output else os.path.join(os.path.dirname(blend), "foldsmooth")
     script = str(Path(__file__).resolve())
     start, end = args.plan
     commands, folders = [], []
@@ -253,7 +255,7 @@ def plan(args) -> list[list[str]]:
         command = [args.blender, "-b", blend, "-P", script, "--", *frames, "--output", folder]
         command += _passed_on(args)
         if args.report:
-            stem, ext = os.path.splitext(args.report)
+            stem, ext = os.path.splitext(os.path.abspath(args.report))
             command += ["--report", f"{stem}.{a}-{b}{ext or '.json'}"]
         commands.append(command)
     commands.append([args.python, script, "--merge", *folders, "--output", output])

@@ -2,6 +2,7 @@
 Python), both invocation styles (``blender -b -P script -- OPTIONS`` and ``python script``),
 and one clear error line with exit status 2 for every bad option."""
 
+import os
 import shlex
 import subprocess
 import sys
@@ -158,7 +159,9 @@ def test_plan_prints_a_bake_per_chunk_then_the_merge(tmp_path):
     bakes, merge = commands[:-1], commands[-1]
     covered = []
     for command in bakes:
-        assert command[:6] == ["/opt/blender/blender", "-b", "shots/sq010 sh020.blend", "-P", str(SCRIPT), "--"]
+        # a relative path made absolute: the farm runs the commands from its own working folder
+        assert command[:6] == ["/opt/blender/blender", "-b", os.path.abspath("shots/sq010 sh020.blend"), "-P",
+                               str(SCRIPT), "--"]
         opts = _options(command)
         a, b = opts.frames
         covered += range(a, b + 1)
