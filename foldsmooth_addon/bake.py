@@ -117,6 +117,24 @@ def simulation_start(source) -> int | None:
     return int(cloth.point_cache.frame_start)
 
 
+def outside_cache(source, start: int, end: int) -> str:
+    """What to know when frames ``start..end`` reach past the source's cloth cache ('' when they do
+    not, or it has no cloth): Blender shows the cloth of the cache's last frame after it (frozen)
+    and the unsimulated mesh before its first, and FoldSmooth smooths what it shows."""
+    cloth = evaluate.cloth_modifier(source)
+    if cloth is None or not cloth.show_viewport:
+        return ""
+    first, last = int(cloth.point_cache.frame_start), int(cloth.point_cache.frame_end)
+    parts = []
+    if start < first:
+        parts.append(f"frames {start}-{min(end, first - 1)} come before it (the cloth unsimulated there)")
+    if end > last:
+        parts.append(f"frames {max(start, last + 1)}-{end} after it (the cloth as on frame {last} there)")
+    if not parts:
+        return ""
+    return f"'{source.name}': its cloth cache covers frames {first}-{last}: " + ", ".join(parts)
+
+
 def _coverage(w_f) -> float:
     return float(np.mean(w_f)) if w_f is not None and len(w_f) else 0.0
 

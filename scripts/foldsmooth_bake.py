@@ -584,6 +584,9 @@ def _bake(bpy, args):
         after = fsbake.after_collision(source)
         if after:
             print(f"note: {after}", flush=True)
+        outside = fsbake.outside_cache(source, start, end)
+        if outside:
+            print(f"note: {outside}", flush=True)
         first = fsbake.simulation_start(source)
         if first is not None and first < start:
             print(f"note: '{source.name}': its cloth cache is not baked, so its simulation is played from frame "

@@ -562,3 +562,20 @@ def test_the_report_measures_the_surface_the_outputs_own_modifiers_make(installe
     # without the thickness the subdivided cloth dips into the sphere (with it: none here; measured
     # 189, 441, 734, 761 on these frames)
     assert reports[0]["inside_after_modifiers"] == 0 < reports[1]["inside_after_modifiers"], reports
+
+
+def test_a_range_past_the_cloth_cache_is_told(live, tmp_path):
+    """Frames past the cloth cache's end hold the cloth of its last frame (Blender shows it frozen),
+    frames before its start the unsimulated mesh: the log says so before baking, and says nothing
+    for frames inside it."""
+    first, last = FRAMES
+    out = run("--blend", live["blend"], "--frames", f"{last - 2}-{last + 3}", "--output", tmp_path / "after")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert (f"note: 'Cloth': its cloth cache covers frames {first}-{last}: frames {last + 1}-{last + 3} after it "
+            f"(the cloth as on frame {last} there)") in out.stdout.splitlines(), out.stdout[-3000:]
+    out = run("--blend", live["blend"], f"--frames={first - 2}-{first}", "--output", tmp_path / "before")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert any(line.endswith(f"frames {first - 2}-{first - 1} come before it (the cloth unsimulated there)")
+               for line in out.stdout.splitlines()), out.stdout[-3000:]
+    out = run("--blend", live["blend"], "--frames", f"{first}-{first + 1}", "--output", tmp_path / "inside")
+    assert out.returncode == 0 and "its cloth cache covers" not in out.stdout
