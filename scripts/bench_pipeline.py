@@ -5,6 +5,8 @@
     .venv/bin/python scripts/bench_pipeline.py --motion     (jitter ratios beside the times, below)
     .venv/bin/python scripts/bench_pipeline.py --shape      (plain tubes thinned, with and without Keep Shape;
                                                              a skirt's hem with the presets' border and with SLIDE)
+    .venv/bin/python scripts/bench_pipeline.py --slide      (flat irregular cloth slid along itself, and the cost
+                                                             of taking the rest mesh's slide off)
 
 ``--plain`` also times every preset with Chebyshev acceleration off (the plain loop).
 
@@ -480,8 +482,50 @@ def hem_rows():
                   f"{above[:, 1, 3].mean() / above[:, 0, 3].mean():.2f} |")
 
 
+# -- irregular meshes: flat cloth slid along itself (core.drift) -----------------------------
+
+def slide_rows(sides=(100, 317), repeats=5):
+    """Flat irregular sheets (``tests/meshes.irregular_sheet``: random diagonals, inner vertices
+    jittered by a third of an edge; 10k and 100k vertices), the frame the rest mesh: per preset
+    the largest in-plane move, in edges, with the rest slide taken off (``core.drift``, as the
+    add-on runs) and without (``pipeline._without_rest_slide`` replaced by the identity here), and
+    the median ms of ``run_layer`` of each (the two in turn, after a warm-up round)."""
+    sys.path.insert(0, str(bc.ROOT / "tests"))
+    import time
+    from meshes import irregular_sheet
+    from foldsmooth_addon.core import pipeline
+    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    from foldsmooth_addon.core.topology import topology_for
+    taken = pipeline._without_rest_slide
+    print("| vertices | preset | largest in-plane move, slide taken off (edges) | without (edges) | ms | ms without |")
+    print("|---|---|---|---|---|---|")
+    for n in sides:
+        pos, tris = irregular_sheet(n, 0.01 * n)
+        topo = topology_for(n * n, np.arange(len(tris)) * 3, np.full(len(tris), 3), tris.ravel())
+        p = pos.astype(np.float32)
+        edge = topo.mean_edge_length(p)
+        for name in sorted(PRESETS):
+            layer = preset_layer(name, edge)
+            moves, times = [0.0, 0.0], [[], []]
+            for k in range(repeats + 1):  # the two in turn, the first round a warm-up
+                for mode, correct in enumerate((taken, lambda topo, r, p, out, *rest: out)):
+                    pipeline._without_rest_slide = correct
+                    t0 = time.perf_counter()
+                    out = pipeline.run_layer(topo, p, layer, rest=p).positions
+                    if k:
+                        times[mode].append((time.perf_counter() - t0) * 1e3)
+                    moves[mode] = np.linalg.norm((out - p)[:, :2], axis=1).max() / edge
+            pipeline._without_rest_slide = taken
+            print(f"| {n * n} | {name} | {moves[0]:.3f} | {moves[1]:.3f} | {statistics.median(times[0]):.1f} "
+                  f"| {statistics.median(times[1]):.1f} |")
+    print(f"\nload average {bc.load_average()} at the end")
+
+
 if __name__ == "__main__":
-    if "--shape" in sys.argv:
+    if "--slide" in sys.argv:
+        print(bc.command_line())
+        slide_rows()
+    elif "--shape" in sys.argv:
         print(bc.command_line())
         shape_rows()
     elif "--motion" in sys.argv:

@@ -16,6 +16,22 @@ def grid(nx, ny, size=1.0, z=None):
     return pos, np.arange(n) * 4, np.full(n, 4), quads.ravel()
 
 
+def irregular_sheet(n, size=1.0, seed=3):
+    """A flat n × n grid's positions (float64) and triangles: its quads split along random
+    diagonals, its inner vertices jittered by up to a third of an edge (a garment tool's mesh)."""
+    pos, _, _, corners = grid(n, n, size)
+    q = corners.reshape(-1, 4)
+    rng = np.random.default_rng(seed)
+    flip = rng.random(len(q)) < 0.5
+    tris = np.concatenate([np.where(flip[:, None], q[:, [0, 1, 2]], q[:, [0, 1, 3]]),
+                           np.where(flip[:, None], q[:, [0, 2, 3]], q[:, [1, 2, 3]])])
+    pos = pos.astype(np.float64)
+    inner = (pos[:, 0] > 1e-6) & (pos[:, 0] < size - 1e-6) & (pos[:, 1] > 1e-6) & (pos[:, 1] < size - 1e-6)
+    edge = size / (n - 1)
+    pos[inner, :2] += rng.uniform(-edge / 3, edge / 3, (int(inner.sum()), 2))
+    return pos, tris
+
+
 def triangulate_quads(face_start, face_size, corner_verts):
     q = np.asarray(corner_verts).reshape(-1, 4)
     tris = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])

@@ -115,6 +115,21 @@ def test_shape_benchmark_shows_keep_shape_keeping_tubes_round():
     assert abs(float(now[3])) < abs(float(before[3]))  # the skirt's shrinking
 
 
+def test_slide_benchmark_shows_flat_irregular_cloth_kept_in_place():
+    """``--slide``: a row per size and preset; with the rest slide taken off the flat sheet moves
+    less than without, and not at all with the presets that smooth it whole."""
+    text = run("bench_pipeline.py", "--slide")
+    got = rows(text, "10000") + rows(text, "100489")
+    assert sorted(r[1] for r in got) == sorted(["smooth-small-folds", "smooth-all", "cleanup-crumpling",
+                                                "smooth-big-folds"] * 2), got
+    for r in got:
+        preset = r[1]
+        taken, without = float(r[2]), float(r[3])
+        assert taken <= without and float(r[4]) > 0 and float(r[5]) > 0, r
+        if preset in ("smooth-small-folds", "smooth-all"):
+            assert taken == 0.0 < 0.5 <= without, r
+
+
 def test_rigid_parts_benchmark_keeps_every_part_s_tree():
     """``--rigid-parts``: the demo's character, every part moving as a whole, keeps each body's
     BVH tree from frame to frame (Blender's own, in object space), with Blender's per-part

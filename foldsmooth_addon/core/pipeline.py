@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import detection, weights
+from .drift import rest_slide, without_slide
 from .collision import CollisionMemory, CollisionResolver, CollisionSettings, face_the_cloth
 from .smoothing import MAX_ITERATIONS, SmoothSettings, smoother_for
 from .topology import Topology
@@ -375,6 +376,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                                     on_iteration=None if resolver is None else resolver.on_iteration)
     if settings.keep_shape:
         out = _keep_shape(topo, p, out, smoothing, w_s, resolver)
+    if r is not None and smoothing.method != "DELTA_MUSH":  # (Delta Mush adds the rest's own moves back)
+        out = _without_rest_slide(topo, r, p, out, smoothing, settings.keep_shape, w_s, resolver)
     if resolver is not None:
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
@@ -418,6 +421,24 @@ def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver
         smoothing, method=method, boundary="FREE", chebyshev=smoothing.chebyshev and method == "LAPLACIAN",
         iterations=min(SHAPE_ITERATIONS * smoothing.iterations, MAX_ITERATIONS)))
     return out - take[:, None] * wide
+
+
+def _without_rest_slide(topo: Topology, r, p, out, smoothing: SmoothSettings, keep_shape: bool, w_s, resolver):
+    """``out`` without the slide the layer's smoothing (and Keep Shape) gives the rest mesh along
+    itself (see ``drift``), weighted by ``w_s``, where the collision did not push."""
+    smoother = smoother_for(topo)
+
+    def smooth(x):
+        y = smoother.smooth(x, smoothing, rest=r)
+        return _keep_shape(topo, x, y, smoothing, None, None) if keep_shape else y
+
+    slide = rest_slide(topo, r, (smoothing, keep_shape), smooth)
+    if slide is None:
+        return out
+    take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
+    if resolver is not None:
+        take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
+    return without_slide(topo, p, out, slide, take) if take.any() else out
 
 
 @dataclass

@@ -1,0 +1,86 @@
+"""Flat cloth on an irregular mesh does not slide along itself (``core.drift``): the uniform
+Laplacian's own slide, measured on the rest mesh, is taken off, also when the cloth has moved
+and turned since; folds are smoothed as before and a regular grid is left bit for bit."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from meshes import grid, irregular_sheet
+from foldsmooth_addon.core.pipeline import run_layer
+from foldsmooth_addon.core.presets import preset_layer
+from foldsmooth_addon.core.topology import topology_for
+
+N = 31
+
+
+def _sheet(irregular: bool, size=0.8):
+    """A flat N × N grid: quads, or ``irregular_sheet``'s triangles; (positions, topology)."""
+    if not irregular:
+        pos, starts, sizes, corners = grid(N, N, size)
+        return pos.astype(np.float64), topology_for(N * N, starts, sizes, corners)
+    pos, tris = irregular_sheet(N, size)
+    return pos, topology_for(N * N, np.arange(len(tris)) * 3, np.full(len(tris), 3), tris.ravel())
+
+
+def _turned(p, angle=0.7):
+    c, s = np.cos(angle), np.sin(angle)
+    rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return p @ rot.T + np.array([0.3, -1.2, 2.0])
+
+
+@pytest.mark.parametrize("name", ["smooth-small-folds", "smooth-all"])
+def test_flat_irregular_cloth_stays_where_it_is(name):
+    rest, topo = _sheet(True)
+    edge = topo.mean_edge_length(rest)
+    layer = preset_layer(name, edge)
+    for p in (rest, _turned(rest)):  # as at rest, then moved and turned as a whole
+        out = run_layer(topo, p.astype(np.float32), layer, rest=rest.astype(np.float32)).positions
+        assert np.linalg.norm(out - p, axis=1).max() < 1e-3 * edge
+    # without the rest (nothing to measure the slide on) it slides: the case
+    slid = run_layer(topo, rest.astype(np.float32), layer).positions
+    assert np.linalg.norm(slid - rest, axis=1).max() > 0.2 * edge
+
+
+def test_a_fold_on_irregular_cloth_is_smoothed_as_without_the_correction():
+    """A bump on the irregular sheet: the same height left as without the correction (the slide
+    is along the cloth), and the flat cloth around it in place."""
+    rest, topo = _sheet(True)
+    edge = topo.mean_edge_length(rest)
+    r2 = ((rest[:, 0] - 0.4) ** 2 + (rest[:, 1] - 0.4) ** 2) / (1.5 * edge) ** 2
+    p = rest.copy()
+    p[:, 2] = 2 * edge * np.exp(-r2)
+    layer = preset_layer("smooth-all", edge)
+    out = run_layer(topo, p.astype(np.float32), layer, rest=rest.astype(np.float32)).positions
+    plain = run_layer(topo, p.astype(np.float32), layer).positions
+    assert out[:, 2].max() < 0.7 * p[:, 2].max()  # smoothed (measured 0.56)
+    assert abs(out[:, 2].max() - plain[:, 2].max()) < 0.05 * p[:, 2].max()  # the height kept (vertices
+    # that slid sample the bump elsewhere: vertex by vertex the heights differ)
+    far = r2 > 36
+    assert np.linalg.norm(out[far] - p[far], axis=1).max() < 0.01 * edge
+    assert np.linalg.norm(plain[far] - p[far], axis=1).max() > 0.2 * edge
+
+
+def test_a_regular_grid_is_left_bit_for_bit():
+    rest, topo = _sheet(False)
+    rest[:, 2] = 0.02 * np.sin(rest[:, 0] * 40)  # folds: the smoothing moves it
+    edge = topo.mean_edge_length(rest)
+    layer = preset_layer("smooth-all", edge)
+    flat = rest.copy()
+    flat[:, 2] = 0
+    with_rest = run_layer(topo, rest.astype(np.float32), layer, rest=flat.astype(np.float32)).positions
+    without = run_layer(topo, rest.astype(np.float32), layer).positions
+    np.testing.assert_array_equal(with_rest, without)
+    assert np.abs(with_rest - rest).max() > 0.1 * edge
+
+
+def test_the_slide_is_measured_with_the_layers_smoothing_settings():
+    """Fewer iterations slide less: the slide taken off is each layer's own."""
+    rest, topo = _sheet(True)
+    edge = topo.mean_edge_length(rest)
+    layer = preset_layer("smooth-all", edge)
+    short = replace(layer, smooth_width=0.3 * layer.smooth_width)
+    for lay in (layer, short):
+        out = run_layer(topo, rest.astype(np.float32), lay, rest=rest.astype(np.float32)).positions
+        assert np.linalg.norm(out - rest, axis=1).max() < 1e-3 * edge
