@@ -482,6 +482,36 @@ def hem_rows():
                   f"{above[:, 1, 3].mean() / above[:, 0, 3].mean():.2f} |")
 
 
+def cone_rows(sizes=((40, 18), (64, 48), (96, 40))):
+    """Fold-free flared skirts (``tests/meshes.flared_tube``, at rest, the waist pinned), every
+    preset with the detection mesh's border as the presets smooth it (ALONG) and freely (FREE,
+    before session 21): the seeds found and how much the hem's radius changed (mm)."""
+    from dataclasses import replace
+    from meshes import flared_tube
+    from foldsmooth_addon.core.pipeline import run_layer
+    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    from foldsmooth_addon.core.topology import topology_for
+    print("\nfold-free flared skirts (a cone, radius 0.32 to 0.55 over 0.7, the waist pinned), at rest: seeds, hem radius")
+    print("| preset | around × rows | seeds, border ALONG | hem mm, ALONG | seeds, FREE | hem mm, FREE |")
+    print("|---|---|---|---|---|---|")
+    for name in sorted(PRESETS):
+        if PRESETS[name].target == "ALL":
+            continue
+        for around, rows in sizes:
+            pos, *polygons = flared_tube(around, rows)
+            topo = topology_for(len(pos), *polygons)
+            pinned = np.zeros(len(pos), np.float32)
+            pinned[:around] = 1.0
+            base = preset_layer(name, topo.mean_edge_length(pos))
+            cells = []
+            for border in ("ALONG", "FREE"):
+                det = replace(base.detection, smoothing=replace(base.detection.smoothing, boundary=border))
+                res = run_layer(topo, pos, replace(base, detection=det), rest=pos, pinned=pinned)
+                radius = [np.linalg.norm(x[-around:, :2], axis=1).mean() for x in (pos, res.positions)]
+                cells += [int(res.stats["seeds"]), (radius[1] - radius[0]) * 1e3]
+            print(f"| {name} | {around} × {rows} | {cells[0]} | {cells[1]:+.1f} | {cells[2]} | {cells[3]:+.1f} |")
+
+
 # -- irregular meshes: flat cloth slid along itself (core.drift) -----------------------------
 
 def slide_rows(sides=(100, 317), repeats=5):
@@ -528,6 +558,7 @@ if __name__ == "__main__":
     elif "--shape" in sys.argv:
         print(bc.command_line())
         shape_rows()
+        cone_rows()
     elif "--motion" in sys.argv:
         print(bc.command_line())
         motion_rows()

@@ -16,6 +16,20 @@ def grid(nx, ny, size=1.0, z=None):
     return pos, np.arange(n) * 4, np.full(n, 4), quads.ravel()
 
 
+def flared_tube(around, rows, r0=0.32, r1=0.55, height=0.7):
+    """A fold-free flared skirt: a cone's ring of ``around`` vertices at radius r0 (the waist, its
+    first row) widening to r1 over ``height`` (the hem, its last row), as quads: (positions
+    float32, face_start, face_size, corner_verts)."""
+    t = np.linspace(0.0, 1.0, rows)[:, None]
+    a = 2 * np.pi * np.arange(around)[None, :] / around
+    r = r0 + (r1 - r0) * t
+    pos = np.stack([r * np.cos(a), r * np.sin(a), np.broadcast_to(1.0 - height * t, (rows, around))], axis=-1)
+    i = np.arange(around)
+    ring = np.stack([i, (i + 1) % around, (i + 1) % around + around, i + around], axis=1)
+    quads = (ring[None] + around * np.arange(rows - 1)[:, None, None]).reshape(-1, 4)
+    return pos.reshape(-1, 3).astype(np.float32), np.arange(len(quads)) * 4, np.full(len(quads), 4), quads.ravel()
+
+
 def irregular_sheet(n, size=1.0, seed=3):
     """A flat n × n grid's positions (float64) and triangles: its quads split along random
     diagonals, its inner vertices jittered by up to a third of an edge (a garment tool's mesh)."""

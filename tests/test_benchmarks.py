@@ -17,6 +17,9 @@ def run(script, *args):
     return out.stdout
 
 
+PRESETS_DETECTING = ("cleanup-crumpling", "smooth-big-folds", "smooth-small-folds")
+
+
 def rows(text, first_cell):
     return [[c.strip() for c in line.strip("|").split("|")] for line in text.splitlines()
             if line.startswith("|") and line.strip("|").split("|")[0].strip() == first_cell]
@@ -113,6 +116,11 @@ def test_shape_benchmark_shows_keep_shape_keeping_tubes_round():
     now, before = hem["ALONG", "on"], hem["SLIDE", "off"]
     assert abs(float(now[4])) < float(before[4]) and float(now[6]) < float(before[6])  # lip, sawtooth
     assert abs(float(now[3])) < abs(float(before[3]))  # the skirt's shrinking
+    cones = [r for name in PRESETS_DETECTING for r in rows(text, name) if "×" in r[1]]
+    assert len(cones) == 9, cones
+    for r in cones:  # fold-free skirts: no seed and their hem in place with the presets' border
+        assert r[2] == "0" and abs(float(r[3])) < 2.0, r
+    assert min(float(r[5]) for r in cones if r[0] == "smooth-big-folds") < -20.0  # freely: pulled in
 
 
 def test_slide_benchmark_shows_flat_irregular_cloth_kept_in_place():

@@ -19,8 +19,10 @@ LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer ite
 #: simulated cloth (tests/test_motion.py: a swinging skirt, and a sheet settling on a box):
 #: 5× fewer seeds entering or leaving per frame than without, output jitter below the input's.
 #: Every detecting preset: the fold weight rises with the filtered score from half the
-#: threshold up (``SEED_SOFTNESS``), no jump at it; a seed stays until its score is under 0.25 of
-#: the threshold; a fold that goes has its score decay by 0.85 a frame and its weight fall by at
+#: threshold up (``SEED_SOFTNESS``), no jump at it; a seed stays until its score is under 0.15 of
+#: the threshold (0.25 left smooth-big-folds on the bending sleeve 4.96× under the unstabilised
+#: seed flips once the hem no longer scored, 5.03× with 0.15, the kept-from-first bound; the
+#: jitter of every scene within 0.015); a fold that goes has its score decay by 0.85 a frame and its weight fall by at
 #: most 0.25 a frame. A fold that appears scoring s × the threshold is a seed after k frames,
 #: ``1 - rise^k > 1 / s``, with ``rise`` the preset's ``score_rise``:
 #:
@@ -37,7 +39,7 @@ LAM = 0.8  # stable for uniform steps on quad and triangle meshes, and fewer ite
 #:   the weight at the seeds the frames find was 0.54 (0.85 with 0.6), with 1.46× the seed flips.
 SCORE_BLEND = 0.85
 SEED_SOFTNESS = 0.5
-LEAVE_RATIO = 0.25
+LEAVE_RATIO = 0.15
 WEIGHT_STEP = 0.25
 #: (score_rise, weight_rise) of presets that smooth the folds they find, and of those that keep them
 FAST_IN = (0.0, 1.0)
@@ -95,9 +97,12 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
     p = PRESETS[name]
     fold_size = p.fold_edges * edge_length if fold_size is None else float(fold_size)
     rise, weight_rise = KEPT_IN if p.target == "SMALL" else FAST_IN
+    # the detection mesh's border smoothed along itself, as the layer's: smoothed freely, a hem
+    # was pulled up into the cloth there and scored as a fold (a fold-free flared skirt of 40 × 18
+    # vertices lost 83 mm of its hem's radius to smooth-big-folds, 29 mm at 64 × 48; now none)
     detection = DetectionSettings(
         position=p.position, angle=p.angle, along_normal=True, ang_max=float(np.radians(p.ang_max_deg)),
-        smoothing=SmoothSettings("LAPLACIAN", 10, LAM, chebyshev=True), fold_size=fold_size,
+        smoothing=SmoothSettings("LAPLACIAN", 10, LAM, boundary="ALONG", chebyshev=True), fold_size=fold_size,
         fold_height=p.fold_height * fold_size, curvature_relief=p.relief)
     return LayerSettings(
         name=p.label, target=p.target, detection=detection,
