@@ -14,6 +14,7 @@ import math
 import os
 import re
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import bpy
@@ -431,18 +432,44 @@ def after_collision(source) -> str:
 def surface_inside(depsgraph, source) -> dict:
     """The surface the output's own modifiers make of this frame's cloth (``after_collision``),
     classified against the stack's closed bodies: its vertices, how many are inside one, the
-    deepest. The collision holds for the cloth before those modifiers; this says what the render
-    gets (cloth met from behind an open body cannot be told apart there: open bodies are left out)."""
+    deepest, as a render evaluates them (``_as_rendered``). The collision holds for the cloth before
+    those modifiers; this says what the render gets (cloth met from behind an open body cannot be
+    told apart there: open bodies are left out)."""
     stack = source.foldsmooth
     output = stack.output
-    depsgraph.update()  # the output evaluated again on the positions just written
-    evaluated = output.evaluated_get(depsgraph)
-    p = read_positions(evaluated.data).astype(np.float64)
-    m = np.asarray(evaluated.matrix_world, dtype=np.float64)
+    with _as_rendered(output):
+        depsgraph.update()  # the output evaluated again, on the positions just written
+        evaluated = output.evaluated_get(depsgraph)
+        p = read_positions(evaluated.data).astype(np.float64)
+        m = np.asarray(evaluated.matrix_world, dtype=np.float64)
     p = p @ m[:3, :3].T + m[:3, 3]
     bodies = [b for b in evaluate.stack_bodies(stack, source, output, depsgraph) if b.closed]
     found = measure(p, bodies)
     return {"vertices": len(p), "inside": found.inside, "max_depth": found.max_depth}
+
+
+@contextmanager
+def _as_rendered(output):
+    """The output's own modifiers as a render evaluates them, for the time of the block: those
+    on in renders on in the viewport and off otherwise, a Subdivision Surface's or Multires'
+    viewport levels its render levels (a bake evaluates the viewport's, one level fewer by
+    default); restored after."""
+    kept = []
+    for mod in output.modifiers:
+        if mod.name == MODIFIER:
+            continue
+        levels = mod.levels if mod.type in ("SUBSURF", "MULTIRES") else None
+        kept.append((mod, mod.show_viewport, levels))
+        mod.show_viewport = mod.show_render
+        if levels is not None:
+            mod.levels = mod.render_levels
+    try:
+        yield
+    finally:
+        for mod, shown, levels in kept:
+            mod.show_viewport = shown
+            if levels is not None:
+                mod.levels = levels
 
 
 def missing_cache_message(source) -> str:

@@ -514,12 +514,16 @@ def test_modifiers_after_the_cloth_move_to_the_output_headless(installed_addon, 
 
 
 def _surface_inside(blend, frames):
-    """Per frame, the output's evaluated vertices (Mesh Cache, then its own modifiers) inside the
-    body by the winding number (tests/winding.py), with the saved file played."""
+    """Per frame, the output's evaluated vertices (Mesh Cache, then its own modifiers at their
+    render levels, as a render makes them) inside the body by the winding number
+    (tests/winding.py), with the saved file played."""
     from addon_fixtures import evaluated_positions
     from winding import inside_mask
     _, cloth, body = _open(blend)
     out = cloth.foldsmooth.output
+    sub = out.modifiers["Subdivision"]
+    assert sub.render_levels > sub.levels  # Blender's default: the render subdivides once more
+    sub.levels = sub.render_levels
     counts = []
     for frame in frames:
         p = evaluated_positions(out, frame).astype(np.float64)
@@ -527,7 +531,8 @@ def _surface_inside(blend, frames):
         mesh = body.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
         mesh.calc_loop_triangles()
         tris = np.array([t.vertices[:] for t in mesh.loop_triangles])
-        counts.append((len(p), int(inside_mask(p, verts, tris).sum())))
+        near = ((p > verts.min(axis=0)) & (p < verts.max(axis=0))).all(axis=1)  # outside its box: outside
+        counts.append((len(p), int(inside_mask(p[near], verts, tris).sum())))
     return counts
 
 
@@ -559,8 +564,7 @@ def test_the_report_measures_the_surface_the_outputs_own_modifiers_make(installe
         assert stack["totals"]["inside_after_modifiers"] == sum(i for _, i in got)
         assert stack["totals"]["inside_after"] == 0  # the cloth before them
         reports.append(stack["totals"])
-    # without the thickness the subdivided cloth dips into the sphere (with it: none here; measured
-    # 189, 441, 734, 761 on these frames)
+    # without the thickness the subdivided cloth dips into the sphere (with it: none here)
     assert reports[0]["inside_after_modifiers"] == 0 < reports[1]["inside_after_modifiers"], reports
 
 
