@@ -195,7 +195,6 @@ class Bake:
         self.index = 0
         self.jobs: list[_Job] = []
         self._live = {}
-        self._hidden = []  # outputs whose bake modifier is off while their surface is measured (surface_inside)
         for source in sources:
             self._check(source)
         try:
@@ -223,11 +222,6 @@ class Bake:
             self._live[source.name] = stack.live
             stack.live = False  # (its update forgets the runtime state: the bake starts afresh)
             runtime.forget(stack.uid)
-        for source, job in zip(sources, self.jobs):
-            mod = source.foldsmooth.output.modifiers.get(MODIFIER)
-            if job.surface and mod is not None and mod.show_viewport:
-                mod.show_viewport = False  # an earlier bake's cache would be measured instead
-                self._hidden.append(job.output_name)
         # nor does it take over the bodies (and their trees) the frames before it left: a body's
         # query switches to a tree of its triangles after enough queries, whose float32 answers
         # can differ in the last bit, so a bake depends on nothing evaluated before it
@@ -315,7 +309,6 @@ class Bake:
             raise
         for job in self.jobs:
             use_cache(bpy.data.objects[(job.source_name, None)].foldsmooth.output, job.path, self.start)
-        self._show_hidden()
         self._live.clear()  # live stays off: the outputs play their caches
 
     def abort(self) -> None:
@@ -329,15 +322,6 @@ class Bake:
             if source is not None:
                 source.foldsmooth.live = live
         self._live.clear()
-        self._show_hidden()
-
-    def _show_hidden(self):
-        for name in self._hidden:
-            output = bpy.data.objects.get((name, None))
-            mod = output.modifiers.get(MODIFIER) if output is not None else None
-            if mod is not None:
-                mod.show_viewport = True
-        self._hidden.clear()
 
 
 def _weights(result, n: int) -> np.ndarray:
@@ -453,10 +437,13 @@ def _as_rendered(output):
     """The output's own modifiers as a render evaluates them, for the time of the block: those
     on in renders on in the viewport and off otherwise, a Subdivision Surface's or Multires'
     viewport levels its render levels (a bake evaluates the viewport's, one level fewer by
-    default); restored after."""
+    default), and an earlier bake's Mesh Cache off (it would replace the cloth just written);
+    restored after."""
     kept = []
     for mod in output.modifiers:
         if mod.name == MODIFIER:
+            kept.append((mod, mod.show_viewport, None))
+            mod.show_viewport = False
             continue
         levels = mod.levels if mod.type in ("SUBSURF", "MULTIRES") else None
         kept.append((mod, mod.show_viewport, levels))

@@ -388,9 +388,16 @@ def _move_modifiers(bpy, sources):
             print(f"'{source.name}': modifiers after the cloth moved to '{source.foldsmooth.output.name}'", flush=True)
 
 
-#: (body, holes) the log has told of: once each, not every frame
-_holes_told: set = set()
-_turned_told: set = set()  # (body, faces turned) told once, as the holes
+#: What the log tells once of a body (not every frame): the report's field per layer, body name ->
+#: count, and the note it prints.
+_BODY_NOTES = {
+    "holes_closed": lambda name, n: f"note: the body '{name}' is open: {n} small hole{'s' if n > 1 else ''} closed by a "
+                                    "cap across each rim, a closed body from here on (holes_closed in the report)",
+    "faces_turned": lambda name, n: f"note: the body '{name}' has {n} triangle{'s' if n > 1 else ''} wound against the "
+                                    "rest, turned to agree with it (faces_turned in the report; Recalculate Normals "
+                                    "fixes the mesh)",
+}
+_told: set = set()  # (field, body, count) told
 
 
 def _print_frame(bake_job, record):
@@ -409,14 +416,10 @@ def _print_frame(bake_job, record):
                      f"are inside a body, {surface['max_depth']:.4g} deep at most (raise the thickness)")
         print(f"frame {record['frame']} {stack['source']}: {stack['ms']:.1f} ms, seeds "
               f"{sum(l['seeds'] for l in layers)}, pushed {sum(l['pushed'] for l in layers)}{note}", flush=True)
-        for name, count in sorted({h for l in layers for h in (l.get("holes_closed") or {}).items()} - _holes_told):
-            _holes_told.add((name, count))
-            print(f"note: the body '{name}' is open: {count} small hole{'s' if count > 1 else ''} closed by a cap "
-                  "across each rim, a closed body from here on (holes_closed in the report)", flush=True)
-        for name, count in sorted({h for l in layers for h in (l.get("faces_turned") or {}).items()} - _turned_told):
-            _turned_told.add((name, count))
-            print(f"note: the body '{name}' has {count} triangle{'s' if count > 1 else ''} wound against the rest, turned "
-                  "to agree with it (faces_turned in the report; Recalculate Normals fixes the mesh)", flush=True)
+        for key, note_of in _BODY_NOTES.items():
+            for told in sorted({(key, *h) for l in layers for h in (l.get(key) or {}).items()} - _told):
+                _told.add(told)
+                print(note_of(*told[1:]), flush=True)
 
 
 

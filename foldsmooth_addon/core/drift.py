@@ -4,7 +4,7 @@ off every frame (numpy only).
 The uniform Laplacian moves each vertex towards the mean of its neighbours. On a regular quad or
 triangle grid that mean is the vertex itself where the cloth is flat, but on irregular triangles
 (a garment tool's), n-gons or a grid triangulated in part it is not: flat cloth without a fold
-slid along itself by up to 0.7 edges (the texture moves on the surface), every frame the same way.
+slid along itself by up to 0.88 edges (the texture moves on the surface; ``scripts/bench_pipeline.py --slide``), every frame the same way.
 That slide is a property of the mesh, not of the frame: it is the tangential part of what the
 layer's smoothing does to the rest mesh, in each vertex's frame there (its normal, and the
 direction to its first neighbour in the tangent plane). Carried into the vertex's frame on this

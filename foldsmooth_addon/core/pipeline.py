@@ -231,6 +231,11 @@ def check_inputs(topo: Topology, positions, rest=None, mask=None):
     return p, r, m
 
 
+def _relief(settings: DetectionSettings) -> bool:
+    """Whether ``detect`` scores positions with the curvature relief (its mean smoothed longer)."""
+    return settings.position and settings.curvature_relief and settings.along_normal
+
+
 def detection_plan(settings: DetectionSettings, edge_length: float):
     """(prefilter iterations M, detection iterations N, d_max) for a mesh of this edge length."""
     s = settings.smoothing
@@ -239,8 +244,7 @@ def detection_plan(settings: DetectionSettings, edge_length: float):
     f = settings.fold_size
     m = iterations_to_keep(f, edge_length, 0.5, s.lam)
     n = s.iterations if settings.iterations_override else max(4 * m, m + 1)
-    # the curvature relief's mean smooths RELIEF_ITERATIONS times as long (see detect)
-    wide = RELIEF_ITERATIONS if settings.position and settings.curvature_relief and settings.along_normal else 1
+    wide = RELIEF_ITERATIONS if _relief(settings) else 1  # the relief's mean smooths that much longer
     if max(n, m + 1) * wide > MAX_ITERATIONS:
         # the largest fold size within the limit (N = 4 M, M = ln 2 (f / (pi h))^2 / lam)
         most = math.pi * edge_length * math.sqrt(MAX_ITERATIONS // (4 * wide) * s.lam / math.log(2.0))
@@ -274,7 +278,7 @@ def detect(topo: Topology, p: np.ndarray, settings: DetectionSettings, rest, edg
     score = np.zeros(topo.n_verts, dtype=np.float32)
     if settings.position:
         reference = np.ascontiguousarray(p.T) if reference is None else reference
-        if settings.curvature_relief and settings.along_normal:
+        if _relief(settings):
             wide = replace(s, iterations=RELIEF_ITERATIONS * n)
 
             def mean(d):  # the smoother takes positions: the field as their x, the rest 0
@@ -405,12 +409,19 @@ def _shape_kept(keep: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver):
-    """``out - S'(out - p)`` (see ``LayerSettings.keep_shape``), weighted by ``w_s`` so that a
-    vertex the layer leaves keeps its input bit for bit."""
+def _smoothed_share(topo: Topology, w_s, resolver):
+    """Per vertex, how much of its move is the smoothing's: ``w_s``, none where the collision
+    pushed (its push is the body's answer, corrected by nothing)."""
     take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
     if resolver is not None:
         take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
+    return take
+
+
+def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver):
+    """``out - S'(out - p)`` (see ``LayerSettings.keep_shape``), weighted by ``w_s`` so that a
+    vertex the layer leaves keeps its input bit for bit."""
+    take = _smoothed_share(topo, w_s, resolver)
     if smoothing.boundary in ("SLIDE", "PINNED"):
         take[topo.boundary] = 0.0
     if not take.any():
@@ -435,9 +446,7 @@ def _without_rest_slide(topo: Topology, r, p, out, smoothing: SmoothSettings, ke
     slide = rest_slide(topo, r, (smoothing, keep_shape), smooth)
     if slide is None:
         return out
-    take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
-    if resolver is not None:
-        take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
+    take = _smoothed_share(topo, w_s, resolver)
     return without_slide(topo, p, out, slide, take) if take.any() else out
 
 
