@@ -5,8 +5,8 @@
     .venv/bin/python scripts/bench_pipeline.py --motion     (jitter ratios beside the times, below)
     .venv/bin/python scripts/bench_pipeline.py --shape      (plain tubes thinned, with and without Keep Shape;
                                                              a skirt's hem with the presets' border and with SLIDE)
-    .venv/bin/python scripts/bench_pipeline.py --slide      (flat irregular cloth slid along itself, and the cost
-                                                             of taking the rest mesh's slide off)
+    .venv/bin/python scripts/bench_pipeline.py --slide      (fold-free cloth at rest moved by the smoothing, and
+                                                             the cost of taking the rest mesh's moves off)
 
 ``--plain`` also times every preset with Chebyshev acceleration off (the plain loop).
 
@@ -485,13 +485,15 @@ def hem_rows():
 def cone_rows(sizes=((40, 18), (64, 48), (96, 40))):
     """Fold-free flared skirts (``tests/meshes.flared_tube``, at rest, the waist pinned), every
     preset with the detection mesh's border as the presets smooth it (ALONG) and freely (FREE,
-    before session 21): the seeds found and how much the hem's radius changed (mm)."""
+    before session 21): the seeds found and how much the hem's radius changed (mm). Without the
+    rest mesh (given, the layer takes its moves off, ``core.drift``: the hem stays with either)."""
     from dataclasses import replace
     from meshes import flared_tube
     from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
     from foldsmooth_addon.core.topology import topology_for
-    print("\nfold-free flared skirts (a cone, radius 0.32 to 0.55 over 0.7, the waist pinned), at rest: seeds, hem radius")
+    print("\nfold-free flared skirts (a cone, radius 0.32 to 0.55 over 0.7, the waist pinned), at rest, no rest mesh given: "
+          "seeds, hem radius")
     print("| preset | around × rows | seeds, border ALONG | hem mm, ALONG | seeds, FREE | hem mm, FREE |")
     print("|---|---|---|---|---|---|")
     for name in sorted(PRESETS):
@@ -506,47 +508,58 @@ def cone_rows(sizes=((40, 18), (64, 48), (96, 40))):
             cells = []
             for border in ("ALONG", "FREE"):
                 det = replace(base.detection, smoothing=replace(base.detection.smoothing, boundary=border))
-                res = run_layer(topo, pos, replace(base, detection=det), rest=pos, pinned=pinned)
+                res = run_layer(topo, pos, replace(base, detection=det), pinned=pinned)
                 radius = [np.linalg.norm(x[-around:, :2], axis=1).mean() for x in (pos, res.positions)]
                 cells += [int(res.stats["seeds"]), (radius[1] - radius[0]) * 1e3]
             print(f"| {name} | {around} × {rows} | {cells[0]} | {cells[1]:+.1f} | {cells[2]} | {cells[3]:+.1f} |")
 
 
-# -- irregular meshes: flat cloth slid along itself (core.drift) -----------------------------
+# -- the rest mesh moved by the smoothing (core.drift) ---------------------------------------
 
-def slide_rows(sides=(100, 317), repeats=5):
-    """Flat irregular sheets (``tests/meshes.irregular_sheet``: random diagonals, inner vertices
-    jittered by a third of an edge; 10k and 100k vertices), the frame the rest mesh: per preset
-    the largest in-plane move, in edges, with the rest slide taken off (``core.drift``, as the
-    add-on runs) and without (``pipeline._without_rest_slide`` replaced by the identity here), and
-    the median ms of ``run_layer`` of each (the two in turn, after a warm-up round)."""
-    sys.path.insert(0, str(bc.ROOT / "tests"))
-    import time
-    from meshes import irregular_sheet
-    from foldsmooth_addon.core import pipeline
-    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+def _rest_meshes(sides):
+    """(label, positions, topology) of the meshes ``slide_rows`` smooths at rest."""
+    from meshes import flared_tube, irregular_sheet
     from foldsmooth_addon.core.topology import topology_for
-    taken = pipeline._without_rest_slide
-    print("| vertices | preset | largest in-plane move, slide taken off (edges) | without (edges) | ms | ms without |")
-    print("|---|---|---|---|---|---|")
     for n in sides:
         pos, tris = irregular_sheet(n, 0.01 * n)
-        topo = topology_for(n * n, np.arange(len(tris)) * 3, np.full(len(tris), 3), tris.ravel())
-        p = pos.astype(np.float32)
+        yield (f"flat irregular sheet, {n * n}", pos.astype(np.float32),
+               topology_for(n * n, np.arange(len(tris)) * 3, np.full(len(tris), 3), tris.ravel()))
+    for around, rows in ((40, 18), (64, 48)):
+        pos, *polygons = flared_tube(around, rows)
+        yield f"flared skirt {around} × {rows}", pos, topology_for(len(pos), *polygons)
+
+
+def slide_rows(sides=(100, 317), repeats=5):
+    """Fold-free cloth at rest, the frame the rest mesh: flat irregular sheets
+    (``tests/meshes.irregular_sheet``: random diagonals, inner vertices jittered by a third of an
+    edge; 10k and 100k vertices) and coarse flared skirts (``tests/meshes.flared_tube``). Per
+    preset the largest move, in edges, with the rest mesh's moves taken off (``core.drift``, as
+    the add-on runs) and without (``pipeline._without_rest_moves`` replaced by the identity here),
+    and the median ms of ``run_layer`` of each (the two in turn, after a warm-up round; the rest's
+    moves computed afresh each time, as on a playback frame whose weights changed)."""
+    sys.path.insert(0, str(bc.ROOT / "tests"))
+    import time
+    from foldsmooth_addon.core import drift, pipeline
+    from foldsmooth_addon.core.presets import PRESETS, preset_layer
+    taken = pipeline._without_rest_moves
+    print("| cloth, vertices | preset | largest move, rest's moves taken off (edges) | without (edges) | ms | ms without |")
+    print("|---|---|---|---|---|---|")
+    for label, p, topo in _rest_meshes(sides):
         edge = topo.mean_edge_length(p)
         for name in sorted(PRESETS):
             layer = preset_layer(name, edge)
             moves, times = [0.0, 0.0], [[], []]
             for k in range(repeats + 1):  # the two in turn, the first round a warm-up
                 for mode, correct in enumerate((taken, lambda topo, r, p, out, *rest: out)):
-                    pipeline._without_rest_slide = correct
+                    pipeline._without_rest_moves = correct
+                    drift._cache.clear()
                     t0 = time.perf_counter()
                     out = pipeline.run_layer(topo, p, layer, rest=p).positions
                     if k:
                         times[mode].append((time.perf_counter() - t0) * 1e3)
-                    moves[mode] = np.linalg.norm((out - p)[:, :2], axis=1).max() / edge
-            pipeline._without_rest_slide = taken
-            print(f"| {n * n} | {name} | {moves[0]:.3f} | {moves[1]:.3f} | {statistics.median(times[0]):.1f} "
+                    moves[mode] = np.linalg.norm(out - p, axis=1).max() / edge
+            pipeline._without_rest_moves = taken
+            print(f"| {label} | {name} | {moves[0]:.3f} | {moves[1]:.3f} | {statistics.median(times[0]):.1f} "
                   f"| {statistics.median(times[1]):.1f} |")
     print(f"\nload average {bc.load_average()} at the end")
 

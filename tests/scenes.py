@@ -41,6 +41,7 @@ class Scene:
     body_arrays: list  # per frame: [(name, verts (N, 3) float64, tris (M, 3) int64), ...]
     edge: float  # mean edge length of the first frame
     radii: dict  # body name -> capsule radius (every body here is a capsule() mesh)
+    rest: np.ndarray | None = None  # the cloth's mesh before the simulation, in world space on frame 1
 
     def bodies(self, f: int):
         """The bodies of frame ``f`` (1-based) as the add-on makes them from each object's
@@ -162,7 +163,7 @@ def _simulate(bpy, cloth, bodies, frames, radii, first=1):
     from foldsmooth_addon.mesh_io import read_polygons, read_positions
     scene = bpy.context.scene
     topo = topology_for(*read_polygons(cloth.data))
-    positions, body_arrays = [], []
+    positions, body_arrays, rest = [], [], None
     for f in range(1, frames + 1):
         scene.frame_set(f)
         if f < first:
@@ -171,12 +172,14 @@ def _simulate(bpy, cloth, bodies, frames, radii, first=1):
         co = read_positions(cloth.evaluated_get(dg).data).astype(np.float64)
         m = np.array(cloth.matrix_world, dtype=np.float64)
         positions.append((co @ m[:3, :3].T + m[:3, 3]).astype(np.float32))
+        if rest is None:
+            rest = (read_positions(cloth.data).astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
         row = []
         for b in bodies:
             verts, tris, _ = object_triangles(b, dg)
             row.append((b.name, np.asarray(verts, np.float64), np.asarray(tris, np.int64)))
         body_arrays.append(row)
-    return Scene(topo, positions, body_arrays, topo.mean_edge_length(positions[0]), radii)
+    return Scene(topo, positions, body_arrays, topo.mean_edge_length(positions[0]), radii, rest)
 
 
 def _reset(bpy, frames):
@@ -187,9 +190,10 @@ def _reset(bpy, frames):
 
 
 @functools.lru_cache(maxsize=None)
-def skirt(frames: int = FRAMES, preroll: int = 16) -> Scene:
+def skirt(frames: int = FRAMES, preroll: int = 16, around: int = 64, rows: int = 48) -> Scene:
     """A flared skirt pinned at the waist of a hip capsule that swings sideways and twists; the
-    first ``preroll`` frames (the skirt falling into its folds) are simulated, not returned."""
+    first ``preroll`` frames (the skirt falling into its folds) are simulated, not returned.
+    ``around`` × ``rows`` vertices (40 × 18: a coarse skirt of 2.8 cm edges)."""
     import bpy
     frames += preroll
     _reset(bpy, frames)
@@ -197,12 +201,12 @@ def skirt(frames: int = FRAMES, preroll: int = 16) -> Scene:
     hips.rotation_mode = "XYZ"
     hips.data.transform(_matrix_y(-np.pi / 2))  # the capsule along +z, from z = 0 to 0.4
     _collider(hips)
-    verts, faces = tube(0.158, 0.30, 0.45, 64, 48)
+    verts, faces = tube(0.158, 0.30, 0.45, around, rows)
     verts = verts @ np.array(_matrix_y(np.pi / 2))[:3, :3].T  # +x -> -z: the waist at the top
     verts[:, 2] += 0.4
     skirt_obj = _object(bpy, "Skirt", verts, faces)
     skirt_obj.parent = hips
-    _cloth(skirt_obj, 64, frames)
+    _cloth(skirt_obj, around, frames)
 
     def loc(f):
         return (0.05 * np.sin(2 * np.pi * f / 32), 0.0, 0.6)
@@ -462,12 +466,13 @@ def jitter_per_vertex(frames) -> np.ndarray:
     return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2).mean(axis=0)
 
 
-def play(scene: Scene, layer, bodies=None):
+def play(scene: Scene, layer, bodies=None, rest=None):
     """Run one layer over the scene's frames in order, carrying its state: the LayerResults."""
     from foldsmooth_addon.core.pipeline import run_layer
     state, out = None, []
     for f, p in enumerate(scene.frames, start=1):
-        res = run_layer(scene.topo, p, layer, state=state, frame=f, bodies=None if bodies is None else bodies[f - 1])
+        res = run_layer(scene.topo, p, layer, rest=rest, state=state, frame=f,
+                        bodies=None if bodies is None else bodies[f - 1])
         state = res.state
         out.append(res)
     return out

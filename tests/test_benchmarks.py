@@ -124,18 +124,20 @@ def test_shape_benchmark_shows_keep_shape_keeping_tubes_round():
 
 
 def test_slide_benchmark_shows_flat_irregular_cloth_kept_in_place():
-    """``--slide``: a row per size and preset; with the rest slide taken off the flat sheet moves
-    less than without, and not at all with the presets that smooth it whole."""
+    """``--slide``: a row per cloth and preset; with the rest mesh's moves taken off the cloth at
+    rest moves less than without, and not at all (the flat sheets slid by half an edge and more
+    with the presets that smooth them whole without it)."""
     text = run("bench_pipeline.py", "--slide")
-    got = rows(text, "10000") + rows(text, "100489")
-    assert sorted(r[1] for r in got) == sorted(["smooth-small-folds", "smooth-all", "cleanup-crumpling",
-                                                "smooth-big-folds"] * 2), got
-    for r in got:
-        preset = r[1]
+    sheets = rows(text, "flat irregular sheet, 10000") + rows(text, "flat irregular sheet, 100489")
+    skirts = rows(text, "flared skirt 40 × 18") + rows(text, "flared skirt 64 × 48")
+    for got in (sheets, skirts):
+        assert sorted(r[1] for r in got) == sorted(["smooth-small-folds", "smooth-all", "cleanup-crumpling",
+                                                    "smooth-big-folds"] * 2), got
+    for r in sheets + skirts:
         taken, without = float(r[2]), float(r[3])
-        assert taken <= without and float(r[4]) > 0 and float(r[5]) > 0, r
-        if preset in ("smooth-small-folds", "smooth-all"):
-            assert taken == 0.0 < 0.5 <= without, r
+        assert taken == 0.0 <= without and float(r[4]) > 0 and float(r[5]) > 0, r
+        if r[0].startswith("flat") and r[1] in ("smooth-small-folds", "smooth-all"):
+            assert 0.5 <= without, r
 
 
 def test_rigid_parts_benchmark_keeps_every_part_s_tree():

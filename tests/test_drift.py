@@ -1,13 +1,15 @@
-"""Flat cloth on an irregular mesh does not slide along itself (``core.drift``): the uniform
-Laplacian's own slide, measured on the rest mesh, is taken off, also when the cloth has moved
-and turned since; folds are smoothed as before and a regular grid is left bit for bit."""
+"""What the layer's smoothing does to the rest mesh is taken off (``core.drift``): flat cloth on an
+irregular mesh does not slide along itself, a coarse skirt keeps its shape at any weight, also
+when the cloth has moved and turned since; folds are smoothed as before and a regular grid is
+left bit for bit."""
 
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from meshes import grid, irregular_sheet
+from meshes import flared_tube, grid, irregular_sheet
+from foldsmooth_addon.core.presets import PRESETS
 from foldsmooth_addon.core.pipeline import run_layer
 from foldsmooth_addon.core.presets import preset_layer
 from foldsmooth_addon.core.topology import topology_for
@@ -84,3 +86,54 @@ def test_the_slide_is_measured_with_the_layers_smoothing_settings():
     for lay in (layer, short):
         out = run_layer(topo, rest.astype(np.float32), lay, rest=rest.astype(np.float32)).positions
         assert np.linalg.norm(out - rest, axis=1).max() < 1e-3 * edge
+
+
+def _skirt():
+    """``meshes.flared_tube`` 40 × 18 (5.6 cm edges): smoothing as wide as its curvature shrinks it."""
+    pos, *polygons = flared_tube(40, 18)
+    return pos.astype(np.float64), topology_for(len(pos), *polygons)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_curved_rest_stays_where_it_is_at_any_weight(name):
+    """The coarse skirt at rest, moved and turned as a whole, and smoothed everywhere or with a
+    painted ramp of weights (the smoothing's response to weights under 1 is not proportional to
+    them): it stays where it is. Without the rest smooth-big-folds pulled it in by an edge."""
+    rest, topo = _skirt()
+    edge = topo.mean_edge_length(rest)
+    layer = replace(preset_layer(name, edge), target="ALL")
+    ramp = np.clip((rest[:, 2] - 0.3) / 0.7 + 0.2 * np.cos(3 * np.arctan2(rest[:, 1], rest[:, 0])), 0, 1)
+    for mask in (None, ramp.astype(np.float32)):
+        for p in (rest, _turned(rest)):
+            out = run_layer(topo, p.astype(np.float32), layer, rest=rest.astype(np.float32), mask=mask).positions
+            assert np.linalg.norm(out - p, axis=1).max() < 1e-3 * edge, (name, mask is None)
+    if name == "smooth-big-folds":  # the case
+        shrunk = run_layer(topo, rest.astype(np.float32), layer).positions
+        assert np.linalg.norm(shrunk - rest, axis=1).max() > 0.5 * edge
+
+
+def test_a_fold_on_a_curved_rest_is_smoothed_and_the_rest_kept():
+    """A bulge on the coarse skirt (outwards, 1.5 edges, on one side of it), smoothed everywhere
+    by smooth-big-folds' smoothing: the bulge goes, down to the rest's surface and not under it,
+    and the far side stays where it is (without the rest both are pulled in)."""
+    rest, topo = _skirt()
+    edge = topo.mean_edge_length(rest)
+    a = np.arctan2(rest[:, 1], rest[:, 0])
+    radial = np.stack([np.cos(a), np.sin(a), 0 * a], axis=1)
+    bump = 1.5 * edge * np.exp(-(a / 0.3) ** 2 - ((rest[:, 2] - 0.6) / 0.1) ** 2)
+    p = rest + radial * bump[:, None]
+    layer = replace(preset_layer("smooth-big-folds", edge), target="ALL")
+    out = run_layer(topo, p.astype(np.float32), layer, rest=rest.astype(np.float32)).positions
+    plain = run_layer(topo, p.astype(np.float32), layer).positions
+
+    def height(x):  # the bulge's height over the rest, along the radius, at its top
+        top = np.argmax(bump)
+        return float((x[top] - rest[top]) @ radial[top])
+
+    # smoothed to a tenth over the rest mesh (measured 0.10); without the rest the whole skirt is
+    # pulled in, the bulge's top to under the rest (-0.42)
+    assert -0.05 * height(p) < height(out) < 0.2 * height(p)
+    assert height(plain) < -0.2 * height(p)
+    far = np.abs(np.abs(a) - np.pi) < 1.0
+    assert np.linalg.norm(out[far] - rest[far], axis=1).max() < 0.02 * edge
+    assert np.linalg.norm(plain[far] - rest[far], axis=1).max() > 0.2 * edge

@@ -55,9 +55,10 @@ def test_the_hem_follows_the_cloth_above_it(name):
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_a_skirt_without_folds_keeps_its_hem(name, around, rows):
     """A fold-free flared skirt at rest (``meshes.flared_tube``, the waist pinned): no preset finds
-    a fold at its hem nor moves it. The detection mesh's border smoothed freely was pulled up
-    into the skirt there and scored as a fold: smooth-big-folds pulled the hem in by 83 mm (40 ×
-    18, 1.5 edges) and 29 mm (64 × 48); smooth-small-folds kept it as a fold."""
+    a fold at its hem nor moves it, with the rest mesh given (the add-on's default, whose moves
+    the layer takes off: ``core.drift``) and without one. The detection mesh's border smoothed
+    freely was pulled up into the skirt there and scored as a fold: smooth-big-folds pulled the
+    hem in by 83 mm (40 × 18, 1.5 edges) and 29 mm (64 × 48); smooth-small-folds kept it as a fold."""
     from meshes import flared_tube
     from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.topology import topology_for
@@ -67,12 +68,13 @@ def test_a_skirt_without_folds_keeps_its_hem(name, around, rows):
     pinned[:around] = 1.0
     edge = topo.mean_edge_length(pos)
     layer = preset_layer(name, edge)
-    res = run_layer(topo, pos, layer, rest=pos, pinned=pinned)
     hem = slice(len(pos) - around, len(pos))
-    radius = [np.linalg.norm(x[hem, :2], axis=1).mean() for x in (pos, res.positions)]
-    assert abs(radius[1] - radius[0]) < 0.05 * edge, (radius, edge)
-    assert not res.state.seeds[hem].any()
+    for rest in (pos, None):
+        res = run_layer(topo, pos, layer, rest=rest, pinned=pinned)
+        radius = [np.linalg.norm(x[hem, :2], axis=1).mean() for x in (pos, res.positions)]
+        assert abs(radius[1] - radius[0]) < 0.05 * edge, (radius, edge, rest is None)
+        assert not res.state.seeds[hem].any()
     if name == "smooth-big-folds":  # the case: with the border smoothed freely, the hem went in
         free = replace(layer.detection, smoothing=replace(layer.detection.smoothing, boundary="FREE"))
-        moved = run_layer(topo, pos, replace(layer, detection=free), rest=pos, pinned=pinned).positions
+        moved = run_layer(topo, pos, replace(layer, detection=free), pinned=pinned).positions
         assert np.linalg.norm(moved[hem, :2], axis=1).mean() < radius[0] - 0.5 * edge

@@ -61,6 +61,26 @@ def test_presets_do_not_add_jitter_on_cloth_in_motion(skirt, unstabilised_flips,
 
 
 @pytest.fixture(scope="session")
+def coarse_skirt():
+    """The skirt at 40 × 18 vertices, from rest: it falls into its folds over the first frames."""
+    return scenes.skirt(preroll=0, around=40, rows=18)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_coarse_skirt_falling_into_its_folds_does_not_pop(coarse_skirt, name):
+    """With its rest mesh (as the add-on runs): the wide smoothing of smooth-big-folds, switched
+    on as the folds form, moved the whole skirt with it, shape and all (×1.125 the simulation's
+    jitter when only the rest's slide was taken off, ×1.28 without the rest mesh); with what it
+    does to the rest mesh taken off, only the folds go (measured ×0.984-×1.0005)."""
+    scene = coarse_skirt
+    results = scenes.play(scene, preset_layer(name, scene.edge), rest=scene.rest)
+    ratio = scenes.jitter([r.positions for r in results]) / scenes.jitter(scene.frames)
+    assert ratio <= (1.0 if name == "smooth-big-folds" else 1.002), f"jitter x{ratio:.4f}"
+    if name == "smooth-big-folds":
+        assert np.mean([r.w_s.mean() for r in results[-10:]]) > 0.5  # it does smooth the skirt's folds
+
+
+@pytest.fixture(scope="session")
 def sleeve():
     return scenes.sleeve()
 

@@ -1,16 +1,18 @@
-"""The smoothing's own slide of an irregular mesh along itself, measured on the rest mesh and taken
-off every frame (numpy only).
+"""What the layer's smoothing does to the rest mesh, carried into each frame and taken off (numpy
+only), as Blender's Corrective Smooth does.
 
-The uniform Laplacian moves each vertex towards the mean of its neighbours. On a regular quad or
-triangle grid that mean is the vertex itself where the cloth is flat, but on irregular triangles
-(a garment tool's), n-gons or a grid triangulated in part it is not: flat cloth without a fold
-slid along itself by up to 0.88 edges (the texture moves on the surface; ``scripts/bench_pipeline.py --slide``), every frame the same way.
-That slide is a property of the mesh, not of the frame: it is the tangential part of what the
-layer's smoothing does to the rest mesh, in each vertex's frame there (its normal, and the
-direction to its first neighbour in the tangent plane). Carried into the vertex's frame on this
-frame and weighted like the smoothing, it is subtracted from the output. The smoothing's
-tangential moves that the frame adds (the simulation's in-plane noise, which smoothing calms) are
-kept; on a regular grid the slide is 0 and nothing changes.
+Smoothing moves cloth that has no fold at all. The uniform Laplacian slides an irregular mesh
+along itself (irregular triangles, n-gons, a grid triangulated in part: flat fold-free cloth slid
+by up to 0.88 edges, the texture swimming; ``scripts/bench_pipeline.py --slide``), and smoothing
+as wide as a garment's own curvature shrinks it, Keep Shape or not (a 40 × 18 flared skirt of
+5.6 cm edges: smooth-big-folds moved its rest mesh by 59 mm; switched on as a fold formed, the
+whole skirt popped in, ×2.06 the simulation's jitter). Both belong to the rest shape and to where
+the layer smooths, not to the folds: the layer's smoothing of the rest mesh with this frame's
+weights, in each rest vertex's frame (the direction to its first neighbour in the tangent plane,
+the binormal, the normal), carried into the vertex's frame on this frame, is subtracted from the
+output. The rest mesh is then left where it is by every layer at any weight, also moved and
+turned as a whole; a fold the frame adds to it is smoothed as before. Where the rest's smoothing
+moves nothing (a flat regular grid) the output is the smoothing's, bit for bit.
 """
 
 from __future__ import annotations
@@ -23,38 +25,41 @@ import numpy as np
 from .geometry import vertex_normals_t
 from .topology import Topology
 
+#: The rest's moves kept per topology (a frame evaluated again, scrubbing back to it, a layer
+#: smoothing everywhere: the same weights, no second smoothing of the rest).
+KEPT = 4
 _cache: "weakref.WeakKeyDictionary[Topology, dict]" = weakref.WeakKeyDictionary()
 
 
-def rest_slide(topo: Topology, rest, settings, smooth) -> np.ndarray | None:
-    """The rest mesh's slide in its vertices' frames: (V, 2) float32 (along the tangent, along the
-    binormal), or None where it has none to speak of; ``smooth(positions)`` is the layer's
-    smoothing, ``settings`` what it depends on (hashable). Kept per topology, rest mesh and settings."""
+def rest_moves(topo: Topology, rest, weight, settings, smooth) -> np.ndarray | None:
+    """How ``smooth(rest, weight)`` (the layer's smoothing) moves the rest mesh, in its vertices'
+    frames: (V, 3) float32 (along the tangent, the binormal, the normal), or None where it moves
+    nothing to speak of; ``settings``: what ``smooth`` depends on (hashable)."""
     r = np.asarray(rest, dtype=np.float32)
-    key = (zlib.crc32(np.ascontiguousarray(r).tobytes()), settings)
+    w = None if weight is None else np.ascontiguousarray(weight, dtype=np.float32)
+    key = (zlib.crc32(np.ascontiguousarray(r).tobytes()), None if w is None else zlib.crc32(w.tobytes()), settings)
     kept = _cache.setdefault(topo, {})
     if key not in kept:
-        if len(kept) > 4:
-            kept.clear()
-        moved = (smooth(r) - r).astype(np.float64).T
-        t, b, _ = _frames(topo, r)
-        slide = np.stack([(moved * t).sum(axis=0), (moved * b).sum(axis=0)], axis=1)
+        if len(kept) >= KEPT:
+            kept.pop(next(iter(kept)))
+        moved = (smooth(r, w) - r).astype(np.float32).T
+        local = np.stack([(moved * a).sum(axis=0) for a in _frames(topo, r)], axis=1)
         scale = topo.mean_edge_length(r)
-        kept[key] = slide.astype(np.float32) if np.abs(slide).max(initial=0.0) > 1e-4 * scale else None
+        kept[key] = local if np.abs(local).max(initial=0.0) > 1e-4 * scale else None
     return kept[key]
 
 
-def without_slide(topo: Topology, p, out, slide, take) -> np.ndarray:
-    """``out`` with ``take`` (V,) of the rest's ``slide`` (see ``rest_slide``), carried into the
-    vertices' frames on ``p``, taken off."""
-    t, b, _ = _frames(topo, p)
-    move = t * (slide[:, 0] * take) + b * (slide[:, 1] * take)  # (3, V)
+def without_rest_moves(topo: Topology, p, out, local) -> np.ndarray:
+    """``out`` with the rest's moves ``local`` (see ``rest_moves``), carried into the vertices'
+    frames on ``p``, taken off."""
+    t, b, n = _frames(topo, p)
+    move = t * local[:, 0] + b * local[:, 1] + n * local[:, 2]  # (3, V)
     return np.asarray(out, dtype=np.float32) - move.T
 
 
 def _frames(topo: Topology, x):
-    """Per vertex (tangent, binormal, normal), each (3, V) float32: the normal, the direction to
-    its first neighbour in the tangent plane, their cross product; 0 where the vertex has no
+    """Per vertex (tangent, binormal, normal), each (3, V) float32: the direction to its first
+    neighbour in the tangent plane, the cross product, the normal; 0 where the vertex has no
     neighbour or normal. On columns: several times quicker than on (V, 3) rows."""
     c = np.ascontiguousarray(np.asarray(x, dtype=np.float32).T)
     n = vertex_normals_t(topo, c)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import detection, weights
-from .drift import rest_slide, without_slide
+from .drift import rest_moves, without_rest_moves
 from .collision import CollisionMemory, CollisionResolver, CollisionSettings, face_the_cloth
 from .smoothing import MAX_ITERATIONS, SmoothSettings, smoother_for
 from .topology import Topology
@@ -381,7 +381,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if settings.keep_shape:
         out = _keep_shape(topo, p, out, smoothing, w_s, resolver)
     if r is not None and smoothing.method != "DELTA_MUSH":  # (Delta Mush adds the rest's own moves back)
-        out = _without_rest_slide(topo, r, p, out, smoothing, settings.keep_shape, w_s, resolver)
+        out = _without_rest_moves(topo, r, p, out, smoothing, settings.keep_shape, w_s)
     if resolver is not None:
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
@@ -409,19 +409,12 @@ def _shape_kept(keep: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def _smoothed_share(topo: Topology, w_s, resolver):
-    """Per vertex, how much of its move is the smoothing's: ``w_s``, none where the collision
-    pushed (its push is the body's answer, corrected by nothing)."""
-    take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
-    if resolver is not None:
-        take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
-    return take
-
-
 def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver):
     """``out - S'(out - p)`` (see ``LayerSettings.keep_shape``), weighted by ``w_s`` so that a
     vertex the layer leaves keeps its input bit for bit."""
-    take = _smoothed_share(topo, w_s, resolver)
+    take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
+    if resolver is not None:  # the collision's pushes are the bodies' answer, corrected by nothing
+        take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
     if smoothing.boundary in ("SLIDE", "PINNED"):
         take[topo.boundary] = 0.0
     if not take.any():
@@ -434,20 +427,20 @@ def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver
     return out - take[:, None] * wide
 
 
-def _without_rest_slide(topo: Topology, r, p, out, smoothing: SmoothSettings, keep_shape: bool, w_s, resolver):
-    """``out`` without the slide the layer's smoothing (and Keep Shape) gives the rest mesh along
-    itself (see ``drift``), weighted by ``w_s``, where the collision did not push."""
+def _without_rest_moves(topo: Topology, r, p, out, smoothing: SmoothSettings, keep_shape: bool, w_s):
+    """``out`` without what the layer's smoothing (and Keep Shape) does to the rest mesh with the
+    same weights (see ``drift``), the collision's pushed vertices too: kept as pushed, the rest's
+    moves taken off around them only, the skirts of tests/scenes.py (40 × 18) and of an armature
+    body jittered ×1.202 and ×2.56 the simulation with collision, ×1.093 and ×2.05 so (the final
+    pass still takes every vertex out of the bodies)."""
     smoother = smoother_for(topo)
 
-    def smooth(x):
-        y = smoother.smooth(x, smoothing, rest=r)
-        return _keep_shape(topo, x, y, smoothing, None, None) if keep_shape else y
+    def smooth(x, w):
+        y = smoother.smooth(x, smoothing, weight=w, rest=r)
+        return _keep_shape(topo, x, y, smoothing, w, None) if keep_shape else y
 
-    slide = rest_slide(topo, r, (smoothing, keep_shape), smooth)
-    if slide is None:
-        return out
-    take = _smoothed_share(topo, w_s, resolver)
-    return without_slide(topo, p, out, slide, take) if take.any() else out
+    local = rest_moves(topo, r, w_s, (smoothing, keep_shape), smooth)
+    return out if local is None else without_rest_moves(topo, p, out, local)
 
 
 @dataclass
