@@ -193,7 +193,7 @@ def _reset(bpy, frames):
 def skirt(frames: int = FRAMES, preroll: int = 16, around: int = 64, rows: int = 48) -> Scene:
     """A flared skirt pinned at the waist of a hip capsule that swings sideways and twists; the
     first ``preroll`` frames (the skirt falling into its folds) are simulated, not returned.
-    ``around`` × ``rows`` vertices (40 × 18: a coarse skirt of 2.8 cm edges)."""
+    ``around`` × ``rows`` vertices (40 × 18: a coarse skirt of 3.2 cm edges)."""
     import bpy
     frames += preroll
     _reset(bpy, frames)

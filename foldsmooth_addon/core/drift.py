@@ -22,7 +22,7 @@ import zlib
 
 import numpy as np
 
-from .geometry import vertex_normals_t
+from .geometry import from_frames, in_frames, vertex_frames_t
 from .topology import Topology
 
 #: The rest's moves kept per topology (a frame evaluated again, scrubbing back to it, a layer
@@ -43,7 +43,7 @@ def rest_moves(topo: Topology, rest, weight, settings, smooth) -> np.ndarray | N
         if len(kept) >= KEPT:
             kept.pop(next(iter(kept)))
         moved = (smooth(r, w) - r).astype(np.float32).T
-        local = np.stack([(moved * a).sum(axis=0) for a in _frames(topo, r)], axis=1)
+        local = in_frames(vertex_frames_t(topo, r.T), moved)
         scale = topo.mean_edge_length(r)
         kept[key] = local if np.abs(local).max(initial=0.0) > 1e-4 * scale else None
     return kept[key]
@@ -52,22 +52,6 @@ def rest_moves(topo: Topology, rest, weight, settings, smooth) -> np.ndarray | N
 def without_rest_moves(topo: Topology, p, out, local) -> np.ndarray:
     """``out`` with the rest's moves ``local`` (see ``rest_moves``), carried into the vertices'
     frames on ``p``, taken off."""
-    t, b, n = _frames(topo, p)
-    move = t * local[:, 0] + b * local[:, 1] + n * local[:, 2]  # (3, V)
+    move = from_frames(vertex_frames_t(topo, np.asarray(p, dtype=np.float32).T), local)
     return np.asarray(out, dtype=np.float32) - move.T
 
-
-def _frames(topo: Topology, x):
-    """Per vertex (tangent, binormal, normal), each (3, V) float32: the direction to its first
-    neighbour in the tangent plane, the cross product, the normal; 0 where the vertex has no
-    neighbour or normal. On columns: several times quicker than on (V, 3) rows."""
-    c = np.ascontiguousarray(np.asarray(x, dtype=np.float32).T)
-    n = vertex_normals_t(topo, c)
-    first = topo.padded_nbrs[:, 0]
-    e = np.take(c, np.minimum(first, topo.n_verts - 1), axis=1) - c
-    e[:, first >= topo.n_verts] = 0.0
-    e -= (e[0] * n[0] + e[1] * n[1] + e[2] * n[2]) * n
-    length = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-    t = e * np.where(length > 0, 1.0 / np.maximum(length, np.float32(1e-30)), 0.0).astype(np.float32)
-    b = np.stack([n[1] * t[2] - n[2] * t[1], n[2] * t[0] - n[0] * t[2], n[0] * t[1] - n[1] * t[0]])
-    return t, b, n

@@ -67,6 +67,32 @@ def vertex_normals_t(topo: Topology, p_t: np.ndarray) -> np.ndarray:
     return s * scale
 
 
+def vertex_frames_t(topo: Topology, p_t: np.ndarray):
+    """Per vertex (tangent, binormal, normal), each (3, V) float32, from (3, V) positions: the
+    direction to its first neighbour in the tangent plane, the cross product, the normal; 0 where
+    the vertex has no neighbour or normal. Frames that turn with the mesh, for details carried
+    from one shape to another (Delta Mush, ``drift``); on columns, several times quicker than rows."""
+    c = np.ascontiguousarray(p_t, dtype=np.float32)
+    n = vertex_normals_t(topo, c)
+    e = np.take(c, topo.first_nbr, axis=1) - c
+    e -= (e[0] * n[0] + e[1] * n[1] + e[2] * n[2]) * n
+    length = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    t = e * np.where(length > 0, 1.0 / np.maximum(length, np.float32(1e-30)), 0.0).astype(np.float32)
+    b = np.stack([n[1] * t[2] - n[2] * t[1], n[2] * t[0] - n[0] * t[2], n[0] * t[1] - n[1] * t[0]])
+    return t, b, n
+
+
+def in_frames(frames, v_t: np.ndarray) -> np.ndarray:
+    """(3, V) vectors in the ``vertex_frames_t`` frames: (V, 3) float32 components."""
+    return np.stack([(v_t * a).sum(axis=0) for a in frames], axis=1).astype(np.float32)
+
+
+def from_frames(frames, local: np.ndarray) -> np.ndarray:
+    """(V, 3) components in the ``vertex_frames_t`` frames as (3, V) vectors."""
+    t, b, n = frames
+    return t * local[:, 0] + b * local[:, 1] + n * local[:, 2]
+
+
 def _normal_sums_t(topo: Topology, p):
     """Each vertex's sum of its triangles' normals (twice their areas), (3, V) from (3, V) positions."""
     if topo.quad_grid is not None:

@@ -413,7 +413,7 @@ def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver
     """``out - S'(out - p)`` (see ``LayerSettings.keep_shape``), weighted by ``w_s`` so that a
     vertex the layer leaves keeps its input bit for bit."""
     take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
-    if resolver is not None:  # the collision's pushes are the bodies' answer, corrected by nothing
+    if resolver is not None:
         take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
     if smoothing.boundary in ("SLIDE", "PINNED"):
         take[topo.boundary] = 0.0
@@ -429,10 +429,10 @@ def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver
 
 def _without_rest_moves(topo: Topology, r, p, out, smoothing: SmoothSettings, keep_shape: bool, w_s):
     """``out`` without what the layer's smoothing (and Keep Shape) does to the rest mesh with the
-    same weights (see ``drift``), the collision's pushed vertices too: kept as pushed, the rest's
-    moves taken off around them only, the skirts of tests/scenes.py (40 × 18) and of an armature
-    body jittered ×1.202 and ×2.56 the simulation with collision, ×1.093 and ×2.05 so (the final
-    pass still takes every vertex out of the bodies)."""
+    same weights (see ``drift``). Taken off the collision's pushed vertices too (the final pass
+    after it still takes every vertex out of the bodies): with the pushed ones left as pushed, a
+    40 × 18 skirt (tests/scenes.py) jittered ×1.202 the simulation with collision and one on an
+    armature body ×2.56; taken off everywhere, ×1.093 and ×2.05."""
     smoother = smoother_for(topo)
 
     def smooth(x, w):

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import chebyshev
 from .fields import ring_distance
-from .geometry import normalized, vertex_normals
+from .geometry import from_frames, in_frames, vertex_frames_t
 from .stencil import GridStencil, Stencil, stencil_for
 from .topology import Topology
 
@@ -604,21 +604,12 @@ class Smoother:
         inner = replace(settings, method=settings.inner)
         rest_key = (inner, _crc(rest), None if w is None else _crc(w))
         if self._rest_cache is None or self._rest_cache[0] != rest_key:
-            rest_s = self._iterate(rest, inner, w)
-            local = np.einsum("vij,vj->vi", self._frames(rest_s), rest - rest_s)
+            rest_s = self._iterate(rest, inner, w, columns=True)
+            local = in_frames(vertex_frames_t(self.topo, rest_s), rest.T - rest_s)
             self._rest_cache = (rest_key, local)
         local = self._rest_cache[1]
-        smooth = self._iterate(p_o, inner, w, on_iteration)
-        out = smooth + np.einsum("vji,vj->vi", self._frames(smooth), local)
-        return out.astype(np.float32)
-
-    def _frames(self, p):
-        """Per-vertex orthonormal frames (rows: tangent, bitangent, normal) that rotate with the mesh."""
-        n = vertex_normals(self.topo, p)
-        e = p[self.topo.first_nbr] - p
-        t = normalized(e - n * np.einsum("ij,ij->i", e, n)[:, None])
-        b = np.cross(n, t)
-        return np.stack([t, b, n], axis=1)
+        smooth = self._iterate(p_o, inner, w, on_iteration, columns=True)
+        return np.ascontiguousarray((smooth + from_frames(vertex_frames_t(self.topo, smooth), local)).T)
 
     # -- helpers --------------------------------------------------------------------------------
 
