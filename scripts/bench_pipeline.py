@@ -534,14 +534,14 @@ def slide_rows(sides=(100, 317), repeats=5):
     (``tests/meshes.irregular_sheet``: random diagonals, inner vertices jittered by a third of an
     edge; 10k and 100k vertices) and coarse flared skirts (``tests/meshes.flared_tube``). Per
     preset the largest move, in edges, with the rest mesh's moves taken off (``core.drift``, as
-    the add-on runs) and without (``pipeline._without_rest_moves`` replaced by the identity here),
+    the add-on runs) and without (``pipeline._rest_move`` replaced by none here),
     and the median ms of ``run_layer`` of each (the two in turn, after a warm-up round; the rest's
     moves computed afresh each time, as on a playback frame whose weights changed)."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import time
     from foldsmooth_addon.core import drift, pipeline
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
-    taken = pipeline._without_rest_moves
+    taken = pipeline._rest_move
     print("| cloth, vertices | preset | largest move, rest's moves taken off (edges) | without (edges) | ms | ms without |")
     print("|---|---|---|---|---|---|")
     for label, p, topo in _rest_meshes(sides):
@@ -550,15 +550,15 @@ def slide_rows(sides=(100, 317), repeats=5):
             layer = preset_layer(name, edge)
             moves, times = [0.0, 0.0], [[], []]
             for k in range(repeats + 1):  # the two in turn, the first round a warm-up
-                for mode, correct in enumerate((taken, lambda topo, r, p, out, *rest: out)):
-                    pipeline._without_rest_moves = correct
+                for mode, correct in enumerate((taken, lambda *args: None)):
+                    pipeline._rest_move = correct
                     drift._cache.clear()
                     t0 = time.perf_counter()
                     out = pipeline.run_layer(topo, p, layer, rest=p).positions
                     if k:
                         times[mode].append((time.perf_counter() - t0) * 1e3)
                     moves[mode] = np.linalg.norm(out - p, axis=1).max() / edge
-            pipeline._without_rest_moves = taken
+            pipeline._rest_move = taken
             print(f"| {label} | {name} | {moves[0]:.3f} | {moves[1]:.3f} | {statistics.median(times[0]):.1f} "
                   f"| {statistics.median(times[1]):.1f} |")
     print(f"\nload average {bc.load_average()} at the end")

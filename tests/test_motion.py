@@ -81,6 +81,31 @@ def test_a_coarse_skirt_falling_into_its_folds_does_not_pop(coarse_skirt, name):
 
 
 @pytest.fixture(scope="session")
+def coarse_swinging_skirt():
+    """The skirt at 40 × 18 vertices with its pre-roll, and its hip capsule."""
+    scene = scenes.skirt(around=40, rows=18)
+    return scene, scene.all_bodies()
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_the_collision_meets_a_coarse_skirt_where_it_will_be(coarse_swinging_skirt, name):
+    """With its rest mesh and collision (as the add-on runs): smooth-big-folds' smoothing pulls the
+    coarse skirt into the hips and what it does to the rest mesh takes the skirt back out after
+    it; the collision, shown only the smoothing, pushed out cloth the output never brings near
+    the hips, which then went that much farther (×1.093 the simulation's jitter, 2873
+    vertex-frames pushed; shown where the cloth will be, ×0.977 and 956)."""
+    scene, bodies = coarse_swinging_skirt
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    results = scenes.play(scene, layer, bodies, rest=scene.rest)
+    ratio = scenes.jitter([r.positions for r in results]) / scenes.jitter(scene.frames)
+    assert ratio <= 1.0, f"jitter x{ratio:.4f}"
+    assert all(r.stats["collision"]["inside_after"] == 0 for r in results)
+    if name == "smooth-big-folds":
+        pushed = sum(r.stats["collision"]["pushed"] for r in results)
+        assert 0 < pushed < 1500, pushed  # it meets the hips, where the output does
+
+
+@pytest.fixture(scope="session")
 def sleeve():
     return scenes.sleeve()
 

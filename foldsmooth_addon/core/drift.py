@@ -49,9 +49,7 @@ def rest_moves(topo: Topology, rest, weight, settings, smooth) -> np.ndarray | N
     return kept[key]
 
 
-def without_rest_moves(topo: Topology, p, out, local) -> np.ndarray:
-    """``out`` with the rest's moves ``local`` (see ``rest_moves``), carried into the vertices'
-    frames on ``p``, taken off."""
-    move = from_frames(vertex_frames_t(topo, np.asarray(p, dtype=np.float32).T), local)
-    return np.asarray(out, dtype=np.float32) - move.T
-
+def rest_move_on(topo: Topology, p, local) -> np.ndarray:
+    """The rest's moves ``local`` (see ``rest_moves``) carried into the vertices' frames on ``p``:
+    (3, V) float32, what to take off the output."""
+    return from_frames(vertex_frames_t(topo, np.asarray(p, dtype=np.float32).T), local)

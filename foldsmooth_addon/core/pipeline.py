@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import detection, weights
-from .drift import rest_moves, without_rest_moves
+from .drift import rest_move_on, rest_moves
 from .collision import CollisionMemory, CollisionResolver, CollisionSettings, face_the_cloth
 from .smoothing import MAX_ITERATIONS, SmoothSettings, smoother_for
 from .topology import Topology
@@ -376,12 +376,17 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         resolver.stats.bodies_turned = turned
         resolver.stats.holes_closed = {b.name: b.holes_closed for b in bodies if b.holes_closed}
         resolver.stats.faces_turned = {b.name: b.faces_turned for b in bodies if b.faces_turned}
-    out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r,
-                                    on_iteration=None if resolver is None else resolver.on_iteration)
+    rest_move = None
+    if r is not None and smoothing.method != "DELTA_MUSH":  # (Delta Mush adds the rest's own moves back)
+        rest_move = _rest_move(topo, r, p, smoothing, settings.keep_shape, w_s)
+    hook = None if resolver is None else resolver.on_iteration
+    if hook is not None and rest_move is not None:
+        hook = _seeing_output(hook, rest_move)
+    out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r, on_iteration=hook)
     if settings.keep_shape:
         out = _keep_shape(topo, p, out, smoothing, w_s, resolver)
-    if r is not None and smoothing.method != "DELTA_MUSH":  # (Delta Mush adds the rest's own moves back)
-        out = _without_rest_moves(topo, r, p, out, smoothing, settings.keep_shape, w_s)
+    if rest_move is not None:
+        out = out - rest_move.T
     if resolver is not None:
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
@@ -427,12 +432,13 @@ def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver
     return out - take[:, None] * wide
 
 
-def _without_rest_moves(topo: Topology, r, p, out, smoothing: SmoothSettings, keep_shape: bool, w_s):
-    """``out`` without what the layer's smoothing (and Keep Shape) does to the rest mesh with the
-    same weights (see ``drift``). Taken off the collision's pushed vertices too (the final pass
-    after it still takes every vertex out of the bodies): with the pushed ones left as pushed, a
-    40 × 18 skirt (tests/scenes.py) jittered ×1.202 the simulation with collision and one on an
-    armature body ×2.56; taken off everywhere, ×1.093 and ×2.05."""
+def _rest_move(topo: Topology, r, p, smoothing: SmoothSettings, keep_shape: bool, w_s):
+    """What the layer's smoothing (and Keep Shape) does to the rest mesh with the same weights,
+    carried onto this frame (see ``drift``): (3, V) float32 to take off the output, or None. Taken
+    off the collision's pushed vertices too (the final pass after it still takes every vertex out
+    of the bodies): with the pushed ones left as pushed, a 40 × 18 skirt (tests/scenes.py)
+    jittered ×1.202 the simulation with collision and one on an armature body ×2.56; taken off
+    everywhere, ×1.093 and ×2.05 (×0.977 and ×1.30 with the collision shown it, ``_seeing_output``)."""
     smoother = smoother_for(topo)
 
     def smooth(x, w):
@@ -440,7 +446,24 @@ def _without_rest_moves(topo: Topology, r, p, out, smoothing: SmoothSettings, ke
         return _keep_shape(topo, x, y, smoothing, w, None) if keep_shape else y
 
     local = rest_moves(topo, r, w_s, (smoothing, keep_shape), smooth)
-    return out if local is None else without_rest_moves(topo, p, out, local)
+    return None if local is None else rest_move_on(topo, p, local)
+
+
+def _seeing_output(hook, rest_move):
+    """The collision's smoothing hook, shown the positions less the rest's move: where the cloth
+    will be. Shown the smoothing's own, it met the bodies where the smoothing of a coarse skirt
+    pulls the skirt in (by up to 59 mm) and the rest's move then takes it back out, and pushed out
+    cloth the output never brings near a body, which the rest's move then carried that much
+    farther: a 40 × 18 skirt of 5.6 cm edges on an armature body, smooth-big-folds, ~100 vertices
+    a frame, ×2.05 the simulation's jitter with pops of 60 mm (×1.30, 43 mm, shown it); the skirt
+    of tests/scenes.py at 40 × 18, 2873 vertex-frames pushed, ×1.093 (956, ×0.977)."""
+    def on_iteration(k, x):
+        x -= rest_move
+        try:
+            hook(k, x)
+        finally:
+            x += rest_move
+    return on_iteration
 
 
 @dataclass
