@@ -2,7 +2,8 @@
 
     .venv/bin/python scripts/bench_pipeline.py [--sizes 10k,100k,400k] [--repeats 7] [--quick]
                                                [--no-cloth] [--cloth-res 316] [--no-collision] [--plain]
-    .venv/bin/python scripts/bench_pipeline.py --motion     (jitter ratios beside the times, below)
+    .venv/bin/python scripts/bench_pipeline.py --motion [--rest]  (jitter ratios beside the times, below; with
+                                                             --rest the layers get the cloth's rest mesh)
     .venv/bin/python scripts/bench_pipeline.py --shape      (plain tubes thinned, with and without Keep Shape;
                                                              a skirt's hem with the presets' border and with SLIDE)
     .venv/bin/python scripts/bench_pipeline.py --slide      (fold-free cloth at rest moved by the smoothing, and
@@ -276,7 +277,7 @@ def main(argv=None):
 
 # -- cloth in motion: jitter beside the times (issue 12) --------------------------------------------
 
-def motion_rows():
+def motion_rows(with_rest=False):
     """Every preset over the scenes of ``tests/scenes.py`` (Blender's cloth solver, frames in
     order, as in playback): the swinging skirt, the sheet settling on a cube (measured from
     ``scenes.BOX_SETTLE``, after it hit the cube) and the tablecloth on a cube that slides and
@@ -294,7 +295,8 @@ def motion_rows():
     the farthest-moved vertex went than on the same frame computed without history (the largest
     over the frames, × the thickness: what the carried state adds). Beside the settling cube and
     the proxy sphere, whose bodies have exact shapes, the jitter of the least push out of them
-    (``_least_push``)."""
+    (``_least_push``). ``with_rest``: each layer is given the scene's rest mesh (``Scene.rest``, the
+    cloth on its first frame), as the add-on gives it the cloth's mesh."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import scenes
     for label, scene, first in (("skirt", scenes.skirt(), 0),
@@ -307,9 +309,10 @@ def motion_rows():
                                 ("sleeve on an arm bending into the torso, the arm without its hand (open)",
                                  scenes.without_hand(scenes.sleeve()), 0)):
         bodies = scenes.overhanging_top(scene)[1] if "overhanging" in label else scene.all_bodies()
-        rows = _motion_scene(scenes, scene, first, bodies)
+        rest = scene.rest if with_rest else None
+        rows = _motion_scene(scenes, scene, first, bodies, rest)
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
-              f"frame {first + 1} (tests/scenes.py)")
+              f"frame {first + 1}{', with its rest mesh' if with_rest else ''} (tests/scenes.py)")
         print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
               "| seed flips unstabilised, kept from first | fold weight at the unstabilised seeds "
               "| edges cutting, last 10 frames | move over the frame alone (× thickness) |")
@@ -318,10 +321,10 @@ def motion_rows():
             print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} "
                   f"| {r[8]} | {r[9]} | {r[10]} |")
         if label in LEAST_PUSH:
-            _least_push(scenes, scene, first, LEAST_PUSH[label])
+            _least_push(scenes, scene, first, LEAST_PUSH[label], rest)
 
 
-def _motion_scene(scenes, scene, first, bodies):
+def _motion_scene(scenes, scene, first, bodies, rest=None):
     import time
     from dataclasses import replace
     from foldsmooth_addon.core.collision import CollisionSettings
@@ -334,16 +337,16 @@ def _motion_scene(scenes, scene, first, bodies):
             if collision:
                 layer = replace(layer, collision=CollisionSettings(thickness=0.5 * scene.edge))
             t0 = time.perf_counter()
-            res = scenes.play(scene, layer, bodies if collision else None)
+            res = scenes.play(scene, layer, bodies if collision else None, rest)
             ms = (time.perf_counter() - t0) * 1e3 / len(scene.frames)
-            off = scenes.play(scene, scenes.unstabilised(layer), bodies if collision else None)
+            off = scenes.play(scene, scenes.unstabilised(layer), bodies if collision else None, rest)
             rows.append((name, "on" if collision else "off", ms,
                          scenes.jitter([r.positions for r in res][first:]) / j_in,
                          scenes.jitter([r.positions for r in off][first:]) / j_in,
                          scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:]),
                          scenes.kept_seed_flips(off[first:]), _followed(res[first:], off[first:]),
                          sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-",
-                         f"{_over_alone(scene, layer, bodies, res) / layer.collision.thickness:.2f}" if collision else "-"))
+                         f"{_over_alone(scene, layer, bodies, res, rest) / layer.collision.thickness:.2f}" if collision else "-"))
     return rows
 
 
@@ -354,13 +357,13 @@ def _followed(results, unstabilised):
     return f"{np.array([r.w_f for r in results])[found].mean():.2f}" if found.any() else "-"
 
 
-def _over_alone(scene, layer, bodies, results):
+def _over_alone(scene, layer, bodies, results, rest=None):
     """The largest, over the frames, of how much farther the farthest-moved vertex of the played
     frame went than on the same frame computed without history."""
     from foldsmooth_addon.core.pipeline import run_layer
     worst = 0.0
     for f, (p, res) in enumerate(zip(scene.frames, results), start=1):
-        alone = run_layer(scene.topo, p, layer, frame=f, bodies=bodies[f - 1])
+        alone = run_layer(scene.topo, p, layer, rest=rest, frame=f, bodies=bodies[f - 1])
         moved, moved_alone = (np.linalg.norm(q.astype(np.float64) - p, axis=1).max() for q in (res.positions, alone.positions))
         worst = max(worst, moved - moved_alone)
     return worst
@@ -396,7 +399,7 @@ def _onto_box(scenes, scene, out, th):
 LEAST_PUSH = {"sheet settling on a cube": _onto_box, "sheet sliding over a proxy sphere": _onto_sphere}
 
 
-def _least_push(scenes, scene, first, push):
+def _least_push(scenes, scene, first, push, rest=None):
     """What a push that holds the thickness exactly adds: each preset's output without collision,
     every vertex closer than the thickness to the exact body (or inside it) moved straight out
     to the thickness (``push``): the jitter of the least push (none further than needed, no
@@ -405,7 +408,7 @@ def _least_push(scenes, scene, first, push):
     j_in = scenes.jitter(scene.frames[first:])
     cells = []
     for name in sorted(PRESETS):
-        out = np.array([r.positions for r in scenes.play(scene, preset_layer(name, scene.edge))], np.float64)
+        out = np.array([r.positions for r in scenes.play(scene, preset_layer(name, scene.edge), rest=rest)], np.float64)
         cells.append(f"{name} {scenes.jitter(push(scenes, scene, out, 0.5 * scene.edge)[first:]) / j_in:.3f}")
     print("jitter × of the output without collision pushed straight out to the thickness from the exact body "
           "(the least push): " + ", ".join(cells))
@@ -574,6 +577,6 @@ if __name__ == "__main__":
         cone_rows()
     elif "--motion" in sys.argv:
         print(bc.command_line())
-        motion_rows()
+        motion_rows("--rest" in sys.argv)
     else:
         sys.exit(main())
