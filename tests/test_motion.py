@@ -89,20 +89,26 @@ def coarse_swinging_skirt():
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_the_collision_meets_a_coarse_skirt_where_it_will_be(coarse_swinging_skirt, name):
-    """With its rest mesh and collision (as the add-on runs): smooth-big-folds' smoothing pulls the
-    coarse skirt into the hips and what it does to the rest mesh takes the skirt back out after
-    it; the collision, shown only the smoothing, pushed out cloth the output never brings near
-    the hips, which then went that much farther (×1.093 the simulation's jitter, 2873
-    vertex-frames pushed; shown where the cloth will be, ×0.977 and 956)."""
+    """With its rest mesh and collision (as the add-on runs): the layers' smoothing pulls the coarse
+    skirt in and what Keep Shape and the rest's move add after it take the skirt back out, outside
+    the hips (at the waist 8 mm from them, under the thickness). The collision, shown the smoothing's own positions,
+    pushed out cloth the output never brings near the hips, which then went that much farther
+    (smooth-big-folds: ×1.093 the simulation's jitter, 2873 vertex-frames pushed; shown the rest's
+    move only, ×0.977 and 956); shown where the cloth will be, it leaves the skirt as the layer
+    makes it."""
     scene, bodies = coarse_swinging_skirt
-    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
-    results = scenes.play(scene, layer, bodies, rest=scene.rest)
+    layer = preset_layer(name, scene.edge)
+    th = 0.5 * scene.edge
+    free = scenes.play(scene, layer, rest=scene.rest)
+    for f, r in enumerate(free, start=1):  # the case: the layer's output outside the hips
+        (a, b, radius), = scene.capsules(f)
+        assert scenes.capsule_distance(r.positions.astype(np.float64), a, b, radius).min() > 0.0
+    results = scenes.play(scene, replace(layer, collision=CollisionSettings(thickness=th)), bodies, rest=scene.rest)
+    assert sum(r.stats["collision"]["pushed"] for r in results) == 0
+    for r, fr in zip(results, free):
+        np.testing.assert_allclose(r.positions, fr.positions, rtol=0, atol=1e-4 * scene.edge)  # float32 roundings
     ratio = scenes.jitter([r.positions for r in results]) / scenes.jitter(scene.frames)
     assert ratio <= 1.0, f"jitter x{ratio:.4f}"
-    assert all(r.stats["collision"]["inside_after"] == 0 for r in results)
-    if name == "smooth-big-folds":
-        pushed = sum(r.stats["collision"]["pushed"] for r in results)
-        assert 0 < pushed < 1500, pushed  # it meets the hips, where the output does
 
 
 @pytest.fixture(scope="session")

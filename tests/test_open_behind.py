@@ -32,8 +32,9 @@ OPEN_DEPTH = CollisionSettings().open_depth
 
 
 def _under(quad, p):
-    """Independent of ``Body``: points behind the quad (below its plane, at most OPEN_DEPTH) whose
-    projection falls inside it (their nearest feature is its face), and points above it."""
+    """Independent of ``Body``: points behind the quad (below its plane by more than a micron, the
+    inside test's float tolerance, at most OPEN_DEPTH) whose projection falls inside it (their
+    nearest feature is its face), and points above it."""
     n = np.cross(quad[1] - quad[0], quad[2] - quad[0])
     n /= np.linalg.norm(n)
     h = (p - quad[0]) @ n
@@ -41,7 +42,7 @@ def _under(quad, p):
     for i in range(4):
         a, b = quad[i], quad[(i + 1) % 4]
         inside &= np.cross(b - a, p - a) @ n >= 0
-    return inside & (h < 0) & (h >= -OPEN_DEPTH), inside & (h > 0)
+    return inside & (h < -1e-6) & (h >= -OPEN_DEPTH), inside & (h > 0)
 
 
 @pytest.fixture(scope="module")

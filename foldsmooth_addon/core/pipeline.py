@@ -17,6 +17,7 @@ import numpy as np
 from . import detection, weights
 from .drift import rest_move_on, rest_moves
 from .collision import CollisionMemory, CollisionResolver, CollisionSettings, face_the_cloth
+from .fields import ring_distance
 from .smoothing import MAX_ITERATIONS, SmoothSettings, smoother_for
 from .topology import Topology
 from .foldsize import iterations_to_keep
@@ -35,6 +36,16 @@ FOLD_HEIGHT_RATIO = 0.07
 #: kept at 0.0175, 0.80 at 0.015; a 22k-vertex sheet of 6 mm edges). The sleeve of
 #: tests/scenes.py: mean fold weight 0.59 with 4, 1.0 without.
 RELIEF_ITERATIONS = 4
+#: With collision, the corrections added after the smoothing (Keep Shape's, the rest's move) fade
+#: in over this many rings around the cloth the simulation left inside a body, which takes none
+#: (the body decides where it goes). smooth-big-folds with collision, 0 / 2 / 3 / 4 rings: jitter
+#: on the sliding cube's overhanging top 1.004 / 1.008 / 1.012 / 1.017, the proxy sphere 1.055 /
+#: 1.040 / 1.042 / 1.042 (smooth-all 1.028 / 1.018 / 1.016 / 1.014), the tablecloth on the
+#: sliding cube 0.981 / 0.986 / 0.992 / 0.996; the sleeve's largest pop in playback 3.4 / 9.4 /
+#: 3.4 / 3.4 edges (tests/scenes.py). Taking the first evaluation's pushes for the simulation's
+#: (the cloth has been smoothed once by then) gave pops of 72 mm on an armature skirt as its
+#: contact ended.
+HELD_RINGS = 3
 #: ``keep_shape`` smooths the displacement with this many times the layer's iterations. The second
 #: pass then needs no more of the first's iterations (their collision evaluations cost the most):
 #: 2 × keeps a fold of the smoothing width at the kept fraction with 4 % more; Guskov's ``2 S - S²``
@@ -153,9 +164,10 @@ class LayerSettings:
     2.8 % thinner with smooth-small-folds, a skirt 19 mm of radius with smooth-big-folds, a dome
     sagging onto its body); so only the folds go.
     The derived iteration count solves ``q + q^m (1 - q) = smooth_keep``, so a fold of
-    ``smooth_width`` keeps what it kept, a wider one more. Not taken back: vertices the collision
-    moved (their push is the body's answer) and a sliding or pinned boundary (it stays on the
-    input's boundary).
+    ``smooth_width`` keeps what it kept, a wider one more. Not taken back: a sliding or pinned
+    boundary (it stays on the input's boundary), and with collision the cloth the simulation left
+    inside a body, fading in around it (``HELD_RINGS``: the body decides where it goes); the
+    collision's iterations are shown the rest (``_ShownCorrections``).
     ``collision``: resolve collisions with the bodies passed at run time (None = off)."""
 
     name: str = "Layer"
@@ -379,15 +391,11 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     rest_move = None
     if r is not None and smoothing.method != "DELTA_MUSH":  # (Delta Mush adds the rest's own moves back)
         rest_move = _rest_move(topo, r, p, smoothing, settings.keep_shape, w_s)
-    hook = None if resolver is None else resolver.on_iteration
-    if hook is not None and rest_move is not None:
-        hook = _seeing_output(hook, rest_move)
-    out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r, on_iteration=hook)
-    if settings.keep_shape:
-        out = _keep_shape(topo, p, out, smoothing, w_s, resolver)
-    if rest_move is not None:
-        out = out - rest_move.T
-    if resolver is not None:
+    if resolver is None:
+        out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r)
+        out = _corrected(topo, p, out, smoothing, w_s, settings.keep_shape, rest_move)
+    else:
+        out = _smoothed_colliding(topo, p, r, smoothing, w_s, settings.keep_shape, rest_move, resolver)
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
     t1 = time.perf_counter()
@@ -414,17 +422,15 @@ def _shape_kept(keep: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver):
+def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s):
     """``out - S'(out - p)`` (see ``LayerSettings.keep_shape``), weighted by ``w_s`` so that a
     vertex the layer leaves keeps its input bit for bit."""
     take = np.ones(topo.n_verts, np.float32) if w_s is None else w_s.copy()
-    if resolver is not None:
-        take *= np.float32(1.0) - np.maximum(resolver.collision_weight, resolver.pushed.astype(np.float32))
     if smoothing.boundary in ("SLIDE", "PINNED"):
         take[topo.boundary] = 0.0
     if not take.any():
         return out
-    moved = (out - p) * take[:, None]  # the collision's pushes are not the smoothing's
+    moved = (out - p) * take[:, None]
     method = smoothing.inner if smoothing.method == "DELTA_MUSH" else smoothing.method
     wide = smoother_for(topo).smooth(moved, replace(
         smoothing, method=method, boundary="FREE", chebyshev=smoothing.chebyshev and method == "LAPLACIAN",
@@ -432,38 +438,89 @@ def _keep_shape(topo: Topology, p, out, smoothing: SmoothSettings, w_s, resolver
     return out - take[:, None] * wide
 
 
+def _corrected(topo: Topology, p, out, smoothing: SmoothSettings, w_s, keep_shape: bool, rest_move, share=None):
+    """The smoothing's output ``out`` with what Keep Shape takes back and the rest's move taken off
+    (``share`` (V,): the share of them each vertex takes; None: all)."""
+    if keep_shape:
+        out = _keep_shape(topo, p, out, smoothing, w_s if share is None else (share if w_s is None else w_s * share))
+    if rest_move is None:
+        return out
+    return out - (rest_move if share is None else rest_move * share).T
+
+
+def _smoothed_colliding(topo: Topology, p, r, smoothing: SmoothSettings, w_s, keep_shape: bool, rest_move,
+                        resolver):
+    """The layer's smoothing with the collision evaluated in its iterations (``resolver``), shown
+    where the cloth will be (``_ShownCorrections``: a second smoothing, without the bodies, gives
+    the corrections to show), then this smoothing's corrections. Cloth the simulation left inside
+    a body takes none of them, fading in over ``HELD_RINGS`` rings around it (``_held_share``):
+    the body decides where it goes."""
+    smoother = smoother_for(topo)
+    if not keep_shape and rest_move is None:
+        return smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=resolver.on_iteration)
+    share = _held_share(topo, resolver.inside(p))
+    free = smoother.smooth(p, smoothing, weight=w_s, rest=r)
+    shown = _ShownCorrections(p, free, _corrected(topo, p, free, smoothing, w_s, keep_shape, rest_move, share),
+                              resolver)
+    out = smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=shown.on_iteration)
+    return _corrected(topo, p, out, smoothing, w_s, keep_shape, rest_move, share)
+
+
+def _held_share(topo: Topology, inside) -> np.ndarray | None:
+    """The share of the corrections each vertex takes with collision: 0 inside a body as
+    simulated, k / (``HELD_RINGS`` + 1) k rings from it, 1 beyond (None: 1 everywhere)."""
+    if not inside.any():
+        return None
+    rings = ring_distance(topo, inside, HELD_RINGS)
+    return np.where(rings >= 0, rings / np.float32(HELD_RINGS + 1), 1.0).astype(np.float32)
+
+
+class _ShownCorrections:
+    """The collision's smoothing hook, shown the positions with the corrections the layer adds
+    after its smoothing (Keep Shape's and the rest's move, as the smoothing without the bodies
+    gives them). Shown the smoothing's own, it met the bodies where the smoothing pulls cloth in
+    and the corrections then take it back out: it pushed out cloth the output never brings near a
+    body, which the corrections then carried that much farther (a 40 × 18 skirt of 5.6 cm edges
+    on an armature body, smooth-big-folds: ~100 vertices a frame, ×2.05 the simulation's jitter,
+    pops of 61 mm; ×1.30 shown the rest's move only; ×0.943 and 34 mm shown both).
+
+    The corrections undo the smoothing's wide moves, so each iteration is shown the share of them
+    its smoothing has made (its displacement projected on the whole smoothing's, over the mesh):
+    shown them whole from the start, the tablecloth on a sliding cube (tests/scenes.py) jittered
+    ×1.021 its simulation with smooth-big-folds, ×0.992 with the share."""
+
+    def __init__(self, p, free, corrected, resolver):
+        self.resolver = resolver
+        self.start = np.ascontiguousarray(p.T, dtype=np.float32)
+        self.moved = np.ascontiguousarray((free - p).T, dtype=np.float32)
+        self.moved_sq = float(np.einsum("ij,ij->", self.moved, self.moved))
+        self.correction = np.ascontiguousarray((corrected - free).T, dtype=np.float32)
+
+    def on_iteration(self, k, x):
+        c = self.correction
+        if self.moved_sq > 0:
+            share = float(np.einsum("ij,ij->", x - self.start, self.moved)) / self.moved_sq
+            if share < 1.0:
+                c = c * np.float32(max(share, 0.0))
+        x += c
+        try:
+            self.resolver.on_iteration(k, x)
+        finally:
+            x -= c
+
+
 def _rest_move(topo: Topology, r, p, smoothing: SmoothSettings, keep_shape: bool, w_s):
     """What the layer's smoothing (and Keep Shape) does to the rest mesh with the same weights,
-    carried onto this frame (see ``drift``): (3, V) float32 to take off the output, or None. Taken
-    off the collision's pushed vertices too (the final pass after it still takes every vertex out
-    of the bodies): with the pushed ones left as pushed, a 40 × 18 skirt (tests/scenes.py)
-    jittered ×1.202 the simulation with collision and one on an armature body ×2.56; taken off
-    everywhere, ×1.093 and ×2.05 (×0.977 and ×1.30 with the collision shown it, ``_seeing_output``)."""
+    carried onto this frame (see ``drift``): (3, V) float32 to take off the output (with collision,
+    see ``_ShownCorrections``), or None."""
     smoother = smoother_for(topo)
 
     def smooth(x, w):
         y = smoother.smooth(x, smoothing, weight=w, rest=r)
-        return _keep_shape(topo, x, y, smoothing, w, None) if keep_shape else y
+        return _keep_shape(topo, x, y, smoothing, w) if keep_shape else y
 
     local = rest_moves(topo, r, w_s, (smoothing, keep_shape), smooth)
     return None if local is None else rest_move_on(topo, p, local)
-
-
-def _seeing_output(hook, rest_move):
-    """The collision's smoothing hook, shown the positions less the rest's move: where the cloth
-    will be. Shown the smoothing's own, it met the bodies where the smoothing of a coarse skirt
-    pulls the skirt in (by up to 59 mm) and the rest's move then takes it back out, and pushed out
-    cloth the output never brings near a body, which the rest's move then carried that much
-    farther: a 40 × 18 skirt of 5.6 cm edges on an armature body, smooth-big-folds, ~100 vertices
-    a frame, ×2.05 the simulation's jitter with pops of 60 mm (×1.30, 43 mm, shown it); the skirt
-    of tests/scenes.py at 40 × 18, 2873 vertex-frames pushed, ×1.093 (956, ×0.977)."""
-    def on_iteration(k, x):
-        x -= rest_move
-        try:
-            hook(k, x)
-        finally:
-            x += rest_move
-    return on_iteration
 
 
 @dataclass
