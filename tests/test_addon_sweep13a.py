@@ -260,7 +260,9 @@ def test_one_cloth_in_metres_and_in_centimetres_gives_one_result_on_an_open_body
             assert stack.last_error == "", stack.last_error
             pushed.setdefault(scale, []).append(runtime_pushed(stack))
     apart = np.linalg.norm(_world(outputs[100.0].output) / 100.0 - _world(outputs[1.0].output), axis=1)
-    assert sum(pushed[1.0]) > 500  # the open body is touched
+    assert sum(pushed[1.0]) > 50  # the open body is touched (120 pushes in the 3 frames; over 500
+    # when the collision was shown the smoothing without Keep Shape's correction, which lifts this
+    # cloth off it)
     # float32 at 100× the coordinates: now and then a vertex at a threshold goes the other way
     assert abs(sum(pushed[100.0]) - sum(pushed[1.0])) <= 0.01 * sum(pushed[1.0]), pushed
     # (a vertex on a threshold, pushed at one scale and not at the other, moves its neighbours. The
