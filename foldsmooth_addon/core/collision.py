@@ -130,7 +130,7 @@ from .body import Body, float32_bounds
 from .exits import UnionExit, wedge
 from .fields import RegionSmoother, ring_distance
 from .geometry import rigid_motion
-from .penetration import measure
+from .penetration import inside_mask, measure
 from .triangles import _dot, _norm, _unit, component_labels, first_hit_numpy
 from .topology import Topology
 
@@ -831,25 +831,15 @@ class CollisionResolver:
         return known.take(faces)
 
     def inside(self, positions) -> np.ndarray:
-        """(V,) bool: the vertices at ``positions`` (V, 3) inside a body, exactly (a vertex kept
-        behind an open body, ``kept_behind``, is not tested against it)."""
+        """(V,) bool: the vertices at ``positions`` (V, 3) inside a body, exactly (``measure``; a
+        vertex kept behind an open body, ``kept_behind``, is not tested against it)."""
         t0 = time.perf_counter()
-        p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-        out = np.zeros(self.topo.n_verts, dtype=bool)
-        for bi, body in enumerate(self.bodies):
-            if body.empty:
-                continue
-            idx = body.in_box(p, self._grow[bi]).nonzero()[0]
-            if self._exempt[bi] is not None:
-                idx = idx[~self._exempt[bi][idx]]
-            if idx.size:
-                cls = body.classify(p.take(idx, axis=0), open_depth=self.settings.open_depth, need_nearest=False)
-                self.stats.queries += cls.queried
-                out[idx[cls.inside]] = True
+        inside, found = inside_mask(positions, self.bodies, self.settings.open_depth, exempt=self._exempt)
+        self.stats.queries += found.queried
         ms = (time.perf_counter() - t0) * 1e3
         self.stats.ms_inside += ms
         self.stats.ms += ms
-        return out
+        return inside
 
     def cutting_edges(self, positions, edges=None) -> np.ndarray:
         """Cloth edges (indices into ``topo.edges``, among ``edges``; None: all) that pass through a

@@ -47,6 +47,11 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None, exempt=None
     a point is certainly outside that body. ``exempt``: None, or per body None or a (V,) bool mask
     of the vertices not classified against it (``collision.kept_behind``: cloth the simulation
     has behind an open body, left there)."""
+    return inside_mask(positions, bodies, open_depth, beyond, exempt)[1]
+
+
+def inside_mask(positions, bodies, open_depth: float = 0.0, beyond=None, exempt=None):
+    """``measure``, with which positions are inside a body: ((V,) bool, Penetration)."""
     if isinstance(bodies, Body):
         bodies = [bodies]
     p = np.asarray(positions).reshape(-1, 3)
@@ -97,4 +102,4 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None, exempt=None
             inside[idx[rows[cls.inside]]] = True
             if cls.inside.any():
                 depth = max(depth, float(cls.depth[cls.inside].max()))
-    return Penetration(int(checked.sum()), int(inside.sum()), depth, queried)
+    return inside, Penetration(int(checked.sum()), int(inside.sum()), depth, queried)
