@@ -298,6 +298,31 @@ def test_open_plane_pushes_what_lies_just_behind_it():
     np.testing.assert_array_equal(out[:5], pos[:5])
 
 
+def test_a_sliver_in_a_deformed_body_does_not_flip_the_inside_test():
+    """A character's torso as its armature deformed it on one frame (``data/armature_torso.npz``,
+    a 144-vertex closed part of a tester's cape scene): one triangle is 26 nm high on 5 cm edges,
+    folded back against its neighbour. Beside it two edges nearly coincide, and Blender's float32
+    query cannot tell which is nearest: taking the other's pseudo-normal, 189 of these points
+    took the wrong side, and a cape vertex 40 mm outside was pushed out of the body as if 40 mm
+    inside. A sliver's corners, edges and face give no sign (``body.SLIVER``): ray parity decides."""
+    from pathlib import Path
+    from foldsmooth_addon.body_query import body_from_arrays
+    from foldsmooth_addon.core.body import SLIVER
+    data = np.load(Path(__file__).parent / "data" / "armature_torso.npz")
+    v, f, cape = data["verts"], data["tris"].astype(np.int64), data["cape"].astype(np.float64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    longest = np.max([np.linalg.norm(e, axis=1) for e in (b - a, c - b, a - c)], axis=0)
+    height = np.linalg.norm(np.cross(b - a, c - a), axis=1) / longest
+    assert (height / longest).min() < 1e-6 < SLIVER  # the case: a sliver
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([cape + rng.normal(scale=0.03, size=(3000, 3)), v.min(0) + rng.random((6000, 3)) * np.ptp(v, axis=0)])
+    w = winding_numbers(pts, v, f)
+    clear = np.abs(w - 0.5) > 0.25
+    body = body_from_arrays(v, f)
+    assert np.array_equal(body.classify(pts, need_nearest=False).inside[clear], w[clear] > 0.5)
+    assert not body.classify(cape).inside[0] and winding_numbers(cape, v, f)[0] < 0.5
+
+
 def test_degenerate_and_empty_bodies_give_no_nan():
     v, f = make("cube")
     vv = np.concatenate([v, v[:1]])

@@ -91,6 +91,13 @@ from .triangles import (FEATURE_EDGE, FEATURE_VERTEX, REGION_KIND, REGION_LOCAL,
 
 #: |cos| below which the pseudo-normal sign is not trusted and ray parity decides.
 UNSURE_COS = 0.05
+#: A triangle of a closed body whose height is under this fraction of its longest edge is a
+#: sliver: the pseudo-normals of its corners, edges and face are not trusted (zero: ray parity
+#: decides). Beside a sliver two edges nearly coincide, and which of them is nearest to a point
+#: is beyond the query's float32: taking the other's pseudo-normal flipped the sign (a cape's
+#: armature body, a triangle 26 nm high on 5 cm edges: a vertex 40 mm outside taken as 40 mm
+#: inside and pushed 20-50 mm out).
+SLIVER = 1e-3
 #: Edges whose two triangles' normals differ by more than 30 degrees are sharp.
 SHARP_COS = np.cos(np.radians(30.0))
 #: Ray directions of the parity fallback (fixed, far from axes and from each other).
@@ -280,6 +287,12 @@ class Body:
         raw = cross_t(e0, c - a)
         area2 = np.sqrt(np.einsum("ij,ij->j", raw, raw))
         fn = raw * np.where(area2 > 0, 1.0 / np.where(area2 > 0, area2, 1.0), 0.0)
+        sliver = None
+        if self.closed:
+            longest2 = np.maximum(np.maximum(np.einsum("ij,ij->j", e0, e0), np.einsum("ij,ij->j", e1, e1)),
+                                  np.einsum("ij,ij->j", e2, e2))
+            sliver = area2 < SLIVER * longest2  # height = area2 / longest edge
+            fn[:, sliver] = 0.0
         self.mean_edge = float(np.sqrt(np.einsum("ij,ij->j", e0, e0)).mean())
         self.orientation = 1.0
         if self.closed and np.einsum("ij,ij->", a, raw) < 0:  # negative volume: inward normals
@@ -310,6 +323,9 @@ class Body:
             for d in range(3):
                 acc[:, d] = np.bincount(edges, weights=np.repeat(fn[d], 3), minlength=self.n_edges)
         self.edge_normals = _unit(acc)
+        if sliver is not None and sliver.any():
+            self.vertex_normals[t[sliver].ravel()] = 0.0
+            self.edge_normals[self.tri_edges[sliver].ravel()] = 0.0
         # sharp edges (and boundary edges) limit the tangent-plane shortcut of the resolver
         self.edge_sharp = ~two | (np.einsum("ij,ij->j", n0, n1) < SHARP_COS)
         self.any_sharp = bool(self.edge_sharp.any())
