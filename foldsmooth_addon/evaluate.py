@@ -268,9 +268,10 @@ def stack_bodies(stack, source, output, depsgraph):
     return bodies
 
 
-def _layer_inputs(rt, layers, source, output, n, edge_length):
+def _layer_inputs(rt, layers, source, output, n, edge_length, size):
     """(layer properties, core settings, masks, states) of the layers that can run this frame
-    (``edge_length``: the cloth's, as the core takes it: a fold size too wide for it is the layer's error)."""
+    (``edge_length`` and ``size``: the cloth's, as ``check_layer`` takes them: a fold size the
+    cloth cannot hold is the layer's error)."""
     rows = []
     for layer in layers:
         if not layer.uid:
@@ -278,7 +279,7 @@ def _layer_inputs(rt, layers, source, output, n, edge_length):
         try:
             s = settings.layer_settings(layer)
             if layer.enabled:
-                check_layer(s, edge_length)
+                check_layer(s, edge_length, size)
             mask = layer_mask(rt, layer, source, output, n) if layer.enabled else None
         except ValueError as exc:
             runtime.set_layer_error(layer.uid, str(exc))
@@ -369,7 +370,8 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     else:
         states, history = {}, False
         note = f"jumped from frame {rt.last_frame} to {frame}: computed without history (Recompute from Start replays it)"
-    rows = _layer_inputs(rt, layers, source, output, n, stack_edge_length(topo, p, rest, list(states.values())))
+    size = float(np.linalg.norm(np.ptp(p if rest is None else rest, axis=0)))
+    rows = _layer_inputs(rt, layers, source, output, n, stack_edge_length(topo, p, rest, list(states.values())), size)
     t1 = time.perf_counter()
     colliding = any(s.collision is not None and s.enabled for _, s, _ in rows)
     bodies = stack_bodies(stack, source, output, depsgraph) if colliding else []

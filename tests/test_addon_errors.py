@@ -114,6 +114,28 @@ def test_a_fold_size_too_wide_for_the_cloth_is_the_layer_message(stack):
     assert layer.error == ""
 
 
+def test_a_fold_size_under_an_edge_or_a_thickness_off_by_a_unit_is_the_layer_message(stack):
+    """A fold size under the cloth's edge length found nothing and did nothing, silently (Blender
+    clamps 0 or a negative size to the property's minimum, 1e-6); a thickness of 50 m for 50 mm
+    threw the cloth 25 m off the body, silently. Each is now the layer's message, the stack runs on
+    without the layer (its output the cloth's), and the layer comes back once fixed."""
+    layer = stack.foldsmooth.layers[0]
+    good = layer.fold_size
+    layer.fold_size = 0.0  # clamped by the property
+    bpy.context.scene.frame_set(11)
+    assert layer.error.startswith("fold size 1e-06 is under this cloth's edge length"), layer.error
+    assert "raise the fold size" in layer.error and stack.foldsmooth.last_error == ""
+    np.testing.assert_allclose(evaluated_positions(stack.foldsmooth.output, 11), evaluated_positions(stack, 11), atol=1e-5)
+    layer.fold_size = good
+    layer.thickness = 50.0
+    bpy.context.scene.frame_set(12)
+    assert layer.error.startswith("collision thickness 50 is over a quarter of the cloth's size"), layer.error
+    assert "lower the thickness" in layer.error
+    layer.thickness = 0.005
+    bpy.context.scene.frame_set(13)
+    assert layer.error == ""
+
+
 def test_rest_object_with_another_vertex_count(stack):
     bpy.ops.mesh.primitive_plane_add()
     stack.foldsmooth.rest_source = "OBJECT"

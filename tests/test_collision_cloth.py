@@ -212,6 +212,29 @@ def test_pushed_vertices_keep_the_thickness(scene, name):
     assert not inside(out, case.verts, case.tris).any()
 
 
+def test_cloth_the_smoothing_leaves_goes_out_to_the_thickness_too(scene):
+    """The draped sheet sunk 2 cm into the sphere, its sunk part given weight 0 (a layer's mask,
+    or folds Smooth Small Folds protects): the smoothing leaves that cloth where the input has it,
+    inside the body, and the collision takes it out to the thickness like the rest. The
+    accelerated smoothing set such vertices back to their input after its last iteration, undoing
+    the push: the final pass left them on the surface (a tester's sheet on a torus: 23 of 1161
+    vertices 0.1-6 mm out instead of 12 mm)."""
+    case = scene["sphere"]
+    centre = case.location
+    p = (centre + (case.positions - centre) * np.float32(0.9)).astype(np.float32)  # 5 cm closer: 2 cm in
+    held = inside(p, case.verts, case.tris)
+    assert held.sum() >= 20
+    weight = np.where(held, 0.0, 1.0).astype(np.float32)
+    resolver = CollisionResolver(case.topo, case.bodies, CollisionSettings(thickness=THICKNESS))
+    out = Smoother(case.topo).smooth(p, SmoothSettings("LAPLACIAN", 40, 0.5, chebyshev=True), weight=weight,
+                                     on_iteration=resolver.on_iteration)
+    out = resolver.final(out)
+    assert not inside(out, case.verts, case.tris).any()
+    _, d = nearest_points(out[held], case.verts, case.tris)
+    assert abs(np.median(d) - THICKNESS) <= 0.1 * THICKNESS and d.min() > 0.5 * THICKNESS
+    assert not resolver.final_pushed[held].any()
+
+
 @pytest.mark.parametrize("name", ["sphere", "cube", "torus", "animated"])
 def test_smoothed_offsets_are_smoother_than_a_naive_push(scene, name):
     """Naive: the same smoothing without collision, then the vertices inside pushed to their nearest

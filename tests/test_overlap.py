@@ -75,6 +75,22 @@ def test_push_outs_where_bodies_overlap(sleeve, name):
     assert r_out <= r_in, f"roughness x{r_out / r_in:.2f}"
 
 
+def test_without_reuse_a_frame_does_not_depend_on_the_frames_before(sleeve):
+    """With ``reuse`` off (the farm's chunks: ``--set collision_reuse=false``) and the temporal
+    settings off, the sleeve played from frame 20 gives the frames of the whole shot bit for bit.
+    The resolver took last frame's exact answers even so: they changed which vertices a query
+    batch held, and a batch of a few waits for the next evaluation, so frames 22-32 came out up
+    to 10 mm off (smooth-big-folds)."""
+    scene, bodies, *_ = sleeve
+    layer = scenes.unstabilised(preset_layer("smooth-big-folds", scene.edge))
+    layer = replace(layer, collision=CollisionSettings(thickness=0.5 * scene.edge, reuse=False))
+    whole = scenes.play(scene, layer, bodies)
+    part = replace(scene, frames=scene.frames[19:])
+    for a, b in zip(scenes.play(part, layer, bodies[19:]), whole[19:]):
+        np.testing.assert_array_equal(a.positions, b.positions)
+    assert sum(r.stats["collision"]["pushed"] for r in whole[19:]) > 1000
+
+
 @pytest.fixture(scope="module")
 def open_arm(sleeve):
     scene = scenes.without_hand(sleeve[0])

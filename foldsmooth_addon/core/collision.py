@@ -13,13 +13,16 @@ a vertex is inside if it is inside any of them)::
     bodies, turned = face_the_cloth(bodies, simulated, open_depth)  # open bodies facing the cloth (run_layer)
     CollisionResolver(topo, bodies, settings, simulated=simulated)  # open bodies met from the cloth's side (kept_behind)
 
-``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None, pinned=None, simulated=None)``; ``on_iteration(k, x)`` takes the
+``CollisionResolver(topo, bodies, settings=None, memory=None, steps=None, pinned=None, simulated=None, left=None)``; ``on_iteration(k, x)`` takes the
 smoothing's (3, V) float32 positions after iteration k and changes them in place; ``final(positions (V, 3))``
 returns a new (V, 3) float32 array. One resolver serves one layer on one frame. ``steps``: how many
 iterations the smoothing will report (the bodies keep only the last evaluation's query answers).
 ``pinned`` (V,) in [0, 1]: the cloth's pin weights; a pinned vertex takes (1 - pin) of the
 thickness offsets spread to it (one the evaluation pushes takes them whole): pins stay put unless
-they are inside a body. ``simulated`` (V, 3): the cloth as simulated; the cloth it has behind an
+they are inside a body. ``left`` (V,) bool: the vertices the smoothing leaves (weight 0: a mask, a
+protected fold, a pin), which it sets back to its input before each evaluation (their offsets
+gone with it): they stay there, or go out to the thickness where the input is inside a body (no
+offset spreads or is carried onto them). ``simulated`` (V, 3): the cloth as simulated; the cloth it has behind an
 open body having come round its rim, or round the surface from its front (past the rim, below
 it), is tested against the body from behind instead (``kept_behind``, ``Body.from_behind``).
 
@@ -374,13 +377,20 @@ class CollisionResolver:
     """Collision stage of one layer and one frame; see the module docstring."""
 
     def __init__(self, topo: Topology, bodies, settings: CollisionSettings | None = None,
-                 memory: CollisionMemory | None = None, steps: int | None = None, pinned=None, simulated=None):
+                 memory: CollisionMemory | None = None, steps: int | None = None, pinned=None, simulated=None,
+                 left=None):
         self.topo = topo
         self._free = None if pinned is None else np.float32(1.0) - np.clip(np.asarray(pinned, np.float32), 0.0, 1.0)
+        self._left = np.asarray(left, dtype=bool) if left is not None and np.any(left) else None
         #: The smoothing steps that will call on_iteration (None: unknown): only the last
         #: evaluation's query answers are kept for the final pass (see _evaluate).
         self._steps = steps
         self.settings = s = settings if settings is not None else CollisionSettings()
+        if not s.reuse:
+            # nothing from the frame before, not even its exact answers: they decide which
+            # vertices a query batch holds, and a batch of a few waits for the next evaluation
+            # (DEFER_BATCH), so a chunk of a farm bake gave other positions than the whole shot
+            memory = None
         if isinstance(bodies, Body):
             bodies = [bodies]
         self.bodies = [b for b in (bodies or []) if not b.empty]
@@ -658,8 +668,7 @@ class CollisionResolver:
             cut = self.cutting_edges(out)
         self.stats.edges_cutting = int(cut.size)
         t1 = time.perf_counter()
-        after = measure(out, self.bodies, self.settings.open_depth, exempt=self._exempt,
-                        beyond=lambda bi, idx, pts, faces: self._beyond_support(bi, idx, pts, 0.0, faces))
+        after = measure(out, self.bodies, self.settings.open_depth, exempt=self._exempt, beyond=self._outside_hull)
         t2 = time.perf_counter()
         st = self.stats
         st.in_box_after, st.inside_after, st.max_depth_after = after.checked, after.inside, after.max_depth
@@ -815,6 +824,10 @@ class CollisionResolver:
         out[k] = highest > body.eps + (self._exits.close if clearance is None else clearance)
         return out
 
+    def _outside_hull(self, bi, vertices, pts, faces):
+        """``penetration.measure``'s ``beyond``: ``_beyond_support`` with no clearance."""
+        return self._beyond_support(bi, vertices, pts, 0.0, faces)
+
     def _support(self, bi, faces):
         """The largest ``n · v`` over body ``bi``'s vertices for the normals ``n`` of ``faces``: the
         body lies within the convex hull of its vertices, so on the inner side of the plane
@@ -834,7 +847,8 @@ class CollisionResolver:
         """(V,) bool: the vertices at ``positions`` (V, 3) inside a body, exactly (``measure``; a
         vertex kept behind an open body, ``kept_behind``, is not tested against it)."""
         t0 = time.perf_counter()
-        inside, found = inside_mask(positions, self.bodies, self.settings.open_depth, exempt=self._exempt)
+        inside, found = inside_mask(positions, self.bodies, self.settings.open_depth, exempt=self._exempt,
+                                    beyond=self._outside_hull)
         self.stats.queries += found.queried
         ms = (time.perf_counter() - t0) * 1e3
         self.stats.ms_inside += ms
@@ -1002,7 +1016,11 @@ class CollisionResolver:
         may_wait = not remember and self.stats.evaluations > 0 and self._waited < DEFER_EVALS
         waited = False
         if self._offset_idx.size:  # the offsets of the last evaluation are replaced, not added to
-            _scatter(x, self._offset_idx, self._offset_val, np.subtract)
+            if self._left is None:
+                _scatter(x, self._offset_idx, self._offset_val, np.subtract)
+            else:  # the smoothing set the vertices it leaves back to its input: theirs are gone
+                keep = (~self._left.take(self._offset_idx)).nonzero()[0]
+                _scatter(x, self._offset_idx.take(keep), self._offset_val.take(keep, axis=0), np.subtract)
         full = self.stats.evaluations % RESCAN_EVERY == 0
         margin = max(s.final_margin, self._margin)
         self._tether(x)
@@ -1087,6 +1105,9 @@ class CollisionResolver:
             share = np.where(self.last_pushed.take(region), np.float32(1.0), self._free.take(region))
             disp = disp * share[:, None]
         region, disp = self._follow_carried(region, disp)
+        if self._left is not None and region.size:  # no offset spreads or is carried onto them
+            keep = (~self._left.take(region) | self.last_pushed.take(region)).nonzero()[0]
+            region, disp = region.take(keep), disp.take(keep, axis=0)
         _scatter(x, region, disp, np.add)
         self._offset_idx, self._offset_val = region, disp
         self.collision_weight[region] = np.minimum(_norm(disp) / s.thickness, 1.0)

@@ -384,7 +384,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                                         settings.collision.open_depth)
         resolver = CollisionResolver(topo, bodies, settings.collision,
                                      memory=state.collision if state is not None else None, steps=smoothing.steps,
-                                     pinned=pinned, simulated=p)
+                                     pinned=pinned, simulated=p, left=None if w_s is None else w_s == 0)
         resolver.stats.bodies_turned = turned
         resolver.stats.holes_closed = {b.name: b.holes_closed for b in bodies if b.holes_closed}
         resolver.stats.faces_turned = {b.name: b.faces_turned for b in bodies if b.faces_turned}
@@ -543,11 +543,22 @@ def stack_edge_length(topo: Topology, positions, rest, states) -> float:
     return known[0] if known else topo.mean_edge_length(rest if rest is not None else positions)
 
 
-def check_layer(settings: LayerSettings, edge_length: float) -> None:
+def check_layer(settings: LayerSettings, edge_length: float, size: float | None = None) -> None:
     """Raise ValueError (its message for the artist) where ``settings`` cannot run on a cloth of
-    this edge length: a fold size too wide for its detection's smoothing."""
+    this edge length (and ``size``, the diagonal of its bounding box): a fold size too wide for
+    its detection's smoothing, or narrower than an edge (no fold that narrow is on the mesh: the
+    layer would find and smooth nothing); a collision thickness over a quarter of the cloth's size
+    (the cloth would float that far off the body: a unit slip, 50 m for 50 mm)."""
     if settings.target != "ALL":
+        f = settings.detection.fold_size
+        if f is not None and f < edge_length:
+            raise ValueError(f"fold size {f:.4g} is under this cloth's edge length ({edge_length:.3g}): no fold that "
+                             "narrow is on the mesh, so the layer would do nothing (raise the fold size)")
         detection_plan(settings.detection, edge_length)
+    c = settings.collision
+    if c is not None and size is not None and c.thickness > 0.25 * size:
+        raise ValueError(f"collision thickness {c.thickness:.4g} is over a quarter of the cloth's size ({size:.3g}): "
+                         "the cloth would float that far off the body (lower the thickness)")
 
 
 def run_stack(topo: Topology, positions, layers, rest=None, masks=None, states=None, frame=None,

@@ -393,26 +393,32 @@ class Smoother:
             if on_iteration is not None:
                 on_iteration(k, x[:, :m])
         if plan is not None:
-            x = self._chebyshev_loop(x, y, reg, settings.lam, plan[0], fused, apart, boundary, on_iteration, plain)
+            loose = self.topo.loose if reg.rows is None else self.topo.loose[reg.rows]
+            held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
+            # with a hook, the held vertices are reset before it sees them, not after: what it does
+            # to them stays (a vertex the layer leaves where the simulation put it inside a body
+            # went out to the thickness, then back to its input: the final pass left it on the surface)
+            x = self._chebyshev_loop(x, y, reg, settings.lam, plan[0], fused, apart, boundary, on_iteration, plain,
+                                     (held, start) if on_iteration is not None and held.size else None)
+            if on_iteration is None:
+                x[:, held] = start[:, held]
         steps_run = plain + (len(plan[0]) if plan is not None else 0)
         if len(reg.groups) > 1 and steps_run >= _ThreadChoice.MIN_STEPS:
             loop_seconds = time.perf_counter() - t0 - hook_seconds[0]
             _threads.record(kind, self._threaded, loop_seconds / (steps_run * m))
-        if plan is not None:
-            loose = self.topo.loose if reg.rows is None else self.topo.loose[reg.rows]
-            held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
-            x[:, held] = start[:, held]
         if reg.rows is None:
             return x[:, :m] if columns else np.ascontiguousarray(x[:, :m].T)
         out = p_o.copy()
         out[reg.rows] = x[:, :m].T
         return out.T if columns else out
 
-    def _chebyshev_loop(self, x, y, reg: _Region, lam, coeffs, fused, apart, boundary, on_iteration, k0=0):
+    def _chebyshev_loop(self, x, y, reg: _Region, lam, coeffs, fused, apart, boundary, on_iteration, k0=0,
+                        held=None):
         """The steps of ``chebyshev``: d = c_r (G(x) - x) + c_d d, x += d, with G the blended step.
         The blocks update their own columns while they are in cache; the columns computed after
         them (high valence, sliding boundary) are blended and updated apart. ``on_iteration``
-        sees the steps as iterations k0, k0 + 1, ... Returns the (3, m + 1) result."""
+        sees the steps as iterations k0, k0 + 1, ...; ``held``: None or (columns, their positions),
+        set before each call (their step undone). Returns the (3, m + 1) result."""
         m = reg.m
         d = np.zeros_like(x)
         cols = apart[0] if apart is not None else np.union1d(reg.high, reg.chain[:0] if boundary is None else reg.chain)
@@ -436,6 +442,9 @@ class Smoother:
                 x, y = y, x
                 if boundary is not None:
                     self._project_to_boundary(x, reg, boundary)
+            if held is not None:
+                x[:, held[0]] = held[1][:, held[0]]
+                d[:, held[0]] = 0.0
             if on_iteration is not None:
                 on_iteration(k0 + k, x[:, :m])
         return x
