@@ -284,7 +284,8 @@ def motion_rows(with_rest=False):
     turns, the sheet sliding over a proxy sphere it sinks into, and the sliding cube's tablecloth
     again with the body a one-sided table top overhanging the cube (``scenes.overhanging_top``:
     the cloth hangs under it), the sleeve on an arm bending into the torso, and that sleeve
-    again with the arm without its hand (``scenes.without_hand``), without and with collision
+    again with the arm without its hand (``scenes.without_hand``), and the cape on a walking torso
+    draping over the hips (``scenes.cape``), without and with collision
     (thickness half an edge): median ms per frame and output jitter over the input's (mean
     |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation and with it switched off, the
     seed flips (and those of the unstabilised seeds, each kept from the frame it is first found:
@@ -307,7 +308,8 @@ def motion_rows(with_rest=False):
                                  scenes.sliding_box(), 0),
                                 ("sleeve on an arm bending into the torso", scenes.sleeve(), 0),
                                 ("sleeve on an arm bending into the torso, the arm without its hand (open)",
-                                 scenes.without_hand(scenes.sleeve()), 0)):
+                                 scenes.without_hand(scenes.sleeve()), 0),
+                                ("cape on a walking torso, over the hips", scenes.cape(), 0)):
         bodies = scenes.overhanging_top(scene)[1] if "overhanging" in label else scene.all_bodies()
         rest = scene.rest if with_rest else None
         rows = _motion_scene(scenes, scene, first, bodies, rest)
@@ -395,23 +397,43 @@ def _onto_box(scenes, scene, out, th):
     return out
 
 
-#: The motion scenes whose body has a shape known exactly, and the least push out of it
-LEAST_PUSH = {"sheet settling on a cube": _onto_box, "sheet sliding over a proxy sphere": _onto_sphere}
+def _onto_mesh(scenes, scene, out, th):
+    """The body as given (its triangles on each frame, closed): every point closer than ``th`` to
+    it, or inside, moved out along the way to its nearest surface point to ``th`` from it (the
+    body's exact nearest-point query and inside test)."""
+    from foldsmooth_addon.body_query import body_from_arrays
+    out = np.array(out, np.float64, copy=True)
+    for f, p in enumerate(out, start=1):
+        (_, verts, tris), = scene.body_arrays[f - 1]
+        body = body_from_arrays(verts, tris)
+        inside = body.classify(p, need_nearest=False).inside
+        _, q, dist, _ = body.nearest(p)
+        signed = np.where(inside, -dist, dist)
+        way = np.where(inside[:, None], q - p, p - q) / np.maximum(dist, 1e-300)[:, None]
+        near = signed < th
+        p[near] += way[near] * (th - signed[near])[:, None]
+    return out
 
 
-def _least_push(scenes, scene, first, push, rest=None):
+#: The motion scenes whose body has a shape known exactly, and the least pushes out of it
+LEAST_PUSH = {"sheet settling on a cube": {"the cube": _onto_box},
+              "sheet sliding over a proxy sphere": {"the round sphere": _onto_sphere, "its polygonal mesh": _onto_mesh}}
+
+
+def _least_push(scenes, scene, first, pushes, rest=None):
     """What a push that holds the thickness exactly adds: each preset's output without collision,
-    every vertex closer than the thickness to the exact body (or inside it) moved straight out
-    to the thickness (``push``): the jitter of the least push (none further than needed, no
-    smoothing of it, no lag), against the input's."""
+    every vertex closer than the thickness to the body (or inside it) moved straight out to the
+    thickness (``pushes``: by what the body is taken to be): the jitter of the least push (none
+    further than needed, no smoothing of it, no lag), against the input's."""
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
     j_in = scenes.jitter(scene.frames[first:])
-    cells = []
-    for name in sorted(PRESETS):
-        out = np.array([r.positions for r in scenes.play(scene, preset_layer(name, scene.edge), rest=rest)], np.float64)
-        cells.append(f"{name} {scenes.jitter(push(scenes, scene, out, 0.5 * scene.edge)[first:]) / j_in:.3f}")
-    print("jitter × of the output without collision pushed straight out to the thickness from the exact body "
-          "(the least push): " + ", ".join(cells))
+    outs = {name: np.array([r.positions for r in scenes.play(scene, preset_layer(name, scene.edge), rest=rest)],
+                           np.float64) for name in sorted(PRESETS)}
+    for body, push in pushes.items():
+        cells = [f"{name} {scenes.jitter(push(scenes, scene, out, 0.5 * scene.edge)[first:]) / j_in:.3f}"
+                 for name, out in outs.items()]
+        print(f"jitter × of the output without collision pushed straight out to the thickness from {body} "
+              "(the least push): " + ", ".join(cells))
 
 
 # -- a garment's own shape: plain tubes (Keep Shape) ------------------------------------------

@@ -12,6 +12,8 @@
 - ``sleeve()``: a sleeve (a tube around an arm capsule, pinned at the shoulder) on an arm that
   lowers into a torso capsule: arm and torso overlap at the armpit and the solver leaves cloth
   trapped inside them (about 4.3k cloth vertices, bodies of about 3k and 4k triangles).
+- ``cape()``: a cape pinned at the shoulders of a walking, swaying, twisting torso, draping over
+  the hips (2.7k vertices): folds forming all through the shot.
 - ``two_bodies_sheet()``: a sheet draped over a ball and a bar (a capsule) through it that slides
   and turns, dragging the sheet; the bodies given are proxies 2 cm larger than the colliders, and
   the solver also lets cloth through the moving bar (4.6k vertices, 30 frames; up to 11 cm deep).
@@ -412,6 +414,58 @@ def two_bodies_sheet(frames: int = 30, preroll: int = 6, n: int = 68, slide: flo
     _key(bar, total, loc, rot)
     return _simulate(bpy, sheet, [ball, proxy], total, {"Ball": TWO_BODIES_BALL, "Bar": TWO_BODIES_BAR},
                      first=preroll + 1)
+
+
+@functools.lru_cache(maxsize=None)
+def cape(frames: int = FRAMES, preroll: int = 16, across: int = 40, down: int = 68) -> Scene:
+    """A cape pinned at the shoulders of a torso capsule that walks forward 0.6 m, bobs, sways and
+    twists (0.4 rad), draping over a hips capsule that turns against the twist: new folds form all
+    through the shot. ``across`` × ``down`` vertices (0.5 × 1.1 m), the top row pinned; the first
+    ``preroll`` frames (the cape falling into its folds, the torso still) are not returned."""
+    import bpy
+    from mathutils import Matrix
+    total = frames + preroll
+    _reset(bpy, total)
+    torso = _object(bpy, "Torso", *capsule(0.15, 0.45, 56, 18))
+    torso.data.transform(_matrix_y(-np.pi / 2))  # along +z, from z = 0 to 0.45
+    torso.rotation_mode = "XYZ"
+    _collider(torso)
+    hips = _object(bpy, "Hips", *capsule(0.13, 0.16, 48, 12))  # across the pelvis, behind the torso's axis
+    hips.data.transform(Matrix.Translation((-0.08, -0.07, 0.0)))
+    hips.rotation_mode = "XYZ"
+    hips.parent = torso
+    hips.location = (0.0, 0.0, -0.17)
+    _collider(hips)
+    verts, faces = [], []
+    for i in range(down):  # row i an arc behind the back (-y), flaring from the shoulders down
+        s = i / (down - 1)
+        r = 0.158 + (0.20 - 0.158) * s
+        a = 0.5 * (np.arange(across) / (across - 1) - 0.5) / r
+        verts += [(r * np.sin(t), -r * np.cos(t), 0.42 - 1.1 * s) for t in a]
+    for i in range(down - 1):
+        for j in range(across - 1):
+            a, b = i * across + j, (i + 1) * across + j
+            faces.append((a, b, b + 1, a + 1))
+    cloth = _object(bpy, "Cape", np.array(verts), faces)
+    cloth.parent = torso
+    _cloth(cloth, across, total)
+
+    def t_of(f):
+        return max(0.0, (f - preroll) / frames)
+
+    def loc(f):
+        t = t_of(f)
+        w = min(1.0, t / 0.25)  # the sway grows in with the walk, eased in over its first quarter
+        walk = (t * t / 0.5 if t < 0.25 else t - 0.125) / 0.875
+        return (0.03 * w * np.sin(4 * np.pi * t), 0.6 * walk, 0.8 + 0.015 * w * np.sin(8 * np.pi * t))
+
+    def rot(f):
+        t = t_of(f)
+        return (0.0, 0.08 * min(1.0, t / 0.25) * np.sin(4 * np.pi * t), 0.4 * np.sin(2 * np.pi * t))
+
+    _key(torso, total, loc, rot)
+    _key(hips, total, rotation=lambda f: (0.0, 0.0, -0.6 * rot(f)[2]))
+    return _simulate(bpy, cloth, [torso, hips], total, {"Torso": 0.15, "Hips": 0.13}, first=preroll + 1)
 
 
 def uv_sphere(radius, segments, rings):

@@ -136,6 +136,44 @@ def test_seeds_on_a_bending_sleeve_flip_least_and_folds_are_followed(sleeve, nam
     assert np.array([r.w_f for r in played])[found].mean() >= 0.8
 
 
+@pytest.fixture(scope="session")
+def cape():
+    scene = scenes.cape()
+    return scene, scene.all_bodies()
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_cape_that_keeps_folding_neither_jitters_nor_flickers(cape, name):
+    """A cape on a walking, twisting torso, draping over the hips, as the add-on runs it (its rest
+    mesh; with and without collision): new folds form all through the shot. No jitter added; the
+    presets that smooth what they find flip 5× less than without stabilisation, within 10 % of
+    ``scenes.kept_seed_flips``' bound. Smooth-small-folds waits for a fold's score to rise
+    (``KEPT_IN``): no seed it admits ever leaves, but the seeds it admits late count each new fold
+    against fewer seeds, 4.2× fewer flips here (5.1× admitting them at once, the bound; but then its
+    jitter over the two-bodies sheet with collision went ×0.994 → ×1.009, ``test_two_bodies``)."""
+    scene, bodies = cape
+    layer = preset_layer(name, scene.edge)
+    j_in = scenes.jitter(scene.frames)
+    played = scenes.play(scene, layer, rest=scene.rest)
+    collided = scenes.play(scene, replace(layer, collision=CollisionSettings(thickness=0.5 * scene.edge)), bodies,
+                           rest=scene.rest)
+    for results in (played, collided):
+        ratio = scenes.jitter([r.positions for r in results]) / j_in
+        assert ratio <= 1.0, f"jitter x{ratio:.4f}"
+    if name in DETECTING:
+        bare = scenes.play(scene, scenes.unstabilised(layer), rest=scene.rest)
+        flips, flips_bare, bound = scenes.seed_flips(played), scenes.seed_flips(bare), scenes.kept_seed_flips(bare)
+        seeds = np.array([r.state.seeds for r in played])
+        assert np.array([r.state.seeds for r in bare]).sum() > 2000
+        assert 5 * bound <= flips_bare  # the case: a bound that allows 5x
+        if PRESETS[name].target == "SMALL":
+            assert not (seeds[:-1] & ~seeds[1:]).any()  # no flicker: every seed stays
+            assert 4 * flips <= flips_bare, f"{flips_bare / flips:.2f}x fewer flips"
+        else:
+            assert flips <= 1.1 * bound, f"{flips:.3f} flips, {bound:.3f} kept from first"
+            assert 5 * flips <= flips_bare, f"{flips_bare / flips:.2f}x fewer flips"
+
+
 def test_every_detecting_preset_stabilises():
     for name in DETECTING:
         w = preset_layer(name, 0.01).weights
