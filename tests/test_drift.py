@@ -137,3 +137,31 @@ def test_a_fold_on_a_curved_rest_is_smoothed_and_the_rest_kept():
     far = np.abs(np.abs(a) - np.pi) < 1.0
     assert np.linalg.norm(out[far] - rest[far], axis=1).max() < 0.02 * edge
     assert np.linalg.norm(plain[far] - rest[far], axis=1).max() > 0.2 * edge
+
+
+def test_the_frame_of_a_vertex_on_one_sliver_turns_with_the_cloth():
+    """A hem vertex on a single triangle of about 175 degrees (a triangulated garment's hem): a
+    small move of it out of the cloth's plane turns that triangle's normal far, and with it the
+    frame the rest's move is carried in (a skirt's hem 1.6x rougher than the simulation's on the
+    frame it turned 70 degrees). Its frame takes in its neighbours' normals: it turns with the
+    cloth, not with the sliver."""
+    from foldsmooth_addon.core.geometry import vertex_frames_t
+    pos, starts, sizes, corners = grid(N, N, 0.8)
+    edge = 0.8 / (N - 1)
+    a, b = 10, 11  # on the hem row y = 0
+    m = len(pos)
+    pos = np.vstack([pos, (pos[a] + pos[b]) / 2 - [0.0, 0.04 * edge, 0.0]]).astype(np.float64)
+    faces = [list(corners[s:s + k]) for s, k in zip(starts, sizes)] + [[b, a, m]]
+    topo = topology_for(m + 1, np.cumsum([0] + [len(f) for f in faces[:-1]]), [len(f) for f in faces],
+                        np.concatenate(faces))
+    rest_n = vertex_frames_t(topo, pos.T.astype(np.float32))[2][:, m]
+    lifted = pos.copy()
+    lifted[m, 2] += 0.05 * edge
+    moved = _turned(lifted)
+    turn = _turned(np.eye(3)) - _turned(np.zeros((1, 3)))  # the rotation's rows: e_i @ R.T
+    expected = rest_n @ turn
+    own = np.cross(moved[a] - moved[m], moved[b] - moved[m])
+    own /= np.linalg.norm(own)
+    n = vertex_frames_t(topo, moved.T.astype(np.float32))[2][:, m]
+    assert np.degrees(np.arccos(min(1.0, abs(own @ expected)))) > 40  # the case: the sliver's own normal turns far
+    assert np.degrees(np.arccos(min(1.0, n @ expected))) < 15

@@ -61,10 +61,20 @@ def vertex_normals(topo: Topology, positions: np.ndarray) -> np.ndarray:
 def vertex_normals_t(topo: Topology, p_t: np.ndarray) -> np.ndarray:
     """``vertex_normals`` from (3, V) float32 positions as a (3, V) array, bit for bit (the same
     sums, the lengths summed in the same order), without the two transposes."""
-    s = _normal_sums_t(topo, p_t)
+    return _unit_columns(_normal_sums_t(topo, p_t))
+
+
+def _unit_columns(s: np.ndarray) -> np.ndarray:
     length = np.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
     scale = np.where(length > 0, 1.0 / np.maximum(length, np.finfo(s.dtype).tiny), 0.0).astype(s.dtype)
     return s * scale
+
+
+#: A border vertex's frame takes in its 1-ring's normal where its own normal sum (twice its
+#: triangles' area) is under this fraction of the squared edge to its first neighbour, the more
+#: the weaker it is (``vertex_frames_t``; a border vertex of a quad grid sums 1-2 squared edges,
+#: one on a triangle of 175 degrees 0.1).
+WEAK_NORMAL = 1.0
 
 
 def vertex_frames_t(topo: Topology, p_t: np.ndarray):
@@ -73,8 +83,22 @@ def vertex_frames_t(topo: Topology, p_t: np.ndarray):
     the vertex has no neighbour or normal. Frames that turn with the mesh, for details carried
     from one shape to another (Delta Mush, ``drift``); on columns, several times quicker than rows."""
     c = np.ascontiguousarray(p_t, dtype=np.float32)
-    n = vertex_normals_t(topo, c)
+    s = _normal_sums_t(topo, c)
     e = np.take(c, topo.first_nbr, axis=1) - c
+    # a border vertex whose triangles are slivers (a hem vertex on one triangle of 175 degrees)
+    # has a normal that any small move of it turns: its 1-ring's normal comes in (a triangulated
+    # skirt's hem vertex turned 70 degrees from one frame to the next, carrying the rest's move
+    # with it: its hem 1.6x rougher than the simulation's). Not inside the cloth: there a crumpled
+    # vertex's frame, so changed, moved its neighbour's frame with it (the direction to its first
+    # neighbour) and popped it 58 mm in a two-layer stack
+    strength = np.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+    floor = np.float32(WEAK_NORMAL) * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    weak = ((strength < floor) & topo.boundary).nonzero()[0]
+    if weak.size:  # blended in as the vertex's own sum weakens: no jump where it crosses the floor
+        padded = np.concatenate([s, np.zeros((3, 1), dtype=s.dtype)], axis=1)
+        share = np.float32(1.0) - strength[weak] / floor[weak]
+        s[:, weak] += np.take(padded, topo.padded_nbrs[weak], axis=1).sum(axis=2) * share
+    n = _unit_columns(s)
     e -= (e[0] * n[0] + e[1] * n[1] + e[2] * n[2]) * n
     length = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
     t = e * np.where(length > 0, 1.0 / np.maximum(length, np.float32(1e-30)), 0.0).astype(np.float32)
