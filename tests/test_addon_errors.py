@@ -117,8 +117,9 @@ def test_a_fold_size_too_wide_for_the_cloth_is_the_layer_message(stack):
 def test_a_fold_size_under_an_edge_or_a_thickness_off_by_a_unit_is_the_layer_message(stack):
     """A fold size under the cloth's edge length found nothing and did nothing, silently (Blender
     clamps 0 or a negative size to the property's minimum, 1e-6); a thickness of 50 m for 50 mm
-    threw the cloth 25 m off the body, silently. Each is now the layer's message, the stack runs on
-    without the layer (its output the cloth's), and the layer comes back once fixed."""
+    threw the cloth 25 m off the body, silently; so did a smoothing width under an edge and a fold
+    height of 100 m. Each is now the layer's message, the stack runs on without the layer (its
+    output the cloth's), and the layer comes back once fixed."""
     layer = stack.foldsmooth.layers[0]
     good = layer.fold_size
     layer.fold_size = 0.0  # clamped by the property
@@ -133,6 +134,16 @@ def test_a_fold_size_under_an_edge_or_a_thickness_off_by_a_unit_is_the_layer_mes
     assert "lower the thickness" in layer.error
     layer.thickness = 0.005
     bpy.context.scene.frame_set(13)
+    assert layer.error == ""
+    layer.use_smooth_width, layer.smooth_width = True, 1e-9
+    bpy.context.scene.frame_set(14)
+    assert layer.error.startswith("smoothing width 1e-06 is under this cloth's edge length"), layer.error
+    layer.use_smooth_width = False
+    layer.use_fold_height, layer.fold_height = True, 100.0
+    bpy.context.scene.frame_set(15)
+    assert layer.error.startswith("fold height 100 is over a quarter of the cloth's size"), layer.error
+    layer.use_fold_height = False
+    bpy.context.scene.frame_set(16)
     assert layer.error == ""
 
 
