@@ -555,10 +555,10 @@ def check_layer(settings: LayerSettings, edge_length: float, size: float | None 
         if f is not None and f < edge_length:
             raise ValueError(f"fold size {f:.4g} is under this cloth's edge length ({edge_length:.3g}): no fold that "
                              "narrow is on the mesh, so the layer would do nothing (raise the fold size)")
+        detection_plan(settings.detection, edge_length)
         if h is not None and size is not None and h > 0.25 * size:
             raise ValueError(f"fold height {h:.4g} is over a quarter of the cloth's size ({size:.3g}): no fold is that "
                              "tall, so the layer would find nothing (lower the fold height)")
-        detection_plan(settings.detection, edge_length)
     w = settings.smooth_width
     if w is not None and w < edge_length:
         raise ValueError(f"smoothing width {w:.4g} is under this cloth's edge length ({edge_length:.3g}): the layer "
