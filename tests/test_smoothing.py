@@ -524,3 +524,34 @@ def test_along_smooths_a_wave_at_the_border_as_beside_it(chebyshev):
     assert np.abs(along[idx[0], 1] - pos[idx[0], 1]).max() < 1e-6  # on the border's line
     assert np.abs(free[row0, 1] - pos[row0, 1]).max() > 1e-3  # FREE pulls it in
     assert kept(slide, row0) > 0.9 and kept(slide, row1) > inside + 0.1
+
+
+@pytest.mark.parametrize("chebyshev", [False, True])
+def test_a_hook_sees_the_vertices_the_smoothing_leaves_at_their_input_and_its_changes_to_them_stay(chebyshev):
+    """``Smoother.left``: the vertices of weight 0 and those the border rule holds (the corners of a
+    sheet sliding along its border). Before each call the hook sees them where the input has them
+    (what it did to them the call before undone, as the collision's offsets expect), and what the
+    last call does to them is the output (the accelerated loop set them back after it: a push
+    out of a body undone)."""
+    pos, fs, fz, cv = grid(12, 12, 1.0)
+    topo = Topology.from_polygons(len(pos), fs, fz, cv)
+    rng = np.random.default_rng(2)
+    p = (pos + rng.normal(scale=0.01, size=pos.shape)).astype(np.float32)
+    weight = np.ones(len(p), np.float32)
+    weight[40:50] = 0.0
+    settings = SmoothSettings("LAPLACIAN", 12, 0.5, boundary="ALONG", chebyshev=chebyshev)
+    sm = Smoother(topo)
+    left = sm.left(p, settings, weight)
+    corners = [0, 11, 132, 143]
+    assert left[40:50].all() and left[corners].all() and left.sum() < 30
+    seen = []
+
+    def hook(k, x):
+        seen.append(np.array(x[:, left]))
+        x[2, left] += np.float32(0.1)  # a push
+
+    out = sm.smooth(p, settings, weight=weight, on_iteration=hook)
+    assert len(seen) == settings.steps > 1
+    for x in seen:
+        np.testing.assert_array_equal(x, p[left].T)
+    np.testing.assert_allclose(out[left], p[left] + [0.0, 0.0, 0.1], atol=1e-6)

@@ -19,10 +19,10 @@ returns a new (V, 3) float32 array. One resolver serves one layer on one frame. 
 iterations the smoothing will report (the bodies keep only the last evaluation's query answers).
 ``pinned`` (V,) in [0, 1]: the cloth's pin weights; a pinned vertex takes (1 - pin) of the
 thickness offsets spread to it (one the evaluation pushes takes them whole): pins stay put unless
-they are inside a body. ``left`` (V,) bool: the vertices the smoothing leaves (weight 0: a mask, a
-protected fold, a pin), which it sets back to its input before each evaluation (their offsets
-gone with it): they stay there, or go out to the thickness where the input is inside a body (no
-offset spreads or is carried onto them). ``simulated`` (V, 3): the cloth as simulated; the cloth it has behind an
+they are inside a body. ``left`` (V,) bool: the vertices the smoothing leaves (``Smoother.left``:
+weight 0, a mask, a protected fold, a pin, a border its rule holds), which it sets back to its
+input before each evaluation (their offsets gone with it): they stay there, or go out to the
+thickness where the input is inside a body (no offset spreads or is carried onto them). ``simulated`` (V, 3): the cloth as simulated; the cloth it has behind an
 open body having come round its rim, or round the surface from its front (past the rim, below
 it), is tested against the body from behind instead (``kept_behind``, ``Body.from_behind``).
 

@@ -384,7 +384,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                                         settings.collision.open_depth)
         resolver = CollisionResolver(topo, bodies, settings.collision,
                                      memory=state.collision if state is not None else None, steps=smoothing.steps,
-                                     pinned=pinned, simulated=p, left=None if w_s is None else w_s == 0)
+                                     pinned=pinned, simulated=p, left=smoother_for(topo).left(p, smoothing, w_s, r))
         resolver.stats.bodies_turned = turned
         resolver.stats.holes_closed = {b.name: b.holes_closed for b in bodies if b.holes_closed}
         resolver.stats.faces_turned = {b.name: b.faces_turned for b in bodies if b.faces_turned}

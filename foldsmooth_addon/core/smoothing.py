@@ -320,17 +320,27 @@ class Smoother:
         ``on_iteration(k, x)`` runs after iteration k (0-based) with the current positions as a
         (3, V) float32 array that it may change in place (collision resolution hooks in here).
         """
-        p_o = self._positions(positions, "positions")
-        r = None if rest is None else self._positions(rest, "rest")
-        # corners are the rest shape's when there is one: a simulated hem zigzags on a frame, and
-        # pinning those zigzags while their neighbours slide would leave spikes
-        w = self._weight(weight, settings.boundary, p_o if r is None else r)
+        p_o, r, w = self._inputs(positions, settings, weight, rest)
         if settings.method == "DELTA_MUSH":
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
             out = self._delta_mush(p_o, r, settings, w, on_iteration)
             return out.T if columns else out
         return self._iterate(p_o, settings, w, on_iteration, plain_first, columns)
+
+    def left(self, positions, settings: SmoothSettings, weight=None, rest=None) -> np.ndarray | None:
+        """(V,) bool, or None for none: the vertices ``smooth`` with these arguments leaves where
+        they are (weight 0, or held by its boundary rule). A hook sees them set back to their input
+        before each call, so what it did to them the call before is gone."""
+        w = self._inputs(positions, settings, weight, rest)[2]
+        return None if w is None else w == 0
+
+    def _inputs(self, positions, settings, weight, rest):
+        p_o = self._positions(positions, "positions")
+        r = None if rest is None else self._positions(rest, "rest")
+        # corners are the rest shape's when there is one: a simulated hem zigzags on a frame, and
+        # pinning those zigzags while their neighbours slide would leave spikes
+        return p_o, r, self._weight(weight, settings.boundary, p_o if r is None else r)
 
     # -- the loop -----------------------------------------------------------------------------
 
@@ -394,14 +404,15 @@ class Smoother:
                 on_iteration(k, x[:, :m])
         if plan is not None:
             loose = self.topo.loose if reg.rows is None else self.topo.loose[reg.rows]
-            held = np.flatnonzero(loose if w is None else loose | (w == 0))  # exact, not rounded sums
-            # with a hook, the held vertices are reset before it sees them, not after: what it does
-            # to them stays (a vertex the layer leaves where the simulation put it inside a body
-            # went out to the thickness, then back to its input: the final pass left it on the surface)
+            kept = np.zeros(0, dtype=np.int64) if w is None else np.flatnonzero(w == 0)
+            # with a hook, the vertices of weight 0 are set back before it sees them (as the plain
+            # steps' blend does), not after: what it does to them stays (a vertex the layer leaves
+            # where the simulation put it inside a body went out to the thickness, then back to
+            # its input: the final pass left it on the surface)
             x = self._chebyshev_loop(x, y, reg, settings.lam, plan[0], fused, apart, boundary, on_iteration, plain,
-                                     (held, start) if on_iteration is not None and held.size else None)
-            if on_iteration is None:
-                x[:, held] = start[:, held]
+                                     (kept, start) if on_iteration is not None and kept.size else None)
+            held = np.flatnonzero(loose) if on_iteration is not None else np.union1d(np.flatnonzero(loose), kept)
+            x[:, held] = start[:, held]  # exact, not rounded sums
         steps_run = plain + (len(plan[0]) if plan is not None else 0)
         if len(reg.groups) > 1 and steps_run >= _ThreadChoice.MIN_STEPS:
             loop_seconds = time.perf_counter() - t0 - hook_seconds[0]
