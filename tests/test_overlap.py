@@ -298,6 +298,76 @@ def test_cloth_sliding_over_a_body_goes_out_no_farther_than_without_history(name
     assert snap.max() <= 3.0 * th, snap.max() / th  # a vertex entering is pushed by its depth (4 cm) + th
 
 
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_cloth_let_go_of_after_an_exit_adds_less_jitter_than_its_jump(name, monkeypatch):
+    """On the sheet sliding over the proxy sphere, cloth the smoothing lets go of after pushing it
+    out jumped from its exit to where the smoothing puts it; eased over (``RELEASE_STEP`` cloth
+    edges a frame) the jitter with collision is lower for every preset (measured: 1.066 → 1.046
+    cleanup-crumpling, 1.016 → 1.006 smooth-all, 1.039 → 1.016 smooth-big-folds, 1.008 → 0.995
+    smooth-small-folds)."""
+    from foldsmooth_addon.core import collision
+    scene = scenes.sliding_sphere()
+    bodies = scene.all_bodies()
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
+    eased = scenes.play(scene, layer, bodies)
+    assert sum(r.stats["collision"]["eased"] for r in eased) > 0
+    monkeypatch.setattr(collision, "RELEASE_STEP", np.inf)
+    jumped = scenes.play(scene, layer, bodies)
+    assert sum(r.stats["collision"]["eased"] for r in jumped) == 0
+    ratio = [scenes.jitter([r.positions for r in res]) / scenes.jitter(scene.frames) for res in (eased, jumped)]
+    assert ratio[0] < ratio[1] - 0.005, ratio
+
+
+def test_a_vertex_let_go_of_on_a_far_side_goes_over_in_steps():
+    """A vertex the collision put out of a box's side (nearer than its top) is let go of next
+    frame, where the smoothing puts it above the top: it moves there ``RELEASE_STEP`` cloth edges
+    a frame, outside the box all the way, instead of jumping 1.4 edges; without the frame before
+    (scrubbing, or collision ``reuse`` off) it is where the smoothing puts it at once."""
+    import trimesh
+    from foldsmooth_addon.core import collision
+    from foldsmooth_addon.core.body import Body
+    from foldsmooth_addon.core.collision import CollisionResolver
+    from foldsmooth_addon.core.topology import Topology
+    from foldsmooth_addon.core.triangles import BruteForceQuery
+    from meshes import grid
+    m = trimesh.creation.box((1.0, 1.0, 1.0))
+    v, t = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    body = Body(v, t, BruteForceQuery(v, t), name="box")
+    pos, fs, fz, cv = grid(3, 3, size=0.1)
+    topo = Topology.from_polygons(9, fs, fz, cv)
+    simulated = pos + np.array([-0.05, -0.54, 0.6], np.float32)  # above the box, beside its -y side
+    edge = 0.05
+    pulled, let_go = simulated.copy(), simulated.copy()
+    pulled[4] = (0.0, -0.49, 0.47)  # 1 cm inside the -y side, 3 cm under the top
+    let_go[4] = (0.0, -0.47, 0.52)  # 2 cm above the top, 3 cm in from the side
+    settings = CollisionSettings(thickness=0.5 * edge)
+
+    def frame(x, memory, settings=settings):
+        r = CollisionResolver(topo, [body], settings, memory=memory, simulated=simulated)
+        x = np.ascontiguousarray(x.T)
+        r.on_iteration(0, x)
+        out = r.final(x.T)
+        return out, r
+
+    out, r = frame(pulled, None)
+    assert out[4, 1] < -0.5 - 0.4 * settings.thickness and out[4, 2] < 0.5  # out of the side
+    memory, path = r.memory(), [out[4].astype(np.float64)]
+    for _ in range(12):
+        out, r = frame(let_go, memory)
+        memory = r.memory()
+        path.append(out[4].astype(np.float64))
+        assert r.stats.inside_after == 0
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    assert np.linalg.norm(let_go[4] - path[0]) > 1.3 * edge
+    assert steps.max() <= collision.RELEASE_STEP * edge * (1 + 1e-4), steps / edge
+    assert np.linalg.norm(path[-1] - let_go[4]) < 1e-6 and steps[0] > 0.9 * collision.RELEASE_STEP * edge
+    corner = np.maximum(np.abs(np.array(path)) - 0.5, 0.0)
+    assert (corner.max(axis=1) > 0).all()  # every point on the way outside the box
+    for alone in (frame(let_go, None)[0], frame(let_go, frame(pulled, None, replace(settings, reuse=False))[1].memory(),
+                                                replace(settings, reuse=False))[0]):
+        assert np.linalg.norm(alone[4] - let_go[4]) < 1e-6
+
+
 def _slab_and_sheet(n=12):
     """A 2 x 2 x 0.2 box (numpy query) and an n x n quad sheet of side 1 in its middle plane."""
     import trimesh

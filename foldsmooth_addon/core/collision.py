@@ -101,7 +101,11 @@ near the surface. The resolver avoids most of them without weakening the final g
   is now (``_follow_bodies``). It carries the thickness offsets too: an offset rises or falls
   by at most ``OFFSET_STEP`` × the thickness a frame (``_follow_carried``), so cloth that
   touches or leaves a body goes out to its thickness or comes down without a pop (the push out
-  of the body is never limited);
+  of the body is never limited); and where each vertex ended: a vertex let go of after an exit
+  (no evaluation of the frame pushes it) moves at most ``RELEASE_STEP`` cloth edges from where
+  last frame's output and the simulation's move since put it (``_ease_release``; the final pass
+  still takes it out of any body), so cloth kept on a far side of a body goes over in a few
+  frames when the smoothing lets go of it instead of jumping;
 - a point is certified outside a body without a query when it lies beyond the body's extent
   along the normal of the triangle last found nearest its vertex or of a neighbour of it
   (``_beyond_support``: outside the body's convex hull): most exits offered on a convex part of
@@ -199,6 +203,16 @@ FINAL_ROUNDS = 2
 #: How much farther than the nearest exit a vertex may leave the union to keep the side it left
 #: by before (this frame or the last) and its neighbours leave by, in cloth edge lengths.
 EXIT_HYSTERESIS = 1.5
+#: In playback, how far (in cloth edge lengths) a vertex let go of after an exit may move from
+#: where last frame's output and the simulation's move put it (``_ease_release``). Measured with
+#: ``bench_pipeline.py --motion``, jitter with collision on the sheet sliding over a proxy sphere,
+#: without easing / 0.5 / 0.25 / 0.15: cleanup-crumpling 1.066 / 1.060 / 1.046 / 1.043, smooth-all
+#: 1.016 / 1.014 / 1.006 / 1.004, smooth-big-folds 1.039 / 1.031 / 1.016 / 1.012,
+#: smooth-small-folds 1.008 / 1.006 / 0.995 / 0.992; on the sheet settling on a cube, the edges
+#: cutting it in the last 10 frames (cleanup-crumpling, smooth-all): 6, 15 / 6, 15 / 11, 25 / 12,
+#: 41; every other figure within 0.003. A tester's tablecloth corner kept on a table's side, then
+#: let go of: a 53 mm jump in one frame (1.2 edges), 10 mm with 0.25.
+RELEASE_STEP = 0.25
 #: The same within a frame, for a vertex that has left by a side in an earlier evaluation (the
 #: smoothing moves it between evaluations; the final pass keeps the bound).
 FRAME_HYSTERESIS = 3.0
@@ -305,6 +319,7 @@ class CollisionStats:
     kept_behind: int = 0  # vertices inside an open body's slab as simulated, come round its rim: left there (kept_behind)
     queries: int = 0  # points sent to a body query by the inside tests and exits (not the cut edges' tests)
     marched: int = 0  # vertices resolved by the marching fallback
+    eased: int = 0  # vertices let go of after an exit, moved over gradually (playback, _ease_release)
     carried: int = 0  # vertices whose answer came from the previous frame (see CollisionMemory)
     edges_cutting: int = 0  # cloth edges through a body after the final pass (cutting_edges)
     ms: float = 0.0  # total time in the resolver
@@ -359,7 +374,9 @@ class CollisionMemory:
     vertices it was built for, its ``RegionSmoother``; None: none), taken over by a frame on the
     same topology, and ``planes``, per body name the tangent planes of the shortcut between
     evaluations (has (V,) bool, points, normals, where found (V, 3) float32, radii (V,)
-    float32), taken over by a frame whose body kept its shape (see ``_resume``)."""
+    float32), taken over by a frame whose body kept its shape (see ``_resume``), and
+    ``released``, (the output (V, 3) float32, the cloth as simulated, the vertices eased (V,)
+    bool; see ``_ease_release``), None: not known."""
 
     bodies: dict
     exits: tuple | None = None
@@ -371,6 +388,7 @@ class CollisionMemory:
     faces: dict | None = None
     supports: dict | None = None
     plan: tuple | None = None
+    released: tuple | None = None
 
 
 class CollisionResolver:
@@ -380,6 +398,7 @@ class CollisionResolver:
                  memory: CollisionMemory | None = None, steps: int | None = None, pinned=None, simulated=None,
                  left=None):
         self.topo = topo
+        self._simulated = None if simulated is None else np.asarray(simulated, dtype=np.float32).reshape(-1, 3)
         self._free = None if pinned is None else np.float32(1.0) - np.clip(np.asarray(pinned, np.float32), 0.0, 1.0)
         self._left = np.asarray(left, dtype=bool) if left is not None and np.any(left) else None
         #: The smoothing steps that will call on_iteration (None: unknown): only the last
@@ -464,6 +483,10 @@ class CollisionResolver:
         #: outward direction, in the order they got it (see _tether).
         self._first = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         self._side_mem = None
+        #: (the output, the cloth as simulated, the vertices it kept from jumping off an exit
+        #: (V,) bool) of this frame after ``final``, and last frame's (see _ease_release).
+        self._released = None
+        self._release_mem = None
         if memory is not None:
             if s.reuse and memory.planes is not None:
                 for body, st, motion in zip(self.bodies, self._states, motions):
@@ -486,6 +509,8 @@ class CollisionResolver:
                 field = memory.offsets if memory.offsets is not None and memory.offsets.shape == (n, 3) else None
                 rows = _nonzero_rows(field) if field is not None else np.zeros(0, dtype=np.int64)
                 self._carried = (field if rows.size else None, rows)
+            if s.reuse and memory.released is not None and len(memory.released[0]) == n:
+                self._release_mem = memory.released
             if s.reuse and memory.lifts is not None and len(memory.lifts) == n:
                 self._lifts_mem = memory.lifts
                 self._lifted_mem = _nonzero_rows(memory.lifts)
@@ -517,7 +542,8 @@ class CollisionResolver:
                                plan=None if self._plan is None else (self.topo, int(self.settings.offset_iterations),
                                                                      self._plan_held, self._plan_built, self._plan),
                                planes={body.name: (st.has_plane, st.plane_q, st.plane_n, st.plane_at, st.plane_r)
-                                       for body, st in zip(self.bodies, self._states)})
+                                       for body, st in zip(self.bodies, self._states)},
+                               released=self._released)
 
     def _offset_field(self):
         if self._offset_idx.size == 0:
@@ -658,6 +684,8 @@ class CollisionResolver:
             return out
         t0 = time.perf_counter()
         self._measure_edge(out)
+        eased = self._ease_release(out)
+        self.stats.eased = int(np.count_nonzero(eased))
         self._final(out)
         before = out.copy()
         lifted, cut = self._lift_cutting_edges(out)
@@ -676,7 +704,35 @@ class CollisionResolver:
         st.ms_check += (t2 - t1) * 1e3
         st.ms += (t2 - t0) * 1e3
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
+        if self._simulated is not None:  # copies: the caller owns both arrays
+            self._released = (out.copy(), self._simulated.copy(), eased)
         return out
+
+    def _ease_release(self, out):
+        """In playback, a vertex that left by an exit last frame (or was eased then) and that no
+        evaluation pushed this frame moves at most ``RELEASE_STEP`` cloth edges from where last
+        frame's output and the simulation's move since put it, towards where the smoothing puts it
+        now: cloth the smoothing lets go of after keeping it on a far side of a body (a tablecloth's
+        corner kept on a table's side while the simulation slid it onto the top) goes over in a
+        few frames instead of jumping. The final pass then takes it out of any body it is in.
+        Returns the vertices so moved (V,) bool."""
+        n = self.topo.n_verts
+        eased = np.zeros(n, dtype=bool)
+        mem = self._release_mem
+        if mem is None or self._side_mem is None or self._simulated is None or self._edge is None:
+            return eased
+        rows = ((self._side_mem[0] | mem[2]) & ~self.pushed).nonzero()[0]
+        if rows.size == 0:
+            return eased
+        anchor = mem[0][rows].astype(np.float64) + (self._simulated[rows].astype(np.float64) - mem[1][rows])
+        d = out[rows].astype(np.float64) - anchor
+        far = _norm(d)
+        step = RELEASE_STEP * self._edge
+        k = (far > step).nonzero()[0]
+        if k.size:
+            out[rows[k]] = (anchor[k] + d[k] * (step / far[k])[:, None]).astype(np.float32)
+            eased[rows[k]] = True
+        return eased
 
     def _follow_lifts(self, out, before, cut, lifted):
         """In playback, each vertex's lift (``out - before``) moves at most ``LIFT_RATE`` × the
