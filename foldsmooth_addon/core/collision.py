@@ -102,9 +102,9 @@ near the surface. The resolver avoids most of them without weakening the final g
   by at most ``OFFSET_STEP`` × the thickness a frame (``_follow_carried``), so cloth that
   touches or leaves a body goes out to its thickness or comes down without a pop (the push out
   of the body is never limited); and where each vertex ended: a vertex let go of after an exit
-  (no evaluation of the frame pushes it) moves at most ``RELEASE_STEP`` cloth edges from where
-  last frame's output and the simulation's move since put it (``_ease_release``; the final pass
-  still takes it out of any body), so cloth kept on a far side of a body goes over in a few
+  (neither the frame's evaluations nor its final pass push it) moves at most ``RELEASE_STEP``
+  cloth edges from where last frame's output and the simulation's move since put it
+  (``_ease_release``; the final pass takes it out of any body on the way), so cloth kept on a far side of a body goes over in a few
   frames when the smoothing lets go of it instead of jumping;
 - a point is certified outside a body without a query when it lies beyond the body's extent
   along the normal of the triangle last found nearest its vertex or of a neighbour of it
@@ -684,9 +684,11 @@ class CollisionResolver:
             return out
         t0 = time.perf_counter()
         self._measure_edge(out)
+        self._final(out)
         eased = self._ease_release(out)
         self.stats.eased = int(np.count_nonzero(eased))
-        self._final(out)
+        if eased.any():  # the guarantee on the way over too
+            self._final(out, eased.nonzero()[0])
         before = out.copy()
         lifted, cut = self._lift_cutting_edges(out)
         if self._lifts_mem is not None:
@@ -709,13 +711,14 @@ class CollisionResolver:
         return out
 
     def _ease_release(self, out):
-        """In playback, a vertex that left by an exit last frame (or was eased then) and that no
-        evaluation pushed this frame moves at most ``RELEASE_STEP`` cloth edges from where last
-        frame's output and the simulation's move since put it, towards where the smoothing puts it
-        now: cloth the smoothing lets go of after keeping it on a far side of a body (a tablecloth's
-        corner kept on a table's side while the simulation slid it onto the top) goes over in a
-        few frames instead of jumping. The final pass then takes it out of any body it is in.
-        Returns the vertices so moved (V,) bool."""
+        """In playback, a vertex that left by an exit last frame (or was eased then) and that
+        nothing pushed this frame (the smoothing puts it outside the bodies: after the final pass)
+        moves at most ``RELEASE_STEP`` cloth edges from where last frame's output and the
+        simulation's move since put it, towards where the smoothing puts it now: cloth the
+        smoothing lets go of after keeping it on a far side of a body (a tablecloth's corner kept
+        on a table's side while the simulation slid it onto the top) goes over in a few frames
+        instead of jumping. The caller's final pass then takes it out of any body it is in on the
+        way. Returns the vertices so moved (V,) bool."""
         n = self.topo.n_verts
         eased = np.zeros(n, dtype=bool)
         mem = self._release_mem
