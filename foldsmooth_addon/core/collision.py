@@ -209,8 +209,8 @@ EXIT_HYSTERESIS = 1.5
 #: without easing / 0.5 / 0.25 / 0.15: cleanup-crumpling 1.066 / 1.060 / 1.046 / 1.043, smooth-all
 #: 1.016 / 1.014 / 1.006 / 1.004, smooth-big-folds 1.039 / 1.031 / 1.016 / 1.012,
 #: smooth-small-folds 1.008 / 1.006 / 0.995 / 0.992; on the sheet settling on a cube, the edges
-#: cutting it in the last 10 frames (cleanup-crumpling, smooth-all): 6, 15 / 6, 15 / 11, 25 / 12,
-#: 41; every other figure within 0.003. A tester's tablecloth corner kept on a table's side, then
+#: cutting it in the last 10 frames (cleanup-crumpling, smooth-all): 6, 15 / 6, 15 / 10, 19 / 11,
+#: 93; every other jitter within 0.006. A tester's tablecloth corner kept on a table's side, then
 #: let go of: a 53 mm jump in one frame (1.2 edges), 10 mm with 0.25.
 RELEASE_STEP = 0.25
 #: The same within a frame, for a vertex that has left by a side in an earlier evaluation (the
