@@ -24,7 +24,9 @@ weight 0, a mask, a protected fold, a pin, a border its rule holds), which it se
 input before each evaluation (their offsets gone with it): they stay there, or go out to the
 thickness where the input is inside a body (no offset spreads or is carried onto them). ``simulated`` (V, 3): the cloth as simulated; the cloth it has behind an
 open body having come round its rim, or round the surface from its front (past the rim, below
-it), is tested against the body from behind instead (``kept_behind``, ``Body.from_behind``).
+it), is tested against the body from behind instead (``kept_behind``, ``Body.from_behind``); in
+playback the cloth let go of after an exit eases over from where last frame's output and the
+simulation's move put it (``_ease_release``).
 
 Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
