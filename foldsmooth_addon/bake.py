@@ -154,6 +154,7 @@ def layer_figures(stats: dict, result) -> dict:
         "edges_cutting": col.get("edges_cutting", 0) if col else None,
         "bodies_turned": list(col.get("bodies_turned", [])) if col else [],
         "kept_behind": col.get("kept_behind", 0) if col else 0,
+        "eased": col.get("eased", 0) if col else 0,
         "holes_closed": dict(col.get("holes_closed", {})) if col else {},
         "faces_turned": dict(col.get("faces_turned", {})) if col else {},
         "fold_coverage": round(_coverage(result.w_f), 6),

@@ -456,6 +456,7 @@ def _layer_stats(rows, result) -> list:
             st["edges_cutting"] = col.get("edges_cutting", 0)
             st["bodies_turned"] = list(col.get("bodies_turned", []))
             st["kept_behind"] = col.get("kept_behind", 0)
+            st["eased"] = col.get("eased", 0)
             st["holes_closed"] = dict(col.get("holes_closed", {}))
             st["faces_turned"] = dict(col.get("faces_turned", {}))
             st["max_depth_after"] = col["max_depth_after"]

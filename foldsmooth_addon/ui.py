@@ -161,6 +161,8 @@ def _draw_status(self, context):
             box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
                       f"depth left {length_text(context.scene, st['max_depth_after'])}")
             box.label(text=f"cloth edges through the body {st['edges_cutting']}")
+            if st.get("eased"):
+                box.label(text=f"let go of by the body, going over gradually {st['eased']}")
             if st.get("kept_behind"):
                 box.label(text=f"left behind open bodies as simulated {st['kept_behind']}")
             for name, count in st.get("holes_closed", {}).items():

@@ -465,6 +465,7 @@ def _totals(frames) -> dict:
             "inside_after": _measured_sum(l["inside_after"] for l in layers),
             "edges_cutting": _measured_sum(l["edges_cutting"] for l in layers),
             "kept_behind": sum(l.get("kept_behind") or 0 for l in layers),
+            "eased": sum(l.get("eased") or 0 for l in layers),
             "max_penetration_after": max(after) if after else None,
             "inside_after_modifiers": sum(f["inside"] for f in surface) if surface else None,
             "max_penetration_after_modifiers": max(f["max_depth"] for f in surface) if surface else None}

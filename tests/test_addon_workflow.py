@@ -197,12 +197,14 @@ def test_mask_weights_edited_in_edit_mode_are_read_again(addon, cloth_blend):
     bpy.ops.object.vertex_group_remove_from()  # mask 0 everywhere: the layer leaves the cloth as it is
     bpy.ops.object.mode_set(mode="OBJECT")
     # cloth the collision pushed on frame 20 goes back over a few frames (collision.RELEASE_STEP)
-    off = []
+    off, eased = [], []
     for f in range(21, 30):
         raw = evaluated_positions(cloth, f)
         assert stack.last_error == "", stack.last_error
         off.append(float(np.abs(_world(stack.output) - raw).max()))
+        eased.append(json.loads(stack.last_stats)["layers"][0]["eased"])  # the panel's figure
     assert 0 < off[0] < 0.05 and off[-1] < 1e-6, off
+    assert eased[0] > 0 and eased[-1] == 0, eased
 
 
 def test_a_renamed_layer_takes_its_vertex_groups_along_and_names_stay_unique(addon, cloth_blend):

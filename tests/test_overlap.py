@@ -305,12 +305,15 @@ def test_cloth_let_go_of_after_an_exit_adds_less_jitter_than_its_jump(name, monk
     edges a frame) the jitter with collision is lower for every preset (measured: 1.066 → 1.046
     cleanup-crumpling, 1.016 → 1.006 smooth-all, 1.039 → 1.016 smooth-big-folds, 1.008 → 0.995
     smooth-small-folds)."""
+    from foldsmooth_addon.bake import layer_figures
     from foldsmooth_addon.core import collision
     scene = scenes.sliding_sphere()
     bodies = scene.all_bodies()
     layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
     eased = scenes.play(scene, layer, bodies)
-    assert sum(r.stats["collision"]["eased"] for r in eased) > 0
+    counts = [r.stats["collision"]["eased"] for r in eased]
+    assert sum(counts) > 0
+    assert [layer_figures(r.stats, r)["eased"] for r in eased] == counts  # the bake's report
     monkeypatch.setattr(collision, "RELEASE_STEP", np.inf)
     jumped = scenes.play(scene, layer, bodies)
     assert sum(r.stats["collision"]["eased"] for r in jumped) == 0
