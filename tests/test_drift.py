@@ -165,3 +165,26 @@ def test_the_frame_of_a_vertex_on_one_sliver_turns_with_the_cloth():
     n = vertex_frames_t(topo, moved.T.astype(np.float32))[2][:, m]
     assert np.degrees(np.arccos(min(1.0, abs(own @ expected)))) > 40  # the case: the sliver's own normal turns far
     assert np.degrees(np.arccos(min(1.0, n @ expected))) < 15
+
+
+@pytest.mark.parametrize("name", ["smooth-small-folds", "smooth-all"])
+def test_flat_cloth_with_collapsed_quads_stays_where_it_is(name):
+    """Quads collapsed onto an edge (two of their vertices moved onto the other two: a first
+    neighbour on the vertex itself) left those vertices without a tangent, so their frames carried
+    only the normal part of the rest's move: a static sheet whose rest is itself slid 0.9 edges
+    there. Their tangent comes from the next neighbour: the sheet stays, as at rest and moved and
+    turned as a whole."""
+    from foldsmooth_addon.core.geometry import vertex_frames_t
+    rest, topo = _sheet(False)
+    edge = 0.8 / (N - 1)
+    collapsed = []
+    for row, col in ((5, 5), (12, 20), (22, 9)):  # the quad's upper two corners onto its lower two
+        lo, hi = row * N + col, (row + 1) * N + col
+        rest[hi], rest[hi + 1] = rest[lo], rest[lo + 1]
+        collapsed += [lo, lo + 1, hi, hi + 1]
+    t = vertex_frames_t(topo, rest.T.astype(np.float32))[0]
+    assert (np.linalg.norm(t[:, collapsed], axis=0) > 0.99).all()
+    layer = preset_layer(name, edge)
+    for p in (rest, _turned(rest)):
+        out = run_layer(topo, p.astype(np.float32), layer, rest=rest.astype(np.float32)).positions
+        assert np.linalg.norm(out - p, axis=1).max() < 1e-3 * edge

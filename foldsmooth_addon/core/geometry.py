@@ -79,8 +79,8 @@ WEAK_NORMAL = 1.0
 
 def vertex_frames_t(topo: Topology, p_t: np.ndarray):
     """Per vertex (tangent, binormal, normal), each (3, V) float32, from (3, V) positions: the
-    direction to its first neighbour in the tangent plane, the cross product, the normal; 0 where
-    the vertex has no neighbour or normal. Frames that turn with the mesh, for details carried
+    direction to its first neighbour in the tangent plane (to the next where that gives none), the
+    cross product, the normal; 0 where the vertex has no neighbour or normal. Frames that turn with the mesh, for details carried
     from one shape to another (Delta Mush, ``drift``); on columns, several times quicker than rows."""
     c = np.ascontiguousarray(p_t, dtype=np.float32)
     s = _normal_sums_t(topo, c)
@@ -101,9 +101,35 @@ def vertex_frames_t(topo: Topology, p_t: np.ndarray):
     n = _unit_columns(s)
     e -= (e[0] * n[0] + e[1] * n[1] + e[2] * n[2]) * n
     length = np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    lost = (length == 0).nonzero()[0]
+    if lost.size:  # a first neighbour on the vertex (a collapsed quad): the next one that is not
+        e, length = _next_direction(topo, c, n, e, length, lost)
     t = e * np.where(length > 0, 1.0 / np.maximum(length, np.float32(1e-30)), 0.0).astype(np.float32)
     b = np.stack([n[1] * t[2] - n[2] * t[1], n[2] * t[0] - n[0] * t[2], n[0] * t[1] - n[1] * t[0]])
     return t, b, n
+
+
+def _next_direction(topo: Topology, c, n, e, length, rows):
+    """``vertex_frames_t``'s tangent directions (3, V) and their lengths with the rows ``rows``,
+    whose first neighbour gives none (it lies on the vertex, or along its normal), taken from the
+    first of their other neighbours that gives one: without a tangent a frame carries only the
+    normal part of a move (a static sheet with collapsed quads, its rest the sheet itself, slid
+    0.9 edges where the rest's move should have taken the smoothing's back)."""
+    nbrs = topo.padded_nbrs[rows]
+    for k in range(1, nbrs.shape[1]):
+        if rows.size == 0:
+            break
+        j = nbrs[:, k]
+        real = (j < topo.n_verts).nonzero()[0]
+        rows, nbrs, j = rows[real], nbrs[real], j[real]
+        d = np.take(c, j, axis=1) - np.take(c, rows, axis=1)
+        nr = np.take(n, rows, axis=1)
+        d -= (d[0] * nr[0] + d[1] * nr[1] + d[2] * nr[2]) * nr
+        size = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        got = size > 0
+        e[:, rows[got]], length[rows[got]] = d[:, got], size[got]
+        rows, nbrs = rows[~got], nbrs[~got]
+    return e, length
 
 
 def in_frames(frames, v_t: np.ndarray) -> np.ndarray:
