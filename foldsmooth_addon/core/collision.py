@@ -104,10 +104,10 @@ near the surface. The resolver avoids most of them without weakening the final g
   by at most ``OFFSET_STEP`` × the thickness a frame (``_follow_carried``), so cloth that
   touches or leaves a body goes out to its thickness or comes down without a pop (the push out
   of the body is never limited); and where each vertex ended: a vertex let go of after an exit
-  (neither the frame's evaluations nor its final pass push it) moves at most ``RELEASE_STEP``
-  cloth edges from where last frame's output and the simulation's move since put it
-  (``_ease_release``; the final pass takes it out of any body on the way), so cloth kept on a far side of a body goes over in a few
-  frames when the smoothing lets go of it instead of jumping;
+  (no evaluation of the frame pushes it) moves at most ``RELEASE_STEP`` cloth edges from where
+  last frame's output and the simulation's move since put it, towards where the final pass puts
+  it (``_ease_release``; the final pass runs again on the way), so cloth kept on a far side of a
+  body goes over in a few frames when the smoothing lets go of it instead of jumping;
 - a point is certified outside a body without a query when it lies beyond the body's extent
   along the normal of the triangle last found nearest its vertex or of a neighbour of it
   (``_beyond_support``: outside the body's convex hull): most exits offered on a convex part of
@@ -708,19 +708,20 @@ class CollisionResolver:
         st.ms_check += (t2 - t1) * 1e3
         st.ms += (t2 - t0) * 1e3
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
-        if self._simulated is not None:  # copies: the caller owns both arrays
+        if self._simulated is not None and self.settings.reuse:  # copies: the caller owns both arrays
             self._released = (out.copy(), self._simulated.copy(), eased)
         return out
 
     def _ease_release(self, out):
-        """In playback, a vertex that left by an exit last frame (or was eased then) and that
-        nothing pushed this frame (the smoothing puts it outside the bodies: after the final pass)
-        moves at most ``RELEASE_STEP`` cloth edges from where last frame's output and the
-        simulation's move since put it, towards where the smoothing puts it now: cloth the
-        smoothing lets go of after keeping it on a far side of a body (a tablecloth's corner kept
-        on a table's side while the simulation slid it onto the top) goes over in a few frames
-        instead of jumping. The caller's final pass then takes it out of any body it is in on the
-        way. Returns the vertices so moved (V,) bool."""
+        """In playback, a vertex that left by an exit last frame (or was eased then) and that no
+        evaluation pushed this frame moves at most ``RELEASE_STEP`` cloth edges from where last
+        frame's output and the simulation's move since put it, towards ``out`` (after the final
+        pass: where the smoothing puts it, pushed out of any body): cloth the smoothing lets go of
+        after keeping it on a far side of a body (a tablecloth's corner kept on a table's side
+        while the simulation slid it onto the top) goes over in a few frames instead of jumping.
+        Eased towards the smoothing's point before the final pass, a vertex whose point lay inside
+        the table was pushed out, eased, pushed out again and drifted 5 cm off its side. The
+        caller runs the final pass again on the vertices moved (returned, (V,) bool)."""
         n = self.topo.n_verts
         eased = np.zeros(n, dtype=bool)
         mem = self._release_mem

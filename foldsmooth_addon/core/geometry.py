@@ -80,8 +80,9 @@ WEAK_NORMAL = 1.0
 def vertex_frames_t(topo: Topology, p_t: np.ndarray):
     """Per vertex (tangent, binormal, normal), each (3, V) float32, from (3, V) positions: the
     direction to its first neighbour in the tangent plane (to the next where that gives none), the
-    cross product, the normal; 0 where the vertex has no neighbour or normal. Frames that turn with the mesh, for details carried
-    from one shape to another (Delta Mush, ``drift``); on columns, several times quicker than rows."""
+    cross product, the normal; 0 where the vertex has no neighbour or normal. Frames that turn
+    with the mesh, for details carried from one shape to another (Delta Mush, ``drift``); on
+    columns, several times quicker than rows."""
     c = np.ascontiguousarray(p_t, dtype=np.float32)
     s = _normal_sums_t(topo, c)
     e = np.take(c, topo.first_nbr, axis=1) - c
