@@ -32,8 +32,10 @@ Each evaluated iteration (every ``settings.every``-th, counted from 1):
 
 1. The offsets added by the previous evaluation are taken off again (they are replaced, not
    accumulated).
-2. The vertices inside a body are found (see *Speed*) and moved out of the union of the bodies
-   by :class:`.exits.UnionExit` (projections onto the bodies, the nearest point of the crease
+2. The vertices inside a body are found (see *Speed*) and moved out: near a sharp edge of a closed
+   body, cloth the simulation has outside every body goes back along the way the smoothing took it,
+   to just before where that way meets a body (``BACK_NEAR_SHARP``); the rest leaves the union of
+   the bodies by :class:`.exits.UnionExit` (projections onto the bodies, the nearest point of the crease
    where two surfaces meet, never through a body to its far side; within ``EXIT_HYSTERESIS``
    cloth edge lengths of the nearest exit, the side the vertex left by last frame and its
    trapped neighbours leave by). An exit is chosen once per frame: later in the frame the vertex
@@ -215,6 +217,15 @@ EXIT_HYSTERESIS = 1.5
 #: 93; every other jitter within 0.006. A tester's tablecloth corner kept on a table's side, then
 #: let go of: a 53 mm jump in one frame (1.2 edges), 10 mm with 0.25.
 RELEASE_STEP = 0.25
+#: Cloth the simulation has outside the bodies, pushed out near a sharp edge, goes back along the
+#: way the smoothing took it (``_back_to_simulation``) where the nearest surface point lies within
+#: the vertex's depth + this many thicknesses of a sharp edge of its triangle. A tester's sheet
+#: draped over a box (1800 vertices, smooth-big-folds, thickness half an edge; pushed onto the top,
+#: then dropped onto a side as it slid over the edge): jitter ×1.087 → ×0.997 the simulation's,
+#: roughness ×1.46 → ×0.81, vertex-frames popping over half an edge 814 → 74; with 1: ×1.006, 112.
+#: On the sheet settling on a cube (``bench_pipeline.py --motion``) smooth-big-folds went ×0.969 →
+#: ×1.004 (cuts in the last 10 frames 6 → 22); its other presets and the sliding cube's gained.
+BACK_NEAR_SHARP = 2.0
 #: The same within a frame, for a vertex that has left by a side in an earlier evaluation (the
 #: smoothing moves it between evaluations; the final pass keeps the bound).
 FRAME_HYSTERESIS = 3.0
@@ -401,6 +412,7 @@ class CollisionResolver:
                  left=None):
         self.topo = topo
         self._simulated = None if simulated is None else np.asarray(simulated, dtype=np.float32).reshape(-1, 3)
+        self._sim_inside = None
         self._free = None if pinned is None else np.float32(1.0) - np.clip(np.asarray(pinned, np.float32), 0.0, 1.0)
         self._left = np.asarray(left, dtype=bool) if left is not None and np.any(left) else None
         #: The smoothing steps that will call on_iteration (None: unknown): only the last
@@ -1176,9 +1188,85 @@ class CollisionResolver:
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
 
     def _exit(self, idx, p, per_body, margin, loose=False):
-        """Exits of the vertices ``idx`` at ``p`` (see :mod:`.exits`): the side chosen earlier this
-        frame where it still leads outside (checked), else a choice preferring last frame's side;
-        remembered for the rest of the frame and the next: (targets, outward directions)."""
+        """Exits of the vertices ``idx`` at ``p`` (see :mod:`.exits`): back towards the cloth as
+        simulated where it is outside the bodies (``_back_to_simulation``), else the side chosen
+        earlier this frame where it still leads outside (checked), else a choice preferring last
+        frame's side; remembered for the rest of the frame and the next: (targets, outward
+        directions)."""
+        back, b_target, b_normal = self._back_to_simulation(idx, p, per_body, margin)
+        if back.any():
+            target, normal = np.empty((idx.size, 3)), np.empty((idx.size, 3))
+            target[back], normal[back] = b_target, b_normal
+            keep = idx[back]
+            fresh = ~self._side[0][keep]  # this frame's first exit of these
+            self._side[0][keep] = True
+            self._side[1][keep], self._side[2][keep], self._side[3][keep] = b_target, b_normal, b_normal
+            self._side_at[keep] = p[back]
+            self._first = tuple(np.concatenate([a, b]) for a, b in
+                                zip(self._first, (keep[fresh], b_target[fresh], b_normal[fresh])))
+            rest = (~back).nonzero()[0]
+            if rest.size:
+                sub = [(bi, c[rest], q[rest], n[rest], d[rest]) for bi, c, q, n, d in per_body]
+                target[rest], normal[rest] = self._chosen_exit(idx[rest], p[rest], [t for t in sub if t[1].any()],
+                                                               margin, loose)
+            return target, normal
+        return self._chosen_exit(idx, p, per_body, margin, loose)
+
+    def _back_to_simulation(self, idx, p, per_body, margin):
+        """Of the vertices ``idx`` at ``p`` inside closed bodies only, near a sharp edge
+        (``_near_sharp_edge``), those the simulation has outside every body go back along the way
+        the smoothing took them, to ``margin`` before where the way from the simulated vertex first
+        meets a body: (rows (M,) bool, targets, outward directions). The nearest surface point
+        jumps from face to face where cloth slides over a sharp edge (a drape over a box's top
+        edge: pushed up onto the top, then dropped onto the side, 2 edges at once, frame after
+        frame); where the way back meets the surface moves with the cloth."""
+        m = idx.size
+        none = np.zeros(m, dtype=bool), np.zeros((0, 3)), np.zeros((0, 3))
+        if self._simulated is None:
+            return none
+        rows = ~self.simulated_inside().take(idx)
+        for bi, contains, *_ in per_body:
+            if not self.bodies[bi].closed or self._exempt[bi] is not None:
+                rows &= ~contains
+        r = rows.nonzero()[0]
+        if r.size == 0:
+            return none
+        x = self._simulated.take(idx[r], axis=0).astype(np.float64)
+        way = p[r] - x
+        length = _norm(way)
+        u = way / np.maximum(length, 1e-300)[:, None]
+        t = np.full(r.size, np.inf)
+        for body in self.bodies:
+            if body.closed:
+                t = np.minimum(t, _first_hit(body, x, u, length))
+        self.stats.queries += r.size * sum(b.closed for b in self.bodies)
+        hit = np.isfinite(t) & (length > 0) & self._near_sharp_edge(idx[r], r, per_body)
+        r, x, u, t = r[hit], x[hit], u[hit], t[hit]
+        rows[:] = False
+        rows[r] = True
+        return rows, x + u * np.maximum(t - margin, 0.0)[:, None], -u
+
+    def _near_sharp_edge(self, vertices, rows, per_body):
+        """Whether the nearest surface point of each of ``rows`` (of cloth ``vertices``) in a body
+        holding it lies within its depth + ``BACK_NEAR_SHARP`` × the thickness of a sharp edge of
+        its triangle: where the nearest point can jump to another face. (Elsewhere the nearest
+        point moves with the cloth: on a polygonal sphere, taking the way back instead, the
+        sliding sheet's jitter went ×1.006 → ×1.012 with smooth-all.)"""
+        out = np.zeros(rows.size, dtype=bool)
+        reach = BACK_NEAR_SHARP * max(self.settings.thickness, self._margin)
+        for bi, contains, q, _, depth in per_body:
+            body = self.bodies[bi]
+            k = contains[rows].nonzero()[0]
+            if k.size == 0 or not body.any_sharp:
+                continue
+            face = self._states[bi].face.take(vertices[k])
+            ok = (face >= 0).nonzero()[0]
+            margin = body.interior_margin(face[ok], q[rows[k[ok]]])
+            out[k[ok]] |= margin <= depth[rows[k[ok]]] + reach
+        return out
+
+    def _chosen_exit(self, idx, p, per_body, margin, loose=False):
+        """``_exit`` by :mod:`.exits`' choice."""
         now = self._side[0][idx]
         # this frame's exit, else last frame's, else none (0: rows without an exit are not cleared)
         mem = self._side_mem
@@ -1202,6 +1290,12 @@ class CollisionResolver:
             self._first = tuple(np.concatenate([a, b]) for a, b in
                                 zip(self._first, (keep[fresh], ex.target[f][fresh], ex.normal[f][fresh])))
         return ex.target, ex.normal
+
+    def simulated_inside(self) -> np.ndarray:
+        """(V,) bool: the cloth as simulated inside a body (``inside``, once a frame)."""
+        if self._sim_inside is None:
+            self._sim_inside = self.inside(self._simulated)
+        return self._sim_inside
 
     def _tether(self, x):
         """Keeps each vertex pushed earlier this frame within ``TETHER_EDGES`` cloth edges of its

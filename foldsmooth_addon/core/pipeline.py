@@ -458,7 +458,7 @@ def _smoothed_colliding(topo: Topology, p, r, smoothing: SmoothSettings, w_s, ke
     smoother = smoother_for(topo)
     if not keep_shape and rest_move is None:
         return smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=resolver.on_iteration)
-    share = _held_share(topo, resolver.inside(p))
+    share = _held_share(topo, resolver.simulated_inside())
     free = smoother.smooth(p, smoothing, weight=w_s, rest=r)
     shown = _ShownCorrections(p, free, _corrected(topo, p, free, smoothing, w_s, keep_shape, rest_move, share),
                               resolver)
