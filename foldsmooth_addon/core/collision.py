@@ -1188,40 +1188,56 @@ class CollisionResolver:
         self.stats.ms_offsets += (time.perf_counter() - t1) * 1e3
 
     def _exit(self, idx, p, per_body, margin, loose=False):
-        """Exits of the vertices ``idx`` at ``p`` (see :mod:`.exits`): back towards the cloth as
-        simulated where it is outside the bodies (``_back_to_simulation``), else the side chosen
-        earlier this frame where it still leads outside (checked), else a choice preferring last
-        frame's side; remembered for the rest of the frame and the next: (targets, outward
-        directions)."""
-        back, b_target, b_normal = self._back_to_simulation(idx, p, per_body, margin)
-        if back.any():
-            target, normal = np.empty((idx.size, 3)), np.empty((idx.size, 3))
-            target[back], normal[back] = b_target, b_normal
-            keep = idx[back]
-            fresh = ~self._side[0][keep]  # this frame's first exit of these
-            self._side[0][keep] = True
-            self._side[1][keep], self._side[2][keep], self._side[3][keep] = b_target, b_normal, b_normal
-            self._side_at[keep] = p[back]
+        """Exits of the vertices ``idx`` at ``p``: near a sharp edge, back towards the cloth as
+        simulated where it is outside the bodies (``_back_to_simulation``, blended into the
+        choice below over a thickness); else by :mod:`.exits`: the side chosen earlier this frame
+        where it still leads outside (checked), else a choice preferring last frame's side;
+        remembered for the rest of the frame and the next: (targets, outward directions)."""
+        back, w, b_target, b_normal = self._back_to_simulation(idx, p, per_body, margin)
+        target, normal = np.zeros((idx.size, 3)), np.zeros((idx.size, 3))
+        g1, g2 = np.zeros((idx.size, 3)), np.zeros((idx.size, 3))
+        found = np.zeros(idx.size, dtype=bool)
+        chosen = (~back).nonzero()[0]
+        bk = back.nonzero()[0]
+        mixed = bk[w < 1.0]  # in the blend: the choice too
+        rows = np.union1d(chosen, mixed)
+        if rows.size:
+            sub = [(bi, c[rows], q[rows], n[rows], d[rows]) for bi, c, q, n, d in per_body]
+            ex = self._choice(idx[rows], p[rows], [t for t in sub if t[1].any()], margin, loose)
+            target[rows], normal[rows], g1[rows], g2[rows], found[rows] = ex.target, ex.normal, ex.g1, ex.g2, ex.found
+        if bk.size:
+            wb = w[:, None]
+            ok = found[bk]  # a blend only with a choice found
+            wb = np.where(ok[:, None], wb, 1.0)
+            target[bk] = wb * b_target + (1.0 - wb) * target[bk]
+            normal[bk] = _unit(wb * b_normal + (1.0 - wb) * normal[bk])
+            g1[bk] = g2[bk] = normal[bk]
+            found[bk] = True
+        f = found.nonzero()[0]
+        keep = idx[f]
+        fresh = ~self._side[0][keep]  # this frame's first exit of these
+        self._side[0][keep] = True
+        self._side[1][keep], self._side[2][keep], self._side[3][keep] = target[f], g1[f], g2[f]
+        self._side_at[keep] = p[f]
+        if fresh.any():
             self._first = tuple(np.concatenate([a, b]) for a, b in
-                                zip(self._first, (keep[fresh], b_target[fresh], b_normal[fresh])))
-            rest = (~back).nonzero()[0]
-            if rest.size:
-                sub = [(bi, c[rest], q[rest], n[rest], d[rest]) for bi, c, q, n, d in per_body]
-                target[rest], normal[rest] = self._chosen_exit(idx[rest], p[rest], [t for t in sub if t[1].any()],
-                                                               margin, loose)
-            return target, normal
-        return self._chosen_exit(idx, p, per_body, margin, loose)
+                                zip(self._first, (keep[fresh], target[f][fresh], normal[f][fresh])))
+        return target, normal
 
     def _back_to_simulation(self, idx, p, per_body, margin):
-        """Of the vertices ``idx`` at ``p`` inside closed bodies only, near a sharp edge
-        (``_near_sharp_edge``), those the simulation has outside every body go back along the way
-        the smoothing took them, to ``margin`` before where the way from the simulated vertex first
-        meets a body: (rows (M,) bool, targets, outward directions). The nearest surface point
-        jumps from face to face where cloth slides over a sharp edge (a drape over a box's top
-        edge: pushed up onto the top, then dropped onto the side, 2 edges at once, frame after
-        frame); where the way back meets the surface moves with the cloth."""
+        """Of the vertices ``idx`` at ``p`` inside closed bodies only, near a sharp edge, those the
+        simulation has outside every body go back along the way the smoothing took them, to
+        ``margin`` before where the way from the simulated vertex first meets a body: (rows (M,)
+        bool, their weights (1 within the vertex's depth + ``BACK_NEAR_SHARP`` thicknesses of a
+        sharp edge of its nearest triangle, falling to 0 over the next thickness), targets,
+        outward directions). The nearest surface point jumps from face to face where cloth slides
+        over a sharp edge (a drape over a box's top edge: pushed up onto the top, then dropped
+        onto the side, 2 edges at once, frame after frame); where the way back meets the surface
+        moves with the cloth. Elsewhere the nearest point moves with the cloth too: on a
+        polygonal sphere, taking the way back everywhere, the sliding sheet's jitter went ×1.006
+        → ×1.012 with smooth-all."""
         m = idx.size
-        none = np.zeros(m, dtype=bool), np.zeros((0, 3)), np.zeros((0, 3))
+        none = np.zeros(m, dtype=bool), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         if self._simulated is None:
             return none
         rows = ~self.simulated_inside().take(idx)
@@ -1229,6 +1245,10 @@ class CollisionResolver:
             if not self.bodies[bi].closed or self._exempt[bi] is not None:
                 rows &= ~contains
         r = rows.nonzero()[0]
+        if r.size == 0:
+            return none
+        w = self._near_sharp_edge(idx[r], r, per_body)
+        r, w = r[w > 0], w[w > 0]
         if r.size == 0:
             return none
         x = self._simulated.take(idx[r], axis=0).astype(np.float64)
@@ -1240,20 +1260,19 @@ class CollisionResolver:
             if body.closed:
                 t = np.minimum(t, _first_hit(body, x, u, length))
         self.stats.queries += r.size * sum(b.closed for b in self.bodies)
-        hit = np.isfinite(t) & (length > 0) & self._near_sharp_edge(idx[r], r, per_body)
-        r, x, u, t = r[hit], x[hit], u[hit], t[hit]
+        hit = np.isfinite(t) & (length > 0)
+        r, x, u, t, w = r[hit], x[hit], u[hit], t[hit], w[hit]
         rows[:] = False
         rows[r] = True
-        return rows, x + u * np.maximum(t - margin, 0.0)[:, None], -u
+        # the offsets go along the way back too: pushed off the face there instead, the offsets
+        # turned over the edge with the face (the box: jitter x1.096)
+        return rows, w, x + u * np.maximum(t - margin, 0.0)[:, None], -u
 
     def _near_sharp_edge(self, vertices, rows, per_body):
-        """Whether the nearest surface point of each of ``rows`` (of cloth ``vertices``) in a body
-        holding it lies within its depth + ``BACK_NEAR_SHARP`` × the thickness of a sharp edge of
-        its triangle: where the nearest point can jump to another face. (Elsewhere the nearest
-        point moves with the cloth: on a polygonal sphere, taking the way back instead, the
-        sliding sheet's jitter went ×1.006 → ×1.012 with smooth-all.)"""
-        out = np.zeros(rows.size, dtype=bool)
-        reach = BACK_NEAR_SHARP * max(self.settings.thickness, self._margin)
+        """``_back_to_simulation``'s weights of ``rows`` (of cloth ``vertices``): by how far the
+        nearest surface point in a body holding each lies from a sharp edge of its triangle."""
+        out = np.zeros(rows.size)
+        th = max(self.settings.thickness, self._margin)
         for bi, contains, q, _, depth in per_body:
             body = self.bodies[bi]
             k = contains[rows].nonzero()[0]
@@ -1261,12 +1280,14 @@ class CollisionResolver:
                 continue
             face = self._states[bi].face.take(vertices[k])
             ok = (face >= 0).nonzero()[0]
-            margin = body.interior_margin(face[ok], q[rows[k[ok]]])
-            out[k[ok]] |= margin <= depth[rows[k[ok]]] + reach
+            rk = rows[k[ok]]
+            margin = body.interior_margin(face[ok], q[rk])
+            near = np.clip((depth[rk] + (BACK_NEAR_SHARP + 1.0) * th - margin) / th, 0.0, 1.0)
+            out[k[ok]] = np.maximum(out[k[ok]], near)
         return out
 
-    def _chosen_exit(self, idx, p, per_body, margin, loose=False):
-        """``_exit`` by :mod:`.exits`' choice."""
+    def _choice(self, idx, p, per_body, margin, loose=False):
+        """:mod:`.exits`' choice for ``_exit`` (an :class:`.exits.Exit`)."""
         now = self._side[0][idx]
         # this frame's exit, else last frame's, else none (0: rows without an exit are not cleared)
         mem = self._side_mem
@@ -1279,17 +1300,7 @@ class CollisionResolver:
             prefer.append(rows)
         prefer = tuple(prefer)
         hysteresis = np.where(now, FRAME_HYSTERESIS, EXIT_HYSTERESIS) * self._edge
-        ex = self._exits.choose(idx, p, per_body, margin, hysteresis, prefer, decided=now, loose=loose)
-        keep = idx[ex.found]
-        f = ex.found
-        self._side[0][keep] = True
-        self._side[1][keep], self._side[2][keep], self._side[3][keep] = ex.target[f], ex.g1[f], ex.g2[f]
-        self._side_at[keep] = p[f]
-        fresh = ~now[f]  # this frame's first exit of these
-        if fresh.any():
-            self._first = tuple(np.concatenate([a, b]) for a, b in
-                                zip(self._first, (keep[fresh], ex.target[f][fresh], ex.normal[f][fresh])))
-        return ex.target, ex.normal
+        return self._exits.choose(idx, p, per_body, margin, hysteresis, prefer, decided=now, loose=loose)
 
     def simulated_inside(self) -> np.ndarray:
         """(V,) bool: the cloth as simulated inside a body (``inside``, once a frame)."""
