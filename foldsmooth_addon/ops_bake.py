@@ -33,6 +33,14 @@ def _poll(cls, context, baked=None):
     return False
 
 
+def _baked(op, context, job):
+    """Report a finished bake; with the headless bake's note where its range reaches past the
+    cloth cache (the frames there hold the cloth frozen, or unsimulated)."""
+    text = f"Baked frames {job.start}-{job.end} to {job.jobs[0].path}"
+    outside = bake.outside_cache(ops_layers.active_source(context), job.start, job.end)
+    op.report({"WARNING"} if outside else {"INFO"}, f"{text}; {outside}" if outside else text)
+
+
 def _start(op, context):
     """The Bake of the active stack (its path and range), or None after reporting why not."""
     source = ops_layers.active_source(context)
@@ -76,7 +84,7 @@ class FOLDSMOOTH_OT_bake(FrameLoop, bpy.types.Operator):
             raise
         finally:
             context.scene.frame_set(frame)
-        self.report({"INFO"}, f"Baked frames {job.start}-{job.end} to {job.jobs[0].path}")
+        _baked(self, context, job)
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -116,7 +124,7 @@ class FOLDSMOOTH_OT_bake(FrameLoop, bpy.types.Operator):
         if cancelled:
             self.report({"WARNING"}, "Bake cancelled: the previous cache (if any) is unchanged")
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Baked frames {job.start}-{job.end} to {job.jobs[0].path}")
+        _baked(self, context, job)
         return {"FINISHED"}
 
 

@@ -317,6 +317,11 @@ def _draw_bake(self, context):
     sub.prop(settings, "frame_start")
     sub.prop(settings, "frame_end")
     col.prop(settings, "weights")
+    outside = bake.outside_cache(_source(context), *bake.frame_range(context.scene, stack))
+    if outside:
+        box = col.box()
+        for i, line in enumerate(textwrap.wrap(outside, 40)):  # labels do not wrap
+            box.label(text=line, icon="INFO" if i == 0 else "BLANK1")
     row = layout.row(align=True)
     row.operator("foldsmooth.bake", icon="RENDER_ANIMATION", text="Bake Again" if settings.is_baked else "Bake")
     row.operator("foldsmooth.bake_free", icon="TRASH")

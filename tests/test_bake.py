@@ -568,6 +568,29 @@ def test_the_report_measures_the_surface_the_outputs_own_modifiers_make(installe
     assert reports[0]["inside_after_modifiers"] == 0 < reports[1]["inside_after_modifiers"], reports
 
 
+def test_the_operator_bake_tells_a_range_past_the_cloth_cache(live, tmp_path, capfd):
+    """The panel's Bake over frames past the cloth cache's end says so, as the headless bake's log
+    does (a warning, the same words), and says nothing for a range inside it."""
+    from foldsmooth_addon import bake as fsbake
+    scene, cloth, _ = _open(live["blend"])
+    stack = cloth.foldsmooth
+    stack.bake.filepath = str(tmp_path / "cloth.pc2")
+    stack.bake.use_scene_range = False
+    bpy.context.view_layer.objects.active = cloth
+    first, last = FRAMES
+    note = (f"'Cloth': its cloth cache covers frames {first}-{last}: frames {last + 1}-{last + 2} after it "
+            f"(the cloth as on frame {last} there)")
+    stack.bake.frame_start, stack.bake.frame_end = last - 1, last + 2
+    assert fsbake.outside_cache(cloth, last - 1, last + 2) == note  # what the panel's Bake box shows
+    capfd.readouterr()
+    assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
+    printed = capfd.readouterr().out
+    assert f"Warning: Baked frames {last - 1}-{last + 2} to {tmp_path / 'cloth.pc2'}; {note}" in printed, printed
+    stack.bake.frame_start, stack.bake.frame_end = first, first + 1
+    assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
+    printed = capfd.readouterr().out
+    assert "Info: Baked frames" in printed and "cloth cache covers" not in printed, printed
+
 def test_a_range_past_the_cloth_cache_is_told(live, tmp_path):
     """Frames past the cloth cache's end hold the cloth of its last frame (Blender shows it frozen),
     frames before its start the unsimulated mesh: the log says so before baking, and says nothing
