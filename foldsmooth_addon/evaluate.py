@@ -338,12 +338,14 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     n = len(mesh.vertices)
     if n != len(output.data.vertices):
         after = [m.name for m in modifiers_after_cloth(source)]
-        hint = (f"the modifiers after its cloth ({', '.join(after)}) change it: Move Modifiers to Output "
-                "(they then apply to the smoothed cloth; headless: the bake's --move-modifiers)"
-                if after and len(source.data.vertices) != n else
-                "remove and re-add the stack to start over")
+        if after and len(source.data.vertices) != n:  # no change: a Subdivision after the cloth, say
+            raise StackError(f"the modifiers after the cloth of '{source.name}' ({', '.join(after)}) give it {n} "
+                             f"vertices on frame {frame}, its output {len(output.data.vertices)}; nothing was "
+                             "written (FoldSmooth smooths the cloth's own vertices: Move Modifiers to Output, "
+                             "and they apply to the smoothed cloth; headless: the bake's --move-modifiers)")
         raise StackError(f"topology changed: '{source.name}' has {n} vertices on frame {frame}, its output "
-                         f"{len(output.data.vertices)}; nothing was written ({hint})")
+                         f"{len(output.data.vertices)}; nothing was written (remove and re-add the stack to "
+                         "start over)")
     if not abs(np.linalg.det(np.asarray(output.matrix_world, dtype=np.float64)[:3, :3])) > 1e-18:
         raise StackError(f"the output '{output.name}' is scaled to 0 on frame {frame}, so its space cannot hold the "
                          "cloth's positions: hide it with the eye or the render toggle instead; nothing was written")

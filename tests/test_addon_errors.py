@@ -158,7 +158,7 @@ def test_rest_object_with_another_vertex_count(stack):
 def test_topology_change_mid_animation(stack):
     stack.modifiers.new("Subdivision", "SUBSURF")
     _unchanged_after(stack, 11)
-    assert "topology changed" in stack.foldsmooth.last_error
+    assert "the modifiers after the cloth of 'Cloth' (Subdivision) give it" in stack.foldsmooth.last_error
 
 
 def test_nan_in_the_evaluated_cloth(stack):
@@ -233,7 +233,8 @@ def test_modifiers_after_the_cloth_move_to_the_output(addon, cloth_blend):
     assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
     stack = cloth.foldsmooth
     scene.frame_set(FRAMES[0] + 5)
-    assert "the modifiers after its cloth (Subdivision) change it: Move Modifiers to Output" in stack.last_error
+    assert "the modifiers after the cloth of 'Cloth' (Subdivision) give it" in stack.last_error
+    assert "Move Modifiers to Output" in stack.last_error and "topology changed" not in stack.last_error
     assert bpy.ops.foldsmooth.move_modifiers() == {"FINISHED"}
     assert not (subsurf.show_viewport or subsurf.show_render) and "Subdivision" in cloth.modifiers
     out = stack.output

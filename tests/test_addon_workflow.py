@@ -248,7 +248,7 @@ def test_an_error_naming_its_frame_is_printed_once(addon, cloth_blend, capfd):
     for f in range(3, 9):
         scene.frame_set(f)
     printed = capfd.readouterr().out
-    assert printed.count("topology changed") == 1, printed
+    assert printed.count("the modifiers after the cloth of") == 1, printed
     assert "on frame 8" in cloth.foldsmooth.last_error
 
 

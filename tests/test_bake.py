@@ -401,14 +401,15 @@ def test_errors_are_one_line_and_overwrite_nothing(live, cloth_blend, tmp_path):
     changing = tmp_path / "changing.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(changing), copy=True)
     out = run("--blend", changing, "--output", folder)
-    one_error_line(out, "'Cloth' frame 11: topology changed", "nothing was written")
+    changed = "'Cloth' frame 11: the modifiers after the cloth of 'Cloth' (Subdivision) give it"
+    one_error_line(out, changed, "nothing was written")
     assert "frame 10 Cloth:" in out.stdout
     assert target.read_bytes() == b"previous" and os.listdir(folder) == [target.name]
     # into folders it made: none is left behind (the one that was there stays)
     new = tmp_path / "made" / "caches"
-    one_error_line(run("--blend", changing, "--output", new), "'Cloth' frame 11: topology changed")
+    one_error_line(run("--blend", changing, "--output", new), changed)
     assert not (tmp_path / "made").exists()
-    one_error_line(run("--blend", changing, "--output", folder / "sub"), "'Cloth' frame 11: topology changed")
+    one_error_line(run("--blend", changing, "--output", folder / "sub"), changed)
     assert os.listdir(folder) == [target.name]
 
 
@@ -499,11 +500,12 @@ def test_modifiers_after_the_cloth_move_to_the_output_headless(installed_addon, 
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     n = len(cloth.data.vertices)
     args = ("--blend", blend, "--setup", "Cloth", "--preset", "smooth-all", "--body", "Body", "--frames", "1-2")
-    one_error_line(run(*args, "--output", tmp_path / "stopped"), "topology changed", "--move-modifiers")
+    one_error_line(run(*args, "--output", tmp_path / "stopped"), "the modifiers after the cloth of 'Cloth' (Subdivision)",
+                   "--move-modifiers")
     out = run(*args, "--move-modifiers", "--set", "fold_size=0.3", "--output", tmp_path / "out", "--save")
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert f"'Cloth': modifiers after the cloth moved to '{OUTPUT}'" in out.stdout
-    assert "topology changed" not in out.stdout + out.stderr  # no frame was evaluated before they moved
+    assert "modifiers after the cloth of" not in out.stdout + out.stderr  # no frame was evaluated before they moved
     # the collision holds for the cloth before the moved Subdivision: the log says so, once
     assert out.stdout.count(f"note: '{OUTPUT}' applies Subdivision after FoldSmooth: the collision holds") == 1
     assert pc.read_header(tmp_path / "out" / f"{OUTPUT}.pc2").points == n
