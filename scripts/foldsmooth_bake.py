@@ -296,6 +296,8 @@ def _setup(bpy, args, fsbake):
         found = bpy.data.objects.get(name) or bpy.data.collections.get(name)
         if found is None:
             raise UsageError(f"--body: no object or collection named {name!r}")
+        if found == source:  # with other bodies it went into their collection, which leaves the cloth out
+            raise UsageError(f"--body: {name!r} is the cloth itself: pick the character or collider")
         bodies.append(found)
     bpy.context.view_layer.objects.active = source
     if bpy.ops.foldsmooth.stack_add.poll() is False:

@@ -386,6 +386,9 @@ def test_errors_are_one_line_and_overwrite_nothing(live, cloth_blend, tmp_path):
     one_error_line(run("--blend", cloth_blend, "--setup", "Cloth", "--preset", "smooth-most"), "unknown preset 'smooth-most'")
     one_error_line(run("--blend", cloth_blend, "--setup", "Cloth", "--preset", "smooth-all", "--body", "Ghost"),
                    "no object or collection named 'Ghost'")
+    for bodies in ("Cloth", "Body,Cloth"):  # alone, or beside a body (in their collection it was left out, unsaid)
+        one_error_line(run("--blend", cloth_blend, "--setup", "Cloth", "--preset", "smooth-all", "--body", bodies),
+                       "--body: 'Cloth' is the cloth itself")
     # unwritable folders, also for root: /proc takes no new files, and nothing goes under a regular file
     one_error_line(run("--blend", blend, "--output", "/proc/foldsmooth-caches"), "--output: cannot create the folder")
     one_error_line(run("--blend", blend, "--output", target / "sub"), "cannot create the folder", "Not a directory")
