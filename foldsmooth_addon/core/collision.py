@@ -207,6 +207,9 @@ FINAL_ROUNDS = 2
 #: How much farther than the nearest exit a vertex may leave the union to keep the side it left
 #: by before (this frame or the last) and its neighbours leave by, in cloth edge lengths.
 EXIT_HYSTERESIS = 1.5
+#: The same within a frame, for a vertex that has left by a side in an earlier evaluation (the
+#: smoothing moves it between evaluations; the final pass keeps the bound).
+FRAME_HYSTERESIS = 3.0
 #: In playback, how far (in cloth edge lengths) a vertex let go of after an exit may move from
 #: where last frame's output and the simulation's move put it (``_ease_release``). Measured with
 #: ``bench_pipeline.py --motion``, jitter with collision on the sheet sliding over a proxy sphere,
@@ -218,17 +221,17 @@ EXIT_HYSTERESIS = 1.5
 #: let go of: a 53 mm jump in one frame (1.2 edges), 10 mm with 0.25.
 RELEASE_STEP = 0.25
 #: Cloth the simulation has outside the bodies, pushed out near a sharp edge, goes back along the
-#: way the smoothing took it (``_back_to_simulation``) where the nearest surface point lies within
-#: the vertex's depth + this many thicknesses of a sharp edge of its triangle. A tester's sheet
-#: draped over a box (1800 vertices, smooth-big-folds, thickness half an edge; pushed onto the top,
-#: then dropped onto a side as it slid over the edge): jitter ×1.087 → ×0.997 the simulation's,
-#: roughness ×1.46 → ×0.81, vertex-frames popping over half an edge 814 → 74; with 1: ×1.006, 112.
-#: On the sheet settling on a cube (``bench_pipeline.py --motion``) smooth-big-folds went ×0.969 →
-#: ×1.004 (cuts in the last 10 frames 6 → 22); its other presets and the sliding cube's gained.
+#: way the smoothing took it (``_back_to_simulation``) where its nearest surface point lies within
+#: its depth + this many thicknesses of a sharp edge of its triangle (blended into the exits' choice
+#: over the next thickness). A tester's two sheets draped over a box (1800 vertices,
+#: smooth-big-folds, thickness half an edge; pushed onto the top, then dropped onto a side as they
+#: slid over its edge), before / after: jitter ×1.087 / ×0.997 the simulation's, roughness ×1.46 /
+#: ×0.80, vertex-frames popping over half an edge 814 / 73 (mirrored: ×1.123 / ×1.012, ×2.16 / ×1.02,
+#: 906 / 70); on a solidified slab ×0.923 / ×0.937, 21 / 34; on the sheet settling on a cube
+#: (``bench_pipeline.py --motion``) ×0.969 / ×1.004 (cuts in its last 10 frames 6 / 26), its other
+#: presets and the sliding cube's the same or lower (Clean Up Crumpling ×0.986 / ×0.981, ×0.989 /
+#: ×0.983). With 1: the box ×0.995, but 3 cuts on a settled frame of the drape over a box.
 BACK_NEAR_SHARP = 2.0
-#: The same within a frame, for a vertex that has left by a side in an earlier evaluation (the
-#: smoothing moves it between evaluations; the final pass keeps the bound).
-FRAME_HYSTERESIS = 3.0
 #: How far (in cloth edge lengths) from its first exit of the frame a pushed vertex may go
 #: during the rest of the frame's iterations (see ``_tether``).
 TETHER_EDGES = 1.0
