@@ -425,6 +425,45 @@ def test_cloth_sliding_over_a_box_edge_goes_back_the_way_it_came(monkeypatch):
     monkeypatch.setattr(collision, "BACK_NEAR_SHARP", -np.inf)  # the nearest face everywhere
     assert play()[0] > 5.0
 
+
+def test_cloth_that_went_back_over_an_edge_keeps_the_surface_side_next_frame(monkeypatch):
+    """On a thin slab, cloth pulled into it near its top edge goes back the way it came (onto the
+    top); next frame the smoothing pulls it deeper, nearer the underside than the top and away from
+    the edge: it keeps the top, the side it left by (the surface's plane where its way back met
+    the slab, kept for the next frame). Kept as the plane across that way, the next frame's choice
+    met it as a wall across the slab and took the cloth out of the underside (a tester's sheet on a
+    solidified plane dipped 1.2 edges)."""
+    import trimesh
+    from foldsmooth_addon.core.body import Body
+    from foldsmooth_addon.core.collision import CollisionResolver
+    from foldsmooth_addon.core.topology import Topology
+    from foldsmooth_addon.core.triangles import BruteForceQuery
+    from meshes import grid
+    m = trimesh.creation.box((1.0, 1.0, 0.04))
+    v, t = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    body = Body(v, t, BruteForceQuery(v, t), name="slab")
+    pos, fs, fz, cv = grid(3, 3, size=0.1)
+    topo = Topology.from_polygons(9, fs, fz, cv)
+    local = (pos - pos[4]).astype(np.float64)
+    settings = CollisionSettings(thickness=0.01)
+
+    def frame(simulated, pulled, memory):
+        r = CollisionResolver(topo, [body], settings, memory=memory, simulated=(local + simulated).astype(np.float32))
+        x = np.ascontiguousarray((local + pulled).astype(np.float32).T)
+        r.on_iteration(0, x)
+        return r.final(x.T)[4], r
+
+    def second_frame():
+        first, r = frame((0.44, 0.0, 0.03), (0.48, 0.0, 0.012), None)  # 2 cm from the top edge, 8 mm in
+        assert r._back_rows[4] and first[2] > 0.02 and first[0] < 0.48  # back towards the simulation
+        out, r = frame((0.30, 0.0, 0.03), (0.30, 0.0, -0.004), r.memory())  # 16 mm over the underside
+        assert not r._back_rows[4] and r.stats.inside_after == 0
+        return out
+
+    assert second_frame()[2] > 0.02 + 0.5 * settings.thickness  # out of the top
+    monkeypatch.setattr(CollisionResolver, "_kept_sides", lambda self: self._side)
+    assert second_frame()[2] < -0.02  # the plane across the way kept: out of the underside
+
 def _slab_and_sheet(n=12):
     """A 2 x 2 x 0.2 box (numpy query) and an n x n quad sheet of side 1 in its middle plane."""
     import trimesh
