@@ -1255,7 +1255,7 @@ class CollisionResolver:
         ``margin`` before where the way from the simulated vertex first meets a body: (rows (M,)
         bool, their weights (1 within the vertex's depth + ``BACK_NEAR_SHARP`` thicknesses of a
         sharp edge of its nearest triangle, falling to 0 over the next thickness), targets,
-        outward directions). The nearest surface point jumps from face to face where cloth slides
+        outward directions, the surface's normals there). The nearest surface point jumps from face to face where cloth slides
         over a sharp edge (a drape over a box's top edge: pushed up onto the top, then dropped
         onto the side, 2 edges at once, frame after frame); where the way back meets the surface
         moves with the cloth. Elsewhere the nearest point moves with the cloth too: on a
