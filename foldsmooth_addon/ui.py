@@ -63,6 +63,13 @@ class _Layer(_Base):
         self.draw_layer(self.layout, source := _source(context), _active_layer(source.foldsmooth))
 
 
+def _hint_box(layout, text, icon):
+    """A box with ``text`` wrapped to the panel (labels do not wrap), ``icon`` on its first line."""
+    box = layout.box()
+    for i, line in enumerate(textwrap.wrap(text, 40)):
+        box.label(text=line, icon=icon if i == 0 else "BLANK1")
+
+
 def _stack_panel_draw(self, context):
     layout = self.layout
     obj = context.object
@@ -89,9 +96,7 @@ def _stack_panel_draw(self, context):
     for hint, icon in ((evaluate.unbaked_cache(source), "INFO"), (bake.missing_cache_message(source), "ERROR"),
                        (bake.after_collision(source), "INFO")):
         if hint:
-            box = col.box()
-            for i, line in enumerate(textwrap.wrap(hint[0].upper() + hint[1:], 40)):  # labels do not wrap
-                box.label(text=line, icon=icon if i == 0 else "BLANK1")
+            _hint_box(col, hint[0].upper() + hint[1:], icon)
     col.prop(stack, "output")
     col.prop(stack, "body")
     col.prop(stack, "body_collection", text="Bodies")
@@ -319,9 +324,7 @@ def _draw_bake(self, context):
     col.prop(settings, "weights")
     outside = bake.outside_cache(_source(context), *bake.frame_range(context.scene, stack))
     if outside:
-        box = col.box()
-        for i, line in enumerate(textwrap.wrap(outside, 40)):  # labels do not wrap
-            box.label(text=line, icon="INFO" if i == 0 else "BLANK1")
+        _hint_box(col, outside, "INFO")
     row = layout.row(align=True)
     row.operator("foldsmooth.bake", icon="RENDER_ANIMATION", text="Bake Again" if settings.is_baked else "Bake")
     row.operator("foldsmooth.bake_free", icon="TRASH")

@@ -496,10 +496,8 @@ class CollisionResolver:
         #: Only the rows of vertices with an exit are read (written with it): not cleared.
         self._side = (np.zeros(n, dtype=bool), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)))
         self._side_at = np.empty((n, 3))
-        #: The vertices whose exit this frame went back along the way the smoothing took them, and
-        #: the surface's normal where it meets the body (the side the memory keeps for them).
+        #: The vertices whose exit this frame went back along the way the smoothing took them.
         self._back_rows = np.zeros(n, dtype=bool)
-        self._back_surface = np.zeros((n, 3))
         #: The vertices with an exit this frame (those of _side[0]), their first exit's point and
         #: outward direction, in the order they got it (see _tether).
         self._first = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
@@ -568,14 +566,22 @@ class CollisionResolver:
                                released=self._released)
 
     def _kept_sides(self):
-        """This frame's exits for the next (``_side``), the surface's plane where a vertex went back
-        along the way the smoothing took it (``_back_rows``)."""
+        """This frame's exits for the next (``_side``), with the plane of the nearest surface where a
+        vertex went back along the way the smoothing took it (``_back_rows``), not the plane across
+        that way: the next frame's choice met that as a wall across the body and took cloth on a
+        thin slab out of its underside (a tester's sheet on a solidified plane: a dip of 1.2 edges)."""
         rows = self._back_rows.nonzero()[0]
         if rows.size == 0:
             return self._side
         has, y, g1, g2 = self._side
         g1, g2 = g1.copy(), g2.copy()
-        g1[rows] = g2[rows] = self._back_surface[rows]
+        best = np.full(rows.size, np.inf)
+        for body in self.bodies:
+            if body.closed:
+                face, _, dist, normal = body.nearest(y[rows])
+                near = ((face >= 0) & (dist < best)).nonzero()[0]
+                best[near] = dist[near]
+                g1[rows[near]] = g2[rows[near]] = normal[near]
         return has, y, g1, g2
 
     def _offset_field(self):
@@ -1212,7 +1218,7 @@ class CollisionResolver:
         choice below over a thickness); else by :mod:`.exits`: the side chosen earlier this frame
         where it still leads outside (checked), else a choice preferring last frame's side;
         remembered for the rest of the frame and the next: (targets, outward directions)."""
-        back, w, b_target, b_normal, b_surface = self._back_to_simulation(idx, p, per_body, margin)
+        back, w, b_target, b_normal = self._back_to_simulation(idx, p, per_body, margin)
         target, normal = np.zeros((idx.size, 3)), np.zeros((idx.size, 3))
         g1, g2 = np.zeros((idx.size, 3)), np.zeros((idx.size, 3))
         found = np.zeros(idx.size, dtype=bool)
@@ -1241,12 +1247,8 @@ class CollisionResolver:
         if fresh.any():
             self._first = tuple(np.concatenate([a, b]) for a, b in
                                 zip(self._first, (keep[fresh], target[f][fresh], normal[f][fresh])))
-        # the next frame keeps the surface's side there, not the plane across the way back: its
-        # choice met that as a wall across the body and took cloth on a thin slab out of its
-        # underside (a tester's sheet on a solidified plane: a dip of 1.2 edges)
         self._back_rows[idx[chosen]] = False
         self._back_rows[idx[bk]] = True
-        self._back_surface[idx[bk]] = b_surface
         return target, normal
 
     def _back_to_simulation(self, idx, p, per_body, margin):
@@ -1255,14 +1257,14 @@ class CollisionResolver:
         ``margin`` before where the way from the simulated vertex first meets a body: (rows (M,)
         bool, their weights (1 within the vertex's depth + ``BACK_NEAR_SHARP`` thicknesses of a
         sharp edge of its nearest triangle, falling to 0 over the next thickness), targets,
-        outward directions, the surface's normals there). The nearest surface point jumps from face to face where cloth slides
-        over a sharp edge (a drape over a box's top edge: pushed up onto the top, then dropped
-        onto the side, 2 edges at once, frame after frame); where the way back meets the surface
-        moves with the cloth. Elsewhere the nearest point moves with the cloth too: on a
+        outward directions). The nearest surface point jumps from face to face where cloth
+        slides over a sharp edge (a drape over a box's top edge: pushed up onto the top, then
+        dropped onto the side, 2 edges at once, frame after frame); where the way back meets the
+        surface moves with the cloth. Elsewhere the nearest point moves with the cloth too: on a
         polygonal sphere, taking the way back everywhere, the sliding sheet's jitter went ×1.006
         → ×1.012 with smooth-all."""
         m = idx.size
-        none = np.zeros(m, dtype=bool), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+        none = np.zeros(m, dtype=bool), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
         if self._simulated is None:
             return none
         rows = ~self.simulated_inside().take(idx)
@@ -1280,27 +1282,18 @@ class CollisionResolver:
         way = p[r] - x
         length = _norm(way)
         u = way / np.maximum(length, 1e-300)[:, None]
-        t, first = np.full(r.size, np.inf), np.full(r.size, -1)
-        for bi, body in enumerate(self.bodies):
+        t = np.full(r.size, np.inf)
+        for body in self.bodies:
             if body.closed:
-                tb = _first_hit(body, x, u, length)
-                first = np.where(tb < t, bi, first)
-                t = np.minimum(t, tb)
+                t = np.minimum(t, _first_hit(body, x, u, length))
         self.stats.queries += r.size * sum(b.closed for b in self.bodies)
         hit = np.isfinite(t) & (length > 0)
-        r, x, u, t, w, first = r[hit], x[hit], u[hit], t[hit], w[hit], first[hit]
+        r, x, u, t, w = r[hit], x[hit], u[hit], t[hit], w[hit]
         rows[:] = False
         rows[r] = True
-        target = x + u * np.maximum(t - margin, 0.0)[:, None]
-        surface = -u.copy()  # the surface's normal where the way back meets it
-        for bi in np.unique(first):
-            k = (first == bi).nonzero()[0]
-            face, _, _, nk = self.bodies[bi].nearest(target[k])
-            self.stats.queries += k.size
-            surface[k] = np.where((face >= 0)[:, None], nk, surface[k])
         # the offsets go along the way back too: pushed off the face there instead, the offsets
         # turned over the edge with the face (the box: jitter x1.096)
-        return rows, w, target, -u, surface
+        return rows, w, x + u * np.maximum(t - margin, 0.0)[:, None], -u
 
     def _near_sharp_edge(self, vertices, rows, per_body):
         """``_back_to_simulation``'s weights of ``rows`` (of cloth ``vertices``): by how far the
