@@ -315,3 +315,34 @@ def test_folds_that_form_are_smoothed_as_they_grow(box, name):
     if name == "smooth-small-folds":  # the folds it keeps are protected once settled: less jitter than fast
         fast = replace(layer, weights=replace(w, score_rise=FAST_IN[0], weight_rise=FAST_IN[1]))
         assert _settling_jitter(box, fast) > ratio
+
+
+def _hem_pops(scene, results):
+    """Vertex-frames whose second difference is over half an edge beyond the input's, and the largest (edges)."""
+    def second(x):
+        x = np.asarray(x, np.float64)
+        return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
+    over = (second([r.positions for r in results]) - second(scene.frames)) / scene.edge
+    return int((over > 0.5).sum()), float(over.max())
+
+
+def test_a_hem_without_a_rest_mesh_keeps_the_corners_of_its_first_frame(skirt):
+    """Without a rest mesh (the core alone), the corners a sliding hem holds are the first frame's in
+    playback (``LayerState.corners_of``). Taken from each frame's own zigzags, hem vertices toggled
+    between held and sliding, and smooth-big-folds popped the skirt's hem by up to 3 edges (672
+    vertex-frames over half an edge; 17, at most 1.2 edges, with the first frame's)."""
+    scene, _ = skirt
+    layer = preset_layer("smooth-big-folds", scene.edge)
+    played = scenes.play(scene, layer)
+    np.testing.assert_array_equal(played[-1].state.corners_of, scene.frames[0])
+    state, own = None, []  # each frame's own corners: the state's dropped before every frame
+    for f, p in enumerate(scene.frames, start=1):
+        res = run_layer(scene.topo, p, layer, state=state, frame=f)
+        own.append(res)
+        state = replace(res.state, corners_of=None)
+    kept, kept_max = _hem_pops(scene, played)
+    toggled, toggled_max = _hem_pops(scene, own)
+    assert kept * 10 < toggled, (kept, toggled)
+    assert kept_max < 1.5 < toggled_max, (kept_max, toggled_max)
+    with_rest = scenes.play(scene, layer, rest=scene.rest)  # the add-on's way: the rest mesh's corners
+    assert with_rest[-1].state.corners_of is None

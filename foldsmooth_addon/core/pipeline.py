@@ -199,6 +199,10 @@ class LayerState:
     seeds: np.ndarray
     w_f: np.ndarray
     edge_length: float  # fixed on the first frame, so derived iteration counts never flicker
+    #: without a rest mesh, the cloth on the first frame: its boundary turns decide the corners a
+    #: sliding border holds on every frame after (a hem's pins from each frame's own zigzags popped
+    #: the hem by up to 3 edges with smooth-big-folds; the rest mesh's, when given, hold throughout)
+    corners_of: np.ndarray | None = None
     score: np.ndarray | None = None  # the filtered detection score (``score_blend`` / ``score_rise``)
     collision: CollisionMemory | None = None  # the collision stage's answers, reused on the next frame
 
@@ -330,6 +334,9 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         state = None
     if edge_length is None:
         edge_length = state.edge_length if state is not None else topo.mean_edge_length(r if r is not None else p)
+    corners_of = None
+    if r is None:
+        corners_of = state.corners_of if state is not None and state.corners_of is not None else p.copy()
     stats = {"layer": settings.name}
     t0 = time.perf_counter()
     n = topo.n_verts
@@ -384,7 +391,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                                         settings.collision.open_depth)
         resolver = CollisionResolver(topo, bodies, settings.collision,
                                      memory=state.collision if state is not None else None, steps=smoothing.steps,
-                                     pinned=pinned, simulated=p, left=smoother_for(topo).left(p, smoothing, w_s, r))
+                                     pinned=pinned, simulated=p,
+                                     left=smoother_for(topo).left(p, smoothing, w_s, r, corners_of))
         resolver.stats.bodies_turned = turned
         resolver.stats.holes_closed = {b.name: b.holes_closed for b in bodies if b.holes_closed}
         resolver.stats.faces_turned = {b.name: b.faces_turned for b in bodies if b.faces_turned}
@@ -392,10 +400,10 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if r is not None and smoothing.method != "DELTA_MUSH":  # (Delta Mush adds the rest's own moves back)
         rest_move = _rest_move(topo, r, p, smoothing, settings.keep_shape, w_s)
     if resolver is None:
-        out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r)
+        out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
         out = _corrected(topo, p, out, smoothing, w_s, settings.keep_shape, rest_move)
     else:
-        out = _smoothed_colliding(topo, p, r, smoothing, w_s, settings.keep_shape, rest_move, resolver)
+        out = _smoothed_colliding(topo, p, r, smoothing, w_s, settings.keep_shape, rest_move, resolver, corners_of)
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
     t1 = time.perf_counter()
@@ -409,7 +417,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if resolver is not None:
         memory = resolver.memory()
         w_c = np.maximum(resolver.collision_weight, (resolver.pushed | resolver.final_pushed).astype(np.float32))
-    new_state = LayerState(frame, seeds, w_f, edge_length, collision=memory, score=score if filtered else None)
+    new_state = LayerState(frame, seeds, w_f, edge_length, corners_of=corners_of, collision=memory,
+                           score=score if filtered else None)
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
 
@@ -449,7 +458,7 @@ def _corrected(topo: Topology, p, out, smoothing: SmoothSettings, w_s, keep_shap
 
 
 def _smoothed_colliding(topo: Topology, p, r, smoothing: SmoothSettings, w_s, keep_shape: bool, rest_move,
-                        resolver):
+                        resolver, corners_of=None):
     """The layer's smoothing with the collision evaluated in its iterations (``resolver``), shown
     where the cloth will be (``_ShownCorrections``: a second smoothing, without the bodies, gives
     the corrections to show), then this smoothing's corrections. Cloth the simulation left inside
@@ -457,12 +466,13 @@ def _smoothed_colliding(topo: Topology, p, r, smoothing: SmoothSettings, w_s, ke
     the body decides where it goes."""
     smoother = smoother_for(topo)
     if not keep_shape and rest_move is None:
-        return smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=resolver.on_iteration)
+        return smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=resolver.on_iteration,
+                               corners_of=corners_of)
     share = _held_share(topo, resolver.simulated_inside())
-    free = smoother.smooth(p, smoothing, weight=w_s, rest=r)
+    free = smoother.smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
     shown = _ShownCorrections(p, free, _corrected(topo, p, free, smoothing, w_s, keep_shape, rest_move, share),
                               resolver)
-    out = smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=shown.on_iteration)
+    out = smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=shown.on_iteration, corners_of=corners_of)
     return _corrected(topo, p, out, smoothing, w_s, keep_shape, rest_move, share)
 
 

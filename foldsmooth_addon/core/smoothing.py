@@ -45,8 +45,9 @@ class SmoothSettings:
     ``boundary``: open-boundary vertices move freely, stay ``PINNED``, or ``SLIDE`` along the
     boundary (smoothed with their two boundary neighbours only, then projected back onto the
     input boundary polyline; boundary vertices that are not on a simple chain, and corners
-    where the boundary turns by more than CORNER_ANGLE, in the rest shape when one is given, else
-    in the input, stay pinned), or are smoothed ``ALONG`` the boundary and may leave it: each
+    where the boundary turns by more than CORNER_ANGLE, in ``smooth``'s ``corners_of`` when given,
+    else in the rest shape when one is given, else in the input, stay pinned), or are smoothed
+    ``ALONG`` the boundary and may leave it: each
     moves by a quarter of λ times the sum of its two boundary neighbours' offsets, as if the
     cloth went on beyond it mirrored (a wave along the border is smoothed as the cloth beside it
     is, and the border is not pulled into the cloth as ``FREE`` pulls it), holding the same
@@ -311,16 +312,18 @@ class Smoother:
     # -- public -------------------------------------------------------------------------------
 
     def smooth(self, positions, settings: SmoothSettings, weight=None, rest=None, on_iteration=None,
-               plain_first: int = 0, columns: bool = False) -> np.ndarray:
+               plain_first: int = 0, columns: bool = False, corners_of=None) -> np.ndarray:
         """Smoothed copy of ``positions`` (V, 3) float32; ``weight`` (V,) in [0, 1] blends per vertex.
         With ``chebyshev``, the first ``plain_first`` iterations are plain steps (``on_iteration``
         sees their exact results) and only the rest is accelerated. ``columns``: the result as
-        (3, V) columns (the loop's own layout: no transpose), not (V, 3) rows.
+        (3, V) columns (the loop's own layout: no transpose), not (V, 3) rows. ``corners_of``: the
+        positions whose boundary turns decide the corners a slide holds (None: the rest, else
+        ``positions``).
 
         ``on_iteration(k, x)`` runs after iteration k (0-based) with the current positions as a
         (3, V) float32 array that it may change in place (collision resolution hooks in here).
         """
-        p_o, r, w = self._inputs(positions, settings, weight, rest)
+        p_o, r, w = self._inputs(positions, settings, weight, rest, corners_of)
         if settings.method == "DELTA_MUSH":
             if rest is None:
                 raise ValueError("Delta Mush needs rest positions")
@@ -328,19 +331,23 @@ class Smoother:
             return out.T if columns else out
         return self._iterate(p_o, settings, w, on_iteration, plain_first, columns)
 
-    def left(self, positions, settings: SmoothSettings, weight=None, rest=None) -> np.ndarray | None:
+    def left(self, positions, settings: SmoothSettings, weight=None, rest=None, corners_of=None) -> np.ndarray | None:
         """(V,) bool, or None for none: the vertices ``smooth`` with these arguments leaves where
         they are (weight 0, or held by its boundary rule). A hook sees them set back to their input
         before each call, so what it did to them the call before is gone."""
-        w = self._inputs(positions, settings, weight, rest)[2]
+        w = self._inputs(positions, settings, weight, rest, corners_of)[2]
         return None if w is None else w == 0
 
-    def _inputs(self, positions, settings, weight, rest):
+    def _inputs(self, positions, settings, weight, rest, corners_of=None):
         p_o = self._positions(positions, "positions")
         r = None if rest is None else self._positions(rest, "rest")
         # corners are the rest shape's when there is one: a simulated hem zigzags on a frame, and
         # pinning those zigzags while their neighbours slide would leave spikes
-        return p_o, r, self._weight(weight, settings.boundary, p_o if r is None else r)
+        if corners_of is not None:
+            shape = self._positions(corners_of, "corner shape")
+        else:
+            shape = p_o if r is None else r
+        return p_o, r, self._weight(weight, settings.boundary, shape)
 
     # -- the loop -----------------------------------------------------------------------------
 
