@@ -191,10 +191,12 @@ def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     # the count is exact: every edge through a body, as the segment-triangle intersections find
     counts = [(crossing(r.positions, f), r.stats["collision"]["edges_cutting"]) for f, r in enumerate(results)]
     assert all(got == ref for ref, got in counts), counts
-    # settled, at most two grazes a frame: the playback's lifts rise by LIFT_RATE a frame (without
+    # settled, at most four grazes a frame: the playback's lifts rise by LIFT_RATE a frame (without
     # history, below, none); 1-6 a frame before the cloth near the box's edges went back along the
-    # way the smoothing took it (collision.BACK_NEAR_SHARP), 1-2 since
-    assert max(c[0] for c in counts[-6:]) <= 2, str([c[0] for c in counts])
+    # way the smoothing took it (collision.BACK_NEAR_SHARP), 1-2 since with each frame's own hem
+    # corners, 3-4 with the first frame's (pipeline.LayerState.corners_of: as with the rest mesh
+    # the add-on gives, 3-4 then too; its hem no longer pops)
+    assert max(c[0] for c in counts[-6:]) <= 4, str([c[0] for c in counts])
     lifts = [r.state.collision.lifts for r in results]
     assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 1.5 * collision.LIFT_RATE * th, [float(np.linalg.norm(x, axis=1).max()) for x in lifts]
     # a lift changes by LIFT_RATE x the thickness a frame, or as fast as the cloth under it moves
@@ -253,18 +255,20 @@ def test_cloth_sliding_over_a_moving_box_edge_is_lifted_clear(sliding, name):
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_a_sheet_settled_on_a_cube_grazes_its_edges_rarely(name):
     """The sheet settling on the cube (``scenes.box_drape``): once it has settled (the last 10
-    frames) at most 3.5 cloth edges a frame cut the cube (the exact count). Edges that only graze a
+    frames) at most 4 cloth edges a frame cut the cube (the exact count). Edges that only graze a
     corner are lifted by ``CUT_MIN_CLEARANCE`` of the thickness at least (lifted by the margin
     alone, 8 to 104 were left in those frames). smooth-all, whose Keep Shape keeps the sheet's
-    drape over the cube's edges instead of rounding it off, leaves the most: 21 over the 10 frames
-    without it, 30-31 with it (4 in another run: the simulated sheet differs from run to run)."""
+    drape over the cube's edges instead of rounding it off, leaves 21 over the 10 frames without
+    it, 30-31 with it (4 in another run: the simulated sheet differs from run to run);
+    smooth-big-folds 26 with each frame's own hem corners, 37 with the first frame's
+    (``LayerState.corners_of``), as with the rest mesh the add-on gives."""
     scene = scenes.box_drape()
     bodies = scene.all_bodies()
     layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))
     results = scenes.play(scene, layer, bodies)
     counts = [r.stats["collision"]["edges_cutting"] for r in results]
     assert counts == [_exact_cuts(scene.topo, r.positions, bb) for r, bb in zip(results, bodies)]
-    assert sum(counts[-10:]) <= 35, counts
+    assert sum(counts[-10:]) <= 40, counts
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
