@@ -147,6 +147,28 @@ def test_a_fold_size_under_an_edge_or_a_thickness_off_by_a_unit_is_the_layer_mes
     assert layer.error == ""
 
 
+def test_a_fold_size_or_smoothing_width_wider_than_the_cloth_is_the_layer_message(stack):
+    """A fold size (or the smoothing width that follows it) over the cloth's size flattened the whole
+    drape, silently: a tester's 2 m sheet on a torus went 1.4 m off the simulation with fold size 5
+    on Smooth Small Folds (Smooth Big Folds refused it only because its detection would take too many
+    iterations). Each is the layer's message; the layer comes back once fixed."""
+    layer = stack.foldsmooth.layers[0]
+    good = layer.fold_size
+    size = float(np.linalg.norm(np.ptp(local_positions(stack.data), axis=0)))
+    layer.fold_size = 1.2 * size  # the smoothing width follows it
+    bpy.context.scene.frame_set(11)
+    assert layer.error.startswith(f"fold size {1.2 * size:.4g} is over the cloth's size"), layer.error
+    assert "lower the fold size" in layer.error and stack.foldsmooth.last_error == ""
+    np.testing.assert_allclose(evaluated_positions(stack.foldsmooth.output, 11), evaluated_positions(stack, 11), atol=1e-5)
+    layer.fold_size = good
+    layer.use_smooth_width, layer.smooth_width = True, 1.5 * size
+    bpy.context.scene.frame_set(12)
+    assert layer.error.startswith(f"smoothing width {1.5 * size:.4g} is over the cloth's size"), layer.error
+    layer.use_smooth_width = False
+    bpy.context.scene.frame_set(13)
+    assert layer.error == ""
+
+
 def test_rest_object_with_another_vertex_count(stack):
     bpy.ops.mesh.primitive_plane_add()
     stack.foldsmooth.rest_source = "OBJECT"

@@ -557,15 +557,20 @@ def check_layer(settings: LayerSettings, edge_length: float, size: float | None 
     """Raise ValueError (its message for the artist) where ``settings`` cannot run on a cloth of
     this edge length (and ``size``, the diagonal of its bounding box): a fold size too wide for
     its detection's smoothing, or narrower than an edge (no fold that narrow is on the mesh: the
-    layer would find and smooth nothing); a smoothing width under an edge (nothing smoothed); a
-    fold height or a collision thickness over a quarter of the cloth's size (no fold that tall; the
-    cloth would float that far off the body: a unit slip, 50 m for 50 mm)."""
+    layer would find and smooth nothing); a fold size or a smoothing width over the cloth's size
+    (smoothing that wide flattens the whole drape: a 2 m sheet on a torus with fold size 5 went
+    1.4 m off the simulation); a smoothing width under an edge (nothing smoothed); a fold height
+    or a collision thickness over a quarter of the cloth's size (no fold that tall; the cloth
+    would float that far off the body: a unit slip, 50 m for 50 mm)."""
     if settings.target != "ALL":
         f, h = settings.detection.fold_size, settings.detection.fold_height
         if f is not None and f < edge_length:
             raise ValueError(f"fold size {f:.4g} is under this cloth's edge length ({edge_length:.3g}): no fold that "
                              "narrow is on the mesh, so the layer would do nothing (raise the fold size)")
         detection_plan(settings.detection, edge_length)
+        if f is not None and size is not None and f > size:
+            raise ValueError(f"fold size {f:.4g} is over the cloth's size ({size:.3g}): no fold is that wide, and "
+                             "smoothing that wide flattens the whole cloth (lower the fold size)")
         if h is not None and size is not None and h > 0.25 * size:
             raise ValueError(f"fold height {h:.4g} is over a quarter of the cloth's size ({size:.3g}): no fold is that "
                              "tall, so the layer would find nothing (lower the fold height)")
@@ -573,6 +578,9 @@ def check_layer(settings: LayerSettings, edge_length: float, size: float | None 
     if w is not None and w < edge_length:
         raise ValueError(f"smoothing width {w:.4g} is under this cloth's edge length ({edge_length:.3g}): the layer "
                          "would smooth nothing (raise the smoothing width)")
+    if w is not None and size is not None and w > size:
+        raise ValueError(f"smoothing width {w:.4g} is over the cloth's size ({size:.3g}): smoothing that wide "
+                         "flattens the whole cloth (lower the smoothing width, or the fold size it follows)")
     c = settings.collision
     if c is not None and size is not None and c.thickness > 0.25 * size:
         raise ValueError(f"collision thickness {c.thickness:.4g} is over a quarter of the cloth's size ({size:.3g}): "
