@@ -567,6 +567,11 @@ def _bake(bpy, args):
         paths = [fsbake.absolute(fsbake.default_path(s.foldsmooth)) for s in sources]
     if len(set(paths)) != len(paths):
         raise UsageError("two stacks would write the same cache file: rename an output object")
+    for source in sources:  # a farm job that collides with nothing must not pass for a good bake
+        stack = source.foldsmooth
+        if any(layer.enabled and layer.use_collision for layer in stack.layers) and not (stack.body or stack.body_collection):
+            raise UsageError(f"'{source.name}': its collision layers have no body: set the stack's body or collection "
+                             "(--body with --setup), or switch their collision off")
     # unwritable: say so before baking, not after (Blender saves through a temporary file beside the .blend)
     for option, target in (("--report", args.report), ("--save", args.save and bpy.data.filepath)):
         if not target:
@@ -584,9 +589,7 @@ def _bake(bpy, args):
     for source in sources:
         stack = source.foldsmooth
         if any(layer.enabled and layer.use_collision for layer in stack.layers):
-            body = stack.body or stack.body_collection
-            print(f"'{source.name}': collision bodies " + (f"'{body.name}'" if body else
-                  "none (its collision layers resolve nothing: set a body or a collection)"), flush=True)
+            print(f"'{source.name}': collision bodies '{(stack.body or stack.body_collection).name}'", flush=True)
         after = fsbake.after_collision(source)
         if after:
             print(f"note: {after}", flush=True)

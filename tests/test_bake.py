@@ -394,6 +394,14 @@ def test_errors_are_one_line_and_overwrite_nothing(live, cloth_blend, tmp_path):
     one_error_line(run("--blend", blend, "--output", target / "sub"), "cannot create the folder", "Not a directory")
     one_error_line(run("--blend", blend, "--output", folder, "--report", "/proc/report.json"), "--report: cannot write")
     assert target.read_bytes() == b"previous" and os.listdir(folder) == [target.name]
+    # collision layers with no body: the farm job failed to collide with anything yet passed for a good bake
+    _open(blend)
+    assert any(layer.use_collision for layer in bpy.data.objects["Cloth"].foldsmooth.layers)
+    bpy.data.objects["Cloth"].foldsmooth.body = bpy.data.objects["Cloth"].foldsmooth.body_collection = None
+    bodiless = tmp_path / "bodiless.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(bodiless), copy=True)
+    one_error_line(run("--blend", bodiless, "--output", folder), "'Cloth': its collision layers have no body")
+    assert target.read_bytes() == b"previous" and os.listdir(folder) == [target.name]
 
     # the source gains vertices on frame 11: the bake stops there, nothing under the final name
     _open(blend)
