@@ -571,7 +571,7 @@ def _bake(bpy, args):
         stack = source.foldsmooth
         if any(layer.enabled and layer.use_collision for layer in stack.layers) and not (stack.body or stack.body_collection):
             raise UsageError(f"'{source.name}': its collision layers have no body: set the stack's body or collection "
-                             "(--body with --setup), or switch their collision off")
+                             "(--body with --setup), or switch their collision off (--set use_collision=false)")
     # unwritable: say so before baking, not after (Blender saves through a temporary file beside the .blend)
     for option, target in (("--report", args.report), ("--save", args.save and bpy.data.filepath)):
         if not target:
