@@ -188,3 +188,28 @@ def test_flat_cloth_with_collapsed_quads_stays_where_it_is(name):
     for p in (rest, _turned(rest)):
         out = run_layer(topo, p.astype(np.float32), layer, rest=rest.astype(np.float32)).positions
         assert np.linalg.norm(out - p, axis=1).max() < 1e-3 * edge
+
+
+def test_the_rest_move_turns_with_the_smoothed_cloth_not_with_a_neighbour():
+    """The rest's move is carried in the frames of the cloth as the layer smooths it (as Corrective
+    Smooth carries its deltas): a vertex's own frame turns with the direction to its first neighbour
+    and with its normal where the cloth crumples, and the rest's move with it. Moving only that
+    neighbour by 0.3 edges changed the output at the vertex by 0.36 edges (more than the neighbour
+    moved; measured 0.025 now); a tester's sheet with a triangulated quarter popped 2.5 edges so."""
+    rest, topo = _sheet(True)
+    edge = topo.mean_edge_length(rest)
+    layer = preset_layer("smooth-all", edge)
+    r32 = rest.astype(np.float32)
+    slide = np.linalg.norm(run_layer(topo, r32, layer).positions - rest, axis=1)
+    inner = (~topo.boundary) & (np.abs(rest[:, :2] - 0.4) < 0.2).all(axis=1)
+    v = int(np.flatnonzero(inner)[np.argmax(slide[inner])])
+    assert slide[v] > 0.5 * edge  # the case: the rest's move there is large
+    u = int(topo.first_nbr[v])
+    d = rest[u] - rest[v]
+    p = rest.copy()
+    p[u] += 0.3 * edge * np.array([-d[1], d[0], 0.0]) / np.linalg.norm(d[:2])
+    before = run_layer(topo, r32, layer, rest=r32).positions.astype(np.float64)
+    after = run_layer(topo, p.astype(np.float32), layer, rest=r32).positions.astype(np.float64)
+    change = np.linalg.norm(after - before, axis=1)
+    assert change[v] < 0.1 * edge, change[v] / edge
+    assert change.max() < 0.15 * edge, change.max() / edge

@@ -8,9 +8,12 @@ as wide as a garment's own curvature shrinks it, Keep Shape or not (a 40 × 18 f
 5.6 cm edges: smooth-big-folds moved its rest mesh by 59 mm; switched on as a fold formed, the
 whole skirt popped in, ×2.06 the simulation's jitter). Both belong to the rest shape and to where
 the layer smooths, not to the folds: the layer's smoothing of the rest mesh with this frame's
-weights, in each rest vertex's frame (the direction to its first neighbour in the tangent plane,
-the binormal, the normal), carried into the vertex's frame on this frame, is subtracted from the
-output. The rest mesh is then left where it is by every layer at any weight, also moved and
+weights, in each vertex's frame (the direction to its first neighbour in the tangent plane, the
+binormal, the normal) on the rest as smoothed, carried into the vertex's frame on this frame's
+cloth as smoothed, is subtracted from the output. The smoothed shapes' frames, as Corrective
+Smooth takes them: the cloth's own turn where it crumples (a vertex's normal sum all but cancels)
+or where a neighbour moves (the direction to it), and a rest's move of an edge turned with them
+(a tester's sheet, a triangulated quarter beside quads: 2.5 edges at once). The rest mesh is then left where it is by every layer at any weight, also moved and
 turned as a whole; a fold the frame adds to it is smoothed as before. Where the rest's smoothing
 moves nothing (a flat regular grid) the output is the smoothing's, bit for bit.
 """
@@ -32,9 +35,10 @@ _cache: "weakref.WeakKeyDictionary[Topology, dict]" = weakref.WeakKeyDictionary(
 
 
 def rest_moves(topo: Topology, rest, weight, settings, smooth) -> np.ndarray | None:
-    """How ``smooth(rest, weight)`` (the layer's smoothing) moves the rest mesh, in its vertices'
-    frames: (V, 3) float32 (along the tangent, the binormal, the normal), or None where it moves
-    nothing to speak of; ``settings``: what ``smooth`` depends on (hashable)."""
+    """How the layer's smoothing moves the rest mesh, in the vertices' frames on the rest as that
+    smoothing leaves it (``smooth(rest, weight)``: (the rest smoothed and corrected, the rest
+    smoothed)): (V, 3) float32 (along the tangent, the binormal, the normal), or None where it
+    moves nothing to speak of; ``settings``: what ``smooth`` depends on (hashable)."""
     r = np.asarray(rest, dtype=np.float32)
     w = None if weight is None else np.ascontiguousarray(weight, dtype=np.float32)
     key = (zlib.crc32(np.ascontiguousarray(r).tobytes()), None if w is None else zlib.crc32(w.tobytes()), settings)
@@ -42,14 +46,16 @@ def rest_moves(topo: Topology, rest, weight, settings, smooth) -> np.ndarray | N
     if key not in kept:
         if len(kept) >= KEPT:
             kept.pop(next(iter(kept)))
-        moved = (smooth(r, w) - r).astype(np.float32).T
-        local = in_frames(vertex_frames_t(topo, r.T), moved)
+        y, smoothed = smooth(r, w)
+        moved = (y - r).astype(np.float32).T
+        local = in_frames(vertex_frames_t(topo, np.asarray(smoothed, dtype=np.float32).T), moved)
         scale = topo.mean_edge_length(r)
         kept[key] = local if np.abs(local).max(initial=0.0) > 1e-4 * scale else None
     return kept[key]
 
 
 def rest_move_on(topo: Topology, p, local) -> np.ndarray:
-    """The rest's moves ``local`` (see ``rest_moves``) carried into the vertices' frames on ``p``:
-    (3, V) float32, what to take off the output."""
+    """The rest's moves ``local`` (see ``rest_moves``) carried into the vertices' frames on ``p``
+    (this frame's cloth as the layer's smoothing leaves it): (3, V) float32, what to take off the
+    output."""
     return from_frames(vertex_frames_t(topo, np.asarray(p, dtype=np.float32).T), local)

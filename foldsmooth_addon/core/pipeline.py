@@ -398,10 +398,10 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         resolver.stats.faces_turned = {b.name: b.faces_turned for b in bodies if b.faces_turned}
     rest_move = None
     if r is not None and smoothing.method != "DELTA_MUSH":  # (Delta Mush adds the rest's own moves back)
-        rest_move = _rest_move(topo, r, p, smoothing, settings.keep_shape, w_s)
+        rest_move = _rest_move(topo, r, smoothing, settings.keep_shape, w_s)
     if resolver is None:
         out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
-        out = _corrected(topo, p, out, smoothing, w_s, settings.keep_shape, rest_move)
+        out = _corrected(topo, p, out, smoothing, w_s, settings.keep_shape, _carried(topo, out, rest_move))
     else:
         out = _smoothed_colliding(topo, p, r, smoothing, w_s, settings.keep_shape, rest_move, resolver, corners_of)
         out = resolver.final(out)
@@ -470,6 +470,7 @@ def _smoothed_colliding(topo: Topology, p, r, smoothing: SmoothSettings, w_s, ke
                                corners_of=corners_of)
     share = _held_share(topo, resolver.simulated_inside())
     free = smoother.smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
+    rest_move = _carried(topo, free, rest_move)
     shown = _ShownCorrections(p, free, _corrected(topo, p, free, smoothing, w_s, keep_shape, rest_move, share),
                               resolver)
     out = smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=shown.on_iteration, corners_of=corners_of)
@@ -519,18 +520,25 @@ class _ShownCorrections:
             x -= c
 
 
-def _rest_move(topo: Topology, r, p, smoothing: SmoothSettings, keep_shape: bool, w_s):
-    """What the layer's smoothing (and Keep Shape) does to the rest mesh with the same weights,
-    carried onto this frame (see ``drift``): (3, V) float32 to take off the output (with collision,
-    see ``_ShownCorrections``), or None."""
+def _rest_move(topo: Topology, r, smoothing: SmoothSettings, keep_shape: bool, w_s):
+    """What the layer's smoothing (and Keep Shape) does to the rest mesh with the same weights, in
+    the frames of the rest so smoothed (see ``drift``; ``_carried`` carries it onto a frame), or None."""
     smoother = smoother_for(topo)
 
     def smooth(x, w):
         y = smoother.smooth(x, smoothing, weight=w, rest=r)
-        return _keep_shape(topo, x, y, smoothing, w) if keep_shape else y
+        return (_keep_shape(topo, x, y, smoothing, w) if keep_shape else y), y
 
-    local = rest_moves(topo, r, w_s, (smoothing, keep_shape), smooth)
-    return None if local is None else rest_move_on(topo, p, local)
+    return rest_moves(topo, r, w_s, (smoothing, keep_shape), smooth)
+
+
+def _carried(topo: Topology, smoothed, local):
+    """The rest's moves ``local`` (``_rest_move``) carried into the frames of this frame's cloth as
+    the layer's smoothing leaves it (``smoothed``; see ``drift``): (3, V) float32 to take off the
+    output (with collision, see ``_ShownCorrections``), or None. In the frames of the cloth itself,
+    a tester's sheet (a triangulated quarter beside quads) turned a crumpled vertex's normal 100°
+    from one frame to the next, and its rest's move of 1.3 edges with it: a 2.5-edge pop."""
+    return None if local is None else rest_move_on(topo, smoothed, local)
 
 
 @dataclass
