@@ -72,6 +72,21 @@ def cloth_modifier(source):
     return next((m for m in source.modifiers if m.type == "CLOTH"), None)
 
 
+def _past_cache(source, frame: int) -> str:
+    """The frame's note where it lies outside the source's cloth cache ('' inside it): Blender shows
+    the cloth frozen after its cache and unsimulated before it, and FoldSmooth smooths what it shows
+    (the panel said only that playback jumped there)."""
+    cloth = cloth_modifier(source)
+    if cloth is None or not cloth.show_viewport:
+        return ""
+    first, last = int(cloth.point_cache.frame_start), int(cloth.point_cache.frame_end)
+    if frame > last:
+        return f"frame {frame} is after the cloth cache ({first}-{last}): the cloth as on frame {last}"
+    if frame < first:
+        return f"frame {frame} is before the cloth cache ({first}-{last}): the cloth unsimulated"
+    return ""
+
+
 def modifiers_after_cloth(source) -> list:
     """The enabled modifiers after the source's Cloth modifier: FoldSmooth reads the cloth after
     every modifier, so these shape what it smooths (and may change the vertex count)."""
@@ -372,6 +387,9 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     else:
         states, history = {}, False
         note = f"jumped from frame {rt.last_frame} to {frame}: computed without history (Recompute from Start replays it)"
+    past = _past_cache(source, frame)
+    if past:
+        note = f"{note}; {past}" if note else past
     size = float(np.linalg.norm(np.ptp(p if rest is None else rest, axis=0)))
     rows = _layer_inputs(rt, layers, source, output, n, stack_edge_length(topo, p, rest, list(states.values())), size)
     t1 = time.perf_counter()

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from addon_fixtures import evaluated_positions, local_positions
+from addon_fixtures import FRAMES, evaluated_positions, local_positions
 
 bpy = pytest.importorskip("bpy")
 
@@ -411,3 +411,23 @@ def test_sewn_seams_stay_closed(addon):
     mod.settings.use_sewing_springs = False  # no sewing: those are plain boundary vertices, smoothed
     scene.frame_set(12)
     assert np.linalg.norm(_world(stack.output) - evaluated_positions(cloth, 12), axis=1)[sewn].max() > 1e-4
+
+
+def test_a_frame_outside_the_cloth_cache_says_so_in_its_note(addon, cloth_blend):
+    """Scrubbed to frame 45 of a 1-30 cloth cache, the panel said only that playback jumped there:
+    the frame's note now says that the cloth is frozen there (as on the cache's last frame), or
+    unsimulated before its first; inside the cache the note is as before."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    cache = cloth.modifiers["Cloth"].point_cache
+    assert (cache.frame_start, cache.frame_end) == FRAMES
+    _play(scene, stack, (29, 30, 31))
+    assert json.loads(stack.last_stats)["note"] == "frame 31 is after the cloth cache (1-30): the cloth as on frame 30"
+    scene.frame_set(45)
+    assert json.loads(stack.last_stats)["note"] == ("jumped from frame 31 to 45: computed without history (Recompute "
+                                                    "from Start replays it); frame 45 is after the cloth cache (1-30): "
+                                                    "the cloth as on frame 30")
+    scene.frame_set(0)
+    assert json.loads(stack.last_stats)["note"].endswith("frame 0 is before the cloth cache (1-30): the cloth unsimulated")
+    _play(scene, stack, (1, 2))
+    assert json.loads(stack.last_stats)["note"] == ""
