@@ -81,7 +81,8 @@ def startup(tmp, repeats):
     tiny = str(Path(tmp) / "tiny.blend")
     subprocess.run(["blender", "-b", "--factory-startup", "--python-expr", TINY.format(path=tiny)],
                    capture_output=True, check=True, timeout=600)
-    bake_args = ["--setup", "Grid", "--preset", "smooth-all", "--frames", "1-1", "--output", str(Path(tmp) / "out")]
+    bake_args = ["--setup", "Grid", "--preset", "smooth-all", "--set", "use_collision=false", "--frames", "1-1",
+                 "--output", str(Path(tmp) / "out")]  # no body in the tiny file
     rows = []
     for label, bare, baking in (
             ("blender -b (Debian)", ["blender", "-b", "--factory-startup", tiny, "--python-expr", "pass"],
