@@ -294,7 +294,9 @@ def motion_rows(with_rest=False):
     stabilised weights follow the folds the frames find), and with collision the cloth edges cutting a body
     (``stats["collision"]["edges_cutting"]``) summed over the last 10 frames and how much farther
     the farthest-moved vertex went than on the same frame computed without history (the largest
-    over the frames, × the thickness: what the carried state adds). Beside the settling cube and
+    over the frames, × the thickness: what the carried state adds), and the pops: the largest
+    |x(t+1) - 2 x(t) + x(t-1)| of a vertex beyond the input's there, in cloth edges, and how many
+    vertex-frames go over half an edge (``_pops``; a mean jitter hides them). Beside the settling cube and
     the proxy sphere, whose bodies have exact shapes, the jitter of the least push out of them
     (``_least_push``). ``with_rest``: each layer is given the scene's rest mesh (``Scene.rest``, the
     cloth on its first frame), as the add-on gives it the cloth's mesh."""
@@ -317,11 +319,12 @@ def motion_rows(with_rest=False):
               f"frame {first + 1}{', with its rest mesh' if with_rest else ''} (tests/scenes.py)")
         print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
               "| seed flips unstabilised, kept from first | fold weight at the unstabilised seeds "
-              "| edges cutting, last 10 frames | move over the frame alone (× thickness) |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+              "| edges cutting, last 10 frames | move over the frame alone (× thickness) | largest pop (edges) "
+              "| vertex-frames popping over ½ edge |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} "
-                  f"| {r[8]} | {r[9]} | {r[10]} |")
+                  f"| {r[8]} | {r[9]} | {r[10]} | {r[11]:.2f} | {r[12]} |")
         if label in LEAST_PUSH:
             _least_push(scenes, scene, first, LEAST_PUSH[label], rest)
 
@@ -348,8 +351,19 @@ def _motion_scene(scenes, scene, first, bodies, rest=None):
                          scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:]),
                          scenes.kept_seed_flips(off[first:]), _followed(res[first:], off[first:]),
                          sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-",
-                         f"{_over_alone(scene, layer, bodies, res, rest) / layer.collision.thickness:.2f}" if collision else "-"))
+                         f"{_over_alone(scene, layer, bodies, res, rest) / layer.collision.thickness:.2f}" if collision else "-",
+                         *_pops(scene, [r.positions for r in res], first)))
     return rows
+
+
+def _pops(scene, outputs, first):
+    """The largest |x(t+1) - 2 x(t) + x(t-1)| of a vertex beyond the input's there, over the
+    frames from ``first``, in cloth edges, and the vertex-frames over half an edge."""
+    def second(x):
+        x = np.asarray(x[first:], np.float64)
+        return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
+    over = (second(outputs) - second(scene.frames)) / scene.edge
+    return float(over.max()), int((over > 0.5).sum())
 
 
 def _followed(results, unstabilised):
