@@ -11,11 +11,12 @@ the layer smooths, not to the folds: the layer's smoothing of the rest mesh with
 weights, in each vertex's frame (the direction to its first neighbour in the tangent plane, the
 binormal, the normal) on the rest as smoothed, carried into the vertex's frame on this frame's
 cloth as smoothed, is subtracted from the output. The smoothed shapes' frames, as Corrective
-Smooth takes them: the cloth's own turn where it crumples (a vertex's normal sum all but cancels)
-or where a neighbour moves (the direction to it), and a rest's move of an edge turned with them
-(a tester's sheet, a triangulated quarter beside quads: 2.5 edges at once). The rest mesh is then left where it is by every layer at any weight, also moved and
-turned as a whole; a fold the frame adds to it is smoothed as before. Where the rest's smoothing
-moves nothing (a flat regular grid) the output is the smoothing's, bit for bit.
+Smooth takes them: the cloth's own frames turn where it crumples (a vertex's normal sum all but
+cancels) or where a neighbour moves (the direction to it), and a rest's move of an edge turned
+with them (a tester's sheet, a triangulated quarter beside quads: 2.5 edges at once). The rest
+mesh is then left where it is by every layer at any weight, also moved and turned as a whole; a
+fold the frame adds to it is smoothed as before. Where the rest's smoothing moves nothing (a flat
+regular grid) the output is the smoothing's, bit for bit.
 """
 
 from __future__ import annotations
