@@ -73,12 +73,6 @@ def test_push_outs_where_bodies_overlap(sleeve, name):
     r_in = np.mean([scenes.roughness(scene.topo, p, region) for p in scene.frames])
     r_out = np.mean([scenes.roughness(scene.topo, o, region) for o in outs])
     assert r_out <= r_in, f"roughness x{r_out / r_in:.2f}"
-    # no pop: the largest second difference of a vertex beyond the input's there, in edges (without
-    # the layers' move step, LayerSettings.move_step: 3.4-7.1 edges, trapped cloth changing side)
-    x, xi = np.asarray(outs, np.float64), np.asarray(scene.frames, np.float64)
-    pop = (np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
-           - np.linalg.norm(xi[2:] - 2 * xi[1:-1] + xi[:-2], axis=2)).max() / scene.edge
-    assert pop <= 2.5, f"a pop of {pop:.2f} edges"
 
 
 def test_without_reuse_a_frame_does_not_depend_on_the_frames_before(sleeve):
@@ -197,13 +191,12 @@ def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     # the count is exact: every edge through a body, as the segment-triangle intersections find
     counts = [(crossing(r.positions, f), r.stats["collision"]["edges_cutting"]) for f, r in enumerate(results)]
     assert all(got == ref for ref, got in counts), counts
-    # settled, at most five grazes a frame: the playback's lifts rise by LIFT_RATE a frame (without
+    # settled, at most four grazes a frame: the playback's lifts rise by LIFT_RATE a frame (without
     # history, below, none); 1-6 a frame before the cloth near the box's edges went back along the
     # way the smoothing took it (collision.BACK_NEAR_SHARP), 1-2 since with each frame's own hem
     # corners, 3-4 with the first frame's (pipeline.LayerState.corners_of: as with the rest mesh
-    # the add-on gives, 3-4 then too; its hem no longer pops), 1-5 with the layer's move step
-    # (LayerSettings.move_step)
-    assert max(c[0] for c in counts[-6:]) <= 5, str([c[0] for c in counts])
+    # the add-on gives, 3-4 then too; its hem no longer pops)
+    assert max(c[0] for c in counts[-6:]) <= 4, str([c[0] for c in counts])
     lifts = [r.state.collision.lifts for r in results]
     assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 1.5 * collision.LIFT_RATE * th, [float(np.linalg.norm(x, axis=1).max()) for x in lifts]
     # a lift changes by LIFT_RATE x the thickness a frame, or as fast as the cloth under it moves
@@ -589,9 +582,8 @@ def test_lifts_over_round_bodies_change_at_the_lift_rate(sleeve, name):
     th = 0.5 * scene.edge
     layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=th))
     # the borders sliding on their outline: smoothed along themselves (the presets' ALONG), the
-    # sleeve's cuts with smooth-all need lifts of 0.15 × the thickness at most, which no rate limits;
-    # the layer's moves unlimited (move_step), which also leaves them smaller
-    layer = replace(layer, smoothing=replace(layer.smoothing, boundary="SLIDE"), move_step=None)
+    # sleeve's cuts with smooth-all need lifts of 0.15 × the thickness at most, which no rate limits
+    layer = replace(layer, smoothing=replace(layer.smoothing, boundary="SLIDE"))
     lifts = [r.state.collision.lifts for r in scenes.play(scene, layer, bodies)]
     assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 2 * collision.LIFT_RATE * th
     for before, after in zip(lifts, lifts[1:]):

@@ -41,10 +41,6 @@ SCORE_BLEND = 0.85
 SEED_SOFTNESS = 0.5
 LEAVE_RATIO = 0.15
 WEIGHT_STEP = 0.25
-#: The most a vertex's displacement by a layer changes from one frame to the next, in edge lengths
-#: (``LayerSettings.move_step``): it bounds a pop beyond the input's to about twice that; the jitter
-#: of the motion scenes moved by under 0.005 (``scripts/bench_pipeline.py --motion``).
-MOVE_STEP = 0.5
 #: (score_rise, weight_rise) of presets that smooth the folds they find, and of those that keep them
 FAST_IN = (0.0, 1.0)
 KEPT_IN = (0.6, WEIGHT_STEP)
@@ -114,4 +110,4 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
                                hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, score_rise=rise,
                                seed_softness=SEED_SOFTNESS, weight_step=WEIGHT_STEP, weight_rise=weight_rise),
         smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="ALONG", chebyshev=p.method == "LAPLACIAN"),
-        smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep, keep_shape=True, move_step=MOVE_STEP * edge_length)
+        smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep, keep_shape=True)
