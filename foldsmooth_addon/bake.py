@@ -29,6 +29,9 @@ MODIFIER = "FoldSmooth Bake"
 #: What a difference in the stabiliser's history may still be worth when a pre-roll ends (the
 #: score filter's memory a^k falls below it); see ``default_preroll``.
 FORGET = 0.01
+#: Frames a move step (``LayerSettings.move_step``) needs to follow: a displacement 4 edges off at
+#: half an edge a frame.
+MOVE_PREROLL = 8
 
 
 class BakeError(Exception):
@@ -91,19 +94,23 @@ def may_run(layer) -> bool:
 def default_preroll(sources) -> int:
     """Frames to evaluate before a chunk's first so the temporal stabiliser forgets where it began:
     the score filter's memory a^k falls below ``FORGET`` (k = ln FORGET / ln a), the previous
-    weights' (temporal blend b) likewise, then the weight step s needs ceil(1 / s) frames to follow.
-    The presets (a = 0.85, s = 0.25): 29 + 4 = 33 frames. 0 when nothing is carried."""
+    weights' (temporal blend b) likewise, then the weight step s needs ceil(1 / s) frames to follow,
+    and a move step ``MOVE_PREROLL`` more. The presets (a = 0.85, s = 0.25, no move step): 29 + 4 =
+    33 frames. 0 when nothing is carried."""
     frames = 0
     for source in sources:
         for layer in source.foldsmooth.layers:
-            if not may_run(layer) or layer.target == "ALL":
+            if not may_run(layer):
                 continue
             k = 0
-            for a in (layer.score_blend, layer.score_rise, layer.temporal_blend):
-                if a > 0:
-                    k = max(k, math.ceil(math.log(FORGET) / math.log(a)))
-            if layer.weight_step < 1:
-                k += math.ceil(1 / layer.weight_step - 1e-9)
+            if layer.target != "ALL":
+                for a in (layer.score_blend, layer.score_rise, layer.temporal_blend):
+                    if a > 0:
+                        k = max(k, math.ceil(math.log(FORGET) / math.log(a)))
+                if layer.weight_step < 1:
+                    k += math.ceil(1 / layer.weight_step - 1e-9)
+            if layer.use_move_step:
+                k += MOVE_PREROLL
             frames = max(frames, k)
     return frames
 

@@ -221,6 +221,11 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
                                description="The most a fold weight rises per frame (1 = off: follow the score)")
     temporal_blend: _factor("Temporal Blend", "Mix in the previous frame's fold weights (0 = off): steadier, "
                             "with a lag", _WEI.temporal_blend)
+    use_move_step: BoolProperty(name="Limit Moves", default=_LAYER.move_step is not None,
+                                description="Limit how much the layer's move of each vertex changes per frame")
+    move_step: _length("Move Step", "The most the layer's move of a vertex changes from one frame to the next: a "
+                       "fold taken at once, or a push-out that changes side, comes in over a few frames instead of "
+                       "popping (the final collision pass still pushes out of the bodies)", 0.01, minimum=1e-6)
 
     # -- smoothing ----------------------------------------------------------------------------
     smooth_method: EnumProperty(name="Method", items=SMOOTH_ITEMS, default=_SMO.method,

@@ -56,6 +56,7 @@ FIELDS = (
     ("weights.temporal_blend", "temporal_blend", None),
     ("weights.weight_step", "weight_step", None),
     ("weights.weight_rise", "weight_rise", None),
+    ("move_step", "move_step", "use_move_step"),
     ("smoothing.method", "smooth_method", None),
     ("smoothing.iterations", "smooth_iterations", None),
     ("smoothing.lam", "smooth_lambda", None),

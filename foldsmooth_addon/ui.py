@@ -255,6 +255,7 @@ def _draw_weights(self, layout, source, layer):
     col.prop(layer, "weight_step")
     col.prop(layer, "weight_rise")
     col.prop(layer, "temporal_blend")
+    _optional(col, layer, "Move Step", "use_move_step", "move_step")
 
 
 def _draw_smoothing(self, layout, source, layer):

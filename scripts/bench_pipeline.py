@@ -2,8 +2,9 @@
 
     .venv/bin/python scripts/bench_pipeline.py [--sizes 10k,100k,400k] [--repeats 7] [--quick]
                                                [--no-cloth] [--cloth-res 316] [--no-collision] [--plain]
-    .venv/bin/python scripts/bench_pipeline.py --motion [--rest]  (jitter ratios beside the times, below; with
-                                                             --rest the layers get the cloth's rest mesh)
+    .venv/bin/python scripts/bench_pipeline.py --motion [--rest] [--move-step EDGES]  (jitter ratios beside the
+                                                             times, below; with --rest the layers get the cloth's
+                                                             rest mesh, with --move-step that move step)
     .venv/bin/python scripts/bench_pipeline.py --shape      (plain tubes thinned, with and without Keep Shape;
                                                              a skirt's hem with the presets' border and with SLIDE)
     .venv/bin/python scripts/bench_pipeline.py --slide      (fold-free cloth at rest moved by the smoothing, and
@@ -277,7 +278,7 @@ def main(argv=None):
 
 # -- cloth in motion: jitter beside the times (issue 12) --------------------------------------------
 
-def motion_rows(with_rest=False):
+def motion_rows(with_rest=False, move_step=None):
     """Every preset over the scenes of ``tests/scenes.py`` (Blender's cloth solver, frames in
     order, as in playback): the swinging skirt, the sheet settling on a cube (measured from
     ``scenes.BOX_SETTLE``, after it hit the cube) and the tablecloth on a cube that slides and
@@ -299,7 +300,8 @@ def motion_rows(with_rest=False):
     vertex-frames go over half an edge (``_pops``; a mean jitter hides them). Beside the settling cube and
     the proxy sphere, whose bodies have exact shapes, the jitter of the least push out of them
     (``_least_push``). ``with_rest``: each layer is given the scene's rest mesh (``Scene.rest``, the
-    cloth on its first frame), as the add-on gives it the cloth's mesh."""
+    cloth on its first frame), as the add-on gives it the cloth's mesh. ``move_step``: the layers'
+    ``LayerSettings.move_step`` in cloth edges (None: the presets', off)."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import scenes
     for label, scene, first in (("skirt", scenes.skirt(), 0),
@@ -314,9 +316,9 @@ def motion_rows(with_rest=False):
                                 ("cape on a walking torso, over the hips", scenes.cape(), 0)):
         bodies = scenes.overhanging_top(scene)[1] if "overhanging" in label else scene.all_bodies()
         rest = scene.rest if with_rest else None
-        rows = _motion_scene(scenes, scene, first, bodies, rest)
+        rows = _motion_scene(scenes, scene, first, bodies, rest, move_step)
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
-              f"frame {first + 1}{', with its rest mesh' if with_rest else ''} (tests/scenes.py)")
+              f"frame {first + 1}{', with its rest mesh' if with_rest else ''}{f', move step {move_step:g} edges' if move_step else ''} (tests/scenes.py)")
         print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
               "| seed flips unstabilised, kept from first | fold weight at the unstabilised seeds "
               "| edges cutting, last 10 frames | move over the frame alone (× thickness) | largest pop (edges) "
@@ -329,7 +331,7 @@ def motion_rows(with_rest=False):
             _least_push(scenes, scene, first, LEAST_PUSH[label], rest)
 
 
-def _motion_scene(scenes, scene, first, bodies, rest=None):
+def _motion_scene(scenes, scene, first, bodies, rest=None, move_step=None):
     import time
     from dataclasses import replace
     from foldsmooth_addon.core.collision import CollisionSettings
@@ -339,6 +341,8 @@ def _motion_scene(scenes, scene, first, bodies, rest=None):
     for name in sorted(PRESETS):
         for collision in (False, True):
             layer = preset_layer(name, scene.edge)
+            if move_step is not None:
+                layer = replace(layer, move_step=move_step * scene.edge)
             if collision:
                 layer = replace(layer, collision=CollisionSettings(thickness=0.5 * scene.edge))
             t0 = time.perf_counter()
@@ -613,6 +617,7 @@ if __name__ == "__main__":
         cone_rows()
     elif "--motion" in sys.argv:
         print(bc.command_line())
-        motion_rows("--rest" in sys.argv)
+        step = sys.argv[sys.argv.index("--move-step") + 1] if "--move-step" in sys.argv else None
+        motion_rows("--rest" in sys.argv, None if step is None else float(step))
     else:
         sys.exit(main())

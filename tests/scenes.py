@@ -552,9 +552,9 @@ def _flips(s) -> float:
 def unstabilised(layer):
     """The layer with every temporal stabilisation switched off."""
     from dataclasses import replace
-    return replace(layer, weights=replace(layer.weights, hysteresis=False, score_blend=0.0, score_rise=0.0,
-                                          seed_softness=0.0, temporal_blend=0.0, weight_step=1.0,
-                                          weight_rise=1.0))
+    return replace(layer, move_step=None,
+                   weights=replace(layer.weights, hysteresis=False, score_blend=0.0, score_rise=0.0, seed_softness=0.0,
+                                   temporal_blend=0.0, weight_step=1.0, weight_rise=1.0))
 
 
 def ring_figures(scene: Scene, results, row: int, around: int) -> np.ndarray:

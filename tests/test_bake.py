@@ -429,7 +429,7 @@ def _temporal_off():
     previous frame's answers change which planes a frame reuses, and so its result: see farm.md)."""
     return [a for name, value in (("hysteresis", "false"), ("score_blend", "0"), ("score_rise", "0"),
                                   ("weight_step", "1"), ("weight_rise", "1"), ("temporal_blend", "0"),
-                                  ("collision_reuse", "false"))
+                                  ("use_move_step", "false"), ("collision_reuse", "false"))
             for a in ("--set", f"{name}={value}")]
 
 

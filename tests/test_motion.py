@@ -346,3 +346,25 @@ def test_a_hem_without_a_rest_mesh_keeps_the_corners_of_its_first_frame(skirt):
     assert kept_max < 1.5 < toggled_max, (kept_max, toggled_max)
     with_rest = scenes.play(scene, layer, rest=scene.rest)  # the add-on's way: the rest mesh's corners
     assert with_rest[-1].state.corners_of is None
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_layers_move_changes_at_most_its_step_a_frame(sleeve, name):
+    """In playback each vertex's displacement by the layer (output - input) changes by at most the
+    layer's move step a frame (``LayerSettings.move_step``, here half an edge; off in the presets):
+    a fold taken at once, a weight that jumps, comes in over a few frames. A frame without history
+    is the layer's own."""
+    layer = replace(preset_layer(name, sleeve.edge), move_step=0.5 * sleeve.edge)
+    played = scenes.play(sleeve, layer)
+    alone = run_layer(sleeve.topo, sleeve.frames[19], layer, frame=20)
+    np.testing.assert_array_equal(alone.positions, run_layer(sleeve.topo, sleeve.frames[19], replace(layer, move_step=None),
+                                                             frame=20).positions)
+    moved = [r.positions.astype(np.float64) - p for r, p in zip(played, sleeve.frames)]
+    change = max(float(np.linalg.norm(b - a, axis=1).max()) for a, b in zip(moved, moved[1:]))
+    assert change <= layer.move_step + 1e-6, change / sleeve.edge  # (1e-6: float32 positions about 1 m out)
+    free = scenes.play(sleeve, replace(layer, move_step=None))
+    free_moved = [r.positions.astype(np.float64) - p for r, p in zip(free, sleeve.frames)]
+    free_change = max(float(np.linalg.norm(b - a, axis=1).max()) for a, b in zip(free_moved, free_moved[1:]))
+    if name != "smooth-all":  # the case: without it the layer's move jumps (smooth-all's changes slowly)
+        assert free_change > 1.5 * layer.move_step, free_change / sleeve.edge
+        assert sum(r.stats["moves_limited"] for r in played) > 0

@@ -75,6 +75,27 @@ def test_push_outs_where_bodies_overlap(sleeve, name):
     assert r_out <= r_in, f"roughness x{r_out / r_in:.2f}"
 
 
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_move_step_keeps_trapped_cloth_from_popping(sleeve, name):
+    """Cloth trapped between the sleeve's two bodies goes out on the other side when its exit
+    there is swallowed: 3.4-7.1 edges in one frame beyond the input's there (the largest second
+    difference of a vertex). With the layer's move step on (``LayerSettings.move_step``, half an
+    edge; off in the presets) at most 2.5 edges, still nothing inside a body."""
+    scene, bodies, *_ = sleeve
+    th = 0.5 * scene.edge
+    layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=th))
+    xi = np.asarray(scene.frames, np.float64)
+
+    def pop(results):
+        x = np.asarray([r.positions for r in results], np.float64)
+        return float((np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
+                      - np.linalg.norm(xi[2:] - 2 * xi[1:-1] + xi[:-2], axis=2)).max()) / scene.edge
+
+    stepped = scenes.play(scene, replace(layer, move_step=0.5 * scene.edge), bodies)
+    assert all(r.stats["collision"]["inside_after"] == 0 for r in stepped)
+    assert pop(stepped) <= 2.5 < 3.0 <= pop(scenes.play(scene, layer, bodies))
+
+
 def test_without_reuse_a_frame_does_not_depend_on_the_frames_before(sleeve):
     """With ``reuse`` off (the farm's chunks: ``--set collision_reuse=false``) and the temporal
     settings off, the sleeve played from frame 20 gives the frames of the whole shot bit for bit.

@@ -168,7 +168,13 @@ class LayerSettings:
     boundary (it stays on the input's boundary), and with collision the cloth the simulation left
     inside a body, fading in around it (``HELD_RINGS``: the body decides where it goes); the
     collision's iterations are shown the rest (``_ShownCorrections``).
-    ``collision``: resolve collisions with the bodies passed at run time (None = off)."""
+    ``collision``: resolve collisions with the bodies passed at run time (None = off).
+    ``move_step`` (scene units, None = off): in playback, the most a vertex's displacement (output −
+    input) changes from one frame to the next, before the collision's final pass (which pushes
+    out of the bodies whatever it takes): a fold the layer takes at once, a side the collision
+    changes, a weight that jumps comes in over a few frames instead of popping (the sleeve in an
+    armpit: 5.7 edges in one frame; a sheet landing on a torus with a wide smoothing: 1.9). A
+    frame without history is the layer's own."""
 
     name: str = "Layer"
     enabled: bool = True
@@ -182,8 +188,12 @@ class LayerSettings:
     smooth_keep: float = 0.1
     keep_shape: bool = False
     collision: CollisionSettings | None = None
+    move_step: float | None = None
 
     def __post_init__(self):
+        _check(self.move_step is None or (not isinstance(self.move_step, bool) and np.isfinite(self.move_step)
+                                          and self.move_step > 0), "move_step",
+               f"must be a positive length, not {self.move_step}")
         _check(self.smooth_width is None or (np.isfinite(self.smooth_width) and self.smooth_width > 0),
                "smooth_width", f"must be a positive length, not {self.smooth_width}")
         _check(0.0 < self.smooth_keep < 1.0, "smooth_keep", f"must be between 0 and 1, not {self.smooth_keep}")
@@ -205,6 +215,7 @@ class LayerState:
     corners_of: np.ndarray | None = None
     score: np.ndarray | None = None  # the filtered detection score (``score_blend`` / ``score_rise``)
     collision: CollisionMemory | None = None  # the collision stage's answers, reused on the next frame
+    moved: np.ndarray | None = None  # (V, 3) the layer's displacement (output - input), with ``move_step``
 
 
 @dataclass
@@ -402,8 +413,10 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if resolver is None:
         out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
         out = _corrected(topo, p, out, smoothing, w_s, settings.keep_shape, _carried(topo, out, rest_move))
+        out, stats["moves_limited"] = _limited(p, out, state, settings.move_step)
     else:
         out = _smoothed_colliding(topo, p, r, smoothing, w_s, settings.keep_shape, rest_move, resolver, corners_of)
+        out, stats["moves_limited"] = _limited(p, out, state, settings.move_step)
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
     t1 = time.perf_counter()
@@ -418,8 +431,26 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         memory = resolver.memory()
         w_c = np.maximum(resolver.collision_weight, (resolver.pushed | resolver.final_pushed).astype(np.float32))
     new_state = LayerState(frame, seeds, w_f, edge_length, corners_of=corners_of, collision=memory,
-                           score=score if filtered else None)
+                           score=score if filtered else None,
+                           moved=None if settings.move_step is None else out - p)
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
+
+
+def _limited(p, out, state, step):
+    """``out`` with each vertex's displacement from ``p`` moved at most ``step`` from last frame's
+    (``state.moved``; see ``LayerSettings.move_step``), and how many were held back."""
+    if step is None or state is None or state.moved is None:
+        return out, 0
+    d = out.astype(np.float64) - p
+    change = d - state.moved
+    length = np.linalg.norm(change, axis=1)
+    over = (length > step).nonzero()[0]
+    if over.size == 0:
+        return out, 0
+    d[over] = state.moved[over] + change[over] * (step / length[over])[:, None]
+    out = out.copy()
+    out[over] = (p[over] + d[over]).astype(np.float32)
+    return out, int(over.size)
 
 
 def _shape_kept(keep: float) -> float:
