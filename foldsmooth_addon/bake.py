@@ -129,10 +129,10 @@ def outside_cache(source, start: int, end: int) -> str:
     """What to know when frames ``start..end`` reach past the source's cloth cache ('' when they do
     not, or it has no cloth): Blender shows the cloth of the cache's last frame after it (frozen)
     and the unsimulated mesh before its first, and FoldSmooth smooths what it shows."""
-    cloth = evaluate.cloth_modifier(source)
-    if cloth is None or not cloth.show_viewport:
+    known = evaluate.cache_range(source)
+    if known is None:
         return ""
-    first, last = int(cloth.point_cache.frame_start), int(cloth.point_cache.frame_end)
+    first, last = known
     parts = []
     if start < first:
         parts.append(f"frames {start}-{min(end, first - 1)} come before it (the cloth unsimulated there)")

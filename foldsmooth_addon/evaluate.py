@@ -72,14 +72,22 @@ def cloth_modifier(source):
     return next((m for m in source.modifiers if m.type == "CLOTH"), None)
 
 
-def _past_cache(source, frame: int) -> str:
-    """The frame's note where it lies outside the source's cloth cache ('' inside it): Blender shows
-    the cloth frozen after its cache and unsimulated before it, and FoldSmooth smooths what it shows
-    (the panel said only that playback jumped there)."""
+def cache_range(source) -> tuple[int, int] | None:
+    """The frames of the source's (shown) cloth cache, or None without one: Blender shows the cloth
+    frozen after it and unsimulated before it, and FoldSmooth smooths what it shows."""
     cloth = cloth_modifier(source)
     if cloth is None or not cloth.show_viewport:
+        return None
+    return int(cloth.point_cache.frame_start), int(cloth.point_cache.frame_end)
+
+
+def _past_cache(source, frame: int) -> str:
+    """The frame's note where it lies outside the source's cloth cache ('' inside it; the panel
+    said only that playback jumped there)."""
+    known = cache_range(source)
+    if known is None:
         return ""
-    first, last = int(cloth.point_cache.frame_start), int(cloth.point_cache.frame_end)
+    first, last = known
     if frame > last:
         return f"frame {frame} is after the cloth cache ({first}-{last}): the cloth as on frame {last}"
     if frame < first:

@@ -364,7 +364,7 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
     vertex the input had inside beyond its depth in the union (``scenes.union_depth``) + the
     thickness, in edge lengths; jitter and roughness of the resolved region (ever inside + 2
     rings) over the input's, and the largest pop: the largest second difference of a vertex over
-    the input's there, in edge lengths (``_second``). ``deforming``: each body also breathes, scaled about its centre by
+    the input's there, in edge lengths (``scenes.pops``). ``deforming``: each body also breathes, scaled about its centre by
     ``1 + DEFORM_SCALE sin(...)`` (its own phase), so that neither stands still nor moves as a
     whole (both built anew every frame, no answer carried moved with a body); the move and
     quality columns are then measured against the bodies as simulated, 0.3 % from these. Each
@@ -401,7 +401,6 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
     depth = [scenes.union_depth(scene, f, p) for f, p in enumerate(scene.frames, start=1)]
     region = ring_distance(scene.topo, np.any([d > 0 for d in depth], axis=0), 2) >= 0
     j_in = scenes.jitter_per_vertex(scene.frames)[region].mean()
-    second_in = _second(scene.frames)
     r_in = np.mean([scenes.roughness(scene.topo, p, region) for p in scene.frames])
     rows = {}
     for preset in presets:
@@ -429,16 +428,10 @@ def bench_overlap(presets=("smooth-small-folds",), deforming=False, scene_name="
                                 c["pushed"], c["edges_cutting"], c["inside_after"]))
             j = scenes.jitter_per_vertex(outs)[region].mean() / j_in
             r = np.mean([scenes.roughness(scene.topo, o, region) for o in outs]) / r_in
-            pop = float((_second(outs) - second_in).max()) / scene.edge
+            pop = float(scenes.pops(scene.frames, outs, scene.edge).max())
             med = [statistics.median(col) for col in zip(*fig)]
             rows[preset, mode] = med + [extra, j, r, pop, len(fig)]
     return scene, rows
-
-
-def _second(frames):
-    """|x(t+1) - 2 x(t) + x(t-1)| per frame and vertex (F - 2, V)."""
-    x = np.asarray(frames, np.float64)
-    return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
 
 
 def print_overlap(presets, deforming=False, scene_name="sleeve", open_arm=False):

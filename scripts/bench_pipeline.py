@@ -356,17 +356,14 @@ def _motion_scene(scenes, scene, first, bodies, rest=None, move_step=None):
                          scenes.kept_seed_flips(off[first:]), _followed(res[first:], off[first:]),
                          sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-",
                          f"{_over_alone(scene, layer, bodies, res, rest) / layer.collision.thickness:.2f}" if collision else "-",
-                         *_pops(scene, [r.positions for r in res], first)))
+                         *_pops(scenes, scene, [r.positions for r in res], first)))
     return rows
 
 
-def _pops(scene, outputs, first):
-    """The largest |x(t+1) - 2 x(t) + x(t-1)| of a vertex beyond the input's there, over the
-    frames from ``first``, in cloth edges, and the vertex-frames over half an edge."""
-    def second(x):
-        x = np.asarray(x[first:], np.float64)
-        return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
-    over = (second(outputs) - second(scene.frames)) / scene.edge
+def _pops(scenes, scene, outputs, first):
+    """The largest pop (``scenes.pops``) over the frames from ``first``, in cloth edges, and the
+    vertex-frames over half an edge."""
+    over = scenes.pops(scene.frames[first:], outputs[first:], scene.edge)
     return float(over.max()), int((over > 0.5).sum())
 
 

@@ -509,15 +509,25 @@ def _matrix_y(angle):
     return Matrix.Rotation(angle, 4, "Y")
 
 
+def second_differences(frames) -> np.ndarray:
+    """|x(t+1) - 2 x(t) + x(t-1)| per frame and vertex (F - 2, V)."""
+    x = np.asarray(frames, np.float64)
+    return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
+
+
 def jitter(frames) -> float:
     """Mean over vertices and frames of |x(t+1) - 2 x(t) + x(t-1)|."""
-    x = np.asarray(frames, np.float64)
-    return float(np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2).mean())
+    return float(second_differences(frames).mean())
 
 
 def jitter_per_vertex(frames) -> np.ndarray:
-    x = np.asarray(frames, np.float64)
-    return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2).mean(axis=0)
+    return second_differences(frames).mean(axis=0)
+
+
+def pops(inputs, outputs, edge) -> np.ndarray:
+    """Each vertex's second difference beyond the input's there, per frame, in edges (F - 2, V):
+    the pops a mean jitter hides."""
+    return (second_differences(outputs) - second_differences(inputs)) / edge
 
 
 def play(scene: Scene, layer, bodies=None, rest=None):

@@ -319,10 +319,7 @@ def test_folds_that_form_are_smoothed_as_they_grow(box, name):
 
 def _hem_pops(scene, results):
     """Vertex-frames whose second difference is over half an edge beyond the input's, and the largest (edges)."""
-    def second(x):
-        x = np.asarray(x, np.float64)
-        return np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
-    over = (second([r.positions for r in results]) - second(scene.frames)) / scene.edge
+    over = scenes.pops(scene.frames, [r.positions for r in results], scene.edge)
     return int((over > 0.5).sum()), float(over.max())
 
 

@@ -84,12 +84,9 @@ def test_a_move_step_keeps_trapped_cloth_from_popping(sleeve, name):
     scene, bodies, *_ = sleeve
     th = 0.5 * scene.edge
     layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=th))
-    xi = np.asarray(scene.frames, np.float64)
 
     def pop(results):
-        x = np.asarray([r.positions for r in results], np.float64)
-        return float((np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=2)
-                      - np.linalg.norm(xi[2:] - 2 * xi[1:-1] + xi[:-2], axis=2)).max()) / scene.edge
+        return float(scenes.pops(scene.frames, [r.positions for r in results], scene.edge).max())
 
     stepped = scenes.play(scene, replace(layer, move_step=0.5 * scene.edge), bodies)
     assert all(r.stats["collision"]["inside_after"] == 0 for r in stepped)
