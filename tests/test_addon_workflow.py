@@ -181,9 +181,13 @@ def test_a_body_cleared_on_purpose_is_no_error(addon, cloth_blend):
     assert stack.last_error == "" and stack.body_picked == ""
 
 
-def test_mask_weights_edited_in_edit_mode_are_read_again(addon, cloth_blend):
+@pytest.mark.parametrize("limit_moves", [False, True])
+def test_mask_weights_edited_in_edit_mode_are_read_again(addon, cloth_blend, limit_moves):
+    """A mask painted to 0 lets the cloth go on the next frame, Limit Moves on or off (on, it
+    took 4 frames: 0.067, 0.046, 0.025, 0.004 m off)."""
     scene, cloth = _open(cloth_blend)
     stack = _stack(cloth, "smooth-big-folds")
+    stack.layers[0].use_move_step = limit_moves
     bpy.ops.foldsmooth.paint_mask()  # the mask group on the output, all 1, in Weight Paint
     bpy.ops.object.mode_set(mode="OBJECT")
     _play(scene, stack, range(1, 21))

@@ -365,3 +365,25 @@ def test_a_layers_move_changes_at_most_its_step_a_frame(sleeve, name):
     if name != "smooth-all":  # the case: without it the layer's move jumps (smooth-all's changes slowly)
         assert free_change > 1.5 * layer.move_step, free_change / sleeve.edge
         assert sum(r.stats["moves_limited"] for r in played) > 0
+
+
+def test_a_mask_painted_on_a_frame_shows_at_once_with_a_move_step(sleeve):
+    """With the move step on, where the painted mask changes the layer's move is its own on that
+    frame: the half of the sleeve painted out on frame 21 is the input there bit for bit, at once,
+    while the other half keeps its step (the artist paints and sees it; held back, the cloth took
+    4 frames to go back)."""
+    layer = replace(preset_layer("smooth-big-folds", sleeve.edge), move_step=0.5 * sleeve.edge)
+    n = sleeve.topo.n_verts
+    out = np.arange(n) < n // 2
+    state, moved = None, []
+    for f, p in enumerate(sleeve.frames[:24], start=1):
+        mask = np.where(out, 0.0, 1.0) if f > 20 else np.ones(n)
+        res = run_layer(sleeve.topo, p, layer, mask=mask, state=state, frame=f)
+        state = res.state
+        moved.append(res.positions.astype(np.float64) - p)
+    before = np.linalg.norm(moved[19], axis=1)
+    assert before[out].max() > 2 * layer.move_step  # the layer had moved the painted-out half
+    for d in moved[20:]:
+        np.testing.assert_array_equal(d[out], 0.0)
+    kept = [float(np.linalg.norm(b - a, axis=1)[~out].max()) for a, b in zip(moved[19:], moved[20:])]
+    assert max(kept) <= layer.move_step + 1e-6, kept

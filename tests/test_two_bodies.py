@@ -97,6 +97,23 @@ def test_push_outs_from_two_overlapping_bodies(two_bodies, name):
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_move_step_holds_no_push_beyond_the_bound(two_bodies, name):
+    """With the layer's move step on (``LayerSettings.move_step``, half an edge) a vertex the
+    input has inside still ends within its depth + thickness + 2 edges: its held-back move is no
+    longer than the layer's own (held at full length, a push that shrinks kept cloth 2.5-2.6 edges
+    beyond), and none is left inside."""
+    scene, bodies, depth, _ = two_bodies
+    th = 0.5 * scene.edge
+    results = scenes.play(scene, replace(_layer(scene, name), move_step=0.5 * scene.edge), bodies)
+    assert sum(r.stats["moves_limited"] for r in results) > 1000
+    outs = [r.positions for r in results]
+    for f, out in enumerate(outs, start=1):
+        assert not scene.inside_union(f, out).any(), f"frame {f}"
+    extra = max(float(((np.linalg.norm(o - p, axis=1) - d - th)[d > 0]).max()) for p, o, d in zip(scene.frames, outs, depth))
+    assert extra <= EXTRA_EDGES * scene.edge, f"{extra / scene.edge:.2f} edges beyond depth + thickness"
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
 def test_no_added_jitter_without_collision(two_bodies, name):
     scene, _, _, region = two_bodies
     j, jr, r = _quality(scene, region, [res.positions for res in scenes.play(scene, _layer(scene, name, False))])

@@ -216,6 +216,7 @@ class LayerState:
     score: np.ndarray | None = None  # the filtered detection score (``score_blend`` / ``score_rise``)
     collision: CollisionMemory | None = None  # the collision stage's answers, reused on the next frame
     moved: np.ndarray | None = None  # (V, 3) the layer's displacement (output - input), with ``move_step``
+    mask: np.ndarray | None = None  # (V,) the painted mask this frame, with ``move_step`` (None: none)
 
 
 @dataclass
@@ -413,10 +414,10 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if resolver is None:
         out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
         out = _corrected(topo, p, out, smoothing, w_s, settings.keep_shape, _carried(topo, out, rest_move))
-        out, stats["moves_limited"] = _limited(p, out, state, settings.move_step)
+        out, stats["moves_limited"] = _limited(p, out, state, settings.move_step, m)
     else:
         out = _smoothed_colliding(topo, p, r, smoothing, w_s, settings.keep_shape, rest_move, resolver, corners_of)
-        out, stats["moves_limited"] = _limited(p, out, state, settings.move_step)
+        out, stats["moves_limited"] = _limited(p, out, state, settings.move_step, m, resolver.simulated_inside())
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
     t1 = time.perf_counter()
@@ -432,25 +433,46 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         w_c = np.maximum(resolver.collision_weight, (resolver.pushed | resolver.final_pushed).astype(np.float32))
     new_state = LayerState(frame, seeds, w_f, edge_length, corners_of=corners_of, collision=memory,
                            score=score if filtered else None,
-                           moved=None if settings.move_step is None else out - p)
+                           moved=None if settings.move_step is None else out - p,
+                           mask=None if settings.move_step is None else m)
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
 
-def _limited(p, out, state, step):
+def _limited(p, out, state, step, mask, trapped=None):
     """``out`` with each vertex's displacement from ``p`` moved at most ``step`` from last frame's
-    (``state.moved``; see ``LayerSettings.move_step``), and how many were held back."""
+    (``state.moved``; see ``LayerSettings.move_step``), and how many were held back. Where the
+    painted ``mask`` changed since last frame the move is the layer's own: a mask painted on a
+    frame shows on that frame (held back, a mask painted to 0 took 4 frames to let the cloth
+    go). ``trapped``: None or (V,) bool, the vertices the simulation left inside a body, whose
+    held-back displacement is no longer than their own: a push that shrinks shrinks at once
+    (held, cloth trapped between two bodies went 2.6 edges beyond its depth + thickness)."""
     if step is None or state is None or state.moved is None:
         return out, 0
     d = out.astype(np.float64) - p
     change = d - state.moved
     length = np.linalg.norm(change, axis=1)
-    over = (length > step).nonzero()[0]
+    limit = length > step
+    if mask is not None or state.mask is not None:
+        limit &= _same_mask(mask, state.mask, len(p))
+    over = limit.nonzero()[0]
     if over.size == 0:
         return out, 0
+    free = np.linalg.norm(d[over], axis=1)
     d[over] = state.moved[over] + change[over] * (step / length[over])[:, None]
+    if trapped is not None:
+        held = np.linalg.norm(d[over], axis=1)
+        k = (trapped[over] & (held > free)).nonzero()[0]
+        d[over[k]] *= (free[k] / held[k])[:, None]
     out = out.copy()
     out[over] = (p[over] + d[over]).astype(np.float32)
     return out, int(over.size)
+
+
+def _same_mask(mask, previous, n):
+    """(n,) bool: where the painted mask is as last frame (a mask added or removed changes all)."""
+    if mask is None or previous is None:
+        return np.zeros(n, dtype=bool)
+    return mask == previous
 
 
 def _shape_kept(keep: float) -> float:
