@@ -95,8 +95,8 @@ def default_preroll(sources) -> int:
     """Frames to evaluate before a chunk's first so the temporal stabiliser forgets where it began:
     the score filter's memory a^k falls below ``FORGET`` (k = ln FORGET / ln a), the previous
     weights' (temporal blend b) likewise, then the weight step s needs ceil(1 / s) frames to follow,
-    and a move step ``MOVE_PREROLL`` more. The presets (a = 0.85, s = 0.25, no move step): 29 + 4 =
-    33 frames. 0 when nothing is carried."""
+    and a move step ``MOVE_PREROLL`` more. The presets (a = 0.85, s = 0.25, a move step): 29 + 4 + 8
+    = 41 frames (Smooth All: 8). 0 when nothing is carried."""
     frames = 0
     for source in sources:
         for layer in source.foldsmooth.layers:

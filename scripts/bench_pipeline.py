@@ -4,7 +4,7 @@
                                                [--no-cloth] [--cloth-res 316] [--no-collision] [--plain]
     .venv/bin/python scripts/bench_pipeline.py --motion [--rest] [--move-step EDGES]  (jitter ratios beside the
                                                              times, below; with --rest the layers get the cloth's
-                                                             rest mesh, with --move-step that move step)
+                                                             rest mesh, with --move-step that move step, 0: off)
     .venv/bin/python scripts/bench_pipeline.py --shape      (plain tubes thinned, with and without Keep Shape;
                                                              a skirt's hem with the presets' border and with SLIDE)
     .venv/bin/python scripts/bench_pipeline.py --slide      (fold-free cloth at rest moved by the smoothing, and
@@ -289,6 +289,8 @@ def motion_rows(with_rest=False, move_step=None):
     draping over the hips (``scenes.cape``), without and with collision
     (thickness half an edge): median ms per frame and output jitter over the input's (mean
     |x(t+1) - 2 x(t) + x(t-1)|), with the presets' stabilisation and with it switched off, the
+    output's roughness over the input's (``scenes.roughness``, mean over the frames: what a
+    stabilisation that lags leaves of the folds), the
     seed flips (and those of the unstabilised seeds, each kept from the frame it is first found:
     ``scenes.kept_seed_flips``: no stabilisation that admits every seed the frames find, however
     late, flips less), the mean fold weight at the unstabilised seeds (``_followed``: how closely the
@@ -301,7 +303,7 @@ def motion_rows(with_rest=False, move_step=None):
     the proxy sphere, whose bodies have exact shapes, the jitter of the least push out of them
     (``_least_push``). ``with_rest``: each layer is given the scene's rest mesh (``Scene.rest``, the
     cloth on its first frame), as the add-on gives it the cloth's mesh. ``move_step``: the layers'
-    ``LayerSettings.move_step`` in cloth edges (None: the presets', off)."""
+    ``LayerSettings.move_step`` in cloth edges (None: the presets', half an edge; 0: off)."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import scenes
     for label, scene, first in (("skirt", scenes.skirt(), 0),
@@ -318,15 +320,15 @@ def motion_rows(with_rest=False, move_step=None):
         rest = scene.rest if with_rest else None
         rows = _motion_scene(scenes, scene, first, bodies, rest, move_step)
         print(f"\ncloth in motion: {label}, {scene.topo.n_verts} vertices, {len(scene.frames)} frames, jitter from "
-              f"frame {first + 1}{', with its rest mesh' if with_rest else ''}{f', move step {move_step:g} edges' if move_step else ''} (tests/scenes.py)")
-        print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | seed flips | seed flips unstabilised "
+              f"frame {first + 1}{', with its rest mesh' if with_rest else ''}{'' if move_step is None else f', move step {move_step:g} edges'} (tests/scenes.py)")
+        print("| preset | collision | ms/frame | jitter × | jitter × unstabilised | roughness × | seed flips | seed flips unstabilised "
               "| seed flips unstabilised, kept from first | fold weight at the unstabilised seeds "
               "| edges cutting, last 10 frames | move over the frame alone (× thickness) | largest pop (edges) "
               "| vertex-frames popping over ½ edge |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r[0]} | {r[1]} | {r[2]:.1f} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} "
-                  f"| {r[8]} | {r[9]} | {r[10]} | {r[11]:.2f} | {r[12]} |")
+                  f"| {r[8]:.3f} | {r[9]} | {r[10]} | {r[11]} | {r[12]:.2f} | {r[13]} |")
         if label in LEAST_PUSH:
             _least_push(scenes, scene, first, LEAST_PUSH[label], rest)
 
@@ -337,12 +339,13 @@ def _motion_scene(scenes, scene, first, bodies, rest=None, move_step=None):
     from foldsmooth_addon.core.collision import CollisionSettings
     from foldsmooth_addon.core.presets import PRESETS, preset_layer
     j_in = scenes.jitter(scene.frames[first:])
+    r_in = np.mean([scenes.roughness(scene.topo, p) for p in scene.frames[first:]])
     rows = []
     for name in sorted(PRESETS):
         for collision in (False, True):
             layer = preset_layer(name, scene.edge)
             if move_step is not None:
-                layer = replace(layer, move_step=move_step * scene.edge)
+                layer = replace(layer, move_step=move_step * scene.edge or None)
             if collision:
                 layer = replace(layer, collision=CollisionSettings(thickness=0.5 * scene.edge))
             t0 = time.perf_counter()
@@ -352,6 +355,7 @@ def _motion_scene(scenes, scene, first, bodies, rest=None, move_step=None):
             rows.append((name, "on" if collision else "off", ms,
                          scenes.jitter([r.positions for r in res][first:]) / j_in,
                          scenes.jitter([r.positions for r in off][first:]) / j_in,
+                         np.mean([scenes.roughness(scene.topo, r.positions) for r in res[first:]]) / r_in,
                          scenes.seed_flips(res[first:]), scenes.seed_flips(off[first:]),
                          scenes.kept_seed_flips(off[first:]), _followed(res[first:], off[first:]),
                          sum(r.stats["collision"]["edges_cutting"] for r in res[-10:]) if collision else "-",
