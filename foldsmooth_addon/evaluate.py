@@ -10,7 +10,6 @@ whose mask group is missing, is skipped like a modifier in error and shows its m
 from __future__ import annotations
 
 import os
-import re
 import time
 
 import bpy
@@ -22,6 +21,7 @@ from .core.pipeline import check_layer, run_stack, stack_edge_length
 from .core.topology import topology_for
 from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, seam_vertices, \
     write_point_attribute, write_positions, write_vertex_group
+from .props import NAME_BYTES, name_key
 
 COLLISION_GROUP = "FoldSmooth Collision"
 
@@ -38,7 +38,7 @@ def group_names(layer_name: str) -> tuple[str, str]:
 def attribute_name(group: str) -> str:
     """The float point attribute beside a vertex group (Blender refuses an attribute named like
     a vertex group): ``"Smooth Small Folds Fold"`` → ``"fs_smooth_small_folds_fold"``."""
-    slug = re.sub(r"[^0-9a-z]+", "_", group.lower()).strip("_")
+    slug = name_key(group)
     return "fs_" + (slug[len("foldsmooth_"):] if slug.startswith("foldsmooth_") else slug)
 
 
@@ -299,6 +299,9 @@ def _layer_inputs(rt, layers, source, output, n, edge_length, size):
     for layer in layers:
         if not layer.uid:
             raise StackError(f"layer '{layer.name}' has no ID (add layers with the operators)")
+        if len(layer.name.encode()) > NAME_BYTES:  # a file from before the limit
+            raise StackError(f"layer '{layer.name}' has a name longer than {NAME_BYTES} bytes, too long for its "
+                             "vertex groups: rename it")
         try:
             s = settings.layer_settings(layer)
             if layer.enabled:

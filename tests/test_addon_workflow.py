@@ -211,6 +211,44 @@ def test_mask_weights_edited_in_edit_mode_are_read_again(addon, cloth_blend, lim
     assert eased[0] > 0 and eased[-1] == 0, eased
 
 
+def test_long_and_look_alike_layer_names_keep_their_groups_apart(addon, cloth_blend):
+    """A layer's name holds at most ``props.NAME_BYTES`` bytes (UTF-8, never cut inside a
+    character), so its vertex groups and attributes fit Blender's 63: a 58-character name failed
+    every frame (no attribute made) and a 57-character one added a group a frame. Names are unique
+    as its attributes are named (``props.name_key``: "A b" and "a_b" would share them); an empty
+    name is "Layer". A name too long from an older file is the stack's message."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    bpy.ops.foldsmooth.layer_add(preset="smooth-big-folds")
+    first, second = stack.layers
+    first.name = "Skirt layer for the hero shot, take " + "x" * 40 + " one"
+    second.name = "Skirt layer for the hero shot, take " + "x" * 40 + " two"
+    assert len(first.name.encode()) == addon.props.NAME_BYTES and first.name.startswith("Skirt layer")
+    assert second.name == first.name[:-4] + ".001"
+    _play(scene, stack, range(1, 6))
+    out = stack.output
+    groups = sorted(g.name for g in out.vertex_groups)
+    assert len(groups) == 5, groups  # two layers' Fold and Smooth, and the collision's
+    for layer in stack.layers:
+        for group in addon.evaluate.group_names(layer.name):
+            assert out.vertex_groups.get(group) is not None
+            assert out.data.attributes.get(addon.evaluate.attribute_name(group)) is not None
+    assert len([a for a in out.data.attributes if a.name.startswith("fs_")]) == 5
+    first.name = "A b"
+    second.name = "a_b"
+    assert second.name == "a_b.001"
+    first.name = ""
+    assert first.name == "Layer"
+    second.name = "é" * 30  # 60 bytes
+    assert second.name == "é" * 24
+    first.name = "ü" * 3  # attributes named as "é" * 24's: fs_fold, fs_smooth
+    assert first.name == "üüü.001"
+    _play(scene, stack, range(6, 8))
+    first["name"] = "y" * 60  # as an older file may hold it
+    scene.frame_set(8)
+    assert "longer than 48 bytes" in stack.last_error and "rename it" in stack.last_error, stack.last_error
+
+
 def test_a_renamed_layer_takes_its_vertex_groups_along_and_names_stay_unique(addon, cloth_blend):
     scene, cloth = _open(cloth_blend)
     stack = _stack(cloth)
