@@ -3,7 +3,7 @@
     blender -b shot.blend -P scripts/foldsmooth_bake.py -- [OPTIONS]
     python scripts/foldsmooth_bake.py --blend shot.blend [OPTIONS]          (the bpy module)
 
-    python scripts/foldsmooth_bake.py --plan 1-240 --chunk 40 --blend shot.blend --output DIR [OPTIONS]
+    python scripts/foldsmooth_bake.py --plan 1-240 --chunk 40 --blend shot.blend --output DIR [--bake-python EXE] [OPTIONS]
     python scripts/foldsmooth_bake.py --merge a.pc2 b.pc2 ... --output full.pc2
     python scripts/foldsmooth_bake.py --merge DIR/chunks/1-40 DIR/chunks/41-80 ... --output DIR
 
@@ -125,6 +125,9 @@ def parser() -> argparse.ArgumentParser:
                       help="print the shell commands of a chunked bake of these frames, then the merge")
     farm.add_argument("--chunk", metavar="N", type=count(1), help="with --plan: frames per chunk")
     farm.add_argument("--blender", metavar="EXE", default="blender", help="with --plan: Blender command (blender)")
+    farm.add_argument("--bake-python", metavar="EXE",
+                      help="with --plan: bake the chunks with this Python's bpy module (EXE foldsmooth_bake.py "
+                      "--blend FILE ...) instead of with Blender (a farm set up as the README's .venv)")
     farm.add_argument("--python", metavar="EXE", default="python3",
                       help="with --plan: Python with numpy for the merge (python3)")
     farm.add_argument("--merge", metavar="CHUNK", nargs="+",
@@ -152,6 +155,8 @@ def parse(arguments: list[str]) -> argparse.Namespace:
             raise UsageError("--merge needs --output (the merged .pc2, or a folder for chunk folders)")
     if (args.plan is None) != (args.chunk is None):
         raise UsageError("--plan START-END and --chunk N go together")
+    if args.bake_python and args.plan is None:
+        raise UsageError("--bake-python only goes with --plan")
     if args.plan is not None:
         if args.frames is not None:
             raise UsageError("--plan gives the frame range; leave out --frames")
@@ -252,7 +257,10 @@ def plan(args) -> list[list[str]]:
         folder = os.path.join(output, "chunks", f"{a}-{b}")
         folders.append(folder)
         frames = ["--frames", f"{a}-{b}"] if a >= 0 else [f"--frames={a}-{b}"]  # "-5-1" alone reads as an option
-        command = [args.blender, "-b", blend, "-P", script, "--", *frames, "--output", folder]
+        if args.bake_python:
+            command = [args.bake_python, script, "--blend", blend, *frames, "--output", folder]
+        else:
+            command = [args.blender, "-b", blend, "-P", script, "--", *frames, "--output", folder]
         command += _passed_on(args)
         if args.report:
             stem, ext = os.path.splitext(os.path.abspath(args.report))

@@ -4,6 +4,7 @@ cancelled bake leaves the previous cache alone, and farm chunks merge into the s
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -439,22 +440,22 @@ def _bake(blend, folder, *extra):
     return folder / f"{OUTPUT}.pc2"
 
 
-def _chunks(blend, tmp_path, bounds, *extra):
-    folders = []
-    for a, b in bounds:
-        _bake(blend, tmp_path / "chunks" / f"{a}-{b}", "--frames", f"{a}-{b}", *extra)
-        folders.append(tmp_path / "chunks" / f"{a}-{b}")
-    return folders
-
-
 def test_chunks_merge_into_the_single_bake_byte_for_byte_without_temporal_state(live, tmp_path):
+    """The chunks of a plan, baked with the bpy module (``--plan --bake-python``) as printed, and
+    merged as printed."""
     single = _bake(live["blend"], tmp_path / "single", *_temporal_off())
-    folders = _chunks(live["blend"], tmp_path, [(1, 9), (10, 21), (22, 30)], "--preroll", "0", *_temporal_off())
-    merged = run("--merge", *folders, "--output", tmp_path / "merged")
-    assert merged.returncode == 0, merged.stderr
+    planned = run("--plan", "1-30", "--chunk", "12", "--blend", live["blend"], "--output", tmp_path / "merged",
+                  "--bake-python", sys.executable, "--python", sys.executable, "--preroll", "0", *_temporal_off())
+    assert planned.returncode == 0, planned.stderr
+    commands = [shlex.split(line) for line in planned.stdout.splitlines()]
+    assert [c[:2] for c in commands] == [[sys.executable, str(SCRIPT)]] * 4
+    for command in commands:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     assert (tmp_path / "merged" / single.name).read_bytes() == single.read_bytes()
+    folders = [tmp_path / "merged" / "chunks" / f for f in ("1-12", "13-24", "25-30")]
     gap = run("--merge", folders[0], folders[2], "--output", tmp_path / "gap")  # the middle chunk is missing
-    one_error_line(gap, "chunks leave a gap", "no chunk has frames 10-21")
+    one_error_line(gap, "chunks leave a gap", "no chunk has frames 13-24")
     assert not (tmp_path / "gap").exists()
 
 

@@ -238,6 +238,7 @@ def test_plan_in_debian_python_without_bpy():
     (["--plan", "1-10", "--chunk", "5"], "--plan needs --blend FILE"),
     (["--plan", "1-10", "--chunk", "5", "--blend", "a.blend", "--frames", "1-5"], "leave out --frames"),
     (["--plan", "1-10", "--chunk", "5", "--blend", "a.blend", "--save"], "--save cannot be used with --plan"),
+    (["--bake-python", "python3", "--blend", "a.blend", "--frames", "1-5"], "--bake-python only goes with --plan"),
     (["--preroll", "-1"], "'-1' is not a whole number >= 0"),
     (["--setup", "Cloth"], "--setup SOURCE needs --preset NAME"),
     (["--preset", "smooth-all"], "--preset, --body and --keep-holes only go with --setup"),
