@@ -1654,3 +1654,38 @@ def test_a_kept_tangent_plane_is_not_used_where_the_facets_beyond_it_leave_it():
     gap = distance_to_mesh(out[sunk], v, f)
     tolerance = collision.PLANE_TOLERANCE * second._edge
     assert gap.max() <= tolerance and gap.max() < 0.0096, (gap.max(), tolerance)  # 19.2 mm without the limit
+
+
+def test_cloth_resting_a_hair_into_the_floor_is_not_held():
+    """A wrinkled tube lying on a floor (an open body), its bottom row 0.3 mm into it, as a solver
+    leaves resting cloth: that is contact, not cloth trapped in a body (``pipeline.HELD_DEPTH``),
+    so it takes the layer's corrections (Keep Shape) as the cloth around it does, and with
+    collision the layer gives what it gives without (held, those vertices went 0.24 × the
+    thickness off it with smooth-all, 0.14 with smooth-small-folds; a bag's bottom rose 98 mm).
+    The simulated depth the resolver measures is the floor's own (independent: -z)."""
+    from foldsmooth_addon.core.pipeline import HELD_DEPTH, run_layer
+    from foldsmooth_addon.core.presets import preset_layer
+    from foldsmooth_addon.core.topology import topology_for
+    from meshes import flared_tube
+    pos, fs, fz, cv = flared_tube(48, 40, r0=0.2, r1=0.2, height=1.2)
+    p = pos.astype(np.float64)[:, ::-1].copy()  # lying along x
+    a = np.arctan2(p[:, 1], p[:, 2])
+    p[:, 1:] *= (1 + 0.04 * np.sin(6 * a) * np.sin(9 * p[:, 0]))[:, None]  # wrinkles
+    p[:, 2] -= p[:, 2].min() + 3e-4
+    topo = topology_for(len(p), fs, fz, cv)
+    edge = topo.mean_edge_length(p)
+    floor = Body(np.array([[-2, -2, 0], [2, -2, 0], [-2, 2, 0], [2, 2, 0.0]]), np.array([[0, 1, 3], [0, 3, 2]]))
+    th = 0.5 * edge
+    contact = p[:, 2] < 0
+    assert 5 < contact.sum() < 50 and 3e-4 < HELD_DEPTH * th
+    settings = CollisionSettings(thickness=th, open_depth=3 * edge)
+    resolver = CollisionResolver(topo, [floor], settings, simulated=p)
+    np.testing.assert_allclose(resolver.simulated_depth()[contact], -p[contact, 2], atol=1e-6)
+    assert (resolver.simulated_depth()[~contact] == 0).all()
+    for name in ("smooth-all", "smooth-small-folds"):
+        layer = dataclasses.replace(preset_layer(name, edge), move_step=None)
+        free = run_layer(topo, p, layer).positions
+        res = run_layer(topo, p, dataclasses.replace(layer, collision=settings), bodies=[floor])
+        assert res.stats["collision"]["inside_after"] == 0
+        off = np.linalg.norm(res.positions.astype(np.float64) - free, axis=1)
+        assert off[contact].max() < 0.02 * th, (name, off[contact].max() / th)

@@ -415,7 +415,7 @@ class CollisionResolver:
                  left=None):
         self.topo = topo
         self._simulated = None if simulated is None else np.asarray(simulated, dtype=np.float32).reshape(-1, 3)
-        self._sim_inside = None
+        self._sim_inside = self._sim_depth = None
         self._free = None if pinned is None else np.float32(1.0) - np.clip(np.asarray(pinned, np.float32), 0.0, 1.0)
         self._left = np.asarray(left, dtype=bool) if left is not None and np.any(left) else None
         #: The smoothing steps that will call on_iteration (None: unknown): only the last
@@ -945,14 +945,18 @@ class CollisionResolver:
     def inside(self, positions) -> np.ndarray:
         """(V,) bool: the vertices at ``positions`` (V, 3) inside a body, exactly (``measure``; a
         vertex kept behind an open body, ``kept_behind``, is not tested against it)."""
+        return self._depths(positions)[0]
+
+    def _depths(self, positions):
+        """``inside``, and each vertex's depth (0 outside)."""
         t0 = time.perf_counter()
-        inside, found = inside_mask(positions, self.bodies, self.settings.open_depth, exempt=self._exempt,
-                                    beyond=self._outside_hull)
+        inside, found, depth = inside_mask(positions, self.bodies, self.settings.open_depth, exempt=self._exempt,
+                                           beyond=self._outside_hull)
         self.stats.queries += found.queried
         ms = (time.perf_counter() - t0) * 1e3
         self.stats.ms_inside += ms
         self.stats.ms += ms
-        return inside
+        return inside, depth
 
     def cutting_edges(self, positions, edges=None) -> np.ndarray:
         """Cloth edges (indices into ``topo.edges``, among ``edges``; None: all) that pass through a
@@ -1332,8 +1336,13 @@ class CollisionResolver:
     def simulated_inside(self) -> np.ndarray:
         """(V,) bool: the cloth as simulated inside a body (``inside``, once a frame)."""
         if self._sim_inside is None:
-            self._sim_inside = self.inside(self._simulated)
+            self._sim_inside, self._sim_depth = self._depths(self._simulated)
         return self._sim_inside
+
+    def simulated_depth(self) -> np.ndarray:
+        """(V,) the depth of the cloth as simulated in a body (0: outside)."""
+        self.simulated_inside()
+        return self._sim_depth
 
     def _tether(self, x):
         """Keeps each vertex pushed earlier this frame within ``TETHER_EDGES`` cloth edges of its

@@ -51,7 +51,8 @@ def measure(positions, bodies, open_depth: float = 0.0, beyond=None, exempt=None
 
 
 def inside_mask(positions, bodies, open_depth: float = 0.0, beyond=None, exempt=None):
-    """``measure``, with which positions are inside a body: ((V,) bool, Penetration)."""
+    """``measure``, with which positions are inside a body and how deep (the deepest body's
+    depth, 0 outside): ((V,) bool, Penetration, (V,) float64)."""
     if isinstance(bodies, Body):
         bodies = [bodies]
     p = np.asarray(positions).reshape(-1, 3)
@@ -62,7 +63,7 @@ def inside_mask(positions, bodies, open_depth: float = 0.0, beyond=None, exempt=
     cols = np.ascontiguousarray(p.T).T
     checked = np.zeros(len(p), dtype=bool)
     inside = np.zeros(len(p), dtype=bool)
-    depth = 0.0
+    depths = np.zeros(len(p))
     queried = 0
     for bi, body in enumerate(bodies or []):
         if body.empty:
@@ -99,7 +100,7 @@ def inside_mask(positions, bodies, open_depth: float = 0.0, beyond=None, exempt=
             done.append((rest, body.classify(pts.take(rest, axis=0), open_depth=open_depth, need_nearest=True)))
         for rows, cls in done:
             queried += cls.queried
-            inside[idx[rows[cls.inside]]] = True
-            if cls.inside.any():
-                depth = max(depth, float(cls.depth[cls.inside].max()))
-    return inside, Penetration(int(checked.sum()), int(inside.sum()), depth, queried)
+            k = idx[rows[cls.inside]]
+            inside[k] = True
+            depths[k] = np.maximum(depths[k], cls.depth[cls.inside])
+    return inside, Penetration(int(checked.sum()), int(inside.sum()), float(depths.max(initial=0.0)), queried), depths
