@@ -21,7 +21,7 @@ from .core.pipeline import check_layer, run_stack, stack_edge_length
 from .core.topology import topology_for
 from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, seam_vertices, \
     write_point_attribute, write_positions, write_vertex_group
-from .props import NAME_BYTES, name_key
+from .props import NAME_BYTES, attribute_key
 
 COLLISION_GROUP = "FoldSmooth Collision"
 
@@ -38,8 +38,7 @@ def group_names(layer_name: str) -> tuple[str, str]:
 def attribute_name(group: str) -> str:
     """The float point attribute beside a vertex group (Blender refuses an attribute named like
     a vertex group): ``"Smooth Small Folds Fold"`` → ``"fs_smooth_small_folds_fold"``."""
-    slug = name_key(group)
-    return "fs_" + (slug[len("foldsmooth_"):] if slug.startswith("foldsmooth_") else slug)
+    return "fs_" + attribute_key(group)
 
 
 def source_of(obj):

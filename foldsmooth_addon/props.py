@@ -86,14 +86,24 @@ def _own_length(self, context):
 
 #: The most bytes a layer's name holds: its vertex groups ("<name> Smooth") and point attributes
 #: ("fs_<name>_smooth") must fit Blender's 63 (longer, a group's name was cut to a prefix two
-#: layers shared, and an attribute was not made at all: every frame failed).
+#: layers shared, and an attribute was not made at all: every frame failed). Cut by the rename,
+#: on a character's boundary: the property's own ``maxlen`` cuts bytes, and a name cut inside a
+#: character could not be read back.
 NAME_BYTES = 48
 
 
-def name_key(name: str) -> str:
-    """What a layer's point attributes are named after (``evaluate.attribute_name``): lower case,
-    runs of other characters than letters and digits one ``_``."""
-    return re.sub(r"[^0-9a-z]+", "_", name.lower()).strip("_")
+def attribute_key(group: str) -> str:
+    """What the point attribute beside a vertex group is named after (``evaluate.attribute_name``):
+    lower case, runs of other characters than letters and digits one ``_``, without a leading
+    ``foldsmooth_``."""
+    slug = re.sub(r"[^0-9a-z]+", "_", group.lower()).strip("_")
+    return slug[len("foldsmooth_"):] if slug.startswith("foldsmooth_") else slug
+
+
+def _name_key(name: str) -> str:
+    """Two layer names with the same key would write the same attributes ("Skirt", "skirt" and
+    "FoldSmooth Skirt"; "ééé" and "FoldSmooth": fs_fold)."""
+    return attribute_key(f"{name} Fold")
 
 
 def _fitted(name: str, room: int) -> str:
@@ -103,16 +113,16 @@ def _fitted(name: str, room: int) -> str:
 
 def unique_layer_name(stack, base: str, skip=None) -> str:
     """``base`` (cut to ``NAME_BYTES``; empty: "Layer"), or ``base.001``, ``base.002``, ... when
-    another layer of the stack has it, or one its attributes would share (``name_key``: "Skirt"
-    and "skirt"): a layer's name prefixes the vertex groups and attributes it writes, which two
-    layers must not share."""
+    another layer of the stack has it, or one its attributes would share (``_name_key``): a
+    layer's name prefixes the vertex groups and attributes it writes, which two layers must not
+    share."""
     base = _fitted(base, NAME_BYTES) if base.strip() else "Layer"
-    keys = {name_key(layer.name) for layer in stack.layers if layer != skip}
-    if name_key(base) not in keys:
+    keys = {_name_key(layer.name) for layer in stack.layers if layer != skip}
+    if _name_key(base) not in keys:
         return base
     stem = re.sub(r"\.\d{3}$", "", base)  # as Blender names copies: "Skirt.001" gives "Skirt.002"
     k = 1
-    while name_key(f"{stem}.{k:03d}") in keys:
+    while _name_key(f"{stem}.{k:03d}") in keys:
         k += 1
     return f"{_fitted(stem, NAME_BYTES - 4)}.{k:03d}"
 
@@ -156,7 +166,7 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     """One layer: detection, weights, smoothing, mask and collision settings."""
 
     uid: StringProperty(name="ID", description="Identifies the layer's per-frame state (not its name)")
-    name: StringProperty(name="Name", default="Layer", update=_layer_renamed, maxlen=NAME_BYTES,
+    name: StringProperty(name="Name", default="Layer", update=_layer_renamed,
                          description="The layer's label; its vertex groups on the output are named after it")
     written_name: StringProperty(options={"HIDDEN"}, description="The name its vertex groups were given")
     derived_fold_size: FloatProperty(options={"HIDDEN"}, description="The fold size the preset's lengths were last "

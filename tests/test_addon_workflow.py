@@ -215,7 +215,7 @@ def test_long_and_look_alike_layer_names_keep_their_groups_apart(addon, cloth_bl
     """A layer's name holds at most ``props.NAME_BYTES`` bytes (UTF-8, never cut inside a
     character), so its vertex groups and attributes fit Blender's 63: a 58-character name failed
     every frame (no attribute made) and a 57-character one added a group a frame. Names are unique
-    as its attributes are named (``props.name_key``: "A b" and "a_b" would share them); an empty
+    as its attributes are named ("A b" and "a_b", "Skirt" and "FoldSmooth Skirt" would share them); an empty
     name is "Layer". A name too long from an older file is the stack's message."""
     scene, cloth = _open(cloth_blend)
     stack = _stack(cloth)
@@ -237,10 +237,16 @@ def test_long_and_look_alike_layer_names_keep_their_groups_apart(addon, cloth_bl
     first.name = "A b"
     second.name = "a_b"
     assert second.name == "a_b.001"
+    first.name = "Skirt"
+    second.name = "FoldSmooth Skirt"
+    assert second.name == "FoldSmooth Skirt.001"
     first.name = ""
     assert first.name == "Layer"
     second.name = "é" * 30  # 60 bytes
     assert second.name == "é" * 24
+    second.name = "a" * 47 + "é"  # 49 bytes: cut before the é, not inside it
+    assert second.name == "a" * 47
+    second.name = "é" * 24
     first.name = "ü" * 3  # attributes named as "é" * 24's: fs_fold, fs_smooth
     assert first.name == "üüü.001"
     _play(scene, stack, range(6, 8))

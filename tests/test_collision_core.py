@@ -1601,6 +1601,26 @@ def test_an_open_floor_with_its_normals_down_is_taken_the_way_the_cloth_lies():
     assert part.stats["collision"]["bodies_turned"] == [] and part.positions[:, 2].min() > 0.0
 
 
+def test_cloth_resting_a_hair_into_a_floor_does_not_turn_it():
+    """A sheet resting on a floor whose normals point up, its vertices 0.2-0.8 mm into it (as a
+    solver leaves resting cloth): that is contact (``collision.CONTACT``), not cloth behind the
+    floor, so it does not vote on the floor's side. Counted as behind, the floor was turned and
+    every vertex went under it."""
+    from dataclasses import replace
+    from foldsmooth_addon.core.pipeline import run_layer as pipeline_layer
+    from foldsmooth_addon.core.presets import preset_layer
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=np.float64)
+    pos, topo = sheet_over("floor", n=30, z=0.0, half=0.5)
+    pos[:, 2] = -0.0005 + 0.0003 * np.sin(40 * pos[:, 0]) * np.cos(30 * pos[:, 1])
+    edge = topo.mean_edge_length(pos)
+    assert collision.CONTACT * 0.5 * edge > 0.0008
+    layer = replace(preset_layer("smooth-small-folds", edge),
+                    collision=CollisionSettings(thickness=0.5 * edge, open_depth=3 * edge))
+    res = pipeline_layer(topo, pos, layer, bodies=[Body(v, np.array([[0, 1, 2], [0, 2, 3]]), name="Floor")])
+    assert res.stats["collision"]["bodies_turned"] == []
+    assert res.positions[:, 2].min() > 0.0
+
+
 @pytest.mark.parametrize("reverse", [False, True])
 def test_plane_reach_is_each_bent_edges_distance_plus_the_tolerance_over_its_sine(reverse):
     """``Body.plane_reach`` against a direct computation: per edge of the point's triangle, the
@@ -1658,12 +1678,12 @@ def test_a_kept_tangent_plane_is_not_used_where_the_facets_beyond_it_leave_it():
 
 def test_cloth_resting_a_hair_into_the_floor_is_not_held():
     """A wrinkled tube lying on a floor (an open body), its bottom row 0.3 mm into it, as a solver
-    leaves resting cloth: that is contact, not cloth trapped in a body (``pipeline.HELD_DEPTH``),
+    leaves resting cloth: that is contact, not cloth trapped in a body (``collision.CONTACT``),
     so it takes the layer's corrections (Keep Shape) as the cloth around it does, and with
     collision the layer gives what it gives without (held, those vertices went 0.24 × the
     thickness off it with smooth-all, 0.14 with smooth-small-folds; a bag's bottom rose 98 mm).
     The simulated depth the resolver measures is the floor's own (independent: -z)."""
-    from foldsmooth_addon.core.pipeline import HELD_DEPTH, run_layer
+    from foldsmooth_addon.core.pipeline import run_layer
     from foldsmooth_addon.core.presets import preset_layer
     from foldsmooth_addon.core.topology import topology_for
     from meshes import flared_tube
@@ -1677,7 +1697,7 @@ def test_cloth_resting_a_hair_into_the_floor_is_not_held():
     floor = Body(np.array([[-2, -2, 0], [2, -2, 0], [-2, 2, 0], [2, 2, 0.0]]), np.array([[0, 1, 3], [0, 3, 2]]))
     th = 0.5 * edge
     contact = p[:, 2] < 0
-    assert 5 < contact.sum() < 50 and 3e-4 < HELD_DEPTH * th
+    assert 5 < contact.sum() < 50 and 3e-4 < collision.CONTACT * th
     settings = CollisionSettings(thickness=th, open_depth=3 * edge)
     resolver = CollisionResolver(topo, [floor], settings, simulated=p)
     np.testing.assert_allclose(resolver.simulated_depth()[contact], -p[contact, 2], atol=1e-6)

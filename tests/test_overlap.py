@@ -281,7 +281,7 @@ def test_a_sheet_settled_on_a_cube_grazes_its_edges_rarely(name):
     it, 30-31 with it (4 in another run: the simulated sheet differs from run to run);
     smooth-big-folds 26 with each frame's own hem corners, 37 with the first frame's
     (``LayerState.corners_of``), as with the rest mesh the add-on gives, 42 once cloth resting a
-    hair into the cube takes the layer's corrections (``pipeline.HELD_DEPTH``)."""
+    hair into the cube takes the layer's corrections (``collision.CONTACT``)."""
     scene = scenes.box_drape()
     bodies = scene.all_bodies()
     layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=0.5 * scene.edge))

@@ -276,6 +276,15 @@ MEDIAN_SAMPLE = 4096
 #: the vote does not turn it back and forth from frame to frame.
 FACING_SAMPLE = 512
 FACING_MAJORITY = 2
+#: Cloth the simulation has closer to a body's surface than this share of the thickness, on either
+#: side, rests on it (a solver leaves resting cloth a fraction of a millimetre into what it rests
+#: on): in contact, not inside. It does not vote on an open body's side (a floor the cloth rested
+#: 0.2-0.8 mm into was turned, and 1935 of its 1936 vertices went under it), and the layer's
+#: corrections are not held back there (``pipeline._held_share``: a bag's bottom 0.3 mm into the
+#: floor rose 98 mm with smooth-big-folds, 36 mm without collision, then dropped 2 edges in a
+#: frame). 0.1: the proxy sphere's jitter as before (within 0.001), 0.5: smooth-all's 1.006 →
+#: 1.014 (tests/scenes.py ``sliding_sphere``); every other scene within 0.006 either way.
+CONTACT = 0.1
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
 #: vertex in five on a quad grid; measured fewer queries and less time than 2 or 3).
 SEED_RINGS = 1
@@ -1834,9 +1843,10 @@ def resolve(topo: Topology, positions, bodies, settings: CollisionSettings | Non
     return out, resolver.stats
 
 
-def face_the_cloth(bodies, positions, open_depth: float):
+def face_the_cloth(bodies, positions, open_depth: float, contact: float = 0.0):
     """The bodies, each open one turned to face the cloth where ``positions`` (the simulated
-    cloth) lies mostly behind it: (bodies, names of those turned).
+    cloth) lies mostly behind it: (bodies, names of those turned). Cloth within ``contact`` of a
+    body's surface rests on it and does not vote (``CONTACT``).
 
     An open body is one-sided, and its side is its normals'. A ground plane or a table top whose
     normals point down (a render mesh or an imported floor beside the simulation's collider) had
@@ -1855,8 +1865,9 @@ def face_the_cloth(bodies, positions, open_depth: float):
         if near.size > FACING_SAMPLE:
             near = near[np.linspace(0, near.size - 1, FACING_SAMPLE).astype(np.int64)]
         cls = body.classify(p[near], open_depth=open_depth, need_nearest=False)
-        behind = int(np.count_nonzero(cls.inside))
-        front = int(np.count_nonzero(~cls.inside & (cls.dist <= open_depth)))
+        clear = cls.dist > contact
+        behind = int(np.count_nonzero(cls.inside & clear))
+        front = int(np.count_nonzero(~cls.inside & clear & (cls.dist <= open_depth)))
         if behind > FACING_MAJORITY * front:
             body = body.flipped()
             turned.append(body.name)

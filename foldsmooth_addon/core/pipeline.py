@@ -16,7 +16,7 @@ import numpy as np
 
 from . import detection, weights
 from .drift import rest_move_on, rest_moves
-from .collision import CollisionMemory, CollisionResolver, CollisionSettings, face_the_cloth
+from .collision import CONTACT, CollisionMemory, CollisionResolver, CollisionSettings, face_the_cloth
 from .fields import ring_distance
 from .smoothing import MAX_ITERATIONS, SmoothSettings, smoother_for
 from .topology import Topology
@@ -46,13 +46,6 @@ RELIEF_ITERATIONS = 4
 #: (the cloth has been smoothed once by then) gave pops of 72 mm on an armature skirt as its
 #: contact ended.
 HELD_RINGS = 3
-#: ... cloth the simulation left deeper in a body than this share of the thickness: shallower, it
-#: is in contact (a solver leaves resting cloth a fraction of a millimetre into what it rests
-#: on) and takes the corrections as the cloth around it. Held, a bag's bottom 0.3 mm into the
-#: floor rose 98 mm with smooth-big-folds (36 mm without collision), then dropped 80 mm (2 edges)
-#: a frame later. 0.1: the proxy sphere's jitter as held (within 0.001), 0.5: smooth-all's 1.006 →
-#: 1.014 (tests/scenes.py ``sliding_sphere``); every other scene within 0.006 either way.
-HELD_DEPTH = 0.1
 #: ``keep_shape`` smooths the displacement with this many times the layer's iterations. The second
 #: pass then needs no more of the first's iterations (their collision evaluations cost the most):
 #: 2 × keeps a fold of the smoothing width at the kept fraction with 4 % more; Guskov's ``2 S - S²``
@@ -407,7 +400,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     resolver = None
     if settings.collision is not None and bodies:
         bodies, turned = face_the_cloth(bodies if isinstance(bodies, (list, tuple)) else [bodies], p,
-                                        settings.collision.open_depth)
+                                        settings.collision.open_depth, CONTACT * settings.collision.thickness)
         resolver = CollisionResolver(topo, bodies, settings.collision,
                                      memory=state.collision if state is not None else None, steps=smoothing.steps,
                                      pinned=pinned, simulated=p,
@@ -522,13 +515,13 @@ def _smoothed_colliding(topo: Topology, p, r, smoothing: SmoothSettings, w_s, ke
     """The layer's smoothing with the collision evaluated in its iterations (``resolver``), shown
     where the cloth will be (``_ShownCorrections``: a second smoothing, without the bodies, gives
     the corrections to show), then this smoothing's corrections. Cloth the simulation left inside
-    a body (deeper than ``HELD_DEPTH`` × the thickness) takes none of them, fading in over
+    a body (deeper than ``collision.CONTACT`` × the thickness) takes none of them, fading in over
     ``HELD_RINGS`` rings around it (``_held_share``): the body decides where it goes."""
     smoother = smoother_for(topo)
     if not keep_shape and rest_move is None:
         return smoother.smooth(p, smoothing, weight=w_s, rest=r, on_iteration=resolver.on_iteration,
                                corners_of=corners_of)
-    share = _held_share(topo, resolver.simulated_depth() > HELD_DEPTH * resolver.settings.thickness)
+    share = _held_share(topo, resolver.simulated_depth() > CONTACT * resolver.settings.thickness)
     free = smoother.smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
     rest_move = _carried(topo, free, rest_move)
     shown = _ShownCorrections(p, free, _corrected(topo, p, free, smoothing, w_s, keep_shape, rest_move, share),
