@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from . import body_query, copies, evaluate, runtime, settings
+from . import body_query, copies, evaluate, props, runtime, settings
 from .core import pointcache
 from .core.penetration import measure
 from .mesh_io import read_positions
@@ -95,8 +95,8 @@ def default_preroll(sources) -> int:
     """Frames to evaluate before a chunk's first so the temporal stabiliser forgets where it began:
     the score filter's memory a^k falls below ``FORGET`` (k = ln FORGET / ln a), the previous
     weights' (temporal blend b) likewise, then the weight step s needs ceil(1 / s) frames to follow,
-    and a move step ``MOVE_PREROLL`` more. The presets (a = 0.85, s = 0.25, a move step): 29 + 4 + 8
-    = 41 frames (Smooth All: 8). 0 when nothing is carried."""
+    and a move step ``MOVE_PREROLL`` more. The presets (a = 0.85, s = 0.25, no move step): 29 + 4 =
+    33 frames. 0 when nothing is carried."""
     frames = 0
     for source in sources:
         for layer in source.foldsmooth.layers:
@@ -538,6 +538,9 @@ def set_layer_value(scene, layer, name: str, text: str) -> None:
             raise ValueError(f"{name}: {text!r} is not one of {', '.join(items)}")
         value = text
     elif prop.type == "STRING":
+        if name == "name" and len(text.encode()) > props.NAME_BYTES:
+            raise ValueError(f"name: {text!r} is longer than {props.NAME_BYTES} bytes (a layer's vertex groups are named "
+                             "after it)")
         value = text
     else:
         length = prop.type == "FLOAT" and prop.unit == "LENGTH" and scene.unit_settings.system != "NONE"

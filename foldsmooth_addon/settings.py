@@ -76,6 +76,12 @@ FIELDS = (
 UNEXPOSED = ("detection.smoothing.inner",)
 #: Properties a preset fills from the fold size (re-derived when the fold size changes).
 FOLD_LENGTHS = ("spread_distance", "smooth_width", "fold_height")
+#: The move step a preset leaves ready (Limit Moves off) in edge lengths: trapped cloth in an armpit
+#: popped at most 2 edges with it (``LayerSettings.move_step``, BENCHMARKS "Session 27"). Not on:
+#: measured in world space, it held back the layer's move on cloth that turns (a flag turning 8°
+#: a frame: 1.15 edges off its still result with smooth-big-folds, 1.98 at 20°), where a fast body
+#: let trapped cloth go, and on impact (BENCHMARKS "Session 28").
+MOVE_STEP_EDGES = 0.5
 #: A preset's final margin in edge lengths: the core's default 0.1 mm on a cloth of 4 cm edges.
 FINAL_MARGIN_EDGES = 0.0025
 #: A preset's open depth in edge lengths: cloth the simulation or the smoothing left deeper in an
@@ -148,14 +154,16 @@ def apply_preset(layer, name: str, edge_length: float, rename: bool = True) -> N
     """Fill ``layer`` with preset ``name`` scaled to a cloth of this mean edge length; the
     collision thickness becomes half an edge length (cloth edges then stay clear of a body's
     sharp edges), the open depth ``OPEN_DEPTH_EDGES`` of one, the final margin ``FINAL_MARGIN_EDGES`` of one (fixed
-    lengths would make one cloth collide otherwise modelled in centimetres than in metres); the mask
-    and the collision switch stay as they were."""
+    lengths would make one cloth collide otherwise modelled in centimetres than in metres), the move
+    step (off) ``MOVE_STEP_EDGES`` of one, ready for Limit Moves; the mask and the collision switch
+    stay as they were."""
     settings = presets.preset_layer(name, edge_length)  # ValueError for an unknown name
     layer.preset = ""  # no re-derivation while the fold size is written
     fill_layer(layer, settings)
     layer.thickness = 0.5 * edge_length
     layer.open_depth = OPEN_DEPTH_EDGES * edge_length
     layer.final_margin = FINAL_MARGIN_EDGES * edge_length
+    layer.move_step = MOVE_STEP_EDGES * edge_length
     if rename:
         layer.name = settings.name
     layer.preset = name

@@ -114,7 +114,7 @@ def parser() -> argparse.ArgumentParser:
                       "/ degrees (repeatable)")
     bake.add_argument("--preroll", metavar="N", type=count(0),
                       help="evaluate N frames before the first (not written) so temporal state settles "
-                      "(default: enough for the layers' temporal settings to forget, 41 for the presets)")
+                      "(default: enough for the layers' temporal settings to forget, 33 for the presets)")
     bake.add_argument("--weights", action="store_true",
                       help="also write <output object>.weights.pc2 (x = fold, y = smoothing, z = collision weight)")
     bake.add_argument("--move-modifiers", action="store_true",

@@ -201,14 +201,14 @@ def test_a_presets_open_depth_takes_out_cloth_left_deep_in_an_open_body(addon, l
         assert not inside.any(), (name, int(inside.sum()))
 
 
-def test_a_preset_limits_its_moves_by_half_an_edge(addon, layer):
-    """Every preset turns Limit Moves on with a step of half an edge of the cloth it was applied to
-    (``presets.MOVE_STEP``; a fixed length would be a different step on a cloth modelled in
-    centimetres); switched off, the layer's moves are not limited."""
+def test_a_preset_leaves_its_move_step_off_and_ready(addon, layer):
+    """Every preset leaves Limit Moves off (``LayerSettings.move_step`` None) with the step ready at
+    half an edge of the cloth it was applied to (a fixed length would be a different step on a
+    cloth modelled in centimetres); switched on, the layer limits its moves by it."""
     for name in presets.PRESETS:
-        layer.use_move_step = False
         addon.settings.apply_preset(layer, name, 0.03)
-        assert layer.use_move_step and layer.move_step == pytest.approx(0.015)
+        assert not layer.use_move_step and addon.settings.layer_settings(layer).move_step is None
+        assert layer.move_step == pytest.approx(0.015)
+        layer.use_move_step = True
         assert addon.settings.layer_settings(layer).move_step == pytest.approx(0.015)
         layer.use_move_step = False
-        assert addon.settings.layer_settings(layer).move_step is None

@@ -346,6 +346,7 @@ def test_set_round_trips_every_documented_name(live):
     ("hysteresis=maybe", ["'maybe' is not a boolean"]),
     ("smooth_iterations=2.5", ["'2.5' is not a whole number"]),
     ("fold_size=nan", ["'nan' is not a finite number"]),
+    ("name=" + "é" * 25, ["is longer than 48 bytes"]),
 ])
 def test_bad_settings_are_one_line(live, tmp_path, setting, fragments):
     target = tmp_path / "out" / f"{OUTPUT}.pc2"

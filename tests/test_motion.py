@@ -327,10 +327,9 @@ def test_a_hem_without_a_rest_mesh_keeps_the_corners_of_its_first_frame(skirt):
     """Without a rest mesh (the core alone), the corners a sliding hem holds are the first frame's in
     playback (``LayerState.corners_of``). Taken from each frame's own zigzags, hem vertices toggled
     between held and sliding, and smooth-big-folds popped the skirt's hem by up to 3 edges (672
-    vertex-frames over half an edge; 17, at most 1.2 edges, with the first frame's). Without the
-    presets' move step, which spreads such a toggle over frames (0.92 edges at most)."""
+    vertex-frames over half an edge; 17, at most 1.2 edges, with the first frame's)."""
     scene, _ = skirt
-    layer = replace(preset_layer("smooth-big-folds", scene.edge), move_step=None)
+    layer = preset_layer("smooth-big-folds", scene.edge)
     played = scenes.play(scene, layer)
     np.testing.assert_array_equal(played[-1].state.corners_of, scene.frames[0])
     state, own = None, []  # each frame's own corners: the state's dropped before every frame
@@ -349,11 +348,10 @@ def test_a_hem_without_a_rest_mesh_keeps_the_corners_of_its_first_frame(skirt):
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_a_layers_move_changes_at_most_its_step_a_frame(sleeve, name):
     """In playback each vertex's displacement by the layer (output - input) changes by at most the
-    layer's move step a frame (``LayerSettings.move_step``, half an edge in the presets):
+    layer's move step a frame (``LayerSettings.move_step``, here half an edge; off in the presets):
     a fold taken at once, a weight that jumps, comes in over a few frames. A frame without history
     is the layer's own."""
-    layer = preset_layer(name, sleeve.edge)
-    assert layer.move_step == pytest.approx(0.5 * sleeve.edge)
+    layer = replace(preset_layer(name, sleeve.edge), move_step=0.5 * sleeve.edge)
     played = scenes.play(sleeve, layer)
     alone = run_layer(sleeve.topo, sleeve.frames[19], layer, frame=20)
     np.testing.assert_array_equal(alone.positions, run_layer(sleeve.topo, sleeve.frames[19], replace(layer, move_step=None),
@@ -370,11 +368,11 @@ def test_a_layers_move_changes_at_most_its_step_a_frame(sleeve, name):
 
 
 def test_a_mask_painted_on_a_frame_shows_at_once_with_a_move_step(sleeve):
-    """With the presets' move step, where the painted mask changes the layer's move is its own on that
+    """With the move step on, where the painted mask changes the layer's move is its own on that
     frame: the half of the sleeve painted out on frame 21 is the input there bit for bit, at once,
     while the other half keeps its step (the artist paints and sees it; held back, the cloth took
     4 frames to go back)."""
-    layer = preset_layer("smooth-big-folds", sleeve.edge)
+    layer = replace(preset_layer("smooth-big-folds", sleeve.edge), move_step=0.5 * sleeve.edge)
     n = sleeve.topo.n_verts
     out = np.arange(n) < n // 2
     state, moved = None, []

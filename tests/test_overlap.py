@@ -80,7 +80,7 @@ def test_a_move_step_keeps_trapped_cloth_from_popping(sleeve, name):
     """Cloth trapped between the sleeve's two bodies goes out on the other side when its exit
     there is swallowed: 3.4-7.1 edges in one frame beyond the input's there (the largest second
     difference of a vertex). With the layer's move step on (``LayerSettings.move_step``, half an
-    edge, as in the presets) at most 2.5 edges, still nothing inside a body."""
+    edge; off in the presets) at most 2.5 edges, still nothing inside a body."""
     scene, bodies, *_ = sleeve
     th = 0.5 * scene.edge
     layer = replace(preset_layer(name, scene.edge), collision=CollisionSettings(thickness=th))
@@ -88,10 +88,9 @@ def test_a_move_step_keeps_trapped_cloth_from_popping(sleeve, name):
     def pop(results):
         return float(scenes.pops(scene.frames, [r.positions for r in results], scene.edge).max())
 
-    assert layer.move_step == pytest.approx(0.5 * scene.edge)
-    stepped = scenes.play(scene, layer, bodies)
+    stepped = scenes.play(scene, replace(layer, move_step=0.5 * scene.edge), bodies)
     assert all(r.stats["collision"]["inside_after"] == 0 for r in stepped)
-    assert pop(stepped) <= 2.5 < 3.0 <= pop(scenes.play(scene, replace(layer, move_step=None), bodies))
+    assert pop(stepped) <= 2.5 < 3.0 <= pop(scenes.play(scene, layer, bodies))
 
 
 def test_without_reuse_a_frame_does_not_depend_on_the_frames_before(sleeve):
@@ -210,12 +209,12 @@ def test_no_cloth_edge_cuts_the_box_edge(box_cloth):
     # the count is exact: every edge through a body, as the segment-triangle intersections find
     counts = [(crossing(r.positions, f), r.stats["collision"]["edges_cutting"]) for f, r in enumerate(results)]
     assert all(got == ref for ref, got in counts), counts
-    # settled, at most five grazes a frame: the playback's lifts rise by LIFT_RATE a frame (without
+    # settled, at most four grazes a frame: the playback's lifts rise by LIFT_RATE a frame (without
     # history, below, none); 1-6 a frame before the cloth near the box's edges went back along the
     # way the smoothing took it (collision.BACK_NEAR_SHARP), 1-2 since with each frame's own hem
     # corners, 3-4 with the first frame's (pipeline.LayerState.corners_of: as with the rest mesh
-    # the add-on gives, 3-4 then too; its hem no longer pops), 1-5 with the presets' move step
-    assert max(c[0] for c in counts[-6:]) <= 5, str([c[0] for c in counts])
+    # the add-on gives, 3-4 then too; its hem no longer pops)
+    assert max(c[0] for c in counts[-6:]) <= 4, str([c[0] for c in counts])
     lifts = [r.state.collision.lifts for r in results]
     assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 1.5 * collision.LIFT_RATE * th, [float(np.linalg.norm(x, axis=1).max()) for x in lifts]
     # a lift changes by LIFT_RATE x the thickness a frame, or as fast as the cloth under it moves

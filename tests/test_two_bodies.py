@@ -12,9 +12,7 @@ over the frames in order (the state carried), collision thickness half an edge l
   collision too;
 - a vertex the input had inside moves at most its depth in the union (``scenes.union_depth``) +
   the thickness + 2 edge lengths (the final pass's lifts of cut edges took one or two
-  vertex-frames of 33k to 2.1-2.3 edges before ``collision.LIFT_REACH``; the presets' move step
-  held pushes that shrink at their length, 2.5-2.6 edges, before ``pipeline._limited`` held a
-  trapped vertex's move no longer than the layer's own);
+  vertex-frames of 33k to 2.1-2.3 edges before ``collision.LIFT_REACH``);
 - smooth-big-folds: seeds flip at least 5 × less than without stabilisation. The other
   detecting presets miss that target here (3.0 × and 4.4 ×: the sheet's folds form as it falls
   and is dragged, seeds that enter and do not leave), so it is not asserted for them.
@@ -86,7 +84,6 @@ def test_push_outs_from_two_overlapping_bodies(two_bodies, name):
     scene, bodies, depth, region = two_bodies
     th = 0.5 * scene.edge
     results = scenes.play(scene, _layer(scene, name), bodies)
-    assert sum(r.stats["moves_limited"] for r in results) > 1000  # the presets' move step holds moves back
     outs = [r.positions for r in results]
     for f, out in enumerate(outs, start=1):
         assert not scene.inside_union(f, out).any(), f"frame {f}"
@@ -95,6 +92,23 @@ def test_push_outs_from_two_overlapping_bodies(two_bodies, name):
     assert j <= 1.0, f"jitter x{j:.3f} over the sheet"
     assert jr <= 1.2, f"jitter x{jr:.3f} in the resolved region"
     assert r <= 1.0, f"roughness x{r:.3f} in the resolved region"
+    extra = max(float(((np.linalg.norm(o - p, axis=1) - d - th)[d > 0]).max()) for p, o, d in zip(scene.frames, outs, depth))
+    assert extra <= EXTRA_EDGES * scene.edge, f"{extra / scene.edge:.2f} edges beyond depth + thickness"
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_move_step_holds_no_push_beyond_the_bound(two_bodies, name):
+    """With the layer's move step on (``LayerSettings.move_step``, half an edge) a vertex the
+    input has inside still ends within its depth + thickness + 2 edges: its held-back move is no
+    longer than the layer's own (held at full length, a push that shrinks kept cloth 2.5-2.6 edges
+    beyond), and none is left inside."""
+    scene, bodies, depth, _ = two_bodies
+    th = 0.5 * scene.edge
+    results = scenes.play(scene, replace(_layer(scene, name), move_step=0.5 * scene.edge), bodies)
+    assert sum(r.stats["moves_limited"] for r in results) > 1000
+    outs = [r.positions for r in results]
+    for f, out in enumerate(outs, start=1):
+        assert not scene.inside_union(f, out).any(), f"frame {f}"
     extra = max(float(((np.linalg.norm(o - p, axis=1) - d - th)[d > 0]).max()) for p, o, d in zip(scene.frames, outs, depth))
     assert extra <= EXTRA_EDGES * scene.edge, f"{extra / scene.edge:.2f} edges beyond depth + thickness"
 

@@ -44,14 +44,6 @@ WEIGHT_STEP = 0.25
 #: (score_rise, weight_rise) of presets that smooth the folds they find, and of those that keep them
 FAST_IN = (0.0, 1.0)
 KEPT_IN = (0.6, WEIGHT_STEP)
-#: Every preset's move step (``LayerSettings.move_step``) in edge lengths: in playback a vertex's
-#: move by the layer changes by at most half an edge a frame, so a fold taken at once or trapped
-#: cloth changing side comes in over a few frames (a move of D edges over 2 D) instead of popping.
-#: Measured (``scripts/bench_pipeline.py --motion`` without and with it, BENCHMARKS "Session 28"):
-#: the largest pop of the sleeve in the armpit 3.4-7.1 → 2.0 edges, the skirt's with smooth-big-folds
-#: 1.19 → 0.53; every jitter within 0.005; smooth-big-folds' roughness up to 0.03 × the input's
-#: higher (a fold that appears is smoothed over a few frames).
-MOVE_STEP = 0.5
 
 
 @dataclass(frozen=True)
@@ -118,4 +110,4 @@ def preset_layer(name: str, edge_length: float, fold_size: float | None = None) 
                                hysteresis=True, leave_ratio=LEAVE_RATIO, score_blend=SCORE_BLEND, score_rise=rise,
                                seed_softness=SEED_SOFTNESS, weight_step=WEIGHT_STEP, weight_rise=weight_rise),
         smoothing=SmoothSettings(p.method, 10, LAM, -0.53, boundary="ALONG", chebyshev=p.method == "LAPLACIAN"),
-        smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep, keep_shape=True, move_step=MOVE_STEP * edge_length)
+        smooth_width=p.smooth_width * fold_size, smooth_keep=p.keep, keep_shape=True)
