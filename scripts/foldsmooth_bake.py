@@ -128,8 +128,8 @@ def parser() -> argparse.ArgumentParser:
     farm.add_argument("--bake-python", metavar="EXE",
                       help="with --plan: bake the chunks with this Python's bpy module (EXE foldsmooth_bake.py "
                       "--blend FILE ...) instead of with Blender (a farm set up as the README's .venv)")
-    farm.add_argument("--python", metavar="EXE", default="python3",
-                      help="with --plan: Python with numpy for the merge (python3)")
+    farm.add_argument("--python", metavar="EXE",
+                      help="with --plan: Python with numpy for the merge (python3; with --bake-python, that one)")
     farm.add_argument("--merge", metavar="CHUNK", nargs="+",
                       help="merge chunk caches (files, or folders of <name>.pc2) in frame order into --output")
     p.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
@@ -266,7 +266,8 @@ def plan(args) -> list[list[str]]:
             stem, ext = os.path.splitext(os.path.abspath(args.report))
             command += ["--report", f"{stem}.{a}-{b}{ext or '.json'}"]
         commands.append(command)
-    commands.append([args.python, script, "--merge", *folders, "--output", output])
+    merge_python = args.python or args.bake_python or "python3"  # a farm's bpy Python has numpy
+    commands.append([merge_python, script, "--merge", *folders, "--output", output])
     return commands
 
 

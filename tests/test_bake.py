@@ -446,7 +446,7 @@ def test_chunks_merge_into_the_single_bake_byte_for_byte_without_temporal_state(
     merged as printed."""
     single = _bake(live["blend"], tmp_path / "single", *_temporal_off())
     planned = run("--plan", "1-30", "--chunk", "12", "--blend", live["blend"], "--output", tmp_path / "merged",
-                  "--bake-python", sys.executable, "--python", sys.executable, "--preroll", "0", *_temporal_off())
+                  "--bake-python", sys.executable, "--preroll", "0", *_temporal_off())
     assert planned.returncode == 0, planned.stderr
     commands = [shlex.split(line) for line in planned.stdout.splitlines()]
     assert [c[:2] for c in commands] == [[sys.executable, str(SCRIPT)]] * 4
