@@ -21,24 +21,13 @@ from .core.pipeline import check_layer, run_stack, stack_edge_length
 from .core.topology import topology_for
 from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, seam_vertices, \
     write_point_attribute, write_positions, write_vertex_group
-from .props import NAME_BYTES, attribute_key
+from .props import NAME_BYTES, attribute_name, group_names
 
 COLLISION_GROUP = "FoldSmooth Collision"
 
 
 class StackError(Exception):
     """A stack cannot run on this frame; the message says why, in the artist's terms."""
-
-
-def group_names(layer_name: str) -> tuple[str, str]:
-    """Vertex groups of a layer's fold weight (w_f) and smoothing weight (w_s) on the output."""
-    return f"{layer_name} Fold", f"{layer_name} Smooth"
-
-
-def attribute_name(group: str) -> str:
-    """The float point attribute beside a vertex group (Blender refuses an attribute named like
-    a vertex group): ``"Smooth Small Folds Fold"`` → ``"fs_smooth_small_folds_fold"``."""
-    return "fs_" + attribute_key(group)
 
 
 def source_of(obj):

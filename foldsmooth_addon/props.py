@@ -92,18 +92,23 @@ def _own_length(self, context):
 NAME_BYTES = 48
 
 
-def attribute_key(group: str) -> str:
-    """What the point attribute beside a vertex group is named after (``evaluate.attribute_name``):
-    lower case, runs of other characters than letters and digits one ``_``, without a leading
-    ``foldsmooth_``."""
+def group_names(layer_name: str) -> tuple[str, str]:
+    """Vertex groups of a layer's fold weight (w_f) and smoothing weight (w_s) on the output."""
+    return f"{layer_name} Fold", f"{layer_name} Smooth"
+
+
+def attribute_name(group: str) -> str:
+    """The float point attribute beside a vertex group (Blender refuses an attribute named like
+    a vertex group): ``"Smooth Small Folds Fold"`` → ``"fs_smooth_small_folds_fold"``; lower
+    case, runs of other characters than letters and digits one ``_``, no leading ``foldsmooth_``."""
     slug = re.sub(r"[^0-9a-z]+", "_", group.lower()).strip("_")
-    return slug[len("foldsmooth_"):] if slug.startswith("foldsmooth_") else slug
+    return "fs_" + (slug[len("foldsmooth_"):] if slug.startswith("foldsmooth_") else slug)
 
 
 def _name_key(name: str) -> str:
     """Two layer names with the same key would write the same attributes ("Skirt", "skirt" and
     "FoldSmooth Skirt"; "ééé" and "FoldSmooth": fs_fold)."""
-    return attribute_key(f"{name} Fold")
+    return attribute_name(group_names(name)[0])
 
 
 def _fitted(name: str, room: int) -> str:
@@ -120,11 +125,12 @@ def unique_layer_name(stack, base: str, skip=None) -> str:
     keys = {_name_key(layer.name) for layer in stack.layers if layer != skip}
     if _name_key(base) not in keys:
         return base
-    stem = re.sub(r"\.\d{3}$", "", base)  # as Blender names copies: "Skirt.001" gives "Skirt.002"
+    # as Blender names copies: "Skirt.001" gives "Skirt.002"
+    stem = _fitted(re.sub(r"\.\d{3}$", "", base), NAME_BYTES - 4)
     k = 1
     while _name_key(f"{stem}.{k:03d}") in keys:
         k += 1
-    return f"{_fitted(stem, NAME_BYTES - 4)}.{k:03d}"
+    return f"{stem}.{k:03d}"
 
 
 _renaming = False
@@ -150,7 +156,6 @@ def _layer_renamed(self, context):
     finally:
         _renaming = False
     if old and old != self.name and stack.output is not None:
-        from .evaluate import attribute_name, group_names  # evaluate imports this module
         out = stack.output
         for a, b in zip(group_names(old), group_names(self.name)):
             group = out.vertex_groups.get(a)

@@ -303,7 +303,7 @@ def motion_rows(with_rest=False, move_step=None):
     the proxy sphere, whose bodies have exact shapes, the jitter of the least push out of them
     (``_least_push``). ``with_rest``: each layer is given the scene's rest mesh (``Scene.rest``, the
     cloth on its first frame), as the add-on gives it the cloth's mesh. ``move_step``: the layers'
-    ``LayerSettings.move_step`` in cloth edges (None: the presets', half an edge; 0: off)."""
+    ``LayerSettings.move_step`` in cloth edges (None: the presets', off; 0: off too)."""
     sys.path.insert(0, str(bc.ROOT / "tests"))
     import scenes
     for label, scene, first in (("skirt", scenes.skirt(), 0),

@@ -457,7 +457,7 @@ def _limited(p, out, state, step, mask, trapped=None):
     over = limit.nonzero()[0]
     if over.size == 0:
         return out, 0
-    free = np.linalg.norm(d[over], axis=1)
+    free = None if trapped is None else np.linalg.norm(d[over], axis=1)
     d[over] = state.moved[over] + change[over] * (step / length[over])[:, None]
     if trapped is not None:
         held = np.linalg.norm(d[over], axis=1)
