@@ -487,6 +487,44 @@ def test_cloth_that_went_back_over_an_edge_keeps_the_surface_side_next_frame(mon
     monkeypatch.setattr(CollisionResolver, "_kept_sides", lambda self: self._side)
     assert second_frame()[2] < -0.02  # the plane across the way kept: out of the underside
 
+def test_cloth_resting_on_a_box_slides_along_it_near_its_edge():
+    """Cloth the simulation has resting a hair over a box's top (0.1 mm: in contact,
+    ``collision.CONTACT``), which the smoothing slides 3 cm along the top towards its sharp edge
+    and 0.3 mm into it, goes out of the top where the smoothing took it. Back along the way to
+    the simulation it went back the whole 3 cm: the way meets the top at once (a tester's cloth
+    lying on stairs trailed its input 63-74 mm for three frames, then snapped back, 2.66 edges).
+    Cloth the simulation has clear of the box (2 mm over it) still goes back the way it came."""
+    import trimesh
+    from foldsmooth_addon.core.body import Body
+    from foldsmooth_addon.core.collision import CONTACT, CollisionResolver
+    from foldsmooth_addon.core.topology import Topology
+    from foldsmooth_addon.core.triangles import BruteForceQuery
+    from meshes import grid
+    m = trimesh.creation.box((1.0, 1.0, 1.0))
+    v, t = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    body = Body(v, t, BruteForceQuery(v, t), name="box")
+    pos, fs, fz, cv = grid(3, 3, size=0.002)
+    topo = Topology.from_polygons(9, fs, fz, cv)
+    local = (pos - pos[4]).astype(np.float64)
+    settings = CollisionSettings(thickness=0.01)
+    assert 1e-4 < CONTACT * settings.thickness < 2e-3
+
+    def out(gap):
+        simulated = (local + (0.45, 0.0, 0.5 + gap)).astype(np.float32)
+        r = CollisionResolver(topo, [body], settings, simulated=simulated)
+        x = np.ascontiguousarray((local + (0.48, 0.0, 0.4997)).astype(np.float32).T)
+        r.on_iteration(0, x)
+        res = r.final(x.T)
+        assert r.stats.inside_after == 0
+        return res[4].astype(np.float64), bool(r._back_rows[4])
+
+    resting, back = out(1e-4)
+    assert not back
+    assert abs(resting[0] - 0.48) < 1e-3 and resting[2] >= 0.5 + 0.9 * settings.thickness, resting
+    clear, back = out(2e-3)
+    assert back and clear[0] < 0.47, clear  # back towards the simulation
+
+
 def _slab_and_sheet(n=12):
     """A 2 x 2 x 0.2 box (numpy query) and an n x n quad sheet of side 1 in its middle plane."""
     import trimesh

@@ -279,11 +279,14 @@ FACING_MAJORITY = 2
 #: Cloth the simulation has closer to a body's surface than this share of the thickness, on either
 #: side, rests on it (a solver leaves resting cloth a fraction of a millimetre into what it rests
 #: on): in contact, not inside. It does not vote on an open body's side (a floor the cloth rested
-#: 0.2-0.8 mm into was turned, and 1935 of its 1936 vertices went under it), and the layer's
+#: 0.2-0.8 mm into was turned, and 1935 of its 1936 vertices went under it), the layer's
 #: corrections are not held back there (``pipeline._held_share``: a bag's bottom 0.3 mm into the
 #: floor rose 98 mm with smooth-big-folds, 36 mm without collision, then dropped 2 edges in a
-#: frame). 0.1: the proxy sphere's jitter as before (within 0.001), 0.5: smooth-all's 1.006 →
-#: 1.014 (tests/scenes.py ``sliding_sphere``); every other scene within 0.006 either way.
+#: frame), and near a sharp edge it does not go back to the simulation (``_back_to_simulation``:
+#: its way back meets the body at once; cloth on stairs trailed its input 63-74 mm, then snapped
+#: back, largest pop 2.66 → 2.37 edges). 0.1: the proxy sphere's jitter as before (within
+#: 0.001), 0.5: smooth-all's 1.006 → 1.014 (tests/scenes.py ``sliding_sphere``); every other
+#: scene within 0.006 either way.
 CONTACT = 0.1
 #: Seeds of the first round: maxima of a random priority within this many rings (1: about one
 #: vertex in five on a quad grid; measured fewer queries and less time than 2 or 3).
@@ -1266,7 +1269,8 @@ class CollisionResolver:
 
     def _back_to_simulation(self, idx, p, per_body, margin):
         """Of the vertices ``idx`` at ``p`` inside closed bodies only, near a sharp edge, those the
-        simulation has outside every body go back along the way the smoothing took them, to
+        simulation has outside every body and not resting on one (within ``CONTACT``) go back
+        along the way the smoothing took them, to
         ``margin`` before where the way from the simulated vertex first meets a body: (rows (M,)
         bool, their weights (1 within the vertex's depth + ``BACK_NEAR_SHARP`` thicknesses of a
         sharp edge of its nearest triangle, falling to 0 over the next thickness), targets,
@@ -1292,14 +1296,20 @@ class CollisionResolver:
         if r.size == 0:
             return none
         x = self._simulated.take(idx[r], axis=0).astype(np.float64)
+        # cloth the simulation has resting on a body: its way back meets the body at once, and
+        # would undo the whole of the smoothing's slide along it (stairs: 72 mm in one frame)
+        closed = [body for body in self.bodies if body.closed]
+        clear = np.ones(r.size, dtype=bool)
+        for body in closed:
+            clear &= body.nearest(x, CONTACT * self.settings.thickness)[0] < 0
+        r, x, w = r[clear], x[clear], w[clear]
         way = p[r] - x
         length = _norm(way)
         u = way / np.maximum(length, 1e-300)[:, None]
         t = np.full(r.size, np.inf)
-        for body in self.bodies:
-            if body.closed:
-                t = np.minimum(t, _first_hit(body, x, u, length))
-        self.stats.queries += r.size * sum(b.closed for b in self.bodies)
+        for body in closed:
+            t = np.minimum(t, _first_hit(body, x, u, length))
+        self.stats.queries += (clear.size + r.size) * len(closed)
         hit = np.isfinite(t) & (length > 0)
         r, x, u, t, w = r[hit], x[hit], u[hit], t[hit], w[hit]
         rows[:] = False
