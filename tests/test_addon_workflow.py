@@ -211,6 +211,34 @@ def test_mask_weights_edited_in_edit_mode_are_read_again(addon, cloth_blend, lim
     assert eased[0] > 0 and eased[-1] == 0, eased
 
 
+def test_limit_moves_steps_each_move_and_a_keyed_factor_shows_at_once(addon, cloth_blend):
+    """Limit Moves through the panel: in playback each vertex's move (output - input) changes at
+    most the Move Step a frame, where without it the move jumps further; a Factor keyed on a
+    frame shows on that frame, not eased in over frames (it took 4)."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth, "smooth-big-folds")
+    layer = stack.layers[0]
+    frames = range(FRAMES[0], FRAMES[1] + 1)
+
+    def moves(frames):
+        return {f: o - evaluated_positions(cloth, f) for f, o in _play(scene, stack, frames).items()}
+
+    def largest_change(m, f):
+        return float(np.linalg.norm(m[f] - m[f - 1], axis=1).max())
+
+    free = moves(frames)
+    layer.use_move_step = True
+    layer.move_step = step = 0.5 * max(largest_change(free, f) for f in frames[1:])
+    held = moves(frames)
+    assert max(largest_change(held, f) for f in frames[1:]) <= step * (1 + 1e-4) + 1e-6
+    key = FRAMES[1] - 2
+    layer.keyframe_insert("factor", frame=key)
+    layer.factor = 0.2
+    layer.keyframe_insert("factor", frame=key + 1)
+    keyed = moves(range(FRAMES[0], key + 2))
+    assert largest_change(keyed, key + 1) > 1.5 * step  # held back, at most the step
+
+
 def test_long_and_look_alike_layer_names_keep_their_groups_apart(addon, cloth_blend):
     """A layer's name holds at most ``props.NAME_BYTES`` bytes (UTF-8, never cut inside a
     character), so its vertex groups and attributes fit Blender's 63: a 58-character name failed

@@ -367,6 +367,27 @@ def test_a_layers_move_changes_at_most_its_step_a_frame(sleeve, name):
         assert sum(r.stats["moves_limited"] for r in played) > 0
 
 
+def test_a_settings_change_shows_at_once_with_a_move_step(sleeve):
+    """With the move step on, a change of the layer's settings (its Factor keyed from 1 to 0.7 on
+    frame 21) is the layer's own move on that frame, as the same frame computed with the same
+    history but no step; the frames after it step again (held back, the new Factor came in over
+    4 frames)."""
+    layer = replace(preset_layer("smooth-big-folds", sleeve.edge), move_step=0.5 * sleeve.edge)
+    lower = replace(layer, factor=0.7)
+    state, held = None, []
+    for f, p in enumerate(sleeve.frames[:26], start=1):
+        now = lower if f > 20 else layer
+        res = run_layer(sleeve.topo, p, now, state=state, frame=f)
+        if f == 21:
+            own = run_layer(sleeve.topo, p, replace(now, move_step=None), state=state, frame=f)
+            np.testing.assert_array_equal(res.positions, own.positions)
+            before = np.linalg.norm(state.moved - (res.positions - p), axis=1).max()
+            assert before > 2 * layer.move_step  # the case: a change larger than the step
+        state = res.state
+        held.append(res.stats["moves_limited"])
+    assert held[20] == 0 and sum(held[21:]) > 0, held
+
+
 def test_a_mask_painted_on_a_frame_shows_at_once_with_a_move_step(sleeve):
     """With the move step on, where the painted mask changes the layer's move is its own on that
     frame: the half of the sleeve painted out on frame 21 is the input there bit for bit, at once,

@@ -217,6 +217,7 @@ class LayerState:
     collision: CollisionMemory | None = None  # the collision stage's answers, reused on the next frame
     moved: np.ndarray | None = None  # (V, 3) the layer's displacement (output - input), with ``move_step``
     mask: np.ndarray | None = None  # (V,) the painted mask this frame, with ``move_step`` (None: none)
+    settings: LayerSettings | None = None  # this frame's settings, with ``move_step``
 
 
 @dataclass
@@ -414,10 +415,10 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if resolver is None:
         out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
         out = _corrected(topo, p, out, smoothing, w_s, settings.keep_shape, _carried(topo, out, rest_move))
-        out, stats["moves_limited"] = _limited(p, out, state, settings.move_step, m)
+        out, stats["moves_limited"] = _limited(p, out, state, settings, m)
     else:
         out = _smoothed_colliding(topo, p, r, smoothing, w_s, settings.keep_shape, rest_move, resolver, corners_of)
-        out, stats["moves_limited"] = _limited(p, out, state, settings.move_step, m, resolver.simulated_inside())
+        out, stats["moves_limited"] = _limited(p, out, state, settings, m, resolver.simulated_inside())
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
     t1 = time.perf_counter()
@@ -434,19 +435,22 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     new_state = LayerState(frame, seeds, w_f, edge_length, corners_of=corners_of, collision=memory,
                            score=score if filtered else None,
                            moved=None if settings.move_step is None else out - p,
-                           mask=None if settings.move_step is None else m)
+                           mask=None if settings.move_step is None else m,
+                           settings=None if settings.move_step is None else settings)
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
 
-def _limited(p, out, state, step, mask, trapped=None):
-    """``out`` with each vertex's displacement from ``p`` moved at most ``step`` from last frame's
-    (``state.moved``; see ``LayerSettings.move_step``), and how many were held back. Where the
-    painted ``mask`` changed since last frame the move is the layer's own: a mask painted on a
-    frame shows on that frame (held back, a mask painted to 0 took 4 frames to let the cloth
-    go). ``trapped``: None or (V,) bool, the vertices the simulation left inside a body, whose
+def _limited(p, out, state, settings, mask, trapped=None):
+    """``out`` with each vertex's displacement from ``p`` moved at most ``settings.move_step`` from
+    last frame's (``state.moved``; see ``LayerSettings.move_step``), and how many were held back.
+    Where the painted ``mask`` changed since last frame the move is the layer's own: a mask
+    painted on a frame shows on that frame (held back, a mask painted to 0 took 4 frames to let
+    the cloth go); so is every vertex's where the settings changed (a new Factor came in over 4
+    frames). ``trapped``: None or (V,) bool, the vertices the simulation left inside a body, whose
     held-back displacement is no longer than their own: a push that shrinks shrinks at once
     (held, cloth trapped between two bodies went 2.6 edges beyond its depth + thickness)."""
-    if step is None or state is None or state.moved is None:
+    step = settings.move_step
+    if step is None or state is None or state.moved is None or state.settings != settings:
         return out, 0
     d = out.astype(np.float64) - p
     change = d - state.moved
