@@ -78,9 +78,8 @@ UNEXPOSED = ("detection.smoothing.inner",)
 FOLD_LENGTHS = ("spread_distance", "smooth_width", "fold_height")
 #: The move step a preset leaves ready (Limit Moves off) in edge lengths: trapped cloth in an armpit
 #: popped at most 2 edges with it (``LayerSettings.move_step``, BENCHMARKS "Session 27"). Not on:
-#: measured in world space, it held back the layer's move on cloth that turns (a flag turning 8°
-#: a frame: 1.15 edges off its still result with smooth-big-folds, 1.98 at 20°), where a fast body
-#: let trapped cloth go, and on impact (BENCHMARKS "Session 28").
+#: it holds back the layer's move where a fast body lets trapped cloth go, and folds that form on
+#: impact (BENCHMARKS "Session 28"; cloth that turns as a whole it follows since session 29).
 MOVE_STEP_EDGES = 0.5
 #: A preset's final margin in edge lengths: the core's default 0.1 mm on a cloth of 4 cm edges.
 FINAL_MARGIN_EDGES = 0.0025

@@ -23,6 +23,7 @@ from foldsmooth_addon.core.collision import CollisionSettings
 from foldsmooth_addon.core.pipeline import run_layer
 from foldsmooth_addon.core.presets import (FAST_IN, KEPT_IN, LEAVE_RATIO, PRESETS, SCORE_BLEND, SEED_SOFTNESS,
                                            WEIGHT_STEP, preset_layer)
+from foldsmooth_addon.core.turning import turned, turns
 from sheets import sheet
 
 pytest.importorskip("bpy")
@@ -348,16 +349,18 @@ def test_a_hem_without_a_rest_mesh_keeps_the_corners_of_its_first_frame(skirt):
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_a_layers_move_changes_at_most_its_step_a_frame(sleeve, name):
     """In playback each vertex's displacement by the layer (output - input) changes by at most the
-    layer's move step a frame (``LayerSettings.move_step``, here half an edge; off in the presets):
-    a fold taken at once, a weight that jumps, comes in over a few frames. A frame without history
-    is the layer's own."""
+    layer's move step a frame (``LayerSettings.move_step``, here half an edge; off in the presets),
+    last frame's turned with the cloth (``core.turning``, tests/test_turning.py): a fold taken at
+    once, a weight that jumps, comes in over a few frames. A frame without history is the
+    layer's own."""
     layer = replace(preset_layer(name, sleeve.edge), move_step=0.5 * sleeve.edge)
     played = scenes.play(sleeve, layer)
     alone = run_layer(sleeve.topo, sleeve.frames[19], layer, frame=20)
     np.testing.assert_array_equal(alone.positions, run_layer(sleeve.topo, sleeve.frames[19], replace(layer, move_step=None),
                                                              frame=20).positions)
     moved = [r.positions.astype(np.float64) - p for r, p in zip(played, sleeve.frames)]
-    change = max(float(np.linalg.norm(b - a, axis=1).max()) for a, b in zip(moved, moved[1:]))
+    change = max(float(np.linalg.norm(b - turned(turns(sleeve.topo, p, q), a), axis=1).max())
+                 for a, b, p, q in zip(moved, moved[1:], sleeve.frames, sleeve.frames[1:]))
     assert change <= layer.move_step + 1e-6, change / sleeve.edge  # (1e-6: float32 positions about 1 m out)
     free = scenes.play(sleeve, replace(layer, move_step=None))
     free_moved = [r.positions.astype(np.float64) - p for r, p in zip(free, sleeve.frames)]
@@ -365,6 +368,28 @@ def test_a_layers_move_changes_at_most_its_step_a_frame(sleeve, name):
     if name != "smooth-all":  # the case: without it the layer's move jumps (smooth-all's changes slowly)
         assert free_change > 1.5 * layer.move_step, free_change / sleeve.edge
         assert sum(r.stats["moves_limited"] for r in played) > 0
+
+
+def test_a_move_step_follows_cloth_that_turns_as_a_whole(skirt):
+    """The skirt's frames turned about its axis by 8° more each frame (a turntable): with the move
+    step on, each frame's output is the still skirt's output turned, as without the step. Taken
+    in world space, the step held the layer's move back: 2.5 edges off (a tester's flag turning
+    8° a frame, 1.15 edges)."""
+    scene, _ = skirt
+    layer = replace(preset_layer("smooth-big-folds", scene.edge), move_step=0.5 * scene.edge)
+    frames = scene.frames[:16]
+    rot = [_turntable(np.radians(8.0 * f)) for f in range(len(frames))]
+    still = scenes.play(replace(scene, frames=frames), layer)
+    turning = scenes.play(replace(scene, frames=[p @ r.T for p, r in zip(frames, rot)]), layer)
+    off = max(float(np.linalg.norm(b.positions - a.positions.astype(np.float64) @ r.T, axis=1).max())
+              for a, b, r in zip(still, turning, rot))
+    assert off < 1e-3 * scene.edge, off / scene.edge
+    assert sum(r.stats["moves_limited"] for r in still) > 0  # the case: the step holds moves back
+
+
+def _turntable(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def test_a_settings_change_shows_at_once_with_a_move_step(sleeve):

@@ -20,6 +20,7 @@ from .collision import CONTACT, CollisionMemory, CollisionResolver, CollisionSet
 from .fields import ring_distance
 from .smoothing import MAX_ITERATIONS, SmoothSettings, smoother_for
 from .topology import Topology
+from .turning import turned, turns
 from .foldsize import iterations_to_keep
 
 TARGETS = ("SMALL", "BIG", "ALL")
@@ -170,7 +171,8 @@ class LayerSettings:
     collision's iterations are shown the rest (``_ShownCorrections``).
     ``collision``: resolve collisions with the bodies passed at run time (None = off).
     ``move_step`` (scene units, None = off): in playback, the most a vertex's displacement (output −
-    input) changes from one frame to the next, before the collision's final pass (which pushes
+    input) changes from one frame to the next, last frame's turned with the cloth
+    (``core.turning``), before the collision's final pass (which pushes
     out of the bodies whatever it takes): a fold the layer takes at once, a side the collision
     changes, a weight that jumps comes in over a few frames instead of popping (the sleeve in an
     armpit: 5.7 edges in one frame; a sheet landing on a torus with a wide smoothing: 1.9). A
@@ -218,6 +220,7 @@ class LayerState:
     moved: np.ndarray | None = None  # (V, 3) the layer's displacement (output - input), with ``move_step``
     mask: np.ndarray | None = None  # (V,) the painted mask this frame, with ``move_step`` (None: none)
     settings: LayerSettings | None = None  # this frame's settings, with ``move_step``
+    positions: np.ndarray | None = None  # (V, 3) this frame's input, with ``move_step``
 
 
 @dataclass
@@ -415,10 +418,10 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     if resolver is None:
         out = smoother_for(topo).smooth(p, smoothing, weight=w_s, rest=r, corners_of=corners_of)
         out = _corrected(topo, p, out, smoothing, w_s, settings.keep_shape, _carried(topo, out, rest_move))
-        out, stats["moves_limited"] = _limited(p, out, state, settings, m)
+        out, stats["moves_limited"] = _limited(topo, p, out, state, settings, m)
     else:
         out = _smoothed_colliding(topo, p, r, smoothing, w_s, settings.keep_shape, rest_move, resolver, corners_of)
-        out, stats["moves_limited"] = _limited(p, out, state, settings, m, resolver.simulated_inside())
+        out, stats["moves_limited"] = _limited(topo, p, out, state, settings, m, resolver.simulated_inside())
         out = resolver.final(out)
         stats["collision"] = resolver.stats.as_dict()
     t1 = time.perf_counter()
@@ -436,11 +439,12 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                            score=score if filtered else None,
                            moved=None if settings.move_step is None else out - p,
                            mask=None if settings.move_step is None else m,
-                           settings=None if settings.move_step is None else settings)
+                           settings=None if settings.move_step is None else settings,
+                           positions=None if settings.move_step is None else p)
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
 
-def _limited(p, out, state, settings, mask, trapped=None):
+def _limited(topo, p, out, state, settings, mask, trapped=None):
     """``out`` with each vertex's displacement from ``p`` moved at most ``settings.move_step`` from
     last frame's (``state.moved``; see ``LayerSettings.move_step``), and how many were held back.
     Where the painted ``mask`` changed since last frame the move is the layer's own: a mask
@@ -453,7 +457,8 @@ def _limited(p, out, state, settings, mask, trapped=None):
     if step is None or state is None or state.moved is None or state.settings != settings:
         return out, 0
     d = out.astype(np.float64) - p
-    change = d - state.moved
+    last = state.moved if state.positions is None else turned(turns(topo, state.positions, p), state.moved)
+    change = d - last
     length = np.linalg.norm(change, axis=1)
     limit = length > step
     if mask is not None or state.mask is not None:
@@ -462,7 +467,7 @@ def _limited(p, out, state, settings, mask, trapped=None):
     if over.size == 0:
         return out, 0
     free = None if trapped is None else np.linalg.norm(d[over], axis=1)
-    d[over] = state.moved[over] + change[over] * (step / length[over])[:, None]
+    d[over] = last[over] + change[over] * (step / length[over])[:, None]
     if trapped is not None:
         held = np.linalg.norm(d[over], axis=1)
         k = (trapped[over] & (held > free)).nonzero()[0]
