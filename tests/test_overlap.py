@@ -399,6 +399,21 @@ def test_a_vertex_let_go_of_on_a_far_side_goes_over_in_steps():
 
 
 
+def _box_and_patch(extents, name, patch):
+    """A box of ``extents`` centred on the origin (numpy query) and a 3 x 3 quad patch of side
+    ``patch``: (body, topology, the patch's positions about its middle vertex, float64)."""
+    import trimesh
+    from foldsmooth_addon.core.body import Body
+    from foldsmooth_addon.core.topology import Topology
+    from foldsmooth_addon.core.triangles import BruteForceQuery
+    from meshes import grid
+    m = trimesh.creation.box(extents)
+    v, t = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    pos, fs, fz, cv = grid(3, 3, size=patch)
+    return (Body(v, t, BruteForceQuery(v, t), name=name), Topology.from_polygons(9, fs, fz, cv),
+            (pos - pos[4]).astype(np.float64))
+
+
 def test_cloth_sliding_over_a_box_edge_goes_back_the_way_it_came(monkeypatch):
     """Cloth the simulation slides over a box's top edge and down its side, a little outside it,
     and the smoothing pulls 3 cm into the box's corner: near the sharp edge it goes back along the
@@ -407,19 +422,9 @@ def test_cloth_sliding_over_a_box_edge_goes_back_the_way_it_came(monkeypatch):
     nearest face instead it was held on the top while the simulation went down the side, then
     dropped onto the side (7.7 × the simulation's move in one frame). Outside the box on every
     frame, and in the end beside its side, where the simulation is."""
-    import trimesh
     from foldsmooth_addon.core import collision
-    from foldsmooth_addon.core.body import Body
     from foldsmooth_addon.core.collision import CollisionResolver
-    from foldsmooth_addon.core.topology import Topology
-    from foldsmooth_addon.core.triangles import BruteForceQuery
-    from meshes import grid
-    m = trimesh.creation.box((1.0, 1.0, 1.0))
-    v, t = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
-    body = Body(v, t, BruteForceQuery(v, t), name="box")
-    pos, fs, fz, cv = grid(3, 3, size=0.002)  # a small patch: its vertices all but together
-    topo = Topology.from_polygons(9, fs, fz, cv)
-    local = pos - pos[4]
+    body, topo, local = _box_and_patch((1.0, 1.0, 1.0), "box", 0.002)  # a small patch: its vertices all but together
     settings = CollisionSettings(thickness=0.01)
 
     def play():
@@ -456,18 +461,8 @@ def test_cloth_that_went_back_over_an_edge_keeps_the_surface_side_next_frame(mon
     the slab, kept for the next frame). Kept as the plane across that way, the next frame's choice
     met it as a wall across the slab and took the cloth out of the underside (a tester's sheet on a
     solidified plane dipped 1.2 edges)."""
-    import trimesh
-    from foldsmooth_addon.core.body import Body
     from foldsmooth_addon.core.collision import CollisionResolver
-    from foldsmooth_addon.core.topology import Topology
-    from foldsmooth_addon.core.triangles import BruteForceQuery
-    from meshes import grid
-    m = trimesh.creation.box((1.0, 1.0, 0.04))
-    v, t = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
-    body = Body(v, t, BruteForceQuery(v, t), name="slab")
-    pos, fs, fz, cv = grid(3, 3, size=0.1)
-    topo = Topology.from_polygons(9, fs, fz, cv)
-    local = (pos - pos[4]).astype(np.float64)
+    body, topo, local = _box_and_patch((1.0, 1.0, 0.04), "slab", 0.1)
     settings = CollisionSettings(thickness=0.01)
 
     def frame(simulated, pulled, memory):
@@ -494,18 +489,8 @@ def test_cloth_resting_on_a_box_slides_along_it_near_its_edge():
     the simulation it went back the whole 3 cm: the way meets the top at once (a tester's cloth
     lying on stairs trailed its input 63-74 mm for three frames, then snapped back, 2.66 edges).
     Cloth the simulation has clear of the box (2 mm over it) still goes back the way it came."""
-    import trimesh
-    from foldsmooth_addon.core.body import Body
     from foldsmooth_addon.core.collision import CONTACT, CollisionResolver
-    from foldsmooth_addon.core.topology import Topology
-    from foldsmooth_addon.core.triangles import BruteForceQuery
-    from meshes import grid
-    m = trimesh.creation.box((1.0, 1.0, 1.0))
-    v, t = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
-    body = Body(v, t, BruteForceQuery(v, t), name="box")
-    pos, fs, fz, cv = grid(3, 3, size=0.002)
-    topo = Topology.from_polygons(9, fs, fz, cv)
-    local = (pos - pos[4]).astype(np.float64)
+    body, topo, local = _box_and_patch((1.0, 1.0, 1.0), "box", 0.002)
     settings = CollisionSettings(thickness=0.01)
     assert 1e-4 < CONTACT * settings.thickness < 2e-3
 
