@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty
 
-from . import copies, evaluate, handlers, props, runtime, settings
+from . import copies, evaluate, handlers, layer_animation, props, runtime, settings
 from .core import presets
 from .core.topology import topology_for
 from .mesh_io import read_polygons, read_positions, write_positions, write_vertex_group
@@ -235,6 +235,7 @@ class FOLDSMOOTH_OT_stack_remove(OnStack, bpy.types.Operator):
         if first is None:  # a copy's ID and output are its original's: they stay
             runtime.forget(stack.uid)
         output = stack.output
+        layer_animation.renumber(source, dict.fromkeys(range(len(stack.layers))))
         stack.layers.clear()
         stack.output = None
         stack.uid = ""
@@ -297,6 +298,7 @@ class FOLDSMOOTH_OT_layer_remove(OnStack, bpy.types.Operator):
         i = min(stack.active_layer_index, len(stack.layers) - 1)
         _remove_layer_data(stack.output, stack.layers[i].name)
         runtime.set_layer_error(stack.layers[i].uid, "")
+        layer_animation.renumber(source, {k: None if k == i else k - 1 for k in range(i, len(stack.layers))})
         stack.layers.remove(i)
         stack.active_layer_index = max(0, i - 1)
         refresh(context, source)
@@ -326,6 +328,8 @@ class FOLDSMOOTH_OT_layer_duplicate(OnStack, bpy.types.Operator):
         copy.uid = props.new_uid()
         copy.name = src.name  # made unique: "<name>.001"
         stack.layers.move(len(stack.layers) - 1, i + 1)
+        layer_animation.renumber(source, {k: k + 1 for k in range(i + 1, len(stack.layers) - 1)})
+        layer_animation.copy_keys(source, i, i + 1)
         stack.active_layer_index = i + 1
         refresh(context, source)
         return {"FINISHED"}
@@ -350,6 +354,7 @@ class FOLDSMOOTH_OT_layer_move(OnStack, bpy.types.Operator):
         if not 0 <= j < len(stack.layers):
             return {"CANCELLED"}
         stack.layers.move(i, j)
+        layer_animation.renumber(source, {i: j, j: i})
         stack.active_layer_index = j
         refresh(context, source)
         return {"FINISHED"}

@@ -150,6 +150,60 @@ def test_two_layers_equal_run_stack_and_reorder(addon, cloth_blend):
     assert "Clean Up Crumpling Fold" in out.vertex_groups  # groups of a disabled layer stay (last written)
 
 
+def test_keyframes_and_drivers_stay_with_their_layer(addon, cloth_blend):
+    """A Factor keyed on a layer and a driver on another's Keep stay with their layers when a
+    layer moves, is duplicated (the copy gets the keys, not the driver) or is removed (its curves
+    go with it), as a modifier's do; Blender addresses them by the layer's place
+    (``foldsmooth.layers[1].factor``): moved as they were, a fade drove another preset."""
+    scene, cloth, _ = _open(cloth_blend)
+    _activate(cloth)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    stack = cloth.foldsmooth
+    for preset in ("smooth-small-folds", "smooth-big-folds", "cleanup-crumpling"):
+        assert bpy.ops.foldsmooth.layer_add(preset=preset) == {"FINISHED"}
+    small, big, crumple = stack.layers
+    big.factor = 0.0
+    big.keyframe_insert("factor", frame=1)
+    big.factor = 1.0
+    big.keyframe_insert("factor", frame=21)
+    driver = crumple.driver_add("smooth_keep").driver
+    driver.type, driver.expression = "SCRIPTED", "0.25"
+
+    def seen():
+        out = {}
+        for f in (1, 11):
+            scene.frame_set(f)
+            out[f] = [(layer.name, round(layer.factor, 3), round(layer.smooth_keep, 3)) for layer in stack.layers]
+        return out
+
+    keep = {layer.name: round(layer.smooth_keep, 3) for layer in stack.layers}
+    before = seen()
+    assert before[1][1] == ("Smooth Big Folds", 0.0, keep["Smooth Big Folds"]) and before[11][1][1] == 0.5
+    assert before[1][2][2] == 0.25  # the driver
+    stack.active_layer_index = 1
+    assert bpy.ops.foldsmooth.layer_move(direction="UP") == {"FINISHED"}
+    moved = seen()
+    assert moved[1] == [before[1][1], before[1][0], before[1][2]] and moved[11] == [before[11][1], before[11][0], before[11][2]]
+    stack.active_layer_index = 0
+    assert bpy.ops.foldsmooth.layer_duplicate() == {"FINISHED"}
+    copied = seen()
+    assert [row[1:] for row in copied[11]] == [(0.5, keep["Smooth Big Folds"]), (0.5, keep["Smooth Big Folds"]),
+                                               (1.0, keep["Smooth Small Folds"]), (1.0, 0.25)], copied
+    assert copied[1][1][1] == 0.0  # keyed, not the value it had when copied (0.5, on frame 11)
+    stack.active_layer_index = 0
+    assert bpy.ops.foldsmooth.layer_remove() == {"FINISHED"}
+    stack.active_layer_index = 1
+    assert bpy.ops.foldsmooth.layer_remove() == {"FINISHED"}  # Smooth Small Folds: nothing keyed
+    left = seen()
+    assert [row[:2] for row in left[11]] == [("Smooth Big Folds.001", 0.5), ("Clean Up Crumpling", 1.0)]
+    assert left[1][1][2] == 0.25
+    stack.active_layer_index = 0
+    assert bpy.ops.foldsmooth.layer_remove() == {"FINISHED"}
+    assert cloth.animation_data.drivers[0].data_path == "foldsmooth.layers[0].smooth_keep"
+    assert bpy.ops.foldsmooth.stack_remove() == {"FINISHED"}
+    assert len(cloth.animation_data.drivers) == 0  # a new stack's layers are not driven by the old one's
+
+
 def _count_ours(name):
     return sum(1 for fn in getattr(bpy.app.handlers, name) if "foldsmooth" in getattr(fn, "__module__", ""))
 

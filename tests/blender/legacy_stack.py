@@ -1,7 +1,7 @@
 """Run by Debian's real ``blender -b`` (3.4): the legacy add-on installed from its zip, on a
 simulated cloth, frames stepped through the handler, weights written to vertex groups, and a
-Subdivision Surface after the cloth moved to the output, and the stack baked under it. Prints
-LEGACY-STACK-OK."""
+Subdivision Surface after the cloth moved to the output, and the stack baked under it; a keyed
+setting follows its layer up the stack. Prints LEGACY-STACK-OK."""
 
 import sys
 import tempfile
@@ -60,4 +60,17 @@ for frame in (10, 30):
     ev.data.vertices.foreach_get("co", co)
     played.append(co)
 assert len(played[0]) > 3 * len(out.data.vertices) and np.abs(played[1] - played[0]).max() > 1e-2  # it plays
+# a keyed Factor stays with its layer when the layer moves (3.4's actions have no slots)
+assert bpy.ops.foldsmooth.layer_add(preset="smooth-big-folds") == {"FINISHED"}
+big = stack.layers[1]
+big.factor = 0.0
+big.keyframe_insert("factor", frame=1)
+big.factor = 1.0
+big.keyframe_insert("factor", frame=30)
+stack.active_layer_index = 1
+assert bpy.ops.foldsmooth.layer_move(direction="UP") == {"FINISHED"}
+scene.frame_set(1)
+assert [(l.name, l.factor) for l in stack.layers] == [("Smooth Big Folds", 0.0), ("Smooth Small Folds", 1.0)], \
+    [(l.name, l.factor) for l in stack.layers]
+assert [fc.data_path for fc in cloth.animation_data.action.fcurves] == ["foldsmooth.layers[0].factor"]
 print("LEGACY-STACK-OK", bpy.app.version_string, len(out.data.vertices), "vertices", len(weights), "in the fold group")

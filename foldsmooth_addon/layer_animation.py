@@ -1,0 +1,78 @@
+"""Keyframes and drivers of a layer's settings stay with the layer when the stack changes.
+
+Blender addresses a layer's animated settings by its place in the stack
+(``foldsmooth.layers[1].factor``): moved, removed or duplicated as they were, a Factor keyed on
+the second layer drove whichever layer came second next (a tester's fade went to another
+preset). The operators renumber the F-curves as Blender does a modifier's when it moves.
+"""
+
+from __future__ import annotations
+
+import re
+
+PATH = re.compile(r"^foldsmooth\.layers\[(\d+)\](.*)$")
+KEY_FIELDS = ("co", "handle_left", "handle_right")
+KEY_KINDS = ("interpolation", "handle_left_type", "handle_right_type", "easing")
+
+
+def renumber(source, order) -> None:
+    """Give the F-curves and drivers of ``source``'s layers their new places: ``order`` maps an
+    old index to its new one, or to None (the layer removed: its curves go)."""
+    for curves in _curve_sets(source):
+        for fc in list(curves):
+            m = PATH.match(fc.data_path)
+            if m is None:
+                continue
+            new = order.get(int(m.group(1)), int(m.group(1)))
+            if new is None:
+                curves.remove(fc)
+            else:
+                fc.data_path = f"foldsmooth.layers[{new}]{m.group(2)}"
+
+
+def copy_keys(source, index: int, to: int) -> None:
+    """The keyframes of layer ``index``'s settings copied onto layer ``to`` (drivers are not
+    copied: their variables may point at the layer they drive)."""
+    for curves in _curve_sets(source, drivers=False):
+        for fc in [fc for fc in curves if (m := PATH.match(fc.data_path)) and int(m.group(1)) == index]:
+            path = f"foldsmooth.layers[{to}]{PATH.match(fc.data_path).group(2)}"
+            copy = curves.new(path, index=fc.array_index)
+            points = fc.keyframe_points
+            copy.keyframe_points.add(len(points))
+            for field in KEY_FIELDS:
+                values = [0.0] * (2 * len(points))
+                points.foreach_get(field, values)
+                copy.keyframe_points.foreach_set(field, values)
+            for new, old in zip(copy.keyframe_points, points):
+                for kind in KEY_KINDS:
+                    setattr(new, kind, getattr(old, kind))
+            copy.extrapolation = fc.extrapolation
+            copy.update()
+
+
+def _curve_sets(source, drivers: bool = True) -> list:
+    """The F-curve collections that animate ``source``: its action's (the object's own slot in a
+    slotted action, Blender 4.4 and later), its NLA strips' and, with ``drivers``, its drivers."""
+    ad = source.animation_data
+    if ad is None:
+        return []
+    out = [ad.drivers] if drivers else []
+    owned = [(ad.action, getattr(ad, "action_slot", None))]
+    owned += [(strip.action, getattr(strip, "action_slot", None)) for track in ad.nla_tracks for strip in track.strips]
+    seen = set()
+    for action, slot in owned:
+        key = (action.name_full if action is not None else None, getattr(slot, "identifier", None))
+        if action is None or key in seen:  # an action in the NLA and active: its curves once
+            continue
+        seen.add(key)
+        layers = getattr(action, "layers", None)
+        if not layers:
+            if hasattr(action, "fcurves"):
+                out.append(action.fcurves)
+            continue
+        for layer in layers:
+            for strip in layer.strips:
+                bag = strip.channelbag(slot) if slot is not None else None
+                if bag is not None:
+                    out.append(bag.fcurves)
+    return out
