@@ -208,8 +208,8 @@ def _playing() -> bool:
 
 @persistent
 def on_depsgraph_update(scene, depsgraph):
-    """A copied stack (Shift+D on the cloth) is made its own (``copies``); a source edited on a
-    still frame is recomputed once the edits pause, as a modifier would be; weight painting on an
+    """A copied stack (Shift+D on the cloth) is made its own (``copies``); a source or its body
+    edited on a still frame is recomputed once the edits pause, as a modifier would be; weight painting on an
     output: once the stroke ends, re-read its masks and recompute."""
     if _busy:
         return
@@ -223,7 +223,7 @@ def on_depsgraph_update(scene, depsgraph):
     if not bpy.app.is_job_running("RENDER") and not _playing():  # (playback recomputes every frame)
         edited = {u.id.original.name for u in depsgraph.updates if isinstance(u.id, bpy.types.Object)}
         for source in live_stacks(scene) if edited else ():
-            if source.name in edited:
+            if not edited.isdisjoint(_inputs(source)):
                 pending = source.name in _edited
                 _edited[source.name] = (scene.name, time.monotonic())
                 if not pending:
@@ -245,6 +245,18 @@ def on_depsgraph_update(scene, depsgraph):
         _painting[source.name] = (scene.name, time.monotonic(), before)
         if pending is None:
             bpy.app.timers.register(lambda name=source.name: _stroke_ended(name), first_interval=STROKE_PAUSE)
+
+
+def _inputs(source) -> set:
+    """Names of the objects a stack's frame is computed from: the cloth and its bodies (a proxy
+    body moved on a still frame left the cloth inside it until the next frame change)."""
+    stack = source.foldsmooth
+    names = {source.name}
+    if stack.body is not None:
+        names.add(stack.body.name)
+    if stack.body_collection is not None:
+        names.update(o.name for o in stack.body_collection.all_objects)
+    return names
 
 
 def _after_pause(pending: dict, name: str, pause: float):

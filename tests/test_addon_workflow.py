@@ -352,6 +352,38 @@ def test_a_setting_changed_on_a_still_frame_recomputes_it_once_the_edits_pause(a
     np.testing.assert_array_equal(_world(stack.output), after)
 
 
+def test_a_proxy_body_moved_on_a_still_frame_recomputes_it(addon, cloth_blend):
+    """A collision proxy (a body the cloth solver does not know: no Collision modifier) moved on a
+    still frame queues the frame's recompute as the cloth's own edits do; once the edits pause,
+    no output vertex is inside it where it now is (it left 1135 a tester counted inside)."""
+    from winding import inside_mask
+    scene, cloth = _open(cloth_blend)
+    body = bpy.data.objects["Body"]
+    proxy = bpy.data.objects.new("Proxy", body.data.copy())
+    proxy.matrix_world = body.matrix_world
+    scene.collection.objects.link(proxy)
+    body.hide_set(True)
+    stack = _stack(cloth)
+    stack.body = proxy
+    _play(scene, stack, range(1, 21))
+    handlers = addon.handlers
+    handlers._edited.clear()  # (the stack's own edits above: their timers do not run here)
+    proxy.location.z += 0.1
+    bpy.context.view_layer.update()
+    assert set(handlers._edited) == {"Cloth"}
+    scene_name, last = handlers._edited["Cloth"]
+    handlers._edited["Cloth"] = (scene_name, last - handlers.EDIT_PAUSE)  # the pause has passed
+    assert handlers._edits_paused("Cloth") is None and stack.last_error == ""
+    mesh = proxy.data
+    mesh.calc_loop_triangles()
+    tris = np.empty(len(mesh.loop_triangles) * 3, np.int64)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    verts = _world(proxy)
+    raw = evaluated_positions(cloth, 20)
+    assert inside_mask(raw, verts, tris.reshape(-1, 3)).sum() > 100  # the case: the moved proxy holds cloth
+    assert not inside_mask(_world(stack.output), verts, tris.reshape(-1, 3)).any()
+
+
 def test_a_render_reads_a_body_hidden_from_renders_with_its_modifiers(addon, cloth_blend):
     """A collision proxy hidden from renders (the camera icon) is in the render's depsgraph only
     because the stack points at it, without its modifiers: the render reads it from the view
