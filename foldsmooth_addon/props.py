@@ -64,9 +64,9 @@ def _length(name, description, default, minimum=0.0, **kw):
                          unit="LENGTH", precision=4, **kw)
 
 
-def _factor(name, description, default, minimum=0.0, maximum=1.0):
+def _factor(name, description, default, minimum=0.0, maximum=1.0, update=None):
     return FloatProperty(name=name, description=description, default=default, min=minimum, max=maximum,
-                         subtype="FACTOR")
+                         subtype="FACTOR", update=update)
 
 
 def _iterations(name, description, default, minimum=1, maximum=MAX_ITERATIONS):
@@ -77,6 +77,25 @@ def _iterations(name, description, default, minimum=1, maximum=MAX_ITERATIONS):
 def _fold_size_update(self, context):
     from . import settings  # settings imports this module
     settings.derive_from_fold_size(self)
+
+
+#: Taubin's pass band: the μ a layer takes where switching to Taubin or raising λ left it invalid
+#: (μ < −λ; the presets' λ of 0.8 with the default μ of −0.53 broke the layer at once).
+TAUBIN_PASS_BAND = 0.1
+
+
+def _valid_mu(mu: float, lam: float) -> float:
+    return mu if -1.5 <= mu < -lam else lam / (TAUBIN_PASS_BAND * lam - 1.0)
+
+
+def _smoothing_mu(self, context):
+    if self.smooth_method == "TAUBIN" or (self.smooth_method == "DELTA_MUSH" and self.delta_inner == "TAUBIN"):
+        self.smooth_mu = _valid_mu(self.smooth_mu, self.smooth_lambda)
+
+
+def _detection_mu(self, context):
+    if self.detection_method == "TAUBIN":
+        self.detection_mu = _valid_mu(self.detection_mu, self.detection_lambda)
 
 
 def _own_length(self, context):
@@ -213,10 +232,11 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     iterations_override: BoolProperty(name="Keep Iterations", default=_DET.iterations_override,
                                       description="Use the detection iterations below even when a fold size is set")
     detection_method: EnumProperty(name="Detection Smoothing", items=INNER_ITEMS, default=_DET.smoothing.method,
-                                   description="How the detection mesh is smoothed")
+                                   description="How the detection mesh is smoothed", update=_detection_mu)
     detection_iterations: _iterations("Detection Iterations", "Smoothing iterations of the detection mesh "
                                       "(without a fold size)", _DET.smoothing.iterations)
-    detection_lambda: _factor("Detection λ", "Step of each detection smoothing iteration", _DET.smoothing.lam)
+    detection_lambda: _factor("Detection λ", "Step of each detection smoothing iteration", _DET.smoothing.lam,
+                              update=_detection_mu)
     detection_mu: FloatProperty(name="Detection μ", default=_DET.smoothing.mu, min=-1.5, max=0.0,
                                 description="Taubin's shrink-compensating step (must be below −λ)")
     detection_boundary: EnumProperty(name="Detection Borders", items=BOUNDARY_ITEMS, default=_DET.smoothing.boundary,
@@ -264,15 +284,17 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
 
     # -- smoothing ----------------------------------------------------------------------------
     smooth_method: EnumProperty(name="Method", items=SMOOTH_ITEMS, default=_SMO.method,
-                                description="How the cloth is smoothed where the smoothing weight allows")
+                                description="How the cloth is smoothed where the smoothing weight allows",
+                                update=_smoothing_mu)
     smooth_iterations: _iterations("Iterations", "Smoothing iterations (without a smoothing width)", _SMO.iterations)
-    smooth_lambda: _factor("λ", "Step of each smoothing iteration", _SMO.lam)
+    smooth_lambda: _factor("λ", "Step of each smoothing iteration", _SMO.lam, update=_smoothing_mu)
     smooth_mu: FloatProperty(name="μ", default=_SMO.mu, min=-1.5, max=0.0,
                              description="Taubin's shrink-compensating step (must be below −λ)")
     boundary: EnumProperty(name="Borders", items=BOUNDARY_ITEMS, default=_SMO.boundary,
                            description="How open borders (hems, cuffs) move while smoothing")
     delta_inner: EnumProperty(name="Delta Mush Smoothing", items=INNER_ITEMS, default=_SMO.inner,
-                              description="The smoothing Delta Mush applies to the rest and the deformed mesh")
+                              description="The smoothing Delta Mush applies to the rest and the deformed mesh",
+                              update=_smoothing_mu)
     smooth_chebyshev: BoolProperty(name="Fast Steps", default=_SMO.chebyshev,
                                    description="Same Laplacian result in about √N steps (Chebyshev acceleration; Laplacian only)")
     use_smooth_width: BoolProperty(name="Use Smoothing Width", default=_LAYER.smooth_width is not None,

@@ -212,3 +212,22 @@ def test_a_preset_leaves_its_move_step_off_and_ready(addon, layer):
         layer.use_move_step = True
         assert addon.settings.layer_settings(layer).move_step == pytest.approx(0.015)
         layer.use_move_step = False
+
+
+def test_switching_a_preset_to_taubin_keeps_the_layer_valid(addon, layer):
+    """Every preset smooths with λ 0.8: picking Taubin (for the layer, inside Delta Mush, or for
+    detection) or raising λ gives μ Taubin's pass band where it was no longer below −λ (left at
+    −0.53, the layer failed at once); a μ set by hand that is valid stays."""
+    for name in presets.PRESETS:
+        for method, inner in (("TAUBIN", "LAPLACIAN"), ("DELTA_MUSH", "TAUBIN")):
+            addon.settings.apply_preset(layer, name, 0.02)
+            layer.delta_inner = inner
+            layer.smooth_method = method
+            layer.detection_method = "TAUBIN"
+            got = addon.settings.layer_settings(layer)  # the core validates it: no error
+            assert got.smoothing.mu < -got.smoothing.lam and got.detection.smoothing.mu < -got.detection.smoothing.lam
+            layer.smooth_lambda = 1.0
+            assert addon.settings.layer_settings(layer).smoothing.mu < -1.0
+    layer.smooth_mu = -1.4
+    layer.smooth_lambda = 0.9
+    assert layer.smooth_mu == pytest.approx(-1.4)

@@ -89,7 +89,7 @@ class SmoothSettings:
             raise ValueError(f"chebyshev acceleration needs Laplacian steps, not {self.method!r}")
         uses_taubin = self.method == "TAUBIN" or (self.method == "DELTA_MUSH" and self.inner == "TAUBIN")
         if uses_taubin and not (np.isfinite(self.mu) and -1.5 <= self.mu < -self.lam):
-            raise ValueError(f"mu (μ) must satisfy -1.5 <= μ < -λ = {-self.lam}, not {self.mu}")
+            raise ValueError(f"mu (μ) must satisfy -1.5 <= μ < -λ = {-self.lam:.4g}, not {self.mu:.4g}")
 
 
 @dataclass(frozen=True)
