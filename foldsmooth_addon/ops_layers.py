@@ -89,10 +89,11 @@ def _active_layer(source):
     return stack.layers[i] if 0 <= i < len(stack.layers) else None
 
 
-def cloth_edge_length(source, depsgraph) -> float:
-    """Mean edge length of the cloth in world units (what presets scale with): of its rest mesh,
-    or, where modifiers before the cloth change the vertex count (a Subdivision Surface), of the
-    mesh the cloth simulates (this frame's: a cloth's edges stretch little)."""
+def cloth_scale(source, depsgraph) -> tuple[float, float]:
+    """Mean edge length of the cloth in world units (what presets scale with) and its size (the
+    diagonal of its box, the largest fold size a preset can take): of its rest mesh, or, where
+    modifiers before the cloth change the vertex count (a Subdivision Surface), of the mesh the
+    cloth simulates (this frame's: a cloth's edges stretch little)."""
     mesh = source.data
     evaluated = source.evaluated_get(depsgraph)  # (in Edit Mode a mesh without vertices: the rest mesh then)
     if (source.mode != "EDIT" and len(evaluated.data.vertices) != len(mesh.vertices)
@@ -100,11 +101,12 @@ def cloth_edge_length(source, depsgraph) -> float:
         mesh = evaluated.data
     topo = topology_for(*read_polygons(mesh))
     m = np.asarray(source.matrix_world, dtype=np.float32)
-    length = topo.mean_edge_length(read_positions(mesh) @ m[:3, :3].T)
+    p = read_positions(mesh) @ m[:3, :3].T
+    length = topo.mean_edge_length(p)
     if not length > 0.0 or not np.isfinite(length):  # (the core's message names no object)
         raise ValueError(f"'{source.name}' has no edge length to scale a preset to ({length:g}: its vertices all "
                          "at one place, or the object scaled to 0 on this frame)")
-    return length
+    return length, float(np.linalg.norm(np.ptp(p, axis=0)))
 
 
 def new_layer(source, preset: str):
@@ -113,7 +115,7 @@ def new_layer(source, preset: str):
     layer = stack.layers.add()
     layer.uid = props.new_uid()
     try:
-        settings.apply_preset(layer, preset, cloth_edge_length(source, bpy.context.evaluated_depsgraph_get()))
+        settings.apply_preset(layer, preset, *cloth_scale(source, bpy.context.evaluated_depsgraph_get()))
     except ValueError:
         stack.layers.remove(len(stack.layers) - 1)
         raise
@@ -374,7 +376,7 @@ class FOLDSMOOTH_OT_preset_apply(OnStack, bpy.types.Operator):
         source = active_source(context)
         try:
             settings.apply_preset(_active_layer(source), self.preset,
-                                  cloth_edge_length(source, context.evaluated_depsgraph_get()), rename=False)
+                                  *cloth_scale(source, context.evaluated_depsgraph_get()), rename=False)
         except ValueError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}

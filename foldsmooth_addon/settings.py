@@ -149,14 +149,19 @@ def fill_layer(layer, settings: LayerSettings) -> None:
         layer.use_collision = True
 
 
-def apply_preset(layer, name: str, edge_length: float, rename: bool = True) -> None:
-    """Fill ``layer`` with preset ``name`` scaled to a cloth of this mean edge length; the
+def apply_preset(layer, name: str, edge_length: float, size: float | None = None, rename: bool = True) -> None:
+    """Fill ``layer`` with preset ``name`` scaled to a cloth of this mean edge length, its fold
+    size lowered where its lengths would be over the cloth's ``size`` (a coarse 8 × 8 sheet: Smooth
+    Big Folds' smoothing width 1.5 × the sheet, the new layer failed at once); the
     collision thickness becomes half an edge length (cloth edges then stay clear of a body's
     sharp edges), the open depth ``OPEN_DEPTH_EDGES`` of one, the final margin ``FINAL_MARGIN_EDGES`` of one (fixed
     lengths would make one cloth collide otherwise modelled in centimetres than in metres), the move
     step (off) ``MOVE_STEP_EDGES`` of one, ready for Limit Moves; the mask and the collision switch
     stay as they were."""
     settings = presets.preset_layer(name, edge_length)  # ValueError for an unknown name
+    widest = max(settings.detection.fold_size or 0.0, settings.smooth_width or 0.0)
+    if size is not None and widest > size:
+        settings = presets.preset_layer(name, edge_length, 0.99 * settings.detection.fold_size * size / widest)
     layer.preset = ""  # no re-derivation while the fold size is written
     fill_layer(layer, settings)
     layer.thickness = 0.5 * edge_length

@@ -231,3 +231,25 @@ def test_switching_a_preset_to_taubin_keeps_the_layer_valid(addon, layer):
     layer.smooth_mu = -1.4
     layer.smooth_lambda = 0.9
     assert layer.smooth_mu == pytest.approx(-1.4)
+
+
+def test_a_preset_on_coarse_cloth_fits_its_lengths_to_it(addon):
+    """On a coarse sheet (8 × 8 vertices over 2 m) every preset's new layer runs: its fold size
+    lowered so that its smoothing width and fold size stay within the sheet's size (Smooth Big
+    Folds' width was 1.5 × the sheet, and the layer failed as it was added); on a fine sheet the
+    preset's own lengths."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=7, y_subdivisions=7, size=2.0)
+    cloth = bpy.context.object
+    bpy.ops.foldsmooth.stack_add()
+    stack = cloth.foldsmooth
+    size = float(np.linalg.norm([2.0, 2.0, 0.0]))
+    for name in presets.PRESETS:
+        assert bpy.ops.foldsmooth.layer_add(preset=name) == {"FINISHED"}
+    bpy.context.scene.frame_set(2)
+    for layer in stack.layers:
+        assert layer.error == "", (layer.name, layer.error)
+        assert layer.smooth_width <= size and (layer.target == "ALL" or layer.fold_size <= size)
+    big = stack.layers[1]
+    edge = 2.0 / 7
+    assert big.fold_size < presets.preset_layer("smooth-big-folds", edge).detection.fold_size
