@@ -325,6 +325,9 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError("the output object is missing: remove the stack and add it again")
     if output.type != "MESH":
         raise StackError(f"the output '{output.name}' is not a mesh")
+    if output == source or output.data == source.data:  # the stack's writes would go to the cloth
+        raise StackError(f"the output '{output.name}' is the cloth itself or shares its mesh: pick another "
+                         "output (or remove the stack and add it again, which makes one); nothing was written")
     if output.mode == "EDIT":  # its edit mesh is written back on leaving: our writes would be lost
         raise StackError(f"the output '{output.name}' is in Edit Mode, which keeps its own copy of the mesh: leave "
                          "Edit Mode to see the stack's result; nothing was written")

@@ -368,6 +368,7 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
 
     uid: StringProperty(name="ID", description="Identifies the stack's runtime state (survives renames)")
     output: PointerProperty(name="Output", type=bpy.types.Object,
+                            poll=lambda self, obj: obj.type == "MESH" and obj != self.id_data,
                             description="The object that shows the result (same topology as the source)")
     #: an override may add layers of its own (the library's it can switch off, not remove or move)
     layers: CollectionProperty(type=FOLDSMOOTH_PG_layer, override={"LIBRARY_OVERRIDABLE", "USE_INSERTION"})

@@ -215,6 +215,27 @@ def test_source_and_cache_untouched_by_errors(stack):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("how", ["itself", "its mesh"])
+def test_an_output_that_is_the_cloth_writes_nothing(stack, how):
+    """An output set to the cloth itself, or to an object sharing its mesh (an Alt+D copy), is the
+    stack's message and nothing is written: the cloth's mesh moved 0.35 m in 10 frames."""
+    mesh = stack.data
+    rest = local_positions(mesh)
+    before = [evaluated_positions(stack, f) for f in (5, 20)]
+    if how == "itself":
+        stack.foldsmooth.output = stack
+    else:
+        twin = bpy.data.objects.new("Twin", mesh)
+        bpy.context.scene.collection.objects.link(twin)
+        stack.foldsmooth.output = twin
+    for f in range(1, 25):
+        bpy.context.scene.frame_set(f)
+        assert "is the cloth itself or shares its mesh" in stack.foldsmooth.last_error
+    np.testing.assert_array_equal(local_positions(mesh), rest)
+    for a, b in zip(before, [evaluated_positions(stack, f) for f in (5, 20)]):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_an_error_is_printed_once_and_other_stacks_go_on(stack, capfd):
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=10, y_subdivisions=10, location=(3, 0, 0))
     other = bpy.context.object

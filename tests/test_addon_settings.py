@@ -236,8 +236,7 @@ def test_switching_a_preset_to_taubin_keeps_the_layer_valid(addon, layer):
 def test_a_preset_on_coarse_cloth_fits_its_lengths_to_it(addon):
     """On a coarse sheet (8 × 8 vertices over 2 m) every preset's new layer runs: its fold size
     lowered so that its smoothing width and fold size stay within the sheet's size (Smooth Big
-    Folds' width was 1.5 × the sheet, and the layer failed as it was added); on a fine sheet the
-    preset's own lengths."""
+    Folds' width was 1.5 × the sheet, and the layer failed as it was added)."""
     bpy.ops.wm.read_homefile(use_empty=True)
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=7, y_subdivisions=7, size=2.0)
     cloth = bpy.context.object
