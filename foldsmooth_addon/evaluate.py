@@ -155,6 +155,17 @@ def own_mesh(output) -> None:
         output.data = output.data.copy()
 
 
+def _placement(output, depsgraph):
+    """The output's world matrix on the frame ``depsgraph`` shows: a render's own evaluation (the
+    original's is the window's, of another frame: an output parented to an animated empty
+    rendered 2.4 m off), else the original's (which the viewport's evaluation updates)."""
+    if depsgraph.mode == "RENDER":
+        evaluated = output.evaluated_get(depsgraph)
+        if evaluated.is_evaluated:
+            return evaluated.matrix_world.copy()
+    return output.matrix_world
+
+
 def _reading_depsgraph(depsgraph, objects):
     """The depsgraph to read the cloth and bodies from. A render depsgraph evaluates only what
     renders: a source or body hidden from renders (as artists do, to render the output instead, or
@@ -335,6 +346,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError(f"'{source.name}' is in Edit Mode, where Blender does not simulate its cloth: leave Edit "
                          "Mode and the stack runs again; nothing was written")
     own_mesh(output)
+    placed = _placement(output, depsgraph)
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))
     evaluated = source.evaluated_get(depsgraph)
@@ -363,7 +375,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError(f"topology changed: '{source.name}' has {n} vertices on frame {frame}, its output "
                          f"{len(output.data.vertices)}; nothing was written (remove and re-add the stack to "
                          "start over)")
-    if not abs(np.linalg.det(np.asarray(output.matrix_world, dtype=np.float64)[:3, :3])) > 1e-18:
+    if not abs(np.linalg.det(np.asarray(placed, dtype=np.float64)[:3, :3])) > 1e-18:
         raise StackError(f"the output '{output.name}' is scaled to 0 on frame {frame}, so its space cannot hold the "
                          "cloth's positions: hide it with the eye or the render toggle instead; nothing was written")
     topo = _topology(rt, mesh)
@@ -404,7 +416,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
                        [states.get(layer.uid) for layer, _, _ in rows], frame, bodies, pin_weights(rt, stack, source, mesh, topo))
     t3 = time.perf_counter()
     io = {"read_ms": (t1 - t0) * 1e3, "bodies_ms": (t2 - t1) * 1e3, "core_ms": (t3 - t2) * 1e3}
-    _write(stack, output, rows, result, io, rt.group_levels)
+    _write(stack, output, placed, rows, result, io, rt.group_levels)
     if sub:  # shown (rendered) but not kept: the whole frames' history stays what playback gives
         status.note, status.io_ms = note, io
         return result
@@ -433,9 +445,9 @@ def _subframe(rt, t: float):
     return None, {}, False, f"sub-frame {t:g} (motion blur): without history, not kept"
 
 
-def _write(stack, output, rows, result, io, levels):
+def _write(stack, output, placed, rows, result, io, levels):
     t = time.perf_counter()
-    out = _local(result.positions, output.matrix_world)
+    out = _local(result.positions, placed)
     write_positions(output.data, out)
     keys = output.data.shape_keys
     if keys is not None:  # the evaluated mesh comes from the reference key then

@@ -288,6 +288,51 @@ def test_render_animation_shows_the_smoothed_cloth(addon, cloth_blend, tmp_path)
     assert np.abs(anim - source_img).mean() < 0.5 * np.abs(stale - source_img).mean()  # frame 30, not stale 1
 
 
+def test_an_output_parented_to_an_animated_rig_renders_where_it_plays(addon, cloth_blend, tmp_path):
+    """The output parented to an animated empty (a layout rig): each frame an animation render
+    writes is, in the output's space on that frame, what playback shows (the render wrote it in
+    the space of the window's frame: 2.4 m off)."""
+    scene, cloth, _ = _open(cloth_blend)
+    _activate(cloth)
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
+    out = cloth.foldsmooth.output
+    rig = bpy.data.objects.new("Rig", None)
+    scene.collection.objects.link(rig)
+    out.parent = rig
+    for f, x in ((1, 0.0), (30, 3.0)):
+        rig.location.x = x
+        rig.keyframe_insert("location", index=0, frame=f)
+    played = {}
+    for f in range(1, 31):
+        scene.frame_set(f)
+        m = np.array(out.matrix_world)
+        played[f] = local_positions(out.data) @ m[:3, :3].T + m[:3, 3]
+    scene.frame_set(1)
+    rendered = {}
+
+    def post(scene_, *_):
+        rendered[scene_.frame_current] = local_positions(out.data).copy()
+
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    scene.frame_start, scene.frame_end = 20, 22
+    scene.render.filepath = str(tmp_path / "rig_")
+    bpy.app.handlers.render_post.append(post)
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.render_post.remove(post)
+    assert sorted(rendered) == [20, 21, 22]
+    for f, local in rendered.items():
+        scene.frame_set(f)
+        m = np.array(out.matrix_world)
+        assert np.abs(local @ m[:3, :3].T + m[:3, 3] - played[f]).max() < 1e-5, f
+
+
 def _pixels(path):
     img = bpy.data.images.load(str(path))
     px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
