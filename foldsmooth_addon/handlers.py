@@ -178,7 +178,7 @@ def on_render_pre(scene, *_args):
     simulated = [f for f in map(bake.simulation_start, stacks) if f is not None and f < frame]
     if all(_has_history(rt, frame) for rt in runtimes) and not (simulated and last != frame):
         return
-    start = min(_opened_start.get(scene.name, scene.frame_start), scene.frame_start)
+    start = min(_opened_start.get(scene.name, _cache_start(stacks, scene)), scene.frame_start)
     first = min([max(start, frame - bake.default_preroll(stacks))] + simulated)
     if last is not None and first <= last < frame:  # the next frame, or a frame step: carry on from the last
         first = last + 1
@@ -186,6 +186,14 @@ def on_render_pre(scene, *_args):
         return
     for f in range(first, frame + 1):  # ending on the frame the render loop is at
         scene.frame_set(f)
+
+
+def _cache_start(stacks, scene) -> int:
+    """Where a render's pre-roll may begin when the file's start frame is not known (the add-on
+    enabled after the file was opened, by a farm's ``-P`` script before ``-s 11``: the chunk
+    skipped its pre-roll): the first frame of the stacks' cloth caches."""
+    firsts = [known[0] for known in map(evaluate.cache_range, stacks) if known is not None]
+    return min(firsts) if firsts else scene.frame_start
 
 
 #: Stacks whose output is being painted: source name -> (scene name, time of the last update,

@@ -100,11 +100,14 @@ def shot34(tmp_path_factory):
     return tmp, env
 
 
-def _render34(shot34, blend, first, last):
+def _render34(shot34, blend, first, last, enable_after=False):
     """`blender -b BLEND -s FIRST -e LAST -a` with the add-on enabled at start-up (as a farm node
-    has it: it registers before any file is open); -> the output's rendered positions per frame."""
+    has it: it registers before any file is open), or ``enable_after`` by a ``-P`` script once
+    the file is open (a farm's job script); -> the output's rendered positions per frame."""
     tmp, env = shot34
-    run = subprocess.run([blender34(), "-b", "--factory-startup", "--addons", "foldsmooth_addon", str(tmp / blend),
+    enable = ["-P", str(ROOT / "tests" / "blender" / "enable_addon.py")] if enable_after else []
+    start = [] if enable_after else ["--addons", "foldsmooth_addon"]
+    run = subprocess.run([blender34(), "-b", "--factory-startup", *start, str(tmp / blend), *enable,
                           "--python-exit-code", "1", "-s", str(first), "-e", str(last), "-P", str(DUMP34),
                           "-a", "--", str(tmp)], capture_output=True, text=True, timeout=300, env=env)
     log = run.stdout[-3000:] + run.stderr[-3000:]
@@ -122,6 +125,16 @@ def test_blender34_farm_chunks_render_playback(shot34):
     for blend, first, last in (("shot.blend", 11, 13), ("unbaked.blend", 1, 4), ("unbaked.blend", 8, 9)):
         for frame, positions in _render34(shot34, blend, first, last).items():
             np.testing.assert_allclose(positions, ref[frame - 1], atol=1e-6, err_msg=f"{blend} frame {frame}")
+
+
+def test_blender34_chunk_with_the_addon_enabled_by_a_job_script_renders_playback(shot34):
+    """The add-on enabled by a ``-P`` script after the file is open, before ``-s 11``: the file's
+    start frame is not known then (the command line has set the chunk's), so the pre-roll starts
+    at the cloth cache's first frame; it was skipped (frame 11 computed without history, 1.6-6.7
+    mm off playback)."""
+    ref = np.load(shot34[0] / "ref.npy")
+    for frame, positions in _render34(shot34, "shot.blend", 11, 13, enable_after=True).items():
+        np.testing.assert_allclose(positions, ref[frame - 1], atol=1e-6, err_msg=f"frame {frame}")
 
 
 def _interrupted(command, folder, sig=signal.SIGINT):
