@@ -401,7 +401,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     else:
         states, history = {}, False
         note = f"jumped from frame {rt.last_frame} to {frame}: computed without history (Recompute from Start replays it)"
-    past = _past_cache(source, frame)
+    past = _past_cache(source, frame) if frame is not None else ""
     if past:
         note = f"{note}; {past}" if note else past
     size = float(np.linalg.norm(np.ptp(p if rest is None else rest, axis=0)))

@@ -130,6 +130,20 @@ def test_motion_blur_sub_frames_leave_each_frame_as_playback_gives_it(addon, clo
     assert stack.history
 
 
+def test_a_sub_frame_without_history_is_computed_and_said(addon, cloth_blend):
+    """A sub-frame with no whole frame before it (a motion-blurred render's first frame, a script
+    sampling 10.5 in a fresh file) is computed without history and said so (it raised a
+    TypeError and wrote nothing)."""
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    addon.runtime.forget_history(stack.uid)
+    before = _world(stack.output)
+    scene.frame_set(10, subframe=0.5)
+    assert stack.last_error == ""
+    assert json.loads(stack.last_stats)["note"] == "sub-frame 10.5 (motion blur): without history, not kept"
+    assert np.abs(_world(stack.output) - before).max() > 1e-3
+
+
 def test_rendering_another_scene_with_the_source_hidden_says_why_it_cannot(addon, cloth_blend):
     """The source hidden from renders is read from the window's depsgraph, which evaluates the
     window's scene: rendering another scene cannot read it there, and says so."""
