@@ -107,7 +107,7 @@ def default_preroll(sources) -> int:
                 for a in (layer.score_blend, layer.score_rise, layer.temporal_blend):
                     if a > 0:
                         k = max(k, math.ceil(math.log(FORGET) / math.log(a)))
-                if layer.weight_step < 1:
+                if 0 < layer.weight_step < 1:  # (0 is the layer's error: it does not run)
                     k += math.ceil(1 / layer.weight_step - 1e-9)
             if layer.use_move_step:
                 k += MOVE_PREROLL

@@ -190,13 +190,18 @@ def test_nan_in_the_evaluated_cloth(stack):
     assert "NaN or infinite positions" in stack.foldsmooth.last_error
 
 
-def test_out_of_range_settings_from_python(stack):
+def test_out_of_range_settings_from_python(stack, addon):
     layer = stack.foldsmooth.layers[0]
     layer.hysteresis = True
     layer.leave_ratio = 1.0  # the property's bound is the closure of the core's (0, 1)
     bpy.context.scene.frame_set(11)
-    assert layer.error.startswith("leave_ratio: must be between 0 and 1")
+    assert layer.error.startswith("leave_ratio: must be over 0 and under 1, not 1.0")
     layer.leave_ratio = 0.7
+    layer.weight_step = 0.0  # the property allows it: the layer's error, and the render's pre-roll runs
+    bpy.context.scene.frame_set(11)
+    assert layer.error.startswith("weight_step: must be over 0 and at most 1, not 0.0")
+    assert addon.bake.default_preroll([stack]) >= 0  # (it divided by the step)
+    layer.weight_step = 0.25
     layer.smooth_method = "TAUBIN"
     layer.smooth_lambda, layer.smooth_mu = 0.8, -0.5
     bpy.context.scene.frame_set(12)

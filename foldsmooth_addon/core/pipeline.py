@@ -141,14 +141,14 @@ class WeightSettings:
         _check(self.falloff in FALLOFFS, "falloff", f"must be one of {FALLOFFS}")
         _check(isinstance(self.smooth_iterations, int) and 0 <= self.smooth_iterations <= 1000, "smooth_iterations",
                f"must be 0..1000, not {self.smooth_iterations}")
-        _check(0.0 < self.leave_ratio < 1.0, "leave_ratio", f"must be between 0 and 1, not {self.leave_ratio}")
+        _check(0.0 < self.leave_ratio < 1.0, "leave_ratio", f"must be over 0 and under 1, not {self.leave_ratio}")
         for name in ("score_blend", "score_rise", "seed_softness"):
             value = getattr(self, name)
             _check(not isinstance(value, bool) and 0.0 <= value < 1.0, name, f"must be in [0, 1), not {value}")
         _check(0.0 <= self.temporal_blend < 1.0, "temporal_blend", f"must be in [0, 1), not {self.temporal_blend}")
         for name in ("weight_step", "weight_rise"):
             value = getattr(self, name)
-            _check(not isinstance(value, bool) and 0.0 < value <= 1.0, name, f"must be in (0, 1], not {value}")
+            _check(not isinstance(value, bool) and 0.0 < value <= 1.0, name, f"must be over 0 and at most 1, not {value}")
 
 
 @dataclass(frozen=True)
@@ -198,7 +198,7 @@ class LayerSettings:
                f"must be a positive length, not {self.move_step}")
         _check(self.smooth_width is None or (np.isfinite(self.smooth_width) and self.smooth_width > 0),
                "smooth_width", f"must be a positive length, not {self.smooth_width}")
-        _check(0.0 < self.smooth_keep < 1.0, "smooth_keep", f"must be between 0 and 1, not {self.smooth_keep}")
+        _check(0.0 < self.smooth_keep < 1.0, "smooth_keep", f"must be over 0 and under 1, not {self.smooth_keep}")
         _check(self.target in TARGETS, "target", f"must be one of {TARGETS}, not {self.target!r}")
         _check(np.isfinite(self.factor) and 0.0 <= self.factor <= 1.0, "factor", f"must be in [0, 1], not {self.factor}")
 
