@@ -40,12 +40,24 @@ class BakeError(Exception):
 
 def file_name(output) -> str:
     """``<output object>.pc2``, with the characters no file system takes in a name replaced."""
-    return re.sub(r'[/\\:*?"<>|\x00-\x1f]', "_", output.name) + ".pc2"
+    if output is None:
+        raise BakeError(evaluate.MISSING_OUTPUT)
+    return _safe(output.name) + ".pc2"
+
+
+def _safe(name: str) -> str:
+    return re.sub(r'[/\\:*?"<>|\x00-\x1f]', "_", name)
 
 
 def default_path(stack) -> str:
-    """The stack's cache file as the user set it (``//`` is the .blend's folder)."""
-    return stack.bake.filepath or "//foldsmooth/" + file_name(stack.output)
+    """The stack's cache file as the user set it, else ``//foldsmooth/<.blend's name>/<output>.pc2``
+    (``//`` is the .blend's folder; the file's own folder, as Blender's ``blendcache_<name>``: two
+    shots in one folder with a cloth of the same name wrote one file, the second bake silently
+    replacing the first's cache)."""
+    if stack.bake.filepath:
+        return stack.bake.filepath
+    shot = os.path.splitext(os.path.basename(bpy.data.filepath))[0]
+    return "//foldsmooth/" + (_safe(shot) + "/" if shot else "") + file_name(stack.output)
 
 
 def weights_path(path: str) -> str:

@@ -144,6 +144,10 @@ def _local(p: np.ndarray, matrix) -> np.ndarray:
     return (p.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 
+MISSING_OUTPUT = ("the output object is missing: pick one in the stack's Output field (a mesh with the cloth's "
+                  "vertices), or remove the stack and add it again, which makes one (its layers go)")
+
+
 def own_mesh(output) -> None:
     """An output whose mesh is linked from a library takes no writes (Blender drops them without a
     word): a library override of the output gets a local copy of it, saved in this file (the
@@ -332,8 +336,11 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     if problem:
         raise StackError(problem)
     output = stack.output
-    if output is None or output.name not in scene.objects:
-        raise StackError("the output object is missing: remove the stack and add it again")
+    if output is None:
+        raise StackError(MISSING_OUTPUT)
+    if output.name not in scene.objects:  # (appending the cloth alone brings its output into the file only)
+        raise StackError(f"the output '{output.name}' is not in scene '{scene.name}': link it into the scene (or "
+                         "pick another output)")
     if output.type != "MESH":
         raise StackError(f"the output '{output.name}' is not a mesh")
     if output == source or output.data == source.data:  # the stack's writes would go to the cloth

@@ -315,7 +315,7 @@ def _draw_bake(self, context):
     settings = stack.bake
     col = layout.column()
     col.prop(settings, "filepath")
-    if not settings.filepath:
+    if not settings.filepath and stack.output is not None:
         col.label(text=f"Writes {bake.default_path(stack)}", icon="FILE")
     col.prop(settings, "use_scene_range")
     sub = col.column(align=True)

@@ -569,11 +569,14 @@ def _bake(bpy, args):
     if start > end:
         raise UsageError(f"the scene's frame range {start}-{end} is inverted: give --frames START-END")
     folder = made = None
-    if args.output:
-        folder = os.path.abspath(args.output)
-        paths = [os.path.join(folder, fsbake.file_name(s.foldsmooth.output)) for s in sources]
-    else:
-        paths = [fsbake.absolute(fsbake.default_path(s.foldsmooth)) for s in sources]
+    try:
+        if args.output:
+            folder = os.path.abspath(args.output)
+            paths = [os.path.join(folder, fsbake.file_name(s.foldsmooth.output)) for s in sources]
+        else:
+            paths = [fsbake.absolute(fsbake.default_path(s.foldsmooth)) for s in sources]
+    except fsbake.BakeError as exc:
+        raise UsageError(str(exc)) from None
     if len(set(paths)) != len(paths):
         raise UsageError("two stacks would write the same cache file: rename an output object")
     for source in sources:  # a farm job that collides with nothing must not pass for a good bake

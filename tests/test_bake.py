@@ -112,17 +112,21 @@ def test_operator_bake_equals_live_and_mesh_cache_plays_it(live, tmp_path):
 
 
 def test_default_path_is_next_to_the_blend_and_a_rebake_updates_the_modifier(live, tmp_path):
-    blend = tmp_path / "shot.blend"
-    _open(live["blend"])
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
-    bpy.context.view_layer.objects.active = cloth
-    scene.frame_end = 6
-    assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
-    path = tmp_path / "foldsmooth" / f"{OUTPUT}.pc2"
+    """The default cache is ``//foldsmooth/<.blend's name>/<output>.pc2``: two shots in one folder
+    with a cloth of the same name keep a cache each (one file, the second bake replaced the
+    first's: its replay 0.67 m off its own result)."""
+    for shot, end in (("other", 3), ("shot", 6)):
+        _open(live["blend"])
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / f"{shot}.blend"))
+        scene, cloth = bpy.context.scene, bpy.data.objects["Cloth"]
+        bpy.context.view_layer.objects.active = cloth
+        scene.frame_end = end
+        assert bpy.ops.foldsmooth.bake() == {"FINISHED"}
+    assert pc.read_header(tmp_path / "foldsmooth" / "other" / f"{OUTPUT}.pc2").samples == 3
+    path = tmp_path / "foldsmooth" / "shot" / f"{OUTPUT}.pc2"
     assert pc.read_header(path).samples == 6
     out = cloth.foldsmooth.output
-    assert out.modifiers["FoldSmooth Bake"].filepath == f"//foldsmooth/{OUTPUT}.pc2"
+    assert out.modifiers["FoldSmooth Bake"].filepath == f"//foldsmooth/shot/{OUTPUT}.pc2"
     stack = cloth.foldsmooth
     stack.bake.use_scene_range = False
     stack.bake.frame_start, stack.bake.frame_end = 4, 9
@@ -169,7 +173,7 @@ def test_a_bake_whose_file_is_missing_is_named_in_the_panel_and_the_render_log(l
         if with_cache:
             assert message == "" and "FoldSmooth" not in log
         else:
-            missing = str(folder / "foldsmooth" / f"{OUTPUT}.pc2")
+            missing = str(folder / "foldsmooth" / "shot" / f"{OUTPUT}.pc2")
             assert missing in message and "is missing" in message, message
             assert f"FoldSmooth: {message}" in log
 

@@ -58,7 +58,7 @@ def test_every_file_is_written(demo):
     out, stdout, fig = demo
     names = {p.name for p in out.iterdir()}
     assert names == {"sheet.png", "strip.png", "before_after.mp4", "demo.blend", "figures.json", "foldsmooth"}, names
-    assert [p.name for p in (out / "foldsmooth").iterdir()] == ["Skirt FoldSmooth.pc2"]  # the bake
+    assert [p.name for p in (out / "foldsmooth" / "demo").iterdir()] == ["Skirt FoldSmooth.pc2"]  # the bake
     gap, label = 6, 34
     assert png_size(out / "sheet.png") == (3 * (PANEL[0] + gap) + gap, 2 * (PANEL[1] + label + gap) + gap)
     assert png_size(out / "strip.png") == (STRIP_FRAMES * (STRIP[0] + gap) + gap, 2 * (STRIP[1] + 26 + gap) + gap)
