@@ -143,15 +143,59 @@ def on_undo(*_args):
 
 @persistent
 def on_render_init(scene, *_args):
-    """Frame handlers write meshes while a render runs: lock the interface as Blender advises. A
-    baked output whose cache file is missing renders no bake: said in the render's log."""
-    if live_stacks(scene):
+    """Frame handlers write meshes while a render runs: lock the interface as Blender advises, and
+    ready the outputs for Cycles (``_for_live_render``). A baked output whose cache file is
+    missing renders no bake: said in the render's log."""
+    stacks = live_stacks(scene)
+    if stacks:
         scene.render.use_lock_interface = True
+        _for_live_render(scene, stacks)
     for obj in scene.objects:
         if obj.type == "MESH" and obj.foldsmooth.uid:
             missing = bake.missing_cache_message(obj)
             if missing:
                 print(f"FoldSmooth: {missing}")
+
+
+#: What ``_for_live_render`` changed for a render, put back when it ends: (scene name, its
+#: Persistent Data turned off) and the outputs given the motion modifier.
+_render_changes: dict = {}
+MOTION_MODIFIER = "FoldSmooth Motion Blur"
+
+
+def _for_live_render(scene, stacks) -> None:
+    """A live output renders as its frames are written, which Cycles does not expect of a plain
+    mesh: with Persistent Data it kept the first frame's all through the animation, and it gave
+    the output no motion blur (a mesh without a modifier that changes with time is static to
+    it). For this render only, Persistent Data is off and each output has an inert Wave modifier
+    (height 0: it changes with time and moves nothing), so the sub-frames the handler writes
+    blur it as the bake's Mesh Cache does."""
+    outputs = [s.foldsmooth.output for s in stacks if s.foldsmooth.output is not None]
+    if scene.render.use_persistent_data:
+        scene.render.use_persistent_data = False
+        _render_changes["persistent"] = scene.name
+        print("FoldSmooth: Persistent Data is off for this render: with it a live output ("
+              + ", ".join(f"'{o.name}'" for o in outputs) + ") renders as on the first frame all through (a baked "
+              "stack renders with it)")
+    if scene.render.use_motion_blur:
+        for output in outputs:
+            if output.modifiers.get(MOTION_MODIFIER) is None:
+                wave = output.modifiers.new(MOTION_MODIFIER, "WAVE")
+                wave.height, wave.show_viewport = 0.0, False
+                _render_changes.setdefault("motion", []).append(output.name)
+
+
+@persistent
+def on_render_done(*_args):
+    """Put back what ``_for_live_render`` changed (the render completed or was cancelled)."""
+    scene = bpy.data.scenes.get(_render_changes.pop("persistent", ""))
+    if scene is not None:
+        scene.render.use_persistent_data = True
+    for name in _render_changes.pop("motion", []):
+        output = bpy.data.objects.get(name)
+        wave = output.modifiers.get(MOTION_MODIFIER) if output is not None else None
+        if wave is not None:
+            output.modifiers.remove(wave)
 
 
 def _has_history(rt, frame: int) -> bool:
@@ -339,6 +383,8 @@ _HANDLERS = (
     ("redo_post", on_undo),
     ("render_init", on_render_init),
     ("render_pre", on_render_pre),
+    ("render_complete", on_render_done),
+    ("render_cancel", on_render_done),
     ("depsgraph_update_post", on_depsgraph_update),
 )
 

@@ -333,6 +333,57 @@ def test_an_output_parented_to_an_animated_rig_renders_where_it_plays(addon, clo
         assert np.abs(local @ m[:3, :3].T + m[:3, 3] - played[f]).max() < 1e-5, f
 
 
+def _cycles_shot(scene, cloth, body, tmp_path):
+    """Cycles on the CPU, tiny and fast, a camera on the cloth, the source and body hidden from
+    renders (the output is what renders)."""
+    scene.render.engine = "CYCLES"
+    scene.cycles.device, scene.cycles.samples, scene.cycles.use_denoising, scene.cycles.seed = "CPU", 2, False, 1
+    scene.render.resolution_x, scene.render.resolution_y = 48, 36
+    scene.render.resolution_percentage = 100
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    cam.location = (0.0, -3.2, 2.4)
+    cam.rotation_euler = (np.radians(58), 0.0, 0.0)
+    scene.camera = cam
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = 4.0
+    sun.rotation_euler = (np.radians(40), 0.0, np.radians(30))
+    scene.collection.objects.link(sun)
+    cloth.hide_render = body.hide_render = True
+
+
+def _render_frames(scene, folder, first, last):
+    scene.frame_start, scene.frame_end = first, last
+    scene.render.filepath = str(folder / "f_")
+    bpy.ops.render.render(animation=True)
+    return {f: _pixels(folder / f"f_{f:04d}.png") for f in range(first, last + 1)}
+
+
+def test_cycles_persistent_data_and_motion_blur_render_the_live_output(addon, cloth_blend, tmp_path):
+    """Cycles with Persistent Data rendered a live output as on its first frame all through, and
+    gave it no motion blur (a plain mesh is static to it): each frame now renders as without
+    Persistent Data (which is back on once the render ends), and motion blur blurs the output
+    (the stack adds an inert Wave modifier for the render, gone after it)."""
+    scene, cloth, body = _open(cloth_blend)
+    _activate(cloth)
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
+    out = cloth.foldsmooth.output
+    _cycles_shot(scene, cloth, body, tmp_path)
+    plain = _render_frames(scene, tmp_path / "plain", 20, 22)
+    assert np.abs(plain[22] - plain[20]).mean() > 1e-3  # the case: the cloth moves
+    scene.render.use_persistent_data = True
+    kept = _render_frames(scene, tmp_path / "kept", 20, 22)
+    assert scene.render.use_persistent_data
+    for f in (21, 22):
+        assert np.abs(kept[f] - plain[f]).mean() < 0.1 * np.abs(plain[f] - plain[20]).mean(), f
+    scene.render.use_persistent_data = False
+    scene.render.use_motion_blur = True
+    blurred = _render_frames(scene, tmp_path / "blurred", 21, 21)[21]
+    assert np.abs(blurred - plain[21]).mean() > 0.2 * np.abs(plain[22] - plain[21]).mean()
+    assert [m.name for m in out.modifiers] == []
+
+
 def _pixels(path):
     img = bpy.data.images.load(str(path))
     px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
