@@ -625,3 +625,17 @@ def test_a_range_past_the_cloth_cache_is_told(live, tmp_path):
                for line in out.stdout.splitlines()), out.stdout[-3000:]
     out = run("--blend", live["blend"], "--frames", f"{first}-{first + 1}", "--output", tmp_path / "inside")
     assert out.returncode == 0 and "its cloth cache covers" not in out.stdout
+
+
+@pytest.mark.parametrize("output", [False, True], ids=["default-path", "output-folder"])
+def test_a_bake_with_its_output_deleted_is_one_line(live, tmp_path, output):
+    """The stack's output object deleted: the headless bake's one error line says so (it raised
+    an AttributeError, exit 1); the panel's stack message is the same."""
+    _open(live["blend"])
+    bpy.data.objects.remove(bpy.data.objects[OUTPUT])
+    blend = tmp_path / "no_output.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    args = ["--output", tmp_path / "out"] if output else []
+    one_error_line(run("--blend", blend, "--frames", "1-3", *args), "the output object is missing: pick one")
+    bpy.context.scene.frame_set(2)
+    assert bpy.data.objects["Cloth"].foldsmooth.last_error.startswith("the output object is missing: pick one")
