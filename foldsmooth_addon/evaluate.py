@@ -281,6 +281,11 @@ def stack_bodies(stack, source, output, depsgraph):
             raise StackError(f"the {what} '{name}' was deleted: pick another or turn the layers' collision off")
     if not picked:
         return []
+    scene = depsgraph.scene
+    for o in picked:  # (appending the cloth alone brings its body into the file, not the scene)
+        if isinstance(o, bpy.types.Object) and o.name not in scene.objects:
+            raise StackError(f"the body '{o.name}' is not in scene '{scene.name}': link it into the scene (Blender "
+                             "evaluates only what the scene holds), or pick another body")
     try:
         bodies = body_query.bodies_from(picked, depsgraph, exclude=(source, output), close_holes=stack.close_holes)
     except body_query.NotEvaluated as exc:
@@ -498,6 +503,8 @@ def _layer_stats(rows, result) -> list:
             st["bodies_turned"] = list(col.get("bodies_turned", []))
             st["kept_behind"] = col.get("kept_behind", 0)
             st["eased"] = col.get("eased", 0)
+            st["inside_before"] = col.get("inside_before", 0)
+            st["vertices"] = len(res.positions)
             st["holes_closed"] = dict(col.get("holes_closed", {}))
             st["faces_turned"] = dict(col.get("faces_turned", {}))
             st["max_depth_after"] = col["max_depth_after"]

@@ -166,6 +166,9 @@ def _draw_status(self, context):
             box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
                       f"depth left {length_text(context.scene, st['max_depth_after'])}")
             box.label(text=f"cloth edges through the body {st['edges_cutting']}")
+            if st.get("inside_before", 0) > SIMULATED_INSIDE * st.get("vertices", 0):
+                box.label(text=f"{st['inside_before']} of {st['vertices']} vertices are inside the body as simulated: "
+                          "check its collision (its normals, its Collision modifier)", icon="ERROR")
             if st.get("eased"):
                 box.label(text=f"let go of by the body, going over gradually {st['eased']}")
             if st.get("kept_behind"):
@@ -333,6 +336,10 @@ def _draw_bake(self, context):
         layout.label(text="Baked: the output plays its cache (live is off)", icon="CHECKMARK")
 
 
+#: A body the simulation left more than this share of the cloth inside is named in the panel: the
+#: cloth fell through it (a sphere with its normals turned in held 94 % of a sheet) and FoldSmooth
+#: pushes all of that out, far from what was simulated.
+SIMULATED_INSIDE = 0.25
 SUBPANELS = (
     ("detection", "Detection", _draw_detection),
     ("weights", "Weights & Temporal", _draw_weights),

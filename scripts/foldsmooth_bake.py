@@ -363,6 +363,8 @@ def _stacks(bpy, args):
                 raise UsageError(f"--objects: {name!r} has no FoldSmooth stack (add one, or use --setup)")
             if obj.library is not None:
                 raise UsageError(f"--objects: {_linked(obj)}")
+            if obj in sources:
+                raise UsageError(f"--objects: {name!r} is given twice")
             sources.append(obj)
         return sources
     stacks = [obj for obj in bpy.data.objects if obj.foldsmooth.uid]

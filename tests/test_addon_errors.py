@@ -241,6 +241,16 @@ def test_an_output_that_is_the_cloth_writes_nothing(stack, how):
         np.testing.assert_array_equal(a, b)
 
 
+def test_a_body_not_in_the_scene_says_so(stack):
+    """A body in the file but not in the scene (appending the cloth alone brings its body into the
+    file only): the message says to link it (it said the body was disabled in viewports)."""
+    body = stack.foldsmooth.body
+    for collection in list(body.users_collection):
+        collection.objects.unlink(body)
+    bpy.context.scene.frame_set(12)
+    assert stack.foldsmooth.last_error.startswith(f"the body '{body.name}' is not in scene 'Scene': link it")
+
+
 def test_an_error_is_printed_once_and_other_stacks_go_on(stack, capfd):
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=10, y_subdivisions=10, location=(3, 0, 0))
     other = bpy.context.object

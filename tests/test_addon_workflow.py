@@ -398,6 +398,28 @@ def test_a_proxy_body_moved_on_a_still_frame_recomputes_it(addon, cloth_blend):
     assert not inside_mask(_world(stack.output), verts, tris.reshape(-1, 3)).any()
 
 
+def test_cloth_the_simulation_left_inside_the_body_is_counted(addon, cloth_blend):
+    """The body scaled up after the simulation so that it swallows the cloth's middle (as a body
+    whose collision failed): the layer's figures count the vertices inside it as simulated, which
+    the panel names past a quarter of the cloth (``ui.SIMULATED_INSIDE``), against an independent
+    count (the winding number)."""
+    from winding import inside_mask
+    scene, cloth = _open(cloth_blend)
+    body = bpy.data.objects["Body"]
+    body.scale = (1.8, 1.8, 1.8)
+    stack = _stack(cloth)
+    scene.frame_set(20)
+    assert stack.last_error == ""
+    st = json.loads(stack.last_stats)["layers"][0]
+    mesh = body.data
+    mesh.calc_loop_triangles()
+    tris = np.empty(len(mesh.loop_triangles) * 3, np.int64)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    inside = int(inside_mask(evaluated_positions(cloth, 20), _world(body), tris.reshape(-1, 3)).sum())
+    assert st["vertices"] == len(cloth.data.vertices) and inside > addon.ui.SIMULATED_INSIDE * st["vertices"]
+    assert abs(st["inside_before"] - inside) <= 0.01 * inside, (st["inside_before"], inside)
+
+
 def test_a_render_reads_a_body_hidden_from_renders_with_its_modifiers(addon, cloth_blend):
     """A collision proxy hidden from renders (the camera icon) is in the render's depsgraph only
     because the stack points at it, without its modifiers: the render reads it from the view

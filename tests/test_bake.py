@@ -639,3 +639,8 @@ def test_a_bake_with_its_output_deleted_is_one_line(live, tmp_path, output):
     one_error_line(run("--blend", blend, "--frames", "1-3", *args), "the output object is missing: pick one")
     bpy.context.scene.frame_set(2)
     assert bpy.data.objects["Cloth"].foldsmooth.last_error.startswith("the output object is missing: pick one")
+
+
+def test_an_object_given_twice_is_one_line(live):
+    one_error_line(run("--blend", live["blend"], "--objects", "Cloth,Cloth", "--frames", "1-2"),
+                   "--objects: 'Cloth' is given twice")

@@ -292,6 +292,33 @@ def box():
     return scenes.box_drape()
 
 
+def test_cloth_held_still_gives_a_still_output(box):
+    """The sheet on the cube held still after its last frame (a cloth cache that ends, a paused
+    pose), Smooth Big Folds with collision: once the temporal filters settle (its smoothing
+    weight within ``pipeline.HOLD_WEIGHT`` of a frame's) every held frame is that frame's result
+    bit for bit (computed again, the collision's carried answers kept moving it, 0.08-0.17 edges
+    a frame and never settling). Anything of the frame's that changes (here the body, moved
+    1 mm) is computed again."""
+    layer = replace(preset_layer("smooth-big-folds", box.edge), collision=CollisionSettings(thickness=0.5 * box.edge))
+    bodies = box.all_bodies()
+    state = scenes.play(box, layer, bodies)[-1].state
+    frame, outs, held = len(box.frames), [], []
+    for _ in range(30):
+        frame += 1
+        res = run_layer(box.topo, box.frames[-1], layer, state=state, frame=frame, bodies=bodies[-1])
+        outs.append(res.positions)
+        held.append(bool(res.stats.get("held")))
+        state = res.state
+    assert all(held[-15:]), held
+    for out in outs[-15:]:
+        np.testing.assert_array_equal(out, outs[-1])
+    from foldsmooth_addon.body_query import body_from_arrays
+    name, v, t = box.body_arrays[-1][0]
+    moved = body_from_arrays(v + (0.0, 0.0, 0.001), t, name=name)
+    res = run_layer(box.topo, box.frames[-1], layer, state=state, frame=frame + 1, bodies=[moved])
+    assert "held" not in res.stats and not np.array_equal(res.positions, outs[-1])
+
+
 def _settling_jitter(scene, layer):
     played = [r.positions for r in scenes.play(scene, layer)]
     return scenes.jitter(played[scenes.BOX_SETTLE - 1:]) / scenes.jitter(scene.frames[scenes.BOX_SETTLE - 1:])

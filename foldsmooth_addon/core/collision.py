@@ -339,6 +339,7 @@ class CollisionStats:
     bodies: int = 0
     evaluations: int = 0  # smoothing iterations that ran the collision step
     pushed: int = 0  # distinct vertices pushed (iterations and final pass)
+    inside_before: int = 0  # vertices the simulation left inside a body (deeper than CONTACT)
     final_pushed: int = 0  # vertices the final pass moved
     max_depth_before: float = 0.0  # deepest penetration found before a push
     in_box_after: int = 0  # output vertices in a body's box, classified again after the final pass
@@ -757,6 +758,8 @@ class CollisionResolver:
         st.ms_check += (t2 - t1) * 1e3
         st.ms += (t2 - t0) * 1e3
         self.stats.pushed = int(np.count_nonzero(self.pushed | self.final_pushed))
+        if self._simulated is not None:
+            self.stats.inside_before = int(np.count_nonzero(self.simulated_depth() > CONTACT * self.settings.thickness))
         if self._simulated is not None and self.settings.reuse:  # copies: the caller owns both arrays
             self._released = (out.copy(), self._simulated.copy(), eased)
         return out

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+import zlib
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -221,6 +222,8 @@ class LayerState:
     mask: np.ndarray | None = None  # (V,) the painted mask this frame, with ``move_step`` (None: none)
     settings: LayerSettings | None = None  # this frame's settings, with ``move_step``
     positions: np.ndarray | None = None  # (V, 3) this frame's input, with ``move_step``
+    #: (this frame's inputs, its result): a next frame with the same inputs is this one (``_held``)
+    held: tuple | None = None
 
 
 @dataclass
@@ -348,6 +351,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                              f"({int((~np.isfinite(pinned)).sum())} not finite)")
     if state is not None and frame is not None and state.frame is not None and frame != state.frame + 1:
         state = None
+    inputs = _inputs(p, r, m, pinned, settings, bodies if settings.collision is not None else None, edge_length)
     if edge_length is None:
         edge_length = state.edge_length if state is not None else topo.mean_edge_length(r if r is not None else p)
     corners_of = None
@@ -392,6 +396,8 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         t0 = time.perf_counter()
         stats["weights_ms"] = (t0 - t1) * 1e3
     w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor, pinned)
+    if state is not None and state.held is not None and _holds(state.held, inputs, w_s):
+        return _held(state, frame, seeds, w_f, score if filtered else None, stats)
     smoothing = settings.smoothing
     if settings.smooth_width is not None and edge_length > 0:
         keep = settings.smooth_keep
@@ -440,24 +446,70 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
                            moved=None if settings.move_step is None else out - p,
                            mask=None if settings.move_step is None else m,
                            settings=None if settings.move_step is None else settings,
-                           positions=None if settings.move_step is None else p)
+                           positions=None if settings.move_step is None else p,
+                           held=(inputs, (out, w_f, w_s_full, w_c, stats)))
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
+
+
+#: How far a frame's smoothing weight may be from the held result's and it still holds (see
+#: ``_held``): the output then moves less than this share of the layer's move.
+HOLD_WEIGHT = 1e-3
+
+
+def _inputs(p, r, m, pinned, settings, bodies, edge_length) -> tuple:
+    """What a layer's frame is computed from, to compare with the next frame's (``_held``): the
+    arrays copied (a caller may reuse its buffers), the bodies by their geometry's checksums."""
+    if bodies is not None and not isinstance(bodies, (list, tuple)):
+        bodies = [bodies]
+    shapes = None if bodies is None else tuple(
+        (b.name, b.closed, zlib.crc32(b.verts.tobytes()), zlib.crc32(b.tris.tobytes())) for b in bodies)
+    return (p.copy(), None if r is None else r.copy(), None if m is None else m.copy(),
+            None if pinned is None else pinned.copy(), settings, shapes, edge_length)
+
+
+def _holds(held: tuple, inputs: tuple, w_s) -> bool:
+    """Whether a frame is the held result's (``_held``): the same inputs bit for bit, and a
+    smoothing weight within ``HOLD_WEIGHT`` of the one it was computed with."""
+    if not all(x is y if x is None or y is None else (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y)
+               for x, y in zip(held[0], inputs)):
+        return False
+    was = held[1][2]
+    now = np.ones_like(was) if w_s is None else w_s
+    return float(np.abs(now - was).max(initial=0.0)) <= HOLD_WEIGHT
+
+
+def _held(state: LayerState, frame, seeds, w_f, score, stats) -> LayerResult:
+    """The held result for a frame whose inputs are its frame's bit for bit (cloth held after its
+    cache ends, a still pose) once the temporal filters have settled (the smoothing weight
+    within ``HOLD_WEIGHT``: a fold that appears in a still pose is still followed, within the
+    documented lag): the output holds still. Computed again, the collision's carried answers
+    kept moving it (a sheet on a box, still: 0.08-0.17 edges a frame, never settling). The
+    filters go on in the state, and the frame is computed again once the weight moves on."""
+    out, _, w_s, w_c, last = state.held[1]
+    seen = {**last, **stats, "seeds": int(np.count_nonzero(seeds)), "held": True}
+    return LayerResult(out.copy(), w_f, w_s.copy(), replace(state, frame=frame, seeds=seeds, w_f=w_f, score=score),
+                       seen, None if w_c is None else w_c.copy())
 
 
 def _limited(topo, p, out, state, settings, mask, trapped=None):
     """``out`` with each vertex's displacement from ``p`` moved at most ``settings.move_step`` from
-    last frame's (``state.moved``; see ``LayerSettings.move_step``), and how many were held back.
+    last frame's (``state.moved``, turned with the cloth: ``core.turning``; see
+    ``LayerSettings.move_step``), and how many were held back.
     Where the painted ``mask`` changed since last frame the move is the layer's own: a mask
     painted on a frame shows on that frame (held back, a mask painted to 0 took 4 frames to let
     the cloth go); so is every vertex's where the settings changed (a new Factor came in over 4
     frames). ``trapped``: None or (V,) bool, the vertices the simulation left inside a body, whose
     held-back displacement is no longer than their own: a push that shrinks shrinks at once
-    (held, cloth trapped between two bodies went 2.6 edges beyond its depth + thickness)."""
+    (held, cloth trapped between two bodies went 2.6 edges beyond its depth + thickness), and is
+    not turned: their push is the bodies', not the cloth's (turned, a vertex deep in the sleeve's
+    armpit took the other side and popped 9.8 edges)."""
     step = settings.move_step
     if step is None or state is None or state.moved is None or state.settings != settings:
         return out, 0
     d = out.astype(np.float64) - p
     last = state.moved if state.positions is None else turned(turns(topo, state.positions, p), state.moved)
+    if trapped is not None and state.positions is not None:  # a push out of a body is the body's, not the cloth's
+        last[trapped] = state.moved[trapped]
     change = d - last
     length = np.linalg.norm(change, axis=1)
     limit = length > step
