@@ -8,7 +8,7 @@ import textwrap
 
 import bpy
 
-from . import bake, evaluate, runtime
+from . import bake, evaluate, runtime, settings
 
 
 def _source(context):
@@ -192,6 +192,18 @@ def length_text(scene, value: float) -> str:
     return bpy.utils.units.to_string(units.system, "LENGTH", value * units.scale_length, precision=2)
 
 
+def keyed_lengths_text(scene, layer) -> str:
+    """The lengths a keyed or driven Fold Size gives on this frame ('' where they are the fields'):
+    keys call no update, so the fields keep the values of the fold size last typed (a tester saw
+    Smoothing Width 0.197 where this frame's fold size applied 0.394)."""
+    if not layer.use_fold_size or layer.derived_fold_size in (0.0, layer.fold_size):
+        return ""
+    names = {"smooth_width": "Smoothing Width", "fold_height": "Fold Height", "spread_distance": "Spread"}
+    lengths = settings.fold_lengths(layer)
+    return "This frame's Fold Size applies " + ", ".join(
+        f"{names[prop]} {length_text(scene, value)}" for prop, value in lengths.items() if prop in names)
+
+
 def _optional(col, layer, heading, toggle, prop, active=True):
     """An optional setting: its use_… checkbox and its value on one row."""
     row = col.row(heading=heading)
@@ -211,6 +223,9 @@ def _draw_detection(self, layout, source, layer):
     col.prop(layer, "detect_angle")
     _optional(col, layer, "Fold Size", "use_fold_size", "fold_size")
     _optional(col, layer, "Fold Height", "use_fold_height", "fold_height", active=layer.use_fold_size)
+    keyed = keyed_lengths_text(bpy.context.scene, layer)
+    if keyed:
+        col.label(text=keyed, icon="KEYFRAME")
     sub = col.column()
     sub.active = not layer.use_fold_size
     sub.prop(layer, "d_max")

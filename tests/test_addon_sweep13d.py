@@ -173,8 +173,13 @@ def test_a_keyframed_fold_size_rescales_the_presets_lengths_on_its_frames(addon,
     assert (s.weights.spread_distance, s.smooth_width, s.detection.fold_height) == (
         typed["spread_distance"], typed["smooth_width"], typed["fold_height"])
     np.testing.assert_array_equal(local_positions(cloth.foldsmooth.output.data), typed_out)
+    # the panel says which lengths this frame applies (its fields show those derived for 0.6)
+    shown = addon.ui.keyed_lengths_text(scene, layer)
+    assert shown.startswith("This frame's Fold Size applies ") and addon.ui.length_text(
+        scene, s.smooth_width) in shown and addon.ui.length_text(scene, layer.smooth_width) not in shown, shown
     layer.spread_distance = 0.15  # by hand: used as set
     assert addon.settings.layer_settings(layer).weights.spread_distance == pytest.approx(0.15)
+    assert addon.ui.keyed_lengths_text(scene, layer) == ""  # a length set by hand: the fields' own
 
 
 def test_a_layer_keyed_off_on_the_current_frame_still_bakes(addon, cloth_blend, tmp_path):
