@@ -202,6 +202,10 @@ class Bake:
             raise BakeError(f"inverted frame range {start}-{end}: the start must not be after the end")
         if not sources:
             raise BakeError("no stack to bake")
+        if scene.render.frame_map_old != scene.render.frame_map_new:  # (Mesh Cache reads the remapped time)
+            raise BakeError(f"Time Stretching is on ({scene.render.frame_map_old} to {scene.render.frame_map_new}): "
+                            "a baked cache would replay at the stretched speed, off the live result; turn it "
+                            "off (Output > Frame Range) to bake, or render live")
         self.scene = scene
         self.start, self.end = int(start), int(end)
         self.preroll = default_preroll(sources) if preroll is None else int(preroll)

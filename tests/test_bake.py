@@ -644,3 +644,15 @@ def test_a_bake_with_its_output_deleted_is_one_line(live, tmp_path, output):
 def test_an_object_given_twice_is_one_line(live):
     one_error_line(run("--blend", live["blend"], "--objects", "Cloth,Cloth", "--frames", "1-2"),
                    "--objects: 'Cloth' is given twice")
+
+
+def test_a_bake_with_time_stretching_is_refused(live, tmp_path):
+    """Time Stretching on: the Mesh Cache a bake sets up reads the remapped time, so the baked file
+    replayed its cache at the stretched speed (0.66 m off the live result): the bake says so."""
+    _open(live["blend"])
+    scene = bpy.context.scene
+    scene.render.frame_map_old, scene.render.frame_map_new = 100, 200
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "stretched.blend"))
+    one_error_line(run("--blend", tmp_path / "stretched.blend", "--frames", "1-2", "--output", tmp_path / "out"),
+                   "Time Stretching is on (100 to 200)")
+    assert not (tmp_path / "out").exists()
