@@ -323,8 +323,10 @@ def _layer_inputs(rt, layers, source, output, n, edge_length, size):
     return rows
 
 
-def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
-    """Compute ``source``'s stack for the depsgraph's frame and write it to the output.
+def evaluate_frame(scene, depsgraph, source, frame: int | None = None, motion_step: bool = False):
+    """Compute ``source``'s stack for the depsgraph's frame and write it to the output
+    (``motion_step``: a whole frame a motion-blurred render evaluates beside the one it renders,
+    a shutter of 2: shown, not kept, as a sub-frame).
 
     Returns the core's StackResult (its layers None where disabled). Raises StackError for a
     stack-level problem; nothing is written then."""
@@ -334,6 +336,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
         raise StackError(copies.message(source, first))
     rt = runtime.get(stack.uid)
     sub = 0.0 if frame is not None else float(scene.frame_subframe)  # a motion-blur step between frames
+    step = bool(sub) or motion_step
     frame = scene.frame_current if frame is None else frame
     status = rt.status
     t0 = time.perf_counter()
@@ -402,7 +405,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     # copies only (the original keeps the value of the frame last played), so the layers are read
     # from the copy it evaluated for this frame
     layers = evaluated.foldsmooth.layers if depsgraph.mode == "RENDER" else stack.layers
-    if sub:  # a sub-frame: from a neighbouring whole frame's history (see _subframe)
+    if step:  # a sub-frame: from a neighbouring whole frame's history (see _subframe)
         frame, states, history, note = _subframe(rt, frame + sub)
     elif frame == rt.last_frame:  # the same frame again (recompute, a paint stroke): its own inputs
         states, history, note = rt.prev_states, status.history, "recomputed"
@@ -429,7 +432,7 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None):
     t3 = time.perf_counter()
     io = {"read_ms": (t1 - t0) * 1e3, "bodies_ms": (t2 - t1) * 1e3, "core_ms": (t3 - t2) * 1e3}
     _write(stack, output, placed, rows, result, io, rt.group_levels)
-    if sub:  # shown (rendered) but not kept: the whole frames' history stays what playback gives
+    if step:  # shown (rendered) but not kept: the whole frames' history stays what playback gives
         status.note, status.io_ms = note, io
         return result
     if frame != rt.last_frame:

@@ -38,7 +38,7 @@ def _once(message: str) -> str:
     return re.sub(r"frame -?\d+", "frame", message)
 
 
-def run_stack_safely(scene, depsgraph, source) -> bool:
+def run_stack_safely(scene, depsgraph, source, motion_step: bool = False) -> bool:
     """Evaluate one stack; an error goes on the stack (and once to the console), never out."""
     first = copies.original_of(source)
     if first is not None:  # the state under its ID is the original's: left alone
@@ -49,7 +49,7 @@ def run_stack_safely(scene, depsgraph, source) -> bool:
         return False
     rt = runtime.get(source.foldsmooth.uid)
     try:
-        evaluate.evaluate_frame(scene, depsgraph, source)
+        evaluate.evaluate_frame(scene, depsgraph, source, motion_step=motion_step)
     except evaluate.StackError as exc:
         message = str(exc)
     except Exception as exc:  # a bug must not stop playback or a render: show it on the stack
@@ -76,8 +76,12 @@ def on_frame_change(scene, depsgraph):
     _busy = True
     try:
         stacks = live_stacks(scene)
+        # a motion-blurred render with a shutter of 2 evaluates the whole frames beside the one it
+        # renders: shown, not kept (each was a jump, and every frame lost its history)
+        rendering = _render_frame.get(scene.name) if depsgraph.mode == "RENDER" else None
+        step = rendering is not None and scene.frame_current != rendering
         for source in stacks:
-            run_stack_safely(scene, depsgraph, source)
+            run_stack_safely(scene, depsgraph, source, step)
         if stacks and depsgraph.mode == "RENDER":
             depsgraph.update()  # the render depsgraph takes the outputs' new positions
     finally:
@@ -157,6 +161,9 @@ def on_render_init(scene, *_args):
                 print(f"FoldSmooth: {missing}")
 
 
+#: scene name -> the frame its render is rendering (from ``render_pre``; the others it evaluates
+#: are motion-blur steps)
+_render_frame: dict = {}
 #: What ``_for_live_render`` changed for a render, put back when it ends: (scene name, its
 #: Persistent Data turned off) and the outputs given the motion modifier.
 _render_changes: dict = {}
@@ -188,6 +195,7 @@ def _for_live_render(scene, stacks) -> None:
 @persistent
 def on_render_done(*_args):
     """Put back what ``_for_live_render`` changed (the render completed or was cancelled)."""
+    _render_frame.clear()
     scene = bpy.data.scenes.get(_render_changes.pop("persistent", ""))
     if scene is not None:
         scene.render.use_persistent_data = True
@@ -211,6 +219,7 @@ def on_render_pre(scene, *_args):
     in order (the render reads the frames the view layer simulated into its cache): it is played
     from its cache's first frame, then every rendered frame too. Only headless: a window renders
     in a thread, where frames cannot be set."""
+    _render_frame[scene.name] = scene.frame_current
     if not bpy.app.background or _busy:
         return
     frame = scene.frame_current
@@ -409,4 +418,5 @@ def unregister():
     _painting.clear()
     _edited.clear()
     _opened_start.clear()
+    _render_frame.clear()
     runtime.reset()

@@ -384,6 +384,40 @@ def test_cycles_persistent_data_and_motion_blur_render_the_live_output(addon, cl
     assert [m.name for m in out.modifiers] == []
 
 
+def test_a_shutter_of_two_frames_keeps_each_rendered_frame_as_playback(addon, cloth_blend, tmp_path):
+    """Cycles' motion blur with a shutter of 2 evaluates the whole frames beside the one it renders
+    (10, then 9 and 11, then 10 again): those are shown, not kept, so every rendered frame has its
+    history and is what playback gives it (each was a jump: every frame computed without history)."""
+    scene, cloth, body = _open(cloth_blend)
+    _activate(cloth)
+    bpy.ops.foldsmooth.stack_add()
+    bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds")
+    stack = cloth.foldsmooth
+    played = {}
+    for f in range(1, 14):
+        scene.frame_set(f)
+        played[f] = local_positions(stack.output.data).copy()
+    _cycles_shot(scene, cloth, body, tmp_path)
+    scene.cycles.samples = 1
+    scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 2.0
+    for f in range(1, 10):
+        scene.frame_set(f)
+    rendered = {}
+
+    def post(scene_, *_):
+        rendered[scene_.frame_current] = (local_positions(stack.output.data).copy(), stack.history)
+
+    bpy.app.handlers.render_post.append(post)
+    try:
+        _render_frames(scene, tmp_path / "shutter", 10, 13)
+    finally:
+        bpy.app.handlers.render_post.remove(post)
+    assert sorted(rendered) == [10, 11, 12, 13]
+    for f, (positions, history) in rendered.items():
+        assert history, f
+        np.testing.assert_allclose(positions, played[f], atol=1e-6, err_msg=f"frame {f}")
+
+
 def _pixels(path):
     img = bpy.data.images.load(str(path))
     px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
