@@ -249,6 +249,17 @@ def test_factory_settings_leave_no_handler(addon):
     assert _count_ours("frame_change_post") == 0 and _count_ours("depsgraph_update_post") == 0
 
 
+def _camera(scene, width, height):
+    """A camera looking down at the cloth, the render ``width`` x ``height`` pixels."""
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    scene.collection.objects.link(cam)
+    cam.location = (0.0, -3.2, 2.4)
+    cam.rotation_euler = (np.radians(58), 0.0, 0.0)
+    scene.camera = cam
+
+
 def test_render_animation_shows_the_smoothed_cloth(addon, cloth_blend, tmp_path):
     scene, cloth, body = _open(cloth_blend)
     _activate(cloth)
@@ -259,13 +270,7 @@ def test_render_animation_shows_the_smoothed_cloth(addon, cloth_blend, tmp_path)
     stack.layers[0].smooth_iterations = 60
     out = stack.output
     scene.render.engine = "BLENDER_WORKBENCH"
-    scene.render.resolution_x = scene.render.resolution_y = 96
-    scene.render.resolution_percentage = 100
-    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
-    scene.collection.objects.link(cam)
-    cam.location = (0.0, -3.2, 2.4)
-    cam.rotation_euler = (np.radians(58), 0.0, 0.0)
-    scene.camera = cam
+    _camera(scene, 96, 96)
     body.hide_render = True
 
     def still(path):
@@ -338,13 +343,7 @@ def _cycles_shot(scene, cloth, body, tmp_path):
     renders (the output is what renders)."""
     scene.render.engine = "CYCLES"
     scene.cycles.device, scene.cycles.samples, scene.cycles.use_denoising, scene.cycles.seed = "CPU", 2, False, 1
-    scene.render.resolution_x, scene.render.resolution_y = 48, 36
-    scene.render.resolution_percentage = 100
-    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
-    scene.collection.objects.link(cam)
-    cam.location = (0.0, -3.2, 2.4)
-    cam.rotation_euler = (np.radians(58), 0.0, 0.0)
-    scene.camera = cam
+    _camera(scene, 48, 36)
     sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
     sun.data.energy = 4.0
     sun.rotation_euler = (np.radians(40), 0.0, np.radians(30))
