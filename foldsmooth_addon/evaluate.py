@@ -274,6 +274,10 @@ def stack_bodies(stack, source, output, depsgraph):
             raise StackError(f"the body '{o.name}' is the cloth itself: pick the character or collider")
         if o == output:
             raise StackError(f"the body '{o.name}' is the stack's output: pick the character or collider")
+    if depsgraph.mode != "RENDER":  # a body renamed since it was picked: deleted, it is named as it was last
+        for now, key in ((stack.body, "body_picked"), (stack.body_collection, "body_collection_picked")):
+            if now is not None and getattr(stack, key) != now.name:
+                setattr(stack, key, now.name)
     for now, name, data, what in ((stack.body, stack.body_picked, bpy.data.objects, "body"),
                                   (stack.body_collection, stack.body_collection_picked, bpy.data.collections,
                                    "body collection")):

@@ -186,6 +186,17 @@ def test_a_deleted_body_is_named_after_the_file_is_opened_again(addon, cloth_ble
     assert cloth.foldsmooth.last_error == ""
 
 
+def test_a_body_renamed_then_deleted_is_named_as_it_was_last(addon, cloth_blend):
+    scene, cloth = _open(cloth_blend)
+    stack = _stack(cloth)
+    scene.frame_set(3)
+    stack.body.name = "Torso"
+    scene.frame_set(4)
+    bpy.data.objects.remove(bpy.data.objects["Torso"])
+    scene.frame_set(5)
+    assert stack.last_error.startswith("the body 'Torso' was deleted"), stack.last_error
+
+
 def test_a_body_cleared_on_purpose_is_no_error(addon, cloth_blend):
     scene, cloth = _open(cloth_blend)
     stack = _stack(cloth)
