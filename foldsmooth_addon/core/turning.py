@@ -65,7 +65,9 @@ def turned(rotations: np.ndarray, vectors) -> np.ndarray:
 def _ring_mean(topo: Topology, x: np.ndarray) -> np.ndarray:
     """Each vertex's row of ``x`` (V, C) averaged with its neighbours'."""
     padded = np.concatenate([x, np.zeros((1, x.shape[1]))])
-    total = x + padded[topo.padded_nbrs].sum(axis=1)
+    total = x.copy()
+    for slot in topo.padded_nbrs.T:  # a slot at a time: several times quicker than one (V, K, C) sum
+        total += padded.take(slot, axis=0)
     count = 1.0 + topo.nbr_valid.sum(axis=1)
     if topo.high_verts.size:
         total[topo.high_verts] = x[topo.high_verts] + np.add.reduceat(x[topo.high_nbrs], topo.high_ptr[:-1])
@@ -79,10 +81,16 @@ def _rotation(m: np.ndarray) -> np.ndarray:
     x = m.copy()
     ok = _inverse_transpose(x)[1] > 1e-12 * np.einsum("vij,vij->v", x, x) ** 1.5
     x[~ok] = np.eye(3)
-    for _ in range(POLAR_STEPS):
-        inv_t = _inverse_transpose(x)[0]
-        g = np.sqrt(np.sqrt(np.einsum("vij,vij->v", inv_t, inv_t) / np.einsum("vij,vij->v", x, x)))[:, None, None]
-        x = 0.5 * (g * x + inv_t / g)
+    rows = np.arange(len(x))
+    for _ in range(POLAR_STEPS):  # the rows not yet converged
+        y = x[rows]
+        inv_t = _inverse_transpose(y)[0]
+        g = np.sqrt(np.sqrt(np.einsum("vij,vij->v", inv_t, inv_t) / np.einsum("vij,vij->v", y, y)))[:, None, None]
+        z = 0.5 * (g * y + inv_t / g)
+        x[rows] = z
+        rows = rows[np.abs(z - y).max(axis=(1, 2)) > 1e-12]
+        if rows.size == 0:
+            break
     return x
 
 
@@ -90,8 +98,12 @@ def _inverse_transpose(x: np.ndarray):
     """(V, 3, 3) inverse transposes (their columns: the cross products of the columns' pairs over
     the determinant) and the determinants (V,): in closed form, many times quicker than
     ``np.linalg.inv`` on 3 × 3 blocks."""
-    c0, c1, c2 = x[:, :, 0], x[:, :, 1], x[:, :, 2]
-    cof = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=2)
-    det = np.einsum("vi,vi->v", c0, cof[:, :, 0])
+    cof = np.empty_like(x)
+    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):  # column k: column i × column j
+        a, b = x[:, :, i], x[:, :, j]
+        cof[:, 0, k] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+        cof[:, 1, k] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+        cof[:, 2, k] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    det = np.einsum("vi,vi->v", x[:, :, 0], cof[:, :, 0])
     with np.errstate(divide="ignore", invalid="ignore"):
         return cof / det[:, None, None], det
