@@ -414,6 +414,22 @@ def test_a_move_step_follows_cloth_that_turns_as_a_whole(skirt):
     assert sum(r.stats["moves_limited"] for r in still) > 0  # the case: the step holds moves back
 
 
+def test_a_move_step_keeps_its_own_copy_of_the_inputs(skirt):
+    """The add-on reads every frame's cloth into one buffer: the turning skirt played through one
+    array overwritten in place gives what fresh arrays give (the state held the buffer itself, so
+    the turn compared a frame with itself: 0.95 edges off at 8° a frame, 1.68 at 20°)."""
+    scene, _ = skirt
+    layer = replace(preset_layer("smooth-big-folds", scene.edge), move_step=0.1 * scene.edge)
+    frames = [p @ _turntable(np.radians(20.0 * f)).T for f, p in enumerate(scene.frames[:8])]
+    fresh = scenes.play(replace(scene, frames=frames), layer)
+    buffer, state = np.empty_like(frames[0], dtype=np.float32), None
+    for f, (p, want) in enumerate(zip(frames, fresh), start=1):
+        buffer[:] = p
+        res = run_layer(scene.topo, buffer, layer, state=state, frame=f)
+        np.testing.assert_array_equal(res.positions, want.positions)
+        state = res.state
+
+
 def _turntable(angle):
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -444,9 +444,11 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     new_state = LayerState(frame, seeds, w_f, edge_length, corners_of=corners_of, collision=memory,
                            score=score if filtered else None,
                            moved=None if settings.move_step is None else out - p,
-                           mask=None if settings.move_step is None else m,
+                           mask=None if settings.move_step is None or m is None else m.copy(),
                            settings=None if settings.move_step is None else settings,
-                           positions=None if settings.move_step is None else p,
+                           # copies: a caller may reuse its arrays (the add-on reads each frame's
+                           # cloth into one buffer: the state's turned nothing)
+                           positions=None if settings.move_step is None else p.copy(),
                            held=(inputs, (out, w_f, w_s_full, w_c, stats)))
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
