@@ -18,7 +18,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from . import runtime
 from .core import pipeline
 from .core.collision import CollisionSettings
-from .core.smoothing import MAX_ITERATIONS, SmoothSettings
+from .core.smoothing import MAX_ITERATIONS, TAUBIN_MAX_GAIN, SmoothSettings, taubin_gain
 
 _LAYER = pipeline.LayerSettings()
 _DET = pipeline.DetectionSettings()
@@ -79,23 +79,44 @@ def _fold_size_update(self, context):
     settings.derive_from_fold_size(self)
 
 
-#: Taubin's pass band: the μ a layer takes where switching to Taubin or raising λ left it invalid
-#: (μ < −λ; the presets' λ of 0.8 with the default μ of −0.53 broke the layer at once).
+#: Taubin's pass band: the μ a layer takes where raising λ left its μ invalid or unstable; a
+#: switch to Taubin whose λ and μ cannot make a stable pair (every preset's λ 0.8 with any valid μ
+#: grows the finest wrinkles: the cloth blew up) takes Taubin's own pair instead.
 TAUBIN_PASS_BAND = 0.1
+TAUBIN_PAIR = (0.5, -0.53)
 
 
-def _valid_mu(mu: float, lam: float) -> float:
-    return mu if -1.5 <= mu < -lam else lam / (TAUBIN_PASS_BAND * lam - 1.0)
+def _stable(lam: float, mu: float) -> bool:
+    return -1.5 <= mu < -lam and taubin_gain(lam, mu) <= TAUBIN_MAX_GAIN
 
 
-def _smoothing_mu(self, context):
-    if self.smooth_method == "TAUBIN" or (self.smooth_method == "DELTA_MUSH" and self.delta_inner == "TAUBIN"):
-        self.smooth_mu = _valid_mu(self.smooth_mu, self.smooth_lambda)
+def _taubin_pair(lam: float, mu: float, switched: bool) -> tuple[float, float]:
+    """(λ, μ) for a layer using Taubin: as they are when stable; else μ for this λ (its pass band,
+    else just under -λ) when one is stable, else (a method just switched to Taubin) Taubin's pair."""
+    if _stable(lam, mu):
+        return lam, mu
+    for candidate in (lam / (TAUBIN_PASS_BAND * lam - 1.0), -lam - 0.01):
+        if _stable(lam, candidate):
+            return lam, candidate
+    return TAUBIN_PAIR if switched else (lam, mu)
 
 
-def _detection_mu(self, context):
-    if self.detection_method == "TAUBIN":
-        self.detection_mu = _valid_mu(self.detection_mu, self.detection_lambda)
+def _smoothing_mu(switched):
+    def update(self, context):
+        if self.smooth_method == "TAUBIN" or (self.smooth_method == "DELTA_MUSH" and self.delta_inner == "TAUBIN"):
+            pair = _taubin_pair(self.smooth_lambda, self.smooth_mu, switched)
+            if pair != (self.smooth_lambda, self.smooth_mu):
+                self.smooth_lambda, self.smooth_mu = pair
+    return update
+
+
+def _detection_mu(switched):
+    def update(self, context):
+        if self.detection_method == "TAUBIN":
+            pair = _taubin_pair(self.detection_lambda, self.detection_mu, switched)
+            if pair != (self.detection_lambda, self.detection_mu):
+                self.detection_lambda, self.detection_mu = pair
+    return update
 
 
 def _own_length(self, context):
@@ -232,11 +253,11 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     iterations_override: BoolProperty(name="Keep Iterations", default=_DET.iterations_override,
                                       description="Use the detection iterations below even when a fold size is set")
     detection_method: EnumProperty(name="Detection Smoothing", items=INNER_ITEMS, default=_DET.smoothing.method,
-                                   description="How the detection mesh is smoothed", update=_detection_mu)
+                                   description="How the detection mesh is smoothed", update=_detection_mu(True))
     detection_iterations: _iterations("Detection Iterations", "Smoothing iterations of the detection mesh "
                                       "(without a fold size)", _DET.smoothing.iterations)
     detection_lambda: _factor("Detection λ", "Step of each detection smoothing iteration", _DET.smoothing.lam,
-                              update=_detection_mu)
+                              update=_detection_mu(False))
     detection_mu: FloatProperty(name="Detection μ", default=_DET.smoothing.mu, min=-1.5, max=0.0,
                                 description="Taubin's shrink-compensating step (must be below −λ)")
     detection_boundary: EnumProperty(name="Detection Borders", items=BOUNDARY_ITEMS, default=_DET.smoothing.boundary,
@@ -285,16 +306,16 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     # -- smoothing ----------------------------------------------------------------------------
     smooth_method: EnumProperty(name="Method", items=SMOOTH_ITEMS, default=_SMO.method,
                                 description="How the cloth is smoothed where the smoothing weight allows",
-                                update=_smoothing_mu)
+                                update=_smoothing_mu(True))
     smooth_iterations: _iterations("Iterations", "Smoothing iterations (without a smoothing width)", _SMO.iterations)
-    smooth_lambda: _factor("λ", "Step of each smoothing iteration", _SMO.lam, update=_smoothing_mu)
+    smooth_lambda: _factor("λ", "Step of each smoothing iteration", _SMO.lam, update=_smoothing_mu(False))
     smooth_mu: FloatProperty(name="μ", default=_SMO.mu, min=-1.5, max=0.0,
                              description="Taubin's shrink-compensating step (must be below −λ)")
     boundary: EnumProperty(name="Borders", items=BOUNDARY_ITEMS, default=_SMO.boundary,
                            description="How open borders (hems, cuffs) move while smoothing")
     delta_inner: EnumProperty(name="Delta Mush Smoothing", items=INNER_ITEMS, default=_SMO.inner,
                               description="The smoothing Delta Mush applies to the rest and the deformed mesh",
-                              update=_smoothing_mu)
+                              update=_smoothing_mu(True))
     smooth_chebyshev: BoolProperty(name="Fast Steps", default=_SMO.chebyshev,
                                    description="Same Laplacian result in about √N steps (Chebyshev acceleration; Laplacian only)")
     use_smooth_width: BoolProperty(name="Use Smoothing Width", default=_LAYER.smooth_width is not None,

@@ -214,23 +214,37 @@ def test_a_preset_leaves_its_move_step_off_and_ready(addon, layer):
         layer.use_move_step = False
 
 
-def test_switching_a_preset_to_taubin_keeps_the_layer_valid(addon, layer):
-    """Every preset smooths with λ 0.8: picking Taubin (for the layer, inside Delta Mush, or for
-    detection) or raising λ gives μ Taubin's pass band where it was no longer below −λ (left at
-    −0.53, the layer failed at once); a μ set by hand that is valid stays."""
+def test_switching_a_preset_to_taubin_keeps_the_layer_stable(addon, layer):
+    """Every preset smooths with λ 0.8, with which no valid μ is stable (Taubin's pass grows the
+    finest wrinkles: the cloth blew up, 3.5e30 edges in 20 frames, with no error): picking Taubin
+    (for the layer, inside Delta Mush, or for detection) takes Taubin's own pair; a λ changed
+    after it gets a μ that is stable with it, where one is, else the layer's error says why.
+    Stability is checked against the gain of a pass over the mesh's spectrum computed here."""
+    from foldsmooth_addon.core.smoothing import TAUBIN_MAX_GAIN
+
+    def gain(lam, mu):
+        k = np.linspace(0.0, 2.0, 2001)
+        return np.abs((1 - lam * k) * (1 - mu * k)).max()
+
     for name in presets.PRESETS:
         for method, inner in (("TAUBIN", "LAPLACIAN"), ("DELTA_MUSH", "TAUBIN")):
             addon.settings.apply_preset(layer, name, 0.02)
+            assert gain(0.8, -0.8696) > 1.5 and layer.smooth_lambda == pytest.approx(0.8)  # the case
             layer.delta_inner = inner
             layer.smooth_method = method
             layer.detection_method = "TAUBIN"
             got = addon.settings.layer_settings(layer)  # the core validates it: no error
-            assert got.smoothing.mu < -got.smoothing.lam and got.detection.smoothing.mu < -got.detection.smoothing.lam
-            layer.smooth_lambda = 1.0
-            assert addon.settings.layer_settings(layer).smoothing.mu < -1.0
-    layer.smooth_mu = -1.4
-    layer.smooth_lambda = 0.9
-    assert layer.smooth_mu == pytest.approx(-1.4)
+            for s in (got.smoothing, got.detection.smoothing):
+                assert s.mu < -s.lam and gain(s.lam, s.mu) <= TAUBIN_MAX_GAIN, (name, method, s.lam, s.mu)
+            layer.smooth_lambda = 0.3
+            s = addon.settings.layer_settings(layer).smoothing
+            assert s.lam == pytest.approx(0.3) and gain(s.lam, s.mu) <= TAUBIN_MAX_GAIN
+    layer.smooth_lambda, layer.smooth_mu = 0.3, -0.31
+    layer.smooth_lambda = 0.28  # still stable: kept
+    assert layer.smooth_mu == pytest.approx(-0.31)
+    layer.smooth_mu = -0.87  # set by hand, unstable: the layer's error, not a blown-up cloth
+    with pytest.raises(ValueError, match="grows the mesh's finest wrinkles"):
+        addon.settings.layer_settings(layer)
 
 
 def test_a_preset_on_coarse_cloth_fits_its_lengths_to_it(addon):

@@ -25,6 +25,10 @@ from .stencil import GridStencil, Stencil, stencil_for
 from .topology import Topology
 
 METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN", "DELTA_MUSH")
+#: The most a Taubin pass may grow any frequency of the mesh: its pass band's bump (λ 0.5 with
+#: μ -0.53: 1.0009); a pair past it blows the cloth up pass after pass (λ 0.8 with μ -0.87: the
+#: finest wrinkles ×1.64 a pass, 3.5e30 edges in 20 frames).
+TAUBIN_MAX_GAIN = 1.01
 INNER_METHODS = ("LAPLACIAN", "FUJIWARA", "TAUBIN")
 BOUNDARY_MODES = ("FREE", "PINNED", "SLIDE", "ALONG")
 MAX_ITERATIONS = 10_000
@@ -90,6 +94,17 @@ class SmoothSettings:
         uses_taubin = self.method == "TAUBIN" or (self.method == "DELTA_MUSH" and self.inner == "TAUBIN")
         if uses_taubin and not (np.isfinite(self.mu) and -1.5 <= self.mu < -self.lam):
             raise ValueError(f"mu (μ) must satisfy -1.5 <= μ < -λ = {-self.lam:.4g}, not {self.mu:.4g}")
+        if uses_taubin and taubin_gain(self.lam, self.mu) > TAUBIN_MAX_GAIN:
+            raise ValueError(f"λ {self.lam:.4g} with μ {self.mu:.4g} grows the mesh's finest wrinkles "
+                             f"{taubin_gain(self.lam, self.mu):.3g} times a pass (the cloth blows up): lower λ or raise "
+                             "μ towards -λ (Taubin's own pair is λ 0.5, μ -0.53)")
+
+
+def taubin_gain(lam: float, mu: float) -> float:
+    """The most a Taubin pass (a λ step, then a μ step) scales a frequency of the mesh: the
+    largest |(1 - λk)(1 - μk)| over the spectrum of the mean-of-neighbours Laplacian, k in [0, 2]."""
+    k = np.linspace(0.0, 2.0, 801)
+    return float(np.abs((1.0 - lam * k) * (1.0 - mu * k)).max())
 
 
 @dataclass(frozen=True)
