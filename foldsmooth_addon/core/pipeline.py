@@ -396,7 +396,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         t0 = time.perf_counter()
         stats["weights_ms"] = (t0 - t1) * 1e3
     w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor, pinned)
-    if state is not None and state.held is not None and _holds(state.held, inputs, w_s):
+    if state is not None and state.held is not None and _holds(state.held, inputs, w_s, edge_length):
         return _held(state, frame, seeds, w_f, score if filtered else None, stats)
     smoothing = settings.smoothing
     if settings.smooth_width is not None and edge_length > 0:
@@ -456,6 +456,10 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
 #: How far a frame's smoothing weight may be from the held result's and it still holds (see
 #: ``_held``): the output then moves less than this share of the layer's move.
 HOLD_WEIGHT = 1e-3
+#: How far (in edges) a held layer's cloth may be from the held result's: a layer below one that
+#: still settles gets its input moved by thousandths of an edge, which it made into pops of 0.07-
+#: 0.21 edges (two layers on cloth held still); the output lags its input by no more.
+HOLD_MOVE = 0.01
 
 
 def _inputs(p, r, m, pinned, settings, bodies, edge_length) -> tuple:
@@ -469,11 +473,14 @@ def _inputs(p, r, m, pinned, settings, bodies, edge_length) -> tuple:
             None if pinned is None else pinned.copy(), settings, shapes, edge_length)
 
 
-def _holds(held: tuple, inputs: tuple, w_s) -> bool:
-    """Whether a frame is the held result's (``_held``): the same inputs bit for bit, and a
-    smoothing weight within ``HOLD_WEIGHT`` of the one it was computed with."""
+def _holds(held: tuple, inputs: tuple, w_s, edge_length: float) -> bool:
+    """Whether a frame is the held result's (``_held``): the same inputs bit for bit but the cloth,
+    within ``HOLD_MOVE`` edges of the held result's, and a smoothing weight within ``HOLD_WEIGHT``
+    of the one it was computed with."""
+    if float(np.abs(inputs[0] - held[0][0]).max(initial=0.0)) > HOLD_MOVE * edge_length:
+        return False
     if not all(x is y if x is None or y is None else (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y)
-               for x, y in zip(held[0], inputs)):
+               for x, y in zip(held[0][1:], inputs[1:])):
         return False
     was = held[1][2]
     now = np.ones_like(was) if w_s is None else w_s
@@ -481,8 +488,9 @@ def _holds(held: tuple, inputs: tuple, w_s) -> bool:
 
 
 def _held(state: LayerState, frame, seeds, w_f, score, stats) -> LayerResult:
-    """The held result for a frame whose inputs are its frame's bit for bit (cloth held after its
-    cache ends, a still pose) once the temporal filters have settled (the smoothing weight
+    """The held result for a frame whose inputs are its frame's (cloth held after its cache ends, a
+    still pose; the cloth within ``HOLD_MOVE``, the rest bit for bit) once the temporal filters
+    have settled (the smoothing weight
     within ``HOLD_WEIGHT``: a fold that appears in a still pose is still followed, within the
     documented lag): the output holds still. Computed again, the collision's carried answers
     kept moving it (a sheet on a box, still: 0.08-0.17 edges a frame, never settling). The
