@@ -317,6 +317,12 @@ def test_cloth_held_still_gives_a_still_output(box):
     moved = body_from_arrays(v + (0.0, 0.0, 0.001), t, name=name)
     res = run_layer(box.topo, box.frames[-1], layer, state=state, frame=frame + 1, bodies=[moved])
     assert "held" not in res.stats and not np.array_equal(res.positions, outs[-1])
+    # the cloth moved by less than HOLD_MOVE edges (a layer below still settling) holds; more does not
+    from foldsmooth_addon.core.pipeline import HOLD_MOVE
+    for shift, holds in ((0.5 * HOLD_MOVE, True), (2.0 * HOLD_MOVE, False)):
+        nudged = box.frames[-1] + np.float32([0.0, 0.0, shift * state.edge_length])
+        res = run_layer(box.topo, nudged, layer, state=state, frame=frame + 1, bodies=bodies[-1])
+        assert bool(res.stats.get("held")) == holds, shift
 
 
 def _settling_jitter(scene, layer):
