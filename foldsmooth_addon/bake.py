@@ -369,7 +369,7 @@ def use_cache(output, path: str, start: int) -> None:
     if mod is None or mod.type != "MESH_CACHE":
         mod = output.modifiers.new(MODIFIER, "MESH_CACHE")
     if output.modifiers[0] != mod:
-        _move_first(output, mod)
+        move_first(output, mod)
     mod.cache_format = "PC2"
     mod.filepath = bpy.path.relpath(path) if bpy.data.filepath else path
     mod.play_mode = "SCENE"
@@ -378,18 +378,18 @@ def use_cache(output, path: str, start: int) -> None:
     mod.frame_scale = 1.0
 
 
-def _move_first(output, mod) -> None:
+def move_first(output, mod) -> None:
     """``mod`` first in ``output``'s stack, under the modifiers moved there from the source (a
-    Subdivision Surface): after them it gets more vertices than its cache holds, and Blender
-    then plays nothing (it says "Vertex count mismatch" in its console only)."""
+    Subdivision Surface): after them the bake's Mesh Cache gets more vertices than its cache
+    holds, and Blender then plays nothing (it says "Vertex count mismatch" in its console only)."""
     if hasattr(output.modifiers, "move"):  # Blender 4.0 and newer
         output.modifiers.move(list(output.modifiers).index(mod), 0)
     else:
         with bpy.context.temp_override(object=output, active_object=output):
             bpy.ops.object.modifier_move_to_index(modifier=mod.name, index=0)
     if output.modifiers[0] != mod:
-        raise BakeError(f"could not put the bake's Mesh Cache first on {output.name!r}, under its other "
-                        f"modifiers: it would play nothing; move '{mod.name}' to the top of its stack")
+        raise BakeError(f"could not put '{mod.name}' first on {output.name!r}, under its other modifiers: "
+                        f"move it to the top of its stack")
 
 
 def free(source) -> bool:

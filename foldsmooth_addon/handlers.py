@@ -178,7 +178,7 @@ def _for_live_render(scene, stacks) -> None:
     (height 0: it changes with time and moves nothing), so the sub-frames the handler writes
     blur it as the bake's Mesh Cache does."""
     outputs = [s.foldsmooth.output for s in stacks if s.foldsmooth.output is not None]
-    if scene.render.use_persistent_data:
+    if scene.render.use_persistent_data and scene.render.engine == "CYCLES":
         scene.render.use_persistent_data = False
         _render_changes["persistent"] = scene.name
         print("FoldSmooth: Persistent Data is off for this render: with it a live output ("
@@ -189,6 +189,10 @@ def _for_live_render(scene, stacks) -> None:
             if output.modifiers.get(MOTION_MODIFIER) is None:
                 wave = output.modifiers.new(MOTION_MODIFIER, "WAVE")
                 wave.height, wave.show_viewport = 0.0, False
+                try:  # first: after an adaptive Subdivision Surface it turned that off
+                    bake.move_first(output, wave)
+                except (bake.BakeError, RuntimeError) as exc:
+                    print(f"FoldSmooth: {exc}")
                 _render_changes.setdefault("motion", []).append(output.name)
 
 

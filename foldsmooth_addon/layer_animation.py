@@ -10,24 +10,43 @@ from __future__ import annotations
 
 import re
 
+import bpy
+
 PATH = re.compile(r"^foldsmooth\.layers\[(\d+)\](.*)$")
 KEY_FIELDS = ("co", "handle_left", "handle_right")
-KEY_KINDS = ("interpolation", "handle_left_type", "handle_right_type", "easing")
+KEY_KINDS = ("interpolation", "handle_left_type", "handle_right_type", "easing", "back", "amplitude", "period", "type")
 
 
 def renumber(source, order) -> None:
     """Give the F-curves and drivers of ``source``'s layers their new places: ``order`` maps an
-    old index to its new one, or to None (the layer removed: its curves go)."""
+    old index to its new one, or to None (the layer removed: its curves go); so do the driver
+    variables anywhere that read its layers (one reading a removed layer reads nothing: its
+    driver says so, rather than reading the layer now in that place)."""
     for curves in _curve_sets(source):
         for fc in list(curves):
-            m = PATH.match(fc.data_path)
-            if m is None:
-                continue
-            new = order.get(int(m.group(1)), int(m.group(1)))
-            if new is None:
+            path = _renumbered(fc.data_path, order)
+            if path is None:
                 curves.remove(fc)
-            else:
-                fc.data_path = f"foldsmooth.layers[{new}]{m.group(2)}"
+            elif path != fc.data_path:
+                fc.data_path = path
+    for obj in bpy.data.objects:
+        ad = obj.animation_data
+        for fc in ad.drivers if ad is not None else ():
+            for var in fc.driver.variables:
+                for target in var.targets:
+                    if target.id == source:
+                        path = _renumbered(target.data_path, order)
+                        if path != target.data_path:
+                            target.data_path = path or ""
+
+
+def _renumbered(path: str, order) -> str | None:
+    """``path`` with its layer index as ``order`` moves it (None: the layer removed)."""
+    m = PATH.match(path)
+    if m is None:
+        return path
+    new = order.get(int(m.group(1)), int(m.group(1)))
+    return None if new is None else f"foldsmooth.layers[{new}]{m.group(2)}"
 
 
 def copy_keys(source, index: int, to: int) -> None:

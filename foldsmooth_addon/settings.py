@@ -161,7 +161,8 @@ def apply_preset(layer, name: str, edge_length: float, size: float | None = None
     settings = presets.preset_layer(name, edge_length)  # ValueError for an unknown name
     widest = max(settings.detection.fold_size or 0.0, settings.smooth_width or 0.0)
     if size is not None and widest > size:
-        settings = presets.preset_layer(name, edge_length, 0.99 * settings.detection.fold_size * size / widest)
+        fitted = 0.99 * settings.detection.fold_size * size / widest
+        settings = presets.preset_layer(name, edge_length, max(fitted, edge_length))  # (no fold is narrower)
     layer.preset = ""  # no re-derivation while the fold size is written
     fill_layer(layer, settings)
     layer.thickness = 0.5 * edge_length

@@ -204,6 +204,35 @@ def test_keyframes_and_drivers_stay_with_their_layer(addon, cloth_blend):
     assert len(cloth.animation_data.drivers) == 0  # a new stack's layers are not driven by the old one's
 
 
+def test_a_driver_reading_a_layer_reads_it_after_the_layers_move(addon, cloth_blend):
+    """A driver on the second layer's Factor reads the first layer's (1 - f): moved down, the
+    first layer is still what it reads (the variable kept its place and read the driven layer
+    itself: a dependency cycle and the wrong Factor)."""
+    scene, cloth, _ = _open(cloth_blend)
+    _activate(cloth)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    stack = cloth.foldsmooth
+    for preset in ("smooth-small-folds", "smooth-big-folds"):
+        assert bpy.ops.foldsmooth.layer_add(preset=preset) == {"FINISHED"}
+    stack.layers[0].factor = 0.3
+    driver = stack.layers[1].driver_add("factor").driver
+    driver.type, driver.expression = "SCRIPTED", "1 - f"
+    var = driver.variables.new()
+    var.name, var.type = "f", "SINGLE_PROP"
+    var.targets[0].id, var.targets[0].data_path = cloth, "foldsmooth.layers[0].factor"
+    scene.frame_set(2)
+    assert stack.layers[1].factor == pytest.approx(0.7)
+    stack.active_layer_index = 0
+    assert bpy.ops.foldsmooth.layer_move(direction="DOWN") == {"FINISHED"}
+    scene.frame_set(3)
+    assert [(layer.name, round(layer.factor, 3)) for layer in stack.layers] == [
+        ("Smooth Big Folds", 0.7), ("Smooth Small Folds", 0.3)]
+    assert var.targets[0].data_path == "foldsmooth.layers[1].factor"
+    stack.active_layer_index = 1
+    assert bpy.ops.foldsmooth.layer_remove() == {"FINISHED"}  # what it read is gone: it reads nothing
+    assert cloth.animation_data.drivers[0].driver.variables[0].targets[0].data_path == ""
+
+
 def _count_ours(name):
     return sum(1 for fn in getattr(bpy.app.handlers, name) if "foldsmooth" in getattr(fn, "__module__", ""))
 
@@ -381,6 +410,19 @@ def test_cycles_persistent_data_and_motion_blur_render_the_live_output(addon, cl
     blurred = _render_frames(scene, tmp_path / "blurred", 21, 21)[21]
     assert np.abs(blurred - plain[21]).mean() > 0.2 * np.abs(plain[22] - plain[21]).mean()
     assert [m.name for m in out.modifiers] == []
+    # first in the stack: after a Subdivision Surface (adaptive in Cycles) it turned that off
+    out.modifiers.new("Subdivision", "SUBSURF")
+    seen = []
+
+    def post(*_):
+        seen.append([m.name for m in out.modifiers])
+
+    bpy.app.handlers.render_post.append(post)
+    try:
+        _render_frames(scene, tmp_path / "subdivided", 21, 21)
+    finally:
+        bpy.app.handlers.render_post.remove(post)
+    assert seen == [[addon.handlers.MOTION_MODIFIER, "Subdivision"]] and [m.name for m in out.modifiers] == ["Subdivision"]
 
 
 def test_a_shutter_of_two_frames_keeps_each_rendered_frame_as_playback(addon, cloth_blend, tmp_path):
