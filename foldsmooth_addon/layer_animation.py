@@ -69,12 +69,33 @@ def copy_keys(source, index: int, to: int) -> None:
             copy.update()
 
 
+def _own_action(source) -> None:
+    """The object's action made its own where another object plays it (a shared slot, or a
+    shared action before slots): renumbered in place, a stack edit on one object rewrote the
+    other's animation."""
+    ad = source.animation_data
+    action = ad.action if ad is not None else None
+    if action is None:
+        return
+    slot = getattr(ad, "action_slot", None)
+    if slot is not None and hasattr(slot, "users"):
+        shared = len(slot.users()) > 1
+    else:
+        shared = action.users - int(action.use_fake_user) > 1
+    if shared:
+        identifier = getattr(slot, "identifier", None)
+        ad.action = action.copy()
+        if identifier is not None and ad.action_slot is None:
+            ad.action_slot = ad.action.slots[identifier]
+
+
 def _curve_sets(source, drivers: bool = True) -> list:
     """The F-curve collections that animate ``source``: its action's (the object's own slot in a
     slotted action, Blender 4.4 and later), its NLA strips' and, with ``drivers``, its drivers."""
     ad = source.animation_data
     if ad is None:
         return []
+    _own_action(source)
     out = [ad.drivers] if drivers else []
     owned = [(ad.action, getattr(ad, "action_slot", None))]
     owned += [(strip.action, getattr(strip, "action_slot", None)) for track in ad.nla_tracks for strip in track.strips]

@@ -233,6 +233,44 @@ def test_a_driver_reading_a_layer_reads_it_after_the_layers_move(addon, cloth_bl
     assert cloth.animation_data.drivers[0].driver.variables[0].targets[0].data_path == ""
 
 
+def test_a_layer_removed_on_one_object_leaves_a_shared_actions_other_user(addon, cloth_blend):
+    """Two cloths playing one action (its slot too): removing a layer on one makes that one's
+    action its own first, and the other plays its keys as before (renumbered in place, the
+    other's second layer lost its keys and its first played the removed layer's fade)."""
+    scene, cloth, _ = _open(cloth_blend)
+    twin = cloth.copy()
+    twin.data = cloth.data.copy()
+    scene.collection.objects.link(twin)
+    for obj in (cloth, twin):
+        _activate(obj)
+        if not obj.foldsmooth.uid:
+            assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+        obj.foldsmooth.layers.clear()
+        for preset in ("smooth-small-folds", "smooth-big-folds"):
+            assert bpy.ops.foldsmooth.layer_add(preset=preset) == {"FINISHED"}
+    for index, values in ((0, (0.1, 0.2)), (1, (0.7, 0.8))):
+        for frame, value in zip((1, 10), values):
+            cloth.foldsmooth.layers[index].factor = value
+            cloth.keyframe_insert(f"foldsmooth.layers[{index}].factor", frame=frame)
+    twin.animation_data_create()
+    twin.animation_data.action = cloth.animation_data.action
+    if hasattr(twin.animation_data, "action_slot"):
+        twin.animation_data.action_slot = cloth.animation_data.action_slot
+
+    def factors(obj):
+        out = []
+        for frame in (1, 10):
+            scene.frame_set(frame)
+            out.append([round(layer.factor, 3) for layer in obj.foldsmooth.layers])
+        return out
+
+    assert factors(twin) == [[0.1, 0.7], [0.2, 0.8]]
+    _activate(cloth)
+    cloth.foldsmooth.active_layer_index = 0
+    assert bpy.ops.foldsmooth.layer_remove() == {"FINISHED"}
+    assert factors(cloth) == [[0.7], [0.8]] and factors(twin) == [[0.1, 0.7], [0.2, 0.8]]
+
+
 def _count_ours(name):
     return sum(1 for fn in getattr(bpy.app.handlers, name) if "foldsmooth" in getattr(fn, "__module__", ""))
 
