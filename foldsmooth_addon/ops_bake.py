@@ -48,6 +48,11 @@ def _start(op, context):
     try:
         start, end = bake.frame_range(context.scene, stack)
         path = bake.absolute(bake.default_path(stack))
+        for other in bpy.data.objects:  # (output names that differ only where a file name cannot)
+            if (other != source and other.foldsmooth.uid and other.foldsmooth.output not in (None, stack.output)
+                    and other.library is None and bake.absolute(bake.default_path(other.foldsmooth)) == path):
+                raise bake.BakeError(f"'{other.name}' bakes to the same file {path}: rename one of the outputs, "
+                                     "or set a Cache File")
         return bake.Bake(context.scene, [source], start, end, [path], bake_weights=stack.bake.weights)
     except (bake.BakeError, ValueError) as exc:
         op.report({"ERROR"}, str(exc))

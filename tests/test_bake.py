@@ -656,3 +656,23 @@ def test_a_bake_with_time_stretching_is_refused(live, tmp_path):
     one_error_line(run("--blend", tmp_path / "stretched.blend", "--frames", "1-2", "--output", tmp_path / "out"),
                    "Time Stretching is on (100 to 200)")
     assert not (tmp_path / "out").exists()
+
+
+def test_two_outputs_whose_names_make_one_file_name_are_refused_by_the_panels_bake(live, tmp_path):
+    """Outputs named "Coat/Sleeve" and "Coat:Sleeve" both make the file name "Coat_Sleeve.pc2": the
+    panel's Bake of either says so (each bake wrote the one file, both outputs then played it)."""
+    _open(live["blend"])
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "coats.blend"))
+    cloth = bpy.data.objects["Cloth"]
+    twin = cloth.copy()
+    twin.data = cloth.data.copy()
+    bpy.context.scene.collection.objects.link(twin)
+    bpy.context.view_layer.objects.active = twin
+    twin.foldsmooth.uid = ""
+    twin.foldsmooth.layers.clear()
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    cloth.foldsmooth.output.name, twin.foldsmooth.output.name = "Coat/Sleeve", "Coat:Sleeve"
+    bpy.context.view_layer.objects.active = cloth
+    with pytest.raises(RuntimeError, match="bakes to the same file"):
+        bpy.ops.foldsmooth.bake()
+    assert not (tmp_path / "foldsmooth").exists()
