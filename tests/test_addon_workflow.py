@@ -239,17 +239,31 @@ def test_mask_weights_edited_in_edit_mode_are_read_again(addon, cloth_blend, lim
 def test_limit_moves_steps_each_move_and_a_keyed_factor_shows_at_once(addon, cloth_blend):
     """Limit Moves through the panel: in playback each vertex's move (output - input) changes at
     most the Move Step a frame, where without it the move jumps further; a Factor keyed on a
-    frame shows on that frame, not eased in over frames (it took 4)."""
+    frame shows on that frame, not eased in over frames (it took 4). The move is compared with
+    last frame's turned with the cloth (``core.turning``; collision off: a pushed vertex's move
+    is not turned)."""
+    from foldsmooth_addon.core.topology import Topology
+    from foldsmooth_addon.core.turning import turned, turns
     scene, cloth = _open(cloth_blend)
     stack = _stack(cloth, "smooth-big-folds")
     layer = stack.layers[0]
+    layer.use_collision = False
     frames = range(FRAMES[0], FRAMES[1] + 1)
+    mesh = cloth.data
+    starts, sizes = np.empty(len(mesh.polygons), np.int64), np.empty(len(mesh.polygons), np.int64)
+    mesh.polygons.foreach_get("loop_start", starts)
+    mesh.polygons.foreach_get("loop_total", sizes)
+    corners = np.empty(len(mesh.loops), np.int64)
+    mesh.loops.foreach_get("vertex_index", corners)
+    topo = Topology.from_polygons(len(mesh.vertices), starts, sizes, corners)
+    inputs = {f: evaluated_positions(cloth, f) for f in frames}
 
     def moves(frames):
-        return {f: o - evaluated_positions(cloth, f) for f, o in _play(scene, stack, frames).items()}
+        return {f: o - inputs[f] for f, o in _play(scene, stack, frames).items()}
 
     def largest_change(m, f):
-        return float(np.linalg.norm(m[f] - m[f - 1], axis=1).max())
+        last = turned(turns(topo, inputs[f - 1], inputs[f]), m[f - 1])
+        return float(np.linalg.norm(m[f] - last, axis=1).max())
 
     free = moves(frames)
     layer.use_move_step = True

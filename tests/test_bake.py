@@ -246,7 +246,7 @@ def test_the_report_says_nothing_was_checked_without_collision(live, tmp_path):
         assert totals["inside_after"] is None and totals["edges_cutting"] is None and totals["frames"] == 3
 
 
-def test_setup_set_and_save_through_the_script(cloth_blend, tmp_path):
+def test_setup_set_and_save_through_the_script(addon, cloth_blend, tmp_path):
     blend = tmp_path / "shot.blend"
     blend.write_bytes(cloth_blend.read_bytes())
     out = run("--blend", blend, "--setup", "Cloth", "--preset", "smooth-big-folds", "--body", "Body",
@@ -283,7 +283,7 @@ def test_set_targets_one_layer_by_name(live, tmp_path):
                    "(the layers: Clean Up Crumpling, Smooth Small Folds)")
 
 
-def test_several_bodies_go_into_one_collection(cloth_blend, tmp_path):
+def test_several_bodies_go_into_one_collection(addon, cloth_blend, tmp_path):
     blend = tmp_path / "shot.blend"
     _open(cloth_blend)
     bpy.ops.mesh.primitive_cube_add(size=0.2, location=(0, 0, -2))
