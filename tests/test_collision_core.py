@@ -1109,7 +1109,7 @@ def test_layer_state_carries_the_answers_only_to_the_next_frame():
                           collision=CollisionSettings(thickness=0.02))
     r1 = layer_run(topo, pos, layer, frame=1, bodies=body)
     assert r1.state.collision is not None and r1.stats["collision"]["carried"] == 0
-    moved = pos + np.float32([0.0, 0.0, 1e-4])  # (the same cloth again would be frame 1's, held)
+    moved = pos + np.float32([0.0, 0.0, 2e-3])  # (the same cloth again would be frame 1's, held)
     r2 = layer_run(topo, moved, layer, state=r1.state, frame=2, bodies=body)
     assert r2.stats["collision"]["carried"] > 0
     r4 = layer_run(topo, pos, layer, state=r2.state, frame=4, bodies=body)  # a jump: no history
