@@ -235,7 +235,8 @@ def on_render_pre(scene, *_args):
     simulated = [f for f in map(bake.simulation_start, stacks) if f is not None and f < frame]
     if all(_has_history(rt, frame) for rt in runtimes) and not (simulated and last != frame):
         return
-    start = min(_opened_start.get(scene.name, _cache_start(stacks, scene)), scene.frame_start)
+    start = _opened_start.get(scene.name)
+    start = min(_cache_start(stacks, scene) if start is None else start, scene.frame_start)
     first = min([max(start, frame - bake.default_preroll(stacks))] + simulated)
     if last is not None and first <= last < frame:  # the next frame, or a frame step: carry on from the last
         first = last + 1

@@ -22,6 +22,7 @@ def renumber(source, order) -> None:
     old index to its new one, or to None (the layer removed: its curves go); so do the driver
     variables anywhere that read its layers (one reading a removed layer reads nothing: its
     driver says so, rather than reading the layer now in that place)."""
+    _own_action(source)
     for curves in _curve_sets(source):
         for fc in list(curves):
             path = _renumbered(fc.data_path, order)
@@ -52,6 +53,7 @@ def _renumbered(path: str, order) -> str | None:
 def copy_keys(source, index: int, to: int) -> None:
     """The keyframes of layer ``index``'s settings copied onto layer ``to`` (drivers are not
     copied: their variables may point at the layer they drive)."""
+    _own_action(source)
     for curves in _curve_sets(source, drivers=False):
         for fc in [fc for fc in curves if (m := PATH.match(fc.data_path)) and int(m.group(1)) == index]:
             path = f"foldsmooth.layers[{to}]{PATH.match(fc.data_path).group(2)}"
@@ -95,7 +97,6 @@ def _curve_sets(source, drivers: bool = True) -> list:
     ad = source.animation_data
     if ad is None:
         return []
-    _own_action(source)
     out = [ad.drivers] if drivers else []
     owned = [(ad.action, getattr(ad, "action_slot", None))]
     owned += [(strip.action, getattr(strip, "action_slot", None)) for track in ad.nla_tracks for strip in track.strips]

@@ -18,7 +18,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from . import runtime
 from .core import pipeline
 from .core.collision import CollisionSettings
-from .core.smoothing import MAX_ITERATIONS, TAUBIN_MAX_GAIN, SmoothSettings, taubin_gain
+from .core.smoothing import MAX_ITERATIONS, SmoothSettings, taubin_stable
 
 _LAYER = pipeline.LayerSettings()
 _DET = pipeline.DetectionSettings()
@@ -81,41 +81,34 @@ def _fold_size_update(self, context):
 
 #: Taubin's pass band: the μ a layer takes where raising λ left its μ invalid or unstable; a
 #: switch to Taubin whose λ and μ cannot make a stable pair (every preset's λ 0.8 with any valid μ
-#: grows the finest wrinkles: the cloth blew up) takes Taubin's own pair instead.
+#: grows the finest wrinkles: the cloth blew up) takes the core's own pair instead (λ 0.5, μ -0.53).
 TAUBIN_PASS_BAND = 0.1
-TAUBIN_PAIR = (0.5, -0.53)
-
-
-def _stable(lam: float, mu: float) -> bool:
-    return -1.5 <= mu < -lam and taubin_gain(lam, mu) <= TAUBIN_MAX_GAIN
 
 
 def _taubin_pair(lam: float, mu: float, switched: bool) -> tuple[float, float]:
     """(λ, μ) for a layer using Taubin: as they are when stable; else μ for this λ (its pass band,
     else just under -λ) when one is stable, else (a method just switched to Taubin) Taubin's pair."""
-    if _stable(lam, mu):
+    if taubin_stable(lam, mu):
         return lam, mu
     for candidate in (lam / (TAUBIN_PASS_BAND * lam - 1.0), -lam - 0.01):
-        if _stable(lam, candidate):
+        if taubin_stable(lam, candidate):
             return lam, candidate
-    return TAUBIN_PAIR if switched else (lam, mu)
+    return (_SMO.lam, _SMO.mu) if switched else (lam, mu)
 
 
-def _smoothing_mu(switched):
+def _taubin_update(prefix: str, switched: bool):
+    """The update of a setting that can make the ``<prefix>_lambda`` / ``<prefix>_mu`` pair
+    Taubin's or change it (``_taubin_pair``; ``switched``: the method's)."""
     def update(self, context):
-        if self.smooth_method == "TAUBIN" or (self.smooth_method == "DELTA_MUSH" and self.delta_inner == "TAUBIN"):
-            pair = _taubin_pair(self.smooth_lambda, self.smooth_mu, switched)
-            if pair != (self.smooth_lambda, self.smooth_mu):
-                self.smooth_lambda, self.smooth_mu = pair
-    return update
-
-
-def _detection_mu(switched):
-    def update(self, context):
-        if self.detection_method == "TAUBIN":
-            pair = _taubin_pair(self.detection_lambda, self.detection_mu, switched)
-            if pair != (self.detection_lambda, self.detection_mu):
-                self.detection_lambda, self.detection_mu = pair
+        if prefix == "smooth":
+            taubin = self.smooth_method == "TAUBIN" or (self.smooth_method == "DELTA_MUSH" and self.delta_inner == "TAUBIN")
+        else:
+            taubin = self.detection_method == "TAUBIN"
+        now = (getattr(self, f"{prefix}_lambda"), getattr(self, f"{prefix}_mu"))
+        pair = _taubin_pair(*now, switched) if taubin else now
+        if pair != now:
+            setattr(self, f"{prefix}_lambda", pair[0])
+            setattr(self, f"{prefix}_mu", pair[1])
     return update
 
 
@@ -253,11 +246,11 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     iterations_override: BoolProperty(name="Keep Iterations", default=_DET.iterations_override,
                                       description="Use the detection iterations below even when a fold size is set")
     detection_method: EnumProperty(name="Detection Smoothing", items=INNER_ITEMS, default=_DET.smoothing.method,
-                                   description="How the detection mesh is smoothed", update=_detection_mu(True))
+                                   description="How the detection mesh is smoothed", update=_taubin_update("detection", True))
     detection_iterations: _iterations("Detection Iterations", "Smoothing iterations of the detection mesh "
                                       "(without a fold size)", _DET.smoothing.iterations)
     detection_lambda: _factor("Detection λ", "Step of each detection smoothing iteration", _DET.smoothing.lam,
-                              update=_detection_mu(False))
+                              update=_taubin_update("detection", False))
     detection_mu: FloatProperty(name="Detection μ", default=_DET.smoothing.mu, min=-1.5, max=0.0,
                                 description="Taubin's shrink-compensating step (must be below −λ)")
     detection_boundary: EnumProperty(name="Detection Borders", items=BOUNDARY_ITEMS, default=_DET.smoothing.boundary,
@@ -306,16 +299,16 @@ class FOLDSMOOTH_PG_layer(bpy.types.PropertyGroup):
     # -- smoothing ----------------------------------------------------------------------------
     smooth_method: EnumProperty(name="Method", items=SMOOTH_ITEMS, default=_SMO.method,
                                 description="How the cloth is smoothed where the smoothing weight allows",
-                                update=_smoothing_mu(True))
+                                update=_taubin_update("smooth", True))
     smooth_iterations: _iterations("Iterations", "Smoothing iterations (without a smoothing width)", _SMO.iterations)
-    smooth_lambda: _factor("λ", "Step of each smoothing iteration", _SMO.lam, update=_smoothing_mu(False))
+    smooth_lambda: _factor("λ", "Step of each smoothing iteration", _SMO.lam, update=_taubin_update("smooth", False))
     smooth_mu: FloatProperty(name="μ", default=_SMO.mu, min=-1.5, max=0.0,
                              description="Taubin's shrink-compensating step (must be below −λ)")
     boundary: EnumProperty(name="Borders", items=BOUNDARY_ITEMS, default=_SMO.boundary,
                            description="How open borders (hems, cuffs) move while smoothing")
     delta_inner: EnumProperty(name="Delta Mush Smoothing", items=INNER_ITEMS, default=_SMO.inner,
                               description="The smoothing Delta Mush applies to the rest and the deformed mesh",
-                              update=_smoothing_mu(True))
+                              update=_taubin_update("smooth", True))
     smooth_chebyshev: BoolProperty(name="Fast Steps", default=_SMO.chebyshev,
                                    description="Same Laplacian result in about √N steps (Chebyshev acceleration; Laplacian only)")
     use_smooth_width: BoolProperty(name="Use Smoothing Width", default=_LAYER.smooth_width is not None,

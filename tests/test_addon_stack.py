@@ -312,8 +312,10 @@ def test_save_reload_plays_again_and_handlers_are_counted(addon, cloth_blend, tm
 
 
 def test_factory_settings_leave_no_handler(addon):
+    names = [name for name, _ in addon.handlers._HANDLERS]
+    assert {"render_complete", "render_cancel"} <= set(names) and all(_count_ours(name) == 1 for name in names)
     bpy.ops.wm.read_factory_settings(use_empty=True)  # unloads extensions (the fixture enables it again)
-    assert _count_ours("frame_change_post") == 0 and _count_ours("depsgraph_update_post") == 0
+    assert [name for name in names if _count_ours(name)] == []
 
 
 def _camera(scene, width, height):

@@ -219,10 +219,8 @@ class LayerState:
     score: np.ndarray | None = None  # the filtered detection score (``score_blend`` / ``score_rise``)
     collision: CollisionMemory | None = None  # the collision stage's answers, reused on the next frame
     moved: np.ndarray | None = None  # (V, 3) the layer's displacement (output - input), with ``move_step``
-    mask: np.ndarray | None = None  # (V,) the painted mask this frame, with ``move_step`` (None: none)
-    settings: LayerSettings | None = None  # this frame's settings, with ``move_step``
-    positions: np.ndarray | None = None  # (V, 3) this frame's input, with ``move_step``
-    #: (this frame's inputs, its result): a next frame with the same inputs is this one (``_held``)
+    #: (this frame's inputs (``_inputs``: copies, a caller may reuse its arrays), its result): a
+    #: next frame with the same inputs is this one (``_held``); the move step reads the inputs too
     held: tuple | None = None
 
 
@@ -444,11 +442,6 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
     new_state = LayerState(frame, seeds, w_f, edge_length, corners_of=corners_of, collision=memory,
                            score=score if filtered else None,
                            moved=None if settings.move_step is None else out - p,
-                           mask=None if settings.move_step is None or m is None else m.copy(),
-                           settings=None if settings.move_step is None else settings,
-                           # copies: a caller may reuse its arrays (the add-on reads each frame's
-                           # cloth into one buffer: the state's turned nothing)
-                           positions=None if settings.move_step is None else p.copy(),
                            held=(inputs, (out, w_f, w_s_full, w_c, stats)))
     return LayerResult(out, w_f, w_s_full, new_state, stats, w_c)
 
@@ -463,8 +456,10 @@ HOLD_MOVE = 0.01
 
 
 def _inputs(p, r, m, pinned, settings, bodies, edge_length) -> tuple:
-    """What a layer's frame is computed from, to compare with the next frame's (``_held``): the
-    arrays copied (a caller may reuse its buffers), the bodies by their geometry's checksums."""
+    """What a layer's frame is computed from, to compare with the next frame's (``_held``,
+    ``_limited``): the arrays copied (a caller may reuse its buffers: the add-on reads each
+    frame's cloth into one, which the move step's turn then compared with itself), the bodies by
+    their geometry's checksums."""
     if bodies is not None and not isinstance(bodies, (list, tuple)):
         bodies = [bodies]
     shapes = None if bodies is None else tuple(
@@ -490,9 +485,8 @@ def _holds(held: tuple, inputs: tuple, w_s, edge_length: float) -> bool:
 def _held(state: LayerState, frame, seeds, w_f, score, stats) -> LayerResult:
     """The held result for a frame whose inputs are its frame's (cloth held after its cache ends, a
     still pose; the cloth within ``HOLD_MOVE``, the rest bit for bit) once the temporal filters
-    have settled (the smoothing weight
-    within ``HOLD_WEIGHT``: a fold that appears in a still pose is still followed, within the
-    documented lag): the output holds still. Computed again, the collision's carried answers
+    have settled (the smoothing weight within ``HOLD_WEIGHT``: a fold that appears in a still
+    pose is still followed, within the documented lag): the output holds still. Computed again, the collision's carried answers
     kept moving it (a sheet on a box, still: 0.08-0.17 edges a frame, never settling). The
     filters go on in the state, and the frame is computed again once the weight moves on."""
     out, _, w_s, w_c, last = state.held[1]
@@ -514,17 +508,18 @@ def _limited(topo, p, out, state, settings, mask, trapped=None):
     not turned: their push is the bodies', not the cloth's (turned, a vertex deep in the sleeve's
     armpit took the other side and popped 9.8 edges)."""
     step = settings.move_step
-    if step is None or state is None or state.moved is None or state.settings != settings:
+    if step is None or state is None or state.moved is None or state.held[0][4] != settings:
         return out, 0
+    before, _, previous_mask = state.held[0][:3]
     d = out.astype(np.float64) - p
-    last = state.moved if state.positions is None else turned(turns(topo, state.positions, p), state.moved)
-    if trapped is not None and state.positions is not None:  # a push out of a body is the body's, not the cloth's
+    last = turned(turns(topo, before, p), state.moved)
+    if trapped is not None:  # a push out of a body is the body's, not the cloth's
         last[trapped] = state.moved[trapped]
     change = d - last
     length = np.linalg.norm(change, axis=1)
     limit = length > step
-    if mask is not None or state.mask is not None:
-        limit &= _same_mask(mask, state.mask, len(p))
+    if mask is not None or previous_mask is not None:
+        limit &= _same_mask(mask, previous_mask, len(p))
     over = limit.nonzero()[0]
     if over.size == 0:
         return out, 0

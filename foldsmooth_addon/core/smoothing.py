@@ -100,6 +100,11 @@ class SmoothSettings:
                              "μ towards -λ (Taubin's own pair is λ 0.5, μ -0.53)")
 
 
+def taubin_stable(lam: float, mu: float) -> bool:
+    """Whether λ and μ make a valid Taubin pair that grows no frequency past ``TAUBIN_MAX_GAIN``."""
+    return bool(np.isfinite(mu) and -1.5 <= mu < -lam and taubin_gain(lam, mu) <= TAUBIN_MAX_GAIN)
+
+
 def taubin_gain(lam: float, mu: float) -> float:
     """The most a Taubin pass (a λ step, then a μ step) scales a frequency of the mesh: the
     largest |(1 - λk)(1 - μk)| over the spectrum of the mean-of-neighbours Laplacian, k in [0, 2]."""
