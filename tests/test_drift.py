@@ -213,3 +213,42 @@ def test_the_rest_move_turns_with_the_smoothed_cloth_not_with_a_neighbour():
     change = np.linalg.norm(after - before, axis=1)
     assert change[v] < 0.1 * edge, change[v] / edge
     assert change.max() < 0.15 * edge, change.max() / edge
+
+
+def _counted(topo, rest, name):
+    """The layer's smoothing of the rest (as ``pipeline._rest_move`` gives it to ``rest_moves``),
+    counting its runs."""
+    from foldsmooth_addon.core.pipeline import _keep_shape
+    from foldsmooth_addon.core.smoothing import smoother_for
+    layer = preset_layer(name, topo.mean_edge_length(rest))
+    runs = []
+
+    def smooth(x, w):
+        runs.append(w)
+        y = smoother_for(topo).smooth(x, layer.smoothing, weight=w, rest=rest)
+        return _keep_shape(topo, x, y, layer.smoothing, w), y
+
+    return (layer.smoothing, True, name), smooth, runs
+
+
+@pytest.mark.parametrize("irregular", [False, True])
+def test_a_rest_no_smoothing_moves_is_not_smoothed_for_each_frames_weights(irregular):
+    """A regular grid's rest is a fixed point of the smoothing (its full-weight smoothing moves
+    nothing): no weight moves it, and each frame's new weights cost no smoothing of it. An
+    irregular rest is smoothed with each frame's weights, with the answer it had before."""
+    from foldsmooth_addon.core import drift
+    rest, topo = _sheet(irregular)
+    rest = rest.astype(np.float32)
+    settings, smooth, runs = _counted(topo, rest, "smooth-small-folds")
+    rng = np.random.default_rng(3)
+    for frame in range(3):
+        w = rng.uniform(0, 1, topo.n_verts).astype(np.float32)
+        got = drift.rest_moves(topo, rest, w, settings, smooth)
+        want = drift._moves(topo, rest, w, smooth)
+        if irregular:
+            assert want is not None and np.abs(want).max() > 0.05 * topo.mean_edge_length(rest)
+            np.testing.assert_array_equal(got, want)
+        else:
+            assert got is None and want is None
+    # the full weight asked once, then each frame's weights, each twice above (rest_moves, _moves)
+    assert [w is None for w in runs] == [True] + [False] * (6 if irregular else 3)
