@@ -21,9 +21,7 @@ from .core.pipeline import check_layer, run_stack, stack_edge_length
 from .core.topology import topology_for
 from .mesh_io import loose_edge_vertices, read_polygons, read_positions, read_vertex_group, seam_vertices, \
     write_point_attribute, write_positions, write_vertex_group
-from .props import NAME_BYTES, attribute_name, group_names
-
-COLLISION_GROUP = "FoldSmooth Collision"
+from .props import COLLISION_GROUP, NAME_BYTES, attribute_name, group_names, written_groups
 
 
 class StackError(Exception):
@@ -144,8 +142,8 @@ def _local(p: np.ndarray, matrix) -> np.ndarray:
     return (p.astype(np.float64) @ m[:3, :3].T + m[:3, 3]).astype(np.float32)
 
 
-MISSING_OUTPUT = ("the output object is missing: pick one in the stack's Output field (a mesh with the cloth's "
-                  "vertices), or remove the stack and add it again, which makes one (its layers go)")
+MISSING_OUTPUT = ("the output object is missing: New Output (beside the panel's Output field) makes one, the "
+                  "layers kept, or pick one there (a mesh with the cloth's vertices)")
 
 
 def own_mesh(output) -> None:
@@ -223,13 +221,23 @@ def _rest(rt, stack, source, n: int):
     return rt.rest
 
 
-def layer_mask(rt, layer, source, output, n: int):
+def layer_mask(rt, layer, source, output, n: int, written=()):
     """A layer's painted mask (None: none chosen), cached until the group's weights change
-    (see ``handlers``: a finished paint stroke forgets the cache)."""
+    (see ``handlers``: a finished paint stroke forgets the cache) or it goes: a group renamed or
+    deleted is the layer's error on the next frame (its cached weights went on smoothing, until
+    the file was opened again). ``written``: the groups the stack writes every frame, which no
+    mask reads (read once, a layer's Fold group as another's mask held its first frame's)."""
     if not layer.mask_group:
         return None
     obj = source if layer.mask_on_source else output
     key = (obj.name, layer.mask_group)
+    if layer.mask_group in written and obj == output:
+        rt.masks.pop(key, None)
+        raise ValueError(f"mask group '{layer.mask_group}' is written by FoldSmooth on every frame: mask with a "
+                         "group of your own (Paint Mask makes one)")
+    if obj.vertex_groups.get(layer.mask_group) is None:
+        rt.masks.pop(key, None)
+        raise ValueError(f"mask group '{layer.mask_group}' is not on '{obj.name}'")
     cached = rt.masks.get(key)
     if cached is None:
         weights = read_vertex_group(obj, layer.mask_group)
@@ -308,6 +316,7 @@ def _layer_inputs(rt, layers, source, output, n, edge_length, size):
     (``edge_length`` and ``size``: the cloth's, as ``check_layer`` takes them: a fold size the
     cloth cannot hold is the layer's error)."""
     rows = []
+    written = written_groups(source.foldsmooth)
     for layer in layers:
         if not layer.uid:
             raise StackError(f"layer '{layer.name}' has no ID (add layers with the operators)")
@@ -318,7 +327,7 @@ def _layer_inputs(rt, layers, source, output, n, edge_length, size):
             s = settings.layer_settings(layer)
             if layer.enabled:
                 check_layer(s, edge_length, size)
-            mask = layer_mask(rt, layer, source, output, n) if layer.enabled else None
+            mask = layer_mask(rt, layer, source, output, n, written) if layer.enabled else None
         except ValueError as exc:
             runtime.set_layer_error(layer.uid, str(exc))
             continue
@@ -351,13 +360,13 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, motion_st
     if output is None:
         raise StackError(MISSING_OUTPUT)
     if output.name not in scene.objects:  # (appending the cloth alone brings its output into the file only)
-        raise StackError(f"the output '{output.name}' is not in scene '{scene.name}': link it into the scene (or "
-                         "pick another output)")
+        raise StackError(f"the output '{output.name}' is not in scene '{scene.name}' (deleted?): New Output makes "
+                         "another (the layers stay), or link it into the scene")
     if output.type != "MESH":
         raise StackError(f"the output '{output.name}' is not a mesh")
     if output == source or output.data == source.data:  # the stack's writes would go to the cloth
         raise StackError(f"the output '{output.name}' is the cloth itself or shares its mesh: pick another "
-                         "output (or remove the stack and add it again, which makes one); nothing was written")
+                         "output, or New Output makes one; nothing was written")
     if output.mode == "EDIT":  # its edit mesh is written back on leaving: our writes would be lost
         raise StackError(f"the output '{output.name}' is in Edit Mode, which keeps its own copy of the mesh: leave "
                          "Edit Mode to see the stack's result; nothing was written")
@@ -392,8 +401,8 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, motion_st
                              "written (FoldSmooth smooths the cloth's own vertices: Move Modifiers to Output, "
                              "and they apply to the smoothed cloth; headless: the bake's --move-modifiers)")
         raise StackError(f"topology changed: '{source.name}' has {n} vertices on frame {frame}, its output "
-                         f"{len(output.data.vertices)}; nothing was written (remove and re-add the stack to "
-                         "start over)")
+                         f"{len(output.data.vertices)}; nothing was written (New Output makes an output of the "
+                         "cloth as it is now, the layers kept)")
     if not abs(np.linalg.det(np.asarray(placed, dtype=np.float64)[:3, :3])) > 1e-18:
         raise StackError(f"the output '{output.name}' is scaled to 0 on frame {frame}, so its space cannot hold the "
                          "cloth's positions: hide it with the eye or the render toggle instead; nothing was written")

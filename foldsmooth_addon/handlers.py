@@ -59,7 +59,7 @@ def run_stack_safely(scene, depsgraph, source, motion_step: bool = False) -> boo
     else:
         rt.reported = ""
         return True
-    rt.status.error, rt.status.frame = message, scene.frame_current
+    rt.status = runtime.Status(frame=scene.frame_current, error=message)  # no stats of an earlier frame under it
     runtime.forget_history(source.foldsmooth.uid)
     once = _once(message)
     if rt.reported != once:

@@ -13,7 +13,7 @@ from bpy.props import BoolProperty, EnumProperty
 from . import copies, evaluate, handlers, layer_animation, props, runtime, settings
 from .core import presets
 from .core.topology import topology_for
-from .mesh_io import read_polygons, read_positions, write_positions, write_vertex_group
+from .mesh_io import read_polygons, read_positions, read_vertex_group, write_positions, write_vertex_group
 from .ops_modal import FrameLoop
 
 
@@ -250,6 +250,48 @@ class FOLDSMOOTH_OT_stack_remove(OnStack, bpy.types.Operator):
             if mesh.users == 0:
                 bpy.data.meshes.remove(mesh)
         return {"FINISHED"}
+
+
+class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
+    """Make a new output object from the cloth as it is now, the layers kept (after the output was
+    deleted, or the cloth's vertex count changed); the old output, if any, is left as it is"""
+
+    bl_idname = "foldsmooth.output_new"
+    bl_label = "New Output"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        source = active_source(context)
+        stack = source.foldsmooth
+        old = stack.output
+        output = create_output(source, context.evaluated_depsgraph_get())
+        kept = _copy_masks(stack, old, output)
+        stack.output = output
+        runtime.forget(stack.uid)
+        copies.forget()
+        refresh(context, source)
+        text = f"New output '{output.name}'"
+        if kept:
+            text += f", with the masks {', '.join(kept)}"
+        if old is not None:
+            text += f"; '{old.name}' is left as it was"
+        self.report({"INFO"}, text)
+        return {"FINISHED"}
+
+
+def _copy_masks(stack, old, output) -> list:
+    """The painted masks of the layers copied from the ``old`` output to ``output`` where both have
+    the same vertices (a mask of other vertices cannot be carried over: the layer says it is missing)."""
+    if old is None or len(old.data.vertices) != len(output.data.vertices):
+        return []
+    names = sorted({layer.mask_group for layer in stack.layers if layer.mask_group and not layer.mask_on_source})
+    kept = []
+    for name in names:
+        weights = read_vertex_group(old, name)
+        if weights is not None and output.vertex_groups.get(name) is None:
+            write_vertex_group(output, name, weights)
+            kept.append(name)
+    return kept
 
 
 class FOLDSMOOTH_OT_layer_add(OnStack, bpy.types.Operator):
@@ -589,7 +631,7 @@ class FOLDSMOOTH_OT_move_modifiers(OnStack, bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (FOLDSMOOTH_OT_stack_add, FOLDSMOOTH_OT_stack_remove, FOLDSMOOTH_OT_layer_add, FOLDSMOOTH_OT_layer_remove,
+classes = (FOLDSMOOTH_OT_stack_add, FOLDSMOOTH_OT_stack_remove, FOLDSMOOTH_OT_output_new, FOLDSMOOTH_OT_layer_add, FOLDSMOOTH_OT_layer_remove,
            FOLDSMOOTH_OT_layer_duplicate, FOLDSMOOTH_OT_layer_move, FOLDSMOOTH_OT_preset_apply, FOLDSMOOTH_OT_recompute,
            FOLDSMOOTH_OT_recompute_from_start, FOLDSMOOTH_OT_paint_mask, FOLDSMOOTH_OT_live_toggle,
            FOLDSMOOTH_OT_freeze, FOLDSMOOTH_OT_move_modifiers)

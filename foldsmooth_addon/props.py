@@ -125,9 +125,31 @@ def _own_length(self, context):
 NAME_BYTES = 48
 
 
+#: The vertex group of the collision weight on the output (the stack's, over its layers).
+COLLISION_GROUP = "FoldSmooth Collision"
+
+
 def group_names(layer_name: str) -> tuple[str, str]:
     """Vertex groups of a layer's fold weight (w_f) and smoothing weight (w_s) on the output."""
     return f"{layer_name} Fold", f"{layer_name} Smooth"
+
+
+def written_groups(stack) -> set:
+    """The vertex groups a stack writes on its output every frame (its layers' and the collision's)."""
+    return {COLLISION_GROUP, *(g for layer in stack.layers for g in group_names(layer.name))}
+
+
+def _groups_switched(self, context):
+    """Write Vertex Groups off: the groups written so far go (left, they held their last frame's
+    weights while the attributes moved on, and a modifier masked by one used those)."""
+    runtime.get(self.uid).group_levels.clear()
+    output = self.output
+    if self.write_vertex_groups or output is None or output.library is not None:
+        return
+    for name in written_groups(self):
+        group = output.vertex_groups.get(name)
+        if group is not None:
+            output.vertex_groups.remove(group)
 
 
 def attribute_name(group: str) -> str:
@@ -393,9 +415,10 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
                             description="Vertices of the cloth's pin group keep the simulation's positions: "
                             "smoothing leaves them where the cloth is attached (collision still pushes any "
                             "found inside a body)")
-    write_vertex_groups: BoolProperty(name="Write Vertex Groups", default=True,
+    write_vertex_groups: BoolProperty(name="Write Vertex Groups", default=True, update=_groups_switched,
                                       description="Write the fold, smoothing and collision weights into vertex groups "
-                                      "of the output every frame (attributes are written either way)")
+                                      "of the output every frame (attributes are written either way); off, the "
+                                      "groups written so far are removed")
     body: PointerProperty(name="Body", type=bpy.types.Object, update=_picked("body"),
                           description="The body the cloth is pushed out of (its evaluated mesh of each frame)")
     body_collection: PointerProperty(name="Body Collection", type=bpy.types.Collection, update=_picked("body_collection"),

@@ -25,8 +25,9 @@ class FOLDSMOOTH_UL_layers(bpy.types.UIList):
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         row = layout.row(align=True)
-        row.prop(item, "name", text="", emboss=False, icon="ERROR" if item.error else "MOD_SMOOTH")
-        row.label(text=item.bl_rna.properties["target"].enum_items[item.target].name)
+        split = row.split(factor=0.65, align=True)  # the name first: two layers' names cut alike were one
+        split.prop(item, "name", text="", emboss=False, icon="ERROR" if item.error else "MOD_SMOOTH")
+        split.label(text=item.bl_rna.properties["target"].enum_items[item.target].name)
         row.prop(item, "enabled", text="", emboss=False, icon="HIDE_OFF" if item.enabled else "HIDE_ON")
 
 
@@ -63,9 +64,11 @@ class _Layer(_Base):
         self.draw_layer(self.layout, source := _source(context), _active_layer(source.foldsmooth))
 
 
-def _hint_box(layout, text, icon):
-    """A box with ``text`` wrapped to the panel (labels do not wrap), ``icon`` on its first line."""
+def _hint_box(layout, text, icon, alert=False):
+    """A box with ``text`` wrapped to the panel (labels do not wrap: an error cut in the middle hid
+    the name it was about), ``icon`` on its first line."""
     box = layout.box()
+    box.alert = alert
     for i, line in enumerate(textwrap.wrap(text, 40)):
         box.label(text=line, icon=icon if i == 0 else "BLANK1")
 
@@ -97,7 +100,9 @@ def _stack_panel_draw(self, context):
                        (bake.after_collision(source), "INFO")):
         if hint:
             _hint_box(col, hint[0].upper() + hint[1:], icon)
-    col.prop(stack, "output")
+    row = col.row(align=True)
+    row.prop(stack, "output")
+    row.operator("foldsmooth.output_new", text="", icon="ADD")
     col.prop(stack, "body")
     col.prop(stack, "body_collection", text="Bodies")
     col.prop(stack, "close_holes")
@@ -125,9 +130,7 @@ def _stack_panel_draw(self, context):
         row.operator_menu_enum("foldsmooth.preset_apply", "preset", text="Apply Preset", icon="PRESET")
         row.operator("foldsmooth.paint_mask", icon="BRUSH_DATA")
         if layer.error:
-            box = layout.box()
-            box.alert = True
-            box.label(text=f"{layer.name}: {layer.error}", icon="ERROR")
+            _hint_box(layout, f"{layer.name}: {layer.error}", "ERROR", alert=True)
     row = layout.row(align=True)
     row.operator("foldsmooth.recompute", icon="FILE_REFRESH")
     row.operator("foldsmooth.recompute_from_start", icon="PREV_KEYFRAME")
@@ -138,9 +141,7 @@ def _stack_panel_draw(self, context):
 
     status = runtime.status(stack.uid)
     if status.error:
-        box = layout.box()
-        box.alert = True
-        box.label(text=f"Frame {status.frame}: {status.error}", icon="ERROR")
+        _hint_box(layout, f"Frame {status.frame}: {status.error}", "ERROR", alert=True)
 
 
 def _draw_status(self, context):

@@ -101,6 +101,101 @@ def test_missing_mask_group_is_the_layer_message(stack):
     assert layer.error == ""
 
 
+def _mask(output, name, weights):
+    group = output.vertex_groups.new(name=name)
+    for value in np.unique(weights):
+        group.add(np.flatnonzero(weights == value).tolist(), float(value), "REPLACE")
+    return group
+
+
+def test_a_mask_group_renamed_or_deleted_is_the_layer_message_on_the_next_frame(stack):
+    """The mask's weights are cached between strokes: renamed or deleted, the group's cached weights
+    went on smoothing with no message until the file was opened again (then the layer stopped)."""
+    layer = stack.foldsmooth.layers[0]
+    output = stack.foldsmooth.output
+    group = _mask(output, "Mask", np.ones(len(output.data.vertices), np.float32))
+    layer.mask_group = "Mask"
+    bpy.context.scene.frame_set(11)
+    assert layer.error == ""
+    group.name = "Renamed"
+    bpy.context.scene.frame_set(12)
+    assert "mask group 'Mask' is not on" in layer.error
+    group.name = "Mask"
+    bpy.context.scene.frame_set(13)
+    assert layer.error == ""
+    output.vertex_groups.remove(group)
+    bpy.context.scene.frame_set(14)
+    assert "mask group 'Mask' is not on" in layer.error
+    np.testing.assert_allclose(evaluated_positions(output, 14), evaluated_positions(stack, 14), atol=1e-5)  # left out
+
+
+def test_a_group_the_stack_writes_is_no_mask(stack):
+    """A layer's Fold group as another layer's mask was read once and held its first frame's weights
+    (the search field offers it: it is a group on the output)."""
+    bpy.ops.foldsmooth.layer_add(preset="smooth-all")
+    layer = stack.foldsmooth.layers[1]
+    for name in ("Smooth Small Folds Fold", "FoldSmooth Collision"):
+        layer.mask_group = name
+        bpy.context.scene.frame_set(11 if name.endswith("Fold") else 12)
+        assert layer.error.startswith(f"mask group '{name}' is written by FoldSmooth"), layer.error
+        assert stack.foldsmooth.layers[0].error == ""
+
+
+def test_a_failed_frame_shows_no_statistics_of_an_earlier_one(stack):
+    assert json.loads(stack.foldsmooth.last_stats)["frame"] == 10
+    bpy.data.objects.remove(bpy.data.objects["Body"])
+    bpy.context.scene.frame_set(11)
+    assert stack.foldsmooth.last_error and stack.foldsmooth.last_frame == 11
+    assert stack.foldsmooth.last_stats == ""  # (frame 10's stats were shown under frame 11)
+
+
+def test_write_vertex_groups_off_removes_the_groups_written(stack):
+    """Off, the groups stayed with their last frame's weights (a modifier masked by one used them
+    while the attributes moved on)."""
+    output = stack.foldsmooth.output
+    groups = {"Smooth Small Folds Fold", "Smooth Small Folds Smooth", "FoldSmooth Collision"}
+    mine = output.vertex_groups.new(name="Mine")
+    assert groups <= set(output.vertex_groups.keys())
+    stack.foldsmooth.write_vertex_groups = False
+    assert not groups & set(output.vertex_groups.keys()) and output.vertex_groups.get("Mine") == mine
+    bpy.context.scene.frame_set(11)
+    assert not groups & set(output.vertex_groups.keys())
+    assert "fs_smooth_small_folds_fold" in output.data.attributes  # the attributes are written either way
+    stack.foldsmooth.write_vertex_groups = True
+    bpy.context.scene.frame_set(12)
+    assert groups <= set(output.vertex_groups.keys())
+
+
+def test_new_output_keeps_the_layers_and_their_masks(stack):
+    """The output deleted (in the outliner it only leaves the scene: the stack still points at it)
+    or its vertices no longer the cloth's: the message said to remove the stack and add it again,
+    losing the layers; New Output makes another, the layers, settings and masks kept."""
+    old = stack.foldsmooth.output
+    layer = stack.foldsmooth.layers[0]
+    layer.fold_size = 0.25
+    mask = np.zeros(len(old.data.vertices), np.float32)
+    mask[: mask.size // 2] = 1.0
+    _mask(old, "Mask", mask)
+    layer.mask_group = "Mask"
+    for collection in old.users_collection:
+        collection.objects.unlink(old)
+    bpy.context.scene.frame_set(11)
+    assert "is not in scene 'Scene' (deleted?): New Output makes another" in stack.foldsmooth.last_error
+    bpy.ops.foldsmooth.output_new()
+    new = stack.foldsmooth.output
+    assert new != old and new.name in bpy.context.scene.objects and old.name in bpy.data.objects
+    assert stack.foldsmooth.last_error == "" and layer.error == "" and layer.fold_size == 0.25
+    from foldsmooth_addon.mesh_io import read_vertex_group
+    np.testing.assert_array_equal(read_vertex_group(new, "Mask"), mask)
+    moved = np.linalg.norm(evaluated_positions(new, 12) - evaluated_positions(stack, 12), axis=1)
+    assert moved[mask == 0].max() < 1e-6 and moved[mask == 1].max() > 1e-4  # the mask holds on the new output
+    bpy.data.objects.remove(new)
+    bpy.context.scene.frame_set(13)
+    assert stack.foldsmooth.last_error.startswith("the output object is missing: New Output")
+    bpy.ops.foldsmooth.output_new()
+    assert stack.foldsmooth.last_error == "" and len(stack.foldsmooth.layers) == 1
+
+
 def test_a_fold_size_too_wide_for_the_cloth_is_the_layer_message(stack):
     """Detection that would take more smoothing iterations than the limit is the layer's message
     (it said 'internal error' with a traceback and stopped the stack)."""

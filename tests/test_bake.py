@@ -636,9 +636,9 @@ def test_a_bake_with_its_output_deleted_is_one_line(live, tmp_path, output):
     blend = tmp_path / "no_output.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     args = ["--output", tmp_path / "out"] if output else []
-    one_error_line(run("--blend", blend, "--frames", "1-3", *args), "the output object is missing: pick one")
+    one_error_line(run("--blend", blend, "--frames", "1-3", *args), "the output object is missing: New Output")
     bpy.context.scene.frame_set(2)
-    assert bpy.data.objects["Cloth"].foldsmooth.last_error.startswith("the output object is missing: pick one")
+    assert bpy.data.objects["Cloth"].foldsmooth.last_error.startswith("the output object is missing: New Output")
 
 
 def test_an_object_given_twice_is_one_line(live):
