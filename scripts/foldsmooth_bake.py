@@ -99,8 +99,8 @@ def parser() -> argparse.ArgumentParser:
                       help="stacks to bake, by source object name (default: every stack in the file)")
     bake.add_argument("--frames", metavar="START-END", type=frame_range, help="frames to bake (default: the scene's)")
     bake.add_argument("--output", metavar="PATH", help="bake/plan: folder for one <output object>.pc2 per "
-                      "stack; merge: the merged file (chunk files) or folder (chunk folders)")
-    bake.add_argument("--report", metavar="FILE.json", help="write per-frame, per-layer figures to this file")
+                      "stack (//: beside the .blend); merge: the merged file (chunk files) or folder (chunk folders)")
+    bake.add_argument("--report", metavar="FILE.json", help="write per-frame, per-layer figures to this file (//: beside the .blend)")
     bake.add_argument("--save", action="store_true", help="save the .blend after baking (Mesh Cache set up)")
     bake.add_argument("--setup", metavar="SOURCE", help="create a stack on this object first (file without one)")
     bake.add_argument("--preset", metavar="NAME", help="with --setup: the preset of the new stack's layer")
@@ -241,6 +241,18 @@ def _passed_on(args) -> list[str]:
     return out
 
 
+def _resolved(path: str, blend: str) -> str:
+    """``path`` made absolute: one starting with ``//`` (Blender's "beside the .blend", as the
+    add-on's own bake paths are) from the .blend's folder, else from the working folder (``//x``
+    was taken as a path from the root: a bake run from ``/`` wrote there, its saved Mesh Cache
+    looked beside the .blend and the shot played still)."""
+    if not path.startswith("//"):
+        return os.path.abspath(path)
+    if not blend:
+        raise UsageError(f"{path} is relative to the .blend, which is not saved yet: give an absolute path")
+    return os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(blend)), path[2:]))
+
+
 def plan(args) -> list[list[str]]:
     """One bake command per chunk of ``--chunk`` frames, then the merge of their folders; the
     paths absolute, since a farm runs the commands from its own working folder."""
@@ -248,7 +260,7 @@ def plan(args) -> list[list[str]]:
     if not blend:
         raise UsageError("--plan needs --blend FILE (no .blend is open)")
     blend = os.path.abspath(blend)
-    output = os.path.abspath(args.output) if args.output else os.path.join(os.path.dirname(blend), "foldsmooth")
+    output = _resolved(args.output, blend) if args.output else os.path.join(os.path.dirname(blend), "foldsmooth")
     script = str(Path(__file__).resolve())
     start, end = args.plan
     commands, folders = [], []
@@ -263,7 +275,7 @@ def plan(args) -> list[list[str]]:
             command = [args.blender, "-b", blend, "-P", script, "--", *frames, "--output", folder]
         command += _passed_on(args)
         if args.report:
-            stem, ext = os.path.splitext(os.path.abspath(args.report))
+            stem, ext = os.path.splitext(_resolved(args.report, blend))
             command += ["--report", f"{stem}.{a}-{b}{ext or '.json'}"]
         commands.append(command)
     merge_python = args.python or args.bake_python or "python3"  # a farm's bpy Python has numpy
@@ -561,6 +573,7 @@ def _bake(bpy, args):
         # library's, so the file is read again
         bpy.ops.wm.open_mainfile(filepath=bpy.data.filepath)
     scene = bpy.context.scene
+    report = args.report and _resolved(args.report, bpy.data.filepath)
     sources = [_setup(bpy, args, fsbake)] if args.setup else []
     if args.objects or not sources:
         sources += [s for s in _stacks(bpy, args) if s not in sources]
@@ -573,7 +586,7 @@ def _bake(bpy, args):
     folder = made = None
     try:
         if args.output:
-            folder = os.path.abspath(args.output)
+            folder = _resolved(args.output, bpy.data.filepath)
             paths = [os.path.join(folder, fsbake.file_name(s.foldsmooth.output)) for s in sources]
         else:
             paths = [fsbake.absolute(fsbake.default_path(s.foldsmooth)) for s in sources]
@@ -587,7 +600,7 @@ def _bake(bpy, args):
             raise UsageError(f"'{source.name}': its collision layers have no body: set the stack's body or collection "
                              "(--body with --setup), or switch their collision off (--set use_collision=false)")
     # unwritable: say so before baking, not after (Blender saves through a temporary file beside the .blend)
-    for option, target in (("--report", args.report), ("--save", args.save and bpy.data.filepath)):
+    for option, target in (("--report", report), ("--save", args.save and bpy.data.filepath)):
         if not target:
             continue
         probe = f"{os.path.abspath(target)}.{os.getpid()}.tmp"
@@ -624,8 +637,8 @@ def _bake(bpy, args):
             raise UsageError(str(exc)) from None
         raise
     print(f"baked {len(job.jobs)} stack(s), frames {start}-{end} (pre-rolled {job.prerolled} of {job.preroll})", flush=True)
-    if args.report:
-        _report(bpy, fsbake, package, job, args.report)
+    if report:
+        _report(bpy, fsbake, package, job, report)
     if args.save:
         try:
             bpy.ops.wm.save_mainfile()

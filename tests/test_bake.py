@@ -5,6 +5,7 @@ cancelled bake leaves the previous cache alone, and farm chunks merge into the s
 import json
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -639,6 +640,31 @@ def test_a_bake_with_its_output_deleted_is_one_line(live, tmp_path, output):
     one_error_line(run("--blend", blend, "--frames", "1-3", *args), "the output object is missing: New Output")
     bpy.context.scene.frame_set(2)
     assert bpy.data.objects["Cloth"].foldsmooth.last_error.startswith("the output object is missing: New Output")
+
+
+def test_double_slash_paths_are_beside_the_blend_from_any_working_folder(live, tmp_path):
+    """``--output //DIR`` from another working folder: it went to the root of the file system (a
+    bake run from ``/``), and the Mesh Cache ``--save`` set up looked beside the .blend: the shot
+    played still."""
+    shot = tmp_path / "shot"
+    shot.mkdir()
+    blend = shot / "sh.blend"
+    shutil.copy(live["blend"], blend)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    name = f"fs_rel_{os.getpid()}"
+    out = subprocess.run([sys.executable, str(SCRIPT), "--blend", str(blend), "--frames", "1-3", "--output",
+                          f"//{name}", "--report", f"//{name}.json", "--save"], capture_output=True, text=True,
+                         timeout=600, cwd=elsewhere)
+    for stray in (Path("/") / name, Path("/") / f"{name}.json"):  # (where it went)
+        shutil.rmtree(stray, ignore_errors=True) if stray.is_dir() else stray.unlink(missing_ok=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    cache = shot / name / f"{OUTPUT}.pc2"
+    assert cache.is_file() and (shot / f"{name}.json").is_file()
+    _open(blend)
+    mod = next(m for m in bpy.data.objects[OUTPUT].modifiers if m.type == "MESH_CACHE")
+    assert Path(bpy.path.abspath(mod.filepath)).resolve() == cache.resolve()
+    assert np.abs(_evaluated_local(bpy.data.objects[OUTPUT], 3) - live["positions"][3 - FRAMES[0]]).max() < 1e-5
 
 
 def test_an_object_given_twice_is_one_line(live):

@@ -193,6 +193,17 @@ def test_plan_gives_each_chunk_its_own_report():
         "/farm/reports/sh020.1-40.json", "/farm/reports/sh020.41-80.json", "/farm/reports/sh020.81-100.json"]
 
 
+def test_plan_takes_double_slash_paths_beside_the_blend():
+    """``//`` is Blender's "beside the .blend" (the add-on's own bake paths are written so): it was
+    taken from the root, and the planned chunks went to /caches."""
+    commands = [shlex.split(line) for line in run(
+        "--plan", "1-10", "--chunk", "5", "--blend", "/shots/sh020.blend", "--output", "//caches",
+        "--report", "//reports/sh020.json").stdout.splitlines()]
+    assert [_options(c).output for c in commands[:-1]] == ["/shots/caches/chunks/1-5", "/shots/caches/chunks/6-10"]
+    assert _options(commands[0]).report == "/shots/reports/sh020.1-5.json"
+    assert commands[-1][-2:] == ["--output", "/shots/caches"]
+
+
 def test_planned_merge_runs_on_the_planned_chunk_folders(tmp_path):
     out = run("--plan", "3-12", "--chunk", "4", "--blend", tmp_path / "shot.blend", "--output", tmp_path / "out",
               "--python", sys.executable)
