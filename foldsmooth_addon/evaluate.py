@@ -157,6 +157,15 @@ def own_mesh(output) -> None:
         output.data = output.data.copy()
 
 
+def _enabled_in(obj, layer_collection) -> bool:
+    """Whether a viewport's depsgraph places ``obj``: not disabled in viewports (the monitor icon),
+    in a collection of the view layer neither disabled nor excluded (hidden with the eye, it is)."""
+    if obj.hide_viewport or layer_collection.exclude or layer_collection.collection.hide_viewport:
+        return False
+    return layer_collection.collection.objects.get(obj.name) == obj or any(
+        _enabled_in(obj, child) for child in layer_collection.children)
+
+
 def _placement(output, depsgraph):
     """The output's world matrix on the frame ``depsgraph`` shows: a render's own evaluation (the
     original's is the window's, of another frame: an output parented to an animated empty
@@ -374,6 +383,10 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, motion_st
         raise StackError(f"'{source.name}' is in Edit Mode, where Blender does not simulate its cloth: leave Edit "
                          "Mode and the stack runs again; nothing was written")
     own_mesh(output)
+    if depsgraph.mode != "RENDER" and not _enabled_in(output, depsgraph.view_layer.layer_collection):
+        raise StackError(f"the output '{output.name}' is disabled in viewports (the monitor icon) or its collection "
+                         "is excluded from the view layer, so Blender does not place it (a baked shot rendered "
+                         "the cloth off by the output's transform): hide it with the eye instead; nothing was written")
     placed = _placement(output, depsgraph)
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))

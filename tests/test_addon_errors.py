@@ -166,6 +166,33 @@ def test_write_vertex_groups_off_removes_the_groups_written(stack):
     assert groups <= set(output.vertex_groups.keys())
 
 
+def test_an_output_disabled_in_viewports_is_the_stacks_message(stack):
+    """Out of the depsgraph, the output's world matrix is not Blender's (the identity once the file
+    is read, in Blender 5.0): the stack wrote the cloth in its space, and a baked shot rendered the
+    cloth off by the output's transform."""
+    output = stack.foldsmooth.output
+    output.location.z += 0.6
+    output.hide_viewport = True
+    _unchanged_after(stack, 11)
+    assert stack.foldsmooth.last_error.startswith(f"the output '{output.name}' is disabled in viewports")
+    output.hide_viewport = False
+    output.hide_set(True)  # hidden with the eye: still placed
+    bpy.context.scene.frame_set(12)
+    assert stack.foldsmooth.last_error == ""
+    output.hide_set(False)
+    world = np.asarray(output.matrix_world)
+    placed = local_positions(output.data) @ world[:3, :3].T + world[:3, 3]
+    assert np.abs(placed - evaluated_positions(stack, 12)).max() < 0.05  # where the cloth is (smoothed)
+    shots = bpy.data.collections.new("Shots")
+    bpy.context.scene.collection.children.link(shots)
+    for collection in output.users_collection:
+        collection.objects.unlink(output)
+    shots.objects.link(output)
+    bpy.context.view_layer.layer_collection.children["Shots"].exclude = True
+    bpy.context.scene.frame_set(13)
+    assert stack.foldsmooth.last_error.startswith(f"the output '{output.name}' is"), stack.foldsmooth.last_error
+
+
 def test_new_output_keeps_the_layers_and_their_masks(stack):
     """The output deleted (in the outliner it only leaves the scene: the stack still points at it)
     or its vertices no longer the cloth's: the message said to remove the stack and add it again,
