@@ -221,6 +221,7 @@ class Bake:
         self._live = {}
         for source in sources:
             self._check(source)
+            self._check_cache(source)
         try:
             for source, path in zip(sources, paths):
                 stack = source.foldsmooth
@@ -265,6 +266,15 @@ class Bake:
             raise BakeError(f"'{source.name}': the stack has no output object")
         if not any(map(may_run, stack.layers)):
             raise BakeError(f"'{source.name}': the stack has no enabled layer")
+
+    def _check_cache(self, source):
+        """The cloth's disk cache holds every frame to bake (a partly deleted one baked a frozen
+        cloth with no word)."""
+        gone = evaluate.missing_disk_frames(source, self.frames[0], self.end)
+        if gone and not evaluate.missing_disk_cache(source):  # (no file at all: the frame's own message)
+            raise BakeError(f"the cloth cache of '{source.name}' is baked to disk but has no file for frames "
+                            f"{evaluate.frames_text(gone)}, so Blender shows an earlier frame of the cloth there "
+                            "(frozen): bake the cloth again")
 
     @property
     def total(self) -> int:

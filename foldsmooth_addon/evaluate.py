@@ -102,29 +102,73 @@ def unbaked_cache(source) -> str:
             "re-simulates it, so bake the cloth first")
 
 
+def _disk_cache(source):
+    """(point cache, folder, file prefix) of a cloth cache baked to disk, else None (not baked, in
+    memory, or an unsaved file's, in Blender's temporary folder)."""
+    cloth = cloth_modifier(source)
+    cache = cloth.point_cache if cloth is not None else None
+    if cache is None or not (cache.is_baked and cache.use_disk_cache):
+        return None
+    if cache.use_external:
+        return cache, bpy.path.abspath(cache.filepath), cache.name
+    if not bpy.data.filepath:
+        return None
+    # //blendcache_<file name without .blend>/, files named by the object (hex)
+    name = bpy.path.basename(bpy.data.filepath)
+    folder = os.path.join(os.path.dirname(bpy.data.filepath), "blendcache_" + (name[:-6] if len(name) > 6 else name))
+    raw = source.name.encode()
+    return cache, folder, cache.name or ("".join(f"{b:02X}" for b in raw) if raw.isascii() else "")
+
+
 def missing_disk_cache(source) -> str:
     """The folder where the cloth's cache is baked to disk but holds none of its files ('' when
     they are there, or the cache is not on disk): Blender then evaluates the unsimulated mesh
     without a word (a .blend moved or copied without its ``blendcache_`` folder, say)."""
-    cloth = cloth_modifier(source)
-    cache = cloth.point_cache if cloth is not None else None
-    if cache is None or not (cache.is_baked and cache.use_disk_cache):
+    disk = _disk_cache(source)
+    if disk is None:
         return ""
-    if cache.use_external:
-        folder, prefix = bpy.path.abspath(cache.filepath), cache.name
-    elif bpy.data.filepath:  # //blendcache_<file name without .blend>/, files named by the object (hex)
-        name = bpy.path.basename(bpy.data.filepath)
-        folder = os.path.join(os.path.dirname(bpy.data.filepath), "blendcache_" + (name[:-6] if len(name) > 6 else name))
-        raw = source.name.encode()
-        prefix = cache.name or ("".join(f"{b:02X}" for b in raw) if raw.isascii() else "")
-    else:  # an unsaved file's cache lives in Blender's temporary folder
-        return ""
+    _, folder, prefix = disk
     try:
         if any(e.name.startswith(prefix) and e.name.endswith(".bphys") for e in os.scandir(folder)):
             return ""
     except OSError:
         pass
     return os.path.normpath(folder)
+
+
+def missing_disk_frames(source, start: int, end: int) -> list:
+    """The frames from ``start`` to ``end`` the cloth's cache baked to disk has no file for (some
+    deleted, a copy cut short): Blender shows its last frame before them there, the cloth frozen,
+    without a word."""
+    disk = _disk_cache(source)
+    if disk is None or not disk[2]:
+        return []
+    cache, folder, prefix = disk
+    step = max(int(getattr(cache, "frame_step", 1)), 1)
+    frames = [f for f in range(max(start, cache.frame_start), min(end, cache.frame_end) + 1)
+              if (f - cache.frame_start) % step == 0]
+    tail = "" if cache.use_external and cache.index < 0 else f"_{max(cache.index, 0):02d}"
+    names = {f: f"{prefix}_{f:06d}{tail}.bphys" for f in frames}
+    if len(frames) <= 8:  # a frame of playback: no listing of a folder of every object's files
+        return [f for f in frames if not os.path.isfile(os.path.join(folder, names[f]))]
+    try:
+        present = {e.name for e in os.scandir(folder)}
+    except OSError:
+        return frames
+    return [f for f in frames if names[f] not in present]
+
+
+def frames_text(frames) -> str:
+    """``[3, 4, 5, 9]`` -> ``"3-5, 9"``."""
+    runs, out = [], []
+    for f in frames:
+        if runs and f == runs[-1][1] + 1:
+            runs[-1][1] = f
+        else:
+            runs.append([f, f])
+    for a, b in runs:
+        out.append(str(a) if a == b else f"{a}-{b}")
+    return ", ".join(out)
 
 
 def _world(p: np.ndarray, matrix) -> np.ndarray:
@@ -401,6 +445,10 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, motion_st
         raise StackError(f"the cloth cache of '{source.name}' is baked to disk but its files are not in {missing} "
                          "(the .blend moved without that folder?), so what Blender evaluates is the unsimulated "
                          "mesh: put the folder back beside the .blend or bake the cloth again; nothing was written")
+    if frame is not None and missing_disk_frames(source, frame, frame):
+        raise StackError(f"the cloth cache of '{source.name}' is baked to disk but has no file for frame {frame}, so "
+                         "Blender shows an earlier frame of the cloth (frozen): bake the cloth again; nothing was "
+                         "written")
     if not evaluated.is_evaluated:
         raise StackError(f"'{source.name}' is disabled in viewports (the monitor icon), so Blender does not evaluate "
                          "it nor its simulation: hide it with the eye instead; nothing was written")
