@@ -417,17 +417,6 @@ def is_baked(stack) -> bool:
     return stack.output is not None and stack.output.modifiers.get(MODIFIER) is not None
 
 
-def missing_cache(stack) -> str:
-    """The file the bake's Mesh Cache plays, when it is not there ('' when it is, or the stack is not
-    baked): the output then plays nothing (it shows its mesh as last written) and Blender says so
-    only in its console (a .blend moved or copied without its cache, say)."""
-    mod = stack.output.modifiers.get(MODIFIER) if stack.output is not None else None
-    if mod is None or mod.type != "MESH_CACHE":
-        return ""
-    path = bpy.path.abspath(mod.filepath, library=stack.output.library)
-    return "" if os.path.isfile(path) else os.path.normpath(path)
-
-
 def after_collision(source) -> str:
     """What to know when the output's own modifiers (Move Modifiers to Output's) shape the cloth
     after the collision ('' when none does, or no layer collides): the guarantee is for the cloth
@@ -494,12 +483,28 @@ def _as_rendered(output):
 
 
 def missing_cache_message(source) -> str:
-    """What to tell about a baked stack whose cache file is missing ('' when it is there)."""
-    path = missing_cache(source.foldsmooth)
-    if not path:
+    """What to tell about a baked stack whose cache file is missing, cut short or of other vertices
+    ('' when it plays, or the stack is not baked): the output then shows its mesh as last written
+    on the frames the file lacks, and Blender says so only in its console (a .blend moved or copied
+    without its cache; a copy cut short played frames 13-23 wrong, up to 0.6 m)."""
+    stack = source.foldsmooth
+    output = stack.output
+    mod = output.modifiers.get(MODIFIER) if output is not None else None
+    if mod is None or mod.type != "MESH_CACHE":
         return ""
-    return (f"the bake of '{source.name}' plays {path}, which is missing, so its output "
-            f"'{source.foldsmooth.output.name}' shows no bake: put the file back or bake again")
+    path = os.path.normpath(bpy.path.abspath(mod.filepath, library=output.library))
+    plays = f"the bake of '{source.name}' plays {path}, which"
+    if not os.path.isfile(path):
+        return f"{plays} is missing, so its output '{output.name}' shows no bake: put the file back or bake again"
+    try:
+        header = pointcache.read_header(path)
+    except (OSError, ValueError):
+        return (f"{plays} is cut short or damaged, so its output '{output.name}' shows no bake on the frames it "
+                "lacks: bake again")
+    if header.points != len(output.data.vertices):
+        return (f"{plays} holds {header.points} vertices, its output '{output.name}' {len(output.data.vertices)}, "
+                "so it shows no bake: bake again")
+    return ""
 
 
 def bake_stacks(scene, sources, start: int, end: int, paths, progress=None, preroll: int | None = None,

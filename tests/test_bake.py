@@ -141,7 +141,8 @@ def test_default_path_is_next_to_the_blend_and_a_rebake_updates_the_modifier(liv
 def test_a_bake_whose_file_is_missing_is_named_in_the_panel_and_the_render_log(live, tmp_path, capsys):
     """A .blend copied without the folder its bake plays from: Blender only warns in its console
     while the output shows no bake; the stack names the missing file (the panel shows it) and a
-    render says so in its log; with the folder copied along, neither does."""
+    render says so in its log; with the folder copied along, neither does; the file cut short, the
+    stack says so too."""
     import shutil
 
     from foldsmooth_addon import bake
@@ -177,6 +178,11 @@ def test_a_bake_whose_file_is_missing_is_named_in_the_panel_and_the_render_log(l
             missing = str(folder / "foldsmooth" / "shot" / f"{OUTPUT}.pc2")
             assert missing in message and "is missing" in message, message
             assert f"FoldSmooth: {message}" in log
+    cache = folder / "foldsmooth" / "shot" / f"{OUTPUT}.pc2"  # (the copy with its cache) cut short: frames
+    with open(cache, "r+b") as f:  # played wrong with only Blender's console warning
+        f.truncate(cache.stat().st_size * 2 // 3)
+    assert bake.missing_cache_message(cloth).endswith("is cut short or damaged, so its output 'Cloth FoldSmooth' "
+                                                      "shows no bake on the frames it lacks: bake again")
 
 
 def test_unsaved_file_asks_for_a_path(live):
