@@ -566,7 +566,11 @@ def _bake(bpy, args):
     enabled = getattr(bpy.types, "FOLDSMOOTH_OT_bake", None) is None
     fsbake, package = _addon()  # before the file is read: see below
     if args.blend:
-        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
+        try:
+            bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend))
+        except RuntimeError as exc:  # not a .blend, or unreadable: Blender's own reason, on one line
+            reason = " ".join(str(exc).replace("Error:", "").split())
+            raise UsageError(f"--blend: cannot open {args.blend}: {reason}") from None
     elif enabled and any(o.override_library for o in bpy.data.objects):
         # Blender applies a library override's edits (a stack's settings, its output) when it reads
         # the file, through the add-on's properties: read before they existed, they are the

@@ -673,6 +673,13 @@ def test_double_slash_paths_are_beside_the_blend_from_any_working_folder(live, t
     assert np.abs(_evaluated_local(bpy.data.objects[OUTPUT], 3) - live["positions"][3 - FRAMES[0]]).max() < 1e-5
 
 
+def test_a_file_that_is_no_blend_is_one_line(tmp_path):
+    """It was 'unexpected RuntimeError', exit 1, on two lines."""
+    fake = tmp_path / "notes.blend"
+    fake.write_text("not a .blend")
+    one_error_line(run("--blend", fake, "--frames", "1-2"), f"--blend: cannot open {fake}: File format is not supported")
+
+
 def test_an_object_given_twice_is_one_line(live):
     one_error_line(run("--blend", live["blend"], "--objects", "Cloth,Cloth", "--frames", "1-2"),
                    "--objects: 'Cloth' is given twice")

@@ -187,6 +187,54 @@ def test_merge_refuses_gaps_overlaps_and_mismatches(tmp_path):
     assert not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]
 
 
+def test_a_killed_writers_temporary_file_goes_with_the_next_write_a_live_ones_stays(tmp_path):
+    """A farm task killed mid-bake (SIGKILL: no clean-up) left its hidden temporary file, up to a
+    whole cache, for good; the next write of that cache deletes those of this machine whose
+    process is gone. A writer still running keeps its own."""
+    import signal
+    import subprocess
+    import sys
+    path = tmp_path / "cloth.pc2"
+    code = ("import sys, time; sys.path.insert(0, sys.argv[1]); from foldsmooth_addon.core import pointcache as pc; "
+            "import numpy as np; w = pc.Writer(sys.argv[2], 10); w.add(np.zeros((10, 3))); w._file.flush(); "
+            "print('ready', flush=True); time.sleep(60)")
+    root = str(Path(__file__).resolve().parents[1])
+    writers = [subprocess.Popen([sys.executable, "-c", code, root, str(path)], stdout=subprocess.PIPE, text=True)
+               for _ in range(2)]
+    for w in writers:
+        assert w.stdout.readline().strip() == "ready"
+    killed, running = writers
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    temps = sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp"))
+    assert len(temps) == 2
+    pc.write(path, _frames(2, 10, seed=6))
+    left = sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp"))
+    running.kill()
+    running.wait()
+    assert left == [t for t in temps if f".{running.pid}." in t]
+    np.testing.assert_array_equal(pc.read(path)[1], _frames(2, 10, seed=6).astype(np.float32))
+
+
+def test_a_full_disk_names_the_cache(tmp_path):
+    """No space left: the error named no file (a farm log of many caches)."""
+    import errno
+    writer = pc.Writer(tmp_path / "cloth.pc2", 10)
+
+    class Full:
+        def write(self, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def close(self):
+            pass
+
+    real, writer._file = writer._file, Full()
+    with pytest.raises(OSError, match="No space left on device: .*cloth.pc2"):
+        writer.add(_frames(1, 10)[0])
+    writer._file = real
+    writer.abort()
+
+
 # --- Blender's Mesh Cache modifier reads it back -------------------------------------------------
 
 START = 11

@@ -19,7 +19,9 @@ This module has no ``bpy`` and is loaded on its own (by path) by the headless sc
 from __future__ import annotations
 
 import os
+import re
 import secrets
+import socket
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,12 +124,14 @@ class Writer:
         self.points, self.start, self.rate = int(points), float(start), float(rate)
         self.samples = 0
         folder, base = os.path.split(os.path.abspath(self.path))
-        self.temp_path = os.path.join(folder, f".{base}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+        _drop_left_behind(folder, base)
+        self.temp_path = os.path.join(folder, f".{base}.{_HOST}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
         try:
             self._file = open(self.temp_path, "xb")  # honours the umask, unlike mkstemp's 0600
+            self._file.write(_pack(self.points, self.start, self.rate, 0))
         except OSError as exc:  # name the target, not the temporary file
+            self.abort()
             raise type(exc)(exc.errno, exc.strerror, self.path) from None
-        self._file.write(_pack(self.points, self.start, self.rate, 0))
 
     def add(self, positions: np.ndarray):
         """Append one sample (points, 3) or several (k, points, 3), stored as float32."""
@@ -143,7 +147,10 @@ class Writer:
             raise ValueError(f"point cache {self.path}: a frame from {self.next_frame:g} on has NaN or infinite positions")
         if self.samples + len(block) > _INT32_MAX:
             raise ValueError(f"point cache {self.path}: more than {_INT32_MAX} samples")
-        self._file.write(block.tobytes())
+        try:
+            self._file.write(block.tobytes())
+        except OSError as exc:  # a full disk: name the cache, not just the error
+            raise type(exc)(exc.errno, exc.strerror, self.path) from None
         self.samples += len(block)
 
     @property
@@ -167,13 +174,16 @@ class Writer:
             self._file.close()
             self._file = None
             os.replace(self.temp_path, self.path)
+        except OSError as exc:
+            self.abort()
+            raise type(exc)(exc.errno, exc.strerror, self.path) from None
         except BaseException:
             self.abort()
             raise
 
     def abort(self):
         """Drop what was written; the file at ``path`` (if any) stays as it was."""
-        if self._file is not None:
+        if getattr(self, "_file", None) is not None:
             self._file.close()
             self._file = None
         if os.path.exists(self.temp_path):
@@ -188,6 +198,36 @@ class Writer:
         else:
             self.abort()
         return False
+
+
+_HOST = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname()) or "host"
+
+
+def _drop_left_behind(folder: str, base: str) -> None:
+    """Delete the temporary files of ``base`` that killed writers left in ``folder`` (a farm's
+    killed task: one hidden file of up to a whole cache each, never removed): those of this
+    machine whose process is gone (another machine's may be writing still). POSIX only: on Windows
+    ``os.kill`` terminates the process it is given."""
+    if os.name != "posix":
+        return
+    prefix = f".{base}.{_HOST}."
+    try:
+        names = [e.name for e in os.scandir(folder) if e.name.startswith(prefix) and e.name.endswith(".tmp")]
+    except OSError:
+        return
+    for name in names:
+        pid = name[len(prefix):].split(".", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            try:
+                os.unlink(os.path.join(folder, name))
+            except OSError:
+                pass
+        except OSError:  # alive, another user's
+            pass
 
 
 def write(path: str | os.PathLike, frames: np.ndarray, start: float = 1.0, rate: float = 1.0):
