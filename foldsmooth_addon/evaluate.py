@@ -450,8 +450,12 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, motion_st
                          "Blender shows an earlier frame of the cloth (frozen): bake the cloth again; nothing was "
                          "written")
     if not evaluated.is_evaluated:
-        raise StackError(f"'{source.name}' is disabled in viewports (the monitor icon), so Blender does not evaluate "
-                         "it nor its simulation: hide it with the eye instead; nothing was written")
+        if source.hide_viewport:
+            raise StackError(f"'{source.name}' is disabled in viewports (the monitor icon), so Blender does not "
+                             "evaluate it nor its simulation: hide it with the eye instead; nothing was written")
+        raise StackError(f"'{source.name}' is in no collection view layer '{depsgraph.view_layer.name}' evaluates "
+                         "(excluded, or disabled in viewports), so Blender does not evaluate it nor its simulation: "
+                         "include its collection in this view layer (hide it with the eye instead); nothing was written")
     mesh = evaluated.data
     n = len(mesh.vertices)
     if n != len(output.data.vertices):

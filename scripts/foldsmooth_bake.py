@@ -62,10 +62,16 @@ def frame_range(text: str) -> tuple[int, int]:
 
 
 def name_list(text: str) -> list[str]:
-    names = [n.strip() for n in text.split(",")]
+    """Names separated by commas; a comma in a name is written ``\\,`` (``Shirt\\, v2``)."""
+    names = [n.strip().replace("\\,", ",") for n in re.split(r"(?<!\\),", text)]
     if not all(names):
         raise argparse.ArgumentTypeError(f"empty name in {text!r} (names are separated by commas)")
     return names
+
+
+def joined(names) -> str:
+    """``name_list``'s text of ``names``."""
+    return ",".join(n.replace(",", "\\,") for n in names)
 
 
 def setting(text: str) -> tuple[str | None, str, str]:
@@ -223,11 +229,11 @@ def _passed_on(args) -> list[str]:
     """The bake options every chunk repeats."""
     out = []
     if args.objects:
-        out += ["--objects", ",".join(args.objects)]
+        out += ["--objects", joined(args.objects)]
     if args.setup is not None:
         out += ["--setup", args.setup, "--preset", args.preset]
         if args.body:
-            out += ["--body", ",".join(args.body)]
+            out += ["--body", joined(args.body)]
         if args.keep_holes:
             out += ["--keep-holes"]
     for layer, name, value in args.settings:
@@ -370,7 +376,9 @@ def _stacks(bpy, args):
         for name in args.objects:
             obj = _object(bpy, name)
             if obj is None:
-                raise UsageError(f"--objects: no object named {name!r} in {bpy.data.filepath or 'the file'}")
+                comma = [joined([o.name]) for o in bpy.data.objects if "," in o.name]
+                hint = f" (a comma in a name is written \\, as in {comma[0]})" if comma else ""
+                raise UsageError(f"--objects: no object named {name!r} in {bpy.data.filepath or 'the file'}{hint}")
             if not obj.foldsmooth.uid:
                 raise UsageError(f"--objects: {name!r} has no FoldSmooth stack (add one, or use --setup)")
             if obj.library is not None:

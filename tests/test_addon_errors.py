@@ -478,6 +478,16 @@ def test_a_source_disabled_in_viewports(stack):
     body.hide_viewport = True
     bpy.context.scene.frame_set(13)
     assert stack.foldsmooth.last_error == "" and body.evaluated_get(bpy.context.evaluated_depsgraph_get()).is_evaluated
+    # in a collection the view layer excludes: said so (it said to use the eye, which was no help)
+    shots = bpy.data.collections.new("Shots")
+    bpy.context.scene.collection.children.link(shots)
+    for collection in stack.users_collection:
+        collection.objects.unlink(stack)
+    shots.objects.link(stack)
+    bpy.context.view_layer.layer_collection.children["Shots"].exclude = True
+    bpy.context.scene.frame_set(14)
+    assert stack.foldsmooth.last_error.startswith("'Cloth' is in no collection view layer 'ViewLayer' evaluates"), \
+        stack.foldsmooth.last_error
 
 
 def test_operators_on_the_output_say_when_it_is_gone(stack):

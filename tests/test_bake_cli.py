@@ -204,6 +204,13 @@ def test_plan_takes_double_slash_paths_beside_the_blend():
     assert commands[-1][-2:] == ["--output", "/shots/caches"]
 
 
+def test_a_comma_in_a_name_is_written_with_a_backslash():
+    commands = _plan(run, "--objects", "Shirt\\, v2,Cloth", "--setup", "Shirt\\, v2", "--preset", "smooth-all",
+                     "--body", "Body\\,1")
+    opts = _options(commands[0])
+    assert opts.objects == ["Shirt, v2", "Cloth"] and opts.body == ["Body,1"]
+
+
 def test_planned_merge_runs_on_the_planned_chunk_folders(tmp_path):
     out = run("--plan", "3-12", "--chunk", "4", "--blend", tmp_path / "shot.blend", "--output", tmp_path / "out",
               "--python", sys.executable)

@@ -131,6 +131,12 @@ def test_bake_commands_are_well_formed():
     assert "--objects" not in defaults and "--preroll" not in defaults  # empty / -1: the script's defaults
 
 
+def test_a_comma_in_an_object_name_is_kept_escaped():
+    """'Shirt, v2' was split into 'Shirt' and 'v2': no object named 'Shirt'."""
+    args = compile_job(objects="Shirt\\, v2, Cloth")["tasks"][0]["commands"][0]["parameters"]["args"]
+    assert bake_options(args).objects == ["Shirt, v2", "Cloth"]
+
+
 def test_merge_depends_on_every_chunk_and_merges_their_folders():
     tasks = compile_job(frames="1-9", chunk_size=4)["tasks"]
     bakes, merge = tasks[:-1], tasks[-1]

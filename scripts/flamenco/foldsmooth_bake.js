@@ -17,7 +17,7 @@ const JOB_TYPE = {
         { key: "chunk_size", type: "int32", default: 40, propargs: { min: 1 }, visible: "submission",
           description: "Frames baked by one task; each chunk also evaluates its pre-roll frames" },
         { key: "objects", type: "string", default: "", visible: "submission",
-          description: "Stacks to bake, as source object names separated by commas; empty bakes every stack in the file" },
+          description: "Stacks to bake, as source object names separated by commas (a comma in a name: \\,); empty bakes every stack in the file" },
         { key: "preroll", type: "int32", default: -1, propargs: { min: -1 }, visible: "submission",
           description: "Frames each chunk evaluates before its first so temporal stabilisation settles; -1 uses the bake script's default" },
         { key: "bake_output", type: "string", subtype: "dir_path", required: true, visible: "submission",
@@ -98,7 +98,8 @@ function contiguousChunks(frames, chunkSize) {
 // The options every chunk's bake repeats.
 function bakeOptions(settings) {
     const options = [];
-    const objects = `${settings.objects || ""}`.split(",").map((s) => s.trim()).filter((s) => s.length > 0);
+    // (a comma in a name is written "\\,": kept as it is for the bake script)
+    const objects = `${settings.objects || ""}`.split(/(?<!\\),/).map((s) => s.trim()).filter((s) => s.length > 0);
     if (objects.length > 0) {
         options.push("--objects", objects.join(","));
     }
