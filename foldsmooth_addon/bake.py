@@ -436,6 +436,28 @@ def after_collision(source) -> str:
             "the body where the cloth wraps an edge (raise the thickness there)")
 
 
+#: Modifier properties that name a vertex group (Displace's, Smooth's, Solidify's shell and rim...).
+GROUP_PROPERTIES = ("vertex_group", "vertex_group_a", "vertex_group_b", "shell_vertex_group", "rim_vertex_group")
+
+
+def groups_read_after(source) -> str:
+    """What to know when the output's own modifiers read the vertex groups FoldSmooth writes (''
+    when none does): a bake keeps positions per frame, not those groups, so played back they read
+    the last baked frame's weights on every frame (a Displace masked by a Fold group played 12 mm
+    off the live result)."""
+    output = source.foldsmooth.output
+    if output is None:
+        return ""
+    written = props.written_groups(source.foldsmooth)
+    reading = [m.name for m in output.modifiers if m.name != MODIFIER and (m.show_viewport or m.show_render)
+               and any(getattr(m, a, "") in written for a in GROUP_PROPERTIES)]
+    if not reading:
+        return ""
+    return (f"{', '.join(reading)} on '{output.name}' {'reads' if len(reading) == 1 else 'read'} FoldSmooth's vertex "
+            "groups, which a bake does not keep per frame: played back from the bake, they read the last baked "
+            "frame's weights (mask with a group of your own, or render live)")
+
+
 def surface_inside(depsgraph, source) -> dict:
     """The surface the output's own modifiers make of this frame's cloth (``after_collision``),
     classified against the stack's closed bodies: its vertices, how many are inside one, the

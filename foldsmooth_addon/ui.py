@@ -97,7 +97,8 @@ def _stack_panel_draw(self, context):
         box.label(text="FoldSmooth smooths the cloth after them", icon="BLANK1")
         box.operator("foldsmooth.move_modifiers", icon="FORWARD")
     for hint, icon in ((evaluate.unbaked_cache(source), "INFO"), (bake.missing_cache_message(source), "ERROR"),
-                       (bake.after_collision(source), "INFO")):
+                       (bake.after_collision(source), "INFO"),
+                       (bake.groups_read_after(source) if bake.is_baked(stack) else "", "INFO")):
         if hint:
             _hint_box(col, hint[0].upper() + hint[1:], icon)
     row = col.row(align=True)

@@ -629,9 +629,9 @@ def _bake(bpy, args):
         stack = source.foldsmooth
         if any(layer.enabled and layer.use_collision for layer in stack.layers):
             print(f"'{source.name}': collision bodies '{(stack.body or stack.body_collection).name}'", flush=True)
-        after = fsbake.after_collision(source)
-        if after:
-            print(f"note: {after}", flush=True)
+        for note in (fsbake.after_collision(source), fsbake.groups_read_after(source)):
+            if note:
+                print(f"note: {note}", flush=True)
         outside = fsbake.outside_cache(source, start, end)
         if outside:
             print(f"note: {outside}", flush=True)

@@ -673,6 +673,24 @@ def test_double_slash_paths_are_beside_the_blend_from_any_working_folder(live, t
     assert np.abs(_evaluated_local(bpy.data.objects[OUTPUT], 3) - live["positions"][3 - FRAMES[0]]).max() < 1e-5
 
 
+def test_a_modifier_reading_the_stacks_groups_is_a_note_of_the_bake(live, tmp_path):
+    """A Displace on the output masked by a Fold group played back from the bake read the last
+    baked frame's weights on every frame (12 mm off live): the bake says so, as the panel does."""
+    from foldsmooth_addon import bake
+    _open(live["blend"])
+    out = bpy.data.objects[OUTPUT]
+    assert bake.groups_read_after(bpy.data.objects["Cloth"]) == ""
+    out.modifiers.new("Mine", "DISPLACE").vertex_group = "My Group"  # (not the stack's)
+    assert bake.groups_read_after(bpy.data.objects["Cloth"]) == ""
+    out.modifiers.new("Puff", "DISPLACE").vertex_group = "Smooth Small Folds Fold"
+    note = bake.groups_read_after(bpy.data.objects["Cloth"])
+    assert note.startswith(f"Puff on '{OUTPUT}' reads FoldSmooth's vertex groups"), note
+    blend = tmp_path / "puff.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    done = run("--blend", blend, "--frames", "1-2", "--output", tmp_path / "out")
+    assert done.returncode == 0 and f"note: {note}" in done.stdout, done.stderr[-2000:]
+
+
 def test_a_file_that_is_no_blend_is_one_line(tmp_path):
     """It was 'unexpected RuntimeError', exit 1, on two lines."""
     fake = tmp_path / "notes.blend"
