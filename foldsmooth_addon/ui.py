@@ -9,6 +9,7 @@ import textwrap
 import bpy
 
 from . import bake, evaluate, runtime, settings
+from .core.weights import TAUT_FROM
 
 
 def _source(context):
@@ -164,6 +165,8 @@ def _draw_status(self, context):
         box.label(text=f"detect {st['detection_ms']:.1f} ms, weights {st['weights_ms']:.1f} ms, "
                   f"smooth {st['smoothing_ms']:.1f} ms, collide {st['collision_ms']:.1f} ms")
         box.label(text=f"seeds {st['seeds']}, smoothed {st['smoothed']}")
+        if st.get("taut"):
+            box.label(text=f"stretched over {TAUT_FROM:g}× its rest, smoothed less {st['taut']}", icon="INFO")
         if "pushed" in st:
             box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
                       f"depth left {length_text(context.scene, st['max_depth_after'])}")

@@ -143,3 +143,30 @@ def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: boo
         w = w * (np.float32(1.0) - np.clip(np.asarray(pinned, np.float32).ravel(), 0.0, 1.0))
     w = np.clip(w * np.float32(factor), 0.0, 1.0).astype(np.float32)
     return None if w.min(initial=1.0) >= 1.0 else w
+
+
+#: Cloth whose edges the simulation stretched past ``TAUT_FROM`` times their length in the
+#: reference shape is taut (a pin pulled faster than the solver follows: 34 times beside a hooked
+#: pin): no fold is there to smooth, and smoothing pulled a vertex beside such an edge 15 edges
+#: off the simulation. Its vertices' smoothing weight fades to 0 at ``TAUT_TO`` times.
+TAUT_FROM, TAUT_TO = 2.0, 4.0
+
+
+def taut_share(topo: Topology, positions, reference) -> np.ndarray | None:
+    """(V,) float32 in [0, 1]: the share of the smoothing each vertex keeps by how far its longest
+    edge is stretched over the ``reference`` shape's (the rest; None: nothing to measure by);
+    None where no edge is stretched past ``TAUT_FROM`` (the usual case: no change)."""
+    if reference is None:
+        return None
+    u, v = topo.edge_columns
+    p = np.asarray(positions, dtype=np.float32)
+    r = np.asarray(reference, dtype=np.float32)
+    now = np.linalg.norm(p.take(u, axis=0) - p.take(v, axis=0), axis=1)
+    was = np.linalg.norm(r.take(u, axis=0) - r.take(v, axis=0), axis=1)
+    stretch = now / np.maximum(was, np.float32(1e-30))
+    if not stretch.max(initial=0.0) > TAUT_FROM:
+        return None
+    worst = np.zeros(topo.n_verts, dtype=np.float32)
+    np.maximum.at(worst, u, stretch)
+    np.maximum.at(worst, v, stretch)
+    return np.clip((TAUT_TO - worst) / np.float32(TAUT_TO - TAUT_FROM), 0.0, 1.0).astype(np.float32)
