@@ -57,9 +57,11 @@ def test_cloth_stretched_less_than_twice_is_smoothed_as_before(monkeypatch):
     assert "taut" not in stats
 
 
-def test_without_a_rest_the_first_frame_is_the_reference():
+def test_without_a_rest_nothing_is_taut():
+    """No reference is taken from another frame (the first's): a frame computed from scratch would
+    differ from the same frame in playback (tests/test_overlap.py's frames without reuse)."""
     topo, rest, p, pins = _pulled(12)
     layer = preset_layer("smooth-small-folds", EDGE)
     first = run_layer(topo, rest, layer, pinned=pins, frame=1)
     res = run_layer(topo, p, layer, pinned=pins, frame=2, state=first.state)
-    assert res.stats["taut"] == 2 * N
+    assert "taut" not in res.stats

@@ -394,7 +394,7 @@ def run_layer(topo: Topology, positions, settings: LayerSettings, rest=None, mas
         t0 = time.perf_counter()
         stats["weights_ms"] = (t0 - t1) * 1e3
     w_s = weights.smoothing_weight(n, w_f, settings.target, m, settings.invert_mask, settings.factor, pinned)
-    taut = weights.taut_share(topo, p, r if r is not None else corners_of)
+    taut = weights.taut_share(topo, p, r)
     if taut is not None:
         w_s = taut if w_s is None else w_s * taut
         stats["taut"] = int(np.count_nonzero(taut < 1.0))

@@ -154,8 +154,9 @@ TAUT_FROM, TAUT_TO = 2.0, 4.0
 
 def taut_share(topo: Topology, positions, reference) -> np.ndarray | None:
     """(V,) float32 in [0, 1]: the share of the smoothing each vertex keeps by how far its longest
-    edge is stretched over the ``reference`` shape's (the rest; None: nothing to measure by);
-    None where no edge is stretched past ``TAUT_FROM`` (the usual case: no change)."""
+    edge is stretched over the ``reference`` shape's (the rest; None: nothing to measure by, and
+    none is taken from another frame: a frame would depend on the frames before it); None where
+    no edge is stretched past ``TAUT_FROM`` (the usual case: no change)."""
     if reference is None:
         return None
     u, v = topo.edge_columns
