@@ -8,6 +8,9 @@ from popping between frames.
 
 from __future__ import annotations
 
+import weakref
+import zlib
+
 import numpy as np
 
 from .fields import RegionSmoother, ring_distance
@@ -161,13 +164,28 @@ def taut_share(topo: Topology, positions, reference) -> np.ndarray | None:
         return None
     u, v = topo.edge_columns
     p = np.asarray(positions, dtype=np.float32)
-    r = np.asarray(reference, dtype=np.float32)
-    now = np.linalg.norm(p.take(u, axis=0) - p.take(v, axis=0), axis=1)
-    was = np.linalg.norm(r.take(u, axis=0) - r.take(v, axis=0), axis=1)
-    stretch = now / np.maximum(was, np.float32(1e-30))
-    if not stretch.max(initial=0.0) > TAUT_FROM:
+    d = p.take(u, axis=0) - p.take(v, axis=0)
+    now = np.einsum("ij,ij->i", d, d)
+    was = _rest_lengths(topo, reference)
+    if not (now > was * np.float32(TAUT_FROM ** 2)).any():
         return None
+    stretch = np.sqrt(now / np.maximum(was, np.float32(1e-30)))
     worst = np.zeros(topo.n_verts, dtype=np.float32)
     np.maximum.at(worst, u, stretch)
     np.maximum.at(worst, v, stretch)
     return np.clip((TAUT_TO - worst) / np.float32(TAUT_TO - TAUT_FROM), 0.0, 1.0).astype(np.float32)
+
+
+_rest_cache: "weakref.WeakKeyDictionary[Topology, tuple]" = weakref.WeakKeyDictionary()
+
+
+def _rest_lengths(topo: Topology, reference) -> np.ndarray:
+    """The squared edge lengths of the reference shape, kept for its topology while it is the same."""
+    r = np.ascontiguousarray(reference, dtype=np.float32)
+    key = zlib.crc32(r.tobytes())
+    cached = _rest_cache.get(topo)
+    if cached is None or cached[0] != key:
+        u, v = topo.edge_columns
+        d = r.take(u, axis=0) - r.take(v, axis=0)
+        cached = _rest_cache[topo] = (key, np.einsum("ij,ij->i", d, d))
+    return cached[1]
