@@ -65,3 +65,19 @@ def test_without_a_rest_nothing_is_taut():
     first = run_layer(topo, rest, layer, pinned=pins, frame=1)
     res = run_layer(topo, p, layer, pinned=pins, frame=2, state=first.state)
     assert "taut" not in res.stats
+
+
+@pytest.mark.parametrize("name", ["cleanup-crumpling", "smooth-all"])
+def test_a_spike_is_smoothed_back_as_before(name, monkeypatch):
+    """A single vertex the solver threw 4 edges out stretches every edge of its own alike: no taut
+    cloth (faded by its longest edge alone it stayed 4 edges out; tester D). Its neighbours, each
+    pulled along one edge, stay: the spike comes down as far as without the fade or further."""
+    topo, rest, p, pins = _pulled(0.0)
+    k = (N // 2) * N + N // 2
+    p = p.copy()
+    base = float(p[k, 2])
+    p[k, 2] += 4 * EDGE
+    left = run_layer(topo, p, preset_layer(name, EDGE), rest=rest).positions[k, 2] - base
+    monkeypatch.setattr(weights, "TAUT_FROM", np.inf)
+    before = run_layer(topo, p, preset_layer(name, EDGE), rest=rest).positions[k, 2] - base
+    assert left < 0.4 * EDGE and left <= before + 1e-6 * EDGE  # (measured 0.19-0.30 edges; 0.35-0.56 before)

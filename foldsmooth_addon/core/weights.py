@@ -148,16 +148,19 @@ def smoothing_weight(n_verts: int, w_f, target: str, mask=None, invert_mask: boo
     return None if w.min(initial=1.0) >= 1.0 else w
 
 
-#: Cloth whose edges the simulation stretched past ``TAUT_FROM`` times their length in the
-#: reference shape is taut (a pin pulled faster than the solver follows: 34 times beside a hooked
-#: pin): no fold is there to smooth, and smoothing pulled a vertex beside such an edge 15 edges
-#: off the simulation. Its vertices' smoothing weight fades to 0 at ``TAUT_TO`` times.
+#: A vertex the simulation pulled along one of its edges, stretched past ``TAUT_FROM`` times its
+#: length in the reference shape while its others are not (a pin pulled faster than the solver
+#: follows: 34 times beside a hooked pin), is on taut cloth: no fold is there to smooth, and
+#: smoothing pulled a vertex beside such an edge 15 edges off the simulation, towards the pin. Its
+#: smoothing weight fades to 0 at ``TAUT_TO`` times its least stretched edge's stretch (at least
+#: 1): a spike, every edge of its vertex stretched alike, is smoothed back as before, and cloth
+#: stretched evenly is no taut cloth either.
 TAUT_FROM, TAUT_TO = 2.0, 4.0
 
 
 def taut_share(topo: Topology, positions, reference) -> np.ndarray | None:
-    """(V,) float32 in [0, 1]: the share of the smoothing each vertex keeps by how far its longest
-    edge is stretched over the ``reference`` shape's (the rest; None: nothing to measure by, and
+    """(V,) float32 in [0, 1]: the share of the smoothing each vertex keeps by how lopsidedly its
+    edges are stretched over the ``reference`` shape's (the rest; None: nothing to measure by, and
     none is taken from another frame: a frame would depend on the frames before it); None where
     no edge is stretched past ``TAUT_FROM`` (the usual case: no change)."""
     if reference is None:
@@ -170,10 +173,15 @@ def taut_share(topo: Topology, positions, reference) -> np.ndarray | None:
     if not (now > was * np.float32(TAUT_FROM ** 2)).any():
         return None
     stretch = np.sqrt(now / np.maximum(was, np.float32(1e-30)))
-    worst = np.zeros(topo.n_verts, dtype=np.float32)
-    np.maximum.at(worst, u, stretch)
-    np.maximum.at(worst, v, stretch)
-    return np.clip((TAUT_TO - worst) / np.float32(TAUT_TO - TAUT_FROM), 0.0, 1.0).astype(np.float32)
+    most = np.zeros(topo.n_verts, dtype=np.float32)
+    least = np.full(topo.n_verts, np.inf, dtype=np.float32)
+    np.maximum.at(most, u, stretch)
+    np.maximum.at(most, v, stretch)
+    np.minimum.at(least, u, stretch)
+    np.minimum.at(least, v, stretch)
+    lopsided = most / np.maximum(least, np.float32(1.0))
+    share = np.clip((TAUT_TO - lopsided) / np.float32(TAUT_TO - TAUT_FROM), 0.0, 1.0).astype(np.float32)
+    return None if share.min() >= 1.0 else share
 
 
 _rest_cache: "weakref.WeakKeyDictionary[Topology, tuple]" = weakref.WeakKeyDictionary()
