@@ -10,6 +10,7 @@ whose mask group is missing, is skipped like a modifier in error and shows its m
 from __future__ import annotations
 
 import os
+import re
 import time
 
 import bpy
@@ -116,8 +117,7 @@ def _disk_cache(source):
     # //blendcache_<file name without .blend>/, files named by the object (hex)
     name = bpy.path.basename(bpy.data.filepath)
     folder = os.path.join(os.path.dirname(bpy.data.filepath), "blendcache_" + (name[:-6] if len(name) > 6 else name))
-    raw = source.name.encode()
-    return cache, folder, cache.name or ("".join(f"{b:02X}" for b in raw) if raw.isascii() else "")
+    return cache, folder, cache.name or "".join(f"{b:02X}" for b in source.name.encode())  # (UTF-8 bytes: "Tüch" 54C3BC6368)
 
 
 def missing_disk_cache(source) -> str:
@@ -139,23 +139,44 @@ def missing_disk_cache(source) -> str:
 def missing_disk_frames(source, start: int, end: int) -> list:
     """The frames from ``start`` to ``end`` the cloth's cache baked to disk has no file for (some
     deleted, a copy cut short): Blender shows its last frame before them there, the cloth frozen,
-    without a word."""
+    without a word. Only frames from its first file on, and not frame 0: Blender writes no file
+    for frame 0 (a cache from frame -5 has -5 to -1, then 1 on)."""
     disk = _disk_cache(source)
     if disk is None or not disk[2]:
         return []
     cache, folder, prefix = disk
-    step = max(int(getattr(cache, "frame_step", 1)), 1)
-    frames = [f for f in range(max(start, cache.frame_start), min(end, cache.frame_end) + 1)
-              if (f - cache.frame_start) % step == 0]
     tail = "" if cache.use_external and cache.index < 0 else f"_{max(cache.index, 0):02d}"
-    names = {f: f"{prefix}_{f:06d}{tail}.bphys" for f in frames}
-    if len(frames) <= 8:  # a frame of playback: no listing of a folder of every object's files
-        return [f for f in frames if not os.path.isfile(os.path.join(folder, names[f]))]
+    present = _cache_frames(folder, prefix, tail)
+    if not present:
+        return []  # (none at all: ``missing_disk_cache``'s message)
+    step = max(int(getattr(cache, "frame_step", 1)), 1)
+    first = min(present)
+    return [f for f in range(max(start, first), min(end, cache.frame_end) + 1)
+            if (f - first) % step == 0 and f != 0 and f not in present]
+
+
+_listed: dict = {}  # (folder, prefix, tail) -> (the folder's mtime, the frames it has files for)
+
+
+def _cache_frames(folder: str, prefix: str, tail: str) -> set:
+    """The frames a disk cache's folder holds files for, listed again only when the folder changed
+    (playback asks on every frame; a folder holds every object's files)."""
     try:
-        present = {e.name for e in os.scandir(folder)}
+        stamp = os.stat(folder).st_mtime_ns
     except OSError:
-        return frames
-    return [f for f in frames if names[f] not in present]
+        return set()
+    key = (folder, prefix, tail)
+    kept = _listed.get(key)
+    if kept is None or kept[0] != stamp:
+        files = re.compile(re.escape(prefix) + r"_(-?\d+)" + re.escape(tail) + r"\.bphys$")
+        try:
+            frames = {int(m[1]) for m in map(files.match, os.listdir(folder)) if m}
+        except OSError:
+            frames = set()
+        if len(_listed) > 64:
+            _listed.clear()
+        kept = _listed[key] = (stamp, frames)
+    return kept[1]
 
 
 def frames_text(frames) -> str:

@@ -249,12 +249,16 @@ def test_a_disk_cache_left_behind_stops_the_stack_and_the_bake(installed_addon, 
 def test_a_disk_cache_with_frames_missing_stops_the_stack_and_the_bake(installed_addon, tmp_path):
     """Some of a disk cache's files deleted: Blender shows its last frame before them, the cloth
     frozen, and the bake wrote that with no word. Live, those frames are the stack's message; the
-    bake names them and writes nothing."""
+    bake names them and writes nothing. Blender writes no file for frame 0 (a cache from -2 has -2,
+    -1, then 1 on: its bake was refused for frame 0), and names a cloth's files by its name's
+    UTF-8 bytes (a cloth named 'Tüch' was not checked)."""
     from cloth_scene import build_cloth_scene
     enabled(installed_addon)
     scene, cloth, body = build_cloth_scene(res=16, frames=(1, 8))
+    cloth.name = "Tüch"
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shot.blend"))
     cache = cloth.modifiers["Cloth"].point_cache
+    scene.frame_start = cache.frame_start = -2
     cache.use_disk_cache = True
     with bpy.context.temp_override(scene=scene, point_cache=cache):
         bpy.ops.ptcache.bake(bake=True)
@@ -263,20 +267,22 @@ def test_a_disk_cache_with_frames_missing_stops_the_stack_and_the_bake(installed
     assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
     bpy.ops.wm.save_mainfile()
     folder = tmp_path / "blendcache_shot"
-    gone = [f for f in folder.iterdir() if f.name.endswith(("_000005_00.bphys", "_000006_00.bphys", "_000008_00.bphys"))]
-    assert len(gone) == 3
+    names = {f.name for f in folder.iterdir()}
+    assert "54C3BC6368_-00001_00.bphys" in names and not any("_000000_" in n for n in names)
+    gone = [folder / f"54C3BC6368_00000{k}_00.bphys" for k in (5, 6, 8)]
     for f in gone:
         f.unlink()
     bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "shot.blend"))
-    scene, stack = bpy.context.scene, bpy.data.objects["Cloth"].foldsmooth
-    scene.frame_set(4)
-    assert stack.last_error == ""
+    scene, stack = bpy.context.scene, bpy.data.objects["Tüch"].foldsmooth
+    for frame in (-2, -1, 0, 1, 2, 3, 4):
+        scene.frame_set(frame)
+        assert stack.last_error == "", (frame, stack.last_error)
     before = local_positions(stack.output.data)
     scene.frame_set(5)
-    assert stack.last_error.startswith("the cloth cache of 'Cloth' is baked to disk but has no file for frame 5")
+    assert stack.last_error.startswith("the cloth cache of 'Tüch' is baked to disk but has no file for frame 5")
     np.testing.assert_array_equal(local_positions(stack.output.data), before)  # nothing written
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "foldsmooth_bake.py"), "--blend",
-                          str(tmp_path / "shot.blend"), "--frames", "1-8", "--output", str(tmp_path / "out")],
+                          str(tmp_path / "shot.blend"), "--frames=-2-8", "--output", str(tmp_path / "out")],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 2 and "has no file for frames 5-6, 8, so Blender shows" in out.stderr, out.stderr[-2000:]
     assert not (tmp_path / "out").exists()
