@@ -272,8 +272,9 @@ class Bake:
         cloth with no word)."""
         gone = evaluate.missing_disk_frames(source, self.frames[0], self.end)
         if gone and not evaluate.missing_disk_cache(source):  # (no file at all: the frame's own message)
-            raise BakeError(f"the cloth cache of '{source.name}' is baked to disk but has no file for frames "
-                            f"{evaluate.frames_text(gone)}, so Blender shows an earlier frame of the cloth there "
+            raise BakeError(f"the cloth cache of '{source.name}' is baked to disk but has no file for "
+                            f"frame{'s' if len(gone) > 1 else ''} {evaluate.frames_text(gone)}, so Blender shows an "
+                            "earlier frame of the cloth there "
                             "(frozen): bake the cloth again")
 
     @property

@@ -449,9 +449,14 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, motion_st
                          "Mode and the stack runs again; nothing was written")
     own_mesh(output)
     if depsgraph.mode != "RENDER" and not _enabled_in(output, depsgraph.view_layer.layer_collection):
-        raise StackError(f"the output '{output.name}' is disabled in viewports (the monitor icon) or its collection "
-                         "is excluded from the view layer, so Blender does not place it (a baked shot rendered "
-                         "the cloth off by the output's transform): hide it with the eye instead; nothing was written")
+        where = ("is disabled in viewports (the monitor icon)" if output.hide_viewport else
+                 f"is in no collection view layer '{depsgraph.view_layer.name}' evaluates (excluded, or disabled in "
+                 "viewports)")
+        raise StackError(f"the output '{output.name}' {where}, so Blender does not place it (a baked shot rendered "
+                         "the cloth off by the output's transform): "
+                         + ("hide it with the eye instead" if output.hide_viewport else
+                            "include its collection in this view layer (hide it with the eye instead)")
+                         + "; nothing was written")
     placed = _placement(output, depsgraph)
     depsgraph = _reading_depsgraph(depsgraph, (source, stack.body, *(
         stack.body_collection.all_objects if stack.body_collection is not None else ())))

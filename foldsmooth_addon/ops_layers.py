@@ -273,7 +273,11 @@ class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
         text = f"New output '{output.name}'"
         if kept:
             text += f", with the masks {', '.join(kept)}"
-        if old is not None:
+        if old is not None and old.name in context.scene.objects:  # (two cloths in the render, one frozen)
+            old.hide_set(True)
+            old.hide_render = True
+            text += f"; '{old.name}' is hidden (viewport and render), as it was otherwise"
+        elif old is not None:
             text += f"; '{old.name}' is left as it was"
         self.report({"INFO"}, text)
         return {"FINISHED"}

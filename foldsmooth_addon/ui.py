@@ -151,7 +151,8 @@ def _draw_status(self, context):
     stack = _source(context).foldsmooth
     status = runtime.status(stack.uid)
     if not status.layers:
-        layout.label(text="Not computed yet (change frame or Recompute)")
+        layout.label(text=f"Frame {status.frame}: not computed (the stack's message above)" if status.error
+                     else "Not computed yet (change frame or Recompute)")
         return
     layout.label(text=f"Frame {status.frame}" + (f" — {status.note}" if status.note else ""),
                  icon="TIME" if status.history else "INFO")

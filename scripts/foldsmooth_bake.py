@@ -308,7 +308,7 @@ def _addon():
 
 def _setup(bpy, args, fsbake):
     """A new stack on --setup SOURCE with the --preset layer and the --body bodies."""
-    source = _object(bpy, args.setup)
+    source = _object(bpy, args.setup) or _object(bpy, args.setup.replace("\\,", ","))  # (as --objects writes it)
     if source is None:
         raise UsageError(f"--setup: no object named {args.setup!r} in {bpy.data.filepath or 'the file'}")
     if source.library is not None:

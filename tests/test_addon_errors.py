@@ -190,7 +190,9 @@ def test_an_output_disabled_in_viewports_is_the_stacks_message(stack):
     shots.objects.link(output)
     bpy.context.view_layer.layer_collection.children["Shots"].exclude = True
     bpy.context.scene.frame_set(13)
-    assert stack.foldsmooth.last_error.startswith(f"the output '{output.name}' is"), stack.foldsmooth.last_error
+    assert stack.foldsmooth.last_error.startswith(f"the output '{output.name}' is in no collection view layer "
+                                                  "'ViewLayer' evaluates"), stack.foldsmooth.last_error
+    assert "include its collection in this view layer" in stack.foldsmooth.last_error
 
 
 def test_new_output_keeps_the_layers_and_their_masks(stack):
@@ -221,6 +223,9 @@ def test_new_output_keeps_the_layers_and_their_masks(stack):
     assert stack.foldsmooth.last_error.startswith("the output object is missing: New Output")
     bpy.ops.foldsmooth.output_new()
     assert stack.foldsmooth.last_error == "" and len(stack.foldsmooth.layers) == 1
+    shown = stack.foldsmooth.output
+    bpy.ops.foldsmooth.output_new()  # while it is in the scene: hidden (a render showed both cloths)
+    assert shown.hide_get() and shown.hide_render and stack.foldsmooth.output != shown
 
 
 def test_a_fold_size_too_wide_for_the_cloth_is_the_layer_message(stack):
