@@ -254,7 +254,7 @@ class FOLDSMOOTH_OT_stack_remove(OnStack, bpy.types.Operator):
 
 class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
     """Make a new output object from the cloth as it is now, the layers kept (after the output was
-    deleted, or the cloth's vertex count changed); the old output, if any, is left as it is"""
+    deleted, or the cloth's vertex count changed); the old output, if still in the scene, is hidden"""
 
     bl_idname = "foldsmooth.output_new"
     bl_label = "New Output"

@@ -166,6 +166,16 @@ def test_write_vertex_groups_off_removes_the_groups_written(stack):
     assert groups <= set(output.vertex_groups.keys())
 
 
+def _into_excluded_collection(obj):
+    """``obj`` moved into a new collection the view layer excludes."""
+    shots = bpy.data.collections.new("Shots")
+    bpy.context.scene.collection.children.link(shots)
+    for collection in obj.users_collection:
+        collection.objects.unlink(obj)
+    shots.objects.link(obj)
+    bpy.context.view_layer.layer_collection.children["Shots"].exclude = True
+
+
 def test_an_output_disabled_in_viewports_is_the_stacks_message(stack):
     """Out of the depsgraph, the output's world matrix is not Blender's (the identity once the file
     is read, in Blender 5.0): the stack wrote the cloth in its space, and a baked shot rendered the
@@ -183,12 +193,7 @@ def test_an_output_disabled_in_viewports_is_the_stacks_message(stack):
     world = np.asarray(output.matrix_world)
     placed = local_positions(output.data) @ world[:3, :3].T + world[:3, 3]
     assert np.abs(placed - evaluated_positions(stack, 12)).max() < 0.05  # where the cloth is (smoothed)
-    shots = bpy.data.collections.new("Shots")
-    bpy.context.scene.collection.children.link(shots)
-    for collection in output.users_collection:
-        collection.objects.unlink(output)
-    shots.objects.link(output)
-    bpy.context.view_layer.layer_collection.children["Shots"].exclude = True
+    _into_excluded_collection(output)
     bpy.context.scene.frame_set(13)
     assert stack.foldsmooth.last_error.startswith(f"the output '{output.name}' is in no collection view layer "
                                                   "'ViewLayer' evaluates"), stack.foldsmooth.last_error
@@ -484,12 +489,7 @@ def test_a_source_disabled_in_viewports(stack):
     bpy.context.scene.frame_set(13)
     assert stack.foldsmooth.last_error == "" and body.evaluated_get(bpy.context.evaluated_depsgraph_get()).is_evaluated
     # in a collection the view layer excludes: said so (it said to use the eye, which was no help)
-    shots = bpy.data.collections.new("Shots")
-    bpy.context.scene.collection.children.link(shots)
-    for collection in stack.users_collection:
-        collection.objects.unlink(stack)
-    shots.objects.link(stack)
-    bpy.context.view_layer.layer_collection.children["Shots"].exclude = True
+    _into_excluded_collection(stack)
     bpy.context.scene.frame_set(14)
     assert stack.foldsmooth.last_error.startswith("'Cloth' is in no collection view layer 'ViewLayer' evaluates"), \
         stack.foldsmooth.last_error
