@@ -65,12 +65,20 @@ class _Layer(_Base):
         self.draw_layer(self.layout, source := _source(context), _active_layer(source.foldsmooth))
 
 
+def _wrap_width() -> int:
+    """About how many characters a label of this editor holds (7 px a character at UI scale 1)."""
+    region = getattr(bpy.context, "region", None)
+    if region is None or region.width <= 1:
+        return 40
+    return max(20, int(region.width / (7.0 * bpy.context.preferences.system.ui_scale)) - 8)
+
+
 def _hint_box(layout, text, icon, alert=False):
-    """A box with ``text`` wrapped to the panel (labels do not wrap: an error cut in the middle hid
-    the name it was about), ``icon`` on its first line."""
+    """A box with ``text`` wrapped to the editor's width (labels do not wrap: an error cut in the
+    middle hid the name it was about), ``icon`` on its first line."""
     box = layout.box()
     box.alert = alert
-    for i, line in enumerate(textwrap.wrap(text, 40)):
+    for i, line in enumerate(textwrap.wrap(text, _wrap_width())):
         box.label(text=line, icon=icon if i == 0 else "BLANK1")
 
 
