@@ -142,7 +142,15 @@ def on_load(*_args):
 
 @persistent
 def on_undo(*_args):
+    """After an undo or redo the output's groups may hold other weights (written whole next time),
+    and the panel showed the undone state's messages and Last Frame until the next frame change:
+    the frame is recomputed once the undo steps pause, as after an edit."""
     runtime.forget_written_groups()
+    scene = getattr(bpy.context, "scene", None)
+    if scene is None or bpy.app.is_job_running("RENDER") or _playing():
+        return
+    for source in live_stacks(scene):
+        _queue_recompute(scene, source)
 
 
 @persistent
@@ -290,10 +298,7 @@ def on_depsgraph_update(scene, depsgraph):
         edited = {u.id.original.name for u in depsgraph.updates if isinstance(u.id, bpy.types.Object)}
         for source in live_stacks(scene) if edited else ():
             if not edited.isdisjoint(_inputs(source)):
-                pending = source.name in _edited
-                _edited[source.name] = (scene.name, time.monotonic())
-                if not pending:
-                    bpy.app.timers.register(lambda name=source.name: _edits_paused(name), first_interval=EDIT_PAUSE)
+                _queue_recompute(scene, source)
     if mode != "PAINT_WEIGHT":
         return
     painted = {u.id.original.name for u in depsgraph.updates
@@ -311,6 +316,14 @@ def on_depsgraph_update(scene, depsgraph):
         _painting[source.name] = (scene.name, time.monotonic(), before)
         if pending is None:
             bpy.app.timers.register(lambda name=source.name: _stroke_ended(name), first_interval=STROKE_PAUSE)
+
+
+def _queue_recompute(scene, source) -> None:
+    """Recompute ``source``'s frame once its updates pause (one timer per burst)."""
+    pending = source.name in _edited
+    _edited[source.name] = (scene.name, time.monotonic())
+    if not pending:
+        bpy.app.timers.register(lambda name=source.name: _edits_paused(name), first_interval=EDIT_PAUSE)
 
 
 def _inputs(source) -> set:

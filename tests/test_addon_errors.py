@@ -233,6 +233,20 @@ def test_new_output_keeps_the_layers_and_their_masks(stack):
     assert shown.hide_get() and shown.hide_render and stack.foldsmooth.output != shown
 
 
+def test_an_undo_recomputes_the_frame_once_it_pauses(stack):
+    """After an undo the panel showed the undone state's layer error and Last Frame until the next
+    frame change (a tester's real 3.4 window): the frame is recomputed as after an edit."""
+    import time
+    from foldsmooth_addon import handlers, runtime
+    layer = stack.foldsmooth.layers[0]
+    runtime.set_layer_error(layer.uid, "the undone state's error")
+    handlers.on_undo()
+    assert stack.name in handlers._edited
+    time.sleep(handlers.EDIT_PAUSE + 0.05)
+    assert handlers._edits_paused(stack.name) is None  # (the timer's call: no window runs it here)
+    assert layer.error == "" and stack.foldsmooth.last_frame == 10 and stack.foldsmooth.last_error == ""
+
+
 def test_a_fold_size_too_wide_for_the_cloth_is_the_layer_message(stack):
     """Detection that would take more smoothing iterations than the limit is the layer's message
     (it said 'internal error' with a traceback and stopped the stack)."""
