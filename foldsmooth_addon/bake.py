@@ -271,7 +271,7 @@ class Bake:
         """The cloth's disk cache holds every frame to bake (a partly deleted one baked a frozen
         cloth with no word)."""
         gone = evaluate.missing_disk_frames(source, self.frames[0], self.end)
-        if gone and not evaluate.missing_disk_cache(source):  # (no file at all: the frame's own message)
+        if gone:
             raise BakeError(f"the cloth cache of '{source.name}' is baked to disk but has no file for "
                             f"frame{'s' if len(gone) > 1 else ''} {evaluate.frames_text(gone)}, so Blender shows an "
                             "earlier frame of the cloth there "

@@ -104,20 +104,22 @@ def unbaked_cache(source) -> str:
 
 
 def _disk_cache(source):
-    """(point cache, folder, file prefix) of a cloth cache baked to disk, else None (not baked, in
-    memory, or an unsaved file's, in Blender's temporary folder)."""
+    """(point cache, the frames its folder holds files for, the folder) of a cloth cache baked to
+    disk, else None (not baked, in memory, or an unsaved file's, in Blender's temporary folder)."""
     cloth = cloth_modifier(source)
     cache = cloth.point_cache if cloth is not None else None
     if cache is None or not (cache.is_baked and cache.use_disk_cache):
         return None
     if cache.use_external:
-        return cache, bpy.path.abspath(cache.filepath), cache.name
-    if not bpy.data.filepath:
+        folder, prefix = bpy.path.abspath(cache.filepath), cache.name
+    elif bpy.data.filepath:  # //blendcache_<file name without .blend>/, files named by the object
+        name = bpy.path.basename(bpy.data.filepath)
+        folder = os.path.join(os.path.dirname(bpy.data.filepath), "blendcache_" + (name[:-6] if len(name) > 6 else name))
+        prefix = cache.name or "".join(f"{b:02X}" for b in source.name.encode())  # (UTF-8 bytes: "Tüch" 54C3BC6368)
+    else:
         return None
-    # //blendcache_<file name without .blend>/, files named by the object (hex)
-    name = bpy.path.basename(bpy.data.filepath)
-    folder = os.path.join(os.path.dirname(bpy.data.filepath), "blendcache_" + (name[:-6] if len(name) > 6 else name))
-    return cache, folder, cache.name or "".join(f"{b:02X}" for b in source.name.encode())  # (UTF-8 bytes: "Tüch" 54C3BC6368)
+    tail = "" if cache.use_external and cache.index < 0 else f"_{max(cache.index, 0):02d}"
+    return cache, _cache_frames(folder, prefix, tail), folder
 
 
 def missing_disk_cache(source) -> str:
@@ -125,30 +127,18 @@ def missing_disk_cache(source) -> str:
     they are there, or the cache is not on disk): Blender then evaluates the unsimulated mesh
     without a word (a .blend moved or copied without its ``blendcache_`` folder, say)."""
     disk = _disk_cache(source)
-    if disk is None:
-        return ""
-    _, folder, prefix = disk
-    try:
-        if any(e.name.startswith(prefix) and e.name.endswith(".bphys") for e in os.scandir(folder)):
-            return ""
-    except OSError:
-        pass
-    return os.path.normpath(folder)
+    return "" if disk is None or disk[1] else os.path.normpath(disk[2])
 
 
 def missing_disk_frames(source, start: int, end: int) -> list:
     """The frames from ``start`` to ``end`` the cloth's cache baked to disk has no file for (some
     deleted, a copy cut short): Blender shows its last frame before them there, the cloth frozen,
-    without a word. Only frames from its first file on, and not frame 0: Blender writes no file
-    for frame 0 (a cache from frame -5 has -5 to -1, then 1 on)."""
+    without a word. Only frames from its first file on (none at all: ``missing_disk_cache``), and
+    not frame 0: Blender writes no file for frame 0 (a cache from frame -5 has -5 to -1, then 1 on)."""
     disk = _disk_cache(source)
-    if disk is None or not disk[2]:
+    if disk is None or not disk[1]:
         return []
-    cache, folder, prefix = disk
-    tail = "" if cache.use_external and cache.index < 0 else f"_{max(cache.index, 0):02d}"
-    present = _cache_frames(folder, prefix, tail)
-    if not present:
-        return []  # (none at all: ``missing_disk_cache``'s message)
+    cache, present, _ = disk
     step = max(int(getattr(cache, "frame_step", 1)), 1)
     first = min(present)
     return [f for f in range(max(start, first), min(end, cache.frame_end) + 1)
@@ -159,8 +149,9 @@ _listed: dict = {}  # (folder, prefix, tail) -> (the folder's mtime, the frames 
 
 
 def _cache_frames(folder: str, prefix: str, tail: str) -> set:
-    """The frames a disk cache's folder holds files for, listed again only when the folder changed
-    (playback asks on every frame; a folder holds every object's files)."""
+    """The frames a disk cache's folder holds files for (``prefix`` empty: any object's), listed
+    again only when the folder changed (playback asks on every frame; a folder holds every
+    object's files)."""
     try:
         stamp = os.stat(folder).st_mtime_ns
     except OSError:
@@ -168,7 +159,7 @@ def _cache_frames(folder: str, prefix: str, tail: str) -> set:
     key = (folder, prefix, tail)
     kept = _listed.get(key)
     if kept is None or kept[0] != stamp:
-        files = re.compile(re.escape(prefix) + r"_(-?\d+)" + re.escape(tail) + r"\.bphys$")
+        files = re.compile((re.escape(prefix) if prefix else ".*?") + r"_(-?\d+)" + re.escape(tail) + r"\.bphys$")
         try:
             frames = {int(m[1]) for m in map(files.match, os.listdir(folder)) if m}
         except OSError:

@@ -66,6 +66,7 @@ def rest_moves(topo: Topology, rest, weight, settings, smooth) -> np.ndarray | N
 
 
 def _moves(topo, r, w, smooth):
+    """``rest_moves``' answer computed (weights ``w``, None: full)."""
     y, smoothed = smooth(r, w)
     moved = (y - r).astype(np.float32).T
     local = in_frames(vertex_frames_t(topo, np.asarray(smoothed, dtype=np.float32).T), moved)
