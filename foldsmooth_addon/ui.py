@@ -73,13 +73,18 @@ def _wrap_width() -> int:
     return max(20, int(region.width / (7.0 * bpy.context.preferences.system.ui_scale)) - 8)
 
 
+def _lines(layout, text, icon="NONE"):
+    """``text`` in labels wrapped to the editor's width (labels do not wrap: an error cut in the
+    middle hid the name it was about), ``icon`` on the first line and the others indented under it."""
+    for i, line in enumerate(textwrap.wrap(text, _wrap_width())):
+        layout.label(text=line, icon=icon if i == 0 else ("NONE" if icon == "NONE" else "BLANK1"))
+
+
 def _hint_box(layout, text, icon, alert=False):
-    """A box with ``text`` wrapped to the editor's width (labels do not wrap: an error cut in the
-    middle hid the name it was about), ``icon`` on its first line."""
+    """A box with ``text`` wrapped to the editor's width, ``icon`` on its first line."""
     box = layout.box()
     box.alert = alert
-    for i, line in enumerate(textwrap.wrap(text, _wrap_width())):
-        box.label(text=line, icon=icon if i == 0 else "BLANK1")
+    _lines(box, text, icon)
 
 
 def _stack_panel_draw(self, context):
@@ -159,43 +164,43 @@ def _draw_status(self, context):
     stack = _source(context).foldsmooth
     status = runtime.status(stack.uid)
     if not status.layers:
-        layout.label(text=f"Frame {status.frame}: not computed (the stack's message above)" if status.error
-                     else "Not computed yet (change frame or Recompute)")
+        _lines(layout, f"Frame {status.frame}: not computed (the stack's message above)" if status.error
+               else "Not computed yet (change frame or Recompute)")
         return
-    layout.label(text=f"Frame {status.frame}" + (f" — {status.note}" if status.note else ""),
-                 icon="TIME" if status.history else "INFO")
+    _lines(layout, f"Frame {status.frame}" + (f" — {status.note}" if status.note else ""),
+           "TIME" if status.history else "INFO")
     io = status.io_ms
-    layout.label(text=f"Total {io.get('total_ms', 0):.1f} ms: read {io.get('read_ms', 0):.1f}, bodies "
-                 f"{io.get('bodies_ms', 0):.1f}, core {io.get('core_ms', 0):.1f}, write "
-                 f"{io.get('write_ms', 0) + io.get('attributes_ms', 0) + io.get('groups_ms', 0):.1f}")
+    _lines(layout, f"Total {io.get('total_ms', 0):.1f} ms: read {io.get('read_ms', 0):.1f}, bodies "
+           f"{io.get('bodies_ms', 0):.1f}, core {io.get('core_ms', 0):.1f}, write "
+           f"{io.get('write_ms', 0) + io.get('attributes_ms', 0) + io.get('groups_ms', 0):.1f}")
     for st in status.layers:
         box = layout.box()
         box.label(text=st["layer"], icon="MOD_SMOOTH")
-        box.label(text=f"detect {st['detection_ms']:.1f} ms, weights {st['weights_ms']:.1f} ms, "
-                  f"smooth {st['smoothing_ms']:.1f} ms, collide {st['collision_ms']:.1f} ms")
-        box.label(text=f"seeds {st['seeds']}, smoothed {st['smoothed']}")
+        _lines(box, f"detect {st['detection_ms']:.1f} ms, weights {st['weights_ms']:.1f} ms, "
+                    f"smooth {st['smoothing_ms']:.1f} ms, collide {st['collision_ms']:.1f} ms")
+        _lines(box, f"seeds {st['seeds']}, smoothed {st['smoothed']}")
         if st.get("taut"):
-            box.label(text=f"stretched over {TAUT_FROM:g}× its rest, smoothed less {st['taut']}", icon="INFO")
+            _lines(box, f"stretched over {TAUT_FROM:g}× its rest, smoothed less {st['taut']}", icon="INFO")
         if "pushed" in st:
-            box.label(text=f"pushed {st['pushed']}, inside after {st['inside_after']}, "
-                      f"depth left {length_text(context.scene, st['max_depth_after'])}")
-            box.label(text=f"cloth edges through the body {st['edges_cutting']}")
+            _lines(box, f"pushed {st['pushed']}, inside after {st['inside_after']}, "
+                        f"depth left {length_text(context.scene, st['max_depth_after'])}")
+            _lines(box, f"cloth edges through the body {st['edges_cutting']}")
             if st.get("inside_before", 0) > SIMULATED_INSIDE * st.get("vertices", 0):
-                box.label(text=f"{st['inside_before']} of {st['vertices']} vertices are inside the body as simulated: "
-                          "check its collision (its normals, its Collision modifier)", icon="ERROR")
+                _lines(box, f"{st['inside_before']} of {st['vertices']} vertices are inside the body as simulated: "
+                            "check its collision (its normals, its Collision modifier)", icon="ERROR")
             if st.get("eased"):
-                box.label(text=f"let go of by the body, going over gradually {st['eased']}")
+                _lines(box, f"let go of by the body, going over gradually {st['eased']}")
             if st.get("kept_behind"):
-                box.label(text=f"left behind open bodies as simulated {st['kept_behind']}")
+                _lines(box, f"left behind open bodies as simulated {st['kept_behind']}")
             for name, count in st.get("holes_closed", {}).items():
-                box.label(text=f"'{name}': {count} small hole{'s' if count > 1 else ''} closed (a cap across each rim)",
-                          icon="INFO")
+                _lines(box, f"'{name}': {count} small hole{'s' if count > 1 else ''} closed (a cap across each rim)",
+                       icon="INFO")
             for name, count in st.get("faces_turned", {}).items():
-                box.label(text=f"'{name}': {count} triangle{'s' if count > 1 else ''} wound against the rest, turned "
-                          "(Recalculate Normals fixes the mesh)", icon="INFO")
+                _lines(box, f"'{name}': {count} triangle{'s' if count > 1 else ''} wound against the rest, turned "
+                       "(Recalculate Normals fixes the mesh)", icon="INFO")
             for name in st.get("bodies_turned", ()):
-                box.label(text=f"'{name}' faces away from the cloth: taken the other way (flip its normals)",
-                          icon="ERROR")
+                _lines(box, f"'{name}' faces away from the cloth: taken the other way (flip its normals)",
+                       icon="ERROR")
 
 
 def length_text(scene, value: float) -> str:

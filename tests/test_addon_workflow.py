@@ -4,6 +4,7 @@ opened again, mask weights edited in Edit Mode, layers renamed, a script that le
 active, the same error on every frame."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -443,6 +444,37 @@ def test_cloth_the_simulation_left_inside_the_body_is_counted(addon, cloth_blend
     inside = int(inside_mask(evaluated_positions(cloth, 20), _world(body), tris.reshape(-1, 3)).sum())
     assert st["vertices"] == len(cloth.data.vertices) and inside > addon.ui.SIMULATED_INSIDE * st["vertices"]
     assert abs(st["inside_before"] - inside) <= 0.01 * inside, (st["inside_before"], inside)
+
+
+class _Labels:
+    """Stands in for a panel's layout (none exists outside a window's draw): the labels drawn."""
+
+    def __init__(self, lines):
+        self.lines = lines
+
+    def label(self, text="", icon="NONE"):
+        self.lines.append(text)
+
+    def box(self):
+        return self
+
+
+def test_the_last_frame_panel_wraps_its_lines_to_the_editor(addon, cloth_blend):
+    """The Last Frame panel's lines are wrapped to the editor's width like its messages (a label
+    is cut at the editor's edge: the warning of cloth inside the body as simulated lost what to
+    check); headless the width is the fallback's 40 characters. Every word is drawn."""
+    scene, cloth = _open(cloth_blend)
+    bpy.data.objects["Body"].scale = (1.8, 1.8, 1.8)
+    stack = _stack(cloth)
+    scene.frame_set(20)
+    lines = []
+    with bpy.context.temp_override(object=cloth):
+        addon.ui._draw_status(SimpleNamespace(layout=_Labels(lines)), bpy.context)
+    width = addon.ui._wrap_width()
+    assert width == 40 and max(map(len, lines)) <= width, lines
+    text = " ".join(lines)
+    assert "inside the body as simulated: check its collision (its normals, its Collision modifier)" in text, text
+    assert "Frame 20" in text and "seeds" in text and "cloth edges through the body" in text, text
 
 
 def test_a_render_reads_a_body_hidden_from_renders_with_its_modifiers(addon, cloth_blend):
