@@ -36,7 +36,7 @@ _RANGE = re.compile(r"^\s*(-?\d+)\s*-\s*(-?\d+)\s*$")
 #: --set [LAYER:]NAME=VALUE (a layer name may hold anything but the colon before NAME)
 _SETTING = re.compile(r"^(?:(.+):)?([A-Za-z_][A-Za-z0-9_]*)=(.*)$", re.S)
 #: Options that only a bake uses (so --merge refuses them rather than ignoring them).
-_BAKE_ONLY = ("blend", "objects", "frames", "report", "save", "setup", "preset", "body", "keep_holes", "settings",
+_BAKE_ONLY = ("blend", "scene", "objects", "frames", "report", "save", "setup", "preset", "body", "keep_holes", "settings",
               "preroll", "weights", "move_modifiers")
 
 
@@ -101,6 +101,8 @@ def parser() -> argparse.ArgumentParser:
     bake = p.add_argument_group("bake")
     bake.add_argument("--blend", metavar="FILE", help="the .blend to open (needed with the bpy module; "
                       "inside `blender -b FILE -P` the open file is used)")
+    bake.add_argument("--scene", metavar="NAME", help="the scene to bake in (default: the file's active scene; "
+                      "blender's own -S NAME does the same)")
     bake.add_argument("--objects", metavar="A,B", type=name_list,
                       help="stacks to bake, by source object name (default: every stack in the file)")
     bake.add_argument("--frames", metavar="START-END", type=frame_range, help="frames to bake (default: the scene's)")
@@ -227,7 +229,7 @@ def merge(args):
 
 def _passed_on(args) -> list[str]:
     """The bake options every chunk repeats."""
-    out = []
+    out = ["--scene", args.scene] if args.scene else []
     if args.objects:
         out += ["--objects", joined(args.objects)]
     if args.setup is not None:
@@ -266,7 +268,12 @@ def plan(args) -> list[list[str]]:
     if not blend:
         raise UsageError("--plan needs --blend FILE (no .blend is open)")
     blend = os.path.abspath(blend)
-    output = _resolved(args.output, blend) if args.output else os.path.join(os.path.dirname(blend), "foldsmooth")
+    if not os.path.isfile(blend):  # (planned elsewhere, perhaps: a farm's shared folder seen from its machines)
+        print(f"{PROG}: note: {blend} is not there on this machine: the farm's machines must see it", file=sys.stderr)
+    # by default beside the .blend, in the folder of its shot, as a bake from the panel (two shots
+    # planned in one folder shared one folder of chunks and of merged caches)
+    output = _resolved(args.output, blend) if args.output else os.path.join(
+        os.path.dirname(blend), "foldsmooth", _safe_name(os.path.splitext(os.path.basename(blend))[0]))
     script = str(Path(__file__).resolve())
     start, end = args.plan
     commands, folders = [], []
@@ -287,6 +294,11 @@ def plan(args) -> list[list[str]]:
     merge_python = args.python or args.bake_python or "python3"  # a farm's bpy Python has numpy
     commands.append([merge_python, script, "--merge", *folders, "--output", output])
     return commands
+
+
+def _safe_name(name: str) -> str:
+    """``name`` with the characters no file system takes replaced, as the add-on's bake paths have it."""
+    return re.sub(r'[/\\:*?"<>|\x00-\x1f]', "_", name)
 
 
 def _addon():
@@ -410,6 +422,38 @@ def _apply_settings(bpy, args, fsbake, sources):
                 fsbake.set_layer_value(bpy.context.scene, layer, name, value)
             except ValueError as exc:
                 raise UsageError(f"--set {given}: {exc}") from None
+
+
+def _scene(bpy, name):
+    """The scene to bake in: ``name`` made the window's scene (as ``blender -S``), else the active one."""
+    if name is None:
+        return bpy.context.scene
+    scene = bpy.data.scenes.get(name)
+    if scene is None:
+        raise UsageError(f"--scene: no scene named {name!r}; the file has {', '.join(repr(s.name) for s in bpy.data.scenes)}")
+    windows = bpy.context.window_manager.windows
+    if not windows:
+        raise UsageError("--scene: this Blender has no window to switch the scene of: run blender -b FILE -S "
+                         f"{shlex.quote(name)} -P foldsmooth_bake.py -- OPTIONS")
+    windows[0].scene = scene
+    return bpy.context.scene
+
+
+def _check_in_scene(bpy, scene, source, given):
+    """A stack the bake cannot play here: its cloth or output not in ``scene``, or no output."""
+    stack = source.foldsmooth
+    if source.name not in scene.objects:
+        elsewhere = [s.name for s in bpy.data.scenes if source.name in s.objects]
+        where = (f"it is in {', '.join(map(repr, elsewhere))}: --scene {shlex.quote(elsewhere[0])} (or blender -S) bakes there"
+                 if elsewhere else "link it into the scene")
+        which = "" if given else " (the file's active one)"
+        raise UsageError(f"'{source.name}' is not in scene '{scene.name}'{which}: {where}")
+    if stack.output is None:
+        raise UsageError(f"'{source.name}': its output object is missing: open the file and press New Output "
+                         "(beside the panel's Output field), or leave this stack out with --objects")
+    if stack.output.name not in scene.objects:
+        raise UsageError(f"'{source.name}': its output '{stack.output.name}' is not in scene '{scene.name}': link it "
+                         "into the scene, or New Output (beside the panel's Output field) makes another")
 
 
 def _move_modifiers(bpy, sources):
@@ -584,11 +628,15 @@ def _bake(bpy, args):
         # the file, through the add-on's properties: read before they existed, they are the
         # library's, so the file is read again
         bpy.ops.wm.open_mainfile(filepath=bpy.data.filepath)
-    scene = bpy.context.scene
+    if not bpy.data.filepath and not args.setup and not any(o.foldsmooth.uid for o in bpy.data.objects):
+        raise UsageError("no .blend is open: blender -b FILE.blend -P foldsmooth_bake.py -- OPTIONS")
+    scene = _scene(bpy, args.scene)
     report = args.report and _resolved(args.report, bpy.data.filepath)
     sources = [_setup(bpy, args, fsbake)] if args.setup else []
     if args.objects or not sources:
         sources += [s for s in _stacks(bpy, args) if s not in sources]
+    for source in sources:  # said here, with what to do headless (the frame's own messages are the panel's)
+        _check_in_scene(bpy, scene, source, given=args.scene is not None)
     if args.move_modifiers:  # before --set, whose changes recompute the frame
         _move_modifiers(bpy, sources)
     _apply_settings(bpy, args, fsbake, sources)
@@ -623,7 +671,7 @@ def _bake(bpy, args):
             raise UsageError(f"{option}: cannot write {target}: {exc.strerror or exc}") from None
     if folder is not None:
         made = _make_folder(folder)
-    names = ", ".join(s.name for s in sources)
+    names = ", ".join(repr(s.name) for s in sources)
     print(f"baking {names}: frames {start}-{end} into {', '.join(paths)}", flush=True)
     for source in sources:
         stack = source.foldsmooth
@@ -682,8 +730,14 @@ def main(argv: list[str]) -> int:
     except ModuleNotFoundError as exc:
         if debug or exc.name != "numpy":
             raise
-        print(f"{PROG}: error: this needs numpy, which {sys.executable} does not have: run it with a Python that "
-              "has it (Blender's own, or give --plan --python EXE for the merge step)", file=sys.stderr)
+        if INSIDE_BLENDER:  # (a Blender built on the system's Python takes the first one on PATH)
+            where = (f"this Blender's Python ({sys.prefix}) does not have: a Blender built on the system's Python "
+                     "(as Debian's) takes the first python3 on PATH: put the system's first (PATH=/usr/bin:$PATH) "
+                     "or install numpy into that one")
+        else:
+            where = (f"{sys.executable} does not have: run it with a Python that has it (Blender's own, or give "
+                     "--plan --python EXE for the merge step)")
+        print(f"{PROG}: error: this needs numpy, which {where}", file=sys.stderr)
         return 2
     except Exception as exc:
         if debug:

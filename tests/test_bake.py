@@ -636,16 +636,37 @@ def test_a_range_past_the_cloth_cache_is_told(live, tmp_path):
 
 @pytest.mark.parametrize("output", [False, True], ids=["default-path", "output-folder"])
 def test_a_bake_with_its_output_deleted_is_one_line(live, tmp_path, output):
-    """The stack's output object deleted: the headless bake's one error line says so (it raised
-    an AttributeError, exit 1); the panel's stack message is the same."""
+    """The stack's output object deleted: the headless bake's one error line says so, naming the
+    stack and what to do headless (it raised an AttributeError, exit 1; then gave the panel's
+    message alone, which named no stack of several); the panel's stack message is the panel's."""
     _open(live["blend"])
     bpy.data.objects.remove(bpy.data.objects[OUTPUT])
     blend = tmp_path / "no_output.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     args = ["--output", tmp_path / "out"] if output else []
-    one_error_line(run("--blend", blend, "--frames", "1-3", *args), "the output object is missing: New Output")
+    one_error_line(run("--blend", blend, "--frames", "1-3", *args),
+                   "'Cloth': its output object is missing: open the file and press New Output", "--objects")
     bpy.context.scene.frame_set(2)
     assert bpy.data.objects["Cloth"].foldsmooth.last_error.startswith("the output object is missing: New Output")
+
+
+def test_a_shot_in_another_scene_than_the_active_one_is_baked_with_scene(live, tmp_path):
+    """A file saved with another scene active (a layout scene beside the shot's): the bake says
+    which scene holds the stack and how to bake there (it blamed the output, "deleted?"), and
+    ``--scene`` bakes there what the active scene bakes."""
+    _open(live["blend"])
+    bpy.context.window.scene = bpy.data.scenes.new("Layout")
+    blend = tmp_path / "two_scenes.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    one_error_line(run("--blend", blend, "--frames", "1-3", "--output", tmp_path / "no"),
+                   "'Cloth' is not in scene 'Layout' (the file's active one): it is in 'Scene': --scene Scene")
+    assert not (tmp_path / "no").exists()
+    out = run("--blend", blend, "--frames", "1-3", "--scene", "Scene", "--output", tmp_path / "there")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    _, data = pc.read(tmp_path / "there" / f"{OUTPUT}.pc2")
+    np.testing.assert_array_equal(data, live["positions"][:3])
+    one_error_line(run("--blend", blend, "--scene", "Shot", "--output", tmp_path / "no"),
+                   "--scene: no scene named 'Shot'; the file has 'Layout', 'Scene'")
 
 
 def test_double_slash_paths_are_beside_the_blend_from_any_working_folder(live, tmp_path):

@@ -204,6 +204,28 @@ def test_plan_takes_double_slash_paths_beside_the_blend():
     assert commands[-1][-2:] == ["--output", "/shots/caches"]
 
 
+def test_plan_bakes_each_shot_into_its_own_folder_by_default(tmp_path):
+    """Without --output, two shots of one folder planned into one folder of chunks and of merged
+    caches (shots with cloth of the same name overwrote each other's); now each into
+    ``foldsmooth/<shot>/`` as a bake from the panel. A .blend that is not there is planned with a
+    note (the farm's machines may see a path this one does not); --scene goes to every chunk."""
+    outputs = []
+    for shot in ("sh010", "sh020"):
+        (tmp_path / f"{shot}.blend").write_bytes(b"")
+        out = run("--plan", "1-10", "--chunk", "5", "--blend", tmp_path / f"{shot}.blend", "--scene", "Shot")
+        assert out.returncode == 0 and out.stderr == "", out.stderr
+        commands = [shlex.split(line) for line in out.stdout.splitlines()]
+        assert [_options(c).output for c in commands[:-1]] == [
+            str(tmp_path / "foldsmooth" / shot / "chunks" / r) for r in ("1-5", "6-10")]
+        assert all(_options(c).scene == "Shot" for c in commands[:-1])
+        outputs.append(commands[-1][-1])
+    assert outputs == [str(tmp_path / "foldsmooth" / "sh010"), str(tmp_path / "foldsmooth" / "sh020")]
+    out = run("--plan", "1-10", "--chunk", "5", "--blend", tmp_path / "nothere.blend")
+    assert out.returncode == 0 and out.stderr.strip() == (
+        f"foldsmooth_bake: note: {tmp_path / 'nothere.blend'} is not there on this machine: the farm's machines "
+        "must see it"), out.stderr
+
+
 def test_a_comma_in_a_name_is_written_with_a_backslash():
     commands = _plan(run, "--objects", "Shirt\\, v2,Cloth", "--setup", "Shirt\\, v2", "--preset", "smooth-all",
                      "--body", "Body\\,1")
@@ -322,6 +344,22 @@ def test_a_bake_in_a_blender_without_numpy_says_what_it_needs(tmp_path):
                           str(SCRIPT), "--blend", str(blend), "--output", str(tmp_path / "out")],
                          capture_output=True, text=True, timeout=300)
     one_error_line(out, "this needs numpy", sys.executable)
+
+
+def test_the_blender_binary_without_a_file_says_so():
+    """``blender -b -P foldsmooth_bake.py`` with no .blend: it said the file had no stack."""
+    out = subprocess.run(["blender", "-b", "--factory-startup", "-P", str(SCRIPT), "--", "--frames", "1-3"],
+                         capture_output=True, text=True, timeout=300)
+    one_error_line(out, "no .blend is open: blender -b FILE.blend -P foldsmooth_bake.py -- OPTIONS")
+
+
+def test_a_blender_binary_without_numpy_says_where_its_python_comes_from():
+    """Inside the ``blender`` binary "run it with Blender's own Python" is no advice: a Blender built
+    on the system's Python (Debian's) took a numpy-less pyenv Python first on PATH (a tester's farm
+    task); the message says where its Python is and what to put first."""
+    out = subprocess.run(["blender", "-b", "--factory-startup", "--python-expr", "import sys; sys.modules['numpy'] = None",
+                          "-P", str(SCRIPT), "--", "--frames", "1-3"], capture_output=True, text=True, timeout=300)
+    one_error_line(out, "this needs numpy, which this Blender's Python (", "PATH=/usr/bin:$PATH")
 
 
 def test_a_merge_on_a_python_without_numpy_says_what_it_needs(tmp_path):

@@ -99,6 +99,18 @@ def test_job_type_settings_are_well_formed():
     assert settings["bake_output"]["subtype"] == "dir_path"
 
 
+def test_the_default_bake_output_is_the_shots_own_folder(tmp_path):
+    """The Flamenco add-on evaluates ``bake_output``'s ``eval`` in Blender on submission: it gave
+    every shot of a folder one ``//foldsmooth`` (shots with cloth of the same name merged into
+    each other's caches); now ``foldsmooth/<blend file's name>`` beside it, where the panel's bake
+    and ``--plan`` write."""
+    bpy = pytest.importorskip("bpy")
+    settings = {s["key"]: s for s in compile_job()["jobType"]["settings"]}
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "sh010.blend"))
+    assert eval(settings["bake_output"]["eval"], {"bpy": bpy, "C": bpy.context}) == str(tmp_path / "foldsmooth" / "sh010")
+
+
 @pytest.mark.parametrize("frames, size", [("1-100", 40), ("1-9", 2), ("5-5", 3), ("0-6", 1), ("10..20", 11)])
 def test_bake_chunks_cover_the_range_exactly(frames, size):
     tasks = compile_job(frames=frames, chunk_size=size)["tasks"]
