@@ -6,6 +6,8 @@ source. Poll messages say why an operator is greyed out.
 
 from __future__ import annotations
 
+import contextlib
+
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty
@@ -89,19 +91,58 @@ def _active_layer(source):
     return stack.layers[i] if 0 <= i < len(stack.layers) else None
 
 
+def copy_modifiers(owner, mods, target) -> None:
+    """Copies of ``owner``'s modifiers ``mods`` appended to ``target``'s, with every setting."""
+    for mod in mods:
+        with bpy.context.temp_override(object=owner, active_object=owner, selected_objects=[target],
+                                       selected_editable_objects=[target]):
+            bpy.ops.object.modifier_copy_to_selected(modifier=mod.name)
+
+
+@contextlib.contextmanager
+def simulated(source, depsgraph):
+    """The evaluated object whose mesh is what the cloth simulates this frame, or None where that
+    is the source's own mesh: where modifiers before the cloth change the vertex count (a
+    Subdivision Surface), their result. With modifiers after the cloth too, the source's
+    evaluation holds theirs: those before it are evaluated on a stand-in object sharing the cloth's
+    mesh and its vertex groups (switching those after it off would tag the cloth, its cache then
+    outdated; the output was made of a tester's 300 mesh vertices, not the 1320 simulated, and no
+    Move Modifiers could mend it)."""
+    cloth = evaluate.cloth_modifier(source)
+    if source.mode == "EDIT" or cloth is None:  # (in Edit Mode a mesh without vertices: the rest mesh then)
+        yield None
+        return
+    n = len(source.data.vertices)
+    if not evaluate.modifiers_after_cloth(source):
+        evaluated = source.evaluated_get(depsgraph)
+        yield evaluated if len(evaluated.data.vertices) != n else None
+        return
+    mods = list(source.modifiers)
+    stand_in = bpy.data.objects.new(f"{source.name} FoldSmooth stand-in", source.data)
+    try:
+        stand_in.matrix_world = source.matrix_world.copy()
+        for group in source.vertex_groups:  # (the mesh keeps weights by group index)
+            stand_in.vertex_groups.new(name=group.name)
+        bpy.context.scene.collection.objects.link(stand_in)
+        copy_modifiers(source, mods[:mods.index(cloth)], stand_in)
+        depsgraph.update()
+        evaluated = stand_in.evaluated_get(depsgraph)
+        yield evaluated if len(evaluated.data.vertices) != n else None
+    finally:
+        bpy.data.objects.remove(stand_in)
+
+
 def cloth_scale(source, depsgraph) -> tuple[float, float]:
     """Mean edge length of the cloth in world units (what presets scale with) and its size (the
     diagonal of its box, the largest fold size a preset can take): of its rest mesh, or, where
-    modifiers before the cloth change the vertex count (a Subdivision Surface), of the mesh the
-    cloth simulates (this frame's: a cloth's edges stretch little)."""
-    mesh = source.data
-    evaluated = source.evaluated_get(depsgraph)  # (in Edit Mode a mesh without vertices: the rest mesh then)
-    if (source.mode != "EDIT" and len(evaluated.data.vertices) != len(mesh.vertices)
-            and not evaluate.modifiers_after_cloth(source)):
-        mesh = evaluated.data
-    topo = topology_for(*read_polygons(mesh))
+    modifiers before the cloth change the vertex count, of the mesh the cloth simulates
+    (``simulated``: this frame's, a cloth's edges stretch little)."""
+    with simulated(source, depsgraph) as evaluated:
+        mesh = source.data if evaluated is None else evaluated.data
+        topo = topology_for(*read_polygons(mesh))
+        p = read_positions(mesh)
     m = np.asarray(source.matrix_world, dtype=np.float32)
-    p = read_positions(mesh) @ m[:3, :3].T
+    p = p @ m[:3, :3].T
     length = topo.mean_edge_length(p)
     if not length > 0.0 or not np.isfinite(length):  # (the core's message names no object)
         raise ValueError(f"'{source.name}' has no edge length to scale a preset to ({length:g}: its vertices all "
@@ -130,13 +171,11 @@ def refresh(context, source):
 
 def create_output(source, depsgraph):
     """The output object, in the source's collections: a copy of the source's mesh, or of what
-    its cloth simulates when modifiers before the cloth change the vertex count (the cloth then
-    is that mesh; modifiers after it are the user's, see ``move_modifiers``)."""
-    evaluated = source.evaluated_get(depsgraph)
-    if len(evaluated.data.vertices) != len(source.data.vertices) and not evaluate.modifiers_after_cloth(source):
-        mesh = bpy.data.meshes.new_from_object(evaluated, preserve_all_data_layers=True, depsgraph=depsgraph)
-    else:
-        mesh = source.data.copy()
+    its cloth simulates when modifiers before the cloth change the vertex count (``simulated``:
+    the cloth then is that mesh; modifiers after it are the user's, see ``move_modifiers``)."""
+    with simulated(source, depsgraph) as evaluated:
+        mesh = source.data.copy() if evaluated is None else bpy.data.meshes.new_from_object(
+            evaluated, preserve_all_data_layers=True, depsgraph=depsgraph)
     mesh.name = f"{source.data.name} FoldSmooth"
     output = bpy.data.objects.new(f"{source.name} FoldSmooth", mesh)
     output.matrix_world = source.matrix_world.copy()
@@ -266,6 +305,7 @@ class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
         old = stack.output
         output = create_output(source, context.evaluated_depsgraph_get())
         kept = _copy_masks(stack, old, output)
+        carried = _copy_modifiers(old, output)
         stack.output = output
         runtime.forget(stack.uid)
         copies.forget()
@@ -273,6 +313,8 @@ class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
         text = f"New output '{output.name}'"
         if kept:
             text += f", with the masks {', '.join(kept)}"
+        if carried:
+            text += f", with the modifiers {', '.join(carried)}"
         if old is not None and old.name in context.scene.objects:  # (two cloths in the render, one frozen)
             old.hide_set(True)
             old.hide_render = True
@@ -281,6 +323,16 @@ class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
             text += f"; '{old.name}' is left as it was"
         self.report({"INFO"}, text)
         return {"FINISHED"}
+
+
+def _copy_modifiers(old, output) -> list:
+    """The ``old`` output's modifiers (those Move Modifiers to Output put there, say: left behind,
+    the new output showed the smoothed cloth without its Subdivision Surface) copied to ``output``:
+    their names."""
+    if old is None:
+        return []
+    copy_modifiers(old, list(old.modifiers), output)
+    return [mod.name for mod in output.modifiers]
 
 
 def _copy_masks(stack, old, output) -> list:
@@ -624,10 +676,8 @@ class FOLDSMOOTH_OT_move_modifiers(OnStack, bpy.types.Operator):
         source = active_source(context)
         output = source.foldsmooth.output
         moved = evaluate.modifiers_after_cloth(source)
+        copy_modifiers(source, moved, output)
         for mod in moved:
-            with context.temp_override(object=source, active_object=source, selected_objects=[output],
-                                       selected_editable_objects=[output]):
-                bpy.ops.object.modifier_copy_to_selected(modifier=mod.name)
             mod.show_viewport = mod.show_render = False
         runtime.forget(source.foldsmooth.uid)
         refresh(context, source)

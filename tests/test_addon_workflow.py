@@ -548,6 +548,44 @@ def test_presets_scale_with_the_mesh_the_cloth_simulates(addon):
     assert layer.thickness == pytest.approx(0.5 * simulated, rel=0.02)
 
 
+def test_a_subdivision_before_and_after_the_cloth_gets_an_output_of_the_simulated_mesh(addon):
+    """Subdivision Surfaces before and after the cloth (a tester's sleeve): the output held the
+    coarse mesh's vertices, not the simulated ones, so after Move Modifiers to Output the stack
+    still stopped ("topology changed"); and New Output left the moved modifier on the old output.
+    Now the output is the simulated mesh, the presets scale to its edges, the cloth's modifiers
+    and its cache frames are as they were, and New Output keeps the output's modifiers."""
+    scene, cloth = _subdivided_cloth()
+    after = cloth.modifiers.new("After", "SUBSURF")
+    after.levels = 1
+    scene.frame_set(8)
+    dg = bpy.context.evaluated_depsgraph_get()
+    subdivided = len(cloth.data.polygons) + len(cloth.data.edges) + len(cloth.data.vertices)  # (quads)
+    simulated = evaluated_positions(cloth, 8)  # (subdivided twice)
+    mods = [(m.name, m.show_viewport, m.show_render) for m in cloth.modifiers]
+    objects = set(bpy.data.objects)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-small-folds") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    assert len(stack.output.data.vertices) == subdivided and len(simulated) > subdivided
+    assert set(bpy.data.objects) == objects | {stack.output}  # no stand-in left behind
+    assert [(m.name, m.show_viewport, m.show_render) for m in cloth.modifiers] == mods
+    coarse = addon.core.topology.topology_for(*addon.mesh_io.read_polygons(cloth.data)).mean_edge_length(
+        local_positions(cloth.data))
+    assert stack.layers[0].fold_size < 6.0 * 0.6 * coarse  # the subdivided mesh's edges, about half
+    assert bpy.ops.foldsmooth.move_modifiers() == {"FINISHED"}
+    scene.frame_set(8)
+    assert stack.last_error == "", stack.last_error
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert len(stack.output.evaluated_get(dg).data.vertices) == len(simulated)
+    old = stack.output
+    assert bpy.ops.foldsmooth.output_new() == {"FINISHED"}
+    assert stack.output != old and [(m.type, m.levels) for m in stack.output.modifiers] == [("SUBSURF", 1)]
+    scene.frame_set(8)
+    assert stack.last_error == "", stack.last_error
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert len(stack.output.evaluated_get(dg).data.vertices) == len(simulated)
+
+
 def test_pins_hold_on_the_mesh_the_cloth_simulates(addon):
     """The pin group of a cloth with a Subdivision Surface before it is read from the subdivided
     mesh (the modifier carries the weights): its fully pinned vertices keep the simulation's."""
