@@ -370,6 +370,11 @@ def stack_bodies(stack, source, output, depsgraph):
                          "excluded, so Blender does not evaluate its modifiers, armature or animation: hide it with "
                          "the eye instead") from None
     if not bodies:
+        empty = [c for c in picked if isinstance(c, bpy.types.Collection)
+                 and not any(o not in (source, output) for o in c.all_objects)]
+        if empty:
+            raise StackError(f"the body collection '{empty[0].name}' is empty (or holds only the cloth): put the "
+                             "character or collider in it, or pick another")
         names = " / ".join(f"'{o.name}'" for o in picked)
         raise StackError(f"the body {names} has no faces: collision needs a surface (Geometry Nodes instances "
                          "count once realized: a Realize Instances node)")

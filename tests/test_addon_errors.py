@@ -89,6 +89,11 @@ def test_body_problems(stack):
     _unchanged_after(stack, 15)
     assert "has no faces" in stack.foldsmooth.last_error
 
+    stack.foldsmooth.body = None  # an empty collection: said so (it was "has no faces")
+    stack.foldsmooth.body_collection = bpy.data.collections.new("EmptyBodies")
+    _unchanged_after(stack, 16)
+    assert stack.foldsmooth.last_error.startswith("the body collection 'EmptyBodies' is empty"), stack.foldsmooth.last_error
+
 
 def test_missing_mask_group_is_the_layer_message(stack):
     layer = stack.foldsmooth.layers[0]
