@@ -238,6 +238,9 @@ class FOLDSMOOTH_OT_stack_add(bpy.types.Operator):
         if self.find_body:
             stack.body, stack.body_collection, message = default_body(source, context.scene)
             self.report({"INFO"}, message)
+        if evaluate.cloth_modifier(source) is None and any(m.type == "COLLISION" for m in source.modifiers):
+            self.report({"WARNING"}, f"'{source.name}' is a collision object without a Cloth modifier: is it the body? "
+                        "FoldSmooth goes on the simulated cloth (Remove FoldSmooth, select the cloth, Add FoldSmooth)")
         context.scene.render.use_lock_interface = True  # frame handlers write meshes during renders
         if self.preset != "NONE":
             try:

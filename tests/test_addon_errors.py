@@ -54,6 +54,21 @@ def test_source_must_be_a_mesh_with_faces(addon):
     assert not obj.foldsmooth.uid and len(bpy.data.objects) == 2  # no output was made
 
 
+def test_a_stack_on_a_collider_warns_that_it_may_be_the_body(addon, capfd):
+    """Add FoldSmooth on the body by mistake (a tester's arm): it said only "No collision object in
+    the scene" (the arm was the one); a collision object without a Cloth modifier gets a warning."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.mesh.primitive_uv_sphere_add()
+    arm = bpy.context.object
+    arm.modifiers.new("Collision", "COLLISION")
+    capfd.readouterr()
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert "'Sphere' is a collision object without a Cloth modifier: is it the body?" in capfd.readouterr().out
+    bpy.ops.mesh.primitive_plane_add()
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}  # a plain mesh (an Alembic cloth, say): no warning
+    assert "is a collision object" not in capfd.readouterr().out
+
+
 def test_linked_source_is_refused(addon, cloth_blend, tmp_path):
     bpy.ops.wm.read_homefile(use_empty=True)
     with bpy.data.libraries.load(str(cloth_blend), link=True) as (src, dst):
