@@ -489,6 +489,42 @@ def test_pushed_cloth_stays_near_its_first_exit_of_the_frame():
     assert np.linalg.norm(x[:, pushed] - lifted, axis=0).max() <= 1.001 * thickness  # the offsets' change only
 
 
+def test_cloth_dragged_through_the_body_goes_back_to_its_exit_side():
+    """Pushed cloth that the smoothing drags through the body to its far side (a tester's sleeve
+    on a thin arm, 3 edges deep: pushed out on top, dragged underneath by the cloth going out
+    there, left under it as outside, then on top again: 8-edge pops) goes back to the side of its
+    exit this frame, not left where the smoothing took it."""
+    v, f = make("sphere")
+    pos, topo = sheet_over("sphere", z=0.85)
+    resolver = CollisionResolver(topo, Body(v, f), CollisionSettings(thickness=0.02))
+    x = np.ascontiguousarray(pos.T)
+    resolver.on_iteration(0, x)
+    pushed = np.flatnonzero(resolver.last_pushed)
+    assert pushed.size > 50 and (x[2, pushed] > 0.85).all()  # out on top
+    x[2, pushed] = -1.3  # through the sphere, outside under it
+    resolver.on_iteration(1, x)
+    assert (x[2, pushed] > 0.5).all(), np.sort(x[2, pushed])[:5]  # back on top (from the cap: round its rim)
+    assert not (winding_numbers(resolver.final(x.T), v, f) > 0.5).any()
+
+
+def test_cloth_slid_round_a_box_edge_is_not_dragged_back_on_top():
+    """The counterpart: cloth pushed out on a box's top by its edge and moved down its side
+    (behind the top's plane, its way from its exit through the box's corner) is outside where the
+    box faces sideways, not away from its exit: it stays on the side (dragged back on top, the
+    sliding tablecloth of the motion benchmark cut its cube)."""
+    v, f = make("cube")  # top at z = 0.5
+    pos, topo = sheet_over("cube", z=0.45)
+    resolver = CollisionResolver(topo, Body(v, f), CollisionSettings(thickness=0.02))
+    x = np.ascontiguousarray(pos.T)
+    resolver.on_iteration(0, x)
+    pushed = np.flatnonzero(resolver.last_pushed)
+    side = pushed[(x[0, pushed] > 0.4) & (np.abs(x[1, pushed]) < 0.4)]  # the row along the edge
+    assert side.size > 5 and (x[2, side] > 0.5).all()
+    x[0, side], x[2, side] = 0.6, 0.2
+    resolver.on_iteration(1, x)
+    assert (x[2, side] < 0.25).all() and (x[0, side] > 0.5).all(), x[:, side].T
+
+
 def draped_sheet(n=30, half=1.6, radius=1.0, gap=0.01):
     """A sheet over the unit sphere: hugging its cap 1 cm off, then falling away along the tangent."""
     pos, fs, fz, cv = grid(n, n, size=2 * half)

@@ -627,7 +627,9 @@ def test_lifts_over_round_bodies_change_at_the_lift_rate(sleeve, name):
     # sleeve's cuts with smooth-all need lifts of 0.15 × the thickness at most, which no rate limits
     layer = replace(layer, smoothing=replace(layer.smoothing, boundary="SLIDE"))
     lifts = [r.state.collision.lifts for r in scenes.play(scene, layer, bodies)]
-    assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) > 2 * collision.LIFT_RATE * th
+    # lifts that took two frames or more at the rate (smooth-all: exactly two since cloth the smoothing
+    # drags through a body goes back to its exit's side, ``collision.FAR_SIDE_COS``)
+    assert max(float(np.linalg.norm(x, axis=1).max()) for x in lifts) >= 2 * collision.LIFT_RATE * th * (1 - 1e-4)
     for before, after in zip(lifts, lifts[1:]):
         assert np.linalg.norm(after - before, axis=1).max() <= collision.LIFT_RATE * th * (1 + 1e-4)
 

@@ -235,6 +235,14 @@ BACK_NEAR_SHARP = 2.0
 #: How far (in cloth edge lengths) from its first exit of the frame a pushed vertex may go
 #: during the rest of the frame's iterations (see ``_tether``).
 TETHER_EDGES = 1.0
+#: Cloth the smoothing dragged behind its exit's planes and through a closed body goes back to
+#: its exit's side (``_through``); on a body with sharp edges only where the surface nearest to it
+#: faces away from the exit by more than 120° (cos below this): the far side of a limb, not a
+#: box's side past the edge it slid over (taken back on top, the sliding tablecloth of
+#: ``bench_pipeline.py --motion`` cut its cube once in its last 10 frames). The sleeve in the armpit
+#: (round capsules): the largest pop of Smooth Big Folds 5.48 → 3.35 edges; a tester's sleeve on a
+#: thin arm it fell through: 8.32 → 7.06, the move beyond depth + thickness 4.08 → 2.36 edges.
+FAR_SIDE_COS = -0.5
 #: Rings around the held vertices that the offset smoothing's region may take in before it is
 #: built again (``_offset_plan``; measured at 100k vertices: with 1 ring 30 builds in 48
 #: evaluations, with 2 one in 8 frames), and the fall in held vertices from its building after
@@ -1396,13 +1404,61 @@ class CollisionResolver:
         if v.size == 0 or not self.settings.reuse:
             return v[:0], np.zeros((0, 3)), np.zeros((0, 3))
         p = _gather(x, v, np.float64)
-        near = (_norm(p - self._side_at.take(v, axis=0)) < self._wedge_radius).nonzero()[0]
+        near = _norm(p - self._side_at.take(v, axis=0)) < self._wedge_radius
+        through = self._through(v[~near], p[~near])
+        if through.any():
+            near[(~near).nonzero()[0][through]] = True
+        near = near.nonzero()[0]
         v, p = v[near], p.take(near, axis=0)
         yv, g1v, g2v = (a.take(v, axis=0) for a in (y, g1, g2))
         r = p - yv
         behind = (np.minimum(_dot(r, g1v), _dot(r, g2v)) < margin).nonzero()[0]
         v, p, yv, g1v, g2v = v[behind], *(a.take(behind, axis=0) for a in (p, yv, g1v, g2v))
         return v, wedge(p, yv, g1v, g2v, margin), _unit(g1v + g2v)
+
+    def _through(self, v, p):
+        """Of the vertices ``v`` (with an exit this frame) at ``p``, far from where their exit was
+        chosen: (len(v),) bool, those the smoothing dragged through a closed body to its far side
+        (behind their exit's planes by more than the thickness, the way from their exit point to
+        ``p`` meeting a closed body; on a body with sharp edges, its surface nearest to ``p``
+        facing away from the exit, ``FAR_SIDE_COS``): they go back into their exit's wedge, as near
+        ones do, instead of staying where the smoothing took them (a tester's sleeve on a thin arm:
+        out on top, dragged under it by the cloth going out there, then on top again: 8-edge pops)."""
+        out = np.zeros(v.size, dtype=bool)
+        closed = [body for body in self.bodies if body.closed]
+        if v.size == 0 or not closed:
+            return out
+        _, y, g1, g2 = self._side
+        yv, g1v, g2v = y[v], g1[v], g2[v]
+        r = p - yv
+        deep = max(self.settings.thickness, self._margin)
+        k = (np.minimum(_dot(r, g1v), _dot(r, g2v)) < -deep).nonzero()[0]
+        if k.size == 0:
+            return out
+        way = r[k]
+        length = _norm(way)
+        u = way / np.maximum(length, 1e-300)[:, None]
+        t = np.full(k.size, np.inf)
+        for body in closed:
+            t = np.minimum(t, _first_hit(body, yv[k], u, length))
+        self.stats.queries += k.size * len(closed)
+        k = k[np.isfinite(t)]
+        if k.size == 0 or not any(body.any_sharp for body in closed):
+            out[k] = True
+            return out
+        # on a body with sharp edges, on its far side, not round an edge: the surface nearest to it
+        # faces away from the exit (cloth slid down a box's side past its edge is not dragged back
+        # on top: a cut edge); round bodies have no edge to slide round
+        best, facing = np.full(k.size, np.inf), np.full(k.size, -1.0)
+        way_out = _unit(g1v[k] + g2v[k])
+        for body in closed:
+            face, _, dist, normal = body.nearest(p[k])
+            nearer = (face >= 0) & (dist < best)
+            best[nearer] = dist[nearer]
+            facing[nearer] = _dot(normal[nearer], way_out[nearer]) if body.any_sharp else -1.0
+        self.stats.queries += k.size * len(closed)
+        out[k[facing < FAR_SIDE_COS]] = True
+        return out
 
     def _measure_edge(self, pts):
         """The cloth's median edge length at ``pts`` (V, 3), once per resolver (the exits' scale)."""
