@@ -105,9 +105,9 @@ def simulated(source, depsgraph):
     is the source's own mesh: where modifiers before the cloth change the vertex count (a
     Subdivision Surface), their result. With modifiers after the cloth too, the source's
     evaluation holds theirs: those before it are evaluated on a stand-in object sharing the cloth's
-    mesh and its vertex groups (switching those after it off would tag the cloth, its cache then
-    outdated; the output was made of a tester's 300 mesh vertices, not the 1320 simulated, and no
-    Move Modifiers could mend it)."""
+    mesh, and with it the vertex groups they read (switching those after it off would tag the
+    cloth, its cache then outdated; the output was made of a tester's 300 mesh vertices, not the
+    1320 simulated, and no Move Modifiers could mend it)."""
     cloth = evaluate.cloth_modifier(source)
     if source.mode == "EDIT" or cloth is None:  # (in Edit Mode a mesh without vertices: the rest mesh then)
         yield None
@@ -119,10 +119,8 @@ def simulated(source, depsgraph):
         return
     mods = list(source.modifiers)
     stand_in = bpy.data.objects.new(f"{source.name} FoldSmooth stand-in", source.data)
-    try:
+    try:  # (its vertex groups are the mesh's: adding any would add it to the cloth's mesh)
         stand_in.matrix_world = source.matrix_world.copy()
-        for group in source.vertex_groups:  # (the mesh keeps weights by group index)
-            stand_in.vertex_groups.new(name=group.name)
         bpy.context.scene.collection.objects.link(stand_in)
         copy_modifiers(source, mods[:mods.index(cloth)], stand_in)
         depsgraph.update()

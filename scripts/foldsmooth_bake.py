@@ -269,7 +269,7 @@ def plan(args) -> list[list[str]]:
         raise UsageError("--plan needs --blend FILE (no .blend is open)")
     blend = os.path.abspath(blend)
     if not os.path.isfile(blend):  # (planned elsewhere, perhaps: a farm's shared folder seen from its machines)
-        print(f"{PROG}: note: {blend} is not there on this machine: the farm's machines must see it", file=sys.stderr)
+        print(f"{PROG}: note: {blend} is no file on this machine: the farm's machines must see it", file=sys.stderr)
     # by default beside the .blend, in the folder of its shot, as a bake from the panel (two shots
     # planned in one folder shared one folder of chunks and of merged caches)
     output = _resolved(args.output, blend) if args.output else os.path.join(
@@ -318,13 +318,14 @@ def _addon():
     return importlib.import_module(package + ".bake"), sys.modules[package]
 
 
-def _setup(bpy, args, fsbake):
+def _setup(bpy, args, fsbake, given=False):
     """A new stack on --setup SOURCE with the --preset layer and the --body bodies."""
     source = _object(bpy, args.setup) or _object(bpy, args.setup.replace("\\,", ","))  # (as --objects writes it)
     if source is None:
         raise UsageError(f"--setup: no object named {args.setup!r} in {bpy.data.filepath or 'the file'}")
     if source.library is not None:
         raise UsageError(f"--setup: {_linked(source)}")
+    _check_in_scene(bpy, bpy.context.scene, source, given)
     if source.foldsmooth.uid:
         raise UsageError(f"--setup: {args.setup!r} already has a FoldSmooth stack (bake it without --setup)")
     presets = importlib.import_module(fsbake.__name__.rsplit(".", 1)[0] + ".core.presets").PRESETS
@@ -425,7 +426,8 @@ def _apply_settings(bpy, args, fsbake, sources):
 
 
 def _scene(bpy, name):
-    """The scene to bake in: ``name`` made the window's scene (as ``blender -S``), else the active one."""
+    """The scene to bake in: ``name`` made the window's scene (as ``blender -S``; ``--save`` gives the
+    file back its own, see ``_bake``), else the active one."""
     if name is None:
         return bpy.context.scene
     scene = bpy.data.scenes.get(name)
@@ -448,12 +450,15 @@ def _check_in_scene(bpy, scene, source, given):
                  if elsewhere else "link it into the scene")
         which = "" if given else " (the file's active one)"
         raise UsageError(f"'{source.name}' is not in scene '{scene.name}'{which}: {where}")
+    if not stack.uid:  # (--setup: no stack yet)
+        return
     if stack.output is None:
         raise UsageError(f"'{source.name}': its output object is missing: open the file and press New Output "
                          "(beside the panel's Output field), or leave this stack out with --objects")
     if stack.output.name not in scene.objects:
         raise UsageError(f"'{source.name}': its output '{stack.output.name}' is not in scene '{scene.name}': link it "
-                         "into the scene, or New Output (beside the panel's Output field) makes another")
+                         "into the scene, or New Output (beside the panel's Output field) makes another, or leave "
+                         "this stack out with --objects")
 
 
 def _move_modifiers(bpy, sources):
@@ -630,9 +635,10 @@ def _bake(bpy, args):
         bpy.ops.wm.open_mainfile(filepath=bpy.data.filepath)
     if not bpy.data.filepath and not args.setup and not any(o.foldsmooth.uid for o in bpy.data.objects):
         raise UsageError("no .blend is open: blender -b FILE.blend -P foldsmooth_bake.py -- OPTIONS")
+    opened = bpy.context.scene
     scene = _scene(bpy, args.scene)
     report = args.report and _resolved(args.report, bpy.data.filepath)
-    sources = [_setup(bpy, args, fsbake)] if args.setup else []
+    sources = [_setup(bpy, args, fsbake, given=args.scene is not None)] if args.setup else []
     if args.objects or not sources:
         sources += [s for s in _stacks(bpy, args) if s not in sources]
     for source in sources:  # said here, with what to do headless (the frame's own messages are the panel's)
@@ -700,6 +706,8 @@ def _bake(bpy, args):
     if report:
         _report(bpy, fsbake, package, job, report)
     if args.save:
+        if args.scene is not None:  # the file as it was opened, its active scene too
+            bpy.context.window_manager.windows[0].scene = opened
         try:
             bpy.ops.wm.save_mainfile()
         except RuntimeError as exc:

@@ -553,8 +553,9 @@ def test_a_subdivision_before_and_after_the_cloth_gets_an_output_of_the_simulate
     coarse mesh's vertices, not the simulated ones, so after Move Modifiers to Output the stack
     still stopped ("topology changed"); and New Output left the moved modifier on the old output.
     Now the output is the simulated mesh, the presets scale to its edges, the cloth's modifiers
-    and its cache frames are as they were, and New Output keeps the output's modifiers."""
-    scene, cloth = _subdivided_cloth()
+    and vertex groups are as they were, and New Output keeps the output's modifiers."""
+    scene, cloth = _subdivided_cloth(pin=range(3))
+    groups = [g.name for g in cloth.vertex_groups]  # (a stand-in's new groups went to the mesh: a hang)
     after = cloth.modifiers.new("After", "SUBSURF")
     after.levels = 1
     scene.frame_set(8)
@@ -569,6 +570,7 @@ def test_a_subdivision_before_and_after_the_cloth_gets_an_output_of_the_simulate
     assert len(stack.output.data.vertices) == subdivided and len(simulated) > subdivided
     assert set(bpy.data.objects) == objects | {stack.output}  # no stand-in left behind
     assert [(m.name, m.show_viewport, m.show_render) for m in cloth.modifiers] == mods
+    assert [g.name for g in cloth.vertex_groups] == groups == ["Pin"]
     coarse = addon.core.topology.topology_for(*addon.mesh_io.read_polygons(cloth.data)).mean_edge_length(
         local_positions(cloth.data))
     assert stack.layers[0].fold_size < 6.0 * 0.6 * coarse  # the subdivided mesh's edges, about half

@@ -667,6 +667,25 @@ def test_a_shot_in_another_scene_than_the_active_one_is_baked_with_scene(live, t
     np.testing.assert_array_equal(data, live["positions"][:3])
     one_error_line(run("--blend", blend, "--scene", "Shot", "--output", tmp_path / "no"),
                    "--scene: no scene named 'Shot'; the file has 'Layout', 'Scene'")
+    out = run("--blend", blend, "--frames", "1-3", "--scene", "Scene", "--output", tmp_path / "saved", "--save")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    _open(blend)  # saved as it was opened, its active scene too (the stack's Mesh Cache set up)
+    assert bpy.context.scene.name == "Layout"
+    assert bpy.data.objects[OUTPUT].modifiers[-1].type == "MESH_CACHE"
+
+
+def test_setup_in_a_file_saved_with_another_scene_active_names_the_scene(cloth_blend, tmp_path):
+    """``--setup`` on a cloth of a scene not the active one: the message of a stack there (it
+    raised Blender's "ViewLayer does not contain object", exit 1); with ``--scene`` it bakes."""
+    bpy.ops.wm.open_mainfile(filepath=str(cloth_blend))
+    bpy.context.window.scene = bpy.data.scenes.new("Layout")
+    blend = tmp_path / "raw_two_scenes.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    setup = ["--setup", "Cloth", "--preset", "smooth-all", "--frames", "1-2"]
+    one_error_line(run("--blend", blend, *setup, "--output", tmp_path / "no"),
+                   "'Cloth' is not in scene 'Layout' (the file's active one): it is in 'Scene': --scene Scene")
+    out = run("--blend", blend, *setup, "--scene", "Scene", "--output", tmp_path / "there")
+    assert out.returncode == 0 and (tmp_path / "there" / "Cloth FoldSmooth.pc2").exists(), out.stderr[-3000:]
 
 
 def test_double_slash_paths_are_beside_the_blend_from_any_working_folder(live, tmp_path):

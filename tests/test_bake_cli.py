@@ -222,7 +222,7 @@ def test_plan_bakes_each_shot_into_its_own_folder_by_default(tmp_path):
     assert outputs == [str(tmp_path / "foldsmooth" / "sh010"), str(tmp_path / "foldsmooth" / "sh020")]
     out = run("--plan", "1-10", "--chunk", "5", "--blend", tmp_path / "nothere.blend")
     assert out.returncode == 0 and out.stderr.strip() == (
-        f"foldsmooth_bake: note: {tmp_path / 'nothere.blend'} is not there on this machine: the farm's machines "
+        f"foldsmooth_bake: note: {tmp_path / 'nothere.blend'} is no file on this machine: the farm's machines "
         "must see it"), out.stderr
 
 
