@@ -130,6 +130,30 @@ def missing_disk_cache(source) -> str:
     return "" if disk is None or disk[1] else os.path.normpath(disk[2])
 
 
+def missing_cache_file(source, render: bool = False) -> str:
+    """Why the source's own cache file does not play ('' when it does): an enabled Mesh Sequence
+    Cache (an Alembic or USD from Houdini or Marvelous Designer) or Mesh Cache (PC2, MDD) modifier
+    whose file is not there. Blender then shows the mesh unmoved with only a console warning, and
+    a bake wrote a still cloth for a shot (a tester's farm case)."""
+    for mod in source.modifiers:
+        if not (mod.show_render if render else mod.show_viewport):
+            continue
+        if mod.type == "MESH_SEQUENCE_CACHE":
+            cache = mod.cache_file
+            if cache is None:
+                return f"the {mod.name} modifier of '{source.name}' has no cache file"
+            path = bpy.path.abspath(cache.filepath, library=cache.library)
+            if not cache.is_sequence and not os.path.isfile(path):  # (a sequence's frames are files of their own)
+                return f"the {mod.name} modifier of '{source.name}' reads {os.path.normpath(path)}, which is not there"
+        elif mod.type == "MESH_CACHE":
+            if not mod.filepath:
+                return f"the {mod.name} modifier of '{source.name}' reads no file"
+            path = bpy.path.abspath(mod.filepath, library=source.library)
+            if not os.path.isfile(path):
+                return f"the {mod.name} modifier of '{source.name}' reads {os.path.normpath(path)}, which is not there"
+    return ""
+
+
 def missing_disk_frames(source, start: int, end: int) -> list:
     """The frames from ``start`` to ``end`` the cloth's cache baked to disk has no file for (some
     deleted, a copy cut short): Blender shows its last frame before them there, the cloth frozen,
@@ -467,6 +491,10 @@ def evaluate_frame(scene, depsgraph, source, frame: int | None = None, motion_st
         raise StackError(f"the cloth cache of '{source.name}' is baked to disk but its files are not in {missing} "
                          "(the .blend moved without that folder?), so what Blender evaluates is the unsimulated "
                          "mesh: put the folder back beside the .blend or bake the cloth again; nothing was written")
+    unread = missing_cache_file(source, depsgraph.mode == "RENDER")
+    if unread:
+        raise StackError(f"{unread}, so Blender shows the mesh unmoved: put the file back (or "
+                         "fix the modifier's path); nothing was written")
     if frame is not None and missing_disk_frames(source, frame, frame):
         raise StackError(f"the cloth cache of '{source.name}' is baked to disk but has no file for frame {frame}, so "
                          "Blender shows an earlier frame of the cloth (frozen): bake the cloth again; nothing was "

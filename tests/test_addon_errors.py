@@ -69,6 +69,40 @@ def test_a_stack_on_a_collider_warns_that_it_may_be_the_body(addon, capfd):
     assert "is a collision object" not in capfd.readouterr().out
 
 
+def test_a_cloth_from_a_cache_file_that_is_not_there_is_named(addon, tmp_path):
+    """Cloth simulated elsewhere, played by a Mesh Cache (PC2) or Mesh Sequence Cache (Alembic)
+    modifier: with its file moved away Blender shows the mesh unmoved, and FoldSmooth smoothed and
+    baked that still cloth without a word (a tester's farm case). Now the stack's message names the
+    file; with the file there it runs."""
+    from foldsmooth_addon.core import pointcache
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=8, y_subdivisions=8, size=1.0)
+    cloth = bpy.context.object
+    rest = local_positions(cloth.data)
+    frames = np.stack([rest + [0.0, 0.0, 0.01 * f] for f in range(5)]).astype(np.float32)
+    pc2 = tmp_path / "cloth.pc2"
+    pointcache.write(pc2, frames, start=1)
+    mod = cloth.modifiers.new("Mesh Cache", "MESH_CACHE")
+    mod.cache_format, mod.filepath = "PC2", str(pc2)
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    bpy.context.scene.frame_set(3)
+    assert stack.last_error == "", stack.last_error
+    mod.filepath = str(tmp_path / "moved.pc2")
+    bpy.context.scene.frame_set(4)
+    assert stack.last_error.startswith(f"the Mesh Cache modifier of '{cloth.name}' reads {tmp_path / 'moved.pc2'}, "
+                                       "which is not there, so Blender shows the mesh unmoved"), stack.last_error
+    seq = cloth.modifiers.new("Alembic", "MESH_SEQUENCE_CACHE")  # (no cache file: Blender makes them by importing)
+    mod.filepath = str(pc2)
+    bpy.context.scene.frame_set(2)
+    assert stack.last_error == f"the Alembic modifier of '{cloth.name}' has no cache file, so Blender shows the mesh " \
+        "unmoved: put the file back (or fix the modifier's path); nothing was written", stack.last_error
+    cloth.modifiers.remove(seq)
+    bpy.context.scene.frame_set(3)
+    assert stack.last_error == ""
+
+
 def test_linked_source_is_refused(addon, cloth_blend, tmp_path):
     bpy.ops.wm.read_homefile(use_empty=True)
     with bpy.data.libraries.load(str(cloth_blend), link=True) as (src, dst):
