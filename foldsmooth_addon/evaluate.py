@@ -340,17 +340,21 @@ def layer_mask(rt, layer, source, output, n: int, written=()):
 
 def pin_weights(rt, stack, source, mesh, topo):
     """Weights of the vertices that keep the simulation's positions, None for none: the cloth's pin
-    group (its Cloth modifier's, on the source; on the mesh it simulates, ``mesh``, where
-    modifiers before the cloth make another one) with Keep Pins on, the ends of its sewing
+    group (its Cloth modifier's; the stack's Pin Group for cloth played from a file, an Alembic
+    from Houdini say, which has no Cloth modifier: its pinned rows drifted 0.65 edges; on the
+    source, or on the mesh it simulates, ``mesh``, where modifiers before the cloth make another
+    one) with Keep Pins on, the ends of its sewing
     edges (edges without faces, which sewing springs pull together: smoothing the two panels
     apart would open the seam), and the two sides of an unwelded seam (``seam_vertices``)."""
     cloth = cloth_modifier(source)
     n = len(mesh.vertices)
-    group = cloth.settings.vertex_group_mass if cloth is not None and stack.keep_pins else ""
+    group = "" if not stack.keep_pins else stack.pin_group if cloth is None else cloth.settings.vertex_group_mass
     sewing = cloth is not None and cloth.settings.use_sewing_springs
     key = (source.name, group, n, sewing)
     if key not in rt.pins:
         w = read_vertex_group(source, group, None if len(source.data.vertices) == n else mesh) if group else None
+        if w is None and group and cloth is None:
+            raise StackError(f"the Pin Group '{group}' is not on '{source.name}': pick one of its vertex groups (or none)")
         rest = source.data if len(source.data.vertices) == n else mesh
         held = [seam_vertices(read_positions(rest), topo)]
         if sewing:

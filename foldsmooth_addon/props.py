@@ -415,6 +415,9 @@ class FOLDSMOOTH_PG_stack(bpy.types.PropertyGroup):
                             description="Vertices of the cloth's pin group keep the simulation's positions: "
                             "smoothing leaves them where the cloth is attached (collision still pushes any "
                             "found inside a body)")
+    pin_group: StringProperty(name="Pin Group", default="",
+                              description="Cloth played from a file (Alembic, PC2: no Cloth modifier, so no pin group "
+                              "of its own): the vertex group of the source whose vertices Keep Pins holds")
     write_vertex_groups: BoolProperty(name="Write Vertex Groups", default=True, update=_groups_switched,
                                       description="Write the fold, smoothing and collision weights into vertex groups "
                                       "of the output every frame (attributes are written either way); off, the "

@@ -127,6 +127,10 @@ def _stack_panel_draw(self, context):
     row = col.row(heading="Live")
     row.prop(stack, "live", text="Recompute on Frame Change")
     col.prop(stack, "keep_pins")
+    if evaluate.cloth_modifier(source) is None:  # (Alembic, PC2: a Cloth modifier's pin group otherwise)
+        sub = col.column()
+        sub.active = stack.keep_pins
+        sub.prop_search(stack, "pin_group", source, "vertex_groups")
     col.prop(stack, "write_vertex_groups")
 
     row = layout.row()

@@ -607,6 +607,36 @@ def test_pins_hold_on_the_mesh_the_cloth_simulates(addon):
     assert moved[pinned].max() > 1e-4
 
 
+def test_cloth_played_from_a_file_keeps_the_pins_of_its_pin_group(addon, tmp_path):
+    """Cloth simulated elsewhere (an Alembic, a PC2: no Cloth modifier, so no pin group of its
+    own): the stack's Pin Group holds its pinned vertices where the file has them (a tester's
+    Alembic cape's pinned row drifted 0.65 edges); a group that is not there is the stack's message."""
+    from foldsmooth_addon.core import pointcache
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=12, y_subdivisions=12, size=1.0)
+    cloth = bpy.context.object
+    rest = local_positions(cloth.data)
+    rng = np.random.default_rng(3)
+    frames = np.stack([rest + rng.normal(0.0, 0.01, rest.shape) for _ in range(4)]).astype(np.float32)
+    pointcache.write(tmp_path / "cape.pc2", frames, start=1)
+    mod = cloth.modifiers.new("Mesh Cache", "MESH_CACHE")
+    mod.cache_format, mod.filepath = "PC2", str(tmp_path / "cape.pc2")
+    top = [i for i, p in enumerate(rest) if p[1] > 0.45]  # the row it hangs from
+    cloth.vertex_groups.new(name="Pin").add(top, 1.0, "REPLACE")
+    assert bpy.ops.foldsmooth.stack_add() == {"FINISHED"}
+    assert bpy.ops.foldsmooth.layer_add(preset="smooth-all") == {"FINISHED"}
+    stack = cloth.foldsmooth
+    moved = lambda: np.linalg.norm(_world(stack.output) - evaluated_positions(cloth, 3), axis=1)[top]  # noqa: E731
+    bpy.context.scene.frame_set(3)
+    assert stack.last_error == "" and moved().min() > 1e-3  # no pin group: the row is smoothed
+    stack.pin_group = "Pin"
+    bpy.context.scene.frame_set(3)
+    assert stack.last_error == "" and moved().max() < 1e-6
+    stack.pin_group = "Pins"
+    bpy.context.scene.frame_set(2)
+    assert stack.last_error.startswith("the Pin Group 'Pins' is not on 'Grid'"), stack.last_error
+
+
 def test_sewn_seams_stay_closed(addon):
     """Two panels joined by sewing edges (edges without faces; Cloth → Shape → Sewing): the ends
     of the sewing edges keep the simulation's positions, so smoothing each panel does not open the
