@@ -12,7 +12,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty
 
-from . import copies, evaluate, handlers, layer_animation, props, runtime, settings
+from . import bake, copies, evaluate, handlers, layer_animation, props, runtime, settings
 from .core import presets
 from .core.topology import topology_for
 from .mesh_io import read_polygons, read_positions, read_vertex_group, write_positions, write_vertex_group
@@ -118,11 +118,15 @@ def simulated(source, depsgraph):
         yield evaluated if len(evaluated.data.vertices) != n else None
         return
     mods = list(source.modifiers)
+    before = [m for m in mods[:mods.index(cloth)] if m.show_viewport]
+    if not before:  # (the usual Cloth then Subdivision: nothing before the cloth, no stand-in)
+        yield None
+        return
     stand_in = bpy.data.objects.new(f"{source.name} FoldSmooth stand-in", source.data)
     try:  # (its vertex groups are the mesh's: adding any would add it to the cloth's mesh)
         stand_in.matrix_world = source.matrix_world.copy()
         bpy.context.scene.collection.objects.link(stand_in)
-        copy_modifiers(source, mods[:mods.index(cloth)], stand_in)
+        copy_modifiers(source, before, stand_in)
         depsgraph.update()
         evaluated = stand_in.evaluated_get(depsgraph)
         yield evaluated if len(evaluated.data.vertices) != n else None
@@ -304,10 +308,13 @@ class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
         source = active_source(context)
         stack = source.foldsmooth
         old = stack.output
+        baked = bake.is_baked(stack)
         output = create_output(source, context.evaluated_depsgraph_get())
         kept = _copy_masks(stack, old, output)
         carried = _copy_modifiers(old, output)
         stack.output = output
+        if baked:  # (its bake stays the old output's)
+            stack.live = True
         runtime.forget(stack.uid)
         copies.forget()
         refresh(context, source)
@@ -316,6 +323,8 @@ class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
             text += f", with the masks {', '.join(kept)}"
         if carried:
             text += f", with the modifiers {', '.join(carried)}"
+        if baked:
+            text += ", live (bake it again)"
         if old is not None and old.name in context.scene.objects:  # (two cloths in the render, one frozen)
             old.hide_set(True)
             old.hide_render = True
@@ -328,11 +337,12 @@ class FOLDSMOOTH_OT_output_new(OnStack, bpy.types.Operator):
 
 def _copy_modifiers(old, output) -> list:
     """The ``old`` output's modifiers (those Move Modifiers to Output put there, say: left behind,
-    the new output showed the smoothed cloth without its Subdivision Surface) copied to ``output``:
+    the new output showed the smoothed cloth without its Subdivision Surface) copied to ``output``,
+    but its bake's Mesh Cache (the new output is live: its cache was of the old one's vertices):
     their names."""
     if old is None:
         return []
-    copy_modifiers(old, list(old.modifiers), output)
+    copy_modifiers(old, [m for m in old.modifiers if m.name != bake.MODIFIER], output)
     return [mod.name for mod in output.modifiers]
 
 

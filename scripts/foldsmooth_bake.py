@@ -297,7 +297,8 @@ def plan(args) -> list[list[str]]:
 
 
 def _safe_name(name: str) -> str:
-    """``name`` with the characters no file system takes replaced, as the add-on's bake paths have it."""
+    """``name`` with the characters no file system takes replaced, as the add-on's bake paths have it
+    (``bake._safe``: the plan is made without bpy, so without the add-on)."""
     return re.sub(r'[/\\:*?"<>|\x00-\x1f]', "_", name)
 
 

@@ -115,7 +115,8 @@ def test_operator_bake_equals_live_and_mesh_cache_plays_it(live, tmp_path):
 def test_default_path_is_next_to_the_blend_and_a_rebake_updates_the_modifier(live, tmp_path):
     """The default cache is ``//foldsmooth/<.blend's name>/<output>.pc2``: two shots in one folder
     with a cloth of the same name keep a cache each (one file, the second bake replaced the
-    first's: its replay 0.67 m off its own result)."""
+    first's: its replay 0.67 m off its own result). New Output then makes a live output: the
+    bake is the old output's (it took the bake's Mesh Cache along, of the old output's vertices)."""
     for shot, end in (("other", 3), ("shot", 6)):
         _open(live["blend"])
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / f"{shot}.blend"))
@@ -136,6 +137,10 @@ def test_default_path_is_next_to_the_blend_and_a_rebake_updates_the_modifier(liv
     assert (header.start, header.samples) == (4, 6)
     assert [m.name for m in out.modifiers] == ["FoldSmooth Bake"] and out.modifiers[0].frame_start == 4
     np.testing.assert_array_equal(_evaluated_local(out, 9), pc.read_frame(path, 9))
+    assert bpy.ops.foldsmooth.output_new() == {"FINISHED"}  # live again: the bake was the old output's
+    assert stack.output != out and not stack.output.modifiers and not stack.bake.is_baked and stack.live
+    scene.frame_set(5)
+    assert stack.last_error == "" and json.loads(stack.last_stats)["layers"]
 
 
 def test_a_bake_whose_file_is_missing_is_named_in_the_panel_and_the_render_log(live, tmp_path, capsys):
